@@ -1,0 +1,85 @@
+"""``metrics.json`` of a run (DESIGN section 5)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from plant_sim.drive import COMMAND_UNITS
+
+SCHEMA_VERSION = 1
+
+
+def tracking_summary(errors: np.ndarray) -> dict:
+    """rms over the second half of the run and max over the whole run, per joint [rad]."""
+    n_cycles = errors.shape[0]
+    second = errors[n_cycles // 2:]
+    rms = np.sqrt(np.mean(second ** 2, axis=0)) if len(second) else np.full(errors.shape[1],
+                                                                               math.nan)
+    mx = np.max(np.abs(errors), axis=0) if n_cycles else np.full(errors.shape[1], math.nan)
+    return {"rms_error_rad": [float(x) for x in rms], "max_error_rad": [float(x) for x in mx]}
+
+
+def latency_summary(latencies_s) -> dict:
+    """p50 / p99 / max of cycle latencies, in microseconds."""
+    a = np.asarray(latencies_s, dtype=float)
+    if a.size == 0:
+        return {"p50": None, "p99": None, "max": None, "samples": 0}
+    return {"p50": float(np.percentile(a, 50) * 1e6), "p99": float(np.percentile(a, 99) * 1e6),
+            "max": float(a.max() * 1e6), "samples": int(a.size)}
+
+
+def build_metrics(cfg, recorder, *, controller: str, modes, transport: str, clock: str,
+                  wall_s: float, faults=None, extra: dict | None = None) -> dict:
+    """Assemble the metrics dict of a finished (or interrupted) run."""
+    err = recorder.errors()
+    summary = tracking_summary(err)
+    cmd = recorder.command[: recorder.count]
+    duration = recorder.count * cfg.control_period_s
+    m = {
+        "schema": SCHEMA_VERSION,
+        "robot": cfg.robot,
+        "joints": cfg.joint_names,
+        "controller": controller,
+        "modes": list(modes),
+        "drives": [j.drive.kind for j in cfg.joints],
+        "transport": transport,
+        "clock": clock,
+        "duration_s": duration,
+        "control_period_s": cfg.control_period_s,
+        "cycles": int(recorder.count),
+        **summary,
+        "rms_error_deg": [math.degrees(x) for x in summary["rms_error_rad"]],
+        "max_error_deg": [math.degrees(x) for x in summary["max_error_rad"]],
+        "max_abs_command": [float(x) for x in (np.max(np.abs(cmd), axis=0) if len(cmd)
+                                               else np.zeros(len(cfg.joints)))],
+        "command_unit": [COMMAND_UNITS[m_] for m_ in modes],
+        "wall_s": wall_s,
+        "real_time_factor": duration / wall_s if wall_s > 0 else None,
+        "faults": list(faults or []),
+        "stable": bool(np.all(np.isfinite(err))) and bool(
+            np.all(np.abs(err) < 10.0)) if len(err) else True,
+    }
+    if extra:
+        m.update(extra)
+    return m
+
+
+def write_metrics(path, metrics: dict) -> None:
+    """Write ``metrics.json`` atomically (NaN written as null)."""
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    path = Path(path)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(clean(metrics), indent=2) + "\n")
+    tmp.replace(path)

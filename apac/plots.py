@@ -1,0 +1,69 @@
+"""PNG plots of a run: position errors and commands per joint (paper Fig. 6-8, 10-11)."""
+
+from __future__ import annotations
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _grid(n):
+    cols = 1 if n <= 3 else 2
+    rows = math.ceil(n / cols)
+    return rows, cols
+
+
+def plot_series(t, series: dict, joint_names, ylabel: str, title: str, path,
+                scale: float = 1.0) -> None:
+    """One subplot per joint; ``series`` maps a label to an array (cycles x joints)."""
+    n = len(joint_names)
+    rows, cols = _grid(n)
+    fig, axes = plt.subplots(rows, cols, figsize=(7 * cols, 2.2 * rows + 0.8), sharex=True,
+                             squeeze=False)
+    for k, name in enumerate(joint_names):
+        ax = axes[k // cols][k % cols]
+        for label, arr in series.items():
+            ax.plot(t, np.asarray(arr)[:, k] * scale, label=label, lw=0.9)
+        ax.set_ylabel(f"{name}\n{ylabel}")
+        ax.grid(True, alpha=0.3)
+        if k == 0 and len(series) > 1:
+            ax.legend(loc="upper right", fontsize=8)
+    for k in range(n, rows * cols):
+        axes[k // cols][k % cols].axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_run(recorder, metrics: dict, out_dir) -> list[str]:
+    """``errors.png`` and ``commands.png`` of one run; returns the file names."""
+    t = np.arange(recorder.count) * recorder.control_period_s
+    label = f"{metrics['controller'].upper()} ({metrics['transport']})"
+    units = sorted(set(metrics["command_unit"]))
+    plot_series(t, {label: recorder.errors()}, recorder.joint_names, "error [deg]",
+                f"{metrics['robot']}: position errors, {label}", out_dir / "errors.png",
+                scale=180.0 / math.pi)
+    plot_series(t, {label: recorder.command[: recorder.count]}, recorder.joint_names,
+                "/".join(units), f"{metrics['robot']}: commands ({', '.join(metrics['modes'])})",
+                out_dir / "commands.png")
+    return ["errors.png", "commands.png"]
+
+
+def plot_comparison(recorders: dict, robot: str, out_dir, units: str) -> list[str]:
+    """APAC against PD (or any set of runs) on the same axes: errors and commands."""
+    first = next(iter(recorders.values()))
+    t = np.arange(first.count) * first.control_period_s
+    plot_series(t, {k: r.errors() for k, r in recorders.items()}, first.joint_names,
+                "error [deg]", f"{robot}: position errors, " + " vs ".join(recorders),
+                out_dir / "compare_errors.png", scale=180.0 / math.pi)
+    plot_series(t, {k: r.command[: r.count] for k, r in recorders.items()}, first.joint_names,
+                units, f"{robot}: commands, " + " vs ".join(recorders),
+                out_dir / "compare_commands.png")
+    return ["compare_errors.png", "compare_commands.png"]

@@ -1,0 +1,143 @@
+"""Per-cycle telemetry: in-memory arrays for metrics and plots, streamed to MCAP as the run goes.
+
+MCAP with JSON schemas is what Foxglove Studio and PlotJuggler open. One message per control
+cycle on topic ``/apac/joints`` (schema ``apac.JointsCycle``): ``cycle``, ``t``, and per-joint
+lists ``q``, ``qdot``, ``current``, ``q_d``, ``error``, ``command``, ``fault``. Floats are
+written with Python's shortest round-trip repr, so the file is exact to the bit.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+TOPIC = "/apac/joints"
+SCHEMA_NAME = "apac.JointsCycle"
+
+
+def _schema(n: int) -> bytes:
+    arr = {"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n}
+    iarr = {"type": "array", "items": {"type": "integer"}, "minItems": n, "maxItems": n}
+    return json.dumps({
+        "title": SCHEMA_NAME, "type": "object",
+        "properties": {"cycle": {"type": "integer"}, "t": {"type": "number"},
+                       "joints": {"type": "array", "items": {"type": "string"}},
+                       "q": arr, "qdot": arr, "current": arr, "q_d": arr, "error": arr,
+                       "command": arr, "fault": iarr},
+        "required": ["cycle", "t", "q", "qdot", "current", "q_d", "error", "command", "fault"],
+    }).encode()
+
+
+class RunRecorder:
+    """Records every cycle; flushes blocks of cycles to an MCAP file.
+
+    Parameters
+    ----------
+    joint_names : list of str
+    references : list
+        The joints' references (``sample(t)``), to log ``q_d`` and the error.
+    control_period_s : float
+    cycles : int
+        Number of cycles the run will have (array size).
+    mcap_path : path-like or None
+        Where to stream the telemetry (None: memory only).
+    flush_cycles : int
+        Cycles per MCAP block.
+    """
+
+    def __init__(self, joint_names, references, control_period_s: float, cycles: int,
+                 mcap_path=None, flush_cycles: int = 2000):
+        n = len(joint_names)
+        self.joint_names = list(joint_names)
+        self.references = list(references)
+        self.control_period_s = float(control_period_s)
+        self.capacity = int(cycles)
+        self.q = np.zeros((cycles, n))
+        self.qdot = np.zeros((cycles, n))
+        self.current = np.zeros((cycles, n))
+        self.command = np.zeros((cycles, n))
+        self.fault = np.zeros((cycles, n), dtype=np.int64)
+        self.count = 0
+        self._flushed = 0
+        self.flush_cycles = int(flush_cycles)
+        self._writer = None
+        self._file = None
+        if mcap_path is not None:
+            Path(mcap_path).parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(mcap_path, "wb")  # noqa: SIM115 (closed in close())
+            w = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.NONE)
+            w.start(profile="", library="apac-bus")
+            sid = w.register_schema(SCHEMA_NAME, "jsonschema", _schema(n))
+            self._channel = w.register_channel(TOPIC, "json", sid)
+            self._writer = w
+
+    def record(self, q, qdot, current, command, fault) -> None:
+        """Record the next cycle (measurements the controllers saw, commands they sent)."""
+        c = self.count
+        self.q[c] = q
+        self.qdot[c] = qdot
+        self.current[c] = current
+        self.command[c] = command
+        self.fault[c] = fault
+        self.count = c + 1
+        if self._writer is not None and self.count - self._flushed >= self.flush_cycles:
+            self.flush()
+
+    def desired(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """``q_d`` of cycles ``start .. stop-1`` (rows) for every joint (columns)."""
+        stop = self.count if stop is None else stop
+        Tc = self.control_period_s
+        out = np.empty((stop - start, len(self.references)))
+        for r, c in enumerate(range(start, stop)):
+            t = c * Tc
+            out[r] = [ref.sample(t)[0] for ref in self.references]
+        return out
+
+    def flush(self) -> None:
+        """Write the cycles recorded since the last flush."""
+        if self._writer is None or self._flushed >= self.count:
+            return
+        start, stop = self._flushed, self.count
+        qd = self.desired(start, stop)
+        Tc = self.control_period_s
+        names = self.joint_names
+        for r, c in enumerate(range(start, stop)):
+            q = self.q[c].tolist()
+            qdr = qd[r].tolist()
+            msg = {"cycle": c, "t": c * Tc, "joints": names, "q": q,
+                   "qdot": self.qdot[c].tolist(), "current": self.current[c].tolist(),
+                   "q_d": qdr, "error": [a - b for a, b in zip(q, qdr)],
+                   "command": self.command[c].tolist(), "fault": self.fault[c].tolist()}
+            ns = int(round(c * Tc * 1e9))
+            self._writer.add_message(self._channel, ns, json.dumps(msg).encode(), ns,
+                                     sequence=c)
+        self._flushed = stop
+        self._file.flush()
+
+    def close(self) -> None:
+        """Flush and finish the MCAP file (idempotent)."""
+        if self._writer is not None:
+            self.flush()
+            self._writer.finish()
+            self._file.close()
+            self._writer = None
+
+    # -- summaries ----------------------------------------------------------------------------
+    def errors(self) -> np.ndarray:
+        """Position errors ``q - q_d`` of every recorded cycle."""
+        return self.q[: self.count] - self.desired()
+
+
+def read_mcap_cycles(path) -> list[dict]:
+    """Every ``/apac/joints`` message of an MCAP file, decoded (for tests and tools)."""
+    from mcap.reader import make_reader
+
+    out = []
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for _schema_, channel, message in reader.iter_messages(topics=[TOPIC]):
+            out.append(json.loads(message.data))
+    return out

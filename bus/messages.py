@@ -1,0 +1,653 @@
+"""Msgpack codecs for the messages exchanged between the plant and the joint agents.
+
+Every message is a frozen dataclass whose fields are validated at construction, so an
+invalid message can neither be built nor decoded. The wire format is a msgpack map whose
+keys are the field names plus the schema version ``"v": 1`` (see ``docs/INTERFACES.md``).
+Floats always travel as msgpack float64 and round-trip bit-exactly (including ``-0.0``).
+
+Decoding is strict: anything malformed raises :class:`MessageError`, a one-line
+``ValueError`` that names the message, the field and the allowed values. Callers on the
+hot path count and drop such payloads.
+
+========== ======================== ===========================================
+message    key expression           direction
+========== ======================== ===========================================
+StateMsg   ``apac/<r>/<j>/state``   plant -> agent of joint j, every cycle
+CommandMsg ``apac/<r>/<j>/cmd``     agent of joint j -> plant, every cycle
+InfoMsg    ``apac/<r>/<j>/info``    queryable reply of the plant for drive j
+ReadyMsg   ``apac/<r>/<j>/ready``   agent -> plant, once the agent is set up
+ControlMsg ``apac/<r>/control``     plant -> all agents: start / stop
+========== ======================== ===========================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+import msgpack
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "MODES",
+    "COMMAND_UNITS",
+    "CONTROL_KINDS",
+    "FAULT_WATCHDOG",
+    "FAULT_INVALID_COMMAND",
+    "FAULT_STOPPED",
+    "FAULT_MASK",
+    "MessageError",
+    "StateMsg",
+    "CommandMsg",
+    "InfoMsg",
+    "ReadyMsg",
+    "ControlMsg",
+    "MESSAGE_TYPES",
+]
+
+SCHEMA_VERSION = 1
+"""Value of the ``"v"`` key of every payload of this module."""
+
+MODES = ("torque", "current", "voltage")
+"""Command modes of a drive (``CommandMsg.mode``, ``InfoMsg.kind``, ``ReadyMsg.mode``)."""
+
+COMMAND_UNITS = {"torque": "N m", "current": "A", "voltage": "V"}
+"""Unit of the command value for each mode (``InfoMsg.command_unit``)."""
+
+CONTROL_KINDS = ("start", "stop")
+"""Kinds of :class:`ControlMsg`."""
+
+FAULT_WATCHDOG = 1 << 0
+"""``StateMsg.fault`` bit: the drive's command watchdog expired."""
+FAULT_INVALID_COMMAND = 1 << 1
+"""``StateMsg.fault`` bit: the last command was invalid (wrong mode, non-finite, ...)."""
+FAULT_STOPPED = 1 << 2
+"""``StateMsg.fault`` bit: the drive was stopped by policy."""
+FAULT_MASK = FAULT_WATCHDOG | FAULT_INVALID_COMMAND | FAULT_STOPPED
+"""All fault bits defined by schema version 1; other bits are rejected."""
+
+_MAX_NAME_LEN = 128
+_MAX_REASON_LEN = 4096
+_NAME_FORBIDDEN = frozenset("/*$?#")  # reserved in Zenoh key expressions
+
+
+class MessageError(ValueError):
+    """A payload or a field value that does not follow the message schema.
+
+    The message is a single line naming the message type, the field and the allowed
+    values, e.g. ``CommandMsg.mode: got 'speed' (str), allowed 'torque' | 'current' |
+    'voltage'``.
+    """
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _show(x: Any) -> str:
+    """One-line, bounded ``repr`` of a received value for error messages."""
+    r = repr(x)
+    if len(r) > 60:
+        r = r[:57] + "..."
+    return r.replace("\n", "\\n").replace("\r", "\\r")
+
+
+def _fail(msg: str, field: str, got: Any, allowed: str) -> MessageError:
+    return MessageError(
+        f"{msg}.{field}: got {_show(got)} ({type(got).__name__}), allowed {allowed}"
+    )
+
+
+def _choices(values: tuple[str, ...]) -> str:
+    return " | ".join(repr(v) for v in values)
+
+
+_MODES_TEXT = _choices(MODES)
+_CONTROL_TEXT = _choices(CONTROL_KINDS)
+
+
+def _int(msg: str, field: str, x: Any, lo: int, allowed: str) -> None:
+    """Check that ``x`` is an ``int`` (not a ``bool``) >= ``lo``."""
+    if type(x) is not int or x < lo:
+        raise _fail(msg, field, x, allowed)
+
+
+def _float(msg: str, field: str, x: Any, allowed: str = "a finite float") -> float:
+    """Return ``x`` as a finite float; ints are accepted and converted, bools are not."""
+    t = type(x)
+    if t is float:
+        if x - x == 0.0:  # False for nan and +-inf
+            return x
+    elif t is int:
+        try:
+            return float(x)
+        except OverflowError:
+            pass
+    raise _fail(msg, field, x, allowed)
+
+
+def _opt_float(msg: str, field: str, x: Any, allowed: str) -> float | None:
+    return None if x is None else _float(msg, field, x, allowed)
+
+
+def _bool(msg: str, field: str, x: Any) -> None:
+    if type(x) is not bool:
+        raise _fail(msg, field, x, "True | False")
+
+
+def _name(msg: str, field: str, x: Any) -> None:
+    """A joint name usable as one chunk of a Zenoh key expression."""
+    if (
+        type(x) is not str
+        or not 0 < len(x) <= _MAX_NAME_LEN
+        or not x.isprintable()
+        or any(c in _NAME_FORBIDDEN or c.isspace() for c in x)
+    ):
+        raise _fail(
+            msg,
+            field,
+            x,
+            f"a non-empty str of <= {_MAX_NAME_LEN} printable characters without "
+            "whitespace or any of / * $ ? #",
+        )
+
+
+def _set_float(obj: Any, field: str, x: Any, value: float) -> None:
+    """Store the float conversion of an int field value on a frozen dataclass."""
+    if value is not x:
+        object.__setattr__(obj, field, value)
+
+
+def _unpack(name: str, data: Any) -> dict:
+    """Unpack a payload into a ``dict`` with a correct schema version."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        if not hasattr(type(data), "__bytes__"):  # e.g. zenoh.ZBytes has __bytes__
+            raise MessageError(f"{name}: payload is a {type(data).__name__}, expected bytes")
+        try:
+            data = bytes(data)
+        except Exception as e:
+            raise MessageError(
+                f"{name}: payload cannot be read as bytes ({type(e).__name__})"
+            ) from None
+    try:
+        d = msgpack.unpackb(data)
+    except Exception as e:  # ExtraData, FormatError, StackError, ValueError, ...
+        text = str(e).splitlines()[0][:80] if str(e).strip() else ""
+        why = f"{type(e).__name__}: {text}" if text else type(e).__name__
+        raise MessageError(f"{name}: payload is not valid msgpack ({why})") from None
+    if type(d) is not dict:
+        raise MessageError(f"{name}: payload is a msgpack {type(d).__name__}, expected a map")
+    v = d.get("v", _MISSING)
+    if type(v) is not int or v != SCHEMA_VERSION:
+        if v is _MISSING:
+            raise MessageError(f"{name}.v: missing, allowed {SCHEMA_VERSION} (schema version)")
+        raise _fail(name, "v", v, f"{SCHEMA_VERSION} (schema version)")
+    return d
+
+
+_MISSING = object()
+
+
+def _key_error(name: str, d: dict, keys: frozenset[str]) -> MessageError:
+    expected = ", ".join(sorted(keys))
+    missing = keys.difference(d)
+    if missing:
+        what = ", ".join(sorted(missing))
+        return MessageError(f"{name}: missing key(s) {what}; expected keys: {expected}")
+    extra = sorted(_show(k) for k in d if k not in keys)
+    return MessageError(f"{name}: unexpected key(s) {', '.join(extra)}; expected keys: {expected}")
+
+
+_new = object.__new__
+
+
+def _build(cls: type, d: dict) -> Any:
+    """Instantiate ``cls`` from a dict whose keys were checked, then validate it.
+
+    Equivalent to ``cls(**d)`` without ``"v"``, but twice as fast: a frozen dataclass'
+    ``__init__`` goes through ``object.__setattr__`` for each field, while this sets the
+    slots through their descriptors.
+    """
+    obj = _new(cls)
+    for name, setter in cls._SETTERS:
+        setter(obj, d[name])
+    obj.__post_init__()
+    return obj
+
+
+class _Codec:
+    """Shared ``decode`` for the message dataclasses (keys -> instance -> validation)."""
+
+    _KEYS: ClassVar[frozenset[str]]  # the wire keys, including "v"
+    _SETTERS: ClassVar[tuple]  # ((field name, slot descriptor __set__), ...), set below
+
+    __slots__ = ()
+
+    @classmethod
+    def decode(cls, data: bytes) -> Any:
+        """Decode and validate a msgpack payload.
+
+        Parameters
+        ----------
+        data : bytes
+            The payload (``bytes``, ``bytearray``, ``memoryview`` or any object with
+            ``__bytes__`` such as ``zenoh.ZBytes``).
+
+        Returns
+        -------
+        message
+            An instance of the class it was called on.
+
+        Raises
+        ------
+        MessageError
+            On invalid msgpack, a payload that is not a map, a wrong schema version,
+            missing or unexpected keys, or a field value outside its allowed values.
+        """
+        d = _unpack(cls.__name__, data)
+        if d.keys() != cls._KEYS:
+            raise _key_error(cls.__name__, d, cls._KEYS)
+        return _build(cls, d)
+
+
+# --------------------------------------------------------------------------- messages
+
+
+@dataclass(frozen=True, slots=True)
+class StateMsg(_Codec):
+    """Sensor data of one joint for one control cycle (plant -> agent).
+
+    Parameters
+    ----------
+    cycle : int
+        Control cycle index, >= 0.
+    t : float
+        Simulated time in s (``cycle * control_period``), finite and >= 0.
+    q : float
+        Joint position in rad, finite.
+    qdot : float
+        Joint velocity in rad/s, finite.
+    current : float or None
+        Measured armature current in A; ``None`` when the drive has no current sensor
+        (the key may then also be absent on the wire).
+    fault : int
+        Fault bit set, a combination of :data:`FAULT_WATCHDOG`,
+        :data:`FAULT_INVALID_COMMAND` and :data:`FAULT_STOPPED` (0 when healthy).
+    """
+
+    cycle: int
+    t: float
+    q: float
+    qdot: float
+    current: float | None
+    fault: int = 0
+
+    _KEYS: ClassVar[frozenset[str]] = frozenset(
+        ("v", "cycle", "t", "q", "qdot", "current", "fault")
+    )
+
+    def __post_init__(self) -> None:
+        # Fast path (one expression, no calls): every field already of its exact type.
+        c, t, q, qd, i, f = self.cycle, self.t, self.q, self.qdot, self.current, self.fault
+        if (
+            type(c) is int
+            and type(t) is float
+            and type(q) is float
+            and type(qd) is float
+            and type(f) is int
+            and c >= 0
+            and t >= 0.0
+            and t - t == 0.0
+            and q - q == 0.0
+            and qd - qd == 0.0
+            and 0 <= f <= FAULT_MASK
+            and (i is None or (type(i) is float and i - i == 0.0))
+        ):
+            return
+        self._check()
+
+    def _check(self) -> None:
+        """Full validation with int -> float conversion and a precise error."""
+        n = "StateMsg"
+        _int(n, "cycle", self.cycle, 0, "an int >= 0")
+        x = self.t
+        _set_float(self, "t", x, _float(n, "t", x, "a finite float >= 0"))
+        if self.t < 0.0:
+            raise _fail(n, "t", x, "a finite float >= 0")
+        x = self.q
+        _set_float(self, "q", x, _float(n, "q", x))
+        x = self.qdot
+        _set_float(self, "qdot", x, _float(n, "qdot", x))
+        x = self.current
+        if x is not None:
+            _set_float(self, "current", x, _float(n, "current", x, "a finite float or None"))
+        x = self.fault
+        if type(x) is not int or x & ~FAULT_MASK or x < 0:
+            raise _fail(n, "fault", x, f"an int bit set within {FAULT_MASK:#05b}")
+
+    @classmethod
+    def decode(cls, data: bytes) -> StateMsg:
+        """Decode and validate a state payload; an absent ``current`` means ``None``.
+
+        Parameters
+        ----------
+        data : bytes
+            The msgpack payload.
+
+        Returns
+        -------
+        StateMsg
+            The decoded message.
+
+        Raises
+        ------
+        MessageError
+            On any malformed payload or field.
+        """
+        d = _unpack("StateMsg", data)
+        if "current" not in d:
+            d["current"] = None
+        if d.keys() != cls._KEYS:
+            raise _key_error("StateMsg", d, cls._KEYS)
+        return _build(cls, d)
+
+    def encode(self) -> bytes:
+        """Encode as a msgpack map (floats as float64).
+
+        Returns
+        -------
+        bytes
+            The payload.
+        """
+        return msgpack.packb(
+            {
+                "v": SCHEMA_VERSION,
+                "cycle": self.cycle,
+                "t": self.t,
+                "q": self.q,
+                "qdot": self.qdot,
+                "current": self.current,
+                "fault": self.fault,
+            }
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class CommandMsg(_Codec):
+    """Command of one joint for one control cycle (agent -> plant).
+
+    Parameters
+    ----------
+    cycle : int
+        The cycle of the :class:`StateMsg` this command answers, >= 0.
+    mode : str
+        One of :data:`MODES`: ``"torque"`` | ``"current"`` | ``"voltage"``.
+    value : float
+        Command value in the unit of the mode (N m | A | V), finite.
+    """
+
+    cycle: int
+    mode: str
+    value: float
+
+    _KEYS: ClassVar[frozenset[str]] = frozenset(("v", "cycle", "mode", "value"))
+
+    def __post_init__(self) -> None:
+        c, m, x = self.cycle, self.mode, self.value
+        if (
+            type(c) is int
+            and type(x) is float
+            and type(m) is str
+            and c >= 0
+            and x - x == 0.0
+            and m in MODES
+        ):
+            return
+        self._check()
+
+    def _check(self) -> None:
+        """Full validation with int -> float conversion and a precise error."""
+        n = "CommandMsg"
+        _int(n, "cycle", self.cycle, 0, "an int >= 0")
+        if type(self.mode) is not str or self.mode not in MODES:
+            raise _fail(n, "mode", self.mode, _MODES_TEXT)
+        x = self.value
+        _set_float(self, "value", x, _float(n, "value", x))
+
+    def encode(self) -> bytes:
+        """Encode as a msgpack map (floats as float64).
+
+        Returns
+        -------
+        bytes
+            The payload.
+        """
+        return msgpack.packb(
+            {"v": SCHEMA_VERSION, "cycle": self.cycle, "mode": self.mode, "value": self.value}
+        )
+
+
+_INFO_FIELDS = (
+    "joint",
+    "kind",
+    "has_current_servo",
+    "torque_constant_known",
+    "torque_constant",
+    "command_unit",
+    "max_command",
+    "watchdog_s",
+    "current_bandwidth_hz",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class InfoMsg(_Codec):
+    """Capabilities of one drive, the reply of the plant's ``info`` queryable.
+
+    The fields are those of ``DriveCapabilities`` (``plant_sim/drive.py``); use
+    :meth:`as_dict` / :meth:`from_capabilities` to convert.
+
+    Parameters
+    ----------
+    joint : str
+        Joint name (a valid key-expression chunk).
+    kind : str
+        Command mode the drive accepts, one of :data:`MODES`.
+    has_current_servo : bool
+        Whether the drive closes a current loop itself.
+    torque_constant_known : bool
+        Whether the controller may use the torque constant.
+    torque_constant : float or None
+        Joint-side torque constant ``h = N * K_t`` in N m/A (finite, non-zero) when
+        ``torque_constant_known``, else ``None``.
+    command_unit : str
+        ``COMMAND_UNITS[kind]``: ``"N m"`` | ``"A"`` | ``"V"``.
+    max_command : float
+        Saturation of the command, > 0.
+    watchdog_s : float
+        Command watchdog timeout in s, > 0.
+    current_bandwidth_hz : float or None
+        Bandwidth of the drive's current loop in Hz (> 0), or ``None``.
+    """
+
+    joint: str
+    kind: str
+    has_current_servo: bool
+    torque_constant_known: bool
+    torque_constant: float | None
+    command_unit: str
+    max_command: float
+    watchdog_s: float
+    current_bandwidth_hz: float | None
+
+    _KEYS: ClassVar[frozenset[str]] = frozenset(("v", *_INFO_FIELDS))
+
+    def __post_init__(self) -> None:
+        n = "InfoMsg"
+        _name(n, "joint", self.joint)
+        if type(self.kind) is not str or self.kind not in MODES:
+            raise _fail(n, "kind", self.kind, _MODES_TEXT)
+        _bool(n, "has_current_servo", self.has_current_servo)
+        _bool(n, "torque_constant_known", self.torque_constant_known)
+        x = self.torque_constant
+        if self.torque_constant_known:
+            v = _float(n, "torque_constant", x, "a finite non-zero float (torque_constant_known)")
+            if v == 0.0:
+                raise _fail(
+                    n, "torque_constant", x, "a finite non-zero float (torque_constant_known)"
+                )
+            _set_float(self, "torque_constant", x, v)
+        elif x is not None:
+            raise _fail(n, "torque_constant", x, "None (torque_constant_known is False)")
+        unit = COMMAND_UNITS[self.kind]
+        if type(self.command_unit) is not str or self.command_unit != unit:
+            raise _fail(n, "command_unit", self.command_unit, f"{unit!r} for kind {self.kind!r}")
+        for f in ("max_command", "watchdog_s"):
+            x = getattr(self, f)
+            v = _float(n, f, x, "a finite float > 0")
+            if v <= 0.0:
+                raise _fail(n, f, x, "a finite float > 0")
+            _set_float(self, f, x, v)
+        x = self.current_bandwidth_hz
+        if x is not None:
+            v = _float(n, "current_bandwidth_hz", x, "a finite float > 0 or None")
+            if v <= 0.0:
+                raise _fail(n, "current_bandwidth_hz", x, "a finite float > 0 or None")
+            _set_float(self, "current_bandwidth_hz", x, v)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Return the capabilities as a plain dict (the fields, without ``"v"``).
+
+        Returns
+        -------
+        dict
+            ``{field: value}`` for the nine fields, e.g. ``DriveCapabilities(**d)``.
+        """
+        return {f: getattr(self, f) for f in _INFO_FIELDS}
+
+    @classmethod
+    def from_capabilities(cls, caps: Any) -> InfoMsg:
+        """Build from a mapping or an object with the capability attributes.
+
+        Parameters
+        ----------
+        caps : Mapping or object
+            A dict with the nine fields, or e.g. a ``DriveCapabilities`` dataclass.
+            Other keys / attributes are ignored.
+
+        Returns
+        -------
+        InfoMsg
+            The validated message.
+
+        Raises
+        ------
+        MessageError
+            If a field is missing or invalid.
+        """
+        get = caps.get if isinstance(caps, Mapping) else lambda f, d: getattr(caps, f, d)
+        values = {}
+        for f in _INFO_FIELDS:
+            v = get(f, _MISSING)
+            if v is _MISSING:
+                raise MessageError(f"InfoMsg.{f}: missing in {type(caps).__name__}")
+            values[f] = v
+        return cls(**values)
+
+    def encode(self) -> bytes:
+        """Encode as a msgpack map (floats as float64).
+
+        Returns
+        -------
+        bytes
+            The payload.
+        """
+        d = {"v": SCHEMA_VERSION}
+        for f in _INFO_FIELDS:
+            d[f] = getattr(self, f)
+        return msgpack.packb(d)
+
+
+@dataclass(frozen=True, slots=True)
+class ReadyMsg(_Codec):
+    """An agent announces that it is set up and which command mode it selected.
+
+    Parameters
+    ----------
+    joint : str
+        Joint name (a valid key-expression chunk).
+    mode : str
+        Selected command mode, one of :data:`MODES`.
+    pid : int
+        Process id of the agent, > 0 (for supervision).
+    """
+
+    joint: str
+    mode: str
+    pid: int
+
+    _KEYS: ClassVar[frozenset[str]] = frozenset(("v", "joint", "mode", "pid"))
+
+    def __post_init__(self) -> None:
+        n = "ReadyMsg"
+        _name(n, "joint", self.joint)
+        if type(self.mode) is not str or self.mode not in MODES:
+            raise _fail(n, "mode", self.mode, _MODES_TEXT)
+        _int(n, "pid", self.pid, 1, "an int > 0")
+
+    def encode(self) -> bytes:
+        """Encode as a msgpack map.
+
+        Returns
+        -------
+        bytes
+            The payload.
+        """
+        return msgpack.packb(
+            {"v": SCHEMA_VERSION, "joint": self.joint, "mode": self.mode, "pid": self.pid}
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class ControlMsg(_Codec):
+    """Run control from the plant to every agent.
+
+    Parameters
+    ----------
+    kind : str
+        ``"start"`` (all agents are ready, the first state follows) or ``"stop"``
+        (the run ends; agents exit).
+    reason : str
+        Human-readable reason (may be empty), at most 4096 characters.
+    """
+
+    kind: str
+    reason: str = ""
+
+    _KEYS: ClassVar[frozenset[str]] = frozenset(("v", "kind", "reason"))
+
+    def __post_init__(self) -> None:
+        n = "ControlMsg"
+        if type(self.kind) is not str or self.kind not in CONTROL_KINDS:
+            raise _fail(n, "kind", self.kind, _CONTROL_TEXT)
+        if type(self.reason) is not str or len(self.reason) > _MAX_REASON_LEN:
+            raise _fail(n, "reason", self.reason, f"a str of <= {_MAX_REASON_LEN} characters")
+
+    def encode(self) -> bytes:
+        """Encode as a msgpack map.
+
+        Returns
+        -------
+        bytes
+            The payload.
+        """
+        return msgpack.packb({"v": SCHEMA_VERSION, "kind": self.kind, "reason": self.reason})
+
+
+MESSAGE_TYPES = (StateMsg, CommandMsg, InfoMsg, ReadyMsg, ControlMsg)
+"""Every message class of this module."""
+
+for _cls in MESSAGE_TYPES:
+    _cls._SETTERS = tuple((f.name, _cls.__dict__[f.name].__set__) for f in fields(_cls))
+    assert _cls._KEYS == frozenset(("v", *(f.name for f in fields(_cls))))
+del _cls

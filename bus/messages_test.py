@@ -1,0 +1,411 @@
+"""Tests of :mod:`bus.messages`: exact round trips, every rejection, and fuzzing."""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import FrozenInstanceError, fields
+
+import msgpack
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from bus.messages import (
+    COMMAND_UNITS,
+    FAULT_MASK,
+    MESSAGE_TYPES,
+    MODES,
+    SCHEMA_VERSION,
+    CommandMsg,
+    ControlMsg,
+    InfoMsg,
+    MessageError,
+    ReadyMsg,
+    StateMsg,
+)
+
+FUZZ_EXAMPLES = 10_000
+FUZZ = settings(
+    max_examples=FUZZ_EXAMPLES,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+
+SPECIAL_FLOATS = [
+    0.0,
+    -0.0,
+    5e-324,  # smallest subnormal
+    -2.2250738585072014e-308,
+    1.7976931348623157e308,
+    0.1,
+    1.0 / 3.0,
+    math.pi,
+    -123456.789e-7,
+]
+
+
+def bits(x: float) -> bytes:
+    """The IEEE-754 float64 bit pattern of ``x``."""
+    return struct.pack(">d", x)
+
+
+def valid_examples() -> list:
+    return [
+        StateMsg(cycle=0, t=0.0, q=0.1, qdot=-0.2, current=1.5, fault=0),
+        StateMsg(cycle=2**63, t=1e9, q=-0.0, qdot=5e-324, current=None, fault=FAULT_MASK),
+        CommandMsg(cycle=17, mode="voltage", value=-24.0),
+        InfoMsg(
+            joint="shoulder_pan",
+            kind="current",
+            has_current_servo=True,
+            torque_constant_known=True,
+            torque_constant=0.0912 * 50,
+            command_unit="A",
+            max_command=12.5,
+            watchdog_s=0.05,
+            current_bandwidth_hz=1500.0,
+        ),
+        InfoMsg(
+            joint="wrist_3",
+            kind="voltage",
+            has_current_servo=False,
+            torque_constant_known=False,
+            torque_constant=None,
+            command_unit="V",
+            max_command=48.0,
+            watchdog_s=0.1,
+            current_bandwidth_hz=None,
+        ),
+        ReadyMsg(joint="elbow", mode="torque", pid=4242),
+        ControlMsg(kind="start", reason=""),
+        ControlMsg(kind="stop", reason="agent 'elbow' exited with code 1\nsee log"),
+    ]
+
+
+# ----------------------------------------------------------------------- round trips
+
+
+@pytest.mark.parametrize("msg", valid_examples(), ids=lambda m: type(m).__name__)
+def test_round_trip_is_exact(msg):
+    data = msg.encode()
+    assert isinstance(data, bytes)
+    back = type(msg).decode(data)
+    assert back == msg
+    for f in fields(msg):
+        a, b = getattr(msg, f.name), getattr(back, f.name)
+        assert type(a) is type(b)
+        if type(a) is float:
+            assert bits(a) == bits(b)
+    assert back.encode() == data
+
+
+@pytest.mark.parametrize("x", SPECIAL_FLOATS)
+def test_floats_are_float64_on_the_wire(x):
+    msg = StateMsg(cycle=1, t=abs(x), q=x, qdot=x, current=x, fault=0)
+    data = msg.encode()
+    assert b"\xcb" + bits(x) in data  # msgpack float64 marker + big-endian bits
+    back = StateMsg.decode(data)
+    for name in ("q", "qdot", "current"):
+        assert bits(getattr(back, name)) == bits(x)
+    cmd = CommandMsg(cycle=1, mode="torque", value=x)
+    assert bits(CommandMsg.decode(cmd.encode()).value) == bits(x)
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=500, deadline=None)
+@given(
+    cycle=st.integers(0, 2**64 - 1),
+    t=st.floats(min_value=0.0, allow_infinity=False),
+    q=finite,
+    qdot=finite,
+    current=st.none() | finite,
+    fault=st.integers(0, FAULT_MASK),
+    mode=st.sampled_from(MODES),
+    value=finite,
+)
+def test_round_trip_property(cycle, t, q, qdot, current, fault, mode, value):
+    s = StateMsg(cycle=cycle, t=t, q=q, qdot=qdot, current=current, fault=fault)
+    s2 = StateMsg.decode(s.encode())
+    assert (bits(s2.t), bits(s2.q), bits(s2.qdot)) == (bits(t), bits(q), bits(qdot))
+    assert s2.current is None if current is None else bits(s2.current) == bits(current)
+    assert (s2.cycle, s2.fault) == (cycle, fault)
+    c = CommandMsg(cycle=cycle, mode=mode, value=value)
+    c2 = CommandMsg.decode(c.encode())
+    assert (c2.cycle, c2.mode, bits(c2.value)) == (cycle, mode, bits(value))
+
+
+def test_payload_is_a_versioned_map():
+    for msg in valid_examples():
+        d = msgpack.unpackb(msg.encode())
+        assert d["v"] == SCHEMA_VERSION == 1
+        assert set(d) == {"v", *(f.name for f in fields(msg))}
+
+
+def test_absent_current_means_none():
+    d = msgpack.unpackb(valid_examples()[0].encode())
+    del d["current"]
+    assert StateMsg.decode(msgpack.packb(d)).current is None
+
+
+def test_int_accepted_for_float_and_converted():
+    d = {"v": 1, "cycle": 5, "t": 0, "q": 1, "qdot": -2, "current": 3, "fault": 0}
+    s = StateMsg.decode(msgpack.packb(d))
+    assert [type(getattr(s, n)) for n in ("t", "q", "qdot", "current")] == [float] * 4
+    assert (s.q, s.qdot, s.current) == (1.0, -2.0, 3.0)
+    assert type(CommandMsg(cycle=1, mode="torque", value=2).value) is float
+
+
+def test_frozen():
+    with pytest.raises(FrozenInstanceError):
+        valid_examples()[0].q = 1.0
+
+
+def test_decode_accepts_buffers_and_zbytes():
+    msg = valid_examples()[0]
+    data = msg.encode()
+    assert StateMsg.decode(bytearray(data)) == msg
+    assert StateMsg.decode(memoryview(data)) == msg
+    zenoh = pytest.importorskip("zenoh")
+    assert StateMsg.decode(zenoh.ZBytes(data)) == msg
+
+
+def test_info_dict_conversion():
+    info = valid_examples()[3]
+    d = info.as_dict()
+    assert "v" not in d and len(d) == 9
+    assert InfoMsg.from_capabilities(d) == info
+    assert InfoMsg.from_capabilities(info) == info  # attribute access works too
+    with pytest.raises(MessageError, match=r"InfoMsg\.watchdog_s: missing"):
+        InfoMsg.from_capabilities({k: v for k, v in d.items() if k != "watchdog_s"})
+
+
+# ----------------------------------------------------------------------- rejections
+
+
+def wire(msg) -> dict:
+    return msgpack.unpackb(msg.encode())
+
+
+STATE = wire(valid_examples()[0])
+CMD = wire(valid_examples()[2])
+INFO = wire(valid_examples()[3])
+INFO_V = wire(valid_examples()[4])
+READY = wire(valid_examples()[5])
+CTRL = wire(valid_examples()[6])
+
+REJECTIONS = [
+    # (class, payload dict, regex the one-line error must match)
+    (StateMsg, {**STATE, "v": 2}, r"StateMsg\.v: got 2 .*allowed 1"),
+    (StateMsg, {**STATE, "v": True}, r"StateMsg\.v: got True \(bool\)"),
+    (StateMsg, {**STATE, "v": 1.0}, r"StateMsg\.v: got 1\.0 \(float\)"),
+    (StateMsg, {k: v for k, v in STATE.items() if k != "v"}, r"StateMsg\.v: missing"),
+    (StateMsg, {k: v for k, v in STATE.items() if k != "q"}, r"StateMsg: missing key\(s\) q"),
+    (StateMsg, {**STATE, "extra": 1}, r"StateMsg: unexpected key\(s\) 'extra'"),
+    (StateMsg, {**STATE, b"q2": 1}, r"StateMsg: unexpected key\(s\) b'q2'"),
+    (StateMsg, {**STATE, "cycle": -1}, r"StateMsg\.cycle: got -1 \(int\), allowed an int >= 0"),
+    (StateMsg, {**STATE, "cycle": True}, r"StateMsg\.cycle: got True \(bool\)"),
+    (StateMsg, {**STATE, "cycle": 1.0}, r"StateMsg\.cycle: got 1\.0 \(float\)"),
+    (StateMsg, {**STATE, "cycle": "1"}, r"StateMsg\.cycle: got '1' \(str\)"),
+    (StateMsg, {**STATE, "t": -0.001}, r"StateMsg\.t: .*allowed a finite float >= 0"),
+    (StateMsg, {**STATE, "q": math.nan}, r"StateMsg\.q: got nan .*allowed a finite float"),
+    (StateMsg, {**STATE, "q": math.inf}, r"StateMsg\.q: got inf"),
+    (StateMsg, {**STATE, "qdot": -math.inf}, r"StateMsg\.qdot: got -inf"),
+    (StateMsg, {**STATE, "q": True}, r"StateMsg\.q: got True \(bool\)"),
+    (StateMsg, {**STATE, "q": None}, r"StateMsg\.q: got None"),
+    (StateMsg, {**STATE, "q": [1.0]}, r"StateMsg\.q: got \[1\.0\] \(list\)"),
+    (StateMsg, {**STATE, "current": "1"}, r"StateMsg\.current: .*finite float or None"),
+    (StateMsg, {**STATE, "current": math.nan}, r"StateMsg\.current: got nan"),
+    (StateMsg, {**STATE, "fault": 8}, r"StateMsg\.fault: got 8 .*0b111"),
+    (StateMsg, {**STATE, "fault": -1}, r"StateMsg\.fault: got -1"),
+    (StateMsg, {**STATE, "fault": False}, r"StateMsg\.fault: got False \(bool\)"),
+    (CommandMsg, {**CMD, "mode": "speed"}, r"CommandMsg\.mode: got 'speed' .*'torque' \|"),
+    (CommandMsg, {**CMD, "mode": b"torque"}, r"CommandMsg\.mode: got b'torque' \(bytes\)"),
+    (CommandMsg, {**CMD, "mode": None}, r"CommandMsg\.mode: got None"),
+    (CommandMsg, {**CMD, "value": math.nan}, r"CommandMsg\.value: got nan"),
+    (CommandMsg, {**CMD, "value": "1.0"}, r"CommandMsg\.value: got '1\.0'"),
+    (CommandMsg, {**CMD, "cycle": -5}, r"CommandMsg\.cycle: got -5"),
+    (CommandMsg, {**CMD, "v": 0}, r"CommandMsg\.v: got 0"),
+    (CommandMsg, {**CMD, "joint": "x"}, r"CommandMsg: unexpected key\(s\) 'joint'"),
+    (InfoMsg, {**INFO, "joint": ""}, r"InfoMsg\.joint: got '' .*non-empty str"),
+    (InfoMsg, {**INFO, "joint": "a/b"}, r"InfoMsg\.joint: got 'a/b'"),
+    (InfoMsg, {**INFO, "joint": "a b"}, r"InfoMsg\.joint: got 'a b'"),
+    (InfoMsg, {**INFO, "joint": "j*"}, r"InfoMsg\.joint: got 'j\*'"),
+    (InfoMsg, {**INFO, "joint": 3}, r"InfoMsg\.joint: got 3 \(int\)"),
+    (InfoMsg, {**INFO, "kind": "position"}, r"InfoMsg\.kind: got 'position'.*'voltage'"),
+    (InfoMsg, {**INFO, "has_current_servo": 1}, r"InfoMsg\.has_current_servo: got 1 \(int\)"),
+    (InfoMsg, {**INFO, "torque_constant_known": None}, r"InfoMsg\.torque_constant_known"),
+    (InfoMsg, {**INFO, "torque_constant": None}, r"InfoMsg\.torque_constant: got None"),
+    (InfoMsg, {**INFO, "torque_constant": 0.0}, r"InfoMsg\.torque_constant: .*non-zero"),
+    (InfoMsg, {**INFO, "torque_constant": math.inf}, r"InfoMsg\.torque_constant: got inf"),
+    (InfoMsg, {**INFO_V, "torque_constant": 1.0}, r"InfoMsg\.torque_constant: .*allowed None"),
+    (InfoMsg, {**INFO, "command_unit": "V"}, r"InfoMsg\.command_unit: got 'V'.*'A' for kind"),
+    (InfoMsg, {**INFO, "max_command": 0.0}, r"InfoMsg\.max_command: got 0\.0.*> 0"),
+    (InfoMsg, {**INFO, "max_command": -1}, r"InfoMsg\.max_command: got -1"),
+    (InfoMsg, {**INFO, "watchdog_s": math.nan}, r"InfoMsg\.watchdog_s: got nan"),
+    (InfoMsg, {**INFO, "current_bandwidth_hz": 0}, r"InfoMsg\.current_bandwidth_hz: got 0"),
+    (InfoMsg, {**INFO, "current_bandwidth_hz": "x"}, r"InfoMsg\.current_bandwidth_hz"),
+    (ReadyMsg, {**READY, "pid": 0}, r"ReadyMsg\.pid: got 0 .*> 0"),
+    (ReadyMsg, {**READY, "pid": True}, r"ReadyMsg\.pid: got True \(bool\)"),
+    (ReadyMsg, {**READY, "mode": "pwm"}, r"ReadyMsg\.mode: got 'pwm'"),
+    (ReadyMsg, {**READY, "joint": "x" * 129}, r"ReadyMsg\.joint: got 'xxx"),
+    (ControlMsg, {**CTRL, "kind": "pause"}, r"ControlMsg\.kind: got 'pause'.*'start' \| 'stop'"),
+    (ControlMsg, {**CTRL, "reason": None}, r"ControlMsg\.reason: got None"),
+    (ControlMsg, {**CTRL, "reason": "r" * 5000}, r"ControlMsg\.reason: .*<= 4096"),
+    (ControlMsg, {"v": 1, "kind": "stop"}, r"ControlMsg: missing key\(s\) reason"),
+]
+
+
+@pytest.mark.parametrize(
+    ("cls", "payload", "pattern"),
+    REJECTIONS,
+    ids=[f"{c.__name__}-{i}" for i, (c, _, _) in enumerate(REJECTIONS)],
+)
+def test_rejects_invalid_field(cls, payload, pattern):
+    data = msgpack.packb(payload)
+    with pytest.raises(MessageError, match=pattern) as exc:
+        cls.decode(data)
+    text = str(exc.value)
+    assert "\n" not in text and len(text) < 300
+    # constructing the same invalid message directly is refused with the same error
+    kwargs = {k: v for k, v in payload.items() if k != "v"}
+    if set(kwargs) == {f.name for f in fields(cls)} and payload.get("v") == 1:
+        with pytest.raises(MessageError, match=pattern):
+            cls(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("data", "pattern"),
+    [
+        (b"", r"not valid msgpack"),
+        (b"\xc1", r"not valid msgpack \(FormatError\)"),  # reserved byte
+        (b"\x81\xa1v\x01\x00", r"not valid msgpack \(ExtraData"),  # trailing byte
+        (b"\x85", r"not valid msgpack"),  # truncated map
+        (b"\x81\xa1v\xa2\xff\xfe", r"not valid msgpack \(UnicodeDecodeError"),
+        (b"\x81\x01\x01", r"not valid msgpack"),  # int map key
+        (msgpack.packb([1, 2, 3]), r"payload is a msgpack list, expected a map"),
+        (msgpack.packb(1.5), r"payload is a msgpack float, expected a map"),
+        (msgpack.packb(None), r"payload is a msgpack NoneType, expected a map"),
+        (msgpack.packb({}), r"\.v: missing"),
+    ],
+)
+@pytest.mark.parametrize("cls", MESSAGE_TYPES, ids=lambda c: c.__name__)
+def test_rejects_malformed_payload(cls, data, pattern):
+    with pytest.raises(MessageError, match=f"^{cls.__name__}.*{pattern}") as exc:
+        cls.decode(data)
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("obj", ["text", 42, None, [b"\x80"]])
+def test_rejects_non_bytes(obj):
+    with pytest.raises(MessageError, match=r"^StateMsg: payload is a .*expected bytes"):
+        StateMsg.decode(obj)
+
+
+def test_error_is_a_value_error():
+    assert issubclass(MessageError, ValueError)
+
+
+# ----------------------------------------------------------------------- fuzzing
+
+
+def check_decoded(msg) -> None:
+    """An accepted message is valid: exact types, finite floats, stable re-encoding."""
+    for f in fields(msg):
+        x = getattr(msg, f.name)
+        assert type(x) in (int, float, str, bool, type(None)), (f.name, x)
+        if type(x) is float:
+            assert math.isfinite(x)
+    assert type(msg).decode(msg.encode()) == msg
+
+
+def decode_or_error(cls, data):
+    try:
+        msg = cls.decode(data)
+    except MessageError as e:
+        assert "\n" not in str(e)
+        return None
+    check_decoded(msg)
+    return msg
+
+
+@FUZZ
+@given(st.binary(max_size=64))
+def test_fuzz_random_bytes(data):
+    for cls in MESSAGE_TYPES:  # one example feeds every decoder
+        decode_or_error(cls, data)
+
+
+# Values that are valid for some field, values just outside, and junk of every msgpack type.
+JUNK = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**63), 2**64 - 1),
+    st.floats(),  # includes nan, +-inf, -0.0, subnormals
+    st.floats(width=32),
+    st.text(max_size=8),
+    st.sampled_from([*MODES, "start", "stop", "N m", "A", "V", "", "j/1", "j 1", "Torque"]),
+    st.binary(max_size=8),
+    st.lists(st.integers(-3, 3), max_size=3),
+    st.dictionaries(st.text(max_size=3), st.integers(-3, 3), max_size=2),
+)
+VALID = {
+    "v": st.just(1),
+    "cycle": st.integers(0, 2**64 - 1),
+    "t": st.floats(min_value=0.0, allow_infinity=False) | st.integers(0, 2**53),
+    "q": finite | st.integers(-(2**31), 2**31),
+    "qdot": finite,
+    "current": st.none() | finite,
+    "fault": st.integers(0, FAULT_MASK),
+    "mode": st.sampled_from(MODES),
+    "value": finite | st.integers(-100, 100),
+    "joint": st.sampled_from(["j0", "shoulder_pan_joint", "elbow-2", "ä"]),
+    "kind": st.sampled_from(MODES),
+    "has_current_servo": st.booleans(),
+    "torque_constant_known": st.booleans(),
+    "torque_constant": st.none() | st.floats(0.01, 100.0),
+    "command_unit": st.sampled_from(sorted(set(COMMAND_UNITS.values()))),
+    "max_command": st.floats(1e-3, 1e3) | st.integers(1, 100),
+    "watchdog_s": st.floats(1e-4, 1.0),
+    "current_bandwidth_hz": st.none() | st.floats(1.0, 1e4),
+    "pid": st.integers(1, 2**22),
+    "reason": st.text(max_size=20),
+}
+assert set(VALID) >= {f.name for c in MESSAGE_TYPES for f in fields(c)}
+
+
+@st.composite
+def near_valid_map(draw, cls):
+    """A map with the class' keys, each value mostly valid, sometimes junk; keys may be
+    dropped or added."""
+    names = ["v", *(f.name for f in fields(cls))]
+    d = {}
+    for n in names:
+        if draw(st.integers(0, 15)) == 0:
+            continue  # missing key
+        d[n] = draw(st.one_of(VALID[n], VALID[n], VALID[n], JUNK))
+    if draw(st.integers(0, 7)) == 0:
+        d[draw(st.sampled_from([*VALID, "x", ""]) | st.binary(max_size=2))] = draw(JUNK)
+    return d
+
+
+@pytest.mark.parametrize("cls", MESSAGE_TYPES, ids=lambda c: c.__name__)
+def test_fuzz_random_maps(cls):
+    accepted = []
+
+    @FUZZ
+    @given(near_valid_map(cls))
+    def run(d):
+        msg = decode_or_error(cls, msgpack.packb(d))
+        if msg is not None:
+            accepted.append(1)
+            expected = {k: v for k, v in d.items() if k != "v"}
+            for name, x in expected.items():
+                got = getattr(msg, name)
+                assert type(got) is type(x) or (type(x) is int and type(got) is float)
+                assert got == (float(x) if type(got) is not type(x) else x)
+
+    run()
+    assert accepted, "the map fuzzer never produced a valid message"

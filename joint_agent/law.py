@@ -1,0 +1,363 @@
+"""The control law of one joint: APAC (paper Eq. 15, 18, 24, 25, 31, 32) and the PD baseline.
+
+Everything here is local to joint k: the inputs are the joint's own position, velocity and (in
+voltage mode) armature current, its own desired trajectory and time. Nothing from any other
+joint. The objects are plain (no I/O, no clock): a caller supplies ``t`` and the measurements
+once per control period and gets the command back.
+
+Discretisation: the adaptation laws are integrated by forward Euler with the control period
+``Tc``; the command of a cycle uses the adaptive state *before* that cycle's update.
+
+Signs: every adaptation law is derived from the Lyapunov function of the paper (Eq. 20, 27, 35)
+with ``w~ = w - w^`` and the closed loop ``d s' + c s = (tau - tau_d) - w~_D.phi v' - w~_C.phi v
+- w~_Delta.phi - K s - Gamma^ sgn(s) + eps`` (Eq. 17). They agree with the paper except Eq. 32:
+with ``z = i - i_d`` the armature closed loop is ``L z' = -w~_u.phi - h^ s - K_v z``, and
+``V' = ... - z w~_u.phi - w~_u Q_u^-1 w^_u'`` vanishes only for ``w^_u' = -Q_u phi (i - i_d)``;
+the printed ``-Q_u phi (i_d - i)`` has the opposite sign and diverges (kept, for the test that
+shows it, as ``eq32_sign="printed"``).
+
+In voltage mode with an unknown torque constant the torque error is
+``tau - tau_d = h~ i_d + h z = h~ i + h^ z``; the ``h^ z s`` part is cancelled by the ``-h^ s``
+term of Eq. 31 and the remaining ``h~ s i`` by Eq. 25 written with the measured current ``i``
+(in current mode ``i = i_d`` and this is Eq. 25 as printed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from .basis import TimeBasis
+
+MODES = ("torque", "current", "voltage")
+STATE_FORMAT_VERSION = 1
+
+
+class ControllerError(ValueError):
+    """A controller parameter or restored state is invalid (one-line message)."""
+
+
+@dataclass(frozen=True)
+class APACGains:
+    """Gains of one joint's APAC (paper Section 4 notation; Q_* are scalars times identity).
+
+    Attributes
+    ----------
+    Lambda : float
+        Sliding-surface slope, ``s = e' + Lambda e``.
+    K : float
+        Feedback gain on ``s`` (Eq. 15).
+    Q_D, Q_C, Q_Delta : float
+        Adaptation gains of the weights of d_kk, c_kk and Delta_k (Eq. 18).
+    rho : float
+        Adaptation gain of the sliding gain, ``Gamma^' = |s| / rho`` (Eq. 18).
+    beta : int
+        Number of Chebyshev basis functions.
+    horizon_s : float
+        Approximation horizon ``T_h`` of the time basis.
+    basis_period_s : float or None
+        Periodic basis option: argument from the phase of a reference of this period.
+    boundary_layer : float
+        ``b`` of ``sat(s / b)``; 0 gives ``sgn(s)`` (Remark 5).
+    K_v : float
+        Current-error gain of the voltage law (Eq. 31).
+    Q_u : float
+        Adaptation gain of the voltage weights (Eq. 32, corrected sign).
+    Q_h : float
+        Adaptation gain of the torque-constant estimate (Eq. 25).
+    h_min, h_max : float
+        Projection interval of the torque-constant estimate, ``0 < h_min < h_max``.
+    sigma : float
+        Sigma-modification leakage of every weight and of Gamma (0 = off, the paper's laws).
+    weight_bound : float
+        Projection of every weight onto ``[-weight_bound, weight_bound]`` (0 = off).
+    eq32_sign : str
+        ``"derived"`` (default, Lyapunov-consistent) or ``"printed"`` (the paper's typo).
+    """
+
+    Lambda: float = 75.0
+    K: float = 100.0
+    Q_D: float = 10.0
+    Q_C: float = 10.0
+    Q_Delta: float = 25.0
+    rho: float = 1.0
+    beta: int = 15
+    horizon_s: float = 4.0
+    basis_period_s: float | None = None
+    boundary_layer: float = 0.0
+    K_v: float = 50.0
+    Q_u: float = 50.0
+    Q_h: float = 1.0
+    h_min: float = 0.05
+    h_max: float = 100.0
+    sigma: float = 0.0
+    weight_bound: float = 0.0
+    eq32_sign: str = "derived"
+
+    def __post_init__(self):
+        positive = ("Lambda", "K", "rho", "horizon_s", "K_v", "h_min", "h_max")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ControllerError(f"{name} = {getattr(self, name)}: must be > 0")
+        for name in ("Q_D", "Q_C", "Q_Delta", "Q_u", "Q_h", "boundary_layer", "sigma",
+                     "weight_bound"):
+            if not getattr(self, name) >= 0:
+                raise ControllerError(f"{name} = {getattr(self, name)}: must be >= 0")
+        if not self.h_min < self.h_max:
+            raise ControllerError(f"h_min = {self.h_min}, h_max = {self.h_max}: need h_min < h_max")
+        if self.eq32_sign not in ("derived", "printed"):
+            raise ControllerError(f"eq32_sign = {self.eq32_sign!r}: must be 'derived' or 'printed'")
+
+
+def _switching(s: float, boundary_layer: float) -> float:
+    """``sgn(s)`` (Eq. 16) or ``sat(s / b)`` (Remark 5)."""
+    if boundary_layer > 0.0:
+        r = s / boundary_layer
+        return 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
+    return 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+
+
+class APACJointController:
+    """Decentralized adaptive partitioned approximation controller of one joint.
+
+    Parameters
+    ----------
+    gains : APACGains
+        The joint's gains.
+    mode : {"torque", "current", "voltage"}
+        Actuator mode: the command is a joint torque [N m] (Eq. 15), an armature current [A]
+        with an unknown torque constant (Eq. 24-25), or an armature voltage [V] (Eq. 31-32).
+    control_period_s : float
+        Sampling period ``Tc``; the adaptation laws are integrated by forward Euler with it.
+    torque_constant : float, optional
+        ``h_kk = N K_t`` when it is known to the controller (voltage mode: then not adapted).
+    torque_constant_initial : float, optional
+        Initial estimate ``h^(0)`` in current mode and in voltage mode with unknown ``h``.
+
+    Notes
+    -----
+    State (exported by :meth:`export_state`): the weight matrix ``weights`` whose rows are
+    ``w^_D, w^_C, w^_Delta``, the voltage weights ``voltage_weights`` (``w^_u``), the adaptive
+    sliding gain ``sliding_gain`` (``Gamma^``) and ``torque_constant_estimate`` (``h^``).
+    """
+
+    def __init__(self, gains: APACGains, mode: str, control_period_s: float,
+                 torque_constant: float | None = None,
+                 torque_constant_initial: float | None = None):
+        if mode not in MODES:
+            raise ControllerError(f"mode = {mode!r}: must be one of {', '.join(MODES)}")
+        if not control_period_s > 0:
+            raise ControllerError(f"control_period_s = {control_period_s}: must be > 0")
+        if mode == "torque" and torque_constant is None:
+            torque_constant = 1.0  # torque mode never divides by h: the drive converts
+        self.gains = gains
+        self.mode = mode
+        self.control_period_s = float(control_period_s)
+        self.torque_constant_known = torque_constant is not None
+        if self.torque_constant_known:
+            h0 = float(torque_constant)
+        elif torque_constant_initial is not None:
+            h0 = float(torque_constant_initial)
+        else:
+            raise ControllerError(
+                f"torque_constant_initial: required in {mode} mode when the torque constant "
+                "is unknown")
+        if not self.torque_constant_known and not gains.h_min <= h0 <= gains.h_max:
+            raise ControllerError(
+                f"torque_constant_initial = {h0}: must lie in [h_min, h_max] = "
+                f"[{gains.h_min}, {gains.h_max}]")
+        self._h0 = h0
+        self.basis = TimeBasis(gains.beta, gains.horizon_s, gains.basis_period_s)
+        b = gains.beta
+        Tc = self.control_period_s
+        # forward-Euler adaptation steps, one per row of `weights` (Eq. 18)
+        self._step_gains = np.array([Tc * gains.Q_D, Tc * gains.Q_C, Tc * gains.Q_Delta])
+        self._leak = 1.0 - Tc * gains.sigma  # sigma-modification: w' = ... - sigma w
+        self._eq32 = -1.0 if gains.eq32_sign == "derived" else 1.0
+        self.weights = np.zeros((3, b))
+        self.voltage_weights = np.zeros(b)
+        self.sliding_gain = 0.0
+        self.torque_constant_estimate = h0
+        self.last_sliding_variable = 0.0
+        self.last_desired_torque = 0.0
+
+    # -- the law ---------------------------------------------------------------------------
+    def command(self, t: float, q: float, qdot: float, q_d: float, qdot_d: float,
+                qddot_d: float, current: float | None = None) -> float:
+        """One control period: the command for this cycle, then the adaptation step.
+
+        Parameters
+        ----------
+        t : float
+            Time [s] (basis argument).
+        q, qdot : float
+            Measured joint position [rad] and velocity [rad/s].
+        q_d, qdot_d, qddot_d : float
+            Desired position, velocity, acceleration of this joint.
+        current : float, optional
+            Measured armature current [A]; required in voltage mode.
+
+        Returns
+        -------
+        float
+            Joint torque [N m], armature current [A] or armature voltage [V] by mode.
+        """
+        g = self.gains
+        Tc = self.control_period_s
+        e = q - q_d
+        e_dot = qdot - qdot_d
+        sliding_variable = e_dot + g.Lambda * e  # s = e' + Lambda e     (Eq. 15)
+        s = sliding_variable
+        v = qdot_d - g.Lambda * e  # reference velocity v = q_d' - Lambda e
+        v_dot = qddot_d - g.Lambda * e_dot
+        phi = self.basis(t)
+        W = self.weights
+        d_hat, c_hat, delta_hat = W @ phi  # d^_kk, c^_kk, Delta^_k = w^.phi   (Eq. 15)
+        tau_d = (d_hat * v_dot + c_hat * v + delta_hat - g.K * s
+                 - self.sliding_gain * _switching(s, g.boundary_layer))  # Eq. 15
+
+        h_hat = self.torque_constant_estimate
+        if self.mode == "torque":
+            out = tau_d
+        else:
+            i_d = tau_d / h_hat  # Eq. 24
+            if self.mode == "current":
+                out = i_d
+                h_rate_current = i_d  # Eq. 25
+            else:
+                if current is None:
+                    raise ControllerError("current: voltage mode needs the measured current")
+                z = current - i_d
+                w_u = self.voltage_weights
+                out = float(w_u @ phi) - h_hat * s - g.K_v * z  # Eq. 31
+                # Eq. 32, sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
+                w_u *= self._leak
+                w_u += (self._eq32 * Tc * g.Q_u * z) * phi
+                h_rate_current = current  # Eq. 25 with the measured current (module doc)
+                if g.weight_bound > 0:
+                    np.clip(w_u, -g.weight_bound, g.weight_bound, out=w_u)
+            if not self.torque_constant_known:
+                h_new = h_hat + Tc * g.Q_h * h_rate_current * s  # Eq. 25
+                # projection onto [h_min, h_max] keeps the division of Eq. 24 safe
+                self.torque_constant_estimate = min(max(h_new, g.h_min), g.h_max)
+
+        # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
+        rates = self._step_gains * np.array([v_dot * s, v * s, s])
+        if g.sigma > 0:
+            W *= self._leak
+            self.sliding_gain *= self._leak
+        W -= rates[:, None] * phi
+        if g.weight_bound > 0:
+            np.clip(W, -g.weight_bound, g.weight_bound, out=W)
+        self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho   (Eq. 18)
+        self.last_sliding_variable = s
+        self.last_desired_torque = tau_d
+        return float(out)
+
+    # -- state -----------------------------------------------------------------------------
+    def export_state(self) -> dict:
+        """The adaptive state as plain Python types (exact float round trip)."""
+        return {
+            "format": STATE_FORMAT_VERSION,
+            "controller": "apac",
+            "mode": self.mode,
+            "beta": self.gains.beta,
+            "weights_D": [float(x) for x in self.weights[0]],
+            "weights_C": [float(x) for x in self.weights[1]],
+            "weights_Delta": [float(x) for x in self.weights[2]],
+            "voltage_weights": [float(x) for x in self.voltage_weights],
+            "sliding_gain": float(self.sliding_gain),
+            "torque_constant_estimate": float(self.torque_constant_estimate),
+        }
+
+    def restore_state(self, state: dict) -> None:
+        """Restore a state written by :meth:`export_state` (checked, exact)."""
+        if state.get("format") != STATE_FORMAT_VERSION or state.get("controller") != "apac":
+            raise ControllerError(
+                f"state format = {state.get('format')!r}: expected apac format "
+                f"{STATE_FORMAT_VERSION}")
+        if state.get("mode") != self.mode:
+            raise ControllerError(f"state mode = {state.get('mode')!r}: this joint runs "
+                                  f"{self.mode!r}")
+        b = self.gains.beta
+        rows = []
+        for key in ("weights_D", "weights_C", "weights_Delta", "voltage_weights"):
+            arr = np.asarray(state.get(key, ()), dtype=float)
+            if arr.shape != (b,) or not np.all(np.isfinite(arr)):
+                raise ControllerError(f"state {key}: must be {b} finite numbers")
+            rows.append(arr)
+        gamma = float(state["sliding_gain"])
+        h_hat = float(state["torque_constant_estimate"])
+        if not (math.isfinite(gamma) and gamma >= 0):
+            raise ControllerError(f"state sliding_gain = {gamma}: must be finite and >= 0")
+        if not math.isfinite(h_hat) or h_hat <= 0:
+            raise ControllerError(f"state torque_constant_estimate = {h_hat}: must be > 0")
+        self.weights[:] = np.vstack(rows[:3])
+        self.voltage_weights[:] = rows[3]
+        self.sliding_gain = gamma
+        self.torque_constant_estimate = h_hat
+
+
+@dataclass(frozen=True)
+class PDGains:
+    """Decoupled PD baseline ``tau = -K s``, ``s = e' + Lambda e`` (paper Fig. 7-8 use
+    Lambda = 1; the comparisons of this project default to APAC's Lambda)."""
+
+    K: float = 100.0
+    Lambda: float = 75.0
+    K_v: float = 50.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            if not getattr(self, f.name) > 0:
+                raise ControllerError(f"{f.name} = {getattr(self, f.name)}: must be > 0")
+
+
+class PDJointController:
+    """Decoupled PD baseline of one joint, in any actuator mode.
+
+    Torque mode: ``tau = -K s``. Current mode: ``i = -K s / h_nominal``. Voltage mode: a
+    proportional current loop around it, ``u = -K_v (i - i_d)`` with ``i_d = -K s / h_nominal``
+    (no feedforward of any kind: this is the baseline the paper compares against).
+    """
+
+    def __init__(self, gains: PDGains, mode: str, control_period_s: float,
+                 torque_constant_nominal: float = 1.0):
+        if mode not in MODES:
+            raise ControllerError(f"mode = {mode!r}: must be one of {', '.join(MODES)}")
+        self.gains = gains
+        self.mode = mode
+        self.control_period_s = float(control_period_s)
+        self.torque_constant_nominal = float(torque_constant_nominal)
+
+    def command(self, t, q, qdot, q_d, qdot_d, qddot_d, current=None) -> float:
+        """Command of one period (same signature as :meth:`APACJointController.command`)."""
+        g = self.gains
+        s = (qdot - qdot_d) + g.Lambda * (q - q_d)
+        self.last_sliding_variable = s
+        tau = -g.K * s
+        self.last_desired_torque = tau
+        if self.mode == "torque":
+            return float(tau)
+        i_d = tau / self.torque_constant_nominal
+        if self.mode == "current":
+            return float(i_d)
+        if current is None:
+            raise ControllerError("current: voltage mode needs the measured current")
+        return float(-g.K_v * (current - i_d))
+
+    def export_state(self) -> dict:
+        """PD has no adaptive state."""
+        return {"format": STATE_FORMAT_VERSION, "controller": "pd", "mode": self.mode}
+
+    def restore_state(self, state: dict) -> None:
+        """Nothing to restore beyond checking the format."""
+        if state.get("controller") != "pd":
+            raise ControllerError("state controller: expected 'pd'")
+
+
+def gains_dict(gains) -> dict:
+    """Gains as a plain dict (for metrics and logs)."""
+    return asdict(gains)

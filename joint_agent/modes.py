@@ -1,0 +1,56 @@
+"""Actuator-mode selection from a drive's advertised capabilities (DESIGN section 1).
+
+| drive kind | servable agent modes | ``auto`` picks |
+|---|---|---|
+| torque  | torque, current (it has a current servo) | torque |
+| current | current (torque constant unknown)        | current |
+| voltage | voltage (bare H-bridge)                  | voltage |
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from .law import MODES
+
+SERVABLE_MODES = {"torque": ("torque", "current"), "current": ("current",),
+                  "voltage": ("voltage",)}
+
+
+class ModeError(ValueError):
+    """The requested mode cannot be served by the drive (one-line message)."""
+
+
+def select_mode(requested: str, capabilities: Mapping) -> str:
+    """The agent mode for a drive.
+
+    Parameters
+    ----------
+    requested : {"auto", "torque", "current", "voltage"}
+        The mode asked for on the command line or in the config.
+    capabilities : mapping
+        The drive's capabilities (``kind`` at least; see ``plant_sim.drive.DriveCapabilities``).
+
+    Returns
+    -------
+    str
+        The selected mode.
+
+    Raises
+    ------
+    ModeError
+        If ``requested`` is unknown or the drive cannot serve it.
+    """
+    kind = capabilities.get("kind")
+    joint = capabilities.get("joint", "?")
+    if kind not in SERVABLE_MODES:
+        raise ModeError(f"drive of joint {joint}: unknown kind {kind!r}")
+    if requested == "auto":
+        return kind
+    if requested not in MODES:
+        raise ModeError(f"mode = {requested!r}: must be auto, {', '.join(MODES)}")
+    if requested not in SERVABLE_MODES[kind]:
+        raise ModeError(
+            f"joint {joint}: {requested} mode refused: its {kind} drive serves only "
+            f"{', '.join(SERVABLE_MODES[kind])}")
+    return requested

@@ -1,0 +1,183 @@
+"""Emulated motor drives, one per joint (DESIGN section 1, "Drives").
+
+A drive is a plain object: it accepts (or refuses) commands, holds the latest valid one (zero-
+order hold), runs a command watchdog on the simulator's clock, and tells the plant what to
+apply to the armature over the next period:
+
+- ``torque`` drive: current servo + known torque constant; a torque command ``tau`` becomes the
+  current reference ``tau / h``; it also accepts a current command.
+- ``current`` drive: current servo; accepts a current command; the torque constant is not
+  advertised (the controller must estimate it, Eq. 24-25).
+- ``voltage`` drive: a bare H-bridge; accepts an armature voltage.
+
+The emulated current servo is a PI loop with pole-zero cancellation and back-EMF rejection,
+i.e. a first-order closed loop ``i' = omega_c (i_ref - i)`` of bandwidth
+``current_bandwidth_hz``. On a fault (watchdog) the drive latches and applies zero torque
+(current reference 0) or zero voltage until :meth:`Drive.clear_fault`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+from .model import ActuatorParams
+
+DRIVE_KINDS = ("torque", "current", "voltage")
+ACCEPTED_COMMANDS = {"torque": ("torque", "current"), "current": ("current",),
+                     "voltage": ("voltage",)}
+COMMAND_UNITS = {"torque": "N m", "current": "A", "voltage": "V"}
+
+FAULT_WATCHDOG = 1
+FAULT_INVALID_COMMAND = 2
+FAULT_STOPPED = 4
+
+
+class DriveError(ValueError):
+    """Invalid drive parameters (one-line message)."""
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Parameters of one emulated drive.
+
+    Attributes
+    ----------
+    kind : {"torque", "current", "voltage"}
+    current_bandwidth_hz : float
+        Closed-loop bandwidth of the emulated current servo (torque and current drives).
+    watchdog_s : float
+        A drive that receives no valid command for this long latches a watchdog fault.
+    max_command : float
+        Saturation of the command magnitude (inf: none, as in the paper).
+    advertise_torque_constant : bool
+        Voltage drive only: whether its ``h = N K_t`` is known to the controller.
+    """
+
+    kind: str = "torque"
+    current_bandwidth_hz: float = 2000.0
+    watchdog_s: float = 0.05
+    max_command: float = math.inf
+    advertise_torque_constant: bool = False
+
+    def __post_init__(self):
+        if self.kind not in DRIVE_KINDS:
+            raise DriveError(f"drive.kind = {self.kind!r}: must be one of {', '.join(DRIVE_KINDS)}")
+        if not self.current_bandwidth_hz > 0:
+            raise DriveError(f"drive.current_bandwidth_hz = {self.current_bandwidth_hz}: "
+                             "must be > 0")
+        if not self.watchdog_s > 0:
+            raise DriveError(f"drive.watchdog_s = {self.watchdog_s}: must be > 0")
+        if not self.max_command > 0:
+            raise DriveError(f"drive.max_command = {self.max_command}: must be > 0")
+
+
+@dataclass(frozen=True)
+class DriveCapabilities:
+    """What a drive advertises (the ``info`` queryable; docs/INTERFACES.md)."""
+
+    joint: str
+    kind: str
+    has_current_servo: bool
+    torque_constant_known: bool
+    torque_constant: float | None
+    command_unit: str
+    max_command: float
+    watchdog_s: float
+    current_bandwidth_hz: float | None
+
+    def to_dict(self) -> dict:
+        """Plain dict (msgpack/JSON-able)."""
+        return asdict(self)
+
+
+class Drive:
+    """One emulated drive.
+
+    Parameters
+    ----------
+    joint : str
+        Joint name.
+    config : DriveConfig
+        Kind, bandwidth, watchdog, saturation.
+    actuator : ActuatorParams
+        The motor it drives (its true torque constant converts torque commands).
+    """
+
+    def __init__(self, joint: str, config: DriveConfig, actuator: ActuatorParams):
+        self.joint = joint
+        self.config = config
+        self.kind = config.kind
+        self.has_current_servo = config.kind in ("torque", "current")
+        self._h_true = actuator.joint_torque_constant
+        self.omega_c = 2.0 * math.pi * config.current_bandwidth_hz
+        self.fault = 0
+        self.fault_time_s: float | None = None
+        self.last_valid_time_s = 0.0
+        self.command_mode: str | None = None
+        self.command_value = 0.0
+        self.rejected = 0
+        self.saturated = 0
+
+    @property
+    def capabilities(self) -> DriveCapabilities:
+        """The advertised capabilities."""
+        known = self.kind == "torque" or (self.kind == "voltage"
+                                          and self.config.advertise_torque_constant)
+        return DriveCapabilities(
+            joint=self.joint, kind=self.kind, has_current_servo=self.has_current_servo,
+            torque_constant_known=known, torque_constant=self._h_true if known else None,
+            command_unit=COMMAND_UNITS[self.kind], max_command=self.config.max_command,
+            watchdog_s=self.config.watchdog_s,
+            current_bandwidth_hz=self.config.current_bandwidth_hz if self.has_current_servo
+            else None)
+
+    def accept(self, mode: str, value: float, t: float) -> bool:
+        """Take a command at simulator time ``t``; False (counted, not applied) if invalid."""
+        if mode not in ACCEPTED_COMMANDS[self.kind] or not math.isfinite(value):
+            self.rejected += 1
+            return False
+        limit = self.config.max_command
+        if value > limit or value < -limit:
+            self.saturated += 1
+            value = limit if value > 0 else -limit
+        self.command_mode = mode
+        self.command_value = float(value)
+        self.last_valid_time_s = t
+        return True
+
+    def check_watchdog(self, t: float) -> bool:
+        """Latch a watchdog fault if no valid command came for ``watchdog_s``; True if it did
+        now."""
+        if not self.fault & FAULT_WATCHDOG and t - self.last_valid_time_s > self.config.watchdog_s:
+            self.latch(FAULT_WATCHDOG, t)
+            return True
+        return False
+
+    def latch(self, bits: int, t: float) -> None:
+        """Latch fault ``bits`` at time ``t``: zero torque / zero voltage until cleared."""
+        if not self.fault:
+            self.fault_time_s = t
+        self.fault |= bits
+        self.command_mode = None
+        self.command_value = 0.0
+
+    def clear_fault(self, t: float) -> None:
+        """Re-arm (an explicit clear-fault command)."""
+        self.fault = 0
+        self.fault_time_s = None
+        self.last_valid_time_s = t
+
+    def current_reference(self) -> float:
+        """Servo drives: the current reference held over the period [A]."""
+        if self.fault or self.command_mode is None:
+            return 0.0
+        if self.command_mode == "torque":
+            return self.command_value / self._h_true
+        return self.command_value
+
+    def voltage(self) -> float:
+        """Voltage drive: the armature voltage held over the period [V]."""
+        if self.fault or self.command_mode is None:
+            return 0.0
+        return self.command_value

@@ -1,0 +1,176 @@
+"""The electrically driven robot (paper Eq. 8-10; DESIGN section 1), on Pinocchio.
+
+Split as in Pinocchio: :class:`RobotModel` is constant (kinematic tree, inertias, actuator
+constants); the mutable workspace is a ``pinocchio.Data`` created by
+:meth:`RobotModel.create_data`.
+
+Per joint k (gear ratio ``N_k >= 1``, motor turns ``N_k`` times per joint turn)::
+
+    M(q) q'' + C(q, q') q' + g(q) + tau_f(q') = tau        links + reflected rotor inertia
+    tau_f = B_c tanh(q' / v_eps) + B_v q'                   joint friction (smoothed Coulomb)
+    tau_k = h_k i_k,          h_k = N_k K_t,k               Eq. 9b / 10b
+    L_k i_k' + R_k i_k + B_k q_k' = u_k,   B_k = N_k K_b,k   Eq. 9c / 10c
+
+The rotor inertia enters as ``model.armature = N^2 J_m`` (``D = M + G^-2 I_m`` of Eq. 9a with
+the paper's G = 1/N). Pinocchio's ``aba`` ignores ``model.damping``/``model.friction``, so
+friction is an explicit torque here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+
+class ModelError(ValueError):
+    """The robot description is unusable (one-line message)."""
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """Motor, gear and joint friction of one joint (motor-side constants).
+
+    Attributes
+    ----------
+    gear_ratio : float
+        ``N >= 1``: motor turns per joint turn.
+    rotor_inertia : float
+        ``J_m`` [kg m^2] at the motor; reflected to the joint as ``N^2 J_m``.
+    torque_constant : float
+        ``K_t`` [N m / A] at the motor; joint-side ``h = N K_t``.
+    back_emf_constant : float
+        ``K_b`` [V s / rad] at the motor; joint-side ``B = N K_b``.
+    resistance : float
+        Armature resistance ``R`` [ohm].
+    inductance : float
+        Armature inductance ``L`` [H].
+    coulomb_friction : float
+        ``B_c`` [N m] at the joint.
+    viscous_friction : float
+        ``B_v`` [N m s / rad] at the joint.
+    """
+
+    gear_ratio: float = 1.0
+    rotor_inertia: float = 0.0
+    torque_constant: float = 1.0
+    back_emf_constant: float = 1.0
+    resistance: float = 1.0
+    inductance: float = 0.025
+    coulomb_friction: float = 0.0
+    viscous_friction: float = 0.0
+
+    @property
+    def joint_torque_constant(self) -> float:
+        """``h_kk = N K_t`` (Eq. 9b)."""
+        return self.gear_ratio * self.torque_constant
+
+    @property
+    def joint_back_emf_constant(self) -> float:
+        """``B_kk = N K_b`` (Eq. 9c)."""
+        return self.gear_ratio * self.back_emf_constant
+
+    @property
+    def reflected_inertia(self) -> float:
+        """``N^2 J_m``, added on the diagonal of M."""
+        return self.gear_ratio ** 2 * self.rotor_inertia
+
+
+class RobotModel:
+    """Constant description of a fixed-base robot with one actuator per revolute joint.
+
+    Parameters
+    ----------
+    pin_model : pinocchio.Model
+        Kinematic tree with inertias (armature is overwritten from the actuators).
+    actuators : sequence of ActuatorParams
+        One per joint, in Pinocchio joint order.
+    coulomb_velocity : float
+        ``v_eps`` [rad/s] of the smoothed Coulomb friction ``B_c tanh(q'/v_eps)``.
+    name : str
+        Robot name.
+    """
+
+    def __init__(self, pin_model, actuators, coulomb_velocity: float = 1e-3, name: str = "robot"):
+        if pin_model.nq != pin_model.nv:
+            raise ModelError("urdf: only revolute/prismatic joints (nq == nv) are supported")
+        n = pin_model.nv
+        if len(actuators) != n:
+            raise ModelError(f"actuators: {len(actuators)} given for {n} joints")
+        if not coulomb_velocity > 0:
+            raise ModelError(f"coulomb_velocity = {coulomb_velocity}: must be > 0")
+        self.name = name
+        self.pin_model = pin_model
+        self.n = n
+        self.joint_names = [str(nm) for nm in pin_model.names[1:]]
+        self.actuators = tuple(actuators)
+        pin_model.armature = np.array([a.reflected_inertia for a in actuators], dtype=float)
+        self.h = np.array([a.joint_torque_constant for a in actuators])
+        self.B = np.array([a.joint_back_emf_constant for a in actuators])
+        self.R = np.array([a.resistance for a in actuators])
+        self.L = np.array([a.inductance for a in actuators])
+        self.coulomb = np.array([a.coulomb_friction for a in actuators])
+        self.viscous = np.array([a.viscous_friction for a in actuators])
+        self.coulomb_velocity = float(coulomb_velocity)
+
+    @classmethod
+    def from_urdf(cls, urdf_path, actuators_by_joint, gravity=(0.0, 0.0, -9.81),
+                  coulomb_velocity: float = 1e-3, name: str | None = None) -> RobotModel:
+        """Build from a URDF file; ``actuators_by_joint`` maps joint name -> ActuatorParams."""
+        path = Path(urdf_path)
+        if not path.is_file():
+            raise ModelError(f"robot.urdf = {str(path)!r}: file not found")
+        try:
+            pm = pin.buildModelFromUrdf(str(path))
+        except Exception as exc:  # pinocchio raises ValueError/RuntimeError with long text
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ModelError(f"robot.urdf = {str(path)!r}: cannot be parsed: {first}") from None
+        g = np.asarray(gravity, dtype=float)
+        if g.shape != (3,):
+            raise ModelError("robot.gravity: must be 3 numbers")
+        pm.gravity = pin.Motion(g, np.zeros(3))
+        names = [str(nm) for nm in pm.names[1:]]
+        missing = [j for j in names if j not in actuators_by_joint]
+        if missing:
+            raise ModelError(f"actuators: no actuator for joint(s) {', '.join(missing)}")
+        return cls(pm, [actuators_by_joint[j] for j in names], coulomb_velocity,
+                   name or pm.name)
+
+    def create_data(self):
+        """A fresh Pinocchio workspace for this model."""
+        return self.pin_model.createData()
+
+    # -- dynamics helpers (used by the simulator and by tests) ------------------------------
+    def friction_torque(self, qdot: np.ndarray) -> np.ndarray:
+        """``tau_f = B_c tanh(q'/v_eps) + B_v q'``."""
+        return self.coulomb * np.tanh(qdot / self.coulomb_velocity) + self.viscous * qdot
+
+    def mass_matrix(self, data, q: np.ndarray) -> np.ndarray:
+        """``D(q) = M(q) + N^2 J_m`` (symmetric, armature on the diagonal)."""
+        M = pin.crba(self.pin_model, data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    def coriolis_matrix(self, data, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """``C(q, q')`` from the Christoffel symbols (Property 2 holds for it)."""
+        return pin.computeCoriolisMatrix(self.pin_model, data, q, qdot).copy()
+
+    def gravity_torque(self, data, q: np.ndarray) -> np.ndarray:
+        """``g(q)``."""
+        return pin.computeGeneralizedGravity(self.pin_model, data, q).copy()
+
+    def mechanical_energy(self, data, q: np.ndarray, qdot: np.ndarray) -> float:
+        """Kinetic energy (links and rotors) plus gravitational potential energy [J]."""
+        D = self.mass_matrix(data, q)
+        potential = pin.computePotentialEnergy(self.pin_model, data, q)
+        return 0.5 * float(qdot @ D @ qdot) + float(potential)
+
+    def diagonal_inertia_range(self, data, samples) -> np.ndarray:
+        """Smallest ``d_kk`` over the configurations in ``samples`` (for the sampled-data
+        check)."""
+        d = np.full(self.n, math.inf)
+        for q in samples:
+            d = np.minimum(d, np.diag(self.mass_matrix(data, np.asarray(q, dtype=float))))
+        return d

@@ -1,0 +1,147 @@
+"""The plant simulator: the robot, its drives and the simulated clock (no I/O).
+
+One control period ``Tc`` is integrated in ``substeps`` fixed steps ``h = Tc / substeps`` with
+every drive's command held constant (zero-order hold), as on a sampled drive. Each step is a
+Strang splitting of the electrical and mechanical parts:
+
+1. half a step of the armature currents, exactly (linear first-order with ``q'`` frozen):
+   servo drives ``i' = omega_c (i_ref - i)``; H-bridge ``L i' = u - R i - B q'``;
+2. a full step of the links with the currents frozen, by classical RK4 (default) or
+   semi-implicit (symplectic) Euler;
+3. the second electrical half step with the new ``q'``.
+
+The electrical part is thus unconditionally stable for any current-servo bandwidth, and the
+scheme is second order overall (fourth order in the mechanics alone).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .drive import FAULT_STOPPED, Drive
+from .model import RobotModel
+
+INTEGRATORS = ("rk4", "semi_implicit_euler")
+
+
+class SimulatorError(ValueError):
+    """Invalid simulator parameters (one-line message)."""
+
+
+class PlantSimulator:
+    """Robot + drives + clock.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Constant robot description.
+    drives : sequence of Drive
+        One per joint, in model order.
+    control_period_s : float
+        ``Tc``.
+    substeps : int
+        Integration steps per control period.
+    integrator : {"rk4", "semi_implicit_euler"}
+        Integrator of the link dynamics.
+    q0, qdot0 : array_like, optional
+        Initial joint positions and velocities (default zero).
+    """
+
+    def __init__(self, model: RobotModel, drives, control_period_s: float, substeps: int = 1,
+                 integrator: str = "rk4", q0=None, qdot0=None):
+        if len(drives) != model.n:
+            raise SimulatorError(f"drives: {len(drives)} given for {model.n} joints")
+        if not control_period_s > 0:
+            raise SimulatorError(f"control_period_s = {control_period_s}: must be > 0")
+        if int(substeps) < 1:
+            raise SimulatorError(f"substeps = {substeps}: must be an integer >= 1")
+        if integrator not in INTEGRATORS:
+            raise SimulatorError(f"integrator = {integrator!r}: must be one of "
+                                 f"{', '.join(INTEGRATORS)}")
+        self.model = model
+        self.data = model.create_data()
+        self.drives: list[Drive] = list(drives)
+        self.control_period_s = float(control_period_s)
+        self.substeps = int(substeps)
+        self.integrator = integrator
+        n = model.n
+        self.q = np.zeros(n) if q0 is None else np.array(q0, dtype=float)
+        self.qdot = np.zeros(n) if qdot0 is None else np.array(qdot0, dtype=float)
+        self.current = np.zeros(n)
+        self.cycle = 0
+        self.t = 0.0
+        servo = np.array([d.has_current_servo for d in self.drives])
+        self._servo = servo.astype(float)
+        self._bridge = (~servo).astype(float)
+        self._any_bridge = bool((~servo).any())
+        rate = np.where(servo, [d.omega_c for d in self.drives], model.R / model.L)
+        self._h = self.control_period_s / self.substeps
+        self._decay_half = np.exp(-rate * 0.5 * self._h)
+        self._B_over_R = model.B / model.R
+
+    # -- I/O-free ports ---------------------------------------------------------------------
+    def measurements(self):
+        """Sensor sample at the start of the current cycle: ``(q, q', i)`` copies."""
+        return self.q.copy(), self.qdot.copy(), self.current.copy()
+
+    def apply_command(self, joint_index: int, mode: str, value: float) -> bool:
+        """Give drive ``joint_index`` a command for the current cycle (held until replaced)."""
+        return self.drives[joint_index].accept(mode, value, self.t)
+
+    def stop_all(self, reason_bits: int = FAULT_STOPPED) -> None:
+        """Latch every drive (policy stop): zero torque / zero voltage."""
+        for d in self.drives:
+            d.latch(reason_bits, self.t)
+
+    # -- time -------------------------------------------------------------------------------
+    def advance(self) -> list[int]:
+        """Integrate one control period; returns the indices of drives that latched a
+        watchdog fault at its end."""
+        drives = self.drives
+        i_ref = np.array([d.current_reference() if d.has_current_servo else d.voltage()
+                          for d in drives])
+        # electrical target: i_inf = i_ref (servo) or (u - B q') / R (H-bridge)
+        servo_target = self._servo * i_ref
+        bridge_u_over_R = self._bridge * i_ref / self.model.R
+        mech = self._rk4_step if self.integrator == "rk4" else self._sie_step
+        for _ in range(self.substeps):
+            self._electrical_half(servo_target, bridge_u_over_R)
+            mech(self.model.h * self.current)
+            self._electrical_half(servo_target, bridge_u_over_R)
+        self.cycle += 1
+        self.t = self.cycle * self.control_period_s
+        return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
+
+    def _electrical_half(self, servo_target, bridge_u_over_R):
+        if self._any_bridge:
+            target = servo_target + bridge_u_over_R - self._bridge * self._B_over_R * self.qdot
+        else:
+            target = servo_target
+        self.current = target + (self.current - target) * self._decay_half
+
+    def _acceleration(self, q, qdot, tau_motor):
+        m = self.model
+        tau = tau_motor - m.coulomb * np.tanh(qdot / m.coulomb_velocity) - m.viscous * qdot
+        return pin.aba(m.pin_model, self.data, q, qdot, tau)
+
+    def _rk4_step(self, tau_motor):
+        h = self._h
+        h2 = 0.5 * h
+        q, v = self.q, self.qdot
+        acc = self._acceleration
+        a1 = acc(q, v, tau_motor)
+        v2 = v + h2 * a1
+        a2 = acc(q + h2 * v, v2, tau_motor)
+        v3 = v + h2 * a2
+        a3 = acc(q + h2 * v2, v3, tau_motor)
+        v4 = v + h * a3
+        a4 = acc(q + h * v3, v4, tau_motor)
+        h6 = h / 6.0
+        self.q = q + h6 * (v + 2.0 * (v2 + v3) + v4)
+        self.qdot = v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+
+    def _sie_step(self, tau_motor):
+        h = self._h
+        self.qdot = self.qdot + h * self._acceleration(self.q, self.qdot, tau_motor)
+        self.q = self.q + h * self.qdot
