@@ -10,8 +10,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .build import (build_agent_core, build_model, build_plant, resolve_modes,
-                    sampled_data_warnings)
+from .build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
 from .config import RunConfig
 from .metrics import build_metrics, write_metrics
 from .telemetry import RunRecorder

@@ -138,6 +138,6 @@ def read_mcap_cycles(path) -> list[dict]:
     out = []
     with open(path, "rb") as f:
         reader = make_reader(f)
-        for _schema_, channel, message in reader.iter_messages(topics=[TOPIC]):
+        for _s, _c, message in reader.iter_messages(topics=[TOPIC]):
             out.append(json.loads(message.data))
     return out

@@ -173,7 +173,7 @@ class APACJointController:
         b = gains.beta
         Tc = self.control_period_s
         # forward-Euler adaptation steps, one per row of `weights` (Eq. 18)
-        self._step_gains = np.array([Tc * gains.Q_D, Tc * gains.Q_C, Tc * gains.Q_Delta])
+        self._step_gains = (Tc * gains.Q_D, Tc * gains.Q_C, Tc * gains.Q_Delta)
         self._leak = 1.0 - Tc * gains.sigma  # sigma-modification: w' = ... - sigma w
         self._eq32 = -1.0 if gains.eq32_sign == "derived" else 1.0
         self.weights = np.zeros((3, b))
@@ -214,7 +214,7 @@ class APACJointController:
         v_dot = qddot_d - g.Lambda * e_dot
         phi = self.basis(t)
         W = self.weights
-        d_hat, c_hat, delta_hat = W @ phi  # d^_kk, c^_kk, Delta^_k = w^.phi   (Eq. 15)
+        d_hat, c_hat, delta_hat = (W @ phi).tolist()  # d^_kk, c^_kk, Delta^_k = w^.phi   (Eq. 15)
         tau_d = (d_hat * v_dot + c_hat * v + delta_hat - g.K * s
                  - self.sliding_gain * _switching(s, g.boundary_layer))  # Eq. 15
 
@@ -244,11 +244,12 @@ class APACJointController:
                 self.torque_constant_estimate = min(max(h_new, g.h_min), g.h_max)
 
         # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
-        rates = self._step_gains * np.array([v_dot * s, v * s, s])
+        sg = self._step_gains
+        rates = np.array([sg[0] * v_dot * s, sg[1] * v * s, sg[2] * s])
         if g.sigma > 0:
             W *= self._leak
             self.sliding_gain *= self._leak
-        W -= rates[:, None] * phi
+        W -= np.multiply.outer(rates, phi)
         if g.weight_bound > 0:
             np.clip(W, -g.weight_bound, g.weight_bound, out=W)
         self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho   (Eq. 18)

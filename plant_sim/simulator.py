@@ -79,6 +79,11 @@ class PlantSimulator:
         self._h = self.control_period_s / self.substeps
         self._decay_half = np.exp(-rate * 0.5 * self._h)
         self._B_over_R = model.B / model.R
+        self._coulomb = model.coulomb
+        self._viscous = model.viscous
+        self._inv_coulomb_velocity = 1.0 / model.coulomb_velocity
+        self._pin_model = model.pin_model
+        self._aba = pin.aba
 
     # -- I/O-free ports ---------------------------------------------------------------------
     def measurements(self):
@@ -121,9 +126,10 @@ class PlantSimulator:
         self.current = target + (self.current - target) * self._decay_half
 
     def _acceleration(self, q, qdot, tau_motor):
-        m = self.model
-        tau = tau_motor - m.coulomb * np.tanh(qdot / m.coulomb_velocity) - m.viscous * qdot
-        return pin.aba(m.pin_model, self.data, q, qdot, tau)
+        # links + rotors: D(q) q'' = tau_m - C q' - g - tau_f(q')      (Eq. 9a)
+        tau = tau_motor - (self._coulomb * np.tanh(qdot * self._inv_coulomb_velocity)
+                           + self._viscous * qdot)
+        return self._aba(self._pin_model, self.data, q, qdot, tau)
 
     def _rk4_step(self, tau_motor):
         h = self._h

@@ -1,0 +1,82 @@
+"""Config validation: one line naming the key, exit code 2, never a traceback."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from apac.config import ConfigError, load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+TWO_LINK = ROOT / "configs" / "two_link.toml"
+
+
+def variant(tmp_path, old, new):
+    text = TWO_LINK.read_text()
+    assert old in text, old
+    p = tmp_path / "cfg.toml"
+    p.write_text(text.replace(old, new, 1))
+    (tmp_path / "two_link.urdf").write_text((ROOT / "configs" / "two_link.urdf").read_text())
+    return p
+
+
+def test_shipped_config_loads():
+    cfg = load_config(TWO_LINK)
+    assert cfg.joint_names == ["joint1", "joint2"]
+    assert cfg.cycles == 16000
+    j = cfg.joints[0]
+    a = j.apac
+    assert (a.Lambda, a.K, a.Q_D, a.Q_Delta, a.beta) == (75, 100, 10, 25, 15)
+    assert j.apac.horizon_s == 4.0  # default: the run's duration
+    assert j.torque_constant_initial == 0.5
+
+
+@pytest.mark.parametrize("old,new,message", [
+    ("K = 100.0", "K = -1.0", r"controller.K = -1.0: must be a number > 0"),
+    ("K = 100.0", 'K = "high"', r"controller.K = 'high': must be a number > 0"),
+    ("beta = 15", "beta = 15.5", r"controller.beta = 15.5: must be an integer >= 1"),
+    ("rho = 1.0", "rho = 1.0\ngamma = 3", r"controller.gamma: unknown key; allowed: "),
+    ('kind = "torque"', 'kind = "pwm"', r"drive.kind = 'pwm': must be one of 'torque'"),
+    ("control_period_s = 0.00025", "control_period_s = 0", r"control_period_s = 0"),
+    ('[joints.joint2]', '[joints.elbow]', r"joints.elbow: no such joint in the URDF"),
+    ("amplitude_deg = 45.0", "amplitude = 45.0", r"joints.joint2.trajectory.amplitude: unknown"),
+    ("gravity = [0.0, -9.81, 0.0]", "gravity = [0.0, -9.81]", r"robot.gravity: has 2 numbers"),
+    ('urdf = "two_link.urdf"', 'urdf = "nope.urdf"', r"robot.urdf = 'nope.urdf': file not found"),
+])
+def test_config_errors_name_the_key(tmp_path, old, new, message):
+    p = variant(tmp_path, old, new)
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("(", r"\(")):
+        load_config(p)
+
+
+def test_cli_exit_code_2_and_one_line(tmp_path):
+    p = variant(tmp_path, "K = 100.0", "K = -5")
+    r = subprocess.run([sys.executable, "-m", "apac.cli", "run", str(p), "--transport",
+                        "inproc", "--out", str(tmp_path / "o")], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert lines == ["apac: error: controller.K = -5.0: must be a number > 0"]
+    assert "Traceback" not in r.stderr
+
+
+def test_cli_refuses_a_mode_the_drive_cannot_serve(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "apac.cli", "run", str(TWO_LINK), "--transport",
+                        "inproc", "--drive", "voltage", "--mode", "current", "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip() == ("apac: error: joint joint1: current mode refused: its voltage "
+                                "drive serves only voltage")
+    assert not (tmp_path / "o" / "metrics.json").exists()
+
+
+def test_sampled_data_check_warns_with_the_numbers():
+    from apac.build import build_model, sampled_data_warnings
+
+    cfg = load_config(TWO_LINK, control_period_s=0.001)
+    w = sampled_data_warnings(cfg, build_model(cfg), ["voltage", "voltage"])
+    assert any("joint joint2: K*Tc/d_kk = 100*0.001/0.09871 = 1.01" in line for line in w), w
+    assert any("K_v*Tc/L = 50*0.001/0.025 = 2" in line for line in w), w
+    ok = load_config(TWO_LINK)
+    assert sampled_data_warnings(ok, build_model(ok), ["torque", "torque"]) == []

@@ -1,0 +1,73 @@
+"""Chebyshev basis: orthogonality, Definition 1 (Eq. 2), time mapping."""
+
+import math
+
+import numpy as np
+import pytest
+
+from joint_agent.basis import TimeBasis, chebyshev_basis, chebyshev_weights
+
+
+def test_orthogonality_under_chebyshev_weight():
+    # Gauss-Chebyshev quadrature is exact for polynomials of degree < 2m
+    m = 64
+    theta = (np.arange(m) + 0.5) * math.pi / m
+    x = np.cos(theta)
+    Phi = np.array([chebyshev_basis(xi, 15) for xi in x])  # m x 15
+    gram = (math.pi / m) * Phi.T @ Phi  # int T_i T_j / sqrt(1 - x^2) dx
+    expected = np.diag([math.pi] + [math.pi / 2] * 14)
+    assert np.max(np.abs(gram - expected)) < 1e-12
+
+
+def test_recurrence_and_end_points():
+    for x in (-1.0, -0.3, 0.0, 0.7, 1.0):
+        phi = chebyshev_basis(x, 15)
+        rec = [1.0, x]
+        for _ in range(13):
+            rec.append(2 * x * rec[-1] - rec[-2])
+        assert np.allclose(phi, rec, atol=1e-13)
+    assert np.allclose(chebyshev_basis(1.0, 6), 1.0)
+    assert np.allclose(chebyshev_basis(-1.0, 6), [1, -1, 1, -1, 1, -1])
+
+
+def test_definition_1_approximates_a_smooth_function():
+    # Eq. 2 weights of f(x) = exp(x) sin(3x) with beta = 15: max error below 1e-8 on [-1, 1]
+    def f(x):
+        return np.exp(x) * np.sin(3 * x)
+
+    w = chebyshev_weights(f, 15)
+    xs = np.linspace(-1, 1, 1001)
+    approx = np.array([w @ chebyshev_basis(x, 15) for x in xs])
+    assert np.max(np.abs(approx - f(xs))) < 1e-8
+    # fewer functions, larger (but still converging) error: the series is complete
+    w5 = chebyshev_weights(f, 5)
+    err5 = np.max(np.abs([w5 @ chebyshev_basis(x, 5) - f(x) for x in xs]))
+    assert 1e-4 < err5 < 1.0
+
+
+def test_gravity_torque_of_the_reference_is_representable_in_time():
+    # the time-basis Delta term must represent e.g. cos(q_d(t)) over a 4 s horizon
+    T_h = 4.0
+
+    def g_of_t(x):
+        t = (x + 1) * T_h / 2
+        return 3.0 * np.cos(np.radians(30) * (1 - np.cos(2 * np.pi * t)))
+
+    w = chebyshev_weights(g_of_t, 15)
+    xs = np.linspace(-1, 1, 801)
+    err = np.max(np.abs([w @ chebyshev_basis(x, 15) - g_of_t(x) for x in xs]))
+    # 4 periods in 15 functions: a coarse fit; the sliding and feedback terms absorb the rest
+    assert err < 0.5
+
+
+def test_time_basis_mapping_and_periodic_option():
+    b = TimeBasis(4, horizon_s=2.0)
+    assert b.argument(0.0) == -1.0
+    assert b.argument(1.0) == 0.0
+    assert b.argument(2.0) == 1.0
+    assert b.argument(5.0) == 1.0  # clipped past the horizon
+    p = TimeBasis(4, horizon_s=2.0, period_s=0.5)
+    assert p.argument(0.125) == pytest.approx(-0.5)
+    assert p.argument(0.625) == pytest.approx(-0.5)
+    with pytest.raises(ValueError, match="beta"):
+        TimeBasis(0, 1.0)
