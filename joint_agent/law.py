@@ -111,14 +111,6 @@ class APACGains:
             raise ControllerError(f"eq32_sign = {self.eq32_sign!r}: must be 'derived' or 'printed'")
 
 
-def _switching(s: float, boundary_layer: float) -> float:
-    """``sgn(s)`` (Eq. 16) or ``sat(s / b)`` (Remark 5)."""
-    if boundary_layer > 0.0:
-        r = s / boundary_layer
-        return 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
-    return 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
-
-
 class APACJointController:
     """Decentralized adaptive partitioned approximation controller of one joint.
 
@@ -173,11 +165,10 @@ class APACJointController:
         b = gains.beta
         Tc = self.control_period_s
         # forward-Euler adaptation steps, one per row of `weights` (Eq. 18)
-        self._step_gains = (Tc * gains.Q_D, Tc * gains.Q_C, Tc * gains.Q_Delta)
+        self._step_gains = (Tc * gains.Q_D, Tc * gains.Q_C, Tc * gains.Q_Delta, Tc * gains.Q_u)
         self._leak = 1.0 - Tc * gains.sigma  # sigma-modification: w' = ... - sigma w
         self._eq32 = -1.0 if gains.eq32_sign == "derived" else 1.0
-        self.weights = np.zeros((3, b))
-        self.voltage_weights = np.zeros(b)
+        self._W = np.zeros((4, b))
         self.sliding_gain = 0.0
         self.torque_constant_estimate = h0
         self.last_sliding_variable = 0.0
@@ -208,21 +199,27 @@ class APACJointController:
         Tc = self.control_period_s
         e = q - q_d
         e_dot = qdot - qdot_d
-        sliding_variable = e_dot + g.Lambda * e  # s = e' + Lambda e     (Eq. 15)
-        s = sliding_variable
+        s = e_dot + g.Lambda * e  # sliding variable s = e' + Lambda e          (Eq. 15)
         v = qdot_d - g.Lambda * e  # reference velocity v = q_d' - Lambda e
         v_dot = qddot_d - g.Lambda * e_dot
         phi = self.basis(t)
-        W = self.weights
-        d_hat, c_hat, delta_hat = (W @ phi).tolist()  # d^_kk, c^_kk, Delta^_k = w^.phi   (Eq. 15)
+        W = self._W  # rows: w^_D, w^_C, w^_Delta, w^_u
+        d_hat, c_hat, delta_hat, u_hat = (W @ phi).tolist()  # d^_kk, c^_kk, Delta^_k, w^_u.phi
+        if g.boundary_layer > 0.0:  # sat(s / b) (Remark 5) or sgn(s) (Eq. 16)
+            r = s / g.boundary_layer
+            switching = 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
+        else:
+            switching = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
         tau_d = (d_hat * v_dot + c_hat * v + delta_hat - g.K * s
-                 - self.sliding_gain * _switching(s, g.boundary_layer))  # Eq. 15
+                 - self.sliding_gain * switching)  # desired torque                 (Eq. 15)
 
+        sg = self._step_gains
+        u_rate = 0.0
         h_hat = self.torque_constant_estimate
         if self.mode == "torque":
             out = tau_d
         else:
-            i_d = tau_d / h_hat  # Eq. 24
+            i_d = tau_d / h_hat  # desired current                                 (Eq. 24)
             if self.mode == "current":
                 out = i_d
                 h_rate_current = i_d  # Eq. 25
@@ -230,32 +227,37 @@ class APACJointController:
                 if current is None:
                     raise ControllerError("current: voltage mode needs the measured current")
                 z = current - i_d
-                w_u = self.voltage_weights
-                out = float(w_u @ phi) - h_hat * s - g.K_v * z  # Eq. 31
-                # Eq. 32, sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
-                w_u *= self._leak
-                w_u += (self._eq32 * Tc * g.Q_u * z) * phi
+                out = u_hat - h_hat * s - g.K_v * z  # armature voltage               (Eq. 31)
+                # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
+                u_rate = self._eq32 * sg[3] * z
                 h_rate_current = current  # Eq. 25 with the measured current (module doc)
-                if g.weight_bound > 0:
-                    np.clip(w_u, -g.weight_bound, g.weight_bound, out=w_u)
             if not self.torque_constant_known:
                 h_new = h_hat + Tc * g.Q_h * h_rate_current * s  # Eq. 25
                 # projection onto [h_min, h_max] keeps the division of Eq. 24 safe
                 self.torque_constant_estimate = min(max(h_new, g.h_min), g.h_max)
 
         # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
-        sg = self._step_gains
-        rates = np.array([sg[0] * v_dot * s, sg[1] * v * s, sg[2] * s])
-        if g.sigma > 0:
+        rates = np.array([-sg[0] * v_dot * s, -sg[1] * v * s, -sg[2] * s, u_rate])
+        if g.sigma > 0:  # sigma-modification (Remark 5): w' = ... - sigma w
             W *= self._leak
             self.sliding_gain *= self._leak
-        W -= np.multiply.outer(rates, phi)
-        if g.weight_bound > 0:
+        W += np.multiply.outer(rates, phi)
+        if g.weight_bound > 0:  # projection onto [-bound, bound] (Remark 5)
             np.clip(W, -g.weight_bound, g.weight_bound, out=W)
-        self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho   (Eq. 18)
+        self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho         (Eq. 18)
         self.last_sliding_variable = s
         self.last_desired_torque = tau_d
         return float(out)
+
+    @property
+    def weights(self) -> np.ndarray:
+        """``[w^_D; w^_C; w^_Delta]`` (a 3 x beta view of the adaptive state)."""
+        return self._W[:3]
+
+    @property
+    def voltage_weights(self) -> np.ndarray:
+        """``w^_u`` of Eq. 31-32 (a view)."""
+        return self._W[3]
 
     # -- state -----------------------------------------------------------------------------
     def export_state(self) -> dict:
@@ -295,8 +297,7 @@ class APACJointController:
             raise ControllerError(f"state sliding_gain = {gamma}: must be finite and >= 0")
         if not math.isfinite(h_hat) or h_hat <= 0:
             raise ControllerError(f"state torque_constant_estimate = {h_hat}: must be > 0")
-        self.weights[:] = np.vstack(rows[:3])
-        self.voltage_weights[:] = rows[3]
+        self._W[:] = np.vstack(rows)
         self.sliding_gain = gamma
         self.torque_constant_estimate = h_hat
 
