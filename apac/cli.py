@@ -179,6 +179,13 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("apac: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a child of a distributed run failed (message names it)
+        from .distributed import ChildFailed
+
+        if isinstance(exc, ChildFailed):
+            print(f"apac: error: {exc}", file=sys.stderr)
+            return exc.code
+        raise
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -116,7 +116,7 @@ ACTUATOR = {
 DRIVE = {
     "kind": Field("str", "torque", choices=DRIVE_KINDS),
     "current_bandwidth_hz": _pos(2000.0), "watchdog_s": _pos(0.05),
-    "max_command": _pos(math.inf), "advertise_torque_constant": Field("bool", False),
+    "max_command": _pos(1.0e6), "advertise_torque_constant": Field("bool", False),
 }
 AGENT = {"mode": Field("str", "auto", choices=("auto",) + MODES)}
 TRAJECTORY_KINDS = {
@@ -127,6 +127,12 @@ TRAJECTORY_KINDS = {
                 "duration_s": _pos(None), "start_time_s": _nonneg(0.0)},
     "periodic_spline": {"kind": Field("str"), "points_deg": Field("floats"),
                         "period_s": _pos(None), "start_time_s": _nonneg(0.0)},
+}
+TRANSPORT = {
+    "start_timeout_s": _pos(60.0), "cycle_timeout_s": _pos(10.0),
+    "realtime_deadline_fraction": Field("float", 0.8, exclusive_minimum=0.0, maximum=1.0),
+    "on_missing": Field("str", "abort", choices=("abort", "hold")),
+    "zenoh": Field("table", {}), "can": Field("table", {}), "faults": Field("table", {}),
 }
 JOINT = {"trajectory": Field("table"), "mode": Field("str", None, optional=True,
                                                       choices=("auto",) + MODES),
@@ -332,6 +338,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     act_defaults = check_table("actuator", top["actuator"], ACTUATOR, False)
     drive_defaults = check_table("drive", top["drive"], DRIVE, False)
     agent = check_table("agent", top["agent"], AGENT)
+    transport = check_table("transport", top["transport"], TRANSPORT)
     if drive_kind is not None:
         _check_value("--drive", drive_kind, DRIVE["kind"])
     if mode is not None:
@@ -406,7 +413,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         integrator=sim["integrator"], coulomb_velocity=sim["coulomb_velocity"],
         sampled_data_limit=sim["sampled_data_limit"],
         telemetry_flush_cycles=sim["telemetry_flush_cycles"], joints=tuple(joints),
-        transport=top["transport"], raw=raw)
+        transport=transport, raw=raw)
     return cfg
 
 

@@ -49,6 +49,11 @@ class Progress:
             self._bar.close()
 
 
+def fault_record(joint: str, plant) -> dict:
+    """A latched drive fault as ``metrics.json`` lists it."""
+    return {"joint": joint, "kind": "watchdog", "t_s": plant.t, "cycle": plant.cycle}
+
+
 def prepare_out_dir(out_dir) -> Path | None:
     """Create the output folder (None: write nothing)."""
     if out_dir is None:
@@ -94,21 +99,19 @@ def run_inproc(cfg: RunConfig, controller: str = "apac", out_dir=None, progress:
     n = len(agents)
     steps = [a.step for a in agents]
     apply = plant.apply_command
-    fault_bits = [0] * n
+    drives = plant.drives
     t0 = time.perf_counter()
     try:
         for c in range(cycles):
             q = plant.q.tolist()
             qdot = plant.qdot.tolist()
             cur = plant.current.tolist()
-            cmds = [steps[k](c, q[k], qdot[k], cur[k]) for k in range(n)]
+            fault_bits = [d.fault for d in drives]
             for k in range(n):
-                apply(k, modes[k], cmds[k])
-            recorder.record(q, qdot, cur, cmds, fault_bits)
+                apply(k, modes[k], steps[k](c, q[k], qdot[k], cur[k]))
+            recorder.record(q, qdot, cur, [d.command_value for d in drives], fault_bits)
             for k in plant.advance():
-                faults.append({"joint": cfg.joints[k].name, "kind": "watchdog",
-                               "t_s": plant.t, "cycle": plant.cycle})
-                fault_bits[k] = plant.drives[k].fault
+                faults.append(fault_record(cfg.joints[k].name, plant))
             if c % bar.every == 0:
                 bar.update(bar.every if c else 1)
     finally:

@@ -125,6 +125,16 @@ class RunRecorder:
             self._file.close()
             self._writer = None
 
+    @classmethod
+    def from_mcap(cls, path, references, control_period_s: float) -> RunRecorder:
+        """Rebuild a (memory-only) recorder from a telemetry file (plots of a bus run)."""
+        msgs = read_mcap_cycles(path)
+        names = msgs[0]["joints"] if msgs else []
+        rec = cls(names, references, control_period_s, len(msgs))
+        for m in msgs:
+            rec.record(m["q"], m["qdot"], m["current"], m["command"], m["fault"])
+        return rec
+
     # -- summaries ----------------------------------------------------------------------------
     def errors(self) -> np.ndarray:
         """Position errors ``q - q_d`` of every recorded cycle."""

@@ -49,7 +49,7 @@ class DriveConfig:
     watchdog_s : float
         A drive that receives no valid command for this long latches a watchdog fault.
     max_command : float
-        Saturation of the command magnitude (inf: none, as in the paper).
+        Saturation of the command magnitude (default 1e6: none in practice, as in the paper).
     advertise_torque_constant : bool
         Voltage drive only: whether its ``h = N K_t`` is known to the controller.
     """
@@ -57,7 +57,7 @@ class DriveConfig:
     kind: str = "torque"
     current_bandwidth_hz: float = 2000.0
     watchdog_s: float = 0.05
-    max_command: float = math.inf
+    max_command: float = 1.0e6
     advertise_torque_constant: bool = False
 
     def __post_init__(self):

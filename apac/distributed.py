@@ -1,0 +1,322 @@
+"""Distributed runs: the plant process, the joint-agent processes and their supervisor.
+
+``apac run --transport zenoh|can`` is the supervisor: it spawns ``apac plant`` and one
+``apac agent --joint NAME`` per joint, and stops every child it started (by PID) on Ctrl-C,
+SIGTERM, or when any child dies; children also get ``PR_SET_PDEATHSIG`` so that a killed
+supervisor leaves no orphans. The plant writes ``metrics.json`` and ``telemetry.mcap`` as the
+run goes and closes them on every way out.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from joint_agent.agent import AgentRunError, run_agent
+from plant_sim.server import LoopOptions, PlantRunError, serve_plant, wait_ready
+
+from .build import build_agent_core, build_model, build_plant, sampled_data_warnings
+from .config import ConfigError, RunConfig
+from .metrics import build_metrics, latency_summary, write_metrics
+from .runner import RunOutcome, fault_record, prepare_out_dir
+from .telemetry import RunRecorder
+
+READY_LINE = "APAC-PLANT-READY"
+
+
+class ChildFailed(Exception):
+    """A child process of the run failed: the message names it; ``code`` is the exit code."""
+
+    def __init__(self, message: str, code: int = 1):
+        super().__init__(message)
+        self.code = code
+
+
+class _StopFlag:
+    """Set by SIGINT / SIGTERM; polled by the loops."""
+
+    def __init__(self):
+        self.signum = None
+
+    def __call__(self) -> bool:
+        return self.signum is not None
+
+    def install(self):
+        def handler(signum, _frame):
+            self.signum = signum
+
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, handler)
+        return self
+
+
+def _loop_options(cfg: RunConfig, clock: str) -> LoopOptions:
+    t = cfg.transport
+    return LoopOptions(clock=clock, start_timeout_s=t["start_timeout_s"],
+                       cycle_timeout_s=t["cycle_timeout_s"],
+                       realtime_deadline_fraction=t["realtime_deadline_fraction"],
+                       on_missing=t["on_missing"])
+
+
+def _zenoh_kwargs(args) -> dict:
+    return {"listen": args.listen, "connect": args.connect, "config_file": args.zenoh_config}
+
+
+def make_plant_port(cfg: RunConfig, args, capabilities):
+    """The plant's bus port for ``args.transport``."""
+    if args.transport == "can":
+        from bus.can_transport import CanPlantPort
+
+        return CanPlantPort(cfg, args, capabilities)
+    from bus.zenoh_transport import ZenohPlantPort
+
+    return ZenohPlantPort(cfg.robot, cfg.joint_names, capabilities, **_zenoh_kwargs(args))
+
+
+def make_agent_port(cfg: RunConfig, args, joint):
+    """Joint ``joint``'s bus port for ``args.transport``."""
+    if args.transport == "can":
+        from bus.can_transport import CanAgentPort
+
+        return CanAgentPort(cfg, args, joint)
+    from bus.zenoh_transport import ZenohAgentPort
+
+    return ZenohAgentPort(cfg.robot, joint.name, **_zenoh_kwargs(args))
+
+
+# -- the plant process ---------------------------------------------------------------------
+def plant_main(cfg: RunConfig, args) -> int:
+    """``apac plant``: serve the plant until the run ends; writes metrics and telemetry."""
+    stop = _StopFlag().install()
+    out = prepare_out_dir(args.out or Path("runs") / f"{cfg.robot}-plant-{args.transport}")
+    model = build_model(cfg)
+    plant = build_plant(cfg, model)
+    caps = [d.capabilities.to_dict() for d in plant.drives]
+    port = make_plant_port(cfg, args, caps)
+    print(f"{READY_LINE} {getattr(port, 'endpoint', '')}", flush=True)
+    opts = _loop_options(cfg, args.clock)
+    recorder = None
+    stats = None
+    modes = [j.drive.kind for j in cfg.joints]
+    faults: list = []
+    error = None
+    t0 = time.perf_counter()
+    try:
+        modes = wait_ready(port, cfg.joint_names, opts.start_timeout_s)
+        for line in sampled_data_warnings(cfg, model, modes):
+            print(line, file=sys.stderr)
+        refs = [j.make_reference() for j in cfg.joints]
+        recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles,
+                               out / "telemetry.mcap", cfg.telemetry_flush_cycles)
+        t0 = time.perf_counter()
+        stats = serve_plant(plant, port, recorder, cfg.joint_names, modes, cfg.cycles, opts,
+                            on_fault=lambda k, p: faults.append(
+                                fault_record(cfg.joints[k].name, p)),
+                            should_stop=stop)
+    except PlantRunError as exc:
+        error = str(exc)
+    finally:
+        wall = time.perf_counter() - t0
+        with contextlib.suppress(Exception):
+            port.send_control("stop", error or "run complete")
+        if recorder is not None:
+            recorder.close()
+        port.close()
+    if recorder is None:
+        print(f"apac plant: error: {error}", file=sys.stderr)
+        return 1
+    extra = {"completed": recorder.count == cfg.cycles and error is None,
+             "error": error, "stopped_by_signal": stop.signum}
+    if stats is not None:
+        extra.update({"cycle_latency_us": latency_summary(stats.latencies_s),
+                      "deadline_misses": stats.deadline_misses,
+                      "late_commands": stats.late_commands,
+                      "dropped_messages": stats.dropped_messages,
+                      "dropped_by_reason": dict(stats.dropped)})
+    metrics = build_metrics(cfg, recorder, controller=args.controller, modes=modes,
+                            transport=args.transport, clock=args.clock, wall_s=wall,
+                            faults=faults, extra=extra)
+    write_metrics(out / "metrics.json", metrics)
+    if error:
+        print(f"apac plant: error: {error}", file=sys.stderr)
+        return 1
+    return 130 if stop.signum else 0
+
+
+# -- the agent process ---------------------------------------------------------------------
+def agent_main(cfg: RunConfig, args) -> int:
+    """``apac agent --joint NAME``: joint NAME's controller, until the plant stops."""
+    stop = _StopFlag().install()
+    joint = next((j for j in cfg.joints if j.name == args.joint), None)
+    if joint is None:
+        raise ConfigError(f"--joint = {args.joint!r}: no such joint; joints: "
+                          f"{', '.join(cfg.joint_names)}")
+    port = make_agent_port(cfg, args, joint)
+    try:
+        caps = port.query_capabilities(cfg.transport["start_timeout_s"])
+        if caps is None:
+            print(f"apac agent {joint.name}: error: its drive's info was not answered within "
+                  f"{cfg.transport['start_timeout_s']:g} s", file=sys.stderr)
+            return 1
+        core = build_agent_core(cfg, joint, args.controller, caps)  # ModeError: exit 2
+        try:
+            stats = run_agent(core, port, core.mode, os.getpid(),
+                              cfg.transport["start_timeout_s"], cfg.transport["cycle_timeout_s"]
+                              + 20.0, should_stop=stop)
+        except AgentRunError as exc:
+            print(f"apac agent: error: {exc}", file=sys.stderr)
+            return 1
+    finally:
+        port.close()
+    if stats.dropped:
+        print(f"apac agent {joint.name}: dropped {dict(stats.dropped)}", file=sys.stderr)
+    return 130 if stop.signum else 0
+
+
+# -- the supervisor ------------------------------------------------------------------------
+def _die_with_parent():  # runs in the child between fork and exec
+    with contextlib.suppress(Exception):
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def _common_argv(args) -> list[str]:
+    argv = ["--controller", args.controller, "--no-progress"]
+    for flag, value in (("--drive", args.drive), ("--mode", args.mode),
+                        ("--duration", args.duration), ("--control-period", args.control_period),
+                        ("--zenoh-config", args.zenoh_config),
+                        ("--can-interface", getattr(args, "can_interface", None)),
+                        ("--can-channel", getattr(args, "can_channel", None))):
+        if value is not None:
+            argv += [flag, str(value)]
+    return argv
+
+
+class Supervisor:
+    """Starts, watches and stops the children of one distributed run (by PID)."""
+
+    def __init__(self):
+        self.children: dict[str, subprocess.Popen] = {}
+
+    def spawn(self, name: str, argv, **kw) -> subprocess.Popen:
+        p = subprocess.Popen(argv, preexec_fn=_die_with_parent, **kw)  # noqa: PLW1509
+        self.children[name] = p
+        return p
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        """SIGINT the plant (it closes its files), SIGTERM the agents, SIGKILL what is left."""
+        for name, p in self.children.items():
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    p.send_signal(signal.SIGINT if name == "plant" else signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for p in self.children.values():
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(max(0.0, deadline - time.monotonic()))
+        for p in self.children.values():
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    p.kill()
+                p.wait()
+
+    def pids(self) -> dict:
+        return {n: p.pid for n, p in self.children.items()}
+
+
+def _read_ready_line(proc: subprocess.Popen, timeout_s: float) -> str:
+    deadline = time.monotonic() + timeout_s
+    buf = b""
+    fd = proc.stdout.fileno()
+    while time.monotonic() < deadline:
+        r, _, _ = select.select([fd], [], [], 0.1)
+        if r:
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                break
+            buf += chunk
+            if b"\n" in buf:
+                line, _, rest = buf.partition(b"\n")
+                if line.startswith(READY_LINE.encode()):
+                    if rest:
+                        sys.stdout.write(rest.decode(errors="replace"))
+                    return line.decode()
+                sys.stdout.write(line.decode(errors="replace") + "\n")
+                buf = rest
+        elif proc.poll() is not None:
+            break
+    raise ChildFailed(f"plant (pid {proc.pid}) did not come up within {timeout_s:g} s"
+                      + (f" (exit code {proc.returncode})" if proc.poll() is not None else ""))
+
+
+def _pump(stream, sink):
+    for line in iter(stream.readline, b""):
+        sink.write(line.decode(errors="replace"))
+        sink.flush()
+
+
+def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
+    """``apac run --transport zenoh|can``: spawn and supervise the plant and the agents."""
+    from bus.zenoh_session import endpoint, free_tcp_port
+
+    out = prepare_out_dir(out)
+    (out / "metrics.json").unlink(missing_ok=True)
+    listen = args.listen[0] if args.listen else endpoint(free_tcp_port())
+    base = [sys.executable, "-m", "apac.cli"]
+    common = _common_argv(args)
+    sup = Supervisor()
+    stop = _StopFlag().install()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    t0 = time.perf_counter()
+    failure: ChildFailed | None = None
+    try:
+        plant = sup.spawn("plant", base + ["plant", str(cfg.path), "--transport", args.transport,
+                                           "--clock", args.clock, "--out", str(out),
+                                           "--listen", listen] + common,
+                          stdout=subprocess.PIPE, env=env)
+        _read_ready_line(plant, cfg.transport["start_timeout_s"])
+        threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()
+        for j in cfg.joints:
+            sup.spawn(f"agent {j.name}", base + ["agent", str(cfg.path), "--joint", j.name,
+                                                 "--transport", args.transport,
+                                                 "--connect", listen] + common, env=env)
+        while True:
+            if stop():
+                raise KeyboardInterrupt
+            rc_plant = plant.poll()
+            for name, p in sup.children.items():
+                if name != "plant" and p.poll() not in (None, 0) and rc_plant is None:
+                    raise ChildFailed(f"{name} (pid {p.pid}) exited with code {p.returncode}; "
+                                      "run stopped", 2 if p.returncode == 2 else 1)
+            if rc_plant is not None:
+                if rc_plant != 0:
+                    raise ChildFailed(f"plant (pid {plant.pid}) exited with code {rc_plant}; "
+                                      "run stopped", 2 if rc_plant == 2 else 1)
+                deadline = time.monotonic() + 10.0
+                for p in sup.children.values():
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        p.wait(max(0.0, deadline - time.monotonic()))
+                break
+            time.sleep(0.05)
+    except ChildFailed as exc:
+        failure = exc
+    finally:
+        sup.stop_all()
+    wall = time.perf_counter() - t0
+    if failure is not None:
+        raise failure
+    metrics = json.loads((out / "metrics.json").read_text())
+    metrics["supervisor_wall_s"] = wall
+    write_metrics(out / "metrics.json", metrics)
+    recorder = RunRecorder.from_mcap(out / "telemetry.mcap", [j.make_reference()
+                                                              for j in cfg.joints],
+                                     cfg.control_period_s)
+    return RunOutcome(metrics, recorder, out)

@@ -1,0 +1,154 @@
+"""Zenoh ports of the plant and of one joint agent (the I/O shell around the codecs).
+
+Key expressions (``bus.zenoh_session.key``): ``apac/<robot>/<joint>/{state,cmd,info,ready}``
+and ``apac/<robot>/control``. Agent k declares subscribers on *its own* joint's keys only.
+
+Zenoh delivers samples on its own threads; the callbacks here only put the raw payload on a
+``queue.SimpleQueue``. Decoding, validation and every decision happen on the owner's thread, so
+the ports are the only code that knows about Zenoh.
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+
+import zenoh
+
+from .messages import CommandMsg, ControlMsg, InfoMsg, MessageError, ReadyMsg, StateMsg
+from .zenoh_session import control_key, key, open_session
+
+
+def _publisher(session, k):
+    return session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     express=True)
+
+
+class ZenohPlantPort:
+    """The plant's side: serves ``info``, publishes states, collects commands and readiness.
+
+    Parameters
+    ----------
+    robot : str
+        Robot name (key prefix).
+    joints : list of str
+        Joint names, in model order.
+    capabilities : list of dict
+        Each drive's capabilities, answered by the ``info`` queryables.
+    listen, connect : list of str, optional
+        Zenoh endpoints; ``config_file`` switches to a JSON5 Zenoh config (router/client).
+    """
+
+    def __init__(self, robot: str, joints, capabilities, listen=None, connect=None,
+                 config_file=None):
+        self.robot = robot
+        self.joints = list(joints)
+        self.index = {j: k for k, j in enumerate(self.joints)}
+        self.session = open_session(listen=listen, connect=connect, config_file=config_file)
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        put = self.events.put
+        s = self.session
+        self._info = [InfoMsg.from_capabilities(c).encode() for c in capabilities]
+        self._queryables = [s.declare_queryable(key(robot, j, "info"), self._answer(k))
+                            for k, j in enumerate(self.joints)]
+        self._state_pubs = [_publisher(s, key(robot, j, "state")) for j in self.joints]
+        self._control_pub = _publisher(s, control_key(robot))
+        self._subs = []
+        for k, j in enumerate(self.joints):
+            self._subs.append(s.declare_subscriber(
+                key(robot, j, "cmd"), lambda smp, k=k: put(("cmd", k, smp.payload.to_bytes()))))
+            self._subs.append(s.declare_subscriber(
+                key(robot, j, "ready"),
+                lambda smp, k=k: put(("ready", k, smp.payload.to_bytes()))))
+
+    def _answer(self, k):
+        payload = self._info[k]
+
+        def reply(query):
+            query.reply(query.key_expr, payload)
+
+        return reply
+
+    def publish_state(self, k: int, msg: StateMsg) -> None:
+        """Send joint k's state."""
+        self._state_pubs[k].put(msg.encode())
+
+    def send_control(self, kind: str, reason: str = "") -> None:
+        """Broadcast start / stop to every agent."""
+        self._control_pub.put(ControlMsg(kind, reason).encode())
+
+    def recv(self, timeout: float):
+        """Next ``(kind, joint_index, payload)`` event, or None after ``timeout`` s."""
+        try:
+            return self.events.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        """Close the Zenoh session."""
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001 - closing at exit must not raise
+            pass
+
+
+class ZenohAgentPort:
+    """Joint k's side: asks its drive's ``info``, receives its states, sends its commands.
+
+    Only joint k's keys are subscribed (decentralized for real).
+    """
+
+    def __init__(self, robot: str, joint: str, listen=None, connect=None, config_file=None):
+        self.robot = robot
+        self.joint = joint
+        self.session = open_session(listen=listen, connect=connect, config_file=config_file)
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        put = self.events.put
+        s = self.session
+        self.subscribed_keys = [key(robot, joint, "state"), control_key(robot)]
+        self._subs = [
+            s.declare_subscriber(self.subscribed_keys[0],
+                                 lambda smp: put(("state", smp.payload.to_bytes()))),
+            s.declare_subscriber(self.subscribed_keys[1],
+                                 lambda smp: put(("control", smp.payload.to_bytes()))),
+        ]
+        self._cmd_pub = _publisher(s, key(robot, joint, "cmd"))
+        self._ready_pub = _publisher(s, key(robot, joint, "ready"))
+
+    def query_capabilities(self, timeout: float) -> dict | None:
+        """Ask the drive's ``info`` queryable until it answers or ``timeout`` s pass."""
+        deadline = time.monotonic() + timeout
+        k = key(self.robot, self.joint, "info")
+        while time.monotonic() < deadline:
+            replies = self.session.get(k, timeout=min(1.0, max(0.05, deadline -
+                                                               time.monotonic())))
+            for reply in replies:
+                if reply.ok is not None:
+                    try:
+                        return InfoMsg.decode(reply.ok.payload.to_bytes()).as_dict()
+                    except MessageError:
+                        continue
+            time.sleep(0.05)
+        return None
+
+    def announce_ready(self, mode: str, pid: int) -> None:
+        """Tell the plant this agent is set up, with its selected mode."""
+        self._ready_pub.put(ReadyMsg(self.joint, mode, pid).encode())
+
+    def send_command(self, msg: CommandMsg) -> None:
+        """Send this joint's command."""
+        self._cmd_pub.put(msg.encode())
+
+    def recv(self, timeout: float):
+        """Next ``(kind, payload)`` event, or None after ``timeout`` s."""
+        try:
+            return self.events.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        """Close the Zenoh session."""
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001
+            pass
