@@ -288,6 +288,7 @@ def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
             sup.spawn(f"agent {j.name}", base + ["agent", str(cfg.path), "--joint", j.name,
                                                  "--transport", args.transport,
                                                  "--connect", listen] + common, env=env)
+        (out / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         while True:
             if stop():
                 raise KeyboardInterrupt

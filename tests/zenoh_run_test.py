@@ -1,0 +1,164 @@
+"""Distributed runs over Zenoh: real processes, real sessions on loopback, no mocks."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import time
+
+import pytest
+
+from apac.config import load_config
+from apac.runner import run_inproc
+from apac.telemetry import read_mcap_cycles
+
+from .conftest import CONFIGS, alive, config_variant, wait_for
+
+DURATION = "0.25"
+
+
+def inproc_reference(config, drive=None):
+    cfg = load_config(config, drive_kind=drive, duration_s=float(DURATION))
+    return run_inproc(cfg, "apac", None, progress=False, warn=lambda line: None)
+
+
+def run_ok(run_apac, *args, out, timeout=120):
+    p = run_apac("run", *args, "--out", out, "--no-plots", out_dir=out)
+    stdout, stderr = p.communicate(timeout=timeout)
+    assert p.returncode == 0, stderr
+    pids = json.loads((out / "processes.json").read_text())
+    assert not any(alive(pid) for pid in pids.values())
+    return json.loads((out / "metrics.json").read_text())
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("drive", ["torque", "current", "voltage"])
+def test_lockstep_zenoh_equals_inproc_to_the_bit(run_apac, tmp_path, drive):
+    out = tmp_path / "z"
+    m = run_ok(run_apac, CONFIGS / "two_link.toml", "--transport", "zenoh", "--drive", drive,
+               "--duration", DURATION, out=out)
+    ref = inproc_reference(CONFIGS / "two_link.toml", drive)
+    assert m["modes"] == [drive, drive] and m["transport"] == "zenoh"
+    assert m["completed"] and m["cycles"] == 1000
+    assert m["rms_error_rad"] == ref.metrics["rms_error_rad"]
+    assert m["max_error_rad"] == ref.metrics["max_error_rad"]
+    assert m["dropped_messages"] == 0
+    assert m["cycle_latency_us"]["samples"] == 1000 and m["cycle_latency_us"]["p50"] > 0
+    cycles = read_mcap_cycles(out / "telemetry.mcap")
+    assert len(cycles) == 1000
+    for c in (0, 1, 500, 999):
+        assert cycles[c]["q"] == ref.recorder.q[c].tolist()
+        assert cycles[c]["command"] == ref.recorder.command[c].tolist()
+
+
+@pytest.mark.timeout(180)
+def test_mixed_drives_torque_and_voltage(run_apac, tmp_path):
+    cfg = config_variant(tmp_path, "two_link.toml", append='\n[joints.joint2.drive]\n'
+                         'kind = "voltage"\n')
+    out = tmp_path / "z"
+    m = run_ok(run_apac, cfg, "--transport", "zenoh", "--duration", DURATION, out=out)
+    assert m["modes"] == ["torque", "voltage"]
+    assert m["command_unit"] == ["N m", "V"]
+    ref = inproc_reference(cfg)
+    assert m["rms_error_rad"] == ref.metrics["rms_error_rad"]
+
+
+@pytest.mark.timeout(120)
+def test_explicit_mode_the_drive_cannot_serve_is_refused_before_the_run(run_apac, tmp_path):
+    out = tmp_path / "z"
+    p = run_apac("run", CONFIGS / "two_link.toml", "--transport", "zenoh", "--drive", "voltage",
+                 "--mode", "current", "--out", out, out_dir=out)
+    _, stderr = p.communicate(timeout=100)
+    assert p.returncode == 2
+    assert re.search(r"joint joint[12]: current mode refused: its voltage drive serves only "
+                     r"voltage\napac: error: agent joint[12] \(pid \d+\) exited with code 2", stderr)
+    assert "Traceback" not in stderr
+    assert not (out / "metrics.json").exists()
+    pids = json.loads((out / "processes.json").read_text())
+    assert not any(alive(pid) for pid in pids.values())
+
+
+def _start_long_run(run_apac, tmp_path):
+    out = tmp_path / "z"
+    p = run_apac("run", CONFIGS / "two_link.toml", "--transport", "zenoh", "--duration", "60",
+                 "--out", out, "--no-plots", out_dir=out)
+    pids = wait_for(lambda: (out / "processes.json").exists() and json.loads(
+        (out / "processes.json").read_text()), 60, "processes.json")
+    wait_for(lambda: (out / "telemetry.mcap").exists()
+             and (out / "telemetry.mcap").stat().st_size > 200_000, 60, "telemetry")
+    return p, out, pids
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_stops_every_child_and_keeps_the_telemetry(run_apac, tmp_path, sig):
+    p, out, pids = _start_long_run(run_apac, tmp_path)
+    p.send_signal(sig)
+    p.communicate(timeout=30)
+    assert p.returncode != 0
+    wait_for(lambda: not any(alive(pid) for pid in pids.values()), 10, "children to exit")
+    m = json.loads((out / "metrics.json").read_text())
+    assert not m["completed"] and m["cycles"] > 0
+    cycles = read_mcap_cycles(out / "telemetry.mcap")
+    assert len(cycles) == m["cycles"]  # every completed cycle is in the file
+    assert [c["cycle"] for c in cycles] == list(range(m["cycles"]))
+
+
+@pytest.mark.timeout(120)
+def test_a_dead_agent_ends_the_run_naming_it(run_apac, tmp_path):
+    import os
+
+    p, out, pids = _start_long_run(run_apac, tmp_path)
+    victim = pids["agent joint2"]
+    os.kill(victim, signal.SIGKILL)
+    _, stderr = p.communicate(timeout=30)
+    assert p.returncode == 1
+    assert f"agent joint2 (pid {victim}) exited with code -9" in stderr
+    wait_for(lambda: not any(alive(pid) for pid in pids.values()), 10, "children to exit")
+
+
+@pytest.mark.timeout(60)
+def test_start_barrier_names_the_missing_agents(run_apac, tmp_path):
+    from bus.zenoh_session import endpoint, free_tcp_port
+
+    cfg = config_variant(tmp_path, "two_link.toml", append="\n[transport]\nstart_timeout_s = 1.5\n")
+    p = run_apac("plant", cfg, "--listen", endpoint(free_tcp_port()), "--out", tmp_path / "p")
+    _, stderr = p.communicate(timeout=50)
+    assert p.returncode == 1
+    assert "start barrier: no ready message from agent(s) joint1, joint2 within 1.5 s" in stderr
+
+
+@pytest.mark.timeout(60)
+def test_agent_k_never_receives_joint_j_data():
+    """Real Zenoh sessions: the plant publishes both joints' states; each agent port (its own
+    session) receives only its own joint's."""
+    from bus.messages import StateMsg
+    from bus.zenoh_session import endpoint, free_tcp_port
+    from bus.zenoh_transport import ZenohAgentPort, ZenohPlantPort
+
+    ep = endpoint(free_tcp_port())
+    caps = [{"joint": j, "kind": "torque", "has_current_servo": True,
+             "torque_constant_known": True, "torque_constant": 1.0, "command_unit": "N m",
+             "max_command": 10.0, "watchdog_s": 0.05, "current_bandwidth_hz": 2000.0}
+            for j in ("joint1", "joint2")]
+    plant = ZenohPlantPort("two_link", ["joint1", "joint2"], caps, listen=[ep])
+    agents = [ZenohAgentPort("two_link", j, connect=[ep]) for j in ("joint1", "joint2")]
+    try:
+        for a in agents:
+            assert a.query_capabilities(10.0)["joint"] == a.joint
+        assert agents[0].subscribed_keys == ["apac/two_link/joint1/state", "apac/two_link/control"]
+        time.sleep(0.3)
+        for c in range(50):
+            for k in (0, 1):
+                plant.publish_state(k, StateMsg(c, 0.0, float(k + 1), 0.0, 0.0, 0))
+        got = {0: [], 1: []}
+        for k, a in enumerate(agents):
+            while (ev := a.recv(1.0)) is not None:
+                got[k].append(StateMsg.decode(ev[1]).q)
+        assert got[0] == [1.0] * 50  # joint1's agent: joint1's states only, all of them
+        assert got[1] == [2.0] * 50
+    finally:
+        for a in agents:
+            a.close()
+        plant.close()
