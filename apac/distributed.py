@@ -33,7 +33,7 @@ from .telemetry import RunRecorder
 READY_LINE = "APAC-PLANT-READY"
 
 
-class ChildFailed(Exception):
+class ChildFailed(Exception):  # noqa: N818 - reads as what happened
     """A child process of the run failed: the message names it; ``code`` is the exit code."""
 
     def __init__(self, message: str, code: int = 1):

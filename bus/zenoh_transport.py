@@ -53,13 +53,24 @@ class ZenohPlantPort:
                             for k, j in enumerate(self.joints)]
         self._state_pubs = [_publisher(s, key(robot, j, "state")) for j in self.joints]
         self._control_pub = _publisher(s, control_key(robot))
+        self._command_handler = None
         self._subs = []
         for k, j in enumerate(self.joints):
             self._subs.append(s.declare_subscriber(
-                key(robot, j, "cmd"), lambda smp, k=k: put(("cmd", k, smp.payload.to_bytes()))))
+                key(robot, j, "cmd"), lambda smp, k=k: self._on_cmd(k, smp)))
             self._subs.append(s.declare_subscriber(
                 key(robot, j, "ready"),
                 lambda smp, k=k: put(("ready", k, smp.payload.to_bytes()))))
+
+    def _on_cmd(self, k, sample):
+        handler = self._command_handler
+        if handler is not None:
+            handler(k, sample.payload.to_bytes())
+
+    def on_command(self, handler) -> None:
+        """Register ``handler(joint_index, payload)``, called on the bus thread for every
+        command sample (no thread hand-off on the hot path)."""
+        self._command_handler = handler
 
     def _answer(self, k):
         payload = self._info[k]
@@ -78,7 +89,7 @@ class ZenohPlantPort:
         self._control_pub.put(ControlMsg(kind, reason).encode())
 
     def recv(self, timeout: float):
-        """Next ``(kind, joint_index, payload)`` event, or None after ``timeout`` s."""
+        """Next ``("ready", joint_index, payload)`` event, or None after ``timeout`` s."""
         try:
             return self.events.get(timeout=max(timeout, 0.0))
         except queue.Empty:
@@ -106,14 +117,27 @@ class ZenohAgentPort:
         put = self.events.put
         s = self.session
         self.subscribed_keys = [key(robot, joint, "state"), control_key(robot)]
+        self._state_handler = None
         self._subs = [
-            s.declare_subscriber(self.subscribed_keys[0],
-                                 lambda smp: put(("state", smp.payload.to_bytes()))),
+            s.declare_subscriber(self.subscribed_keys[0], self._on_state),
             s.declare_subscriber(self.subscribed_keys[1],
                                  lambda smp: put(("control", smp.payload.to_bytes()))),
         ]
         self._cmd_pub = _publisher(s, key(robot, joint, "cmd"))
         self._ready_pub = _publisher(s, key(robot, joint, "ready"))
+
+    def _on_state(self, sample):
+        handler = self._state_handler
+        payload = sample.payload.to_bytes()
+        if handler is not None:
+            handler(payload)
+        else:
+            self.events.put(("state", payload))
+
+    def on_state(self, handler) -> None:
+        """Register ``handler(payload)``, called on the bus thread for every state sample of
+        this joint (the agent computes and sends its command right there)."""
+        self._state_handler = handler
 
     def query_capabilities(self, timeout: float) -> dict | None:
         """Ask the drive's ``info`` queryable until it answers or ``timeout`` s pass."""
@@ -140,7 +164,8 @@ class ZenohAgentPort:
         self._cmd_pub.put(msg.encode())
 
     def recv(self, timeout: float):
-        """Next ``(kind, payload)`` event, or None after ``timeout`` s."""
+        """Next ``("control" | "state", payload)`` event (states only while no handler is
+        registered), or None after ``timeout`` s."""
         try:
             return self.events.get(timeout=max(timeout, 0.0))
         except queue.Empty:

@@ -1,13 +1,15 @@
 """The joint agent's loop over a bus (transport-agnostic shell around JointAgentCore).
 
-The port (``bus.zenoh_transport.ZenohAgentPort`` or the CAN port) delivers events
-``("state" | "control", payload)`` and sends commands and readiness. Malformed or stale
+The port (``bus.zenoh_transport.ZenohAgentPort`` or the CAN port) calls a state handler on
+its bus thread for every state of this joint, delivers ``("control", payload)`` events through
+``recv(timeout)``, and sends commands and readiness. Malformed or stale
 messages are counted and dropped, never applied.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -28,6 +30,47 @@ class AgentStats:
     last_cycle: int = -1
 
 
+class StateHandler:
+    """Joint k's per-cycle work, run on the bus thread for every state sample: decode, check,
+    step the law, send the command (no thread hand-off on the hot path)."""
+
+    def __init__(self, core, port, mode: str, stats: AgentStats, on_cycle=None):
+        self.core = core
+        self.port = port
+        self.mode = mode
+        self.stats = stats
+        self.on_cycle = on_cycle
+        self.lock = threading.Lock()
+        self.last_time = time.monotonic()
+        self.error: BaseException | None = None
+
+    def __call__(self, payload: bytes) -> None:
+        stats = self.stats
+        with self.lock:
+            self.last_time = time.monotonic()
+            try:
+                st = StateMsg.decode(payload)
+            except MessageError:
+                stats.dropped["malformed"] += 1
+                return
+            if st.cycle <= stats.last_cycle:
+                stats.dropped["stale"] += 1
+                return
+            try:
+                value = self.core.step(st.cycle, st.q, st.qdot, st.current)
+            except Exception as exc:  # noqa: BLE001 - reported by the main thread
+                self.error = exc
+                return
+            stats.last_cycle = st.cycle
+            if not math.isfinite(value):  # a diverged law never reaches the bus
+                stats.dropped["nonfinite_command"] += 1
+                return
+            self.port.send_command(CommandMsg(st.cycle, self.mode, value))
+            stats.commands += 1
+            if self.on_cycle is not None:
+                self.on_cycle(st.cycle)
+
+
 def run_agent(core, port, mode: str, pid: int, start_timeout_s: float = 60.0,
               state_timeout_s: float = 30.0, on_cycle=None, should_stop=lambda: False,
               stats: AgentStats | None = None) -> AgentStats:
@@ -42,11 +85,11 @@ def run_agent(core, port, mode: str, pid: int, start_timeout_s: float = 60.0,
     pid : int
         This process's id (for the plant's supervision and logs).
     start_timeout_s, state_timeout_s : float
-        How long to wait for the start, and then for each state.
+        How long to wait for the start, and then between states.
     on_cycle : callable(cycle), optional
-        Called after each command is sent (checkpoints).
+        Called after each command is sent (checkpoints), on the bus thread.
     should_stop : callable() -> bool
-        Polled between messages (signals).
+        Polled by the main thread (signals).
     stats : AgentStats, optional
         Counters to update (a fresh one by default).
 
@@ -60,75 +103,47 @@ def run_agent(core, port, mode: str, pid: int, start_timeout_s: float = 60.0,
         No start or no state from the plant in time.
     """
     stats = stats or AgentStats()
-    started = False
-    deadline = time.monotonic() + start_timeout_s
-    next_announce = 0.0
-    pending_state = None
-    while not started:
-        now = time.monotonic()
-        if should_stop():
-            return stats
-        if now >= deadline:
-            raise AgentRunError(f"agent {core.name}: no start from the plant within "
-                                f"{start_timeout_s:g} s")
-        if now >= next_announce:
-            port.announce_ready(mode, pid)
-            next_announce = now + 0.1
-        ev = port.recv(min(0.1, deadline - now))
-        if ev is None:
-            continue
-        kind, payload = ev
-        if kind == "control":
-            try:
-                ctl = ControlMsg.decode(payload)
-            except MessageError:
-                stats.dropped["malformed"] += 1
-                continue
-            if ctl.kind == "stop":
-                return stats
-            started = True
-        elif kind == "state":  # the first state overtook the start message
-            started = True
-            pending_state = payload
-    step = core.step
-    send = port.send_command
-    while True:
-        if pending_state is not None:
-            ev, pending_state = ("state", pending_state), None
-        else:
-            ev = port.recv(state_timeout_s)
-        if ev is None:
+    handler = StateHandler(core, port, mode, stats, on_cycle)
+    port.on_state(handler)
+    try:
+        deadline = time.monotonic() + start_timeout_s
+        next_announce = 0.0
+        while stats.last_cycle < 0:  # start barrier: announce until the plant starts
+            now = time.monotonic()
             if should_stop():
                 return stats
-            raise AgentRunError(f"agent {core.name}: no state from the plant for "
-                                f"{state_timeout_s:g} s")
-        kind, payload = ev
-        if kind == "state":
-            try:
-                st = StateMsg.decode(payload)
-            except MessageError:
-                stats.dropped["malformed"] += 1
-                continue
-            if st.cycle <= stats.last_cycle:
-                stats.dropped["stale"] += 1
-                continue
-            value = step(st.cycle, st.q, st.qdot, st.current)
-            if not math.isfinite(value):  # a diverged law never reaches the bus
-                stats.dropped["nonfinite_command"] += 1
-                stats.last_cycle = st.cycle
-                continue
-            send(CommandMsg(st.cycle, mode, value))
-            stats.commands += 1
-            stats.last_cycle = st.cycle
-            if on_cycle is not None:
-                on_cycle(st.cycle)
-        elif kind == "control":
-            try:
-                ctl = ControlMsg.decode(payload)
-            except MessageError:
-                stats.dropped["malformed"] += 1
-                continue
-            if ctl.kind == "stop":
+            if now >= deadline:
+                raise AgentRunError(f"agent {core.name}: no start from the plant within "
+                                    f"{start_timeout_s:g} s")
+            if now >= next_announce:
+                port.announce_ready(mode, pid)
+                next_announce = now + 0.1
+            ev = port.recv(min(0.1, deadline - now))
+            if ev is not None and _is_stop(ev, stats):
                 return stats
-        if should_stop():
-            return stats
+            if ev is not None and ev[0] == "control":
+                break
+        while True:
+            ev = port.recv(0.2)
+            if handler.error is not None:
+                raise AgentRunError(f"agent {core.name}: control law failed: {handler.error}")
+            if ev is not None and _is_stop(ev, stats):
+                return stats
+            if should_stop():
+                return stats
+            if time.monotonic() - handler.last_time > state_timeout_s:
+                raise AgentRunError(f"agent {core.name}: no state from the plant for "
+                                    f"{state_timeout_s:g} s")
+    finally:
+        port.on_state(None)
+
+
+def _is_stop(ev, stats: AgentStats) -> bool:
+    kind, payload = ev
+    if kind != "control":
+        return False
+    try:
+        return ControlMsg.decode(payload).kind == "stop"
+    except MessageError:
+        stats.dropped["malformed"] += 1
+        return False

@@ -9,12 +9,15 @@ Clocks (DESIGN section 4):
   command (zero-order hold) and the cycle counts as a deadline miss; commands that arrive after
   their cycle are counted as late and dropped.
 
-The port (``bus.zenoh_transport.ZenohPlantPort`` or the CAN port) delivers events
-``("cmd" | "ready", joint_index, payload)`` and sends states and start/stop.
+The port (``bus.zenoh_transport.ZenohPlantPort`` or the CAN port) calls a command handler
+``(joint_index, payload)`` on its bus thread, delivers ``("ready", joint_index, payload)``
+events through ``recv(timeout)``, and sends states and start/stop.
 """
 
 from __future__ import annotations
 
+import math
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -73,6 +76,64 @@ def wait_ready(port, joints, timeout_s: float) -> list[str]:
     return modes  # type: ignore[return-value]
 
 
+class CommandCollector:
+    """Collects one cycle's commands on the bus thread; wakes the plant once, when all are in.
+
+    Each valid command for the open cycle is applied to its drive at once (under the lock);
+    the plant closes the cycle before it integrates, so a command that arrives later is counted
+    as late and never applied.
+    """
+
+    def __init__(self, plant, stats: BusStats, n: int):
+        self._plant = plant
+        self._stats = stats
+        self._n = n
+        self._lock = threading.Lock()
+        self.done = threading.Event()
+        self.cycle = -1
+        self.got = [False] * n
+        self.pending = 0
+
+    def open(self, cycle: int) -> None:
+        with self._lock:
+            self.cycle = cycle
+            self.got = [False] * self._n
+            self.pending = self._n
+            self.done.clear()
+
+    def close(self) -> list[bool]:
+        with self._lock:
+            self.cycle = -1
+            return list(self.got)
+
+    def __call__(self, k: int, payload: bytes) -> None:
+        stats = self._stats
+        try:
+            msg = CommandMsg.decode(payload)
+        except MessageError:
+            with self._lock:
+                stats.dropped["malformed"] += 1
+            return
+        with self._lock:
+            c = self.cycle
+            if msg.cycle != c:
+                if c < 0 or msg.cycle < c:
+                    stats.late_commands += 1
+                    stats.dropped["stale"] += 1
+                else:
+                    stats.dropped["future"] += 1
+                return
+            if self.got[k]:
+                stats.dropped["duplicate"] += 1
+                return
+            if not self._plant.apply_command(k, msg.mode, msg.value):
+                stats.dropped["refused_by_drive"] += 1
+            self.got[k] = True
+            self.pending -= 1
+            if self.pending == 0:
+                self.done.set()
+
+
 def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOptions,
                 on_fault=None, should_stop=lambda: False) -> BusStats:
     """Run ``cycles`` control cycles of ``plant`` over ``port``.
@@ -100,66 +161,52 @@ def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOpt
     stats = BusStats()
     realtime = opts.clock == "realtime"
     drives = plant.drives
-    apply = plant.apply_command
+    collector = CommandCollector(plant, stats, n)
+    port.on_command(collector)
     port.send_control("start")
     t_start = time.perf_counter()
+    publish = port.publish_state
     for c in range(cycles):
         if should_stop():
             break
-        t_cycle = t_start + c * Tc if realtime else time.perf_counter()
         q = plant.q.tolist()
         qdot = plant.qdot.tolist()
         cur = plant.current.tolist()
+        if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):
+            raise PlantRunError(f"the plant diverged at cycle {c} (t = {c * Tc:g} s): "
+                                f"q = {q}, q' = {qdot}; the controller is unstable")
+        # realtime: cycle 0 is waited for like a lockstep cycle (it absorbs the set-up of the
+        # bus routes), the wall clock paces every cycle after it
+        rt = realtime and c > 0
         faults = [d.fault for d in drives]
         t = c * Tc
+        collector.open(c)
         t_sent = time.perf_counter()
         for k in range(n):
-            port.publish_state(k, StateMsg(c, t, q[k], qdot[k], cur[k], faults[k]))
-        got = [False] * n
-        pending = n
-        deadline = (t_cycle + opts.realtime_deadline_fraction * Tc if realtime
-                    else t_sent + opts.cycle_timeout_s)
-        while pending:
-            ev = port.recv(deadline - time.perf_counter())
-            if ev is None:
-                if realtime:
-                    stats.deadline_misses += 1
-                    break
+            publish(k, StateMsg(c, t, q[k], qdot[k], cur[k], faults[k]))
+        timeout = (t_start + c * Tc + opts.realtime_deadline_fraction * Tc - t_sent if rt
+                   else opts.cycle_timeout_s)
+        complete = collector.done.wait(max(timeout, 0.0))
+        stats.latencies_s.append(time.perf_counter() - t_sent)
+        got = collector.close()
+        if not complete and not all(got):
+            if rt:
+                stats.deadline_misses += 1
+            elif opts.on_missing == "hold":
+                stats.dropped["missing"] += got.count(False)
+            else:
                 missing = [joints[k] for k in range(n) if not got[k]]
-                if opts.on_missing == "hold":
-                    stats.dropped["missing"] += len(missing)
-                    break
                 raise PlantRunError(f"lockstep: no command from agent(s) {', '.join(missing)} "
                                     f"for cycle {c} within {opts.cycle_timeout_s:g} s")
-            kind, k, payload = ev
-            if kind != "cmd":
-                continue
-            try:
-                msg = CommandMsg.decode(payload)
-            except MessageError:
-                stats.dropped["malformed"] += 1
-                continue
-            if msg.cycle != c:
-                if msg.cycle < c:
-                    stats.late_commands += 1
-                    stats.dropped["stale"] += 1
-                else:
-                    stats.dropped["future"] += 1
-                continue
-            if got[k]:
-                stats.dropped["duplicate"] += 1
-                continue
-            if not apply(k, msg.mode, msg.value):
-                stats.dropped["refused_by_drive"] += 1
-            got[k] = True
-            pending -= 1
-        stats.latencies_s.append(time.perf_counter() - t_sent)
         recorder.record(q, qdot, cur, [d.command_value for d in drives], faults)
         for k in plant.advance():
             if on_fault is not None:
                 on_fault(k, plant)
+        if realtime and c == 0:
+            t_start = time.perf_counter() - Tc
         if realtime:
             wait = t_start + (c + 1) * Tc - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
+    port.on_command(None)
     return stats
