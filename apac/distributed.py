@@ -137,11 +137,13 @@ def plant_main(cfg: RunConfig, args) -> int:
     extra = {"completed": recorder.count == cfg.cycles and error is None,
              "error": error, "stopped_by_signal": stop.signum}
     if stats is not None:
+        stats.dropped.update(getattr(port, "dropped", {}))  # what the port itself dropped
         extra.update({"cycle_latency_us": latency_summary(stats.latencies_s),
                       "deadline_misses": stats.deadline_misses,
                       "late_commands": stats.late_commands,
                       "dropped_messages": stats.dropped_messages,
                       "dropped_by_reason": dict(stats.dropped)})
+    extra.update(getattr(port, "metrics_extra", lambda: {})())  # e.g. CAN bus load
     metrics = build_metrics(cfg, recorder, controller=args.controller, modes=modes,
                             transport=args.transport, clock=args.clock, wall_s=wall,
                             faults=faults, extra=extra)

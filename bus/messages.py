@@ -44,6 +44,8 @@ __all__ = [
     "ReadyMsg",
     "ControlMsg",
     "MESSAGE_TYPES",
+    "NAME_RULE",
+    "is_valid_name",
 ]
 
 SCHEMA_VERSION = 1
@@ -68,6 +70,8 @@ FAULT_MASK = FAULT_WATCHDOG | FAULT_INVALID_COMMAND | FAULT_STOPPED
 """All fault bits defined by schema version 1; other bits are rejected."""
 
 _MAX_NAME_LEN = 128
+_U64 = 1 << 64  # msgpack integers: [-2**63, 2**64)
+_MISSING = object()
 _MAX_REASON_LEN = 4096
 _NAME_FORBIDDEN = frozenset("/*$?#")  # reserved in Zenoh key expressions
 
@@ -106,9 +110,9 @@ _MODES_TEXT = _choices(MODES)
 _CONTROL_TEXT = _choices(CONTROL_KINDS)
 
 
-def _int(msg: str, field: str, x: Any, lo: int, allowed: str) -> None:
-    """Check that ``x`` is an ``int`` (not a ``bool``) >= ``lo``."""
-    if type(x) is not int or x < lo:
+def _int(msg: str, field: str, x: Any, lo: int, allowed: str, hi: int = _U64) -> None:
+    """Check that ``x`` is an ``int`` (not a ``bool``) with ``lo <= x < hi``."""
+    if type(x) is not int or not lo <= x < hi:
         raise _fail(msg, field, x, allowed)
 
 
@@ -126,30 +130,47 @@ def _float(msg: str, field: str, x: Any, allowed: str = "a finite float") -> flo
     raise _fail(msg, field, x, allowed)
 
 
-def _opt_float(msg: str, field: str, x: Any, allowed: str) -> float | None:
-    return None if x is None else _float(msg, field, x, allowed)
-
-
 def _bool(msg: str, field: str, x: Any) -> None:
     if type(x) is not bool:
         raise _fail(msg, field, x, "True | False")
 
 
+NAME_RULE = (
+    f"a non-empty str of <= {_MAX_NAME_LEN} printable characters without "
+    "whitespace or any of / * $ ? #"
+)
+"""What :func:`is_valid_name` accepts, for error messages."""
+
+
+def is_valid_name(x: Any) -> bool:
+    """Whether ``x`` is a valid robot or joint name.
+
+    A name is one chunk of a Zenoh key expression (``apac/<robot>/<joint>/state``):
+    a non-empty ``str`` of at most 128 printable characters without whitespace and
+    without the characters reserved by key expressions (``/ * $ ? #``).
+
+    Parameters
+    ----------
+    x : Any
+        The candidate.
+
+    Returns
+    -------
+    bool
+        True when valid.
+    """
+    return (
+        type(x) is str
+        and 0 < len(x) <= _MAX_NAME_LEN
+        and x.isprintable()
+        and not any(c in _NAME_FORBIDDEN or c.isspace() for c in x)
+    )
+
+
 def _name(msg: str, field: str, x: Any) -> None:
     """A joint name usable as one chunk of a Zenoh key expression."""
-    if (
-        type(x) is not str
-        or not 0 < len(x) <= _MAX_NAME_LEN
-        or not x.isprintable()
-        or any(c in _NAME_FORBIDDEN or c.isspace() for c in x)
-    ):
-        raise _fail(
-            msg,
-            field,
-            x,
-            f"a non-empty str of <= {_MAX_NAME_LEN} printable characters without "
-            "whitespace or any of / * $ ? #",
-        )
+    if not is_valid_name(x):
+        raise _fail(msg, field, x, NAME_RULE)
 
 
 def _set_float(obj: Any, field: str, x: Any, value: float) -> None:
@@ -183,9 +204,6 @@ def _unpack(name: str, data: Any) -> dict:
             raise MessageError(f"{name}.v: missing, allowed {SCHEMA_VERSION} (schema version)")
         raise _fail(name, "v", v, f"{SCHEMA_VERSION} (schema version)")
     return d
-
-
-_MISSING = object()
 
 
 def _key_error(name: str, d: dict, keys: frozenset[str]) -> MessageError:
@@ -260,7 +278,7 @@ class StateMsg(_Codec):
     Parameters
     ----------
     cycle : int
-        Control cycle index, >= 0.
+        Control cycle index, 0 <= cycle < 2**64.
     t : float
         Simulated time in s (``cycle * control_period``), finite and >= 0.
     q : float
@@ -295,7 +313,7 @@ class StateMsg(_Codec):
             and type(q) is float
             and type(qd) is float
             and type(f) is int
-            and c >= 0
+            and 0 <= c < _U64
             and t >= 0.0
             and t - t == 0.0
             and q - q == 0.0
@@ -309,7 +327,7 @@ class StateMsg(_Codec):
     def _check(self) -> None:
         """Full validation with int -> float conversion and a precise error."""
         n = "StateMsg"
-        _int(n, "cycle", self.cycle, 0, "an int >= 0")
+        _int(n, "cycle", self.cycle, 0, "an int in [0, 2**64)")
         x = self.t
         _set_float(self, "t", x, _float(n, "t", x, "a finite float >= 0"))
         if self.t < 0.0:
@@ -379,7 +397,7 @@ class CommandMsg(_Codec):
     Parameters
     ----------
     cycle : int
-        The cycle of the :class:`StateMsg` this command answers, >= 0.
+        The cycle of the :class:`StateMsg` this command answers, 0 <= cycle < 2**64.
     mode : str
         One of :data:`MODES`: ``"torque"`` | ``"current"`` | ``"voltage"``.
     value : float
@@ -398,7 +416,7 @@ class CommandMsg(_Codec):
             type(c) is int
             and type(x) is float
             and type(m) is str
-            and c >= 0
+            and 0 <= c < _U64
             and x - x == 0.0
             and m in MODES
         ):
@@ -408,7 +426,7 @@ class CommandMsg(_Codec):
     def _check(self) -> None:
         """Full validation with int -> float conversion and a precise error."""
         n = "CommandMsg"
-        _int(n, "cycle", self.cycle, 0, "an int >= 0")
+        _int(n, "cycle", self.cycle, 0, "an int in [0, 2**64)")
         if type(self.mode) is not str or self.mode not in MODES:
             raise _fail(n, "mode", self.mode, _MODES_TEXT)
         x = self.value
@@ -579,7 +597,7 @@ class ReadyMsg(_Codec):
     mode : str
         Selected command mode, one of :data:`MODES`.
     pid : int
-        Process id of the agent, > 0 (for supervision).
+        Process id of the agent, 0 < pid < 2**63 (for supervision).
     """
 
     joint: str
@@ -593,7 +611,7 @@ class ReadyMsg(_Codec):
         _name(n, "joint", self.joint)
         if type(self.mode) is not str or self.mode not in MODES:
             raise _fail(n, "mode", self.mode, _MODES_TEXT)
-        _int(n, "pid", self.pid, 1, "an int > 0")
+        _int(n, "pid", self.pid, 1, "an int in [1, 2**63)", 1 << 63)
 
     def encode(self) -> bytes:
         """Encode as a msgpack map.
@@ -618,7 +636,7 @@ class ControlMsg(_Codec):
         ``"start"`` (all agents are ready, the first state follows) or ``"stop"``
         (the run ends; agents exit).
     reason : str
-        Human-readable reason (may be empty), at most 4096 characters.
+        Human-readable reason (may be empty), at most 4096 characters, UTF-8 encodable.
     """
 
     kind: str
@@ -630,8 +648,14 @@ class ControlMsg(_Codec):
         n = "ControlMsg"
         if type(self.kind) is not str or self.kind not in CONTROL_KINDS:
             raise _fail(n, "kind", self.kind, _CONTROL_TEXT)
-        if type(self.reason) is not str or len(self.reason) > _MAX_REASON_LEN:
-            raise _fail(n, "reason", self.reason, f"a str of <= {_MAX_REASON_LEN} characters")
+        r = self.reason
+        allowed = f"a UTF-8 encodable str of <= {_MAX_REASON_LEN} characters"
+        if type(r) is not str or len(r) > _MAX_REASON_LEN:
+            raise _fail(n, "reason", r, allowed)
+        try:
+            r.encode()
+        except UnicodeEncodeError:  # lone surrogates: msgpack could not encode it
+            raise _fail(n, "reason", r, allowed) from None
 
     def encode(self) -> bytes:
         """Encode as a msgpack map.

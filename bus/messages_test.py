@@ -12,7 +12,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bus.messages import (
-    COMMAND_UNITS,
     FAULT_MASK,
     MESSAGE_TYPES,
     MODES,
@@ -205,7 +204,7 @@ REJECTIONS = [
     (StateMsg, {k: v for k, v in STATE.items() if k != "q"}, r"StateMsg: missing key\(s\) q"),
     (StateMsg, {**STATE, "extra": 1}, r"StateMsg: unexpected key\(s\) 'extra'"),
     (StateMsg, {**STATE, b"q2": 1}, r"StateMsg: unexpected key\(s\) b'q2'"),
-    (StateMsg, {**STATE, "cycle": -1}, r"StateMsg\.cycle: got -1 \(int\), allowed an int >= 0"),
+    (StateMsg, {**STATE, "cycle": -1}, r"StateMsg\.cycle: got -1 \(int\), allowed an int in \["),
     (StateMsg, {**STATE, "cycle": True}, r"StateMsg\.cycle: got True \(bool\)"),
     (StateMsg, {**STATE, "cycle": 1.0}, r"StateMsg\.cycle: got 1\.0 \(float\)"),
     (StateMsg, {**STATE, "cycle": "1"}, r"StateMsg\.cycle: got '1' \(str\)"),
@@ -247,7 +246,8 @@ REJECTIONS = [
     (InfoMsg, {**INFO, "watchdog_s": math.nan}, r"InfoMsg\.watchdog_s: got nan"),
     (InfoMsg, {**INFO, "current_bandwidth_hz": 0}, r"InfoMsg\.current_bandwidth_hz: got 0"),
     (InfoMsg, {**INFO, "current_bandwidth_hz": "x"}, r"InfoMsg\.current_bandwidth_hz"),
-    (ReadyMsg, {**READY, "pid": 0}, r"ReadyMsg\.pid: got 0 .*> 0"),
+    (ReadyMsg, {**READY, "pid": 0}, r"ReadyMsg\.pid: got 0 .*\[1, 2\*\*63\)"),
+    (ReadyMsg, {**READY, "pid": 2**63}, r"ReadyMsg\.pid: got 9223372036854775808"),
     (ReadyMsg, {**READY, "pid": True}, r"ReadyMsg\.pid: got True \(bool\)"),
     (ReadyMsg, {**READY, "mode": "pwm"}, r"ReadyMsg\.mode: got 'pwm'"),
     (ReadyMsg, {**READY, "joint": "x" * 129}, r"ReadyMsg\.joint: got 'xxx"),
@@ -271,7 +271,8 @@ def test_rejects_invalid_field(cls, payload, pattern):
     assert "\n" not in text and len(text) < 300
     # constructing the same invalid message directly is refused with the same error
     kwargs = {k: v for k, v in payload.items() if k != "v"}
-    if set(kwargs) == {f.name for f in fields(cls)} and payload.get("v") == 1:
+    v = payload.get("v")
+    if set(kwargs) == {f.name for f in fields(cls)} and type(v) is int and v == 1:
         with pytest.raises(MessageError, match=pattern):
             cls(**kwargs)
 
@@ -302,6 +303,23 @@ def test_rejects_malformed_payload(cls, data, pattern):
 def test_rejects_non_bytes(obj):
     with pytest.raises(MessageError, match=r"^StateMsg: payload is a .*expected bytes"):
         StateMsg.decode(obj)
+
+
+@pytest.mark.parametrize(
+    ("make", "pattern"),
+    [
+        (lambda: StateMsg(cycle=2**64, t=0.0, q=0.0, qdot=0.0, current=None), r"cycle: got 1844"),
+        (lambda: CommandMsg(cycle=2**70, mode="torque", value=0.0), r"CommandMsg\.cycle"),
+        (lambda: StateMsg(cycle=1, t=1e400, q=0.0, qdot=0.0, current=None), r"\.t: got inf"),
+        (lambda: StateMsg(cycle=1, t=0.0, q=10**400, qdot=0.0, current=None), r"\.q: got 1000"),
+        (lambda: ControlMsg(kind="stop", reason="\ud800"), r"ControlMsg\.reason: .*UTF-8"),
+        (lambda: ReadyMsg(joint="\ud800", mode="torque", pid=1), r"ReadyMsg\.joint"),
+    ],
+)
+def test_unencodable_messages_cannot_be_built(make, pattern):
+    """Whatever can be constructed can be encoded (no OverflowError/UnicodeError later)."""
+    with pytest.raises(MessageError, match=pattern):
+        make()
 
 
 def test_error_is_a_value_error():
@@ -338,74 +356,113 @@ def test_fuzz_random_bytes(data):
         decode_or_error(cls, data)
 
 
-# Values that are valid for some field, values just outside, and junk of every msgpack type.
-JUNK = st.one_of(
-    st.none(),
-    st.booleans(),
-    st.integers(-(2**63), 2**64 - 1),
-    st.floats(),  # includes nan, +-inf, -0.0, subnormals
-    st.floats(width=32),
-    st.text(max_size=8),
-    st.sampled_from([*MODES, "start", "stop", "N m", "A", "V", "", "j/1", "j 1", "Torque"]),
-    st.binary(max_size=8),
-    st.lists(st.integers(-3, 3), max_size=3),
-    st.dictionaries(st.text(max_size=3), st.integers(-3, 3), max_size=2),
-)
+class Fuzzed:
+    """Structure-aware fuzzing from one Hypothesis byte string (like libFuzzer's
+    FuzzedDataProvider): a single cheap draw per example drives every choice, so
+    10,000 examples take seconds, and Hypothesis still shrinks a failure to a short
+    byte string. Reading past the end yields zeros, i.e. the first valid choice."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data, self.i = data, 0
+
+    def byte(self) -> int:
+        b = self.data[self.i] if self.i < len(self.data) else 0
+        self.i += 1
+        return b
+
+    def take(self, n: int) -> bytes:
+        chunk = self.data[self.i : self.i + n]
+        self.i += n
+        return chunk.ljust(n, b"\0")
+
+
+# Curated valid values per field; index 0 of every list forms a valid message together.
 VALID = {
-    "v": st.just(1),
-    "cycle": st.integers(0, 2**64 - 1),
-    "t": st.floats(min_value=0.0, allow_infinity=False) | st.integers(0, 2**53),
-    "q": finite | st.integers(-(2**31), 2**31),
-    "qdot": finite,
-    "current": st.none() | finite,
-    "fault": st.integers(0, FAULT_MASK),
-    "mode": st.sampled_from(MODES),
-    "value": finite | st.integers(-100, 100),
-    "joint": st.sampled_from(["j0", "shoulder_pan_joint", "elbow-2", "ä"]),
-    "kind": st.sampled_from(MODES),
-    "has_current_servo": st.booleans(),
-    "torque_constant_known": st.booleans(),
-    "torque_constant": st.none() | st.floats(0.01, 100.0),
-    "command_unit": st.sampled_from(sorted(set(COMMAND_UNITS.values()))),
-    "max_command": st.floats(1e-3, 1e3) | st.integers(1, 100),
-    "watchdog_s": st.floats(1e-4, 1.0),
-    "current_bandwidth_hz": st.none() | st.floats(1.0, 1e4),
-    "pid": st.integers(1, 2**22),
-    "reason": st.text(max_size=20),
+    "v": [1],
+    "cycle": [0, 1, 999, 2**32, 2**64 - 1],
+    "t": [0.0, 0.001, 7, 1e9, 5e-324, -0.0],
+    "q": [0.0, -0.0, 1.5, -3, 1e300, -5e-324, 2**53],
+    "qdot": [0.0, -12.5, 4, 1e-300],
+    "current": [None, 0.0, 2.5, -40, 1e-9],
+    "fault": [0, 1, 2, 4, 7],
+    "mode": list(MODES),
+    "value": [0.0, -0.0, 12.0, -3, 1e10],
+    "joint": ["j0", "shoulder_pan_joint", "elbow-2", "\u00e4", "x" * 128],
+    "kind": list(MODES),
+    "has_current_servo": [False, True],
+    "torque_constant_known": [False, True],
+    "torque_constant": [None, 4.56, -0.5, 1],
+    "command_unit": ["N m", "A", "V"],
+    "max_command": [1.0, 1e-3, 250, 5e-324],
+    "watchdog_s": [0.1, 1e-4, 2],
+    "current_bandwidth_hz": [None, 1000.0, 3, 1e-3],
+    "pid": [1, 4242, 2**22, 2**63],
+    "ControlMsg.kind": ["start", "stop"],  # per-class override of "kind"
+    "reason": ["", "agent 'j0' exited with code 1", "line\nbreak", "r" * 4096],
 }
 assert set(VALID) >= {f.name for c in MESSAGE_TYPES for f in fields(c)}
+FLOAT_FIELDS = {"t", "q", "qdot", "current", "value", "torque_constant", "max_command",
+                "watchdog_s", "current_bandwidth_hz"}  # fmt: skip
+STR_FIELDS = {"mode", "joint", "kind", "command_unit", "reason"}
+# Junk of every msgpack type, and values just outside the allowed sets.
+JUNK = [None, True, False, -1, 0, 1, 2, 8, -(2**63), 2**64 - 1, 1.0, -1.0, 0.0, math.nan,
+        math.inf, -math.inf, 1e-45, "", "x", "Torque", "torque ", "stop", "start", "N m",
+        "j/1", "j 1", "*", "r" * 4097, b"", b"torque", [], [1.0], {}, {"v": 1}, 3.4e38]  # fmt: skip
+EXTRA_KEYS = ["x", "", "V", "cycle ", b"v", b"cycle", *VALID]
 
 
-@st.composite
-def near_valid_map(draw, cls):
-    """A map with the class' keys, each value mostly valid, sometimes junk; keys may be
-    dropped or added."""
-    names = ["v", *(f.name for f in fields(cls))]
+def fuzzed_value(fz: Fuzzed, cls, name: str, b: int):
+    if b < 128:
+        choices = VALID.get(f"{cls.__name__}.{name}") or VALID[name]
+        return choices[b % len(choices)]
+    if b < 160:  # a random value of the field's wire type
+        raw = fz.take(8)
+        if name in FLOAT_FIELDS:
+            return struct.unpack("<d", raw)[0]  # any double: nan, inf, subnormal, ...
+        if name in STR_FIELDS:
+            return raw[: b % 9].decode("latin-1")  # control chars, spaces, ...
+        return int.from_bytes(raw, "little", signed=bool(b & 1))
+    return JUNK[b % len(JUNK)]
+
+
+def fuzzed_map(fz: Fuzzed, cls) -> dict:
+    """A map with the keys of ``cls`` (byte 255: key missing), then extra keys."""
     d = {}
-    for n in names:
-        if draw(st.integers(0, 15)) == 0:
-            continue  # missing key
-        d[n] = draw(st.one_of(VALID[n], VALID[n], VALID[n], JUNK))
-    if draw(st.integers(0, 7)) == 0:
-        d[draw(st.sampled_from([*VALID, "x", ""]) | st.binary(max_size=2))] = draw(JUNK)
+    for name in ("v", *(f.name for f in fields(cls))):
+        b = fz.byte()
+        if b != 255:
+            d[name] = fuzzed_value(fz, cls, name, b)
+    while fz.byte() >= 248:
+        d[EXTRA_KEYS[fz.byte() % len(EXTRA_KEYS)]] = JUNK[fz.byte() % len(JUNK)]
     return d
 
 
-@pytest.mark.parametrize("cls", MESSAGE_TYPES, ids=lambda c: c.__name__)
-def test_fuzz_random_maps(cls):
-    accepted = []
+def test_fuzzed_maps_cover_acceptance_and_rejection():
+    for cls in MESSAGE_TYPES:
+        assert cls.decode(msgpack.packb(fuzzed_map(Fuzzed(b""), cls)))  # all index 0: valid
+        with pytest.raises(MessageError):
+            cls.decode(msgpack.packb(fuzzed_map(Fuzzed(b"\xff"), cls)))  # "v" missing
+
+
+def test_fuzz_random_maps():
+    accepted = dict.fromkeys(MESSAGE_TYPES, 0)
 
     @FUZZ
-    @given(near_valid_map(cls))
-    def run(d):
-        msg = decode_or_error(cls, msgpack.packb(d))
-        if msg is not None:
-            accepted.append(1)
-            expected = {k: v for k, v in d.items() if k != "v"}
-            for name, x in expected.items():
+    @given(st.binary(max_size=96))
+    def run(data):
+        for cls in MESSAGE_TYPES:  # one example feeds every decoder, each its own map
+            d = fuzzed_map(Fuzzed(data), cls)
+            msg = decode_or_error(cls, msgpack.packb(d))
+            if msg is None:
+                continue
+            accepted[cls] += 1
+            for name, x in d.items():
+                if name == "v":
+                    continue
                 got = getattr(msg, name)
                 assert type(got) is type(x) or (type(x) is int and type(got) is float)
                 assert got == (float(x) if type(got) is not type(x) else x)
 
     run()
-    assert accepted, "the map fuzzer never produced a valid message"
+    # the fuzzer reaches the accepting path of every decoder, not only rejections
+    assert all(accepted.values()), accepted

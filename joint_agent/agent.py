@@ -44,12 +44,14 @@ class StateHandler:
         self.last_time = time.monotonic()
         self.error: BaseException | None = None
 
-    def __call__(self, payload: bytes) -> None:
+    def __call__(self, payload) -> None:
+        """Handle one state: msgpack bytes (Zenoh) or a ``StateMsg`` (CAN ports assemble it
+        from the cycle's frames)."""
         stats = self.stats
         with self.lock:
             self.last_time = time.monotonic()
             try:
-                st = StateMsg.decode(payload)
+                st = payload if isinstance(payload, StateMsg) else StateMsg.decode(payload)
             except MessageError:
                 stats.dropped["malformed"] += 1
                 return

@@ -106,10 +106,12 @@ class CommandCollector:
             self.cycle = -1
             return list(self.got)
 
-    def __call__(self, k: int, payload: bytes) -> None:
+    def __call__(self, k: int, payload) -> None:
+        """Handle joint k's command: msgpack bytes (Zenoh) or a decoded ``CommandMsg`` (CAN
+        ports decode and check frames themselves)."""
         stats = self._stats
         try:
-            msg = CommandMsg.decode(payload)
+            msg = payload if isinstance(payload, CommandMsg) else CommandMsg.decode(payload)
         except MessageError:
             with self._lock:
                 stats.dropped["malformed"] += 1
