@@ -15,6 +15,7 @@ import json
 import sys
 from pathlib import Path
 
+from joint_agent.checkpoint import CheckpointError
 from joint_agent.law import ControllerError
 from joint_agent.modes import ModeError
 from plant_sim.drive import DriveError
@@ -25,7 +26,8 @@ from .config import ConfigError, load_config
 
 TRANSPORTS = ("inproc", "zenoh", "can")
 CLOCKS = ("lockstep", "realtime")
-USER_ERRORS = (ConfigError, ModeError, ControllerError, DriveError, ModelError, SimulatorError)
+USER_ERRORS = (ConfigError, ModeError, ControllerError, DriveError, ModelError, SimulatorError,
+               CheckpointError)
 
 
 class UsageError(Exception):
@@ -71,7 +73,10 @@ def make_parser() -> argparse.ArgumentParser:
     a.add_argument("--joint", required=True, help="joint name (URDF)")
     a.add_argument("--transport", choices=("zenoh", "can"), default="zenoh")
     a.add_argument("--resume", action="store_true",
-                   help="restore the adaptive state from the joint's checkpoint")
+                   help="restore the adaptive state from the joint's checkpoint and re-arm "
+                        "its drive (clear-fault)")
+    a.add_argument("--checkpoint-dir", default="checkpoints", metavar="DIR",
+                   help="where <robot>-<joint>.ckpt is written (agent.checkpoint_interval_s)")
     _add_transport_args(a)
     return ap
 

@@ -118,7 +118,8 @@ DRIVE = {
     "current_bandwidth_hz": _pos(2000.0), "watchdog_s": _pos(0.05),
     "max_command": _pos(1.0e6), "advertise_torque_constant": Field("bool", False),
 }
-AGENT = {"mode": Field("str", "auto", choices=("auto",) + MODES)}
+AGENT = {"mode": Field("str", "auto", choices=("auto",) + MODES),
+         "checkpoint_interval_s": _nonneg(0.0)}
 TRAJECTORY_KINDS = {
     "cosine": {"kind": Field("str"), "amplitude_deg": Field("float"),
                "frequency_hz": _pos(1.0), "offset_deg": Field("float", 0.0),
@@ -127,6 +128,13 @@ TRAJECTORY_KINDS = {
                 "duration_s": _pos(None), "start_time_s": _nonneg(0.0)},
     "periodic_spline": {"kind": Field("str"), "points_deg": Field("floats"),
                         "period_s": _pos(None), "start_time_s": _nonneg(0.0)},
+}
+FAULTS = {
+    "policy": Field("str", "continue", choices=("continue", "stop")),
+    "agent_timeout_s": _pos(0.5),
+    "drop_state": Field("float", 0.0, minimum=0.0, maximum=0.5),
+    "drop_command": Field("float", 0.0, minimum=0.0, maximum=0.5),
+    "delay_s": _nonneg(0.0), "jitter_s": _nonneg(0.0), "seed": Field("int", 1, minimum=0),
 }
 TRANSPORT = {
     "start_timeout_s": _pos(60.0), "cycle_timeout_s": _pos(10.0),
@@ -224,6 +232,7 @@ class JointConfig:
     drive: DriveConfig
     mode: str
     trajectory: dict
+    checkpoint_interval_s: float = 0.0
 
     def make_reference(self):
         """The joint's desired trajectory object."""
@@ -339,6 +348,11 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     drive_defaults = check_table("drive", top["drive"], DRIVE, False)
     agent = check_table("agent", top["agent"], AGENT)
     transport = check_table("transport", top["transport"], TRANSPORT)
+    transport["faults"] = check_table("transport.faults", transport["faults"], FAULTS)
+    lossy = transport["faults"]["drop_state"] > 0 or transport["faults"]["drop_command"] > 0
+    if lossy and transport["on_missing"] != "hold":
+        raise ConfigError("transport.faults.drop_state/drop_command > 0: needs "
+                          "transport.on_missing = 'hold' (a lockstep plant would wait forever)")
     if drive_kind is not None:
         _check_value("--drive", drive_kind, DRIVE["kind"])
     if mode is not None:
@@ -406,7 +420,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
             name=jn, index=k, apac=gains, pd=pd,
             pd_torque_constant_nominal=p.get("torque_constant_nominal") or h0,
             torque_constant_initial=h0, actuator=actuator, drive=drive, mode=jmode,
-            trajectory=traj))
+            trajectory=traj, checkpoint_interval_s=agent["checkpoint_interval_s"]))
     cfg = RunConfig(
         path=path, robot=robot["name"] or path.stem, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=Tc, substeps=sim["substeps"],

@@ -21,7 +21,10 @@ import threading
 import time
 from pathlib import Path
 
+import msgpack
+
 from joint_agent.agent import AgentRunError, run_agent
+from joint_agent.checkpoint import checkpoint_path, read_checkpoint, write_checkpoint
 from plant_sim.server import LoopOptions, PlantRunError, serve_plant, wait_ready
 
 from .build import build_agent_core, build_model, build_plant, sampled_data_warnings
@@ -64,7 +67,9 @@ def _loop_options(cfg: RunConfig, clock: str) -> LoopOptions:
     return LoopOptions(clock=clock, start_timeout_s=t["start_timeout_s"],
                        cycle_timeout_s=t["cycle_timeout_s"],
                        realtime_deadline_fraction=t["realtime_deadline_fraction"],
-                       on_missing=t["on_missing"])
+                       on_missing=t["on_missing"],
+                       agent_timeout_s=t["faults"]["agent_timeout_s"],
+                       fault_policy=t["faults"]["policy"])
 
 
 def _zenoh_kwargs(args) -> dict:
@@ -72,14 +77,23 @@ def _zenoh_kwargs(args) -> dict:
 
 
 def make_plant_port(cfg: RunConfig, args, capabilities):
-    """The plant's bus port for ``args.transport``."""
+    """The plant's bus port for ``args.transport`` (wrapped by the loss/delay injection of
+    ``[transport.faults]`` when it is on)."""
     if args.transport == "can":
         from bus.can_transport import CanPlantPort
 
-        return CanPlantPort(cfg, args, capabilities)
-    from bus.zenoh_transport import ZenohPlantPort
+        port = CanPlantPort(cfg, args, capabilities)
+    else:
+        from bus.zenoh_transport import ZenohPlantPort
 
-    return ZenohPlantPort(cfg.robot, cfg.joint_names, capabilities, **_zenoh_kwargs(args))
+        port = ZenohPlantPort(cfg.robot, cfg.joint_names, capabilities, **_zenoh_kwargs(args))
+    f = cfg.transport["faults"]
+    if f["drop_state"] or f["drop_command"] or f["delay_s"] or f["jitter_s"]:
+        from bus.fault_injection import FaultInjectingPlantPort
+
+        port = FaultInjectingPlantPort(port, f["drop_state"], f["drop_command"], f["delay_s"],
+                                       f["jitter_s"], f["seed"])
+    return port
 
 
 def make_agent_port(cfg: RunConfig, args, joint):
@@ -118,10 +132,15 @@ def plant_main(cfg: RunConfig, args) -> int:
         recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles,
                                out / "telemetry.mcap", cfg.telemetry_flush_cycles)
         t0 = time.perf_counter()
+        def on_fault(k, p):
+            rec = dict(fault_record(cfg.joints[k].name, p), wall_clock=time.time())
+            faults.append(rec)
+            print(f"apac plant: fault: joint {rec['joint']} watchdog latched at t = "
+                  f"{rec['t_s']:.4f} s (cycle {rec['cycle']}); policy {opts.fault_policy}",
+                  file=sys.stderr, flush=True)
+
         stats = serve_plant(plant, port, recorder, cfg.joint_names, modes, cfg.cycles, opts,
-                            on_fault=lambda k, p: faults.append(
-                                fault_record(cfg.joints[k].name, p)),
-                            should_stop=stop)
+                            on_fault=on_fault, should_stop=stop)
     except PlantRunError as exc:
         error = str(exc)
     finally:
@@ -134,7 +153,8 @@ def plant_main(cfg: RunConfig, args) -> int:
     if recorder is None:
         print(f"apac plant: error: {error}", file=sys.stderr)
         return 1
-    extra = {"completed": recorder.count == cfg.cycles and error is None,
+    extra = {"completed": (recorder.count == cfg.cycles and error is None
+                           and not (stats and stats.stopped_by_policy)),
              "error": error, "stopped_by_signal": stop.signum}
     if stats is not None:
         stats.dropped.update(getattr(port, "dropped", {}))  # what the port itself dropped
@@ -142,7 +162,11 @@ def plant_main(cfg: RunConfig, args) -> int:
                       "deadline_misses": stats.deadline_misses,
                       "late_commands": stats.late_commands,
                       "dropped_messages": stats.dropped_messages,
-                      "dropped_by_reason": dict(stats.dropped)})
+                      "dropped_by_reason": dict(stats.dropped),
+                      "absences": stats.absences, "readmissions": stats.readmissions,
+                      "fault_clears": stats.fault_clears,
+                      "stopped_by_policy": stats.stopped_by_policy,
+                      "fault_policy": opts.fault_policy})
     extra.update(getattr(port, "metrics_extra", lambda: {})())  # e.g. CAN bus load
     metrics = build_metrics(cfg, recorder, controller=args.controller, modes=modes,
                             transport=args.transport, clock=args.clock, wall_s=wall,
@@ -170,10 +194,26 @@ def agent_main(cfg: RunConfig, args) -> int:
                   f"{cfg.transport['start_timeout_s']:g} s", file=sys.stderr)
             return 1
         core = build_agent_core(cfg, joint, args.controller, caps)  # ModeError: exit 2
+        ckpt = checkpoint_path(args.checkpoint_dir, cfg.robot, joint.name)
+        if args.resume:
+            record = read_checkpoint(ckpt, cfg.robot, joint.name)  # CheckpointError: exit 2
+            core.controller.restore_state(record["controller"])
+            restored = core.controller.export_state()
+            ckpt.with_name(ckpt.name + ".restored").write_bytes(msgpack.packb(restored))
+            print(f"apac agent {joint.name}: resumed from {ckpt} (cycle {record['cycle']})",
+                  file=sys.stderr)
+        on_cycle = None
+        every = int(round(joint.checkpoint_interval_s / cfg.control_period_s))
+        if every > 0:
+            def on_cycle(cycle, core=core):
+                if cycle % every == 0:
+                    write_checkpoint(ckpt, cfg.robot, joint.name, cycle,
+                                     cycle * cfg.control_period_s, core.controller.export_state())
         try:
             stats = run_agent(core, port, core.mode, os.getpid(),
                               cfg.transport["start_timeout_s"], cfg.transport["cycle_timeout_s"]
-                              + 20.0, should_stop=stop)
+                              + 20.0, on_cycle=on_cycle, should_stop=stop,
+                              on_started=port.clear_fault if args.resume else None)
         except AgentRunError as exc:
             print(f"apac agent: error: {exc}", file=sys.stderr)
             return 1
@@ -289,7 +329,8 @@ def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
         for j in cfg.joints:
             sup.spawn(f"agent {j.name}", base + ["agent", str(cfg.path), "--joint", j.name,
                                                  "--transport", args.transport,
-                                                 "--connect", listen] + common, env=env)
+                                                 "--connect", listen, "--checkpoint-dir",
+                                                 str(out / "checkpoints")] + common, env=env)
         (out / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         while True:
             if stop():

@@ -43,6 +43,7 @@ __all__ = [
     "InfoMsg",
     "ReadyMsg",
     "ControlMsg",
+    "ClearFaultMsg",
     "MESSAGE_TYPES",
     "NAME_RULE",
     "is_valid_name",
@@ -668,7 +669,35 @@ class ControlMsg(_Codec):
         return msgpack.packb({"v": SCHEMA_VERSION, "kind": self.kind, "reason": self.reason})
 
 
-MESSAGE_TYPES = (StateMsg, CommandMsg, InfoMsg, ReadyMsg, ControlMsg)
+@dataclass(frozen=True, slots=True)
+class ClearFaultMsg(_Codec):
+    """An agent asks its drive to clear a latched fault and re-arm (after a restart).
+
+    Parameters
+    ----------
+    joint : str
+        Joint name (a valid key-expression chunk).
+    """
+
+    joint: str
+
+    _KEYS: ClassVar[frozenset[str]] = frozenset(("v", "joint"))
+
+    def __post_init__(self) -> None:
+        _name("ClearFaultMsg", "joint", self.joint)
+
+    def encode(self) -> bytes:
+        """Encode as a msgpack map.
+
+        Returns
+        -------
+        bytes
+            The payload.
+        """
+        return msgpack.packb({"v": SCHEMA_VERSION, "joint": self.joint})
+
+
+MESSAGE_TYPES = (StateMsg, CommandMsg, InfoMsg, ReadyMsg, ControlMsg, ClearFaultMsg)
 """Every message class of this module."""
 
 for _cls in MESSAGE_TYPES:

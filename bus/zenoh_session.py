@@ -46,7 +46,7 @@ __all__ = [
 MODES = ("peer", "client", "router")
 """Zenoh session modes."""
 
-JOINT_KINDS = ("state", "cmd", "info", "ready")
+JOINT_KINDS = ("state", "cmd", "info", "ready", "clear_fault")
 """Last chunk of the per-joint key expressions."""
 
 _CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 250, "period_increase_factor": 2}
@@ -388,7 +388,7 @@ def key(robot: str, joint: str, kind: str) -> str:
     joint : str
         Joint name, or ``"*"`` for every joint (subscriptions, e.g. the plant's
         ``apac/<robot>/*/cmd``).
-    kind : {"state", "cmd", "info", "ready"}
+    kind : {"state", "cmd", "info", "ready", "clear_fault"}
         The channel.
 
     Returns

@@ -15,7 +15,15 @@ import time
 
 import zenoh
 
-from .messages import CommandMsg, ControlMsg, InfoMsg, MessageError, ReadyMsg, StateMsg
+from .messages import (
+    ClearFaultMsg,
+    CommandMsg,
+    ControlMsg,
+    InfoMsg,
+    MessageError,
+    ReadyMsg,
+    StateMsg,
+)
 from .zenoh_session import control_key, key, open_session
 
 
@@ -58,9 +66,10 @@ class ZenohPlantPort:
         for k, j in enumerate(self.joints):
             self._subs.append(s.declare_subscriber(
                 key(robot, j, "cmd"), lambda smp, k=k: self._on_cmd(k, smp)))
-            self._subs.append(s.declare_subscriber(
-                key(robot, j, "ready"),
-                lambda smp, k=k: put(("ready", k, smp.payload.to_bytes()))))
+            for kind in ("ready", "clear_fault"):
+                self._subs.append(s.declare_subscriber(
+                    key(robot, j, kind),
+                    lambda smp, k=k, kind=kind: put((kind, k, smp.payload.to_bytes()))))
 
     def _on_cmd(self, k, sample):
         handler = self._command_handler
@@ -89,7 +98,8 @@ class ZenohPlantPort:
         self._control_pub.put(ControlMsg(kind, reason).encode())
 
     def recv(self, timeout: float):
-        """Next ``("ready", joint_index, payload)`` event, or None after ``timeout`` s."""
+        """Next ``("ready" | "clear_fault", joint_index, payload)`` event, or None after
+        ``timeout`` s."""
         try:
             return self.events.get(timeout=max(timeout, 0.0))
         except queue.Empty:
@@ -125,6 +135,7 @@ class ZenohAgentPort:
         ]
         self._cmd_pub = _publisher(s, key(robot, joint, "cmd"))
         self._ready_pub = _publisher(s, key(robot, joint, "ready"))
+        self._clear_pub = _publisher(s, key(robot, joint, "clear_fault"))
 
     def _on_state(self, sample):
         handler = self._state_handler
@@ -158,6 +169,10 @@ class ZenohAgentPort:
     def announce_ready(self, mode: str, pid: int) -> None:
         """Tell the plant this agent is set up, with its selected mode."""
         self._ready_pub.put(ReadyMsg(self.joint, mode, pid).encode())
+
+    def clear_fault(self) -> None:
+        """Ask this joint's drive to clear its latched fault (explicit re-arm)."""
+        self._clear_pub.put(ClearFaultMsg(self.joint).encode())
 
     def send_command(self, msg: CommandMsg) -> None:
         """Send this joint's command."""

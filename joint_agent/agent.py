@@ -75,7 +75,7 @@ class StateHandler:
 
 def run_agent(core, port, mode: str, pid: int, start_timeout_s: float = 60.0,
               state_timeout_s: float = 30.0, on_cycle=None, should_stop=lambda: False,
-              stats: AgentStats | None = None) -> AgentStats:
+              stats: AgentStats | None = None, on_started=None) -> AgentStats:
     """Serve joint ``core.name`` until the plant says stop.
 
     Parameters
@@ -94,6 +94,8 @@ def run_agent(core, port, mode: str, pid: int, start_timeout_s: float = 60.0,
         Polled by the main thread (signals).
     stats : AgentStats, optional
         Counters to update (a fresh one by default).
+    on_started : callable(), optional
+        Called once the first command is out (a resumed agent re-arms its drive there).
 
     Returns
     -------
@@ -125,6 +127,8 @@ def run_agent(core, port, mode: str, pid: int, start_timeout_s: float = 60.0,
                 return stats
             if ev is not None and ev[0] == "control":
                 break
+        if on_started is not None:
+            on_started()
         while True:
             ev = port.recv(0.2)
             if handler.error is not None:

@@ -22,7 +22,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
-from bus.messages import CommandMsg, MessageError, ReadyMsg, StateMsg
+from bus.messages import ClearFaultMsg, CommandMsg, MessageError, ReadyMsg, StateMsg
 
 
 class PlantRunError(RuntimeError):
@@ -37,6 +37,10 @@ class BusStats:
     deadline_misses: int = 0
     late_commands: int = 0
     dropped: Counter = field(default_factory=Counter)
+    absences: list = field(default_factory=list)
+    readmissions: list = field(default_factory=list)
+    fault_clears: list = field(default_factory=list)
+    stopped_by_policy: dict | None = None
 
     @property
     def dropped_messages(self) -> int:
@@ -52,6 +56,8 @@ class LoopOptions:
     cycle_timeout_s: float = 10.0
     realtime_deadline_fraction: float = 0.8
     on_missing: str = "abort"  # lockstep: "abort" the run, or "hold" the last command
+    agent_timeout_s: float = 0.5  # no command for this long (wall): the agent is absent
+    fault_policy: str = "continue"  # a latched drive fault: "continue" or "stop" the robot
 
 
 def wait_ready(port, joints, timeout_s: float) -> list[str]:
@@ -93,13 +99,19 @@ class CommandCollector:
         self.cycle = -1
         self.got = [False] * n
         self.pending = 0
+        self.present = [True] * n
 
-    def open(self, cycle: int) -> None:
+    def open(self, cycle: int, present) -> None:
+        """Open ``cycle``: wait for the joints marked present (absent agents are not waited
+        for, their late commands are still applied)."""
         with self._lock:
             self.cycle = cycle
             self.got = [False] * self._n
-            self.pending = self._n
+            self.present = list(present)
+            self.pending = sum(self.present)
             self.done.clear()
+            if self.pending == 0:
+                self.done.set()
 
     def close(self) -> list[bool]:
         with self._lock:
@@ -131,9 +143,10 @@ class CommandCollector:
             if not self._plant.apply_command(k, msg.mode, msg.value):
                 stats.dropped["refused_by_drive"] += 1
             self.got[k] = True
-            self.pending -= 1
-            if self.pending == 0:
-                self.done.set()
+            if self.present[k]:
+                self.pending -= 1
+                if self.pending == 0:
+                    self.done.set()
 
 
 def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOptions,
@@ -162,8 +175,11 @@ def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOpt
     Tc = plant.control_period_s
     stats = BusStats()
     realtime = opts.clock == "realtime"
+    tolerate = realtime or opts.on_missing == "hold"
     drives = plant.drives
     collector = CommandCollector(plant, stats, n)
+    present = [True] * n
+    last_heard = [time.perf_counter()] * n
     port.on_command(collector)
     port.send_control("start")
     t_start = time.perf_counter()
@@ -182,28 +198,44 @@ def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOpt
         rt = realtime and c > 0
         faults = [d.fault for d in drives]
         t = c * Tc
-        collector.open(c)
+        collector.open(c, present)
         t_sent = time.perf_counter()
         for k in range(n):
             publish(k, StateMsg(c, t, q[k], qdot[k], cur[k], faults[k]))
         timeout = (t_start + c * Tc + opts.realtime_deadline_fraction * Tc - t_sent if rt
                    else opts.cycle_timeout_s)
         complete = collector.done.wait(max(timeout, 0.0))
-        stats.latencies_s.append(time.perf_counter() - t_sent)
+        now = time.perf_counter()
+        stats.latencies_s.append(now - t_sent)
         got = collector.close()
-        if not complete and not all(got):
+        for k in range(n):
+            if got[k]:
+                last_heard[k] = now
+        if not complete:
+            missing = [k for k in range(n) if present[k] and not got[k]]
+            if not tolerate:
+                raise PlantRunError(
+                    f"lockstep: no command from agent(s) {', '.join(joints[k] for k in missing)} "
+                    f"for cycle {c} within {opts.cycle_timeout_s:g} s")
             if rt:
                 stats.deadline_misses += 1
-            elif opts.on_missing == "hold":
-                stats.dropped["missing"] += got.count(False)
-            else:
-                missing = [joints[k] for k in range(n) if not got[k]]
-                raise PlantRunError(f"lockstep: no command from agent(s) {', '.join(missing)} "
-                                    f"for cycle {c} within {opts.cycle_timeout_s:g} s")
+            stats.dropped["missing"] += len(missing)
+            for k in missing:  # held command; an agent silent for long is absent
+                if now - last_heard[k] > opts.agent_timeout_s:
+                    present[k] = False
+                    stats.absences.append({"joint": joints[k], "cycle": c, "t_s": t})
+        _handle_events(port, plant, joints, present, last_heard, now, stats)
         recorder.record(q, qdot, cur, [d.command_value for d in drives], faults)
-        for k in plant.advance():
+        latched = plant.advance()
+        for k in latched:
             if on_fault is not None:
                 on_fault(k, plant)
+        if latched and opts.fault_policy == "stop":
+            plant.stop_all()
+            stats.stopped_by_policy = {"joint": joints[latched[0]], "t_s": plant.t}
+            recorder.record(*_sample(plant), [d.command_value for d in drives],
+                            [d.fault for d in drives])
+            break
         if realtime and c == 0:
             t_start = time.perf_counter() - Tc
         if realtime:
@@ -212,3 +244,34 @@ def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOpt
                 time.sleep(wait)
     port.on_command(None)
     return stats
+
+
+def _sample(plant):
+    return plant.q.tolist(), plant.qdot.tolist(), plant.current.tolist()
+
+
+def _handle_events(port, plant, joints, present, last_heard, now, stats) -> None:
+    """Between cycles: a ready message from an absent agent re-admits it (restart); a
+    clear-fault request re-arms its drive."""
+    while (ev := port.recv(0.0)) is not None:
+        kind, k, payload = ev
+        if kind == "ready" and not present[k]:
+            try:
+                ReadyMsg.decode(payload)
+            except MessageError:
+                stats.dropped["malformed"] += 1
+                continue
+            present[k] = True
+            last_heard[k] = now
+            stats.readmissions.append({"joint": joints[k], "cycle": plant.cycle,
+                                       "t_s": plant.t})
+        elif kind == "clear_fault":
+            try:
+                ClearFaultMsg.decode(payload)
+            except MessageError:
+                stats.dropped["malformed"] += 1
+                continue
+            if plant.drives[k].fault:
+                plant.drives[k].clear_fault(plant.t)
+                stats.fault_clears.append({"joint": joints[k], "cycle": plant.cycle,
+                                           "t_s": plant.t})

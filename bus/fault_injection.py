@@ -1,0 +1,118 @@
+"""Loss and delay injection in the bus layer (``[transport.faults]`` of a config).
+
+``FaultInjectingPlantPort`` wraps a plant port: it drops a fraction of the states it publishes
+and of the commands it receives, and delays commands by ``delay_s`` plus a uniform jitter in
+``[0, jitter_s]``. The plant then holds the last command of a joint whose command is lost and
+counts it (``dropped_by_reason["missing"]``); what was injected is reported in
+``metrics.json`` as ``injected``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import random
+import threading
+import time
+from collections import Counter
+
+
+class _DelayLine:
+    """Delivers ``fn(*args)`` after a delay, on one worker thread, in due-time order."""
+
+    def __init__(self):
+        self._heap: list = []
+        self._cv = threading.Condition()
+        self._seq = 0
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, daemon=True, name="delay-line")
+        self._thread.start()
+
+    def schedule(self, due: float, fn, *args) -> None:
+        with self._cv:
+            self._seq += 1
+            heapq.heappush(self._heap, (due, self._seq, fn, args))
+            self._cv.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._closed and (not self._heap
+                                            or self._heap[0][0] > time.perf_counter()):
+                    timeout = None if not self._heap else self._heap[0][0] - time.perf_counter()
+                    self._cv.wait(timeout)
+                if self._closed:
+                    return
+                _, _, fn, args = heapq.heappop(self._heap)
+            fn(*args)
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify()
+
+
+class FaultInjectingPlantPort:
+    """A plant port that loses and delays messages (see module doc).
+
+    Parameters
+    ----------
+    port : plant port
+        The real port (Zenoh or CAN).
+    drop_state, drop_command : float
+        Probability that a state (plant -> agent) or a command (agent -> plant) is lost.
+    delay_s, jitter_s : float
+        Command delay and its uniform jitter.
+    seed : int
+        Seed of the loss processes (reproducible runs).
+    """
+
+    def __init__(self, port, drop_state=0.0, drop_command=0.0, delay_s=0.0, jitter_s=0.0,
+                 seed=1):
+        self._port = port
+        self.drop_state = float(drop_state)
+        self.drop_command = float(drop_command)
+        self.delay_s = float(delay_s)
+        self.jitter_s = float(jitter_s)
+        self._state_rng = random.Random(seed)
+        self._command_rng = random.Random(seed + 1)
+        self.injected: Counter = Counter()
+        self._delay = _DelayLine() if (delay_s > 0 or jitter_s > 0) else None
+
+    def __getattr__(self, name):
+        return getattr(self._port, name)
+
+    def publish_state(self, k, msg) -> None:
+        if self.drop_state and self._state_rng.random() < self.drop_state:
+            self.injected["states_dropped"] += 1
+            return
+        self._port.publish_state(k, msg)
+
+    def on_command(self, handler) -> None:
+        if handler is None:
+            self._port.on_command(None)
+            return
+
+        def lossy(k, payload):
+            rng = self._command_rng
+            if self.drop_command and rng.random() < self.drop_command:
+                self.injected["commands_dropped"] += 1
+                return
+            if self._delay is not None:
+                self.injected["commands_delayed"] += 1
+                due = time.perf_counter() + self.delay_s + self.jitter_s * rng.random()
+                self._delay.schedule(due, handler, k, payload)
+            else:
+                handler(k, payload)
+
+        self._port.on_command(lossy)
+
+    def metrics_extra(self) -> dict:
+        extra = getattr(self._port, "metrics_extra", lambda: {})()
+        return {**extra, "injected": dict(self.injected),
+                "injection": {"drop_state": self.drop_state, "drop_command": self.drop_command,
+                              "delay_s": self.delay_s, "jitter_s": self.jitter_s}}
+
+    def close(self) -> None:
+        if self._delay is not None:
+            self._delay.close()
+        self._port.close()
