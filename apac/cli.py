@@ -88,8 +88,13 @@ def _add_transport_args(p: argparse.ArgumentParser) -> None:
                    help="Zenoh endpoint to connect to")
     p.add_argument("--zenoh-config", default=None, metavar="FILE",
                    help="Zenoh JSON5 config (router/client mode across hosts)")
-    p.add_argument("--can-interface", default=None, metavar="I")
-    p.add_argument("--can-channel", default=None, metavar="C")
+    p.add_argument("--can-interface", default=None, metavar="I",
+                   help="CAN: socketcan | virtual | zenoh_can (overrides transport.can.interface)")
+    p.add_argument("--can-channel", default=None, metavar="C",
+                   help="CAN channel, e.g. vcan0 (overrides transport.can.channel)")
+    # CAN: run even if the bus-load check fails (transport.can.allow_overload for one run)
+    p.add_argument("--can-allow-overload", action="store_true",
+                   help="CAN: run although the bus load exceeds transport.can.utilisation_limit")
 
 
 def _load(args):

@@ -119,7 +119,7 @@ DRIVE = {
     "max_command": _pos(1.0e6), "advertise_torque_constant": Field("bool", False),
 }
 AGENT = {"mode": Field("str", "auto", choices=("auto",) + MODES),
-         "checkpoint_interval_s": _nonneg(0.0)}
+         "checkpoint_interval_s": _nonneg(0.0), "rejoin_s": _pos(0.3)}
 TRAJECTORY_KINDS = {
     "cosine": {"kind": Field("str"), "amplitude_deg": Field("float"),
                "frequency_hz": _pos(1.0), "offset_deg": Field("float", 0.0),
@@ -141,6 +141,19 @@ TRANSPORT = {
     "realtime_deadline_fraction": Field("float", 0.8, exclusive_minimum=0.0, maximum=1.0),
     "on_missing": Field("str", "abort", choices=("abort", "hold")),
     "zenoh": Field("table", {}), "can": Field("table", {}), "faults": Field("table", {}),
+}
+# [transport.can] (bus/can_transport.py): validated by _can_table below. The CLI flags
+# --can-interface / --can-channel / --can-allow-overload override interface, channel and
+# allow_overload for one run.
+CAN_INTERFACES = ("socketcan", "virtual", "zenoh_can")
+TRANSPORT_CAN = {
+    "interface": Field("str", "zenoh_can", choices=CAN_INTERFACES),
+    "channel": Field("str", None, optional=True),  # default: vcan0 (socketcan), apac (others)
+    "bitrate": Field("float", 1.0e6, exclusive_minimum=0.0, maximum=1.0e6),  # nominal, bit/s
+    "fd": Field("bool", False),
+    "data_bitrate": Field("float", None, exclusive_minimum=0.0, maximum=8.0e6, optional=True),
+    "allow_overload": Field("bool", False),
+    "utilisation_limit": Field("float", 0.8, exclusive_minimum=0.0, maximum=1.0),
 }
 JOINT = {"trajectory": Field("table"), "mode": Field("str", None, optional=True,
                                                       choices=("auto",) + MODES),
@@ -233,6 +246,7 @@ class JointConfig:
     mode: str
     trajectory: dict
     checkpoint_interval_s: float = 0.0
+    rejoin_s: float = 0.3
 
     def make_reference(self):
         """The joint's desired trajectory object."""
@@ -279,6 +293,20 @@ def make_reference(spec: dict, key: str):
                                 spec["start_time_s"])
     return PeriodicSplineReference([d(p) for p in spec["points_deg"]], spec["period_s"],
                                    spec["start_time_s"])
+
+
+def _can_table(table) -> dict:
+    """Validate ``[transport.can]`` (defaults filled in; data_bitrate needs fd)."""
+    can = check_table("transport.can", table, TRANSPORT_CAN)
+    if can["channel"] is not None and not can["channel"].strip():
+        raise ConfigError("transport.can.channel = '': must be a non-empty string")
+    rate = can["data_bitrate"]
+    if rate is not None and not can["fd"]:
+        raise ConfigError(f"transport.can.data_bitrate = {rate:g}: needs transport.can.fd = true")
+    if rate is not None and rate < can["bitrate"]:
+        raise ConfigError(f"transport.can.data_bitrate = {rate:g}: must be >= the nominal "
+                          f"transport.can.bitrate = {can['bitrate']:g}")
+    return can
 
 
 def _trajectory(key: str, table) -> dict:
@@ -348,6 +376,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     drive_defaults = check_table("drive", top["drive"], DRIVE, False)
     agent = check_table("agent", top["agent"], AGENT)
     transport = check_table("transport", top["transport"], TRANSPORT)
+    transport["can"] = _can_table(transport["can"])
     transport["faults"] = check_table("transport.faults", transport["faults"], FAULTS)
     lossy = transport["faults"]["drop_state"] > 0 or transport["faults"]["drop_command"] > 0
     if lossy and transport["on_missing"] != "hold":
@@ -420,7 +449,8 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
             name=jn, index=k, apac=gains, pd=pd,
             pd_torque_constant_nominal=p.get("torque_constant_nominal") or h0,
             torque_constant_initial=h0, actuator=actuator, drive=drive, mode=jmode,
-            trajectory=traj, checkpoint_interval_s=agent["checkpoint_interval_s"]))
+            trajectory=traj, checkpoint_interval_s=agent["checkpoint_interval_s"],
+            rejoin_s=agent["rejoin_s"]))
     cfg = RunConfig(
         path=path, robot=robot["name"] or path.stem, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=Tc, substeps=sim["substeps"],

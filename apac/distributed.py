@@ -198,6 +198,7 @@ def agent_main(cfg: RunConfig, args) -> int:
         if args.resume:
             record = read_checkpoint(ckpt, cfg.robot, joint.name)  # CheckpointError: exit 2
             core.controller.restore_state(record["controller"])
+            core.request_rejoin(joint.rejoin_s)
             restored = core.controller.export_state()
             ckpt.with_name(ckpt.name + ".restored").write_bytes(msgpack.packb(restored))
             print(f"apac agent {joint.name}: resumed from {ckpt} (cycle {record['cycle']})",
@@ -240,6 +241,8 @@ def _common_argv(args) -> list[str]:
                         ("--can-channel", getattr(args, "can_channel", None))):
         if value is not None:
             argv += [flag, str(value)]
+    if getattr(args, "can_allow_overload", False):  # CAN: the bus-load override, to the plant
+        argv.append("--can-allow-overload")
     return argv
 
 
@@ -309,6 +312,13 @@ def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
     """``apac run --transport zenoh|can``: spawn and supervise the plant and the agents."""
     from bus.zenoh_session import endpoint, free_tcp_port
 
+    # CAN: refuse a bad interface or an overloaded bus (ConfigError, exit 2) before anything
+    # starts, and pick the zenoh_can endpoint every child gets (APAC_CAN_ZENOH_ENDPOINT)
+    can_env = {}
+    if args.transport == "can":
+        from bus.can_transport import supervisor_env
+
+        can_env = supervisor_env(cfg, args, warn)
     out = prepare_out_dir(out)
     (out / "metrics.json").unlink(missing_ok=True)
     listen = args.listen[0] if args.listen else endpoint(free_tcp_port())
@@ -316,7 +326,7 @@ def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
     common = _common_argv(args)
     sup = Supervisor()
     stop = _StopFlag().install()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **can_env)  # CAN: APAC_CAN_ZENOH_ENDPOINT
     t0 = time.perf_counter()
     failure: ChildFailed | None = None
     try:

@@ -30,6 +30,8 @@ MAX_NODE_ID = 31  # 6-bit field in ODrive, 31 keeps the 11-bit id below 0x400 | 
 DRIVE_KIND = {0: "TORQUE", 1: "CURRENT", 2: "VOLTAGE"}
 CONTROL_MODE = DRIVE_KIND  # the command kind matches the drive kind one to one
 DRIVE_STATE = {0: "UNDEFINED", 1: "IDLE", 8: "CLOSED_LOOP_CONTROL"}  # ODrive AxisState values
+RUN_COMMAND = {0: "STOP", 1: "START"}  # Run_Control (added for bus/can_transport.py)
+STOP_REASON = {0: "NONE", 1: "COMPLETE", 2: "ERROR"}
 
 
 @dataclass(frozen=True)
@@ -187,6 +189,35 @@ MESSAGES: tuple[Msg, ...] = (
         (Sig("Identify", 0, 1, minimum=0, maximum=1, comment="ODrive 0.6 field; ignored."),),
         "Clears latched faults and re-arms the watchdog, as ODrive Clear_Errors (firmware 0.6 "
         "layout, DLC 1).",
+    ),
+    # -- run control, added for bus/can_transport.py (the bus ports of the distributed run) --
+    Msg(
+        "Get_Capabilities", 0x06, 0, "Agent", (),
+        "Capabilities request of the agent: the drive answers with Capabilities_A and "
+        "Capabilities_B (DLC 0, no signals). Deviation from ODrive: 0x06 is Address there "
+        "(firmware 0.6 discovery request/reply).",
+    ),
+    Msg(
+        "Agent_Ready", 0x0B, 8, "Agent",
+        (Sig("Control_Mode", 0, 8, minimum=0, maximum=255, choices=CONTROL_MODE,
+             comment="The command mode the agent selected; its commands will be of this mode."),
+         Sig("Agent_Pid", 32, 32, unit="", minimum=1, maximum=0xFFFFFFFF,
+             comment="Process id of the agent (supervision and logs).")),
+        "The agent is set up and waits for the start (repeated until Run_Control START). "
+        "Like ODrive Set_Controller_Mode (same id: the host tells the drive its control mode; "
+        "ODrive: Control_Mode u32 + Input_Mode u32), here Control_Mode u8 in byte 0 and the "
+        "agent's pid u32 in bytes 4-7, bytes 1-3 unused.",
+    ),
+    Msg(
+        "Run_Control", 0x07, 2, "Drive",
+        (Sig("Run_Command", 0, 8, minimum=0, maximum=255, choices=RUN_COMMAND,
+             comment="START: the first SYNC follows; STOP: the run is over, the agent exits."),
+         Sig("Stop_Reason", 8, 8, minimum=0, maximum=255, choices=STOP_REASON,
+             comment="Why the run stopped (NONE with START).")),
+        "Start / stop of the run, sent by the lockstep clock master (the plant, on behalf of "
+        "the drive of this node) to every node's agent: one frame per node, not a node-0 "
+        "broadcast (node 0 carries SYNC only). Same id as ODrive Set_Axis_State (closed loop / "
+        "idle) but from the clock master to the agent, with its own layout.",
     ),
 )
 

@@ -59,7 +59,7 @@ class StateHandler:
                 stats.dropped["stale"] += 1
                 return
             try:
-                value = self.core.step(st.cycle, st.q, st.qdot, st.current)
+                value = self.core.step(st.cycle, st.q, st.qdot, st.current, st.fault)
             except Exception as exc:  # noqa: BLE001 - reported by the main thread
                 self.error = exc
                 return

@@ -8,6 +8,32 @@ time is always ``cycle * control_period_s``, never a wall clock.
 from __future__ import annotations
 
 
+class Rejoin:
+    """A quintic offset that brings the reference from a measured state back onto the nominal
+    trajectory: ``h(0) = q - q_d``, ``h'(0) = q' - q_d'``, ``h''(0) = 0`` and
+    ``h = h' = h'' = 0`` at ``T`` (a restarted agent must not see a step in ``s``)."""
+
+    def __init__(self, t0: float, offset: float, offset_rate: float, duration_s: float):
+        self.t0 = t0
+        self.T = duration_s
+        T = duration_s
+        a0, a1 = offset, offset_rate
+        # h(tau) = a0 + a1 tau + a3 tau^3 + a4 tau^4 + a5 tau^5 (a2 = 0), zero state at T
+        self.c = (a0, a1,
+                  (-10.0 * a0 - 6.0 * a1 * T) / T ** 3,
+                  (15.0 * a0 + 8.0 * a1 * T) / T ** 4,
+                  (-6.0 * a0 - 3.0 * a1 * T) / T ** 5)
+
+    def sample(self, t: float) -> tuple[float, float, float] | None:
+        tau = t - self.t0
+        if tau >= self.T:
+            return None
+        a0, a1, a3, a4, a5 = self.c
+        return (a0 + tau * (a1 + tau * tau * (a3 + tau * (a4 + tau * a5))),
+                a1 + tau * tau * (3.0 * a3 + tau * (4.0 * a4 + 5.0 * a5 * tau)),
+                tau * (6.0 * a3 + tau * (12.0 * a4 + 20.0 * a5 * tau)))
+
+
 class JointAgentCore:
     """Joint k's controller and desired trajectory.
 
@@ -29,9 +55,31 @@ class JointAgentCore:
         self.reference = reference
         self.control_period_s = float(control_period_s)
         self.mode = controller.mode
+        self._rejoin_request: float | None = None
+        self.rejoin: Rejoin | None = None
 
-    def step(self, cycle: int, q: float, qdot: float, current: float | None) -> float:
-        """Command for control cycle ``cycle`` from that cycle's measurements."""
+    def request_rejoin(self, duration_s: float) -> None:
+        """After a restart: at the first step with the drive armed, rejoin the trajectory
+        from the measured state over ``duration_s`` (quintic), instead of a step in ``e``."""
+        self._rejoin_request = float(duration_s)
+
+    def step(self, cycle: int, q: float, qdot: float, current: float | None,
+             fault: int = 0) -> float:
+        """Command for control cycle ``cycle`` from that cycle's measurements.
+
+        While the drive reports a fault (``fault != 0``) its output is zero whatever is sent:
+        the adaptive state is frozen (no wind-up) until the drive is re-armed.
+        """
         t = cycle * self.control_period_s
         q_d, qdot_d, qddot_d = self.reference.sample(t)
-        return self.controller.command(t, q, qdot, q_d, qdot_d, qddot_d, current)
+        if self._rejoin_request is not None and not fault:
+            self.rejoin = Rejoin(t, q - q_d, qdot - qdot_d, self._rejoin_request)
+            self._rejoin_request = None
+        if self.rejoin is not None:
+            h = self.rejoin.sample(t)
+            if h is None:
+                self.rejoin = None
+            else:
+                q_d, qdot_d, qddot_d = q_d + h[0], qdot_d + h[1], qddot_d + h[2]
+        return self.controller.command(t, q, qdot, q_d, qdot_d, qddot_d, current,
+                                       adapt=not fault)

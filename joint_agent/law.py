@@ -176,7 +176,7 @@ class APACJointController:
 
     # -- the law ---------------------------------------------------------------------------
     def command(self, t: float, q: float, qdot: float, q_d: float, qdot_d: float,
-                qddot_d: float, current: float | None = None) -> float:
+                qddot_d: float, current: float | None = None, adapt: bool = True) -> float:
         """One control period: the command for this cycle, then the adaptation step.
 
         Parameters
@@ -189,6 +189,9 @@ class APACJointController:
             Desired position, velocity, acceleration of this joint.
         current : float, optional
             Measured armature current [A]; required in voltage mode.
+        adapt : bool
+            False freezes the adaptive state for this period (the drive reports a fault: its
+            output is zero, and adapting then would wind the weights up).
 
         Returns
         -------
@@ -231,11 +234,15 @@ class APACJointController:
                 # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
                 u_rate = self._eq32 * sg[3] * z
                 h_rate_current = current  # Eq. 25 with the measured current (module doc)
-            if not self.torque_constant_known:
+            if not self.torque_constant_known and adapt:
                 h_new = h_hat + Tc * g.Q_h * h_rate_current * s  # Eq. 25
                 # projection onto [h_min, h_max] keeps the division of Eq. 24 safe
                 self.torque_constant_estimate = min(max(h_new, g.h_min), g.h_max)
 
+        self.last_sliding_variable = s
+        self.last_desired_torque = tau_d
+        if not adapt:
+            return float(out)
         # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
         rates = np.array([-sg[0] * v_dot * s, -sg[1] * v * s, -sg[2] * s, u_rate])
         if g.sigma > 0:  # sigma-modification (Remark 5): w' = ... - sigma w
@@ -245,8 +252,6 @@ class APACJointController:
         if g.weight_bound > 0:  # projection onto [-bound, bound] (Remark 5)
             np.clip(W, -g.weight_bound, g.weight_bound, out=W)
         self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho         (Eq. 18)
-        self.last_sliding_variable = s
-        self.last_desired_torque = tau_d
         return float(out)
 
     @property
@@ -334,7 +339,7 @@ class PDJointController:
         self.control_period_s = float(control_period_s)
         self.torque_constant_nominal = float(torque_constant_nominal)
 
-    def command(self, t, q, qdot, q_d, qdot_d, qddot_d, current=None) -> float:
+    def command(self, t, q, qdot, q_d, qdot_d, qddot_d, current=None, adapt=True) -> float:
         """Command of one period (same signature as :meth:`APACJointController.command`)."""
         g = self.gains
         s = (qdot - qdot_d) + g.Lambda * (q - q_d)

@@ -118,6 +118,7 @@ class Drive:
         self.command_value = 0.0
         self.rejected = 0
         self.saturated = 0
+        self.ignored_while_faulted = 0
 
     @property
     def capabilities(self) -> DriveCapabilities:
@@ -133,7 +134,11 @@ class Drive:
             else None)
 
     def accept(self, mode: str, value: float, t: float) -> bool:
-        """Take a command at simulator time ``t``; False (counted, not applied) if invalid."""
+        """Take a command at simulator time ``t``; False (counted, not applied) if invalid or
+        if the drive is latched (a faulted drive ignores commands until cleared)."""
+        if self.fault:
+            self.ignored_while_faulted += 1
+            return False
         if mode not in ACCEPTED_COMMANDS[self.kind] or not math.isfinite(value):
             self.rejected += 1
             return False

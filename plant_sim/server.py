@@ -140,7 +140,10 @@ class CommandCollector:
             if self.got[k]:
                 stats.dropped["duplicate"] += 1
                 return
-            if not self._plant.apply_command(k, msg.mode, msg.value):
+            if self._plant.drives[k].fault:
+                self._plant.apply_command(k, msg.mode, msg.value)  # counted by the drive
+                stats.dropped["drive_faulted"] += 1
+            elif not self._plant.apply_command(k, msg.mode, msg.value):
                 stats.dropped["refused_by_drive"] += 1
             self.got[k] = True
             if self.present[k]:

@@ -72,7 +72,8 @@ def test_explicit_mode_the_drive_cannot_serve_is_refused_before_the_run(run_apac
     _, stderr = p.communicate(timeout=100)
     assert p.returncode == 2
     assert re.search(r"joint joint[12]: current mode refused: its voltage drive serves only "
-                     r"voltage\napac: error: agent joint[12] \(pid \d+\) exited with code 2", stderr)
+                     r"voltage\napac: error: agent joint[12] \(pid \d+\) exited with code 2",
+                     stderr)
     assert "Traceback" not in stderr
     assert not (out / "metrics.json").exists()
     pids = json.loads((out / "processes.json").read_text())

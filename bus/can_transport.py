@@ -1,0 +1,820 @@
+"""CAN ports of the plant and of one joint agent (python-can buses, frames of ``apac_can.dbc``).
+
+The same interface as :mod:`bus.zenoh_transport` (``apac.distributed`` picks one by
+``--transport``), over a python-can bus: ``socketcan`` (``vcan0`` or a real ``can0``),
+``virtual`` (buses of one process only: tests) or ``zenoh_can`` (:mod:`bus.zenoh_can`, raw
+frames between processes over Zenoh on loopback, for machines without the vcan module).
+
+Frames (``bus/apac_can.dbc``, ids ``node << 5 | cmd``, node = joint index + 1)
+-------------------------------------------------------------------------------
+Start-up, per node::
+
+    agent -> drive   Get_Capabilities (0x06, DLC 0)     repeated every 0.25 s until answered
+    drive -> agent   Capabilities_A (0x04), Capabilities_B (0x05)
+    agent -> drive   Agent_Ready (0x0B: mode, pid)      repeated until the start
+    drive -> agent   Run_Control (0x07: START | STOP, reason)   to every node
+
+Every control cycle ``c`` (lockstep and realtime clocks alike), in this order::
+
+    plant            SYNC (0x000, Cycle = c mod 2^32)    once, before the first joint's frames
+    plant (drive k)  classical: [Heartbeat (0x01) when the fault bits change,]
+                                Get_Iq (0x14), Get_Encoder_Estimates (0x09)
+                     CAN-FD:    State_FD (0x10: q, q', i, cycle, fault bits)
+    agent k          classical: Set_Input_Torque | _Current | _Voltage (0x0E | 0x08 | 0x0A)
+                     CAN-FD:    Command_FD (0x1E: value, cycle, mode)
+
+Agent k's state is complete on its Get_Encoder_Estimates (sent last) or State_FD: then the
+port calls the state handler with ``StateMsg(c, c * Tc, q, q', i, fault)`` on its receive
+thread (``i`` from this cycle's Get_Iq, None if none came). The classical state frames carry
+no cycle: the SYNC before them gives it (frames of one sender keep their order on CAN and
+on ``zenoh_can``). Values are float32 on the wire, so the run equals the in-process run only
+within float32 quantisation (``tests/can_run_test.py`` measures it).
+
+What each port accepts
+----------------------
+Agent k's bus has acceptance filters for node k's ids and node 0 (SYNC) only: it never
+sees another joint's frames (kernel filters on socketcan, python-can's software filters on
+the others). Both ports decode and check every frame they get (:mod:`bus.can_codec`): wrong
+length or format, unknown id, NaN / Inf, out-of-range enum, wrong node, a command for
+another than the current SYNC cycle (``stale_cycle`` / ``future_cycle``), a command of
+another mode than the agent announced (``wrong_mode``), a frame a node of this kind never
+receives (``wrong_kind``), a duplicate state frame, error and remote frames: each is counted
+in the port's ``dropped`` Counter (reason -> count) and never handed on. A late command in a
+realtime run is therefore counted as ``stale_cycle`` by the plant's port (the Zenoh path
+counts it in ``late_commands``).
+
+Bus load (``bus.bus_load``, worst-case bit stuffing, limit ``utilisation_limit`` = 0.8)
+------------------------------------------------------------------------------------
+Per cycle: classical CAN 1 SYNC (4 bytes) + 3 frames of 8 bytes per joint; CAN-FD 1 classical
+SYNC + per joint one State_FD (20 bytes) and one Command_FD (12 bytes). The plant refuses a
+configuration that does not fit (one line, exit 2) unless ``transport.can.allow_overload``
+(or ``--can-allow-overload``): a lockstep run over ``zenoh_can`` or ``virtual`` simulates
+time, so it still runs; a real bus at that load could not keep a realtime clock.
+
+- two-link at 0.25 ms (4 kHz), 2 joints: classical 1 Mbit/s 362 % (28,000 frames/s);
+  CAN-FD 1 / 8 Mbit/s 131.5 %; nothing fits at 4 kHz, the override is needed.
+- two-link at 1 kHz (``configs/two_link_1khz.toml``): classical 90.5 % (does not fit);
+  CAN-FD 1 / 5 Mbit/s 38.7 % (fits).
+- six-joint biped at 1 kHz: classical 252.5 % (19,000 frames/s); CAN-FD 1 Mbit/s nominal /
+  5 Mbit/s data 97.2 % (does not fit 0.8; the data rate would have to be >= 7.9 Mbit/s);
+  **chosen: 1 Mbit/s nominal / 8 Mbit/s data, 79.6 % worst case (68.3 % without stuffing),
+  13,000 frames/s, 2.85 Mbit/s of bits** -- fits, with a thin margin; 8 Mbit/s is the top
+  rate of ISO 11898-2:2016 (SIC) transceivers. The configuration::
+
+      [transport.can]
+      fd = true
+      bitrate = 1_000_000        # arbitration phase
+      data_bitrate = 8_000_000   # data phase (BRS)
+
+  (The biped's own 0.2 ms period, 5 kHz, fits no CAN bus: 398 % at 1 / 8 Mbit/s.)
+
+On socketcan the bit rates belong to the link (``ip link set can0 type can bitrate 1000000
+dbitrate 8000000 fd on``); the config's values are then only used for the bus-load check.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import queue
+import sys
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from apac.config import CAN_INTERFACES, ConfigError
+
+from . import bus_load as bl
+from . import can_codec as cc
+from .can_codec import CanFrameError
+from .messages import ClearFaultMsg, CommandMsg, ControlMsg, MessageError, ReadyMsg, StateMsg
+
+DEFAULT_CHANNELS = {"socketcan": "vcan0", "virtual": "apac", "zenoh_can": "apac"}
+FD_DATA_BITRATE_HINT = 8.0e6  # the CAN-FD figure reported next to a classical bus
+CAPABILITIES_RETRY_S = 0.25
+MAX_SYNC_GAP = 1000  # an agent ignores a SYNC more than this many cycles ahead (spoofed)
+RX_POLL_S = 0.1
+NODE_MASK = 0x7E0  # acceptance mask: the node bits of an 11-bit id
+
+REASON_DUPLICATE = "duplicate"
+REASON_BEFORE_SYNC = "before_sync"
+REASON_ERROR_FRAME = "error_frame"
+REASON_REMOTE_FRAME = "remote_frame"
+REASON_UNENCODABLE = "unencodable"
+REASON_HANDLER_ERROR = "handler_error"
+
+_STOP_REASON_TEXT = {"none": "", "complete": "run complete", "error": "the plant stopped with "
+                     "an error (see its log)"}
+
+
+# ----------------------------------------------------------------------------- settings
+
+
+@dataclass(frozen=True)
+class CanSettings:
+    """The resolved ``[transport.can]`` table with the command-line overrides."""
+
+    interface: str
+    channel: str
+    bitrate: float
+    fd: bool
+    data_bitrate: float | None
+    allow_overload: bool
+    utilisation_limit: float
+
+    @property
+    def brs(self) -> bool:
+        """Bit-rate switch: FD frames with a faster data phase."""
+        return self.fd and self.data_bitrate is not None and self.data_bitrate != self.bitrate
+
+
+def can_settings(cfg, args=None) -> CanSettings:
+    """``cfg.transport["can"]`` with ``--can-interface``, ``--can-channel`` and
+    ``--can-allow-overload`` applied.
+
+    Raises
+    ------
+    ConfigError
+        An unknown ``--can-interface`` or an empty ``--can-channel``.
+    """
+    t = dict(cfg.transport.get("can") or {})
+    interface = getattr(args, "can_interface", None) or t.get("interface") or "zenoh_can"
+    if interface not in CAN_INTERFACES:
+        raise ConfigError(f"--can-interface = {interface!r}: must be one of "
+                          f"{', '.join(repr(i) for i in CAN_INTERFACES)}")
+    channel = getattr(args, "can_channel", None)
+    if channel is not None and not str(channel).strip():
+        raise ConfigError("--can-channel = '': must be a non-empty name")
+    channel = channel or t.get("channel") or DEFAULT_CHANNELS[interface]
+    return CanSettings(
+        interface=interface, channel=str(channel), bitrate=float(t.get("bitrate", 1.0e6)),
+        fd=bool(t.get("fd", False)), data_bitrate=t.get("data_bitrate"),
+        allow_overload=bool(t.get("allow_overload", False)
+                            or getattr(args, "can_allow_overload", False)),
+        utilisation_limit=float(t.get("utilisation_limit", bl.DEFAULT_LIMIT)))
+
+
+# ----------------------------------------------------------------------------- bus load
+
+
+def _load(n_joints: int, control_period_s: float, bitrate: float, fd: bool,
+          data_bitrate: float | None) -> dict:
+    return bl.bus_load(**bl.protocol_frames(n_joints, fd), control_rate_hz=1.0 / control_period_s,
+                       nominal_bitrate=bitrate, data_bitrate=data_bitrate if fd else None)
+
+
+def _summary(load: dict, limit: float) -> dict:
+    fit = bl.check_fit(load, limit)
+    return {"frames_per_s": load["frames_per_s"], "bits_per_s": load["bits_per_s"],
+            "utilisation": load["utilisation"], "nominal_bitrate": load["nominal_bitrate"],
+            "data_bitrate": load["data_bitrate"], "fits": fit.ok,
+            "max_control_rate_hz": bl.max_control_rate_hz(load, limit), "message": fit.message}
+
+
+def bus_load_report(n_joints: int, control_period_s: float, s: CanSettings) -> dict:
+    """The ``bus_load`` entry of ``metrics.json``.
+
+    Returns
+    -------
+    dict
+        ``configured`` (the bus of this run), ``classical`` (at the nominal bit rate) and
+        ``fd`` (CAN-FD at the configured data bit rate, else 8 Mbit/s), each with frames/s,
+        bits/s (worst-case stuffing), utilisation, whether it fits ``limit`` and the one-line
+        verdict; ``fd_min_data_bitrate`` (the lowest data rate that fits), ``limit``,
+        ``control_rate_hz``, ``frames_per_cycle`` and whether the overload was allowed.
+    """
+    limit = s.utilisation_limit
+    classical = _load(n_joints, control_period_s, s.bitrate, False, None)
+    fd_rate = s.data_bitrate if (s.fd and s.data_bitrate) else FD_DATA_BITRATE_HINT
+    fd = _load(n_joints, control_period_s, s.bitrate, True, fd_rate)
+    configured = _load(n_joints, control_period_s, s.bitrate, s.fd, s.data_bitrate)
+    frames = bl.protocol_frames(n_joints, s.fd)
+    per_cycle = sum(frames["frames_per_cycle_by_dlc"].values()) + sum(
+        (frames["classical_on_fd"] or {}).values())
+    return {
+        "bus": "CAN-FD" if s.fd else "classical CAN", "interface": s.interface,
+        "control_rate_hz": 1.0 / control_period_s, "limit": limit, "worst_case_stuffing": True,
+        "frames_per_cycle": per_cycle, "overload_allowed": s.allow_overload,
+        "configured": _summary(configured, limit), "classical": _summary(classical, limit),
+        "fd": _summary(fd, limit), "fd_min_data_bitrate": bl.min_data_bitrate(fd, limit),
+    }
+
+
+def check_bus_load(n_joints: int, control_period_s: float, s: CanSettings,
+                   warn=None, clock: str = "lockstep") -> dict:
+    """Refuse a bus that cannot carry the traffic, unless the overload is allowed.
+
+    Returns
+    -------
+    dict
+        :func:`bus_load_report`.
+
+    Raises
+    ------
+    ConfigError
+        One line with the numbers when the configured bus does not fit and
+        ``allow_overload`` is off.
+    """
+    report = bus_load_report(n_joints, control_period_s, s)
+    conf = report["configured"]
+    if conf["fits"]:
+        return report
+    if not s.allow_overload:
+        raise ConfigError(f"transport.can: {conf['message']}; set transport.can.allow_overload "
+                          "= true or pass --can-allow-overload to run anyway (lockstep time is "
+                          "simulated)")
+    if warn is not None:
+        extra = (" (a real bus could not keep this realtime clock)" if clock == "realtime"
+                 else "")
+        warn(f"apac: warning: CAN bus overloaded, run anyway (allow_overload){extra}: "
+             f"{conf['message']}")
+    return report
+
+
+def supervisor_env(cfg, args, warn=None) -> dict:
+    """Checks and environment of ``apac run --transport can`` (called by the supervisor).
+
+    Refuses (ConfigError, exit 2) the ``virtual`` interface (its buses connect one process
+    only), a missing socketcan interface, and an overloaded bus; for ``zenoh_can`` returns
+    ``{APAC_CAN_ZENOH_ENDPOINT: endpoint}`` for every child: the variable's value if it is
+    already set (so that ``python -m can.logger -i zenoh_can`` can be attached), else a free
+    loopback port.
+    """
+    s = can_settings(cfg, args)
+    if s.interface == "virtual":
+        raise ConfigError("--can-interface virtual: python-can's virtual bus connects the buses "
+                          "of one process only, and apac run starts one process per agent: use "
+                          "zenoh_can (the default) or socketcan")
+    if s.interface == "socketcan" and not Path("/sys/class/net", s.channel).exists():
+        raise ConfigError(f"--can-interface socketcan: no network interface {s.channel!r} "
+                          "(a virtual one: modprobe vcan; ip link add dev vcan0 type vcan; "
+                          "ip link set up vcan0)")
+    check_bus_load(len(cfg.joints), cfg.control_period_s, s, warn, getattr(args, "clock",
+                                                                          "lockstep"))
+    if s.interface != "zenoh_can":
+        return {}
+    from .zenoh_can import ENV_ENDPOINT
+    from .zenoh_session import endpoint, free_tcp_port
+
+    return {ENV_ENDPOINT: os.environ.get(ENV_ENDPOINT) or endpoint(free_tcp_port())}
+
+
+def open_bus(s: CanSettings, can_filters=None) -> can.BusABC:
+    """Open the python-can bus of ``s``.
+
+    Raises
+    ------
+    ConfigError
+        The interface cannot be opened (one line).
+    """
+    try:
+        if s.interface == "zenoh_can":
+            if "zenoh_can" in can.interfaces.BACKENDS:
+                return can.Bus(interface="zenoh_can", channel=s.channel, fd=s.fd,
+                               can_filters=can_filters)
+            from .zenoh_can import ZenohCanBus  # the package is not installed: no entry point
+
+            return ZenohCanBus(channel=s.channel, fd=s.fd, can_filters=can_filters)
+        if s.interface == "virtual":
+            from can.bus import CanProtocol
+
+            return can.Bus(interface="virtual", channel=s.channel, can_filters=can_filters,
+                           protocol=CanProtocol.CAN_FD if s.fd else CanProtocol.CAN_20)
+        return can.Bus(interface="socketcan", channel=s.channel, fd=s.fd,
+                       can_filters=can_filters)
+    except (can.CanError, OSError, ValueError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ConfigError(f"transport.can: cannot open {s.interface} channel {s.channel!r}: "
+                          f"{first}") from None
+
+
+# ----------------------------------------------------------------------------- run frames
+
+
+@dataclass(frozen=True, slots=True)
+class CapabilitiesRequestFrame:
+    """Get_Capabilities (0x06): the agent asks its drive's capabilities."""
+
+    node_id: int
+
+
+@dataclass(frozen=True, slots=True)
+class AgentReadyFrame:
+    """Agent_Ready (0x0B): the agent is set up, with its selected mode and pid."""
+
+    node_id: int
+    mode: str
+    pid: int
+
+
+@dataclass(frozen=True, slots=True)
+class RunControlFrame:
+    """Run_Control (0x07): ``command`` start | stop, ``reason`` none | complete | error."""
+
+    node_id: int
+    command: str
+    reason: str
+
+
+_RUN_FRAMES = ("Get_Capabilities", "Agent_Ready", "Run_Control")
+
+
+def _encode_run(base: str, node_id: int, signals: dict) -> tuple[int, bytes]:
+    try:
+        entry = cc.protocol().by_name[(base, node_id)]
+    except KeyError:
+        raise ValueError(f"message {base} not declared for node {node_id!r}") from None
+    message = entry.message
+    data = bytes(message.encode(signals, scaling=False, strict=True)) if message.signals else b""
+    return message.frame_id, data
+
+
+def encode_capabilities_request(node_id: int) -> tuple[int, bytes]:
+    """Encode Get_Capabilities (DLC 0)."""
+    return _encode_run("Get_Capabilities", node_id, {})
+
+
+def encode_agent_ready(node_id: int, mode: str, pid: int) -> tuple[int, bytes]:
+    """Encode Agent_Ready: Control_Mode u8 (byte 0), Agent_Pid u32 (bytes 4-7)."""
+    values = cc.protocol().values["Control_Mode"]
+    if mode not in values:
+        raise ValueError(f"mode must be one of {sorted(values)}, got {mode!r}")
+    if isinstance(pid, bool) or not isinstance(pid, int) or not 1 <= pid <= 0xFFFFFFFF:
+        raise ValueError(f"pid must be an int in 1..2^32-1, got {pid!r}")
+    return _encode_run("Agent_Ready", node_id, {"Control_Mode": values[mode], "Agent_Pid": pid})
+
+
+def encode_run_control(node_id: int, command: str, reason: str = "none") -> tuple[int, bytes]:
+    """Encode Run_Control: Run_Command (start | stop), Stop_Reason (none | complete | error)."""
+    p = cc.protocol()
+    try:
+        signals = {"Run_Command": p.values["Run_Command"][command],
+                   "Stop_Reason": p.values["Stop_Reason"][reason]}
+    except KeyError:
+        raise ValueError(f"bad Run_Control {command!r} / {reason!r}") from None
+    return _encode_run("Run_Control", node_id, signals)
+
+
+def _decode_run(entry, arbitration_id: int, payload: bytes, is_fd: bool):
+    """The checks of ``can_codec.decode_frame`` for the run-control frames, then the frame."""
+    message = entry.message
+    if bool(is_fd) != message.is_fd:
+        raise CanFrameError(cc.REASON_WRONG_FORMAT, f"{message.name} (0x{arbitration_id:03X}) "
+                                                    "must be a classical CAN frame")
+    if len(payload) != message.length:
+        raise CanFrameError(cc.REASON_WRONG_LENGTH,
+                            f"{message.name} (0x{arbitration_id:03X}) needs {message.length} "
+                            f"data bytes, got {len(payload)}")
+    raw = message.decode(payload, decode_choices=False, scaling=False) if message.signals else {}
+    for sig, allowed in entry.enums:
+        if raw[sig] not in allowed:
+            raise CanFrameError(cc.REASON_OUT_OF_RANGE,
+                                f"{message.name}.{sig} = {raw[sig]} is not one of "
+                                f"{sorted(allowed)}")
+    for sig, lo, hi in entry.ranges:
+        if not lo <= raw[sig] <= hi:
+            raise CanFrameError(cc.REASON_OUT_OF_RANGE,
+                                f"{message.name}.{sig} = {raw[sig]} is outside {lo}..{hi}")
+    choices = cc.protocol().choices
+    n = entry.node_id
+    if entry.base == "Get_Capabilities":
+        return CapabilitiesRequestFrame(n)
+    if entry.base == "Agent_Ready":
+        return AgentReadyFrame(n, choices["Control_Mode"][int(raw["Control_Mode"])],
+                               int(raw["Agent_Pid"]))
+    return RunControlFrame(n, choices["Run_Command"][int(raw["Run_Command"])],
+                           choices["Stop_Reason"][int(raw["Stop_Reason"])])
+
+
+def decode_message(msg: can.Message):
+    """Decode and validate one received python-can message (codec frames and run frames).
+
+    Raises
+    ------
+    CanFrameError
+        Everything a receiver must drop (``reason`` is the counter key).
+    """
+    if msg.is_error_frame:
+        raise CanFrameError(REASON_ERROR_FRAME, "CAN error frame")
+    if msg.is_remote_frame:
+        raise CanFrameError(REASON_REMOTE_FRAME,
+                            f"remote frame 0x{msg.arbitration_id:03X}: this protocol uses none")
+    if msg.is_extended_id:
+        raise CanFrameError(cc.REASON_UNKNOWN_ID, f"extended id 0x{msg.arbitration_id:08X}: "
+                                                  "this protocol uses 11-bit ids")
+    entry = cc.protocol().entries.get(msg.arbitration_id)
+    if entry is not None and entry.base in _RUN_FRAMES:
+        return _decode_run(entry, msg.arbitration_id, bytes(msg.data), msg.is_fd)
+    return cc.decode_frame(msg.arbitration_id, msg.data, msg.is_fd)
+
+
+def _message(encoded: tuple[int, bytes], fd: bool = False, brs: bool = False) -> can.Message:
+    arb, data = encoded
+    return can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=fd,
+                       bitrate_switch=fd and brs, check=False)
+
+
+# ----------------------------------------------------------------------------- common shell
+
+
+class _CanPort:
+    """A bus, a receive thread that decodes and dispatches every frame, drop counters."""
+
+    def __init__(self, settings: CanSettings, can_filters=None, name: str = "can-rx"):
+        self.settings = settings
+        self.dropped: Counter = Counter()
+        self.frames_sent = 0
+        self.frames_received = 0
+        self.frames_accepted = 0
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self._send_lock = threading.Lock()
+        self._closed = threading.Event()
+        self._reported_handler_error = False
+        self.bus = open_bus(settings, can_filters)
+        self._thread = threading.Thread(target=self._rx_loop, daemon=True, name=name)
+        self._thread.start()
+
+    def _send(self, encoded: tuple[int, bytes], fd: bool = False) -> None:
+        msg = _message(encoded, fd, self.settings.brs)
+        with self._send_lock:
+            if self._closed.is_set():
+                return
+            try:
+                self.bus.send(msg)
+            except can.CanError as exc:
+                self.dropped["send_failed"] += 1
+                if self.dropped["send_failed"] == 1:
+                    print(f"apac can: send failed: {exc}", file=sys.stderr, flush=True)
+                return
+            self.frames_sent += 1
+
+    def _rx_loop(self) -> None:
+        bus = self.bus
+        while not self._closed.is_set():
+            try:
+                msg = bus.recv(RX_POLL_S)
+            except (can.CanError, OSError, ValueError):
+                if self._closed.is_set():
+                    return
+                self.dropped["receive_error"] += 1
+                time.sleep(RX_POLL_S)
+                continue
+            if msg is None:
+                continue
+            self.frames_received += 1
+            try:
+                self._on_frame(decode_message(msg))
+            except CanFrameError as exc:
+                self.dropped[exc.reason] += 1
+            except MessageError:
+                self.dropped["malformed"] += 1
+            except Exception as exc:  # noqa: BLE001 - a handler bug must not kill the bus thread
+                self.dropped[REASON_HANDLER_ERROR] += 1
+                if not self._reported_handler_error:
+                    self._reported_handler_error = True
+                    print(f"apac can: frame handler failed: {type(exc).__name__}: {exc}",
+                          file=sys.stderr, flush=True)
+            else:
+                self.frames_accepted += 1
+
+    def _on_frame(self, frame) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def counters(self) -> dict:
+        """Frames sent, received, accepted and dropped by reason."""
+        return {"sent": self.frames_sent, "received": self.frames_received,
+                "accepted": self.frames_accepted, "dropped": dict(sorted(self.dropped.items()))}
+
+    def recv(self, timeout: float):
+        """Next event (see the subclasses), or None after ``timeout`` s."""
+        try:
+            return self.events.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        """Stop the receive thread and shut the bus down (idempotent)."""
+        if self._closed.is_set():
+            return
+        with self._send_lock:
+            self._closed.set()
+        self._thread.join(timeout=2.0)
+        with contextlib.suppress(Exception):
+            self.bus.shutdown()
+
+
+# ----------------------------------------------------------------------------- the plant
+
+
+class CanPlantPort(_CanPort):
+    """The plant's side: every drive's node, and the SYNC clock.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+        Joints, control period and ``[transport.can]``.
+    args : argparse.Namespace or None
+        ``can_interface``, ``can_channel``, ``can_allow_overload`` overrides.
+    capabilities : list of dict
+        Each drive's ``DriveCapabilities.to_dict()``, answered on Get_Capabilities.
+
+    Raises
+    ------
+    ConfigError
+        Overloaded bus (without the override), more joints than the DBC declares, or a bus
+        that cannot be opened.
+    """
+
+    def __init__(self, cfg, args, capabilities, warn=None):
+        s = can_settings(cfg, args)
+        self.joints = list(cfg.joint_names)
+        self.n = len(self.joints)
+        if self.n > cc.max_node_id():
+            raise ConfigError(f"{self.n} joints but bus/apac_can.dbc declares node ids "
+                              f"1..{cc.max_node_id()}: regenerate it with python "
+                              f"bus/make_dbc.py --nodes {self.n}")
+        self.control_period_s = cfg.control_period_s
+        self.bus_load = check_bus_load(self.n, cfg.control_period_s, s, warn,
+                                       getattr(args, "clock", "lockstep"))
+        self._caps = []
+        for k, c in enumerate(capabilities):
+            self._caps.append(cc.encode_capabilities(
+                k + 1, kind=c["kind"], has_current_servo=c["has_current_servo"],
+                torque_constant=c["torque_constant"] if c["torque_constant_known"] else None,
+                max_command=c["max_command"], watchdog_s=c["watchdog_s"],
+                current_bandwidth_hz=c["current_bandwidth_hz"]))
+        self._kinds = [c["kind"] for c in capabilities]
+        self.modes: list[str | None] = [None] * self.n  # as announced by Agent_Ready
+        self._handler = None
+        self._cycle: int | None = None  # the cycle of the last SYNC sent (full count)
+        self._fault_sent: list[int | None] = [None] * self.n
+        self.syncs_sent = 0
+        self.periodic_sent = 0  # SYNC + state frames (what bus_load counts, with the commands)
+        self.commands_accepted = 0
+        self._stop_sent = False
+        super().__init__(s, None, "can-plant-rx")
+        self.endpoint = (getattr(self.bus, "endpoint", "") if s.interface == "zenoh_can"
+                         else f"{s.interface}:{s.channel}")
+
+    # -- receive (bus thread) --------------------------------------------------------------
+    def _on_frame(self, frame) -> None:
+        node = frame.node_id
+        if not 1 <= node <= self.n:
+            raise CanFrameError(cc.REASON_WRONG_NODE, f"{type(frame).__name__} for node {node}; "
+                                                      f"the drives are nodes 1..{self.n}")
+        k = node - 1
+        if isinstance(frame, cc.CommandFrame):
+            expected = self._cycle
+            if expected is None:
+                raise CanFrameError(cc.REASON_FUTURE_CYCLE, f"command of node {node} before "
+                                                            "the first SYNC")
+            cc.check_command(frame, node, expected, self.modes[k])
+            self.commands_accepted += 1
+            handler = self._handler
+            if handler is not None:
+                handler(k, CommandMsg(expected, frame.mode, frame.value))
+        elif isinstance(frame, CapabilitiesRequestFrame):
+            a, b = self._caps[k]
+            self._send(a)
+            self._send(b)
+        elif isinstance(frame, AgentReadyFrame):
+            self.modes[k] = frame.mode
+            self.events.put(("ready", k, ReadyMsg(self.joints[k], frame.mode,
+                                                  frame.pid).encode()))
+        elif isinstance(frame, cc.ClearErrorsFrame):
+            self.events.put(("clear_fault", k, ClearFaultMsg(self.joints[k]).encode()))
+        else:
+            raise CanFrameError(cc.REASON_WRONG_KIND, f"{type(frame).__name__} of node {node}: "
+                                                      "not a frame a drive receives")
+
+    def on_command(self, handler) -> None:
+        """Register ``handler(joint_index, CommandMsg)``, called on the bus thread for every
+        command that passed the checks (``None`` unregisters)."""
+        self._handler = handler
+
+    # -- send (plant thread) ---------------------------------------------------------------
+    def publish_state(self, k: int, msg: StateMsg) -> None:
+        """Send joint k's state: SYNC first if this is the cycle's first state, then the
+        joint's frames (see the module doc)."""
+        if msg.cycle != self._cycle:
+            self._cycle = msg.cycle
+            self._send(cc.encode_sync(msg.cycle))
+            self.syncs_sent += 1
+            self.periodic_sent += 1
+        node = k + 1
+        current = 0.0 if msg.current is None else msg.current
+        if self.settings.fd:
+            self._send(cc.encode_state_fd(node, msg.q, msg.qdot, current, msg.cycle, msg.fault),
+                       fd=True)
+            self.periodic_sent += 1
+            return
+        if msg.fault != self._fault_sent[k]:
+            self._fault_sent[k] = msg.fault
+            self._send(cc.encode_heartbeat(node, msg.fault, "idle" if msg.fault
+                                           else "closed_loop_control", self._kinds[k]))
+        if msg.current is not None:
+            self._send(cc.encode_current(node, 0.0, current))
+            self.periodic_sent += 1
+        self._send(cc.encode_encoder_estimates(node, msg.q, msg.qdot))
+        self.periodic_sent += 1
+
+    def send_control(self, kind: str, reason: str = "") -> None:
+        """Run_Control START | STOP to every node's agent."""
+        if kind == "start":
+            code = "none"
+        else:
+            code = "complete" if reason in ("", "run complete") else "error"
+            self._stop_sent = True
+        for k in range(self.n):
+            self._send(encode_run_control(k + 1, kind, code))
+
+    def recv(self, timeout: float):
+        """Next ``("ready" | "clear_fault", joint_index, payload)`` event, or None."""
+        return super().recv(timeout)
+
+    def metrics_extra(self) -> dict:
+        """``bus_load`` and the ``can`` frame counters for ``metrics.json``."""
+        cycles = max(self.syncs_sent, 1)
+        periodic = self.periodic_sent + self.commands_accepted
+        return {"bus_load": self.bus_load,
+                "can": {"interface": self.settings.interface, "channel": self.settings.channel,
+                        "fd": self.settings.fd, "endpoint": self.endpoint,
+                        "cycles": self.syncs_sent,
+                        "frames_per_cycle_measured": periodic / cycles, **self.counters()}}
+
+    def close(self) -> None:
+        """Let a stop reach the agents, then close the bus."""
+        if self._stop_sent and not self._closed.is_set():
+            time.sleep(0.05)
+        super().close()
+
+
+# ----------------------------------------------------------------------------- an agent
+
+
+class CanAgentPort(_CanPort):
+    """Joint k's side: node k + 1's frames and SYNC only (acceptance filters).
+
+    Parameters
+    ----------
+    cfg : RunConfig
+        Control period and ``[transport.can]``.
+    args : argparse.Namespace or None
+        ``can_interface``, ``can_channel`` overrides.
+    joint : JointConfig
+        This agent's joint (``index`` gives the node id).
+    """
+
+    def __init__(self, cfg, args, joint):
+        s = can_settings(cfg, args)
+        self.joint = joint.name
+        self.node = joint.index + 1
+        if self.node > cc.max_node_id():
+            raise ConfigError(f"joint {joint.name} is node {self.node} but bus/apac_can.dbc "
+                              f"declares 1..{cc.max_node_id()}: regenerate it with python "
+                              f"bus/make_dbc.py --nodes {self.node}")
+        self.control_period_s = cfg.control_period_s
+        self.can_filters = [
+            {"can_id": self.node << cc.NODE_SHIFT, "can_mask": NODE_MASK, "extended": False},
+            {"can_id": cc.BROADCAST_NODE, "can_mask": NODE_MASK, "extended": False},
+        ]
+        self._handler = None
+        self._cycle: int | None = None
+        self._iq: float | None = None
+        self._complete = True  # no cycle open before the first SYNC
+        self._fault = 0
+        self._caps_a = None
+        self._caps_b = None
+        self._caps_ready = threading.Event()
+        self.states = 0
+        super().__init__(s, self.can_filters, f"can-agent{self.node}-rx")
+
+    # -- receive (bus thread) --------------------------------------------------------------
+    def _on_frame(self, frame) -> None:
+        cc.check_frame(frame, self.node)  # a frame of another node (filters let none through)
+        if isinstance(frame, cc.SyncFrame):
+            self._on_sync(frame.cycle)
+        elif isinstance(frame, cc.CurrentFrame):
+            self._open_cycle("Get_Iq")
+            if self._iq is not None:
+                raise CanFrameError(REASON_DUPLICATE, f"second Get_Iq in cycle {self._cycle}")
+            self._iq = frame.measured
+        elif isinstance(frame, cc.EncoderEstimatesFrame):
+            self._open_cycle("Get_Encoder_Estimates")
+            self._deliver(frame.pos, frame.vel, self._iq, self._fault)
+        elif isinstance(frame, cc.StateFrame):
+            self._open_cycle("State_FD")
+            cc.check_frame(frame, self.node, self._cycle)  # stale / future cycle
+            self._deliver(frame.pos, frame.vel, frame.current, frame.fault)
+        elif isinstance(frame, cc.HeartbeatFrame):
+            self._fault = frame.fault
+        elif isinstance(frame, cc.CapabilitiesAFrame):
+            self._caps_a = frame
+            if self._caps_b is not None:
+                self._caps_ready.set()
+        elif isinstance(frame, cc.CapabilitiesBFrame):
+            self._caps_b = frame
+            if self._caps_a is not None:
+                self._caps_ready.set()
+        elif isinstance(frame, RunControlFrame):
+            self.events.put(("control", ControlMsg(frame.command,
+                                                   _STOP_REASON_TEXT[frame.reason]).encode()))
+        else:
+            raise CanFrameError(cc.REASON_WRONG_KIND, f"{type(frame).__name__} of node "
+                                                      f"{frame.node_id}: not a frame an agent "
+                                                      "receives")
+
+    def _on_sync(self, cycle32: int) -> None:
+        if self._cycle is None:
+            full = cycle32
+        else:
+            off = cc.cycle_offset(cycle32, self._cycle)
+            if off <= 0:
+                raise CanFrameError(cc.REASON_STALE_CYCLE if off < 0 else REASON_DUPLICATE,
+                                    f"SYNC {cycle32} after SYNC {self._cycle}")
+            if off > MAX_SYNC_GAP:
+                raise CanFrameError(cc.REASON_FUTURE_CYCLE, f"SYNC {cycle32} is {off} cycles "
+                                                            f"after SYNC {self._cycle}")
+            full = self._cycle + off
+        self._cycle = full
+        self._iq = None
+        self._complete = False
+
+    def _open_cycle(self, what: str) -> None:
+        if self._cycle is None:
+            raise CanFrameError(REASON_BEFORE_SYNC, f"{what} before the first SYNC")
+        if self._complete:
+            raise CanFrameError(REASON_DUPLICATE, f"{what} after the state of cycle "
+                                                  f"{self._cycle} was complete")
+
+    def _deliver(self, q: float, qdot: float, current: float | None, fault: int) -> None:
+        c = self._cycle
+        self._complete = True
+        msg = StateMsg(c, c * self.control_period_s, q, qdot, current, fault)
+        self.states += 1
+        handler = self._handler
+        if handler is not None:
+            handler(msg)
+        else:
+            self.events.put(("state", msg))
+
+    def on_state(self, handler) -> None:
+        """Register ``handler(StateMsg)``, called on the bus thread once a cycle's frames of
+        this joint are complete (``None`` unregisters)."""
+        self._handler = handler
+
+    # -- requests --------------------------------------------------------------------------
+    def query_capabilities(self, timeout: float) -> dict | None:
+        """Ask the drive (Get_Capabilities, repeated) until both capabilities frames are in.
+
+        Returns
+        -------
+        dict or None
+            ``DriveCapabilities.to_dict()`` fields (float32 values), None after ``timeout``.
+        """
+        deadline = time.monotonic() + timeout
+        while not self._caps_ready.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self._send(encode_capabilities_request(self.node))
+            self._caps_ready.wait(min(CAPABILITIES_RETRY_S, left))
+        caps = cc.merge_capabilities(self._caps_a, self._caps_b)
+        return {"joint": self.joint, **caps}
+
+    def announce_ready(self, mode: str, pid: int) -> None:
+        """Agent_Ready with the selected mode (the agent repeats it until the start)."""
+        self._send(encode_agent_ready(self.node, mode, int(pid) & 0xFFFFFFFF or 1))
+
+    def clear_fault(self) -> None:
+        """Clear_Errors: ask this joint's drive to clear its latched fault."""
+        self._send(cc.encode_clear_errors(self.node))
+
+    def send_command(self, msg: CommandMsg) -> None:
+        """This joint's command for SYNC cycle ``msg.cycle`` (float32 on the wire)."""
+        try:
+            if self.settings.fd:
+                encoded = cc.encode_command_fd(self.node, msg.mode, msg.value, msg.cycle)
+            else:
+                encoded = cc.encode_command(self.node, msg.mode, msg.value, msg.cycle)
+        except ValueError:  # beyond float32: never sent
+            self.dropped[REASON_UNENCODABLE] += 1
+            return
+        self._send(encoded, fd=self.settings.fd)
+
+    def recv(self, timeout: float):
+        """Next ``("control", ControlMsg payload)`` event (or ``("state", StateMsg)`` while no
+        handler is registered), or None after ``timeout`` s."""
+        return super().recv(timeout)
+
+
+__all__ = [
+    "CanSettings", "can_settings", "bus_load_report", "check_bus_load", "supervisor_env",
+    "open_bus", "decode_message", "encode_capabilities_request", "encode_agent_ready",
+    "encode_run_control", "CapabilitiesRequestFrame", "AgentReadyFrame", "RunControlFrame",
+    "CanPlantPort", "CanAgentPort",
+]

@@ -1,0 +1,170 @@
+"""Faults: a killed agent's drive latches its watchdog; restart from a checkpoint; message
+loss. Real processes over Zenoh on loopback (started by hand, as `apac plant` / `apac agent`
+on several hosts would be), each with a timeout and killed by PID at the end."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import threading
+import time
+
+import msgpack
+import pytest
+
+from apac.telemetry import read_mcap_cycles
+from bus.zenoh_session import endpoint, free_tcp_port
+
+from .conftest import apac_cmd, config_variant, wait_for
+
+# lockstep that tolerates a silent agent: wait 5 ms per cycle for it, never declare it absent
+# (the plant then advances in slow motion and the drive watchdog, on simulated time, latches)
+TOLERANT = """
+[transport]
+on_missing = "hold"
+cycle_timeout_s = 0.005
+[transport.faults]
+agent_timeout_s = 1000.0
+policy = "{policy}"
+"""
+
+
+class Processes:
+    """Processes started by one test; all killed by PID at the end."""
+
+    def __init__(self):
+        self.procs: list[subprocess.Popen] = []
+        self.stderr: dict[int, list[str]] = {}
+
+    def start(self, *args) -> subprocess.Popen:
+        p = subprocess.Popen(apac_cmd(*args), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             text=True)
+        self.procs.append(p)
+        lines = self.stderr.setdefault(p.pid, [])
+        threading.Thread(target=lambda: [lines.append(x) for x in p.stderr], daemon=True).start()
+        return p
+
+    def kill_all(self):
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
+
+
+@pytest.fixture
+def procs():
+    ps = Processes()
+    yield ps
+    ps.kill_all()
+
+
+def _start(procs, cfg, out, ckpt_dir):
+    ep = endpoint(free_tcp_port())
+    plant = procs.start("plant", cfg, "--listen", ep, "--out", out, "--no-progress")
+    agents = {j: procs.start("agent", cfg, "--joint", j, "--connect", ep, "--checkpoint-dir",
+                             ckpt_dir) for j in ("joint1", "joint2")}
+    return ep, plant, agents
+
+
+def _fault_line(procs, plant):
+    return next((x for x in procs.stderr[plant.pid] if "watchdog latched" in x), None)
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("policy", ["continue", "stop"])
+def test_killed_agent_latches_its_drive_and_the_policy_decides(procs, tmp_path, policy):
+    cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 1.5")],
+                         append=TOLERANT.format(policy=policy))
+    out = tmp_path / "run"
+    _, plant, agents = _start(procs, cfg, out, tmp_path / "ckpt")
+    wait_for(lambda: (out / "telemetry.mcap").exists()
+             and (out / "telemetry.mcap").stat().st_size > 150_000, 60, "the run to be going")
+    agents["joint2"].send_signal(signal.SIGKILL)
+    t_kill = time.time()
+    plant.wait(120)
+    m = json.loads((out / "metrics.json").read_text())
+    assert [f["joint"] for f in m["faults"]] == ["joint2"]
+    fault = m["faults"][0]
+    assert fault["kind"] == "watchdog"
+    wall_to_latch = fault["wall_clock"] - t_kill
+    print(f"kill -> latch: {wall_to_latch:.3f} s wall (slow-motion lockstep), "
+          f"latched at t = {fault['t_s']:.4f} s")
+    cycles = read_mcap_cycles(out / "telemetry.mcap")
+    at = next(c for c in cycles if c["fault"][1])  # first cycle that shows the latch
+    # zero torque from the latch on; joint1 unaffected
+    assert all(c["command"][1] == 0.0 for c in cycles if c["cycle"] >= at["cycle"])
+    assert at["fault"][0] == (4 if policy == "stop" else 0)
+    if policy == "stop":
+        assert m["stopped_by_policy"]["joint"] == "joint2" and not m["completed"]
+        assert cycles[-1]["fault"] == [4, 5]  # joint1 stopped by policy, joint2 watchdog+stop
+    else:
+        assert m["completed"] and m["cycles"] == 6000
+        assert m["rms_error_deg"][0] < 0.05  # the other joint goes on tracking
+
+
+@pytest.mark.timeout(200)
+def test_agent_restart_restores_the_checkpoint_and_recovers(procs, tmp_path):
+    cfg = config_variant(tmp_path, "two_link.toml",
+                         [("duration_s = 4.0", "duration_s = 2.5"),
+                          ('mode = "auto"', 'mode = "auto"\ncheckpoint_interval_s = 0.1')],
+                         append=TOLERANT.format(policy="continue"))
+    out, ckpt_dir = tmp_path / "run", tmp_path / "ckpt"
+    ep, plant, agents = _start(procs, cfg, out, ckpt_dir)
+    ckpt = ckpt_dir / "two_link-joint2.ckpt"
+    wait_for(lambda: ckpt.exists() and msgpack.unpackb(ckpt.read_bytes())["cycle"] >= 2000, 90,
+             "a checkpoint after t = 0.5 s")
+    agents["joint2"].send_signal(signal.SIGKILL)
+    agents["joint2"].wait(10)
+    saved = msgpack.unpackb(ckpt.read_bytes())
+    wait_for(lambda: _fault_line(procs, plant), 90, "the watchdog latch")
+    resumed = procs.start("agent", cfg, "--joint", "joint2", "--connect", ep, "--resume",
+                          "--checkpoint-dir", ckpt_dir)
+    assert plant.wait(150) == 0, "".join(procs.stderr[plant.pid])
+    resumed.wait(30)
+    restored = msgpack.unpackb((ckpt_dir / "two_link-joint2.ckpt.restored").read_bytes())
+    assert restored == saved["controller"]  # exactly the checkpointed adaptive state
+    m = json.loads((out / "metrics.json").read_text())
+    clear = m["fault_clears"][0]
+    assert clear["joint"] == "joint2"
+    cycles = read_mcap_cycles(out / "telemetry.mcap")
+    after = [c for c in cycles if clear["t_s"] <= c["t"]]
+    worst_before = max(abs(c["error"][1]) for c in after[:100])
+    settle = [c for c in after if c["t"] >= clear["t_s"] + 1.0]
+    assert settle, "the run must last 1 s past the clear"
+    bound = math.radians(0.05)
+    assert max(abs(c["error"][1]) for c in settle) < bound, (worst_before, bound)
+    recovered_at = next(c["t"] for c in after
+                        if all(abs(d["error"][1]) < bound for d in after if d["t"] >= c["t"]))
+    print(f"restart: fault cleared at t = {clear['t_s']:.3f} s, error back under 0.05 deg "
+          f"after {recovered_at - clear['t_s']:.3f} s (peak {math.degrees(worst_before):.2f} deg)")
+
+
+@pytest.mark.timeout(150)
+def test_five_percent_loss_stays_stable(procs, tmp_path):
+    cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 1.0")],
+                         append="""
+[transport]
+on_missing = "hold"
+cycle_timeout_s = 0.004
+[transport.faults]
+drop_state = 0.05
+drop_command = 0.05
+seed = 7
+""")
+    out = tmp_path / "run"
+    p = procs.start("run", cfg, "--transport", "zenoh", "--out", out, "--no-plots",
+                    "--no-progress")
+    assert p.wait(140) == 0, "".join(procs.stderr[p.pid])
+    m = json.loads((out / "metrics.json").read_text())
+    inj = m["injected"]
+    # 4000 cycles x 2 joints x 5 %: about 400 states lost, and 5 % of the rest's commands
+    assert 300 < inj["states_dropped"] < 500 and 300 < inj["commands_dropped"] < 500
+    # every lost state or command is a held command at the plant (plus the rare command that
+    # is merely later than the 4 ms wait on a loaded machine)
+    lost = inj["states_dropped"] + inj["commands_dropped"]
+    assert lost <= m["dropped_by_reason"]["missing"] <= lost * 1.02
+    assert m["stable"] and max(m["rms_error_deg"]) < 0.05
+    print(f"5 % loss: rms error {m['rms_error_deg']} deg, injected {inj}")
+
