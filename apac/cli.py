@@ -190,11 +190,14 @@ def main(argv=None) -> int:
         print("apac: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # a child of a distributed run failed (message names it)
-        from .distributed import ChildFailed
+        from .distributed import ChildFailed, PortError
 
         if isinstance(exc, ChildFailed):
             print(f"apac: error: {exc}", file=sys.stderr)
             return exc.code
+        if isinstance(exc, PortError):
+            print(f"apac: error: {exc}", file=sys.stderr)
+            return 1
         raise
 
 

@@ -129,6 +129,7 @@ TRAJECTORY_KINDS = {
     "periodic_spline": {"kind": Field("str"), "points_deg": Field("floats"),
                         "period_s": _pos(None), "start_time_s": _nonneg(0.0)},
 }
+ZENOH = {"low_latency": Field("bool", False)}
 FAULTS = {
     "policy": Field("str", "continue", choices=("continue", "stop")),
     "agent_timeout_s": _pos(0.5),
@@ -378,6 +379,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     transport = check_table("transport", top["transport"], TRANSPORT)
     transport["can"] = _can_table(transport["can"])
     transport["faults"] = check_table("transport.faults", transport["faults"], FAULTS)
+    transport["zenoh"] = check_table("transport.zenoh", transport["zenoh"], ZENOH)
     lossy = transport["faults"]["drop_state"] > 0 or transport["faults"]["drop_command"] > 0
     if lossy and transport["on_missing"] != "hold":
         raise ConfigError("transport.faults.drop_state/drop_command > 0: needs "

@@ -72,8 +72,22 @@ def _loop_options(cfg: RunConfig, clock: str) -> LoopOptions:
                        fault_policy=t["faults"]["policy"])
 
 
-def _zenoh_kwargs(args) -> dict:
-    return {"listen": args.listen, "connect": args.connect, "config_file": args.zenoh_config}
+def _zenoh_kwargs(cfg: RunConfig, args) -> dict:
+    return {"listen": args.listen, "connect": args.connect, "config_file": args.zenoh_config,
+            "low_latency": cfg.transport["zenoh"]["low_latency"]}
+
+
+class PortError(RuntimeError):
+    """The bus port could not be opened (one line)."""
+
+
+def _open_port(what: str, factory):
+    try:
+        return factory()
+    except Exception as exc:  # noqa: BLE001 - zenoh.ZError, can.CanError, OSError ...
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise PortError(f"{what}: cannot open the bus: {first} (endpoint unreachable, "
+                        "wrong credentials, or the ACL refuses this user?)") from None
 
 
 def make_plant_port(cfg: RunConfig, args, capabilities):
@@ -82,11 +96,12 @@ def make_plant_port(cfg: RunConfig, args, capabilities):
     if args.transport == "can":
         from bus.can_transport import CanPlantPort
 
-        port = CanPlantPort(cfg, args, capabilities)
+        port = _open_port("plant", lambda: CanPlantPort(cfg, args, capabilities))
     else:
         from bus.zenoh_transport import ZenohPlantPort
 
-        port = ZenohPlantPort(cfg.robot, cfg.joint_names, capabilities, **_zenoh_kwargs(args))
+        port = _open_port("plant", lambda: ZenohPlantPort(cfg.robot, cfg.joint_names,
+                                                          capabilities, **_zenoh_kwargs(cfg, args)))
     f = cfg.transport["faults"]
     if f["drop_state"] or f["drop_command"] or f["delay_s"] or f["jitter_s"]:
         from bus.fault_injection import FaultInjectingPlantPort
@@ -101,10 +116,11 @@ def make_agent_port(cfg: RunConfig, args, joint):
     if args.transport == "can":
         from bus.can_transport import CanAgentPort
 
-        return CanAgentPort(cfg, args, joint)
+        return _open_port(f"agent {joint.name}", lambda: CanAgentPort(cfg, args, joint))
     from bus.zenoh_transport import ZenohAgentPort
 
-    return ZenohAgentPort(cfg.robot, joint.name, **_zenoh_kwargs(args))
+    return _open_port(f"agent {joint.name}", lambda: ZenohAgentPort(
+        cfg.robot, joint.name, **_zenoh_kwargs(cfg, args)))
 
 
 # -- the plant process ---------------------------------------------------------------------

@@ -268,7 +268,8 @@ def open_session(
         When Zenoh cannot open the session (e.g. the listen port is taken, or a client
         cannot reach its router).
     """
-    return zenoh.open(zenoh_config(mode, listen, connect, config_file, loopback_only=loopback_only))
+    return zenoh.open(zenoh_config(mode, listen, connect, config_file,
+                                   loopback_only=loopback_only, low_latency=low_latency))
 
 
 def open_listening(

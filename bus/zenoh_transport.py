@@ -48,11 +48,12 @@ class ZenohPlantPort:
     """
 
     def __init__(self, robot: str, joints, capabilities, listen=None, connect=None,
-                 config_file=None):
+                 config_file=None, low_latency=False):
         self.robot = robot
         self.joints = list(joints)
         self.index = {j: k for k, j in enumerate(self.joints)}
-        self.session = open_session(listen=listen, connect=connect, config_file=config_file)
+        self.session = open_session(listen=listen, connect=connect, config_file=config_file,
+                                    low_latency=low_latency)
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         put = self.events.put
         s = self.session
@@ -119,10 +120,12 @@ class ZenohAgentPort:
     Only joint k's keys are subscribed (decentralized for real).
     """
 
-    def __init__(self, robot: str, joint: str, listen=None, connect=None, config_file=None):
+    def __init__(self, robot: str, joint: str, listen=None, connect=None, config_file=None,
+                 low_latency=False):
         self.robot = robot
         self.joint = joint
-        self.session = open_session(listen=listen, connect=connect, config_file=config_file)
+        self.session = open_session(listen=listen, connect=connect, config_file=config_file,
+                                    low_latency=low_latency)
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         put = self.events.put
         s = self.session

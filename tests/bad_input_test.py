@@ -1,0 +1,69 @@
+"""Property-based: malformed messages reaching the plant's and the agent's hot-path handlers
+are counted and dropped, never applied, never raise (10,000 cases each)."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from pathlib import Path
+
+import msgpack
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from apac.build import build_agent_core, build_plant
+from apac.config import load_config
+from joint_agent.agent import AgentStats, StateHandler
+from plant_sim.server import BusStats, CommandCollector
+
+CFG = load_config(Path(__file__).resolve().parents[1] / "configs" / "two_link.toml")
+SETTINGS = settings(max_examples=10_000, deadline=None, database=None,
+                    suppress_health_check=list(HealthCheck))
+
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1),
+                    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+                    st.binary(max_size=8))
+KEYS = ["v", "cycle", "mode", "value", "t", "q", "qdot", "current", "fault", "extra"]
+maps = st.dictionaries(st.sampled_from(KEYS), st.one_of(
+    scalars, st.sampled_from(["torque", "current", "voltage", "speed"]),
+    st.sampled_from([0, 1, 2, 3])), max_size=8)
+payloads = st.one_of(st.binary(max_size=64), maps.map(msgpack.packb))
+
+
+@SETTINGS
+@given(st.lists(st.tuples(st.integers(0, 1), payloads), min_size=1, max_size=4))
+def test_plant_collector_applies_only_valid_commands(events):
+    plant = build_plant(CFG)
+    stats = BusStats()
+    col = CommandCollector(plant, stats, 2)
+    col.open(3, [True, True])
+    for k, payload in events:
+        col(k, payload)
+    for d in plant.drives:
+        assert math.isfinite(d.command_value)
+        assert d.command_mode in (None, "torque", "current")  # what a torque drive accepts
+    applied = sum(col.got)
+    assert applied + sum(stats.dropped.values()) == len(events)
+
+
+class _Port:
+    def __init__(self):
+        self.sent = []
+
+    def send_command(self, msg):
+        self.sent.append(msg)
+
+
+@SETTINGS
+@given(st.lists(payloads, min_size=1, max_size=4))
+def test_agent_handler_acts_only_on_valid_states(events):
+    caps = {"joint": "joint1", "kind": "torque", "torque_constant_known": True,
+            "torque_constant": 1.0}
+    core = build_agent_core(CFG, CFG.joints[0], "apac", caps)
+    port, stats = _Port(), AgentStats(dropped=Counter())
+    handler = StateHandler(core, port, "torque", stats)
+    for payload in events:
+        handler(payload)
+    assert handler.error is None
+    assert all(math.isfinite(m.value) for m in port.sent)
+    assert len(port.sent) + sum(stats.dropped.values()) == len(events)
