@@ -3,7 +3,7 @@
 MCAP with JSON schemas is what Foxglove Studio and PlotJuggler open. One message per control
 cycle on topic ``/apac/joints`` (schema ``apac.JointsCycle``): ``cycle``, ``t``, and per-joint
 lists ``q``, ``qdot``, ``current``, ``q_d``, ``error``, ``command``, ``fault``. Floats are
-written with Python's shortest round-trip repr, so the file is exact to the bit.
+written in their shortest round-trip form (orjson), so the file is exact to the bit.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import orjson
 from mcap.writer import CompressionType, Writer
 
 TOPIC = "/apac/joints"
@@ -102,18 +103,24 @@ class RunRecorder:
             return
         start, stop = self._flushed, self.count
         qd = self.desired(start, stop)
+        q = self.q[start:stop]
+        err = q - qd
+        qdot, cur = self.qdot[start:stop], self.current[start:stop]
+        cmd, fault = self.command[start:stop], self.fault[start:stop]
         Tc = self.control_period_s
         names = self.joint_names
-        for r, c in enumerate(range(start, stop)):
-            q = self.q[c].tolist()
-            qdr = qd[r].tolist()
-            msg = {"cycle": c, "t": c * Tc, "joints": names, "q": q,
-                   "qdot": self.qdot[c].tolist(), "current": self.current[c].tolist(),
-                   "q_d": qdr, "error": [a - b for a, b in zip(q, qdr)],
-                   "command": self.command[c].tolist(), "fault": self.fault[c].tolist()}
-            ns = int(round(c * Tc * 1e9))
-            self._writer.add_message(self._channel, ns, json.dumps(msg).encode(), ns,
-                                     sequence=c)
+        add = self._writer.add_message
+        ch = self._channel
+        dumps = orjson.dumps
+        opt = orjson.OPT_SERIALIZE_NUMPY
+        for r in range(stop - start):
+            c = start + r
+            t = c * Tc
+            ns = int(round(t * 1e9))
+            add(ch, ns, dumps({"cycle": c, "t": t, "joints": names, "q": q[r], "qdot": qdot[r],
+                               "current": cur[r], "q_d": qd[r], "error": err[r],
+                               "command": cmd[r], "fault": fault[r]}, option=opt), ns,
+                sequence=c)
         self._flushed = stop
         self._file.flush()
 
