@@ -84,6 +84,8 @@ class PortError(RuntimeError):
 def _open_port(what: str, factory):
     try:
         return factory()
+    except ConfigError:  # CAN: overloaded bus, bad interface/channel: a user error (exit 2)
+        raise
     except Exception as exc:  # noqa: BLE001 - zenoh.ZError, can.CanError, OSError ...
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise PortError(f"{what}: cannot open the bus: {first} (endpoint unreachable, "

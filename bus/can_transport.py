@@ -58,8 +58,10 @@ time, so it still runs; a real bus at that load could not keep a realtime clock.
 - six-joint biped at 1 kHz: classical 252.5 % (19,000 frames/s); CAN-FD 1 Mbit/s nominal /
   5 Mbit/s data 97.2 % (does not fit 0.8; the data rate would have to be >= 7.9 Mbit/s);
   **chosen: 1 Mbit/s nominal / 8 Mbit/s data, 79.6 % worst case (68.3 % without stuffing),
-  13,000 frames/s, 2.85 Mbit/s of bits** -- fits, with a thin margin; 8 Mbit/s is the top
-  rate of ISO 11898-2:2016 (SIC) transceivers. The configuration::
+  13,000 frames/s, 2.85 Mbit/s of bits** -- fits, with a thin margin (0.4 points); an
+  8 Mbit/s data phase needs signal-improvement (SIC, CiA 601-4) transceivers and a short bus
+  (plain ISO 11898-2:2016 transceivers are specified up to 5 Mbit/s), and the config schema
+  stops there (``data_bitrate <= 8e6``). The configuration::
 
       [transport.can]
       fd = true
@@ -92,6 +94,11 @@ from . import bus_load as bl
 from . import can_codec as cc
 from .can_codec import CanFrameError
 from .messages import ClearFaultMsg, CommandMsg, ControlMsg, MessageError, ReadyMsg, StateMsg
+
+try:  # the plant's error type (plant_sim.server imports only bus.messages: no cycle)
+    from plant_sim.server import PlantRunError
+except ImportError:  # pragma: no cover - bus used without the plant package
+    PlantRunError = RuntimeError
 
 DEFAULT_CHANNELS = {"socketcan": "vcan0", "virtual": "apac", "zenoh_can": "apac"}
 FD_DATA_BITRATE_HINT = 8.0e6  # the CAN-FD figure reported next to a classical bus
@@ -542,11 +549,15 @@ class CanPlantPort(_CanPort):
                                        getattr(args, "clock", "lockstep"))
         self._caps = []
         for k, c in enumerate(capabilities):
-            self._caps.append(cc.encode_capabilities(
-                k + 1, kind=c["kind"], has_current_servo=c["has_current_servo"],
-                torque_constant=c["torque_constant"] if c["torque_constant_known"] else None,
-                max_command=c["max_command"], watchdog_s=c["watchdog_s"],
-                current_bandwidth_hz=c["current_bandwidth_hz"]))
+            try:
+                self._caps.append(cc.encode_capabilities(
+                    k + 1, kind=c["kind"], has_current_servo=c["has_current_servo"],
+                    torque_constant=c["torque_constant"] if c["torque_constant_known"] else None,
+                    max_command=c["max_command"], watchdog_s=c["watchdog_s"],
+                    current_bandwidth_hz=c["current_bandwidth_hz"]))
+            except ValueError as exc:
+                raise ConfigError(f"joints.{self.joints[k]}.drive: cannot be advertised in the "
+                                  f"CAN capabilities frames: {exc}") from None
         self._kinds = [c["kind"] for c in capabilities]
         self.modes: list[str | None] = [None] * self.n  # as announced by Agent_Ready
         self._handler = None
@@ -607,6 +618,14 @@ class CanPlantPort(_CanPort):
             self.periodic_sent += 1
         node = k + 1
         current = 0.0 if msg.current is None else msg.current
+        try:
+            self._send_state(k, node, msg, current)
+        except ValueError:  # beyond float32: the plant diverged (float64 on the Zenoh path)
+            raise PlantRunError(f"the plant diverged at cycle {msg.cycle} (t = {msg.t:g} s): "
+                                f"joint {self.joints[k]} q = {msg.q:g}, q' = {msg.qdot:g}, "
+                                f"i = {current:g} do not fit the float32 CAN signals") from None
+
+    def _send_state(self, k: int, node: int, msg: StateMsg, current: float) -> None:
         if self.settings.fd:
             self._send(cc.encode_state_fd(node, msg.q, msg.qdot, current, msg.cycle, msg.fault),
                        fd=True)
