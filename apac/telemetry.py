@@ -75,8 +75,11 @@ class RunRecorder:
             self._channel = w.register_channel(TOPIC, "json", sid)
             self._writer = w
 
-    def record(self, q, qdot, current, command, fault) -> None:
-        """Record the next cycle (measurements the controllers saw, commands they sent)."""
+    def record(self, q, qdot, current, command, fault, autoflush: bool = True) -> None:
+        """Record the next cycle (measurements the controllers saw, commands they sent).
+
+        With ``autoflush=False`` the owner calls :meth:`flush` (e.g. from another thread:
+        rows below ``count`` are complete, the arrays never move)."""
         c = self.count
         self.q[c] = q
         self.qdot[c] = qdot
@@ -84,8 +87,13 @@ class RunRecorder:
         self.command[c] = command
         self.fault[c] = fault
         self.count = c + 1
-        if self._writer is not None and self.count - self._flushed >= self.flush_cycles:
+        if autoflush and self._writer is not None and \
+                self.count - self._flushed >= self.flush_cycles:
             self.flush()
+
+    def pending(self) -> int:
+        """Cycles recorded but not yet written."""
+        return self.count - self._flushed if self._writer is not None else 0
 
     def desired(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         """``q_d`` of cycles ``start .. stop-1`` (rows) for every joint (columns)."""
@@ -99,9 +107,9 @@ class RunRecorder:
 
     def flush(self) -> None:
         """Write the cycles recorded since the last flush."""
-        if self._writer is None or self._flushed >= self.count:
-            return
         start, stop = self._flushed, self.count
+        if self._writer is None or start >= stop:
+            return
         qd = self.desired(start, stop)
         q = self.q[start:stop]
         err = q - qd

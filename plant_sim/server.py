@@ -100,6 +100,7 @@ class CommandCollector:
         self.got = [False] * n
         self.pending = 0
         self.present = [True] * n
+        self.on_complete = None  # on_complete(cycle): bus thread, lock released, all in
 
     def open(self, cycle: int, present) -> None:
         """Open ``cycle``: wait for the joints marked present (absent agents are not waited
@@ -146,15 +147,105 @@ class CommandCollector:
             elif not self._plant.apply_command(k, msg.mode, msg.value):
                 stats.dropped["refused_by_drive"] += 1
             self.got[k] = True
+            complete = False
             if self.present[k]:
                 self.pending -= 1
                 if self.pending == 0:
                     self.done.set()
+                    complete = True
+        if complete and self.on_complete is not None:
+            self.on_complete(c)
+
+
+class _Cycles:
+    """The per-cycle steps shared by both clocks: begin (sample, publish) and finish (held
+    commands, absences, events, record, integrate, fault policy)."""
+
+    def __init__(self, plant, port, recorder, joints, cycles, opts, on_fault, stats,
+                 collector):
+        self.plant, self.port, self.recorder = plant, port, recorder
+        self.joints, self.cycles, self.opts = joints, cycles, opts
+        self.on_fault, self.stats, self.collector = on_fault, stats, collector
+        n = len(joints)
+        self.present = [True] * n
+        self.last_heard = [time.perf_counter()] * n
+        self.c = 0
+        self.t_sent = 0.0
+        self.sample = None
+        self.finished = False  # the run is over (all cycles, or stopped by policy)
+
+    def begin(self, c: int) -> None:
+        """Sample the plant and publish cycle c's states (after opening the collector)."""
+        plant = self.plant
+        q = plant.q.tolist()
+        qdot = plant.qdot.tolist()
+        cur = plant.current.tolist()
+        Tc = plant.control_period_s
+        if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):
+            raise PlantRunError(f"the plant diverged at cycle {c} (t = {c * Tc:g} s): "
+                                f"q = {q}, q' = {qdot}; the controller is unstable")
+        faults = [d.fault for d in plant.drives]
+        self.c = c
+        self.sample = (q, qdot, cur, faults)
+        t = c * Tc
+        self.collector.open(c, self.present)
+        publish = self.port.publish_state
+        self.t_sent = time.perf_counter()
+        for k in range(len(q)):
+            publish(k, StateMsg(c, t, q[k], qdot[k], cur[k], faults[k]))
+
+    def finish(self, complete: bool, deadline_miss: bool) -> None:
+        """Close cycle ``self.c`` and integrate it."""
+        stats, opts, plant, joints = self.stats, self.opts, self.plant, self.joints
+        now = time.perf_counter()
+        stats.latencies_s.append(now - self.t_sent)
+        got = self.collector.close()
+        n = len(got)
+        c = self.c
+        for k in range(n):
+            if got[k]:
+                self.last_heard[k] = now
+        if not complete:
+            missing = [k for k in range(n) if self.present[k] and not got[k]]
+            if deadline_miss:
+                stats.deadline_misses += 1
+            stats.dropped["missing"] += len(missing)
+            for k in missing:  # held command; an agent silent for long is absent
+                if now - self.last_heard[k] > opts.agent_timeout_s:
+                    self.present[k] = False
+                    stats.absences.append({"joint": joints[k], "cycle": c,
+                                           "t_s": c * plant.control_period_s})
+        _handle_events(self.port, plant, joints, self.present, self.last_heard, now, stats)
+        q, qdot, cur, faults = self.sample
+        drives = plant.drives
+        self.recorder.record(q, qdot, cur, [d.command_value for d in drives], faults,
+                             autoflush=False)
+        latched = plant.advance()
+        for k in latched:
+            if self.on_fault is not None:
+                self.on_fault(k, plant)
+        if latched and opts.fault_policy == "stop":
+            plant.stop_all()
+            stats.stopped_by_policy = {"joint": joints[latched[0]], "t_s": plant.t}
+            self.recorder.record(*_sample(plant), [d.command_value for d in drives],
+                                 [d.fault for d in drives], autoflush=False)
+            self.finished = True
+        elif c + 1 >= self.cycles:
+            self.finished = True
+
+    def missing_text(self) -> str:
+        got = self.collector.got
+        return ", ".join(j for k, j in enumerate(self.joints) if self.present[k] and not got[k])
 
 
 def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOptions,
                 on_fault=None, should_stop=lambda: False) -> BusStats:
     """Run ``cycles`` control cycles of ``plant`` over ``port``.
+
+    Lockstep is event driven: the bus thread that delivers the last command of cycle c
+    integrates it and publishes cycle c+1 at once (no thread hand-off per cycle); this
+    thread only watches for timeouts, signals and telemetry flushes. Realtime is paced here,
+    on the wall clock.
 
     Parameters
     ----------
@@ -168,85 +259,106 @@ def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOpt
     on_fault : callable(joint_index, plant), optional
         Called when a drive latches a watchdog fault.
     should_stop : callable() -> bool
-        Polled once per cycle (signals).
+        Polled by this thread (signals).
 
     Returns
     -------
     BusStats
     """
-    n = len(joints)
-    Tc = plant.control_period_s
     stats = BusStats()
-    realtime = opts.clock == "realtime"
-    tolerate = realtime or opts.on_missing == "hold"
-    drives = plant.drives
-    collector = CommandCollector(plant, stats, n)
-    present = [True] * n
-    last_heard = [time.perf_counter()] * n
-    port.on_command(collector)
+    collector = CommandCollector(plant, stats, len(joints))
+    run = _Cycles(plant, port, recorder, joints, cycles, opts, on_fault, stats, collector)
+    try:
+        if cycles > 0:
+            if opts.clock == "realtime":
+                _realtime(run, port, recorder, opts, should_stop)
+            else:
+                _lockstep(run, port, recorder, opts, should_stop)
+    finally:
+        port.on_command(None)
+        collector.on_complete = None
+    return stats
+
+
+def _lockstep(run: _Cycles, port, recorder, opts: LoopOptions, should_stop) -> None:
+    lock = threading.Lock()  # one cycle step at a time (bus thread or this thread)
+    progress = threading.Event()
+    errors: list = []
+    stop_requested = [False]
+
+    def advance(complete: bool) -> None:  # with `lock` held
+        run.finish(complete, deadline_miss=False)
+        if run.finished or stop_requested[0]:
+            progress.set()
+            return
+        run.begin(run.c + 1)
+        progress.set()
+
+    def on_complete(cycle: int) -> None:  # bus thread: cycle's last command is in
+        with lock:
+            if run.finished or errors or stop_requested[0] or cycle != run.c \
+                    or run.collector.cycle != cycle:
+                return
+            try:
+                advance(True)
+            except BaseException as exc:  # noqa: BLE001 - re-raised by the plant thread
+                errors.append(exc)
+                progress.set()
+
+    run.collector.on_complete = on_complete
+    port.on_command(run.collector)
+    port.send_control("start")
+    with lock:
+        run.begin(0)
+    tolerate = opts.on_missing == "hold"
+    while True:
+        progressed = progress.wait(min(opts.cycle_timeout_s, 0.1))
+        progress.clear()
+        if errors:
+            raise errors[0]
+        if recorder.pending() >= recorder.flush_cycles:
+            recorder.flush()
+        with lock:
+            if run.finished:
+                break
+            if should_stop():
+                stop_requested[0] = True
+                break
+            if progressed:
+                continue
+            waited = time.perf_counter() - run.t_sent
+            if waited < opts.cycle_timeout_s:
+                continue
+            if not tolerate:
+                raise PlantRunError(f"lockstep: no command from agent(s) {run.missing_text()} "
+                                    f"for cycle {run.c} within {opts.cycle_timeout_s:g} s")
+            advance(False)  # hold the missing commands
+        if errors:
+            raise errors[0]
+
+
+def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop) -> None:
+    Tc = run.plant.control_period_s
+    port.on_command(run.collector)
     port.send_control("start")
     t_start = time.perf_counter()
-    publish = port.publish_state
-    for c in range(cycles):
-        if should_stop():
-            break
-        q = plant.q.tolist()
-        qdot = plant.qdot.tolist()
-        cur = plant.current.tolist()
-        if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):
-            raise PlantRunError(f"the plant diverged at cycle {c} (t = {c * Tc:g} s): "
-                                f"q = {q}, q' = {qdot}; the controller is unstable")
-        # realtime: cycle 0 is waited for like a lockstep cycle (it absorbs the set-up of the
-        # bus routes), the wall clock paces every cycle after it
-        rt = realtime and c > 0
-        faults = [d.fault for d in drives]
-        t = c * Tc
-        collector.open(c, present)
-        t_sent = time.perf_counter()
-        for k in range(n):
-            publish(k, StateMsg(c, t, q[k], qdot[k], cur[k], faults[k]))
-        timeout = (t_start + c * Tc + opts.realtime_deadline_fraction * Tc - t_sent if rt
-                   else opts.cycle_timeout_s)
-        complete = collector.done.wait(max(timeout, 0.0))
-        now = time.perf_counter()
-        stats.latencies_s.append(now - t_sent)
-        got = collector.close()
-        for k in range(n):
-            if got[k]:
-                last_heard[k] = now
-        if not complete:
-            missing = [k for k in range(n) if present[k] and not got[k]]
-            if not tolerate:
-                raise PlantRunError(
-                    f"lockstep: no command from agent(s) {', '.join(joints[k] for k in missing)} "
-                    f"for cycle {c} within {opts.cycle_timeout_s:g} s")
-            if rt:
-                stats.deadline_misses += 1
-            stats.dropped["missing"] += len(missing)
-            for k in missing:  # held command; an agent silent for long is absent
-                if now - last_heard[k] > opts.agent_timeout_s:
-                    present[k] = False
-                    stats.absences.append({"joint": joints[k], "cycle": c, "t_s": t})
-        _handle_events(port, plant, joints, present, last_heard, now, stats)
-        recorder.record(q, qdot, cur, [d.command_value for d in drives], faults)
-        latched = plant.advance()
-        for k in latched:
-            if on_fault is not None:
-                on_fault(k, plant)
-        if latched and opts.fault_policy == "stop":
-            plant.stop_all()
-            stats.stopped_by_policy = {"joint": joints[latched[0]], "t_s": plant.t}
-            recorder.record(*_sample(plant), [d.command_value for d in drives],
-                            [d.fault for d in drives])
-            break
-        if realtime and c == 0:
+    c = 0
+    while not run.finished and not should_stop():
+        run.begin(c)
+        # cycle 0 is waited for like a lockstep cycle (it absorbs the set-up of the bus
+        # routes); the wall clock paces every cycle after it
+        timeout = (t_start + c * Tc + opts.realtime_deadline_fraction * Tc - run.t_sent
+                   if c > 0 else opts.cycle_timeout_s)
+        complete = run.collector.done.wait(max(timeout, 0.0))
+        run.finish(complete, deadline_miss=c > 0)
+        if recorder.pending() >= recorder.flush_cycles:
+            recorder.flush()
+        if c == 0:
             t_start = time.perf_counter() - Tc
-        if realtime:
-            wait = t_start + (c + 1) * Tc - time.perf_counter()
-            if wait > 0:
-                time.sleep(wait)
-    port.on_command(None)
-    return stats
+        c += 1
+        wait = t_start + c * Tc - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
 
 
 def _sample(plant):
