@@ -27,6 +27,15 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from zenoh_pingpong import measure_round_trip  # noqa: E402
 
 
+def low_latency_copy(config: Path, tmp: Path) -> Path:
+    """The same config with ``[transport.zenoh] low_latency = true`` (URDFs copied along)."""
+    for urdf in config.parent.glob("*.urdf"):
+        (tmp / urdf.name).write_text(urdf.read_text())
+    p = tmp / (config.stem + "_lowlatency.toml")
+    p.write_text(config.read_text() + "\n[transport.zenoh]\nlow_latency = true\n")
+    return p
+
+
 def lockstep(config: Path, duration: float, out: Path) -> dict:
     cmd = [sys.executable, "-m", "apac.cli", "run", str(config), "--transport", "zenoh",
            "--duration", str(duration), "--out", str(out), "--no-plots", "--no-progress"]
@@ -41,20 +50,27 @@ def main(argv=None):
     args = ap.parse_args(argv)
     print("raw Zenoh round trip ...", flush=True)
     rt = measure_round_trip(args.round_trips)
+    rt_ll = measure_round_trip(args.round_trips, lowlatency=True)
     base = rt["p50_us"]
-    print(f"{'what':34} {'p50 us':>8} {'p99 us':>8} {'p50/RTT':>8} {'p99/RTT':>8}")
-    print(f"{'raw round trip (2 processes)':34} {rt['p50_us']:8.0f} {rt['p99_us']:8.0f} "
-          f"{1.0:8.2f} {rt['p99_us'] / base:8.2f}", flush=True)
-    runs = [("lockstep, 2 agents (two_link)", ROOT / "configs" / "two_link.toml"),
-            ("lockstep, 6 agents (biped6)", ROOT / "configs" / "biped6.toml")]
+    print(f"{'what':40} {'p50 us':>8} {'p99 us':>8} {'p50/RTT':>8} {'p99/RTT':>8}")
+    for label, r in (("raw round trip (2 processes)", rt),
+                     ("raw round trip, low_latency", rt_ll)):
+        print(f"{label:40} {r['p50_us']:8.0f} {r['p99_us']:8.0f} {r['p50_us'] / base:8.2f} "
+              f"{r['p99_us'] / base:8.2f}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
+        two, biped = ROOT / "configs" / "two_link.toml", ROOT / "configs" / "biped6.toml"
+        runs = [("lockstep, 2 agents (two_link)", two),
+                ("lockstep, 2 agents, low_latency", low_latency_copy(two, Path(tmp))),
+                ("lockstep, 6 agents (biped6)", biped)]
+        if biped.exists():
+            runs.append(("lockstep, 6 agents, low_latency", low_latency_copy(biped, Path(tmp))))
         for label, cfg in runs:
             if not cfg.exists():
-                print(f"{label:34} (missing {cfg.name})")
+                print(f"{label:40} (missing {cfg.name})")
                 continue
-            m = lockstep(cfg, args.duration, Path(tmp) / cfg.stem)
+            m = lockstep(cfg, args.duration, Path(tmp) / (cfg.stem + "-run"))
             lat = m["cycle_latency_us"]
-            print(f"{label:34} {lat['p50']:8.0f} {lat['p99']:8.0f} {lat['p50'] / base:8.2f} "
+            print(f"{label:40} {lat['p50']:8.0f} {lat['p99']:8.0f} {lat['p50'] / base:8.2f} "
                   f"{lat['p99'] / base:8.2f}   ({m['cycles']} cycles, wall {m['wall_s']:.1f} s)",
                   flush=True)
 
