@@ -161,6 +161,7 @@ def plant_main(cfg: RunConfig, args) -> int:
                             on_fault=on_fault, should_stop=stop)
     except PlantRunError as exc:
         error = str(exc)
+        stats = getattr(exc, "stats", None)
     finally:
         wall = time.perf_counter() - t0
         with contextlib.suppress(Exception):

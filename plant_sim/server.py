@@ -274,6 +274,9 @@ def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOpt
                 _realtime(run, port, recorder, opts, should_stop)
             else:
                 _lockstep(run, port, recorder, opts, should_stop)
+    except PlantRunError as exc:
+        exc.stats = stats  # what was measured up to the error still goes to metrics.json
+        raise
     finally:
         port.on_command(None)
         collector.on_complete = None
