@@ -78,7 +78,7 @@ class PlantSimulator:
         rate = np.where(servo, [d.omega_c for d in self.drives], model.R / model.L)
         self._h = self.control_period_s / self.substeps
         self._decay_half = np.exp(-rate * 0.5 * self._h)
-        self._B_over_R = model.B / model.R
+        self._bridge_B_over_R = self._bridge * model.B / model.R
         self._coulomb = model.coulomb
         self._viscous = model.viscous
         self._inv_coulomb_velocity = 1.0 / model.coulomb_velocity
@@ -119,8 +119,8 @@ class PlantSimulator:
         return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
 
     def _electrical_half(self, servo_target, bridge_u_over_R):
-        if self._any_bridge:
-            target = servo_target + bridge_u_over_R - self._bridge * self._B_over_R * self.qdot
+        if self._any_bridge:  # i_inf = (u - B q') / R on H-bridge joints
+            target = (servo_target + bridge_u_over_R) - self._bridge_B_over_R * self.qdot
         else:
             target = servo_target
         self.current = target + (self.current - target) * self._decay_half
