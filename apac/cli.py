@@ -123,11 +123,22 @@ def cmd_run(args) -> int:
 
         outcome = run_distributed(cfg, args, out, warn=_warn)
     if not args.no_plots:
-        from .plots import plot_run
-
-        plot_run(outcome.recorder, outcome.metrics, out)
+        _plots(cfg, outcome, out)
     _print_summary(outcome.metrics, out)
     return 0 if outcome.metrics.get("completed", True) else 1
+
+
+def _plots(cfg, outcome, out: Path) -> None:
+    """errors.png, commands.png, and for a multi-joint robot the paper's Fig. 10-11 style
+    plots (errors, armature voltages) and a stick figure of its motion."""
+    from .plots import plot_run
+
+    plot_run(outcome.recorder, outcome.metrics, out)
+    if len(cfg.joints) >= 3 and outcome.recorder.count > 0:
+        from .build import build_model
+        from .stick_figure import plot_biped_figures
+
+        plot_biped_figures(outcome.recorder, build_model(cfg), out, outcome.metrics)
 
 
 def _print_summary(m: dict, out: Path) -> None:

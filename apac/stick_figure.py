@@ -263,9 +263,10 @@ def _step_window(recorder) -> tuple[float, float] | None:
 
 
 def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
-                       snapshots: int = 6, prefix: str = "biped") -> list[str]:
+                       snapshots: int = 6, prefix: str | None = None) -> list[str]:
     """The paper's Fig. 10-11 style plots of a run, and its stick figure.
 
+    Works for any robot (the plots are per joint; the stick figure is drawn in a plane).
     Writes into ``out_dir``:
 
     - ``<prefix>_errors.png``: angular position errors per joint [deg] (Fig. 10);
@@ -284,8 +285,8 @@ def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
         The run's metrics (``modes``, ``controller``, ``robot`` label the plots).
     snapshots : int
         Stick-figure snapshots.
-    prefix : str
-        File-name prefix.
+    prefix : str, optional
+        File-name prefix (default: the robot's name, e.g. ``biped6``).
 
     Returns
     -------
@@ -300,7 +301,9 @@ def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
     dt = recorder.control_period_s
     t = np.arange(n) * dt
     m = metrics or {}
-    robot = m.get("robot", getattr(model, "name", "robot"))
+    robot = str(m.get("robot", getattr(model, "name", "robot")))
+    if prefix is None:
+        prefix = "".join(c if c.isalnum() or c in "-_" else "_" for c in robot) or "robot"
     label = str(m.get("controller", "run")).upper()
     modes = list(m.get("modes", []))
     names = recorder.joint_names

@@ -163,3 +163,21 @@ def test_agent_k_never_receives_joint_j_data():
         for a in agents:
             a.close()
         plant.close()
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("config,drive", [("biped6.toml", "torque"), ("biped6.toml", "voltage"),
+                                          ("biped6_tuned.toml", "voltage")])
+def test_biped_seven_processes_equal_inproc(run_apac, tmp_path, config, drive):
+    out = tmp_path / "z"
+    m = run_ok(run_apac, CONFIGS / config, "--transport", "zenoh", "--drive", drive,
+               "--duration", "0.1", out=out, timeout=200)
+    pids = json.loads((out / "processes.json").read_text())
+    assert len(pids) == 7  # the plant and six joint agents
+    cfg = load_config(CONFIGS / config, drive_kind=drive, duration_s=0.1)
+    ref = run_inproc(cfg, "apac", None, progress=False, warn=lambda line: None)
+    assert m["modes"] == [drive] * 6
+    assert m["rms_error_rad"] == ref.metrics["rms_error_rad"]
+    assert m["max_error_rad"] == ref.metrics["max_error_rad"]
+    cycles = read_mcap_cycles(out / "telemetry.mcap")
+    assert [c["q"] for c in cycles[-3:]] == ref.recorder.q[-3:].tolist()
