@@ -252,18 +252,21 @@ def armature_voltage(recorder, model) -> np.ndarray:
     return model.L * di + model.R * i + model.B * qdot
 
 
-def _step_window(recorder) -> tuple[float, float] | None:
+def _step_window(recorder, step_s: float | None) -> tuple[float, float] | None:
+    """The first ``step_s`` of the last period of the longest periodic reference."""
     periods = [getattr(r, "period_s", None) for r in recorder.references]
     periods = [p for p in periods if p]
+    end = (recorder.count - 1) * recorder.control_period_s
     if not periods:
-        return None
-    end = recorder.count * recorder.control_period_s
+        return (0.0, end) if step_s is None else (max(0.0, end - step_s), end)
     T = max(periods)
-    return (max(0.0, end - T), end)
+    start = max(0.0, end - T)
+    return (start, min(end, start + (0.5 * T if step_s is None else step_s)))
 
 
 def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
-                       snapshots: int = 6, prefix: str | None = None) -> list[str]:
+                       snapshots: int = 6, step_s: float | None = None,
+                       prefix: str | None = None) -> list[str]:
     """The paper's Fig. 10-11 style plots of a run, and its stick figure.
 
     Works for any robot (the plots are per joint; the stick figure is drawn in a plane).
@@ -272,8 +275,10 @@ def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
     - ``<prefix>_errors.png``: angular position errors per joint [deg] (Fig. 10);
     - ``<prefix>_voltages.png``: armature voltages per joint [V] (Fig. 11): the commands in
       voltage mode, else the voltage the current servo applies (:func:`armature_voltage`);
-    - ``<prefix>_stick.png``: stick figure over the last period of the reference (the last
-      step), or over the whole run if no joint's reference is periodic.
+    - ``<prefix>_stick.png``: stick figure of the last step: the first ``step_s`` of the last
+      period of the (longest) periodic reference; by default half that period, which is the
+      forward step of configs/biped6.toml (its reference mirrors the step back in the second
+      half). Without a periodic reference: the whole run (or its last ``step_s``).
 
     Parameters
     ----------
@@ -285,6 +290,8 @@ def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
         The run's metrics (``modes``, ``controller``, ``robot`` label the plots).
     snapshots : int
         Stick-figure snapshots.
+    step_s : float, optional
+        Duration of the step drawn by the stick figure [s].
     prefix : str, optional
         File-name prefix (default: the robot's name, e.g. ``biped6``).
 
@@ -316,13 +323,48 @@ def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
         volts, how = armature_voltage(recorder, model), "armature voltage L di/dt + R i + B q'"
     plot_series(t, {label: volts}, names, "u [V]", f"{robot}: {how} ({label})",
                 out / f"{prefix}_voltages.png")
-    win = _step_window(recorder)
-    what = f"last {win[1] - win[0]:.3g} s" if win else "whole run"
+    win = _step_window(recorder, step_s)
     plot_stick_figure(model, recorder.q[:n], out / f"{prefix}_stick.png", control_period_s=dt,
                       window=win, snapshots=snapshots,
-                      q_desired_history=None,
-                      title=f"{robot}: {label} run, {what}")
+                      title=f"{robot}: {label} run, t = {win[0]:.3g} .. {win[1]:.3g} s")
     return [f"{prefix}_errors.png", f"{prefix}_voltages.png", f"{prefix}_stick.png"]
 
 
 __all__ = ["ChainGeometry", "armature_voltage", "plot_biped_figures", "plot_stick_figure"]
+
+
+def main(argv=None) -> int:
+    """``python -m apac.stick_figure CONFIG [--drive D] [--controller C] [--out DIR]``: run in
+    process and write the Fig. 10-11 style plots and the stick figure (until the CLI does)."""
+    import argparse
+
+    from .build import build_model
+    from .config import load_config
+    from .runner import run_inproc
+
+    ap = argparse.ArgumentParser(prog="python -m apac.stick_figure",
+                                 description="Fig. 10-11 style plots and a stick figure")
+    ap.add_argument("config")
+    ap.add_argument("--drive", choices=("torque", "current", "voltage"), default=None)
+    ap.add_argument("--controller", choices=("apac", "pd"), default="apac")
+    ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--snapshots", type=int, default=6)
+    ap.add_argument("--step", type=float, default=None, metavar="S",
+                    help="duration of the step drawn (default: half the reference period)")
+    ap.add_argument("--out", default=None, metavar="DIR")
+    args = ap.parse_args(argv)
+    cfg = load_config(args.config, drive_kind=args.drive, duration_s=args.duration)
+    out = Path(args.out) if args.out else Path("runs") / f"{cfg.robot}-figures"
+    outcome = run_inproc(cfg, args.controller, None, progress=False,
+                         warn=lambda line: print(line))
+    files = plot_biped_figures(outcome.recorder, build_model(cfg), out, outcome.metrics,
+                               snapshots=args.snapshots, step_s=args.step)
+    m = outcome.metrics
+    print(f"{m['robot']} {m['controller']} [{', '.join(m['modes'])}]: rms error 2nd half [deg] "
+          + ", ".join(f"{j} {e:.4g}" for j, e in zip(m["joints"], m["rms_error_deg"])))
+    print("wrote " + ", ".join(str(out / f) for f in files))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

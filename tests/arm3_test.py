@@ -2,7 +2,7 @@
 
 It runs from its config alone (``apac run configs/arm3.toml --transport inproc``) with a
 different actuator and drive kind per joint, hence mixed agent modes (current, voltage, torque
-with mode = auto), one trajectory of each kind, and tracks within 0.01 deg rms (second half of
+with mode = auto), one trajectory of each kind, and tracks within 0.005 deg rms (second half of
 4 s) on every joint, at least 10x better than PD with the same gains. The stick figure and the
 Fig. 10-11 style plots work for it too.
 """
@@ -22,7 +22,7 @@ from apac.stick_figure import ChainGeometry, plot_biped_figures, plot_stick_figu
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "arm3.toml"
 JOINTS = ["base_yaw", "shoulder_pitch", "elbow_pitch"]
-BOUND_DEG = 0.01
+BOUND_DEG = 0.005
 
 
 @pytest.fixture(scope="module")
