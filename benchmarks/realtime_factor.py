@@ -5,11 +5,13 @@ kept in memory) and the whole run as ``apac run --transport inproc`` does it (pl
 the MCAP telemetry). Real-time factor = simulated seconds / wall seconds; best of N repeats.
 
     python benchmarks/realtime_factor.py [--repeats 3] [--config configs/two_link.toml]
+        [--integrator rk4|semi_implicit_euler] [--substeps N]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import tempfile
 import time
@@ -37,12 +39,17 @@ def main(argv=None):
     ap.add_argument("--config", default=str(Path(__file__).resolve().parents[1] / "configs"
                                             / "two_link.toml"))
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--integrator", default=None, choices=("rk4", "semi_implicit_euler"))
+    ap.add_argument("--substeps", type=int, default=None)
     args = ap.parse_args(argv)
     print(f"{'mode':8} {'ctrl':5} {'cycles':>7} {'loop s':>7} {'loop RTF':>9} "
           f"{'+MCAP s':>8} {'RTF':>6}  rms 2nd half [deg]")
     with tempfile.TemporaryDirectory() as tmp:
         for drive in ("torque", "current", "voltage"):
             cfg = load_config(args.config, drive_kind=drive)
+            if args.integrator or args.substeps:
+                cfg = dataclasses.replace(cfg, integrator=args.integrator or cfg.integrator,
+                                          substeps=args.substeps or cfg.substeps)
             for ctrl in ("apac", "pd"):
                 loop, m = best_wall(cfg, ctrl, None, args.repeats)
                 full, _ = best_wall(cfg, ctrl, Path(tmp) / f"{drive}-{ctrl}", args.repeats)
