@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import json
 import os
 import select
@@ -163,6 +164,7 @@ def plant_main(cfg: RunConfig, args) -> int:
         error = str(exc)
         stats = getattr(exc, "stats", None)
     finally:
+        gc.enable()
         wall = time.perf_counter() - t0
         with contextlib.suppress(Exception):
             port.send_control("stop", error or "run complete")
@@ -229,6 +231,8 @@ def agent_main(cfg: RunConfig, args) -> int:
                 if cycle % every == 0:
                     write_checkpoint(ckpt, cfg.robot, joint.name, cycle,
                                      cycle * cfg.control_period_s, core.controller.export_state())
+        gc.collect()
+        gc.disable()  # no collector pauses inside the control loop (the loop makes no cycles)
         try:
             stats = run_agent(core, port, core.mode, os.getpid(),
                               cfg.transport["start_timeout_s"], cfg.transport["cycle_timeout_s"]

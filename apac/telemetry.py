@@ -105,9 +105,12 @@ class RunRecorder:
             out[r] = [ref.sample(t)[0] for ref in self.references]
         return out
 
-    def flush(self) -> None:
-        """Write the cycles recorded since the last flush."""
+    def flush(self, max_cycles: int | None = None) -> None:
+        """Write the cycles recorded since the last flush (at most ``max_cycles`` of them: a
+        real-time loop writes a few per cycle, in its slack, instead of stalling)."""
         start, stop = self._flushed, self.count
+        if max_cycles is not None:
+            stop = min(stop, start + max_cycles)
         if self._writer is None or start >= stop:
             return
         qd = self.desired(start, stop)

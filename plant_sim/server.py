@@ -354,11 +354,13 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop) -> N
                    if c > 0 else opts.cycle_timeout_s)
         complete = run.collector.done.wait(max(timeout, 0.0))
         run.finish(complete, deadline_miss=c > 0)
-        if recorder.pending() >= recorder.flush_cycles:
-            recorder.flush()
         if c == 0:
             t_start = time.perf_counter() - Tc
         c += 1
+        # telemetry goes out in the slack of each cycle, a few records at a time (one block
+        # written at once would stall the loop for tens of milliseconds)
+        while recorder.pending() and t_start + c * Tc - time.perf_counter() > 0.3 * Tc:
+            recorder.flush(max_cycles=4)
         wait = t_start + c * Tc - time.perf_counter()
         if wait > 0:
             time.sleep(wait)

@@ -75,6 +75,7 @@ class PlantSimulator:
         self._servo = servo.astype(float)
         self._bridge = (~servo).astype(float)
         self._any_bridge = bool((~servo).any())
+        self._all_bridge = bool((~servo).all())
         rate = np.where(servo, [d.omega_c for d in self.drives], model.R / model.L)
         self._h = self.control_period_s / self.substeps
         self._decay_half = np.exp(-rate * 0.5 * self._h)
@@ -107,8 +108,13 @@ class PlantSimulator:
         i_ref = np.array([d.current_reference() if d.has_current_servo else d.voltage()
                           for d in drives])
         # electrical target: i_inf = i_ref (servo) or (u - B q') / R (H-bridge)
-        servo_target = self._servo * i_ref
-        bridge_u_over_R = self._bridge * i_ref / self.model.R
+        if not self._any_bridge:
+            servo_target, bridge_u_over_R = i_ref, None
+        elif self._all_bridge:
+            servo_target, bridge_u_over_R = None, i_ref / self.model.R
+        else:
+            servo_target = self._servo * i_ref
+            bridge_u_over_R = self._bridge * i_ref / self.model.R
         mech = self._rk4_step if self.integrator == "rk4" else self._sie_step
         for _ in range(self.substeps):
             self._electrical_half(servo_target, bridge_u_over_R)
@@ -119,10 +125,12 @@ class PlantSimulator:
         return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
 
     def _electrical_half(self, servo_target, bridge_u_over_R):
-        if self._any_bridge:  # i_inf = (u - B q') / R on H-bridge joints
-            target = (servo_target + bridge_u_over_R) - self._bridge_B_over_R * self.qdot
-        else:
+        if servo_target is None:  # every joint on an H-bridge
+            target = bridge_u_over_R - self._bridge_B_over_R * self.qdot
+        elif bridge_u_over_R is None:  # every joint on a current servo
             target = servo_target
+        else:  # mixed: i_inf = (u - B q') / R on the H-bridge joints
+            target = (servo_target + bridge_u_over_R) - self._bridge_B_over_R * self.qdot
         self.current = target + (self.current - target) * self._decay_half
 
     def _acceleration(self, q, qdot, tau_motor):
