@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import gc
 import json
 import os
 import select
@@ -164,7 +163,6 @@ def plant_main(cfg: RunConfig, args) -> int:
         error = str(exc)
         stats = getattr(exc, "stats", None)
     finally:
-        gc.enable()
         wall = time.perf_counter() - t0
         with contextlib.suppress(Exception):
             port.send_control("stop", error or "run complete")
@@ -178,9 +176,15 @@ def plant_main(cfg: RunConfig, args) -> int:
                            and not (stats and stats.stopped_by_policy)),
              "error": error, "stopped_by_signal": stop.signum}
     if stats is not None:
+        import numpy as np
+
+        np.save(out / "cycle_latency_s.npy", np.asarray(stats.latencies_s))  # per cycle
         stats.dropped.update(getattr(port, "dropped", {}))  # what the port itself dropped
         extra.update({"cycle_latency_us": latency_summary(stats.latencies_s),
                       "deadline_misses": stats.deadline_misses,
+                      "overruns": len(stats.overruns),
+                      "worst_overrun_s": max((o["late_s"] for o in stats.overruns),
+                                             default=0.0),
                       "late_commands": stats.late_commands,
                       "dropped_messages": stats.dropped_messages,
                       "dropped_by_reason": dict(stats.dropped),
@@ -231,8 +235,6 @@ def agent_main(cfg: RunConfig, args) -> int:
                 if cycle % every == 0:
                     write_checkpoint(ckpt, cfg.robot, joint.name, cycle,
                                      cycle * cfg.control_period_s, core.controller.export_state())
-        gc.collect()
-        gc.disable()  # no collector pauses inside the control loop (the loop makes no cycles)
         try:
             stats = run_agent(core, port, core.mode, os.getpid(),
                               cfg.transport["start_timeout_s"], cfg.transport["cycle_timeout_s"]

@@ -41,6 +41,7 @@ class BusStats:
     readmissions: list = field(default_factory=list)
     fault_clears: list = field(default_factory=list)
     stopped_by_policy: dict | None = None
+    overruns: list = field(default_factory=list)
 
     @property
     def dropped_messages(self) -> int:
@@ -361,7 +362,13 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop) -> N
         # written at once would stall the loop for tens of milliseconds)
         while recorder.pending() and t_start + c * Tc - time.perf_counter() > 0.3 * Tc:
             recorder.flush(max_cycles=4)
-        wait = t_start + c * Tc - time.perf_counter()
+        now = time.perf_counter()
+        if now > t_start + c * Tc + Tc:
+            # overrun: more than a period late. Re-base the schedule (the wall clock slips)
+            # rather than fire the missed cycles back to back with no time for the agents
+            run.stats.overruns.append({"cycle": c, "late_s": now - (t_start + c * Tc)})
+            t_start = now - c * Tc
+        wait = t_start + c * Tc - now
         if wait > 0:
             time.sleep(wait)
 
