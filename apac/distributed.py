@@ -30,7 +30,7 @@ from plant_sim.server import LoopOptions, PlantRunError, serve_plant, wait_ready
 from .build import build_agent_core, build_model, build_plant, sampled_data_warnings
 from .config import ConfigError, RunConfig
 from .metrics import build_metrics, latency_summary, write_metrics
-from .runner import RunOutcome, fault_record, prepare_out_dir
+from .runner import Progress, RunOutcome, fault_record, prepare_out_dir
 from .telemetry import RunRecorder
 
 READY_LINE = "APAC-PLANT-READY"
@@ -157,8 +157,13 @@ def plant_main(cfg: RunConfig, args) -> int:
                   f"{rec['t_s']:.4f} s (cycle {rec['cycle']}); policy {opts.fault_policy}",
                   file=sys.stderr, flush=True)
 
-        stats = serve_plant(plant, port, recorder, cfg.joint_names, modes, cfg.cycles, opts,
-                            on_fault=on_fault, should_stop=stop)
+        bar = Progress(cfg.cycles, f"{cfg.robot} {args.controller} {args.transport}",
+                       enabled=not args.no_progress)
+        try:
+            stats = serve_plant(plant, port, recorder, cfg.joint_names, modes, cfg.cycles,
+                                opts, on_fault=on_fault, should_stop=stop, progress=bar)
+        finally:
+            bar.close()
     except PlantRunError as exc:
         error = str(exc)
         stats = getattr(exc, "stats", None)
@@ -258,7 +263,7 @@ def _die_with_parent():  # runs in the child between fork and exec
 
 
 def _common_argv(args) -> list[str]:
-    argv = ["--controller", args.controller, "--no-progress"]
+    argv = ["--controller", args.controller]
     for flag, value in (("--drive", args.drive), ("--mode", args.mode),
                         ("--duration", args.duration), ("--control-period", args.control_period),
                         ("--zenoh-config", args.zenoh_config),
@@ -357,7 +362,8 @@ def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
     try:
         plant = sup.spawn("plant", base + ["plant", str(cfg.path), "--transport", args.transport,
                                            "--clock", args.clock, "--out", str(out),
-                                           "--listen", listen] + common,
+                                           "--listen", listen] + common
+                          + (["--no-progress"] if args.no_progress else []),
                           stdout=subprocess.PIPE, env=env)
         _read_ready_line(plant, cfg.transport["start_timeout_s"])
         threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()

@@ -240,7 +240,7 @@ class _Cycles:
 
 
 def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOptions,
-                on_fault=None, should_stop=lambda: False) -> BusStats:
+                on_fault=None, should_stop=lambda: False, progress=None) -> BusStats:
     """Run ``cycles`` control cycles of ``plant`` over ``port``.
 
     Lockstep is event driven: the bus thread that delivers the last command of cycle c
@@ -261,6 +261,8 @@ def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOpt
         Called when a drive latches a watchdog fault.
     should_stop : callable() -> bool
         Polled by this thread (signals).
+    progress : object with ``update(n)``, optional
+        A progress bar, advanced by the cycles done (from this thread).
 
     Returns
     -------
@@ -272,9 +274,9 @@ def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOpt
     try:
         if cycles > 0:
             if opts.clock == "realtime":
-                _realtime(run, port, recorder, opts, should_stop)
+                _realtime(run, port, recorder, opts, should_stop, progress)
             else:
-                _lockstep(run, port, recorder, opts, should_stop)
+                _lockstep(run, port, recorder, opts, should_stop, progress)
     except PlantRunError as exc:
         exc.stats = stats  # what was measured up to the error still goes to metrics.json
         raise
@@ -284,19 +286,32 @@ def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOpt
     return stats
 
 
-def _lockstep(run: _Cycles, port, recorder, opts: LoopOptions, should_stop) -> None:
+class _ProgressFeed:
+    def __init__(self, bar, recorder):
+        self.bar, self.recorder, self.shown = bar, recorder, 0
+
+    def __call__(self) -> None:
+        if self.bar is not None:
+            n = self.recorder.count
+            if n > self.shown:
+                self.bar.update(n - self.shown)
+                self.shown = n
+
+
+def _lockstep(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
+              progress=None) -> None:
     lock = threading.Lock()  # one cycle step at a time (bus thread or this thread)
-    progress = threading.Event()
+    done_some = threading.Event()
     errors: list = []
     stop_requested = [False]
 
     def advance(complete: bool) -> None:  # with `lock` held
         run.finish(complete, deadline_miss=False)
         if run.finished or stop_requested[0]:
-            progress.set()
+            done_some.set()
             return
         run.begin(run.c + 1)
-        progress.set()
+        done_some.set()
 
     def on_complete(cycle: int) -> None:  # bus thread: cycle's last command is in
         with lock:
@@ -307,7 +322,7 @@ def _lockstep(run: _Cycles, port, recorder, opts: LoopOptions, should_stop) -> N
                 advance(True)
             except BaseException as exc:  # noqa: BLE001 - re-raised by the plant thread
                 errors.append(exc)
-                progress.set()
+                done_some.set()
 
     run.collector.on_complete = on_complete
     port.on_command(run.collector)
@@ -315,9 +330,11 @@ def _lockstep(run: _Cycles, port, recorder, opts: LoopOptions, should_stop) -> N
     with lock:
         run.begin(0)
     tolerate = opts.on_missing == "hold"
+    feed = _ProgressFeed(progress, recorder)
     while True:
-        progressed = progress.wait(min(opts.cycle_timeout_s, 0.1))
-        progress.clear()
+        progressed = done_some.wait(min(opts.cycle_timeout_s, 0.1))
+        done_some.clear()
+        feed()
         if errors:
             raise errors[0]
         if recorder.pending() >= recorder.flush_cycles:
@@ -341,8 +358,10 @@ def _lockstep(run: _Cycles, port, recorder, opts: LoopOptions, should_stop) -> N
             raise errors[0]
 
 
-def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop) -> None:
+def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
+              progress=None) -> None:
     Tc = run.plant.control_period_s
+    feed = _ProgressFeed(progress, recorder)
     port.on_command(run.collector)
     port.send_control("start")
     t_start = time.perf_counter()
@@ -355,6 +374,8 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop) -> N
                    if c > 0 else opts.cycle_timeout_s)
         complete = run.collector.done.wait(max(timeout, 0.0))
         run.finish(complete, deadline_miss=c > 0)
+        if c % 100 == 0:
+            feed()
         if c == 0:
             t_start = time.perf_counter() - Tc
         c += 1
