@@ -282,8 +282,13 @@ class Supervisor:
     def __init__(self):
         self.children: dict[str, subprocess.Popen] = {}
 
-    def spawn(self, name: str, argv, **kw) -> subprocess.Popen:
-        p = subprocess.Popen(argv, preexec_fn=_die_with_parent, **kw)  # noqa: PLW1509
+    def spawn(self, name: str, argv, cpus=None, **kw) -> subprocess.Popen:
+        def pre():
+            _die_with_parent()
+            if cpus:
+                os.sched_setaffinity(0, cpus)
+
+        p = subprocess.Popen(argv, preexec_fn=pre, **kw)  # noqa: PLW1509
         self.children[name] = p
         return p
 
@@ -305,6 +310,15 @@ class Supervisor:
 
     def pids(self) -> dict:
         return {n: p.pid for n, p in self.children.items()}
+
+
+def _cpu_split(pin: bool):
+    """``transport.pin_cpus``: the plant on the first CPU, the agents on the others (on this
+    2-core machine it keeps a real-time run from being starved by its own agents)."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if not pin or len(cpus) < 2:
+        return None, None
+    return {cpus[0]}, set(cpus[1:])
 
 
 def _read_ready_line(proc: subprocess.Popen, timeout_s: float) -> str:
@@ -356,6 +370,7 @@ def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
     common = _common_argv(args)
     sup = Supervisor()
     stop = _StopFlag().install()
+    plant_cpus, agent_cpus = _cpu_split(cfg.transport["pin_cpus"])
     env = dict(os.environ, PYTHONUNBUFFERED="1", **can_env)  # CAN: APAC_CAN_ZENOH_ENDPOINT
     t0 = time.perf_counter()
     failure: ChildFailed | None = None
@@ -363,7 +378,7 @@ def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
         plant = sup.spawn("plant", base + ["plant", str(cfg.path), "--transport", args.transport,
                                            "--clock", args.clock, "--out", str(out),
                                            "--listen", listen] + common
-                          + (["--no-progress"] if args.no_progress else []),
+                          + (["--no-progress"] if args.no_progress else []), cpus=plant_cpus,
                           stdout=subprocess.PIPE, env=env)
         _read_ready_line(plant, cfg.transport["start_timeout_s"])
         threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()
@@ -371,7 +386,8 @@ def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
             sup.spawn(f"agent {j.name}", base + ["agent", str(cfg.path), "--joint", j.name,
                                                  "--transport", args.transport,
                                                  "--connect", listen, "--checkpoint-dir",
-                                                 str(out / "checkpoints")] + common, env=env)
+                                                 str(out / "checkpoints")] + common, env=env,
+                      cpus=agent_cpus)
         (out / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         while True:
             if stop():
