@@ -32,7 +32,30 @@ def _publisher(session, k):
                                      express=True)
 
 
-class ZenohPlantPort:
+class _ZenohPort:
+    """What both ports share: the event queue filled by the subscriber callbacks, and the
+    session."""
+
+    events: queue.SimpleQueue
+    session: zenoh.Session
+
+    def recv(self, timeout: float):
+        """Next queued event (plant: ``("ready" | "clear_fault", joint_index, payload)``;
+        agent: ``("control" | "state", payload)``), or None after ``timeout`` s."""
+        try:
+            return self.events.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        """Close the Zenoh session."""
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001 - closing at exit must not raise
+            pass
+
+
+class ZenohPlantPort(_ZenohPort):
     """The plant's side: serves ``info``, publishes states, collects commands and readiness.
 
     Parameters
@@ -98,23 +121,9 @@ class ZenohPlantPort:
         """Broadcast start / stop to every agent."""
         self._control_pub.put(ControlMsg(kind, reason).encode())
 
-    def recv(self, timeout: float):
-        """Next ``("ready" | "clear_fault", joint_index, payload)`` event, or None after
-        ``timeout`` s."""
-        try:
-            return self.events.get(timeout=max(timeout, 0.0))
-        except queue.Empty:
-            return None
-
-    def close(self) -> None:
-        """Close the Zenoh session."""
-        try:
-            self.session.close()
-        except Exception:  # noqa: BLE001 - closing at exit must not raise
-            pass
 
 
-class ZenohAgentPort:
+class ZenohAgentPort(_ZenohPort):
     """Joint k's side: asks its drive's ``info``, receives its states, sends its commands.
 
     Only joint k's keys are subscribed (decentralized for real).
@@ -181,17 +190,3 @@ class ZenohAgentPort:
         """Send this joint's command."""
         self._cmd_pub.put(msg.encode())
 
-    def recv(self, timeout: float):
-        """Next ``("control" | "state", payload)`` event (states only while no handler is
-        registered), or None after ``timeout`` s."""
-        try:
-            return self.events.get(timeout=max(timeout, 0.0))
-        except queue.Empty:
-            return None
-
-    def close(self) -> None:
-        """Close the Zenoh session."""
-        try:
-            self.session.close()
-        except Exception:  # noqa: BLE001
-            pass
