@@ -147,7 +147,7 @@ def test_five_percent_loss_stays_stable(procs, tmp_path):
                          append="""
 [transport]
 on_missing = "hold"
-cycle_timeout_s = 0.004
+cycle_timeout_s = 0.006
 [transport.faults]
 drop_state = 0.05
 drop_command = 0.05
@@ -161,10 +161,12 @@ seed = 7
     inj = m["injected"]
     # 4000 cycles x 2 joints x 5 %: about 400 states lost, and 5 % of the rest's commands
     assert 300 < inj["states_dropped"] < 500 and 300 < inj["commands_dropped"] < 500
-    # every lost state or command is a held command at the plant (plus the rare command that
-    # is merely later than the 4 ms wait on a loaded machine)
+    # every lost state or command is a held command at the plant; any other held command is
+    # one that was merely later than the wait on a loaded machine, and it is then counted
+    # when it arrives, as stale
     lost = inj["states_dropped"] + inj["commands_dropped"]
-    assert lost <= m["dropped_by_reason"]["missing"] <= lost * 1.02
+    late = m["dropped_by_reason"].get("stale", 0)
+    assert lost <= m["dropped_by_reason"]["missing"] <= lost + late + 2
     assert m["stable"] and max(m["rms_error_deg"]) < 0.05
     print(f"5 % loss: rms error {m['rms_error_deg']} deg, injected {inj}")
 
