@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 if sys.version_info >= (3, 11):
@@ -272,7 +272,6 @@ class RunConfig:
     telemetry_flush_cycles: int
     joints: tuple
     transport: dict = field(default_factory=dict)
-    raw: dict = field(default_factory=dict, repr=False)
 
     @property
     def joint_names(self) -> list[str]:
@@ -460,11 +459,5 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         integrator=sim["integrator"], coulomb_velocity=sim["coulomb_velocity"],
         sampled_data_limit=sim["sampled_data_limit"],
         telemetry_flush_cycles=sim["telemetry_flush_cycles"], joints=tuple(joints),
-        transport=transport, raw=raw)
+        transport=transport)
     return cfg
-
-
-def with_joint_modes(cfg: RunConfig, modes: dict) -> RunConfig:
-    """A copy of ``cfg`` whose joints have the given explicit modes."""
-    return replace(cfg, joints=tuple(replace(j, mode=modes.get(j.name, j.mode))
-                                     for j in cfg.joints))

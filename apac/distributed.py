@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import msgpack
+import numpy as np
 
 from joint_agent.agent import AgentRunError, run_agent
 from joint_agent.checkpoint import checkpoint_path, read_checkpoint, write_checkpoint
@@ -181,8 +182,6 @@ def plant_main(cfg: RunConfig, args) -> int:
                            and not (stats and stats.stopped_by_policy)),
              "error": error, "stopped_by_signal": stop.signum}
     if stats is not None:
-        import numpy as np
-
         np.save(out / "cycle_latency_s.npy", np.asarray(stats.latencies_s))  # per cycle
         stats.dropped.update(getattr(port, "dropped", {}))  # what the port itself dropped
         extra.update({"cycle_latency_us": latency_summary(stats.latencies_s),

@@ -25,7 +25,7 @@ term of Eq. 31 and the remaining ``h~ s i`` by Eq. 25 written with the measured 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -364,7 +364,3 @@ class PDJointController:
         if state.get("controller") != "pd":
             raise ControllerError("state controller: expected 'pd'")
 
-
-def gains_dict(gains) -> dict:
-    """Gains as a plain dict (for metrics and logs)."""
-    return asdict(gains)

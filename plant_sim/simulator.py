@@ -87,10 +87,6 @@ class PlantSimulator:
         self._aba = pin.aba
 
     # -- I/O-free ports ---------------------------------------------------------------------
-    def measurements(self):
-        """Sensor sample at the start of the current cycle: ``(q, q', i)`` copies."""
-        return self.q.copy(), self.qdot.copy(), self.current.copy()
-
     def apply_command(self, joint_index: int, mode: str, value: float) -> bool:
         """Give drive ``joint_index`` a command for the current cycle (held until replaced)."""
         return self.drives[joint_index].accept(mode, value, self.t)
