@@ -360,20 +360,48 @@ def _lockstep(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
 
 def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
               progress=None) -> None:
+    """Cycles start on the wall clock every ``Tc``. The bus thread that delivers a cycle's last
+    command closes the cycle at once (record, integrate: no thread hand-off on the measured
+    path); this thread paces the starts, closes a cycle whose deadline passes with the late
+    joints' commands held, and writes telemetry in the slack."""
     Tc = run.plant.control_period_s
+    window = opts.realtime_deadline_fraction * Tc
+    lock = threading.Lock()  # one of the two threads closes each cycle
+    closed = threading.Event()
+    errors: list = []
+
+    def close(complete: bool, deadline_miss: bool) -> None:  # with `lock` held
+        try:
+            run.finish(complete, deadline_miss)
+        except BaseException as exc:  # noqa: BLE001 - re-raised by the plant thread
+            errors.append(exc)
+        closed.set()
+
+    def on_complete(cycle: int) -> None:  # bus thread: the cycle's last command is in
+        with lock:
+            if not closed.is_set() and cycle == run.c and run.collector.cycle == cycle:
+                close(True, False)
+
     feed = _ProgressFeed(progress, recorder)
+    run.collector.on_complete = on_complete
     port.on_command(run.collector)
     port.send_control("start")
     t_start = time.perf_counter()
     c = 0
     while not run.finished and not should_stop():
-        run.begin(c)
+        with lock:
+            closed.clear()
+            run.begin(c)
         # cycle 0 is waited for like a lockstep cycle (it absorbs the set-up of the bus
         # routes); the wall clock paces every cycle after it
-        timeout = (t_start + c * Tc + opts.realtime_deadline_fraction * Tc - run.t_sent
-                   if c > 0 else opts.cycle_timeout_s)
-        complete = run.collector.done.wait(max(timeout, 0.0))
-        run.finish(complete, deadline_miss=c > 0)
+        deadline = t_start + c * Tc + window if c > 0 else run.t_sent + opts.cycle_timeout_s
+        closed.wait(max(deadline - time.perf_counter(), 0.0))
+        if not closed.is_set():
+            with lock:
+                if not closed.is_set():
+                    close(False, c > 0)  # the late joints' commands are held
+        if errors:
+            raise errors[0]
         if c % 100 == 0:
             feed()
         if c == 0:
@@ -384,14 +412,15 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
         while recorder.pending() and t_start + c * Tc - time.perf_counter() > 0.3 * Tc:
             recorder.flush(max_cycles=4)
         now = time.perf_counter()
-        if now > t_start + c * Tc + Tc:
-            # overrun: more than a period late. Re-base the schedule (the wall clock slips)
-            # rather than fire the missed cycles back to back with no time for the agents
-            run.stats.overruns.append({"cycle": c, "late_s": now - (t_start + c * Tc)})
+        late = now - (t_start + c * Tc)
+        if late > 0.5 * window:
+            # overrun (the machine paused, or the last cycle ran long): re-base the schedule so
+            # that this cycle still gets its window, rather than start cycles back to back
+            # with no time left for the agents (their commands would all be held)
+            run.stats.overruns.append({"cycle": c, "late_s": late})
             t_start = now - c * Tc
-        wait = t_start + c * Tc - now
-        if wait > 0:
-            time.sleep(wait)
+        elif late < 0:
+            time.sleep(-late)
 
 
 def _sample(plant):

@@ -1,0 +1,152 @@
+"""Tests of the plant's bus loop (``plant_sim.server``) on an in-process stand-in port.
+
+The stand-in port hands each published state to a worker thread per joint (the "agent"),
+which answers through the registered command handler after a chosen delay, so the clock
+rules can be checked without processes or sockets: lockstep never holds a command, however
+slow an agent is; realtime holds a late joint's command, counts the miss and the late
+command, and after an overrun re-bases its schedule instead of starting cycles with no time
+left for the agents.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from apac.build import build_plant
+from apac.config import load_config
+from apac.telemetry import RunRecorder
+from bus.messages import CommandMsg
+from plant_sim.server import LoopOptions, serve_plant
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "two_link_1khz.toml"
+
+
+def command_value(k: int, cycle: int) -> float:
+    """What the stand-in agent of joint k commands at ``cycle`` (distinct per cycle)."""
+    return 0.01 * cycle + 0.001 * k
+
+
+class LoopbackPort:
+    """A plant port whose agents are threads of this process.
+
+    ``delay(k, cycle) -> seconds`` delays joint k's answer; ``pause(cycle) -> seconds``
+    stalls ``publish_state`` of joint 0 (the plant itself held up, as by the machine).
+    """
+
+    def __init__(self, n: int, delay=lambda k, c: 0.0, pause=lambda c: 0.0):
+        self.handler = None
+        self.delay, self.pause = delay, pause
+        self.controls: list[str] = []
+        self.inboxes = [queue.SimpleQueue() for _ in range(n)]
+        self.threads = [threading.Thread(target=self._agent, args=(k,), daemon=True)
+                        for k in range(n)]
+        for t in self.threads:
+            t.start()
+
+    def _agent(self, k: int) -> None:
+        while (msg := self.inboxes[k].get()) is not None:
+            d = self.delay(k, msg.cycle)
+            if d:
+                time.sleep(d)
+            handler = self.handler
+            if handler is not None:
+                handler(k, CommandMsg(msg.cycle, "torque", command_value(k, msg.cycle)))
+
+    def on_command(self, handler) -> None:
+        self.handler = handler
+
+    def publish_state(self, k: int, msg) -> None:
+        if k == 0 and (p := self.pause(msg.cycle)):
+            time.sleep(p)
+        self.inboxes[k].put(msg)
+
+    def send_control(self, kind: str, reason: str = "") -> None:
+        self.controls.append(kind)
+
+    def recv(self, timeout: float):
+        return None
+
+    def close(self) -> None:
+        for box in self.inboxes:
+            box.put(None)
+        for t in self.threads:
+            t.join(5)
+
+
+class SlowClock:
+    """The plant as the loop sees it, paced at ``period_s`` of wall clock per cycle (the
+    simulation keeps its own period): the clock rules at a scale no machine pause blurs."""
+
+    def __init__(self, plant, period_s: float):
+        self._plant = plant
+        self.control_period_s = period_s
+
+    def __getattr__(self, name):
+        return getattr(self._plant, name)
+
+
+def serve(cycles: int, clock: str, period_s: float, **port_kw):
+    cfg = load_config(CONFIG, duration_s=cycles * 0.001)
+    plant = SlowClock(build_plant(cfg), period_s)
+    recorder = RunRecorder(cfg.joint_names, [j.make_reference() for j in cfg.joints],
+                           period_s, cycles)
+    port = LoopbackPort(len(cfg.joint_names), **port_kw)
+    try:
+        stats = serve_plant(plant, port, recorder, cfg.joint_names, ["torque"] * 2, cycles,
+                            LoopOptions(clock=clock, cycle_timeout_s=5.0))
+    finally:
+        port.close()
+    return stats, recorder, port
+
+
+def held(recorder, k: int, c: int) -> bool:
+    """Joint k's applied command at cycle c is the previous cycle's (held)."""
+    return recorder.command[c, k] == command_value(k, c - 1)
+
+
+@pytest.mark.timeout(60)
+def test_lockstep_waits_for_every_command_and_never_holds():
+    slow = {(1, 3): 0.05, (0, 7): 0.03}  # agent k answers cycle c this late [s]
+    stats, rec, port = serve(12, "lockstep", 0.001, delay=lambda k, c: slow.get((k, c), 0.0))
+    assert port.controls == ["start"]
+    assert rec.count == 12
+    for c in range(12):
+        for k in range(2):
+            assert rec.command[c, k] == command_value(k, c)
+    assert stats.deadline_misses == 0 and stats.late_commands == 0
+    assert stats.latencies_s[3] >= 0.05 and stats.latencies_s[7] >= 0.03
+
+
+@pytest.mark.timeout(60)
+def test_realtime_holds_a_late_command_and_counts_it():
+    Tc = 0.02
+    stats, rec, _ = serve(30, "realtime", Tc, delay=lambda k, c: 3 * Tc if (k, c) == (1, 10)
+                          else 0.0)
+    assert rec.count == 30
+    assert held(rec, 1, 10), "joint 1's late command for cycle 10 must not be applied"
+    assert rec.command[10, 0] == command_value(0, 10)
+    assert stats.deadline_misses >= 1 and stats.late_commands >= 1
+    assert stats.dropped["missing"] >= 1
+    # the other cycles are served on time (a machine pause could hold one or two)
+    on_time = sum(not held(rec, k, c) for c in range(1, 30) for k in range(2))
+    assert on_time >= 2 * 29 - 4
+
+
+@pytest.mark.timeout(60)
+def test_realtime_overrun_rebases_the_schedule():
+    """The plant held up for 1.7 periods: the cycle it was in misses its deadline, the next
+    one starts late by more than half the window, so the schedule is re-based (an overrun)
+    and the cycles after it get their whole window again."""
+    Tc = 0.02
+    stats, rec, _ = serve(30, "realtime", Tc, pause=lambda c: 1.7 * Tc if c == 12 else 0.0)
+    assert rec.count == 30
+    rebased = [o for o in stats.overruns if o["cycle"] == 13]
+    assert rebased, stats.overruns
+    assert 0.4 * Tc < rebased[0]["late_s"] < 3 * Tc
+    on_time = sum(not held(rec, k, c) for c in range(14, 30) for k in range(2))
+    assert on_time >= 2 * 16 - 4
