@@ -99,7 +99,7 @@ CONTROLLER = {
     "Q_Delta": _nonneg(25.0), "rho": _pos(1.0),
     "beta": Field("int", 15, minimum=1, maximum=200),
     "horizon_s": _pos(None, optional=True),
-    "basis": Field("str", "time", choices=("time", "periodic")),
+    "basis": Field("str", "time", choices=("time", "periodic", "fourier")),
     "boundary_layer": _nonneg(0.0), "K_v": _pos(50.0), "Q_u": _nonneg(50.0),
     "Q_h": _nonneg(1.0), "h_min": _pos(0.05), "h_max": _pos(100.0),
     "torque_constant_initial": _pos(None, optional=True),
@@ -140,6 +140,7 @@ FAULTS = {
 TRANSPORT = {
     "start_timeout_s": _pos(60.0), "cycle_timeout_s": _pos(10.0),
     "realtime_deadline_fraction": Field("float", 0.8, exclusive_minimum=0.0, maximum=1.0),
+    "realtime_pause_fraction": Field("float", 0.25, exclusive_minimum=0.0, maximum=1.0),
     "on_missing": Field("str", "abort", choices=("abort", "hold")),
     "pin_cpus": Field("bool", False),
     "zenoh": Field("table", {}), "can": Field("table", {}), "faults": Field("table", {}),
@@ -422,11 +423,11 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         actuator = ActuatorParams(**a)
         h_true = actuator.joint_torque_constant
         basis_period = None
-        if c["basis"] == "periodic":
+        if c["basis"] in ("periodic", "fourier"):
             ref = make_reference(traj, f"{key}.trajectory")
             if ref.period_s is None:
-                raise ConfigError(f"{key}.controller.basis = 'periodic': the {traj['kind']} "
-                                  "trajectory is not periodic")
+                raise ConfigError(f"{key}.controller.basis = {c['basis']!r}: the "
+                                  f"{traj['kind']} trajectory is not periodic")
             basis_period = ref.period_s
         h0 = c["torque_constant_initial"]
         if h0 is None:
@@ -436,6 +437,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
                 Lambda=c["Lambda"], K=c["K"], Q_D=c["Q_D"], Q_C=c["Q_C"], Q_Delta=c["Q_Delta"],
                 rho=c["rho"], beta=c["beta"],
                 horizon_s=c["horizon_s"] or sim["duration_s"], basis_period_s=basis_period,
+                basis_kind="fourier" if c["basis"] == "fourier" else "chebyshev",
                 boundary_layer=c["boundary_layer"], K_v=c["K_v"], Q_u=c["Q_u"], Q_h=c["Q_h"],
                 h_min=c["h_min"], h_max=c["h_max"], sigma=c["sigma"],
                 weight_bound=c["weight_bound"], eq32_sign=c["eq32_sign"])

@@ -80,3 +80,18 @@ def test_sampled_data_check_warns_with_the_numbers():
     assert any("K_v*Tc/L = 50*0.001/0.025 = 2" in line for line in w), w
     ok = load_config(TWO_LINK)
     assert sampled_data_warnings(ok, build_model(ok), ["torque", "torque"]) == []
+
+
+def test_fourier_basis_from_the_config(tmp_path):
+    cfg = load_config(variant(tmp_path, "rho = 1.0", 'rho = 1.0\nbasis = "fourier"'))
+    law = cfg.joints[0].apac
+    assert (law.basis_kind, law.basis_period_s) == ("fourier", 1.0)  # the 1 Hz cosine
+    p = variant(tmp_path, "rho = 1.0", 'rho = 1.0\nbasis = "fourier"')
+    text = p.read_text().replace('trajectory = { kind = "cosine", amplitude_deg = 30.0, '
+                                 'frequency_hz = 1.0 }',
+                                 'trajectory = { kind = "quintic", start_deg = 0.0, '
+                                 'end_deg = 30.0, duration_s = 2.0 }', 1)
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=r"basis = 'fourier': the quintic trajectory is not "
+                                          r"periodic"):
+        load_config(p)

@@ -68,6 +68,7 @@ def _loop_options(cfg: RunConfig, clock: str) -> LoopOptions:
     return LoopOptions(clock=clock, start_timeout_s=t["start_timeout_s"],
                        cycle_timeout_s=t["cycle_timeout_s"],
                        realtime_deadline_fraction=t["realtime_deadline_fraction"],
+                       realtime_pause_fraction=t["realtime_pause_fraction"],
                        on_missing=t["on_missing"],
                        agent_timeout_s=t["faults"]["agent_timeout_s"],
                        fault_policy=t["faults"]["policy"])
@@ -189,6 +190,9 @@ def plant_main(cfg: RunConfig, args) -> int:
                       "overruns": len(stats.overruns),
                       "worst_overrun_s": max((o["late_s"] for o in stats.overruns),
                                              default=0.0),
+                      "paused_cycles": len(stats.pauses),
+                      "worst_pause_s": max((p["held_up_s"] for p in stats.pauses),
+                                           default=0.0),
                       "late_commands": stats.late_commands,
                       "dropped_messages": stats.dropped_messages,
                       "dropped_by_reason": dict(stats.dropped),

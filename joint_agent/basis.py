@@ -9,7 +9,16 @@ approximation horizon ``T_h``::
     x = clip(2 t / T_h - 1, -1, 1)          phi_j = T_j(x),  j = 0 .. beta-1
 
 A periodic option maps the phase of a periodic reference instead, so that a periodic task can
-run indefinitely: ``x = 2 * ((t / period) mod 1) - 1``.
+run indefinitely: ``x = 2 * ((t / period) mod 1) - 1``. Its argument jumps from 1 to -1 at every
+period, and so does the approximation unless the learned weights happen to agree at both ends:
+the feedforward then steps at each wrap (5-18 N m on ``two_link_1khz`` with K = 25, against
+0.1-0.4 N m between cycles), a disturbance a real-time loop with held commands may not survive.
+The Fourier option is the orthogonal basis made for periodic tasks (Definition 1 allows any
+orthogonal set): with ``theta = 2 pi ((t / period) mod 1)``::
+
+    phi = [1, cos theta, sin theta, cos 2 theta, sin 2 theta, ...]      (beta functions)
+
+continuous and periodic, so nothing steps at the wrap.
 """
 
 from __future__ import annotations
@@ -74,8 +83,13 @@ def chebyshev_weights(f, beta: int, quadrature_points: int = 256) -> np.ndarray:
     return w
 
 
+BASIS_KINDS = ("chebyshev", "fourier")
+"""``TimeBasis`` kinds: Chebyshev polynomials (the paper's) or a Fourier series of the phase."""
+
+
 class TimeBasis:
-    """The basis ``phi(t)`` of one joint: Chebyshev polynomials of mapped time.
+    """The basis ``phi(t)`` of one joint: Chebyshev polynomials of mapped time, or a Fourier
+    series of the phase of a periodic reference.
 
     Parameters
     ----------
@@ -86,9 +100,12 @@ class TimeBasis:
     period_s : float, optional
         If given, the argument is the phase of a periodic reference of this period instead of
         time over the horizon (a periodic task can then run indefinitely).
+    kind : {"chebyshev", "fourier"}
+        ``fourier`` needs ``period_s`` (module doc).
     """
 
-    def __init__(self, beta: int, horizon_s: float, period_s: float | None = None):
+    def __init__(self, beta: int, horizon_s: float, period_s: float | None = None,
+                 kind: str = "chebyshev"):
         if beta < 1:
             raise ValueError(f"beta = {beta}: must be an integer >= 1")
         if not horizon_s > 0:
@@ -98,10 +115,23 @@ class TimeBasis:
         self.beta = int(beta)
         self.horizon_s = float(horizon_s)
         self.period_s = None if period_s is None else float(period_s)
-        self._orders = np.arange(self.beta, dtype=float)
+        if kind not in BASIS_KINDS:
+            raise ValueError(f"kind = {kind!r}: must be one of {', '.join(BASIS_KINDS)}")
+        if kind == "fourier" and self.period_s is None:
+            raise ValueError("period_s: the fourier basis needs the reference's period")
+        self.kind = kind
+        j = np.arange(self.beta)
+        if kind == "fourier":  # phi_j = cos(k_j theta + shift_j): k = 0, 1, 1, 2, 2, ...
+            self._orders = ((j + 1) // 2).astype(float)
+            self._shift = np.where((j % 2 == 0) & (j > 0), -0.5 * math.pi, 0.0)  # sin = cos - pi/2
+        else:
+            self._orders = j.astype(float)
 
     def argument(self, t: float) -> float:
-        """Map time ``t`` onto the Chebyshev interval [-1, 1]."""
+        """Map time ``t`` onto the Chebyshev interval [-1, 1] (fourier: the phase angle
+        ``theta`` in [0, 2 pi))."""
+        if self.kind == "fourier":
+            return 2.0 * math.pi * ((t / self.period_s) % 1.0)
         if self.period_s is not None:
             phase = (t / self.period_s) % 1.0
             return 2.0 * phase - 1.0
@@ -110,4 +140,6 @@ class TimeBasis:
 
     def __call__(self, t: float) -> np.ndarray:
         """The basis vector at time ``t`` (a fresh array)."""
+        if self.kind == "fourier":
+            return np.cos(self._orders * self.argument(t) + self._shift)
         return np.cos(self._orders * math.acos(self.argument(t)))

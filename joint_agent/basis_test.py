@@ -71,3 +71,23 @@ def test_time_basis_mapping_and_periodic_option():
     assert p.argument(0.625) == pytest.approx(-0.5)
     with pytest.raises(ValueError, match="beta"):
         TimeBasis(0, 1.0)
+
+
+def test_fourier_basis_is_periodic_continuous_and_orthogonal():
+    P = 0.5
+    b = TimeBasis(7, horizon_s=2.0, period_s=P, kind="fourier")
+    assert b(0.0) == pytest.approx([1, 1, 0, 1, 0, 1, 0], abs=1e-12)
+    assert b(0.125) == pytest.approx([1, 0, 1, -1, 0, 0, -1], abs=1e-12)  # theta = pi / 2
+    # no step at the wrap (the Chebyshev phase option steps from T_j(1) to T_j(-1) there)
+    eps = 1e-6
+    assert np.max(np.abs(b(P - eps) - b(P + eps))) < 1e-4
+    cheb = TimeBasis(7, horizon_s=2.0, period_s=P)
+    assert np.max(np.abs(cheb(P - eps) - cheb(P + eps))) > 1.9
+    # orthogonal over one period: mean of phi_i phi_j is diag(1, 1/2, ..., 1/2)
+    ts = np.arange(1000) * P / 1000
+    G = np.mean([np.outer(b(t), b(t)) for t in ts], axis=0)
+    assert G == pytest.approx(np.diag([1.0] + [0.5] * 6), abs=1e-12)
+    with pytest.raises(ValueError, match="period_s"):
+        TimeBasis(7, 1.0, kind="fourier")
+    with pytest.raises(ValueError, match="kind"):
+        TimeBasis(7, 1.0, period_s=P, kind="legendre")

@@ -59,6 +59,8 @@ class APACGains:
         Approximation horizon ``T_h`` of the time basis.
     basis_period_s : float or None
         Periodic basis option: argument from the phase of a reference of this period.
+    basis_kind : {"chebyshev", "fourier"}
+        ``fourier``: a Fourier series of that phase (``joint_agent.basis``).
     boundary_layer : float
         ``b`` of ``sat(s / b)``; 0 gives ``sgn(s)`` (Remark 5).
     K_v : float
@@ -86,6 +88,7 @@ class APACGains:
     beta: int = 15
     horizon_s: float = 4.0
     basis_period_s: float | None = None
+    basis_kind: str = "chebyshev"
     boundary_layer: float = 0.0
     K_v: float = 50.0
     Q_u: float = 50.0
@@ -107,6 +110,12 @@ class APACGains:
                 raise ControllerError(f"{name} = {getattr(self, name)}: must be >= 0")
         if not self.h_min < self.h_max:
             raise ControllerError(f"h_min = {self.h_min}, h_max = {self.h_max}: need h_min < h_max")
+        if self.basis_kind not in ("chebyshev", "fourier"):
+            raise ControllerError(f"basis_kind = {self.basis_kind!r}: must be 'chebyshev' or "
+                                  "'fourier'")
+        if self.basis_kind == "fourier" and self.basis_period_s is None:
+            raise ControllerError("basis_period_s: the fourier basis needs the reference's "
+                                  "period")
         if self.eq32_sign not in ("derived", "printed"):
             raise ControllerError(f"eq32_sign = {self.eq32_sign!r}: must be 'derived' or 'printed'")
 
@@ -161,7 +170,8 @@ class APACJointController:
                 f"torque_constant_initial = {h0}: must lie in [h_min, h_max] = "
                 f"[{gains.h_min}, {gains.h_max}]")
         self._h0 = h0
-        self.basis = TimeBasis(gains.beta, gains.horizon_s, gains.basis_period_s)
+        self.basis = TimeBasis(gains.beta, gains.horizon_s, gains.basis_period_s,
+                               gains.basis_kind)
         b = gains.beta
         Tc = self.control_period_s
         # forward-Euler adaptation steps, one per row of `weights` (Eq. 18)

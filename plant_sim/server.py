@@ -42,6 +42,7 @@ class BusStats:
     fault_clears: list = field(default_factory=list)
     stopped_by_policy: dict | None = None
     overruns: list = field(default_factory=list)
+    pauses: list = field(default_factory=list)  # realtime: cycles the plant was held up in
 
     @property
     def dropped_messages(self) -> int:
@@ -56,6 +57,9 @@ class LoopOptions:
     start_timeout_s: float = 60.0
     cycle_timeout_s: float = 10.0
     realtime_deadline_fraction: float = 0.8
+    # realtime: the plant's own wait for a deadline returning this much (x Tc) late means the
+    # plant was not running (a machine pause); the agents then get the lost window again
+    realtime_pause_fraction: float = 0.25
     on_missing: str = "abort"  # lockstep: "abort" the run, or "hold" the last command
     agent_timeout_s: float = 0.5  # no command for this long (wall): the agent is absent
     fault_policy: str = "continue"  # a latched drive fault: "continue" or "stop" the robot
@@ -366,6 +370,7 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
     joints' commands held, and writes telemetry in the slack."""
     Tc = run.plant.control_period_s
     window = opts.realtime_deadline_fraction * Tc
+    pause = opts.realtime_pause_fraction * Tc
     lock = threading.Lock()  # one of the two threads closes each cycle
     closed = threading.Event()
     errors: list = []
@@ -396,6 +401,15 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
         # routes); the wall clock paces every cycle after it
         deadline = t_start + c * Tc + window if c > 0 else run.t_sent + opts.cycle_timeout_s
         closed.wait(max(deadline - time.perf_counter(), 0.0))
+        if not closed.is_set() and c > 0:
+            held_up = time.perf_counter() - deadline
+            if held_up > pause:
+                # this thread woke far past its deadline: the plant (on this 2-vCPU VM, the
+                # whole machine) was not running, nor were the agents. Grant them the window
+                # the pause took once, and count the pause, rather than hold commands
+                # that were being computed
+                run.stats.pauses.append({"cycle": c, "held_up_s": held_up})
+                closed.wait(min(held_up, window))
         if not closed.is_set():
             with lock:
                 if not closed.is_set():

@@ -138,15 +138,29 @@ def test_realtime_holds_a_late_command_and_counts_it():
 
 
 @pytest.mark.timeout(60)
-def test_realtime_overrun_rebases_the_schedule():
-    """The plant held up for 1.7 periods: the cycle it was in misses its deadline, the next
-    one starts late by more than half the window, so the schedule is re-based (an overrun)
-    and the cycles after it get their whole window again."""
+def test_realtime_pause_of_the_plant_is_compensated_then_rebased():
+    """The plant held up for 1.7 periods while publishing cycle 12 (as by a machine pause):
+    its wait overshoots the deadline, so the agents get the lost window back and cycle 12 is
+    served (a pause, not a deadline miss); cycle 13 starts late by more than half the window,
+    so the schedule is re-based (an overrun) and the cycles after it get their whole window."""
     Tc = 0.02
     stats, rec, _ = serve(30, "realtime", Tc, pause=lambda c: 1.7 * Tc if c == 12 else 0.0)
     assert rec.count == 30
+    assert [p["cycle"] for p in stats.pauses][:1] == [12], stats.pauses
+    assert 0.5 * Tc < stats.pauses[0]["held_up_s"] < 3 * Tc
+    assert not held(rec, 0, 12) and not held(rec, 1, 12)
     rebased = [o for o in stats.overruns if o["cycle"] == 13]
     assert rebased, stats.overruns
     assert 0.4 * Tc < rebased[0]["late_s"] < 3 * Tc
     on_time = sum(not held(rec, k, c) for c in range(14, 30) for k in range(2))
     assert on_time >= 2 * 16 - 4
+
+
+@pytest.mark.timeout(60)
+def test_realtime_slow_agent_is_not_mistaken_for_a_pause():
+    """An agent 3 periods late while the plant runs on time: a deadline miss, no pause."""
+    Tc = 0.02
+    stats, rec, _ = serve(20, "realtime", Tc, delay=lambda k, c: 3 * Tc if (k, c) == (0, 8)
+                          else 0.0)
+    assert held(rec, 0, 8)
+    assert 8 not in [p["cycle"] for p in stats.pauses]

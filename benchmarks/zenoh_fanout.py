@@ -1,0 +1,211 @@
+"""The floor of a lockstep cycle over Zenoh: fan-out to N echo processes that do no work.
+
+A *plant* process (this one) listens on ``tcp/127.0.0.1:<free port>`` (peer mode, multicast
+scouting off) and spawns N *echo* processes that connect to it. Each cycle the plant publishes
+one 40-byte payload on every ``apac/bench/fan/<k>/state`` and waits until every echo has sent
+it back on ``apac/bench/fan/<k>/cmd``; the echo's callback does nothing else. The next cycle
+starts from the callback that delivers the last echo (as the plant's lockstep loop does). The
+time from the first ``put`` to the last echo is what a lockstep cycle can never beat with one
+Zenoh process per joint on this machine, whatever the control law costs; N = 1 is the raw
+round trip measured by the same harness.
+
+Usage::
+
+    python benchmarks/zenoh_fanout.py                 # N = 1, 2, 6; default settings
+    python benchmarks/zenoh_fanout.py --n 6 --spread --low-latency --work-us 10
+
+``--spread`` pins the plant to the first CPU and echo k to CPU k mod ncpu; ``--work-us``
+makes each echo spin that long before answering (a stand-in for the control law).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from bus.zenoh_session import (  # noqa: E402
+    endpoint,
+    free_tcp_port,
+    wait_for_matching,
+    zenoh_config,
+)
+
+PAYLOAD = b"\x00" * 40
+STOP_KEY = "apac/bench/fan/stop"
+
+
+def _key(k: int, kind: str) -> str:
+    return f"apac/bench/fan/{k}/{kind}"
+
+
+def _publisher(session, key: str):
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     express=True)
+
+
+def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: float) -> int:
+    parent = os.getppid()
+    done = threading.Event()
+    with zenoh.open(zenoh_config("peer", connect=[ep], low_latency=low_latency)) as s:
+        pub = _publisher(s, _key(k, "cmd"))
+        if not wait_for_matching(pub, timeout=timeout_s):  # the plant hears us first
+            return 4
+        put, work = pub.put, work_us * 1e-6
+
+        def echo(sample) -> None:
+            if work:
+                end = time.perf_counter() + work
+                while time.perf_counter() < end:
+                    pass
+            put(sample.payload)
+
+        s.declare_subscriber(_key(k, "state"), echo)
+        s.declare_subscriber(STOP_KEY, lambda _s: done.set())
+        end = time.monotonic() + timeout_s
+        while not done.wait(0.05):
+            if time.monotonic() > end or os.getppid() != parent:
+                return 3
+    return 0
+
+
+def _percentile(sorted_values: list[float], q: float) -> float:
+    return sorted_values[max(0, min(len(sorted_values) - 1,
+                                    round(q / 100.0 * (len(sorted_values) - 1))))]
+
+
+def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool = False,
+                   low_latency: bool = False, work_us: float = 0.0,
+                   timeout_s: float = 90.0) -> dict:
+    """Lockstep fan-out to ``n`` echo processes: p50 / p99 of the cycle in microseconds.
+
+    Parameters
+    ----------
+    n : int
+        Echo processes (joints).
+    cycles, warmup : int
+        Measured cycles, and cycles done first and discarded.
+    spread : bool
+        Pin this process to the first CPU and echo k to CPU ``k mod ncpu`` (the pinning is
+        applied to the calling process for the duration of the call, then restored).
+    low_latency : bool
+        Zenoh's ``transport/unicast/lowlatency`` on every session.
+    work_us : float
+        Busy time of each echo before it answers.
+    timeout_s : float
+        Bound on the whole measurement; the echoes are killed by PID after it.
+
+    Returns
+    -------
+    dict
+        ``n``, ``p50_us``, ``p99_us``, ``max_us``, ``cycles`` and the settings.
+    """
+    cpus = sorted(os.sched_getaffinity(0))
+    saved = os.sched_getaffinity(0)
+    if spread:
+        os.sched_setaffinity(0, {cpus[0]})
+    ep = endpoint(free_tcp_port())
+    session = zenoh.open(zenoh_config("peer", listen=[ep], low_latency=low_latency))
+    procs: list[subprocess.Popen] = []
+    try:
+        pubs = [_publisher(session, _key(k, "state")) for k in range(n)]
+        total = warmup + cycles
+        lat_ns = [0] * total
+        lock = threading.Lock()
+        done = threading.Event()
+        st = {"c": 0, "pending": n, "t0": 0}
+        clock = time.perf_counter_ns
+
+        def start_cycle() -> None:
+            st["pending"] = n
+            st["t0"] = clock()
+            for p in pubs:
+                p.put(PAYLOAD)
+
+        def on_echo(_sample) -> None:
+            with lock:
+                st["pending"] -= 1
+                if st["pending"]:
+                    return
+                c = st["c"]
+                lat_ns[c] = clock() - st["t0"]
+                st["c"] = c + 1
+                if c + 1 >= total:
+                    done.set()
+                    return
+                start_cycle()
+
+        for k in range(n):
+            session.declare_subscriber(_key(k, "cmd"), on_echo)
+        for k in range(n):
+            cpu = {cpus[k % len(cpus)]}
+            procs.append(subprocess.Popen(
+                [sys.executable, str(Path(__file__).resolve()), "--echo", ep, str(k),
+                 "1" if low_latency else "0", str(work_us), str(timeout_s)], cwd=REPO,
+                preexec_fn=(lambda cpu=cpu: os.sched_setaffinity(0, cpu)) if spread else None))
+        deadline = time.monotonic() + timeout_s
+        for p in pubs:
+            if not wait_for_matching(p, timeout=max(0.1, deadline - time.monotonic())):
+                raise TimeoutError("an echo process did not subscribe in time")
+        time.sleep(0.3)  # every echo's own publisher matched before it subscribed
+        with lock:
+            start_cycle()
+        if not done.wait(max(0.0, deadline - time.monotonic())):
+            raise TimeoutError(f"fan-out: {st['c']}/{total} cycles in {timeout_s:g} s")
+        session.put(STOP_KEY, b"stop")
+        for p in procs:
+            p.wait(timeout=10)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGKILL)
+                p.wait(timeout=5)
+        session.close()
+        os.sched_setaffinity(0, saved)
+    us = sorted(x / 1000.0 for x in lat_ns[warmup:])
+    return {"n": n, "p50_us": _percentile(us, 50), "p99_us": _percentile(us, 99),
+            "max_us": us[-1], "cycles": cycles, "spread": spread,
+            "low_latency": low_latency, "work_us": work_us}
+
+
+def row(label: str, r: dict, base_us: float | None = None) -> str:
+    """One printed line: p50, p99 and (given a base) the ratio of p50 to it."""
+    ratio = f"  p50/RTT {r['p50_us'] / base_us:5.2f}" if base_us else ""
+    return f"{label:46} p50 {r['p50_us']:7.0f}  p99 {r['p99_us']:7.0f} us{ratio}"
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--echo"]:
+        ep, k, ll, work, timeout = argv[1:6]
+        return _echo_main(ep, int(k), ll == "1", float(work), float(timeout))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, action="append", help="echo processes (repeatable)")
+    ap.add_argument("--cycles", type=int, default=3000)
+    ap.add_argument("--spread", action="store_true")
+    ap.add_argument("--low-latency", action="store_true")
+    ap.add_argument("--work-us", type=float, default=0.0)
+    args = ap.parse_args(argv)
+    base = None
+    for n in args.n or [1, 2, 6]:
+        r = measure_fanout(n, args.cycles, spread=args.spread, low_latency=args.low_latency,
+                           work_us=args.work_us)
+        if n == 1:
+            base = r["p50_us"]
+        print(row(f"fan-out to {n} echo process(es)", r, base), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
