@@ -315,13 +315,16 @@ class Supervisor:
         return {n: p.pid for n, p in self.children.items()}
 
 
-def _cpu_split(pin: bool):
-    """``transport.pin_cpus``: the plant on the first CPU, the agents on the others (on this
-    2-core machine it keeps a real-time run from being starved by its own agents)."""
+def _cpu_split(pin: bool, n_agents: int):
+    """``transport.pin_cpus``: the plant on the first CPU, agent k on CPU ``k mod ncpu`` (so
+    the first agent shares the plant's CPU). Measured on this 2-vCPU machine, 1 kHz real time,
+    five 10 s runs each: 0.53-0.94 % deadline misses, against 0.78-1.85 % with every agent on
+    the second CPU and the plant alone on the first, and 1.5 % unpinned (a wake-up across
+    vCPUs costs more than sharing one). Returns the plant's CPU set and one per agent."""
     cpus = sorted(os.sched_getaffinity(0))
     if not pin or len(cpus) < 2:
-        return None, None
-    return {cpus[0]}, set(cpus[1:])
+        return None, [None] * n_agents
+    return {cpus[0]}, [{cpus[k % len(cpus)]} for k in range(n_agents)]
 
 
 def _read_ready_line(proc: subprocess.Popen, timeout_s: float) -> str:
@@ -373,7 +376,7 @@ def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
     common = _common_argv(args)
     sup = Supervisor()
     stop = _StopFlag().install()
-    plant_cpus, agent_cpus = _cpu_split(cfg.transport["pin_cpus"])
+    plant_cpus, agent_cpus = _cpu_split(cfg.transport["pin_cpus"], len(cfg.joints))
     env = dict(os.environ, PYTHONUNBUFFERED="1", **can_env)  # CAN: APAC_CAN_ZENOH_ENDPOINT
     t0 = time.perf_counter()
     failure: ChildFailed | None = None
@@ -385,12 +388,12 @@ def run_distributed(cfg: RunConfig, args, out, warn=print) -> RunOutcome:
                           stdout=subprocess.PIPE, env=env)
         _read_ready_line(plant, cfg.transport["start_timeout_s"])
         threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()
-        for j in cfg.joints:
+        for j, cpus in zip(cfg.joints, agent_cpus):
             sup.spawn(f"agent {j.name}", base + ["agent", str(cfg.path), "--joint", j.name,
                                                  "--transport", args.transport,
                                                  "--connect", listen, "--checkpoint-dir",
                                                  str(out / "checkpoints")] + common, env=env,
-                      cpus=agent_cpus)
+                      cpus=cpus)
         (out / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         while True:
             if stop():

@@ -108,7 +108,8 @@ def run_inproc(cfg: RunConfig, controller: str = "apac", out_dir=None, progress:
             cur = plant.current.tolist()
             fault_bits = [d.fault for d in drives]
             for k in range(n):
-                apply(k, modes[k], steps[k](c, q[k], qdot[k], cur[k], fault_bits[k]))
+                apply(k, modes[k], steps[k](c, q[k], qdot[k], cur[k], fault_bits[k],
+                                            drives[k].command_cycle))
             recorder.record(q, qdot, cur, [d.command_value for d in drives], fault_bits)
             for k in plant.advance():
                 faults.append(fault_record(cfg.joints[k].name, plant))

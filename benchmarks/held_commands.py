@@ -4,7 +4,8 @@ A real-time run holds a joint's previous command when its new one misses the dea
 on a shared machine the misses come in bursts (a pause of the machine makes every joint miss
 a few cycles in a row). This script replays that in process: every cycle each agent computes
 its command from the cycle's state as usual, but the drive applies it only if it is "on
-time"; a miss leaves the drive's previous command in force. Misses are drawn per joint
+time"; a miss leaves the drive's previous command in force (and the next state tells the
+agent so, as on the bus: its adaptation skips that step). Misses are drawn per joint
 (independent, probability ``--misses``) plus machine-wide bursts (a burst starts with
 probability ``--bursts`` per cycle and lasts 1 + Exp(``--burst-mean``) cycles for every
 joint). Prints, per seed, the rms tracking error of the second half (deg) or the cycle the
@@ -63,7 +64,8 @@ def run_with_holds(config, seed: int, misses: float, bursts: float, burst_mean: 
             burst = [max(b, length) for b in burst]
         t = c * cfg.control_period_s
         for k, agent in enumerate(agents):
-            value = agent.step(c, q[k], qdot[k], cur[k], 0)
+            # the drive reports which cycle's command it applied (a held one: no adaptation)
+            value = agent.step(c, q[k], qdot[k], cur[k], 0, plant.drives[k].command_cycle)
             late = burst[k] > 0 or (misses and rng.random() < misses)
             burst[k] = max(burst[k] - 1, 0)
             if late:

@@ -292,6 +292,11 @@ class StateMsg(_Codec):
     fault : int
         Fault bit set, a combination of :data:`FAULT_WATCHDOG`,
         :data:`FAULT_INVALID_COMMAND` and :data:`FAULT_STOPPED` (0 when healthy).
+    applied_cycle : int or None
+        The cycle whose command the drive applied over the period that ended at this sample
+        (``cycle - 1`` unless that command was late and the previous one was held); ``None``
+        when not reported (no command yet, or a transport that does not carry it); an absent
+        key means ``None`` (payloads of the first v1 encoder decode unchanged).
     """
 
     cycle: int
@@ -300,14 +305,16 @@ class StateMsg(_Codec):
     qdot: float
     current: float | None
     fault: int = 0
+    applied_cycle: int | None = None
 
     _KEYS: ClassVar[frozenset[str]] = frozenset(
-        ("v", "cycle", "t", "q", "qdot", "current", "fault")
+        ("v", "cycle", "t", "q", "qdot", "current", "fault", "applied_cycle")
     )
 
     def __post_init__(self) -> None:
         # Fast path (one expression, no calls): every field already of its exact type.
         c, t, q, qd, i, f = self.cycle, self.t, self.q, self.qdot, self.current, self.fault
+        a = self.applied_cycle
         if (
             type(c) is int
             and type(t) is float
@@ -321,6 +328,7 @@ class StateMsg(_Codec):
             and qd - qd == 0.0
             and 0 <= f <= FAULT_MASK
             and (i is None or (type(i) is float and i - i == 0.0))
+            and (a is None or (type(a) is int and 0 <= a < _U64))
         ):
             return
         self._check()
@@ -343,10 +351,13 @@ class StateMsg(_Codec):
         x = self.fault
         if type(x) is not int or x & ~FAULT_MASK or x < 0:
             raise _fail(n, "fault", x, f"an int bit set within {FAULT_MASK:#05b}")
+        if self.applied_cycle is not None:
+            _int(n, "applied_cycle", self.applied_cycle, 0, "an int in [0, 2**64) or absent")
 
     @classmethod
     def decode(cls, data: bytes) -> StateMsg:
-        """Decode and validate a state payload; an absent ``current`` means ``None``.
+        """Decode and validate a state payload; an absent ``current`` or ``applied_cycle``
+        means ``None``.
 
         Parameters
         ----------
@@ -366,6 +377,8 @@ class StateMsg(_Codec):
         d = _unpack("StateMsg", data)
         if "current" not in d:
             d["current"] = None
+        if "applied_cycle" not in d:
+            d["applied_cycle"] = None
         if d.keys() != cls._KEYS:
             raise _key_error("StateMsg", d, cls._KEYS)
         return _build(cls, d)
@@ -387,6 +400,7 @@ class StateMsg(_Codec):
                 "qdot": self.qdot,
                 "current": self.current,
                 "fault": self.fault,
+                "applied_cycle": self.applied_cycle,
             }
         )
 

@@ -52,7 +52,8 @@ def bits(x: float) -> bytes:
 def valid_examples() -> list:
     return [
         StateMsg(cycle=0, t=0.0, q=0.1, qdot=-0.2, current=1.5, fault=0),
-        StateMsg(cycle=2**63, t=1e9, q=-0.0, qdot=5e-324, current=None, fault=FAULT_MASK),
+        StateMsg(cycle=2**63, t=1e9, q=-0.0, qdot=5e-324, current=None, fault=FAULT_MASK,
+                 applied_cycle=2**63 - 1),
         CommandMsg(cycle=17, mode="voltage", value=-24.0),
         InfoMsg(
             joint="shoulder_pan",
@@ -147,6 +148,16 @@ def test_absent_current_means_none():
     d = msgpack.unpackb(valid_examples()[0].encode())
     del d["current"]
     assert StateMsg.decode(msgpack.packb(d)).current is None
+
+
+def test_absent_applied_cycle_means_not_reported():
+    d = msgpack.unpackb(valid_examples()[1].encode())
+    assert d["applied_cycle"] == 2**63 - 1
+    del d["applied_cycle"]
+    assert StateMsg.decode(msgpack.packb(d)).applied_cycle is None
+    with pytest.raises(MessageError, match=r"StateMsg\.applied_cycle: got -1 \(int\), allowed "
+                                           r"an int in \[0, 2\*\*64\) or absent"):
+        StateMsg.decode(msgpack.packb({**d, "applied_cycle": -1}))
 
 
 def test_int_accepted_for_float_and_converted():
@@ -385,6 +396,7 @@ VALID = {
     "qdot": [0.0, -12.5, 4, 1e-300],
     "current": [None, 0.0, 2.5, -40, 1e-9],
     "fault": [0, 1, 2, 4, 7],
+    "applied_cycle": [None, 0, 41, 2**64 - 1],
     "mode": list(MODES),
     "value": [0.0, -0.0, 12.0, -3, 1e10],
     "joint": ["j0", "shoulder_pan_joint", "elbow-2", "\u00e4", "x" * 128],

@@ -59,7 +59,8 @@ class StateHandler:
                 stats.dropped["stale"] += 1
                 return
             try:
-                value = self.core.step(st.cycle, st.q, st.qdot, st.current, st.fault)
+                value = self.core.step(st.cycle, st.q, st.qdot, st.current, st.fault,
+                                       st.applied_cycle)
             except Exception as exc:  # noqa: BLE001 - reported by the main thread
                 self.error = exc
                 return

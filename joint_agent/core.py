@@ -57,6 +57,7 @@ class JointAgentCore:
         self.mode = controller.mode
         self._rejoin_request: float | None = None
         self.rejoin: Rejoin | None = None
+        self.held_steps = 0  # steps without adaptation: the drive held an older command
 
     def request_rejoin(self, duration_s: float) -> None:
         """After a restart: at the first step with the drive armed, rejoin the trajectory
@@ -64,11 +65,15 @@ class JointAgentCore:
         self._rejoin_request = float(duration_s)
 
     def step(self, cycle: int, q: float, qdot: float, current: float | None,
-             fault: int = 0) -> float:
+             fault: int = 0, applied_cycle: int | None = None) -> float:
         """Command for control cycle ``cycle`` from that cycle's measurements.
 
         While the drive reports a fault (``fault != 0``) its output is zero whatever is sent:
-        the adaptive state is frozen (no wind-up) until the drive is re-armed.
+        the adaptive state is frozen (no wind-up) until the drive is re-armed. When the drive
+        reports that the command in force over the last period was not the previous cycle's
+        (``applied_cycle != cycle - 1``: it was late and the drive held an older one), the
+        measurements do not answer this law's last output, so the adaptation skips this step
+        too (``held_steps`` counts them); ``applied_cycle = None`` (not reported) adapts.
         """
         t = cycle * self.control_period_s
         q_d, qdot_d, qddot_d = self.reference.sample(t)
@@ -81,5 +86,8 @@ class JointAgentCore:
                 self.rejoin = None
             else:
                 q_d, qdot_d, qddot_d = q_d + h[0], qdot_d + h[1], qddot_d + h[2]
+        held = applied_cycle is not None and applied_cycle != cycle - 1
+        if held:
+            self.held_steps += 1
         return self.controller.command(t, q, qdot, q_d, qdot_d, qddot_d, current,
-                                       adapt=not fault)
+                                       adapt=not (fault or held))

@@ -27,6 +27,23 @@ def test_adaptation_is_frozen_while_the_drive_reports_a_fault():
     assert c.controller.export_state() != before
 
 
+def test_adaptation_skips_a_step_whose_previous_command_the_drive_held():
+    c = core()
+    c.step(0, 0.01, 0.1, 0.0, applied_cycle=None)  # no command yet: not reported, adapts
+    after_0 = c.controller.export_state()
+    assert after_0 != core().controller.export_state()
+    c.step(1, 0.02, 0.2, 0.0, applied_cycle=0)  # cycle 0's command was applied: adapts
+    after_1 = c.controller.export_state()
+    assert after_1 != after_0 and c.held_steps == 0
+    u = c.step(2, 0.03, 0.3, 0.0, applied_cycle=0)  # cycle 1's was late, 0's held: frozen
+    assert c.controller.export_state() == after_1 and c.held_steps == 1
+    # the command itself is still the law's (same as an adapting twin's, before its update)
+    twin = core()
+    for k, (q, qd) in enumerate([(0.01, 0.1), (0.02, 0.2), (0.03, 0.3)]):
+        v = twin.step(k, q, qd, 0.0)
+    assert u == v
+
+
 def test_rejoin_quintic_boundary_conditions():
     r = Rejoin(1.0, 0.2, 3.0, 0.3)
     assert r.sample(1.0) == pytest.approx((0.2, 3.0, 0.0))

@@ -116,6 +116,7 @@ class Drive:
         self.last_valid_time_s = 0.0
         self.command_mode: str | None = None
         self.command_value = 0.0
+        self.command_cycle: int | None = None  # control cycle of the command in force
         self.rejected = 0
         self.saturated = 0
         self.ignored_while_faulted = 0
@@ -133,9 +134,11 @@ class Drive:
             current_bandwidth_hz=self.config.current_bandwidth_hz if self.has_current_servo
             else None)
 
-    def accept(self, mode: str, value: float, t: float) -> bool:
-        """Take a command at simulator time ``t``; False (counted, not applied) if invalid or
-        if the drive is latched (a faulted drive ignores commands until cleared)."""
+    def accept(self, mode: str, value: float, t: float, cycle: int | None = None) -> bool:
+        """Take the command of control cycle ``cycle`` at simulator time ``t``; False
+        (counted, not applied) if invalid or if the drive is latched (a faulted drive ignores
+        commands until cleared). The drive reports ``command_cycle``, the cycle of the command
+        in force, with its measurements: an agent sees from it that a command was held."""
         if self.fault:
             self.ignored_while_faulted += 1
             return False
@@ -148,6 +151,7 @@ class Drive:
             value = limit if value > 0 else -limit
         self.command_mode = mode
         self.command_value = float(value)
+        self.command_cycle = cycle
         self.last_valid_time_s = t
         return True
 

@@ -45,6 +45,9 @@ def test_accept_rejects_wrong_mode_and_non_finite():
     assert not d.accept("current", math.nan, 0.0)
     assert d.rejected == 2 and d.current_reference() == 0.0
     assert d.accept("current", 9.0, 0.0) and d.current_reference() == 5.0 and d.saturated == 1
+    assert d.command_cycle is None  # no cycle given (direct use of the drive)
+    assert d.accept("current", 1.0, 0.0, cycle=7) and d.command_cycle == 7
+    assert not d.accept("current", math.inf, 0.0, cycle=8) and d.command_cycle == 7  # held
     torque = Drive("j", DriveConfig("torque"), ACT)
     torque.accept("torque", 3.0, 0.0)
     assert torque.current_reference() == 3.0 / ACT.joint_torque_constant

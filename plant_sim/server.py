@@ -190,6 +190,7 @@ class _Cycles:
             raise PlantRunError(f"the plant diverged at cycle {c} (t = {c * Tc:g} s): "
                                 f"q = {q}, q' = {qdot}; the controller is unstable")
         faults = [d.fault for d in plant.drives]
+        applied = [d.command_cycle for d in plant.drives]
         self.c = c
         self.sample = (q, qdot, cur, faults)
         t = c * Tc
@@ -197,7 +198,7 @@ class _Cycles:
         publish = self.port.publish_state
         self.t_sent = time.perf_counter()
         for k in range(len(q)):
-            publish(k, StateMsg(c, t, q[k], qdot[k], cur[k], faults[k]))
+            publish(k, StateMsg(c, t, q[k], qdot[k], cur[k], faults[k], applied[k]))
 
     def finish(self, complete: bool, deadline_miss: bool) -> None:
         """Close cycle ``self.c`` and integrate it."""

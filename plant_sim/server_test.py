@@ -41,6 +41,7 @@ class LoopbackPort:
     def __init__(self, n: int, delay=lambda k, c: 0.0, pause=lambda c: 0.0):
         self.handler = None
         self.delay, self.pause = delay, pause
+        self.applied: list[dict] = [{} for _ in range(n)]  # joint k: cycle -> applied_cycle
         self.controls: list[str] = []
         self.inboxes = [queue.SimpleQueue() for _ in range(n)]
         self.threads = [threading.Thread(target=self._agent, args=(k,), daemon=True)
@@ -50,6 +51,7 @@ class LoopbackPort:
 
     def _agent(self, k: int) -> None:
         while (msg := self.inboxes[k].get()) is not None:
+            self.applied[k][msg.cycle] = msg.applied_cycle
             d = self.delay(k, msg.cycle)
             if d:
                 time.sleep(d)
@@ -125,10 +127,13 @@ def test_lockstep_waits_for_every_command_and_never_holds():
 @pytest.mark.timeout(60)
 def test_realtime_holds_a_late_command_and_counts_it():
     Tc = 0.02
-    stats, rec, _ = serve(30, "realtime", Tc, delay=lambda k, c: 3 * Tc if (k, c) == (1, 10)
-                          else 0.0)
+    stats, rec, port = serve(30, "realtime", Tc, delay=lambda k, c: 3 * Tc if (k, c) == (1, 10)
+                             else 0.0)
     assert rec.count == 30
     assert held(rec, 1, 10), "joint 1's late command for cycle 10 must not be applied"
+    # the next state tells joint 1's agent that cycle 9's command was in force over cycle 10
+    assert port.applied[1][11] == 9 and port.applied[0][11] == 10
+    assert port.applied[0][0] is None  # no command before the first cycle
     assert rec.command[10, 0] == command_value(0, 10)
     assert stats.deadline_misses >= 1 and stats.late_commands >= 1
     assert stats.dropped["missing"] >= 1
@@ -146,8 +151,9 @@ def test_realtime_pause_of_the_plant_is_compensated_then_rebased():
     Tc = 0.02
     stats, rec, _ = serve(30, "realtime", Tc, pause=lambda c: 1.7 * Tc if c == 12 else 0.0)
     assert rec.count == 30
-    assert [p["cycle"] for p in stats.pauses][:1] == [12], stats.pauses
-    assert 0.5 * Tc < stats.pauses[0]["held_up_s"] < 3 * Tc
+    pause = [p for p in stats.pauses if p["cycle"] == 12]  # (a real pause may add others)
+    assert pause, stats.pauses
+    assert 0.5 * Tc < pause[0]["held_up_s"] < 3 * Tc
     assert not held(rec, 0, 12) and not held(rec, 1, 12)
     rebased = [o for o in stats.overruns if o["cycle"] == 13]
     assert rebased, stats.overruns

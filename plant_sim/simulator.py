@@ -89,7 +89,7 @@ class PlantSimulator:
     # -- I/O-free ports ---------------------------------------------------------------------
     def apply_command(self, joint_index: int, mode: str, value: float) -> bool:
         """Give drive ``joint_index`` a command for the current cycle (held until replaced)."""
-        return self.drives[joint_index].accept(mode, value, self.t)
+        return self.drives[joint_index].accept(mode, value, self.t, self.cycle)
 
     def stop_all(self, reason_bits: int = FAULT_STOPPED) -> None:
         """Latch every drive (policy stop): zero torque / zero voltage."""

@@ -222,8 +222,8 @@ def test_realtime_clock_over_can(run_apac, tmp_path):
     """Wall-clock pacing over the CAN frames (100 Hz PD: robust to a loaded 2-core machine;
     classical CAN at 100 Hz fits, 9 %)."""
     cfg = config_variant(tmp_path, "two_link_1khz.toml", replacements=[
-        ("control_period_s = 0.001", "control_period_s = 0.01"), ("K = 30.0", "K = 4.0"),
-        ("Lambda = 30.0", "Lambda = 5.0")])
+        ("control_period_s = 0.001", "control_period_s = 0.01"), ("K = 25.0", "K = 4.0"),
+        ("Lambda = 25.0", "Lambda = 5.0")])
     out = tmp_path / "c"
     t0 = time.monotonic()
     m = run_ok(run_apac, cfg, "--transport", "can", "--clock", "realtime", "--controller", "pd",

@@ -181,3 +181,25 @@ def test_biped_seven_processes_equal_inproc(run_apac, tmp_path, config, drive):
     assert m["max_error_rad"] == ref.metrics["max_error_rad"]
     cycles = read_mcap_cycles(out / "telemetry.mcap")
     assert [c["q"] for c in cycles[-3:]] == ref.recorder.q[-3:].tolist()
+
+
+@pytest.mark.timeout(120)
+def test_realtime_clock_over_zenoh(run_apac, tmp_path):
+    """Wall-clock pacing over Zenoh: the 1 kHz config slowed to 100 Hz (robust to a loaded
+    2-core machine). The cycles are paced, every one is accounted for (on time, held, or in
+    a pause of the plant), and each state tells its agent which command was in force."""
+    cfg = config_variant(tmp_path, "two_link_1khz.toml", replacements=[
+        ("control_period_s = 0.001", "control_period_s = 0.01"), ("K = 25.0", "K = 4.0"),
+        ("Lambda = 25.0", "Lambda = 5.0")])
+    out = tmp_path / "r"
+    t0 = time.monotonic()
+    m = run_ok(run_apac, cfg, "--clock", "realtime", "--controller", "pd", "--duration", "1",
+               out=out)
+    assert time.monotonic() - t0 > 1.0  # paced by the wall clock
+    assert m["clock"] == "realtime" and m["completed"] and m["cycles"] == 100
+    assert m["cycle_latency_us"]["samples"] == 100
+    for key in ("deadline_misses", "late_commands", "overruns", "paused_cycles",
+                "worst_pause_s"):
+        assert key in m, key
+    assert m["deadline_misses"] <= 10  # at 10 ms a period, a miss is a machine stall
+    assert m["dropped_by_reason"].get("missing", 0) >= m["deadline_misses"]
