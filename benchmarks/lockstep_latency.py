@@ -3,7 +3,10 @@
 Measures, on this machine:
 
 1. the raw Zenoh ping-pong round trip between two processes (``benchmarks/zenoh_pingpong.py``);
-2. the lockstep cycle latency (plant publishes every joint's state -> every agent's command is
+2. the floor of a lockstep cycle: the same fan-out to 2 and 6 echo processes that do no work
+   (``benchmarks/zenoh_fanout.py``), unpinned and pinned over the CPUs with Zenoh's low-latency
+   transport (the best layout found);
+3. the lockstep cycle latency (plant publishes every joint's state -> every agent's command is
    in) of ``apac run --transport zenoh`` with 2 agents (two-link) and 6 agents (biped);
 
 and prints p50 / p99 of each with its ratio to the round trip.
@@ -24,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from zenoh_fanout import measure_fanout  # noqa: E402
 from zenoh_pingpong import measure_round_trip  # noqa: E402
 
 
@@ -57,6 +61,13 @@ def main(argv=None):
                      ("raw round trip, low_latency", rt_ll)):
         print(f"{label:40} {r['p50_us']:8.0f} {r['p99_us']:8.0f} {r['p50_us'] / base:8.2f} "
               f"{r['p99_us'] / base:8.2f}", flush=True)
+    for n in (2, 6):
+        for label, kw in ((f"floor: fan-out to {n} echoes, no work", {}),
+                          (f"floor: {n} echoes, pinned + low_latency",
+                           {"spread": True, "low_latency": True})):
+            r = measure_fanout(n, 3000, **kw)
+            print(f"{label:40} {r['p50_us']:8.0f} {r['p99_us']:8.0f} "
+                  f"{r['p50_us'] / base:8.2f} {r['p99_us'] / base:8.2f}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         two, biped = ROOT / "configs" / "two_link.toml", ROOT / "configs" / "biped6.toml"
         runs = [("lockstep, 2 agents (two_link)", two),
