@@ -35,6 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from benchmarks.zenoh_pingpong import _percentile  # noqa: E402
 from bus.zenoh_session import (  # noqa: E402
     endpoint,
     free_tcp_port,
@@ -78,11 +79,6 @@ def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: fl
             if time.monotonic() > end or os.getppid() != parent:
                 return 3
     return 0
-
-
-def _percentile(sorted_values: list[float], q: float) -> float:
-    return sorted_values[max(0, min(len(sorted_values) - 1,
-                                    round(q / 100.0 * (len(sorted_values) - 1))))]
 
 
 def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool = False,

@@ -31,7 +31,7 @@ from bus import can_codec as cc
 from bus.zenoh_can import ENV_ENDPOINT
 from bus.zenoh_session import endpoint, free_tcp_port
 
-from .conftest import CONFIGS, alive, config_variant, wait_for
+from .conftest import CONFIGS, alive, config_variant, realtime_100hz_config, wait_for
 
 DURATION = "0.25"
 CYCLES = 1000
@@ -221,9 +221,7 @@ def test_biped_six_joints_at_1khz_over_can_fd_1_and_8_mbit(run_apac, tmp_path):
 def test_realtime_clock_over_can(run_apac, tmp_path):
     """Wall-clock pacing over the CAN frames (100 Hz PD: robust to a loaded 2-core machine;
     classical CAN at 100 Hz fits, 9 %)."""
-    cfg = config_variant(tmp_path, "two_link_1khz.toml", replacements=[
-        ("control_period_s = 0.001", "control_period_s = 0.01"), ("K = 25.0", "K = 4.0"),
-        ("Lambda = 25.0", "Lambda = 5.0")])
+    cfg = realtime_100hz_config(tmp_path)
     out = tmp_path / "c"
     t0 = time.monotonic()
     m = run_ok(run_apac, cfg, "--transport", "can", "--clock", "realtime", "--controller", "pd",

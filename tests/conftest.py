@@ -17,6 +17,14 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
 
+def realtime_100hz_config(tmp_path: Path) -> Path:
+    """``two_link_1khz.toml`` slowed to 100 Hz with PD gains for it: a real-time run that a
+    loaded 2-core machine keeps up with (the clock rules, not the machine, under test)."""
+    return config_variant(tmp_path, "two_link_1khz.toml", replacements=[
+        ("control_period_s = 0.001", "control_period_s = 0.01"), ("K = 25.0", "K = 4.0"),
+        ("Lambda = 25.0", "Lambda = 5.0")])
+
+
 def config_variant(tmp_path: Path, name: str, replacements=(), append: str = "") -> Path:
     """Copy ``configs/<name>`` (and every URDF) into ``tmp_path`` with text replacements."""
     text = (CONFIGS / name).read_text()

@@ -13,7 +13,7 @@ from apac.config import load_config
 from apac.runner import run_inproc
 from apac.telemetry import read_mcap_cycles
 
-from .conftest import CONFIGS, alive, config_variant, wait_for
+from .conftest import CONFIGS, alive, config_variant, realtime_100hz_config, wait_for
 
 DURATION = "0.25"
 
@@ -188,9 +188,7 @@ def test_realtime_clock_over_zenoh(run_apac, tmp_path):
     """Wall-clock pacing over Zenoh: the 1 kHz config slowed to 100 Hz (robust to a loaded
     2-core machine). The cycles are paced, every one is accounted for (on time, held, or in
     a pause of the plant), and each state tells its agent which command was in force."""
-    cfg = config_variant(tmp_path, "two_link_1khz.toml", replacements=[
-        ("control_period_s = 0.001", "control_period_s = 0.01"), ("K = 25.0", "K = 4.0"),
-        ("Lambda = 25.0", "Lambda = 5.0")])
+    cfg = realtime_100hz_config(tmp_path)
     out = tmp_path / "r"
     t0 = time.monotonic()
     m = run_ok(run_apac, cfg, "--clock", "realtime", "--controller", "pd", "--duration", "1",
