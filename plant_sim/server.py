@@ -88,7 +88,8 @@ def wait_ready(port, joints, timeout_s: float) -> list[str]:
 
 
 class CommandCollector:
-    """Collects one cycle's commands on the bus thread; wakes the plant once, when all are in.
+    """Collects one cycle's commands on the bus thread; calls ``on_complete`` once, when all
+    are in.
 
     Each valid command for the open cycle is applied to its drive at once (under the lock);
     the plant closes the cycle before it integrates, so a command that arrives later is counted
@@ -100,7 +101,6 @@ class CommandCollector:
         self._stats = stats
         self._n = n
         self._lock = threading.Lock()
-        self.done = threading.Event()
         self.cycle = -1
         self.got = [False] * n
         self.pending = 0
@@ -115,9 +115,6 @@ class CommandCollector:
             self.got = [False] * self._n
             self.present = list(present)
             self.pending = sum(self.present)
-            self.done.clear()
-            if self.pending == 0:
-                self.done.set()
 
     def close(self) -> list[bool]:
         with self._lock:
@@ -156,7 +153,6 @@ class CommandCollector:
             if self.present[k]:
                 self.pending -= 1
                 if self.pending == 0:
-                    self.done.set()
                     complete = True
         if complete and self.on_complete is not None:
             self.on_complete(c)
