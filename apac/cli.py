@@ -131,9 +131,13 @@ def cmd_run(args) -> int:
 def _plots(cfg, outcome, out: Path) -> None:
     """errors.png, commands.png, and for a multi-joint robot the paper's Fig. 10-11 style
     plots (errors, armature voltages) and a stick figure of its motion."""
-    from .plots import plot_run
+    from .plots import plot_cycle_latency, plot_run
 
     plot_run(outcome.recorder, outcome.metrics, out)
+    if out is not None and (out / "cycle_latency_s.npy").exists():  # a bus run
+        import numpy as np
+
+        plot_cycle_latency(np.load(out / "cycle_latency_s.npy"), outcome.metrics, out)
     if len(cfg.joints) >= 3 and outcome.recorder.count > 0:
         from .build import build_model
         from .stick_figure import plot_biped_figures

@@ -190,6 +190,9 @@ def plant_main(cfg: RunConfig, args) -> int:
                       "overruns": len(stats.overruns),
                       "worst_overrun_s": max((o["late_s"] for o in stats.overruns),
                                              default=0.0),
+                      "realtime_deadline_us": (1e6 * opts.realtime_deadline_fraction
+                                               * cfg.control_period_s
+                                               if opts.clock == "realtime" else None),
                       "paused_cycles": len(stats.pauses),
                       "worst_pause_s": max((p["held_up_s"] for p in stats.pauses),
                                            default=0.0),

@@ -67,3 +67,48 @@ def plot_comparison(recorders: dict, robot: str, out_dir, units: str) -> list[st
                 units, f"{robot}: commands, " + " vs ".join(recorders),
                 out_dir / "compare_commands.png")
     return ["compare_errors.png", "compare_commands.png"]
+
+
+def plot_cycle_latency(latencies_s, metrics: dict, out_dir) -> list[str]:
+    """``cycle_latency.png`` of a bus run: every cycle's latency (state out -> last command
+    in) over time, and its distribution, with the real-time deadline when there is one."""
+    lat = np.asarray(latencies_s, dtype=float) * 1e6
+    if lat.size == 0:
+        return []
+    Tc = metrics["control_period_s"]
+    t = np.arange(lat.size) * Tc
+    realtime = metrics.get("clock") == "realtime"
+    deadline = metrics.get("realtime_deadline_us")
+    fig, (ax, hx) = plt.subplots(1, 2, figsize=(12, 3.6), gridspec_kw={"width_ratios": [3, 1]})
+    ax.plot(t, lat, ",", color="tab:blue", alpha=0.6)
+    if deadline:
+        late = lat >= 0.999 * deadline
+        ax.plot(t[late], lat[late], ".", color="tab:red", ms=3,
+                label=f"{int(late.sum())} cycles past the deadline (misses, and pauses of "
+                      "the plant)")
+        ax.axhline(deadline, color="tab:red", lw=0.8, ls="--")
+        ax.legend(loc="upper right", fontsize=8)
+    ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("cycle latency [us]")
+    ax.grid(True, alpha=0.3, which="both")
+    p50, p99 = np.percentile(lat, [50, 99])
+    bins = np.logspace(np.log10(max(lat.min(), 1.0)), np.log10(lat.max() * 1.01), 60)
+    hx.hist(lat, bins=bins, color="tab:blue")
+    hx.set_xscale("log")
+    hx.set_yscale("log")
+    for v, name in ((p50, "p50"), (p99, "p99")):
+        hx.axvline(v, color="k", lw=0.8, ls=":")
+        hx.text(v, hx.get_ylim()[1], f" {name} {v:.0f}", rotation=90, va="top", fontsize=7)
+    hx.set_xlabel("latency [us]")
+    hx.set_ylabel("cycles")
+    clock = "real time" if realtime else "lockstep"
+    extra = (f", {metrics.get('deadline_misses', 0)} deadline misses, "
+             f"{metrics.get('paused_cycles', 0)} pauses, {metrics.get('overruns', 0)} overruns"
+             if realtime else "")
+    fig.suptitle(f"{metrics['robot']} over {metrics['transport']}, {clock} at "
+                 f"{1.0 / Tc:g} Hz: {lat.size} cycles{extra}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out_dir / "cycle_latency.png", dpi=110)
+    plt.close(fig)
+    return ["cycle_latency.png"]
