@@ -93,7 +93,7 @@ def plot_cycle_latency(latencies_s, metrics: dict, out_dir) -> list[str]:
     ax.set_ylabel("cycle latency [us]")
     ax.grid(True, alpha=0.3, which="both")
     p50, p99 = np.percentile(lat, [50, 99])
-    bins = np.logspace(np.log10(max(lat.min(), 1.0)), np.log10(lat.max() * 1.01), 60)
+    bins = np.logspace(np.log10(max(lat.min(), 1.0) / 1.2), np.log10(lat.max() * 1.2), 60)
     hx.hist(lat, bins=bins, color="tab:blue")
     hx.set_xscale("log")
     hx.set_yscale("log")
