@@ -13,6 +13,7 @@ Usage::
 
     python benchmarks/zenoh_fanout.py                 # N = 1, 2, 6; default settings
     python benchmarks/zenoh_fanout.py --n 6 --spread --low-latency --work-us 10
+    python benchmarks/zenoh_fanout.py --n 2 --spread --rate 1000 --cycles 10000   # real time
 
 ``--spread`` pins the plant to the first CPU and echo k to CPU k mod ncpu; ``--work-us``
 makes each echo spin that long before answering (a stand-in for the control law).
@@ -83,7 +84,7 @@ def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: fl
 
 def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool = False,
                    low_latency: bool = False, work_us: float = 0.0,
-                   timeout_s: float = 90.0) -> dict:
+                   timeout_s: float = 90.0, rate_hz: float | None = None) -> dict:
     """Lockstep fan-out to ``n`` echo processes: p50 / p99 of the cycle in microseconds.
 
     Parameters
@@ -101,11 +102,16 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         Busy time of each echo before it answers.
     timeout_s : float
         Bound on the whole measurement; the echoes are killed by PID after it.
+    rate_hz : float, optional
+        Pace the cycles on the wall clock at this rate instead (the plant's real-time rule:
+        a cycle whose echoes are not all in 0.8 of a period after its scheduled start is a
+        deadline miss; a start more than half that window late re-bases the schedule).
 
     Returns
     -------
     dict
-        ``n``, ``p50_us``, ``p99_us``, ``max_us``, ``cycles`` and the settings.
+        ``n``, ``p50_us``, ``p99_us``, ``max_us``, ``cycles`` and the settings; paced:
+        ``deadline_misses`` and ``overruns`` too.
     """
     cpus = sorted(os.sched_getaffinity(0))
     saved = os.sched_getaffinity(0)
@@ -126,16 +132,22 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         def start_cycle() -> None:
             st["pending"] = n
             st["t0"] = clock()
+            payload = st["c"].to_bytes(8, "little") + PAYLOAD[8:]
             for p in pubs:
-                p.put(PAYLOAD)
+                p.put(payload)
 
-        def on_echo(_sample) -> None:
+        def on_echo(sample) -> None:
             with lock:
+                if int.from_bytes(sample.payload.to_bytes()[:8], "little") != st["c"]:
+                    return  # a late echo of an earlier (paced) cycle
                 st["pending"] -= 1
                 if st["pending"]:
                     return
                 c = st["c"]
                 lat_ns[c] = clock() - st["t0"]
+                if rate_hz:
+                    done.set()  # the pacing thread starts the next cycle
+                    return
                 st["c"] = c + 1
                 if c + 1 >= total:
                     done.set()
@@ -155,10 +167,14 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
             if not wait_for_matching(p, timeout=max(0.1, deadline - time.monotonic())):
                 raise TimeoutError("an echo process did not subscribe in time")
         time.sleep(0.3)  # every echo's own publisher matched before it subscribed
-        with lock:
-            start_cycle()
-        if not done.wait(max(0.0, deadline - time.monotonic())):
-            raise TimeoutError(f"fan-out: {st['c']}/{total} cycles in {timeout_s:g} s")
+        paced = {}
+        if rate_hz:
+            paced = _paced(total, warmup, 1.0 / rate_hz, lock, st, done, start_cycle, lat_ns)
+        else:
+            with lock:
+                start_cycle()
+            if not done.wait(max(0.0, deadline - time.monotonic())):
+                raise TimeoutError(f"fan-out: {st['c']}/{total} cycles in {timeout_s:g} s")
         session.put(STOP_KEY, b"stop")
         for p in procs:
             p.wait(timeout=10)
@@ -172,7 +188,32 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
     us = sorted(x / 1000.0 for x in lat_ns[warmup:])
     return {"n": n, "p50_us": _percentile(us, 50), "p99_us": _percentile(us, 99),
             "max_us": us[-1], "cycles": cycles, "spread": spread,
-            "low_latency": low_latency, "work_us": work_us}
+            "low_latency": low_latency, "work_us": work_us, "rate_hz": rate_hz, **paced}
+
+
+def _paced(total, warmup, Tc, lock, st, done, start_cycle, lat_ns) -> dict:
+    """The wall-clock loop of ``rate_hz`` (the plant's real-time rule, module doc)."""
+    window = 0.8 * Tc
+    misses = overruns = 0
+    t_start = time.perf_counter()
+    for c in range(total):
+        with lock:
+            st["c"] = c
+            done.clear()
+            start_cycle()
+        end = t_start + c * Tc + window
+        if not done.wait(max(end - time.perf_counter(), 0.0)):
+            with lock:
+                st["c"] = -1  # close the cycle: its late echoes are ignored
+            lat_ns[c] = int(window * 1e9)
+            misses += c >= warmup
+        late = time.perf_counter() - (t_start + (c + 1) * Tc)
+        if late > 0.5 * window:
+            overruns += c >= warmup
+            t_start = time.perf_counter() - (c + 1) * Tc
+        elif late < 0:
+            time.sleep(-late)
+    return {"deadline_misses": misses, "overruns": overruns}
 
 
 def row(label: str, r: dict, base_us: float | None = None) -> str:
@@ -192,14 +233,21 @@ def main(argv=None) -> int:
     ap.add_argument("--spread", action="store_true")
     ap.add_argument("--low-latency", action="store_true")
     ap.add_argument("--work-us", type=float, default=0.0)
+    ap.add_argument("--rate", type=float, default=None,
+                    help="pace at this rate [Hz] (real-time rule) and count deadline misses")
     args = ap.parse_args(argv)
     base = None
     for n in args.n or [1, 2, 6]:
         r = measure_fanout(n, args.cycles, spread=args.spread, low_latency=args.low_latency,
-                           work_us=args.work_us)
+                           work_us=args.work_us, rate_hz=args.rate)
         if n == 1:
             base = r["p50_us"]
-        print(row(f"fan-out to {n} echo process(es)", r, base), flush=True)
+        text = row(f"fan-out to {n} echo process(es)", r, base)
+        if args.rate:
+            text += (f"  at {args.rate:g} Hz: {r['deadline_misses']} deadline misses of "
+                     f"{args.cycles} ({100 * r['deadline_misses'] / args.cycles:.2f} %), "
+                     f"{r['overruns']} overruns")
+        print(text, flush=True)
     return 0
 
 
