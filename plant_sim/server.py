@@ -394,6 +394,8 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
         with lock:
             closed.clear()
             run.begin(c)
+            if run.collector.pending == 0:  # every agent absent: nothing to wait for
+                close(True, False)
         # cycle 0 is waited for like a lockstep cycle (it absorbs the set-up of the bus
         # routes); the wall clock paces every cycle after it
         deadline = t_start + c * Tc + window if c > 0 else run.t_sent + opts.cycle_timeout_s

@@ -38,9 +38,10 @@ class LoopbackPort:
     stalls ``publish_state`` of joint 0 (the plant itself held up, as by the machine).
     """
 
-    def __init__(self, n: int, delay=lambda k, c: 0.0, pause=lambda c: 0.0):
+    def __init__(self, n: int, delay=lambda k, c: 0.0, pause=lambda c: 0.0,
+                 silent=lambda k, c: False):
         self.handler = None
-        self.delay, self.pause = delay, pause
+        self.delay, self.pause, self.silent = delay, pause, silent
         self.applied: list[dict] = [{} for _ in range(n)]  # joint k: cycle -> applied_cycle
         self.controls: list[str] = []
         self.inboxes = [queue.SimpleQueue() for _ in range(n)]
@@ -52,6 +53,8 @@ class LoopbackPort:
     def _agent(self, k: int) -> None:
         while (msg := self.inboxes[k].get()) is not None:
             self.applied[k][msg.cycle] = msg.applied_cycle
+            if self.silent(k, msg.cycle):
+                continue
             d = self.delay(k, msg.cycle)
             if d:
                 time.sleep(d)
@@ -92,7 +95,7 @@ class SlowClock:
         return getattr(self._plant, name)
 
 
-def serve(cycles: int, clock: str, period_s: float, **port_kw):
+def serve(cycles: int, clock: str, period_s: float, agent_timeout_s: float = 0.5, **port_kw):
     cfg = load_config(CONFIG, duration_s=cycles * 0.001)
     plant = SlowClock(build_plant(cfg), period_s)
     recorder = RunRecorder(cfg.joint_names, [j.make_reference() for j in cfg.joints],
@@ -100,7 +103,8 @@ def serve(cycles: int, clock: str, period_s: float, **port_kw):
     port = LoopbackPort(len(cfg.joint_names), **port_kw)
     try:
         stats = serve_plant(plant, port, recorder, cfg.joint_names, ["torque"] * 2, cycles,
-                            LoopOptions(clock=clock, cycle_timeout_s=5.0))
+                            LoopOptions(clock=clock, cycle_timeout_s=5.0,
+                                        agent_timeout_s=agent_timeout_s))
     finally:
         port.close()
     return stats, recorder, port
@@ -170,3 +174,17 @@ def test_realtime_slow_agent_is_not_mistaken_for_a_pause():
                           else 0.0)
     assert held(rec, 0, 8)
     assert 8 not in [p["cycle"] for p in stats.pauses]
+
+
+@pytest.mark.timeout(60)
+def test_realtime_stops_waiting_for_absent_agents():
+    """Agents that never answer are declared absent after ``agent_timeout_s``; from then on
+    a cycle with nobody to wait for closes at once, without counting misses."""
+    Tc = 0.02
+    stats, rec, _ = serve(30, "realtime", Tc, agent_timeout_s=0.1,
+                          silent=lambda k, c: c >= 1)
+    assert rec.count == 30
+    assert sorted(a["joint"] for a in stats.absences) == ["joint1", "joint2"]
+    gone = max(a["cycle"] for a in stats.absences)
+    assert stats.deadline_misses <= gone  # none after both were declared absent
+    assert all(lat < 0.5 * Tc for lat in stats.latencies_s[gone + 1:])
