@@ -102,6 +102,32 @@ def sampled_data_warnings(cfg: RunConfig, model: RobotModel, modes: list[str]) -
     return out
 
 
+def reference_cycle_latency_s(n_agents: int) -> float:
+    """Lockstep cycle latency p50 over Zenoh on loopback measured on the reference 2-vCPU
+    machine (``benchmarks/lockstep_latency.py``: 0.35 ms with 2 agents, 0.87 ms with 6),
+    as a line in the number of agents."""
+    return 0.09e-3 + 0.13e-3 * n_agents
+
+
+def realtime_bus_warnings(cfg: RunConfig, transport: str) -> list[str]:
+    """DESIGN section 3: a real-time run over a bus is limited by the bus round trip. Warn,
+    with the numbers, when the deadline window is shorter than a cycle over the bus takes."""
+    if transport != "zenoh":
+        return []
+    n = len(cfg.joints)
+    window = cfg.transport["realtime_deadline_fraction"] * cfg.control_period_s
+    need = reference_cycle_latency_s(n)
+    if window >= need:
+        return []
+    return [f"warning: realtime over zenoh: the deadline window is {1e3 * window:.3g} ms "
+            f"({cfg.transport['realtime_deadline_fraction']:g} x Tc = "
+            f"{1e3 * cfg.control_period_s:.3g} ms), but a cycle over the bus with {n} agents "
+            f"takes about {1e3 * need:.2g} ms on a 2-vCPU machine "
+            f"(benchmarks/lockstep_latency.py measures yours): most commands will be held; "
+            f"use Tc >= {1e3 * need / cfg.transport['realtime_deadline_fraction']:.2g} ms or "
+            f"--clock lockstep"]
+
+
 def resolve_modes(cfg: RunConfig, capabilities: list[dict]) -> list[str]:
     """Select every joint's mode (refusing, before the run, modes a drive cannot serve)."""
     modes = []

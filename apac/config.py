@@ -140,7 +140,7 @@ FAULTS = {
 TRANSPORT = {
     "start_timeout_s": _pos(60.0), "cycle_timeout_s": _pos(10.0),
     "realtime_deadline_fraction": Field("float", 0.8, exclusive_minimum=0.0, maximum=1.0),
-    "realtime_pause_fraction": Field("float", 0.25, exclusive_minimum=0.0, maximum=1.0),
+    "realtime_pause_s": _pos(0.25e-3),
     "on_missing": Field("str", "abort", choices=("abort", "hold")),
     "pin_cpus": Field("bool", False),
     "zenoh": Field("table", {}), "can": Field("table", {}), "faults": Field("table", {}),

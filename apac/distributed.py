@@ -28,7 +28,13 @@ from joint_agent.agent import AgentRunError, run_agent
 from joint_agent.checkpoint import checkpoint_path, read_checkpoint, write_checkpoint
 from plant_sim.server import LoopOptions, PlantRunError, serve_plant, wait_ready
 
-from .build import build_agent_core, build_model, build_plant, sampled_data_warnings
+from .build import (
+    build_agent_core,
+    build_model,
+    build_plant,
+    realtime_bus_warnings,
+    sampled_data_warnings,
+)
 from .config import ConfigError, RunConfig
 from .metrics import build_metrics, latency_summary, write_metrics
 from .runner import Progress, RunOutcome, fault_record, prepare_out_dir
@@ -68,7 +74,7 @@ def _loop_options(cfg: RunConfig, clock: str) -> LoopOptions:
     return LoopOptions(clock=clock, start_timeout_s=t["start_timeout_s"],
                        cycle_timeout_s=t["cycle_timeout_s"],
                        realtime_deadline_fraction=t["realtime_deadline_fraction"],
-                       realtime_pause_fraction=t["realtime_pause_fraction"],
+                       realtime_pause_s=t["realtime_pause_s"],
                        on_missing=t["on_missing"],
                        agent_timeout_s=t["faults"]["agent_timeout_s"],
                        fault_policy=t["faults"]["policy"])
@@ -148,6 +154,9 @@ def plant_main(cfg: RunConfig, args) -> int:
         modes = wait_ready(port, cfg.joint_names, opts.start_timeout_s)
         for line in sampled_data_warnings(cfg, model, modes):
             print(line, file=sys.stderr)
+        if opts.clock == "realtime":
+            for line in realtime_bus_warnings(cfg, args.transport):
+                print(line, file=sys.stderr)
         refs = [j.make_reference() for j in cfg.joints]
         recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles,
                                out / "telemetry.mcap", cfg.telemetry_flush_cycles)
@@ -203,6 +212,13 @@ def plant_main(cfg: RunConfig, args) -> int:
                       "fault_clears": stats.fault_clears,
                       "stopped_by_policy": stats.stopped_by_policy,
                       "fault_policy": opts.fault_policy})
+        window = opts.realtime_deadline_fraction * cfg.control_period_s
+        if opts.clock == "realtime" and (extra["cycle_latency_us"]["p50"] or 0.0) >= \
+                0.999e6 * window:
+            print(f"warning: realtime: half the cycles or more used their whole deadline "
+                  f"window ({1e3 * window:.3g} ms): the bus could not serve Tc = "
+                  f"{1e3 * cfg.control_period_s:.3g} ms ({stats.deadline_misses} deadline "
+                  f"misses in {len(stats.latencies_s)} cycles)", file=sys.stderr)
     extra.update(getattr(port, "metrics_extra", lambda: {})())  # e.g. CAN bus load
     metrics = build_metrics(cfg, recorder, controller=args.controller, modes=modes,
                             transport=args.transport, clock=args.clock, wall_s=wall,

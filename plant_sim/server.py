@@ -57,9 +57,10 @@ class LoopOptions:
     start_timeout_s: float = 60.0
     cycle_timeout_s: float = 10.0
     realtime_deadline_fraction: float = 0.8
-    # realtime: the plant's own wait for a deadline returning this much (x Tc) late means the
-    # plant was not running (a machine pause); the agents then get the lost window again
-    realtime_pause_fraction: float = 0.25
+    # realtime: the plant's own wait for a deadline returning this many seconds late means the
+    # plant was not running (a machine pause; an ordinary wake-up here is 0.05-0.1 ms late);
+    # the agents then get the lost window again
+    realtime_pause_s: float = 0.25e-3
     on_missing: str = "abort"  # lockstep: "abort" the run, or "hold" the last command
     agent_timeout_s: float = 0.5  # no command for this long (wall): the agent is absent
     fault_policy: str = "continue"  # a latched drive fault: "continue" or "stop" the robot
@@ -367,7 +368,7 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
     joints' commands held, and writes telemetry in the slack."""
     Tc = run.plant.control_period_s
     window = opts.realtime_deadline_fraction * Tc
-    pause = opts.realtime_pause_fraction * Tc
+    pause = opts.realtime_pause_s
     lock = threading.Lock()  # one of the two threads closes each cycle
     closed = threading.Event()
     errors: list = []

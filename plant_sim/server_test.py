@@ -104,7 +104,8 @@ def serve(cycles: int, clock: str, period_s: float, agent_timeout_s: float = 0.5
     try:
         stats = serve_plant(plant, port, recorder, cfg.joint_names, ["torque"] * 2, cycles,
                             LoopOptions(clock=clock, cycle_timeout_s=5.0,
-                                        agent_timeout_s=agent_timeout_s))
+                                        agent_timeout_s=agent_timeout_s,
+                                        realtime_pause_s=0.25 * period_s))
     finally:
         port.close()
     return stats, recorder, port
