@@ -63,6 +63,26 @@ REASONS = (
     REASON_STALE_CYCLE, REASON_FUTURE_CYCLE,
 )
 
+AGE_UNKNOWN = 255
+"""``Command_Age`` when the drive has applied no command yet (or cannot tell)."""
+
+
+def command_age(cycle: int, applied_cycle: int | None) -> int:
+    """``Command_Age`` of a state of ``cycle`` whose drive applied ``applied_cycle``'s command
+    over the last period: 0 when that was the previous cycle's, n when the drive held the one
+    of n cycles before (capped at 254), :data:`AGE_UNKNOWN` for None."""
+    if applied_cycle is None:
+        return AGE_UNKNOWN
+    return min(max(cycle - 1 - applied_cycle, 0), AGE_UNKNOWN - 1)
+
+
+def applied_cycle_of(cycle: int, age: int) -> int | None:
+    """Inverse of :func:`command_age` (``StateMsg.applied_cycle``; None when unknown)."""
+    if age == AGE_UNKNOWN or cycle - 1 - age < 0:
+        return None
+    return cycle - 1 - age
+
+
 # Command message (base name in the DBC) per mode, classical CAN.
 _COMMAND_MESSAGES = {
     "torque": ("Set_Input_Torque", "Input_Torque"),
@@ -106,6 +126,7 @@ class HeartbeatFrame:
     fault: int
     drive_state: str
     drive_kind: str
+    command_age: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,6 +188,7 @@ class StateFrame:
     current: float
     cycle: int
     fault: int
+    command_age: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -335,6 +357,12 @@ def _enum(signal: str, name: str) -> int:
         raise ValueError(f"{signal} must be one of {sorted(table)}, got {name!r}") from None
 
 
+def _age(age: int) -> int:
+    if type(age) is not int or not 0 <= age <= AGE_UNKNOWN:
+        raise ValueError(f"command_age = {age!r}: must be an int in [0, {AGE_UNKNOWN}]")
+    return age
+
+
 def _fault(fault: int) -> dict[str, int]:
     if isinstance(fault, bool) or not isinstance(fault, int) or fault & ~_FAULT_MASK:
         raise ValueError(f"fault must be an int using bits 0..2 only, got {fault!r}")
@@ -409,16 +437,17 @@ def encode_command_fd(node_id: int, mode: str, value: float, cycle: int) -> tupl
 
 
 def encode_state_fd(node_id: int, pos: float, vel: float, current: float, cycle: int,
-                    fault: int = 0) -> tuple[int, bytes]:
-    """Encode State_FD (cmd 0x10, CAN-FD, 20 bytes): pos, vel, current f32, cycle u32, fault."""
+                    fault: int = 0, command_age: int = 0) -> tuple[int, bytes]:
+    """Encode State_FD (cmd 0x10, CAN-FD, 20 bytes): pos, vel, current f32, cycle u32, fault
+    bits, command age u8 (:func:`command_age`)."""
     return _encode("State_FD", node_id,
                    {"Pos_Estimate": _f32("pos", pos), "Vel_Estimate": _f32("vel", vel),
                     "Iq_Measured": _f32("current", current), "Cycle": _cycle(cycle),
-                    **_fault(fault)})
+                    **_fault(fault), "Command_Age": _age(command_age)})
 
 
-def encode_heartbeat(node_id: int, fault: int, drive_state: str, drive_kind: str
-                     ) -> tuple[int, bytes]:
+def encode_heartbeat(node_id: int, fault: int, drive_state: str, drive_kind: str,
+                     command_age: int = 0) -> tuple[int, bytes]:
     """Encode Heartbeat (cmd 0x01).
 
     Parameters
@@ -431,10 +460,13 @@ def encode_heartbeat(node_id: int, fault: int, drive_state: str, drive_kind: str
         ODrive AxisState name.
     drive_kind : {"torque", "current", "voltage"}
         What the drive accepts.
+    command_age : int
+        :func:`command_age` of the state this heartbeat goes with (0..255).
     """
     return _encode("Heartbeat", node_id,
                    {**_fault(fault), "Drive_State": _enum("Drive_State", drive_state),
-                    "Drive_Kind": _enum("Drive_Kind", drive_kind)})
+                    "Drive_Kind": _enum("Drive_Kind", drive_kind),
+                    "Command_Age": _age(command_age)})
 
 
 def encode_capabilities(node_id: int, *, kind: str, has_current_servo: bool,
@@ -532,7 +564,8 @@ def _build(entry: _Entry, raw: Mapping[str, Any]) -> Frame:
         return CurrentFrame(n, float(raw["Iq_Setpoint"]), float(raw["Iq_Measured"]))
     if base == "State_FD":
         return StateFrame(n, float(raw["Pos_Estimate"]), float(raw["Vel_Estimate"]),
-                          float(raw["Iq_Measured"]), int(raw["Cycle"]), _fault_of(raw))
+                          float(raw["Iq_Measured"]), int(raw["Cycle"]), _fault_of(raw),
+                          int(raw["Command_Age"]))
     if base == "Command_FD":
         return CommandFrame(n, _name("Control_Mode", int(raw["Control_Mode"])),
                             float(raw["Input_Value"]), int(raw["Cycle"]), fd=True)
@@ -541,7 +574,8 @@ def _build(entry: _Entry, raw: Mapping[str, Any]) -> Frame:
             return CommandFrame(n, mode, float(raw[signal]), int(raw["Cycle"]), fd=False)
     if base == "Heartbeat":
         return HeartbeatFrame(n, _fault_of(raw), _name("Drive_State", int(raw["Drive_State"])),
-                              _name("Drive_Kind", int(raw["Drive_Kind"])))
+                              _name("Drive_Kind", int(raw["Drive_Kind"])),
+                              int(raw["Command_Age"]))
     if base == "Capabilities_A":
         known = bool(raw["Torque_Constant_Known"])
         return CapabilitiesAFrame(n, _name("Drive_Kind", int(raw["Drive_Kind"])),

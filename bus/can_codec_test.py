@@ -102,6 +102,23 @@ def test_state_bytes():
         6 << 5 | 0x10, struct.pack("<fffII", 0.1, 0.2, 0.3, 42, 5))
 
 
+def test_command_age_bytes_and_round_trip():
+    # byte 6 of the heartbeat, byte 17 of State_FD
+    assert cc.encode_heartbeat(1, 5, "idle", "torque", command_age=3)[1] == struct.pack(
+        "<IBBBx", 5, 1, 0, 3)
+    assert cc.encode_state_fd(6, 0.1, 0.2, 0.3, 42, fault=5, command_age=2)[1] == struct.pack(
+        "<fffIBBxx", 0.1, 0.2, 0.3, 42, 5, 2)
+    frame = cc.decode_frame(*cc.encode_heartbeat(2, 0, "closed_loop_control", "torque", 255))
+    assert frame.command_age == cc.AGE_UNKNOWN
+    assert cc.decode_frame(*cc.encode_state_fd(3, 0, 0, 0, 9, 0, 4), is_fd=True).command_age == 4
+    with pytest.raises(ValueError, match=r"command_age = 256: must be an int in \[0, 255\]"):
+        cc.encode_heartbeat(1, 0, "idle", "torque", 256)
+    for cycle, applied in ((0, None), (1, 0), (10, 9), (10, 7), (5, None)):
+        assert cc.applied_cycle_of(cycle, cc.command_age(cycle, applied)) == applied
+    assert cc.command_age(1000, 0) == 254  # capped: still "held", the cycle is approximate
+    assert cc.applied_cycle_of(3, 254) is None
+
+
 def test_heartbeat_capabilities_clear_errors_bytes():
     assert cc.encode_heartbeat(1, 5, "idle", "torque") == (
         1 << 5 | 0x01, struct.pack("<IBBxx", 5, 1, 0))

@@ -17,15 +17,17 @@ Start-up, per node::
 Every control cycle ``c`` (lockstep and realtime clocks alike), in this order::
 
     plant            SYNC (0x000, Cycle = c mod 2^32)    once, before the first joint's frames
-    plant (drive k)  classical: [Heartbeat (0x01) when the fault bits change,]
-                                Get_Iq (0x14), Get_Encoder_Estimates (0x09)
-                     CAN-FD:    State_FD (0x10: q, q', i, cycle, fault bits)
+    plant (drive k)  classical: [Heartbeat (0x01) when the fault bits or the command age
+                                change,] Get_Iq (0x14), Get_Encoder_Estimates (0x09)
+                     CAN-FD:    State_FD (0x10: q, q', i, cycle, fault bits, command age)
     agent k          classical: Set_Input_Torque | _Current | _Voltage (0x0E | 0x08 | 0x0A)
                      CAN-FD:    Command_FD (0x1E: value, cycle, mode)
 
 Agent k's state is complete on its Get_Encoder_Estimates (sent last) or State_FD: then the
-port calls the state handler with ``StateMsg(c, c * Tc, q, q', i, fault)`` on its receive
-thread (``i`` from this cycle's Get_Iq, None if none came). The classical state frames carry
+port calls the state handler with ``StateMsg(c, c * Tc, q, q', i, fault, applied_cycle)`` on
+its receive thread (``i`` from this cycle's Get_Iq, None if none came; ``applied_cycle`` from
+the command age, ``c - 1 - age``, of the State_FD or of the last heartbeat: a held command
+shows there). The classical state frames carry
 no cycle: the SYNC before them gives it (frames of one sender keep their order on CAN and
 on ``zenoh_can``). Values are float32 on the wire, so the run equals the in-process run only
 within float32 quantisation (``tests/can_run_test.py`` measures it).
@@ -562,7 +564,7 @@ class CanPlantPort(_CanPort):
         self.modes: list[str | None] = [None] * self.n  # as announced by Agent_Ready
         self._handler = None
         self._cycle: int | None = None  # the cycle of the last SYNC sent (full count)
-        self._fault_sent: list[int | None] = [None] * self.n
+        self._status_sent: list[tuple[int, int] | None] = [None] * self.n  # (fault, age)
         self.syncs_sent = 0
         self.periodic_sent = 0  # SYNC + state frames (what bus_load counts, with the commands)
         self.commands_accepted = 0
@@ -626,15 +628,18 @@ class CanPlantPort(_CanPort):
                                 f"i = {current:g} do not fit the float32 CAN signals") from None
 
     def _send_state(self, k: int, node: int, msg: StateMsg, current: float) -> None:
+        age = cc.command_age(msg.cycle, msg.applied_cycle)
         if self.settings.fd:
-            self._send(cc.encode_state_fd(node, msg.q, msg.qdot, current, msg.cycle, msg.fault),
-                       fd=True)
+            self._send(cc.encode_state_fd(node, msg.q, msg.qdot, current, msg.cycle, msg.fault,
+                                          age), fd=True)
             self.periodic_sent += 1
             return
-        if msg.fault != self._fault_sent[k]:
-            self._fault_sent[k] = msg.fault
+        # classical frames have no room for the age: a heartbeat carries it when it (or the
+        # fault bits) change, i.e. around a held command, never in the steady state
+        if (msg.fault, age) != self._status_sent[k]:
+            self._status_sent[k] = (msg.fault, age)
             self._send(cc.encode_heartbeat(node, msg.fault, "idle" if msg.fault
-                                           else "closed_loop_control", self._kinds[k]))
+                                           else "closed_loop_control", self._kinds[k], age))
         if msg.current is not None:
             self._send(cc.encode_current(node, 0.0, current))
             self.periodic_sent += 1
@@ -706,6 +711,7 @@ class CanAgentPort(_CanPort):
         self._iq: float | None = None
         self._complete = True  # no cycle open before the first SYNC
         self._fault = 0
+        self._age = cc.AGE_UNKNOWN  # of the last heartbeat (classical CAN)
         self._caps_a = None
         self._caps_b = None
         self._caps_ready = threading.Event()
@@ -724,13 +730,14 @@ class CanAgentPort(_CanPort):
             self._iq = frame.measured
         elif isinstance(frame, cc.EncoderEstimatesFrame):
             self._open_cycle("Get_Encoder_Estimates")
-            self._deliver(frame.pos, frame.vel, self._iq, self._fault)
+            self._deliver(frame.pos, frame.vel, self._iq, self._fault, self._age)
         elif isinstance(frame, cc.StateFrame):
             self._open_cycle("State_FD")
             cc.check_frame(frame, self.node, self._cycle)  # stale / future cycle
-            self._deliver(frame.pos, frame.vel, frame.current, frame.fault)
+            self._deliver(frame.pos, frame.vel, frame.current, frame.fault, frame.command_age)
         elif isinstance(frame, cc.HeartbeatFrame):
             self._fault = frame.fault
+            self._age = frame.command_age
         elif isinstance(frame, cc.CapabilitiesAFrame):
             self._caps_a = frame
             if self._caps_b is not None:
@@ -770,10 +777,12 @@ class CanAgentPort(_CanPort):
             raise CanFrameError(REASON_DUPLICATE, f"{what} after the state of cycle "
                                                   f"{self._cycle} was complete")
 
-    def _deliver(self, q: float, qdot: float, current: float | None, fault: int) -> None:
+    def _deliver(self, q: float, qdot: float, current: float | None, fault: int,
+                 age: int) -> None:
         c = self._cycle
         self._complete = True
-        msg = StateMsg(c, c * self.control_period_s, q, qdot, current, fault)
+        msg = StateMsg(c, c * self.control_period_s, q, qdot, current, fault,
+                       cc.applied_cycle_of(c, age))
         self.states += 1
         handler = self._handler
         if handler is not None:

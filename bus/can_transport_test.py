@@ -274,10 +274,14 @@ def test_lockstep_exchange_over_live_ports(tmp_path, ports, channel, fd):
         kind, payload = a.recv(DEADLINE_S)
         assert kind == "control" and ControlMsg.decode(payload).kind == "start"
     cycles = 20
+    # the drive's report of the command in force: none before the first, cycle 5's held
+    # over cycle 6 (late command) for joint 2
+    applied = [[None] + [c - 1 for c in range(1, cycles)] for _ in range(2)]
+    applied[1][7] = 5
     for c in range(cycles):
         for k in range(2):
             plant.publish_state(k, StateMsg(c, c * cfg.control_period_s, 0.1 + k + c,
-                                            -0.3 * (k + 1), 0.7 + k, 0))
+                                            -0.3 * (k + 1), 0.7 + k, 0, applied[k][c]))
         wait_until(lambda c=c: len(commands) == 2 * (c + 1), f"commands of cycle {c}")
     for a in agents:
         k = a.node - 1
@@ -286,6 +290,7 @@ def test_lockstep_exchange_over_live_ports(tmp_path, ports, channel, fd):
             assert s.q == f32(0.1 + k + s.cycle) and s.qdot == f32(-0.3 * (k + 1))
             assert s.current == f32(0.7 + k) and s.fault == 0
             assert s.t == s.cycle * cfg.control_period_s
+        assert [s.applied_cycle for s in states[a.node]] == applied[k]
         assert a.dropped == {} and a.states == cycles
     assert sorted((k, m.cycle) for k, m in commands) == sorted(
         (k, c) for c in range(cycles) for k in range(2))

@@ -75,6 +75,11 @@ def _cycle(start: int) -> Sig:
     )
 
 
+_AGE_COMMENT = ("Cycles between the previous cycle and the cycle of the command in force: 0 "
+                "when the previous cycle's command was applied, n when it was late and the "
+                "drive held the one of n cycles before; 255 when not known (no command yet).")
+
+
 def _fault_bits(start: int) -> tuple[Sig, ...]:
     return (
         Sig("Fault_Watchdog", start, 1, minimum=0, maximum=1,
@@ -103,10 +108,12 @@ MESSAGES: tuple[Msg, ...] = (
              comment="ODrive AxisState values: 1 IDLE (not armed or faulted), "
                      "8 CLOSED_LOOP_CONTROL (applying commands)."),
          Sig("Drive_Kind", 40, 8, minimum=0, maximum=255, choices=DRIVE_KIND,
-             comment="What the drive accepts: joint torque, armature current or voltage.")),
-        "Drive status. Layout as ODrive Heartbeat (errors u32 in bytes 0-3, state u8 in byte 4) "
-        "but bytes 0-3 hold the APAC fault bits (bits 3-31 reserved, sent 0, ignored) and "
-        "byte 5 the drive kind (ODrive: Procedure_Result). Bytes 6-7 unused.",
+             comment="What the drive accepts: joint torque, armature current or voltage."),
+         Sig("Command_Age", 48, 8, minimum=0, maximum=255, comment=_AGE_COMMENT)),
+        "Drive status, sent when the fault bits or the command age change. Layout as ODrive "
+        "Heartbeat (errors u32 in bytes 0-3, state u8 in byte 4) but bytes 0-3 hold the APAC "
+        "fault bits (bits 3-31 reserved, sent 0, ignored), byte 5 the drive kind (ODrive: "
+        "Procedure_Result) and byte 6 the command age (ODrive: Trajectory_Done). Byte 7 unused.",
     ),
     Msg(
         "Capabilities_A", 0x04, 8, "Drive",
@@ -161,10 +168,12 @@ MESSAGES: tuple[Msg, ...] = (
          _f32("Vel_Estimate", 32, "rad/s", "Joint velocity q'."),
          _f32("Iq_Measured", 64, "A", "Measured armature current."),
          _cycle(96),
-         *_fault_bits(128)),
+         *_fault_bits(128),
+         Sig("Command_Age", 136, 8, minimum=0, maximum=255, comment=_AGE_COMMENT)),
         "CAN-FD only: the whole per-cycle state of one joint in one 20-byte frame (replaces "
-        "Get_Encoder_Estimates + Get_Iq, and carries the cycle and fault bits; bits 131-159 "
-        "reserved). Not in ODrive: 0x10 is unassigned in firmware 0.6 (Start_Anticogging in 0.5).",
+        "Get_Encoder_Estimates + Get_Iq, and carries the cycle, fault bits and command age; "
+        "bits 131-135 and 144-159 reserved). Not in ODrive: 0x10 is unassigned in firmware 0.6 "
+        "(Start_Anticogging in 0.5).",
         fd=True,
     ),
     Msg(
