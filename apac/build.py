@@ -115,17 +115,16 @@ def realtime_bus_warnings(cfg: RunConfig, transport: str) -> list[str]:
     if transport != "zenoh":
         return []
     n = len(cfg.joints)
-    window = cfg.transport["realtime_deadline_fraction"] * cfg.control_period_s
+    fraction = cfg.transport["realtime_deadline_fraction"]
+    window = fraction * cfg.control_period_s
     need = reference_cycle_latency_s(n)
     if window >= need:
         return []
     return [f"warning: realtime over zenoh: the deadline window is {1e3 * window:.3g} ms "
-            f"({cfg.transport['realtime_deadline_fraction']:g} x Tc = "
-            f"{1e3 * cfg.control_period_s:.3g} ms), but a cycle over the bus with {n} agents "
-            f"takes about {1e3 * need:.2g} ms on a 2-vCPU machine "
+            f"({fraction:g} x Tc = {1e3 * cfg.control_period_s:.3g} ms), but a cycle over the "
+            f"bus with {n} agents takes about {1e3 * need:.2g} ms on a 2-vCPU machine "
             f"(benchmarks/lockstep_latency.py measures yours): most commands will be held; "
-            f"use Tc >= {1e3 * need / cfg.transport['realtime_deadline_fraction']:.2g} ms or "
-            f"--clock lockstep"]
+            f"use Tc >= {1e3 * need / fraction:.2g} ms or --clock lockstep"]
 
 
 def resolve_modes(cfg: RunConfig, capabilities: list[dict]) -> list[str]:
