@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from contract.messages import DriveCapabilities
 from joint_agent.core import JointAgentCore
 from joint_agent.law import APACJointController, PDJointController
 from joint_agent.modes import ModeError, select_mode
@@ -47,7 +48,7 @@ def build_plant(cfg: RunConfig, model: RobotModel | None = None) -> PlantSimulat
 
 
 def build_agent_core(cfg: RunConfig, joint: JointConfig, controller: str,
-                     capabilities: dict) -> JointAgentCore:
+                     capabilities: DriveCapabilities) -> JointAgentCore:
     """Joint ``joint``'s agent core, its mode selected from the drive's capabilities.
 
     Raises
@@ -58,8 +59,7 @@ def build_agent_core(cfg: RunConfig, joint: JointConfig, controller: str,
     if controller not in CONTROLLERS:
         raise ConfigError(f"--controller = {controller!r}: must be apac or pd")
     mode = select_mode(joint.mode, capabilities)
-    h_known = capabilities.get("torque_constant") if capabilities.get(
-        "torque_constant_known") else None
+    h_known = capabilities.torque_constant if capabilities.torque_constant_known else None
     if controller == "apac":
         law = APACJointController(
             joint.apac, mode, cfg.control_period_s,
@@ -73,7 +73,7 @@ def build_agent_core(cfg: RunConfig, joint: JointConfig, controller: str,
 
 
 def sampled_data_warnings(cfg: RunConfig, model: RobotModel, modes: list[str]) -> list[str]:
-    """DESIGN section 3: continuous-time gains need ``K Tc / d_kk`` and ``K_v Tc / L_k`` well
+    """``docs/DESIGN.md`` section 3: continuous-time gains need ``K Tc / d_kk`` and ``K_v Tc / L_k`` well
     below 1. Returns one warning line per violation (empty when the period is fine).
 
     ``d_kk`` is the smallest diagonal inertia seen along the reference (sampled).
@@ -103,31 +103,31 @@ def sampled_data_warnings(cfg: RunConfig, model: RobotModel, modes: list[str]) -
 
 
 def reference_cycle_latency_s(n_agents: int) -> float:
-    """Lockstep cycle latency p50 over Zenoh on loopback measured on the reference 2-vCPU
-    machine (``benchmarks/lockstep_latency.py``: 0.35 ms with 2 agents, 0.87 ms with 6),
-    as a line in the number of agents."""
+    """Lockstep cycle latency p50 over Zenoh on loopback, as a line in the number of agents,
+    fitted to the reference machine's figures (``docs/zenoh.md``; measured by
+    ``benchmarks/lockstep_latency.py``)."""
     return 0.09e-3 + 0.13e-3 * n_agents
 
 
 def realtime_bus_warnings(cfg: RunConfig, transport: str) -> list[str]:
-    """DESIGN section 3: a real-time run over a bus is limited by the bus round trip. Warn,
+    """``docs/DESIGN.md`` section 3: a real-time run over a bus is limited by the bus round trip. Warn,
     with the numbers, when the deadline window is shorter than a cycle over the bus takes."""
     if transport != "zenoh":
         return []
     n = len(cfg.joints)
-    fraction = cfg.transport["realtime_deadline_fraction"]
+    fraction = cfg.transport.realtime_deadline_fraction
     window = fraction * cfg.control_period_s
     need = reference_cycle_latency_s(n)
     if window >= need:
         return []
     return [f"warning: realtime over zenoh: the deadline window is {1e3 * window:.3g} ms "
             f"({fraction:g} x Tc = {1e3 * cfg.control_period_s:.3g} ms), but a cycle over the "
-            f"bus with {n} agents takes about {1e3 * need:.2g} ms on a 2-vCPU machine "
+            f"bus with {n} agents takes about {1e3 * need:.2g} ms on the reference machine "
             f"(benchmarks/lockstep_latency.py measures yours): most commands will be held; "
             f"use Tc >= {1e3 * need / fraction:.2g} ms or --clock lockstep"]
 
 
-def resolve_modes(cfg: RunConfig, capabilities: list[dict]) -> list[str]:
+def resolve_modes(cfg: RunConfig, capabilities: list[DriveCapabilities]) -> list[str]:
     """Select every joint's mode (refusing, before the run, modes a drive cannot serve)."""
     modes = []
     for j, caps in zip(cfg.joints, capabilities):

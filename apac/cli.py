@@ -15,31 +15,24 @@ import json
 import sys
 from pathlib import Path
 
-from joint_agent.checkpoint import CheckpointError
-from joint_agent.law import ControllerError
-from joint_agent.modes import ModeError
-from plant_sim.drive import DriveError
-from plant_sim.model import ModelError
-from plant_sim.simulator import SimulatorError
+from bus import registry
+from contract.errors import EXIT_INTERRUPTED, ApacError, InputError
+from contract.vocabulary import CLOCKS, DRIVE_KINDS, MODES
 
-from .config import ConfigError, load_config
-
-TRANSPORTS = ("inproc", "zenoh", "can")
-CLOCKS = ("lockstep", "realtime")
-USER_ERRORS = (ConfigError, ModeError, ControllerError, DriveError, ModelError, SimulatorError,
-               CheckpointError)
+from .config import RunConfig, load_config
+from .run.options import Options
 
 
-class UsageError(Exception):
-    """A user error detected outside the config loader (one line)."""
+class UsageError(InputError):
+    """A user error detected outside the config loader (one line, exit 2)."""
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", help="run configuration (TOML)")
     p.add_argument("--controller", choices=("apac", "pd"), default="apac")
-    p.add_argument("--drive", choices=("torque", "current", "voltage"), default=None,
+    p.add_argument("--drive", choices=DRIVE_KINDS, default=None,
                    help="set every drive's kind for this run (overrides the config)")
-    p.add_argument("--mode", choices=("auto", "torque", "current", "voltage"), default=None,
+    p.add_argument("--mode", choices=("auto", *MODES), default=None,
                    help="agent mode (default: the config's, usually auto)")
     p.add_argument("--duration", type=float, default=None, metavar="S")
     p.add_argument("--control-period", type=float, default=None, metavar="S",
@@ -53,7 +46,7 @@ def make_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the system and write metrics, telemetry and plots")
     _add_common(r)
-    r.add_argument("--transport", choices=TRANSPORTS, default="zenoh")
+    r.add_argument("--transport", choices=registry.names(), default="zenoh")
     r.add_argument("--clock", choices=CLOCKS, default="lockstep")
     r.add_argument("--out", default=None, metavar="DIR",
                    help="output folder (default runs/<robot>-<controller>-<transport>)")
@@ -66,12 +59,12 @@ def make_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.add_argument("--clock", choices=CLOCKS, default="lockstep")
     p.add_argument("--out", default=None, metavar="DIR")
-    p.add_argument("--transport", choices=("zenoh", "can"), default="zenoh")
+    p.add_argument("--transport", choices=registry.distributed_names(), default="zenoh")
     _add_transport_args(p)
     a = sub.add_parser("agent", help="start one joint agent process")
     _add_common(a)
     a.add_argument("--joint", required=True, help="joint name (URDF)")
-    a.add_argument("--transport", choices=("zenoh", "can"), default="zenoh")
+    a.add_argument("--transport", choices=registry.distributed_names(), default="zenoh")
     a.add_argument("--resume", action="store_true",
                    help="restore the adaptive state from the joint's checkpoint and re-arm "
                         "its drive (clear-fault)")
@@ -97,34 +90,51 @@ def _add_transport_args(p: argparse.ArgumentParser) -> None:
                    help="CAN: run although the bus load exceeds transport.can.utilisation_limit")
 
 
-def _load(args):
-    return load_config(args.config, duration_s=args.duration, drive_kind=args.drive,
-                       mode=args.mode, control_period_s=args.control_period)
+def options(args: argparse.Namespace) -> Options:
+    """The typed options of a parsed command line (the only place that reads ``args``)."""
+    get = vars(args).get
+    out = get("out")
+    return Options(
+        config=Path(args.config), controller=args.controller, drive=args.drive, mode=args.mode,
+        duration_s=args.duration, control_period_s=args.control_period,
+        transport=get("transport") or "inproc", clock=get("clock") or "lockstep",
+        out=Path(out) if out else None, plots=not get("no_plots", False),
+        progress=not args.no_progress, listen=tuple(get("listen") or ()),
+        connect=tuple(get("connect") or ()), zenoh_config=get("zenoh_config"),
+        can_interface=get("can_interface"), can_channel=get("can_channel"),
+        can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
+        resume=bool(get("resume", False)),
+        checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"))
+
+
+def _load(opts: Options) -> RunConfig:
+    return load_config(opts.config, duration_s=opts.duration_s, drive_kind=opts.drive,
+                       mode=opts.mode, control_period_s=opts.control_period_s)
 
 
 def _warn(line: str) -> None:
     print(line, file=sys.stderr)
 
 
-def cmd_run(args) -> int:
-    cfg = _load(args)
-    out = Path(args.out) if args.out else Path("runs") / (
-        f"{cfg.robot}-{args.controller}-{args.transport}")
-    if args.transport == "inproc":
-        if args.clock != "lockstep":
+def cmd_run(opts: Options) -> int:
+    cfg = _load(opts)
+    out = opts.out or Path("runs") / f"{cfg.robot}-{opts.controller}-{opts.transport}"
+    if not registry.get(opts.transport).distributed:
+        if opts.clock != "lockstep":
             raise UsageError("--clock realtime: the in-process run has no wall clock; use "
                              "--transport zenoh or can")
-        from .runner import run_inproc
+        from .run.inproc import run_inproc
 
-        outcome = run_inproc(cfg, args.controller, out, progress=not args.no_progress,
-                             warn=_warn)
+        outcome = run_inproc(cfg, opts.controller, out, progress=opts.progress, warn=_warn)
     else:
-        from .distributed import run_distributed
+        from .run.supervisor import run_distributed
 
-        outcome = run_distributed(cfg, args, out, warn=_warn)
-    if not args.no_plots:
+        outcome = run_distributed(cfg, opts, out, warn=_warn)
+    if opts.plots:
         _plots(cfg, outcome, out)
     _print_summary(outcome.metrics, out)
+    if outcome.metrics.get("error"):
+        print(f"apac: error: {outcome.metrics['error']}", file=sys.stderr)
     return 0 if outcome.metrics.get("completed", True) else 1
 
 
@@ -154,15 +164,15 @@ def _print_summary(m: dict, out: Path) -> None:
     print(f"wrote {out}/metrics.json, telemetry.mcap, plots")
 
 
-def cmd_compare(args) -> int:
+def cmd_compare(opts: Options) -> int:
     from .plots import plot_comparison
-    from .runner import run_inproc
+    from .run.inproc import run_inproc
 
-    cfg = _load(args)
-    out = Path(args.out) if args.out else Path("runs") / f"{cfg.robot}-compare"
+    cfg = _load(opts)
+    out = opts.out or Path("runs") / f"{cfg.robot}-compare"
     recs, summary = {}, {}
     for ctrl in ("apac", "pd"):
-        o = run_inproc(cfg, ctrl, out / ctrl, progress=not args.no_progress, warn=_warn)
+        o = run_inproc(cfg, ctrl, out / ctrl, progress=opts.progress, warn=_warn)
         recs[ctrl.upper()] = o.recorder
         summary[ctrl] = {k: o.metrics[k] for k in ("modes", "rms_error_deg", "max_error_deg",
                                                   "max_abs_command", "command_unit")}
@@ -179,41 +189,32 @@ def cmd_compare(args) -> int:
     return 0
 
 
-def cmd_plant(args) -> int:
-    from .distributed import plant_main
+def cmd_plant(opts: Options) -> int:
+    from .run.plant_process import plant_main
 
-    return plant_main(_load(args), args)
-
-
-def cmd_agent(args) -> int:
-    from .distributed import agent_main
-
-    return agent_main(_load(args), args)
+    return plant_main(_load(opts), opts)
 
 
-def main(argv=None) -> int:
-    """Entry point of the ``apac`` console script."""
+def cmd_agent(opts: Options) -> int:
+    from .run.agent_process import agent_main
+
+    return agent_main(_load(opts), opts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``apac`` console script: the exit code (0 ok, 1 a failed run, 2 bad
+    input, 130 interrupted)."""
     args = make_parser().parse_args(argv)
     handler = {"run": cmd_run, "compare": cmd_compare, "plant": cmd_plant,
                "agent": cmd_agent}[args.command]
     try:
-        return handler(args)
-    except (*USER_ERRORS, UsageError) as exc:
+        return handler(options(args))
+    except ApacError as exc:
         print(f"apac: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_code
     except KeyboardInterrupt:
         print("apac: interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:  # a child of a distributed run failed (message names it)
-        from .distributed import ChildFailed, PortError
-
-        if isinstance(exc, ChildFailed):
-            print(f"apac: error: {exc}", file=sys.stderr)
-            return exc.code
-        if isinstance(exc, PortError):
-            print(f"apac: error: {exc}", file=sys.stderr)
-            return 1
-        raise
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -14,32 +14,41 @@ exit code 2. Sections::
     [agent]       mode = auto | torque | current | voltage
     [joints.<urdf joint name>]   trajectory = {...}, mode, and per-joint [controller],
                   [pd], [actuator], [drive] overrides
-    [transport]   transport settings (zenoh / can / realtime), see the transports
+    [telemetry]   flush_cycles
+    [transport]   timing of distributed runs; [transport.zenoh], [transport.can],
+                  [transport.faults]
+
+The schema of every table is derived from the dataclass that takes its values (the gains, the
+actuator, the drive, the plant loop, the bus settings, and the sections below), whose fields
+state their default and allowed values (:func:`contract.settings.setting`): one source of
+defaults.
 """
 
 from __future__ import annotations
 
 import math
-import sys
-from dataclasses import dataclass, field
+import tomllib
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 import pinocchio as pin
 
-from joint_agent.law import MODES, APACGains, PDGains
+from bus.can.settings import CanSettings
+from bus.errors import BusConfigError
+from bus.zenoh.session import ZenohSettings
+from contract.errors import InputError
+from contract.settings import setting, spec_of
+from contract.vocabulary import MODES
+from joint_agent.law import APACGains, PDGains
 from joint_agent.trajectory import CosineReference, PeriodicSplineReference, QuinticReference
-from plant_sim.drive import DRIVE_KINDS, DriveConfig
+from plant_sim.drive import DriveConfig
 from plant_sim.model import ActuatorParams
+from plant_sim.server import LoopOptions
 from plant_sim.simulator import INTEGRATORS
 
 
-class ConfigError(ValueError):
-    """A configuration error: one line naming the key and the allowed values."""
+class ConfigError(InputError):
+    """A configuration error: one line naming the key and the allowed values (exit 2)."""
 
 
 @dataclass(frozen=True)
@@ -54,6 +63,7 @@ class Field:
     choices: tuple = ()
     length: int | None = None
     optional: bool = False
+    doc: str = ""
 
     def describe(self) -> str:
         """What is allowed, in words."""
@@ -76,94 +86,163 @@ def _pos(default=None, **kw):
     return Field("float", default, exclusive_minimum=0.0, **kw)
 
 
-def _nonneg(default=0.0, **kw):
-    return Field("float", default, minimum=0.0, **kw)
+def schema_of(cls, exclude: tuple[str, ...] = (), optional: bool = False) -> dict[str, Field]:
+    """The TOML schema of a settings dataclass: one :class:`Field` per field declared with
+    :func:`contract.settings.setting`, its default and allowed values taken from there (the
+    one source of defaults).
+
+    Parameters
+    ----------
+    cls : dataclass type
+    exclude : tuple of str
+        Fields that are not config keys.
+    optional : bool
+        Every key optional with default ``None`` (override tables such as ``[pd]``).
+    """
+    out = {}
+    for f in fields(cls):
+        sp = spec_of(f)
+        if sp is None or f.name in exclude:
+            continue
+        default = None if optional or f.default is MISSING else f.default
+        out[f.name] = Field(sp.kind, default, minimum=sp.minimum,
+                            exclusive_minimum=sp.exclusive_minimum, maximum=sp.maximum,
+                            choices=tuple(sp.choices), length=sp.length,
+                            optional=optional or sp.optional, doc=sp.doc)
+    return out
+
+
+def like(cls, name: str, **kw):
+    """A :func:`setting` with the default and the allowed values of ``cls.name`` (a value
+    that appears in two places is declared once)."""
+    f = next(f for f in fields(cls) if f.name == name)
+    sp = spec_of(f)
+    return setting(f.default, **{**{k: getattr(sp, k) for k in (
+        "kind", "minimum", "exclusive_minimum", "maximum", "choices", "optional", "doc")}, **kw})
+
+
+# -- the typed sections of a run configuration ---------------------------------------------
+@dataclass(frozen=True)
+class SimulationConfig:
+    """``[simulation]``: the run's time and the plant integrator."""
+
+    duration_s: float = setting(4.0, exclusive_minimum=0.0, doc="length of the run [s]")
+    control_period_s: float = setting(0.00025, exclusive_minimum=0.0, maximum=1.0,
+                                      doc="Tc, the period of every agent and drive [s]")
+    substeps: int = setting(1, minimum=1, maximum=1000, doc="plant steps per control period")
+    integrator: str = setting("rk4", choices=INTEGRATORS, doc="link integrator")
+    coulomb_velocity: float = setting(1e-3, exclusive_minimum=0.0,
+                                      doc="smoothing velocity of the Coulomb friction [rad/s]")
+    sampled_data_limit: float = setting(0.5, exclusive_minimum=0.0,
+                                        doc="warn when K Tc / d_kk or K_v Tc / L exceed it")
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    """``[telemetry]``: the MCAP recorder."""
+
+    flush_cycles: int = setting(2000, minimum=1, doc="cycles buffered between MCAP writes")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """``[agent]``: every joint agent's mode selection, checkpoints and rejoin."""
+
+    mode: str = setting("auto", choices=("auto",) + MODES,
+                        doc="auto: the mode of the drive's kind")
+    checkpoint_interval_s: float = setting(0.0, minimum=0.0,
+                                           doc="write the adaptive state every so often [s]")
+    rejoin_s: float = setting(0.3, exclusive_minimum=0.0,
+                              doc="a resumed agent rejoins the reference by a quintic [s]")
+
+
+@dataclass(frozen=True)
+class FaultsConfig:
+    """``[transport.faults]``: the fault policy, and loss / delay injection on the bus."""
+
+    policy: str = like(LoopOptions, "fault_policy")
+    agent_timeout_s: float = like(LoopOptions, "agent_timeout_s")
+    drop_state: float = setting(0.0, minimum=0.0, maximum=0.5,
+                                doc="fraction of states lost")
+    drop_command: float = setting(0.0, minimum=0.0, maximum=0.5,
+                                  doc="fraction of commands lost")
+    delay_s: float = setting(0.0, minimum=0.0, doc="delay of every command [s]")
+    jitter_s: float = setting(0.0, minimum=0.0, doc="uniform extra delay in [0, jitter_s]")
+    seed: int = setting(1, minimum=0, doc="seed of the injection")
+
+    @property
+    def injects(self) -> bool:
+        """Whether any loss or delay is injected."""
+        return bool(self.drop_state or self.drop_command or self.delay_s or self.jitter_s)
+
+
+@dataclass(frozen=True)
+class TransportConfig:
+    """``[transport]``: timing of distributed runs, and the bus sub-tables."""
+
+    start_timeout_s: float = like(LoopOptions, "start_timeout_s")
+    cycle_timeout_s: float = like(LoopOptions, "cycle_timeout_s")
+    realtime_deadline_fraction: float = like(LoopOptions, "realtime_deadline_fraction")
+    realtime_pause_s: float = like(LoopOptions, "realtime_pause_s")
+    on_missing: str = like(LoopOptions, "on_missing")
+    pin_cpus: bool = setting(False, doc="plant on CPU 0, agent k on CPU k mod ncpu")
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    can: CanSettings = field(default_factory=CanSettings)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
+
+    def loop_options(self, clock: str) -> LoopOptions:
+        """The plant loop's options for ``clock``."""
+        return LoopOptions(clock=clock, start_timeout_s=self.start_timeout_s,
+                           cycle_timeout_s=self.cycle_timeout_s,
+                           realtime_deadline_fraction=self.realtime_deadline_fraction,
+                           realtime_pause_s=self.realtime_pause_s, on_missing=self.on_missing,
+                           agent_timeout_s=self.faults.agent_timeout_s,
+                           fault_policy=self.faults.policy)
 
 
 ROBOT = {
-    "name": Field("str", None, optional=True),
-    "urdf": Field("str"),
-    "gravity": Field("floats", (0.0, 0.0, -9.81), length=3),
+    "name": Field("str", None, optional=True, doc="robot name (default: the file's stem)"),
+    "urdf": Field("str", doc="the URDF, relative to the TOML file"),
+    "gravity": Field("floats", (0.0, 0.0, -9.81), length=3, doc="gravity vector [m/s^2]"),
 }
-SIMULATION = {
-    "duration_s": _pos(4.0),
-    "control_period_s": Field("float", 0.00025, exclusive_minimum=0.0, maximum=1.0),
-    "substeps": Field("int", 1, minimum=1, maximum=1000),
-    "integrator": Field("str", "rk4", choices=INTEGRATORS),
-    "coulomb_velocity": _pos(1e-3),
-    "sampled_data_limit": _pos(0.5),
-    "telemetry_flush_cycles": Field("int", 2000, minimum=1),
-}
+SIMULATION = schema_of(SimulationConfig)
+TELEMETRY = schema_of(TelemetryConfig)
 CONTROLLER = {
-    "Lambda": _pos(75.0), "K": _pos(100.0), "Q_D": _nonneg(10.0), "Q_C": _nonneg(10.0),
-    "Q_Delta": _nonneg(25.0), "rho": _pos(1.0),
-    "beta": Field("int", 15, minimum=1, maximum=200),
-    "horizon_s": _pos(None, optional=True),
-    "basis": Field("str", "time", choices=("time", "periodic", "fourier")),
-    "boundary_layer": _nonneg(0.0), "K_v": _pos(50.0), "Q_u": _nonneg(50.0),
-    "Q_h": _nonneg(1.0), "h_min": _pos(0.05), "h_max": _pos(100.0),
-    "torque_constant_initial": _pos(None, optional=True),
-    "sigma": _nonneg(0.0), "weight_bound": _nonneg(0.0),
-    "eq32_sign": Field("str", "derived", choices=("derived", "printed")),
+    **schema_of(APACGains, exclude=("horizon_s", "basis_period_s", "basis_kind")),
+    "horizon_s": _pos(None, optional=True, doc="T_h of the time basis [s] (default: the run's "
+                                               "duration)"),
+    "basis": Field("str", "time", choices=("time", "periodic", "fourier"),
+                   doc="basis argument: time over T_h, or the reference's phase"),
+    "torque_constant_initial": _pos(None, optional=True,
+                                    doc="h^(0) (default: half the true h)"),
 }
-PD = {"K": _pos(None, optional=True), "Lambda": _pos(None, optional=True),
-      "K_v": _pos(None, optional=True), "torque_constant_nominal": _pos(None, optional=True)}
-ACTUATOR = {
-    "gear_ratio": Field("float", 1.0, minimum=1.0), "rotor_inertia": _nonneg(0.0),
-    "torque_constant": _pos(1.0), "back_emf_constant": _nonneg(1.0), "resistance": _pos(1.0),
-    "inductance": _pos(0.025), "coulomb_friction": _nonneg(0.0), "viscous_friction": _nonneg(0.0),
-}
-DRIVE = {
-    "kind": Field("str", "torque", choices=DRIVE_KINDS),
-    "current_bandwidth_hz": _pos(2000.0), "watchdog_s": _pos(0.05),
-    "max_command": _pos(1.0e6), "advertise_torque_constant": Field("bool", False),
-}
-AGENT = {"mode": Field("str", "auto", choices=("auto",) + MODES),
-         "checkpoint_interval_s": _nonneg(0.0), "rejoin_s": _pos(0.3)}
+PD = {**schema_of(PDGains, optional=True),
+      "torque_constant_nominal": _pos(None, optional=True,
+                                      doc="h used by PD in current mode (default: h^(0))")}
+ACTUATOR = schema_of(ActuatorParams)
+DRIVE = schema_of(DriveConfig)
+AGENT = schema_of(AgentConfig)
 TRAJECTORY_KINDS = {
     "cosine": {"kind": Field("str"), "amplitude_deg": Field("float"),
                "frequency_hz": _pos(1.0), "offset_deg": Field("float", 0.0),
                "phase_deg": Field("float", 0.0)},
     "quintic": {"kind": Field("str"), "start_deg": Field("float", 0.0), "end_deg": Field("float"),
-                "duration_s": _pos(None), "start_time_s": _nonneg(0.0)},
+                "duration_s": _pos(None), "start_time_s": Field("float", 0.0, minimum=0.0)},
     "periodic_spline": {"kind": Field("str"), "points_deg": Field("floats"),
-                        "period_s": _pos(None), "start_time_s": _nonneg(0.0)},
+                        "period_s": _pos(None), "start_time_s": Field("float", 0.0, minimum=0.0)},
 }
-ZENOH = {"low_latency": Field("bool", False)}
-FAULTS = {
-    "policy": Field("str", "continue", choices=("continue", "stop")),
-    "agent_timeout_s": _pos(0.5),
-    "drop_state": Field("float", 0.0, minimum=0.0, maximum=0.5),
-    "drop_command": Field("float", 0.0, minimum=0.0, maximum=0.5),
-    "delay_s": _nonneg(0.0), "jitter_s": _nonneg(0.0), "seed": Field("int", 1, minimum=0),
-}
-TRANSPORT = {
-    "start_timeout_s": _pos(60.0), "cycle_timeout_s": _pos(10.0),
-    "realtime_deadline_fraction": Field("float", 0.8, exclusive_minimum=0.0, maximum=1.0),
-    "realtime_pause_s": _pos(0.25e-3),
-    "on_missing": Field("str", "abort", choices=("abort", "hold")),
-    "pin_cpus": Field("bool", False),
-    "zenoh": Field("table", {}), "can": Field("table", {}), "faults": Field("table", {}),
-}
-# [transport.can] (bus/can_transport.py): validated by _can_table below. The CLI flags
-# --can-interface / --can-channel / --can-allow-overload override interface, channel and
-# allow_overload for one run.
-CAN_INTERFACES = ("socketcan", "virtual", "zenoh_can")
-TRANSPORT_CAN = {
-    "interface": Field("str", "zenoh_can", choices=CAN_INTERFACES),
-    "channel": Field("str", None, optional=True),  # default: vcan0 (socketcan), apac (others)
-    "bitrate": Field("float", 1.0e6, exclusive_minimum=0.0, maximum=1.0e6),  # nominal, bit/s
-    "fd": Field("bool", False),
-    "data_bitrate": Field("float", None, exclusive_minimum=0.0, maximum=8.0e6, optional=True),
-    "allow_overload": Field("bool", False),
-    "utilisation_limit": Field("float", 0.8, exclusive_minimum=0.0, maximum=1.0),
-}
+ZENOH = schema_of(ZenohSettings)
+FAULTS = schema_of(FaultsConfig)
+TRANSPORT = {**schema_of(TransportConfig),
+             "zenoh": Field("table", {}), "can": Field("table", {}), "faults": Field("table", {})}
+TRANSPORT_CAN = schema_of(CanSettings)
 JOINT = {"trajectory": Field("table"), "mode": Field("str", None, optional=True,
                                                       choices=("auto",) + MODES),
          "controller": Field("table", {}), "pd": Field("table", {}),
          "actuator": Field("table", {}), "drive": Field("table", {})}
 TOP = {"schema": Field("int", 1, minimum=1, maximum=1), "robot": Field("table"),
-       "simulation": Field("table", {}), "controller": Field("table", {}),
+       "simulation": Field("table", {}), "telemetry": Field("table", {}),
+       "controller": Field("table", {}),
        "pd": Field("table", {}), "actuator": Field("table", {}), "drive": Field("table", {}),
        "agent": Field("table", {}), "joints": Field("table", {}),
        "transport": Field("table", {})}
@@ -270,9 +349,9 @@ class RunConfig:
     integrator: str
     coulomb_velocity: float
     sampled_data_limit: float
-    telemetry_flush_cycles: int
     joints: tuple
-    transport: dict = field(default_factory=dict)
+    transport: TransportConfig = field(default_factory=TransportConfig)
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
 
     @property
     def joint_names(self) -> list[str]:
@@ -297,18 +376,26 @@ def make_reference(spec: dict, key: str):
                                    spec["start_time_s"])
 
 
-def _can_table(table) -> dict:
-    """Validate ``[transport.can]`` (defaults filled in; data_bitrate needs fd)."""
-    can = check_table("transport.can", table, TRANSPORT_CAN)
-    if can["channel"] is not None and not can["channel"].strip():
-        raise ConfigError("transport.can.channel = '': must be a non-empty string")
-    rate = can["data_bitrate"]
-    if rate is not None and not can["fd"]:
-        raise ConfigError(f"transport.can.data_bitrate = {rate:g}: needs transport.can.fd = true")
-    if rate is not None and rate < can["bitrate"]:
-        raise ConfigError(f"transport.can.data_bitrate = {rate:g}: must be >= the nominal "
-                          f"transport.can.bitrate = {can['bitrate']:g}")
-    return can
+def _table(cls, prefix: str, table) -> object:
+    """Validate a table against ``cls``'s schema and build ``cls`` from it."""
+    values = check_table(prefix, table, schema_of(cls))
+    try:
+        return cls(**values)
+    except (ValueError, BusConfigError) as exc:  # cross-field checks of the dataclass
+        raise ConfigError(str(exc)) from None
+
+
+def _transport(table) -> TransportConfig:
+    """``[transport]`` and its sub-tables, typed."""
+    top = check_table("transport", table, TRANSPORT)
+    sub = {"zenoh": _table(ZenohSettings, "transport.zenoh", top.pop("zenoh")),
+           "can": _table(CanSettings, "transport.can", top.pop("can")),
+           "faults": _table(FaultsConfig, "transport.faults", top.pop("faults"))}
+    t = TransportConfig(**top, **sub)
+    if (t.faults.drop_state > 0 or t.faults.drop_command > 0) and t.on_missing != "hold":
+        raise ConfigError("transport.faults.drop_state/drop_command > 0: needs "
+                          "transport.on_missing = 'hold' (a lockstep plant would wait forever)")
+    return t
 
 
 def _trajectory(key: str, table) -> dict:
@@ -376,15 +463,9 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     pd_defaults = check_table("pd", top["pd"], PD, False)
     act_defaults = check_table("actuator", top["actuator"], ACTUATOR, False)
     drive_defaults = check_table("drive", top["drive"], DRIVE, False)
-    agent = check_table("agent", top["agent"], AGENT)
-    transport = check_table("transport", top["transport"], TRANSPORT)
-    transport["can"] = _can_table(transport["can"])
-    transport["faults"] = check_table("transport.faults", transport["faults"], FAULTS)
-    transport["zenoh"] = check_table("transport.zenoh", transport["zenoh"], ZENOH)
-    lossy = transport["faults"]["drop_state"] > 0 or transport["faults"]["drop_command"] > 0
-    if lossy and transport["on_missing"] != "hold":
-        raise ConfigError("transport.faults.drop_state/drop_command > 0: needs "
-                          "transport.on_missing = 'hold' (a lockstep plant would wait forever)")
+    agent = _table(AgentConfig, "agent", top["agent"])
+    transport = _transport(top["transport"])
+    telemetry = _table(TelemetryConfig, "telemetry", top["telemetry"])
     if drive_kind is not None:
         _check_value("--drive", drive_kind, DRIVE["kind"])
     if mode is not None:
@@ -419,7 +500,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         p = {**pd_defaults, **check_table(f"{key}.pd", jt["pd"], PD, False)}
         if drive_kind is not None:
             dr["kind"] = drive_kind
-        jmode = mode if mode is not None else (jt["mode"] or agent["mode"])
+        jmode = mode if mode is not None else (jt["mode"] or agent.mode)
         actuator = ActuatorParams(**a)
         h_true = actuator.joint_torque_constant
         basis_period = None
@@ -453,13 +534,12 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
             name=jn, index=k, apac=gains, pd=pd,
             pd_torque_constant_nominal=p.get("torque_constant_nominal") or h0,
             torque_constant_initial=h0, actuator=actuator, drive=drive, mode=jmode,
-            trajectory=traj, checkpoint_interval_s=agent["checkpoint_interval_s"],
-            rejoin_s=agent["rejoin_s"]))
+            trajectory=traj, checkpoint_interval_s=agent.checkpoint_interval_s,
+            rejoin_s=agent.rejoin_s))
     cfg = RunConfig(
         path=path, robot=robot["name"] or path.stem, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=Tc, substeps=sim["substeps"],
         integrator=sim["integrator"], coulomb_velocity=sim["coulomb_velocity"],
         sampled_data_limit=sim["sampled_data_limit"],
-        telemetry_flush_cycles=sim["telemetry_flush_cycles"], joints=tuple(joints),
-        transport=transport)
+        joints=tuple(joints), transport=transport, telemetry=telemetry)
     return cfg

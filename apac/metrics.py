@@ -1,4 +1,4 @@
-"""``metrics.json`` of a run (DESIGN section 5)."""
+"""``metrics.json`` of a run (``docs/DESIGN.md`` section 5)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plant_sim.drive import COMMAND_UNITS
+from contract.vocabulary import COMMAND_UNITS
 
 SCHEMA_VERSION = 1
 
@@ -30,6 +30,42 @@ def latency_summary(latencies_s) -> dict:
         return {"p50": None, "p99": None, "max": None, "samples": 0}
     return {"p50": float(np.percentile(a, 50) * 1e6), "p99": float(np.percentile(a, 99) * 1e6),
             "max": float(a.max() * 1e6), "samples": int(a.size)}
+
+
+def bus_metrics(stats, loop, control_period_s: float) -> dict:
+    """The bus entries of ``metrics.json`` from what the plant loop measured.
+
+    Parameters
+    ----------
+    stats : plant_sim.server.BusStats
+    loop : plant_sim.server.LoopOptions
+    control_period_s : float
+
+    Returns
+    -------
+    dict
+        Cycle latency p50 / p99 / max, deadline misses, overruns and pauses (real time), late
+        and dropped messages (by reason), absences, re-admissions, fault clears, the policy,
+        and ``realtime_saturated`` (half the cycles or more used their whole window).
+    """
+    realtime = loop.clock == "realtime"
+    latency = latency_summary(stats.latencies_s)
+    window = loop.realtime_deadline_fraction * control_period_s
+    return {"cycle_latency_us": latency,
+            "deadline_misses": stats.deadline_misses,
+            "overruns": len(stats.overruns),
+            "worst_overrun_s": max((o["late_s"] for o in stats.overruns), default=0.0),
+            "realtime_deadline_us": 1e6 * window if realtime else None,
+            "realtime_saturated": bool(realtime and (latency["p50"] or 0.0) >= 0.999e6 * window),
+            "paused_cycles": len(stats.pauses),
+            "worst_pause_s": max((p["held_up_s"] for p in stats.pauses), default=0.0),
+            "late_commands": stats.late_commands,
+            "dropped_messages": stats.dropped_messages,
+            "dropped_by_reason": dict(stats.dropped),
+            "absences": stats.absences, "readmissions": stats.readmissions,
+            "fault_clears": stats.fault_clears,
+            "stopped_by_policy": stats.stopped_by_policy,
+            "fault_policy": loop.fault_policy}
 
 
 def build_metrics(cfg, recorder, *, controller: str, modes, transport: str, clock: str,

@@ -340,7 +340,7 @@ def main(argv=None) -> int:
 
     from .build import build_model
     from .config import load_config
-    from .runner import run_inproc
+    from .run.inproc import run_inproc
 
     ap = argparse.ArgumentParser(prog="python -m apac.stick_figure",
                                  description="Fig. 10-11 style plots and a stick figure")

@@ -47,7 +47,7 @@ def run_with_holds(config, seed: int, misses: float, bursts: float, burst_mean: 
     """
     cfg = load_config(config, duration_s=duration_s)
     plant = build_plant(cfg)
-    caps = [d.capabilities.to_dict() for d in plant.drives]
+    caps = [d.capabilities for d in plant.drives]
     modes = resolve_modes(cfg, caps)
     agents = [build_agent_core(cfg, j, controller, caps[k]) for k, j in enumerate(cfg.joints)]
     rng = random.Random(seed)

@@ -20,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from apac.config import load_config  # noqa: E402
-from apac.runner import run_inproc  # noqa: E402
+from apac.run.inproc import run_inproc  # noqa: E402
 
 
 def best_wall(cfg, controller, out_dir, repeats):

@@ -37,7 +37,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from benchmarks.zenoh_pingpong import _percentile  # noqa: E402
-from bus.zenoh_session import (  # noqa: E402
+from bus.zenoh.session import (  # noqa: E402
     endpoint,
     free_tcp_port,
     wait_for_matching,

@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(REPO))
 
-from bus.zenoh_session import (  # noqa: E402
+from bus.zenoh.session import (  # noqa: E402
     endpoint,
     free_tcp_port,
     wait_for_matching,

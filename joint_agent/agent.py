@@ -1,6 +1,6 @@
 """The joint agent's loop over a bus (transport-agnostic shell around JointAgentCore).
 
-The port (``bus.zenoh_transport.ZenohAgentPort`` or the CAN port) calls a state handler on
+The port (``bus.zenoh.ports.ZenohAgentPort`` or the CAN port) calls a state handler on
 its bus thread for every state of this joint, delivers ``("control", payload)`` events through
 ``recv(timeout)``, and sends commands and readiness. Malformed or stale
 messages are counted and dropped, never applied.
@@ -14,10 +14,11 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
-from bus.messages import CommandMsg, ControlMsg, MessageError, StateMsg
+from contract.errors import RunError
+from contract.messages import CommandMsg, ControlMsg, MessageError, StateMsg
 
 
-class AgentRunError(RuntimeError):
+class AgentRunError(RunError):
     """The agent cannot go on (one-line message)."""
 
 

@@ -17,11 +17,13 @@ from pathlib import Path
 
 import msgpack
 
+from contract.errors import InputError
+
 FORMAT = "apac-checkpoint"
 VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(InputError):
     """A checkpoint cannot be read or does not fit this agent (one-line message)."""
 
 

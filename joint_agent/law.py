@@ -29,13 +29,16 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from contract.errors import InputError
+from contract.settings import setting
+from contract.vocabulary import MODES
+
 from .basis import TimeBasis
 
-MODES = ("torque", "current", "voltage")
 STATE_FORMAT_VERSION = 1
 
 
-class ControllerError(ValueError):
+class ControllerError(InputError):
     """A controller parameter or restored state is invalid (one-line message)."""
 
 
@@ -79,25 +82,27 @@ class APACGains:
         ``"derived"`` (default, Lyapunov-consistent) or ``"printed"`` (the paper's typo).
     """
 
-    Lambda: float = 75.0
-    K: float = 100.0
-    Q_D: float = 10.0
-    Q_C: float = 10.0
-    Q_Delta: float = 25.0
-    rho: float = 1.0
-    beta: int = 15
-    horizon_s: float = 4.0
-    basis_period_s: float | None = None
-    basis_kind: str = "chebyshev"
-    boundary_layer: float = 0.0
-    K_v: float = 50.0
-    Q_u: float = 50.0
-    Q_h: float = 1.0
-    h_min: float = 0.05
-    h_max: float = 100.0
-    sigma: float = 0.0
-    weight_bound: float = 0.0
-    eq32_sign: str = "derived"
+    Lambda: float = setting(75.0, exclusive_minimum=0.0, doc="slope of s = e' + Lambda e")
+    K: float = setting(100.0, exclusive_minimum=0.0, doc="feedback gain on s (Eq. 15)")
+    Q_D: float = setting(10.0, minimum=0.0, doc="adaptation gain of w_D (Eq. 18)")
+    Q_C: float = setting(10.0, minimum=0.0, doc="adaptation gain of w_C (Eq. 18)")
+    Q_Delta: float = setting(25.0, minimum=0.0, doc="adaptation gain of w_Delta (Eq. 18)")
+    rho: float = setting(1.0, exclusive_minimum=0.0, doc="Gamma' = |s| / rho (Eq. 18)")
+    beta: int = setting(15, minimum=1, maximum=200, doc="number of basis functions")
+    horizon_s: float = setting(4.0, exclusive_minimum=0.0, doc="T_h of the time basis [s]")
+    basis_period_s: float | None = setting(None, exclusive_minimum=0.0, optional=True,
+                                           doc="periodic basis: the reference's period [s]")
+    basis_kind: str = setting("chebyshev", choices=("chebyshev", "fourier"))
+    boundary_layer: float = setting(0.0, minimum=0.0, doc="b of sat(s/b); 0: sgn(s)")
+    K_v: float = setting(50.0, exclusive_minimum=0.0, doc="current-error gain (Eq. 31)")
+    Q_u: float = setting(50.0, minimum=0.0, doc="adaptation gain of w_u (Eq. 32)")
+    Q_h: float = setting(1.0, minimum=0.0, doc="adaptation gain of h^ (Eq. 25)")
+    h_min: float = setting(0.05, exclusive_minimum=0.0, doc="lower bound of h^")
+    h_max: float = setting(100.0, exclusive_minimum=0.0, doc="upper bound of h^")
+    sigma: float = setting(0.0, minimum=0.0, doc="sigma-modification leakage (0: off)")
+    weight_bound: float = setting(0.0, minimum=0.0, doc="|w| projection bound (0: off)")
+    eq32_sign: str = setting("derived", choices=("derived", "printed"),
+                             doc="sign of Eq. 32: the Lyapunov-derived one, or the paper's")
 
     def __post_init__(self):
         positive = ("Lambda", "K", "rho", "horizon_s", "K_v", "h_min", "h_max")
@@ -322,9 +327,10 @@ class PDGains:
     """Decoupled PD baseline ``tau = -K s``, ``s = e' + Lambda e`` (paper Fig. 7-8 use
     Lambda = 1; the comparisons of this project default to APAC's Lambda)."""
 
-    K: float = 100.0
-    Lambda: float = 75.0
-    K_v: float = 50.0
+    # the same defaults as APAC's: the comparison uses equal gains
+    K: float = setting(APACGains.K, exclusive_minimum=0.0, doc="gain on s")
+    Lambda: float = setting(APACGains.Lambda, exclusive_minimum=0.0, doc="slope of s")
+    K_v: float = setting(APACGains.K_v, exclusive_minimum=0.0, doc="current-loop gain")
 
     def __post_init__(self):
         for f in fields(self):

@@ -1,4 +1,4 @@
-"""Actuator-mode selection from a drive's advertised capabilities (DESIGN section 1).
+"""Actuator-mode selection from a drive's advertised capabilities (``docs/DESIGN.md`` section 2).
 
 | drive kind | servable agent modes | ``auto`` picks |
 |---|---|---|
@@ -9,27 +9,24 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
-from .law import MODES
-
-SERVABLE_MODES = {"torque": ("torque", "current"), "current": ("current",),
-                  "voltage": ("voltage",)}
+from contract.errors import InputError
+from contract.messages import DriveCapabilities
+from contract.vocabulary import MODES, SERVABLE_MODES
 
 
-class ModeError(ValueError):
+class ModeError(InputError):
     """The requested mode cannot be served by the drive (one-line message)."""
 
 
-def select_mode(requested: str, capabilities: Mapping) -> str:
+def select_mode(requested: str, capabilities: DriveCapabilities) -> str:
     """The agent mode for a drive.
 
     Parameters
     ----------
     requested : {"auto", "torque", "current", "voltage"}
         The mode asked for on the command line or in the config.
-    capabilities : mapping
-        The drive's capabilities (``kind`` at least; see ``plant_sim.drive.DriveCapabilities``).
+    capabilities : DriveCapabilities
+        What the drive advertised.
 
     Returns
     -------
@@ -41,8 +38,8 @@ def select_mode(requested: str, capabilities: Mapping) -> str:
     ModeError
         If ``requested`` is unknown or the drive cannot serve it.
     """
-    kind = capabilities.get("kind")
-    joint = capabilities.get("joint", "?")
+    kind = capabilities.kind
+    joint = capabilities.joint
     if kind not in SERVABLE_MODES:
         raise ModeError(f"drive of joint {joint}: unknown kind {kind!r}")
     if requested == "auto":

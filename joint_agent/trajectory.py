@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import math
 
+from contract.errors import InputError
 
-class TrajectoryError(ValueError):
+
+class TrajectoryError(InputError):
     """Invalid trajectory parameters (one-line message)."""
 
 

@@ -1,4 +1,4 @@
-"""Emulated motor drives, one per joint (DESIGN section 1, "Drives").
+"""Emulated motor drives, one per joint (``docs/DESIGN.md`` section 1, "Drives").
 
 A drive is a plain object: it accepts (or refuses) commands, holds the latest valid one (zero-
 order hold), runs a command watchdog on the simulator's clock, and tells the plant what to
@@ -19,21 +19,17 @@ i.e. a first-order closed loop ``i' = omega_c (i_ref - i)`` of bandwidth
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
+
+from contract.errors import InputError
+from contract.messages import DriveCapabilities
+from contract.settings import setting
+from contract.vocabulary import COMMAND_UNITS, DRIVE_KINDS, FAULT_WATCHDOG, SERVABLE_MODES
 
 from .model import ActuatorParams
 
-DRIVE_KINDS = ("torque", "current", "voltage")
-ACCEPTED_COMMANDS = {"torque": ("torque", "current"), "current": ("current",),
-                     "voltage": ("voltage",)}
-COMMAND_UNITS = {"torque": "N m", "current": "A", "voltage": "V"}
 
-FAULT_WATCHDOG = 1
-FAULT_INVALID_COMMAND = 2
-FAULT_STOPPED = 4
-
-
-class DriveError(ValueError):
+class DriveError(InputError):
     """Invalid drive parameters (one-line message)."""
 
 
@@ -54,11 +50,15 @@ class DriveConfig:
         Voltage drive only: whether its ``h = N K_t`` is known to the controller.
     """
 
-    kind: str = "torque"
-    current_bandwidth_hz: float = 2000.0
-    watchdog_s: float = 0.05
-    max_command: float = 1.0e6
-    advertise_torque_constant: bool = False
+    kind: str = setting("torque", choices=DRIVE_KINDS, doc="what the drive is built for")
+    current_bandwidth_hz: float = setting(2000.0, exclusive_minimum=0.0,
+                                          doc="closed-loop bandwidth of the current servo [Hz]")
+    watchdog_s: float = setting(0.05, exclusive_minimum=0.0,
+                                doc="no valid command for this long latches the drive [s]")
+    max_command: float = setting(1.0e6, exclusive_minimum=0.0,
+                                 doc="saturation of the command (N m | A | V)")
+    advertise_torque_constant: bool = setting(
+        False, doc="voltage drive: whether h = N K_t is known to the controller")
 
     def __post_init__(self):
         if self.kind not in DRIVE_KINDS:
@@ -70,25 +70,6 @@ class DriveConfig:
             raise DriveError(f"drive.watchdog_s = {self.watchdog_s}: must be > 0")
         if not self.max_command > 0:
             raise DriveError(f"drive.max_command = {self.max_command}: must be > 0")
-
-
-@dataclass(frozen=True)
-class DriveCapabilities:
-    """What a drive advertises (the ``info`` queryable; docs/INTERFACES.md)."""
-
-    joint: str
-    kind: str
-    has_current_servo: bool
-    torque_constant_known: bool
-    torque_constant: float | None
-    command_unit: str
-    max_command: float
-    watchdog_s: float
-    current_bandwidth_hz: float | None
-
-    def to_dict(self) -> dict:
-        """Plain dict (msgpack/JSON-able)."""
-        return asdict(self)
 
 
 class Drive:
@@ -142,7 +123,7 @@ class Drive:
         if self.fault:
             self.ignored_while_faulted += 1
             return False
-        if mode not in ACCEPTED_COMMANDS[self.kind] or not math.isfinite(value):
+        if mode not in SERVABLE_MODES[self.kind] or not math.isfinite(value):
             self.rejected += 1
             return False
         limit = self.config.max_command

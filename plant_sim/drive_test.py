@@ -6,8 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from contract.vocabulary import FAULT_WATCHDOG
 from joint_agent.modes import ModeError, select_mode
-from plant_sim.drive import FAULT_WATCHDOG, Drive, DriveConfig, DriveError
+from plant_sim.drive import Drive, DriveConfig, DriveError
 from plant_sim.model import ActuatorParams, RobotModel
 from plant_sim.simulator import PlantSimulator
 
@@ -29,7 +30,7 @@ def test_capabilities_per_kind():
 
 
 def test_auto_mode_and_refusals():
-    caps = {k: Drive("j", DriveConfig(k), ACT).capabilities.to_dict()
+    caps = {k: Drive("j", DriveConfig(k), ACT).capabilities
             for k in ("torque", "current", "voltage")}
     assert [select_mode("auto", caps[k]) for k in caps] == ["torque", "current", "voltage"]
     assert select_mode("current", caps["torque"]) == "current"

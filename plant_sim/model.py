@@ -25,8 +25,11 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from contract.errors import InputError
+from contract.settings import setting
 
-class ModelError(ValueError):
+
+class ModelError(InputError):
     """The robot description is unusable (one-line message)."""
 
 
@@ -54,14 +57,14 @@ class ActuatorParams:
         ``B_v`` [N m s / rad] at the joint.
     """
 
-    gear_ratio: float = 1.0
-    rotor_inertia: float = 0.0
-    torque_constant: float = 1.0
-    back_emf_constant: float = 1.0
-    resistance: float = 1.0
-    inductance: float = 0.025
-    coulomb_friction: float = 0.0
-    viscous_friction: float = 0.0
+    gear_ratio: float = setting(1.0, minimum=1.0, doc="N, motor turns per joint turn")
+    rotor_inertia: float = setting(0.0, minimum=0.0, doc="J_m [kg m^2] at the motor")
+    torque_constant: float = setting(1.0, exclusive_minimum=0.0, doc="K_t [N m/A] at the motor")
+    back_emf_constant: float = setting(1.0, minimum=0.0, doc="K_b [V s/rad] at the motor")
+    resistance: float = setting(1.0, exclusive_minimum=0.0, doc="armature R [ohm]")
+    inductance: float = setting(0.025, exclusive_minimum=0.0, doc="armature L [H]")
+    coulomb_friction: float = setting(0.0, minimum=0.0, doc="B_c [N m] at the joint")
+    viscous_friction: float = setting(0.0, minimum=0.0, doc="B_v [N m s/rad] at the joint")
 
     @property
     def joint_torque_constant(self) -> float:

@@ -1,6 +1,6 @@
 """The plant's control loop over a bus (transport-agnostic shell around PlantSimulator).
 
-Clocks (DESIGN section 4):
+Clocks (``docs/DESIGN.md`` section 4):
 
 - ``lockstep``: cycle c is integrated only when every joint's command for cycle c is in;
   the run equals the in-process run to the last bit.
@@ -9,7 +9,7 @@ Clocks (DESIGN section 4):
   command (zero-order hold) and the cycle counts as a deadline miss; commands that arrive after
   their cycle are counted as late and dropped.
 
-The port (``bus.zenoh_transport.ZenohPlantPort`` or the CAN port) calls a command handler
+The port (``bus.zenoh.ports.ZenohPlantPort`` or the CAN port) calls a command handler
 ``(joint_index, payload)`` on its bus thread, delivers ``("ready", joint_index, payload)``
 events through ``recv(timeout)``, and sends states and start/stop.
 """
@@ -22,11 +22,20 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
-from bus.messages import ClearFaultMsg, CommandMsg, MessageError, ReadyMsg, StateMsg
+from contract.errors import RunError
+from contract.messages import ClearFaultMsg, CommandMsg, MessageError, ReadyMsg, StateMsg
+from contract.settings import setting
+from contract.vocabulary import CLOCKS
 
 
-class PlantRunError(RuntimeError):
-    """The distributed run cannot go on (one-line message naming the joint)."""
+class PlantRunError(RunError):
+    """The distributed run cannot go on (one-line message naming the joint).
+
+    ``stats`` holds what the loop measured up to the error (it still goes to
+    ``metrics.json``).
+    """
+
+    stats: BusStats | None = None
 
 
 @dataclass
@@ -53,17 +62,25 @@ class BusStats:
 class LoopOptions:
     """Timing of the plant loop."""
 
-    clock: str = "lockstep"
-    start_timeout_s: float = 60.0
-    cycle_timeout_s: float = 10.0
-    realtime_deadline_fraction: float = 0.8
+    clock: str = setting("lockstep", choices=CLOCKS, doc="lockstep | realtime")
+    start_timeout_s: float = setting(60.0, exclusive_minimum=0.0,
+                                     doc="start barrier: wait this long for every agent [s]")
+    cycle_timeout_s: float = setting(10.0, exclusive_minimum=0.0,
+                                     doc="lockstep: wait this long for a cycle's commands [s]")
+    realtime_deadline_fraction: float = setting(
+        0.8, exclusive_minimum=0.0, maximum=1.0,
+        doc="realtime: a command is late after this fraction of the period")
     # realtime: the plant's own wait for a deadline returning this many seconds late means the
-    # plant was not running (a machine pause; an ordinary wake-up here is 0.05-0.1 ms late);
-    # the agents then get the lost window again
-    realtime_pause_s: float = 0.25e-3
-    on_missing: str = "abort"  # lockstep: "abort" the run, or "hold" the last command
-    agent_timeout_s: float = 0.5  # no command for this long (wall): the agent is absent
-    fault_policy: str = "continue"  # a latched drive fault: "continue" or "stop" the robot
+    # plant was not running (a machine pause; an ordinary wake-up is well under this); the
+    # agents then get the lost window again
+    realtime_pause_s: float = setting(0.25e-3, exclusive_minimum=0.0,
+                                      doc="realtime: a wait this late [s] is a machine pause")
+    on_missing: str = setting("abort", choices=("abort", "hold"),
+                              doc="lockstep: a missing command aborts, or the last is held")
+    agent_timeout_s: float = setting(0.5, exclusive_minimum=0.0,
+                                     doc="no command for this long (wall) [s]: agent absent")
+    fault_policy: str = setting("continue", choices=("continue", "stop"),
+                                doc="a latched drive: the other joints continue, or stop")
 
 
 def wait_ready(port, joints, timeout_s: float) -> list[str]:
@@ -404,7 +421,7 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
         if not closed.is_set() and c > 0:
             held_up = time.perf_counter() - deadline
             if held_up > pause:
-                # this thread woke far past its deadline: the plant (on this 2-vCPU VM, the
+                # this thread woke far past its deadline: the plant (on a small VM, the
                 # whole machine) was not running, nor were the agents. Grant them the window
                 # the pause took once, and count the pause, rather than hold commands
                 # that were being computed

@@ -20,7 +20,7 @@ import pytest
 from apac.build import build_plant
 from apac.config import load_config
 from apac.telemetry import RunRecorder
-from bus.messages import CommandMsg
+from contract.messages import CommandMsg
 from plant_sim.server import LoopOptions, serve_plant
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "two_link_1khz.toml"

@@ -19,13 +19,16 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .drive import FAULT_STOPPED, Drive
+from contract.errors import InputError
+from contract.vocabulary import FAULT_STOPPED
+
+from .drive import Drive
 from .model import RobotModel
 
 INTEGRATORS = ("rk4", "semi_implicit_euler")
 
 
-class SimulatorError(ValueError):
+class SimulatorError(InputError):
     """Invalid simulator parameters (one-line message)."""
 
 

@@ -17,7 +17,7 @@ import pytest
 from apac.build import build_model, sampled_data_warnings
 from apac.cli import main
 from apac.config import load_config
-from apac.runner import run_inproc
+from apac.run.inproc import run_inproc
 from apac.stick_figure import ChainGeometry, plot_biped_figures, plot_stick_figure
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "arm3.toml"

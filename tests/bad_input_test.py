@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from apac.build import build_agent_core, build_plant
 from apac.config import load_config
+from contract.messages import DriveCapabilities
 from joint_agent.agent import AgentStats, StateHandler
 from plant_sim.server import BusStats, CommandCollector
 
@@ -57,8 +58,10 @@ class _Port:
 @SETTINGS
 @given(st.lists(payloads, min_size=1, max_size=4))
 def test_agent_handler_acts_only_on_valid_states(events):
-    caps = {"joint": "joint1", "kind": "torque", "torque_constant_known": True,
-            "torque_constant": 1.0}
+    caps = DriveCapabilities(joint="joint1", kind="torque", has_current_servo=True,
+                             torque_constant_known=True, torque_constant=1.0,
+                             command_unit="N m", max_command=1e6, watchdog_s=0.05,
+                             current_bandwidth_hz=2000.0)
     core = build_agent_core(CFG, CFG.joints[0], "apac", caps)
     port, stats = _Port(), AgentStats(dropped=Counter())
     handler = StateHandler(core, port, "torque", stats)

@@ -3,7 +3,7 @@
 
 Tolerance: the frames carry float32 (q, q', i, commands), so a CAN run equals the in-process
 run only within float32 quantisation; the rms and max errors must be within
-``RMS_TOLERANCE`` (1 %) of ``apac.runner.run_inproc``'s. Measured (relative deviation,
+``RMS_TOLERANCE`` (1 %) of ``apac.run.inproc.run_inproc``'s. Measured (relative deviation,
 0.25 s here and 4 s by command, see the report): about 1e-6 and below.
 
 Every process has a deadline and is killed by its PID at the end (``tests/conftest.py``).
@@ -25,11 +25,11 @@ import can
 import pytest
 
 from apac.config import load_config
-from apac.runner import run_inproc
+from apac.run.inproc import run_inproc
 from apac.telemetry import read_mcap_cycles
-from bus import can_codec as cc
-from bus.zenoh_can import ENV_ENDPOINT
-from bus.zenoh_session import endpoint, free_tcp_port
+from bus.can import codec as cc
+from bus.can.zenoh_can import ENV_ENDPOINT
+from bus.zenoh.session import endpoint, free_tcp_port
 
 from .conftest import CONFIGS, alive, config_variant, realtime_100hz_config, wait_for
 

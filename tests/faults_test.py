@@ -15,7 +15,7 @@ import msgpack
 import pytest
 
 from apac.telemetry import read_mcap_cycles
-from bus.zenoh_session import endpoint, free_tcp_port
+from bus.zenoh.session import endpoint, free_tcp_port
 
 from .conftest import apac_cmd, config_variant, wait_for
 

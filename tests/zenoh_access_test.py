@@ -19,8 +19,8 @@ import zenoh
 
 from apac.build import build_plant
 from apac.config import load_config
-from bus.messages import CommandMsg, InfoMsg, StateMsg
-from bus.zenoh_session import (
+from bus.zenoh.ports import ZenohAgentPort, ZenohPlantPort
+from bus.zenoh.session import (
     endpoint,
     free_tcp_port,
     key,
@@ -28,7 +28,7 @@ from bus.zenoh_session import (
     wait_for_peers,
     zenoh_config,
 )
-from bus.zenoh_transport import ZenohAgentPort, ZenohPlantPort
+from contract.messages import CommandMsg, StateMsg
 from plant_sim.server import BusStats, CommandCollector
 
 from .conftest import CONFIGS, wait_for
@@ -99,7 +99,7 @@ class Net:
         self.router, self.ep = open_router(extra_rules)
         self.closing.append(self.router)
         self.plant = build_plant(self.cfg)
-        caps = [d.capabilities.to_dict() for d in self.plant.drives]
+        caps = [d.capabilities for d in self.plant.drives]
         self.port = ZenohPlantPort(self.robot, self.joints, caps, connect=[self.ep],
                                    config_file=SECURE / "plant.example.json5")
         self.closing.append(self.port)
@@ -241,8 +241,8 @@ def test_acl_state_only_to_its_own_agent(net):
     wait_for(lambda: got, 5.0, "agent k's state")
     assert StateMsg.decode(got[0]) == state
     # The info queryable answers agent k only.
-    caps = net.plant.drives[k].capabilities.to_dict()
-    assert agent_k.query_capabilities(2.0) == InfoMsg.from_capabilities(caps).as_dict()
+    caps = net.plant.drives[k].capabilities
+    assert agent_k.query_capabilities(2.0) == caps
     replies = list(agent_j.session.get(key(net.robot, joint_k, "info"), timeout=0.5))
     assert [r for r in replies if r.ok is not None] == []
     time.sleep(0.2)

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from apac.config import load_config
-from apac.runner import run_inproc
+from apac.run.inproc import run_inproc
 from apac.telemetry import read_mcap_cycles
 
 from .conftest import CONFIGS, alive, config_variant, realtime_100hz_config, wait_for
@@ -121,7 +121,7 @@ def test_a_dead_agent_ends_the_run_naming_it(run_apac, tmp_path):
 
 @pytest.mark.timeout(60)
 def test_start_barrier_names_the_missing_agents(run_apac, tmp_path):
-    from bus.zenoh_session import endpoint, free_tcp_port
+    from bus.zenoh.session import endpoint, free_tcp_port
 
     cfg = config_variant(tmp_path, "two_link.toml", append="\n[transport]\nstart_timeout_s = 1.5\n")
     p = run_apac("plant", cfg, "--listen", endpoint(free_tcp_port()), "--out", tmp_path / "p")
@@ -134,9 +134,9 @@ def test_start_barrier_names_the_missing_agents(run_apac, tmp_path):
 def test_agent_k_never_receives_joint_j_data():
     """Real Zenoh sessions: the plant publishes both joints' states; each agent port (its own
     session) receives only its own joint's."""
-    from bus.messages import StateMsg
-    from bus.zenoh_session import endpoint, free_tcp_port
-    from bus.zenoh_transport import ZenohAgentPort, ZenohPlantPort
+    from bus.zenoh.ports import ZenohAgentPort, ZenohPlantPort
+    from bus.zenoh.session import endpoint, free_tcp_port
+    from contract.messages import StateMsg
 
     ep = endpoint(free_tcp_port())
     caps = [{"joint": j, "kind": "torque", "has_current_servo": True,

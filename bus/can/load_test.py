@@ -1,11 +1,11 @@
-"""Tests of :mod:`bus.bus_load`: frame lengths, load of the APAC traffic, fit messages."""
+"""Tests of :mod:`bus.can.load`: frame lengths, load of the APAC traffic, fit messages."""
 
 from __future__ import annotations
 
 import pytest
 
-from bus import bus_load as bl
-from bus import can_codec as cc
+from bus.can import codec as cc
+from bus.can import load as bl
 
 MBIT = 1_000_000
 

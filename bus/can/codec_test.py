@@ -1,4 +1,4 @@
-"""Tests of :mod:`bus.can_codec` and the DBC: exact bytes, round trips, rejections, fuzzing."""
+"""Tests of :mod:`bus.can.codec` and the DBC: exact bytes, round trips, rejections, fuzzing."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus import can_codec as cc
-from bus import make_dbc
-from bus.can_codec import CanFrameError
+from bus.can import codec as cc
+from bus.can import make_dbc
+from bus.can.codec import CanFrameError
+from contract.vocabulary import FAULT_WATCHDOG
 
 NAN = struct.pack("<f", math.nan)
 INF = struct.pack("<f", math.inf)
@@ -41,7 +42,7 @@ def reject(reason: str, arbitration_id: int, data: bytes, is_fd: bool = False) -
 def test_committed_dbc_is_the_generated_one():
     with open(make_dbc.DBC_PATH, encoding="utf-8") as fh:
         assert fh.read() == make_dbc.render(make_dbc.DEFAULT_NODES), (
-            "bus/apac_can.dbc is stale: run python bus/make_dbc.py")
+            "bus/can/apac_can.dbc is stale: run python bus/can/make_dbc.py")
 
 
 def test_dbc_declares_every_message_for_nodes_1_to_8():
@@ -140,7 +141,7 @@ def test_cantools_decodes_what_the_codec_encodes():
     db = cc.database()
     arb, data = cc.encode_command(2, "torque", 1.5, 7)
     assert db.decode_message(arb, data) == {"Input_Torque": 1.5, "Cycle": 7}
-    arb, data = cc.encode_heartbeat(3, cc.FAULT_WATCHDOG, "idle", "current")
+    arb, data = cc.encode_heartbeat(3, FAULT_WATCHDOG, "idle", "current")
     decoded = db.decode_message(arb, data)
     assert decoded["Fault_Watchdog"] == 1 and decoded["Drive_State"] == "IDLE"
     assert decoded["Drive_Kind"] == "CURRENT"
@@ -199,7 +200,7 @@ def test_capabilities_round_trip_and_merge():
 
 
 def test_capabilities_from_the_drive_dataclass():
-    from plant_sim.drive import DriveCapabilities
+    from contract.messages import DriveCapabilities
 
     caps = DriveCapabilities(joint="j1", kind="current", has_current_servo=True,
                              torque_constant_known=False, torque_constant=None,
@@ -207,7 +208,7 @@ def test_capabilities_from_the_drive_dataclass():
                              current_bandwidth_hz=2000.0)
     a, b = cc.encode_drive_capabilities(1, caps)
     merged = cc.merge_capabilities(cc.decode_frame(*a), cc.decode_frame(*b))
-    assert merged == {k: v for k, v in caps.to_dict().items() if k != "joint"}
+    assert merged == {k: v for k, v in caps.as_dict().items() if k != "joint"}
 
 
 def test_frames_are_frozen():
@@ -303,7 +304,7 @@ def test_reject_out_of_range_enum_and_integer():
 def test_reserved_fault_bits_are_ignored():
     arb, _ = cc.encode_heartbeat(1, 0, "idle", "torque")
     frame = cc.decode_frame(arb, struct.pack("<IBBxx", 0xFFFFFFF9, 1, 0))
-    assert frame.fault == cc.FAULT_WATCHDOG
+    assert frame.fault == FAULT_WATCHDOG
 
 
 # ----------------------------------------------------------------------------- receiver checks

@@ -5,62 +5,13 @@ This is the reference every distributed run is compared against, and the fast pa
 
 from __future__ import annotations
 
-import sys
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
-from .build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
-from .config import RunConfig
-from .metrics import build_metrics, write_metrics
-from .telemetry import RunRecorder
-
-
-@dataclass
-class RunOutcome:
-    """What a run returns to its caller (the CLI writes plots from it)."""
-
-    metrics: dict
-    recorder: RunRecorder
-    out_dir: Path | None
-
-
-class Progress:
-    """A tqdm bar on stderr that appears only if the run lasts more than two seconds."""
-
-    def __init__(self, total: int, desc: str, enabled: bool = True, every: int = 500):
-        self.every = every
-        self._bar = None
-        if enabled:
-            try:
-                from tqdm import tqdm
-
-                self._bar = tqdm(total=total, desc=desc, unit="cyc", delay=2.0,
-                                 file=sys.stderr, mininterval=0.5, leave=False)
-            except ImportError:  # pragma: no cover
-                self._bar = None
-
-    def update(self, n: int) -> None:
-        if self._bar is not None:
-            self._bar.update(n)
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-
-
-def fault_record(joint: str, plant) -> dict:
-    """A latched drive fault as ``metrics.json`` lists it."""
-    return {"joint": joint, "kind": "watchdog", "t_s": plant.t, "cycle": plant.cycle}
-
-
-def prepare_out_dir(out_dir) -> Path | None:
-    """Create the output folder (None: write nothing)."""
-    if out_dir is None:
-        return None
-    p = Path(out_dir)
-    p.mkdir(parents=True, exist_ok=True)
-    return p
+from ..build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
+from ..config import RunConfig
+from ..metrics import build_metrics, write_metrics
+from ..telemetry import RunRecorder
+from .common import Progress, RunOutcome, fault_record, prepare_out_dir
 
 
 def run_inproc(cfg: RunConfig, controller: str = "apac", out_dir=None, progress: bool = True,
@@ -85,7 +36,7 @@ def run_inproc(cfg: RunConfig, controller: str = "apac", out_dir=None, progress:
     out = prepare_out_dir(out_dir)
     model = build_model(cfg)
     plant = build_plant(cfg, model)
-    caps = [d.capabilities.to_dict() for d in plant.drives]
+    caps = [d.capabilities for d in plant.drives]
     modes = resolve_modes(cfg, caps)
     for line in sampled_data_warnings(cfg, model, modes):
         warn(line)
@@ -93,7 +44,7 @@ def run_inproc(cfg: RunConfig, controller: str = "apac", out_dir=None, progress:
     cycles = cfg.cycles
     recorder = RunRecorder(cfg.joint_names, [a.reference for a in agents], cfg.control_period_s,
                            cycles, None if out is None else out / "telemetry.mcap",
-                           cfg.telemetry_flush_cycles)
+                           cfg.telemetry.flush_cycles)
     bar = Progress(cycles, f"{cfg.robot} {controller} inproc", progress)
     faults = []
     n = len(agents)
@@ -121,6 +72,9 @@ def run_inproc(cfg: RunConfig, controller: str = "apac", out_dir=None, progress:
         recorder.close()
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,
                             transport="inproc", clock="lockstep", wall_s=wall, faults=faults)
+    if not metrics["stable"]:  # the same verdict as a distributed run's plant
+        metrics["completed"] = False
+        metrics["error"] = "the plant diverged: the controller is unstable at this period"
     if out is not None:
         write_metrics(out / "metrics.json", metrics)
     return RunOutcome(metrics, recorder, out)

@@ -1,11 +1,11 @@
 """CAN ports of the plant and of one joint agent (python-can buses, frames of ``apac_can.dbc``).
 
-The same interface as :mod:`bus.zenoh_transport` (``apac.distributed`` picks one by
+The same interface as :mod:`bus.zenoh.ports` (``bus.registry`` opens one by
 ``--transport``), over a python-can bus: ``socketcan`` (``vcan0`` or a real ``can0``),
-``virtual`` (buses of one process only: tests) or ``zenoh_can`` (:mod:`bus.zenoh_can`, raw
+``virtual`` (buses of one process only: tests) or ``zenoh_can`` (:mod:`bus.can.zenoh_can`, raw
 frames between processes over Zenoh on loopback, for machines without the vcan module).
 
-Frames (``bus/apac_can.dbc``, ids ``node << 5 | cmd``, node = joint index + 1)
+Frames (``bus/can/apac_can.dbc``, ids ``node << 5 | cmd``, node = joint index + 1)
 -------------------------------------------------------------------------------
 Start-up, per node::
 
@@ -36,7 +36,7 @@ What each port accepts
 ----------------------
 Agent k's bus has acceptance filters for node k's ids and node 0 (SYNC) only: it never
 sees another joint's frames (kernel filters on socketcan, python-can's software filters on
-the others). Both ports decode and check every frame they get (:mod:`bus.can_codec`): wrong
+the others). Both ports decode and check every frame they get (:mod:`bus.can.codec`): wrong
 length or format, unknown id, NaN / Inf, out-of-range enum, wrong node, a command for
 another than the current SYNC cycle (``stale_cycle`` / ``future_cycle``), a command of
 another mode than the agent announced (``wrong_mode``), a frame a node of this kind never
@@ -45,7 +45,7 @@ in the port's ``dropped`` Counter (reason -> count) and never handed on. A late 
 realtime run is therefore counted as ``stale_cycle`` by the plant's port (the Zenoh path
 counts it in ``late_commands``).
 
-Bus load (``bus.bus_load``, worst-case bit stuffing, limit ``utilisation_limit`` = 0.8)
+Bus load (``bus.can.load``, worst-case bit stuffing, limit ``utilisation_limit`` = 0.8)
 ------------------------------------------------------------------------------------
 Per cycle: classical CAN 1 SYNC (4 bytes) + 3 frames of 8 bytes per joint; CAN-FD 1 classical
 SYNC + per joint one State_FD (20 bytes) and one Command_FD (12 bytes). The plant refuses a
@@ -79,31 +79,32 @@ dbitrate 8000000 fd on``); the config's values are then only used for the bus-lo
 from __future__ import annotations
 
 import contextlib
-import os
 import queue
 import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
+from typing import Any
 
 import can
 
-from apac.config import CAN_INTERFACES, ConfigError
+from contract.messages import (
+    ClearFaultMsg,
+    CommandMsg,
+    ControlMsg,
+    DriveCapabilities,
+    MessageError,
+    ReadyMsg,
+    StateMsg,
+)
 
-from . import bus_load as bl
-from . import can_codec as cc
-from .can_codec import CanFrameError
-from .messages import ClearFaultMsg, CommandMsg, ControlMsg, MessageError, ReadyMsg, StateMsg
+from ..errors import BusConfigError, BusError
+from . import codec as cc
+from .codec import CanFrameError
+from .settings import CanSettings, check_bus_load, open_bus
 
-try:  # the plant's error type (plant_sim.server imports only bus.messages: no cycle)
-    from plant_sim.server import PlantRunError
-except ImportError:  # pragma: no cover - bus used without the plant package
-    PlantRunError = RuntimeError
-
-DEFAULT_CHANNELS = {"socketcan": "vcan0", "virtual": "apac", "zenoh_can": "apac"}
-FD_DATA_BITRATE_HINT = 8.0e6  # the CAN-FD figure reported next to a classical bus
 CAPABILITIES_RETRY_S = 0.25
 MAX_SYNC_GAP = 1000  # an agent ignores a SYNC more than this many cycles ahead (spoofed)
 RX_POLL_S = 0.1
@@ -118,187 +119,6 @@ REASON_HANDLER_ERROR = "handler_error"
 
 _STOP_REASON_TEXT = {"none": "", "complete": "run complete", "error": "the plant stopped with "
                      "an error (see its log)"}
-
-
-# ----------------------------------------------------------------------------- settings
-
-
-@dataclass(frozen=True)
-class CanSettings:
-    """The resolved ``[transport.can]`` table with the command-line overrides."""
-
-    interface: str
-    channel: str
-    bitrate: float
-    fd: bool
-    data_bitrate: float | None
-    allow_overload: bool
-    utilisation_limit: float
-
-    @property
-    def brs(self) -> bool:
-        """Bit-rate switch: FD frames with a faster data phase."""
-        return self.fd and self.data_bitrate is not None and self.data_bitrate != self.bitrate
-
-
-def can_settings(cfg, args=None) -> CanSettings:
-    """``cfg.transport["can"]`` with ``--can-interface``, ``--can-channel`` and
-    ``--can-allow-overload`` applied.
-
-    Raises
-    ------
-    ConfigError
-        An unknown ``--can-interface`` or an empty ``--can-channel``.
-    """
-    t = dict(cfg.transport.get("can") or {})
-    interface = getattr(args, "can_interface", None) or t.get("interface") or "zenoh_can"
-    if interface not in CAN_INTERFACES:
-        raise ConfigError(f"--can-interface = {interface!r}: must be one of "
-                          f"{', '.join(repr(i) for i in CAN_INTERFACES)}")
-    channel = getattr(args, "can_channel", None)
-    if channel is not None and not str(channel).strip():
-        raise ConfigError("--can-channel = '': must be a non-empty name")
-    channel = channel or t.get("channel") or DEFAULT_CHANNELS[interface]
-    return CanSettings(
-        interface=interface, channel=str(channel), bitrate=float(t.get("bitrate", 1.0e6)),
-        fd=bool(t.get("fd", False)), data_bitrate=t.get("data_bitrate"),
-        allow_overload=bool(t.get("allow_overload", False)
-                            or getattr(args, "can_allow_overload", False)),
-        utilisation_limit=float(t.get("utilisation_limit", bl.DEFAULT_LIMIT)))
-
-
-# ----------------------------------------------------------------------------- bus load
-
-
-def _load(n_joints: int, control_period_s: float, bitrate: float, fd: bool,
-          data_bitrate: float | None) -> dict:
-    return bl.bus_load(**bl.protocol_frames(n_joints, fd), control_rate_hz=1.0 / control_period_s,
-                       nominal_bitrate=bitrate, data_bitrate=data_bitrate if fd else None)
-
-
-def _summary(load: dict, limit: float) -> dict:
-    fit = bl.check_fit(load, limit)
-    return {"frames_per_s": load["frames_per_s"], "bits_per_s": load["bits_per_s"],
-            "utilisation": load["utilisation"], "nominal_bitrate": load["nominal_bitrate"],
-            "data_bitrate": load["data_bitrate"], "fits": fit.ok,
-            "max_control_rate_hz": bl.max_control_rate_hz(load, limit), "message": fit.message}
-
-
-def bus_load_report(n_joints: int, control_period_s: float, s: CanSettings) -> dict:
-    """The ``bus_load`` entry of ``metrics.json``.
-
-    Returns
-    -------
-    dict
-        ``configured`` (the bus of this run), ``classical`` (at the nominal bit rate) and
-        ``fd`` (CAN-FD at the configured data bit rate, else 8 Mbit/s), each with frames/s,
-        bits/s (worst-case stuffing), utilisation, whether it fits ``limit`` and the one-line
-        verdict; ``fd_min_data_bitrate`` (the lowest data rate that fits), ``limit``,
-        ``control_rate_hz``, ``frames_per_cycle`` and whether the overload was allowed.
-    """
-    limit = s.utilisation_limit
-    classical = _load(n_joints, control_period_s, s.bitrate, False, None)
-    fd_rate = s.data_bitrate if (s.fd and s.data_bitrate) else FD_DATA_BITRATE_HINT
-    fd = _load(n_joints, control_period_s, s.bitrate, True, fd_rate)
-    configured = _load(n_joints, control_period_s, s.bitrate, s.fd, s.data_bitrate)
-    frames = bl.protocol_frames(n_joints, s.fd)
-    per_cycle = sum(frames["frames_per_cycle_by_dlc"].values()) + sum(
-        (frames["classical_on_fd"] or {}).values())
-    return {
-        "bus": "CAN-FD" if s.fd else "classical CAN", "interface": s.interface,
-        "control_rate_hz": 1.0 / control_period_s, "limit": limit, "worst_case_stuffing": True,
-        "frames_per_cycle": per_cycle, "overload_allowed": s.allow_overload,
-        "configured": _summary(configured, limit), "classical": _summary(classical, limit),
-        "fd": _summary(fd, limit), "fd_min_data_bitrate": bl.min_data_bitrate(fd, limit),
-    }
-
-
-def check_bus_load(n_joints: int, control_period_s: float, s: CanSettings,
-                   warn=None, clock: str = "lockstep") -> dict:
-    """Refuse a bus that cannot carry the traffic, unless the overload is allowed.
-
-    Returns
-    -------
-    dict
-        :func:`bus_load_report`.
-
-    Raises
-    ------
-    ConfigError
-        One line with the numbers when the configured bus does not fit and
-        ``allow_overload`` is off.
-    """
-    report = bus_load_report(n_joints, control_period_s, s)
-    conf = report["configured"]
-    if conf["fits"]:
-        return report
-    if not s.allow_overload:
-        raise ConfigError(f"transport.can: {conf['message']}; set transport.can.allow_overload "
-                          "= true or pass --can-allow-overload to run anyway (lockstep time is "
-                          "simulated)")
-    if warn is not None:
-        extra = (" (a real bus could not keep this realtime clock)" if clock == "realtime"
-                 else "")
-        warn(f"apac: warning: CAN bus overloaded, run anyway (allow_overload){extra}: "
-             f"{conf['message']}")
-    return report
-
-
-def supervisor_env(cfg, args, warn=None) -> dict:
-    """Checks and environment of ``apac run --transport can`` (called by the supervisor).
-
-    Refuses (ConfigError, exit 2) the ``virtual`` interface (its buses connect one process
-    only), a missing socketcan interface, and an overloaded bus; for ``zenoh_can`` returns
-    ``{APAC_CAN_ZENOH_ENDPOINT: endpoint}`` for every child: the variable's value if it is
-    already set (so that ``python -m can.logger -i zenoh_can`` can be attached), else a free
-    loopback port.
-    """
-    s = can_settings(cfg, args)
-    if s.interface == "virtual":
-        raise ConfigError("--can-interface virtual: python-can's virtual bus connects the buses "
-                          "of one process only, and apac run starts one process per agent: use "
-                          "zenoh_can (the default) or socketcan")
-    if s.interface == "socketcan" and not Path("/sys/class/net", s.channel).exists():
-        raise ConfigError(f"--can-interface socketcan: no network interface {s.channel!r} "
-                          "(a virtual one: modprobe vcan; ip link add dev vcan0 type vcan; "
-                          "ip link set up vcan0)")
-    check_bus_load(len(cfg.joints), cfg.control_period_s, s, warn, getattr(args, "clock",
-                                                                          "lockstep"))
-    if s.interface != "zenoh_can":
-        return {}
-    from .zenoh_can import ENV_ENDPOINT
-    from .zenoh_session import endpoint, free_tcp_port
-
-    return {ENV_ENDPOINT: os.environ.get(ENV_ENDPOINT) or endpoint(free_tcp_port())}
-
-
-def open_bus(s: CanSettings, can_filters=None) -> can.BusABC:
-    """Open the python-can bus of ``s``.
-
-    Raises
-    ------
-    ConfigError
-        The interface cannot be opened (one line).
-    """
-    try:
-        if s.interface == "zenoh_can":
-            if "zenoh_can" in can.interfaces.BACKENDS:
-                return can.Bus(interface="zenoh_can", channel=s.channel, fd=s.fd,
-                               can_filters=can_filters)
-            from .zenoh_can import ZenohCanBus  # the package is not installed: no entry point
-
-            return ZenohCanBus(channel=s.channel, fd=s.fd, can_filters=can_filters)
-        if s.interface == "virtual":
-            from can.bus import CanProtocol
-
-            return can.Bus(interface="virtual", channel=s.channel, can_filters=can_filters,
-                           protocol=CanProtocol.CAN_FD if s.fd else CanProtocol.CAN_20)
-        return can.Bus(interface="socketcan", channel=s.channel, fd=s.fd,
-                       can_filters=can_filters)
-    except (can.CanError, OSError, ValueError) as exc:
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise ConfigError(f"transport.can: cannot open {s.interface} channel {s.channel!r}: "
-                          f"{first}") from None
 
 
 # ----------------------------------------------------------------------------- run frames
@@ -524,43 +344,50 @@ class CanPlantPort(_CanPort):
 
     Parameters
     ----------
-    cfg : RunConfig
-        Joints, control period and ``[transport.can]``.
-    args : argparse.Namespace or None
-        ``can_interface``, ``can_channel``, ``can_allow_overload`` overrides.
-    capabilities : list of dict
-        Each drive's ``DriveCapabilities.to_dict()``, answered on Get_Capabilities.
+    settings : CanSettings
+        The bus (interface, channel, bit rates, load limit).
+    joints : list of str
+        Joint names in model order (joint k is node k + 1).
+    control_period_s : float
+        The control period (for the bus-load check).
+    capabilities : list of DriveCapabilities
+        Each drive's capabilities, answered on Get_Capabilities.
+    clock : {"lockstep", "realtime"}
+        Only for the wording of the overload warning.
+    warn : callable, optional
+        Receives warning lines.
 
     Raises
     ------
-    ConfigError
+    BusConfigError
         Overloaded bus (without the override), more joints than the DBC declares, or a bus
         that cannot be opened.
     """
 
-    def __init__(self, cfg, args, capabilities, warn=None):
-        s = can_settings(cfg, args)
-        self.joints = list(cfg.joint_names)
+    def __init__(self, settings: CanSettings, joints: list[str], control_period_s: float,
+                 capabilities: list[DriveCapabilities], clock: str = "lockstep",
+                 warn: Callable[[str], Any] | None = None):
+        s = settings
+        self.joints = list(joints)
         self.n = len(self.joints)
         if self.n > cc.max_node_id():
-            raise ConfigError(f"{self.n} joints but bus/apac_can.dbc declares node ids "
+            raise BusConfigError(f"{self.n} joints but bus/can/apac_can.dbc declares node ids "
                               f"1..{cc.max_node_id()}: regenerate it with python "
-                              f"bus/make_dbc.py --nodes {self.n}")
-        self.control_period_s = cfg.control_period_s
-        self.bus_load = check_bus_load(self.n, cfg.control_period_s, s, warn,
-                                       getattr(args, "clock", "lockstep"))
+                              f"bus/can/make_dbc.py --nodes {self.n}")
+        self.control_period_s = control_period_s
+        self.bus_load = check_bus_load(self.n, control_period_s, s, warn, clock)
         self._caps = []
         for k, c in enumerate(capabilities):
             try:
                 self._caps.append(cc.encode_capabilities(
-                    k + 1, kind=c["kind"], has_current_servo=c["has_current_servo"],
-                    torque_constant=c["torque_constant"] if c["torque_constant_known"] else None,
-                    max_command=c["max_command"], watchdog_s=c["watchdog_s"],
-                    current_bandwidth_hz=c["current_bandwidth_hz"]))
+                    k + 1, kind=c.kind, has_current_servo=c.has_current_servo,
+                    torque_constant=c.torque_constant if c.torque_constant_known else None,
+                    max_command=c.max_command, watchdog_s=c.watchdog_s,
+                    current_bandwidth_hz=c.current_bandwidth_hz))
             except ValueError as exc:
-                raise ConfigError(f"joints.{self.joints[k]}.drive: cannot be advertised in the "
+                raise BusConfigError(f"joints.{self.joints[k]}.drive: cannot be advertised in the "
                                   f"CAN capabilities frames: {exc}") from None
-        self._kinds = [c["kind"] for c in capabilities]
+        self._kinds = [c.kind for c in capabilities]
         self.modes: list[str | None] = [None] * self.n  # as announced by Agent_Ready
         self._handler = None
         self._cycle: int | None = None  # the cycle of the last SYNC sent (full count)
@@ -571,7 +398,7 @@ class CanPlantPort(_CanPort):
         self._stop_sent = False
         super().__init__(s, None, "can-plant-rx")
         self.endpoint = (getattr(self.bus, "endpoint", "") if s.interface == "zenoh_can"
-                         else f"{s.interface}:{s.channel}")
+                         else f"{s.interface}:{s.channel_name}")
 
     # -- receive (bus thread) --------------------------------------------------------------
     def _on_frame(self, frame) -> None:
@@ -623,9 +450,9 @@ class CanPlantPort(_CanPort):
         try:
             self._send_state(k, node, msg, current)
         except ValueError:  # beyond float32: the plant diverged (float64 on the Zenoh path)
-            raise PlantRunError(f"the plant diverged at cycle {msg.cycle} (t = {msg.t:g} s): "
-                                f"joint {self.joints[k]} q = {msg.q:g}, q' = {msg.qdot:g}, "
-                                f"i = {current:g} do not fit the float32 CAN signals") from None
+            raise BusError(f"the plant diverged at cycle {msg.cycle} (t = {msg.t:g} s): "
+                           f"joint {self.joints[k]} q = {msg.q:g}, q' = {msg.qdot:g}, "
+                           f"i = {current:g} do not fit the float32 CAN signals") from None
 
     def _send_state(self, k: int, node: int, msg: StateMsg, current: float) -> None:
         age = cc.command_age(msg.cycle, msg.applied_cycle)
@@ -665,7 +492,7 @@ class CanPlantPort(_CanPort):
         cycles = max(self.syncs_sent, 1)
         periodic = self.periodic_sent + self.commands_accepted
         return {"bus_load": self.bus_load,
-                "can": {"interface": self.settings.interface, "channel": self.settings.channel,
+                "can": {"interface": self.settings.interface, "channel": self.settings.channel_name,
                         "fd": self.settings.fd, "endpoint": self.endpoint,
                         "cycles": self.syncs_sent,
                         "frames_per_cycle_measured": periodic / cycles, **self.counters()}}
@@ -685,23 +512,25 @@ class CanAgentPort(_CanPort):
 
     Parameters
     ----------
-    cfg : RunConfig
-        Control period and ``[transport.can]``.
-    args : argparse.Namespace or None
-        ``can_interface``, ``can_channel`` overrides.
-    joint : JointConfig
-        This agent's joint (``index`` gives the node id).
+    settings : CanSettings
+        The bus.
+    joint : str
+        This agent's joint.
+    index : int
+        The joint's index in model order (node id ``index + 1``).
+    control_period_s : float
+        The control period.
     """
 
-    def __init__(self, cfg, args, joint):
-        s = can_settings(cfg, args)
-        self.joint = joint.name
-        self.node = joint.index + 1
+    def __init__(self, settings: CanSettings, joint: str, index: int, control_period_s: float):
+        s = settings
+        self.joint = joint
+        self.node = index + 1
         if self.node > cc.max_node_id():
-            raise ConfigError(f"joint {joint.name} is node {self.node} but bus/apac_can.dbc "
+            raise BusConfigError(f"joint {joint} is node {self.node} but bus/can/apac_can.dbc "
                               f"declares 1..{cc.max_node_id()}: regenerate it with python "
-                              f"bus/make_dbc.py --nodes {self.node}")
-        self.control_period_s = cfg.control_period_s
+                              f"bus/can/make_dbc.py --nodes {self.node}")
+        self.control_period_s = control_period_s
         self.can_filters = [
             {"can_id": self.node << cc.NODE_SHIFT, "can_mask": NODE_MASK, "extended": False},
             {"can_id": cc.BROADCAST_NODE, "can_mask": NODE_MASK, "extended": False},
@@ -796,13 +625,13 @@ class CanAgentPort(_CanPort):
         self._handler = handler
 
     # -- requests --------------------------------------------------------------------------
-    def query_capabilities(self, timeout: float) -> dict | None:
+    def query_capabilities(self, timeout: float) -> DriveCapabilities | None:
         """Ask the drive (Get_Capabilities, repeated) until both capabilities frames are in.
 
         Returns
         -------
-        dict or None
-            ``DriveCapabilities.to_dict()`` fields (float32 values), None after ``timeout``.
+        DriveCapabilities or None
+            What the frames carried (float32 values), None after ``timeout``.
         """
         deadline = time.monotonic() + timeout
         while not self._caps_ready.is_set():
@@ -812,7 +641,7 @@ class CanAgentPort(_CanPort):
             self._send(encode_capabilities_request(self.node))
             self._caps_ready.wait(min(CAPABILITIES_RETRY_S, left))
         caps = cc.merge_capabilities(self._caps_a, self._caps_b)
-        return {"joint": self.joint, **caps}
+        return DriveCapabilities(joint=self.joint, **caps)
 
     def announce_ready(self, mode: str, pid: int) -> None:
         """Agent_Ready with the selected mode (the agent repeats it until the start)."""
@@ -841,8 +670,7 @@ class CanAgentPort(_CanPort):
 
 
 __all__ = [
-    "CanSettings", "can_settings", "bus_load_report", "check_bus_load", "supervisor_env",
-    "open_bus", "decode_message", "encode_capabilities_request", "encode_agent_ready",
+    "decode_message", "encode_capabilities_request", "encode_agent_ready",
     "encode_run_control", "CapabilitiesRequestFrame", "AgentReadyFrame", "RunControlFrame",
     "CanPlantPort", "CanAgentPort",
 ]

@@ -1,4 +1,4 @@
-"""Tests of :mod:`bus.messages`: exact round trips, every rejection, and fuzzing."""
+"""Tests of :mod:`contract.messages`: exact round trips, every rejection, and fuzzing."""
 
 from __future__ import annotations
 
@@ -11,14 +11,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.messages import (
+from contract.messages import (
     FAULT_MASK,
     MESSAGE_TYPES,
     MODES,
     SCHEMA_VERSION,
     CommandMsg,
     ControlMsg,
-    InfoMsg,
+    DriveCapabilities,
     MessageError,
     ReadyMsg,
     StateMsg,
@@ -55,7 +55,7 @@ def valid_examples() -> list:
         StateMsg(cycle=2**63, t=1e9, q=-0.0, qdot=5e-324, current=None, fault=FAULT_MASK,
                  applied_cycle=2**63 - 1),
         CommandMsg(cycle=17, mode="voltage", value=-24.0),
-        InfoMsg(
+        DriveCapabilities(
             joint="shoulder_pan",
             kind="current",
             has_current_servo=True,
@@ -66,7 +66,7 @@ def valid_examples() -> list:
             watchdog_s=0.05,
             current_bandwidth_hz=1500.0,
         ),
-        InfoMsg(
+        DriveCapabilities(
             joint="wrist_3",
             kind="voltage",
             has_current_servo=False,
@@ -186,10 +186,10 @@ def test_info_dict_conversion():
     info = valid_examples()[3]
     d = info.as_dict()
     assert "v" not in d and len(d) == 9
-    assert InfoMsg.from_capabilities(d) == info
-    assert InfoMsg.from_capabilities(info) == info  # attribute access works too
-    with pytest.raises(MessageError, match=r"InfoMsg\.watchdog_s: missing"):
-        InfoMsg.from_capabilities({k: v for k, v in d.items() if k != "watchdog_s"})
+    assert DriveCapabilities.from_mapping(d) == info
+    assert DriveCapabilities.from_mapping(info) == info  # attribute access works too
+    with pytest.raises(MessageError, match=r"DriveCapabilities\.watchdog_s: missing"):
+        DriveCapabilities.from_mapping({k: v for k, v in d.items() if k != "watchdog_s"})
 
 
 # ----------------------------------------------------------------------- rejections
@@ -239,24 +239,36 @@ REJECTIONS = [
     (CommandMsg, {**CMD, "cycle": -5}, r"CommandMsg\.cycle: got -5"),
     (CommandMsg, {**CMD, "v": 0}, r"CommandMsg\.v: got 0"),
     (CommandMsg, {**CMD, "joint": "x"}, r"CommandMsg: unexpected key\(s\) 'joint'"),
-    (InfoMsg, {**INFO, "joint": ""}, r"InfoMsg\.joint: got '' .*non-empty str"),
-    (InfoMsg, {**INFO, "joint": "a/b"}, r"InfoMsg\.joint: got 'a/b'"),
-    (InfoMsg, {**INFO, "joint": "a b"}, r"InfoMsg\.joint: got 'a b'"),
-    (InfoMsg, {**INFO, "joint": "j*"}, r"InfoMsg\.joint: got 'j\*'"),
-    (InfoMsg, {**INFO, "joint": 3}, r"InfoMsg\.joint: got 3 \(int\)"),
-    (InfoMsg, {**INFO, "kind": "position"}, r"InfoMsg\.kind: got 'position'.*'voltage'"),
-    (InfoMsg, {**INFO, "has_current_servo": 1}, r"InfoMsg\.has_current_servo: got 1 \(int\)"),
-    (InfoMsg, {**INFO, "torque_constant_known": None}, r"InfoMsg\.torque_constant_known"),
-    (InfoMsg, {**INFO, "torque_constant": None}, r"InfoMsg\.torque_constant: got None"),
-    (InfoMsg, {**INFO, "torque_constant": 0.0}, r"InfoMsg\.torque_constant: .*non-zero"),
-    (InfoMsg, {**INFO, "torque_constant": math.inf}, r"InfoMsg\.torque_constant: got inf"),
-    (InfoMsg, {**INFO_V, "torque_constant": 1.0}, r"InfoMsg\.torque_constant: .*allowed None"),
-    (InfoMsg, {**INFO, "command_unit": "V"}, r"InfoMsg\.command_unit: got 'V'.*'A' for kind"),
-    (InfoMsg, {**INFO, "max_command": 0.0}, r"InfoMsg\.max_command: got 0\.0.*> 0"),
-    (InfoMsg, {**INFO, "max_command": -1}, r"InfoMsg\.max_command: got -1"),
-    (InfoMsg, {**INFO, "watchdog_s": math.nan}, r"InfoMsg\.watchdog_s: got nan"),
-    (InfoMsg, {**INFO, "current_bandwidth_hz": 0}, r"InfoMsg\.current_bandwidth_hz: got 0"),
-    (InfoMsg, {**INFO, "current_bandwidth_hz": "x"}, r"InfoMsg\.current_bandwidth_hz"),
+    (DriveCapabilities, {**INFO, "joint": ""}, r"DriveCapabilities\.joint: got '' .*non-empty str"),
+    (DriveCapabilities, {**INFO, "joint": "a/b"}, r"DriveCapabilities\.joint: got 'a/b'"),
+    (DriveCapabilities, {**INFO, "joint": "a b"}, r"DriveCapabilities\.joint: got 'a b'"),
+    (DriveCapabilities, {**INFO, "joint": "j*"}, r"DriveCapabilities\.joint: got 'j\*'"),
+    (DriveCapabilities, {**INFO, "joint": 3}, r"DriveCapabilities\.joint: got 3 \(int\)"),
+    (DriveCapabilities, {**INFO, "kind": "position"},
+     r"DriveCapabilities\.kind: got 'position'.*'voltage'"),
+    (DriveCapabilities, {**INFO, "has_current_servo": 1},
+     r"DriveCapabilities\.has_current_servo: got 1 \(int\)"),
+    (DriveCapabilities, {**INFO, "torque_constant_known": None},
+     r"DriveCapabilities\.torque_constant_known"),
+    (DriveCapabilities, {**INFO, "torque_constant": None},
+     r"DriveCapabilities\.torque_constant: got None"),
+    (DriveCapabilities, {**INFO, "torque_constant": 0.0},
+     r"DriveCapabilities\.torque_constant: .*non-zero"),
+    (DriveCapabilities, {**INFO, "torque_constant": math.inf},
+     r"DriveCapabilities\.torque_constant: got inf"),
+    (DriveCapabilities, {**INFO_V, "torque_constant": 1.0},
+     r"DriveCapabilities\.torque_constant: .*allowed None"),
+    (DriveCapabilities, {**INFO, "command_unit": "V"},
+     r"DriveCapabilities\.command_unit: got 'V'.*'A' for kind"),
+    (DriveCapabilities, {**INFO, "max_command": 0.0},
+     r"DriveCapabilities\.max_command: got 0\.0.*> 0"),
+    (DriveCapabilities, {**INFO, "max_command": -1}, r"DriveCapabilities\.max_command: got -1"),
+    (DriveCapabilities, {**INFO, "watchdog_s": math.nan},
+     r"DriveCapabilities\.watchdog_s: got nan"),
+    (DriveCapabilities, {**INFO, "current_bandwidth_hz": 0},
+     r"DriveCapabilities\.current_bandwidth_hz: got 0"),
+    (DriveCapabilities, {**INFO, "current_bandwidth_hz": "x"},
+     r"DriveCapabilities\.current_bandwidth_hz"),
     (ReadyMsg, {**READY, "pid": 0}, r"ReadyMsg\.pid: got 0 .*\[1, 2\*\*63\)"),
     (ReadyMsg, {**READY, "pid": 2**63}, r"ReadyMsg\.pid: got 9223372036854775808"),
     (ReadyMsg, {**READY, "pid": True}, r"ReadyMsg\.pid: got True \(bool\)"),

@@ -195,7 +195,7 @@ def bus_load(frames_per_cycle_by_dlc: Mapping[int, int], control_rate_hz: float,
 
 
 def protocol_frames(n_joints: int, fd: bool = False) -> dict:
-    """Per-cycle frames of the APAC protocol (``bus/apac_can.dbc``) for ``n_joints``.
+    """Per-cycle frames of the APAC protocol (``bus/can/apac_can.dbc``) for ``n_joints``.
 
     Classical: SYNC (4 bytes) + per joint Get_Encoder_Estimates, Get_Iq and one command
     (8 bytes each). CAN-FD: classical SYNC + per joint State_FD (20 bytes) and Command_FD
@@ -288,6 +288,6 @@ def check_fit(load: Mapping, limit: float = DEFAULT_LIMIT) -> BusFit:
     elif load["fd"]:
         hint = "a bit-rate switch (BRS) to a faster data phase"
     else:
-        hint = "CAN-FD (one State_FD + one Command_FD frame per joint, see bus/apac_can.dbc)"
+        hint = "CAN-FD (one State_FD + one Command_FD frame per joint, see bus/can/apac_can.dbc)"
     return BusFit(False, f"{head}: does not fit; needs a control rate <= "
                          f"{max_control_rate_hz(load, limit):,.0f} Hz or {hint}")

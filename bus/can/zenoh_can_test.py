@@ -22,8 +22,9 @@ from pathlib import Path
 import can
 import pytest
 
-from bus import can_codec as cc
-from bus.zenoh_can import ENV_ENDPOINT, ZenohCanBus, decode_wire, encode_wire
+from bus.can import codec as cc
+from bus.can.zenoh_can import ENV_ENDPOINT, ZenohCanBus, decode_wire, encode_wire
+from contract.vocabulary import FAULT_WATCHDOG
 
 REPO = Path(__file__).resolve().parents[1]
 DEADLINE_S = 15.0
@@ -60,7 +61,7 @@ def child_env(tmp_path: Path, **extra: str) -> dict[str, str]:
         (info / "METADATA").write_text("Metadata-Version: 2.1\nName: apac-bus-test-shim\n"
                                        "Version: 0\n")
         (info / "entry_points.txt").write_text(
-            "[can.interface]\nzenoh_can = bus.zenoh_can:ZenohCanBus\n")
+            "[can.interface]\nzenoh_can = bus.can.zenoh_can:ZenohCanBus\n")
         paths.append(str(tmp_path / "shim"))
     env["PYTHONPATH"] = os.pathsep.join(paths + [env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     env["PYTHONUNBUFFERED"] = "1"
@@ -215,8 +216,8 @@ def test_unreachable_endpoint_is_a_one_line_error():
 DRIVE_CHILD = """
 import sys
 import can
-from bus import can_codec as cc
-from bus.zenoh_can import ZenohCanBus
+from bus.can import codec as cc
+from bus.can.zenoh_can import ZenohCanBus
 
 bus = ZenohCanBus("robot", endpoint=sys.argv[1], fd=True)
 print("ready", bus.role, flush=True)
@@ -290,7 +291,7 @@ def test_can_logger_captures_frames_decodable_with_the_dbc(tmp_path):
         (cc.encode_sync(1), False),
         (cc.encode_command(2, "torque", 1.5, 1), False),
         (cc.encode_encoder_estimates(3, 0.25, -0.5), False),
-        (cc.encode_heartbeat(4, cc.FAULT_WATCHDOG, "idle", "voltage"), False),
+        (cc.encode_heartbeat(4, FAULT_WATCHDOG, "idle", "voltage"), False),
         (cc.encode_state_fd(1, 1.0, 2.0, 0.5, 1), True),
     ]
     try:

@@ -1,6 +1,6 @@
 """Zenoh ports of the plant and of one joint agent (the I/O shell around the codecs).
 
-Key expressions (``bus.zenoh_session.key``): ``apac/<robot>/<joint>/{state,cmd,info,ready}``
+Key expressions (``bus.zenoh.session.key``): ``apac/<robot>/<joint>/{state,cmd,info,ready}``
 and ``apac/<robot>/control``. Agent k declares subscribers on *its own* joint's keys only.
 
 Zenoh delivers samples on its own threads; the callbacks here only put the raw payload on a
@@ -12,19 +12,22 @@ from __future__ import annotations
 
 import queue
 import time
+from collections import Counter
+from typing import Any
 
 import zenoh
 
-from .messages import (
+from contract.messages import (
     ClearFaultMsg,
     CommandMsg,
     ControlMsg,
-    InfoMsg,
+    DriveCapabilities,
     MessageError,
     ReadyMsg,
     StateMsg,
 )
-from .zenoh_session import control_key, key, open_session
+
+from .session import control_key, key, open_session
 
 
 def _publisher(session, k):
@@ -38,6 +41,12 @@ class _ZenohPort:
 
     events: queue.SimpleQueue
     session: zenoh.Session
+    dropped: Counter  # the Zenoh ports pass payloads on undecoded: the handlers count drops
+    endpoint: str = ""
+
+    def metrics_extra(self) -> dict[str, Any]:
+        """Nothing Zenoh-specific goes to ``metrics.json``."""
+        return {}
 
     def recv(self, timeout: float):
         """Next queued event (plant: ``("ready" | "clear_fault", joint_index, payload)``;
@@ -64,7 +73,7 @@ class ZenohPlantPort(_ZenohPort):
         Robot name (key prefix).
     joints : list of str
         Joint names, in model order.
-    capabilities : list of dict
+    capabilities : list of DriveCapabilities
         Each drive's capabilities, answered by the ``info`` queryables.
     listen, connect : list of str, optional
         Zenoh endpoints; ``config_file`` switches to a JSON5 Zenoh config (router/client).
@@ -77,10 +86,12 @@ class ZenohPlantPort(_ZenohPort):
         self.index = {j: k for k, j in enumerate(self.joints)}
         self.session = open_session(listen=listen, connect=connect, config_file=config_file,
                                     low_latency=low_latency)
+        self.endpoint = (listen or [""])[0]
+        self.dropped = Counter()
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         put = self.events.put
         s = self.session
-        self._info = [InfoMsg.from_capabilities(c).encode() for c in capabilities]
+        self._info = [c.encode() for c in capabilities]
         self._queryables = [s.declare_queryable(key(robot, j, "info"), self._answer(k))
                             for k, j in enumerate(self.joints)]
         self._state_pubs = [_publisher(s, key(robot, j, "state")) for j in self.joints]
@@ -135,6 +146,7 @@ class ZenohAgentPort(_ZenohPort):
         self.joint = joint
         self.session = open_session(listen=listen, connect=connect, config_file=config_file,
                                     low_latency=low_latency)
+        self.dropped = Counter()
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         put = self.events.put
         s = self.session
@@ -162,7 +174,7 @@ class ZenohAgentPort(_ZenohPort):
         this joint (the agent computes and sends its command right there)."""
         self._state_handler = handler
 
-    def query_capabilities(self, timeout: float) -> dict | None:
+    def query_capabilities(self, timeout: float) -> DriveCapabilities | None:
         """Ask the drive's ``info`` queryable until it answers or ``timeout`` s pass."""
         deadline = time.monotonic() + timeout
         k = key(self.robot, self.joint, "info")
@@ -172,7 +184,7 @@ class ZenohAgentPort(_ZenohPort):
             for reply in replies:
                 if reply.ok is not None:
                     try:
-                        return InfoMsg.decode(reply.ok.payload.to_bytes()).as_dict()
+                        return DriveCapabilities.decode(reply.ok.payload.to_bytes())
                     except MessageError:
                         continue
             time.sleep(0.05)

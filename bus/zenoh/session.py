@@ -10,7 +10,7 @@ Key expressions::
 
     apac/<robot>/<joint>/state    StateMsg    plant -> agent
     apac/<robot>/<joint>/cmd      CommandMsg  agent -> plant
-    apac/<robot>/<joint>/info     InfoMsg     queryable of the plant
+    apac/<robot>/<joint>/info     DriveCapabilities     queryable of the plant
     apac/<robot>/<joint>/ready    ReadyMsg    agent -> plant
     apac/<robot>/control          ControlMsg  plant -> agents
 """
@@ -22,16 +22,20 @@ import json
 import socket
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
-from bus.messages import NAME_RULE, is_valid_name
+from contract.errors import InputError
+from contract.settings import setting
+from contract.vocabulary import NAME_RULE, is_valid_name
 
 __all__ = [
-    "MODES",
+    "SESSION_MODES",
     "JOINT_KINDS",
     "ZenohConfigError",
+    "ZenohSettings",
     "free_tcp_port",
     "endpoint",
     "zenoh_config",
@@ -43,7 +47,7 @@ __all__ = [
     "control_key",
 ]
 
-MODES = ("peer", "client", "router")
+SESSION_MODES = ("peer", "client", "router")
 """Zenoh session modes."""
 
 JOINT_KINDS = ("state", "cmd", "info", "ready", "clear_fault")
@@ -53,8 +57,15 @@ _CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 250, "period_increase_f
 _LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe", "vsock")  # never leave the host
 
 
-class ZenohConfigError(ValueError):
+class ZenohConfigError(InputError):
     """An invalid or refused Zenoh configuration (one-line message)."""
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """The ``[transport.zenoh]`` table (endpoints come from the command line)."""
+
+    low_latency: bool = setting(False, doc="Zenoh's low-latency unicast transport (no QoS)")
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
@@ -180,8 +191,8 @@ def zenoh_config(
         On an unknown mode, a malformed or non-loopback endpoint, an unreadable file,
         or a file that enables multicast scouting.
     """
-    if mode is not None and mode not in MODES:
-        raise ZenohConfigError(f"zenoh mode: got {mode!r}, allowed {' | '.join(MODES)}")
+    if mode is not None and mode not in SESSION_MODES:
+        raise ZenohConfigError(f"zenoh mode: got {mode!r}, allowed {' | '.join(SESSION_MODES)}")
     if loopback_only is None:
         loopback_only = config_file is None
     for what, eps in (("listen", listen), ("connect", connect)):
@@ -342,7 +353,7 @@ def wait_for_matching(publisher: zenoh.Publisher | zenoh.Querier, timeout: float
 
     A ``put`` before the subscriber's declaration has reached the publisher is silently
     lost, and a ``get`` before the queryable's declaration has arrived gets no reply; a
-    lockstep runner waits here (or for a :class:`~bus.messages.ReadyMsg`) first.
+    lockstep runner waits here (or for a :class:`~contract.messages.ReadyMsg`) first.
 
     Parameters
     ----------
@@ -385,7 +396,7 @@ def key(robot: str, joint: str, kind: str) -> str:
     Parameters
     ----------
     robot : str
-        Robot name (one key-expression chunk, see :func:`bus.messages.is_valid_name`).
+        Robot name (one key-expression chunk, see :func:`contract.vocabulary.is_valid_name`).
     joint : str
         Joint name, or ``"*"`` for every joint (subscriptions, e.g. the plant's
         ``apac/<robot>/*/cmd``).

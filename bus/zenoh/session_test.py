@@ -1,4 +1,4 @@
-"""Tests of :mod:`bus.zenoh_session`: configs, key expressions, and two OS processes
+"""Tests of :mod:`bus.zenoh.session`: configs, key expressions, and two OS processes
 talking over ``tcp/127.0.0.1:<free port>`` with multicast scouting off."""
 
 from __future__ import annotations
@@ -15,8 +15,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from bus.messages import CommandMsg, ControlMsg, InfoMsg, StateMsg
-from bus.zenoh_session import (
+from bus.zenoh.session import (
     ZenohConfigError,
     control_key,
     endpoint,
@@ -28,13 +27,14 @@ from bus.zenoh_session import (
     wait_for_peers,
     zenoh_config,
 )
+from contract.messages import CommandMsg, ControlMsg, DriveCapabilities, StateMsg
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs" / "zenoh"
 ROBOT = "testbot"
 N_STATES = 20
 CHILD_DEADLINE_S = 15.0  # a child exits by itself after this, whatever happens
-INFO = InfoMsg(
+INFO = DriveCapabilities(
     joint="j0",
     kind="current",
     has_current_servo=True,
@@ -162,7 +162,7 @@ def test_open_listening_retries_a_taken_port(monkeypatch):
     try:
         port1 = int(ep1.rsplit(":", 1)[1])
         ports = iter([port1, free_tcp_port()])
-        monkeypatch.setattr("bus.zenoh_session.free_tcp_port", lambda host="": next(ports))
+        monkeypatch.setattr("bus.zenoh.session.free_tcp_port", lambda host="": next(ports))
         s2, ep2 = open_listening()
         s2.close()
         assert ep2 != ep1
@@ -313,8 +313,8 @@ def test_queryable_get_between_processes():
             replies = list(querier.get())
             assert len(replies) == 1
             assert replies[0].ok is not None, replies[0].err
-            assert InfoMsg.decode(replies[0].ok.payload) == INFO
+            assert DriveCapabilities.decode(replies[0].ok.payload) == INFO
             # the same through Session.get with a selector and a timeout
             replies = list(session.get(key(ROBOT, "*", "info"), timeout=5.0))
-            assert [InfoMsg.decode(r.ok.payload).joint for r in replies] == ["j0"]
+            assert [DriveCapabilities.decode(r.ok.payload).joint for r in replies] == ["j0"]
             stop_child(session, proc)

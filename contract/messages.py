@@ -1,8 +1,9 @@
-"""Msgpack codecs for the messages exchanged between the plant and the joint agents.
+"""The messages between the plant and the joint agents (schema v1) and their msgpack form.
 
 Every message is a frozen dataclass whose fields are validated at construction, so an
 invalid message can neither be built nor decoded. The wire format is a msgpack map whose
-keys are the field names plus the schema version ``"v": 1`` (see ``docs/INTERFACES.md``).
+keys are the field names plus the schema version ``"v": 1`` (``docs/DESIGN.md`` section 4).
+The CAN codec (``bus.can.codec``) carries the same messages as frames.
 Floats always travel as msgpack float64 and round-trip bit-exactly (including ``-0.0``).
 
 Decoding is strict: anything malformed raises :class:`MessageError`, a one-line
@@ -14,7 +15,7 @@ message    key expression           direction
 ========== ======================== ===========================================
 StateMsg   ``apac/<r>/<j>/state``   plant -> agent of joint j, every cycle
 CommandMsg ``apac/<r>/<j>/cmd``     agent of joint j -> plant, every cycle
-InfoMsg    ``apac/<r>/<j>/info``    queryable reply of the plant for drive j
+DriveCaps. ``apac/<r>/<j>/info``    queryable reply of the plant for drive j
 ReadyMsg   ``apac/<r>/<j>/ready``   agent -> plant, once the agent is set up
 ControlMsg ``apac/<r>/control``     plant -> all agents: start / stop
 ========== ======================== ===========================================
@@ -28,56 +29,40 @@ from typing import Any, ClassVar
 
 import msgpack
 
+from .errors import InputError
+from .vocabulary import (
+    COMMAND_UNITS,
+    FAULT_MASK,
+    MODES,
+    NAME_RULE,
+    is_valid_name,
+)
+
 __all__ = [
     "SCHEMA_VERSION",
-    "MODES",
-    "COMMAND_UNITS",
     "CONTROL_KINDS",
-    "FAULT_WATCHDOG",
-    "FAULT_INVALID_COMMAND",
-    "FAULT_STOPPED",
-    "FAULT_MASK",
     "MessageError",
     "StateMsg",
     "CommandMsg",
-    "InfoMsg",
+    "DriveCapabilities",
     "ReadyMsg",
     "ControlMsg",
     "ClearFaultMsg",
     "MESSAGE_TYPES",
-    "NAME_RULE",
-    "is_valid_name",
 ]
 
 SCHEMA_VERSION = 1
 """Value of the ``"v"`` key of every payload of this module."""
 
-MODES = ("torque", "current", "voltage")
-"""Command modes of a drive (``CommandMsg.mode``, ``InfoMsg.kind``, ``ReadyMsg.mode``)."""
-
-COMMAND_UNITS = {"torque": "N m", "current": "A", "voltage": "V"}
-"""Unit of the command value for each mode (``InfoMsg.command_unit``)."""
-
 CONTROL_KINDS = ("start", "stop")
 """Kinds of :class:`ControlMsg`."""
 
-FAULT_WATCHDOG = 1 << 0
-"""``StateMsg.fault`` bit: the drive's command watchdog expired."""
-FAULT_INVALID_COMMAND = 1 << 1
-"""``StateMsg.fault`` bit: the last command was invalid (wrong mode, non-finite, ...)."""
-FAULT_STOPPED = 1 << 2
-"""``StateMsg.fault`` bit: the drive was stopped by policy."""
-FAULT_MASK = FAULT_WATCHDOG | FAULT_INVALID_COMMAND | FAULT_STOPPED
-"""All fault bits defined by schema version 1; other bits are rejected."""
-
-_MAX_NAME_LEN = 128
 _U64 = 1 << 64  # msgpack integers: [-2**63, 2**64)
 _MISSING = object()
 _MAX_REASON_LEN = 4096
-_NAME_FORBIDDEN = frozenset("/*$?#")  # reserved in Zenoh key expressions
 
 
-class MessageError(ValueError):
+class MessageError(InputError):
     """A payload or a field value that does not follow the message schema.
 
     The message is a single line naming the message type, the field and the allowed
@@ -134,38 +119,6 @@ def _float(msg: str, field: str, x: Any, allowed: str = "a finite float") -> flo
 def _bool(msg: str, field: str, x: Any) -> None:
     if type(x) is not bool:
         raise _fail(msg, field, x, "True | False")
-
-
-NAME_RULE = (
-    f"a non-empty str of <= {_MAX_NAME_LEN} printable characters without "
-    "whitespace or any of / * $ ? #"
-)
-"""What :func:`is_valid_name` accepts, for error messages."""
-
-
-def is_valid_name(x: Any) -> bool:
-    """Whether ``x`` is a valid robot or joint name.
-
-    A name is one chunk of a Zenoh key expression (``apac/<robot>/<joint>/state``):
-    a non-empty ``str`` of at most 128 printable characters without whitespace and
-    without the characters reserved by key expressions (``/ * $ ? #``).
-
-    Parameters
-    ----------
-    x : Any
-        The candidate.
-
-    Returns
-    -------
-    bool
-        True when valid.
-    """
-    return (
-        type(x) is str
-        and 0 < len(x) <= _MAX_NAME_LEN
-        and x.isprintable()
-        and not any(c in _NAME_FORBIDDEN or c.isspace() for c in x)
-    )
 
 
 def _name(msg: str, field: str, x: Any) -> None:
@@ -290,8 +243,7 @@ class StateMsg(_Codec):
         Measured armature current in A; ``None`` when the drive has no current sensor
         (the key may then also be absent on the wire).
     fault : int
-        Fault bit set, a combination of :data:`FAULT_WATCHDOG`,
-        :data:`FAULT_INVALID_COMMAND` and :data:`FAULT_STOPPED` (0 when healthy).
+        Fault bit set, a combination of ``contract.Fault`` bits (0 when healthy).
     applied_cycle : int or None
         The cycle whose command the drive applied over the period that ended at this sample
         (``cycle - 1`` unless that command was late and the previous one was held); ``None``
@@ -474,11 +426,13 @@ _INFO_FIELDS = (
 
 
 @dataclass(frozen=True, slots=True)
-class InfoMsg(_Codec):
-    """Capabilities of one drive, the reply of the plant's ``info`` queryable.
+class DriveCapabilities(_Codec):
+    """What one drive can do: what a drive advertises and an agent selects its mode from.
 
-    The fields are those of ``DriveCapabilities`` (``plant_sim/drive.py``); use
-    :meth:`as_dict` / :meth:`from_capabilities` to convert.
+    The one form of a drive's capabilities: the emulated drive builds it, the Zenoh ``info``
+    queryable answers with its msgpack form, the CAN port carries it as two frames
+    (``Capabilities_A`` / ``Capabilities_B``). :meth:`as_dict` / :meth:`from_mapping` convert
+    to and from plain mappings (JSON, checkpoints).
 
     Parameters
     ----------
@@ -516,7 +470,7 @@ class InfoMsg(_Codec):
     _KEYS: ClassVar[frozenset[str]] = frozenset(("v", *_INFO_FIELDS))
 
     def __post_init__(self) -> None:
-        n = "InfoMsg"
+        n = "DriveCapabilities"
         _name(n, "joint", self.joint)
         if type(self.kind) is not str or self.kind not in MODES:
             raise _fail(n, "kind", self.kind, _MODES_TEXT)
@@ -559,7 +513,7 @@ class InfoMsg(_Codec):
         return {f: getattr(self, f) for f in _INFO_FIELDS}
 
     @classmethod
-    def from_capabilities(cls, caps: Any) -> InfoMsg:
+    def from_mapping(cls, caps: Any) -> DriveCapabilities:
         """Build from a mapping or an object with the capability attributes.
 
         Parameters
@@ -570,7 +524,7 @@ class InfoMsg(_Codec):
 
         Returns
         -------
-        InfoMsg
+        DriveCapabilities
             The validated message.
 
         Raises
@@ -583,7 +537,7 @@ class InfoMsg(_Codec):
         for f in _INFO_FIELDS:
             v = get(f, _MISSING)
             if v is _MISSING:
-                raise MessageError(f"InfoMsg.{f}: missing in {type(caps).__name__}")
+                raise MessageError(f"DriveCapabilities.{f}: missing in {type(caps).__name__}")
             values[f] = v
         return cls(**values)
 
@@ -711,7 +665,7 @@ class ClearFaultMsg(_Codec):
         return msgpack.packb({"v": SCHEMA_VERSION, "joint": self.joint})
 
 
-MESSAGE_TYPES = (StateMsg, CommandMsg, InfoMsg, ReadyMsg, ControlMsg, ClearFaultMsg)
+MESSAGE_TYPES = (StateMsg, CommandMsg, DriveCapabilities, ReadyMsg, ControlMsg, ClearFaultMsg)
 """Every message class of this module."""
 
 for _cls in MESSAGE_TYPES:

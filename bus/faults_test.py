@@ -2,7 +2,7 @@
 
 import time
 
-from bus.fault_injection import FaultInjectingPlantPort
+from bus.faults import FaultInjectingPlantPort
 
 
 class _Port:

@@ -1,4 +1,4 @@
-"""Tests of the CAN ports (``bus/can_transport.py``): live ports over python-can's ``virtual``
+"""Tests of the CAN ports (``bus/can/ports.py``): live ports over python-can's ``virtual``
 bus in one process (fast, no Zenoh), the run-control frames, the bus-load check, the
 ``[transport.can]`` schema, and garbage frames fed to live ports.
 
@@ -23,10 +23,10 @@ import pytest
 
 from apac.build import build_plant
 from apac.config import ConfigError, load_config
-from bus import bus_load as bl
-from bus import can_codec as cc
-from bus import can_transport as ct
-from bus.messages import ClearFaultMsg, CommandMsg, ControlMsg, ReadyMsg, StateMsg
+from bus.can import codec as cc
+from bus.can import load as bl
+from bus.can import ports as ct
+from contract.messages import ClearFaultMsg, CommandMsg, ControlMsg, ReadyMsg, StateMsg
 from plant_sim.server import BusStats, CommandCollector
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,7 +67,7 @@ def args_for(channel: str, **kw) -> types.SimpleNamespace:
 
 
 def caps_of(cfg):
-    return [d.capabilities.to_dict() for d in build_plant(cfg).drives]
+    return [d.capabilities for d in build_plant(cfg).drives]
 
 
 @pytest.fixture
@@ -184,7 +184,7 @@ def test_supervisor_refuses_virtual_and_a_missing_socketcan_interface(cfg, monke
         ct.supervisor_env(cfg, args_for("x"))
     with pytest.raises(ConfigError, match="no network interface 'nosuchcan0'"):
         ct.supervisor_env(cfg, args_for("nosuchcan0", can_interface="socketcan"))
-    from bus.zenoh_can import ENV_ENDPOINT
+    from bus.can.zenoh_can import ENV_ENDPOINT
 
     monkeypatch.setenv(ENV_ENDPOINT, "tcp/127.0.0.1:7999")  # kept: can.logger can attach
     assert ct.supervisor_env(cfg, args_for("x", can_interface="zenoh_can")) == {
@@ -243,7 +243,7 @@ def start_agents(cfg, args, ports, plant, modes):
     agents = [ports(ct.CanAgentPort(cfg, args, j)) for j in cfg.joints]
     for a, mode in zip(agents, modes):
         caps = a.query_capabilities(DEADLINE_S)
-        assert caps["joint"] == a.joint and caps["kind"] == cfg.joints[a.node - 1].drive.kind
+        assert caps.joint == a.joint and caps.kind == cfg.joints[a.node - 1].drive.kind
         a.announce_ready(mode, 1000 + a.node)
     got = {}
     while len(got) < len(agents):

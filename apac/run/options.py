@@ -1,0 +1,94 @@
+"""The options of one ``apac`` command, typed (``apac.cli`` builds them from argparse; nothing
+below the CLI sees an ``argparse.Namespace``)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from bus.can.settings import with_overrides
+from bus.registry import PortSettings
+
+from ..config import RunConfig
+
+
+@dataclass(frozen=True)
+class Options:
+    """What the command line asked for.
+
+    Attributes
+    ----------
+    config : Path
+        The run configuration (TOML).
+    controller : {"apac", "pd"}
+    drive, mode : str or None
+        ``--drive`` (every drive's kind) and ``--mode`` overrides.
+    duration_s, control_period_s : float or None
+        ``--duration`` and ``--control-period`` overrides.
+    transport : str
+        A registered transport (``bus.registry``).
+    clock : {"lockstep", "realtime"}
+    out : Path or None
+        The output folder (None: the default folder of the command).
+    plots, progress : bool
+    listen, connect : tuple of str
+        Zenoh endpoints; ``zenoh_config`` a JSON5 Zenoh configuration file.
+    can_interface, can_channel, can_allow_overload
+        Overrides of ``[transport.can]``.
+    joint : str or None
+        ``apac agent``: the joint this agent controls.
+    resume : bool
+        ``apac agent``: restore the joint's checkpoint and re-arm its drive.
+    checkpoint_dir : Path
+        Where checkpoints are written.
+    """
+
+    config: Path
+    controller: str = "apac"
+    drive: str | None = None
+    mode: str | None = None
+    duration_s: float | None = None
+    control_period_s: float | None = None
+    transport: str = "zenoh"
+    clock: str = "lockstep"
+    out: Path | None = None
+    plots: bool = True
+    progress: bool = True
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    zenoh_config: str | None = None
+    can_interface: str | None = None
+    can_channel: str | None = None
+    can_allow_overload: bool = False
+    joint: str | None = None
+    resume: bool = False
+    checkpoint_dir: Path = Path("checkpoints")
+
+    def replace(self, **changes: object) -> Options:
+        """A copy with ``changes``."""
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+    def port_settings(self, cfg: RunConfig) -> PortSettings:
+        """The resolved settings of this run's ports."""
+        can = with_overrides(cfg.transport.can, self.can_interface, self.can_channel,
+                             self.can_allow_overload)
+        return PortSettings(robot=cfg.robot, joints=tuple(cfg.joint_names),
+                            control_period_s=cfg.control_period_s, clock=self.clock,
+                            listen=self.listen, connect=self.connect,
+                            zenoh_config=self.zenoh_config, zenoh=cfg.transport.zenoh, can=can)
+
+    def child_argv(self) -> list[str]:
+        """The options every child process of a distributed run repeats."""
+        argv = ["--controller", self.controller]
+        for flag, value in (("--drive", self.drive), ("--mode", self.mode),
+                            ("--duration", self.duration_s),
+                            ("--control-period", self.control_period_s),
+                            ("--zenoh-config", self.zenoh_config),
+                            ("--can-interface", self.can_interface),
+                            ("--can-channel", self.can_channel)):
+            if value is not None:
+                argv += [flag, str(value)]
+        if self.can_allow_overload:
+            argv.append("--can-allow-overload")
+        return argv

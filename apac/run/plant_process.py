@@ -1,0 +1,133 @@
+"""``apac plant``: the plant simulator process of a distributed run.
+
+It opens the plant's port of the chosen transport, waits for every agent at the start barrier,
+serves the plant until the run ends (``plant_sim.server``), and writes ``metrics.json``,
+``telemetry.mcap`` and ``cycle_latency_s.npy`` on every way out.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bus import registry
+from bus.errors import BusConfigError
+from bus.faults import FaultInjectingPlantPort
+from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
+from contract.ports import PlantPort
+from plant_sim.server import BusStats, PlantRunError, serve_plant, wait_ready
+
+from ..build import build_model, build_plant, realtime_bus_warnings, sampled_data_warnings
+from ..config import RunConfig
+from ..metrics import build_metrics, bus_metrics, write_metrics
+from ..telemetry import RunRecorder
+from .common import Progress, StopFlag, fault_record, prepare_out_dir
+from .options import Options
+
+READY_LINE = "APAC-PLANT-READY"
+"""The line the plant prints (with its endpoint) once its port is open."""
+
+
+def _warn(line: str) -> None:
+    print(line, file=sys.stderr)
+
+
+def open_plant_port(cfg: RunConfig, opts: Options, capabilities: list) -> PlantPort:
+    """The plant's port of ``opts.transport``, wrapped by the loss / delay injection of
+    ``[transport.faults]`` when it is on."""
+    transport = registry.get(opts.transport)
+    if transport.plant_port is None:
+        raise BusConfigError(f"--transport = {opts.transport!r}: has no plant process")
+    port = transport.plant_port(opts.port_settings(cfg), capabilities, _warn)
+    f = cfg.transport.faults
+    if f.injects:
+        port = FaultInjectingPlantPort(port, f.drop_state, f.drop_command, f.delay_s,
+                                       f.jitter_s, f.seed)
+    return port
+
+
+def plant_main(cfg: RunConfig, opts: Options) -> int:
+    """Serve the plant until the run ends; writes metrics and telemetry. Returns the exit
+    code (0 complete, 1 failed, 130 interrupted)."""
+    stop = StopFlag().install()
+    out = prepare_out_dir(opts.out or Path("runs") / f"{cfg.robot}-plant-{opts.transport}")
+    assert out is not None
+    model = build_model(cfg)
+    plant = build_plant(cfg, model)
+    caps = [d.capabilities for d in plant.drives]
+    port = open_plant_port(cfg, opts, caps)
+    print(f"{READY_LINE} {getattr(port, 'endpoint', '')}", flush=True)
+    loop = cfg.transport.loop_options(opts.clock)
+    recorder: RunRecorder | None = None
+    stats: BusStats | None = None
+    modes = [j.drive.kind for j in cfg.joints]
+    faults: list[dict[str, Any]] = []
+    error: str | None = None
+    t0 = time.perf_counter()
+    try:
+        modes = wait_ready(port, cfg.joint_names, loop.start_timeout_s)
+        for line in sampled_data_warnings(cfg, model, modes):
+            _warn(line)
+        if loop.clock == "realtime":
+            for line in realtime_bus_warnings(cfg, opts.transport):
+                _warn(line)
+        refs = [j.make_reference() for j in cfg.joints]
+        recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles,
+                               out / "telemetry.mcap", cfg.telemetry.flush_cycles)
+        t0 = time.perf_counter()
+
+        def on_fault(k: int, p: Any) -> None:
+            rec = dict(fault_record(cfg.joints[k].name, p), wall_clock=time.time())
+            faults.append(rec)
+            print(f"apac plant: fault: joint {rec['joint']} watchdog latched at t = "
+                  f"{rec['t_s']:.4f} s (cycle {rec['cycle']}); policy {loop.fault_policy}",
+                  file=sys.stderr, flush=True)
+
+        bar = Progress(cfg.cycles, f"{cfg.robot} {opts.controller} {opts.transport}",
+                       enabled=opts.progress)
+        try:
+            stats = serve_plant(plant, port, recorder, cfg.joint_names, modes, cfg.cycles,
+                                loop, on_fault=on_fault, should_stop=stop, progress=bar)
+        finally:
+            bar.close()
+    except PlantRunError as exc:
+        error = str(exc)
+        stats = exc.stats
+    finally:
+        wall = time.perf_counter() - t0
+        with contextlib.suppress(Exception):
+            port.send_control("stop", error or "run complete")
+        if recorder is not None:
+            recorder.close()
+        port.close()
+    if recorder is None:
+        print(f"apac plant: error: {error}", file=sys.stderr)
+        return EXIT_FAILED
+    extra: dict[str, Any] = {
+        "completed": (recorder.count == cfg.cycles and error is None
+                      and not (stats and stats.stopped_by_policy)),
+        "error": error, "stopped_by_signal": stop.signum}
+    if stats is not None:
+        np.save(out / "cycle_latency_s.npy", np.asarray(stats.latencies_s))  # per cycle
+        stats.dropped.update(port.dropped)  # what the port itself dropped
+        extra.update(bus_metrics(stats, loop, cfg.control_period_s))
+        if loop.clock == "realtime" and extra["realtime_saturated"]:
+            window = loop.realtime_deadline_fraction * cfg.control_period_s
+            _warn(f"warning: realtime: half the cycles or more used their whole deadline "
+                  f"window ({1e3 * window:.3g} ms): the bus could not serve Tc = "
+                  f"{1e3 * cfg.control_period_s:.3g} ms ({stats.deadline_misses} deadline "
+                  f"misses in {len(stats.latencies_s)} cycles)")
+    extra.update(port.metrics_extra())  # e.g. CAN bus load
+    metrics = build_metrics(cfg, recorder, controller=opts.controller, modes=modes,
+                            transport=opts.transport, clock=opts.clock, wall_s=wall,
+                            faults=faults, extra=extra)
+    write_metrics(out / "metrics.json", metrics)
+    if error:
+        print(f"apac plant: error: {error}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_INTERRUPTED if stop.signum else 0

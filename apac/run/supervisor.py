@@ -1,0 +1,198 @@
+"""``apac run`` over a distributed transport: the supervisor of the plant and agent processes.
+
+It spawns ``apac plant`` and one ``apac agent --joint NAME`` per joint, and stops every child it
+started (by PID) on Ctrl-C, SIGTERM, or when any child dies; children also get
+``PR_SET_PDEATHSIG`` so that a killed supervisor leaves no orphans. The plant writes
+``metrics.json`` and ``telemetry.mcap`` as the run goes and closes them on every way out.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+from bus import registry
+from bus.zenoh.session import endpoint, free_tcp_port
+from contract.errors import RunError
+
+from ..config import RunConfig
+from ..metrics import write_metrics
+from ..telemetry import RunRecorder
+from .common import RunOutcome, StopFlag, prepare_out_dir
+from .options import Options
+from .plant_process import READY_LINE
+
+
+class ChildFailed(RunError):  # noqa: N818 - reads as what happened
+    """A child process of the run failed: the message names it; the exit code follows the
+    child's (2 when the child refused its input, else 1)."""
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    with contextlib.suppress(Exception):
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+class Supervisor:
+    """Starts, watches and stops the children of one distributed run (by PID)."""
+
+    def __init__(self) -> None:
+        self.children: dict[str, subprocess.Popen] = {}
+
+    def spawn(self, name: str, argv: list[str], cpus: set[int] | None = None,
+              **kw: Any) -> subprocess.Popen:
+        """Start a child called ``name`` (pinned to ``cpus`` if given)."""
+        def pre() -> None:
+            _die_with_parent()
+            if cpus:
+                os.sched_setaffinity(0, cpus)
+
+        p = subprocess.Popen(argv, preexec_fn=pre, **kw)  # noqa: PLW1509
+        self.children[name] = p
+        return p
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        """SIGINT the plant (it closes its files), SIGTERM the agents, SIGKILL what is left."""
+        for name, p in self.children.items():
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    p.send_signal(signal.SIGINT if name == "plant" else signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for p in self.children.values():
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(max(0.0, deadline - time.monotonic()))
+        for p in self.children.values():
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    p.kill()
+                p.wait()
+
+    def pids(self) -> dict[str, int]:
+        """Each child's PID, by name."""
+        return {n: p.pid for n, p in self.children.items()}
+
+
+def cpu_split(pin: bool, n_agents: int) -> tuple[set[int] | None, list[set[int] | None]]:
+    """``transport.pin_cpus``: the plant on the first CPU, agent k on CPU ``k mod ncpu`` (the
+    first agent shares the plant's CPU; a wake-up across CPUs costs more than sharing one:
+    ``docs/zenoh.md`` has the measurements). Returns the plant's CPU set and one per agent."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if not pin or len(cpus) < 2:
+        return None, [None] * n_agents
+    return {cpus[0]}, [{cpus[k % len(cpus)]} for k in range(n_agents)]
+
+
+def _read_ready_line(proc: subprocess.Popen, timeout_s: float) -> str:
+    deadline = time.monotonic() + timeout_s
+    buf = b""
+    assert proc.stdout is not None
+    fd = proc.stdout.fileno()
+    while time.monotonic() < deadline:
+        r, _, _ = select.select([fd], [], [], 0.1)
+        if r:
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                break
+            buf += chunk
+            if b"\n" in buf:
+                line, _, rest = buf.partition(b"\n")
+                if line.startswith(READY_LINE.encode()):
+                    if rest:
+                        sys.stdout.write(rest.decode(errors="replace"))
+                    return line.decode()
+                sys.stdout.write(line.decode(errors="replace") + "\n")
+                buf = rest
+        elif proc.poll() is not None:
+            break
+    raise ChildFailed(f"plant (pid {proc.pid}) did not come up within {timeout_s:g} s"
+                      + (f" (exit code {proc.returncode})" if proc.poll() is not None else ""))
+
+
+def _pump(stream: IO[bytes], sink: IO[str]) -> None:
+    for line in iter(stream.readline, b""):
+        sink.write(line.decode(errors="replace"))
+        sink.flush()
+
+
+def _child_failed(what: str, code: int) -> ChildFailed:
+    return ChildFailed(f"{what} exited with code {code}; run stopped", 2 if code == 2 else 1)
+
+
+def run_distributed(cfg: RunConfig, opts: Options, out: Path,
+                    warn: Callable[[str], Any] = print) -> RunOutcome:
+    """Spawn and supervise the plant and the agents of ``opts.transport``."""
+    transport = registry.get(opts.transport)
+    ports = opts.port_settings(cfg)
+    # refuse what cannot work (a bad interface, an overloaded bus: exit 2) before anything
+    # starts, and the environment every child gets (CAN: the zenoh_can endpoint)
+    env_extra = transport.environment(ports, warn) if transport.environment else {}
+    out_dir = prepare_out_dir(out)
+    assert out_dir is not None
+    (out_dir / "metrics.json").unlink(missing_ok=True)
+    listen = opts.listen[0] if opts.listen else endpoint(free_tcp_port())
+    base = [sys.executable, "-m", "apac.cli"]
+    common = opts.child_argv()
+    sup = Supervisor()
+    stop = StopFlag().install()
+    plant_cpus, agent_cpus = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **env_extra)
+    t0 = time.perf_counter()
+    failure: ChildFailed | None = None
+    try:
+        plant = sup.spawn("plant", base + ["plant", str(cfg.path), "--transport", opts.transport,
+                                           "--clock", opts.clock, "--out", str(out_dir),
+                                           "--listen", listen] + common
+                          + ([] if opts.progress else ["--no-progress"]), cpus=plant_cpus,
+                          stdout=subprocess.PIPE, env=env)
+        _read_ready_line(plant, cfg.transport.start_timeout_s)
+        assert plant.stdout is not None
+        threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()
+        for j, cpus in zip(cfg.joints, agent_cpus):
+            sup.spawn(f"agent {j.name}", base + ["agent", str(cfg.path), "--joint", j.name,
+                                                 "--transport", opts.transport,
+                                                 "--connect", listen, "--checkpoint-dir",
+                                                 str(out_dir / "checkpoints")] + common,
+                      env=env, cpus=cpus)
+        (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
+        while True:
+            if stop():
+                raise KeyboardInterrupt
+            rc_plant = plant.poll()
+            for name, p in sup.children.items():
+                if name != "plant" and p.poll() not in (None, 0) and rc_plant is None:
+                    raise _child_failed(f"{name} (pid {p.pid})", p.returncode)
+            if rc_plant is not None:
+                if rc_plant != 0:
+                    raise _child_failed(f"plant (pid {plant.pid})", rc_plant)
+                deadline = time.monotonic() + 10.0
+                for p in sup.children.values():
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        p.wait(max(0.0, deadline - time.monotonic()))
+                break
+            time.sleep(0.05)
+    except ChildFailed as exc:
+        failure = exc
+    finally:
+        sup.stop_all()
+    wall = time.perf_counter() - t0
+    if failure is not None:
+        raise failure
+    metrics = json.loads((out_dir / "metrics.json").read_text())
+    metrics["supervisor_wall_s"] = wall
+    write_metrics(out_dir / "metrics.json", metrics)
+    recorder = RunRecorder.from_mcap(out_dir / "telemetry.mcap",
+                                     [j.make_reference() for j in cfg.joints],
+                                     cfg.control_period_s)
+    return RunOutcome(metrics, recorder, out_dir)
