@@ -237,7 +237,7 @@ def test_realtime_clock_over_can(run_apac, tmp_path):
 @pytest.mark.timeout(60)
 def test_socketcan_run_is_refused_here_with_the_reason(run_apac, tmp_path):
     if os.path.exists("/sys/class/net/vcan0"):
-        pytest.skip("this host has vcan0: the socketcan path runs in bus/can_transport_test.py")
+        pytest.skip("this host has vcan0: the socketcan path runs in bus/can/ports_test.py")
     out = tmp_path / "c"
     p = run_apac("run", CONFIGS / "two_link.toml", "--transport", "can", "--can-interface",
                  "socketcan", "--can-channel", "vcan0", "--can-allow-overload", "--out", out,

@@ -136,18 +136,19 @@ def test_agent_k_never_receives_joint_j_data():
     session) receives only its own joint's."""
     from bus.zenoh.ports import ZenohAgentPort, ZenohPlantPort
     from bus.zenoh.session import endpoint, free_tcp_port
-    from contract.messages import StateMsg
+    from contract.messages import DriveCapabilities, StateMsg
 
     ep = endpoint(free_tcp_port())
-    caps = [{"joint": j, "kind": "torque", "has_current_servo": True,
-             "torque_constant_known": True, "torque_constant": 1.0, "command_unit": "N m",
-             "max_command": 10.0, "watchdog_s": 0.05, "current_bandwidth_hz": 2000.0}
+    caps = [DriveCapabilities(joint=j, kind="torque", has_current_servo=True,
+                              torque_constant_known=True, torque_constant=1.0,
+                              command_unit="N m", max_command=10.0, watchdog_s=0.05,
+                              current_bandwidth_hz=2000.0)
             for j in ("joint1", "joint2")]
     plant = ZenohPlantPort("two_link", ["joint1", "joint2"], caps, listen=[ep])
     agents = [ZenohAgentPort("two_link", j, connect=[ep]) for j in ("joint1", "joint2")]
     try:
         for a in agents:
-            assert a.query_capabilities(10.0)["joint"] == a.joint
+            assert a.query_capabilities(10.0).joint == a.joint
         assert agents[0].subscribed_keys == ["apac/two_link/joint1/state", "apac/two_link/control"]
         time.sleep(0.3)
         for c in range(50):

@@ -8,6 +8,7 @@ multi-process runs over ``zenoh_can`` are in ``tests/can_run_test.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import shutil
@@ -26,10 +27,12 @@ from apac.config import ConfigError, load_config
 from bus.can import codec as cc
 from bus.can import load as bl
 from bus.can import ports as ct
+from bus.can import settings as cs
+from contract.errors import InputError
 from contract.messages import ClearFaultMsg, CommandMsg, ControlMsg, ReadyMsg, StateMsg
 from plant_sim.server import BusStats, CommandCollector
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TWO_LINK = ROOT / "configs" / "two_link.toml"
 DEADLINE_S = 5.0
 F32 = struct.Struct("<f")
@@ -64,6 +67,28 @@ def args_for(channel: str, **kw) -> types.SimpleNamespace:
     base = {"can_interface": "virtual", "can_channel": channel, "can_allow_overload": True,
             "clock": "lockstep"}
     return types.SimpleNamespace(**{**base, **kw})
+
+
+def settings_for(cfg, args=None) -> cs.CanSettings:
+    """``[transport.can]`` of ``cfg`` with the overrides of ``args`` (the CLI's flags)."""
+    return cs.with_overrides(cfg.transport.can, getattr(args, "can_interface", None),
+                             getattr(args, "can_channel", None),
+                             getattr(args, "can_allow_overload", False))
+
+
+def plant_port(cfg, args, caps) -> ct.CanPlantPort:
+    return ct.CanPlantPort(settings_for(cfg, args), cfg.joint_names, cfg.control_period_s, caps,
+                           getattr(args, "clock", "lockstep"))
+
+
+def agent_port(cfg, args, joint) -> ct.CanAgentPort:
+    return ct.CanAgentPort(settings_for(cfg, args), joint.name, joint.index,
+                           cfg.control_period_s)
+
+
+def supervisor_env(cfg, args):
+    return cs.supervisor_env(settings_for(cfg, args), len(cfg.joints), cfg.control_period_s,
+                             "lockstep")
 
 
 def caps_of(cfg):
@@ -148,7 +173,7 @@ FORBIDDEN = "udp_" + "multicast"
 
 
 def test_transport_can_schema_defaults_and_errors(tmp_path):
-    c = config_with_can(tmp_path).transport["can"]
+    c = dataclasses.asdict(config_with_can(tmp_path).transport.can)
     assert c == {"interface": "zenoh_can", "channel": None, "bitrate": 1e6, "fd": False,
                  "data_bitrate": None, "allow_overload": False, "utilisation_limit": 0.8}
     for table, words in [
@@ -170,27 +195,27 @@ def test_transport_can_schema_defaults_and_errors(tmp_path):
 
 def test_settings_overrides_and_defaults(tmp_path):
     cfg = config_with_can(tmp_path, 'interface = "socketcan"\nallow_overload = true')
-    s = ct.can_settings(cfg, None)
-    assert (s.interface, s.channel, s.allow_overload) == ("socketcan", "vcan0", True)
-    s = ct.can_settings(cfg, types.SimpleNamespace(can_interface="zenoh_can", can_channel="x",
+    s = settings_for(cfg, None)
+    assert (s.interface, s.channel_name, s.allow_overload) == ("socketcan", "vcan0", True)
+    s = settings_for(cfg, types.SimpleNamespace(can_interface="zenoh_can", can_channel="x",
                                                    can_allow_overload=False))
-    assert (s.interface, s.channel) == ("zenoh_can", "x")
-    with pytest.raises(ConfigError, match=f"--can-interface = '{FORBIDDEN}'"):
-        ct.can_settings(cfg, types.SimpleNamespace(can_interface=FORBIDDEN))
+    assert (s.interface, s.channel_name) == ("zenoh_can", "x")
+    with pytest.raises(InputError, match=f"--can-interface = '{FORBIDDEN}'"):
+        settings_for(cfg, types.SimpleNamespace(can_interface=FORBIDDEN))
 
 
 def test_supervisor_refuses_virtual_and_a_missing_socketcan_interface(cfg, monkeypatch):
-    with pytest.raises(ConfigError, match="virtual bus connects the buses of one process"):
-        ct.supervisor_env(cfg, args_for("x"))
-    with pytest.raises(ConfigError, match="no network interface 'nosuchcan0'"):
-        ct.supervisor_env(cfg, args_for("nosuchcan0", can_interface="socketcan"))
+    with pytest.raises(InputError, match="virtual bus connects the buses of one process"):
+        supervisor_env(cfg, args_for("x"))
+    with pytest.raises(InputError, match="no network interface 'nosuchcan0'"):
+        supervisor_env(cfg, args_for("nosuchcan0", can_interface="socketcan"))
     from bus.can.zenoh_can import ENV_ENDPOINT
 
     monkeypatch.setenv(ENV_ENDPOINT, "tcp/127.0.0.1:7999")  # kept: can.logger can attach
-    assert ct.supervisor_env(cfg, args_for("x", can_interface="zenoh_can")) == {
+    assert supervisor_env(cfg, args_for("x", can_interface="zenoh_can")) == {
         ENV_ENDPOINT: "tcp/127.0.0.1:7999"}
     monkeypatch.delenv(ENV_ENDPOINT)
-    ep = ct.supervisor_env(cfg, args_for("x", can_interface="zenoh_can"))[ENV_ENDPOINT]
+    ep = supervisor_env(cfg, args_for("x", can_interface="zenoh_can"))[ENV_ENDPOINT]
     assert ep.startswith("tcp/127.0.0.1:")
 
 
@@ -198,17 +223,17 @@ def test_supervisor_refuses_virtual_and_a_missing_socketcan_interface(cfg, monke
 
 
 def test_two_link_at_4khz_is_refused_with_the_numbers(cfg):
-    s = ct.can_settings(cfg, types.SimpleNamespace(can_allow_overload=False))
-    with pytest.raises(ConfigError) as info:
-        ct.check_bus_load(2, cfg.control_period_s, s)
+    s = settings_for(cfg, types.SimpleNamespace(can_allow_overload=False))
+    with pytest.raises(InputError) as info:
+        cs.check_bus_load(2, cfg.control_period_s, s)
     msg = str(info.value)
     assert "\n" not in msg
     for words in ("classical CAN 1 Mbit/s at 4000 Hz", "28,000 frames/s", "3,620,000 bit/s",
                   "utilisation 362.0%", "allow_overload", "--can-allow-overload"):
         assert words in msg
     warned = []
-    s = ct.can_settings(cfg, types.SimpleNamespace(can_allow_overload=True))
-    report = ct.check_bus_load(2, cfg.control_period_s, s, warned.append)
+    s = settings_for(cfg, types.SimpleNamespace(can_allow_overload=True))
+    report = cs.check_bus_load(2, cfg.control_period_s, s, warned.append)
     assert report["configured"]["utilisation"] == pytest.approx(3.62)
     assert report["overload_allowed"] and "overloaded" in warned[0]
     assert report["fd"]["utilisation"] == pytest.approx(1.315, abs=1e-3)  # 1 / 8 Mbit/s
@@ -220,12 +245,12 @@ def test_biped_six_joints_at_1khz_fits_can_fd_1_and_8_mbit(tmp_path):
     if (ROOT / "configs" / "biped6.toml").exists():
         cfg = config_with_can(tmp_path, table, "biped6.toml", period=0.001)
         n, period = len(cfg.joints), cfg.control_period_s
-        s = ct.can_settings(cfg, None)
+        s = settings_for(cfg, None)
     else:  # the biped config is another helper's: the same numbers from bus_load
         n, period = 6, 0.001
-        s = ct.CanSettings("zenoh_can", "apac", 1e6, True, 8e6, False, 0.8)
+        s = cs.CanSettings("zenoh_can", "apac", 1e6, True, 8e6, False, 0.8)
     assert n == 6
-    report = ct.check_bus_load(n, period, s)  # no ConfigError: it fits
+    report = cs.check_bus_load(n, period, s)  # no ConfigError: it fits
     conf = report["configured"]
     assert conf["fits"] and conf["utilisation"] == pytest.approx(0.796, abs=1e-3)
     assert conf["frames_per_s"] == 13_000 and conf["bits_per_s"] == 2_849_000
@@ -240,7 +265,7 @@ def test_biped_six_joints_at_1khz_fits_can_fd_1_and_8_mbit(tmp_path):
 
 
 def start_agents(cfg, args, ports, plant, modes):
-    agents = [ports(ct.CanAgentPort(cfg, args, j)) for j in cfg.joints]
+    agents = [ports(agent_port(cfg, args, j)) for j in cfg.joints]
     for a, mode in zip(agents, modes):
         caps = a.query_capabilities(DEADLINE_S)
         assert caps.joint == a.joint and caps.kind == cfg.joints[a.node - 1].drive.kind
@@ -259,7 +284,7 @@ def start_agents(cfg, args, ports, plant, modes):
 def test_lockstep_exchange_over_live_ports(tmp_path, ports, channel, fd):
     cfg = config_with_can(tmp_path, "fd = true\ndata_bitrate = 5e6" if fd else "")
     args = args_for(channel)
-    plant = ports(ct.CanPlantPort(cfg, args, caps_of(cfg)))
+    plant = ports(plant_port(cfg, args, caps_of(cfg)))
     agents = start_agents(cfg, args, ports, plant, ["torque", "torque"])
     states = {a.node: [] for a in agents}
     commands = []
@@ -313,8 +338,8 @@ def test_lockstep_exchange_over_live_ports(tmp_path, ports, channel, fd):
 def test_agent_k_receives_only_its_own_nodes_frames(cfg, ports, channel):
     """The acceptance filters: agent 1 never sees node 2's frames, not even as drops."""
     args = args_for(channel)
-    plant = ports(ct.CanPlantPort(cfg, args, caps_of(cfg)))
-    agents = [ports(ct.CanAgentPort(cfg, args, j)) for j in cfg.joints]
+    plant = ports(plant_port(cfg, args, caps_of(cfg)))
+    agents = [ports(agent_port(cfg, args, j)) for j in cfg.joints]
     assert agents[0].can_filters[0] == {"can_id": 1 << 5, "can_mask": 0x7E0, "extended": False}
     for c in range(10):
         plant.publish_state(1, StateMsg(c, 0.0, 2.0, 0.0, 0.0, 0))  # SYNC + node 2 only
@@ -335,7 +360,7 @@ def test_garbage_frames_are_counted_and_never_reach_the_drive(cfg, ports, channe
     plant_sim = build_plant(cfg)
     stats = BusStats()
     collector = CommandCollector(plant_sim, stats, 2)
-    plant = ports(ct.CanPlantPort(cfg, args, caps_of(cfg)))
+    plant = ports(plant_port(cfg, args, caps_of(cfg)))
     plant.on_command(collector)
     attacker = can.Bus(interface="virtual", channel=channel)
     try:
@@ -409,7 +434,7 @@ def test_garbage_frames_are_counted_and_never_reach_the_drive(cfg, ports, channe
 
 def test_garbage_frames_at_an_agent_never_reach_its_controller(cfg, ports, channel):
     args = args_for(channel)
-    agent = ports(ct.CanAgentPort(cfg, args, cfg.joints[0]))
+    agent = ports(agent_port(cfg, args, cfg.joints[0]))
     seen = []
     agent.on_state(seen.append)
     attacker = can.Bus(interface="virtual", channel=channel, protocol=can.bus.CanProtocol.CAN_FD)
@@ -461,7 +486,7 @@ def test_socketcan_vcan0_lockstep_exchange(tmp_path, ports, fd):
                           + ("fd = true\ndata_bitrate = 5e6\n" if fd else ""))
     args = types.SimpleNamespace(can_interface=None, can_channel=None, can_allow_overload=True,
                                  clock="lockstep")
-    plant = ports(ct.CanPlantPort(cfg, args, caps_of(cfg)))
+    plant = ports(plant_port(cfg, args, caps_of(cfg)))
     assert plant.endpoint == "socketcan:vcan0"
     agents = start_agents(cfg, args, ports, plant, ["torque", "torque"])
     commands = []

@@ -26,7 +26,7 @@ from bus.can import codec as cc
 from bus.can.zenoh_can import ENV_ENDPOINT, ZenohCanBus, decode_wire, encode_wire
 from contract.vocabulary import FAULT_WATCHDOG
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEADLINE_S = 15.0
 
 

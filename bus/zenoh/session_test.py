@@ -29,7 +29,7 @@ from bus.zenoh.session import (
 )
 from contract.messages import CommandMsg, ControlMsg, DriveCapabilities, StateMsg
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "configs" / "zenoh"
 ROBOT = "testbot"
 N_STATES = 20
@@ -248,7 +248,7 @@ def child(role: str, ep: str):
     """Start the child process, yield it, and always reap it (kill by PID if needed)."""
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen(
-        [sys.executable, "-c", "from bus.zenoh_session_test import _child_main; _child_main()"]
+        [sys.executable, "-c", "from bus.zenoh.session_test import _child_main; _child_main()"]
         + [role, ep],
         cwd=REPO,
         env=env,
