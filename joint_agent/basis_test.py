@@ -91,3 +91,33 @@ def test_fourier_basis_is_periodic_continuous_and_orthogonal():
         TimeBasis(7, 1.0, kind="fourier")
     with pytest.raises(ValueError, match="kind"):
         TimeBasis(7, 1.0, period_s=P, kind="legendre")
+
+
+@pytest.mark.parametrize("beta,horizon", [(7, 2.5), (15, 4.0)])
+def test_time_basis_values_are_chebyshev_polynomials_of_mapped_time(beta, horizon):
+    """``TimeBasis(beta, T_h)(t)[n] = T_n(x)`` with ``x = 2 t / T_h - 1`` (clipped to [-1, 1]
+    past the horizon), T_n from numpy's Chebyshev series ``chebval(x, e_n)``."""
+    basis = TimeBasis(beta, horizon_s=horizon)
+    unit = np.eye(beta)
+    ts = [0.0, 0.1 * horizon, 0.3 * horizon, 0.5 * horizon, 0.77 * horizon, horizon,
+          1.6 * horizon]
+    for t in ts:
+        x = min(2.0 * t / horizon - 1.0, 1.0)
+        expected = np.array([np.polynomial.chebyshev.chebval(x, unit[n]) for n in range(beta)])
+        phi = basis(t)
+        assert phi.shape == (beta,)
+        assert np.max(np.abs(phi - expected)) < 1e-12, (t, x, phi, expected)
+    # a point where every T_n, n >= 1, differs from its neighbours: a shifted order fails
+    t = 0.3 * horizon  # x = -0.4
+    assert basis(t)[:3] == pytest.approx([1.0, -0.4, 2 * 0.16 - 1], abs=1e-15)
+
+
+def test_periodic_chebyshev_basis_values_use_the_phase():
+    """The periodic option: ``x = 2 ((t / P) mod 1) - 1``, the same T_n of numpy."""
+    beta, P = 6, 0.8
+    basis = TimeBasis(beta, horizon_s=4.0, period_s=P)
+    unit = np.eye(beta)
+    for t in (0.05, 0.3, 0.7, 1.1, 2.65):
+        x = 2.0 * ((t / P) % 1.0) - 1.0
+        expected = [np.polynomial.chebyshev.chebval(x, unit[n]) for n in range(beta)]
+        assert basis(t) == pytest.approx(expected, abs=1e-12), (t, x)

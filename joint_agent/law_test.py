@@ -133,3 +133,89 @@ def test_bad_gains_give_one_line_errors():
         APACJointController(GAINS, "speed", TC)
     with pytest.raises(ControllerError, match="torque_constant_initial"):
         APACJointController(GAINS, "current", TC)
+
+
+# -- the command against a hand computation of Eq. 15, 24, 31 (no simulation) ------------------
+
+# a measured state and a desired state with e = 0.01 rad, e' = 0.15 rad/s: with Lambda = 75,
+# s = e' + Lambda e = 0.15 + 0.75 = 0.9
+HAND = {"q": 0.51, "qdot": 0.25, "q_d": 0.5, "qdot_d": 0.1, "qddot_d": -2.0}
+HAND_GAINS = APACGains(Lambda=75.0, K=100.0, K_v=50.0, horizon_s=3.0, beta=5)
+
+
+def hand_command(ctrl, t=0.0, current=None):
+    h = HAND
+    return ctrl.command(t, h["q"], h["qdot"], h["q_d"], h["qdot_d"], h["qddot_d"],
+                        current=current)
+
+
+def test_first_torque_command_is_minus_K_s():
+    """Zero weights and Gamma^ = 0 at the start: Eq. 15 reduces to ``tau = -K s`` =
+    -100 * 0.9 = -90 N m (and the PD baseline gives the same)."""
+    ctrl = APACJointController(HAND_GAINS, "torque", TC)
+    assert hand_command(ctrl) == pytest.approx(-90.0, abs=1e-12)
+    assert ctrl.last_sliding_variable == pytest.approx(0.9, abs=1e-12)
+    pd = PDJointController(PDGains(K=100.0, Lambda=75.0), "torque", TC)
+    assert hand_command(pd) == pytest.approx(-90.0, abs=1e-12)
+
+
+def test_first_current_command_divides_minus_K_s_by_the_estimate():
+    """Current mode (Eq. 24), h^(0) = 0.5 N m/A: ``i_d = -K s / h^`` = -90 / 0.5 = -180 A."""
+    ctrl = APACJointController(HAND_GAINS, "current", TC, torque_constant_initial=0.5)
+    assert hand_command(ctrl) == pytest.approx(-180.0, abs=1e-12)
+
+
+def test_first_voltage_command_is_eq31_with_the_K_s_current():
+    """Voltage mode (Eq. 31) with a known h = 2 N m/A and zero voltage weights:
+    ``i_d = -K s / h`` = -45 A; with i = 1 A, ``z = i - i_d`` = 46 A and
+    ``u = -h s - K_v z`` = -1.8 - 50 * 46 = -2301.8 V."""
+    ctrl = APACJointController(HAND_GAINS, "voltage", TC, torque_constant=2.0)
+    assert hand_command(ctrl, current=1.0) == pytest.approx(-2301.8, abs=1e-9)
+    assert ctrl.last_desired_torque == pytest.approx(-90.0, abs=1e-12)
+
+
+def test_torque_command_is_eq15_with_weights_and_sliding_gain():
+    """Eq. 15 in full, ``tau = d^ v' + c^ v + Delta^ - K s - Gamma^ sgn(s)`` with restored
+    weights and Gamma^ = 3, the basis computed here with numpy's Chebyshev series at
+    ``x = 2 t / T_h - 1`` (t = 0.9 s, T_h = 3 s: x = -0.4)."""
+    g = HAND_GAINS
+    ctrl = APACJointController(g, "torque", TC)
+    wD = [0.2, -0.1, 0.05, 0.0, 0.01]
+    wC = [1.0, 0.5, 0.0, -0.25, 0.0]
+    wDelta = [3.0, 0.0, -1.0, 0.0, 0.5]
+    state = ctrl.export_state()
+    state.update(weights_D=wD, weights_C=wC, weights_Delta=wDelta, sliding_gain=3.0)
+    ctrl.restore_state(state)
+    t = 0.9
+    x = 2.0 * t / g.horizon_s - 1.0
+    d_hat, c_hat, delta_hat = (np.polynomial.chebyshev.chebval(x, w) for w in (wD, wC, wDelta))
+    e, e_dot = HAND["q"] - HAND["q_d"], HAND["qdot"] - HAND["qdot_d"]
+    s = e_dot + g.Lambda * e
+    v = HAND["qdot_d"] - g.Lambda * e
+    v_dot = HAND["qddot_d"] - g.Lambda * e_dot
+    expected = d_hat * v_dot + c_hat * v + delta_hat - g.K * s - 3.0 * 1.0
+    assert s > 0 and v == pytest.approx(-0.65) and v_dot == pytest.approx(-13.25)
+    assert hand_command(ctrl, t=t) == pytest.approx(expected, rel=1e-12)
+    # the same state with e and e' of the other sign: s < 0, sgn(s) = -1
+    ctrl.restore_state(state)
+    mirrored = ctrl.command(t, 0.49, -0.05, 0.5, 0.1, -2.0)
+    e, e_dot = -0.01, -0.15
+    s, v, v_dot = e_dot + g.Lambda * e, 0.1 - g.Lambda * e, -2.0 - g.Lambda * e_dot
+    assert s < 0
+    assert mirrored == pytest.approx(d_hat * v_dot + c_hat * v + delta_hat - g.K * s + 3.0,
+                                     rel=1e-12)
+
+
+def test_first_adaptation_step_is_forward_euler_of_eq18():
+    """After the first command: ``Gamma^ = Tc |s| / rho``, ``w^_D = -Tc Q_D phi v' s``,
+    ``w^_C = -Tc Q_C phi v s``, ``w^_Delta = -Tc Q_Delta phi s`` (phi at t = 0: x = -1,
+    T_j(-1) = (-1)^j)."""
+    g = HAND_GAINS
+    ctrl = APACJointController(g, "torque", TC)
+    hand_command(ctrl)
+    s, v, v_dot = 0.9, -0.65, -13.25
+    phi = np.array([(-1.0) ** j for j in range(g.beta)])
+    assert ctrl.sliding_gain == pytest.approx(TC * s / g.rho, rel=1e-12)
+    assert ctrl.weights[0] == pytest.approx(-TC * g.Q_D * v_dot * s * phi, rel=1e-12)
+    assert ctrl.weights[1] == pytest.approx(-TC * g.Q_C * v * s * phi, rel=1e-12)
+    assert ctrl.weights[2] == pytest.approx(-TC * g.Q_Delta * s * phi, rel=1e-12)

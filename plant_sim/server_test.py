@@ -21,7 +21,7 @@ from apac.build import build_plant
 from apac.config import load_config
 from apac.telemetry import RunRecorder
 from bus.messages import CommandMsg
-from plant_sim.server import LoopOptions, serve_plant
+from plant_sim.server import BusStats, CommandCollector, LoopOptions, serve_plant
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "two_link_1khz.toml"
 
@@ -189,3 +189,57 @@ def test_realtime_stops_waiting_for_absent_agents():
     gone = max(a["cycle"] for a in stats.absences)
     assert stats.deadline_misses <= gone  # none after both were declared absent
     assert all(lat < 0.5 * Tc for lat in stats.latencies_s[gone + 1:])
+
+
+def collector_on_two_link():
+    """A CommandCollector on the two-link plant, with the cycles it reported complete."""
+    plant = build_plant(load_config(CONFIG, duration_s=0.01))
+    stats = BusStats()
+    collector = CommandCollector(plant, stats, 2)
+    completed = []
+    collector.on_complete = completed.append
+    return plant, stats, collector, completed
+
+
+def test_collector_counts_a_command_after_its_cycle_closed_as_late_and_never_applies_it():
+    """Cycle 5 is opened and closed (the plant integrates it) before joint 0's command for it
+    arrives: the command is late (``late_commands``, ``dropped["stale"]``), the drive keeps its
+    command, and nothing completes. Then a command for cycle 4 while cycle 6 is open: stale
+    too."""
+    plant, stats, collector, completed = collector_on_two_link()
+    drive = plant.drives[0]
+    collector.open(5, [True, True])
+    assert collector.close() == [False, False]
+    collector(0, CommandMsg(5, "torque", 3.25).encode())  # msgpack bytes, as over Zenoh
+    assert stats.late_commands == 1, f"late_commands = {stats.late_commands}, dropped = " \
+                                     f"{dict(stats.dropped)}"
+    assert stats.dropped == {"stale": 1}
+    assert (drive.command_mode, drive.command_value, drive.command_cycle) == (None, 0.0, None)
+    assert completed == [] and collector.got == [False, False]
+    collector.open(6, [True, True])
+    collector(1, CommandMsg(4, "torque", -1.5))  # decoded, as from a CAN port
+    assert stats.late_commands == 2 and stats.dropped == {"stale": 2}
+    assert plant.drives[1].command_mode is None and plant.drives[1].command_value == 0.0
+    assert collector.got == [False, False] and collector.pending == 2
+
+
+def test_collector_drops_a_future_command_and_applies_the_open_cycles_commands():
+    """While cycle 5 is open, joint 1's command for cycle 6 is ``dropped["future"]`` (not late,
+    not applied); the two commands for cycle 5 are applied, once, and complete the cycle; a
+    second command of joint 0 for cycle 5 is a duplicate."""
+    plant, stats, collector, completed = collector_on_two_link()
+    collector.open(5, [True, True])
+    collector(1, CommandMsg(6, "torque", 7.0).encode())
+    assert stats.dropped == {"future": 1} and stats.late_commands == 0
+    assert plant.drives[1].command_mode is None and plant.drives[1].command_value == 0.0
+    assert collector.got == [False, False] and completed == []
+    collector(0, CommandMsg(5, "torque", 0.75).encode())
+    assert completed == [] and collector.pending == 1
+    collector(1, CommandMsg(5, "torque", -0.5).encode())
+    assert completed == [5]
+    assert [(d.command_mode, d.command_value) for d in plant.drives] == [
+        ("torque", 0.75), ("torque", -0.5)]
+    collector(0, CommandMsg(5, "torque", 9.0).encode())
+    assert plant.drives[0].command_value == 0.75
+    assert stats.dropped == {"future": 1, "duplicate": 1} and stats.late_commands == 0
+    assert collector.close() == [True, True] and completed == [5]

@@ -80,9 +80,7 @@ class PlantSimulator:
         self._h = self.control_period_s / self.substeps
         self._decay_half = np.exp(-rate * 0.5 * self._h)
         self._bridge_B_over_R = self._bridge * model.B / model.R
-        self._coulomb = model.coulomb
-        self._viscous = model.viscous
-        self._inv_coulomb_velocity = 1.0 / model.coulomb_velocity
+        self._friction = model.friction_torque
         self._pin_model = model.pin_model
         self._aba = pin.aba
 
@@ -131,8 +129,7 @@ class PlantSimulator:
 
     def _acceleration(self, q, qdot, tau_motor):
         # links + rotors: D(q) q'' = tau_m - C q' - g - tau_f(q')      (Eq. 9a)
-        tau = tau_motor - (self._coulomb * np.tanh(qdot * self._inv_coulomb_velocity)
-                           + self._viscous * qdot)
+        tau = tau_motor - self._friction(qdot)
         return self._aba(self._pin_model, self.data, q, qdot, tau)
 
     def _rk4_step(self, tau_motor):

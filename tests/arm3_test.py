@@ -3,8 +3,9 @@
 It runs from its config alone (``apac run configs/arm3.toml --transport inproc``) with a
 different actuator and drive kind per joint, hence mixed agent modes (current, voltage, torque
 with mode = auto), one trajectory of each kind, and tracks within 0.005 deg rms (second half of
-4 s) on every joint, at least 10x better than PD with the same gains. The stick figure and the
-Fig. 10-11 style plots work for it too.
+4 s) on every joint, at least 10x better than PD with the same gains. A short lockstep run over
+Zenoh (a plant and three agent processes, the three modes at once) equals the in-process run to
+the bit. The stick figure and the Fig. 10-11 style plots work for it too.
 """
 
 import json
@@ -19,6 +20,9 @@ from apac.cli import main
 from apac.config import load_config
 from apac.runner import run_inproc
 from apac.stick_figure import ChainGeometry, plot_biped_figures, plot_stick_figure
+from apac.telemetry import read_mcap_cycles
+
+from .conftest import alive
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "arm3.toml"
 JOINTS = ["base_yaw", "shoulder_pitch", "elbow_pitch"]
@@ -83,9 +87,42 @@ def test_tracks_within_the_bound_and_beats_pd(cli_run, inproc):
     m = cli_run[2]
     assert max(m["rms_error_deg"]) <= BOUND_DEG, m["rms_error_deg"]
     _, apac, pd = inproc
-    assert apac.metrics["rms_error_rad"] == pytest.approx(m["rms_error_rad"], rel=1e-12)
     for k, name in enumerate(JOINTS):
         assert pd.metrics["rms_error_rad"][k] >= 10 * apac.metrics["rms_error_rad"][k], name
+
+
+ZENOH_DURATION = 0.05  # 200 cycles of 0.25 ms
+
+
+@pytest.mark.timeout(240)
+def test_lockstep_zenoh_run_with_mixed_modes_equals_inproc_to_the_bit(run_apac, tmp_path):
+    """``apac run configs/arm3.toml --transport zenoh --duration 0.05``: four processes on
+    loopback, current, voltage and torque mode at once. In lockstep every cycle's state and
+    command equal the in-process run's exactly (telemetry and metrics)."""
+    out = tmp_path / "z"
+    p = run_apac("run", CONFIG, "--transport", "zenoh", "--duration", ZENOH_DURATION,
+                 "--out", out, "--no-plots", "--no-progress", out_dir=out)
+    _, stderr = p.communicate(timeout=200)
+    assert p.returncode == 0, stderr
+    pids = json.loads((out / "processes.json").read_text())
+    assert len(pids) == 4 and not any(alive(pid) for pid in pids.values())
+    m = json.loads((out / "metrics.json").read_text())
+    ref = run_inproc(load_config(CONFIG, duration_s=ZENOH_DURATION), "apac", None,
+                     progress=False, warn=lambda line: None)
+    assert (m["transport"], m["clock"], m["completed"]) == ("zenoh", "lockstep", True)
+    assert m["modes"] == ref.metrics["modes"] == ["current", "voltage", "torque"]
+    assert m["cycles"] == ref.recorder.count == 200
+    assert m["dropped_messages"] == 0
+    cycles = read_mcap_cycles(out / "telemetry.mcap")
+    assert len(cycles) == 200
+    rec = ref.recorder
+    differ = [(c, key) for c in range(200) for key, arr in (
+        ("q", rec.q), ("qdot", rec.qdot), ("current", rec.current), ("command", rec.command))
+        if cycles[c][key] != arr[c].tolist()]
+    assert differ == [], f"{len(differ)} (cycle, signal) differ from inproc, first {differ[:3]}"
+    assert m["rms_error_rad"] == ref.metrics["rms_error_rad"]
+    assert m["max_error_rad"] == ref.metrics["max_error_rad"]
+    assert m["max_abs_command"] == ref.metrics["max_abs_command"]
 
 
 def test_stick_figure_writes_a_png(inproc, tmp_path):

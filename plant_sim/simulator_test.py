@@ -1,0 +1,144 @@
+"""The plant simulator's link integrator and the friction it applies, on a one-joint pendulum.
+
+The pendulum is a URDF written into ``tmp_path``: one revolute joint about z, a 1 kg link
+with its centre of mass 0.5 m along x and ``I_zz = 0.02 kg m^2`` about it, so the joint
+inertia is ``0.02 + 1 * 0.5^2 = 0.27 kg m^2`` plus the reflected rotor inertia. Its drive is a
+torque drive commanded zero: the armature current starts at zero and its exact electrical
+half steps keep it at zero, so every step of :class:`PlantSimulator` is the link step alone.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from plant_sim.drive import Drive, DriveConfig
+from plant_sim.model import ActuatorParams, RobotModel
+from plant_sim.simulator import PlantSimulator
+
+PENDULUM_URDF = """<?xml version="1.0"?>
+<robot name="pendulum">
+  <link name="base"/>
+  <link name="arm">
+    <inertial>
+      <origin xyz="0.5 0 0" rpy="0 0 0"/>
+      <mass value="1.0"/>
+      <inertia ixx="0.0001" ixy="0" ixz="0" iyy="0.02" iyz="0" izz="0.02"/>
+    </inertial>
+  </link>
+  <joint name="hinge" type="revolute">
+    <parent link="base"/>
+    <child link="arm"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-100" upper="100" effort="1000" velocity="1000"/>
+  </joint>
+</robot>
+"""
+LINK_INERTIA = 0.02 + 1.0 * 0.5 ** 2  # about the joint [kg m^2]
+
+
+def pendulum(tmp_path, gravity=(0.0, -9.81, 0.0), **actuator) -> RobotModel:
+    """The one-joint pendulum of the module doc (gravity along -y: it swings in x-y)."""
+    path = tmp_path / "pendulum.urdf"
+    path.write_text(PENDULUM_URDF)
+    return RobotModel.from_urdf(path, {"hinge": ActuatorParams(**actuator)}, gravity=gravity)
+
+
+def simulator(model: RobotModel, control_period_s: float, substeps: int, q0: float,
+              qdot0: float) -> PlantSimulator:
+    """A simulator whose torque drive stays at zero command (no watchdog in the way)."""
+    drive = Drive("hinge", DriveConfig("torque", watchdog_s=1e9), model.actuators[0])
+    return PlantSimulator(model, [drive], control_period_s, substeps=substeps,
+                          integrator="rk4", q0=[q0], qdot0=[qdot0])
+
+
+def final_state(model, substeps: int, cycles: int, control_period_s: float, q0: float,
+                qdot0: float) -> np.ndarray:
+    sim = simulator(model, control_period_s, substeps, q0, qdot0)
+    for _ in range(cycles):
+        sim.advance()
+    assert sim.current[0] == 0.0  # the electrical part stayed out of the way
+    return np.array([sim.q[0], sim.qdot[0]])
+
+
+def test_rk4_link_step_is_fourth_order_on_a_large_swing(tmp_path):
+    """A swing of 90 degrees amplitude (released horizontal, at rest) of the pendulum over 1 s,
+    at h = Tc / substeps = 20, 10, 5 ms, against the same run at h = 20 ms / 64: halving h
+    must divide the error by ~16 (fourth order). A second-order scheme (e.g. the midpoint
+    rule, or equal weights 1/4, in place of the 1/6, 1/3, 1/3, 1/6 weights) divides it by
+    ~4."""
+    model = pendulum(tmp_path)
+    Tc, cycles = 0.02, 50
+    ref = final_state(model, 64, cycles, Tc, 0.0, 0.0)
+    # it swung through the bottom (-pi/2) and is on its way back from the far side (-pi)
+    assert -math.pi < ref[0] < -math.pi / 2 and ref[1] > 1.0, ref
+    errors = [float(np.max(np.abs(final_state(model, n, cycles, Tc, 0.0, 0.0) - ref)))
+              for n in (1, 2, 4)]
+    ratios = [errors[0] / errors[1], errors[1] / errors[2]]
+    orders = [math.log2(r) for r in ratios]
+    assert min(ratios) > 10.0, (errors, orders)
+    assert all(3.5 < p < 4.6 for p in orders), (errors, orders)
+    assert 1e-8 < errors[2] < errors[1] < errors[0] < 1e-3, errors
+
+
+def test_rk4_link_step_against_the_closed_form_viscous_decay(tmp_path):
+    """No gravity, viscous friction only: ``I q'' = -B_v q'`` has ``q'(t) = v0 exp(-t/tau)``,
+    ``q(t) = q0 + v0 tau (1 - exp(-t/tau))`` with ``tau = I / B_v`` = 0.1 s here; the error
+    at t = 0.5 s must fall ~16x per halving of h."""
+    B_v, rotor = 2.7, 0.0
+    model = pendulum(tmp_path, gravity=(0.0, 0.0, 0.0), viscous_friction=B_v,
+                     rotor_inertia=rotor)
+    tau = (LINK_INERTIA + rotor) / B_v
+    Tc, cycles, q0, v0 = 0.025, 20, 0.3, 4.0
+    t = Tc * cycles
+    exact = np.array([q0 + v0 * tau * (1.0 - math.exp(-t / tau)), v0 * math.exp(-t / tau)])
+    errors = [float(np.max(np.abs(final_state(model, n, cycles, Tc, q0, v0) - exact)))
+              for n in (1, 2, 4)]
+    ratios = [errors[0] / errors[1], errors[1] / errors[2]]
+    assert min(ratios) > 10.0, (errors, ratios)
+    assert errors[0] < 1e-3, errors
+
+
+def test_simulator_applies_the_sliding_friction_exactly(tmp_path):
+    """No gravity, B_c = B_v = 0.5, moving at q' >> v_eps (tanh = 1): ``I q'' = -B_c - B_v q'``
+    with ``I`` = 0.27 + rotor 0.03 = 0.30 kg m^2, so ``q'(t) = (v0 + B_c/B_v) exp(-t B_v/I) -
+    B_c/B_v`` and ``q(t) = q0 + (v0 + B_c/B_v)(I/B_v)(1 - exp(-t B_v/I)) - (B_c/B_v) t``."""
+    B_c, B_v, rotor = 0.5, 0.5, 0.03
+    model = pendulum(tmp_path, gravity=(0.0, 0.0, 0.0), coulomb_friction=B_c,
+                     viscous_friction=B_v, rotor_inertia=rotor)
+    inertia = LINK_INERTIA + rotor
+    for sign in (1.0, -1.0):  # friction is odd
+        v0, q0 = 2.0 * sign, 0.1
+        sim = simulator(model, 0.001, 1, q0, v0)
+        for _ in range(400):
+            sim.advance()
+        t = sim.t
+        r = B_c / B_v * sign
+        decay = math.exp(-t * B_v / inertia)
+        q_exact = q0 + (v0 + r) * (inertia / B_v) * (1.0 - decay) - r * t
+        v_exact = (v0 + r) * decay - r
+        assert 0.5 < abs(v_exact) < 0.6  # still sliding, well slowed down
+        assert sim.qdot[0] == pytest.approx(v_exact, abs=1e-10)
+        assert sim.q[0] == pytest.approx(q_exact, abs=1e-10)
+
+
+@pytest.mark.parametrize("v0", [2e-4, -5e-4, 1.5e-3])
+def test_simulator_applies_the_smoothed_coulomb_friction(tmp_path, v0):
+    """Near rest, in the tanh boundary layer (v_eps = 1e-3 rad/s): one 0.1 us step
+    gives the acceleration ``-(B_c tanh(q'/v_eps) + B_v q') / I`` at the initial state (to
+    1e-3: the step is far shorter than the layer's time constant I v_eps / B_c = 0.6 ms)."""
+    B_c, B_v, rotor, v_eps = 0.5, 0.5, 0.03, 1e-3
+    path = tmp_path / "pendulum.urdf"
+    path.write_text(PENDULUM_URDF)
+    act = ActuatorParams(coulomb_friction=B_c, viscous_friction=B_v, rotor_inertia=rotor)
+    model = RobotModel.from_urdf(path, {"hinge": act}, gravity=(0.0, 0.0, 0.0),
+                                 coulomb_velocity=v_eps)
+    h = 1e-7
+    sim = simulator(model, h, 1, 0.0, v0)
+    sim.advance()
+    measured = (sim.qdot[0] - v0) / h
+    expected = -(B_c * math.tanh(v0 / v_eps) + B_v * v0) / (LINK_INERTIA + rotor)
+    assert measured == pytest.approx(expected, rel=1e-3)
