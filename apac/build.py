@@ -73,8 +73,9 @@ def build_agent_core(cfg: RunConfig, joint: JointConfig, controller: str,
 
 
 def sampled_data_warnings(cfg: RunConfig, model: RobotModel, modes: list[str]) -> list[str]:
-    """``docs/DESIGN.md`` section 3: continuous-time gains need ``K Tc / d_kk`` and ``K_v Tc / L_k`` well
-    below 1. Returns one warning line per violation (empty when the period is fine).
+    """Continuous-time gains need ``K Tc / d_kk`` and ``K_v Tc / L_k`` well below 1
+    (``docs/DESIGN.md`` section 3). Returns one warning line per violation (empty when the
+    period is fine).
 
     ``d_kk`` is the smallest diagonal inertia seen along the reference (sampled).
     """
@@ -110,8 +111,9 @@ def reference_cycle_latency_s(n_agents: int) -> float:
 
 
 def realtime_bus_warnings(cfg: RunConfig, transport: str) -> list[str]:
-    """``docs/DESIGN.md`` section 3: a real-time run over a bus is limited by the bus round trip. Warn,
-    with the numbers, when the deadline window is shorter than a cycle over the bus takes."""
+    """A real-time run over a bus is limited by the bus round trip (``docs/DESIGN.md``
+    section 4). Warn, with the numbers, when the deadline window is shorter than a cycle over
+    the bus takes."""
     if transport != "zenoh":
         return []
     n = len(cfg.joints)
