@@ -1,8 +1,8 @@
 <?xml version="1.0"?>
 <!-- Six-link planar biped in single support: the paper's case study 4.2 (Al-Shuka & Song).
 
-     ASSUMPTIONS (DESIGN.md section 3; the paper borrows the parameters from its ref. [58], which
-     is not at hand): the link table of DESIGN.md section 3, masses / lengths / COM / inertia.
+     ASSUMPTIONS (docs/DESIGN.md section 3; the paper borrows the parameters from its ref. [58], which
+     is not at hand): the link table of docs/DESIGN.md section 3, masses / lengths / COM / inertia.
 
      Frame and sign conventions
      - The stance foot is the fixed base ("stance_foot", massless: it does not move). The stance

@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!-- Two-link planar arm of the paper's case study 4.1 (parameters: ASSUMPTIONS of this project,
-     DESIGN.md section 3; the paper borrows them from its ref. [27], not at hand).
+     docs/DESIGN.md section 3; the paper borrows them from its ref. [27], not at hand).
      Links along +x at q = 0 (arm horizontal), joint axes along +z; the config sets gravity
      9.81 m/s^2 along -y, so the arm moves in the vertical x-y plane.
      m = 0.5 kg, l = 0.75 m, COM at 0.375 m, I_zz about the COM = 0.0234 kg m^2 (each link). -->

@@ -1,4 +1,4 @@
-"""The electrically driven robot (paper Eq. 8-10; DESIGN section 1), on Pinocchio.
+"""The electrically driven robot (paper Eq. 8-10; docs/DESIGN.md section 1), on Pinocchio.
 
 Split as in Pinocchio: :class:`RobotModel` is constant (kinematic tree, inertias, actuator
 constants); the mutable workspace is a ``pinocchio.Data`` created by

@@ -1,4 +1,4 @@
-"""Acceptance: the six-link biped in single support (paper Section 4.2; DESIGN section 3).
+"""Acceptance: the six-link biped in single support (paper Section 4.2; docs/DESIGN.md section 3).
 
 - ``configs/biped6.toml`` (the paper's gains): 4 s, stable in torque and in voltage mode, rms
   error over the second half at least 5x lower than decoupled PD with the same K and Lambda on
