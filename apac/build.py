@@ -60,6 +60,7 @@ def build_agent_core(cfg: RunConfig, joint: JointConfig, controller: str,
         raise ConfigError(f"--controller = {controller!r}: must be apac or pd")
     mode = select_mode(joint.mode, capabilities)
     h_known = capabilities.torque_constant if capabilities.torque_constant_known else None
+    law: APACJointController | PDJointController
     if controller == "apac":
         law = APACJointController(
             joint.apac, mode, cfg.control_period_s,

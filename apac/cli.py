@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from bus import registry
 from contract.errors import EXIT_INTERRUPTED, ApacError, InputError
@@ -21,6 +22,10 @@ from contract.vocabulary import CLOCKS, DRIVE_KINDS, MODES
 
 from .config import RunConfig, load_config
 from .run.options import Options
+
+if TYPE_CHECKING:
+    from .run.common import RunOutcome
+    from .telemetry import RunRecorder
 
 
 class UsageError(InputError):
@@ -138,7 +143,7 @@ def cmd_run(opts: Options) -> int:
     return 0 if outcome.metrics.get("completed", True) else 1
 
 
-def _plots(cfg, outcome, out: Path) -> None:
+def _plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
     """errors.png, commands.png, and for a multi-joint robot the paper's Fig. 10-11 style
     plots (errors, armature voltages) and a stick figure of its motion."""
     from .plots import plot_cycle_latency, plot_run
@@ -170,6 +175,8 @@ def cmd_compare(opts: Options) -> int:
 
     cfg = _load(opts)
     out = opts.out or Path("runs") / f"{cfg.robot}-compare"
+    recs: dict[str, RunRecorder]
+    summary: dict[str, Any]
     recs, summary = {}, {}
     for ctrl in ("apac", "pd"):
         o = run_inproc(cfg, ctrl, out / ctrl, progress=opts.progress, warn=_warn)

@@ -30,6 +30,7 @@ import math
 import tomllib
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
+from typing import Any, TypeVar
 
 import pinocchio as pin
 
@@ -376,7 +377,10 @@ def make_reference(spec: dict, key: str):
                                    spec["start_time_s"])
 
 
-def _table(cls, prefix: str, table) -> object:
+_T = TypeVar("_T")
+
+
+def _table(cls: type[_T], prefix: str, table: Any) -> _T:
     """Validate a table against ``cls``'s schema and build ``cls`` from it."""
     values = check_table(prefix, table, schema_of(cls))
     try:
@@ -388,6 +392,7 @@ def _table(cls, prefix: str, table) -> object:
 def _transport(table) -> TransportConfig:
     """``[transport]`` and its sub-tables, typed."""
     top = check_table("transport", table, TRANSPORT)
+    sub: dict[str, Any]
     sub = {"zenoh": _table(ZenohSettings, "transport.zenoh", top.pop("zenoh")),
            "can": _table(CanSettings, "transport.can", top.pop("can")),
            "faults": _table(FaultsConfig, "transport.faults", top.pop("faults"))}

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -252,9 +253,9 @@ def armature_voltage(recorder, model) -> np.ndarray:
     return model.L * di + model.R * i + model.B * qdot
 
 
-def _step_window(recorder, step_s: float | None) -> tuple[float, float] | None:
+def _step_window(recorder, step_s: float | None) -> tuple[float, float]:
     """The first ``step_s`` of the last period of the longest periodic reference."""
-    periods = [getattr(r, "period_s", None) for r in recorder.references]
+    periods: list[Any] = [getattr(r, "period_s", None) for r in recorder.references]
     periods = [p for p in periods if p]
     end = (recorder.count - 1) * recorder.control_period_s
     if not periods:

@@ -133,6 +133,7 @@ class RunRecorder:
                                "command": cmd[r], "fault": fault[r]}, option=opt), ns,
                 sequence=c)
         self._flushed = stop
+        assert self._file is not None  # open while there is a writer
         self._file.flush()
 
     def close(self) -> None:
@@ -140,6 +141,7 @@ class RunRecorder:
         if self._writer is not None:
             self.flush()
             self._writer.finish()
+            assert self._file is not None  # open while there is a writer
             self._file.close()
             self._writer = None
 

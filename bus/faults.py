@@ -14,12 +14,17 @@ import random
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+from contract.messages import CommandMsg, StateMsg
+from contract.ports import CommandHandler, PlantPort
 
 
 class _DelayLine:
     """Delivers ``fn(*args)`` after a delay, on one worker thread, in due-time order."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._heap: list = []
         self._cv = threading.Condition()
         self._seq = 0
@@ -27,7 +32,7 @@ class _DelayLine:
         self._thread = threading.Thread(target=self._run, daemon=True, name="delay-line")
         self._thread.start()
 
-    def schedule(self, due: float, fn, *args) -> None:
+    def schedule(self, due: float, fn: Callable[..., Any], *args: Any) -> None:
         with self._cv:
             self._seq += 1
             heapq.heappush(self._heap, (due, self._seq, fn, args))
@@ -66,8 +71,8 @@ class FaultInjectingPlantPort:
         Seed of the loss processes (reproducible runs).
     """
 
-    def __init__(self, port, drop_state=0.0, drop_command=0.0, delay_s=0.0, jitter_s=0.0,
-                 seed=1):
+    def __init__(self, port: PlantPort, drop_state: float = 0.0, drop_command: float = 0.0,
+                 delay_s: float = 0.0, jitter_s: float = 0.0, seed: int = 1) -> None:
         self._port = port
         self.drop_state = float(drop_state)
         self.drop_command = float(drop_command)
@@ -78,21 +83,21 @@ class FaultInjectingPlantPort:
         self.injected: Counter = Counter()
         self._delay = _DelayLine() if (delay_s > 0 or jitter_s > 0) else None
 
-    def __getattr__(self, name):
+    def __getattr__(self, name: str) -> Any:
         return getattr(self._port, name)
 
-    def publish_state(self, k, msg) -> None:
+    def publish_state(self, k: int, msg: StateMsg) -> None:
         if self.drop_state and self._state_rng.random() < self.drop_state:
             self.injected["states_dropped"] += 1
             return
         self._port.publish_state(k, msg)
 
-    def on_command(self, handler) -> None:
+    def on_command(self, handler: CommandHandler | None) -> None:
         if handler is None:
             self._port.on_command(None)
             return
 
-        def lossy(k, payload):
+        def lossy(k: int, payload: bytes | CommandMsg) -> None:
             rng = self._command_rng
             if self.drop_command and rng.random() < self.drop_command:
                 self.injected["commands_dropped"] += 1
@@ -106,8 +111,8 @@ class FaultInjectingPlantPort:
 
         self._port.on_command(lossy)
 
-    def metrics_extra(self) -> dict:
-        extra = getattr(self._port, "metrics_extra", lambda: {})()
+    def metrics_extra(self) -> dict[str, Any]:
+        extra: dict[str, Any] = getattr(self._port, "metrics_extra", lambda: {})()
         return {**extra, "injected": dict(self.injected),
                 "injection": {"drop_state": self.drop_state, "drop_command": self.drop_command,
                               "delay_s": self.delay_s, "jitter_s": self.jitter_s}}

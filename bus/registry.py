@@ -115,7 +115,8 @@ def _opened(what: str, open_port: Callable[[], Any]) -> Any:
                        "wrong credentials, or the ACL refuses this user?)") from None
 
 
-def _zenoh_plant(s: PortSettings, caps: Sequence[DriveCapabilities], warn) -> PlantPort:
+def _zenoh_plant(s: PortSettings, caps: Sequence[DriveCapabilities],
+                 warn: Callable[[str], Any]) -> PlantPort:
     cls = _lazy("bus.zenoh.ports", "ZenohPlantPort")
     return _opened("plant", lambda: cls(s.robot, list(s.joints), list(caps),
                                         **s.zenoh_kwargs()))
@@ -126,7 +127,8 @@ def _zenoh_agent(s: PortSettings, joint: str) -> AgentPort:
     return _opened(f"agent {joint}", lambda: cls(s.robot, joint, **s.zenoh_kwargs()))
 
 
-def _can_plant(s: PortSettings, caps: Sequence[DriveCapabilities], warn) -> PlantPort:
+def _can_plant(s: PortSettings, caps: Sequence[DriveCapabilities],
+               warn: Callable[[str], Any]) -> PlantPort:
     cls = _lazy("bus.can.ports", "CanPlantPort")
     return _opened("plant", lambda: cls(s.can, list(s.joints), s.control_period_s, list(caps),
                                         s.clock, warn))
@@ -138,7 +140,7 @@ def _can_agent(s: PortSettings, joint: str) -> AgentPort:
                                                  s.control_period_s))
 
 
-def _can_environment(s: PortSettings, warn) -> dict[str, str]:
+def _can_environment(s: PortSettings, warn: Callable[[str], Any]) -> dict[str, str]:
     return supervisor_env(s.can, len(s.joints), s.control_period_s, s.clock, warn)
 
 

@@ -32,7 +32,7 @@ class ApacError(Exception):
 
     exit_code: int = EXIT_FAILED
 
-    def __init__(self, message: str = "", exit_code: int | None = None):
+    def __init__(self, message: str = "", exit_code: int | None = None) -> None:
         super().__init__(message)
         if exit_code is not None:
             self.exit_code = exit_code

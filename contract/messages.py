@@ -173,14 +173,14 @@ def _key_error(name: str, d: dict, keys: frozenset[str]) -> MessageError:
 _new = object.__new__
 
 
-def _build(cls: type, d: dict) -> Any:
+def _build(cls: type[_Codec], d: dict) -> Any:
     """Instantiate ``cls`` from a dict whose keys were checked, then validate it.
 
     Equivalent to ``cls(**d)`` without ``"v"``, but twice as fast: a frozen dataclass'
     ``__init__`` goes through ``object.__setattr__`` for each field, while this sets the
     slots through their descriptors.
     """
-    obj = _new(cls)
+    obj: Any = _new(cls)
     for name, setter in cls._SETTERS:
         setter(obj, d[name])
     obj.__post_init__()
@@ -289,7 +289,7 @@ class StateMsg(_Codec):
         """Full validation with int -> float conversion and a precise error."""
         n = "StateMsg"
         _int(n, "cycle", self.cycle, 0, "an int in [0, 2**64)")
-        x = self.t
+        x: float | None = self.t
         _set_float(self, "t", x, _float(n, "t", x, "a finite float >= 0"))
         if self.t < 0.0:
             raise _fail(n, "t", x, "a finite float >= 0")

@@ -12,10 +12,17 @@ import math
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 from contract.errors import RunError
 from contract.messages import CommandMsg, ControlMsg, MessageError, StateMsg
+
+if TYPE_CHECKING:
+    from contract.ports import AgentEvent, AgentPort
+
+    from .core import JointAgentCore
 
 
 class AgentRunError(RunError):
@@ -35,7 +42,8 @@ class StateHandler:
     """Joint k's per-cycle work, run on the bus thread for every state sample: decode, check,
     step the law, send the command (no thread hand-off on the hot path)."""
 
-    def __init__(self, core, port, mode: str, stats: AgentStats, on_cycle=None):
+    def __init__(self, core: JointAgentCore, port: AgentPort, mode: str, stats: AgentStats,
+                 on_cycle: Callable[[int], Any] | None = None) -> None:
         self.core = core
         self.port = port
         self.mode = mode
@@ -45,7 +53,7 @@ class StateHandler:
         self.last_time = time.monotonic()
         self.error: BaseException | None = None
 
-    def __call__(self, payload) -> None:
+    def __call__(self, payload: bytes | StateMsg) -> None:
         """Handle one state: msgpack bytes (Zenoh) or a ``StateMsg`` (CAN ports assemble it
         from the cycle's frames)."""
         stats = self.stats
@@ -75,9 +83,12 @@ class StateHandler:
                 self.on_cycle(st.cycle)
 
 
-def run_agent(core, port, mode: str, pid: int, start_timeout_s: float = 60.0,
-              state_timeout_s: float = 30.0, on_cycle=None, should_stop=lambda: False,
-              stats: AgentStats | None = None, on_started=None) -> AgentStats:
+def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,
+              start_timeout_s: float = 60.0, state_timeout_s: float = 30.0,
+              on_cycle: Callable[[int], Any] | None = None,
+              should_stop: Callable[[], bool] = lambda: False,
+              stats: AgentStats | None = None,
+              on_started: Callable[[], Any] | None = None) -> AgentStats:
     """Serve joint ``core.name`` until the plant says stop.
 
     Parameters
@@ -146,7 +157,7 @@ def run_agent(core, port, mode: str, pid: int, start_timeout_s: float = 60.0,
         port.on_state(None)
 
 
-def _is_stop(ev, stats: AgentStats) -> bool:
+def _is_stop(ev: AgentEvent, stats: AgentStats) -> bool:
     kind, payload = ev
     if kind != "control":
         return False

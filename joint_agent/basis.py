@@ -131,7 +131,9 @@ class TimeBasis:
         """Map time ``t`` onto the Chebyshev interval [-1, 1] (fourier: the phase angle
         ``theta`` in [0, 2 pi))."""
         if self.kind == "fourier":
-            return 2.0 * math.pi * ((t / self.period_s) % 1.0)
+            # period_s is set whenever kind is fourier (checked in __init__); no assert on
+            # this per-step path
+            return 2.0 * math.pi * ((t / self.period_s) % 1.0)  # type: ignore[operator]
         if self.period_s is not None:
             phase = (t / self.period_s) % 1.0
             return 2.0 * phase - 1.0

@@ -163,6 +163,7 @@ class APACJointController:
         self.control_period_s = float(control_period_s)
         self.torque_constant_known = torque_constant is not None
         if self.torque_constant_known:
+            assert torque_constant is not None
             h0 = float(torque_constant)
         elif torque_constant_initial is not None:
             h0 = float(torque_constant_initial)

@@ -20,12 +20,43 @@ import math
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
 
 from contract.errors import RunError
 from contract.messages import ClearFaultMsg, CommandMsg, MessageError, ReadyMsg, StateMsg
 from contract.settings import setting
 from contract.vocabulary import CLOCKS
+
+if TYPE_CHECKING:
+    from contract.ports import PlantPort
+
+    from .simulator import PlantSimulator
+
+
+class Recorder(Protocol):
+    """What the loop needs of its telemetry recorder (``apac.telemetry.RunRecorder``)."""
+
+    count: int
+    flush_cycles: int
+
+    def record(self, q: Any, qdot: Any, current: Any, command: Any, fault: Any,
+               autoflush: bool = True) -> None: ...
+
+    def pending(self) -> int: ...
+
+    def flush(self, max_cycles: int | None = None) -> None: ...
+
+
+class Progress(Protocol):
+    """A progress bar (``tqdm``): ``update(n)`` advances it by n."""
+
+    def update(self, n: int) -> object: ...
+
+
+OnFault = Callable[[int, "PlantSimulator"], Any]
+"""``on_fault(joint_index, plant)``: a drive latched a watchdog fault."""
 
 
 class PlantRunError(RunError):
@@ -83,7 +114,7 @@ class LoopOptions:
                                 doc="a latched drive: the other joints continue, or stop")
 
 
-def wait_ready(port, joints, timeout_s: float) -> list[str]:
+def wait_ready(port: PlantPort, joints: Sequence[str], timeout_s: float) -> list[str]:
     """Start barrier: every agent's ReadyMsg (its selected mode) before t = 0."""
     modes: list[str | None] = [None] * len(joints)
     deadline = time.monotonic() + timeout_s
@@ -114,7 +145,7 @@ class CommandCollector:
     as late and never applied.
     """
 
-    def __init__(self, plant, stats: BusStats, n: int):
+    def __init__(self, plant: PlantSimulator, stats: BusStats, n: int) -> None:
         self._plant = plant
         self._stats = stats
         self._n = n
@@ -123,9 +154,10 @@ class CommandCollector:
         self.got = [False] * n
         self.pending = 0
         self.present = [True] * n
-        self.on_complete = None  # on_complete(cycle): bus thread, lock released, all in
+        # on_complete(cycle): bus thread, lock released, all in
+        self.on_complete: Callable[[int], None] | None = None
 
-    def open(self, cycle: int, present) -> None:
+    def open(self, cycle: int, present: Sequence[bool]) -> None:
         """Open ``cycle``: wait for the joints marked present (absent agents are not waited
         for, their late commands are still applied)."""
         with self._lock:
@@ -139,7 +171,7 @@ class CommandCollector:
             self.cycle = -1
             return list(self.got)
 
-    def __call__(self, k: int, payload) -> None:
+    def __call__(self, k: int, payload: bytes | CommandMsg) -> None:
         """Handle joint k's command: msgpack bytes (Zenoh) or a decoded ``CommandMsg`` (CAN
         ports decode and check frames themselves)."""
         stats = self._stats
@@ -180,8 +212,9 @@ class _Cycles:
     """The per-cycle steps shared by both clocks: begin (sample, publish) and finish (held
     commands, absences, events, record, integrate, fault policy)."""
 
-    def __init__(self, plant, port, recorder, joints, cycles, opts, on_fault, stats,
-                 collector):
+    def __init__(self, plant: PlantSimulator, port: PlantPort, recorder: Recorder,
+                 joints: Sequence[str], cycles: int, opts: LoopOptions, on_fault: OnFault | None,
+                 stats: BusStats, collector: CommandCollector) -> None:
         self.plant, self.port, self.recorder = plant, port, recorder
         self.joints, self.cycles, self.opts = joints, cycles, opts
         self.on_fault, self.stats, self.collector = on_fault, stats, collector
@@ -190,7 +223,7 @@ class _Cycles:
         self.last_heard = [time.perf_counter()] * n
         self.c = 0
         self.t_sent = 0.0
-        self.sample = None
+        self.sample: tuple[list[float], list[float], list[float], list[int]] | None = None
         self.finished = False  # the run is over (all cycles, or stopped by policy)
 
     def begin(self, c: int) -> None:
@@ -236,6 +269,7 @@ class _Cycles:
                     stats.absences.append({"joint": joints[k], "cycle": c,
                                            "t_s": c * plant.control_period_s})
         _handle_events(self.port, plant, joints, self.present, self.last_heard, now, stats)
+        assert self.sample is not None  # set by begin()
         q, qdot, cur, faults = self.sample
         drives = plant.drives
         self.recorder.record(q, qdot, cur, [d.command_value for d in drives], faults,
@@ -258,8 +292,10 @@ class _Cycles:
         return ", ".join(j for k, j in enumerate(self.joints) if self.present[k] and not got[k])
 
 
-def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOptions,
-                on_fault=None, should_stop=lambda: False, progress=None) -> BusStats:
+def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
+                joints: Sequence[str], modes: Sequence[str], cycles: int, opts: LoopOptions,
+                on_fault: OnFault | None = None, should_stop: Callable[[], bool] = lambda: False,
+                progress: Progress | None = None) -> BusStats:
     """Run ``cycles`` control cycles of ``plant`` over ``port``.
 
     Lockstep is event driven: the bus thread that delivers the last command of cycle c
@@ -306,7 +342,7 @@ def serve_plant(plant, port, recorder, joints, modes, cycles: int, opts: LoopOpt
 
 
 class _ProgressFeed:
-    def __init__(self, bar, recorder):
+    def __init__(self, bar: Progress | None, recorder: Recorder) -> None:
         self.bar, self.recorder, self.shown = bar, recorder, 0
 
     def __call__(self) -> None:
@@ -317,11 +353,11 @@ class _ProgressFeed:
                 self.shown = n
 
 
-def _lockstep(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
-              progress=None) -> None:
+def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptions,
+              should_stop: Callable[[], bool], progress: Progress | None = None) -> None:
     lock = threading.Lock()  # one cycle step at a time (bus thread or this thread)
     done_some = threading.Event()
-    errors: list = []
+    errors: list[BaseException] = []
     stop_requested = [False]
 
     def advance(complete: bool) -> None:  # with `lock` held
@@ -377,8 +413,8 @@ def _lockstep(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
             raise errors[0]
 
 
-def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
-              progress=None) -> None:
+def _realtime(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptions,
+              should_stop: Callable[[], bool], progress: Progress | None = None) -> None:
     """Cycles start on the wall clock every ``Tc``. The bus thread that delivers a cycle's last
     command closes the cycle at once (record, integrate: no thread hand-off on the measured
     path); this thread paces the starts, closes a cycle whose deadline passes with the late
@@ -388,7 +424,7 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
     pause = opts.realtime_pause_s
     lock = threading.Lock()  # one of the two threads closes each cycle
     closed = threading.Event()
-    errors: list = []
+    errors: list[BaseException] = []
 
     def close(complete: bool, deadline_miss: bool) -> None:  # with `lock` held
         try:
@@ -454,11 +490,13 @@ def _realtime(run: _Cycles, port, recorder, opts: LoopOptions, should_stop,
             time.sleep(-late)
 
 
-def _sample(plant):
+def _sample(plant: PlantSimulator) -> tuple[list[float], list[float], list[float]]:
     return plant.q.tolist(), plant.qdot.tolist(), plant.current.tolist()
 
 
-def _handle_events(port, plant, joints, present, last_heard, now, stats) -> None:
+def _handle_events(port: PlantPort, plant: PlantSimulator, joints: Sequence[str],
+                   present: list[bool], last_heard: list[float], now: float,
+                   stats: BusStats) -> None:
     """Between cycles: a ready message from an absent agent re-admits it (restart); a
     clear-fault request re-arms its drive."""
     while (ev := port.recv(0.0)) is not None:

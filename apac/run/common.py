@@ -3,13 +3,17 @@ the progress bar, the output folder, fault records and the signal flag."""
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..telemetry import RunRecorder
+
+if TYPE_CHECKING:
+    from plant_sim.simulator import PlantSimulator
 
 
 @dataclass
@@ -24,9 +28,9 @@ class RunOutcome:
 class Progress:
     """A tqdm bar on stderr that appears only if the run lasts more than two seconds."""
 
-    def __init__(self, total: int, desc: str, enabled: bool = True, every: int = 500):
+    def __init__(self, total: int, desc: str, enabled: bool = True, every: int = 500) -> None:
         self.every = every
-        self._bar = None
+        self._bar: Any = None
         if enabled:
             try:
                 from tqdm import tqdm
@@ -45,12 +49,12 @@ class Progress:
             self._bar.close()
 
 
-def fault_record(joint: str, plant) -> dict:
+def fault_record(joint: str, plant: PlantSimulator) -> dict:
     """A latched drive fault as ``metrics.json`` lists it."""
     return {"joint": joint, "kind": "watchdog", "t_s": plant.t, "cycle": plant.cycle}
 
 
-def prepare_out_dir(out_dir) -> Path | None:
+def prepare_out_dir(out_dir: str | os.PathLike[str] | None) -> Path | None:
     """Create the output folder (None: write nothing)."""
     if out_dir is None:
         return None

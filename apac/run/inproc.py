@@ -5,7 +5,10 @@ This is the reference every distributed run is compared against, and the fast pa
 
 from __future__ import annotations
 
+import os
 import time
+from collections.abc import Callable
+from typing import Any
 
 from ..build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
 from ..config import RunConfig
@@ -14,8 +17,9 @@ from ..telemetry import RunRecorder
 from .common import Progress, RunOutcome, fault_record, prepare_out_dir
 
 
-def run_inproc(cfg: RunConfig, controller: str = "apac", out_dir=None, progress: bool = True,
-               warn=print) -> RunOutcome:
+def run_inproc(cfg: RunConfig, controller: str = "apac",
+               out_dir: str | os.PathLike[str] | None = None, progress: bool = True,
+               warn: Callable[[str], Any] = print) -> RunOutcome:
     """Run the whole system in this process.
 
     Parameters

@@ -22,7 +22,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import cantools
 from cantools.database.can import Database, Message
@@ -255,6 +255,7 @@ def protocol() -> _Protocol:
     """
     text = resources.files("bus.can").joinpath(DBC_FILENAME).read_text(encoding="utf-8")
     db = cantools.database.load_string(text, database_format="dbc")
+    assert isinstance(db, Database)  # a DBC file loads as a CAN database
     entries: dict[int, _Entry] = {}
     by_name: dict[tuple[str, int], _Entry] = {}
     choices: dict[str, dict[int, str]] = {}
@@ -272,7 +273,8 @@ def protocol() -> _Protocol:
                 choices.setdefault(sig.name, table)
             elif sig.minimum is not None and sig.maximum is not None:
                 ranges.append((sig.name, int(sig.minimum), int(sig.maximum)))
-        layout = [(s.name, s.start, s.length, s.is_float, s.is_signed) for s in message.signals]
+        layout: list[tuple[Any, ...]] = [(s.name, s.start, s.length, s.is_float, s.is_signed)
+                                         for s in message.signals]
         layout.append((message.length, message.is_fd))
         if layouts.setdefault(base, layout) != layout:
             raise RuntimeError(f"{message.name}: layout differs from the other nodes' {base}")
@@ -513,7 +515,7 @@ def encode_capabilities(node_id: int, *, kind: str, has_current_servo: bool,
     if current_bandwidth_hz is not None and not bw > 0:
         raise ValueError(f"current_bandwidth_hz must be > 0 or None, got {bw!r}")
     known = torque_constant is not None
-    tc = _f32("torque_constant", torque_constant) if known else 0.0
+    tc = _f32("torque_constant", torque_constant) if torque_constant is not None else 0.0
     a = _encode("Capabilities_A", node_id,
                 {"Drive_Kind": _enum("Drive_Kind", kind),
                  "Has_Current_Servo": int(bool(has_current_servo)),
@@ -632,7 +634,10 @@ def decode_frame(arbitration_id: int, data: bytes | bytearray | memoryview,
     if len(payload) != message.length:
         raise CanFrameError(REASON_WRONG_LENGTH, f"{name} (0x{arbitration_id:03X}) needs "
                                                  f"{message.length} data bytes, got {len(payload)}")
-    raw = message.decode(payload, decode_choices=False, scaling=False)
+    # cantools types decode() as the union of every message kind's result (container
+    # messages decode to a list); every message here is plain: a name -> value map
+    raw: Mapping[str, Any] = message.decode(  # type: ignore[assignment]
+        payload, decode_choices=False, scaling=False)
     for sig in entry.floats:
         if not math.isfinite(raw[sig]):
             raise CanFrameError(REASON_NON_FINITE, f"{name}.{sig} is {raw[sig]!r}")
@@ -656,7 +661,17 @@ def cycle_offset(cycle: int, expected_cycle: int) -> int:
     return delta - CYCLE_MODULUS if delta >= CYCLE_MODULUS // 2 else delta
 
 
-def check_frame(frame: Frame, expected_node: int, expected_cycle: int | None = None) -> Frame:
+class _Addressed(Protocol):
+    """A frame with a node id (``check_frame`` also checks the run frames of the ports)."""
+
+    @property
+    def node_id(self) -> int: ...
+
+
+_F = TypeVar("_F", bound=_Addressed)
+
+
+def check_frame(frame: _F, expected_node: int, expected_cycle: int | None = None) -> _F:
     """Check a decoded frame against what this receiver expects.
 
     Parameters

@@ -126,7 +126,9 @@ def frame_time_s(n_bytes: int, nominal_bitrate: float, data_bitrate: float | Non
         raise ValueError(f"data_bitrate must be > 0, got {data_bitrate!r}")
     brs = data_bitrate is not None and data_bitrate != nominal_bitrate
     nominal, data = fd_frame_bits(n_bytes, brs=brs, worst_case=worst_case)
-    return nominal / nominal_bitrate + (data / data_bitrate if brs else 0.0)
+    # (brs implies a data_bitrate: the second test only narrows its type)
+    return nominal / nominal_bitrate + (data / data_bitrate if brs and data_bitrate is not None
+                                        else 0.0)
 
 
 def bus_load(frames_per_cycle_by_dlc: Mapping[int, int], control_rate_hz: float,

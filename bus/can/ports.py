@@ -84,7 +84,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -99,6 +99,7 @@ from contract.messages import (
     ReadyMsg,
     StateMsg,
 )
+from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
 
 from ..errors import BusConfigError, BusError
 from . import codec as cc
@@ -149,6 +150,9 @@ class RunControlFrame:
     reason: str
 
 
+RunFrame = CapabilitiesRequestFrame | AgentReadyFrame | RunControlFrame
+"""A decoded run-control frame (the frames this module decodes itself)."""
+
 _RUN_FRAMES = ("Get_Capabilities", "Agent_Ready", "Run_Control")
 
 
@@ -188,7 +192,7 @@ def encode_run_control(node_id: int, command: str, reason: str = "none") -> tupl
     return _encode_run("Run_Control", node_id, signals)
 
 
-def _decode_run(entry, arbitration_id: int, payload: bytes, is_fd: bool):
+def _decode_run(entry: cc._Entry, arbitration_id: int, payload: bytes, is_fd: bool) -> RunFrame:
     """The checks of ``can_codec.decode_frame`` for the run-control frames, then the frame."""
     message = entry.message
     if bool(is_fd) != message.is_fd:
@@ -198,7 +202,10 @@ def _decode_run(entry, arbitration_id: int, payload: bytes, is_fd: bool):
         raise CanFrameError(cc.REASON_WRONG_LENGTH,
                             f"{message.name} (0x{arbitration_id:03X}) needs {message.length} "
                             f"data bytes, got {len(payload)}")
-    raw = message.decode(payload, decode_choices=False, scaling=False) if message.signals else {}
+    # cantools types decode() as the union of every message kind's result (container
+    # messages decode to a list); these are plain messages: a name -> value map
+    raw: Mapping[str, Any] = (message.decode(  # type: ignore[assignment]
+        payload, decode_choices=False, scaling=False) if message.signals else {})
     for sig, allowed in entry.enums:
         if raw[sig] not in allowed:
             raise CanFrameError(cc.REASON_OUT_OF_RANGE,
@@ -219,7 +226,7 @@ def _decode_run(entry, arbitration_id: int, payload: bytes, is_fd: bool):
                            choices["Stop_Reason"][int(raw["Stop_Reason"])])
 
 
-def decode_message(msg: can.Message):
+def decode_message(msg: can.Message) -> cc.Frame | RunFrame:
     """Decode and validate one received python-can message (codec frames and run frames).
 
     Raises
@@ -253,13 +260,14 @@ def _message(encoded: tuple[int, bytes], fd: bool = False, brs: bool = False) ->
 class _CanPort:
     """A bus, a receive thread that decodes and dispatches every frame, drop counters."""
 
-    def __init__(self, settings: CanSettings, can_filters=None, name: str = "can-rx"):
+    def __init__(self, settings: CanSettings, can_filters: list[dict[str, Any]] | None = None,
+                 name: str = "can-rx") -> None:
         self.settings = settings
         self.dropped: Counter = Counter()
         self.frames_sent = 0
         self.frames_received = 0
         self.frames_accepted = 0
-        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.events: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._send_lock = threading.Lock()
         self._closed = threading.Event()
         self._reported_handler_error = False
@@ -310,15 +318,15 @@ class _CanPort:
             else:
                 self.frames_accepted += 1
 
-    def _on_frame(self, frame) -> None:  # pragma: no cover - overridden
+    def _on_frame(self, frame: cc.Frame | RunFrame) -> None:  # pragma: no cover - overridden
         raise NotImplementedError
 
-    def counters(self) -> dict:
+    def counters(self) -> dict[str, Any]:
         """Frames sent, received, accepted and dropped by reason."""
         return {"sent": self.frames_sent, "received": self.frames_received,
                 "accepted": self.frames_accepted, "dropped": dict(sorted(self.dropped.items()))}
 
-    def recv(self, timeout: float):
+    def recv(self, timeout: float) -> Any:
         """Next event (see the subclasses), or None after ``timeout`` s."""
         try:
             return self.events.get(timeout=max(timeout, 0.0))
@@ -366,7 +374,7 @@ class CanPlantPort(_CanPort):
 
     def __init__(self, settings: CanSettings, joints: list[str], control_period_s: float,
                  capabilities: list[DriveCapabilities], clock: str = "lockstep",
-                 warn: Callable[[str], Any] | None = None):
+                 warn: Callable[[str], Any] | None = None) -> None:
         s = settings
         self.joints = list(joints)
         self.n = len(self.joints)
@@ -376,7 +384,7 @@ class CanPlantPort(_CanPort):
                               f"bus/can/make_dbc.py --nodes {self.n}")
         self.control_period_s = control_period_s
         self.bus_load = check_bus_load(self.n, control_period_s, s, warn, clock)
-        self._caps = []
+        self._caps: list[tuple[tuple[int, bytes], tuple[int, bytes]]] = []
         for k, c in enumerate(capabilities):
             try:
                 self._caps.append(cc.encode_capabilities(
@@ -389,7 +397,7 @@ class CanPlantPort(_CanPort):
                                   f"CAN capabilities frames: {exc}") from None
         self._kinds = [c.kind for c in capabilities]
         self.modes: list[str | None] = [None] * self.n  # as announced by Agent_Ready
-        self._handler = None
+        self._handler: CommandHandler | None = None
         self._cycle: int | None = None  # the cycle of the last SYNC sent (full count)
         self._status_sent: list[tuple[int, int] | None] = [None] * self.n  # (fault, age)
         self.syncs_sent = 0
@@ -401,7 +409,7 @@ class CanPlantPort(_CanPort):
                          else f"{s.interface}:{s.channel_name}")
 
     # -- receive (bus thread) --------------------------------------------------------------
-    def _on_frame(self, frame) -> None:
+    def _on_frame(self, frame: cc.Frame | RunFrame) -> None:
         node = frame.node_id
         if not 1 <= node <= self.n:
             raise CanFrameError(cc.REASON_WRONG_NODE, f"{type(frame).__name__} for node {node}; "
@@ -431,7 +439,7 @@ class CanPlantPort(_CanPort):
             raise CanFrameError(cc.REASON_WRONG_KIND, f"{type(frame).__name__} of node {node}: "
                                                       "not a frame a drive receives")
 
-    def on_command(self, handler) -> None:
+    def on_command(self, handler: CommandHandler | None) -> None:
         """Register ``handler(joint_index, CommandMsg)``, called on the bus thread for every
         command that passed the checks (``None`` unregisters)."""
         self._handler = handler
@@ -483,11 +491,11 @@ class CanPlantPort(_CanPort):
         for k in range(self.n):
             self._send(encode_run_control(k + 1, kind, code))
 
-    def recv(self, timeout: float):
+    def recv(self, timeout: float) -> PlantEvent | None:
         """Next ``("ready" | "clear_fault", joint_index, payload)`` event, or None."""
         return super().recv(timeout)
 
-    def metrics_extra(self) -> dict:
+    def metrics_extra(self) -> dict[str, Any]:
         """``bus_load`` and the ``can`` frame counters for ``metrics.json``."""
         cycles = max(self.syncs_sent, 1)
         periodic = self.periodic_sent + self.commands_accepted
@@ -522,7 +530,8 @@ class CanAgentPort(_CanPort):
         The control period.
     """
 
-    def __init__(self, settings: CanSettings, joint: str, index: int, control_period_s: float):
+    def __init__(self, settings: CanSettings, joint: str, index: int,
+                 control_period_s: float) -> None:
         s = settings
         self.joint = joint
         self.node = index + 1
@@ -535,20 +544,20 @@ class CanAgentPort(_CanPort):
             {"can_id": self.node << cc.NODE_SHIFT, "can_mask": NODE_MASK, "extended": False},
             {"can_id": cc.BROADCAST_NODE, "can_mask": NODE_MASK, "extended": False},
         ]
-        self._handler = None
+        self._handler: StateHandler | None = None
         self._cycle: int | None = None
         self._iq: float | None = None
         self._complete = True  # no cycle open before the first SYNC
         self._fault = 0
         self._age = cc.AGE_UNKNOWN  # of the last heartbeat (classical CAN)
-        self._caps_a = None
-        self._caps_b = None
+        self._caps_a: cc.CapabilitiesAFrame | None = None
+        self._caps_b: cc.CapabilitiesBFrame | None = None
         self._caps_ready = threading.Event()
         self.states = 0
         super().__init__(s, self.can_filters, f"can-agent{self.node}-rx")
 
     # -- receive (bus thread) --------------------------------------------------------------
-    def _on_frame(self, frame) -> None:
+    def _on_frame(self, frame: cc.Frame | RunFrame) -> None:
         cc.check_frame(frame, self.node)  # a frame of another node (filters let none through)
         if isinstance(frame, cc.SyncFrame):
             self._on_sync(frame.cycle)
@@ -609,6 +618,7 @@ class CanAgentPort(_CanPort):
     def _deliver(self, q: float, qdot: float, current: float | None, fault: int,
                  age: int) -> None:
         c = self._cycle
+        assert c is not None  # _open_cycle checked it
         self._complete = True
         msg = StateMsg(c, c * self.control_period_s, q, qdot, current, fault,
                        cc.applied_cycle_of(c, age))
@@ -619,7 +629,7 @@ class CanAgentPort(_CanPort):
         else:
             self.events.put(("state", msg))
 
-    def on_state(self, handler) -> None:
+    def on_state(self, handler: StateHandler | None) -> None:
         """Register ``handler(StateMsg)``, called on the bus thread once a cycle's frames of
         this joint are complete (``None`` unregisters)."""
         self._handler = handler
@@ -640,6 +650,7 @@ class CanAgentPort(_CanPort):
                 return None
             self._send(encode_capabilities_request(self.node))
             self._caps_ready.wait(min(CAPABILITIES_RETRY_S, left))
+        assert self._caps_a is not None and self._caps_b is not None  # _caps_ready is set
         caps = cc.merge_capabilities(self._caps_a, self._caps_b)
         return DriveCapabilities(joint=self.joint, **caps)
 
@@ -663,7 +674,7 @@ class CanAgentPort(_CanPort):
             return
         self._send(encoded, fd=self.settings.fd)
 
-    def recv(self, timeout: float):
+    def recv(self, timeout: float) -> AgentEvent | None:
         """Next ``("control", ControlMsg payload)`` event (or ``("state", StateMsg)`` while no
         handler is registered), or None after ``timeout`` s."""
         return super().recv(timeout)

@@ -49,12 +49,15 @@ import re
 import secrets
 import struct
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import zenoh
 from can import CanInitializationError, CanOperationError
 from can.bus import CanProtocol
+
+if TYPE_CHECKING:
+    from can.typechecking import AutoDetectedConfig
 
 ENV_ENDPOINT = "APAC_CAN_ZENOH_ENDPOINT"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"
@@ -361,5 +364,5 @@ class ZenohCanBus(can.BusABC):
         self._session.close()
 
     @staticmethod
-    def _detect_available_configs() -> list[dict[str, Any]]:
+    def _detect_available_configs() -> list[AutoDetectedConfig]:
         return [{"interface": "zenoh_can", "channel": DEFAULT_CHANNEL}]

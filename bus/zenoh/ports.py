@@ -13,6 +13,7 @@ from __future__ import annotations
 import queue
 import time
 from collections import Counter
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
@@ -26,11 +27,12 @@ from contract.messages import (
     ReadyMsg,
     StateMsg,
 )
+from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
 
 from .session import control_key, key, open_session
 
 
-def _publisher(session, k):
+def _publisher(session: zenoh.Session, k: str) -> zenoh.Publisher:
     return session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK,
                                      express=True)
 
@@ -48,7 +50,7 @@ class _ZenohPort:
         """Nothing Zenoh-specific goes to ``metrics.json``."""
         return {}
 
-    def recv(self, timeout: float):
+    def recv(self, timeout: float) -> Any:
         """Next queued event (plant: ``("ready" | "clear_fault", joint_index, payload)``;
         agent: ``("control" | "state", payload)``), or None after ``timeout`` s."""
         try:
@@ -79,8 +81,10 @@ class ZenohPlantPort(_ZenohPort):
         Zenoh endpoints; ``config_file`` switches to a JSON5 Zenoh config (router/client).
     """
 
-    def __init__(self, robot: str, joints, capabilities, listen=None, connect=None,
-                 config_file=None, low_latency=False):
+    def __init__(self, robot: str, joints: Sequence[str],
+                 capabilities: Sequence[DriveCapabilities], listen: list[str] | None = None,
+                 connect: list[str] | None = None, config_file: str | None = None,
+                 low_latency: bool = False) -> None:
         self.robot = robot
         self.joints = list(joints)
         self.index = {j: k for k, j in enumerate(self.joints)}
@@ -88,7 +92,7 @@ class ZenohPlantPort(_ZenohPort):
                                     low_latency=low_latency)
         self.endpoint = (listen or [""])[0]
         self.dropped = Counter()
-        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.events: queue.SimpleQueue[PlantEvent] = queue.SimpleQueue()
         put = self.events.put
         s = self.session
         self._info = [c.encode() for c in capabilities]
@@ -96,30 +100,33 @@ class ZenohPlantPort(_ZenohPort):
                             for k, j in enumerate(self.joints)]
         self._state_pubs = [_publisher(s, key(robot, j, "state")) for j in self.joints]
         self._control_pub = _publisher(s, control_key(robot))
-        self._command_handler = None
-        self._subs = []
+        self._command_handler: CommandHandler | None = None
+        self._subs: list[zenoh.Subscriber[None]] = []
+        # (mypy cannot infer a lambda with default arguments against the overloads of
+        # declare_subscriber: the two ignores below)
         for k, j in enumerate(self.joints):
             self._subs.append(s.declare_subscriber(
-                key(robot, j, "cmd"), lambda smp, k=k: self._on_cmd(k, smp)))
+                key(robot, j, "cmd"), lambda smp, k=k: self._on_cmd(k, smp)))  # type: ignore[misc]
             for kind in ("ready", "clear_fault"):
                 self._subs.append(s.declare_subscriber(
                     key(robot, j, kind),
-                    lambda smp, k=k, kind=kind: put((kind, k, smp.payload.to_bytes()))))
+                    lambda smp, k=k, kind=kind:  # type: ignore[misc]
+                    put((kind, k, smp.payload.to_bytes()))))
 
-    def _on_cmd(self, k, sample):
+    def _on_cmd(self, k: int, sample: zenoh.Sample) -> None:
         handler = self._command_handler
         if handler is not None:
             handler(k, sample.payload.to_bytes())
 
-    def on_command(self, handler) -> None:
+    def on_command(self, handler: CommandHandler | None) -> None:
         """Register ``handler(joint_index, payload)``, called on the bus thread for every
         command sample (no thread hand-off on the hot path)."""
         self._command_handler = handler
 
-    def _answer(self, k):
+    def _answer(self, k: int) -> Callable[[zenoh.Query], None]:
         payload = self._info[k]
 
-        def reply(query):
+        def reply(query: zenoh.Query) -> None:
             query.reply(query.key_expr, payload)
 
         return reply
@@ -140,18 +147,19 @@ class ZenohAgentPort(_ZenohPort):
     Only joint k's keys are subscribed (decentralized for real).
     """
 
-    def __init__(self, robot: str, joint: str, listen=None, connect=None, config_file=None,
-                 low_latency=False):
+    def __init__(self, robot: str, joint: str, listen: list[str] | None = None,
+                 connect: list[str] | None = None, config_file: str | None = None,
+                 low_latency: bool = False) -> None:
         self.robot = robot
         self.joint = joint
         self.session = open_session(listen=listen, connect=connect, config_file=config_file,
                                     low_latency=low_latency)
         self.dropped = Counter()
-        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.events: queue.SimpleQueue[AgentEvent] = queue.SimpleQueue()
         put = self.events.put
         s = self.session
         self.subscribed_keys = [key(robot, joint, "state"), control_key(robot)]
-        self._state_handler = None
+        self._state_handler: StateHandler | None = None
         self._subs = [
             s.declare_subscriber(self.subscribed_keys[0], self._on_state),
             s.declare_subscriber(self.subscribed_keys[1],
@@ -161,7 +169,7 @@ class ZenohAgentPort(_ZenohPort):
         self._ready_pub = _publisher(s, key(robot, joint, "ready"))
         self._clear_pub = _publisher(s, key(robot, joint, "clear_fault"))
 
-    def _on_state(self, sample):
+    def _on_state(self, sample: zenoh.Sample) -> None:
         handler = self._state_handler
         payload = sample.payload.to_bytes()
         if handler is not None:
@@ -169,7 +177,7 @@ class ZenohAgentPort(_ZenohPort):
         else:
             self.events.put(("state", payload))
 
-    def on_state(self, handler) -> None:
+    def on_state(self, handler: StateHandler | None) -> None:
         """Register ``handler(payload)``, called on the bus thread for every state sample of
         this joint (the agent computes and sends its command right there)."""
         self._state_handler = handler

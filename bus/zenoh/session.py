@@ -24,6 +24,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -130,11 +131,11 @@ def _is_loopback_endpoint(ep: str) -> bool:
         return False
 
 
-def _get(config: zenoh.Config, path: str):
+def _get(config: zenoh.Config, path: str) -> Any:
     return json.loads(config.get_json(path))
 
 
-def _insert(config: zenoh.Config, path: str, value) -> None:
+def _insert(config: zenoh.Config, path: str, value: Any) -> None:
     config.insert_json5(path, json.dumps(value))
 
 
