@@ -49,7 +49,7 @@ from apac.build import build_model, sampled_data_warnings  # noqa: E402
 from apac.config import load_config  # noqa: E402
 from apac.run.inproc import run_inproc  # noqa: E402
 
-MODES = ("torque", "voltage")
+TUNED_DRIVES = ("torque", "voltage")
 DEFAULT_GAINS = ("rho", "Q_Delta", "Q_D=Q_C", "K", "Lambda", "Q_u")
 PD_GAINS = ("K", "Lambda")
 
@@ -70,7 +70,8 @@ class Evaluator:
     """Runs a gain set in both modes (cached) and scores it."""
 
     def __init__(self, config: Path, duration: float | None):
-        self.cfgs = {m: load_config(config, drive_kind=m, duration_s=duration) for m in MODES}
+        self.cfgs = {m: load_config(config, drive_kind=m, duration_s=duration)
+                     for m in TUNED_DRIVES}
         self.model = build_model(self.cfgs["torque"])
         self.names = self.cfgs["torque"].joint_names
         self.cache = {}
@@ -96,10 +97,10 @@ class Evaluator:
         return out
 
     def apac(self, gains: dict) -> dict:
-        return {mode: self.run(gains, "apac", mode) for mode in MODES}
+        return {mode: self.run(gains, "apac", mode) for mode in TUNED_DRIVES}
 
     def pd(self, gains: dict) -> dict:
-        return {mode: self.run(gains, "pd", mode) for mode in MODES}
+        return {mode: self.run(gains, "pd", mode) for mode in TUNED_DRIVES}
 
 
 def chatter_index(recorder) -> np.ndarray:
@@ -208,14 +209,14 @@ def report(ev: Evaluator, gains: dict, title: str) -> None:
     res, pd = ev.apac(gains), ev.pd(gains)
     print(f"\n{title}: rms error over the second half [deg]")
     print(f"{'joint':14s}" + "".join(f"{'APAC ' + m:>14s}{'PD ' + m:>12s}{'PD/APAC':>9s}"
-                                     for m in MODES))
+                                     for m in TUNED_DRIVES))
     for k, jn in enumerate(ev.names):
         row = f"{jn:14s}"
-        for m in MODES:
+        for m in TUNED_DRIVES:
             a, p = res[m]["rms"][k], pd[m]["rms"][k]
             row += f"{a:14.4f}{p:12.4f}{p / a:8.1f}x"
         print(row)
-    for m in MODES:
+    for m in TUNED_DRIVES:
         worst = res[m]["rms"].max()
         ratio = (pd[m]["rms"] / res[m]["rms"]).min()
         print(f"{m}: APAC worst {worst:.4f} deg, PD/APAC min {ratio:.1f}x, stable "

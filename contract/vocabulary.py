@@ -40,7 +40,7 @@ class Mode(StrEnum):
     VOLTAGE = "voltage"  # armature voltage u in V, armature dynamics (Eq. 31)
 
 
-MODES: tuple[str, ...] = tuple(m.value for m in Mode)
+MODES = tuple(m.value for m in Mode)
 """The mode names, in the paper's order (``"torque"``, ``"current"``, ``"voltage"``)."""
 
 DRIVE_KINDS: tuple[str, ...] = MODES

@@ -33,7 +33,7 @@ from contract.settings import setting
 from contract.vocabulary import NAME_RULE, is_valid_name
 
 __all__ = [
-    "SESSION_MODES",
+    "SESSION_KINDS",
     "JOINT_KINDS",
     "ZenohConfigError",
     "ZenohSettings",
@@ -48,7 +48,7 @@ __all__ = [
     "control_key",
 ]
 
-SESSION_MODES = ("peer", "client", "router")
+SESSION_KINDS = ("peer", "client", "router")
 """Zenoh session modes."""
 
 JOINT_KINDS = ("state", "cmd", "info", "ready", "clear_fault")
@@ -192,8 +192,8 @@ def zenoh_config(
         On an unknown mode, a malformed or non-loopback endpoint, an unreadable file,
         or a file that enables multicast scouting.
     """
-    if mode is not None and mode not in SESSION_MODES:
-        raise ZenohConfigError(f"zenoh mode: got {mode!r}, allowed {' | '.join(SESSION_MODES)}")
+    if mode is not None and mode not in SESSION_KINDS:
+        raise ZenohConfigError(f"zenoh mode: got {mode!r}, allowed {' | '.join(SESSION_KINDS)}")
     if loopback_only is None:
         loopback_only = config_file is None
     for what, eps in (("listen", listen), ("connect", connect)):
