@@ -95,3 +95,35 @@ def test_fourier_basis_from_the_config(tmp_path):
     with pytest.raises(ConfigError, match=r"basis = 'fourier': the quintic trajectory is not "
                                           r"periodic"):
         load_config(p)
+
+
+def test_docs_config_md_is_generated_from_the_schema():
+    """docs/config.md is what ``python -m apac.config`` writes (regenerate it when stale)."""
+    from apac.config import schema_markdown
+
+    committed = (Path(__file__).resolve().parents[1] / "docs" / "config.md").read_text()
+    assert committed == schema_markdown(), "docs/config.md is stale: run python -m apac.config"
+
+
+def test_defaults_are_stated_once_in_the_settings_dataclasses():
+    """Each config key's default is the default of the dataclass field that takes it."""
+    import dataclasses
+
+    from apac import config as c
+    from bus.can.settings import CanSettings
+    from joint_agent.law import APACGains
+    from plant_sim.drive import DriveConfig
+    from plant_sim.model import ActuatorParams
+    from plant_sim.server import LoopOptions
+
+    for schema, cls in ((c.ACTUATOR, ActuatorParams), (c.DRIVE, DriveConfig),
+                        (c.TRANSPORT_CAN, CanSettings), (c.SIMULATION, c.SimulationConfig)):
+        for f in dataclasses.fields(cls):
+            assert schema[f.name].default == f.default, (cls.__name__, f.name)
+    assert c.CONTROLLER["K"].default == APACGains.K and c.CONTROLLER["beta"].minimum == 1
+    loop = LoopOptions()
+    t = c.TransportConfig()
+    assert (t.start_timeout_s, t.cycle_timeout_s, t.faults.policy, t.faults.agent_timeout_s) == (
+        loop.start_timeout_s, loop.cycle_timeout_s, loop.fault_policy, loop.agent_timeout_s)
+    assert c.TransportConfig().loop_options("realtime") == dataclasses.replace(
+        loop, clock="realtime")
