@@ -40,9 +40,12 @@ class PlantPort(Protocol):
     ----------
     dropped : Counter
         What the port itself dropped, by reason (malformed frames, wrong node, ...).
+    endpoint : str
+        Where agents reach it (a Zenoh endpoint, ``interface:channel``), for the logs.
     """
 
     dropped: Counter
+    endpoint: str
 
     def on_command(self, handler: CommandHandler | None) -> None:
         """Register the command handler (``None`` unregisters)."""

@@ -213,11 +213,12 @@ class _Cycles:
     commands, absences, events, record, integrate, fault policy)."""
 
     def __init__(self, plant: PlantSimulator, port: PlantPort, recorder: Recorder,
-                 joints: Sequence[str], cycles: int, opts: LoopOptions, on_fault: OnFault | None,
-                 stats: BusStats, collector: CommandCollector) -> None:
+                 joints: Sequence[str], cycles: int, opts: LoopOptions, *,
+                 stats: BusStats, on_fault: OnFault | None = None) -> None:
         self.plant, self.port, self.recorder = plant, port, recorder
         self.joints, self.cycles, self.opts = joints, cycles, opts
-        self.on_fault, self.stats, self.collector = on_fault, stats, collector
+        self.on_fault, self.stats = on_fault, stats
+        self.collector = CommandCollector(plant, stats, len(joints))
         n = len(joints)
         self.present = [True] * n
         self.last_heard = [time.perf_counter()] * n
@@ -324,8 +325,8 @@ def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
     BusStats
     """
     stats = BusStats()
-    collector = CommandCollector(plant, stats, len(joints))
-    run = _Cycles(plant, port, recorder, joints, cycles, opts, on_fault, stats, collector)
+    run = _Cycles(plant, port, recorder, joints, cycles, opts, stats=stats, on_fault=on_fault)
+    collector = run.collector
     try:
         if cycles > 0:
             if opts.clock == "realtime":

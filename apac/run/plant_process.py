@@ -61,7 +61,7 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     plant = build_plant(cfg, model)
     caps = [d.capabilities for d in plant.drives]
     port = open_plant_port(cfg, opts, caps)
-    print(f"{READY_LINE} {getattr(port, 'endpoint', '')}", flush=True)
+    print(f"{READY_LINE} {port.endpoint}", flush=True)
     loop = cfg.transport.loop_options(opts.clock)
     recorder: RunRecorder | None = None
     stats: BusStats | None = None
