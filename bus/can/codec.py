@@ -597,6 +597,46 @@ def _build(entry: _Entry, raw: Mapping[str, Any]) -> Frame:
                         f"CAN id 0x{entry.message.frame_id:03X} ({base}) has no decoder")
 
 
+def checked_signals(entry: _Entry, arbitration_id: int, data: bytes | bytearray | memoryview,
+                    is_fd: bool) -> Mapping[str, Any]:
+    """The raw signal values of a frame of ``entry``, after every check a receiver makes:
+    classical / FD format, data length, finite floats, enums and integer ranges of the DBC.
+
+    Raises
+    ------
+    CanFrameError
+        The first check that fails (``reason`` says which).
+    """
+    message = entry.message
+    name = message.name
+    if bool(is_fd) != message.is_fd:
+        want = "CAN-FD" if message.is_fd else "classical CAN"
+        raise CanFrameError(REASON_WRONG_FORMAT, f"{name} (0x{arbitration_id:03X}) must be a "
+                                                 f"{want} frame")
+    payload = bytes(data)
+    if len(payload) != message.length:
+        raise CanFrameError(REASON_WRONG_LENGTH, f"{name} (0x{arbitration_id:03X}) needs "
+                                                 f"{message.length} data bytes, got {len(payload)}")
+    if not message.signals:
+        return {}
+    # cantools types decode() as the union of every message kind's result (container
+    # messages decode to a list); every message here is plain: a name -> value map
+    raw: Mapping[str, Any] = message.decode(  # type: ignore[assignment]
+        payload, decode_choices=False, scaling=False)
+    for sig in entry.floats:
+        if not math.isfinite(raw[sig]):
+            raise CanFrameError(REASON_NON_FINITE, f"{name}.{sig} is {raw[sig]!r}")
+    for sig, allowed in entry.enums:
+        if raw[sig] not in allowed:
+            raise CanFrameError(REASON_OUT_OF_RANGE, f"{name}.{sig} = {raw[sig]} is not one of "
+                                                     f"{sorted(allowed)}")
+    for sig, lo, hi in entry.ranges:
+        if not lo <= raw[sig] <= hi:
+            raise CanFrameError(REASON_OUT_OF_RANGE, f"{name}.{sig} = {raw[sig]} is outside "
+                                                     f"{lo}..{hi}")
+    return raw
+
+
 def decode_frame(arbitration_id: int, data: bytes | bytearray | memoryview,
                  is_fd: bool = False) -> Frame:
     """Decode and validate one received frame.
@@ -624,31 +664,7 @@ def decode_frame(arbitration_id: int, data: bytes | bytearray | memoryview,
     entry = protocol().entries.get(arbitration_id)
     if entry is None:
         raise CanFrameError(REASON_UNKNOWN_ID, f"unknown CAN id 0x{arbitration_id:03X}")
-    message = entry.message
-    name = message.name
-    if bool(is_fd) != message.is_fd:
-        want = "CAN-FD" if message.is_fd else "classical CAN"
-        raise CanFrameError(REASON_WRONG_FORMAT, f"{name} (0x{arbitration_id:03X}) must be a "
-                                                 f"{want} frame")
-    payload = bytes(data)
-    if len(payload) != message.length:
-        raise CanFrameError(REASON_WRONG_LENGTH, f"{name} (0x{arbitration_id:03X}) needs "
-                                                 f"{message.length} data bytes, got {len(payload)}")
-    # cantools types decode() as the union of every message kind's result (container
-    # messages decode to a list); every message here is plain: a name -> value map
-    raw: Mapping[str, Any] = message.decode(  # type: ignore[assignment]
-        payload, decode_choices=False, scaling=False)
-    for sig in entry.floats:
-        if not math.isfinite(raw[sig]):
-            raise CanFrameError(REASON_NON_FINITE, f"{name}.{sig} is {raw[sig]!r}")
-    for sig, allowed in entry.enums:
-        if raw[sig] not in allowed:
-            raise CanFrameError(REASON_OUT_OF_RANGE, f"{name}.{sig} = {raw[sig]} is not one of "
-                                                     f"{sorted(allowed)}")
-    for sig, lo, hi in entry.ranges:
-        if not lo <= raw[sig] <= hi:
-            raise CanFrameError(REASON_OUT_OF_RANGE, f"{name}.{sig} = {raw[sig]} is outside "
-                                                     f"{lo}..{hi}")
+    raw = checked_signals(entry, arbitration_id, data, is_fd)
     return _build(entry, raw)
 
 

@@ -84,7 +84,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -193,28 +193,8 @@ def encode_run_control(node_id: int, command: str, reason: str = "none") -> tupl
 
 
 def _decode_run(entry: cc._Entry, arbitration_id: int, payload: bytes, is_fd: bool) -> RunFrame:
-    """The checks of ``can_codec.decode_frame`` for the run-control frames, then the frame."""
-    message = entry.message
-    if bool(is_fd) != message.is_fd:
-        raise CanFrameError(cc.REASON_WRONG_FORMAT, f"{message.name} (0x{arbitration_id:03X}) "
-                                                    "must be a classical CAN frame")
-    if len(payload) != message.length:
-        raise CanFrameError(cc.REASON_WRONG_LENGTH,
-                            f"{message.name} (0x{arbitration_id:03X}) needs {message.length} "
-                            f"data bytes, got {len(payload)}")
-    # cantools types decode() as the union of every message kind's result (container
-    # messages decode to a list); these are plain messages: a name -> value map
-    raw: Mapping[str, Any] = (message.decode(  # type: ignore[assignment]
-        payload, decode_choices=False, scaling=False) if message.signals else {})
-    for sig, allowed in entry.enums:
-        if raw[sig] not in allowed:
-            raise CanFrameError(cc.REASON_OUT_OF_RANGE,
-                                f"{message.name}.{sig} = {raw[sig]} is not one of "
-                                f"{sorted(allowed)}")
-    for sig, lo, hi in entry.ranges:
-        if not lo <= raw[sig] <= hi:
-            raise CanFrameError(cc.REASON_OUT_OF_RANGE,
-                                f"{message.name}.{sig} = {raw[sig]} is outside {lo}..{hi}")
+    """The run-control frame of ``entry``, after the codec's receiver checks."""
+    raw = cc.checked_signals(entry, arbitration_id, payload, is_fd)
     choices = cc.protocol().choices
     n = entry.node_id
     if entry.base == "Get_Capabilities":
