@@ -20,6 +20,8 @@ from bus import registry
 from contract.errors import EXIT_INTERRUPTED, ApacError, InputError
 from contract.vocabulary import CLOCKS, DRIVE_KINDS, MODES
 
+from plant_sim.drive import PROFILES
+
 from .config import RunConfig, load_config
 from .run.options import Options
 
@@ -39,6 +41,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help="set every drive's kind for this run (overrides the config)")
     p.add_argument("--mode", choices=("auto", *MODES), default=None,
                    help="agent mode (default: the config's, usually auto)")
+    p.add_argument("--drive-profile", choices=tuple(PROFILES), default=None,
+                   help="every drive's profile of non-idealities (overrides [drive] profile; "
+                        "explicit drive keys still apply)")
     p.add_argument("--duration", type=float, default=None, metavar="S")
     p.add_argument("--control-period", type=float, default=None, metavar="S",
                    help="override simulation.control_period_s")
@@ -102,6 +107,7 @@ def options(args: argparse.Namespace) -> Options:
     return Options(
         config=Path(args.config), controller=args.controller, drive=args.drive, mode=args.mode,
         duration_s=args.duration, control_period_s=args.control_period,
+        drive_profile=get("drive_profile"),
         transport=get("transport") or "inproc", clock=get("clock") or "lockstep",
         out=Path(out) if out else None, plots=not get("no_plots", False),
         progress=not args.no_progress, listen=tuple(get("listen") or ()),
@@ -114,7 +120,8 @@ def options(args: argparse.Namespace) -> Options:
 
 def _load(opts: Options) -> RunConfig:
     return load_config(opts.config, duration_s=opts.duration_s, drive_kind=opts.drive,
-                       mode=opts.mode, control_period_s=opts.control_period_s)
+                       mode=opts.mode, control_period_s=opts.control_period_s,
+                       drive_profile=opts.drive_profile)
 
 
 def _warn(line: str) -> None:

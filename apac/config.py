@@ -42,7 +42,7 @@ from contract.settings import setting, spec_of
 from contract.vocabulary import MODES
 from joint_agent.law import APACGains, PDGains
 from joint_agent.trajectory import CosineReference, PeriodicSplineReference, QuinticReference
-from plant_sim.drive import DriveConfig
+from plant_sim.drive import PROFILES, DriveConfig
 from plant_sim.model import ActuatorParams
 from plant_sim.server import LoopOptions
 from plant_sim.simulator import INTEGRATORS
@@ -429,16 +429,26 @@ def urdf_joint_names(urdf: Path) -> list[str]:
     return [str(n) for n in model.names[1:]]
 
 
+def drive_table(defaults: dict, explicit: dict, profile: str | None = None) -> dict:
+    """One joint's drive keys: the schema defaults, then the values of its profile
+    (``plant_sim.drive.PROFILES``), then the keys the config states (``[drive]``, then
+    ``[joints.<j>.drive]``). ``profile`` (``--drive-profile``) replaces the configured one."""
+    name = profile or explicit.get("profile") or defaults["profile"]
+    return {**defaults, **PROFILES[name], **explicit, "profile": name}
+
+
 def load_config(path, *, duration_s: float | None = None, drive_kind: str | None = None,
-                mode: str | None = None, control_period_s: float | None = None) -> RunConfig:
+                mode: str | None = None, control_period_s: float | None = None,
+                drive_profile: str | None = None) -> RunConfig:
     """Read, validate and resolve a run configuration.
 
     Parameters
     ----------
     path : path-like
         The TOML file.
-    duration_s, drive_kind, mode, control_period_s : optional
-        Command-line overrides (``--duration``, ``--drive``, ``--mode``, ``--control-period``).
+    duration_s, drive_kind, mode, control_period_s, drive_profile : optional
+        Command-line overrides (``--duration``, ``--drive``, ``--mode``, ``--control-period``,
+        ``--drive-profile``).
 
     Returns
     -------
@@ -475,6 +485,8 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         _check_value("--drive", drive_kind, DRIVE["kind"])
     if mode is not None:
         _check_value("--mode", mode, AGENT["mode"])
+    if drive_profile is not None:
+        _check_value("--drive-profile", drive_profile, DRIVE["profile"])
 
     urdf = (path.parent / robot["urdf"]).resolve()
     if not urdf.is_file():
@@ -500,8 +512,10 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
              **check_table(f"{key}.controller", jt["controller"], CONTROLLER, False)}
         a = {**check_table("actuator", {}, ACTUATOR), **act_defaults,
              **check_table(f"{key}.actuator", jt["actuator"], ACTUATOR, False)}
-        dr = {**check_table("drive", {}, DRIVE), **drive_defaults,
-              **check_table(f"{key}.drive", jt["drive"], DRIVE, False)}
+        dr = drive_table(check_table("drive", {}, DRIVE),
+                         {**drive_defaults,
+                          **check_table(f"{key}.drive", jt["drive"], DRIVE, False)},
+                         drive_profile)
         p = {**pd_defaults, **check_table(f"{key}.pd", jt["pd"], PD, False)}
         if drive_kind is not None:
             dr["kind"] = drive_kind

@@ -241,12 +241,13 @@ class _Cycles:
         applied = [d.command_cycle for d in plant.drives]
         self.c = c
         self.sample = (q, qdot, cur, faults)
+        mq, mqdot, mcur = plant.measure()  # what the drives report (the state if ideal)
         t = c * Tc
         self.collector.open(c, self.present)
         publish = self.port.publish_state
         self.t_sent = time.perf_counter()
         for k in range(len(q)):
-            publish(k, StateMsg(c, t, q[k], qdot[k], cur[k], faults[k], applied[k]))
+            publish(k, StateMsg(c, t, mq[k], mqdot[k], mcur[k], faults[k], applied[k]))
 
     def finish(self, complete: bool, deadline_miss: bool) -> None:
         """Close cycle ``self.c`` and integrate it."""

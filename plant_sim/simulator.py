@@ -12,9 +12,23 @@ Strang splitting of the electrical and mechanical parts:
 
 The electrical part is thus unconditionally stable for any current-servo bandwidth, and the
 scheme is second order overall (fourth order in the mechanics alone).
+
+Measurements (:meth:`PlantSimulator.measure`): with ideal drives the agents get the exact
+state at the start of the cycle. When a drive has sensor or supply non-idealities
+(``DriveConfig.senses``) the simulator takes its real path: at every substep boundary the
+drive senses the current (noise, ADC; its servo acts on that measurement, i.e. drives the
+true current to ``i_ref - (i_m - i)``), the servo's voltage ``R i + L w_c (i* - i) + B q'`` is
+bounded by ``V_bus`` (past it the armature is integrated as an H-bridge at ``+-V_bus``, exactly
+over the half step), and after every step the encoder quantises the position and the PLL
+updates its velocity estimate. The state the drive sends at cycle c is the one of the boundary
+``round(latency_s / h)`` substeps before the end of the period. Every draw of noise happens
+inside :meth:`advance` (one per drive and boundary), so the measurements do not depend on
+who reads them or when.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pinocchio as pin
@@ -86,6 +100,50 @@ class PlantSimulator:
         self._friction = model.friction_torque
         self._pin_model = model.pin_model
         self._aba = pin.aba
+        self._real = any(d.config.senses for d in self.drives)
+        if self._real:
+            self._init_sensing(rate)
+
+    def _init_sensing(self, rate) -> None:
+        h = self._h
+        self._lag = []
+        for d in self.drives:
+            lag = int(math.floor(d.config.latency_s / h + 0.5))
+            if lag > self.substeps:
+                raise SimulatorError(
+                    f"drive {d.joint}: latency_s = {d.config.latency_s:g}: must be <= the "
+                    f"control period {self.control_period_s:g} s")
+            if d.pll_kp * h > 1.0:
+                raise SimulatorError(
+                    f"drive {d.joint}: velocity_bandwidth_rad_s = "
+                    f"{d.config.velocity_bandwidth_rad_s:g}: the PLL needs 2 w h <= 1 at the "
+                    f"plant step h = {h:g} s (raise simulation.substeps)")
+            self._lag.append(lag)
+        self._bridge_decay_half = np.exp(-(self.model.R / self.model.L) * 0.5 * h)
+        for k, d in enumerate(self.drives):
+            d.reset_estimator(float(self.q[k]), float(self.qdot[k]))
+        self._i_meas = [d.sense_current(0.0) for d in self.drives]
+        self._boundary = self._boundary_sample(self._i_meas)  # the last boundary, raw
+        self._measured = self._boundary
+
+    def _boundary_sample(self, i_meas) -> tuple[list[float], list[float], list[float]]:
+        drives = self.drives
+        q = [d.encoder(float(x)) for d, x in zip(drives, self.q)]
+        v = [d.pll_velocity if d.config.velocity_bandwidth_rad_s else float(x)
+             for d, x in zip(drives, self.qdot)]
+        return q, v, list(i_meas)
+
+    def measure(self) -> tuple[list[float], list[float], list[float]]:
+        """What the drives report for this cycle: joint positions, velocities and currents
+        (the exact state with ideal drives; see the module docstring)."""
+        if not self._real:
+            return self.q.tolist(), self.qdot.tolist(), self.current.tolist()
+        return self._measured
+
+    def saturation_counts(self) -> dict[str, list[int]]:
+        """Per kind of saturation, the count of every drive (``Drive.saturation_counts``)."""
+        per = [d.saturation_counts() for d in self.drives]
+        return {key: [p[key] for p in per] for key in per[0]} if per else {}
 
     # -- I/O-free ports ---------------------------------------------------------------------
     def apply_command(self, joint_index: int, mode: str, value: float) -> bool:
@@ -113,6 +171,11 @@ class PlantSimulator:
             servo_target = self._servo * i_ref
             bridge_u_over_R = self._bridge * i_ref / self.model.R
         mech = self._rk4_step if self.integrator == "rk4" else self._sie_step
+        if self._real:
+            self._advance_real(i_ref, mech)
+            self.cycle += 1
+            self.t = self.cycle * self.control_period_s
+            return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
         for _ in range(self.substeps):
             self._electrical_half(servo_target, bridge_u_over_R)
             mech(self.model.h * self.current)
@@ -120,6 +183,56 @@ class PlantSimulator:
         self.cycle += 1
         self.t = self.cycle * self.control_period_s
         return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
+
+    def _advance_real(self, command, mech) -> None:
+        """One period with the drives' sensors and supply limits (module docstring)."""
+        drives = self.drives
+        n = len(drives)
+        S = self.substeps
+        h = self._h
+        model = self.model
+        R, L, B = model.R, model.L, model.B
+        servo = [d.has_current_servo for d in drives]
+        samples = [self._boundary]  # boundary 0 = the start of the period
+        for _ in range(S):
+            # the sensor's error at the boundary, held over the substep
+            err = [m - float(i) for m, i in zip(self._i_meas, self.current)]
+            for half in (0, 1):
+                cur = self.current
+                qd = self.qdot
+                new = np.empty(n)
+                for k in range(n):
+                    i = float(cur[k])
+                    if servo[k]:
+                        # the servo drives the measured current to i_ref
+                        target = command[k] - err[k]
+                        vb = drives[k].config.bus_voltage_v
+                        if vb:
+                            u = R[k] * i + L[k] * drives[k].omega_c * (target - i) + B[k] * qd[k]
+                            if u > vb or u < -vb:
+                                if half == 0:
+                                    drives[k].voltage_limited += 1
+                                u = vb if u > 0 else -vb
+                                inf = (u - B[k] * qd[k]) / R[k]
+                                new[k] = inf + (i - inf) * self._bridge_decay_half[k]
+                                continue
+                        new[k] = target + (i - target) * self._decay_half[k]
+                    else:
+                        inf = (command[k] - B[k] * qd[k]) / R[k]
+                        new[k] = inf + (i - inf) * self._decay_half[k]
+                self.current = new
+                if half == 0:
+                    mech(model.h * self.current)
+            for k, d in enumerate(drives):
+                if d.config.velocity_bandwidth_rad_s:
+                    d.track(d.encoder(float(self.q[k])), h)
+            self._i_meas = [d.sense_current(float(x)) for d, x in zip(drives, self.current)]
+            samples.append(self._boundary_sample(self._i_meas))
+        lag = self._lag
+        self._boundary = samples[S]
+        self._measured = ([samples[S - lag[k]][0][k] for k in range(n)],
+                          [samples[S - lag[k]][1][k] for k in range(n)],
+                          [samples[S - lag[k]][2][k] for k in range(n)])
 
     def _electrical_half(self, servo_target, bridge_u_over_R):
         if servo_target is None:  # every joint on an H-bridge

@@ -11,6 +11,8 @@ from collections.abc import Callable
 from typing import Any
 
 from ..build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
+from plant_sim.simulator import PlantSimulator
+
 from ..config import RunConfig
 from ..metrics import build_metrics, write_metrics
 from ..telemetry import RunRecorder
@@ -19,7 +21,8 @@ from .common import Progress, RunOutcome, fault_record, prepare_out_dir
 
 def run_inproc(cfg: RunConfig, controller: str = "apac",
                out_dir: str | os.PathLike[str] | None = None, progress: bool = True,
-               warn: Callable[[str], Any] = print) -> RunOutcome:
+               warn: Callable[[str], Any] = print,
+               plant: PlantSimulator | None = None) -> RunOutcome:
     """Run the whole system in this process.
 
     Parameters
@@ -32,14 +35,20 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
         Show a progress bar on long runs.
     warn : callable
         Receives warning lines (sampled-data check).
+    plant : PlantSimulator, optional
+        A plant built by the caller (the campaign's perturbed plants: the model differs from
+        the one the controllers are configured for); default: the config's.
 
     Returns
     -------
     RunOutcome
     """
     out = prepare_out_dir(out_dir)
-    model = build_model(cfg)
-    plant = build_plant(cfg, model)
+    if plant is None:
+        model = build_model(cfg)
+        plant = build_plant(cfg, model)
+    else:
+        model = plant.model
     caps = [d.capabilities for d in plant.drives]
     modes = resolve_modes(cfg, caps)
     for line in sampled_data_warnings(cfg, model, modes):
@@ -55,15 +64,17 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     steps = [a.step for a in agents]
     apply = plant.apply_command
     drives = plant.drives
+    measure = plant.measure
     t0 = time.perf_counter()
     try:
         for c in range(cycles):
             q = plant.q.tolist()
             qdot = plant.qdot.tolist()
             cur = plant.current.tolist()
+            mq, mqdot, mcur = measure()  # what the drives report (the state if ideal)
             fault_bits = [d.fault for d in drives]
             for k in range(n):
-                apply(k, modes[k], steps[k](c, q[k], qdot[k], cur[k], fault_bits[k],
+                apply(k, modes[k], steps[k](c, mq[k], mqdot[k], mcur[k], fault_bits[k],
                                             drives[k].command_cycle))
             recorder.record(q, qdot, cur, [d.command_value for d in drives], fault_bits)
             for k in plant.advance():
@@ -75,7 +86,8 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
         bar.close()
         recorder.close()
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,
-                            transport="inproc", clock="lockstep", wall_s=wall, faults=faults)
+                            transport="inproc", clock="lockstep", wall_s=wall, faults=faults,
+                            extra={"saturation": plant.saturation_counts()})
     if not metrics["stable"]:  # the same verdict as a distributed run's plant
         metrics["completed"] = False
         metrics["error"] = "the plant diverged: the controller is unstable at this period"

@@ -26,6 +26,8 @@ class Options:
         ``--drive`` (every drive's kind) and ``--mode`` overrides.
     duration_s, control_period_s : float or None
         ``--duration`` and ``--control-period`` overrides.
+    drive_profile : str or None
+        ``--drive-profile``: every drive's profile of non-idealities.
     transport : str
         A registered transport (``bus.registry``).
     clock : {"lockstep", "realtime"}
@@ -50,6 +52,7 @@ class Options:
     mode: str | None = None
     duration_s: float | None = None
     control_period_s: float | None = None
+    drive_profile: str | None = None
     transport: str = "zenoh"
     clock: str = "lockstep"
     out: Path | None = None
@@ -84,6 +87,7 @@ class Options:
         for flag, value in (("--drive", self.drive), ("--mode", self.mode),
                             ("--duration", self.duration_s),
                             ("--control-period", self.control_period_s),
+                            ("--drive-profile", self.drive_profile),
                             ("--zenoh-config", self.zenoh_config),
                             ("--can-interface", self.can_interface),
                             ("--can-channel", self.can_channel)):

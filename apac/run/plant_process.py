@@ -123,6 +123,7 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
                   f"{1e3 * cfg.control_period_s:.3g} ms ({stats.deadline_misses} deadline "
                   f"misses in {len(stats.latencies_s)} cycles)")
     extra.update(port.metrics_extra())  # e.g. CAN bus load
+    extra["saturation"] = plant.saturation_counts()
     metrics = build_metrics(cfg, recorder, controller=opts.controller, modes=modes,
                             transport=opts.transport, clock=opts.clock, wall_s=wall,
                             faults=faults, extra=extra)
