@@ -65,7 +65,8 @@ def build_agent_core(cfg: RunConfig, joint: JointConfig, controller: str,
         law = APACJointController(
             joint.apac, mode, cfg.control_period_s,
             torque_constant=h_known if mode != "current" else None,
-            torque_constant_initial=joint.torque_constant_initial)
+            torque_constant_initial=joint.torque_constant_initial,
+            command_limit=capabilities.max_command)
     else:
         law = PDJointController(joint.pd, mode, cfg.control_period_s,
                                 torque_constant_nominal=h_known or

@@ -40,7 +40,7 @@ from bus.zenoh.session import ZenohSettings
 from contract.errors import InputError
 from contract.settings import setting, spec_of
 from contract.vocabulary import MODES
-from joint_agent.law import APACGains, PDGains
+from joint_agent.law import APACGains, PDGains, noise_boundary_layer
 from joint_agent.trajectory import CosineReference, PeriodicSplineReference, QuinticReference
 from plant_sim.drive import PROFILES, DriveConfig
 from plant_sim.model import ActuatorParams
@@ -216,6 +216,9 @@ CONTROLLER = {
                    doc="basis argument: time over T_h, or the reference's phase"),
     "torque_constant_initial": _pos(None, optional=True,
                                     doc="h^(0) (default: half the true h)"),
+    "boundary_layer_from_noise": Field(
+        "bool", False, doc="b = max(boundary_layer, (2 w_v + Lambda/2) 2 pi/(cpr N)) from the "
+                           "joint's drive (joint_agent.law.noise_boundary_layer)"),
 }
 PD = {**schema_of(PDGains, optional=True),
       "torque_constant_nominal": _pos(None, optional=True,
@@ -529,6 +532,11 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
                 raise ConfigError(f"{key}.controller.basis = {c['basis']!r}: the "
                                   f"{traj['kind']} trajectory is not periodic")
             basis_period = ref.period_s
+        drive_cfg = DriveConfig(**dr) if c["boundary_layer_from_noise"] else None
+        if drive_cfg is not None and drive_cfg.encoder_cpr:
+            c["boundary_layer"] = max(c["boundary_layer"], noise_boundary_layer(
+                c["Lambda"], 2.0 * math.pi / (drive_cfg.encoder_cpr * actuator.gear_ratio),
+                drive_cfg.velocity_bandwidth_rad_s))
         h0 = c["torque_constant_initial"]
         if h0 is None:
             h0 = 0.5 * h_true  # documented default: half the true value
@@ -540,7 +548,9 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
                 basis_kind="fourier" if c["basis"] == "fourier" else "chebyshev",
                 boundary_layer=c["boundary_layer"], K_v=c["K_v"], Q_u=c["Q_u"], Q_h=c["Q_h"],
                 h_min=c["h_min"], h_max=c["h_max"], sigma=c["sigma"],
-                weight_bound=c["weight_bound"], eq32_sign=c["eq32_sign"])
+                weight_bound=c["weight_bound"], eq32_sign=c["eq32_sign"],
+                d_hat_min=c["d_hat_min"], d_hat_max=c["d_hat_max"], h_leak=c["h_leak"],
+                freeze_on_saturation=c["freeze_on_saturation"])
             pd = PDGains(K=p.get("K") or c["K"], Lambda=p.get("Lambda") or c["Lambda"],
                          K_v=p.get("K_v") or c["K_v"])
             drive = DriveConfig(**dr)

@@ -80,6 +80,20 @@ class APACGains:
         Projection of every weight onto ``[-weight_bound, weight_bound]`` (0 = off).
     eq32_sign : str
         ``"derived"`` (default, Lyapunov-consistent) or ``"printed"`` (the paper's typo).
+    d_hat_min : float
+        Projection of ``w^_D`` keeping ``d^_kk = w^_D.phi >= d_hat_min`` (0 = off): a noisy
+        ``v'`` can drive the inertia estimate negative, which turns the feedforward around.
+    d_hat_max : float
+        Projection keeping ``d^_kk <= d_hat_max`` (0 = off): a velocity that lags (a drive's
+        PLL) biases ``v' s`` and lets ``d^`` grow, and with it the velocity-loop gain
+        ``K + Lambda d^``, until the loop outruns the estimator.
+    h_leak : float
+        Leakage of the torque-constant estimate back to ``h^(0)``,
+        ``h^' = Q_h i s - h_leak (h^ - h^(0))`` (0 = off): bounds its drift under noise.
+    freeze_on_saturation : bool
+        Freeze every adaptation law while the command is at the drive's advertised limit
+        (``command_limit`` of the controller): the saturated loop is open and the weights
+        would wind up.
     """
 
     Lambda: float = setting(75.0, exclusive_minimum=0.0, doc="slope of s = e' + Lambda e")
@@ -103,6 +117,13 @@ class APACGains:
     weight_bound: float = setting(0.0, minimum=0.0, doc="|w| projection bound (0: off)")
     eq32_sign: str = setting("derived", choices=("derived", "printed"),
                              doc="sign of Eq. 32: the Lyapunov-derived one, or the paper's")
+    d_hat_min: float = setting(0.0, minimum=0.0,
+                               doc="projection keeping d^ = w_D.phi >= this (0: off)")
+    d_hat_max: float = setting(0.0, minimum=0.0,
+                               doc="projection keeping d^ = w_D.phi <= this (0: off)")
+    h_leak: float = setting(0.0, minimum=0.0, doc="leakage of h^ toward h^(0) [1/s] (0: off)")
+    freeze_on_saturation: bool = setting(
+        False, doc="freeze the adaptation while the command is at the drive's limit")
 
     def __post_init__(self):
         positive = ("Lambda", "K", "rho", "horizon_s", "K_v", "h_min", "h_max")
@@ -110,9 +131,12 @@ class APACGains:
             if not getattr(self, name) > 0:
                 raise ControllerError(f"{name} = {getattr(self, name)}: must be > 0")
         for name in ("Q_D", "Q_C", "Q_Delta", "Q_u", "Q_h", "boundary_layer", "sigma",
-                     "weight_bound"):
+                     "weight_bound", "d_hat_min", "d_hat_max", "h_leak"):
             if not getattr(self, name) >= 0:
                 raise ControllerError(f"{name} = {getattr(self, name)}: must be >= 0")
+        if self.d_hat_max and not self.d_hat_min < self.d_hat_max:
+            raise ControllerError(f"d_hat_min = {self.d_hat_min}, d_hat_max = {self.d_hat_max}: "
+                                  "need d_hat_min < d_hat_max")
         if not self.h_min < self.h_max:
             raise ControllerError(f"h_min = {self.h_min}, h_max = {self.h_max}: need h_min < h_max")
         if self.basis_kind not in ("chebyshev", "fourier"):
@@ -123,6 +147,34 @@ class APACGains:
                                   "period")
         if self.eq32_sign not in ("derived", "printed"):
             raise ControllerError(f"eq32_sign = {self.eq32_sign!r}: must be 'derived' or 'printed'")
+
+
+def noise_boundary_layer(Lambda: float, position_step: float,
+                         velocity_bandwidth: float = 0.0) -> float:
+    """The boundary layer ``b`` of ``sat(s / b)`` (Remark 5) that one encoder count cannot
+    cross: the switching term then never chatters on quantisation noise alone.
+
+    An error of one count ``delta`` in the position moves ``s = e' + Lambda e`` by
+    ``Lambda delta / 2`` (rounding: at most half a count) and, through a PLL of bandwidth
+    ``w`` (critically damped), kicks the velocity estimate by at most ``2 w delta`` (the
+    response of ``kp = 2 w`` to a position step). Rule::
+
+        b = (2 w + Lambda / 2) delta      (w = 0: exact velocity)
+
+    Parameters
+    ----------
+    Lambda : float
+        Slope of the sliding surface.
+    position_step : float
+        ``delta = 2 pi / (cpr N)`` [rad] (0: exact position, then ``b = 0``).
+    velocity_bandwidth : float
+        PLL bandwidth [rad/s] (0: the velocity is exact).
+
+    Returns
+    -------
+    float
+    """
+    return (2.0 * velocity_bandwidth + 0.5 * Lambda) * position_step
 
 
 class APACJointController:
@@ -141,6 +193,9 @@ class APACJointController:
         ``h_kk = N K_t`` when it is known to the controller (voltage mode: then not adapted).
     torque_constant_initial : float, optional
         Initial estimate ``h^(0)`` in current mode and in voltage mode with unknown ``h``.
+    command_limit : float, optional
+        The drive's command limit (``DriveCapabilities.max_command``); with
+        ``gains.freeze_on_saturation`` the adaptation stops while ``|command| >= it``.
 
     Notes
     -----
@@ -151,7 +206,8 @@ class APACJointController:
 
     def __init__(self, gains: APACGains, mode: str, control_period_s: float,
                  torque_constant: float | None = None,
-                 torque_constant_initial: float | None = None):
+                 torque_constant_initial: float | None = None,
+                 command_limit: float | None = None):
         if mode not in MODES:
             raise ControllerError(f"mode = {mode!r}: must be one of {', '.join(MODES)}")
         if not control_period_s > 0:
@@ -189,6 +245,9 @@ class APACJointController:
         self.torque_constant_estimate = h0
         self.last_sliding_variable = 0.0
         self.last_desired_torque = 0.0
+        self._freeze_limit = (command_limit if gains.freeze_on_saturation and command_limit
+                              else None)
+        self.frozen_cycles = 0  # adaptation steps skipped at the command limit
 
     # -- the law ---------------------------------------------------------------------------
     def command(self, t: float, q: float, qdot: float, q_d: float, qdot_d: float,
@@ -237,6 +296,9 @@ class APACJointController:
         h_hat = self.torque_constant_estimate
         if self.mode == "torque":
             out = tau_d
+            if self._freeze_limit is not None and adapt and abs(out) >= self._freeze_limit:
+                adapt = False  # the command saturates: the loop is open, do not wind up
+                self.frozen_cycles += 1
         else:
             i_d = tau_d / h_hat  # desired current                                 (Eq. 24)
             if self.mode == "current":
@@ -250,8 +312,13 @@ class APACJointController:
                 # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
                 u_rate = self._eq32 * sg[3] * z
                 h_rate_current = current  # Eq. 25 with the measured current (module doc)
+            if self._freeze_limit is not None and adapt and abs(out) >= self._freeze_limit:
+                adapt = False  # the command saturates: the loop is open, do not wind up
+                self.frozen_cycles += 1
             if not self.torque_constant_known and adapt:
                 h_new = h_hat + Tc * g.Q_h * h_rate_current * s  # Eq. 25
+                if g.h_leak > 0.0:  # leakage toward h^(0): no drift under noise
+                    h_new -= Tc * g.h_leak * (h_hat - self._h0)
                 # projection onto [h_min, h_max] keeps the division of Eq. 24 safe
                 self.torque_constant_estimate = min(max(h_new, g.h_min), g.h_max)
 
@@ -267,6 +334,12 @@ class APACJointController:
         W += np.multiply.outer(rates, phi)
         if g.weight_bound > 0:  # projection onto [-bound, bound] (Remark 5)
             np.clip(W, -g.weight_bound, g.weight_bound, out=W)
+        if g.d_hat_min > 0.0 or g.d_hat_max > 0.0:  # projection of w^_D: d_min <= w.phi <= d_max
+            d_new = float(W[0] @ phi)
+            bound = (g.d_hat_min if d_new < g.d_hat_min else
+                     g.d_hat_max if 0.0 < g.d_hat_max < d_new else d_new)
+            if bound != d_new:
+                W[0] += ((bound - d_new) / float(phi @ phi)) * phi
         self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho         (Eq. 18)
         return float(out)
 
