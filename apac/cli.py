@@ -4,6 +4,7 @@
 ``apac compare CONFIG``  APAC against PD, in process, plots on the same axes
 ``apac plant CONFIG``    start the plant simulator process by hand
 ``apac agent CONFIG --joint NAME``  start one joint agent by hand
+``apac campaign CAMPAIGN``  a robustness campaign: a grid of in-process runs, locally or on Dask
 
 Errors in the input end the program with one line on stderr and exit code 2.
 """
@@ -81,6 +82,18 @@ def make_parser() -> argparse.ArgumentParser:
     a.add_argument("--checkpoint-dir", default="checkpoints", metavar="DIR",
                    help="where <robot>-<joint>.ckpt is written (agent.checkpoint_interval_s)")
     _add_transport_args(a)
+    g = sub.add_parser("campaign", help="a grid of in-process runs (robots x controllers x "
+                                        "drives x profiles x seeds x perturbations)")
+    g.add_argument("campaign", help="campaign file (TOML, see apac/campaign.py)")
+    g.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default runs/campaign-<name>): runs.csv, summary.md, "
+                        "boxplots.png")
+    g.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="local worker processes (default: every CPU)")
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on a Dask distributed cluster, e.g. tcp://HOST:8786")
+    g.add_argument("--no-plots", action="store_true")
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
 
@@ -215,13 +228,31 @@ def cmd_agent(opts: Options) -> int:
     return agent_main(_load(opts), opts)
 
 
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from .campaign import load_campaign, run_campaign, write_reports
+
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs = {args.jobs}: must be an integer >= 1")
+    campaign = load_campaign(args.campaign)
+    out = Path(args.out) if args.out else Path("runs") / f"campaign-{campaign.name}"
+    rows = run_campaign(campaign, out, jobs=args.jobs, scheduler=args.scheduler,
+                        progress=not args.no_progress)
+    write_reports(rows, out, plots=not args.no_plots)
+    bad = sum(r["outcome"] != "ok" for r in rows)
+    print(f"campaign {campaign.name}: {len(rows)} runs ({bad} not ok); wrote {out}/runs.csv, "
+          "summary.md" + ("" if args.no_plots else ", boxplots.png"))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``apac`` console script: the exit code (0 ok, 1 a failed run, 2 bad
     input, 130 interrupted)."""
     args = make_parser().parse_args(argv)
     handler = {"run": cmd_run, "compare": cmd_compare, "plant": cmd_plant,
-               "agent": cmd_agent}[args.command]
+               "agent": cmd_agent}.get(args.command)
     try:
+        if handler is None:  # campaign: its own arguments, no run Options
+            return cmd_campaign(args)
         return handler(options(args))
     except ApacError as exc:
         print(f"apac: error: {exc}", file=sys.stderr)

@@ -1,0 +1,118 @@
+"""The campaign runner: grid, rows, resume by config hash, perturbations, and the Dask path
+(a LocalCluster on loopback) giving the same rows as the local runner."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from apac.campaign import (PERTURBATIONS, ROW_COLUMNS, load_campaign, perturbed_plant,
+                           read_rows, run_campaign, summary_table, write_reports)
+from apac.config import ConfigError, load_config
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+SMOKE = CONFIGS / "campaigns" / "smoke.toml"
+
+
+def _strip(rows):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+def _tiny(tmp_path, **over):
+    text = SMOKE.read_text().replace("duration_s = 0.3", "duration_s = 0.05")
+    for k, v in over.items():
+        text = "\n".join(f"{k} = {v}" if line.startswith(f"{k} =") else line
+                         for line in text.splitlines())
+    p = CONFIGS / "campaigns" / f"_test_{tmp_path.name}.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture
+def tiny(tmp_path):
+    p = _tiny(tmp_path)
+    yield p
+    p.unlink()
+
+
+def test_grid_and_hashes_are_stable_and_distinct():
+    c = load_campaign(SMOKE)
+    specs = c.specs()
+    assert len(specs) == 16
+    hashes = [s["config_hash"] for s in specs]
+    assert len(set(hashes)) == 16 and hashes == [s["config_hash"] for s in c.specs()]
+    assert [PERTURBATIONS[p] for p in ("kt+20",)] == [(1.0, 1.0, 1.0, 1.2)]
+    for all_paper in (load_campaign(CONFIGS / "campaigns" / "paper.toml"),):
+        assert len(all_paper.profiles) == 4 and len(all_paper.seeds) == 5
+
+
+def test_bad_campaign_keys_are_one_line(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text('[campaign]\nrobots = ["x.toml"]\nprofiles = ["fast"]\n')
+    with pytest.raises(ConfigError, match=r"campaign.profiles: 'fast': must be one of ideal"):
+        load_campaign(p)
+    p.write_text('[campaign]\nrobots = ["x.toml"]\nspeed = 1\n')
+    with pytest.raises(ConfigError, match=r"campaign.speed: unknown key"):
+        load_campaign(p)
+
+
+def test_perturbations_change_the_plant_not_the_drives():
+    cfg = load_config(CONFIGS / "two_link_geared.toml")
+    nom, heavy = perturbed_plant(cfg, "nominal"), perturbed_plant(cfg, "mass+20")
+    m0 = [i.mass for i in nom.model.pin_model.inertias[1:]]
+    m1 = [i.mass for i in heavy.model.pin_model.inertias[1:]]
+    assert m1 == pytest.approx([1.2 * m for m in m0])
+    pay = perturbed_plant(cfg, "payload-20")
+    assert [i.mass for i in pay.model.pin_model.inertias[1:]] == pytest.approx(
+        [m0[0], 0.8 * m0[1]])
+    kt = perturbed_plant(cfg, "kt-20")
+    assert kt.model.h == pytest.approx(0.8 * nom.model.h)  # the motors
+    assert kt.drives[0].capabilities.torque_constant == pytest.approx(0.83)  # nominal, known
+    fr = perturbed_plant(cfg, "friction_x2")
+    assert fr.model.coulomb == pytest.approx(2 * nom.model.coulomb)
+
+
+def test_rows_resume_and_reports(tiny, tmp_path):
+    out = tmp_path / "c"
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def interrupt(row):
+        seen.append(row)
+        if len(seen) == 5:
+            raise Stop
+
+    with pytest.raises(Stop):
+        run_campaign(load_campaign(tiny), out, jobs=1, progress=False, on_row=interrupt)
+    assert len(read_rows(out / "runs.csv")) == 5
+    resumed = []
+    rows = run_campaign(load_campaign(tiny), out, jobs=1, progress=False,
+                        on_row=resumed.append)
+    assert len(resumed) == 11 and len(rows) == 16  # the 5 finished rows were skipped
+    assert tuple(rows[0]) == ROW_COLUMNS
+    assert [r["config_hash"] for r in rows] == [s["config_hash"]
+                                                for s in load_campaign(tiny).specs()]
+    assert all(r["outcome"] == "ok" for r in rows)
+    kt = [r for r in rows if r["perturbation"] == "kt+20"]
+    nominal = [r for r in rows if r["perturbation"] == "nominal"]
+    assert kt[0]["rms_error_deg"] != nominal[0]["rms_error_deg"]
+    write_reports(rows, out)
+    assert (out / "boxplots.png").stat().st_size > 10_000
+    table = summary_table(rows)
+    assert "| two_link_geared | odrive_like | torque | joint1 |" in table
+
+
+@pytest.mark.timeout(240)
+def test_dask_local_cluster_gives_the_rows_of_the_local_runner(tiny, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    local = run_campaign(load_campaign(tiny), tmp_path / "local", jobs=2, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as cluster:  # loopback only
+        remote = run_campaign(load_campaign(tiny), tmp_path / "dask", progress=False,
+                              scheduler=cluster.scheduler_address)
+    assert len(remote) == 16
+    assert _strip(remote) == _strip(local)
