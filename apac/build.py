@@ -75,27 +75,43 @@ def build_agent_core(cfg: RunConfig, joint: JointConfig, controller: str,
 
 
 def sampled_data_warnings(cfg: RunConfig, model: RobotModel, modes: list[str]) -> list[str]:
-    """Continuous-time gains need ``K Tc / d_kk`` and ``K_v Tc / L_k`` well below 1
+    """Continuous-time gains need the sampled loops well inside their stability region
     (``docs/DESIGN.md`` section 3). Returns one warning line per violation (empty when the
     period is fine).
 
-    ``d_kk`` is the smallest diagonal inertia seen along the reference (sampled).
+    The velocity loop of ``s = e' + Lambda e`` has the gain ``K_eff = K + Lambda d^`` (Eq. 15:
+    ``-K s`` and the ``d^ v'`` term with ``v' = q_d'' - Lambda e'``; ``d^ ~ d_kk`` once APAC
+    has adapted) and the joints couple through ``M^-1``: the figure is the spectral radius
+    ``rho(Tc M^-1 K_eff)``, the largest over configurations sampled along the reference
+    (it reduces to ``K Tc / d_kk + Lambda Tc`` for one joint). The sampled first-order loop
+    ``s+ = (1 - Tc rho) s`` is stable for ``Tc rho < 2``; the warning comes at
+    ``4 x sampled_data_limit`` (2 by default: the boundary itself, since this figure is larger
+    than the old diagonal ``K Tc / d_kk``, which the limit was set for, and the shipped configs
+    run at 1.1-1.5). Voltage mode adds ``K_v Tc / L_k`` per joint (limit as set).
     """
     data = model.create_data()
     refs = [j.make_reference() for j in cfg.joints]
     ts = np.linspace(0.0, cfg.duration_s, 41)
-    samples = [[r.sample(float(t))[0] for r in refs] for t in ts]
-    d_min = model.diagonal_inertia_range(data, samples)
+    samples = [np.array([r.sample(float(t))[0] for r in refs]) for t in ts]
     Tc = cfg.control_period_s
     lim = cfg.sampled_data_limit
+    K = np.array([j.apac.K for j in cfg.joints])
+    Lam = np.array([j.apac.Lambda for j in cfg.joints])
+    worst, worst_q = 0.0, samples[0]
+    for q in samples:
+        M = model.mass_matrix(data, q)
+        K_eff = K + Lam * np.diag(M)
+        r = float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, np.diag(K_eff))))))
+        if r > worst:
+            worst, worst_q = r, q
     out = []
+    clim = 4.0 * lim
+    if worst * Tc > clim:
+        out.append(f"warning: sampled-data limit: Tc*rho(M^-1 K_eff) = {Tc:g}*{worst:.4g} = "
+                   f"{worst * Tc:.3g} > {clim:g} (K_eff = K + Lambda d_kk, at q = "
+                   f"[{', '.join(f'{x:.3g}' for x in worst_q)}] rad); the continuous-time "
+                   f"gains may diverge at this period (try Tc <= {clim / worst:.3g} s)")
     for k, j in enumerate(cfg.joints):
-        r = j.apac.K * Tc / d_min[k]
-        if r > lim:
-            out.append(f"warning: sampled-data limit: joint {j.name}: K*Tc/d_kk = "
-                       f"{j.apac.K:g}*{Tc:g}/{d_min[k]:.4g} = {r:.3g} > {lim:g}; the "
-                       f"continuous-time gains may diverge at this period (try Tc <= "
-                       f"{lim * d_min[k] / j.apac.K:.3g} s)")
         if modes[k] == "voltage":
             rv = j.apac.K_v * Tc / j.actuator.inductance
             if rv > lim:

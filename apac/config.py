@@ -135,7 +135,7 @@ class SimulationConfig:
     coulomb_velocity: float = setting(1e-3, exclusive_minimum=0.0,
                                       doc="smoothing velocity of the Coulomb friction [rad/s]")
     sampled_data_limit: float = setting(0.5, exclusive_minimum=0.0,
-                                        doc="warn when K Tc / d_kk or K_v Tc / L exceed it")
+                                        doc="warn when K_v Tc / L, or Tc rho(M^-1 K_eff) / 4, exceed it")
 
 
 @dataclass(frozen=True)

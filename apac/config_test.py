@@ -76,7 +76,8 @@ def test_sampled_data_check_warns_with_the_numbers():
 
     cfg = load_config(TWO_LINK, control_period_s=0.001)
     w = sampled_data_warnings(cfg, build_model(cfg), ["voltage", "voltage"])
-    assert any("joint joint2: K*Tc/d_kk = 100*0.001/0.09871 = 1.01" in line for line in w), w
+    assert any("Tc*rho(M^-1 K_eff) = 0.001*4743 = 4.74 > 2 (K_eff = K + Lambda d_kk, at q = "
+               "[0, 0] rad)" in line and "try Tc <= 0.000422 s" in line for line in w), w
     assert any("K_v*Tc/L = 50*0.001/0.025 = 2" in line for line in w), w
     ok = load_config(TWO_LINK)
     assert sampled_data_warnings(ok, build_model(ok), ["torque", "torque"]) == []

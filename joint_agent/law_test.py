@@ -219,3 +219,58 @@ def test_first_adaptation_step_is_forward_euler_of_eq18():
     assert ctrl.weights[0] == pytest.approx(-TC * g.Q_D * v_dot * s * phi, rel=1e-12)
     assert ctrl.weights[1] == pytest.approx(-TC * g.Q_C * v * s * phi, rel=1e-12)
     assert ctrl.weights[2] == pytest.approx(-TC * g.Q_Delta * s * phi, rel=1e-12)
+
+
+# -- opt-in robustness options (issue 15) ----------------------------------------------------
+def _noisy_run(gains, steps=4000, limit=None, mode="torque", seed=3, vel_noise=5.0):
+    from joint_agent.law import APACJointController
+
+    rng = np.random.default_rng(seed)
+    law = APACJointController(gains, mode, 0.001, torque_constant_initial=0.5,
+                              command_limit=limit)
+    out = []
+    for k in range(steps):
+        t = k * 0.001
+        out.append(law.command(t, 0.01 * rng.standard_normal(),
+                               vel_noise * rng.standard_normal(),
+                               0.0, 0.0, 0.0))
+    return law, out
+
+
+def test_d_hat_projection_keeps_the_inertia_estimate_in_its_interval():
+    from joint_agent.law import APACGains
+
+    free, _ = _noisy_run(APACGains(Q_D=50.0, horizon_s=4.0))
+    d_free = [float(free.weights[0] @ free.basis(t)) for t in np.linspace(0, 3.9, 40)]
+    proj, _ = _noisy_run(APACGains(Q_D=50.0, horizon_s=4.0, d_hat_min=0.05, d_hat_max=0.5))
+    d = float(proj.weights[0] @ proj.basis(3.999))
+    assert min(d_free) < 0.05 or max(d_free) > 0.5  # noise alone drives it out
+    assert 0.05 - 1e-12 <= d <= 0.5 + 1e-12
+
+
+def test_adaptation_freezes_at_the_command_limit():
+    from joint_agent.law import APACGains
+
+    law, out = _noisy_run(APACGains(horizon_s=4.0, freeze_on_saturation=True), limit=5.0)
+    assert law.frozen_cycles == sum(abs(u) >= 5.0 for u in out) > 0
+    ref, _ = _noisy_run(APACGains(horizon_s=4.0), limit=5.0)  # the option off: limit unused
+    assert ref.frozen_cycles == 0
+
+
+def test_h_leak_pulls_the_torque_constant_estimate_back():
+    from joint_agent.law import APACGains
+
+    # noise alone (q' noise 0.5 rad/s rms) drives h^ from 0.5 to 58; a leak of 5/s holds it
+    # to 11 (a bounded drift, not a cure: the noise must also be kept out of s)
+    drift, _ = _noisy_run(APACGains(horizon_s=4.0), mode="current", vel_noise=0.5)
+    leak, _ = _noisy_run(APACGains(horizon_s=4.0, h_leak=5.0), mode="current", vel_noise=0.5)
+    assert drift.torque_constant_estimate > 50.0
+    assert 1.0 < leak.torque_constant_estimate < 20.0
+
+
+def test_noise_boundary_layer_rule():
+    from joint_agent.law import noise_boundary_layer
+
+    step = 2 * math.pi / (8192 * 10)
+    assert noise_boundary_layer(40.0, step, 1000.0) == pytest.approx((2000.0 + 20.0) * step)
+    assert noise_boundary_layer(40.0, 0.0, 1000.0) == 0.0
