@@ -7,8 +7,16 @@ from pathlib import Path
 
 import pytest
 
-from apac.campaign import (PERTURBATIONS, ROW_COLUMNS, load_campaign, perturbed_plant,
-                           read_rows, run_campaign, summary_table, write_reports)
+from apac.campaign import (
+    PERTURBATIONS,
+    ROW_COLUMNS,
+    load_campaign,
+    perturbed_plant,
+    read_rows,
+    run_campaign,
+    summary_table,
+    write_reports,
+)
 from apac.config import ConfigError, load_config
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -77,15 +85,15 @@ def test_rows_resume_and_reports(tiny, tmp_path):
     out = tmp_path / "c"
     seen = []
 
-    class Stop(Exception):
+    class StopError(Exception):
         pass
 
     def interrupt(row):
         seen.append(row)
         if len(seen) == 5:
-            raise Stop
+            raise StopError
 
-    with pytest.raises(Stop):
+    with pytest.raises(StopError):
         run_campaign(load_campaign(tiny), out, jobs=1, progress=False, on_row=interrupt)
     assert len(read_rows(out / "runs.csv")) == 5
     resumed = []

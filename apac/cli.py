@@ -20,7 +20,6 @@ from typing import TYPE_CHECKING, Any
 from bus import registry
 from contract.errors import EXIT_INTERRUPTED, ApacError, InputError
 from contract.vocabulary import CLOCKS, DRIVE_KINDS, MODES
-
 from plant_sim.drive import PROFILES
 
 from .config import RunConfig, load_config

@@ -134,8 +134,9 @@ class SimulationConfig:
     integrator: str = setting("rk4", choices=INTEGRATORS, doc="link integrator")
     coulomb_velocity: float = setting(1e-3, exclusive_minimum=0.0,
                                       doc="smoothing velocity of the Coulomb friction [rad/s]")
-    sampled_data_limit: float = setting(0.5, exclusive_minimum=0.0,
-                                        doc="warn when K_v Tc / L, or Tc rho(M^-1 K_eff) / 4, exceed it")
+    sampled_data_limit: float = setting(
+        0.5, exclusive_minimum=0.0,
+        doc="warn when K_v Tc / L, or Tc rho(M^-1 K_eff) / 4, exceed it")
 
 
 @dataclass(frozen=True)

@@ -10,9 +10,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from ..build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
 from plant_sim.simulator import PlantSimulator
 
+from ..build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
 from ..config import RunConfig
 from ..metrics import build_metrics, write_metrics
 from ..telemetry import RunRecorder
