@@ -40,9 +40,9 @@ from bus.zenoh.session import ZenohSettings
 from contract.errors import InputError
 from contract.settings import setting, spec_of
 from contract.vocabulary import MODES
-from joint_agent.law import APACGains, PDGains
+from joint_agent.law import APACGains, PDGains, noise_boundary_layer
 from joint_agent.trajectory import CosineReference, PeriodicSplineReference, QuinticReference
-from plant_sim.drive import DriveConfig
+from plant_sim.drive import PROFILES, DriveConfig
 from plant_sim.model import ActuatorParams
 from plant_sim.server import LoopOptions
 from plant_sim.simulator import INTEGRATORS
@@ -134,8 +134,9 @@ class SimulationConfig:
     integrator: str = setting("rk4", choices=INTEGRATORS, doc="link integrator")
     coulomb_velocity: float = setting(1e-3, exclusive_minimum=0.0,
                                       doc="smoothing velocity of the Coulomb friction [rad/s]")
-    sampled_data_limit: float = setting(0.5, exclusive_minimum=0.0,
-                                        doc="warn when K Tc / d_kk or K_v Tc / L exceed it")
+    sampled_data_limit: float = setting(
+        0.5, exclusive_minimum=0.0,
+        doc="warn when K_v Tc / L, or Tc rho(M^-1 K_eff) / 4, exceed it")
 
 
 @dataclass(frozen=True)
@@ -216,6 +217,9 @@ CONTROLLER = {
                    doc="basis argument: time over T_h, or the reference's phase"),
     "torque_constant_initial": _pos(None, optional=True,
                                     doc="h^(0) (default: half the true h)"),
+    "boundary_layer_from_noise": Field(
+        "bool", False, doc="b = max(boundary_layer, (2 w_v + Lambda/2) 2 pi/(cpr N)) from the "
+                           "joint's drive (joint_agent.law.noise_boundary_layer)"),
 }
 PD = {**schema_of(PDGains, optional=True),
       "torque_constant_nominal": _pos(None, optional=True,
@@ -429,16 +433,26 @@ def urdf_joint_names(urdf: Path) -> list[str]:
     return [str(n) for n in model.names[1:]]
 
 
+def drive_table(defaults: dict, explicit: dict, profile: str | None = None) -> dict:
+    """One joint's drive keys: the schema defaults, then the values of its profile
+    (``plant_sim.drive.PROFILES``), then the keys the config states (``[drive]``, then
+    ``[joints.<j>.drive]``). ``profile`` (``--drive-profile``) replaces the configured one."""
+    name = profile or explicit.get("profile") or defaults["profile"]
+    return {**defaults, **PROFILES[name], **explicit, "profile": name}
+
+
 def load_config(path, *, duration_s: float | None = None, drive_kind: str | None = None,
-                mode: str | None = None, control_period_s: float | None = None) -> RunConfig:
+                mode: str | None = None, control_period_s: float | None = None,
+                drive_profile: str | None = None) -> RunConfig:
     """Read, validate and resolve a run configuration.
 
     Parameters
     ----------
     path : path-like
         The TOML file.
-    duration_s, drive_kind, mode, control_period_s : optional
-        Command-line overrides (``--duration``, ``--drive``, ``--mode``, ``--control-period``).
+    duration_s, drive_kind, mode, control_period_s, drive_profile : optional
+        Command-line overrides (``--duration``, ``--drive``, ``--mode``, ``--control-period``,
+        ``--drive-profile``).
 
     Returns
     -------
@@ -475,6 +489,8 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         _check_value("--drive", drive_kind, DRIVE["kind"])
     if mode is not None:
         _check_value("--mode", mode, AGENT["mode"])
+    if drive_profile is not None:
+        _check_value("--drive-profile", drive_profile, DRIVE["profile"])
 
     urdf = (path.parent / robot["urdf"]).resolve()
     if not urdf.is_file():
@@ -500,8 +516,10 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
              **check_table(f"{key}.controller", jt["controller"], CONTROLLER, False)}
         a = {**check_table("actuator", {}, ACTUATOR), **act_defaults,
              **check_table(f"{key}.actuator", jt["actuator"], ACTUATOR, False)}
-        dr = {**check_table("drive", {}, DRIVE), **drive_defaults,
-              **check_table(f"{key}.drive", jt["drive"], DRIVE, False)}
+        dr = drive_table(check_table("drive", {}, DRIVE),
+                         {**drive_defaults,
+                          **check_table(f"{key}.drive", jt["drive"], DRIVE, False)},
+                         drive_profile)
         p = {**pd_defaults, **check_table(f"{key}.pd", jt["pd"], PD, False)}
         if drive_kind is not None:
             dr["kind"] = drive_kind
@@ -515,6 +533,11 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
                 raise ConfigError(f"{key}.controller.basis = {c['basis']!r}: the "
                                   f"{traj['kind']} trajectory is not periodic")
             basis_period = ref.period_s
+        drive_cfg = DriveConfig(**dr) if c["boundary_layer_from_noise"] else None
+        if drive_cfg is not None and drive_cfg.encoder_cpr:
+            c["boundary_layer"] = max(c["boundary_layer"], noise_boundary_layer(
+                c["Lambda"], 2.0 * math.pi / (drive_cfg.encoder_cpr * actuator.gear_ratio),
+                drive_cfg.velocity_bandwidth_rad_s))
         h0 = c["torque_constant_initial"]
         if h0 is None:
             h0 = 0.5 * h_true  # documented default: half the true value
@@ -526,7 +549,9 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
                 basis_kind="fourier" if c["basis"] == "fourier" else "chebyshev",
                 boundary_layer=c["boundary_layer"], K_v=c["K_v"], Q_u=c["Q_u"], Q_h=c["Q_h"],
                 h_min=c["h_min"], h_max=c["h_max"], sigma=c["sigma"],
-                weight_bound=c["weight_bound"], eq32_sign=c["eq32_sign"])
+                weight_bound=c["weight_bound"], eq32_sign=c["eq32_sign"],
+                d_hat_min=c["d_hat_min"], d_hat_max=c["d_hat_max"], h_leak=c["h_leak"],
+                freeze_on_saturation=c["freeze_on_saturation"])
             pd = PDGains(K=p.get("K") or c["K"], Lambda=p.get("Lambda") or c["Lambda"],
                          K_v=p.get("K_v") or c["K_v"])
             drive = DriveConfig(**dr)
