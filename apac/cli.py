@@ -138,9 +138,19 @@ def cmd_run(opts: Options) -> int:
     if opts.plots:
         _plots(cfg, outcome, out)
     _print_summary(outcome.metrics, out)
-    if outcome.metrics.get("error"):
-        print(f"apac: error: {outcome.metrics['error']}", file=sys.stderr)
-    return 0 if outcome.metrics.get("completed", True) else 1
+    return _print_verdict(outcome.metrics)
+
+
+def _print_verdict(m: dict) -> int:
+    """Print the run's outcome and reasons; return the exit code that follows it."""
+    from .verdict import exit_code
+
+    verdict = m.get("outcome", "aborted")
+    reasons = m.get("reasons") or []
+    print(f"outcome: {verdict}", file=sys.stderr if verdict != "ok" else sys.stdout)
+    for line in reasons:
+        print(f"  {line}", file=sys.stderr if verdict != "ok" else sys.stdout)
+    return exit_code(verdict)
 
 
 def _plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:

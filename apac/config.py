@@ -32,7 +32,6 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any, TypeVar
 
-import pinocchio as pin
 
 from bus.can.settings import CanSettings
 from bus.errors import BusConfigError
@@ -41,9 +40,10 @@ from contract.errors import InputError
 from contract.settings import setting, spec_of
 from contract.vocabulary import MODES
 from joint_agent.law import APACGains, PDGains
+from apac.verdict import AcceptanceConfig
 from joint_agent.trajectory import CosineReference, PeriodicSplineReference, QuinticReference
 from plant_sim.drive import DriveConfig
-from plant_sim.model import ActuatorParams
+from plant_sim.model import ActuatorParams, ModelError, build_pin_model
 from plant_sim.server import LoopOptions
 from plant_sim.simulator import INTEGRATORS
 
@@ -223,6 +223,7 @@ PD = {**schema_of(PDGains, optional=True),
 ACTUATOR = schema_of(ActuatorParams)
 DRIVE = schema_of(DriveConfig)
 AGENT = schema_of(AgentConfig)
+ACCEPTANCE = schema_of(AcceptanceConfig)
 TRAJECTORY_KINDS = {
     "cosine": {"kind": Field("str"), "amplitude_deg": Field("float"),
                "frequency_hz": _pos(1.0), "offset_deg": Field("float", 0.0),
@@ -240,13 +241,14 @@ TRANSPORT_CAN = schema_of(CanSettings)
 JOINT = {"trajectory": Field("table"), "mode": Field("str", None, optional=True,
                                                       choices=("auto",) + MODES),
          "controller": Field("table", {}), "pd": Field("table", {}),
-         "actuator": Field("table", {}), "drive": Field("table", {})}
+         "actuator": Field("table", {}), "drive": Field("table", {}),
+         "acceptance": Field("table", {})}
 TOP = {"schema": Field("int", 1, minimum=1, maximum=1), "robot": Field("table"),
        "simulation": Field("table", {}), "telemetry": Field("table", {}),
        "controller": Field("table", {}),
        "pd": Field("table", {}), "actuator": Field("table", {}), "drive": Field("table", {}),
        "agent": Field("table", {}), "joints": Field("table", {}),
-       "transport": Field("table", {})}
+       "transport": Field("table", {}), "acceptance": Field("table", {})}
 
 
 def _check_value(key: str, value, spec: Field):
@@ -330,6 +332,19 @@ class JointConfig:
     trajectory: dict
     checkpoint_interval_s: float = 0.0
     rejoin_s: float = 0.3
+    acceptance: AcceptanceConfig = field(default_factory=AcceptanceConfig)
+    kind: str = "revolute"  # the URDF joint type: revolute | continuous | prismatic
+
+    @property
+    def error_unit(self) -> str:
+        """How this joint's errors are reported: ``deg`` (revolute) or ``m`` (prismatic)."""
+        return "m" if self.kind == "prismatic" else "deg"
+
+    @property
+    def max_error(self) -> float:
+        """The acceptance bound on ``|q - q_d|`` [rad, or m for a prismatic joint]."""
+        a = self.acceptance
+        return a.max_error_m if self.kind == "prismatic" else math.radians(a.max_error_deg)
 
     def make_reference(self):
         """The joint's desired trajectory object."""
@@ -417,16 +432,22 @@ def _trajectory(key: str, table) -> dict:
     return spec
 
 
+def urdf_joints(urdf: Path) -> dict[str, str]:
+    """Actuated joints of a URDF, in Pinocchio order, with their type (revolute, continuous,
+    prismatic); the URDF's physics checked (``plant_sim.model.check_urdf``)."""
+    try:
+        model, kinds = build_pin_model(urdf)
+    except ModelError as exc:
+        raise ConfigError(str(exc)) from None
+    if model.nq != model.nv:
+        raise ConfigError(f"robot.urdf = {str(urdf)!r}: only revolute, continuous and "
+                          f"prismatic joints")
+    return {str(n): kinds.get(str(n), "revolute") for n in model.names[1:]}
+
+
 def urdf_joint_names(urdf: Path) -> list[str]:
     """Actuated joint names of a URDF, in Pinocchio order."""
-    try:
-        model = pin.buildModelFromUrdf(str(urdf))
-    except Exception as exc:
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise ConfigError(f"robot.urdf = {str(urdf)!r}: cannot be parsed: {first}") from None
-    if model.nq != model.nv:
-        raise ConfigError(f"robot.urdf = {str(urdf)!r}: only revolute/prismatic joints")
-    return [str(n) for n in model.names[1:]]
+    return list(urdf_joints(urdf))
 
 
 def load_config(path, *, duration_s: float | None = None, drive_kind: str | None = None,
@@ -469,6 +490,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     act_defaults = check_table("actuator", top["actuator"], ACTUATOR, False)
     drive_defaults = check_table("drive", top["drive"], DRIVE, False)
     agent = _table(AgentConfig, "agent", top["agent"])
+    acc_defaults = check_table("acceptance", top["acceptance"], ACCEPTANCE)
     transport = _transport(top["transport"])
     telemetry = _table(TelemetryConfig, "telemetry", top["telemetry"])
     if drive_kind is not None:
@@ -479,7 +501,8 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     urdf = (path.parent / robot["urdf"]).resolve()
     if not urdf.is_file():
         raise ConfigError(f"robot.urdf = {robot['urdf']!r}: file not found next to {path.name}")
-    names = urdf_joint_names(urdf)
+    kinds = urdf_joints(urdf)
+    names = list(kinds)
     joints_raw = top["joints"]
     for jn in joints_raw:
         if jn not in names:
@@ -503,6 +526,8 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         dr = {**check_table("drive", {}, DRIVE), **drive_defaults,
               **check_table(f"{key}.drive", jt["drive"], DRIVE, False)}
         p = {**pd_defaults, **check_table(f"{key}.pd", jt["pd"], PD, False)}
+        acceptance = AcceptanceConfig(**{**acc_defaults, **check_table(
+            f"{key}.acceptance", jt["acceptance"], ACCEPTANCE, False)})
         if drive_kind is not None:
             dr["kind"] = drive_kind
         jmode = mode if mode is not None else (jt["mode"] or agent.mode)
@@ -540,7 +565,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
             pd_torque_constant_nominal=p.get("torque_constant_nominal") or h0,
             torque_constant_initial=h0, actuator=actuator, drive=drive, mode=jmode,
             trajectory=traj, checkpoint_interval_s=agent.checkpoint_interval_s,
-            rejoin_s=agent.rejoin_s))
+            rejoin_s=agent.rejoin_s, acceptance=acceptance, kind=kinds[jn]))
     cfg = RunConfig(
         path=path, robot=robot["name"] or path.stem, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=Tc, substeps=sim["substeps"],
@@ -561,6 +586,8 @@ SECTIONS = (
     ("drive", DRIVE, "The emulated drive: defaults for every joint."),
     ("agent", AGENT, "Every joint agent."),
     ("telemetry", TELEMETRY, "The MCAP recorder."),
+    ("acceptance", ACCEPTANCE, "The verdict of a run: every joint's error bound "
+                               "(`joints.<name>.acceptance` overrides it per joint)."),
     ("transport", {k: v for k, v in TRANSPORT.items() if v.kind != "table"},
      "Timing of distributed runs."),
     ("transport.zenoh", ZENOH, "Zenoh (endpoints come from the command line)."),
@@ -593,7 +620,7 @@ def schema_markdown() -> str:
              "Per joint, `[joints.<URDF joint name>]` takes `trajectory = {kind = ...}` "
              "(cosine: amplitude_deg, frequency_hz, offset_deg, phase_deg; quintic: start_deg, "
              "end_deg, duration_s, start_time_s; periodic_spline: points_deg, period_s, "
-             "start_time_s), `mode`, and `controller`, `pd`, `actuator`, `drive` tables that "
+             "start_time_s), `mode`, and `controller`, `pd`, `actuator`, `drive`, `acceptance` tables that "
              "override the sections below for that joint.", ""]
     for name, schema, text in SECTIONS:
         lines += [f"## [{name}]", "", text, "", "| key | default | allowed | meaning |",

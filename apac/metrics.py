@@ -104,6 +104,29 @@ def build_metrics(cfg, recorder, *, controller: str, modes, transport: str, cloc
     return m
 
 
+def judge_run(cfg, recorder, metrics: dict, *, fault_policy: str, diverged: str | None = None,
+              aborted=(), interrupted_by: int | None = None) -> dict:
+    """Add the verdict (``outcome``, ``reasons``; ``apac.verdict``) of a run to its
+    ``metrics`` and return them; ``completed`` and ``stable`` stay for compatibility
+    (``completed``: every cycle ran and the outcome is ``ok``)."""
+    from .verdict import judge
+
+    n = recorder.count
+    v = judge(recorder.errors(), cfg.control_period_s, cfg.joint_names,
+              [j.max_error for j in cfg.joints], units=[j.error_unit for j in cfg.joints],
+              states=(recorder.qdot[:n], recorder.current[:n], recorder.command[:n]),
+              cycles_expected=cfg.cycles, faults=metrics.get("faults") or (),
+              fault_policy=fault_policy, stopped_by_policy=metrics.get("stopped_by_policy"),
+              diverged=diverged, aborted=aborted, interrupted_by=interrupted_by)
+    metrics.update(v.as_metrics())
+    metrics["error_unit"] = [j.error_unit for j in cfg.joints]
+    metrics["acceptance_max_error"] = [j.max_error for j in cfg.joints]
+    metrics["completed"] = bool(metrics.get("completed", n == cfg.cycles)) and v.outcome == "ok"
+    if v.outcome != "ok" and not metrics.get("error"):
+        metrics["error"] = f"{v.outcome}: {v.reasons[0]}" if v.reasons else v.outcome
+    return metrics
+
+
 def write_metrics(path, metrics: dict) -> None:
     """Write ``metrics.json`` atomically (NaN written as null)."""
     def clean(x):

@@ -19,6 +19,7 @@ friction is an explicit torque here.
 from __future__ import annotations
 
 import math
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,6 +83,124 @@ class ActuatorParams:
         return self.gear_ratio ** 2 * self.rotor_inertia
 
 
+CONTINUOUS_LIMIT_RAD = 1e9
+"""The position limit a continuous joint gets when it is modelled as a revolute joint."""
+
+
+def _floats(el: ET.Element, attr: str, n: int, where: str) -> list[float]:
+    text = el.get(attr)
+    try:
+        vals = [float(x) for x in (text or "").split()]
+    except ValueError:
+        vals = []
+    if len(vals) != n:
+        raise ModelError(f"{where} {attr} = {text!r}: must be {n} number(s)")
+    return vals
+
+
+def check_urdf(text: str, where: str) -> tuple[str, dict[str, str]]:
+    """Check a URDF's physics before Pinocchio sees it; returns the text to build from and
+    each movable joint's type.
+
+    Every link with an ``<inertial>`` needs a finite mass > 0 and a finite, positive-definite
+    inertia matrix; every revolute / prismatic joint a finite ``lower < upper`` and
+    non-negative finite ``effort`` and ``velocity``. A continuous joint needs no limit: it is
+    built as a revolute joint with limits ``+-CONTINUOUS_LIMIT_RAD`` (``q`` stays one number;
+    Pinocchio's own continuous joint has ``nq = 2``).
+
+    Parameters
+    ----------
+    text : str
+        The URDF.
+    where : str
+        How to name the file in a message (``robot.urdf = '...'``).
+
+    Returns
+    -------
+    (str, dict)
+        The URDF to build the model from, and ``{joint name: "revolute" | "prismatic" |
+        "continuous"}``.
+
+    Raises
+    ------
+    ModelError
+        One line naming the link or joint and what is allowed.
+    """
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise ModelError(f"{where}: not valid XML: {exc}") from None
+    for link in root.iter("link"):
+        name = link.get("name", "?")
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        mass = inertial.find("mass")
+        m = _floats(mass, "value", 1, f"{where}: link {name!r} mass")[0] \
+            if mass is not None else math.nan
+        if not (math.isfinite(m) and m > 0):
+            raise ModelError(f"{where}: link {name!r} mass = {m:g}: must be a finite number > 0")
+        ine = inertial.find("inertia")
+        if ine is None:
+            raise ModelError(f"{where}: link {name!r}: <inertial> without <inertia>")
+        v = {k: _floats(ine, k, 1, f"{where}: link {name!r} inertia")[0]
+             for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+        inertia = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
+                            [v["ixz"], v["iyz"], v["izz"]]])
+        if not np.all(np.isfinite(inertia)) or np.linalg.eigvalsh(inertia).min() <= 0:
+            raise ModelError(f"{where}: link {name!r} inertia (ixx {v['ixx']:g}, iyy "
+                             f"{v['iyy']:g}, izz {v['izz']:g}, ...): must be finite and "
+                             f"positive definite")
+    kinds: dict[str, str] = {}
+    changed = False
+    for joint in root.iter("joint"):
+        name, kind = joint.get("name", "?"), joint.get("type", "")
+        if kind not in ("revolute", "prismatic", "continuous"):
+            continue
+        kinds[name] = kind
+        limit = joint.find("limit")
+        if kind == "continuous":
+            joint.set("type", "revolute")
+            if limit is None:
+                limit = ET.SubElement(joint, "limit", effort="0", velocity="0")
+            limit.set("lower", repr(-CONTINUOUS_LIMIT_RAD))
+            limit.set("upper", repr(CONTINUOUS_LIMIT_RAD))
+            changed = True
+            continue
+        if limit is None:
+            raise ModelError(f"{where}: joint {name!r} ({kind}): needs <limit lower upper "
+                             f"effort velocity> (a joint without limits is 'continuous')")
+        lo = _floats(limit, "lower", 1, f"{where}: joint {name!r} limit")[0] \
+            if limit.get("lower") is not None else 0.0
+        hi = _floats(limit, "upper", 1, f"{where}: joint {name!r} limit")[0] \
+            if limit.get("upper") is not None else 0.0
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ModelError(f"{where}: joint {name!r} limit lower = {lo:g}, upper = {hi:g}: "
+                             f"must be finite with lower < upper")
+        for attr in ("effort", "velocity"):
+            if limit.get(attr) is not None:
+                x = _floats(limit, attr, 1, f"{where}: joint {name!r} limit")[0]
+                if not (math.isfinite(x) and x >= 0):
+                    raise ModelError(f"{where}: joint {name!r} limit {attr} = {x:g}: must be "
+                                     f"a finite number >= 0")
+    return (ET.tostring(root, encoding="unicode") if changed else text), kinds
+
+
+def build_pin_model(path: Path) -> tuple[pin.Model, dict[str, str]]:
+    """A checked URDF (:func:`check_urdf`) as a Pinocchio model, and each movable joint's
+    type."""
+    where = f"robot.urdf = {str(path)!r}"
+    if not path.is_file():
+        raise ModelError(f"{where}: file not found")
+    text, kinds = check_urdf(path.read_text(), where)
+    try:
+        pm = pin.buildModelFromXML(text)
+    except Exception as exc:  # pinocchio raises ValueError/RuntimeError with long text
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelError(f"{where}: cannot be parsed: {first}") from None
+    return pm, kinds
+
+
 class RobotModel:
     """Constant description of a fixed-base robot with one actuator per revolute joint.
 
@@ -124,14 +243,7 @@ class RobotModel:
     def from_urdf(cls, urdf_path, actuators_by_joint, gravity=(0.0, 0.0, -9.81),
                   coulomb_velocity: float = 1e-3, name: str | None = None) -> RobotModel:
         """Build from a URDF file; ``actuators_by_joint`` maps joint name -> ActuatorParams."""
-        path = Path(urdf_path)
-        if not path.is_file():
-            raise ModelError(f"robot.urdf = {str(path)!r}: file not found")
-        try:
-            pm = pin.buildModelFromUrdf(str(path))
-        except Exception as exc:  # pinocchio raises ValueError/RuntimeError with long text
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ModelError(f"robot.urdf = {str(path)!r}: cannot be parsed: {first}") from None
+        pm, _kinds = build_pin_model(Path(urdf_path))
         g = np.asarray(gravity, dtype=float)
         if g.shape != (3,):
             raise ModelError("robot.gravity: must be 3 numbers")

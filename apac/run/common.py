@@ -3,6 +3,7 @@ the progress bar, the output folder, fault records and the signal flag."""
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sys
@@ -52,6 +53,15 @@ class Progress:
 def fault_record(joint: str, plant: PlantSimulator) -> dict:
     """A latched drive fault as ``metrics.json`` lists it."""
     return {"joint": joint, "kind": "watchdog", "t_s": plant.t, "cycle": plant.cycle}
+
+
+def diverged_text(cycle: int, control_period_s: float, joints: list[str], q: list[float],
+                  qdot: list[float], current: list[float]) -> str:
+    """One line: which joints' states are not finite at ``cycle``."""
+    bad = [j for k, j in enumerate(joints)
+           if not all(math.isfinite(x[k]) for x in (q, qdot, current))]
+    return (f"{', '.join(bad)}: the plant diverged (non-finite state) at cycle {cycle} "
+            f"(t = {cycle * control_period_s:.4f} s)")
 
 
 def prepare_out_dir(out_dir: str | os.PathLike[str] | None) -> Path | None:

@@ -5,6 +5,7 @@ This is the reference every distributed run is compared against, and the fast pa
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Callable
@@ -12,9 +13,9 @@ from typing import Any
 
 from ..build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
 from ..config import RunConfig
-from ..metrics import build_metrics, write_metrics
+from ..metrics import build_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder
-from .common import Progress, RunOutcome, fault_record, prepare_out_dir
+from .common import Progress, RunOutcome, diverged_text, fault_record, prepare_out_dir
 
 
 def run_inproc(cfg: RunConfig, controller: str = "apac",
@@ -55,12 +56,16 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     steps = [a.step for a in agents]
     apply = plant.apply_command
     drives = plant.drives
+    diverged: str | None = None
     t0 = time.perf_counter()
     try:
         for c in range(cycles):
             q = plant.q.tolist()
             qdot = plant.qdot.tolist()
             cur = plant.current.tolist()
+            if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):  # as the plant process does
+                diverged = diverged_text(c, cfg.control_period_s, cfg.joint_names, q, qdot, cur)
+                break
             fault_bits = [d.fault for d in drives]
             for k in range(n):
                 apply(k, modes[k], steps[k](c, q[k], qdot[k], cur[k], fault_bits[k],
@@ -76,9 +81,9 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
         recorder.close()
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,
                             transport="inproc", clock="lockstep", wall_s=wall, faults=faults)
-    if not metrics["stable"]:  # the same verdict as a distributed run's plant
-        metrics["completed"] = False
-        metrics["error"] = "the plant diverged: the controller is unstable at this period"
+    metrics["completed"] = recorder.count == cycles
+    judge_run(cfg, recorder, metrics, fault_policy=cfg.transport.faults.policy,
+              diverged=diverged)
     if out is not None:
         write_metrics(out / "metrics.json", metrics)
     return RunOutcome(metrics, recorder, out)

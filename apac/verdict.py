@@ -1,0 +1,208 @@
+"""The verdict of a run: did the robot do what it should?
+
+One pure function, :func:`judge`, used by the in-process run, the plant process and the
+supervisor, so that a run reaches the same verdict on every transport. ``metrics.json`` gets
+``outcome`` (one of :data:`OUTCOMES`) and ``reasons`` (one line each, naming the joint, the
+cycle and the time), and the exit code follows the outcome (:func:`exit_code`).
+
+Rules, first match wins:
+
+1. ``interrupted``: the run was stopped by a signal (SIGINT / SIGTERM), exit 130.
+2. ``aborted``: the run could not go on (a process died, a write failed, a lockstep wait timed
+   out) or ended before its last cycle, exit 1.
+3. ``diverged``: a non-finite value (NaN, inf) anywhere in the recorded states, or the plant
+   reported that it diverged, exit 1.
+4. ``faulted``: a drive latched a fault and the fault policy is ``stop``, or the policy is
+   ``continue`` but some joint's tracking bound no longer holds, exit 1.
+5. ``tracking_lost``: some joint's error exceeded its bound (``[acceptance]``), exit 1.
+6. ``ok``: none of the above, exit 0.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
+from contract.settings import setting
+
+OUTCOMES = ("ok", "tracking_lost", "diverged", "faulted", "aborted", "interrupted")
+"""Every outcome a run can have."""
+
+
+@dataclass(frozen=True)
+class AcceptanceConfig:
+    """``[acceptance]`` (and ``joints.<name>.acceptance``): when a run's tracking is sound.
+
+    The default, 5 deg, is three orders of magnitude above what the shipped configs reach with
+    APAC (max errors 0.001-0.6 deg) and above the paper's PD baseline on them (up to about 3.5
+    deg on the biped); an unstable or faulted joint leaves it within a fraction of a second.
+    """
+
+    max_error_deg: float = setting(5.0, exclusive_minimum=0.0,
+                                   doc="a revolute joint's |q - q_d| must stay below this [deg]")
+    max_error_m: float = setting(0.05, exclusive_minimum=0.0,
+                                 doc="a prismatic joint's |q - q_d| must stay below this [m]")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The outcome of a run and its reasons (one line each)."""
+
+    outcome: str
+    reasons: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def exit_code(self) -> int:
+        """0 for ``ok``, 130 for ``interrupted``, 1 otherwise."""
+        return exit_code(self.outcome)
+
+    def as_metrics(self) -> dict[str, Any]:
+        """The ``metrics.json`` entries."""
+        return {"outcome": self.outcome, "reasons": list(self.reasons)}
+
+
+def exit_code(outcome: str) -> int:
+    """The exit code of a run with ``outcome``."""
+    if outcome == "ok":
+        return 0
+    if outcome == "interrupted":
+        return EXIT_INTERRUPTED
+    return EXIT_FAILED
+
+
+def _at(cycle: int, control_period_s: float) -> str:
+    return f"cycle {cycle} (t = {cycle * control_period_s:.4f} s)"
+
+
+def judge(errors: np.ndarray, control_period_s: float, joints: Sequence[str],
+          bounds: Sequence[float], *, units: Sequence[str] | None = None,
+          states: Sequence[np.ndarray] = (), cycles_expected: int | None = None,
+          faults: Sequence[dict] = (), fault_policy: str = "continue",
+          stopped_by_policy: dict | None = None, diverged: str | None = None,
+          aborted: Sequence[str] = (), interrupted_by: int | None = None) -> Verdict:
+    """The verdict of a run (see the module's rules).
+
+    Parameters
+    ----------
+    errors : ndarray, shape (cycles, joints)
+        ``q - q_d`` of every recorded cycle [rad, or m for a prismatic joint].
+    control_period_s : float
+        Tc, to name the time of each reason.
+    joints : list of str
+    bounds : list of float
+        Each joint's bound on ``|q - q_d|``, in the unit of ``errors``.
+    units : list of {"deg", "m"}, optional
+        How each joint's errors are reported (``deg``: radians shown in degrees; default all
+        ``deg``).
+    states : list of ndarray, shape (cycles, joints)
+        Other recorded arrays (q', i, commands) that must be finite.
+    cycles_expected : int, optional
+        The run's length; a run that stopped short (for no other reason) is ``aborted``.
+    faults : list of dict
+        Latched drive faults (``joint``, ``kind``, ``cycle``, ``t_s``).
+    fault_policy : {"continue", "stop"}
+    stopped_by_policy : dict, optional
+        Set when the policy stopped the run.
+    diverged : str, optional
+        The plant's own divergence report (one line).
+    aborted : list of str
+        Why the run could not go on (one line each: a process, a write, a timeout).
+    interrupted_by : int, optional
+        The signal that stopped the run.
+
+    Returns
+    -------
+    Verdict
+    """
+    err = np.asarray(errors, dtype=float)
+    n_joints = len(joints)
+    units = list(units) if units is not None else ["deg"] * n_joints
+    reasons: list[str] = []
+    if interrupted_by is not None:
+        reasons.append(f"interrupted by signal {interrupted_by}"
+                       + (f" at {_at(len(err), control_period_s)}" if len(err) else ""))
+    reasons += list(aborted)
+    n = err.shape[0] if err.ndim == 2 else 0
+    if not aborted and interrupted_by is None and diverged is None \
+            and cycles_expected is not None and n < cycles_expected \
+            and stopped_by_policy is None:
+        reasons.append(f"the run ended at {_at(n, control_period_s)}, before its last cycle "
+                       f"{cycles_expected}")
+        aborted = [reasons[-1]]
+    # non-finite values: the first cycle per joint
+    nonfinite: list[str] = []
+    if diverged:
+        nonfinite.append(diverged)
+    for k, name in enumerate(joints):
+        bad = None
+        for a in (err, *states):
+            a = np.asarray(a, dtype=float)
+            if a.ndim == 2 and a.shape[0] and a.shape[1] > k:
+                rows = np.flatnonzero(~np.isfinite(a[:, k]))
+                if rows.size:
+                    bad = int(rows[0]) if bad is None else min(bad, int(rows[0]))
+        if bad is not None:
+            nonfinite.append(f"{name}: non-finite state (NaN or inf) at "
+                             f"{_at(bad, control_period_s)}")
+    reasons += nonfinite
+    # tracking: the first cycle past the bound, and the worst error
+    tracking: list[str] = []
+    for k, name in enumerate(joints):
+        if n == 0 or k >= err.shape[1]:
+            continue
+        e = np.abs(err[:, k])
+        finite = np.isfinite(e)
+        over = np.flatnonzero(finite & (e > bounds[k]))
+        if over.size:
+            worst = int(np.nanargmax(np.where(finite, e, -np.inf)))
+            scale, unit = (math.degrees(1.0), "deg") if units[k] == "deg" else (1.0, "m")
+            tracking.append(
+                f"{name}: tracking error {e[over[0]] * scale:.4g} {unit} exceeds the bound "
+                f"{bounds[k] * scale:.4g} {unit} from {_at(int(over[0]), control_period_s)}; "
+                f"max {e[worst] * scale:.4g} {unit} at {_at(worst, control_period_s)}")
+    fault_lines = [f"{f['joint']}: drive fault ({f.get('kind', 'fault')}) latched at "
+                   f"cycle {f['cycle']} (t = {f['t_s']:.4f} s)" for f in faults]
+    if stopped_by_policy is not None:
+        fault_lines.append(f"{stopped_by_policy['joint']}: its fault stopped every joint "
+                           f"(fault policy 'stop') at t = {stopped_by_policy['t_s']:.4f} s")
+    reasons += fault_lines + tracking
+    if interrupted_by is not None:
+        outcome = "interrupted"
+    elif aborted:
+        outcome = "aborted"
+    elif nonfinite:
+        outcome = "diverged"
+    elif faults and (fault_policy == "stop" or stopped_by_policy is not None or tracking):
+        outcome = "faulted"
+    elif tracking:
+        outcome = "tracking_lost"
+    else:
+        outcome = "ok"
+    if outcome == "ok" and fault_lines:  # policy continue, every bound held: said, not failed
+        reasons = [f"{line}; policy 'continue' and every bound held" for line in fault_lines]
+    return Verdict(outcome, tuple(reasons))
+
+
+def overrule(metrics: dict, aborted: Sequence[str] = (),
+             interrupted_by: int | None = None) -> Verdict:
+    """The verdict of a distributed run from the plant's ``metrics.json`` and what the
+    supervisor saw (a child that died, a signal the supervisor received).
+
+    The plant judged what it recorded; a process death or a signal that the supervisor saw
+    comes first (the plant, stopped by the supervisor on its way out, reports that signal
+    as its own).
+    """
+    reasons = list(metrics.get("reasons") or [])
+    outcome = metrics.get("outcome") or "aborted"
+    if interrupted_by is not None:
+        keep = [r for r in reasons if not r.startswith("interrupted by signal")]
+        return Verdict("interrupted", (f"interrupted by signal {interrupted_by}", *keep))
+    if aborted:
+        keep = [r for r in reasons if not r.startswith("interrupted by signal")]
+        return Verdict("aborted", (*aborted, *keep))
+    return Verdict(outcome, tuple(reasons))
