@@ -4,6 +4,7 @@
 ``apac compare CONFIG``  APAC against PD, in process, plots on the same axes
 ``apac plant CONFIG``    start the plant simulator process by hand
 ``apac agent CONFIG --joint NAME``  start one joint agent by hand
+``apac recover FILE``    rewrite a killed run's telemetry (no footer) as a complete MCAP file
 
 Errors in the input end the program with one line on stderr and exit code 2.
 """
@@ -76,6 +77,11 @@ def make_parser() -> argparse.ArgumentParser:
     a.add_argument("--checkpoint-dir", default="checkpoints", metavar="DIR",
                    help="where <robot>-<joint>.ckpt is written (agent.checkpoint_interval_s)")
     _add_transport_args(a)
+    rc = sub.add_parser("recover", help="rewrite a killed run's telemetry.mcap (no footer) "
+                                        "as a complete MCAP file")
+    rc.add_argument("mcap", help="the telemetry file")
+    rc.add_argument("--out", default=None, metavar="FILE",
+                    help="where to write (default: <file>.recovered.mcap)")
     return ap
 
 
@@ -218,10 +224,25 @@ def cmd_agent(opts: Options) -> int:
     return agent_main(_load(opts), opts)
 
 
+def cmd_recover(src: Path, dst: Path | None) -> int:
+    """``apac recover``: what is readable of ``src``, as a complete MCAP file."""
+    from .telemetry import recover_mcap
+
+    if not src.is_file():
+        print(f"apac: error: recover: {str(src)!r}: file not found", file=sys.stderr)
+        return 2
+    dst = dst or src.with_suffix(".recovered.mcap")
+    n = recover_mcap(src, dst)
+    print(f"recovered {n} cycles of {src} into {dst}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``apac`` console script: the exit code (0 ok, 1 a failed run, 2 bad
     input, 130 interrupted)."""
     args = make_parser().parse_args(argv)
+    if args.command == "recover":
+        return cmd_recover(Path(args.mcap), Path(args.out) if args.out else None)
     handler = {"run": cmd_run, "compare": cmd_compare, "plant": cmd_plant,
                "agent": cmd_agent}[args.command]
     try:

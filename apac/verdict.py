@@ -203,6 +203,7 @@ def overrule(metrics: dict, aborted: Sequence[str] = (),
         keep = [r for r in reasons if not r.startswith("interrupted by signal")]
         return Verdict("interrupted", (f"interrupted by signal {interrupted_by}", *keep))
     if aborted:
-        keep = [r for r in reasons if not r.startswith("interrupted by signal")]
+        keep = [r for r in reasons
+                if not r.startswith("interrupted by signal") and r not in aborted]
         return Verdict("aborted", (*aborted, *keep))
     return Verdict(outcome, tuple(reasons))

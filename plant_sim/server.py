@@ -67,6 +67,7 @@ class PlantRunError(RunError):
     """
 
     stats: BusStats | None = None
+    outcome: str = "aborted"  # or "diverged": what the run's verdict makes of it
 
 
 @dataclass
@@ -235,8 +236,12 @@ class _Cycles:
         cur = plant.current.tolist()
         Tc = plant.control_period_s
         if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):
-            raise PlantRunError(f"the plant diverged at cycle {c} (t = {c * Tc:g} s): "
-                                f"q = {q}, q' = {qdot}; the controller is unstable")
+            bad = [j for k, j in enumerate(self.joints)
+                   if not all(math.isfinite(x[k]) for x in (q, qdot, cur))]
+            exc = PlantRunError(f"{', '.join(bad)}: the plant diverged (non-finite state) at "
+                                f"cycle {c} (t = {c * Tc:.4f} s)")
+            exc.outcome = "diverged"
+            raise exc
         faults = [d.fault for d in plant.drives]
         applied = [d.command_cycle for d in plant.drives]
         self.c = c

@@ -15,7 +15,8 @@ from ..build import build_agent_core, build_model, build_plant, resolve_modes, s
 from ..config import RunConfig
 from ..metrics import build_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder
-from .common import Progress, RunOutcome, diverged_text, fault_record, prepare_out_dir
+from .common import Progress, RunOutcome, diverged_text, fault_record, prepare_out_dir,
+                     telemetry_bytes
 
 
 def run_inproc(cfg: RunConfig, controller: str = "apac",
@@ -38,7 +39,7 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     -------
     RunOutcome
     """
-    out = prepare_out_dir(out_dir)
+    out = prepare_out_dir(out_dir, telemetry_bytes(cfg.cycles, len(cfg.joints)))
     model = build_model(cfg)
     plant = build_plant(cfg, model)
     caps = [d.capabilities for d in plant.drives]

@@ -18,15 +18,16 @@ import numpy as np
 from bus import registry
 from bus.errors import BusConfigError
 from bus.faults import FaultInjectingPlantPort
-from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
+from contract.errors import EXIT_FAILED
 from contract.ports import PlantPort
 from plant_sim.server import BusStats, PlantRunError, serve_plant, wait_ready
 
 from ..build import build_model, build_plant, realtime_bus_warnings, sampled_data_warnings
 from ..config import RunConfig
-from ..metrics import build_metrics, bus_metrics, write_metrics
+from ..metrics import build_metrics, bus_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder
-from .common import Progress, StopFlag, fault_record, prepare_out_dir
+from ..verdict import exit_code
+from .common import Progress, StopFlag, fault_record, prepare_out_dir, telemetry_bytes
 from .options import Options
 
 READY_LINE = "APAC-PLANT-READY"
@@ -55,7 +56,8 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     """Serve the plant until the run ends; writes metrics and telemetry. Returns the exit
     code (0 complete, 1 failed, 130 interrupted)."""
     stop = StopFlag().install()
-    out = prepare_out_dir(opts.out or Path("runs") / f"{cfg.robot}-plant-{opts.transport}")
+    out = prepare_out_dir(opts.out or Path("runs") / f"{cfg.robot}-plant-{opts.transport}",
+                          telemetry_bytes(cfg.cycles, len(cfg.joints)))
     assert out is not None
     model = build_model(cfg)
     plant = build_plant(cfg, model)
@@ -68,6 +70,7 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     modes = [j.drive.kind for j in cfg.joints]
     faults: list[dict[str, Any]] = []
     error: str | None = None
+    diverged: str | None = None
     t0 = time.perf_counter()
     try:
         modes = wait_ready(port, cfg.joint_names, loop.start_timeout_s)
@@ -96,24 +99,34 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
         finally:
             bar.close()
     except PlantRunError as exc:
-        error = str(exc)
+        if exc.outcome == "diverged":
+            diverged = str(exc)
+        else:
+            error = str(exc)
         stats = exc.stats
+    except OSError as exc:  # the output folder: full, gone, unwritable
+        error = f"writing {out}: {exc.strerror or exc} during the run"
     finally:
         wall = time.perf_counter() - t0
         with contextlib.suppress(Exception):
-            port.send_control("stop", error or "run complete")
-        if recorder is not None:
-            recorder.close()
-        port.close()
+            port.send_control("stop", error or diverged or "run complete")
+        try:
+            if recorder is not None:
+                recorder.close()
+        except OSError as exc:  # the telemetry could not be finished: the run is aborted
+            error = error or f"writing {out / 'telemetry.mcap'}: {exc.strerror or exc}"
+        finally:
+            port.close()
     if recorder is None:
         print(f"apac plant: error: {error}", file=sys.stderr)
         return EXIT_FAILED
     extra: dict[str, Any] = {
-        "completed": (recorder.count == cfg.cycles and error is None
+        "completed": (recorder.count == cfg.cycles and error is None and diverged is None
                       and not (stats and stats.stopped_by_policy)),
-        "error": error, "stopped_by_signal": stop.signum}
+        "error": error or diverged, "stopped_by_signal": stop.signum}
     if stats is not None:
-        np.save(out / "cycle_latency_s.npy", np.asarray(stats.latencies_s))  # per cycle
+        with contextlib.suppress(OSError):
+            np.save(out / "cycle_latency_s.npy", np.asarray(stats.latencies_s))  # per cycle
         stats.dropped.update(port.dropped)  # what the port itself dropped
         extra.update(bus_metrics(stats, loop, cfg.control_period_s))
         if loop.clock == "realtime" and extra["realtime_saturated"]:
@@ -126,8 +139,15 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     metrics = build_metrics(cfg, recorder, controller=opts.controller, modes=modes,
                             transport=opts.transport, clock=opts.clock, wall_s=wall,
                             faults=faults, extra=extra)
-    write_metrics(out / "metrics.json", metrics)
-    if error:
-        print(f"apac plant: error: {error}", file=sys.stderr)
+    judge_run(cfg, recorder, metrics, fault_policy=loop.fault_policy, diverged=diverged,
+              aborted=[error] if error else (), interrupted_by=stop.signum)
+    try:
+        write_metrics(out / "metrics.json", metrics)
+    except OSError as exc:
+        print(f"apac plant: error: cannot write {out / 'metrics.json'}: {exc.strerror or exc}",
+              file=sys.stderr)
         return EXIT_FAILED
-    return EXIT_INTERRUPTED if stop.signum else 0
+    if metrics["outcome"] != "ok":
+        print(f"apac plant: {metrics['outcome']}: " + "; ".join(metrics["reasons"][:3]),
+              file=sys.stderr)
+    return exit_code(metrics["outcome"])

@@ -29,7 +29,8 @@ from contract.errors import RunError
 from ..config import RunConfig
 from ..metrics import write_metrics
 from ..telemetry import RunRecorder
-from .common import RunOutcome, StopFlag, prepare_out_dir
+from ..verdict import overrule
+from .common import LOCK_ENV, RunOutcome, StopFlag, prepare_out_dir, telemetry_bytes
 from .options import Options
 from .plant_process import READY_LINE
 
@@ -130,17 +131,50 @@ def _child_failed(what: str, code: int) -> ChildFailed:
     return ChildFailed(f"{what} exited with code {code}; run stopped", 2 if code == 2 else 1)
 
 
+def death_text(name: str, proc: subprocess.Popen) -> str:
+    """One line: how child ``name`` ended (its exit code, or the signal that killed it)."""
+    code = proc.returncode
+    text = f"{name} (pid {proc.pid}) exited with code {code}"
+    if code is not None and code < 0:
+        with contextlib.suppress(ValueError):
+            text += f" (killed by {signal.Signals(-code).name})"
+    return text + "; run stopped"
+
+
+def metrics_without_plant(cfg: RunConfig, opts: Options, out_dir: Path, wall_s: float,
+                          aborted: list[str]) -> dict[str, Any]:
+    """``metrics.json`` written by the supervisor when the plant died without writing it:
+    what the telemetry on disk holds (read without its footer), ``outcome: aborted`` and
+    which process died how."""
+    from ..metrics import build_metrics, judge_run
+
+    refs = [j.make_reference() for j in cfg.joints]
+    try:
+        recorder = RunRecorder.from_mcap(out_dir / "telemetry.mcap", refs,
+                                         cfg.control_period_s)
+    except Exception:  # noqa: BLE001 - nothing readable: an empty record
+        recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, 0)
+    if recorder.count == 0 or len(recorder.joint_names) != len(cfg.joints):
+        recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, 0)
+    m = build_metrics(cfg, recorder, controller=opts.controller,
+                      modes=[j.drive.kind for j in cfg.joints], transport=opts.transport,
+                      clock=opts.clock, wall_s=wall_s,
+                      extra={"completed": False, "written_by": "supervisor"})
+    return judge_run(cfg, recorder, m, fault_policy=cfg.transport.faults.policy,
+                     aborted=aborted)
+
+
 def run_distributed(cfg: RunConfig, opts: Options, out: Path,
                     warn: Callable[[str], Any] = print) -> RunOutcome:
-    """Spawn and supervise the plant and the agents of ``opts.transport``."""
+    """Spawn and supervise the plant and the agents of ``opts.transport``; the run's verdict
+    (``apac.verdict``) goes into ``metrics.json`` on every way out."""
     transport = registry.get(opts.transport)
     ports = opts.port_settings(cfg)
     # refuse what cannot work (a bad interface, an overloaded bus: exit 2) before anything
     # starts, and the environment every child gets (CAN: the zenoh_can endpoint)
     env_extra = transport.environment(ports, warn) if transport.environment else {}
-    out_dir = prepare_out_dir(out)
+    out_dir = prepare_out_dir(out, telemetry_bytes(cfg.cycles, len(cfg.joints)))
     assert out_dir is not None
-    (out_dir / "metrics.json").unlink(missing_ok=True)
     listen = opts.listen[0] if opts.listen else endpoint(free_tcp_port())
     base = [sys.executable, "-m", "apac.cli"]
     common = opts.child_argv()
@@ -148,8 +182,10 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     stop = StopFlag().install()
     plant_cpus, agent_cpus = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
     env = dict(os.environ, PYTHONUNBUFFERED="1", **env_extra)
+    env[LOCK_ENV] = str(out_dir.resolve())  # this supervisor holds the folder's lock
     t0 = time.perf_counter()
     failure: ChildFailed | None = None
+    aborted: list[str] = []  # the children that died, and how
     try:
         plant = sup.spawn("plant", base + ["plant", str(cfg.path), "--transport", opts.transport,
                                            "--clock", opts.clock, "--out", str(out_dir),
@@ -168,14 +204,22 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         while True:
             if stop():
-                raise KeyboardInterrupt
+                break
             rc_plant = plant.poll()
-            for name, p in sup.children.items():
-                if name != "plant" and p.poll() not in (None, 0) and rc_plant is None:
-                    raise _child_failed(f"{name} (pid {p.pid})", p.returncode)
+            dead = [(name, p) for name, p in sup.children.items()
+                    if name != "plant" and p.poll() not in (None, 0)]
+            if dead and rc_plant is None:
+                name, p = dead[0]
+                if p.returncode == 2 and not (out_dir / "telemetry.mcap").exists():
+                    raise _child_failed(f"{name} (pid {p.pid})", 2)  # refused its input
+                aborted.append(death_text(name, p))
+                break
             if rc_plant is not None:
-                if rc_plant != 0:
-                    raise _child_failed(f"plant (pid {plant.pid})", rc_plant)
+                if rc_plant == 2 and not (out_dir / "telemetry.mcap").exists():
+                    raise _child_failed(f"plant (pid {plant.pid})", 2)  # refused its input
+                if rc_plant < 0 or not (out_dir / "metrics.json").exists():
+                    aborted.append(death_text("plant", plant))
+                    break  # the agents will hear no stop: stopped now
                 deadline = time.monotonic() + 10.0
                 for p in sup.children.values():
                     with contextlib.suppress(subprocess.TimeoutExpired):
@@ -188,11 +232,28 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         sup.stop_all()
     wall = time.perf_counter() - t0
     if failure is not None:
-        raise failure
-    metrics = json.loads((out_dir / "metrics.json").read_text())
+        if failure.exit_code == 2 or not (out_dir / "telemetry.mcap").exists():
+            raise failure
+        aborted.append(str(failure))
+    metrics_path = out_dir / "metrics.json"
+    if metrics_path.exists():
+        metrics = json.loads(metrics_path.read_text())
+    else:  # the plant died without writing it
+        if not aborted:
+            aborted.append(death_text("plant", sup.children["plant"]))
+        metrics = metrics_without_plant(cfg, opts, out_dir, wall, aborted)
+    verdict = overrule(metrics, aborted, stop.signum)
+    metrics.update(verdict.as_metrics())
+    metrics["stopped_by_signal"] = stop.signum  # the signal the run received (the plant's
+    # own SIGINT came from this supervisor on its way out)
+    metrics["completed"] = bool(metrics.get("completed")) and verdict.outcome == "ok"
     metrics["supervisor_wall_s"] = wall
-    write_metrics(out_dir / "metrics.json", metrics)
-    recorder = RunRecorder.from_mcap(out_dir / "telemetry.mcap",
-                                     [j.make_reference() for j in cfg.joints],
-                                     cfg.control_period_s)
+    write_metrics(metrics_path, metrics)
+    try:
+        recorder = RunRecorder.from_mcap(out_dir / "telemetry.mcap",
+                                         [j.make_reference() for j in cfg.joints],
+                                         cfg.control_period_s)
+    except Exception:  # noqa: BLE001 - no telemetry: plots of nothing
+        recorder = RunRecorder(cfg.joint_names, [j.make_reference() for j in cfg.joints],
+                               cfg.control_period_s, 0)
     return RunOutcome(metrics, recorder, out_dir)
