@@ -142,7 +142,11 @@ def cmd_run(opts: Options) -> int:
 
         outcome = run_distributed(cfg, opts, out, warn=_warn)
     if opts.plots:
-        _plots(cfg, outcome, out)
+        try:
+            _plots(cfg, outcome, out)
+        except OSError as exc:  # e.g. the disk filled during the run
+            print(f"apac: warning: plots not written into {out}: {exc.strerror or exc}",
+                  file=sys.stderr)
     _print_summary(outcome.metrics, out)
     return _print_verdict(outcome.metrics)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 from pathlib import Path
@@ -127,8 +128,26 @@ def judge_run(cfg, recorder, metrics: dict, *, fault_policy: str, diverged: str 
     return metrics
 
 
+RESERVE_NAME = ".apac-reserve"
+"""A file of ``RESERVE_BYTES`` that the output folder keeps for the run: deleted to make room
+for ``metrics.json`` when the disk filled up during the run."""
+RESERVE_BYTES = 256 * 1024
+
+
 def write_metrics(path, metrics: dict) -> None:
-    """Write ``metrics.json`` atomically (NaN written as null)."""
+    """Write ``metrics.json`` atomically (NaN written as null); on a full disk, the folder's
+    reserve (``RESERVE_NAME``) makes room for it."""
+    try:
+        _write_metrics(path, metrics)
+    except OSError as exc:
+        reserve = Path(path).parent / RESERVE_NAME
+        if exc.errno != errno.ENOSPC or not reserve.exists():
+            raise
+        reserve.unlink()
+        _write_metrics(path, metrics)
+
+
+def _write_metrics(path, metrics: dict) -> None:
     def clean(x):
         if isinstance(x, float) and not math.isfinite(x):
             return None

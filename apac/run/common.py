@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from contract.errors import InputError
 
+from ..metrics import RESERVE_BYTES, RESERVE_NAME
 from ..telemetry import RunRecorder
 
 if TYPE_CHECKING:
@@ -134,6 +135,11 @@ def prepare_out_dir(out_dir: str | os.PathLike[str] | None, needed_bytes: int = 
         f.flush()
         _held_locks[p.resolve()] = f
     if not held_by_parent:
+        try:  # room for metrics.json should the disk fill during the run
+            (p / RESERVE_NAME).write_bytes(b"\0" * RESERVE_BYTES)
+        except OSError as exc:
+            raise OutputFolderError(f"{where}: cannot reserve room for metrics.json: "
+                                    f"{exc.strerror or exc}") from None
         for name in RUN_FILES:
             (p / name).unlink(missing_ok=True)
         for png in p.glob("*.png"):

@@ -248,7 +248,10 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     # own SIGINT came from this supervisor on its way out)
     metrics["completed"] = bool(metrics.get("completed")) and verdict.outcome == "ok"
     metrics["supervisor_wall_s"] = wall
-    write_metrics(metrics_path, metrics)
+    try:
+        write_metrics(metrics_path, metrics)
+    except OSError as exc:
+        warn(f"apac: error: cannot write {metrics_path}: {exc.strerror or exc}")
     try:
         recorder = RunRecorder.from_mcap(out_dir / "telemetry.mcap",
                                          [j.make_reference() for j in cfg.joints],
