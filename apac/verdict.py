@@ -13,7 +13,8 @@ Rules, first match wins:
 3. ``diverged``: a non-finite value (NaN, inf) anywhere in the recorded states, or the plant
    reported that it diverged, exit 1.
 4. ``faulted``: a drive latched a fault and the fault policy is ``stop``, or the policy is
-   ``continue`` but some joint's tracking bound no longer holds, exit 1.
+   ``continue`` but some joint's tracking bound no longer holds; or the CAN plant saw a
+   ``bus_conflict`` (a second sender on the bus), exit 1.
 5. ``tracking_lost``: some joint's error exceeded its bound (``[acceptance]``), exit 1.
 6. ``ok``: none of the above, exit 0.
 """
@@ -165,7 +166,10 @@ def judge(errors: np.ndarray, control_period_s: float, joints: Sequence[str],
                 f"{name}: tracking error {e[over[0]] * scale:.4g} {unit} exceeds the bound "
                 f"{bounds[k] * scale:.4g} {unit} from {_at(int(over[0]), control_period_s)}; "
                 f"max {e[worst] * scale:.4g} {unit} at {_at(worst, control_period_s)}")
-    fault_lines = [f"{f['joint']}: drive fault ({f.get('kind', 'fault')}) latched at "
+    fault_lines = [f"{f['joint']}: bus_conflict at cycle {f['cycle']} (t = {f['t_s']:.4f} s): "
+                   f"{f.get('what', 'a second sender on the bus')}"
+                   if f.get("kind") == "bus_conflict" else
+                   f"{f['joint']}: drive fault ({f.get('kind', 'fault')}) latched at "
                    f"cycle {f['cycle']} (t = {f['t_s']:.4f} s)" for f in faults]
     if stopped_by_policy is not None:
         fault_lines.append(f"{stopped_by_policy['joint']}: its fault stopped every joint "
@@ -177,7 +181,8 @@ def judge(errors: np.ndarray, control_period_s: float, joints: Sequence[str],
         outcome = "aborted"
     elif nonfinite:
         outcome = "diverged"
-    elif faults and (fault_policy == "stop" or stopped_by_policy is not None or tracking):
+    elif faults and (fault_policy == "stop" or stopped_by_policy is not None or tracking
+                     or any(f.get("kind") == "bus_conflict" for f in faults)):
         outcome = "faulted"
     elif tracking:
         outcome = "tracking_lost"

@@ -53,12 +53,19 @@ class StateHandler:
         self.last_time = time.monotonic()
         self.error: BaseException | None = None
 
+    def max_step(self, now: float) -> int:
+        """How far the cycle may move forward since the last accepted state: one, plus one per
+        control period of wall time that has passed (the cycles a real-time plant ran, or a
+        lockstep plant held, while this agent heard nothing). A forged state far in the
+        future is counted (``cycle_jump``) and dropped (docs/DESIGN.md section 4)."""
+        return 1 + math.ceil((now - self.last_time) / self.core.control_period_s)
+
     def __call__(self, payload: bytes | StateMsg) -> None:
         """Handle one state: msgpack bytes (Zenoh) or a ``StateMsg`` (CAN ports assemble it
         from the cycle's frames)."""
         stats = self.stats
         with self.lock:
-            self.last_time = time.monotonic()
+            now = time.monotonic()
             try:
                 st = payload if isinstance(payload, StateMsg) else StateMsg.decode(payload)
             except MessageError:
@@ -67,6 +74,9 @@ class StateHandler:
             if st.cycle <= stats.last_cycle:
                 stats.dropped["stale"] += 1
                 return
+            if stats.last_cycle >= 0 and st.cycle > stats.last_cycle + self.max_step(now):
+                stats.dropped["cycle_jump"] += 1  # never applied: it would freeze lockstep
+                return
             try:
                 value = self.core.step(st.cycle, st.q, st.qdot, st.current, st.fault,
                                        st.applied_cycle)
@@ -74,6 +84,7 @@ class StateHandler:
                 self.error = exc
                 return
             stats.last_cycle = st.cycle
+            self.last_time = now
             if not math.isfinite(value):  # a diverged law never reaches the bus
                 stats.dropped["nonfinite_command"] += 1
                 return

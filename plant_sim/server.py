@@ -146,10 +146,14 @@ class CommandCollector:
     as late and never applied.
     """
 
-    def __init__(self, plant: PlantSimulator, stats: BusStats, n: int) -> None:
+    def __init__(self, plant: PlantSimulator, stats: BusStats, n: int,
+                 modes: Sequence[str] | None = None) -> None:
         self._plant = plant
         self._stats = stats
         self._n = n
+        # the mode each agent negotiated at the start barrier: a command in another mode is
+        # counted and dropped, and does not take the joint's slot of the cycle
+        self._modes = list(modes) if modes is not None else None
         self._lock = threading.Lock()
         self.cycle = -1
         self.got = [False] * n
@@ -191,6 +195,9 @@ class CommandCollector:
                 else:
                     stats.dropped["future"] += 1
                 return
+            if self._modes is not None and msg.mode != self._modes[k]:
+                stats.dropped["wrong_mode"] += 1
+                return
             if self.got[k]:
                 stats.dropped["duplicate"] += 1
                 return
@@ -215,11 +222,12 @@ class _Cycles:
 
     def __init__(self, plant: PlantSimulator, port: PlantPort, recorder: Recorder,
                  joints: Sequence[str], cycles: int, opts: LoopOptions, *,
-                 stats: BusStats, on_fault: OnFault | None = None) -> None:
+                 stats: BusStats, on_fault: OnFault | None = None,
+                 modes: Sequence[str] | None = None) -> None:
         self.plant, self.port, self.recorder = plant, port, recorder
         self.joints, self.cycles, self.opts = joints, cycles, opts
         self.on_fault, self.stats = on_fault, stats
-        self.collector = CommandCollector(plant, stats, len(joints))
+        self.collector = CommandCollector(plant, stats, len(joints), modes)
         n = len(joints)
         self.present = [True] * n
         self.last_heard = [time.perf_counter()] * n
@@ -330,7 +338,8 @@ def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
     BusStats
     """
     stats = BusStats()
-    run = _Cycles(plant, port, recorder, joints, cycles, opts, stats=stats, on_fault=on_fault)
+    run = _Cycles(plant, port, recorder, joints, cycles, opts, stats=stats, on_fault=on_fault,
+                  modes=modes)
     collector = run.collector
     try:
         if cycles > 0:

@@ -243,3 +243,21 @@ def test_collector_drops_a_future_command_and_applies_the_open_cycles_commands()
     assert plant.drives[0].command_value == 0.75
     assert stats.dropped == {"future": 1, "duplicate": 1} and stats.late_commands == 0
     assert collector.close() == [True, True] and completed == [5]
+
+
+def test_collector_drops_a_command_in_another_mode_than_the_negotiated_one():
+    """A wrong-mode command for the open cycle is ``dropped["wrong_mode"]``: not applied, and
+    it does not take the joint's slot (the agent's own command, after it, counts)."""
+    plant = build_plant(load_config(CONFIG, duration_s=0.01))
+    stats = BusStats()
+    collector = CommandCollector(plant, stats, 2, modes=["torque", "torque"])
+    completed: list[int] = []
+    collector.on_complete = completed.append
+    collector.open(3, [True, True])
+    collector(0, CommandMsg(3, "voltage", 1e6).encode())
+    assert stats.dropped == {"wrong_mode": 1} and collector.got == [False, False]
+    assert plant.drives[0].command_mode is None
+    collector(0, CommandMsg(3, "torque", 0.5).encode())
+    collector(1, CommandMsg(3, "torque", 0.25).encode())
+    assert completed == [3] and stats.dropped == {"wrong_mode": 1}
+    assert [d.command_value for d in plant.drives] == [0.5, 0.25]

@@ -262,3 +262,46 @@ def test_a_dead_agent_ends_a_can_run_naming_it(run_apac, tmp_path):
     assert p.returncode == 1
     assert f"agent joint1 (pid {victim}) exited with code -9" in stderr
     wait_for(lambda: not any(alive(pid) for pid in pids.values()), 10, "children to exit")
+
+
+@pytest.mark.timeout(150)
+def test_forged_frames_on_the_bus_are_a_bus_conflict(run_apac, tmp_path):
+    """A python-can bus of its own on the run's zenoh_can channel: for each SYNC it sees, it
+    sends a second Set_Input_Torque for node 2 in that cycle and an impostor
+    Get_Encoder_Estimates of node 2. CAN has no sender authentication: the plant cannot tell
+    which command of the cycle was forged, but it sees two senders where there is one, flags
+    a ``bus_conflict`` fault, counts and drops the frames, and the run is ``faulted``, exit 1
+    (docs/DESIGN.md section 4: what CAN can and cannot protect)."""
+    ep = endpoint(free_tcp_port())
+    out = tmp_path / "c"
+    rogue = can.Bus(interface="zenoh_can", channel="apac", endpoint=ep)
+    try:
+        p = run_apac("run", CONFIGS / "two_link.toml", "--transport", "can", "--duration",
+                     DURATION, "--can-allow-overload", "--out", out, "--no-plots",
+                     "--no-progress", out_dir=out, env=dict(os.environ, **{ENV_ENDPOINT: ep}))
+        sent = 0
+        deadline = time.monotonic() + 100
+        while p.poll() is None and time.monotonic() < deadline and sent < 20:
+            msg = rogue.recv(0.5)
+            if msg is None:
+                continue
+            try:
+                frame = cc.decode_frame(msg.arbitration_id, msg.data)
+            except cc.CanFrameError:
+                continue
+            if isinstance(frame, cc.SyncFrame) and frame.cycle >= 200:
+                for arb, data in (cc.encode_command(2, "torque", 0.0, frame.cycle),
+                                  cc.encode_encoder_estimates(2, 0.0, 0.0)):
+                    rogue.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+                sent += 1
+        _, stderr = p.communicate(timeout=100)
+    finally:
+        rogue.shutdown()
+    assert sent == 20
+    assert p.returncode == 1, stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["outcome"] == "faulted"
+    conflicts = [f for f in m["faults"] if f["kind"] == "bus_conflict"]
+    assert conflicts and {f["joint"] for f in conflicts} == {"joint2"}
+    assert m["can"]["dropped"]["bus_conflict"] >= 20  # the impostor state frames at least
+    assert any(r.startswith("joint2: bus_conflict at cycle") for r in m["reasons"])

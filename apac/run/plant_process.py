@@ -136,6 +136,12 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
                   f"{1e3 * cfg.control_period_s:.3g} ms ({stats.deadline_misses} deadline "
                   f"misses in {len(stats.latencies_s)} cycles)")
     extra.update(port.metrics_extra())  # e.g. CAN bus load
+    for c in (extra.get("can") or {}).get("bus_conflicts") or ():  # a second sender on CAN
+        node = c["node"]
+        cycle = c["cycle"] if c["cycle"] is not None else 0
+        faults.append({"joint": cfg.joint_names[node - 1] if 1 <= node <= len(cfg.joints)
+                       else f"node {node}", "kind": "bus_conflict", "cycle": cycle,
+                       "t_s": cycle * cfg.control_period_s, "what": c["what"]})
     metrics = build_metrics(cfg, recorder, controller=opts.controller, modes=modes,
                             transport=opts.transport, clock=opts.clock, wall_s=wall,
                             faults=faults, extra=extra)

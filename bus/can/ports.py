@@ -347,6 +347,13 @@ class _CanPort:
 # ----------------------------------------------------------------------------- the plant
 
 
+REASON_BUS_CONFLICT = "bus_conflict"
+"""A frame that shows a second sender on the bus (``CanPlantPort._conflict``)."""
+_PLANT_SENDS = (cc.SyncFrame, cc.EncoderEstimatesFrame, cc.CurrentFrame, cc.StateFrame,
+                cc.HeartbeatFrame, cc.CapabilitiesAFrame, cc.CapabilitiesBFrame)
+"""The frames only the plant (the drives) sends: one received by the plant is an impostor."""
+
+
 class CanPlantPort(_CanPort):
     """The plant's side: every drive's node, and the SYNC clock.
 
@@ -403,17 +410,32 @@ class CanPlantPort(_CanPort):
         self.syncs_sent = 0
         self.periodic_sent = 0  # SYNC + state frames (what bus_load counts, with the commands)
         self.commands_accepted = 0
+        self._command_cycle: list[int | None] = [None] * self.n  # each node's last command
+        self.conflicts: list[dict[str, Any]] = []  # bus_conflict: see _conflict
         self._stop_sent = False
         super().__init__(s, None, "can-plant-rx")
         self.endpoint = (getattr(self.bus, "endpoint", "") if s.interface == "zenoh_can"
                          else f"{s.interface}:{s.channel_name}")
 
     # -- receive (bus thread) --------------------------------------------------------------
+    def _conflict(self, node: int, what: str) -> CanFrameError:
+        """Flag a ``bus_conflict``: a second sender on the bus where there is one (a node's
+        second command in a cycle, a frame from a node that does not exist, a frame that only
+        this plant sends). Recorded for ``metrics.json``, counted, dropped."""
+        self.conflicts.append({"node": node, "cycle": self._cycle, "what": what})
+        if len(self.conflicts) == 1:
+            print(f"apac can: bus_conflict: {what} (cycle {self._cycle})", file=sys.stderr,
+                  flush=True)
+        return CanFrameError(REASON_BUS_CONFLICT, what)
+
     def _on_frame(self, frame: cc.Frame | RunFrame) -> None:
         node = frame.node_id
+        if isinstance(frame, _PLANT_SENDS):
+            raise self._conflict(node, f"{type(frame).__name__} of node {node} that this plant "
+                                       "did not send")
         if not 1 <= node <= self.n:
-            raise CanFrameError(cc.REASON_WRONG_NODE, f"{type(frame).__name__} for node {node}; "
-                                                      f"the drives are nodes 1..{self.n}")
+            raise self._conflict(node, f"{type(frame).__name__} for node {node}; the drives "
+                                       f"are nodes 1..{self.n}")
         k = node - 1
         if isinstance(frame, cc.CommandFrame):
             expected = self._cycle
@@ -421,6 +443,10 @@ class CanPlantPort(_CanPort):
                 raise CanFrameError(cc.REASON_FUTURE_CYCLE, f"command of node {node} before "
                                                             "the first SYNC")
             cc.check_command(frame, node, expected, self.modes[k])
+            if self._command_cycle[k] == expected:
+                raise self._conflict(node, f"second command frame of node {node} in cycle "
+                                           f"{expected}")
+            self._command_cycle[k] = expected
             self.commands_accepted += 1
             handler = self._handler
             if handler is not None:
@@ -503,7 +529,8 @@ class CanPlantPort(_CanPort):
                 "can": {"interface": self.settings.interface, "channel": self.settings.channel_name,
                         "fd": self.settings.fd, "endpoint": self.endpoint,
                         "cycles": self.syncs_sent,
-                        "frames_per_cycle_measured": periodic / cycles, **self.counters()}}
+                        "frames_per_cycle_measured": periodic / cycles,
+                        "bus_conflicts": list(self.conflicts), **self.counters()}}
 
     def close(self) -> None:
         """Let a stop reach the agents, then close the bus."""
