@@ -17,12 +17,15 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
 
-def realtime_100hz_config(tmp_path: Path) -> Path:
+def realtime_100hz_config(tmp_path: Path, max_error_deg: float = 60.0) -> Path:
     """``two_link_1khz.toml`` slowed to 100 Hz with PD gains for it: a real-time run that a
-    loaded 2-core machine keeps up with (the clock rules, not the machine, under test)."""
+    loaded 2-core machine keeps up with (the clock rules, not the machine, under test). Those
+    gains track loosely (PD max error about 39 deg), so the acceptance bound is
+    ``max_error_deg`` (60 deg), not the default 5 deg."""
     return config_variant(tmp_path, "two_link_1khz.toml", replacements=[
         ("control_period_s = 0.001", "control_period_s = 0.01"), ("K = 25.0", "K = 4.0"),
-        ("Lambda = 25.0", "Lambda = 5.0")])
+        ("Lambda = 25.0", "Lambda = 5.0")],
+        append=f"\n[acceptance]\nmax_error_deg = {max_error_deg}\n")
 
 
 def config_variant(tmp_path: Path, name: str, replacements=(), append: str = "") -> Path:

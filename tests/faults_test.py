@@ -99,9 +99,13 @@ def test_killed_agent_latches_its_drive_and_the_policy_decides(procs, tmp_path, 
     if policy == "stop":
         assert m["stopped_by_policy"]["joint"] == "joint2" and not m["completed"]
         assert cycles[-1]["fault"] == [4, 5]  # joint1 stopped by policy, joint2 watchdog+stop
-    else:
-        assert m["completed"] and m["cycles"] == 6000
+    else:  # every cycle runs; joint2, unpowered, falls: the verdict says so (exit 1)
+        assert m["cycles"] == 6000 and m["outcome"] == "faulted" and not m["completed"]
+        assert m["reasons"][0].startswith("joint2: drive fault (watchdog) latched at cycle")
         assert m["rms_error_deg"][0] < 0.05  # the other joint goes on tracking
+    if policy == "stop":
+        assert m["outcome"] == "faulted"
+    assert plant.returncode == 1
 
 
 @pytest.mark.timeout(200)
@@ -109,7 +113,10 @@ def test_agent_restart_restores_the_checkpoint_and_recovers(procs, tmp_path):
     cfg = config_variant(tmp_path, "two_link.toml",
                          [("duration_s = 4.0", "duration_s = 2.5"),
                           ('mode = "auto"', 'mode = "auto"\ncheckpoint_interval_s = 0.1')],
-                         append=TOLERANT.format(policy="continue"))
+                         append=TOLERANT.format(policy="continue")
+                         # joint2 falls while its agent is dead: with its bound at 45 deg the
+                         # latch is reported and the run is still ok (policy continue)
+                         + "\n[joints.joint2.acceptance]\nmax_error_deg = 45.0\n")
     out, ckpt_dir = tmp_path / "run", tmp_path / "ckpt"
     ep, plant, agents = _start(procs, cfg, out, ckpt_dir)
     ckpt = ckpt_dir / "two_link-joint2.ckpt"
@@ -126,6 +133,7 @@ def test_agent_restart_restores_the_checkpoint_and_recovers(procs, tmp_path):
     restored = msgpack.unpackb((ckpt_dir / "two_link-joint2.ckpt.restored").read_bytes())
     assert restored == saved["controller"]  # exactly the checkpointed adaptive state
     m = json.loads((out / "metrics.json").read_text())
+    assert m["outcome"] == "ok" and "policy 'continue' and every bound held" in m["reasons"][0]
     clear = m["fault_clears"][0]
     assert clear["joint"] == "joint2"
     cycles = read_mcap_cycles(out / "telemetry.mcap")

@@ -90,7 +90,7 @@ def test_a_latched_watchdog_in_a_realtime_run_is_faulted_exit_1(run_apac, tmp_pa
     """The issue's first lie: joint2's watchdog latched, the run said `completed`, exit 0.
     Here joint2's agent is stopped (SIGSTOP) for 0.6 s of a 2 s real-time run: its drive
     latches, nobody re-arms it, the joint falls."""
-    cfg = realtime_100hz_config(tmp_path)
+    cfg = realtime_100hz_config(tmp_path, max_error_deg=60.0)  # PD at 100 Hz: 39 deg max
     out = tmp_path / "r"
     p = run_apac("run", cfg, "--clock", "realtime", "--controller", "pd", "--duration", "2",
                  "--out", out, "--no-plots", "--no-progress", out_dir=out)
