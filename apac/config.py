@@ -32,7 +32,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any, TypeVar
 
-
+from apac.verdict import AcceptanceConfig
 from bus.can.settings import CanSettings
 from bus.errors import BusConfigError
 from bus.zenoh.session import ZenohSettings
@@ -40,7 +40,6 @@ from contract.errors import InputError
 from contract.settings import setting, spec_of
 from contract.vocabulary import MODES
 from joint_agent.law import APACGains, PDGains
-from apac.verdict import AcceptanceConfig
 from joint_agent.trajectory import CosineReference, PeriodicSplineReference, QuinticReference
 from plant_sim.drive import DriveConfig
 from plant_sim.model import ActuatorParams, ModelError, build_pin_model
@@ -620,8 +619,8 @@ def schema_markdown() -> str:
              "Per joint, `[joints.<URDF joint name>]` takes `trajectory = {kind = ...}` "
              "(cosine: amplitude_deg, frequency_hz, offset_deg, phase_deg; quintic: start_deg, "
              "end_deg, duration_s, start_time_s; periodic_spline: points_deg, period_s, "
-             "start_time_s), `mode`, and `controller`, `pd`, `actuator`, `drive`, `acceptance` tables that "
-             "override the sections below for that joint.", ""]
+             "start_time_s), `mode`, and `controller`, `pd`, `actuator`, `drive`, "
+             "`acceptance` tables that override the sections below for that joint.", ""]
     for name, schema, text in SECTIONS:
         lines += [f"## [{name}]", "", text, "", "| key | default | allowed | meaning |",
                   "|---|---|---|---|"]

@@ -15,8 +15,14 @@ from ..build import build_agent_core, build_model, build_plant, resolve_modes, s
 from ..config import RunConfig
 from ..metrics import build_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder
-from .common import (Progress, RunOutcome, diverged_text, fault_record, prepare_out_dir,
-                     telemetry_bytes)
+from .common import (
+    Progress,
+    RunOutcome,
+    diverged_text,
+    fault_record,
+    prepare_out_dir,
+    telemetry_bytes,
+)
 
 
 def run_inproc(cfg: RunConfig, controller: str = "apac",
