@@ -303,5 +303,6 @@ def test_forged_frames_on_the_bus_are_a_bus_conflict(run_apac, tmp_path):
     assert m["outcome"] == "faulted"
     conflicts = [f for f in m["faults"] if f["kind"] == "bus_conflict"]
     assert conflicts and {f["joint"] for f in conflicts} == {"joint2"}
-    assert m["can"]["dropped"]["bus_conflict"] >= 20  # the impostor state frames at least
+    assert len(conflicts) >= 20  # the impostor state frames at least, each counted
+    assert m["can"]["dropped"]["wrong_kind"] >= 20
     assert any(r.startswith("joint2: bus_conflict at cycle") for r in m["reasons"])

@@ -418,24 +418,26 @@ class CanPlantPort(_CanPort):
                          else f"{s.interface}:{s.channel_name}")
 
     # -- receive (bus thread) --------------------------------------------------------------
-    def _conflict(self, node: int, what: str) -> CanFrameError:
+    def _conflict(self, node: int, what: str,
+                  reason: str = REASON_BUS_CONFLICT) -> CanFrameError:
         """Flag a ``bus_conflict``: a second sender on the bus where there is one (a node's
         second command in a cycle, a frame from a node that does not exist, a frame that only
-        this plant sends). Recorded for ``metrics.json``, counted, dropped."""
+        this plant sends). Recorded for ``metrics.json``, counted by ``reason`` (``bus_conflict``
+        for a second command, else ``wrong_node`` / ``wrong_kind``), dropped."""
         self.conflicts.append({"node": node, "cycle": self._cycle, "what": what})
         if len(self.conflicts) == 1:
             print(f"apac can: bus_conflict: {what} (cycle {self._cycle})", file=sys.stderr,
                   flush=True)
-        return CanFrameError(REASON_BUS_CONFLICT, what)
+        return CanFrameError(reason, what)
 
     def _on_frame(self, frame: cc.Frame | RunFrame) -> None:
         node = frame.node_id
         if isinstance(frame, _PLANT_SENDS):
             raise self._conflict(node, f"{type(frame).__name__} of node {node} that this plant "
-                                       "did not send")
+                                       "did not send", cc.REASON_WRONG_KIND)
         if not 1 <= node <= self.n:
             raise self._conflict(node, f"{type(frame).__name__} for node {node}; the drives "
-                                       f"are nodes 1..{self.n}")
+                                       f"are nodes 1..{self.n}", cc.REASON_WRONG_NODE)
         k = node - 1
         if isinstance(frame, cc.CommandFrame):
             expected = self._cycle
