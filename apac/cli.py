@@ -5,6 +5,7 @@
 ``apac plant CONFIG``    start the plant simulator process by hand
 ``apac agent CONFIG --joint NAME``  start one joint agent by hand
 ``apac campaign CAMPAIGN``  a robustness campaign: a grid of in-process runs, locally or on Dask
+``apac recover FILE``    rewrite a killed run's telemetry (no footer) as a complete MCAP file
 
 Errors in the input end the program with one line on stderr and exit code 2.
 """
@@ -93,6 +94,11 @@ def make_parser() -> argparse.ArgumentParser:
                    help="run on a Dask distributed cluster, e.g. tcp://HOST:8786")
     g.add_argument("--no-plots", action="store_true")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rc = sub.add_parser("recover", help="rewrite a killed run's telemetry.mcap (no footer) "
+                                        "as a complete MCAP file")
+    rc.add_argument("mcap", help="the telemetry file")
+    rc.add_argument("--out", default=None, metavar="FILE",
+                    help="where to write (default: <file>.recovered.mcap)")
     return ap
 
 
@@ -155,11 +161,25 @@ def cmd_run(opts: Options) -> int:
 
         outcome = run_distributed(cfg, opts, out, warn=_warn)
     if opts.plots:
-        _plots(cfg, outcome, out)
+        try:
+            _plots(cfg, outcome, out)
+        except OSError as exc:  # e.g. the disk filled during the run
+            print(f"apac: warning: plots not written into {out}: {exc.strerror or exc}",
+                  file=sys.stderr)
     _print_summary(outcome.metrics, out)
-    if outcome.metrics.get("error"):
-        print(f"apac: error: {outcome.metrics['error']}", file=sys.stderr)
-    return 0 if outcome.metrics.get("completed", True) else 1
+    return _print_verdict(outcome.metrics)
+
+
+def _print_verdict(m: dict) -> int:
+    """Print the run's outcome and reasons; return the exit code that follows it."""
+    from .verdict import exit_code
+
+    verdict = m.get("outcome", "aborted")
+    reasons = m.get("reasons") or []
+    print(f"outcome: {verdict}", file=sys.stderr if verdict != "ok" else sys.stdout)
+    for line in reasons:
+        print(f"  {line}", file=sys.stderr if verdict != "ok" else sys.stdout)
+    return exit_code(verdict)
 
 
 def _plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
@@ -243,10 +263,25 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_recover(src: Path, dst: Path | None) -> int:
+    """``apac recover``: what is readable of ``src``, as a complete MCAP file."""
+    from .telemetry import recover_mcap
+
+    if not src.is_file():
+        print(f"apac: error: recover: {str(src)!r}: file not found", file=sys.stderr)
+        return 2
+    dst = dst or src.with_suffix(".recovered.mcap")
+    n = recover_mcap(src, dst)
+    print(f"recovered {n} cycles of {src} into {dst}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``apac`` console script: the exit code (0 ok, 1 a failed run, 2 bad
     input, 130 interrupted)."""
     args = make_parser().parse_args(argv)
+    if args.command == "recover":
+        return cmd_recover(Path(args.mcap), Path(args.out) if args.out else None)
     handler = {"run": cmd_run, "compare": cmd_compare, "plant": cmd_plant,
                "agent": cmd_agent}.get(args.command)
     try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 from pathlib import Path
@@ -104,8 +105,49 @@ def build_metrics(cfg, recorder, *, controller: str, modes, transport: str, cloc
     return m
 
 
+def judge_run(cfg, recorder, metrics: dict, *, fault_policy: str, diverged: str | None = None,
+              aborted=(), interrupted_by: int | None = None) -> dict:
+    """Add the verdict (``outcome``, ``reasons``; ``apac.verdict``) of a run to its
+    ``metrics`` and return them; ``completed`` and ``stable`` stay for compatibility
+    (``completed``: every cycle ran and the outcome is ``ok``)."""
+    from .verdict import judge
+
+    n = recorder.count
+    v = judge(recorder.errors(), cfg.control_period_s, cfg.joint_names,
+              [j.max_error for j in cfg.joints], units=[j.error_unit for j in cfg.joints],
+              states=(recorder.qdot[:n], recorder.current[:n], recorder.command[:n]),
+              cycles_expected=cfg.cycles, faults=metrics.get("faults") or (),
+              fault_policy=fault_policy, stopped_by_policy=metrics.get("stopped_by_policy"),
+              diverged=diverged, aborted=aborted, interrupted_by=interrupted_by)
+    metrics.update(v.as_metrics())
+    metrics["error_unit"] = [j.error_unit for j in cfg.joints]
+    metrics["acceptance_max_error"] = [j.max_error for j in cfg.joints]
+    metrics["completed"] = bool(metrics.get("completed", n == cfg.cycles)) and v.outcome == "ok"
+    if v.outcome != "ok" and not metrics.get("error"):
+        metrics["error"] = f"{v.outcome}: {v.reasons[0]}" if v.reasons else v.outcome
+    return metrics
+
+
+RESERVE_NAME = ".apac-reserve"
+"""A file of ``RESERVE_BYTES`` that the output folder keeps for the run: deleted to make room
+for ``metrics.json`` when the disk filled up during the run."""
+RESERVE_BYTES = 256 * 1024
+
+
 def write_metrics(path, metrics: dict) -> None:
-    """Write ``metrics.json`` atomically (NaN written as null)."""
+    """Write ``metrics.json`` atomically (NaN written as null); on a full disk, the folder's
+    reserve (``RESERVE_NAME``) makes room for it."""
+    try:
+        _write_metrics(path, metrics)
+    except OSError as exc:
+        reserve = Path(path).parent / RESERVE_NAME
+        if exc.errno != errno.ENOSPC or not reserve.exists():
+            raise
+        reserve.unlink()
+        _write_metrics(path, metrics)
+
+
+def _write_metrics(path, metrics: dict) -> None:
     def clean(x):
         if isinstance(x, float) and not math.isfinite(x):
             return None
