@@ -1,9 +1,11 @@
-"""The ``apac`` command.
+"""apac: decentralized adaptive joint control (APAC) of a simulated robot, one process per
+joint agent, over Zenoh or CAN.
 
 ``apac run CONFIG``      run the system (in-process, or plant + one process per joint agent)
 ``apac compare CONFIG``  APAC against PD, in process, plots on the same axes
 ``apac plant CONFIG``    start the plant simulator process by hand
 ``apac agent CONFIG --joint NAME``  start one joint agent by hand
+``apac ls``              list the runs on a Zenoh network (robots, joints, drives, agents)
 
 Errors in the input end the program with one line on stderr and exit code 2.
 """
@@ -27,69 +29,186 @@ if TYPE_CHECKING:
     from .run.common import RunOutcome
     from .telemetry import RunRecorder
 
+DESCRIPTION = """\
+Decentralized adaptive joint control of a simulated robot (APAC, Al-Shuka & Song, in torque,
+current or voltage mode, against the paper's PD baseline): one process per joint agent, each
+talking to an emulated motor drive of a Pinocchio plant over Zenoh or CAN, or everything in
+one process. Each run writes metrics.json, telemetry.mcap and plots.
+
+Bad input ends with one line on stderr and exit code 2; a failed run exits 1, an
+interrupted one 130."""
+
+EPILOG = """\
+examples:
+  apac run configs/two_link.toml                      the main job (plant + 2 agents, Zenoh)
+  apac run configs/two_link.toml --transport inproc   one process, the reference
+  apac compare configs/two_link.toml --drive current  APAC vs PD on the same axes
+  apac ls --connect tcp/127.0.0.1:7447                what runs on a Zenoh network
+'command --help' shows each command's options."""
+
 
 class UsageError(InputError):
     """A user error detected outside the config loader (one line, exit 2)."""
 
 
-def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", help="run configuration (TOML)")
-    p.add_argument("--controller", choices=("apac", "pd"), default="apac")
+class _Refused(argparse.Action):
+    """An option a command does not take, refused with the reason (exit 2)."""
+
+    def __init__(self, option_strings: list[str], dest: str, why: str = "",
+                 **kw: Any) -> None:
+        self.why = why
+        super().__init__(option_strings, dest, help=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        parser.error(f"{option_string}: {self.why}")
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the description's line breaks and states every option's default: appended as
+    ``(default: X)`` unless the help text already says what the default is."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if ("default" not in text and action.default not in (None, False, argparse.SUPPRESS)
+                and action.option_strings):
+            text += " (default: %(default)s)"
+        return text
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("apac-bus")
+    except PackageNotFoundError:  # pragma: no cover - run from a source tree
+        return "unknown"
+
+
+def _add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="run configuration (TOML), e.g. configs/two_link.toml")
     p.add_argument("--drive", choices=DRIVE_KINDS, default=None,
-                   help="set every drive's kind for this run (overrides the config)")
-    p.add_argument("--mode", choices=("auto", *MODES), default=None,
-                   help="agent mode (default: the config's, usually auto)")
-    p.add_argument("--duration", type=float, default=None, metavar="S")
+                   help="set every drive's kind for this run (default: each joint's "
+                        "drive.kind in the config)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated length of the run in s (default: the config's "
+                        "simulation.duration_s)")
     p.add_argument("--control-period", type=float, default=None, metavar="S",
-                   help="override simulation.control_period_s")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+                   help="control period in s (default: the config's "
+                        "simulation.control_period_s)")
+
+
+def _add_controller(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--controller", choices=("apac", "pd"), default="apac",
+                   help="the joint agents' control law: APAC or the paper's PD baseline")
+
+
+def _add_mode(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mode", choices=("auto", *MODES), default=None,
+                   help="what the agents command (auto: the mode their drive is built for; "
+                        "default: the config's agent.mode, usually auto)")
+
+
+def _add_progress(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-progress", action="store_true",
+                   help="hide the progress bar (by default one shows on stderr when a run "
+                        "lasts more than 2 s)")
+
+
+def _transport_help(names: tuple[str, ...]) -> str:
+    return "; ".join(f"{n}: {registry.get(n).help}" for n in names)
 
 
 def make_parser() -> argparse.ArgumentParser:
     """The argument parser of ``apac``."""
-    ap = argparse.ArgumentParser(prog="apac", description=__doc__.split("\n\n")[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run the system and write metrics, telemetry and plots")
-    _add_common(r)
-    r.add_argument("--transport", choices=registry.names(), default="zenoh")
-    r.add_argument("--clock", choices=CLOCKS, default="lockstep")
+    ap = argparse.ArgumentParser(prog="apac", description=DESCRIPTION, epilog=EPILOG,
+                                 formatter_class=_Formatter)
+    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}",
+                    help="print the version of apac-bus and exit")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, text: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=text, description=text, formatter_class=_Formatter)
+
+    r = command("run", "run the system and write metrics, telemetry and plots")
+    _add_config(r)
+    _add_controller(r)
+    _add_mode(r)
+    r.add_argument("--transport", choices=registry.names(), default="zenoh",
+                   help=_transport_help(registry.names()))
+    r.add_argument("--clock", choices=CLOCKS, default="lockstep",
+                   help="lockstep: a cycle is integrated when every command is in "
+                        "(reproducible); realtime: cycles start on the wall clock")
     r.add_argument("--out", default=None, metavar="DIR",
-                   help="output folder (default runs/<robot>-<controller>-<transport>)")
-    r.add_argument("--no-plots", action="store_true")
+                   help="output folder (default: runs/<robot>-<controller>-<transport>, "
+                        "plus the --drive, --mode, --clock, --duration and --control-period "
+                        "given, e.g. runs/two_link-apac-zenoh-drive_voltage)")
+    r.add_argument("--no-plots", action="store_true", help="write no PNG plots")
+    _add_progress(r)
     _add_transport_args(r)
-    c = sub.add_parser("compare", help="APAC against PD in process, plots on the same axes")
-    _add_common(c)
-    c.add_argument("--out", default=None, metavar="DIR")
-    p = sub.add_parser("plant", help="start the plant simulator process")
-    _add_common(p)
-    p.add_argument("--clock", choices=CLOCKS, default="lockstep")
-    p.add_argument("--out", default=None, metavar="DIR")
-    p.add_argument("--transport", choices=registry.distributed_names(), default="zenoh")
+    c = command("compare", "APAC against PD in process, plots on the same axes")
+    _add_config(c)
+    c.add_argument("--controller", action=_Refused, why="compare runs both APAC and PD")
+    _add_mode(c)
+    c.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default: runs/<robot>-compare, plus the --drive, "
+                        "--mode, --duration and --control-period given)")
+    _add_progress(c)
+    p = command("plant", "start the plant simulator process (by hand, or by apac run)")
+    _add_config(p)
+    p.add_argument("--transport", choices=registry.distributed_names(), default="zenoh",
+                   help=_transport_help(registry.distributed_names()))
+    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
+                   help="lockstep | realtime (see apac run --help)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default: runs/<robot>-plant-<transport>, plus the "
+                        "--drive, --clock, --duration and --control-period given)")
+    p.add_argument("--no-plots", action="store_true", help="write no PNG plots")
+    p.add_argument("--no-summary", action="store_true",
+                   help="print no run summary at the end (apac run prints its own)")
+    _add_progress(p)
     _add_transport_args(p)
-    a = sub.add_parser("agent", help="start one joint agent process")
-    _add_common(a)
+    a = command("agent", "start one joint agent process (by hand, or by apac run)")
+    _add_config(a)
+    _add_controller(a)
+    _add_mode(a)
     a.add_argument("--joint", required=True, help="joint name (URDF)")
-    a.add_argument("--transport", choices=registry.distributed_names(), default="zenoh")
+    a.add_argument("--transport", choices=registry.distributed_names(), default="zenoh",
+                   help=_transport_help(registry.distributed_names()))
     a.add_argument("--resume", action="store_true",
                    help="restore the adaptive state from the joint's checkpoint and re-arm "
                         "its drive (clear-fault)")
     a.add_argument("--checkpoint-dir", default="checkpoints", metavar="DIR",
                    help="where <robot>-<joint>.ckpt is written (agent.checkpoint_interval_s)")
     _add_transport_args(a)
+    ls = command("ls", "list the runs on a Zenoh network: robots, joints, drive kinds, "
+                       "agents alive and their modes")
+    ls.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                    help="Zenoh endpoint of a plant or router to ask, repeatable "
+                         "(default: tcp/127.0.0.1:7447)")
+    ls.add_argument("--zenoh-config", default=None, metavar="FILE",
+                    help="Zenoh JSON5 config instead (e.g. configs/zenoh/client.json5; "
+                         "default: none)")
+    ls.add_argument("--timeout", type=float, default=2.0, metavar="S",
+                    help="how long to wait for answers")
+    ls.add_argument("--json", action="store_true", help="print JSON instead of a table")
     return ap
 
 
 def _add_transport_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help="Zenoh endpoint to listen on (tcp/127.0.0.1:PORT)")
+                   help="Zenoh endpoint to listen on, repeatable (tcp/127.0.0.1:PORT; "
+                        "default: none, or a free loopback port for apac run's plant)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                   help="Zenoh endpoint to connect to")
+                   help="Zenoh endpoint to connect to, repeatable (default: none)")
     p.add_argument("--zenoh-config", default=None, metavar="FILE",
-                   help="Zenoh JSON5 config (router/client mode across hosts)")
+                   help="Zenoh JSON5 config, router/client mode across hosts, e.g. "
+                        "configs/zenoh/client.json5 (default: none, peers on loopback)")
     p.add_argument("--can-interface", default=None, metavar="I",
-                   help="CAN: socketcan | virtual | zenoh_can (overrides transport.can.interface)")
+                   help="CAN: socketcan | virtual | zenoh_can (default: the config's "
+                        "transport.can.interface)")
     p.add_argument("--can-channel", default=None, metavar="C",
-                   help="CAN channel, e.g. vcan0 (overrides transport.can.channel)")
+                   help="CAN channel, e.g. vcan0 (default: the config's transport.can.channel)")
     # CAN: run even if the bus-load check fails (transport.can.allow_overload for one run)
     p.add_argument("--can-allow-overload", action="store_true",
                    help="CAN: run although the bus load exceeds transport.can.utilisation_limit")
@@ -100,16 +219,41 @@ def options(args: argparse.Namespace) -> Options:
     get = vars(args).get
     out = get("out")
     return Options(
-        config=Path(args.config), controller=args.controller, drive=args.drive, mode=args.mode,
+        config=Path(args.config), controller=get("controller") or "unknown",
+        drive=args.drive, mode=get("mode"),
         duration_s=args.duration, control_period_s=args.control_period,
         transport=get("transport") or "inproc", clock=get("clock") or "lockstep",
         out=Path(out) if out else None, plots=not get("no_plots", False),
-        progress=not args.no_progress, listen=tuple(get("listen") or ()),
+        progress=not get("no_progress", False), summary=not get("no_summary", False),
+        listen=tuple(get("listen") or ()),
         connect=tuple(get("connect") or ()), zenoh_config=get("zenoh_config"),
         can_interface=get("can_interface"), can_channel=get("can_channel"),
         can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
         resume=bool(get("resume", False)),
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"))
+
+
+def default_out(robot: str, opts: Options, *parts: str) -> Path:
+    """The default output folder of a run: ``runs/<robot>-<parts...>`` plus every variant
+    option given on the command line (``drive_<kind>``, ``mode_<mode>``, the clock when not
+    lockstep, ``dur_<S>s``, ``tc_<S>s``), so that two variants of one config never write
+    into the same folder while the main job keeps its name (``runs/two_link-apac-zenoh``).
+
+    A name per variant (not a timestamp) keeps the folders of the README and of scripts
+    stable and says what the run was; the same variant run twice reuses its folder.
+    """
+    name = [robot, *parts]
+    if opts.drive is not None:
+        name.append(f"drive_{opts.drive}")
+    if opts.mode is not None and "mode" not in parts:
+        name.append(f"mode_{opts.mode}")
+    if opts.clock != "lockstep":
+        name.append(opts.clock)
+    if opts.duration_s is not None:
+        name.append(f"dur_{opts.duration_s:g}s")
+    if opts.control_period_s is not None:
+        name.append(f"tc_{opts.control_period_s:g}s")
+    return Path("runs") / "-".join(name)
 
 
 def _load(opts: Options) -> RunConfig:
@@ -123,7 +267,7 @@ def _warn(line: str) -> None:
 
 def cmd_run(opts: Options) -> int:
     cfg = _load(opts)
-    out = opts.out or Path("runs") / f"{cfg.robot}-{opts.controller}-{opts.transport}"
+    out = opts.out or default_out(cfg.robot, opts, opts.controller, opts.transport)
     if not registry.get(opts.transport).distributed:
         if opts.clock != "lockstep":
             raise UsageError("--clock realtime: the in-process run has no wall clock; use "
@@ -174,7 +318,7 @@ def cmd_compare(opts: Options) -> int:
     from .run.inproc import run_inproc
 
     cfg = _load(opts)
-    out = opts.out or Path("runs") / f"{cfg.robot}-compare"
+    out = opts.out or default_out(cfg.robot, opts, "compare")
     recs: dict[str, RunRecorder]
     summary: dict[str, Any]
     recs, summary = {}, {}
@@ -199,7 +343,23 @@ def cmd_compare(opts: Options) -> int:
 def cmd_plant(opts: Options) -> int:
     from .run.plant_process import plant_main
 
-    return plant_main(_load(opts), opts)
+    cfg = _load(opts)
+    out = opts.out or default_out(cfg.robot, opts, "plant", opts.transport)
+    rc = plant_main(cfg, opts.replace(out=out))
+    if (opts.plots or opts.summary) and (out / "metrics.json").exists() \
+            and (out / "telemetry.mcap").exists():
+        from .run.common import RunOutcome
+        from .telemetry import RunRecorder
+
+        metrics = json.loads((out / "metrics.json").read_text())
+        recorder = RunRecorder.from_mcap(out / "telemetry.mcap",
+                                         [j.make_reference() for j in cfg.joints],
+                                         cfg.control_period_s)
+        if opts.plots and recorder.count > 0:
+            _plots(cfg, RunOutcome(metrics, recorder, out), out)
+        if opts.summary:
+            _print_summary(metrics, out)
+    return rc
 
 
 def cmd_agent(opts: Options) -> int:
@@ -208,13 +368,53 @@ def cmd_agent(opts: Options) -> int:
     return agent_main(_load(opts), opts)
 
 
+def cmd_ls(args: argparse.Namespace) -> int:
+    """``apac ls``: the runs on a Zenoh network, as a table (or JSON)."""
+    from bus.errors import BusError
+    from bus.zenoh.session import open_session
+    from bus.zenoh.survey import survey
+
+    connect = args.connect or ([] if args.zenoh_config else ["tcp/127.0.0.1:7447"])
+    try:
+        session = open_session(connect=connect or None, config_file=args.zenoh_config)
+    except ApacError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - zenoh.ZError: one line
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise BusError(f"apac ls: cannot open the Zenoh session ({', '.join(connect)}): "
+                       f"{first}") from None
+    try:
+        found = survey(session, args.timeout)
+    finally:
+        session.close()
+    if args.json:
+        print(json.dumps([r.as_dict() for r in found], indent=2))
+        return 0
+    if not found:
+        print(f"no run answered within {args.timeout:g} s ({', '.join(connect) or 'config'})")
+        return 0
+    for r in found:
+        i = r.run
+        print(f"robot {i.robot}: plant pid {i.pid}, {i.cycles} cycles of "
+              f"{1e3 * i.control_period_s:g} ms ({i.duration_s:g} s), {i.clock}")
+        print(f"  {'joint':<16} {'drive':<8} {'unit':<5} agent")
+        for j in r.joints:
+            kind = j.drive.kind if j.drive else "?"
+            unit = j.drive.command_unit if j.drive else "?"
+            agent = f"alive, mode {j.agent_mode}" if j.agent_mode else "-"
+            print(f"  {j.name:<16} {kind:<8} {unit:<5} {agent}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``apac`` console script: the exit code (0 ok, 1 a failed run, 2 bad
     input, 130 interrupted)."""
     args = make_parser().parse_args(argv)
-    handler = {"run": cmd_run, "compare": cmd_compare, "plant": cmd_plant,
-               "agent": cmd_agent}[args.command]
     try:
+        if args.command == "ls":
+            return cmd_ls(args)
+        handler = {"run": cmd_run, "compare": cmd_compare, "plant": cmd_plant,
+                   "agent": cmd_agent}[args.command]
         return handler(options(args))
     except ApacError as exc:
         print(f"apac: error: {exc}", file=sys.stderr)

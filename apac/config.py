@@ -39,7 +39,7 @@ from bus.errors import BusConfigError
 from bus.zenoh.session import ZenohSettings
 from contract.errors import InputError
 from contract.settings import setting, spec_of
-from contract.vocabulary import MODES
+from contract.vocabulary import MODES, NAME_RULE, is_valid_name
 from joint_agent.law import APACGains, PDGains
 from joint_agent.trajectory import CosineReference, PeriodicSplineReference, QuinticReference
 from plant_sim.drive import DriveConfig
@@ -480,6 +480,14 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     if not urdf.is_file():
         raise ConfigError(f"robot.urdf = {robot['urdf']!r}: file not found next to {path.name}")
     names = urdf_joint_names(urdf)
+    robot_name = robot["name"] or path.stem
+    if not is_valid_name(robot_name):  # each name is one chunk of a Zenoh key expression
+        what = "robot.name" if robot["name"] else f"robot.name (the file's stem of {path.name})"
+        raise ConfigError(f"{what} = {robot_name!r}: must be {NAME_RULE}")
+    for jn in names:
+        if not is_valid_name(jn):
+            raise ConfigError(f"joint {jn!r} of {urdf.name}: a joint name must be {NAME_RULE} "
+                              "(it is a key-expression chunk, apac/<robot>/<joint>/state)")
     joints_raw = top["joints"]
     for jn in joints_raw:
         if jn not in names:
@@ -542,7 +550,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
             trajectory=traj, checkpoint_interval_s=agent.checkpoint_interval_s,
             rejoin_s=agent.rejoin_s))
     cfg = RunConfig(
-        path=path, robot=robot["name"] or path.stem, urdf=urdf, gravity=robot["gravity"],
+        path=path, robot=robot_name, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=Tc, substeps=sim["substeps"],
         integrator=sim["integrator"], coulomb_velocity=sim["coulomb_velocity"],
         sampled_data_limit=sim["sampled_data_limit"],

@@ -11,11 +11,12 @@ names.
 from __future__ import annotations
 
 import importlib
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from contract.messages import DriveCapabilities
+from contract.messages import DriveCapabilities, RunInfoMsg
 from contract.ports import AgentPort, PlantPort
 
 from .can.settings import CanSettings, supervisor_env
@@ -46,6 +47,8 @@ class PortSettings:
         ``[transport.zenoh]``.
     can : CanSettings
         ``[transport.can]`` with the command-line overrides.
+    duration_s, cycles : float, int
+        The run's length (0: unknown): the Zenoh plant answers them on ``apac/<robot>/run``.
     """
 
     robot: str
@@ -57,6 +60,8 @@ class PortSettings:
     zenoh_config: str | None = None
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     can: CanSettings = field(default_factory=CanSettings)
+    duration_s: float = 0.0
+    cycles: int = 0
 
     def zenoh_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of the Zenoh ports."""
@@ -118,8 +123,10 @@ def _opened(what: str, open_port: Callable[[], Any]) -> Any:
 def _zenoh_plant(s: PortSettings, caps: Sequence[DriveCapabilities],
                  warn: Callable[[str], Any]) -> PlantPort:
     cls = _lazy("bus.zenoh.ports", "ZenohPlantPort")
+    info = (RunInfoMsg(s.robot, s.duration_s, s.cycles, s.control_period_s, s.clock,
+                       os.getpid()) if s.duration_s > 0 else None)
     return _opened("plant", lambda: cls(s.robot, list(s.joints), list(caps),
-                                        **s.zenoh_kwargs()))
+                                        **s.zenoh_kwargs(), run_info=info))
 
 
 def _zenoh_agent(s: PortSettings, joint: str) -> AgentPort:

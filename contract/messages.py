@@ -18,6 +18,7 @@ CommandMsg ``apac/<r>/<j>/cmd``     agent of joint j -> plant, every cycle
 DriveCaps. ``apac/<r>/<j>/info``    queryable reply of the plant for drive j
 ReadyMsg   ``apac/<r>/<j>/ready``   agent -> plant, once the agent is set up
 ControlMsg ``apac/<r>/control``     plant -> all agents: start / stop
+RunInfoMsg ``apac/<r>/run``         queryable reply of the plant: the run it serves
 ========== ======================== ===========================================
 """
 
@@ -31,6 +32,7 @@ import msgpack
 
 from .errors import InputError
 from .vocabulary import (
+    CLOCKS,
     COMMAND_UNITS,
     FAULT_MASK,
     MODES,
@@ -48,6 +50,7 @@ __all__ = [
     "ReadyMsg",
     "ControlMsg",
     "ClearFaultMsg",
+    "RunInfoMsg",
     "MESSAGE_TYPES",
 ]
 
@@ -665,7 +668,68 @@ class ClearFaultMsg(_Codec):
         return msgpack.packb({"v": SCHEMA_VERSION, "joint": self.joint})
 
 
-MESSAGE_TYPES = (StateMsg, CommandMsg, DriveCapabilities, ReadyMsg, ControlMsg, ClearFaultMsg)
+@dataclass(frozen=True, slots=True)
+class RunInfoMsg(_Codec):
+    """What run a plant serves (the reply of its ``apac/<robot>/run`` queryable): an agent
+    refuses to join a run of another length or period, a second plant of the same robot
+    refuses to start, and ``apac ls`` lists the runs of a network.
+
+    Parameters
+    ----------
+    robot : str
+        Robot name (a valid key-expression chunk).
+    duration_s : float
+        Simulated length of the run in s, > 0.
+    cycles : int
+        Control cycles of the run, >= 0.
+    control_period_s : float
+        Control period in s, > 0.
+    clock : str
+        ``"lockstep"`` | ``"realtime"``.
+    pid : int
+        Process id of the plant, 0 < pid < 2**63.
+    """
+
+    robot: str
+    duration_s: float
+    cycles: int
+    control_period_s: float
+    clock: str
+    pid: int
+
+    _KEYS: ClassVar[frozenset[str]] = frozenset(
+        ("v", "robot", "duration_s", "cycles", "control_period_s", "clock", "pid"))
+
+    def __post_init__(self) -> None:
+        n = "RunInfoMsg"
+        _name(n, "robot", self.robot)
+        for f in ("duration_s", "control_period_s"):
+            x = getattr(self, f)
+            v = _float(n, f, x, "a finite float > 0")
+            if v <= 0.0:
+                raise _fail(n, f, x, "a finite float > 0")
+            _set_float(self, f, x, v)
+        _int(n, "cycles", self.cycles, 0, "an int in [0, 2**64)")
+        if type(self.clock) is not str or self.clock not in CLOCKS:
+            raise _fail(n, "clock", self.clock, _choices(CLOCKS))
+        _int(n, "pid", self.pid, 1, "an int in [1, 2**63)", 1 << 63)
+
+    def encode(self) -> bytes:
+        """Encode as a msgpack map (floats as float64).
+
+        Returns
+        -------
+        bytes
+            The payload.
+        """
+        return msgpack.packb({"v": SCHEMA_VERSION, "robot": self.robot,
+                              "duration_s": self.duration_s, "cycles": self.cycles,
+                              "control_period_s": self.control_period_s,
+                              "clock": self.clock, "pid": self.pid})
+
+
+MESSAGE_TYPES = (StateMsg, CommandMsg, DriveCapabilities, ReadyMsg, ControlMsg, ClearFaultMsg,
+                 RunInfoMsg)
 """Every message class of this module."""
 
 for _cls in MESSAGE_TYPES:

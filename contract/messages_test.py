@@ -423,11 +423,17 @@ VALID = {
     "pid": [1, 4242, 2**22, 2**63],
     "ControlMsg.kind": ["start", "stop"],  # per-class override of "kind"
     "reason": ["", "agent 'j0' exited with code 1", "line\nbreak", "r" * 4096],
+    "robot": ["two_link", "biped6", "\u00e4", "x" * 128],
+    "duration_s": [4.0, 1e-3, 2, 5e-324],
+    "cycles": [16000, 0, 2**64 - 1],
+    "control_period_s": [0.00025, 1, 5e-324],
+    "clock": ["lockstep", "realtime"],
 }
 assert set(VALID) >= {f.name for c in MESSAGE_TYPES for f in fields(c)}
 FLOAT_FIELDS = {"t", "q", "qdot", "current", "value", "torque_constant", "max_command",
-                "watchdog_s", "current_bandwidth_hz"}  # fmt: skip
-STR_FIELDS = {"mode", "joint", "kind", "command_unit", "reason"}
+                "watchdog_s", "current_bandwidth_hz", "duration_s",
+                "control_period_s"}  # fmt: skip
+STR_FIELDS = {"mode", "joint", "kind", "command_unit", "reason", "robot", "clock"}
 # Junk of every msgpack type, and values just outside the allowed sets.
 JUNK = [None, True, False, -1, 0, 1, 2, 8, -(2**63), 2**64 - 1, 1.0, -1.0, 0.0, math.nan,
         math.inf, -math.inf, 1e-45, "", "x", "Torque", "torque ", "stop", "start", "N m",

@@ -114,12 +114,18 @@ class LoopOptions:
                                 doc="a latched drive: the other joints continue, or stop")
 
 
-def wait_ready(port: PlantPort, joints: Sequence[str], timeout_s: float) -> list[str]:
-    """Start barrier: every agent's ReadyMsg (its selected mode) before t = 0."""
+def wait_ready(port: PlantPort, joints: Sequence[str], timeout_s: float,
+               should_stop: Callable[[], bool] = lambda: False) -> list[str] | None:
+    """Start barrier: every agent's ReadyMsg (its selected mode) before t = 0; None when
+    ``should_stop()`` (polled every 0.1 s: a signal) ends the wait first."""
     modes: list[str | None] = [None] * len(joints)
     deadline = time.monotonic() + timeout_s
     while any(m is None for m in modes):
-        ev = port.recv(deadline - time.monotonic())
+        if should_stop():
+            return None
+        ev = port.recv(min(0.1, deadline - time.monotonic()))
+        if ev is None and time.monotonic() < deadline:
+            continue
         if ev is None:
             missing = [j for j, m in zip(joints, modes) if m is None]
             raise PlantRunError(f"start barrier: no ready message from agent(s) "

@@ -24,6 +24,22 @@ from .common import StopFlag
 from .options import Options
 
 
+def _check_run(cfg: RunConfig, port: object) -> None:
+    """Refuse to join a plant that runs another number of cycles or another period (the
+    Zenoh plant answers its run on ``apac/<robot>/run``; a port without it is not checked)."""
+    query = getattr(port, "query_run_info", None)
+    info = query() if query is not None else None
+    if info is None:
+        return
+    if info.cycles != cfg.cycles or info.control_period_s != cfg.control_period_s:
+        raise ConfigError(
+            f"--duration = {cfg.duration_s:g} s, --control-period = "
+            f"{1e3 * cfg.control_period_s:g} ms ({cfg.cycles} cycles): the plant of robot "
+            f"{cfg.robot!r} (pid {info.pid}) runs {info.duration_s:g} s of "
+            f"{1e3 * info.control_period_s:g} ms ({info.cycles} cycles); give the agent the "
+            f"plant's --duration and --control-period")
+
+
 def agent_main(cfg: RunConfig, opts: Options) -> int:
     """Joint ``opts.joint``'s controller until the plant stops; returns the exit code."""
     stop = StopFlag().install()
@@ -42,6 +58,7 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
             print(f"apac agent {joint.name}: error: its drive's info was not answered within "
                   f"{timeout:g} s", file=sys.stderr)
             return EXIT_FAILED
+        _check_run(cfg, port)  # another --duration / --control-period than the plant: exit 2
         core = build_agent_core(cfg, joint, opts.controller, caps)  # ModeError: exit 2
         ckpt = checkpoint_path(opts.checkpoint_dir, cfg.robot, joint.name)
         if opts.resume:

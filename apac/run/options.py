@@ -31,7 +31,8 @@ class Options:
     clock : {"lockstep", "realtime"}
     out : Path or None
         The output folder (None: the default folder of the command).
-    plots, progress : bool
+    plots, progress, summary : bool
+        Write plots, show a progress bar, print the run summary (``apac plant``).
     listen, connect : tuple of str
         Zenoh endpoints; ``zenoh_config`` a JSON5 Zenoh configuration file.
     can_interface, can_channel, can_allow_overload
@@ -55,6 +56,7 @@ class Options:
     out: Path | None = None
     plots: bool = True
     progress: bool = True
+    summary: bool = True
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     zenoh_config: str | None = None
@@ -76,12 +78,15 @@ class Options:
         return PortSettings(robot=cfg.robot, joints=tuple(cfg.joint_names),
                             control_period_s=cfg.control_period_s, clock=self.clock,
                             listen=self.listen, connect=self.connect,
-                            zenoh_config=self.zenoh_config, zenoh=cfg.transport.zenoh, can=can)
+                            zenoh_config=self.zenoh_config, zenoh=cfg.transport.zenoh, can=can,
+                            duration_s=cfg.duration_s, cycles=cfg.cycles)
 
-    def child_argv(self) -> list[str]:
-        """The options every child process of a distributed run repeats."""
-        argv = ["--controller", self.controller]
-        for flag, value in (("--drive", self.drive), ("--mode", self.mode),
+    def child_argv(self, role: str = "agent") -> list[str]:
+        """The options a child process of a distributed run repeats (``role`` "plant": the
+        plant takes no ``--controller`` nor ``--mode``: the agents choose those)."""
+        argv = ["--controller", self.controller] if role == "agent" else []
+        for flag, value in (("--drive", self.drive),
+                            ("--mode", self.mode if role == "agent" else None),
                             ("--duration", self.duration_s),
                             ("--control-period", self.control_period_s),
                             ("--zenoh-config", self.zenoh_config),

@@ -141,9 +141,15 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     out_dir = prepare_out_dir(out)
     assert out_dir is not None
     (out_dir / "metrics.json").unlink(missing_ok=True)
+    # a Zenoh config file (the router recipe, configs/zenoh/client.json5) brings its own
+    # endpoints: the children keep them (a client cannot listen, and must reach the router)
+    by_file = opts.zenoh_config is not None and not opts.listen
     listen = opts.listen[0] if opts.listen else endpoint(free_tcp_port())
+    plant_link = [] if by_file else ["--listen", listen]
+    agent_link = [] if by_file else ["--connect", listen]
     base = [sys.executable, "-m", "apac.cli"]
     common = opts.child_argv()
+    plant_common = opts.child_argv("plant")
     sup = Supervisor()
     stop = StopFlag().install()
     plant_cpus, agent_cpus = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
@@ -153,8 +159,9 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     try:
         plant = sup.spawn("plant", base + ["plant", str(cfg.path), "--transport", opts.transport,
                                            "--clock", opts.clock, "--out", str(out_dir),
-                                           "--listen", listen] + common
-                          + ([] if opts.progress else ["--no-progress"]), cpus=plant_cpus,
+                                           "--no-plots", "--no-summary", *plant_link]
+                          + plant_common + ([] if opts.progress else ["--no-progress"]),
+                          cpus=plant_cpus,
                           stdout=subprocess.PIPE, env=env)
         _read_ready_line(plant, cfg.transport.start_timeout_s)
         assert plant.stdout is not None
@@ -162,7 +169,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         for j, cpus in zip(cfg.joints, agent_cpus):
             sup.spawn(f"agent {j.name}", base + ["agent", str(cfg.path), "--joint", j.name,
                                                  "--transport", opts.transport,
-                                                 "--connect", listen, "--checkpoint-dir",
+                                                 *agent_link, "--checkpoint-dir",
                                                  str(out_dir / "checkpoints")] + common,
                       env=env, cpus=cpus)
         (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
@@ -191,6 +198,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         raise failure
     metrics = json.loads((out_dir / "metrics.json").read_text())
     metrics["supervisor_wall_s"] = wall
+    metrics["controller"] = opts.controller  # the plant does not know the agents' law
     write_metrics(out_dir / "metrics.json", metrics)
     recorder = RunRecorder.from_mcap(out_dir / "telemetry.mcap",
                                      [j.make_reference() for j in cfg.joints],

@@ -1,7 +1,9 @@
 """Zenoh ports of the plant and of one joint agent (the I/O shell around the codecs).
 
-Key expressions (``bus.zenoh.session.key``): ``apac/<robot>/<joint>/{state,cmd,info,ready}``
-and ``apac/<robot>/control``. Agent k declares subscribers on *its own* joint's keys only.
+Key expressions (``bus.zenoh.session.key``): ``apac/<robot>/<joint>/{state,cmd,info,ready}``,
+``apac/<robot>/control`` and ``apac/<robot>/run`` (the plant's run info); every agent holds a
+liveliness token ``apac/<robot>/<joint>/agent/<mode>`` while it runs (``apac ls`` lists them).
+Agent k declares subscribers on *its own* joint's keys only.
 
 Zenoh delivers samples on its own threads; the callbacks here only put the raw payload on a
 ``queue.SimpleQueue``. Decoding, validation and every decision happen on the owner's thread, so
@@ -25,11 +27,35 @@ from contract.messages import (
     DriveCapabilities,
     MessageError,
     ReadyMsg,
+    RunInfoMsg,
     StateMsg,
 )
 from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
 
-from .session import control_key, key, open_session
+from ..errors import BusConfigError
+from .session import control_key, key, open_session, run_key
+
+RUN_QUERY_TIMEOUT_S = 1.0
+"""How long a plant asks whether another plant of its robot is on the network, and an agent
+asks for the run its plant serves."""
+
+
+def query_run_info(session: zenoh.Session, robot: str,
+                   timeout: float = RUN_QUERY_TIMEOUT_S) -> list[RunInfoMsg]:
+    """The run info of every plant of ``robot`` (``"*"``: of every robot) reachable from
+    ``session`` (malformed replies are skipped)."""
+    found = []
+    for reply in session.get(run_key(robot), timeout=timeout):
+        if reply.ok is not None:
+            try:
+                found.append(RunInfoMsg.decode(reply.ok.payload.to_bytes()))
+            except MessageError:
+                continue
+    return found
+
+
+class RobotInUseError(BusConfigError):
+    """Another plant of the same robot is on this Zenoh network (one line, exit 2)."""
 
 
 def _publisher(session: zenoh.Session, k: str) -> zenoh.Publisher:
@@ -79,12 +105,16 @@ class ZenohPlantPort(_ZenohPort):
         Each drive's capabilities, answered by the ``info`` queryables.
     listen, connect : list of str, optional
         Zenoh endpoints; ``config_file`` switches to a JSON5 Zenoh config (router/client).
+    run_info : RunInfoMsg, optional
+        The run this plant serves, answered by ``apac/<robot>/run``; before declaring it the
+        plant asks the network and refuses to start (:class:`RobotInUseError`) when another
+        plant of the same robot answers.
     """
 
     def __init__(self, robot: str, joints: Sequence[str],
                  capabilities: Sequence[DriveCapabilities], listen: list[str] | None = None,
                  connect: list[str] | None = None, config_file: str | None = None,
-                 low_latency: bool = False) -> None:
+                 low_latency: bool = False, run_info: RunInfoMsg | None = None) -> None:
         self.robot = robot
         self.joints = list(joints)
         self.index = {j: k for k, j in enumerate(self.joints)}
@@ -95,6 +125,19 @@ class ZenohPlantPort(_ZenohPort):
         self.events: queue.SimpleQueue[PlantEvent] = queue.SimpleQueue()
         put = self.events.put
         s = self.session
+        self._run_queryable: zenoh.Queryable[None] | None = None
+        if run_info is not None:
+            other = query_run_info(s, robot)
+            if other:
+                o = other[0]
+                self.close()
+                raise RobotInUseError(
+                    f"robot {robot!r}: another plant of this robot is on the Zenoh network "
+                    f"(pid {o.pid}, {o.cycles} cycles, {o.clock}); stop it, or give this run "
+                    f"another robot.name or network")
+            run_payload = run_info.encode()
+            self._run_queryable = s.declare_queryable(
+                run_key(robot), lambda q: q.reply(run_key(robot), run_payload))
         self._info = [c.encode() for c in capabilities]
         self._queryables = [s.declare_queryable(key(robot, j, "info"), self._answer(k))
                             for k, j in enumerate(self.joints)]
@@ -125,9 +168,11 @@ class ZenohPlantPort(_ZenohPort):
 
     def _answer(self, k: int) -> Callable[[zenoh.Query], None]:
         payload = self._info[k]
+        own = key(self.robot, self.joints[k], "info")  # a query `apac/<r>/*/info` gets
+        # one reply per joint, each under its joint's own key
 
         def reply(query: zenoh.Query) -> None:
-            query.reply(query.key_expr, payload)
+            query.reply(own, payload)
 
         return reply
 
@@ -166,6 +211,7 @@ class ZenohAgentPort(_ZenohPort):
                                  lambda smp: put(("control", smp.payload.to_bytes()))),
         ]
         self._cmd_pub = _publisher(s, key(robot, joint, "cmd"))
+        self._token: zenoh.LivelinessToken | None = None
         self._ready_pub = _publisher(s, key(robot, joint, "ready"))
         self._clear_pub = _publisher(s, key(robot, joint, "clear_fault"))
 
@@ -198,8 +244,17 @@ class ZenohAgentPort(_ZenohPort):
             time.sleep(0.05)
         return None
 
+    def query_run_info(self, timeout: float = RUN_QUERY_TIMEOUT_S) -> RunInfoMsg | None:
+        """The run the plant of this robot serves (None: no plant answered)."""
+        found = query_run_info(self.session, self.robot, timeout)
+        return found[0] if found else None
+
     def announce_ready(self, mode: str, pid: int) -> None:
-        """Tell the plant this agent is set up, with its selected mode."""
+        """Tell the plant this agent is set up, with its selected mode (and hold the liveliness
+        token ``apac/<robot>/<joint>/agent/<mode>`` from now on)."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(
+                f"{key(self.robot, self.joint, 'agent')}/{mode}")
         self._ready_pub.put(ReadyMsg(self.joint, mode, pid).encode())
 
     def clear_fault(self) -> None:

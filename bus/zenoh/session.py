@@ -13,6 +13,8 @@ Key expressions::
     apac/<robot>/<joint>/info     DriveCapabilities     queryable of the plant
     apac/<robot>/<joint>/ready    ReadyMsg    agent -> plant
     apac/<robot>/control          ControlMsg  plant -> agents
+    apac/<robot>/run              RunInfoMsg  queryable of the plant
+    apac/<robot>/<joint>/agent/<mode>         liveliness token of a running agent
 """
 
 from __future__ import annotations
@@ -46,12 +48,13 @@ __all__ = [
     "wait_for_matching",
     "key",
     "control_key",
+    "run_key",
 ]
 
 SESSION_KINDS = ("peer", "client", "router")
 """Zenoh session modes."""
 
-JOINT_KINDS = ("state", "cmd", "info", "ready", "clear_fault")
+JOINT_KINDS = ("state", "cmd", "info", "ready", "clear_fault", "agent")
 """Last chunk of the per-joint key expressions."""
 
 _CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 250, "period_increase_factor": 2}
@@ -401,7 +404,7 @@ def key(robot: str, joint: str, kind: str) -> str:
     joint : str
         Joint name, or ``"*"`` for every joint (subscriptions, e.g. the plant's
         ``apac/<robot>/*/cmd``).
-    kind : {"state", "cmd", "info", "ready", "clear_fault"}
+    kind : {"state", "cmd", "info", "ready", "clear_fault", "agent"}
         The channel.
 
     Returns
@@ -437,3 +440,20 @@ def control_key(robot: str) -> str:
     """
     _check_name("robot", robot, wildcard=False)
     return f"apac/{robot}/control"
+
+
+def run_key(robot: str) -> str:
+    """Key expression of the plant's run-info queryable: ``apac/<robot>/run``.
+
+    Parameters
+    ----------
+    robot : str
+        Robot name, or ``"*"`` for every robot (``apac ls``).
+
+    Returns
+    -------
+    str
+        The key expression.
+    """
+    _check_name("robot", robot, wildcard=True)
+    return f"apac/{robot}/run"
