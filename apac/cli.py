@@ -293,15 +293,20 @@ def _plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
     from .plots import plot_cycle_latency, plot_run
 
     plot_run(outcome.recorder, outcome.metrics, out)
-    if out is not None and (out / "cycle_latency_s.npy").exists():  # a bus run
+    bus_run = outcome.metrics.get("transport") != "inproc"
+    if out is not None and bus_run and (out / "cycle_latency_s.npy").exists():
         import numpy as np
 
-        plot_cycle_latency(np.load(out / "cycle_latency_s.npy"), outcome.metrics, out)
+        ev = out / "cycle_events.npz"
+        plot_cycle_latency(np.load(out / "cycle_latency_s.npy"), outcome.metrics, out,
+                           events=dict(np.load(ev)) if ev.exists() else None)
     if len(cfg.joints) >= 3 and outcome.recorder.count > 0:
         from .build import build_model
         from .stick_figure import plot_biped_figures
 
-        plot_biped_figures(outcome.recorder, build_model(cfg), out, outcome.metrics)
+        # errors.png is already the paper's Fig. 10: no <robot>_errors.png beside it
+        plot_biped_figures(outcome.recorder, build_model(cfg), out, outcome.metrics,
+                           errors=False)
 
 
 def _print_summary(m: dict, out: Path) -> None:
@@ -333,8 +338,8 @@ def cmd_compare(opts: Options) -> int:
     summary["pd_over_apac_rms"] = ratio
     summary["joints"] = cfg.joint_names
     (out / "comparison.json").write_text(json.dumps(summary, indent=2) + "\n")
-    units = "/".join(sorted(set(summary["apac"]["command_unit"])))
-    plot_comparison(recs, cfg.robot, out, units)
+    plot_comparison(recs, cfg.robot, out,
+                    [f"command [{u}]" for u in summary["apac"]["command_unit"]])
     print("PD/APAC rms ratio per joint: " + ", ".join(
         f"{j} {r:.1f}x" for j, r in zip(cfg.joint_names, ratio) if r is not None))
     return 0

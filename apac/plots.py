@@ -17,9 +17,12 @@ def _grid(n):
     return rows, cols
 
 
-def plot_series(t, series: dict, joint_names, ylabel: str, title: str, path,
-                scale: float = 1.0) -> None:
-    """One subplot per joint; ``series`` maps a label to an array (cycles x joints)."""
+def plot_series(t, series: dict, joint_names, ylabel, title: str, path,
+                scale: float = 1.0, faults=None) -> None:
+    """One subplot per joint; ``series`` maps a label to an array (cycles x joints).
+
+    ``ylabel`` is one label or one per joint (e.g. each joint's command unit); ``faults``
+    lists ``(joint_index, t_s, text)`` of latched faults, marked on the joint's panel."""
     n = len(joint_names)
     rows, cols = _grid(n)
     fig, axes = plt.subplots(rows, cols, figsize=(7 * cols, 2.2 * rows + 0.8), sharex=True,
@@ -28,8 +31,15 @@ def plot_series(t, series: dict, joint_names, ylabel: str, title: str, path,
         ax = axes[k // cols][k % cols]
         for label, arr in series.items():
             ax.plot(t, np.asarray(arr)[:, k] * scale, label=label, lw=0.9)
-        ax.set_ylabel(f"{name}\n{ylabel}")
+        label_k = ylabel if isinstance(ylabel, str) else ylabel[k]
+        ax.set_ylabel(f"{name}\n{label_k}")
         ax.grid(True, alpha=0.3)
+        for fk, ft, text in faults or ():
+            if fk == k:
+                ax.axvline(ft, color="tab:red", lw=1.0, ls="--")
+                ax.annotate(text, (ft, 1.0), xycoords=("data", "axes fraction"),
+                            xytext=(3, -3), textcoords="offset points", va="top",
+                            fontsize=7, color="tab:red")
         if k == 0 and len(series) > 1:
             ax.legend(loc="upper right", fontsize=8)
     for k in range(n, rows * cols):
@@ -42,22 +52,37 @@ def plot_series(t, series: dict, joint_names, ylabel: str, title: str, path,
     plt.close(fig)
 
 
+def fault_marks(metrics: dict, joint_names) -> list[tuple[int, float, str]]:
+    """``(joint_index, t_s, text)`` of each latched fault of ``metrics['faults']`` (and of a
+    stop by the fault policy), for :func:`plot_series`."""
+    index = {j: k for k, j in enumerate(joint_names)}
+    marks = [(index[f["joint"]], float(f["t_s"]), f"{f.get('kind', 'fault')} latched")
+             for f in metrics.get("faults") or () if f.get("joint") in index]
+    stop = metrics.get("stopped_by_policy")
+    if stop:
+        marks += [(k, float(stop["t_s"]), "stopped by policy") for k in range(len(joint_names))
+                  if joint_names[k] != stop.get("joint")]
+    return marks
+
+
 def plot_run(recorder, metrics: dict, out_dir) -> list[str]:
     """``errors.png`` and ``commands.png`` of one run; returns the file names."""
     t = np.arange(recorder.count) * recorder.control_period_s
-    label = f"{metrics['controller'].upper()} ({metrics['transport']})"
-    units = sorted(set(metrics["command_unit"]))
+    label = f"{str(metrics['controller']).upper()} ({metrics['transport']})"
+    faults = fault_marks(metrics, recorder.joint_names)
     plot_series(t, {label: recorder.errors()}, recorder.joint_names, "error [deg]",
                 f"{metrics['robot']}: position errors, {label}", out_dir / "errors.png",
-                scale=180.0 / math.pi)
+                scale=180.0 / math.pi, faults=faults)
     plot_series(t, {label: recorder.command[: recorder.count]}, recorder.joint_names,
-                "/".join(units), f"{metrics['robot']}: commands ({', '.join(metrics['modes'])})",
-                out_dir / "commands.png")
+                [f"command [{u}]" for u in metrics["command_unit"]],
+                f"{metrics['robot']}: commands ({', '.join(metrics['modes'])})",
+                out_dir / "commands.png", faults=faults)
     return ["errors.png", "commands.png"]
 
 
-def plot_comparison(recorders: dict, robot: str, out_dir, units: str) -> list[str]:
-    """APAC against PD (or any set of runs) on the same axes: errors and commands."""
+def plot_comparison(recorders: dict, robot: str, out_dir, units) -> list[str]:
+    """APAC against PD (or any set of runs) on the same axes: errors and commands (``units``:
+    one y label, or one per joint)."""
     first = next(iter(recorders.values()))
     t = np.arange(first.count) * first.control_period_s
     plot_series(t, {k: r.errors() for k, r in recorders.items()}, first.joint_names,
@@ -69,9 +94,12 @@ def plot_comparison(recorders: dict, robot: str, out_dir, units: str) -> list[st
     return ["compare_errors.png", "compare_commands.png"]
 
 
-def plot_cycle_latency(latencies_s, metrics: dict, out_dir) -> list[str]:
+def plot_cycle_latency(latencies_s, metrics: dict, out_dir, events=None) -> list[str]:
     """``cycle_latency.png`` of a bus run: every cycle's latency (state out -> last command
-    in) over time, and its distribution, with the real-time deadline when there is one."""
+    in) over time, and its distribution, with the real-time deadline when there is one.
+
+    ``events`` (``cycle_events.npz`` of the plant: ``misses``, ``pauses``, ``overruns``, cycle
+    numbers) marks exactly the cycles the title counts."""
     lat = np.asarray(latencies_s, dtype=float) * 1e6
     if lat.size == 0:
         return []
@@ -79,14 +107,20 @@ def plot_cycle_latency(latencies_s, metrics: dict, out_dir) -> list[str]:
     t = np.arange(lat.size) * Tc
     realtime = metrics.get("clock") == "realtime"
     deadline = metrics.get("realtime_deadline_us")
-    fig, (ax, hx) = plt.subplots(1, 2, figsize=(12, 3.6), gridspec_kw={"width_ratios": [3, 1]})
+    fig, (ax, hx) = plt.subplots(1, 2, figsize=(12, 3.8), gridspec_kw={"width_ratios": [3, 1]})
     ax.plot(t, lat, ",", color="tab:blue", alpha=0.6)
     if deadline:
-        late = lat >= 0.999 * deadline
-        ax.plot(t[late], lat[late], ".", color="tab:red", ms=3,
-                label=f"{int(late.sum())} cycles past the deadline (misses, and pauses of "
-                      "the plant)")
-        ax.axhline(deadline, color="tab:red", lw=0.8, ls="--")
+        ax.axhline(deadline, color="tab:red", lw=0.8, ls="--", label="deadline")
+        if events is not None:
+            for name, color, what in (("misses", "tab:red", "deadline misses"),
+                                      ("pauses", "tab:orange", "pauses of the plant")):
+                cyc = np.asarray(events[name], dtype=np.int64)
+                cyc = cyc[(cyc >= 0) & (cyc < lat.size)]
+                ax.plot(t[cyc], lat[cyc], ".", color=color, ms=3, label=f"{cyc.size} {what}")
+        else:
+            late = lat >= 0.999 * deadline
+            ax.plot(t[late], lat[late], ".", color="tab:red", ms=3,
+                    label=f"{int(late.sum())} cycles at or past the deadline")
         ax.legend(loc="upper right", fontsize=8)
     ax.set_yscale("log")
     ax.set_xlabel("t [s]")
@@ -97,9 +131,12 @@ def plot_cycle_latency(latencies_s, metrics: dict, out_dir) -> list[str]:
     hx.hist(lat, bins=bins, color="tab:blue")
     hx.set_xscale("log")
     hx.set_yscale("log")
-    for v, name in ((p50, "p50"), (p99, "p99")):
-        hx.axvline(v, color="k", lw=0.8, ls=":")
-        hx.text(v, hx.get_ylim()[1], f" {name} {v:.0f}", rotation=90, va="top", fontsize=7)
+    hx.axvline(p50, color="k", lw=0.9, ls=":", label=f"p50 {p50:.0f} us")
+    hx.axvline(p99, color="tab:purple", lw=0.9, ls="--", label=f"p99 {p99:.0f} us")
+    if deadline:
+        hx.axvline(deadline, color="tab:red", lw=0.8, ls="--")
+    # the labels go in a legend above the axes: never on the bars
+    hx.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=2, fontsize=7, frameon=False)
     hx.set_xlabel("latency [us]")
     hx.set_ylabel("cycles")
     clock = "real time" if realtime else "lockstep"

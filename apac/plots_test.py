@@ -75,7 +75,7 @@ def test_run_plots_show_the_errors_in_degrees_and_the_commands(tmp_path, capture
         dev = deviation(line.get_ydata(), np.degrees(err[:, k]))
         assert dev < 1e-10, f"{joint}: errors.png is {dev:.3g} deg off the errors in deg"
         (cline,) = commands_fig.axes[k].get_lines()
-        assert commands_fig.axes[k].get_ylabel() == f"{joint}\nN m"
+        assert commands_fig.axes[k].get_ylabel() == f"{joint}\ncommand [N m]"
         assert np.array_equal(cline.get_xdata(), t)
         assert np.array_equal(cline.get_ydata(), cmd[:, k])
     assert errors_fig.axes[-1].get_xlabel() == "t [s]"
@@ -97,23 +97,55 @@ def test_comparison_plots_one_line_per_run_on_each_joint(tmp_path, capture_figur
         assert np.array_equal(clines[0].get_ydata(), cmd[:, k])
 
 
+def test_each_command_panel_has_its_joints_unit_and_faults_are_marked(tmp_path,
+                                                                      capture_figures):
+    rec, t, _, _ = recorder_with_known_errors()
+    m = {**run_metrics(), "modes": ["torque", "voltage"], "command_unit": ["N m", "V"],
+         "faults": [{"joint": "joint2", "kind": "watchdog", "t_s": 0.25, "cycle": 125}]}
+    plot_run(rec, m, tmp_path)
+    cmd_axes = capture_figures["commands.png"].axes
+    assert [ax.get_ylabel() for ax in cmd_axes] == ["joint1\ncommand [N m]",
+                                                     "joint2\ncommand [V]"]
+    for fig in (capture_figures["errors.png"], capture_figures["commands.png"]):
+        j1, j2 = fig.axes
+        assert len(j1.get_lines()) == 1  # joint1 did not fault: no mark
+        mark = j2.get_lines()[1]
+        assert list(mark.get_xdata()) == [0.25, 0.25]
+        assert [x.get_text() for x in j2.texts] == ["watchdog latched"]
+
+
 def test_cycle_latency_plot_shows_every_cycle_in_microseconds(tmp_path, capture_figures):
     lat = np.full(500, 350e-6)
     lat[[10, 20]] = 800e-6  # closed at the deadline
     lat[30] = 0.05  # a pause
-    assert plot_cycle_latency(lat, METRICS, tmp_path) == ["cycle_latency.png"]
+    lat[40] = 799.5e-6  # complete just before the deadline: neither a miss nor a pause
+    events = {"misses": np.array([10, 20]), "pauses": np.array([30]),
+              "overruns": np.array([31])}
+    assert plot_cycle_latency(lat, METRICS, tmp_path, events) == ["cycle_latency.png"]
     png = (tmp_path / "cycle_latency.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
-    ax, hx = capture_figures["cycle_latency.png"].axes
-    every, late, deadline = ax.get_lines()
+    fig = capture_figures["cycle_latency.png"]
+    ax, hx = fig.axes
+    every, deadline, misses, pauses = ax.get_lines()
     assert deviation(every.get_xdata(), np.arange(500) * 0.001) < 1e-15
     dev = deviation(every.get_ydata(), lat * 1e6)
     assert dev < 1e-6, f"the latency line is {dev:.3g} us off the latencies in us"
-    assert list(late.get_xdata()) == pytest.approx([0.010, 0.020, 0.030])
-    assert list(late.get_ydata()) == pytest.approx([800.0, 800.0, 50_000.0])
-    assert late.get_label().startswith("3 cycles past the deadline")
     assert list(deadline.get_ydata()) == [800.0, 800.0]
+    # the marked cycles are exactly those the title counts (2 misses + 1 pause)
+    assert list(misses.get_xdata()) == pytest.approx([0.010, 0.020])
+    assert list(pauses.get_ydata()) == pytest.approx([50_000.0])
+    assert misses.get_label() == "2 deadline misses"
+    assert pauses.get_label() == "1 pauses of the plant"
+    assert "2 deadline misses, 1 pauses" in fig.get_suptitle()
     assert sum(p.get_height() for p in hx.patches) == 500  # the histogram holds every cycle
+    # p50 / p99 in a legend above the histogram, not as text over its bars
+    assert len(hx.texts) == 0
+    legend = hx.get_legend()
+    p99 = np.percentile(lat * 1e6, 99)
+    assert [x.get_text() for x in legend.get_texts()] == ["p50 350 us", f"p99 {p99:.0f} us"]
+    fig.canvas.draw()
+    box, axes_box = legend.get_window_extent(), hx.get_window_extent()
+    assert box.y0 >= axes_box.y1 - 1.0
 
 
 def test_lockstep_and_empty_runs(tmp_path, capture_figures):

@@ -267,7 +267,7 @@ def _step_window(recorder, step_s: float | None) -> tuple[float, float]:
 
 def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
                        snapshots: int = 6, step_s: float | None = None,
-                       prefix: str | None = None) -> list[str]:
+                       prefix: str | None = None, errors: bool = True) -> list[str]:
     """The paper's Fig. 10-11 style plots of a run, and its stick figure.
 
     Works for any robot (the plots are per joint; the stick figure is drawn in a plane).
@@ -295,6 +295,8 @@ def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
         Duration of the step drawn by the stick figure [s].
     prefix : str, optional
         File-name prefix (default: the robot's name, e.g. ``biped6``).
+    errors : bool
+        Write ``<prefix>_errors.png`` (``apac run`` does not: its ``errors.png`` is the same).
 
     Returns
     -------
@@ -315,9 +317,12 @@ def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
     label = str(m.get("controller", "run")).upper()
     modes = list(m.get("modes", []))
     names = recorder.joint_names
-    plot_series(t, {label: recorder.errors()}, names, "error [deg]",
-                f"{robot}: angular position errors ({label})", out / f"{prefix}_errors.png",
-                scale=180.0 / math.pi)
+    files = []
+    if errors:
+        plot_series(t, {label: recorder.errors()}, names, "error [deg]",
+                    f"{robot}: angular position errors ({label})", out / f"{prefix}_errors.png",
+                    scale=180.0 / math.pi)
+        files.append(f"{prefix}_errors.png")
     if modes and all(md == "voltage" for md in modes):
         volts, how = recorder.command[:n], "voltage commands"
     else:
@@ -328,7 +333,7 @@ def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
     plot_stick_figure(model, recorder.q[:n], out / f"{prefix}_stick.png", control_period_s=dt,
                       window=win, snapshots=snapshots,
                       title=f"{robot}: {label} run, t = {win[0]:.3g} .. {win[1]:.3g} s")
-    return [f"{prefix}_errors.png", f"{prefix}_voltages.png", f"{prefix}_stick.png"]
+    return [*files, f"{prefix}_voltages.png", f"{prefix}_stick.png"]
 
 
 __all__ = ["ChainGeometry", "armature_voltage", "plot_biped_figures", "plot_stick_figure"]

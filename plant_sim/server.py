@@ -83,6 +83,7 @@ class BusStats:
     stopped_by_policy: dict | None = None
     overruns: list = field(default_factory=list)
     pauses: list = field(default_factory=list)  # realtime: cycles the plant was held up in
+    miss_cycles: list = field(default_factory=list)  # realtime: the cycles of deadline misses
 
     @property
     def dropped_messages(self) -> int:
@@ -269,6 +270,7 @@ class _Cycles:
             missing = [k for k in range(n) if self.present[k] and not got[k]]
             if deadline_miss:
                 stats.deadline_misses += 1
+                stats.miss_cycles.append(c)
             stats.dropped["missing"] += len(missing)
             for k in missing:  # held command; an agent silent for long is absent
                 if now - self.last_heard[k] > opts.agent_timeout_s:

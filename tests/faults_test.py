@@ -19,12 +19,12 @@ from bus.zenoh.session import endpoint, free_tcp_port
 
 from .conftest import apac_cmd, config_variant, wait_for
 
-# lockstep that tolerates a silent agent: wait 5 ms per cycle for it, never declare it absent
+# lockstep that tolerates a silent agent: wait cycle_timeout_s per cycle for it, never declare it absent
 # (the plant then advances in slow motion and the drive watchdog, on simulated time, latches)
 TOLERANT = """
 [transport]
 on_missing = "hold"
-cycle_timeout_s = 0.005
+cycle_timeout_s = {cycle_timeout_s}
 [transport.faults]
 agent_timeout_s = 1000.0
 policy = "{policy}"
@@ -76,7 +76,7 @@ def _fault_line(procs, plant):
 @pytest.mark.parametrize("policy", ["continue", "stop"])
 def test_killed_agent_latches_its_drive_and_the_policy_decides(procs, tmp_path, policy):
     cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 1.5")],
-                         append=TOLERANT.format(policy=policy))
+                         append=TOLERANT.format(policy=policy, cycle_timeout_s=0.005))
     out = tmp_path / "run"
     _, plant, agents = _start(procs, cfg, out, tmp_path / "ckpt")
     wait_for(lambda: (out / "telemetry.mcap").exists()
@@ -109,7 +109,14 @@ def test_agent_restart_restores_the_checkpoint_and_recovers(procs, tmp_path):
     cfg = config_variant(tmp_path, "two_link.toml",
                          [("duration_s = 4.0", "duration_s = 2.5"),
                           ('mode = "auto"', 'mode = "auto"\ncheckpoint_interval_s = 0.1')],
-                         append=TOLERANT.format(policy="continue"))
+                         append=TOLERANT.format(policy="continue", cycle_timeout_s=0.05))
+    # While joint2's agent is down the plant advances one cycle per cycle_timeout_s of wall
+    # time, with joint2's drive latched (limp). The restarted agent takes seconds to come up,
+    # more on a busy machine: at 5 ms per cycle an 8 s start left joint2 limp for 0.4 s of
+    # simulated time and the plant diverged during the rejoin (reproduced by delaying the
+    # restart). At 50 ms per cycle the same 8 s are 0.04 s of simulated time, so what the
+    # test checks (restored state, re-arm, recovery within 1 s) no longer depends on the
+    # speed of the machine; the latch itself then takes 200 cycles = 10 s of wall time.
     out, ckpt_dir = tmp_path / "run", tmp_path / "ckpt"
     ep, plant, agents = _start(procs, cfg, out, ckpt_dir)
     ckpt = ckpt_dir / "two_link-joint2.ckpt"

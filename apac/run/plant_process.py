@@ -119,6 +119,10 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
         "error": error, "stopped_by_signal": stop.signum}
     if stats is not None:
         np.save(out / "cycle_latency_s.npy", np.asarray(stats.latencies_s))  # per cycle
+        np.savez(out / "cycle_events.npz",  # which cycles were misses, pauses, overruns
+                 misses=np.asarray(stats.miss_cycles, dtype=np.int64),
+                 pauses=np.asarray([p["cycle"] for p in stats.pauses], dtype=np.int64),
+                 overruns=np.asarray([o["cycle"] for o in stats.overruns], dtype=np.int64))
         stats.dropped.update(port.dropped)  # what the port itself dropped
         extra.update(bus_metrics(stats, loop, cfg.control_period_s))
         if loop.clock == "realtime" and extra["realtime_saturated"]:
