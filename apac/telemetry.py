@@ -1,15 +1,32 @@
 """Per-cycle telemetry: in-memory arrays for metrics and plots, streamed to MCAP as the run goes.
 
-MCAP with JSON schemas is what Foxglove Studio and PlotJuggler open. One message per control
-cycle on topic ``/apac/joints`` (schema ``apac.JointsCycle``): ``cycle``, ``t``, and per-joint
-lists ``q``, ``qdot``, ``current``, ``q_d``, ``error``, ``command``, ``fault``. Floats are
-written in their shortest round-trip form (orjson), so the file is exact to the bit.
+MCAP with JSON schemas is what Foxglove and PlotJuggler open. One message per control
+cycle on topic ``/apac/joints`` (schema ``apac.JointsCycle``, each property with its unit):
+``cycle``, ``t``, and per-joint lists ``q``, ``qdot``, ``current``, ``q_d``, ``error``,
+``command``, ``fault``. Floats are written in their shortest round-trip form (orjson), so the
+file is exact to the bit.
+
+With :class:`McapExtras` (``apac run``, ``apac plant``), the file also holds what Foxglove's
+panels use without any setup:
+
+- a metadata record ``apac.run``: the config file and the config as loaded, the versions,
+  the git commit, the fault-injection seed;
+- ``/joint_states`` (schema ``sensor_msgs/msg/JointState``: ``name``, ``position`` [rad],
+  ``velocity`` [rad/s], ``effort`` [N m] = h i, the motor torque), every cycle;
+- ``/tf`` (schema ``foxglove.FrameTransforms``): every URDF link's pose in the root link's
+  frame from Pinocchio forward kinematics, at most every 10 ms of simulated time;
+- ``/robot_description`` (schema ``std_msgs/msg/String``) and an attachment: the URDF, so the
+  3D panel draws the robot moving.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import orjson
@@ -17,19 +34,199 @@ from mcap.writer import CompressionType, Writer
 
 TOPIC = "/apac/joints"
 SCHEMA_NAME = "apac.JointsCycle"
+JOINT_STATES_TOPIC = "/joint_states"
+TF_TOPIC = "/tf"
+URDF_TOPIC = "/robot_description"
+METADATA_NAME = "apac.run"
+TF_PERIOD_S = 0.01
+"""``/tf`` is written at most every ``TF_PERIOD_S`` of simulated time (the 3D panel's frame
+rate; every cycle would multiply the file's size)."""
+
+UNITS = {"cycle": "1", "t": "s", "q": "rad", "qdot": "rad/s", "current": "A", "q_d": "rad",
+         "error": "rad", "fault": "bits (contract.vocabulary.Fault)"}
+"""Unit of each ``/apac/joints`` property (``command``: each joint's ``command_unit``)."""
 
 
-def _schema(n: int) -> bytes:
-    arr = {"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n}
-    iarr = {"type": "array", "items": {"type": "integer"}, "minItems": n, "maxItems": n}
+def _schema(n: int, command_units: list[str] | None = None) -> bytes:
+    def arr(name: str, item: str = "number") -> dict:
+        d: dict[str, Any] = {"type": "array", "items": {"type": item}, "minItems": n,
+                             "maxItems": n}
+        if name == "command":
+            if command_units is not None:
+                d["unit"] = list(command_units)
+                d["description"] = "command per joint [" + ", ".join(command_units) + "]"
+        else:
+            d["unit"] = UNITS[name]
+            d["description"] = f"{name} per joint [{UNITS[name]}]"
+        return d
+
     return json.dumps({
         "title": SCHEMA_NAME, "type": "object",
-        "properties": {"cycle": {"type": "integer"}, "t": {"type": "number"},
+        "properties": {"cycle": {"type": "integer", "unit": "1"},
+                       "t": {"type": "number", "unit": "s", "description": "time [s]"},
                        "joints": {"type": "array", "items": {"type": "string"}},
-                       "q": arr, "qdot": arr, "current": arr, "q_d": arr, "error": arr,
-                       "command": arr, "fault": iarr},
+                       "q": arr("q"), "qdot": arr("qdot"), "current": arr("current"),
+                       "q_d": arr("q_d"), "error": arr("error"), "command": arr("command"),
+                       "fault": arr("fault", "integer")},
         "required": ["cycle", "t", "q", "qdot", "current", "q_d", "error", "command", "fault"],
     }).encode()
+
+
+_NUMBERS = {"type": "array", "items": {"type": "number"}}
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer"},
+                                          "nsec": {"type": "integer"}}}
+JOINT_STATE_SCHEMA = {
+    "title": "sensor_msgs/msg/JointState", "type": "object",
+    "properties": {
+        "header": {"type": "object", "properties": {"stamp": _TIME,
+                                                    "frame_id": {"type": "string"}}},
+        "name": {"type": "array", "items": {"type": "string"}},
+        "position": {**_NUMBERS, "unit": "rad"}, "velocity": {**_NUMBERS, "unit": "rad/s"},
+        "effort": {**_NUMBERS, "unit": "N m"}}}
+_VEC = {"type": "object", "properties": {a: {"type": "number"} for a in "xyz"}}
+FRAME_TRANSFORMS_SCHEMA = {  # foxglove.FrameTransforms, JSON encoding
+    "title": "foxglove.FrameTransforms", "type": "object",
+    "properties": {"transforms": {"type": "array", "items": {
+        "title": "foxglove.FrameTransform", "type": "object",
+        "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"},
+                       "child_frame_id": {"type": "string"},
+                       "translation": {**_VEC, "unit": "m"},
+                       "rotation": {"type": "object", "properties": {
+                           a: {"type": "number"} for a in "xyzw"}}}}}}}
+STRING_SCHEMA = {"title": "std_msgs/msg/String", "type": "object",
+                 "properties": {"data": {"type": "string"}}}
+
+
+def _stamp(ns: int) -> dict:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+class Kinematics:
+    """Every URDF link's pose in the root link's frame (Pinocchio forward kinematics).
+
+    Parameters
+    ----------
+    urdf : path-like
+        The robot's URDF; its actuated joints are in the order of the run's joints.
+    """
+
+    def __init__(self, urdf: str | Path) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        self.model = pin.buildModelFromUrdf(str(urdf))
+        self.data = self.model.createData()
+        bodies = [k for k, f in enumerate(self.model.frames) if f.type == pin.FrameType.BODY]
+        self.root = self.model.frames[bodies[0]].name
+        self.links = [(k, self.model.frames[k].name) for k in bodies[1:]]
+
+    def transforms(self, q: Any, ns: int) -> list[dict]:
+        """The ``foxglove.FrameTransform`` of every link at joint positions ``q``."""
+        pin = self._pin
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        stamp = _stamp(ns)
+        out = []
+        for k, name in self.links:
+            m = self.data.oMf[k]
+            t = m.translation
+            x, y, z, w = pin.Quaternion(m.rotation).coeffs()
+            out.append({"timestamp": stamp, "parent_frame_id": self.root,
+                        "child_frame_id": name,
+                        "translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
+                        "rotation": {"x": float(x), "y": float(y), "z": float(z),
+                                     "w": float(w)}})
+        return out
+
+
+@dataclass
+class McapExtras:
+    """What a run's MCAP holds beside ``/apac/joints`` (see the module doc).
+
+    Attributes
+    ----------
+    metadata : dict of str to str
+        The ``apac.run`` metadata record.
+    command_units : list of str
+        Each joint's command unit (the schema's ``command`` unit).
+    torque_constants : list of float
+        Each joint's h = N K_t [N m/A]: ``/joint_states`` effort = h i.
+    urdf_name, urdf_text : str
+        The URDF, published on ``/robot_description`` and attached.
+    kinematics : Kinematics
+    """
+
+    metadata: dict[str, str]
+    command_units: list[str]
+    torque_constants: list[float]
+    urdf_name: str
+    urdf_text: str
+    kinematics: Kinematics
+
+
+def _git_commit(where: Path) -> str:
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True,
+                             text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if out.returncode != 0:
+        return "unknown"
+    dirty = subprocess.run(["git", "-C", str(where), "status", "--porcelain",
+                            "--untracked-files=no"], capture_output=True, text=True, timeout=5)
+    return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def versions() -> dict[str, str]:
+    """The versions of apac-bus, Python and the libraries a run depends on."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for dist in ("apac-bus", "numpy", "pin", "eclipse-zenoh", "python-can", "msgpack", "mcap",
+                 "orjson"):
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def _jsonable(x: Any) -> Any:
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {f.name: _jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (str, int, float, bool)) or x is None:
+        return x
+    return str(x)
+
+
+def mcap_extras(cfg: Any, modes: list[str], controller: str, transport: str,
+                clock: str) -> McapExtras:
+    """The :class:`McapExtras` of a run of ``cfg`` (an ``apac.config.RunConfig``) whose
+    agents command ``modes``."""
+    from contract.vocabulary import COMMAND_UNITS
+
+    urdf = Path(cfg.urdf)
+    meta = {
+        "robot": cfg.robot, "joints": json.dumps(cfg.joint_names),
+        "controller": controller, "transport": transport, "clock": clock,
+        "modes": json.dumps(list(modes)),
+        "config_file": str(cfg.path), "config_toml": Path(cfg.path).read_text(),
+        "config_loaded": json.dumps(_jsonable(cfg), sort_keys=True),
+        "versions": json.dumps(versions(), sort_keys=True),
+        "git_commit": _git_commit(Path(__file__).resolve().parent),
+        "seed": str(cfg.transport.faults.seed),
+    }
+    return McapExtras(
+        metadata=meta,
+        command_units=[COMMAND_UNITS[m] for m in modes],
+        torque_constants=[float(j.actuator.joint_torque_constant) for j in cfg.joints],
+        urdf_name=urdf.name, urdf_text=urdf.read_text(), kinematics=Kinematics(urdf))
 
 
 class RunRecorder:
@@ -47,10 +244,12 @@ class RunRecorder:
         Where to stream the telemetry (None: memory only).
     flush_cycles : int
         Cycles per MCAP block.
+    extras : McapExtras, optional
+        Metadata, units, joint states, frame transforms and the URDF (module doc).
     """
 
     def __init__(self, joint_names, references, control_period_s: float, cycles: int,
-                 mcap_path=None, flush_cycles: int = 2000):
+                 mcap_path=None, flush_cycles: int = 2000, extras: McapExtras | None = None):
         n = len(joint_names)
         self.joint_names = list(joint_names)
         self.references = list(references)
@@ -64,16 +263,35 @@ class RunRecorder:
         self.count = 0
         self._flushed = 0
         self.flush_cycles = int(flush_cycles)
-        self._writer = None
+        self._writer: Writer | None = None
         self._file = None
+        self.extras = extras
+        self._tf_every = max(1, int(round(TF_PERIOD_S / self.control_period_s)))
         if mcap_path is not None:
             Path(mcap_path).parent.mkdir(parents=True, exist_ok=True)
             self._file = open(mcap_path, "wb")  # noqa: SIM115 (closed in close())
             w = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.NONE)
             w.start(profile="", library="apac-bus")
-            sid = w.register_schema(SCHEMA_NAME, "jsonschema", _schema(n))
+            units = extras.command_units if extras is not None else None
+            sid = w.register_schema(SCHEMA_NAME, "jsonschema", _schema(n, units))
             self._channel = w.register_channel(TOPIC, "json", sid)
             self._writer = w
+            if extras is not None:
+                self._start_extras(w, extras)
+
+    def _start_extras(self, w: Writer, x: McapExtras) -> None:
+        def channel(topic: str, schema: dict) -> int:
+            sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+            return w.register_channel(topic, "json", sid)
+
+        w.add_metadata(METADATA_NAME, x.metadata)
+        now = time.time_ns()
+        w.add_attachment(now, 0, x.urdf_name, "application/xml", x.urdf_text.encode())
+        self._joint_states = channel(JOINT_STATES_TOPIC, JOINT_STATE_SCHEMA)
+        self._tf = channel(TF_TOPIC, FRAME_TRANSFORMS_SCHEMA)
+        urdf = channel(URDF_TOPIC, STRING_SCHEMA)
+        w.add_message(urdf, 0, orjson.dumps({"data": x.urdf_text}), 0)
+        self._h = np.asarray(x.torque_constants, dtype=float)
 
     def record(self, q, qdot, current, command, fault, autoflush: bool = True) -> None:
         """Record the next cycle (measurements the controllers saw, commands they sent).
@@ -124,6 +342,7 @@ class RunRecorder:
         ch = self._channel
         dumps = orjson.dumps
         opt = orjson.OPT_SERIALIZE_NUMPY
+        x = self.extras
         for r in range(stop - start):
             c = start + r
             t = c * Tc
@@ -132,6 +351,15 @@ class RunRecorder:
                                "current": cur[r], "q_d": qd[r], "error": err[r],
                                "command": cmd[r], "fault": fault[r]}, option=opt), ns,
                 sequence=c)
+            if x is not None:
+                stamp = _stamp(ns)
+                add(self._joint_states, ns, dumps(
+                    {"header": {"stamp": stamp, "frame_id": ""}, "name": names,
+                     "position": q[r], "velocity": qdot[r], "effort": self._h * cur[r]},
+                    option=opt), ns, sequence=c)
+                if c % self._tf_every == 0:
+                    add(self._tf, ns, dumps({"transforms": x.kinematics.transforms(q[r], ns)}),
+                        ns, sequence=c)
         self._flushed = stop
         assert self._file is not None  # open while there is a writer
         self._file.flush()

@@ -19,8 +19,9 @@ from bus.zenoh.session import endpoint, free_tcp_port
 
 from .conftest import apac_cmd, config_variant, wait_for
 
-# lockstep that tolerates a silent agent: wait cycle_timeout_s per cycle for it, never declare it absent
-# (the plant then advances in slow motion and the drive watchdog, on simulated time, latches)
+# lockstep that tolerates a silent agent: wait cycle_timeout_s per cycle for it, never declare
+# it absent (the plant then advances in slow motion and the drive watchdog, on simulated
+# time, latches)
 TOLERANT = """
 [transport]
 on_missing = "hold"

@@ -13,7 +13,7 @@ from typing import Any
 from ..build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
 from ..config import RunConfig
 from ..metrics import build_metrics, write_metrics
-from ..telemetry import RunRecorder
+from ..telemetry import RunRecorder, mcap_extras
 from .common import Progress, RunOutcome, fault_record, prepare_out_dir
 
 
@@ -48,7 +48,9 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     cycles = cfg.cycles
     recorder = RunRecorder(cfg.joint_names, [a.reference for a in agents], cfg.control_period_s,
                            cycles, None if out is None else out / "telemetry.mcap",
-                           cfg.telemetry.flush_cycles)
+                           cfg.telemetry.flush_cycles,
+                           None if out is None else mcap_extras(cfg, modes, controller,
+                                                                "inproc", "lockstep"))
     bar = Progress(cycles, f"{cfg.robot} {controller} inproc", progress)
     faults = []
     n = len(agents)

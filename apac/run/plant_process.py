@@ -25,7 +25,7 @@ from plant_sim.server import BusStats, PlantRunError, serve_plant, wait_ready
 from ..build import build_model, build_plant, realtime_bus_warnings, sampled_data_warnings
 from ..config import RunConfig
 from ..metrics import build_metrics, bus_metrics, write_metrics
-from ..telemetry import RunRecorder
+from ..telemetry import RunRecorder, mcap_extras
 from .common import Progress, StopFlag, fault_record, prepare_out_dir
 from .options import Options
 
@@ -83,7 +83,9 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
                 _warn(line)
         refs = [j.make_reference() for j in cfg.joints]
         recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles,
-                               out / "telemetry.mcap", cfg.telemetry.flush_cycles)
+                               out / "telemetry.mcap", cfg.telemetry.flush_cycles,
+                               mcap_extras(cfg, modes, opts.controller, opts.transport,
+                                           opts.clock))
         t0 = time.perf_counter()
 
         def on_fault(k: int, p: Any) -> None:
