@@ -37,9 +37,11 @@ def plot_series(t, series: dict, joint_names, ylabel, title: str, path,
         for fk, ft, text in faults or ():
             if fk == k:
                 ax.axvline(ft, color="tab:red", lw=1.0, ls="--")
+                right = len(t) > 0 and ft > 0.7 * float(t[-1])  # keep the text in the axes
                 ax.annotate(text, (ft, 1.0), xycoords=("data", "axes fraction"),
-                            xytext=(3, -3), textcoords="offset points", va="top",
-                            fontsize=7, color="tab:red")
+                            xytext=(-3 if right else 3, -3), textcoords="offset points",
+                            va="top", ha="right" if right else "left", fontsize=7,
+                            color="tab:red")
         if k == 0 and len(series) > 1:
             ax.legend(loc="upper right", fontsize=8)
     for k in range(n, rows * cols):
@@ -68,7 +70,9 @@ def fault_marks(metrics: dict, joint_names) -> list[tuple[int, float, str]]:
 def plot_run(recorder, metrics: dict, out_dir) -> list[str]:
     """``errors.png`` and ``commands.png`` of one run; returns the file names."""
     t = np.arange(recorder.count) * recorder.control_period_s
-    label = f"{str(metrics['controller']).upper()} ({metrics['transport']})"
+    ctrl = str(metrics.get("controller") or "unknown")  # a plant by hand cannot know it
+    label = (f"{ctrl.upper()} ({metrics['transport']})" if ctrl != "unknown"
+             else f"over {metrics['transport']}")
     faults = fault_marks(metrics, recorder.joint_names)
     plot_series(t, {label: recorder.errors()}, recorder.joint_names, "error [deg]",
                 f"{metrics['robot']}: position errors, {label}", out_dir / "errors.png",

@@ -327,6 +327,10 @@ def plot_biped_figures(recorder, model, out_dir, metrics: dict | None = None, *,
         volts, how = recorder.command[:n], "voltage commands"
     else:
         volts, how = armature_voltage(recorder, model), "armature voltage L di/dt + R i + B q'"
+        for k, md in enumerate(modes):  # a joint in voltage mode: its command is the voltage
+            if md == "voltage":
+                volts[:, k] = recorder.command[:n, k]
+                how = "armature voltage (commands in voltage mode, else L di/dt + R i + B q')"
     plot_series(t, {label: volts}, names, "u [V]", f"{robot}: {how} ({label})",
                 out / f"{prefix}_voltages.png")
     win = _step_window(recorder, step_s)

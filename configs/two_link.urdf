@@ -7,6 +7,10 @@
 <robot name="two_link">
   <link name="base"/>
   <link name="link1">
+    <visual>  <!-- for Foxglove's 3D panel only (the dynamics use the inertial) -->
+      <origin xyz="0.375 0 0" rpy="0 1.5707963 0"/>
+      <geometry><cylinder radius="0.02" length="0.75"/></geometry>
+    </visual>
     <inertial>
       <origin xyz="0.375 0 0" rpy="0 0 0"/>
       <mass value="0.5"/>
@@ -14,6 +18,10 @@
     </inertial>
   </link>
   <link name="link2">
+    <visual>  <!-- for Foxglove's 3D panel only (the dynamics use the inertial) -->
+      <origin xyz="0.375 0 0" rpy="0 1.5707963 0"/>
+      <geometry><cylinder radius="0.02" length="0.75"/></geometry>
+    </visual>
     <inertial>
       <origin xyz="0.375 0 0" rpy="0 0 0"/>
       <mass value="0.5"/>

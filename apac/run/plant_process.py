@@ -72,8 +72,9 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     try:
         ready = wait_ready(port, cfg.joint_names, loop.start_timeout_s, should_stop=stop)
         if ready is None:  # SIGINT / SIGTERM while waiting for the agents
-            print(f"apac plant: interrupted (signal {stop.signum}) while waiting for the "
-                  "agents; nothing was run", file=sys.stderr)
+            if opts.summary:  # by hand (under apac run the supervisor says why it stopped)
+                print(f"apac plant: interrupted (signal {stop.signum}) while waiting for the "
+                      "agents; nothing was run", file=sys.stderr)
             return EXIT_INTERRUPTED
         modes = ready
         for line in sampled_data_warnings(cfg, model, modes):
