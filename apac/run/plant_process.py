@@ -18,14 +18,14 @@ import numpy as np
 from bus import registry
 from bus.errors import BusConfigError
 from bus.faults import FaultInjectingPlantPort
-from contract.errors import EXIT_FAILED
+from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
 from contract.ports import PlantPort
 from plant_sim.server import BusStats, PlantRunError, serve_plant, wait_ready
 
 from ..build import build_model, build_plant, realtime_bus_warnings, sampled_data_warnings
 from ..config import RunConfig
 from ..metrics import build_metrics, bus_metrics, judge_run, write_metrics
-from ..telemetry import RunRecorder
+from ..telemetry import RunRecorder, mcap_extras
 from ..verdict import exit_code
 from .common import Progress, StopFlag, fault_record, prepare_out_dir, telemetry_bytes
 from .options import Options
@@ -73,7 +73,13 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     diverged: str | None = None
     t0 = time.perf_counter()
     try:
-        modes = wait_ready(port, cfg.joint_names, loop.start_timeout_s)
+        ready = wait_ready(port, cfg.joint_names, loop.start_timeout_s, should_stop=stop)
+        if ready is None:  # SIGINT / SIGTERM while waiting for the agents
+            if opts.summary:  # by hand (under apac run the supervisor says why it stopped)
+                print(f"apac plant: interrupted (signal {stop.signum}) while waiting for the "
+                      "agents; nothing was run", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        modes = ready
         for line in sampled_data_warnings(cfg, model, modes):
             _warn(line)
         if loop.clock == "realtime":
@@ -81,7 +87,9 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
                 _warn(line)
         refs = [j.make_reference() for j in cfg.joints]
         recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles,
-                               out / "telemetry.mcap", cfg.telemetry.flush_cycles)
+                               out / "telemetry.mcap", cfg.telemetry.flush_cycles,
+                               mcap_extras(cfg, modes, opts.controller, opts.transport,
+                                           opts.clock))
         t0 = time.perf_counter()
 
         def on_fault(k: int, p: Any) -> None:
@@ -127,6 +135,10 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     if stats is not None:
         with contextlib.suppress(OSError):
             np.save(out / "cycle_latency_s.npy", np.asarray(stats.latencies_s))  # per cycle
+            np.savez(out / "cycle_events.npz",  # which cycles were misses, pauses, overruns
+                     misses=np.asarray(stats.miss_cycles, dtype=np.int64),
+                     pauses=np.asarray([p["cycle"] for p in stats.pauses], dtype=np.int64),
+                     overruns=np.asarray([o["cycle"] for o in stats.overruns], dtype=np.int64))
         stats.dropped.update(port.dropped)  # what the port itself dropped
         extra.update(bus_metrics(stats, loop, cfg.control_period_s))
         if loop.clock == "realtime" and extra["realtime_saturated"]:
