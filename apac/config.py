@@ -34,6 +34,7 @@ from typing import Any, TypeVar
 
 import pinocchio as pin
 
+from bus.can.protocols import DriveLink, check_link
 from bus.can.settings import CanSettings
 from bus.errors import BusConfigError
 from bus.zenoh.session import ZenohSettings
@@ -221,7 +222,8 @@ PD = {**schema_of(PDGains, optional=True),
       "torque_constant_nominal": _pos(None, optional=True,
                                       doc="h used by PD in current mode (default: h^(0))")}
 ACTUATOR = schema_of(ActuatorParams)
-DRIVE = schema_of(DriveConfig)
+DRIVE = {**schema_of(DriveConfig), **schema_of(DriveLink)}
+_LINK_KEYS = tuple(schema_of(DriveLink))
 AGENT = schema_of(AgentConfig)
 TRAJECTORY_KINDS = {
     "cosine": {"kind": Field("str"), "amplitude_deg": Field("float"),
@@ -330,6 +332,7 @@ class JointConfig:
     trajectory: dict
     checkpoint_interval_s: float = 0.0
     rejoin_s: float = 0.3
+    link: DriveLink = field(default_factory=DriveLink)
 
     def make_reference(self):
         """The joint's desired trajectory object."""
@@ -529,18 +532,23 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
                 weight_bound=c["weight_bound"], eq32_sign=c["eq32_sign"])
             pd = PDGains(K=p.get("K") or c["K"], Lambda=p.get("Lambda") or c["Lambda"],
                          K_v=p.get("K_v") or c["K_v"])
+            link = DriveLink(**{k: dr.pop(k) for k in _LINK_KEYS})
             drive = DriveConfig(**dr)
         except ValueError as exc:
             raise ConfigError(f"{key}: {exc}") from None
         if not gains.h_min <= h0 <= gains.h_max:
             raise ConfigError(f"{key}.controller.torque_constant_initial = {h0:g}: must lie in "
                               f"[h_min, h_max] = [{gains.h_min:g}, {gains.h_max:g}]")
+        refused = check_link(key, link, k, drive.kind, jmode)
+        if refused:
+            raise ConfigError(refused)
         joints.append(JointConfig(
             name=jn, index=k, apac=gains, pd=pd,
             pd_torque_constant_nominal=p.get("torque_constant_nominal") or h0,
             torque_constant_initial=h0, actuator=actuator, drive=drive, mode=jmode,
             trajectory=traj, checkpoint_interval_s=agent.checkpoint_interval_s,
-            rejoin_s=agent.rejoin_s))
+            rejoin_s=agent.rejoin_s, link=link))
+    _check_links(joints)
     cfg = RunConfig(
         path=path, robot=robot["name"] or path.stem, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=Tc, substeps=sim["substeps"],
@@ -548,6 +556,21 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         sampled_data_limit=sim["sampled_data_limit"],
         joints=tuple(joints), transport=transport, telemetry=telemetry)
     return cfg
+
+
+def _check_links(joints: list[JointConfig]) -> None:
+    """One protocol family per bus, distinct node ids."""
+    protocols = {j.link.protocol for j in joints}
+    if len(protocols) > 1:
+        raise ConfigError(f"joints.*.drive.protocol: {', '.join(sorted(protocols))} mixed; the "
+                          "joints of one CAN bus must speak one protocol")
+    seen: dict[int, str] = {}
+    for j in joints:
+        n = j.link.node(j.index)
+        if n in seen:
+            raise ConfigError(f"joints.{j.name}.drive.node_id = {n}: already the node id of "
+                              f"joint {seen[n]}")
+        seen[n] = j.name
 
 
 # -- the reference of the configuration keys (docs/config.md), generated from the schema ---

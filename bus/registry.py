@@ -10,6 +10,7 @@ names.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -18,6 +19,7 @@ from typing import Any
 from contract.messages import DriveCapabilities
 from contract.ports import AgentPort, PlantPort
 
+from .can.protocols import DriveLink
 from .can.settings import CanSettings, supervisor_env
 from .errors import BusConfigError, BusError
 from .zenoh.session import ZenohSettings
@@ -46,6 +48,9 @@ class PortSettings:
         ``[transport.zenoh]``.
     can : CanSettings
         ``[transport.can]`` with the command-line overrides.
+    links, modes, capabilities : tuple
+        Per joint: ``[drive] protocol`` / ``node_id``, the configured agent mode and the
+        drive's capabilities (vendor protocols have no capability frames).
     """
 
     robot: str
@@ -57,6 +62,14 @@ class PortSettings:
     zenoh_config: str | None = None
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     can: CanSettings = field(default_factory=CanSettings)
+    links: tuple[DriveLink, ...] = ()
+    modes: tuple[str, ...] = ()
+    capabilities: tuple[DriveCapabilities, ...] = ()
+
+    @property
+    def vendor(self) -> bool:
+        """The drives speak a vendor protocol (``[drive] protocol``: odrive | moteus)."""
+        return bool(self.links) and self.links[0].protocol != "apac"
 
     def zenoh_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of the Zenoh ports."""
@@ -129,18 +142,34 @@ def _zenoh_agent(s: PortSettings, joint: str) -> AgentPort:
 
 def _can_plant(s: PortSettings, caps: Sequence[DriveCapabilities],
                warn: Callable[[str], Any]) -> PlantPort:
+    if s.vendor:
+        vendor = _lazy("bus.can.vendor_ports", "VendorPlantPort")
+        return _opened("plant", lambda: vendor(s.can, list(s.joints), s.control_period_s,
+                                               list(caps), list(s.links), list(s.modes),
+                                               s.clock, warn))
     cls = _lazy("bus.can.ports", "CanPlantPort")
     return _opened("plant", lambda: cls(s.can, list(s.joints), s.control_period_s, list(caps),
                                         s.clock, warn))
 
 
 def _can_agent(s: PortSettings, joint: str) -> AgentPort:
+    if s.vendor:
+        k = s.joints.index(joint)
+        vendor = _lazy("bus.can.vendor_ports", "VendorAgentPort")
+        return _opened(f"agent {joint}", lambda: vendor(s.can, joint, k, s.control_period_s,
+                                                        s.links[k], s.capabilities[k]))
     cls = _lazy("bus.can.ports", "CanAgentPort")
     return _opened(f"agent {joint}", lambda: cls(s.can, joint, s.joints.index(joint),
                                                  s.control_period_s))
 
 
 def _can_environment(s: PortSettings, warn: Callable[[str], Any]) -> dict[str, str]:
+    if s.vendor:  # the vendor profile's bus load instead of the apac protocol's
+        from .can.vendor_ports import check_vendor_bus
+
+        check_vendor_bus(s.links[0].protocol, len(s.joints), s.control_period_s, s.can, warn)
+        s = dataclasses.replace(s, can=dataclasses.replace(s.can, allow_overload=True))
+        return supervisor_env(s.can, len(s.joints), s.control_period_s, s.clock, None)
     return supervisor_env(s.can, len(s.joints), s.control_period_s, s.clock, warn)
 
 

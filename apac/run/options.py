@@ -9,6 +9,8 @@ from pathlib import Path
 
 from bus.can.settings import with_overrides
 from bus.registry import PortSettings
+from joint_agent.modes import select_mode
+from plant_sim.drive import Drive
 
 from ..config import RunConfig
 
@@ -73,10 +75,14 @@ class Options:
         """The resolved settings of this run's ports."""
         can = with_overrides(cfg.transport.can, self.can_interface, self.can_channel,
                              self.can_allow_overload)
+        caps = tuple(Drive(j.name, j.drive, j.actuator).capabilities for j in cfg.joints)
+        modes = tuple(select_mode(j.mode, c) for j, c in zip(cfg.joints, caps))
         return PortSettings(robot=cfg.robot, joints=tuple(cfg.joint_names),
                             control_period_s=cfg.control_period_s, clock=self.clock,
                             listen=self.listen, connect=self.connect,
-                            zenoh_config=self.zenoh_config, zenoh=cfg.transport.zenoh, can=can)
+                            zenoh_config=self.zenoh_config, zenoh=cfg.transport.zenoh, can=can,
+                            links=tuple(j.link for j in cfg.joints), modes=modes,
+                            capabilities=caps)
 
     def child_argv(self) -> list[str]:
         """The options every child process of a distributed run repeats."""
