@@ -274,6 +274,7 @@ class VendorPlantPort(_Shell):
         if reply and p.reads:
             if all(r >= mt.MODEL_NUMBER for r in p.reads):  # identity: answered at once
                 self._reply(k, p.reads)
+                self.requests_answered += 1
             elif self.published[k] > self.replied[k]:
                 self.replied[k] = self.published[k]
                 self._reply(k, p.reads)
@@ -284,7 +285,6 @@ class VendorPlantPort(_Shell):
         data = self.servos[k].reply(reads)
         self._send(mt.command_id(mt.HOST_ID, self.nodes[k], reply=False), data, fd=True,
                    extended=True)
-        self.requests_answered += 1
 
     def _act(self, k: int, kind: str, value: Any) -> None:
         if kind == "ready":

@@ -283,9 +283,10 @@ def parse(data: bytes) -> Parsed:
 
 # ----------------------------------------------------------------------------- commands
 
-AGENT_QUERY: dict[int, int] = {MODE: INT8, POSITION: F32, VELOCITY: F32, TORQUE: F32,
-                               Q_CURRENT: F32, FAULT: INT8}
-"""What our agent queries with every command (float32 state, as the ODrive path)."""
+AGENT_QUERY: dict[int, int] = {MODE: INT8, POSITION: F32, VELOCITY: F32, Q_CURRENT: F32}
+"""What our agent queries with every command: float32 state, as the ODrive path; the mode
+register carries the timeout (11) and fault (1) states (the fault code is left out: the
+command and its reply then fit 24-byte CAN-FD frames)."""
 
 
 def position_torque(torque: float, query: Mapping[int, int] | None = AGENT_QUERY) -> bytes:
