@@ -56,6 +56,9 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None, metavar="DIR",
                    help="output folder (default runs/<robot>-<controller>-<transport>)")
     r.add_argument("--no-plots", action="store_true")
+    r.add_argument("--external", default=None, metavar="JOINT",
+                   help="CAN, odrive / moteus drives: start no agent for JOINT and wait for an "
+                        "outside controller on it (real-time clock)")
     _add_transport_args(r)
     c = sub.add_parser("compare", help="APAC against PD in process, plots on the same axes")
     _add_common(c)
@@ -108,6 +111,7 @@ def options(args: argparse.Namespace) -> Options:
         connect=tuple(get("connect") or ()), zenoh_config=get("zenoh_config"),
         can_interface=get("can_interface"), can_channel=get("can_channel"),
         can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
+        external=get("external"),
         resume=bool(get("resume", False)),
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"))
 
@@ -123,6 +127,10 @@ def _warn(line: str) -> None:
 
 def cmd_run(opts: Options) -> int:
     cfg = _load(opts)
+    if opts.external is not None:
+        from .run.supervisor import check_external
+
+        opts = check_external(cfg, opts)
     out = opts.out or Path("runs") / f"{cfg.robot}-{opts.controller}-{opts.transport}"
     if not registry.get(opts.transport).distributed:
         if opts.clock != "lockstep":

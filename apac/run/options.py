@@ -40,6 +40,8 @@ class Options:
         Overrides of ``[transport.can]``.
     joint : str or None
         ``apac agent``: the joint this agent controls.
+    external : str or None
+        ``apac run --external JOINT``: no agent for JOINT; an outside program drives it.
     resume : bool
         ``apac agent``: restore the joint's checkpoint and re-arm its drive.
     checkpoint_dir : Path
@@ -64,6 +66,7 @@ class Options:
     can_channel: str | None = None
     can_allow_overload: bool = False
     joint: str | None = None
+    external: str | None = None
     resume: bool = False
     checkpoint_dir: Path = Path("checkpoints")
 

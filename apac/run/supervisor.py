@@ -24,7 +24,7 @@ from typing import IO, Any
 
 from bus import registry
 from bus.zenoh.session import endpoint, free_tcp_port
-from contract.errors import RunError
+from contract.errors import InputError, RunError
 
 from ..config import RunConfig
 from ..metrics import write_metrics
@@ -32,6 +32,10 @@ from ..telemetry import RunRecorder
 from .common import RunOutcome, StopFlag, prepare_out_dir
 from .options import Options
 from .plant_process import READY_LINE
+
+
+class UsageError(InputError):
+    """A command line that cannot run (one line, exit 2)."""
 
 
 class ChildFailed(RunError):  # noqa: N818 - reads as what happened
@@ -130,6 +134,33 @@ def _child_failed(what: str, code: int) -> ChildFailed:
     return ChildFailed(f"{what} exited with code {code}; run stopped", 2 if code == 2 else 1)
 
 
+def check_external(cfg: RunConfig, opts: Options) -> Options:
+    """``--external JOINT``: a CAN run with vendor drives, on the real-time clock (one line,
+    exit 2, otherwise)."""
+    if opts.external not in cfg.joint_names:
+        raise UsageError(f"--external = {opts.external!r}: no such joint; joints: "
+                         f"{', '.join(cfg.joint_names)}")
+    if opts.transport != "can" or cfg.joints[0].link.protocol == "apac":
+        raise UsageError("--external: needs --transport can and drives that speak a vendor "
+                         "protocol ([drive] protocol = 'odrive' | 'moteus')")
+    return opts.replace(clock="realtime")
+
+
+def external_message(cfg: RunConfig, joint: str, env: dict[str, str], channel: str,
+                     interface: str) -> str:
+    """The line that tells the user where to connect their controller."""
+    j = next(j for j in cfg.joints if j.name == joint)
+    node = j.link.node(j.index)
+    what = (f"moteus id {node} (moteus.PythonCan(interface={interface!r}, channel={channel!r}"
+            f", fd=True); moteus.Controller(id={node}, transport=...))"
+            if j.link.protocol == "moteus" else
+            f"ODrive node {node} (python-can interface {interface!r}, channel {channel!r}; "
+            f"Set_Axis_State CLOSED_LOOP_CONTROL, then Set_Input_Torque)")
+    where = "".join(f" {k}={v}" for k, v in env.items())
+    return (f"apac: waiting for an outside controller on joint {joint}: {what};{where} "
+            f"(real-time clock, start within {cfg.transport.start_timeout_s:g} s)")
+
+
 def run_distributed(cfg: RunConfig, opts: Options, out: Path,
                     warn: Callable[[str], Any] = print) -> RunOutcome:
     """Spawn and supervise the plant and the agents of ``opts.transport``."""
@@ -159,7 +190,12 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         _read_ready_line(plant, cfg.transport.start_timeout_s)
         assert plant.stdout is not None
         threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()
+        if opts.external is not None:
+            warn(external_message(cfg, opts.external, env_extra, ports.can.channel_name,
+                                  ports.can.interface))
         for j, cpus in zip(cfg.joints, agent_cpus):
+            if j.name == opts.external:
+                continue
             sup.spawn(f"agent {j.name}", base + ["agent", str(cfg.path), "--joint", j.name,
                                                  "--transport", opts.transport,
                                                  "--connect", listen, "--checkpoint-dir",

@@ -112,6 +112,7 @@ class _Shell:
         self._lock = threading.RLock()
         self._closed = threading.Event()
         self._reported = False
+        self._deferred: list[tuple[Any, tuple]] = []
         self.bus = open_bus(settings, filters)
         self._thread = threading.Thread(target=self._rx_loop, daemon=True, name=name)
         self._thread.start()
@@ -148,6 +149,11 @@ class _Shell:
                     raise ProtocolError("error_frame", "CAN error frame")
                 with self._lock:
                     self._on_message(msg)
+                    calls, self._deferred = self._deferred, []
+                # handlers run without the port's lock: the plant loop holds its own lock
+                # while it publishes (which takes this one), so never the other way round
+                for call, args in calls:
+                    call(*args)
             except ProtocolError as exc:
                 self.dropped[exc.reason] += 1
             except Exception as exc:  # noqa: BLE001 - a handler bug must not kill the thread
@@ -299,7 +305,8 @@ class VendorPlantPort(_Shell):
             self.commands_accepted += 1
             handler = self._handler
             if handler is not None:
-                handler(k, CommandMsg(self._cycle, mode or self.modes[k], float(v)))
+                self._deferred.append((handler, (k, CommandMsg(self._cycle, mode or self.modes[k],
+                                                               float(v)))))
 
     def on_command(self, handler: CommandHandler | None) -> None:
         """Register ``handler(joint_index, CommandMsg)`` (bus thread)."""
@@ -319,7 +326,7 @@ class VendorPlantPort(_Shell):
                     self._odrive_state(k, msg, current)
                 else:
                     self._moteus_state(k, msg, current)
-            except ValueError:
+            except (ValueError, OverflowError):
                 raise BusError(f"the plant diverged at cycle {msg.cycle}: joint "
                                f"{self.joints[k]} does not fit the float32 frames") from None
 

@@ -85,6 +85,7 @@ SCALES: dict[int, tuple[float, float, float]] = {
 _INTEGER = frozenset((MODE, FAULT, 0x02D, MODEL_NUMBER, FIRMWARE_VERSION, REGISTER_MAP_VERSION))
 _FMT = ("<b", "<h", "<i", "<f")
 _SIZE = (1, 2, 4, 4)
+_FLT_MAX = 3.4028234663852886e38
 _NAN_INT = (-128, -32768, -(1 << 31))
 _MAX_INT = (127, 32767, (1 << 31) - 1)
 
@@ -144,6 +145,8 @@ def scale_of(register: int) -> tuple[float, float, float]:
 def pack_value(register: int, resolution: int, value: float) -> bytes:
     """One register value in ``resolution`` (NaN -> the int type's minimum; saturated)."""
     if resolution == F32:
+        if abs(value) > _FLT_MAX:  # beyond float32: +-inf, as a float32 register reads
+            value = math.copysign(math.inf, value)
         return struct.pack("<f", value)
     if register in _INTEGER:
         return struct.pack(_FMT[resolution], int(value))
