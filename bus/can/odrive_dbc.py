@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections import OrderedDict
 from pathlib import Path
+from typing import cast
 
 import cantools
 from cantools.database.can import Message, Node, Signal
@@ -24,7 +26,7 @@ DEFAULT_AXES = 8
 
 
 def _signal(s: od.Signal, receiver: str) -> Signal:
-    conv = BaseConversion.factory(scale=1, offset=0, choices=dict(s.choices) if s.choices
+    conv = BaseConversion.factory(scale=1, offset=0, choices=OrderedDict(s.choices) if s.choices
                                   else None, is_float=s.kind == "f")
     return Signal(s.name, start=s.start, length=s.length, byte_order="little_endian",
                   is_signed=False, conversion=conv, unit=s.unit or None, receivers=[receiver])
@@ -52,7 +54,7 @@ def dbc_text(axes: int = DEFAULT_AXES) -> str:
 
 def load() -> cantools.database.can.Database:
     """The committed DBC."""
-    return cantools.database.load_file(str(DBC_PATH))
+    return cast(cantools.database.can.Database, cantools.database.load_file(str(DBC_PATH)))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -67,14 +67,14 @@ _VOLT = (0.5, 0.1, 1e-3)
 _TEMP = (1.0, 0.1, 1e-3)
 _TIME = (0.01, 1e-3, 1e-6)
 _PWM = (1.0 / 127, 1.0 / 32767, 1.0 / 2147483647)
-_THETA = tuple(math.pi * s for s in _PWM)
+_THETA = (math.pi / 127, math.pi / 32767, math.pi / 2147483647)
 _INT = (1.0, 1.0, 1.0)
 SCALES: dict[int, tuple[float, float, float]] = {
     MODE: _INT, POSITION: _POS, VELOCITY: _VEL, TORQUE: _TORQUE, Q_CURRENT: _CURRENT,
     D_CURRENT: _CURRENT, 0x006: _POS, VOLTAGE: _VOLT, TEMPERATURE: _TEMP, 0x00A: _TEMP,
     FAULT: _INT, VFOC_THETA: _THETA, VFOC_VOLTAGE: _VOLT, VOLTAGE_D: _VOLT, VOLTAGE_Q: _VOLT,
-    COMMAND_Q_CURRENT: _CURRENT, COMMAND_D_CURRENT: _CURRENT, 0x01E: tuple(
-        math.pi * s for s in _VEL),
+    COMMAND_Q_CURRENT: _CURRENT, COMMAND_D_CURRENT: _CURRENT,
+    0x01E: (0.1 * math.pi, 2.5e-4 * math.pi, 1e-5 * math.pi),
     COMMAND_POSITION: _POS, COMMAND_VELOCITY: _VEL, COMMAND_FEEDFORWARD_TORQUE: _TORQUE,
     COMMAND_KP_SCALE: _PWM, COMMAND_KD_SCALE: _PWM, COMMAND_MAX_TORQUE: _TORQUE, 0x026: _POS,
     COMMAND_TIMEOUT: _TIME, 0x028: _VEL, 0x029: (0.05, 1e-3, 1e-5), 0x02A: _VOLT, 0x02B: _PWM,
@@ -326,7 +326,8 @@ def query_only(query: Mapping[int, int] = AGENT_QUERY) -> bytes:
     return pad(encode_reads(query))
 
 
-COMMANDS = {"torque": position_torque, "current": current_dq, "voltage": voltage_dq}
+COMMANDS: dict[str, Callable[[float], bytes]] = {
+    "torque": position_torque, "current": current_dq, "voltage": voltage_dq}
 """The frame builder of each APAC mode."""
 
 
