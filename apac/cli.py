@@ -152,6 +152,9 @@ def make_parser() -> argparse.ArgumentParser:
                         "given, e.g. runs/two_link-apac-zenoh-drive_voltage)")
     r.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     _add_progress(r)
+    r.add_argument("--external", default=None, metavar="JOINT",
+                   help="CAN, odrive / moteus drives: start no agent for JOINT and wait for an "
+                        "outside controller on it (real-time clock; default: none)")
     _add_transport_args(r)
     c = command("compare", "APAC against PD in process, plots on the same axes")
     _add_config(c)
@@ -255,6 +258,7 @@ def options(args: argparse.Namespace) -> Options:
         connect=tuple(get("connect") or ()), zenoh_config=get("zenoh_config"),
         can_interface=get("can_interface"), can_channel=get("can_channel"),
         can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
+        external=get("external"),
         resume=bool(get("resume", False)),
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"))
 
@@ -297,6 +301,10 @@ def _warn(line: str) -> None:
 
 def cmd_run(opts: Options) -> int:
     cfg = _load(opts)
+    if opts.external is not None:
+        from .run.supervisor import check_external
+
+        opts = check_external(cfg, opts)
     out = opts.out or default_out(cfg.robot, opts, opts.controller, opts.transport)
     if not registry.get(opts.transport).distributed:
         if opts.clock != "lockstep":

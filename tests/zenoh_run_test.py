@@ -71,13 +71,11 @@ def test_explicit_mode_the_drive_cannot_serve_is_refused_before_the_run(run_apac
                  "--mode", "current", "--out", out, out_dir=out)
     _, stderr = p.communicate(timeout=100)
     assert p.returncode == 2
-    assert re.search(r"joint joint[12]: current mode refused: its voltage drive serves only "
-                     r"voltage\napac: error: agent joint[12] \(pid \d+\) exited with code 2",
-                     stderr)
-    assert "Traceback" not in stderr
+    # refused by the supervisor, from the drives' capabilities, before any process starts
+    assert re.fullmatch(r"apac: error: joint joint[12]: current mode refused: its voltage drive "
+                        r"serves only voltage\n", stderr), stderr
+    assert not (out / "processes.json").exists()  # no child was started
     assert not (out / "metrics.json").exists()
-    pids = json.loads((out / "processes.json").read_text())
-    assert not any(alive(pid) for pid in pids.values())
 
 
 def _start_long_run(run_apac, tmp_path):

@@ -9,6 +9,8 @@ from pathlib import Path
 
 from bus.can.settings import with_overrides
 from bus.registry import PortSettings
+from joint_agent.modes import select_mode
+from plant_sim.drive import Drive
 
 from ..config import RunConfig
 
@@ -41,6 +43,8 @@ class Options:
         Overrides of ``[transport.can]``.
     joint : str or None
         ``apac agent``: the joint this agent controls.
+    external : str or None
+        ``apac run --external JOINT``: no agent for JOINT; an outside program drives it.
     resume : bool
         ``apac agent``: restore the joint's checkpoint and re-arm its drive.
     checkpoint_dir : Path
@@ -67,6 +71,7 @@ class Options:
     can_channel: str | None = None
     can_allow_overload: bool = False
     joint: str | None = None
+    external: str | None = None
     resume: bool = False
     checkpoint_dir: Path = Path("checkpoints")
 
@@ -78,11 +83,15 @@ class Options:
         """The resolved settings of this run's ports."""
         can = with_overrides(cfg.transport.can, self.can_interface, self.can_channel,
                              self.can_allow_overload)
+        caps = tuple(Drive(j.name, j.drive, j.actuator).capabilities for j in cfg.joints)
+        modes = tuple(select_mode(j.mode, c) for j, c in zip(cfg.joints, caps))
         return PortSettings(robot=cfg.robot, joints=tuple(cfg.joint_names),
                             control_period_s=cfg.control_period_s, clock=self.clock,
                             listen=self.listen, connect=self.connect,
                             zenoh_config=self.zenoh_config, zenoh=cfg.transport.zenoh, can=can,
-                            duration_s=cfg.duration_s, cycles=cfg.cycles)
+                            duration_s=cfg.duration_s, cycles=cfg.cycles,
+                            links=tuple(j.link for j in cfg.joints), modes=modes,
+                            capabilities=caps)
 
     def child_argv(self, role: str = "agent") -> list[str]:
         """The options a child process of a distributed run repeats (``role`` "plant": the
