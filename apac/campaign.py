@@ -51,7 +51,7 @@ from plant_sim.model import RobotModel
 from plant_sim.simulator import PlantSimulator
 
 from .build import CONTROLLERS, initial_state
-from .config import ConfigError, Field, check_table, load_config
+from .config import ConfigError, Field, RunConfig, check_table, load_config
 
 # name -> (link mass scale, payload mass scale, friction scale, torque-constant scale)
 PERTURBATIONS: dict[str, tuple[float, float, float, float]] = {
@@ -192,6 +192,15 @@ def _joined(xs: Iterable[Any]) -> str:
     return ";".join(repr(float(x)) if isinstance(x, float) else str(x) for x in xs)
 
 
+def pll_substeps(cfg: RunConfig) -> int:
+    """The plant substeps a grid point runs with: the config's, raised to the fewest at which
+    every drive's PLL is stable (``2 w h <= 1`` at the plant step ``h = Tc / substeps``), so
+    that a profile with a fast estimator can be put on a robot whose config was written for
+    ideal drives (the biped at Tc = 0.2 ms with the moteus PLL needs 2 substeps)."""
+    w = max((j.drive.velocity_bandwidth_rad_s or 0.0) for j in cfg.joints)
+    return max(cfg.substeps, math.ceil(2.0 * w * cfg.control_period_s - 1e-12))
+
+
 def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """One grid point, in process: its row of ``runs.csv`` (the function Dask workers run)."""
     from .run.inproc import run_inproc
@@ -201,6 +210,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     cfg = dataclasses.replace(cfg, joints=tuple(
         dataclasses.replace(j, drive=dataclasses.replace(j.drive, noise_seed=spec["seed"]))
         for j in cfg.joints))
+    cfg = dataclasses.replace(cfg, substeps=pll_substeps(cfg))
     plant = perturbed_plant(cfg, spec["perturbation"])
     m = run_inproc(cfg, spec["controller"], None, progress=False, warn=lambda line: None,
                    plant=plant).metrics
@@ -309,8 +319,9 @@ def _floats(cell: str) -> list[float]:
 
 def summary_table(rows: list[dict[str, str]]) -> str:
     """Markdown: per robot x profile x drive and joint, APAC's rms error (median and worst
-    over seeds and perturbations) beside PD's, and PD median / APAC median. A diverged run
-    counts as an infinite error."""
+    over seeds and perturbations) beside PD's, and PD median / APAC median. A run whose
+    outcome is not ok (diverged, tracking lost, faulted) counts as an infinite error, shown as
+    ``failed``."""
     groups: dict[tuple[str, str, str], dict[str, list[list[float]]]] = {}
     joints: dict[str, list[str]] = {}
     for r in rows:
@@ -324,7 +335,7 @@ def summary_table(rows: list[dict[str, str]]) -> str:
              "PD worst | PD/APAC (medians) | runs |", "|---|---|---|---|---|---|---|---|---|---|"]
 
     def fmt(x: float) -> str:
-        return "diverged" if math.isinf(x) or math.isnan(x) else f"{x:.3g}"
+        return "failed" if math.isinf(x) or math.isnan(x) else f"{x:.3g}"
 
     for (robot, prof, drive), g in groups.items():
         for k, jn in enumerate(joints[robot]):
