@@ -99,7 +99,7 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
                   f"{rec['t_s']:.4f} s (cycle {rec['cycle']}); policy {loop.fault_policy}",
                   file=sys.stderr, flush=True)
 
-        bar = Progress(cfg.cycles, f"{cfg.robot} {opts.controller} {opts.transport}",
+        bar = Progress(cfg.cycles, f"{cfg.robot} {opts.transport} {opts.clock}",
                        enabled=opts.progress)
         try:
             stats = serve_plant(plant, port, recorder, cfg.joint_names, modes, cfg.cycles,
