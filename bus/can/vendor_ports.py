@@ -231,6 +231,7 @@ class VendorPlantPort(_Shell):
         self._cycle: int | None = None
         self.ticks = 0
         self.commands_accepted = 0
+        self.commands_by_joint = [0] * self.n  # after start, before the plant's checks
         self.requests_answered = 0
         self._stop_sent = False
         super().__init__(settings, None, f"{self.protocol}-plant-rx")
@@ -303,6 +304,7 @@ class VendorPlantPort(_Shell):
                 self.dropped["before_start"] += 1
                 return
             self.commands_accepted += 1
+            self.commands_by_joint[k] += 1
             handler = self._handler
             if handler is not None:
                 self._deferred.append((handler, (k, CommandMsg(self._cycle, mode or self.modes[k],
@@ -367,6 +369,7 @@ class VendorPlantPort(_Shell):
                         "channel": self.settings.channel_name, "fd": self.fd,
                         "protocol": self.protocol, "endpoint": self.endpoint,
                         "cycles": self.ticks, "requests_answered": self.requests_answered,
+                        "commands_by_joint": dict(zip(self.joints, self.commands_by_joint)),
                         "frames_per_cycle_measured": (self.frames_sent + self.commands_accepted
                                                       - self.requests_answered) / ticks,
                         **self.counters()}}
