@@ -99,3 +99,87 @@ def test_external_moteus_script_drives_its_joint_start_to_end(run_apac, tmp_path
     assert 0 < by_joint["joint2"] <= sent + 1 and by_joint["joint1"] > 0
     assert m["max_abs_command"][1] > 0.5  # N m: at least a quarter of the gravity load
     assert m["max_error_deg"][1] < 45.0 and m["rms_error_deg"][0] < 5.0
+    print(f"external joint2: commands {by_joint}, max error {m['max_error_deg'][1]:.2f} deg, "
+          f"deadline misses {m['deadline_misses']} / {m['cycles']}, outcome {m['outcome']}")
+
+
+ODRIVE_CLIENT = r"""
+import asyncio, math, sys
+import can
+from odrive_can import ODriveCAN
+
+KP, KD = 16.0, 0.3  # N m/rad, N m s/rad: hold the first estimate
+TURN = 2 * math.pi
+bus = can.Bus(interface="zenoh_can", channel="apac")
+odrv = ODriveCAN(axis_id=int(sys.argv[1]), can_bus=bus)
+seen = []
+
+def feedback(msg, drv):  # every Get_Encoder_Estimates (turns, turns/s): one torque command
+    pos, vel = msg.data["Pos_Estimate"] * TURN, msg.data["Vel_Estimate"] * TURN
+    seen.append(pos)
+    drv.set_input_torque(KP * (seen[0] - pos) - KD * vel)
+
+async def main():
+    odrv.feedback_callback = feedback
+    odrv.set_controller_mode("TORQUE_CONTROL", "PASSTHROUGH")
+    odrv.set_axis_state_no_wait("CLOSED_LOOP_CONTROL")  # arming: the drive's "ready"
+    await asyncio.wait_for(odrv.start(), 60)  # the first heartbeat: the run has started
+    odrv.check_alive()
+    odrv.check_errors()
+    state = odrv.axis_state
+    n = -1
+    while n != len(seen):  # no estimate for 1 s: the run has ended
+        n = len(seen)
+        await asyncio.sleep(1.0)
+    odrv._running = False
+    print("odrive_external:", len(seen), state, flush=True)
+
+asyncio.run(main())
+bus.shutdown()
+"""
+
+
+@pytest.mark.timeout(240)
+def test_external_odrive_can_client_drives_its_joint_across_processes(run_apac, tmp_path):
+    pytest.importorskip("odrive_can", reason="the outside controller uses odrive-can "
+                                             "(pip install -e '.[test]')")
+    cfg = config_variant(tmp_path, "two_link_odrive.toml", replacements=[
+        ("amplitude_deg = 45.0", "amplitude_deg = 0.0"), ("watchdog_s = 0.05", "watchdog_s = 0.5")],
+        append="\n[joints.joint2.acceptance]\nmax_error_deg = 45.0\n")
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **{ENV_ENDPOINT: ep})
+    out = tmp_path / "out"
+    run = run_apac("run", cfg, "--transport", "can", "--external", "joint2", "--duration", "1",
+                   "--out", out, "--no-plots", "--no-progress", out_dir=out, env=env, cwd=tmp_path)
+    lines: queue.Queue[str] = queue.Queue()
+    for stream in (run.stdout, run.stderr):
+        threading.Thread(target=_lines, args=(stream, lines), daemon=True).start()
+    line = _wait_line(lines, "waiting for an outside controller on joint joint2", run)
+    assert "ODrive node 2" in line and f"{ENV_ENDPOINT}={ep}" in line, line
+    client = subprocess.Popen([sys.executable, "-c", ODRIVE_CLIENT, "2"], env=env, cwd=tmp_path,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        c_out, c_err = client.communicate(timeout=DEADLINE_S)
+        rc = run.wait(timeout=DEADLINE_S)
+    finally:
+        if client.poll() is None:
+            client.kill()
+            client.wait(10)
+    time.sleep(0.2)
+    said = "\n".join(lines.get() for _ in range(lines.qsize()))
+    assert rc == 0, f"run: {said}\nclient: {c_out} {c_err[-2000:]}"
+    assert client.returncode == 0, c_err[-2000:]
+    words = c_out.split()
+    assert words[0] == "odrive_external:" and words[2] == "CLOSED_LOOP_CONTROL", c_out
+    estimates = int(words[1])
+
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["outcome"] == "ok" and m["completed"] and m["can"]["protocol"] == "odrive"
+    assert m["cycles"] == 500 and m["faults"] == []
+    by_joint = m["can"]["commands_by_joint"]
+    # one Set_Input_Torque per estimate the client read, each applied to joint 2
+    assert 0 < by_joint["joint2"] <= estimates <= m["cycles"] and by_joint["joint1"] > 0
+    assert m["max_abs_command"][1] > 0.5
+    assert m["max_error_deg"][1] < 45.0 and m["rms_error_deg"][0] < 5.0
+    print(f"external joint2: commands {by_joint}, max error {m['max_error_deg'][1]:.2f} deg, "
+          f"deadline misses {m['deadline_misses']} / {m['cycles']}, outcome {m['outcome']}")
