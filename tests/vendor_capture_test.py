@@ -12,6 +12,7 @@ import json
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 from collections import Counter
@@ -20,6 +21,7 @@ from pathlib import Path
 import can
 import pytest
 
+from apac.telemetry import read_mcap_cycles
 from bus.can import odrive_dbc
 from bus.can.protocols import odrive as od
 from bus.can.zenoh_can import ENV_ENDPOINT
@@ -28,6 +30,11 @@ from bus.zenoh.session import free_tcp_port
 from .conftest import CONFIGS, apac_cmd, kill_tree
 
 DEADLINE_S = 60.0
+TURN = 2 * math.pi
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
 
 
 def vendor_dbc():
@@ -90,6 +97,7 @@ def test_can_logger_records_an_odrive_run_decodable_with_both_dbcs(tmp_path):
 
     frames = list(can.LogReader(str(log)))
     names: Counter[str] = Counter()
+    per_node: dict[tuple[int, str], list[dict]] = {}
     for m in frames:
         if m.is_extended_id:  # our lockstep run frame, on an id free in CANSimple
             assert m.arbitration_id == 0x1FFFFFA0
@@ -106,6 +114,8 @@ def test_can_logger_records_an_odrive_run_decodable_with_both_dbcs(tmp_path):
         assert mine == vendor, (a.name, mine, vendor)
         assert all(math.isfinite(v) for v in mine.values()), (a.name, mine)
         names[a.name] += 1
+        node, msg_name = a.name.removeprefix("Axis").split("_", 1)
+        per_node.setdefault((int(node), msg_name), []).append(mine)
         if a.name.endswith("Set_Input_Torque"):
             assert abs(mine["Input_Torque"]) < 100.0
         if a.name.endswith("_Heartbeat"):
@@ -120,3 +130,16 @@ def test_can_logger_records_an_odrive_run_decodable_with_both_dbcs(tmp_path):
         assert names[f"Axis{node}_Heartbeat"] >= 1
         assert names[f"Axis{node}_Set_Controller_Mode"] >= 1
         assert names[f"Axis{node}_Set_Axis_State"] >= 1
+
+    # and the decoded values are the run's: cycle c's estimates are the plant's state c (turns,
+    # float32), the agent's torque for cycle c is the torque the plant applied (N m)
+    rows = read_mcap_cycles(out / "telemetry.mcap")
+    assert len(rows) == cycles
+    for k, node in enumerate((1, 2)):
+        est = per_node[node, "Get_Encoder_Estimates"]
+        cmd = per_node[node, "Set_Input_Torque"]
+        for c, row in enumerate(rows):
+            assert est[c]["Pos_Estimate"] == _f32(row["q"][k] / TURN), (node, c)
+            assert est[c]["Vel_Estimate"] == _f32(row["qdot"][k] / TURN), (node, c)
+            assert cmd[c]["Input_Torque"] == row["command"][k], (node, c)
+        assert max(abs(x["Input_Torque"]) for x in cmd) > 0.1
