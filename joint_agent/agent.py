@@ -54,11 +54,16 @@ class StateHandler:
         self.error: BaseException | None = None
 
     def max_step(self, now: float) -> int:
-        """How far the cycle may move forward since the last accepted state: one, plus one per
+        """How far the cycle may move forward since the last accepted state: two, plus 1.5 per
         control period of wall time that has passed (the cycles a real-time plant ran, or a
         lockstep plant held, while this agent heard nothing). A forged state far in the
-        future is counted (``cycle_jump``) and dropped (docs/DESIGN.md section 4)."""
-        return 1 + math.ceil((now - self.last_time) / self.core.control_period_s)
+        future is counted (``cycle_jump``) and dropped (docs/DESIGN.md section 4).
+
+        The allowance grows faster than the plant's clock (1.5 cycles per period): an accepted
+        state that arrived late, followed by one of a later cycle on time (a cycle lost in
+        between), would otherwise keep every following state one step beyond the allowance,
+        for ever."""
+        return 2 + math.ceil(1.5 * (now - self.last_time) / self.core.control_period_s)
 
     def __call__(self, payload: bytes | StateMsg) -> None:
         """Handle one state: msgpack bytes (Zenoh) or a ``StateMsg`` (CAN ports assemble it

@@ -1,0 +1,74 @@
+"""The agent's state handler: what it accepts, steps and sends (a stand-in core and port)."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import pytest
+
+from contract.messages import StateMsg
+from joint_agent import agent as agent_module
+from joint_agent.agent import AgentStats, StateHandler
+
+TC = 2.0**-10  # exact in binary: wall times add without rounding
+
+
+class _Core:
+    control_period_s = TC
+
+    def __init__(self) -> None:
+        self.cycles: list[int] = []
+
+    def step(self, cycle, q, qdot, current, fault, applied_cycle) -> float:
+        self.cycles.append(cycle)
+        return 0.5
+
+
+class _Port:
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def send_command(self, msg) -> None:
+        self.sent.append(msg)
+
+
+@pytest.fixture
+def clock(monkeypatch):
+    now = [100.0]
+    monkeypatch.setattr(agent_module.time, "monotonic", lambda: now[0])
+    return now
+
+
+def _state(c: int) -> StateMsg:
+    return StateMsg(c, c * TC, 0.1, 0.0, 0.0, 0, c - 1 if c else None)
+
+
+def test_a_forged_far_future_state_is_dropped_and_the_run_goes_on(clock):
+    core, port, stats = _Core(), _Port(), AgentStats(dropped=Counter())
+    h = StateHandler(core, port, "torque", stats)
+    for c in range(5):
+        clock[0] += TC
+        h(_state(c))
+    h(_state(500))  # forged: 500 cycles ahead, no time passed
+    assert stats.dropped == {"cycle_jump": 1}
+    clock[0] += TC
+    h(_state(5))  # the plant's real next state is served
+    assert core.cycles == [0, 1, 2, 3, 4, 5] and [m.cycle for m in port.sent] == core.cycles
+
+
+def test_a_late_state_and_a_lost_one_do_not_lock_the_agent_out(clock):
+    """State 10 arrives 3 periods late, 11 is lost, 12 arrives on time: the agent may drop a
+    few, but it must accept the plant's states again within a few cycles (with an allowance
+    that grew only as fast as the plant's clock it would have dropped every state after)."""
+    core, port, stats = _Core(), _Port(), AgentStats(dropped=Counter())
+    h = StateHandler(core, port, "torque", stats)
+    for c in range(10):
+        clock[0] += TC
+        h(_state(c))
+    clock[0] += 4 * TC  # state 10 is late by 3 periods
+    h(_state(10))
+    for c in range(13, 40):  # 11 and 12 were lost; the plant goes on at one cycle a period
+        clock[0] += TC
+        h(_state(c))
+    assert core.cycles[-1] == 39
+    assert stats.dropped.get("cycle_jump", 0) <= 3
