@@ -25,7 +25,7 @@ term of Eq. 31 and the remaining ``h~ s i`` by Eq. 25 written with the measured 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -40,6 +40,9 @@ STATE_FORMAT_VERSION = 1
 
 class ControllerError(InputError):
     """A controller parameter or restored state is invalid (one-line message)."""
+
+
+LIVE_GAINS = ("K", "Lambda")  # the gains a live parameter may change between cycles
 
 
 @dataclass(frozen=True)
@@ -342,6 +345,33 @@ class APACJointController:
                 W[0] += ((bound - d_new) / float(phi @ phi)) * phi
         self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho         (Eq. 18)
         return float(out)
+
+    def set_gains(self, **changes: float) -> APACGains:
+        """Swap live gains (``K`` and / or ``Lambda``) between two cycles.
+
+        The law reads ``gains.K`` and ``gains.Lambda`` at every :meth:`command`, so the new
+        values act from the next cycle on; the adaptive state (weights, Gamma^, h^) is kept.
+
+        Parameters
+        ----------
+        **changes : float
+            New values, by gain name (only ``K`` and ``Lambda``).
+
+        Returns
+        -------
+        APACGains
+            The new gains.
+
+        Raises
+        ------
+        ControllerError
+            Another name, or a value that is not > 0 (one line).
+        """
+        for name in changes:
+            if name not in LIVE_GAINS:
+                raise ControllerError(f"{name}: not a live gain (only {', '.join(LIVE_GAINS)})")
+        self.gains = replace(self.gains, **{k: float(v) for k, v in changes.items()})
+        return self.gains
 
     @property
     def weights(self) -> np.ndarray:

@@ -274,3 +274,25 @@ def test_noise_boundary_layer_rule():
     step = 2 * math.pi / (8192 * 10)
     assert noise_boundary_layer(40.0, step, 1000.0) == pytest.approx((2000.0 + 20.0) * step)
     assert noise_boundary_layer(40.0, 0.0, 1000.0) == 0.0
+
+
+def test_set_gains_swaps_K_and_Lambda_and_keeps_the_adaptive_state():
+    """s = 0.9 at the hand state with Lambda = 75; K = 200 doubles the first command
+    (-180 N m); Lambda = 50 gives s = e' + 50 e, so -K s changes accordingly."""
+    ctrl = APACJointController(HAND_GAINS, "torque", TC)
+    fresh = APACJointController(HAND_GAINS, "torque", TC)
+    assert ctrl.set_gains(K=200.0).K == 200.0
+    assert ctrl.gains.Lambda == 75.0 and ctrl.gains.Q_D == HAND_GAINS.Q_D
+    assert hand_command(ctrl) == pytest.approx(-180.0, abs=1e-12)
+    hand_command(fresh)
+    assert np.array_equal(ctrl.weights, fresh.weights)  # K is not in Eq. 18: same step
+    ctrl.set_gains(Lambda=50.0)
+    h = HAND
+    s = (h["qdot"] - h["qdot_d"]) + 50.0 * (h["q"] - h["q_d"])
+    hand_command(ctrl)
+    assert ctrl.last_sliding_variable == pytest.approx(s, abs=1e-12)
+    with pytest.raises(ControllerError, match="K = -1.0: must be > 0"):
+        ctrl.set_gains(K=-1.0)
+    with pytest.raises(ControllerError, match="rho: not a live gain"):
+        ctrl.set_gains(rho=2.0)
+    assert ctrl.gains.K == 200.0 and ctrl.gains.Lambda == 50.0  # a refused change keeps them
