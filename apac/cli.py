@@ -26,6 +26,7 @@ from contract.vocabulary import CLOCKS, DRIVE_KINDS, MODES
 from plant_sim.drive import PROFILES
 
 from .config import RunConfig, load_config
+from .live import DEFAULT_LIVE_PORT
 from .run.options import Options
 
 if TYPE_CHECKING:
@@ -155,6 +156,12 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("--external", default=None, metavar="JOINT",
                    help="CAN, odrive / moteus drives: start no agent for JOINT and wait for an "
                         "outside controller on it (real-time clock; default: none)")
+    r.add_argument("--live", nargs="?", type=_live_port, const=DEFAULT_LIVE_PORT, default=None,
+                   metavar="PORT",
+                   help="serve the run live to Foxglove (WebSocket on 127.0.0.1:PORT, "
+                        f"PORT {DEFAULT_LIVE_PORT} if omitted, 0 any free port; K and "
+                        "Lambda as live parameters; paced to real time; in-process runs "
+                        "only; needs the live extra) (default: off)")
     _add_transport_args(r)
     c = command("compare", "APAC against PD in process, plots on the same axes")
     _add_config(c)
@@ -242,6 +249,18 @@ def _add_transport_args(p: argparse.ArgumentParser) -> None:
                    help="CAN: run although the bus load exceeds transport.can.utilisation_limit")
 
 
+def _live_port(text: str) -> int:
+    """``--live PORT``: an integer in 0 .. 65535, 0 = any free port (printed at start;
+    argparse turns the error into one line)."""
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a TCP port in 0 .. 65535")
+    return port
+
+
 def options(args: argparse.Namespace) -> Options:
     """The typed options of a parsed command line (the only place that reads ``args``)."""
     get = vars(args).get
@@ -258,7 +277,7 @@ def options(args: argparse.Namespace) -> Options:
         connect=tuple(get("connect") or ()), zenoh_config=get("zenoh_config"),
         can_interface=get("can_interface"), can_channel=get("can_channel"),
         can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
-        external=get("external"),
+        external=get("external"), live_port=get("live"),
         resume=bool(get("resume", False)),
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"))
 
@@ -286,6 +305,8 @@ def default_out(robot: str, opts: Options, *parts: str) -> Path:
         name.append(f"dur_{opts.duration_s:g}s")
     if opts.control_period_s is not None:
         name.append(f"tc_{opts.control_period_s:g}s")
+    if opts.live_port is not None:  # its gains may change: not the plain run's numbers
+        name.append("live")
     return Path("runs") / "-".join(name)
 
 
@@ -312,8 +333,11 @@ def cmd_run(opts: Options) -> int:
                              "--transport zenoh or can")
         from .run.inproc import run_inproc
 
-        outcome = run_inproc(cfg, opts.controller, out, progress=opts.progress, warn=_warn)
+        outcome = run_inproc(cfg, opts.controller, out, progress=opts.progress, warn=_warn,
+                             live_port=opts.live_port)
     else:
+        if opts.live_port is not None:
+            raise UsageError("--live: in-process runs only for now; add --transport inproc")
         from .run.supervisor import run_distributed
 
         outcome = run_distributed(cfg, opts, out, warn=_warn)

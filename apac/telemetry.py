@@ -37,6 +37,13 @@ SCHEMA_NAME = "apac.JointsCycle"
 JOINT_STATES_TOPIC = "/joint_states"
 TF_TOPIC = "/tf"
 URDF_TOPIC = "/robot_description"
+PARAMS_TOPIC = "/apac/params"
+PARAMS_SCHEMA: dict[str, Any] = {"title": "apac.ParamChange", "type": "object", "properties": {
+    "cycle": {"type": "integer", "unit": "1",
+              "description": "applied before this cycle's command"},
+    "joint": {"type": "string"}, "name": {"type": "string", "enum": ["K", "Lambda"]},
+    "value": {"type": "number", "unit": "1/s (Lambda) or the law's K unit"}}}
+"""``/apac/params``: a live gain change (``apac run --live``), logged with its cycle."""
 METADATA_NAME = "apac.run"
 TF_PERIOD_S = 0.01
 """``/tf`` is written at most every ``TF_PERIOD_S`` of simulated time (the 3D panel's frame
@@ -269,6 +276,8 @@ class RunRecorder:
         self._file = None
         self.extras = extras
         self._tf_every = max(1, int(round(TF_PERIOD_S / self.control_period_s)))
+        self.param_changes: list[dict] = []
+        self._params: int | None = None
         if mcap_path is not None:
             Path(mcap_path).parent.mkdir(parents=True, exist_ok=True)
             self._file = open(mcap_path, "wb")  # noqa: SIM115 (closed in close())
@@ -310,6 +319,20 @@ class RunRecorder:
         if autoflush and self._writer is not None and \
                 self.count - self._flushed >= self.flush_cycles:
             self.flush()
+
+    def record_param(self, change: dict) -> None:
+        """Log a live gain change ``{"cycle", "joint", "name", "value"}`` (``/apac/params``)."""
+        self.param_changes.append(dict(change))
+        w = self._writer
+        if w is None:
+            return
+        if self._params is None:
+            sid = w.register_schema(PARAMS_SCHEMA["title"], "jsonschema",
+                                    json.dumps(PARAMS_SCHEMA).encode())
+            self._params = w.register_channel(PARAMS_TOPIC, "json", sid)
+        ns = int(round(change["cycle"] * self.control_period_s * 1e9))
+        w.add_message(self._params, ns, orjson.dumps(change), ns,
+                      sequence=len(self.param_changes) - 1)
 
     def pending(self) -> int:
         """Cycles recorded but not yet written."""

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
@@ -370,7 +371,8 @@ class APACJointController:
         for name in changes:
             if name not in LIVE_GAINS:
                 raise ControllerError(f"{name}: not a live gain (only {', '.join(LIVE_GAINS)})")
-        self.gains = replace(self.gains, **{k: float(v) for k, v in changes.items()})
+        new: dict[str, Any] = {k: float(v) for k, v in changes.items()}
+        self.gains = replace(self.gains, **new)
         return self.gains
 
     @property

@@ -30,7 +30,8 @@ from .common import (
 def run_inproc(cfg: RunConfig, controller: str = "apac",
                out_dir: str | os.PathLike[str] | None = None, progress: bool = True,
                warn: Callable[[str], Any] = print,
-               plant: PlantSimulator | None = None) -> RunOutcome:
+               plant: PlantSimulator | None = None,
+               live_port: int | None = None) -> RunOutcome:
     """Run the whole system in this process.
 
     Parameters
@@ -46,6 +47,10 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     plant : PlantSimulator, optional
         A plant built by the caller (the campaign's perturbed plants: the model differs from
         the one the controllers are configured for); default: the config's.
+    live_port : int, optional
+        Serve the run live to Foxglove on 127.0.0.1:``live_port`` (:mod:`apac.live`, paced
+        to real time; K and Lambda live parameters). None (default): no server, and the loop
+        is the plain one.
 
     Returns
     -------
@@ -68,6 +73,16 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
                            cfg.telemetry.flush_cycles,
                            None if out is None else mcap_extras(cfg, modes, controller,
                                                                 "inproc", "lockstep"))
+    live = None
+    if live_port is not None:
+        from ..live import LiveServer
+
+        live = LiveServer(live_port, cfg.robot, cfg.joint_names,
+                          [{"K": a.controller.gains.K, "Lambda": a.controller.gains.Lambda}
+                           if controller == "apac" else None for a in agents],
+                          cfg.control_period_s,
+                          mcap_extras(cfg, modes, controller, "inproc", "lockstep"))
+        warn(f"live: Foxglove WebSocket on ws://127.0.0.1:{live.port} (paced to real time)")
     bar = Progress(cycles, f"{cfg.robot} {controller} inproc", progress)
     faults = []
     n = len(agents)
@@ -87,10 +102,16 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
                 break
             mq, mqdot, mcur = measure()  # what the drives report (the state if ideal)
             fault_bits = [d.fault for d in drives]
+            if live is not None:
+                _apply_live(live, c, agents, recorder)
             for k in range(n):
                 apply(k, modes[k], steps[k](c, mq[k], mqdot[k], mcur[k], fault_bits[k],
                                             drives[k].command_cycle))
             recorder.record(q, qdot, cur, [d.command_value for d in drives], fault_bits)
+            if live is not None and c % live.every == 0:
+                t = c * cfg.control_period_s
+                live.publish(c, q, qdot, cur, [d.command_value for d in drives], fault_bits,
+                             [a.reference.sample(t)[0] for a in agents])
             for k in plant.advance():
                 faults.append(fault_record(cfg.joints[k].name, plant))
             if c % bar.every == 0:
@@ -99,12 +120,30 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
         wall = time.perf_counter() - t0
         bar.close()
         recorder.close()
+        if live is not None:
+            live.close()
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,
                             transport="inproc", clock="lockstep", wall_s=wall, faults=faults,
                             extra={"saturation": plant.saturation_counts()})
     metrics["completed"] = recorder.count == cycles
+    if live is not None:
+        metrics["param_changes"] = list(recorder.param_changes)
+        metrics["live_rejected"] = list(live.rejected)
     judge_run(cfg, recorder, metrics, fault_policy=cfg.transport.faults.policy,
               diverged=diverged)
     if out is not None:
         write_metrics(out / "metrics.json", metrics)
     return RunOutcome(metrics, recorder, out)
+
+
+def _apply_live(live: Any, c: int, agents: list[Any], recorder: RunRecorder) -> None:
+    """Apply the live gain changes queued since the last cycle, before cycle ``c``'s
+    command, and log each with its cycle."""
+    changes = live.take_changes()
+    if not changes:
+        return
+    for k, gain, value in changes:
+        agents[k].controller.set_gains(**{gain: value})
+        recorder.record_param({"cycle": c, "joint": agents[k].name, "name": gain,
+                               "value": value})
+    live.publish_values()

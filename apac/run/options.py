@@ -45,6 +45,8 @@ class Options:
         ``apac agent``: the joint this agent controls.
     external : str or None
         ``apac run --external JOINT``: no agent for JOINT; an outside program drives it.
+    live_port : int or None
+        ``apac run --live [PORT]``: serve the run to Foxglove on 127.0.0.1:PORT (None: off).
     resume : bool
         ``apac agent``: restore the joint's checkpoint and re-arm its drive.
     checkpoint_dir : Path
@@ -72,6 +74,7 @@ class Options:
     can_allow_overload: bool = False
     joint: str | None = None
     external: str | None = None
+    live_port: int | None = None
     resume: bool = False
     checkpoint_dir: Path = Path("checkpoints")
 

@@ -1,0 +1,246 @@
+"""``apac run --live [PORT]``: the run served live to Foxglove (the ``foxglove-sdk`` extra).
+
+A Foxglove WebSocket server on 127.0.0.1 (never another interface) publishes, decimated to
+about ``LIVE_RATE_HZ`` of simulated time, what the MCAP holds (:mod:`apac.telemetry`):
+
+- ``/apac/joints`` (``apac.JointsCycle``): q, q_d, the error, the commands, the fault bits;
+- ``/joint_states`` (``sensor_msgs/msg/JointState``), ``/tf`` (``foxglove.FrameTransforms``,
+  Pinocchio forward kinematics) and ``/robot_description`` (the URDF, every second), so the
+  3D panel shows the robot moving.
+
+Each APAC joint's ``K`` and ``Lambda`` are live parameters named ``<joint>/K`` and
+``<joint>/Lambda``. A change set from Foxglove's parameter panel is queued by the server's
+thread; the run takes the queue between two cycles (:meth:`LiveServer.take_changes`), applies
+it to the joint's law (``APACJointController.set_gains``) before that cycle's command, and logs
+it with its cycle (``/apac/params`` in the MCAP, ``param_changes`` in metrics.json).
+
+The run is paced to real time while it is live (a viewer watches it; the lockstep arithmetic
+does not depend on wall time, so the numbers are those of the unpaced run until the first
+change).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, cast
+
+import orjson
+
+from contract.errors import InputError
+
+from .telemetry import (
+    FRAME_TRANSFORMS_SCHEMA,
+    JOINT_STATE_SCHEMA,
+    JOINT_STATES_TOPIC,
+    SCHEMA_NAME,
+    STRING_SCHEMA,
+    TF_TOPIC,
+    TOPIC,
+    URDF_TOPIC,
+    McapExtras,
+    _schema,
+    _stamp,
+)
+
+LIVE_HOST = "127.0.0.1"
+LIVE_RATE_HZ = 50.0
+"""Messages per second of simulated time on each live channel (the hot loop stays cheap)."""
+DEFAULT_LIVE_PORT = 8765
+LIVE_GAIN_NAMES = ("K", "Lambda")
+
+
+class LiveError(InputError):
+    """``--live`` cannot be served (the extra is missing, the port is taken, ...)."""
+
+
+@dataclass(frozen=True)
+class ParamChange:
+    """One live parameter change, as logged: applied before cycle ``cycle``'s command."""
+
+    cycle: int
+    joint: str
+    name: str
+    value: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"cycle": self.cycle, "joint": self.joint, "name": self.name,
+                "value": self.value}
+
+
+def parse_param_name(name: str, joints: list[str]) -> tuple[int, str] | None:
+    """``"<joint>/K"`` -> (joint index, ``"K"``); None for any other name."""
+    joint, _, gain = name.rpartition("/")
+    if gain not in LIVE_GAIN_NAMES or joint not in joints:
+        return None
+    return joints.index(joint), gain
+
+
+class _Listener:
+    """The server's callbacks (run on the server's thread): parameters get / set."""
+
+    def __init__(self, live: LiveServer) -> None:
+        self.live = live
+
+    def on_get_parameters(self, client: Any, param_names: list[str],
+                          request_id: str | None = None) -> list[Any]:
+        return self.live.parameters(param_names)
+
+    def on_set_parameters(self, client: Any, parameters: list[Any],
+                          request_id: str | None = None) -> list[Any]:
+        for p in parameters:
+            self.live.request(p.name, p.get_value())
+        return self.live.parameters([])
+
+
+class LiveServer:
+    """The live Foxglove server of one run (one process: the one that holds the data).
+
+    Parameters
+    ----------
+    port : int
+        TCP port on 127.0.0.1 (0: any free port, see :attr:`port`).
+    robot : str
+    joint_names : list of str
+    gains : list of dict or None
+        Per joint, its live gains ``{"K": ..., "Lambda": ...}`` (None: no live gains, e.g. PD).
+    control_period_s : float
+    extras : McapExtras
+        Units, torque constants, URDF and kinematics (as for the MCAP).
+    pace : bool
+        Hold the run to real time (see the module doc).
+    """
+
+    def __init__(self, port: int, robot: str, joint_names: list[str],
+                 gains: list[dict[str, float] | None], control_period_s: float,
+                 extras: McapExtras, pace: bool = True) -> None:
+        try:
+            import foxglove
+            from foxglove.websocket import Capability
+        except ImportError as exc:  # the optional extra
+            raise LiveError("--live: needs the foxglove-sdk extra "
+                            "(pip install 'apac-bus[live]')") from exc
+        self._fx = foxglove
+        self.joint_names = list(joint_names)
+        self.gains = [None if g is None else dict(g) for g in gains]
+        self.control_period_s = float(control_period_s)
+        self.every = max(1, int(round(1.0 / (LIVE_RATE_HZ * self.control_period_s))))
+        self.extras = extras
+        self.pace = pace
+        self._lock = threading.Lock()
+        self._queue: list[tuple[int, str, float]] = []
+        self.rejected: list[str] = []
+        self._ctx = foxglove.Context()
+        self.server: Any = None
+        try:
+            self.server = foxglove.start_server(
+                name=f"apac {robot}", host=LIVE_HOST, port=int(port),
+                capabilities=[Capability.Parameters], server_listener=cast(Any, _Listener(self)),
+                context=self._ctx)
+        except Exception as exc:  # the SDK raises RuntimeError on a bind failure
+            raise LiveError(f"--live = {port}: cannot serve on {LIVE_HOST}:{port} "
+                            f"({exc})") from exc
+        self.port = int(self.server.port)
+        n = len(self.joint_names)
+
+        def channel(topic: str, schema: dict) -> Any:
+            return foxglove.Channel(
+                topic, message_encoding="json", context=self._ctx,
+                schema=foxglove.Schema(name=schema["title"], encoding="jsonschema",
+                                       data=json.dumps(schema).encode()))
+
+        joints_schema = json.loads(_schema(n, extras.command_units))
+        joints_schema.setdefault("title", SCHEMA_NAME)
+        self._joints = channel(TOPIC, joints_schema)
+        self._joint_states = channel(JOINT_STATES_TOPIC, JOINT_STATE_SCHEMA)
+        self._tf = channel(TF_TOPIC, FRAME_TRANSFORMS_SCHEMA)
+        self._urdf = channel(URDF_TOPIC, STRING_SCHEMA)
+        self._urdf_msg = orjson.dumps({"data": extras.urdf_text})
+        self._urdf_wall = -math.inf
+        self._t0: float | None = None
+
+    # -- parameters (server thread) ---------------------------------------------------------
+    def parameters(self, names: list[str]) -> list[Any]:
+        """The live parameters ``names`` (all when empty) with their current values."""
+        Parameter = self._fx.websocket.Parameter
+        out = []
+        with self._lock:
+            for k, g in enumerate(self.gains):
+                if g is None:
+                    continue
+                for gain in LIVE_GAIN_NAMES:
+                    name = f"{self.joint_names[k]}/{gain}"
+                    if not names or name in names:
+                        out.append(Parameter(name, value=float(g[gain])))
+        return out
+
+    def request(self, name: str, value: Any) -> bool:
+        """Queue a change of ``name`` to ``value`` (refused, and counted, unless it names a
+        live gain of an APAC joint and the value is a finite number > 0)."""
+        target = parse_param_name(name, self.joint_names)
+        ok = (target is not None and self.gains[target[0]] is not None
+              and isinstance(value, (int, float)) and not isinstance(value, bool)
+              and math.isfinite(value) and value > 0)
+        with self._lock:
+            if not ok or target is None:
+                self.rejected.append(name)
+                return False
+            self._queue.append((target[0], target[1], float(value)))
+        return True
+
+    # -- the run's thread -------------------------------------------------------------------
+    def take_changes(self) -> list[tuple[int, str, float]]:
+        """The queued changes (joint index, gain, value), oldest first; empties the queue."""
+        if not self._queue:  # unlocked peek: the hot loop pays one list test
+            return []
+        with self._lock:
+            out, self._queue = self._queue, []
+            for k, gain, value in out:
+                g = self.gains[k]
+                assert g is not None
+                g[gain] = value
+        return out
+
+    def publish_values(self) -> None:
+        """Tell the clients the current values (after changes were applied)."""
+        self.server.publish_parameter_values(self.parameters([]))
+
+    def publish(self, c: int, q: list[float], qdot: list[float], current: list[float],
+                command: list[float], fault: list[int], q_d: list[float]) -> None:
+        """Cycle ``c``'s data (every :attr:`every`-th cycle only); paces the run."""
+        if c % self.every:
+            return
+        Tc = self.control_period_s
+        t = c * Tc
+        ns = int(round(t * 1e9))
+        now = time.perf_counter()
+        if self._t0 is None:
+            self._t0 = now - t
+        if self.pace:
+            ahead = self._t0 + t - now
+            if ahead > 0:
+                time.sleep(ahead)
+        names = self.joint_names
+        err = [a - b for a, b in zip(q, q_d, strict=True)]
+        self._joints.log(orjson.dumps(
+            {"cycle": c, "t": t, "joints": names, "q": q, "qdot": qdot, "current": current,
+             "q_d": q_d, "error": err, "command": command, "fault": fault}), log_time=ns)
+        h = self.extras.torque_constants
+        self._joint_states.log(orjson.dumps(
+            {"header": {"stamp": _stamp(ns), "frame_id": ""}, "name": names,
+             "position": q, "velocity": qdot,
+             "effort": [hk * ik for hk, ik in zip(h, current, strict=True)]}), log_time=ns)
+        tf = self.extras.kinematics.transforms(q, ns)
+        self._tf.log(orjson.dumps({"transforms": tf}), log_time=ns)
+        if now - self._urdf_wall >= 1.0:  # late subscribers get the robot within a second
+            self._urdf_wall = now
+            self._urdf.log(self._urdf_msg, log_time=ns)
+
+    def close(self) -> None:
+        """Stop the server (idempotent)."""
+        server, self.server = getattr(self, "server", None), None
+        if server is not None:
+            server.stop()
