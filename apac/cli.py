@@ -162,6 +162,9 @@ def make_parser() -> argparse.ArgumentParser:
                         f"PORT {DEFAULT_LIVE_PORT} if omitted, 0 any free port; K and "
                         "Lambda as live parameters; paced to real time; in-process runs "
                         "only; needs the live extra) (default: off)")
+    r.add_argument("--params-from", default=None, metavar="FILE",
+                   help="replay the live gain changes of a run (its metrics.json "
+                        "param_changes) at the same cycles, in process (default: none)")
     _add_transport_args(r)
     c = command("compare", "APAC against PD in process, plots on the same axes")
     _add_config(c)
@@ -278,6 +281,7 @@ def options(args: argparse.Namespace) -> Options:
         can_interface=get("can_interface"), can_channel=get("can_channel"),
         can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
         external=get("external"), live_port=get("live"),
+        params_from=Path(str(get("params_from"))) if get("params_from") else None,
         resume=bool(get("resume", False)),
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"))
 
@@ -307,6 +311,8 @@ def default_out(robot: str, opts: Options, *parts: str) -> Path:
         name.append(f"tc_{opts.control_period_s:g}s")
     if opts.live_port is not None:  # its gains may change: not the plain run's numbers
         name.append("live")
+    if opts.params_from is not None:
+        name.append("params")
     return Path("runs") / "-".join(name)
 
 
@@ -333,11 +339,20 @@ def cmd_run(opts: Options) -> int:
                              "--transport zenoh or can")
         from .run.inproc import run_inproc
 
+        schedule = None
+        if opts.params_from is not None:
+            from .live import load_param_schedule
+
+            if opts.controller != "apac":
+                raise UsageError("--params-from: gain changes are APAC's K and Lambda; "
+                                 "use --controller apac")
+            schedule = load_param_schedule(opts.params_from, cfg.joint_names, cfg.cycles)
         outcome = run_inproc(cfg, opts.controller, out, progress=opts.progress, warn=_warn,
-                             live_port=opts.live_port)
+                             live_port=opts.live_port, param_schedule=schedule)
     else:
-        if opts.live_port is not None:
-            raise UsageError("--live: in-process runs only for now; add --transport inproc")
+        if opts.live_port is not None or opts.params_from is not None:
+            flag = "--live" if opts.live_port is not None else "--params-from"
+            raise UsageError(f"{flag}: in-process runs only for now; add --transport inproc")
         from .run.supervisor import run_distributed
 
         outcome = run_distributed(cfg, opts, out, warn=_warn)

@@ -26,6 +26,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, cast
 
 import orjson
@@ -77,6 +78,37 @@ def parse_param_name(name: str, joints: list[str]) -> tuple[int, str] | None:
     if gain not in LIVE_GAIN_NAMES or joint not in joints:
         return None
     return joints.index(joint), gain
+
+
+def load_param_schedule(path: str | Path, joints: list[str],
+                        cycles: int) -> dict[int, list[tuple[int, str, float]]]:
+    """The ``param_changes`` of a run's metrics.json (or a JSON list of them), by cycle:
+    ``apac run --params-from`` replays them at the same cycles (a live run, reproduced).
+
+    Raises
+    ------
+    LiveError
+        The file cannot be read, or an entry names another joint or gain, a cycle outside
+        the run or a value that is not > 0 (one line).
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise LiveError(f"--params-from = {path}: cannot read it as JSON ({exc})") from exc
+    entries = data.get("param_changes", []) if isinstance(data, dict) else data
+    out: dict[int, list[tuple[int, str, float]]] = {}
+    for i, e in enumerate(entries if isinstance(entries, list) else [None]):
+        ok = isinstance(e, dict) and {"cycle", "joint", "name", "value"} <= set(e)
+        target = parse_param_name(f"{e['joint']}/{e['name']}", joints) if ok else None
+        cycle, value = (e.get("cycle"), e.get("value")) if ok else (None, None)
+        if (target is None or not isinstance(cycle, int) or not 0 <= cycle < cycles
+                or not isinstance(value, (int, float)) or not math.isfinite(value)
+                or not value > 0):
+            raise LiveError(f"--params-from = {path}: param_changes[{i}] = {e!r}: need "
+                            f"cycle in 0 .. {cycles - 1}, joint in {', '.join(joints)}, name "
+                            "K or Lambda and a value > 0")
+        out.setdefault(cycle, []).append((target[0], target[1], float(value)))
+    return out
 
 
 class _Listener:

@@ -210,6 +210,17 @@ def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac
     assert live_cmd[c, 1] == plain_cmd[c, 1]  # joint2's law is its own (same state at c)
     assert "param_changes" not in plain.metrics
 
+    # reproducible from the log: --params-from replays the change at its cycle, to the bit
+    replay = tmp_path / "replay"
+    r = subprocess.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport", "inproc",
+                                "--duration", DURATION_S, "--params-from", out / "metrics.json",
+                                "--out", replay, "--no-plots", "--no-progress"),
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    replay_cmd = np.array([m["command"] for m in read_mcap_cycles(replay / "telemetry.mcap")])
+    assert np.array_equal(replay_cmd, live_cmd)
+    assert json.loads((replay / "metrics.json").read_text())["param_changes"] == changes
+
     from mcap.reader import make_reader
     with open(out / "telemetry.mcap", "rb") as f:
         logged = [json.loads(m.data) for _s, _c, m in

@@ -31,7 +31,9 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
                out_dir: str | os.PathLike[str] | None = None, progress: bool = True,
                warn: Callable[[str], Any] = print,
                plant: PlantSimulator | None = None,
-               live_port: int | None = None) -> RunOutcome:
+               live_port: int | None = None,
+               param_schedule: dict[int, list[tuple[int, str, float]]] | None = None,
+               ) -> RunOutcome:
     """Run the whole system in this process.
 
     Parameters
@@ -51,6 +53,10 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
         Serve the run live to Foxglove on 127.0.0.1:``live_port`` (:mod:`apac.live`, paced
         to real time; K and Lambda live parameters). None (default): no server, and the loop
         is the plain one.
+    param_schedule : dict, optional
+        Gain changes to apply, by cycle: (joint index, ``"K"`` or ``"Lambda"``, value), e.g.
+        a live run's ``param_changes`` (``apac.live.load_param_schedule``): the replay equals
+        that run to the bit.
 
     Returns
     -------
@@ -73,6 +79,8 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
                            cfg.telemetry.flush_cycles,
                            None if out is None else mcap_extras(cfg, modes, controller,
                                                                 "inproc", "lockstep"))
+    scheduled = dict(param_schedule or {})
+    gain_log = live_port is not None or param_schedule is not None
     live = None
     if live_port is not None:
         from ..live import LiveServer
@@ -102,8 +110,8 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
                 break
             mq, mqdot, mcur = measure()  # what the drives report (the state if ideal)
             fault_bits = [d.fault for d in drives]
-            if live is not None:
-                _apply_live(live, c, agents, recorder)
+            if live is not None or scheduled:
+                _apply_changes(live, scheduled.pop(c, []), c, agents, recorder)
             for k in range(n):
                 apply(k, modes[k], steps[k](c, mq[k], mqdot[k], mcur[k], fault_bits[k],
                                             drives[k].command_cycle))
@@ -126,8 +134,9 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
                             transport="inproc", clock="lockstep", wall_s=wall, faults=faults,
                             extra={"saturation": plant.saturation_counts()})
     metrics["completed"] = recorder.count == cycles
-    if live is not None:
+    if gain_log:
         metrics["param_changes"] = list(recorder.param_changes)
+    if live is not None:
         metrics["live_rejected"] = list(live.rejected)
     judge_run(cfg, recorder, metrics, fault_policy=cfg.transport.faults.policy,
               diverged=diverged)
@@ -136,14 +145,17 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     return RunOutcome(metrics, recorder, out)
 
 
-def _apply_live(live: Any, c: int, agents: list[Any], recorder: RunRecorder) -> None:
-    """Apply the live gain changes queued since the last cycle, before cycle ``c``'s
-    command, and log each with its cycle."""
-    changes = live.take_changes()
+def _apply_changes(live: Any, changes: list[tuple[int, str, float]], c: int,
+                   agents: list[Any], recorder: RunRecorder) -> None:
+    """Apply the scheduled gain changes of cycle ``c`` and the live ones queued since the
+    last cycle, before cycle ``c``'s command, and log each with its cycle."""
+    if live is not None:
+        changes = changes + live.take_changes()
     if not changes:
         return
     for k, gain, value in changes:
         agents[k].controller.set_gains(**{gain: value})
         recorder.record_param({"cycle": c, "joint": agents[k].name, "name": gain,
                                "value": value})
-    live.publish_values()
+    if live is not None:
+        live.publish_values()

@@ -47,6 +47,8 @@ class Options:
         ``apac run --external JOINT``: no agent for JOINT; an outside program drives it.
     live_port : int or None
         ``apac run --live [PORT]``: serve the run to Foxglove on 127.0.0.1:PORT (None: off).
+    params_from : Path or None
+        ``apac run --params-from FILE``: replay a live run's ``param_changes`` (in process).
     resume : bool
         ``apac agent``: restore the joint's checkpoint and re-arm its drive.
     checkpoint_dir : Path
@@ -75,6 +77,7 @@ class Options:
     joint: str | None = None
     external: str | None = None
     live_port: int | None = None
+    params_from: Path | None = None
     resume: bool = False
     checkpoint_dir: Path = Path("checkpoints")
 
