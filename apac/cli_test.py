@@ -91,3 +91,23 @@ def test_default_folders_are_unique_per_variant():
     assert len(set(folders)) == len(folders), folders
     assert _out("run", "--drive", "voltage") == Path("runs/two_link-apac-zenoh-drive_voltage")
     assert _out("run", "--out", "x") != Path("x")  # --out is taken as given by cmd_run
+
+
+def test_live_defaults_to_port_8765_and_has_its_own_folder():
+    from apac.cli import default_out, make_parser, options
+
+    def opts(*extra):
+        return options(make_parser().parse_args(
+            ["run", "configs/two_link.toml", "--transport", "inproc", *extra]))
+
+    assert opts().live_port is None and opts().params_from is None
+    assert opts("--live").live_port == 8765
+    assert opts("--live", "0").live_port == 0
+    o = opts("--live", "9000")
+    assert o.live_port == 9000
+    assert default_out("two_link", o, o.controller, o.transport).name == \
+        "two_link-apac-inproc-live"
+    p = opts("--params-from", "m.json")
+    assert default_out("two_link", p, p.controller, p.transport).name == \
+        "two_link-apac-inproc-params"
+    assert default_out("two_link", opts(), "apac", "inproc").name == "two_link-apac-inproc"
