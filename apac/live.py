@@ -32,6 +32,7 @@ from typing import Any, cast
 import orjson
 
 from contract.errors import InputError
+from joint_agent.law import LIVE_GAINS
 
 from .telemetry import (
     FRAME_TRANSFORMS_SCHEMA,
@@ -51,7 +52,7 @@ LIVE_HOST = "127.0.0.1"
 LIVE_RATE_HZ = 50.0
 """Messages per second of simulated time on each live channel (the hot loop stays cheap)."""
 DEFAULT_LIVE_PORT = 8765
-LIVE_GAIN_NAMES = ("K", "Lambda")
+
 
 
 class LiveError(InputError):
@@ -75,7 +76,7 @@ class ParamChange:
 def parse_param_name(name: str, joints: list[str]) -> tuple[int, str] | None:
     """``"<joint>/K"`` -> (joint index, ``"K"``); None for any other name."""
     joint, _, gain = name.rpartition("/")
-    if gain not in LIVE_GAIN_NAMES or joint not in joints:
+    if gain not in LIVE_GAINS or joint not in joints:
         return None
     return joints.index(joint), gain
 
@@ -203,7 +204,7 @@ class LiveServer:
             for k, g in enumerate(self.gains):
                 if g is None:
                     continue
-                for gain in LIVE_GAIN_NAMES:
+                for gain in LIVE_GAINS:
                     name = f"{self.joint_names[k]}/{gain}"
                     if not names or name in names:
                         out.append(Parameter(name, value=float(g[gain])))
