@@ -32,7 +32,7 @@ from typing import Any, cast
 import orjson
 
 from contract.errors import InputError
-from joint_agent.law import LIVE_GAINS
+from contract.vocabulary import LIVE_GAINS
 
 from .telemetry import (
     FRAME_TRANSFORMS_SCHEMA,

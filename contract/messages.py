@@ -19,6 +19,7 @@ DriveCaps. ``apac/<r>/<j>/info``    queryable reply of the plant for drive j
 ReadyMsg   ``apac/<r>/<j>/ready``   agent -> plant, once the agent is set up
 ControlMsg ``apac/<r>/control``     plant -> all agents: start / stop
 RunInfoMsg ``apac/<r>/run``         queryable reply of the plant: the run it serves
+ParamMsg   ``apac/<r>/<j>/param``   plant -> agent of joint j: a live gain, from a cycle on
 ========== ======================== ===========================================
 """
 
@@ -35,6 +36,7 @@ from .vocabulary import (
     CLOCKS,
     COMMAND_UNITS,
     FAULT_MASK,
+    LIVE_GAINS,
     MODES,
     NAME_RULE,
     is_valid_name,
@@ -51,6 +53,7 @@ __all__ = [
     "ControlMsg",
     "ClearFaultMsg",
     "RunInfoMsg",
+    "ParamMsg",
     "MESSAGE_TYPES",
 ]
 
@@ -728,8 +731,55 @@ class RunInfoMsg(_Codec):
                               "clock": self.clock, "pid": self.pid})
 
 
+@dataclass(frozen=True, slots=True)
+class ParamMsg(_Codec):
+    """A live gain change (``apac run --live``): joint ``joint``'s law uses ``name = value``
+    from cycle ``cycle`` on (applied by its agent before that cycle's command).
+
+    Parameters
+    ----------
+    cycle : int
+        First cycle with the new value, in [0, 2**64).
+    joint : str
+        Joint name (a valid key-expression chunk).
+    name : str
+        The gain: ``"K"`` | ``"Lambda"``.
+    value : float
+        Its new value, a finite float > 0.
+    """
+
+    cycle: int
+    joint: str
+    name: str
+    value: float
+
+    _KEYS: ClassVar[frozenset[str]] = frozenset(("v", "cycle", "joint", "name", "value"))
+
+    def __post_init__(self) -> None:
+        n = "ParamMsg"
+        _int(n, "cycle", self.cycle, 0, "an int in [0, 2**64)")
+        _name(n, "joint", self.joint)
+        if type(self.name) is not str or self.name not in LIVE_GAINS:
+            raise _fail(n, "name", self.name, _choices(LIVE_GAINS))
+        v = _float(n, "value", self.value, "a finite float > 0")
+        if v <= 0.0:
+            raise _fail(n, "value", self.value, "a finite float > 0")
+        _set_float(self, "value", self.value, v)
+
+    def encode(self) -> bytes:
+        """Encode as a msgpack map (the value as float64).
+
+        Returns
+        -------
+        bytes
+            The payload.
+        """
+        return msgpack.packb({"v": SCHEMA_VERSION, "cycle": self.cycle, "joint": self.joint,
+                              "name": self.name, "value": self.value})
+
+
 MESSAGE_TYPES = (StateMsg, CommandMsg, DriveCapabilities, ReadyMsg, ControlMsg, ClearFaultMsg,
-                 RunInfoMsg)
+                 RunInfoMsg, ParamMsg)
 """Every message class of this module."""
 
 for _cls in MESSAGE_TYPES:

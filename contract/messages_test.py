@@ -20,6 +20,7 @@ from contract.messages import (
     ControlMsg,
     DriveCapabilities,
     MessageError,
+    ParamMsg,
     ReadyMsg,
     StateMsg,
 )
@@ -428,12 +429,14 @@ VALID = {
     "cycles": [16000, 0, 2**64 - 1],
     "control_period_s": [0.00025, 1, 5e-324],
     "clock": ["lockstep", "realtime"],
+    "name": ["K", "Lambda"],
+    "ParamMsg.value": [200.0, 1e-3, 75, 5e-324, 1e300],
 }
 assert set(VALID) >= {f.name for c in MESSAGE_TYPES for f in fields(c)}
 FLOAT_FIELDS = {"t", "q", "qdot", "current", "value", "torque_constant", "max_command",
                 "watchdog_s", "current_bandwidth_hz", "duration_s",
                 "control_period_s"}  # fmt: skip
-STR_FIELDS = {"mode", "joint", "kind", "command_unit", "reason", "robot", "clock"}
+STR_FIELDS = {"mode", "joint", "kind", "command_unit", "reason", "robot", "clock", "name"}
 # Junk of every msgpack type, and values just outside the allowed sets.
 JUNK = [None, True, False, -1, 0, 1, 2, 8, -(2**63), 2**64 - 1, 1.0, -1.0, 0.0, math.nan,
         math.inf, -math.inf, 1e-45, "", "x", "Torque", "torque ", "stop", "start", "N m",
@@ -496,3 +499,16 @@ def test_fuzz_random_maps():
     run()
     # the fuzzer reaches the accepting path of every decoder, not only rejections
     assert all(accepted.values()), accepted
+
+
+def test_param_msg_round_trips_and_refuses_what_no_law_takes():
+    m = ParamMsg(41, "joint1", "K", 200)
+    assert m.value == 200.0 and type(m.value) is float
+    assert ParamMsg.decode(m.encode()) == m
+    for kw, field in [({"name": "rho"}, "name"), ({"value": 0.0}, "value"),
+                      ({"value": -1.0}, "value"), ({"value": math.inf}, "value"),
+                      ({"joint": "j/1"}, "joint"), ({"cycle": -1}, "cycle")]:
+        args = {"cycle": 1, "joint": "joint1", "name": "K", "value": 1.0, **kw}
+        with pytest.raises(MessageError, match=f"^ParamMsg.{field}: ") as e:
+            ParamMsg(**args)
+        assert "\n" not in str(e.value)

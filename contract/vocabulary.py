@@ -76,6 +76,8 @@ FAULT_MASK = int(Fault.WATCHDOG | Fault.INVALID_COMMAND | Fault.STOPPED_BY_POLIC
 """Every fault bit of schema version 1; other bits are rejected by the decoders."""
 
 CLOCKS: tuple[str, ...] = ("lockstep", "realtime")
+LIVE_GAINS: tuple[str, ...] = ("K", "Lambda")
+"""The gains of a joint's law that may change between two cycles (``apac run --live``)."""
 """How a run keeps time: ``lockstep`` (a cycle is integrated when every command is in;
 reproducible) or ``realtime`` (cycles start on the wall clock; late commands are held)."""
 

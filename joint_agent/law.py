@@ -32,7 +32,7 @@ import numpy as np
 
 from contract.errors import InputError
 from contract.settings import setting
-from contract.vocabulary import MODES
+from contract.vocabulary import LIVE_GAINS, MODES
 
 from .basis import TimeBasis
 
@@ -41,9 +41,6 @@ STATE_FORMAT_VERSION = 1
 
 class ControllerError(InputError):
     """A controller parameter or restored state is invalid (one-line message)."""
-
-
-LIVE_GAINS = ("K", "Lambda")  # the gains a live parameter may change between cycles
 
 
 @dataclass(frozen=True)
