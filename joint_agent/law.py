@@ -25,13 +25,14 @@ term of Eq. 31 and the remaining ``h~ s i`` by Eq. 25 written with the measured 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
 from contract.errors import InputError
 from contract.settings import setting
-from contract.vocabulary import MODES
+from contract.vocabulary import LIVE_GAINS, MODES
 
 from .basis import TimeBasis
 
@@ -342,6 +343,34 @@ class APACJointController:
                 W[0] += ((bound - d_new) / float(phi @ phi)) * phi
         self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho         (Eq. 18)
         return float(out)
+
+    def set_gains(self, **changes: float) -> APACGains:
+        """Swap live gains (``K`` and / or ``Lambda``) between two cycles.
+
+        The law reads ``gains.K`` and ``gains.Lambda`` at every :meth:`command`, so the new
+        values act from the next cycle on; the adaptive state (weights, Gamma^, h^) is kept.
+
+        Parameters
+        ----------
+        **changes : float
+            New values, by gain name (only ``K`` and ``Lambda``).
+
+        Returns
+        -------
+        APACGains
+            The new gains.
+
+        Raises
+        ------
+        ControllerError
+            Another name, or a value that is not > 0 (one line).
+        """
+        for name in changes:
+            if name not in LIVE_GAINS:
+                raise ControllerError(f"{name}: not a live gain (only {', '.join(LIVE_GAINS)})")
+        new: dict[str, Any] = {k: float(v) for k, v in changes.items()}
+        self.gains = replace(self.gains, **new)
+        return self.gains
 
     @property
     def weights(self) -> np.ndarray:
