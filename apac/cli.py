@@ -155,6 +155,9 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("--external", default=None, metavar="JOINT",
                    help="CAN, odrive / moteus drives: start no agent for JOINT and wait for an "
                         "outside controller on it (real-time clock; default: none)")
+    r.add_argument("--no-auth", action="store_true",
+                   help="Zenoh: run without per-run credentials and access control (default: "
+                        "authenticated; the run says so on stderr and in metrics.json)")
     _add_transport_args(r)
     c = command("compare", "APAC against PD in process, plots on the same axes")
     _add_config(c)
@@ -258,7 +261,7 @@ def options(args: argparse.Namespace) -> Options:
         connect=tuple(get("connect") or ()), zenoh_config=get("zenoh_config"),
         can_interface=get("can_interface"), can_channel=get("can_channel"),
         can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
-        external=get("external"),
+        external=get("external"), no_auth=bool(get("no_auth", False)),
         resume=bool(get("resume", False)),
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"))
 

@@ -45,6 +45,8 @@ class Options:
         ``apac agent``: the joint this agent controls.
     external : str or None
         ``apac run --external JOINT``: no agent for JOINT; an outside program drives it.
+    no_auth : bool
+        ``apac run --no-auth``: a Zenoh run without per-run credentials and ACL.
     resume : bool
         ``apac agent``: restore the joint's checkpoint and re-arm its drive.
     checkpoint_dir : Path
@@ -72,6 +74,7 @@ class Options:
     can_allow_overload: bool = False
     joint: str | None = None
     external: str | None = None
+    no_auth: bool = False
     resume: bool = False
     checkpoint_dir: Path = Path("checkpoints")
 

@@ -13,9 +13,11 @@ import ctypes
 import json
 import os
 import select
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -23,6 +25,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from bus import registry
+from bus.zenoh.secure import TOKEN_ENV, write_direct_configs
 from bus.zenoh.session import endpoint, free_tcp_port
 from contract.errors import InputError, RunError
 
@@ -212,6 +215,20 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     listen = opts.listen[0] if opts.listen else endpoint(free_tcp_port())
     plant_link = [] if by_file else ["--listen", listen]
     agent_link = [] if by_file else ["--connect", listen]
+    # authentication by default (bus/zenoh/secure.py): fresh credentials per run in a private
+    # temporary folder (0700, files 0600, removed at the end), one config per process role
+    authenticated = opts.transport == "zenoh" and not opts.no_auth and opts.zenoh_config is None
+    secret_dir = tempfile.mkdtemp(prefix="apac-auth-") if authenticated else None
+    agent_files: dict[str, list[str]] = {}
+    tokens: dict[str, str] = {}
+    if secret_dir is not None:
+        sec = write_direct_configs(cfg.robot, list(cfg.joint_names), Path(secret_dir), listen)
+        plant_link += ["--zenoh-config", str(sec.plant_config)]
+        agent_files = {j: ["--zenoh-config", str(p)] for j, p in sec.agent_configs.items()}
+        tokens = sec.tokens
+    elif opts.transport == "zenoh" and opts.no_auth:
+        warn("apac: warning: --no-auth: this Zenoh run is NOT authenticated (any process on "
+             "the host can publish on its keys)")
     base = [sys.executable, "-m", "apac.cli"]
     common = opts.child_argv()
     plant_common = opts.child_argv("plant")
@@ -239,11 +256,13 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         for j, cpus in zip(cfg.joints, agent_cpus):
             if j.name == opts.external:
                 continue
+            agent_env = dict(env, **{TOKEN_ENV: tokens[j.name]}) if tokens else env
             sup.spawn(f"agent {j.name}", base + ["agent", str(cfg.path), "--joint", j.name,
                                                  "--transport", opts.transport,
-                                                 *agent_link, "--checkpoint-dir",
+                                                 *agent_link, *agent_files.get(j.name, []),
+                                                 "--checkpoint-dir",
                                                  str(out_dir / "checkpoints")] + common,
-                      env=env, cpus=cpus)
+                      env=agent_env, cpus=cpus)
         (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         while True:
             if stop():
@@ -273,6 +292,8 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         failure = exc
     finally:
         sup.stop_all()
+        if secret_dir is not None:
+            shutil.rmtree(secret_dir, ignore_errors=True)
     wall = time.perf_counter() - t0
     if failure is not None:
         if failure.exit_code == 2 or not (out_dir / "telemetry.mcap").exists():
@@ -292,6 +313,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     metrics["completed"] = bool(metrics.get("completed")) and verdict.outcome == "ok"
     metrics["supervisor_wall_s"] = wall
     metrics["controller"] = opts.controller  # the plant does not know the agents' law
+    metrics["authenticated"] = authenticated
     try:
         write_metrics(metrics_path, metrics)
     except OSError as exc:

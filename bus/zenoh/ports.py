@@ -12,7 +12,9 @@ the ports are the only code that knows about Zenoh.
 
 from __future__ import annotations
 
+import os
 import queue
+import secrets
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -33,6 +35,7 @@ from contract.messages import (
 from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
 
 from ..errors import BusConfigError
+from .secure import TOKEN_ENV
 from .session import control_key, key, open_session, run_key
 
 RUN_QUERY_TIMEOUT_S = 1.0
@@ -144,6 +147,10 @@ class ZenohPlantPort(_ZenohPort):
         self._state_pubs = [_publisher(s, key(robot, j, "state")) for j in self.joints]
         self._control_pub = _publisher(s, control_key(robot))
         self._command_handler: CommandHandler | None = None
+        # joint k is bound to the session token of the first ready message it got (the agent
+        # that passed the start barrier); commands, readies and clears without it are
+        # counted as ``unbound_sender`` and dropped
+        self.bound: list[bytes | None] = [None] * len(self.joints)
         self._subs: list[zenoh.Subscriber[None]] = []
         # (mypy cannot infer a lambda with default arguments against the overloads of
         # declare_subscriber: the two ignores below)
@@ -154,11 +161,26 @@ class ZenohPlantPort(_ZenohPort):
                 self._subs.append(s.declare_subscriber(
                     key(robot, j, kind),
                     lambda smp, k=k, kind=kind:  # type: ignore[misc]
-                    put((kind, k, smp.payload.to_bytes()))))
+                    self._on_input(kind, k, smp)))
+
+    def _sender_ok(self, k: int, sample: zenoh.Sample, bind: bool = False) -> bool:
+        att = sample.attachment
+        token = att.to_bytes() if att is not None else None
+        bound = self.bound[k]
+        if bound is None and bind and token:
+            self.bound[k] = bound = token
+        if token is not None and token == bound:
+            return True
+        self.dropped["unbound_sender"] += 1
+        return False
+
+    def _on_input(self, kind: str, k: int, sample: zenoh.Sample) -> None:
+        if self._sender_ok(k, sample, bind=kind == "ready"):
+            self.events.put((kind, k, sample.payload.to_bytes()))
 
     def _on_cmd(self, k: int, sample: zenoh.Sample) -> None:
         handler = self._command_handler
-        if handler is not None:
+        if handler is not None and self._sender_ok(k, sample):
             handler(k, sample.payload.to_bytes())
 
     def on_command(self, handler: CommandHandler | None) -> None:
@@ -189,14 +211,22 @@ class ZenohPlantPort(_ZenohPort):
 class ZenohAgentPort(_ZenohPort):
     """Joint k's side: asks its drive's ``info``, receives its states, sends its commands.
 
-    Only joint k's keys are subscribed (decentralized for real).
+    Only joint k's keys are subscribed (decentralized for real). Every ready, clear and
+    command carries this agent's session token as a Zenoh attachment (``token``, default the
+    hex of ``$APAC_SESSION_TOKEN`` given by the supervisor, else a fresh random one): the plant
+    binds the joint to the token of the ready that passed the start barrier. The token goes
+    only on this joint's own input keys, which only the plant may subscribe to.
     """
 
     def __init__(self, robot: str, joint: str, listen: list[str] | None = None,
                  connect: list[str] | None = None, config_file: str | None = None,
-                 low_latency: bool = False) -> None:
+                 low_latency: bool = False, token: bytes | None = None) -> None:
         self.robot = robot
         self.joint = joint
+        if token is None:
+            env = os.environ.get(TOKEN_ENV, "")
+            token = bytes.fromhex(env) if env else secrets.token_bytes(16)
+        self.token = token
         self.session = open_session(listen=listen, connect=connect, config_file=config_file,
                                     low_latency=low_latency)
         self.dropped = Counter()
@@ -255,13 +285,13 @@ class ZenohAgentPort(_ZenohPort):
         if self._token is None:
             self._token = self.session.liveliness().declare_token(
                 f"{key(self.robot, self.joint, 'agent')}/{mode}")
-        self._ready_pub.put(ReadyMsg(self.joint, mode, pid).encode())
+        self._ready_pub.put(ReadyMsg(self.joint, mode, pid).encode(), attachment=self.token)
 
     def clear_fault(self) -> None:
         """Ask this joint's drive to clear its latched fault (explicit re-arm)."""
-        self._clear_pub.put(ClearFaultMsg(self.joint).encode())
+        self._clear_pub.put(ClearFaultMsg(self.joint).encode(), attachment=self.token)
 
     def send_command(self, msg: CommandMsg) -> None:
         """Send this joint's command."""
-        self._cmd_pub.put(msg.encode())
+        self._cmd_pub.put(msg.encode(), attachment=self.token)
 

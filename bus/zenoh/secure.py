@@ -1,0 +1,139 @@
+"""Per-run Zenoh credentials and access control for a direct plant <-> agents run.
+
+The plant is a Zenoh *peer* that listens (``tcp/127.0.0.1:<port>``) with ``usrpwd``
+authentication (a dictionary of one user per process role) and an access-control list, deny
+by default; every agent is a *client* of the plant with its own user and password. The ACL
+lets agent k (user ``agent-<k>``):
+
+- put on ``apac/<robot>/<k>/{cmd,ready,clear_fault}`` only;
+- subscribe to its own ``state`` and to ``apac/<robot>/control``;
+- query its own ``info`` and the run info ``apac/<robot>/run``;
+- hold its liveliness token ``apac/<robot>/<k>/agent/<mode>``.
+
+Nobody but the plant (whose own traffic never crosses an ACL'd link) puts states or control.
+A session without valid credentials cannot open a link to the plant at all.
+
+The files holding a password (dictionary, every client config) are written with mode 0600.
+``configs/zenoh/secure/make_configs.py --direct`` writes the same files for a run by hand.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .session import control_key, key, run_key
+
+__all__ = ["PLANT_USER", "SecureRun", "agent_user", "direct_acl", "write_direct_configs"]
+
+PLANT_USER = "plant"
+TOKEN_ENV = "APAC_SESSION_TOKEN"
+"""Environment variable holding an agent's session token (hex): the plant binds each joint to
+the token of the ready message that passed the start barrier and drops commands without it."""
+
+_RETRY = {"period_init_ms": 50, "period_max_ms": 250, "period_increase_factor": 2}
+
+
+def agent_user(joint: str) -> str:
+    """Zenoh username of joint ``joint``'s agent."""
+    return f"agent-{joint}"
+
+
+def _rule(rid: str, flow: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
+    return {"id": rid, "permission": "allow", "flows": [flow], "messages": messages,
+            "key_exprs": key_exprs}
+
+
+def direct_acl(robot: str, joints: list[str]) -> dict[str, Any]:
+    """The plant's ``access_control`` section (its subjects are the agents only)."""
+    rules: list[dict[str, Any]] = []
+    subjects, policies = [], []
+    control, run = control_key(robot), run_key(robot)
+    for j in joints:
+        a = agent_user(j)
+        k = {kind: key(robot, j, kind)
+             for kind in ("state", "cmd", "info", "ready", "clear_fault", "agent")}
+        inputs = [k["cmd"], k["ready"], k["clear_fault"]]
+        mine = [
+            _rule(f"{a}/put", "ingress", ["put"], inputs),
+            _rule(f"{a}/subscribe", "ingress", ["declare_subscriber"], [k["state"], control]),
+            _rule(f"{a}/query", "ingress", ["query"], [k["info"], run]),
+            _rule(f"{a}/token", "ingress", ["liveliness_token"], [f"{k['agent']}/*"]),
+            _rule(f"to-{a}/put", "egress", ["put"], [k["state"], control]),
+            _rule(f"to-{a}/reply", "egress", ["reply"], [k["info"], run]),
+            _rule(f"to-{a}/subscribers", "egress", ["declare_subscriber"], inputs),
+            _rule(f"to-{a}/queryables", "egress", ["declare_queryable"], [k["info"], run]),
+        ]
+        rules += mine
+        subjects.append({"id": a, "usernames": [a]})
+        policies.append({"id": a, "subjects": [a], "rules": [r["id"] for r in mine]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+def _private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+
+
+@dataclass(frozen=True)
+class SecureRun:
+    """The files of one authenticated run."""
+
+    dictionary: Path
+    plant_config: Path
+    agent_configs: dict[str, Path]
+    tokens: dict[str, str]  # joint -> hex session token
+
+
+def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
+                         ) -> SecureRun:
+    """Write fresh credentials and the JSON5 configs of a direct authenticated run.
+
+    Parameters
+    ----------
+    robot : str
+        Robot name.
+    joints : list of str
+        Joint names.
+    out : Path
+        A private folder (created with mode 0700 if missing).
+    endpoint : str
+        Where the plant listens and the agents connect, e.g. ``tcp/127.0.0.1:7447``.
+
+    Returns
+    -------
+    SecureRun
+        The paths, and one session token per joint.
+    """
+    out.mkdir(parents=True, exist_ok=True, mode=0o700)
+    users = [PLANT_USER] + [agent_user(j) for j in joints]
+    passwords = {u: secrets.token_urlsafe(24) for u in users}
+    dictionary = out / "credentials.txt"
+    _private(dictionary, "".join(f"{u}:{passwords[u]}\n" for u in users))
+    plant = {"mode": "peer", "listen": {"endpoints": [endpoint]},
+             "scouting": {"multicast": {"enabled": False}},
+             "transport": {"auth": {"usrpwd": {
+                 "user": PLANT_USER, "password": passwords[PLANT_USER],
+                 "dictionary_file": str(dictionary.resolve())}}},
+             "access_control": direct_acl(robot, joints)}
+    plant_path = out / "plant.json5"
+    head = f"// APAC-bus authenticated run of robot {robot!r} (bus/zenoh/secure.py)\n"
+    _private(plant_path, head + json.dumps(plant, indent=2) + "\n")
+    agents = {}
+    for j in joints:
+        u = agent_user(j)
+        c = {"mode": "client", "connect": {"endpoints": [endpoint], "retry": _RETRY},
+             "scouting": {"multicast": {"enabled": False}},
+             "transport": {"auth": {"usrpwd": {"user": u, "password": passwords[u]}}}}
+        p = out / f"{u}.json5"
+        _private(p, head + json.dumps(c, indent=2) + "\n")
+        agents[j] = p
+    return SecureRun(dictionary, plant_path, agents,
+                     {j: secrets.token_hex(16) for j in joints})
