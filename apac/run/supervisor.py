@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from bus import registry
-from bus.zenoh.secure import TOKEN_ENV, write_direct_configs
+from bus.zenoh.secure import TOKEN_ENV, TOKENS_ENV, write_direct_configs
 from bus.zenoh.session import endpoint, free_tcp_port
 from contract.errors import InputError, RunError
 
@@ -241,12 +241,13 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     failure: ChildFailed | None = None
     aborted: list[str] = []  # the children that died, and how
     try:
+        plant_env = dict(env, **{TOKENS_ENV: json.dumps(tokens)}) if tokens else env
         plant = sup.spawn("plant", base + ["plant", str(cfg.path), "--transport", opts.transport,
                                            "--clock", opts.clock, "--out", str(out_dir),
                                            "--no-plots", "--no-summary", *plant_link]
                           + plant_common + ([] if opts.progress else ["--no-progress"]),
                           cpus=plant_cpus,
-                          stdout=subprocess.PIPE, env=env)
+                          stdout=subprocess.PIPE, env=plant_env)
         _read_ready_line(plant, cfg.transport.start_timeout_s)
         assert plant.stdout is not None
         threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()

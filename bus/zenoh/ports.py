@@ -12,6 +12,7 @@ the ports are the only code that knows about Zenoh.
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import secrets
@@ -35,7 +36,7 @@ from contract.messages import (
 from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
 
 from ..errors import BusConfigError
-from .secure import TOKEN_ENV
+from .secure import TOKEN_ENV, TOKENS_ENV
 from .session import control_key, key, open_session, run_key
 
 RUN_QUERY_TIMEOUT_S = 1.0
@@ -150,7 +151,11 @@ class ZenohPlantPort(_ZenohPort):
         # joint k is bound to the session token of the first ready message it got (the agent
         # that passed the start barrier); commands, readies and clears without it are
         # counted as ``unbound_sender`` and dropped
+        # (a supervised run pre-binds every joint: $APAC_SESSION_TOKENS, {joint: hex})
         self.bound: list[bytes | None] = [None] * len(self.joints)
+        for j, hex_token in json.loads(os.environ.get(TOKENS_ENV) or "{}").items():
+            if j in self.index:
+                self.bound[self.index[j]] = bytes.fromhex(hex_token)
         self._subs: list[zenoh.Subscriber[None]] = []
         # (mypy cannot infer a lambda with default arguments against the overloads of
         # declare_subscriber: the two ignores below)

@@ -35,6 +35,10 @@ TOKEN_ENV = "APAC_SESSION_TOKEN"
 """Environment variable holding an agent's session token (hex): the plant binds each joint to
 the token of the ready message that passed the start barrier and drops commands without it."""
 
+TOKENS_ENV = "APAC_SESSION_TOKENS"
+"""The plant's environment variable: every joint's expected session token (JSON
+``{joint: hex}``), given by the supervisor so that no one binds a joint before its agent."""
+
 _RETRY = {"period_init_ms": 50, "period_max_ms": 250, "period_increase_factor": 2}
 
 
