@@ -127,7 +127,6 @@ class ZenohPlantPort(_ZenohPort):
         self.endpoint = (listen or [""])[0]
         self.dropped = Counter()
         self.events: queue.SimpleQueue[PlantEvent] = queue.SimpleQueue()
-        put = self.events.put
         s = self.session
         self._run_queryable: zenoh.Queryable[None] | None = None
         if run_info is not None:

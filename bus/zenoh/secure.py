@@ -13,8 +13,9 @@ lets agent k (user ``agent-<k>``):
 Nobody but the plant (whose own traffic never crosses an ACL'd link) puts states or control.
 A session without valid credentials cannot open a link to the plant at all.
 
-The files holding a password (dictionary, every client config) are written with mode 0600.
-``configs/zenoh/secure/make_configs.py --direct`` writes the same files for a run by hand.
+Every file is written with mode 0600 (passwords, session tokens).
+``configs/zenoh/secure/make_configs.py CONFIG --direct ENDPOINT --out DIR`` writes the same
+files for a run by hand (``docs/zenoh-security.md``).
 """
 
 from __future__ import annotations
@@ -139,5 +140,9 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
         p = out / f"{u}.json5"
         _private(p, head + json.dumps(c, indent=2) + "\n")
         agents[j] = p
-    return SecureRun(dictionary, plant_path, agents,
-                     {j: secrets.token_hex(16) for j in joints})
+    tokens = {j: secrets.token_hex(16) for j in joints}
+    # for a run by hand: the plant's $APAC_SESSION_TOKENS, each agent's $APAC_SESSION_TOKEN
+    _private(out / "tokens.json", json.dumps(tokens) + "\n")
+    for j, t in tokens.items():
+        _private(out / f"{agent_user(j)}.token", t + "\n")
+    return SecureRun(dictionary, plant_path, agents, tokens)

@@ -270,11 +270,25 @@ def main(argv=None) -> int:
                          "(default: the absolute path of OUT/credentials.txt)")
     ap.add_argument("--example", action="store_true",
                     help="write the public example files (fixed passwords)")
+    ap.add_argument("--direct", default=None, metavar="ENDPOINT",
+                    help="no router: the files of an authenticated plant that listens on "
+                         "ENDPOINT and of its agents (what `apac run` makes per run)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     from apac.config import load_config
 
     cfg = load_config(args.config)
+    if args.direct is not None:
+        from bus.zenoh.secure import write_direct_configs
+
+        out = Path(args.out)
+        sec = write_direct_configs(cfg.robot, list(cfg.joint_names), out, args.direct)
+        print(f"APAC_SESSION_TOKENS=\"$(cat {out}/tokens.json)\" apac plant {args.config} "
+              f"--zenoh-config {sec.plant_config}")
+        for j, p in sec.agent_configs.items():
+            print(f"APAC_SESSION_TOKEN=\"$(cat {out}/agent-{j}.token)\" apac agent "
+                  f"{args.config} --joint {j} --zenoh-config {p}")
+        return 0
     for p in generate(cfg.robot, list(cfg.joint_names), Path(args.out), router=args.router,
                       listen=args.listen, dictionary_file=args.dictionary_file,
                       example=args.example):
