@@ -58,6 +58,12 @@ def query_run_info(session: zenoh.Session, robot: str,
     return found
 
 
+REBIND_SILENCE_S = 0.5
+"""By hand (no ``$APAC_SESSION_TOKENS``): a ready from a new session re-binds a joint only when
+the bound session has sent nothing for this long (a restarted agent replaces a dead one; a
+second session beside a live agent is refused)."""
+
+
 class RobotInUseError(BusConfigError):
     """Another plant of the same robot is on this Zenoh network (one line, exit 2)."""
 
@@ -152,9 +158,12 @@ class ZenohPlantPort(_ZenohPort):
         # counted as ``unbound_sender`` and dropped
         # (a supervised run pre-binds every joint: $APAC_SESSION_TOKENS, {joint: hex})
         self.bound: list[bytes | None] = [None] * len(self.joints)
+        self._fixed = [False] * len(self.joints)
+        self._heard = [0.0] * len(self.joints)  # monotonic time of the bound sender's last
         for j, hex_token in json.loads(os.environ.get(TOKENS_ENV) or "{}").items():
             if j in self.index:
                 self.bound[self.index[j]] = bytes.fromhex(hex_token)
+                self._fixed[self.index[j]] = True
         self._subs: list[zenoh.Subscriber[None]] = []
         # (mypy cannot infer a lambda with default arguments against the overloads of
         # declare_subscriber: the two ignores below)
@@ -171,9 +180,14 @@ class ZenohPlantPort(_ZenohPort):
         att = sample.attachment
         token = att.to_bytes() if att is not None else None
         bound = self.bound[k]
-        if bound is None and bind and token:
+        now = time.monotonic()
+        if bind and token and (bound is None or (
+                not self._fixed[k] and now - self._heard[k] > REBIND_SILENCE_S)):
+            # unbound, or (by hand, no pre-bound token) a restarted agent whose predecessor
+            # has been silent for REBIND_SILENCE_S: bind to the new session
             self.bound[k] = bound = token
         if token is not None and token == bound:
+            self._heard[k] = now
             return True
         self.dropped["unbound_sender"] += 1
         return False
