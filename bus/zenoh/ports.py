@@ -186,6 +186,8 @@ class ZenohPlantPort(_ZenohPort):
             # unbound, or (by hand, no pre-bound token) a restarted agent whose predecessor
             # has been silent for REBIND_SILENCE_S: bind to the new session
             self.bound[k] = bound = token
+        if bound is None and not bind:  # no ready yet: nothing to check against (no cycle
+            return True  # is open before the start barrier, which binds every joint)
         if token is not None and token == bound:
             self._heard[k] = now
             return True
