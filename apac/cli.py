@@ -165,6 +165,9 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("--params-from", default=None, metavar="FILE",
                    help="replay the live gain changes of a run (its metrics.json "
                         "param_changes) at the same cycles, in process (default: none)")
+    r.add_argument("--no-auth", action="store_true",
+                   help="Zenoh: run without per-run credentials and access control (default: "
+                        "authenticated; the run says so on stderr and in metrics.json)")
     _add_transport_args(r)
     c = command("compare", "APAC against PD in process, plots on the same axes")
     _add_config(c)
@@ -280,7 +283,7 @@ def options(args: argparse.Namespace) -> Options:
         connect=tuple(get("connect") or ()), zenoh_config=get("zenoh_config"),
         can_interface=get("can_interface"), can_channel=get("can_channel"),
         can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
-        external=get("external"), live_port=get("live"),
+        external=get("external"), live_port=get("live"), no_auth=bool(get("no_auth", False)),
         params_from=Path(str(get("params_from"))) if get("params_from") else None,
         resume=bool(get("resume", False)),
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"))

@@ -49,6 +49,8 @@ class Options:
         ``apac run --live [PORT]``: serve the run to Foxglove on 127.0.0.1:PORT (None: off).
     params_from : Path or None
         ``apac run --params-from FILE``: replay a live run's ``param_changes`` (in process).
+    no_auth : bool
+        ``apac run --no-auth``: a Zenoh run without per-run credentials and ACL.
     resume : bool
         ``apac agent``: restore the joint's checkpoint and re-arm its drive.
     checkpoint_dir : Path
@@ -78,6 +80,7 @@ class Options:
     external: str | None = None
     live_port: int | None = None
     params_from: Path | None = None
+    no_auth: bool = False
     resume: bool = False
     checkpoint_dir: Path = Path("checkpoints")
 

@@ -12,7 +12,10 @@ the ports are the only code that knows about Zenoh.
 
 from __future__ import annotations
 
+import json
+import os
 import queue
+import secrets
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -33,6 +36,7 @@ from contract.messages import (
 from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
 
 from ..errors import BusConfigError
+from .secure import TOKEN_ENV, TOKENS_ENV
 from .session import control_key, key, open_session, run_key
 
 RUN_QUERY_TIMEOUT_S = 1.0
@@ -52,6 +56,12 @@ def query_run_info(session: zenoh.Session, robot: str,
             except MessageError:
                 continue
     return found
+
+
+REBIND_SILENCE_S = 0.5
+"""By hand (no ``$APAC_SESSION_TOKENS``): a ready from a new session re-binds a joint only when
+the bound session has sent nothing for this long (a restarted agent replaces a dead one; a
+second session beside a live agent is refused)."""
 
 
 class RobotInUseError(BusConfigError):
@@ -123,7 +133,6 @@ class ZenohPlantPort(_ZenohPort):
         self.endpoint = (listen or [""])[0]
         self.dropped = Counter()
         self.events: queue.SimpleQueue[PlantEvent] = queue.SimpleQueue()
-        put = self.events.put
         s = self.session
         self._run_queryable: zenoh.Queryable[None] | None = None
         if run_info is not None:
@@ -144,6 +153,17 @@ class ZenohPlantPort(_ZenohPort):
         self._state_pubs = [_publisher(s, key(robot, j, "state")) for j in self.joints]
         self._control_pub = _publisher(s, control_key(robot))
         self._command_handler: CommandHandler | None = None
+        # joint k is bound to the session token of the first ready message it got (the agent
+        # that passed the start barrier); commands, readies and clears without it are
+        # counted as ``unbound_sender`` and dropped
+        # (a supervised run pre-binds every joint: $APAC_SESSION_TOKENS, {joint: hex})
+        self.bound: list[bytes | None] = [None] * len(self.joints)
+        self._fixed = [False] * len(self.joints)
+        self._heard = [0.0] * len(self.joints)  # monotonic time of the bound sender's last
+        for j, hex_token in json.loads(os.environ.get(TOKENS_ENV) or "{}").items():
+            if j in self.index:
+                self.bound[self.index[j]] = bytes.fromhex(hex_token)
+                self._fixed[self.index[j]] = True
         self._subs: list[zenoh.Subscriber[None]] = []
         # (mypy cannot infer a lambda with default arguments against the overloads of
         # declare_subscriber: the two ignores below)
@@ -154,11 +174,33 @@ class ZenohPlantPort(_ZenohPort):
                 self._subs.append(s.declare_subscriber(
                     key(robot, j, kind),
                     lambda smp, k=k, kind=kind:  # type: ignore[misc]
-                    put((kind, k, smp.payload.to_bytes()))))
+                    self._on_input(kind, k, smp)))
+
+    def _sender_ok(self, k: int, sample: zenoh.Sample, bind: bool = False) -> bool:
+        att = sample.attachment
+        token = att.to_bytes() if att is not None else None
+        bound = self.bound[k]
+        now = time.monotonic()
+        if bind and token and (bound is None or (
+                not self._fixed[k] and now - self._heard[k] > REBIND_SILENCE_S)):
+            # unbound, or (by hand, no pre-bound token) a restarted agent whose predecessor
+            # has been silent for REBIND_SILENCE_S: bind to the new session
+            self.bound[k] = bound = token
+        if bound is None and not bind:  # no ready yet: nothing to check against (no cycle
+            return True  # is open before the start barrier, which binds every joint)
+        if token is not None and token == bound:
+            self._heard[k] = now
+            return True
+        self.dropped["unbound_sender"] += 1
+        return False
+
+    def _on_input(self, kind: str, k: int, sample: zenoh.Sample) -> None:
+        if self._sender_ok(k, sample, bind=kind == "ready"):
+            self.events.put((kind, k, sample.payload.to_bytes()))
 
     def _on_cmd(self, k: int, sample: zenoh.Sample) -> None:
         handler = self._command_handler
-        if handler is not None:
+        if handler is not None and self._sender_ok(k, sample):
             handler(k, sample.payload.to_bytes())
 
     def on_command(self, handler: CommandHandler | None) -> None:
@@ -189,14 +231,22 @@ class ZenohPlantPort(_ZenohPort):
 class ZenohAgentPort(_ZenohPort):
     """Joint k's side: asks its drive's ``info``, receives its states, sends its commands.
 
-    Only joint k's keys are subscribed (decentralized for real).
+    Only joint k's keys are subscribed (decentralized for real). Every ready, clear and
+    command carries this agent's session token as a Zenoh attachment (``token``, default the
+    hex of ``$APAC_SESSION_TOKEN`` given by the supervisor, else a fresh random one): the plant
+    binds the joint to the token of the ready that passed the start barrier. The token goes
+    only on this joint's own input keys, which only the plant may subscribe to.
     """
 
     def __init__(self, robot: str, joint: str, listen: list[str] | None = None,
                  connect: list[str] | None = None, config_file: str | None = None,
-                 low_latency: bool = False) -> None:
+                 low_latency: bool = False, token: bytes | None = None) -> None:
         self.robot = robot
         self.joint = joint
+        if token is None:
+            env = os.environ.get(TOKEN_ENV, "")
+            token = bytes.fromhex(env) if env else secrets.token_bytes(16)
+        self.token = token
         self.session = open_session(listen=listen, connect=connect, config_file=config_file,
                                     low_latency=low_latency)
         self.dropped = Counter()
@@ -255,13 +305,13 @@ class ZenohAgentPort(_ZenohPort):
         if self._token is None:
             self._token = self.session.liveliness().declare_token(
                 f"{key(self.robot, self.joint, 'agent')}/{mode}")
-        self._ready_pub.put(ReadyMsg(self.joint, mode, pid).encode())
+        self._ready_pub.put(ReadyMsg(self.joint, mode, pid).encode(), attachment=self.token)
 
     def clear_fault(self) -> None:
         """Ask this joint's drive to clear its latched fault (explicit re-arm)."""
-        self._clear_pub.put(ClearFaultMsg(self.joint).encode())
+        self._clear_pub.put(ClearFaultMsg(self.joint).encode(), attachment=self.token)
 
     def send_command(self, msg: CommandMsg) -> None:
         """Send this joint's command."""
-        self._cmd_pub.put(msg.encode())
+        self._cmd_pub.put(msg.encode(), attachment=self.token)
 
