@@ -37,7 +37,6 @@ import json
 import math
 import os
 import statistics
-import tomllib
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -51,7 +50,7 @@ from plant_sim.model import RobotModel
 from plant_sim.simulator import PlantSimulator
 
 from .build import CONTROLLERS, initial_state
-from .config import ConfigError, Field, RunConfig, check_table, load_config
+from .config import ConfigError, Field, RunConfig, check_table, load_config, read_toml
 
 # name -> (link mass scale, payload mass scale, friction scale, torque-constant scale)
 PERTURBATIONS: dict[str, tuple[float, float, float, float]] = {
@@ -141,13 +140,7 @@ def _names(key: str, value: Any, allowed: Iterable[Any] | None, kind: type) -> t
 def load_campaign(path: str | os.PathLike[str]) -> Campaign:
     """Read and check a campaign file (one-line :class:`ConfigError` on bad input)."""
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"campaign {str(p)!r}: file not found")
-    try:
-        raw = tomllib.loads(p.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"campaign {str(p)!r}: not valid TOML: {exc}") from None
-    top = check_table("", raw, {"campaign": Field("table")})
+    top = check_table("", read_toml(p, "campaign"), {"campaign": Field("table")})
     c = check_table("campaign", top["campaign"], CAMPAIGN)
     from contract.vocabulary import DRIVE_KINDS
 

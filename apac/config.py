@@ -464,6 +464,17 @@ def drive_table(defaults: dict, explicit: dict, profile: str | None = None) -> d
     return {**defaults, **PROFILES[name], **explicit, "profile": name}
 
 
+def read_toml(path: Path, what: str) -> dict:
+    """The TOML table of ``path``; one-line :class:`ConfigError` when the file is missing or
+    not valid TOML (``what`` names the file's role: config, campaign)."""
+    if not path.is_file():
+        raise ConfigError(f"{what} {str(path)!r}: file not found")
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{what} {str(path)!r}: not valid TOML: {exc}") from None
+
+
 def load_config(path, *, duration_s: float | None = None, drive_kind: str | None = None,
                 mode: str | None = None, control_period_s: float | None = None,
                 drive_profile: str | None = None) -> RunConfig:
@@ -487,13 +498,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         One line naming the key and what is allowed.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config {str(path)!r}: file not found")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"config {str(path)!r}: not valid TOML: {exc}") from None
-    top = check_table("", raw, TOP)
+    top = check_table("", read_toml(path, "config"), TOP)
     robot = check_table("robot", top["robot"], ROBOT)
     sim = check_table("simulation", top["simulation"], SIMULATION)
     if duration_s is not None:

@@ -11,25 +11,21 @@ future.
 
 from __future__ import annotations
 
-import time
 import uuid
-from pathlib import Path
 
 import can
 import pytest
 
 from apac.build import build_plant
-from apac.config import load_config
 from bus.can import codec as cc
 from bus.can import ports as ct
 from bus.can import settings as cs
 from contract.messages import CommandMsg, StateMsg
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+from .ports_test import wait_until
 
 M = 2**32
 H = 2**31
-DEADLINE_S = 5.0
 
 
 @pytest.mark.parametrize("cycle,expected,offset", [
@@ -59,36 +55,10 @@ def virtual_settings(cfg, channel: str) -> cs.CanSettings:
     return cs.with_overrides(cfg.transport.can, "virtual", channel, allow_overload=True)
 
 
-def wait_until(predicate, what: str, timeout: float = DEADLINE_S):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.002)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
-@pytest.fixture
-def ports():
-    """Ports (and buses) opened by a test, closed at its end."""
-    opened = []
-
-    def add(port):
-        opened.append(port)
-        return port
-
-    yield add
-    for p in reversed(opened):
-        if isinstance(p, can.BusABC):
-            p.shutdown()
-        else:
-            p.close()
 
 
-@pytest.fixture
-def cfg():
-    return load_config(CONFIGS / "two_link.toml")
 
 
 @pytest.mark.timeout(60)

@@ -104,7 +104,7 @@ from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
 from ..errors import BusConfigError, BusError
 from . import codec as cc
 from .codec import CanFrameError
-from .settings import CanSettings, check_bus_load, open_bus
+from .settings import CanSettings, check_bus_load, open_bus, send_counted
 
 CAPABILITIES_RETRY_S = 0.25
 MAX_SYNC_GAP = 1000  # an agent ignores a SYNC more than this many cycles ahead (spoofed)
@@ -258,16 +258,8 @@ class _CanPort:
     def _send(self, encoded: tuple[int, bytes], fd: bool = False) -> None:
         msg = _message(encoded, fd, self.settings.brs)
         with self._send_lock:
-            if self._closed.is_set():
-                return
-            try:
-                self.bus.send(msg)
-            except can.CanError as exc:
-                self.dropped["send_failed"] += 1
-                if self.dropped["send_failed"] == 1:
-                    print(f"apac can: send failed: {exc}", file=sys.stderr, flush=True)
-                return
-            self.frames_sent += 1
+            if not self._closed.is_set() and send_counted(self.bus, msg, self.dropped):
+                self.frames_sent += 1
 
     def _rx_loop(self) -> None:
         bus = self.bus

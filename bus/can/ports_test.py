@@ -100,23 +100,8 @@ def channel():
     return f"t{uuid.uuid4().hex[:10]}"
 
 
-@pytest.fixture
-def cfg():
-    return load_config(TWO_LINK)
 
 
-@pytest.fixture
-def ports():
-    """Ports opened by a test, closed at its end."""
-    opened = []
-
-    def add(port):
-        opened.append(port)
-        return port
-
-    yield add
-    for p in reversed(opened):
-        p.close()
 
 
 # ----------------------------------------------------------------------------- frames

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +25,7 @@ if TYPE_CHECKING:
     import can
 
 __all__ = ["CAN_INTERFACES", "DEFAULT_CHANNELS", "CanSettings", "with_overrides",
-           "bus_load_report", "check_bus_load", "supervisor_env", "open_bus"]
+           "bus_load_report", "check_bus_load", "supervisor_env", "open_bus", "send_counted"]
 
 CAN_INTERFACES = ("socketcan", "virtual", "zenoh_can")
 """python-can interfaces a run can use: ``socketcan`` (vcan0 or a real can0), ``virtual`` (the
@@ -226,3 +228,18 @@ def open_bus(s: CanSettings, can_filters: list[dict] | None = None) -> can.BusAB
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise BusConfigError(f"transport.can: cannot open {s.interface} channel {channel!r}: "
                              f"{first}") from None
+
+
+def send_counted(bus: can.BusABC, msg: can.Message, dropped: Counter) -> bool:
+    """Send ``msg`` on ``bus``; a failed send is counted (``send_failed``, the first one said on
+    stderr) instead of raised. Returns whether the frame went out."""
+    import can
+
+    try:
+        bus.send(msg)
+    except can.CanError as exc:
+        dropped["send_failed"] += 1
+        if dropped["send_failed"] == 1:
+            print(f"apac can: send failed: {exc}", file=sys.stderr, flush=True)
+        return False
+    return True

@@ -60,7 +60,7 @@ from .protocols import (
 from .protocols import load as vload
 from .protocols import moteus as mt
 from .protocols import odrive as od
-from .settings import CanSettings, open_bus
+from .settings import CanSettings, open_bus, send_counted
 
 RX_POLL_S = 0.1
 RETRY_S = 0.25
@@ -120,16 +120,8 @@ class _Shell:
     def _send(self, arb: int, data: bytes, fd: bool = False, extended: bool = False) -> None:
         msg = _msg(arb, data, fd, self.settings.brs, extended)
         with self._lock:
-            if self._closed.is_set():
-                return
-            try:
-                self.bus.send(msg)
-            except can.CanError as exc:
-                self.dropped["send_failed"] += 1
-                if self.dropped["send_failed"] == 1:
-                    print(f"apac can: send failed: {exc}", file=sys.stderr, flush=True)
-                return
-            self.frames_sent += 1
+            if not self._closed.is_set() and send_counted(self.bus, msg, self.dropped):
+                self.frames_sent += 1
 
     def _rx_loop(self) -> None:
         while not self._closed.is_set():
@@ -507,11 +499,8 @@ class VendorAgentPort(_Shell):
         msg = can.Message(arbitration_id=arb, is_extended_id=False, is_remote_frame=True,
                           dlc=8, check=False)
         with self._lock:
-            try:
-                self.bus.send(msg)
+            if send_counted(self.bus, msg, self.dropped):
                 self.frames_sent += 1
-            except can.CanError:
-                self.dropped["send_failed"] += 1
 
     def announce_ready(self, mode: str, pid: int) -> None:
         """ODrive: torque control, passthrough, closed loop; moteus: a query."""
