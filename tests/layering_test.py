@@ -25,7 +25,7 @@ def _sources(include_tests: bool = False) -> list[Path]:
     files = []
     for pkg in PACKAGES:
         for p in sorted((ROOT / pkg).rglob("*.py")):
-            if include_tests or not p.name.endswith("_test.py"):
+            if include_tests or not (p.name.endswith("_test.py") or p.name == "conftest.py"):
                 files.append(p)
     return files
 
