@@ -160,11 +160,13 @@ def make_parser() -> argparse.ArgumentParser:
                    metavar="PORT",
                    help="serve the run live to Foxglove (WebSocket on 127.0.0.1:PORT, "
                         f"PORT {DEFAULT_LIVE_PORT} if omitted, 0 any free port; K and "
-                        "Lambda as live parameters; paced to real time; in-process runs "
-                        "only; needs the live extra) (default: off)")
+                        "Lambda as live parameters; paced to real time; in process or "
+                        "over zenoh (served by the plant process); needs the live extra) "
+                        "(default: off)")
     r.add_argument("--params-from", default=None, metavar="FILE",
                    help="replay the live gain changes of a run (its metrics.json "
-                        "param_changes) at the same cycles, in process (default: none)")
+                        "param_changes) at the same cycles, in process or over zenoh "
+                        "(default: none)")
     r.add_argument("--no-auth", action="store_true",
                    help="Zenoh: run without per-run credentials and access control (default: "
                         "authenticated; the run says so on stderr and in metrics.json)")
@@ -189,6 +191,14 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     p.add_argument("--no-summary", action="store_true",
                    help="print no run summary at the end (apac run prints its own)")
+    p.add_argument("--live", nargs="?", type=_live_port, const=DEFAULT_LIVE_PORT, default=None,
+                   metavar="PORT",
+                   help="serve the run live to Foxglove (see apac run --help) and forward "
+                        "K / Lambda changes to the agents (start them with --live-params) "
+                        "(default: off)")
+    p.add_argument("--params-from", default=None, metavar="FILE",
+                   help="send a run's logged gain changes to the agents (start them with "
+                        "--live-params) (default: none)")
     _add_progress(p)
     _add_transport_args(p)
     a = command("agent", "start one joint agent process (by hand, or by apac run)")
@@ -201,6 +211,9 @@ def make_parser() -> argparse.ArgumentParser:
     a.add_argument("--resume", action="store_true",
                    help="restore the adaptive state from the joint's checkpoint and re-arm "
                         "its drive (clear-fault)")
+    a.add_argument("--live-params", action="store_true",
+                   help="apply the live K / Lambda changes the plant forwards (a plant with "
+                        "--live or --params-from; apac run passes it) (default: off)")
     a.add_argument("--checkpoint-dir", default="checkpoints", metavar="DIR",
                    help="where <robot>-<joint>.ckpt is written (agent.checkpoint_interval_s)")
     _add_transport_args(a)
@@ -285,7 +298,7 @@ def options(args: argparse.Namespace) -> Options:
         can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
         external=get("external"), live_port=get("live"), no_auth=bool(get("no_auth", False)),
         params_from=Path(str(get("params_from"))) if get("params_from") else None,
-        resume=bool(get("resume", False)),
+        resume=bool(get("resume", False)), live_params=bool(get("live_params", False)),
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"))
 
 
@@ -329,6 +342,33 @@ def _warn(line: str) -> None:
     print(line, file=sys.stderr)
 
 
+def _param_schedule(cfg: RunConfig, opts: Options) -> dict | None:
+    """``--params-from``: the replay schedule, checked (one line, exit 2)."""
+    if opts.params_from is None:
+        return None
+    from .live import load_param_schedule
+
+    if opts.controller != "apac":
+        raise UsageError("--params-from: gain changes are APAC's K and Lambda; "
+                         "use --controller apac")
+    return load_param_schedule(opts.params_from, cfg.joint_names, cfg.cycles)
+
+
+def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
+    """``--live`` / ``--params-from`` over a bus: the plant process serves and forwards the
+    changes over Zenoh (a CAN run has no key for them): refused otherwise, one line."""
+    flag = "--live" if opts.live_port is not None else "--params-from"
+    if opts.transport != "zenoh":
+        raise UsageError(f"{flag}: gain changes are forwarded over --transport zenoh (or run "
+                         f"in process: --transport inproc), not {opts.transport}")
+    if opts.controller != "apac":
+        raise UsageError(f"{flag} over zenoh: the live gains are APAC's K and Lambda; use "
+                         "--controller apac (or --transport inproc)")
+    if opts.external is not None:
+        raise UsageError(f"{flag}: not with --external")
+    _param_schedule(cfg, opts)
+
+
 def cmd_run(opts: Options) -> int:
     cfg = _load(opts)
     if opts.external is not None:
@@ -342,20 +382,12 @@ def cmd_run(opts: Options) -> int:
                              "--transport zenoh or can")
         from .run.inproc import run_inproc
 
-        schedule = None
-        if opts.params_from is not None:
-            from .live import load_param_schedule
-
-            if opts.controller != "apac":
-                raise UsageError("--params-from: gain changes are APAC's K and Lambda; "
-                                 "use --controller apac")
-            schedule = load_param_schedule(opts.params_from, cfg.joint_names, cfg.cycles)
+        schedule = _param_schedule(cfg, opts)
         outcome = run_inproc(cfg, opts.controller, out, progress=opts.progress, warn=_warn,
                              live_port=opts.live_port, param_schedule=schedule)
     else:
         if opts.live_port is not None or opts.params_from is not None:
-            flag = "--live" if opts.live_port is not None else "--params-from"
-            raise UsageError(f"{flag}: in-process runs only for now; add --transport inproc")
+            _check_distributed_live(cfg, opts)
         from .run.supervisor import run_distributed
 
         outcome = run_distributed(cfg, opts, out, warn=_warn)

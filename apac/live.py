@@ -32,6 +32,7 @@ from typing import Any, cast
 import orjson
 
 from contract.errors import InputError
+from contract.messages import ParamMsg
 from contract.vocabulary import LIVE_GAINS
 
 from .telemetry import (
@@ -164,7 +165,7 @@ class LiveServer:
         self.extras = extras
         self.pace = pace
         self._lock = threading.Lock()
-        self._queue: list[tuple[int, str, float]] = []
+        self._queue: list[tuple[int, str, float, float]] = []
         self.rejected: list[str] = []
         self._ctx = foxglove.Context()
         self.server: Any = None
@@ -221,17 +222,21 @@ class LiveServer:
             if not ok or target is None:
                 self.rejected.append(name)
                 return False
-            self._queue.append((target[0], target[1], float(value)))
+            self._queue.append((target[0], target[1], float(value), time.monotonic()))
         return True
 
     # -- the run's thread -------------------------------------------------------------------
     def take_changes(self) -> list[tuple[int, str, float]]:
         """The queued changes (joint index, gain, value), oldest first; empties the queue."""
+        return [(k, gain, value) for k, gain, value, _t in self.take_timed()]
+
+    def take_timed(self) -> list[tuple[int, str, float, float]]:
+        """As :meth:`take_changes`, each with the ``time.monotonic()`` of its request."""
         if not self._queue:  # unlocked peek: the hot loop pays one list test
             return []
         with self._lock:
             out, self._queue = self._queue, []
-            for k, gain, value in out:
+            for k, gain, value, _t in out:
                 g = self.gains[k]
                 assert g is not None
                 g[gain] = value
@@ -277,3 +282,150 @@ class LiveServer:
         server, self.server = getattr(self, "server", None), None
         if server is not None:
             server.stop()
+
+
+PARAM_LEAD_CYCLES = 3
+"""Distributed runs: a change taken from the server while the plant closes cycle c takes
+effect at cycle c + 3. The plant sends it before the states of c + 1 go out; in lockstep the
+states of c + 3 go out only after the commands of c + 1 and c + 2 are in, so the change is at
+the agent (one Zenoh session, one link) long before the state it waits for."""
+
+REALTIME_LEAD_S = 0.02
+"""Real-time clock: the lead is at least this much wall time (the cycles do not wait)."""
+
+
+class PlantLive:
+    """The plant process's side of ``--live`` and ``--params-from`` (a distributed run).
+
+    It stands in for the plant's recorder in ``plant_sim.server.serve_plant`` (the loop calls
+    :meth:`record` once per cycle, with the cycle's sample and its applied commands, after
+    the cycle's commands are in), so the loop itself is unchanged:
+
+    - every :attr:`LiveServer.every`-th cycle it publishes the cycle to Foxglove;
+    - each change queued by the server is tagged for cycle c + lead (:data:`PARAM_LEAD_CYCLES`
+      in lockstep), sent on ``apac/<robot>/<joint>/param`` to that joint's agent only
+      (``ParamMsg``; the agent applies it before that cycle's command, as the in-process run
+      does) and logged with that cycle (``/apac/params``, ``param_changes``);
+    - when cycle c + lead closes (its commands, computed with the new gain, are in), the time
+      from the request to that moment is kept (:attr:`delays_s`) and the new values are
+      published back to the clients;
+    - a replay's changes (``--params-from``) are all sent before the start (:meth:`start`).
+
+    The log entries are written to the MCAP by the thread that flushes the telemetry (the
+    loop records on the bus thread and flushes on its own: one writer, one thread).
+
+    Parameters
+    ----------
+    recorder : RunRecorder
+    port : the plant port (needs ``send_param(k, ParamMsg)``)
+    joints : list of str
+    references : list
+        Each joint's desired trajectory (``sample(t)[0]`` is q_d).
+    cycles : int
+    control_period_s : float
+    live : LiveServer or None
+    schedule : dict or None
+        ``load_param_schedule``'s replay, by cycle.
+    lead : int
+        Cycles between a change's take and its effect.
+    """
+
+    def __init__(self, recorder: Any, port: Any, joints: list[str], references: list[Any],
+                 cycles: int, control_period_s: float, live: LiveServer | None = None,
+                 schedule: dict[int, list[tuple[int, str, float]]] | None = None,
+                 lead: int = PARAM_LEAD_CYCLES) -> None:
+        self.recorder = recorder
+        self.flush_cycles = recorder.flush_cycles
+        self.port = port
+        self.joints = list(joints)
+        self.references = list(references)
+        self.cycles = int(cycles)
+        self.control_period_s = float(control_period_s)
+        self.live = live
+        self.schedule = dict(schedule or {})
+        self.lead = int(lead)
+        self.delays_s: list[dict[str, Any]] = []
+        self._inflight: list[tuple[int, float]] = []  # (cycle, request time), by cycle
+        self._unlogged: list[dict[str, Any]] = []
+        self._log_lock = threading.Lock()
+
+    # -- the Recorder protocol of plant_sim.server ------------------------------------------
+    @property
+    def count(self) -> int:
+        return int(self.recorder.count)
+
+    @count.setter
+    def count(self, value: int) -> None:
+        self.recorder.count = value
+
+    def pending(self) -> int:
+        return int(self.recorder.pending())
+
+    def flush(self, max_cycles: int | None = None) -> None:
+        self.drain()
+        self.recorder.flush(max_cycles)
+
+    def record(self, q: Any, qdot: Any, current: Any, command: Any, fault: Any,
+               autoflush: bool = True) -> None:
+        """Record cycle c (= the recorder's count), then the live work of that cycle."""
+        c = self.recorder.count
+        self.recorder.record(q, qdot, current, command, fault, autoflush)
+        live = self.live
+        if live is None:
+            return
+        if c % live.every == 0:
+            t = c * self.control_period_s
+            live.publish(c, list(q), list(qdot), list(current), list(command), list(fault),
+                         [r.sample(t)[0] for r in self.references])
+        tag = c + self.lead
+        if live._queue and tag < self.cycles:  # unlocked peek, as take_timed's
+            for k, gain, value, t_request in live.take_timed():
+                self._send(tag, k, gain, value)
+                self._inflight.append((tag, t_request))
+        if self._inflight and self._inflight[0][0] <= c:
+            now = time.monotonic()
+            while self._inflight and self._inflight[0][0] <= c:
+                cycle, t_request = self._inflight.pop(0)
+                self.delays_s.append({"cycle": cycle, "delay_s": now - t_request})
+            live.publish_values()
+
+    # -- the plant's thread ------------------------------------------------------------------
+    def start(self) -> None:
+        """Send every change of the replay schedule (before the start: the agents hold each
+        until its cycle)."""
+        for cycle in sorted(self.schedule):
+            for k, gain, value in self.schedule[cycle]:
+                self._send(cycle, k, gain, value)
+
+    def drain(self) -> None:
+        """Write the logged changes into the telemetry (the flushing thread)."""
+        if not self._unlogged:
+            return
+        with self._log_lock:
+            out, self._unlogged = self._unlogged, []
+        for change in out:
+            self.recorder.record_param(change)
+
+    def close(self) -> None:
+        """Write what is left of the log and stop the server (idempotent)."""
+        self.drain()
+        if self.live is not None:
+            self.live.close()
+
+    def metrics(self) -> dict[str, Any]:
+        """For ``metrics.json``: ``param_changes`` (as logged: the replay's input), and with
+        ``--live`` the refused requests and each change's delay from its request to the close
+        of its cycle (``param_apply_delay_s``)."""
+        self.drain()
+        out: dict[str, Any] = {"param_changes": list(self.recorder.param_changes),
+                               "param_lead_cycles": self.lead}
+        if self.live is not None:
+            out["live_rejected"] = list(self.live.rejected)
+            out["param_apply_delay_s"] = list(self.delays_s)
+        return out
+
+    def _send(self, cycle: int, k: int, gain: str, value: float) -> None:
+        self.port.send_param(k, ParamMsg(cycle, self.joints[k], gain, value))
+        with self._log_lock:
+            self._unlogged.append({"cycle": cycle, "joint": self.joints[k], "name": gain,
+                                   "value": value})

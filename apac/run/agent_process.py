@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 import sys
+from collections import Counter
+from typing import cast
 
 import msgpack
 
@@ -17,6 +19,8 @@ from bus.errors import BusConfigError
 from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
 from joint_agent.agent import AgentRunError, run_agent
 from joint_agent.checkpoint import checkpoint_path, read_checkpoint, write_checkpoint
+from joint_agent.core import JointAgentCore
+from joint_agent.live import LiveGains
 
 from ..build import build_agent_core
 from ..config import ConfigError, RunConfig
@@ -38,6 +42,17 @@ def _check_run(cfg: RunConfig, port: object) -> None:
             f"{cfg.robot!r} (pid {info.pid}) runs {info.duration_s:g} s of "
             f"{1e3 * info.control_period_s:g} ms ({info.cycles} cycles); give the agent the "
             f"plant's --duration and --control-period")
+
+
+def _live_gains(core: JointAgentCore, port: object) -> JointAgentCore:
+    """``--live-params``: the core behind the live gain changes the plant forwards on this
+    joint's ``param`` key (``joint_agent.live.LiveGains``; subscribed before the first ready)."""
+    on_param = getattr(port, "on_param", None)
+    if on_param is None:
+        raise BusConfigError("--live-params: live gain changes need --transport zenoh")
+    live = LiveGains(core, log=lambda line: print(line, file=sys.stderr, flush=True))
+    on_param(live.push)
+    return cast("JointAgentCore", live)  # it stands in for the core (delegates the rest)
 
 
 def agent_main(cfg: RunConfig, opts: Options) -> int:
@@ -76,8 +91,9 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
                 if cycle % every == 0:
                     write_checkpoint(ckpt, cfg.robot, joint.name, cycle,
                                      cycle * cfg.control_period_s, core.controller.export_state())
+        stepper = core if not opts.live_params else _live_gains(core, port)
         try:
-            stats = run_agent(core, port, core.mode, os.getpid(), timeout,
+            stats = run_agent(stepper, port, core.mode, os.getpid(), timeout,
                               cfg.transport.cycle_timeout_s + 20.0, on_cycle=on_cycle,
                               should_stop=stop,
                               on_started=port.clear_fault if opts.resume else None)
@@ -86,6 +102,10 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
             return EXIT_FAILED
     finally:
         port.close()
-    if stats.dropped:
-        print(f"apac agent {joint.name}: dropped {dict(stats.dropped)}", file=sys.stderr)
+    dropped = Counter(stats.dropped)
+    if opts.live_params:  # the forged / late gain changes too
+        dropped.update(getattr(port, "dropped", None) or {})
+        dropped.update(getattr(stepper, "dropped", None) or {})
+    if dropped:
+        print(f"apac agent {joint.name}: dropped {dict(dropped)}", file=sys.stderr)
     return EXIT_INTERRUPTED if stop.signum else 0

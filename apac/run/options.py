@@ -48,7 +48,10 @@ class Options:
     live_port : int or None
         ``apac run --live [PORT]``: serve the run to Foxglove on 127.0.0.1:PORT (None: off).
     params_from : Path or None
-        ``apac run --params-from FILE``: replay a live run's ``param_changes`` (in process).
+        ``apac run --params-from FILE``: replay a live run's ``param_changes``.
+    live_params : bool
+        ``apac agent --live-params``: apply the live gain changes the plant forwards (given by
+        ``apac run`` when the run is ``--live`` or ``--params-from``).
     no_auth : bool
         ``apac run --no-auth``: a Zenoh run without per-run credentials and ACL.
     resume : bool
@@ -80,6 +83,7 @@ class Options:
     external: str | None = None
     live_port: int | None = None
     params_from: Path | None = None
+    live_params: bool = False
     no_auth: bool = False
     resume: bool = False
     checkpoint_dir: Path = Path("checkpoints")

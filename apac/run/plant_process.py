@@ -8,6 +8,7 @@ serves the plant until the run ends (``plant_sim.server``), and writes ``metrics
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 import time
 from pathlib import Path
@@ -24,6 +25,7 @@ from plant_sim.server import BusStats, PlantRunError, serve_plant, wait_ready
 
 from ..build import build_model, build_plant, realtime_bus_warnings, sampled_data_warnings
 from ..config import RunConfig
+from ..live import PARAM_LEAD_CYCLES, PlantLive
 from ..metrics import build_metrics, bus_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder, mcap_extras
 from ..verdict import exit_code
@@ -52,6 +54,50 @@ def open_plant_port(cfg: RunConfig, opts: Options, capabilities: list) -> PlantP
     return port
 
 
+def _live_check(cfg: RunConfig, opts: Options) -> dict[int, list[tuple[int, str, float]]] | None:
+    """``--live`` / ``--params-from``: refused on a transport that cannot forward gain changes
+    (one line, exit 2); the replay schedule, checked."""
+    if opts.live_port is None and opts.params_from is None:
+        return None
+    if opts.transport != "zenoh":
+        flag = "--live" if opts.live_port is not None else "--params-from"
+        raise BusConfigError(f"{flag}: a distributed run forwards gain changes over "
+                             f"--transport zenoh only (not {opts.transport}); or use "
+                             "--transport inproc")
+    if opts.params_from is None:
+        return None
+    from ..live import load_param_schedule
+
+    return load_param_schedule(opts.params_from, cfg.joint_names, cfg.cycles)
+
+
+def open_plant_live(cfg: RunConfig, opts: Options, port: PlantPort, recorder: RunRecorder,
+                    refs: list[Any], modes: list[str],
+                    schedule: dict[int, list[tuple[int, str, float]]] | None) -> PlantLive:
+    """The live side of this plant (``apac.live.PlantLive``): the Foxglove server on
+    ``--live``'s port (its gains are the config's APAC gains: ``apac run`` refuses ``--live``
+    with PD over a bus), the replay's changes sent."""
+    from ..live import REALTIME_LEAD_S, LiveServer
+
+    server = None
+    lead = PARAM_LEAD_CYCLES
+    if opts.clock == "realtime":
+        lead = max(lead, math.ceil(REALTIME_LEAD_S / cfg.control_period_s))
+    if opts.live_port is not None:
+        server = LiveServer(opts.live_port, cfg.robot, cfg.joint_names,
+                            [{"K": j.apac.K, "Lambda": j.apac.Lambda} for j in cfg.joints],
+                            cfg.control_period_s,
+                            mcap_extras(cfg, modes, opts.controller, opts.transport, opts.clock),
+                            pace=opts.clock == "lockstep")
+        _warn(f"live: Foxglove WebSocket on ws://127.0.0.1:{server.port} ("
+              + ("paced to real time; " if opts.clock == "lockstep" else "")
+              + f"gain changes take effect {lead} cycles after the plant takes them)")
+    live = PlantLive(recorder, port, cfg.joint_names, refs, cfg.cycles, cfg.control_period_s,
+                     server, schedule, lead)
+    live.start()
+    return live
+
+
 def plant_main(cfg: RunConfig, opts: Options) -> int:
     """Serve the plant until the run ends; writes metrics and telemetry. Returns the exit
     code (0 complete, 1 failed, 130 interrupted)."""
@@ -62,10 +108,12 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     model = build_model(cfg)
     plant = build_plant(cfg, model)
     caps = [d.capabilities for d in plant.drives]
+    schedule = _live_check(cfg, opts)  # --live / --params-from: before anything opens
     port = open_plant_port(cfg, opts, caps)
     print(f"{READY_LINE} {port.endpoint}", flush=True)
     loop = cfg.transport.loop_options(opts.clock)
     recorder: RunRecorder | None = None
+    live: PlantLive | None = None
     stats: BusStats | None = None
     modes = [j.drive.kind for j in cfg.joints]
     faults: list[dict[str, Any]] = []
@@ -90,6 +138,8 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
                                out / "telemetry.mcap", cfg.telemetry.flush_cycles,
                                mcap_extras(cfg, modes, opts.controller, opts.transport,
                                            opts.clock))
+        if opts.live_port is not None or schedule is not None:
+            live = open_plant_live(cfg, opts, port, recorder, refs, modes, schedule)
         t0 = time.perf_counter()
 
         def on_fault(k: int, p: Any) -> None:
@@ -102,7 +152,7 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
         bar = Progress(cfg.cycles, f"{cfg.robot} {opts.transport} {opts.clock}",
                        enabled=opts.progress)
         try:
-            stats = serve_plant(plant, port, recorder, cfg.joint_names, modes, cfg.cycles,
+            stats = serve_plant(plant, port, live or recorder, cfg.joint_names, modes, cfg.cycles,
                                 loop, on_fault=on_fault, should_stop=stop, progress=bar)
         finally:
             bar.close()
@@ -119,6 +169,8 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
         with contextlib.suppress(Exception):
             port.send_control("stop", error or diverged or "run complete")
         try:
+            if live is not None:
+                live.close()
             if recorder is not None:
                 recorder.close()
         except OSError as exc:  # the telemetry could not be finished: the run is aborted
@@ -147,6 +199,8 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
                   f"window ({1e3 * window:.3g} ms): the bus could not serve Tc = "
                   f"{1e3 * cfg.control_period_s:.3g} ms ({stats.deadline_misses} deadline "
                   f"misses in {len(stats.latencies_s)} cycles)")
+    if live is not None:
+        extra.update(live.metrics())
     extra.update(port.metrics_extra())  # e.g. CAN bus load
     extra["saturation"] = plant.saturation_counts()
     for c in (extra.get("can") or {}).get("bus_conflicts") or ():  # a second sender on CAN

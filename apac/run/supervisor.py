@@ -198,6 +198,14 @@ def external_message(cfg: RunConfig, joint: str, env: dict[str, str], channel: s
             f"(real-time clock, start within {cfg.transport.start_timeout_s:g} s)")
 
 
+def live_argv(opts: Options) -> list[str]:
+    """The plant's ``--live`` / ``--params-from`` (the agents then get ``--live-params``)."""
+    argv = [] if opts.live_port is None else ["--live", str(opts.live_port)]
+    if opts.params_from is not None:
+        argv += ["--params-from", str(opts.params_from.resolve())]
+    return argv
+
+
 def run_distributed(cfg: RunConfig, opts: Options, out: Path,
                     warn: Callable[[str], Any] = print) -> RunOutcome:
     """Spawn and supervise the plant and the agents of ``opts.transport``; the run's verdict
@@ -245,7 +253,8 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         plant = sup.spawn("plant", base + ["plant", str(cfg.path), "--transport", opts.transport,
                                            "--clock", opts.clock, "--out", str(out_dir),
                                            "--no-plots", "--no-summary", *plant_link]
-                          + plant_common + ([] if opts.progress else ["--no-progress"]),
+                          + plant_common + ([] if opts.progress else ["--no-progress"])
+                          + live_argv(opts),
                           cpus=plant_cpus,
                           stdout=subprocess.PIPE, env=plant_env)
         _read_ready_line(plant, cfg.transport.start_timeout_s)
@@ -262,7 +271,8 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
                                                  "--transport", opts.transport,
                                                  *agent_link, *agent_files.get(j.name, []),
                                                  "--checkpoint-dir",
-                                                 str(out_dir / "checkpoints")] + common,
+                                                 str(out_dir / "checkpoints")] + common
+                      + (["--live-params"] if live_argv(opts) else []),
                       env=agent_env, cpus=cpus)
         (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         while True:

@@ -1,9 +1,10 @@
 """Zenoh ports of the plant and of one joint agent (the I/O shell around the codecs).
 
 Key expressions (``bus.zenoh.session.key``): ``apac/<robot>/<joint>/{state,cmd,info,ready}``,
-``apac/<robot>/control`` and ``apac/<robot>/run`` (the plant's run info); every agent holds a
-liveliness token ``apac/<robot>/<joint>/agent/<mode>`` while it runs (``apac ls`` lists them).
-Agent k declares subscribers on *its own* joint's keys only.
+``apac/<robot>/control`` and ``apac/<robot>/run`` (the plant's run info), and with ``--live``
+``apac/<robot>/<joint>/param`` (plant -> that joint's agent: a live gain change); every
+agent holds a liveliness token ``apac/<robot>/<joint>/agent/<mode>`` while it runs (``apac
+ls`` lists them). Agent k declares subscribers on *its own* joint's keys only.
 
 Zenoh delivers samples on its own threads; the callbacks here only put the raw payload on a
 ``queue.SimpleQueue``. Decoding, validation and every decision happen on the owner's thread, so
@@ -29,6 +30,7 @@ from contract.messages import (
     ControlMsg,
     DriveCapabilities,
     MessageError,
+    ParamMsg,
     ReadyMsg,
     RunInfoMsg,
     StateMsg,
@@ -226,6 +228,17 @@ class ZenohPlantPort(_ZenohPort):
         """Broadcast start / stop to every agent."""
         self._control_pub.put(ControlMsg(kind, reason).encode())
 
+    def send_param(self, k: int, msg: ParamMsg) -> None:
+        """Send joint k's live gain change on ``apac/<robot>/<k>/param`` (``apac run
+        --live``), with joint k's session token as its attachment: only k's agent may
+        subscribe to that key (ACL), and it drops a change without its own token."""
+        pubs: dict[int, zenoh.Publisher] = self.__dict__.setdefault("_param_pubs", {})
+        pub = pubs.get(k)
+        if pub is None:  # declared on first use: a run without --live declares nothing
+            pub = pubs[k] = _publisher(self.session, key(self.robot, self.joints[k], "param"))
+        token = self.bound[k]
+        pub.put(msg.encode(), attachment=token)
+
 
 
 class ZenohAgentPort(_ZenohPort):
@@ -314,4 +327,32 @@ class ZenohAgentPort(_ZenohPort):
     def send_command(self, msg: CommandMsg) -> None:
         """Send this joint's command."""
         self._cmd_pub.put(msg.encode(), attachment=self.token)
+
+    def on_param(self, handler: Callable[[ParamMsg], Any]) -> None:
+        """Subscribe to this joint's live gain changes (``apac/<robot>/<joint>/param``,
+        ``apac agent --live-params``; call it before the first ready so that no change of the
+        run is missed). ``handler(msg)`` runs on the bus thread for each valid change that
+        carries this agent's session token (the plant sends the joint's bound token); one
+        without it is counted ``forged_param``, a malformed one ``malformed_param``, one for
+        another joint ``wrong_joint_param``, and dropped."""
+        k = key(self.robot, self.joint, "param")
+        dropped = self.dropped
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            att = sample.attachment
+            if att is None or att.to_bytes() != self.token:
+                dropped["forged_param"] += 1
+                return
+            try:
+                msg = ParamMsg.decode(sample.payload.to_bytes())
+            except MessageError:
+                dropped["malformed_param"] += 1
+                return
+            if msg.joint != self.joint:
+                dropped["wrong_joint_param"] += 1
+                return
+            handler(msg)
+
+        self.subscribed_keys.append(k)
+        self._subs.append(self.session.declare_subscriber(k, on_sample))
 

@@ -6,7 +6,8 @@ by default; every agent is a *client* of the plant with its own user and passwor
 lets agent k (user ``agent-<k>``):
 
 - put on ``apac/<robot>/<k>/{cmd,ready,clear_fault}`` only;
-- subscribe to its own ``state`` and to ``apac/<robot>/control``;
+- subscribe to its own ``state``, its own ``param`` (``--live`` gain changes, put by the plant
+  only) and to ``apac/<robot>/control``;
 - query its own ``info`` and the run info ``apac/<robot>/run``;
 - hold its liveliness token ``apac/<robot>/<k>/agent/<mode>``.
 
@@ -61,14 +62,15 @@ def direct_acl(robot: str, joints: list[str]) -> dict[str, Any]:
     for j in joints:
         a = agent_user(j)
         k = {kind: key(robot, j, kind)
-             for kind in ("state", "cmd", "info", "ready", "clear_fault", "agent")}
+             for kind in ("state", "cmd", "info", "ready", "clear_fault", "agent", "param")}
         inputs = [k["cmd"], k["ready"], k["clear_fault"]]
+        outputs = [k["state"], control, k["param"]]  # param: --live gain changes
         mine = [
             _rule(f"{a}/put", "ingress", ["put"], inputs),
-            _rule(f"{a}/subscribe", "ingress", ["declare_subscriber"], [k["state"], control]),
+            _rule(f"{a}/subscribe", "ingress", ["declare_subscriber"], outputs),
             _rule(f"{a}/query", "ingress", ["query"], [k["info"], run]),
             _rule(f"{a}/token", "ingress", ["liveliness_token"], [f"{k['agent']}/*"]),
-            _rule(f"to-{a}/put", "egress", ["put"], [k["state"], control]),
+            _rule(f"to-{a}/put", "egress", ["put"], outputs),
             _rule(f"to-{a}/reply", "egress", ["reply"], [k["info"], run]),
             _rule(f"to-{a}/subscribers", "egress", ["declare_subscriber"], inputs),
             _rule(f"to-{a}/queryables", "egress", ["declare_queryable"], [k["info"], run]),

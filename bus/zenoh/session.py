@@ -54,7 +54,7 @@ __all__ = [
 SESSION_KINDS = ("peer", "client", "router")
 """Zenoh session modes."""
 
-JOINT_KINDS = ("state", "cmd", "info", "ready", "clear_fault", "agent")
+JOINT_KINDS = ("state", "cmd", "info", "ready", "clear_fault", "agent", "param")
 """Last chunk of the per-joint key expressions."""
 
 _CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 250, "period_increase_factor": 2}
@@ -404,7 +404,7 @@ def key(robot: str, joint: str, kind: str) -> str:
     joint : str
         Joint name, or ``"*"`` for every joint (subscriptions, e.g. the plant's
         ``apac/<robot>/*/cmd``).
-    kind : {"state", "cmd", "info", "ready", "clear_fault", "agent"}
+    kind : {"state", "cmd", "info", "ready", "clear_fault", "agent", "param"}
         The channel.
 
     Returns
