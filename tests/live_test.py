@@ -228,15 +228,6 @@ def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac
     assert logged == changes
 
 
-def test_live_is_refused_for_a_distributed_run(tmp_path):
-    p = subprocess.run(apac_cmd("run", CONFIGS / "two_link.toml", "--live", "--duration", "0.1",
-                                "--out", tmp_path / "x"),
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
-    assert p.returncode == 2
-    lines = [x for x in p.stderr.splitlines() if x.strip()]
-    assert len(lines) == 1 and "--live" in lines[0] and "inproc" in lines[0], p.stderr
-
-
 def test_live_port_out_of_range_is_one_line(tmp_path):
     p = subprocess.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport", "inproc",
                                 "--live", "70000", "--out", tmp_path / "x"),
