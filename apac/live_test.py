@@ -50,3 +50,107 @@ def test_a_bad_schedule_entry_is_one_line(tmp_path, entry):
 def test_an_unreadable_schedule_is_one_line(tmp_path):
     with pytest.raises(LiveError, match="cannot read it as JSON"):
         load_param_schedule(tmp_path / "missing.json", JOINTS, 100)
+
+
+class _Recorder:
+    flush_cycles = 100
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.param_changes: list[dict] = []
+        self.flushed = 0
+
+    def record(self, q, qdot, current, command, fault, autoflush=True) -> None:
+        self.count += 1
+
+    def pending(self) -> int:
+        return 0
+
+    def flush(self, max_cycles=None) -> None:
+        self.flushed += 1
+
+    def record_param(self, change: dict) -> None:
+        self.param_changes.append(change)
+
+
+class _Port:
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def send_param(self, k, msg) -> None:
+        self.sent.append((k, msg))
+
+
+class _Server:
+    """What PlantLive uses of a LiveServer (the server's thread is the test)."""
+
+    every = 4
+    rejected: list = []
+
+    def __init__(self) -> None:
+        self._queue: list = []
+        self.published: list[int] = []
+        self.values_published = 0
+
+    def take_timed(self):
+        out, self._queue = self._queue, []
+        return out
+
+    def publish(self, c, *data) -> None:
+        self.published.append(c)
+
+    def publish_values(self) -> None:
+        self.values_published += 1
+
+    def close(self) -> None:
+        pass
+
+
+class _Ref:
+    def sample(self, t):
+        return (0.0, 0.0, 0.0)
+
+
+def test_plant_live_tags_a_change_three_cycles_ahead_and_logs_it_on_the_flushing_thread():
+    from apac.live import PlantLive
+
+    rec, port, server = _Recorder(), _Port(), _Server()
+    live = PlantLive(rec, port, JOINTS, [_Ref(), _Ref()], 20, 0.001, server)
+    row = ([0.0, 0.0],) * 4 + ([0, 0],)
+
+    for _ in range(6):
+        live.record(*row)
+    server._queue.append((0, "K", 200.0, 0.0))  # requested while cycle 6 runs
+    live.record(*row)  # cycle 6 closes: the change is tagged for cycle 9
+    [(k, msg)] = port.sent
+    assert (k, msg.cycle, msg.joint, msg.name, msg.value) == (0, 9, "joint1", "K", 200.0)
+    assert rec.param_changes == []  # not from the bus thread: from flush()
+    live.record(*row)
+    live.record(*row)
+    assert server.values_published == 0 and live.delays_s == []
+    live.record(*row)  # cycle 9 closes: its commands (the new K) are in
+    assert server.values_published == 1 and [d["cycle"] for d in live.delays_s] == [9]
+    live.flush()
+    assert rec.param_changes == [{"cycle": 9, "joint": "joint1", "name": "K", "value": 200.0}]
+    assert server.published == [0, 4, 8]
+    for _ in range(7):
+        live.record(*row)  # up to cycle 16
+    server._queue.append((1, "Lambda", 5.0, 0.0))
+    live.record(*row)  # cycle 17 + 3 is past the run: left queued, never sent
+    assert len(port.sent) == 1 and server._queue
+    m = live.metrics()
+    assert m["param_changes"] == rec.param_changes and m["param_lead_cycles"] == 3
+
+
+def test_plant_live_sends_a_replay_before_the_start():
+    from apac.live import PlantLive
+
+    rec, port = _Recorder(), _Port()
+    live = PlantLive(rec, port, JOINTS, [_Ref(), _Ref()], 100, 0.001, None,
+                     {50: [(1, "Lambda", 3.0)], 0: [(0, "K", 7.0), (1, "K", 8.0)]})
+    live.start()
+    assert [(k, m.cycle, m.name, m.value) for k, m in port.sent] == [
+        (0, 0, "K", 7.0), (1, 0, "K", 8.0), (1, 50, "Lambda", 3.0)]
+    live.close()
+    assert [c["cycle"] for c in rec.param_changes] == [0, 0, 50]
+    assert "live_rejected" not in live.metrics()

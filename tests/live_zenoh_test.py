@@ -81,7 +81,8 @@ def test_a_change_reaches_its_joints_agent_only_under_the_acl(tmp_path, monkeypa
         for a in agents:
             assert a.query_capabilities(10.0) is not None
         _open_pubs(plant, agents)
-        assert len(_collect(got["joint1"], 1, 5.0)) == 1 and len(_collect(got["joint2"], 1, 5.0)) == 1
+        assert len(_collect(got["joint1"], 1, 5.0)) == 1
+        assert len(_collect(got["joint2"], 1, 5.0)) == 1
         time.sleep(0.2)
         forger.put(key("two_link", "joint1", "param"),
                    ParamMsg(7, "joint1", "K", 99.0).encode(),
