@@ -14,9 +14,14 @@ thread; the run takes the queue between two cycles (:meth:`LiveServer.take_chang
 it to the joint's law (``APACJointController.set_gains``) before that cycle's command, and logs
 it with its cycle (``/apac/params`` in the MCAP, ``param_changes`` in metrics.json).
 
-The run is paced to real time while it is live (a viewer watches it; the lockstep arithmetic
-does not depend on wall time, so the numbers are those of the unpaced run until the first
-change).
+In a distributed run (``--transport zenoh``) the plant process serves: :class:`PlantLive`
+stands in for its recorder, tags each change for cycle c + :data:`PARAM_LEAD_CYCLES`, logs it
+with that cycle and forwards it to that joint's agent only (``apac/<robot>/<joint>/param``,
+``joint_agent.live.LiveGains`` applies it before that cycle's command).
+
+The run is paced to (at most) real time while it is live (a viewer watches it; the lockstep
+arithmetic does not depend on wall time, so the numbers are those of the unpaced run until the
+first change).
 """
 
 from __future__ import annotations
