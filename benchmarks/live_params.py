@@ -14,6 +14,7 @@ Then it replays the run's log (``--params-from``) over Zenoh and in process and 
 of each beside the live run's (equal to the last bit, or it says so).
 
     python benchmarks/live_params.py [--config configs/two_link.toml] [--duration 4]
+        [--clock realtime]
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "two_link.toml"))
     ap.add_argument("--duration", type=float, default=4.0)
+    ap.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                    help="realtime: no replay (a real-time run is not reproducible)")
     args = ap.parse_args()
     cfg = load_config(args.config, duration_s=args.duration)
     K0 = cfg.joints[0].apac.K
@@ -51,7 +54,7 @@ def main() -> None:
     out = tmp / "live"
     proc = subprocess.Popen(apac("run", args.config, "--transport", "zenoh", "--duration",
                                  args.duration, "--live", port, "--out", out, "--no-plots",
-                                 "--no-progress"),
+                                 "--no-progress", "--clock", args.clock),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     client_delays = []
     try:
@@ -77,7 +80,7 @@ def main() -> None:
         sys.exit(f"the live run failed ({proc.returncode}):\n{err}")
     m = json.loads((out / "metrics.json").read_text())
     applied = [int(x) for x in re.findall(r"apac agent joint1: K = \S+ from cycle (\d+)", err)]
-    print(f"{cfg.robot} over zenoh/lockstep, --live, {m['cycles']} cycles of "
+    print(f"{cfg.robot} over zenoh/{args.clock}, --live, {m['cycles']} cycles of "
           f"{1e3 * cfg.control_period_s:g} ms, lead {m['param_lead_cycles']} cycles")
     for ch, d, a, cd in zip(m["param_changes"], m["param_apply_delay_s"], applied,
                             client_delays, strict=True):
@@ -85,7 +88,7 @@ def main() -> None:
               f"agent applied at cycle {a}; request -> cycle closed {1e3 * d['delay_s']:.1f} "
               f"ms (plant), setParameters -> parameterValues {1e3 * cd:.1f} ms (client)")
     print(f"  live rms error [rad]: {m['rms_error_rad']}")
-    for transport in ("zenoh", "inproc"):
+    for transport in ("zenoh", "inproc") if args.clock == "lockstep" else ():
         replay = tmp / f"replay-{transport}"
         subprocess.run(apac("run", args.config, "--transport", transport, "--duration",
                             args.duration, "--params-from", out / "metrics.json", "--out",
