@@ -367,6 +367,10 @@ def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
     if opts.external is not None:
         raise UsageError(f"{flag}: not with --external")
     _param_schedule(cfg, opts)
+    if opts.live_port is not None:
+        from .live import check_live_port
+
+        check_live_port(opts.live_port)
 
 
 def cmd_run(opts: Options) -> int:

@@ -79,6 +79,24 @@ class ParamChange:
                 "value": self.value}
 
 
+def check_live_port(port: int) -> None:
+    """Refuse, before a distributed run starts anything, a ``--live`` the plant could not serve:
+    the extra missing, or ``127.0.0.1:port`` taken (one line, exit 2; 0 = any free port)."""
+    import importlib.util
+    import socket
+
+    if importlib.util.find_spec("foxglove") is None:
+        raise LiveError("--live: needs the foxglove-sdk extra (pip install 'apac-bus[live]')")
+    if port == 0:
+        return
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((LIVE_HOST, port))
+        except OSError as exc:
+            raise LiveError(f"--live = {port}: cannot serve on {LIVE_HOST}:{port} "
+                            f"({exc.strerror or exc})") from exc
+
+
 def parse_param_name(name: str, joints: list[str]) -> tuple[int, str] | None:
     """``"<joint>/K"`` -> (joint index, ``"K"``); None for any other name."""
     joint, _, gain = name.rpartition("/")

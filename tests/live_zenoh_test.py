@@ -267,3 +267,19 @@ def test_live_over_can_or_with_pd_is_one_line(tmp_path, args, what):
     lines = [x for x in p.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and "--live" in lines[0] and what in lines[0], p.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_live_on_a_taken_port_is_one_line_before_anything_starts(tmp_path):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        p = subprocess.run(apac_cmd("run", CONFIGS / "two_link.toml", "--live", port,
+                                    "--duration", "0.1", "--out", tmp_path / "x"),
+                           capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert p.returncode == 2
+    lines = [x for x in p.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and f"--live = {port}: cannot serve on 127.0.0.1:{port}" in lines[0]
+    assert not (tmp_path / "x").exists()

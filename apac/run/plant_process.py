@@ -25,7 +25,7 @@ from plant_sim.server import BusStats, PlantRunError, serve_plant, wait_ready
 
 from ..build import build_model, build_plant, realtime_bus_warnings, sampled_data_warnings
 from ..config import RunConfig
-from ..live import PARAM_LEAD_CYCLES, PlantLive
+from ..live import PARAM_LEAD_CYCLES, REALTIME_LEAD_S, LiveServer, PlantLive
 from ..metrics import build_metrics, bus_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder, mcap_extras
 from ..verdict import exit_code
@@ -71,29 +71,34 @@ def _live_check(cfg: RunConfig, opts: Options) -> dict[int, list[tuple[int, str,
     return load_param_schedule(opts.params_from, cfg.joint_names, cfg.cycles)
 
 
-def open_plant_live(cfg: RunConfig, opts: Options, port: PlantPort, recorder: RunRecorder,
-                    refs: list[Any], modes: list[str],
-                    schedule: dict[int, list[tuple[int, str, float]]] | None) -> PlantLive:
-    """The live side of this plant (``apac.live.PlantLive``): the Foxglove server on
-    ``--live``'s port (its gains are the config's APAC gains: ``apac run`` refuses ``--live``
-    with PD over a bus), the replay's changes sent."""
-    from ..live import REALTIME_LEAD_S, LiveServer
-
-    server = None
-    lead = PARAM_LEAD_CYCLES
+def _lead(cfg: RunConfig, opts: Options) -> int:
     if opts.clock == "realtime":
-        lead = max(lead, math.ceil(REALTIME_LEAD_S / cfg.control_period_s))
-    if opts.live_port is not None:
-        server = LiveServer(opts.live_port, cfg.robot, cfg.joint_names,
-                            [{"K": j.apac.K, "Lambda": j.apac.Lambda} for j in cfg.joints],
-                            cfg.control_period_s,
-                            mcap_extras(cfg, modes, opts.controller, opts.transport, opts.clock),
-                            pace=opts.clock == "lockstep")
-        _warn(f"live: Foxglove WebSocket on ws://127.0.0.1:{server.port} ("
-              + ("paced to real time; " if opts.clock == "lockstep" else "")
-              + f"gain changes take effect {lead} cycles after the plant takes them)")
+        return max(PARAM_LEAD_CYCLES, math.ceil(REALTIME_LEAD_S / cfg.control_period_s))
+    return PARAM_LEAD_CYCLES
+
+
+def open_live_server(cfg: RunConfig, opts: Options, modes: list[str]) -> LiveServer | None:
+    """``--live``: the Foxglove server of this plant (its gains are the config's APAC gains:
+    ``apac run`` refuses ``--live`` with PD over a bus)."""
+    if opts.live_port is None:
+        return None
+    server = LiveServer(opts.live_port, cfg.robot, cfg.joint_names,
+                        [{"K": j.apac.K, "Lambda": j.apac.Lambda} for j in cfg.joints],
+                        cfg.control_period_s,
+                        mcap_extras(cfg, modes, opts.controller, opts.transport, opts.clock),
+                        pace=opts.clock == "lockstep")
+    _warn(f"live: Foxglove WebSocket on ws://127.0.0.1:{server.port} ("
+          + ("paced to at most real time; " if opts.clock == "lockstep" else "")
+          + f"gain changes take effect {_lead(cfg, opts)} cycles after the plant takes them)")
+    return server
+
+
+def plant_live(cfg: RunConfig, opts: Options, port: PlantPort, recorder: RunRecorder,
+               refs: list[Any], server: LiveServer | None,
+               schedule: dict[int, list[tuple[int, str, float]]] | None) -> PlantLive:
+    """The live side of this plant (``apac.live.PlantLive``), the replay's changes sent."""
     live = PlantLive(recorder, port, cfg.joint_names, refs, cfg.cycles, cfg.control_period_s,
-                     server, schedule, lead)
+                     server, schedule, _lead(cfg, opts))
     live.start()
     return live
 
@@ -134,12 +139,14 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
             for line in realtime_bus_warnings(cfg, opts.transport):
                 _warn(line)
         refs = [j.make_reference() for j in cfg.joints]
+        server = open_live_server(cfg, opts, modes)  # before the telemetry: a port that
+        # cannot be served is refused input (exit 2), not a failed run
         recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles,
                                out / "telemetry.mcap", cfg.telemetry.flush_cycles,
                                mcap_extras(cfg, modes, opts.controller, opts.transport,
                                            opts.clock))
-        if opts.live_port is not None or schedule is not None:
-            live = open_plant_live(cfg, opts, port, recorder, refs, modes, schedule)
+        if server is not None or schedule is not None:
+            live = plant_live(cfg, opts, port, recorder, refs, server, schedule)
         t0 = time.perf_counter()
 
         def on_fault(k: int, p: Any) -> None:
