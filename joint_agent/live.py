@@ -36,8 +36,8 @@ class LiveGains:
     applied : list of (cycle, name, value)
         The changes applied, at the cycle they were applied at.
     dropped : Counter
-        ``late_param``: a change that arrived after its cycle (applied at the next cycle; the
-        run then differs from its log, which this counter says).
+        ``late_param``: a change applied after its cycle (it arrived after that cycle's
+        state; the run then differs from its log, which this counter says).
     """
 
     def __init__(self, core: JointAgentCore, log: Any = None) -> None:
@@ -47,7 +47,6 @@ class LiveGains:
         self._log = log
         self._lock = threading.Lock()
         self._pending: list[ParamMsg] = []
-        self._last_cycle = -1
         self.applied: list[tuple[int, str, float]] = []
         self.dropped: Counter = Counter()
 
@@ -57,8 +56,6 @@ class LiveGains:
     def push(self, msg: ParamMsg) -> None:
         """Queue ``msg`` (any thread: the port's param subscriber)."""
         with self._lock:
-            if msg.cycle <= self._last_cycle:
-                self.dropped["late_param"] += 1
             self._pending.append(msg)
             self._pending.sort(key=lambda m: m.cycle)  # stable: same-cycle order kept
 
@@ -66,7 +63,6 @@ class LiveGains:
         """The queued changes whose cycle is ``cycle`` or earlier (removed from the queue);
         ``cycle`` is the cycle about to be stepped."""
         with self._lock:
-            self._last_cycle = cycle
             if not self._pending or self._pending[0].cycle > cycle:
                 return []
             n = next((i for i, m in enumerate(self._pending) if m.cycle > cycle),
@@ -81,9 +77,9 @@ class LiveGains:
             for m in self.due(cycle):
                 self.core.controller.set_gains(**{m.name: m.value})
                 self.applied.append((cycle, m.name, m.value))
+                if m.cycle < cycle:  # it came after the state of its cycle
+                    self.dropped["late_param"] += 1
                 if self._log is not None:
                     self._log(f"apac agent {self.name}: {m.name} = {m.value:g} from cycle "
                               f"{cycle} (tagged {m.cycle})")
-        else:
-            self._last_cycle = cycle
         return self.core.step(cycle, q, qdot, current, fault, applied_cycle)

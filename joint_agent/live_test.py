@@ -59,7 +59,7 @@ def test_a_late_change_is_counted_and_applied_at_the_next_cycle():
     for c in range(5):
         live.step(c, 0.0, 0.0, None)
     live.push(ParamMsg(3, "j1", "K", 123.0))  # its cycle is past
-    assert dict(live.dropped) == {"late_param": 1}
-    assert core.controller.gains.K != 123.0
+    assert core.controller.gains.K != 123.0 and not live.dropped
     live.step(5, 0.0, 0.0, None)
     assert live.applied == [(5, "K", 123.0)] and core.controller.gains.K == 123.0
+    assert dict(live.dropped) == {"late_param": 1}
