@@ -25,6 +25,7 @@ ParamMsg   ``apac/<r>/<j>/param``   plant -> agent of joint j: a live gain, from
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
@@ -193,6 +194,48 @@ def _build(cls: type[_Codec], d: dict) -> Any:
     return obj
 
 
+_unpackb = msgpack.unpackb
+_f64 = struct.Struct(">d").pack
+_u8 = struct.Struct(">BB").pack
+_u16 = struct.Struct(">BH").pack
+_u32 = struct.Struct(">BI").pack
+_u64 = struct.Struct(">BQ").pack
+_FIXINT = tuple(bytes((i,)) for i in range(128))
+
+
+def _uint(x: int) -> bytes:
+    """msgpack's own (smallest) form of an int in [0, 2**64), as ``msgpack.packb`` writes it."""
+    if x < 128:
+        return _FIXINT[x]
+    if x < 0x100:
+        return _u8(0xCC, x)
+    if x < 0x10000:
+        return _u16(0xCD, x)
+    if x < 0x100000000:
+        return _u32(0xCE, x)
+    return _u64(0xCF, x)
+
+
+def _key(name: str) -> bytes:
+    return msgpack.packb(name)
+
+
+# the hot-path encoders below write the very bytes msgpack.packb writes for the message's map
+# (keys in field order, ints in their smallest form, floats as float64): the cycle's state and
+# command are encoded every cycle, and a packb of a dict costs a Packer and a dict each time
+_STATE_HEAD = b"\x88" + _key("v") + _uint(SCHEMA_VERSION) + _key("cycle")
+_STATE_T = _key("t") + b"\xcb"
+_STATE_Q = _key("q") + b"\xcb"
+_STATE_QDOT = _key("qdot") + b"\xcb"
+_STATE_CURRENT = _key("current")
+_STATE_FAULT = _key("fault")
+_STATE_APPLIED = _key("applied_cycle")
+_NIL = b"\xc0"
+_F64 = b"\xcb"
+_COMMAND_HEAD = b"\x84" + _key("v") + _uint(SCHEMA_VERSION) + _key("cycle")
+_COMMAND_MODE = {m: _key("mode") + _key(m) + _key("value") + b"\xcb" for m in MODES}
+
+
 class _Codec:
     """Shared ``decode`` for the message dataclasses (keys -> instance -> validation)."""
 
@@ -332,6 +375,37 @@ class StateMsg(_Codec):
         MessageError
             On any malformed payload or field.
         """
+        # fast path (the agent's hot path): a bytes payload of a full, well-typed map is
+        # accepted by exactly the checks of __post_init__'s fast path; anything else takes
+        # the full decoder below, which gives the precise one-line error
+        if type(data) is bytes:
+            try:
+                d = _unpackb(data)
+                if type(d) is dict and len(d) == 8:
+                    v, c, t, q, qd = d["v"], d["cycle"], d["t"], d["q"], d["qdot"]
+                    i, f, a = d["current"], d["fault"], d["applied_cycle"]
+                    if (
+                        type(v) is int
+                        and v == SCHEMA_VERSION
+                        and type(c) is int
+                        and type(t) is float
+                        and type(q) is float
+                        and type(qd) is float
+                        and type(f) is int
+                        and 0 <= c < _U64
+                        and t >= 0.0
+                        and t - t == 0.0
+                        and q - q == 0.0
+                        and qd - qd == 0.0
+                        and 0 <= f <= FAULT_MASK
+                        and (i is None or (type(i) is float and i - i == 0.0))
+                        and (a is None or (type(a) is int and 0 <= a < _U64))
+                    ):
+                        obj: StateMsg = _new(cls)
+                        _set_state(obj, c, t, q, qd, i, f, a)
+                        return obj
+            except Exception:  # noqa: BLE001, S110 - the full decoder below says what is wrong
+                pass
         d = _unpack("StateMsg", data)
         if "current" not in d:
             d["current"] = None
@@ -349,18 +423,16 @@ class StateMsg(_Codec):
         bytes
             The payload.
         """
-        return msgpack.packb(
-            {
-                "v": SCHEMA_VERSION,
-                "cycle": self.cycle,
-                "t": self.t,
-                "q": self.q,
-                "qdot": self.qdot,
-                "current": self.current,
-                "fault": self.fault,
-                "applied_cycle": self.applied_cycle,
-            }
-        )
+        # = msgpack.packb({"v": 1, "cycle": ..., "applied_cycle": ...}), byte for byte
+        # (contract/messages_test.py), without a dict and a Packer per call
+        i, a = self.current, self.applied_cycle
+        return b"".join((
+            _STATE_HEAD, _uint(self.cycle),
+            _STATE_T, _f64(self.t), _STATE_Q, _f64(self.q), _STATE_QDOT, _f64(self.qdot),
+            _STATE_CURRENT, _NIL if i is None else _F64 + _f64(i),
+            _STATE_FAULT, _uint(self.fault),
+            _STATE_APPLIED, _NIL if a is None else _uint(a),
+        ))
 
 
 @dataclass(frozen=True, slots=True)
@@ -413,9 +485,51 @@ class CommandMsg(_Codec):
         bytes
             The payload.
         """
-        return msgpack.packb(
-            {"v": SCHEMA_VERSION, "cycle": self.cycle, "mode": self.mode, "value": self.value}
-        )
+        # = msgpack.packb({"v": 1, "cycle": ..., "mode": ..., "value": ...}), byte for byte
+        return _COMMAND_HEAD + _uint(self.cycle) + _COMMAND_MODE[self.mode] + _f64(self.value)
+
+    @classmethod
+    def decode(cls, data: bytes) -> CommandMsg:
+        """Decode and validate a command payload (see :meth:`_Codec.decode`).
+
+        Parameters
+        ----------
+        data : bytes
+            The msgpack payload.
+
+        Returns
+        -------
+        CommandMsg
+            The decoded message.
+
+        Raises
+        ------
+        MessageError
+            On any malformed payload or field.
+        """
+        # fast path (the plant's hot path), as in StateMsg.decode
+        if type(data) is bytes:
+            try:
+                d = _unpackb(data)
+                if type(d) is dict and len(d) == 4:
+                    v, c, m, x = d["v"], d["cycle"], d["mode"], d["value"]
+                    if (
+                        type(v) is int
+                        and v == SCHEMA_VERSION
+                        and type(c) is int
+                        and type(x) is float
+                        and type(m) is str
+                        and 0 <= c < _U64
+                        and x - x == 0.0
+                        and m in MODES
+                    ):
+                        obj: CommandMsg = _new(cls)
+                        _set_command(obj, c, m, x)
+                        return obj
+            except Exception:  # noqa: BLE001, S110 - the full decoder below says what is wrong
+                pass
+        # (no zero-argument super() in a slots dataclass: the decorator makes a new class)
+        return _Codec.decode.__func__(cls, data)  # type: ignore[attr-defined]
 
 
 _INFO_FIELDS = (
@@ -786,3 +900,29 @@ for _cls in MESSAGE_TYPES:
     _cls._SETTERS = tuple((f.name, _cls.__dict__[f.name].__set__) for f in fields(_cls))
     assert _cls._KEYS == frozenset(("v", *(f.name for f in fields(_cls))))
 del _cls
+
+
+_S = {n: StateMsg.__dict__[n].__set__ for n in StateMsg._KEYS - {"v"}}
+_C = {n: CommandMsg.__dict__[n].__set__ for n in CommandMsg._KEYS - {"v"}}
+_s_cycle, _s_t, _s_q, _s_qdot = _S["cycle"], _S["t"], _S["q"], _S["qdot"]
+_s_current, _s_fault, _s_applied = _S["current"], _S["fault"], _S["applied_cycle"]
+_c_cycle, _c_mode, _c_value = _C["cycle"], _C["mode"], _C["value"]
+
+
+def _set_state(obj: StateMsg, c: int, t: float, q: float, qd: float, i: float | None,
+               f: int, a: int | None) -> None:
+    """Set the slots of a decoded, already checked state (no __init__, no __post_init__)."""
+    _s_cycle(obj, c)
+    _s_t(obj, t)
+    _s_q(obj, q)
+    _s_qdot(obj, qd)
+    _s_current(obj, i)
+    _s_fault(obj, f)
+    _s_applied(obj, a)
+
+
+def _set_command(obj: CommandMsg, c: int, m: str, x: float) -> None:
+    """Set the slots of a decoded, already checked command."""
+    _c_cycle(obj, c)
+    _c_mode(obj, m)
+    _c_value(obj, x)

@@ -25,17 +25,41 @@ if TYPE_CHECKING:
     from .core import JointAgentCore
 
 
+_clock_ns = time.perf_counter_ns
+
+
 class AgentRunError(RunError):
     """The agent cannot go on (one-line message)."""
 
 
+WORK_SAMPLES = 1 << 20
+"""At most this many per-cycle work times are kept (the first ones: 8 MB of ints)."""
+
+
 @dataclass
 class AgentStats:
-    """What the agent counted."""
+    """What the agent counted.
+
+    ``work_ns`` holds the agent's own work of each cycle it answered, in ns: from the
+    state's arrival in the handler to the return of its command's send (decode, checks, law,
+    encode, put), measured in this process (the first :data:`WORK_SAMPLES` cycles)."""
 
     commands: int = 0
     dropped: Counter = field(default_factory=Counter)
     last_cycle: int = -1
+    work_ns: list = field(default_factory=list)
+
+    def work_summary(self, warmup: int = 100) -> dict[str, Any]:
+        """p50 / p90 / p99 / max of the own work per cycle in us, after ``warmup`` cycles."""
+        w = sorted(self.work_ns[warmup:] if len(self.work_ns) > warmup else self.work_ns)
+        if not w:
+            return {"cycles": 0}
+
+        def pct(p: float) -> float:
+            return w[min(len(w) - 1, int(round(p / 100 * (len(w) - 1))))] / 1e3
+
+        return {"cycles": len(w), "warmup": min(warmup, len(self.work_ns)),
+                "p50_us": pct(50), "p90_us": pct(90), "p99_us": pct(99), "max_us": w[-1] / 1e3}
 
 
 class StateHandler:
@@ -68,6 +92,7 @@ class StateHandler:
     def __call__(self, payload: bytes | StateMsg) -> None:
         """Handle one state: msgpack bytes (Zenoh) or a ``StateMsg`` (CAN ports assemble it
         from the cycle's frames)."""
+        t0 = _clock_ns()
         stats = self.stats
         with self.lock:
             now = time.monotonic()
@@ -95,6 +120,9 @@ class StateHandler:
                 return
             self.port.send_command(CommandMsg(st.cycle, self.mode, value))
             stats.commands += 1
+            work = stats.work_ns
+            if len(work) < WORK_SAMPLES:
+                work.append(_clock_ns() - t0)
             if self.on_cycle is not None:
                 self.on_cycle(st.cycle)
 

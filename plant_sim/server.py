@@ -384,13 +384,18 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
     errors: list[BaseException] = []
     stop_requested = [False]
 
+    flush_at = recorder.flush_cycles
+
     def advance(complete: bool) -> None:  # with `lock` held
         run.finish(complete, deadline_miss=False)
         if run.finished or stop_requested[0]:
             done_some.set()
             return
         run.begin(run.c + 1)
-        done_some.set()
+        # wake this thread only when there is telemetry to write (a wake-up per cycle costs
+        # the bus thread a GIL hand-off inside the next cycle's window); it polls anyway
+        if recorder.pending() >= flush_at:
+            done_some.set()
 
     def on_complete(cycle: int) -> None:  # bus thread: cycle's last command is in
         with lock:
@@ -410,9 +415,12 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
         run.begin(0)
     tolerate = opts.on_missing == "hold"
     feed = _ProgressFeed(progress, recorder)
+    c_seen = -1
     while True:
-        progressed = done_some.wait(min(opts.cycle_timeout_s, 0.1))
+        done_some.wait(min(opts.cycle_timeout_s, 0.1))
         done_some.clear()
+        progressed = run.c != c_seen  # a cycle was done since the last look
+        c_seen = run.c
         feed()
         if errors:
             raise errors[0]

@@ -7,20 +7,23 @@ checkpoint and re-arms its drive, and runs the joint's law until the plant says 
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import sys
+from pathlib import Path
 
 import msgpack
 
 from bus import registry
 from bus.errors import BusConfigError
 from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
-from joint_agent.agent import AgentRunError, run_agent
+from joint_agent.agent import AgentRunError, AgentStats, run_agent
 from joint_agent.checkpoint import checkpoint_path, read_checkpoint, write_checkpoint
 
 from ..build import build_agent_core
 from ..config import ConfigError, RunConfig
-from .common import StopFlag
+from .common import LOCK_ENV, StopFlag
 from .options import Options
 
 
@@ -38,6 +41,19 @@ def _check_run(cfg: RunConfig, port: object) -> None:
             f"{cfg.robot!r} (pid {info.pid}) runs {info.duration_s:g} s of "
             f"{1e3 * info.control_period_s:g} ms ({info.cycles} cycles); give the agent the "
             f"plant's --duration and --control-period")
+
+
+def _write_stats(joint: str, stats: AgentStats) -> None:
+    """Under ``apac run`` (the run folder in ``$APAC_OUT_LOCKED``): write
+    ``agent-<joint>.json`` there, with the agent's counts and its own work per cycle (us,
+    measured in this process: benchmarks/lockstep_latency.py prints it)."""
+    folder = os.environ.get(LOCK_ENV)
+    if not folder:
+        return
+    record = {"joint": joint, "commands": stats.commands, "dropped": dict(stats.dropped),
+              "last_cycle": stats.last_cycle, "work": stats.work_summary()}
+    with contextlib.suppress(OSError):
+        (Path(folder) / f"agent-{joint}.json").write_text(json.dumps(record) + "\n")
 
 
 def agent_main(cfg: RunConfig, opts: Options) -> int:
@@ -88,4 +104,5 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
         port.close()
     if stats.dropped:
         print(f"apac agent {joint.name}: dropped {dict(stats.dropped)}", file=sys.stderr)
+    _write_stats(joint.name, stats)
     return EXIT_INTERRUPTED if stop.signum else 0
