@@ -22,10 +22,13 @@ makes each echo spin that long before answering (a stand-in for the control law)
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -57,9 +60,12 @@ def _publisher(session, key: str):
                                      express=True)
 
 
-def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: float) -> int:
+def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: float,
+               own_file: str = "") -> int:
     parent = os.getppid()
     done = threading.Event()
+    own: list[int] = []  # the echo's own time per cycle: callback entry -> put returned [ns]
+    clock = time.perf_counter_ns
     with zenoh.open(zenoh_config("peer", connect=[ep], low_latency=low_latency)) as s:
         pub = _publisher(s, _key(k, "cmd"))
         if not wait_for_matching(pub, timeout=timeout_s):  # the plant hears us first
@@ -67,11 +73,13 @@ def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: fl
         put, work = pub.put, work_us * 1e-6
 
         def echo(sample) -> None:
+            t0 = clock()
             if work:
                 end = time.perf_counter() + work
                 while time.perf_counter() < end:
                     pass
             put(sample.payload)
+            own.append(clock() - t0)
 
         s.declare_subscriber(_key(k, "state"), echo)
         s.declare_subscriber(STOP_KEY, lambda _s: done.set())
@@ -79,6 +87,8 @@ def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: fl
         while not done.wait(0.05):
             if time.monotonic() > end or os.getppid() != parent:
                 return 3
+    if own_file:
+        Path(own_file).write_text(json.dumps(own))
     return 0
 
 
@@ -156,11 +166,14 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
 
         for k in range(n):
             session.declare_subscriber(_key(k, "cmd"), on_echo)
+        own_dir = tempfile.mkdtemp(prefix="fanout-own-")
+        own_files = [str(Path(own_dir) / f"echo{k}.json") for k in range(n)]
         for k in range(n):
             cpu = {cpus[k % len(cpus)]}
             procs.append(subprocess.Popen(
                 [sys.executable, str(Path(__file__).resolve()), "--echo", ep, str(k),
-                 "1" if low_latency else "0", str(work_us), str(timeout_s)], cwd=REPO,
+                 "1" if low_latency else "0", str(work_us), str(timeout_s), own_files[k]],
+                cwd=REPO,
                 preexec_fn=(lambda cpu=cpu: os.sched_setaffinity(0, cpu)) if spread else None))
         deadline = time.monotonic() + timeout_s
         for p in pubs:
@@ -186,9 +199,19 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         session.close()
         os.sched_setaffinity(0, saved)
     us = sorted(x / 1000.0 for x in lat_ns[warmup:])
+    own_us: list[float] = []
+    for f in own_files:
+        with contextlib.suppress(OSError, ValueError):
+            own_us += [x / 1000.0 for x in json.loads(Path(f).read_text())[warmup:]]
+            os.unlink(f)
+    with contextlib.suppress(OSError):
+        os.rmdir(own_dir)
+    own_us.sort()
+    own = ({"echo_own_p50_us": _percentile(own_us, 50), "echo_own_p99_us": _percentile(own_us, 99)}
+           if own_us else {})
     return {"n": n, "p50_us": _percentile(us, 50), "p99_us": _percentile(us, 99),
             "max_us": us[-1], "cycles": cycles, "spread": spread,
-            "low_latency": low_latency, "work_us": work_us, "rate_hz": rate_hz, **paced}
+            "low_latency": low_latency, "work_us": work_us, "rate_hz": rate_hz, **paced, **own}
 
 
 def _paced(total, warmup, Tc, lock, st, done, start_cycle, lat_ns) -> dict:
@@ -226,7 +249,8 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--echo"]:
         ep, k, ll, work, timeout = argv[1:6]
-        return _echo_main(ep, int(k), ll == "1", float(work), float(timeout))
+        return _echo_main(ep, int(k), ll == "1", float(work), float(timeout),
+                          argv[6] if len(argv) > 6 else "")
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, action="append", help="echo processes (repeatable)")
     ap.add_argument("--cycles", type=int, default=3000)
@@ -243,6 +267,9 @@ def main(argv=None) -> int:
         if n == 1:
             base = r["p50_us"]
         text = row(f"fan-out to {n} echo process(es)", r, base)
+        if "echo_own_p50_us" in r:
+            text += (f"  echo's own time (callback -> put returned) p50 "
+                     f"{r['echo_own_p50_us']:.1f} p99 {r['echo_own_p99_us']:.1f} us")
         if args.rate:
             text += (f"  at {args.rate:g} Hz: {r['deadline_misses']} deadline misses of "
                      f"{args.cycles} ({100 * r['deadline_misses'] / args.cycles:.2f} %), "

@@ -512,3 +512,42 @@ def test_param_msg_round_trips_and_refuses_what_no_law_takes():
         with pytest.raises(MessageError, match=f"^ParamMsg.{field}: ") as e:
             ParamMsg(**args)
         assert "\n" not in str(e.value)
+
+
+_INT_EDGES = [0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**64 - 1]
+
+
+@pytest.mark.parametrize("c", _INT_EDGES)
+def test_hot_path_encoders_write_packb_bytes(c: int) -> None:
+    """StateMsg / CommandMsg.encode write what msgpack.packb writes for their map, for
+    every int width and for None, -0.0 and the smallest subnormal."""
+    for cur, app in ((None, None), (-0.0, c), (5e-324, 0)):
+        s = StateMsg(c, 0.25, -0.0, 1e300, cur, 5, app)
+        want = msgpack.packb({"v": 1, "cycle": c, "t": 0.25, "q": -0.0, "qdot": 1e300,
+                              "current": cur, "fault": 5, "applied_cycle": app})
+        assert s.encode() == want
+        back = StateMsg.decode(want)
+        assert back == s and math.copysign(1.0, back.q) == -1.0
+    for mode in ("torque", "current", "voltage"):
+        m = CommandMsg(c, mode, -1.5e-7)
+        want = msgpack.packb({"v": 1, "cycle": c, "mode": mode, "value": -1.5e-7})
+        assert m.encode() == want
+        assert CommandMsg.decode(want) == m
+
+
+@pytest.mark.parametrize("payload", [
+    {"v": 1, "cycle": True, "mode": "torque", "value": 1.0},
+    {"v": True, "cycle": 1, "mode": "torque", "value": 1.0},
+    {"v": 1, "cycle": 1, "mode": "torque", "value": float("nan")},
+    {"v": 1, "cycle": 1, "mode": "speed", "value": 1.0},
+    {"v": 1, "cycle": 1, "mode": "torque", "value": 1.0, "x": 2},
+    {"v": 1, "cycle": 1, "mode": "torque", "valu": 1.0},
+])
+def test_command_fast_path_refuses_what_the_full_decoder_refuses(payload: dict) -> None:
+    with pytest.raises(MessageError):
+        CommandMsg.decode(msgpack.packb(payload))
+
+
+def test_command_fast_path_converts_int_value_like_the_full_decoder() -> None:
+    m = CommandMsg.decode(msgpack.packb({"v": 1, "cycle": 3, "mode": "torque", "value": 2}))
+    assert type(m.value) is float and m.value == 2.0

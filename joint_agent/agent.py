@@ -48,18 +48,24 @@ class AgentStats:
     dropped: Counter = field(default_factory=Counter)
     last_cycle: int = -1
     work_ns: list = field(default_factory=list)
+    compute_ns: list = field(default_factory=list)  # the same, up to the send (no put)
 
     def work_summary(self, warmup: int = 100) -> dict[str, Any]:
-        """p50 / p90 / p99 / max of the own work per cycle in us, after ``warmup`` cycles."""
-        w = sorted(self.work_ns[warmup:] if len(self.work_ns) > warmup else self.work_ns)
+        """p50 / p90 / p99 / max of the own work per cycle in us, after ``warmup`` cycles;
+        ``compute_p50_us`` / ``compute_p99_us``: the same without the send (the put)."""
+        n = len(self.work_ns)
+        skip = warmup if n > warmup else 0
+        w = sorted(self.work_ns[skip:])
         if not w:
             return {"cycles": 0}
+        u = sorted(self.compute_ns[skip:])
 
-        def pct(p: float) -> float:
-            return w[min(len(w) - 1, int(round(p / 100 * (len(w) - 1))))] / 1e3
+        def pct(x: list, p: float) -> float:
+            return float(x[min(len(x) - 1, int(round(p / 100 * (len(x) - 1))))]) / 1e3
 
-        return {"cycles": len(w), "warmup": min(warmup, len(self.work_ns)),
-                "p50_us": pct(50), "p90_us": pct(90), "p99_us": pct(99), "max_us": w[-1] / 1e3}
+        return {"cycles": len(w), "warmup": skip, "p50_us": pct(w, 50), "p90_us": pct(w, 90),
+                "p99_us": pct(w, 99), "max_us": w[-1] / 1e3, "compute_p50_us": pct(u, 50),
+                "compute_p99_us": pct(u, 99)}
 
 
 class StateHandler:
@@ -118,11 +124,13 @@ class StateHandler:
             if not math.isfinite(value):  # a diverged law never reaches the bus
                 stats.dropped["nonfinite_command"] += 1
                 return
+            t1 = _clock_ns()
             self.port.send_command(CommandMsg(st.cycle, self.mode, value))
             stats.commands += 1
             work = stats.work_ns
             if len(work) < WORK_SAMPLES:
                 work.append(_clock_ns() - t0)
+                stats.compute_ns.append(t1 - t0)
             if self.on_cycle is not None:
                 self.on_cycle(st.cycle)
 

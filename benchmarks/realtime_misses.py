@@ -1,0 +1,104 @@
+"""Real-time deadline misses of the plant against the zero-work paced echo, interleaved.
+
+Runs, alternately, ``--runs`` times each:
+
+- ``apac run configs/two_link_1khz.toml --clock realtime`` (2 agents over Zenoh, 1 kHz,
+  10 s: 10,000 cycles), whose ``metrics.json`` gives the deadline misses and the cycles run;
+- ``python benchmarks/zenoh_fanout.py --n 2 --rate 1000 --cycles 10000``: the same fan-out to
+  2 echo processes that do no work, paced by the plant's real-time rule.
+
+and prints every run's miss fraction, cycle p50 / p99 and outcome, then the medians and their
+ratio. A diverged or aborted real-time run counts with the misses of the cycles it ran.
+
+    python benchmarks/realtime_misses.py [--runs 5] [--duration 10] [--config ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from zenoh_fanout import measure_fanout  # noqa: E402
+
+
+def plant_run(config: Path, duration: float, out: Path, extra: list[str]) -> dict:
+    """One real-time ``apac run``: misses, cycles, latency and outcome from metrics.json."""
+    cmd = [sys.executable, "-m", "apac.cli", "run", str(config), "--transport", "zenoh",
+           "--clock", "realtime", "--duration", str(duration), "--out", str(out),
+           "--no-plots", "--no-progress", *extra]
+    proc = subprocess.run(cmd, timeout=600, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.DEVNULL, check=False)
+    m = json.loads((out / "metrics.json").read_text())
+    lat = m.get("cycle_latency_us") or {}
+    try:  # the cycles actually run (a diverged run stops early)
+        cycles = int(np.load(out / "cycle_latency_s.npy").size)
+    except OSError:
+        cycles = int(m["cycles"])
+    work = []
+    for p in sorted(out.glob("agent-*.json")):
+        w = json.loads(p.read_text()).get("work", {})
+        if w.get("cycles"):
+            work.append(w["p50_us"])
+    misses = int(m.get("deadline_misses") or 0)
+    return {"misses": misses, "cycles": cycles, "fraction": misses / max(cycles, 1),
+            "p50_us": lat.get("p50"), "p99_us": lat.get("p99"), "outcome": m.get("outcome"),
+            "exit": proc.returncode, "pauses": m.get("paused_cycles"), "overruns": m.get("overruns"),
+            "agent_work_p50_us": work}
+
+
+def echo_run(cycles: int, rate: float) -> dict:
+    r = measure_fanout(2, cycles, rate_hz=rate)
+    return {"misses": r["deadline_misses"], "cycles": cycles,
+            "fraction": r["deadline_misses"] / cycles, "p50_us": r["p50_us"],
+            "p99_us": r["p99_us"], "overruns": r["overruns"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=10.0, help="simulated s per plant run")
+    ap.add_argument("--config", type=Path, default=ROOT / "configs" / "two_link_1khz.toml")
+    ap.add_argument("--rate", type=float, default=1000.0, help="echo rate [Hz]")
+    ap.add_argument("--extra", default="", help="more `apac run` arguments (one string)")
+    args = ap.parse_args(argv)
+    cycles = int(round(args.duration * args.rate))
+    plant, echo = [], []
+    print(f"{'run':4} {'what':26} {'misses':>7} {'cycles':>7} {'miss %':>7} {'p50 us':>7} "
+          f"{'p99 us':>7}  notes", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.runs):
+            e = echo_run(cycles, args.rate)
+            echo.append(e)
+            print(f"{i + 1:<4} {'zero-work paced echo':26} {e['misses']:7d} {e['cycles']:7d} "
+                  f"{100 * e['fraction']:7.2f} {e['p50_us']:7.0f} {e['p99_us']:7.0f}  "
+                  f"overruns {e['overruns']}", flush=True)
+            p = plant_run(args.config, args.duration, Path(tmp) / f"run{i}", args.extra.split())
+            plant.append(p)
+            work = " ".join(f"{w:.0f}" for w in p["agent_work_p50_us"])
+            print(f"{i + 1:<4} {'apac run --clock realtime':26} {p['misses']:7d} "
+                  f"{p['cycles']:7d} {100 * p['fraction']:7.2f} {p['p50_us'] or 0:7.0f} "
+                  f"{p['p99_us'] or 0:7.0f}  {p['outcome']} (exit {p['exit']}), overruns "
+                  f"{p['overruns']}, pauses {p['pauses']}, agent own work p50 [{work}] us",
+                  flush=True)
+    pm = statistics.median(p["fraction"] for p in plant)
+    em = statistics.median(e["fraction"] for e in echo)
+    print(f"median miss fraction: apac run {100 * pm:.2f} %, zero-work echo {100 * em:.2f} %, "
+          f"ratio {pm / em if em else float('inf'):.2f}  (goal: <= 1)")
+    print(f"median cycle p50: apac run {statistics.median(p['p50_us'] or 0 for p in plant):.0f}"
+          f" us, echo {statistics.median(e['p50_us'] for e in echo):.0f} us")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
