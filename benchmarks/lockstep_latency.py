@@ -9,9 +9,14 @@ Measures, on this machine:
 3. the lockstep cycle latency (plant publishes every joint's state -> every agent's command is
    in) of ``apac run --transport zenoh`` with 2 agents (two-link) and 6 agents (biped);
 
-and prints p50 / p99 of each with its ratio to the round trip.
+and prints p50 / p99 of each with its ratio to the round trip, then one table: every lockstep
+run against the floor measured just before it (the ratios of issue 14, goals 1.2x / 1.3x for
+p50 and 1.5x for p99), the zero-work echo's own time per cycle (callback -> put returned) and
+the agents' own work per cycle (state in the handler -> command's put returned, measured in
+each agent process: ``agent-<joint>.json`` in the run folder), median over the agents of their
+p50, worst p99, and in brackets the p50 without the put.
 
-    python benchmarks/lockstep_latency.py [--duration 2] [--round-trips 5000]
+    python benchmarks/lockstep_latency.py [--duration 2] [--round-trips 5000] [--repeats 1]
 """
 
 from __future__ import annotations
@@ -44,13 +49,30 @@ def lockstep(config: Path, duration: float, out: Path) -> dict:
     cmd = [sys.executable, "-m", "apac.cli", "run", str(config), "--transport", "zenoh",
            "--duration", str(duration), "--out", str(out), "--no-plots", "--no-progress"]
     subprocess.run(cmd, check=True, timeout=600, stdout=subprocess.DEVNULL)
-    return json.loads((out / "metrics.json").read_text())
+    m = json.loads((out / "metrics.json").read_text())
+    m["agent_work"] = [json.loads(p.read_text())["work"] for p in sorted(out.glob("agent-*.json"))]
+    return m
+
+
+def work_text(works: list[dict]) -> str:
+    """The agents' own work per cycle (measured in each agent): median over the agents of
+    their p50, the worst agent's p50 and p99, and the same without the put."""
+    w = [x for x in works if x.get("cycles")]
+    if not w:
+        return "agent own work: not reported"
+    p50 = sorted(x["p50_us"] for x in w)
+    c50 = sorted(x["compute_p50_us"] for x in w)
+    return (f"agent own work p50 {p50[len(p50) // 2]:.1f} (worst {p50[-1]:.1f}) p99 "
+            f"{max(x['p99_us'] for x in w):.0f} us; without the put p50 "
+            f"{c50[len(c50) // 2]:.1f} us")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
     ap.add_argument("--round-trips", type=int, default=5000)
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="floor / lockstep pairs per configuration (printed per run)")
     args = ap.parse_args(argv)
     print("raw Zenoh round trip ...", flush=True)
     rt = measure_round_trip(args.round_trips)
@@ -61,29 +83,44 @@ def main(argv=None):
                      ("raw round trip, low_latency", rt_ll)):
         print(f"{label:40} {r['p50_us']:8.0f} {r['p99_us']:8.0f} {r['p50_us'] / base:8.2f} "
               f"{r['p99_us'] / base:8.2f}", flush=True)
-    for n in (2, 6):
-        for label, kw in ((f"floor: fan-out to {n} echoes, no work", {}),
-                          (f"floor: {n} echoes, pinned + low_latency",
-                           {"spread": True, "low_latency": True})):
-            r = measure_fanout(n, 3000, **kw)
-            print(f"{label:40} {r['p50_us']:8.0f} {r['p99_us']:8.0f} "
-                  f"{r['p50_us'] / base:8.2f} {r['p99_us'] / base:8.2f}", flush=True)
+    summary = []
     with tempfile.TemporaryDirectory() as tmp:
         two, biped = ROOT / "configs" / "two_link.toml", ROOT / "configs" / "biped6.toml"
-        runs = [("lockstep, 2 agents (two_link)", two),
-                ("lockstep, 2 agents, low_latency", low_latency_copy(two, Path(tmp))),
-                ("lockstep, 6 agents (biped6)", biped)]
-        if biped.exists():
-            runs.append(("lockstep, 6 agents, low_latency", low_latency_copy(biped, Path(tmp))))
-        for label, cfg in runs:
-            if not cfg.exists():
-                print(f"{label:40} (missing {cfg.name})")
-                continue
-            m = lockstep(cfg, args.duration, Path(tmp) / (cfg.stem + "-run"))
-            lat = m["cycle_latency_us"]
-            print(f"{label:40} {lat['p50']:8.0f} {lat['p99']:8.0f} {lat['p50'] / base:8.2f} "
-                  f"{lat['p99'] / base:8.2f}   ({m['cycles']} cycles, wall {m['wall_s']:.1f} s)",
-                  flush=True)
+        cases = [(2, "two_link", two, {}, 1.2), (6, "biped6", biped, {}, 1.3),
+                 (2, "two_link, low_latency", low_latency_copy(two, Path(tmp)),
+                  {"low_latency": True}, 1.2),
+                 (6, "biped6, low_latency", low_latency_copy(biped, Path(tmp)),
+                  {"low_latency": True}, 1.3)]
+        for rep in range(args.repeats):
+            for n, name, cfg, kw, goal in cases:
+                f = measure_fanout(n, 3000, **kw)
+                own = (f" (echo's own time p50 {f['echo_own_p50_us']:.1f} us)"
+                       if "echo_own_p50_us" in f else "")
+                flabel = f"floor: fan-out to {n} echoes" + (", low_latency" if kw else "")
+                print(f"{flabel:40} "
+                      f"{f['p50_us']:8.0f} {f['p99_us']:8.0f} {f['p50_us'] / base:8.2f} "
+                      f"{f['p99_us'] / base:8.2f}{own}", flush=True)
+                m = lockstep(cfg, args.duration, Path(tmp) / f"{cfg.stem}-run{rep}")
+                lat = m["cycle_latency_us"]
+                label = f"lockstep, {n} agents ({name})"
+                print(f"{label:40} {lat['p50']:8.0f} {lat['p99']:8.0f} {lat['p50'] / base:8.2f} "
+                      f"{lat['p99'] / base:8.2f}   ({m['cycles']} cycles, wall "
+                      f"{m['wall_s']:.1f} s; {work_text(m['agent_work'])})", flush=True)
+                summary.append((rep + 1, name, f, lat, goal, m["agent_work"]))
+    print()
+    print(f"{'run':3} {'lockstep / its floor':24} {'floor p50':>9} {'p50':>6} {'ratio':>6} "
+          f"{'goal':>5} {'floor p99':>9} {'p99':>6} {'ratio':>6} {'goal':>5} "
+          f"{'echo own':>8} {'agent own p50/p99 (no put)':>27}")
+    for rep, name, f, lat, goal, works in summary:
+        w = [x for x in works if x.get("cycles")]
+        wp = sorted(x["p50_us"] for x in w)
+        cp = sorted(x["compute_p50_us"] for x in w)
+        agent = (f"{wp[len(wp) // 2]:7.1f} / {max(x['p99_us'] for x in w):5.0f} "
+                 f"({cp[len(cp) // 2]:.1f})") if w else "-"
+        print(f"{rep:<3} {name:24} {f['p50_us']:9.0f} {lat['p50']:6.0f} "
+              f"{lat['p50'] / f['p50_us']:6.2f} {goal:5.1f} {f['p99_us']:9.0f} "
+              f"{lat['p99']:6.0f} {lat['p99'] / f['p99_us']:6.2f} {1.5:5.1f} "
+              f"{f.get('echo_own_p50_us', float('nan')):8.1f} {agent:>27}", flush=True)
 
 
 if __name__ == "__main__":

@@ -53,7 +53,8 @@ def plant_run(config: Path, duration: float, out: Path, extra: list[str]) -> dic
     misses = int(m.get("deadline_misses") or 0)
     return {"misses": misses, "cycles": cycles, "fraction": misses / max(cycles, 1),
             "p50_us": lat.get("p50"), "p99_us": lat.get("p99"), "outcome": m.get("outcome"),
-            "exit": proc.returncode, "pauses": m.get("paused_cycles"), "overruns": m.get("overruns"),
+            "exit": proc.returncode, "pauses": m.get("paused_cycles"),
+            "overruns": m.get("overruns"),
             "agent_work_p50_us": work}
 
 
