@@ -265,9 +265,11 @@ class _Cycles:
         t = c * Tc
         self.collector.open(c, self.present)
         publish = self.port.publish_state
-        self.t_sent = time.perf_counter()
-        for k in range(len(q)):
-            publish(k, StateMsg(c, t, mq[k], mqdot[k], mcur[k], faults[k], applied[k]))
+        msgs = [StateMsg(c, t, mq[k], mqdot[k], mcur[k], faults[k], applied[k])
+                for k in range(len(q))]
+        self.t_sent = time.perf_counter()  # the states go out back to back from here
+        for k, msg in enumerate(msgs):
+            publish(k, msg)
 
     def finish(self, complete: bool, deadline_miss: bool) -> None:
         """Close cycle ``self.c`` and integrate it."""

@@ -30,6 +30,10 @@ from ..verdict import exit_code
 from .common import Progress, StopFlag, fault_record, prepare_out_dir, telemetry_bytes
 from .options import Options
 
+SWITCH_INTERVAL_S = 1e-4
+"""The plant's GIL switch interval (CPython's default is 5 ms): the bus thread that runs the
+cycle waits at most this long for the GIL while the main thread writes telemetry."""
+
 READY_LINE = "APAC-PLANT-READY"
 """The line the plant prints (with its endpoint) once its port is open."""
 
@@ -56,6 +60,7 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     """Serve the plant until the run ends; writes metrics and telemetry. Returns the exit
     code (0 complete, 1 failed, 130 interrupted)."""
     stop = StopFlag().install()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     out = prepare_out_dir(opts.out or Path("runs") / f"{cfg.robot}-plant-{opts.transport}",
                           telemetry_bytes(cfg.cycles, len(cfg.joints)))
     assert out is not None
