@@ -89,6 +89,8 @@ class _ZenohPort:
     def recv(self, timeout: float) -> Any:
         """Next queued event (plant: ``("ready" | "clear_fault", joint_index, payload)``;
         agent: ``("control" | "state", payload)``), or None after ``timeout`` s."""
+        if timeout <= 0.0 and self.events.empty():  # the plant polls every cycle: no
+            return None  # exception raised and caught when nothing is queued (the usual case)
         try:
             return self.events.get(timeout=max(timeout, 0.0))
         except queue.Empty:
