@@ -7,9 +7,12 @@ checkpoint and re-arms its drive, and runs the joint's law until the plant says 
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import sys
 from collections import Counter
+from pathlib import Path
 from typing import cast
 
 import msgpack
@@ -17,14 +20,14 @@ import msgpack
 from bus import registry
 from bus.errors import BusConfigError
 from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
-from joint_agent.agent import AgentRunError, run_agent
+from joint_agent.agent import AgentRunError, AgentStats, run_agent
 from joint_agent.checkpoint import checkpoint_path, read_checkpoint, write_checkpoint
 from joint_agent.core import JointAgentCore
 from joint_agent.live import LiveGains
 
 from ..build import build_agent_core
 from ..config import ConfigError, RunConfig
-from .common import StopFlag
+from .common import LOCK_ENV, StopFlag
 from .options import Options
 
 
@@ -53,6 +56,19 @@ def _live_gains(core: JointAgentCore, port: object) -> JointAgentCore:
     live = LiveGains(core, log=lambda line: print(line, file=sys.stderr, flush=True))
     on_param(live.push)
     return cast("JointAgentCore", live)  # it stands in for the core (delegates the rest)
+
+
+def _write_stats(joint: str, stats: AgentStats) -> None:
+    """Under ``apac run`` (the run folder in ``$APAC_OUT_LOCKED``): write
+    ``agent-<joint>.json`` there, with the agent's counts and its own work per cycle (us,
+    measured in this process: benchmarks/lockstep_latency.py prints it)."""
+    folder = os.environ.get(LOCK_ENV)
+    if not folder:
+        return
+    record = {"joint": joint, "commands": stats.commands, "dropped": dict(stats.dropped),
+              "last_cycle": stats.last_cycle, "work": stats.work_summary()}
+    with contextlib.suppress(OSError):
+        (Path(folder) / f"agent-{joint}.json").write_text(json.dumps(record) + "\n")
 
 
 def agent_main(cfg: RunConfig, opts: Options) -> int:
@@ -108,4 +124,5 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
         dropped.update(getattr(stepper, "dropped", None) or {})
     if dropped:
         print(f"apac agent {joint.name}: dropped {dict(dropped)}", file=sys.stderr)
+    _write_stats(joint.name, stats)
     return EXIT_INTERRUPTED if stop.signum else 0
