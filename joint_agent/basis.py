@@ -102,10 +102,17 @@ class TimeBasis:
         time over the horizon (a periodic task can then run indefinitely).
     kind : {"chebyshev", "fourier"}
         ``fourier`` needs ``period_s`` (module doc).
+    step_s : float, optional
+        The sampling period of the caller (the law's ``Tc``): at ``t = c * step_s`` the basis
+        is read from a block of ``block`` precomputed rows (cycles ``c0 .. c0 + block - 1``,
+        computed by the same elementwise operations, so equal to the bit to a direct
+        evaluation; ``basis_test.py``). Any other ``t`` is evaluated directly.
+    block : int
+        Rows per precomputed block.
     """
 
     def __init__(self, beta: int, horizon_s: float, period_s: float | None = None,
-                 kind: str = "chebyshev"):
+                 kind: str = "chebyshev", step_s: float | None = None, block: int = 512):
         if beta < 1:
             raise ValueError(f"beta = {beta}: must be an integer >= 1")
         if not horizon_s > 0:
@@ -126,6 +133,13 @@ class TimeBasis:
             self._shift = np.where((j % 2 == 0) & (j > 0), -0.5 * math.pi, 0.0)  # sin = cos - pi/2
         else:
             self._orders = j.astype(float)
+        if step_s is not None and not step_s > 0:
+            raise ValueError(f"step_s = {step_s}: must be > 0")
+        self.step_s = None if step_s is None else float(step_s)
+        self._inv_step = 0.0 if step_s is None else 1.0 / float(step_s)
+        self._block = max(1, int(block))
+        self._rows = np.empty((0, self.beta))
+        self._first = 0  # cycle of the block's first row
 
     def argument(self, t: float) -> float:
         """Map time ``t`` onto the Chebyshev interval [-1, 1] (fourier: the phase angle
@@ -141,7 +155,33 @@ class TimeBasis:
         return -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
 
     def __call__(self, t: float) -> np.ndarray:
-        """The basis vector at time ``t`` (a fresh array)."""
+        """The basis vector at time ``t``: on the sampling grid of ``step_s``, a read-only row
+        of the precomputed block; elsewhere a fresh array."""
+        if self.step_s is not None:
+            c = int(t * self._inv_step + 0.5)
+            if c * self.step_s == t and c >= 0:
+                r = c - self._first
+                if not 0 <= r < len(self._rows):
+                    self._fill(c)
+                    r = 0
+                return self._rows[r]
         if self.kind == "fourier":
             return np.cos(self._orders * self.argument(t) + self._shift)
         return np.cos(self._orders * math.acos(self.argument(t)))
+
+    def _fill(self, first: int) -> None:
+        """Rows for cycles ``first .. first + block - 1``: every element by the operations of
+        the direct path (``argument`` and ``math.acos`` per time, then ``orders * a`` and
+        ``np.cos`` elementwise)."""
+        step = self.step_s
+        assert step is not None  # only called on the sampling grid
+        ts = [c * step for c in range(first, first + self._block)]
+        if self.kind == "fourier":
+            a = np.array([self.argument(t) for t in ts])
+            rows = np.cos(np.multiply.outer(a, self._orders) + self._shift)
+        else:
+            a = np.array([math.acos(self.argument(t)) for t in ts])
+            rows = np.cos(np.multiply.outer(a, self._orders))
+        rows.setflags(write=False)
+        self._rows = rows
+        self._first = first

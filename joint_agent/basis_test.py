@@ -121,3 +121,20 @@ def test_periodic_chebyshev_basis_values_use_the_phase():
         x = 2.0 * ((t / P) % 1.0) - 1.0
         expected = [np.polynomial.chebyshev.chebval(x, unit[n]) for n in range(beta)]
         assert basis(t) == pytest.approx(expected, abs=1e-12), (t, x)
+
+
+@pytest.mark.parametrize("period, kind", [(None, "chebyshev"), (0.7, "chebyshev"),
+                                          (0.7, "fourier")])
+def test_precomputed_rows_equal_the_direct_evaluation_to_the_bit(period, kind):
+    """``step_s``: on the grid ``t = c * step_s`` the rows of the precomputed blocks (over
+    several blocks and past the horizon) equal a direct evaluation to the bit; off the grid
+    the basis is evaluated directly; the rows are read-only."""
+    Tc = 0.00025
+    direct = TimeBasis(15, 2.0, period, kind)
+    rows = TimeBasis(15, 2.0, period, kind, step_s=Tc, block=100)
+    for c in list(range(0, 1000)) + list(range(9000, 9400)) + [3, 2, 1]:  # past T_h = 2 s too
+        assert np.array_equal(rows(c * Tc), direct(c * Tc)), c
+    t = 0.3 * Tc + 0.1  # off the grid
+    assert np.array_equal(rows(t), direct(t))
+    with pytest.raises(ValueError):
+        rows(5 * Tc)[0] = 1.0

@@ -233,8 +233,9 @@ class APACJointController:
                 f"torque_constant_initial = {h0}: must lie in [h_min, h_max] = "
                 f"[{gains.h_min}, {gains.h_max}]")
         self._h0 = h0
+        # sampled at t = cycle * Tc: the rows come from precomputed blocks (equal to the bit)
         self.basis = TimeBasis(gains.beta, gains.horizon_s, gains.basis_period_s,
-                               gains.basis_kind)
+                               gains.basis_kind, step_s=self.control_period_s)
         b = gains.beta
         Tc = self.control_period_s
         # forward-Euler adaptation steps, one per row of `weights` (Eq. 18)
@@ -242,6 +243,9 @@ class APACJointController:
         self._leak = 1.0 - Tc * gains.sigma  # sigma-modification: w' = ... - sigma w
         self._eq32 = -1.0 if gains.eq32_sign == "derived" else 1.0
         self._W = np.zeros((4, b))
+        self._rates = np.zeros((4, 1))  # the adaptation rates of one step, a column
+        self._rates_flat = self._rates[:, 0]
+        self._delta_W = np.zeros((4, b))  # rates x phi of one step
         self.sliding_gain = 0.0
         self.torque_constant_estimate = h0
         self.last_sliding_variable = 0.0
@@ -283,7 +287,7 @@ class APACJointController:
         v_dot = qddot_d - g.Lambda * e_dot
         phi = self.basis(t)
         W = self._W  # rows: w^_D, w^_C, w^_Delta, w^_u
-        d_hat, c_hat, delta_hat, u_hat = (W @ phi).tolist()  # d^_kk, c^_kk, Delta^_k, w^_u.phi
+        d_hat, c_hat, delta_hat, u_hat = W.dot(phi).tolist()  # d^_kk, c^_kk, Delta^_k, w^_u.phi
         if g.boundary_layer > 0.0:  # sat(s / b) (Remark 5) or sgn(s) (Eq. 16)
             r = s / g.boundary_layer
             switching = 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
@@ -328,11 +332,12 @@ class APACJointController:
         if not adapt:
             return float(out)
         # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
-        rates = np.array([-sg[0] * v_dot * s, -sg[1] * v * s, -sg[2] * s, u_rate])
+        self._rates_flat[:] = (-sg[0] * v_dot * s, -sg[1] * v * s, -sg[2] * s, u_rate)
         if g.sigma > 0:  # sigma-modification (Remark 5): w' = ... - sigma w
             W *= self._leak
             self.sliding_gain *= self._leak
-        W += np.multiply.outer(rates, phi)
+        # W += rates (outer) phi, into preallocated arrays (the same products and sums)
+        W += np.multiply(self._rates, phi, out=self._delta_W)
         if g.weight_bound > 0:  # projection onto [-bound, bound] (Remark 5)
             np.clip(W, -g.weight_bound, g.weight_bound, out=W)
         if g.d_hat_min > 0.0 or g.d_hat_max > 0.0:  # projection of w^_D: d_min <= w.phi <= d_max

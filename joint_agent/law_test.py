@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from joint_agent.basis import TimeBasis
 from joint_agent.law import (
     APACGains,
     APACJointController,
@@ -296,3 +297,133 @@ def test_set_gains_swaps_K_and_Lambda_and_keeps_the_adaptive_state():
     with pytest.raises(ControllerError, match="rho: not a live gain"):
         ctrl.set_gains(rho=2.0)
     assert ctrl.gains.K == 200.0 and ctrl.gains.Lambda == 50.0  # a refused change keeps them
+
+
+# -- the law equals its arithmetic before issue 14 (precomputed basis rows, buffers) --------
+
+class ReferenceAPAC(APACJointController):
+    """The law as it was before issue 14: ``command`` copied verbatim (a fresh basis vector
+    per call, ``W @ phi``, a new rates array and ``np.multiply.outer``); the fast path must
+    equal it to the bit."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        g = self.gains
+        self._direct_basis = TimeBasis(g.beta, g.horizon_s, g.basis_period_s, g.basis_kind)
+
+    def command(self, t: float, q: float, qdot: float, q_d: float, qdot_d: float,
+                qddot_d: float, current: float | None = None, adapt: bool = True) -> float:
+        """The command before issue 14, verbatim."""
+        g = self.gains
+        Tc = self.control_period_s
+        e = q - q_d
+        e_dot = qdot - qdot_d
+        s = e_dot + g.Lambda * e  # sliding variable s = e' + Lambda e          (Eq. 15)
+        v = qdot_d - g.Lambda * e  # reference velocity v = q_d' - Lambda e
+        v_dot = qddot_d - g.Lambda * e_dot
+        phi = self._direct_basis(t)
+        W = self._W  # rows: w^_D, w^_C, w^_Delta, w^_u
+        d_hat, c_hat, delta_hat, u_hat = (W @ phi).tolist()  # d^_kk, c^_kk, Delta^_k, w^_u.phi
+        if g.boundary_layer > 0.0:  # sat(s / b) (Remark 5) or sgn(s) (Eq. 16)
+            r = s / g.boundary_layer
+            switching = 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
+        else:
+            switching = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+        tau_d = (d_hat * v_dot + c_hat * v + delta_hat - g.K * s
+                 - self.sliding_gain * switching)  # desired torque                 (Eq. 15)
+
+        sg = self._step_gains
+        u_rate = 0.0
+        h_hat = self.torque_constant_estimate
+        if self.mode == "torque":
+            out = tau_d
+            if self._freeze_limit is not None and adapt and abs(out) >= self._freeze_limit:
+                adapt = False  # the command saturates: the loop is open, do not wind up
+                self.frozen_cycles += 1
+        else:
+            i_d = tau_d / h_hat  # desired current                                 (Eq. 24)
+            if self.mode == "current":
+                out = i_d
+                h_rate_current = i_d  # Eq. 25
+            else:
+                if current is None:
+                    raise ControllerError("current: voltage mode needs the measured current")
+                z = current - i_d
+                out = u_hat - h_hat * s - g.K_v * z  # armature voltage               (Eq. 31)
+                # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
+                u_rate = self._eq32 * sg[3] * z
+                h_rate_current = current  # Eq. 25 with the measured current (module doc)
+            if self._freeze_limit is not None and adapt and abs(out) >= self._freeze_limit:
+                adapt = False  # the command saturates: the loop is open, do not wind up
+                self.frozen_cycles += 1
+            if not self.torque_constant_known and adapt:
+                h_new = h_hat + Tc * g.Q_h * h_rate_current * s  # Eq. 25
+                if g.h_leak > 0.0:  # leakage toward h^(0): no drift under noise
+                    h_new -= Tc * g.h_leak * (h_hat - self._h0)
+                # projection onto [h_min, h_max] keeps the division of Eq. 24 safe
+                self.torque_constant_estimate = min(max(h_new, g.h_min), g.h_max)
+
+        self.last_sliding_variable = s
+        self.last_desired_torque = tau_d
+        if not adapt:
+            return float(out)
+        # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
+        rates = np.array([-sg[0] * v_dot * s, -sg[1] * v * s, -sg[2] * s, u_rate])
+        if g.sigma > 0:  # sigma-modification (Remark 5): w' = ... - sigma w
+            W *= self._leak
+            self.sliding_gain *= self._leak
+        W += np.multiply.outer(rates, phi)
+        if g.weight_bound > 0:  # projection onto [-bound, bound] (Remark 5)
+            np.clip(W, -g.weight_bound, g.weight_bound, out=W)
+        if g.d_hat_min > 0.0 or g.d_hat_max > 0.0:  # projection of w^_D: d_min <= w.phi <= d_max
+            d_new = float(W[0] @ phi)
+            bound = (g.d_hat_min if d_new < g.d_hat_min else
+                     g.d_hat_max if 0.0 < g.d_hat_max < d_new else d_new)
+            if bound != d_new:
+                W[0] += ((bound - d_new) / float(phi @ phi)) * phi
+        self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho         (Eq. 18)
+        return float(out)
+
+
+EQUALITY_CASES = {
+    "plain": {},
+    "boundary_layer": {"boundary_layer": 0.01},
+    "sigma_bound": {"sigma": 0.5, "weight_bound": 2.0},
+    "d_hat_projection": {"d_hat_min": 0.05, "d_hat_max": 0.4, "h_leak": 0.2},
+    "periodic": {"basis_period_s": 1.0},
+    "fourier": {"basis_period_s": 1.0, "basis_kind": "fourier"},
+}
+
+
+@pytest.mark.parametrize("case", sorted(EQUALITY_CASES))
+@pytest.mark.parametrize("mode", ["torque", "current", "voltage"])
+def test_the_law_equals_its_pre_issue_14_arithmetic_to_the_bit(mode, case):
+    """12,000 cycles (3 s) of a closed loop with measurement noise, cycles without adaptation
+    (a drive fault) and the saturation freeze: every command, every weight, Gamma^ and h^
+    equal to the bit to the law before issue 14."""
+    gains = APACGains(horizon_s=3.0, freeze_on_saturation=True, **EQUALITY_CASES[case])
+    kw = {"torque_constant_initial": 0.5} if mode != "torque" else {}
+    new = APACJointController(gains, mode, TC, command_limit=25.0, **kw)
+    ref = ReferenceAPAC(gains, mode, TC, command_limit=25.0, **kw)
+    rng = np.random.default_rng(14)
+    traj = CosineReference(math.radians(40), 1.0)
+    q = qd = i = 0.0
+    n = 12_000
+    for c in range(n):
+        t = c * TC
+        r = traj.sample(t)
+        adapt = c % 997 > 3  # a few cycles without adaptation, as under a drive fault
+        noise = rng.normal(0.0, 1e-4, 3)
+        args = (t, q + noise[0], qd + noise[1], *r)
+        u = new.command(*args, current=i + noise[2], adapt=adapt)
+        assert u == ref.command(*args, current=i + noise[2], adapt=adapt), c
+        if mode == "voltage":  # L i' = u - R i - B q' (L = 0.025, R = B = 1), h = 1
+            i += TC * (u - i - qd) / 0.025
+        else:
+            i = u  # current servo (torque mode: h = 1)
+        qd += TC * (i - 2.0 * math.sin(q) - 0.3 * qd) / 0.2
+        q += TC * qd
+    assert np.array_equal(new._W, ref._W) and new.sliding_gain == ref.sliding_gain
+    assert new.torque_constant_estimate == ref.torque_constant_estimate
+    assert new.frozen_cycles == ref.frozen_cycles
+    assert math.isfinite(q) and np.all(np.isfinite(new._W))
