@@ -1,64 +1,111 @@
-"""Real-time factor of the in-process 4 s two-link run, per actuator mode.
+"""Real-time factor of ``apac run --transport inproc``: the two-link arm in every drive mode
+and the biped, with MCAP and plots on, as a user runs it (issue 14, goal 3).
 
-Prints, for APAC and PD in each mode: the simulation loop alone (plant + agents, telemetry
-kept in memory) and the whole run as ``apac run --transport inproc`` does it (plus streaming
-the MCAP telemetry). Real-time factor = simulated seconds / wall seconds; best of N repeats.
+For each run (``apac run CONFIG --transport inproc [--drive KIND] --out TMP``, called in this
+process through ``apac.cli.main``) it prints ``metrics.json`` ``wall_s`` (the simulation loop
+and the MCAP telemetry, up to the file's close; not the model build, the metrics nor the plots
+drawn after the clock stops), the real-time factor it gives (simulated seconds / ``wall_s``),
+the whole command's wall time (build, loop, MCAP, metrics, plots) and its CPU time, and the
+rms errors. Best and median of ``--repeats`` runs. The goals: two-link >= 10x, biped >= 5x.
 
-    python benchmarks/realtime_factor.py [--repeats 3] [--config configs/two_link.toml]
-        [--integrator rk4|semi_implicit_euler] [--substeps N]
+``--loop`` adds the old table: the loop alone (telemetry in memory) and with the MCAP, for
+APAC and PD in each mode, best of N, from ``run_inproc`` directly.
+
+    python benchmarks/realtime_factor.py [--repeats 3] [--loop]
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import contextlib
+import io
+import json
+import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
+from apac.cli import main as apac_main  # noqa: E402
 from apac.config import load_config  # noqa: E402
 from apac.run.inproc import run_inproc  # noqa: E402
 
+RUNS = [("two_link.toml", "torque", 10.0), ("two_link.toml", "current", 10.0),
+        ("two_link.toml", "voltage", 10.0), ("biped6.toml", None, 5.0)]
+"""(config, --drive, goal real-time factor)."""
 
-def best_wall(cfg, controller, out_dir, repeats):
-    best = float("inf")
-    metrics = None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        o = run_inproc(cfg, controller, out_dir, progress=False, warn=lambda line: None)
-        best = min(best, time.perf_counter() - t0)
-        metrics = o.metrics
-    return best, metrics
+
+def apac_run(config: Path, drive: str | None, out: Path) -> tuple[dict, float, float]:
+    """One ``apac run``: its metrics, the command's wall and CPU seconds."""
+    argv = ["run", str(config), "--transport", "inproc", "--out", str(out), "--no-progress"]
+    if drive:
+        argv += ["--drive", drive]
+    w0, c0 = time.perf_counter(), time.process_time()
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = apac_main(argv)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    if code != 0:
+        raise SystemExit(f"apac {' '.join(argv)}: exit {code}")
+    return json.loads((out / "metrics.json").read_text()), wall, cpu
+
+
+def run_table(repeats: int, tmp: Path) -> None:
+    print(f"{'apac run --transport inproc':34} {'cycles':>6} {'wall_s':>7} {'RTF':>7} "
+          f"{'median':>7} {'goal':>5} {'command s':>9} {'cpu s':>6}  rms 2nd half [deg]")
+    for config, drive, goal in RUNS:
+        walls, cmds, cpus = [], [], []
+        m: dict = {}
+        for r in range(repeats):
+            m, wall, cpu = apac_run(ROOT / "configs" / config, drive,
+                                    tmp / f"{config}-{drive}-{r}")
+            walls.append(m["wall_s"])
+            cmds.append(wall)
+            cpus.append(cpu)
+        d = m["duration_s"] if "duration_s" in m else m["cycles"] * m["control_period_s"]
+        best, med = min(walls), statistics.median(walls)
+        name = f"{config} --drive {drive}" if drive else config
+        rms = " ".join(f"{x:.4g}" for x in m["rms_error_deg"])
+        print(f"{name:34} {m['cycles']:6d} {best:7.3f} {d / best:6.2f}x {d / med:6.2f}x "
+              f"{goal:4.0f}x {min(cmds):9.2f} {min(cpus):6.2f}  {rms}", flush=True)
+    print(f"(RTF = simulated s / wall_s, best of {repeats}; median: the median run's; "
+          "wall_s: loop + MCAP up to its close, plots after)")
+
+
+def loop_table(repeats: int, tmp: Path) -> None:
+    def best_wall(cfg, controller, out_dir):
+        best = float("inf")
+        metrics = None
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            o = run_inproc(cfg, controller, out_dir, progress=False, warn=lambda line: None)
+            best = min(best, time.perf_counter() - t0)
+            metrics = o.metrics
+        return best, metrics
+
+    print(f"\n{'mode':8} {'ctrl':5} {'cycles':>7} {'loop s':>7} {'loop RTF':>9} "
+          f"{'+MCAP s':>8} {'RTF':>6}  (run_inproc, build included)")
+    for drive in ("torque", "current", "voltage"):
+        cfg = load_config(ROOT / "configs" / "two_link.toml", drive_kind=drive)
+        for ctrl in ("apac", "pd"):
+            loop, m = best_wall(cfg, ctrl, None)
+            full, _ = best_wall(cfg, ctrl, tmp / f"loop-{drive}-{ctrl}")
+            d = cfg.duration_s
+            print(f"{drive:8} {ctrl:5} {m['cycles']:7d} {loop:7.3f} {d / loop:8.2f}x "
+                  f"{full:8.3f} {d / full:5.2f}x", flush=True)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", default=str(Path(__file__).resolve().parents[1] / "configs"
-                                            / "two_link.toml"))
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--integrator", default=None, choices=("rk4", "semi_implicit_euler"))
-    ap.add_argument("--substeps", type=int, default=None)
+    ap.add_argument("--loop", action="store_true", help="also the loop-only table")
     args = ap.parse_args(argv)
-    print(f"{'mode':8} {'ctrl':5} {'cycles':>7} {'loop s':>7} {'loop RTF':>9} "
-          f"{'+MCAP s':>8} {'RTF':>6}  rms 2nd half [deg]")
     with tempfile.TemporaryDirectory() as tmp:
-        for drive in ("torque", "current", "voltage"):
-            cfg = load_config(args.config, drive_kind=drive)
-            if args.integrator or args.substeps:
-                cfg = dataclasses.replace(cfg, integrator=args.integrator or cfg.integrator,
-                                          substeps=args.substeps or cfg.substeps)
-            for ctrl in ("apac", "pd"):
-                loop, m = best_wall(cfg, ctrl, None, args.repeats)
-                full, _ = best_wall(cfg, ctrl, Path(tmp) / f"{drive}-{ctrl}", args.repeats)
-                d = cfg.duration_s
-                rms = " ".join(f"{x:.4f}" for x in m["rms_error_deg"])
-                print(f"{drive:8} {ctrl:5} {m['cycles']:7d} {loop:7.3f} {d / loop:8.2f}x "
-                      f"{full:8.3f} {d / full:5.2f}x  {rms}", flush=True)
-    print(f"(control period {cfg.control_period_s * 1e3:g} ms, {cfg.integrator}, "
-          f"{cfg.substeps} substep(s); best of {args.repeats})")
+        run_table(args.repeats, Path(tmp))
+        if args.loop:
+            loop_table(args.repeats, Path(tmp))
 
 
 if __name__ == "__main__":

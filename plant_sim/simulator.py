@@ -95,12 +95,18 @@ class PlantSimulator:
         self._all_bridge = bool((~servo).all())
         rate = np.where(servo, [d.omega_c for d in self.drives], model.R / model.L)
         self._h = self.control_period_s / self.substeps
+        self._h2 = 0.5 * self._h
+        self._h6 = self._h / 6.0
         self._decay_half = np.exp(-rate * 0.5 * self._h)
         self._bridge_B_over_R = self._bridge * model.B / model.R
         self._friction = model.friction_torque
         self._pin_model = model.pin_model
         self._aba = pin.aba
+        self._mech = self._rk4_step if integrator == "rk4" else self._sie_step
+        self._servo_drive = [d.has_current_servo for d in self.drives]
         self._real = any(d.config.senses for d in self.drives)
+        self.measures_state = not self._real
+        """True when :meth:`measure` reports the state itself (ideal drives)."""
         if self._real:
             self._init_sensing(rate)
 
@@ -160,8 +166,8 @@ class PlantSimulator:
         """Integrate one control period; returns the indices of drives that latched a
         watchdog fault at its end."""
         drives = self.drives
-        i_ref = np.array([d.current_reference() if d.has_current_servo else d.voltage()
-                          for d in drives])
+        i_ref = np.array([d.current_reference() if servo else d.voltage()
+                          for d, servo in zip(drives, self._servo_drive)])
         # electrical target: i_inf = i_ref (servo) or (u - B q') / R (H-bridge)
         if not self._any_bridge:
             servo_target, bridge_u_over_R = i_ref, None
@@ -170,16 +176,18 @@ class PlantSimulator:
         else:
             servo_target = self._servo * i_ref
             bridge_u_over_R = self._bridge * i_ref / self.model.R
-        mech = self._rk4_step if self.integrator == "rk4" else self._sie_step
+        mech = self._mech
         if self._real:
             self._advance_real(i_ref, mech)
             self.cycle += 1
             self.t = self.cycle * self.control_period_s
             return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
+        half = self._electrical_half
+        h = self.model.h
         for _ in range(self.substeps):
-            self._electrical_half(servo_target, bridge_u_over_R)
-            mech(self.model.h * self.current)
-            self._electrical_half(servo_target, bridge_u_over_R)
+            half(servo_target, bridge_u_over_R)
+            mech(h * self.current)
+            half(servo_target, bridge_u_over_R)
         self.cycle += 1
         self.t = self.cycle * self.control_period_s
         return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
@@ -249,18 +257,19 @@ class PlantSimulator:
         return self._aba(self._pin_model, self.data, q, qdot, tau)
 
     def _rk4_step(self, tau_motor):
-        h = self._h
-        h2 = 0.5 * h
+        # classical RK4 of D(q) q'' = tau_m - C q' - g - tau_f(q')      (Eq. 9a), with the
+        # accelerations from Pinocchio's ABA called directly (no helper per stage)
+        h, h2 = self._h, self._h2
         q, v = self.q, self.qdot
-        acc = self._acceleration
-        a1 = acc(q, v, tau_motor)
+        aba, pm, data, friction = self._aba, self._pin_model, self.data, self._friction
+        a1 = aba(pm, data, q, v, tau_motor - friction(v))
         v2 = v + h2 * a1
-        a2 = acc(q + h2 * v, v2, tau_motor)
+        a2 = aba(pm, data, q + h2 * v, v2, tau_motor - friction(v2))
         v3 = v + h2 * a2
-        a3 = acc(q + h2 * v2, v3, tau_motor)
+        a3 = aba(pm, data, q + h2 * v2, v3, tau_motor - friction(v3))
         v4 = v + h * a3
-        a4 = acc(q + h * v3, v4, tau_motor)
-        h6 = h / 6.0
+        a4 = aba(pm, data, q + h * v3, v4, tau_motor - friction(v4))
+        h6 = self._h6
         self.q = q + h6 * (v + 2.0 * (v2 + v3) + v4)
         self.qdot = v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
 

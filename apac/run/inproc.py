@@ -98,7 +98,10 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     apply = plant.apply_command
     drives = plant.drives
     measure = plant.measure
+    exact = plant.measures_state
     diverged: str | None = None
+    # wall_s: the loop and the MCAP telemetry up to its close (not the build before, nor the
+    # metrics and plots after the clock stops)
     t0 = time.perf_counter()
     try:
         for c in range(cycles):
@@ -108,7 +111,8 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
             if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):  # as the plant process does
                 diverged = diverged_text(c, cfg.control_period_s, cfg.joint_names, q, qdot, cur)
                 break
-            mq, mqdot, mcur = measure()  # what the drives report (the state if ideal)
+            # what the drives report (the state itself if they are ideal)
+            mq, mqdot, mcur = (q, qdot, cur) if exact else measure()
             fault_bits = [d.fault for d in drives]
             if live is not None or scheduled:
                 _apply_changes(live, scheduled.pop(c, []), c, agents, recorder)
@@ -125,9 +129,9 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
             if c % bar.every == 0:
                 bar.update(bar.every if c else 1)
     finally:
-        wall = time.perf_counter() - t0
         bar.close()
         recorder.close()
+        wall = time.perf_counter() - t0
         if live is not None:
             live.close()
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,
