@@ -444,6 +444,10 @@ def mcap_extras(cfg: Any, modes: list[str], controller: str, transport: str,
         urdf_name=urdf.name, urdf_text=urdf.read_text(), kinematics=Kinematics(urdf))
 
 
+_PENDING_ROWS = 256
+"""Rows :meth:`RunRecorder.record` keeps as lists before one conversion into its arrays."""
+
+
 class RunRecorder:
     """Records every cycle; flushes blocks of cycles to an MCAP file.
 
@@ -470,11 +474,13 @@ class RunRecorder:
         self.references = list(references)
         self.control_period_s = float(control_period_s)
         self.capacity = int(cycles)
-        self.q = np.zeros((cycles, n))
-        self.qdot = np.zeros((cycles, n))
-        self.current = np.zeros((cycles, n))
-        self.command = np.zeros((cycles, n))
-        self.fault = np.zeros((cycles, n), dtype=np.int64)
+        self._q = np.zeros((cycles, n))
+        self._qdot = np.zeros((cycles, n))
+        self._current = np.zeros((cycles, n))
+        self._command = np.zeros((cycles, n))
+        self._fault = np.zeros((cycles, n), dtype=np.int64)
+        # rows recorded with autoflush (one thread), moved into the arrays in blocks
+        self._pending: tuple[list, list, list, list, list] = ([], [], [], [], [])
         self._q_d = np.zeros((cycles, n))  # q_d of cycles < _q_d_count, sampled once each
         self._q_d_count = 0
         self.count = 0
@@ -518,15 +524,70 @@ class RunRecorder:
         With ``autoflush=False`` the owner calls :meth:`flush` (e.g. from another thread:
         rows below ``count`` are complete, the arrays never move)."""
         c = self.count
-        self.q[c] = q
-        self.qdot[c] = qdot
-        self.current[c] = current
-        self.command[c] = command
-        self.fault[c] = fault
+        if not autoflush:  # straight into the arrays: another thread may flush them
+            self._sync()
+            self._q[c] = q
+            self._qdot[c] = qdot
+            self._current[c] = current
+            self._command[c] = command
+            self._fault[c] = fault
+            self.count = c + 1
+            return
+        pq, pqdot, pcur, pcmd, pfault = self._pending
+        pq.append(q)
+        pqdot.append(qdot)
+        pcur.append(current)
+        pcmd.append(command)
+        pfault.append(fault)
         self.count = c + 1
-        if autoflush and self._writer is not None and \
-                self.count - self._flushed >= self.flush_cycles:
+        if len(pq) >= _PENDING_ROWS:
+            self._sync()
+        if self._writer is not None and self.count - self._flushed >= self.flush_cycles:
             self.flush()
+
+    def _sync(self) -> None:
+        """Move the pending rows into the arrays (one conversion per block of rows)."""
+        pq, pqdot, pcur, pcmd, pfault = self._pending
+        k = len(pq)
+        if not k:
+            return
+        start = self.count - k
+        self._q[start:self.count] = pq
+        self._qdot[start:self.count] = pqdot
+        self._current[start:self.count] = pcur
+        self._command[start:self.count] = pcmd
+        self._fault[start:self.count] = pfault
+        self._pending = ([], [], [], [], [])
+
+    @property
+    def q(self) -> np.ndarray:
+        """Joint positions the controllers saw, one row per cycle (``count`` rows valid)."""
+        self._sync()
+        return self._q
+
+    @property
+    def qdot(self) -> np.ndarray:
+        """Joint velocities, one row per cycle."""
+        self._sync()
+        return self._qdot
+
+    @property
+    def current(self) -> np.ndarray:
+        """Armature currents, one row per cycle."""
+        self._sync()
+        return self._current
+
+    @property
+    def command(self) -> np.ndarray:
+        """The commands in force, one row per cycle."""
+        self._sync()
+        return self._command
+
+    @property
+    def fault(self) -> np.ndarray:
+        """The drives' fault bits, one row per cycle."""
+        self._sync()
+        return self._fault
 
     def record_param(self, change: dict) -> None:
         """Log a live gain change ``{"cycle", "joint", "name", "value"}`` (``/apac/params``)."""
