@@ -8,10 +8,16 @@ drawn after the clock stops), the real-time factor it gives (simulated seconds /
 the whole command's wall time (build, loop, MCAP, metrics, plots) and its CPU time, and the
 rms errors. Best and median of ``--repeats`` runs. The goals: two-link >= 10x, biped >= 5x.
 
+``--parts`` adds where a cycle's time goes, each part timed alone in CPU time (best of
+``--repeats``): the plant's ``advance`` with held commands (zero-work agents: the floor of the
+in-process run, whatever the agents and the telemetry cost), one joint's ``JointAgentCore.step``
+times the joints, and the telemetry (``RunRecorder.record`` and the MCAP) of a cycle; and the
+real-time factor their sum allows.
+
 ``--loop`` adds the old table: the loop alone (telemetry in memory) and with the MCAP, for
 APAC and PD in each mode, best of N, from ``run_inproc`` directly.
 
-    python benchmarks/realtime_factor.py [--repeats 3] [--loop]
+    python benchmarks/realtime_factor.py [--repeats 3] [--parts] [--loop]
 """
 
 from __future__ import annotations
@@ -74,6 +80,71 @@ def run_table(repeats: int, tmp: Path) -> None:
           "wall_s: loop + MCAP up to its close, plots after)")
 
 
+def _best_cpu(fn, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.process_time()
+        fn()
+        best = min(best, time.process_time() - t0)
+    return best
+
+
+def parts_of(config: str, drive: str | None, repeats: int, tmp: Path,
+             cycles: int = 4000) -> tuple[float, list[float]]:
+    """The control period and the CPU us per cycle of the plant, the agents and the
+    telemetry, each timed alone."""
+    from apac.build import build_agent_core, build_model, build_plant, resolve_modes
+    from apac.telemetry import RunRecorder, mcap_extras
+
+    cfg = load_config(ROOT / "configs" / config, drive_kind=drive)
+    model = build_model(cfg)
+    caps = [d.capabilities for d in build_plant(cfg, model).drives]
+    modes = resolve_modes(cfg, caps)
+    n = len(cfg.joints)
+
+    def plant_only():  # held commands: zero-work agents
+        plant = build_plant(cfg, model)
+        for _c in range(cycles):
+            for k in range(n):
+                plant.apply_command(k, modes[k], 0.0)
+            plant.advance()
+
+    agents = [build_agent_core(cfg, j, "apac", caps[k]) for k, j in enumerate(cfg.joints)]
+
+    def agents_only():
+        for a in agents:
+            for c in range(cycles):
+                a.step(c, 0.01, 0.02, 0.1, 0, c - 1)
+
+    extras = mcap_extras(cfg, modes, "apac", "inproc", "lockstep")
+    row = [0.01 * k for k in range(n)]
+
+    def telemetry():
+        rec = RunRecorder(cfg.joint_names, [a.reference for a in agents],
+                          cfg.control_period_s, cycles, tmp / "parts.mcap",
+                          cfg.telemetry.flush_cycles, extras)
+        for _c in range(cycles):
+            rec.record(list(row), list(row), list(row), list(row), [0] * n)
+        rec.close()
+
+    us = [_best_cpu(f, repeats) / cycles * 1e6 for f in (plant_only, agents_only, telemetry)]
+    return cfg.control_period_s * 1e6, us
+
+
+def parts_table(repeats: int, tmp: Path) -> None:
+    print(f"\n{'per cycle [us], CPU time':34} {'plant':>7} {'agents':>7} {'telemetry':>9} "
+          f"{'sum':>7} {'RTF':>7} {'plant-only RTF':>14}")
+    for config, drive, _goal in RUNS:
+        period_us, us = parts_of(config, drive, repeats, tmp)
+        total = sum(us)
+        name = f"{config} --drive {drive}" if drive else config
+        print(f"{name:34} {us[0]:7.1f} {us[1]:7.1f} {us[2]:9.1f} {total:7.1f} "
+              f"{period_us / total:6.2f}x {period_us / us[0]:13.2f}x", flush=True)
+    print("(each part alone, best of the repeats; RTF = control period / sum: what the loop "
+          "allows without its glue; plant-only: the floor with zero-work agents and no "
+          "telemetry)")
+
+
 def loop_table(repeats: int, tmp: Path) -> None:
     def best_wall(cfg, controller, out_dir):
         best = float("inf")
@@ -100,10 +171,13 @@ def loop_table(repeats: int, tmp: Path) -> None:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--parts", action="store_true", help="also where a cycle's time goes")
     ap.add_argument("--loop", action="store_true", help="also the loop-only table")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         run_table(args.repeats, Path(tmp))
+        if args.parts:
+            parts_table(args.repeats, Path(tmp))
         if args.loop:
             loop_table(args.repeats, Path(tmp))
 
