@@ -481,6 +481,7 @@ class RunRecorder:
         self._fault = np.zeros((cycles, n), dtype=np.int64)
         # rows recorded with autoflush (one thread), moved into the arrays in blocks
         self._pending: tuple[list, list, list, list, list] = ([], [], [], [], [])
+        self._pending_q_d: list = []  # q_d rows given to record(), from row _q_d_count on
         self._q_d = np.zeros((cycles, n))  # q_d of cycles < _q_d_count, sampled once each
         self._q_d_count = 0
         self.count = 0
@@ -518,8 +519,13 @@ class RunRecorder:
         w.add_message(urdf, 0, orjson.dumps({"data": x.urdf_text}), 0)
         self._h = np.asarray(x.torque_constants, dtype=float)
 
-    def record(self, q, qdot, current, command, fault, autoflush: bool = True) -> None:
+    def record(self, q, qdot, current, command, fault, autoflush: bool = True,
+               desired=None) -> None:
         """Record the next cycle (measurements the controllers saw, commands they sent).
+
+        ``desired``: this cycle's ``q_d`` per joint when the caller has it (the in-process
+        run: each core's ``reference_position``, the same ``reference.sample(cycle * Tc)``
+        this recorder would compute); otherwise it is sampled here when needed.
 
         With ``autoflush=False`` the owner calls :meth:`flush` (e.g. from another thread:
         rows below ``count`` are complete, the arrays never move)."""
@@ -531,8 +537,13 @@ class RunRecorder:
             self._current[c] = current
             self._command[c] = command
             self._fault[c] = fault
+            if desired is not None and self._q_d_count == c:
+                self._q_d[c] = desired
+                self._q_d_count = c + 1
             self.count = c + 1
             return
+        if desired is not None and self._q_d_count + len(self._pending_q_d) == c:
+            self._pending_q_d.append(desired)
         pq, pqdot, pcur, pcmd, pfault = self._pending
         pq.append(q)
         pqdot.append(qdot)
@@ -558,6 +569,11 @@ class RunRecorder:
         self._command[start:self.count] = pcmd
         self._fault[start:self.count] = pfault
         self._pending = ([], [], [], [], [])
+        pqd = self._pending_q_d
+        if pqd:
+            self._q_d[self._q_d_count:self._q_d_count + len(pqd)] = pqd
+            self._q_d_count += len(pqd)
+            self._pending_q_d = []
 
     @property
     def q(self) -> np.ndarray:
@@ -610,8 +626,10 @@ class RunRecorder:
     def desired(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         """``q_d`` of cycles ``start .. stop-1`` (rows) for every joint (columns).
 
-        Each cycle's references are sampled once (at ``t = cycle * Tc``, as the agents do) and
-        kept: the MCAP flush, the metrics and the plots read the same rows."""
+        Each cycle's references are sampled once (at ``t = cycle * Tc``, as the agents do), or
+        taken from :meth:`record`'s ``desired``, and kept: the MCAP flush, the metrics and the
+        plots read the same rows."""
+        self._sync()
         stop = self.count if stop is None else stop
         have = self._q_d_count
         if stop > have:

@@ -58,6 +58,7 @@ class JointAgentCore:
         self._rejoin_request: float | None = None
         self.rejoin: Rejoin | None = None
         self.held_steps = 0  # steps without adaptation: the drive held an older command
+        self.reference_position = 0.0  # q_d of the last step, nominal (before any rejoin)
 
     def request_rejoin(self, duration_s: float) -> None:
         """After a restart: at the first step with the drive armed, rejoin the trajectory
@@ -77,6 +78,7 @@ class JointAgentCore:
         """
         t = cycle * self.control_period_s
         q_d, qdot_d, qddot_d = self.reference.sample(t)
+        self.reference_position = q_d  # what a recorder logs as q_d (no second sample)
         if self._rejoin_request is not None and not fault:
             self.rejoin = Rejoin(t, q - q_d, qdot - qdot_d, self._rejoin_request)
             self._rejoin_request = None

@@ -119,7 +119,8 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
             for k in range(n):
                 apply(k, modes[k], steps[k](c, mq[k], mqdot[k], mcur[k], fault_bits[k],
                                             drives[k].command_cycle))
-            recorder.record(q, qdot, cur, [d.command_value for d in drives], fault_bits)
+            recorder.record(q, qdot, cur, [d.command_value for d in drives], fault_bits,
+                            desired=[a.reference_position for a in agents])
             if live is not None and c % live.every == 0:
                 t = c * cfg.control_period_s
                 live.publish(c, q, qdot, cur, [d.command_value for d in drives], fault_bits,
