@@ -238,6 +238,7 @@ class RobotModel:
         self.viscous = np.array([a.viscous_friction for a in actuators])
         self.coulomb_velocity = float(coulomb_velocity)
         self.inv_coulomb_velocity = 1.0 / self.coulomb_velocity  # multiplied, never divided
+        self._inv_v = np.array(self.inv_coulomb_velocity)  # 0-d: a cheaper numpy product
 
     @classmethod
     def from_urdf(cls, urdf_path, actuators_by_joint, gravity=(0.0, 0.0, -9.81),
@@ -264,7 +265,7 @@ class RobotModel:
         """``tau_f = B_c tanh(q'/v_eps) + B_v q'``: the joint friction the simulator applies
         (:class:`plant_sim.simulator.PlantSimulator` calls this, its only copy), with
         ``q'/v_eps`` computed as ``q' * (1/v_eps)``."""
-        return self.coulomb * np.tanh(qdot * self.inv_coulomb_velocity) + self.viscous * qdot
+        return self.coulomb * np.tanh(qdot * self._inv_v) + self.viscous * qdot
 
     def mass_matrix(self, data, q: np.ndarray) -> np.ndarray:
         """``D(q) = M(q) + N^2 J_m`` (symmetric, armature on the diagonal)."""

@@ -95,8 +95,12 @@ class PlantSimulator:
         self._all_bridge = bool((~servo).all())
         rate = np.where(servo, [d.omega_c for d in self.drives], model.R / model.L)
         self._h = self.control_period_s / self.substeps
-        self._h2 = 0.5 * self._h
-        self._h6 = self._h / 6.0
+        # the RK4 step's scalars as 0-d arrays: numpy multiplies an array by one a third
+        # faster than by a Python float (the same float64 products)
+        self._h_0d = np.array(self._h)
+        self._h2 = np.array(0.5 * self._h)
+        self._h6 = np.array(self._h / 6.0)
+        self._two = np.array(2.0)
         self._decay_half = np.exp(-rate * 0.5 * self._h)
         self._bridge_B_over_R = self._bridge * model.B / model.R
         self._friction = model.friction_torque
@@ -259,7 +263,7 @@ class PlantSimulator:
     def _rk4_step(self, tau_motor):
         # classical RK4 of D(q) q'' = tau_m - C q' - g - tau_f(q')      (Eq. 9a), with the
         # accelerations from Pinocchio's ABA called directly (no helper per stage)
-        h, h2 = self._h, self._h2
+        h, h2 = self._h_0d, self._h2
         q, v = self.q, self.qdot
         aba, pm, data, friction = self._aba, self._pin_model, self.data, self._friction
         a1 = aba(pm, data, q, v, tau_motor - friction(v))
@@ -269,9 +273,9 @@ class PlantSimulator:
         a3 = aba(pm, data, q + h2 * v2, v3, tau_motor - friction(v3))
         v4 = v + h * a3
         a4 = aba(pm, data, q + h * v3, v4, tau_motor - friction(v4))
-        h6 = self._h6
-        self.q = q + h6 * (v + 2.0 * (v2 + v3) + v4)
-        self.qdot = v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+        h6, two = self._h6, self._two
+        self.q = q + h6 * (v + two * (v2 + v3) + v4)
+        self.qdot = v + h6 * (a1 + two * (a2 + a3) + a4)
 
     def _sie_step(self, tau_motor):
         h = self._h
