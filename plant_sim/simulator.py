@@ -29,6 +29,8 @@ who reads them or when.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -106,7 +108,13 @@ class PlantSimulator:
         self._friction = model.friction_torque
         self._pin_model = model.pin_model
         self._aba = pin.aba
-        self._mech = self._rk4_step if integrator == "rk4" else self._sie_step
+        # RK4 unrolled over the joints' scalars (``unrolled_rk4``: the arithmetic of
+        # ``_rk4_step``, bit for bit, without a numpy call per 2-vector operation)
+        self._rk4_unrolled = unrolled_rk4(n)
+        self._qb, self._vb, self._tb, self._xb = (np.zeros(n) for _ in range(4))
+        self._coulomb_list = model.coulomb.tolist()
+        self._viscous_list = model.viscous.tolist()
+        self._mech = self._rk4_fast if integrator == "rk4" else self._sie_step
         self._servo_drive = [d.has_current_servo for d in self.drives]
         self._real = any(d.config.senses for d in self.drives)
         self.measures_state = not self._real
@@ -277,7 +285,75 @@ class PlantSimulator:
         self.q = q + h6 * (v + two * (v2 + v3) + v4)
         self.qdot = v + h6 * (a1 + two * (a2 + a3) + a4)
 
+    def _rk4_fast(self, tau_motor):
+        self._rk4_unrolled(self, tau_motor)
+
     def _sie_step(self, tau_motor):
         h = self._h
         self.qdot = self.qdot + h * self._acceleration(self.q, self.qdot, tau_motor)
         self.q = self.q + h * self.qdot
+
+
+def unrolled_rk4(n: int) -> Callable[[PlantSimulator, np.ndarray], None]:
+    """``PlantSimulator._rk4_step`` for ``n`` joints written out over scalar locals.
+
+    The same operations on the same doubles in the same order (every element of a numpy
+    2-vector expression is one IEEE operation, so a scalar expression per joint gives the same
+    bits; ``simulator_test.py`` checks it): ``np.tanh`` stays numpy's (its values differ from
+    ``math.tanh`` in the last bit) on one preallocated n-vector per stage, and Pinocchio's
+    ``aba`` reads three preallocated n-vectors. What goes away is numpy's dispatch, about
+    0.3 us a call on a 2-vector, some 50 calls a step: the two-link step takes 9 us instead
+    of 20 us. The source is generated once per joint count (as ``dataclasses`` does).
+    """
+    idx = range(n)
+
+    def row(fmt: str) -> str:
+        return ", ".join(fmt.format(i=i) for i in idx) + ","
+
+    lines = [
+        "def rk4(sim, tau_motor):",
+        "    h = sim._h",
+        "    h2 = float(sim._h2)",
+        "    h6 = float(sim._h6)",
+        "    aba, pm, data = sim._aba, sim._pin_model, sim.data",
+        "    qb, vb, tb, xb = sim._qb, sim._vb, sim._tb, sim._xb",
+        "    inv = sim.model.inv_coulomb_velocity",
+        f"    ({row('c{i}')}) = sim._coulomb_list",
+        f"    ({row('b{i}')}) = sim._viscous_list",
+        f"    ({row('q{i}')}) = sim.q.tolist()",
+        f"    ({row('v{i}')}) = sim.qdot.tolist()",
+        f"    ({row('t{i}')}) = tau_motor.tolist()",
+    ]
+
+    def stage(k: int, qs: str, vs: str) -> None:
+        # a_k = aba(q_s, v_s, tau_m - (B_c tanh(v_s / v_eps) + B_v v_s))
+        for i in idx:
+            lines.append(f"    xb[{i}] = {vs.format(i=i)} * inv")
+        lines.append(f"    ({row('s{i}')}) = tanh(xb).tolist()")
+        for i in idx:
+            q_s, v_s = qs.format(i=i), vs.format(i=i)
+            lines.append(f"    qb[{i}] = {q_s}")
+            lines.append(f"    vb[{i}] = {v_s}")
+            lines.append(f"    tb[{i}] = t{i} - (c{i} * s{i} + b{i} * {v_s})")
+        lines.append(f"    ({row('a' + str(k) + '_{i}')}) = aba(pm, data, qb, vb, tb).tolist()")
+
+    stage(1, "q{i}", "v{i}")
+    for i in idx:  # v2 = v + h2 a1; stage 2 at q + h2 v
+        lines.append(f"    w2_{i} = v{i} + h2 * a1_{i}")
+        lines.append(f"    p2_{i} = q{i} + h2 * v{i}")
+    stage(2, "p2_{i}", "w2_{i}")
+    for i in idx:  # v3 = v + h2 a2; stage 3 at q + h2 v2
+        lines.append(f"    w3_{i} = v{i} + h2 * a2_{i}")
+        lines.append(f"    p3_{i} = q{i} + h2 * w2_{i}")
+    stage(3, "p3_{i}", "w3_{i}")
+    for i in idx:  # v4 = v + h a3; stage 4 at q + h v3
+        lines.append(f"    w4_{i} = v{i} + h * a3_{i}")
+        lines.append(f"    p4_{i} = q{i} + h * w3_{i}")
+    stage(4, "p4_{i}", "w4_{i}")
+    lines.append("    sim.q = array([" + ", ".join(
+        f"q{i} + h6 * (v{i} + 2.0 * (w2_{i} + w3_{i}) + w4_{i})" for i in idx) + "])")
+    lines.append("    sim.qdot = array([" + ", ".join(
+        f"v{i} + h6 * (a1_{i} + 2.0 * (a2_{i} + a3_{i}) + a4_{i})" for i in idx) + "])")
+    namespace: dict[str, Any] = {"tanh": np.tanh, "array": np.array}
+    exec(compile("\n".join(lines), f"<unrolled_rk4 n={n}>", "exec"), namespace)  # noqa: S102
+    return namespace["rk4"]

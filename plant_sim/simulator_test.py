@@ -142,3 +142,28 @@ def test_simulator_applies_the_smoothed_coulomb_friction(tmp_path, v0):
     measured = (sim.qdot[0] - v0) / h
     expected = -(B_c * math.tanh(v0 / v_eps) + B_v * v0) / (LINK_INERTIA + rotor)
     assert measured == pytest.approx(expected, rel=1e-3)
+
+
+@pytest.mark.parametrize("config", ["two_link.toml", "arm3.toml", "biped6.toml"])
+def test_the_unrolled_rk4_step_equals_the_array_form_to_the_bit(config):
+    """``unrolled_rk4`` (what ``advance`` runs) against ``_rk4_step`` (the numpy 2-vector
+    form): random states, velocities from inside the Coulomb smoothing (1e-4 rad/s) to
+    10 rad/s, random motor torques; positions and velocities equal to the bit."""
+    from apac.build import build_model, build_plant
+    from apac.config import load_config
+    from tests.conftest import CONFIGS
+
+    cfg = load_config(CONFIGS / config)
+    plant = build_plant(cfg, build_model(cfg))
+    n = plant.model.n
+    rng = np.random.default_rng(14)
+    for _ in range(500):
+        q = rng.normal(size=n)
+        v = rng.normal(size=n) * rng.choice([1e-4, 1e-2, 1.0, 10.0])
+        tau = rng.normal(size=n) * 5.0
+        plant.q, plant.qdot = q.copy(), v.copy()
+        plant._rk4_step(tau)
+        expected = plant.q, plant.qdot
+        plant.q, plant.qdot = q.copy(), v.copy()
+        plant._rk4_fast(tau)
+        assert np.array_equal(plant.q, expected[0]) and np.array_equal(plant.qdot, expected[1])
