@@ -115,6 +115,12 @@ class PlantSimulator:
         self._coulomb_list = model.coulomb.tolist()
         self._viscous_list = model.viscous.tolist()
         self._mech = self._rk4_fast if integrator == "rk4" else self._sie_step
+        # ideal drives and RK4: the whole period (electrical halves, RK4) unrolled likewise
+        kind = "servo" if not self._any_bridge else "bridge" if self._all_bridge else "mixed"
+        self._period = unrolled_period(n, kind) if integrator == "rk4" else None
+        self._lists = {"decay": self._decay_half.tolist(), "h": model.h.tolist(),
+                       "R": model.R.tolist(), "B_over_R": self._bridge_B_over_R.tolist(),
+                       "servo": self._servo.tolist(), "bridge": self._bridge.tolist()}
         self._servo_drive = [d.has_current_servo for d in self.drives]
         self._real = any(d.config.senses for d in self.drives)
         self.measures_state = not self._real
@@ -178,8 +184,14 @@ class PlantSimulator:
         """Integrate one control period; returns the indices of drives that latched a
         watchdog fault at its end."""
         drives = self.drives
-        i_ref = np.array([d.current_reference() if servo else d.voltage()
-                          for d, servo in zip(drives, self._servo_drive)])
+        refs = [d.current_reference() if servo else d.voltage()
+                for d, servo in zip(drives, self._servo_drive)]
+        if self._period is not None and not self._real:
+            self._period(self, refs)
+            self.cycle += 1
+            self.t = self.cycle * self.control_period_s
+            return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
+        i_ref = np.array(refs)
         # electrical target: i_inf = i_ref (servo) or (u - B q') / R (H-bridge)
         if not self._any_bridge:
             servo_target, bridge_u_over_R = i_ref, None
@@ -286,7 +298,7 @@ class PlantSimulator:
         self.qdot = v + h6 * (a1 + two * (a2 + a3) + a4)
 
     def _rk4_fast(self, tau_motor):
-        self._rk4_unrolled(self, tau_motor)
+        self._rk4_unrolled(self, tau_motor.tolist())
 
     def _sie_step(self, tau_motor):
         h = self._h
@@ -294,7 +306,7 @@ class PlantSimulator:
         self.q = self.q + h * self.qdot
 
 
-def unrolled_rk4(n: int) -> Callable[[PlantSimulator, np.ndarray], None]:
+def unrolled_rk4(n: int) -> Callable[[PlantSimulator, list[float]], None]:
     """``PlantSimulator._rk4_step`` for ``n`` joints written out over scalar locals.
 
     The same operations on the same doubles in the same order (every element of a numpy
@@ -322,7 +334,7 @@ def unrolled_rk4(n: int) -> Callable[[PlantSimulator, np.ndarray], None]:
         f"    ({row('b{i}')}) = sim._viscous_list",
         f"    ({row('q{i}')}) = sim.q.tolist()",
         f"    ({row('v{i}')}) = sim.qdot.tolist()",
-        f"    ({row('t{i}')}) = tau_motor.tolist()",
+        f"    ({row('t{i}')}) = tau_motor",
     ]
 
     def stage(k: int, qs: str, vs: str) -> None:
@@ -357,3 +369,56 @@ def unrolled_rk4(n: int) -> Callable[[PlantSimulator, np.ndarray], None]:
     namespace: dict[str, Any] = {"tanh": np.tanh, "array": np.array}
     exec(compile("\n".join(lines), f"<unrolled_rk4 n={n}>", "exec"), namespace)  # noqa: S102
     return namespace["rk4"]
+
+
+def unrolled_period(n: int, kind: str) -> Callable[[PlantSimulator, list[float]], None]:
+    """``PlantSimulator.advance``'s loop over the substeps for ideal drives and RK4, written
+    out over scalar locals like :func:`unrolled_rk4`: the electrical half step of
+    ``_electrical_half`` (``kind``: every joint on a current servo, every joint on an H-bridge,
+    or mixed, each with its own numpy expression, element by element), the RK4 step at the
+    motor torques ``h i``, the second half step. Bit for bit the array form
+    (``simulator_test.py``)."""
+    idx = range(n)
+
+    def row(fmt: str) -> str:
+        return ", ".join(fmt.format(i=i) for i in idx) + ","
+
+    lines = [
+        "def period(sim, i_ref):",
+        "    lists = sim._lists",
+        f"    ({row('r{i}')}) = i_ref",
+        f"    ({row('d{i}')}) = lists['decay']",
+        f"    ({row('k{i}')}) = lists['h']",
+        f"    ({row('i{i}')}) = sim.current.tolist()",
+        "    rk4 = sim._rk4_unrolled",
+    ]
+    if kind != "servo":
+        lines += [f"    ({row('R{i}')}) = lists['R']", f"    ({row('g{i}')}) = lists['B_over_R']"]
+    for i in idx:
+        if kind == "bridge":  # i_ref / R
+            lines.append(f"    u{i} = r{i} / R{i}")
+        elif kind == "mixed":  # servo * i_ref, bridge * i_ref / R
+            lines.append(f"    m{i}, e{i} = lists['servo'][{i}], lists['bridge'][{i}]")
+            lines.append(f"    st{i} = m{i} * r{i}")
+            lines.append(f"    u{i} = e{i} * r{i} / R{i}")
+
+    def half() -> None:
+        if kind != "servo":
+            lines.append(f"        ({row('w{i}')}) = sim.qdot.tolist()")
+        for i in idx:
+            if kind == "servo":  # target = i_ref
+                lines.append(f"        i{i} = r{i} + (i{i} - r{i}) * d{i}")
+            else:
+                target = f"u{i}" if kind == "bridge" else f"(st{i} + u{i})"
+                lines.append(f"        x{i} = {target} - g{i} * w{i}")
+                lines.append(f"        i{i} = x{i} + (i{i} - x{i}) * d{i}")
+
+    lines.append("    for _ in range(sim.substeps):")
+    half()
+    lines.append("        rk4(sim, [" + ", ".join(f"k{i} * i{i}" for i in idx) + "])")
+    half()
+    lines.append("    sim.current = array([" + ", ".join(f"i{i}" for i in idx) + "])")
+    namespace: dict[str, Any] = {"array": np.array}
+    exec(compile("\n".join(lines), f"<unrolled_period n={n} {kind}>", "exec"),  # noqa: S102
+         namespace)
+    return namespace["period"]

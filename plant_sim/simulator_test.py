@@ -167,3 +167,34 @@ def test_the_unrolled_rk4_step_equals_the_array_form_to_the_bit(config):
         plant.q, plant.qdot = q.copy(), v.copy()
         plant._rk4_fast(tau)
         assert np.array_equal(plant.q, expected[0]) and np.array_equal(plant.qdot, expected[1])
+
+
+@pytest.mark.parametrize("config, drive", [("two_link.toml", "torque"),
+                                           ("two_link.toml", "voltage"), ("arm3.toml", None)])
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_the_unrolled_period_equals_the_array_form_to_the_bit(config, drive, substeps):
+    """``unrolled_period`` (ideal drives: current servos, H-bridges, both) against the numpy
+    loop of ``advance`` (``_period = None``): 400 periods of random commands, with a latched
+    drive half way; state and currents equal to the bit at every period."""
+    import dataclasses
+
+    from apac.build import build_model, build_plant, resolve_modes
+    from apac.config import load_config
+    from tests.conftest import CONFIGS
+
+    cfg = dataclasses.replace(load_config(CONFIGS / config, drive_kind=drive),
+                              substeps=substeps)
+    fast, arrays = (build_plant(cfg, build_model(cfg)) for _ in range(2))
+    arrays._period = None
+    modes = resolve_modes(cfg, [d.capabilities for d in fast.drives])
+    rng = np.random.default_rng(14)
+    for c in range(400):
+        u = rng.normal(size=len(modes)) * 5.0
+        for plant in (fast, arrays):
+            for k, mode in enumerate(modes):
+                plant.apply_command(k, mode, float(u[k]))
+            if c == 200:
+                plant.stop_all()
+            plant.advance()
+        for name in ("q", "qdot", "current"):
+            assert np.array_equal(getattr(fast, name), getattr(arrays, name)), (c, name)
