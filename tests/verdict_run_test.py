@@ -198,6 +198,7 @@ def test_a_folder_with_another_runs_files_is_cleared(run_apac, tmp_path):
     out.mkdir()
     (out / "metrics.json").write_text('{"outcome": "ok", "completed": true}')
     (out / "errors.png").write_bytes(b"old")
+    (out / "agent-joint1.json").write_text("{}")  # an agent's own-work record
     (out / "notes.txt").write_text("mine")
     p = run_apac("run", CONFIGS / "two_link.toml", "--transport", "inproc", "--control-period",
                  "0.01", "--out", out, "--no-plots")
@@ -205,6 +206,7 @@ def test_a_folder_with_another_runs_files_is_cleared(run_apac, tmp_path):
     assert p.returncode == 1
     assert _metrics(out)["outcome"] == "diverged"
     assert not (out / "errors.png").exists() and (out / "notes.txt").read_text() == "mine"
+    assert not (out / "agent-joint1.json").exists()
 
 
 @pytest.mark.timeout(60)

@@ -80,7 +80,8 @@ LOCK_ENV = "APAC_OUT_LOCKED"
 """Set by the supervisor for its plant: the folder whose lock the supervisor holds."""
 RUN_FILES = ("metrics.json", "metrics.json.tmp", "telemetry.mcap", "cycle_latency_s.npy",
              "processes.json", "comparison.json")
-"""What a run writes into its folder (and plots, ``*.png``): cleared before the next run."""
+"""What a run writes into its folder (and plots, ``*.png``, and each agent's
+``agent-<joint>.json``): cleared before the next run."""
 _held_locks: dict[Path, Any] = {}  # open lock files: each lock lasts as long as the process
 
 
@@ -142,8 +143,8 @@ def prepare_out_dir(out_dir: str | os.PathLike[str] | None, needed_bytes: int = 
                                     f"{exc.strerror or exc}") from None
         for name in RUN_FILES:
             (p / name).unlink(missing_ok=True)
-        for png in p.glob("*.png"):
-            png.unlink()
+        for old in (*p.glob("*.png"), *p.glob("agent-*.json")):
+            old.unlink()
     return p
 
 
