@@ -156,6 +156,13 @@ class AgentConfig:
                                            doc="write the adaptive state every so often [s]")
     rejoin_s: float = setting(0.3, exclusive_minimum=0.0,
                               doc="a resumed agent rejoins the reference by a quintic [s]")
+    rejoin_max_rate: float = setting(
+        5.0, exclusive_minimum=0.0,
+        doc="a rejoin after a latch lasts long enough that its offset moves no faster [rad/s "
+            "or m/s]")
+    rejoin_max_acceleration: float = setting(
+        50.0, exclusive_minimum=0.0,
+        doc="... and accelerates no more [rad/s^2 or m/s^2]")
 
 
 @dataclass(frozen=True)
@@ -164,6 +171,7 @@ class FaultsConfig:
 
     policy: str = like(LoopOptions, "fault_policy")
     agent_timeout_s: float = like(LoopOptions, "agent_timeout_s")
+    rejoin_grace_s: float = like(LoopOptions, "rejoin_grace_s")
     drop_state: float = setting(0.0, minimum=0.0, maximum=0.5,
                                 doc="fraction of states lost")
     drop_command: float = setting(0.0, minimum=0.0, maximum=0.5,
@@ -199,6 +207,7 @@ class TransportConfig:
                            realtime_deadline_fraction=self.realtime_deadline_fraction,
                            realtime_pause_s=self.realtime_pause_s, on_missing=self.on_missing,
                            agent_timeout_s=self.faults.agent_timeout_s,
+                           rejoin_grace_s=self.faults.rejoin_grace_s,
                            fault_policy=self.faults.policy)
 
 
@@ -337,6 +346,7 @@ class JointConfig:
     trajectory: dict
     checkpoint_interval_s: float = 0.0
     rejoin_s: float = 0.3
+    rejoin_limits: tuple[float, float] = (5.0, 50.0)  # [agent] rejoin_max_rate, _acceleration
     acceptance: AcceptanceConfig = field(default_factory=AcceptanceConfig)
     kind: str = "revolute"  # the URDF joint type: revolute | continuous | prismatic
     link: DriveLink = field(default_factory=DriveLink)
@@ -610,7 +620,9 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
             pd_torque_constant_nominal=p.get("torque_constant_nominal") or h0,
             torque_constant_initial=h0, actuator=actuator, drive=drive, mode=jmode,
             trajectory=traj, checkpoint_interval_s=agent.checkpoint_interval_s,
-            rejoin_s=agent.rejoin_s, acceptance=acceptance, kind=kinds[jn], link=link))
+            rejoin_s=agent.rejoin_s,
+            rejoin_limits=(agent.rejoin_max_rate, agent.rejoin_max_acceleration),
+            acceptance=acceptance, kind=kinds[jn], link=link))
     _check_links(joints)
     cfg = RunConfig(
         path=path, robot=robot_name, urdf=urdf, gravity=robot["gravity"],

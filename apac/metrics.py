@@ -64,7 +64,7 @@ def bus_metrics(stats, loop, control_period_s: float) -> dict:
             "dropped_messages": stats.dropped_messages,
             "dropped_by_reason": dict(stats.dropped),
             "absences": stats.absences, "readmissions": stats.readmissions,
-            "fault_clears": stats.fault_clears,
+            "fault_clears": stats.fault_clears, "resent_states": stats.resent_states,
             "stopped_by_policy": stats.stopped_by_policy,
             "fault_policy": loop.fault_policy}
 

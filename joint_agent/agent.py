@@ -104,7 +104,8 @@ def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,
               on_cycle: Callable[[int], Any] | None = None,
               should_stop: Callable[[], bool] = lambda: False,
               stats: AgentStats | None = None,
-              on_started: Callable[[], Any] | None = None) -> AgentStats:
+              on_started: Callable[[], Any] | None = None,
+              last_cycle: int | None = None, stop_confirm_s: float = 0.5) -> AgentStats:
     """Serve joint ``core.name`` until the plant says stop.
 
     Parameters
@@ -125,6 +126,12 @@ def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,
         Counters to update (a fresh one by default).
     on_started : callable(), optional
         Called once the first command is out (a resumed agent re-arms its drive there).
+    last_cycle : int, optional
+        The run's last cycle. A stop that comes before it is obeyed only if no newer state
+        follows within ``stop_confirm_s``: the plant that sent a stop publishes no more
+        states, so a stop followed by states is not the plant's (a forged ``control`` in a
+        run without authentication) and is counted (``stop_while_running``) and ignored.
+        None: every stop is obeyed at once.
 
     Returns
     -------
@@ -158,12 +165,17 @@ def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,
                 break
         if on_started is not None:
             on_started()
+        rearm = _Rearm(core, port, mode, pid)
         while True:
-            ev = port.recv(0.2)
+            ev = port.recv(0.05 if core.recover_s is not None else 0.2)
+            rearm()
             if handler.error is not None:
                 raise AgentRunError(f"agent {core.name}: control law failed: {handler.error}")
             if ev is not None and _is_stop(ev, stats):
-                return stats
+                if last_cycle is None or stats.last_cycle >= last_cycle \
+                        or not _states_go_on(port, stats, stop_confirm_s, rearm):
+                    return stats
+                stats.dropped["stop_while_running"] += 1  # not the plant's: states go on
             if should_stop():
                 return stats
             if time.monotonic() - handler.last_time > state_timeout_s:
@@ -171,6 +183,44 @@ def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,
                                     f"{state_timeout_s:g} s")
     finally:
         port.on_state(None)
+
+
+class _Rearm:
+    """Recovery, on the main thread (never on the bus thread's hot path): while the core
+    reports a latched drive (``core.rearm_wanted``, see ``JointAgentCore.enable_recovery``),
+    send this agent's clear-fault and a ready every 0.1 s. The port sends both with this
+    agent's session token, so the plant takes them from this agent only; the ready
+    re-admits an agent the plant had marked absent (a paused, then resumed, process)."""
+
+    def __init__(self, core: JointAgentCore, port: AgentPort, mode: str, pid: int) -> None:
+        self.core, self.port, self.mode, self.pid = core, port, mode, pid
+        self.next_s = 0.0
+        self.sent = 0
+
+    def __call__(self) -> None:
+        if not self.core.rearm_wanted:
+            return
+        now = time.monotonic()
+        if now < self.next_s:
+            return
+        self.port.clear_fault()
+        self.port.announce_ready(self.mode, self.pid)
+        self.sent += 1
+        self.next_s = now + 0.1
+
+
+def _states_go_on(port: AgentPort, stats: AgentStats, window_s: float,
+                  rearm: Callable[[], None]) -> bool:
+    """After a stop: whether a state newer than the last one arrives within ``window_s``
+    (the bus thread keeps stepping the law meanwhile; control events are consumed)."""
+    seen = stats.last_cycle
+    deadline = time.monotonic() + window_s
+    while time.monotonic() < deadline:
+        if stats.last_cycle > seen:
+            return True
+        port.recv(0.02)
+        rearm()
+    return stats.last_cycle > seen
 
 
 def _is_stop(ev: AgentEvent, stats: AgentStats) -> bool:

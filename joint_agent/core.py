@@ -7,6 +7,10 @@ time is always ``cycle * control_period_s``, never a wall clock.
 
 from __future__ import annotations
 
+import math
+
+from contract.vocabulary import FAULT_STOPPED
+
 
 class Rejoin:
     """A quintic offset that brings the reference from a measured state back onto the nominal
@@ -23,6 +27,28 @@ class Rejoin:
                   (-10.0 * a0 - 6.0 * a1 * T) / T ** 3,
                   (15.0 * a0 + 8.0 * a1 * T) / T ** 4,
                   (-6.0 * a0 - 3.0 * a1 * T) / T ** 5)
+
+    @classmethod
+    def bounded(cls, t0: float, offset: float, offset_rate: float, duration_s: float,
+                max_rate: float, max_acceleration: float) -> Rejoin:
+        """The shortest rejoin of at least ``duration_s`` whose offset moves no faster than
+        ``max_rate`` and accelerates no more than ``max_acceleration`` (checked on 64 points;
+        the duration grows by 1.25x until both hold): after a long limp the joint may be far
+        from its reference, and a fixed short rejoin would demand a violent motion."""
+        T = duration_s
+        for _ in range(40):
+            r = cls(t0, offset, offset_rate, T)
+            peak_rate = peak_acc = 0.0
+            for i in range(65):
+                h = r.sample(t0 + T * i / 65)
+                assert h is not None
+                peak_rate = max(peak_rate, abs(h[1]))
+                peak_acc = max(peak_acc, abs(h[2]))
+            # the initial rate is the joint's own: only what the rejoin adds is limited
+            if peak_rate <= max(max_rate, abs(offset_rate)) and peak_acc <= max_acceleration:
+                return r
+            T *= 1.25
+        return r
 
     def sample(self, t: float) -> tuple[float, float, float] | None:
         tau = t - self.t0
@@ -58,6 +84,34 @@ class JointAgentCore:
         self._rejoin_request: float | None = None
         self.rejoin: Rejoin | None = None
         self.held_steps = 0  # steps without adaptation: the drive held an older command
+        self.recover_s: float | None = None  # set by enable_recovery()
+        self.recover_limits = (math.inf, math.inf)  # rate, acceleration of a recovery rejoin
+        self.rearm_wanted = False  # the drive reports a latch the shell should clear
+        self.recoveries = 0  # rejoins started after a latch (recovery)
+
+    def enable_recovery(self, duration_s: float, max_rate: float = math.inf,
+                        max_acceleration: float = math.inf) -> None:
+        """Re-arm and rejoin after a latch (an agent process, which may be paused or restarted).
+
+        A state that reports a drive fault other than a stop by policy (``FAULT_STOPPED``)
+        sets ``rearm_wanted`` (the shell sends a clear-fault and a ready) and requests a
+        rejoin over ``duration_s``: at the first step with the drive armed again, the
+        reference starts from the measured state (a quintic, :class:`Rejoin`), so the command
+        after a limp of any length is that of a zero error, not of the fall. The adaptation is
+        frozen while faulted (as always) and during the rejoin: the weights learned before the
+        latch are kept, not wound up by the re-arm transient. The rejoin lasts longer than
+        ``duration_s`` when needed to keep its offset's rate and acceleration within
+        ``max_rate`` and ``max_acceleration`` (:meth:`Rejoin.bounded`). Off by default (in
+        process a drive never latches; the arithmetic of a run without faults is unchanged)."""
+        self.recover_s = float(duration_s)
+        self.recover_limits = (float(max_rate), float(max_acceleration))
+
+    def _on_fault(self, fault: int) -> None:
+        """A state reported ``fault``: ask for a re-arm and a rejoin (recovery enabled)."""
+        if self.recover_s is not None and not fault & FAULT_STOPPED:
+            self.rearm_wanted = True
+            self._rejoin_request = self.recover_s
+            self.rejoin = None
 
     def request_rejoin(self, duration_s: float) -> None:
         """After a restart: at the first step with the drive armed, rejoin the trajectory
@@ -77,9 +131,18 @@ class JointAgentCore:
         """
         t = cycle * self.control_period_s
         q_d, qdot_d, qddot_d = self.reference.sample(t)
+        if fault and self.recover_s is not None:
+            self._on_fault(fault)
         if self._rejoin_request is not None and not fault:
-            self.rejoin = Rejoin(t, q - q_d, qdot - qdot_d, self._rejoin_request)
+            if self.recover_s is None:
+                self.rejoin = Rejoin(t, q - q_d, qdot - qdot_d, self._rejoin_request)
+            else:
+                self.rejoin = Rejoin.bounded(t, q - q_d, qdot - qdot_d, self._rejoin_request,
+                                             *self.recover_limits)
             self._rejoin_request = None
+            if self.rearm_wanted:
+                self.rearm_wanted = False
+                self.recoveries += 1
         if self.rejoin is not None:
             h = self.rejoin.sample(t)
             if h is None:
@@ -89,5 +152,7 @@ class JointAgentCore:
         held = applied_cycle is not None and applied_cycle != cycle - 1
         if held:
             self.held_steps += 1
+        if self.rejoin is not None and self.recover_s is not None:
+            held = True  # recovery: the adaptation is frozen along the rejoin
         return self.controller.command(t, q, qdot, q_d, qdot_d, qddot_d, current,
                                        adapt=not (fault or held))

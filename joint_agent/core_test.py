@@ -61,3 +61,44 @@ def test_rejoin_starts_at_the_first_armed_step_with_zero_sliding_variable():
     assert c.rejoin is not None and c.rejoin.t0 == 101 * TC
     assert c.controller.last_sliding_variable == pytest.approx(0.0, abs=1e-12)
     assert math.isfinite(c.controller.last_desired_torque)
+
+
+def test_recovery_is_off_by_default_a_latch_then_changes_nothing():
+    c = core()
+    c.step(0, 0.01, 0.1, 0.0)
+    c.step(1, 2.0, 0.0, 0.0, fault=1)
+    c.step(2, 2.0, 0.0, 0.0, fault=0)
+    assert c.rejoin is None and not c.rearm_wanted and c.recoveries == 0
+
+
+def test_recovery_after_a_latch_rearms_and_rejoins_from_the_measured_state_frozen():
+    c = core()
+    c.enable_recovery(0.3, max_rate=5.0, max_acceleration=50.0)
+    for k in range(10):
+        c.step(k, 0.0, 0.0, 0.0)
+    learned = c.controller.export_state()
+    c.step(10, -2.0, -1.0, 0.0, fault=1)  # the drive latched (the agent was paused): limp
+    assert c.rearm_wanted and c.rejoin is None
+    assert c.controller.export_state() == learned  # frozen while faulted
+    u = c.step(11, -2.0, -1.0, 0.0, fault=0)  # re-armed: rejoin from the fallen state
+    assert not c.rearm_wanted and c.recoveries == 1 and c.rejoin is not None
+    assert c.controller.last_sliding_variable == pytest.approx(0.0, abs=1e-12)
+    assert abs(u) < 10.0  # the command of a zero error, not of a 2 rad fall
+    # the offset (-2 rad) is too far for 0.3 s within 5 rad/s and 50 rad/s^2: it lasts longer
+    T = c.rejoin.T
+    assert T > 0.3
+    peaks = [c.rejoin.sample(c.rejoin.t0 + T * i / 200) for i in range(200)]
+    assert max(abs(h[1]) for h in peaks) <= 5.0 and max(abs(h[2]) for h in peaks) <= 50.0
+    for k in range(12, 12 + int(T / TC) - 2):  # the adaptation stays frozen along the rejoin
+        c.step(k, -2.0, -1.0, 0.0)
+    assert c.controller.export_state() == learned
+    for k in range(12 + int(T / TC) - 2, 12 + int(T / TC) + 10):
+        c.step(k, 0.0, 0.0, 0.0)
+    assert c.rejoin is None and c.controller.export_state() != learned
+
+
+def test_a_stop_by_policy_is_never_rearmed_by_the_agent():
+    c = core()
+    c.enable_recovery(0.3)
+    c.step(0, 0.0, 0.0, 0.0, fault=4)  # FAULT_STOPPED
+    assert not c.rearm_wanted and c._rejoin_request is None

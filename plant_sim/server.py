@@ -85,6 +85,7 @@ class BusStats:
     overruns: list = field(default_factory=list)
     pauses: list = field(default_factory=list)  # realtime: cycles the plant was held up in
     miss_cycles: list = field(default_factory=list)  # realtime: the cycles of deadline misses
+    resent_states: int = 0  # lockstep: states sent again to a lost agent (rejoin)
 
     @property
     def dropped_messages(self) -> int:
@@ -109,9 +110,14 @@ class LoopOptions:
     realtime_pause_s: float = setting(0.25e-3, exclusive_minimum=0.0,
                                       doc="realtime: a wait this late [s] is a machine pause")
     on_missing: str = setting("abort", choices=("abort", "hold"),
-                              doc="lockstep: a missing command aborts, or the last is held")
+                              doc="a lost agent aborts the run (after rejoin_grace_s), or "
+                                  "lockstep holds its last command")
     agent_timeout_s: float = setting(0.5, exclusive_minimum=0.0,
                                      doc="no command for this long (wall) [s]: agent absent")
+    rejoin_grace_s: float = setting(
+        10.0, minimum=0.0,
+        doc="on_missing abort: a lost agent may come back this long [s] before the run is "
+            "aborted (lockstep: after cycle_timeout_s; realtime: after agent_timeout_s)")
     fault_policy: str = setting("continue", choices=("continue", "stop"),
                                 doc="a latched drive: the other joints continue, or stop")
 
@@ -242,6 +248,9 @@ class _Cycles:
         self.t_sent = 0.0
         self.sample: tuple[list[float], list[float], list[float], list[int]] | None = None
         self.finished = False  # the run is over (all cycles, or stopped by policy)
+        self._next_resend = (-1, 0.0)  # (cycle, wait [s]) of the next state sent again
+        self.measured: tuple[float, list[float], list[float], list[float], list[int],
+                             list[int | None]] | None = None
 
     def begin(self, c: int) -> None:
         """Sample the plant and publish cycle c's states (after opening the collector)."""
@@ -263,6 +272,7 @@ class _Cycles:
         self.sample = (q, qdot, cur, faults)
         mq, mqdot, mcur = plant.measure()  # what the drives report (the state if ideal)
         t = c * Tc
+        self.measured = (t, mq, mqdot, mcur, faults, applied)  # re-sent to a lost agent
         self.collector.open(c, self.present)
         publish = self.port.publish_state
         self.t_sent = time.perf_counter()
@@ -280,6 +290,8 @@ class _Cycles:
         for k in range(n):
             if got[k]:
                 self.last_heard[k] = now
+                if not self.present[k]:  # an absent agent's command: it is back
+                    self.readmit(k, "command")
         if not complete:
             missing = [k for k in range(n) if self.present[k] and not got[k]]
             if deadline_miss:
@@ -292,6 +304,8 @@ class _Cycles:
                     stats.absences.append({"joint": joints[k], "cycle": c,
                                            "t_s": c * plant.control_period_s})
         _handle_events(self.port, plant, joints, self.present, self.last_heard, now, stats)
+        if opts.on_missing == "abort" and not all(self.present):
+            self.check_grace(now)
         assert self.sample is not None  # set by begin()
         q, qdot, cur, faults = self.sample
         drives = plant.drives
@@ -309,6 +323,50 @@ class _Cycles:
             self.finished = True
         elif c + 1 >= self.cycles:
             self.finished = True
+
+    def readmit(self, k: int, by: str) -> None:
+        """Joint k's absent agent is back (its ``by``: a command, or a ready)."""
+        self.present[k] = True
+        plant = self.plant
+        self.stats.readmissions.append({"joint": self.joints[k], "cycle": plant.cycle,
+                                        "t_s": plant.t, "by": by})
+
+    def check_grace(self, now: float) -> None:
+        """Realtime, policy abort: an agent absent for longer than ``rejoin_grace_s`` (after
+        the ``agent_timeout_s`` that made it absent) ends the run."""
+        opts = self.opts
+        for k, here in enumerate(self.present):
+            silent = now - self.last_heard[k]
+            if not here and silent > opts.agent_timeout_s + opts.rejoin_grace_s:
+                raise PlantRunError(
+                    f"{self.joints[k]}: its agent was lost at cycle {self._lost_cycle(k)} and "
+                    f"did not rejoin within the grace of {opts.rejoin_grace_s:g} s "
+                    f"(on_missing abort); run stopped at cycle {self.c}")
+
+    def _lost_cycle(self, k: int) -> int:
+        return next((a["cycle"] for a in reversed(self.stats.absences)
+                     if a["joint"] == self.joints[k]), self.c)
+
+    def wait_for_rejoin(self, waited: float) -> None:
+        """Lockstep, a cycle's command missing for ``agent_timeout_s`` or more: handle ready and
+        clear-fault events, and send the open cycle's state again (every 0.25 s) to each
+        missing joint, so that an agent that was paused, or restarted and subscribed after the
+        state went out, can answer it. An agent that already had it drops the copy as stale.
+        """
+        cycle, at = self._next_resend
+        if cycle == self.c and waited < at:
+            return
+        self._next_resend = (self.c, waited + 0.25)
+        assert self.measured is not None  # set by begin()
+        _handle_events(self.port, self.plant, self.joints, self.present, self.last_heard,
+                       time.perf_counter(), self.stats)
+        t, mq, mqdot, mcur, faults, applied = self.measured
+        got, c = self.collector.got, self.c
+        for k in range(len(got)):
+            if not got[k]:
+                self.port.publish_state(k, StateMsg(c, t, mq[k], mqdot[k], mcur[k], faults[k],
+                                                    applied[k]))
+                self.stats.resent_states += 1
 
     def missing_text(self) -> str:
         got = self.collector.got
@@ -427,11 +485,17 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
             if progressed:
                 continue
             waited = time.perf_counter() - run.t_sent
+            if waited >= opts.agent_timeout_s:
+                run.wait_for_rejoin(waited)
             if waited < opts.cycle_timeout_s:
                 continue
             if not tolerate:
+                if waited < opts.cycle_timeout_s + opts.rejoin_grace_s:
+                    continue  # the grace: a paused or restarted agent may still answer
                 raise PlantRunError(f"lockstep: no command from agent(s) {run.missing_text()} "
-                                    f"for cycle {run.c} within {opts.cycle_timeout_s:g} s")
+                                    f"for cycle {run.c} within {opts.cycle_timeout_s:g} s and "
+                                    f"the rejoin grace of {opts.rejoin_grace_s:g} s "
+                                    f"(on_missing abort)")
             advance(False)  # hold the missing commands
         if errors:
             raise errors[0]
@@ -534,7 +598,7 @@ def _handle_events(port: PlantPort, plant: PlantSimulator, joints: Sequence[str]
             present[k] = True
             last_heard[k] = now
             stats.readmissions.append({"joint": joints[k], "cycle": plant.cycle,
-                                       "t_s": plant.t})
+                                       "t_s": plant.t, "by": "ready"})
         elif kind == "clear_fault":
             try:
                 ClearFaultMsg.decode(payload)
@@ -544,4 +608,4 @@ def _handle_events(port: PlantPort, plant: PlantSimulator, joints: Sequence[str]
             if plant.drives[k].fault:
                 plant.drives[k].clear_fault(plant.t)
                 stats.fault_clears.append({"joint": joints[k], "cycle": plant.cycle,
-                                           "t_s": plant.t})
+                                           "t_s": plant.t, "wall_clock": time.time()})

@@ -69,6 +69,8 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
             ckpt.with_name(ckpt.name + ".restored").write_bytes(msgpack.packb(restored))
             print(f"apac agent {joint.name}: resumed from {ckpt} (cycle {record['cycle']})",
                   file=sys.stderr)
+        # a paused or restarted agent re-arms its drive and rejoins along a bounded quintic
+        core.enable_recovery(joint.rejoin_s, *joint.rejoin_limits)
         on_cycle = None
         every = int(round(joint.checkpoint_interval_s / cfg.control_period_s))
         if every > 0:
@@ -80,7 +82,8 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
             stats = run_agent(core, port, core.mode, os.getpid(), timeout,
                               cfg.transport.cycle_timeout_s + 20.0, on_cycle=on_cycle,
                               should_stop=stop,
-                              on_started=port.clear_fault if opts.resume else None)
+                              on_started=port.clear_fault if opts.resume else None,
+                              last_cycle=cfg.cycles - 1)
         except AgentRunError as exc:
             print(f"apac agent: error: {exc}", file=sys.stderr)
             return EXIT_FAILED
@@ -88,4 +91,7 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
         port.close()
     if stats.dropped:
         print(f"apac agent {joint.name}: dropped {dict(stats.dropped)}", file=sys.stderr)
+    if core.recoveries:
+        print(f"apac agent {joint.name}: re-armed its drive and rejoined {core.recoveries} "
+              f"time(s)", file=sys.stderr)
     return EXIT_INTERRUPTED if stop.signum else 0
