@@ -157,11 +157,11 @@ class AgentConfig:
     rejoin_s: float = setting(0.3, exclusive_minimum=0.0,
                               doc="a resumed agent rejoins the reference by a quintic [s]")
     rejoin_max_rate: float = setting(
-        5.0, exclusive_minimum=0.0,
+        10.0, exclusive_minimum=0.0,
         doc="a rejoin after a latch lasts long enough that its offset moves no faster [rad/s "
             "or m/s]")
     rejoin_max_acceleration: float = setting(
-        50.0, exclusive_minimum=0.0,
+        100.0, exclusive_minimum=0.0,
         doc="... and accelerates no more [rad/s^2 or m/s^2]")
 
 
@@ -346,7 +346,7 @@ class JointConfig:
     trajectory: dict
     checkpoint_interval_s: float = 0.0
     rejoin_s: float = 0.3
-    rejoin_limits: tuple[float, float] = (5.0, 50.0)  # [agent] rejoin_max_rate, _acceleration
+    rejoin_limits: tuple[float, float] = (10.0, 100.0)  # [agent] rejoin_max_rate, _acceleration
     acceptance: AcceptanceConfig = field(default_factory=AcceptanceConfig)
     kind: str = "revolute"  # the URDF joint type: revolute | continuous | prismatic
     link: DriveLink = field(default_factory=DriveLink)

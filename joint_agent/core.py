@@ -88,6 +88,7 @@ class JointAgentCore:
         self.recover_limits = (math.inf, math.inf)  # rate, acceleration of a recovery rejoin
         self.rearm_wanted = False  # the drive reports a latch the shell should clear
         self.recoveries = 0  # rejoins started after a latch (recovery)
+        self.last_rejoin_s = 0.0  # the duration of the last of them [s]
 
     def enable_recovery(self, duration_s: float, max_rate: float = math.inf,
                         max_acceleration: float = math.inf) -> None:
@@ -143,6 +144,7 @@ class JointAgentCore:
             if self.rearm_wanted:
                 self.rearm_wanted = False
                 self.recoveries += 1
+                self.last_rejoin_s = self.rejoin.T
         if self.rejoin is not None:
             h = self.rejoin.sample(t)
             if h is None:

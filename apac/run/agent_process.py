@@ -93,5 +93,5 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
         print(f"apac agent {joint.name}: dropped {dict(stats.dropped)}", file=sys.stderr)
     if core.recoveries:
         print(f"apac agent {joint.name}: re-armed its drive and rejoined {core.recoveries} "
-              f"time(s)", file=sys.stderr)
+              f"time(s), the last over {core.last_rejoin_s:.3f} s", file=sys.stderr)
     return EXIT_INTERRUPTED if stop.signum else 0
