@@ -89,7 +89,8 @@ max_error_deg = 1.0
 def test_a_latched_watchdog_in_a_realtime_run_is_faulted_exit_1(run_apac, tmp_path):
     """The issue's first lie: joint2's watchdog latched, the run said `completed`, exit 0.
     Here joint2's agent is stopped (SIGSTOP) for 0.6 s of a 2 s real-time run: its drive
-    latches, nobody re-arms it, the joint falls."""
+    latches and the joint falls past its 60 deg bound. The resumed agent re-arms its drive
+    (recovery, tests/recovery_run_test.py), but the fall stays in the verdict."""
     cfg = realtime_100hz_config(tmp_path, max_error_deg=60.0)  # PD at 100 Hz: 39 deg max
     out = tmp_path / "r"
     p = run_apac("run", cfg, "--clock", "realtime", "--controller", "pd", "--duration", "2",
@@ -110,6 +111,7 @@ def test_a_latched_watchdog_in_a_realtime_run_is_faulted_exit_1(run_apac, tmp_pa
     assert m["outcome"] == "faulted" and not m["completed"]
     assert m["reasons"][0].startswith("joint2: drive fault (watchdog) latched at cycle ")
     assert any(r.startswith("joint2: tracking error") for r in m["reasons"])
+    assert [c["joint"] for c in m["fault_clears"]][:1] == ["joint2"]  # re-armed on resume
     assert "outcome: faulted" in stderr
     _no_child_left(out)
 
