@@ -281,3 +281,40 @@ def test_a_forged_clear_fault_is_refused_and_the_drive_stays_latched(run_apac, t
     print(f"forged clear: {forged} refused (unbound_sender), drive latched for {len(held)} "
           f"cycles until its agent cleared it {clears[0]['wall_clock'] - t_cont:.3f} s after "
           f"SIGCONT (forging began {t_cont - t_forge:.2f} s before)")
+
+
+@pytest.mark.timeout(300)
+def test_a_restarted_agent_rejoins_under_the_abort_policy(run_apac, tmp_path):
+    """By hand (as on several hosts), lockstep, ``on_missing = "abort"``: joint2's agent is
+    killed and started again with ``--resume`` within the grace. The plant waits (the open
+    cycle's state is sent again every 0.25 s, so the new agent, which subscribed after it went
+    out, gets it), the new session re-binds the joint, and the run completes: ok, exit 0.
+    Before, the restarted agent printed "resumed" and the plant aborted."""
+    cfg = config_variant(tmp_path, "two_link.toml",
+                         [("duration_s = 4.0", "duration_s = 2.0"),
+                          ('mode = "auto"', 'mode = "auto"\ncheckpoint_interval_s = 0.05')],
+                         append=ABORT.replace("rejoin_grace_s = 2.0", "rejoin_grace_s = 60.0"))
+    ep = endpoint(free_tcp_port())
+    out, ck = tmp_path / "restart", tmp_path / "ck"
+    plant = run_apac("plant", cfg, "--listen", ep, "--out", out, "--no-progress", "--no-plots")
+    assert plant.stdout.readline().startswith("APAC-PLANT-READY")
+    agents = {j: run_apac("agent", cfg, "--joint", j, "--connect", ep, "--checkpoint-dir", ck)
+              for j in ("joint1", "joint2")}
+    ckpt = ck / "two_link-joint2.ckpt"
+    wait_for(lambda: ckpt.exists(), 60, "a checkpoint")
+    agents["joint2"].kill()
+    agents["joint2"].wait(10)
+    t_kill = time.monotonic()
+    resumed = run_apac("agent", cfg, "--joint", "joint2", "--connect", ep, "--resume",
+                       "--checkpoint-dir", ck)
+    _, stderr = plant.communicate(timeout=200)
+    waited = time.monotonic() - t_kill
+    assert plant.returncode == 0, stderr
+    _, err = resumed.communicate(timeout=30)
+    assert resumed.returncode == 0 and "resumed from" in err, err
+    m = _metrics(out)
+    assert m["outcome"] == "ok" and m["cycles"] == 8000, m["reasons"]
+    assert m["resent_states"] >= 1
+    print(f"restart under abort: the plant waited for the restarted agent, run ok in "
+          f"{waited:.1f} s after the kill; {m['resent_states']} states sent again; "
+          f"rms {m['rms_error_deg']} deg")
