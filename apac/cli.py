@@ -404,10 +404,17 @@ def _plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
 
 
 def _print_summary(m: dict, out: Path) -> None:
-    rms = ", ".join(f"{j} {e:.4g}" for j, e in zip(m["joints"], m["rms_error_deg"]))
+    units = m.get("error_unit") or ["deg"] * len(m["joints"])
+    if all(u == "deg" for u in units):
+        head = "[deg]"
+        rms = ", ".join(f"{j} {e:.4g}" for j, e in zip(m["joints"], m["rms_error_deg"]))
+    else:  # a prismatic joint: each error in its joint's unit
+        head = "[deg | m]"
+        rms = ", ".join(f"{j} {e:.4g} {u}"
+                        for j, e, u in zip(m["joints"], m["rms_error"], units))
     rtf = m.get("real_time_factor")
     print(f"{m['robot']} {m['controller']} [{', '.join(m['modes'])}] over {m['transport']}/"
-          f"{m['clock']}: {m['cycles']} cycles, rms error 2nd half [deg]: {rms}; "
+          f"{m['clock']}: {m['cycles']} cycles, rms error 2nd half {head}: {rms}; "
           f"wall {m['wall_s']:.2f} s" + (f" ({rtf:.2f}x real time)" if rtf else ""))
     print(f"wrote {out}/metrics.json, telemetry.mcap, plots")
 

@@ -247,6 +247,20 @@ TRAJECTORY_KINDS = {
     "periodic_spline": {"kind": Field("str"), "points_deg": Field("floats"),
                         "period_s": _pos(None), "start_time_s": Field("float", 0.0, minimum=0.0)},
 }
+POSITION_KEYS = {"cosine": ("amplitude", "offset"), "quintic": ("start", "end"),
+                 "periodic_spline": ("points",)}
+"""The keys of each trajectory kind that are joint positions: ``<name>_deg`` for a revolute or
+continuous joint, ``<name>_m`` (metres) for a prismatic one."""
+
+
+def _in_metres(kind: str) -> dict:
+    """The schema of trajectory ``kind`` with its position keys in metres (``*_m``)."""
+    pos = POSITION_KEYS[kind]
+    return {(f"{k[:-4]}_m" if k.endswith("_deg") and k[:-4] in pos else k): f
+            for k, f in TRAJECTORY_KINDS[kind].items()}
+
+
+TRAJECTORY_KINDS_M = {kind: _in_metres(kind) for kind in TRAJECTORY_KINDS}
 ZENOH = schema_of(ZenohSettings)
 FAULTS = schema_of(FaultsConfig)
 TRANSPORT = {**schema_of(TransportConfig),
@@ -396,15 +410,23 @@ class RunConfig:
 
 
 def make_reference(spec: dict, key: str):
-    """Build a reference from a validated trajectory table."""
-    d = math.radians
+    """Build a reference from a validated trajectory table (positions in degrees, or in metres
+    for a prismatic joint: ``*_m`` keys, taken as they are)."""
+    metres = any(f"{k}_m" in spec for k in POSITION_KEYS[spec["kind"]])
+
+    def d(v: float) -> float:
+        return v if metres else math.radians(v)
+
+    def pos(name: str):
+        return spec[f"{name}_m"] if metres else spec[f"{name}_deg"]
+
     if spec["kind"] == "cosine":
-        return CosineReference(d(spec["amplitude_deg"]), spec["frequency_hz"],
-                               d(spec["offset_deg"]), d(spec["phase_deg"]))
+        return CosineReference(d(pos("amplitude")), spec["frequency_hz"], d(pos("offset")),
+                               math.radians(spec["phase_deg"]))
     if spec["kind"] == "quintic":
-        return QuinticReference(d(spec["start_deg"]), d(spec["end_deg"]), spec["duration_s"],
+        return QuinticReference(d(pos("start")), d(pos("end")), spec["duration_s"],
                                 spec["start_time_s"])
-    return PeriodicSplineReference([d(p) for p in spec["points_deg"]], spec["period_s"],
+    return PeriodicSplineReference([d(p) for p in pos("points")], spec["period_s"],
                                    spec["start_time_s"])
 
 
@@ -434,7 +456,7 @@ def _transport(table) -> TransportConfig:
     return t
 
 
-def _trajectory(key: str, table) -> dict:
+def _trajectory(key: str, table, joint_kind: str = "revolute") -> dict:
     if not isinstance(table, dict):
         raise ConfigError(f"{key}: must be a table with kind = "
                           f"{' | '.join(TRAJECTORY_KINDS)}")
@@ -442,9 +464,16 @@ def _trajectory(key: str, table) -> dict:
     if kind not in TRAJECTORY_KINDS:
         raise ConfigError(f"{key}.kind = {kind!r}: must be one of "
                           f"{', '.join(repr(k) for k in TRAJECTORY_KINDS)}")
-    spec = check_table(key, table, TRAJECTORY_KINDS[kind])
-    if kind == "periodic_spline" and len(spec["points_deg"]) < 3:
-        raise ConfigError(f"{key}.points_deg: must have at least 3 numbers")
+    prismatic = joint_kind == "prismatic"
+    for name in POSITION_KEYS[kind]:  # positions in the joint's own unit, never converted
+        wrong, right = (f"{name}_deg", f"{name}_m") if prismatic else (f"{name}_m", f"{name}_deg")
+        if wrong in table:
+            raise ConfigError(f"{key}.{wrong}: the joint is {joint_kind}: its positions are "
+                              f"in {'metres' if prismatic else 'degrees'}; give {right}")
+    spec = check_table(key, table, (TRAJECTORY_KINDS_M if prismatic else TRAJECTORY_KINDS)[kind])
+    points = "points_m" if prismatic else "points_deg"
+    if kind == "periodic_spline" and len(spec[points]) < 3:
+        raise ConfigError(f"{key}.{points}: must have at least 3 numbers")
     return spec
 
 
@@ -559,7 +588,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         if "trajectory" not in jr:
             raise ConfigError(f"{key}.trajectory: missing; must be a table with kind = "
                               f"{' | '.join(TRAJECTORY_KINDS)}")
-        traj = _trajectory(f"{key}.trajectory", jt["trajectory"])
+        traj = _trajectory(f"{key}.trajectory", jt["trajectory"], kinds[jn])
         c = {**check_table("controller", {}, CONTROLLER), **ctrl_defaults,
              **check_table(f"{key}.controller", jt["controller"], CONTROLLER, False)}
         a = {**check_table("actuator", {}, ACTUATOR), **act_defaults,
@@ -693,7 +722,10 @@ def schema_markdown() -> str:
              "Per joint, `[joints.<URDF joint name>]` takes `trajectory = {kind = ...}` "
              "(cosine: amplitude_deg, frequency_hz, offset_deg, phase_deg; quintic: start_deg, "
              "end_deg, duration_s, start_time_s; periodic_spline: points_deg, period_s, "
-             "start_time_s), `mode`, and `controller`, `pd`, `actuator`, `drive`, "
+             "start_time_s; a prismatic joint takes its positions in metres instead: "
+             "amplitude_m, offset_m, start_m, end_m, points_m, and a `*_deg` position key "
+             "on it, or a `*_m` one on a revolute joint, is an error), `mode`, and "
+             "`controller`, `pd`, `actuator`, `drive`, "
              "`acceptance` tables that override the sections below for that joint.", ""]
     for name, schema, text in SECTIONS:
         lines += [f"## [{name}]", "", text, "", "| key | default | allowed | meaning |",

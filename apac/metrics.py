@@ -121,6 +121,13 @@ def judge_run(cfg, recorder, metrics: dict, *, fault_policy: str, diverged: str 
               diverged=diverged, aborted=aborted, interrupted_by=interrupted_by)
     metrics.update(v.as_metrics())
     metrics["error_unit"] = [j.error_unit for j in cfg.joints]
+    # each joint's errors in its own unit: degrees (revolute) or metres (prismatic; its
+    # *_error_deg entries are radians-to-degrees of metres, kept only for compatibility)
+    for name in ("rms_error", "max_error"):
+        rad = metrics.get(f"{name}_rad")
+        if rad is not None:
+            metrics[name] = [x if j.error_unit == "m" else math.degrees(x)
+                             for x, j in zip(rad, cfg.joints)]
     metrics["acceptance_max_error"] = [j.max_error for j in cfg.joints]
     metrics["completed"] = bool(metrics.get("completed", n == cfg.cycles)) and v.outcome == "ok"
     if v.outcome != "ok" and not metrics.get("error"):
