@@ -21,7 +21,7 @@ from apac.build import build_plant
 from apac.config import load_config
 from apac.telemetry import RunRecorder
 from contract.messages import CommandMsg
-from plant_sim.server import BusStats, CommandCollector, LoopOptions, serve_plant
+from plant_sim.server import BusStats, CommandCollector, LoopOptions, PlantRunError, serve_plant
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "two_link_1khz.toml"
 
@@ -95,7 +95,8 @@ class SlowClock:
         return getattr(self._plant, name)
 
 
-def serve(cycles: int, clock: str, period_s: float, agent_timeout_s: float = 0.5, **port_kw):
+def serve(cycles: int, clock: str, period_s: float, agent_timeout_s: float = 0.5,
+          cycle_timeout_s: float = 5.0, rejoin_grace_s: float = 10.0, **port_kw):
     cfg = load_config(CONFIG, duration_s=cycles * 0.001)
     plant = SlowClock(build_plant(cfg), period_s)
     recorder = RunRecorder(cfg.joint_names, [j.make_reference() for j in cfg.joints],
@@ -103,8 +104,9 @@ def serve(cycles: int, clock: str, period_s: float, agent_timeout_s: float = 0.5
     port = LoopbackPort(len(cfg.joint_names), **port_kw)
     try:
         stats = serve_plant(plant, port, recorder, cfg.joint_names, ["torque"] * 2, cycles,
-                            LoopOptions(clock=clock, cycle_timeout_s=5.0,
+                            LoopOptions(clock=clock, cycle_timeout_s=cycle_timeout_s,
                                         agent_timeout_s=agent_timeout_s,
+                                        rejoin_grace_s=rejoin_grace_s,
                                         realtime_pause_s=0.25 * period_s))
     finally:
         port.close()
@@ -189,6 +191,39 @@ def test_realtime_stops_waiting_for_absent_agents():
     gone = max(a["cycle"] for a in stats.absences)
     assert stats.deadline_misses <= gone  # none after both were declared absent
     assert all(lat < 0.5 * Tc for lat in stats.latencies_s[gone + 1:])
+
+
+@pytest.mark.timeout(60)
+def test_realtime_abort_policy_gives_a_lost_agent_the_grace_then_aborts():
+    Tc = 0.02
+    t0 = time.monotonic()
+    with pytest.raises(PlantRunError) as e:
+        serve(200, "realtime", Tc, agent_timeout_s=0.1, rejoin_grace_s=0.3,
+              silent=lambda k, c: k == 1 and c >= 5)
+    waited = time.monotonic() - t0
+    assert str(e.value).startswith("joint2: its agent was lost at cycle ")
+    assert "did not rejoin within the grace of 0.3 s (on_missing abort)" in str(e.value)
+    assert 0.4 < waited < 2.0  # 5 cycles + 0.1 s absent + 0.3 s grace, not the 4 s run
+
+
+@pytest.mark.timeout(60)
+def test_realtime_an_absent_agent_that_commands_again_is_readmitted():
+    Tc = 0.02
+    stats, rec, _ = serve(40, "realtime", Tc, agent_timeout_s=0.1, rejoin_grace_s=5.0,
+                          silent=lambda k, c: k == 1 and 5 <= c < 20)
+    assert rec.count == 40
+    assert [a["joint"] for a in stats.absences] == ["joint2"]
+    assert [(r["joint"], r["by"]) for r in stats.readmissions] == [("joint2", "command")]
+
+
+@pytest.mark.timeout(60)
+def test_lockstep_abort_sends_the_open_state_again_then_aborts_after_the_grace():
+    with pytest.raises(PlantRunError) as e:
+        serve(20, "lockstep", 0.001, agent_timeout_s=0.1, cycle_timeout_s=0.2,
+              rejoin_grace_s=0.6, silent=lambda k, c: k == 1 and c >= 3)
+    assert str(e.value) == ("lockstep: no command from agent(s) joint2 for cycle 3 within "
+                            "0.2 s and the rejoin grace of 0.6 s (on_missing abort)")
+    assert 2 <= e.value.stats.resent_states <= 4  # from 0.1 s to 0.8 s, every 0.25 s
 
 
 def collector_on_two_link():
