@@ -32,15 +32,19 @@ class Rejoin:
     def bounded(cls, t0: float, offset: float, offset_rate: float, duration_s: float,
                 max_rate: float, max_acceleration: float) -> Rejoin:
         """The shortest rejoin of at least ``duration_s`` whose offset moves no faster than
-        ``max_rate`` and accelerates no more than ``max_acceleration`` (checked on 64 points;
-        the duration grows by 1.25x until both hold): after a long limp the joint may be far
-        from its reference, and a fixed short rejoin would demand a violent motion."""
-        T = duration_s
+        ``max_rate`` and accelerates no more than ``max_acceleration`` (checked on 33 points;
+        after a first guess, the duration grows by 1.25x until both hold): after a long limp
+        the joint may be far from its reference, and a fixed short rejoin would demand a
+        violent motion."""
+        a0, a1 = abs(offset), abs(offset_rate)
+        # a first guess from the quintic's own peaks (1.875 a0 / T, 5.77 a0 / T^2), then check
+        T = max(duration_s, 1.875 * a0 / max_rate, math.sqrt(5.77 * a0 / max_acceleration),
+                2.0 * a1 / max_acceleration)
         for _ in range(40):
             r = cls(t0, offset, offset_rate, T)
             peak_rate = peak_acc = 0.0
-            for i in range(65):
-                h = r.sample(t0 + T * i / 65)
+            for i in range(33):
+                h = r.sample(t0 + T * i / 33)
                 assert h is not None
                 peak_rate = max(peak_rate, abs(h[1]))
                 peak_acc = max(peak_acc, abs(h[2]))
@@ -145,6 +149,14 @@ class JointAgentCore:
                 self.rearm_wanted = False
                 self.recoveries += 1
                 self.last_rejoin_s = self.rejoin.T
+        elif self.rejoin is not None and self.recover_s is not None \
+                and applied_cycle is not None and applied_cycle != cycle - 1:
+            # recovery: the drive did not apply this agent's last command (the first ones
+            # after the re-arm may be late, a paused agent catching up): the joint moved on
+            # its own, so the rejoin starts again from where it is now
+            self.rejoin = Rejoin.bounded(t, q - q_d, qdot - qdot_d, self.recover_s,
+                                         *self.recover_limits)
+            self.last_rejoin_s = self.rejoin.T
         if self.rejoin is not None:
             h = self.rejoin.sample(t)
             if h is None:

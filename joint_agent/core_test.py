@@ -102,3 +102,16 @@ def test_a_stop_by_policy_is_never_rearmed_by_the_agent():
     c.enable_recovery(0.3)
     c.step(0, 0.0, 0.0, 0.0, fault=4)  # FAULT_STOPPED
     assert not c.rearm_wanted and c._rejoin_request is None
+
+
+def test_recovery_rejoin_starts_again_while_the_drive_has_not_applied_the_agents_commands():
+    c = core()
+    c.enable_recovery(0.3, max_rate=10.0, max_acceleration=100.0)
+    c.step(10, -1.0, 0.0, 0.0, fault=1, applied_cycle=5)
+    c.step(11, -1.0, 0.0, 0.0, fault=0, applied_cycle=5)  # re-armed: rejoin from here
+    first = c.rejoin
+    c.step(12, -1.0, 0.0, 0.0, fault=0, applied_cycle=11)  # cycle 11's command applied
+    assert c.rejoin is first
+    c.step(60, -1.2, -3.0, 0.0, fault=0, applied_cycle=11)  # late commands: the joint fell on
+    assert c.rejoin is not first and c.rejoin.t0 == 60 * TC
+    assert c.controller.last_sliding_variable == pytest.approx(0.0, abs=1e-12)
