@@ -93,6 +93,7 @@ class JointAgentCore:
         self.rearm_wanted = False  # the drive reports a latch the shell should clear
         self.recoveries = 0  # rejoins started after a latch (recovery)
         self.last_rejoin_s = 0.0  # the duration of the last of them [s]
+        self._engaged = True  # a recovery rejoin's commands reach the drive
 
     def enable_recovery(self, duration_s: float, max_rate: float = math.inf,
                         max_acceleration: float = math.inf) -> None:
@@ -149,14 +150,18 @@ class JointAgentCore:
                 self.rearm_wanted = False
                 self.recoveries += 1
                 self.last_rejoin_s = self.rejoin.T
-        elif self.rejoin is not None and self.recover_s is not None \
-                and applied_cycle is not None and applied_cycle != cycle - 1:
-            # recovery: the drive did not apply this agent's last command (the first ones
-            # after the re-arm may be late, a paused agent catching up): the joint moved on
-            # its own, so the rejoin starts again from where it is now
-            self.rejoin = Rejoin.bounded(t, q - q_d, qdot - qdot_d, self.recover_s,
-                                         *self.recover_limits)
-            self.last_rejoin_s = self.rejoin.T
+            self._engaged = False
+        elif self.rejoin is not None and self.recover_s is not None and not self._engaged \
+                and applied_cycle is not None:
+            if applied_cycle == cycle - 1:
+                self._engaged = True  # the drive applies this agent's commands again
+            else:
+                # recovery: the drive has applied none of this agent's commands since the
+                # re-arm (a paused agent catching up sends late ones): the joint moved on its
+                # own, so the rejoin starts again from where it is now
+                self.rejoin = Rejoin.bounded(t, q - q_d, qdot - qdot_d, self.recover_s,
+                                             *self.recover_limits)
+                self.last_rejoin_s = self.rejoin.T
         if self.rejoin is not None:
             h = self.rejoin.sample(t)
             if h is None:

@@ -110,8 +110,11 @@ def test_recovery_rejoin_starts_again_while_the_drive_has_not_applied_the_agents
     c.step(10, -1.0, 0.0, 0.0, fault=1, applied_cycle=5)
     c.step(11, -1.0, 0.0, 0.0, fault=0, applied_cycle=5)  # re-armed: rejoin from here
     first = c.rejoin
-    c.step(12, -1.0, 0.0, 0.0, fault=0, applied_cycle=11)  # cycle 11's command applied
-    assert c.rejoin is first
-    c.step(60, -1.2, -3.0, 0.0, fault=0, applied_cycle=11)  # late commands: the joint fell on
+    assert first.t0 == 11 * TC
+    c.step(60, -1.2, -3.0, 0.0, fault=0, applied_cycle=5)  # late commands: the joint fell on
     assert c.rejoin is not first and c.rejoin.t0 == 60 * TC
     assert c.controller.last_sliding_variable == pytest.approx(0.0, abs=1e-12)
+    c.step(61, -1.2, -3.0, 0.0, fault=0, applied_cycle=60)  # applied: engaged from now on
+    engaged = c.rejoin
+    c.step(63, -1.2, -3.0, 0.0, fault=0, applied_cycle=61)  # a held command later: kept
+    assert c.rejoin is engaged
