@@ -78,6 +78,9 @@ max_error_deg = 360.0
         return r
     clear = clears[0]
     r["rearm_after_resume_s"] = clear["wall_clock"] - t_cont
+    # latches after the first re-arm: the agent late again (a loaded host), not the pause
+    r["latches_after"] = sum(1 for f in m["faults"] if f["joint"] == "joint2"
+                             and f["wall_clock"] > clear["wall_clock"])
     # the resume on the plant's clock: the clear's cycle less the wall time from SIGCONT to it
     t_resume = clear["t_s"] - r["rearm_after_resume_s"]
     cycles = read_mcap_cycles(out / "telemetry.mcap")
@@ -184,7 +187,7 @@ def test_abort_policy_waits_the_grace_then_aborts(run_apac, tmp_path):
 HOLD = """
 [transport]
 on_missing = "hold"
-cycle_timeout_s = 0.002
+cycle_timeout_s = 0.01
 [transport.faults]
 agent_timeout_s = 1000.0
 [joints.joint2.acceptance]
@@ -194,8 +197,10 @@ max_error_deg = 360.0
 
 @pytest.mark.timeout(300)
 def test_a_long_limp_rejoins_with_bounded_commands(run_apac, tmp_path):
-    """Lockstep that holds a silent agent's command and advances 1 cycle per 2 ms: joint2's
-    agent paused for 3 s leaves its drive latched (limp) for seconds of simulated time; the
+    """Lockstep that holds a silent agent's command and advances 1 cycle (2 ms) per 10 ms of
+    wall time: joint2's agent paused for 12 s leaves its drive latched (limp) for over 2 s of
+    simulated time (a shorter hold wait made the loaded host's late commands held, which
+    these 500 Hz gains do not survive before any pause); the
     joint falls by far more than 90 deg. After SIGCONT: re-armed, rejoined, no command beyond
     the clean run's peak (the issue saw +1e6 N m), and tracking again."""
     cfg = config_variant(tmp_path, "two_link_500hz.toml",
@@ -205,7 +210,7 @@ def test_a_long_limp_rejoins_with_bounded_commands(run_apac, tmp_path):
     pids = _pids(out)
     wait_for(lambda: (out / "telemetry.mcap").exists()
              and (out / "telemetry.mcap").stat().st_size > 300_000, 60, "the run to be going")
-    _pause(pids["agent joint2"], 3.0)
+    _pause(pids["agent joint2"], 12.0)
     _, stderr = p.communicate(timeout=200)
     assert p.returncode == 0, stderr
     m = _metrics(out)
@@ -236,7 +241,7 @@ def test_a_forged_clear_fault_is_refused_and_the_drive_stays_latched(run_apac, t
     (``unbound_sender``) and refused; the drive stays latched (telemetry) until the real
     agent, resumed, clears it."""
     cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 3.0")],
-                         append=HOLD.replace("cycle_timeout_s = 0.002",
+                         append=HOLD.replace("cycle_timeout_s = 0.01",
                                              "cycle_timeout_s = 0.005"))
     ep = endpoint(free_tcp_port())
     sec = write_direct_configs("two_link", ["joint1", "joint2"], tmp_path / "secret", ep)
