@@ -64,6 +64,8 @@ def once(config: str, clock: str, pause_s: float, at_s: float, duration: float) 
         return f"outcome {m['outcome']}: joint2 not re-armed after the resume"
     clear = clears[0]
     rearm = clear["wall_clock"] - t_cont
+    again = sum(1 for f in m["faults"]
+                if f["joint"] == "joint2" and f["wall_clock"] > clear["wall_clock"])
     t_res = clear["t_s"] - rearm
     cycles = read_mcap_cycles(out / "telemetry.mcap")
     win = [c["error"][1] for c in cycles if t_res + 1.0 <= c["t"] < t_res + 2.0]
@@ -74,7 +76,7 @@ def once(config: str, clock: str, pause_s: float, at_s: float, duration: float) 
     return (f"outcome {m['outcome']}, re-armed {rearm:.3f} s after SIGCONT; joint2 error over "
             f"[resume + 1 s, + 2 s): rms {rms:.4f} deg, max {mx:.4f} deg; max |command| after "
             f"the resume {after:.2f} (clean [1, 2) s: {before:.2f}); deadline misses "
-            f"{m['deadline_misses']}")
+            f"{m['deadline_misses']}; joint2 latched again {again} time(s) after the re-arm")
 
 
 def main() -> None:
