@@ -35,6 +35,7 @@ class AgentStats:
 
     commands: int = 0
     dropped: Counter = field(default_factory=Counter)
+    reannounced: int = 0  # recovery: readies sent again while the plant waited
     last_cycle: int = -1
 
 
@@ -144,10 +145,14 @@ def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,
     """
     stats = stats or AgentStats()
     handler = StateHandler(core, port, mode, stats, on_cycle)
+    # the first ready goes out before any state is handled: a restarted agent may get the
+    # plant's (re-sent) state at once, and its first command must follow the ready that
+    # re-binds its joint to it (else it is unbound_sender, and the plant waits for ever)
+    port.announce_ready(mode, pid)
     port.on_state(handler)
     try:
         deadline = time.monotonic() + start_timeout_s
-        next_announce = 0.0
+        next_announce = time.monotonic() + 0.1
         while stats.last_cycle < 0:  # start barrier: announce until the plant starts
             now = time.monotonic()
             if should_stop():
@@ -166,9 +171,12 @@ def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,
         if on_started is not None:
             on_started()
         rearm = _Rearm(core, port, mode, pid)
+        next_reannounce = 0.0
         while True:
             ev = port.recv(0.05 if core.recover_s is not None else 0.2)
             rearm()
+            if core.recover_s is not None:
+                next_reannounce = _reannounce(handler, port, mode, pid, next_reannounce)
             if handler.error is not None:
                 raise AgentRunError(f"agent {core.name}: control law failed: {handler.error}")
             if ev is not None and _is_stop(ev, stats):
@@ -207,6 +215,30 @@ class _Rearm:
         self.port.announce_ready(self.mode, self.pid)
         self.sent += 1
         self.next_s = now + 0.1
+
+
+WAITED_FOR_S = 0.5
+"""An agent with recovery on that hears no new state for this long re-announces itself."""
+
+
+def _reannounce(handler: StateHandler, port: AgentPort, mode: str, pid: int,
+                next_s: float) -> float:
+    """Recovery, lockstep: no new state for ``WAITED_FOR_S`` means the plant is waiting for
+    this agent's command (or has ended). Its last command may have been refused: a restarted
+    agent's first ready can come before its predecessor has been silent long enough for the
+    plant to re-bind the joint, and its command is then ``unbound_sender``. So: a ready again
+    (every ``WAITED_FOR_S``), and the last cycle may be answered once more when the plant sends
+    its state again (``_Cycles.wait_for_rejoin``). Returns when to check next."""
+    now = time.monotonic()
+    if now < next_s:
+        return next_s
+    with handler.lock:  # atomic with the bus thread: a state handled meanwhile cancels it
+        if handler.stats.last_cycle < 0 or now - handler.last_time < WAITED_FOR_S:
+            return next_s
+        handler.stats.last_cycle -= 1
+        handler.stats.reannounced += 1
+    port.announce_ready(mode, pid)
+    return now + WAITED_FOR_S
 
 
 def _states_go_on(port: AgentPort, stats: AgentStats, window_s: float,

@@ -15,6 +15,7 @@ import threading
 import time
 from pathlib import Path
 
+import msgpack
 import pytest
 import zenoh
 
@@ -309,7 +310,8 @@ def test_a_restarted_agent_rejoins_under_the_abort_policy(run_apac, tmp_path):
     agents = {j: run_apac("agent", cfg, "--joint", j, "--connect", ep, "--checkpoint-dir", ck)
               for j in ("joint1", "joint2")}
     ckpt = ck / "two_link-joint2.ckpt"
-    wait_for(lambda: ckpt.exists(), 60, "a checkpoint")
+    wait_for(lambda: ckpt.exists() and msgpack.unpackb(ckpt.read_bytes())["cycle"] >= 2000, 90,
+             "a checkpoint after t = 0.5 s")
     agents["joint2"].kill()
     agents["joint2"].wait(10)
     t_kill = time.monotonic()
@@ -317,8 +319,10 @@ def test_a_restarted_agent_rejoins_under_the_abort_policy(run_apac, tmp_path):
                        "--checkpoint-dir", ck)
     _, stderr = plant.communicate(timeout=200)
     waited = time.monotonic() - t_kill
-    assert plant.returncode == 0, stderr
+    if plant.returncode != 0:
+        resumed.kill()
     _, err = resumed.communicate(timeout=30)
+    assert plant.returncode == 0, stderr + err
     assert resumed.returncode == 0 and "resumed from" in err, err
     m = _metrics(out)
     assert m["outcome"] == "ok" and m["cycles"] == 8000, m["reasons"]
