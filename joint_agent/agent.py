@@ -176,7 +176,7 @@ def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,
             ev = port.recv(0.05 if core.recover_s is not None else 0.2)
             rearm()
             if core.recover_s is not None:
-                next_reannounce = _reannounce(handler, port, mode, pid, next_reannounce)
+                next_reannounce = _reannounce(handler, next_reannounce)
             if handler.error is not None:
                 raise AgentRunError(f"agent {core.name}: control law failed: {handler.error}")
             if ev is not None and _is_stop(ev, stats):
@@ -218,17 +218,17 @@ class _Rearm:
 
 
 WAITED_FOR_S = 0.5
-"""An agent with recovery on that hears no new state for this long re-announces itself."""
+"""An agent with recovery on that hears no new state for this long may answer again."""
 
 
-def _reannounce(handler: StateHandler, port: AgentPort, mode: str, pid: int,
-                next_s: float) -> float:
+def _reannounce(handler: StateHandler, next_s: float) -> float:
     """Recovery, lockstep: no new state for ``WAITED_FOR_S`` means the plant is waiting for
     this agent's command (or has ended). Its last command may have been refused: a restarted
-    agent's first ready can come before its predecessor has been silent long enough for the
-    plant to re-bind the joint, and its command is then ``unbound_sender``. So: a ready again
-    (every ``WAITED_FOR_S``), and the last cycle may be answered once more when the plant sends
-    its state again (``_Cycles.wait_for_rejoin``). Returns when to check next."""
+    agent's first ready and command can come before its predecessor has been silent long
+    enough for the plant to re-bind the joint (``unbound_sender``). So the last cycle may be
+    answered once more when the plant sends its state again (``_Cycles.wait_for_rejoin``); the
+    plant re-binds on that command. Nothing is put from here (a put to a plant that is gone
+    can block this thread). Returns when to check next."""
     now = time.monotonic()
     if now < next_s:
         return next_s
@@ -237,7 +237,6 @@ def _reannounce(handler: StateHandler, port: AgentPort, mode: str, pid: int,
             return next_s
         handler.stats.last_cycle -= 1
         handler.stats.reannounced += 1
-    port.announce_ready(mode, pid)
     return now + WAITED_FOR_S
 
 

@@ -59,9 +59,9 @@ def query_run_info(session: zenoh.Session, robot: str,
 
 
 REBIND_SILENCE_S = 0.5
-"""By hand (no ``$APAC_SESSION_TOKENS``): a ready from a new session re-binds a joint only when
-the bound session has sent nothing for this long (a restarted agent replaces a dead one; a
-second session beside a live agent is refused)."""
+"""By hand (no ``$APAC_SESSION_TOKENS``): a ready or a command from a new session re-binds a
+joint only when the bound session has sent nothing for this long (a restarted agent replaces a
+dead one; a second session beside a live agent is refused)."""
 
 
 class RobotInUseError(BusConfigError):
@@ -200,7 +200,9 @@ class ZenohPlantPort(_ZenohPort):
 
     def _on_cmd(self, k: int, sample: zenoh.Sample) -> None:
         handler = self._command_handler
-        if handler is not None and self._sender_ok(k, sample):
+        # a command re-binds like a ready (by hand, after REBIND_SILENCE_S): a restarted
+        # agent's ready may have come too soon after its predecessor's last message
+        if handler is not None and self._sender_ok(k, sample, bind=self.bound[k] is not None):
             handler(k, sample.payload.to_bytes())
 
     def on_command(self, handler: CommandHandler | None) -> None:

@@ -69,8 +69,9 @@ def plant(monkeypatch):
 def test_first_ready_binds_and_a_second_session_is_dropped(plant):
     a, b = plant.agent(b"a" * 16), plant.agent(b"b" * 16)
     assert plant.ready(a) and plant.command(a, 1.0)
-    # b (same credentials, another session) beside a live a: refused, counted
-    assert not plant.ready(b) and not plant.command(b, 9.0)
+    # b (same credentials, another session) beside a live a: refused, counted (a live agent
+    # commands every cycle: its command between keeps it live, since a command re-binds too)
+    assert not plant.ready(b) and plant.command(a, 1.5) and not plant.command(b, 9.0)
     assert plant.port.dropped["unbound_sender"] == 2
     # a falls silent (dead): b's ready re-binds the joint, then a is the stranger
     time.sleep(0.4)
@@ -93,3 +94,13 @@ def test_pre_bound_tokens_never_rebind(monkeypatch):
         assert p.port.dropped["unbound_sender"] == 3
     finally:
         p.close()
+
+
+def test_a_command_after_the_bound_session_fell_silent_rebinds(plant):
+    """A restarted agent's ready may come too soon after its predecessor's last message (it
+    is refused); its command, later, re-binds the joint as a ready would."""
+    a, b = plant.agent(b"a" * 16), plant.agent(b"b" * 16)
+    assert plant.ready(a) and plant.command(a, 1.0)
+    time.sleep(0.4)  # a is dead
+    assert plant.command(b, 2.0) and not plant.command(a, 9.0)
+    assert plant.port.dropped["unbound_sender"] == 1
