@@ -172,6 +172,7 @@ class CommandCollector:
         self.got = [False] * n
         self.pending = 0
         self.present = [True] * n
+        self.back = [False] * n  # an absent joint's command came (late): it is back
         # on_complete(cycle): bus thread, lock released, all in
         self.on_complete: Callable[[int], None] | None = None
 
@@ -205,6 +206,8 @@ class CommandCollector:
                 if c < 0 or msg.cycle < c:
                     stats.late_commands += 1
                     stats.dropped["stale"] += 1
+                    if not self.present[k]:  # too late, but an absent agent is back
+                        self.back[k] = True
                 else:
                     stats.dropped["future"] += 1
                 return
@@ -287,11 +290,13 @@ class _Cycles:
         got = self.collector.close()
         n = len(got)
         c = self.c
+        back = self.collector.back
         for k in range(n):
-            if got[k]:
+            if got[k] or back[k]:
                 self.last_heard[k] = now
-                if not self.present[k]:  # an absent agent's command: it is back
+                if not self.present[k]:  # an absent agent's command (even late): it is back
                     self.readmit(k, "command")
+                back[k] = False
         if not complete:
             missing = [k for k in range(n) if self.present[k] and not got[k]]
             if deadline_miss:
