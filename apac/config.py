@@ -156,6 +156,13 @@ class AgentConfig:
                                            doc="write the adaptive state every so often [s]")
     rejoin_s: float = setting(0.3, exclusive_minimum=0.0,
                               doc="a resumed agent rejoins the reference by a quintic [s]")
+    rejoin_max_rate: float = setting(
+        10.0, exclusive_minimum=0.0,
+        doc="a rejoin after a latch lasts long enough that its offset moves no faster [rad/s "
+            "or m/s]")
+    rejoin_max_acceleration: float = setting(
+        100.0, exclusive_minimum=0.0,
+        doc="... and accelerates no more [rad/s^2 or m/s^2]")
 
 
 @dataclass(frozen=True)
@@ -164,6 +171,7 @@ class FaultsConfig:
 
     policy: str = like(LoopOptions, "fault_policy")
     agent_timeout_s: float = like(LoopOptions, "agent_timeout_s")
+    rejoin_grace_s: float = like(LoopOptions, "rejoin_grace_s")
     drop_state: float = setting(0.0, minimum=0.0, maximum=0.5,
                                 doc="fraction of states lost")
     drop_command: float = setting(0.0, minimum=0.0, maximum=0.5,
@@ -199,6 +207,7 @@ class TransportConfig:
                            realtime_deadline_fraction=self.realtime_deadline_fraction,
                            realtime_pause_s=self.realtime_pause_s, on_missing=self.on_missing,
                            agent_timeout_s=self.faults.agent_timeout_s,
+                           rejoin_grace_s=self.faults.rejoin_grace_s,
                            fault_policy=self.faults.policy)
 
 
@@ -238,6 +247,20 @@ TRAJECTORY_KINDS = {
     "periodic_spline": {"kind": Field("str"), "points_deg": Field("floats"),
                         "period_s": _pos(None), "start_time_s": Field("float", 0.0, minimum=0.0)},
 }
+POSITION_KEYS = {"cosine": ("amplitude", "offset"), "quintic": ("start", "end"),
+                 "periodic_spline": ("points",)}
+"""The keys of each trajectory kind that are joint positions: ``<name>_deg`` for a revolute or
+continuous joint, ``<name>_m`` (metres) for a prismatic one."""
+
+
+def _in_metres(kind: str) -> dict:
+    """The schema of trajectory ``kind`` with its position keys in metres (``*_m``)."""
+    pos = POSITION_KEYS[kind]
+    return {(f"{k[:-4]}_m" if k.endswith("_deg") and k[:-4] in pos else k): f
+            for k, f in TRAJECTORY_KINDS[kind].items()}
+
+
+TRAJECTORY_KINDS_M = {kind: _in_metres(kind) for kind in TRAJECTORY_KINDS}
 ZENOH = schema_of(ZenohSettings)
 FAULTS = schema_of(FaultsConfig)
 TRANSPORT = {**schema_of(TransportConfig),
@@ -337,6 +360,7 @@ class JointConfig:
     trajectory: dict
     checkpoint_interval_s: float = 0.0
     rejoin_s: float = 0.3
+    rejoin_limits: tuple[float, float] = (10.0, 100.0)  # [agent] rejoin_max_rate, _acceleration
     acceptance: AcceptanceConfig = field(default_factory=AcceptanceConfig)
     kind: str = "revolute"  # the URDF joint type: revolute | continuous | prismatic
     link: DriveLink = field(default_factory=DriveLink)
@@ -386,15 +410,23 @@ class RunConfig:
 
 
 def make_reference(spec: dict, key: str):
-    """Build a reference from a validated trajectory table."""
-    d = math.radians
+    """Build a reference from a validated trajectory table (positions in degrees, or in metres
+    for a prismatic joint: ``*_m`` keys, taken as they are)."""
+    metres = any(f"{k}_m" in spec for k in POSITION_KEYS[spec["kind"]])
+
+    def d(v: float) -> float:
+        return v if metres else math.radians(v)
+
+    def pos(name: str):
+        return spec[f"{name}_m"] if metres else spec[f"{name}_deg"]
+
     if spec["kind"] == "cosine":
-        return CosineReference(d(spec["amplitude_deg"]), spec["frequency_hz"],
-                               d(spec["offset_deg"]), d(spec["phase_deg"]))
+        return CosineReference(d(pos("amplitude")), spec["frequency_hz"], d(pos("offset")),
+                               math.radians(spec["phase_deg"]))
     if spec["kind"] == "quintic":
-        return QuinticReference(d(spec["start_deg"]), d(spec["end_deg"]), spec["duration_s"],
+        return QuinticReference(d(pos("start")), d(pos("end")), spec["duration_s"],
                                 spec["start_time_s"])
-    return PeriodicSplineReference([d(p) for p in spec["points_deg"]], spec["period_s"],
+    return PeriodicSplineReference([d(p) for p in pos("points")], spec["period_s"],
                                    spec["start_time_s"])
 
 
@@ -424,7 +456,7 @@ def _transport(table) -> TransportConfig:
     return t
 
 
-def _trajectory(key: str, table) -> dict:
+def _trajectory(key: str, table, joint_kind: str = "revolute") -> dict:
     if not isinstance(table, dict):
         raise ConfigError(f"{key}: must be a table with kind = "
                           f"{' | '.join(TRAJECTORY_KINDS)}")
@@ -432,9 +464,16 @@ def _trajectory(key: str, table) -> dict:
     if kind not in TRAJECTORY_KINDS:
         raise ConfigError(f"{key}.kind = {kind!r}: must be one of "
                           f"{', '.join(repr(k) for k in TRAJECTORY_KINDS)}")
-    spec = check_table(key, table, TRAJECTORY_KINDS[kind])
-    if kind == "periodic_spline" and len(spec["points_deg"]) < 3:
-        raise ConfigError(f"{key}.points_deg: must have at least 3 numbers")
+    prismatic = joint_kind == "prismatic"
+    for name in POSITION_KEYS[kind]:  # positions in the joint's own unit, never converted
+        wrong, right = (f"{name}_deg", f"{name}_m") if prismatic else (f"{name}_m", f"{name}_deg")
+        if wrong in table:
+            raise ConfigError(f"{key}.{wrong}: the joint is {joint_kind}: its positions are "
+                              f"in {'metres' if prismatic else 'degrees'}; give {right}")
+    spec = check_table(key, table, (TRAJECTORY_KINDS_M if prismatic else TRAJECTORY_KINDS)[kind])
+    points = "points_m" if prismatic else "points_deg"
+    if kind == "periodic_spline" and len(spec[points]) < 3:
+        raise ConfigError(f"{key}.{points}: must have at least 3 numbers")
     return spec
 
 
@@ -549,7 +588,7 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
         if "trajectory" not in jr:
             raise ConfigError(f"{key}.trajectory: missing; must be a table with kind = "
                               f"{' | '.join(TRAJECTORY_KINDS)}")
-        traj = _trajectory(f"{key}.trajectory", jt["trajectory"])
+        traj = _trajectory(f"{key}.trajectory", jt["trajectory"], kinds[jn])
         c = {**check_table("controller", {}, CONTROLLER), **ctrl_defaults,
              **check_table(f"{key}.controller", jt["controller"], CONTROLLER, False)}
         a = {**check_table("actuator", {}, ACTUATOR), **act_defaults,
@@ -610,7 +649,9 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
             pd_torque_constant_nominal=p.get("torque_constant_nominal") or h0,
             torque_constant_initial=h0, actuator=actuator, drive=drive, mode=jmode,
             trajectory=traj, checkpoint_interval_s=agent.checkpoint_interval_s,
-            rejoin_s=agent.rejoin_s, acceptance=acceptance, kind=kinds[jn], link=link))
+            rejoin_s=agent.rejoin_s,
+            rejoin_limits=(agent.rejoin_max_rate, agent.rejoin_max_acceleration),
+            acceptance=acceptance, kind=kinds[jn], link=link))
     _check_links(joints)
     cfg = RunConfig(
         path=path, robot=robot_name, urdf=urdf, gravity=robot["gravity"],
@@ -681,7 +722,10 @@ def schema_markdown() -> str:
              "Per joint, `[joints.<URDF joint name>]` takes `trajectory = {kind = ...}` "
              "(cosine: amplitude_deg, frequency_hz, offset_deg, phase_deg; quintic: start_deg, "
              "end_deg, duration_s, start_time_s; periodic_spline: points_deg, period_s, "
-             "start_time_s), `mode`, and `controller`, `pd`, `actuator`, `drive`, "
+             "start_time_s; a prismatic joint takes its positions in metres instead: "
+             "amplitude_m, offset_m, start_m, end_m, points_m, and a `*_deg` position key "
+             "on it, or a `*_m` one on a revolute joint, is an error), `mode`, and "
+             "`controller`, `pd`, `actuator`, `drive`, "
              "`acceptance` tables that override the sections below for that joint.", ""]
     for name, schema, text in SECTIONS:
         lines += [f"## [{name}]", "", text, "", "| key | default | allowed | meaning |",

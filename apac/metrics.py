@@ -64,7 +64,7 @@ def bus_metrics(stats, loop, control_period_s: float) -> dict:
             "dropped_messages": stats.dropped_messages,
             "dropped_by_reason": dict(stats.dropped),
             "absences": stats.absences, "readmissions": stats.readmissions,
-            "fault_clears": stats.fault_clears,
+            "fault_clears": stats.fault_clears, "resent_states": stats.resent_states,
             "stopped_by_policy": stats.stopped_by_policy,
             "fault_policy": loop.fault_policy}
 
@@ -121,6 +121,13 @@ def judge_run(cfg, recorder, metrics: dict, *, fault_policy: str, diverged: str 
               diverged=diverged, aborted=aborted, interrupted_by=interrupted_by)
     metrics.update(v.as_metrics())
     metrics["error_unit"] = [j.error_unit for j in cfg.joints]
+    # each joint's errors in its own unit: degrees (revolute) or metres (prismatic; its
+    # *_error_deg entries are radians-to-degrees of metres, kept only for compatibility)
+    for name in ("rms_error", "max_error"):
+        rad = metrics.get(f"{name}_rad")
+        if rad is not None:
+            metrics[name] = [x if j.error_unit == "m" else math.degrees(x)
+                             for x, j in zip(rad, cfg.joints)]
     metrics["acceptance_max_error"] = [j.max_error for j in cfg.joints]
     metrics["completed"] = bool(metrics.get("completed", n == cfg.cycles)) and v.outcome == "ok"
     if v.outcome != "ok" and not metrics.get("error"):

@@ -100,6 +100,8 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
             ckpt.with_name(ckpt.name + ".restored").write_bytes(msgpack.packb(restored))
             print(f"apac agent {joint.name}: resumed from {ckpt} (cycle {record['cycle']})",
                   file=sys.stderr)
+        # a paused or restarted agent re-arms its drive and rejoins along a bounded quintic
+        core.enable_recovery(joint.rejoin_s, *joint.rejoin_limits)
         on_cycle = None
         every = int(round(joint.checkpoint_interval_s / cfg.control_period_s))
         if every > 0:
@@ -112,7 +114,8 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
             stats = run_agent(stepper, port, core.mode, os.getpid(), timeout,
                               cfg.transport.cycle_timeout_s + 20.0, on_cycle=on_cycle,
                               should_stop=stop,
-                              on_started=port.clear_fault if opts.resume else None)
+                              on_started=port.clear_fault if opts.resume else None,
+                              last_cycle=cfg.cycles - 1)
         except AgentRunError as exc:
             print(f"apac agent: error: {exc}", file=sys.stderr)
             return EXIT_FAILED
@@ -125,4 +128,7 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
     if dropped:
         print(f"apac agent {joint.name}: dropped {dict(dropped)}", file=sys.stderr)
     _write_stats(joint.name, stats)
+    if core.recoveries:
+        print(f"apac agent {joint.name}: re-armed its drive and rejoined {core.recoveries} "
+              f"time(s), the last over {core.last_rejoin_s:.3f} s", file=sys.stderr)
     return EXIT_INTERRUPTED if stop.signum else 0
