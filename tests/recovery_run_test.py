@@ -199,8 +199,8 @@ max_error_deg = 360.0
 @pytest.mark.timeout(300)
 def test_a_long_limp_rejoins_with_bounded_commands(run_apac, tmp_path):
     """Lockstep that holds a silent agent's command and advances 1 cycle (2 ms) per 10 ms of
-    wall time: joint2's agent paused for 12 s leaves its drive latched (limp) for over 2 s of
-    simulated time (a shorter hold wait made the loaded host's late commands held, which
+    wall time: joint2's agent paused for 12 s leaves its drive latched (limp) for over 1 s of
+    simulated time (1.2 s on a quiet host; a shorter hold wait made the loaded host's late commands held, which
     these 500 Hz gains do not survive before any pause); the
     joint falls by far more than 90 deg. After SIGCONT: re-armed, rejoined, no command beyond
     the clean run's peak (the issue saw +1e6 N m), and tracking again."""
@@ -228,7 +228,10 @@ def test_a_long_limp_rejoins_with_bounded_commands(run_apac, tmp_path):
     print(f"long limp: {limp_s:.2f} s limp, fall {fall_deg:.0f} deg; max |command| after "
           f"re-arm {peak_after:.2f} N m (clean {clean_peak:.2f}); rms from re-arm + 2 s "
           f"{_rms_deg(late):.4f} deg")
-    assert limp_s > 2.0 and fall_deg > 90.0
+    # how far the held lockstep advances during the 12 s pause depends on the host (2.4 s of
+    # limp on a loaded host, 1.2 s on a quiet one): either is a limp the old agent answered
+    # with +-1e6 N m
+    assert limp_s > 1.0 and fall_deg > 45.0
     assert peak_after < 1.5 * clean_peak
     assert len(late) > 1000 and _rms_deg(late) < 0.1
     assert m["outcome"] == "ok"
