@@ -200,10 +200,10 @@ max_error_deg = 360.0
 def test_a_long_limp_rejoins_with_bounded_commands(run_apac, tmp_path):
     """Lockstep that holds a silent agent's command and advances 1 cycle (2 ms) per 10 ms of
     wall time: joint2's agent paused for 12 s leaves its drive latched (limp) for over 1 s of
-    simulated time (1.2 s on a quiet host; a shorter hold wait made the loaded host's late commands held, which
-    these 500 Hz gains do not survive before any pause); the
-    joint falls by far more than 90 deg. After SIGCONT: re-armed, rejoined, no command beyond
-    the clean run's peak (the issue saw +1e6 N m), and tracking again."""
+    simulated time (1.2 s on a quiet host, 2.4 s on a loaded one; a shorter hold wait made
+    the loaded host's late commands held, which these 500 Hz gains do not survive before any
+    pause); the joint falls by far more than 45 deg. After SIGCONT: re-armed, rejoined, no
+    command beyond the clean run's peak (the issue saw +1e6 N m), and tracking again."""
     cfg = config_variant(tmp_path, "two_link_500hz.toml",
                          [("duration_s = 10.0", "duration_s = 16.0")], append=HOLD)
     out = tmp_path / "limp"
