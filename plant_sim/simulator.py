@@ -306,6 +306,19 @@ class PlantSimulator:
         self.q = self.q + h * self.qdot
 
 
+def _unpack_row(fmt: str, n: int) -> str:
+    """``"x0, x1, ..., "`` for ``fmt = "x{i}"``: the left side of a tuple unpacking over the
+    joints (generated code)."""
+    return ", ".join(fmt.format(i=i) for i in range(n)) + ","
+
+
+def _compiled(lines: list[str], name: str, label: str, **globals_: Any) -> Callable:
+    """The function ``name`` defined by the generated source ``lines``."""
+    namespace: dict[str, Any] = dict(globals_)
+    exec(compile("\n".join(lines), f"<{label}>", "exec"), namespace)  # noqa: S102
+    return namespace[name]
+
+
 def unrolled_rk4(n: int) -> Callable[[PlantSimulator, list[float]], None]:
     """``PlantSimulator._rk4_step`` for ``n`` joints written out over scalar locals.
 
@@ -320,7 +333,7 @@ def unrolled_rk4(n: int) -> Callable[[PlantSimulator, list[float]], None]:
     idx = range(n)
 
     def row(fmt: str) -> str:
-        return ", ".join(fmt.format(i=i) for i in idx) + ","
+        return _unpack_row(fmt, n)
 
     lines = [
         "def rk4(sim, tau_motor):",
@@ -366,9 +379,7 @@ def unrolled_rk4(n: int) -> Callable[[PlantSimulator, list[float]], None]:
         f"q{i} + h6 * (v{i} + 2.0 * (w2_{i} + w3_{i}) + w4_{i})" for i in idx) + "])")
     lines.append("    sim.qdot = array([" + ", ".join(
         f"v{i} + h6 * (a1_{i} + 2.0 * (a2_{i} + a3_{i}) + a4_{i})" for i in idx) + "])")
-    namespace: dict[str, Any] = {"tanh": np.tanh, "array": np.array}
-    exec(compile("\n".join(lines), f"<unrolled_rk4 n={n}>", "exec"), namespace)  # noqa: S102
-    return namespace["rk4"]
+    return _compiled(lines, "rk4", f"unrolled_rk4 n={n}", tanh=np.tanh, array=np.array)
 
 
 def unrolled_period(n: int, kind: str) -> Callable[[PlantSimulator, list[float]], None]:
@@ -381,7 +392,7 @@ def unrolled_period(n: int, kind: str) -> Callable[[PlantSimulator, list[float]]
     idx = range(n)
 
     def row(fmt: str) -> str:
-        return ", ".join(fmt.format(i=i) for i in idx) + ","
+        return _unpack_row(fmt, n)
 
     lines = [
         "def period(sim, i_ref):",
@@ -418,7 +429,4 @@ def unrolled_period(n: int, kind: str) -> Callable[[PlantSimulator, list[float]]
     lines.append("        rk4(sim, [" + ", ".join(f"k{i} * i{i}" for i in idx) + "])")
     half()
     lines.append("    sim.current = array([" + ", ".join(f"i{i}" for i in idx) + "])")
-    namespace: dict[str, Any] = {"array": np.array}
-    exec(compile("\n".join(lines), f"<unrolled_period n={n} {kind}>", "exec"),  # noqa: S102
-         namespace)
-    return namespace["period"]
+    return _compiled(lines, "period", f"unrolled_period n={n} {kind}", array=np.array)
