@@ -274,6 +274,39 @@ class _Codec:
 # --------------------------------------------------------------------------- messages
 
 
+def _state_fields_ok(c: Any, t: Any, q: Any, qd: Any, i: Any, f: Any, a: Any) -> bool:
+    """The fast check of a state's fields (one expression): every field already of its exact
+    type and in range. False sends the caller to the full validation, which converts ints to
+    floats and names the field that is wrong."""
+    return (
+        type(c) is int
+        and type(t) is float
+        and type(q) is float
+        and type(qd) is float
+        and type(f) is int
+        and 0 <= c < _U64
+        and t >= 0.0
+        and t - t == 0.0
+        and q - q == 0.0
+        and qd - qd == 0.0
+        and 0 <= f <= FAULT_MASK
+        and (i is None or (type(i) is float and i - i == 0.0))
+        and (a is None or (type(a) is int and 0 <= a < _U64))
+    )
+
+
+def _command_fields_ok(c: Any, m: Any, x: Any) -> bool:
+    """The fast check of a command's fields, as :func:`_state_fields_ok`."""
+    return (
+        type(c) is int
+        and type(x) is float
+        and type(m) is str
+        and 0 <= c < _U64
+        and x - x == 0.0
+        and m in MODES
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class StateMsg(_Codec):
     """Sensor data of one joint for one control cycle (plant -> agent).
@@ -313,24 +346,10 @@ class StateMsg(_Codec):
     )
 
     def __post_init__(self) -> None:
-        # Fast path (one expression, no calls): every field already of its exact type.
+        # fast path: every field already of its exact type and in range
         c, t, q, qd, i, f = self.cycle, self.t, self.q, self.qdot, self.current, self.fault
         a = self.applied_cycle
-        if (
-            type(c) is int
-            and type(t) is float
-            and type(q) is float
-            and type(qd) is float
-            and type(f) is int
-            and 0 <= c < _U64
-            and t >= 0.0
-            and t - t == 0.0
-            and q - q == 0.0
-            and qd - qd == 0.0
-            and 0 <= f <= FAULT_MASK
-            and (i is None or (type(i) is float and i - i == 0.0))
-            and (a is None or (type(a) is int and 0 <= a < _U64))
-        ):
+        if _state_fields_ok(c, t, q, qd, i, f, a):
             return
         self._check()
 
@@ -376,31 +395,16 @@ class StateMsg(_Codec):
             On any malformed payload or field.
         """
         # fast path (the agent's hot path): a bytes payload of a full, well-typed map is
-        # accepted by exactly the checks of __post_init__'s fast path; anything else takes
-        # the full decoder below, which gives the precise one-line error
+        # accepted by the checks of __post_init__'s fast path (_state_fields_ok); anything
+        # else takes the full decoder below, which gives the precise one-line error
         if type(data) is bytes:
             try:
                 d = _unpackb(data)
                 if type(d) is dict and len(d) == 8:
                     v, c, t, q, qd = d["v"], d["cycle"], d["t"], d["q"], d["qdot"]
                     i, f, a = d["current"], d["fault"], d["applied_cycle"]
-                    if (
-                        type(v) is int
-                        and v == SCHEMA_VERSION
-                        and type(c) is int
-                        and type(t) is float
-                        and type(q) is float
-                        and type(qd) is float
-                        and type(f) is int
-                        and 0 <= c < _U64
-                        and t >= 0.0
-                        and t - t == 0.0
-                        and q - q == 0.0
-                        and qd - qd == 0.0
-                        and 0 <= f <= FAULT_MASK
-                        and (i is None or (type(i) is float and i - i == 0.0))
-                        and (a is None or (type(a) is int and 0 <= a < _U64))
-                    ):
+                    if (type(v) is int and v == SCHEMA_VERSION
+                            and _state_fields_ok(c, t, q, qd, i, f, a)):
                         obj: StateMsg = _new(cls)
                         _set_state(obj, c, t, q, qd, i, f, a)
                         return obj
@@ -457,14 +461,7 @@ class CommandMsg(_Codec):
 
     def __post_init__(self) -> None:
         c, m, x = self.cycle, self.mode, self.value
-        if (
-            type(c) is int
-            and type(x) is float
-            and type(m) is str
-            and 0 <= c < _U64
-            and x - x == 0.0
-            and m in MODES
-        ):
+        if _command_fields_ok(c, m, x):
             return
         self._check()
 
@@ -513,16 +510,7 @@ class CommandMsg(_Codec):
                 d = _unpackb(data)
                 if type(d) is dict and len(d) == 4:
                     v, c, m, x = d["v"], d["cycle"], d["mode"], d["value"]
-                    if (
-                        type(v) is int
-                        and v == SCHEMA_VERSION
-                        and type(c) is int
-                        and type(x) is float
-                        and type(m) is str
-                        and 0 <= c < _U64
-                        and x - x == 0.0
-                        and m in MODES
-                    ):
+                    if type(v) is int and v == SCHEMA_VERSION and _command_fields_ok(c, m, x):
                         obj: CommandMsg = _new(cls)
                         _set_command(obj, c, m, x)
                         return obj
