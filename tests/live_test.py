@@ -124,6 +124,19 @@ def _text(op: int, payload: bytes, kind: str) -> dict | None:
     return msg if msg.get("op") == kind else None
 
 
+def _set_and_see(ws: WsClient, name: str, value: float, what: str) -> dict:
+    """Set parameter ``name`` to ``value`` and wait until the server publishes it back."""
+    ws.send_json({"op": "setParameters", "id": "s", "parameters": [
+        {"name": name, "value": value, "type": "float64"}]})
+
+    def applied(o, p):
+        msg = _text(o, p, "parameterValues")
+        return msg and any(x["name"] == name and x["value"] == value
+                           for x in msg["parameters"])
+
+    return _until(ws, applied, what)
+
+
 @pytest.mark.timeout(120)
 def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac, tmp_path):
     port = free_tcp_port()
@@ -176,15 +189,7 @@ def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac
         ws.send_json({"op": "setParameters", "id": "bad", "parameters": [
             {"name": "joint1/K", "value": -5.0, "type": "float64"},
             {"name": "joint1/rho", "value": 2.0, "type": "float64"}]})
-        ws.send_json({"op": "setParameters", "id": "s", "parameters": [
-            {"name": "joint1/K", "value": 2.0 * K0, "type": "float64"}]})
-
-        def k_applied(o, p):
-            msg = _text(o, p, "parameterValues")
-            return msg and any(x["name"] == "joint1/K" and x["value"] == 2.0 * K0
-                               for x in msg["parameters"])
-
-        _until(ws, k_applied, "joint1/K = 2 K0 published back")
+        _set_and_see(ws, "joint1/K", 2.0 * K0, "joint1/K = 2 K0 published back")
     finally:
         ws.close()
     _, err = proc.communicate(timeout=60)

@@ -153,7 +153,7 @@ def _commands(out) -> np.ndarray:
 @pytest.mark.timeout(240)
 def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_bit(
         run_apac, tmp_path):
-    from .live_test import _connect, _text, _until
+    from .live_test import _connect, _set_and_see, _text, _until
 
     port = free_tcp_port()
     out = tmp_path / "live"
@@ -195,15 +195,7 @@ def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_b
         ws.send_json({"op": "subscribeParameterUpdates", "parameterNames": ["joint1/K"]})
         ws.send_json({"op": "setParameters", "id": "bad", "parameters": [
             {"name": "joint2/K", "value": 0.0, "type": "float64"}]})
-        ws.send_json({"op": "setParameters", "id": "s", "parameters": [
-            {"name": "joint1/K", "value": 2.0 * K0, "type": "float64"}]})
-
-        def k_applied(o, p):
-            msg = _text(o, p, "parameterValues")
-            return msg and any(x["name"] == "joint1/K" and x["value"] == 2.0 * K0
-                               for x in msg["parameters"])
-
-        _until(ws, k_applied, "joint1/K = 2 K0 published back once applied")
+        _set_and_see(ws, "joint1/K", 2.0 * K0, "joint1/K = 2 K0 published back once applied")
     finally:
         ws.close()
     _, err = proc.communicate(timeout=120)
