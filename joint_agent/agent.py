@@ -46,7 +46,7 @@ class AgentStats:
 
     commands: int = 0
     dropped: Counter = field(default_factory=Counter)
-    reannounced: int = 0  # recovery: readies sent again while the plant waited
+    reannounced: int = 0  # recovery: times the last cycle was opened to a second answer
     last_cycle: int = -1
     work_ns: list = field(default_factory=list)
     compute_ns: list = field(default_factory=list)  # the same, up to the send (no put)
@@ -239,7 +239,6 @@ class _Rearm:
     def __init__(self, core: JointAgentCore, port: AgentPort, mode: str, pid: int) -> None:
         self.core, self.port, self.mode, self.pid = core, port, mode, pid
         self.next_s = 0.0
-        self.sent = 0
 
     def __call__(self) -> None:
         if not self.core.rearm_wanted:
@@ -249,7 +248,6 @@ class _Rearm:
             return
         self.port.clear_fault()
         self.port.announce_ready(self.mode, self.pid)
-        self.sent += 1
         self.next_s = now + 0.1
 
 

@@ -66,7 +66,8 @@ def _write_stats(joint: str, stats: AgentStats) -> None:
     if not folder:
         return
     record = {"joint": joint, "commands": stats.commands, "dropped": dict(stats.dropped),
-              "last_cycle": stats.last_cycle, "work": stats.work_summary()}
+              "last_cycle": stats.last_cycle, "reannounced": stats.reannounced,
+              "work": stats.work_summary()}
     with contextlib.suppress(OSError):
         (Path(folder) / f"agent-{joint}.json").write_text(json.dumps(record) + "\n")
 
