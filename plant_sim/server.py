@@ -252,8 +252,7 @@ class _Cycles:
         self.sample: tuple[list[float], list[float], list[float], list[int]] | None = None
         self.finished = False  # the run is over (all cycles, or stopped by policy)
         self._next_resend = (-1, 0.0)  # (cycle, wait [s]) of the next state sent again
-        self.measured: tuple[float, list[float], list[float], list[float], list[int],
-                             list[int | None]] | None = None
+        self.states: list[StateMsg] = []  # the open cycle's states (re-sent to a lost agent)
 
     def begin(self, c: int) -> None:
         """Sample the plant and publish cycle c's states (after opening the collector)."""
@@ -275,11 +274,10 @@ class _Cycles:
         self.sample = (q, qdot, cur, faults)
         mq, mqdot, mcur = plant.measure()  # what the drives report (the state if ideal)
         t = c * Tc
-        self.measured = (t, mq, mqdot, mcur, faults, applied)  # re-sent to a lost agent
         self.collector.open(c, self.present)
         publish = self.port.publish_state
-        msgs = [StateMsg(c, t, mq[k], mqdot[k], mcur[k], faults[k], applied[k])
-                for k in range(len(q))]
+        self.states = msgs = [StateMsg(c, t, mq[k], mqdot[k], mcur[k], faults[k], applied[k])
+                              for k in range(len(q))]
         self.t_sent = time.perf_counter()  # the states go out back to back from here
         for k, msg in enumerate(msgs):
             publish(k, msg)
@@ -297,7 +295,7 @@ class _Cycles:
             if got[k] or back[k]:
                 self.last_heard[k] = now
                 if not self.present[k]:  # an absent agent's command (even late): it is back
-                    self.readmit(k, "command")
+                    _readmit(self.plant, self.joints, self.present, self.stats, k, "command")
                 back[k] = False
         if not complete:
             missing = [k for k in range(n) if self.present[k] and not got[k]]
@@ -331,12 +329,6 @@ class _Cycles:
         elif c + 1 >= self.cycles:
             self.finished = True
 
-    def readmit(self, k: int, by: str) -> None:
-        """Joint k's absent agent is back (its ``by``: a command, or a ready)."""
-        self.present[k] = True
-        plant = self.plant
-        self.stats.readmissions.append({"joint": self.joints[k], "cycle": plant.cycle,
-                                        "t_s": plant.t, "by": by})
 
     def check_grace(self, now: float) -> None:
         """Realtime, policy abort: an agent absent for longer than ``rejoin_grace_s`` (after
@@ -364,15 +356,11 @@ class _Cycles:
         if cycle == self.c and waited < at:
             return
         self._next_resend = (self.c, waited + 0.25)
-        assert self.measured is not None  # set by begin()
         _handle_events(self.port, self.plant, self.joints, self.present, self.last_heard,
                        time.perf_counter(), self.stats)
-        t, mq, mqdot, mcur, faults, applied = self.measured
-        got, c = self.collector.got, self.c
-        for k in range(len(got)):
-            if not got[k]:
-                self.port.publish_state(k, StateMsg(c, t, mq[k], mqdot[k], mcur[k], faults[k],
-                                                    applied[k]))
+        for k, got in enumerate(self.collector.got):
+            if not got:
+                self.port.publish_state(k, self.states[k])
                 self.stats.resent_states += 1
 
     def missing_text(self) -> str:
@@ -597,6 +585,14 @@ def _sample(plant: PlantSimulator) -> tuple[list[float], list[float], list[float
     return plant.q.tolist(), plant.qdot.tolist(), plant.current.tolist()
 
 
+def _readmit(plant: PlantSimulator, joints: Sequence[str], present: list[bool],
+             stats: BusStats, k: int, by: str) -> None:
+    """Joint k's absent agent is back (``by``: its command, or its ready)."""
+    present[k] = True
+    stats.readmissions.append({"joint": joints[k], "cycle": plant.cycle, "t_s": plant.t,
+                               "by": by})
+
+
 def _handle_events(port: PlantPort, plant: PlantSimulator, joints: Sequence[str],
                    present: list[bool], last_heard: list[float], now: float,
                    stats: BusStats) -> None:
@@ -610,10 +606,8 @@ def _handle_events(port: PlantPort, plant: PlantSimulator, joints: Sequence[str]
             except MessageError:
                 stats.dropped["malformed"] += 1
                 continue
-            present[k] = True
             last_heard[k] = now
-            stats.readmissions.append({"joint": joints[k], "cycle": plant.cycle,
-                                       "t_s": plant.t, "by": "ready"})
+            _readmit(plant, joints, present, stats, k, "ready")
         elif kind == "clear_fault":
             try:
                 ClearFaultMsg.decode(payload)
