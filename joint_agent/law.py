@@ -34,7 +34,9 @@ from contract.errors import InputError
 from contract.settings import setting
 from contract.vocabulary import LIVE_GAINS, MODES
 
+from . import kernel
 from .basis import TimeBasis
+from .kernel import apac_step as _apac_step
 
 STATE_FORMAT_VERSION = 1
 
@@ -243,16 +245,74 @@ class APACJointController:
         self._leak = 1.0 - Tc * gains.sigma  # sigma-modification: w' = ... - sigma w
         self._eq32 = -1.0 if gains.eq32_sign == "derived" else 1.0
         self._W = np.zeros((4, b))
-        self._rates = np.zeros((4, 1))  # the adaptation rates of one step, a column
-        self._rates_flat = self._rates[:, 0]
-        self._delta_W = np.zeros((4, b))  # rates x phi of one step
-        self.sliding_gain = 0.0
-        self.torque_constant_estimate = h0
-        self.last_sliding_variable = 0.0
-        self.last_desired_torque = 0.0
         self._freeze_limit = (command_limit if gains.freeze_on_saturation and command_limit
                               else None)
-        self.frozen_cycles = 0  # adaptation steps skipped at the command limit
+        # the compiled step (joint_agent.kernel) reads the gains from one vector
+        self._params = kernel.new_params()
+        self._state = kernel.new_state()
+        self._fill_params()
+        self.torque_constant_estimate = h0
+
+    def _fill_params(self) -> None:
+        """Write the gains into the kernel's ``params`` vector (layout ``kernel.P_*``)."""
+        g, p, K = self.gains, self._params, kernel
+        p[K.P_LAMBDA], p[K.P_K], p[K.P_BOUNDARY] = g.Lambda, g.K, g.boundary_layer
+        p[K.P_MODE] = K.MODE_CODES[self.mode]
+        p[K.P_H_KNOWN] = 1.0 if self.torque_constant_known else 0.0
+        p[K.P_STEP_D:K.P_STEP_U + 1] = self._step_gains
+        p[K.P_LEAK], p[K.P_SIGMA], p[K.P_WEIGHT_BOUND] = self._leak, g.sigma, g.weight_bound
+        p[K.P_D_MIN], p[K.P_D_MAX] = g.d_hat_min, g.d_hat_max
+        p[K.P_TC], p[K.P_Q_H], p[K.P_H_LEAK] = self.control_period_s, g.Q_h, g.h_leak
+        p[K.P_H_MIN], p[K.P_H_MAX], p[K.P_H0] = g.h_min, g.h_max, self._h0
+        p[K.P_RHO], p[K.P_EQ32], p[K.P_K_V] = g.rho, self._eq32, g.K_v
+        p[K.P_FREEZE] = 0.0 if self._freeze_limit is None else 1.0
+        p[K.P_FREEZE_LIMIT] = 0.0 if self._freeze_limit is None else self._freeze_limit
+
+    # -- the adaptive scalars and what the last step reports (views of the kernel's state) ----
+    @property
+    def sliding_gain(self) -> float:
+        """``Gamma^``, the adaptive sliding gain (Eq. 18)."""
+        return float(self._state[kernel.S_SLIDING_GAIN])
+
+    @sliding_gain.setter
+    def sliding_gain(self, value: float) -> None:
+        self._state[kernel.S_SLIDING_GAIN] = value
+
+    @property
+    def torque_constant_estimate(self) -> float:
+        """``h^``, the estimate of ``h_kk = N K_t`` (Eq. 25; the known value when known)."""
+        return float(self._state[kernel.S_TORQUE_CONSTANT])
+
+    @torque_constant_estimate.setter
+    def torque_constant_estimate(self, value: float) -> None:
+        self._state[kernel.S_TORQUE_CONSTANT] = value
+
+    @property
+    def last_sliding_variable(self) -> float:
+        """``s`` of the last :meth:`command` (Eq. 15)."""
+        return float(self._state[kernel.S_SLIDING_VARIABLE])
+
+    @last_sliding_variable.setter
+    def last_sliding_variable(self, value: float) -> None:
+        self._state[kernel.S_SLIDING_VARIABLE] = value
+
+    @property
+    def last_desired_torque(self) -> float:
+        """``tau_d`` of the last :meth:`command` (Eq. 15)."""
+        return float(self._state[kernel.S_DESIRED_TORQUE])
+
+    @last_desired_torque.setter
+    def last_desired_torque(self, value: float) -> None:
+        self._state[kernel.S_DESIRED_TORQUE] = value
+
+    @property
+    def frozen_cycles(self) -> int:
+        """Adaptation steps skipped at the command limit (``freeze_on_saturation``)."""
+        return int(self._state[kernel.S_FROZEN])
+
+    @frozen_cycles.setter
+    def frozen_cycles(self, value: int) -> None:
+        self._state[kernel.S_FROZEN] = value
 
     # -- the law ---------------------------------------------------------------------------
     def command(self, t: float, q: float, qdot: float, q_d: float, qdot_d: float,
@@ -278,76 +338,13 @@ class APACJointController:
         float
             Joint torque [N m], armature current [A] or armature voltage [V] by mode.
         """
-        g = self.gains
-        Tc = self.control_period_s
-        e = q - q_d
-        e_dot = qdot - qdot_d
-        s = e_dot + g.Lambda * e  # sliding variable s = e' + Lambda e          (Eq. 15)
-        v = qdot_d - g.Lambda * e  # reference velocity v = q_d' - Lambda e
-        v_dot = qddot_d - g.Lambda * e_dot
-        phi = self.basis(t)
-        W = self._W  # rows: w^_D, w^_C, w^_Delta, w^_u
-        d_hat, c_hat, delta_hat, u_hat = W.dot(phi).tolist()  # d^_kk, c^_kk, Delta^_k, w^_u.phi
-        if g.boundary_layer > 0.0:  # sat(s / b) (Remark 5) or sgn(s) (Eq. 16)
-            r = s / g.boundary_layer
-            switching = 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
-        else:
-            switching = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
-        tau_d = (d_hat * v_dot + c_hat * v + delta_hat - g.K * s
-                 - self.sliding_gain * switching)  # desired torque                 (Eq. 15)
-
-        sg = self._step_gains
-        u_rate = 0.0
-        h_hat = self.torque_constant_estimate
-        if self.mode == "torque":
-            out = tau_d
-            if self._freeze_limit is not None and adapt and abs(out) >= self._freeze_limit:
-                adapt = False  # the command saturates: the loop is open, do not wind up
-                self.frozen_cycles += 1
-        else:
-            i_d = tau_d / h_hat  # desired current                                 (Eq. 24)
-            if self.mode == "current":
-                out = i_d
-                h_rate_current = i_d  # Eq. 25
-            else:
-                if current is None:
-                    raise ControllerError("current: voltage mode needs the measured current")
-                z = current - i_d
-                out = u_hat - h_hat * s - g.K_v * z  # armature voltage               (Eq. 31)
-                # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
-                u_rate = self._eq32 * sg[3] * z
-                h_rate_current = current  # Eq. 25 with the measured current (module doc)
-            if self._freeze_limit is not None and adapt and abs(out) >= self._freeze_limit:
-                adapt = False  # the command saturates: the loop is open, do not wind up
-                self.frozen_cycles += 1
-            if not self.torque_constant_known and adapt:
-                h_new = h_hat + Tc * g.Q_h * h_rate_current * s  # Eq. 25
-                if g.h_leak > 0.0:  # leakage toward h^(0): no drift under noise
-                    h_new -= Tc * g.h_leak * (h_hat - self._h0)
-                # projection onto [h_min, h_max] keeps the division of Eq. 24 safe
-                self.torque_constant_estimate = min(max(h_new, g.h_min), g.h_max)
-
-        self.last_sliding_variable = s
-        self.last_desired_torque = tau_d
-        if not adapt:
-            return float(out)
-        # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
-        self._rates_flat[:] = (-sg[0] * v_dot * s, -sg[1] * v * s, -sg[2] * s, u_rate)
-        if g.sigma > 0:  # sigma-modification (Remark 5): w' = ... - sigma w
-            W *= self._leak
-            self.sliding_gain *= self._leak
-        # W += rates (outer) phi, into preallocated arrays (the same products and sums)
-        W += np.multiply(self._rates, phi, out=self._delta_W)
-        if g.weight_bound > 0:  # projection onto [-bound, bound] (Remark 5)
-            np.clip(W, -g.weight_bound, g.weight_bound, out=W)
-        if g.d_hat_min > 0.0 or g.d_hat_max > 0.0:  # projection of w^_D: d_min <= w.phi <= d_max
-            d_new = float(W[0] @ phi)
-            bound = (g.d_hat_min if d_new < g.d_hat_min else
-                     g.d_hat_max if 0.0 < g.d_hat_max < d_new else d_new)
-            if bound != d_new:
-                W[0] += ((bound - d_new) / float(phi @ phi)) * phi
-        self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho         (Eq. 18)
-        return float(out)
+        if current is None:
+            if self.mode == "voltage":
+                raise ControllerError("current: voltage mode needs the measured current")
+            current = 0.0  # not read in torque and current mode
+        # Eq. 15, 18, 24, 25, 31, 32 in one compiled call (joint_agent/kernel.py)
+        return _apac_step(self._W, self.basis(t), self._params, self._state, q, qdot, q_d,
+                          qdot_d, qddot_d, current, adapt)
 
     def set_gains(self, **changes: float) -> APACGains:
         """Swap live gains (``K`` and / or ``Lambda``) between two cycles.
@@ -375,6 +372,7 @@ class APACJointController:
                 raise ControllerError(f"{name}: not a live gain (only {', '.join(LIVE_GAINS)})")
         new: dict[str, Any] = {k: float(v) for k, v in changes.items()}
         self.gains = replace(self.gains, **new)
+        self._fill_params()
         return self.gains
 
     @property

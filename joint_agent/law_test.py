@@ -301,13 +301,27 @@ def test_set_gains_swaps_K_and_Lambda_and_keeps_the_adaptive_state():
 
 # -- the law equals its arithmetic before issue 14 (precomputed basis rows, buffers) --------
 
+def sequential_dot(a, b):
+    """``sum_j a_j b_j`` (rows of ``a``) as the kernel sums: left to right, in Python floats."""
+    rows = np.atleast_2d(a).tolist()
+    out = []
+    for row in rows:
+        acc = 0.0
+        for x, y in zip(row, b.tolist()):
+            acc += x * y
+        out.append(acc)
+    return np.array(out) if np.ndim(a) == 2 else out[0]
+
+
 class ReferenceAPAC(APACJointController):
     """The law as it was before issue 14: ``command`` copied verbatim (a fresh basis vector
-    per call, ``W @ phi``, a new rates array and ``np.multiply.outer``); the fast path must
-    equal it to the bit."""
+    per call, ``W @ phi``, a new rates array and ``np.multiply.outer``), numpy's products
+    (``blas=True``: the BLAS's order of summation) or the sequential sums of the compiled
+    kernel (``blas=False``: then the kernel must equal it to the bit)."""
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args, blas=False, **kwargs):
         super().__init__(*args, **kwargs)
+        self._dot = (lambda a, b: a @ b) if blas else sequential_dot
         g = self.gains
         self._direct_basis = TimeBasis(g.beta, g.horizon_s, g.basis_period_s, g.basis_kind)
 
@@ -323,7 +337,7 @@ class ReferenceAPAC(APACJointController):
         v_dot = qddot_d - g.Lambda * e_dot
         phi = self._direct_basis(t)
         W = self._W  # rows: w^_D, w^_C, w^_Delta, w^_u
-        d_hat, c_hat, delta_hat, u_hat = (W @ phi).tolist()  # d^_kk, c^_kk, Delta^_k, w^_u.phi
+        d_hat, c_hat, delta_hat, u_hat = self._dot(W, phi).tolist()  # d^, c^, Delta^, w^_u.phi
         if g.boundary_layer > 0.0:  # sat(s / b) (Remark 5) or sgn(s) (Eq. 16)
             r = s / g.boundary_layer
             switching = 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
@@ -376,11 +390,11 @@ class ReferenceAPAC(APACJointController):
         if g.weight_bound > 0:  # projection onto [-bound, bound] (Remark 5)
             np.clip(W, -g.weight_bound, g.weight_bound, out=W)
         if g.d_hat_min > 0.0 or g.d_hat_max > 0.0:  # projection of w^_D: d_min <= w.phi <= d_max
-            d_new = float(W[0] @ phi)
+            d_new = float(self._dot(W[0], phi))
             bound = (g.d_hat_min if d_new < g.d_hat_min else
                      g.d_hat_max if 0.0 < g.d_hat_max < d_new else d_new)
             if bound != d_new:
-                W[0] += ((bound - d_new) / float(phi @ phi)) * phi
+                W[0] += ((bound - d_new) / float(self._dot(phi, phi))) * phi
         self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho         (Eq. 18)
         return float(out)
 
@@ -395,20 +409,19 @@ EQUALITY_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(EQUALITY_CASES))
-@pytest.mark.parametrize("mode", ["torque", "current", "voltage"])
-def test_the_law_equals_its_pre_issue_14_arithmetic_to_the_bit(mode, case):
+def closed_loop(mode, case, blas, n=12_000):
     """12,000 cycles (3 s) of a closed loop with measurement noise, cycles without adaptation
-    (a drive fault) and the saturation freeze: every command, every weight, Gamma^ and h^
-    equal to the bit to the law before issue 14."""
+    (a drive fault) and the saturation freeze, run by the compiled law and by the reference
+    (``ReferenceAPAC(blas=...)``) on the same measurements; returns both controllers and the
+    pairs of commands."""
     gains = APACGains(horizon_s=3.0, freeze_on_saturation=True, **EQUALITY_CASES[case])
     kw = {"torque_constant_initial": 0.5} if mode != "torque" else {}
     new = APACJointController(gains, mode, TC, command_limit=25.0, **kw)
-    ref = ReferenceAPAC(gains, mode, TC, command_limit=25.0, **kw)
+    ref = ReferenceAPAC(gains, mode, TC, command_limit=25.0, blas=blas, **kw)
     rng = np.random.default_rng(14)
     traj = CosineReference(math.radians(40), 1.0)
     q = qd = i = 0.0
-    n = 12_000
+    pairs = []
     for c in range(n):
         t = c * TC
         r = traj.sample(t)
@@ -416,14 +429,38 @@ def test_the_law_equals_its_pre_issue_14_arithmetic_to_the_bit(mode, case):
         noise = rng.normal(0.0, 1e-4, 3)
         args = (t, q + noise[0], qd + noise[1], *r)
         u = new.command(*args, current=i + noise[2], adapt=adapt)
-        assert u == ref.command(*args, current=i + noise[2], adapt=adapt), c
+        pairs.append((u, ref.command(*args, current=i + noise[2], adapt=adapt)))
         if mode == "voltage":  # L i' = u - R i - B q' (L = 0.025, R = B = 1), h = 1
             i += TC * (u - i - qd) / 0.025
         else:
             i = u  # current servo (torque mode: h = 1)
         qd += TC * (i - 2.0 * math.sin(q) - 0.3 * qd) / 0.2
         q += TC * qd
+    assert math.isfinite(q) and np.all(np.isfinite(new._W))
+    return new, ref, np.array(pairs)
+
+
+@pytest.mark.parametrize("case", sorted(EQUALITY_CASES))
+@pytest.mark.parametrize("mode", ["torque", "current", "voltage"])
+def test_the_compiled_law_equals_the_law_with_sequential_sums_to_the_bit(mode, case):
+    """Every command, every weight, Gamma^ and h^ of the compiled kernel equal to the bit to
+    the numpy law of before issue 14 with its products summed left to right."""
+    new, ref, pairs = closed_loop(mode, case, blas=False)
+    assert np.array_equal(pairs[:, 0], pairs[:, 1])
     assert np.array_equal(new._W, ref._W) and new.sliding_gain == ref.sliding_gain
     assert new.torque_constant_estimate == ref.torque_constant_estimate
     assert new.frozen_cycles == ref.frozen_cycles
-    assert math.isfinite(q) and np.all(np.isfinite(new._W))
+
+
+@pytest.mark.parametrize("case", sorted(EQUALITY_CASES))
+@pytest.mark.parametrize("mode", ["torque", "current", "voltage"])
+def test_the_compiled_law_equals_the_numpy_law_within_1e_9(mode, case):
+    """Against the numpy law itself (``W @ phi`` by the BLAS, summed in another order): the
+    commands of the 12,000 cycles agree to 1e-9 relative (the rounding of a reordered sum,
+    not amplified by the loop), and so do the weights at the end."""
+    new, ref, pairs = closed_loop(mode, case, blas=True)
+    scale = np.max(np.abs(pairs[:, 1]))
+    assert np.max(np.abs(pairs[:, 0] - pairs[:, 1])) <= 1e-9 * scale
+    assert np.allclose(new._W, ref._W, rtol=1e-9, atol=1e-9 * np.max(np.abs(ref._W)))
+    assert new.sliding_gain == pytest.approx(ref.sliding_gain, rel=1e-9)
+    assert new.torque_constant_estimate == pytest.approx(ref.torque_constant_estimate, rel=1e-9)

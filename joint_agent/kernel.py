@@ -1,0 +1,211 @@
+"""The compiled step of one joint's APAC law (numba): the arithmetic of
+:meth:`joint_agent.law.APACJointController.command`, scalar by scalar.
+
+Why compiled: for one joint the law is a handful of scalars and a 4 x beta weight matrix
+(beta = 15); with numpy, each of its dozen array operations costs a dispatch larger than the
+arithmetic (3.6 us a step, issue 14), and a Python loop over 60 products is slower still. The
+kernel does the whole step, products and adaptation, in one call (about 1 us).
+
+Arithmetic: every scalar expression is the one written in ``law.py`` (same operations, same
+order; numba does not reorder or fuse them without ``fastmath``, which is off). The four
+products ``w^.phi`` are sequential sums ``((w_0 phi_0 + w_1 phi_1) + w_2 phi_2) + ...``: the
+same bits on every machine, where numpy's ``W @ phi`` went to the BLAS, whose summation order
+depends on the CPU's kernel. ``law_test.py`` checks the kernel to the bit against a Python
+transcription of that arithmetic, and against the numpy law of before (relative 1e-9).
+
+The kernel is I/O-free: it reads the gains from ``params`` and updates ``W`` and ``state`` in
+place. Index names below are the only place the layouts are defined.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+# -- layout of ``params`` (float64): gains and constants of one joint ---------------------------
+P_LAMBDA = 0  # slope of s = e' + Lambda e
+P_K = 1  # feedback gain on s (Eq. 15)
+P_BOUNDARY = 2  # boundary layer b of sat(s / b); 0: sgn(s)
+P_MODE = 3  # 0 torque, 1 current, 2 voltage
+P_H_KNOWN = 4  # 1: the torque constant is known (not adapted)
+P_STEP_D = 5  # Tc Q_D, Tc Q_C, Tc Q_Delta, Tc Q_u: forward-Euler steps of Eq. 18 / 32
+P_STEP_C = 6
+P_STEP_DELTA = 7
+P_STEP_U = 8
+P_LEAK = 9  # 1 - Tc sigma (sigma-modification)
+P_SIGMA = 10
+P_WEIGHT_BOUND = 11  # |w| projection bound (0: off)
+P_D_MIN = 12  # projection d_min <= w^_D.phi <= d_max (0: off)
+P_D_MAX = 13
+P_TC = 14  # control period
+P_Q_H = 15  # adaptation gain of h^ (Eq. 25)
+P_H_LEAK = 16  # leakage of h^ toward h^(0)
+P_H_MIN = 17  # projection interval of h^
+P_H_MAX = 18
+P_H0 = 19  # h^(0)
+P_RHO = 20  # Gamma^' = |s| / rho
+P_EQ32 = 21  # -1: Eq. 32 as derived, +1: as printed
+P_K_V = 22  # current-error gain (Eq. 31)
+P_FREEZE = 23  # 1: freeze the adaptation at the command limit
+P_FREEZE_LIMIT = 24  # that limit
+N_PARAMS = 25
+
+MODE_CODES = {"torque": 0.0, "current": 1.0, "voltage": 2.0}
+
+# -- layout of ``state`` (float64): the adaptive scalars and what the step reports ---------------
+S_SLIDING_GAIN = 0  # Gamma^
+S_TORQUE_CONSTANT = 1  # h^
+S_SLIDING_VARIABLE = 2  # s of the last step
+S_DESIRED_TORQUE = 3  # tau_d of the last step
+S_FROZEN = 4  # adaptation steps skipped at the command limit
+N_STATE = 5
+
+
+@numba.njit(cache=True, nogil=True)
+def apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, adapt):  # noqa: PLR0913
+    """One control period of APAC: the command, then the adaptation step (in place).
+
+    Parameters
+    ----------
+    W : ndarray, shape (4, beta)
+        Rows ``w^_D, w^_C, w^_Delta, w^_u`` (updated).
+    phi : ndarray, shape (beta,)
+        The basis at this cycle's time.
+    params : ndarray, shape (N_PARAMS,)
+        Gains and constants (layout ``P_*``).
+    state : ndarray, shape (N_STATE,)
+        Adaptive scalars and the step's report (layout ``S_*``; updated).
+    q, qdot, q_d, qdot_d, qddot_d : float
+        Measured and desired position, velocity (and desired acceleration).
+    current : float
+        Measured armature current (voltage mode; ignored otherwise).
+    adapt : bool
+        False: no adaptation this period.
+
+    Returns
+    -------
+    float
+        The command: torque, current or voltage by ``params[P_MODE]``.
+    """
+    Lambda = params[P_LAMBDA]
+    e = q - q_d
+    e_dot = qdot - qdot_d
+    s = e_dot + Lambda * e  # sliding variable s = e' + Lambda e                      (Eq. 15)
+    v = qdot_d - Lambda * e  # reference velocity v = q_d' - Lambda e
+    v_dot = qddot_d - Lambda * e_dot
+    beta = W.shape[1]
+    d_hat = 0.0  # d^_kk, c^_kk, Delta^_k, w^_u.phi: sequential sums
+    c_hat = 0.0
+    delta_hat = 0.0
+    u_hat = 0.0
+    for j in range(beta):
+        p = phi[j]
+        d_hat += W[0, j] * p
+        c_hat += W[1, j] * p
+        delta_hat += W[2, j] * p
+        u_hat += W[3, j] * p
+    b = params[P_BOUNDARY]
+    if b > 0.0:  # sat(s / b) (Remark 5) or sgn(s) (Eq. 16)
+        r = s / b
+        switching = 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
+    else:
+        switching = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+    sliding_gain = state[S_SLIDING_GAIN]
+    tau_d = (d_hat * v_dot + c_hat * v + delta_hat - params[P_K] * s
+             - sliding_gain * switching)  # desired torque                                (Eq. 15)
+
+    mode = params[P_MODE]
+    freeze = params[P_FREEZE] != 0.0
+    u_rate = 0.0
+    if mode == 0.0:
+        out = tau_d
+        if freeze and adapt and abs(out) >= params[P_FREEZE_LIMIT]:
+            adapt = False  # the command saturates: the loop is open, do not wind up
+            state[S_FROZEN] += 1.0
+    else:
+        h_hat = state[S_TORQUE_CONSTANT]
+        i_d = tau_d / h_hat  # desired current                                          (Eq. 24)
+        if mode == 1.0:
+            out = i_d
+            h_rate_current = i_d  # Eq. 25
+        else:
+            z = current - i_d
+            out = u_hat - h_hat * s - params[P_K_V] * z  # armature voltage              (Eq. 31)
+            # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
+            u_rate = params[P_EQ32] * params[P_STEP_U] * z
+            h_rate_current = current  # Eq. 25 with the measured current (law.py's doc)
+        if freeze and adapt and abs(out) >= params[P_FREEZE_LIMIT]:
+            adapt = False
+            state[S_FROZEN] += 1.0
+        if params[P_H_KNOWN] == 0.0 and adapt:
+            Tc = params[P_TC]
+            h_new = h_hat + Tc * params[P_Q_H] * h_rate_current * s  # Eq. 25
+            if params[P_H_LEAK] > 0.0:  # leakage toward h^(0): no drift under noise
+                h_new -= Tc * params[P_H_LEAK] * (h_hat - params[P_H0])
+            # projection onto [h_min, h_max] keeps the division of Eq. 24 safe (Python's
+            # min(max(h, lo), hi), NaN included)
+            if params[P_H_MIN] > h_new:
+                h_new = params[P_H_MIN]
+            if params[P_H_MAX] < h_new:
+                h_new = params[P_H_MAX]
+            state[S_TORQUE_CONSTANT] = h_new
+
+    state[S_SLIDING_VARIABLE] = s
+    state[S_DESIRED_TORQUE] = tau_d
+    if not adapt:
+        return out
+    # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
+    r0 = -params[P_STEP_D] * v_dot * s
+    r1 = -params[P_STEP_C] * v * s
+    r2 = -params[P_STEP_DELTA] * s
+    r3 = u_rate
+    if params[P_SIGMA] > 0.0:  # sigma-modification (Remark 5): w' = ... - sigma w
+        leak = params[P_LEAK]
+        for j in range(beta):
+            W[0, j] *= leak
+            W[1, j] *= leak
+            W[2, j] *= leak
+            W[3, j] *= leak
+        sliding_gain *= leak
+    for j in range(beta):
+        p = phi[j]
+        W[0, j] += r0 * p
+        W[1, j] += r1 * p
+        W[2, j] += r2 * p
+        W[3, j] += r3 * p
+    bound = params[P_WEIGHT_BOUND]
+    if bound > 0.0:  # projection onto [-bound, bound] (Remark 5), as np.clip (NaN kept)
+        for i in range(4):
+            for j in range(beta):
+                w = W[i, j]
+                if w < -bound:
+                    W[i, j] = -bound
+                elif w > bound:
+                    W[i, j] = bound
+    d_min = params[P_D_MIN]
+    d_max = params[P_D_MAX]
+    if d_min > 0.0 or d_max > 0.0:  # projection of w^_D: d_min <= w^_D.phi <= d_max
+        d_new = 0.0
+        for j in range(beta):
+            d_new += W[0, j] * phi[j]
+        target = d_min if d_new < d_min else (d_max if 0.0 < d_max < d_new else d_new)
+        if target != d_new:
+            norm2 = 0.0
+            for j in range(beta):
+                norm2 += phi[j] * phi[j]
+            coef = (target - d_new) / norm2
+            for j in range(beta):
+                W[0, j] += coef * phi[j]
+    # Gamma^' = |s| / rho                                                               (Eq. 18)
+    state[S_SLIDING_GAIN] = sliding_gain + params[P_TC] * abs(s) / params[P_RHO]
+    return out
+
+
+def new_params() -> np.ndarray:
+    """A zeroed ``params`` vector (layout ``P_*``)."""
+    return np.zeros(N_PARAMS)
+
+
+def new_state() -> np.ndarray:
+    """A zeroed ``state`` vector (layout ``S_*``)."""
+    return np.zeros(N_STATE)
