@@ -139,6 +139,10 @@ class JointAgentCore:
         t = cycle * self.control_period_s
         q_d, qdot_d, qddot_d = self.reference.sample(t)
         self.reference_position = q_d  # what a recorder logs as q_d (no second sample)
+        if not fault and self._rejoin_request is None and self.rejoin is None \
+                and (applied_cycle is None or applied_cycle == cycle - 1):
+            # the usual cycle (no fault, no rejoin, the last command applied): adapt
+            return self.controller.command(t, q, qdot, q_d, qdot_d, qddot_d, current)
         if fault and self.recover_s is not None:
             self._on_fault(fault)
         if self._rejoin_request is not None and not fault:
