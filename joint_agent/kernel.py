@@ -61,8 +61,21 @@ S_FROZEN = 4  # adaptation steps skipped at the command limit
 N_STATE = 5
 
 
-@numba.njit(cache=True, nogil=True)
-def apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, adapt):  # noqa: PLR0913
+_f8 = numba.float64
+_matrix = numba.types.Array(_f8, 2, "C")
+_vector = numba.types.Array(_f8, 1, "C")
+_basis_row = numba.types.Array(_f8, 1, "C", readonly=True)  # a precomputed block's row
+
+
+def _signature(phi_type):
+    return _f8(_matrix, phi_type, _vector, _vector, _f8, _f8, _f8, _f8, _f8, _f8,
+               numba.types.boolean)
+
+
+# compiled (or loaded from numba's cache) at import, for a precomputed basis row and for a
+# fresh basis vector: never inside a run's first cycle (the load makes some 50,000 objects)
+@numba.njit([_signature(_basis_row), _signature(_vector)], cache=True, nogil=True)
+def apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, adapt):
     """One control period of APAC: the command, then the adaptation step (in place).
 
     Parameters

@@ -27,7 +27,7 @@ from joint_agent.live import LiveGains
 
 from ..build import build_agent_core
 from ..config import ConfigError, RunConfig
-from .common import LOCK_ENV, StopFlag
+from .common import LOCK_ENV, StopFlag, frozen_heap
 from .options import Options
 
 
@@ -112,11 +112,12 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
                                      cycle * cfg.control_period_s, core.controller.export_state())
         stepper = core if not opts.live_params else _live_gains(core, port)
         try:
-            stats = run_agent(stepper, port, core.mode, os.getpid(), timeout,
-                              cfg.transport.cycle_timeout_s + 20.0, on_cycle=on_cycle,
-                              should_stop=stop,
-                              on_started=port.clear_fault if opts.resume else None,
-                              last_cycle=cfg.cycles - 1)
+            with frozen_heap():
+                stats = run_agent(stepper, port, core.mode, os.getpid(), timeout,
+                                  cfg.transport.cycle_timeout_s + 20.0, on_cycle=on_cycle,
+                                  should_stop=stop,
+                                  on_started=port.clear_fault if opts.resume else None,
+                                  last_cycle=cfg.cycles - 1)
         except AgentRunError as exc:
             print(f"apac agent: error: {exc}", file=sys.stderr)
             return EXIT_FAILED

@@ -3,12 +3,15 @@ the progress bar, the output folder, fault records and the signal flag."""
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
+import gc
 import math
 import os
 import shutil
 import signal
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -67,6 +70,23 @@ def diverged_text(cycle: int, control_period_s: float, joints: list[str], q: lis
            if not all(math.isfinite(x[k]) for x in (q, qdot, current))]
     return (f"{', '.join(bad)}: the plant diverged (non-finite state) at cycle {cycle} "
             f"(t = {cycle * control_period_s:.4f} s)")
+
+
+@contextlib.contextmanager
+def frozen_heap() -> Iterator[None]:
+    """Run a control loop with the objects built before it out of the garbage collector's
+    sight (``gc.freeze``; ``gc.unfreeze`` after).
+
+    The loop allocates little that lives, but each of Python's full collections scans the
+    whole heap: about 120,000 objects (numpy, Pinocchio, Zenoh, numba and the run's own),
+    40-70 ms a collection on this host, three or four times in a 4 s two-link run. That was
+    15 % of an in-process run's wall time, and in real time one such pause is some 50 missed
+    deadlines. Frozen, a collection scans only what the loop made since."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 class OutputFolderError(InputError):

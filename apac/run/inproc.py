@@ -5,6 +5,7 @@ This is the reference every distributed run is compared against, and the fast pa
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import time
@@ -103,6 +104,7 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     # wall_s: the loop and the MCAP telemetry up to its close (not the build before, nor the
     # metrics and plots after the clock stops)
     t0 = time.perf_counter()
+    gc.freeze()  # the heap built so far out of the collector's sight (common.frozen_heap)
     try:
         for c in range(cycles):
             q = plant.q.tolist()
@@ -133,6 +135,7 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
         bar.close()
         recorder.close()
         wall = time.perf_counter() - t0
+        gc.unfreeze()
         if live is not None:
             live.close()
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,

@@ -29,7 +29,14 @@ from ..live import PARAM_LEAD_CYCLES, REALTIME_LEAD_S, LiveServer, PlantLive
 from ..metrics import build_metrics, bus_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder, mcap_extras
 from ..verdict import exit_code
-from .common import Progress, StopFlag, fault_record, prepare_out_dir, telemetry_bytes
+from .common import (
+    Progress,
+    StopFlag,
+    fault_record,
+    frozen_heap,
+    prepare_out_dir,
+    telemetry_bytes,
+)
 from .options import Options
 
 SWITCH_INTERVAL_S = 1e-4
@@ -164,8 +171,10 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
         bar = Progress(cfg.cycles, f"{cfg.robot} {opts.transport} {opts.clock}",
                        enabled=opts.progress)
         try:
-            stats = serve_plant(plant, port, live or recorder, cfg.joint_names, modes, cfg.cycles,
-                                loop, on_fault=on_fault, should_stop=stop, progress=bar)
+            with frozen_heap():
+                stats = serve_plant(plant, port, live or recorder, cfg.joint_names, modes,
+                                    cfg.cycles, loop, on_fault=on_fault, should_stop=stop,
+                                    progress=bar)
         finally:
             bar.close()
     except PlantRunError as exc:
