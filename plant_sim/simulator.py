@@ -38,6 +38,7 @@ import pinocchio as pin
 from contract.errors import InputError
 from contract.vocabulary import FAULT_STOPPED
 
+from . import kernels
 from .drive import Drive
 from .model import RobotModel
 
@@ -115,18 +116,65 @@ class PlantSimulator:
         self._coulomb_list = model.coulomb.tolist()
         self._viscous_list = model.viscous.tolist()
         self._mech = self._rk4_fast if integrator == "rk4" else self._sie_step
-        # ideal drives and RK4: the whole period (electrical halves, RK4) unrolled likewise
+        # ideal drives and RK4: the whole period (electrical halves, RK4) in compiled kernels
+        # around numpy's tanh and Pinocchio's aba (plant_sim.kernels)
         kind = "servo" if not self._any_bridge else "bridge" if self._all_bridge else "mixed"
-        self._period = unrolled_period(n, kind) if integrator == "rk4" else None
-        self._lists = {"decay": self._decay_half.tolist(), "h": model.h.tolist(),
-                       "R": model.R.tolist(), "B_over_R": self._bridge_B_over_R.tolist(),
-                       "servo": self._servo.tolist(), "bridge": self._bridge.tolist()}
+        self._period: Callable[[list[float]], None] | None = None
+        if integrator == "rk4":
+            self._init_kernels(kind)
         self._servo_drive = [d.has_current_servo for d in self.drives]
         self._real = any(d.config.senses for d in self.drives)
         self.measures_state = not self._real
         """True when :meth:`measure` reports the state itself (ideal drives)."""
         if self._real:
             self._init_sensing(rate)
+
+    def _init_kernels(self, kind: str) -> None:
+        """The work matrix of ``plant_sim.kernels`` with the model's and drives' constants,
+        and the kernels' entry points (compiled or loaded from the cache once a process)."""
+        model = self.model
+        W = self._W = kernels.work_matrix(model.n)
+        for row, values in ((kernels.DECAY, self._decay_half), (kernels.HT, model.h),
+                            (kernels.RES, model.R), (kernels.B_OVER_R, self._bridge_B_over_R),
+                            (kernels.SERVO, self._servo), (kernels.BRIDGE, self._bridge),
+                            (kernels.COULOMB, model.coulomb), (kernels.VISCOUS, model.viscous),
+                            (kernels.H, self._h), (kernels.H2, float(self._h2)),
+                            (kernels.H6, float(self._h6)),
+                            (kernels.INV_V, model.inv_coulomb_velocity),
+                            (kernels.KIND, kernels.KINDS[kind])):
+            W[row] = values
+        self._stage_rows = tuple(W[row] for row in (kernels.QS, kernels.VS, kernels.XS,
+                                                    kernels.SS, kernels.TS))
+        self._kernels = kernels.entry_points()
+        self._period = self._compiled_period
+
+    def _compiled_period(self, command: list[float]) -> None:
+        """One period of ideal drives and RK4 in the kernels (``plant_sim.kernels``): per
+        step, four stages of numpy's tanh, the torque kernel, Pinocchio's aba and the stage
+        kernel. Bit for bit the array form (``simulator_test.py``)."""
+        W = self._W
+        qs, vs, xs, ss, ts = self._stage_rows
+        tanh, aba, pm, data, empty = np.tanh, self._aba, self._pin_model, self.data, np.empty
+        begin, torque, stage, finish = self._kernels
+        begin(W, self.q, self.qdot, self.current, np.array(command, dtype=float))
+        for step in range(self.substeps - 1, -1, -1):  # steps still to go after this one
+            tanh(xs, ss)
+            torque(W)
+            stage(W, aba(pm, data, qs, vs, ts), 1)
+            tanh(xs, ss)
+            torque(W)
+            stage(W, aba(pm, data, qs, vs, ts), 2)
+            tanh(xs, ss)
+            torque(W)
+            stage(W, aba(pm, data, qs, vs, ts), 3)
+            tanh(xs, ss)
+            torque(W)
+            if step:
+                stage(W, aba(pm, data, qs, vs, ts), 4)
+        # the period's state in new vectors (a holder of the old ones keeps them as they were)
+        n = W.shape[1]
+        self.q, self.qdot, self.current = q, qdot, current = empty(n), empty(n), empty(n)
+        finish(W, aba(pm, data, qs, vs, ts), q, qdot, current)
 
     def _init_sensing(self, rate) -> None:
         h = self._h
@@ -187,7 +235,7 @@ class PlantSimulator:
         refs = [d.current_reference() if servo else d.voltage()
                 for d, servo in zip(drives, self._servo_drive)]
         if self._period is not None and not self._real:
-            self._period(self, refs)
+            self._period(refs)
             self.cycle += 1
             self.t = self.cycle * self.control_period_s
             return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
@@ -380,53 +428,3 @@ def unrolled_rk4(n: int) -> Callable[[PlantSimulator, list[float]], None]:
     lines.append("    sim.qdot = array([" + ", ".join(
         f"v{i} + h6 * (a1_{i} + 2.0 * (a2_{i} + a3_{i}) + a4_{i})" for i in idx) + "])")
     return _compiled(lines, "rk4", f"unrolled_rk4 n={n}", tanh=np.tanh, array=np.array)
-
-
-def unrolled_period(n: int, kind: str) -> Callable[[PlantSimulator, list[float]], None]:
-    """``PlantSimulator.advance``'s loop over the substeps for ideal drives and RK4, written
-    out over scalar locals like :func:`unrolled_rk4`: the electrical half step of
-    ``_electrical_half`` (``kind``: every joint on a current servo, every joint on an H-bridge,
-    or mixed, each with its own numpy expression, element by element), the RK4 step at the
-    motor torques ``h i``, the second half step. Bit for bit the array form
-    (``simulator_test.py``)."""
-    idx = range(n)
-
-    def row(fmt: str) -> str:
-        return _unpack_row(fmt, n)
-
-    lines = [
-        "def period(sim, i_ref):",
-        "    lists = sim._lists",
-        f"    ({row('r{i}')}) = i_ref",
-        f"    ({row('d{i}')}) = lists['decay']",
-        f"    ({row('k{i}')}) = lists['h']",
-        f"    ({row('i{i}')}) = sim.current.tolist()",
-        "    rk4 = sim._rk4_unrolled",
-    ]
-    if kind != "servo":
-        lines += [f"    ({row('R{i}')}) = lists['R']", f"    ({row('g{i}')}) = lists['B_over_R']"]
-    for i in idx:
-        if kind == "bridge":  # i_ref / R
-            lines.append(f"    u{i} = r{i} / R{i}")
-        elif kind == "mixed":  # servo * i_ref, bridge * i_ref / R
-            lines.append(f"    m{i}, e{i} = lists['servo'][{i}], lists['bridge'][{i}]")
-            lines.append(f"    st{i} = m{i} * r{i}")
-            lines.append(f"    u{i} = e{i} * r{i} / R{i}")
-
-    def half() -> None:
-        if kind != "servo":
-            lines.append(f"        ({row('w{i}')}) = sim.qdot.tolist()")
-        for i in idx:
-            if kind == "servo":  # target = i_ref
-                lines.append(f"        i{i} = r{i} + (i{i} - r{i}) * d{i}")
-            else:
-                target = f"u{i}" if kind == "bridge" else f"(st{i} + u{i})"
-                lines.append(f"        x{i} = {target} - g{i} * w{i}")
-                lines.append(f"        i{i} = x{i} + (i{i} - x{i}) * d{i}")
-
-    lines.append("    for _ in range(sim.substeps):")
-    half()
-    lines.append("        rk4(sim, [" + ", ".join(f"k{i} * i{i}" for i in idx) + "])")
-    half()
-    lines.append("    sim.current = array([" + ", ".join(f"i{i}" for i in idx) + "])")
-    return _compiled(lines, "period", f"unrolled_period n={n} {kind}", array=np.array)

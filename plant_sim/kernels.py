@@ -1,0 +1,188 @@
+"""Compiled kernels of the plant's control period with ideal drives and RK4 (numba).
+
+``PlantSimulator.advance`` integrates a period in ``substeps`` Strang steps: an exact
+electrical half step, a classical RK4 step of the links (Eq. 9a) at the motor torques
+``tau_m = h i``, the second half step (``plant_sim.simulator``). Pinocchio's ``aba`` stays the
+dynamics and ``np.tanh`` of the smoothed Coulomb friction stays numpy's (its last bit differs
+from libm's, which a compiled kernel would call): both run in Python on rows of one work
+matrix ``W`` between the kernels, which do every other operation of the period. So a step is
+
+    tanh, torque, aba, stage(1), tanh, torque, aba, stage(2), ..., aba, stage(4) | finish
+
+with ``begin`` before the first step and ``finish`` after the last. The kernels make the same IEEE operations on the same
+doubles in the same order as the numpy array form (``PlantSimulator._electrical_half`` and
+``_rk4_step``, the oracle of ``simulator_test.py``): no algebraic rewriting, no fastmath (so
+no fused multiply-add), each element of a numpy expression one scalar expression here.
+
+``W`` has ``ROWS`` rows of ``n`` doubles (one column per joint); the scalars ``h``, ``h/2``,
+``h/6``, ``1/v_eps`` and the electrical kind fill a row each. ``entry_points`` compiles the
+kernels once per process (``cache=True``: later processes load them from numba's cache) and
+returns their typed entry points, which skip the dispatcher's type matching (0.2 us a call
+instead of 0.4 us).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numba
+import numpy as np
+
+# rows of the work matrix W
+Q, V, I = 0, 1, 2  # the state q, q', i: the period's start, then each step's end
+REF = 3  # i_ref (current servo) or u (H-bridge) held over the period
+DECAY = 4  # exp(-rate h / 2): the exact electrical half step
+HT = 5  # h = N K_t
+RES = 6  # R
+B_OVER_R = 7  # B / R on the H-bridge joints (0 on the servo joints)
+SERVO, BRIDGE = 8, 9  # 1.0 / 0.0 masks (the mixed kind)
+COULOMB, VISCOUS = 10, 11  # B_c, B_v
+TAU = 12  # tau_m = h i over the step
+QS, VS, XS, SS, TS = 13, 14, 15, 16, 17  # a stage's q, q', q'/v_eps, tanh(q'/v_eps), torque
+A1, A2, A3 = 18, 19, 20  # the stages' accelerations
+V2, V3, V4 = 21, 22, 23  # the stages' velocities
+SERVO_TARGET, U_OVER_R = 24, 25  # mixed: servo * i_ref; bridge * u / R (bridge: u / R)
+H, H2, H6, INV_V, KIND = 26, 27, 28, 29, 30  # scalars: h, h/2, h/6, 1/v_eps, kind
+ROWS = 31
+
+KIND_SERVO, KIND_BRIDGE, KIND_MIXED = 0.0, 1.0, 2.0
+KINDS = {"servo": KIND_SERVO, "bridge": KIND_BRIDGE, "mixed": KIND_MIXED}
+
+
+@numba.njit(cache=True)
+def _half(W):  # pragma: no cover - compiled
+    # the exact electrical half step, i = i_inf + (i - i_inf) exp(-rate h/2), q' frozen:
+    # servo i_inf = i_ref; H-bridge i_inf = u/R - (B/R) q'
+    kind = W[KIND, 0]
+    for j in range(W.shape[1]):
+        if kind == KIND_SERVO:
+            x = W[REF, j]
+        elif kind == KIND_BRIDGE:
+            x = W[U_OVER_R, j] - W[B_OVER_R, j] * W[V, j]
+        else:
+            x = (W[SERVO_TARGET, j] + W[U_OVER_R, j]) - W[B_OVER_R, j] * W[V, j]
+        W[I, j] = x + (W[I, j] - x) * W[DECAY, j]
+
+
+@numba.njit(cache=True)
+def _step_begin(W):  # pragma: no cover - compiled
+    # first electrical half step, then RK4 stage 1 at (q, q') with tau_m = h i
+    _half(W)
+    inv = W[INV_V, 0]
+    for j in range(W.shape[1]):
+        W[TAU, j] = W[HT, j] * W[I, j]
+        W[QS, j] = W[Q, j]
+        W[VS, j] = W[V, j]
+        W[XS, j] = W[V, j] * inv
+
+
+@numba.njit(cache=True)
+def begin(W, q, qdot, current, command):  # pragma: no cover - compiled
+    """Load the state and the drives' commands into ``W``; the first step's first half
+    step and its stage-1 arguments."""
+    kind = W[KIND, 0]
+    for j in range(W.shape[1]):
+        W[Q, j] = q[j]
+        W[V, j] = qdot[j]
+        W[I, j] = current[j]
+        r = command[j]
+        W[REF, j] = r
+        if kind == KIND_BRIDGE:  # i_ref / R
+            W[U_OVER_R, j] = r / W[RES, j]
+        elif kind == KIND_MIXED:  # servo i_ref; (bridge i_ref) / R
+            W[SERVO_TARGET, j] = W[SERVO, j] * r
+            W[U_OVER_R, j] = W[BRIDGE, j] * r / W[RES, j]
+    _step_begin(W)
+
+
+@numba.njit(cache=True)
+def torque(W):  # pragma: no cover - compiled
+    """A stage's torque ``tau_m - tau_f(q'_s)``, ``tau_f = B_c tanh(q'_s/v_eps) + B_v q'_s``
+    (Eq. 9a), from the row ``SS`` numpy's ``tanh`` filled."""
+    for j in range(W.shape[1]):
+        W[TS, j] = W[TAU, j] - (W[COULOMB, j] * W[SS, j] + W[VISCOUS, j] * W[VS, j])
+
+
+@numba.njit(cache=True)
+def stage(W, a, phase):  # pragma: no cover - compiled
+    """After stage ``phase``'s ``aba`` (accelerations ``a``): the next stage's arguments
+    (phases 1-3), or (4, a step that is not the period's last) the end of the RK4 step, its
+    second electrical half step, the next step's first half step and stage 1."""
+    n = W.shape[1]
+    h, h2, inv = W[H, 0], W[H2, 0], W[INV_V, 0]
+    if phase == 1:  # v2 = v + h/2 a1 at q + h/2 v
+        for j in range(n):
+            W[A1, j] = a[j]
+            w = W[V, j] + h2 * a[j]
+            W[V2, j] = w
+            W[QS, j] = W[Q, j] + h2 * W[V, j]
+            W[VS, j] = w
+            W[XS, j] = w * inv
+    elif phase == 2:  # v3 = v + h/2 a2 at q + h/2 v2
+        for j in range(n):
+            W[A2, j] = a[j]
+            w = W[V, j] + h2 * a[j]
+            W[V3, j] = w
+            W[QS, j] = W[Q, j] + h2 * W[V2, j]
+            W[VS, j] = w
+            W[XS, j] = w * inv
+    elif phase == 3:  # v4 = v + h a3 at q + h v3
+        for j in range(n):
+            W[A3, j] = a[j]
+            w = W[V, j] + h * a[j]
+            W[V4, j] = w
+            W[QS, j] = W[Q, j] + h * W[V3, j]
+            W[VS, j] = w
+            W[XS, j] = w * inv
+    else:
+        _step_end(W, a)
+        _step_begin(W)
+
+
+@numba.njit(cache=True)
+def _step_end(W, a4):  # pragma: no cover - compiled
+    # q += h/6 (v + 2 (v2 + v3) + v4); q' += h/6 (a1 + 2 (a2 + a3) + a4); the second
+    # electrical half step at the new q'
+    h6 = W[H6, 0]
+    for j in range(W.shape[1]):
+        q, v = W[Q, j], W[V, j]
+        W[Q, j] = q + h6 * (v + 2.0 * (W[V2, j] + W[V3, j]) + W[V4, j])
+        W[V, j] = v + h6 * (W[A1, j] + 2.0 * (W[A2, j] + W[A3, j]) + a4[j])
+    _half(W)
+
+
+@numba.njit(cache=True)
+def finish(W, a, q, qdot, current):  # pragma: no cover - compiled
+    """After the last step's stage-4 ``aba``: the end of the step, its second half step, and
+    the period's final state into the vectors ``q``, ``qdot``, ``current``."""
+    _step_end(W, a)
+    for j in range(W.shape[1]):
+        q[j] = W[Q, j]
+        qdot[j] = W[V, j]
+        current[j] = W[I, j]
+
+
+_SIGNATURES = {
+    "begin": "void(float64[:, ::1], float64[:], float64[:], float64[:], float64[:])",
+    "torque": "void(float64[:, ::1])",
+    "stage": "void(float64[:, ::1], float64[:], int64)",
+    "finish": "void(float64[:, ::1], float64[:], float64[:], float64[:], float64[:])",
+}
+_entry_points: dict[str, Callable] = {}
+
+
+def entry_points() -> tuple[Callable, Callable, Callable, Callable]:
+    """The typed entry points of ``begin``, ``torque``, ``stage`` and ``finish`` (compiled, or loaded
+    from numba's cache, on the first call in the process). Their arguments must have exactly
+    the types of ``_SIGNATURES``: ``W`` a C-contiguous float64 matrix, float64 vectors, an
+    int phase."""
+    if not _entry_points:
+        for name, sig in _SIGNATURES.items():
+            _entry_points[name] = globals()[name].compile(sig)
+    return (_entry_points["begin"], _entry_points["torque"], _entry_points["stage"],
+            _entry_points["finish"])
+
+
+def work_matrix(n: int) -> np.ndarray:
+    """An empty (zero) work matrix for ``n`` joints."""
+    return np.zeros((ROWS, n))
