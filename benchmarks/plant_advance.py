@@ -74,7 +74,8 @@ def main(argv=None):
         commanded = best_us(with_commands, args.calls, args.repeats)
         pm, data = model.pin_model, model.create_data()
         q, v, tau = np.full(n, 0.1), np.full(n, 0.2), np.full(n, 0.3)
-        aba = best_us(lambda: pin.aba(pm, data, q, v, tau), args.calls, args.repeats)
+        aba = best_us(lambda pm=pm, data=data, q=q, v=v, tau=tau: pin.aba(pm, data, q, v, tau),
+                      args.calls, args.repeats)
         name = f"{config} --drive {drive}" if drive else config
         print(f"{name:28} {alone:10.2f} {commanded:12.2f} {aba:7.2f}", flush=True)
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -195,6 +196,7 @@ class Drive:
         self.has_current_servo = config.kind in ("torque", "current")
         self._h_true = actuator.joint_torque_constant
         self.omega_c = 2.0 * math.pi * config.current_bandwidth_hz
+        self.watchdog_s = config.watchdog_s
         self.fault = 0
         self.fault_time_s: float | None = None
         self.last_valid_time_s = 0.0
@@ -352,3 +354,13 @@ class Drive:
         drive: cycles)."""
         return {"command": self.saturated, "current_limit": self.current_limited,
                 "bus_voltage": self.voltage_limited}
+
+
+def watchdog_latches(drives: Sequence[Drive], t: float) -> list[int]:
+    """:meth:`Drive.check_watchdog` of every drive at ``t``: the indices of those that latched
+    a watchdog fault now. A drive's method is called only once its ``watchdog_s`` has run
+    out (the test it starts with), so a drive commanded within it costs one subtraction and
+    one comparison: the plant calls this at the end of every period."""
+    return [k for k, d in enumerate(drives)
+            if t - d.last_valid_time_s > d.watchdog_s and d.check_watchdog(t)]
+

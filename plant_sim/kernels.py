@@ -9,10 +9,11 @@ matrix ``W`` between the kernels, which do every other operation of the period. 
 
     tanh, torque, aba, stage(1), tanh, torque, aba, stage(2), ..., aba, stage(4) | finish
 
-with ``begin`` before the first step and ``finish`` after the last. The kernels make the same IEEE operations on the same
-doubles in the same order as the numpy array form (``PlantSimulator._electrical_half`` and
-``_rk4_step``, the oracle of ``simulator_test.py``): no algebraic rewriting, no fastmath (so
-no fused multiply-add), each element of a numpy expression one scalar expression here.
+with ``begin`` before the first step and ``finish`` after the last. The kernels make the
+same IEEE operations on the same doubles in the same order as the numpy array form
+(``PlantSimulator._electrical_half`` and ``_rk4_step``, the oracle of ``simulator_test.py``):
+no algebraic rewriting, no fastmath (so no fused multiply-add), each element of a numpy
+expression one scalar expression here.
 
 ``W`` has ``ROWS`` rows of ``n`` doubles (one column per joint); the scalars ``h``, ``h/2``,
 ``h/6``, ``1/v_eps`` and the electrical kind fill a row each. ``entry_points`` compiles the
@@ -172,10 +173,10 @@ _entry_points: dict[str, Callable] = {}
 
 
 def entry_points() -> tuple[Callable, Callable, Callable, Callable]:
-    """The typed entry points of ``begin``, ``torque``, ``stage`` and ``finish`` (compiled, or loaded
-    from numba's cache, on the first call in the process). Their arguments must have exactly
-    the types of ``_SIGNATURES``: ``W`` a C-contiguous float64 matrix, float64 vectors, an
-    int phase."""
+    """The typed entry points of ``begin``, ``torque``, ``stage`` and ``finish`` (compiled,
+    or loaded from numba's cache, on the first call in the process). Their arguments must
+    have exactly the types of ``_SIGNATURES``: ``W`` a C-contiguous float64 matrix, float64
+    vectors, an int phase."""
     if not _entry_points:
         for name, sig in _SIGNATURES.items():
             _entry_points[name] = globals()[name].compile(sig)

@@ -39,7 +39,7 @@ from contract.errors import InputError
 from contract.vocabulary import FAULT_STOPPED
 
 from . import kernels
-from .drive import Drive
+from .drive import Drive, watchdog_latches
 from .model import RobotModel
 
 INTEGRATORS = ("rk4", "semi_implicit_euler")
@@ -116,18 +116,18 @@ class PlantSimulator:
         self._coulomb_list = model.coulomb.tolist()
         self._viscous_list = model.viscous.tolist()
         self._mech = self._rk4_fast if integrator == "rk4" else self._sie_step
-        # ideal drives and RK4: the whole period (electrical halves, RK4) in compiled kernels
-        # around numpy's tanh and Pinocchio's aba (plant_sim.kernels)
-        kind = "servo" if not self._any_bridge else "bridge" if self._all_bridge else "mixed"
-        self._period: Callable[[list[float]], None] | None = None
-        if integrator == "rk4":
-            self._init_kernels(kind)
         self._servo_drive = [d.has_current_servo for d in self.drives]
         self._real = any(d.config.senses for d in self.drives)
         self.measures_state = not self._real
         """True when :meth:`measure` reports the state itself (ideal drives)."""
         if self._real:
             self._init_sensing(rate)
+        # ideal drives and RK4: the whole period (electrical halves, RK4) in compiled kernels
+        # around numpy's tanh and Pinocchio's aba (plant_sim.kernels); None: the array form
+        self._fast_period: Callable[[list[float]], None] | None = None
+        if integrator == "rk4" and not self._real:
+            kind = "servo" if not self._any_bridge else "bridge" if self._all_bridge else "mixed"
+            self._init_kernels(kind)
 
     def _init_kernels(self, kind: str) -> None:
         """The work matrix of ``plant_sim.kernels`` with the model's and drives' constants,
@@ -143,19 +143,18 @@ class PlantSimulator:
                             (kernels.INV_V, model.inv_coulomb_velocity),
                             (kernels.KIND, kernels.KINDS[kind])):
             W[row] = values
-        self._stage_rows = tuple(W[row] for row in (kernels.QS, kernels.VS, kernels.XS,
-                                                    kernels.SS, kernels.TS))
-        self._kernels = kernels.entry_points()
-        self._period = self._compiled_period
+        # the stage's rows, in and out of numpy's tanh and Pinocchio's aba
+        stage_rows = tuple(W[row] for row in (kernels.QS, kernels.VS, kernels.XS, kernels.SS,
+                                              kernels.TS))
+        self._fast = (W, *stage_rows, self._pin_model, self.data, *kernels.entry_points())
+        self._fast_period = self._compiled_period
 
     def _compiled_period(self, command: list[float]) -> None:
         """One period of ideal drives and RK4 in the kernels (``plant_sim.kernels``): per
         step, four stages of numpy's tanh, the torque kernel, Pinocchio's aba and the stage
         kernel. Bit for bit the array form (``simulator_test.py``)."""
-        W = self._W
-        qs, vs, xs, ss, ts = self._stage_rows
-        tanh, aba, pm, data, empty = np.tanh, self._aba, self._pin_model, self.data, np.empty
-        begin, torque, stage, finish = self._kernels
+        W, qs, vs, xs, ss, ts, pm, data, begin, torque, stage, finish = self._fast
+        tanh, aba, empty = np.tanh, self._aba, np.empty
         begin(W, self.q, self.qdot, self.current, np.array(command, dtype=float))
         for step in range(self.substeps - 1, -1, -1):  # steps still to go after this one
             tanh(xs, ss)
@@ -234,11 +233,11 @@ class PlantSimulator:
         drives = self.drives
         refs = [d.current_reference() if servo else d.voltage()
                 for d, servo in zip(drives, self._servo_drive)]
-        if self._period is not None and not self._real:
-            self._period(refs)
+        if self._fast_period is not None:  # ideal drives and RK4: plant_sim.kernels
+            self._fast_period(refs)
             self.cycle += 1
-            self.t = self.cycle * self.control_period_s
-            return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
+            self.t = t = self.cycle * self.control_period_s
+            return watchdog_latches(drives, t)
         i_ref = np.array(refs)
         # electrical target: i_inf = i_ref (servo) or (u - B q') / R (H-bridge)
         if not self._any_bridge:
@@ -253,7 +252,7 @@ class PlantSimulator:
             self._advance_real(i_ref, mech)
             self.cycle += 1
             self.t = self.cycle * self.control_period_s
-            return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
+            return watchdog_latches(drives, self.t)
         half = self._electrical_half
         h = self.model.h
         for _ in range(self.substeps):
@@ -262,7 +261,7 @@ class PlantSimulator:
             half(servo_target, bridge_u_over_R)
         self.cycle += 1
         self.t = self.cycle * self.control_period_s
-        return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
+        return watchdog_latches(drives, self.t)
 
     def _advance_real(self, command, mech) -> None:
         """One period with the drives' sensors and supply limits (module docstring)."""

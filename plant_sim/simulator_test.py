@@ -169,13 +169,9 @@ def test_the_unrolled_rk4_step_equals_the_array_form_to_the_bit(config):
         assert np.array_equal(plant.q, expected[0]) and np.array_equal(plant.qdot, expected[1])
 
 
-@pytest.mark.parametrize("config, drive", [("two_link.toml", "torque"),
-                                           ("two_link.toml", "voltage"), ("arm3.toml", None)])
-@pytest.mark.parametrize("substeps", [1, 3])
-def test_the_unrolled_period_equals_the_array_form_to_the_bit(config, drive, substeps):
-    """``unrolled_period`` (ideal drives: current servos, H-bridges, both) against the numpy
-    loop of ``advance`` (``_period = None``): 400 periods of random commands, with a latched
-    drive half way; state and currents equal to the bit at every period."""
+def _fast_and_array_plants(config: str, drive: str | None, substeps: int):
+    """Two plants of a config: the compiled period (what ``advance`` runs with ideal drives)
+    and the array form (``_fast_period = None``: ``_electrical_half`` and ``_rk4_step``)."""
     import dataclasses
 
     from apac.build import build_model, build_plant, resolve_modes
@@ -185,8 +181,24 @@ def test_the_unrolled_period_equals_the_array_form_to_the_bit(config, drive, sub
     cfg = dataclasses.replace(load_config(CONFIGS / config, drive_kind=drive),
                               substeps=substeps)
     fast, arrays = (build_plant(cfg, build_model(cfg)) for _ in range(2))
-    arrays._period = None
-    modes = resolve_modes(cfg, [d.capabilities for d in fast.drives])
+    assert fast._fast_period is not None
+    arrays._fast_period = None
+    arrays._mech = arrays._rk4_step
+    return fast, arrays, resolve_modes(cfg, [d.capabilities for d in fast.drives])
+
+
+KINDS = [("two_link.toml", "torque"), ("two_link.toml", "current"),
+         ("two_link.toml", "voltage"), ("arm3.toml", None), ("biped6.toml", None)]
+"""Current servos (torque, current), H-bridges, both (arm3), six joints (biped6)."""
+
+
+@pytest.mark.parametrize("config, drive", KINDS)
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_the_compiled_period_equals_the_array_form_to_the_bit(config, drive, substeps):
+    """The period in ``plant_sim.kernels`` against the array form: 400 periods of random
+    commands, with a latched drive half way; state and currents equal to the bit at every
+    period."""
+    fast, arrays, modes = _fast_and_array_plants(config, drive, substeps)
     rng = np.random.default_rng(14)
     for c in range(400):
         u = rng.normal(size=len(modes)) * 5.0
@@ -198,3 +210,64 @@ def test_the_unrolled_period_equals_the_array_form_to_the_bit(config, drive, sub
             plant.advance()
         for name in ("q", "qdot", "current"):
             assert np.array_equal(getattr(fast, name), getattr(arrays, name)), (c, name)
+    assert fast.cycle == arrays.cycle == 400 and fast.t == arrays.t
+
+
+@pytest.mark.parametrize("config, drive", KINDS)
+@pytest.mark.parametrize("substeps", [1, 2])
+def test_the_compiled_period_from_random_states_equals_the_array_form(config, drive,
+                                                                       substeps):
+    """One period from 300 random states each (positions, velocities from inside the Coulomb
+    smoothing, 1e-4 rad/s, to 10 rad/s, currents) at random commands: equal to the bit. The
+    state is set from outside as a test or a resumed run does; the vectors the plant
+    returned before are not changed by the next period."""
+    fast, arrays, modes = _fast_and_array_plants(config, drive, substeps)
+    n = len(modes)
+    rng = np.random.default_rng(15)
+    for _ in range(300):
+        q, i = rng.normal(size=n), rng.normal(size=n) * 3.0
+        v = rng.normal(size=n) * rng.choice([1e-4, 1e-3, 1e-2, 1.0, 10.0], size=n)
+        u = rng.normal(size=n) * 5.0
+        for plant in (fast, arrays):
+            plant.q, plant.qdot, plant.current = q.copy(), v.copy(), i.copy()
+            for k, mode in enumerate(modes):
+                plant.apply_command(k, mode, float(u[k]))
+            plant.advance()
+        for name in ("q", "qdot", "current"):
+            assert np.array_equal(getattr(fast, name), getattr(arrays, name)), name
+    before = fast.q, fast.qdot, fast.current
+    copies = [x.copy() for x in before]
+    fast.advance()
+    assert all(np.array_equal(a, b) for a, b in zip(before, copies))
+    assert not np.array_equal(fast.q, copies[0])
+
+
+FUSED_PROBE = """
+import re
+from plant_sim import kernels
+kernels.entry_points()
+fused = re.compile(r"\\b(v?fn?m(add|sub)\\w*|fml[as])\\b")
+for name in ("begin", "torque", "stage", "finish"):
+    asm = "".join(getattr(kernels, name).inspect_asm().values())
+    print(name, len(re.findall(r"\\bv?mul[sp]d\\b|\\bfmul\\b", asm)), len(fused.findall(asm)))
+"""
+
+
+def test_the_kernels_have_no_fused_multiply_add(tmp_path):
+    """The kernels round every product before the sum, as numpy does: their machine code
+    (compiled afresh in a child process with an empty numba cache, since a cached kernel has
+    no assembly to show) has multiplications and no fused multiply-add (x86 ``vfmadd...``,
+    AArch64 ``fmadd``/``fmla``), which LLVM would contract ``a * b + c`` into only under
+    fastmath."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), PYTHONPATH=str(root))
+    out = subprocess.run([sys.executable, "-c", FUSED_PROBE], env=env, cwd=root, timeout=120,
+                         capture_output=True, text=True, check=True).stdout.split()
+    counts = {out[k]: (int(out[k + 1]), int(out[k + 2])) for k in range(0, len(out), 3)}
+    assert set(counts) == {"begin", "torque", "stage", "finish"}, out
+    assert all(mul > 0 and fused == 0 for mul, fused in counts.values()), counts
