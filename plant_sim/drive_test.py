@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from contract.vocabulary import FAULT_WATCHDOG
+from contract.vocabulary import FAULT_STOPPED, FAULT_WATCHDOG
 from joint_agent.modes import ModeError, select_mode
-from plant_sim.drive import Drive, DriveConfig, DriveError
+from plant_sim.drive import Drive, DriveConfig, DriveError, watchdog_latches
 from plant_sim.model import ActuatorParams, RobotModel
 from plant_sim.simulator import PlantSimulator
 
@@ -65,6 +65,37 @@ def test_watchdog_latches_zero_output_until_cleared():
     d.clear_fault(0.02)
     d.accept("voltage", 12.0, 0.02)
     assert d.voltage() == 12.0
+
+
+def test_watchdog_latches_is_check_watchdog_of_every_drive():
+    """``watchdog_latches`` (what the plant calls every period) against ``check_watchdog``
+    drive by drive: five drives, commanded at different times, one stopped (a stop is not a
+    watchdog fault: it still latches one later), one cleared and re-commanded; same
+    indices, fault bits, fault times and held commands at every time step."""
+    def drives():
+        ds = [Drive(f"j{k}", DriveConfig("torque", watchdog_s=0.01 * (k + 1)), ACT)
+              for k in range(5)]
+        for k, d in enumerate(ds):
+            d.accept("torque", 1.0 + k, 0.002 * k)
+        ds[3].latch(FAULT_STOPPED, 0.004)
+        return ds
+
+    batched, single = drives(), drives()
+    seen = []
+    for c in range(80):
+        t = 0.001 * c
+        if c == 40:
+            for ds in (batched, single):
+                ds[0].clear_fault(t)
+                ds[0].accept("torque", 2.0, t)
+        got = watchdog_latches(batched, t)
+        assert got == [k for k, d in enumerate(single) if d.check_watchdog(t)], t
+        seen += got
+        assert [(d.fault, d.fault_time_s, d.command_mode, d.current_reference())
+                for d in batched] == [(d.fault, d.fault_time_s, d.command_mode,
+                                       d.current_reference()) for d in single]
+    assert sorted(seen) == [0, 0, 1, 2, 3, 4]  # each latched once, drive 0 twice
+    assert batched[3].fault == FAULT_STOPPED | FAULT_WATCHDOG
 
 
 def test_bad_drive_config():

@@ -38,7 +38,6 @@ import pinocchio as pin
 from contract.errors import InputError
 from contract.vocabulary import FAULT_STOPPED
 
-from . import kernels
 from .drive import Drive, watchdog_latches
 from .model import RobotModel
 
@@ -116,7 +115,9 @@ class PlantSimulator:
         self._coulomb_list = model.coulomb.tolist()
         self._viscous_list = model.viscous.tolist()
         self._mech = self._rk4_fast if integrator == "rk4" else self._sie_step
-        self._servo_drive = [d.has_current_servo for d in self.drives]
+        # what each drive applies over a period: its current reference (servo) or voltage
+        self._references = [d.current_reference if d.has_current_servo else d.voltage
+                            for d in self.drives]
         self._real = any(d.config.senses for d in self.drives)
         self.measures_state = not self._real
         """True when :meth:`measure` reports the state itself (ideal drives)."""
@@ -132,6 +133,8 @@ class PlantSimulator:
     def _init_kernels(self, kind: str) -> None:
         """The work matrix of ``plant_sim.kernels`` with the model's and drives' constants,
         and the kernels' entry points (compiled or loaded from the cache once a process)."""
+        from . import kernels  # numba (about 0.3 s to import) only for a plant that runs
+
         model = self.model
         W = self._W = kernels.work_matrix(model.n)
         for row, values in ((kernels.DECAY, self._decay_half), (kernels.HT, model.h),
@@ -231,8 +234,7 @@ class PlantSimulator:
         """Integrate one control period; returns the indices of drives that latched a
         watchdog fault at its end."""
         drives = self.drives
-        refs = [d.current_reference() if servo else d.voltage()
-                for d, servo in zip(drives, self._servo_drive)]
+        refs = [reference() for reference in self._references]
         if self._fast_period is not None:  # ideal drives and RK4: plant_sim.kernels
             self._fast_period(refs)
             self.cycle += 1
