@@ -32,13 +32,13 @@ RUNS = [("two_link.toml", "torque"), ("two_link.toml", "current"),
 
 
 def best_us(fn, calls: int, repeats: int) -> float:
-    """The best of ``repeats`` timings of ``calls`` calls of ``fn``, in us a call."""
+    """The best of ``repeats`` timings of ``calls`` calls of ``fn``, in CPU us a call."""
     best = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _c in range(calls):
             fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best / calls * 1e6
 
 
