@@ -149,30 +149,26 @@ class PlantSimulator:
         # the stage's rows, in and out of numpy's tanh and Pinocchio's aba
         stage_rows = tuple(W[row] for row in (kernels.QS, kernels.VS, kernels.XS, kernels.SS,
                                               kernels.TS))
-        self._fast = (W, *stage_rows, self._pin_model, self.data, *kernels.entry_points())
+        # the stages of the period before its last: stage 4 ends a step and begins the next
+        phases = (1, 2, 3, 4) * (self.substeps - 1) + (1, 2, 3)
+        self._fast = (W, *stage_rows, self._pin_model, self.data, *kernels.entry_points(),
+                      phases)
         self._fast_period = self._compiled_period
 
     def _compiled_period(self, command: list[float]) -> None:
         """One period of ideal drives and RK4 in the kernels (``plant_sim.kernels``): per
         step, four stages of numpy's tanh, the torque kernel, Pinocchio's aba and the stage
-        kernel. Bit for bit the array form (``simulator_test.py``)."""
-        W, qs, vs, xs, ss, ts, pm, data, begin, torque, stage, finish = self._fast
+        kernel (``finish`` after the last). Bit for bit the array form
+        (``simulator_test.py``)."""
+        W, qs, vs, xs, ss, ts, pm, data, begin, torque, stage, finish, phases = self._fast
         tanh, aba, empty = np.tanh, self._aba, np.empty
-        begin(W, self.q, self.qdot, self.current, np.array(command, dtype=float))
-        for step in range(self.substeps - 1, -1, -1):  # steps still to go after this one
+        begin(W, self.q, self.qdot, self.current, np.array(command, np.float64))
+        for phase in phases:  # every stage but the period's last
             tanh(xs, ss)
             torque(W)
-            stage(W, aba(pm, data, qs, vs, ts), 1)
-            tanh(xs, ss)
-            torque(W)
-            stage(W, aba(pm, data, qs, vs, ts), 2)
-            tanh(xs, ss)
-            torque(W)
-            stage(W, aba(pm, data, qs, vs, ts), 3)
-            tanh(xs, ss)
-            torque(W)
-            if step:
-                stage(W, aba(pm, data, qs, vs, ts), 4)
+            stage(W, aba(pm, data, qs, vs, ts), phase)
+        tanh(xs, ss)
+        torque(W)
         # the period's state in new vectors (a holder of the old ones keeps them as they were)
         n = W.shape[1]
         self.q, self.qdot, self.current = q, qdot, current = empty(n), empty(n), empty(n)

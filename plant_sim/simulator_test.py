@@ -271,3 +271,26 @@ def test_the_kernels_have_no_fused_multiply_add(tmp_path):
     counts = {out[k]: (int(out[k + 1]), int(out[k + 2])) for k in range(0, len(out), 3)}
     assert set(counts) == {"begin", "torque", "stage", "finish"}, out
     assert all(mul > 0 and fused == 0 for mul, fused in counts.values()), counts
+
+
+def test_the_compiled_period_takes_an_integer_current_limit(tmp_path):
+    """A current limit written as an integer (``current_limit_a = 1`` in a TOML file) makes
+    the drive's reference the int ``1`` at the limit: the compiled period converts it as the
+    array form does (same state, to the bit)."""
+    model = pendulum(tmp_path, coulomb_friction=0.2, viscous_friction=0.1)
+    plants = []
+    for _ in range(2):
+        drive = Drive("hinge", DriveConfig("torque", watchdog_s=1e9, current_limit_a=1),
+                      model.actuators[0])
+        plants.append(PlantSimulator(model, [drive], 0.001, q0=[0.3], qdot0=[0.0]))
+    fast, arrays = plants
+    arrays._fast_period = None
+    arrays._mech = arrays._rk4_step
+    for c in range(50):
+        for plant in plants:
+            plant.apply_command(0, "torque", 5.0 if c % 2 else -5.0)
+            assert type(plant.drives[0].current_reference()) is int  # counted: 2 a cycle
+            plant.advance()
+        assert np.array_equal(fast.q, arrays.q) and np.array_equal(fast.current, arrays.current)
+    assert fast.drives[0].current_limited == arrays.drives[0].current_limited == 100
+    assert fast.current[0] != 0.0
