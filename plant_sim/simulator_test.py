@@ -294,3 +294,21 @@ def test_the_compiled_period_takes_an_integer_current_limit(tmp_path):
         assert np.array_equal(fast.q, arrays.q) and np.array_equal(fast.current, arrays.current)
     assert fast.drives[0].current_limited == arrays.drives[0].current_limited == 100
     assert fast.current[0] != 0.0
+
+
+def test_the_compiled_period_takes_a_state_set_from_outside_of_any_dtype():
+    """A state set from outside as integers runs as in the array form (to the bit); one of
+    the wrong length is refused (it is never read past its end)."""
+    fast, arrays, modes = _fast_and_array_plants("two_link.toml", "voltage", 1)
+    for plant in (fast, arrays):
+        plant.q, plant.qdot, plant.current = (np.array([1, -1]), np.array([0, 2]),
+                                              np.array([3, 0]))
+        for k, mode in enumerate(modes):
+            plant.apply_command(k, mode, 2.0)
+        plant.advance()
+    for name in ("q", "qdot", "current"):
+        assert np.array_equal(getattr(fast, name), getattr(arrays, name)), name
+    assert fast.q.dtype == np.float64 and fast.q[0] != 1.0
+    fast.q = np.zeros(1)
+    with pytest.raises(ValueError, match="one value a joint"):
+        fast.advance()
