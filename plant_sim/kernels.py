@@ -167,7 +167,7 @@ def finish(W, a, q, qdot, current):  # pragma: no cover - compiled
 
 
 _SIGNATURES = {
-    "begin": "void(float64[:, ::1], float64[:], float64[:], float64[:], float64[:])",
+    "begin": "void(float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[::1])",
     "torque": "void(float64[:, ::1])",
     "stage": "void(float64[:, ::1], float64[:], int64)",
     "finish": "void(float64[:, ::1], float64[:], float64[:], float64[:], float64[:])",
