@@ -18,8 +18,8 @@ expression one scalar expression here.
 ``W`` has ``ROWS`` rows of ``n`` doubles (one column per joint); the scalars ``h``, ``h/2``,
 ``h/6``, ``1/v_eps`` and the electrical kind fill a row each. ``entry_points`` compiles the
 kernels once per process (``cache=True``: later processes load them from numba's cache) and
-returns the typed entry points of those called with the simulator's own arrays, which skip the
-dispatcher's type matching (0.2 us a call instead of 0.4 us).
+returns their typed entry points, which skip the dispatcher's type matching (0.2 us a call
+instead of 0.4 us).
 """
 
 from __future__ import annotations
@@ -176,17 +176,15 @@ _entry_points: dict[str, Callable] = {}
 
 
 def entry_points() -> tuple[Callable, Callable, Callable, Callable]:
-    """``begin`` and the typed entry points of ``torque``, ``stage`` and ``finish``
-    (compiled, or loaded from numba's cache, on the first call in the process). An entry
-    point does not check its arguments' types: they must be those of ``_SIGNATURES``
-    (``W`` a C-contiguous float64 matrix, float64 vectors, an int phase), as the simulator's
-    own arrays and ``aba``'s results are."""
+    """The typed entry points of ``begin``, ``torque``, ``stage`` and ``finish`` (compiled,
+    or loaded from numba's cache, on the first call in the process). An entry point does
+    not check its arguments' types: they must be those of ``_SIGNATURES`` (``W`` a
+    C-contiguous float64 matrix, contiguous float64 vectors, an int phase), as the
+    simulator's own arrays and ``aba``'s results are; ``begin`` itself (the dispatcher)
+    takes vectors of any type (another type gets its own compilation)."""
     if not _entry_points:
         for name, sig in _SIGNATURES.items():
             _entry_points[name] = globals()[name].compile(sig)
-        # begin takes the plant's state vectors, which a caller may have replaced: through
-        # the dispatcher, which checks their types (another dtype gets its own compilation)
-        _entry_points["begin"] = begin
     return (_entry_points["begin"], _entry_points["torque"], _entry_points["stage"],
             _entry_points["finish"])
 

@@ -153,6 +153,13 @@ class PlantSimulator:
         phases = (1, 2, 3, 4) * (self.substeps - 1) + (1, 2, 3)
         self._fast = (W, *stage_rows, self._pin_model, self.data, *kernels.entry_points(),
                       phases)
+        # the vectors the last period wrote (float64, contiguous, one value a joint: the
+        # entry point of begin takes them as they are); any other goes through begin's
+        # dispatcher
+        self._q_out: np.ndarray | None = None
+        self._qdot_out: np.ndarray | None = None
+        self._current_out: np.ndarray | None = None
+        self._begin_checked = kernels.begin
         self._fast_period = self._compiled_period
 
     def _compiled_period(self, command: list[float]) -> None:
@@ -162,7 +169,11 @@ class PlantSimulator:
         (``simulator_test.py``)."""
         W, qs, vs, xs, ss, ts, pm, data, begin, torque, stage, finish, phases = self._fast
         tanh, aba, empty = np.tanh, self._aba, np.empty
-        begin(W, self.q, self.qdot, self.current, np.array(command, np.float64))
+        q, qdot, current = self.q, self.qdot, self.current
+        if q is self._q_out and qdot is self._qdot_out and current is self._current_out:
+            begin(W, q, qdot, current, np.array(command, np.float64))
+        else:  # set from outside: numba's dispatcher checks (and converts) the vectors' types
+            self._begin_checked(W, q, qdot, current, np.array(command, np.float64))
         for phase in phases:  # every stage but the period's last
             tanh(xs, ss)
             torque(W)
@@ -172,6 +183,7 @@ class PlantSimulator:
         # the period's state in new vectors (a holder of the old ones keeps them as they were)
         n = W.shape[1]
         self.q, self.qdot, self.current = q, qdot, current = empty(n), empty(n), empty(n)
+        self._q_out, self._qdot_out, self._current_out = q, qdot, current
         finish(W, aba(pm, data, qs, vs, ts), q, qdot, current)
 
     def _init_sensing(self, rate) -> None:
