@@ -7,14 +7,20 @@ from then on), and ``apply_command`` of every joint (a held command) + ``advance
 in-process loop drives it. Best of ``--repeats``, in microseconds a call. It also times one
 ``pin.aba`` call on the plant's model (the floor: four of them per RK4 step) and the plant's
 construction (the first in the process includes loading or compiling the compiled kernels).
+``--in-run`` adds ``advance`` timed inside ``apac run --transport inproc`` (wall time of each
+call, averaged over the run; best of ``--repeats`` runs): the plant among the agents and the
+telemetry, with colder caches than in a loop of its own.
 
-    python benchmarks/plant_advance.py [--repeats 5] [--calls 20000]
+    python benchmarks/plant_advance.py [--repeats 5] [--calls 20000] [--in-run]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -42,10 +48,44 @@ def best_us(fn, calls: int, repeats: int) -> float:
     return best / calls * 1e6
 
 
+def in_run_us(config: str, drive: str | None, repeats: int) -> float:
+    """``advance``'s mean wall us a call inside ``apac run`` (best of ``repeats`` runs)."""
+    from apac.cli import main as apac_main
+    from plant_sim.simulator import PlantSimulator
+
+    advance = PlantSimulator.advance
+    total = [0.0, 0]
+
+    def timed(self):
+        t0 = time.perf_counter()
+        latched = advance(self)
+        total[0] += time.perf_counter() - t0
+        total[1] += 1
+        return latched
+
+    best = float("inf")
+    PlantSimulator.advance = timed  # type: ignore[method-assign]
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for r in range(repeats):
+                total[:] = [0.0, 0]
+                argv = ["run", str(ROOT / "configs" / config), "--transport", "inproc",
+                        "--out", f"{tmp}/{r}", "--no-progress", "--no-plots"]
+                argv += ["--drive", drive] if drive else []
+                with contextlib.redirect_stdout(io.StringIO()):
+                    if apac_main(argv) != 0:
+                        raise SystemExit(f"apac {' '.join(argv)} failed")
+                best = min(best, total[0] / total[1] * 1e6)
+    finally:
+        PlantSimulator.advance = advance  # type: ignore[method-assign]
+    return best
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--calls", type=int, default=20000)
+    ap.add_argument("--in-run", action="store_true", help="also advance inside apac run")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     cfg0 = load_config(ROOT / "configs" / RUNS[0][0], drive_kind=RUNS[0][1])
@@ -78,6 +118,11 @@ def main(argv=None):
                       args.calls, args.repeats)
         name = f"{config} --drive {drive}" if drive else config
         print(f"{name:28} {alone:10.2f} {commanded:12.2f} {aba:7.2f}", flush=True)
+    if args.in_run:
+        print(f"\n{'advance inside apac run':28} {'wall us':>10}")
+        for config, drive in RUNS:
+            name = f"{config} --drive {drive}" if drive else config
+            print(f"{name:28} {in_run_us(config, drive, args.repeats):10.2f}", flush=True)
 
 
 if __name__ == "__main__":
