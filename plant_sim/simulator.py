@@ -38,7 +38,7 @@ import pinocchio as pin
 from contract.errors import InputError
 from contract.vocabulary import FAULT_STOPPED
 
-from .drive import Drive
+from .drive import Drive, watchdog_latches
 from .model import RobotModel
 
 INTEGRATORS = ("rk4", "semi_implicit_euler")
@@ -115,18 +115,76 @@ class PlantSimulator:
         self._coulomb_list = model.coulomb.tolist()
         self._viscous_list = model.viscous.tolist()
         self._mech = self._rk4_fast if integrator == "rk4" else self._sie_step
-        # ideal drives and RK4: the whole period (electrical halves, RK4) unrolled likewise
-        kind = "servo" if not self._any_bridge else "bridge" if self._all_bridge else "mixed"
-        self._period = unrolled_period(n, kind) if integrator == "rk4" else None
-        self._lists = {"decay": self._decay_half.tolist(), "h": model.h.tolist(),
-                       "R": model.R.tolist(), "B_over_R": self._bridge_B_over_R.tolist(),
-                       "servo": self._servo.tolist(), "bridge": self._bridge.tolist()}
-        self._servo_drive = [d.has_current_servo for d in self.drives]
+        # what each drive applies over a period: its current reference (servo) or voltage
+        self._references = [d.current_reference if d.has_current_servo else d.voltage
+                            for d in self.drives]
         self._real = any(d.config.senses for d in self.drives)
         self.measures_state = not self._real
         """True when :meth:`measure` reports the state itself (ideal drives)."""
         if self._real:
             self._init_sensing(rate)
+        # ideal drives and RK4: the whole period (electrical halves, RK4) in compiled kernels
+        # around numpy's tanh and Pinocchio's aba (plant_sim.kernels); None: the array form
+        self._fast_period: Callable[[list[float]], None] | None = None
+        if integrator == "rk4" and not self._real:
+            kind = "servo" if not self._any_bridge else "bridge" if self._all_bridge else "mixed"
+            self._init_kernels(kind)
+
+    def _init_kernels(self, kind: str) -> None:
+        """The work matrix of ``plant_sim.kernels`` with the model's and drives' constants,
+        and the kernels' entry points (compiled or loaded from the cache once a process)."""
+        from . import kernels  # numba (about 0.3 s to import) only for a plant that runs
+
+        model = self.model
+        W = self._W = kernels.work_matrix(model.n)
+        for row, values in ((kernels.DECAY, self._decay_half), (kernels.HT, model.h),
+                            (kernels.RES, model.R), (kernels.B_OVER_R, self._bridge_B_over_R),
+                            (kernels.SERVO, self._servo), (kernels.BRIDGE, self._bridge),
+                            (kernels.COULOMB, model.coulomb), (kernels.VISCOUS, model.viscous),
+                            (kernels.H, self._h), (kernels.H2, float(self._h2)),
+                            (kernels.H6, float(self._h6)),
+                            (kernels.INV_V, model.inv_coulomb_velocity),
+                            (kernels.KIND, kernels.KINDS[kind])):
+            W[row] = values
+        # the stage's rows, in and out of numpy's tanh and Pinocchio's aba
+        stage_rows = tuple(W[row] for row in (kernels.QS, kernels.VS, kernels.XS, kernels.SS,
+                                              kernels.TS))
+        # the stages of the period before its last: stage 4 ends a step and begins the next
+        phases = (1, 2, 3, 4) * (self.substeps - 1) + (1, 2, 3)
+        self._fast = (W, *stage_rows, self._pin_model, self.data, *kernels.entry_points(),
+                      phases)
+        # the vectors the last period wrote (float64, contiguous, one value a joint: the
+        # entry point of begin takes them as they are); any other goes through begin's
+        # dispatcher
+        self._q_out: np.ndarray | None = None
+        self._qdot_out: np.ndarray | None = None
+        self._current_out: np.ndarray | None = None
+        self._begin_checked = kernels.begin
+        self._fast_period = self._compiled_period
+
+    def _compiled_period(self, command: list[float]) -> None:
+        """One period of ideal drives and RK4 in the kernels (``plant_sim.kernels``): per
+        step, four stages of numpy's tanh, the torque kernel, Pinocchio's aba and the stage
+        kernel (``finish`` after the last). Bit for bit the array form
+        (``simulator_test.py``)."""
+        W, qs, vs, xs, ss, ts, pm, data, begin, torque, stage, finish, phases = self._fast
+        tanh, aba, empty = np.tanh, self._aba, np.empty
+        q, qdot, current = self.q, self.qdot, self.current
+        if q is self._q_out and qdot is self._qdot_out and current is self._current_out:
+            begin(W, q, qdot, current, np.array(command, np.float64))
+        else:  # set from outside: numba's dispatcher checks (and converts) the vectors' types
+            self._begin_checked(W, q, qdot, current, np.array(command, np.float64))
+        for phase in phases:  # every stage but the period's last
+            tanh(xs, ss)
+            torque(W)
+            stage(W, aba(pm, data, qs, vs, ts), phase)
+        tanh(xs, ss)
+        torque(W)
+        # the period's state in new vectors (a holder of the old ones keeps them as they were)
+        n = W.shape[1]
+        self.q, self.qdot, self.current = q, qdot, current = empty(n), empty(n), empty(n)
+        self._q_out, self._qdot_out, self._current_out = q, qdot, current
+        finish(W, aba(pm, data, qs, vs, ts), q, qdot, current)
 
     def _init_sensing(self, rate) -> None:
         h = self._h
@@ -184,13 +242,12 @@ class PlantSimulator:
         """Integrate one control period; returns the indices of drives that latched a
         watchdog fault at its end."""
         drives = self.drives
-        refs = [d.current_reference() if servo else d.voltage()
-                for d, servo in zip(drives, self._servo_drive)]
-        if self._period is not None and not self._real:
-            self._period(self, refs)
+        refs = [reference() for reference in self._references]
+        if self._fast_period is not None:  # ideal drives and RK4: plant_sim.kernels
+            self._fast_period(refs)
             self.cycle += 1
-            self.t = self.cycle * self.control_period_s
-            return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
+            self.t = t = self.cycle * self.control_period_s
+            return watchdog_latches(drives, t)
         i_ref = np.array(refs)
         # electrical target: i_inf = i_ref (servo) or (u - B q') / R (H-bridge)
         if not self._any_bridge:
@@ -205,7 +262,7 @@ class PlantSimulator:
             self._advance_real(i_ref, mech)
             self.cycle += 1
             self.t = self.cycle * self.control_period_s
-            return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
+            return watchdog_latches(drives, self.t)
         half = self._electrical_half
         h = self.model.h
         for _ in range(self.substeps):
@@ -214,7 +271,7 @@ class PlantSimulator:
             half(servo_target, bridge_u_over_R)
         self.cycle += 1
         self.t = self.cycle * self.control_period_s
-        return [k for k, d in enumerate(drives) if d.check_watchdog(self.t)]
+        return watchdog_latches(drives, self.t)
 
     def _advance_real(self, command, mech) -> None:
         """One period with the drives' sensors and supply limits (module docstring)."""
@@ -380,53 +437,3 @@ def unrolled_rk4(n: int) -> Callable[[PlantSimulator, list[float]], None]:
     lines.append("    sim.qdot = array([" + ", ".join(
         f"v{i} + h6 * (a1_{i} + 2.0 * (a2_{i} + a3_{i}) + a4_{i})" for i in idx) + "])")
     return _compiled(lines, "rk4", f"unrolled_rk4 n={n}", tanh=np.tanh, array=np.array)
-
-
-def unrolled_period(n: int, kind: str) -> Callable[[PlantSimulator, list[float]], None]:
-    """``PlantSimulator.advance``'s loop over the substeps for ideal drives and RK4, written
-    out over scalar locals like :func:`unrolled_rk4`: the electrical half step of
-    ``_electrical_half`` (``kind``: every joint on a current servo, every joint on an H-bridge,
-    or mixed, each with its own numpy expression, element by element), the RK4 step at the
-    motor torques ``h i``, the second half step. Bit for bit the array form
-    (``simulator_test.py``)."""
-    idx = range(n)
-
-    def row(fmt: str) -> str:
-        return _unpack_row(fmt, n)
-
-    lines = [
-        "def period(sim, i_ref):",
-        "    lists = sim._lists",
-        f"    ({row('r{i}')}) = i_ref",
-        f"    ({row('d{i}')}) = lists['decay']",
-        f"    ({row('k{i}')}) = lists['h']",
-        f"    ({row('i{i}')}) = sim.current.tolist()",
-        "    rk4 = sim._rk4_unrolled",
-    ]
-    if kind != "servo":
-        lines += [f"    ({row('R{i}')}) = lists['R']", f"    ({row('g{i}')}) = lists['B_over_R']"]
-    for i in idx:
-        if kind == "bridge":  # i_ref / R
-            lines.append(f"    u{i} = r{i} / R{i}")
-        elif kind == "mixed":  # servo * i_ref, bridge * i_ref / R
-            lines.append(f"    m{i}, e{i} = lists['servo'][{i}], lists['bridge'][{i}]")
-            lines.append(f"    st{i} = m{i} * r{i}")
-            lines.append(f"    u{i} = e{i} * r{i} / R{i}")
-
-    def half() -> None:
-        if kind != "servo":
-            lines.append(f"        ({row('w{i}')}) = sim.qdot.tolist()")
-        for i in idx:
-            if kind == "servo":  # target = i_ref
-                lines.append(f"        i{i} = r{i} + (i{i} - r{i}) * d{i}")
-            else:
-                target = f"u{i}" if kind == "bridge" else f"(st{i} + u{i})"
-                lines.append(f"        x{i} = {target} - g{i} * w{i}")
-                lines.append(f"        i{i} = x{i} + (i{i} - x{i}) * d{i}")
-
-    lines.append("    for _ in range(sim.substeps):")
-    half()
-    lines.append("        rk4(sim, [" + ", ".join(f"k{i} * i{i}" for i in idx) + "])")
-    half()
-    lines.append("    sim.current = array([" + ", ".join(f"i{i}" for i in idx) + "])")
-    return _compiled(lines, "period", f"unrolled_period n={n} {kind}", array=np.array)
