@@ -14,7 +14,7 @@ exit code 2. Sections::
     [agent]       mode = auto | torque | current | voltage
     [joints.<urdf joint name>]   trajectory = {...}, mode, and per-joint [controller],
                   [pd], [actuator], [drive] overrides
-    [telemetry]   flush_cycles
+    [telemetry]   flush_cycles, writer = process | inline
     [transport]   timing of distributed runs; [transport.zenoh], [transport.can],
                   [transport.faults]
 
@@ -32,6 +32,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any, TypeVar
 
+from apac.telemetry import WRITERS
 from apac.verdict import AcceptanceConfig
 from bus.can.protocols import DriveLink, check_link
 from bus.can.settings import CanSettings
@@ -144,6 +145,10 @@ class TelemetryConfig:
     """``[telemetry]``: the MCAP recorder."""
 
     flush_cycles: int = setting(2000, minimum=1, doc="cycles buffered between MCAP writes")
+    writer: str = setting("process", choices=WRITERS,
+                          doc="the in-process run's MCAP encoding: process, a writer process "
+                              "fed blocks of rows (the loop only stores them); inline, the "
+                              "loop's thread (the same bytes)")
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,13 @@ panels use without any setup:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import itertools
 import json
+import mmap
+import os
+import signal
 import struct
 import time
 import zlib
@@ -51,6 +56,8 @@ from mcap.records import (
     SummaryOffset,
 )
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
+
+from contract.errors import RunError
 
 TOPIC = "/apac/joints"
 SCHEMA_NAME = "apac.JointsCycle"
@@ -445,7 +452,292 @@ def mcap_extras(cfg: Any, modes: list[str], controller: str, transport: str,
 
 
 _PENDING_ROWS = 256
-"""Rows :meth:`RunRecorder.record` keeps as lists before one conversion into its arrays."""
+"""Rows :meth:`RunRecorder.record` keeps as tuples of lists before one conversion into its
+arrays."""
+
+WRITERS = ("process", "inline")
+"""Where a recorder's MCAP encoding runs: ``process``, a writer process of its own (forked,
+fed blocks of rows through shared memory: the recording thread only stores the rows), or
+``inline``, the recording thread itself."""
+
+WRITER_TIMEOUT_S = 30.0
+"""The longest a recorder waits for its writer process to report (a block written, the file
+closed) before it kills it: a writer that hangs fails the run instead of hanging it."""
+
+
+class _Encoder:
+    """What a run's MCAP file holds, in its order: the header, the schemas and channels, the
+    extras, then the cycles block by block and the gain changes as they come.
+
+    The same bytes whichever process runs it (:class:`RunRecorder`'s ``writer``).
+
+    Parameters
+    ----------
+    stream : binary file
+        Open for writing, empty.
+    joint_names : list of str
+    control_period_s : float
+    extras : McapExtras or None
+    create_time_ns : int
+        The URDF attachment's creation time.
+    """
+
+    def __init__(self, stream: Any, joint_names: list[str], control_period_s: float,
+                 extras: McapExtras | None, create_time_ns: int) -> None:
+        self._stream = stream
+        self.joint_names = list(joint_names)
+        self.control_period_s = float(control_period_s)
+        self.extras = extras
+        self._tf_every = max(1, int(round(TF_PERIOD_S / self.control_period_s)))
+        self._params: int | None = None
+        w = ChunkedWriter(stream, chunk_size=256 * 1024)
+        w.start(profile="", library="apac-bus")
+        units = extras.command_units if extras is not None else None
+        sid = w.register_schema(SCHEMA_NAME, "jsonschema", _schema(len(joint_names), units))
+        self._channel = w.register_channel(TOPIC, "json", sid)
+        self._writer = w
+        if extras is not None:
+            self._start_extras(w, extras, create_time_ns)
+
+    def _start_extras(self, w: ChunkedWriter, x: McapExtras, now: int) -> None:
+        def channel(topic: str, schema: dict) -> int:
+            sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+            return w.register_channel(topic, "json", sid)
+
+        w.add_metadata(METADATA_NAME, x.metadata)
+        w.add_attachment(now, 0, x.urdf_name, "application/xml", x.urdf_text.encode())
+        self._joint_states = channel(JOINT_STATES_TOPIC, JOINT_STATE_SCHEMA)
+        self._tf = channel(TF_TOPIC, FRAME_TRANSFORMS_SCHEMA)
+        urdf = channel(URDF_TOPIC, STRING_SCHEMA)
+        w.add_message(urdf, 0, orjson.dumps({"data": x.urdf_text}), 0)
+        self._h = np.asarray(x.torque_constants, dtype=float)
+
+    def cycles(self, start: int, q: np.ndarray, qdot: np.ndarray, current: np.ndarray,
+               command: np.ndarray, fault: np.ndarray, q_d: np.ndarray) -> None:
+        """Cycles ``start``, ``start + 1``, ...: one row of each array a cycle."""
+        err = (q - q_d).tolist()
+        ql, qdl = q.tolist(), q_d.tolist()
+        qdot, curl = qdot.tolist(), current.tolist()
+        cmd, faults = command.tolist(), fault.tolist()
+        Tc = self.control_period_s
+        names = self.joint_names
+        add = self._writer.add_message
+        ch = self._channel
+        dumps = orjson.dumps
+        x = self.extras
+        if x is not None:
+            effort = (self._h * current).tolist()  # h i per joint, the motor torque
+            js, tf, tf_every = self._joint_states, self._tf, self._tf_every
+        for r in range(len(ql)):
+            c = start + r
+            t = c * Tc
+            ns = int(round(t * 1e9))
+            add(ch, ns, dumps({"cycle": c, "t": t, "joints": names, "q": ql[r], "qdot": qdot[r],
+                               "current": curl[r], "q_d": qdl[r], "error": err[r],
+                               "command": cmd[r], "fault": faults[r]}), ns, c)
+            if x is not None:
+                add(js, ns, dumps(
+                    {"header": {"stamp": _stamp(ns), "frame_id": ""}, "name": names,
+                     "position": ql[r], "velocity": qdot[r], "effort": effort[r]}), ns, c)
+                if c % tf_every == 0:
+                    add(tf, ns, dumps({"transforms": x.kinematics.transforms(q[r], ns)}),
+                        ns, c)
+        self._stream.flush()
+
+    def param(self, change: dict, sequence: int) -> None:
+        """A live gain change on ``/apac/params`` (its channel opened with the first)."""
+        w = self._writer
+        if self._params is None:
+            sid = w.register_schema(PARAMS_SCHEMA["title"], "jsonschema",
+                                    json.dumps(PARAMS_SCHEMA).encode())
+            self._params = w.register_channel(PARAMS_TOPIC, "json", sid)
+        ns = int(round(change["cycle"] * self.control_period_s * 1e9))
+        w.add_message(self._params, ns, orjson.dumps(change), ns, sequence=sequence)
+
+    def cut(self) -> None:
+        """Write the chunk being filled, without summary (the run died: the file is read
+        record by record, ``read_mcap_stream``)."""
+        self._writer.close_chunk()
+        self._stream.flush()
+
+    def finish(self) -> None:
+        """The last chunk, the summary, the footer."""
+        self._writer.finish()
+        self._stream.flush()
+
+
+class _InlineSink:
+    """The MCAP written by the recording thread itself (``writer = "inline"``)."""
+
+    def __init__(self, stream: Any, encoder_args: tuple) -> None:
+        self._stream = stream
+        self._encoder = _Encoder(stream, *encoder_args)
+
+    def cycles(self, start: int, stop: int, arrays: tuple[np.ndarray, ...]) -> None:
+        self._encoder.cycles(start, *(a[start:stop] for a in arrays))
+
+    def param(self, change: dict, sequence: int) -> None:
+        self._encoder.param(change, sequence)
+
+    def close(self) -> None:
+        try:
+            self._encoder.finish()
+        finally:
+            self._stream.close()
+
+    def abort(self) -> None:
+        self._stream.close()
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if isinstance(exc, OSError) else f"{type(exc).__name__}: {text}"
+
+
+def _writer_main(commands: Any, status: Any, stream: Any, encoder_args: tuple,
+                 arrays: tuple[np.ndarray, ...]) -> int:
+    """The writer process: encode what the recorder says, report each block; returns the
+    exit code (0: file finished, 3: the recorder's end of the pipe closed without a word,
+    the chunk being filled written and no summary, as a killed inline writer would leave)."""
+    encoder = _Encoder(stream, *encoder_args)
+    while True:
+        try:
+            msg = commands.recv()
+        except EOFError:
+            encoder.cut()
+            stream.close()
+            return 3
+        if msg[0] == "cycles":
+            start, stop = msg[1], msg[2]
+            encoder.cycles(start, *(a[start:stop] for a in arrays))
+            status.send(("written", stop))
+        elif msg[0] == "param":
+            encoder.param(msg[1], msg[2])
+        else:  # "finish"
+            encoder.finish()
+            stream.close()
+            status.send(("closed", 0))
+            return 0
+
+
+class _ProcessSink:
+    """The MCAP written by a forked writer process (``writer = "process"``).
+
+    The recorder's arrays are in an anonymous shared mapping made before the fork; the pipe
+    carries only ``("cycles", start, stop)`` (rows below ``stop`` are complete and never
+    change again), the gain changes, in their order, and ``("finish",)``. The writer reports
+    every block and its close on a second pipe; an error there, a writer gone, or no word for
+    ``WRITER_TIMEOUT_S`` raises a one-line :class:`contract.errors.RunError` (the writer
+    killed and reaped by its PID). When the recorder's process dies, its end of the pipe
+    closes: the writer writes what it was given and exits (it never outlives the run).
+    """
+
+    def __init__(self, stream: Any, encoder_args: tuple, arrays: tuple[np.ndarray, ...]
+                 ) -> None:
+        from multiprocessing import Pipe
+
+        self.path = str(stream.name)
+        commands_r, commands_w = Pipe(duplex=False)
+        status_r, status_w = Pipe(duplex=False)
+        pid = os.fork()
+        if pid == 0:  # pragma: no cover - the writer process (covered by its file)
+            code = 1
+            try:
+                commands_w.close()
+                status_r.close()
+                signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the run's to handle
+                code = _writer_main(commands_r, status_w, stream, encoder_args, arrays)
+            except BaseException as exc:  # noqa: BLE001 - reported, one line
+                with contextlib.suppress(BaseException):
+                    status_w.send(("error", _one_line(exc)))
+            finally:
+                os._exit(code)
+        commands_r.close()
+        status_w.close()
+        stream.close()  # the writer's now (nothing was written here)
+        self.pid: int | None = pid
+        self._commands = commands_w
+        self._status = status_r
+        self._closed = False
+        self.written = 0
+        """Cycles the writer reported written."""
+
+    def cycles(self, start: int, stop: int, arrays: tuple[np.ndarray, ...]) -> None:
+        self._send(("cycles", start, stop))
+        self._read(0.0)
+
+    def param(self, change: dict, sequence: int) -> None:
+        self._send(("param", change, sequence))
+
+    def close(self) -> None:
+        try:
+            self._send(("finish",))
+            while not self._closed:
+                if not self._read(WRITER_TIMEOUT_S):
+                    raise self._failure(f"no word in {WRITER_TIMEOUT_S:g} s (killed)")
+        finally:
+            self._reap()
+
+    def abort(self) -> None:
+        self._reap(kill=True)
+
+    def _send(self, msg: tuple) -> None:
+        try:
+            self._commands.send(msg)
+        except OSError:  # the writer is gone: its last word says why
+            self._read(1.0)
+            raise self._failure("exited") from None
+
+    def _read(self, timeout: float) -> bool:
+        """Take in what the writer reported (waiting up to ``timeout`` s for a first word);
+        True if anything came."""
+        got = False
+        try:
+            while self._status.poll(0.0 if got else timeout):
+                kind, value = self._status.recv()
+                got = True
+                if kind == "error":
+                    raise self._failure(value)
+                if kind == "closed":
+                    self._closed = True
+                    break
+                self.written = value
+        except (EOFError, OSError):
+            raise self._failure("exited") from None
+        return got
+
+    def _failure(self, text: str) -> RunError:
+        pid = self.pid
+        self._reap(kill=True)
+        return RunError(f"telemetry writer (pid {pid}) of {self.path}: {text}")
+
+    def _reap(self, kill: bool = False) -> None:
+        """Wait for the writer's exit (SIGKILL first with ``kill``, or past 5 s)."""
+        pid, self.pid = self.pid, None
+        if pid is None:
+            return
+        if kill:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 5.0
+        while os.waitpid(pid, os.WNOHANG)[0] == 0:
+            if time.monotonic() > deadline:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                break
+            time.sleep(0.001)
+        self._commands.close()
+        self._status.close()
+
+
+def _shared_arrays(cycles: int, n: int) -> tuple[np.ndarray, ...]:
+    """q, qdot, current, command, q_d (float64) and fault (int64) arrays of ``cycles`` rows
+    in one anonymous shared mapping (seen by a process forked after)."""
+    size = cycles * n * 8
+    buf = mmap.mmap(-1, max(1, 6 * size))  # MAP_SHARED | MAP_ANONYMOUS, zero-filled
+    return tuple(np.frombuffer(buf, dtype=np.int64 if k == 5 else np.float64, count=cycles * n,
+                               offset=k * size).reshape(cycles, n) for k in range(6))
 
 
 class RunRecorder:
@@ -465,59 +757,60 @@ class RunRecorder:
         Cycles per MCAP block.
     extras : McapExtras, optional
         Metadata, units, joint states, frame transforms and the URDF (module doc).
+    writer : {"inline", "process"}
+        Where the MCAP is encoded (:data:`WRITERS`); the file is the same bytes. A
+        ``process`` writer is forked here: make the recorder before starting threads.
+    create_time_ns : int, optional
+        The URDF attachment's creation time (default: now).
     """
 
     def __init__(self, joint_names, references, control_period_s: float, cycles: int,
-                 mcap_path=None, flush_cycles: int = 2000, extras: McapExtras | None = None):
+                 mcap_path=None, flush_cycles: int = 2000, extras: McapExtras | None = None,
+                 writer: str = "inline", create_time_ns: int | None = None):
+        if writer not in WRITERS:
+            raise ValueError(f"writer = {writer!r}: must be one of {', '.join(WRITERS)}")
         n = len(joint_names)
         self.joint_names = list(joint_names)
         self.references = list(references)
         self.control_period_s = float(control_period_s)
         self.capacity = int(cycles)
-        self._q = np.zeros((cycles, n))
-        self._qdot = np.zeros((cycles, n))
-        self._current = np.zeros((cycles, n))
-        self._command = np.zeros((cycles, n))
-        self._fault = np.zeros((cycles, n), dtype=np.int64)
-        # rows recorded with autoflush (one thread), moved into the arrays in blocks
-        self._pending: tuple[list, list, list, list, list] = ([], [], [], [], [])
-        self._pending_q_d: list = []  # q_d rows given to record(), from row _q_d_count on
-        self._q_d = np.zeros((cycles, n))  # q_d of cycles < _q_d_count, sampled once each
-        self._q_d_count = 0
-        self.count = 0
+        forked = mcap_path is not None and writer == "process"
+        self.writer = writer if mcap_path is not None else None
+        if forked:
+            arrays = _shared_arrays(cycles, n)
+        else:
+            arrays = (*(np.zeros((cycles, n)) for _ in range(5)),
+                      np.zeros((cycles, n), dtype=np.int64))
+        self._q, self._qdot, self._current, self._command, self._q_d, self._fault = arrays
+        # rows recorded with autoflush (one thread): (q, qdot, current, command, fault,
+        # q_d or None) tuples, moved into the arrays in blocks
+        self._pending: list[tuple] = []
+        self._synced = 0  # rows in the arrays
+        self.count = 0  # rows recorded
+        self._q_d_count = 0  # q_d of cycles < _q_d_count are in _q_d, sampled once each
         self._flushed = 0
         self.flush_cycles = int(flush_cycles)
-        self._writer: ChunkedWriter | None = None
-        self._file = None
+        self._sink: _InlineSink | _ProcessSink | None = None
         self.extras = extras
-        self._tf_every = max(1, int(round(TF_PERIOD_S / self.control_period_s)))
         self.param_changes: list[dict] = []
-        self._params: int | None = None
         if mcap_path is not None:
             Path(mcap_path).parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(mcap_path, "wb")  # noqa: SIM115 (closed in close())
-            w = ChunkedWriter(self._file, chunk_size=256 * 1024)
-            w.start(profile="", library="apac-bus")
-            units = extras.command_units if extras is not None else None
-            sid = w.register_schema(SCHEMA_NAME, "jsonschema", _schema(n, units))
-            self._channel = w.register_channel(TOPIC, "json", sid)
-            self._writer = w
-            if extras is not None:
-                self._start_extras(w, extras)
+            f = open(mcap_path, "wb")  # noqa: SIM115 (closed by the sink)
+            args = (self.joint_names, self.control_period_s, extras,
+                    time.time_ns() if create_time_ns is None else int(create_time_ns))
+            self._sink = (_ProcessSink(f, args, self._arrays()) if forked
+                          else _InlineSink(f, args))
+        self._limit = self._pending_limit()
 
-    def _start_extras(self, w: ChunkedWriter, x: McapExtras) -> None:
-        def channel(topic: str, schema: dict) -> int:
-            sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
-            return w.register_channel(topic, "json", sid)
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        return self._q, self._qdot, self._current, self._command, self._fault, self._q_d
 
-        w.add_metadata(METADATA_NAME, x.metadata)
-        now = time.time_ns()
-        w.add_attachment(now, 0, x.urdf_name, "application/xml", x.urdf_text.encode())
-        self._joint_states = channel(JOINT_STATES_TOPIC, JOINT_STATE_SCHEMA)
-        self._tf = channel(TF_TOPIC, FRAME_TRANSFORMS_SCHEMA)
-        urdf = channel(URDF_TOPIC, STRING_SCHEMA)
-        w.add_message(urdf, 0, orjson.dumps({"data": x.urdf_text}), 0)
-        self._h = np.asarray(x.torque_constants, dtype=float)
+    def _pending_limit(self) -> int:
+        """Rows to keep pending before the next move into the arrays: at most
+        ``_PENDING_ROWS``, and none past the next flush."""
+        if self._sink is None:
+            return _PENDING_ROWS
+        return max(1, min(_PENDING_ROWS, self._flushed + self.flush_cycles - self._synced))
 
     def record(self, q, qdot, current, command, fault, autoflush: bool = True,
                desired=None) -> None:
@@ -525,13 +818,14 @@ class RunRecorder:
 
         ``desired``: this cycle's ``q_d`` per joint when the caller has it (the in-process
         run: each core's ``reference_position``, the same ``reference.sample(cycle * Tc)``
-        this recorder would compute); otherwise it is sampled here when needed.
+        this recorder would compute); otherwise it is sampled here when needed (a ``q_d``
+        given after a cycle without is not used: each cycle's is taken once, in order).
 
         With ``autoflush=False`` the owner calls :meth:`flush` (e.g. from another thread:
         rows below ``count`` are complete, the arrays never move)."""
-        c = self.count
         if not autoflush:  # straight into the arrays: another thread may flush them
             self._sync()
+            c = self._synced
             self._q[c] = q
             self._qdot[c] = qdot
             self._current[c] = current
@@ -540,40 +834,39 @@ class RunRecorder:
             if desired is not None and self._q_d_count == c:
                 self._q_d[c] = desired
                 self._q_d_count = c + 1
-            self.count = c + 1
+            self._synced = self.count = c + 1
             return
-        if desired is not None and self._q_d_count + len(self._pending_q_d) == c:
-            self._pending_q_d.append(desired)
-        pq, pqdot, pcur, pcmd, pfault = self._pending
-        pq.append(q)
-        pqdot.append(qdot)
-        pcur.append(current)
-        pcmd.append(command)
-        pfault.append(fault)
-        self.count = c + 1
-        if len(pq) >= _PENDING_ROWS:
+        pending = self._pending
+        pending.append((q, qdot, current, command, fault, desired))
+        self.count += 1
+        if len(pending) >= self._limit:
             self._sync()
-        if self._writer is not None and self.count - self._flushed >= self.flush_cycles:
-            self.flush()
+            if self._sink is not None and self._synced - self._flushed >= self.flush_cycles:
+                self.flush()
 
     def _sync(self) -> None:
         """Move the pending rows into the arrays (one conversion per block of rows)."""
-        pq, pqdot, pcur, pcmd, pfault = self._pending
-        k = len(pq)
+        rows = self._pending
+        k = len(rows)
         if not k:
             return
-        start = self.count - k
-        self._q[start:self.count] = pq
-        self._qdot[start:self.count] = pqdot
-        self._current[start:self.count] = pcur
-        self._command[start:self.count] = pcmd
-        self._fault[start:self.count] = pfault
-        self._pending = ([], [], [], [], [])
-        pqd = self._pending_q_d
-        if pqd:
-            self._q_d[self._q_d_count:self._q_d_count + len(pqd)] = pqd
-            self._q_d_count += len(pqd)
-            self._pending_q_d = []
+        start, stop = self._synced, self._synced + k
+        n = len(self.joint_names)
+        chain = itertools.chain.from_iterable
+        columns = list(zip(*rows))
+        for a, col in zip((self._q, self._qdot, self._current, self._command, self._fault),
+                          columns):
+            a[start:stop] = np.fromiter(chain(col), a.dtype, k * n).reshape(k, n)
+        if self._q_d_count == start:  # the q_d given, up to the first cycle without
+            q_d = columns[5]
+            m = next((r for r, x in enumerate(q_d) if x is None), k)
+            if m:
+                self._q_d[start:start + m] = np.fromiter(chain(q_d[:m]), float,
+                                                         m * n).reshape(m, n)
+                self._q_d_count = start + m
+        rows.clear()
+        self._synced = stop
+        self._limit = self._pending_limit()
 
     @property
     def q(self) -> np.ndarray:
@@ -608,20 +901,12 @@ class RunRecorder:
     def record_param(self, change: dict) -> None:
         """Log a live gain change ``{"cycle", "joint", "name", "value"}`` (``/apac/params``)."""
         self.param_changes.append(dict(change))
-        w = self._writer
-        if w is None:
-            return
-        if self._params is None:
-            sid = w.register_schema(PARAMS_SCHEMA["title"], "jsonschema",
-                                    json.dumps(PARAMS_SCHEMA).encode())
-            self._params = w.register_channel(PARAMS_TOPIC, "json", sid)
-        ns = int(round(change["cycle"] * self.control_period_s * 1e9))
-        w.add_message(self._params, ns, orjson.dumps(change), ns,
-                      sequence=len(self.param_changes) - 1)
+        if self._sink is not None:
+            self._sink.param(dict(change), len(self.param_changes) - 1)
 
     def pending(self) -> int:
         """Cycles recorded but not yet written."""
-        return self.count - self._flushed if self._writer is not None else 0
+        return self.count - self._flushed if self._sink is not None else 0
 
     def desired(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         """``q_d`` of cycles ``start .. stop-1`` (rows) for every joint (columns).
@@ -646,51 +931,32 @@ class RunRecorder:
         start, stop = self._flushed, self.count
         if max_cycles is not None:
             stop = min(stop, start + max_cycles)
-        if self._writer is None or start >= stop:
+        if self._sink is None or start >= stop:
             return
-        qd = self.desired(start, stop)
-        q = self.q[start:stop]
-        err = (q - qd).tolist()
-        cur = self.current[start:stop]
-        ql, qdl = q.tolist(), qd.tolist()
-        qdot, curl = self.qdot[start:stop].tolist(), cur.tolist()
-        cmd, fault = self.command[start:stop].tolist(), self.fault[start:stop].tolist()
-        Tc = self.control_period_s
-        names = self.joint_names
-        w = self._writer
-        add = w.add_message
-        ch = self._channel
-        dumps = orjson.dumps
-        x = self.extras
-        if x is not None:
-            effort = (self._h * cur).tolist()  # h i per joint, the motor torque
-            js, tf, tf_every = self._joint_states, self._tf, self._tf_every
-        for r in range(stop - start):
-            c = start + r
-            t = c * Tc
-            ns = int(round(t * 1e9))
-            add(ch, ns, dumps({"cycle": c, "t": t, "joints": names, "q": ql[r], "qdot": qdot[r],
-                               "current": curl[r], "q_d": qdl[r], "error": err[r],
-                               "command": cmd[r], "fault": fault[r]}), ns, c)
-            if x is not None:
-                add(js, ns, dumps(
-                    {"header": {"stamp": _stamp(ns), "frame_id": ""}, "name": names,
-                     "position": ql[r], "velocity": qdot[r], "effort": effort[r]}), ns, c)
-                if c % tf_every == 0:
-                    add(tf, ns, dumps({"transforms": x.kinematics.transforms(q[r], ns)}),
-                        ns, c)
+        self.desired(start, stop)  # every row of the block in the arrays, q_d too
+        self._sink.cycles(start, stop, self._arrays())
         self._flushed = stop
-        assert self._file is not None  # open while there is a writer
-        self._file.flush()
+        self._limit = self._pending_limit()
 
     def close(self) -> None:
-        """Flush and finish the MCAP file (idempotent)."""
-        if self._writer is not None:
+        """Flush and finish the MCAP file (idempotent).
+
+        Raises
+        ------
+        RunError
+            The writer process failed (one line: its error, e.g. the disk is full).
+        """
+        sink = self._sink
+        if sink is None:
+            return
+        try:
             self.flush()
-            self._writer.finish()
-            assert self._file is not None  # open while there is a writer
-            self._file.close()
-            self._writer = None
+        except BaseException:
+            self._sink = None
+            sink.abort()
+            raise
+        self._sink = None
+        sink.close()
 
     @classmethod
     def from_mcap(cls, path, references, control_period_s: float) -> RunRecorder:

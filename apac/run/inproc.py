@@ -78,7 +78,8 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
                            cycles, None if out is None else out / "telemetry.mcap",
                            cfg.telemetry.flush_cycles,
                            None if out is None else mcap_extras(cfg, modes, controller,
-                                                                "inproc", "lockstep"))
+                                                                "inproc", "lockstep"),
+                           writer=cfg.telemetry.writer)
     scheduled = dict(param_schedule or {})
     gain_log = live_port is not None or param_schedule is not None
     live = None
