@@ -586,7 +586,8 @@ class _InlineSink:
             self._stream.close()
 
     def abort(self) -> None:
-        self._stream.close()
+        with contextlib.suppress(OSError):  # what failed before is the error to report
+            self._stream.close()
 
 
 def _one_line(exc: BaseException) -> str:
@@ -692,19 +693,20 @@ class _ProcessSink:
         """Take in what the writer reported (waiting up to ``timeout`` s for a first word);
         True if anything came."""
         got = False
-        try:
-            while self._status.poll(0.0 if got else timeout):
+        while True:
+            try:
+                if not self._status.poll(0.0 if got else timeout):
+                    return got
                 kind, value = self._status.recv()
-                got = True
-                if kind == "error":
-                    raise self._failure(value)
-                if kind == "closed":
-                    self._closed = True
-                    break
-                self.written = value
-        except (EOFError, OSError):
-            raise self._failure("exited") from None
-        return got
+            except (EOFError, OSError):
+                kind, value = "error", "exited"
+            got = True
+            if kind == "error":
+                raise self._failure(value)
+            if kind == "closed":
+                self._closed = True
+                return got
+            self.written = value
 
     def _failure(self, text: str) -> RunError:
         pid = self.pid
@@ -720,13 +722,14 @@ class _ProcessSink:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         deadline = time.monotonic() + 5.0
-        while os.waitpid(pid, os.WNOHANG)[0] == 0:
-            if time.monotonic() > deadline:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
-                break
-            time.sleep(0.001)
+        with contextlib.suppress(ChildProcessError):  # reaped already
+            while os.waitpid(pid, os.WNOHANG)[0] == 0:
+                if time.monotonic() > deadline:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(pid, signal.SIGKILL)
+                    os.waitpid(pid, 0)
+                    break
+                time.sleep(0.001)
         self._commands.close()
         self._status.close()
 
@@ -901,8 +904,15 @@ class RunRecorder:
     def record_param(self, change: dict) -> None:
         """Log a live gain change ``{"cycle", "joint", "name", "value"}`` (``/apac/params``)."""
         self.param_changes.append(dict(change))
-        if self._sink is not None:
-            self._sink.param(dict(change), len(self.param_changes) - 1)
+        sink = self._sink
+        if sink is None:
+            return
+        try:
+            sink.param(dict(change), len(self.param_changes) - 1)
+        except BaseException:
+            self._sink = None
+            sink.abort()
+            raise
 
     def pending(self) -> int:
         """Cycles recorded but not yet written."""
@@ -934,7 +944,13 @@ class RunRecorder:
         if self._sink is None or start >= stop:
             return
         self.desired(start, stop)  # every row of the block in the arrays, q_d too
-        self._sink.cycles(start, stop, self._arrays())
+        sink = self._sink
+        try:
+            sink.cycles(start, stop, self._arrays())
+        except BaseException:  # the file is given up: a later flush or close does nothing
+            self._sink = None
+            sink.abort()
+            raise
         self._flushed = stop
         self._limit = self._pending_limit()
 
@@ -949,12 +965,7 @@ class RunRecorder:
         sink = self._sink
         if sink is None:
             return
-        try:
-            self.flush()
-        except BaseException:
-            self._sink = None
-            sink.abort()
-            raise
+        self.flush()  # (on an error, the sink is given up)
         self._sink = None
         sink.close()
 

@@ -116,3 +116,160 @@ def test_q_d_given_to_record_equals_the_sampled_reference():
         assert np.array_equal(rec.desired(), plain.desired())
         assert np.array_equal(rec.errors(), plain.errors())
         assert np.array_equal(rec.q[:n], plain.q[:n]) and rec.count == plain.count == n
+
+
+# -- the writer process (issue 14): the same file, a killed run, errors ---------------------
+
+def _rows(c: int) -> tuple:
+    """Cycle ``c``'s rows: floats of every kind orjson writes (negative zero, subnormal,
+    large, many digits) and fault bits."""
+    x = math.sin(0.37 * c) * 10.0 ** (c % 7 - 3)
+    q = [x, -0.0 if c % 5 == 0 else 1.0 / (c + 3)]
+    qdot = [5e-324 * (c % 3), -x * 1e6]
+    return q, qdot, [0.1 * c, -0.2], [x / 3.0, 1e300], [c % 4, 0], [0.5 * x, 0.25]
+
+
+def _recorder(path, writer: str, cycles: int, extras=None, flush_cycles: int = 700):
+    from apac.telemetry import RunRecorder
+
+    return RunRecorder(["joint1", "joint2"], [], 0.00025, cycles, path, flush_cycles, extras,
+                       writer=writer, create_time_ns=1_700_000_000_123_456_789)
+
+
+def test_the_writer_process_writes_the_inline_writers_bytes(tmp_path):
+    """``writer = "process"`` (the encoding in a forked process) and ``"inline"`` give the same
+    file, byte for byte: extras (metadata, URDF, joint states, /tf), gain changes between
+    blocks, a last partial block; the ``mcap`` reader and ``read_mcap_cycles`` read it."""
+    from apac.telemetry import mcap_extras
+
+    cfg = load_config(CONFIGS / "two_link.toml")
+    extras = mcap_extras(cfg, ["torque", "torque"], "apac", "inproc", "lockstep")
+    n = 5000
+    files = {}
+    for writer in ("inline", "process"):
+        path = tmp_path / f"{writer}.mcap"
+        rec = _recorder(path, writer, n, extras)
+        for c in range(n):
+            if c in (10, 1400, 4999):  # before, at and after block boundaries
+                rec.record_param({"cycle": c, "joint": "joint2", "name": "K", "value": 0.5 * c})
+            rec.record(*_rows(c)[:5], desired=_rows(c)[5])
+        rec.close()
+        files[writer] = path.read_bytes()
+    assert files["process"] == files["inline"]
+    cycles = read_mcap_cycles(tmp_path / "process.mcap")
+    assert [m["cycle"] for m in cycles] == list(range(n))
+    for c in (0, 5, 1399, 4999):
+        q, qdot, cur, cmd, fault, q_d = _rows(c)
+        m = cycles[c]
+        assert (m["q"], m["qdot"], m["current"], m["command"], m["fault"], m["q_d"]) \
+            == (q, qdot, cur, cmd, fault, q_d)
+        assert math.copysign(1.0, m["q"][1]) == math.copysign(1.0, q[1])
+    with open(tmp_path / "process.mcap", "rb") as f:
+        reader = make_reader(f)
+        topics = [ch.topic for _s, ch, _m in reader.iter_messages()]
+    assert topics.count("/apac/params") == 3 and topics.count("/joint_states") == n
+
+
+def test_in_process_run_with_either_writer_gives_the_same_run(tmp_path):
+    """The in-process run's metrics and every MCAP message are the same with either writer."""
+    import dataclasses
+
+    cfg = load_config(CONFIGS / "two_link.toml", duration_s=0.6)
+    runs = {}
+    for writer in ("inline", "process"):
+        c = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry,
+                                                                    writer=writer))
+        o = run_inproc(c, "apac", tmp_path / writer, progress=False, warn=lambda _: None)
+        m = dict(o.metrics)
+        m.pop("wall_s"), m.pop("real_time_factor")
+        with open(tmp_path / writer / "telemetry.mcap", "rb") as f:
+            msgs = [(ch.topic, msg.log_time, msg.data)
+                    for _s, ch, msg in make_reader(f).iter_messages()]
+        runs[writer] = (m, msgs, o.recorder.q.copy(), o.recorder.desired().copy())
+    (m1, msgs1, q1, qd1), (m2, msgs2, q2, qd2) = runs["inline"], runs["process"]
+    assert m1 == m2 and msgs1 == msgs2 and len(msgs1) > 3 * cfg.cycles // 2
+    assert np.array_equal(q1, q2) and np.array_equal(qd1, qd2)
+
+
+_KILLED = """
+import os, signal, sys
+from apac.telemetry_test import _recorder, _rows
+rec = _recorder(sys.argv[1], "process", 10000, flush_cycles=1000)
+for c in range(3500):
+    rec.record(*_rows(c)[:5], desired=_rows(c)[5])
+print(rec._sink.pid, flush=True)
+while rec._sink.written < 3000:
+    rec._sink._read(5.0)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_killed_run_leaves_what_its_writer_was_given_and_no_writer(tmp_path):
+    """SIGKILL of the recording process: its writer process writes the blocks it was given
+    (3 of 1000 cycles; the 500 cycles not yet handed over are lost), without summary, and
+    exits; ``read_mcap_stream`` and ``apac recover`` read the file record by record."""
+    import subprocess
+    import sys
+    import time
+
+    from apac.telemetry import read_mcap_stream, recover_mcap
+    from tests.conftest import ROOT, alive
+
+    path = tmp_path / "telemetry.mcap"
+    proc = subprocess.run([sys.executable, "-c", _KILLED, str(path)], cwd=ROOT, timeout=120,
+                          capture_output=True, text=True)
+    assert proc.returncode == -9, proc.stderr
+    writer = int(proc.stdout.split()[0])
+    deadline = time.monotonic() + 30
+    while alive(writer) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if alive(writer):  # pragma: no cover - a failure: do not leave it behind
+        import os
+        import signal
+
+        os.kill(writer, signal.SIGKILL)
+        pytest.fail(f"the writer process {writer} outlived its run")
+    cycles = read_mcap_stream(path)
+    assert [m["cycle"] for m in cycles] == list(range(3000))
+    assert cycles[2999]["q"] == _rows(2999)[0]
+    assert read_mcap_cycles(path) == cycles  # no footer: the stream reader
+    assert recover_mcap(path, tmp_path / "recovered.mcap") == 3000
+    assert read_mcap_cycles(tmp_path / "recovered.mcap") == cycles
+
+
+def test_a_writer_error_is_one_line_and_its_process_is_reaped():
+    """The disk is full (``/dev/full``): a one-line RunError naming the file and the error,
+    from the block after the writer failed or the close; the writer process is gone."""
+    from apac.telemetry import RunError
+    from tests.conftest import alive
+
+    rec = _recorder("/dev/full", "process", 20000, flush_cycles=1000)
+    pid = rec._sink.pid
+    with pytest.raises(RunError) as err:
+        for c in range(20000):
+            rec.record(*_rows(c)[:5], desired=_rows(c)[5])
+        rec.close()
+    text = str(err.value)
+    assert "\n" not in text and "/dev/full" in text and "No space left on device" in text
+    assert not alive(pid)
+    rec.close()  # idempotent after a failure
+
+
+def test_a_writer_that_hangs_is_killed_and_fails_the_run(monkeypatch):
+    """A writer that stops answering (SIGSTOP) fails the close after ``WRITER_TIMEOUT_S``
+    instead of hanging it, and is killed."""
+    import os
+    import signal
+
+    import apac.telemetry as telemetry
+    from tests.conftest import alive
+
+    monkeypatch.setattr(telemetry, "WRITER_TIMEOUT_S", 0.5)
+    rec = _recorder(os.devnull, "process", 3000, flush_cycles=1000)
+    pid = rec._sink.pid
+    os.kill(pid, signal.SIGSTOP)
+    for c in range(3000):
+        rec.record(*_rows(c)[:5], desired=_rows(c)[5])
+    with pytest.raises(telemetry.RunError, match=r"no word in 0\.5 s \(killed\)"):
+        rec.close()
+    assert not alive(pid)
