@@ -26,6 +26,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -80,13 +81,20 @@ def run_table(repeats: int, tmp: Path) -> None:
           "wall_s: loop + MCAP up to its close, plots after)")
 
 
-def _best_cpu(fn, repeats: int) -> float:
+def _best_cpu(fn, repeats: int, setup=None) -> float:
+    """Best CPU seconds of ``fn(setup())`` in this process (a writer process's not counted)."""
     best = float("inf")
     for _ in range(repeats):
+        arg = setup() if setup is not None else None
         t0 = time.process_time()
-        fn()
+        fn() if setup is None else fn(arg)
         best = min(best, time.process_time() - t0)
     return best
+
+
+def _children_cpu() -> float:
+    t = os.times()
+    return t.children_user + t.children_system
 
 
 def parts_of(config: str, drive: str | None, repeats: int, tmp: Path,
@@ -119,30 +127,42 @@ def parts_of(config: str, drive: str | None, repeats: int, tmp: Path,
     extras = mcap_extras(cfg, modes, "apac", "inproc", "lockstep")
     row = [0.01 * k for k in range(n)]
 
-    def telemetry():
-        rec = RunRecorder(cfg.joint_names, [a.reference for a in agents],
-                          cfg.control_period_s, cycles, tmp / "parts.mcap",
-                          cfg.telemetry.flush_cycles, extras)
+    def recorder():  # made before the loop's clock starts, as run_inproc does
+        return RunRecorder(cfg.joint_names, [a.reference for a in agents],
+                           cfg.control_period_s, cycles, tmp / "parts.mcap",
+                           cfg.telemetry.flush_cycles, extras, writer=cfg.telemetry.writer)
+
+    def telemetry(rec):  # what the loop's thread does: record (q_d given), then close
         for _c in range(cycles):
-            rec.record(list(row), list(row), list(row), list(row), [0] * n)
+            rec.record(list(row), list(row), list(row), list(row), [0] * n, True, list(row))
         rec.close()
 
-    us = [_best_cpu(f, repeats) / cycles * 1e6 for f in (plant_only, agents_only, telemetry)]
-    return cfg.control_period_s * 1e6, us
+    us = [_best_cpu(f, repeats) / cycles * 1e6 for f in (plant_only, agents_only)]
+    w0 = _children_cpu()
+    us.append(_best_cpu(telemetry, repeats, recorder) / cycles * 1e6)
+    writer_us = (_children_cpu() - w0) / repeats / cycles * 1e6
+    run_us = min(run_inproc(cfg, "apac", tmp / "parts-run", progress=False,
+                            warn=lambda line: None).metrics["wall_s"]
+                 for _ in range(repeats)) / cfg.cycles * 1e6
+    return cfg.control_period_s * 1e6, us + [writer_us, run_us]
 
 
 def parts_table(repeats: int, tmp: Path) -> None:
     print(f"\n{'per cycle [us], CPU time':34} {'plant':>7} {'agents':>7} {'telemetry':>9} "
-          f"{'sum':>7} {'RTF':>7} {'plant-only RTF':>14}")
+          f"{'sum':>7} {'RTF':>7} {'plant-only RTF':>14} {'writer':>7} {'run':>6} "
+          f"{'glue':>6}")
     for config, drive, _goal in RUNS:
         period_us, us = parts_of(config, drive, repeats, tmp)
-        total = sum(us)
+        total = sum(us[:3])
         name = f"{config} --drive {drive}" if drive else config
         print(f"{name:34} {us[0]:7.1f} {us[1]:7.1f} {us[2]:9.1f} {total:7.1f} "
-              f"{period_us / total:6.2f}x {period_us / us[0]:13.2f}x", flush=True)
-    print("(each part alone, best of the repeats; RTF = control period / sum: what the loop "
-          "allows without its glue; plant-only: the floor with zero-work agents and no "
-          "telemetry)")
+              f"{period_us / total:6.2f}x {period_us / us[0]:13.2f}x {us[3]:7.1f} "
+              f"{us[4]:6.1f} {us[4] - total:6.1f}", flush=True)
+    print("(each part alone, best of the repeats; telemetry: on the loop's thread; RTF = "
+          "control period / sum: what the loop allows without its glue; plant-only: the floor "
+          "with zero-work agents and no telemetry; writer: the MCAP writer process's CPU "
+          "([telemetry] writer = process), on the other core; run: run_inproc's wall_s a "
+          "cycle (MCAP on), best of the repeats; glue = run - sum)")
 
 
 def loop_table(repeats: int, tmp: Path) -> None:

@@ -93,13 +93,15 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
                           mcap_extras(cfg, modes, controller, "inproc", "lockstep"))
         warn(f"live: Foxglove WebSocket on ws://127.0.0.1:{live.port} (paced to real time)")
     bar = Progress(cycles, f"{cfg.robot} {controller} inproc", progress)
+    every = bar.every
     faults = []
-    n = len(agents)
-    steps = [a.step for a in agents]
-    apply = plant.apply_command
     drives = plant.drives
     measure = plant.measure
     exact = plant.measures_state
+    advance = plant.advance
+    isfinite = math.isfinite
+    cycle = _cycle_function(len(agents), plant.apply_command, recorder.record, modes,
+                            [a.step for a in agents], drives, agents)
     diverged: str | None = None
     # wall_s: the loop and the MCAP telemetry up to its close (not the build before, nor the
     # metrics and plots after the clock stops)
@@ -109,27 +111,22 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
             q = plant.q.tolist()
             qdot = plant.qdot.tolist()
             cur = plant.current.tolist()
-            if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):  # as the plant process does
+            if not isfinite(sum(q) + sum(qdot) + sum(cur)):  # as the plant process does
                 diverged = diverged_text(c, cfg.control_period_s, cfg.joint_names, q, qdot, cur)
                 break
             # what the drives report (the state itself if they are ideal)
             mq, mqdot, mcur = (q, qdot, cur) if exact else measure()
-            fault_bits = [d.fault for d in drives]
             if live is not None or scheduled:
                 _apply_changes(live, scheduled.pop(c, []), c, agents, recorder)
-            for k in range(n):
-                apply(k, modes[k], steps[k](c, mq[k], mqdot[k], mcur[k], fault_bits[k],
-                                            drives[k].command_cycle))
-            recorder.record(q, qdot, cur, [d.command_value for d in drives], fault_bits,
-                            desired=[a.reference_position for a in agents])
+            fault_bits = cycle(c, q, qdot, cur, mq, mqdot, mcur)
             if live is not None and c % live.every == 0:
                 t = c * cfg.control_period_s
                 live.publish(c, q, qdot, cur, [d.command_value for d in drives], fault_bits,
                              [a.reference.sample(t)[0] for a in agents])
-            for k in plant.advance():
+            for k in advance():
                 faults.append(fault_record(cfg.joints[k].name, plant))
-            if c % bar.every == 0:
-                bar.update(bar.every if c else 1)
+            if c % every == 0:
+                bar.update(every if c else 1)
     finally:
         bar.close()
         recorder.close()
@@ -165,3 +162,35 @@ def _apply_changes(live: Any, changes: list[tuple[int, str, float]], c: int,
                                "value": value})
     if live is not None:
         live.publish_values()
+
+
+def _cycle_function(n: int, apply: Callable, record: Callable, modes: list[str],
+                    steps: list[Callable], drives: list[Any], agents: list[Any]) -> Callable:
+    """One cycle of the ``n`` joints' agents, unrolled over the joints (no list building or
+    indexing loop a cycle): ``cycle(c, q, qdot, current, mq, mqdot, mcurrent)`` reads every
+    drive's fault bits, steps each joint's core on what its drive reports and gives the drive
+    its command (in joint order), records the cycle, and returns the fault bits.
+
+    The calls and their order are those of the loop written with lists (the same numbers)::
+
+        fault = [d.fault for d in drives]
+        for k in range(n):
+            apply(k, modes[k], steps[k](c, mq[k], mqdot[k], mcur[k], fault[k],
+                                        drives[k].command_cycle))
+        record(q, qdot, cur, [d.command_value for d in drives], fault, True,
+               [a.reference_position for a in agents])
+    """
+    js = range(n)
+    fault = "[" + ", ".join(f"d{k}.fault" for k in js) + "]"
+    lines = ["def cycle(c, q, qdot, cur, mq, mqdot, mcur):", f"    fault = {fault}"]
+    lines += [f"    apply({k}, m{k}, s{k}(c, mq[{k}], mqdot[{k}], mcur[{k}], fault[{k}], "
+              f"d{k}.command_cycle))" for k in js]
+    lines += ["    record(q, qdot, cur, [" + ", ".join(f"d{k}.command_value" for k in js)
+              + "], fault, True, [" + ", ".join(f"a{k}.reference_position" for k in js) + "])",
+              "    return fault"]
+    scope: dict[str, Any] = {"apply": apply, "record": record}
+    for k in js:
+        scope.update({f"m{k}": modes[k], f"s{k}": steps[k], f"d{k}": drives[k],
+                      f"a{k}": agents[k]})
+    exec(compile("\n".join(lines), f"<apac.run.inproc cycle of {n} joints>", "exec"), scope)
+    return scope["cycle"]
