@@ -272,6 +272,28 @@ def test_a_disk_that_fills_during_the_run_ends_it_cleanly(run_apac, tmp_path):
         assert any("No space left on device" in r for r in m["reasons"]), m["reasons"]
 
 
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("writer", ["process", "inline"])
+def test_a_disk_that_fills_during_an_in_process_run_is_one_line(run_apac, tmp_path, writer):
+    """The in-process run's MCAP fills a small tmpfs (the up-front check passes: 8 s of the
+    two-link arm write more than it estimates): exit 1, one line naming the file or folder
+    and the error (no traceback), with either writer; the writer process does not outlive
+    the run."""
+    cfg = config_variant(tmp_path, "two_link.toml", append=f'\n[telemetry]\nwriter = "{writer}"\n')
+    with _tmpfs(tmp_path / "small", "16m") as mnt:
+        out = mnt / "run"
+        p = run_apac("run", cfg, "--transport", "inproc", "--duration", "8", "--out", out,
+                     "--no-plots", "--no-progress")
+        _, stderr = _finish(p, 100)
+        assert p.returncode == 1, stderr
+        assert stderr.count("\n") == 1 and stderr.startswith("apac: error: "), stderr
+        assert "No space left on device" in stderr and str(out) in stderr
+        assert "Traceback" not in stderr
+        if writer == "process":
+            pid = int(stderr.split("(pid ")[1].split(")")[0])
+            assert not alive(pid)
+
+
 BAD_URDF = [
     ('<mass value="0.5"/>', '<mass value="0.0"/>', "mass = 0: must be a finite number > 0"),
     ('<mass value="0.5"/>', '<mass value="-2"/>', "mass = -2: must be a finite number > 0"),

@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from contract.errors import RunError
 from plant_sim.simulator import PlantSimulator
 
 from ..build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
@@ -107,32 +108,37 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     # metrics and plots after the clock stops)
     t0 = time.perf_counter()
     try:
-        for c in range(cycles):
-            q = plant.q.tolist()
-            qdot = plant.qdot.tolist()
-            cur = plant.current.tolist()
-            if not isfinite(sum(q) + sum(qdot) + sum(cur)):  # as the plant process does
-                diverged = diverged_text(c, cfg.control_period_s, cfg.joint_names, q, qdot, cur)
-                break
-            # what the drives report (the state itself if they are ideal)
-            mq, mqdot, mcur = (q, qdot, cur) if exact else measure()
-            if live is not None or scheduled:
-                _apply_changes(live, scheduled.pop(c, []), c, agents, recorder)
-            fault_bits = cycle(c, q, qdot, cur, mq, mqdot, mcur)
-            if live is not None and c % live.every == 0:
-                t = c * cfg.control_period_s
-                live.publish(c, q, qdot, cur, [d.command_value for d in drives], fault_bits,
-                             [a.reference.sample(t)[0] for a in agents])
-            for k in advance():
-                faults.append(fault_record(cfg.joints[k].name, plant))
-            if c % every == 0:
-                bar.update(every if c else 1)
-    finally:
-        bar.close()
-        recorder.close()
-        wall = time.perf_counter() - t0
-        if live is not None:
-            live.close()
+        try:
+            for c in range(cycles):
+                q = plant.q.tolist()
+                qdot = plant.qdot.tolist()
+                cur = plant.current.tolist()
+                if not isfinite(sum(q) + sum(qdot) + sum(cur)):  # as the plant process does
+                    diverged = diverged_text(c, cfg.control_period_s, cfg.joint_names, q, qdot, cur)
+                    break
+                # what the drives report (the state itself if they are ideal)
+                mq, mqdot, mcur = (q, qdot, cur) if exact else measure()
+                if live is not None or scheduled:
+                    _apply_changes(live, scheduled.pop(c, []), c, agents, recorder)
+                fault_bits = cycle(c, q, qdot, cur, mq, mqdot, mcur)
+                if live is not None and c % live.every == 0:
+                    t = c * cfg.control_period_s
+                    live.publish(c, q, qdot, cur, [d.command_value for d in drives], fault_bits,
+                                 [a.reference.sample(t)[0] for a in agents])
+                for k in advance():
+                    faults.append(fault_record(cfg.joints[k].name, plant))
+                if c % every == 0:
+                    bar.update(every if c else 1)
+        finally:
+            bar.close()
+            try:
+                recorder.close()
+            finally:
+                wall = time.perf_counter() - t0
+                if live is not None:
+                    live.close()
+    except OSError as exc:  # the inline MCAP writer: the disk filled, the folder went
+        raise RunError(f"writing {out}: {exc.strerror or exc} during the run") from None
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,
                             transport="inproc", clock="lockstep", wall_s=wall, faults=faults,
                             extra={"saturation": plant.saturation_counts()})
