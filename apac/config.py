@@ -144,11 +144,15 @@ class SimulationConfig:
 class TelemetryConfig:
     """``[telemetry]``: the MCAP recorder."""
 
-    flush_cycles: int = setting(2000, minimum=1, doc="cycles buffered between MCAP writes")
+    flush_cycles: int = setting(2000, minimum=1,
+                                doc="cycles buffered between MCAP writes (a writer process "
+                                    "is handed them every 256 cycles at most)")
     writer: str = setting("process", choices=WRITERS,
-                          doc="the in-process run's MCAP encoding: process, a writer process "
-                              "fed blocks of rows (the loop only stores them); inline, the "
-                              "loop's thread (the same bytes)")
+                          doc="the in-process run's MCAP encoding: process, a forked writer "
+                              "process handed the rows through shared memory (the loop only "
+                              "stores them; the other core encodes); inline, the loop's "
+                              "thread. The same file, byte for byte. The distributed plant "
+                              "writes inline")
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ import signal
 import struct
 import time
 import zlib
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -512,9 +513,14 @@ class _Encoder:
         w.add_message(urdf, 0, orjson.dumps({"data": x.urdf_text}), 0)
         self._h = np.asarray(x.torque_constants, dtype=float)
 
-    def cycles(self, start: int, q: np.ndarray, qdot: np.ndarray, current: np.ndarray,
-               command: np.ndarray, fault: np.ndarray, q_d: np.ndarray) -> None:
-        """Cycles ``start``, ``start + 1``, ...: one row of each array a cycle."""
+    def cycles(self, start: int, rows: tuple[np.ndarray, ...],
+               params: list[tuple[dict, int]] | tuple = ()) -> None:
+        """Cycles ``start``, ``start + 1``, ...: ``rows`` = q, qdot, current, command, fault
+        and q_d, one row of each array a cycle; ``params``,
+        the gain changes ``(change, sequence)`` logged since the last block, each written
+        just before its cycle's message (applied before that cycle's command), in the order
+        given (those of later cycles after the block)."""
+        q, qdot, current, command, fault, q_d = rows
         err = (q - q_d).tolist()
         ql, qdl = q.tolist(), q_d.tolist()
         qdot, curl = qdot.tolist(), current.tolist()
@@ -528,8 +534,12 @@ class _Encoder:
         if x is not None:
             effort = (self._h * current).tolist()  # h i per joint, the motor torque
             js, tf, tf_every = self._joint_states, self._tf, self._tf_every
+        p, n_params = 0, len(params)
         for r in range(len(ql)):
             c = start + r
+            while p < n_params and params[p][0]["cycle"] <= c:
+                self.param(*params[p])
+                p += 1
             t = c * Tc
             ns = int(round(t * 1e9))
             add(ch, ns, dumps({"cycle": c, "t": t, "joints": names, "q": ql[r], "qdot": qdot[r],
@@ -542,6 +552,8 @@ class _Encoder:
                 if c % tf_every == 0:
                     add(tf, ns, dumps({"transforms": x.kinematics.transforms(q[r], ns)}),
                         ns, c)
+        for change, sequence in params[p:]:
+            self.param(change, sequence)
         self._stream.flush()
 
     def param(self, change: dict, sequence: int) -> None:
@@ -573,11 +585,9 @@ class _InlineSink:
         self._stream = stream
         self._encoder = _Encoder(stream, *encoder_args)
 
-    def cycles(self, start: int, stop: int, arrays: tuple[np.ndarray, ...]) -> None:
-        self._encoder.cycles(start, *(a[start:stop] for a in arrays))
-
-    def param(self, change: dict, sequence: int) -> None:
-        self._encoder.param(change, sequence)
+    def cycles(self, start: int, stop: int, arrays: tuple[np.ndarray, ...],
+               params: list[tuple[dict, int]]) -> None:
+        self._encoder.cycles(start, tuple(a[start:stop] for a in arrays), params)
 
     def close(self) -> None:
         try:
@@ -609,11 +619,9 @@ def _writer_main(commands: Any, status: Any, stream: Any, encoder_args: tuple,
             stream.close()
             return 3
         if msg[0] == "cycles":
-            start, stop = msg[1], msg[2]
-            encoder.cycles(start, *(a[start:stop] for a in arrays))
+            start, stop, params = msg[1:]
+            encoder.cycles(start, tuple(a[start:stop] for a in arrays), params)
             status.send(("written", stop))
-        elif msg[0] == "param":
-            encoder.param(msg[1], msg[2])
         else:  # "finish"
             encoder.finish()
             stream.close()
@@ -625,8 +633,8 @@ class _ProcessSink:
     """The MCAP written by a forked writer process (``writer = "process"``).
 
     The recorder's arrays are in an anonymous shared mapping made before the fork; the pipe
-    carries only ``("cycles", start, stop)`` (rows below ``stop`` are complete and never
-    change again), the gain changes, in their order, and ``("finish",)``. The writer reports
+    carries only ``("cycles", start, stop, gain changes)`` (rows below ``stop`` are complete
+    and never change again) and ``("finish",)``. The writer reports
     every block and its close on a second pipe; an error there, a writer gone, or no word for
     ``WRITER_TIMEOUT_S`` raises a one-line :class:`contract.errors.RunError` (the writer
     killed and reaped by its PID). When the recorder's process dies, its end of the pipe
@@ -663,12 +671,10 @@ class _ProcessSink:
         self.written = 0
         """Cycles the writer reported written."""
 
-    def cycles(self, start: int, stop: int, arrays: tuple[np.ndarray, ...]) -> None:
-        self._send(("cycles", start, stop))
+    def cycles(self, start: int, stop: int, arrays: tuple[np.ndarray, ...],
+               params: list[tuple[dict, int]]) -> None:
+        self._send(("cycles", start, stop, params))
         self._read(0.0)
-
-    def param(self, change: dict, sequence: int) -> None:
-        self._send(("param", change, sequence))
 
     def close(self) -> None:
         try:
@@ -793,6 +799,10 @@ class RunRecorder:
         self._q_d_count = 0  # q_d of cycles < _q_d_count are in _q_d, sampled once each
         self._flushed = 0
         self.flush_cycles = int(flush_cycles)
+        # a writer process takes the rows as they come (every _PENDING_ROWS): the close
+        # waits for little; the file is the same whatever the blocks
+        self._block = min(self.flush_cycles, _PENDING_ROWS) if forked else self.flush_cycles
+        self._params_out: deque[tuple[dict, int]] = deque()  # logged, not yet written
         self._sink: _InlineSink | _ProcessSink | None = None
         self.extras = extras
         self.param_changes: list[dict] = []
@@ -813,7 +823,7 @@ class RunRecorder:
         ``_PENDING_ROWS``, and none past the next flush."""
         if self._sink is None:
             return _PENDING_ROWS
-        return max(1, min(_PENDING_ROWS, self._flushed + self.flush_cycles - self._synced))
+        return max(1, min(_PENDING_ROWS, self._flushed + self._block - self._synced))
 
     def record(self, q, qdot, current, command, fault, autoflush: bool = True,
                desired=None) -> None:
@@ -844,7 +854,7 @@ class RunRecorder:
         self.count += 1
         if len(pending) >= self._limit:
             self._sync()
-            if self._sink is not None and self._synced - self._flushed >= self.flush_cycles:
+            if self._sink is not None and self._synced - self._flushed >= self._block:
                 self.flush()
 
     def _sync(self) -> None:
@@ -904,15 +914,8 @@ class RunRecorder:
     def record_param(self, change: dict) -> None:
         """Log a live gain change ``{"cycle", "joint", "name", "value"}`` (``/apac/params``)."""
         self.param_changes.append(dict(change))
-        sink = self._sink
-        if sink is None:
-            return
-        try:
-            sink.param(dict(change), len(self.param_changes) - 1)
-        except BaseException:
-            self._sink = None
-            sink.abort()
-            raise
+        if self._sink is not None:  # written with its cycle's block (the next flush or so)
+            self._params_out.append((dict(change), len(self.param_changes) - 1))
 
     def pending(self) -> int:
         """Cycles recorded but not yet written."""
@@ -935,18 +938,25 @@ class RunRecorder:
             self._q_d_count = stop
         return self._q_d[start:stop]
 
-    def flush(self, max_cycles: int | None = None) -> None:
+    def flush(self, max_cycles: int | None = None, _last: bool = False) -> None:
         """Write the cycles recorded since the last flush (at most ``max_cycles`` of them: a
-        real-time loop writes a few per cycle, in its slack, instead of stalling)."""
+        real-time loop writes a few per cycle, in its slack, instead of stalling), and the
+        gain changes logged for them (``_last``: all of them)."""
+        sink = self._sink
+        if sink is None:
+            return
         start, stop = self._flushed, self.count
         if max_cycles is not None:
             stop = min(stop, start + max_cycles)
-        if self._sink is None or start >= stop:
+        waiting = self._params_out
+        params = []
+        while waiting and (_last or waiting[0][0]["cycle"] < stop):
+            params.append(waiting.popleft())
+        if start >= stop and not params:
             return
         self.desired(start, stop)  # every row of the block in the arrays, q_d too
-        sink = self._sink
         try:
-            sink.cycles(start, stop, self._arrays())
+            sink.cycles(start, stop, self._arrays(), params)
         except BaseException:  # the file is given up: a later flush or close does nothing
             self._sink = None
             sink.abort()
@@ -965,7 +975,7 @@ class RunRecorder:
         sink = self._sink
         if sink is None:
             return
-        self.flush()  # (on an error, the sink is given up)
+        self.flush(_last=True)  # (on an error, the sink is given up)
         self._sink = None
         sink.close()
 

@@ -153,9 +153,10 @@ def test_the_writer_process_writes_the_inline_writers_bytes(tmp_path):
             if c in (10, 1400, 4999):  # before, at and after block boundaries
                 rec.record_param({"cycle": c, "joint": "joint2", "name": "K", "value": 0.5 * c})
             rec.record(*_rows(c)[:5], desired=_rows(c)[5])
+        rec.record_param({"cycle": n, "joint": "joint1", "name": "Lambda", "value": 2.0})
         rec.close()
         files[writer] = path.read_bytes()
-    assert files["process"] == files["inline"]
+    assert files["process"] == files["inline"]  # though the blocks differ (256, 700 cycles)
     cycles = read_mcap_cycles(tmp_path / "process.mcap")
     assert [m["cycle"] for m in cycles] == list(range(n))
     for c in (0, 5, 1399, 4999):
@@ -164,10 +165,18 @@ def test_the_writer_process_writes_the_inline_writers_bytes(tmp_path):
         assert (m["q"], m["qdot"], m["current"], m["command"], m["fault"], m["q_d"]) \
             == (q, qdot, cur, cmd, fault, q_d)
         assert math.copysign(1.0, m["q"][1]) == math.copysign(1.0, q[1])
-    with open(tmp_path / "process.mcap", "rb") as f:
-        reader = make_reader(f)
-        topics = [ch.topic for _s, ch, _m in reader.iter_messages()]
-    assert topics.count("/apac/params") == 3 and topics.count("/joint_states") == n
+    with open(tmp_path / "process.mcap", "rb") as f:  # in the file's order
+        msgs = [(ch.topic, json.loads(m.data))
+                for _s, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+    topics = [t for t, _m in msgs]
+    assert topics.count("/apac/params") == 4 and topics.count("/joint_states") == n
+    # each gain change just before its cycle's messages (the last one after them all)
+    after = [msgs[k + 1] for k, t in enumerate(topics) if t == "/apac/params"
+             if k + 1 < len(msgs)]
+    assert [(t, m["cycle"]) for t, m in after] == [("/apac/joints", 10), ("/apac/joints", 1400),
+                                                   ("/apac/joints", 4999)]
+    assert msgs[-1] == ("/apac/params", {"cycle": n, "joint": "joint1", "name": "Lambda",
+                                         "value": 2.0})
 
 
 def test_in_process_run_with_either_writer_gives_the_same_run(tmp_path):
@@ -198,16 +207,17 @@ rec = _recorder(sys.argv[1], "process", 10000, flush_cycles=1000)
 for c in range(3500):
     rec.record(*_rows(c)[:5], desired=_rows(c)[5])
 print(rec._sink.pid, flush=True)
-while rec._sink.written < 3000:
+while rec._sink.written < 3328:
     rec._sink._read(5.0)
 os.kill(os.getpid(), signal.SIGKILL)
 """
 
 
 def test_a_killed_run_leaves_what_its_writer_was_given_and_no_writer(tmp_path):
-    """SIGKILL of the recording process: its writer process writes the blocks it was given
-    (3 of 1000 cycles; the 500 cycles not yet handed over are lost), without summary, and
-    exits; ``read_mcap_stream`` and ``apac recover`` read the file record by record."""
+    """SIGKILL of the recording process: its writer process writes the rows it was given
+    (handed over every 256 cycles: 3328 of the 3500 recorded; the rest is lost), without
+    summary, and exits; ``read_mcap_stream`` and ``apac recover`` read the file record by
+    record."""
     import subprocess
     import sys
     import time
@@ -230,10 +240,10 @@ def test_a_killed_run_leaves_what_its_writer_was_given_and_no_writer(tmp_path):
         os.kill(writer, signal.SIGKILL)
         pytest.fail(f"the writer process {writer} outlived its run")
     cycles = read_mcap_stream(path)
-    assert [m["cycle"] for m in cycles] == list(range(3000))
-    assert cycles[2999]["q"] == _rows(2999)[0]
+    assert [m["cycle"] for m in cycles] == list(range(3328))
+    assert cycles[3327]["q"] == _rows(3327)[0]
     assert read_mcap_cycles(path) == cycles  # no footer: the stream reader
-    assert recover_mcap(path, tmp_path / "recovered.mcap") == 3000
+    assert recover_mcap(path, tmp_path / "recovered.mcap") == 3328
     assert read_mcap_cycles(tmp_path / "recovered.mcap") == cycles
 
 
