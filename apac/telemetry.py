@@ -811,8 +811,14 @@ class RunRecorder:
             f = open(mcap_path, "wb")  # noqa: SIM115 (closed by the sink)
             args = (self.joint_names, self.control_period_s, extras,
                     time.time_ns() if create_time_ns is None else int(create_time_ns))
-            self._sink = (_ProcessSink(f, args, self._arrays()) if forked
-                          else _InlineSink(f, args))
+            self._sink = None
+            if forked:
+                try:
+                    self._sink = _ProcessSink(f, args, self._arrays())
+                except OSError:  # no process to be had (fork: EAGAIN, ENOMEM): write inline
+                    self.writer, self._block = "inline", self.flush_cycles
+            if self._sink is None:
+                self._sink = _InlineSink(f, args)
         self._limit = self._pending_limit()
 
     def _arrays(self) -> tuple[np.ndarray, ...]:

@@ -283,3 +283,24 @@ def test_a_writer_that_hangs_is_killed_and_fails_the_run(monkeypatch):
     with pytest.raises(telemetry.RunError, match=r"no word in 0\.5 s \(killed\)"):
         rec.close()
     assert not alive(pid)
+
+
+def test_no_process_to_be_had_writes_inline(tmp_path, monkeypatch):
+    """When the writer process cannot be forked (EAGAIN), the recorder writes inline: the
+    same file."""
+    import os
+
+    def no_fork():
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+
+    files = []
+    for k, patch in enumerate((False, True)):
+        if patch:
+            monkeypatch.setattr(os, "fork", no_fork)
+        rec = _recorder(tmp_path / f"{k}.mcap", "process", 1000)
+        assert rec.writer == ("inline" if patch else "process")
+        for c in range(1000):
+            rec.record(*_rows(c)[:5], desired=_rows(c)[5])
+        rec.close()
+        files.append((tmp_path / f"{k}.mcap").read_bytes())
+    assert files[0] == files[1]
