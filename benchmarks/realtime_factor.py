@@ -11,8 +11,12 @@ rms errors. Best and median of ``--repeats`` runs. The goals: two-link >= 10x, b
 ``--parts`` adds where a cycle's time goes, each part timed alone in CPU time (best of
 ``--repeats``): the plant's ``advance`` with held commands (zero-work agents: the floor of the
 in-process run, whatever the agents and the telemetry cost), one joint's ``JointAgentCore.step``
-times the joints, and the telemetry (``RunRecorder.record`` and the MCAP) of a cycle; and the
-real-time factor their sum allows.
+times the joints, and the telemetry of a cycle on the loop's thread (``RunRecorder.record``
+with q_d given, as ``run_inproc`` does, and the close; the recorder is made before the clock
+starts, as in ``run_inproc``); and the real-time factor their sum allows. Then the MCAP writer
+process's CPU a cycle (``[telemetry] writer = "process"``: on the other core; 0 inline), the
+in-process run's ``wall_s`` a cycle, and the glue: that minus the sum (what the parts alone do
+not show: the loop's own code, ``apply_command``, and how the parts slow each other down).
 
 ``--loop`` adds the old table: the loop alone (telemetry in memory) and with the MCAP, for
 APAC and PD in each mode, best of N, from ``run_inproc`` directly.
