@@ -14,7 +14,7 @@ exit code 2. Sections::
     [agent]       mode = auto | torque | current | voltage
     [joints.<urdf joint name>]   trajectory = {...}, mode, and per-joint [controller],
                   [pd], [actuator], [drive] overrides
-    [telemetry]   flush_cycles, writer = process | inline
+    [telemetry]   flush_cycles, writer = auto | process | inline
     [transport]   timing of distributed runs; [transport.zenoh], [transport.can],
                   [transport.faults]
 
@@ -147,12 +147,13 @@ class TelemetryConfig:
     flush_cycles: int = setting(2000, minimum=1,
                                 doc="cycles buffered between MCAP writes (a writer process "
                                     "is handed them every 256 cycles at most)")
-    writer: str = setting("process", choices=WRITERS,
+    writer: str = setting("auto", choices=WRITERS,
                           doc="the in-process run's MCAP encoding: process, a forked writer "
                               "process handed the rows through shared memory (the loop only "
                               "stores them; the other core encodes); inline, the loop's "
-                              "thread. The same file, byte for byte. The distributed plant "
-                              "writes inline")
+                              "thread; auto: process if a CPU is free (>= 2 CPUs, 1-min load "
+                              "average < CPUs - 0.5), else inline. The same file, byte for "
+                              "byte. The distributed plant writes inline")
 
 
 @dataclass(frozen=True)

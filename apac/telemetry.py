@@ -456,10 +456,28 @@ _PENDING_ROWS = 256
 """Rows :meth:`RunRecorder.record` keeps as tuples of lists before one conversion into its
 arrays."""
 
-WRITERS = ("process", "inline")
+WRITERS = ("auto", "process", "inline")
 """Where a recorder's MCAP encoding runs: ``process``, a writer process of its own (forked,
 fed blocks of rows through shared memory: the recording thread only stores the rows), or
-``inline``, the recording thread itself."""
+``inline``, the recording thread itself; ``auto``: :func:`writer_for_host`. The same file
+whichever."""
+
+
+def writer_for_host() -> str:
+    """``process`` when a CPU is free for the writer process (at least 2 this process may
+    run on, and a 1-minute load average, this process's included, below their count less
+    half a CPU), else ``inline``.
+
+    Measured on 2 cores (issue 14): with the other core free, a writer process takes the
+    encoding (8 us a two-link cycle) off the loop; with it taken, the two processes share
+    one core and the process writer is slower than inline (a few %)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cpus = os.cpu_count() or 1
+    if cpus < 2:
+        return "inline"
+    return "process" if os.getloadavg()[0] < cpus - 0.5 else "inline"
 
 WRITER_TIMEOUT_S = 30.0
 """The longest a recorder waits for its writer process to report (a block written, the file
@@ -766,9 +784,10 @@ class RunRecorder:
         Cycles per MCAP block.
     extras : McapExtras, optional
         Metadata, units, joint states, frame transforms and the URDF (module doc).
-    writer : {"inline", "process"}
+    writer : {"inline", "process", "auto"}
         Where the MCAP is encoded (:data:`WRITERS`); the file is the same bytes. A
-        ``process`` writer is forked here: make the recorder before starting threads.
+        ``process`` writer is forked here: make the recorder before starting threads. The
+        choice made is :attr:`writer` (None without a file).
     create_time_ns : int, optional
         The URDF attachment's creation time (default: now).
     """
@@ -778,6 +797,8 @@ class RunRecorder:
                  writer: str = "inline", create_time_ns: int | None = None):
         if writer not in WRITERS:
             raise ValueError(f"writer = {writer!r}: must be one of {', '.join(WRITERS)}")
+        if writer == "auto" and mcap_path is not None:
+            writer = writer_for_host()
         n = len(joint_names)
         self.joint_names = list(joint_names)
         self.references = list(references)

@@ -304,3 +304,20 @@ def test_no_process_to_be_had_writes_inline(tmp_path, monkeypatch):
         rec.close()
         files.append((tmp_path / f"{k}.mcap").read_bytes())
     assert files[0] == files[1]
+
+
+def test_auto_takes_a_writer_process_when_a_cpu_is_free(tmp_path, monkeypatch):
+    import os
+
+    from apac.telemetry import writer_for_host
+
+    cases = [({0, 1}, 0.4, "process"), ({0, 1}, 1.4, "process"), ({0, 1}, 1.6, "inline"),
+             ({0}, 0.0, "inline"), ({0, 1, 2, 3}, 3.2, "process")]
+    for cpus, load, want in cases:
+        monkeypatch.setattr(os, "sched_getaffinity", lambda _pid, c=cpus: c)
+        monkeypatch.setattr(os, "getloadavg", lambda la=load: (la, la, la))
+        assert writer_for_host() == want, (cpus, load)
+        rec = _recorder(tmp_path / "auto.mcap", "auto", 10)
+        assert rec.writer == want
+        rec.close()
+    assert _recorder(None, "auto", 10).writer is None  # no file: nothing to write
