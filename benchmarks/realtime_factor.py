@@ -21,7 +21,10 @@ not show: the loop's own code, ``apply_command``, and how the parts slow each ot
 ``--loop`` adds the old table: the loop alone (telemetry in memory) and with the MCAP, for
 APAC and PD in each mode, best of N, from ``run_inproc`` directly.
 
-    python benchmarks/realtime_factor.py [--repeats 3] [--parts] [--loop]
+``--writer process|inline`` makes ``[telemetry] writer = "auto"`` (the default) take that
+writer whatever the host's load (``apac.telemetry.writer_for_host``), to compare the two.
+
+    python benchmarks/realtime_factor.py [--repeats 3] [--parts] [--loop] [--writer W]
 """
 
 from __future__ import annotations
@@ -136,7 +139,10 @@ def parts_of(config: str, drive: str | None, repeats: int, tmp: Path,
                            cfg.control_period_s, cycles, tmp / "parts.mcap",
                            cfg.telemetry.flush_cycles, extras, writer=cfg.telemetry.writer)
 
+    writers = set()
+
     def telemetry(rec):  # what the loop's thread does: record (q_d given), then close
+        writers.add(rec.writer)
         for _c in range(cycles):
             rec.record(list(row), list(row), list(row), list(row), [0] * n, True, list(row))
         rec.close()
@@ -148,20 +154,20 @@ def parts_of(config: str, drive: str | None, repeats: int, tmp: Path,
     run_us = min(run_inproc(cfg, "apac", tmp / "parts-run", progress=False,
                             warn=lambda line: None).metrics["wall_s"]
                  for _ in range(repeats)) / cfg.cycles * 1e6
-    return cfg.control_period_s * 1e6, us + [writer_us, run_us]
+    return cfg.control_period_s * 1e6, us + [writer_us, run_us], "/".join(sorted(writers))
 
 
 def parts_table(repeats: int, tmp: Path) -> None:
     print(f"\n{'per cycle [us], CPU time':34} {'plant':>7} {'agents':>7} {'telemetry':>9} "
           f"{'sum':>7} {'RTF':>7} {'plant-only RTF':>14} {'writer':>7} {'run':>6} "
-          f"{'glue':>6}")
+          f"{'glue':>6}  writer")
     for config, drive, _goal in RUNS:
-        period_us, us = parts_of(config, drive, repeats, tmp)
+        period_us, us, writer = parts_of(config, drive, repeats, tmp)
         total = sum(us[:3])
         name = f"{config} --drive {drive}" if drive else config
         print(f"{name:34} {us[0]:7.1f} {us[1]:7.1f} {us[2]:9.1f} {total:7.1f} "
               f"{period_us / total:6.2f}x {period_us / us[0]:13.2f}x {us[3]:7.1f} "
-              f"{us[4]:6.1f} {us[4] - total:6.1f}", flush=True)
+              f"{us[4]:6.1f} {us[4] - total:6.1f}  {writer}", flush=True)
     print("(each part alone, best of the repeats; telemetry: on the loop's thread; RTF = "
           "control period / sum: what the loop allows without its glue; plant-only: the floor "
           "with zero-work agents and no telemetry; writer: the MCAP writer process's CPU "
@@ -197,7 +203,15 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--parts", action="store_true", help="also where a cycle's time goes")
     ap.add_argument("--loop", action="store_true", help="also the loop-only table")
+    ap.add_argument("--writer", choices=("process", "inline"),
+                    help='what [telemetry] writer = "auto" takes (default: by the load)')
     args = ap.parse_args(argv)
+    if args.writer:
+        import apac.telemetry
+
+        apac.telemetry.writer_for_host = lambda: args.writer
+    print(f"load average {os.getloadavg()[0]:.2f} on {len(os.sched_getaffinity(0))} CPUs; "
+          f"writer: {args.writer or 'auto'}")
     with tempfile.TemporaryDirectory() as tmp:
         run_table(args.repeats, Path(tmp))
         if args.parts:
