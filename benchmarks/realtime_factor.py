@@ -159,7 +159,7 @@ def parts_of(config: str, drive: str | None, repeats: int, tmp: Path,
 
 def parts_table(repeats: int, tmp: Path) -> None:
     print(f"\n{'per cycle [us], CPU time':34} {'plant':>7} {'agents':>7} {'telemetry':>9} "
-          f"{'sum':>7} {'RTF':>7} {'plant-only RTF':>14} {'writer':>7} {'run':>6} "
+          f"{'sum':>7} {'RTF':>7} {'plant-only RTF':>14} {'wr cpu':>7} {'run':>6} "
           f"{'glue':>6}  writer")
     for config, drive, _goal in RUNS:
         period_us, us, writer = parts_of(config, drive, repeats, tmp)
@@ -170,7 +170,7 @@ def parts_table(repeats: int, tmp: Path) -> None:
               f"{us[4]:6.1f} {us[4] - total:6.1f}  {writer}", flush=True)
     print("(each part alone, best of the repeats; telemetry: on the loop's thread; RTF = "
           "control period / sum: what the loop allows without its glue; plant-only: the floor "
-          "with zero-work agents and no telemetry; writer: the MCAP writer process's CPU "
+          "with zero-work agents and no telemetry; wr cpu: the MCAP writer process's CPU "
           "([telemetry] writer = process), on the other core; run: run_inproc's wall_s a "
           "cycle (MCAP on), best of the repeats; glue = run - sum)")
 
