@@ -14,7 +14,7 @@ exit code 2. Sections::
     [agent]       mode = auto | torque | current | voltage
     [joints.<urdf joint name>]   trajectory = {...}, mode, and per-joint [controller],
                   [pd], [actuator], [drive] overrides
-    [telemetry]   flush_cycles
+    [telemetry]   flush_cycles, writer = auto | process | inline
     [transport]   timing of distributed runs; [transport.zenoh], [transport.can],
                   [transport.faults]
 
@@ -32,6 +32,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any, TypeVar
 
+from apac.telemetry import WRITERS
 from apac.verdict import AcceptanceConfig
 from bus.can.protocols import DriveLink, check_link
 from bus.can.settings import CanSettings
@@ -143,7 +144,16 @@ class SimulationConfig:
 class TelemetryConfig:
     """``[telemetry]``: the MCAP recorder."""
 
-    flush_cycles: int = setting(2000, minimum=1, doc="cycles buffered between MCAP writes")
+    flush_cycles: int = setting(2000, minimum=1,
+                                doc="cycles buffered between MCAP writes (a writer process "
+                                    "is handed them every 256 cycles at most)")
+    writer: str = setting("auto", choices=WRITERS,
+                          doc="the in-process run's MCAP encoding: process, a forked writer "
+                              "process handed the rows through shared memory (the loop only "
+                              "stores them; the other core encodes); inline, the loop's "
+                              "thread; auto: process if a CPU is free (>= 2 CPUs, 1-min load "
+                              "average < CPUs - 0.5), else inline. The same file, byte for "
+                              "byte. The distributed plant writes inline")
 
 
 @dataclass(frozen=True)

@@ -11,13 +11,20 @@ rms errors. Best and median of ``--repeats`` runs. The goals: two-link >= 10x, b
 ``--parts`` adds where a cycle's time goes, each part timed alone in CPU time (best of
 ``--repeats``): the plant's ``advance`` with held commands (zero-work agents: the floor of the
 in-process run, whatever the agents and the telemetry cost), one joint's ``JointAgentCore.step``
-times the joints, and the telemetry (``RunRecorder.record`` and the MCAP) of a cycle; and the
-real-time factor their sum allows.
+times the joints, and the telemetry of a cycle on the loop's thread (``RunRecorder.record``
+with q_d given, as ``run_inproc`` does, and the close; the recorder is made before the clock
+starts, as in ``run_inproc``); and the real-time factor their sum allows. Then the MCAP writer
+process's CPU a cycle (``[telemetry] writer = "process"``: on the other core; 0 inline), the
+in-process run's ``wall_s`` a cycle, and the glue: that minus the sum (what the parts alone do
+not show: the loop's own code, ``apply_command``, and how the parts slow each other down).
 
 ``--loop`` adds the old table: the loop alone (telemetry in memory) and with the MCAP, for
 APAC and PD in each mode, best of N, from ``run_inproc`` directly.
 
-    python benchmarks/realtime_factor.py [--repeats 3] [--parts] [--loop]
+``--writer process|inline`` makes ``[telemetry] writer = "auto"`` (the default) take that
+writer whatever the host's load (``apac.telemetry.writer_for_host``), to compare the two.
+
+    python benchmarks/realtime_factor.py [--repeats 3] [--parts] [--loop] [--writer W]
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -80,13 +88,20 @@ def run_table(repeats: int, tmp: Path) -> None:
           "wall_s: loop + MCAP up to its close, plots after)")
 
 
-def _best_cpu(fn, repeats: int) -> float:
+def _best_cpu(fn, repeats: int, setup=None) -> float:
+    """Best CPU seconds of ``fn(setup())`` in this process (a writer process's not counted)."""
     best = float("inf")
     for _ in range(repeats):
+        arg = setup() if setup is not None else None
         t0 = time.process_time()
-        fn()
+        fn() if setup is None else fn(arg)
         best = min(best, time.process_time() - t0)
     return best
+
+
+def _children_cpu() -> float:
+    t = os.times()
+    return t.children_user + t.children_system
 
 
 def parts_of(config: str, drive: str | None, repeats: int, tmp: Path,
@@ -119,30 +134,45 @@ def parts_of(config: str, drive: str | None, repeats: int, tmp: Path,
     extras = mcap_extras(cfg, modes, "apac", "inproc", "lockstep")
     row = [0.01 * k for k in range(n)]
 
-    def telemetry():
-        rec = RunRecorder(cfg.joint_names, [a.reference for a in agents],
-                          cfg.control_period_s, cycles, tmp / "parts.mcap",
-                          cfg.telemetry.flush_cycles, extras)
+    def recorder():  # made before the loop's clock starts, as run_inproc does
+        return RunRecorder(cfg.joint_names, [a.reference for a in agents],
+                           cfg.control_period_s, cycles, tmp / "parts.mcap",
+                           cfg.telemetry.flush_cycles, extras, writer=cfg.telemetry.writer)
+
+    writers = set()
+
+    def telemetry(rec):  # what the loop's thread does: record (q_d given), then close
+        writers.add(rec.writer)
         for _c in range(cycles):
-            rec.record(list(row), list(row), list(row), list(row), [0] * n)
+            rec.record(list(row), list(row), list(row), list(row), [0] * n, True, list(row))
         rec.close()
 
-    us = [_best_cpu(f, repeats) / cycles * 1e6 for f in (plant_only, agents_only, telemetry)]
-    return cfg.control_period_s * 1e6, us
+    us = [_best_cpu(f, repeats) / cycles * 1e6 for f in (plant_only, agents_only)]
+    w0 = _children_cpu()
+    us.append(_best_cpu(telemetry, repeats, recorder) / cycles * 1e6)
+    writer_us = (_children_cpu() - w0) / repeats / cycles * 1e6
+    run_us = min(run_inproc(cfg, "apac", tmp / "parts-run", progress=False,
+                            warn=lambda line: None).metrics["wall_s"]
+                 for _ in range(repeats)) / cfg.cycles * 1e6
+    return cfg.control_period_s * 1e6, us + [writer_us, run_us], "/".join(sorted(writers))
 
 
 def parts_table(repeats: int, tmp: Path) -> None:
     print(f"\n{'per cycle [us], CPU time':34} {'plant':>7} {'agents':>7} {'telemetry':>9} "
-          f"{'sum':>7} {'RTF':>7} {'plant-only RTF':>14}")
+          f"{'sum':>7} {'RTF':>7} {'plant-only RTF':>14} {'wr cpu':>7} {'run':>6} "
+          f"{'glue':>6}  writer")
     for config, drive, _goal in RUNS:
-        period_us, us = parts_of(config, drive, repeats, tmp)
-        total = sum(us)
+        period_us, us, writer = parts_of(config, drive, repeats, tmp)
+        total = sum(us[:3])
         name = f"{config} --drive {drive}" if drive else config
         print(f"{name:34} {us[0]:7.1f} {us[1]:7.1f} {us[2]:9.1f} {total:7.1f} "
-              f"{period_us / total:6.2f}x {period_us / us[0]:13.2f}x", flush=True)
-    print("(each part alone, best of the repeats; RTF = control period / sum: what the loop "
-          "allows without its glue; plant-only: the floor with zero-work agents and no "
-          "telemetry)")
+              f"{period_us / total:6.2f}x {period_us / us[0]:13.2f}x {us[3]:7.1f} "
+              f"{us[4]:6.1f} {us[4] - total:6.1f}  {writer}", flush=True)
+    print("(each part alone, best of the repeats; telemetry: on the loop's thread; RTF = "
+          "control period / sum: what the loop allows without its glue; plant-only: the floor "
+          "with zero-work agents and no telemetry; wr cpu: the MCAP writer process's CPU "
+          "([telemetry] writer = process), on the other core; run: run_inproc's wall_s a "
+          "cycle (MCAP on), best of the repeats; glue = run - sum)")
 
 
 def loop_table(repeats: int, tmp: Path) -> None:
@@ -173,7 +203,15 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--parts", action="store_true", help="also where a cycle's time goes")
     ap.add_argument("--loop", action="store_true", help="also the loop-only table")
+    ap.add_argument("--writer", choices=("process", "inline"),
+                    help='what [telemetry] writer = "auto" takes (default: by the load)')
     args = ap.parse_args(argv)
+    if args.writer:
+        import apac.telemetry
+
+        apac.telemetry.writer_for_host = lambda: args.writer
+    print(f"load average {os.getloadavg()[0]:.2f} on {len(os.sched_getaffinity(0))} CPUs; "
+          f"writer: {args.writer or 'auto'}")
     with tempfile.TemporaryDirectory() as tmp:
         run_table(args.repeats, Path(tmp))
         if args.parts:
