@@ -29,6 +29,9 @@ class _Drive:
     def __init__(self) -> None:
         self.fault, self.command_value, self.command_cycle = 0, 0.5, 0
 
+    def accept(self, mode, value, t, cycle):
+        return True
+
 
 class _Agent:
     reference_position = 0.25
@@ -44,8 +47,10 @@ class _Plant:
         self.q, self.qdot, self.current = np.zeros(n), np.zeros(n), np.zeros(n)
         self.drives = [_Drive() for _ in range(n)]
 
+    t, cycle = 0.0, 0
+
     def apply_command(self, k, mode, value):
-        return True
+        return self.drives[k].accept(mode, value, self.t, self.cycle)
 
     def advance(self):
         return []
@@ -91,7 +96,7 @@ def loop_now(plant, agents, recorder, modes) -> None:
     exact = plant.measures_state
     advance = plant.advance
     isfinite = math.isfinite
-    cycle = _cycle_function(len(agents), plant.apply_command, recorder.record, modes,
+    cycle = _cycle_function(len(agents), plant, recorder.record, modes,
                             [a.step for a in agents], drives, agents)
     live, scheduled, every = None, {}, 500
     for c in range(CYCLES):

@@ -19,6 +19,8 @@ place. Index names below are the only place the layouts are defined.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 
@@ -212,6 +214,17 @@ def apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, ada
     # Gamma^' = |s| / rho                                                               (Eq. 18)
     state[S_SLIDING_GAIN] = sliding_gain + params[P_TC] * abs(s) / params[P_RHO]
     return out
+
+
+def step_entry_point() -> Any:
+    """``apac_step`` compiled for a read-only basis row, called without the dispatcher's type
+    matching (0.41 us a call instead of 0.71 us). It does not check its arguments' types: the
+    arrays must be C-contiguous float64 (``W`` 4 x beta, ``phi`` of length beta, ``params``
+    and ``state`` of ``N_PARAMS`` and ``N_STATE``), as :class:`~joint_agent.law.
+    APACJointController` keeps them and ``TimeBasis`` gives them; the scalars are converted
+    like Python floats (``float(x)``) and ``adapt`` like ``bool(x)``. (``overloads[...]
+    .entry_point`` is numba's, stable in 0.5x-0.6x.)"""
+    return apac_step.overloads[apac_step.signatures[0]].entry_point  # type: ignore[attr-defined]
 
 
 def new_params() -> np.ndarray:

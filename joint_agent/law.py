@@ -36,9 +36,10 @@ from contract.vocabulary import LIVE_GAINS, MODES
 
 from . import kernel
 from .basis import TimeBasis
-from .kernel import apac_step as _apac_step
 
 STATE_FORMAT_VERSION = 1
+
+_apac_step = kernel.step_entry_point()  # the compiled step of Eq. 15-32 (joint_agent/kernel.py)
 
 
 class ControllerError(InputError):

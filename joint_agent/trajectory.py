@@ -40,15 +40,17 @@ class CosineReference:
         self.offset_rad = float(offset_rad)
         self.phase_rad = float(phase_rad)
         self.period_s = 1.0 / self.frequency_hz
+        # the products of sample() that do not depend on t, evaluated once in its order
+        w = 2.0 * math.pi * self.frequency_hz
+        self._w, self._Aw, self._Aww = w, self.amplitude_rad * w, self.amplitude_rad * w * w
 
     def sample(self, t: float) -> tuple[float, float, float]:
-        """Desired position, velocity and acceleration at time ``t``."""
-        w = 2.0 * math.pi * self.frequency_hz
-        a = w * t + self.phase_rad
-        A = self.amplitude_rad
+        """Desired position, velocity and acceleration at time ``t``:
+        ``offset + A (1 - cos a)``, ``A w sin a``, ``A w^2 cos a`` with ``a = w t + phase``."""
+        a = self._w * t + self.phase_rad
         c = math.cos(a)
-        s = math.sin(a)
-        return self.offset_rad + A * (1.0 - c), A * w * s, A * w * w * c
+        return (self.offset_rad + self.amplitude_rad * (1.0 - c), self._Aw * math.sin(a),
+                self._Aww * c)
 
 
 class QuinticReference:
@@ -112,18 +114,21 @@ class PeriodicSplineReference:
             A[j, (j + 1) % n] += 1.0
             rhs[j] = 6.0 * (pts[(j + 1) % n] - 2.0 * pts[j] + pts[(j - 1) % n]) / (h * h)
         self._M = [float(m) for m in np.linalg.solve(A, rhs)]
+        # segment j's cubic y0 + x (c + x (b + x a)), its coefficients computed once each
+        self._segments = []
+        for j in range(n):
+            y0, y1 = pts[j], pts[(j + 1) % n]
+            m0, m1 = self._M[j], self._M[(j + 1) % n]
+            a = (m1 - m0) / (6.0 * h)
+            b = m0 / 2.0
+            c = (y1 - y0) / h - h * (2.0 * m0 + m1) / 6.0
+            self._segments.append((y0, a, b, c, 2.0 * b, 3.0 * a, 6.0 * a))
 
     def sample(self, t: float) -> tuple[float, float, float]:
         """Desired position, velocity and acceleration at time ``t``."""
-        n = len(self.points_rad)
         h = self._h
         tau = (t - self.start_time_s) % self.period_s
-        j = min(int(tau / h), n - 1)
+        j = min(int(tau / h), len(self._segments) - 1)
         x = tau - j * h
-        y0, y1 = self.points_rad[j], self.points_rad[(j + 1) % n]
-        m0, m1 = self._M[j], self._M[(j + 1) % n]
-        a = (m1 - m0) / (6.0 * h)
-        b = m0 / 2.0
-        c = (y1 - y0) / h - h * (2.0 * m0 + m1) / 6.0
-        return (y0 + x * (c + x * (b + x * a)), c + x * (2.0 * b + 3.0 * a * x),
-                2.0 * b + 6.0 * a * x)
+        y0, a, b, c, b2, a3, a6 = self._segments[j]
+        return y0 + x * (c + x * (b + x * a)), c + x * (b2 + a3 * x), b2 + a6 * x

@@ -102,7 +102,7 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     exact = plant.measures_state
     advance = plant.advance
     isfinite = math.isfinite
-    cycle = _cycle_function(len(agents), plant.apply_command, recorder.record, modes,
+    cycle = _cycle_function(len(agents), plant, recorder.record, modes,
                             [a.step for a in agents], drives, agents)
     diverged: str | None = None
     # wall_s: the loop and the MCAP telemetry up to its close (not the build before, nor the
@@ -173,33 +173,36 @@ def _apply_changes(live: Any, changes: list[tuple[int, str, float]], c: int,
         live.publish_values()
 
 
-def _cycle_function(n: int, apply: Callable, record: Callable, modes: list[str],
+def _cycle_function(n: int, plant: Any, record: Callable, modes: list[str],
                     steps: list[Callable], drives: list[Any], agents: list[Any]) -> Callable:
     """One cycle of the ``n`` joints' agents, unrolled over the joints (no list building or
     indexing loop a cycle): ``cycle(c, q, qdot, current, mq, mqdot, mcurrent)`` reads every
     drive's fault bits, steps each joint's core on what its drive reports and gives the drive
     its command (in joint order), records the cycle, and returns the fault bits.
 
-    The calls and their order are those of the loop written with lists (the same numbers)::
+    The calls and their order are those of the loop written with lists (the same numbers);
+    ``plant.apply_command(k, mode, value)`` is its drive's ``accept(mode, value, plant.t,
+    plant.cycle)``, called directly::
 
         fault = [d.fault for d in drives]
         for k in range(n):
-            apply(k, modes[k], steps[k](c, mq[k], mqdot[k], mcur[k], fault[k],
-                                        drives[k].command_cycle))
+            plant.apply_command(k, modes[k], steps[k](c, mq[k], mqdot[k], mcur[k], fault[k],
+                                                      drives[k].command_cycle))
         record(q, qdot, cur, [d.command_value for d in drives], fault, True,
                [a.reference_position for a in agents])
     """
     js = range(n)
     fault = "[" + ", ".join(f"d{k}.fault" for k in js) + "]"
-    lines = ["def cycle(c, q, qdot, cur, mq, mqdot, mcur):", f"    fault = {fault}"]
-    lines += [f"    apply({k}, m{k}, s{k}(c, mq[{k}], mqdot[{k}], mcur[{k}], fault[{k}], "
-              f"d{k}.command_cycle))" for k in js]
+    lines = ["def cycle(c, q, qdot, cur, mq, mqdot, mcur):", f"    fault = {fault}",
+             "    t, cy = plant.t, plant.cycle"]
+    lines += [f"    accept{k}(m{k}, s{k}(c, mq[{k}], mqdot[{k}], mcur[{k}], fault[{k}], "
+              f"d{k}.command_cycle), t, cy)" for k in js]
     lines += ["    record(q, qdot, cur, [" + ", ".join(f"d{k}.command_value" for k in js)
               + "], fault, True, [" + ", ".join(f"a{k}.reference_position" for k in js) + "])",
               "    return fault"]
-    scope: dict[str, Any] = {"apply": apply, "record": record}
+    scope: dict[str, Any] = {"plant": plant, "record": record}
     for k in js:
         scope.update({f"m{k}": modes[k], f"s{k}": steps[k], f"d{k}": drives[k],
-                      f"a{k}": agents[k]})
+                      f"a{k}": agents[k], f"accept{k}": drives[k].accept})
     exec(compile("\n".join(lines), f"<apac.run.inproc cycle of {n} joints>", "exec"), scope)
     return scope["cycle"]
