@@ -151,8 +151,8 @@ class TelemetryConfig:
                           doc="the in-process run's MCAP encoding: process, a forked writer "
                               "process handed the rows through shared memory (the loop only "
                               "stores them; the other core encodes); inline, the loop's "
-                              "thread; auto: process if a CPU is free (>= 2 CPUs, 1-min load "
-                              "average < CPUs - 0.5), else inline. The same file, byte for "
+                              "thread; auto: process if this process may run on >= 2 CPUs, "
+                              "else inline. The same file, byte for "
                               "byte. The distributed plant writes inline")
 
 

@@ -464,20 +464,19 @@ whichever."""
 
 
 def writer_for_host() -> str:
-    """``process`` when a CPU is free for the writer process (at least 2 this process may
-    run on, and a 1-minute load average, this process's included, below their count less
-    half a CPU), else ``inline``.
+    """``process`` when this process may run on at least 2 CPUs, else ``inline``.
 
     Measured on 2 cores (issue 14): with the other core free, a writer process takes the
-    encoding (8 us a two-link cycle) off the loop; with it taken, the two processes share
-    one core and the process writer is slower than inline (a few %)."""
+    encoding (8 us a two-link cycle, 20 us a biped cycle) off the loop: the biped's 4 s run
+    in 0.67 s instead of 0.84-0.90 s; with the other core taken, the two processes share it
+    and the process writer is a few % slower than inline. A choice by the load average
+    (tried first) flipped from run to run: the 1-minute average still counts the last run."""
     try:
         cpus = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         cpus = os.cpu_count() or 1
-    if cpus < 2:
-        return "inline"
-    return "process" if os.getloadavg()[0] < cpus - 0.5 else "inline"
+    return "process" if cpus >= 2 else "inline"
+
 
 WRITER_TIMEOUT_S = 30.0
 """The longest a recorder waits for its writer process to report (a block written, the file

@@ -311,12 +311,10 @@ def test_auto_takes_a_writer_process_when_a_cpu_is_free(tmp_path, monkeypatch):
 
     from apac.telemetry import writer_for_host
 
-    cases = [({0, 1}, 0.4, "process"), ({0, 1}, 1.4, "process"), ({0, 1}, 1.6, "inline"),
-             ({0}, 0.0, "inline"), ({0, 1, 2, 3}, 3.2, "process")]
-    for cpus, load, want in cases:
+    cases = [({0, 1}, "process"), ({0}, "inline"), ({0, 1, 2, 3}, "process")]
+    for cpus, want in cases:
         monkeypatch.setattr(os, "sched_getaffinity", lambda _pid, c=cpus: c)
-        monkeypatch.setattr(os, "getloadavg", lambda la=load: (la, la, la))
-        assert writer_for_host() == want, (cpus, load)
+        assert writer_for_host() == want, cpus
         rec = _recorder(tmp_path / "auto.mcap", "auto", 10)
         assert rec.writer == want
         rec.close()
