@@ -108,36 +108,29 @@ def torque(W):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _next_stage(W, a, a_row, v_row, from_row, step):  # pragma: no cover - compiled
+    # keep a_k; v_{k+1} = v + step a_k at q + step v_k (the next stage's q, q', q'/v_eps)
+    inv = W[INV_V, 0]
+    for j in range(W.shape[1]):
+        W[a_row, j] = a[j]
+        w = W[V, j] + step * a[j]
+        W[v_row, j] = w
+        W[QS, j] = W[Q, j] + step * W[from_row, j]
+        W[VS, j] = w
+        W[XS, j] = w * inv
+
+
+@numba.njit(cache=True)
 def stage(W, a, phase):  # pragma: no cover - compiled
     """After stage ``phase``'s ``aba`` (accelerations ``a``): the next stage's arguments
     (phases 1-3), or (4, a step that is not the period's last) the end of the RK4 step, its
     second electrical half step, the next step's first half step and stage 1."""
-    n = W.shape[1]
-    h, h2, inv = W[H, 0], W[H2, 0], W[INV_V, 0]
     if phase == 1:  # v2 = v + h/2 a1 at q + h/2 v
-        for j in range(n):
-            W[A1, j] = a[j]
-            w = W[V, j] + h2 * a[j]
-            W[V2, j] = w
-            W[QS, j] = W[Q, j] + h2 * W[V, j]
-            W[VS, j] = w
-            W[XS, j] = w * inv
+        _next_stage(W, a, A1, V2, V, W[H2, 0])
     elif phase == 2:  # v3 = v + h/2 a2 at q + h/2 v2
-        for j in range(n):
-            W[A2, j] = a[j]
-            w = W[V, j] + h2 * a[j]
-            W[V3, j] = w
-            W[QS, j] = W[Q, j] + h2 * W[V2, j]
-            W[VS, j] = w
-            W[XS, j] = w * inv
+        _next_stage(W, a, A2, V3, V2, W[H2, 0])
     elif phase == 3:  # v4 = v + h a3 at q + h v3
-        for j in range(n):
-            W[A3, j] = a[j]
-            w = W[V, j] + h * a[j]
-            W[V4, j] = w
-            W[QS, j] = W[Q, j] + h * W[V3, j]
-            W[VS, j] = w
-            W[XS, j] = w * inv
+        _next_stage(W, a, A3, V4, V3, W[H, 0])
     else:
         _step_end(W, a)
         _step_begin(W)
