@@ -14,7 +14,7 @@ depends on the CPU's kernel. ``law_test.py`` checks the kernel to the bit agains
 transcription of that arithmetic, and against the numpy law of before (relative 1e-9).
 
 The kernel is I/O-free: it reads the gains from ``params`` and updates ``W`` and ``state`` in
-place. Index names below are the only place the layouts are defined.
+place, at the indices ``joint_agent.kernel_layout`` defines.
 """
 
 from __future__ import annotations
@@ -22,46 +22,42 @@ from __future__ import annotations
 from typing import Any
 
 import numba
-import numpy as np
 
-# -- layout of ``params`` (float64): gains and constants of one joint ---------------------------
-P_LAMBDA = 0  # slope of s = e' + Lambda e
-P_K = 1  # feedback gain on s (Eq. 15)
-P_BOUNDARY = 2  # boundary layer b of sat(s / b); 0: sgn(s)
-P_MODE = 3  # 0 torque, 1 current, 2 voltage
-P_H_KNOWN = 4  # 1: the torque constant is known (not adapted)
-P_STEP_D = 5  # Tc Q_D, Tc Q_C, Tc Q_Delta, Tc Q_u: forward-Euler steps of Eq. 18 / 32
-P_STEP_C = 6
-P_STEP_DELTA = 7
-P_STEP_U = 8
-P_LEAK = 9  # 1 - Tc sigma (sigma-modification)
-P_SIGMA = 10
-P_WEIGHT_BOUND = 11  # |w| projection bound (0: off)
-P_D_MIN = 12  # projection d_min <= w^_D.phi <= d_max (0: off)
-P_D_MAX = 13
-P_TC = 14  # control period
-P_Q_H = 15  # adaptation gain of h^ (Eq. 25)
-P_H_LEAK = 16  # leakage of h^ toward h^(0)
-P_H_MIN = 17  # projection interval of h^
-P_H_MAX = 18
-P_H0 = 19  # h^(0)
-P_RHO = 20  # Gamma^' = |s| / rho
-P_EQ32 = 21  # -1: Eq. 32 as derived, +1: as printed
-P_K_V = 22  # current-error gain (Eq. 31)
-P_FREEZE = 23  # 1: freeze the adaptation at the command limit
-P_FREEZE_LIMIT = 24  # that limit
-N_PARAMS = 25
-
-MODE_CODES = {"torque": 0.0, "current": 1.0, "voltage": 2.0}
-
-# -- layout of ``state`` (float64): the adaptive scalars and what the step reports ---------------
-S_SLIDING_GAIN = 0  # Gamma^
-S_TORQUE_CONSTANT = 1  # h^
-S_SLIDING_VARIABLE = 2  # s of the last step
-S_DESIRED_TORQUE = 3  # tau_d of the last step
-S_FROZEN = 4  # adaptation steps skipped at the command limit
-N_STATE = 5
-
+from .kernel_layout import (  # noqa: F401 - the layout the kernel reads
+    MODE_CODES,
+    N_PARAMS,
+    N_STATE,
+    P_BOUNDARY,
+    P_D_MAX,
+    P_D_MIN,
+    P_EQ32,
+    P_FREEZE,
+    P_FREEZE_LIMIT,
+    P_H0,
+    P_H_KNOWN,
+    P_H_LEAK,
+    P_H_MAX,
+    P_H_MIN,
+    P_K,
+    P_K_V,
+    P_LAMBDA,
+    P_LEAK,
+    P_MODE,
+    P_Q_H,
+    P_RHO,
+    P_SIGMA,
+    P_STEP_C,
+    P_STEP_D,
+    P_STEP_DELTA,
+    P_STEP_U,
+    P_TC,
+    P_WEIGHT_BOUND,
+    S_DESIRED_TORQUE,
+    S_FROZEN,
+    S_SLIDING_GAIN,
+    S_SLIDING_VARIABLE,
+    S_TORQUE_CONSTANT,
+)
 
 _f8 = numba.float64
 _matrix = numba.types.Array(_f8, 2, "C")
@@ -225,13 +221,3 @@ def step_entry_point() -> Any:
     like Python floats (``float(x)``) and ``adapt`` like ``bool(x)``. (``overloads[...]
     .entry_point`` is numba's, stable in 0.5x-0.6x.)"""
     return apac_step.overloads[apac_step.signatures[0]].entry_point  # type: ignore[attr-defined]
-
-
-def new_params() -> np.ndarray:
-    """A zeroed ``params`` vector (layout ``P_*``)."""
-    return np.zeros(N_PARAMS)
-
-
-def new_state() -> np.ndarray:
-    """A zeroed ``state`` vector (layout ``S_*``)."""
-    return np.zeros(N_STATE)

@@ -34,12 +34,24 @@ from contract.errors import InputError
 from contract.settings import setting
 from contract.vocabulary import LIVE_GAINS, MODES
 
-from . import kernel
+from . import kernel_layout as layout
 from .basis import TimeBasis
 
 STATE_FORMAT_VERSION = 1
 
-_apac_step = kernel.step_entry_point()  # the compiled step of Eq. 15-32 (joint_agent/kernel.py)
+_compiled_step: Any = None  # joint_agent.kernel's entry point, loaded by the first controller
+
+
+def _apac_step() -> Any:
+    """The compiled step of Eq. 15-32 (``joint_agent.kernel``): numba is imported, and the
+    kernel compiled or loaded from its cache, when the first controller is built (before any
+    run's loop), not when a config that names the gains is read."""
+    global _compiled_step
+    if _compiled_step is None:
+        from .kernel import step_entry_point
+
+        _compiled_step = step_entry_point()
+    return _compiled_step
 
 
 class ControllerError(InputError):
@@ -249,14 +261,15 @@ class APACJointController:
         self._freeze_limit = (command_limit if gains.freeze_on_saturation and command_limit
                               else None)
         # the compiled step (joint_agent.kernel) reads the gains from one vector
-        self._params = kernel.new_params()
-        self._state = kernel.new_state()
+        self._params = layout.new_params()
+        self._state = layout.new_state()
+        self._step = _apac_step()
         self._fill_params()
         self.torque_constant_estimate = h0
 
     def _fill_params(self) -> None:
-        """Write the gains into the kernel's ``params`` vector (layout ``kernel.P_*``)."""
-        g, p, K = self.gains, self._params, kernel
+        """Write the gains into the kernel's ``params`` vector (layout ``kernel_layout.P_*``)."""
+        g, p, K = self.gains, self._params, layout
         p[K.P_LAMBDA], p[K.P_K], p[K.P_BOUNDARY] = g.Lambda, g.K, g.boundary_layer
         p[K.P_MODE] = K.MODE_CODES[self.mode]
         p[K.P_H_KNOWN] = 1.0 if self.torque_constant_known else 0.0
@@ -273,47 +286,47 @@ class APACJointController:
     @property
     def sliding_gain(self) -> float:
         """``Gamma^``, the adaptive sliding gain (Eq. 18)."""
-        return float(self._state[kernel.S_SLIDING_GAIN])
+        return float(self._state[layout.S_SLIDING_GAIN])
 
     @sliding_gain.setter
     def sliding_gain(self, value: float) -> None:
-        self._state[kernel.S_SLIDING_GAIN] = value
+        self._state[layout.S_SLIDING_GAIN] = value
 
     @property
     def torque_constant_estimate(self) -> float:
         """``h^``, the estimate of ``h_kk = N K_t`` (Eq. 25; the known value when known)."""
-        return float(self._state[kernel.S_TORQUE_CONSTANT])
+        return float(self._state[layout.S_TORQUE_CONSTANT])
 
     @torque_constant_estimate.setter
     def torque_constant_estimate(self, value: float) -> None:
-        self._state[kernel.S_TORQUE_CONSTANT] = value
+        self._state[layout.S_TORQUE_CONSTANT] = value
 
     @property
     def last_sliding_variable(self) -> float:
         """``s`` of the last :meth:`command` (Eq. 15)."""
-        return float(self._state[kernel.S_SLIDING_VARIABLE])
+        return float(self._state[layout.S_SLIDING_VARIABLE])
 
     @last_sliding_variable.setter
     def last_sliding_variable(self, value: float) -> None:
-        self._state[kernel.S_SLIDING_VARIABLE] = value
+        self._state[layout.S_SLIDING_VARIABLE] = value
 
     @property
     def last_desired_torque(self) -> float:
         """``tau_d`` of the last :meth:`command` (Eq. 15)."""
-        return float(self._state[kernel.S_DESIRED_TORQUE])
+        return float(self._state[layout.S_DESIRED_TORQUE])
 
     @last_desired_torque.setter
     def last_desired_torque(self, value: float) -> None:
-        self._state[kernel.S_DESIRED_TORQUE] = value
+        self._state[layout.S_DESIRED_TORQUE] = value
 
     @property
     def frozen_cycles(self) -> int:
         """Adaptation steps skipped at the command limit (``freeze_on_saturation``)."""
-        return int(self._state[kernel.S_FROZEN])
+        return int(self._state[layout.S_FROZEN])
 
     @frozen_cycles.setter
     def frozen_cycles(self, value: int) -> None:
-        self._state[kernel.S_FROZEN] = value
+        self._state[layout.S_FROZEN] = value
 
     # -- the law ---------------------------------------------------------------------------
     def command(self, t: float, q: float, qdot: float, q_d: float, qdot_d: float,
@@ -344,7 +357,7 @@ class APACJointController:
                 raise ControllerError("current: voltage mode needs the measured current")
             current = 0.0  # not read in torque and current mode
         # Eq. 15, 18, 24, 25, 31, 32 in one compiled call (joint_agent/kernel.py)
-        return _apac_step(self._W, self.basis(t), self._params, self._state, q, qdot, q_d,
+        return self._step(self._W, self.basis(t), self._params, self._state, q, qdot, q_d,
                           qdot_d, qddot_d, current, adapt)
 
     def set_gains(self, **changes: float) -> APACGains:
