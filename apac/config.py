@@ -205,7 +205,7 @@ class TransportConfig:
     realtime_deadline_fraction: float = like(LoopOptions, "realtime_deadline_fraction")
     realtime_pause_s: float = like(LoopOptions, "realtime_pause_s")
     on_missing: str = like(LoopOptions, "on_missing")
-    pin_cpus: bool = setting(False, doc="plant on CPU 0, agent k on CPU k mod ncpu")
+    pin_cpus: bool = setting(False, doc="plant on CPU 0, agent k on CPU (k+1) mod ncpu")
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     can: CanSettings = field(default_factory=CanSettings)
     faults: FaultsConfig = field(default_factory=FaultsConfig)

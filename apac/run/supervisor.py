@@ -93,13 +93,15 @@ class Supervisor:
 
 
 def cpu_split(pin: bool, n_agents: int) -> tuple[set[int] | None, list[set[int] | None]]:
-    """``transport.pin_cpus``: the plant on the first CPU, agent k on CPU ``k mod ncpu`` (the
-    first agent shares the plant's CPU; a wake-up across CPUs costs more than sharing one:
+    """``transport.pin_cpus``: the plant on the first CPU, agent k on CPU ``(k + 1) mod
+    ncpu``. The plant publishes the states in joint order, so the first agents woken run on
+    the other CPUs while it is still publishing, and the agent of the last state shares the
+    plant's CPU, free by then (a wake-up across CPUs costs more than sharing one:
     ``docs/zenoh.md`` has the measurements). Returns the plant's CPU set and one per agent."""
     cpus = sorted(os.sched_getaffinity(0))
     if not pin or len(cpus) < 2:
         return None, [None] * n_agents
-    return {cpus[0]}, [{cpus[k % len(cpus)]} for k in range(n_agents)]
+    return {cpus[0]}, [{cpus[(k + 1) % len(cpus)]} for k in range(n_agents)]
 
 
 def _read_ready_line(proc: subprocess.Popen, timeout_s: float) -> str:
