@@ -4,10 +4,12 @@ Measures, on this machine:
 
 1. the raw Zenoh ping-pong round trip between two processes (``benchmarks/zenoh_pingpong.py``);
 2. the floor of a lockstep cycle: the same fan-out to 2 and 6 echo processes that do no work
-   (``benchmarks/zenoh_fanout.py``), unpinned and pinned over the CPUs with Zenoh's low-latency
-   transport (the best layout found);
+   (``benchmarks/zenoh_fanout.py``), in three layouts: as the scheduler places them, with
+   Zenoh's low-latency transport, and pinned (``--spread``: the plant on the first CPU, echo
+   k on CPU (k+1) mod ncpu, the layout of ``transport.pin_cpus``);
 3. the lockstep cycle latency (plant publishes every joint's state -> every agent's command is
-   in) of ``apac run --transport zenoh`` with 2 agents (two-link) and 6 agents (biped);
+   in) of ``apac run --transport zenoh`` with 2 agents (two-link) and 6 agents (biped), in the
+   same three layouts (the config with ``low_latency`` or ``pin_cpus`` set);
 
 and prints p50 / p99 of each with its ratio to the round trip, then one table: every lockstep
 run against the floor measured just before it (the ratios of issue 14, goals 1.2x / 1.3x for
@@ -42,6 +44,20 @@ def low_latency_copy(config: Path, tmp: Path) -> Path:
         (tmp / urdf.name).write_text(urdf.read_text())
     p = tmp / (config.stem + "_lowlatency.toml")
     p.write_text(config.read_text() + "\n[transport.zenoh]\nlow_latency = true\n")
+    return p
+
+
+def pinned_copy(config: Path, tmp: Path) -> Path:
+    """The same config with ``[transport] pin_cpus = true`` (URDFs copied along)."""
+    for urdf in config.parent.glob("*.urdf"):
+        (tmp / urdf.name).write_text(urdf.read_text())
+    text = config.read_text()
+    if "\n[transport]\n" in text:
+        text = text.replace("\n[transport]\n", "\n[transport]\npin_cpus = true\n", 1)
+    else:
+        text += "\n[transport]\npin_cpus = true\n"
+    p = tmp / (config.stem + "_pinned.toml")
+    p.write_text(text)
     return p
 
 
@@ -90,13 +106,16 @@ def main(argv=None):
                  (2, "two_link, low_latency", low_latency_copy(two, Path(tmp)),
                   {"low_latency": True}, 1.2),
                  (6, "biped6, low_latency", low_latency_copy(biped, Path(tmp)),
-                  {"low_latency": True}, 1.3)]
+                  {"low_latency": True}, 1.3),
+                 (2, "two_link, pinned", pinned_copy(two, Path(tmp)), {"spread": True}, 1.2),
+                 (6, "biped6, pinned", pinned_copy(biped, Path(tmp)), {"spread": True}, 1.3)]
         for rep in range(args.repeats):
             for n, name, cfg, kw, goal in cases:
                 f = measure_fanout(n, 3000, **kw)
                 own = (f" (echo's own time p50 {f['echo_own_p50_us']:.1f} us)"
                        if "echo_own_p50_us" in f else "")
-                flabel = f"floor: fan-out to {n} echoes" + (", low_latency" if kw else "")
+                flabel = f"floor: fan-out to {n} echoes" + "".join(
+                    f", {k.replace('spread', 'pinned')}" for k in kw)
                 print(f"{flabel:40} "
                       f"{f['p50_us']:8.0f} {f['p99_us']:8.0f} {f['p50_us'] / base:8.2f} "
                       f"{f['p99_us'] / base:8.2f}{own}", flush=True)

@@ -15,7 +15,8 @@ Usage::
     python benchmarks/zenoh_fanout.py --n 6 --spread --low-latency --work-us 10
     python benchmarks/zenoh_fanout.py --n 2 --spread --rate 1000 --cycles 10000   # real time
 
-``--spread`` pins the plant to the first CPU and echo k to CPU k mod ncpu; ``--work-us``
+``--spread`` pins the plant to the first CPU and echo k to CPU (k+1) mod ncpu (the layout
+of ``transport.pin_cpus``: ``apac.run.supervisor.cpu_split``); ``--work-us``
 makes each echo spin that long before answering (a stand-in for the control law).
 """
 
@@ -39,6 +40,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from apac.run.supervisor import cpu_split  # noqa: E402
 from benchmarks.zenoh_pingpong import _percentile  # noqa: E402
 from bus.zenoh.session import (  # noqa: E402
     endpoint,
@@ -104,8 +106,9 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
     cycles, warmup : int
         Measured cycles, and cycles done first and discarded.
     spread : bool
-        Pin this process to the first CPU and echo k to CPU ``k mod ncpu`` (the pinning is
-        applied to the calling process for the duration of the call, then restored).
+        Pin this process to the first CPU and echo k to CPU ``(k + 1) mod ncpu``, the layout
+        of ``transport.pin_cpus`` (``apac.run.supervisor.cpu_split``; the pinning is applied
+        to the calling process for the duration of the call, then restored).
     low_latency : bool
         Zenoh's ``transport/unicast/lowlatency`` on every session.
     work_us : float
@@ -123,10 +126,10 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         ``n``, ``p50_us``, ``p99_us``, ``max_us``, ``cycles`` and the settings; paced:
         ``deadline_misses`` and ``overruns`` too.
     """
-    cpus = sorted(os.sched_getaffinity(0))
     saved = os.sched_getaffinity(0)
-    if spread:
-        os.sched_setaffinity(0, {cpus[0]})
+    plant_cpus, echo_cpus = cpu_split(spread, n)
+    if plant_cpus:
+        os.sched_setaffinity(0, plant_cpus)
     ep = endpoint(free_tcp_port())
     session = zenoh.open(zenoh_config("peer", listen=[ep], low_latency=low_latency))
     procs: list[subprocess.Popen] = []
@@ -169,12 +172,12 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         own_dir = tempfile.mkdtemp(prefix="fanout-own-")
         own_files = [str(Path(own_dir) / f"echo{k}.json") for k in range(n)]
         for k in range(n):
-            cpu = {cpus[k % len(cpus)]}
+            cpu = echo_cpus[k]
             procs.append(subprocess.Popen(
                 [sys.executable, str(Path(__file__).resolve()), "--echo", ep, str(k),
                  "1" if low_latency else "0", str(work_us), str(timeout_s), own_files[k]],
                 cwd=REPO,
-                preexec_fn=(lambda cpu=cpu: os.sched_setaffinity(0, cpu)) if spread else None))
+                preexec_fn=(lambda cpu=cpu: os.sched_setaffinity(0, cpu)) if cpu else None))
         deadline = time.monotonic() + timeout_s
         for p in pubs:
             if not wait_for_matching(p, timeout=max(0.1, deadline - time.monotonic())):
