@@ -274,11 +274,19 @@ def _reannounce(handler: StateHandler, next_s: float) -> float:
     return now + WAITED_FOR_S
 
 
+STOP_STRAGGLERS = 1
+"""States the plant may still have had in flight when it sent its stop (the bus thread can
+publish the next cycle while the main thread stops the run): after a stop, only more new
+states than this mean that the states go on."""
+
+
 def _states_go_on(port: AgentPort, stats: AgentStats, window_s: float,
                   rearm: Callable[[], None]) -> bool:
-    """After a stop: whether a state newer than the last one arrives within ``window_s``
-    (the bus thread keeps stepping the law meanwhile; control events are consumed)."""
-    seen = stats.last_cycle
+    """After a stop: whether more than :data:`STOP_STRAGGLERS` states newer than the last
+    one arrive within ``window_s`` (the bus thread keeps stepping the law meanwhile; control
+    events are consumed). A plant that stopped sends none, or one already in flight; one
+    that runs on (the stop was not its own) sends one a cycle."""
+    seen = stats.last_cycle + STOP_STRAGGLERS
     deadline = time.monotonic() + window_s
     while time.monotonic() < deadline:
         if stats.last_cycle > seen:

@@ -468,40 +468,45 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
         run.begin(0)
     tolerate = opts.on_missing == "hold"
     feed = _ProgressFeed(progress, recorder)
-    c_seen = -1
-    while True:
-        done_some.wait(min(opts.cycle_timeout_s, 0.1))
-        done_some.clear()
-        progressed = run.c != c_seen  # a cycle was done since the last look
-        c_seen = run.c
-        feed()
-        if errors:
-            raise errors[0]
-        if recorder.pending() >= recorder.flush_cycles:
-            recorder.flush()
-        with lock:
-            if run.finished:
-                break
-            if should_stop():
-                stop_requested[0] = True
-                break
-            if progressed:
-                continue
-            waited = time.perf_counter() - run.t_sent
-            if waited >= opts.agent_timeout_s:
-                run.wait_for_rejoin(waited)
-            if waited < opts.cycle_timeout_s:
-                continue
-            if not tolerate:
-                if waited < opts.cycle_timeout_s + opts.rejoin_grace_s:
-                    continue  # the grace: a paused or restarted agent may still answer
-                raise PlantRunError(f"lockstep: no command from agent(s) {run.missing_text()} "
-                                    f"for cycle {run.c} within {opts.cycle_timeout_s:g} s and "
-                                    f"the rejoin grace of {opts.rejoin_grace_s:g} s "
-                                    f"(on_missing abort)")
-            advance(False)  # hold the missing commands
-        if errors:
-            raise errors[0]
+    try:
+        c_seen = -1
+        while True:
+            done_some.wait(min(opts.cycle_timeout_s, 0.1))
+            done_some.clear()
+            progressed = run.c != c_seen  # a cycle was done since the last look
+            c_seen = run.c
+            feed()
+            if errors:
+                raise errors[0]
+            if recorder.pending() >= recorder.flush_cycles:
+                recorder.flush()
+            with lock:
+                if run.finished:
+                    break
+                if should_stop():
+                    stop_requested[0] = True
+                    break
+                if progressed:
+                    continue
+                waited = time.perf_counter() - run.t_sent
+                if waited >= opts.agent_timeout_s:
+                    run.wait_for_rejoin(waited)
+                if waited < opts.cycle_timeout_s:
+                    continue
+                if not tolerate:
+                    if waited < opts.cycle_timeout_s + opts.rejoin_grace_s:
+                        continue  # the grace: a paused or restarted agent may still answer
+                    raise PlantRunError(f"lockstep: no command from agent(s) {run.missing_text()} "
+                                        f"for cycle {run.c} within {opts.cycle_timeout_s:g} s and "
+                                        f"the rejoin grace of {opts.rejoin_grace_s:g} s "
+                                        f"(on_missing abort)")
+                advance(False)  # hold the missing commands
+            if errors:
+                raise errors[0]
+    finally:
+        with lock:  # however this thread leaves (a telemetry write that failed, ...), the
+            stop_requested[0] = True  # bus thread begins no cycle after it: no state
+            # follows the stop the caller sends
 
 
 def _realtime(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptions,
