@@ -60,19 +60,15 @@ from .kernel_layout import (  # noqa: F401 - the layout the kernel reads
 )
 
 _f8 = numba.float64
-_matrix = numba.types.Array(_f8, 2, "C")
 _vector = numba.types.Array(_f8, 1, "C")
-_basis_row = numba.types.Array(_f8, 1, "C", readonly=True)  # a precomputed block's row
+# phi typed read-only: a precomputed block's row is; a fresh basis vector passes as well
+_SIGNATURE = _f8(numba.types.Array(_f8, 2, "C"), numba.types.Array(_f8, 1, "C", readonly=True),
+                 _vector, _vector, _f8, _f8, _f8, _f8, _f8, _f8, numba.types.boolean)
 
 
-def _signature(phi_type):
-    return _f8(_matrix, phi_type, _vector, _vector, _f8, _f8, _f8, _f8, _f8, _f8,
-               numba.types.boolean)
-
-
-# compiled (or loaded from numba's cache) at import, for a precomputed basis row and for a
-# fresh basis vector: never inside a run's first cycle (the load makes some 50,000 objects)
-@numba.njit([_signature(_basis_row), _signature(_vector)], cache=True, nogil=True)
+# compiled (or loaded from numba's cache) when this module is imported, i.e. when the first
+# controller is built: never inside a run's first cycle (the load makes some 50,000 objects)
+@numba.njit([_SIGNATURE], cache=True, nogil=True)
 def apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, adapt):
     """One control period of APAC: the command, then the adaptation step (in place).
 
@@ -220,4 +216,4 @@ def step_entry_point() -> Any:
     APACJointController` keeps them and ``TimeBasis`` gives them; the scalars are converted
     like Python floats (``float(x)``) and ``adapt`` like ``bool(x)``. (``overloads[...]
     .entry_point`` is numba's, stable in 0.5x-0.6x.)"""
-    return apac_step.overloads[apac_step.signatures[0]].entry_point  # type: ignore[attr-defined]
+    return apac_step.overloads[_SIGNATURE.args].entry_point  # type: ignore[attr-defined]

@@ -54,6 +54,20 @@ def _apac_step() -> Any:
     return _compiled_step
 
 
+class _StateScalar:
+    """One scalar of a controller's kernel state vector (``_state[index]``, layout
+    ``kernel_layout.S_*``) read and written as an attribute, converted by ``kind``."""
+
+    def __init__(self, index: int, kind: type, doc: str) -> None:
+        self.index, self.kind, self.__doc__ = index, kind, doc
+
+    def __get__(self, obj: Any, owner: Any = None) -> Any:
+        return self if obj is None else self.kind(obj._state[self.index])
+
+    def __set__(self, obj: Any, value: float) -> None:
+        obj._state[self.index] = value
+
+
 class ControllerError(InputError):
     """A controller parameter or restored state is invalid (one-line message)."""
 
@@ -283,50 +297,18 @@ class APACJointController:
         p[K.P_FREEZE_LIMIT] = 0.0 if self._freeze_limit is None else self._freeze_limit
 
     # -- the adaptive scalars and what the last step reports (views of the kernel's state) ----
-    @property
-    def sliding_gain(self) -> float:
-        """``Gamma^``, the adaptive sliding gain (Eq. 18)."""
-        return float(self._state[layout.S_SLIDING_GAIN])
-
-    @sliding_gain.setter
-    def sliding_gain(self, value: float) -> None:
-        self._state[layout.S_SLIDING_GAIN] = value
-
-    @property
-    def torque_constant_estimate(self) -> float:
-        """``h^``, the estimate of ``h_kk = N K_t`` (Eq. 25; the known value when known)."""
-        return float(self._state[layout.S_TORQUE_CONSTANT])
-
-    @torque_constant_estimate.setter
-    def torque_constant_estimate(self, value: float) -> None:
-        self._state[layout.S_TORQUE_CONSTANT] = value
-
-    @property
-    def last_sliding_variable(self) -> float:
-        """``s`` of the last :meth:`command` (Eq. 15)."""
-        return float(self._state[layout.S_SLIDING_VARIABLE])
-
-    @last_sliding_variable.setter
-    def last_sliding_variable(self, value: float) -> None:
-        self._state[layout.S_SLIDING_VARIABLE] = value
-
-    @property
-    def last_desired_torque(self) -> float:
-        """``tau_d`` of the last :meth:`command` (Eq. 15)."""
-        return float(self._state[layout.S_DESIRED_TORQUE])
-
-    @last_desired_torque.setter
-    def last_desired_torque(self, value: float) -> None:
-        self._state[layout.S_DESIRED_TORQUE] = value
-
-    @property
-    def frozen_cycles(self) -> int:
-        """Adaptation steps skipped at the command limit (``freeze_on_saturation``)."""
-        return int(self._state[layout.S_FROZEN])
-
-    @frozen_cycles.setter
-    def frozen_cycles(self, value: int) -> None:
-        self._state[layout.S_FROZEN] = value
+    sliding_gain = _StateScalar(layout.S_SLIDING_GAIN, float,
+                                "``Gamma^``, the adaptive sliding gain (Eq. 18).")
+    torque_constant_estimate = _StateScalar(
+        layout.S_TORQUE_CONSTANT, float,
+        "``h^``, the estimate of ``h_kk = N K_t`` (Eq. 25; the known value when known).")
+    last_sliding_variable = _StateScalar(layout.S_SLIDING_VARIABLE, float,
+                                         "``s`` of the last :meth:`command` (Eq. 15).")
+    last_desired_torque = _StateScalar(layout.S_DESIRED_TORQUE, float,
+                                       "``tau_d`` of the last :meth:`command` (Eq. 15).")
+    frozen_cycles = _StateScalar(
+        layout.S_FROZEN, int,
+        "Adaptation steps skipped at the command limit (``freeze_on_saturation``).")
 
     # -- the law ---------------------------------------------------------------------------
     def command(self, t: float, q: float, qdot: float, q_d: float, qdot_d: float,
