@@ -29,18 +29,21 @@ import subprocess  # noqa: E402
 
 from apac.build import build_agent_core, build_drives  # noqa: E402
 from apac.config import load_config  # noqa: E402
-from contract.messages import CommandMsg, StateMsg  # noqa: E402
+from contract.messages import CommandMsg, StateMsg, command_payload  # noqa: E402
 from joint_agent.agent import AgentStats, StateHandler  # noqa: E402
 
 
 class _EncodingPort:
-    """send_command encodes the command, as the Zenoh port does before its put."""
+    """send_command(_fields) encodes the command, as the Zenoh port does before its put."""
 
     def __init__(self) -> None:
         self.last = b""
 
     def send_command(self, msg: CommandMsg) -> None:
         self.last = msg.encode()
+
+    def send_command_fields(self, cycle: int, mode: str, value: float) -> None:
+        self.last = command_payload(cycle, mode, value)
 
 
 _SUBSCRIBER = """
@@ -73,12 +76,13 @@ class _ZenohPort:
         self.child.stdout.readline()
         time.sleep(1.0)  # the subscriber's interest reaches this session
         self.send_command = self.port.send_command
+        self.send_command_fields = self.port.send_command_fields
 
     def bare_put_us(self, n: int = 5000) -> float:
         """p50 of a bare put of a command's bytes (with the token) on the same publisher: the
         floor under the agent's work with the put (the bus's own cost on this host)."""
         data = CommandMsg(0, "torque", 1.0).encode()
-        pub, token, clock = self.port._cmd_pub, self.port.token, time.perf_counter_ns
+        pub, token, clock = self.port._cmd_pub, self.port._attachment, time.perf_counter_ns
         times = []
         for _ in range(n):
             t = clock()

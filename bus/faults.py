@@ -92,6 +92,10 @@ class FaultInjectingPlantPort:
             return
         self._port.publish_state(k, msg)
 
+    def publish_state_fields(self, k: int, *fields: Any) -> None:
+        # defined here, not left to __getattr__: the losses apply to this path too
+        self.publish_state(k, StateMsg(*fields))
+
     def on_command(self, handler: CommandHandler | None) -> None:
         if handler is None:
             self._port.on_command(None)

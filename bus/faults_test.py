@@ -54,3 +54,21 @@ def test_commands_are_delayed_by_delay_plus_jitter_in_order_of_due_time():
     assert min(lags) >= 0.02 and max(lags) < 0.02 + 0.01 + 0.05
     assert [t for t, _ in arrived] == sorted(t for t, _ in arrived)
     assert port.metrics_extra()["injection"]["delay_s"] == 0.02
+
+
+def test_states_sent_from_fields_are_dropped_too():
+    """The plant publishes from fields when its port can (``publish_state_fields``): the
+    wrapper must not hand that path through to the real port, past its losses."""
+
+    class _FieldsPort(_Port):
+        def publish_state_fields(self, k, *fields):
+            raise AssertionError("the losses were bypassed")
+
+    inner = _FieldsPort()
+    port = FaultInjectingPlantPort(inner, drop_state=0.5, seed=3)
+    for c in range(400):
+        port.publish_state_fields(1, c, c * 1e-3, 0.1, 0.0, None, 0, None)
+    assert port.injected["states_dropped"] + len(inner.states) == 400
+    assert 150 < port.injected["states_dropped"] < 250
+    k, msg = inner.states[0]
+    assert k == 1 and msg.q == 0.1 and msg.current is None

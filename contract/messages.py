@@ -56,6 +56,12 @@ __all__ = [
     "RunInfoMsg",
     "ParamMsg",
     "MESSAGE_TYPES",
+    "StateFields",
+    "CommandFields",
+    "state_payload",
+    "command_payload",
+    "decode_state_fields",
+    "decode_command_fields",
 ]
 
 SCHEMA_VERSION = 1
@@ -63,6 +69,12 @@ SCHEMA_VERSION = 1
 
 CONTROL_KINDS = ("start", "stop")
 """Kinds of :class:`ControlMsg`."""
+
+StateFields = tuple[int, float, float, float, float | None, int, int | None]
+"""``(cycle, t, q, qdot, current, fault, applied_cycle)`` of a :class:`StateMsg`."""
+
+CommandFields = tuple[int, str, float]
+"""``(cycle, mode, value)`` of a :class:`CommandMsg`."""
 
 _U64 = 1 << 64  # msgpack integers: [-2**63, 2**64)
 _MISSING = object()
@@ -307,6 +319,38 @@ def _command_fields_ok(c: Any, m: Any, x: Any) -> bool:
     )
 
 
+def _fast_state(data: Any) -> StateFields | None:
+    """The fields of a bytes payload of a full, well-typed state map (the usual payload), or
+    None for anything else (the full decoder then says what is wrong)."""
+    if type(data) is bytes:
+        try:
+            d = _unpackb(data)
+            if type(d) is dict and len(d) == 8:
+                v, c, t, q, qd = d["v"], d["cycle"], d["t"], d["q"], d["qdot"]
+                i, f, a = d["current"], d["fault"], d["applied_cycle"]
+                if type(v) is int and v == SCHEMA_VERSION \
+                        and _state_fields_ok(c, t, q, qd, i, f, a):
+                    return c, t, q, qd, i, f, a
+        except Exception:  # noqa: BLE001, S110 - None: the full decoder says what is wrong
+            pass
+    return None
+
+
+def _fast_command(data: Any) -> CommandFields | None:
+    """The fields of a bytes payload of a well-typed command map, or None (as
+    :func:`_fast_state`)."""
+    if type(data) is bytes:
+        try:
+            d = _unpackb(data)
+            if type(d) is dict and len(d) == 4:
+                v, c, m, x = d["v"], d["cycle"], d["mode"], d["value"]
+                if type(v) is int and v == SCHEMA_VERSION and _command_fields_ok(c, m, x):
+                    return c, m, x
+        except Exception:  # noqa: BLE001, S110 - None: the full decoder says what is wrong
+            pass
+    return None
+
+
 @dataclass(frozen=True, slots=True)
 class StateMsg(_Codec):
     """Sensor data of one joint for one control cycle (plant -> agent).
@@ -394,22 +438,14 @@ class StateMsg(_Codec):
         MessageError
             On any malformed payload or field.
         """
-        # fast path (the agent's hot path): a bytes payload of a full, well-typed map is
-        # accepted by the checks of __post_init__'s fast path (_state_fields_ok); anything
-        # else takes the full decoder below, which gives the precise one-line error
-        if type(data) is bytes:
-            try:
-                d = _unpackb(data)
-                if type(d) is dict and len(d) == 8:
-                    v, c, t, q, qd = d["v"], d["cycle"], d["t"], d["q"], d["qdot"]
-                    i, f, a = d["current"], d["fault"], d["applied_cycle"]
-                    if (type(v) is int and v == SCHEMA_VERSION
-                            and _state_fields_ok(c, t, q, qd, i, f, a)):
-                        obj: StateMsg = _new(cls)
-                        _set_state(obj, c, t, q, qd, i, f, a)
-                        return obj
-            except Exception:  # noqa: BLE001, S110 - the full decoder below says what is wrong
-                pass
+        # fast path: a bytes payload of a full, well-typed map is accepted by the checks of
+        # __post_init__'s fast path (_state_fields_ok); anything else takes the full decoder
+        # below, which gives the precise one-line error
+        got = _fast_state(data)
+        if got is not None:
+            obj: StateMsg = _new(cls)
+            _set_state(obj, *got)
+            return obj
         d = _unpack("StateMsg", data)
         if "current" not in d:
             d["current"] = None
@@ -427,16 +463,8 @@ class StateMsg(_Codec):
         bytes
             The payload.
         """
-        # = msgpack.packb({"v": 1, "cycle": ..., "applied_cycle": ...}), byte for byte
-        # (contract/messages_test.py), without a dict and a Packer per call
-        i, a = self.current, self.applied_cycle
-        return b"".join((
-            _STATE_HEAD, _uint(self.cycle),
-            _STATE_T, _f64(self.t), _STATE_Q, _f64(self.q), _STATE_QDOT, _f64(self.qdot),
-            _STATE_CURRENT, _NIL if i is None else _F64 + _f64(i),
-            _STATE_FAULT, _uint(self.fault),
-            _STATE_APPLIED, _NIL if a is None else _uint(a),
-        ))
+        return state_payload(self.cycle, self.t, self.q, self.qdot, self.current, self.fault,
+                             self.applied_cycle)
 
 
 @dataclass(frozen=True, slots=True)
@@ -482,8 +510,7 @@ class CommandMsg(_Codec):
         bytes
             The payload.
         """
-        # = msgpack.packb({"v": 1, "cycle": ..., "mode": ..., "value": ...}), byte for byte
-        return _COMMAND_HEAD + _uint(self.cycle) + _COMMAND_MODE[self.mode] + _f64(self.value)
+        return command_payload(self.cycle, self.mode, self.value)
 
     @classmethod
     def decode(cls, data: bytes) -> CommandMsg:
@@ -504,18 +531,11 @@ class CommandMsg(_Codec):
         MessageError
             On any malformed payload or field.
         """
-        # fast path (the plant's hot path), as in StateMsg.decode
-        if type(data) is bytes:
-            try:
-                d = _unpackb(data)
-                if type(d) is dict and len(d) == 4:
-                    v, c, m, x = d["v"], d["cycle"], d["mode"], d["value"]
-                    if type(v) is int and v == SCHEMA_VERSION and _command_fields_ok(c, m, x):
-                        obj: CommandMsg = _new(cls)
-                        _set_command(obj, c, m, x)
-                        return obj
-            except Exception:  # noqa: BLE001, S110 - the full decoder below says what is wrong
-                pass
+        got = _fast_command(data)  # fast path, as in StateMsg.decode
+        if got is not None:
+            obj: CommandMsg = _new(cls)
+            _set_command(obj, *got)
+            return obj
         # (no zero-argument super() in a slots dataclass: the decorator makes a new class)
         return _Codec.decode.__func__(cls, data)  # type: ignore[attr-defined]
 
@@ -914,3 +934,99 @@ def _set_command(obj: CommandMsg, c: int, m: str, x: float) -> None:
     _c_cycle(obj, c)
     _c_mode(obj, m)
     _c_value(obj, x)
+
+
+# --------------------------------------------------------------------------- hot-path codecs
+# The cycle's state and command as plain tuples: the payload of each cycle built and read
+# without a message object (a plant cycle encodes N states and decodes N commands, an agent
+# the reverse; on a host where the processes take turns on the CPUs, every object and call
+# of that path is paid cold). The same bytes and the same checks as the message classes
+# (contract/messages_test.py).
+
+
+def state_payload(cycle: int, t: float, q: float, qdot: float, current: float | None,
+                  fault: int, applied_cycle: int | None) -> bytes:
+    """The payload of ``StateMsg(cycle, t, q, qdot, current, fault, applied_cycle)``, for
+    fields already valid (the plant's own: see :class:`StateMsg` for their ranges).
+
+    Returns
+    -------
+    bytes
+        ``msgpack.packb`` of the message's map, byte for byte (keys in field order, ints in
+        their smallest form, floats as float64), without a dict and a Packer per call.
+    """
+    return b"".join((
+        _STATE_HEAD, _uint(cycle),
+        _STATE_T, _f64(t), _STATE_Q, _f64(q), _STATE_QDOT, _f64(qdot),
+        _STATE_CURRENT, _NIL if current is None else _F64 + _f64(current),
+        _STATE_FAULT, _uint(fault),
+        _STATE_APPLIED, _NIL if applied_cycle is None else _uint(applied_cycle),
+    ))
+
+
+def command_payload(cycle: int, mode: str, value: float) -> bytes:
+    """The payload of ``CommandMsg(cycle, mode, value)``, for fields already valid (a cycle
+    the agent accepted, its own mode, a finite value).
+
+    Returns
+    -------
+    bytes
+        ``msgpack.packb`` of the message's map, byte for byte.
+
+    Raises
+    ------
+    KeyError
+        ``mode`` is not one of :data:`MODES`.
+    """
+    return _COMMAND_HEAD + _uint(cycle) + _COMMAND_MODE[mode] + _f64(value)
+
+
+def decode_state_fields(data: bytes) -> StateFields:
+    """The fields of a state payload, checked as :meth:`StateMsg.decode` checks them.
+
+    Parameters
+    ----------
+    data : bytes
+        The msgpack payload.
+
+    Returns
+    -------
+    tuple
+        ``(cycle, t, q, qdot, current, fault, applied_cycle)``; an absent ``current`` or
+        ``applied_cycle`` is None.
+
+    Raises
+    ------
+    MessageError
+        On any malformed payload or field (the one-line error of :meth:`StateMsg.decode`).
+    """
+    got = _fast_state(data)
+    if got is not None:
+        return got
+    m = StateMsg.decode(data)
+    return m.cycle, m.t, m.q, m.qdot, m.current, m.fault, m.applied_cycle
+
+
+def decode_command_fields(data: bytes) -> CommandFields:
+    """The fields of a command payload, checked as :meth:`CommandMsg.decode` checks them.
+
+    Parameters
+    ----------
+    data : bytes
+        The msgpack payload.
+
+    Returns
+    -------
+    tuple
+        ``(cycle, mode, value)``.
+
+    Raises
+    ------
+    MessageError
+        On any malformed payload or field.
+    """
+    got = _fast_command(data)
+    if got is not None:
+        return got
+    msg = CommandMsg.decode(data)
+    return msg.cycle, msg.mode, msg.value

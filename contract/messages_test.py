@@ -23,6 +23,10 @@ from contract.messages import (
     ParamMsg,
     ReadyMsg,
     StateMsg,
+    command_payload,
+    decode_command_fields,
+    decode_state_fields,
+    state_payload,
 )
 
 FUZZ_EXAMPLES = 10_000
@@ -551,3 +555,41 @@ def test_command_fast_path_refuses_what_the_full_decoder_refuses(payload: dict) 
 def test_command_fast_path_converts_int_value_like_the_full_decoder() -> None:
     m = CommandMsg.decode(msgpack.packb({"v": 1, "cycle": 3, "mode": "torque", "value": 2}))
     assert type(m.value) is float and m.value == 2.0
+
+
+@pytest.mark.parametrize("c", _INT_EDGES)
+def test_field_codecs_equal_the_message_codecs(c: int) -> None:
+    """state_payload / command_payload write the bytes of the messages' encode, and
+    decode_state_fields / decode_command_fields read back the messages' fields (the hot
+    paths of the plant and the agents, without message objects)."""
+    for cur, app in ((None, None), (-0.0, c), (5e-324, 0)):
+        fields = (c, 0.25, -0.0, 1e300, cur, 5, app)
+        data = StateMsg(*fields).encode()
+        assert state_payload(*fields) == data
+        back = decode_state_fields(data)
+        assert back == fields and math.copysign(1.0, back[2]) == -1.0
+        assert [type(x) for x in back] == [type(x) for x in fields]
+    for mode in ("torque", "current", "voltage"):
+        data = CommandMsg(c, mode, -1.5e-7).encode()
+        assert command_payload(c, mode, -1.5e-7) == data
+        assert decode_command_fields(data) == (c, mode, -1.5e-7)
+
+
+def test_field_decoders_refuse_and_convert_as_the_message_decoders() -> None:
+    """What the message decoders refuse, the field decoders refuse with the same one-line
+    error; what they convert (an int for a float, an absent optional key), the same."""
+    for cls, decode in ((StateMsg, decode_state_fields), (CommandMsg, decode_command_fields)):
+        for bad in (b"", b"\xc1", msgpack.packb([1, 2]), bytearray(b"\x80"),
+                    *(msgpack.packb(p) for c2, p, _ in REJECTIONS if c2 is cls)):
+            with pytest.raises(MessageError) as want:
+                cls.decode(bad)
+            with pytest.raises(MessageError) as got:
+                decode(bad)
+            assert str(got.value) == str(want.value)
+    d = msgpack.unpackb(StateMsg(3, 1.0, 2.0, 3.0, 0.5, 0, 2).encode())
+    del d["current"], d["applied_cycle"]
+    d["q"] = 2
+    assert decode_state_fields(msgpack.packb(d)) == (3, 1.0, 2.0, 3.0, None, 0, None)
+    assert type(decode_state_fields(msgpack.packb(d))[2]) is float
+    assert decode_command_fields(memoryview(CommandMsg(4, "current", 1.0).encode())) == (
+        4, "current", 1.0)

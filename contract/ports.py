@@ -51,7 +51,12 @@ class PlantPort(Protocol):
         """Register the command handler (``None`` unregisters)."""
 
     def publish_state(self, k: int, msg: StateMsg) -> None:
-        """Send joint k's state of one cycle."""
+        """Send joint k's state of one cycle.
+
+        A port may also offer ``publish_state_fields(k, cycle, t, q, qdot, current, fault,
+        applied_cycle)``: the same state from fields the plant already holds, without the
+        message object (``contract.messages.state_payload``); the plant's loop uses it when
+        it is there."""
 
     def send_control(self, kind: str, reason: str = "") -> None:
         """Broadcast ``start`` or ``stop`` to every agent."""
@@ -68,7 +73,13 @@ class PlantPort(Protocol):
 
 @runtime_checkable
 class AgentPort(Protocol):
-    """One joint agent's side of a bus: its own joint's keys or frames only."""
+    """One joint agent's side of a bus: its own joint's keys or frames only.
+
+    A port may also offer ``send_command_fields(cycle, mode, value)``: the same command as
+    ``send_command(CommandMsg(cycle, mode, value))`` for fields the agent already checked,
+    without the message object (the Zenoh port builds its payload with
+    ``contract.messages.command_payload``); the agent's loop uses it when it is there.
+    """
 
     dropped: Counter
 

@@ -17,7 +17,13 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from contract.errors import RunError
-from contract.messages import CommandMsg, ControlMsg, MessageError, StateMsg
+from contract.messages import (
+    CommandMsg,
+    ControlMsg,
+    MessageError,
+    StateMsg,
+    decode_state_fields,
+)
 
 if TYPE_CHECKING:
     from contract.ports import AgentEvent, AgentPort
@@ -83,6 +89,9 @@ class StateHandler:
         self.lock = threading.Lock()
         self.last_time = time.monotonic()
         self.error: BaseException | None = None
+        # the port's send without a message object, where it has one (contract.ports)
+        self._send_fields: Callable[[int, str, float], Any] | None = getattr(
+            port, "send_command_fields", None)
 
     def max_step(self, now: float) -> int:
         """How far the cycle may move forward since the last accepted state: two, plus 1.5 per
@@ -104,36 +113,46 @@ class StateHandler:
         with self.lock:
             now = time.monotonic()
             try:
-                st = payload if isinstance(payload, StateMsg) else StateMsg.decode(payload)
+                if type(payload) is bytes:  # no message object on the hot path
+                    c, _, q, qdot, current, fault, applied = decode_state_fields(payload)
+                else:
+                    st = payload if isinstance(payload, StateMsg) else StateMsg.decode(payload)
+                    c, q, qdot, current = st.cycle, st.q, st.qdot, st.current
+                    fault, applied = st.fault, st.applied_cycle
             except MessageError:
                 stats.dropped["malformed"] += 1
                 return
-            if st.cycle <= stats.last_cycle:
+            last = stats.last_cycle
+            if c <= last:
                 stats.dropped["stale"] += 1
                 return
-            if stats.last_cycle >= 0 and st.cycle > stats.last_cycle + self.max_step(now):
+            # (max_step >= 2: the one next cycle, the usual case, needs no clock arithmetic)
+            if last >= 0 and c > last + 2 and c > last + self.max_step(now):
                 stats.dropped["cycle_jump"] += 1  # never applied: it would freeze lockstep
                 return
             try:
-                value = self.core.step(st.cycle, st.q, st.qdot, st.current, st.fault,
-                                       st.applied_cycle)
+                value = self.core.step(c, q, qdot, current, fault, applied)
             except Exception as exc:  # noqa: BLE001 - reported by the main thread
                 self.error = exc
                 return
-            stats.last_cycle = st.cycle
+            stats.last_cycle = c
             self.last_time = now
             if not math.isfinite(value):  # a diverged law never reaches the bus
                 stats.dropped["nonfinite_command"] += 1
                 return
             t1 = _clock_ns()
-            self.port.send_command(CommandMsg(st.cycle, self.mode, value))
+            send = self._send_fields
+            if send is not None:
+                send(c, self.mode, value)
+            else:
+                self.port.send_command(CommandMsg(c, self.mode, value))
             stats.commands += 1
             work = stats.work_ns
             if len(work) < WORK_SAMPLES:
                 work.append(_clock_ns() - t0)
                 stats.compute_ns.append(t1 - t0)
             if self.on_cycle is not None:
-                self.on_cycle(st.cycle)
+                self.on_cycle(c)
 
 
 def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,

@@ -25,7 +25,14 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
 from contract.errors import RunError
-from contract.messages import ClearFaultMsg, CommandMsg, MessageError, ReadyMsg, StateMsg
+from contract.messages import (
+    ClearFaultMsg,
+    CommandMsg,
+    MessageError,
+    ReadyMsg,
+    StateMsg,
+    decode_command_fields,
+)
 from contract.settings import setting
 from contract.vocabulary import CLOCKS
 
@@ -195,15 +202,19 @@ class CommandCollector:
         ports decode and check frames themselves)."""
         stats = self._stats
         try:
-            msg = payload if isinstance(payload, CommandMsg) else CommandMsg.decode(payload)
+            if type(payload) is bytes:  # no message object on the hot path
+                cycle, mode, value = decode_command_fields(payload)
+            else:
+                msg = payload if isinstance(payload, CommandMsg) else CommandMsg.decode(payload)
+                cycle, mode, value = msg.cycle, msg.mode, msg.value
         except MessageError:
             with self._lock:
                 stats.dropped["malformed"] += 1
             return
         with self._lock:
             c = self.cycle
-            if msg.cycle != c:
-                if c < 0 or msg.cycle < c:
+            if cycle != c:
+                if c < 0 or cycle < c:
                     stats.late_commands += 1
                     stats.dropped["stale"] += 1
                     if not self.present[k]:  # too late, but an absent agent is back
@@ -211,16 +222,16 @@ class CommandCollector:
                 else:
                     stats.dropped["future"] += 1
                 return
-            if self._modes is not None and msg.mode != self._modes[k]:
+            if self._modes is not None and mode != self._modes[k]:
                 stats.dropped["wrong_mode"] += 1
                 return
             if self.got[k]:
                 stats.dropped["duplicate"] += 1
                 return
             if self._plant.drives[k].fault:
-                self._plant.apply_command(k, msg.mode, msg.value)  # counted by the drive
+                self._plant.apply_command(k, mode, value)  # counted by the drive
                 stats.dropped["drive_faulted"] += 1
-            elif not self._plant.apply_command(k, msg.mode, msg.value):
+            elif not self._plant.apply_command(k, mode, value):
                 stats.dropped["refused_by_drive"] += 1
             self.got[k] = True
             complete = False
@@ -252,7 +263,11 @@ class _Cycles:
         self.sample: tuple[list[float], list[float], list[float], list[int]] | None = None
         self.finished = False  # the run is over (all cycles, or stopped by policy)
         self._next_resend = (-1, 0.0)  # (cycle, wait [s]) of the next state sent again
-        self.states: list[StateMsg] = []  # the open cycle's states (re-sent to a lost agent)
+        # the open cycle's states, as StateMsg fields (re-sent to a lost agent)
+        self.states: list[tuple] = []
+        # the port's publish without a message object, where it has one (contract.ports)
+        self._publish_fields: Callable[..., Any] | None = getattr(
+            port, "publish_state_fields", None)
 
     def begin(self, c: int) -> None:
         """Sample the plant and publish cycle c's states (after opening the collector)."""
@@ -275,12 +290,17 @@ class _Cycles:
         mq, mqdot, mcur = plant.measure()  # what the drives report (the state if ideal)
         t = c * Tc
         self.collector.open(c, self.present)
-        publish = self.port.publish_state
-        self.states = msgs = [StateMsg(c, t, mq[k], mqdot[k], mcur[k], faults[k], applied[k])
-                              for k in range(len(q))]
+        self.states = states = [(c, t, mq[k], mqdot[k], mcur[k], faults[k], applied[k])
+                                for k in range(len(q))]
+        fast = self._publish_fields
         self.t_sent = time.perf_counter()  # the states go out back to back from here
-        for k, msg in enumerate(msgs):
-            publish(k, msg)
+        if fast is not None:  # no message object per state
+            for k, fields in enumerate(states):
+                fast(k, *fields)
+        else:
+            publish = self.port.publish_state
+            for k, fields in enumerate(states):
+                publish(k, StateMsg(*fields))
 
     def finish(self, complete: bool, deadline_miss: bool) -> None:
         """Close cycle ``self.c`` and integrate it."""
@@ -360,7 +380,7 @@ class _Cycles:
                        time.perf_counter(), self.stats)
         for k, got in enumerate(self.collector.got):
             if not got:
-                self.port.publish_state(k, self.states[k])
+                self.port.publish_state(k, StateMsg(*self.states[k]))
                 self.stats.resent_states += 1
 
     def missing_text(self) -> str:

@@ -34,6 +34,8 @@ from contract.messages import (
     ReadyMsg,
     RunInfoMsg,
     StateMsg,
+    command_payload,
+    state_payload,
 )
 from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
 
@@ -204,6 +206,13 @@ class ZenohPlantPort(_ZenohPort):
 
     def _on_cmd(self, k: int, sample: zenoh.Sample) -> None:
         handler = self._command_handler
+        att = sample.attachment
+        if handler is not None and att is not None:  # the usual command: from the bound
+            token = att.to_bytes()  # session (what _sender_ok does for it, in short)
+            if token == self.bound[k]:
+                self._heard[k] = time.monotonic()
+                handler(k, sample.payload.to_bytes())
+                return
         # a command re-binds like a ready (by hand, after REBIND_SILENCE_S): a restarted
         # agent's ready may have come too soon after its predecessor's last message
         if handler is not None and self._sender_ok(k, sample, bind=self.bound[k] is not None):
@@ -227,6 +236,13 @@ class ZenohPlantPort(_ZenohPort):
     def publish_state(self, k: int, msg: StateMsg) -> None:
         """Send joint k's state."""
         self._state_pubs[k].put(msg.encode())
+
+    def publish_state_fields(self, k: int, cycle: int, t: float, q: float, qdot: float,
+                             current: float | None, fault: int,
+                             applied_cycle: int | None) -> None:
+        """Send joint k's state from fields already valid (the plant's hot path: no message
+        object; the bytes of ``StateMsg(...).encode()``)."""
+        self._state_pubs[k].put(state_payload(cycle, t, q, qdot, current, fault, applied_cycle))
 
     def send_control(self, kind: str, reason: str = "") -> None:
         """Broadcast start / stop to every agent."""
@@ -264,6 +280,7 @@ class ZenohAgentPort(_ZenohPort):
             env = os.environ.get(TOKEN_ENV, "")
             token = bytes.fromhex(env) if env else secrets.token_bytes(16)
         self.token = token
+        self._attachment = zenoh.ZBytes(token)  # built once: every command carries it
         self.session = open_session(listen=listen, connect=connect, config_file=config_file,
                                     low_latency=low_latency)
         self.dropped = Counter()
@@ -330,7 +347,12 @@ class ZenohAgentPort(_ZenohPort):
 
     def send_command(self, msg: CommandMsg) -> None:
         """Send this joint's command."""
-        self._cmd_pub.put(msg.encode(), attachment=self.token)
+        self._cmd_pub.put(msg.encode(), attachment=self._attachment)
+
+    def send_command_fields(self, cycle: int, mode: str, value: float) -> None:
+        """Send ``CommandMsg(cycle, mode, value)`` for fields already checked (the agent's
+        hot path: no message object; the same bytes)."""
+        self._cmd_pub.put(command_payload(cycle, mode, value), attachment=self._attachment)
 
     def on_param(self, handler: Callable[[ParamMsg], Any]) -> None:
         """Subscribe to this joint's live gain changes (``apac/<robot>/<joint>/param``,
