@@ -34,7 +34,8 @@ from joint_agent.agent import AgentStats, StateHandler  # noqa: E402
 
 
 class _EncodingPort:
-    """send_command(_fields) encodes the command, as the Zenoh port does before its put."""
+    """Each send encodes the command (or takes its bytes), as the Zenoh port does before its
+    put."""
 
     def __init__(self) -> None:
         self.last = b""
@@ -44,6 +45,9 @@ class _EncodingPort:
 
     def send_command_fields(self, cycle: int, mode: str, value: float) -> None:
         self.last = command_payload(cycle, mode, value)
+
+    def send_command_payload(self, payload: bytes) -> None:
+        self.last = payload
 
 
 _SUBSCRIBER = """
@@ -77,6 +81,7 @@ class _ZenohPort:
         time.sleep(1.0)  # the subscriber's interest reaches this session
         self.send_command = self.port.send_command
         self.send_command_fields = self.port.send_command_fields
+        self.send_command_payload = self.port.send_command_payload
 
     def bare_put_us(self, n: int = 5000) -> float:
         """p50 of a bare put of a command's bytes (with the token) on the same publisher: the

@@ -25,6 +25,8 @@ from contract.messages import (
     decode_state_fields,
 )
 
+from .kernel_layout import HOT_NONFINITE
+
 if TYPE_CHECKING:
     from contract.ports import AgentEvent, AgentPort
 
@@ -80,7 +82,7 @@ class StateHandler:
     step the law, send the command (no thread hand-off on the hot path)."""
 
     def __init__(self, core: JointAgentCore, port: AgentPort, mode: str, stats: AgentStats,
-                 on_cycle: Callable[[int], Any] | None = None) -> None:
+                 on_cycle: Callable[[int], Any] | None = None, hot: bool = True) -> None:
         self.core = core
         self.port = port
         self.mode = mode
@@ -92,6 +94,17 @@ class StateHandler:
         # the port's send without a message object, where it has one (contract.ports)
         self._send_fields: Callable[[int, str, float], Any] | None = getattr(
             port, "send_command_fields", None)
+        # the usual cycle in one compiled call (joint_agent.hot), where the law is APAC's and
+        # the port sends a payload as it is
+        send_payload: Callable[[bytes], Any] | None = getattr(port, "send_command_payload",
+                                                               None)
+        self._hot: Any = None
+        if hot and send_payload is not None and hasattr(core.controller, "_params"):
+            self._send_payload = send_payload
+            from .hot import HotCycle
+
+            self._hot = HotCycle(core)
+            self._hot.prepare(0)
 
     def max_step(self, now: float) -> int:
         """How far the cycle may move forward since the last accepted state: two, plus 1.5 per
@@ -112,6 +125,30 @@ class StateHandler:
         stats = self.stats
         with self.lock:
             now = time.monotonic()
+            hot = self._hot
+            core = self.core
+            if hot is not None and type(payload) is bytes and hot.cycle > stats.last_cycle \
+                    and core._rejoin_request is None and core.rejoin is None:
+                n = hot.step(payload)  # the usual cycle in one compiled call (hot.py)
+                if n > 0 or n == HOT_NONFINITE:
+                    c = hot.cycle
+                    core.reference_position = hot.q_d
+                    stats.last_cycle = c
+                    self.last_time = now
+                    if n == HOT_NONFINITE:  # a diverged law never reaches the bus
+                        stats.dropped["nonfinite_command"] += 1
+                        return
+                    t1 = _clock_ns()
+                    self._send_payload(hot.out[:n].tobytes())
+                    stats.commands += 1
+                    work = stats.work_ns
+                    if len(work) < WORK_SAMPLES:
+                        work.append(_clock_ns() - t0)
+                        stats.compute_ns.append(t1 - t0)
+                    hot.prepare(c + 1)  # the next cycle's reference and basis, warm
+                    if self.on_cycle is not None:
+                        self.on_cycle(c)
+                    return
             try:
                 if type(payload) is bytes:  # no message object on the hot path
                     c, _, q, qdot, current, fault, applied = decode_state_fields(payload)
@@ -151,6 +188,8 @@ class StateHandler:
             if len(work) < WORK_SAMPLES:
                 work.append(_clock_ns() - t0)
                 stats.compute_ns.append(t1 - t0)
+            if hot is not None:
+                hot.prepare(c + 1)
             if self.on_cycle is not None:
                 self.on_cycle(c)
 

@@ -54,3 +54,8 @@ def new_params() -> np.ndarray:
 def new_state() -> np.ndarray:
     """A zeroed ``state`` vector (layout ``S_*``)."""
     return np.zeros(N_STATE)
+
+
+# -- what ``joint_agent.hot.hot_step`` returns besides a command's length ----------------------
+HOT_SLOW = -1  # not the usual cycle; nothing was changed (the agent takes its full path)
+HOT_NONFINITE = -2  # the law stepped and its command is not finite (never sent)

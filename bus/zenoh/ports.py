@@ -349,6 +349,11 @@ class ZenohAgentPort(_ZenohPort):
         """Send this joint's command."""
         self._cmd_pub.put(msg.encode(), attachment=self._attachment)
 
+    def send_command_payload(self, payload: bytes) -> None:
+        """Send a command payload already encoded (``joint_agent.hot``: the agent's usual
+        cycle writes the bytes of ``CommandMsg(...).encode()`` itself)."""
+        self._cmd_pub.put(payload, attachment=self._attachment)
+
     def send_command_fields(self, cycle: int, mode: str, value: float) -> None:
         """Send ``CommandMsg(cycle, mode, value)`` for fields already checked (the agent's
         hot path: no message object; the same bytes)."""

@@ -1,0 +1,300 @@
+"""The usual cycle of one APAC joint agent in one compiled call: state payload in, command
+payload out.
+
+Why: on a host where a joint agent sleeps between states (every agent process, and more so
+with several per CPU), the code of each cycle runs cold. Measured after a 0.5 ms sleep on
+the 2-vCPU host of issue 14, a ``msgpack.unpackb`` of the state costs 10.7 us (0.7 us warm),
+its decode and checks 20 us, and the command's encoding 9.5 us; a call into compiled code
+through its typed entry point costs 0.5 us. So the agent's usual cycle (the next cycle, the
+drive healthy and its last command applied, no rejoin) reads the state's bytes, checks them,
+steps the law (:func:`joint_agent.kernel.apac_step`, the same compiled arithmetic) and
+writes the command's bytes in one call, :func:`hot_step`; what the cycle needs from the
+reference and the basis is computed for the next cycle right after the command is out,
+while that code is warm (:meth:`HotCycle.prepare`).
+
+Anything else (another byte layout, a fault, a held command, a rejoin, a cycle that is not
+the prepared one, a voltage-mode state without its current) is refused by the call without a
+change of state, and the agent takes its full path (``joint_agent.agent.StateHandler``),
+which says what is wrong. The layout read is the one ``contract.messages`` writes (a
+msgpack map with the keys in field order: ``state_payload``); the key bytes are given to the
+kernel from there, not written here.
+
+The result is the full path's to the bit (``hot_test.py``): the same reference and basis
+values, the same compiled law, the same payload bytes.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numba
+import numpy as np
+
+from contract.messages import command_payload, state_payload
+
+from .kernel import apac_step
+from .kernel_layout import HOT_NONFINITE, HOT_SLOW, MODE_CODES
+
+SLOW = HOT_SLOW  # not the usual cycle; nothing was changed (take the full path)
+NONFINITE = HOT_NONFINITE  # the law stepped and its command is not finite (never sent)
+
+
+def _segments() -> tuple[np.ndarray, np.ndarray]:
+    """The constant byte runs of the state and command payloads, from ``contract.messages``'
+    own encoders: the state's head (map header, ``v``, the ``cycle`` key), its keys
+    ``t``, ``q``, ``qdot`` (each with the float64 marker), ``current``, ``fault`` and
+    ``applied_cycle``; the command's head and, per mode code, its ``mode``/``value`` run."""
+    state = state_payload(0, 0.0, 0.0, 0.0, None, 0, None)
+    # the state's runs, split at the variable parts (0 ints, 8-byte floats, nil)
+    head = state[:state.index(b"\xa1t") - 1]
+    assert head.endswith(b"\xa5cycle") and state[len(head)] == 0
+    rest = state[len(head) + 1:]
+    runs = [head]
+    for key in (b"\xa1t\xcb", b"\xa1q\xcb", b"\xa4qdot\xcb"):
+        assert rest.startswith(key)
+        runs.append(key)
+        rest = rest[len(key) + 8:]
+    for key in (b"\xa7current", b"\xa5fault", b"\xadapplied_cycle"):
+        assert rest.startswith(key)
+        runs.append(key)
+        rest = rest[len(key) + 1:]
+    assert rest == b""
+    cmd = command_payload(0, "torque", 0.0)
+    runs.append(cmd[:-len(b"\xa4mode\xa6torque\xa5value\xcb") - 8 - 1])
+    for mode in ("torque", "current", "voltage"):  # the order of kernel_layout.MODE_CODES
+        c = command_payload(0, mode, 0.0)
+        runs.append(c[len(runs[7]) + 1:-8])
+    ends = np.cumsum([len(r) for r in runs]).astype(np.int64)
+    return np.frombuffer(b"".join(runs), dtype=np.uint8).copy(), ends
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_end(buf, pos, tpl, ends, k):
+    """Position after run ``k`` of ``tpl`` matched at ``pos`` of ``buf``, or -1."""
+    a = 0 if k == 0 else ends[k - 1]
+    n = ends[k] - a
+    if pos + n > len(buf):
+        return -1
+    for i in range(n):
+        if buf[pos + i] != tpl[a + i]:
+            return -1
+    return pos + n
+
+
+@numba.njit(cache=True, nogil=True)
+def _uint(buf, pos):
+    """A msgpack unsigned int below 2**63 at ``pos``: (value, next position), or (0, -1)."""
+    if pos >= len(buf):
+        return 0, -1
+    b = buf[pos]
+    if b < 0x80:
+        return np.int64(b), pos + 1
+    n = 1 if b == 0xCC else (2 if b == 0xCD else (4 if b == 0xCE else (8 if b == 0xCF else 0)))
+    if n == 0 or pos + 1 + n > len(buf) or (n == 8 and buf[pos + 1] >= 0x80):
+        return 0, -1
+    x = np.int64(0)
+    for i in range(n):
+        x = (x << 8) | np.int64(buf[pos + 1 + i])
+    return x, pos + 1 + n
+
+
+@numba.njit(cache=True, nogil=True)
+def _f64(buf, pos, scratch, scratch_bytes):
+    """The big-endian float64 at ``pos`` (the host is little-endian: bytes reversed)."""
+    for i in range(8):
+        scratch_bytes[7 - i] = buf[pos + i]
+    return scratch[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def _put_uint(out, pos, x):
+    """Write ``x`` (>= 0) in msgpack's smallest unsigned form; the next position."""
+    if x < 0x80:
+        out[pos] = x
+        return pos + 1
+    if x < 0x100:
+        out[pos] = 0xCC
+        n = 1
+    elif x < 0x10000:
+        out[pos] = 0xCD
+        n = 2
+    elif x < 0x100000000:
+        out[pos] = 0xCE
+        n = 4
+    else:
+        out[pos] = 0xCF
+        n = 8
+    for i in range(n):
+        out[pos + n - i] = (x >> (8 * i)) & 0xFF
+    return pos + 1 + n
+
+
+@numba.njit(cache=True, nogil=True)
+def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state, mode, voltage,
+             out, scratch, scratch_bytes):
+    """The usual cycle: read the state payload ``buf``, step the law, write the command.
+
+    Parameters
+    ----------
+    buf : bytes
+        The state payload.
+    tpl, ends : ndarray
+        The constant byte runs of the payloads (:func:`_segments`).
+    cycle : int
+        The prepared cycle: the only one taken here.
+    q_d, qdot_d, qddot_d : float
+        The reference at that cycle's time.
+    W, phi, params, state : ndarray
+        The law's arrays (:func:`joint_agent.kernel.apac_step`); phi is the basis row of
+        that cycle's time.
+    mode : int
+        The mode code (``kernel_layout.MODE_CODES``) of the command's run.
+    voltage : bool
+        Voltage mode: a state without its current is not taken here.
+    out : ndarray of uint8
+        Receives the command payload (at least 32 bytes).
+    scratch, scratch_bytes : ndarray
+        One float64 and its 8 bytes (the same memory).
+
+    Returns
+    -------
+    int
+        The command payload's length in ``out``; :data:`SLOW` (nothing changed) or
+        :data:`NONFINITE` (the law stepped; nothing to send).
+    """
+    pos = _run_end(buf, 0, tpl, ends, 0)
+    if pos < 0:
+        return SLOW
+    c, pos = _uint(buf, pos)
+    if pos < 0 or c != cycle:
+        return SLOW
+    pos = _run_end(buf, pos, tpl, ends, 1)
+    if pos < 0 or pos + 8 > len(buf):
+        return SLOW
+    t = _f64(buf, pos, scratch, scratch_bytes)
+    pos = _run_end(buf, pos + 8, tpl, ends, 2)
+    if pos < 0 or pos + 8 > len(buf):
+        return SLOW
+    q = _f64(buf, pos, scratch, scratch_bytes)
+    pos = _run_end(buf, pos + 8, tpl, ends, 3)
+    if pos < 0 or pos + 8 > len(buf):
+        return SLOW
+    qdot = _f64(buf, pos, scratch, scratch_bytes)
+    pos = _run_end(buf, pos + 8, tpl, ends, 4)
+    if pos < 0 or pos >= len(buf):
+        return SLOW
+    current = 0.0  # not read in torque and current mode
+    if buf[pos] == 0xC0:  # nil: no current sensor
+        if voltage:
+            return SLOW
+        pos += 1
+    elif buf[pos] == 0xCB and pos + 9 <= len(buf):
+        current = _f64(buf, pos + 1, scratch, scratch_bytes)
+        if not current - current == 0.0:
+            return SLOW
+        pos += 9
+    else:
+        return SLOW
+    pos = _run_end(buf, pos, tpl, ends, 5)
+    if pos < 0 or pos >= len(buf) or buf[pos] != 0:  # a fault: the full path
+        return SLOW
+    pos = _run_end(buf, pos + 1, tpl, ends, 6)
+    if pos < 0 or pos >= len(buf):
+        return SLOW
+    if buf[pos] == 0xC0:  # applied cycle not reported
+        pos += 1
+    else:
+        applied, pos = _uint(buf, pos)
+        if pos < 0 or applied != cycle - 1:  # held: the full path
+            return SLOW
+    if pos != len(buf):
+        return SLOW
+    if not (t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0):
+        return SLOW
+    value = apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, True)
+    if not value - value == 0.0:
+        return NONFINITE
+    n = ends[7] - ends[6]  # the command: head, cycle, the mode's run, float64
+    for i in range(n):
+        out[i] = tpl[ends[6] + i]
+    pos = _put_uint(out, n, cycle)
+    a = ends[7 + mode]
+    for i in range(ends[8 + mode] - a):
+        out[pos + i] = tpl[a + i]
+    pos += ends[8 + mode] - a
+    scratch[0] = value
+    for i in range(8):
+        out[pos + i] = scratch_bytes[7 - i]
+    return pos + 8
+
+
+_TPL_ENDS: tuple[np.ndarray, np.ndarray] | None = None
+
+
+class HotCycle:
+    """The usual cycle of one APAC agent (see module doc): the prepared cycle and its
+    reference and basis, the buffers, and the call.
+
+    Parameters
+    ----------
+    core : JointAgentCore
+        An agent core whose controller is an ``APACJointController``.
+
+    Raises
+    ------
+    ValueError
+        The controller has no compiled law (PD), or the host is big-endian.
+    """
+
+    def __init__(self, core: Any) -> None:
+        global _TPL_ENDS
+        ctl = core.controller
+        if not hasattr(ctl, "_params") or sys.byteorder != "little":
+            raise ValueError("the hot cycle needs the compiled APAC law on a little-endian host")
+        if _TPL_ENDS is None:
+            _TPL_ENDS = _segments()
+        self.tpl, self.ends = _TPL_ENDS
+        self.core = core
+        self.controller = ctl
+        self.mode_code = int(MODE_CODES[ctl.mode])
+        self.voltage = ctl.mode == "voltage"
+        self.out = np.zeros(64, dtype=np.uint8)
+        self.scratch = np.zeros(1)
+        self.scratch_bytes = self.scratch.view(np.uint8)
+        self.cycle = -1  # the prepared cycle (none yet)
+        self.q_d = self.qdot_d = self.qddot_d = 0.0
+        self.phi: np.ndarray = np.zeros(1)
+        self._call = _entry_point()
+
+    def prepare(self, cycle: int) -> None:
+        """Compute the reference and the basis row of ``cycle`` (the next one, after a
+        command is out: that code is still warm)."""
+        core = self.core
+        t = cycle * core.control_period_s
+        self.q_d, self.qdot_d, self.qddot_d = core.reference.sample(t)
+        self.phi = self.controller.basis(t)
+        self.cycle = cycle
+
+    def step(self, payload: bytes) -> int:
+        """The usual cycle for ``payload`` (module doc): the command's length in
+        :attr:`out`, or :data:`SLOW` / :data:`NONFINITE`. The caller checks that the core
+        has no rejoin pending (``core.usual``)."""
+        ctl = self.controller
+        return self._call(payload, self.tpl, self.ends, self.cycle, self.q_d, self.qdot_d,
+                          self.qddot_d, ctl._W, self.phi, ctl._params, ctl._state,
+                          self.mode_code, self.voltage, self.out, self.scratch,
+                          self.scratch_bytes)
+
+
+def _entry_point() -> Any:
+    """:func:`hot_step` compiled for its one signature, called without the dispatcher's type
+    matching (as ``joint_agent.kernel.step_entry_point``)."""
+    f8, i8, u1 = numba.float64, numba.int64, numba.uint8
+    vec = numba.types.Array(f8, 1, "C")
+    sig = (numba.types.Bytes(u1, 1, "C", readonly=True), numba.types.Array(u1, 1, "C"),
+           numba.types.Array(i8, 1, "C"), i8, f8, f8, f8, numba.types.Array(f8, 2, "C"),
+           numba.types.Array(f8, 1, "C", readonly=True), vec, vec, i8, numba.types.boolean,
+           numba.types.Array(u1, 1, "C"), vec, numba.types.Array(u1, 1, "C"))
+    hot_step.compile(sig)
+    return hot_step.overloads[sig].entry_point  # type: ignore[attr-defined]

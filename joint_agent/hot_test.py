@@ -1,0 +1,203 @@
+"""The agent's usual cycle in one compiled call (``joint_agent.hot``) against its full path:
+the same command bytes and the same adaptive state, to the bit, on closed loops that also
+take the full path (faults, held commands, stale, malformed and far-future states)."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from contract.messages import command_payload, state_payload
+from joint_agent import agent as agent_module
+from joint_agent.agent import AgentStats, StateHandler
+from joint_agent.core import JointAgentCore
+from joint_agent.hot import NONFINITE, SLOW, HotCycle, _segments
+from joint_agent.law import APACGains, APACJointController, PDGains, PDJointController
+from joint_agent.trajectory import CosineReference
+
+TC = 0.00025
+
+
+class _Port:
+    """Captures every command as its payload bytes, whichever send the handler uses."""
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def send_command_payload(self, payload: bytes) -> None:
+        self.sent.append(payload)
+
+    def send_command_fields(self, cycle: int, mode: str, value: float) -> None:
+        self.sent.append(command_payload(cycle, mode, value))
+
+    def send_command(self, msg) -> None:
+        self.sent.append(msg.encode())
+
+
+def _core(mode: str) -> JointAgentCore:
+    gains = APACGains(horizon_s=3.0)
+    if mode == "current":
+        law = APACJointController(gains, mode, TC, torque_constant_initial=0.5)
+    else:
+        law = APACJointController(gains, mode, TC, torque_constant=1.0)
+    return JointAgentCore("j", law, CosineReference(math.radians(40), 1.0), TC)
+
+
+def _closed_loop(mode: str, hot: bool, cycles: int = 6000) -> tuple[list[bytes], Counter,
+                                                                   JointAgentCore]:
+    """One joint ``d q'' + b q' + g sin q = h i`` under the handler; the plant reports a
+    fault now and then, holds a command now and then, repeats a state, sends a malformed one
+    and a forged one far ahead, and has no current sensor in torque mode."""
+    core, port, stats = _core(mode), _Port(), AgentStats(dropped=Counter())
+    handler = StateHandler(core, port, mode, stats, hot=hot)
+    assert (handler._hot is not None) == hot
+    taken = Counter()
+    if hot:  # count what the compiled call took
+        step = handler._hot.step
+        handler._hot.step = lambda p: taken.update([(n := step(p)) > 0]) or n
+    rng = np.random.default_rng(7)
+    d, g, b, L, R, B = 0.2, 2.0, 0.3, 0.025, 1.0, 1.0
+    q = qd = i = 0.0
+    u = 0.0
+    applied: int | None = None
+    for c in range(cycles):
+        fault = 1 if 2000 <= c < 2010 else 0
+        cur = None if mode == "torque" else i + 1e-3 * rng.standard_normal()
+        payload = state_payload(c, c * TC, q + 1e-5 * rng.standard_normal(), qd, cur, fault,
+                                applied)
+        n = len(port.sent)
+        handler(payload)
+        if c % 997 == 5:
+            handler(payload)  # a repeat: stale
+        if c == 3001:
+            handler(payload[:-3])  # malformed
+            handler(state_payload(c + 500, 0.0, 0.0, 0.0, cur, 0, None))  # forged, far ahead
+        # a command in time is applied; now and then one is late and the drive holds the last
+        if len(port.sent) > n and c % 1500 != 700:
+            u = _value(port.sent[-1])
+            applied = c
+        if fault:
+            u = 0.0
+        h = TC / 4
+        for _ in range(4):
+            if mode == "voltage":
+                i += h * (u - R * i - B * qd) / L
+            elif mode == "current":
+                i = u
+            else:
+                i = u
+            qdd = (i - g * math.sin(q) - b * qd) / d
+            qd += h * qdd
+            q += h * qd
+    if hot:
+        assert taken[True] > 0.9 * cycles and taken[False] > 20  # both paths ran
+    return port.sent, stats.dropped, core
+
+
+def _value(payload: bytes) -> float:
+    import msgpack
+
+    return float(msgpack.unpackb(payload)["value"])
+
+
+@pytest.mark.parametrize("mode", ["torque", "current", "voltage"])
+def test_hot_cycle_equals_the_full_path_to_the_bit(mode: str) -> None:
+    hot_sent, hot_dropped, hot_core = _closed_loop(mode, hot=True)
+    ref_sent, ref_dropped, ref_core = _closed_loop(mode, hot=False)
+    assert len(hot_sent) == len(ref_sent) > 5000
+    assert hot_sent == ref_sent
+    assert hot_dropped == ref_dropped
+    assert hot_dropped["stale"] == 7 and hot_dropped["malformed"] == 1
+    assert hot_dropped["cycle_jump"] == 1
+    a, b = hot_core.controller, ref_core.controller
+    assert np.array_equal(a._W, b._W) and np.array_equal(a._state, b._state)
+    assert hot_core.held_steps == ref_core.held_steps > 0
+    assert hot_core.reference_position == ref_core.reference_position
+
+
+def test_hot_step_takes_only_the_usual_cycle_and_changes_nothing_otherwise() -> None:
+    core = _core("voltage")
+    hot = HotCycle(core)
+    hot.prepare(10)
+    ctl = core.controller
+    W0, s0 = ctl._W.copy(), ctl._state.copy()
+    usual = dict(cycle=10, t=10 * TC, q=0.1, qdot=0.0, current=0.2, fault=0, applied_cycle=9)
+    others = [
+        {**usual, "cycle": 11},  # not the prepared cycle
+        {**usual, "fault": 1},  # a fault
+        {**usual, "applied_cycle": 8},  # a held command
+        {**usual, "current": None},  # voltage mode without its current
+        {**usual, "q": math.nan},
+        {**usual, "t": math.inf},
+    ]
+    for fields in others:
+        assert hot.step(state_payload(*fields.values())) == SLOW, fields
+    good = state_payload(*usual.values())
+    for bad in (good[:-1], good + b"\x00", b"", b"\x88" + good[1:5],
+                good.replace(b"qdot", b"qdox")):
+        assert hot.step(bad) == SLOW
+    assert np.array_equal(ctl._W, W0) and np.array_equal(ctl._state, s0)
+    n = hot.step(good)  # the applied cycle may also be absent (not reported)
+    assert n > 0 and hot.out[:n].tobytes() == command_payload(10, "voltage", _value(
+        hot.out[:n].tobytes()))
+    hot.prepare(11)
+    assert hot.step(state_payload(11, 11 * TC, 0.1, 0.0, 0.2, 0, None)) > 0
+
+
+@pytest.mark.parametrize("cycle", [0, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32,
+                                   2**63 - 1])
+def test_hot_command_bytes_for_every_int_width(cycle: int) -> None:
+    core = _core("torque")
+    hot = HotCycle(core)
+    hot.prepare(cycle)
+    t = cycle * TC
+    n = hot.step(state_payload(cycle, t, 0.0, 0.0, None, 0, cycle - 1 if cycle else None))
+    assert n > 0
+    data = hot.out[:n].tobytes()
+    assert data == command_payload(cycle, "torque", _value(data))
+
+
+def test_a_nonfinite_command_is_reported_not_written() -> None:
+    core = _core("torque")
+    core.controller._W[0, :] = math.inf  # a diverged law
+    hot = HotCycle(core)
+    hot.prepare(0)
+    assert hot.step(state_payload(0, 0.0, 0.1, 0.0, None, 0, None)) == NONFINITE
+
+
+def test_pd_and_ports_without_a_payload_send_take_the_full_path() -> None:
+    pd = JointAgentCore("j", PDJointController(PDGains(), "torque", TC),
+                        CosineReference(0.5, 1.0), TC)
+    assert StateHandler(pd, _Port(), "torque", AgentStats())._hot is None
+
+    class _FieldsOnly:
+        def send_command_fields(self, cycle, mode, value):
+            pass
+
+    assert StateHandler(_core("torque"), _FieldsOnly(), "torque", AgentStats())._hot is None
+    with pytest.raises(ValueError, match="compiled APAC law"):
+        HotCycle(pd)
+
+
+def test_the_byte_runs_come_from_the_contract_encoders() -> None:
+    tpl, ends = _segments()
+    runs = [bytes(tpl[a:b]) for a, b in zip([0, *ends[:-1]], ends)]
+    assert runs[0] + b"\x05" + runs[1] == state_payload(5, 0.0, 0.0, 0.0, None, 0, None)[:14]
+    assert runs[7] + b"\x05" + runs[8 + 2] + b"\x00" * 8 == command_payload(5, "voltage", 0.0)
+
+
+def test_the_agent_monotonic_clock_is_read_once_per_state(monkeypatch) -> None:
+    calls = [0]
+
+    def monotonic() -> float:
+        calls[0] += 1
+        return 100.0 + calls[0] * TC
+
+    core, port = _core("torque"), _Port()
+    h = StateHandler(core, port, "torque", AgentStats())
+    monkeypatch.setattr(agent_module.time, "monotonic", monotonic)
+    h(state_payload(0, 0.0, 0.0, 0.0, None, 0, None))
+    assert calls[0] == 1 and len(port.sent) == 1
