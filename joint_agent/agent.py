@@ -99,7 +99,8 @@ class StateHandler:
         send_payload: Callable[[bytes], Any] | None = getattr(port, "send_command_payload",
                                                                None)
         self._hot: Any = None
-        if hot and send_payload is not None and hasattr(core.controller, "_params"):
+        if hot and send_payload is not None and getattr(core, "takes_hot_cycle", False) \
+                and hasattr(core.controller, "_params"):
             self._send_payload = send_payload
             from .hot import HotCycle
 

@@ -79,6 +79,10 @@ class JointAgentCore:
         Control period ``Tc``.
     """
 
+    takes_hot_cycle = True
+    """The agent may step this core's usual cycle in one compiled call (``joint_agent.hot``:
+    the same reference, basis and law); a stand-in with its own ``step`` says False."""
+
     def __init__(self, name: str, controller, reference, control_period_s: float):
         self.name = name
         self.controller = controller

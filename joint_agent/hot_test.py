@@ -16,6 +16,7 @@ from joint_agent.agent import AgentStats, StateHandler
 from joint_agent.core import JointAgentCore
 from joint_agent.hot import NONFINITE, SLOW, HotCycle, _segments
 from joint_agent.law import APACGains, APACJointController, PDGains, PDJointController
+from joint_agent.live import LiveGains
 from joint_agent.trajectory import CosineReference
 
 TC = 0.00025
@@ -178,6 +179,8 @@ def test_pd_and_ports_without_a_payload_send_take_the_full_path() -> None:
             pass
 
     assert StateHandler(_core("torque"), _FieldsOnly(), "torque", AgentStats())._hot is None
+    live = LiveGains(_core("torque"))  # its step applies gain changes first
+    assert StateHandler(live, _Port(), "torque", AgentStats())._hot is None
     with pytest.raises(ValueError, match="compiled APAC law"):
         HotCycle(pd)
 

@@ -40,6 +40,8 @@ class LiveGains:
         state; the run then differs from its log, which this counter says).
     """
 
+    takes_hot_cycle = False  # its step applies the changes due first: the full path
+
     def __init__(self, core: JointAgentCore, log: Any = None) -> None:
         self.core = core
         self.name = core.name
