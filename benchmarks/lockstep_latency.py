@@ -16,7 +16,8 @@ run against the floor measured just before it (the ratios of issue 14, goals 1.2
 p50 and 1.5x for p99), the zero-work echo's own time per cycle (callback -> put returned) and
 the agents' own work per cycle (state in the handler -> command's put returned, measured in
 each agent process: ``agent-<joint>.json`` in the run folder), median over the agents of their
-p50, worst p99, and in brackets the p50 without the put.
+p50, worst p99, and in brackets the p50 without the put; "after put": what the agent's
+compiled usual cycle does after its put (the next cycle's reference and basis row), p50.
 
     python benchmarks/lockstep_latency.py [--duration 2] [--round-trips 5000] [--repeats 1]
 """
@@ -129,17 +130,19 @@ def main(argv=None):
     print()
     print(f"{'run':3} {'lockstep / its floor':24} {'floor p50':>9} {'p50':>6} {'ratio':>6} "
           f"{'goal':>5} {'floor p99':>9} {'p99':>6} {'ratio':>6} {'goal':>5} "
-          f"{'echo own':>8} {'agent own p50/p99 (no put)':>27}")
+          f"{'echo own':>8} {'agent own p50/p99 (no put)':>27} {'after put':>9}")
     for rep, name, f, lat, goal, works in summary:
         w = [x for x in works if x.get("cycles")]
         wp = sorted(x["p50_us"] for x in w)
         cp = sorted(x["compute_p50_us"] for x in w)
         agent = (f"{wp[len(wp) // 2]:7.1f} / {max(x['p99_us'] for x in w):5.0f} "
                  f"({cp[len(cp) // 2]:.1f})") if w else "-"
+        ap = sorted(x.get("after_put_p50_us", 0.0) for x in w)
+        after = f"{ap[len(ap) // 2]:9.1f}" if w else f"{'-':>9}"
         print(f"{rep:<3} {name:24} {f['p50_us']:9.0f} {lat['p50']:6.0f} "
               f"{lat['p50'] / f['p50_us']:6.2f} {goal:5.1f} {f['p99_us']:9.0f} "
               f"{lat['p99']:6.0f} {lat['p99'] / f['p99_us']:6.2f} {1.5:5.1f} "
-              f"{f.get('echo_own_p50_us', float('nan')):8.1f} {agent:>27}", flush=True)
+              f"{f.get('echo_own_p50_us', float('nan')):8.1f} {agent:>27} {after}", flush=True)
 
 
 if __name__ == "__main__":

@@ -58,10 +58,14 @@ class AgentStats:
     last_cycle: int = -1
     work_ns: list = field(default_factory=list)
     compute_ns: list = field(default_factory=list)  # the same, up to the send (no put)
+    after_ns: list = field(default_factory=list)  # the compiled cycle: the next cycle's
+    # reference and basis row, prepared after the put (joint_agent.hot)
 
     def work_summary(self, warmup: int = 100) -> dict[str, Any]:
         """p50 / p90 / p99 / max of the own work per cycle in us, after ``warmup`` cycles;
-        ``compute_p50_us`` / ``compute_p99_us``: the same without the send (the put)."""
+        ``compute_p50_us`` / ``compute_p99_us``: the same without the send (the put);
+        ``after_put_p50_us``: what the compiled usual cycle does after the put (the next
+        cycle's reference and basis), 0 when no cycle took it."""
         n = len(self.work_ns)
         skip = warmup if n > warmup else 0
         w = sorted(self.work_ns[skip:])
@@ -74,7 +78,8 @@ class AgentStats:
 
         return {"cycles": len(w), "warmup": skip, "p50_us": pct(w, 50), "p90_us": pct(w, 90),
                 "p99_us": pct(w, 99), "max_us": w[-1] / 1e3, "compute_p50_us": pct(u, 50),
-                "compute_p99_us": pct(u, 99)}
+                "compute_p99_us": pct(u, 99),
+                "after_put_p50_us": pct(sorted(self.after_ns), 50) if self.after_ns else 0.0}
 
 
 class StateHandler:
@@ -143,10 +148,12 @@ class StateHandler:
                     self._send_payload(hot.out[:n].tobytes())
                     stats.commands += 1
                     work = stats.work_ns
+                    t2 = _clock_ns()
+                    hot.prepare(c + 1)  # the next cycle's reference and basis, after the put
                     if len(work) < WORK_SAMPLES:
-                        work.append(_clock_ns() - t0)
+                        work.append(t2 - t0)
                         stats.compute_ns.append(t1 - t0)
-                    hot.prepare(c + 1)  # the next cycle's reference and basis, warm
+                        stats.after_ns.append(_clock_ns() - t2)
                     if self.on_cycle is not None:
                         self.on_cycle(c)
                     return

@@ -10,7 +10,7 @@ drive healthy and its last command applied, no rejoin) reads the state's bytes, 
 steps the law (:func:`joint_agent.kernel.apac_step`, the same compiled arithmetic) and
 writes the command's bytes in one call, :func:`hot_step`; what the cycle needs from the
 reference and the basis is computed for the next cycle right after the command is out,
-while that code is warm (:meth:`HotCycle.prepare`).
+off the cycle's path (:meth:`HotCycle.prepare`).
 
 Anything else (another byte layout, a fault, a held command, a rejoin, a cycle that is not
 the prepared one, a voltage-mode state without its current) is refused by the call without a
@@ -269,7 +269,7 @@ class HotCycle:
 
     def prepare(self, cycle: int) -> None:
         """Compute the reference and the basis row of ``cycle`` (the next one, after a
-        command is out: that code is still warm)."""
+        command is out: off the path from state to command)."""
         core = self.core
         t = cycle * core.control_period_s
         self.q_d, self.qdot_d, self.qddot_d = core.reference.sample(t)
