@@ -112,6 +112,14 @@ class StateHandler:
             self._hot = HotCycle(core)
             self._hot.prepare(0)
 
+    def _prepare(self, hot: Any, cycle: int) -> None:
+        """The compiled cycle's reference and basis for ``cycle``; a failure is the law's
+        (reported by the main thread, as one of ``core.step``)."""
+        try:
+            hot.prepare(cycle)
+        except Exception as exc:  # noqa: BLE001 - reported by the main thread
+            self.error = exc
+
     def max_step(self, now: float) -> int:
         """How far the cycle may move forward since the last accepted state: two, plus 1.5 per
         control period of wall time that has passed (the cycles a real-time plant ran, or a
@@ -149,7 +157,7 @@ class StateHandler:
                     stats.commands += 1
                     work = stats.work_ns
                     t2 = _clock_ns()
-                    hot.prepare(c + 1)  # the next cycle's reference and basis, after the put
+                    self._prepare(hot, c + 1)  # the next cycle's reference and basis
                     if len(work) < WORK_SAMPLES:
                         work.append(t2 - t0)
                         stats.compute_ns.append(t1 - t0)
@@ -197,7 +205,7 @@ class StateHandler:
                 work.append(_clock_ns() - t0)
                 stats.compute_ns.append(t1 - t0)
             if hot is not None:
-                hot.prepare(c + 1)
+                self._prepare(hot, c + 1)
             if self.on_cycle is not None:
                 self.on_cycle(c)
 

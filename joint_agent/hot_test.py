@@ -204,3 +204,25 @@ def test_the_agent_monotonic_clock_is_read_once_per_state(monkeypatch) -> None:
     monkeypatch.setattr(agent_module.time, "monotonic", monotonic)
     h(state_payload(0, 0.0, 0.0, 0.0, None, 0, None))
     assert calls[0] == 1 and len(port.sent) == 1
+
+
+def test_a_failure_while_preparing_the_next_cycle_is_the_laws() -> None:
+    """The next cycle's reference is sampled after the put: if it fails, the handler reports
+    it like a failure of the law (the main thread ends the agent with it), not lost in the
+    bus callback."""
+
+    class _Failing(CosineReference):
+        def sample(self, t: float) -> tuple[float, float, float]:
+            if t > 2.5 * TC:
+                raise ValueError("reference broke")
+            return super().sample(t)
+
+    core = _core("torque")
+    core.reference = _Failing(math.radians(40), 1.0)
+    port = _Port()
+    h = StateHandler(core, port, "torque", AgentStats())
+    for c in range(2):
+        h(state_payload(c, c * TC, 0.0, 0.0, None, 0, c - 1 if c else None))
+    assert h.error is None and len(port.sent) == 2
+    h(state_payload(2, 2 * TC, 0.0, 0.0, None, 0, 1))  # its command goes out; cycle 3 fails
+    assert len(port.sent) == 3 and "reference broke" in str(h.error)
