@@ -279,7 +279,7 @@ class HotCycle:
     def step(self, payload: bytes) -> int:
         """The usual cycle for ``payload`` (module doc): the command's length in
         :attr:`out`, or :data:`SLOW` / :data:`NONFINITE`. The caller checks that the core
-        has no rejoin pending (``core.usual``)."""
+        has no rejoin pending or running (``joint_agent.agent.StateHandler``)."""
         ctl = self.controller
         return self._call(payload, self.tpl, self.ends, self.cycle, self.q_d, self.qdot_d,
                           self.qddot_d, ctl._W, self.phi, ctl._params, ctl._state,
