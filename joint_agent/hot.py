@@ -153,7 +153,7 @@ def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state,
     voltage : bool
         Voltage mode: a state without its current is not taken here.
     out : ndarray of uint8
-        Receives the command payload (at least 32 bytes).
+        Receives the command payload (at most 47 bytes: a 64-byte buffer).
     scratch, scratch_bytes : ndarray
         One float64 and its 8 bytes (the same memory).
 
