@@ -29,7 +29,7 @@ import subprocess  # noqa: E402
 
 from apac.build import build_agent_core, build_drives  # noqa: E402
 from apac.config import load_config  # noqa: E402
-from contract.messages import CommandMsg, StateMsg, command_payload  # noqa: E402
+from contract.messages import CommandMsg, StateMsg  # noqa: E402
 from joint_agent.agent import AgentStats, StateHandler  # noqa: E402
 
 
@@ -42,9 +42,6 @@ class _EncodingPort:
 
     def send_command(self, msg: CommandMsg) -> None:
         self.last = msg.encode()
-
-    def send_command_fields(self, cycle: int, mode: str, value: float) -> None:
-        self.last = command_payload(cycle, mode, value)
 
     def send_command_payload(self, payload: bytes) -> None:
         self.last = payload
@@ -80,7 +77,6 @@ class _ZenohPort:
         self.child.stdout.readline()
         time.sleep(1.0)  # the subscriber's interest reaches this session
         self.send_command = self.port.send_command
-        self.send_command_fields = self.port.send_command_fields
         self.send_command_payload = self.port.send_command_payload
 
     def bare_put_us(self, n: int = 5000) -> float:

@@ -75,10 +75,9 @@ class PlantPort(Protocol):
 class AgentPort(Protocol):
     """One joint agent's side of a bus: its own joint's keys or frames only.
 
-    A port may also offer ``send_command_fields(cycle, mode, value)``: the same command as
-    ``send_command(CommandMsg(cycle, mode, value))`` for fields the agent already checked,
-    without the message object (the Zenoh port builds its payload with
-    ``contract.messages.command_payload``); the agent's loop uses it when it is there.
+    A port may also offer ``send_command_payload(payload)``: the command's bytes as they are
+    (``contract.messages.command_payload``, the bytes of ``CommandMsg(...).encode()``),
+    without the message object; the agent's loop uses it when it is there.
     """
 
     dropped: Counter

@@ -22,6 +22,7 @@ from contract.messages import (
     ControlMsg,
     MessageError,
     StateMsg,
+    command_payload,
     decode_state_fields,
 )
 
@@ -96,17 +97,14 @@ class StateHandler:
         self.lock = threading.Lock()
         self.last_time = time.monotonic()
         self.error: BaseException | None = None
-        # the port's send without a message object, where it has one (contract.ports)
-        self._send_fields: Callable[[int, str, float], Any] | None = getattr(
-            port, "send_command_fields", None)
-        # the usual cycle in one compiled call (joint_agent.hot), where the law is APAC's and
-        # the port sends a payload as it is
-        send_payload: Callable[[bytes], Any] | None = getattr(port, "send_command_payload",
-                                                               None)
+        # the port's send of a payload as it is, where it has one (contract.ports): no
+        # message object; and then the usual cycle in one compiled call (joint_agent.hot),
+        # where the law is APAC's
+        self._send_payload: Callable[[bytes], Any] | None = getattr(
+            port, "send_command_payload", None)
         self._hot: Any = None
-        if hot and send_payload is not None and getattr(core, "takes_hot_cycle", False) \
+        if hot and self._send_payload is not None and getattr(core, "takes_hot_cycle", False) \
                 and hasattr(core.controller, "_params"):
-            self._send_payload = send_payload
             from .hot import HotCycle
 
             self._hot = HotCycle(core)
@@ -153,7 +151,7 @@ class StateHandler:
                         stats.dropped["nonfinite_command"] += 1
                         return
                     t1 = _clock_ns()
-                    self._send_payload(hot.out[:n].tobytes())
+                    self._send_payload(hot.out[:n].tobytes())  # type: ignore[misc]
                     stats.commands += 1
                     work = stats.work_ns
                     t2 = _clock_ns()
@@ -194,9 +192,9 @@ class StateHandler:
                 stats.dropped["nonfinite_command"] += 1
                 return
             t1 = _clock_ns()
-            send = self._send_fields
+            send = self._send_payload
             if send is not None:
-                send(c, self.mode, value)
+                send(command_payload(c, self.mode, value))
             else:
                 self.port.send_command(CommandMsg(c, self.mode, value))
             stats.commands += 1

@@ -36,9 +36,6 @@ from contract.messages import command_payload, state_payload
 from .kernel import apac_step
 from .kernel_layout import HOT_NONFINITE, HOT_SLOW, MODE_CODES
 
-SLOW = HOT_SLOW  # not the usual cycle; nothing was changed (take the full path)
-NONFINITE = HOT_NONFINITE  # the law stepped and its command is not finite (never sent)
-
 
 def _segments() -> tuple[np.ndarray, np.ndarray]:
     """The constant byte runs of the state and command payloads, from ``contract.messages``'
@@ -160,61 +157,61 @@ def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state,
     Returns
     -------
     int
-        The command payload's length in ``out``; :data:`SLOW` (nothing changed) or
-        :data:`NONFINITE` (the law stepped; nothing to send).
+        The command payload's length in ``out``; :data:`HOT_SLOW` (nothing changed) or
+        :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
     pos = _run_end(buf, 0, tpl, ends, 0)
     if pos < 0:
-        return SLOW
+        return HOT_SLOW
     c, pos = _uint(buf, pos)
     if pos < 0 or c != cycle:
-        return SLOW
+        return HOT_SLOW
     pos = _run_end(buf, pos, tpl, ends, 1)
     if pos < 0 or pos + 8 > len(buf):
-        return SLOW
+        return HOT_SLOW
     t = _f64(buf, pos, scratch, scratch_bytes)
     pos = _run_end(buf, pos + 8, tpl, ends, 2)
     if pos < 0 or pos + 8 > len(buf):
-        return SLOW
+        return HOT_SLOW
     q = _f64(buf, pos, scratch, scratch_bytes)
     pos = _run_end(buf, pos + 8, tpl, ends, 3)
     if pos < 0 or pos + 8 > len(buf):
-        return SLOW
+        return HOT_SLOW
     qdot = _f64(buf, pos, scratch, scratch_bytes)
     pos = _run_end(buf, pos + 8, tpl, ends, 4)
     if pos < 0 or pos >= len(buf):
-        return SLOW
+        return HOT_SLOW
     current = 0.0  # not read in torque and current mode
     if buf[pos] == 0xC0:  # nil: no current sensor
         if voltage:
-            return SLOW
+            return HOT_SLOW
         pos += 1
     elif buf[pos] == 0xCB and pos + 9 <= len(buf):
         current = _f64(buf, pos + 1, scratch, scratch_bytes)
         if not current - current == 0.0:
-            return SLOW
+            return HOT_SLOW
         pos += 9
     else:
-        return SLOW
+        return HOT_SLOW
     pos = _run_end(buf, pos, tpl, ends, 5)
     if pos < 0 or pos >= len(buf) or buf[pos] != 0:  # a fault: the full path
-        return SLOW
+        return HOT_SLOW
     pos = _run_end(buf, pos + 1, tpl, ends, 6)
     if pos < 0 or pos >= len(buf):
-        return SLOW
+        return HOT_SLOW
     if buf[pos] == 0xC0:  # applied cycle not reported
         pos += 1
     else:
         applied, pos = _uint(buf, pos)
         if pos < 0 or applied != cycle - 1:  # held: the full path
-            return SLOW
+            return HOT_SLOW
     if pos != len(buf):
-        return SLOW
+        return HOT_SLOW
     if not (t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0):
-        return SLOW
+        return HOT_SLOW
     value = apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, True)
     if not value - value == 0.0:
-        return NONFINITE
+        return HOT_NONFINITE
     n = ends[7] - ends[6]  # the command: head, cycle, the mode's run, float64
     for i in range(n):
         out[i] = tpl[ends[6] + i]
@@ -278,7 +275,7 @@ class HotCycle:
 
     def step(self, payload: bytes) -> int:
         """The usual cycle for ``payload`` (module doc): the command's length in
-        :attr:`out`, or :data:`SLOW` / :data:`NONFINITE`. The caller checks that the core
+        :attr:`out`, or :data:`HOT_SLOW` / :data:`HOT_NONFINITE`. The caller checks that the core
         has no rejoin pending or running (``joint_agent.agent.StateHandler``)."""
         ctl = self.controller
         return self._call(payload, self.tpl, self.ends, self.cycle, self.q_d, self.qdot_d,

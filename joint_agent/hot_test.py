@@ -14,7 +14,9 @@ from contract.messages import command_payload, state_payload
 from joint_agent import agent as agent_module
 from joint_agent.agent import AgentStats, StateHandler
 from joint_agent.core import JointAgentCore
-from joint_agent.hot import NONFINITE, SLOW, HotCycle, _segments
+from joint_agent.hot import HotCycle, _segments
+from joint_agent.kernel_layout import HOT_NONFINITE as NONFINITE
+from joint_agent.kernel_layout import HOT_SLOW as SLOW
 from joint_agent.law import APACGains, APACJointController, PDGains, PDJointController
 from joint_agent.live import LiveGains
 from joint_agent.trajectory import CosineReference
@@ -30,9 +32,6 @@ class _Port:
 
     def send_command_payload(self, payload: bytes) -> None:
         self.sent.append(payload)
-
-    def send_command_fields(self, cycle: int, mode: str, value: float) -> None:
-        self.sent.append(command_payload(cycle, mode, value))
 
     def send_command(self, msg) -> None:
         self.sent.append(msg.encode())
@@ -174,11 +173,11 @@ def test_pd_and_ports_without_a_payload_send_take_the_full_path() -> None:
                         CosineReference(0.5, 1.0), TC)
     assert StateHandler(pd, _Port(), "torque", AgentStats())._hot is None
 
-    class _FieldsOnly:
-        def send_command_fields(self, cycle, mode, value):
+    class _MessagesOnly:
+        def send_command(self, msg):
             pass
 
-    assert StateHandler(_core("torque"), _FieldsOnly(), "torque", AgentStats())._hot is None
+    assert StateHandler(_core("torque"), _MessagesOnly(), "torque", AgentStats())._hot is None
     live = LiveGains(_core("torque"))  # its step applies gain changes first
     assert StateHandler(live, _Port(), "torque", AgentStats())._hot is None
     with pytest.raises(ValueError, match="compiled APAC law"):

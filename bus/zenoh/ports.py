@@ -34,7 +34,6 @@ from contract.messages import (
     ReadyMsg,
     RunInfoMsg,
     StateMsg,
-    command_payload,
     state_payload,
 )
 from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
@@ -187,6 +186,9 @@ class ZenohPlantPort(_ZenohPort):
         token = att.to_bytes() if att is not None else None
         bound = self.bound[k]
         now = time.monotonic()
+        if token is not None and token == bound:  # the usual message: from the bound
+            self._heard[k] = now  # session (re-binding it to itself would change nothing)
+            return True
         if bind and token and (bound is None or (
                 not self._fixed[k] and now - self._heard[k] > REBIND_SILENCE_S)):
             # unbound, or (by hand, no pre-bound token) a restarted agent whose predecessor
@@ -206,13 +208,6 @@ class ZenohPlantPort(_ZenohPort):
 
     def _on_cmd(self, k: int, sample: zenoh.Sample) -> None:
         handler = self._command_handler
-        att = sample.attachment
-        if handler is not None and att is not None:  # the usual command: from the bound
-            token = att.to_bytes()  # session (what _sender_ok does for it, in short)
-            if token == self.bound[k]:
-                self._heard[k] = time.monotonic()
-                handler(k, sample.payload.to_bytes())
-                return
         # a command re-binds like a ready (by hand, after REBIND_SILENCE_S): a restarted
         # agent's ready may have come too soon after its predecessor's last message
         if handler is not None and self._sender_ok(k, sample, bind=self.bound[k] is not None):
@@ -350,14 +345,10 @@ class ZenohAgentPort(_ZenohPort):
         self._cmd_pub.put(msg.encode(), attachment=self._attachment)
 
     def send_command_payload(self, payload: bytes) -> None:
-        """Send a command payload already encoded (``joint_agent.hot``: the agent's usual
-        cycle writes the bytes of ``CommandMsg(...).encode()`` itself)."""
+        """Send a command payload already encoded: the bytes of ``CommandMsg(...).encode()``
+        (``contract.messages.command_payload``, or the agent's compiled usual cycle,
+        ``joint_agent.hot``)."""
         self._cmd_pub.put(payload, attachment=self._attachment)
-
-    def send_command_fields(self, cycle: int, mode: str, value: float) -> None:
-        """Send ``CommandMsg(cycle, mode, value)`` for fields already checked (the agent's
-        hot path: no message object; the same bytes)."""
-        self._cmd_pub.put(command_payload(cycle, mode, value), attachment=self._attachment)
 
     def on_param(self, handler: Callable[[ParamMsg], Any]) -> None:
         """Subscribe to this joint's live gain changes (``apac/<robot>/<joint>/param``,
