@@ -206,6 +206,10 @@ class TransportConfig:
     realtime_pause_s: float = like(LoopOptions, "realtime_pause_s")
     on_missing: str = like(LoopOptions, "on_missing")
     pin_cpus: bool = setting(False, doc="plant on CPU 0, agent k on CPU (k+1) mod ncpu")
+    cpu_dma_latency_us: int | None = setting(
+        None, kind="int", optional=True, minimum=0, maximum=1_000_000,
+        doc="hold this CPU wake-up latency [us] (Linux PM QoS, /dev/cpu_dma_latency) in the "
+            "plant and agent processes: 0 keeps idle CPUs polling (default: no request)")
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     can: CanSettings = field(default_factory=CanSettings)
     faults: FaultsConfig = field(default_factory=FaultsConfig)

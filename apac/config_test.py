@@ -128,3 +128,17 @@ def test_defaults_are_stated_once_in_the_settings_dataclasses():
         loop.start_timeout_s, loop.cycle_timeout_s, loop.fault_policy, loop.agent_timeout_s)
     assert c.TransportConfig().loop_options("realtime") == dataclasses.replace(
         loop, clock="realtime")
+
+
+@pytest.mark.parametrize("value,held", [("0", 0), ("20", 20)])
+def test_cpu_dma_latency_is_read(tmp_path, value, held):
+    p = variant(tmp_path, "[robot]", f"[transport]\ncpu_dma_latency_us = {value}\n\n[robot]")
+    assert load_config(p).transport.cpu_dma_latency_us == held
+    assert load_config(TWO_LINK).transport.cpu_dma_latency_us is None  # no request
+
+
+def test_cpu_dma_latency_range_is_checked(tmp_path):
+    p = variant(tmp_path, "[robot]", "[transport]\ncpu_dma_latency_us = -1\n\n[robot]")
+    with pytest.raises(ConfigError, match=r"transport.cpu_dma_latency_us = -1: must be an "
+                                          r"integer >= 0"):
+        load_config(p)

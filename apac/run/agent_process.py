@@ -27,7 +27,7 @@ from joint_agent.live import LiveGains
 
 from ..build import build_agent_core
 from ..config import ConfigError, RunConfig
-from .common import LOCK_ENV, StopFlag, frozen_heap
+from .common import LOCK_ENV, StopFlag, cpu_wake_latency, frozen_heap
 from .options import Options
 
 
@@ -112,7 +112,9 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
                                      cycle * cfg.control_period_s, core.controller.export_state())
         stepper = core if not opts.live_params else _live_gains(core, port)
         try:
-            with frozen_heap():
+            with frozen_heap(), cpu_wake_latency(
+                    cfg.transport.cpu_dma_latency_us,
+                    lambda line: print(f"apac agent {joint.name}: {line}", file=sys.stderr)):
                 stats = run_agent(stepper, port, core.mode, os.getpid(), timeout,
                                   cfg.transport.cycle_timeout_s + 20.0, on_cycle=on_cycle,
                                   should_stop=stop,

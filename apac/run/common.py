@@ -89,6 +89,49 @@ def frozen_heap() -> Iterator[None]:
         gc.unfreeze()
 
 
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
+"""Linux's PM QoS interface for the CPUs' wake-up latency: a process that writes a bound [us]
+to it (a 32-bit integer) keeps the CPUs out of every idle state slower to leave than that for
+as long as it holds the file open (the kernel honours the smallest bound held)."""
+
+
+@contextlib.contextmanager
+def cpu_wake_latency(bound_us: int | None, warn: Any, path: str = CPU_DMA_LATENCY
+                     ) -> Iterator[bool]:
+    """Hold a CPU wake-up latency bound for the duration of a control loop
+    (``transport.cpu_dma_latency_us``); yields whether it is held.
+
+    On a virtual machine whose idle CPUs halt, each message that finds its receiver's CPU
+    asleep pays the hypervisor's wake-up: on the development host that doubled the zero-work
+    fan-out floor of a lockstep cycle (``benchmarks/lockstep_latency.py``). With a bound of
+    0 the idle CPUs poll instead (they burn their idle time; nothing else is slowed, a poll
+    yields at once to a runnable task). The file needs root or a udev rule: without it,
+    ``warn`` gets one line and the loop runs unbounded. ``None``: no request."""
+    if bound_us is None:
+        yield False
+        return
+    try:
+        fd = os.open(path, os.O_WRONLY)
+    except OSError as exc:
+        warn(f"warning: transport.cpu_dma_latency_us = {bound_us}: cannot open {path} "
+             f"({exc.strerror or exc}; it needs root or a udev rule): the CPUs may sleep "
+             "between cycles")
+        yield False
+        return
+    try:
+        os.write(fd, int(bound_us).to_bytes(4, sys.byteorder, signed=True))
+    except OSError as exc:
+        os.close(fd)
+        warn(f"warning: transport.cpu_dma_latency_us = {bound_us}: writing {path} failed "
+             f"({exc.strerror or exc}): the CPUs may sleep between cycles")
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        os.close(fd)  # the request ends with the file
+
+
 class OutputFolderError(InputError):
     """The output folder cannot take the run (unwritable, full, in use): exit 2, before any
     process starts."""

@@ -32,6 +32,7 @@ from ..verdict import exit_code
 from .common import (
     Progress,
     StopFlag,
+    cpu_wake_latency,
     fault_record,
     frozen_heap,
     prepare_out_dir,
@@ -134,6 +135,7 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     stats: BusStats | None = None
     modes = [j.drive.kind for j in cfg.joints]
     faults: list[dict[str, Any]] = []
+    qos_held = False
     error: str | None = None
     diverged: str | None = None
     t0 = time.perf_counter()
@@ -171,7 +173,8 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
         bar = Progress(cfg.cycles, f"{cfg.robot} {opts.transport} {opts.clock}",
                        enabled=opts.progress)
         try:
-            with frozen_heap():
+            with frozen_heap(), cpu_wake_latency(cfg.transport.cpu_dma_latency_us,
+                                                 _warn) as qos_held:
                 stats = serve_plant(plant, port, live or recorder, cfg.joint_names, modes,
                                     cfg.cycles, loop, on_fault=on_fault, should_stop=stop,
                                     progress=bar)
@@ -223,6 +226,8 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     if live is not None:
         extra.update(live.metrics())
     extra.update(port.metrics_extra())  # e.g. CAN bus load
+    # the CPU wake-up bound the plant held through its loop (None: not requested or refused)
+    extra["cpu_dma_latency_us"] = cfg.transport.cpu_dma_latency_us if qos_held else None
     extra["saturation"] = plant.saturation_counts()
     for c in (extra.get("can") or {}).get("bus_conflicts") or ():  # a second sender on CAN
         node = c["node"]
