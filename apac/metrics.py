@@ -45,7 +45,8 @@ def bus_metrics(stats, loop, control_period_s: float) -> dict:
     Returns
     -------
     dict
-        Cycle latency p50 / p99 / max, deadline misses, overruns and pauses (real time), late
+        Cycle latency p50 / p99 / max, the plant's own step between cycles (lockstep; p50 /
+        p99 / max), deadline misses, overruns and pauses (real time), late
         and dropped messages (by reason), absences, re-admissions, fault clears, the policy,
         and ``realtime_saturated`` (half the cycles or more used their whole window).
     """
@@ -53,6 +54,8 @@ def bus_metrics(stats, loop, control_period_s: float) -> dict:
     latency = latency_summary(stats.latencies_s)
     window = loop.realtime_deadline_fraction * control_period_s
     return {"cycle_latency_us": latency,
+            # lockstep: the plant's own step between cycles (outside the cycle latency)
+            "plant_step_us": latency_summary(stats.step_s) if stats.step_s else None,
             "deadline_misses": stats.deadline_misses,
             "overruns": len(stats.overruns),
             "worst_overrun_s": max((o["late_s"] for o in stats.overruns), default=0.0),

@@ -17,7 +17,11 @@ Usage::
 
 ``--spread`` pins the plant to the first CPU and echo k to CPU (k+1) mod ncpu (the layout
 of ``transport.pin_cpus``: ``apac.run.supervisor.cpu_split``); ``--work-us``
-makes each echo spin that long before answering (a stand-in for the control law).
+makes each echo spin that long before answering (a stand-in for the control law);
+``--plant-us`` makes the plant spin that long between the last echo of a cycle and the next
+cycle's first put, where the plant integrates (outside the measured cycle, as in
+``apac run``: its ``metrics.json`` ``plant_step_us``); ``--cpu-dma-latency US`` holds that CPU
+wake-up bound for the measurement (``transport.cpu_dma_latency_us``; 0: idle CPUs poll).
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from apac.run.common import cpu_wake_latency  # noqa: E402
 from apac.run.supervisor import cpu_split  # noqa: E402
 from benchmarks.zenoh_pingpong import _percentile  # noqa: E402
 from bus.zenoh.session import (  # noqa: E402
@@ -96,7 +101,8 @@ def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: fl
 
 def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool = False,
                    low_latency: bool = False, work_us: float = 0.0,
-                   timeout_s: float = 90.0, rate_hz: float | None = None) -> dict:
+                   timeout_s: float = 90.0, rate_hz: float | None = None,
+                   plant_us: float = 0.0, cpu_dma_latency_us: int | None = None) -> dict:
     """Lockstep fan-out to ``n`` echo processes: p50 / p99 of the cycle in microseconds.
 
     Parameters
@@ -119,6 +125,13 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         Pace the cycles on the wall clock at this rate instead (the plant's real-time rule:
         a cycle whose echoes are not all in 0.8 of a period after its scheduled start is a
         deadline miss; a start more than half that window late re-bases the schedule).
+    plant_us : float
+        Lockstep: busy time of the plant in the callback of a cycle's last echo, before the
+        next cycle's first put (the plant's step; not in the measured cycle).
+    cpu_dma_latency_us : int, optional
+        Hold this CPU wake-up latency bound during the measurement
+        (``apac.run.common.cpu_wake_latency``); ``held_cpu_dma_latency`` in the result says
+        whether it was held.
 
     Returns
     -------
@@ -126,6 +139,19 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         ``n``, ``p50_us``, ``p99_us``, ``max_us``, ``cycles`` and the settings; paced:
         ``deadline_misses`` and ``overruns`` too.
     """
+    warnings: list[str] = []
+    with cpu_wake_latency(cpu_dma_latency_us, warnings.append) as held:
+        r = _measure(n, cycles, warmup, spread, low_latency, work_us, timeout_s, rate_hz,
+                     plant_us)
+    for line in warnings:
+        print(line, file=sys.stderr)
+    r["cpu_dma_latency_us"] = cpu_dma_latency_us
+    r["held_cpu_dma_latency"] = held
+    return r
+
+
+def _measure(n: int, cycles: int, warmup: int, spread: bool, low_latency: bool,
+             work_us: float, timeout_s: float, rate_hz: float | None, plant_us: float) -> dict:
     saved = os.sched_getaffinity(0)
     plant_cpus, echo_cpus = cpu_split(spread, n)
     if plant_cpus:
@@ -141,6 +167,7 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         done = threading.Event()
         st = {"c": 0, "pending": n, "t0": 0}
         clock = time.perf_counter_ns
+        plant_s = plant_us * 1e-6
 
         def start_cycle() -> None:
             st["pending"] = n
@@ -165,6 +192,10 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
                 if c + 1 >= total:
                     done.set()
                     return
+                if plant_s:  # the plant's step, where the plant does it
+                    end = time.perf_counter() + plant_s
+                    while time.perf_counter() < end:
+                        pass
                 start_cycle()
 
         for k in range(n):
@@ -214,7 +245,8 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
            if own_us else {})
     return {"n": n, "p50_us": _percentile(us, 50), "p99_us": _percentile(us, 99),
             "max_us": us[-1], "cycles": cycles, "spread": spread,
-            "low_latency": low_latency, "work_us": work_us, "rate_hz": rate_hz, **paced, **own}
+            "low_latency": low_latency, "work_us": work_us, "rate_hz": rate_hz,
+            "plant_us": plant_us, **paced, **own}
 
 
 def _paced(total, warmup, Tc, lock, st, done, start_cycle, lat_ns) -> dict:
@@ -260,13 +292,18 @@ def main(argv=None) -> int:
     ap.add_argument("--spread", action="store_true")
     ap.add_argument("--low-latency", action="store_true")
     ap.add_argument("--work-us", type=float, default=0.0)
+    ap.add_argument("--plant-us", type=float, default=0.0,
+                    help="the plant's busy step between cycles [us] (lockstep)")
+    ap.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
+                    help="hold this CPU wake-up latency bound [us] (0: idle CPUs poll)")
     ap.add_argument("--rate", type=float, default=None,
                     help="pace at this rate [Hz] (real-time rule) and count deadline misses")
     args = ap.parse_args(argv)
     base = None
     for n in args.n or [1, 2, 6]:
         r = measure_fanout(n, args.cycles, spread=args.spread, low_latency=args.low_latency,
-                           work_us=args.work_us, rate_hz=args.rate)
+                           work_us=args.work_us, rate_hz=args.rate, plant_us=args.plant_us,
+                           cpu_dma_latency_us=args.cpu_dma_latency)
         if n == 1:
             base = r["p50_us"]
         text = row(f"fan-out to {n} echo process(es)", r, base)

@@ -93,6 +93,9 @@ class BusStats:
     pauses: list = field(default_factory=list)  # realtime: cycles the plant was held up in
     miss_cycles: list = field(default_factory=list)  # realtime: the cycles of deadline misses
     resent_states: int = 0  # lockstep: states sent again to a lost agent (rejoin)
+    # lockstep: the plant's own step per cycle [s], from the cycle's last command in to the
+    # next cycle's first state out (bookkeeping, telemetry row, integration, sample, encode)
+    step_s: list = field(default_factory=list)
 
     @property
     def dropped_messages(self) -> int:
@@ -459,12 +462,16 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
 
     flush_at = recorder.flush_cycles
 
+    step_s = run.stats.step_s
+
     def advance(complete: bool) -> None:  # with `lock` held
+        t_in = time.perf_counter()
         run.finish(complete, deadline_miss=False)
         if run.finished or stop_requested[0]:
             done_some.set()
             return
         run.begin(run.c + 1)
+        step_s.append(run.t_sent - t_in)
         # wake this thread only when there is telemetry to write (a wake-up per cycle costs
         # the bus thread a GIL hand-off inside the next cycle's window); it polls anyway
         if recorder.pending() >= flush_at:

@@ -45,6 +45,8 @@ def test_lockstep_zenoh_equals_inproc_to_the_bit(run_apac, tmp_path, drive):
     assert m["max_error_rad"] == ref.metrics["max_error_rad"]
     assert m["dropped_messages"] == 0
     assert m["cycle_latency_us"]["samples"] == 1000 and m["cycle_latency_us"]["p50"] > 0
+    assert m["plant_step_us"]["samples"] == 999  # the steps between the cycles
+    assert m["cpu_dma_latency_us"] is None  # no wake-up bound requested
     cycles = read_mcap_cycles(out / "telemetry.mcap")
     assert len(cycles) == 1000
     for c in (0, 1, 500, 999):
