@@ -11,6 +11,10 @@ and prints every run's miss fraction, cycle p50 / p99 and outcome, then the medi
 ratio. A diverged or aborted real-time run counts with the misses of the cycles it ran.
 
     python benchmarks/realtime_misses.py [--runs 5] [--duration 10] [--config ...]
+                                         [--cpu-dma-latency 0]
+
+``--cpu-dma-latency US`` holds that CPU wake-up latency bound on both sides (the config's
+``transport.cpu_dma_latency_us``, and the echo's measurement): 0 keeps idle CPUs polling.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from lockstep_latency import config_copy  # noqa: E402
 from zenoh_fanout import measure_fanout  # noqa: E402
 
 
@@ -58,8 +63,8 @@ def plant_run(config: Path, duration: float, out: Path, extra: list[str]) -> dic
             "agent_work_p50_us": work}
 
 
-def echo_run(cycles: int, rate: float) -> dict:
-    r = measure_fanout(2, cycles, rate_hz=rate)
+def echo_run(cycles: int, rate: float, wake_us: int | None = None) -> dict:
+    r = measure_fanout(2, cycles, rate_hz=rate, cpu_dma_latency_us=wake_us)
     return {"misses": r["deadline_misses"], "cycles": cycles,
             "fraction": r["deadline_misses"] / cycles, "p50_us": r["p50_us"],
             "p99_us": r["p99_us"], "overruns": r["overruns"]}
@@ -72,19 +77,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=ROOT / "configs" / "two_link_1khz.toml")
     ap.add_argument("--rate", type=float, default=1000.0, help="echo rate [Hz]")
     ap.add_argument("--extra", default="", help="more `apac run` arguments (one string)")
+    ap.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
+                    help="hold this CPU wake-up bound [us] in both (0: idle CPUs poll)")
     args = ap.parse_args(argv)
+    wake = args.cpu_dma_latency
     cycles = int(round(args.duration * args.rate))
     plant, echo = [], []
     print(f"{'run':4} {'what':26} {'misses':>7} {'cycles':>7} {'miss %':>7} {'p50 us':>7} "
           f"{'p99 us':>7}  notes", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
+        config = args.config if wake is None else config_copy(
+            args.config, Path(tmp), "wake", {"cpu_dma_latency_us": str(wake)})
         for i in range(args.runs):
-            e = echo_run(cycles, args.rate)
+            e = echo_run(cycles, args.rate, wake)
             echo.append(e)
             print(f"{i + 1:<4} {'zero-work paced echo':26} {e['misses']:7d} {e['cycles']:7d} "
                   f"{100 * e['fraction']:7.2f} {e['p50_us']:7.0f} {e['p99_us']:7.0f}  "
                   f"overruns {e['overruns']}", flush=True)
-            p = plant_run(args.config, args.duration, Path(tmp) / f"run{i}", args.extra.split())
+            p = plant_run(config, args.duration, Path(tmp) / f"run{i}", args.extra.split())
             plant.append(p)
             work = " ".join(f"{w:.0f}" for w in p["agent_work_p50_us"])
             print(f"{i + 1:<4} {'apac run --clock realtime':26} {p['misses']:7d} "
