@@ -1,5 +1,6 @@
 """What the in-process run, the plant process and the supervisor share: the outcome of a run,
-the progress bar, the output folder, fault records and the signal flag."""
+the progress bar, the output folder, fault records, the signal flag, the frozen heap and the
+CPU wake-up bound of the loops."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import os
 import shutil
 import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -96,8 +97,8 @@ as long as it holds the file open (the kernel honours the smallest bound held)."
 
 
 @contextlib.contextmanager
-def cpu_wake_latency(bound_us: int | None, warn: Any, path: str = CPU_DMA_LATENCY
-                     ) -> Iterator[bool]:
+def cpu_wake_latency(bound_us: int | None, warn: Callable[[str], object],
+                     path: str = CPU_DMA_LATENCY) -> Iterator[bool]:
     """Hold a CPU wake-up latency bound for the duration of a control loop
     (``transport.cpu_dma_latency_us``); yields whether it is held.
 
