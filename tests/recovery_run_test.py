@@ -175,7 +175,10 @@ def test_abort_policy_waits_the_grace_then_aborts(run_apac, tmp_path):
     code, m, stderr, _ = results["within"]
     assert code == 0 and m["outcome"] == "ok", stderr
     assert m["rms_error_deg"] == _metrics(ref)["rms_error_deg"]  # to the last bit
-    assert m["resent_states"] >= 4  # 1.5 s - 0.5 s of silence, one copy every 0.25 s
+    # 0.5 s of silence, then one copy every 0.25 s: 4 in the 1.5 s pause at best; the plant's
+    # watch loop looks every 0.1 s and each copy's next is due 0.25 s after it was sent, so
+    # the copies can land at 0.6, 0.95, 1.3 s: 3 is what the loop guarantees
+    assert m["resent_states"] >= 3
     code, m, stderr, waited = results["past"]
     assert code == 1 and m["outcome"] == "aborted", stderr
     assert 2.3 < waited < 5.0  # the plant gave up after cycle_timeout_s + grace, not at once
