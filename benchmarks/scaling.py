@@ -8,6 +8,10 @@ of an in-process cycle (us). From the fit it states the largest chain whose lock
 fits a 1 kHz real-time deadline window (0.8 ms) on this host.
 
     python benchmarks/scaling.py [--n 2 6 12 24] [--duration 0.3] [--inproc-duration 1]
+                                 [--cpu-dma-latency 0]
+
+``--cpu-dma-latency US`` runs the chains with ``transport.cpu_dma_latency_us = US`` (0: idle
+CPUs poll instead of halting; it needs write access to ``/dev/cpu_dma_latency``).
 """
 
 from __future__ import annotations
@@ -23,6 +27,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from lockstep_latency import config_copy  # noqa: E402
 
 from apac.chain import write_chain  # noqa: E402
 
@@ -44,12 +51,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="simulated seconds of each in-process run")
     ap.add_argument("--deadline-ms", type=float, default=0.8,
                     help="the real-time window the fit is compared with (0.8 of 1 ms)")
+    ap.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
+                    help="hold this CPU wake-up bound [us] in the runs (0: idle CPUs poll)")
     args = ap.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
         for n in args.n:
             cfg = write_chain(n, t / f"c{n}")
+            if args.cpu_dma_latency is not None:
+                cfg = config_copy(cfg, cfg.parent, "wake",
+                                  {"cpu_dma_latency_us": str(args.cpu_dma_latency)})
             print(f"chain of {n} joints ...", flush=True)
             inproc = run(cfg, "inproc", args.inproc_duration, t / f"i{n}")
             zen = run(cfg, "zenoh", args.duration, t / f"z{n}")
