@@ -263,6 +263,7 @@ class _Cycles:
         self.last_heard = [time.perf_counter()] * n
         self.c = 0
         self.t_sent = 0.0
+        self.t_closed = 0.0  # when finish() closed the cycle (its last command in)
         self.sample: tuple[list[float], list[float], list[float], list[int]] | None = None
         self.finished = False  # the run is over (all cycles, or stopped by policy)
         self._next_resend = (-1, 0.0)  # (cycle, wait [s]) of the next state sent again
@@ -308,7 +309,7 @@ class _Cycles:
     def finish(self, complete: bool, deadline_miss: bool) -> None:
         """Close cycle ``self.c`` and integrate it."""
         stats, opts, plant, joints = self.stats, self.opts, self.plant, self.joints
-        now = time.perf_counter()
+        self.t_closed = now = time.perf_counter()
         stats.latencies_s.append(now - self.t_sent)
         got = self.collector.close()
         n = len(got)
@@ -465,13 +466,12 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
     step_s = run.stats.step_s
 
     def advance(complete: bool) -> None:  # with `lock` held
-        t_in = time.perf_counter()
         run.finish(complete, deadline_miss=False)
         if run.finished or stop_requested[0]:
             done_some.set()
             return
         run.begin(run.c + 1)
-        step_s.append(run.t_sent - t_in)
+        step_s.append(run.t_sent - run.t_closed)  # the clock reads the cycle takes anyway
         # wake this thread only when there is telemetry to write (a wake-up per cycle costs
         # the bus thread a GIL hand-off inside the next cycle's window); it polls anyway
         if recorder.pending() >= flush_at:
