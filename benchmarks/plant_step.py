@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 from apac.build import build_model, build_plant, select_mode  # noqa: E402
 from apac.config import load_config  # noqa: E402
 from apac.telemetry import RunRecorder  # noqa: E402
-from contract.messages import command_payload, state_payload  # noqa: E402
+from contract.messages import command_payload  # noqa: E402
 from plant_sim.server import BusStats, LoopOptions, _Cycles  # noqa: E402
 
 
@@ -37,8 +37,8 @@ class _Port:
         self.sent: list[bytes] = [b""] * n
         self.dropped: dict = {}
 
-    def publish_state_fields(self, k: int, *fields: Any) -> None:
-        self.sent[k] = state_payload(*fields)
+    def publish_state_payload(self, k: int, payload: bytes) -> None:
+        self.sent[k] = payload
 
     def publish_state(self, k: int, msg: Any) -> None:
         self.sent[k] = msg.encode()

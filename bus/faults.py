@@ -82,6 +82,12 @@ class FaultInjectingPlantPort:
         self._command_rng = random.Random(seed + 1)
         self.injected: Counter = Counter()
         self._delay = _DelayLine() if (delay_s > 0 or jitter_s > 0) else None
+        send = getattr(port, "publish_state_payload", None)
+        if send is not None:
+            # the real port's send of a state's bytes, where it has one, but through the
+            # losses (never left to __getattr__, which would bypass them)
+            self._send_payload: Callable[[int, bytes], Any] = send
+            self.publish_state_payload = self._publish_state_payload
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._port, name)
@@ -92,9 +98,11 @@ class FaultInjectingPlantPort:
             return
         self._port.publish_state(k, msg)
 
-    def publish_state_fields(self, k: int, *fields: Any) -> None:
-        # defined here, not left to __getattr__: the losses apply to this path too
-        self.publish_state(k, StateMsg(*fields))
+    def _publish_state_payload(self, k: int, payload: bytes) -> None:
+        if self.drop_state and self._state_rng.random() < self.drop_state:
+            self.injected["states_dropped"] += 1
+            return
+        self._send_payload(k, payload)
 
     def on_command(self, handler: CommandHandler | None) -> None:
         if handler is None:

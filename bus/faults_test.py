@@ -56,19 +56,29 @@ def test_commands_are_delayed_by_delay_plus_jitter_in_order_of_due_time():
     assert port.metrics_extra()["injection"]["delay_s"] == 0.02
 
 
-def test_states_sent_from_fields_are_dropped_too():
-    """The plant publishes from fields when its port can (``publish_state_fields``): the
-    wrapper must not hand that path through to the real port, past its losses."""
+def test_states_sent_as_bytes_are_dropped_too():
+    """The plant sends a state's bytes when its port can (``publish_state_payload``): the
+    wrapper must offer that path only when the real port has it, and apply its losses to it
+    (never hand it through to the real port by ``__getattr__``)."""
+    from contract.messages import StateMsg, state_payload
 
-    class _FieldsPort(_Port):
-        def publish_state_fields(self, k, *fields):
-            raise AssertionError("the losses were bypassed")
+    class _BytesPort(_Port):
+        def __init__(self):
+            super().__init__()
+            self.payloads = []
 
-    inner = _FieldsPort()
+        def publish_state_payload(self, k, payload):
+            self.payloads.append((k, payload))
+
+    assert not hasattr(FaultInjectingPlantPort(_Port(), drop_state=0.5),
+                       "publish_state_payload")
+    inner = _BytesPort()
     port = FaultInjectingPlantPort(inner, drop_state=0.5, seed=3)
     for c in range(400):
-        port.publish_state_fields(1, c, c * 1e-3, 0.1, 0.0, None, 0, None)
-    assert port.injected["states_dropped"] + len(inner.states) == 400
+        port.publish_state_payload(1, state_payload(c, c * 1e-3, 0.1, 0.0, None, 0, None))
+    assert port.injected["states_dropped"] + len(inner.payloads) == 400
     assert 150 < port.injected["states_dropped"] < 250
-    k, msg = inner.states[0]
+    assert inner.states == []
+    k, payload = inner.payloads[0]
+    msg = StateMsg.decode(payload)
     assert k == 1 and msg.q == 0.1 and msg.current is None

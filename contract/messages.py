@@ -60,6 +60,8 @@ __all__ = [
     "CommandFields",
     "state_payload",
     "command_payload",
+    "expected_command_value",
+    "command_head",
     "decode_state_fields",
     "decode_command_fields",
 ]
@@ -979,6 +981,37 @@ def command_payload(cycle: int, mode: str, value: float) -> bytes:
         ``mode`` is not one of :data:`MODES`.
     """
     return _COMMAND_HEAD + _uint(cycle) + _COMMAND_MODE[mode] + _f64(value)
+
+
+def command_head(cycle: int, mode: str) -> bytes:
+    """The bytes of ``command_payload(cycle, mode, value)`` before its value: the 8 bytes
+    after them are the value's big-endian float64, and nothing follows.
+
+    A payload that is this head and 8 more bytes of a finite float64 decodes, by
+    :func:`decode_command_fields`, to ``(cycle, mode, that value)`` exactly: a receiver that
+    knows which cycle and mode it expects checks a command with one comparison of bytes
+    (:func:`expected_command_value`), and leaves every other payload to the full decoder.
+
+    Raises
+    ------
+    KeyError
+        ``mode`` is not one of :data:`MODES`.
+    """
+    return _COMMAND_HEAD + _uint(cycle) + _COMMAND_MODE[mode]
+
+
+_unpack_f64 = struct.Struct(">d").unpack_from
+
+
+def expected_command_value(data: bytes, head: bytes) -> float | None:
+    """The value of a command payload that is ``head`` (:func:`command_head`) and a finite
+    float64, or None for any other payload (then :func:`decode_command_fields` decides)."""
+    n = len(head)
+    if len(data) == n + 8 and data.startswith(head):
+        value: float = _unpack_f64(data, n)[0]
+        if value - value == 0.0:  # finite (NaN and infinities are the full decoder's errors)
+            return value
+    return None
 
 
 def decode_state_fields(data: bytes) -> StateFields:

@@ -23,9 +23,11 @@ from contract.messages import (
     ParamMsg,
     ReadyMsg,
     StateMsg,
+    command_head,
     command_payload,
     decode_command_fields,
     decode_state_fields,
+    expected_command_value,
     state_payload,
 )
 
@@ -593,3 +595,48 @@ def test_field_decoders_refuse_and_convert_as_the_message_decoders() -> None:
     assert type(decode_state_fields(msgpack.packb(d))[2]) is float
     assert decode_command_fields(memoryview(CommandMsg(4, "current", 1.0).encode())) == (
         4, "current", 1.0)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.sampled_from(_INT_EDGES), st.sampled_from(MODES), st.binary(min_size=8, max_size=8),
+       st.integers(0, 40), st.integers(0, 255), st.sampled_from(["keep", "flip", "cut", "add"]))
+def test_expected_command_value_is_the_full_decoders_value_or_none(
+        c: int, mode: str, value_bytes: bytes, at: int, byte: int, how: str) -> None:
+    """The plant's one-comparison check of a command (``command_head`` +
+    ``expected_command_value``) gives a value only for bytes the full decoder reads as that
+    cycle, that mode and that value, to the bit; and it gives it for every such command of
+    the usual (smallest-form) encoding with a finite value. Anything else is left to the full
+    decoder (None): a flipped byte, a cut or an extra byte, a NaN or an infinity."""
+    head = command_head(c, mode)
+    data = head + value_bytes
+    if how == "flip":
+        i = at % len(data)
+        data = data[:i] + bytes([byte]) + data[i + 1:]
+    elif how == "cut":
+        data = data[:len(data) - 1 - at % len(data)]
+    elif how == "add":
+        data = data + bytes([byte])
+    got = expected_command_value(data, head)
+    try:
+        full = decode_command_fields(data)
+    except MessageError:
+        full = None
+    if got is not None:
+        assert full is not None and full[:2] == (c, mode)
+        assert struct.pack(">d", full[2]) == struct.pack(">d", got)  # to the bit (-0.0 too)
+    elif full is not None and full[:2] == (c, mode) and len(data) == len(head) + 8 \
+            and data.startswith(head):
+        raise AssertionError(f"the usual command {data!r} was not recognised")
+    if how == "keep":
+        x = struct.unpack(">d", value_bytes)[0]
+        assert (got is not None) == math.isfinite(x)
+        assert command_payload(c, mode, x) == data if math.isfinite(x) else True
+
+
+def test_command_head_is_the_payload_before_its_value() -> None:
+    for c in _INT_EDGES:
+        for mode in MODES:
+            data = command_payload(c, mode, 0.125)
+            assert command_head(c, mode) == data[:-8]
+            assert expected_command_value(data, command_head(c, mode)) == 0.125
+            assert expected_command_value(data, command_head(c ^ 1, mode)) is None

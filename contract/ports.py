@@ -53,10 +53,10 @@ class PlantPort(Protocol):
     def publish_state(self, k: int, msg: StateMsg) -> None:
         """Send joint k's state of one cycle.
 
-        A port may also offer ``publish_state_fields(k, cycle, t, q, qdot, current, fault,
-        applied_cycle)``: the same state from fields the plant already holds, without the
-        message object (``contract.messages.state_payload``); the plant's loop uses it when
-        it is there."""
+        A port may also offer ``publish_state_payload(k, payload)``: the same state already
+        encoded (the bytes of ``msg.encode()``, ``contract.messages.state_payload``, without
+        the message object); the plant's loop then encodes every joint's state first and
+        sends them back to back."""
 
     def send_control(self, kind: str, reason: str = "") -> None:
         """Broadcast ``start`` or ``stop`` to every agent."""

@@ -31,7 +31,10 @@ from contract.messages import (
     MessageError,
     ReadyMsg,
     StateMsg,
+    command_head,
     decode_command_fields,
+    expected_command_value,
+    state_payload,
 )
 from contract.settings import setting
 from contract.vocabulary import CLOCKS
@@ -183,26 +186,46 @@ class CommandCollector:
         self.pending = 0
         self.present = [True] * n
         self.back = [False] * n  # an absent joint's command came (late): it is back
+        self._heads: list[bytes] | None = None  # the open cycle's command heads (open())
         # on_complete(cycle): bus thread, lock released, all in
         self.on_complete: Callable[[int], None] | None = None
 
     def open(self, cycle: int, present: Sequence[bool]) -> None:
         """Open ``cycle``: wait for the joints marked present (absent agents are not waited
         for, their late commands are still applied)."""
+        # the bytes of each joint's command for this cycle before its value, in the mode its
+        # agent negotiated: the usual command is checked by one comparison (__call__)
+        heads = None if self._modes is None else [command_head(cycle, m) for m in self._modes]
         with self._lock:
             self.cycle = cycle
             self.got = [False] * self._n
             self.present = list(present)
             self.pending = sum(self.present)
+            self._heads = heads
 
     def close(self) -> list[bool]:
         with self._lock:
             self.cycle = -1
+            self._heads = None
             return list(self.got)
 
     def __call__(self, k: int, payload: bytes | CommandMsg) -> None:
         """Handle joint k's command: msgpack bytes (Zenoh) or a decoded ``CommandMsg`` (CAN
         ports decode and check frames themselves)."""
+        if type(payload) is bytes:
+            with self._lock:
+                heads = self._heads
+                value = None if heads is None else expected_command_value(payload, heads[k])
+                if value is not None:
+                    # the open cycle's command in the joint's own mode with a finite value:
+                    # what the full decoder and the checks below make of these bytes, found
+                    # by one comparison (contract.messages.command_head)
+                    c = self.cycle
+                    complete = self._take(k, self._modes[k], value)  # type: ignore[index]
+            if value is not None:
+                if complete and self.on_complete is not None:
+                    self.on_complete(c)
+                return
         stats = self._stats
         try:
             if type(payload) is bytes:  # no message object on the hot path
@@ -228,22 +251,27 @@ class CommandCollector:
             if self._modes is not None and mode != self._modes[k]:
                 stats.dropped["wrong_mode"] += 1
                 return
-            if self.got[k]:
-                stats.dropped["duplicate"] += 1
-                return
-            if self._plant.drives[k].fault:
-                self._plant.apply_command(k, mode, value)  # counted by the drive
-                stats.dropped["drive_faulted"] += 1
-            elif not self._plant.apply_command(k, mode, value):
-                stats.dropped["refused_by_drive"] += 1
-            self.got[k] = True
-            complete = False
-            if self.present[k]:
-                self.pending -= 1
-                if self.pending == 0:
-                    complete = True
+            complete = self._take(k, mode, value)
         if complete and self.on_complete is not None:
             self.on_complete(c)
+
+    def _take(self, k: int, mode: str, value: float) -> bool:
+        """Joint k's command for the open cycle, in its mode (with the lock held): apply it
+        to the drive unless it is a duplicate; True when it completes the cycle."""
+        stats = self._stats
+        if self.got[k]:
+            stats.dropped["duplicate"] += 1
+            return False
+        if self._plant.drives[k].fault:
+            self._plant.apply_command(k, mode, value)  # counted by the drive
+            stats.dropped["drive_faulted"] += 1
+        elif not self._plant.apply_command(k, mode, value):
+            stats.dropped["refused_by_drive"] += 1
+        self.got[k] = True
+        if self.present[k]:
+            self.pending -= 1
+            return self.pending == 0
+        return False
 
 
 class _Cycles:
@@ -269,9 +297,10 @@ class _Cycles:
         self._next_resend = (-1, 0.0)  # (cycle, wait [s]) of the next state sent again
         # the open cycle's states, as StateMsg fields (re-sent to a lost agent)
         self.states: list[tuple] = []
-        # the port's publish without a message object, where it has one (contract.ports)
-        self._publish_fields: Callable[..., Any] | None = getattr(
-            port, "publish_state_fields", None)
+        # the port's publish of a state's bytes, where it has one (contract.ports): every
+        # state is encoded first, then they go out back to back
+        self._publish_payload: Callable[[int, bytes], Any] | None = getattr(
+            port, "publish_state_payload", None)
 
     def begin(self, c: int) -> None:
         """Sample the plant and publish cycle c's states (after opening the collector)."""
@@ -296,12 +325,14 @@ class _Cycles:
         self.collector.open(c, self.present)
         self.states = states = [(c, t, mq[k], mqdot[k], mcur[k], faults[k], applied[k])
                                 for k in range(len(q))]
-        fast = self._publish_fields
-        self.t_sent = time.perf_counter()  # the states go out back to back from here
-        if fast is not None:  # no message object per state
-            for k, fields in enumerate(states):
-                fast(k, *fields)
+        send = self._publish_payload
+        if send is not None:  # no message object per state, all encoded before the first put
+            payloads = [state_payload(*fields) for fields in states]
+            self.t_sent = time.perf_counter()  # the states go out back to back from here
+            for k, payload in enumerate(payloads):
+                send(k, payload)
         else:
+            self.t_sent = time.perf_counter()
             publish = self.port.publish_state
             for k, fields in enumerate(states):
                 publish(k, StateMsg(*fields))

@@ -10,11 +10,13 @@ left for the agents.
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import time
 from pathlib import Path
 
+import msgpack
 import pytest
 
 from apac.build import build_plant
@@ -295,4 +297,43 @@ def test_collector_drops_a_command_in_another_mode_than_the_negotiated_one():
     collector(0, CommandMsg(3, "torque", 0.5).encode())
     collector(1, CommandMsg(3, "torque", 0.25).encode())
     assert completed == [3] and stats.dropped == {"wrong_mode": 1}
+    assert [d.command_value for d in plant.drives] == [0.5, 0.25]
+
+
+def test_collector_with_negotiated_modes_takes_every_encoding_of_a_command_alike():
+    """With the negotiated modes known, the usual command is checked by one comparison of
+    bytes (``command_head``); any other encoding of the same command (a cycle in a wider int
+    than msgpack's smallest, keys in another order) goes through the full decoder and is
+    applied alike; a NaN value is malformed either way; a duplicate, a wrong mode and a late
+    command are dropped as before."""
+    plant = build_plant(load_config(CONFIG, duration_s=0.01))
+    stats = BusStats()
+    collector = CommandCollector(plant, stats, 2, modes=["torque", "torque"])
+    completed: list[int] = []
+    collector.on_complete = completed.append
+    collector.open(300, [True, True])
+    wide = CommandMsg(300, "torque", -0.0).encode().replace(
+        b"cycle\xcd\x01\x2c", b"cycle\xce\x00\x00\x01\x2c")  # cycle as a uint32
+    assert CommandMsg.decode(wide) == CommandMsg(300, "torque", -0.0)
+    collector(0, wide)
+    d0 = plant.drives[0]
+    assert collector.got == [True, False] and d0.command_mode == "torque"
+    assert math.copysign(1.0, d0.command_value) == -1.0
+    collector(1, CommandMsg(300, "torque", float.fromhex("0x1.8p-1070")).encode())
+    assert completed == [300] and plant.drives[1].command_value == float.fromhex("0x1.8p-1070")
+    collector(1, CommandMsg(300, "torque", 1.0).encode())  # the usual form, a duplicate
+    assert stats.dropped == {"duplicate": 1} and plant.drives[1].command_value != 1.0
+    collector.close()
+    collector.open(301, [True, True])
+    nan = CommandMsg(301, "torque", 0.0).encode()[:-8] + b"\x7f\xf8" + b"\x00" * 6
+    collector(0, nan)
+    collector(0, CommandMsg(301, "voltage", 2.0).encode())
+    collector(0, CommandMsg(300, "torque", 2.0).encode())
+    assert stats.dropped == {"duplicate": 1, "malformed": 1, "wrong_mode": 1, "stale": 1}
+    assert collector.got == [False, False] and d0.command_mode == "torque"
+    assert math.copysign(1.0, d0.command_value) == -1.0
+    reordered = msgpack.packb({"value": 0.5, "mode": "torque", "cycle": 301, "v": 1})
+    collector(0, reordered)
+    collector(1, CommandMsg(301, "torque", 0.25).encode())
+    assert completed == [300, 301]
     assert [d.command_value for d in plant.drives] == [0.5, 0.25]

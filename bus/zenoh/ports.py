@@ -34,7 +34,6 @@ from contract.messages import (
     ReadyMsg,
     RunInfoMsg,
     StateMsg,
-    state_payload,
 )
 from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
 
@@ -232,12 +231,10 @@ class ZenohPlantPort(_ZenohPort):
         """Send joint k's state."""
         self._state_pubs[k].put(msg.encode())
 
-    def publish_state_fields(self, k: int, cycle: int, t: float, q: float, qdot: float,
-                             current: float | None, fault: int,
-                             applied_cycle: int | None) -> None:
-        """Send joint k's state from fields already valid (the plant's hot path: no message
-        object; the bytes of ``StateMsg(...).encode()``)."""
-        self._state_pubs[k].put(state_payload(cycle, t, q, qdot, current, fault, applied_cycle))
+    def publish_state_payload(self, k: int, payload: bytes) -> None:
+        """Send joint k's state already encoded (the plant's hot path: the bytes of
+        ``StateMsg(...).encode()``, ``contract.messages.state_payload``)."""
+        self._state_pubs[k].put(payload)
 
     def send_control(self, kind: str, reason: str = "") -> None:
         """Broadcast start / stop to every agent."""
