@@ -16,10 +16,14 @@ Measures, on this machine:
 4. after each run, the zero-work floor again with the plant's own step of that run: the
    fan-out's plant spins, where the plant integrates, the p50 of the run's ``plant_step_us``
    (the step is outside the measured cycle, but it leaves the bus cold for the next one);
+   and the same with the protocol's echoes (``zenoh_fanout.py --protocol``: APAC-bus's own
+   state and command payloads, decoded, token attached and checked, without the law and the
+   dynamics), the floor of a run of our messages;
 
 and prints p50 / p99 of each with its ratio to the round trip, then one table: every lockstep
 run against the floor measured just before it (the ratios of issue 14, goals 1.2x / 1.3x for
-p50 and 1.5x for p99) and against the floor with the plant's step, the zero-work echo's own
+p50 and 1.5x for p99), against the floor with the plant's step and against the protocol's
+floor with the plant's step (what is left is the law's and the dynamics'), the zero-work echo's own
 time per cycle (callback -> put returned) and the agents' own work per cycle (state in the
 handler -> command's put returned, measured in each agent process: ``agent-<joint>.json`` in
 the run folder), median over the agents of their p50, worst p99, and in brackets the p50
@@ -120,9 +124,10 @@ def layouts(tmp: Path, low_latency: bool) -> list[tuple[int, str, Path, dict, fl
     return cases
 
 
-def floor_label(n: int, kw: dict, plant_us: float = 0.0) -> str:
+def floor_label(n: int, kw: dict, plant_us: float = 0.0, protocol: bool = False) -> str:
     words = {"spread": "pinned", "low_latency": "low_latency", "cpu_dma_latency_us": "wake 0 us"}
-    text = f"floor: fan-out to {n} echoes" + "".join(f", {words[k]}" for k in kw)
+    text = (f"floor: fan-out to {n} {'protocol ' if protocol else ''}echoes"
+            + "".join(f", {words[k]}" for k in kw))
     return text + (f" + plant step {plant_us:.0f} us" if plant_us else "")
 
 
@@ -167,13 +172,17 @@ def main(argv=None):
                      f"{step:.0f} us; {work_text(m['agent_work'])}{held})")
                 fs = measure_fanout(n, 3000, plant_us=step, **kw)
                 line(floor_label(n, kw, step), fs)
-                summary.append((rep + 1, name, f, fs, lat, goal, m["agent_work"]))
+                fp = measure_fanout(n, 3000, plant_us=step, protocol=True, **kw)
+                line(floor_label(n, kw, step, protocol=True), fp,
+                     f" (echo's own time p50 {fp['echo_own_p50_us']:.1f} us)"
+                     if "echo_own_p50_us" in fp else "")
+                summary.append((rep + 1, name, f, fs, fp, lat, goal, m["agent_work"]))
     print()
     print(f"{'run':3} {'lockstep / its floor':30} {'floor p50':>9} {'p50':>6} {'ratio':>6} "
           f"{'goal':>5} {'floor p99':>9} {'p99':>6} {'ratio':>6} {'goal':>5} "
-          f"{'+step p50/p99':>13} {'ratios':>10} "
+          f"{'+step p50/p99':>13} {'ratios':>10} {'protocol+step':>13} {'ratios':>10} "
           f"{'echo own':>8} {'agent own p50/p99 (no put)':>27} {'after put':>9}")
-    for rep, name, f, fs, lat, goal, works in summary:
+    for rep, name, f, fs, fp, lat, goal, works in summary:
         w = [x for x in works if x.get("cycles")]
         wp = sorted(x["p50_us"] for x in w)
         cp = sorted(x["compute_p50_us"] for x in w)
@@ -186,6 +195,8 @@ def main(argv=None):
               f"{lat['p99']:6.0f} {lat['p99'] / f['p99_us']:6.2f} {1.5:5.1f} "
               f"{fs['p50_us']:6.0f}/{fs['p99_us']:<6.0f} "
               f"{lat['p50'] / fs['p50_us']:4.2f}/{lat['p99'] / fs['p99_us']:<4.2f} "
+              f"{fp['p50_us']:6.0f}/{fp['p99_us']:<6.0f} "
+              f"{lat['p50'] / fp['p50_us']:4.2f}/{lat['p99'] / fp['p99_us']:<4.2f} "
               f"{f.get('echo_own_p50_us', float('nan')):8.1f} {agent:>27} {after}", flush=True)
 
 

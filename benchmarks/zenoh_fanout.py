@@ -30,6 +30,7 @@ import argparse
 import contextlib
 import json
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -53,9 +54,17 @@ from bus.zenoh.session import (  # noqa: E402
     wait_for_matching,
     zenoh_config,
 )
+from contract.messages import (  # noqa: E402
+    command_head,
+    command_payload,
+    decode_state_fields,
+    expected_command_value,
+    state_payload,
+)
 
 PAYLOAD = b"\x00" * 40
 STOP_KEY = "apac/bench/fan/stop"
+PROTOCOL_MODE = "torque"  # --protocol: the mode of the echoes' commands
 
 
 def _key(k: int, kind: str) -> str:
@@ -68,7 +77,7 @@ def _publisher(session, key: str):
 
 
 def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: float,
-               own_file: str = "") -> int:
+               own_file: str = "", token_hex: str = "") -> int:
     parent = os.getppid()
     done = threading.Event()
     own: list[int] = []  # the echo's own time per cycle: callback entry -> put returned [ns]
@@ -88,6 +97,19 @@ def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: fl
             put(sample.payload)
             own.append(clock() - t0)
 
+        if token_hex:  # --protocol: a joint agent's messages without its law
+            attachment = zenoh.ZBytes(bytes.fromhex(token_hex))
+
+            def echo(sample) -> None:  # noqa: F811 - the protocol's echo replaces the plain one
+                t0 = clock()
+                c = decode_state_fields(sample.payload.to_bytes())[0]
+                if work:
+                    end = time.perf_counter() + work
+                    while time.perf_counter() < end:
+                        pass
+                put(command_payload(c, PROTOCOL_MODE, 0.0), attachment=attachment)
+                own.append(clock() - t0)
+
         s.declare_subscriber(_key(k, "state"), echo)
         s.declare_subscriber(STOP_KEY, lambda _s: done.set())
         end = time.monotonic() + timeout_s
@@ -102,7 +124,8 @@ def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: fl
 def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool = False,
                    low_latency: bool = False, work_us: float = 0.0,
                    timeout_s: float = 90.0, rate_hz: float | None = None,
-                   plant_us: float = 0.0, cpu_dma_latency_us: int | None = None) -> dict:
+                   plant_us: float = 0.0, cpu_dma_latency_us: int | None = None,
+                   protocol: bool = False) -> dict:
     """Lockstep fan-out to ``n`` echo processes: p50 / p99 of the cycle in microseconds.
 
     Parameters
@@ -128,6 +151,12 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
     plant_us : float
         Lockstep: busy time of the plant in the callback of a cycle's last echo, before the
         next cycle's first put (the plant's step; not in the measured cycle).
+    protocol : bool
+        APAC-bus's own messages instead of 40 zero bytes, without the law and the dynamics:
+        the plant sends each echo a ``StateMsg`` payload (all encoded before the first put),
+        the echo decodes it and answers the ``CommandMsg`` of its cycle with its session token
+        attached, and the plant checks the token and the command as ``apac run``'s plant
+        does (``contract.messages.expected_command_value``).
     cpu_dma_latency_us : int, optional
         Hold this CPU wake-up latency bound during the measurement
         (``apac.run.common.cpu_wake_latency``); ``held_cpu_dma_latency`` in the result says
@@ -142,7 +171,7 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
     warnings: list[str] = []
     with cpu_wake_latency(cpu_dma_latency_us, warnings.append) as held:
         r = _measure(n, cycles, warmup, spread, low_latency, work_us, timeout_s, rate_hz,
-                     plant_us)
+                     plant_us, protocol)
     for line in warnings:
         print(line, file=sys.stderr)
     r["cpu_dma_latency_us"] = cpu_dma_latency_us
@@ -151,7 +180,8 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
 
 
 def _measure(n: int, cycles: int, warmup: int, spread: bool, low_latency: bool,
-             work_us: float, timeout_s: float, rate_hz: float | None, plant_us: float) -> dict:
+             work_us: float, timeout_s: float, rate_hz: float | None, plant_us: float,
+             protocol: bool) -> dict:
     saved = os.sched_getaffinity(0)
     plant_cpus, echo_cpus = cpu_split(spread, n)
     if plant_cpus:
@@ -169,16 +199,33 @@ def _measure(n: int, cycles: int, warmup: int, spread: bool, low_latency: bool,
         clock = time.perf_counter_ns
         plant_s = plant_us * 1e-6
 
+        tokens = [secrets.token_bytes(16) for _ in range(n)] if protocol else []
+        heads = [b""]  # --protocol: the open cycle's command head
+
         def start_cycle() -> None:
             st["pending"] = n
+            c = st["c"]
+            if protocol:  # the plant's own state payloads, all encoded before the first put
+                heads[0] = command_head(c, PROTOCOL_MODE)
+                payloads = [state_payload(c, c * 1e-3, 0.0, 0.0, None, 0, c - 1 if c else None)
+                            for _ in pubs]
+                st["t0"] = clock()
+                for p, payload in zip(pubs, payloads):
+                    p.put(payload)
+                return
             st["t0"] = clock()
-            payload = st["c"].to_bytes(8, "little") + PAYLOAD[8:]
+            payload = c.to_bytes(8, "little") + PAYLOAD[8:]
             for p in pubs:
                 p.put(payload)
 
-        def on_echo(sample) -> None:
+        def on_echo(sample, k: int = 0) -> None:
             with lock:
-                if int.from_bytes(sample.payload.to_bytes()[:8], "little") != st["c"]:
+                if protocol:  # the plant's sender check and command check (plant_sim.server)
+                    att = sample.attachment
+                    if att is None or att.to_bytes() != tokens[k] or expected_command_value(
+                            sample.payload.to_bytes(), heads[0]) is None:
+                        return  # a late echo of an earlier (paced) cycle
+                elif int.from_bytes(sample.payload.to_bytes()[:8], "little") != st["c"]:
                     return  # a late echo of an earlier (paced) cycle
                 st["pending"] -= 1
                 if st["pending"]:
@@ -199,14 +246,15 @@ def _measure(n: int, cycles: int, warmup: int, spread: bool, low_latency: bool,
                 start_cycle()
 
         for k in range(n):
-            session.declare_subscriber(_key(k, "cmd"), on_echo)
+            session.declare_subscriber(_key(k, "cmd"), lambda smp, k=k: on_echo(smp, k))
         own_dir = tempfile.mkdtemp(prefix="fanout-own-")
         own_files = [str(Path(own_dir) / f"echo{k}.json") for k in range(n)]
         for k in range(n):
             cpu = echo_cpus[k]
             procs.append(subprocess.Popen(
                 [sys.executable, str(Path(__file__).resolve()), "--echo", ep, str(k),
-                 "1" if low_latency else "0", str(work_us), str(timeout_s), own_files[k]],
+                 "1" if low_latency else "0", str(work_us), str(timeout_s), own_files[k],
+                 tokens[k].hex() if protocol else ""],
                 cwd=REPO,
                 preexec_fn=(lambda cpu=cpu: os.sched_setaffinity(0, cpu)) if cpu else None))
         deadline = time.monotonic() + timeout_s
@@ -246,7 +294,7 @@ def _measure(n: int, cycles: int, warmup: int, spread: bool, low_latency: bool,
     return {"n": n, "p50_us": _percentile(us, 50), "p99_us": _percentile(us, 99),
             "max_us": us[-1], "cycles": cycles, "spread": spread,
             "low_latency": low_latency, "work_us": work_us, "rate_hz": rate_hz,
-            "plant_us": plant_us, **paced, **own}
+            "plant_us": plant_us, "protocol": protocol, **paced, **own}
 
 
 def _paced(total, warmup, Tc, lock, st, done, start_cycle, lat_ns) -> dict:
@@ -285,7 +333,7 @@ def main(argv=None) -> int:
     if argv[:1] == ["--echo"]:
         ep, k, ll, work, timeout = argv[1:6]
         return _echo_main(ep, int(k), ll == "1", float(work), float(timeout),
-                          argv[6] if len(argv) > 6 else "")
+                          argv[6] if len(argv) > 6 else "", argv[7] if len(argv) > 7 else "")
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, action="append", help="echo processes (repeatable)")
     ap.add_argument("--cycles", type=int, default=3000)
@@ -296,6 +344,8 @@ def main(argv=None) -> int:
                     help="the plant's busy step between cycles [us] (lockstep)")
     ap.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
                     help="hold this CPU wake-up latency bound [us] (0: idle CPUs poll)")
+    ap.add_argument("--protocol", action="store_true",
+                    help="APAC-bus's own state and command messages, token attached, checked")
     ap.add_argument("--rate", type=float, default=None,
                     help="pace at this rate [Hz] (real-time rule) and count deadline misses")
     args = ap.parse_args(argv)
@@ -303,7 +353,7 @@ def main(argv=None) -> int:
     for n in args.n or [1, 2, 6]:
         r = measure_fanout(n, args.cycles, spread=args.spread, low_latency=args.low_latency,
                            work_us=args.work_us, rate_hz=args.rate, plant_us=args.plant_us,
-                           cpu_dma_latency_us=args.cpu_dma_latency)
+                           cpu_dma_latency_us=args.cpu_dma_latency, protocol=args.protocol)
         if n == 1:
             base = r["p50_us"]
         text = row(f"fan-out to {n} echo process(es)", r, base)
