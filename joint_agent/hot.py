@@ -293,5 +293,4 @@ def _entry_point() -> Any:
            numba.types.Array(i8, 1, "C"), i8, f8, f8, f8, numba.types.Array(f8, 2, "C"),
            numba.types.Array(f8, 1, "C", readonly=True), vec, vec, i8, numba.types.boolean,
            numba.types.Array(u1, 1, "C"), vec, numba.types.Array(u1, 1, "C"))
-    hot_step.compile(sig)
-    return hot_step.overloads[sig].entry_point  # type: ignore[attr-defined]
+    return hot_step.compile(sig)  # numba's public compile: the signature's entry point
