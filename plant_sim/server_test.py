@@ -228,12 +228,13 @@ def test_lockstep_abort_sends_the_open_state_again_then_aborts_after_the_grace()
     assert 2 <= e.value.stats.resent_states <= 4  # from 0.1 s to 0.8 s, every 0.25 s
 
 
-def collector_on_two_link():
-    """A CommandCollector on the two-link plant, with the cycles it reported complete."""
+def collector_on_two_link(modes=None):
+    """A CommandCollector on the two-link plant (the agents' negotiated ``modes``, or none
+    known), with the cycles it reported complete."""
     plant = build_plant(load_config(CONFIG, duration_s=0.01))
     stats = BusStats()
-    collector = CommandCollector(plant, stats, 2)
-    completed = []
+    collector = CommandCollector(plant, stats, 2, modes=modes)
+    completed: list[int] = []
     collector.on_complete = completed.append
     return plant, stats, collector, completed
 
@@ -285,11 +286,7 @@ def test_collector_drops_a_future_command_and_applies_the_open_cycles_commands()
 def test_collector_drops_a_command_in_another_mode_than_the_negotiated_one():
     """A wrong-mode command for the open cycle is ``dropped["wrong_mode"]``: not applied, and
     it does not take the joint's slot (the agent's own command, after it, counts)."""
-    plant = build_plant(load_config(CONFIG, duration_s=0.01))
-    stats = BusStats()
-    collector = CommandCollector(plant, stats, 2, modes=["torque", "torque"])
-    completed: list[int] = []
-    collector.on_complete = completed.append
+    plant, stats, collector, completed = collector_on_two_link(modes=["torque", "torque"])
     collector.open(3, [True, True])
     collector(0, CommandMsg(3, "voltage", 1e6).encode())
     assert stats.dropped == {"wrong_mode": 1} and collector.got == [False, False]
@@ -306,11 +303,7 @@ def test_collector_with_negotiated_modes_takes_every_encoding_of_a_command_alike
     than msgpack's smallest, keys in another order) goes through the full decoder and is
     applied alike; a NaN value is malformed either way; a duplicate, a wrong mode and a late
     command are dropped as before."""
-    plant = build_plant(load_config(CONFIG, duration_s=0.01))
-    stats = BusStats()
-    collector = CommandCollector(plant, stats, 2, modes=["torque", "torque"])
-    completed: list[int] = []
-    collector.on_complete = completed.append
+    plant, stats, collector, completed = collector_on_two_link(modes=["torque", "torque"])
     collector.open(300, [True, True])
     wide = CommandMsg(300, "torque", -0.0).encode().replace(
         b"cycle\xcd\x01\x2c", b"cycle\xce\x00\x00\x01\x2c")  # cycle as a uint32
