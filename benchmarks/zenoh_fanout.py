@@ -87,30 +87,30 @@ def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: fl
         if not wait_for_matching(pub, timeout=timeout_s):  # the plant hears us first
             return 4
         put, work = pub.put, work_us * 1e-6
+        # --protocol: a joint agent's messages without its law (its token attached)
+        attachment = zenoh.ZBytes(bytes.fromhex(token_hex)) if token_hex else None
+
+        def spin() -> None:
+            end = time.perf_counter() + work
+            while time.perf_counter() < end:
+                pass
 
         def echo(sample) -> None:
             t0 = clock()
             if work:
-                end = time.perf_counter() + work
-                while time.perf_counter() < end:
-                    pass
+                spin()
             put(sample.payload)
             own.append(clock() - t0)
 
-        if token_hex:  # --protocol: a joint agent's messages without its law
-            attachment = zenoh.ZBytes(bytes.fromhex(token_hex))
+        def protocol_echo(sample) -> None:
+            t0 = clock()
+            c = decode_state_fields(sample.payload.to_bytes())[0]
+            if work:
+                spin()
+            put(command_payload(c, PROTOCOL_MODE, 0.0), attachment=attachment)
+            own.append(clock() - t0)
 
-            def echo(sample) -> None:  # noqa: F811 - the protocol's echo replaces the plain one
-                t0 = clock()
-                c = decode_state_fields(sample.payload.to_bytes())[0]
-                if work:
-                    end = time.perf_counter() + work
-                    while time.perf_counter() < end:
-                        pass
-                put(command_payload(c, PROTOCOL_MODE, 0.0), attachment=attachment)
-                own.append(clock() - t0)
-
-        s.declare_subscriber(_key(k, "state"), echo)
+        s.declare_subscriber(_key(k, "state"), protocol_echo if token_hex else echo)
         s.declare_subscriber(STOP_KEY, lambda _s: done.set())
         end = time.monotonic() + timeout_s
         while not done.wait(0.05):
