@@ -183,6 +183,12 @@ def main(argv=None):
           f"{'+step p50/p99':>13} {'ratios':>10} {'protocol+step':>13} {'ratios':>10} "
           f"{'echo own':>8} {'agent own p50/p99 (no put)':>27} {'after put':>9}")
     for rep, name, f, fs, fp, lat, goal, works in summary:
+
+        def against(floor: dict, lat: dict = lat) -> str:
+            """A floor's p50/p99 and the lockstep run's ratios to them."""
+            return (f"{floor['p50_us']:6.0f}/{floor['p99_us']:<6.0f} "
+                    f"{lat['p50'] / floor['p50_us']:4.2f}/{lat['p99'] / floor['p99_us']:<4.2f}")
+
         w = [x for x in works if x.get("cycles")]
         wp = sorted(x["p50_us"] for x in w)
         cp = sorted(x["compute_p50_us"] for x in w)
@@ -193,10 +199,7 @@ def main(argv=None):
         print(f"{rep:<3} {name:30} {f['p50_us']:9.0f} {lat['p50']:6.0f} "
               f"{lat['p50'] / f['p50_us']:6.2f} {goal:5.1f} {f['p99_us']:9.0f} "
               f"{lat['p99']:6.0f} {lat['p99'] / f['p99_us']:6.2f} {1.5:5.1f} "
-              f"{fs['p50_us']:6.0f}/{fs['p99_us']:<6.0f} "
-              f"{lat['p50'] / fs['p50_us']:4.2f}/{lat['p99'] / fs['p99_us']:<4.2f} "
-              f"{fp['p50_us']:6.0f}/{fp['p99_us']:<6.0f} "
-              f"{lat['p50'] / fp['p50_us']:4.2f}/{lat['p99'] / fp['p99_us']:<4.2f} "
+              f"{against(fs)} {against(fp)} "
               f"{f.get('echo_own_p50_us', float('nan')):8.1f} {agent:>27} {after}", flush=True)
 
 

@@ -92,17 +92,20 @@ class FaultInjectingPlantPort:
     def __getattr__(self, name: str) -> Any:
         return getattr(self._port, name)
 
-    def publish_state(self, k: int, msg: StateMsg) -> None:
+    def _state_lost(self) -> bool:
+        """Draw the loss of one state (counted when lost)."""
         if self.drop_state and self._state_rng.random() < self.drop_state:
             self.injected["states_dropped"] += 1
-            return
-        self._port.publish_state(k, msg)
+            return True
+        return False
+
+    def publish_state(self, k: int, msg: StateMsg) -> None:
+        if not self._state_lost():
+            self._port.publish_state(k, msg)
 
     def _publish_state_payload(self, k: int, payload: bytes) -> None:
-        if self.drop_state and self._state_rng.random() < self.drop_state:
-            self.injected["states_dropped"] += 1
-            return
-        self._send_payload(k, payload)
+        if not self._state_lost():
+            self._send_payload(k, payload)
 
     def on_command(self, handler: CommandHandler | None) -> None:
         if handler is None:

@@ -209,7 +209,9 @@ def _build(cls: type[_Codec], d: dict) -> Any:
 
 
 _unpackb = msgpack.unpackb
-_f64 = struct.Struct(">d").pack
+_F64_STRUCT = struct.Struct(">d")
+_f64 = _F64_STRUCT.pack
+_unpack_f64 = _F64_STRUCT.unpack_from
 _u8 = struct.Struct(">BB").pack
 _u16 = struct.Struct(">BH").pack
 _u32 = struct.Struct(">BI").pack
@@ -998,9 +1000,6 @@ def command_head(cycle: int, mode: str) -> bytes:
         ``mode`` is not one of :data:`MODES`.
     """
     return _COMMAND_HEAD + _uint(cycle) + _COMMAND_MODE[mode]
-
-
-_unpack_f64 = struct.Struct(">d").unpack_from
 
 
 def expected_command_value(data: bytes, head: bytes) -> float | None:
