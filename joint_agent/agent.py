@@ -96,6 +96,9 @@ class StateHandler:
         self.on_cycle = on_cycle
         self.lock = threading.Lock()
         self.last_time = time.monotonic()
+        # the accepted state before the last (its cycle, when it was handled)
+        self.previous_cycle = -1
+        self.previous_time = self.last_time
         self.error: BaseException | None = None
         # the port's send of a payload as it is, where it has one (contract.ports): no
         # message object; and then the usual cycle in one compiled call (joint_agent.hot),
@@ -119,16 +122,34 @@ class StateHandler:
             self.error = exc
 
     def max_step(self, now: float) -> int:
-        """How far the cycle may move forward since the last accepted state: two, plus 1.5 per
-        control period of wall time that has passed (the cycles a real-time plant ran, or a
-        lockstep plant held, while this agent heard nothing). A forged state far in the
-        future is counted (``cycle_jump``) and dropped (docs/DESIGN.md section 4).
+        """How far the cycle may move forward since the last accepted state; a state beyond
+        it is counted (``cycle_jump``) and dropped (docs/DESIGN.md section 4), so a forged
+        state far in the future never locks the agent out of the plant's real ones.
 
-        The allowance grows faster than the plant's clock (1.5 cycles per period): an accepted
-        state that arrived late, followed by one of a later cycle on time (a cycle lost in
-        between), would otherwise keep every following state one step beyond the allowance,
-        for ever."""
-        return 2 + math.ceil(1.5 * (now - self.last_time) / self.core.control_period_s)
+        Two, plus 1.5 per control period of wall time that has passed (the cycles a
+        real-time plant ran, or a lockstep plant held, while this agent heard nothing), since
+        the last accepted state or since the one before it, whichever allows more:
+        - the allowance grows faster than the plant's clock: an accepted state that arrived
+          late, followed by one of a later cycle on time (a cycle lost in between), would
+          otherwise keep every following state one step beyond it, for ever;
+        - after a stall of the agent, the first state it handles is an old one, and the
+          plant's current state follows at once, many cycles later: measured from the old
+          state alone, it would be dropped, and a moteus client, that hears its servo only
+          in reply to its own query, would have no state left to answer. Measured from the
+          state before, the stall's time counts."""
+        tc = self.core.control_period_s
+        last = self.stats.last_cycle
+        since_last = 2 + math.ceil(1.5 * (now - self.last_time) / tc)
+        since_previous = self.previous_cycle - last + 2 + math.ceil(
+            1.5 * (now - self.previous_time) / tc)
+        return max(since_last, since_previous)
+
+    def _accepted(self, c: int, now: float) -> None:
+        """Book the accepted state of cycle ``c``, handled at ``now``."""
+        stats = self.stats
+        self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
+        stats.last_cycle = c
+        self.last_time = now
 
     def __call__(self, payload: bytes | StateMsg) -> None:
         """Handle one state: msgpack bytes (Zenoh) or a ``StateMsg`` (CAN ports assemble it
@@ -145,8 +166,7 @@ class StateHandler:
                 if n > 0 or n == HOT_NONFINITE:
                     c = hot.cycle
                     core.reference_position = hot.q_d
-                    stats.last_cycle = c
-                    self.last_time = now
+                    self._accepted(c, now)
                     if n == HOT_NONFINITE:  # a diverged law never reaches the bus
                         stats.dropped["nonfinite_command"] += 1
                         return
@@ -186,8 +206,7 @@ class StateHandler:
             except Exception as exc:  # noqa: BLE001 - reported by the main thread
                 self.error = exc
                 return
-            stats.last_cycle = c
-            self.last_time = now
+            self._accepted(c, now)
             if not math.isfinite(value):  # a diverged law never reaches the bus
                 stats.dropped["nonfinite_command"] += 1
                 return

@@ -72,3 +72,27 @@ def test_a_late_state_and_a_lost_one_do_not_lock_the_agent_out(clock):
         h(_state(c))
     assert core.cycles[-1] == 39
     assert stats.dropped.get("cycle_jump", 0) <= 3
+
+
+def test_after_a_stall_the_plants_current_state_follows_an_old_one(clock):
+    """The agent stalls for 30 periods: the first state it then handles is the old state 10,
+    and the plant's current state 40 follows at once (a moteus servo answers the query of
+    state 10's command with its latest sample). Dropping 40 would leave a moteus client with
+    no state to answer; the plant's clock allows it: 40 periods since state 0 was on time."""
+    core, port, stats = _Core(), _Port(), AgentStats(dropped=Counter())
+    h = StateHandler(core, port, "torque", stats)
+    for c in range(10):
+        clock[0] += TC
+        h(_state(c))
+    clock[0] += 31 * TC  # the stall: state 10 was due 30 periods ago
+    h(_state(10))
+    clock[0] += TC / 8
+    h(_state(40))
+    assert core.cycles[-2:] == [10, 40] and not stats.dropped
+    # but no further than the plant's clock: 45 would be 4 cycles ahead of it
+    clock[0] += TC / 8
+    h(_state(45))
+    assert stats.dropped == {"cycle_jump": 1}
+    clock[0] += TC
+    h(_state(42))
+    assert core.cycles[-1] == 42

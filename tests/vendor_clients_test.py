@@ -271,3 +271,33 @@ def test_moteus_timeout_latches_until_stop(tmp_path):
         rig.close()
     assert modes == {"commanded": 10, "silent": 11, "commanded_again": 11, "after_stop": 0,
                      "rearmed": 10}
+
+
+@pytest.mark.timeout(90)
+def test_our_moteus_client_polls_again_after_a_state_it_did_not_answer(tmp_path):
+    """Real time: our client on joint 1 drops its fifth state (no command, so no query: a
+    moteus servo only answers queries). At the next run tick the port queries alone, and the
+    replies go on to the end of the run; joint 1's watchdog (50 ms, 25 cycles) never latches."""
+    cfg = vendor_config(tmp_path, "moteus")
+    cycles = 250  # 0.5 s at 500 Hz
+    rig = Rig(cfg, "realtime", cycles)
+    mine = VendorAgentPort(rig.settings, "joint1", 0, cfg.control_period_s, rig.ps.links[0],
+                           rig.ps.capabilities[0])
+    seen: list[int] = []
+
+    def answer(st) -> None:
+        seen.append(st.cycle)
+        if len(seen) != 5:
+            mine.send_command(CommandMsg(st.cycle, rig.ps.modes[0], 0.0))
+
+    mine.on_state(answer)
+    try:
+        rig.start()
+        assert mine.query_capabilities(5.0) is not None
+        mine.announce_ready(rig.ps.modes[0], 2)
+    finally:
+        rig.close()
+        mine.close()
+    assert mine.requeries >= 1
+    assert len(seen) > cycles // 2 and seen[-1] > cycles - 20, seen[-5:]
+    assert [r[4][0] for r in rig.recorder.rows] == [0] * len(rig.recorder.rows)  # no latch

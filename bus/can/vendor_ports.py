@@ -65,6 +65,7 @@ from .settings import CanSettings, open_bus, send_counted
 RX_POLL_S = 0.1
 RETRY_S = 0.25
 MAX_TICK_GAP = 1000
+QUERY_RETRY_TICKS = 3  # a moteus query unanswered for this many run ticks is sent again
 
 __all__ = ["VendorPlantPort", "VendorAgentPort", "vendor_bus_load"]
 
@@ -405,6 +406,11 @@ class VendorAgentPort(_Shell):
         self._fault = 0
         self._alive = threading.Event()
         self.states = 0
+        # moteus: a servo replies only to a query, and the agent queries with each command;
+        # a state the handler dropped (no command) or a lost frame would end the replies
+        self._query_open = False  # a query sent since the last reply
+        self._query_cycle = 0  # the run tick it was sent in
+        self.requeries = 0
         super().__init__(settings, filters, f"{self.protocol}-agent{self.node}-rx")
 
     def _on_message(self, msg: can.Message) -> None:
@@ -431,8 +437,23 @@ class VendorAgentPort(_Shell):
             if off == 0 or off > MAX_TICK_GAP:
                 raise ProtocolError("stale_cycle", f"run tick {cycle32} after {self._cycle}")
             self._cycle += off
+            if self.protocol == "moteus" and (
+                    not self._query_open or self._cycle - self._query_cycle >= QUERY_RETRY_TICKS):
+                self._send_query(mt.query_only())
+                self.requeries += 1
         self._complete = False
         self._iq = None
+
+    def _send_query(self, data: bytes) -> None:
+        """A moteus frame with the reply bit: a command with its query, or a query alone.
+
+        Every run tick with no query open (the handler dropped the last state: no command
+        followed it) or with one unanswered for :data:`QUERY_RETRY_TICKS` ticks sends a query
+        alone, as a moteus client polls its servo: the replies never stop while the run goes
+        on. A query alone holds the last command (the drive's watchdog still sees none)."""
+        self._send(mt.command_id(self.node), data, fd=True, extended=True)
+        self._query_open = True
+        self._query_cycle = self._cycle or 0
 
     def _deliver(self, q: float, qdot: float, current: float | None, fault: int) -> None:
         if self._cycle is None:
@@ -440,6 +461,7 @@ class VendorAgentPort(_Shell):
         if self._complete:
             raise ProtocolError("duplicate", f"second state in cycle {self._cycle}")
         self._complete = True
+        self._query_open = False
         c = self._cycle
         st = StateMsg(c, c * self.control_period_s, q, qdot, current, fault, None)
         self.states += 1
@@ -511,7 +533,7 @@ class VendorAgentPort(_Shell):
             self._send(*od.encode_set_controller_mode(self.node))
             self._send(*od.encode_set_axis_state(self.node, od.CLOSED_LOOP_CONTROL))
         else:
-            self._send(mt.command_id(self.node), mt.query_only(), fd=True, extended=True)
+            self._send_query(mt.query_only())
 
     def clear_fault(self) -> None:
         """ODrive: Clear_Errors and re-arm; moteus: stop (ends a latched timeout)."""
@@ -530,8 +552,7 @@ class VendorAgentPort(_Shell):
                     return
                 self._send(*od.encode_set_input_torque(self.node, msg.value))
             else:
-                self._send(mt.command_id(self.node), mt.COMMANDS[msg.mode](msg.value), fd=True,
-                           extended=True)
+                self._send_query(mt.COMMANDS[msg.mode](msg.value))
         except (ValueError, OverflowError):
             self.dropped["unencodable"] += 1
 
