@@ -301,3 +301,45 @@ def test_our_moteus_client_polls_again_after_a_state_it_did_not_answer(tmp_path)
     assert mine.requeries >= 1
     assert len(seen) > cycles // 2 and seen[-1] > cycles - 20, seen[-5:]
     assert [r[4][0] for r in rig.recorder.rows] == [0] * len(rig.recorder.rows)  # no latch
+
+
+@pytest.mark.timeout(60)
+def test_our_moteus_client_queries_again_when_its_query_goes_unanswered(tmp_path):
+    """The exact frames on the bus: the ready's query goes unanswered (a lost reply); at the
+    third run tick after it the client sends a query alone, the same bytes, and no more
+    until three ticks later (no frame at the first two ticks: a query is open)."""
+    import can
+
+    from bus.can import vendor_ports
+    from bus.can.protocols import RUN_FRAME_ID, encode_run_frame
+    from bus.can.protocols import moteus as mt
+
+    cfg = vendor_config(tmp_path, "moteus")
+    ps = Options(config=cfg.path).port_settings(cfg)
+    channel = f"vendor{next(_channels)}"
+    settings = CanSettings(interface="virtual", channel=channel, fd=True, data_bitrate=5e6,
+                           allow_overload=True)
+    plant = can.Bus(interface="virtual", channel=channel)
+    client = VendorAgentPort(settings, "joint1", 0, cfg.control_period_s, ps.links[0],
+                             ps.capabilities[0])
+    node = ps.links[0].node(0)
+    try:
+        client.announce_ready(ps.modes[0], 1)
+
+        def frames_after_tick(c: int) -> list[tuple[int, bytes]]:
+            arb, data = encode_run_frame(c)
+            plant.send(can.Message(arbitration_id=arb, data=data, is_extended_id=True))
+            got = []
+            while (m := plant.recv(0.2)) is not None:
+                got.append((m.arbitration_id, bytes(m.data)))
+            return got
+
+        query = (mt.command_id(node), mt.query_only())
+        assert plant.recv(1.0) is not None  # the ready's query
+        sent = [frames_after_tick(c) for c in range(8)]
+        assert sent == [[], [], [], [query], [], [], [query], []]
+        assert client.requeries == 2 and vendor_ports.QUERY_RETRY_TICKS == 3
+        assert RUN_FRAME_ID not in {a for f in sent for a, _ in f}
+    finally:
+        client.close()
+        plant.shutdown()
