@@ -23,12 +23,12 @@ Measures, on this machine:
 and prints p50 / p99 of each with its ratio to the round trip, then one table: every lockstep
 run against the floor measured just before it (the ratios of issue 14, goals 1.2x / 1.3x for
 p50 and 1.5x for p99), against the floor with the plant's step and against the protocol's
-floor with the plant's step (what is left is the law's and the dynamics'), the zero-work echo's own
-time per cycle (callback -> put returned) and the agents' own work per cycle (state in the
-handler -> command's put returned, measured in each agent process: ``agent-<joint>.json`` in
-the run folder), median over the agents of their p50, worst p99, and in brackets the p50
-without the put; "after put": what the agent's compiled usual cycle does after its put (the
-next cycle's reference and basis row), p50.
+floor with the plant's step (what is left is the law's and the dynamics'), the zero-work
+echo's own time per cycle (callback -> put returned) and the agents' own work per cycle (state
+in the handler -> command's put returned, measured in each agent process:
+``agent-<joint>.json`` in the run folder), median over the agents of their p50, worst p99, and
+in brackets the p50 without the put; "after put": what the agent's compiled usual cycle does
+after its put (the next cycle's reference and basis row), p50.
 
     python benchmarks/lockstep_latency.py [--duration 2] [--round-trips 5000] [--repeats 1]
                                           [--low-latency]

@@ -461,7 +461,6 @@ class VendorAgentPort(_Shell):
         if self._complete:
             raise ProtocolError("duplicate", f"second state in cycle {self._cycle}")
         self._complete = True
-        self._query_open = False
         c = self._cycle
         st = StateMsg(c, c * self.control_period_s, q, qdot, current, fault, None)
         self.states += 1
@@ -495,6 +494,7 @@ class VendorAgentPort(_Shell):
             self._alive.set()
             return
         q, qdot, i, fault = mt.decode_state(p.replies)
+        self._query_open = False  # answered (the handler's command queries again)
         self._deliver(q, qdot, i, fault)
 
     # -- AgentPort ---------------------------------------------------------------------------
