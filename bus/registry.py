@@ -20,8 +20,9 @@ from typing import Any
 from contract.messages import DriveCapabilities, RunInfoMsg
 from contract.ports import AgentPort, PlantPort
 
-from .can.protocols import DriveLink
-from .can.settings import CanSettings, supervisor_env
+from .can.drive_link import DriveLink
+from .can.settings import CanSettings
+from .can.supervisor import supervisor_env
 from .errors import BusConfigError, BusError
 from .zenoh.session import ZenohSettings
 
@@ -154,7 +155,7 @@ def _can_plant(s: PortSettings, caps: Sequence[DriveCapabilities],
         return _opened("plant", lambda: vendor(s.can, list(s.joints), s.control_period_s,
                                                list(caps), list(s.links), list(s.modes),
                                                s.clock, warn))
-    cls = _lazy("bus.can.ports", "CanPlantPort")
+    cls = _lazy("bus.can.apac.port", "CanPlantPort")
     return _opened("plant", lambda: cls(s.can, list(s.joints), s.control_period_s, list(caps),
                                         s.clock, warn))
 
@@ -165,14 +166,14 @@ def _can_agent(s: PortSettings, joint: str) -> AgentPort:
         vendor = _lazy("bus.can.vendor_ports", "VendorAgentPort")
         return _opened(f"agent {joint}", lambda: vendor(s.can, joint, k, s.control_period_s,
                                                         s.links[k], s.capabilities[k]))
-    cls = _lazy("bus.can.ports", "CanAgentPort")
+    cls = _lazy("bus.can.apac.port", "CanAgentPort")
     return _opened(f"agent {joint}", lambda: cls(s.can, joint, s.joints.index(joint),
                                                  s.control_period_s))
 
 
 def _can_environment(s: PortSettings, warn: Callable[[str], Any]) -> dict[str, str]:
     if s.vendor:  # the vendor profile's bus load instead of the apac protocol's
-        from .can.vendor_ports import check_vendor_bus
+        from .can.load_check import check_vendor_bus
 
         check_vendor_bus(s.links[0].protocol, len(s.joints), s.control_period_s, s.can, warn)
         s = dataclasses.replace(s, can=dataclasses.replace(s.can, allow_overload=True))

@@ -27,8 +27,8 @@ import pytest
 from apac.config import load_config
 from apac.run.inproc import run_inproc
 from apac.telemetry import read_mcap_cycles
-from bus.can import codec as cc
-from bus.can.zenoh_can import ENV_ENDPOINT
+from bus.can.apac import codec as cc
+from bus.can.interfaces.zenoh_can import ENV_ENDPOINT
 from bus.zenoh.session import endpoint, free_tcp_port
 
 from .conftest import CONFIGS, alive, config_variant, realtime_100hz_config, wait_for

@@ -22,9 +22,9 @@ import can
 import pytest
 
 from apac.telemetry import read_mcap_cycles
-from bus.can import odrive_dbc
-from bus.can.protocols import odrive as od
-from bus.can.zenoh_can import ENV_ENDPOINT
+from bus.can.interfaces.zenoh_can import ENV_ENDPOINT
+from bus.can.odrive import codec as od
+from bus.can.odrive import make_dbc as odrive_dbc
 from bus.zenoh.session import free_tcp_port
 
 from .conftest import CONFIGS, apac_cmd, kill_tree

@@ -310,9 +310,9 @@ def test_our_moteus_client_queries_again_when_its_query_goes_unanswered(tmp_path
     until three ticks later (no frame at the first two ticks: a query is open)."""
     import can
 
-    from bus.can import vendor_ports
-    from bus.can.protocols import RUN_FRAME_ID, encode_run_frame
-    from bus.can.protocols import moteus as mt
+    from bus.can.moteus import codec as mt
+    from bus.can.moteus import port as vendor_ports
+    from bus.can.vendor_run import RUN_FRAME_ID, encode_run_frame
 
     cfg = vendor_config(tmp_path, "moteus")
     ps = Options(config=cfg.path).port_settings(cfg)

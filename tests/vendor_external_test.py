@@ -27,7 +27,7 @@ import time
 
 import pytest
 
-from bus.can.zenoh_can import ENV_ENDPOINT
+from bus.can.interfaces.zenoh_can import ENV_ENDPOINT
 from bus.zenoh.session import free_tcp_port
 
 from .conftest import ROOT, config_variant

@@ -1,4 +1,7 @@
-"""Worst-case CAN and CAN-FD bus load of the APAC protocol (pure functions).
+"""Worst-case CAN and CAN-FD bus load of periodic traffic (pure functions).
+
+The per-cycle frames of each protocol and the check of a configured bus are
+:mod:`bus.can.load_check`.
 
 Frame lengths are counted for base-format (11-bit identifier) data frames, including the
 3-bit interframe space, with worst-case bit stuffing unless ``worst_case=False``.
@@ -196,28 +199,6 @@ def bus_load(frames_per_cycle_by_dlc: Mapping[int, int], control_rate_hz: float,
     }
 
 
-def protocol_frames(n_joints: int, fd: bool = False) -> dict:
-    """Per-cycle frames of the APAC protocol (``bus/can/apac_can.dbc``) for ``n_joints``.
-
-    Classical: SYNC (4 bytes) + per joint Get_Encoder_Estimates, Get_Iq and one command
-    (8 bytes each). CAN-FD: classical SYNC + per joint State_FD (20 bytes) and Command_FD
-    (12 bytes). Heartbeats and capabilities are not periodic per cycle and are left out.
-
-    Returns
-    -------
-    dict
-        Keyword arguments for :func:`bus_load`: ``frames_per_cycle_by_dlc``, ``fd`` and
-        ``classical_on_fd``.
-    """
-    if not isinstance(n_joints, int) or n_joints < 1:
-        raise ValueError(f"n_joints must be an int >= 1, got {n_joints!r}")
-    if fd:
-        return {"frames_per_cycle_by_dlc": {20: n_joints, 12: n_joints}, "fd": True,
-                "classical_on_fd": {4: 1}}
-    return {"frames_per_cycle_by_dlc": {8: 3 * n_joints, 4: 1}, "fd": False,
-            "classical_on_fd": None}
-
-
 def max_control_rate_hz(load: Mapping, limit: float = DEFAULT_LIMIT) -> float:
     """Highest control rate at which the traffic of ``load`` stays within ``limit``."""
     return limit / load["cycle_time_s"]
@@ -290,6 +271,7 @@ def check_fit(load: Mapping, limit: float = DEFAULT_LIMIT) -> BusFit:
     elif load["fd"]:
         hint = "a bit-rate switch (BRS) to a faster data phase"
     else:
-        hint = "CAN-FD (one State_FD + one Command_FD frame per joint, see bus/can/apac_can.dbc)"
+        hint = ("CAN-FD (one State_FD + one Command_FD frame per joint, see "
+                "bus/can/apac/apac_can.dbc)")
     return BusFit(False, f"{head}: does not fit; needs a control rate <= "
                          f"{max_control_rate_hz(load, limit):,.0f} Hz or {hint}")

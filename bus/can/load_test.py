@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from bus.can import codec as cc
 from bus.can import load as bl
+from bus.can import load_check as lc
+from bus.can.apac import codec as cc
 
 MBIT = 1_000_000
 
@@ -48,11 +49,11 @@ def test_protocol_frames_match_the_dbc():
     db = cc.database()
     length = {m.name.split("_", 1)[1] if m.name.startswith("Node") else m.name: m.length
               for m in db.messages}
-    classical = bl.protocol_frames(6)
+    classical = lc.apac_frames(6)
     assert classical["frames_per_cycle_by_dlc"] == {
         length["Get_Encoder_Estimates"]: 18, length["SYNC"]: 1}
     assert length["Get_Iq"] == length["Set_Input_Torque"] == 8
-    fd = bl.protocol_frames(6, fd=True)
+    fd = lc.apac_frames(6, fd=True)
     assert fd["frames_per_cycle_by_dlc"] == {length["State_FD"]: 6, length["Command_FD"]: 6}
     assert fd["classical_on_fd"] == {length["SYNC"]: 1}
 
@@ -67,7 +68,7 @@ def test_six_joints_three_classical_frames_at_1khz_do_not_fit_1mbit():
     assert "CAN-FD" in verdict.message and "\n" not in verdict.message
     assert "18,000 frames/s" in verdict.message and "243.0%" in verdict.message
     # with SYNC, as the protocol sends it
-    full = bl.bus_load(control_rate_hz=1000, nominal_bitrate=MBIT, **bl.protocol_frames(6))
+    full = bl.bus_load(control_rate_hz=1000, nominal_bitrate=MBIT, **lc.apac_frames(6))
     assert full["frames_per_s"] == 19_000 and not bl.check_fit(full).ok
     assert bl.max_control_rate_hz(full) == pytest.approx(0.8 / (18 * 135e-6 + 95e-6))
 
@@ -79,7 +80,7 @@ def test_fd_packing_at_1_5_mbit():
     408 us per cycle before any data bit. Worst case the cycle needs 972 us: below
     saturation, but above the default 80 % limit; 8 Mbit/s in the data phase fits.
     """
-    fd = bl.protocol_frames(6, fd=True)
+    fd = lc.apac_frames(6, fd=True)
     load = bl.bus_load(control_rate_hz=1000, nominal_bitrate=MBIT, data_bitrate=5 * MBIT, **fd)
     assert load["frames_per_s"] == 13_000
     expected = 6 * (34e-6 + 238 / 5e6) + 6 * (34e-6 + 153 / 5e6) + 95e-6
@@ -92,7 +93,7 @@ def test_fd_packing_at_1_5_mbit():
     faster = bl.bus_load(control_rate_hz=1000, nominal_bitrate=MBIT, data_bitrate=8 * MBIT, **fd)
     assert bl.check_fit(faster).ok and faster["utilisation"] == pytest.approx(0.796, abs=1e-3)
     # FD cuts the bus time of the classical protocol by a factor of 2.6
-    classical = bl.bus_load(control_rate_hz=1000, nominal_bitrate=MBIT, **bl.protocol_frames(6))
+    classical = bl.bus_load(control_rate_hz=1000, nominal_bitrate=MBIT, **lc.apac_frames(6))
     assert classical["utilisation"] / load["utilisation"] > 2.5
     # the same traffic at 800 Hz fits 1/5 Mbit/s with the default limit
     slower = bl.bus_load(control_rate_hz=800, nominal_bitrate=MBIT, data_bitrate=5 * MBIT, **fd)

@@ -1,4 +1,4 @@
-"""Tests of :mod:`bus.can.codec` and the DBC: exact bytes, round trips, rejections, fuzzing."""
+"""Tests of :mod:`bus.can.apac.codec` and the DBC: exact bytes, round trips, rejections, fuzzing."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.can import codec as cc
-from bus.can import make_dbc
-from bus.can.codec import CanFrameError
+from bus.can.apac import codec as cc
+from bus.can.apac import make_dbc
+from bus.can.apac.codec import CanFrameError
 from contract.vocabulary import FAULT_WATCHDOG
 
 NAN = struct.pack("<f", math.nan)
@@ -42,7 +42,7 @@ def reject(reason: str, arbitration_id: int, data: bytes, is_fd: bool = False) -
 def test_committed_dbc_is_the_generated_one():
     with open(make_dbc.DBC_PATH, encoding="utf-8") as fh:
         assert fh.read() == make_dbc.render(make_dbc.DEFAULT_NODES), (
-            "bus/can/apac_can.dbc is stale: run python bus/can/make_dbc.py")
+            "bus/can/apac/apac_can.dbc is stale: run python bus/can/apac/make_dbc.py")
 
 
 def test_dbc_declares_every_message_for_nodes_1_to_8():
@@ -358,23 +358,6 @@ def test_check_frame_state_and_sync():
     assert info.value.reason == cc.REASON_STALE_CYCLE
     enc = cc.decode_frame(*cc.encode_encoder_estimates(4, 0.0, 0.0))
     assert cc.check_frame(enc, 4, 10) is enc  # no cycle field: only the node is checked
-
-
-def test_frame_counters():
-    counters = cc.FrameCounters()
-    good = cc.encode_command(1, "torque", 1.0, 5)
-    assert counters.process(cc.decode_frame, *good) is not None
-    assert counters.process(cc.decode_frame, 0x7FF, b"") is None
-    assert counters.process(cc.decode_frame, good[0], good[1][:3]) is None
-    frame = cc.decode_frame(*good)
-    assert counters.process(cc.check_command, frame, 1, 6) is None
-    assert counters.process(cc.check_command, frame, 1, 5) is frame
-    assert counters.as_dict() == {
-        "received": 5, "accepted": 2,
-        "dropped": {"stale_cycle": 1, "unknown_id": 1, "wrong_length": 1}}
-    assert counters.total_dropped == 3
-    with pytest.raises(TypeError):  # only CanFrameError is swallowed
-        counters.process(cc.decode_frame)
 
 
 # ----------------------------------------------------------------------------- speed

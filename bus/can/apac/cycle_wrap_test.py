@@ -1,7 +1,7 @@
 """The 32-bit SYNC cycle counter of the CAN path, unwrapped to the run's full cycle count.
 
 The plant sends ``Cycle = c mod 2^32`` in every SYNC; an agent keeps the full count by adding
-:func:`bus.can.codec.cycle_offset` (the signed distance modulo 2^32, in ``[-2^31, 2^31)``) of
+:func:`bus.can.apac.codec.cycle_offset` (the signed distance modulo 2^32, in ``[-2^31, 2^31)``) of
 each SYNC to the last one (``CanAgentPort._on_sync``). Checked here on the pure function
 around 0, 2^31 and 2^32, and on live ports over python-can's ``virtual`` bus (one process, no
 network): the states an agent delivers carry the full cycle across the 2^32 wrap, its
@@ -17,12 +17,12 @@ import can
 import pytest
 
 from apac.build import build_plant
-from bus.can import codec as cc
-from bus.can import ports as ct
 from bus.can import settings as cs
+from bus.can.apac import codec as cc
+from bus.can.apac import port as ct
 from contract.messages import CommandMsg, StateMsg
 
-from .ports_test import wait_until
+from .port_test import wait_until
 
 M = 2**32
 H = 2**31

@@ -2,10 +2,11 @@
 
 The same interface as :mod:`bus.zenoh.ports` (``bus.registry`` opens one by
 ``--transport``), over a python-can bus: ``socketcan`` (``vcan0`` or a real ``can0``),
-``virtual`` (buses of one process only: tests) or ``zenoh_can`` (:mod:`bus.can.zenoh_can`, raw
-frames between processes over Zenoh on loopback, for machines without the vcan module).
+``virtual`` (buses of one process only: tests) or ``zenoh_can``
+(:mod:`bus.can.interfaces.zenoh_can`, raw frames between processes over Zenoh on loopback, for
+machines without the vcan module).
 
-Frames (``bus/can/apac_can.dbc``, ids ``node << 5 | cmd``, node = joint index + 1)
+Frames (``bus/can/apac/apac_can.dbc``, ids ``node << 5 | cmd``, node = joint index + 1)
 -------------------------------------------------------------------------------
 Start-up, per node::
 
@@ -36,7 +37,7 @@ What each port accepts
 ----------------------
 Agent k's bus has acceptance filters for node k's ids and node 0 (SYNC) only: it never
 sees another joint's frames (kernel filters on socketcan, python-can's software filters on
-the others). Both ports decode and check every frame they get (:mod:`bus.can.codec`): wrong
+the others). Both ports decode and check every frame they get (:mod:`bus.can.apac.codec`): wrong
 length or format, unknown id, NaN / Inf, out-of-range enum, wrong node, a command for
 another than the current SYNC cycle (``stale_cycle`` / ``future_cycle``), a command of
 another mode than the agent announced (``wrong_mode``), a frame a node of this kind never
@@ -78,14 +79,10 @@ dbitrate 8000000 fd on``); the config's values are then only used for the bus-lo
 
 from __future__ import annotations
 
-import contextlib
-import queue
 import sys
 import threading
 import time
-from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -101,113 +98,37 @@ from contract.messages import (
 )
 from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
 
-from ..errors import BusConfigError, BusError
+from ...errors import BusConfigError, BusError
+from ..errors import CanFrameError
+from ..load_check import check_bus_load
+from ..settings import CanSettings
+from ..shell import REASON_ERROR_FRAME, CanShell
 from . import codec as cc
-from .codec import CanFrameError
-from .settings import CanSettings, check_bus_load, open_bus, send_counted
+from .codec import (
+    AgentReadyFrame,
+    CapabilitiesRequestFrame,
+    RunControlFrame,
+    encode_agent_ready,
+    encode_capabilities_request,
+    encode_run_control,
+)
 
 CAPABILITIES_RETRY_S = 0.25
 MAX_SYNC_GAP = 1000  # an agent ignores a SYNC more than this many cycles ahead (spoofed)
-RX_POLL_S = 0.1
 NODE_MASK = 0x7E0  # acceptance mask: the node bits of an 11-bit id
 
 REASON_DUPLICATE = "duplicate"
 REASON_BEFORE_SYNC = "before_sync"
-REASON_ERROR_FRAME = "error_frame"
-REASON_REMOTE_FRAME = "remote_frame"
+REASON_REMOTE_FRAME = cc.REASON_REMOTE_FRAME
 REASON_UNENCODABLE = "unencodable"
-REASON_HANDLER_ERROR = "handler_error"
+REASON_MALFORMED = "malformed"
 
 _STOP_REASON_TEXT = {"none": "", "complete": "run complete", "error": "the plant stopped with "
                      "an error (see its log)"}
 
 
-# ----------------------------------------------------------------------------- run frames
-
-
-@dataclass(frozen=True, slots=True)
-class CapabilitiesRequestFrame:
-    """Get_Capabilities (0x06): the agent asks its drive's capabilities."""
-
-    node_id: int
-
-
-@dataclass(frozen=True, slots=True)
-class AgentReadyFrame:
-    """Agent_Ready (0x0B): the agent is set up, with its selected mode and pid."""
-
-    node_id: int
-    mode: str
-    pid: int
-
-
-@dataclass(frozen=True, slots=True)
-class RunControlFrame:
-    """Run_Control (0x07): ``command`` start | stop, ``reason`` none | complete | error."""
-
-    node_id: int
-    command: str
-    reason: str
-
-
-RunFrame = CapabilitiesRequestFrame | AgentReadyFrame | RunControlFrame
-"""A decoded run-control frame (the frames this module decodes itself)."""
-
-_RUN_FRAMES = ("Get_Capabilities", "Agent_Ready", "Run_Control")
-
-
-def _encode_run(base: str, node_id: int, signals: dict) -> tuple[int, bytes]:
-    try:
-        entry = cc.protocol().by_name[(base, node_id)]
-    except KeyError:
-        raise ValueError(f"message {base} not declared for node {node_id!r}") from None
-    message = entry.message
-    data = bytes(message.encode(signals, scaling=False, strict=True)) if message.signals else b""
-    return message.frame_id, data
-
-
-def encode_capabilities_request(node_id: int) -> tuple[int, bytes]:
-    """Encode Get_Capabilities (DLC 0)."""
-    return _encode_run("Get_Capabilities", node_id, {})
-
-
-def encode_agent_ready(node_id: int, mode: str, pid: int) -> tuple[int, bytes]:
-    """Encode Agent_Ready: Control_Mode u8 (byte 0), Agent_Pid u32 (bytes 4-7)."""
-    values = cc.protocol().values["Control_Mode"]
-    if mode not in values:
-        raise ValueError(f"mode must be one of {sorted(values)}, got {mode!r}")
-    if isinstance(pid, bool) or not isinstance(pid, int) or not 1 <= pid <= 0xFFFFFFFF:
-        raise ValueError(f"pid must be an int in 1..2^32-1, got {pid!r}")
-    return _encode_run("Agent_Ready", node_id, {"Control_Mode": values[mode], "Agent_Pid": pid})
-
-
-def encode_run_control(node_id: int, command: str, reason: str = "none") -> tuple[int, bytes]:
-    """Encode Run_Control: Run_Command (start | stop), Stop_Reason (none | complete | error)."""
-    p = cc.protocol()
-    try:
-        signals = {"Run_Command": p.values["Run_Command"][command],
-                   "Stop_Reason": p.values["Stop_Reason"][reason]}
-    except KeyError:
-        raise ValueError(f"bad Run_Control {command!r} / {reason!r}") from None
-    return _encode_run("Run_Control", node_id, signals)
-
-
-def _decode_run(entry: cc._Entry, arbitration_id: int, payload: bytes, is_fd: bool) -> RunFrame:
-    """The run-control frame of ``entry``, after the codec's receiver checks."""
-    raw = cc.checked_signals(entry, arbitration_id, payload, is_fd)
-    choices = cc.protocol().choices
-    n = entry.node_id
-    if entry.base == "Get_Capabilities":
-        return CapabilitiesRequestFrame(n)
-    if entry.base == "Agent_Ready":
-        return AgentReadyFrame(n, choices["Control_Mode"][int(raw["Control_Mode"])],
-                               int(raw["Agent_Pid"]))
-    return RunControlFrame(n, choices["Run_Command"][int(raw["Run_Command"])],
-                           choices["Stop_Reason"][int(raw["Stop_Reason"])])
-
-
-def decode_message(msg: can.Message) -> cc.Frame | RunFrame:
-    """Decode and validate one received python-can message (codec frames and run frames).
+def decode_message(msg: can.Message) -> cc.Frame | cc.RunFrame:
+    """Decode and validate one received python-can message (:func:`bus.can.apac.codec.decode`).
 
     Raises
     ------
@@ -216,104 +137,22 @@ def decode_message(msg: can.Message) -> cc.Frame | RunFrame:
     """
     if msg.is_error_frame:
         raise CanFrameError(REASON_ERROR_FRAME, "CAN error frame")
-    if msg.is_remote_frame:
-        raise CanFrameError(REASON_REMOTE_FRAME,
-                            f"remote frame 0x{msg.arbitration_id:03X}: this protocol uses none")
-    if msg.is_extended_id:
-        raise CanFrameError(cc.REASON_UNKNOWN_ID, f"extended id 0x{msg.arbitration_id:08X}: "
-                                                  "this protocol uses 11-bit ids")
-    entry = cc.protocol().entries.get(msg.arbitration_id)
-    if entry is not None and entry.base in _RUN_FRAMES:
-        return _decode_run(entry, msg.arbitration_id, bytes(msg.data), msg.is_fd)
-    return cc.decode_frame(msg.arbitration_id, msg.data, msg.is_fd)
+    return cc.decode(msg.arbitration_id, msg.data, msg.is_fd, extended=msg.is_extended_id,
+                     remote=msg.is_remote_frame)
 
 
-def _message(encoded: tuple[int, bytes], fd: bool = False, brs: bool = False) -> can.Message:
-    arb, data = encoded
-    return can.Message(arbitration_id=arb, data=data, is_extended_id=False, is_fd=fd,
-                       bitrate_switch=fd and brs, check=False)
+class _ApacPort(CanShell):
+    """The shell's frames decoded with the apac codec, handed to ``_on_frame``."""
 
-
-# ----------------------------------------------------------------------------- common shell
-
-
-class _CanPort:
-    """A bus, a receive thread that decodes and dispatches every frame, drop counters."""
-
-    def __init__(self, settings: CanSettings, can_filters: list[dict[str, Any]] | None = None,
-                 name: str = "can-rx") -> None:
-        self.settings = settings
-        self.dropped: Counter = Counter()
-        self.frames_sent = 0
-        self.frames_received = 0
-        self.frames_accepted = 0
-        self.events: queue.SimpleQueue[Any] = queue.SimpleQueue()
-        self._send_lock = threading.Lock()
-        self._closed = threading.Event()
-        self._reported_handler_error = False
-        self.bus = open_bus(settings, can_filters)
-        self._thread = threading.Thread(target=self._rx_loop, daemon=True, name=name)
-        self._thread.start()
-
-    def _send(self, encoded: tuple[int, bytes], fd: bool = False) -> None:
-        msg = _message(encoded, fd, self.settings.brs)
-        with self._send_lock:
-            if not self._closed.is_set() and send_counted(self.bus, msg, self.dropped):
-                self.frames_sent += 1
-
-    def _rx_loop(self) -> None:
-        bus = self.bus
-        while not self._closed.is_set():
-            try:
-                msg = bus.recv(RX_POLL_S)
-            except (can.CanError, OSError, ValueError):
-                if self._closed.is_set():
-                    return
-                self.dropped["receive_error"] += 1
-                time.sleep(RX_POLL_S)
-                continue
-            if msg is None:
-                continue
-            self.frames_received += 1
-            try:
-                self._on_frame(decode_message(msg))
-            except CanFrameError as exc:
-                self.dropped[exc.reason] += 1
-            except MessageError:
-                self.dropped["malformed"] += 1
-            except Exception as exc:  # noqa: BLE001 - a handler bug must not kill the bus thread
-                self.dropped[REASON_HANDLER_ERROR] += 1
-                if not self._reported_handler_error:
-                    self._reported_handler_error = True
-                    print(f"apac can: frame handler failed: {type(exc).__name__}: {exc}",
-                          file=sys.stderr, flush=True)
-            else:
-                self.frames_accepted += 1
-
-    def _on_frame(self, frame: cc.Frame | RunFrame) -> None:  # pragma: no cover - overridden
-        raise NotImplementedError
-
-    def counters(self) -> dict[str, Any]:
-        """Frames sent, received, accepted and dropped by reason."""
-        return {"sent": self.frames_sent, "received": self.frames_received,
-                "accepted": self.frames_accepted, "dropped": dict(sorted(self.dropped.items()))}
-
-    def recv(self, timeout: float) -> Any:
-        """Next event (see the subclasses), or None after ``timeout`` s."""
+    def _on_message(self, msg: can.Message) -> None:
+        frame = decode_message(msg)
         try:
-            return self.events.get(timeout=max(timeout, 0.0))
-        except queue.Empty:
-            return None
+            self._on_frame(frame)
+        except MessageError as exc:
+            raise CanFrameError(REASON_MALFORMED, str(exc)) from None
 
-    def close(self) -> None:
-        """Stop the receive thread and shut the bus down (idempotent)."""
-        if self._closed.is_set():
-            return
-        with self._send_lock:
-            self._closed.set()
-        self._thread.join(timeout=2.0)
-        with contextlib.suppress(Exception):
-            self.bus.shutdown()
+    def _on_frame(self, frame: cc.Frame | cc.RunFrame) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
 
 
 # ----------------------------------------------------------------------------- the plant
@@ -326,7 +165,7 @@ _PLANT_SENDS = (cc.SyncFrame, cc.EncoderEstimatesFrame, cc.CurrentFrame, cc.Stat
 """The frames only the plant (the drives) sends: one received by the plant is an impostor."""
 
 
-class CanPlantPort(_CanPort):
+class CanPlantPort(_ApacPort):
     """The plant's side: every drive's node, and the SYNC clock.
 
     Parameters
@@ -358,9 +197,9 @@ class CanPlantPort(_CanPort):
         self.joints = list(joints)
         self.n = len(self.joints)
         if self.n > cc.max_node_id():
-            raise BusConfigError(f"{self.n} joints but bus/can/apac_can.dbc declares node ids "
+            raise BusConfigError(f"{self.n} joints but bus/can/apac/apac_can.dbc declares node ids "
                               f"1..{cc.max_node_id()}: regenerate it with python "
-                              f"bus/can/make_dbc.py --nodes {self.n}")
+                              f"bus/can/apac/make_dbc.py --nodes {self.n}")
         self.control_period_s = control_period_s
         self.bus_load = check_bus_load(self.n, control_period_s, s, warn, clock)
         self._caps: list[tuple[tuple[int, bytes], tuple[int, bytes]]] = []
@@ -384,10 +223,7 @@ class CanPlantPort(_CanPort):
         self.commands_accepted = 0
         self._command_cycle: list[int | None] = [None] * self.n  # each node's last command
         self.conflicts: list[dict[str, Any]] = []  # bus_conflict: see _conflict
-        self._stop_sent = False
         super().__init__(s, None, "can-plant-rx")
-        self.endpoint = (getattr(self.bus, "endpoint", "") if s.interface == "zenoh_can"
-                         else f"{s.interface}:{s.channel_name}")
 
     # -- receive (bus thread) --------------------------------------------------------------
     def _conflict(self, node: int, what: str,
@@ -402,7 +238,7 @@ class CanPlantPort(_CanPort):
                   flush=True)
         return CanFrameError(reason, what)
 
-    def _on_frame(self, frame: cc.Frame | RunFrame) -> None:
+    def _on_frame(self, frame: cc.Frame | cc.RunFrame) -> None:
         node = frame.node_id
         if isinstance(frame, _PLANT_SENDS):
             raise self._conflict(node, f"{type(frame).__name__} of node {node} that this plant "
@@ -427,8 +263,8 @@ class CanPlantPort(_CanPort):
                 handler(k, CommandMsg(expected, frame.mode, frame.value))
         elif isinstance(frame, CapabilitiesRequestFrame):
             a, b = self._caps[k]
-            self._send(a)
-            self._send(b)
+            self._send(*a)
+            self._send(*b)
         elif isinstance(frame, AgentReadyFrame):
             self.modes[k] = frame.mode
             self.events.put(("ready", k, ReadyMsg(self.joints[k], frame.mode,
@@ -450,7 +286,7 @@ class CanPlantPort(_CanPort):
         joint's frames (see the module doc)."""
         if msg.cycle != self._cycle:
             self._cycle = msg.cycle
-            self._send(cc.encode_sync(msg.cycle))
+            self._send(*cc.encode_sync(msg.cycle))
             self.syncs_sent += 1
             self.periodic_sent += 1
         node = k + 1
@@ -465,20 +301,20 @@ class CanPlantPort(_CanPort):
     def _send_state(self, k: int, node: int, msg: StateMsg, current: float) -> None:
         age = cc.command_age(msg.cycle, msg.applied_cycle)
         if self.settings.fd:
-            self._send(cc.encode_state_fd(node, msg.q, msg.qdot, current, msg.cycle, msg.fault,
-                                          age), fd=True)
+            self._send(*cc.encode_state_fd(node, msg.q, msg.qdot, current, msg.cycle, msg.fault,
+                                           age), fd=True)
             self.periodic_sent += 1
             return
         # classical frames have no room for the age: a heartbeat carries it when it (or the
         # fault bits) change, i.e. around a held command, never in the steady state
         if (msg.fault, age) != self._status_sent[k]:
             self._status_sent[k] = (msg.fault, age)
-            self._send(cc.encode_heartbeat(node, msg.fault, "idle" if msg.fault
-                                           else "closed_loop_control", self._kinds[k], age))
+            self._send(*cc.encode_heartbeat(node, msg.fault, "idle" if msg.fault
+                                            else "closed_loop_control", self._kinds[k], age))
         if msg.current is not None:
-            self._send(cc.encode_current(node, 0.0, current))
+            self._send(*cc.encode_current(node, 0.0, current))
             self.periodic_sent += 1
-        self._send(cc.encode_encoder_estimates(node, msg.q, msg.qdot))
+        self._send(*cc.encode_encoder_estimates(node, msg.q, msg.qdot))
         self.periodic_sent += 1
 
     def send_control(self, kind: str, reason: str = "") -> None:
@@ -489,7 +325,7 @@ class CanPlantPort(_CanPort):
             code = "complete" if reason in ("", "run complete") else "error"
             self._stop_sent = True
         for k in range(self.n):
-            self._send(encode_run_control(k + 1, kind, code))
+            self._send(*encode_run_control(k + 1, kind, code))
 
     def recv(self, timeout: float) -> PlantEvent | None:
         """Next ``("ready" | "clear_fault", joint_index, payload)`` event, or None."""
@@ -506,17 +342,11 @@ class CanPlantPort(_CanPort):
                         "frames_per_cycle_measured": periodic / cycles,
                         "bus_conflicts": list(self.conflicts), **self.counters()}}
 
-    def close(self) -> None:
-        """Let a stop reach the agents, then close the bus."""
-        if self._stop_sent and not self._closed.is_set():
-            time.sleep(0.05)
-        super().close()
-
 
 # ----------------------------------------------------------------------------- an agent
 
 
-class CanAgentPort(_CanPort):
+class CanAgentPort(_ApacPort):
     """Joint k's side: node k + 1's frames and SYNC only (acceptance filters).
 
     Parameters
@@ -537,9 +367,9 @@ class CanAgentPort(_CanPort):
         self.joint = joint
         self.node = index + 1
         if self.node > cc.max_node_id():
-            raise BusConfigError(f"joint {joint} is node {self.node} but bus/can/apac_can.dbc "
+            raise BusConfigError(f"joint {joint} is node {self.node} but bus/can/apac/apac_can.dbc "
                               f"declares 1..{cc.max_node_id()}: regenerate it with python "
-                              f"bus/can/make_dbc.py --nodes {self.node}")
+                              f"bus/can/apac/make_dbc.py --nodes {self.node}")
         self.control_period_s = control_period_s
         self.can_filters = [
             {"can_id": self.node << cc.NODE_SHIFT, "can_mask": NODE_MASK, "extended": False},
@@ -558,7 +388,7 @@ class CanAgentPort(_CanPort):
         super().__init__(s, self.can_filters, f"can-agent{self.node}-rx")
 
     # -- receive (bus thread) --------------------------------------------------------------
-    def _on_frame(self, frame: cc.Frame | RunFrame) -> None:
+    def _on_frame(self, frame: cc.Frame | cc.RunFrame) -> None:
         cc.check_frame(frame, self.node)  # a frame of another node (filters let none through)
         if isinstance(frame, cc.SyncFrame):
             self._on_sync(frame.cycle)
@@ -649,7 +479,7 @@ class CanAgentPort(_CanPort):
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
-            self._send(encode_capabilities_request(self.node))
+            self._send(*encode_capabilities_request(self.node))
             self._caps_ready.wait(min(CAPABILITIES_RETRY_S, left))
         assert self._caps_a is not None and self._caps_b is not None  # _caps_ready is set
         caps = cc.merge_capabilities(self._caps_a, self._caps_b)
@@ -657,11 +487,11 @@ class CanAgentPort(_CanPort):
 
     def announce_ready(self, mode: str, pid: int) -> None:
         """Agent_Ready with the selected mode (the agent repeats it until the start)."""
-        self._send(encode_agent_ready(self.node, mode, int(pid) & 0xFFFFFFFF or 1))
+        self._send(*encode_agent_ready(self.node, mode, int(pid) & 0xFFFFFFFF or 1))
 
     def clear_fault(self) -> None:
         """Clear_Errors: ask this joint's drive to clear its latched fault."""
-        self._send(cc.encode_clear_errors(self.node))
+        self._send(*cc.encode_clear_errors(self.node))
 
     def send_command(self, msg: CommandMsg) -> None:
         """This joint's command for SYNC cycle ``msg.cycle`` (float32 on the wire)."""
@@ -673,7 +503,7 @@ class CanAgentPort(_CanPort):
         except ValueError:  # beyond float32: never sent
             self.dropped[REASON_UNENCODABLE] += 1
             return
-        self._send(encoded, fd=self.settings.fd)
+        self._send(*encoded, fd=self.settings.fd)
 
     def recv(self, timeout: float) -> AgentEvent | None:
         """Next ``("control", ControlMsg payload)`` event (or ``("state", StateMsg)`` while no

@@ -1,4 +1,4 @@
-"""Tests of the CAN ports (``bus/can/ports.py``): live ports over python-can's ``virtual``
+"""Tests of the CAN ports (``bus/can/apac/port.py``): live ports over python-can's ``virtual``
 bus in one process (fast, no Zenoh), the run-control frames, the bus-load check, the
 ``[transport.can]`` schema, and garbage frames fed to live ports.
 
@@ -24,15 +24,18 @@ import pytest
 
 from apac.build import build_plant
 from apac.config import ConfigError, load_config
-from bus.can import codec as cc
 from bus.can import load as bl
-from bus.can import ports as ct
+from bus.can import load_check as lc
 from bus.can import settings as cs
+from bus.can import supervisor as can_supervisor
+from bus.can.apac import codec as cc
+from bus.can.apac import port as ct
+from bus.can.shell import REASON_HANDLER_ERROR
 from contract.errors import InputError
 from contract.messages import ClearFaultMsg, CommandMsg, ControlMsg, ReadyMsg, StateMsg
 from plant_sim.server import BusStats, CommandCollector
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 TWO_LINK = ROOT / "configs" / "two_link.toml"
 DEADLINE_S = 5.0
 F32 = struct.Struct("<f")
@@ -87,8 +90,8 @@ def agent_port(cfg, args, joint) -> ct.CanAgentPort:
 
 
 def supervisor_env(cfg, args):
-    return cs.supervisor_env(settings_for(cfg, args), len(cfg.joints), cfg.control_period_s,
-                             "lockstep")
+    return can_supervisor.supervisor_env(settings_for(cfg, args), len(cfg.joints),
+                                         cfg.control_period_s, "lockstep")
 
 
 def caps_of(cfg):
@@ -194,7 +197,7 @@ def test_supervisor_refuses_virtual_and_a_missing_socketcan_interface(cfg, monke
         supervisor_env(cfg, args_for("x"))
     with pytest.raises(InputError, match="no network interface 'nosuchcan0'"):
         supervisor_env(cfg, args_for("nosuchcan0", can_interface="socketcan"))
-    from bus.can.zenoh_can import ENV_ENDPOINT
+    from bus.can.interfaces.zenoh_can import ENV_ENDPOINT
 
     monkeypatch.setenv(ENV_ENDPOINT, "tcp/127.0.0.1:7999")  # kept: can.logger can attach
     assert supervisor_env(cfg, args_for("x", can_interface="zenoh_can")) == {
@@ -210,7 +213,7 @@ def test_supervisor_refuses_virtual_and_a_missing_socketcan_interface(cfg, monke
 def test_two_link_at_4khz_is_refused_with_the_numbers(cfg):
     s = settings_for(cfg, types.SimpleNamespace(can_allow_overload=False))
     with pytest.raises(InputError) as info:
-        cs.check_bus_load(2, cfg.control_period_s, s)
+        lc.check_bus_load(2, cfg.control_period_s, s)
     msg = str(info.value)
     assert "\n" not in msg
     for words in ("classical CAN 1 Mbit/s at 4000 Hz", "28,000 frames/s", "3,620,000 bit/s",
@@ -218,7 +221,7 @@ def test_two_link_at_4khz_is_refused_with_the_numbers(cfg):
         assert words in msg
     warned = []
     s = settings_for(cfg, types.SimpleNamespace(can_allow_overload=True))
-    report = cs.check_bus_load(2, cfg.control_period_s, s, warned.append)
+    report = lc.check_bus_load(2, cfg.control_period_s, s, warned.append)
     assert report["configured"]["utilisation"] == pytest.approx(3.62)
     assert report["overload_allowed"] and "overloaded" in warned[0]
     assert report["fd"]["utilisation"] == pytest.approx(1.315, abs=1e-3)  # 1 / 8 Mbit/s
@@ -235,13 +238,13 @@ def test_biped_six_joints_at_1khz_fits_can_fd_1_and_8_mbit(tmp_path):
         n, period = 6, 0.001
         s = cs.CanSettings("zenoh_can", "apac", 1e6, True, 8e6, False, 0.8)
     assert n == 6
-    report = cs.check_bus_load(n, period, s)  # no ConfigError: it fits
+    report = lc.check_bus_load(n, period, s)  # no ConfigError: it fits
     conf = report["configured"]
     assert conf["fits"] and conf["utilisation"] == pytest.approx(0.796, abs=1e-3)
     assert conf["frames_per_s"] == 13_000 and conf["bits_per_s"] == 2_849_000
     assert report["classical"]["utilisation"] == pytest.approx(2.525)
     assert report["fd_min_data_bitrate"] == pytest.approx(7.9e6, rel=0.01)
-    at5 = bl.bus_load(**bl.protocol_frames(6, True), control_rate_hz=1000,
+    at5 = bl.bus_load(**lc.apac_frames(6, True), control_rate_hz=1000,
                       nominal_bitrate=1e6, data_bitrate=5e6)
     assert at5["utilisation"] == pytest.approx(0.972, abs=1e-3)  # 5 Mbit/s: does not fit 0.8
 
@@ -399,7 +402,7 @@ def test_garbage_frames_are_counted_and_never_reach_the_drive(cfg, ports, channe
         assert d[cc.REASON_FUTURE_CYCLE] >= 2 and d[cc.REASON_WRONG_NODE] >= 1
         assert d[cc.REASON_WRONG_MODE] >= 1 and d[cc.REASON_WRONG_FORMAT] >= 1
         assert d[cc.REASON_WRONG_KIND] >= 2 and d[ct.REASON_REMOTE_FRAME] == 1
-        assert d[ct.REASON_ERROR_FRAME] == 1 and ct.REASON_HANDLER_ERROR not in d
+        assert d[ct.REASON_ERROR_FRAME] == 1 and REASON_HANDLER_ERROR not in d
         # nothing reached the drives or the collector
         assert [dr.command_mode for dr in plant_sim.drives] == [None, None]
         assert [dr.command_value for dr in plant_sim.drives] == [0.0, 0.0]

@@ -24,7 +24,7 @@ same on demand.
 Registered as a python-can plugin by ``pyproject.toml``::
 
     [project.entry-points."can.interface"]
-    zenoh_can = "bus.can.zenoh_can:ZenohCanBus"
+    zenoh_can = "bus.can.interfaces.zenoh_can:ZenohCanBus"
 
 so ``can.Bus(interface="zenoh_can", channel="robot")`` and the python-can tools work::
 

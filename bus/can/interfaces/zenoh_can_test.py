@@ -22,11 +22,11 @@ from pathlib import Path
 import can
 import pytest
 
-from bus.can import codec as cc
-from bus.can.zenoh_can import ENV_ENDPOINT, ZenohCanBus, decode_wire, encode_wire
+from bus.can.apac import codec as cc
+from bus.can.interfaces.zenoh_can import ENV_ENDPOINT, ZenohCanBus, decode_wire, encode_wire
 from contract.vocabulary import FAULT_WATCHDOG
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 DEADLINE_S = 15.0
 
 
@@ -61,7 +61,7 @@ def child_env(tmp_path: Path, **extra: str) -> dict[str, str]:
         (info / "METADATA").write_text("Metadata-Version: 2.1\nName: apac-bus-test-shim\n"
                                        "Version: 0\n")
         (info / "entry_points.txt").write_text(
-            "[can.interface]\nzenoh_can = bus.can.zenoh_can:ZenohCanBus\n")
+            "[can.interface]\nzenoh_can = bus.can.interfaces.zenoh_can:ZenohCanBus\n")
         paths.append(str(tmp_path / "shim"))
     env["PYTHONPATH"] = os.pathsep.join(paths + [env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     env["PYTHONUNBUFFERED"] = "1"
@@ -216,8 +216,8 @@ def test_unreachable_endpoint_is_a_one_line_error():
 DRIVE_CHILD = """
 import sys
 import can
-from bus.can import codec as cc
-from bus.can.zenoh_can import ZenohCanBus
+from bus.can.apac import codec as cc
+from bus.can.interfaces.zenoh_can import ZenohCanBus
 
 bus = ZenohCanBus("robot", endpoint=sys.argv[1], fd=True)
 print("ready", bus.role, flush=True)
@@ -257,7 +257,7 @@ def test_two_processes_exchange_frames(tmp_path):
         with started(cmd, child_env(tmp_path), tmp_path) as child:
             assert child.wait_line("ready") == "ready connected"
             assert bus.wait_for_receivers(DEADLINE_S)
-            counters = cc.FrameCounters()
+            accepted = 0
             rtt = []
             for k in range(cycles):
                 t0 = time.perf_counter()
@@ -265,13 +265,14 @@ def test_two_processes_exchange_frames(tmp_path):
                 msg = bus.recv(5.0)
                 rtt.append(time.perf_counter() - t0)
                 assert msg is not None, f"no state for cycle {k}: {child.stderr()}"
-                state = counters.process(receive, msg, 1, k)
+                state = receive(msg, 1, k)  # raises CanFrameError on a frame to drop
+                accepted += 1
                 assert state == cc.StateFrame(1, 0.5 * k, -1.0 * k, 0.25, k, 0)
                 bus.send(to_message(cc.encode_command_fd(1, "torque", 0.1 * k, k), fd=True))
             bus.send(to_message(cc.encode_clear_errors(1)))
             assert child.wait_line("commands") == f"commands {cycles}"
             assert child.proc.wait(timeout=DEADLINE_S) == 0
-            assert counters.as_dict() == {"received": cycles, "accepted": cycles, "dropped": {}}
+            assert accepted == cycles
     finally:
         bus.shutdown()
     rtt.sort()

@@ -37,7 +37,7 @@ from typing import Any
 
 from contract.vocabulary import FAULT_INVALID_COMMAND, FAULT_STOPPED, FAULT_WATCHDOG
 
-from . import ProtocolError
+from ..errors import CanFrameError
 
 INT8, INT16, INT32, F32 = 0, 1, 2, 3
 WRITE, READ, REPLY = 0x00, 0x10, 0x20
@@ -138,7 +138,7 @@ def scale_of(register: int) -> tuple[float, float, float]:
     try:
         return SCALES[register]
     except KeyError:
-        raise ProtocolError("unknown_register", f"register 0x{register:03X} is not emulated"
+        raise CanFrameError("unknown_register", f"register 0x{register:03X} is not emulated"
                             ) from None
 
 
@@ -230,7 +230,7 @@ def _read_varuint(data: bytes, i: int) -> tuple[int, int]:
     x = shift = 0
     while True:
         if i >= len(data) or shift > 28:
-            raise ProtocolError("malformed", "truncated varuint")
+            raise CanFrameError("malformed", "truncated varuint")
         b = data[i]
         i += 1
         x |= (b & 0x7F) << shift
@@ -244,7 +244,7 @@ def parse(data: bytes) -> Parsed:
 
     Raises
     ------
-    ProtocolError
+    CanFrameError
         A truncated subframe, an unknown opcode (``malformed``), a register the emulation
         does not know in a write (``unknown_register``).
     """
@@ -263,7 +263,7 @@ def parse(data: bytes) -> Parsed:
             out.errors.append((op, reg, code))
             continue
         if kind not in (WRITE, READ, REPLY):
-            raise ProtocolError("malformed", f"unknown opcode 0x{op:02X}")
+            raise CanFrameError("malformed", f"unknown opcode 0x{op:02X}")
         res, count = (op >> 2) & 3, op & 3
         if count == 0:
             count, i = _read_varuint(data, i)
@@ -274,7 +274,7 @@ def parse(data: bytes) -> Parsed:
                 continue
             size = _SIZE[res]
             if i + size > len(data):
-                raise ProtocolError("malformed", f"register 0x{reg:03X} truncated")
+                raise CanFrameError("malformed", f"register 0x{reg:03X} truncated")
             raw = data[i:i + size]
             i += size
             if kind == WRITE:
@@ -403,7 +403,7 @@ class MoteusServo:
         None)`` (a stop)."""
         if MODE not in writes:
             if writes:
-                raise ProtocolError("wrong_kind", f"servo {self.id}: writes without a mode")
+                raise CanFrameError("wrong_kind", f"servo {self.id}: writes without a mode")
             return []
         mode = int(writes[MODE])
         w = writes.get
@@ -423,10 +423,10 @@ class MoteusServo:
         elif mode == VOLTAGE_FOC:
             cmd = ("voltage", w(VFOC_VOLTAGE, 0.0))
         else:
-            raise ProtocolError("out_of_range", f"servo {self.id}: mode {mode} is not emulated "
+            raise CanFrameError("out_of_range", f"servo {self.id}: mode {mode} is not emulated "
                                                 "(0 stop, 7, 8, 9, 10)")
         if not math.isfinite(cmd[1]):
-            raise ProtocolError("not_finite", f"servo {self.id}: mode {mode} value {cmd[1]}")
+            raise CanFrameError("not_finite", f"servo {self.id}: mode {mode} value {cmd[1]}")
         self.commands += 1
         if mode_of(self.sample.fault, mode) == mode:
             self.mode = mode
@@ -459,7 +459,7 @@ class MoteusServo:
             return FIRMWARE
         if reg == REGISTER_MAP_VERSION:
             return REGISTER_MAP
-        raise ProtocolError("unknown_register", f"register 0x{reg:03X} is not emulated")
+        raise CanFrameError("unknown_register", f"register 0x{reg:03X} is not emulated")
 
     def reply(self, reads: Mapping[int, int]) -> bytes:
         """The reply to ``reads`` with the latest sample (padded); unknown registers are
@@ -469,7 +469,7 @@ class MoteusServo:
         for reg, res in reads.items():
             try:
                 values[reg] = (res, self.register(reg))
-            except ProtocolError:
+            except CanFrameError:
                 errors += bytes([READ_ERROR]) + _varuint(reg) + _varuint(1)
         return pad(encode_reply(values) + errors)
 
@@ -479,15 +479,15 @@ def decode_state(replies: Mapping[int, float]) -> tuple[float, float, float | No
 
     Raises
     ------
-    ProtocolError
+    CanFrameError
         Position or velocity missing or not finite.
     """
     try:
         q, v = replies[POSITION], replies[VELOCITY]
     except KeyError:
-        raise ProtocolError("wrong_kind", "reply without position and velocity") from None
+        raise CanFrameError("wrong_kind", "reply without position and velocity") from None
     if not (math.isfinite(q) and math.isfinite(v)):
-        raise ProtocolError("not_finite", f"reply position {q}, velocity {v}")
+        raise CanFrameError("not_finite", f"reply position {q}, velocity {v}")
     i = replies.get(Q_CURRENT)
     if i is not None and not math.isfinite(i):
         i = None

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from bus.can.protocols import ProtocolError
-from bus.can.protocols import moteus as mt
+from bus.can.errors import CanFrameError
+from bus.can.moteus import codec as mt
 from contract.vocabulary import FAULT_WATCHDOG
 
 
@@ -72,10 +72,10 @@ def test_servo_modes_and_timeout():
     assert s.on_writes(mt.parse(mt.stop()).writes)[0] == ("clear", None)
     s.sample = mt.ServoSample()
     assert s.register(mt.MODE) == mt.STOPPED
-    with pytest.raises(ProtocolError) as e:
+    with pytest.raises(CanFrameError) as e:
         s.on_writes({mt.MODE: 5.0})
     assert e.value.reason == "out_of_range"
-    with pytest.raises(ProtocolError):
+    with pytest.raises(CanFrameError):
         mt.parse(bytes([0x0D]))  # truncated
 
 

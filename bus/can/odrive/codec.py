@@ -16,7 +16,7 @@ repository, and its DBC for firmware 0.6.10; our own table below, not a copy):
   ``WATCHDOG_TIMER_EXPIRED`` (0x01000000) and disarms the axis (IDLE).
 
 :data:`MESSAGES` is the profile (what our emulated axis and our client send), from which
-``bus/can/odrive_dbc.py`` generates ``bus/can/odrive_cansimple.dbc``; the ``encode_*``
+``bus/can/odrive/make_dbc.py`` generates ``bus/can/odrive/odrive_cansimple.dbc``; the ``encode_*``
 functions below pack the bytes with ``struct`` from the same facts, and a test requires them
 to equal both our generated DBC's and the vendor's shipped DBC's encoding.
 
@@ -33,7 +33,7 @@ from typing import Any
 
 from contract.vocabulary import FAULT_INVALID_COMMAND, FAULT_STOPPED, FAULT_WATCHDOG
 
-from . import ProtocolError
+from ..errors import CanFrameError
 
 NODE_SHIFT = 5
 CMD_MASK = 0x1F
@@ -76,6 +76,13 @@ ERROR_ESTOP_REQUESTED = 0x0200_0000
 VERSION = (2, 4, 4, 58, 0, 6, 10, 0)
 BUS_VOLTAGE_V = 24.0
 """The emulated DC bus (an assumption, docs/hil.md)."""
+HEARTBEAT_PERIOD_S = 0.1
+"""ODrive's default heartbeat period (``can.heartbeat_msg_rate_ms`` = 100)."""
+
+
+def heartbeat_every(control_period_s: float) -> int:
+    """Control cycles between two heartbeats of an axis."""
+    return max(1, round(HEARTBEAT_PERIOD_S / control_period_s))
 
 
 @dataclass(frozen=True)
@@ -263,24 +270,24 @@ def decode(arb: int, data: bytes, remote: bool = False) -> OdriveFrame:
 
     Raises
     ------
-    ProtocolError
+    CanFrameError
         Unknown command, too short, not finite (reason ``unknown_id``, ``wrong_length``,
         ``not_finite``); a remote frame for a message an axis does not send (``wrong_kind``).
     """
     if not 0 <= arb <= 0x7FF:
-        raise ProtocolError("unknown_id", f"0x{arb:X} is not an 11-bit CANSimple id")
+        raise CanFrameError("unknown_id", f"0x{arb:X} is not an 11-bit CANSimple id")
     node, cmd = split_id(arb)
     m = BY_CMD.get(cmd)
     if m is None:
-        raise ProtocolError("unknown_id", f"command 0x{cmd:02X} of node {node} is not in the "
+        raise CanFrameError("unknown_id", f"command 0x{cmd:02X} of node {node} is not in the "
                                           "emulated CANSimple profile")
     if remote:
         if cmd not in REQUESTABLE:
-            raise ProtocolError("wrong_kind", f"remote frame for {m.name}: not a Get_ message")
+            raise CanFrameError("wrong_kind", f"remote frame for {m.name}: not a Get_ message")
         return OdriveFrame(node, cmd, m.name, {}, True)
     need = (max((s.start + s.length for s in m.signals), default=0) + 7) // 8
     if len(data) < need:  # an axis reads the bytes it needs (shorter frames are refused)
-        raise ProtocolError("wrong_length", f"{m.name} of node {node} needs >= {need} data "
+        raise CanFrameError("wrong_length", f"{m.name} of node {node} needs >= {need} data "
                                             f"bytes, got {len(data)}")
     raw = int.from_bytes(bytes(data[:8]).ljust(8, b"\0"), "little")
     values: dict[str, Any] = {}
@@ -289,7 +296,7 @@ def decode(arb: int, data: bytes, remote: bool = False) -> OdriveFrame:
         if s.kind == "f":
             v = struct.unpack("<f", bits.to_bytes(4, "little"))[0]
             if not math.isfinite(v):
-                raise ProtocolError("not_finite", f"{m.name}.{s.name} of node {node} is {v}")
+                raise CanFrameError("not_finite", f"{m.name}.{s.name} of node {node} is {v}")
             values[s.name] = v
         else:
             values[s.name] = bits
@@ -412,13 +419,13 @@ class OdriveAxis:
             if req == IDLE:
                 self.state = IDLE
                 return [("command", 0.0)]
-            raise ProtocolError("out_of_range", f"Set_Axis_State {req} of node {self.node}: "
+            raise CanFrameError("out_of_range", f"Set_Axis_State {req} of node {self.node}: "
                                                 "the emulated axis is calibrated (IDLE or "
                                                 "CLOSED_LOOP_CONTROL only)")
         if name == "Set_Controller_Mode":
             cm, im = f.values["Control_Mode"], f.values["Input_Mode"]
             if cm not in CONTROL_MODE or im not in INPUT_MODE:
-                raise ProtocolError("out_of_range", f"Set_Controller_Mode {cm}, {im} of node "
+                raise CanFrameError("out_of_range", f"Set_Controller_Mode {cm}, {im} of node "
                                                     f"{self.node}")
             self.control_mode, self.input_mode = cm, im
             return []
@@ -430,7 +437,7 @@ class OdriveAxis:
             self.own_error |= ERROR_ESTOP_REQUESTED
             self._disarm()
             return [("command", 0.0)]
-        raise ProtocolError("wrong_kind", f"{name} of node {self.node}: an axis sends it, "
+        raise CanFrameError("wrong_kind", f"{name} of node {self.node}: an axis sends it, "
                                           "never receives it")
 
     def reply(self, cmd: int) -> tuple[int, bytes]:

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from bus.can import odrive_dbc
-from bus.can.protocols import ProtocolError
-from bus.can.protocols import odrive as od
+from bus.can.errors import CanFrameError
+from bus.can.odrive import codec as od
+from bus.can.odrive import make_dbc as odrive_dbc
 from contract.vocabulary import FAULT_WATCHDOG
 
 
@@ -95,16 +95,16 @@ def test_units_are_turns():
 
 
 def test_decode_checks():
-    with pytest.raises(ProtocolError) as e:
+    with pytest.raises(CanFrameError) as e:
         od.decode(1 << 5 | 0x1D, bytes(8))  # Get_Powers: not in the profile
     assert e.value.reason == "unknown_id"
-    with pytest.raises(ProtocolError) as e:
+    with pytest.raises(CanFrameError) as e:
         od.decode(1 << 5 | od.SET_INPUT_TORQUE, bytes(3))
     assert e.value.reason == "wrong_length"
-    with pytest.raises(ProtocolError) as e:
+    with pytest.raises(CanFrameError) as e:
         od.decode(1 << 5 | od.SET_INPUT_TORQUE, struct.pack("<f4x", math.nan))
     assert e.value.reason == "not_finite"
-    with pytest.raises(ProtocolError) as e:
+    with pytest.raises(CanFrameError) as e:
         od.decode(1 << 5 | od.SET_INPUT_TORQUE, b"", remote=True)
     assert e.value.reason == "wrong_kind"
     assert od.decode(1 << 5 | od.GET_IQ, b"", remote=True).remote

@@ -1,10 +1,12 @@
-"""Generate ``bus/can/odrive_cansimple.dbc``: the ODrive CANSimple profile of the emulated axes.
+"""Generate ``bus/can/odrive/odrive_cansimple.dbc``: the ODrive CANSimple profile of the
+emulated axes.
 
-Written from the protocol facts in :data:`bus.can.protocols.odrive.MESSAGES` (not from the
+Written from the protocol facts in :data:`bus.can.odrive.codec.MESSAGES` (not from the
 vendor's file). Every message is declared per axis ``0..axes-1`` as ``Axis<n>_<Message>``
-(ids ``n << 5 | cmd``), float signals as IEEE float32. ``python -m bus.can.odrive_dbc`` rewrites
-the committed file; ``--check`` exits 1 when it is stale. A test encodes every message of the
-profile with this DBC and with the DBC that ``odrive-can`` ships and requires equal bytes.
+(ids ``n << 5 | cmd``), float signals as IEEE float32. ``python -m bus.can.odrive.make_dbc``
+rewrites the committed file; ``--check`` exits 1 when it is stale. A test encodes every
+message of the profile with this DBC and with the DBC that ``odrive-can`` ships and requires
+equal bytes.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import cantools
 from cantools.database.can import Message, Node, Signal
 from cantools.database.conversion import BaseConversion
 
-from .protocols import odrive as od
+from . import codec as od
 
 DBC_PATH = Path(__file__).with_name("odrive_cansimple.dbc")
 DEFAULT_AXES = 8
@@ -65,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     text = dbc_text(args.axes)
     if args.check:
         if not DBC_PATH.is_file() or DBC_PATH.read_text() != text:
-            print(f"{DBC_PATH} is stale: python -m bus.can.odrive_dbc", file=sys.stderr)
+            print(f"{DBC_PATH} is stale: python -m bus.can.odrive.make_dbc", file=sys.stderr)
             return 1
         return 0
     DBC_PATH.write_text(text)
