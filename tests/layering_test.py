@@ -70,8 +70,8 @@ def package_graph() -> dict[str, set[str]]:
 
 
 def test_relative_imports_resolve_to_absolute_names():
-    names = imports_of(ROOT / "bus" / "can" / "ports.py")
-    assert {"bus.can.codec", "bus.errors", "contract.messages"} <= names
+    names = imports_of(ROOT / "bus" / "can" / "apac" / "port.py")
+    assert {"bus.can.apac.codec", "bus.errors", "contract.messages"} <= names
 
 
 @pytest.mark.parametrize("pkg", PACKAGES)

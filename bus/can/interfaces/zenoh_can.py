@@ -297,10 +297,6 @@ class ZenohCanBus(can.BusABC):
                 return False
             time.sleep(0.005)
 
-    def peer_count(self) -> int:
-        """Number of Zenoh peers this instance is connected to."""
-        return len(self._session.info.peers_zid())
-
     # -------------------------------------------------------------------------- BusABC
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
