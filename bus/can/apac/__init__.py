@@ -1,0 +1,1 @@
+"""The APAC drive protocol on CAN: codec, DBC (and its generator), ports."""

@@ -46,8 +46,8 @@ in the port's ``dropped`` Counter (reason -> count) and never handed on. A late 
 realtime run is therefore counted as ``stale_cycle`` by the plant's port (the Zenoh path
 counts it in ``late_commands``).
 
-Bus load (``bus.can.load``, worst-case bit stuffing, limit ``utilisation_limit`` = 0.8)
-------------------------------------------------------------------------------------
+Bus load (``bus.can.load_check``, worst-case bit stuffing, ``utilisation_limit`` = 0.8)
+--------------------------------------------------------------------------------------
 Per cycle: classical CAN 1 SYNC (4 bytes) + 3 frames of 8 bytes per joint; CAN-FD 1 classical
 SYNC + per joint one State_FD (20 bytes) and one Command_FD (12 bytes). The plant refuses a
 configuration that does not fit (one line, exit 2) unless ``transport.can.allow_overload``

@@ -1,0 +1,1 @@
+"""python-can interface plug-ins (``zenoh_can``), importing nothing of ours but ``contract``."""
