@@ -7,8 +7,8 @@ frame as received, then accepted (``_on_message`` returned) or dropped by reason
 :class:`bus.can.errors.CanFrameError`; an error frame is dropped before it). A handler bug
 is counted as ``handler_error`` (said once on stderr) and never kills the thread.
 
-A port that must not call a handler while it holds its own lock queues the call with
-:meth:`CanShell._defer`; the shell makes the queued calls after ``_on_message`` returns.
+A port that must not call a handler while it holds its own lock appends ``(call, args)`` to
+``_deferred``; the shell makes the queued calls after ``_on_message`` returns.
 """
 
 from __future__ import annotations
@@ -123,10 +123,6 @@ class CanShell:
     def _on_message(self, msg: can.Message) -> None:  # pragma: no cover - overridden
         """The port's frame logic; raise :class:`CanFrameError` to drop ``msg``."""
         raise NotImplementedError
-
-    def _defer(self, call: Callable[..., Any], *args: Any) -> None:
-        """Call ``call(*args)`` once ``_on_message`` has returned (outside the port's lock)."""
-        self._deferred.append((call, args))
 
     # -- the port ------------------------------------------------------------------------------
     def counters(self) -> dict[str, Any]:
