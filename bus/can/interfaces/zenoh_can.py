@@ -24,7 +24,7 @@ same on demand.
 Registered as a python-can plugin by ``pyproject.toml``::
 
     [project.entry-points."can.interface"]
-    zenoh_can = "bus.can.zenoh_can:ZenohCanBus"
+    zenoh_can = "bus.can.interfaces.zenoh_can:ZenohCanBus"
 
 so ``can.Bus(interface="zenoh_can", channel="robot")`` and the python-can tools work::
 
@@ -296,10 +296,6 @@ class ZenohCanBus(can.BusABC):
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.005)
-
-    def peer_count(self) -> int:
-        """Number of Zenoh peers this instance is connected to."""
-        return len(self._session.info.peers_zid())
 
     # -------------------------------------------------------------------------- BusABC
 
