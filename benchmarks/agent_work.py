@@ -9,15 +9,17 @@ between cycles (as an agent between states does) to show what that costs alone.
 
 ``--put``: the same loop through the agent's real Zenoh port (``ZenohAgentPort``: the command
 put with its session token, to a subscriber in another process that counts what it gets), so
-the figure is goal 2's "state in the callback -> command's put returned", warm, in one agent.
+the figure is the agent's own work of a lockstep run ("state in the callback -> command's put
+returned"), warm, in one agent. ``--json PATH`` also writes the rows there as JSON.
 
     python benchmarks/agent_work.py [--config configs/two_link.toml] [--cycles 20000] [--cold]
-                                    [--put]
+                                    [--put] [--json PATH]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -75,7 +77,7 @@ class _ZenohPort:
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         assert self.child.stdout is not None
         self.child.stdout.readline()
-        time.sleep(1.0)  # the subscriber's interest reaches this session
+        time.sleep(1.0)  # the subscriber's interest reaches this Zenoh session
         self.send_command = self.port.send_command
         self.send_command_payload = self.port.send_command_payload
 
@@ -138,7 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cold", action="store_true", help="sleep 0.5 ms between cycles")
     ap.add_argument("--put", action="store_true",
                     help="send through the agent's Zenoh port to a subscriber process")
+    ap.add_argument("--json", type=Path, metavar="PATH", help="also write the rows as JSON")
     args = ap.parse_args(argv)
+    out = []
     print(f"{'joint':12} {'mode':8} {'p50 us':>7} {'p99 us':>7}  (StateHandler, in process, "
           f"{'cold: 0.5 ms sleep between cycles' if args.cold else 'warm'}, "
           f"{'Zenoh put to a subscriber process' if args.put else 'no put'})")
@@ -150,6 +154,13 @@ def main(argv: list[str] | None = None) -> int:
                      f"the same bytes {bare:.1f} us") if args.put else ""
             print(f"{name:12} {mode:8} {p50:7.1f} {p99:7.1f}  ({n} commands{extra})",
                   flush=True)
+            out.append({"config": args.config.name, "drive": drive, "joint": name,
+                        "mode": str(mode), "p50_us": p50, "p99_us": p99,
+                        "compute_p50_us": compute, "commands": n, "received": got,
+                        "bare_put_us": bare if args.put else None, "cold": args.cold,
+                        "put": args.put, "cycles": args.cycles})
+    if args.json:
+        args.json.write_text(json.dumps({"rows": out}, indent=1))
     return 0
 
 

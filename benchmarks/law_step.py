@@ -3,7 +3,7 @@
 Prints, per drive mode, the time of ``APACJointController.command`` (the basis row and one call
 of the compiled kernel, ``joint_agent/kernel.py``), of the kernel's entry point alone, and of
 the numpy form of the weight work the kernel took over (the four products ``W phi`` and the
-leaky rank-one update, as ``joint_agent/law.py`` did it before issue 14).
+leaky rank-one update, as a plain numpy law computes it).
 
     python benchmarks/law_step.py [--beta 15]
 """
@@ -62,7 +62,7 @@ def main(argv=None) -> None:
         W.__iadd__(delta)
         return d
 
-    print(f"numpy weight work alone (the law before issue 14): {_time_us(numpy_step):.2f} us")
+    print(f"numpy weight work alone (a plain numpy law): {_time_us(numpy_step):.2f} us")
 
 
 if __name__ == "__main__":

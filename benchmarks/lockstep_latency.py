@@ -21,17 +21,18 @@ Measures, on this machine:
    dynamics), the floor of a run of our messages;
 
 and prints p50 / p99 of each with its ratio to the round trip, then one table: every lockstep
-run against the floor measured just before it (the ratios of issue 14, goals 1.2x / 1.3x for
-p50 and 1.5x for p99), against the floor with the plant's step and against the protocol's
+run against the floor measured just before it (with the targets 1.2x / 1.3x for p50 and 1.5x
+for p99), against the floor with the plant's step and against the protocol's
 floor with the plant's step (what is left is the law's and the dynamics'), the zero-work
 echo's own time per cycle (callback -> put returned) and the agents' own work per cycle (state
 in the handler -> command's put returned, measured in each agent process:
 ``agent-<joint>.json`` in the run folder), median over the agents of their p50, worst p99, and
 in brackets the p50 without the put; "after put": what the agent's compiled usual cycle does
-after its put (the next cycle's reference and basis row), p50.
+after its put (the next cycle's reference and basis row), p50. ``--json PATH`` also writes the
+round trips and the table's rows there as JSON.
 
     python benchmarks/lockstep_latency.py [--duration 2] [--round-trips 5000] [--repeats 1]
-                                          [--low-latency]
+                                          [--floor-cycles 3000] [--low-latency] [--json PATH]
 """
 
 from __future__ import annotations
@@ -135,10 +136,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
     ap.add_argument("--round-trips", type=int, default=5000)
+    ap.add_argument("--floor-cycles", type=int, default=3000,
+                    help="cycles of each zero-work and protocol floor measurement")
     ap.add_argument("--repeats", type=int, default=1,
                     help="floor / lockstep pairs per configuration (printed per run)")
     ap.add_argument("--low-latency", action="store_true",
                     help="also the layouts with Zenoh's low-latency transport")
+    ap.add_argument("--json", type=Path, metavar="PATH",
+                    help="also write the round trips and the rows as JSON")
     args = ap.parse_args(argv)
     print("raw Zenoh round trip ...", flush=True)
     rt = measure_round_trip(args.round_trips)
@@ -157,7 +162,7 @@ def main(argv=None):
         cases = layouts(Path(tmp), args.low_latency)
         for rep in range(args.repeats):
             for n, name, cfg, kw, goal in cases:
-                f = measure_fanout(n, 3000, **kw)
+                f = measure_fanout(n, args.floor_cycles, **kw)
                 own = (f" (echo's own time p50 {f['echo_own_p50_us']:.1f} us)"
                        if "echo_own_p50_us" in f else "")
                 line(floor_label(n, kw), f, own)
@@ -170,19 +175,20 @@ def main(argv=None):
                      {"p50_us": lat["p50"], "p99_us": lat["p99"]},
                      f"   ({m['cycles']} cycles, wall {m['wall_s']:.1f} s; plant step p50 "
                      f"{step:.0f} us; {work_text(m['agent_work'])}{held})")
-                fs = measure_fanout(n, 3000, plant_us=step, **kw)
+                fs = measure_fanout(n, args.floor_cycles, plant_us=step, **kw)
                 line(floor_label(n, kw, step), fs)
-                fp = measure_fanout(n, 3000, plant_us=step, protocol=True, **kw)
+                fp = measure_fanout(n, args.floor_cycles, plant_us=step, protocol=True, **kw)
                 line(floor_label(n, kw, step, protocol=True), fp,
                      f" (echo's own time p50 {fp['echo_own_p50_us']:.1f} us)"
                      if "echo_own_p50_us" in fp else "")
-                summary.append((rep + 1, name, f, fs, fp, lat, goal, m["agent_work"]))
+                summary.append((rep + 1, name, f, fs, fp, lat, goal, m["agent_work"], n))
     print()
     print(f"{'run':3} {'lockstep / its floor':30} {'floor p50':>9} {'p50':>6} {'ratio':>6} "
           f"{'goal':>5} {'floor p99':>9} {'p99':>6} {'ratio':>6} {'goal':>5} "
           f"{'+step p50/p99':>13} {'ratios':>10} {'protocol+step':>13} {'ratios':>10} "
           f"{'echo own':>8} {'agent own p50/p99 (no put)':>27} {'after put':>9}")
-    for rep, name, f, fs, fp, lat, goal, works in summary:
+    rows = []
+    for rep, name, f, fs, fp, lat, goal, works, n_agents in summary:
 
         def against(floor: dict, lat: dict = lat) -> str:
             """A floor's p50/p99 and the lockstep run's ratios to them."""
@@ -201,6 +207,26 @@ def main(argv=None):
               f"{lat['p99']:6.0f} {lat['p99'] / f['p99_us']:6.2f} {1.5:5.1f} "
               f"{against(fs)} {against(fp)} "
               f"{f.get('echo_own_p50_us', float('nan')):8.1f} {agent:>27} {after}", flush=True)
+        rows.append({
+            "run": rep, "layout": name, "agents": n_agents,
+            "lockstep_p50_us": lat["p50"], "lockstep_p99_us": lat["p99"],
+            "floor_p50_us": f["p50_us"], "floor_p99_us": f["p99_us"],
+            "ratio_p50": lat["p50"] / f["p50_us"], "ratio_p99": lat["p99"] / f["p99_us"],
+            "target_p50": goal, "target_p99": 1.5,
+            "floor_step_p50_us": fs["p50_us"], "ratio_step_p50": lat["p50"] / fs["p50_us"],
+            "protocol_step_p50_us": fp["p50_us"],
+            "ratio_protocol_step_p50": lat["p50"] / fp["p50_us"],
+            "echo_own_p50_us": f.get("echo_own_p50_us"),
+            "agent_own_p50_us": wp[len(wp) // 2] if w else None,
+            "agent_own_p99_us": max(x["p99_us"] for x in w) if w else None,
+            "agent_compute_p50_us": cp[len(cp) // 2] if w else None,
+            "agent_after_put_p50_us": ap_[len(ap_) // 2] if w else None})
+    if args.json:
+        args.json.write_text(json.dumps({
+            "duration_s": args.duration, "repeats": args.repeats,
+            "round_trip_p50_us": rt["p50_us"], "round_trip_p99_us": rt["p99_us"],
+            "round_trip_low_latency_p50_us": rt_ll["p50_us"],
+            "round_trip_low_latency_p99_us": rt_ll["p99_us"], "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

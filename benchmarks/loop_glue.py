@@ -1,4 +1,4 @@
-"""The in-process loop's own code a cycle (issue 14): ``run_inproc``'s loop body with no-op
+"""The in-process loop's own code a cycle: ``run_inproc``'s loop body with no-op
 agents and a no-op plant (stubs: what is left is the loop's glue and the stub calls), the
 current one (``_cycle_function``) and the one of db7d140 (listcomps, an index loop, ``record``
 with keywords) kept here as the reference; and ``RunRecorder.record`` alone (memory only, q_d

@@ -1,4 +1,4 @@
-"""Per-period cost of the plant simulator: ``PlantSimulator.advance()`` (issue 14, goal 3).
+"""Per-period cost of the plant simulator: ``PlantSimulator.advance()``.
 
 For configs/two_link.toml with each drive kind and configs/biped6.toml it builds the plant
 (``apac.build.build_plant``) and times ``calls`` calls of ``advance()`` (after a warm-up), in

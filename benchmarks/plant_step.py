@@ -1,4 +1,4 @@
-"""The distributed plant's own work a lockstep cycle, without the bus (issue 14): its command
+"""The distributed plant's own work a lockstep cycle, without the bus: its command
 handler fed one command payload per joint (``CommandCollector``: decode, checks, the drive's
 ``accept``), and, on the last one, the step between two cycles (``_Cycles.finish``: the
 bookkeeping, the MCAP row, the integration; ``_Cycles.begin``: the sample, the states encoded

@@ -1,5 +1,5 @@
 """Real-time factor of ``apac run --transport inproc``: the two-link arm in every drive mode
-and the biped, with MCAP and plots on, as a user runs it (issue 14, goal 3).
+and the biped, with MCAP and plots on, as a user runs it.
 
 For each run (``apac run CONFIG --transport inproc [--drive KIND] --out TMP``, called in this
 process through ``apac.cli.main``) it prints ``metrics.json`` ``wall_s`` (the simulation loop
@@ -24,7 +24,10 @@ APAC and PD in each mode, best of N, from ``run_inproc`` directly.
 ``--writer process|inline`` makes ``[telemetry] writer = "auto"`` (the default) take that
 writer whatever the host's load (``apac.telemetry.writer_for_host``), to compare the two.
 
+``--json PATH`` also writes the tables' rows there as JSON (``benchmarks/report.py``).
+
     python benchmarks/realtime_factor.py [--repeats 3] [--parts] [--loop] [--writer W]
+                                         [--json PATH]
 """
 
 from __future__ import annotations
@@ -66,9 +69,10 @@ def apac_run(config: Path, drive: str | None, out: Path) -> tuple[dict, float, f
     return json.loads((out / "metrics.json").read_text()), wall, cpu
 
 
-def run_table(repeats: int, tmp: Path) -> None:
+def run_table(repeats: int, tmp: Path) -> list[dict]:
     print(f"{'apac run --transport inproc':34} {'cycles':>6} {'wall_s':>7} {'RTF':>7} "
           f"{'median':>7} {'goal':>5} {'command s':>9} {'cpu s':>6}  rms 2nd half [deg]")
+    rows = []
     for config, drive, goal in RUNS:
         walls, cmds, cpus = [], [], []
         m: dict = {}
@@ -84,8 +88,14 @@ def run_table(repeats: int, tmp: Path) -> None:
         rms = " ".join(f"{x:.4g}" for x in m["rms_error_deg"])
         print(f"{name:34} {m['cycles']:6d} {best:7.3f} {d / best:6.2f}x {d / med:6.2f}x "
               f"{goal:4.0f}x {min(cmds):9.2f} {min(cpus):6.2f}  {rms}", flush=True)
+        rows.append({"config": config, "drive": drive, "cycles": m["cycles"],
+                     "simulated_s": d, "wall_s_best": best, "wall_s_median": med,
+                     "rtf_best": d / best, "rtf_median": d / med, "goal_rtf": goal,
+                     "command_s_best": min(cmds), "cpu_s_best": min(cpus),
+                     "rms_error_deg": m["rms_error_deg"], "repeats": repeats})
     print(f"(RTF = simulated s / wall_s, best of {repeats}; median: the median run's; "
           "wall_s: loop + MCAP up to its close, plots after)")
+    return rows
 
 
 def _best_cpu(fn, repeats: int, setup=None) -> float:
@@ -157,10 +167,11 @@ def parts_of(config: str, drive: str | None, repeats: int, tmp: Path,
     return cfg.control_period_s * 1e6, us + [writer_us, run_us], "/".join(sorted(writers))
 
 
-def parts_table(repeats: int, tmp: Path) -> None:
+def parts_table(repeats: int, tmp: Path) -> list[dict]:
     print(f"\n{'per cycle [us], CPU time':34} {'plant':>7} {'agents':>7} {'telemetry':>9} "
           f"{'sum':>7} {'RTF':>7} {'plant-only RTF':>14} {'wr cpu':>7} {'run':>6} "
           f"{'glue':>6}  writer")
+    rows = []
     for config, drive, _goal in RUNS:
         period_us, us, writer = parts_of(config, drive, repeats, tmp)
         total = sum(us[:3])
@@ -168,11 +179,16 @@ def parts_table(repeats: int, tmp: Path) -> None:
         print(f"{name:34} {us[0]:7.1f} {us[1]:7.1f} {us[2]:9.1f} {total:7.1f} "
               f"{period_us / total:6.2f}x {period_us / us[0]:13.2f}x {us[3]:7.1f} "
               f"{us[4]:6.1f} {us[4] - total:6.1f}  {writer}", flush=True)
+        rows.append({"config": config, "drive": drive, "control_period_us": period_us,
+                     "plant_us": us[0], "agents_us": us[1], "telemetry_us": us[2],
+                     "sum_us": total, "writer_cpu_us": us[3], "run_us": us[4],
+                     "glue_us": us[4] - total, "writer": writer})
     print("(each part alone, best of the repeats; telemetry: on the loop's thread; RTF = "
           "control period / sum: what the loop allows without its glue; plant-only: the floor "
           "with zero-work agents and no telemetry; wr cpu: the MCAP writer process's CPU "
           "([telemetry] writer = process), on the other core; run: run_inproc's wall_s a "
           "cycle (MCAP on), best of the repeats; glue = run - sum)")
+    return rows
 
 
 def loop_table(repeats: int, tmp: Path) -> None:
@@ -205,6 +221,7 @@ def main(argv=None):
     ap.add_argument("--loop", action="store_true", help="also the loop-only table")
     ap.add_argument("--writer", choices=("process", "inline"),
                     help='what [telemetry] writer = "auto" takes (default: by the load)')
+    ap.add_argument("--json", type=Path, metavar="PATH", help="also write the rows as JSON")
     args = ap.parse_args(argv)
     if args.writer:
         import apac.telemetry
@@ -212,12 +229,15 @@ def main(argv=None):
         apac.telemetry.writer_for_host = lambda: args.writer
     print(f"load average {os.getloadavg()[0]:.2f} on {len(os.sched_getaffinity(0))} CPUs; "
           f"writer: {args.writer or 'auto'}")
+    result: dict = {"load_average": os.getloadavg()[0], "writer": args.writer or "auto"}
     with tempfile.TemporaryDirectory() as tmp:
-        run_table(args.repeats, Path(tmp))
+        result["runs"] = run_table(args.repeats, Path(tmp))
         if args.parts:
-            parts_table(args.repeats, Path(tmp))
+            result["parts"] = parts_table(args.repeats, Path(tmp))
         if args.loop:
             loop_table(args.repeats, Path(tmp))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ ratio. A diverged or aborted real-time run counts with the misses of the cycles 
 
 ``--cpu-dma-latency US`` holds that CPU wake-up latency bound on both sides (the config's
 ``transport.cpu_dma_latency_us``, and the echo's measurement): 0 keeps idle CPUs polling.
+``--json PATH`` also writes every run and the medians there as JSON.
 """
 
 from __future__ import annotations
@@ -79,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--extra", default="", help="more `apac run` arguments (one string)")
     ap.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
                     help="hold this CPU wake-up bound [us] in both (0: idle CPUs poll)")
+    ap.add_argument("--json", type=Path, metavar="PATH",
+                    help="also write every run and the medians as JSON")
     args = ap.parse_args(argv)
     wake = args.cpu_dma_latency
     cycles = int(round(args.duration * args.rate))
@@ -106,8 +109,16 @@ def main(argv: list[str] | None = None) -> int:
     em = statistics.median(e["fraction"] for e in echo)
     print(f"median miss fraction: apac run {100 * pm:.2f} %, zero-work echo {100 * em:.2f} %, "
           f"ratio {pm / em if em else float('inf'):.2f}  (goal: <= 1)")
-    print(f"median cycle p50: apac run {statistics.median(p['p50_us'] or 0 for p in plant):.0f}"
-          f" us, echo {statistics.median(e['p50_us'] for e in echo):.0f} us")
+    plant_p50 = statistics.median(p["p50_us"] or 0 for p in plant)
+    echo_p50 = statistics.median(e["p50_us"] for e in echo)
+    print(f"median cycle p50: apac run {plant_p50:.0f} us, echo {echo_p50:.0f} us")
+    if args.json:
+        args.json.write_text(json.dumps({
+            "config": args.config.name, "duration_s": args.duration, "rate_hz": args.rate,
+            "cpu_dma_latency_us": wake, "plant": plant, "echo": echo,
+            "median_miss_fraction_plant": pm, "median_miss_fraction_echo": em,
+            "ratio": pm / em if em else None, "median_p50_us_plant": plant_p50,
+            "median_p50_us_echo": echo_p50}, indent=1))
     return 0
 
 

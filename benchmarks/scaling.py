@@ -11,7 +11,8 @@ fits a 1 kHz real-time deadline window (0.8 ms) on this host.
                                  [--cpu-dma-latency 0]
 
 ``--cpu-dma-latency US`` runs the chains with ``transport.cpu_dma_latency_us = US`` (0: idle
-CPUs poll instead of halting; it needs write access to ``/dev/cpu_dma_latency``).
+CPUs poll instead of halting; it needs write access to ``/dev/cpu_dma_latency``). ``--json
+PATH`` also writes the rows and the fit there as JSON.
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="the real-time window the fit is compared with (0.8 of 1 ms)")
     ap.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
                     help="hold this CPU wake-up bound [us] in the runs (0: idle CPUs poll)")
+    ap.add_argument("--json", type=Path, metavar="PATH", help="also write the rows as JSON")
     args = ap.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -78,6 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     for n, p50, p99, rtf, us, eq in rows:
         print(f"{n:>6} {p50:>16.0f} {p99:>8.0f} {rtf:>10.2f}x {us:>16.1f} {str(eq):>16}")
     ns = np.array([r[0] for r in rows], dtype=float)
+    result: dict = {"duration_s": args.duration, "inproc_duration_s": args.inproc_duration,
+                    "cpu_dma_latency_us": args.cpu_dma_latency, "deadline_ms": args.deadline_ms,
+                    "rows": [{"joints": n, "lockstep_p50_us": p50, "lockstep_p99_us": p99,
+                              "inproc_rtf": rtf, "inproc_us_per_cycle": us,
+                              "zenoh_equals_inproc": eq} for n, p50, p99, rtf, us, eq in rows]}
     if len(ns) >= 2:
         a_lat, b_lat = np.polyfit(ns, [r[1] for r in rows], 1)
         a_cyc, b_cyc = np.polyfit(ns, [r[4] for r in rows], 1)
@@ -86,6 +93,11 @@ def main(argv: list[str] | None = None) -> int:
         n_max = int((1e3 * args.deadline_ms - b_lat) // a_lat) if a_lat > 0 else None
         print(f"largest chain whose lockstep p50 fits a {args.deadline_ms:g} ms window on this "
               f"host (one host, Zenoh peers): {n_max} joints")
+        result["fit"] = {"lockstep_intercept_us": b_lat, "lockstep_per_agent_us": a_lat,
+                         "inproc_intercept_us": b_cyc, "inproc_per_joint_us": a_cyc,
+                         "largest_chain_in_window": n_max}
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1))
     return 0 if all(r[5] for r in rows) else 1
 
 

@@ -21,7 +21,8 @@ makes each echo spin that long before answering (a stand-in for the control law)
 ``--plant-us`` makes the plant spin that long between the last echo of a cycle and the next
 cycle's first put, where the plant integrates (outside the measured cycle, as in
 ``apac run``: its ``metrics.json`` ``plant_step_us``); ``--cpu-dma-latency US`` holds that CPU
-wake-up bound for the measurement (``transport.cpu_dma_latency_us``; 0: idle CPUs poll).
+wake-up bound for the measurement (``transport.cpu_dma_latency_us``; 0: idle CPUs poll);
+``--json PATH`` also writes every measurement there as JSON.
 """
 
 from __future__ import annotations
@@ -348,8 +349,10 @@ def main(argv=None) -> int:
                     help="APAC-bus's own state and command messages, token attached, checked")
     ap.add_argument("--rate", type=float, default=None,
                     help="pace at this rate [Hz] (real-time rule) and count deadline misses")
+    ap.add_argument("--json", type=Path, metavar="PATH", help="also write the rows as JSON")
     args = ap.parse_args(argv)
     base = None
+    rows = []
     for n in args.n or [1, 2, 6]:
         r = measure_fanout(n, args.cycles, spread=args.spread, low_latency=args.low_latency,
                            work_us=args.work_us, rate_hz=args.rate, plant_us=args.plant_us,
@@ -365,6 +368,9 @@ def main(argv=None) -> int:
                      f"{args.cycles} ({100 * r['deadline_misses'] / args.cycles:.2f} %), "
                      f"{r['overruns']} overruns")
         print(text, flush=True)
+        rows.append(r)
+    if args.json:
+        args.json.write_text(json.dumps({"rows": rows}, indent=1))
     return 0
 
 
