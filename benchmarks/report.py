@@ -149,10 +149,10 @@ def scaling_md(r: dict) -> list[str]:
           "bit-exact" if x["zenoh_equals_inproc"] else "DIFFERS"] for x in r["rows"]])
     fit = r.get("fit")
     if fit:
-        lines += ["", f"Fit: a lockstep cycle costs {_f(fit['lockstep_intercept_us'])} us + "
-                  f"{_f(fit['lockstep_per_agent_us'])} us per agent process; an in-process "
-                  f"cycle {_f(fit['inproc_intercept_us'], 1)} us + "
-                  f"{_f(fit['inproc_per_joint_us'], 2)} us per joint. Largest chain whose "
+        lines += ["", f"Fit: a lockstep cycle costs {_f(fit['lockstep_intercept_us'])} us "
+                  f"{fit['lockstep_per_agent_us']:+.0f} us per agent process; an in-process "
+                  f"cycle {_f(fit['inproc_intercept_us'], 1)} us "
+                  f"{fit['inproc_per_joint_us']:+.2f} us per joint. Largest chain whose "
                   f"lockstep p50 fits a {r['deadline_ms']:g} ms window on this host: "
                   f"{fit['largest_chain_in_window']} joints."]
     return lines
