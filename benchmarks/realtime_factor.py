@@ -207,9 +207,9 @@ def main(argv=None):
                     help='what [telemetry] writer = "auto" takes (default: by the load)')
     args = ap.parse_args(argv)
     if args.writer:
-        import apac.telemetry
+        import apac.telemetry.recorder
 
-        apac.telemetry.writer_for_host = lambda: args.writer
+        apac.telemetry.recorder.writer_for_host = lambda: args.writer
     print(f"load average {os.getloadavg()[0]:.2f} on {len(os.sched_getaffinity(0))} CPUs; "
           f"writer: {args.writer or 'auto'}")
     with tempfile.TemporaryDirectory() as tmp:

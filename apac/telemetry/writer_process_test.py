@@ -1,12 +1,10 @@
-"""The MCAP of a run, opened with the ``mcap`` reader: the metadata record, the units in the
-schema, and the Foxglove-ready channels (joint states, frame transforms from forward
-kinematics, the URDF), beside the unchanged ``/apac/joints`` channel."""
+"""The writer process: the inline writer's bytes, a killed run, a writer's errors, and the
+choice between the two writers."""
 
 from __future__ import annotations
 
 import json
 import math
-import tomllib
 
 import numpy as np
 import pytest
@@ -17,108 +15,6 @@ from apac.run.inproc import run_inproc
 from apac.telemetry import read_mcap_cycles
 from tests.conftest import CONFIGS
 
-
-@pytest.fixture(scope="module")
-def two_link_mcap(tmp_path_factory):
-    out = tmp_path_factory.mktemp("mcap")
-    cfg = load_config(CONFIGS / "two_link.toml", duration_s=0.05)
-    run_inproc(cfg, "apac", out, progress=False, warn=lambda _: None)
-    with open(out / "telemetry.mcap", "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
-        attachments = list(reader.iter_attachments())
-        messages: dict[str, list] = {}
-        schemas = {}
-        for schema, channel, message in reader.iter_messages():
-            messages.setdefault(channel.topic, []).append(json.loads(message.data))
-            schemas[channel.topic] = schema
-    return {"out": out, "cfg": cfg, "summary": summary, "metadata": metadata,
-            "attachments": attachments, "messages": messages, "schemas": schemas}
-
-
-def test_metadata_holds_the_config_versions_commit_and_seed(two_link_mcap):
-    meta = two_link_mcap["metadata"]["apac.run"]
-    assert meta["robot"] == "two_link" and json.loads(meta["joints"]) == ["joint1", "joint2"]
-    assert tomllib.loads(meta["config_toml"])["controller"]["K"] == 100.0
-    loaded = json.loads(meta["config_loaded"])
-    assert loaded["duration_s"] == 0.05 and loaded["joints"][0]["apac"]["K"] == 100.0
-    versions = json.loads(meta["versions"])
-    assert {"apac-bus", "python", "pin", "eclipse-zenoh", "mcap"} <= set(versions)
-    assert meta["git_commit"] == "unknown" or len(meta["git_commit"].split("-")[0]) == 40
-    assert meta["seed"] == "1" and json.loads(meta["modes"]) == ["torque", "torque"]
-
-
-def test_the_joints_schema_states_units(two_link_mcap):
-    schema = json.loads(two_link_mcap["schemas"]["/apac/joints"].data)
-    props = schema["properties"]
-    assert (props["q"]["unit"], props["qdot"]["unit"], props["current"]["unit"]) \
-        == ("rad", "rad/s", "A")
-    assert props["command"]["unit"] == ["N m", "N m"] and props["t"]["unit"] == "s"
-
-
-def test_foxglove_channels_joint_states_transforms_and_urdf(two_link_mcap):
-    m, schemas, cfg = two_link_mcap["messages"], two_link_mcap["schemas"], two_link_mcap["cfg"]
-    assert schemas["/tf"].name == "foxglove.FrameTransforms"
-    assert schemas["/joint_states"].name == "sensor_msgs/msg/JointState"
-    assert schemas["/robot_description"].name == "std_msgs/msg/String"
-    cycles = read_mcap_cycles(two_link_mcap["out"] / "telemetry.mcap")
-    assert len(cycles) == cfg.cycles == len(m["/joint_states"]) == len(m["/apac/joints"])
-    js = m["/joint_states"][-1]
-    last = cycles[-1]
-    assert js["name"] == ["joint1", "joint2"]
-    assert js["position"] == last["q"] and js["velocity"] == last["qdot"]
-    h = [j.actuator.joint_torque_constant for j in cfg.joints]
-    assert js["effort"] == pytest.approx([h[k] * last["current"][k] for k in range(2)])
-    # /tf every 10 ms: the link poses of the planar arm, l = 0.75 m, axes along +z
-    every = round(0.01 / cfg.control_period_s)
-    assert len(m["/tf"]) == math.ceil(cfg.cycles / every)
-    tf = m["/tf"][-1]
-    c = cycles[(len(m["/tf"]) - 1) * every]
-    assert tf["transforms"][0]["timestamp"]["nsec"] == round(c["t"] * 1e9)
-    poses = {x["child_frame_id"]: x for x in tf["transforms"]}
-    assert set(poses) == {"link1", "link2"}
-    assert {x["parent_frame_id"] for x in tf["transforms"]} == {"base"}
-    q1, q2 = c["q"]
-    p2 = poses["link2"]["translation"]
-    assert (p2["x"], p2["y"], p2["z"]) == pytest.approx((0.75 * math.cos(q1),
-                                                         0.75 * math.sin(q1), 0.0), abs=1e-12)
-    r = poses["link2"]["rotation"]  # a rotation of q1 + q2 about z
-    assert (r["z"], r["w"]) == pytest.approx((math.sin((q1 + q2) / 2),
-                                              math.cos((q1 + q2) / 2)), abs=1e-12)
-    assert np.hypot(r["x"], r["y"]) < 1e-12
-    urdf = (CONFIGS / "two_link.urdf").read_text()
-    assert m["/robot_description"] == [{"data": urdf}]
-    (att,) = two_link_mcap["attachments"]
-    assert att.name == "two_link.urdf" and att.media_type == "application/xml"
-    assert att.data.decode() == urdf
-
-
-def test_q_d_given_to_record_equals_the_sampled_reference():
-    """``record(desired=...)`` (the in-process run hands over each core's q_d) gives the same
-    rows as sampling the references in the recorder, also when it starts late or stops."""
-    from apac.telemetry import RunRecorder
-    from joint_agent.trajectory import CosineReference
-
-    refs = [CosineReference(0.5, 1.0), CosineReference(0.8, 1.0, phase_rad=0.3)]
-    tc, n = 0.00025, 700
-    plain = RunRecorder(["a", "b"], refs, tc, n)
-    given = RunRecorder(["a", "b"], refs, tc, n)  # every cycle but the last 50
-    late = RunRecorder(["a", "b"], refs, tc, n)  # from cycle 10 on: not a prefix, ignored
-    for c in range(n):
-        row = [0.001 * c, -0.002 * c]
-        plain.record(row, row, row, row, [0, 0])
-        q_d = [r.sample(c * tc)[0] for r in refs]
-        given.record(row, row, row, row, [0, 0], desired=q_d if c < n - 50 else None,
-                     autoflush=c % 3 != 0)
-        late.record(row, row, row, row, [0, 0], desired=q_d if c >= 10 else None)
-    for rec in (given, late):
-        assert np.array_equal(rec.desired(), plain.desired())
-        assert np.array_equal(rec.errors(), plain.errors())
-        assert np.array_equal(rec.q[:n], plain.q[:n]) and rec.count == plain.count == n
-
-
-# -- the writer process (issue 14): the same file, a killed run, errors ---------------------
 
 def _rows(c: int) -> tuple:
     """Cycle ``c``'s rows: floats of every kind orjson writes (negative zero, subnormal,
@@ -202,7 +98,7 @@ def test_in_process_run_with_either_writer_gives_the_same_run(tmp_path):
 
 _KILLED = """
 import os, signal, sys
-from apac.telemetry_test import _recorder, _rows
+from apac.telemetry.writer_process_test import _recorder, _rows
 rec = _recorder(sys.argv[1], "process", 10000, flush_cycles=1000)
 for c in range(3500):
     rec.record(*_rows(c)[:5], desired=_rows(c)[5])
@@ -271,7 +167,7 @@ def test_a_writer_that_hangs_is_killed_and_fails_the_run(monkeypatch):
     import os
     import signal
 
-    import apac.telemetry as telemetry
+    import apac.telemetry.writer_process as telemetry
     from tests.conftest import alive
 
     monkeypatch.setattr(telemetry, "WRITER_TIMEOUT_S", 0.5)

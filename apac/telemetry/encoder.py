@@ -1,0 +1,164 @@
+"""A run's MCAP file, encoded in its order (the same bytes whichever process encodes it), and
+the sink that encodes it in the recording thread itself."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from typing import Any
+
+import numpy as np
+import orjson
+
+from .extras import McapExtras
+from .schemas import (
+    FRAME_TRANSFORMS_SCHEMA,
+    JOINT_STATE_SCHEMA,
+    JOINT_STATES_TOPIC,
+    METADATA_NAME,
+    PARAMS_SCHEMA,
+    PARAMS_TOPIC,
+    SCHEMA_NAME,
+    STRING_SCHEMA,
+    TF_PERIOD_S,
+    TF_TOPIC,
+    TOPIC,
+    URDF_TOPIC,
+    _schema,
+    _stamp,
+)
+from .writer import ChunkedWriter
+
+
+class _Encoder:
+    """What a run's MCAP file holds, in its order: the header, the schemas and channels, the
+    extras, then the cycles block by block and the gain changes as they come.
+
+    The same bytes whichever process runs it (:class:`RunRecorder`'s ``writer``).
+
+    Parameters
+    ----------
+    stream : binary file
+        Open for writing, empty.
+    joint_names : list of str
+    control_period_s : float
+    extras : McapExtras or None
+    create_time_ns : int
+        The URDF attachment's creation time.
+    """
+
+    def __init__(self, stream: Any, joint_names: list[str], control_period_s: float,
+                 extras: McapExtras | None, create_time_ns: int) -> None:
+        self._stream = stream
+        self.joint_names = list(joint_names)
+        self.control_period_s = float(control_period_s)
+        self.extras = extras
+        self._tf_every = max(1, int(round(TF_PERIOD_S / self.control_period_s)))
+        self._params: int | None = None
+        w = ChunkedWriter(stream, chunk_size=256 * 1024)
+        w.start(profile="", library="apac-bus")
+        units = extras.command_units if extras is not None else None
+        sid = w.register_schema(SCHEMA_NAME, "jsonschema", _schema(len(joint_names), units))
+        self._channel = w.register_channel(TOPIC, "json", sid)
+        self._writer = w
+        if extras is not None:
+            self._start_extras(w, extras, create_time_ns)
+
+    def _start_extras(self, w: ChunkedWriter, x: McapExtras, now: int) -> None:
+        def channel(topic: str, schema: dict) -> int:
+            sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+            return w.register_channel(topic, "json", sid)
+
+        w.add_metadata(METADATA_NAME, x.metadata)
+        w.add_attachment(now, 0, x.urdf_name, "application/xml", x.urdf_text.encode())
+        self._joint_states = channel(JOINT_STATES_TOPIC, JOINT_STATE_SCHEMA)
+        self._tf = channel(TF_TOPIC, FRAME_TRANSFORMS_SCHEMA)
+        urdf = channel(URDF_TOPIC, STRING_SCHEMA)
+        w.add_message(urdf, 0, orjson.dumps({"data": x.urdf_text}), 0)
+        self._h = np.asarray(x.torque_constants, dtype=float)
+
+    def cycles(self, start: int, rows: tuple[np.ndarray, ...],
+               params: list[tuple[dict, int]] | tuple = ()) -> None:
+        """Cycles ``start``, ``start + 1``, ...: ``rows`` = q, qdot, current, command, fault
+        and q_d, one row of each array a cycle; ``params``,
+        the gain changes ``(change, sequence)`` logged since the last block, each written
+        just before its cycle's message (applied before that cycle's command), in the order
+        given (those of later cycles after the block)."""
+        q, qdot, current, command, fault, q_d = rows
+        err = (q - q_d).tolist()
+        ql, qdl = q.tolist(), q_d.tolist()
+        qdot, curl = qdot.tolist(), current.tolist()
+        cmd, faults = command.tolist(), fault.tolist()
+        Tc = self.control_period_s
+        names = self.joint_names
+        add = self._writer.add_message
+        ch = self._channel
+        dumps = orjson.dumps
+        x = self.extras
+        if x is not None:
+            effort = (self._h * current).tolist()  # h i per joint, the motor torque
+            js, tf, tf_every = self._joint_states, self._tf, self._tf_every
+        p, n_params = 0, len(params)
+        for r in range(len(ql)):
+            c = start + r
+            while p < n_params and params[p][0]["cycle"] <= c:
+                self.param(*params[p])
+                p += 1
+            t = c * Tc
+            ns = int(round(t * 1e9))
+            add(ch, ns, dumps({"cycle": c, "t": t, "joints": names, "q": ql[r], "qdot": qdot[r],
+                               "current": curl[r], "q_d": qdl[r], "error": err[r],
+                               "command": cmd[r], "fault": faults[r]}), ns, c)
+            if x is not None:
+                add(js, ns, dumps(
+                    {"header": {"stamp": _stamp(ns), "frame_id": ""}, "name": names,
+                     "position": ql[r], "velocity": qdot[r], "effort": effort[r]}), ns, c)
+                if c % tf_every == 0:
+                    add(tf, ns, dumps({"transforms": x.kinematics.transforms(q[r], ns)}),
+                        ns, c)
+        for change, sequence in params[p:]:
+            self.param(change, sequence)
+        self._stream.flush()
+
+    def param(self, change: dict, sequence: int) -> None:
+        """A live gain change on ``/apac/params`` (its channel opened with the first)."""
+        w = self._writer
+        if self._params is None:
+            sid = w.register_schema(PARAMS_SCHEMA["title"], "jsonschema",
+                                    json.dumps(PARAMS_SCHEMA).encode())
+            self._params = w.register_channel(PARAMS_TOPIC, "json", sid)
+        ns = int(round(change["cycle"] * self.control_period_s * 1e9))
+        w.add_message(self._params, ns, orjson.dumps(change), ns, sequence=sequence)
+
+    def cut(self) -> None:
+        """Write the chunk being filled, without summary (the run died: the file is read
+        record by record, ``read_mcap_stream``)."""
+        self._writer.close_chunk()
+        self._stream.flush()
+
+    def finish(self) -> None:
+        """The last chunk, the summary, the footer."""
+        self._writer.finish()
+        self._stream.flush()
+
+
+class _InlineSink:
+    """The MCAP written by the recording thread itself (``writer = "inline"``)."""
+
+    def __init__(self, stream: Any, encoder_args: tuple) -> None:
+        self._stream = stream
+        self._encoder = _Encoder(stream, *encoder_args)
+
+    def cycles(self, start: int, stop: int, arrays: tuple[np.ndarray, ...],
+               params: list[tuple[dict, int]]) -> None:
+        self._encoder.cycles(start, tuple(a[start:stop] for a in arrays), params)
+
+    def close(self) -> None:
+        try:
+            self._encoder.finish()
+        finally:
+            self._stream.close()
+
+    def abort(self) -> None:
+        with contextlib.suppress(OSError):  # what failed before is the error to report
+            self._stream.close()

@@ -1,0 +1,67 @@
+"""Telemetry files read back: every ``/apac/joints`` message, also of a file a killed run
+left without its summary (read record by record), and its recovery as a complete file."""
+
+from __future__ import annotations
+
+import json
+
+import orjson
+from mcap.writer import CompressionType, Writer
+
+from .schemas import SCHEMA_NAME, TOPIC, _schema
+
+
+def read_mcap_cycles(path) -> list[dict]:
+    """Every ``/apac/joints`` message of an MCAP file, decoded (for tests and tools).
+
+    A file that a killed process left without its summary and footer is read record by
+    record up to its last complete chunk (:func:`read_mcap_stream`): what was lost is at most
+    the chunk being filled (256 KiB) and the cycles not yet flushed."""
+    from mcap.reader import make_reader
+
+    out = []
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            for _s, _c, message in reader.iter_messages(topics=[TOPIC]):
+                out.append(json.loads(message.data))
+    except Exception:  # noqa: BLE001 - no footer / truncated: the tolerant stream reader
+        return read_mcap_stream(path)
+    return out
+
+
+def read_mcap_stream(path) -> list[dict]:
+    """The ``/apac/joints`` messages of an MCAP file read as a stream, record by record,
+    stopping at the first incomplete or unreadable record (a file without footer)."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    out: list[dict] = []
+    channels: set[int] = set()
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, record_size_limit=64 * 1024 * 1024).records:
+                if isinstance(record, Channel) and record.topic == TOPIC:
+                    channels.add(record.id)
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    out.append(json.loads(record.data))
+        except Exception:  # noqa: BLE001,S110 - the end of what a dead writer left
+            pass
+    return out
+
+
+def recover_mcap(src, dst) -> int:
+    """``apac recover``: rewrite what is readable of a telemetry file without footer (a
+    killed run) as a complete MCAP file ``dst``; returns the number of cycles kept."""
+    cycles = read_mcap_stream(src)
+    names = cycles[0]["joints"] if cycles else []
+    with open(dst, "wb") as f:
+        w = Writer(f, chunk_size=256 * 1024, compression=CompressionType.NONE)
+        w.start(profile="", library="apac-bus recover")
+        sid = w.register_schema(SCHEMA_NAME, "jsonschema", _schema(len(names)))
+        ch = w.register_channel(TOPIC, "json", sid)
+        for m in cycles:
+            ns = int(round(m["t"] * 1e9))
+            w.add_message(ch, ns, orjson.dumps(m), ns, sequence=m["cycle"])
+        w.finish()
+    return len(cycles)

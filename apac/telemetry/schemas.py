@@ -1,0 +1,83 @@
+"""The telemetry's topics, JSON schemas and units: ``/apac/joints`` (``apac.JointsCycle``,
+each property with its unit) and the Foxglove-ready channels beside it (joint states, frame
+transforms, the URDF, live gain changes)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+TOPIC = "/apac/joints"
+SCHEMA_NAME = "apac.JointsCycle"
+JOINT_STATES_TOPIC = "/joint_states"
+TF_TOPIC = "/tf"
+URDF_TOPIC = "/robot_description"
+PARAMS_TOPIC = "/apac/params"
+PARAMS_SCHEMA: dict[str, Any] = {"title": "apac.ParamChange", "type": "object", "properties": {
+    "cycle": {"type": "integer", "unit": "1",
+              "description": "applied before this cycle's command"},
+    "joint": {"type": "string"}, "name": {"type": "string", "enum": ["K", "Lambda"]},
+    "value": {"type": "number", "unit": "1/s (Lambda) or the law's K unit"}}}
+"""``/apac/params``: a live gain change (``apac run --live``), logged with its cycle."""
+METADATA_NAME = "apac.run"
+TF_PERIOD_S = 0.01
+"""``/tf`` is written at most every ``TF_PERIOD_S`` of simulated time (the 3D panel's frame
+rate; every cycle would multiply the file's size)."""
+
+UNITS = {"cycle": "1", "t": "s", "q": "rad", "qdot": "rad/s", "current": "A", "q_d": "rad",
+         "error": "rad", "fault": "bits (contract.vocabulary.Fault)"}
+"""Unit of each ``/apac/joints`` property (``command``: each joint's ``command_unit``)."""
+
+
+def _schema(n: int, command_units: list[str] | None = None) -> bytes:
+    def arr(name: str, item: str = "number") -> dict:
+        d: dict[str, Any] = {"type": "array", "items": {"type": item}, "minItems": n,
+                             "maxItems": n}
+        if name == "command":
+            if command_units is not None:
+                d["unit"] = list(command_units)
+                d["description"] = "command per joint [" + ", ".join(command_units) + "]"
+        else:
+            d["unit"] = UNITS[name]
+            d["description"] = f"{name} per joint [{UNITS[name]}]"
+        return d
+
+    return json.dumps({
+        "title": SCHEMA_NAME, "type": "object",
+        "properties": {"cycle": {"type": "integer", "unit": "1"},
+                       "t": {"type": "number", "unit": "s", "description": "time [s]"},
+                       "joints": {"type": "array", "items": {"type": "string"}},
+                       "q": arr("q"), "qdot": arr("qdot"), "current": arr("current"),
+                       "q_d": arr("q_d"), "error": arr("error"), "command": arr("command"),
+                       "fault": arr("fault", "integer")},
+        "required": ["cycle", "t", "q", "qdot", "current", "q_d", "error", "command", "fault"],
+    }).encode()
+
+
+_NUMBERS = {"type": "array", "items": {"type": "number"}}
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer"},
+                                          "nsec": {"type": "integer"}}}
+JOINT_STATE_SCHEMA = {
+    "title": "sensor_msgs/msg/JointState", "type": "object",
+    "properties": {
+        "header": {"type": "object", "properties": {"stamp": _TIME,
+                                                    "frame_id": {"type": "string"}}},
+        "name": {"type": "array", "items": {"type": "string"}},
+        "position": {**_NUMBERS, "unit": "rad"}, "velocity": {**_NUMBERS, "unit": "rad/s"},
+        "effort": {**_NUMBERS, "unit": "N m"}}}
+_VEC = {"type": "object", "properties": {a: {"type": "number"} for a in "xyz"}}
+FRAME_TRANSFORMS_SCHEMA = {  # foxglove.FrameTransforms, JSON encoding
+    "title": "foxglove.FrameTransforms", "type": "object",
+    "properties": {"transforms": {"type": "array", "items": {
+        "title": "foxglove.FrameTransform", "type": "object",
+        "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"},
+                       "child_frame_id": {"type": "string"},
+                       "translation": {**_VEC, "unit": "m"},
+                       "rotation": {"type": "object", "properties": {
+                           a: {"type": "number"} for a in "xyzw"}}}}}}}
+STRING_SCHEMA = {"title": "std_msgs/msg/String", "type": "object",
+                 "properties": {"data": {"type": "string"}}}
+
+
+def _stamp(ns: int) -> dict:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
