@@ -1,0 +1,144 @@
+"""Tests of :mod:`contract.wire`: the hot-path codecs write ``msgpack.packb``'s bytes and read
+what the message decoders read, and refuse what they refuse, with the same one-line error."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from contract.messages import (
+    MODES,
+    CommandMsg,
+    MessageError,
+    StateMsg,
+    decode_command_fields,
+    decode_state_fields,
+)
+from contract.messages_test import REJECTIONS
+from contract.wire import command_head, command_payload, expected_command_value, state_payload
+
+_INT_EDGES = [0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**64 - 1]
+
+
+@pytest.mark.parametrize("c", _INT_EDGES)
+def test_hot_path_encoders_write_packb_bytes(c: int) -> None:
+    """StateMsg / CommandMsg.encode write what msgpack.packb writes for their map, for
+    every int width and for None, -0.0 and the smallest subnormal."""
+    for cur, app in ((None, None), (-0.0, c), (5e-324, 0)):
+        s = StateMsg(c, 0.25, -0.0, 1e300, cur, 5, app)
+        want = msgpack.packb({"v": 1, "cycle": c, "t": 0.25, "q": -0.0, "qdot": 1e300,
+                              "current": cur, "fault": 5, "applied_cycle": app})
+        assert s.encode() == want
+        back = StateMsg.decode(want)
+        assert back == s and math.copysign(1.0, back.q) == -1.0
+    for mode in ("torque", "current", "voltage"):
+        m = CommandMsg(c, mode, -1.5e-7)
+        want = msgpack.packb({"v": 1, "cycle": c, "mode": mode, "value": -1.5e-7})
+        assert m.encode() == want
+        assert CommandMsg.decode(want) == m
+
+
+@pytest.mark.parametrize("payload", [
+    {"v": 1, "cycle": True, "mode": "torque", "value": 1.0},
+    {"v": True, "cycle": 1, "mode": "torque", "value": 1.0},
+    {"v": 1, "cycle": 1, "mode": "torque", "value": float("nan")},
+    {"v": 1, "cycle": 1, "mode": "speed", "value": 1.0},
+    {"v": 1, "cycle": 1, "mode": "torque", "value": 1.0, "x": 2},
+    {"v": 1, "cycle": 1, "mode": "torque", "valu": 1.0},
+])
+def test_command_fast_path_refuses_what_the_full_decoder_refuses(payload: dict) -> None:
+    with pytest.raises(MessageError):
+        CommandMsg.decode(msgpack.packb(payload))
+
+
+def test_command_fast_path_converts_int_value_like_the_full_decoder() -> None:
+    m = CommandMsg.decode(msgpack.packb({"v": 1, "cycle": 3, "mode": "torque", "value": 2}))
+    assert type(m.value) is float and m.value == 2.0
+
+
+@pytest.mark.parametrize("c", _INT_EDGES)
+def test_field_codecs_equal_the_message_codecs(c: int) -> None:
+    """state_payload / command_payload write the bytes of the messages' encode, and
+    decode_state_fields / decode_command_fields read back the messages' fields (the hot
+    paths of the plant and the agents, without message objects)."""
+    for cur, app in ((None, None), (-0.0, c), (5e-324, 0)):
+        fields = (c, 0.25, -0.0, 1e300, cur, 5, app)
+        data = StateMsg(*fields).encode()
+        assert state_payload(*fields) == data
+        back = decode_state_fields(data)
+        assert back == fields and math.copysign(1.0, back[2]) == -1.0
+        assert [type(x) for x in back] == [type(x) for x in fields]
+    for mode in ("torque", "current", "voltage"):
+        data = CommandMsg(c, mode, -1.5e-7).encode()
+        assert command_payload(c, mode, -1.5e-7) == data
+        assert decode_command_fields(data) == (c, mode, -1.5e-7)
+
+
+def test_field_decoders_refuse_and_convert_as_the_message_decoders() -> None:
+    """What the message decoders refuse, the field decoders refuse with the same one-line
+    error; what they convert (an int for a float, an absent optional key), the same."""
+    for cls, decode in ((StateMsg, decode_state_fields), (CommandMsg, decode_command_fields)):
+        for bad in (b"", b"\xc1", msgpack.packb([1, 2]), bytearray(b"\x80"),
+                    *(msgpack.packb(p) for c2, p, _ in REJECTIONS if c2 is cls)):
+            with pytest.raises(MessageError) as want:
+                cls.decode(bad)
+            with pytest.raises(MessageError) as got:
+                decode(bad)
+            assert str(got.value) == str(want.value)
+    d = msgpack.unpackb(StateMsg(3, 1.0, 2.0, 3.0, 0.5, 0, 2).encode())
+    del d["current"], d["applied_cycle"]
+    d["q"] = 2
+    assert decode_state_fields(msgpack.packb(d)) == (3, 1.0, 2.0, 3.0, None, 0, None)
+    assert type(decode_state_fields(msgpack.packb(d))[2]) is float
+    assert decode_command_fields(memoryview(CommandMsg(4, "current", 1.0).encode())) == (
+        4, "current", 1.0)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.sampled_from(_INT_EDGES), st.sampled_from(MODES), st.binary(min_size=8, max_size=8),
+       st.integers(0, 40), st.integers(0, 255), st.sampled_from(["keep", "flip", "cut", "add"]))
+def test_expected_command_value_is_the_full_decoders_value_or_none(
+        c: int, mode: str, value_bytes: bytes, at: int, byte: int, how: str) -> None:
+    """The plant's one-comparison check of a command (``command_head`` +
+    ``expected_command_value``) gives a value only for bytes the full decoder reads as that
+    cycle, that mode and that value, to the bit; and it gives it for every such command of
+    the usual (smallest-form) encoding with a finite value. Anything else is left to the full
+    decoder (None): a flipped byte, a cut or an extra byte, a NaN or an infinity."""
+    head = command_head(c, mode)
+    data = head + value_bytes
+    if how == "flip":
+        i = at % len(data)
+        data = data[:i] + bytes([byte]) + data[i + 1:]
+    elif how == "cut":
+        data = data[:len(data) - 1 - at % len(data)]
+    elif how == "add":
+        data = data + bytes([byte])
+    got = expected_command_value(data, head)
+    try:
+        full = decode_command_fields(data)
+    except MessageError:
+        full = None
+    if got is not None:
+        assert full is not None and full[:2] == (c, mode)
+        assert struct.pack(">d", full[2]) == struct.pack(">d", got)  # to the bit (-0.0 too)
+    elif full is not None and full[:2] == (c, mode) and len(data) == len(head) + 8 \
+            and data.startswith(head):
+        raise AssertionError(f"the usual command {data!r} was not recognised")
+    if how == "keep":
+        x = struct.unpack(">d", value_bytes)[0]
+        assert (got is not None) == math.isfinite(x)
+        assert command_payload(c, mode, x) == data if math.isfinite(x) else True
+
+
+def test_command_head_is_the_payload_before_its_value() -> None:
+    for c in _INT_EDGES:
+        for mode in MODES:
+            data = command_payload(c, mode, 0.125)
+            assert command_head(c, mode) == data[:-8]
+            assert expected_command_value(data, command_head(c, mode)) == 0.125
+            assert expected_command_value(data, command_head(c ^ 1, mode)) is None
