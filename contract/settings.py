@@ -5,6 +5,11 @@ frozen dataclasses in their own packages. Each field is declared with :func:`set
 puts its default *and* its allowed range into the field, so that the configuration loader
 (``apac.config``) derives the TOML schema, its checks, its error messages and its
 documentation from the dataclasses: one source of defaults.
+
+The declared range is also the one check of a value: :func:`check_ranges`, called by a
+settings dataclass's ``__post_init__``, and the loader's own check of a TOML value use
+:func:`out_of_range` and :func:`range_error`, so a value outside its range gives the same
+one line wherever it comes from (``<field> = <value>: must be <allowed>``).
 """
 
 from __future__ import annotations
@@ -12,7 +17,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-__all__ = ["Spec", "setting", "spec_of"]
+__all__ = ["Spec", "check_ranges", "describe", "out_of_range", "range_error", "setting",
+           "spec_of"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,3 +80,62 @@ def setting(default: Any = dataclasses.MISSING, *, kind: str | None = None, **sp
 def spec_of(f: dataclasses.Field) -> Spec | None:
     """The :class:`Spec` of a field declared with :func:`setting` (None otherwise)."""
     return f.metadata.get("spec")
+
+
+_NOUNS = {"float": "a number", "int": "an integer", "bool": "true or false", "str": "a string",
+          "table": "a table"}
+
+
+def describe(spec: Any) -> str:
+    """What ``spec`` allows, in words (``a number > 0``, ``one of 'a', 'b'``, ...).
+
+    ``spec`` is a :class:`Spec`, or anything with its attributes (the loader's schema of a
+    key)."""
+    if spec.choices:
+        return "one of " + ", ".join(repr(c) for c in spec.choices)
+    noun = (f"a list of {spec.length or 'N'} numbers" if spec.kind == "floats"
+            else _NOUNS.get(spec.kind, "a value"))
+    parts = [f"{op} {bound:g}" for op, bound in ((">", spec.exclusive_minimum),
+                                                 (">=", spec.minimum), ("<=", spec.maximum))
+             if bound is not None]
+    return noun + (" " + " and ".join(parts) if parts else "")
+
+
+def out_of_range(value: Any, spec: Any) -> bool:
+    """Whether ``value`` is outside the choices or the bounds that ``spec`` declares (NaN is
+    outside every bound; a value that is not a number has no bounds to be outside)."""
+    if spec.choices and value not in spec.choices:
+        return True
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    lo, above, hi = spec.minimum, spec.exclusive_minimum, spec.maximum
+    return ((lo is not None and not value >= lo) or (above is not None and not value > above)
+            or (hi is not None and not value <= hi))
+
+
+def range_error(name: str, value: Any, spec: Any) -> str:
+    """The one line of a value outside its range: the field, the value, what is allowed."""
+    return f"{name} = {value!r}: must be {describe(spec)}"
+
+
+def check_ranges(obj: Any, error: type[Exception] = ValueError, prefix: str = "") -> None:
+    """Check every field of the dataclass ``obj`` declared with :func:`setting` against its
+    declared range (``None`` passes an optional field).
+
+    Parameters
+    ----------
+    obj : dataclass instance
+    error : exception type
+        Raised with :func:`range_error`'s line for the first field outside its range.
+    prefix : str
+        Put before the field's name in the message (e.g. ``"drive."``).
+    """
+    for f in dataclasses.fields(obj):
+        sp = spec_of(f)
+        if sp is None:
+            continue
+        value = getattr(obj, f.name)
+        if value is None and sp.optional:
+            continue
+        if out_of_range(value, sp):
+            raise error(range_error(prefix + f.name, value, sp))

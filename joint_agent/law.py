@@ -25,13 +25,13 @@ term of Eq. 31 and the remaining ``h~ s i`` by Eq. 25 written with the measured 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from contract.errors import InputError
-from contract.settings import setting
+from contract.settings import check_ranges, setting
 from contract.vocabulary import LIVE_GAINS, MODES
 
 from . import kernel_layout as layout
@@ -156,27 +156,15 @@ class APACGains:
         False, doc="freeze the adaptation while the command is at the drive's limit")
 
     def __post_init__(self):
-        positive = ("Lambda", "K", "rho", "horizon_s", "K_v", "h_min", "h_max")
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ControllerError(f"{name} = {getattr(self, name)}: must be > 0")
-        for name in ("Q_D", "Q_C", "Q_Delta", "Q_u", "Q_h", "boundary_layer", "sigma",
-                     "weight_bound", "d_hat_min", "d_hat_max", "h_leak"):
-            if not getattr(self, name) >= 0:
-                raise ControllerError(f"{name} = {getattr(self, name)}: must be >= 0")
+        check_ranges(self, ControllerError)  # each field's declared range
         if self.d_hat_max and not self.d_hat_min < self.d_hat_max:
             raise ControllerError(f"d_hat_min = {self.d_hat_min}, d_hat_max = {self.d_hat_max}: "
                                   "need d_hat_min < d_hat_max")
         if not self.h_min < self.h_max:
             raise ControllerError(f"h_min = {self.h_min}, h_max = {self.h_max}: need h_min < h_max")
-        if self.basis_kind not in ("chebyshev", "fourier"):
-            raise ControllerError(f"basis_kind = {self.basis_kind!r}: must be 'chebyshev' or "
-                                  "'fourier'")
         if self.basis_kind == "fourier" and self.basis_period_s is None:
             raise ControllerError("basis_period_s: the fourier basis needs the reference's "
                                   "period")
-        if self.eq32_sign not in ("derived", "printed"):
-            raise ControllerError(f"eq32_sign = {self.eq32_sign!r}: must be 'derived' or 'printed'")
 
 
 def noise_boundary_layer(Lambda: float, position_step: float,
@@ -435,9 +423,7 @@ class PDGains:
     K_v: float = setting(APACGains.K_v, exclusive_minimum=0.0, doc="current-loop gain")
 
     def __post_init__(self):
-        for f in fields(self):
-            if not getattr(self, f.name) > 0:
-                raise ControllerError(f"{f.name} = {getattr(self, f.name)}: must be > 0")
+        check_ranges(self, ControllerError)
 
 
 class PDJointController:

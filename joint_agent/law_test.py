@@ -128,7 +128,7 @@ def test_boundary_layer_and_robust_modification_keep_weights_bounded():
 
 
 def test_bad_gains_give_one_line_errors():
-    with pytest.raises(ControllerError, match=r"^K = -1: must be > 0$"):
+    with pytest.raises(ControllerError, match=r"^K = -1: must be a number > 0$"):
         APACGains(K=-1)
     with pytest.raises(ControllerError, match="mode"):
         APACJointController(GAINS, "speed", TC)
@@ -292,7 +292,7 @@ def test_set_gains_swaps_K_and_Lambda_and_keeps_the_adaptive_state():
     s = (h["qdot"] - h["qdot_d"]) + 50.0 * (h["q"] - h["q_d"])
     hand_command(ctrl)
     assert ctrl.last_sliding_variable == pytest.approx(s, abs=1e-12)
-    with pytest.raises(ControllerError, match="K = -1.0: must be > 0"):
+    with pytest.raises(ControllerError, match="K = -1.0: must be a number > 0"):
         ctrl.set_gains(K=-1.0)
     with pytest.raises(ControllerError, match="rho: not a live gain"):
         ctrl.set_gains(rho=2.0)

@@ -38,7 +38,7 @@ import numpy as np
 
 from contract.errors import InputError
 from contract.messages import DriveCapabilities
-from contract.settings import setting
+from contract.settings import check_ranges, setting
 from contract.vocabulary import COMMAND_UNITS, DRIVE_KINDS, FAULT_WATCHDOG, SERVABLE_MODES
 
 from .model import ActuatorParams
@@ -151,23 +151,7 @@ class DriveConfig:
     noise_seed: int = setting(0, minimum=0, doc="seed of the drive's noise generator")
 
     def __post_init__(self):
-        if self.kind not in DRIVE_KINDS:
-            raise DriveError(f"drive.kind = {self.kind!r}: must be one of {', '.join(DRIVE_KINDS)}")
-        if not self.current_bandwidth_hz > 0:
-            raise DriveError(f"drive.current_bandwidth_hz = {self.current_bandwidth_hz}: "
-                             "must be > 0")
-        if not self.watchdog_s > 0:
-            raise DriveError(f"drive.watchdog_s = {self.watchdog_s}: must be > 0")
-        if not self.max_command > 0:
-            raise DriveError(f"drive.max_command = {self.max_command}: must be > 0")
-        if self.profile not in PROFILES:
-            raise DriveError(f"drive.profile = {self.profile!r}: must be one of "
-                             f"{', '.join(PROFILES)}")
-        for name in ("encoder_cpr", "velocity_bandwidth_rad_s", "current_noise_a",
-                     "current_adc_step_a", "bus_voltage_v", "current_limit_a",
-                     "torque_limit_nm", "latency_s", "noise_seed"):
-            if not getattr(self, name) >= 0:
-                raise DriveError(f"drive.{name} = {getattr(self, name)}: must be >= 0")
+        check_ranges(self, DriveError, "drive.")  # each field's declared range
 
     @property
     def senses(self) -> bool:

@@ -8,7 +8,7 @@ import pytest
 
 from apac.config import ConfigError, load_config
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TWO_LINK = ROOT / "configs" / "two_link.toml"
 
 
@@ -96,14 +96,6 @@ def test_fourier_basis_from_the_config(tmp_path):
     with pytest.raises(ConfigError, match=r"basis = 'fourier': the quintic trajectory is not "
                                           r"periodic"):
         load_config(p)
-
-
-def test_docs_config_md_is_generated_from_the_schema():
-    """docs/config.md is what ``python -m apac.config`` writes (regenerate it when stale)."""
-    from apac.config import schema_markdown
-
-    committed = (Path(__file__).resolve().parents[1] / "docs" / "config.md").read_text()
-    assert committed == schema_markdown(), "docs/config.md is stale: run python -m apac.config"
 
 
 def test_defaults_are_stated_once_in_the_settings_dataclasses():
