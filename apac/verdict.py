@@ -121,76 +121,91 @@ def judge(errors: np.ndarray, control_period_s: float, joints: Sequence[str],
     Verdict
     """
     err = np.asarray(errors, dtype=float)
-    n_joints = len(joints)
-    units = list(units) if units is not None else ["deg"] * n_joints
+    Tc = control_period_s
+    units = list(units) if units is not None else ["deg"] * len(joints)
     reasons: list[str] = []
     if interrupted_by is not None:
         reasons.append(f"interrupted by signal {interrupted_by}"
-                       + (f" at {_at(len(err), control_period_s)}" if len(err) else ""))
+                       + (f" at {_at(len(err), Tc)}" if len(err) else ""))
     reasons += list(aborted)
     n = err.shape[0] if err.ndim == 2 else 0
     if not aborted and interrupted_by is None and diverged is None \
             and cycles_expected is not None and n < cycles_expected \
             and stopped_by_policy is None:
-        reasons.append(f"the run ended at {_at(n, control_period_s)}, before its last cycle "
+        reasons.append(f"the run ended at {_at(n, Tc)}, before its last cycle "
                        f"{cycles_expected}")
         aborted = [reasons[-1]]
-    # non-finite values: the first cycle per joint
-    nonfinite: list[str] = []
-    if diverged:
-        nonfinite.append(diverged)
-    for k, name in enumerate(joints):
-        bad = None
-        for a in (err, *states):
-            a = np.asarray(a, dtype=float)
-            if a.ndim == 2 and a.shape[0] and a.shape[1] > k:
-                rows = np.flatnonzero(~np.isfinite(a[:, k]))
-                if rows.size:
-                    bad = int(rows[0]) if bad is None else min(bad, int(rows[0]))
-        if bad is not None:
-            nonfinite.append(f"{name}: non-finite state (NaN or inf) at "
-                             f"{_at(bad, control_period_s)}")
-    reasons += nonfinite
-    # tracking: the first cycle past the bound, and the worst error
-    tracking: list[str] = []
-    for k, name in enumerate(joints):
-        if n == 0 or k >= err.shape[1]:
-            continue
-        e = np.abs(err[:, k])
-        finite = np.isfinite(e)
-        over = np.flatnonzero(finite & (e > bounds[k]))
-        if over.size:
-            worst = int(np.nanargmax(np.where(finite, e, -np.inf)))
-            scale, unit = (math.degrees(1.0), "deg") if units[k] == "deg" else (1.0, "m")
-            tracking.append(
-                f"{name}: tracking error {e[over[0]] * scale:.4g} {unit} exceeds the bound "
-                f"{bounds[k] * scale:.4g} {unit} from {_at(int(over[0]), control_period_s)}; "
-                f"max {e[worst] * scale:.4g} {unit} at {_at(worst, control_period_s)}")
-    fault_lines = [f"{f['joint']}: bus_conflict at cycle {f['cycle']} (t = {f['t_s']:.4f} s): "
-                   f"{f.get('what', 'a second sender on the bus')}"
-                   if f.get("kind") == "bus_conflict" else
-                   f"{f['joint']}: drive fault ({f.get('kind', 'fault')}) latched at "
-                   f"cycle {f['cycle']} (t = {f['t_s']:.4f} s)" for f in faults]
+    nonfinite = ([diverged] if diverged else []) + _nonfinite(err, states, joints, Tc)
+    tracking = _tracking(err, joints, bounds, units, Tc) if n else []
+    fault_lines = [_fault_line(f) for f in faults]
     if stopped_by_policy is not None:
         fault_lines.append(f"{stopped_by_policy['joint']}: its fault stopped every joint "
                            f"(fault policy 'stop') at t = {stopped_by_policy['t_s']:.4f} s")
-    reasons += fault_lines + tracking
-    if interrupted_by is not None:
-        outcome = "interrupted"
-    elif aborted:
-        outcome = "aborted"
-    elif nonfinite:
-        outcome = "diverged"
-    elif faults and (fault_policy == "stop" or stopped_by_policy is not None or tracking
-                     or any(f.get("kind") == "bus_conflict" for f in faults)):
-        outcome = "faulted"
-    elif tracking:
-        outcome = "tracking_lost"
-    else:
-        outcome = "ok"
+    reasons += nonfinite + fault_lines + tracking
+    outcome = _outcome(interrupted_by is not None, bool(aborted), bool(nonfinite), faults,
+                       fault_policy == "stop" or stopped_by_policy is not None, bool(tracking))
     if outcome == "ok" and fault_lines:  # policy continue, every bound held: said, not failed
         reasons = [f"{line}; policy 'continue' and every bound held" for line in fault_lines]
     return Verdict(outcome, tuple(reasons))
+
+
+def _nonfinite(err: np.ndarray, states: Sequence[np.ndarray], joints: Sequence[str],
+               Tc: float) -> list[str]:
+    """A line for each joint with a non-finite value in ``err`` or ``states``: its first
+    cycle."""
+    arrays = [np.asarray(a, dtype=float) for a in (err, *states)]
+    out = []
+    for k, name in enumerate(joints):
+        firsts = [int(rows[0]) for rows in (np.flatnonzero(~np.isfinite(a[:, k]))
+                                            for a in arrays
+                                            if a.ndim == 2 and a.shape[0] and a.shape[1] > k)
+                  if rows.size]
+        if firsts:
+            out.append(f"{name}: non-finite state (NaN or inf) at {_at(min(firsts), Tc)}")
+    return out
+
+
+def _tracking(err: np.ndarray, joints: Sequence[str], bounds: Sequence[float],
+              units: Sequence[str], Tc: float) -> list[str]:
+    """A line for each joint whose error exceeds its bound: the first cycle past it, and the
+    worst error."""
+    out = []
+    for k, name in enumerate(joints[:err.shape[1]]):
+        e = np.abs(err[:, k])
+        finite = np.isfinite(e)
+        over = np.flatnonzero(finite & (e > bounds[k]))
+        if not over.size:
+            continue
+        worst = int(np.nanargmax(np.where(finite, e, -np.inf)))
+        scale, unit = (math.degrees(1.0), "deg") if units[k] == "deg" else (1.0, "m")
+        out.append(f"{name}: tracking error {e[over[0]] * scale:.4g} {unit} exceeds the bound "
+                   f"{bounds[k] * scale:.4g} {unit} from {_at(int(over[0]), Tc)}; "
+                   f"max {e[worst] * scale:.4g} {unit} at {_at(worst, Tc)}")
+    return out
+
+
+def _fault_line(f: dict) -> str:
+    """One latched fault, or a second sender the CAN plant saw."""
+    if f.get("kind") == "bus_conflict":
+        return (f"{f['joint']}: bus_conflict at cycle {f['cycle']} (t = {f['t_s']:.4f} s): "
+                f"{f.get('what', 'a second sender on the bus')}")
+    return (f"{f['joint']}: drive fault ({f.get('kind', 'fault')}) latched at "
+            f"cycle {f['cycle']} (t = {f['t_s']:.4f} s)")
+
+
+def _outcome(interrupted: bool, aborted: bool, nonfinite: bool, faults: Sequence[dict],
+             policy_stops: bool, tracking: bool) -> str:
+    """The module's rules, first match wins."""
+    if interrupted:
+        return "interrupted"
+    if aborted:
+        return "aborted"
+    if nonfinite:
+        return "diverged"
+    if faults and (policy_stops or tracking
+                   or any(f.get("kind") == "bus_conflict" for f in faults)):
+        return "faulted"
+    return "tracking_lost" if tracking else "ok"
 
 
 def overrule(metrics: dict, aborted: Sequence[str] = (),
