@@ -30,7 +30,6 @@ import json
 import math
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
@@ -63,20 +62,6 @@ DEFAULT_LIVE_PORT = 8765
 
 class LiveError(InputError):
     """``--live`` cannot be served (the extra is missing, the port is taken, ...)."""
-
-
-@dataclass(frozen=True)
-class ParamChange:
-    """One live parameter change, as logged: applied before cycle ``cycle``'s command."""
-
-    cycle: int
-    joint: str
-    name: str
-    value: float
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"cycle": self.cycle, "joint": self.joint, "name": self.name,
-                "value": self.value}
 
 
 def check_live_port(port: int) -> None:

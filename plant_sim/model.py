@@ -276,20 +276,9 @@ class RobotModel:
         """``C(q, q')`` from the Christoffel symbols (Property 2 holds for it)."""
         return pin.computeCoriolisMatrix(self.pin_model, data, q, qdot).copy()
 
-    def gravity_torque(self, data, q: np.ndarray) -> np.ndarray:
-        """``g(q)``."""
-        return pin.computeGeneralizedGravity(self.pin_model, data, q).copy()
-
     def mechanical_energy(self, data, q: np.ndarray, qdot: np.ndarray) -> float:
         """Kinetic energy (links and rotors) plus gravitational potential energy [J]."""
         D = self.mass_matrix(data, q)
         potential = pin.computePotentialEnergy(self.pin_model, data, q)
         return 0.5 * float(qdot @ D @ qdot) + float(potential)
 
-    def diagonal_inertia_range(self, data, samples) -> np.ndarray:
-        """Smallest ``d_kk`` over the configurations in ``samples`` (for the sampled-data
-        check)."""
-        d = np.full(self.n, math.inf)
-        for q in samples:
-            d = np.minimum(d, np.diag(self.mass_matrix(data, np.asarray(q, dtype=float))))
-        return d

@@ -56,7 +56,6 @@ class RunRecorder:
         self.joint_names = list(joint_names)
         self.references = list(references)
         self.control_period_s = float(control_period_s)
-        self.capacity = int(cycles)
         forked = mcap_path is not None and writer == "process"
         self.writer = writer if mcap_path is not None else None
         if forked:
