@@ -154,3 +154,51 @@ def test_plant_live_sends_a_replay_before_the_start():
     live.close()
     assert [c["cycle"] for c in rec.param_changes] == [0, 0, 50]
     assert "live_rejected" not in live.metrics()
+
+
+# -- LiveServer.request: what a client's "set parameter" queues or refuses ------------------
+
+@pytest.fixture
+def live_server():
+    """A LiveServer on a free port of 127.0.0.1: joint1 has live gains, joint2 none (PD)."""
+    pytest.importorskip("foxglove")
+    from types import SimpleNamespace
+
+    from apac.live import LiveServer
+
+    extras = SimpleNamespace(command_units=["N m", "N m"], urdf_text="<robot name='r'/>")
+    server = LiveServer(0, "r", JOINTS, [{"K": 100.0, "Lambda": 75.0}, None], 0.00025,
+                        extras, pace=False)  # type: ignore[arg-type]
+    yield server
+    server.close()
+
+
+def test_request_queues_an_accepted_value_with_its_time(live_server):
+    import time
+
+    before = time.monotonic()
+    assert live_server.request("joint1/K", 150) is True
+    assert live_server.request("joint1/Lambda", 1e-9) is True  # any finite value > 0
+    after = time.monotonic()
+    assert live_server.rejected == []
+    queued = live_server.take_timed()
+    assert [(k, gain, value) for k, gain, value, _t in queued] == [
+        (0, "K", 150.0), (0, "Lambda", 1e-9)]
+    assert type(queued[0][2]) is float
+    assert all(before <= t <= after for *_x, t in queued)
+    assert live_server.gains[0] == {"K": 150.0, "Lambda": 1e-9}  # applied when taken
+    assert live_server.take_timed() == []  # taken once
+
+
+@pytest.mark.parametrize("name,value", [
+    ("joint1/K", 0.0), ("joint1/K", -1.0),  # not > 0
+    ("joint1/K", float("nan")), ("joint1/K", float("inf")), ("joint1/Lambda", -float("inf")),
+    ("joint1/K", True), ("joint1/K", "200"), ("joint1/K", None),  # not a number
+    ("joint1/rho", 2.0), ("joint3/K", 2.0), ("K", 2.0), ("", 2.0),  # not a live gain's name
+    ("joint2/K", 2.0),  # a joint without live gains (PD)
+])
+def test_request_refuses_and_counts_what_is_no_live_gain_value(live_server, name, value):
+    assert live_server.request(name, value) is False
+    assert live_server.rejected == [name]
+    assert live_server.take_timed() == []
+    assert live_server.gains == [{"K": 100.0, "Lambda": 75.0}, None]
