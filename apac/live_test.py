@@ -168,7 +168,7 @@ def live_server():
 
     extras = SimpleNamespace(command_units=["N m", "N m"], urdf_text="<robot name='r'/>")
     server = LiveServer(0, "r", JOINTS, [{"K": 100.0, "Lambda": 75.0}, None], 0.00025,
-                        extras, pace=False)  # type: ignore[arg-type]
+                        extras, pace=False)
     yield server
     server.close()
 

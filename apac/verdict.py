@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
-from contract.settings import setting
+from contract.settings import check_ranges, setting
 
 OUTCOMES = ("ok", "tracking_lost", "diverged", "faulted", "aborted", "interrupted")
 """Every outcome a run can have."""
@@ -48,6 +48,9 @@ class AcceptanceConfig:
                                    doc="a revolute joint's |q - q_d| must stay below this [deg]")
     max_error_m: float = setting(0.05, exclusive_minimum=0.0,
                                  doc="a prismatic joint's |q - q_d| must stay below this [m]")
+
+    def __post_init__(self) -> None:
+        check_ranges(self, ValueError, "acceptance.")
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from apac.verdict import AcceptanceConfig
 from bus.can.protocols import DriveLink
 from bus.can.settings import CanSettings
 from bus.zenoh.session import ZenohSettings
-from contract.settings import setting
+from contract.settings import check_ranges, setting
 from contract.vocabulary import MODES
 from joint_agent.law import APACGains, PDGains
 from plant_sim.drive import DriveConfig
@@ -19,7 +19,7 @@ from plant_sim.model import ActuatorParams
 from plant_sim.server import LoopOptions
 from plant_sim.simulator import INTEGRATORS
 
-from .schema import Field, _pos, like, schema_of
+from .schema import ConfigError, Field, _pos, like, schema_of
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,9 @@ class SimulationConfig:
         0.5, exclusive_minimum=0.0,
         doc="warn when K_v Tc / L, or Tc rho(M^-1 K_eff) / 4, exceed it")
 
+    def __post_init__(self) -> None:
+        check_ranges(self, ConfigError, "simulation.")
+
 
 @dataclass(frozen=True)
 class TelemetryConfig:
@@ -52,6 +55,9 @@ class TelemetryConfig:
                               "thread; auto: process if this process may run on >= 2 CPUs, "
                               "else inline. The same file, byte for "
                               "byte. The distributed plant writes inline")
+
+    def __post_init__(self) -> None:
+        check_ranges(self, ConfigError, "telemetry.")
 
 
 @dataclass(frozen=True)
@@ -72,6 +78,9 @@ class AgentConfig:
         100.0, exclusive_minimum=0.0,
         doc="... and accelerates no more [rad/s^2 or m/s^2]")
 
+    def __post_init__(self) -> None:
+        check_ranges(self, ConfigError, "agent.")
+
 
 @dataclass(frozen=True)
 class FaultsConfig:
@@ -87,6 +96,9 @@ class FaultsConfig:
     delay_s: float = setting(0.0, minimum=0.0, doc="delay of every command [s]")
     jitter_s: float = setting(0.0, minimum=0.0, doc="uniform extra delay in [0, jitter_s]")
     seed: int = setting(1, minimum=0, doc="seed of the injection")
+
+    def __post_init__(self) -> None:
+        check_ranges(self, ConfigError, "transport.faults.")
 
     @property
     def injects(self) -> bool:
@@ -111,6 +123,9 @@ class TransportConfig:
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     can: CanSettings = field(default_factory=CanSettings)
     faults: FaultsConfig = field(default_factory=FaultsConfig)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, ConfigError, "transport.")
 
     def loop_options(self, clock: str) -> LoopOptions:
         """The plant loop's options for ``clock``."""
