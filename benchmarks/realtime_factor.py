@@ -224,9 +224,9 @@ def main(argv=None):
     ap.add_argument("--json", type=Path, metavar="PATH", help="also write the rows as JSON")
     args = ap.parse_args(argv)
     if args.writer:
-        import apac.telemetry
+        import apac.telemetry.recorder
 
-        apac.telemetry.writer_for_host = lambda: args.writer
+        apac.telemetry.recorder.writer_for_host = lambda: args.writer
     print(f"load average {os.getloadavg()[0]:.2f} on {len(os.sched_getaffinity(0))} CPUs; "
           f"writer: {args.writer or 'auto'}")
     result: dict = {"load_average": os.getloadavg()[0], "writer": args.writer or "auto"}

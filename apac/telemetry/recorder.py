@@ -1,0 +1,274 @@
+"""The run's recorder: every cycle in memory for the metrics and plots, streamed to MCAP in
+blocks as the run goes (inline or by a writer process)."""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from .encoder import _InlineSink
+from .extras import McapExtras
+from .reader import read_mcap_cycles
+from .writer_process import WRITERS, _ProcessSink, _shared_arrays, writer_for_host
+
+_PENDING_ROWS = 256
+"""Rows :meth:`RunRecorder.record` keeps as tuples of lists before one conversion into its
+arrays."""
+
+
+class RunRecorder:
+    """Records every cycle; flushes blocks of cycles to an MCAP file.
+
+    Parameters
+    ----------
+    joint_names : list of str
+    references : list
+        The joints' references (``sample(t)``), to log ``q_d`` and the error.
+    control_period_s : float
+    cycles : int
+        Number of cycles the run will have (array size).
+    mcap_path : path-like or None
+        Where to stream the telemetry (None: memory only).
+    flush_cycles : int
+        Cycles per MCAP block.
+    extras : McapExtras, optional
+        Metadata, units, joint states, frame transforms and the URDF (module doc).
+    writer : {"inline", "process", "auto"}
+        Where the MCAP is encoded (:data:`WRITERS`); the file is the same bytes. A
+        ``process`` writer is forked here: make the recorder before starting threads. The
+        choice made is :attr:`writer` (None without a file).
+    create_time_ns : int, optional
+        The URDF attachment's creation time (default: now).
+    """
+
+    def __init__(self, joint_names, references, control_period_s: float, cycles: int,
+                 mcap_path=None, flush_cycles: int = 2000, extras: McapExtras | None = None,
+                 writer: str = "inline", create_time_ns: int | None = None):
+        if writer not in WRITERS:
+            raise ValueError(f"writer = {writer!r}: must be one of {', '.join(WRITERS)}")
+        if writer == "auto" and mcap_path is not None:
+            writer = writer_for_host()
+        n = len(joint_names)
+        self.joint_names = list(joint_names)
+        self.references = list(references)
+        self.control_period_s = float(control_period_s)
+        forked = mcap_path is not None and writer == "process"
+        self.writer = writer if mcap_path is not None else None
+        if forked:
+            arrays = _shared_arrays(cycles, n)
+        else:
+            arrays = (*(np.zeros((cycles, n)) for _ in range(5)),
+                      np.zeros((cycles, n), dtype=np.int64))
+        self._q, self._qdot, self._current, self._command, self._q_d, self._fault = arrays
+        # rows recorded with autoflush (one thread): (q, qdot, current, command, fault,
+        # q_d or None) tuples, moved into the arrays in blocks
+        self._pending: list[tuple] = []
+        self._synced = 0  # rows in the arrays
+        self.count = 0  # rows recorded
+        self._q_d_count = 0  # q_d of cycles < _q_d_count are in _q_d, sampled once each
+        self._flushed = 0
+        self.flush_cycles = int(flush_cycles)
+        # a writer process takes the rows as they come (every _PENDING_ROWS): the close
+        # waits for little; the file is the same whatever the blocks
+        self._block = min(self.flush_cycles, _PENDING_ROWS) if forked else self.flush_cycles
+        self._params_out: deque[tuple[dict, int]] = deque()  # logged, not yet written
+        self._sink: _InlineSink | _ProcessSink | None = None
+        self.extras = extras
+        self.param_changes: list[dict] = []
+        if mcap_path is not None:
+            Path(mcap_path).parent.mkdir(parents=True, exist_ok=True)
+            f = open(mcap_path, "wb")  # noqa: SIM115 (closed by the sink)
+            args = (self.joint_names, self.control_period_s, extras,
+                    time.time_ns() if create_time_ns is None else int(create_time_ns))
+            self._sink = None
+            if forked:
+                try:
+                    self._sink = _ProcessSink(f, args, self._arrays())
+                except OSError:  # no process to be had (fork: EAGAIN, ENOMEM): write inline
+                    self.writer, self._block = "inline", self.flush_cycles
+            if self._sink is None:
+                self._sink = _InlineSink(f, args)
+        self._limit = self._pending_limit()
+
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        return self._q, self._qdot, self._current, self._command, self._fault, self._q_d
+
+    def _pending_limit(self) -> int:
+        """Rows to keep pending before the next move into the arrays: at most
+        ``_PENDING_ROWS``, and none past the next flush."""
+        if self._sink is None:
+            return _PENDING_ROWS
+        return max(1, min(_PENDING_ROWS, self._flushed + self._block - self._synced))
+
+    def record(self, q, qdot, current, command, fault, autoflush: bool = True,
+               desired=None) -> None:
+        """Record the next cycle (measurements the controllers saw, commands they sent).
+
+        ``desired``: this cycle's ``q_d`` per joint when the caller has it (the in-process
+        run: each core's ``reference_position``, the same ``reference.sample(cycle * Tc)``
+        this recorder would compute); otherwise it is sampled here when needed (a ``q_d``
+        given after a cycle without is not used: each cycle's is taken once, in order).
+
+        With ``autoflush=False`` the owner calls :meth:`flush` (e.g. from another thread:
+        rows below ``count`` are complete, the arrays never move)."""
+        if not autoflush:  # straight into the arrays: another thread may flush them
+            self._sync()
+            c = self._synced
+            self._q[c] = q
+            self._qdot[c] = qdot
+            self._current[c] = current
+            self._command[c] = command
+            self._fault[c] = fault
+            if desired is not None and self._q_d_count == c:
+                self._q_d[c] = desired
+                self._q_d_count = c + 1
+            self._synced = self.count = c + 1
+            return
+        pending = self._pending
+        pending.append((q, qdot, current, command, fault, desired))
+        self.count += 1
+        if len(pending) >= self._limit:
+            self._sync()
+            if self._sink is not None and self._synced - self._flushed >= self._block:
+                self.flush()
+
+    def _sync(self) -> None:
+        """Move the pending rows into the arrays (one conversion per block of rows)."""
+        rows = self._pending
+        k = len(rows)
+        if not k:
+            return
+        start, stop = self._synced, self._synced + k
+        n = len(self.joint_names)
+        chain = itertools.chain.from_iterable
+        columns = list(zip(*rows))
+        for a, col in zip((self._q, self._qdot, self._current, self._command, self._fault),
+                          columns):
+            a[start:stop] = np.fromiter(chain(col), a.dtype, k * n).reshape(k, n)
+        if self._q_d_count == start:  # the q_d given, up to the first cycle without
+            q_d = columns[5]
+            m = next((r for r, x in enumerate(q_d) if x is None), k)
+            if m:
+                self._q_d[start:start + m] = np.fromiter(chain(q_d[:m]), float,
+                                                         m * n).reshape(m, n)
+                self._q_d_count = start + m
+        rows.clear()
+        self._synced = stop
+        self._limit = self._pending_limit()
+
+    @property
+    def q(self) -> np.ndarray:
+        """Joint positions the controllers saw, one row per cycle (``count`` rows valid)."""
+        self._sync()
+        return self._q
+
+    @property
+    def qdot(self) -> np.ndarray:
+        """Joint velocities, one row per cycle."""
+        self._sync()
+        return self._qdot
+
+    @property
+    def current(self) -> np.ndarray:
+        """Armature currents, one row per cycle."""
+        self._sync()
+        return self._current
+
+    @property
+    def command(self) -> np.ndarray:
+        """The commands in force, one row per cycle."""
+        self._sync()
+        return self._command
+
+    @property
+    def fault(self) -> np.ndarray:
+        """The drives' fault bits, one row per cycle."""
+        self._sync()
+        return self._fault
+
+    def record_param(self, change: dict) -> None:
+        """Log a live gain change ``{"cycle", "joint", "name", "value"}`` (``/apac/params``)."""
+        self.param_changes.append(dict(change))
+        if self._sink is not None:  # written with its cycle's block (the next flush or so)
+            self._params_out.append((dict(change), len(self.param_changes) - 1))
+
+    def pending(self) -> int:
+        """Cycles recorded but not yet written."""
+        return self.count - self._flushed if self._sink is not None else 0
+
+    def desired(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """``q_d`` of cycles ``start .. stop-1`` (rows) for every joint (columns).
+
+        Each cycle's references are sampled once (at ``t = cycle * Tc``, as the agents do), or
+        taken from :meth:`record`'s ``desired``, and kept: the MCAP flush, the metrics and the
+        plots read the same rows."""
+        self._sync()
+        stop = self.count if stop is None else stop
+        have = self._q_d_count
+        if stop > have:
+            Tc = self.control_period_s
+            samplers = [ref.sample for ref in self.references]
+            self._q_d[have:stop] = [[f(c * Tc)[0] for f in samplers]
+                                    for c in range(have, stop)]
+            self._q_d_count = stop
+        return self._q_d[start:stop]
+
+    def flush(self, max_cycles: int | None = None, _last: bool = False) -> None:
+        """Write the cycles recorded since the last flush (at most ``max_cycles`` of them: a
+        real-time loop writes a few per cycle, in its slack, instead of stalling), and the
+        gain changes logged for them (``_last``: all of them)."""
+        sink = self._sink
+        if sink is None:
+            return
+        start, stop = self._flushed, self.count
+        if max_cycles is not None:
+            stop = min(stop, start + max_cycles)
+        waiting = self._params_out
+        params = []
+        while waiting and (_last or waiting[0][0]["cycle"] < stop):
+            params.append(waiting.popleft())
+        if start >= stop and not params:
+            return
+        self.desired(start, stop)  # every row of the block in the arrays, q_d too
+        try:
+            sink.cycles(start, stop, self._arrays(), params)
+        except BaseException:  # the file is given up: a later flush or close does nothing
+            self._sink = None
+            sink.abort()
+            raise
+        self._flushed = stop
+        self._limit = self._pending_limit()
+
+    def close(self) -> None:
+        """Flush and finish the MCAP file (idempotent).
+
+        Raises
+        ------
+        RunError
+            The writer process failed (one line: its error, e.g. the disk is full).
+        """
+        sink = self._sink
+        if sink is None:
+            return
+        self.flush(_last=True)  # (on an error, the sink is given up)
+        self._sink = None
+        sink.close()
+
+    @classmethod
+    def from_mcap(cls, path, references, control_period_s: float) -> RunRecorder:
+        """Rebuild a (memory-only) recorder from a telemetry file (plots of a bus run)."""
+        msgs = read_mcap_cycles(path)
+        names = msgs[0]["joints"] if msgs else []
+        rec = cls(names, references, control_period_s, len(msgs))
+        for m in msgs:
+            rec.record(m["q"], m["qdot"], m["current"], m["command"], m["fault"])
+        return rec
+
+    # -- summaries ----------------------------------------------------------------------------
+    def errors(self) -> np.ndarray:
+        """Position errors ``q - q_d`` of every recorded cycle."""
+        return self.q[: self.count] - self.desired()
