@@ -66,6 +66,138 @@ _SIGNATURE = _f8(numba.types.Array(_f8, 2, "C"), numba.types.Array(_f8, 1, "C", 
                  _vector, _vector, _f8, _f8, _f8, _f8, _f8, _f8, numba.types.boolean)
 
 
+# The step's parts: each a compiled function that numba inlines into ``apac_step`` (its IR,
+# before LLVM), so the step is one function as before, with the same operations in the same
+# order.
+_part = numba.njit(cache=True, nogil=True, inline="always")
+
+
+@_part
+def _products(W, phi):
+    """``w^.phi`` for the four rows: sequential sums ``(w_0 phi_0 + w_1 phi_1) + ...``."""
+    d_hat = 0.0  # d^_kk, c^_kk, Delta^_k, w^_u.phi
+    c_hat = 0.0
+    delta_hat = 0.0
+    u_hat = 0.0
+    for j in range(W.shape[1]):
+        p = phi[j]
+        d_hat += W[0, j] * p
+        c_hat += W[1, j] * p
+        delta_hat += W[2, j] * p
+        u_hat += W[3, j] * p
+    return d_hat, c_hat, delta_hat, u_hat
+
+
+@_part
+def _switching(s, b):
+    """sat(s / b) (Remark 5) for a boundary layer ``b > 0``, else sgn(s) (Eq. 16)."""
+    if b > 0.0:
+        r = s / b
+        return 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
+    return 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+
+
+@_part
+def _freeze(params, state, out, adapt):
+    """False if the command saturates with the freeze on (the loop is open: do not wind up;
+    the step is counted in ``state``), else ``adapt``."""
+    if params[P_FREEZE] != 0.0 and adapt and abs(out) >= params[P_FREEZE_LIMIT]:
+        state[S_FROZEN] += 1.0
+        return False
+    return adapt
+
+
+@_part
+def _adapt_torque_constant(params, state, h_hat, h_rate_current, s):
+    """h^ after one step of Eq. 25 (with leakage toward h^(0)), projected onto
+    [h_min, h_max]: into ``state``."""
+    Tc = params[P_TC]
+    h_new = h_hat + Tc * params[P_Q_H] * h_rate_current * s  # Eq. 25
+    if params[P_H_LEAK] > 0.0:  # leakage toward h^(0): no drift under noise
+        h_new -= Tc * params[P_H_LEAK] * (h_hat - params[P_H0])
+    # projection onto [h_min, h_max] keeps the division of Eq. 24 safe (Python's
+    # min(max(h, lo), hi), NaN included)
+    if params[P_H_MIN] > h_new:
+        h_new = params[P_H_MIN]
+    if params[P_H_MAX] < h_new:
+        h_new = params[P_H_MAX]
+    state[S_TORQUE_CONSTANT] = h_new
+
+
+@_part
+def _drive_command(params, state, tau_d, u_hat, s, current, adapt):
+    """The command of the drive mode for the desired torque ``tau_d``, whether to adapt, and
+    the rate of Eq. 32 (voltage mode; 0 otherwise); adapts h^ (current and voltage modes)."""
+    mode = params[P_MODE]
+    if mode == 0.0:
+        return tau_d, _freeze(params, state, tau_d, adapt), 0.0
+    u_rate = 0.0
+    h_hat = state[S_TORQUE_CONSTANT]
+    i_d = tau_d / h_hat  # desired current                                              (Eq. 24)
+    if mode == 1.0:
+        out = i_d
+        h_rate_current = i_d  # Eq. 25
+    else:
+        z = current - i_d
+        out = u_hat - h_hat * s - params[P_K_V] * z  # armature voltage                  (Eq. 31)
+        # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
+        u_rate = params[P_EQ32] * params[P_STEP_U] * z
+        h_rate_current = current  # Eq. 25 with the measured current (law.py's doc)
+    adapt = _freeze(params, state, out, adapt)
+    if params[P_H_KNOWN] == 0.0 and adapt:
+        _adapt_torque_constant(params, state, h_hat, h_rate_current, s)
+    return out, adapt, u_rate
+
+
+@_part
+def _update_weights(W, phi, params, r0, r1, r2, r3):
+    """Eq. 18 / 32's step ``w += r phi`` per row, after the sigma-modification's leak
+    (Remark 5: w' = ... - sigma w) when sigma > 0."""
+    beta = W.shape[1]
+    if params[P_SIGMA] > 0.0:
+        leak = params[P_LEAK]
+        for j in range(beta):
+            W[0, j] *= leak
+            W[1, j] *= leak
+            W[2, j] *= leak
+            W[3, j] *= leak
+    for j in range(beta):
+        p = phi[j]
+        W[0, j] += r0 * p
+        W[1, j] += r1 * p
+        W[2, j] += r2 * p
+        W[3, j] += r3 * p
+
+
+@_part
+def _clip_weights(W, bound):
+    """Projection onto [-bound, bound] (Remark 5), as np.clip (NaN kept)."""
+    for i in range(4):
+        for j in range(W.shape[1]):
+            w = W[i, j]
+            if w < -bound:
+                W[i, j] = -bound
+            elif w > bound:
+                W[i, j] = bound
+
+
+@_part
+def _project_inertia(W, phi, d_min, d_max):
+    """Projection of w^_D: d_min <= w^_D.phi <= d_max (``d_max`` 0: no upper bound)."""
+    beta = W.shape[1]
+    d_new = 0.0
+    for j in range(beta):
+        d_new += W[0, j] * phi[j]
+    target = d_min if d_new < d_min else (d_max if 0.0 < d_max < d_new else d_new)
+    if target != d_new:
+        norm2 = 0.0
+        for j in range(beta):
+            norm2 += phi[j] * phi[j]
+        coef = (target - d_new) / norm2
+        for j in range(beta):
+            W[0, j] += coef * phi[j]
+
+
 # compiled (or loaded from numba's cache) when this module is imported, i.e. when the first
 # controller is built: never inside a run's first cycle (the load makes some 50,000 objects)
 @numba.njit([_SIGNATURE], cache=True, nogil=True)
@@ -100,109 +232,28 @@ def apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, ada
     s = e_dot + Lambda * e  # sliding variable s = e' + Lambda e                      (Eq. 15)
     v = qdot_d - Lambda * e  # reference velocity v = q_d' - Lambda e
     v_dot = qddot_d - Lambda * e_dot
-    beta = W.shape[1]
-    d_hat = 0.0  # d^_kk, c^_kk, Delta^_k, w^_u.phi: sequential sums
-    c_hat = 0.0
-    delta_hat = 0.0
-    u_hat = 0.0
-    for j in range(beta):
-        p = phi[j]
-        d_hat += W[0, j] * p
-        c_hat += W[1, j] * p
-        delta_hat += W[2, j] * p
-        u_hat += W[3, j] * p
-    b = params[P_BOUNDARY]
-    if b > 0.0:  # sat(s / b) (Remark 5) or sgn(s) (Eq. 16)
-        r = s / b
-        switching = 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
-    else:
-        switching = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+    d_hat, c_hat, delta_hat, u_hat = _products(W, phi)
+    switching = _switching(s, params[P_BOUNDARY])
     sliding_gain = state[S_SLIDING_GAIN]
     tau_d = (d_hat * v_dot + c_hat * v + delta_hat - params[P_K] * s
              - sliding_gain * switching)  # desired torque                                (Eq. 15)
-
-    mode = params[P_MODE]
-    freeze = params[P_FREEZE] != 0.0
-    u_rate = 0.0
-    if mode == 0.0:
-        out = tau_d
-        if freeze and adapt and abs(out) >= params[P_FREEZE_LIMIT]:
-            adapt = False  # the command saturates: the loop is open, do not wind up
-            state[S_FROZEN] += 1.0
-    else:
-        h_hat = state[S_TORQUE_CONSTANT]
-        i_d = tau_d / h_hat  # desired current                                          (Eq. 24)
-        if mode == 1.0:
-            out = i_d
-            h_rate_current = i_d  # Eq. 25
-        else:
-            z = current - i_d
-            out = u_hat - h_hat * s - params[P_K_V] * z  # armature voltage              (Eq. 31)
-            # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
-            u_rate = params[P_EQ32] * params[P_STEP_U] * z
-            h_rate_current = current  # Eq. 25 with the measured current (law.py's doc)
-        if freeze and adapt and abs(out) >= params[P_FREEZE_LIMIT]:
-            adapt = False
-            state[S_FROZEN] += 1.0
-        if params[P_H_KNOWN] == 0.0 and adapt:
-            Tc = params[P_TC]
-            h_new = h_hat + Tc * params[P_Q_H] * h_rate_current * s  # Eq. 25
-            if params[P_H_LEAK] > 0.0:  # leakage toward h^(0): no drift under noise
-                h_new -= Tc * params[P_H_LEAK] * (h_hat - params[P_H0])
-            # projection onto [h_min, h_max] keeps the division of Eq. 24 safe (Python's
-            # min(max(h, lo), hi), NaN included)
-            if params[P_H_MIN] > h_new:
-                h_new = params[P_H_MIN]
-            if params[P_H_MAX] < h_new:
-                h_new = params[P_H_MAX]
-            state[S_TORQUE_CONSTANT] = h_new
-
+    out, adapt, u_rate = _drive_command(params, state, tau_d, u_hat, s, current, adapt)
     state[S_SLIDING_VARIABLE] = s
     state[S_DESIRED_TORQUE] = tau_d
     if not adapt:
         return out
     # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
-    r0 = -params[P_STEP_D] * v_dot * s
-    r1 = -params[P_STEP_C] * v * s
-    r2 = -params[P_STEP_DELTA] * s
-    r3 = u_rate
-    if params[P_SIGMA] > 0.0:  # sigma-modification (Remark 5): w' = ... - sigma w
-        leak = params[P_LEAK]
-        for j in range(beta):
-            W[0, j] *= leak
-            W[1, j] *= leak
-            W[2, j] *= leak
-            W[3, j] *= leak
-        sliding_gain *= leak
-    for j in range(beta):
-        p = phi[j]
-        W[0, j] += r0 * p
-        W[1, j] += r1 * p
-        W[2, j] += r2 * p
-        W[3, j] += r3 * p
+    _update_weights(W, phi, params, -params[P_STEP_D] * v_dot * s, -params[P_STEP_C] * v * s,
+                    -params[P_STEP_DELTA] * s, u_rate)
+    if params[P_SIGMA] > 0.0:  # the sigma-modification's leak of Gamma^ too
+        sliding_gain *= params[P_LEAK]
     bound = params[P_WEIGHT_BOUND]
-    if bound > 0.0:  # projection onto [-bound, bound] (Remark 5), as np.clip (NaN kept)
-        for i in range(4):
-            for j in range(beta):
-                w = W[i, j]
-                if w < -bound:
-                    W[i, j] = -bound
-                elif w > bound:
-                    W[i, j] = bound
+    if bound > 0.0:
+        _clip_weights(W, bound)
     d_min = params[P_D_MIN]
     d_max = params[P_D_MAX]
-    if d_min > 0.0 or d_max > 0.0:  # projection of w^_D: d_min <= w^_D.phi <= d_max
-        d_new = 0.0
-        for j in range(beta):
-            d_new += W[0, j] * phi[j]
-        target = d_min if d_new < d_min else (d_max if 0.0 < d_max < d_new else d_new)
-        if target != d_new:
-            norm2 = 0.0
-            for j in range(beta):
-                norm2 += phi[j] * phi[j]
-            coef = (target - d_new) / norm2
-            for j in range(beta):
-                W[0, j] += coef * phi[j]
+    if d_min > 0.0 or d_max > 0.0:
+        _project_inertia(W, phi, d_min, d_max)
     # Gamma^' = |s| / rho                                                               (Eq. 18)
     state[S_SLIDING_GAIN] = sliding_gain + params[P_TC] * abs(s) / params[P_RHO]
     return out
