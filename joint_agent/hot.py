@@ -127,6 +127,93 @@ def _put_uint(out, pos, x):
     return pos + 1 + n
 
 
+# The cycle's parts, inlined by numba into ``hot_step`` (its IR, before LLVM): one function as
+# before, with the same reads, checks and writes in the same order.
+_part = numba.njit(cache=True, nogil=True, inline="always")
+
+
+@_part
+def _float_field(buf, pos, tpl, ends, k, scratch, scratch_bytes):
+    """Run ``k`` of ``tpl`` at ``pos`` then a float64: (value, next position), or (0.0, -1)."""
+    pos = _run_end(buf, pos, tpl, ends, k)
+    if pos < 0 or pos + 8 > len(buf):
+        return 0.0, -1
+    return _f64(buf, pos, scratch, scratch_bytes), pos + 8
+
+
+@_part
+def _current_field(buf, pos, tpl, ends, voltage, scratch, scratch_bytes):
+    """The ``current`` key and its value (nil: no current sensor, 0.0; not taken in voltage
+    mode; a float64 must be finite): (current, next position), or (0.0, -1)."""
+    pos = _run_end(buf, pos, tpl, ends, 4)
+    if pos < 0 or pos >= len(buf):
+        return 0.0, -1
+    if buf[pos] == 0xC0:  # nil: no current sensor
+        return 0.0, (-1 if voltage else pos + 1)
+    if buf[pos] == 0xCB and pos + 9 <= len(buf):
+        current = _f64(buf, pos + 1, scratch, scratch_bytes)
+        if current - current == 0.0:
+            return current, pos + 9
+    return 0.0, -1
+
+
+@_part
+def _healthy_tail(buf, pos, tpl, ends, cycle):
+    """True if the payload ends at ``pos`` with ``fault`` 0 and ``applied_cycle`` nil or the
+    cycle before ``cycle`` (else a fault or a held command: the full path)."""
+    pos = _run_end(buf, pos, tpl, ends, 5)
+    if pos < 0 or pos >= len(buf) or buf[pos] != 0:  # a fault: the full path
+        return False
+    pos = _run_end(buf, pos + 1, tpl, ends, 6)
+    if pos < 0 or pos >= len(buf):
+        return False
+    if buf[pos] == 0xC0:  # applied cycle not reported
+        return pos + 1 == len(buf)
+    applied, pos = _uint(buf, pos)
+    return pos >= 0 and applied == cycle - 1 and pos == len(buf)
+
+
+@_part
+def _read_state(buf, tpl, ends, cycle, voltage, scratch, scratch_bytes):
+    """The state payload of the usual cycle ``cycle``: (taken, t, q, qdot, current)."""
+    pos = _run_end(buf, 0, tpl, ends, 0)
+    if pos < 0:
+        return False, 0.0, 0.0, 0.0, 0.0
+    c, pos = _uint(buf, pos)
+    if pos < 0 or c != cycle:
+        return False, 0.0, 0.0, 0.0, 0.0
+    t, pos = _float_field(buf, pos, tpl, ends, 1, scratch, scratch_bytes)
+    if pos < 0:
+        return False, t, 0.0, 0.0, 0.0
+    q, pos = _float_field(buf, pos, tpl, ends, 2, scratch, scratch_bytes)
+    if pos < 0:
+        return False, t, q, 0.0, 0.0
+    qdot, pos = _float_field(buf, pos, tpl, ends, 3, scratch, scratch_bytes)
+    if pos < 0:
+        return False, t, q, qdot, 0.0
+    current, pos = _current_field(buf, pos, tpl, ends, voltage, scratch, scratch_bytes)
+    if pos < 0 or not _healthy_tail(buf, pos, tpl, ends, cycle):
+        return False, t, q, qdot, current
+    return t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0, t, q, qdot, current
+
+
+@_part
+def _write_command(out, tpl, ends, cycle, mode, value, scratch, scratch_bytes):
+    """The command payload into ``out`` (head, cycle, the mode's run, float64): its length."""
+    n = ends[7] - ends[6]
+    for i in range(n):
+        out[i] = tpl[ends[6] + i]
+    pos = _put_uint(out, n, cycle)
+    a = ends[7 + mode]
+    for i in range(ends[8 + mode] - a):
+        out[pos + i] = tpl[a + i]
+    pos += ends[8 + mode] - a
+    scratch[0] = value
+    for i in range(8):
+        out[pos + i] = scratch_bytes[7 - i]
+    return pos + 8
+
+
 @numba.njit(cache=True, nogil=True)
 def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state, mode, voltage,
              out, scratch, scratch_bytes):
@@ -160,70 +247,14 @@ def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state,
         The command payload's length in ``out``; :data:`HOT_SLOW` (nothing changed) or
         :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
-    pos = _run_end(buf, 0, tpl, ends, 0)
-    if pos < 0:
-        return HOT_SLOW
-    c, pos = _uint(buf, pos)
-    if pos < 0 or c != cycle:
-        return HOT_SLOW
-    pos = _run_end(buf, pos, tpl, ends, 1)
-    if pos < 0 or pos + 8 > len(buf):
-        return HOT_SLOW
-    t = _f64(buf, pos, scratch, scratch_bytes)
-    pos = _run_end(buf, pos + 8, tpl, ends, 2)
-    if pos < 0 or pos + 8 > len(buf):
-        return HOT_SLOW
-    q = _f64(buf, pos, scratch, scratch_bytes)
-    pos = _run_end(buf, pos + 8, tpl, ends, 3)
-    if pos < 0 or pos + 8 > len(buf):
-        return HOT_SLOW
-    qdot = _f64(buf, pos, scratch, scratch_bytes)
-    pos = _run_end(buf, pos + 8, tpl, ends, 4)
-    if pos < 0 or pos >= len(buf):
-        return HOT_SLOW
-    current = 0.0  # not read in torque and current mode
-    if buf[pos] == 0xC0:  # nil: no current sensor
-        if voltage:
-            return HOT_SLOW
-        pos += 1
-    elif buf[pos] == 0xCB and pos + 9 <= len(buf):
-        current = _f64(buf, pos + 1, scratch, scratch_bytes)
-        if not current - current == 0.0:
-            return HOT_SLOW
-        pos += 9
-    else:
-        return HOT_SLOW
-    pos = _run_end(buf, pos, tpl, ends, 5)
-    if pos < 0 or pos >= len(buf) or buf[pos] != 0:  # a fault: the full path
-        return HOT_SLOW
-    pos = _run_end(buf, pos + 1, tpl, ends, 6)
-    if pos < 0 or pos >= len(buf):
-        return HOT_SLOW
-    if buf[pos] == 0xC0:  # applied cycle not reported
-        pos += 1
-    else:
-        applied, pos = _uint(buf, pos)
-        if pos < 0 or applied != cycle - 1:  # held: the full path
-            return HOT_SLOW
-    if pos != len(buf):
-        return HOT_SLOW
-    if not (t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0):
+    taken, t, q, qdot, current = _read_state(buf, tpl, ends, cycle, voltage, scratch,
+                                             scratch_bytes)
+    if not taken:
         return HOT_SLOW
     value = apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, True)
     if not value - value == 0.0:
         return HOT_NONFINITE
-    n = ends[7] - ends[6]  # the command: head, cycle, the mode's run, float64
-    for i in range(n):
-        out[i] = tpl[ends[6] + i]
-    pos = _put_uint(out, n, cycle)
-    a = ends[7 + mode]
-    for i in range(ends[8 + mode] - a):
-        out[pos + i] = tpl[a + i]
-    pos += ends[8 + mode] - a
-    scratch[0] = value
-    for i in range(8):
-        out[pos + i] = scratch_bytes[7 - i]
-    return pos + 8
+    return _write_command(out, tpl, ends, cycle, mode, value, scratch, scratch_bytes)
 
 
 _TPL_ENDS: tuple[np.ndarray, np.ndarray] | None = None
