@@ -131,26 +131,7 @@ def check_urdf(text: str, where: str) -> tuple[str, dict[str, str]]:
     except ET.ParseError as exc:
         raise ModelError(f"{where}: not valid XML: {exc}") from None
     for link in root.iter("link"):
-        name = link.get("name", "?")
-        inertial = link.find("inertial")
-        if inertial is None:
-            continue
-        mass = inertial.find("mass")
-        m = _floats(mass, "value", 1, f"{where}: link {name!r} mass")[0] \
-            if mass is not None else math.nan
-        if not (math.isfinite(m) and m > 0):
-            raise ModelError(f"{where}: link {name!r} mass = {m:g}: must be a finite number > 0")
-        ine = inertial.find("inertia")
-        if ine is None:
-            raise ModelError(f"{where}: link {name!r}: <inertial> without <inertia>")
-        v = {k: _floats(ine, k, 1, f"{where}: link {name!r} inertia")[0]
-             for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
-        inertia = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
-                            [v["ixz"], v["iyz"], v["izz"]]])
-        if not np.all(np.isfinite(inertia)) or np.linalg.eigvalsh(inertia).min() <= 0:
-            raise ModelError(f"{where}: link {name!r} inertia (ixx {v['ixx']:g}, iyy "
-                             f"{v['iyy']:g}, izz {v['izz']:g}, ...): must be finite and "
-                             f"positive definite")
+        _check_inertial(link, where)
     kinds: dict[str, str] = {}
     changed = False
     for joint in root.iter("joint"):
@@ -158,32 +139,69 @@ def check_urdf(text: str, where: str) -> tuple[str, dict[str, str]]:
         if kind not in ("revolute", "prismatic", "continuous"):
             continue
         kinds[name] = kind
-        limit = joint.find("limit")
         if kind == "continuous":
-            joint.set("type", "revolute")
-            if limit is None:
-                limit = ET.SubElement(joint, "limit", effort="0", velocity="0")
-            limit.set("lower", repr(-CONTINUOUS_LIMIT_RAD))
-            limit.set("upper", repr(CONTINUOUS_LIMIT_RAD))
+            _as_revolute(joint)
             changed = True
-            continue
-        if limit is None:
-            raise ModelError(f"{where}: joint {name!r} ({kind}): needs <limit lower upper "
-                             f"effort velocity> (a joint without limits is 'continuous')")
-        lo = _floats(limit, "lower", 1, f"{where}: joint {name!r} limit")[0] \
-            if limit.get("lower") is not None else 0.0
-        hi = _floats(limit, "upper", 1, f"{where}: joint {name!r} limit")[0] \
-            if limit.get("upper") is not None else 0.0
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-            raise ModelError(f"{where}: joint {name!r} limit lower = {lo:g}, upper = {hi:g}: "
-                             f"must be finite with lower < upper")
-        for attr in ("effort", "velocity"):
-            if limit.get(attr) is not None:
-                x = _floats(limit, attr, 1, f"{where}: joint {name!r} limit")[0]
-                if not (math.isfinite(x) and x >= 0):
-                    raise ModelError(f"{where}: joint {name!r} limit {attr} = {x:g}: must be "
-                                     f"a finite number >= 0")
+        else:
+            _check_limit(joint, name, kind, where)
     return (ET.tostring(root, encoding="unicode") if changed else text), kinds
+
+
+def _check_inertial(link: ET.Element, where: str) -> None:
+    """A link's ``<inertial>`` (if any): a finite mass > 0, a finite positive-definite
+    inertia."""
+    name = link.get("name", "?")
+    inertial = link.find("inertial")
+    if inertial is None:
+        return
+    mass = inertial.find("mass")
+    m = _floats(mass, "value", 1, f"{where}: link {name!r} mass")[0] \
+        if mass is not None else math.nan
+    if not (math.isfinite(m) and m > 0):
+        raise ModelError(f"{where}: link {name!r} mass = {m:g}: must be a finite number > 0")
+    ine = inertial.find("inertia")
+    if ine is None:
+        raise ModelError(f"{where}: link {name!r}: <inertial> without <inertia>")
+    v = {k: _floats(ine, k, 1, f"{where}: link {name!r} inertia")[0]
+         for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+    inertia = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
+                        [v["ixz"], v["iyz"], v["izz"]]])
+    if not np.all(np.isfinite(inertia)) or np.linalg.eigvalsh(inertia).min() <= 0:
+        raise ModelError(f"{where}: link {name!r} inertia (ixx {v['ixx']:g}, iyy "
+                         f"{v['iyy']:g}, izz {v['izz']:g}, ...): must be finite and "
+                         f"positive definite")
+
+
+def _as_revolute(joint: ET.Element) -> None:
+    """A continuous joint made revolute with limits ``+-CONTINUOUS_LIMIT_RAD`` (in place)."""
+    limit = joint.find("limit")
+    joint.set("type", "revolute")
+    if limit is None:
+        limit = ET.SubElement(joint, "limit", effort="0", velocity="0")
+    limit.set("lower", repr(-CONTINUOUS_LIMIT_RAD))
+    limit.set("upper", repr(CONTINUOUS_LIMIT_RAD))
+
+
+def _check_limit(joint: ET.Element, name: str, kind: str, where: str) -> None:
+    """A revolute / prismatic joint's ``<limit>``: finite ``lower < upper`` (absent: 0),
+    non-negative finite ``effort`` and ``velocity`` (if given)."""
+    limit = joint.find("limit")
+    if limit is None:
+        raise ModelError(f"{where}: joint {name!r} ({kind}): needs <limit lower upper "
+                         f"effort velocity> (a joint without limits is 'continuous')")
+    lo = _floats(limit, "lower", 1, f"{where}: joint {name!r} limit")[0] \
+        if limit.get("lower") is not None else 0.0
+    hi = _floats(limit, "upper", 1, f"{where}: joint {name!r} limit")[0] \
+        if limit.get("upper") is not None else 0.0
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ModelError(f"{where}: joint {name!r} limit lower = {lo:g}, upper = {hi:g}: "
+                         f"must be finite with lower < upper")
+    for attr in ("effort", "velocity"):
+        if limit.get(attr) is not None:
+            x = _floats(limit, attr, 1, f"{where}: joint {name!r} limit")[0]
+            if not (math.isfinite(x) and x >= 0):
+                raise ModelError(f"{where}: joint {name!r} limit {attr} = {x:g}: must be "
+                                 f"a finite number >= 0")
 
 
 def build_pin_model(path: Path) -> tuple[pin.Model, dict[str, str]]:
