@@ -199,44 +199,15 @@ def zenoh_config(
         raise ZenohConfigError(f"zenoh mode: got {mode!r}, allowed {' | '.join(SESSION_KINDS)}")
     if loopback_only is None:
         loopback_only = config_file is None
-    for what, eps in (("listen", listen), ("connect", connect)):
-        if eps is None:
-            continue
-        if isinstance(eps, str):
-            raise ZenohConfigError(f"zenoh {what}: got the str {eps!r}, expected a list of str")
-        for ep in eps:
-            if not isinstance(ep, str) or "/" not in ep:
-                raise ZenohConfigError(
-                    f"zenoh {what} endpoint: got {ep!r}, expected '<protocol>/<address>', "
-                    "e.g. 'tcp/127.0.0.1:7447'"
-                )
-            if loopback_only and not _is_loopback_endpoint(ep):
-                raise ZenohConfigError(
-                    f"zenoh {what} endpoint: got {ep!r}, allowed loopback endpoints only "
-                    "(tcp/127.0.0.1:<port>); use a config file for several hosts"
-                )
-
+    _check_endpoints("listen", listen, loopback_only)
+    _check_endpoints("connect", connect, loopback_only)
     if config_file is not None:
-        path = Path(config_file)
-        try:
-            config = zenoh.Config.from_file(str(path))
-        except Exception as e:  # zenoh.ZError (parse error) or OS error
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            raise ZenohConfigError(f"zenoh config file {path}: cannot be loaded: {first}") from None
-        multicast = _get(config, "scouting/multicast/enabled")
-        if multicast is not None and multicast is not False:
-            raise ZenohConfigError(
-                f"zenoh config file {path}: scouting/multicast/enabled is {multicast!r}, "
-                "allowed false (no traffic outside loopback on these machines)"
-            )
+        config = _load_config_file(Path(config_file))
     else:
         config = zenoh.Config()
-        if mode is None:
-            mode = "peer"
-        if listen is None:
-            listen = []
-        if connect is None:
-            connect = []
+        mode = "peer" if mode is None else mode
+        listen = [] if listen is None else listen
+        connect = [] if connect is None else connect
         # Retry a connect that failed (the listener is not up yet) every 50-250 ms
         # instead of Zenoh's 1-4 s, so that processes started in any order meet fast.
         _insert(config, "connect/retry", _CONNECT_RETRY)
@@ -250,6 +221,42 @@ def zenoh_config(
     if low_latency:
         _insert(config, "transport/unicast/lowlatency", True)
         _insert(config, "transport/unicast/qos/enabled", False)
+    return config
+
+
+def _check_endpoints(what: str, eps: Sequence[str] | None, loopback_only: bool) -> None:
+    """The ``listen`` or ``connect`` endpoints (``what``): a list of '<protocol>/<address>',
+    on loopback if ``loopback_only``."""
+    if eps is None:
+        return
+    if isinstance(eps, str):
+        raise ZenohConfigError(f"zenoh {what}: got the str {eps!r}, expected a list of str")
+    for ep in eps:
+        if not isinstance(ep, str) or "/" not in ep:
+            raise ZenohConfigError(
+                f"zenoh {what} endpoint: got {ep!r}, expected '<protocol>/<address>', "
+                "e.g. 'tcp/127.0.0.1:7447'"
+            )
+        if loopback_only and not _is_loopback_endpoint(ep):
+            raise ZenohConfigError(
+                f"zenoh {what} endpoint: got {ep!r}, allowed loopback endpoints only "
+                "(tcp/127.0.0.1:<port>); use a config file for several hosts"
+            )
+
+
+def _load_config_file(path: Path) -> zenoh.Config:
+    """A Zenoh JSON5 configuration file, refused if it enables multicast scouting."""
+    try:
+        config = zenoh.Config.from_file(str(path))
+    except Exception as e:  # zenoh.ZError (parse error) or OS error
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ZenohConfigError(f"zenoh config file {path}: cannot be loaded: {first}") from None
+    multicast = _get(config, "scouting/multicast/enabled")
+    if multicast is not None and multicast is not False:
+        raise ZenohConfigError(
+            f"zenoh config file {path}: scouting/multicast/enabled is {multicast!r}, "
+            "allowed false (no traffic outside loopback on these machines)"
+        )
     return config
 
 
