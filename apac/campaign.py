@@ -370,14 +370,7 @@ def plot_campaign(rows: list[dict[str, str]], out_png: Path) -> None:
             if k >= len(jn):
                 ax.axis("off")
                 continue
-            data, labels = [], []
-            for prof in profiles:
-                for ctrl in ("apac", "pd"):
-                    sel = [r for r in rr if r["profile"] == prof and r["controller"] == ctrl]
-                    ok = [_floats(r["rms_error_deg"])[k] for r in sel if r["outcome"] == "ok"]
-                    bad = len(sel) - len(ok)
-                    data.append(ok or [np.nan])
-                    labels.append(f"{ctrl}\n{prof}" + (f"\n({bad} div.)" if bad else ""))
+            data, labels = _box_data(rr, profiles, k)
             ax.boxplot(data)
             ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=6, rotation=90)
             ax.set_yscale("log")
@@ -386,6 +379,21 @@ def plot_campaign(rows: list[dict[str, str]], out_png: Path) -> None:
     fig.tight_layout()
     fig.savefig(out_png, dpi=110)
     plt.close(fig)
+
+
+def _box_data(rows: list[dict[str, str]], profiles: list[str],
+              k: int) -> tuple[list[list[float]], list[str]]:
+    """One robot's rms errors of joint ``k`` per (profile, controller) box, diverged runs
+    left out (NaN for a box without a run that converged), and the boxes' labels."""
+    data, labels = [], []
+    for prof in profiles:
+        for ctrl in ("apac", "pd"):
+            sel = [r for r in rows if r["profile"] == prof and r["controller"] == ctrl]
+            ok = [_floats(r["rms_error_deg"])[k] for r in sel if r["outcome"] == "ok"]
+            bad = len(sel) - len(ok)
+            data.append(ok or [np.nan])
+            labels.append(f"{ctrl}\n{prof}" + (f"\n({bad} div.)" if bad else ""))
+    return data, labels
 
 
 def write_reports(rows: list[dict[str, str]], out_dir: Path, plots: bool = True) -> None:

@@ -182,15 +182,11 @@ def plot_stick_figure(model, q_history, out_path, *, control_period_s: float | N
     if n_cycles == 0:
         raise ValueError("q_history: empty")
     dt = float(control_period_s) if control_period_s else 1.0
-    c0, c1 = 0, n_cycles - 1
-    if window is not None:
-        c0 = int(np.clip(round(window[0] / dt), 0, n_cycles - 1))
-        c1 = int(np.clip(round(window[1] / dt), c0, n_cycles - 1))
+    c0, c1 = _window_cycles(window, dt, n_cycles)
     snaps = np.unique(np.linspace(c0, c1, max(1, int(snapshots))).round().astype(int))
     # paths: at most ~400 samples across the window
     path_cycles = np.unique(np.linspace(c0, c1, min(400, c1 - c0 + 1)).round().astype(int))
     path_pts = np.array([geo.points(q_hist[c]) for c in path_cycles])
-    snap_pts = np.array([geo.points(q_hist[c]) for c in snaps])
     h, v = _plane_axes(model, path_pts, plane)
     trace_idx = geo.default_trace() if trace is None else [geo.index(t) for t in trace]
     names = geo.point_names()
@@ -199,21 +195,12 @@ def plot_stick_figure(model, q_history, out_path, *, control_period_s: float | N
 
     fig, ax = plt.subplots(figsize=(7.5, 6.5))
     cmap = plt.get_cmap("viridis")
-    for k, (c, pts) in enumerate(zip(snaps, snap_pts)):
+    q_desired = None if q_desired_history is None else np.asarray(q_desired_history, dtype=float)
+    for k, c in enumerate(snaps):
         color = cmap(0.1 + 0.8 * k / max(1, len(snaps) - 1))
-        for a, b in segs:
-            ax.plot([pts[a, h], pts[b, h]], [pts[a, v], pts[b, v]], color=color, lw=2.2,
-                    solid_capstyle="round")
-        ax.plot(pts[1:geo.model.njoints, h], pts[1:geo.model.njoints, v], "o", color=color,
-                ms=3.5)
-        ax.plot([], [], color=color, lw=2.2, label=f"t = {c * dt:.3g} s" if control_period_s
-                else f"cycle {c}")
-        if q_desired_history is not None:
-            qd = np.asarray(q_desired_history, dtype=float)[c]
-            dpts = geo.points(qd)
-            for a, b in segs:
-                ax.plot([dpts[a, h], dpts[b, h]], [dpts[a, v], dpts[b, v]], color="0.4",
-                        lw=0.8, ls="--")
+        label = f"t = {c * dt:.3g} s" if control_period_s else f"cycle {c}"
+        _draw_snapshot(ax, geo, segs, q_hist[c], None if q_desired is None else q_desired[c],
+                       (h, v), color, label)
     for i, idx in enumerate(trace_idx):
         ax.plot(path_pts[:, idx, h], path_pts[:, idx, v], lw=1.2, ls=":",
                 color=f"C{(i + 1) % 10}", label=f"path of {names[idx]}")
@@ -222,12 +209,7 @@ def plot_stick_figure(model, q_history, out_path, *, control_period_s: float | N
         order = np.argsort(bp[:, h])
         ax.plot(bp[order, h], bp[order, v], color="k", lw=3.5, solid_capstyle="butt")
     if ground is not None and (ground != "auto" or base_idx):
-        gz = float(path_pts[0][base_idx, v].min()) if ground == "auto" else float(ground)
-        lo, hi = path_pts[:, :, h].min(), path_pts[:, :, h].max()
-        pad = 0.1 * (hi - lo + 1e-9)
-        ax.axhline(gz, color="0.3", lw=0.8)
-        ax.fill_between([lo - pad, hi + pad], gz - 0.03 * (hi - lo + 1e-9), gz, color="0.85",
-                        zorder=0)
+        _draw_ground(ax, path_pts, base_idx, ground, (h, v))
     axis = "xyz"
     ax.set_xlabel(f"{axis[h]} [m]")
     ax.set_ylabel(f"{axis[v]} [m]")
@@ -240,6 +222,48 @@ def plot_stick_figure(model, q_history, out_path, *, control_period_s: float | N
     fig.savefig(out_path, dpi=110)
     plt.close(fig)
     return out_path
+
+
+def _window_cycles(window: tuple[float, float] | None, dt: float,
+                   n_cycles: int) -> tuple[int, int]:
+    """The first and last cycle of ``window`` [s] (cycles of ``dt``), clipped to the history;
+    the whole history without a window."""
+    if window is None:
+        return 0, n_cycles - 1
+    c0 = int(np.clip(round(window[0] / dt), 0, n_cycles - 1))
+    return c0, int(np.clip(round(window[1] / dt), c0, n_cycles - 1))
+
+
+def _draw_snapshot(ax, geo: ChainGeometry, segs: list[tuple[int, int]], q, q_desired,
+                   plane: tuple[int, int], color, label: str) -> None:
+    """One snapshot: the figure at ``q`` (segments and joints) with its legend entry, and the
+    figure at ``q_desired`` (if given) thin and dashed."""
+    h, v = plane
+    pts = geo.points(q)
+    for a, b in segs:
+        ax.plot([pts[a, h], pts[b, h]], [pts[a, v], pts[b, v]], color=color, lw=2.2,
+                solid_capstyle="round")
+    ax.plot(pts[1:geo.model.njoints, h], pts[1:geo.model.njoints, v], "o", color=color,
+            ms=3.5)
+    ax.plot([], [], color=color, lw=2.2, label=label)
+    if q_desired is not None:
+        dpts = geo.points(q_desired)
+        for a, b in segs:
+            ax.plot([dpts[a, h], dpts[b, h]], [dpts[a, v], dpts[b, v]], color="0.4",
+                    lw=0.8, ls="--")
+
+
+def _draw_ground(ax, path_pts, base_idx: list[int], ground: float | str,
+                 plane: tuple[int, int]) -> None:
+    """The ground line at height ``ground`` (``"auto"``: through the lowest base frame) and a
+    shaded band under it, across the paths' horizontal extent."""
+    h, v = plane
+    gz = float(path_pts[0][base_idx, v].min()) if ground == "auto" else float(ground)
+    lo, hi = path_pts[:, :, h].min(), path_pts[:, :, h].max()
+    pad = 0.1 * (hi - lo + 1e-9)
+    ax.axhline(gz, color="0.3", lw=0.8)
+    ax.fill_between([lo - pad, hi + pad], gz - 0.03 * (hi - lo + 1e-9), gz, color="0.85",
+                    zorder=0)
 
 
 def armature_voltage(recorder, model) -> np.ndarray:
