@@ -66,9 +66,10 @@ _SIGNATURE = _f8(numba.types.Array(_f8, 2, "C"), numba.types.Array(_f8, 1, "C", 
                  _vector, _vector, _f8, _f8, _f8, _f8, _f8, _f8, numba.types.boolean)
 
 
-# The step's parts: each a compiled function that numba inlines into ``apac_step`` (its IR,
-# before LLVM), so the step is one function as before, with the same operations in the same
-# order.
+# The step's parts, inlined by numba into ``apac_step`` (its IR, before LLVM): one function as
+# before, with the same operations in the same order. The parts that branch take scalars;
+# only the weight loops take arrays (an array passed to an inlined part costs a reference
+# count that LLVM does not always remove).
 _part = numba.njit(cache=True, nogil=True, inline="always")
 
 
@@ -98,64 +99,45 @@ def _switching(s, b):
 
 
 @_part
-def _freeze(params, state, out, adapt):
-    """False if the command saturates with the freeze on (the loop is open: do not wind up;
-    the step is counted in ``state``), else ``adapt``."""
-    if params[P_FREEZE] != 0.0 and adapt and abs(out) >= params[P_FREEZE_LIMIT]:
-        state[S_FROZEN] += 1.0
-        return False
-    return adapt
-
-
-@_part
-def _adapt_torque_constant(params, state, h_hat, h_rate_current, s):
-    """h^ after one step of Eq. 25 (with leakage toward h^(0)), projected onto
-    [h_min, h_max]: into ``state``."""
-    Tc = params[P_TC]
-    h_new = h_hat + Tc * params[P_Q_H] * h_rate_current * s  # Eq. 25
-    if params[P_H_LEAK] > 0.0:  # leakage toward h^(0): no drift under noise
-        h_new -= Tc * params[P_H_LEAK] * (h_hat - params[P_H0])
-    # projection onto [h_min, h_max] keeps the division of Eq. 24 safe (Python's
-    # min(max(h, lo), hi), NaN included)
-    if params[P_H_MIN] > h_new:
-        h_new = params[P_H_MIN]
-    if params[P_H_MAX] < h_new:
-        h_new = params[P_H_MAX]
-    state[S_TORQUE_CONSTANT] = h_new
-
-
-@_part
-def _drive_command(params, state, tau_d, u_hat, s, current, adapt):
-    """The command of the drive mode for the desired torque ``tau_d``, whether to adapt, and
-    the rate of Eq. 32 (voltage mode; 0 otherwise); adapts h^ (current and voltage modes)."""
-    mode = params[P_MODE]
+def _drive_command(mode, tau_d, h_hat, u_hat, s, current, k_v, eq32_step_u_sign, step_u):
+    """The command of the drive mode (0 torque, 1 current, 2 voltage) for the desired torque
+    ``tau_d``; the rate of Eq. 32 (voltage mode; 0 otherwise); the current of Eq. 25."""
     if mode == 0.0:
-        return tau_d, _freeze(params, state, tau_d, adapt), 0.0
-    u_rate = 0.0
-    h_hat = state[S_TORQUE_CONSTANT]
+        return tau_d, 0.0, 0.0
     i_d = tau_d / h_hat  # desired current                                              (Eq. 24)
     if mode == 1.0:
-        out = i_d
-        h_rate_current = i_d  # Eq. 25
-    else:
-        z = current - i_d
-        out = u_hat - h_hat * s - params[P_K_V] * z  # armature voltage                  (Eq. 31)
-        # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
-        u_rate = params[P_EQ32] * params[P_STEP_U] * z
-        h_rate_current = current  # Eq. 25 with the measured current (law.py's doc)
-    adapt = _freeze(params, state, out, adapt)
-    if params[P_H_KNOWN] == 0.0 and adapt:
-        _adapt_torque_constant(params, state, h_hat, h_rate_current, s)
-    return out, adapt, u_rate
+        return i_d, 0.0, i_d  # Eq. 25
+    z = current - i_d
+    out = u_hat - h_hat * s - k_v * z  # armature voltage                                (Eq. 31)
+    # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d); Eq. 25 with the
+    # measured current (law.py's doc)
+    return out, eq32_step_u_sign * step_u * z, current
 
 
 @_part
-def _update_weights(W, phi, params, r0, r1, r2, r3):
-    """Eq. 18 / 32's step ``w += r phi`` per row, after the sigma-modification's leak
-    (Remark 5: w' = ... - sigma w) when sigma > 0."""
+def _torque_constant_step(h_hat, h_rate_current, s, Tc, Q_h, h_leak, h0, h_min, h_max):
+    """h^ after one step of Eq. 25 (with leakage toward h^(0)), projected onto
+    [h_min, h_max]."""
+    h_new = h_hat + Tc * Q_h * h_rate_current * s  # Eq. 25
+    if h_leak > 0.0:  # leakage toward h^(0): no drift under noise
+        h_new -= Tc * h_leak * (h_hat - h0)
+    # projection onto [h_min, h_max] keeps the division of Eq. 24 safe (Python's
+    # min(max(h, lo), hi), NaN included)
+    if h_min > h_new:
+        h_new = h_min
+    if h_max < h_new:
+        h_new = h_max
+    return h_new
+
+
+@_part
+def _weight_step(W, phi, leaky, leak, r0, r1, r2, r3, bound, d_min, d_max):
+    """The weights' adaptation step, in place: the sigma-modification's leak (if ``leaky``;
+    Remark 5: w' = ... - sigma w), Eq. 18 / 32's ``w += r phi`` per row, the projection onto
+    [-bound, bound] (``bound`` 0: off; Remark 5, as np.clip, NaN kept), and that of w^_D
+    onto d_min <= w^_D.phi <= d_max (both 0: off; ``d_max`` 0: no upper bound)."""
     beta = W.shape[1]
-    if params[P_SIGMA] > 0.0:
-        leak = params[P_LEAK]
+    if leaky:
         for j in range(beta):
             W[0, j] *= leak
             W[1, j] *= leak
@@ -167,35 +149,26 @@ def _update_weights(W, phi, params, r0, r1, r2, r3):
         W[1, j] += r1 * p
         W[2, j] += r2 * p
         W[3, j] += r3 * p
-
-
-@_part
-def _clip_weights(W, bound):
-    """Projection onto [-bound, bound] (Remark 5), as np.clip (NaN kept)."""
-    for i in range(4):
-        for j in range(W.shape[1]):
-            w = W[i, j]
-            if w < -bound:
-                W[i, j] = -bound
-            elif w > bound:
-                W[i, j] = bound
-
-
-@_part
-def _project_inertia(W, phi, d_min, d_max):
-    """Projection of w^_D: d_min <= w^_D.phi <= d_max (``d_max`` 0: no upper bound)."""
-    beta = W.shape[1]
-    d_new = 0.0
-    for j in range(beta):
-        d_new += W[0, j] * phi[j]
-    target = d_min if d_new < d_min else (d_max if 0.0 < d_max < d_new else d_new)
-    if target != d_new:
-        norm2 = 0.0
+    if bound > 0.0:
+        for i in range(4):
+            for j in range(beta):
+                w = W[i, j]
+                if w < -bound:
+                    W[i, j] = -bound
+                elif w > bound:
+                    W[i, j] = bound
+    if d_min > 0.0 or d_max > 0.0:
+        d_new = 0.0
         for j in range(beta):
-            norm2 += phi[j] * phi[j]
-        coef = (target - d_new) / norm2
-        for j in range(beta):
-            W[0, j] += coef * phi[j]
+            d_new += W[0, j] * phi[j]
+        target = d_min if d_new < d_min else (d_max if 0.0 < d_max < d_new else d_new)
+        if target != d_new:
+            norm2 = 0.0
+            for j in range(beta):
+                norm2 += phi[j] * phi[j]
+            coef = (target - d_new) / norm2
+            for j in range(beta):
+                W[0, j] += coef * phi[j]
 
 
 # compiled (or loaded from numba's cache) when this module is imported, i.e. when the first
@@ -237,23 +210,30 @@ def apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, ada
     sliding_gain = state[S_SLIDING_GAIN]
     tau_d = (d_hat * v_dot + c_hat * v + delta_hat - params[P_K] * s
              - sliding_gain * switching)  # desired torque                                (Eq. 15)
-    out, adapt, u_rate = _drive_command(params, state, tau_d, u_hat, s, current, adapt)
+    mode = params[P_MODE]
+    h_hat = state[S_TORQUE_CONSTANT]
+    out, u_rate, h_rate_current = _drive_command(mode, tau_d, h_hat, u_hat, s, current,
+                                                 params[P_K_V], params[P_EQ32],
+                                                 params[P_STEP_U])
+    if params[P_FREEZE] != 0.0 and adapt and abs(out) >= params[P_FREEZE_LIMIT]:
+        adapt = False  # the command saturates: the loop is open, do not wind up
+        state[S_FROZEN] += 1.0
+    if mode != 0.0 and params[P_H_KNOWN] == 0.0 and adapt:
+        state[S_TORQUE_CONSTANT] = _torque_constant_step(
+            h_hat, h_rate_current, s, params[P_TC], params[P_Q_H], params[P_H_LEAK],
+            params[P_H0], params[P_H_MIN], params[P_H_MAX])
     state[S_SLIDING_VARIABLE] = s
     state[S_DESIRED_TORQUE] = tau_d
     if not adapt:
         return out
+    leaky = params[P_SIGMA] > 0.0  # sigma-modification (Remark 5): w' = ... - sigma w
+    leak = params[P_LEAK]
     # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
-    _update_weights(W, phi, params, -params[P_STEP_D] * v_dot * s, -params[P_STEP_C] * v * s,
-                    -params[P_STEP_DELTA] * s, u_rate)
-    if params[P_SIGMA] > 0.0:  # the sigma-modification's leak of Gamma^ too
-        sliding_gain *= params[P_LEAK]
-    bound = params[P_WEIGHT_BOUND]
-    if bound > 0.0:
-        _clip_weights(W, bound)
-    d_min = params[P_D_MIN]
-    d_max = params[P_D_MAX]
-    if d_min > 0.0 or d_max > 0.0:
-        _project_inertia(W, phi, d_min, d_max)
+    _weight_step(W, phi, leaky, leak, -params[P_STEP_D] * v_dot * s, -params[P_STEP_C] * v * s,
+                 -params[P_STEP_DELTA] * s, u_rate, params[P_WEIGHT_BOUND], params[P_D_MIN],
+                 params[P_D_MAX])
+    if leaky:
+        sliding_gain *= leak
     # Gamma^' = |s| / rho                                                               (Eq. 18)
     state[S_SLIDING_GAIN] = sliding_gain + params[P_TC] * abs(s) / params[P_RHO]
     return out
