@@ -133,28 +133,30 @@ _part = numba.njit(cache=True, nogil=True, inline="always")
 
 
 @_part
-def _float_field(buf, pos, tpl, ends, k, scratch, scratch_bytes):
-    """Run ``k`` of ``tpl`` at ``pos`` then a float64: (value, next position), or (0.0, -1)."""
+def _float_at(buf, pos, tpl, ends, k):
+    """The position of the float64 after run ``k`` of ``tpl`` at ``pos``, or -1."""
+    n = len(buf)  # (buf's last use before the branch: no reference count left to LLVM)
     pos = _run_end(buf, pos, tpl, ends, k)
-    if pos < 0 or pos + 8 > len(buf):
-        return 0.0, -1
-    return _f64(buf, pos, scratch, scratch_bytes), pos + 8
+    return -1 if pos < 0 or pos + 8 > n else pos
 
 
 @_part
-def _current_field(buf, pos, tpl, ends, voltage, scratch, scratch_bytes):
-    """The ``current`` key and its value (nil: no current sensor, 0.0; not taken in voltage
-    mode; a float64 must be finite): (current, next position), or (0.0, -1)."""
+def _current_field(buf, pos, tpl, ends, voltage):
+    """The ``current`` key and its value: (position of its float64, or 0 if nil: no current
+    sensor, not taken in voltage mode; next position), or (0, -1). ``buf`` is not empty (its
+    head matched)."""
+    n = len(buf)
     pos = _run_end(buf, pos, tpl, ends, 4)
-    if pos < 0 or pos >= len(buf):
-        return 0.0, -1
-    if buf[pos] == 0xC0:  # nil: no current sensor
-        return 0.0, (-1 if voltage else pos + 1)
-    if buf[pos] == 0xCB and pos + 9 <= len(buf):
-        current = _f64(buf, pos + 1, scratch, scratch_bytes)
-        if current - current == 0.0:
-            return current, pos + 9
-    return 0.0, -1
+    # buf's last use before the branches (no reference count left to LLVM); in bounds: pos -1
+    # reads the last byte, not used
+    b = buf[min(pos, n - 1)]
+    if pos < 0 or pos >= n:
+        return 0, -1
+    if b == 0xC0:  # nil: no current sensor
+        return 0, (-1 if voltage else pos + 1)
+    if b == 0xCB and pos + 9 <= n:
+        return pos + 1, pos + 9
+    return 0, -1
 
 
 @_part
@@ -171,30 +173,6 @@ def _healthy_tail(buf, pos, tpl, ends, cycle):
         return pos + 1 == len(buf)
     applied, pos = _uint(buf, pos)
     return pos >= 0 and applied == cycle - 1 and pos == len(buf)
-
-
-@_part
-def _read_state(buf, tpl, ends, cycle, voltage, scratch, scratch_bytes):
-    """The state payload of the usual cycle ``cycle``: (taken, t, q, qdot, current)."""
-    pos = _run_end(buf, 0, tpl, ends, 0)
-    if pos < 0:
-        return False, 0.0, 0.0, 0.0, 0.0
-    c, pos = _uint(buf, pos)
-    if pos < 0 or c != cycle:
-        return False, 0.0, 0.0, 0.0, 0.0
-    t, pos = _float_field(buf, pos, tpl, ends, 1, scratch, scratch_bytes)
-    if pos < 0:
-        return False, t, 0.0, 0.0, 0.0
-    q, pos = _float_field(buf, pos, tpl, ends, 2, scratch, scratch_bytes)
-    if pos < 0:
-        return False, t, q, 0.0, 0.0
-    qdot, pos = _float_field(buf, pos, tpl, ends, 3, scratch, scratch_bytes)
-    if pos < 0:
-        return False, t, q, qdot, 0.0
-    current, pos = _current_field(buf, pos, tpl, ends, voltage, scratch, scratch_bytes)
-    if pos < 0 or not _healthy_tail(buf, pos, tpl, ends, cycle):
-        return False, t, q, qdot, current
-    return t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0, t, q, qdot, current
 
 
 @_part
@@ -247,9 +225,31 @@ def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state,
         The command payload's length in ``out``; :data:`HOT_SLOW` (nothing changed) or
         :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
-    taken, t, q, qdot, current = _read_state(buf, tpl, ends, cycle, voltage, scratch,
-                                             scratch_bytes)
-    if not taken:
+    pos = _run_end(buf, 0, tpl, ends, 0)
+    if pos < 0:
+        return HOT_SLOW
+    c, pos = _uint(buf, pos)
+    if pos < 0 or c != cycle:
+        return HOT_SLOW
+    pos = _float_at(buf, pos, tpl, ends, 1)
+    if pos < 0:
+        return HOT_SLOW
+    t = _f64(buf, pos, scratch, scratch_bytes)
+    pos = _float_at(buf, pos + 8, tpl, ends, 2)
+    if pos < 0:
+        return HOT_SLOW
+    q = _f64(buf, pos, scratch, scratch_bytes)
+    pos = _float_at(buf, pos + 8, tpl, ends, 3)
+    if pos < 0:
+        return HOT_SLOW
+    qdot = _f64(buf, pos, scratch, scratch_bytes)
+    at, pos = _current_field(buf, pos + 8, tpl, ends, voltage)
+    if pos < 0:
+        return HOT_SLOW
+    current = _f64(buf, at, scratch, scratch_bytes) if at else 0.0  # 0: not read (nil)
+    if not (current - current == 0.0 and _healthy_tail(buf, pos, tpl, ends, cycle)):
+        return HOT_SLOW
+    if not (t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0):
         return HOT_SLOW
     value = apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, True)
     if not value - value == 0.0:
