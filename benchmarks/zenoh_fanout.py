@@ -47,7 +47,7 @@ if str(REPO) not in sys.path:
 
 from apac.run.common import cpu_wake_latency  # noqa: E402
 from apac.run.supervisor import cpu_split  # noqa: E402
-from benchmarks.zenoh_pingpong import _percentile  # noqa: E402
+from benchmarks.zenoh_pingpong import percentile  # noqa: E402
 from bus.zenoh.session import (  # noqa: E402
     endpoint,
     free_tcp_port,
@@ -249,14 +249,7 @@ def _measure(n: int, cycles: int, warmup: int, spread: bool, low_latency: bool,
             session.declare_subscriber(_key(k, "cmd"), lambda smp, k=k: on_echo(smp, k))
         own_dir = tempfile.mkdtemp(prefix="fanout-own-")
         own_files = [str(Path(own_dir) / f"echo{k}.json") for k in range(n)]
-        for k in range(n):
-            cpu = echo_cpus[k]
-            procs.append(subprocess.Popen(
-                [sys.executable, str(Path(__file__).resolve()), "--echo", ep, str(k),
-                 "1" if low_latency else "0", str(work_us), str(timeout_s), own_files[k],
-                 tokens[k].hex() if protocol else ""],
-                cwd=REPO,
-                preexec_fn=(lambda cpu=cpu: os.sched_setaffinity(0, cpu)) if cpu else None))
+        _start_echoes(procs, ep, echo_cpus, low_latency, work_us, timeout_s, own_files, tokens)
         deadline = time.monotonic() + timeout_s
         for p in pubs:
             if not wait_for_matching(p, timeout=max(0.1, deadline - time.monotonic())):
@@ -281,6 +274,31 @@ def _measure(n: int, cycles: int, warmup: int, spread: bool, low_latency: bool,
         session.close()
         os.sched_setaffinity(0, saved)
     us = sorted(x / 1000.0 for x in lat_ns[warmup:])
+    own = _echo_own_times(own_dir, own_files, warmup)
+    return {"n": n, "p50_us": percentile(us, 50), "p99_us": percentile(us, 99),
+            "max_us": us[-1], "cycles": cycles, "spread": spread,
+            "low_latency": low_latency, "work_us": work_us, "rate_hz": rate_hz,
+            "plant_us": plant_us, "protocol": protocol, **paced, **own}
+
+
+def _start_echoes(procs: list[subprocess.Popen], ep: str, echo_cpus: list, low_latency: bool,
+                  work_us: float, timeout_s: float, own_files: list[str],
+                  tokens: list[bytes]) -> None:
+    """One echo process per joint (``--echo``) into ``procs`` (each as it starts), pinned to
+    its CPUs if any; with ``tokens`` (``--protocol``) each signs its commands with its own."""
+    for k, own_file in enumerate(own_files):
+        cpu = echo_cpus[k]
+        procs.append(subprocess.Popen(
+            [sys.executable, str(Path(__file__).resolve()), "--echo", ep, str(k),
+             "1" if low_latency else "0", str(work_us), str(timeout_s), own_file,
+             tokens[k].hex() if tokens else ""],
+            cwd=REPO,
+            preexec_fn=(lambda cpu=cpu: os.sched_setaffinity(0, cpu)) if cpu else None))
+
+
+def _echo_own_times(own_dir: str, own_files: list[str], warmup: int) -> dict:
+    """The echoes' own times (state in -> command put, read from their files, which are
+    removed): p50 and p99 [us], or nothing if none was written."""
     own_us: list[float] = []
     for f in own_files:
         with contextlib.suppress(OSError, ValueError):
@@ -289,12 +307,8 @@ def _measure(n: int, cycles: int, warmup: int, spread: bool, low_latency: bool,
     with contextlib.suppress(OSError):
         os.rmdir(own_dir)
     own_us.sort()
-    own = ({"echo_own_p50_us": _percentile(own_us, 50), "echo_own_p99_us": _percentile(own_us, 99)}
-           if own_us else {})
-    return {"n": n, "p50_us": _percentile(us, 50), "p99_us": _percentile(us, 99),
-            "max_us": us[-1], "cycles": cycles, "spread": spread,
-            "low_latency": low_latency, "work_us": work_us, "rate_hz": rate_hz,
-            "plant_us": plant_us, "protocol": protocol, **paced, **own}
+    return ({"echo_own_p50_us": percentile(own_us, 50), "echo_own_p99_us": percentile(own_us, 99)}
+            if own_us else {})
 
 
 def _paced(total, warmup, Tc, lock, st, done, start_cycle, lat_ns) -> dict:

@@ -30,6 +30,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import msgpack
 import zenoh
@@ -163,8 +164,8 @@ def _pong_main(ep: str, options: dict, deadline_s: float, cpu: int | None) -> in
     return 0
 
 
-def _percentile(sorted_values: list[float], q: float) -> float:
-    """Nearest-rank percentile of an ascending list."""
+def percentile(sorted_values: list[float], q: float) -> float:
+    """Nearest-rank percentile ``q`` (0-100) of an ascending list."""
     rank = max(1, math.ceil(q / 100.0 * len(sorted_values)))
     return sorted_values[rank - 1]
 
@@ -231,19 +232,8 @@ def measure_round_trip(
 
 def _measure(n: int, warmup: int, timeout_s: float, pong_cpu: int | None, opts: dict) -> dict:
     total = warmup + n
-    payloads = _payloads(total)
-    rtt_ns = [0] * total
     deadline = time.monotonic() + timeout_s
-
-    # Ping listens (with opts' transport settings), pong connects.
-    for attempt in range(5):  # retry if another process takes the free port first
-        ep = endpoint(free_tcp_port())
-        try:
-            session = zenoh.open(_config(opts, listen=[ep]))
-            break
-        except zenoh.ZError:
-            if attempt == 4:
-                raise
+    session, ep = _open_ping(opts)  # ping listens (with opts' transport settings), pong connects
     proc = subprocess.Popen(
         [sys.executable, str(Path(__file__).resolve()), "--pong", ep, json.dumps(opts),
          str(timeout_s), "" if pong_cpu is None else str(pong_cpu)],
@@ -251,70 +241,10 @@ def _measure(n: int, warmup: int, timeout_s: float, pong_cpu: int | None, opts: 
         stderr=subprocess.PIPE,
     )  # fmt: skip
     try:
-        done = threading.Event()
-        state = {"i": 0, "t0": 0, "bad": 0}
-        clock = time.perf_counter_ns
-        handler = opts["handler"]
-
-        if handler in ("callback", "callback_direct"):
-
-            def on_pong(sample: zenoh.Sample) -> None:
-                t1 = clock()
-                i = state["i"]
-                rtt_ns[i] = t1 - state["t0"]
-                if sample.payload.to_bytes() != payloads[i]:
-                    state["bad"] += 1
-                i += 1
-                state["i"] = i
-                if i >= total:
-                    done.set()
-                    return
-                state["t0"] = clock()
-                put(payloads[i])
-
-            if handler == "callback_direct":
-                on_pong = zenoh.handlers.Callback(on_pong, indirect=False)
-            session.declare_subscriber(PONG_KEY, on_pong)
-        else:
-            channel = zenoh.handlers.RingChannel(16) if handler == "ring" else None
-            sub = session.declare_subscriber(PONG_KEY, channel)
-        put = _put_function(session, PING_KEY, opts)
-        probe = session.declare_publisher(PING_KEY)
-        if not wait_for_matching(probe, timeout=max(0.1, deadline - time.monotonic())):
-            raise TimeoutError("pong process did not subscribe in time")
-
-        if handler in ("callback", "callback_direct"):
-            state["t0"] = clock()
-            put(payloads[0])
-            if not done.wait(max(0.0, deadline - time.monotonic())):
-                raise TimeoutError(f"ping-pong: {state['i']}/{total} round trips in {timeout_s} s")
-        else:
-            watchdog = threading.Timer(max(0.0, deadline - time.monotonic()), sub.undeclare)
-            watchdog.daemon = True
-            watchdog.start()
-            try:
-                for i in range(total):
-                    t0 = clock()
-                    put(payloads[i])
-                    if handler == "poll":
-                        sample = None
-                        while sample is None:
-                            sample = sub.try_recv()
-                            if time.monotonic() > deadline:
-                                raise TimeoutError(f"ping-pong: {i}/{total} round trips")
-                    else:
-                        sample = sub.recv()
-                    rtt_ns[i] = clock() - t0
-                    if sample.payload.to_bytes() != payloads[i]:
-                        state["bad"] += 1
-                    state["i"] = i + 1
-            except zenoh.ZError as e:
-                raise TimeoutError(f"ping-pong: {state['i']}/{total} round trips ({e})") from None
-            finally:
-                watchdog.cancel()
-        put(STOP)
-        if state["bad"]:
-            raise RuntimeError(f"{state['bad']} echoes differ from their ping")
+        trips = _RoundTrips(session, opts, _payloads(total), deadline, timeout_s)
+        trips.run()
+        if trips.bad:
+            raise RuntimeError(f"{trips.bad} echoes differ from their ping")
         rc = proc.wait(timeout=max(1.0, deadline - time.monotonic()))
         if rc != 0:
             raise RuntimeError(f"pong exited with {rc}: {proc.stderr.read().decode()[-500:]}")
@@ -325,16 +255,119 @@ def _measure(n: int, warmup: int, timeout_s: float, pong_cpu: int | None, opts: 
         proc.stderr.close()
         session.close()
 
-    us = sorted(x / 1000.0 for x in rtt_ns[warmup:])
+    us = sorted(x / 1000.0 for x in trips.rtt_ns[warmup:])
     return {
         "n": n,
-        "p50_us": _percentile(us, 50),
-        "p99_us": _percentile(us, 99),
+        "p50_us": percentile(us, 50),
+        "p99_us": percentile(us, 99),
         "max_us": us[-1],
         "mean_us": sum(us) / len(us),
         "min_us": us[0],
         "options": opts,
     }
+
+
+def _open_ping(opts: dict) -> tuple[zenoh.Session, str]:
+    """The ping session listening on a free loopback port, and its endpoint (retried if
+    another process takes the port first)."""
+    for attempt in range(5):
+        ep = endpoint(free_tcp_port())
+        try:
+            return zenoh.open(_config(opts, listen=[ep])), ep
+        except zenoh.ZError:
+            if attempt == 4:
+                raise
+    raise AssertionError("unreachable")
+
+
+class _RoundTrips:
+    """The ping side's round trips with one of :data:`HANDLERS`: each time into
+    :attr:`rtt_ns`, the echoes that differ from their ping counted in :attr:`bad`."""
+
+    def __init__(self, session: zenoh.Session, opts: dict, payloads: list[bytes],
+                 deadline: float, timeout_s: float) -> None:
+        self.session, self.opts, self.payloads = session, opts, payloads
+        self.deadline, self.timeout_s = deadline, timeout_s
+        self.total = len(payloads)
+        self.rtt_ns = [0] * self.total
+        self.i = self.t0 = self.bad = 0
+        self.done = threading.Event()
+        self.clock = time.perf_counter_ns
+        self.put: Any = None
+
+    def run(self) -> None:
+        """Subscribe to the pongs, wait for the pong process, do the round trips, then send
+        STOP."""
+        handler = self.opts["handler"]
+        callback = handler in ("callback", "callback_direct")
+        sub = None
+        if callback:
+            on_pong: Any = self.on_pong
+            if handler == "callback_direct":
+                on_pong = zenoh.handlers.Callback(on_pong, indirect=False)
+            self.session.declare_subscriber(PONG_KEY, on_pong)
+        else:
+            channel = zenoh.handlers.RingChannel(16) if handler == "ring" else None
+            sub = self.session.declare_subscriber(PONG_KEY, channel)
+        self.put = _put_function(self.session, PING_KEY, self.opts)
+        probe = self.session.declare_publisher(PING_KEY)
+        if not wait_for_matching(probe, timeout=max(0.1, self.deadline - time.monotonic())):
+            raise TimeoutError("pong process did not subscribe in time")
+        if sub is None:
+            self.t0 = self.clock()
+            self.put(self.payloads[0])
+            if not self.done.wait(max(0.0, self.deadline - time.monotonic())):
+                raise TimeoutError(f"ping-pong: {self.i}/{self.total} round trips in "
+                                   f"{self.timeout_s} s")
+        else:
+            self.run_receiving(sub)
+        self.put(STOP)
+
+    def on_pong(self, sample: zenoh.Sample) -> None:
+        """A callback handler's pong: its time, then the next ping."""
+        t1 = self.clock()
+        i = self.i
+        self.rtt_ns[i] = t1 - self.t0
+        if sample.payload.to_bytes() != self.payloads[i]:
+            self.bad += 1
+        i += 1
+        self.i = i
+        if i >= self.total:
+            self.done.set()
+            return
+        self.t0 = self.clock()
+        self.put(self.payloads[i])
+
+    def run_receiving(self, sub: Any) -> None:
+        """The round trips of a receiving handler (``poll``, ``fifo``, ``ring``), bounded by
+        a watchdog that undeclares the subscriber at the deadline."""
+        watchdog = threading.Timer(max(0.0, self.deadline - time.monotonic()), sub.undeclare)
+        watchdog.daemon = True
+        watchdog.start()
+        clock, put, payloads, rtt_ns = self.clock, self.put, self.payloads, self.rtt_ns
+        polling = self.opts["handler"] == "poll"
+        try:
+            for i in range(self.total):
+                t0 = clock()
+                put(payloads[i])
+                sample = self.poll(sub, i) if polling else sub.recv()
+                rtt_ns[i] = clock() - t0
+                if sample.payload.to_bytes() != payloads[i]:
+                    self.bad += 1
+                self.i = i + 1
+        except zenoh.ZError as e:
+            raise TimeoutError(f"ping-pong: {self.i}/{self.total} round trips ({e})") from None
+        finally:
+            watchdog.cancel()
+
+    def poll(self, sub: Any, i: int) -> zenoh.Sample:
+        """Busy-poll ``sub`` for the pong of round trip ``i``."""
+        sample = None
+        while sample is None:
+            sample = sub.try_recv()
+            if time.monotonic() > self.deadline:
+                raise TimeoutError(f"ping-pong: {i}/{self.total} round trips")
+        return sample
 
 
 def _row(label: str, r: dict) -> str:
