@@ -98,26 +98,45 @@ def main(argv=None) -> int:
             else sorted(os.sched_getaffinity(0)))
     print(f"spinning on CPU(s) {cpus} for {args.duration:g} s ...", flush=True)
     t0 = time.perf_counter()
-    procs = [subprocess.Popen([sys.executable, __file__, "--probe", str(c), str(args.duration)],
+    gaps = _probe_all(cpus, args.duration)
+    t1 = time.perf_counter()
+    _print_per_cpu(gaps, args.duration)
+    periods = int(args.duration / 1e-3)
+    _print_periods_hit(gaps, t0, t1, periods)
+    _print_stop_events(gaps, periods)
+    return 0
+
+
+def _probe_all(cpus: list[int], duration: float) -> dict[int, list[tuple]]:
+    """Spin one ``--probe`` process on each CPU for ``duration`` s: each CPU's gaps."""
+    procs = [subprocess.Popen([sys.executable, __file__, "--probe", str(c), str(duration)],
                               stdout=subprocess.PIPE, text=True) for c in cpus]
     try:
-        outs = [p.communicate(timeout=args.duration + 60)[0] for p in procs]
+        outs = [p.communicate(timeout=duration + 60)[0] for p in procs]
     finally:
         for p in procs:
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    t1 = time.perf_counter()
-    gaps = {c: [tuple(g) for g in json.loads(o)] for c, o in zip(cpus, outs)}
+    return {c: [tuple(g) for g in json.loads(o)] for c, o in zip(cpus, outs)}
+
+
+def _print_per_cpu(gaps: dict[int, list[tuple]], duration: float) -> None:
+    """Per CPU: the count of stops longer than 0.1, 0.5, 0.8 and 5 ms, the longest, and the
+    share of the time lost to stops over 0.1 ms."""
     print(f"{'cpu':>4} {'>0.1ms':>7} {'>0.5ms':>7} {'>0.8ms':>7} {'>5ms':>6} {'longest':>9} "
           f"{'time lost':>10}")
     for c, g in gaps.items():
         lengths = [x for _, x in g]
         count = [sum(x > th for x in lengths) for th in (1e-4, 5e-4, 8e-4, 5e-3)]
-        lost = sum(x for x in lengths if x > 1e-4) / args.duration
+        lost = sum(x for x in lengths if x > 1e-4) / duration
         print(f"{c:>4} {count[0]:>7} {count[1]:>7} {count[2]:>7} {count[3]:>6} "
               f"{1e3 * max(lengths, default=0):>7.1f}ms {100 * lost:>9.2f}%")
-    periods = int(args.duration / 1e-3)
+
+
+def _print_periods_hit(gaps: dict[int, list[tuple]], t0: float, t1: float,
+                       periods: int) -> None:
+    """The 1 ms periods with a stop over 0.2, 0.4 and 0.8 ms, on some CPU and on all."""
     for th in (2e-4, 4e-4, 8e-4):
         per_cpu = [periods_hit(g, t0, t1, 1e-3, th) for g in gaps.values()]
         anyone = set().union(*per_cpu)
@@ -125,6 +144,11 @@ def main(argv=None) -> int:
         print(f"1 ms periods with a stop > {1e3 * th:.1f} ms: on some CPU {len(anyone)} "
               f"({100 * len(anyone) / periods:.2f} %), on every CPU at once {len(every)} "
               f"({100 * len(every) / periods:.2f} %)")
+
+
+def _print_stop_events(gaps: dict[int, list[tuple]], periods: int) -> None:
+    """The stop events (a stop on some CPU, and on every CPU at once) over 0.2, 0.4 and
+    0.8 ms."""
     spans = [intervals(g) for g in gaps.values()]
     some, every = spans[0], spans[0]
     for sp in spans[1:]:
@@ -136,7 +160,6 @@ def main(argv=None) -> int:
         print(f"  longer than {1e3 * th:.1f} ms: {n_some} on some CPU "
               f"({100 * n_some / periods:.2f} % of {periods} 1 kHz cycles), {n_every} on every "
               f"CPU at once ({100 * n_every / periods:.2f} %)")
-    return 0
 
 
 if __name__ == "__main__":
