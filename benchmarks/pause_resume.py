@@ -29,23 +29,10 @@ from apac.telemetry import read_mcap_cycles  # noqa: E402
 
 
 def once(config: str, clock: str, pause_s: float, at_s: float, duration: float) -> str:
-    tmp = Path(tempfile.mkdtemp(prefix="apac-pause-"))
-    for urdf in (ROOT / "configs").glob("*.urdf"):
-        (tmp / urdf.name).write_text(urdf.read_text())
-    cfg = tmp / config
-    cfg.write_text((ROOT / "configs" / config).read_text()
-                   + "\n[joints.joint2.acceptance]\nmax_error_deg = 360.0\n")
-    out = tmp / "out"
-    p = subprocess.Popen([sys.executable, "-m", "apac.cli", "run", str(cfg), "--clock", clock,
-                          "--duration", str(duration), "--out", str(out), "--no-plots",
-                          "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                         text=True)
-    deadline = time.monotonic() + 60
-    while not ((out / "processes.json").exists() and (out / "telemetry.mcap").exists()):
-        if time.monotonic() > deadline or p.poll() is not None:
-            p.kill()
-            return "the run did not start"
-        time.sleep(0.05)
+    p, out = _start_run(config, clock, duration)
+    if not _started(p, out):
+        p.kill()
+        return "the run did not start"
     pid = json.loads((out / "processes.json").read_text())["agent joint2"]
     time.sleep(at_s)
     try:
@@ -57,6 +44,39 @@ def once(config: str, clock: str, pause_s: float, at_s: float, duration: float) 
         return "the run ended before the pause (diverged on a loaded host?)"
     t_cont = time.time()
     p.communicate(timeout=300)
+    return _report(out, t_cont)
+
+
+def _start_run(config: str, clock: str, duration: float) -> tuple[subprocess.Popen, Path]:
+    """``apac run`` of a copy of ``config`` (with its URDFs) whose joint2 acceptance bound is
+    360 deg, in a temporary folder: the process and its output folder."""
+    tmp = Path(tempfile.mkdtemp(prefix="apac-pause-"))
+    for urdf in (ROOT / "configs").glob("*.urdf"):
+        (tmp / urdf.name).write_text(urdf.read_text())
+    cfg = tmp / config
+    cfg.write_text((ROOT / "configs" / config).read_text()
+                   + "\n[joints.joint2.acceptance]\nmax_error_deg = 360.0\n")
+    out = tmp / "out"
+    p = subprocess.Popen([sys.executable, "-m", "apac.cli", "run", str(cfg), "--clock", clock,
+                          "--duration", str(duration), "--out", str(out), "--no-plots",
+                          "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         text=True)
+    return p, out
+
+
+def _started(p: subprocess.Popen, out: Path, timeout_s: float = 60.0) -> bool:
+    """True once the run has written its process list and telemetry file; False if it ends
+    or ``timeout_s`` passes first."""
+    deadline = time.monotonic() + timeout_s
+    while not ((out / "processes.json").exists() and (out / "telemetry.mcap").exists()):
+        if time.monotonic() > deadline or p.poll() is not None:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def _report(out: Path, t_cont: float) -> str:
+    """The line of a finished run (module doc) whose joint2 got SIGCONT at ``t_cont``."""
     m = json.loads((out / "metrics.json").read_text())
     clears = [c for c in m["fault_clears"]
               if c["joint"] == "joint2" and c["wall_clock"] >= t_cont - 0.01]
