@@ -170,32 +170,9 @@ def tune(ev: Evaluator, gain_names, joint_names, step: float, backoff: float,
         lower_is_higher_gain = names[0] == "rho"
         for jn in joint_names:
             v0 = current[jn][names[0]]
-            tried = [(v0, ref, score(ref))]
-            limit = None
-            for i in range(1, max_steps + 1):
-                v = v0 / step ** i if lower_is_higher_gain else v0 * step ** i
-                trial = {k: dict(g) for k, g in gains.items()}
-                trial[jn].update({n: v for n in names})
-                res = ev.apac(trial)
-                pd = ev.pd(trial) if names[0] in PD_GAINS else None
-                why = verdict(res, ref, pd, min_ratio, start)
-                sc = score(res)
-                print(f"  {jn:13s} {gname:8s} = {v:<11.4g} score {sc:+.3f}  torque "
-                      f"{fmt(res['torque']['rms'])}  voltage {fmt(res['voltage']['rms'])}"
-                      + (f"  UNSTABLE ({why})" if why else ""), flush=True)
-                if why:
-                    limit = v
-                    break
-                tried.append((v, res, sc))
-            if limit is None:
-                allowed = tried
-                note = f"no limit up to {tried[-1][0]:.4g}"
-            else:
-                if lower_is_higher_gain:
-                    allowed = [t for t in tried if t[0] == v0 or t[0] >= limit * backoff]
-                else:
-                    allowed = [t for t in tried if t[0] == v0 or t[0] <= limit / backoff]
-                note = f"limit {limit:.4g}, back off {backoff:g}x"
+            tried, limit = _raise_until_unstable(ev, gains, jn, gname, v0, ref, start, step,
+                                                 max_steps, min_ratio)
+            allowed, note = _backed_off(tried, limit, v0, backoff, lower_is_higher_gain)
             best = min(allowed, key=lambda t: t[2])
             gains[jn].update({n: best[0] for n in names})
             for n in names:
@@ -203,6 +180,46 @@ def tune(ev: Evaluator, gain_names, joint_names, step: float, backoff: float,
             ref = best[1]
             print(f"-> {jn} {gname} = {best[0]:.4g} ({note}); score {best[2]:+.3f}", flush=True)
     return gains
+
+
+def _raise_until_unstable(ev: Evaluator, gains: dict, jn: str, gname: str, v0: float,
+                          ref: dict, start: dict, step: float, max_steps: int,
+                          min_ratio: float) -> tuple[list, float | None]:
+    """Raise gain ``gname`` (``A=B``: both) of joint ``jn`` from ``v0`` by ``step`` per trial
+    (rho: divided) until the first unstable trial (:func:`verdict`), printing each: the
+    stable values tried as (value, result, score), ``v0`` first, and the unstable value
+    (None: none within ``max_steps``)."""
+    names = gname.split("=")
+    lower_is_higher_gain = names[0] == "rho"
+    tried = [(v0, ref, score(ref))]
+    for i in range(1, max_steps + 1):
+        v = v0 / step ** i if lower_is_higher_gain else v0 * step ** i
+        trial = {k: dict(g) for k, g in gains.items()}
+        trial[jn].update({n: v for n in names})
+        res = ev.apac(trial)
+        pd = ev.pd(trial) if names[0] in PD_GAINS else None
+        why = verdict(res, ref, pd, min_ratio, start)
+        sc = score(res)
+        print(f"  {jn:13s} {gname:8s} = {v:<11.4g} score {sc:+.3f}  torque "
+              f"{fmt(res['torque']['rms'])}  voltage {fmt(res['voltage']['rms'])}"
+              + (f"  UNSTABLE ({why})" if why else ""), flush=True)
+        if why:
+            return tried, v
+        tried.append((v, res, sc))
+    return tried, None
+
+
+def _backed_off(tried: list, limit: float | None, v0: float, backoff: float,
+                lower_is_higher_gain: bool) -> tuple[list, str]:
+    """The tried values allowed after the back-off (``v0`` and those at least ``backoff``
+    times below the limit; all without a limit), and a note saying which."""
+    if limit is None:
+        return tried, f"no limit up to {tried[-1][0]:.4g}"
+    if lower_is_higher_gain:
+        allowed = [t for t in tried if t[0] == v0 or t[0] >= limit * backoff]
+    else:
+        allowed = [t for t in tried if t[0] == v0 or t[0] <= limit / backoff]
+    return allowed, f"limit {limit:.4g}, back off {backoff:g}x"
 
 
 def report(ev: Evaluator, gains: dict, title: str) -> None:
