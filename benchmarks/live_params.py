@@ -1,7 +1,7 @@
 """Distributed ``--live``: what a gain change set from Foxglove's parameter panel does.
 
 Starts ``apac run CONFIG --transport zenoh --live PORT`` (the plant serves, the agents apply),
-connects the stdlib WebSocket client of ``tests/live_test.py``, sets ``joint1/K`` to
+connects the stdlib WebSocket client of ``benchmarks/ws_client.py``, sets ``joint1/K`` to
 ``2 K``, ``K`` and ``3 K`` at about 0.5 s of wall time apart, and, for each change, prints:
 
 - the cycle it was applied at (the plant's tag, the agent's own "from cycle" line),
@@ -32,8 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from apac.config import load_config  # noqa: E402
+from benchmarks.ws_client import connect, text_message, until  # noqa: E402
 from bus.zenoh.session import free_tcp_port  # noqa: E402
-from tests.live_test import _connect, _text, _until  # noqa: E402
 
 
 def apac(*args: object) -> list[str]:
@@ -58,15 +58,15 @@ def main() -> None:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     client_delays = []
     try:
-        ws = _connect(port, proc, 60.0)
-        _until(ws, lambda o, p: _text(o, p, "serverInfo"), "serverInfo")
+        ws = connect(port, proc, 60.0)
+        until(ws, lambda o, p: text_message(o, p, "serverInfo"), "serverInfo")
         ws.send_json({"op": "subscribeParameterUpdates", "parameterNames": ["joint1/K"]})
         for value in (2.0 * K0, K0, 3.0 * K0):
             time.sleep(0.5)
             t0 = time.monotonic()
             ws.send_json({"op": "setParameters", "id": "s", "parameters": [
                 {"name": "joint1/K", "value": value, "type": "float64"}]})
-            _until(ws, lambda o, p, v=value: (m := _text(o, p, "parameterValues")) and any(
+            until(ws, lambda o, p, v=value: (m := text_message(o, p, "parameterValues")) and any(
                 x["name"] == "joint1/K" and x["value"] == v for x in m["parameters"]),
                 "the change published back", timeout=30.0)
             client_delays.append(time.monotonic() - t0)
