@@ -80,14 +80,15 @@ class _ZenohPort:
         self.send_command_payload = self.port.send_command_payload
 
     def bare_put_us(self, n: int = 5000) -> float:
-        """p50 of a bare put of a command's bytes (with the token) on the same publisher: the
-        floor under the agent's work with the put (the bus's own cost on this host)."""
+        """p50 of a bare put of a command's bytes (the port's ``send_command_payload``: the put
+        with the token, on the same publisher): the floor under the agent's work with the put
+        (the bus's own cost on this host)."""
         data = CommandMsg(0, "torque", 1.0).encode()
-        pub, token, clock = self.port._cmd_pub, self.port._attachment, time.perf_counter_ns
+        send, clock = self.port.send_command_payload, time.perf_counter_ns
         times = []
         for _ in range(n):
             t = clock()
-            pub.put(data, attachment=token)
+            send(data)
             times.append(clock() - t)
         times.sort()
         return times[n // 2] / 1e3
