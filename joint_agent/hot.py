@@ -128,7 +128,10 @@ def _put_uint(out, pos, x):
 
 
 # The cycle's parts, inlined by numba into ``hot_step`` (its IR, before LLVM): one function as
-# before, with the same reads, checks and writes in the same order.
+# before, with the same reads, checks and writes in the same order. The parts return
+# positions (``hot_step`` reads the floats) and use the payload before they branch: an array
+# used in an inlined part's branches keeps a reference count that LLVM does not prune (some
+# 0.05 us a cycle; ``hot_step`` has the 10 of its own arguments, as before).
 _part = numba.njit(cache=True, nogil=True, inline="always")
 
 
