@@ -127,6 +127,74 @@ def _put_uint(out, pos, x):
     return pos + 1 + n
 
 
+# The cycle's parts, inlined by numba into ``hot_step`` (its IR, before LLVM): one function as
+# before, with the same reads, checks and writes in the same order. The parts return
+# positions (``hot_step`` reads the floats) and use the payload before they branch: an array
+# used in an inlined part's branches keeps a reference count that LLVM does not prune (some
+# 0.05 us a cycle; ``hot_step`` has the 10 of its own arguments, as before).
+_part = numba.njit(cache=True, nogil=True, inline="always")
+
+
+@_part
+def _float_at(buf, pos, tpl, ends, k):
+    """The position of the float64 after run ``k`` of ``tpl`` at ``pos``, or -1."""
+    n = len(buf)  # (buf's last use before the branch: no reference count left to LLVM)
+    pos = _run_end(buf, pos, tpl, ends, k)
+    return -1 if pos < 0 or pos + 8 > n else pos
+
+
+@_part
+def _current_field(buf, pos, tpl, ends, voltage):
+    """The ``current`` key and its value: (position of its float64, or 0 if nil: no current
+    sensor, not taken in voltage mode; next position), or (0, -1). ``buf`` is not empty (its
+    head matched)."""
+    n = len(buf)
+    pos = _run_end(buf, pos, tpl, ends, 4)
+    # buf's last use before the branches (no reference count left to LLVM); in bounds: pos -1
+    # reads the last byte, not used
+    b = buf[min(pos, n - 1)]
+    if pos < 0 or pos >= n:
+        return 0, -1
+    if b == 0xC0:  # nil: no current sensor
+        return 0, (-1 if voltage else pos + 1)
+    if b == 0xCB and pos + 9 <= n:
+        return pos + 1, pos + 9
+    return 0, -1
+
+
+@_part
+def _healthy_tail(buf, pos, tpl, ends, cycle):
+    """True if the payload ends at ``pos`` with ``fault`` 0 and ``applied_cycle`` nil or the
+    cycle before ``cycle`` (else a fault or a held command: the full path)."""
+    pos = _run_end(buf, pos, tpl, ends, 5)
+    if pos < 0 or pos >= len(buf) or buf[pos] != 0:  # a fault: the full path
+        return False
+    pos = _run_end(buf, pos + 1, tpl, ends, 6)
+    if pos < 0 or pos >= len(buf):
+        return False
+    if buf[pos] == 0xC0:  # applied cycle not reported
+        return pos + 1 == len(buf)
+    applied, pos = _uint(buf, pos)
+    return pos >= 0 and applied == cycle - 1 and pos == len(buf)
+
+
+@_part
+def _write_command(out, tpl, ends, cycle, mode, value, scratch, scratch_bytes):
+    """The command payload into ``out`` (head, cycle, the mode's run, float64): its length."""
+    n = ends[7] - ends[6]
+    for i in range(n):
+        out[i] = tpl[ends[6] + i]
+    pos = _put_uint(out, n, cycle)
+    a = ends[7 + mode]
+    for i in range(ends[8 + mode] - a):
+        out[pos + i] = tpl[a + i]
+    pos += ends[8 + mode] - a
+    scratch[0] = value
+    for i in range(8):
+        out[pos + i] = scratch_bytes[7 - i]
+    return pos + 8
+
+
 @numba.njit(cache=True, nogil=True)
 def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state, mode, voltage,
              out, scratch, scratch_bytes):
@@ -166,64 +234,30 @@ def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state,
     c, pos = _uint(buf, pos)
     if pos < 0 or c != cycle:
         return HOT_SLOW
-    pos = _run_end(buf, pos, tpl, ends, 1)
-    if pos < 0 or pos + 8 > len(buf):
+    pos = _float_at(buf, pos, tpl, ends, 1)
+    if pos < 0:
         return HOT_SLOW
     t = _f64(buf, pos, scratch, scratch_bytes)
-    pos = _run_end(buf, pos + 8, tpl, ends, 2)
-    if pos < 0 or pos + 8 > len(buf):
+    pos = _float_at(buf, pos + 8, tpl, ends, 2)
+    if pos < 0:
         return HOT_SLOW
     q = _f64(buf, pos, scratch, scratch_bytes)
-    pos = _run_end(buf, pos + 8, tpl, ends, 3)
-    if pos < 0 or pos + 8 > len(buf):
+    pos = _float_at(buf, pos + 8, tpl, ends, 3)
+    if pos < 0:
         return HOT_SLOW
     qdot = _f64(buf, pos, scratch, scratch_bytes)
-    pos = _run_end(buf, pos + 8, tpl, ends, 4)
-    if pos < 0 or pos >= len(buf):
+    at, pos = _current_field(buf, pos + 8, tpl, ends, voltage)
+    if pos < 0:
         return HOT_SLOW
-    current = 0.0  # not read in torque and current mode
-    if buf[pos] == 0xC0:  # nil: no current sensor
-        if voltage:
-            return HOT_SLOW
-        pos += 1
-    elif buf[pos] == 0xCB and pos + 9 <= len(buf):
-        current = _f64(buf, pos + 1, scratch, scratch_bytes)
-        if not current - current == 0.0:
-            return HOT_SLOW
-        pos += 9
-    else:
-        return HOT_SLOW
-    pos = _run_end(buf, pos, tpl, ends, 5)
-    if pos < 0 or pos >= len(buf) or buf[pos] != 0:  # a fault: the full path
-        return HOT_SLOW
-    pos = _run_end(buf, pos + 1, tpl, ends, 6)
-    if pos < 0 or pos >= len(buf):
-        return HOT_SLOW
-    if buf[pos] == 0xC0:  # applied cycle not reported
-        pos += 1
-    else:
-        applied, pos = _uint(buf, pos)
-        if pos < 0 or applied != cycle - 1:  # held: the full path
-            return HOT_SLOW
-    if pos != len(buf):
+    current = _f64(buf, at, scratch, scratch_bytes) if at else 0.0  # 0: not read (nil)
+    if not (current - current == 0.0 and _healthy_tail(buf, pos, tpl, ends, cycle)):
         return HOT_SLOW
     if not (t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0):
         return HOT_SLOW
     value = apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, True)
     if not value - value == 0.0:
         return HOT_NONFINITE
-    n = ends[7] - ends[6]  # the command: head, cycle, the mode's run, float64
-    for i in range(n):
-        out[i] = tpl[ends[6] + i]
-    pos = _put_uint(out, n, cycle)
-    a = ends[7 + mode]
-    for i in range(ends[8 + mode] - a):
-        out[pos + i] = tpl[a + i]
-    pos += ends[8 + mode] - a
-    scratch[0] = value
-    for i in range(8):
-        out[pos + i] = scratch_bytes[7 - i]
-    return pos + 8
+    return _write_command(out, tpl, ends, cycle, mode, value, scratch, scratch_bytes)
 
 
 _TPL_ENDS: tuple[np.ndarray, np.ndarray] | None = None
