@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from apac.verdict import AcceptanceConfig
-from bus.can.protocols import DriveLink, check_link
+from bus.can.drive_link import DriveLink, check_link
 from bus.can.settings import CanSettings
 from bus.errors import BusConfigError
 from bus.zenoh.session import ZenohSettings

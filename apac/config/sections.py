@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 from apac.telemetry import WRITERS
 from apac.verdict import AcceptanceConfig
-from bus.can.protocols import DriveLink
+from bus.can.drive_link import DriveLink
 from bus.can.settings import CanSettings
 from bus.zenoh.session import ZenohSettings
 from contract.settings import check_ranges, setting
