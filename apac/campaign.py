@@ -196,7 +196,7 @@ def pll_substeps(cfg: RunConfig) -> int:
 
 def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """One grid point, in process: its row of ``runs.csv`` (the function Dask workers run)."""
-    from .run.inproc import run_inproc
+    from .runtime.inproc import run_inproc
 
     cfg = load_config(spec["config_path"], duration_s=spec["duration_s"],
                       drive_kind=spec["drive"], drive_profile=spec["profile"])

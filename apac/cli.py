@@ -27,10 +27,10 @@ from plant_sim.drive import PROFILES
 
 from .config import RunConfig, load_config
 from .live import DEFAULT_LIVE_PORT
-from .run.options import Options
+from .runtime.options import Options
 
 if TYPE_CHECKING:
-    from .run.common import RunOutcome
+    from .runtime.common import RunOutcome
     from .telemetry import RunRecorder
 
 DESCRIPTION = """\
@@ -376,7 +376,7 @@ def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
 def cmd_run(opts: Options) -> int:
     cfg = _load(opts)
     if opts.external is not None:
-        from .run.supervisor import check_external
+        from .runtime.supervisor import check_external
 
         opts = check_external(cfg, opts)
     out = opts.out or default_out(cfg.robot, opts, opts.controller, opts.transport)
@@ -384,7 +384,7 @@ def cmd_run(opts: Options) -> int:
         if opts.clock != "lockstep":
             raise UsageError("--clock realtime: the in-process run has no wall clock; use "
                              "--transport zenoh or can")
-        from .run.inproc import run_inproc
+        from .runtime.inproc import run_inproc
 
         schedule = _param_schedule(cfg, opts)
         outcome = run_inproc(cfg, opts.controller, out, progress=opts.progress, warn=_warn,
@@ -392,7 +392,7 @@ def cmd_run(opts: Options) -> int:
     else:
         if opts.live_port is not None or opts.params_from is not None:
             _check_distributed_live(cfg, opts)
-        from .run.supervisor import run_distributed
+        from .runtime.supervisor import run_distributed
 
         outcome = run_distributed(cfg, opts, out, warn=_warn)
     if opts.plots:
@@ -457,7 +457,7 @@ def _print_summary(m: dict, out: Path) -> None:
 
 def cmd_compare(opts: Options) -> int:
     from .plots import plot_comparison
-    from .run.inproc import run_inproc
+    from .runtime.inproc import run_inproc
 
     cfg = _load(opts)
     out = opts.out or default_out(cfg.robot, opts, "compare")
@@ -483,14 +483,14 @@ def cmd_compare(opts: Options) -> int:
 
 
 def cmd_plant(opts: Options) -> int:
-    from .run.plant_process import plant_main
+    from .runtime.plant_process import plant_main
 
     cfg = _load(opts)
     out = opts.out or default_out(cfg.robot, opts, "plant", opts.transport)
     rc = plant_main(cfg, opts.replace(out=out))
     if (opts.plots or opts.summary) and (out / "metrics.json").exists() \
             and (out / "telemetry.mcap").exists():
-        from .run.common import RunOutcome
+        from .runtime.common import RunOutcome
         from .telemetry import RunRecorder
 
         metrics = json.loads((out / "metrics.json").read_text())
@@ -505,7 +505,7 @@ def cmd_plant(opts: Options) -> int:
 
 
 def cmd_agent(opts: Options) -> int:
-    from .run.agent_process import agent_main
+    from .runtime.agent_process import agent_main
 
     return agent_main(_load(opts), opts)
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from apac.cli import default_out, main, make_parser, options
-from apac.run.options import Options
+from apac.runtime.options import Options
 
 
 def _subparsers(ap: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:

@@ -350,7 +350,7 @@ def main(argv=None) -> int:
 
     from .build import build_model
     from .config import load_config
-    from .run.inproc import run_inproc
+    from .runtime.inproc import run_inproc
 
     ap = argparse.ArgumentParser(prog="python -m apac.stick_figure",
                                  description="Fig. 10-11 style plots and a stick figure")

@@ -13,7 +13,7 @@ import pytest
 from mcap.reader import make_reader
 
 from apac.config import load_config
-from apac.run.inproc import run_inproc
+from apac.runtime.inproc import run_inproc
 from apac.telemetry import read_mcap_cycles
 from tests.conftest import CONFIGS
 

@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from apac.run.inproc import _cycle_function  # noqa: E402
+from apac.runtime.inproc import _cycle_function  # noqa: E402
 from apac.telemetry import RunRecorder  # noqa: E402
 
 CYCLES = 16000

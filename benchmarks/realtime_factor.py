@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 
 from apac.cli import main as apac_main  # noqa: E402
 from apac.config import load_config  # noqa: E402
-from apac.run.inproc import run_inproc  # noqa: E402
+from apac.runtime.inproc import run_inproc  # noqa: E402
 
 RUNS = [("two_link.toml", "torque", 10.0), ("two_link.toml", "current", 10.0),
         ("two_link.toml", "voltage", 10.0), ("biped6.toml", None, 5.0)]

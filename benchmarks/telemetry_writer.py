@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from apac.config import load_config  # noqa: E402
-from apac.run.inproc import run_inproc  # noqa: E402
+from apac.runtime.inproc import run_inproc  # noqa: E402
 
 RUNS = [("two_link.toml", "torque"), ("two_link.toml", "current"),
         ("two_link.toml", "voltage"), ("biped6.toml", None)]

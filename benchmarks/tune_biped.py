@@ -47,7 +47,7 @@ sys.path.insert(0, str(ROOT))
 
 from apac.build import build_model, sampled_data_warnings  # noqa: E402
 from apac.config import load_config  # noqa: E402
-from apac.run.inproc import run_inproc  # noqa: E402
+from apac.runtime.inproc import run_inproc  # noqa: E402
 
 TUNED_DRIVES = ("torque", "voltage")
 DEFAULT_GAINS = ("rho", "Q_Delta", "Q_D=Q_C", "K", "Lambda", "Q_u")

@@ -16,7 +16,7 @@ Usage::
     python benchmarks/zenoh_fanout.py --n 2 --spread --rate 1000 --cycles 10000   # real time
 
 ``--spread`` pins the plant to the first CPU and echo k to CPU (k+1) mod ncpu (the layout
-of ``transport.pin_cpus``: ``apac.run.supervisor.cpu_split``); ``--work-us``
+of ``transport.pin_cpus``: ``apac.runtime.supervisor.cpu_split``); ``--work-us``
 makes each echo spin that long before answering (a stand-in for the control law);
 ``--plant-us`` makes the plant spin that long between the last echo of a cycle and the next
 cycle's first put, where the plant integrates (outside the measured cycle, as in
@@ -45,8 +45,8 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from apac.run.common import cpu_wake_latency  # noqa: E402
-from apac.run.supervisor import cpu_split  # noqa: E402
+from apac.runtime.common import cpu_wake_latency  # noqa: E402
+from apac.runtime.supervisor import cpu_split  # noqa: E402
 from benchmarks.zenoh_pingpong import _percentile  # noqa: E402
 from bus.zenoh.session import (  # noqa: E402
     endpoint,
@@ -136,7 +136,7 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         Measured cycles, and cycles done first and discarded.
     spread : bool
         Pin this process to the first CPU and echo k to CPU ``(k + 1) mod ncpu``, the layout
-        of ``transport.pin_cpus`` (``apac.run.supervisor.cpu_split``; the pinning is applied
+        of ``transport.pin_cpus`` (``apac.runtime.supervisor.cpu_split``; the pinning is applied
         to the calling process for the duration of the call, then restored).
     low_latency : bool
         Zenoh's ``transport/unicast/lowlatency`` on every session.
@@ -159,7 +159,7 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         does (``contract.messages.expected_command_value``).
     cpu_dma_latency_us : int, optional
         Hold this CPU wake-up latency bound during the measurement
-        (``apac.run.common.cpu_wake_latency``); ``held_cpu_dma_latency`` in the result says
+        (``apac.runtime.common.cpu_wake_latency``); ``held_cpu_dma_latency`` in the result says
         whether it was held.
 
     Returns

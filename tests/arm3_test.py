@@ -18,7 +18,7 @@ import pytest
 from apac.build import build_model, sampled_data_warnings
 from apac.cli import main
 from apac.config import load_config
-from apac.run.inproc import run_inproc
+from apac.runtime.inproc import run_inproc
 from apac.stick_figure import ChainGeometry, plot_biped_figures, plot_stick_figure
 from apac.telemetry import read_mcap_cycles
 

@@ -19,7 +19,7 @@ import pytest
 
 from apac.build import build_model, sampled_data_warnings
 from apac.config import load_config
-from apac.run.inproc import run_inproc
+from apac.runtime.inproc import run_inproc
 from apac.stick_figure import plot_biped_figures
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

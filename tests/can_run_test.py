@@ -3,7 +3,7 @@
 
 Tolerance: the frames carry float32 (q, q', i, commands), so a CAN run equals the in-process
 run only within float32 quantisation; the rms and max errors must be within
-``RMS_TOLERANCE`` (1 %) of ``apac.run.inproc.run_inproc``'s. Measured (relative deviation,
+``RMS_TOLERANCE`` (1 %) of ``apac.runtime.inproc.run_inproc``'s. Measured (relative deviation,
 0.25 s here and 4 s by command, see the report): about 1e-6 and below.
 
 Every process has a deadline and is killed by its PID at the end (``tests/conftest.py``).
@@ -25,7 +25,7 @@ import can
 import pytest
 
 from apac.config import load_config
-from apac.run.inproc import run_inproc
+from apac.runtime.inproc import run_inproc
 from apac.telemetry import read_mcap_cycles
 from bus.can import codec as cc
 from bus.can.zenoh_can import ENV_ENDPOINT

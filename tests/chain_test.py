@@ -9,7 +9,7 @@ import pytest
 
 from apac.chain import chain_urdf, write_chain
 from apac.config import load_config
-from apac.run.inproc import run_inproc
+from apac.runtime.inproc import run_inproc
 
 from .conftest import alive
 

@@ -20,7 +20,7 @@ import pytest
 pytest.importorskip("foxglove")
 
 from apac.config import load_config  # noqa: E402
-from apac.run.inproc import run_inproc  # noqa: E402
+from apac.runtime.inproc import run_inproc  # noqa: E402
 from apac.telemetry import PARAMS_TOPIC, read_mcap_cycles  # noqa: E402
 from bus.zenoh.session import free_tcp_port  # noqa: E402
 

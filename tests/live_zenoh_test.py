@@ -24,7 +24,7 @@ import pytest
 import zenoh
 
 from apac.config import load_config
-from apac.run.inproc import run_inproc
+from apac.runtime.inproc import run_inproc
 from apac.telemetry import PARAMS_TOPIC, read_mcap_cycles
 from bus.zenoh.ports import ZenohAgentPort, ZenohPlantPort
 from bus.zenoh.secure import TOKENS_ENV, write_direct_configs

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from apac.config import load_config
-from apac.run.inproc import run_inproc
+from apac.runtime.inproc import run_inproc
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "two_link.toml"
 

@@ -21,7 +21,7 @@ import pytest
 
 from apac.build import build_plant
 from apac.config import load_config
-from apac.run.options import Options
+from apac.runtime.options import Options
 from bus.can.settings import CanSettings
 from bus.can.vendor_ports import VendorAgentPort, VendorPlantPort
 from contract.messages import CommandMsg

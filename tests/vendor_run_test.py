@@ -15,7 +15,7 @@ import pytest
 
 from apac.cli import main
 from apac.config import load_config
-from apac.run.inproc import run_inproc
+from apac.runtime.inproc import run_inproc
 
 from .conftest import CONFIGS
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from apac.config import load_config
-from apac.run.inproc import run_inproc
+from apac.runtime.inproc import run_inproc
 from apac.telemetry import read_mcap_cycles
 
 from .conftest import CONFIGS, config_variant

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from apac.config import load_config
-from apac.run.inproc import run_inproc
+from apac.runtime.inproc import run_inproc
 from apac.telemetry import read_mcap_cycles
 
 from .conftest import CONFIGS, alive, config_variant, realtime_100hz_config, wait_for

@@ -2,7 +2,7 @@
 
 import sys
 
-from apac.run.common import cpu_wake_latency
+from apac.runtime.common import cpu_wake_latency
 
 
 def test_wake_latency_bound_is_written_and_held(tmp_path):

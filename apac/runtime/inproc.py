@@ -204,5 +204,5 @@ def _cycle_function(n: int, plant: Any, record: Callable, modes: list[str],
     for k in js:
         scope.update({f"m{k}": modes[k], f"s{k}": steps[k], f"d{k}": drives[k],
                       f"a{k}": agents[k], f"accept{k}": drives[k].accept})
-    exec(compile("\n".join(lines), f"<apac.run.inproc cycle of {n} joints>", "exec"), scope)
+    exec(compile("\n".join(lines), f"<apac.runtime.inproc cycle of {n} joints>", "exec"), scope)
     return scope["cycle"]

@@ -2,7 +2,7 @@
 
 import os
 
-from apac.run.supervisor import cpu_split
+from apac.runtime.supervisor import cpu_split
 
 
 def test_the_agent_of_the_last_state_shares_the_plants_cpu(monkeypatch):
