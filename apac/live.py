@@ -389,10 +389,10 @@ class PlantLive:
         self.recorder.flush(max_cycles)
 
     def record(self, q: Any, qdot: Any, current: Any, command: Any, fault: Any,
-               autoflush: bool = True) -> None:
+               autoflush: bool = True, desired: Any = None) -> None:
         """Record cycle c (= the recorder's count), then the live work of that cycle."""
         c = self.recorder.count
-        self.recorder.record(q, qdot, current, command, fault, autoflush)
+        self.recorder.record(q, qdot, current, command, fault, autoflush, desired)
         live = self.live
         if live is None:
             return

@@ -17,8 +17,8 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-from contract.messages import CommandMsg, StateMsg
-from contract.ports import CommandHandler, PlantPort
+from contract.messages import ParamMsg, StateMsg
+from contract.ports import CommandHandler, PlantEvent, PlantPort, PlantPortBase
 
 
 class _DelayLine:
@@ -56,8 +56,12 @@ class _DelayLine:
             self._cv.notify()
 
 
-class FaultInjectingPlantPort:
+class FaultInjectingPlantPort(PlantPortBase):
     """A plant port that loses and delays messages (see module doc).
+
+    It forwards every part of the plant port protocol to the real port explicitly (the
+    states through the losses, the commands through the losses and the delay line), and
+    declares the real port's capabilities as its own.
 
     Parameters
     ----------
@@ -82,15 +86,10 @@ class FaultInjectingPlantPort:
         self._command_rng = random.Random(seed + 1)
         self.injected: Counter = Counter()
         self._delay = _DelayLine() if (delay_s > 0 or jitter_s > 0) else None
-        send = getattr(port, "publish_state_payload", None)
-        if send is not None:
-            # the real port's send of a state's bytes, where it has one, but through the
-            # losses (never left to __getattr__, which would bypass them)
-            self._send_payload: Callable[[int, bytes], Any] = send
-            self.publish_state_payload = self._publish_state_payload
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._port, name)
+        self.forwards_params = port.forwards_params
+        self.drives_loop = port.drives_loop
+        self.dropped = port.dropped  # the real port's own counts
+        self.endpoint = port.endpoint
 
     def _state_lost(self) -> bool:
         """Draw the loss of one state (counted when lost)."""
@@ -103,16 +102,16 @@ class FaultInjectingPlantPort:
         if not self._state_lost():
             self._port.publish_state(k, msg)
 
-    def _publish_state_payload(self, k: int, payload: bytes) -> None:
+    def publish_state_payload(self, k: int, payload: bytes) -> None:
         if not self._state_lost():
-            self._send_payload(k, payload)
+            self._port.publish_state_payload(k, payload)
 
     def on_command(self, handler: CommandHandler | None) -> None:
         if handler is None:
             self._port.on_command(None)
             return
 
-        def lossy(k: int, payload: bytes | CommandMsg) -> None:
+        def lossy(k: int, payload: bytes) -> None:
             rng = self._command_rng
             if self.drop_command and rng.random() < self.drop_command:
                 self.injected["commands_dropped"] += 1
@@ -126,9 +125,20 @@ class FaultInjectingPlantPort:
 
         self._port.on_command(lossy)
 
+    def send_control(self, kind: str, reason: str = "") -> None:
+        self._port.send_control(kind, reason)
+
+    def send_param(self, k: int, msg: ParamMsg) -> None:
+        self._port.send_param(k, msg)
+
+    def recv(self, timeout: float) -> PlantEvent | None:
+        return self._port.recv(timeout)
+
+    def pump(self, until: Callable[[], bool]) -> None:
+        self._port.pump(until)
+
     def metrics_extra(self) -> dict[str, Any]:
-        extra: dict[str, Any] = getattr(self._port, "metrics_extra", lambda: {})()
-        return {**extra, "injected": dict(self.injected),
+        return {**self._port.metrics_extra(), "injected": dict(self.injected),
                 "injection": {"drop_state": self.drop_state, "drop_command": self.drop_command,
                               "delay_s": self.delay_s, "jitter_s": self.jitter_s}}
 

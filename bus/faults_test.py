@@ -1,13 +1,17 @@
 """Loss and delay injection of the bus layer, on a stand-in port (no I/O)."""
 
 import time
+from collections import Counter
 
 from bus.faults import FaultInjectingPlantPort
+from contract.ports import PlantPortBase
 
 
-class _Port:
+class _Port(PlantPortBase):
+    endpoint = "stand-in"
+
     def __init__(self):
-        self.states, self.handler = [], None
+        self.states, self.handler, self.dropped = [], None, Counter()
 
     def publish_state(self, k, msg):
         self.states.append((k, msg))
@@ -57,9 +61,9 @@ def test_commands_are_delayed_by_delay_plus_jitter_in_order_of_due_time():
 
 
 def test_states_sent_as_bytes_are_dropped_too():
-    """The plant sends a state's bytes when its port can (``publish_state_payload``): the
-    wrapper must offer that path only when the real port has it, and apply its losses to it
-    (never hand it through to the real port by ``__getattr__``)."""
+    """The plant sends a state's bytes (``publish_state_payload``): the wrapper applies its
+    losses to them and hands the rest to the real port's own ``publish_state_payload``; a
+    port that sends messages gets them decoded (``PlantPortBase``)."""
     from contract.messages import StateMsg, state_payload
 
     class _BytesPort(_Port):
@@ -70,8 +74,6 @@ def test_states_sent_as_bytes_are_dropped_too():
         def publish_state_payload(self, k, payload):
             self.payloads.append((k, payload))
 
-    assert not hasattr(FaultInjectingPlantPort(_Port(), drop_state=0.5),
-                       "publish_state_payload")
     inner = _BytesPort()
     port = FaultInjectingPlantPort(inner, drop_state=0.5, seed=3)
     for c in range(400):
@@ -82,3 +84,16 @@ def test_states_sent_as_bytes_are_dropped_too():
     k, payload = inner.payloads[0]
     msg = StateMsg.decode(payload)
     assert k == 1 and msg.q == 0.1 and msg.current is None
+    messages = _Port()
+    FaultInjectingPlantPort(messages).publish_state_payload(
+        0, state_payload(3, 0.0, 0.5, 0.0, None, 0, None))
+    assert messages.states == [(0, StateMsg(3, 0.0, 0.5, 0.0, None, 0, None))]
+
+
+def test_the_wrapper_declares_the_real_ports_capabilities():
+    class _Forwarding(_Port):
+        forwards_params = True
+
+    assert FaultInjectingPlantPort(_Forwarding()).forwards_params
+    assert not FaultInjectingPlantPort(_Port()).forwards_params
+    assert FaultInjectingPlantPort(_Port()).endpoint == "stand-in"

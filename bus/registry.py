@@ -101,6 +101,9 @@ class Transport:
         Open the ports (distributed transports).
     environment : callable or None
         Checks made before any process starts, and environment variables every child gets.
+    local : callable or None
+        The plant's port and every agent's in this one process (``bus.inproc.InprocBus``:
+        the in-process transport), from the settings and the drives' capabilities.
     help : str
         One line for ``--help``.
     """
@@ -110,6 +113,7 @@ class Transport:
     plant_port: PlantFactory | None = None
     agent_port: AgentFactory | None = None
     environment: Callable[[PortSettings, Callable[[str], Any]], dict[str, str]] | None = None
+    local: Callable[[PortSettings, Sequence[DriveCapabilities]], Any] | None = None
     help: str = ""
 
 
@@ -190,7 +194,14 @@ def register(t: Transport) -> Transport:
     return t
 
 
-register(Transport("inproc", False, help="one process, direct calls (the reference)"))
+def _inproc(s: PortSettings, caps: Sequence[DriveCapabilities]) -> Any:
+    from .inproc import InprocBus
+
+    return InprocBus(s.joints, caps)
+
+
+register(Transport("inproc", False, local=_inproc,
+                   help="one process, direct calls (the reference)"))
 register(Transport("zenoh", True, _zenoh_plant, _zenoh_agent,
                    help="one process per agent, Zenoh peers on loopback (msgpack)"))
 register(Transport("can", True, _can_plant, _can_agent, _can_environment,

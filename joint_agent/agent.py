@@ -18,10 +18,8 @@ from typing import TYPE_CHECKING, Any
 
 from contract.errors import RunError
 from contract.messages import (
-    CommandMsg,
     ControlMsg,
     MessageError,
-    StateMsg,
     command_payload,
     decode_state_fields,
 )
@@ -84,11 +82,18 @@ class AgentStats:
 
 
 class StateHandler:
-    """Joint k's per-cycle work, run on the bus thread for every state sample: decode, check,
-    step the law, send the command (no thread hand-off on the hot path)."""
+    """Joint k's per-cycle work, run on the bus thread for every state payload: decode,
+    check, step the law, send the command (no thread hand-off on the hot path).
+
+    The usual cycle goes through the core's compiled step where it has one
+    (``JointAgentCore.compiled_step``, ``joint_agent.hot``): the state's bytes in, the
+    command's bytes out, in one call; anything else takes the full path, which says what is
+    wrong. ``hot=False`` takes the full path always (the two are the same to the bit);
+    ``timed=False`` keeps no work times (``AgentStats.work_ns``: the in-process run)."""
 
     def __init__(self, core: JointAgentCore, port: AgentPort, mode: str, stats: AgentStats,
-                 on_cycle: Callable[[int], Any] | None = None, hot: bool = True) -> None:
+                 on_cycle: Callable[[int], Any] | None = None, hot: bool = True,
+                 timed: bool = True) -> None:
         self.core = core
         self.port = port
         self.mode = mode
@@ -100,17 +105,10 @@ class StateHandler:
         self.previous_cycle = -1
         self.previous_time = self.last_time
         self.error: BaseException | None = None
-        # the port's send of a payload as it is, where it has one (contract.ports): no
-        # message object; and then the usual cycle in one compiled call (joint_agent.hot),
-        # where the law is APAC's
-        self._send_payload: Callable[[bytes], Any] | None = getattr(
-            port, "send_command_payload", None)
-        self._hot: Any = None
-        if hot and self._send_payload is not None and getattr(core, "takes_hot_cycle", False) \
-                and hasattr(core.controller, "_params"):
-            from .hot import HotCycle
-
-            self._hot = HotCycle(core)
+        self._send = port.send_command_payload
+        self._samples = WORK_SAMPLES if timed else 0  # work times kept at most
+        self._hot: Any = core.compiled_step() if hot else None
+        if self._hot is not None:
             self._hot.prepare(0)
 
     def _prepare(self, hot: Any, cycle: int) -> None:
@@ -151,80 +149,92 @@ class StateHandler:
         stats.last_cycle = c
         self.last_time = now
 
-    def __call__(self, payload: bytes | StateMsg) -> None:
-        """Handle one state: msgpack bytes (Zenoh) or a ``StateMsg`` (CAN ports assemble it
-        from the cycle's frames)."""
+    def __call__(self, payload: bytes) -> None:
+        """Handle one state payload (the msgpack bytes every port delivers)."""
         t0 = _clock_ns()
-        stats = self.stats
         with self.lock:
             now = time.monotonic()
             hot = self._hot
-            core = self.core
-            if hot is not None and type(payload) is bytes and hot.cycle > stats.last_cycle \
-                    and core._rejoin_request is None and core.rejoin is None:
+            if hot is not None and hot.cycle > self.stats.last_cycle \
+                    and not self.core.rejoin_pending:
                 n = hot.step(payload)  # the usual cycle in one compiled call (hot.py)
                 if n > 0 or n == HOT_NONFINITE:
-                    c = hot.cycle
-                    core.reference_position = hot.q_d
-                    self._accepted(c, now)
-                    if n == HOT_NONFINITE:  # a diverged law never reaches the bus
-                        stats.dropped["nonfinite_command"] += 1
-                        return
-                    t1 = _clock_ns()
-                    self._send_payload(hot.out[:n].tobytes())  # type: ignore[misc]
-                    stats.commands += 1
-                    work = stats.work_ns
-                    t2 = _clock_ns()
-                    self._prepare(hot, c + 1)  # the next cycle's reference and basis
-                    if len(work) < WORK_SAMPLES:
-                        work.append(t2 - t0)
-                        stats.compute_ns.append(t1 - t0)
-                        stats.after_ns.append(_clock_ns() - t2)
-                    if self.on_cycle is not None:
-                        self.on_cycle(c)
+                    self._hot_done(hot, n, t0, now)
                     return
-            try:
-                if type(payload) is bytes:  # no message object on the hot path
-                    c, _, q, qdot, current, fault, applied = decode_state_fields(payload)
-                else:
-                    st = payload if isinstance(payload, StateMsg) else StateMsg.decode(payload)
-                    c, q, qdot, current = st.cycle, st.q, st.qdot, st.current
-                    fault, applied = st.fault, st.applied_cycle
-            except MessageError:
-                stats.dropped["malformed"] += 1
-                return
-            last = stats.last_cycle
-            if c <= last:
-                stats.dropped["stale"] += 1
-                return
-            # (max_step >= 2: the one next cycle, the usual case, needs no clock arithmetic)
-            if last >= 0 and c > last + 2 and c > last + self.max_step(now):
-                stats.dropped["cycle_jump"] += 1  # never applied: it would freeze lockstep
-                return
-            try:
-                value = self.core.step(c, q, qdot, current, fault, applied)
-            except Exception as exc:  # noqa: BLE001 - reported by the main thread
-                self.error = exc
-                return
-            self._accepted(c, now)
-            if not math.isfinite(value):  # a diverged law never reaches the bus
-                stats.dropped["nonfinite_command"] += 1
-                return
-            t1 = _clock_ns()
-            send = self._send_payload
-            if send is not None:
-                send(command_payload(c, self.mode, value))
-            else:
-                self.port.send_command(CommandMsg(c, self.mode, value))
-            stats.commands += 1
-            work = stats.work_ns
-            if len(work) < WORK_SAMPLES:
-                work.append(_clock_ns() - t0)
-                stats.compute_ns.append(t1 - t0)
-            if hot is not None:
-                self._prepare(hot, c + 1)
-            if self.on_cycle is not None:
-                self.on_cycle(c)
+            self._full(payload, t0, now)
+
+    def _hot_done(self, hot: Any, n: int, t0: int, now: float) -> None:
+        """The compiled cycle stepped the law: book it (as :meth:`_accepted`) and send its
+        command (``n`` bytes in ``hot.out``), or count a non-finite one."""
+        stats = self.stats
+        c = hot.cycle
+        self.core.reference_position = hot.q_d
+        self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
+        stats.last_cycle = c
+        self.last_time = now
+        if n == HOT_NONFINITE:  # a diverged law never reaches the bus
+            stats.dropped["nonfinite_command"] += 1
+            return
+        work = stats.work_ns
+        timed = len(work) < self._samples
+        t1 = _clock_ns() if timed else 0
+        self._send(hot.out_view[:n].tobytes())
+        stats.commands += 1
+        t2 = _clock_ns() if timed else 0
+        try:
+            hot.prepare(c + 1)  # the next cycle's reference and basis
+        except Exception as exc:  # noqa: BLE001 - the law's: reported by the main thread
+            self.error = exc
+        if timed:
+            work.append(t2 - t0)
+            stats.compute_ns.append(t1 - t0)
+            stats.after_ns.append(_clock_ns() - t2)
+        if self.on_cycle is not None:
+            self.on_cycle(c)
+
+    def _admissible(self, c: int, now: float) -> bool:
+        """A state of cycle ``c`` is newer than the last and not too far beyond it."""
+        stats = self.stats
+        last = stats.last_cycle
+        if c <= last:
+            stats.dropped["stale"] += 1
+            return False
+        # (max_step >= 2: the one next cycle, the usual case, needs no clock arithmetic)
+        if last >= 0 and c > last + 2 and c > last + self.max_step(now):
+            stats.dropped["cycle_jump"] += 1  # never applied: it would freeze lockstep
+            return False
+        return True
+
+    def _full(self, payload: bytes, t0: int, now: float) -> None:
+        """The full path: decode and check the state, step the core, send the command."""
+        stats = self.stats
+        try:
+            c, _, q, qdot, current, fault, applied = decode_state_fields(payload)
+        except MessageError:
+            stats.dropped["malformed"] += 1
+            return
+        if not self._admissible(c, now):
+            return
+        try:
+            value = self.core.step(c, q, qdot, current, fault, applied)
+        except Exception as exc:  # noqa: BLE001 - reported by the main thread
+            self.error = exc
+            return
+        self._accepted(c, now)
+        if not math.isfinite(value):  # a diverged law never reaches the bus
+            stats.dropped["nonfinite_command"] += 1
+            return
+        t1 = _clock_ns()
+        self._send(command_payload(c, self.mode, value))
+        stats.commands += 1
+        work = stats.work_ns
+        if len(work) < self._samples:
+            work.append(_clock_ns() - t0)
+            stats.compute_ns.append(t1 - t0)
+        if self._hot is not None:
+            self._prepare(self._hot, c + 1)
+        if self.on_cycle is not None:
+            self.on_cycle(c)
 
 
 def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,

@@ -7,6 +7,7 @@ from collections import Counter
 import pytest
 
 from contract.messages import StateMsg
+from contract.ports import AgentPortBase
 from joint_agent import agent as agent_module
 from joint_agent.agent import AgentStats, StateHandler
 
@@ -15,6 +16,10 @@ TC = 2.0**-10  # exact in binary: wall times add without rounding
 
 class _Core:
     control_period_s = TC
+    rejoin_pending = False
+
+    def compiled_step(self) -> None:  # its own step: the full path
+        return None
 
     def __init__(self) -> None:
         self.cycles: list[int] = []
@@ -24,7 +29,7 @@ class _Core:
         return 0.5
 
 
-class _Port:
+class _Port(AgentPortBase):
     def __init__(self) -> None:
         self.sent: list = []
 
@@ -39,8 +44,8 @@ def clock(monkeypatch):
     return now
 
 
-def _state(c: int) -> StateMsg:
-    return StateMsg(c, c * TC, 0.1, 0.0, 0.0, 0, c - 1 if c else None)
+def _state(c: int) -> bytes:
+    return StateMsg(c, c * TC, 0.1, 0.0, 0.0, 0, c - 1 if c else None).encode()
 
 
 def test_a_forged_far_future_state_is_dropped_and_the_run_goes_on(clock):

@@ -8,6 +8,7 @@ time is always ``cycle * control_period_s``, never a wall clock.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from contract.vocabulary import FAULT_STOPPED
 
@@ -79,10 +80,6 @@ class JointAgentCore:
         Control period ``Tc``.
     """
 
-    takes_hot_cycle = True
-    """The agent may step this core's usual cycle in one compiled call (``joint_agent.hot``:
-    the same reference, basis and law); a stand-in with its own ``step`` says False."""
-
     def __init__(self, name: str, controller, reference, control_period_s: float):
         self.name = name
         self.controller = controller
@@ -124,6 +121,19 @@ class JointAgentCore:
             self._rejoin_request = self.recover_s
             self.rejoin = None
 
+    @property
+    def rejoin_pending(self) -> bool:
+        """A rejoin is requested or under way: the cycle is not the usual one."""
+        return self._rejoin_request is not None or self.rejoin is not None
+
+    def compiled_step(self) -> Any:
+        """This core's usual cycle in one compiled call (``joint_agent.hot.HotCycle``: the
+        same reference, basis and law, state bytes in, command bytes out), or None where the
+        controller has no compiled law. A stand-in with its own ``step`` returns None."""
+        from .hot import HotCycle
+
+        return HotCycle.of(self)
+
     def request_rejoin(self, duration_s: float) -> None:
         """After a restart: at the first step with the drive armed, rejoin the trajectory
         from the measured state over ``duration_s`` (quintic), instead of a step in ``e``."""
@@ -150,28 +160,10 @@ class JointAgentCore:
         if fault and self.recover_s is not None:
             self._on_fault(fault)
         if self._rejoin_request is not None and not fault:
-            if self.recover_s is None:
-                self.rejoin = Rejoin(t, q - q_d, qdot - qdot_d, self._rejoin_request)
-            else:
-                self.rejoin = Rejoin.bounded(t, q - q_d, qdot - qdot_d, self._rejoin_request,
-                                             *self.recover_limits)
-            self._rejoin_request = None
-            if self.rearm_wanted:
-                self.rearm_wanted = False
-                self.recoveries += 1
-                self.last_rejoin_s = self.rejoin.T
-            self._engaged = False
+            self._start_rejoin(t, q - q_d, qdot - qdot_d)
         elif self.rejoin is not None and self.recover_s is not None and not self._engaged \
                 and applied_cycle is not None:
-            if applied_cycle == cycle - 1:
-                self._engaged = True  # the drive applies this agent's commands again
-            else:
-                # recovery: the drive has applied none of this agent's commands since the
-                # re-arm (a paused agent catching up sends late ones): the joint moved on its
-                # own, so the rejoin starts again from where it is now
-                self.rejoin = Rejoin.bounded(t, q - q_d, qdot - qdot_d, self.recover_s,
-                                             *self.recover_limits)
-                self.last_rejoin_s = self.rejoin.T
+            self._engage(t, q - q_d, qdot - qdot_d, applied_cycle == cycle - 1)
         if self.rejoin is not None:
             h = self.rejoin.sample(t)
             if h is None:
@@ -185,3 +177,31 @@ class JointAgentCore:
             held = True  # recovery: the adaptation is frozen along the rejoin
         return self.controller.command(t, q, qdot, q_d, qdot_d, qddot_d, current,
                                        adapt=not (fault or held))
+
+    def _start_rejoin(self, t: float, offset: float, offset_rate: float) -> None:
+        """The requested rejoin starts at ``t`` from the measured offset (the drive armed)."""
+        assert self._rejoin_request is not None
+        if self.recover_s is None:
+            self.rejoin = Rejoin(t, offset, offset_rate, self._rejoin_request)
+        else:
+            self.rejoin = Rejoin.bounded(t, offset, offset_rate, self._rejoin_request,
+                                         *self.recover_limits)
+        self._rejoin_request = None
+        if self.rearm_wanted:
+            self.rearm_wanted = False
+            self.recoveries += 1
+            self.last_rejoin_s = self.rejoin.T
+        self._engaged = False
+
+    def _engage(self, t: float, offset: float, offset_rate: float, applied: bool) -> None:
+        """Recovery, along a rejoin: the drive applies this agent's commands again
+        (``applied``), or it has applied none since the re-arm (a paused agent catching up
+        sends late ones): the joint moved on its own, so the rejoin starts again from where it
+        is now."""
+        if applied:
+            self._engaged = True
+            return
+        assert self.recover_s is not None
+        self.rejoin = Rejoin.bounded(t, offset, offset_rate, self.recover_s,
+                                     *self.recover_limits)
+        self.last_rejoin_s = self.rejoin.T

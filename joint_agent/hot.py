@@ -257,12 +257,22 @@ class HotCycle:
         self.mode_code = int(MODE_CODES[ctl.mode])
         self.voltage = ctl.mode == "voltage"
         self.out = np.zeros(64, dtype=np.uint8)
+        self.out_view = memoryview(self.out.data)  # the payload: out_view[:n].tobytes()
         self.scratch = np.zeros(1)
         self.scratch_bytes = self.scratch.view(np.uint8)
         self.cycle = -1  # the prepared cycle (none yet)
         self.q_d = self.qdot_d = self.qddot_d = 0.0
         self.phi: np.ndarray = np.zeros(1)
         self._call = _entry_point()
+
+    @classmethod
+    def of(cls, core: Any) -> HotCycle | None:
+        """``core``'s compiled usual cycle, or None where its controller has no compiled law
+        (PD) or the host is big-endian."""
+        try:
+            return cls(core)
+        except ValueError:
+            return None
 
     def prepare(self, cycle: int) -> None:
         """Compute the reference and the basis row of ``cycle`` (the next one, after a
@@ -275,8 +285,9 @@ class HotCycle:
 
     def step(self, payload: bytes) -> int:
         """The usual cycle for ``payload`` (module doc): the command's length in
-        :attr:`out`, or :data:`HOT_SLOW` / :data:`HOT_NONFINITE`. The caller checks that the core
-        has no rejoin pending or running (``joint_agent.agent.StateHandler``)."""
+        :attr:`out` (its bytes: ``out_view[:n].tobytes()``), or :data:`HOT_SLOW` /
+        :data:`HOT_NONFINITE`. The caller checks that the core has no rejoin pending or
+        running (``core.rejoin_pending``, ``joint_agent.agent.StateHandler``)."""
         ctl = self.controller
         return self._call(payload, self.tpl, self.ends, self.cycle, self.q_d, self.qdot_d,
                           self.qddot_d, ctl._W, self.phi, ctl._params, ctl._state,

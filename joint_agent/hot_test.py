@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from contract.messages import command_payload, state_payload
+from contract.ports import AgentPortBase
 from joint_agent import agent as agent_module
 from joint_agent.agent import AgentStats, StateHandler
 from joint_agent.core import JointAgentCore
@@ -168,20 +169,30 @@ def test_a_nonfinite_command_is_reported_not_written() -> None:
     assert hot.step(state_payload(0, 0.0, 0.1, 0.0, None, 0, None)) == NONFINITE
 
 
-def test_pd_and_ports_without_a_payload_send_take_the_full_path() -> None:
+def test_pd_and_live_gains_take_the_full_path() -> None:
     pd = JointAgentCore("j", PDJointController(PDGains(), "torque", TC),
                         CosineReference(0.5, 1.0), TC)
+    assert pd.compiled_step() is None
     assert StateHandler(pd, _Port(), "torque", AgentStats())._hot is None
-
-    class _MessagesOnly:
-        def send_command(self, msg):
-            pass
-
-    assert StateHandler(_core("torque"), _MessagesOnly(), "torque", AgentStats())._hot is None
     live = LiveGains(_core("torque"))  # its step applies gain changes first
     assert StateHandler(live, _Port(), "torque", AgentStats())._hot is None
     with pytest.raises(ValueError, match="compiled APAC law"):
         HotCycle(pd)
+
+
+def test_a_port_that_sends_messages_gets_the_compiled_cycles_command_decoded() -> None:
+    class _MessagesOnly(AgentPortBase):
+        def __init__(self) -> None:
+            self.sent: list = []
+
+        def send_command(self, msg):
+            self.sent.append(msg)
+
+    port = _MessagesOnly()
+    h = StateHandler(_core("torque"), port, "torque", AgentStats())
+    assert h._hot is not None
+    h(state_payload(0, 0.0, 0.1, 0.0, None, 0, None))
+    assert [(m.cycle, m.mode) for m in port.sent] == [(0, "torque")]
 
 
 def test_the_byte_runs_come_from_the_contract_encoders() -> None:

@@ -40,8 +40,6 @@ class LiveGains:
         state; the run then differs from its log, which this counter says).
     """
 
-    takes_hot_cycle = False  # its step applies the changes due first: the full path
-
     def __init__(self, core: JointAgentCore, log: Any = None) -> None:
         self.core = core
         self.name = core.name
@@ -54,6 +52,10 @@ class LiveGains:
 
     def __getattr__(self, name: str) -> Any:  # controller, mode, reference, ...
         return getattr(self.core, name)
+
+    def compiled_step(self) -> None:
+        """None: its step applies the changes due first (the agent takes the full path)."""
+        return None
 
     def push(self, msg: ParamMsg) -> None:
         """Queue ``msg`` (any thread: the port's param subscriber)."""

@@ -27,10 +27,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 from contract.errors import RunError
 from contract.messages import (
     ClearFaultMsg,
-    CommandMsg,
     MessageError,
     ReadyMsg,
-    StateMsg,
     command_head,
     decode_command_fields,
     expected_command_value,
@@ -52,7 +50,7 @@ class Recorder(Protocol):
     flush_cycles: int
 
     def record(self, q: Any, qdot: Any, current: Any, command: Any, fault: Any,
-               autoflush: bool = True) -> None: ...
+               autoflush: bool = True, desired: Any = None) -> None: ...
 
     def pending(self) -> int: ...
 
@@ -180,6 +178,7 @@ class CommandCollector:
         # the mode each agent negotiated at the start barrier: a command in another mode is
         # counted and dropped, and does not take the joint's slot of the cycle
         self._modes = list(modes) if modes is not None else None
+        self._mode_set = set(self._modes or ())
         self._lock = threading.Lock()
         self.cycle = -1
         self.got = [False] * n
@@ -195,7 +194,12 @@ class CommandCollector:
         for, their late commands are still applied)."""
         # the bytes of each joint's command for this cycle before its value, in the mode its
         # agent negotiated: the usual command is checked by one comparison (__call__)
-        heads = None if self._modes is None else [command_head(cycle, m) for m in self._modes]
+        modes = self._modes
+        if modes is None:
+            heads = None
+        else:
+            by_mode = {m: command_head(cycle, m) for m in self._mode_set}
+            heads = [by_mode[m] for m in modes]
         with self._lock:
             self.cycle = cycle
             self.got = [False] * self._n
@@ -209,30 +213,27 @@ class CommandCollector:
             self._heads = None
             return list(self.got)
 
-    def __call__(self, k: int, payload: bytes | CommandMsg) -> None:
-        """Handle joint k's command: msgpack bytes (Zenoh) or a decoded ``CommandMsg`` (CAN
-        ports decode and check frames themselves)."""
-        if type(payload) is bytes:
-            with self._lock:
-                heads = self._heads
-                value = None if heads is None else expected_command_value(payload, heads[k])
-                if value is not None:
-                    # the open cycle's command in the joint's own mode with a finite value:
-                    # what the full decoder and the checks below make of these bytes, found
-                    # by one comparison (contract.messages.command_head)
-                    c = self.cycle
-                    complete = self._take(k, self._modes[k], value)  # type: ignore[index]
+    def __call__(self, k: int, payload: bytes) -> None:
+        """Handle joint k's command payload (the msgpack bytes every port delivers)."""
+        with self._lock:
+            heads = self._heads
+            value = None if heads is None else expected_command_value(payload, heads[k])
             if value is not None:
-                if complete and self.on_complete is not None:
-                    self.on_complete(c)
-                return
+                # the open cycle's command in the joint's own mode with a finite value:
+                # what the full decoder and the checks of _decoded make of these bytes, found
+                # by one comparison (contract.messages.command_head)
+                c = self.cycle
+                complete = self._take(k, self._modes[k], value)  # type: ignore[index]
+        if value is None:
+            self._decoded(k, payload)
+        elif complete and self.on_complete is not None:
+            self.on_complete(c)
+
+    def _decoded(self, k: int, payload: bytes) -> None:
+        """Joint k's command that is not the usual one: decoded, checked, counted."""
         stats = self._stats
         try:
-            if type(payload) is bytes:  # no message object on the hot path
-                cycle, mode, value = decode_command_fields(payload)
-            else:
-                msg = payload if isinstance(payload, CommandMsg) else CommandMsg.decode(payload)
-                cycle, mode, value = msg.cycle, msg.mode, msg.value
+            cycle, mode, value = decode_command_fields(payload)
         except MessageError:
             with self._lock:
                 stats.dropped["malformed"] += 1
@@ -257,16 +258,18 @@ class CommandCollector:
 
     def _take(self, k: int, mode: str, value: float) -> bool:
         """Joint k's command for the open cycle, in its mode (with the lock held): apply it
-        to the drive unless it is a duplicate; True when it completes the cycle."""
-        stats = self._stats
+        to the drive (``PlantSimulator.apply_command``) unless it is a duplicate; True when
+        it completes the cycle."""
         if self.got[k]:
-            stats.dropped["duplicate"] += 1
+            self._stats.dropped["duplicate"] += 1
             return False
-        if self._plant.drives[k].fault:
-            self._plant.apply_command(k, mode, value)  # counted by the drive
-            stats.dropped["drive_faulted"] += 1
-        elif not self._plant.apply_command(k, mode, value):
-            stats.dropped["refused_by_drive"] += 1
+        plant = self._plant
+        drive = plant.drives[k]
+        if drive.fault:
+            drive.accept(mode, value, plant.t, plant.cycle)  # counted by the drive
+            self._stats.dropped["drive_faulted"] += 1
+        elif not drive.accept(mode, value, plant.t, plant.cycle):
+            self._stats.dropped["refused_by_drive"] += 1
         self.got[k] = True
         if self.present[k]:
             self.pending -= 1
@@ -281,8 +284,10 @@ class _Cycles:
     def __init__(self, plant: PlantSimulator, port: PlantPort, recorder: Recorder,
                  joints: Sequence[str], cycles: int, opts: LoopOptions, *,
                  stats: BusStats, on_fault: OnFault | None = None,
-                 modes: Sequence[str] | None = None) -> None:
+                 modes: Sequence[str] | None = None,
+                 desired: Callable[[], list[float]] | None = None) -> None:
         self.plant, self.port, self.recorder = plant, port, recorder
+        self.desired = desired  # each cycle's q_d per joint, where the loop knows it
         self.joints, self.cycles, self.opts = joints, cycles, opts
         self.on_fault, self.stats = on_fault, stats
         self.collector = CommandCollector(plant, stats, len(joints), modes)
@@ -295,95 +300,115 @@ class _Cycles:
         self.sample: tuple[list[float], list[float], list[float], list[int]] | None = None
         self.finished = False  # the run is over (all cycles, or stopped by policy)
         self._next_resend = (-1, 0.0)  # (cycle, wait [s]) of the next state sent again
-        # the open cycle's states, as StateMsg fields (re-sent to a lost agent)
-        self.states: list[tuple] = []
-        # the port's publish of a state's bytes, where it has one (contract.ports): every
-        # state is encoded first, then they go out back to back
-        self._publish_payload: Callable[[int, bytes], Any] | None = getattr(
-            port, "publish_state_payload", None)
+        self.payloads: list[bytes] = []  # the open cycle's states (re-sent to a lost agent)
+        self._exact = plant.measures_state  # the drives report the state itself
+        # a port that drives the loop delivers on the thread that writes the telemetry: the
+        # recorder flushes itself, in blocks, as it records
+        self._autoflush = port.drives_loop
+        self._abort_on_missing = opts.on_missing == "abort"
+        self._stop_on_fault = opts.fault_policy == "stop"
 
     def begin(self, c: int) -> None:
-        """Sample the plant and publish cycle c's states (after opening the collector)."""
+        """Sample the plant and publish cycle c's states (after opening the collector): every
+        state is encoded first, then they go out back to back."""
         plant = self.plant
         q = plant.q.tolist()
         qdot = plant.qdot.tolist()
         cur = plant.current.tolist()
-        Tc = plant.control_period_s
         if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):
-            bad = [j for k, j in enumerate(self.joints)
-                   if not all(math.isfinite(x[k]) for x in (q, qdot, cur))]
-            exc = PlantRunError(f"{', '.join(bad)}: the plant diverged (non-finite state) at "
-                                f"cycle {c} (t = {c * Tc:.4f} s)")
-            exc.outcome = "diverged"
-            raise exc
-        faults = [d.fault for d in plant.drives]
-        applied = [d.command_cycle for d in plant.drives]
+            raise self._diverged(c, q, qdot, cur)
+        drives = plant.drives
+        faults = [d.fault for d in drives]
         self.c = c
         self.sample = (q, qdot, cur, faults)
-        mq, mqdot, mcur = plant.measure()  # what the drives report (the state if ideal)
-        t = c * Tc
+        # what the drives report (the state itself if they are ideal)
+        mq, mqdot, mcur = (q, qdot, cur) if self._exact else plant.measure()
+        t = c * plant.control_period_s
         self.collector.open(c, self.present)
-        self.states = states = [(c, t, mq[k], mqdot[k], mcur[k], faults[k], applied[k])
-                                for k in range(len(q))]
-        send = self._publish_payload
-        if send is not None:  # no message object per state, all encoded before the first put
-            payloads = [state_payload(*fields) for fields in states]
-            self.t_sent = time.perf_counter()  # the states go out back to back from here
-            for k, payload in enumerate(payloads):
-                send(k, payload)
-        else:
-            self.t_sent = time.perf_counter()
-            publish = self.port.publish_state
-            for k, fields in enumerate(states):
-                publish(k, StateMsg(*fields))
+        self.payloads = payloads = [
+            state_payload(c, t, mq[k], mqdot[k], mcur[k], faults[k], d.command_cycle)
+            for k, d in enumerate(drives)]
+        send = self.port.publish_state_payload
+        self.t_sent = time.perf_counter()
+        for k, payload in enumerate(payloads):
+            send(k, payload)
+
+    def _diverged(self, c: int, q: list[float], qdot: list[float],
+                  cur: list[float]) -> PlantRunError:
+        bad = [j for k, j in enumerate(self.joints)
+               if not all(math.isfinite(x[k]) for x in (q, qdot, cur))]
+        exc = PlantRunError(f"{', '.join(bad)}: the plant diverged (non-finite state) at "
+                            f"cycle {c} (t = {c * self.plant.control_period_s:.4f} s)")
+        exc.outcome = "diverged"
+        return exc
 
     def finish(self, complete: bool, deadline_miss: bool) -> None:
         """Close cycle ``self.c`` and integrate it."""
-        stats, opts, plant, joints = self.stats, self.opts, self.plant, self.joints
         self.t_closed = now = time.perf_counter()
-        stats.latencies_s.append(now - self.t_sent)
+        self.stats.latencies_s.append(now - self.t_sent)
         got = self.collector.close()
-        n = len(got)
-        c = self.c
-        back = self.collector.back
-        for k in range(n):
-            if got[k] or back[k]:
-                self.last_heard[k] = now
-                if not self.present[k]:  # an absent agent's command (even late): it is back
-                    _readmit(self.plant, self.joints, self.present, self.stats, k, "command")
-                back[k] = False
+        self._book_answers(got, now)
         if not complete:
-            missing = [k for k in range(n) if self.present[k] and not got[k]]
-            if deadline_miss:
-                stats.deadline_misses += 1
-                stats.miss_cycles.append(c)
-            stats.dropped["missing"] += len(missing)
-            for k in missing:  # held command; an agent silent for long is absent
-                if now - self.last_heard[k] > opts.agent_timeout_s:
-                    self.present[k] = False
-                    stats.absences.append({"joint": joints[k], "cycle": c,
-                                           "t_s": c * plant.control_period_s})
-        _handle_events(self.port, plant, joints, self.present, self.last_heard, now, stats)
-        if opts.on_missing == "abort" and not all(self.present):
+            self._book_missing(got, now, deadline_miss)
+        _handle_events(self.port, self.plant, self.joints, self.present, self.last_heard, now,
+                       self.stats)
+        if self._abort_on_missing and not all(self.present):
             self.check_grace(now)
+        self._integrate()
+
+    def _book_answers(self, got: list[bool], now: float) -> None:
+        """Who was heard this cycle: an absent agent's command (even late) re-admits it."""
+        back, present, last_heard = self.collector.back, self.present, self.last_heard
+        for k in range(len(got)):
+            if got[k] or back[k]:
+                last_heard[k] = now
+                if not present[k]:
+                    _readmit(self.plant, self.joints, present, self.stats, k, "command")
+                back[k] = False
+
+    def _book_missing(self, got: list[bool], now: float, deadline_miss: bool) -> None:
+        """The present joints whose command is missing: held; silent for long, absent."""
+        stats, c = self.stats, self.c
+        missing = [k for k in range(len(got)) if self.present[k] and not got[k]]
+        if deadline_miss:
+            stats.deadline_misses += 1
+            stats.miss_cycles.append(c)
+        stats.dropped["missing"] += len(missing)
+        for k in missing:
+            if now - self.last_heard[k] > self.opts.agent_timeout_s:
+                self.present[k] = False
+                stats.absences.append({"joint": self.joints[k], "cycle": c,
+                                       "t_s": c * self.plant.control_period_s})
+
+    def _integrate(self) -> None:
+        """Record the closed cycle, integrate it, and apply the fault policy."""
+        plant = self.plant
         assert self.sample is not None  # set by begin()
         q, qdot, cur, faults = self.sample
-        drives = plant.drives
-        self.recorder.record(q, qdot, cur, [d.command_value for d in drives], faults,
-                             autoflush=False)
+        command = [d.command_value for d in plant.drives]
+        desired = self.desired
+        self.recorder.record(q, qdot, cur, command, faults, self._autoflush,
+                             None if desired is None else desired())
         latched = plant.advance()
-        for k in latched:
-            if self.on_fault is not None:
+        if latched:
+            self._latched(latched)
+        elif self.c + 1 >= self.cycles:
+            self.finished = True
+
+    def _latched(self, latched: list[int]) -> None:
+        plant = self.plant
+        if self.on_fault is not None:
+            for k in latched:
                 self.on_fault(k, plant)
-        if latched and opts.fault_policy == "stop":
+        if self._stop_on_fault:
             plant.stop_all()
-            stats.stopped_by_policy = {"joint": joints[latched[0]], "t_s": plant.t}
+            drives = plant.drives
+            self.stats.stopped_by_policy = {"joint": self.joints[latched[0]], "t_s": plant.t}
             self.recorder.record(*_sample(plant), [d.command_value for d in drives],
                                  [d.fault for d in drives], autoflush=False)
             self.finished = True
-        elif c + 1 >= self.cycles:
+        elif self.c + 1 >= self.cycles:
             self.finished = True
-
 
     def check_grace(self, now: float) -> None:
         """Realtime, policy abort: an agent absent for longer than ``rejoin_grace_s`` (after
@@ -415,7 +440,7 @@ class _Cycles:
                        time.perf_counter(), self.stats)
         for k, got in enumerate(self.collector.got):
             if not got:
-                self.port.publish_state(k, StateMsg(*self.states[k]))
+                self.port.publish_state_payload(k, self.payloads[k])
                 self.stats.resent_states += 1
 
     def missing_text(self) -> str:
@@ -426,7 +451,8 @@ class _Cycles:
 def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
                 joints: Sequence[str], modes: Sequence[str], cycles: int, opts: LoopOptions,
                 on_fault: OnFault | None = None, should_stop: Callable[[], bool] = lambda: False,
-                progress: Progress | None = None) -> BusStats:
+                progress: Progress | None = None,
+                desired: Callable[[], list[float]] | None = None) -> BusStats:
     """Run ``cycles`` control cycles of ``plant`` over ``port``.
 
     Lockstep is event driven: the bus thread that delivers the last command of cycle c
@@ -449,6 +475,9 @@ def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
         Polled by this thread (signals).
     progress : object with ``update(n)``, optional
         A progress bar, advanced by the cycles done (from this thread).
+    desired : callable() -> list of float, optional
+        Each cycle's ``q_d`` per joint, recorded with it (in process: the agents' own);
+        None: the recorder samples the references.
 
     Returns
     -------
@@ -456,7 +485,7 @@ def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
     """
     stats = BusStats()
     run = _Cycles(plant, port, recorder, joints, cycles, opts, stats=stats, on_fault=on_fault,
-                  modes=modes)
+                  modes=modes, desired=desired)
     collector = run.collector
     try:
         if cycles > 0:
@@ -526,10 +555,16 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
         run.begin(0)
     tolerate = opts.on_missing == "hold"
     feed = _ProgressFeed(progress, recorder)
+    # a port that drives the loop (in process) delivers on this thread: the cycles run in
+    # its pump until there is telemetry to write or the run is over
+    pump = port.pump if port.drives_loop else None
     try:
         c_seen = -1
         while True:
-            done_some.wait(min(opts.cycle_timeout_s, 0.1))
+            if pump is not None:
+                pump(done_some.is_set)
+            else:
+                done_some.wait(min(opts.cycle_timeout_s, 0.1))
             done_some.clear()
             progressed = run.c != c_seen  # a cycle was done since the last look
             c_seen = run.c
@@ -545,6 +580,9 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
                     stop_requested[0] = True
                     break
                 if progressed:
+                    continue
+                if pump is not None:  # nothing queued and the cycle open: what is missing
+                    advance(False)  # will not come (delivery is synchronous): held
                     continue
                 waited = time.perf_counter() - run.t_sent
                 if waited >= opts.agent_timeout_s:

@@ -23,6 +23,7 @@ from apac.build import build_plant
 from apac.config import load_config
 from apac.telemetry import RunRecorder
 from contract.messages import CommandMsg
+from contract.ports import PlantPortBase
 from plant_sim.server import BusStats, CommandCollector, LoopOptions, PlantRunError, serve_plant
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "two_link_1khz.toml"
@@ -33,8 +34,9 @@ def command_value(k: int, cycle: int) -> float:
     return 0.01 * cycle + 0.001 * k
 
 
-class LoopbackPort:
-    """A plant port whose agents are threads of this process.
+class LoopbackPort(PlantPortBase):
+    """A plant port whose agents are threads of this process (it sends states as messages:
+    ``PlantPortBase`` decodes the loop's payloads for it).
 
     ``delay(k, cycle) -> seconds`` delays joint k's answer; ``pause(cycle) -> seconds``
     stalls ``publish_state`` of joint 0 (the plant itself held up, as by the machine).
@@ -62,7 +64,7 @@ class LoopbackPort:
                 time.sleep(d)
             handler = self.handler
             if handler is not None:
-                handler(k, CommandMsg(msg.cycle, "torque", command_value(k, msg.cycle)))
+                handler(k, CommandMsg(msg.cycle, "torque", command_value(k, msg.cycle)).encode())
 
     def on_command(self, handler) -> None:
         self.handler = handler
@@ -255,7 +257,7 @@ def test_collector_counts_a_command_after_its_cycle_closed_as_late_and_never_app
     assert (drive.command_mode, drive.command_value, drive.command_cycle) == (None, 0.0, None)
     assert completed == [] and collector.got == [False, False]
     collector.open(6, [True, True])
-    collector(1, CommandMsg(4, "torque", -1.5))  # decoded, as from a CAN port
+    collector(1, CommandMsg(4, "torque", -1.5).encode())  # as a CAN port encodes its frame
     assert stats.late_commands == 2 and stats.dropped == {"stale": 2}
     assert plant.drives[1].command_mode is None and plant.drives[1].command_value == 0.0
     assert collector.got == [False, False] and collector.pending == 2

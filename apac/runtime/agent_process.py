@@ -20,6 +20,7 @@ import msgpack
 from bus import registry
 from bus.errors import BusConfigError
 from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
+from contract.ports import AgentPort
 from joint_agent.agent import AgentRunError, AgentStats, run_agent
 from joint_agent.checkpoint import checkpoint_path, read_checkpoint, write_checkpoint
 from joint_agent.core import JointAgentCore
@@ -31,11 +32,11 @@ from .common import LOCK_ENV, StopFlag, cpu_wake_latency, frozen_heap
 from .options import Options
 
 
-def _check_run(cfg: RunConfig, port: object) -> None:
+def _check_run(cfg: RunConfig, port: AgentPort) -> None:
     """Refuse to join a plant that runs another number of cycles or another period (the
-    Zenoh plant answers its run on ``apac/<robot>/run``; a port without it is not checked)."""
-    query = getattr(port, "query_run_info", None)
-    info = query() if query is not None else None
+    Zenoh plant answers its run on ``apac/<robot>/run``; a port that is not told it, None,
+    is not checked)."""
+    info = port.query_run_info()
     if info is None:
         return
     if info.cycles != cfg.cycles or info.control_period_s != cfg.control_period_s:
@@ -47,15 +48,14 @@ def _check_run(cfg: RunConfig, port: object) -> None:
             f"plant's --duration and --control-period")
 
 
-def _live_gains(core: JointAgentCore, port: object) -> JointAgentCore:
+def _live_gains(core: JointAgentCore, port: AgentPort) -> LiveGains:
     """``--live-params``: the core behind the live gain changes the plant forwards on this
     joint's ``param`` key (``joint_agent.live.LiveGains``; subscribed before the first ready)."""
-    on_param = getattr(port, "on_param", None)
-    if on_param is None:
+    if not port.forwards_params:
         raise BusConfigError("--live-params: live gain changes need --transport zenoh")
     live = LiveGains(core, log=lambda line: print(line, file=sys.stderr, flush=True))
-    on_param(live.push)
-    return cast("JointAgentCore", live)  # it stands in for the core (delegates the rest)
+    port.on_param(live.push)
+    return live  # it stands in for the core (delegates the rest)
 
 
 def _write_stats(joint: str, stats: AgentStats) -> None:
@@ -110,7 +110,9 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
                 if cycle % every == 0:
                     write_checkpoint(ckpt, cfg.robot, joint.name, cycle,
                                      cycle * cfg.control_period_s, core.controller.export_state())
-        stepper = core if not opts.live_params else _live_gains(core, port)
+        # LiveGains stands in for the core (it delegates the rest)
+        stepper = core if not opts.live_params else cast("JointAgentCore",
+                                                          _live_gains(core, port))
         try:
             with frozen_heap(), cpu_wake_latency(
                     cfg.transport.cpu_dma_latency_us,
@@ -126,9 +128,9 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
     finally:
         port.close()
     dropped = Counter(stats.dropped)
-    if opts.live_params:  # the forged / late gain changes too
-        dropped.update(getattr(port, "dropped", None) or {})
-        dropped.update(getattr(stepper, "dropped", None) or {})
+    if isinstance(stepper, LiveGains):  # the forged / late gain changes too
+        dropped.update(port.dropped)
+        dropped.update(stepper.dropped)
     if dropped:
         print(f"apac agent {joint.name}: dropped {dict(dropped)}", file=sys.stderr)
     _write_stats(joint.name, stats)

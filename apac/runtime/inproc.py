@@ -1,18 +1,28 @@
-"""The in-process run: the plant and every joint-agent core wired by direct calls.
+"""The in-process run: the plant and every joint agent in this process, over the in-process
+transport (``bus.inproc``).
 
-This is the reference every distributed run is compared against, and the fast path.
+The loop is the distributed run's: the plant's lockstep loop (``plant_sim.server.serve_plant``)
+and each joint's per-cycle step (``joint_agent.agent.StateHandler``, with its compiled usual
+cycle), the same msgpack payloads between them; only the delivery is a direct call. This is
+the reference every distributed run is compared against, and the fast path.
 """
 
 from __future__ import annotations
 
-import gc
-import math
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
+from bus import registry
+from bus.inproc import InprocBus
+from bus.registry import PortSettings
 from contract.errors import RunError
+from joint_agent.agent import AgentStats, StateHandler
+from joint_agent.core import JointAgentCore
+from joint_agent.live import LiveGains
+from plant_sim.server import BusStats, PlantRunError, serve_plant
 from plant_sim.simulator import PlantSimulator
 
 from ..build import build_agent_core, build_model, build_plant, resolve_modes, sampled_data_warnings
@@ -22,11 +32,31 @@ from ..telemetry import RunRecorder, mcap_extras
 from .common import (
     Progress,
     RunOutcome,
-    diverged_text,
     fault_record,
+    frozen_heap,
     prepare_out_dir,
     telemetry_bytes,
 )
+
+LIVE_LEAD_CYCLES = 1
+"""In process, a gain change taken when cycle c closes is applied from cycle c + 1 (the next
+state is delivered after the change: no lead is needed for it to arrive)."""
+
+
+@dataclass
+class _Wiring:
+    """The ports, the agents' handlers and the plant side's recorder of one in-process run."""
+
+    bus: InprocBus
+    handlers: list[StateHandler]
+    recorder: RunRecorder
+    live: Any = None  # the apac.live.PlantLive of --live / a param_schedule replay, in front
+    # of the recorder
+
+    @property
+    def plant_recorder(self) -> Any:
+        """What the plant's loop records into."""
+        return self.recorder if self.live is None else self.live
 
 
 def run_inproc(cfg: RunConfig, controller: str = "apac",
@@ -53,8 +83,7 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
         the one the controllers are configured for); default: the config's.
     live_port : int, optional
         Serve the run live to Foxglove on 127.0.0.1:``live_port`` (:mod:`apac.live`, paced
-        to real time; K and Lambda live parameters). None (default): no server, and the loop
-        is the plain one.
+        to real time; K and Lambda live parameters). None (default): no server.
     param_schedule : dict, optional
         Gain changes to apply, by cycle: (joint index, ``"K"`` or ``"Lambda"``, value), e.g.
         a live run's ``param_changes`` (``apac.live.load_param_schedule``): the replay equals
@@ -66,90 +95,29 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     """
     out = prepare_out_dir(out_dir, telemetry_bytes(cfg.cycles, len(cfg.joints)))
     if plant is None:
-        model = build_model(cfg)
-        plant = build_plant(cfg, model)
-    else:
-        model = plant.model
+        plant = build_plant(cfg, build_model(cfg))
     caps = [d.capabilities for d in plant.drives]
     modes = resolve_modes(cfg, caps)
-    for line in sampled_data_warnings(cfg, model, modes):
+    for line in sampled_data_warnings(cfg, plant.model, modes):
         warn(line)
-    agents = [build_agent_core(cfg, j, controller, caps[k]) for k, j in enumerate(cfg.joints)]
-    cycles = cfg.cycles
-    recorder = RunRecorder(cfg.joint_names, [a.reference for a in agents], cfg.control_period_s,
-                           cycles, None if out is None else out / "telemetry.mcap",
+    cores = [build_agent_core(cfg, j, controller, caps[k]) for k, j in enumerate(cfg.joints)]
+    recorder = RunRecorder(cfg.joint_names, [a.reference for a in cores], cfg.control_period_s,
+                           cfg.cycles, None if out is None else out / "telemetry.mcap",
                            cfg.telemetry.flush_cycles,
                            None if out is None else mcap_extras(cfg, modes, controller,
                                                                 "inproc", "lockstep"),
                            writer=cfg.telemetry.writer)
-    scheduled = dict(param_schedule or {})
-    gain_log = live_port is not None or param_schedule is not None
-    live = None
-    if live_port is not None:
-        from ..live import LiveServer
-
-        live = LiveServer(live_port, cfg.robot, cfg.joint_names,
-                          [{"K": a.controller.gains.K, "Lambda": a.controller.gains.Lambda}
-                           if controller == "apac" else None for a in agents],
-                          cfg.control_period_s,
-                          mcap_extras(cfg, modes, controller, "inproc", "lockstep"))
-        warn(f"live: Foxglove WebSocket on ws://127.0.0.1:{live.port} (paced to real time)")
-    bar = Progress(cycles, f"{cfg.robot} {controller} inproc", progress)
-    every = bar.every
-    faults = []
-    drives = plant.drives
-    measure = plant.measure
-    exact = plant.measures_state
-    advance = plant.advance
-    isfinite = math.isfinite
-    cycle = _cycle_function(len(agents), plant, recorder.record, modes,
-                            [a.step for a in agents], drives, agents)
-    diverged: str | None = None
-    # wall_s: the loop and the MCAP telemetry up to its close (not the build before, nor the
-    # metrics and plots after the clock stops)
-    t0 = time.perf_counter()
-    gc.freeze()  # the heap built so far out of the collector's sight (common.frozen_heap)
-    try:
-        try:
-            for c in range(cycles):
-                q = plant.q.tolist()
-                qdot = plant.qdot.tolist()
-                cur = plant.current.tolist()
-                if not isfinite(sum(q) + sum(qdot) + sum(cur)):  # as the plant process does
-                    diverged = diverged_text(c, cfg.control_period_s, cfg.joint_names, q, qdot, cur)
-                    break
-                # what the drives report (the state itself if they are ideal)
-                mq, mqdot, mcur = (q, qdot, cur) if exact else measure()
-                if live is not None or scheduled:
-                    _apply_changes(live, scheduled.pop(c, []), c, agents, recorder)
-                fault_bits = cycle(c, q, qdot, cur, mq, mqdot, mcur)
-                if live is not None and c % live.every == 0:
-                    t = c * cfg.control_period_s
-                    live.publish(c, q, qdot, cur, [d.command_value for d in drives], fault_bits,
-                                 [a.reference.sample(t)[0] for a in agents])
-                for k in advance():
-                    faults.append(fault_record(cfg.joints[k].name, plant))
-                if c % every == 0:
-                    bar.update(every if c else 1)
-        finally:
-            bar.close()
-            try:
-                recorder.close()
-            finally:
-                wall = time.perf_counter() - t0
-                gc.unfreeze()
-                if live is not None:
-                    live.close()
-    except OSError as exc:  # the inline MCAP writer: the disk filled, the folder went
-        raise RunError(f"writing {out}: {exc.strerror or exc} during the run") from None
+    wiring = _wire(cfg, controller, caps, modes, cores, recorder, live_port, param_schedule,
+                   warn)
+    faults: list[dict[str, Any]] = []
+    stats, diverged, wall = _serve(cfg, controller, plant, modes, cores, wiring, faults,
+                                  progress, out)
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,
                             transport="inproc", clock="lockstep", wall_s=wall, faults=faults,
                             extra={"saturation": plant.saturation_counts()})
-    metrics["completed"] = recorder.count == cycles
-    if gain_log:
-        metrics["param_changes"] = list(recorder.param_changes)
-    if live is not None:
-        metrics["live_rejected"] = list(live.rejected)
+    metrics["completed"] = recorder.count == cfg.cycles
+    if wiring.live is not None:
+        metrics.update(wiring.live.metrics())
     judge_run(cfg, recorder, metrics, fault_policy=cfg.transport.faults.policy,
               diverged=diverged)
     if out is not None:
@@ -157,52 +125,93 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     return RunOutcome(metrics, recorder, out)
 
 
-def _apply_changes(live: Any, changes: list[tuple[int, str, float]], c: int,
-                   agents: list[Any], recorder: RunRecorder) -> None:
-    """Apply the scheduled gain changes of cycle ``c`` and the live ones queued since the
-    last cycle, before cycle ``c``'s command, and log each with its cycle."""
-    if live is not None:
-        changes = changes + live.take_changes()
-    if not changes:
-        return
-    for k, gain, value in changes:
-        agents[k].controller.set_gains(**{gain: value})
-        recorder.record_param({"cycle": c, "joint": agents[k].name, "name": gain,
-                               "value": value})
-    if live is not None:
-        live.publish_values()
+def _wire(cfg: RunConfig, controller: str, caps: list, modes: list[str],
+          cores: list[JointAgentCore], recorder: RunRecorder, live_port: int | None,
+          param_schedule: dict[int, list[tuple[int, str, float]]] | None,
+          warn: Callable[[str], Any]) -> _Wiring:
+    """The in-process transport's ports, each agent's state handler on its port, and (live or
+    a replay) each core behind the gain changes the plant forwards (``LiveGains``)."""
+    transport = registry.get("inproc")
+    assert transport.local is not None
+    bus: InprocBus = transport.local(PortSettings(cfg.robot, tuple(cfg.joint_names),
+                                                  cfg.control_period_s), caps)
+    steppers: list[Any] = list(cores)
+    live = None
+    if live_port is not None or param_schedule is not None:
+        from ..live import PlantLive
+
+        steppers = [LiveGains(core) for core in cores]
+        for port, stepper in zip(bus.agents, steppers):
+            port.on_param(stepper.push)
+        live = PlantLive(recorder, bus.plant, cfg.joint_names, [c.reference for c in cores],
+                         cfg.cycles, cfg.control_period_s,
+                         _live_server(cfg, controller, modes, cores, live_port, warn),
+                         param_schedule, LIVE_LEAD_CYCLES)
+    handlers = [StateHandler(stepper, port, mode, AgentStats(), timed=False)
+                for stepper, port, mode in zip(steppers, bus.agents, modes)]
+    for port, handler in zip(bus.agents, handlers):
+        port.on_state(handler)
+    return _Wiring(bus, handlers, recorder, live)
 
 
-def _cycle_function(n: int, plant: Any, record: Callable, modes: list[str],
-                    steps: list[Callable], drives: list[Any], agents: list[Any]) -> Callable:
-    """One cycle of the ``n`` joints' agents, unrolled over the joints (no list building or
-    indexing loop a cycle): ``cycle(c, q, qdot, current, mq, mqdot, mcurrent)`` reads every
-    drive's fault bits, steps each joint's core on what its drive reports and gives the drive
-    its command (in joint order), records the cycle, and returns the fault bits.
+def _live_server(cfg: RunConfig, controller: str, modes: list[str],
+                 cores: list[JointAgentCore], live_port: int | None,
+                 warn: Callable[[str], Any]) -> Any:
+    """``--live``: the Foxglove server (paced to real time), None without it."""
+    if live_port is None:
+        return None
+    from ..live import LiveServer
 
-    The calls and their order are those of the loop written with lists (the same numbers);
-    ``plant.apply_command(k, mode, value)`` is its drive's ``accept(mode, value, plant.t,
-    plant.cycle)``, called directly::
+    server = LiveServer(live_port, cfg.robot, cfg.joint_names,
+                        [{"K": a.controller.gains.K, "Lambda": a.controller.gains.Lambda}
+                         if controller == "apac" else None for a in cores],
+                        cfg.control_period_s,
+                        mcap_extras(cfg, modes, controller, "inproc", "lockstep"))
+    warn(f"live: Foxglove WebSocket on ws://127.0.0.1:{server.port} (paced to real time)")
+    return server
 
-        fault = [d.fault for d in drives]
-        for k in range(n):
-            plant.apply_command(k, modes[k], steps[k](c, mq[k], mqdot[k], mcur[k], fault[k],
-                                                      drives[k].command_cycle))
-        record(q, qdot, cur, [d.command_value for d in drives], fault, True,
-               [a.reference_position for a in agents])
-    """
-    js = range(n)
-    fault = "[" + ", ".join(f"d{k}.fault" for k in js) + "]"
-    lines = ["def cycle(c, q, qdot, cur, mq, mqdot, mcur):", f"    fault = {fault}",
-             "    t, cy = plant.t, plant.cycle"]
-    lines += [f"    accept{k}(m{k}, s{k}(c, mq[{k}], mqdot[{k}], mcur[{k}], fault[{k}], "
-              f"d{k}.command_cycle), t, cy)" for k in js]
-    lines += ["    record(q, qdot, cur, [" + ", ".join(f"d{k}.command_value" for k in js)
-              + "], fault, True, [" + ", ".join(f"a{k}.reference_position" for k in js) + "])",
-              "    return fault"]
-    scope: dict[str, Any] = {"plant": plant, "record": record}
-    for k in js:
-        scope.update({f"m{k}": modes[k], f"s{k}": steps[k], f"d{k}": drives[k],
-                      f"a{k}": agents[k], f"accept{k}": drives[k].accept})
-    exec(compile("\n".join(lines), f"<apac.runtime.inproc cycle of {n} joints>", "exec"), scope)
-    return scope["cycle"]
+
+def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[str],
+           cores: list[JointAgentCore], wiring: _Wiring, faults: list[dict[str, Any]],
+           progress: bool, out: Any) -> tuple[BusStats | None, str | None, float]:
+    """The run's loop (``serve_plant`` over the in-process ports) and the telemetry's close:
+    the stats, the divergence (None: none) and the wall time of both."""
+    def on_fault(k: int, p: PlantSimulator) -> None:
+        faults.append(fault_record(cfg.joints[k].name, p))
+
+    def agent_failed() -> bool:  # a law that raised: the run stops, its error is raised
+        return any(h.error is not None for h in wiring.handlers)
+
+    bar = Progress(cfg.cycles, f"{cfg.robot} {controller} inproc", progress)
+    stats: BusStats | None = None
+    diverged: str | None = None
+    # wall_s: the loop and the MCAP telemetry up to its close (not the build before, nor the
+    # metrics and plots after the clock stops)
+    t0 = time.perf_counter()
+    try:
+        try:
+            with frozen_heap():
+                stats = serve_plant(plant, wiring.bus.plant, wiring.plant_recorder,
+                                    cfg.joint_names,
+                                    modes, cfg.cycles, cfg.transport.loop_options("lockstep"),
+                                    on_fault=on_fault, should_stop=agent_failed, progress=bar,
+                                    desired=lambda: [c.reference_position for c in cores])
+        except PlantRunError as exc:
+            if exc.outcome != "diverged":
+                raise RunError(str(exc)) from None
+            diverged, stats = str(exc), exc.stats
+        finally:
+            bar.close()
+            try:
+                if wiring.live is not None:
+                    wiring.live.close()
+                wiring.recorder.close()
+            finally:
+                wall = time.perf_counter() - t0
+                wiring.bus.plant.close()
+    except OSError as exc:  # the inline MCAP writer: the disk filled, the folder went
+        raise RunError(f"writing {out}: {exc.strerror or exc} during the run") from None
+    for h in wiring.handlers:
+        if h.error is not None:
+            raise h.error
+    return stats, diverged, wall

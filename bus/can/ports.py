@@ -99,7 +99,14 @@ from contract.messages import (
     ReadyMsg,
     StateMsg,
 )
-from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
+from contract.ports import (
+    AgentEvent,
+    AgentPortBase,
+    CommandHandler,
+    PlantEvent,
+    PlantPortBase,
+    StateHandler,
+)
 
 from ..errors import BusConfigError, BusError
 from . import codec as cc
@@ -326,7 +333,7 @@ _PLANT_SENDS = (cc.SyncFrame, cc.EncoderEstimatesFrame, cc.CurrentFrame, cc.Stat
 """The frames only the plant (the drives) sends: one received by the plant is an impostor."""
 
 
-class CanPlantPort(_CanPort):
+class CanPlantPort(_CanPort, PlantPortBase):
     """The plant's side: every drive's node, and the SYNC clock.
 
     Parameters
@@ -424,7 +431,7 @@ class CanPlantPort(_CanPort):
             self.commands_accepted += 1
             handler = self._handler
             if handler is not None:
-                handler(k, CommandMsg(expected, frame.mode, frame.value))
+                handler(k, CommandMsg(expected, frame.mode, frame.value).encode())
         elif isinstance(frame, CapabilitiesRequestFrame):
             a, b = self._caps[k]
             self._send(a)
@@ -440,7 +447,7 @@ class CanPlantPort(_CanPort):
                                                       "not a frame a drive receives")
 
     def on_command(self, handler: CommandHandler | None) -> None:
-        """Register ``handler(joint_index, CommandMsg)``, called on the bus thread for every
+        """Register ``handler(joint_index, payload)``, called on the bus thread for every
         command that passed the checks (``None`` unregisters)."""
         self._handler = handler
 
@@ -516,7 +523,7 @@ class CanPlantPort(_CanPort):
 # ----------------------------------------------------------------------------- an agent
 
 
-class CanAgentPort(_CanPort):
+class CanAgentPort(_CanPort, AgentPortBase):
     """Joint k's side: node k + 1's frames and SYNC only (acceptance filters).
 
     Parameters
@@ -626,12 +633,12 @@ class CanAgentPort(_CanPort):
         self.states += 1
         handler = self._handler
         if handler is not None:
-            handler(msg)
+            handler(msg.encode())
         else:
-            self.events.put(("state", msg))
+            self.events.put(("state", msg.encode()))
 
     def on_state(self, handler: StateHandler | None) -> None:
-        """Register ``handler(StateMsg)``, called on the bus thread once a cycle's frames of
+        """Register ``handler(payload)``, called on the bus thread once a cycle's frames of
         this joint are complete (``None`` unregisters)."""
         self._handler = handler
 

@@ -43,7 +43,14 @@ from contract.messages import (
     ReadyMsg,
     StateMsg,
 )
-from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
+from contract.ports import (
+    AgentEvent,
+    AgentPortBase,
+    CommandHandler,
+    PlantEvent,
+    PlantPortBase,
+    StateHandler,
+)
 
 from ..errors import BusConfigError, BusError
 from .protocols import (
@@ -185,7 +192,7 @@ class _Shell:
 # ----------------------------------------------------------------------------- the plant
 
 
-class VendorPlantPort(_Shell):
+class VendorPlantPort(_Shell, PlantPortBase):
     """Every joint's emulated drive (all of one vendor protocol).
 
     Parameters
@@ -301,10 +308,10 @@ class VendorPlantPort(_Shell):
             handler = self._handler
             if handler is not None:
                 self._deferred.append((handler, (k, CommandMsg(self._cycle, mode or self.modes[k],
-                                                               float(v)))))
+                                                               float(v)).encode())))
 
     def on_command(self, handler: CommandHandler | None) -> None:
-        """Register ``handler(joint_index, CommandMsg)`` (bus thread)."""
+        """Register ``handler(joint_index, payload)`` (bus thread)."""
         self._handler = handler
 
     # -- send ------------------------------------------------------------------------------
@@ -376,7 +383,7 @@ class VendorPlantPort(_Shell):
 # ----------------------------------------------------------------------------- an agent
 
 
-class VendorAgentPort(_Shell):
+class VendorAgentPort(_Shell, AgentPortBase):
     """Joint k's client of its ODrive axis or moteus (its node's frames and the run frame).
 
     The capabilities are the configuration's (the vendors have no capability frames): the
@@ -465,9 +472,9 @@ class VendorAgentPort(_Shell):
         st = StateMsg(c, c * self.control_period_s, q, qdot, current, fault, None)
         self.states += 1
         if self._handler is not None:
-            self._handler(st)
+            self._handler(st.encode())
         else:
-            self.events.put(("state", st))
+            self.events.put(("state", st.encode()))
 
     def _on_odrive(self, msg: can.Message) -> None:
         if msg.is_extended_id or msg.is_remote_frame:

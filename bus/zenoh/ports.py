@@ -35,7 +35,14 @@ from contract.messages import (
     RunInfoMsg,
     StateMsg,
 )
-from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
+from contract.ports import (
+    AgentEvent,
+    AgentPortBase,
+    CommandHandler,
+    PlantEvent,
+    PlantPortBase,
+    StateHandler,
+)
 
 from ..errors import BusConfigError
 from .secure import TOKEN_ENV, TOKENS_ENV
@@ -106,7 +113,7 @@ class _ZenohPort:
             pass
 
 
-class ZenohPlantPort(_ZenohPort):
+class ZenohPlantPort(_ZenohPort, PlantPortBase):
     """The plant's side: serves ``info``, publishes states, collects commands and readiness.
 
     Parameters
@@ -124,6 +131,8 @@ class ZenohPlantPort(_ZenohPort):
         plant asks the network and refuses to start (:class:`RobotInUseError`) when another
         plant of the same robot answers.
     """
+
+    forwards_params = True  # send_param: apac/<robot>/<joint>/param
 
     def __init__(self, robot: str, joints: Sequence[str],
                  capabilities: Sequence[DriveCapabilities], listen: list[str] | None = None,
@@ -156,6 +165,8 @@ class ZenohPlantPort(_ZenohPort):
                             for k, j in enumerate(self.joints)]
         self._state_pubs = [_publisher(s, key(robot, j, "state")) for j in self.joints]
         self._control_pub = _publisher(s, control_key(robot))
+        # joint k's param publisher, declared on first use (a run without --live declares none)
+        self._param_pubs: dict[int, zenoh.Publisher] = {}
         self._command_handler: CommandHandler | None = None
         # joint k is bound to the session token of the first ready message it got (the agent
         # that passed the start barrier); commands, readies and clears without it are
@@ -244,16 +255,16 @@ class ZenohPlantPort(_ZenohPort):
         """Send joint k's live gain change on ``apac/<robot>/<k>/param`` (``apac run
         --live``), with joint k's session token as its attachment: only k's agent may
         subscribe to that key (ACL), and it drops a change without its own token."""
-        pubs: dict[int, zenoh.Publisher] = self.__dict__.setdefault("_param_pubs", {})
-        pub = pubs.get(k)
-        if pub is None:  # declared on first use: a run without --live declares nothing
-            pub = pubs[k] = _publisher(self.session, key(self.robot, self.joints[k], "param"))
+        pub = self._param_pubs.get(k)
+        if pub is None:  # declared on first use
+            pub = self._param_pubs[k] = _publisher(self.session,
+                                                   key(self.robot, self.joints[k], "param"))
         token = self.bound[k]
         pub.put(msg.encode(), attachment=token)
 
 
 
-class ZenohAgentPort(_ZenohPort):
+class ZenohAgentPort(_ZenohPort, AgentPortBase):
     """Joint k's side: asks its drive's ``info``, receives its states, sends its commands.
 
     Only joint k's keys are subscribed (decentralized for real). Every ready, clear and
@@ -262,6 +273,8 @@ class ZenohAgentPort(_ZenohPort):
     binds the joint to the token of the ready that passed the start barrier. The token goes
     only on this joint's own input keys, which only the plant may subscribe to.
     """
+
+    forwards_params = True  # on_param: apac/<robot>/<joint>/param
 
     def __init__(self, robot: str, joint: str, listen: list[str] | None = None,
                  connect: list[str] | None = None, config_file: str | None = None,

@@ -1,0 +1,161 @@
+"""The in-process transport: the plant's port and every agent's, wired by direct calls.
+
+The plant's loop (``plant_sim.server.serve_plant``) and each agent's per-cycle step
+(``joint_agent.agent.StateHandler``) are those of a distributed run; only the delivery
+differs. A state the plant publishes is queued, and the plant's loop delivers the queue on
+its own thread (:meth:`InprocPlantPort.pump`, the port :attr:`~InprocPlantPort.drives_loop`):
+each state goes to its agent's handler, whose command goes straight to the plant's command
+handler. The command that completes a cycle integrates it and publishes the next cycle's
+states, which are queued, not delivered from inside that call: the cycles run in a flat
+loop, never a recursion.
+
+The payloads are the schema's msgpack bytes, as on Zenoh: the in-process run is the lockstep
+distributed run's arithmetic to the bit, by construction.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from contract.messages import (
+    ClearFaultMsg,
+    CommandMsg,
+    ControlMsg,
+    DriveCapabilities,
+    ParamMsg,
+    ReadyMsg,
+    StateMsg,
+)
+from contract.ports import (
+    AgentEvent,
+    AgentPortBase,
+    CommandHandler,
+    PlantEvent,
+    PlantPortBase,
+    StateHandler,
+)
+
+__all__ = ["InprocBus", "InprocPlantPort", "InprocAgentPort"]
+
+
+class InprocPlantPort(PlantPortBase):
+    """The plant's side (see module doc)."""
+
+    drives_loop = True
+    forwards_params = True
+    endpoint = "inproc"
+
+    def __init__(self, n: int, capabilities: Sequence[DriveCapabilities] = ()) -> None:
+        self.dropped: Counter = Counter()
+        self.capabilities = list(capabilities)
+        self.command_handler: CommandHandler | None = None
+        self.state_handlers: list[StateHandler | None] = [None] * n
+        self.param_handlers: list[Callable[[ParamMsg], Any] | None] = [None] * n
+        self.agent_events: list[deque[AgentEvent]] = [deque() for _ in range(n)]
+        self._states: deque[tuple[int, bytes]] = deque()
+        self._events: deque[PlantEvent] = deque()
+
+    def on_command(self, handler: CommandHandler | None) -> None:
+        self.command_handler = handler
+
+    def publish_state(self, k: int, msg: StateMsg) -> None:
+        self._states.append((k, msg.encode()))
+
+    def publish_state_payload(self, k: int, payload: bytes) -> None:
+        self._states.append((k, payload))
+
+    def pump(self, until: Callable[[], bool]) -> None:
+        """Deliver the queued states, in order, until none is queued or ``until()``."""
+        states, handlers = self._states, self.state_handlers
+        popleft = states.popleft
+        while states and not until():  # asked once per batch (one cycle's states)
+            for _ in range(len(states)):
+                k, payload = popleft()
+                handler = handlers[k]
+                if handler is not None:
+                    handler(payload)
+                else:
+                    self.agent_events[k].append(("state", payload))
+
+    def send_control(self, kind: str, reason: str = "") -> None:
+        payload = ControlMsg(kind, reason).encode()
+        for events in self.agent_events:
+            events.append(("control", payload))
+
+    def send_param(self, k: int, msg: ParamMsg) -> None:
+        handler = self.param_handlers[k]
+        if handler is not None:
+            handler(msg)
+
+    def recv(self, timeout: float) -> PlantEvent | None:
+        """The next ready / clear-fault event (nothing is waited for: in one process, an
+        event is queued before the call or never)."""
+        return self._events.popleft() if self._events else None
+
+    def put_event(self, event: PlantEvent) -> None:
+        self._events.append(event)
+
+    def close(self) -> None:
+        self._states.clear()
+
+
+class InprocAgentPort(AgentPortBase):
+    """Joint k's side: its command goes straight to the plant's command handler."""
+
+    forwards_params = True
+
+    def __init__(self, plant: InprocPlantPort, k: int, joint: str) -> None:
+        self.dropped: Counter = Counter()
+        self._plant = plant
+        self.k = k
+        self.joint = joint
+
+    def on_state(self, handler: StateHandler | None) -> None:
+        self._plant.state_handlers[self.k] = handler
+
+    def query_capabilities(self, timeout: float) -> DriveCapabilities | None:
+        caps = self._plant.capabilities
+        return caps[self.k] if self.k < len(caps) else None
+
+    def announce_ready(self, mode: str, pid: int) -> None:
+        self._plant.put_event(("ready", self.k, ReadyMsg(self.joint, mode, pid).encode()))
+
+    def clear_fault(self) -> None:
+        self._plant.put_event(("clear_fault", self.k, ClearFaultMsg(self.joint).encode()))
+
+    def send_command(self, msg: CommandMsg) -> None:
+        self.send_command_payload(msg.encode())
+
+    def send_command_payload(self, payload: bytes) -> None:
+        handler = self._plant.command_handler
+        if handler is not None:
+            handler(self.k, payload)
+
+    def on_param(self, handler: Callable[[ParamMsg], Any]) -> None:
+        self._plant.param_handlers[self.k] = handler
+
+    def recv(self, timeout: float) -> AgentEvent | None:
+        events = self._plant.agent_events[self.k]
+        return events.popleft() if events else None
+
+    def close(self) -> None:
+        self.on_state(None)
+
+
+class InprocBus:
+    """The plant's port and one port per joint agent, in this process.
+
+    Parameters
+    ----------
+    joints : list of str
+        Joint names, in model order.
+    capabilities : list of DriveCapabilities, optional
+        Each drive's, answered by ``query_capabilities``.
+    """
+
+    def __init__(self, joints: Sequence[str],
+                 capabilities: Sequence[DriveCapabilities] = ()) -> None:
+        self.plant = InprocPlantPort(len(joints), capabilities)
+        self.agents = [InprocAgentPort(self.plant, k, j) for k, j in enumerate(joints)]
