@@ -17,6 +17,7 @@ import pstats
 import statistics
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -27,15 +28,16 @@ from apac.build import build_model, build_plant, select_mode  # noqa: E402
 from apac.config import load_config  # noqa: E402
 from apac.telemetry import RunRecorder  # noqa: E402
 from contract.messages import command_payload  # noqa: E402
+from contract.ports import PlantPortBase  # noqa: E402
 from plant_sim.server import BusStats, LoopOptions, _Cycles  # noqa: E402
 
 
-class _Port:
+class _Port(PlantPortBase):
     """Keeps the last payload of each joint (what the Zenoh port would put)."""
 
     def __init__(self, n: int) -> None:
         self.sent: list[bytes] = [b""] * n
-        self.dropped: dict = {}
+        self.dropped: Counter = Counter()
 
     def publish_state_payload(self, k: int, payload: bytes) -> None:
         self.sent[k] = payload

@@ -288,46 +288,66 @@ def run_agent(core: JointAgentCore, port: AgentPort, mode: str, pid: int,
     port.announce_ready(mode, pid)
     port.on_state(handler)
     try:
-        deadline = time.monotonic() + start_timeout_s
-        next_announce = time.monotonic() + 0.1
-        while stats.last_cycle < 0:  # start barrier: announce until the plant starts
-            now = time.monotonic()
-            if should_stop():
-                return stats
-            if now >= deadline:
-                raise AgentRunError(f"agent {core.name}: no start from the plant within "
-                                    f"{start_timeout_s:g} s")
-            if now >= next_announce:
-                port.announce_ready(mode, pid)
-                next_announce = now + 0.1
-            ev = port.recv(min(0.1, deadline - now))
-            if ev is not None and _is_stop(ev, stats):
-                return stats
-            if ev is not None and ev[0] == "control":
-                break
+        if not _await_start(core.name, port, mode, pid, stats, start_timeout_s, should_stop):
+            return stats
         if on_started is not None:
             on_started()
-        rearm = _Rearm(core, port, mode, pid)
-        next_reannounce = 0.0
-        while True:
-            ev = port.recv(0.05 if core.recover_s is not None else 0.2)
-            rearm()
-            if core.recover_s is not None:
-                next_reannounce = _reannounce(handler, next_reannounce)
-            if handler.error is not None:
-                raise AgentRunError(f"agent {core.name}: control law failed: {handler.error}")
-            if ev is not None and _is_stop(ev, stats):
-                if last_cycle is None or stats.last_cycle >= last_cycle \
-                        or not _states_go_on(port, stats, stop_confirm_s, rearm):
-                    return stats
-                stats.dropped["stop_while_running"] += 1  # not the plant's: states go on
-            if should_stop():
-                return stats
-            if time.monotonic() - handler.last_time > state_timeout_s:
-                raise AgentRunError(f"agent {core.name}: no state from the plant for "
-                                    f"{state_timeout_s:g} s")
+        _serve(handler, _Rearm(core, port, mode, pid), state_timeout_s, should_stop,
+               last_cycle, stop_confirm_s)
+        return stats
     finally:
         port.on_state(None)
+
+
+def _await_start(joint: str, port: AgentPort, mode: str, pid: int, stats: AgentStats,
+                 timeout_s: float, should_stop: Callable[[], bool]) -> bool:
+    """The start barrier: announce ready (every 0.1 s) until the plant's start or its first
+    state; False when a stop or ``should_stop()`` comes first."""
+    deadline = time.monotonic() + timeout_s
+    next_announce = time.monotonic() + 0.1
+    while stats.last_cycle < 0:
+        now = time.monotonic()
+        if should_stop():
+            return False
+        if now >= deadline:
+            raise AgentRunError(f"agent {joint}: no start from the plant within "
+                                f"{timeout_s:g} s")
+        if now >= next_announce:
+            port.announce_ready(mode, pid)
+            next_announce = now + 0.1
+        ev = port.recv(min(0.1, deadline - now))
+        if ev is not None and _is_stop(ev, stats):
+            return False
+        if ev is not None and ev[0] == "control":
+            break
+    return True
+
+
+def _serve(handler: StateHandler, rearm: _Rearm, state_timeout_s: float,
+           should_stop: Callable[[], bool], last_cycle: int | None,
+           stop_confirm_s: float) -> None:
+    """After the start, on the main thread (the bus thread handles the states): recovery,
+    the law's failures, the plant's stop (confirmed before ``last_cycle``), the signals and
+    the plant's silence."""
+    core, port, stats = handler.core, handler.port, handler.stats
+    next_reannounce = 0.0
+    while True:
+        ev = port.recv(0.05 if core.recover_s is not None else 0.2)
+        rearm()
+        if core.recover_s is not None:
+            next_reannounce = _reannounce(handler, next_reannounce)
+        if handler.error is not None:
+            raise AgentRunError(f"agent {core.name}: control law failed: {handler.error}")
+        if ev is not None and _is_stop(ev, stats):
+            if last_cycle is None or stats.last_cycle >= last_cycle \
+                    or not _states_go_on(port, stats, stop_confirm_s, rearm):
+                return
+            stats.dropped["stop_while_running"] += 1  # not the plant's: states go on
+        if should_stop():
+            return
+        if time.monotonic() - handler.last_time > state_timeout_s:
+            raise AgentRunError(f"agent {core.name}: no state from the plant for "
+                                f"{state_timeout_s:g} s")
 
 
 class _Rearm:

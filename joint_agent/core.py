@@ -157,6 +157,15 @@ class JointAgentCore:
                 and (applied_cycle is None or applied_cycle == cycle - 1):
             # the usual cycle (no fault, no rejoin, the last command applied): adapt
             return self.controller.command(t, q, qdot, q_d, qdot_d, qddot_d, current)
+        return self._unusual_step(cycle, t, q, qdot, current, fault, applied_cycle,
+                                  (q_d, qdot_d, qddot_d))
+
+    def _unusual_step(self, cycle: int, t: float, q: float, qdot: float,
+                      current: float | None, fault: int, applied_cycle: int | None,
+                      desired: tuple[float, float, float]) -> float:
+        """:meth:`step` of a cycle with a fault, a held command or a rejoin (``desired``: the
+        nominal reference at ``t``)."""
+        q_d, qdot_d, qddot_d = desired
         if fault and self.recover_s is not None:
             self._on_fault(fault)
         if self._rejoin_request is not None and not fault:

@@ -125,97 +125,139 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
     assert out is not None
     model = build_model(cfg)
     plant = build_plant(cfg, model)
-    caps = [d.capabilities for d in plant.drives]
     schedule = _live_check(cfg, opts)  # --live / --params-from: before anything opens
-    port = open_plant_port(cfg, opts, caps)
+    port = open_plant_port(cfg, opts, [d.capabilities for d in plant.drives])
     print(f"{READY_LINE} {port.endpoint}", flush=True)
-    loop = cfg.transport.loop_options(opts.clock)
-    recorder: RunRecorder | None = None
-    live: PlantLive | None = None
-    stats: BusStats | None = None
-    modes = [j.drive.kind for j in cfg.joints]
-    faults: list[dict[str, Any]] = []
-    qos_held = False
-    error: str | None = None
-    diverged: str | None = None
-    t0 = time.perf_counter()
+    run = _PlantRun(cfg, opts, plant, port, out, stop)
     try:
-        ready = wait_ready(port, cfg.joint_names, loop.start_timeout_s, should_stop=stop)
-        if ready is None:  # SIGINT / SIGTERM while waiting for the agents
-            if opts.summary:  # by hand (under apac run the supervisor says why it stopped)
-                print(f"apac plant: interrupted (signal {stop.signum}) while waiting for the "
-                      "agents; nothing was run", file=sys.stderr)
+        if not run.serve(model, schedule):
             return EXIT_INTERRUPTED
-        modes = ready
-        for line in sampled_data_warnings(cfg, model, modes):
+    finally:
+        run.shut_down()
+    if run.recorder is None:
+        print(f"apac plant: error: {run.error}", file=sys.stderr)
+        return EXIT_FAILED
+    return run.write_metrics()
+
+
+class _PlantRun:
+    """One plant process's run: the start barrier, the loop, the shut-down on every way out,
+    and ``metrics.json`` (:func:`plant_main`)."""
+
+    def __init__(self, cfg: RunConfig, opts: Options, plant: Any, port: PlantPort, out: Path,
+                 stop: StopFlag) -> None:
+        self.cfg, self.opts, self.plant, self.port, self.out, self.stop = \
+            cfg, opts, plant, port, out, stop
+        self.loop = cfg.transport.loop_options(opts.clock)
+        self.recorder: RunRecorder | None = None
+        self.live: PlantLive | None = None
+        self.stats: BusStats | None = None
+        self.modes = [j.drive.kind for j in cfg.joints]
+        self.faults: list[dict[str, Any]] = []
+        self.qos_held = False
+        self.error: str | None = None
+        self.diverged: str | None = None
+        self.t0 = time.perf_counter()
+        self.wall = 0.0
+
+    def serve(self, model: Any, schedule: dict[int, list[tuple[int, str, float]]] | None
+              ) -> bool:
+        """The start barrier and the loop; False when a signal ended the wait for the agents
+        (nothing was run). A failure of the run is kept (:attr:`error`, :attr:`diverged`)."""
+        cfg, opts, loop = self.cfg, self.opts, self.loop
+        try:
+            ready = wait_ready(self.port, cfg.joint_names, loop.start_timeout_s,
+                               should_stop=self.stop)
+            if ready is None:  # SIGINT / SIGTERM while waiting for the agents
+                if opts.summary:  # by hand (under apac run the supervisor says why)
+                    print(f"apac plant: interrupted (signal {self.stop.signum}) while waiting "
+                          "for the agents; nothing was run", file=sys.stderr)
+                return False
+            self.modes = ready
+            self._warn_before(model)
+            self._open_telemetry(schedule)
+            self._loop()
+        except PlantRunError as exc:
+            if exc.outcome == "diverged":
+                self.diverged = str(exc)
+            else:
+                self.error = str(exc)
+            self.stats = exc.stats
+        except OSError as exc:  # the output folder: full, gone, unwritable
+            self.error = f"writing {self.out}: {exc.strerror or exc} during the run"
+        return True
+
+    def _warn_before(self, model: Any) -> None:
+        for line in sampled_data_warnings(self.cfg, model, self.modes):
             _warn(line)
-        if loop.clock == "realtime":
-            for line in realtime_bus_warnings(cfg, opts.transport):
+        if self.loop.clock == "realtime":
+            for line in realtime_bus_warnings(self.cfg, self.opts.transport):
                 _warn(line)
+
+    def _open_telemetry(self, schedule: dict[int, list[tuple[int, str, float]]] | None
+                        ) -> None:
+        cfg, opts = self.cfg, self.opts
         refs = [j.make_reference() for j in cfg.joints]
-        server = open_live_server(cfg, opts, modes)  # before the telemetry: a port that
+        server = open_live_server(cfg, opts, self.modes)  # before the telemetry: a port that
         # cannot be served is refused input (exit 2), not a failed run
-        recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles,
-                               out / "telemetry.mcap", cfg.telemetry.flush_cycles,
-                               mcap_extras(cfg, modes, opts.controller, opts.transport,
-                                           opts.clock))
+        self.recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles,
+                                    self.out / "telemetry.mcap", cfg.telemetry.flush_cycles,
+                                    mcap_extras(cfg, self.modes, opts.controller,
+                                                opts.transport, opts.clock))
         if server is not None or schedule is not None:
-            live = plant_live(cfg, opts, port, recorder, refs, server, schedule)
-        t0 = time.perf_counter()
+            self.live = plant_live(cfg, opts, self.port, self.recorder, refs, server, schedule)
 
-        def on_fault(k: int, p: Any) -> None:
-            rec = dict(fault_record(cfg.joints[k].name, p), wall_clock=time.time())
-            faults.append(rec)
-            print(f"apac plant: fault: joint {rec['joint']} watchdog latched at t = "
-                  f"{rec['t_s']:.4f} s (cycle {rec['cycle']}); policy {loop.fault_policy}",
-                  file=sys.stderr, flush=True)
+    def _on_fault(self, k: int, p: Any) -> None:
+        rec = dict(fault_record(self.cfg.joints[k].name, p), wall_clock=time.time())
+        self.faults.append(rec)
+        print(f"apac plant: fault: joint {rec['joint']} watchdog latched at t = "
+              f"{rec['t_s']:.4f} s (cycle {rec['cycle']}); policy {self.loop.fault_policy}",
+              file=sys.stderr, flush=True)
 
+    def _loop(self) -> None:
+        cfg, opts = self.cfg, self.opts
+        self.t0 = time.perf_counter()
+        recorder = self.live or self.recorder
+        assert recorder is not None  # opened by _open_telemetry
         bar = Progress(cfg.cycles, f"{cfg.robot} {opts.transport} {opts.clock}",
                        enabled=opts.progress)
         try:
             with frozen_heap(), cpu_wake_latency(cfg.transport.cpu_dma_latency_us,
-                                                 _warn) as qos_held:
-                stats = serve_plant(plant, port, live or recorder, cfg.joint_names, modes,
-                                    cfg.cycles, loop, on_fault=on_fault, should_stop=stop,
-                                    progress=bar)
+                                                 _warn) as self.qos_held:
+                self.stats = serve_plant(self.plant, self.port, recorder,
+                                         cfg.joint_names, self.modes, cfg.cycles, self.loop,
+                                         on_fault=self._on_fault, should_stop=self.stop,
+                                         progress=bar)
         finally:
             bar.close()
-    except PlantRunError as exc:
-        if exc.outcome == "diverged":
-            diverged = str(exc)
-        else:
-            error = str(exc)
-        stats = exc.stats
-    except OSError as exc:  # the output folder: full, gone, unwritable
-        error = f"writing {out}: {exc.strerror or exc} during the run"
-    finally:
-        wall = time.perf_counter() - t0
+
+    def shut_down(self) -> None:
+        """Stop the agents, close the telemetry and the port (every way out)."""
+        self.wall = time.perf_counter() - self.t0
         with contextlib.suppress(Exception):
-            port.send_control("stop", error or diverged or "run complete")
+            self.port.send_control("stop", self.error or self.diverged or "run complete")
         try:
-            if live is not None:
-                live.close()
-            if recorder is not None:
-                recorder.close()
+            if self.live is not None:
+                self.live.close()
+            if self.recorder is not None:
+                self.recorder.close()
         except OSError as exc:  # the telemetry could not be finished: the run is aborted
-            error = error or f"writing {out / 'telemetry.mcap'}: {exc.strerror or exc}"
+            self.error = self.error or (f"writing {self.out / 'telemetry.mcap'}: "
+                                        f"{exc.strerror or exc}")
         finally:
-            port.close()
-    if recorder is None:
-        print(f"apac plant: error: {error}", file=sys.stderr)
-        return EXIT_FAILED
-    extra: dict[str, Any] = {
-        "completed": (recorder.count == cfg.cycles and error is None and diverged is None
-                      and not (stats and stats.stopped_by_policy)),
-        "error": error or diverged, "stopped_by_signal": stop.signum}
-    if stats is not None:
+            self.port.close()
+
+    def _bus_extra(self, extra: dict[str, Any]) -> None:
+        """What the loop measured on the bus (and its per-cycle arrays beside the metrics)."""
+        stats, loop, cfg, out = self.stats, self.loop, self.cfg, self.out
+        assert stats is not None
         with contextlib.suppress(OSError):
             np.save(out / "cycle_latency_s.npy", np.asarray(stats.latencies_s))  # per cycle
             np.savez(out / "cycle_events.npz",  # which cycles were misses, pauses, overruns
                      misses=np.asarray(stats.miss_cycles, dtype=np.int64),
                      pauses=np.asarray([p["cycle"] for p in stats.pauses], dtype=np.int64),
                      overruns=np.asarray([o["cycle"] for o in stats.overruns], dtype=np.int64))
-        stats.dropped.update(port.dropped)  # what the port itself dropped
+        stats.dropped.update(self.port.dropped)  # what the port itself dropped
         extra.update(bus_metrics(stats, loop, cfg.control_period_s))
         if loop.clock == "realtime" and extra["realtime_saturated"]:
             window = loop.realtime_deadline_fraction * cfg.control_period_s
@@ -223,30 +265,49 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
                   f"window ({1e3 * window:.3g} ms): the bus could not serve Tc = "
                   f"{1e3 * cfg.control_period_s:.3g} ms ({stats.deadline_misses} deadline "
                   f"misses in {len(stats.latencies_s)} cycles)")
-    if live is not None:
-        extra.update(live.metrics())
-    extra.update(port.metrics_extra())  # e.g. CAN bus load
-    # the CPU wake-up bound the plant held through its loop (None: not requested or refused)
-    extra["cpu_dma_latency_us"] = cfg.transport.cpu_dma_latency_us if qos_held else None
-    extra["saturation"] = plant.saturation_counts()
-    for c in (extra.get("can") or {}).get("bus_conflicts") or ():  # a second sender on CAN
-        node = c["node"]
-        cycle = c["cycle"] if c["cycle"] is not None else 0
-        faults.append({"joint": cfg.joint_names[node - 1] if 1 <= node <= len(cfg.joints)
-                       else f"node {node}", "kind": "bus_conflict", "cycle": cycle,
-                       "t_s": cycle * cfg.control_period_s, "what": c["what"]})
-    metrics = build_metrics(cfg, recorder, controller=opts.controller, modes=modes,
-                            transport=opts.transport, clock=opts.clock, wall_s=wall,
-                            faults=faults, extra=extra)
-    judge_run(cfg, recorder, metrics, fault_policy=loop.fault_policy, diverged=diverged,
-              aborted=[error] if error else (), interrupted_by=stop.signum)
-    try:
-        write_metrics(out / "metrics.json", metrics)
-    except OSError as exc:
-        print(f"apac plant: error: cannot write {out / 'metrics.json'}: {exc.strerror or exc}",
-              file=sys.stderr)
-        return EXIT_FAILED
-    if metrics["outcome"] != "ok":
-        print(f"apac plant: {metrics['outcome']}: " + "; ".join(metrics["reasons"][:3]),
-              file=sys.stderr)
-    return exit_code(metrics["outcome"])
+
+    def _bus_conflicts(self, extra: dict[str, Any]) -> None:
+        """A second sender on CAN: a fault of the joint whose node it used."""
+        cfg = self.cfg
+        for c in (extra.get("can") or {}).get("bus_conflicts") or ():
+            node = c["node"]
+            cycle = c["cycle"] if c["cycle"] is not None else 0
+            self.faults.append({"joint": cfg.joint_names[node - 1]
+                                if 1 <= node <= len(cfg.joints) else f"node {node}",
+                                "kind": "bus_conflict", "cycle": cycle,
+                                "t_s": cycle * cfg.control_period_s, "what": c["what"]})
+
+    def write_metrics(self) -> int:
+        """``metrics.json`` with the run's verdict; the exit code."""
+        cfg, opts, recorder, stats = self.cfg, self.opts, self.recorder, self.stats
+        assert recorder is not None
+        extra: dict[str, Any] = {
+            "completed": (recorder.count == cfg.cycles and self.error is None
+                          and self.diverged is None and not (stats and stats.stopped_by_policy)),
+            "error": self.error or self.diverged, "stopped_by_signal": self.stop.signum}
+        if stats is not None:
+            self._bus_extra(extra)
+        if self.live is not None:
+            extra.update(self.live.metrics())
+        extra.update(self.port.metrics_extra())  # e.g. CAN bus load
+        # the CPU wake-up bound the plant held through its loop (None: not requested/refused)
+        extra["cpu_dma_latency_us"] = cfg.transport.cpu_dma_latency_us if self.qos_held \
+            else None
+        extra["saturation"] = self.plant.saturation_counts()
+        self._bus_conflicts(extra)
+        metrics = build_metrics(cfg, recorder, controller=opts.controller, modes=self.modes,
+                                transport=opts.transport, clock=opts.clock, wall_s=self.wall,
+                                faults=self.faults, extra=extra)
+        judge_run(cfg, recorder, metrics, fault_policy=self.loop.fault_policy,
+                  diverged=self.diverged, aborted=[self.error] if self.error else (),
+                  interrupted_by=self.stop.signum)
+        try:
+            write_metrics(self.out / "metrics.json", metrics)
+        except OSError as exc:
+            print(f"apac plant: error: cannot write {self.out / 'metrics.json'}: "
+                  f"{exc.strerror or exc}", file=sys.stderr)
+            return EXIT_FAILED
+        if metrics["outcome"] != "ok":
+            print(f"apac plant: {metrics['outcome']}: " + "; ".join(metrics["reasons"][:3]),
+                  file=sys.stderr)
+        return exit_code(metrics["outcome"])
