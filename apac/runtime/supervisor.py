@@ -219,99 +219,158 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     env_extra = transport.environment(ports, warn) if transport.environment else {}
     out_dir = prepare_out_dir(out, telemetry_bytes(cfg.cycles, len(cfg.joints)))
     assert out_dir is not None
-    # a Zenoh config file (the router recipe, configs/zenoh/client.json5) brings its own
-    # endpoints: the children keep them (a client cannot listen, and must reach the router)
-    by_file = opts.zenoh_config is not None and not opts.listen
-    listen = opts.listen[0] if opts.listen else endpoint(free_tcp_port())
-    plant_link = [] if by_file else ["--listen", listen]
-    agent_link = [] if by_file else ["--connect", listen]
-    # authentication by default (bus/zenoh/secure.py): fresh credentials per run in a private
-    # temporary folder (0700, files 0600, removed at the end), one config per process role
-    authenticated = opts.transport == "zenoh" and not opts.no_auth and opts.zenoh_config is None
-    secret_dir = tempfile.mkdtemp(prefix="apac-auth-") if authenticated else None
-    agent_files: dict[str, list[str]] = {}
-    tokens: dict[str, str] = {}
-    if secret_dir is not None:
-        sec = write_direct_configs(cfg.robot, list(cfg.joint_names), Path(secret_dir), listen)
-        plant_link += ["--zenoh-config", str(sec.plant_config)]
-        agent_files = {j: ["--zenoh-config", str(p)] for j, p in sec.agent_configs.items()}
-        tokens = sec.tokens
-    elif opts.transport == "zenoh" and opts.no_auth:
-        warn("apac: warning: --no-auth: this Zenoh run is NOT authenticated (any process on "
-             "the host can publish on its keys)")
-    base = [sys.executable, "-m", "apac.cli"]
-    common = opts.child_argv()
-    plant_common = opts.child_argv("plant")
+    link = _Links(cfg, opts, warn)
     sup = Supervisor()
     stop = StopFlag().install()
-    plant_cpus, agent_cpus = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
     env = dict(os.environ, PYTHONUNBUFFERED="1", **env_extra)
     env[LOCK_ENV] = str(out_dir.resolve())  # this supervisor holds the folder's lock
     t0 = time.perf_counter()
     failure: ChildFailed | None = None
     aborted: list[str] = []  # the children that died, and how
     try:
-        plant_env = dict(env, **{TOKENS_ENV: json.dumps(tokens)}) if tokens else env
-        plant = sup.spawn("plant", base + ["plant", str(cfg.path), "--transport", opts.transport,
-                                           "--clock", opts.clock, "--out", str(out_dir),
-                                           "--no-plots", "--no-summary", *plant_link]
-                          + plant_common + ([] if opts.progress else ["--no-progress"])
-                          + live_argv(opts),
-                          cpus=plant_cpus,
-                          stdout=subprocess.PIPE, env=plant_env)
-        _read_ready_line(plant, cfg.transport.start_timeout_s)
-        assert plant.stdout is not None
-        threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()
+        plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
         if opts.external is not None:
             warn(external_message(cfg, opts.external, env_extra, ports.can.channel_name,
                                   ports.can.interface))
-        for j, cpus in zip(cfg.joints, agent_cpus):
-            if j.name == opts.external:
-                continue
-            agent_env = dict(env, **{TOKEN_ENV: tokens[j.name]}) if tokens else env
-            sup.spawn(f"agent {j.name}", base + ["agent", str(cfg.path), "--joint", j.name,
-                                                 "--transport", opts.transport,
-                                                 *agent_link, *agent_files.get(j.name, []),
-                                                 "--checkpoint-dir",
-                                                 str(out_dir / "checkpoints")] + common
-                      + (["--live-params"] if live_argv(opts) else []),
-                      env=agent_env, cpus=cpus)
+        _spawn_agents(sup, cfg, opts, out_dir, link, env)
         (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
-        while True:
-            if stop():
-                break
-            rc_plant = plant.poll()
-            dead = [(name, p) for name, p in sup.children.items()
-                    if name != "plant" and p.poll() not in (None, 0)]
-            if dead and rc_plant is None:
-                name, p = dead[0]
-                if p.returncode == 2 and not (out_dir / "telemetry.mcap").exists():
-                    raise _child_failed(f"{name} (pid {p.pid})", 2)  # refused its input
-                aborted.append(death_text(name, p))
-                break
-            if rc_plant is not None:
-                if rc_plant == 2 and not (out_dir / "telemetry.mcap").exists():
-                    raise _child_failed(f"plant (pid {plant.pid})", 2)  # refused its input
-                if rc_plant < 0 or not (out_dir / "metrics.json").exists():
-                    aborted.append(death_text("plant", plant))
-                    break  # the agents will hear no stop: stopped now
-                deadline = time.monotonic() + 10.0
-                for p in sup.children.values():
-                    with contextlib.suppress(subprocess.TimeoutExpired):
-                        p.wait(max(0.0, deadline - time.monotonic()))
-                break
-            time.sleep(0.05)
+        _watch(sup, plant, out_dir, stop, aborted)
     except ChildFailed as exc:
         failure = exc
     finally:
         sup.stop_all()
-        if secret_dir is not None:
-            shutil.rmtree(secret_dir, ignore_errors=True)
+        link.remove()
     wall = time.perf_counter() - t0
     if failure is not None:
         if failure.exit_code == 2 or not (out_dir / "telemetry.mcap").exists():
             raise failure
         aborted.append(str(failure))
+    metrics = _final_metrics(cfg, opts, out_dir, sup, stop, wall, aborted, link.authenticated,
+                             warn)
+    try:
+        recorder = RunRecorder.from_mcap(out_dir / "telemetry.mcap",
+                                         [j.make_reference() for j in cfg.joints],
+                                         cfg.control_period_s)
+    except Exception:  # noqa: BLE001 - no telemetry: plots of nothing
+        recorder = RunRecorder(cfg.joint_names, [j.make_reference() for j in cfg.joints],
+                               cfg.control_period_s, 0)
+    return RunOutcome(metrics, recorder, out_dir)
+
+
+class _Links:
+    """How the children reach each other: the Zenoh endpoint the plant listens on, and the
+    per-run credentials (authentication by default, ``bus/zenoh/secure.py``: fresh ones in a
+    private temporary folder, 0700, files 0600, removed at the end; one config per role)."""
+
+    def __init__(self, cfg: RunConfig, opts: Options, warn: Callable[[str], Any]) -> None:
+        # a Zenoh config file (the router recipe, configs/zenoh/client.json5) brings its own
+        # endpoints: the children keep them (a client cannot listen, and must reach the router)
+        by_file = opts.zenoh_config is not None and not opts.listen
+        listen = opts.listen[0] if opts.listen else endpoint(free_tcp_port())
+        self.plant: list[str] = [] if by_file else ["--listen", listen]
+        self.agent: list[str] = [] if by_file else ["--connect", listen]
+        self.authenticated = (opts.transport == "zenoh" and not opts.no_auth
+                              and opts.zenoh_config is None)
+        self.secret_dir = tempfile.mkdtemp(prefix="apac-auth-") if self.authenticated else None
+        self.agent_files: dict[str, list[str]] = {}
+        self.tokens: dict[str, str] = {}
+        if self.secret_dir is not None:
+            sec = write_direct_configs(cfg.robot, list(cfg.joint_names), Path(self.secret_dir),
+                                       listen)
+            self.plant += ["--zenoh-config", str(sec.plant_config)]
+            self.agent_files = {j: ["--zenoh-config", str(p)]
+                                for j, p in sec.agent_configs.items()}
+            self.tokens = sec.tokens
+        elif opts.transport == "zenoh" and opts.no_auth:
+            warn("apac: warning: --no-auth: this Zenoh run is NOT authenticated (any process "
+                 "on the host can publish on its keys)")
+
+    def plant_env(self, env: dict[str, str]) -> dict[str, str]:
+        return dict(env, **{TOKENS_ENV: json.dumps(self.tokens)}) if self.tokens else env
+
+    def agent_env(self, env: dict[str, str], joint: str) -> dict[str, str]:
+        return dict(env, **{TOKEN_ENV: self.tokens[joint]}) if self.tokens else env
+
+    def remove(self) -> None:
+        if self.secret_dir is not None:
+            shutil.rmtree(self.secret_dir, ignore_errors=True)
+
+
+_BASE = [sys.executable, "-m", "apac.cli"]
+
+
+def _spawn_plant(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path, link: _Links,
+                 env: dict[str, str]) -> subprocess.Popen:
+    """Start the plant and wait for its ready line (its output is pumped to ours after)."""
+    plant_cpus, _ = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
+    plant = sup.spawn("plant", _BASE + ["plant", str(cfg.path), "--transport", opts.transport,
+                                        "--clock", opts.clock, "--out", str(out_dir),
+                                        "--no-plots", "--no-summary", *link.plant]
+                      + opts.child_argv("plant")
+                      + ([] if opts.progress else ["--no-progress"]) + live_argv(opts),
+                      cpus=plant_cpus, stdout=subprocess.PIPE, env=link.plant_env(env))
+    _read_ready_line(plant, cfg.transport.start_timeout_s)
+    assert plant.stdout is not None
+    threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()
+    return plant
+
+
+def _spawn_agents(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path,
+                  link: _Links, env: dict[str, str]) -> None:
+    """Start one agent per joint (not the ``--external`` one)."""
+    _, agent_cpus = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
+    common = opts.child_argv()
+    live = ["--live-params"] if live_argv(opts) else []
+    for j, cpus in zip(cfg.joints, agent_cpus):
+        if j.name == opts.external:
+            continue
+        sup.spawn(f"agent {j.name}", _BASE + ["agent", str(cfg.path), "--joint", j.name,
+                                              "--transport", opts.transport, *link.agent,
+                                              *link.agent_files.get(j.name, []),
+                                              "--checkpoint-dir",
+                                              str(out_dir / "checkpoints")] + common + live,
+                  env=link.agent_env(env, j.name), cpus=cpus)
+
+
+def _watch(sup: Supervisor, plant: subprocess.Popen, out_dir: Path, stop: StopFlag,
+           aborted: list[str]) -> None:
+    """Until the run ends: a signal, an agent that died (``aborted`` says how), or the plant's
+    exit (the agents are given 10 s to follow it)."""
+    while not stop():
+        rc_plant = plant.poll()
+        dead = [(name, p) for name, p in sup.children.items()
+                if name != "plant" and p.poll() not in (None, 0)]
+        if dead and rc_plant is None:
+            name, p = dead[0]
+            if p.returncode == 2 and not (out_dir / "telemetry.mcap").exists():
+                raise _child_failed(f"{name} (pid {p.pid})", 2)  # refused its input
+            aborted.append(death_text(name, p))
+            return
+        if rc_plant is not None:
+            _plant_ended(sup, plant, out_dir, aborted)
+            return
+        time.sleep(0.05)
+
+
+def _plant_ended(sup: Supervisor, plant: subprocess.Popen, out_dir: Path,
+                 aborted: list[str]) -> None:
+    rc = plant.returncode
+    if rc == 2 and not (out_dir / "telemetry.mcap").exists():
+        raise _child_failed(f"plant (pid {plant.pid})", 2)  # refused its input
+    if rc < 0 or not (out_dir / "metrics.json").exists():
+        aborted.append(death_text("plant", plant))
+        return  # the agents will hear no stop: stopped now
+    deadline = time.monotonic() + 10.0
+    for p in sup.children.values():
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(max(0.0, deadline - time.monotonic()))
+
+
+def _final_metrics(cfg: RunConfig, opts: Options, out_dir: Path, sup: Supervisor,
+                   stop: StopFlag, wall: float, aborted: list[str], authenticated: bool,
+                   warn: Callable[[str], Any]) -> dict[str, Any]:
+    """The plant's ``metrics.json`` (or the supervisor's, when the plant died without it)
+    overruled by what the supervisor saw, written back."""
     metrics_path = out_dir / "metrics.json"
     if metrics_path.exists():
         metrics = json.loads(metrics_path.read_text())
@@ -331,11 +390,4 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         write_metrics(metrics_path, metrics)
     except OSError as exc:
         warn(f"apac: error: cannot write {metrics_path}: {exc.strerror or exc}")
-    try:
-        recorder = RunRecorder.from_mcap(out_dir / "telemetry.mcap",
-                                         [j.make_reference() for j in cfg.joints],
-                                         cfg.control_period_s)
-    except Exception:  # noqa: BLE001 - no telemetry: plots of nothing
-        recorder = RunRecorder(cfg.joint_names, [j.make_reference() for j in cfg.joints],
-                               cfg.control_period_s, 0)
-    return RunOutcome(metrics, recorder, out_dir)
+    return metrics
