@@ -30,7 +30,7 @@ from .live import DEFAULT_LIVE_PORT
 from .runtime.options import Options
 
 if TYPE_CHECKING:
-    from .runtime.common import RunOutcome
+    from .runtime.outcome import RunOutcome
     from .telemetry import RunRecorder
 
 DESCRIPTION = """\
@@ -490,7 +490,7 @@ def cmd_plant(opts: Options) -> int:
     rc = plant_main(cfg, opts.replace(out=out))
     if (opts.plots or opts.summary) and (out / "metrics.json").exists() \
             and (out / "telemetry.mcap").exists():
-        from .runtime.common import RunOutcome
+        from .runtime.outcome import RunOutcome
         from .telemetry import RunRecorder
 
         metrics = json.loads((out / "metrics.json").read_text())

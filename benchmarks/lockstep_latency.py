@@ -51,7 +51,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from zenoh_fanout import measure_fanout  # noqa: E402
 from zenoh_pingpong import measure_round_trip  # noqa: E402
 
-from apac.runtime.common import CPU_DMA_LATENCY  # noqa: E402
+from apac.runtime.host import CPU_DMA_LATENCY  # noqa: E402
 
 
 def config_copy(config: Path, tmp: Path, suffix: str, transport: dict[str, str],

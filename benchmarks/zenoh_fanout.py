@@ -45,7 +45,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from apac.runtime.common import cpu_wake_latency  # noqa: E402
+from apac.runtime.host import cpu_wake_latency  # noqa: E402
 from apac.runtime.supervisor import cpu_split  # noqa: E402
 from benchmarks.zenoh_pingpong import _percentile  # noqa: E402
 from bus.zenoh.session import (  # noqa: E402
@@ -159,7 +159,7 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         does (``contract.messages.expected_command_value``).
     cpu_dma_latency_us : int, optional
         Hold this CPU wake-up latency bound during the measurement
-        (``apac.runtime.common.cpu_wake_latency``); ``held_cpu_dma_latency`` in the result says
+        (``apac.runtime.host.cpu_wake_latency``); ``held_cpu_dma_latency`` in the result says
         whether it was held.
 
     Returns

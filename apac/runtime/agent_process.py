@@ -28,8 +28,9 @@ from joint_agent.live import LiveGains
 
 from ..build import build_agent_core
 from ..config import ConfigError, RunConfig
-from .common import LOCK_ENV, StopFlag, cpu_wake_latency, frozen_heap
+from .host import StopFlag, cpu_wake_latency, frozen_heap
 from .options import Options
+from .output import LOCK_ENV
 
 
 def _check_run(cfg: RunConfig, port: AgentPort) -> None:

@@ -29,14 +29,10 @@ from ..build import build_agent_core, build_model, build_plant, resolve_modes, s
 from ..config import RunConfig
 from ..metrics import build_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder, mcap_extras
-from .common import (
-    Progress,
-    RunOutcome,
-    fault_record,
-    frozen_heap,
-    prepare_out_dir,
-    telemetry_bytes,
-)
+from .host import frozen_heap
+from .outcome import RunOutcome, fault_record
+from .output import prepare_out_dir, telemetry_bytes
+from .progress import Progress
 
 LIVE_LEAD_CYCLES = 1
 """In process, a gain change taken when cycle c closes is applied from cycle c + 1 (the next

@@ -29,16 +29,11 @@ from ..live import PARAM_LEAD_CYCLES, REALTIME_LEAD_S, LiveServer, PlantLive
 from ..metrics import build_metrics, bus_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder, mcap_extras
 from ..verdict import exit_code
-from .common import (
-    Progress,
-    StopFlag,
-    cpu_wake_latency,
-    fault_record,
-    frozen_heap,
-    prepare_out_dir,
-    telemetry_bytes,
-)
+from .host import StopFlag, cpu_wake_latency, frozen_heap
 from .options import Options
+from .outcome import fault_record
+from .output import prepare_out_dir, telemetry_bytes
+from .progress import Progress
 
 SWITCH_INTERVAL_S = 1e-4
 """The plant's GIL switch interval (CPython's default is 5 ms): the bus thread that runs the

@@ -33,8 +33,10 @@ from ..config import RunConfig
 from ..metrics import write_metrics
 from ..telemetry import RunRecorder
 from ..verdict import overrule
-from .common import LOCK_ENV, RunOutcome, StopFlag, prepare_out_dir, telemetry_bytes
+from .host import StopFlag
 from .options import Options
+from .outcome import RunOutcome
+from .output import LOCK_ENV, prepare_out_dir, telemetry_bytes
 from .plant_process import READY_LINE
 
 

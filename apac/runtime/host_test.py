@@ -1,8 +1,8 @@
-"""Tests of the shared run helpers: the CPU wake-up latency request."""
+"""Tests of the host helpers of the loops: the CPU wake-up latency request."""
 
 import sys
 
-from apac.runtime.common import cpu_wake_latency
+from apac.runtime.host import cpu_wake_latency
 
 
 def test_wake_latency_bound_is_written_and_held(tmp_path):
