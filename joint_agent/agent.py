@@ -151,7 +151,7 @@ class StateHandler:
 
     def __call__(self, payload: bytes) -> None:
         """Handle one state payload (the msgpack bytes every port delivers)."""
-        t0 = _clock_ns()
+        t0 = _clock_ns() if self._samples else 0
         with self.lock:
             now = time.monotonic()
             hot = self._hot

@@ -178,7 +178,8 @@ class CommandCollector:
         # the mode each agent negotiated at the start barrier: a command in another mode is
         # counted and dropped, and does not take the joint's slot of the cycle
         self._modes = list(modes) if modes is not None else None
-        self._mode_set = set(self._modes or ())
+        self._one_mode = self._modes[0] if self._modes and len(set(self._modes)) == 1 \
+            else None
         self._lock = threading.Lock()
         self.cycle = -1
         self.got = [False] * n
@@ -197,9 +198,10 @@ class CommandCollector:
         modes = self._modes
         if modes is None:
             heads = None
+        elif self._one_mode is not None:  # every joint in one mode: one head
+            heads = [command_head(cycle, self._one_mode)] * self._n
         else:
-            by_mode = {m: command_head(cycle, m) for m in self._mode_set}
-            heads = [by_mode[m] for m in modes]
+            heads = [command_head(cycle, m) for m in modes]
         with self._lock:
             self.cycle = cycle
             self.got = [False] * self._n
