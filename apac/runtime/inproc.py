@@ -147,6 +147,8 @@ def _wire(cfg: RunConfig, controller: str, caps: list, modes: list[str],
                 for stepper, port, mode in zip(steppers, bus.agents, modes)]
     for port, handler in zip(bus.agents, handlers):
         port.on_state(handler)
+    if live is not None:
+        live.start()  # the replay's changes, each held by its agent until its cycle
     return _Wiring(bus, handlers, recorder, live)
 
 
