@@ -50,7 +50,9 @@ class Recorder(Protocol):
     flush_cycles: int
 
     def record(self, q: Any, qdot: Any, current: Any, command: Any, fault: Any,
-               autoflush: bool = True, desired: Any = None) -> None: ...
+               autoflush: bool = True, *args: Any) -> None:
+        """One cycle; a loop given ``desired`` (``serve_plant``) passes each cycle's q_d
+        after ``autoflush``."""
 
     def pending(self) -> int: ...
 
@@ -388,9 +390,10 @@ class _Cycles:
         assert self.sample is not None  # set by begin()
         q, qdot, cur, faults = self.sample
         command = [d.command_value for d in plant.drives]
-        desired = self.desired
-        self.recorder.record(q, qdot, cur, command, faults, self._autoflush,
-                             None if desired is None else desired())
+        if self.desired is None:
+            self.recorder.record(q, qdot, cur, command, faults, self._autoflush)
+        else:
+            self.recorder.record(q, qdot, cur, command, faults, self._autoflush, self.desired())
         latched = plant.advance()
         if latched:
             self._latched(latched)

@@ -24,7 +24,7 @@ from apac.config import load_config
 from apac.runtime.options import Options
 from bus.can.settings import CanSettings
 from bus.can.vendor_ports import VendorAgentPort, VendorPlantPort
-from contract.messages import CommandMsg
+from contract.messages import CommandMsg, StateMsg
 from plant_sim.server import LoopOptions, serve_plant, wait_ready
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -85,8 +85,8 @@ class Rig:
                                     list(ps.capabilities), list(ps.links), list(ps.modes), clock)
         self.other = VendorAgentPort(self.settings, "joint2", 1, cfg.control_period_s,
                                      ps.links[1], ps.capabilities[1])
-        self.other.on_state(lambda st: self.other.send_command(
-            CommandMsg(st.cycle, ps.modes[1], 0.0)))
+        self.other.on_state(lambda p: self.other.send_command(
+            CommandMsg(StateMsg.decode(p).cycle, ps.modes[1], 0.0)))
         self.recorder = MemoryRecorder()
         self.opts = LoopOptions(clock=clock, cycle_timeout_s=5.0, agent_timeout_s=10.0)
         self.cycles = cycles
@@ -285,7 +285,8 @@ def test_our_moteus_client_polls_again_after_a_state_it_did_not_answer(tmp_path)
                            rig.ps.capabilities[0])
     seen: list[int] = []
 
-    def answer(st) -> None:
+    def answer(payload) -> None:
+        st = StateMsg.decode(payload)
         seen.append(st.cycle)
         if len(seen) != 5:
             mine.send_command(CommandMsg(st.cycle, rig.ps.modes[0], 0.0))

@@ -75,12 +75,13 @@ def test_agent_and_plant_keep_the_full_cycle_across_the_2_32_wrap(cfg, ports):
     plant.modes[:] = ["torque", "torque"]  # as announced by Agent_Ready
     states, commands = [], []
 
-    def on_state(st):
+    def on_state(payload):
+        st = StateMsg.decode(payload)
         states.append(st)
         agent.send_command(CommandMsg(st.cycle, "torque", 0.5))
 
     agent.on_state(on_state)
-    plant.on_command(lambda k, msg: commands.append((k, msg.cycle)))
+    plant.on_command(lambda k, p: commands.append((k, CommandMsg.decode(p).cycle)))
     cycles = list(range(M - 3, M + 4))
     Tc = cfg.control_period_s
     for c in cycles:
@@ -105,7 +106,7 @@ def test_agent_refuses_syncs_2_31_away_and_accepts_the_largest_allowed_gap(cfg, 
     agent = ports(ct.CanAgentPort(virtual_settings(cfg, channel), cfg.joints[0].name, 0,
                                   cfg.control_period_s))
     seen = []
-    agent.on_state(seen.append)
+    agent.on_state(lambda payload: seen.append(StateMsg.decode(payload)))
     bus = ports(can.Bus(interface="virtual", channel=channel))
     sent = 0
 

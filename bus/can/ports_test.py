@@ -274,11 +274,12 @@ def test_lockstep_exchange_over_live_ports(tmp_path, ports, channel, fd):
     states = {a.node: [] for a in agents}
     commands = []
     for a in agents:
-        def on_state(st, a=a):  # what StateHandler does: step, answer with the cycle
+        def on_state(payload, a=a):  # what StateHandler does: step, answer with the cycle
+            st = StateMsg.decode(payload)
             states[a.node].append(st)
             a.send_command(CommandMsg(st.cycle, "torque", 0.1 * a.node + st.cycle))
         a.on_state(on_state)
-    plant.on_command(lambda k, msg: commands.append((k, msg)))
+    plant.on_command(lambda k, payload: commands.append((k, CommandMsg.decode(payload))))
     plant.send_control("start")
     for a in agents:
         kind, payload = a.recv(DEADLINE_S)
@@ -421,7 +422,7 @@ def test_garbage_frames_at_an_agent_never_reach_its_controller(cfg, ports, chann
     args = args_for(channel)
     agent = ports(agent_port(cfg, args, cfg.joints[0]))
     seen = []
-    agent.on_state(seen.append)
+    agent.on_state(lambda payload: seen.append(StateMsg.decode(payload)))
     attacker = can.Bus(interface="virtual", channel=channel, protocol=can.bus.CanProtocol.CAN_FD)
     try:
         enc = cc.encode_encoder_estimates(1, 0.5, 0.25)
@@ -476,8 +477,9 @@ def test_socketcan_vcan0_lockstep_exchange(tmp_path, ports, fd):
     agents = start_agents(cfg, args, ports, plant, ["torque", "torque"])
     commands = []
     for a in agents:
-        a.on_state(lambda st, a=a: a.send_command(CommandMsg(st.cycle, "torque", 1.0)))
-    plant.on_command(lambda k, msg: commands.append((k, msg.cycle)))
+        a.on_state(lambda p, a=a: a.send_command(CommandMsg(StateMsg.decode(p).cycle, "torque",
+                                                             1.0)))
+    plant.on_command(lambda k, p: commands.append((k, CommandMsg.decode(p).cycle)))
     for c in range(50):
         for k in range(2):
             plant.publish_state(k, StateMsg(c, 0.0, 0.0, 0.0, 0.0, 0))
