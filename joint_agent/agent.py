@@ -152,7 +152,9 @@ class StateHandler:
     def __call__(self, payload: bytes) -> None:
         """Handle one state payload (the msgpack bytes every port delivers)."""
         t0 = _clock_ns() if self._samples else 0
-        with self.lock:
+        lock = self.lock
+        lock.acquire()  # (not `with`: half the cost here, on every state)
+        try:
             now = time.monotonic()
             hot = self._hot
             if hot is not None and hot.cycle > self.stats.last_cycle \
@@ -162,6 +164,8 @@ class StateHandler:
                     self._hot_done(hot, n, t0, now)
                     return
             self._full(payload, t0, now)
+        finally:
+            lock.release()
 
     def _hot_done(self, hot: Any, n: int, t0: int, now: float) -> None:
         """The compiled cycle stepped the law: book it (as :meth:`_accepted`) and send its

@@ -219,7 +219,9 @@ class CommandCollector:
 
     def __call__(self, k: int, payload: bytes) -> None:
         """Handle joint k's command payload (the msgpack bytes every port delivers)."""
-        with self._lock:
+        lock = self._lock
+        lock.acquire()  # (not `with`: the per-command path, half the cost here)
+        try:
             heads = self._heads
             value = None if heads is None else expected_command_value(payload, heads[k])
             if value is not None:
@@ -228,6 +230,8 @@ class CommandCollector:
                 # by one comparison (contract.messages.command_head)
                 c = self.cycle
                 complete = self._take(k, self._modes[k], value)  # type: ignore[index]
+        finally:
+            lock.release()
         if value is None:
             self._decoded(k, payload)
         elif complete and self.on_complete is not None:
@@ -543,15 +547,17 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
             done_some.set()
 
     def on_complete(cycle: int) -> None:  # bus thread: cycle's last command is in
-        with lock:
+        lock.acquire()
+        try:
             if run.finished or errors or stop_requested[0] or cycle != run.c \
                     or run.collector.cycle != cycle:
                 return
-            try:
-                advance(True)
-            except BaseException as exc:  # noqa: BLE001 - re-raised by the plant thread
-                errors.append(exc)
-                done_some.set()
+            advance(True)
+        except BaseException as exc:  # noqa: BLE001 - re-raised by the plant thread
+            errors.append(exc)
+            done_some.set()
+        finally:
+            lock.release()
 
     run.collector.on_complete = on_complete
     port.on_command(run.collector)
