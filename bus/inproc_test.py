@@ -1,0 +1,75 @@
+"""The in-process transport: direct calls agent -> plant, queued states plant -> agent,
+delivered in a flat loop by the plant's pump."""
+
+from __future__ import annotations
+
+import sys
+
+from bus import registry
+from bus.inproc import InprocBus
+from contract.messages import (
+    CommandMsg,
+    ParamMsg,
+    ReadyMsg,
+    StateMsg,
+    command_payload,
+    state_payload,
+)
+
+
+def test_a_cycle_that_completes_only_queues_the_next_one():
+    """Each command publishes the next state from inside the command handler (as the plant's
+    lockstep loop does): far more cycles than the recursion limit run in one pump."""
+    bus = InprocBus(["a", "b"])
+    plant, agents = bus.plant, bus.agents
+    cycles = 3 * sys.getrecursionlimit()
+    seen: list[list[int]] = [[], []]
+    for k, port in enumerate(agents):
+        def on_state(payload: bytes, k: int = k, port=port) -> None:
+            c = StateMsg.decode(payload).cycle
+            seen[k].append(c)
+            port.send_command_payload(command_payload(c, "torque", 0.5))
+        port.on_state(on_state)
+    got: list[tuple[int, int]] = []
+
+    def on_command(k: int, payload: bytes) -> None:
+        c = CommandMsg.decode(payload).cycle
+        got.append((k, c))
+        if k == 1 and c + 1 < cycles:
+            for j in range(2):
+                plant.publish_state_payload(j, state_payload(c + 1, 0.0, 0.0, 0.0, None, 0, c))
+
+    plant.on_command(on_command)
+    for j in range(2):
+        plant.publish_state_payload(j, state_payload(0, 0.0, 0.0, 0.0, None, 0, None))
+    plant.pump(lambda: False)
+    assert seen == [list(range(cycles))] * 2
+    assert got == [(k, c) for c in range(cycles) for k in range(2)]
+
+
+def test_the_pump_stops_when_asked_and_resumes():
+    bus = InprocBus(["a"])
+    n = [0]
+    bus.agents[0].on_state(lambda payload: n.__setitem__(0, n[0] + 1))
+    for c in range(5):
+        bus.plant.publish_state_payload(0, state_payload(c, 0.0, 0.0, 0.0, None, 0, None))
+    bus.plant.pump(lambda: True)
+    assert n[0] == 0
+    bus.plant.pump(lambda: False)
+    assert n[0] == 5
+
+
+def test_declared_capabilities_params_and_events():
+    t = registry.get("inproc")
+    assert not t.distributed and t.local is not None
+    bus = InprocBus(["a", "b"])
+    assert bus.plant.drives_loop and bus.plant.forwards_params and bus.agents[1].forwards_params
+    params: list[ParamMsg] = []
+    bus.agents[1].on_param(params.append)
+    bus.plant.send_param(1, ParamMsg(7, "b", "K", 2.0))
+    assert params == [ParamMsg(7, "b", "K", 2.0)]
+    bus.agents[0].announce_ready("torque", 42)
+    kind, k, payload = bus.plant.recv(0.0)
+    assert (kind, k, ReadyMsg.decode(payload)) == ("ready", 0, ReadyMsg("a", "torque", 42))
+    assert bus.plant.recv(0.0) is None
+    assert bus.agents[0].query_run_info() is None
