@@ -60,7 +60,7 @@ class _Recorder:
         self.param_changes: list[dict] = []
         self.flushed = 0
 
-    def record(self, q, qdot, current, command, fault, autoflush=True) -> None:
+    def record(self, q, qdot, current, command, fault, autoflush=True, desired=None) -> None:
         self.count += 1
 
     def pending(self) -> int:

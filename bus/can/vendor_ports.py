@@ -43,7 +43,14 @@ from contract.messages import (
     ReadyMsg,
     StateMsg,
 )
-from contract.ports import AgentEvent, CommandHandler, PlantEvent, StateHandler
+from contract.ports import (
+    AgentEvent,
+    AgentPortBase,
+    CommandHandler,
+    PlantEvent,
+    PlantPortBase,
+    StateHandler,
+)
 
 from ..errors import BusConfigError, BusError
 from .drive_link import SERVED_MODES, DriveLink
@@ -71,7 +78,7 @@ __all__ = ["VendorPlantPort", "VendorAgentPort"]
 # ----------------------------------------------------------------------------- the plant
 
 
-class VendorPlantPort(CanShell):
+class VendorPlantPort(CanShell, PlantPortBase):
     """Every joint's emulated drive (all of one vendor protocol).
 
     Parameters
@@ -135,10 +142,10 @@ class VendorPlantPort(CanShell):
             handler = self._handler
             if handler is not None:
                 self._deferred.append((handler, (k, CommandMsg(self._cycle, mode or self.modes[k],
-                                                               float(v)))))
+                                                               float(v)).encode())))
 
     def on_command(self, handler: CommandHandler | None) -> None:
-        """Register ``handler(joint_index, CommandMsg)`` (bus thread)."""
+        """Register ``handler(joint_index, payload)`` (bus thread)."""
         self._handler = handler
 
     # -- send ------------------------------------------------------------------------------
@@ -185,7 +192,7 @@ class VendorPlantPort(CanShell):
 # ----------------------------------------------------------------------------- an agent
 
 
-class VendorAgentPort(CanShell):
+class VendorAgentPort(CanShell, AgentPortBase):
     """Joint k's client of its ODrive axis or moteus (its node's frames and the run frame).
 
     The capabilities are the configuration's (the vendors have no capability frames): the
@@ -259,9 +266,9 @@ class VendorAgentPort(CanShell):
         st = StateMsg(c, c * self.control_period_s, q, qdot, current, fault, None)
         self.states += 1
         if self._handler is not None:
-            self._handler(st)
+            self._handler(st.encode())
         else:
-            self.events.put(("state", st))
+            self.events.put(("state", st.encode()))
 
     # -- AgentPort ---------------------------------------------------------------------------
     def on_state(self, handler: StateHandler | None) -> None:

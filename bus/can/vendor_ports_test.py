@@ -247,7 +247,7 @@ def odrive_plant(rig: Any, peer_fd: bool = False) -> tuple[VendorPlantPort, can.
                                     [DriveLink("odrive", 3), DriveLink("odrive", 7)],
                                     ["torque", "torque"]))
     got: list[tuple[int, CommandMsg]] = []
-    plant.on_command(lambda k, c: got.append((k, c)))
+    plant.on_command(lambda k, c: got.append((k, CommandMsg.decode(c))))
     return plant, peer, got
 
 
@@ -321,7 +321,7 @@ def test_moteus_plant_port_replies_to_the_query_of_each_state(rig):
     plant = rig.add(VendorPlantPort(s, ["hip"], PERIOD_S, [caps("hip")],
                                     [DriveLink("moteus", 2)], ["torque"]))
     got: list[tuple[int, CommandMsg]] = []
-    plant.on_command(lambda k, c: got.append((k, c)))
+    plant.on_command(lambda k, c: got.append((k, CommandMsg.decode(c))))
     peer.send(ext(mt.command_id(2), mt.query_only(), fd=True))
     assert plant.recv(DEADLINE_S)[:2] == ("ready", 0)
     assert drain(peer) == []  # no state yet: the query waits
@@ -346,7 +346,7 @@ def odrive_agent(rig: Any) -> tuple[VendorAgentPort, can.BusABC, list[StateMsg]]
     agent = rig.add(VendorAgentPort(s, "knee", 1, PERIOD_S, DriveLink("odrive", 4),
                                     caps("knee")))
     states: list[StateMsg] = []
-    agent.on_state(states.append)
+    agent.on_state(lambda p: states.append(StateMsg.decode(p)))
     return agent, peer, states
 
 
@@ -406,7 +406,7 @@ def test_odrive_agent_port_without_a_handler_queues_states_and_refuses_early_one
     assert agent.recv(DEADLINE_S)[0] == "control"
     peer.send(std(*od.encode_encoder_estimates(4, 0.5, -0.25)))
     kind, st = agent.recv(DEADLINE_S)
-    assert kind == "state" and st.cycle == 3 and agent.states == 1
+    assert kind == "state" and StateMsg.decode(st).cycle == 3 and agent.states == 1
     assert agent.query_capabilities(0.05) is None  # the drive never answers
 
 
@@ -415,7 +415,7 @@ def test_moteus_agent_port_commands_with_its_query_and_polls(rig):
     agent = rig.add(VendorAgentPort(s, "hip", 0, PERIOD_S, DriveLink("moteus", 2),
                                     caps("hip")))
     states: list[StateMsg] = []
-    agent.on_state(states.append)
+    agent.on_state(lambda p: states.append(StateMsg.decode(p)))
     agent.announce_ready("torque", 1)
     [ready] = drain(peer)
     assert (ready.arbitration_id, bytes(ready.data)) == (mt.command_id(2), mt.query_only())
