@@ -15,7 +15,8 @@ Rules, first match wins:
 4. ``faulted``: a drive latched a fault and the fault policy is ``stop``, or the policy is
    ``continue`` but some joint's tracking bound no longer holds; or the CAN plant saw a
    ``bus_conflict`` (a second sender on the bus), exit 1.
-5. ``tracking_lost``: some joint's error exceeded its bound (``[acceptance]``), exit 1.
+5. ``tracking_lost``: some joint's error exceeded its bound (``[acceptance]``; an error equal
+   to the bound holds it), exit 1.
 6. ``ok``: none of the above, exit 0.
 """
 
@@ -45,9 +46,9 @@ class AcceptanceConfig:
     """
 
     max_error_deg: float = setting(5.0, exclusive_minimum=0.0,
-                                   doc="a revolute joint's |q - q_d| must stay below this [deg]")
+                                   doc="a revolute joint's |q - q_d| must not exceed this [deg]")
     max_error_m: float = setting(0.05, exclusive_minimum=0.0,
-                                 doc="a prismatic joint's |q - q_d| must stay below this [m]")
+                                 doc="a prismatic joint's |q - q_d| must not exceed this [m]")
 
 
 @dataclass(frozen=True)

@@ -104,3 +104,16 @@ def test_the_supervisor_overrules_the_plants_interrupt_with_what_it_saw():
 
 def test_exit_codes():
     assert [exit_code(o) for o in OUTCOMES] == [0, 1, 1, 1, 1, 130]
+
+
+def test_an_error_equal_to_the_bound_holds_it():
+    """The bound is exceeded only by an error above it: exactly at the bound is ok, the next
+    float above it is tracking_lost (``[acceptance] max_error_deg``: must not exceed)."""
+    e = _errors()
+    e[300, 1] = BOUND[1]
+    assert judge(e, TC, JOINTS, BOUND, cycles_expected=1000).outcome == "ok"
+    e[300, 1] = -BOUND[1]
+    assert judge(e, TC, JOINTS, BOUND, cycles_expected=1000).outcome == "ok"
+    e[300, 1] = np.nextafter(BOUND[1], np.inf)
+    v = judge(e, TC, JOINTS, BOUND, cycles_expected=1000)
+    assert v.outcome == "tracking_lost" and "from cycle 300 " in v.reasons[0]

@@ -352,6 +352,18 @@ def test_unencodable_messages_cannot_be_built(make, pattern):
         make()
 
 
+@pytest.mark.parametrize("cls", [StateMsg, CommandMsg], ids=lambda c: c.__name__)
+def test_cycle_boundary_is_the_last_uint64(cls):
+    """2**64 - 1 is built, encoded and decoded; 2**64 (no uint64) is refused when built, by
+    the fast check of the fields as by the full validation."""
+    make = ((lambda c: StateMsg(cycle=c, t=0.0, q=0.0, qdot=0.0, current=None))
+            if cls is StateMsg else (lambda c: CommandMsg(cycle=c, mode="torque", value=0.0)))
+    last = make(2**64 - 1)
+    assert cls.decode(last.encode()) == last
+    with pytest.raises(MessageError, match=rf"^{cls.__name__}\.cycle: got 18446744073709551616"):
+        make(2**64)
+
+
 def test_error_is_a_value_error():
     assert issubclass(MessageError, ValueError)
 
