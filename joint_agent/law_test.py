@@ -249,6 +249,36 @@ def test_d_hat_projection_keeps_the_inertia_estimate_in_its_interval():
     assert 0.05 - 1e-12 <= d <= 0.5 + 1e-12
 
 
+def _d_hat_trajectory(gains, steps=4000, seed=3, vel_noise=0.01):
+    """d^ = w^_D.phi(t) after each cycle of a noisy open loop (as :func:`_noisy_run`)."""
+    from joint_agent.law import APACJointController
+
+    rng = np.random.default_rng(seed)
+    law = APACJointController(gains, "torque", 0.001, torque_constant_initial=0.5)
+    d = []
+    for k in range(steps):
+        t = k * 0.001
+        law.command(t, 0.01 * rng.standard_normal(), vel_noise * rng.standard_normal(),
+                    0.0, 0.0, 0.0)
+        d.append(float(law.weights[0] @ law.basis(t)))
+    return np.array(d)
+
+
+def test_d_hat_min_alone_bounds_the_estimate_below_only():
+    """``d_hat_max = 0`` is off: with only ``d_hat_min`` set, d^ never goes below it and
+    otherwise follows its adaptation (far above it, exactly as with an upper bound that never
+    binds)."""
+    from joint_agent.law import APACGains
+
+    free = _d_hat_trajectory(APACGains(Q_D=10.0, horizon_s=4.0))
+    low = _d_hat_trajectory(APACGains(Q_D=10.0, horizon_s=4.0, d_hat_min=0.1))
+    wide = _d_hat_trajectory(APACGains(Q_D=10.0, horizon_s=4.0, d_hat_min=0.1, d_hat_max=1e6))
+    assert free.min() < 0.0 and free.max() > 1.0  # the noise drives it below and far above
+    assert low.min() >= 0.1 - 1e-12
+    assert low.max() > 1.0 and np.mean(low > 0.2) > 0.5  # not pinned at the bound
+    np.testing.assert_array_equal(low, wide)
+
+
 def test_adaptation_freezes_at_the_command_limit():
     from joint_agent.law import APACGains
 

@@ -133,3 +133,17 @@ def test_h_bridge_current_follows_the_armature_equation():
                 + m.B * 0.5 * (sim.qdot + v0) - 4.0)
     assert np.max(np.abs(residual)) < 0.01 * 4.0
     assert np.all(sim.current > 0)
+
+
+def _noise(joint: str, seed: int = 0, n: int = 64) -> list[float]:
+    d = Drive(joint, DriveConfig("torque", current_noise_a=0.1, noise_seed=seed), ACT)
+    return [d.sense_current(0.0) for _ in range(n)]
+
+
+def test_each_joints_noise_is_its_own_and_reproducible():
+    """The drive's generator is seeded with the seed and the joint's name: two joints of one
+    config draw different noise, and each draws the same noise in every run."""
+    a, b = _noise("joint1"), _noise("joint2")
+    assert a == _noise("joint1") and b == _noise("joint2")
+    assert all(x != y for x, y in zip(a, b))
+    assert _noise("joint1", seed=1) != a  # and the seed counts too
