@@ -55,6 +55,35 @@ def test_grid_and_hashes_are_stable_and_distinct():
         assert len(all_paper.profiles) == 4 and len(all_paper.seeds) == 5
 
 
+def test_an_edit_of_the_robots_toml_or_urdf_reruns_its_rows(tmp_path):
+    """The resume key covers the bytes of the robot's TOML and of its URDF: after an edit of
+    either, the key changes, no row of ``runs.csv`` matches it, and the run is run again."""
+    urdf = tmp_path / load_config(CONFIGS / "two_link_geared.toml").urdf.name
+    urdf.write_text((CONFIGS / urdf.name).read_text())
+    robot = tmp_path / "two_link_geared.toml"
+    robot.write_text((CONFIGS / "two_link_geared.toml").read_text())
+    campaign = tmp_path / "c.toml"
+    campaign.write_text('[campaign]\nrobots = ["two_link_geared.toml"]\ncontrollers = ["pd"]\n'
+                        "duration_s = 0.02\n")
+    out = tmp_path / "out"
+
+    def rerun() -> tuple[str, int]:
+        ran: list[dict] = []
+        run_campaign(load_campaign(campaign), out, jobs=1, progress=False, on_row=ran.append)
+        (spec,) = load_campaign(campaign).specs()
+        return spec["config_hash"], len(ran)
+
+    first, n = rerun()
+    assert n == 1 and rerun() == (first, 0)  # nothing changed: the row is reused
+    robot.write_text(robot.read_text() + "\n# edited\n")
+    after_toml, n = rerun()
+    assert after_toml != first and n == 1
+    urdf.write_text(urdf.read_text() + "\n<!-- edited -->\n")
+    after_urdf, n = rerun()
+    assert after_urdf not in (first, after_toml) and n == 1
+    assert [r["config_hash"] for r in read_rows(out / "runs.csv")] == [after_urdf]
+
+
 def test_bad_campaign_keys_are_one_line(tmp_path):
     p = tmp_path / "c.toml"
     p.write_text('[campaign]\nrobots = ["x.toml"]\nprofiles = ["fast"]\n')
