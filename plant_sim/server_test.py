@@ -37,13 +37,17 @@ class LoopbackPort:
     """A plant port whose agents are threads of this process.
 
     ``delay(k, cycle) -> seconds`` delays joint k's answer; ``pause(cycle) -> seconds``
-    stalls ``publish_state`` of joint 0 (the plant itself held up, as by the machine).
+    stalls ``publish_state`` of joint 0 (the plant itself held up, as by the machine);
+    ``gate(port, k, cycle)`` runs before joint k answers (it may wait for an event of the port:
+    :meth:`wait_answered`, :meth:`wait_published`), to order answers without a race.
     """
 
     def __init__(self, n: int, delay=lambda k, c: 0.0, pause=lambda c: 0.0,
-                 silent=lambda k, c: False):
+                 silent=lambda k, c: False, gate=lambda port, k, c: None):
         self.handler = None
-        self.delay, self.pause, self.silent = delay, pause, silent
+        self.delay, self.pause, self.silent, self.gate = delay, pause, silent, gate
+        self._events: dict[tuple, threading.Event] = {}
+        self._events_lock = threading.Lock()
         self.applied: list[dict] = [{} for _ in range(n)]  # joint k: cycle -> applied_cycle
         self.controls: list[str] = []
         self.inboxes = [queue.SimpleQueue() for _ in range(n)]
@@ -60,9 +64,23 @@ class LoopbackPort:
             d = self.delay(k, msg.cycle)
             if d:
                 time.sleep(d)
+            self.gate(self, k, msg.cycle)
             handler = self.handler
             if handler is not None:
                 handler(k, CommandMsg(msg.cycle, "torque", command_value(k, msg.cycle)))
+            self._event("answered", k, msg.cycle).set()
+
+    def _event(self, *key) -> threading.Event:
+        with self._events_lock:
+            return self._events.setdefault(key, threading.Event())
+
+    def wait_answered(self, k: int, cycle: int, timeout: float = 10.0) -> None:
+        """Until joint k's command for ``cycle`` was handed to the plant."""
+        assert self._event("answered", k, cycle).wait(timeout), (k, cycle)
+
+    def wait_published(self, cycle: int, timeout: float = 10.0) -> None:
+        """Until the plant published ``cycle``'s states (so it closed the cycle before)."""
+        assert self._event("published", cycle).wait(timeout), cycle
 
     def on_command(self, handler) -> None:
         self.handler = handler
@@ -71,6 +89,7 @@ class LoopbackPort:
         if k == 0 and (p := self.pause(msg.cycle)):
             time.sleep(p)
         self.inboxes[k].put(msg)
+        self._event("published", msg.cycle).set()
 
     def send_control(self, kind: str, reason: str = "") -> None:
         self.controls.append(kind)
@@ -208,14 +227,47 @@ def test_realtime_abort_policy_gives_a_lost_agent_the_grace_then_aborts():
     assert 0.4 < waited < 2.0  # 5 cycles + 0.1 s absent + 0.3 s grace, not the 4 s run
 
 
-@pytest.mark.timeout(60)
-def test_realtime_an_absent_agent_that_commands_again_is_readmitted():
-    Tc = 0.02
-    stats, rec, _ = serve(40, "realtime", Tc, agent_timeout_s=0.1, rejoin_grace_s=5.0,
-                          silent=lambda k, c: k == 1 and 5 <= c < 20)
-    assert rec.count == 40
+def _comeback(gate):
+    """Realtime: joint2's agent silent over cycles 5-19 (absent after 0.1 s), then it commands
+    again from cycle 20 on, its answers ordered by ``gate``."""
+    Tc = 0.05  # a wide window: the ordering, not the machine, decides in-window or late
+    stats, rec, _ = serve(30, "realtime", Tc, agent_timeout_s=0.1, rejoin_grace_s=5.0,
+                          silent=lambda k, c: k == 1 and 5 <= c < 20, gate=gate)
+    assert rec.count == 30
     assert [a["joint"] for a in stats.absences] == ["joint2"]
-    assert [(r["joint"], r["by"]) for r in stats.readmissions] == [("joint2", "command")]
+    return stats, rec
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
+def test_realtime_an_absent_agent_whose_command_comes_in_its_cycle_is_readmitted():
+    """Joint1 answers cycle 20 only after joint2 did: joint2's command is in the open cycle,
+    applied, and re-admits it at that cycle."""
+    def joint1_after_joint2(port, k, c):
+        if k == 0 and c == 20:
+            port.wait_answered(1, 20)
+
+    stats, rec = _comeback(joint1_after_joint2)
+    assert [(r["joint"], r["by"], r["cycle"]) for r in stats.readmissions] == [
+        ("joint2", "command", 20)]
+    assert rec.command[20, 1] == command_value(1, 20)
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(60)
+def test_realtime_an_absent_agent_whose_command_comes_late_is_readmitted_at_the_next():
+    """Joint2 answers cycle 20 only after the plant closed it (cycle 21 published): the late
+    command is not applied (held), but it tells the plant the agent is back, re-admitted when
+    cycle 21 closes."""
+    def joint2_after_the_close(port, k, c):
+        if k == 1 and c == 20:
+            port.wait_published(21)
+
+    stats, rec = _comeback(joint2_after_the_close)
+    assert [(r["joint"], r["by"], r["cycle"]) for r in stats.readmissions] == [
+        ("joint2", "command", 21)]
+    assert rec.command[20, 1] == rec.command[19, 1] != command_value(1, 20)  # held
+    assert stats.late_commands >= 1
 
 
 @pytest.mark.timeout(60)
