@@ -256,12 +256,14 @@ def test_realtime_an_absent_agent_whose_command_comes_in_its_cycle_is_readmitted
 @pytest.mark.realtime
 @pytest.mark.timeout(60)
 def test_realtime_an_absent_agent_whose_command_comes_late_is_readmitted_at_the_next():
-    """Joint2 answers cycle 20 only after the plant closed it (cycle 21 published): the late
-    command is not applied (held), but it tells the plant the agent is back, re-admitted when
-    cycle 21 closes."""
+    """Joint2 answers cycle 20 only after the plant closed it (cycle 21 published), and joint1
+    answers cycle 21 only after that: the late command is not applied (held), but it tells the
+    plant the agent is back, re-admitted when cycle 21 closes."""
     def joint2_after_the_close(port, k, c):
         if k == 1 and c == 20:
             port.wait_published(21)
+        elif k == 0 and c == 21:
+            port.wait_answered(1, 20)
 
     stats, rec = _comeback(joint2_after_the_close)
     assert [(r["joint"], r["by"], r["cycle"]) for r in stats.readmissions] == [
