@@ -143,6 +143,7 @@ def test_rows_resume_and_reports(tiny, tmp_path):
 
 
 @pytest.mark.timeout(240)
+@pytest.mark.system
 def test_dask_local_cluster_gives_the_rows_of_the_local_runner(tiny, tmp_path):
     distributed = pytest.importorskip("distributed")
     local = run_campaign(load_campaign(tiny), tmp_path / "local", jobs=2, progress=False)

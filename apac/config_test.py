@@ -50,6 +50,7 @@ def test_config_errors_name_the_key(tmp_path, old, new, message):
         load_config(p)
 
 
+@pytest.mark.system
 def test_cli_exit_code_2_and_one_line(tmp_path):
     p = variant(tmp_path, "K = 100.0", "K = -5")
     r = subprocess.run([sys.executable, "-m", "apac.cli", "run", str(p), "--transport",
@@ -61,6 +62,7 @@ def test_cli_exit_code_2_and_one_line(tmp_path):
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.system
 def test_cli_refuses_a_mode_the_drive_cannot_serve(tmp_path):
     r = subprocess.run([sys.executable, "-m", "apac.cli", "run", str(TWO_LINK), "--transport",
                         "inproc", "--drive", "voltage", "--mode", "current", "--out",

@@ -213,6 +213,7 @@ os.kill(os.getpid(), signal.SIGKILL)
 """
 
 
+@pytest.mark.system
 def test_a_killed_run_leaves_what_its_writer_was_given_and_no_writer(tmp_path):
     """SIGKILL of the recording process: its writer process writes the rows it was given
     (handed over every 256 cycles: 3328 of the 3500 recorded; the rest is lost), without

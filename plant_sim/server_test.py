@@ -153,6 +153,7 @@ def test_lockstep_waits_for_every_command_and_never_holds():
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.realtime
 def test_realtime_holds_a_late_command_and_counts_it():
     Tc = 0.02
     stats, rec, port = serve(30, "realtime", Tc, delay=lambda k, c: 3 * Tc if (k, c) == (1, 10)
@@ -171,6 +172,7 @@ def test_realtime_holds_a_late_command_and_counts_it():
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.realtime
 def test_realtime_pause_of_the_plant_is_compensated_then_rebased():
     """The plant held up for 1.7 periods while publishing cycle 12 (as by a machine pause):
     its wait overshoots the deadline, so the agents get the lost window back and cycle 12 is
@@ -191,6 +193,7 @@ def test_realtime_pause_of_the_plant_is_compensated_then_rebased():
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.realtime
 def test_realtime_slow_agent_is_not_mistaken_for_a_pause():
     """An agent 3 periods late while the plant runs on time: a deadline miss, no pause."""
     Tc = 0.02
@@ -201,6 +204,7 @@ def test_realtime_slow_agent_is_not_mistaken_for_a_pause():
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.realtime
 def test_realtime_stops_waiting_for_absent_agents():
     """Agents that never answer are declared absent after ``agent_timeout_s``; from then on
     a cycle with nobody to wait for closes at once, without counting misses."""
@@ -215,6 +219,7 @@ def test_realtime_stops_waiting_for_absent_agents():
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.realtime
 def test_realtime_abort_policy_gives_a_lost_agent_the_grace_then_aborts():
     Tc = 0.02
     t0 = time.monotonic()
@@ -273,6 +278,7 @@ def test_realtime_an_absent_agent_whose_command_comes_late_is_readmitted_at_the_
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.realtime
 def test_lockstep_abort_sends_the_open_state_again_then_aborts_after_the_grace():
     with pytest.raises(PlantRunError) as e:
         serve(20, "lockstep", 0.001, agent_timeout_s=0.1, cycle_timeout_s=0.2,

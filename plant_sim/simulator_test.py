@@ -253,6 +253,7 @@ for name in ("begin", "torque", "stage", "finish"):
 """
 
 
+@pytest.mark.system
 def test_the_kernels_have_no_fused_multiply_add(tmp_path):
     """The kernels round every product before the sum, as numpy does: their machine code
     (compiled afresh in a child process with an empty numba cache, since a cached kernel has

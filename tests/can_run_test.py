@@ -16,7 +16,6 @@ import os
 import select
 import signal
 import struct
-import subprocess
 import sys
 import time
 from collections import Counter
@@ -63,12 +62,11 @@ def assert_within_float32_quantisation(m, ref):
             assert abs(got - want) <= RMS_TOLERANCE * want, (key, got, want)
 
 
-def start_logger(log, ep, fd=False):
+def start_logger(run_apac, log, ep, fd=False):
     """``python -m can.logger -i zenoh_can`` on ``ep`` (it listens: started before the run)."""
     env = dict(os.environ, **{ENV_ENDPOINT: ep}, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "can.logger", "-i", "zenoh_can", "-c", "apac", "-f", str(log)]
-    proc = subprocess.Popen(cmd + (["--fd"] if fd else []), env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
+    proc = run_apac.start(cmd + (["--fd"] if fd else []), env=env, text=False)
     buf = b""
     deadline = time.monotonic() + 20
     while b"\n" not in buf and time.monotonic() < deadline and proc.poll() is None:
@@ -81,14 +79,11 @@ def start_logger(log, ep, fd=False):
 
 
 def stop_logger(proc):
+    """Ctrl-C (python-can's logger closes its file on it); its exit code, within 15 s (else
+    the harness kills it)."""
     if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGINT)  # python-can's logger closes its file on Ctrl-C
-    try:
-        return proc.wait(timeout=15)
-    finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(5)
+        os.kill(proc.pid, signal.SIGINT)
+    return proc.wait(timeout=15)
 
 
 def check_capture(log, m, telemetry):
@@ -125,7 +120,7 @@ def test_lockstep_can_matches_inproc_within_float32(run_apac, tmp_path, drive):
     ep = endpoint(free_tcp_port())
     capture = drive == "torque"  # a capture of one real run (the others need the time)
     log = tmp_path / "capture.log"
-    logger = start_logger(log, ep) if capture else None
+    logger = start_logger(run_apac, log, ep) if capture else None
     try:
         m = run_ok(run_apac, CONFIGS / "two_link.toml", "--transport", "can", "--drive", drive,
                    "--duration", DURATION, "--can-allow-overload", out=out,
@@ -179,7 +174,7 @@ def test_can_fd_two_link_at_1khz_fits_and_matches_inproc(run_apac, tmp_path):
     out = tmp_path / "c"
     ep = endpoint(free_tcp_port())
     log = tmp_path / "capture_fd.log"
-    logger = start_logger(log, ep, fd=True)
+    logger = start_logger(run_apac, log, ep, fd=True)
     try:
         m = run_ok(run_apac, cfg, "--transport", "can", "--duration", DURATION, out=out,
                    env=dict(os.environ, **{ENV_ENDPOINT: ep}))
@@ -218,6 +213,7 @@ def test_biped_six_joints_at_1khz_over_can_fd_1_and_8_mbit(run_apac, tmp_path):
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.realtime
 def test_realtime_clock_over_can(run_apac, tmp_path):
     """Wall-clock pacing over the CAN frames (100 Hz PD: robust to a loaded 2-core machine;
     classical CAN at 100 Hz fits, 9 %)."""

@@ -8,7 +8,6 @@ import json
 import math
 import signal
 import subprocess
-import threading
 import time
 
 import msgpack
@@ -17,7 +16,7 @@ import pytest
 from apac.telemetry import read_mcap_cycles
 from bus.zenoh.session import endpoint, free_tcp_port
 
-from .conftest import apac_cmd, config_variant, wait_for
+from .conftest import config_variant, wait_for
 
 # lockstep that tolerates a silent agent: wait cycle_timeout_s per cycle for it, never declare
 # it absent (the plant then advances in slow motion and the drive watchdog, on simulated
@@ -32,54 +31,30 @@ policy = "{policy}"
 """
 
 
-class Processes:
-    """Processes started by one test; all killed by PID at the end."""
-
-    def __init__(self):
-        self.procs: list[subprocess.Popen] = []
-        self.stderr: dict[int, list[str]] = {}
-
-    def start(self, *args) -> subprocess.Popen:
-        p = subprocess.Popen(apac_cmd(*args), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                             text=True)
-        self.procs.append(p)
-        lines = self.stderr.setdefault(p.pid, [])
-        threading.Thread(target=lambda: [lines.append(x) for x in p.stderr], daemon=True).start()
-        return p
-
-    def kill_all(self):
-        for p in self.procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(10)
+def _apac(run_apac, *args):
+    """``apac ...``, its stderr lines collected (``run_apac.stderr[pid]``)."""
+    return run_apac(*args, stdout=subprocess.DEVNULL, collect_stderr=True)
 
 
-@pytest.fixture
-def procs():
-    ps = Processes()
-    yield ps
-    ps.kill_all()
-
-
-def _start(procs, cfg, out, ckpt_dir):
+def _start(run_apac, cfg, out, ckpt_dir):
     ep = endpoint(free_tcp_port())
-    plant = procs.start("plant", cfg, "--listen", ep, "--out", out, "--no-progress")
-    agents = {j: procs.start("agent", cfg, "--joint", j, "--connect", ep, "--checkpoint-dir",
+    plant = _apac(run_apac, "plant", cfg, "--listen", ep, "--out", out, "--no-progress")
+    agents = {j: _apac(run_apac, "agent", cfg, "--joint", j, "--connect", ep, "--checkpoint-dir",
                              ckpt_dir) for j in ("joint1", "joint2")}
     return ep, plant, agents
 
 
-def _fault_line(procs, plant):
-    return next((x for x in procs.stderr[plant.pid] if "watchdog latched" in x), None)
+def _fault_line(run_apac, plant):
+    return next((x for x in run_apac.stderr[plant.pid] if "watchdog latched" in x), None)
 
 
 @pytest.mark.timeout(150)
 @pytest.mark.parametrize("policy", ["continue", "stop"])
-def test_killed_agent_latches_its_drive_and_the_policy_decides(procs, tmp_path, policy):
+def test_killed_agent_latches_its_drive_and_the_policy_decides(run_apac, tmp_path, policy):
     cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 1.5")],
                          append=TOLERANT.format(policy=policy, cycle_timeout_s=0.005))
     out = tmp_path / "run"
-    _, plant, agents = _start(procs, cfg, out, tmp_path / "ckpt")
+    _, plant, agents = _start(run_apac, cfg, out, tmp_path / "ckpt")
     wait_for(lambda: (out / "telemetry.mcap").exists()
              and (out / "telemetry.mcap").stat().st_size > 150_000, 60, "the run to be going")
     agents["joint2"].send_signal(signal.SIGKILL)
@@ -110,7 +85,7 @@ def test_killed_agent_latches_its_drive_and_the_policy_decides(procs, tmp_path, 
 
 
 @pytest.mark.timeout(200)
-def test_agent_restart_restores_the_checkpoint_and_recovers(procs, tmp_path):
+def test_agent_restart_restores_the_checkpoint_and_recovers(run_apac, tmp_path):
     cfg = config_variant(tmp_path, "two_link.toml",
                          [("duration_s = 4.0", "duration_s = 2.5"),
                           ('mode = "auto"', 'mode = "auto"\ncheckpoint_interval_s = 0.1')],
@@ -126,17 +101,17 @@ def test_agent_restart_restores_the_checkpoint_and_recovers(procs, tmp_path):
     # test checks (restored state, re-arm, recovery within 1 s) no longer depends on the
     # speed of the machine; the latch itself then takes 200 cycles = 10 s of wall time.
     out, ckpt_dir = tmp_path / "run", tmp_path / "ckpt"
-    ep, plant, agents = _start(procs, cfg, out, ckpt_dir)
+    ep, plant, agents = _start(run_apac, cfg, out, ckpt_dir)
     ckpt = ckpt_dir / "two_link-joint2.ckpt"
     wait_for(lambda: ckpt.exists() and msgpack.unpackb(ckpt.read_bytes())["cycle"] >= 2000, 90,
              "a checkpoint after t = 0.5 s")
     agents["joint2"].send_signal(signal.SIGKILL)
     agents["joint2"].wait(10)
     saved = msgpack.unpackb(ckpt.read_bytes())
-    wait_for(lambda: _fault_line(procs, plant), 90, "the watchdog latch")
-    resumed = procs.start("agent", cfg, "--joint", "joint2", "--connect", ep, "--resume",
+    wait_for(lambda: _fault_line(run_apac, plant), 90, "the watchdog latch")
+    resumed = _apac(run_apac, "agent", cfg, "--joint", "joint2", "--connect", ep, "--resume",
                           "--checkpoint-dir", ckpt_dir)
-    assert plant.wait(150) == 0, "".join(procs.stderr[plant.pid])
+    assert plant.wait(150) == 0, "".join(run_apac.stderr[plant.pid])
     resumed.wait(30)
     restored = msgpack.unpackb((ckpt_dir / "two_link-joint2.ckpt.restored").read_bytes())
     assert restored == saved["controller"]  # exactly the checkpointed adaptive state
@@ -158,7 +133,7 @@ def test_agent_restart_restores_the_checkpoint_and_recovers(procs, tmp_path):
 
 
 @pytest.mark.timeout(150)
-def test_five_percent_loss_stays_stable(procs, tmp_path):
+def test_five_percent_loss_stays_stable(run_apac, tmp_path):
     cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 1.0")],
                          append="""
 [transport]
@@ -170,9 +145,9 @@ drop_command = 0.05
 seed = 7
 """)
     out = tmp_path / "run"
-    p = procs.start("run", cfg, "--transport", "zenoh", "--out", out, "--no-plots",
+    p = _apac(run_apac, "run", cfg, "--transport", "zenoh", "--out", out, "--no-plots",
                     "--no-progress")
-    assert p.wait(140) == 0, "".join(procs.stderr[p.pid])
+    assert p.wait(140) == 0, "".join(run_apac.stderr[p.pid])
     m = json.loads((out / "metrics.json").read_text())
     inj = m["injected"]
     # 4000 cycles x 2 joints x 5 %: about 400 states lost, and 5 % of the rest's commands

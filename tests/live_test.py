@@ -217,10 +217,10 @@ def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac
 
     # reproducible from the log: --params-from replays the change at its cycle, to the bit
     replay = tmp_path / "replay"
-    r = subprocess.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport", "inproc",
+    r = run_apac.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport", "inproc",
                                 "--duration", DURATION_S, "--params-from", out / "metrics.json",
                                 "--out", replay, "--no-plots", "--no-progress"),
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+                       timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     replay_cmd = np.array([m["command"] for m in read_mcap_cycles(replay / "telemetry.mcap")])
     assert np.array_equal(replay_cmd, live_cmd)
@@ -233,9 +233,9 @@ def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac
     assert logged == changes
 
 
-def test_live_port_out_of_range_is_one_line(tmp_path):
-    p = subprocess.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport", "inproc",
+def test_live_port_out_of_range_is_one_line(run_apac, tmp_path):
+    p = run_apac.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport", "inproc",
                                 "--live", "70000", "--out", tmp_path / "x"),
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+                       timeout=60, cwd=ROOT)
     assert p.returncode == 2 and "0 .. 65535" in p.stderr
     assert not (tmp_path / "x").exists()

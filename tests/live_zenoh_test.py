@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import struct
-import subprocess
 import time
 
 import numpy as np
@@ -235,11 +234,11 @@ def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_b
     # reproducible from the log, to the last bit: over Zenoh and in process
     for transport in ("zenoh", "inproc"):
         replay = tmp_path / f"replay-{transport}"
-        r = subprocess.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport",
+        r = run_apac.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport",
                                     transport, "--duration", DURATION_S, "--params-from",
                                     out / "metrics.json", "--out", replay, "--no-plots",
                                     "--no-progress"),
-                           capture_output=True, text=True, timeout=120, cwd=ROOT)
+                           timeout=120, cwd=ROOT)
         assert r.returncode == 0, r.stderr
         rm = json.loads((replay / "metrics.json").read_text())
         assert rm["param_changes"] == changes
@@ -251,26 +250,26 @@ def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_b
 @pytest.mark.parametrize("args,what", [
     (("--transport", "can", "--live"), "--transport zenoh"),
     (("--live", "0", "--controller", "pd"), "--controller apac")])
-def test_live_over_can_or_with_pd_is_one_line(tmp_path, args, what):
-    p = subprocess.run(apac_cmd("run", CONFIGS / "two_link.toml", *args, "--duration", "0.1",
+def test_live_over_can_or_with_pd_is_one_line(run_apac, tmp_path, args, what):
+    p = run_apac.run(apac_cmd("run", CONFIGS / "two_link.toml", *args, "--duration", "0.1",
                                 "--out", tmp_path / "x"),
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+                       timeout=60, cwd=ROOT)
     assert p.returncode == 2
     lines = [x for x in p.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and "--live" in lines[0] and what in lines[0], p.stderr
     assert not (tmp_path / "x").exists()
 
 
-def test_live_on_a_taken_port_is_one_line_before_anything_starts(tmp_path):
+def test_live_on_a_taken_port_is_one_line_before_anything_starts(run_apac, tmp_path):
     import socket
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
         port = s.getsockname()[1]
-        p = subprocess.run(apac_cmd("run", CONFIGS / "two_link.toml", "--live", port,
+        p = run_apac.run(apac_cmd("run", CONFIGS / "two_link.toml", "--live", port,
                                     "--duration", "0.1", "--out", tmp_path / "x"),
-                           capture_output=True, text=True, timeout=60, cwd=ROOT)
+                           timeout=60, cwd=ROOT)
     assert p.returncode == 2
     lines = [x for x in p.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and f"--live = {port}: cannot serve on 127.0.0.1:{port}" in lines[0]

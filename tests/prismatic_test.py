@@ -5,7 +5,6 @@ generated robot: a vertical lift (prismatic, against gravity) carrying a wrist (
 from __future__ import annotations
 
 import json
-import subprocess
 
 import pytest
 
@@ -53,12 +52,11 @@ def _robot(tmp_path, lift=LIFT, wrist=WRIST):
 
 
 @pytest.mark.timeout(120)
-def test_a_prismatic_joint_tracks_in_metres_in_process(tmp_path):
+def test_a_prismatic_joint_tracks_in_metres_in_process(run_apac, tmp_path):
     cfg = _robot(tmp_path)
     out = tmp_path / "out"
-    p = subprocess.run(apac_cmd("run", cfg, "--transport", "inproc", "--duration", "2",
-                                "--out", out, "--no-plots"), capture_output=True, text=True,
-                       timeout=100)
+    p = run_apac.run(apac_cmd("run", cfg, "--transport", "inproc", "--duration", "2",
+                                "--out", out, "--no-plots"), timeout=100)
     assert p.returncode == 0, p.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["outcome"] == "ok" and m["error_unit"] == ["m", "deg"]
@@ -91,9 +89,9 @@ def test_a_position_in_the_wrong_unit_is_one_line(tmp_path, lift, wrist, message
 
 
 @pytest.mark.timeout(60)
-def test_the_wrong_unit_exits_2_with_one_line(tmp_path):
+def test_the_wrong_unit_exits_2_with_one_line(run_apac, tmp_path):
     cfg = _robot(tmp_path, lift='trajectory = { kind = "cosine", amplitude_deg = 3.0 }')
-    p = subprocess.run(apac_cmd("run", cfg, "--transport", "inproc", "--out", tmp_path / "o"),
-                       capture_output=True, text=True, timeout=50)
+    p = run_apac.run(apac_cmd("run", cfg, "--transport", "inproc", "--out", tmp_path / "o"),
+                       timeout=50)
     assert p.returncode == 2
     assert p.stderr.strip().count("\n") == 0 and "give amplitude_m" in p.stderr

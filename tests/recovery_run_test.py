@@ -99,6 +99,7 @@ max_error_deg = 360.0
 
 
 @pytest.mark.timeout(600)
+@pytest.mark.realtime
 def test_secure_realtime_resume_rearms_and_tracks_within_one_second(run_apac, tmp_path):
     """SIGSTOP of joint2's agent for 0.2 s of an authenticated 1 kHz real-time run: its drive
     latches (50 ms watchdog), the joint falls; after SIGCONT the agent re-arms the drive
@@ -147,6 +148,7 @@ rejoin_grace_s = 2.0
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.realtime
 def test_abort_policy_waits_the_grace_then_aborts(run_apac, tmp_path):
     """Lockstep, ``on_missing = "abort"`` (the default), cycle_timeout_s 0.3 s, grace 2 s:
     joint2's agent paused for 1.5 s rejoins (the plant waited, sending the open cycle's state
@@ -200,6 +202,7 @@ max_error_deg = 360.0
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.realtime
 def test_a_long_limp_rejoins_with_bounded_commands(run_apac, tmp_path):
     """Lockstep that holds a silent agent's command and advances 1 cycle (2 ms) per 10 ms of
     wall time: joint2's agent paused for 12 s leaves its drive latched (limp) for over 1 s of
@@ -241,6 +244,7 @@ def test_a_long_limp_rejoins_with_bounded_commands(run_apac, tmp_path):
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.realtime
 def test_a_forged_clear_fault_is_refused_and_the_drive_stays_latched(run_apac, tmp_path):
     """By hand, authenticated (the ``--direct`` files): joint2's agent is paused until its
     drive latches. An independent session with joint2's own ACL credentials but not its

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
 import time
 from pathlib import Path
 
@@ -116,9 +115,8 @@ def test_the_router_recipe_runs_through_apac_run(run_apac, tmp_path, router):
     assert m["rms_error_rad"] == r["rms_error_rad"] and m["max_error_rad"] == r["max_error_rad"]
 
 
-def _ls(*args) -> list[dict]:
-    out = subprocess.run(apac_cmd("ls", "--json", "--timeout", "5", *args), capture_output=True,
-                         text=True, timeout=60, cwd=ROOT)
+def _ls(run_apac, *args) -> list[dict]:
+    out = run_apac.run(apac_cmd("ls", "--json", "--timeout", "5", *args), timeout=60, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)
 
@@ -133,7 +131,7 @@ def test_apac_ls_lists_a_live_run_and_a_second_plant_of_the_robot_is_refused(
                    "--no-plots", "--no-progress", out_dir=out)
 
     def both_agents():
-        found = _ls("--zenoh-config", client)
+        found = _ls(run_apac, "--zenoh-config", client)
         ok = found and all(j["agent_alive"] for j in found[0]["joints"])
         return found if ok else None
 
@@ -163,15 +161,15 @@ def test_apac_ls_lists_a_live_run_and_a_second_plant_of_the_robot_is_refused(
 
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("bad", ["joint 1", "joint/1", "joint*"])
-def test_joint_names_that_are_no_key_expression_chunk_are_refused_at_load(tmp_path, bad):
+def test_joint_names_that_are_no_key_expression_chunk_are_refused_at_load(run_apac, tmp_path,
+                                                                          bad):
     cfg = config_variant(tmp_path, "two_link.toml")
     urdf = tmp_path / "two_link.urdf"
     urdf.write_text(urdf.read_text().replace('name="joint1"', f'name="{bad}"'))
     text = cfg.read_text().replace("[joints.joint1]", f'[joints."{bad}"]')
     cfg.write_text(text)
-    out = subprocess.run(apac_cmd("run", cfg, "--transport", "inproc", "--no-plots",
-                                  "--out", tmp_path / "o"), capture_output=True, text=True,
-                         timeout=50)
+    out = run_apac.run(apac_cmd("run", cfg, "--transport", "inproc", "--no-plots",
+                                  "--out", tmp_path / "o"), timeout=50)
     assert out.returncode == 2
     err = _lines(out.stderr)
     assert len(err) == 1 and f"joint {bad!r}" in err[0] and "without whitespace" in err[0], err

@@ -27,7 +27,7 @@ from bus.can.protocols import odrive as od
 from bus.can.zenoh_can import ENV_ENDPOINT
 from bus.zenoh.session import free_tcp_port
 
-from .conftest import CONFIGS, apac_cmd, kill_tree
+from .conftest import CONFIGS
 
 DEADLINE_S = 60.0
 TURN = 2 * math.pi
@@ -64,32 +64,21 @@ def _wait_line(proc: subprocess.Popen, prefix: str) -> str:
 
 
 @pytest.mark.timeout(180)
-def test_can_logger_records_an_odrive_run_decodable_with_both_dbcs(tmp_path):
+def test_can_logger_records_an_odrive_run_decodable_with_both_dbcs(run_apac, tmp_path):
     theirs = vendor_dbc()
     ours = odrive_dbc.load()
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     log, out = tmp_path / "odrive_run.log", tmp_path / "out"
-    logger = subprocess.Popen(
+    logger = run_apac.start(
         [sys.executable, "-m", "can.logger", "-i", "zenoh_can", "-c", "apac", "-f", str(log)],
-        env=_env(ep), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    run = None
-    try:
-        assert "zenoh_can channel apac" in _wait_line(logger, "Connected to")
-        run = subprocess.Popen(
-            apac_cmd("run", CONFIGS / "two_link_odrive.toml", "--transport", "can",
-                     "--duration", "0.1", "--out", out, "--no-plots"),
-            env=_env(ep), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            text=True)
-        _, err = run.communicate(timeout=DEADLINE_S)
-        assert run.returncode == 0, err
-        os.kill(logger.pid, signal.SIGINT)  # python-can's logger stops on Ctrl-C
-        assert logger.wait(timeout=DEADLINE_S) == 0
-    finally:
-        if run is not None:
-            kill_tree(run, out)
-        if logger.poll() is None:
-            logger.kill()
-            logger.wait(10)
+        env=_env(ep), cwd=tmp_path)
+    assert "zenoh_can channel apac" in _wait_line(logger, "Connected to")
+    run = run_apac("run", CONFIGS / "two_link_odrive.toml", "--transport", "can", "--duration",
+                   "0.1", "--out", out, "--no-plots", out_dir=out, env=_env(ep), cwd=tmp_path)
+    _, err = run.communicate(timeout=DEADLINE_S)
+    assert run.returncode == 0, err
+    os.kill(logger.pid, signal.SIGINT)  # python-can's logger stops on Ctrl-C
+    assert logger.wait(timeout=DEADLINE_S) == 0
 
     metrics = json.loads((out / "metrics.json").read_text())
     cycles = metrics["cycles"]

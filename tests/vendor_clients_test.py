@@ -235,6 +235,7 @@ def test_moteus_controller_queries_and_commands(tmp_path, kind):
 
 
 @pytest.mark.timeout(90)
+@pytest.mark.realtime
 def test_moteus_timeout_latches_until_stop(tmp_path):
     cfg = vendor_config(tmp_path, "moteus")
     rig = Rig(cfg, "realtime", 400)  # 0.8 s at 500 Hz, watchdog 0.05 s
@@ -274,6 +275,7 @@ def test_moteus_timeout_latches_until_stop(tmp_path):
 
 
 @pytest.mark.timeout(90)
+@pytest.mark.realtime
 def test_our_moteus_client_polls_again_after_a_state_it_did_not_answer(tmp_path):
     """Real time: our client on joint 1 drops its fifth state (no command, so no query: a
     moteus servo only answers queries). At the next run tick the port queries alone, and the

@@ -56,6 +56,7 @@ def _wait_line(lines: queue.Queue[str], text: str, proc: subprocess.Popen) -> st
 
 
 @pytest.mark.timeout(240)
+@pytest.mark.realtime
 def test_external_moteus_script_drives_its_joint_start_to_end(run_apac, tmp_path):
     pytest.importorskip("moteus", reason="the outside controller uses moteus "
                                          "(pip install -e '.[test]')")
@@ -73,15 +74,9 @@ def test_external_moteus_script_drives_its_joint_start_to_end(run_apac, tmp_path
     line = _wait_line(lines, "waiting for an outside controller on joint joint2", run)
     assert "moteus id 2" in line and f"{ENV_ENDPOINT}={ep}" in line, line
     # the script outlives the run (30 s): it drives joint 2 until the run ends
-    script = subprocess.Popen([sys.executable, str(SCRIPT), "30"], env=env, cwd=tmp_path,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        s_out, s_err = script.communicate(timeout=DEADLINE_S)
-        rc = run.wait(timeout=DEADLINE_S)
-    finally:
-        if script.poll() is None:
-            script.kill()
-            script.wait(10)
+    script = run_apac.start([sys.executable, str(SCRIPT), "30"], env=env, cwd=tmp_path)
+    s_out, s_err = script.communicate(timeout=DEADLINE_S)
+    rc = run.wait(timeout=DEADLINE_S)
     time.sleep(0.2)  # the readers drain the run's last lines
     said = "\n".join(lines.get() for _ in range(lines.qsize()))
     assert rc == 0, f"run: {said}\nscript: {s_out} {s_err[-2000:]}"
@@ -140,6 +135,7 @@ bus.shutdown()
 
 
 @pytest.mark.timeout(240)
+@pytest.mark.realtime
 def test_external_odrive_can_client_drives_its_joint_across_processes(run_apac, tmp_path):
     pytest.importorskip("odrive_can", reason="the outside controller uses odrive-can "
                                              "(pip install -e '.[test]')")
@@ -156,15 +152,9 @@ def test_external_odrive_can_client_drives_its_joint_across_processes(run_apac, 
         threading.Thread(target=_lines, args=(stream, lines), daemon=True).start()
     line = _wait_line(lines, "waiting for an outside controller on joint joint2", run)
     assert "ODrive node 2" in line and f"{ENV_ENDPOINT}={ep}" in line, line
-    client = subprocess.Popen([sys.executable, "-c", ODRIVE_CLIENT, "2"], env=env, cwd=tmp_path,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        c_out, c_err = client.communicate(timeout=DEADLINE_S)
-        rc = run.wait(timeout=DEADLINE_S)
-    finally:
-        if client.poll() is None:
-            client.kill()
-            client.wait(10)
+    client = run_apac.start([sys.executable, "-c", ODRIVE_CLIENT, "2"], env=env, cwd=tmp_path)
+    c_out, c_err = client.communicate(timeout=DEADLINE_S)
+    rc = run.wait(timeout=DEADLINE_S)
     time.sleep(0.2)
     said = "\n".join(lines.get() for _ in range(lines.qsize()))
     assert rc == 0, f"run: {said}\nclient: {c_out} {c_err[-2000:]}"

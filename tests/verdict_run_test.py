@@ -20,11 +20,7 @@ from .conftest import CONFIGS, alive, apac_cmd, config_variant, realtime_100hz_c
 
 
 def _finish(p: subprocess.Popen, timeout: float = 120) -> tuple[str, str]:
-    try:
-        return p.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        raise
+    return p.communicate(timeout=timeout)  # past it: failed, and killed by the harness
 
 
 def _metrics(out: Path) -> dict:
@@ -86,6 +82,7 @@ max_error_deg = 1.0
 
 
 @pytest.mark.timeout(150)
+@pytest.mark.realtime
 def test_a_latched_watchdog_in_a_realtime_run_is_faulted_exit_1(run_apac, tmp_path):
     """The issue's first lie: joint2's watchdog latched, the run said `completed`, exit 0.
     Here joint2's agent is stopped (SIGSTOP) for 0.6 s of a 2 s real-time run: its drive
@@ -224,21 +221,20 @@ def test_an_unwritable_out_is_one_line_exit_2_before_any_process(run_apac, tmp_p
 
 
 @contextlib.contextmanager
-def _tmpfs(path: Path, size: str):
+def _tmpfs(run_apac, path: Path, size: str):
     path.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                       capture_output=True, text=True)
+    r = run_apac.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)])
     if r.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or r.returncode})")
     try:
         yield path
     finally:
-        subprocess.run(["umount", "-l", str(path)], capture_output=True)
+        run_apac.run(["umount", "-l", str(path)])
 
 
 @pytest.mark.timeout(60)
 def test_a_full_out_is_refused_up_front(run_apac, tmp_path):
-    with _tmpfs(tmp_path / "small", "1m") as mnt:
+    with _tmpfs(run_apac, tmp_path / "small", "1m") as mnt:
         p = run_apac("run", CONFIGS / "two_link.toml", "--out", mnt / "run", "--no-plots")
         _, stderr = _finish(p)
         assert p.returncode == 2
@@ -250,7 +246,7 @@ def test_a_disk_that_fills_during_the_run_ends_it_cleanly(run_apac, tmp_path):
     """The issue's hang: the disk fills while the plant writes telemetry. The run ends (well
     under 10 s after the disk is full), exit 1, outcome aborted naming the write, no process
     left."""
-    with _tmpfs(tmp_path / "small", "12m") as mnt:
+    with _tmpfs(run_apac, tmp_path / "small", "12m") as mnt:
         out = mnt / "run"
         p = run_apac("run", CONFIGS / "two_link.toml", "--duration", "5", "--out", out,
                      "--no-plots", "--no-progress", out_dir=out)
@@ -280,7 +276,7 @@ def test_a_disk_that_fills_during_an_in_process_run_is_one_line(run_apac, tmp_pa
     and the error (no traceback), with either writer; the writer process does not outlive
     the run."""
     cfg = config_variant(tmp_path, "two_link.toml", append=f'\n[telemetry]\nwriter = "{writer}"\n')
-    with _tmpfs(tmp_path / "small", "16m") as mnt:
+    with _tmpfs(run_apac, tmp_path / "small", "16m") as mnt:
         out = mnt / "run"
         p = run_apac("run", cfg, "--transport", "inproc", "--duration", "8", "--out", out,
                      "--no-plots", "--no-progress")
@@ -305,28 +301,28 @@ BAD_URDF = [
 
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("old,new,message", BAD_URDF)
-def test_a_bad_urdf_is_one_line_exit_2(tmp_path, old, new, message):
+def test_a_bad_urdf_is_one_line_exit_2(run_apac, tmp_path, old, new, message):
     cfg = config_variant(tmp_path, "two_link.toml")
     urdf = tmp_path / "two_link.urdf"
     text = urdf.read_text()
     assert old in text, old
     urdf.write_text(text.replace(old, new, 1))
-    p = subprocess.run(apac_cmd("run", cfg, "--transport", "inproc", "--out", tmp_path / "o"),
-                       capture_output=True, text=True, timeout=50)
+    p = run_apac.run(apac_cmd("run", cfg, "--transport", "inproc", "--out", tmp_path / "o"),
+                       timeout=50)
     assert p.returncode == 2
     assert p.stderr.count("\n") == 1 and message in p.stderr, p.stderr
     assert "robot.urdf" in p.stderr
 
 
 @pytest.mark.timeout(60)
-def test_a_continuous_joint_is_accepted(tmp_path):
+def test_a_continuous_joint_is_accepted(run_apac, tmp_path):
     cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 0.2")])
     urdf = tmp_path / "two_link.urdf"
     text = urdf.read_text()
     urdf.write_text(text.replace('<joint name="joint2" type="revolute">',
                                  '<joint name="joint2" type="continuous">'))
-    p = subprocess.run(apac_cmd("run", cfg, "--transport", "inproc", "--out", tmp_path / "o",
-                                "--no-plots"), capture_output=True, text=True, timeout=50)
+    p = run_apac.run(apac_cmd("run", cfg, "--transport", "inproc", "--out", tmp_path / "o",
+                                "--no-plots"), timeout=50)
     assert p.returncode == 0, p.stderr
     m = _metrics(tmp_path / "o")
     assert m["outcome"] == "ok" and max(m["rms_error_deg"]) < 0.05

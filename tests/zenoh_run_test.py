@@ -185,6 +185,7 @@ def test_biped_seven_processes_equal_inproc(run_apac, tmp_path, config, drive):
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.realtime
 def test_realtime_clock_over_zenoh(run_apac, tmp_path):
     """Wall-clock pacing over Zenoh: the 1 kHz config slowed to 100 Hz (robust to a loaded
     2-core machine). The cycles are paced, every one is accounted for (on time, held, or in

@@ -248,6 +248,7 @@ def receive(msg: can.Message, node: int, cycle: int) -> cc.Frame:
     return cc.check_frame(cc.decode_frame(msg.arbitration_id, msg.data, msg.is_fd), node, cycle)
 
 
+@pytest.mark.system
 def test_two_processes_exchange_frames(tmp_path):
     ep = endpoint()
     cycles = 200
@@ -283,6 +284,7 @@ def test_two_processes_exchange_frames(tmp_path):
 # ----------------------------------------------------------------------------- python-can tools
 
 
+@pytest.mark.system
 def test_can_logger_captures_frames_decodable_with_the_dbc(tmp_path):
     ep = endpoint()
     log = tmp_path / "capture.log"
@@ -321,6 +323,7 @@ def test_can_logger_captures_frames_decodable_with_the_dbc(tmp_path):
     assert decoded[4]["Pos_Estimate"] == 1.0 and decoded[4]["Cycle"] == 1
 
 
+@pytest.mark.system
 def test_can_player_replays_through_the_env_endpoint(tmp_path):
     ep = endpoint()
     log = tmp_path / "replay.log"

@@ -283,6 +283,7 @@ def stop_child(session: zenoh.Session, proc: subprocess.Popen) -> None:
 
 
 @pytest.mark.timeout(30)
+@pytest.mark.system
 def test_put_subscribe_between_processes():
     session, ep = open_listening()
     with session:
@@ -304,6 +305,7 @@ def test_put_subscribe_between_processes():
 
 
 @pytest.mark.timeout(30)
+@pytest.mark.system
 def test_queryable_get_between_processes():
     session, ep = open_listening()
     with session:
