@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import struct
 from dataclasses import FrozenInstanceError, fields
 
@@ -31,7 +32,8 @@ from contract.messages import (
     state_payload,
 )
 
-FUZZ_EXAMPLES = 10_000
+# the depth of the fuzzing: 10,000 cases, or what the run sets (conftest.py: the unit run)
+FUZZ_EXAMPLES = int(os.environ.get("APAC_FUZZ_EXAMPLES", "10000"))
 FUZZ = settings(
     max_examples=FUZZ_EXAMPLES,
     deadline=None,
@@ -609,7 +611,7 @@ def test_field_decoders_refuse_and_convert_as_the_message_decoders() -> None:
         4, "current", 1.0)
 
 
-@settings(max_examples=2000, deadline=None)
+@settings(max_examples=FUZZ_EXAMPLES // 5, deadline=None)
 @given(st.sampled_from(_INT_EDGES), st.sampled_from(MODES), st.binary(min_size=8, max_size=8),
        st.integers(0, 40), st.integers(0, 255), st.sampled_from(["keep", "flip", "cut", "add"]))
 def test_expected_command_value_is_the_full_decoders_value_or_none(

@@ -43,6 +43,7 @@ def inproc():
         cfg, "pd", None, progress=False)
 
 
+@pytest.mark.system  # a whole robot's run (4 s), in process
 def test_runs_from_its_config_alone(cli_run):
     rc, out, m = cli_run
     assert rc == 0
@@ -52,6 +53,7 @@ def test_runs_from_its_config_alone(cli_run):
         assert (out / name).stat().st_size > 0
 
 
+@pytest.mark.system  # a whole robot's run (4 s), in process
 def test_modes_are_mixed_as_configured(cli_run):
     m = cli_run[2]
     assert m["drives"] == ["current", "voltage", "torque"]
@@ -83,6 +85,7 @@ def test_the_arm_is_spatial():
     assert tip([0, 0, np.pi / 2])[2] == pytest.approx(0.3 + 0.35)
 
 
+@pytest.mark.system  # a whole robot's run (4 s), in process
 def test_tracks_within_the_bound_and_beats_pd(cli_run, inproc):
     m = cli_run[2]
     assert max(m["rms_error_deg"]) <= BOUND_DEG, m["rms_error_deg"]
@@ -125,6 +128,7 @@ def test_lockstep_zenoh_run_with_mixed_modes_equals_inproc_to_the_bit(run_apac, 
     assert m["max_abs_command"] == ref.metrics["max_abs_command"]
 
 
+@pytest.mark.system  # a whole robot's run (4 s), in process
 def test_stick_figure_writes_a_png(inproc, tmp_path):
     cfg, apac, _ = inproc
     model = build_model(cfg)
@@ -140,6 +144,7 @@ def test_stick_figure_writes_a_png(inproc, tmp_path):
         plot_stick_figure(model, rec.q[:10, :2], tmp_path / "bad.png")
 
 
+@pytest.mark.system  # a whole robot's run (4 s), in process
 def test_paper_style_figures_for_any_robot(inproc, tmp_path):
     cfg, apac, _ = inproc
     files = plot_biped_figures(apac.recorder, build_model(cfg), tmp_path, apac.metrics,

@@ -1,9 +1,12 @@
 """Property-based: malformed messages reaching the plant's and the agent's hot-path handlers
-are counted and dropped, never applied, never raise (10,000 cases each)."""
+are counted and dropped, never applied, never raise (10,000 cases each; 1,000 in the unit run,
+``-m "not system"``: conftest.py)."""
 
 from __future__ import annotations
 
+import copy
 import math
+import os
 from collections import Counter
 from pathlib import Path
 
@@ -18,7 +21,9 @@ from joint_agent.agent import AgentStats, StateHandler
 from plant_sim.server import BusStats, CommandCollector
 
 CFG = load_config(Path(__file__).resolve().parents[1] / "configs" / "two_link.toml")
-SETTINGS = settings(max_examples=10_000, deadline=None, database=None,
+# 10,000 cases each, or what the run sets (conftest.py: the unit run)
+SETTINGS = settings(max_examples=int(os.environ.get("APAC_FUZZ_EXAMPLES", "10000")),
+                    deadline=None, database=None,
                     suppress_health_check=list(HealthCheck))
 
 scalars = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1),
@@ -30,11 +35,17 @@ maps = st.dictionaries(st.sampled_from(KEYS), st.one_of(
     st.sampled_from([0, 1, 2, 3])), max_size=8)
 payloads = st.one_of(st.binary(max_size=64), maps.map(msgpack.packb))
 
+# one plant (its model takes milliseconds to build), with new drives for every case: the
+# collector changes nothing of the plant but its drives
+PLANT = build_plant(CFG)
+DRIVES = copy.deepcopy(PLANT.drives)
+
 
 @SETTINGS
 @given(st.lists(st.tuples(st.integers(0, 1), payloads), min_size=1, max_size=4))
 def test_plant_collector_applies_only_valid_commands(events):
-    plant = build_plant(CFG)
+    plant = PLANT
+    plant.drives[:] = copy.deepcopy(DRIVES)
     stats = BusStats()
     col = CommandCollector(plant, stats, 2)
     col.open(3, [True, True])

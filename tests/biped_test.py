@@ -136,6 +136,7 @@ def test_reference_is_a_smooth_gait_like_step():
 # -- tracking --------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("drive", DRIVES)
+@pytest.mark.system  # a whole robot's run (4 s), in process
 def test_paper_gains_stable_and_5x_better_than_pd(drive, runs):
     (apac, warnings), (pd, _) = runs.get(PAPER, drive, "apac"), runs.get(PAPER, drive, "pd")
     assert warnings == []
@@ -148,6 +149,7 @@ def test_paper_gains_stable_and_5x_better_than_pd(drive, runs):
 
 
 @pytest.mark.parametrize("drive", DRIVES)
+@pytest.mark.system  # a whole robot's run (4 s), in process
 def test_tuned_gains_within_0_05_deg_and_5x_better_than_pd(drive, runs):
     (apac, warnings), (pd, _) = runs.get(TUNED, drive, "apac"), runs.get(TUNED, drive, "pd")
     assert warnings == []
@@ -161,6 +163,7 @@ def test_tuned_gains_within_0_05_deg_and_5x_better_than_pd(drive, runs):
     assert np.all(chatter_index(apac.recorder) < 0.01), chatter_index(apac.recorder)
 
 
+@pytest.mark.system  # a whole robot's run (4 s), in process
 def test_tuned_gains_beat_the_paper_gains(runs):
     for drive in DRIVES:
         paper = runs.get(PAPER, drive, "apac")[0].metrics["rms_error_deg"]
@@ -168,6 +171,7 @@ def test_tuned_gains_beat_the_paper_gains(runs):
         assert max(tuned) < max(paper) / 5.0
 
 
+@pytest.mark.system  # a whole robot's run (4 s), in process
 def test_biped_figures_write_pngs(runs, tmp_path):
     outcome = runs.get(PAPER, "voltage", "apac")[0]
     cfg = load_config(PAPER)
