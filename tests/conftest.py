@@ -112,7 +112,8 @@ class Processes:
     process that had ended by itself left a recorded child running.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, grace_s: float = 10.0) -> None:
+        self.grace_s = grace_s  # how long the children of an ended process may take to end
         self._started: list[tuple[subprocess.Popen, Path | None]] = []
         self.stderr: dict[int, list[str]] = {}
         # clock ticks since boot, as /proc/<pid>/stat's start time: a PID recorded by a run
@@ -163,27 +164,43 @@ class Processes:
 
     def stop_all(self) -> list[str]:
         """Stop every process by its PID; what was left (one line each), none if clean."""
-        left: list[str] = []
-        # ended by itself (not killed by the test): its recorded children must end too
-        ended = [(p, out) for p, out in self._started
-                 if p.poll() is not None and p.returncode != -signal.SIGKILL]
-        for p, out in ended:
-            kids = _recorded_children(out)
-            with contextlib.suppress(AssertionError):
-                wait_for(lambda kids=kids: not any(map(self._ours, kids)), 10, "children")
-            left += [f"pid {k} (recorded in {out}/processes.json) outlived pid {p.pid}"
-                     for k in kids if self._ours(k)]
+        left = self._leaks()
         roots = {p.pid for p, _ in self._started if p.poll() is None}
-        pids = _descendants(roots)
+        pids = _descendants(roots)  # before the kill: then they are still found by parent
         for _, out in self._started:
             pids |= _recorded_children(out)
+        self._kill(pids - roots)
+        left += self._survivors(pids)
+        self._close_pipes()
+        return left
+
+    def _leaks(self) -> list[str]:
+        """Children recorded by a process that ended by itself (not killed by the test) that
+        are still running ``grace_s`` later."""
+        left: list[str] = []
+        for p, out in self._started:
+            if p.poll() is None or p.returncode == -signal.SIGKILL:
+                continue
+            kids = _recorded_children(out)
+            with contextlib.suppress(AssertionError):
+                wait_for(lambda kids=kids: not any(map(self._ours, kids)), self.grace_s,
+                         "children")
+            left += [f"pid {k} (recorded in {out}/processes.json) outlived pid {p.pid}"
+                     for k in kids if self._ours(k)]
+        return left
+
+    def _kill(self, others: set[int]) -> None:
+        """SIGKILL every process started, then every other one of ours in ``others``."""
         for p, _ in self._started:
             if p.poll() is None:
                 p.kill()
-        for pid in pids - roots:
+        for pid in others:
             if self._ours(pid):
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
+
+    def _survivors(self, pids: set[int]) -> list[str]:
+        left: list[str] = []
         for p, _ in self._started:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(10)
@@ -191,13 +208,14 @@ class Processes:
                 left.append(f"pid {p.pid} ({' '.join(map(str, p.args))[:80]}) survived SIGKILL")
         with contextlib.suppress(AssertionError):
             wait_for(lambda: not any(map(self._ours, pids)), 10, "every process to end")
-        left += [f"pid {k} survived SIGKILL" for k in pids if self._ours(k)]
+        return left + [f"pid {k} survived SIGKILL" for k in pids if self._ours(k)]
+
+    def _close_pipes(self) -> None:
         for p, _ in self._started:
             for f in (p.stdin, p.stdout, p.stderr):
                 if f is not None:
                     with contextlib.suppress(Exception):
                         f.close()
-        return left
 
 
 @pytest.fixture

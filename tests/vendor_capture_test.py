@@ -63,28 +63,9 @@ def _wait_line(proc: subprocess.Popen, prefix: str) -> str:
     raise AssertionError(f"no line {prefix!r} from pid {proc.pid} (rc={proc.poll()})")
 
 
-@pytest.mark.timeout(180)
-def test_can_logger_records_an_odrive_run_decodable_with_both_dbcs(run_apac, tmp_path):
-    theirs = vendor_dbc()
-    ours = odrive_dbc.load()
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    log, out = tmp_path / "odrive_run.log", tmp_path / "out"
-    logger = run_apac.start(
-        [sys.executable, "-m", "can.logger", "-i", "zenoh_can", "-c", "apac", "-f", str(log)],
-        env=_env(ep), cwd=tmp_path)
-    assert "zenoh_can channel apac" in _wait_line(logger, "Connected to")
-    run = run_apac("run", CONFIGS / "two_link_odrive.toml", "--transport", "can", "--duration",
-                   "0.1", "--out", out, "--no-plots", out_dir=out, env=_env(ep), cwd=tmp_path)
-    _, err = run.communicate(timeout=DEADLINE_S)
-    assert run.returncode == 0, err
-    os.kill(logger.pid, signal.SIGINT)  # python-can's logger stops on Ctrl-C
-    assert logger.wait(timeout=DEADLINE_S) == 0
-
-    metrics = json.loads((out / "metrics.json").read_text())
-    cycles = metrics["cycles"]
-    assert metrics["completed"] and cycles == 50 and metrics["can"]["protocol"] == "odrive"
-
-    frames = list(can.LogReader(str(log)))
+def _decode_both(frames, ours, theirs):
+    """Every frame of the capture decoded with our DBC and with the vendor's, to the same
+    values: the count of each message and each node's decoded messages."""
     names: Counter[str] = Counter()
     per_node: dict[tuple[int, str], list[dict]] = {}
     for m in frames:
@@ -109,6 +90,32 @@ def test_can_logger_records_an_odrive_run_decodable_with_both_dbcs(run_apac, tmp
             assert abs(mine["Input_Torque"]) < 100.0
         if a.name.endswith("_Heartbeat"):
             assert mine["Axis_Error"] == 0 and mine["Axis_State"] == od.CLOSED_LOOP_CONTROL
+    return names, per_node
+
+
+@pytest.mark.timeout(180)
+def test_can_logger_records_an_odrive_run_decodable_with_both_dbcs(run_apac, tmp_path):
+    theirs = vendor_dbc()
+    ours = odrive_dbc.load()
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    log, out = tmp_path / "odrive_run.log", tmp_path / "out"
+    logger = run_apac.start(
+        [sys.executable, "-m", "can.logger", "-i", "zenoh_can", "-c", "apac", "-f", str(log)],
+        env=_env(ep), cwd=tmp_path)
+    assert "zenoh_can channel apac" in _wait_line(logger, "Connected to")
+    run = run_apac("run", CONFIGS / "two_link_odrive.toml", "--transport", "can", "--duration",
+                   "0.1", "--out", out, "--no-plots", out_dir=out, env=_env(ep), cwd=tmp_path)
+    _, err = run.communicate(timeout=DEADLINE_S)
+    assert run.returncode == 0, err
+    os.kill(logger.pid, signal.SIGINT)  # python-can's logger stops on Ctrl-C
+    assert logger.wait(timeout=DEADLINE_S) == 0
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    cycles = metrics["cycles"]
+    assert metrics["completed"] and cycles == 50 and metrics["can"]["protocol"] == "odrive"
+
+    frames = list(can.LogReader(str(log)))
+    names, per_node = _decode_both(frames, ours, theirs)
 
     # every cycle of the run is in the capture: a run frame, then per node its encoder
     # estimates, Iq and the agent's torque command
