@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import struct
 from dataclasses import FrozenInstanceError, fields
 
@@ -25,7 +26,8 @@ from contract.messages import (
     StateMsg,
 )
 
-FUZZ_EXAMPLES = 10_000
+# the depth of the fuzzing: 10,000 cases, or what the run sets (conftest.py: the unit run)
+FUZZ_EXAMPLES = int(os.environ.get("APAC_FUZZ_EXAMPLES", "10000"))
 FUZZ = settings(
     max_examples=FUZZ_EXAMPLES,
     deadline=None,
@@ -344,6 +346,18 @@ def test_unencodable_messages_cannot_be_built(make, pattern):
     """Whatever can be constructed can be encoded (no OverflowError/UnicodeError later)."""
     with pytest.raises(MessageError, match=pattern):
         make()
+
+
+@pytest.mark.parametrize("cls", [StateMsg, CommandMsg], ids=lambda c: c.__name__)
+def test_cycle_boundary_is_the_last_uint64(cls):
+    """2**64 - 1 is built, encoded and decoded; 2**64 (no uint64) is refused when built, by
+    the fast check of the fields as by the full validation."""
+    make = ((lambda c: StateMsg(cycle=c, t=0.0, q=0.0, qdot=0.0, current=None))
+            if cls is StateMsg else (lambda c: CommandMsg(cycle=c, mode="torque", value=0.0)))
+    last = make(2**64 - 1)
+    assert cls.decode(last.encode()) == last
+    with pytest.raises(MessageError, match=rf"^{cls.__name__}\.cycle: got 18446744073709551616"):
+        make(2**64)
 
 
 def test_error_is_a_value_error():

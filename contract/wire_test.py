@@ -19,7 +19,7 @@ from contract.messages import (
     decode_command_fields,
     decode_state_fields,
 )
-from contract.messages_test import REJECTIONS
+from contract.messages_test import FUZZ_EXAMPLES, REJECTIONS
 from contract.wire import command_head, command_payload, expected_command_value, state_payload
 
 _INT_EDGES = [0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**64 - 1]
@@ -99,7 +99,7 @@ def test_field_decoders_refuse_and_convert_as_the_message_decoders() -> None:
         4, "current", 1.0)
 
 
-@settings(max_examples=2000, deadline=None)
+@settings(max_examples=FUZZ_EXAMPLES // 5, deadline=None)
 @given(st.sampled_from(_INT_EDGES), st.sampled_from(MODES), st.binary(min_size=8, max_size=8),
        st.integers(0, 40), st.integers(0, 255), st.sampled_from(["keep", "flip", "cut", "add"]))
 def test_expected_command_value_is_the_full_decoders_value_or_none(
