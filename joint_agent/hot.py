@@ -3,7 +3,7 @@ payload out.
 
 Why: on a host where a joint agent sleeps between states (every agent process, and more so
 with several per CPU), the code of each cycle runs cold. Measured after a 0.5 ms sleep on
-the 2-vCPU host of issue 14, a ``msgpack.unpackb`` of the state costs 10.7 us (0.7 us warm),
+a 2-vCPU host, a ``msgpack.unpackb`` of the state costs 10.7 us (0.7 us warm),
 its decode and checks 20 us, and the command's encoding 9.5 us; a call into compiled code
 through its typed entry point costs 0.5 us. So the agent's usual cycle (the next cycle, the
 drive healthy and its last command applied, no rejoin) reads the state's bytes, checks them,

@@ -3,7 +3,7 @@
 
 Why compiled: for one joint the law is a handful of scalars and a 4 x beta weight matrix
 (beta = 15); with numpy, each of its dozen array operations costs a dispatch larger than the
-arithmetic (3.6 us a step, issue 14), and a Python loop over 60 products is slower still. The
+arithmetic (3.6 us a step on a 2-vCPU host), and a Python loop over 60 products is slower still. The
 kernel does the whole step, products and adaptation, in one call (about 1 us).
 
 Arithmetic: every scalar expression is the one written in ``law.py`` (same operations, same

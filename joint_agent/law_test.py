@@ -222,7 +222,7 @@ def test_first_adaptation_step_is_forward_euler_of_eq18():
     assert ctrl.weights[2] == pytest.approx(-TC * g.Q_Delta * s * phi, rel=1e-12)
 
 
-# -- opt-in robustness options (issue 15) ----------------------------------------------------
+# -- opt-in robustness options ----------------------------------------------------
 def _noisy_run(gains, steps=4000, limit=None, mode="torque", seed=3, vel_noise=5.0):
     from joint_agent.law import APACJointController
 
@@ -329,7 +329,7 @@ def test_set_gains_swaps_K_and_Lambda_and_keeps_the_adaptive_state():
     assert ctrl.gains.K == 200.0 and ctrl.gains.Lambda == 50.0  # a refused change keeps them
 
 
-# -- the law equals its arithmetic before issue 14 (precomputed basis rows, buffers) --------
+# -- the law equals its plain numpy arithmetic (precomputed basis rows, buffers) -----------
 
 def sequential_dot(a, b):
     """``sum_j a_j b_j`` (rows of ``a``) as the kernel sums: left to right, in Python floats."""
@@ -344,7 +344,7 @@ def sequential_dot(a, b):
 
 
 class ReferenceAPAC(APACJointController):
-    """The law as it was before issue 14: ``command`` copied verbatim (a fresh basis vector
+    """The law in plain numpy: ``command`` written out (a fresh basis vector
     per call, ``W @ phi``, a new rates array and ``np.multiply.outer``), numpy's products
     (``blas=True``: the BLAS's order of summation) or the sequential sums of the compiled
     kernel (``blas=False``: then the kernel must equal it to the bit)."""
@@ -357,7 +357,7 @@ class ReferenceAPAC(APACJointController):
 
     def command(self, t: float, q: float, qdot: float, q_d: float, qdot_d: float,
                 qddot_d: float, current: float | None = None, adapt: bool = True) -> float:
-        """The command before issue 14, verbatim."""
+        """The command in plain numpy."""
         g = self.gains
         Tc = self.control_period_s
         e = q - q_d
@@ -474,7 +474,7 @@ def closed_loop(mode, case, blas, n=12_000):
 @pytest.mark.parametrize("mode", ["torque", "current", "voltage"])
 def test_the_compiled_law_equals_the_law_with_sequential_sums_to_the_bit(mode, case):
     """Every command, every weight, Gamma^ and h^ of the compiled kernel equal to the bit to
-    the numpy law of before issue 14 with its products summed left to right."""
+    the plain numpy law with its products summed left to right."""
     new, ref, pairs = closed_loop(mode, case, blas=False)
     assert np.array_equal(pairs[:, 0], pairs[:, 1])
     assert np.array_equal(new._W, ref._W) and new.sliding_gain == ref.sliding_gain

@@ -1,4 +1,4 @@
-"""Authentication by default (issue 10 item 2), with real processes on loopback.
+"""Authentication by default, with real processes on loopback.
 
 ``apac run`` over Zenoh is authenticated unless ``--no-auth``: per-run usrpwd credentials and
 an ACL on the listening plant (``bus/zenoh/secure.py``), every joint bound to its agent's

@@ -1,4 +1,4 @@
-"""Forged plant messages (issue 10 item 3): a far-future ``state`` and a ``control stop`` from an
+"""Forged plant messages: a far-future ``state`` and a ``control stop`` from an
 independent Zenoh session, with real processes on loopback (timeouts, killed by PID).
 
 Without authentication (by hand, no ``--zenoh-config``: what ``--no-auth`` gives) the forged

@@ -1,4 +1,4 @@
-"""Prismatic joints (issue 10 item 6): trajectories in metres (``*_m`` keys), errors reported in
+"""Prismatic joints: trajectories in metres (``*_m`` keys), errors reported in
 metres, a one-line error (exit 2) for a position key in the other joint kind's unit. A small
 generated robot: a vertical lift (prismatic, against gravity) carrying a wrist (revolute)."""
 

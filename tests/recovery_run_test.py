@@ -1,4 +1,4 @@
-"""Recovery (issue 10 item 4), with real processes on loopback, each with a timeout and killed
+"""Recovery, with real processes on loopback, each with a timeout and killed
 by PID at the end: a paused (SIGSTOP, then SIGCONT) agent re-arms its drive through the ACL
 with its own token and rejoins along a bounded quintic; under ``on_missing = "abort"`` the
 plant waits ``rejoin_grace_s`` for a lost agent, then aborts; a forged clear-fault with the

@@ -1,4 +1,4 @@
-"""A run tells the truth: each lying verdict of issue 10 becomes the right outcome and exit
+"""A run tells the truth: each case where a verdict could lie becomes the right outcome and exit
 code, with real processes (in process, and plant + agents over Zenoh on loopback), each with a
 timeout and killed by PID at the end."""
 

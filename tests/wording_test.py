@@ -96,7 +96,6 @@ def test_documents_configs_and_benchmarks_do_not_speak_of_the_development_work()
     assert not hits, "\n".join(hits)
 
 
-@pytest.mark.xfail(strict=False, reason="references left in code comments and test docstrings")
 def test_code_and_tests_do_not_speak_of_the_development_work():
     files = [f for f in _tracked() if f.startswith(OTHERS)]
     hits = _hits(files)
