@@ -5,7 +5,8 @@ A perturbation changes the *plant* only (the controllers are configured for the 
 model, and the drives convert torque with the nominal torque constant): link masses and
 inertias, the payload (the last body of the model), joint friction, the motors' torque
 constant. Every run writes one row (``ROW_COLUMNS``) to ``runs.csv``; ``boxplots.png`` shows
-the error per joint by controller and profile, ``summary.md`` the table of medians and worst cases (as in ``docs/tracking.md``).
+the error per joint by controller and profile, ``summary.md`` the table of medians and
+worst cases (as in ``docs/tracking.md``).
 
 Runs execute in process, over every CPU of this machine (a process pool) or, with
 ``--scheduler tcp://HOST:8786``, on a Dask distributed cluster (``pip install

@@ -44,6 +44,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -132,31 +133,9 @@ def floor_label(n: int, kw: dict, plant_us: float = 0.0, protocol: bool = False)
     return text + (f" + plant step {plant_us:.0f} us" if plant_us else "")
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
-    ap.add_argument("--round-trips", type=int, default=5000)
-    ap.add_argument("--floor-cycles", type=int, default=3000,
-                    help="cycles of each zero-work and protocol floor measurement")
-    ap.add_argument("--repeats", type=int, default=1,
-                    help="floor / lockstep pairs per configuration (printed per run)")
-    ap.add_argument("--low-latency", action="store_true",
-                    help="also the layouts with Zenoh's low-latency transport")
-    ap.add_argument("--json", type=Path, metavar="PATH",
-                    help="also write the round trips and the rows as JSON")
-    args = ap.parse_args(argv)
-    print("raw Zenoh round trip ...", flush=True)
-    rt = measure_round_trip(args.round_trips)
-    rt_ll = measure_round_trip(args.round_trips, lowlatency=True)
-    base = rt["p50_us"]
-    print(f"{'what':52} {'p50 us':>8} {'p99 us':>8} {'p50/RTT':>8} {'p99/RTT':>8}")
-
-    def line(label: str, r: dict, tail: str = "") -> None:
-        print(f"{label:52} {r['p50_us']:8.0f} {r['p99_us']:8.0f} {r['p50_us'] / base:8.2f} "
-              f"{r['p99_us'] / base:8.2f}{tail}", flush=True)
-
-    line("raw round trip (2 processes)", rt)
-    line("raw round trip, low_latency", rt_ll)
+def _measure_layouts(args: argparse.Namespace, line: Any) -> list[tuple]:
+    """Each layout's zero-work floor, lockstep run, floor with the run's plant step and
+    protocol floor with it, printed as they come; the summary rows."""
     summary = []
     with tempfile.TemporaryDirectory() as tmp:
         cases = layouts(Path(tmp), args.low_latency)
@@ -182,6 +161,11 @@ def main(argv=None):
                      f" (echo's own time p50 {fp['echo_own_p50_us']:.1f} us)"
                      if "echo_own_p50_us" in fp else "")
                 summary.append((rep + 1, name, f, fs, fp, lat, goal, m["agent_work"], n))
+    return summary
+
+
+def _report(summary: list[tuple]) -> list[dict]:
+    """The summary table, printed, and its rows for the JSON."""
     print()
     print(f"{'run':3} {'lockstep / its floor':30} {'floor p50':>9} {'p50':>6} {'ratio':>6} "
           f"{'goal':>5} {'floor p99':>9} {'p99':>6} {'ratio':>6} {'goal':>5} "
@@ -221,6 +205,36 @@ def main(argv=None):
             "agent_own_p99_us": max(x["p99_us"] for x in w) if w else None,
             "agent_compute_p50_us": cp[len(cp) // 2] if w else None,
             "agent_after_put_p50_us": ap_[len(ap_) // 2] if w else None})
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
+    ap.add_argument("--round-trips", type=int, default=5000)
+    ap.add_argument("--floor-cycles", type=int, default=3000,
+                    help="cycles of each zero-work and protocol floor measurement")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="floor / lockstep pairs per configuration (printed per run)")
+    ap.add_argument("--low-latency", action="store_true",
+                    help="also the layouts with Zenoh's low-latency transport")
+    ap.add_argument("--json", type=Path, metavar="PATH",
+                    help="also write the round trips and the rows as JSON")
+    args = ap.parse_args(argv)
+    print("raw Zenoh round trip ...", flush=True)
+    rt = measure_round_trip(args.round_trips)
+    rt_ll = measure_round_trip(args.round_trips, lowlatency=True)
+    base = rt["p50_us"]
+    print(f"{'what':52} {'p50 us':>8} {'p99 us':>8} {'p50/RTT':>8} {'p99/RTT':>8}")
+
+    def line(label: str, r: dict, tail: str = "") -> None:
+        print(f"{label:52} {r['p50_us']:8.0f} {r['p99_us']:8.0f} {r['p50_us'] / base:8.2f} "
+              f"{r['p99_us'] / base:8.2f}{tail}", flush=True)
+
+    line("raw round trip (2 processes)", rt)
+    line("raw round trip, low_latency", rt_ll)
+    summary = _measure_layouts(args, line)
+    rows = _report(summary)
     if args.json:
         args.json.write_text(json.dumps({
             "duration_s": args.duration, "repeats": args.repeats,
