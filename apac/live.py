@@ -30,6 +30,8 @@ import json
 import math
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -75,6 +77,9 @@ def check_live_port(port: int) -> None:
     if port == 0:
         return
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        # as the server binds (SO_REUSEADDR): a TIME-WAIT socket of a run just ended on
+        # this port does not stop the next one; a listening socket still does
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((LIVE_HOST, port))
         except OSError as exc:
@@ -121,11 +126,57 @@ def load_param_schedule(path: str | Path, joints: list[str],
     return out
 
 
+GainCheck = Callable[[list[dict[str, float] | None]], list[str]]
+"""The sampled-data check of a set of live gains (per joint, None: no live gains): the
+violations they would bring, as the loader words them (empty: the gains are fine)."""
+
+
+def sampled_data_check(cfg: Any, modes: list[str]) -> GainCheck:
+    """The loader's sampled-data check (``apac.build.sampled_data_warnings``) for live gains:
+    a change is refused when it brings a violation the config's own gains do not have (the
+    robot model is built once, here)."""
+    from .build import build_model, sampled_data_warnings
+
+    model = build_model(cfg)
+
+    def kind(line: str) -> str:
+        return line.split(" = ", 1)[0]
+
+    own = {kind(w) for w in sampled_data_warnings(cfg, model, modes)}
+
+    def check(gains: list[dict[str, float] | None]) -> list[str]:
+        joints = tuple(
+            j if g is None else replace(j, apac=replace(j.apac, K=g["K"], Lambda=g["Lambda"]))
+            for j, g in zip(cfg.joints, gains, strict=True))
+        lines = sampled_data_warnings(replace(cfg, joints=joints), model, modes)
+        return [w.removeprefix("warning: ") for w in lines if kind(w) not in own]
+
+    return check
+
+
 class _Listener:
-    """The server's callbacks (run on the server's thread): parameters get / set."""
+    """The server's callbacks (run on the server's thread). Every callback of the SDK's
+    ``foxglove.websocket.ServerListener`` is here (the SDK calls each one it has a message
+    for, and logs ``Callback failed`` for one that is missing): parameters get / set do the
+    work, subscriptions are counted per topic, the others do nothing."""
 
     def __init__(self, live: LiveServer) -> None:
         self.live = live
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.live.subscribed(channel.topic, +1)
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        self.live.subscribed(channel.topic, -1)
+
+    def on_client_advertise(self, client: Any, channel: Any) -> None:
+        return None
+
+    def on_client_unadvertise(self, client: Any, client_channel_id: int) -> None:
+        return None
+
+    def on_message_data(self, client: Any, client_channel_id: int, data: bytes) -> None:
+        return None
 
     def on_get_parameters(self, client: Any, param_names: list[str],
                           request_id: str | None = None) -> list[Any]:
@@ -136,6 +187,21 @@ class _Listener:
         for p in parameters:
             self.live.request(p.name, p.get_value())
         return self.live.parameters([])
+
+    def on_parameters_subscribe(self, param_names: list[str]) -> None:
+        return None
+
+    def on_parameters_unsubscribe(self, param_names: list[str]) -> None:
+        return None
+
+    def on_connection_graph_subscribe(self) -> None:
+        return None
+
+    def on_connection_graph_unsubscribe(self) -> None:
+        return None
+
+    def on_playback_control_request(self, playback_control_request: Any) -> None:
+        return None
 
 
 class LiveServer:
@@ -154,11 +220,13 @@ class LiveServer:
         Units, torque constants, URDF and kinematics (as for the MCAP).
     pace : bool
         Hold the run to real time (see the module doc).
+    check : callable or None
+        The sampled-data check of a change (:func:`sampled_data_check`; None: values > 0 only).
     """
 
     def __init__(self, port: int, robot: str, joint_names: list[str],
                  gains: list[dict[str, float] | None], control_period_s: float,
-                 extras: McapExtras, pace: bool = True) -> None:
+                 extras: McapExtras, pace: bool = True, check: GainCheck | None = None) -> None:
         try:
             import foxglove
             from foxglove.websocket import Capability
@@ -174,7 +242,10 @@ class LiveServer:
         self.pace = pace
         self._lock = threading.Lock()
         self._queue: list[tuple[int, str, float, float]] = []
+        self.check = check
         self.rejected: list[str] = []
+        self.rejected_reasons: list[dict[str, Any]] = []
+        self.subscribers: dict[str, int] = {}
         self._ctx = foxglove.Context()
         self.server: Any = None
         try:
@@ -219,19 +290,53 @@ class LiveServer:
                         out.append(Parameter(name, value=float(g[gain])))
         return out
 
-    def request(self, name: str, value: Any) -> bool:
-        """Queue a change of ``name`` to ``value`` (refused, and counted, unless it names a
-        live gain of an APAC joint and the value is a finite number > 0)."""
-        target = parse_param_name(name, self.joint_names)
-        ok = (target is not None and self.gains[target[0]] is not None
-              and isinstance(value, (int, float)) and not isinstance(value, bool)
-              and math.isfinite(value) and value > 0)
+    def subscribed(self, topic: str, delta: int) -> None:
+        """Count a client's subscribe (+1) or unsubscribe (-1) of ``topic``."""
         with self._lock:
-            if not ok or target is None:
+            self.subscribers[topic] = self.subscribers.get(topic, 0) + delta
+
+    def request(self, name: str, value: Any) -> bool:
+        """Queue a change of ``name`` to ``value``. Refused, counted and its reason sent to the
+        clients (a warning status) unless it names a live gain of an APAC joint, the value is
+        a finite number > 0 and the gains with it pass the sampled-data check."""
+        reason = self.refusal(name, value)
+        if reason is not None:
+            with self._lock:
                 self.rejected.append(name)
-                return False
+                self.rejected_reasons.append({"name": name, "value": repr(value),
+                                              "reason": reason})
+            self._status(f"{name} = {value!r} refused: {reason}")
+            return False
+        target = parse_param_name(name, self.joint_names)
+        assert target is not None
+        with self._lock:
             self._queue.append((target[0], target[1], float(value), time.monotonic()))
         return True
+
+    def refusal(self, name: str, value: Any) -> str | None:
+        """Why a change of ``name`` to ``value`` is refused (None: it is not)."""
+        target = parse_param_name(name, self.joint_names)
+        if target is None or self.gains[target[0]] is None:
+            live = [f"{self.joint_names[k]}/{gain}" for k, g in enumerate(self.gains)
+                    if g is not None for gain in LIVE_GAINS]
+            return f"not a live gain (live: {', '.join(live) or 'none'})"
+        if (not isinstance(value, (int, float)) or isinstance(value, bool)
+                or not math.isfinite(value) or not value > 0):
+            return "need a finite number > 0"
+        if self.check is None:
+            return None
+        with self._lock:  # the gains as they will be once the queue is taken, with this one
+            gains = [None if g is None else dict(g) for g in self.gains]
+            for k, gain, v, _t in self._queue:
+                cast(dict, gains[k])[gain] = v
+        cast(dict, gains[target[0]])[target[1]] = float(value)
+        problems = self.check(gains)
+        return "; ".join(problems) if problems else None
+
+    def _status(self, message: str) -> None:
+        server = self.server
+        if server is not None:
+            server.publish_status(message, self._fx.StatusLevel.Warning)
 
     # -- the run's thread -------------------------------------------------------------------
     def take_changes(self) -> list[tuple[int, str, float]]:
@@ -429,6 +534,7 @@ class PlantLive:
                                "param_lead_cycles": self.lead}
         if self.live is not None:
             out["live_rejected"] = list(self.live.rejected)
+            out["live_rejected_reasons"] = list(self.live.rejected_reasons)
             out["param_apply_delay_s"] = list(self.delays_s)
         return out
 

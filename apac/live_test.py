@@ -86,6 +86,7 @@ class _Server:
 
     every = 4
     rejected: list = []
+    rejected_reasons: list = []
 
     def __init__(self) -> None:
         self._queue: list = []
@@ -202,3 +203,63 @@ def test_request_refuses_and_counts_what_is_no_live_gain_value(live_server, name
     assert live_server.rejected == [name]
     assert live_server.take_timed() == []
     assert live_server.gains == [{"K": 100.0, "Lambda": 75.0}, None]
+
+
+def test_the_listener_has_every_callback_of_the_sdk():
+    """The SDK calls each ``ServerListener`` callback it has a message for (a missing one:
+    ``Callback failed: AttributeError`` on stderr for every subscribe)."""
+    websocket = pytest.importorskip("foxglove.websocket")
+    from apac.live import _Listener
+
+    names = [n for n in vars(websocket.ServerListener) if n.startswith("on_")]
+    assert "on_subscribe" in names and "on_parameters_unsubscribe" in names
+    assert [n for n in names if not callable(getattr(_Listener, n, None))] == []
+
+
+def test_a_change_past_the_sampled_data_limit_is_refused_with_the_reason():
+    pytest.importorskip("foxglove")
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from apac.config import load_config
+    from apac.live import LiveServer, sampled_data_check
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "two_link.toml")
+    check = sampled_data_check(cfg, ["torque", "torque"])
+    extras = SimpleNamespace(command_units=["N m", "N m"], urdf_text="<robot name='r'/>")
+    server = LiveServer(0, "r", JOINTS, [{"K": 100.0, "Lambda": 75.0}] * 2, 0.00025, extras,
+                        pace=False, check=check)
+    try:
+        assert server.request("joint1/K", 600.0) is True  # Tc rho = 1.73 < 2
+        assert server.request("joint2/K", 600.0) is False  # with joint1's queued 600: > 2
+        assert server.request("joint1/K", 2000.0) is False  # 3.4 > 2
+        assert server.rejected == ["joint2/K", "joint1/K"]
+        for r in server.rejected_reasons:
+            assert r["reason"].startswith("sampled-data limit: Tc*rho(M^-1 K_eff) = 0.00025*")
+            assert "> 2 " in r["reason"]
+        assert server.take_changes() == [(0, "K", 600.0)]
+    finally:
+        server.close()
+
+
+def test_the_port_check_reuses_an_address_as_the_server_does():
+    """A TIME-WAIT socket left by a closed connection does not refuse ``--live``; a listening
+    socket does."""
+    import socket
+
+    pytest.importorskip("foxglove")
+    from apac.live import check_live_port
+
+    srv = socket.socket()
+    srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    port = srv.getsockname()[1]
+    with pytest.raises(LiveError, match=f"cannot serve on 127.0.0.1:{port}"):
+        check_live_port(port)
+    cli = socket.create_connection(("127.0.0.1", port))
+    conn, _ = srv.accept()
+    conn.close()  # the server side closes first: its end stays in TIME-WAIT
+    cli.close()
+    srv.close()
+    check_live_port(port)  # refused without SO_REUSEADDR

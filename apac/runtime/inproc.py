@@ -158,13 +158,14 @@ def _live_server(cfg: RunConfig, controller: str, modes: list[str],
     """``--live``: the Foxglove server (paced to real time), None without it."""
     if live_port is None:
         return None
-    from ..live import LiveServer
+    from ..live import LiveServer, sampled_data_check
 
     server = LiveServer(live_port, cfg.robot, cfg.joint_names,
                         [{"K": a.controller.gains.K, "Lambda": a.controller.gains.Lambda}
                          if controller == "apac" else None for a in cores],
                         cfg.control_period_s,
-                        mcap_extras(cfg, modes, controller, "inproc", "lockstep"))
+                        mcap_extras(cfg, modes, controller, "inproc", "lockstep"),
+                        check=sampled_data_check(cfg, modes))
     warn(f"live: Foxglove WebSocket on ws://127.0.0.1:{server.port} (paced to real time)")
     return server
 

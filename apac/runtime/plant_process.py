@@ -25,7 +25,7 @@ from plant_sim.server import BusStats, PlantRunError, serve_plant, wait_ready
 
 from ..build import build_model, build_plant, realtime_bus_warnings, sampled_data_warnings
 from ..config import RunConfig
-from ..live import PARAM_LEAD_CYCLES, REALTIME_LEAD_S, LiveServer, PlantLive
+from ..live import PARAM_LEAD_CYCLES, REALTIME_LEAD_S, LiveServer, PlantLive, sampled_data_check
 from ..metrics import build_metrics, bus_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder, mcap_extras
 from ..verdict import exit_code
@@ -93,7 +93,7 @@ def open_live_server(cfg: RunConfig, opts: Options, modes: list[str]) -> LiveSer
                         [{"K": j.apac.K, "Lambda": j.apac.Lambda} for j in cfg.joints],
                         cfg.control_period_s,
                         mcap_extras(cfg, modes, opts.controller, opts.transport, opts.clock),
-                        pace=opts.clock == "lockstep")
+                        pace=opts.clock == "lockstep", check=sampled_data_check(cfg, modes))
     _warn(f"live: Foxglove WebSocket on ws://127.0.0.1:{server.port} ("
           + ("paced to at most real time; " if opts.clock == "lockstep" else "")
           + f"gain changes take effect {_lead(cfg, opts)} cycles after the plant takes them)")
