@@ -98,28 +98,60 @@ class Campaign:
     duration_s: float
 
     def specs(self) -> list[dict[str, Any]]:
-        """Every grid point, in grid order, with its config hash."""
+        """Every grid point, in grid order, with its config hash and its files.
+
+        A spec holds everything a run needs (:func:`run_one` reads no file of this machine):
+        ``files``, the bytes of the robot's TOML and of every file it names (the URDF), by
+        path relative to their common folder, and ``config_file``, the TOML's key there. Its
+        ``robot`` is the config's robot name (with the file's stem when two robots of the
+        campaign share a name)."""
         base = self.path.parent
+        bundles = {r: config_bundle(base / r) for r in self.robots}
+        names = {r: bundles[r][2] for r in self.robots}
+        for r in self.robots:
+            if [b[2] for b in bundles.values()].count(bundles[r][2]) > 1:
+                names[r] = f"{bundles[r][2]}:{Path(r).stem}"
         out = []
-        digests = {r: _files_digest(base / r) for r in self.robots}
         for robot, ctrl, drive, prof, seed, pert in itertools.product(
                 self.robots, self.controllers, self.drives, self.profiles, self.seeds,
                 self.perturbations):
-            spec = {"robot": robot, "controller": ctrl, "drive": drive, "profile": prof,
-                    "seed": seed, "perturbation": pert, "duration_s": self.duration_s}
-            key = json.dumps({**spec, "files": digests[robot]}, sort_keys=True)
+            files, config_file, _name = bundles[robot]
+            spec: dict[str, Any] = {
+                "robot": robot, "controller": ctrl, "drive": drive, "profile": prof,
+                "seed": seed, "perturbation": pert, "duration_s": self.duration_s}
+            key = json.dumps({**spec, "files": _files_digest(files, config_file)},
+                             sort_keys=True)
             spec["config_hash"] = hashlib.sha256(key.encode()).hexdigest()[:16]
-            spec["config_path"] = str((base / robot).resolve())
+            spec["robot"] = names[robot]
+            spec["files"] = files
+            spec["config_file"] = config_file
             out.append(spec)
         return out
 
 
-def _files_digest(config: Path) -> str:
+def config_files(config: Path) -> list[Path]:
+    """The files a run of ``config`` reads: the TOML and every file it names (the URDF)."""
+    cfg = load_config(config)
+    return [config.resolve(), Path(cfg.urdf).resolve()]
+
+
+def config_bundle(config: Path) -> tuple[dict[str, bytes], str, str]:
+    """``(files, config_file, robot)``: the bytes of :func:`config_files` by path relative
+    to their common folder (``/``-separated), the TOML's key, and the config's robot name."""
     if not config.is_file():
         raise ConfigError(f"campaign.robots: {str(config)!r}: file not found")
-    h = hashlib.sha256(config.read_bytes())
-    cfg = load_config(config)
-    h.update(cfg.urdf.read_bytes())
+    paths = config_files(config)
+    root = Path(os.path.commonpath([p.parent for p in paths]))
+    files = {p.relative_to(root).as_posix(): p.read_bytes() for p in paths}
+    return files, paths[0].relative_to(root).as_posix(), load_config(config).robot
+
+
+def _files_digest(files: dict[str, bytes], config_file: str) -> str:
+    """The digest of a config's bytes then its URDF's (the key of a resumed campaign)."""
+    h = hashlib.sha256(files[config_file])
+    for name in sorted(files):
+        if name != config_file:
+            h.update(files[name])
     return h.hexdigest()
 
 
@@ -195,11 +227,27 @@ def pll_substeps(cfg: RunConfig) -> int:
 
 
 def run_one(spec: dict[str, Any]) -> dict[str, Any]:
-    """One grid point, in process: its row of ``runs.csv`` (the function Dask workers run)."""
+    """One grid point, in process: its row of ``runs.csv`` (the function Dask workers run).
+
+    The spec's files are written to a temporary folder of this process's machine and the
+    config is loaded from there: a worker needs no file of the client's."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="apac-campaign-") as tmp:
+        root = Path(tmp)
+        for name, data in spec["files"].items():
+            dest = root / name
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            dest.write_bytes(data)
+        cfg = load_config(root / spec["config_file"], duration_s=spec["duration_s"],
+                          drive_kind=spec["drive"], drive_profile=spec["profile"])
+        return _run_config(cfg, spec)
+
+
+def _run_config(cfg: RunConfig, spec: dict[str, Any]) -> dict[str, Any]:
+    """:func:`run_one` once the config is loaded."""
     from .runtime.inproc import run_inproc
 
-    cfg = load_config(spec["config_path"], duration_s=spec["duration_s"],
-                      drive_kind=spec["drive"], drive_profile=spec["profile"])
     cfg = dataclasses.replace(cfg, joints=tuple(
         dataclasses.replace(j, drive=dataclasses.replace(j.drive, noise_seed=spec["seed"]))
         for j in cfg.joints))
