@@ -452,7 +452,18 @@ def _print_summary(m: dict, out: Path) -> None:
     print(f"{m['robot']} {m['controller']} [{', '.join(m['modes'])}] over {m['transport']}/"
           f"{m['clock']}: {m['cycles']} cycles, rms error 2nd half {head}: {rms}; "
           f"wall {m['wall_s']:.2f} s" + (f" ({rtf:.2f}x real time)" if rtf else ""))
-    print(f"wrote {out}/metrics.json, telemetry.mcap, plots")
+    print(_wrote_line(out))
+
+
+def _wrote_line(out: Path) -> str:
+    """What the run wrote into ``out``, by name (only what is there: ``--no-plots``, a
+    failed plot or a run that left no telemetry say so)."""
+    files = [n for n in ("metrics.json", "telemetry.mcap") if (out / n).exists()]
+    pngs = sorted(out.glob("*.png"))
+    written = files + ([f"plots ({len(pngs)} PNG)"] if pngs else [])
+    if not written:
+        return f"wrote nothing into {out}"
+    return f"wrote {out}/{', '.join(written)}" + ("" if pngs else " (no plots)")
 
 
 def cmd_compare(opts: Options) -> int:

@@ -31,7 +31,14 @@ from bus.can.apac import codec as cc
 from bus.can.interfaces.zenoh_can import ENV_ENDPOINT
 from bus.zenoh.session import endpoint, free_tcp_port
 
-from .conftest import CONFIGS, alive, config_variant, realtime_100hz_config, wait_for
+from .conftest import (
+    CONFIGS,
+    alive,
+    config_variant,
+    default_sigint,
+    realtime_100hz_config,
+    wait_for,
+)
 
 DURATION = "0.25"
 CYCLES = 1000
@@ -68,7 +75,7 @@ def start_logger(log, ep, fd=False):
     env = dict(os.environ, **{ENV_ENDPOINT: ep}, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "can.logger", "-i", "zenoh_can", "-c", "apac", "-f", str(log)]
     proc = subprocess.Popen(cmd + (["--fd"] if fd else []), env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
+                            stderr=subprocess.PIPE, preexec_fn=default_sigint)
     buf = b""
     deadline = time.monotonic() + 20
     while b"\n" not in buf and time.monotonic() < deadline and proc.poll() is None:

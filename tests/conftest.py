@@ -41,6 +41,15 @@ def config_variant(tmp_path: Path, name: str, replacements=(), append: str = "")
     return p
 
 
+def default_sigint() -> None:
+    """``preexec_fn`` of a child a test stops with SIGINT: SIGINT back to its default action
+    in the child, whatever the suite inherited. A shell that runs pytest as a background job
+    starts it with SIGINT ignored, an ignored signal stays ignored across exec, and Python
+    then installs no KeyboardInterrupt handler: ``python -m can.logger`` would never stop.
+    (``Popen(restore_signals=True)`` restores SIGPIPE, SIGXFZ and SIGXFSZ only.)"""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def apac_cmd(*args) -> list[str]:
     return [sys.executable, "-m", "apac.cli", *map(str, args)]
 
@@ -85,6 +94,7 @@ def run_apac(tmp_path):
     started = []
 
     def start(*args, out_dir=None, **kw):
+        kw.setdefault("preexec_fn", default_sigint)  # stoppable by SIGINT however started
         p = subprocess.Popen(apac_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True, **kw)
         started.append((p, out_dir))

@@ -27,7 +27,7 @@ from bus.can.odrive import codec as od
 from bus.can.odrive import make_dbc as odrive_dbc
 from bus.zenoh.session import free_tcp_port
 
-from .conftest import CONFIGS, apac_cmd, kill_tree
+from .conftest import CONFIGS, apac_cmd, default_sigint, kill_tree
 
 DEADLINE_S = 60.0
 TURN = 2 * math.pi
@@ -71,7 +71,8 @@ def test_can_logger_records_an_odrive_run_decodable_with_both_dbcs(tmp_path):
     log, out = tmp_path / "odrive_run.log", tmp_path / "out"
     logger = subprocess.Popen(
         [sys.executable, "-m", "can.logger", "-i", "zenoh_can", "-c", "apac", "-f", str(log)],
-        env=_env(ep), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        env=_env(ep), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=default_sigint)  # stopped by SIGINT below, however the suite was started
     run = None
     try:
         assert "zenoh_can channel apac" in _wait_line(logger, "Connected to")

@@ -1,7 +1,11 @@
-"""The output folder of a run: checked, locked and cleared before any process starts."""
+"""The output folder of a run: checked, locked and cleared before any process starts, and
+released (its lock file and its reserve removed) when the process that locked it ends,
+however the run ended (:func:`release_out_dir`, also at exit)."""
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import fcntl
 import os
 import shutil
@@ -26,7 +30,7 @@ RUN_FILES = ("metrics.json", "metrics.json.tmp", "telemetry.mcap", "cycle_latenc
              "processes.json", "comparison.json")
 """What a run writes into its folder (and plots, ``*.png``, and each agent's
 ``agent-<joint>.json``): cleared before the next run."""
-_held_locks: dict[Path, Any] = {}  # open lock files: each lock lasts as long as the process
+_held_locks: dict[Path, tuple[Any, bool]] = {}  # folder -> (its open lock file, reserved)
 
 
 def telemetry_bytes(cycles: int, joints: int) -> int:
@@ -65,20 +69,12 @@ def prepare_out_dir(out_dir: str | os.PathLike[str] | None, needed_bytes: int = 
                                 f"{needed_bytes / 1e6:.1f} MB (telemetry of every cycle)")
     held_by_parent = os.environ.get(LOCK_ENV) == str(p.resolve())
     if lock and not held_by_parent and p.resolve() not in _held_locks:
-        f = open(p / LOCK_NAME, "a+")  # noqa: SIM115 - held until the process ends
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            f.seek(0)
-            other = f.read().strip() or "?"
-            f.close()
-            raise OutputFolderError(f"{where}: another run (pid {other}) is writing into it; "
-                                    f"choose another folder") from None
+        f = _lock(p, where)
         f.seek(0)
         f.truncate()
         f.write(f"{os.getpid()}\n")
         f.flush()
-        _held_locks[p.resolve()] = f
+        _held_locks[p.resolve()] = (f, not held_by_parent)
     if not held_by_parent:
         try:  # room for metrics.json should the disk fill during the run
             (p / RESERVE_NAME).write_bytes(b"\0" * RESERVE_BYTES)
@@ -90,3 +86,52 @@ def prepare_out_dir(out_dir: str | os.PathLike[str] | None, needed_bytes: int = 
         for old in (*p.glob("*.png"), *p.glob("agent-*.json")):
             old.unlink()
     return p
+
+
+def _lock(p: Path, where: str) -> Any:
+    """The folder's lock file, open and locked (``flock``): refused while another run holds
+    it. A lock file the holder removed as it released (between this open and this lock) is
+    opened again: the lock is always on the file the folder has."""
+    while True:
+        f = open(p / LOCK_NAME, "a+")  # noqa: SIM115 - held until the run is released
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            other = f.read().strip() or "?"
+            f.close()
+            raise OutputFolderError(f"{where}: another run (pid {other}) is writing into it; "
+                                    f"choose another folder") from None
+        try:
+            same = os.fstat(f.fileno()).st_ino == os.stat(p / LOCK_NAME).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return f
+        f.close()
+
+
+def release_out_dir(out_dir: str | os.PathLike[str] | None) -> None:
+    """The run into ``out_dir`` is over: remove its reserve and its lock file, then unlock
+    (idempotent; a folder this process did not lock is left alone)."""
+    if out_dir is None:
+        return
+    held = _held_locks.pop(Path(out_dir).resolve(), None)
+    if held is None:
+        return
+    f, reserved = held
+    p = Path(out_dir)
+    with contextlib.suppress(OSError):
+        if reserved:
+            (p / RESERVE_NAME).unlink(missing_ok=True)
+        (p / LOCK_NAME).unlink(missing_ok=True)  # while locked: no run can take it meanwhile
+    f.close()
+
+
+@atexit.register
+def _release_all() -> None:
+    """At exit (a normal end, an error, Ctrl-C, a handled SIGTERM): every folder released.
+    Only SIGKILL leaves a lock file behind; the next run takes it over (the lock died with
+    the process)."""
+    for folder in list(_held_locks):
+        release_out_dir(folder)

@@ -42,13 +42,16 @@ data``; flags bit 0 extended id, 1 remote, 2 error, 3 FD, 4 BRS, 5 ESI.
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import queue
 import re
 import secrets
 import struct
+import threading
 import time
+import weakref
 from typing import TYPE_CHECKING, Any
 
 import can
@@ -172,6 +175,31 @@ def peer_config(listen: list[str], connect: list[str], connect_timeout_s: float
     return conf
 
 
+_open_buses: weakref.WeakSet[ZenohCanBus] = weakref.WeakSet()
+"""Every bus not yet shut down: :func:`_shutdown_open_buses` closes them at exit."""
+
+
+def _shutdown_open_buses() -> None:
+    """At interpreter exit, shut down every bus the program left open, as python-can's own
+    interfaces let such a program end. It has to run before the interpreter joins its
+    non-daemon threads: zenoh runs each subscriber's callback on a Python thread of its own
+    (not a daemon) that ends only when the subscriber is undeclared, so ``atexit`` (which
+    runs after that join) would come too late. ``threading._register_atexit`` is the hook
+    that runs before the join (the one ``concurrent.futures`` uses); ``atexit`` stays as the
+    fallback."""
+    for bus in list(_open_buses):
+        try:
+            bus.shutdown()
+        except Exception:  # exiting: one bus's error must not keep the others open
+            pass
+
+
+_register = getattr(threading, "_register_atexit", None)
+if _register is not None:
+    _register(_shutdown_open_buses)
+atexit.register(_shutdown_open_buses)
+
+
 class ZenohCanBus(can.BusABC):
     """A python-can bus whose frames travel over Zenoh between processes.
 
@@ -240,6 +268,7 @@ class ZenohCanBus(can.BusABC):
             raise
         self.channel_info = f"zenoh_can channel {name} ({self.role} {self.endpoint})"
         super().__init__(channel=name, can_filters=can_filters, **kwargs)
+        _open_buses.add(self)
         if self.role == "connected" and wait_for_receivers_s > 0:
             self.wait_for_receivers(wait_for_receivers_s)
 
@@ -350,6 +379,7 @@ class ZenohCanBus(can.BusABC):
         """Stop periodic tasks, undeclare and close the Zenoh session (idempotent)."""
         if self._is_shutdown:
             return
+        _open_buses.discard(self)
         super().shutdown()
         for entity in (getattr(self, "_pub", None), getattr(self, "_sub", None)):
             if entity is not None:

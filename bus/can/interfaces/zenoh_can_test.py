@@ -69,12 +69,19 @@ def child_env(tmp_path: Path, **extra: str) -> dict[str, str]:
     return env
 
 
+def _default_sigint() -> None:
+    """SIGINT at its default action in a child (``tests/conftest.py``'s ``default_sigint``):
+    the logger stops on SIGINT even when the suite was started with SIGINT ignored."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Child:
     """A started process with a line reader on stdout (stderr kept for failure messages)."""
 
     def __init__(self, cmd: list[str], env: dict[str, str], cwd: Path) -> None:
         self.proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
+                                     stderr=subprocess.PIPE, text=True,
+                                     preexec_fn=_default_sigint)
         self.lines: queue.Queue[str] = queue.Queue()
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -371,3 +378,25 @@ def test_socketcan_vcan0_carries_codec_frames():
         first, second = b.recv(2), b.recv(2)
         assert cc.decode_frame(first.arbitration_id, first.data).value == 1.5
         assert cc.decode_frame(second.arbitration_id, second.data, second.is_fd).cycle == 1
+
+
+NEVER_SHUT_DOWN = """
+import can
+ep = {ep!r}
+listener = can.Bus(interface="zenoh_can", channel="left-open", endpoint=ep)
+talker = can.Bus(interface="zenoh_can", channel="left-open", endpoint=ep)
+talker.send(can.Message(arbitration_id=0x11, data=[1, 2], is_extended_id=False))
+print("received", listener.recv(5.0) is not None, flush=True)
+# no shutdown(): the program ends here, as python-can's own interfaces let it
+"""
+
+
+def test_a_bus_never_shut_down_does_not_keep_its_process_alive(tmp_path):
+    script = tmp_path / "left_open.py"
+    script.write_text(NEVER_SHUT_DOWN.format(ep=endpoint()))
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, str(script)], env=child_env(tmp_path), cwd=tmp_path,
+                       capture_output=True, text=True, timeout=DEADLINE_S)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "received True"
+    assert time.monotonic() - t0 < DEADLINE_S
