@@ -29,12 +29,13 @@ NPM_CLIENT = ROOT / "tests" / "live_npm_client.js"
 
 
 def _node_path() -> str | None:
-    """Where ``@foxglove/ws-protocol`` and ``ws`` resolve from (``NODE_PATH``, or the
-    ``node_modules`` of ``APAC_NODE_MODULES``), None when node or the packages are missing."""
+    """Where ``@foxglove/ws-protocol`` and ``ws`` resolve from (``APAC_NODE_MODULES``, a
+    ``node_modules`` folder, or ``NODE_PATH``, or the repository's ``node_modules``), None
+    when node or the packages are missing."""
     if shutil.which("node") is None:
         return None
     paths = [p for p in (os.environ.get("APAC_NODE_MODULES"), os.environ.get("NODE_PATH"),
-                         "/tmp/wsp/node_modules") if p]
+                         str(ROOT / "node_modules")) if p]
     env = dict(os.environ, NODE_PATH=os.pathsep.join(paths))
     r = subprocess.run(["node", "-e", "require.resolve('@foxglove/ws-protocol');"
                         "require.resolve('ws')"], env=env, capture_output=True, timeout=30)
