@@ -30,7 +30,13 @@ from bus.can.apac import codec as cc
 from bus.can.interfaces.zenoh_can import ENV_ENDPOINT
 from bus.zenoh.session import endpoint, free_tcp_port
 
-from .conftest import CONFIGS, alive, config_variant, realtime_100hz_config, wait_for
+from .conftest import (
+    CONFIGS,
+    alive,
+    config_variant,
+    realtime_100hz_config,
+    wait_for,
+)
 
 DURATION = "0.25"
 CYCLES = 1000

@@ -43,6 +43,15 @@ def config_variant(tmp_path: Path, name: str, replacements=(), append: str = "")
     return p
 
 
+def default_sigint() -> None:
+    """``preexec_fn`` of a child a test stops with SIGINT: SIGINT back to its default action
+    in the child, whatever the suite inherited. A shell that runs pytest as a background job
+    starts it with SIGINT ignored, an ignored signal stays ignored across exec, and Python
+    then installs no KeyboardInterrupt handler: ``python -m can.logger`` would never stop.
+    (``Popen(restore_signals=True)`` restores SIGPIPE, SIGXFZ and SIGXFSZ only.)"""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def apac_cmd(*args) -> list[str]:
     return [sys.executable, "-m", "apac.cli", *map(str, args)]
 
@@ -135,6 +144,7 @@ class Processes:
         kw.setdefault("stdout", subprocess.PIPE)
         kw.setdefault("stderr", subprocess.PIPE)
         kw.setdefault("text", True)
+        kw.setdefault("preexec_fn", default_sigint)  # stoppable by SIGINT however started
         p = subprocess.Popen(cmd, **kw)
         self._started.append((p, out_dir))
         if collect_stderr:
