@@ -152,6 +152,7 @@ def make_parser() -> argparse.ArgumentParser:
                         "plus the --drive, --mode, --clock, --duration and --control-period "
                         "given, e.g. runs/two_link-apac-zenoh-drive_voltage)")
     r.add_argument("--no-plots", action="store_true", help="write no PNG plots")
+    _add_log_time(r)
     _add_progress(r)
     r.add_argument("--external", default=None, metavar="JOINT",
                    help="CAN, odrive / moteus drives: start no agent for JOINT and wait for an "
@@ -189,6 +190,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="output folder (default: runs/<robot>-plant-<transport>, plus the "
                         "--drive, --clock, --duration and --control-period given)")
     p.add_argument("--no-plots", action="store_true", help="write no PNG plots")
+    _add_log_time(p)
     p.add_argument("--no-summary", action="store_true",
                    help="print no run summary at the end (apac run prints its own)")
     p.add_argument("--live", nargs="?", type=_live_port, const=DEFAULT_LIVE_PORT, default=None,
@@ -268,6 +270,15 @@ def _add_transport_args(p: argparse.ArgumentParser) -> None:
                    help="CAN: run although the bus load exceeds transport.can.utilisation_limit")
 
 
+def _add_log_time(p: argparse.ArgumentParser) -> None:
+    from .telemetry import LOG_TIMES
+
+    p.add_argument("--log-time", choices=LOG_TIMES, default=None,
+                   help="the MCAP's log times: wall, the run's start on the wall clock plus "
+                        "the simulated time (a viewer shows the run's date); sim, the "
+                        "simulated time from 0 (default: [telemetry] log_time, wall)")
+
+
 def _live_port(text: str) -> int:
     """``--live PORT``: an integer in 0 .. 65535, 0 = any free port (printed at start;
     argparse turns the error into one line)."""
@@ -299,7 +310,7 @@ def options(args: argparse.Namespace) -> Options:
         external=get("external"), live_port=get("live"), no_auth=bool(get("no_auth", False)),
         params_from=Path(str(get("params_from"))) if get("params_from") else None,
         resume=bool(get("resume", False)), live_params=bool(get("live_params", False)),
-        checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"))
+        checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"), log_time=get("log_time"))
 
 
 def default_out(robot: str, opts: Options, *parts: str) -> Path:
@@ -333,9 +344,15 @@ def default_out(robot: str, opts: Options, *parts: str) -> Path:
 
 
 def _load(opts: Options) -> RunConfig:
-    return load_config(opts.config, duration_s=opts.duration_s, drive_kind=opts.drive,
-                       mode=opts.mode, control_period_s=opts.control_period_s,
-                       drive_profile=opts.drive_profile)
+    cfg = load_config(opts.config, duration_s=opts.duration_s, drive_kind=opts.drive,
+                      mode=opts.mode, control_period_s=opts.control_period_s,
+                      drive_profile=opts.drive_profile)
+    if opts.log_time is not None:  # --log-time over [telemetry] log_time
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry,
+                                                                     log_time=opts.log_time))
+    return cfg
 
 
 def _warn(line: str) -> None:

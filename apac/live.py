@@ -51,6 +51,7 @@ from .telemetry import (
     McapExtras,
     _schema,
     _stamp,
+    joint_states,
 )
 
 LIVE_HOST = "127.0.0.1"
@@ -275,10 +276,9 @@ class LiveServer:
             {"cycle": c, "t": t, "joints": names, "q": q, "qdot": qdot, "current": current,
              "q_d": q_d, "error": err, "command": command, "fault": fault}), log_time=ns)
         h = self.extras.torque_constants
-        self._joint_states.log(orjson.dumps(
-            {"header": {"stamp": _stamp(ns), "frame_id": ""}, "name": names,
-             "position": q, "velocity": qdot,
-             "effort": [hk * ik for hk, ik in zip(h, current, strict=True)]}), log_time=ns)
+        self._joint_states.log(orjson.dumps(joint_states(
+            names, q, qdot, [hk * ik for hk, ik in zip(h, current, strict=True)], _stamp(ns))),
+            log_time=ns)
         tf = self.extras.kinematics.transforms(q, ns)
         self._tf.log(orjson.dumps({"transforms": tf}), log_time=ns)
         if now - self._urdf_wall >= 1.0:  # late subscribers get the robot within a second

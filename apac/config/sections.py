@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from apac.telemetry import WRITERS
+from apac.telemetry import LOG_TIMES, WRITERS
 from apac.verdict import AcceptanceConfig
 from bus.can.drive_link import DriveLink
 from bus.can.settings import CanSettings
@@ -55,6 +55,11 @@ class TelemetryConfig:
                               "thread; auto: process if this process may run on >= 2 CPUs, "
                               "else inline. The same file, byte for "
                               "byte. The distributed plant writes inline")
+    log_time: str = setting("wall", choices=LOG_TIMES,
+                            doc="the MCAP messages' log times: wall, the run's start on the "
+                                "wall clock plus the simulated time (a viewer shows the run's "
+                                "date); sim, the simulated time from 0 (apac run --log-time). "
+                                "The simulated time is in /apac/joints' t either way")
 
     def __post_init__(self) -> None:
         check_ranges(self, ConfigError, "telemetry.")

@@ -58,6 +58,8 @@ class Options:
         ``apac agent``: restore the joint's checkpoint and re-arm its drive.
     checkpoint_dir : Path
         Where checkpoints are written.
+    log_time : {"wall", "sim"} or None
+        ``--log-time``: override of ``[telemetry] log_time``.
     """
 
     config: Path
@@ -87,6 +89,7 @@ class Options:
     no_auth: bool = False
     resume: bool = False
     checkpoint_dir: Path = Path("checkpoints")
+    log_time: str | None = None
 
     def replace(self, **changes: object) -> Options:
         """A copy with ``changes``."""
@@ -117,7 +120,8 @@ class Options:
                             ("--drive-profile", self.drive_profile),
                             ("--zenoh-config", self.zenoh_config),
                             ("--can-interface", self.can_interface),
-                            ("--can-channel", self.can_channel)):
+                            ("--can-channel", self.can_channel),
+                            ("--log-time", self.log_time if role == "plant" else None)):
             if value is not None:
                 argv += [flag, str(value)]
         if self.can_allow_overload:

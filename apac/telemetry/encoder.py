@@ -13,19 +13,22 @@ import orjson
 from .extras import McapExtras
 from .schemas import (
     FRAME_TRANSFORMS_SCHEMA,
-    JOINT_STATE_SCHEMA,
+    JOINT_STATES_SCHEMA,
     JOINT_STATES_TOPIC,
+    LATCHED,
     METADATA_NAME,
     PARAMS_SCHEMA,
     PARAMS_TOPIC,
     SCHEMA_NAME,
     STRING_SCHEMA,
     TF_PERIOD_S,
+    TF_STATIC_TOPIC,
     TF_TOPIC,
     TOPIC,
     URDF_TOPIC,
     _schema,
     _stamp,
+    joint_states,
 )
 from .writer import ChunkedWriter
 
@@ -45,17 +48,26 @@ class _Encoder:
     extras : McapExtras or None
     create_time_ns : int
         The URDF attachment's creation time.
+    log_time_offset_ns : int
+        Added to a cycle's simulated time ``cycle * Tc`` to make its log time (and the
+        stamps of its joint states and transforms): the run's start on the wall clock, or 0
+        (``[telemetry] log_time``). The simulated time stays in ``/apac/joints``' ``cycle``
+        and ``t`` and the offset in the ``apac.run`` metadata.
+    compression : str
+        The chunks' (:class:`ChunkedWriter`).
     """
 
     def __init__(self, stream: Any, joint_names: list[str], control_period_s: float,
-                 extras: McapExtras | None, create_time_ns: int) -> None:
+                 extras: McapExtras | None, create_time_ns: int, log_time_offset_ns: int = 0,
+                 compression: str = "zstd") -> None:
         self._stream = stream
+        self._t0 = int(log_time_offset_ns)
         self.joint_names = list(joint_names)
         self.control_period_s = float(control_period_s)
         self.extras = extras
         self._tf_every = max(1, int(round(TF_PERIOD_S / self.control_period_s)))
         self._params: int | None = None
-        w = ChunkedWriter(stream, chunk_size=256 * 1024)
+        w = ChunkedWriter(stream, chunk_size=256 * 1024, compression=compression)
         w.start(profile="", library="apac-bus")
         units = extras.command_units if extras is not None else None
         sid = w.register_schema(SCHEMA_NAME, "jsonschema", _schema(len(joint_names), units))
@@ -65,16 +77,27 @@ class _Encoder:
             self._start_extras(w, extras, create_time_ns)
 
     def _start_extras(self, w: ChunkedWriter, x: McapExtras, now: int) -> None:
-        def channel(topic: str, schema: dict) -> int:
-            sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
-            return w.register_channel(topic, "json", sid)
+        schemas: dict[str, int] = {}
 
-        w.add_metadata(METADATA_NAME, x.metadata)
-        w.add_attachment(now, 0, x.urdf_name, "application/xml", x.urdf_text.encode())
-        self._joint_states = channel(JOINT_STATES_TOPIC, JOINT_STATE_SCHEMA)
+        def channel(topic: str, schema: dict, metadata: dict | None = None) -> int:
+            sid = schemas.get(schema["title"])
+            if sid is None:
+                sid = schemas[schema["title"]] = w.register_schema(
+                    schema["title"], "jsonschema", json.dumps(schema).encode())
+            return w.register_channel(topic, "json", sid, metadata)
+
+        t0 = self._t0
+        w.add_metadata(METADATA_NAME, {**x.metadata, "log_time": "wall" if t0 else "sim",
+                                       "log_time_offset_ns": str(t0)})
+        w.add_attachment(now, t0, x.urdf_name, "application/xml", x.urdf_text.encode())
+        self._joint_states = channel(JOINT_STATES_TOPIC, JOINT_STATES_SCHEMA)
         self._tf = channel(TF_TOPIC, FRAME_TRANSFORMS_SCHEMA)
-        urdf = channel(URDF_TOPIC, STRING_SCHEMA)
-        w.add_message(urdf, 0, orjson.dumps({"data": x.urdf_text}), 0)
+        urdf = channel(URDF_TOPIC, STRING_SCHEMA, LATCHED)
+        w.add_message(urdf, t0, orjson.dumps({"data": x.urdf_text}), t0)
+        static = x.kinematics.static_transforms(t0)
+        if static:  # the fixed joints, once
+            tf_static = channel(TF_STATIC_TOPIC, FRAME_TRANSFORMS_SCHEMA, LATCHED)
+            w.add_message(tf_static, t0, orjson.dumps({"transforms": static}), t0)
         self._h = np.asarray(x.torque_constants, dtype=float)
 
     def cycles(self, start: int, rows: tuple[np.ndarray, ...],
@@ -99,23 +122,23 @@ class _Encoder:
             effort = (self._h * current).tolist()  # h i per joint, the motor torque
             js, tf, tf_every = self._joint_states, self._tf, self._tf_every
         p, n_params = 0, len(params)
+        t0 = self._t0
         for r in range(len(ql)):
             c = start + r
             while p < n_params and params[p][0]["cycle"] <= c:
                 self.param(*params[p])
                 p += 1
             t = c * Tc
-            ns = int(round(t * 1e9))
+            ns = int(round(t * 1e9)) + t0
             add(ch, ns, dumps({"cycle": c, "t": t, "joints": names, "q": ql[r], "qdot": qdot[r],
                                "current": curl[r], "q_d": qdl[r], "error": err[r],
                                "command": cmd[r], "fault": faults[r]}), ns, c)
             if x is not None:
-                add(js, ns, dumps(
-                    {"header": {"stamp": _stamp(ns), "frame_id": ""}, "name": names,
-                     "position": ql[r], "velocity": qdot[r], "effort": effort[r]}), ns, c)
+                add(js, ns, dumps(joint_states(names, ql[r], qdot[r], effort[r], _stamp(ns))),
+                    ns, c)
                 if c % tf_every == 0:
-                    add(tf, ns, dumps({"transforms": x.kinematics.transforms(q[r], ns)}),
-                        ns, c)
+                    add(tf, ns, dumps(
+                        {"transforms": x.kinematics.moving_transforms(q[r], ns)}), ns, c)
         for change, sequence in params[p:]:
             self.param(change, sequence)
         self._stream.flush()
@@ -127,7 +150,7 @@ class _Encoder:
             sid = w.register_schema(PARAMS_SCHEMA["title"], "jsonschema",
                                     json.dumps(PARAMS_SCHEMA).encode())
             self._params = w.register_channel(PARAMS_TOPIC, "json", sid)
-        ns = int(round(change["cycle"] * self.control_period_s * 1e9))
+        ns = int(round(change["cycle"] * self.control_period_s * 1e9)) + self._t0
         w.add_message(self._params, ns, orjson.dumps(change), ns, sequence=sequence)
 
     def cut(self) -> None:

@@ -16,15 +16,27 @@ from .schemas import _stamp
 
 
 class Kinematics:
-    """Every URDF link's pose in the root link's frame (Pinocchio forward kinematics).
+    """The URDF's tree of frames: each joint's parent link -> child link transform
+    (Pinocchio forward kinematics: the joint's placement and its motion).
 
     Parameters
     ----------
     urdf : path-like
         The robot's URDF; its actuated joints are in the order of the run's joints.
+
+    Attributes
+    ----------
+    root : str
+        The root link.
+    edges : list of (str, str, str)
+        Every URDF joint's ``(name, parent link, child link)``, in the file's order.
+    fixed : list of (str, str, str)
+        The fixed joints among them (their transform never changes: ``/tf_static``).
     """
 
     def __init__(self, urdf: str | Path) -> None:
+        import xml.etree.ElementTree as ET
+
         import pinocchio as pin
 
         from plant_sim.model import build_pin_model
@@ -34,24 +46,49 @@ class Kinematics:
         self.data = self.model.createData()
         bodies = [k for k, f in enumerate(self.model.frames) if f.type == pin.FrameType.BODY]
         self.root = self.model.frames[bodies[0]].name
-        self.links = [(k, self.model.frames[k].name) for k in bodies[1:]]
+        self.edges: list[tuple[str, str, str]] = []
+        self.fixed: list[tuple[str, str, str]] = []
+        for j in ET.fromstring(Path(urdf).read_text()).iter("joint"):
+            parent, child = j.find("parent"), j.find("child")
+            if parent is None or child is None:
+                continue
+            edge = (j.get("name", ""), parent.get("link", ""), child.get("link", ""))
+            self.edges.append(edge)
+            if j.get("type") == "fixed":
+                self.fixed.append(edge)
+        body = {self.model.frames[k].name: k for k in bodies}
+        self.moving = [(p, c, body[p], body[c]) for _n, p, c in self.edges
+                       if (_n, p, c) not in self.fixed]
+        pin.framesForwardKinematics(self.model, self.data, pin.neutral(self.model))
+        self._static = [self._edge(p, c, body[p], body[c]) for _n, p, c in self.fixed]
 
-    def transforms(self, q: Any, ns: int) -> list[dict]:
-        """The ``foxglove.FrameTransform`` of every link at joint positions ``q``."""
+    def _edge(self, parent: str, child: str, kp: int, kc: int) -> tuple:
+        m = self.data.oMf[kp].actInv(self.data.oMf[kc])  # parent -> child
+        t = m.translation
+        x, y, z, w = self._pin.Quaternion(m.rotation).coeffs()
+        return (parent, child, {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
+                {"x": float(x), "y": float(y), "z": float(z), "w": float(w)})
+
+    @staticmethod
+    def _messages(edges: list[tuple], stamp: dict) -> list[dict]:
+        return [{"timestamp": stamp, "parent_frame_id": p, "child_frame_id": c,
+                 "translation": t, "rotation": r} for p, c, t, r in edges]
+
+    def moving_transforms(self, q: Any, ns: int) -> list[dict]:
+        """The ``foxglove.FrameTransform`` of every moving joint at joint positions ``q``
+        (``/tf``)."""
         pin = self._pin
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        stamp = _stamp(ns)
-        out = []
-        for k, name in self.links:
-            m = self.data.oMf[k]
-            t = m.translation
-            x, y, z, w = pin.Quaternion(m.rotation).coeffs()
-            out.append({"timestamp": stamp, "parent_frame_id": self.root,
-                        "child_frame_id": name,
-                        "translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
-                        "rotation": {"x": float(x), "y": float(y), "z": float(z),
-                                     "w": float(w)}})
-        return out
+        return self._messages([self._edge(*e) for e in self.moving], _stamp(ns))
+
+    def static_transforms(self, ns: int) -> list[dict]:
+        """The ``foxglove.FrameTransform`` of every fixed joint (``/tf_static``)."""
+        return self._messages(self._static, _stamp(ns))
+
+    def transforms(self, q: Any, ns: int) -> list[dict]:
+        """Every joint's transform, the fixed ones too (a live stream without latched
+        topics)."""
+        return self.moving_transforms(q, ns) + self.static_transforms(ns)
 
 
 @dataclass
@@ -69,6 +106,8 @@ class McapExtras:
     urdf_name, urdf_text : str
         The URDF, published on ``/robot_description`` and attached.
     kinematics : Kinematics
+    log_time : {"wall", "sim"}
+        ``[telemetry] log_time`` (:data:`.schemas.LOG_TIMES`).
     """
 
     metadata: dict[str, str]
@@ -77,6 +116,7 @@ class McapExtras:
     urdf_name: str
     urdf_text: str
     kinematics: Kinematics
+    log_time: str = "wall"
 
 
 def _git_commit(where: Path) -> str:
@@ -142,4 +182,5 @@ def mcap_extras(cfg: Any, modes: list[str], controller: str, transport: str,
         metadata=meta,
         command_units=[COMMAND_UNITS[m] for m in modes],
         torque_constants=[float(j.actuator.joint_torque_constant) for j in cfg.joints],
-        urdf_name=urdf.name, urdf_text=urdf.read_text(), kinematics=Kinematics(urdf))
+        urdf_name=urdf.name, urdf_text=urdf.read_text(), kinematics=Kinematics(urdf),
+        log_time=getattr(cfg.telemetry, "log_time", "wall"))

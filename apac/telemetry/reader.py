@@ -32,11 +32,18 @@ def read_mcap_cycles(path) -> list[dict]:
 
 def read_mcap_stream(path) -> list[dict]:
     """The ``/apac/joints`` messages of an MCAP file read as a stream, record by record,
-    stopping at the first incomplete or unreadable record (a file without footer)."""
+    stopping at the first incomplete or unreadable record (a file without footer); the
+    chunks compressed or not."""
+    return [m for _t, m in _stream_cycles(path)]
+
+
+def _stream_cycles(path) -> list[tuple[int, dict]]:
+    """``(log time, message)`` of every ``/apac/joints`` message :func:`read_mcap_stream`
+    reads."""
     from mcap.records import Channel, Message
     from mcap.stream_reader import StreamReader
 
-    out: list[dict] = []
+    out: list[tuple[int, dict]] = []
     channels: set[int] = set()
     with open(path, "rb") as f:
         try:
@@ -44,7 +51,7 @@ def read_mcap_stream(path) -> list[dict]:
                 if isinstance(record, Channel) and record.topic == TOPIC:
                     channels.add(record.id)
                 elif isinstance(record, Message) and record.channel_id in channels:
-                    out.append(json.loads(record.data))
+                    out.append((record.log_time, json.loads(record.data)))
         except Exception:  # noqa: BLE001,S110 - the end of what a dead writer left
             pass
     return out
@@ -52,16 +59,16 @@ def read_mcap_stream(path) -> list[dict]:
 
 def recover_mcap(src, dst) -> int:
     """``apac recover``: rewrite what is readable of a telemetry file without footer (a
-    killed run) as a complete MCAP file ``dst``; returns the number of cycles kept."""
-    cycles = read_mcap_stream(src)
-    names = cycles[0]["joints"] if cycles else []
+    killed run) as a complete, zstd-compressed MCAP file ``dst`` (each message at its log
+    time); returns the number of cycles kept."""
+    cycles = _stream_cycles(src)
+    names = cycles[0][1]["joints"] if cycles else []
     with open(dst, "wb") as f:
-        w = Writer(f, chunk_size=256 * 1024, compression=CompressionType.NONE)
+        w = Writer(f, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
         w.start(profile="", library="apac-bus recover")
         sid = w.register_schema(SCHEMA_NAME, "jsonschema", _schema(len(names)))
         ch = w.register_channel(TOPIC, "json", sid)
-        for m in cycles:
-            ns = int(round(m["t"] * 1e9))
+        for ns, m in cycles:
             w.add_message(ch, ns, orjson.dumps(m), ns, sequence=m["cycle"])
         w.finish()
     return len(cycles)

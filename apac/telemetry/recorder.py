@@ -13,6 +13,7 @@ import numpy as np
 from .encoder import _InlineSink
 from .extras import McapExtras
 from .reader import read_mcap_cycles
+from .schemas import LOG_TIMES
 from .writer_process import WRITERS, _ProcessSink, _shared_arrays, writer_for_host
 
 _PENDING_ROWS = 256
@@ -42,14 +43,24 @@ class RunRecorder:
         ``process`` writer is forked here: make the recorder before starting threads. The
         choice made is :attr:`writer` (None without a file).
     create_time_ns : int, optional
-        The URDF attachment's creation time (default: now).
+        The run's start on the wall clock [ns since the epoch] (default: now): the URDF
+        attachment's creation time and, with ``log_time = "wall"``, the log time of cycle 0.
+    log_time : {"wall", "sim"}, optional
+        The messages' log times: ``wall``, ``create_time_ns`` plus the simulated time (a
+        viewer shows the run's date); ``sim``, the simulated time alone (default: the
+        extras' ``log_time``, else ``wall``).
     """
 
     def __init__(self, joint_names, references, control_period_s: float, cycles: int,
                  mcap_path=None, flush_cycles: int = 2000, extras: McapExtras | None = None,
-                 writer: str = "inline", create_time_ns: int | None = None):
+                 writer: str = "inline", create_time_ns: int | None = None,
+                 log_time: str | None = None):
         if writer not in WRITERS:
             raise ValueError(f"writer = {writer!r}: must be one of {', '.join(WRITERS)}")
+        if log_time is None:
+            log_time = extras.log_time if extras is not None else "wall"
+        if log_time not in LOG_TIMES:
+            raise ValueError(f"log_time = {log_time!r}: must be one of {', '.join(LOG_TIMES)}")
         if writer == "auto" and mcap_path is not None:
             writer = writer_for_host()
         n = len(joint_names)
@@ -82,8 +93,9 @@ class RunRecorder:
         if mcap_path is not None:
             Path(mcap_path).parent.mkdir(parents=True, exist_ok=True)
             f = open(mcap_path, "wb")  # noqa: SIM115 (closed by the sink)
-            args = (self.joint_names, self.control_period_s, extras,
-                    time.time_ns() if create_time_ns is None else int(create_time_ns))
+            start = time.time_ns() if create_time_ns is None else int(create_time_ns)
+            args = (self.joint_names, self.control_period_s, extras, start,
+                    start if log_time == "wall" else 0)
             self._sink = None
             if forked:
                 try:

@@ -11,6 +11,7 @@ TOPIC = "/apac/joints"
 SCHEMA_NAME = "apac.JointsCycle"
 JOINT_STATES_TOPIC = "/joint_states"
 TF_TOPIC = "/tf"
+TF_STATIC_TOPIC = "/tf_static"
 URDF_TOPIC = "/robot_description"
 PARAMS_TOPIC = "/apac/params"
 PARAMS_SCHEMA: dict[str, Any] = {"title": "apac.ParamChange", "type": "object", "properties": {
@@ -54,29 +55,58 @@ def _schema(n: int, command_units: list[str] | None = None) -> bytes:
     }).encode()
 
 
-_NUMBERS = {"type": "array", "items": {"type": "number"}}
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer"},
-                                          "nsec": {"type": "integer"}}}
-JOINT_STATE_SCHEMA = {
-    "title": "sensor_msgs/msg/JointState", "type": "object",
+_TIME = {"type": "object", "title": "time", "properties": {
+    "sec": {"type": "integer", "minimum": 0},
+    "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}}
+JOINT_STATES_SCHEMA: dict[str, Any] = {  # foxglove.JointStates, JSON encoding
+    "title": "foxglove.JointStates", "type": "object",
     "properties": {
-        "header": {"type": "object", "properties": {"stamp": _TIME,
-                                                    "frame_id": {"type": "string"}}},
-        "name": {"type": "array", "items": {"type": "string"}},
-        "position": {**_NUMBERS, "unit": "rad"}, "velocity": {**_NUMBERS, "unit": "rad/s"},
-        "effort": {**_NUMBERS, "unit": "N m"}}}
-_VEC = {"type": "object", "properties": {a: {"type": "number"} for a in "xyz"}}
-FRAME_TRANSFORMS_SCHEMA = {  # foxglove.FrameTransforms, JSON encoding
+        "timestamp": _TIME,
+        "joints": {"type": "array", "items": {
+            "title": "foxglove.JointState", "type": "object",
+            "properties": {"name": {"type": "string"},
+                           "position": {"type": "number", "unit": "rad (m: prismatic)"},
+                           "velocity": {"type": "number", "unit": "rad/s (m/s: prismatic)"},
+                           "acceleration": {"type": "number"},
+                           "effort": {"type": "number",
+                                      "unit": "N m (N: prismatic), h i the motor's"}},
+            "required": ["name"]}}},
+    "required": ["timestamp", "joints"]}
+"""``/joint_states``: Foxglove's own ``foxglove.JointStates`` (a joint's ``name``,
+``position``, ``velocity``, ``effort``; no ``acceleration`` written)."""
+JOINT_STATE_SCHEMA = JOINT_STATES_SCHEMA  # the name it had
+_VEC = {"title": "foxglove.Vector3", "type": "object",
+        "properties": {a: {"type": "number"} for a in "xyz"}, "required": list("xyz")}
+_QUAT = {"title": "foxglove.Quaternion", "type": "object",
+         "properties": {a: {"type": "number"} for a in "xyzw"}, "required": list("xyzw")}
+FRAME_TRANSFORMS_SCHEMA: dict[str, Any] = {  # foxglove.FrameTransforms, JSON encoding
     "title": "foxglove.FrameTransforms", "type": "object",
     "properties": {"transforms": {"type": "array", "items": {
         "title": "foxglove.FrameTransform", "type": "object",
         "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"},
                        "child_frame_id": {"type": "string"},
-                       "translation": {**_VEC, "unit": "m"},
-                       "rotation": {"type": "object", "properties": {
-                           a: {"type": "number"} for a in "xyzw"}}}}}}}
+                       "translation": {**_VEC, "unit": "m"}, "rotation": _QUAT},
+        "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation",
+                     "rotation"]}}},
+    "required": ["transforms"]}
+"""``/tf`` and ``/tf_static``: each URDF joint's parent link -> child link transform."""
 STRING_SCHEMA = {"title": "std_msgs/msg/String", "type": "object",
                  "properties": {"data": {"type": "string"}}}
+LATCHED = {"latching": "1"}
+"""The metadata of a channel written once for the whole file (``/tf_static``,
+``/robot_description``): the MCAP ROS 1 profile's latched topic."""
+LOG_TIMES = ("wall", "sim")
+"""``[telemetry] log_time``: ``wall``, a message's log time is the run's start on the wall
+clock plus its simulated time (a viewer shows the run's date); ``sim``, the simulated time
+alone (from 0)."""
+
+
+def joint_states(names: list[str], position: list[float], velocity: list[float],
+                 effort: list[float], stamp: dict) -> dict:
+    """A ``foxglove.JointStates`` message."""
+    return {"timestamp": stamp, "joints": [
+        {"name": n, "position": p, "velocity": v, "effort": e}
+        for n, p, v, e in zip(names, position, velocity, effort)]}
 
 
 def _stamp(ns: int) -> dict:

@@ -1,4 +1,5 @@
-"""A lean MCAP writer of uncompressed chunks, for the recorder's many small messages."""
+"""A lean MCAP writer of compressed chunks (zstd by default), for the recorder's many small
+messages."""
 
 from __future__ import annotations
 
@@ -28,10 +29,27 @@ from mcap.writer import MCAP0_MAGIC
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, times
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8
+COMPRESSIONS = ("zstd", "lz4", "")
+"""A chunk's ``compression`` (the MCAP spec's names; "": none)."""
+
+
+def _compressor(compression: str) -> Any:
+    """``bytes -> bytes`` of a chunk's records compressed as ``compression`` says."""
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdCompressor(level=3).compress
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.compress
+    if compression == "":
+        return bytes
+    raise ValueError(f"compression = {compression!r}: must be one of zstd, lz4 or ''")
 
 
 class ChunkedWriter:
-    """A lean MCAP writer for the recorder's many small messages (uncompressed chunks).
+    """A lean MCAP writer for the recorder's many small messages.
 
     The file is the one :class:`mcap.writer.Writer` writes (same records, chunks, message
     indexes and summary; read back by ``mcap``'s readers in ``apac/telemetry/``), but a
@@ -46,10 +64,17 @@ class ChunkedWriter:
     stream : binary file
         Open for writing (positions are counted here, not asked of the file).
     chunk_size : int
-        A chunk is closed once its records exceed this many bytes.
+        A chunk is closed once its records (uncompressed) exceed this many bytes.
+    compression : {"zstd", "lz4", ""}
+        How a chunk's records are compressed (the spec's way: the chunk's ``compression``,
+        its ``uncompressed_size`` and the CRC-32 of the uncompressed records); "": none.
+        zstd shrinks a run's file 3.5x for about 1 us a two-link cycle.
     """
 
-    def __init__(self, stream: Any, chunk_size: int = 256 * 1024) -> None:
+    def __init__(self, stream: Any, chunk_size: int = 256 * 1024,
+                 compression: str = "zstd") -> None:
+        self._compress = _compressor(compression)
+        self._compression = compression
         self._f = stream
         self._pos = 0
         self._chunk_size = int(chunk_size)
@@ -91,10 +116,11 @@ class ChunkedWriter:
         self._record(schema)
         return schema.id
 
-    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict[str, str] | None = None) -> int:
         """A channel record; returns its id (1, 2, ...)."""
         channel = Channel(id=len(self._channels) + 1, topic=topic,
-                          message_encoding=message_encoding, metadata={},
+                          message_encoding=message_encoding, metadata=dict(metadata or {}),
                           schema_id=schema_id)
         self._channels.append(channel)
         self._counts[channel.id] = 0
@@ -152,10 +178,11 @@ class ChunkedWriter:
             self._end = max(self._end, self._chunk_end)
         self._messages += messages
         start = self._pos
+        packed = self._compress(data)
         length = self._record(Chunk(
             message_start_time=self._chunk_start, message_end_time=self._chunk_end,
-            uncompressed_size=len(data), uncompressed_crc=zlib.crc32(data), compression="",
-            data=data))
+            uncompressed_size=len(data), uncompressed_crc=zlib.crc32(data),
+            compression=self._compression, data=packed))
         offsets = {}
         index_start = self._pos
         for channel_id, entries in self._index.items():
@@ -168,8 +195,8 @@ class ChunkedWriter:
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=self._chunk_start, message_end_time=self._chunk_end,
             chunk_start_offset=start, chunk_length=length, message_index_offsets=offsets,
-            message_index_length=self._pos - index_start, compression="",
-            compressed_size=len(data), uncompressed_size=len(data)))
+            message_index_length=self._pos - index_start, compression=self._compression,
+            compressed_size=len(packed), uncompressed_size=len(data)))
         self._chunk = bytearray()
         self._index = {}
 
