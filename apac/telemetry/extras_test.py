@@ -60,36 +60,116 @@ def test_the_joints_schema_states_units(two_link_mcap):
 def test_foxglove_channels_joint_states_transforms_and_urdf(two_link_mcap):
     m, schemas, cfg = two_link_mcap["messages"], two_link_mcap["schemas"], two_link_mcap["cfg"]
     assert schemas["/tf"].name == "foxglove.FrameTransforms"
-    assert schemas["/joint_states"].name == "sensor_msgs/msg/JointState"
+    assert schemas["/joint_states"].name == "foxglove.JointStates"
     assert schemas["/robot_description"].name == "std_msgs/msg/String"
+    assert "/tf_static" not in m  # the two-link arm has no fixed joint
     cycles = read_mcap_cycles(two_link_mcap["out"] / "telemetry.mcap")
     assert len(cycles) == cfg.cycles == len(m["/joint_states"]) == len(m["/apac/joints"])
     js = m["/joint_states"][-1]
     last = cycles[-1]
-    assert js["name"] == ["joint1", "joint2"]
-    assert js["position"] == last["q"] and js["velocity"] == last["qdot"]
+    assert [j["name"] for j in js["joints"]] == ["joint1", "joint2"]
+    assert [j["position"] for j in js["joints"]] == last["q"]
+    assert [j["velocity"] for j in js["joints"]] == last["qdot"]
     h = [j.actuator.joint_torque_constant for j in cfg.joints]
-    assert js["effort"] == pytest.approx([h[k] * last["current"][k] for k in range(2)])
-    # /tf every 10 ms: the link poses of the planar arm, l = 0.75 m, axes along +z
+    assert [j["effort"] for j in js["joints"]] \
+        == pytest.approx([h[k] * last["current"][k] for k in range(2)])
+    # /tf every 10 ms: the URDF's tree, base -> link1 -> link2 (l = 0.75 m, axes along +z)
     every = round(0.01 / cfg.control_period_s)
     assert len(m["/tf"]) == math.ceil(cfg.cycles / every)
     tf = m["/tf"][-1]
     c = cycles[(len(m["/tf"]) - 1) * every]
-    assert tf["transforms"][0]["timestamp"]["nsec"] == round(c["t"] * 1e9)
-    poses = {x["child_frame_id"]: x for x in tf["transforms"]}
-    assert set(poses) == {"link1", "link2"}
-    assert {x["parent_frame_id"] for x in tf["transforms"]} == {"base"}
+    t0 = int(two_link_mcap["metadata"]["apac.run"]["log_time_offset_ns"])
+    stamp = tf["transforms"][0]["timestamp"]
+    assert stamp["sec"] * 10**9 + stamp["nsec"] == t0 + round(c["t"] * 1e9)
+    assert [(x["parent_frame_id"], x["child_frame_id"]) for x in tf["transforms"]] \
+        == [("base", "link1"), ("link1", "link2")]
     q1, q2 = c["q"]
-    p2 = poses["link2"]["translation"]
-    assert (p2["x"], p2["y"], p2["z"]) == pytest.approx((0.75 * math.cos(q1),
-                                                         0.75 * math.sin(q1), 0.0), abs=1e-12)
-    r = poses["link2"]["rotation"]  # a rotation of q1 + q2 about z
-    assert (r["z"], r["w"]) == pytest.approx((math.sin((q1 + q2) / 2),
-                                              math.cos((q1 + q2) / 2)), abs=1e-12)
-    assert np.hypot(r["x"], r["y"]) < 1e-12
+    for x, (dx, angle) in zip(tf["transforms"], ((0.0, q1), (0.75, q2))):
+        p, r = x["translation"], x["rotation"]  # the joint's origin, its rotation about z
+        assert (p["x"], p["y"], p["z"]) == pytest.approx((dx, 0.0, 0.0), abs=1e-12)
+        assert (r["z"], r["w"]) == pytest.approx((math.sin(angle / 2), math.cos(angle / 2)),
+                                                 abs=1e-12)
+        assert np.hypot(r["x"], r["y"]) < 1e-12
     urdf = (CONFIGS / "two_link.urdf").read_text()
     assert m["/robot_description"] == [{"data": urdf}]
     (att,) = two_link_mcap["attachments"]
     assert att.name == "two_link.urdf" and att.media_type == "application/xml"
     assert att.data.decode() == urdf
 
+
+def test_log_times_are_the_runs_wall_clock_and_simulated_time_stays(two_link_mcap):
+    """A message's log time is the run's start on the wall clock plus its simulated time (a
+    viewer opens the file at the run's date); the simulated time is in ``t``."""
+    import time
+
+    meta = two_link_mcap["metadata"]["apac.run"]
+    t0 = int(meta["log_time_offset_ns"])
+    assert meta["log_time"] == "wall" and abs(time.time_ns() - t0) < 600 * 10**9
+    stats = two_link_mcap["summary"].statistics
+    assert stats.message_start_time == t0
+    cycles = two_link_mcap["messages"]["/apac/joints"]
+    assert stats.message_end_time == t0 + round(cycles[-1]["t"] * 1e9)
+    assert cycles[0]["t"] == 0.0
+
+
+def test_compressed_chunks_read_by_the_mcap_reader_with_crcs(two_link_mcap):
+    """zstd chunks, the spec's way: the ``mcap`` reader checks every chunk's CRC of its
+    uncompressed records."""
+    path = two_link_mcap["out"] / "telemetry.mcap"
+    summary = two_link_mcap["summary"]
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    assert all(c.compressed_size < c.uncompressed_size for c in summary.chunk_indexes)
+    with open(path, "rb") as f:
+        n = sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages())
+    assert n == summary.statistics.message_count
+
+
+@pytest.mark.parametrize("urdf", ["two_link.urdf", "biped6.urdf", "arm3.urdf"])
+def test_tf_is_the_urdfs_tree(urdf):
+    """``/tf`` and ``/tf_static`` hold one transform per URDF joint, its parent link ->
+    child link (the fixed joints on ``/tf_static``), and composing them gives Pinocchio's
+    pose of every link."""
+    import xml.etree.ElementTree as ET
+
+    import pinocchio as pin
+
+    from apac.telemetry import Kinematics
+
+    root = ET.parse(CONFIGS / urdf).getroot()
+    joints = [(j.get("type"), j.find("parent").get("link"), j.find("child").get("link"))
+              for j in root.iter("joint")]
+    k = Kinematics(CONFIGS / urdf)
+    q = np.linspace(0.1, 0.7, k.model.nq)
+    moving, static = k.moving_transforms(q, 5), k.static_transforms(0)
+    pairs = {(x["parent_frame_id"], x["child_frame_id"]) for x in moving}
+    fixed = {(x["parent_frame_id"], x["child_frame_id"]) for x in static}
+    assert pairs == {(p, c) for t, p, c in joints if t != "fixed"}
+    assert fixed == {(p, c) for t, p, c in joints if t == "fixed"}
+    poses = {k.root: pin.SE3.Identity()}
+    edges = moving + static
+    while len(poses) <= len(edges):
+        for x in edges:
+            if x["parent_frame_id"] in poses and x["child_frame_id"] not in poses:
+                t, r = x["translation"], x["rotation"]
+                m = pin.SE3(pin.Quaternion(r["w"], r["x"], r["y"], r["z"]).matrix(),
+                            np.array([t["x"], t["y"], t["z"]]))
+                poses[x["child_frame_id"]] = poses[x["parent_frame_id"]] * m
+    data = k.model.createData()
+    pin.framesForwardKinematics(k.model, data, q)
+    for name, pose in poses.items():
+        want = data.oMf[k.model.getFrameId(name, pin.FrameType.BODY)]
+        assert np.allclose(pose.homogeneous, want.homogeneous, atol=1e-12), name
+
+
+def test_biped_fixed_joints_are_written_once_latched(tmp_path):
+    cfg = load_config(CONFIGS / "biped6.toml", duration_s=0.02)
+    run_inproc(cfg, "apac", tmp_path, progress=False, warn=lambda _: None)
+    with open(tmp_path / "telemetry.mcap", "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        channels = {c.topic: c for c in reader.get_summary().channels.values()}
+        static = [json.loads(m.data) for _s, _c, m in reader.iter_messages(
+            topics=["/tf_static"])]
+    assert channels["/tf_static"].metadata == {"latching": "1"}
+    assert len(static) == 1
+    assert {x["child_frame_id"] for x in static[0]["transforms"]} \
+        == {"stance_heel", "stance_toe", "head", "swing_heel", "swing_toe"}

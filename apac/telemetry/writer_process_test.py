@@ -76,14 +76,17 @@ def test_the_writer_process_writes_the_inline_writers_bytes(tmp_path):
 
 
 def test_in_process_run_with_either_writer_gives_the_same_run(tmp_path):
-    """The in-process run's metrics and every MCAP message are the same with either writer."""
+    """The in-process run's metrics and every MCAP message are the same with either writer
+    (at their simulated times: ``log_time = "sim"``; the wall clock's start differs from run
+    to run)."""
     import dataclasses
 
     cfg = load_config(CONFIGS / "two_link.toml", duration_s=0.6)
     runs = {}
     for writer in ("inline", "process"):
         c = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry,
-                                                                    writer=writer))
+                                                                    writer=writer,
+                                                                    log_time="sim"))
         o = run_inproc(c, "apac", tmp_path / writer, progress=False, warn=lambda _: None)
         m = dict(o.metrics)
         m.pop("wall_s"), m.pop("real_time_factor")
@@ -118,6 +121,12 @@ def test_a_killed_run_leaves_what_its_writer_was_given_and_no_writer(tmp_path):
     import sys
     import time
 
+    import contextlib
+
+    from mcap.exceptions import EndOfFile
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
     from apac.telemetry import read_mcap_stream, recover_mcap
     from tests.conftest import ROOT, alive
 
@@ -135,12 +144,23 @@ def test_a_killed_run_leaves_what_its_writer_was_given_and_no_writer(tmp_path):
 
         os.kill(writer, signal.SIGKILL)
         pytest.fail(f"the writer process {writer} outlived its run")
+    chunks = []
+    with open(path, "rb") as f, contextlib.suppress(EndOfFile):  # no summary: cut short
+        for r in StreamReader(f, emit_chunks=True).records:
+            chunks += [r] if isinstance(r, Chunk) else []
+    assert chunks and {c.compression for c in chunks} == {"zstd"}
     cycles = read_mcap_stream(path)
     assert [m["cycle"] for m in cycles] == list(range(3328))
     assert cycles[3327]["q"] == _rows(3327)[0]
     assert read_mcap_cycles(path) == cycles  # no footer: the stream reader
     assert recover_mcap(path, tmp_path / "recovered.mcap") == 3328
     assert read_mcap_cycles(tmp_path / "recovered.mcap") == cycles
+    with open(tmp_path / "recovered.mcap", "rb") as f:  # complete, at the same log times
+        reader = make_reader(f, validate_crcs=True)
+        times = [m.log_time for _s, _c, m in reader.iter_messages()]
+        assert {c.compression for c in reader.get_summary().chunk_indexes} == {"zstd"}
+    t0 = 1_700_000_000_123_456_789  # the recorder's start: cycle 0's log time
+    assert times == [t0 + round(c * 0.00025 * 1e9) for c in range(3328)]
 
 
 def test_a_writer_error_is_one_line_and_its_process_is_reaped():
@@ -215,3 +235,47 @@ def test_auto_takes_a_writer_process_when_a_cpu_is_free(tmp_path, monkeypatch):
         assert rec.writer == want
         rec.close()
     assert _recorder(None, "auto", 10).writer is None  # no file: nothing to write
+
+
+@pytest.mark.parametrize("compression", ["", "lz4", "zstd"])
+def test_every_chunk_compression_reads_and_an_uncompressed_file_still_does(tmp_path,
+                                                                           compression):
+    """The chunk writer's files in each compression (``""``: the uncompressed files of
+    earlier versions) are read by the ``mcap`` reader, CRCs checked, by ``read_mcap_cycles``
+    and, without their summary, record by record."""
+    from apac.telemetry import ChunkedWriter, read_mcap_stream
+    from apac.telemetry.encoder import _Encoder
+
+    path = tmp_path / "t.mcap"
+    with open(path, "wb") as f:
+        enc = _Encoder(f, ["joint1", "joint2"], 0.00025, None, 0, 0, compression)
+        rows = [_rows(c) for c in range(3000)]
+        arrays = tuple(np.array([r[k] for r in rows]) for k in (0, 1, 2, 3, 4, 5))
+        enc.cycles(0, arrays)
+        enc.finish()
+    assert isinstance(enc._writer, ChunkedWriter)
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        assert {c.compression for c in reader.get_summary().chunk_indexes} == {compression}
+        n = sum(1 for _ in reader.iter_messages())
+    cycles = read_mcap_cycles(path)
+    assert n == len(cycles) == 3000 and cycles[2999]["q"] == _rows(2999)[0]
+    cut = path.read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(cut[:cut.rindex(b"\x0f")])  # no summary, no footer
+    assert read_mcap_stream(tmp_path / "cut.mcap")[:100] == cycles[:100]
+
+
+def test_log_time_sim_starts_at_zero(tmp_path):
+    """``log_time = "sim"``: the log times are the simulated times (from 0)."""
+    from apac.telemetry import RunRecorder
+
+    rec = RunRecorder(["joint1", "joint2"], [], 0.00025, 10, tmp_path / "t.mcap",
+                      create_time_ns=1_700_000_000_000_000_000, log_time="sim")
+    for c in range(10):
+        rec.record(*_rows(c)[:5], desired=_rows(c)[5])
+    rec.close()
+    with open(tmp_path / "t.mcap", "rb") as f:
+        times = [m.log_time for _s, _c, m in make_reader(f).iter_messages()]
+    assert times == [round(c * 0.00025 * 1e9) for c in range(10)]
+    with pytest.raises(ValueError, match="log_time = 'utc': must be one of wall, sim"):
+        RunRecorder(["joint1"], [], 0.00025, 10, None, log_time="utc")
