@@ -1,7 +1,7 @@
 """Per-cycle telemetry: in-memory arrays for metrics and plots, streamed to MCAP as the run goes.
 
 MCAP with JSON schemas is what Foxglove and PlotJuggler open; its chunks are zstd-compressed
-(3.5x smaller). A message's log time is the run's start on the wall clock plus its simulated
+(3.7x smaller). A message's log time is the run's start on the wall clock plus its simulated
 time (``[telemetry] log_time = "wall"``: a viewer shows the run's date) or the simulated time
 alone (``"sim"``); the offset is in the ``apac.run`` metadata (``log_time_offset_ns``). One
 message per control cycle on topic ``/apac/joints`` (schema ``apac.JointsCycle``, each

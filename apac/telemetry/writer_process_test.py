@@ -117,11 +117,10 @@ def test_a_killed_run_leaves_what_its_writer_was_given_and_no_writer(tmp_path):
     (handed over every 256 cycles: 3328 of the 3500 recorded; the rest is lost), without
     summary, and exits; ``read_mcap_stream`` and ``apac recover`` read the file record by
     record."""
+    import contextlib
     import subprocess
     import sys
     import time
-
-    import contextlib
 
     from mcap.exceptions import EndOfFile
     from mcap.records import Chunk
