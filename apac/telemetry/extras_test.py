@@ -173,3 +173,38 @@ def test_biped_fixed_joints_are_written_once_latched(tmp_path):
     assert len(static) == 1
     assert {x["child_frame_id"] for x in static[0]["transforms"]} \
         == {"stance_heel", "stance_toe", "head", "swing_heel", "swing_toe"}
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("transport", ["inproc", "zenoh"])
+def test_log_time_sim_on_the_command_line(tmp_path, transport):
+    """``apac run --log-time sim``: zero-based log times, in process and from the plant
+    process of a Zenoh run; the simulated time is the same either way."""
+    import subprocess
+
+    from tests.conftest import ROOT, apac_cmd
+
+    out = tmp_path / "run"
+    p = subprocess.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport", transport,
+                                "--duration", "0.05", "--log-time", "sim", "--out", out,
+                                "--no-plots", "--no-progress"),
+                       capture_output=True, text=True, timeout=150, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    with open(out / "telemetry.mcap", "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        stats = reader.get_summary().statistics
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}["apac.run"]
+    assert (meta["log_time"], meta["log_time_offset_ns"]) == ("sim", "0")
+    assert stats.message_start_time == 0
+    assert stats.message_end_time == round(read_mcap_cycles(out / "telemetry.mcap")[-1]["t"]
+                                           * 1e9)
+
+
+def test_log_time_out_of_its_choices_is_one_line(tmp_path):
+    from apac.config import ConfigError
+    from tests.conftest import config_variant
+
+    bad = config_variant(tmp_path, "two_link.toml", append='\n[telemetry]\nlog_time = "utc"\n')
+    with pytest.raises(ConfigError, match="telemetry.log_time") as err:
+        load_config(bad)
+    assert "\n" not in str(err.value)
