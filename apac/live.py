@@ -4,9 +4,9 @@ A Foxglove WebSocket server on 127.0.0.1 (never another interface) publishes, de
 about ``LIVE_RATE_HZ`` of simulated time, what the MCAP holds (:mod:`apac.telemetry`):
 
 - ``/apac/joints`` (``apac.JointsCycle``): q, q_d, the error, the commands, the fault bits;
-- ``/joint_states`` (``sensor_msgs/msg/JointState``), ``/tf`` (``foxglove.FrameTransforms``,
-  Pinocchio forward kinematics) and ``/robot_description`` (the URDF, every second), so the
-  3D panel shows the robot moving.
+- ``/joint_states`` (``foxglove.JointStates``), ``/tf`` (``foxglove.FrameTransforms``: the
+  URDF's tree, fixed joints included, Pinocchio forward kinematics) and
+  ``/robot_description`` (the URDF, every second), so the 3D panel shows the robot moving.
 
 Each APAC joint's ``K`` and ``Lambda`` are live parameters named ``<joint>/K`` and
 ``<joint>/Lambda``. A change set from Foxglove's parameter panel is queued by the server's

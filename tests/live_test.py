@@ -161,7 +161,7 @@ def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac
 
         _until(ws, advertised, "the four channels")
         js = channels["/joint_states"]
-        assert js["schemaName"] == "sensor_msgs/msg/JointState" and js["encoding"] == "json"
+        assert js["schemaName"] == "foxglove.JointStates" and js["encoding"] == "json"
         ws.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": js["id"]}]})
         states = []
 
@@ -173,10 +173,9 @@ def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac
             return len(states) >= 5
 
         _until(ws, joint_state, "5 joint states")
-        assert all(s["name"] == ["joint1", "joint2"] for s in states)
-        assert all(len(s["position"]) == 2 and len(s["effort"]) == 2 for s in states)
-        stamps = [s["header"]["stamp"]["sec"] * 1e9 + s["header"]["stamp"]["nsec"]
-                  for s in states]
+        assert all([j["name"] for j in s["joints"]] == ["joint1", "joint2"] for s in states)
+        assert all({"position", "effort"} <= set(j) for s in states for j in s["joints"])
+        stamps = [s["timestamp"]["sec"] * 1e9 + s["timestamp"]["nsec"] for s in states]
         assert stamps == sorted(stamps) and stamps[-1] > stamps[0]
 
         ws.send_json({"op": "getParameters", "parameterNames": [], "id": "g"})

@@ -188,7 +188,7 @@ def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_b
             return len(states) >= 5
 
         _until(ws, joint_state, "5 joint states")
-        assert all(s["name"] == JOINTS and len(s["position"]) == 2 for s in states)
+        assert all([j["name"] for j in s["joints"]] == JOINTS for s in states)
         ws.send_json({"op": "getParameters", "parameterNames": [], "id": "g"})
         values = _until(ws, lambda o, p: _text(o, p, "parameterValues"), "parameterValues")
         assert {p["name"]: p["value"] for p in values["parameters"]}["joint1/K"] == K0

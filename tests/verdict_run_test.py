@@ -275,15 +275,19 @@ def test_a_disk_that_fills_during_the_run_ends_it_cleanly(run_apac, tmp_path):
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("writer", ["process", "inline"])
 def test_a_disk_that_fills_during_an_in_process_run_is_one_line(run_apac, tmp_path, writer):
-    """The in-process run's MCAP fills a small tmpfs (the up-front check passes: 8 s of the
-    two-link arm write more than it estimates): exit 1, one line naming the file or folder
-    and the error (no traceback), with either writer; the writer process does not outlive
-    the run."""
+    """The disk fills while the in-process run writes its MCAP (the up-front check passed):
+    exit 1, one line naming the file or folder and the error (no traceback), with either
+    writer; the writer process does not outlive the run."""
     cfg = config_variant(tmp_path, "two_link.toml", append=f'\n[telemetry]\nwriter = "{writer}"\n')
     with _tmpfs(tmp_path / "small", "16m") as mnt:
         out = mnt / "run"
         p = run_apac("run", cfg, "--transport", "inproc", "--duration", "8", "--out", out,
                      "--no-plots", "--no-progress")
+        wait_for(lambda: (out / "telemetry.mcap").exists()
+                 and (out / "telemetry.mcap").stat().st_size > 100_000, 40, "telemetry")
+        with open(mnt / "filler", "wb") as f, contextlib.suppress(OSError):
+            while True:
+                f.write(b"\0" * (1 << 20))
         _, stderr = _finish(p, 100)
         assert p.returncode == 1, stderr
         assert stderr.count("\n") == 1 and stderr.startswith("apac: error: "), stderr
