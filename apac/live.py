@@ -4,9 +4,9 @@ A Foxglove WebSocket server on 127.0.0.1 (never another interface) publishes, de
 about ``LIVE_RATE_HZ`` of simulated time, what the MCAP holds (:mod:`apac.telemetry`):
 
 - ``/apac/joints`` (``apac.JointsCycle``): q, q_d, the error, the commands, the fault bits;
-- ``/joint_states`` (``sensor_msgs/msg/JointState``), ``/tf`` (``foxglove.FrameTransforms``,
-  Pinocchio forward kinematics) and ``/robot_description`` (the URDF, every second), so the
-  3D panel shows the robot moving.
+- ``/joint_states`` (``foxglove.JointStates``), ``/tf`` (``foxglove.FrameTransforms``: the
+  URDF's tree, fixed joints included, Pinocchio forward kinematics) and
+  ``/robot_description`` (the URDF, every second), so the 3D panel shows the robot moving.
 
 Each APAC joint's ``K`` and ``Lambda`` are live parameters named ``<joint>/K`` and
 ``<joint>/Lambda``. A change set from Foxglove's parameter panel is queued by the server's
@@ -53,6 +53,7 @@ from .telemetry import (
     McapExtras,
     _schema,
     _stamp,
+    joint_states,
 )
 
 LIVE_HOST = "127.0.0.1"
@@ -380,10 +381,9 @@ class LiveServer:
             {"cycle": c, "t": t, "joints": names, "q": q, "qdot": qdot, "current": current,
              "q_d": q_d, "error": err, "command": command, "fault": fault}), log_time=ns)
         h = self.extras.torque_constants
-        self._joint_states.log(orjson.dumps(
-            {"header": {"stamp": _stamp(ns), "frame_id": ""}, "name": names,
-             "position": q, "velocity": qdot,
-             "effort": [hk * ik for hk, ik in zip(h, current, strict=True)]}), log_time=ns)
+        self._joint_states.log(orjson.dumps(joint_states(
+            names, q, qdot, [hk * ik for hk, ik in zip(h, current, strict=True)], _stamp(ns))),
+            log_time=ns)
         tf = self.extras.kinematics.transforms(q, ns)
         self._tf.log(orjson.dumps({"transforms": tf}), log_time=ns)
         if now - self._urdf_wall >= 1.0:  # late subscribers get the robot within a second
