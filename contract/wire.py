@@ -24,6 +24,7 @@ __all__ = [
     "StateFields",
     "CommandFields",
     "state_payload",
+    "state_payloads",
     "command_payload",
     "expected_command_value",
     "command_head",
@@ -239,6 +240,87 @@ def state_payload(cycle: int, t: float, q: float, qdot: float, current: float | 
         _STATE_FAULT, _uint(fault),
         _STATE_APPLIED, _NIL if applied_cycle is None else _uint(applied_cycle),
     ))
+
+
+# state_payloads: a cycle's states share their head (the cycle, t, the key of q) and, in the
+# usual cycle, their tail (the fault and the applied cycle); what is left per joint is one
+# Struct.pack of q, qdot, current between them (one Struct per layout, built once)
+_STATE_CURRENT_F = _STATE_CURRENT + _F64
+_STATE_CURRENT_NIL = _STATE_CURRENT + _NIL
+_STATE_LAYOUTS: dict[tuple[int, int], tuple[Any, Any]] = {}
+
+
+def _head_pack(marker: int | None, fmt: str) -> tuple[Any, bytes, int]:
+    """The pack of a state's head (up to q's float64 marker) for a cycle in one of msgpack's
+    int forms (``marker`` None: a fixint), as (pack, first bytes, byte before the cycle):
+    ``pack(first, byte, cycle, key_t, t, key_q)``."""
+    head, byte = (_STATE_HEAD[:-1], _STATE_HEAD[-1]) if marker is None else (_STATE_HEAD, marker)
+    st = struct.Struct(f">{len(head)}sB{fmt}{len(_STATE_T)}sd{len(_STATE_Q)}s")
+    return st.pack, head, byte
+
+
+# by the number of the bounds 128, 2**8, 2**16, 2**32 the cycle reaches
+_STATE_HEADS = (_head_pack(None, "B"), _head_pack(0xCC, "B"), _head_pack(0xCD, "H"),
+                _head_pack(0xCE, "I"), _head_pack(0xCF, "Q"))
+
+
+def _state_layout(head: int, tail: int) -> tuple[Any, Any]:
+    """The packs of a state whose head is ``head`` bytes and tail ``tail`` bytes: with a
+    current ``pack(head, q, key_qdot, qdot, key_current, current, tail)``, without
+    ``pack(head, q, key_qdot, qdot, key_current_nil_tail)``."""
+    key = (head, tail)
+    packs = _STATE_LAYOUTS.get(key)
+    if packs is None:
+        qd, cur = len(_STATE_QDOT), len(_STATE_CURRENT_F)
+        packs = _STATE_LAYOUTS[key] = (
+            struct.Struct(f">{head}sd{qd}sd{cur}sd{tail}s").pack,
+            struct.Struct(f">{head}sd{qd}sd{tail + len(_STATE_CURRENT_NIL)}s").pack)
+    return packs
+
+
+_STATE_TAIL_0 = _STATE_FAULT + _FIXINT[0] + _STATE_APPLIED  # fault 0, then the applied cycle
+
+
+def _state_tail(fault: int, applied_cycle: int | None) -> bytes:
+    if fault == 0 and applied_cycle is not None:
+        return _STATE_TAIL_0 + _uint(applied_cycle)
+    return b"".join((_STATE_FAULT, _uint(fault), _STATE_APPLIED,
+                     _NIL if applied_cycle is None else _uint(applied_cycle)))
+
+
+def state_payloads(cycle: int, t: float, q: Any, qdot: Any, current: Any, fault: Any,
+                   applied_cycle: Any) -> list[bytes]:
+    """The payloads of one cycle's states, joint by joint: element k is
+    ``state_payload(cycle, t, q[k], qdot[k], current[k], fault[k], applied_cycle[k])``, byte
+    for byte (contract/wire_test.py), for fields already valid (the plant's own).
+
+    The parts the joints share (the cycle and t; the fault and applied cycle when they are
+    the previous joint's) are encoded once; each joint is then one ``Struct.pack``."""
+    pack, first, byte = _STATE_HEADS[(cycle >= 0x80) + (cycle >= 0x100) + (cycle >= 0x10000)
+                                     + (cycle >= 0x100000000)]
+    head = pack(first, byte, cycle, _STATE_T, t, _STATE_Q)
+    out = []
+    last_f: Any = None
+    last_a: Any = _MISSING
+    tail = nil_tail = b""
+    pack_cur = pack_nil = None
+    tl = -1
+    for k in range(len(q)):
+        f, a = fault[k], applied_cycle[k]
+        if f != last_f or a != last_a:
+            last_f, last_a = f, a
+            tail = _state_tail(f, a)
+            nil_tail = _STATE_CURRENT_NIL + tail
+            if len(tail) != tl:
+                tl = len(tail)
+                pack_cur, pack_nil = _state_layout(len(head), tl)
+        i = current[k]
+        if i is None:
+            out.append(pack_nil(head, q[k], _STATE_QDOT, qdot[k], nil_tail))  # type: ignore[misc]
+        else:
+            out.append(pack_cur(head, q[k], _STATE_QDOT, qdot[k],  # type: ignore[misc]
+                                _STATE_CURRENT_F, i, tail))
+    return out
 
 
 def command_payload(cycle: int, mode: str, value: float) -> bytes:

@@ -20,7 +20,13 @@ from contract.messages import (
     decode_state_fields,
 )
 from contract.messages_test import FUZZ_EXAMPLES, REJECTIONS
-from contract.wire import command_head, command_payload, expected_command_value, state_payload
+from contract.wire import (
+    command_head,
+    command_payload,
+    expected_command_value,
+    state_payload,
+    state_payloads,
+)
 
 _INT_EDGES = [0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**64 - 1]
 
@@ -142,3 +148,37 @@ def test_command_head_is_the_payload_before_its_value() -> None:
             assert command_head(c, mode) == data[:-8]
             assert expected_command_value(data, command_head(c, mode)) == 0.125
             assert expected_command_value(data, command_head(c ^ 1, mode)) is None
+
+
+_UINTS = st.one_of(st.sampled_from(_INT_EDGES), st.integers(0, 2**64 - 1))
+_FLOATS = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(c=_UINTS, t=st.floats(min_value=0.0, allow_infinity=False),
+       joints=st.lists(st.tuples(_FLOATS, _FLOATS, st.none() | _FLOATS,
+                                 st.sampled_from([0, 1, 5, 127, 128, 255, 256]),
+                                 st.none() | _UINTS), min_size=0, max_size=8))
+def test_state_payloads_are_state_payload_per_joint(c, t, joints) -> None:
+    """A cycle's states encoded at once (state_payloads) are each state_payload's bytes:
+    every int width, current and applied cycle None or not, joints alike or not."""
+    q, qdot, cur, fault, app = (list(x) for x in zip(*joints)) if joints else ([],) * 5
+    got = state_payloads(c, t, q, qdot, cur, fault, app)
+    assert got == [state_payload(c, t, *j) for j in joints]
+
+
+@pytest.mark.parametrize("c", _INT_EDGES)
+def test_state_payloads_every_width_exhaustive(c: int) -> None:
+    """Every combination of the tail's widths, in runs of equal and of different joints."""
+    tails = [(f, a) for f in (0, 127, 128, 256) for a in (None, 0, 127, 128, 65536, 2**64 - 1)]
+    cur = [None if k % 3 == 0 else -0.0 + k for k in range(len(tails))]
+    for order in (tails, tails[::-1], [x for x in tails for _ in range(2)]):
+        n = len(order)
+        q = [k * 0.5 - 1.0 for k in range(n)]
+        qdot = [5e-324 * k for k in range(n)]
+        curs = (cur * 2)[:n]
+        f = [x[0] for x in order]
+        a = [x[1] for x in order]
+        got = state_payloads(c, 0.125, q, qdot, curs, f, a)
+        assert got == [state_payload(c, 0.125, q[k], qdot[k], curs[k], f[k], a[k])
+                       for k in range(n)]

@@ -89,11 +89,17 @@ class StateHandler:
     (``JointAgentCore.compiled_step``, ``joint_agent.hot``): the state's bytes in, the
     command's bytes out, in one call; anything else takes the full path, which says what is
     wrong. ``hot=False`` takes the full path always (the two are the same to the bit);
-    ``timed=False`` keeps no work times (``AgentStats.work_ns``: the in-process run)."""
+    ``timed=False`` keeps no work times (``AgentStats.work_ns``: the in-process run).
+
+    The port is given :attr:`handler`: the instance itself, which takes :attr:`lock` (the
+    agent's main thread touches the same state, ``_reannounce``), or, with
+    ``one_thread=True`` (the states come on the one thread that runs everything, a port that
+    drives the loop, and no main thread of an agent runs beside it), the same step without
+    the lock."""
 
     def __init__(self, core: JointAgentCore, port: AgentPort, mode: str, stats: AgentStats,
                  on_cycle: Callable[[int], Any] | None = None, hot: bool = True,
-                 timed: bool = True) -> None:
+                 timed: bool = True, one_thread: bool = False) -> None:
         self.core = core
         self.port = port
         self.mode = mode
@@ -110,6 +116,8 @@ class StateHandler:
         self._hot: Any = core.compiled_step() if hot else None
         if self._hot is not None:
             self._hot.prepare(0)
+        self.handler: Callable[[bytes], None] = (
+            self if not one_thread else self._handle if not timed else self._timed_handle)
 
     def _prepare(self, hot: Any, cycle: int) -> None:
         """The compiled cycle's reference and basis for ``cycle``; a failure is the law's
@@ -155,22 +163,28 @@ class StateHandler:
         lock = self.lock
         lock.acquire()  # (not `with`: half the cost here, on every state)
         try:
-            now = time.monotonic()
-            hot = self._hot
-            if hot is not None and hot.cycle > self.stats.last_cycle \
-                    and not self.core.rejoin_pending:
-                n = hot.step(payload)  # the usual cycle in one compiled call (hot.py)
-                if n > 0 or n == HOT_NONFINITE:
-                    self._hot_done(hot, n, t0, now)
-                    return
-            self._full(payload, t0, now)
+            self._handle(payload, t0)
         finally:
             lock.release()
 
-    def _hot_done(self, hot: Any, n: int, t0: int, now: float) -> None:
-        """The compiled cycle stepped the law: book it (as :meth:`_accepted`) and send its
-        command (``n`` bytes in ``hot.out``), or count a non-finite one."""
+    def _timed_handle(self, payload: bytes) -> None:
+        """:meth:`__call__` without the lock (``one_thread``), work times kept."""
+        self._handle(payload, _clock_ns() if self._samples else 0)
+
+    def _handle(self, payload: bytes, t0: int = 0) -> None:
+        """One state payload (the lock held, or one thread), arrived at ``t0`` [ns] (0: not
+        timed). The usual cycle: the compiled step, booked as :meth:`_accepted`, its command
+        (``n`` bytes in ``hot.out``) sent, or a non-finite one counted; else :meth:`_full`."""
+        now = time.monotonic()
+        hot = self._hot
         stats = self.stats
+        if hot is None or hot.cycle <= stats.last_cycle or self.core.rejoin_pending:
+            self._full(payload, t0, now)
+            return
+        n = hot.step(payload)  # the usual cycle in one compiled call (hot.py)
+        if n <= 0 and n != HOT_NONFINITE:
+            self._full(payload, t0, now)
+            return
         c = hot.cycle
         self.core.reference_position = hot.q_d
         self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time

@@ -32,10 +32,10 @@ from contract.messages import (
     command_head,
     decode_command_fields,
     expected_command_value,
-    state_payload,
 )
 from contract.settings import setting
 from contract.vocabulary import CLOCKS
+from contract.wire import state_payloads
 
 if TYPE_CHECKING:
     from contract.ports import PlantPort
@@ -170,10 +170,14 @@ class CommandCollector:
     Each valid command for the open cycle is applied to its drive at once (under the lock);
     the plant closes the cycle before it integrates, so a command that arrives later is counted
     as late and never applied.
+
+    ``one_thread=True`` declares that every call (the commands, open, close) comes from one
+    thread (a port that drives the loop): no lock is taken. The port is given
+    :attr:`handler` (the instance itself is the locked handler).
     """
 
     def __init__(self, plant: PlantSimulator, stats: BusStats, n: int,
-                 modes: Sequence[str] | None = None) -> None:
+                 modes: Sequence[str] | None = None, one_thread: bool = False) -> None:
         self._plant = plant
         self._stats = stats
         self._n = n
@@ -183,6 +187,9 @@ class CommandCollector:
         self._one_mode = self._modes[0] if self._modes and len(set(self._modes)) == 1 \
             else None
         self._lock = threading.Lock()
+        self._open_lock: Any = None if one_thread else self._lock  # open() and close()
+        # the command handler to give the port
+        self.handler: Callable[[int, bytes], None] = self._unlocked if one_thread else self
         self.cycle = -1
         self.got = [False] * n
         self.pending = 0
@@ -204,18 +211,27 @@ class CommandCollector:
             heads = [command_head(cycle, self._one_mode)] * self._n
         else:
             heads = [command_head(cycle, m) for m in modes]
-        with self._lock:
-            self.cycle = cycle
-            self.got = [False] * self._n
-            self.present = list(present)
-            self.pending = sum(self.present)
-            self._heads = heads
+        lock = self._open_lock
+        if lock is not None:
+            lock.acquire()
+        self.cycle = cycle
+        self.got = [False] * self._n
+        self.present = list(present)
+        self.pending = sum(self.present)
+        self._heads = heads
+        if lock is not None:
+            lock.release()
 
     def close(self) -> list[bool]:
-        with self._lock:
-            self.cycle = -1
-            self._heads = None
-            return list(self.got)
+        lock = self._open_lock
+        if lock is not None:
+            lock.acquire()
+        self.cycle = -1
+        self._heads = None
+        if lock is not None:
+            lock.release()
+        # (not copied: no command is taken after the close, and open() makes a new list)
+        return self.got
 
     def __call__(self, k: int, payload: bytes) -> None:
         """Handle joint k's command payload (the msgpack bytes every port delivers)."""
@@ -236,6 +252,15 @@ class CommandCollector:
             self._decoded(k, payload)
         elif complete and self.on_complete is not None:
             self.on_complete(c)
+
+    def _unlocked(self, k: int, payload: bytes) -> None:
+        """:meth:`__call__` without the lock (``one_thread``)."""
+        heads = self._heads
+        value = None if heads is None else expected_command_value(payload, heads[k])
+        if value is None:
+            self._decoded(k, payload)
+        elif self._take(k, self._modes[k], value) and self.on_complete is not None:  # type: ignore[index]
+            self.on_complete(self.cycle)
 
     def _decoded(self, k: int, payload: bytes) -> None:
         """Joint k's command that is not the usual one: decoded, checked, counted."""
@@ -298,7 +323,9 @@ class _Cycles:
         self.desired = desired  # each cycle's q_d per joint, where the loop knows it
         self.joints, self.cycles, self.opts = joints, cycles, opts
         self.on_fault, self.stats = on_fault, stats
-        self.collector = CommandCollector(plant, stats, len(joints), modes)
+        # a port that drives the loop delivers every command on the loop's own thread
+        self.collector = CommandCollector(plant, stats, len(joints), modes,
+                                          one_thread=port.drives_loop)
         n = len(joints)
         self.present = [True] * n
         self.last_heard = [time.perf_counter()] * n
@@ -313,6 +340,9 @@ class _Cycles:
         # a port that drives the loop delivers on the thread that writes the telemetry: the
         # recorder flushes itself, in blocks, as it records
         self._autoflush = port.drives_loop
+        # the bus figures (latencies_s, step_s): a run over a bus reports them; a port that
+        # drives the loop has no bus to measure (and the clock read per cycle is saved)
+        self.timed = not port.drives_loop
         self._abort_on_missing = opts.on_missing == "abort"
         self._stop_on_fault = opts.fault_policy == "stop"
 
@@ -333,11 +363,11 @@ class _Cycles:
         mq, mqdot, mcur = (q, qdot, cur) if self._exact else plant.measure()
         t = c * plant.control_period_s
         self.collector.open(c, self.present)
-        self.payloads = payloads = [
-            state_payload(c, t, mq[k], mqdot[k], mcur[k], faults[k], d.command_cycle)
-            for k, d in enumerate(drives)]
+        self.payloads = payloads = state_payloads(c, t, mq, mqdot, mcur, faults,
+                                                  [d.command_cycle for d in drives])
         send = self.port.publish_state_payload
-        self.t_sent = time.perf_counter()
+        if self.timed:
+            self.t_sent = time.perf_counter()
         for k, payload in enumerate(payloads):
             send(k, payload)
 
@@ -353,7 +383,8 @@ class _Cycles:
     def finish(self, complete: bool, deadline_miss: bool) -> None:
         """Close cycle ``self.c`` and integrate it."""
         self.t_closed = now = time.perf_counter()
-        self.stats.latencies_s.append(now - self.t_sent)
+        if self.timed:
+            self.stats.latencies_s.append(now - self.t_sent)
         got = self.collector.close()
         self._book_answers(got, now)
         if not complete:
@@ -533,6 +564,7 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
     flush_at = recorder.flush_cycles
 
     step_s = run.stats.step_s
+    timed = run.timed
 
     def advance(complete: bool) -> None:  # with `lock` held
         run.finish(complete, deadline_miss=False)
@@ -540,7 +572,8 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
             done_some.set()
             return
         run.begin(run.c + 1)
-        step_s.append(run.t_sent - run.t_closed)  # the clock reads the cycle takes anyway
+        if timed:
+            step_s.append(run.t_sent - run.t_closed)  # the clock reads the cycle takes anyway
         # wake this thread only when there is telemetry to write (a wake-up per cycle costs
         # the bus thread a GIL hand-off inside the next cycle's window); it polls anyway
         if recorder.pending() >= flush_at:
@@ -559,8 +592,19 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
         finally:
             lock.release()
 
-    run.collector.on_complete = on_complete
-    port.on_command(run.collector)
+    def on_complete_here(cycle: int) -> None:  # a port that drives the loop: this thread,
+        # inside its pump (on_complete without the lock: nothing else runs a cycle step)
+        if run.finished or errors or stop_requested[0] or cycle != run.c \
+                or run.collector.cycle != cycle:
+            return
+        try:
+            advance(True)
+        except BaseException as exc:  # noqa: BLE001 - re-raised after the pump
+            errors.append(exc)
+            done_some.set()
+
+    run.collector.on_complete = on_complete_here if port.drives_loop else on_complete
+    port.on_command(run.collector.handler)
     port.send_control("start")
     with lock:
         run.begin(0)
@@ -643,7 +687,7 @@ def _realtime(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
 
     feed = _ProgressFeed(progress, recorder)
     run.collector.on_complete = on_complete
-    port.on_command(run.collector)
+    port.on_command(run.collector.handler)
     port.send_control("start")
     t_start = time.perf_counter()
     c = 0

@@ -143,10 +143,11 @@ def _wire(cfg: RunConfig, controller: str, caps: list, modes: list[str],
                          cfg.cycles, cfg.control_period_s,
                          _live_server(cfg, controller, modes, cores, live_port, warn),
                          param_schedule, LIVE_LEAD_CYCLES)
-    handlers = [StateHandler(stepper, port, mode, AgentStats(), timed=False)
+    # one thread: the plant's loop delivers every state (the port drives the loop)
+    handlers = [StateHandler(stepper, port, mode, AgentStats(), timed=False, one_thread=True)
                 for stepper, port, mode in zip(steppers, bus.agents, modes)]
     for port, handler in zip(bus.agents, handlers):
-        port.on_state(handler)
+        port.on_state(handler.handler)
     if live is not None:
         live.start()  # the replay's changes, each held by its agent until its cycle
     return _Wiring(bus, handlers, recorder, live)
