@@ -309,11 +309,13 @@ def state_payloads(cycle: int, t: float, q: Any, qdot: Any, current: Any, fault:
         f, a = fault[k], applied_cycle[k]
         if f != last_f or a != last_a:
             last_f, last_a = f, a
-            tail = _state_tail(f, a)
+            tail = _STATE_TAIL_0 + _uint(a) if f == 0 and a is not None \
+                else _state_tail(f, a)
             nil_tail = _STATE_CURRENT_NIL + tail
             if len(tail) != tl:
                 tl = len(tail)
-                pack_cur, pack_nil = _state_layout(len(head), tl)
+                pack_cur, pack_nil = _STATE_LAYOUTS.get((len(head), tl)) \
+                    or _state_layout(len(head), tl)
         i = current[k]
         if i is None:
             out.append(pack_nil(head, q[k], _STATE_QDOT, qdot[k], nil_tail))  # type: ignore[misc]

@@ -193,6 +193,16 @@ class StateHandler:
         if n == HOT_NONFINITE:  # a diverged law never reaches the bus
             stats.dropped["nonfinite_command"] += 1
             return
+        if not self._samples:  # untimed (in process): send, prepare the next cycle
+            self._send(hot.out_view[:n].tobytes())
+            stats.commands += 1
+            try:
+                hot.prepare(c + 1)
+            except Exception as exc:  # noqa: BLE001 - the law's: reported by the main thread
+                self.error = exc
+            if self.on_cycle is not None:
+                self.on_cycle(c)
+            return
         work = stats.work_ns
         timed = len(work) < self._samples
         t1 = _clock_ns() if timed else 0

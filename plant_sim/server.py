@@ -17,6 +17,7 @@ events through ``recv(timeout)``, and sends states and start/stop.
 from __future__ import annotations
 
 import math
+import operator
 import threading
 import time
 from collections import Counter
@@ -41,6 +42,12 @@ if TYPE_CHECKING:
     from contract.ports import PlantPort
 
     from .simulator import PlantSimulator
+
+
+# the drives' fields the loop reads every cycle, one list each (map: no frame per list)
+_fault_of = operator.attrgetter("fault")
+_command_cycle_of = operator.attrgetter("command_cycle")
+_command_value_of = operator.attrgetter("command_value")
 
 
 class Recorder(Protocol):
@@ -259,8 +266,25 @@ class CommandCollector:
         value = None if heads is None else expected_command_value(payload, heads[k])
         if value is None:
             self._decoded(k, payload)
-        elif self._take(k, self._modes[k], value) and self.on_complete is not None:  # type: ignore[index]
-            self.on_complete(self.cycle)
+            return
+        # _take, inline (the per-command path of a loop that runs it on one thread)
+        got = self.got
+        if got[k]:
+            self._stats.dropped["duplicate"] += 1
+            return
+        plant = self._plant
+        drive = plant.drives[k]
+        mode = self._modes[k]  # type: ignore[index]
+        if drive.fault:
+            drive.accept(mode, value, plant.t, plant.cycle)  # counted by the drive
+            self._stats.dropped["drive_faulted"] += 1
+        elif not drive.accept(mode, value, plant.t, plant.cycle):
+            self._stats.dropped["refused_by_drive"] += 1
+        got[k] = True
+        if self.present[k]:
+            self.pending -= 1
+            if self.pending == 0 and self.on_complete is not None:
+                self.on_complete(self.cycle)
 
     def _decoded(self, k: int, payload: bytes) -> None:
         """Joint k's command that is not the usual one: decoded, checked, counted."""
@@ -356,7 +380,7 @@ class _Cycles:
         if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):
             raise self._diverged(c, q, qdot, cur)
         drives = plant.drives
-        faults = [d.fault for d in drives]
+        faults = list(map(_fault_of, drives))
         self.c = c
         self.sample = (q, qdot, cur, faults)
         # what the drives report (the state itself if they are ideal)
@@ -364,7 +388,7 @@ class _Cycles:
         t = c * plant.control_period_s
         self.collector.open(c, self.present)
         self.payloads = payloads = state_payloads(c, t, mq, mqdot, mcur, faults,
-                                                  [d.command_cycle for d in drives])
+                                                  list(map(_command_cycle_of, drives)))
         send = self.port.publish_state_payload
         if self.timed:
             self.t_sent = time.perf_counter()
@@ -424,7 +448,7 @@ class _Cycles:
         plant = self.plant
         assert self.sample is not None  # set by begin()
         q, qdot, cur, faults = self.sample
-        command = [d.command_value for d in plant.drives]
+        command = list(map(_command_value_of, plant.drives))
         if self.desired is None:
             self.recorder.record(q, qdot, cur, command, faults, self._autoflush)
         else:

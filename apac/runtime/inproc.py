@@ -9,6 +9,7 @@ the reference every distributed run is compared against, and the fast path.
 
 from __future__ import annotations
 
+import operator
 import os
 import time
 from collections.abc import Callable
@@ -33,6 +34,8 @@ from .host import frozen_heap
 from .outcome import RunOutcome, fault_record
 from .output import prepare_out_dir, telemetry_bytes
 from .progress import Progress
+
+_reference_position = operator.attrgetter("reference_position")
 
 LIVE_LEAD_CYCLES = 1
 """In process, a gain change taken when cycle c closes is applied from cycle c + 1 (the next
@@ -194,7 +197,7 @@ def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[s
                                     cfg.joint_names,
                                     modes, cfg.cycles, cfg.transport.loop_options("lockstep"),
                                     on_fault=on_fault, should_stop=agent_failed, progress=bar,
-                                    desired=lambda: [c.reference_position for c in cores])
+                                    desired=lambda: list(map(_reference_position, cores)))
         except PlantRunError as exc:
             if exc.outcome != "diverged":
                 raise RunError(str(exc)) from None
