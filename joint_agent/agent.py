@@ -108,6 +108,10 @@ class StateHandler:
         self._send = port.send_command_payload
         self._samples = WORK_SAMPLES if timed else 0  # work times kept at most
         self._hot: Any = core.compiled_step() if hot else None
+        # the last command sent: its cycle and bytes (a state of that cycle handled again,
+        # after _reannounce, is answered with these bytes: the law is never stepped twice)
+        self._answer_cycle = -1
+        self._answer = b""
         if self._hot is not None:
             self._hot.prepare(0)
 
@@ -182,7 +186,9 @@ class StateHandler:
         work = stats.work_ns
         timed = len(work) < self._samples
         t1 = _clock_ns() if timed else 0
-        self._send(hot.out_view[:n].tobytes())
+        self._answer = out = hot.out_view[:n].tobytes()
+        self._answer_cycle = c
+        self._send(out)
         stats.commands += 1
         t2 = _clock_ns() if timed else 0
         try:
@@ -219,6 +225,11 @@ class StateHandler:
             return
         if not self._admissible(c, now):
             return
+        if c == self._answer_cycle:  # answered already (_reannounce): the same command again
+            self._accepted(c, now)
+            self._send(self._answer)
+            stats.commands += 1
+            return
         try:
             value = self.core.step(c, q, qdot, current, fault, applied)
         except Exception as exc:  # noqa: BLE001 - reported by the main thread
@@ -229,7 +240,9 @@ class StateHandler:
             stats.dropped["nonfinite_command"] += 1
             return
         t1 = _clock_ns()
-        self._send(command_payload(c, self.mode, value))
+        self._answer = out = command_payload(c, self.mode, value)
+        self._answer_cycle = c
+        self._send(out)
         stats.commands += 1
         work = stats.work_ns
         if len(work) < self._samples:
@@ -386,8 +399,11 @@ def _reannounce(handler: StateHandler, next_s: float) -> float:
     agent's first ready and command can come before its predecessor has been silent long
     enough for the plant to re-bind the joint (``unbound_sender``). So the last cycle may be
     answered once more when the plant sends its state again (``_Cycles.wait_for_rejoin``); the
-    plant re-binds on that command. Nothing is put from here (a put to a plant that is gone
-    can block this thread). Returns when to check next."""
+    plant re-binds on that command. The answer is the last command's bytes again, the law is
+    not stepped twice (a paused agent whose command the bus had not yet carried would else
+    adapt twice on one cycle, and a lockstep run would differ from the clean one). Nothing
+    is put from here (a put to a plant that is gone can block this thread). Returns when to
+    check next."""
     now = time.monotonic()
     if now < next_s:
         return next_s
