@@ -198,7 +198,9 @@ class StateHandler:
             stats.dropped["nonfinite_command"] += 1
             return
         if not self._samples:  # untimed (in process): send, prepare the next cycle
-            self._send(hot.out_view[:n].tobytes())
+            self._answer = out = hot.out_view[:n].tobytes()
+            self._answer_cycle = c
+            self._send(out)
             stats.commands += 1
             try:
                 hot.prepare(c + 1)
