@@ -1,6 +1,6 @@
 """A minimal WebSocket client (RFC 6455, on the stdlib) speaking Foxglove's
-``foxglove.sdk.v1`` protocol to an ``apac run --live`` server on loopback: the one of
-``tests/live_test.py``, for the benchmarks."""
+``foxglove.sdk.v1`` protocol to an ``apac run --live`` server on loopback, for the
+benchmarks and the live tests."""
 
 from __future__ import annotations
 

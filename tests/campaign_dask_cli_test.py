@@ -41,6 +41,21 @@ def _wait_workers(address: str, n: int, timeout: float = 60.0) -> None:
         client.wait_for_workers(n, timeout=timeout)
 
 
+def _cluster(run_apac, empty: Path, n_workers: int) -> tuple[str, list[subprocess.Popen]]:
+    """A ``dask scheduler`` and ``n_workers`` ``dask worker`` processes started in the folder
+    ``empty`` (no configs), on loopback; the scheduler's address and the workers."""
+    empty.mkdir()
+    port = free_tcp_port()
+    address = f"tcp://127.0.0.1:{port}"
+    _dask(run_apac, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
+          cwd=empty)
+    workers = [_dask(run_apac, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
+                     "--no-nanny", "--no-dashboard", "--name", f"w{i}", cwd=empty)
+               for i in range(n_workers)]
+    _wait_workers(address, n_workers)
+    return address, workers
+
+
 def _campaign(tmp: Path) -> Path:
     """The smoke campaign (0.05 s runs) and its robot in ``tmp`` (deleted mid-campaign)."""
     (tmp / "campaigns").mkdir(parents=True)
@@ -58,16 +73,8 @@ def _strip(rows):
 
 @pytest.mark.timeout(300)
 def test_cli_started_workers_without_the_files_give_the_local_rows(run_apac, tmp_path):
-    port = free_tcp_port()
-    address = f"tcp://127.0.0.1:{port}"
     empty = tmp_path / "empty"
-    empty.mkdir()
-    _dask(run_apac, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
-          cwd=empty)
-    workers = [_dask(run_apac, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
-                     "--no-nanny", "--no-dashboard", "--name", f"w{i}", cwd=empty)
-               for i in range(2)]
-    _wait_workers(address, 2)
+    address, workers = _cluster(run_apac, empty, 2)
 
     campaign = _campaign(tmp_path / "client")
     local = run_campaign(load_campaign(campaign), tmp_path / "local", jobs=1,
@@ -94,15 +101,7 @@ def test_cli_started_workers_without_the_files_give_the_local_rows(run_apac, tmp
 @pytest.mark.timeout(300)
 def test_the_cli_campaign_on_a_cli_cluster_names_the_robot(run_apac, tmp_path):
     """``apac campaign ... --scheduler`` (the command) against the same kind of cluster."""
-    port = free_tcp_port()
-    address = f"tcp://127.0.0.1:{port}"
-    empty = tmp_path / "empty"
-    empty.mkdir()
-    _dask(run_apac, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
-          cwd=empty)
-    _dask(run_apac, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
-          "--no-nanny", "--no-dashboard", cwd=empty)
-    _wait_workers(address, 1)
+    address, _ = _cluster(run_apac, tmp_path / "empty", 1)
     campaign = _campaign(tmp_path / "client")
     out = tmp_path / "out"
     t0 = time.monotonic()

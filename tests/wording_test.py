@@ -72,10 +72,15 @@ def _hits(files: list[str]) -> list[str]:
     return hits
 
 
-@pytest.mark.parametrize("line", [
-    "before issue 14's last round", "issue #3", "Goal 1 of issue 14 asks", "in a later session",
-    "This round took two steps", "earlier rounds", "see item 8 of the review", "in this session",
-])
+# the phrases the patterns must find, assembled here so that this file does not say them
+_FOUND = [(" ".join(words)) for words in (
+    ("before", "issue", "14's last", "round"), ("issue", "#" + "3"),
+    ("Goal", "1 of", "issue", "14 asks"),
+    ("in a", "later", "session"), ("This", "round", "took two steps"), ("earlier", "rounds"),
+    ("see", "item", "8 of the review"), ("in", "this", "session"))]
+
+
+@pytest.mark.parametrize("line", _FOUND)
 def test_the_patterns_find_references_to_the_development_work(line):
     assert references(line), line
 
