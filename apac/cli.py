@@ -15,6 +15,7 @@ Errors in the input end the program with one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -413,13 +414,30 @@ def cmd_run(opts: Options) -> int:
 
         outcome = run_distributed(cfg, opts, out, warn=_warn)
     if opts.plots:
-        try:
-            _plots(cfg, outcome, out)
-        except OSError as exc:  # e.g. the disk filled during the run
-            print(f"apac: warning: plots not written into {out}: {exc.strerror or exc}",
-                  file=sys.stderr)
+        _plots_timed(cfg, outcome, out)
     _print_summary(outcome.metrics, out)
     return _print_verdict(outcome.metrics)
+
+
+def _plots_timed(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
+    """The plots, drawn after the verdict is written; their time joins ``phases_s``."""
+    import time
+
+    from .metrics import write_metrics
+    from .runtime.phases import with_plots
+
+    t0 = time.perf_counter()
+    try:
+        _plots(cfg, outcome, out)
+    except OSError as exc:  # e.g. the disk filled during the run
+        print(f"apac: warning: plots not written into {out}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return
+    m = outcome.metrics
+    if m.get("phases_s") and (out / "metrics.json").exists():
+        m["phases_s"] = with_plots(m["phases_s"], time.perf_counter() - t0)
+        with contextlib.suppress(OSError):
+            write_metrics(out / "metrics.json", m)
 
 
 def _print_verdict(m: dict) -> int:

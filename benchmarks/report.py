@@ -158,6 +158,15 @@ def scaling_md(r: dict) -> list[str]:
     return lines
 
 
+def main_job_md(r: dict) -> list[str]:
+    return _table(
+        ["config", "transport", "start-up [s]", "loop [s]", "finish [s]", "plots [s]",
+         "command wall [s]", "command / loop", "outcomes"],
+        [[x["config"], x["transport"], _f(x["startup"], 2), _f(x["loop"], 2),
+          _f(x["finish"], 2), _f(x["plots"], 2), _f(x["command_wall_s"], 2),
+          f"{x['command_over_loop']:.2f}x", " ".join(x["outcomes"])] for x in r["runs"]])
+
+
 @dataclass(frozen=True)
 class Benchmark:
     name: str
@@ -173,6 +182,12 @@ class Benchmark:
 
 
 BENCHMARKS = (
+    Benchmark("main_job", "The main job end to end",
+              "`apac run configs/two_link.toml` as the README's first command runs it (Zenoh "
+              "lockstep, plots on) and in process: each run's `phases_s` (start-up to the first "
+              "cycle, the loop, the finish up to the verdict, the plots; medians) and the "
+              "command's wall time from outside, interleaved.", "main_job.py",
+              ("--repeats", "3"), ("--repeats", "1"), main_job_md),
     Benchmark("realtime_factor", "In-process real-time factor of the shipped configs",
               "`apac run --transport inproc` as a user runs it (MCAP and plots on); `wall_s` "
               "covers the simulation loop and the MCAP up to its close. Real-time factor = "

@@ -51,6 +51,9 @@ def test_runs_from_its_config_alone(cli_run):
     assert m["duration_s"] == pytest.approx(4.0)
     for name in ("metrics.json", "telemetry.mcap", "errors.png", "commands.png"):
         assert (out / name).stat().st_size > 0
+    ph = m["phases_s"]  # the plots, drawn after the verdict, join the phases
+    assert set(ph) == {"startup", "loop", "finish", "plots", "total"}
+    assert ph["plots"] > 0 and ph["loop"] >= m["wall_s"]
 
 
 @pytest.mark.system  # a whole robot's run (4 s), in process

@@ -47,6 +47,10 @@ def test_lockstep_zenoh_equals_inproc_to_the_bit(run_apac, tmp_path, drive):
     assert m["cycle_latency_us"]["samples"] == 1000 and m["cycle_latency_us"]["p50"] > 0
     assert m["plant_step_us"]["samples"] == 999  # the steps between the cycles
     assert m["cpu_dma_latency_us"] is None  # no wake-up bound requested
+    ph = m["phases_s"]  # where the user's wait went: the loop is the plant's wall_s
+    assert set(ph) == {"startup", "loop", "finish", "total"}
+    assert ph["startup"] > 0 and ph["finish"] > 0 and ph["loop"] >= m["wall_s"]
+    assert ph["total"] == pytest.approx(ph["startup"] + ph["loop"] + ph["finish"])
     cycles = read_mcap_cycles(out / "telemetry.mcap")
     assert len(cycles) == 1000
     for c in (0, 1, 500, 999):

@@ -33,6 +33,7 @@ from ..telemetry import RunRecorder, mcap_extras
 from .host import frozen_heap
 from .outcome import RunOutcome, fault_record
 from .output import prepare_out_dir, telemetry_bytes
+from .phases import loop_window, phases, process_start_unix
 from .progress import Progress
 
 _reference_position = operator.attrgetter("reference_position")
@@ -51,6 +52,7 @@ class _Wiring:
     recorder: RunRecorder
     live: Any = None  # the apac.live.PlantLive of --live / a param_schedule replay, in front
     # of the recorder
+    window: dict[str, float] | None = None  # the loop's wall-clock start and end (phases_s)
 
     @property
     def plant_recorder(self) -> Any:
@@ -113,12 +115,14 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
                                   progress, out)
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,
                             transport="inproc", clock="lockstep", wall_s=wall, faults=faults,
-                            extra={"saturation": plant.saturation_counts()})
+                            extra={"saturation": plant.saturation_counts(),
+                                   "loop_wall_clock_s": wiring.window})
     metrics["completed"] = recorder.count == cfg.cycles
     if wiring.live is not None:
         metrics.update(wiring.live.metrics())
     judge_run(cfg, recorder, metrics, fault_policy=cfg.transport.faults.policy,
               diverged=diverged)
+    metrics["phases_s"] = phases(metrics, process_start_unix())
     if out is not None:
         write_metrics(out / "metrics.json", metrics)
     return RunOutcome(metrics, recorder, out)
@@ -191,6 +195,7 @@ def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[s
     # wall_s: the loop and the MCAP telemetry up to its close (not the build before, nor the
     # metrics and plots after the clock stops)
     t0 = time.perf_counter()
+    start_unix = time.time()
     try:
         try:
             with frozen_heap():
@@ -211,6 +216,7 @@ def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[s
                 wiring.recorder.close()
             finally:
                 wall = time.perf_counter() - t0
+                wiring.window = loop_window(start_unix, time.time())
                 wiring.bus.plant.close()
     except OSError as exc:  # the inline MCAP writer: the disk filled, the folder went
         raise RunError(f"writing {out}: {exc.strerror or exc} during the run") from None

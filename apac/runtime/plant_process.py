@@ -33,6 +33,7 @@ from .host import StopFlag, cpu_wake_latency, frozen_heap
 from .options import Options
 from .outcome import fault_record
 from .output import prepare_out_dir, telemetry_bytes
+from .phases import loop_window
 from .progress import Progress
 
 SWITCH_INTERVAL_S = 1e-4
@@ -154,6 +155,7 @@ class _PlantRun:
         self.diverged: str | None = None
         self.t0 = time.perf_counter()
         self.wall = 0.0
+        self.loop_unix: list[float] = []  # the loop's wall-clock start and end (phases_s)
 
     def serve(self, model: Any, schedule: dict[int, list[tuple[int, str, float]]] | None
               ) -> bool:
@@ -212,6 +214,7 @@ class _PlantRun:
     def _loop(self) -> None:
         cfg, opts = self.cfg, self.opts
         self.t0 = time.perf_counter()
+        self.loop_unix = [time.time()]
         recorder = self.live or self.recorder
         assert recorder is not None  # opened by _open_telemetry
         bar = Progress(cfg.cycles, f"{cfg.robot} {opts.transport} {opts.clock}",
@@ -241,6 +244,8 @@ class _PlantRun:
                                         f"{exc.strerror or exc}")
         finally:
             self.port.close()
+            if self.loop_unix:
+                self.loop_unix.append(time.time())
 
     def _bus_extra(self, extra: dict[str, Any]) -> None:
         """What the loop measured on the bus (and its per-cycle arrays beside the metrics)."""
@@ -289,6 +294,8 @@ class _PlantRun:
         extra["cpu_dma_latency_us"] = cfg.transport.cpu_dma_latency_us if self.qos_held \
             else None
         extra["saturation"] = self.plant.saturation_counts()
+        if len(self.loop_unix) == 2:
+            extra["loop_wall_clock_s"] = loop_window(*self.loop_unix)
         self._bus_conflicts(extra)
         metrics = build_metrics(cfg, recorder, controller=opts.controller, modes=self.modes,
                                 transport=opts.transport, clock=opts.clock, wall_s=self.wall,

@@ -37,6 +37,7 @@ from .host import StopFlag
 from .options import Options
 from .outcome import RunOutcome
 from .output import LOCK_ENV, prepare_out_dir, telemetry_bytes
+from .phases import phases, process_start_unix
 from .plant_process import READY_LINE
 
 
@@ -230,12 +231,15 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     failure: ChildFailed | None = None
     aborted: list[str] = []  # the children that died, and how
     try:
+        # the agents start beside the plant (their links retry until it listens): their
+        # imports and kernel loads overlap the plant's
         plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
+        _spawn_agents(sup, cfg, opts, out_dir, link, env)
+        (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
+        _plant_ready(plant, cfg)
         if opts.external is not None:
             warn(external_message(cfg, opts.external, env_extra, ports.can.channel_name,
                                   ports.can.interface))
-        _spawn_agents(sup, cfg, opts, out_dir, link, env)
-        (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         _watch(sup, plant, out_dir, stop, aborted)
     except ChildFailed as exc:
         failure = exc
@@ -278,7 +282,7 @@ class _Links:
         self.tokens: dict[str, str] = {}
         if self.secret_dir is not None:
             sec = write_direct_configs(cfg.robot, list(cfg.joint_names), Path(self.secret_dir),
-                                       listen)
+                                       listen, cfg.transport.start_timeout_s)
             self.plant += ["--zenoh-config", str(sec.plant_config)]
             self.agent_files = {j: ["--zenoh-config", str(p)]
                                 for j, p in sec.agent_configs.items()}
@@ -303,7 +307,7 @@ _BASE = [sys.executable, "-m", "apac.cli"]
 
 def _spawn_plant(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path, link: _Links,
                  env: dict[str, str]) -> subprocess.Popen:
-    """Start the plant and wait for its ready line (its output is pumped to ours after)."""
+    """Start the plant (:func:`_plant_ready` waits for its ready line)."""
     plant_cpus, _ = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
     plant = sup.spawn("plant", _BASE + ["plant", str(cfg.path), "--transport", opts.transport,
                                         "--clock", opts.clock, "--out", str(out_dir),
@@ -311,10 +315,14 @@ def _spawn_plant(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path, 
                       + opts.child_argv("plant")
                       + ([] if opts.progress else ["--no-progress"]) + live_argv(opts),
                       cpus=plant_cpus, stdout=subprocess.PIPE, env=link.plant_env(env))
+    return plant
+
+
+def _plant_ready(plant: subprocess.Popen, cfg: RunConfig) -> None:
+    """Wait for the plant's ready line (its output is pumped to ours after)."""
     _read_ready_line(plant, cfg.transport.start_timeout_s)
     assert plant.stdout is not None
     threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()
-    return plant
 
 
 def _spawn_agents(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path,
@@ -388,6 +396,7 @@ def _final_metrics(cfg: RunConfig, opts: Options, out_dir: Path, sup: Supervisor
     metrics["supervisor_wall_s"] = wall
     metrics["controller"] = opts.controller  # the plant does not know the agents' law
     metrics["authenticated"] = authenticated
+    metrics["phases_s"] = phases(metrics, process_start_unix())
     try:
         write_metrics(metrics_path, metrics)
     except OSError as exc:

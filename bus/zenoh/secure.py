@@ -99,8 +99,8 @@ class SecureRun:
     tokens: dict[str, str]  # joint -> hex session token
 
 
-def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
-                         ) -> SecureRun:
+def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str,
+                         connect_timeout_s: float = 60.0) -> SecureRun:
     """Write fresh credentials and the JSON5 configs of a direct authenticated run.
 
     Parameters
@@ -113,6 +113,8 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
         A private folder (created with mode 0700 if missing).
     endpoint : str
         Where the plant listens and the agents connect, e.g. ``tcp/127.0.0.1:7447``.
+    connect_timeout_s : float, optional
+        How long an agent's session open waits for the plant's listener.
 
     Returns
     -------
@@ -136,7 +138,10 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
     agents = {}
     for j in joints:
         u = agent_user(j)
-        c = {"mode": "client", "connect": {"endpoints": [endpoint], "retry": _RETRY},
+        # an agent may start before the plant listens: its open waits for the link
+        # (a client's own default is to fail at once)
+        c = {"mode": "client", "connect": {"endpoints": [endpoint], "retry": _RETRY,
+                                           "timeout_ms": round(1e3 * connect_timeout_s)},
              "scouting": {"multicast": {"enabled": False}},
              "transport": {"auth": {"usrpwd": {"user": u, "password": passwords[u]}}}}
         p = out / f"{u}.json5"
