@@ -167,6 +167,21 @@ def main_job_md(r: dict) -> list[str]:
           f"{x['command_over_loop']:.2f}x", " ".join(x["outcomes"])] for x in r["runs"]])
 
 
+def campaign_throughput_md(r: dict) -> list[str]:
+    lines = _table(
+        ["runner", "runs", "wall [s]", "runs / min", "loop s / run", "overhead s / run",
+         "overhead share"],
+        [[x["runner"], str(x["runs"]), _f(x["wall_s"], 2), _f(x["runs_per_min"], 1),
+          _f(x["loop_s_per_run"], 3), _f(x["overhead_s_per_run"], 3),
+          f"{100 * x['overhead_share']:.1f} %"] for x in r["runs"]])
+    w = r["warm"]
+    return lines + ["", f"Two local workers against one: {r['two_over_one']:.2f}x; every "
+                    f"runner's rows the same: {r['same_rows']}. A warm worker's overhead per "
+                    f"run: {w['overhead_s']:.3f} s of {w['run_s']:.3f} s "
+                    f"({100 * w['share']:.1f} %); a fresh worker's first run pays "
+                    f"{w['first_extra_s']:.2f} s more (imports, kernel loads)."]
+
+
 @dataclass(frozen=True)
 class Benchmark:
     name: str
@@ -230,6 +245,12 @@ BENCHMARKS = (
               "with one agent process per joint; the two runs must agree to the bit.",
               "scaling.py", (), ("--n", "2", "4", "--duration", "0.1", "--inproc-duration", "0.2"),
               scaling_md),
+    Benchmark("campaign_throughput", "Campaign throughput",
+              "A grid of two-link runs (APAC and PD over seeds, 3 s simulated each) by the local "
+              "runner with 1 and 2 workers and on a 2-worker Dask `LocalCluster`: runs per "
+              "minute and the overhead of a run (a worker's wall time per run minus the run's "
+              "loop) as a share of it.", "campaign_throughput.py", ("--runs", "8"),
+              ("--runs", "2", "--duration", "0.3", "--no-dask"), campaign_throughput_md),
 )
 BY_NAME = {b.name: b for b in BENCHMARKS}
 
