@@ -25,7 +25,7 @@ def build_model(cfg: RunConfig) -> RobotModel:
     """The robot model of a config."""
     return RobotModel.from_urdf(cfg.urdf, {j.name: j.actuator for j in cfg.joints},
                                 gravity=cfg.gravity, coulomb_velocity=cfg.coulomb_velocity,
-                                name=cfg.robot)
+                                name=cfg.robot, locked=cfg.locked_joints)
 
 
 def build_drives(cfg: RunConfig) -> list[Drive]:

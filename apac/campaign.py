@@ -198,7 +198,8 @@ def perturbed_plant(cfg, perturbation: str) -> PlantSimulator:
         coulomb_friction=j.actuator.coulomb_friction * friction,
         viscous_friction=j.actuator.viscous_friction * friction) for j in cfg.joints}
     model = RobotModel.from_urdf(cfg.urdf, true_act, gravity=cfg.gravity,
-                                 coulomb_velocity=cfg.coulomb_velocity, name=cfg.robot)
+                                 coulomb_velocity=cfg.coulomb_velocity, name=cfg.robot,
+                                 locked=cfg.locked_joints)
     pm = model.pin_model
     last = len(pm.inertias) - 1
     for i in range(1, len(pm.inertias)):

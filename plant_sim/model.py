@@ -18,20 +18,19 @@ friction is an explicit torque here.
 
 from __future__ import annotations
 
-import math
-import xml.etree.ElementTree as ET
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from contract.errors import InputError
 from contract.settings import setting
 
+from .description import CONTINUOUS_LIMIT_RAD, ModelError, describe
 
-class ModelError(InputError):
-    """The robot description is unusable (one-line message)."""
+__all__ = ["CONTINUOUS_LIMIT_RAD", "ActuatorParams", "ModelError", "RobotModel",
+           "build_pin_model"]
 
 
 @dataclass(frozen=True)
@@ -83,140 +82,26 @@ class ActuatorParams:
         return self.gear_ratio ** 2 * self.rotor_inertia
 
 
-CONTINUOUS_LIMIT_RAD = 1e9
-"""The position limit a continuous joint gets when it is modelled as a revolute joint."""
-
-
-def _floats(el: ET.Element, attr: str, n: int, where: str) -> list[float]:
-    text = el.get(attr)
-    try:
-        vals = [float(x) for x in (text or "").split()]
-    except ValueError:
-        vals = []
-    if len(vals) != n:
-        raise ModelError(f"{where} {attr} = {text!r}: must be {n} number(s)")
-    return vals
-
-
-def check_urdf(text: str, where: str) -> tuple[str, dict[str, str]]:
-    """Check a URDF's physics before Pinocchio sees it; returns the text to build from and
-    each movable joint's type.
-
-    Every link with an ``<inertial>`` needs a finite mass > 0 and a finite, positive-definite
-    inertia matrix; every revolute / prismatic joint a finite ``lower < upper`` and
-    non-negative finite ``effort`` and ``velocity``. A continuous joint needs no limit: it is
-    built as a revolute joint with limits ``+-CONTINUOUS_LIMIT_RAD`` (``q`` stays one number;
-    Pinocchio's own continuous joint has ``nq = 2``).
-
-    Parameters
-    ----------
-    text : str
-        The URDF.
-    where : str
-        How to name the file in a message (``robot.urdf = '...'``).
-
-    Returns
-    -------
-    (str, dict)
-        The URDF to build the model from, and ``{joint name: "revolute" | "prismatic" |
-        "continuous"}``.
-
-    Raises
-    ------
-    ModelError
-        One line naming the link or joint and what is allowed.
-    """
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise ModelError(f"{where}: not valid XML: {exc}") from None
-    for link in root.iter("link"):
-        _check_inertial(link, where)
-    kinds: dict[str, str] = {}
-    changed = False
-    for joint in root.iter("joint"):
-        name, kind = joint.get("name", "?"), joint.get("type", "")
-        if kind not in ("revolute", "prismatic", "continuous"):
-            continue
-        kinds[name] = kind
-        if kind == "continuous":
-            _as_revolute(joint)
-            changed = True
-        else:
-            _check_limit(joint, name, kind, where)
-    return (ET.tostring(root, encoding="unicode") if changed else text), kinds
-
-
-def _check_inertial(link: ET.Element, where: str) -> None:
-    """A link's ``<inertial>`` (if any): a finite mass > 0, a finite positive-definite
-    inertia."""
-    name = link.get("name", "?")
-    inertial = link.find("inertial")
-    if inertial is None:
-        return
-    mass = inertial.find("mass")
-    m = _floats(mass, "value", 1, f"{where}: link {name!r} mass")[0] \
-        if mass is not None else math.nan
-    if not (math.isfinite(m) and m > 0):
-        raise ModelError(f"{where}: link {name!r} mass = {m:g}: must be a finite number > 0")
-    ine = inertial.find("inertia")
-    if ine is None:
-        raise ModelError(f"{where}: link {name!r}: <inertial> without <inertia>")
-    v = {k: _floats(ine, k, 1, f"{where}: link {name!r} inertia")[0]
-         for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
-    inertia = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
-                        [v["ixz"], v["iyz"], v["izz"]]])
-    if not np.all(np.isfinite(inertia)) or np.linalg.eigvalsh(inertia).min() <= 0:
-        raise ModelError(f"{where}: link {name!r} inertia (ixx {v['ixx']:g}, iyy "
-                         f"{v['iyy']:g}, izz {v['izz']:g}, ...): must be finite and "
-                         f"positive definite")
-
-
-def _as_revolute(joint: ET.Element) -> None:
-    """A continuous joint made revolute with limits ``+-CONTINUOUS_LIMIT_RAD`` (in place)."""
-    limit = joint.find("limit")
-    joint.set("type", "revolute")
-    if limit is None:
-        limit = ET.SubElement(joint, "limit", effort="0", velocity="0")
-    limit.set("lower", repr(-CONTINUOUS_LIMIT_RAD))
-    limit.set("upper", repr(CONTINUOUS_LIMIT_RAD))
-
-
-def _check_limit(joint: ET.Element, name: str, kind: str, where: str) -> None:
-    """A revolute / prismatic joint's ``<limit>``: finite ``lower < upper`` (absent: 0),
-    non-negative finite ``effort`` and ``velocity`` (if given)."""
-    limit = joint.find("limit")
-    if limit is None:
-        raise ModelError(f"{where}: joint {name!r} ({kind}): needs <limit lower upper "
-                         f"effort velocity> (a joint without limits is 'continuous')")
-    lo = _floats(limit, "lower", 1, f"{where}: joint {name!r} limit")[0] \
-        if limit.get("lower") is not None else 0.0
-    hi = _floats(limit, "upper", 1, f"{where}: joint {name!r} limit")[0] \
-        if limit.get("upper") is not None else 0.0
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise ModelError(f"{where}: joint {name!r} limit lower = {lo:g}, upper = {hi:g}: "
-                         f"must be finite with lower < upper")
-    for attr in ("effort", "velocity"):
-        if limit.get(attr) is not None:
-            x = _floats(limit, attr, 1, f"{where}: joint {name!r} limit")[0]
-            if not (math.isfinite(x) and x >= 0):
-                raise ModelError(f"{where}: joint {name!r} limit {attr} = {x:g}: must be "
-                                 f"a finite number >= 0")
-
-
-def build_pin_model(path: Path) -> tuple[pin.Model, dict[str, str]]:
-    """A checked URDF (:func:`check_urdf`) as a Pinocchio model, and each movable joint's
+def build_pin_model(path: Path, locked: Mapping[str, float] | None = None
+                    ) -> tuple[pin.Model, dict[str, str]]:
+    """A checked URDF (:func:`plant_sim.description.describe`) as a Pinocchio model, joints
+    ``locked`` rigid and mimic joints following their leader, and each actuated joint's
     type."""
-    where = f"robot.urdf = {str(path)!r}"
-    if not path.is_file():
-        raise ModelError(f"{where}: file not found")
-    text, kinds = check_urdf(path.read_text(), where)
-    try:
-        pm = pin.buildModelFromXML(text)
-    except Exception as exc:  # pinocchio raises ValueError/RuntimeError with long text
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ModelError(f"{where}: cannot be parsed: {first}") from None
-    return pm, kinds
+    d = describe(Path(path), locked)
+    return d.model, d.kinds
+
+
+def actuated_joints(pm) -> list[str]:
+    """The joints of ``pm`` with a coordinate (a mimic joint has none), in Pinocchio order."""
+    return [str(pm.names[i]) for i in range(1, pm.njoints) if pm.nvs[i] > 0]
+
+
+def _mimic_forward_dynamics(pm, data, q, v, tau):
+    """``q'' = M(q)^-1 (tau - C q' - g)`` for a model with mimic joints (Pinocchio's ``aba``
+    does not take them; ``crba`` and ``nonLinearEffects`` do)."""
+    M = pin.crba(pm, data, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    return np.linalg.solve(M, tau - pin.nonLinearEffects(pm, data, q, v))
 
 
 class RobotModel:
@@ -245,7 +130,7 @@ class RobotModel:
         self.name = name
         self.pin_model = pin_model
         self.n = n
-        self.joint_names = [str(nm) for nm in pin_model.names[1:]]
+        self.joint_names = actuated_joints(pin_model)
         self.actuators = tuple(actuators)
         pin_model.armature = np.array([a.reflected_inertia for a in actuators], dtype=float)
         self.h = np.array([a.joint_torque_constant for a in actuators])
@@ -257,17 +142,23 @@ class RobotModel:
         self.coulomb_velocity = float(coulomb_velocity)
         self.inv_coulomb_velocity = 1.0 / self.coulomb_velocity  # multiplied, never divided
         self._inv_v = np.array(self.inv_coulomb_velocity)  # 0-d: a cheaper numpy product
+        mimic = len(self.joint_names) < pin_model.njoints - 1
+        self.forward_dynamics = _mimic_forward_dynamics if mimic else pin.aba
+        """``(model, data, q, q', tau) -> q''``: Pinocchio's ``aba``, or for a model with mimic
+        joints the mass matrix solved."""
 
     @classmethod
     def from_urdf(cls, urdf_path, actuators_by_joint, gravity=(0.0, 0.0, -9.81),
-                  coulomb_velocity: float = 1e-3, name: str | None = None) -> RobotModel:
-        """Build from a URDF file; ``actuators_by_joint`` maps joint name -> ActuatorParams."""
-        pm, _kinds = build_pin_model(Path(urdf_path))
+                  coulomb_velocity: float = 1e-3, name: str | None = None,
+                  locked: Mapping[str, float] | None = None) -> RobotModel:
+        """Build from a URDF file; ``actuators_by_joint`` maps joint name -> ActuatorParams;
+        ``locked`` joint name -> position (rad or m) of the joints made rigid."""
+        pm, _kinds = build_pin_model(Path(urdf_path), locked)
         g = np.asarray(gravity, dtype=float)
         if g.shape != (3,):
             raise ModelError("robot.gravity: must be 3 numbers")
         pm.gravity = pin.Motion(g, np.zeros(3))
-        names = [str(nm) for nm in pm.names[1:]]
+        names = actuated_joints(pm)
         missing = [j for j in names if j not in actuators_by_joint]
         if missing:
             raise ModelError(f"actuators: no actuator for joint(s) {', '.join(missing)}")

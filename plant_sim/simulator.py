@@ -107,7 +107,7 @@ class PlantSimulator:
         self._bridge_B_over_R = self._bridge * model.B / model.R
         self._friction = model.friction_torque
         self._pin_model = model.pin_model
-        self._aba = pin.aba
+        self._aba = model.forward_dynamics  # pin.aba (mimic joints: M solved)
         # RK4 unrolled over the joints' scalars (``unrolled_rk4``: the arithmetic of
         # ``_rk4_step``, bit for bit, without a numpy call per 2-vector operation)
         self._rk4_unrolled = unrolled_rk4(n)

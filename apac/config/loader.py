@@ -41,7 +41,7 @@ from .sections import (
     TelemetryConfig,
     TransportConfig,
 )
-from .urdf import urdf_joints
+from .urdf import RobotJoints, check_joint_tables, check_model, effort_limited, urdf_joints
 
 
 @dataclass(frozen=True)
@@ -98,6 +98,8 @@ class RunConfig:
     joints: tuple
     transport: TransportConfig = field(default_factory=TransportConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    locked_joints: dict = field(default_factory=dict)  # joint -> position (rad | m), rigid
+    check_limits: bool = True  # [robot] check_limits: the reference within the URDF's limits
 
     @property
     def joint_names(self) -> list[str]:
@@ -238,20 +240,21 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
                               ("--drive-profile", drive_profile, DRIVE["profile"])):
         if value is not None:
             _check_value(flag, value, spec)
-    urdf, robot_name, kinds = _robot(path, robot)
+    urdf, robot_name, rj = _robot(path, robot)
     joints_raw = top["joints"]
-    for jn in joints_raw:
-        if jn not in kinds:
-            raise ConfigError(f"joints.{jn}: no such joint in the URDF; joints: {', '.join(kinds)}")
-    joints = [_joint(k, jn, kinds[jn], joints_raw.get(jn), defaults)
-              for k, jn in enumerate(kinds)]
+    check_joint_tables(joints_raw, rj)
+    joints = [effort_limited(_joint(k, jn, kind, joints_raw.get(jn), defaults), rj.limits[jn])
+              for k, (jn, kind) in enumerate(rj.kinds.items())]
     _check_links(joints)
-    return RunConfig(
+    cfg = RunConfig(
         path=path, robot=robot_name, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=sim["control_period_s"],
         substeps=sim["substeps"], integrator=sim["integrator"],
         coulomb_velocity=sim["coulomb_velocity"], sampled_data_limit=sim["sampled_data_limit"],
-        joints=tuple(joints), transport=transport, telemetry=telemetry)
+        joints=tuple(joints), transport=transport, telemetry=telemetry,
+        locked_joints=rj.locked, check_limits=robot["check_limits"])
+    check_model(cfg, rj.limits)
+    return cfg
 
 
 @dataclass(frozen=True)
@@ -284,13 +287,12 @@ def _simulation(table: Any, duration_s: float | None,
     return sim
 
 
-def _robot(path: Path, robot: dict) -> tuple[Path, str, dict[str, str]]:
-    """The URDF (next to the TOML file), the robot's name and the URDF's joints with their
-    type; every name usable as one chunk of a Zenoh key expression."""
-    urdf = (path.parent / robot["urdf"]).resolve()
-    if not urdf.is_file():
-        raise ConfigError(f"robot.urdf = {robot['urdf']!r}: file not found next to {path.name}")
-    kinds = urdf_joints(urdf)
+def _robot(path: Path, robot: dict) -> tuple[Path, str, RobotJoints]:
+    """The URDF (next to the TOML file), the robot's name and the URDF's joints
+    (``apac.config.urdf``); every name usable as one chunk of a Zenoh key expression."""
+    urdf = _urdf_path(path, robot["urdf"])
+    rj = urdf_joints(urdf, robot["locked_joints"])
+    kinds = rj.kinds
     robot_name = robot["name"] or path.stem
     if not is_valid_name(robot_name):
         what = "robot.name" if robot["name"] else f"robot.name (the file's stem of {path.name})"
@@ -299,7 +301,20 @@ def _robot(path: Path, robot: dict) -> tuple[Path, str, dict[str, str]]:
         if not is_valid_name(jn):
             raise ConfigError(f"joint {jn!r} of {urdf.name}: a joint name must be {NAME_RULE} "
                               "(it is a key-expression chunk, apac/<robot>/<joint>/state)")
-    return urdf, robot_name, kinds
+    return urdf, robot_name, rj
+
+
+def _urdf_path(path: Path, name: str) -> Path:
+    """``robot.urdf`` next to the TOML file; one line when it is not a readable file."""
+    shown = name if len(name) <= 60 else name[:57] + "..."
+    try:
+        urdf = (path.parent / name).resolve()
+        found = urdf.is_file()
+    except (OSError, ValueError):
+        found = False
+    if not found:
+        raise ConfigError(f"robot.urdf = {shown!r}: file not found next to {path.name}")
+    return urdf
 
 
 def _joint(k: int, jn: str, kind: str, jr: Any, d: _Defaults) -> JointConfig:

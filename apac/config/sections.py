@@ -147,6 +147,10 @@ ROBOT = {
     "name": Field("str", None, optional=True, doc="robot name (default: the file's stem)"),
     "urdf": Field("str", doc="the URDF, relative to the TOML file"),
     "gravity": Field("floats", (0.0, 0.0, -9.81), length=3, doc="gravity vector [m/s^2]"),
+    "check_limits": Field("bool", True, doc="refuse a reference past the URDF's position, "
+                                            "velocity or effort limits"),
+    "locked_joints": Field("table", {}, doc="joints held rigid: <joint> = { position_deg = x }"
+                                            " (or position_m for a prismatic joint)"),
 }
 SIMULATION = schema_of(SimulationConfig)
 TELEMETRY = schema_of(TelemetryConfig)

@@ -34,7 +34,7 @@ class Kinematics:
         The fixed joints among them (their transform never changes: ``/tf_static``).
     """
 
-    def __init__(self, urdf: str | Path) -> None:
+    def __init__(self, urdf: str | Path, locked: dict[str, float] | None = None) -> None:
         import xml.etree.ElementTree as ET
 
         import pinocchio as pin
@@ -42,13 +42,14 @@ class Kinematics:
         from plant_sim.model import build_pin_model
 
         self._pin = pin
-        self.model, _ = build_pin_model(Path(urdf))  # checked; continuous joints as revolute
+        # checked; continuous joints as revolute, locked joints rigid, mimics following
+        self.model, _ = build_pin_model(Path(urdf), locked)
         self.data = self.model.createData()
         bodies = [k for k, f in enumerate(self.model.frames) if f.type == pin.FrameType.BODY]
         self.root = self.model.frames[bodies[0]].name
         self.edges: list[tuple[str, str, str]] = []
         self.fixed: list[tuple[str, str, str]] = []
-        for j in ET.fromstring(Path(urdf).read_text()).iter("joint"):
+        for j in ET.fromstring(Path(urdf).read_text()).findall("joint"):
             parent, child = j.find("parent"), j.find("child")
             if parent is None or child is None:
                 continue
@@ -182,5 +183,5 @@ def mcap_extras(cfg: Any, modes: list[str], controller: str, transport: str,
         metadata=meta,
         command_units=[COMMAND_UNITS[m] for m in modes],
         torque_constants=[float(j.actuator.joint_torque_constant) for j in cfg.joints],
-        urdf_name=urdf.name, urdf_text=urdf.read_text(), kinematics=Kinematics(urdf),
+        urdf_name=urdf.name, urdf_text=urdf.read_text(), kinematics=Kinematics(urdf, getattr(cfg, "locked_joints", None)),
         log_time=getattr(cfg.telemetry, "log_time", "wall"))
