@@ -135,6 +135,10 @@ def check_urdf(text: str, where: str) -> Checked:
     for joint in root.findall("joint"):
         name, kind = joint.get("name", "?"), joint.get("type", "")
         p, c = joint.find("parent"), joint.find("child")
+        for end in (p, c):
+            if end is not None and end.get("link") not in links:
+                raise ModelError(f"{where}: joint {name!r} {end.tag} link "
+                                 f"{cut(end.get('link'))}: no such link in the file")
         if p is not None and c is not None:
             out.children.setdefault(p.get("link", ""), []).append(c.get("link", ""))
             parent_joint[c.get("link", "")] = (name, kind, p.get("link", ""))
@@ -360,7 +364,9 @@ def describe(path: Path, locked: Mapping[str, float] | None = None) -> Descripti
     ModelError
         One line: the file, the link or joint, what is allowed.
     """
-    where = f"robot.urdf = {cut(str(path))}"
+    text = str(path)
+    where = f"robot.urdf = {text!r}" if len(text) <= VALUE_CHARS else \
+        f"robot.urdf = '...{text[3 - VALUE_CHARS:]}'"  # the file's name kept
     try:
         if not path.is_file():
             raise ModelError(f"{where}: file not found")

@@ -33,7 +33,6 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from contract.errors import InputError
 from contract.vocabulary import FAULT_STOPPED

@@ -187,8 +187,17 @@ def _check_mass_matrix(cfg: Any, model: RobotModel, data: Any, q: np.ndarray,
     if np.all(np.isfinite(w)) and w[0] > 1e-12 * max(w[-1], 1e-300):
         return
     where = "the start pose (t = 0)" if t == 0.0 else f"t = {t:.4g} s of the reference"
-    k = int(np.argmin(np.diag(D)))
+    diag = np.diag(D)
+    k = int(np.argmin(diag))
     name = cfg.joints[k].name
-    raise ConfigError(f"robot: the mass matrix is singular at {where}: joint {name!r} has no "
-                      f"inertia about its axis (D_kk = {D[k, k]:.3g}); give the links behind "
-                      f"it inertia off the axis, or joints.{name}.actuator.rotor_inertia > 0")
+    if not diag[k] > 1e-12 * max(float(diag.max()), 1e-300):
+        raise ConfigError(f"robot: the mass matrix is singular at {where}: joint {name!r} has "
+                          f"no inertia about its axis (D_kk = {diag[k]:.3g}); give the links "
+                          f"behind it inertia off the axis, or joints.{name}.actuator."
+                          f"rotor_inertia > 0")
+    v = np.linalg.eigh(D)[1][:, 0]
+    names = [cfg.joints[i].name for i in np.argsort(-np.abs(v))[:2]]
+    raise ConfigError(f"robot: the mass matrix is singular at {where}: joints {names[0]!r} and "
+                      f"{names[1]!r} move the same inertia the same way (nothing with mass "
+                      f"between coinciding axes); give joints.{names[0]}.actuator."
+                      f"rotor_inertia > 0")

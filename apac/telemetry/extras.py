@@ -183,5 +183,6 @@ def mcap_extras(cfg: Any, modes: list[str], controller: str, transport: str,
         metadata=meta,
         command_units=[COMMAND_UNITS[m] for m in modes],
         torque_constants=[float(j.actuator.joint_torque_constant) for j in cfg.joints],
-        urdf_name=urdf.name, urdf_text=urdf.read_text(), kinematics=Kinematics(urdf, getattr(cfg, "locked_joints", None)),
+        urdf_name=urdf.name, urdf_text=urdf.read_text(),
+        kinematics=Kinematics(urdf, getattr(cfg, "locked_joints", None)),
         log_time=getattr(cfg.telemetry, "log_time", "wall"))
