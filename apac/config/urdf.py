@@ -18,8 +18,9 @@ from plant_sim.model import RobotModel
 
 from .schema import ConfigError
 
-LIMIT_SAMPLES = 4000
-"""At most this many instants of the reference are checked against the limits."""
+LIMIT_SAMPLES = 1000
+"""At most this many instants of the reference are checked against the limits (every
+control cycle of a run up to this many cycles)."""
 MASS_MATRIX_SAMPLES = 41
 """The mass matrix is checked positive definite at this many instants (the start pose first)."""
 
@@ -122,61 +123,75 @@ def check_model(cfg: Any, limits: dict[str, JointLimits]) -> None:
     positive definite at the start pose and along the reference; with
     ``robot.check_limits``, the reference within each joint's URDF position and velocity
     limits and the torque inverse dynamics (RNEA, rotors and friction in) asks for within its
-    effort limit.
+    effort limit, at every control cycle (at most :data:`LIMIT_SAMPLES` instants).
 
     Raises
     ------
     ConfigError
         One line: the joint, the time, the value and the limit.
     """
+    import pinocchio as pin
+
     model = RobotModel.from_urdf(cfg.urdf, {j.name: j.actuator for j in cfg.joints},
                                  gravity=cfg.gravity, coulomb_velocity=cfg.coulomb_velocity,
                                  name=cfg.robot, locked=cfg.locked_joints)
     refs = [j.make_reference() for j in cfg.joints]
-    n = min(cfg.cycles, LIMIT_SAMPLES) + 1
-    ts = np.linspace(0.0, cfg.duration_s, n)
-    stride = max(1, (n - 1) // (MASS_MATRIX_SAMPLES - 1))
+    ts = np.linspace(0.0, cfg.duration_s, min(cfg.cycles, LIMIT_SAMPLES) + 1)
+    S = np.array([[r.sample(float(t)) for r in refs] for t in ts])  # (instant, joint, 3)
     data = model.create_data()
-    import pinocchio as pin
+    stride = max(1, (len(ts) - 1) // (MASS_MATRIX_SAMPLES - 1))
+    for i in range(0, len(ts), stride):
+        _check_mass_matrix(cfg, model, data, S[i, :, 0], float(ts[i]))
+    if not cfg.check_limits:
+        return
+    for k, j in enumerate(cfg.joints):
+        _check_kinematic(j, limits[j.name], ts, S[:, k, 0], S[:, k, 1])
+    effort = np.array([limits[j.name].effort or np.inf for j in cfg.joints])
+    if not np.isfinite(effort).any():
+        return
+    for t, s in zip(ts, S):
+        tau = pin.rnea(model.pin_model, data, s[:, 0], s[:, 1], s[:, 2]) + \
+            model.friction_torque(s[:, 1])
+        over = np.flatnonzero(np.abs(tau) > effort * (1 + 1e-9))
+        if over.size:
+            k = int(over[0])
+            j = cfg.joints[k]
+            u = "N" if j.kind == "prismatic" else "N m"
+            raise ConfigError(
+                f"joints.{j.name}.trajectory: needs {tau[k]:.4g} {u} at t = {t:.4g} s "
+                f"(inverse dynamics along the reference), past the URDF's effort limit "
+                f"{effort[k]:.4g} {u} (robot.check_limits = false runs it anyway)")
 
-    for i, t in enumerate(ts):
-        s = np.array([r.sample(float(t)) for r in refs])
-        q, qd, qdd = s[:, 0], s[:, 1], s[:, 2]
-        if i % stride == 0:
-            _check_mass_matrix(cfg, model, data, q, float(t))
-        if not cfg.check_limits:
-            continue
-        for k, j in enumerate(cfg.joints):
-            _check_kinematic(j, limits[j.name], float(t), q[k], qd[k])
-        if any(limits[j.name].effort for j in cfg.joints):
-            tau = pin.rnea(model.pin_model, data, q, qd, qdd) + model.friction_torque(qd)
-            for k, j in enumerate(cfg.joints):
-                e = limits[j.name].effort
-                if e and abs(tau[k]) > e * (1 + 1e-9):
-                    u = "N" if j.kind == "prismatic" else "N m"
-                    raise ConfigError(
-                        f"joints.{j.name}.trajectory: needs {tau[k]:.4g} {u} at t = {t:.4g} s "
-                        f"(inverse dynamics along the reference), past the URDF's effort "
-                        f"limit {e:.4g} {u} (robot.check_limits = false runs it anyway)")
+
+def _first(mask: np.ndarray) -> int | None:
+    hit = np.flatnonzero(mask)
+    return int(hit[0]) if hit.size else None
 
 
-def _check_kinematic(j: Any, lim: JointLimits, t: float, q: float, qd: float) -> None:
-    """One joint's reference sample against its URDF position and velocity limits."""
+def _check_kinematic(j: Any, lim: JointLimits, ts: np.ndarray, q: np.ndarray,
+                     qd: np.ndarray) -> None:
+    """One joint's reference samples against its URDF position and velocity limits: the
+    first violation in time."""
     prismatic = j.kind == "prismatic"
     u, show = ("m", 1.0) if prismatic else ("deg", math.degrees(1.0))
     key = f"joints.{j.name}.trajectory"
     tail = "(robot.check_limits = false runs it anyway)"
+    found = []  # (index, message)
     if lim.lower is not None and lim.upper is not None:
         tol = 1e-9 * max(1.0, abs(lim.lower), abs(lim.upper))
-        for side, bound, past in (("lower", lim.lower, q < lim.lower - tol),
+        for side, bound, mask in (("lower", lim.lower, q < lim.lower - tol),
                                   ("upper", lim.upper, q > lim.upper + tol)):
-            if past:
-                raise ConfigError(f"{key}: q_d = {q * show:.4g} {u} at t = {t:.4g} s is past "
-                                  f"the URDF's {side} limit {bound * show:.4g} {u} {tail}")
+            i = _first(mask)
+            if i is not None:
+                found.append((i, f"{key}: q_d = {q[i] * show:.4g} {u} at t = {ts[i]:.4g} s is "
+                                 f"past the URDF's {side} limit {bound * show:.4g} {u} {tail}"))
     v = lim.velocity
-    if v and abs(qd) > v * (1 + 1e-9):
-        raise ConfigError(f"{key}: q_d' = {qd * show:.4g} {u}/s at t = {t:.4g} s is past the "
-                          f"URDF's velocity limit {v * show:.4g} {u}/s {tail}")
+    i = _first(np.abs(qd) > v * (1 + 1e-9)) if v else None
+    if i is not None:
+        found.append((i, f"{key}: q_d' = {qd[i] * show:.4g} {u}/s at t = {ts[i]:.4g} s is past "
+                         f"the URDF's velocity limit {v * show:.4g} {u}/s {tail}"))
+    if found:
+        raise ConfigError(min(found)[1])
 
 
 def _check_mass_matrix(cfg: Any, model: RobotModel, data: Any, q: np.ndarray,

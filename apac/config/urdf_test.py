@@ -83,7 +83,7 @@ def test_a_trajectory_for_a_locked_joint_is_refused(tmp_path):
 def test_a_reference_past_a_position_limit_names_the_joint_the_time_and_the_value(tmp_path):
     # 0 -> 100 deg: past the upper limit 1.5 rad = 85.94 deg
     p = config(tmp_path, pendulum_urdf(), cosine("j1", 50.0) + cosine("j2"))
-    assert refused(p) == ("joints.j1.trajectory: q_d = 85.96 deg at t = 0.7555 s is past the "
+    assert refused(p) == ("joints.j1.trajectory: q_d = 86.02 deg at t = 0.756 s is past the "
                           "URDF's upper limit 85.94 deg (robot.check_limits = false runs it "
                           "anyway)")
     p.write_text(p.read_text().replace('urdf = "p.urdf"', 'urdf = "p.urdf"\ncheck_limits = false'))
@@ -138,3 +138,11 @@ def test_the_gallery_configs_load_within_their_limits(robot):
     assert all(j.drive.torque_limit_nm > 0 for j in cfg.joints)  # the URDF's effort limits
     if robot == "panda":
         assert cfg.locked_joints == {"panda_finger_joint1": 0.02, "panda_finger_joint2": 0.02}
+
+
+def test_a_long_urdf_name_is_one_short_line(tmp_path):
+    p = tmp_path / "p.toml"
+    p.write_text(f'schema = 1\n[robot]\nurdf = "{"x" * 300}.urdf"\n')
+    msg = refused(p)
+    assert msg.startswith("robot.urdf = 'xxx") and "...': file not found next to p.toml" in msg
+    assert len(msg) < 120
