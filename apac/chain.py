@@ -40,7 +40,7 @@ def chain_urdf(n: int) -> str:
         parts += [f'  <joint name="j{k}" type="revolute">', f'    <parent link="{parent}"/>',
                   f'    <child link="l{k}"/>', f'    <origin xyz="{x:g} 0 0" rpy="0 0 0"/>',
                   '    <axis xyz="0 0 1"/>',
-                  '    <limit lower="-6.3" upper="6.3" effort="1000" velocity="100"/>',
+                  '    <limit lower="-6.3" upper="6.3" effort="0" velocity="100"/>',
                   "  </joint>"]
     parts.append("</robot>")
     return "\n".join(parts) + "\n"

@@ -25,7 +25,9 @@
        the ankle (so the COM is 0.05 m in front of the ankle, as in the table). The swing foot
        weighs 1 kg; the stance foot is the base.
      - Fixed joints (no degrees of freedom; Pinocchio frames) mark points for drawing only:
-       the head (top of the torso), the toes and heels. -->
+       the head (top of the torso), the toes and heels.
+     - effort = "0": no torque limit stated (the paper states none); a stated one bounds the
+       drive's torque (docs/DESIGN.md, the URDF front end). -->
 <robot name="biped6">
   <link name="stance_foot"/>
   <link name="stance_shank">
@@ -76,42 +78,42 @@
     <child link="stance_shank"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.57" upper="1.57" effort="1000" velocity="20"/>
+    <limit lower="-1.57" upper="1.57" effort="0" velocity="20"/>
   </joint>
   <joint name="stance_knee" type="revolute">
     <parent link="stance_shank"/>
     <child link="stance_thigh"/>
     <origin xyz="0 0 0.40" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-2.5" upper="0.1" effort="1000" velocity="20"/>
+    <limit lower="-2.5" upper="0.1" effort="0" velocity="20"/>
   </joint>
   <joint name="stance_hip" type="revolute">
     <parent link="stance_thigh"/>
     <child link="torso"/>
     <origin xyz="0 0 0.40" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.57" upper="2.5" effort="1000" velocity="20"/>
+    <limit lower="-1.57" upper="2.5" effort="0" velocity="20"/>
   </joint>
   <joint name="swing_hip" type="revolute">
     <parent link="torso"/>
     <child link="swing_thigh"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-2.5" upper="1.57" effort="1000" velocity="20"/>
+    <limit lower="-2.5" upper="1.57" effort="0" velocity="20"/>
   </joint>
   <joint name="swing_knee" type="revolute">
     <parent link="swing_thigh"/>
     <child link="swing_shank"/>
     <origin xyz="0 0 -0.40" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.1" upper="2.5" effort="1000" velocity="20"/>
+    <limit lower="-0.1" upper="2.5" effort="0" velocity="20"/>
   </joint>
   <joint name="swing_ankle" type="revolute">
     <parent link="swing_shank"/>
     <child link="swing_foot"/>
     <origin xyz="0 0 -0.40" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.0" upper="1.0" effort="1000" velocity="20"/>
+    <limit lower="-1.0" upper="1.0" effort="0" velocity="20"/>
   </joint>
 
   <!-- drawing points (fixed joints become Pinocchio frames, no degrees of freedom) -->
