@@ -146,3 +146,26 @@ def test_a_long_urdf_name_is_one_short_line(tmp_path):
     msg = refused(p)
     assert msg.startswith("robot.urdf = 'xxx") and "...': file not found next to p.toml" in msg
     assert len(msg) < 120
+
+
+def test_viewers_get_the_locked_gripper_where_the_plant_has_it():
+    """The MCAP's frame tree of the Panda: every URDF joint's transform, the locked fingers at
+    their lock (the plant's reduced model), the arm at the run's q."""
+    import numpy as np
+    import pinocchio as pin
+
+    from apac.telemetry import Kinematics
+
+    cfg = load_config(ROBOTS / "panda.toml")
+    k = Kinematics(cfg.urdf, cfg.locked_joints)
+    assert k.model.nq == 7
+    q = np.linspace(0.1, 0.7, 7)
+    moving = {(x["parent_frame_id"], x["child_frame_id"]): x for x in k.moving_transforms(q, 0)}
+    finger = moving[("panda_hand", "panda_rightfinger")]["translation"]
+    full = pin.buildModelFromXML((ROBOTS / "panda.urdf").read_text())
+    d = full.createData()
+    pin.framesForwardKinematics(full, d, np.r_[q, 0.02, 0.02])
+    hand, right = (d.oMf[full.getFrameId(n, pin.FrameType.BODY)]
+                   for n in ("panda_hand", "panda_rightfinger"))
+    want = hand.actInv(right).translation
+    assert [finger["x"], finger["y"], finger["z"]] == pytest.approx(want.tolist(), abs=1e-12)
