@@ -133,29 +133,7 @@ def check_urdf(text: str, where: str) -> Checked:
     parent_joint: dict[str, tuple[str, str, str]] = {}  # child link -> (joint, type, parent)
     changed = False
     for joint in root.findall("joint"):
-        name, kind = joint.get("name", "?"), joint.get("type", "")
-        p, c = joint.find("parent"), joint.find("child")
-        for end in (p, c):
-            if end is not None and end.get("link") not in links:
-                raise ModelError(f"{where}: joint {name!r} {end.tag} link "
-                                 f"{cut(end.get('link'))}: no such link in the file")
-        if p is not None and c is not None:
-            out.children.setdefault(p.get("link", ""), []).append(c.get("link", ""))
-            parent_joint[c.get("link", "")] = (name, kind, p.get("link", ""))
-        _check_origin(joint, name, where)
-        if kind not in MOVABLE:
-            continue
-        out.kinds[name] = kind
-        if c is not None:
-            out.child[name] = c.get("link", "")
-        _check_axis(joint, name, where)
-        out.limits[name] = _limits(joint, name, kind, where)
-        if kind == "continuous":
-            _as_revolute(joint)
-            changed = True
-        mimic = joint.find("mimic")
-        if mimic is not None:
-            out.mimics[name] = _mimic(mimic, name, where)
+        changed = _check_joint(joint, links, out, parent_joint, where) or changed
     _check_mimics(out, where)
     for name, link in links.items():
         if link.find("inertial") is None and (link.find("visual") is not None
@@ -168,6 +146,36 @@ def check_urdf(text: str, where: str) -> Checked:
     if changed:
         out.text = ET.tostring(root, encoding="unicode")
     return out
+
+
+def _check_joint(joint: ET.Element, links: dict, out: Checked,
+                 parent_joint: dict[str, tuple[str, str, str]], where: str) -> bool:
+    """One ``<joint>`` checked and recorded in ``out`` (and the tree); True when it was made
+    revolute (a continuous joint)."""
+    name, kind = joint.get("name", "?"), joint.get("type", "")
+    p, c = joint.find("parent"), joint.find("child")
+    for end in (p, c):
+        if end is not None and end.get("link") not in links:
+            raise ModelError(f"{where}: joint {name!r} {end.tag} link "
+                             f"{cut(end.get('link'))}: no such link in the file")
+    if p is not None and c is not None:
+        out.children.setdefault(p.get("link", ""), []).append(c.get("link", ""))
+        parent_joint[c.get("link", "")] = (name, kind, p.get("link", ""))
+    _check_origin(joint, name, where)
+    if kind not in MOVABLE:
+        return False
+    out.kinds[name] = kind
+    if c is not None:
+        out.child[name] = c.get("link", "")
+    _check_axis(joint, name, where)
+    out.limits[name] = _limits(joint, name, kind, where)
+    mimic = joint.find("mimic")
+    if mimic is not None:
+        out.mimics[name] = _mimic(mimic, name, where)
+    if kind == "continuous":
+        _as_revolute(joint)
+        return True
+    return False
 
 
 def _moving_joint(link: str, parent_joint: dict[str, tuple[str, str, str]]) -> str | None:
@@ -381,16 +389,7 @@ def describe(path: Path, locked: Mapping[str, float] | None = None) -> Descripti
                              f"every link behind it are massless (mass 0 or no <inertial>); "
                              f"give them an <inertial>, or lock the joint "
                              f"([robot.locked_joints])")
-    with captured_stderr() as printed:
-        try:
-            full = pin.buildModelFromXML(checked.text)
-        except Exception as exc:  # pinocchio raises ValueError/RuntimeError with long text
-            full = None
-            problem = str(exc).strip().splitlines()[0] if str(exc).strip() \
-                else type(exc).__name__
-    if full is None:
-        said = _first_error(printed[0] if printed else "")
-        raise ModelError(f"{where}: cannot be parsed: {(said or problem)[:200]}")
+    full = _parse(checked.text, where)
     model = _reduced(full, locks)
     following = {n: m for n, m in checked.mimics.items() if n not in locks}
     for name, m in following.items():
@@ -399,6 +398,20 @@ def describe(path: Path, locked: Mapping[str, float] | None = None) -> Descripti
     actuated = [str(model.names[i]) for i in range(1, model.njoints) if model.nvs[i] > 0]
     return Description(model, {n: checked.kinds[n] for n in actuated},
                        {n: checked.limits[n] for n in actuated}, locks, following)
+
+
+def _parse(text: str, where: str) -> pin.Model:
+    """Pinocchio's model of ``text``; urdfdom's prints captured, its first error the
+    message."""
+    problem = ""
+    with captured_stderr() as printed:
+        try:
+            return pin.buildModelFromXML(text)
+        except Exception as exc:  # pinocchio raises ValueError/RuntimeError with long text
+            problem = str(exc).strip().splitlines()[0] if str(exc).strip() \
+                else type(exc).__name__
+    said = _first_error(printed[0] if printed else "")
+    raise ModelError(f"{where}: cannot be parsed: {(said or problem)[:200]}")
 
 
 def _locks(checked: Checked, locked: dict[str, float]) -> dict[str, float]:
