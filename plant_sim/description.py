@@ -43,6 +43,10 @@ INERTIA_MAX = 1e5
 """The largest inertia entry accepted [kg m^2]."""
 TRIANGLE_TOLERANCE = 1e-3
 """Principal moments ``a + b >= (1 - tol) c``: rounding in published files is forgiven."""
+ORIGIN_MAX = 1e4
+"""The largest joint offset [m], angle [rad] or mimic factor accepted."""
+RATE_MAX = 1e9
+"""The largest effort [N m | N] or velocity [rad/s | m/s] limit accepted."""
 CONTINUOUS_LIMIT_RAD = 1e9
 """The position limit a continuous joint gets when it is modelled as a revolute joint."""
 VALUE_CHARS = 60
@@ -234,7 +238,11 @@ def _check_origin(joint: ET.Element, name: str, where: str) -> None:
         return
     for attr in ("xyz", "rpy"):
         if origin.get(attr) is not None:
-            _floats(origin, attr, 3, f"{where}: joint {name!r} origin")
+            v = _floats(origin, attr, 3, f"{where}: joint {name!r} origin")
+            big = max(abs(x) for x in v)
+            if big > ORIGIN_MAX:
+                raise ModelError(f"{where}: joint {name!r} origin {attr} has {big:.6g}: must "
+                                 f"be within +-{ORIGIN_MAX:g} (m or rad)")
 
 
 def _check_axis(joint: ET.Element, name: str, where: str) -> None:
@@ -270,8 +278,8 @@ def _limits(joint: ET.Element, name: str, kind: str, where: str) -> JointLimits:
     rates = {}
     for attr in ("effort", "velocity"):
         x = _floats(limit, attr, 1, w, "0")[0]
-        if x < 0:
-            raise ModelError(f"{w} {attr} = {x:.6g}: must be a finite number >= 0")
+        if not 0 <= x <= RATE_MAX:
+            raise ModelError(f"{w} {attr} = {x:.6g}: must be in [0, {RATE_MAX:g}]")
         rates[attr] = x or None
     if kind == "continuous":
         return JointLimits(None, None, rates["velocity"], rates["effort"])
@@ -285,8 +293,12 @@ def _limits(joint: ET.Element, name: str, kind: str, where: str) -> JointLimits:
 
 def _mimic(el: ET.Element, name: str, where: str) -> Mimic:
     w = f"{where}: joint {name!r} mimic"
-    return Mimic(el.get("joint", ""), _floats(el, "multiplier", 1, w, "1")[0],
-                 _floats(el, "offset", 1, w, "0")[0])
+    m = Mimic(el.get("joint", ""), _floats(el, "multiplier", 1, w, "1")[0],
+              _floats(el, "offset", 1, w, "0")[0])
+    if abs(m.multiplier) > ORIGIN_MAX or abs(m.offset) > ORIGIN_MAX:
+        raise ModelError(f"{w} multiplier = {m.multiplier:.6g}, offset = {m.offset:.6g}: must "
+                         f"be within +-{ORIGIN_MAX:g}")
+    return m
 
 
 def _check_mimics(out: Checked, where: str) -> None:

@@ -101,6 +101,15 @@ def test_a_zero_axis_is_refused_and_long_values_are_cut(tmp_path):
     assert "..." in msg and len(msg) < 300
 
 
+def test_joint_values_beyond_a_physical_range_are_refused(tmp_path):
+    p = write(tmp_path, link("base"), link("arm"),
+              joint("j1", "base", "arm").replace('xyz="0.2 0 0"', 'xyz="1e300 0 0"'))
+    assert "origin xyz has 1e+300: must be within +-10000" in refused(p)
+    p = write(tmp_path, link("base"), link("arm"),
+              joint("j1", "base", "arm").replace('effort="10"', 'effort="1e300"'))
+    assert "limit effort = 1e+300: must be in [0, 1e+09]" in refused(p)
+
+
 def test_urdfdom_prints_are_captured_not_leaked(tmp_path, capfd):
     p = write(tmp_path, link("a"), link("a"))  # urdfdom: "Error: link 'a' is not unique."
     msg = refused(p)
