@@ -7,8 +7,8 @@ What a published description holds and how it is taken:
   geometry) on fixed joints: merged into their parent, as Pinocchio's parser does;
 - a link that moves and has a ``<visual>`` / ``<collision>`` but no ``<inertial>``: refused
   (its mass would vanish silently); a movable joint with no mass behind it: refused;
-- masses in ``[0, MASS_MAX_KG]``, inertias finite, positive (semi-)definite, with principal
-  moments that satisfy the triangle inequality; axes non-zero;
+- masses in ``[0, MASS_MAX_KG]``, inertias finite, positive definite, with principal moments
+  that satisfy the triangle inequality (a massless link's zero); axes non-zero;
 - ``<mimic>`` joints follow their leader (Pinocchio's mimic joint: no coordinate, no
   actuator); a locked leader locks its mimics;
 - locked joints (``[robot.locked_joints]``) become rigid at their position
@@ -115,8 +115,8 @@ def check_urdf(text: str, where: str) -> Checked:
     """Check a URDF's physics before Pinocchio sees it.
 
     Every ``<inertial>`` needs a mass in ``[0, MASS_MAX_KG]`` and a finite inertia, positive
-    definite (positive semi-definite for a massless link) whose principal moments satisfy the
-    triangle inequality; every movable joint a non-zero axis, every revolute / prismatic one
+    definite with principal moments that satisfy the triangle inequality (zero for a massless
+    link); every movable joint a non-zero axis, every revolute / prismatic one
     a finite ``lower < upper`` and non-negative finite ``effort`` and ``velocity``; a link
     that moves, with geometry but no ``<inertial>``, is refused. A continuous joint is built
     as a revolute joint with limits ``+-CONTINUOUS_LIMIT_RAD`` (``q`` stays one number).
@@ -219,12 +219,15 @@ def _check_inertial(link: ET.Element, name: str, where: str) -> float:
                          f"{INERTIA_MAX:g} kg m^2")
     inertia = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
                         [v["ixz"], v["iyz"], v["izz"]]])
+    if m == 0.0:
+        if big > 0.0:
+            raise ModelError(f"{where}: link {name!r} mass = 0 with a non-zero inertia: a "
+                             f"massless link has none; give a mass > 0 or a zero inertia")
+        return m
     a, b, c = np.linalg.eigvalsh(inertia)  # ascending principal moments
-    tiny = 1e-12 * max(c, 0.0)
-    if (a <= 0 and m > 0) or a < -tiny:
+    if a <= 0:
         raise ModelError(f"{where}: link {name!r} inertia (principal moments {a:.4g}, {b:.4g},"
-                         f" {c:.4g}): must be positive definite"
-                         f"{'' if m > 0 else ' or zero'}")
+                         f" {c:.4g}): must be positive definite")
     if a + b < (1.0 - TRIANGLE_TOLERANCE) * c:
         raise ModelError(f"{where}: link {name!r} inertia (principal moments {a:.4g}, {b:.4g},"
                          f" {c:.4g}): breaks the triangle inequality ({a:.4g} + {b:.4g} < "

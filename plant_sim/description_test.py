@@ -83,6 +83,7 @@ def test_a_moving_link_with_geometry_and_no_inertial_is_refused(tmp_path):
     ("1", '<inertia ixx="1" iyy="1" izz="-1" ixy="0" ixz="0" iyz="0"/>',
      "must be positive definite"),
     ("1", '<inertia ixx="1e300" iyy="1" izz="1" ixy="0" ixz="0" iyz="0"/>', "at most 100000"),
+    ("0", INERTIA, "mass = 0 with a non-zero inertia: a massless link has none"),
 ])
 def test_physically_impossible_inertials_are_refused(tmp_path, mass, inertia, words):
     p = write(tmp_path, link("base"), link("arm", mass, inertia), joint("j1", "base", "arm"))

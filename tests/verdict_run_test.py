@@ -295,10 +295,11 @@ def test_a_disk_that_fills_during_an_in_process_run_is_one_line(run_apac, tmp_pa
 
 
 BAD_URDF = [
-    ('<mass value="0.5"/>', '<mass value="0.0"/>', "mass = 0: must be a finite number > 0"),
-    ('<mass value="0.5"/>', '<mass value="-2"/>', "mass = -2: must be a finite number > 0"),
-    ('<mass value="0.5"/>', '<mass value="nan"/>', "mass = nan: must be a finite number > 0"),
-    ('ixx="', 'ixx="-1', "must be finite and positive definite"),
+    ('<mass value="0.5"/>', '<mass value="0.0"/>',
+     "mass = 0 with a non-zero inertia: a massless link has none"),
+    ('<mass value="0.5"/>', '<mass value="-2"/>', "mass = -2: must be in [0, 100000] kg"),
+    ('<mass value="0.5"/>', '<mass value="nan"/>', "mass value = 'nan': must be 1 finite"),
+    ('ixx="', 'ixx="-1', "must be positive definite"),
     ('lower="-6.3"', 'lower="9"', "must be finite with lower < upper"),
 ]
 
