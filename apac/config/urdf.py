@@ -187,7 +187,7 @@ def _check_kinematic(j: Any, lim: JointLimits, ts: np.ndarray, q: np.ndarray,
                                  f"past the URDF's {side} limit {bound * show:.4g} {u} {tail}"))
     v = lim.velocity
     i = _first(np.abs(qd) > v * (1 + 1e-9)) if v else None
-    if i is not None:
+    if v and i is not None:
         found.append((i, f"{key}: q_d' = {qd[i] * show:.4g} {u}/s at t = {ts[i]:.4g} s is past "
                          f"the URDF's velocity limit {v * show:.4g} {u}/s {tail}"))
     if found:
