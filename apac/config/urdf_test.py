@@ -169,3 +169,28 @@ def test_viewers_get_the_locked_gripper_where_the_plant_has_it():
                    for n in ("panda_hand", "panda_rightfinger"))
     want = hand.actInv(right).translation
     assert [finger["x"], finger["y"], finger["z"]] == pytest.approx(want.tolist(), abs=1e-12)
+
+
+def test_a_mimic_of_an_actuated_joint_runs_with_no_agent_and_follows_it(tmp_path):
+    """j3 mimics j2 (multiplier 0.5): two agents, the plant moves j3 with j2, and the
+    viewers' frame of j3 turns by half of q2."""
+    import math
+
+    from apac.telemetry import Kinematics
+
+    mimic = pendulum_urdf().replace(
+        "</robot>", '<link name="l3"><inertial><origin xyz="0.1 0 0"/><mass value="0.5"/>'
+        f'{INERTIA}</inertial></link><joint name="j3" type="revolute"><parent link="l2"/>'
+        '<child link="l3"/><origin xyz="0.4 0 0"/><axis xyz="0 1 0"/><limit lower="-1.5" '
+        'upper="1.5" effort="50" velocity="3"/><mimic joint="j2" multiplier="0.5"/></joint>'
+        "</robot>")
+    p = config(tmp_path, mimic, cosine("j1") + cosine("j2", 20.0))
+    cfg = load_config(p, duration_s=0.2)
+    assert cfg.joint_names == ["j1", "j2"]
+    r = run_inproc(cfg, "apac", None, progress=False, warn=lambda line: None)
+    assert r.metrics["outcome"] == "ok" and max(r.metrics["rms_error_deg"]) < 0.5
+    q = r.recorder.q[-1]
+    assert abs(q[1]) > 0.05  # about 3.8 deg at 0.2 s
+    k = Kinematics(cfg.urdf, cfg.locked_joints)
+    edge = {x["child_frame_id"]: x for x in k.moving_transforms(q, 0)}["l3"]["rotation"]
+    assert 2.0 * math.atan2(edge["y"], edge["w"]) == pytest.approx(0.5 * q[1], abs=1e-9)
