@@ -6,6 +6,8 @@ transport runs the same objects.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from contract.messages import DriveCapabilities
@@ -17,6 +19,7 @@ from plant_sim.model import RobotModel
 from plant_sim.simulator import PlantSimulator
 
 from .config import ConfigError, JointConfig, RunConfig
+from .sampled import VOLTAGE_MARGIN, current_loop_margin, voltage_loop_radius
 
 CONTROLLERS = ("apac", "pd")
 
@@ -87,7 +90,8 @@ def sampled_data_warnings(cfg: RunConfig, model: RobotModel, modes: list[str]) -
     ``s+ = (1 - Tc rho) s`` is stable for ``Tc rho < 2``; the warning comes at
     ``4 x sampled_data_limit`` (2 by default: the boundary itself, since this figure is larger
     than the old diagonal ``K Tc / d_kk``, which the limit was set for, and the shipped configs
-    run at 1.1-1.5). Voltage mode adds ``K_v Tc / L_k`` per joint (limit as set).
+    run at 1.1-1.5). Voltage mode adds both sides of the armature loop per joint
+    (:func:`voltage_warnings`).
     """
     data = model.create_data()
     refs = [j.make_reference() for j in cfg.joints]
@@ -98,8 +102,10 @@ def sampled_data_warnings(cfg: RunConfig, model: RobotModel, modes: list[str]) -
     K = np.array([j.apac.K for j in cfg.joints])
     Lam = np.array([j.apac.Lambda for j in cfg.joints])
     worst, worst_q = 0.0, samples[0]
+    diag = []
     for q in samples:
         M = model.mass_matrix(data, q)
+        diag.append(np.diag(M))
         K_eff = K + Lam * np.diag(M)
         r = float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, np.diag(K_eff))))))
         if r > worst:
@@ -111,13 +117,40 @@ def sampled_data_warnings(cfg: RunConfig, model: RobotModel, modes: list[str]) -
                    f"{worst * Tc:.3g} > {clim:g} (K_eff = K + Lambda d_kk, at q = "
                    f"[{', '.join(f'{x:.3g}' for x in worst_q)}] rad); the continuous-time "
                    f"gains may diverge at this period (try Tc <= {clim / worst:.3g} s)")
+    d_range = np.min(diag, axis=0), np.max(diag, axis=0)
     for k, j in enumerate(cfg.joints):
         if modes[k] == "voltage":
-            rv = j.apac.K_v * Tc / j.actuator.inductance
-            if rv > lim:
-                out.append(f"warning: sampled-data limit: joint {j.name}: K_v*Tc/L = "
-                           f"{j.apac.K_v:g}*{Tc:g}/{j.actuator.inductance:g} = {rv:.3g} > "
-                           f"{lim:g} (try Tc <= {lim * j.actuator.inductance / j.apac.K_v:.3g} s)")
+            out += voltage_warnings(j, Tc, float(d_range[0][k]), float(d_range[1][k]))
+    return out
+
+
+def voltage_warnings(j: JointConfig, Tc: float, d_min: float, d_max: float) -> list[str]:
+    """Both sides of a voltage-mode joint's sampled loop (``docs/DESIGN.md`` section 3):
+    ``K_v`` too large for ``Tc`` (an eigenvalue of the sampled armature + law loop outside the
+    unit circle, :func:`apac.sampled.voltage_loop_radius`, at the smallest and largest
+    ``d_kk`` along the reference, ``d^`` from 0 to ``d_kk``), or too small for the velocity
+    loop (:func:`apac.sampled.current_loop_margin`)."""
+    a, g = j.actuator, j.apac
+    radius = max(voltage_loop_radius(
+        d=d, h=a.joint_torque_constant, B=a.joint_back_emf_constant, B_v=a.viscous_friction,
+        R=a.resistance, L=a.inductance, K=g.K, Lambda=g.Lambda, K_v=g.K_v, Tc=Tc, d_hat=dh,
+        Q_u=g.Q_u, Q_Delta=g.Q_Delta, phi2=float(g.beta)) for d in (d_min, d_max) for dh in (0.0, d))
+    out = []
+    if radius >= 1.0:
+        e = math.exp(-a.resistance * Tc / a.inductance)
+        out.append(f"warning: voltage loop: joint {j.name}: sampled-loop spectral radius = "
+                   f"{radius:.4g} >= 1 (K_v = {g.K_v:g}, Tc = {Tc:g} s, L = {a.inductance:g} "
+                   f"H): the sampled loop is unstable (the armature pole alone needs K_v < "
+                   f"R (1 + a)/(1 - a) = {a.resistance * (1 + e) / (1 - e):.3g}, a = "
+                   f"exp(-R Tc/L))")
+    margin = current_loop_margin(R=a.resistance, L=a.inductance, K_v=g.K_v, K=g.K,
+                                 Lambda=g.Lambda, d_min=d_min)
+    if margin < VOLTAGE_MARGIN:
+        need = VOLTAGE_MARGIN * (g.K / d_min + g.Lambda) * a.inductance - a.resistance
+        out.append(f"warning: voltage loop: joint {j.name}: current loop (R + K_v)/L = "
+                   f"{(a.resistance + g.K_v) / a.inductance:.4g} rad/s < {VOLTAGE_MARGIN:g} x "
+                   f"the velocity loop K/d_min + Lambda = {g.K / d_min + g.Lambda:.4g} rad/s: "
+                   f"K_v too small, the current lags the law (try K_v >= {need:.3g})")
     return out
 
 

@@ -80,7 +80,7 @@ def test_sampled_data_check_warns_with_the_numbers():
     w = sampled_data_warnings(cfg, build_model(cfg), ["voltage", "voltage"])
     assert any("Tc*rho(M^-1 K_eff) = 0.001*4743 = 4.74 > 2 (K_eff = K + Lambda d_kk, at q = "
                "[0, 0] rad)" in line and "try Tc <= 0.000422 s" in line for line in w), w
-    assert any("K_v*Tc/L = 50*0.001/0.025 = 2" in line for line in w), w
+    assert not any("voltage loop" in line for line in w), w  # K_v = 50 holds at 1 ms
     ok = load_config(TWO_LINK)
     assert sampled_data_warnings(ok, build_model(ok), ["torque", "torque"]) == []
 

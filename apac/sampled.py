@@ -1,0 +1,132 @@
+"""The sampled-data loops of one joint, analysed exactly (``docs/DESIGN.md`` section 3,
+"Sampled-data limit"): pure functions, no I/O.
+
+The law is continuous-time; the agent computes it once per period ``Tc`` from sampled
+measurements and the drive holds the command (zero-order hold). Linearised about the reference
+with the adaptive terms frozen (their feedforward cancels the reference's part), one joint is
+a small linear system, and the sampled closed loop is stable exactly when every eigenvalue of
+its transition matrix lies inside the unit circle.
+
+Voltage mode (Eq. 31) on the armature (9c): the states are ``x = [e, e', di]`` (position and
+velocity errors, armature current about its feedforward) and::
+
+    d e''  = h di - B_v e'                    (joint side, d = d_kk)
+    L di'  = u - R di - B e'                  (9c)
+    u      = -h^ s - K_v (di - di_d),  di_d = -(K s + d^ Lambda e') / h^,  s = e' + Lambda e
+
+The electrical loop alone gives the pole ``a - (1 - a) K_v / R`` with ``a = exp(-R Tc / L)``:
+unstable once ``K_v`` is too *large* for the period. But the armature current is also the
+mechanical loop's actuator: with ``(R + K_v) / L`` too *small* against the velocity loop
+``K / d + Lambda`` the current lags the torque the law asks for, and the ``-h^ s`` coupling of
+Eq. 31 then drives the pair unstable. ``K_v Tc / L`` sees only the first side; the eigenvalues
+of the sampled loop see both.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def expm(A: np.ndarray) -> np.ndarray:
+    """The matrix exponential of a small dense matrix (scaling and squaring of a Taylor
+    series: exact to rounding for the 3 x 3 and 4 x 4 matrices used here)."""
+    norm = float(np.max(np.sum(np.abs(A), axis=1))) if A.size else 0.0
+    s = max(0, int(math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0)
+    X = A / (2.0 ** s)
+    term = np.eye(A.shape[0])
+    out = term.copy()
+    for k in range(1, 20):
+        term = term @ X / k
+        out = out + term
+    for _ in range(s):
+        out = out @ out
+    return out
+
+
+def zoh(A: np.ndarray, b: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """The exact discretisation of ``x' = A x + b u`` with ``u`` held over ``T``:
+    ``x+ = Ad x + bd u``."""
+    n = A.shape[0]
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n] = A * T
+    aug[:n, n] = b * T
+    E = expm(aug)
+    return E[:n, :n], E[:n, n]
+
+
+def voltage_loop_radius(*, d: float, h: float, B: float, B_v: float, R: float, L: float,
+                        K: float, Lambda: float, K_v: float, Tc: float, d_hat: float,
+                        Q_u: float = 0.0, Q_Delta: float = 0.0, phi2: float = 1.0) -> float:
+    """The spectral radius of one joint's sampled voltage-mode loop (module docstring):
+    < 1 stable, >= 1 unstable.
+
+    The state is ``[e, e', di]`` and the two adaptive integrators that act within a period's
+    reach: the armature feedforward ``w^_u.phi`` (Eq. 32: ``-Q_u |phi|^2 z``) and the residual
+    ``Delta^`` (Eq. 18: ``-Q_Delta |phi|^2 s``), with ``|phi|^2 = phi2`` (``beta`` at the ends
+    of the Chebyshev basis, its largest). The inertia and Coriolis weights multiply the
+    reference's ``v'``, ``v`` and are left frozen at ``d_hat``.
+
+    Parameters
+    ----------
+    d : float
+        The joint's inertia ``d_kk`` [kg m^2] (rotor included).
+    h, B : float
+        Joint-side torque and back-EMF constants ``N K_t``, ``N K_b``.
+    B_v, R, L : float
+        Viscous friction, armature resistance and inductance.
+    K, Lambda, K_v, Q_u, Q_Delta : float
+        The law's gains.
+    Tc : float
+        Control period [s].
+    d_hat : float
+        The law's estimate of ``d_kk``.
+    """
+    A = np.array([[0.0, 1.0, 0.0],
+                  [0.0, -B_v / d, h / d],
+                  [0.0, -B / L, -R / L]])
+    b = np.array([0.0, 0.0, 1.0 / L])
+    Ad, bd = zoh(A, b, Tc)
+    one = np.eye(5)
+    s = Lambda * one[0] + one[1]
+    i_d = (one[4] - K * s - d_hat * Lambda * one[1]) / h      # Eq. 15, 24 (deviations)
+    z = one[2] - i_d
+    u = one[3] - h * s - K_v * z                               # Eq. 31
+    P = np.zeros((5, 5))
+    P[:3, :3] = Ad
+    P[:3, :] += np.outer(bd, u)
+    P[3] = one[3] - Tc * Q_u * phi2 * z                        # Eq. 32, forward Euler
+    P[4] = one[4] - Tc * Q_Delta * phi2 * s                    # Eq. 18
+    return float(np.max(np.abs(np.linalg.eigvals(P))))
+
+
+def current_loop_margin(*, R: float, L: float, K_v: float, K: float, Lambda: float,
+                        d_min: float) -> float:
+    """The ratio of the armature's closed current loop ``(R + K_v) / L`` (Eq. 31 with
+    ``u = -K_v z`` on (9c)) to the velocity loop ``K / d_min + Lambda``: the lower side of
+    voltage mode. Below about 1.3 the current lags the torque the law asks for, the product
+    ``v' s`` of Eq. 18 is biased and ``d^`` drifts until the loop is lost (measured on the
+    paper's arm at Tc = 0.25 ms: K_v = 30, ratio 1.14, lost; K_v = 35, ratio 1.33, tracks)."""
+    return (R + K_v) / L / (K / d_min + Lambda)
+
+
+VOLTAGE_MARGIN = 1.5
+"""The current loop must be at least this many times faster than the velocity loop."""
+
+
+def torque_loop_radius(*, d: float, B_v: float, K: float, Lambda: float, Tc: float,
+                       d_hat: float, omega_c: float = math.inf) -> float:
+    """The spectral radius of one joint's sampled torque-mode loop: the current servo a first
+    order lag of bandwidth ``omega_c`` [rad/s] (inf: ideal), the law ``tau_d = -K s -
+    d^ Lambda e'`` held over ``Tc``."""
+    F = np.array([-K * Lambda, -K - d_hat * Lambda])
+    if math.isinf(omega_c):
+        A = np.array([[0.0, 1.0], [0.0, -B_v / d]])
+        b = np.array([0.0, 1.0 / d])
+    else:
+        A = np.array([[0.0, 1.0, 0.0], [0.0, -B_v / d, 1.0 / d], [0.0, 0.0, -omega_c]])
+        b = np.array([0.0, 0.0, omega_c])
+        F = np.append(F, 0.0)
+    Ad, bd = zoh(A, b, Tc)
+    return float(np.max(np.abs(np.linalg.eigvals(Ad + np.outer(bd, F)))))
