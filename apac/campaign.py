@@ -218,15 +218,6 @@ def _joined(xs: Iterable[Any]) -> str:
     return ";".join(repr(float(x)) if isinstance(x, float) else str(x) for x in xs)
 
 
-def pll_substeps(cfg: RunConfig) -> int:
-    """The plant substeps a grid point runs with: the config's, raised to the fewest at which
-    every drive's PLL is stable (``2 w h <= 1`` at the plant step ``h = Tc / substeps``), so
-    that a profile with a fast estimator can be put on a robot whose config was written for
-    ideal drives (the biped at Tc = 0.2 ms with the moteus PLL needs 2 substeps)."""
-    w = max((j.drive.velocity_bandwidth_rad_s or 0.0) for j in cfg.joints)
-    return max(cfg.substeps, math.ceil(2.0 * w * cfg.control_period_s - 1e-12))
-
-
 def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """One grid point, in process: its row of ``runs.csv`` (the function Dask workers run).
 
@@ -241,7 +232,8 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
             dest.parent.mkdir(parents=True, exist_ok=True)
             dest.write_bytes(data)
         cfg = load_config(root / spec["config_file"], duration_s=spec["duration_s"],
-                          drive_kind=spec["drive"], drive_profile=spec["profile"])
+                          drive_kind=spec["drive"], drive_profile=spec["profile"],
+                          raise_substeps=True)  # the substeps the profile needs, as "auto"
         return _run_config(cfg, spec)
 
 
@@ -252,7 +244,6 @@ def _run_config(cfg: RunConfig, spec: dict[str, Any]) -> dict[str, Any]:
     cfg = dataclasses.replace(cfg, joints=tuple(
         dataclasses.replace(j, drive=dataclasses.replace(j.drive, noise_seed=spec["seed"]))
         for j in cfg.joints))
-    cfg = dataclasses.replace(cfg, substeps=pll_substeps(cfg))
     plant = perturbed_plant(cfg, spec["perturbation"])
     m = run_inproc(cfg, spec["controller"], None, progress=False, warn=lambda line: None,
                    plant=plant).metrics

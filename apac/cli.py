@@ -104,6 +104,10 @@ def _add_config(p: argparse.ArgumentParser) -> None:
     p.add_argument("--control-period", type=float, default=None, metavar="S",
                    help="control period in s (default: the config's "
                         "simulation.control_period_s)")
+    p.add_argument("--substeps", type=_substeps, default=None, metavar="N",
+                   help="plant steps per control period, an integer or auto (the fewest the "
+                        "drives need; default: the config's simulation.substeps, auto unless "
+                        "it states one)")
 
 
 def _add_controller(p: argparse.ArgumentParser) -> None:
@@ -279,6 +283,16 @@ def _add_log_time(p: argparse.ArgumentParser) -> None:
                         "simulated time from 0 (default: [telemetry] log_time, wall)")
 
 
+def _substeps(text: str) -> int | str:
+    """``--substeps N``: ``auto`` or an integer (the loader checks its range)."""
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be auto or an integer") from None
+
+
 def _live_port(text: str) -> int:
     """``--live PORT``: an integer in 0 .. 65535, 0 = any free port (printed at start;
     argparse turns the error into one line)."""
@@ -299,7 +313,7 @@ def options(args: argparse.Namespace) -> Options:
         config=Path(args.config), controller=get("controller") or "unknown",
         drive=args.drive, mode=get("mode"),
         duration_s=args.duration, control_period_s=args.control_period,
-        drive_profile=get("drive_profile"),
+        drive_profile=get("drive_profile"), substeps=get("substeps"),
         transport=get("transport") or "inproc", clock=get("clock") or "lockstep",
         out=Path(out) if out else None, plots=not get("no_plots", False),
         progress=not get("no_progress", False), summary=not get("no_summary", False),
@@ -336,6 +350,8 @@ def default_out(robot: str, opts: Options, *parts: str) -> Path:
         name.append(f"dur_{opts.duration_s:g}s")
     if opts.control_period_s is not None:
         name.append(f"tc_{opts.control_period_s:g}s")
+    if opts.substeps is not None:
+        name.append(f"substeps_{opts.substeps}")
     if opts.live_port is not None:  # its gains may change: not the plain run's numbers
         name.append("live")
     if opts.params_from is not None:
@@ -346,7 +362,7 @@ def default_out(robot: str, opts: Options, *parts: str) -> Path:
 def _load(opts: Options) -> RunConfig:
     cfg = load_config(opts.config, duration_s=opts.duration_s, drive_kind=opts.drive,
                       mode=opts.mode, control_period_s=opts.control_period_s,
-                      drive_profile=opts.drive_profile)
+                      drive_profile=opts.drive_profile, substeps=opts.substeps)
     if opts.log_time is not None:  # --log-time over [telemetry] log_time
         import dataclasses
 

@@ -130,3 +130,57 @@ def torque_loop_radius(*, d: float, B_v: float, K: float, Lambda: float, Tc: flo
         F = np.append(F, 0.0)
     Ad, bd = zoh(A, b, Tc)
     return float(np.max(np.abs(np.linalg.eigvals(Ad + np.outer(bd, F)))))
+
+
+def inertia_range(model, references, duration_s: float, samples: int = 41) -> tuple:
+    """Each joint's smallest and largest ``d_kk`` (rotor included, Pinocchio's CRBA) over
+    ``samples`` configurations of the reference, evenly spaced in ``[0, duration_s]``:
+    two arrays."""
+    data = model.create_data()
+    diag = []
+    for t in np.linspace(0.0, duration_s, samples):
+        q = np.array([r.sample(float(t))[0] for r in references])
+        diag.append(np.diag(model.mass_matrix(data, q)))
+    return np.min(diag, axis=0), np.max(diag, axis=0)
+
+
+STEP_STIFFNESS = 2.0
+"""``h w <= 2`` for the stiffest joint-side rate ``w`` at the plant step (RK4 is stable to
+2.78 on the real axis), and for the current servo of a drive with sensing or a bus voltage."""
+
+
+def needed_substeps(cfg, model) -> tuple[int, str, int]:
+    """The fewest plant substeps a period ``Tc`` needs, what binds, and the fewest without
+    which the plant cannot run at all (the PLL's bound: an explicit count below it is refused;
+    the others are accuracy, which an explicit count may trade). ``simulation.substeps =
+    "auto"`` takes the first; ``apac campaign`` raises a config's count to it. The plant step
+    ``h = Tc / S`` must keep, for every joint:
+
+    - the drive's velocity PLL stable: ``2 w_v h <= 1`` (the simulator refuses otherwise);
+    - the current servo resolved where its bus voltage bounds it (the bound is taken once a
+      half step): ``omega_c h <= 2``;
+    - the link step inside RK4's region on the stiffest joint-side rate: the viscous
+      ``B_v / d_min`` and, for an H-bridge (voltage drive, or a servo at its bus voltage),
+      the back-EMF damping ``h_k B_k / (R_k d_min)`` (the electrical half steps freeze
+      ``q'``): ``w h <= 2``. The Coulomb term's slope ``B_c / v_eps`` is left out: it holds
+      only within ``|q'| < v_eps``, where an overshoot stays bounded by the smoothing band.
+    """
+    Tc = cfg.control_period_s
+    d_min, _ = inertia_range(model, [j.make_reference() for j in cfg.joints], cfg.duration_s)
+    need, why, hard = 1, "one step a period suffices", 1
+    for k, j in enumerate(cfg.joints):
+        a, dr = j.actuator, j.drive
+        pll = math.ceil(2.0 * dr.velocity_bandwidth_rad_s * Tc - 1e-12)
+        hard = max(hard, pll)
+        rates = {"PLL 2 w_v h <= 1": 2.0 * dr.velocity_bandwidth_rad_s}
+        bridge = dr.kind == "voltage" or dr.bus_voltage_v > 0.0
+        if dr.kind != "voltage" and dr.bus_voltage_v > 0.0:
+            rates["current servo omega_c h <= 2"] = 2.0 * math.pi * dr.current_bandwidth_hz / 2.0
+        stiff = (a.viscous_friction + (a.joint_torque_constant * a.joint_back_emf_constant
+                                       / a.resistance if bridge else 0.0)) / float(d_min[k])
+        rates["link step w h <= 2 (viscous, back-EMF)"] = stiff / STEP_STIFFNESS
+        for name, rate in rates.items():
+            n = math.ceil(rate * Tc - 1e-12)
+            if n > need:
+                need, why = n, f"joint {j.name}: {name}"
+    return need, why, hard

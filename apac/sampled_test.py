@@ -69,3 +69,33 @@ def test_the_classification_is_what_the_run_does(K_v, ok):
     m = run_inproc(cfg, "apac", None, progress=False, warn=lambda line: None).metrics
     assert (m["outcome"] == "ok") is ok, m["outcome"]
     assert (voltage_lines(cfg) == []) is ok
+
+
+BIPED = ROOT / "configs" / "biped6.toml"
+
+
+def test_auto_substeps_are_what_the_drives_need_and_an_explicit_count_below_the_pll_is_refused():
+    from apac.config import ConfigError
+
+    assert load_config(BIPED).substeps == 1                              # ideal drives
+    assert load_config(BIPED, drive_profile="moteus_like").substeps == 2  # 2 w_v Tc = 1.005
+    assert load_config(BIPED, drive_profile="moteus_like", substeps=5).substeps == 5
+    with pytest.raises(ConfigError) as e:
+        load_config(BIPED, drive_profile="moteus_like", substeps=1)
+    assert str(e.value) == ("simulation.substeps = 1: the drives' PLL needs >= 2 a period "
+                            "(2 w_v h <= 1 at h = Tc / substeps); use substeps = \"auto\" (2) "
+                            "or --substeps 2")
+    # the campaign's rule is the same one: an explicit count is raised to the need
+    assert load_config(BIPED, drive_profile="moteus_like", substeps=1,
+                       raise_substeps=True).substeps == 2
+    with pytest.raises(ConfigError, match=r"--substeps = 0: must be 'auto' or an integer"):
+        load_config(BIPED, substeps=0)
+
+
+def test_cli_substeps_flag_reaches_the_loader(tmp_path, capsys):
+    from apac.cli import main
+
+    code = main(["run", str(BIPED), "--transport", "inproc", "--drive-profile", "moteus_like",
+                 "--substeps", "1", "--duration", "0.01", "--out", str(tmp_path)])
+    assert code == 2
+    assert "the drives' PLL needs >= 2" in capsys.readouterr().err

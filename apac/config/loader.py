@@ -198,16 +198,20 @@ def read_toml(path: Path, what: str) -> dict:
 
 def load_config(path, *, duration_s: float | None = None, drive_kind: str | None = None,
                 mode: str | None = None, control_period_s: float | None = None,
-                drive_profile: str | None = None) -> RunConfig:
+                drive_profile: str | None = None, substeps: int | str | None = None,
+                raise_substeps: bool = False) -> RunConfig:
     """Read, validate and resolve a run configuration.
 
     Parameters
     ----------
     path : path-like
         The TOML file.
-    duration_s, drive_kind, mode, control_period_s, drive_profile : optional
+    duration_s, drive_kind, mode, control_period_s, drive_profile, substeps : optional
         Command-line overrides (``--duration``, ``--drive``, ``--mode``, ``--control-period``,
-        ``--drive-profile``).
+        ``--drive-profile``, ``--substeps``).
+    raise_substeps : bool
+        An explicit substep count below the one the drives need is raised to it (the
+        campaign's grid points) instead of refused.
 
     Returns
     -------
@@ -222,6 +226,8 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     top = check_table("", read_toml(path, "config"), TOP)
     robot = check_table("robot", top["robot"], ROBOT)
     sim = _simulation(top["simulation"], duration_s, control_period_s)
+    requested = _requested_substeps(sim["substeps"] if substeps is None else substeps,
+                                    "simulation.substeps" if substeps is None else "--substeps")
     defaults = _Defaults(
         sim=sim,
         controller=check_table("controller", top["controller"], CONTROLLER, False),
@@ -246,12 +252,46 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     joints = [_joint(k, jn, kinds[jn], joints_raw.get(jn), defaults)
               for k, jn in enumerate(kinds)]
     _check_links(joints)
-    return RunConfig(
+    cfg = RunConfig(
         path=path, robot=robot_name, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=sim["control_period_s"],
-        substeps=sim["substeps"], integrator=sim["integrator"],
+        substeps=1, integrator=sim["integrator"],
         coulomb_velocity=sim["coulomb_velocity"], sampled_data_limit=sim["sampled_data_limit"],
         joints=tuple(joints), transport=transport, telemetry=telemetry)
+    return _with_substeps(cfg, requested, raise_substeps)
+
+
+def _requested_substeps(value: Any, key: str) -> int | None:
+    """``"auto"`` (None) or an integer count 1-1000."""
+    if value == "auto":
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1000:
+        raise ConfigError(f"{key} = {value!r}: must be 'auto' or an integer >= 1 and <= 1000")
+    return value
+
+
+def _with_substeps(cfg: RunConfig, requested: int | None, raise_to_needed: bool) -> RunConfig:
+    """``cfg`` with its plant substeps: the fewest the drives and the link step need
+    (``apac.sampled.needed_substeps``) for ``"auto"``; an explicit count below that is
+    refused with the reason when the plant cannot run at it (the PLL), and raised to the
+    need with ``raise_to_needed``."""
+    from dataclasses import replace
+
+    from plant_sim.model import RobotModel
+
+    from ..sampled import needed_substeps
+
+    model = RobotModel.from_urdf(cfg.urdf, {j.name: j.actuator for j in cfg.joints},
+                                 gravity=cfg.gravity, coulomb_velocity=cfg.coulomb_velocity,
+                                 name=cfg.robot)
+    need, why, hard = needed_substeps(cfg, model)
+    if requested is None or (raise_to_needed and requested < need):
+        return replace(cfg, substeps=need)
+    if requested < hard:
+        raise ConfigError(f"simulation.substeps = {requested}: the drives' PLL needs >= {hard} "
+                          f"a period (2 w_v h <= 1 at h = Tc / substeps); use substeps = "
+                          f"\"auto\" ({need}) or --substeps {need}")
+    return replace(cfg, substeps=requested)
 
 
 @dataclass(frozen=True)

@@ -29,13 +29,16 @@ class SimulationConfig:
     duration_s: float = setting(4.0, exclusive_minimum=0.0, doc="length of the run [s]")
     control_period_s: float = setting(0.00025, exclusive_minimum=0.0, maximum=1.0,
                                       doc="Tc, the period of every agent and drive [s]")
-    substeps: int = setting(1, minimum=1, maximum=1000, doc="plant steps per control period")
+    substeps: int | str = setting(
+        "auto", kind="any",
+        doc='plant steps per control period: "auto" (the fewest the drives\' PLL and current '
+            'servo and the link step need, apac.sampled.needed_substeps) or an integer 1-1000')
     integrator: str = setting("rk4", choices=INTEGRATORS, doc="link integrator")
     coulomb_velocity: float = setting(1e-3, exclusive_minimum=0.0,
                                       doc="smoothing velocity of the Coulomb friction [rad/s]")
     sampled_data_limit: float = setting(
         0.5, exclusive_minimum=0.0,
-        doc="warn when K_v Tc / L, or Tc rho(M^-1 K_eff) / 4, exceed it")
+        doc="warn when Tc rho(M^-1 K_eff) / 4 exceeds it")
 
     def __post_init__(self) -> None:
         check_ranges(self, ConfigError, "simulation.")

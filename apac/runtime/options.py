@@ -30,6 +30,8 @@ class Options:
         ``--duration`` and ``--control-period`` overrides.
     drive_profile : str or None
         ``--drive-profile``: every drive's profile of non-idealities.
+    substeps : int, "auto" or None
+        ``--substeps``: the plant's steps per control period.
     transport : str
         A registered transport (``bus.registry``).
     clock : {"lockstep", "realtime"}
@@ -69,6 +71,7 @@ class Options:
     duration_s: float | None = None
     control_period_s: float | None = None
     drive_profile: str | None = None
+    substeps: int | str | None = None
     transport: str = "zenoh"
     clock: str = "lockstep"
     out: Path | None = None
@@ -118,6 +121,7 @@ class Options:
                             ("--duration", self.duration_s),
                             ("--control-period", self.control_period_s),
                             ("--drive-profile", self.drive_profile),
+                            ("--substeps", self.substeps),
                             ("--zenoh-config", self.zenoh_config),
                             ("--can-interface", self.can_interface),
                             ("--can-channel", self.can_channel),
