@@ -247,6 +247,16 @@ def make_parser() -> argparse.ArgumentParser:
                         "none, local processes)")
     g.add_argument("--no-plots", action="store_true", help="write no box plots")
     _add_progress(g)
+    t = command("tune", "design every joint's gains from the robot, its drives and the "
+                        "control period, and print the config with them (one comment a value)")
+    t.add_argument("config", help="run configuration (TOML): robot, actuators, drives, "
+                                  "trajectories; its gains are replaced")
+    t.add_argument("--write", default=None, metavar="FILE",
+                   help="write the tuned config to FILE instead of printing it (default: "
+                        "stdout)")
+    t.add_argument("--drive-profile", choices=tuple(PROFILES), default=None,
+                   help="design for this drive profile and write it into [drive] (default: "
+                        "each joint's drive.profile in the config)")
     rc = command("recover", "rewrite a killed run's telemetry.mcap (no footer) "
                                         "as a complete MCAP file")
     rc.add_argument("mcap", help="the telemetry file")
@@ -630,6 +640,10 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_ls(args)
         if args.command == "campaign":  # its own arguments, no run Options
             return cmd_campaign(args)
+        if args.command == "tune":  # its own arguments, no run Options
+            from .tune import run as cmd_tune
+
+            return cmd_tune(args.config, args.write, args.drive_profile)
         if args.command == "recover":
             return cmd_recover(Path(args.mcap), Path(args.out) if args.out else None)
         handler = {"run": cmd_run, "compare": cmd_compare, "plant": cmd_plant,

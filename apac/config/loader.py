@@ -41,6 +41,7 @@ from .sections import (
     TelemetryConfig,
     TransportConfig,
 )
+from .presets import with_presets
 from .urdf import urdf_joints
 
 
@@ -355,8 +356,8 @@ def _joint(k: int, jn: str, kind: str, jr: Any, d: _Defaults) -> JointConfig:
     traj = _trajectory(f"{key}.trajectory", jt["trajectory"], kind)
     c = {**check_table("controller", {}, CONTROLLER), **d.controller,
          **check_table(f"{key}.controller", jt["controller"], CONTROLLER, False)}
-    a = {**check_table("actuator", {}, ACTUATOR), **d.actuator,
-         **check_table(f"{key}.actuator", jt["actuator"], ACTUATOR, False)}
+    a = with_presets(f"{key}.actuator", check_table("actuator", {}, ACTUATOR), d.actuator,
+                     check_table(f"{key}.actuator", jt["actuator"], ACTUATOR, False))
     dr = drive_table(check_table("drive", {}, DRIVE),
                      {**d.drive, **check_table(f"{key}.drive", jt["drive"], DRIVE, False)},
                      d.drive_profile)

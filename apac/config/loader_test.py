@@ -136,3 +136,36 @@ def test_cpu_dma_latency_range_is_checked(tmp_path):
     with pytest.raises(ConfigError, match=r"transport.cpu_dma_latency_us = -1: must be an "
                                           r"integer >= 0"):
         load_config(p)
+
+
+def test_actuator_preset_fills_the_keys_and_explicit_keys_override_it(tmp_path):
+    from apac.config.presets import actuator_presets
+
+    p = variant(tmp_path, "[actuator]", '[actuator]\npreset = "cubemars_ak80_9"')
+    text = p.read_text()
+    start = text.index("[actuator]")
+    end = text.index("\n[", start + 1)
+    p.write_text(text[:start] + '[actuator]\npreset = "cubemars_ak80_9"\ngear_ratio = 20.0\n'
+                 + text[end:])
+    a = load_config(p).joints[0].actuator
+    ak = actuator_presets()["cubemars_ak80_9"]
+    assert (a.torque_constant, a.resistance, a.inductance) == (
+        ak["torque_constant"], ak["resistance"], ak["inductance"])
+    assert a.gear_ratio == 20.0  # the explicit key over the preset's 9
+    p.write_text(p.read_text().replace('"cubemars_ak80_9"', '"no_such_motor"'))
+    with pytest.raises(ConfigError, match=r"joints.joint1.actuator.preset = 'no_such_motor': "
+                                          r"must be one of 'cubemars_ak80_9', "):
+        load_config(p)
+
+
+def test_every_preset_states_its_source_and_loads():
+    import tomllib
+
+    from apac.config.presets import PRESETS_FILE
+    from plant_sim.model import ActuatorParams
+
+    data = tomllib.loads(PRESETS_FILE.read_text())
+    assert len(data) >= 4
+    for name, table in data.items():
+        assert "datasheet" in table["source"] or "product page" in table["source"], name
+        ActuatorParams(**{k: v for k, v in table.items() if k != "source"})

@@ -168,7 +168,10 @@ CONTROLLER = {
 PD = {**schema_of(PDGains, optional=True),
       "torque_constant_nominal": _pos(None, optional=True,
                                       doc="h used by PD in current mode (default: h^(0))")}
-ACTUATOR = schema_of(ActuatorParams)
+ACTUATOR = {**schema_of(ActuatorParams),
+            "preset": Field("str", None, optional=True,
+                            doc="a motor + gear of a public datasheet "
+                                "(apac/config/actuator_presets.toml); the keys given override it")}
 DRIVE = {**schema_of(DriveConfig), **schema_of(DriveLink)}
 _LINK_KEYS = tuple(schema_of(DriveLink))
 AGENT = schema_of(AgentConfig)
