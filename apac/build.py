@@ -134,8 +134,8 @@ def voltage_warnings(j: JointConfig, Tc: float, d_min: float, d_max: float) -> l
     radius = max(voltage_loop_radius(
         d=d, h=a.joint_torque_constant, B=a.joint_back_emf_constant, B_v=a.viscous_friction,
         R=a.resistance, L=a.inductance, K=g.K, Lambda=g.Lambda, K_v=g.K_v, Tc=Tc, d_hat=dh,
-        Q_u=g.Q_u, Q_Delta=g.Q_Delta, phi2=float(g.beta))
-        for d in (d_min, d_max) for dh in (0.0, d))
+        Q_u=g.Q_u, Q_Delta=g.Q_Delta, phi2=0.5 * g.beta)
+        for d in (d_min, d_max) for dh in (d,))
     out = []
     if radius >= 1.0:
         e = math.exp(-a.resistance * Tc / a.inductance)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,12 +31,15 @@ ESTIMATOR = 5.0
 loop, whose lags it must not see."""
 LATENCY = 0.2
 """Phase the measurement latency may cost at ``w_s`` [rad]: ``w_s <= 0.2 / latency``."""
-ADAPT_DELTA = 0.1
+ADAPT_DELTA = 0.3
 """The residual weights (Q_Delta) adapt at this fraction of the velocity loop's rate."""
 ADAPT_DC = 0.02
 """The inertia and Coriolis weights (Q_D, Q_C) at this fraction (ideal velocity) ..."""
 ADAPT_DC_PLL = 0.002
 """... and at this one behind a PLL, whose lag biases ``v' s`` (docs/DESIGN.md)."""
+COUPLED = 2.0
+"""The coupled loop ``rho(M^-1 K_eff)`` may be this many times faster than the slowest joint's
+bound (the joint's own bound keeps a factor ESTIMATOR; the coupled mode a factor 2.5)."""
 CURRENT_MARGIN = 2.0
 """Voltage mode: the armature current loop ``(R + K_v) / L`` this many times faster than the
 velocity loop (the check warns below 1.5)."""
@@ -99,9 +103,13 @@ def kv_max(f: JointFacts) -> float:
     return 0.5 * f.R * (1.0 + a) / (1.0 - a)
 
 
-def design_joint(f: JointFacts) -> Design:
-    """The gains of one joint by the rule of ``docs/DESIGN.md`` ("Gains designed")."""
+def design_joint(f: JointFacts, coupling: float = 1.0) -> Design:
+    """The gains of one joint by the rule of ``docs/DESIGN.md`` ("Gains designed");
+    ``coupling`` (>= 1, :func:`coupling_factor`) divides the velocity loop's bandwidth so
+    that the coupled loop of all joints stays within the bound."""
     w, bound = velocity_loop(f)
+    if coupling > 1.0:
+        w, bound = w / coupling, f"{bound}, / {coupling:.3g} for the coupling through M^-1"
     lam = 0.5 * w
     K = 0.5 * w * f.d_min
     K_eff = K + lam * f.d_min  # Eq. 15: -K s and d^ v' with d^ ~ d_kk
@@ -138,10 +146,29 @@ def design_joint(f: JointFacts) -> Design:
     out["h_min"] = (_sig(0.1 * f.h), "h/10 (the projection of Eq. 25)")
     out["h_max"] = (_sig(10.0 * f.h), "10 h")
     out["d_hat_min"] = (_sig(0.5 * f.d_min), "projection of d^: d_min/2 ...")
-    out["d_hat_max"] = (_sig(2.0 * f.d_max), "... 2 d_max (CRBA along the reference)")
+    out["d_hat_max"] = (_sig(1.5 * f.d_max), "... 1.5 d_max (CRBA along the reference)")
     out["freeze_on_saturation"] = (f.current_limited, "no adaptation at the current limit"
                                    if f.current_limited else "no current limit")
     return out
+
+
+def coupling_factor(model, references, duration_s: float, facts: list[JointFacts]) -> float:
+    """How much faster the coupled velocity loop is than the slowest joint's bound when each
+    joint is designed alone: ``max over the reference of rho(M^-1 (K + Lambda d_kk)) /
+    min_k w_s,k`` (>= 1; the loader's sampled-data figure). The joints see one another
+    through ``M^-1``: a heavy joint carrying light ones (a biped's stance ankle) has an
+    effective inertia ``1 / (M^-1)_kk`` well below ``d_kk``."""
+    ws = np.array([velocity_loop(f)[0] for f in facts])
+    d_min = np.array([f.d_min for f in facts])
+    K, lam = 0.5 * ws * d_min, 0.5 * ws
+    data = model.create_data()
+    r = 0.0
+    for t in np.linspace(0.0, duration_s, 41):
+        q = np.array([ref.sample(float(t))[0] for ref in references])
+        M = model.mass_matrix(data, q)
+        K_eff = K + lam * np.diag(M)
+        r = max(r, float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, np.diag(K_eff)))))))
+    return max(1.0, r / (COUPLED * float(np.min(ws))))
 
 
 def _reference_stats(refs, T: float, n: int = 401) -> tuple[np.ndarray, ...]:
@@ -247,6 +274,43 @@ def tuned_toml(raw: dict, designs: dict[str, Design], source: Path, dest_dir: Pa
     return "\n".join(lines) + "\n"
 
 
+MARKER = "# ---- gains designed by apac tune "
+"""Where the appended gains begin in a tuned config that keeps its source's text."""
+
+
+def _verbatim(raw: dict) -> bool:
+    """Whether the source's text can be kept and the gains appended: no joint states gains
+    of its own (a [joints.<j>.controller] table would be defined twice) and ``[pd]`` does not
+    set K, Lambda or K_v (they would override the shared ones)."""
+    joints = raw.get("joints", {})
+    pd_gains = any(k in raw.get("pd", {}) for k in ("K", "Lambda", "K_v")) or any(
+        any(k in jt.get("pd", {}) for k in ("K", "Lambda", "K_v")) for jt in joints.values())
+    return not pd_gains and not any("controller" in jt for jt in joints.values())
+
+
+def appended_toml(text: str, designs: dict[str, Design], source: Path, dest_dir: Path,
+                  header: list[str]) -> str:
+    """The source's ``text`` as written (its comments kept; an earlier tuning's part, from
+    :data:`MARKER`, dropped) with each joint's ``[joints.<j>.controller]`` table appended,
+    one comment per value. Joint tables override the global ``[controller]`` keys, so those
+    stay as they were. A ``robot.urdf`` line is made relative to ``dest_dir``."""
+    import re
+
+    text = text.split(MARKER, 1)[0].rstrip() + "\n"
+    if dest_dir.resolve() != source.parent.resolve():
+        def urdf(m: re.Match) -> str:
+            path = (source.parent / m.group(2)).resolve()
+            return f'{m.group(1)}"{os.path.relpath(path, dest_dir.resolve())}"'
+        text = re.sub(r'(?m)^(urdf\s*=\s*)"([^"]*)"', urdf, text, count=1)
+    lines = ["", MARKER + "-" * max(0, 95 - len(MARKER))] + [f"# {h}" if h else "#"
+                                                            for h in header]
+    for jn, design in designs.items():
+        lines += ["", f"[joints.{jn}.controller]"]
+        width = max(len(f"{k} = {_value(v)}") for k, (v, _) in design.items())
+        lines += [f"{f'{k} = {_value(v)}':<{width}}  # {why}" for k, (v, why) in design.items()]
+    return text + "\n".join(lines) + "\n"
+
+
 def tune(path: Path, write: Path | None = None,
          drive_profile: str | None = None) -> tuple[str, list[JointFacts]]:
     """The tuned TOML of the config at ``path`` (for ``write``'s folder, else the source's)
@@ -257,8 +321,10 @@ def tune(path: Path, write: Path | None = None,
     from .config.loader import read_toml
 
     cfg = load_config(path, drive_profile=drive_profile)
-    facts = joint_facts(cfg, build_model(cfg))
-    designs = {f.name: design_joint(f) for f in facts}
+    model = build_model(cfg)
+    facts = joint_facts(cfg, model)
+    c = coupling_factor(model, [j.make_reference() for j in cfg.joints], cfg.duration_s, facts)
+    designs = {f.name: design_joint(f, c) for f in facts}
     header = [f"{cfg.robot}: gains designed by `apac tune {path.name}` (docs/DESIGN.md,",
               '"Gains designed"): every [joints.<j>.controller] value below is the rule\'s,',
               "with its reason; APAC and PD share K and Lambda. Everything else is the source's."]
@@ -267,6 +333,9 @@ def tune(path: Path, write: Path | None = None,
                       f"PLL {f.velocity_bandwidth:g} rad/s, Tc {f.Tc:g} s")
     dest = (write.parent if write else path.parent)
     raw = read_toml(path, "config")
+    text = path.read_text()
+    if drive_profile is None and _verbatim(tomllib.loads(text.split(MARKER, 1)[0])):
+        return appended_toml(text, designs, path, dest, header), facts
     if drive_profile is not None:
         raw["drive"] = {**raw.get("drive", {}), "profile": drive_profile}
     return tuned_toml(raw, designs, path, dest, header), facts

@@ -48,9 +48,14 @@ def main() -> None:
     ap.add_argument("--drive", default=None)
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--tuned-only", action="store_true")
+    ap.add_argument("--as-is", action="store_true",
+                    help="only the config as it is (e.g. one that apac tune wrote)")
     args = ap.parse_args()
     src = Path(args.config).resolve()
     print(f"{src.name} profile={args.profile or 'config'} drive={args.drive or 'config'}")
+    if args.as_is:
+        table("as is", src, args)
+        return
     if not args.tuned_only:
         table("hand-chosen", src, args)
     with tempfile.TemporaryDirectory() as tmp:

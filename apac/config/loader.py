@@ -19,6 +19,7 @@ from joint_agent.trajectory import CosineReference, PeriodicSplineReference, Qui
 from plant_sim.drive import PROFILES, DriveConfig
 from plant_sim.model import ActuatorParams
 
+from .presets import with_presets
 from .schema import ConfigError, _check_value, check_table, schema_of
 from .sections import (
     _LINK_KEYS,
@@ -41,7 +42,6 @@ from .sections import (
     TelemetryConfig,
     TransportConfig,
 )
-from .presets import with_presets
 from .urdf import urdf_joints
 
 
