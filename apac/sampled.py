@@ -105,14 +105,15 @@ def current_loop_margin(*, R: float, L: float, K_v: float, K: float, Lambda: flo
                         d_min: float) -> float:
     """The ratio of the armature's closed current loop ``(R + K_v) / L`` (Eq. 31 with
     ``u = -K_v z`` on (9c)) to the velocity loop ``K / d_min + Lambda``: the lower side of
-    voltage mode. Below about 1.3 the current lags the torque the law asks for, the product
-    ``v' s`` of Eq. 18 is biased and ``d^`` drifts until the loop is lost (measured on the
-    paper's arm at Tc = 0.25 ms: K_v = 30, ratio 1.14, lost; K_v = 35, ratio 1.33, tracks)."""
+    voltage mode. Below 1 the current lags the torque the law asks for, the product ``v' s``
+    of Eq. 18 is biased and ``d^`` drifts until the loop is lost (the paper's arm at Tc =
+    0.25 ms: K_v = 10, ratio 0.40, lost). Just above 1 it depends on the adaptation: the same
+    arm at K_v = 30 (1.14) lost, at 35 (1.33) tracks; the tuned biped tracks at 1.01."""
     return (R + K_v) / L / (K / d_min + Lambda)
 
 
-VOLTAGE_MARGIN = 1.5
-"""The current loop must be at least this many times faster than the velocity loop."""
+VOLTAGE_MARGIN = 1.0
+"""The current loop must be at least as fast as the velocity loop (apac tune keeps 2)."""
 
 
 def torque_loop_radius(*, d: float, B_v: float, K: float, Lambda: float, Tc: float,

@@ -43,8 +43,8 @@ def test_old_limit_warned_a_stable_gain_and_missed_an_unstable_one():
     assert 10 * 0.00025 / 0.025 < 0.5
     lines = voltage_lines(with_kv(10.0))
     assert lines == ["warning: voltage loop: joint joint2: current loop (R + K_v)/L = 440 rad/s "
-                     "< 1.5 x the velocity loop K/d_min + Lambda = 1088 rad/s: K_v too small, "
-                     "the current lags the law (try K_v >= 39.8)"], lines
+                     "< 1 x the velocity loop K/d_min + Lambda = 1088 rad/s: K_v too small, "
+                     "the current lags the law (try K_v >= 26.2)"], lines
     # K_v = 220 (0.88 of 2L/Tc): an eigenvalue of the sampled armature loop leaves the circle
     lines = voltage_lines(with_kv(220.0))
     assert len(lines) == 2 and all("spectral radius = 1.2" in w for w in lines), lines

@@ -42,7 +42,7 @@ COUPLED = 2.0
 bound (the joint's own bound keeps a factor ESTIMATOR; the coupled mode a factor 2.5)."""
 CURRENT_MARGIN = 2.0
 """Voltage mode: the armature current loop ``(R + K_v) / L`` this many times faster than the
-velocity loop (the check warns below 1.5)."""
+velocity loop (the check warns below 1)."""
 FIELDS = ("Lambda", "K", "Q_D", "Q_C", "Q_Delta", "rho", "boundary_layer", "K_v", "Q_u",
           "Q_h", "h_min", "h_max", "d_hat_min", "d_hat_max", "freeze_on_saturation")
 """The controller keys the rule sets (every other key of the config is kept)."""
