@@ -99,3 +99,11 @@ def test_cli_substeps_flag_reaches_the_loader(tmp_path, capsys):
                  "--substeps", "1", "--duration", "0.01", "--out", str(tmp_path)])
     assert code == 2
     assert "the drives' PLL needs >= 2" in capsys.readouterr().err
+
+
+def test_the_children_of_a_distributed_run_get_the_substeps():
+    from apac.runtime.options import Options
+
+    argv = Options(config=BIPED, substeps=3).child_argv("plant")
+    assert argv[argv.index("--substeps") + 1] == "3"
+    assert "--substeps" not in Options(config=BIPED).child_argv()
