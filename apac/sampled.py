@@ -116,23 +116,6 @@ VOLTAGE_MARGIN = 1.0
 """The current loop must be at least as fast as the velocity loop (apac tune keeps 2)."""
 
 
-def torque_loop_radius(*, d: float, B_v: float, K: float, Lambda: float, Tc: float,
-                       d_hat: float, omega_c: float = math.inf) -> float:
-    """The spectral radius of one joint's sampled torque-mode loop: the current servo a first
-    order lag of bandwidth ``omega_c`` [rad/s] (inf: ideal), the law ``tau_d = -K s -
-    d^ Lambda e'`` held over ``Tc``."""
-    F = np.array([-K * Lambda, -K - d_hat * Lambda])
-    if math.isinf(omega_c):
-        A = np.array([[0.0, 1.0], [0.0, -B_v / d]])
-        b = np.array([0.0, 1.0 / d])
-    else:
-        A = np.array([[0.0, 1.0, 0.0], [0.0, -B_v / d, 1.0 / d], [0.0, 0.0, -omega_c]])
-        b = np.array([0.0, 0.0, omega_c])
-        F = np.append(F, 0.0)
-    Ad, bd = zoh(A, b, Tc)
-    return float(np.max(np.abs(np.linalg.eigvals(Ad + np.outer(bd, F)))))
-
-
 def inertia_range(model, references, duration_s: float, samples: int = 41) -> tuple:
     """Each joint's smallest and largest ``d_kk`` (rotor included, Pinocchio's CRBA) over
     ``samples`` configurations of the reference, evenly spaced in ``[0, duration_s]``:
