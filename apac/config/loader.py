@@ -278,14 +278,10 @@ def _with_substeps(cfg: RunConfig, requested: int | None, raise_to_needed: bool)
     need with ``raise_to_needed``."""
     from dataclasses import replace
 
-    from plant_sim.model import RobotModel
-
+    from ..build import build_model
     from ..sampled import needed_substeps
 
-    model = RobotModel.from_urdf(cfg.urdf, {j.name: j.actuator for j in cfg.joints},
-                                 gravity=cfg.gravity, coulomb_velocity=cfg.coulomb_velocity,
-                                 name=cfg.robot)
-    need, why, hard = needed_substeps(cfg, model)
+    need, why, hard = needed_substeps(cfg, build_model(cfg))
     if requested is None or (raise_to_needed and requested < need):
         return replace(cfg, substeps=need)
     if requested < hard:
