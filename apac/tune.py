@@ -348,6 +348,11 @@ def run(config: str, write: str | None, drive_profile: str | None = None) -> int
     if out is None:
         print(text, end="")
     else:
-        out.write_text(text)
+        from .config import ConfigError
+
+        try:
+            out.write_text(text)
+        except OSError as exc:
+            raise ConfigError(f"--write {str(out)!r}: {exc.strerror}") from None
         print(f"wrote {out}")
     return 0

@@ -94,3 +94,16 @@ def test_cli_prints_the_tuned_toml():
     assert r.returncode == 0, r.stderr
     assert "[joints.joint1.controller]" in r.stdout
     assert "Lambda = 62.4" in r.stdout
+
+
+def test_cli_bad_input_is_one_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "apac.cli", "tune", str(GEARED), "--write",
+                        str(tmp_path / "no" / "such" / "x.toml")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        f"apac: error: --write {str(tmp_path / 'no' / 'such' / 'x.toml')!r}: "
+        "No such file or directory"]
+    r = subprocess.run([sys.executable, "-m", "apac.cli", "tune", str(tmp_path / "none.toml")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "file not found" in r.stderr and "Traceback" not in r.stderr
