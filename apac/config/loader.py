@@ -19,6 +19,7 @@ from joint_agent.trajectory import CosineReference, PeriodicSplineReference, Qui
 from plant_sim.drive import PROFILES, DriveConfig
 from plant_sim.model import ActuatorParams
 
+from .presets import with_presets
 from .schema import ConfigError, _check_value, check_table, schema_of
 from .sections import (
     _LINK_KEYS,
@@ -200,16 +201,20 @@ def read_toml(path: Path, what: str) -> dict:
 
 def load_config(path, *, duration_s: float | None = None, drive_kind: str | None = None,
                 mode: str | None = None, control_period_s: float | None = None,
-                drive_profile: str | None = None) -> RunConfig:
+                drive_profile: str | None = None, substeps: int | str | None = None,
+                raise_substeps: bool = False) -> RunConfig:
     """Read, validate and resolve a run configuration.
 
     Parameters
     ----------
     path : path-like
         The TOML file.
-    duration_s, drive_kind, mode, control_period_s, drive_profile : optional
+    duration_s, drive_kind, mode, control_period_s, drive_profile, substeps : optional
         Command-line overrides (``--duration``, ``--drive``, ``--mode``, ``--control-period``,
-        ``--drive-profile``).
+        ``--drive-profile``, ``--substeps``).
+    raise_substeps : bool
+        An explicit substep count below the one the drives need is raised to it (the
+        campaign's grid points) instead of refused.
 
     Returns
     -------
@@ -224,6 +229,8 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     top = check_table("", read_toml(path, "config"), TOP)
     robot = check_table("robot", top["robot"], ROBOT)
     sim = _simulation(top["simulation"], duration_s, control_period_s)
+    requested = _requested_substeps(sim["substeps"] if substeps is None else substeps,
+                                    "simulation.substeps" if substeps is None else "--substeps")
     defaults = _Defaults(
         sim=sim,
         controller=check_table("controller", top["controller"], CONTROLLER, False),
@@ -249,12 +256,41 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     cfg = RunConfig(
         path=path, robot=robot_name, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=sim["control_period_s"],
-        substeps=sim["substeps"], integrator=sim["integrator"],
+        substeps=1, integrator=sim["integrator"],
         coulomb_velocity=sim["coulomb_velocity"], sampled_data_limit=sim["sampled_data_limit"],
         joints=tuple(joints), transport=transport, telemetry=telemetry,
         locked_joints=rj.locked, check_limits=robot["check_limits"])
     check_model(cfg, rj.limits)
-    return cfg
+    return _with_substeps(cfg, requested, raise_substeps)
+
+
+def _requested_substeps(value: Any, key: str) -> int | None:
+    """``"auto"`` (None) or an integer count 1-1000."""
+    if value == "auto":
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1000:
+        raise ConfigError(f"{key} = {value!r}: must be 'auto' or an integer >= 1 and <= 1000")
+    return value
+
+
+def _with_substeps(cfg: RunConfig, requested: int | None, raise_to_needed: bool) -> RunConfig:
+    """``cfg`` with its plant substeps: the fewest the drives and the link step need
+    (``apac.sampled.needed_substeps``) for ``"auto"``; an explicit count below that is
+    refused with the reason when the plant cannot run at it (the PLL), and raised to the
+    need with ``raise_to_needed``."""
+    from dataclasses import replace
+
+    from ..build import build_model
+    from ..sampled import needed_substeps
+
+    need, why, hard = needed_substeps(cfg, build_model(cfg))
+    if requested is None or (raise_to_needed and requested < need):
+        return replace(cfg, substeps=need)
+    if requested < hard:
+        raise ConfigError(f"simulation.substeps = {requested}: the drives' PLL needs >= {hard} "
+                          f"a period (2 w_v h <= 1 at h = Tc / substeps); use substeps = "
+                          f"\"auto\" ({need}) or --substeps {need}")
+    return replace(cfg, substeps=requested)
 
 
 @dataclass(frozen=True)
@@ -330,8 +366,8 @@ def _joint(k: int, jn: str, kind: str, jr: Any, d: _Defaults) -> JointConfig:
     traj = _trajectory(f"{key}.trajectory", jt["trajectory"], kind)
     c = {**check_table("controller", {}, CONTROLLER), **d.controller,
          **check_table(f"{key}.controller", jt["controller"], CONTROLLER, False)}
-    a = {**check_table("actuator", {}, ACTUATOR), **d.actuator,
-         **check_table(f"{key}.actuator", jt["actuator"], ACTUATOR, False)}
+    a = with_presets(f"{key}.actuator", check_table("actuator", {}, ACTUATOR), d.actuator,
+                     check_table(f"{key}.actuator", jt["actuator"], ACTUATOR, False))
     dr = drive_table(check_table("drive", {}, DRIVE),
                      {**d.drive, **check_table(f"{key}.drive", jt["drive"], DRIVE, False)},
                      d.drive_profile)
