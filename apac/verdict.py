@@ -14,7 +14,8 @@ Rules, first match wins:
    reported that it diverged, exit 1.
 4. ``faulted``: a drive latched a fault and the fault policy is ``stop``, or the policy is
    ``continue`` but some joint's tracking bound no longer holds; or the CAN plant saw a
-   ``bus_conflict`` (a second sender on the bus), exit 1.
+   ``bus_conflict`` (a second sender on the bus), or a CAN drive's state changed during the
+   run (``drive_state``: an Estop, IDLE, another control mode; it ends the run), exit 1.
 5. ``tracking_lost``: some joint's error exceeded its bound (``[acceptance]``; an error equal
    to the bound holds it), exit 1.
 6. ``ok``: none of the above, exit 0.
@@ -133,9 +134,10 @@ def judge(errors: np.ndarray, control_period_s: float, joints: Sequence[str],
                        + (f" at {_at(len(err), Tc)}" if len(err) else ""))
     reasons += list(aborted)
     n = err.shape[0] if err.ndim == 2 else 0
+    stopped_by_drive = any(f.get("kind") == "drive_state" for f in faults)
     if not aborted and interrupted_by is None and diverged is None \
             and cycles_expected is not None and n < cycles_expected \
-            and stopped_by_policy is None:
+            and stopped_by_policy is None and not stopped_by_drive:
         reasons.append(f"the run ended at {_at(n, Tc)}, before its last cycle "
                        f"{cycles_expected}")
         aborted = [reasons[-1]]
@@ -193,6 +195,9 @@ def _fault_line(f: dict) -> str:
     if f.get("kind") == "bus_conflict":
         return (f"{f['joint']}: bus_conflict at cycle {f['cycle']} (t = {f['t_s']:.4f} s): "
                 f"{f.get('what', 'a second sender on the bus')}")
+    if f.get("kind") == "drive_state":
+        return (f"{f['joint']}: drive state changed at cycle {f['cycle']} (t = "
+                f"{f['t_s']:.4f} s): {f.get('what', 'during the run')}; the run was stopped")
     return (f"{f['joint']}: drive fault ({f.get('kind', 'fault')}) latched at "
             f"cycle {f['cycle']} (t = {f['t_s']:.4f} s)")
 
@@ -207,7 +212,7 @@ def _outcome(interrupted: bool, aborted: bool, nonfinite: bool, faults: Sequence
     if nonfinite:
         return "diverged"
     if faults and (policy_stops or tracking
-                   or any(f.get("kind") == "bus_conflict" for f in faults)):
+                   or any(f.get("kind") in ("bus_conflict", "drive_state") for f in faults)):
         return "faulted"
     return "tracking_lost" if tracking else "ok"
 

@@ -3,9 +3,9 @@ line with their exit code)."""
 
 from __future__ import annotations
 
-from contract.errors import InputError, RunError
+from contract.errors import DivergedError, InputError, RunError
 
-__all__ = ["BusConfigError", "BusError"]
+__all__ = ["BusConfigError", "BusError", "BusDivergedError"]
 
 
 class BusConfigError(InputError):
@@ -16,3 +16,8 @@ class BusConfigError(InputError):
 class BusError(RunError):
     """The bus failed at run time: a port that cannot be opened, a peer that diverged
     (exit code 1)."""
+
+
+class BusDivergedError(BusError, DivergedError):
+    """A state the bus cannot carry (beyond float32 on CAN): the plant diverged (exit code 1,
+    outcome ``diverged``)."""

@@ -9,7 +9,7 @@ traceback.
 from __future__ import annotations
 
 __all__ = ["EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "ApacError", "InputError",
-           "RunError"]
+           "RunError", "DivergedError"]
 
 EXIT_FAILED = 1
 """Exit code of a run that failed (diverged, lost tracking, faulted, aborted)."""
@@ -48,3 +48,8 @@ class RunError(ApacError, RuntimeError):
     """A run that cannot go on or did not do what it should (exit code 1)."""
 
     exit_code = EXIT_FAILED
+
+
+class DivergedError(RunError):
+    """The plant's state no longer fits what carries it (a bus's float32 frames): the run
+    diverged. The plant loop reports it as the outcome ``diverged``, with its counters."""

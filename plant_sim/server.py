@@ -25,7 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
-from contract.errors import RunError
+from contract.errors import DivergedError, RunError
 from contract.messages import (
     ClearFaultMsg,
     MessageError,
@@ -84,7 +84,7 @@ class PlantRunError(RunError):
     """
 
     stats: BusStats | None = None
-    outcome: str = "aborted"  # or "diverged": what the run's verdict makes of it
+    outcome: str = "aborted"  # or "diverged", "faulted": what the run's verdict makes of it
 
 
 @dataclass
@@ -560,6 +560,10 @@ def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
     except PlantRunError as exc:
         exc.stats = stats  # what was measured up to the error still goes to metrics.json
         raise
+    except DivergedError as exc:  # a state the bus cannot carry (float32 frames): diverged
+        err = PlantRunError(str(exc))
+        err.outcome, err.stats = "diverged", stats
+        raise err from None
     finally:
         port.on_command(None)
         collector.on_complete = None
@@ -777,7 +781,8 @@ def _handle_events(port: PlantPort, plant: PlantSimulator, joints: Sequence[str]
                    present: list[bool], last_heard: list[float], now: float,
                    stats: BusStats) -> None:
     """Between cycles: a ready message from an absent agent re-admits it (restart); a
-    clear-fault request re-arms its drive."""
+    clear-fault request re-arms its drive; a drive that left the run's state (a CAN port's
+    ``drive_fault``: an Estop, IDLE, another control mode) ends the run ``faulted``."""
     while (ev := port.recv(0.0)) is not None:
         kind, k, payload = ev
         if kind == "ready" and not present[k]:
@@ -788,6 +793,12 @@ def _handle_events(port: PlantPort, plant: PlantSimulator, joints: Sequence[str]
                 continue
             last_heard[k] = now
             _readmit(plant, joints, present, stats, k, "ready")
+        elif kind == "drive_fault":  # a CAN drive left the run's state: the run ends here
+            what = payload.decode("utf-8", "replace")
+            exc = PlantRunError(f"{joints[k]}: {what}; the run was stopped at cycle "
+                                f"{plant.cycle} (t = {plant.t:.4f} s)")
+            exc.outcome = "faulted"
+            raise exc
         elif kind == "clear_fault":
             try:
                 ClearFaultMsg.decode(payload)

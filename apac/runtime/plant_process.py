@@ -152,6 +152,7 @@ class _PlantRun:
         self.qos_held = False
         self.error: str | None = None
         self.diverged: str | None = None
+        self.stopped_by_drive: str | None = None  # a CAN drive's state change ended the run
         self.t0 = time.perf_counter()
         self.wall = 0.0
 
@@ -175,6 +176,8 @@ class _PlantRun:
         except PlantRunError as exc:
             if exc.outcome == "diverged":
                 self.diverged = str(exc)
+            elif exc.outcome == "faulted":  # the port's drive_faults name it (_bus_conflicts)
+                self.stopped_by_drive = str(exc)
             else:
                 self.error = str(exc)
             self.stats = exc.stats
@@ -262,15 +265,18 @@ class _PlantRun:
                   f"misses in {len(stats.latencies_s)} cycles)")
 
     def _bus_conflicts(self, extra: dict[str, Any]) -> None:
-        """A second sender on CAN: a fault of the joint whose node it used."""
+        """A second sender on CAN: a fault of the joint whose node it used; a drive's state
+        changed during the run (vendor protocols): a fault of its joint."""
         cfg = self.cfg
-        for c in (extra.get("can") or {}).get("bus_conflicts") or ():
-            node = c["node"]
-            cycle = c["cycle"] if c["cycle"] is not None else 0
-            self.faults.append({"joint": cfg.joint_names[node - 1]
-                                if 1 <= node <= len(cfg.joints) else f"node {node}",
-                                "kind": "bus_conflict", "cycle": cycle,
-                                "t_s": cycle * cfg.control_period_s, "what": c["what"]})
+        can_extra = extra.get("can") or {}
+        for kind, key in (("bus_conflict", "bus_conflicts"), ("drive_state", "drive_faults")):
+            for c in can_extra.get(key) or ():
+                node = c["node"]
+                cycle = c["cycle"] if c["cycle"] is not None else 0
+                joint = c.get("joint") or (cfg.joint_names[node - 1]
+                                           if 1 <= node <= len(cfg.joints) else f"node {node}")
+                self.faults.append({"joint": joint, "kind": kind, "cycle": cycle,
+                                    "t_s": cycle * cfg.control_period_s, "what": c["what"]})
 
     def write_metrics(self) -> int:
         """``metrics.json`` with the run's verdict; the exit code."""
@@ -278,7 +284,8 @@ class _PlantRun:
         assert recorder is not None
         extra: dict[str, Any] = {
             "completed": (recorder.count == cfg.cycles and self.error is None
-                          and self.diverged is None and not (stats and stats.stopped_by_policy)),
+                          and self.diverged is None and self.stopped_by_drive is None
+                          and not (stats and stats.stopped_by_policy)),
             "error": self.error or self.diverged, "stopped_by_signal": self.stop.signum}
         if stats is not None:
             self._bus_extra(extra)

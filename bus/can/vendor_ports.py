@@ -28,6 +28,7 @@ A malformed, unknown or misdirected frame is counted in ``dropped`` by reason, n
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -52,9 +53,10 @@ from contract.ports import (
     StateHandler,
 )
 
-from ..errors import BusConfigError, BusError
+from ..errors import BusConfigError, BusDivergedError
 from .drive_link import SERVED_MODES, DriveLink
 from .errors import CanFrameError
+from .guard import CycleGate, within_float32
 from .load_check import check_vendor_bus
 from .moteus.port import MoteusClient, MoteusDrives
 from .odrive.port import OdriveClient, OdriveDrives
@@ -70,7 +72,7 @@ from .vendor_run import (
 )
 
 RETRY_S = 0.25
-MAX_TICK_GAP = 1000
+REASON_BUS_CONFLICT = "bus_conflict"
 
 __all__ = ["VendorPlantPort", "VendorAgentPort"]
 
@@ -114,10 +116,19 @@ class VendorPlantPort(CanShell, PlantPortBase):
         self.commands_accepted = 0
         self.commands_by_joint = [0] * self.n  # after start, before the plant's checks
         self.requests_answered = 0
+        # lockstep: one command per node per run tick (no cycle in the frames: the count is
+        # what the plant can check); a second one is a second sender's
+        self._one_per_tick = clock == "lockstep"
+        self._commanded: list[int | None] = [None] * self.n  # the tick of each node's last
+        self.conflicts: list[dict[str, Any]] = []  # bus_conflict (as the apac port's)
+        self.drive_faults: list[dict[str, Any]] = []  # state changes during the run
         super().__init__(settings, None, f"{self.protocol}-plant-rx")
 
     # -- receive ---------------------------------------------------------------------------
     def _on_message(self, msg: can.Message) -> None:
+        if msg.is_extended_id and msg.arbitration_id == RUN_FRAME_ID:  # only this plant sends it
+            raise self._conflict(None, "a run frame that this plant did not send",
+                                 "wrong_kind")
         with self._lock:
             for kind, k, value in self.drives.on_message(msg, self._cycle is not None):
                 if kind in ("send", "answer"):
@@ -127,8 +138,33 @@ class VendorPlantPort(CanShell, PlantPortBase):
                 else:
                     self._act(k, kind, value)
 
+    def _conflict(self, k: int | None, what: str, reason: str = REASON_BUS_CONFLICT
+                  ) -> CanFrameError:
+        """Flag a ``bus_conflict`` on joint k's node (None: no joint's) for ``metrics.json``
+        (said once on stderr) and return the drop (``reason``)."""
+        self.conflicts.append({"node": 0 if k is None else self.nodes[k],
+                               "joint": None if k is None else self.joints[k],
+                               "cycle": self._cycle, "what": what})
+        if len(self.conflicts) == 1:
+            print(f"apac can: bus_conflict: {what} (cycle {self._cycle})", file=sys.stderr,
+                  flush=True)
+        return CanFrameError(reason, what)
+
+    def _state_change(self, k: int, what: str) -> None:
+        """Joint k's drive left the run's state (an Estop, IDLE, another control mode, a
+        moteus stop) during the run: the drive applies it (as the real one would), the
+        plant ends the run ``faulted`` with this reason (event ``drive_fault``)."""
+        text = f"{what} (node {self.nodes[k]}) during the run"
+        self.drive_faults.append({"node": self.nodes[k], "joint": self.joints[k],
+                                  "cycle": self._cycle, "what": text})
+        self.dropped["drive_state_change"] += 1
+        print(f"apac can: {self.joints[k]}: {text}", file=sys.stderr, flush=True)
+        self.events.put(("drive_fault", k, text.encode()))
+
     def _act(self, k: int, kind: str, value: Any) -> None:
-        if kind == "ready":
+        if kind == "state_change":
+            self._state_change(k, value)
+        elif kind == "ready":
             self.events.put(("ready", k, ReadyMsg(self.joints[k], self.modes[k], 1).encode()))
         elif kind == "clear":
             self.events.put(("clear_fault", k, ClearFaultMsg(self.joints[k]).encode()))
@@ -137,6 +173,11 @@ class VendorPlantPort(CanShell, PlantPortBase):
             if self._cycle is None:
                 self.dropped["before_start"] += 1
                 return
+            if self._one_per_tick and mode is not None:  # (a moteus stop's zero: not counted)
+                if self._commanded[k] == self._cycle:
+                    raise self._conflict(k, f"second command of node {self.nodes[k]} in "
+                                            f"run tick {self._cycle}")
+                self._commanded[k] = self._cycle
             self.commands_accepted += 1
             self.commands_by_joint[k] += 1
             handler = self._handler
@@ -160,7 +201,7 @@ class VendorPlantPort(CanShell, PlantPortBase):
             try:
                 frames = self.drives.state(k, msg, current)
             except (ValueError, OverflowError):
-                raise BusError(f"the plant diverged at cycle {msg.cycle}: joint "
+                raise BusDivergedError(f"the plant diverged at cycle {msg.cycle}: joint "
                                f"{self.joints[k]} does not fit the float32 frames") from None
             for frame in frames:
                 self._send(*frame)
@@ -186,7 +227,8 @@ class VendorPlantPort(CanShell, PlantPortBase):
                         "commands_by_joint": dict(zip(self.joints, self.commands_by_joint)),
                         "frames_per_cycle_measured": (self.frames_sent + self.commands_accepted
                                                       - self.requests_answered) / ticks,
-                        **self.counters()}}
+                        "bus_conflicts": list(self.conflicts),
+                        "drive_faults": list(self.drive_faults), **self.counters()}}
 
 
 # ----------------------------------------------------------------------------- an agent
@@ -212,6 +254,9 @@ class VendorAgentPort(CanShell, AgentPortBase):
             OdriveClient(self.node) if self.protocol == "odrive" else MoteusClient(self.node))
         self._handler: StateHandler | None = None
         self._cycle: int | None = None
+        self.gate = CycleGate(control_period_s)  # the run ticks it takes (bus.can.guard)
+        self.now: Any = time.monotonic  # (a test's clock)
+        self.commands_cut = 0  # commands beyond float32, sent as its extreme
         self._complete = True
         self._alive = threading.Event()
         self.states = 0
@@ -244,14 +289,9 @@ class VendorAgentPort(CanShell, AgentPortBase):
 
     def _tick(self, cycle32: int) -> None:
         first = self._cycle is None
-        if self._cycle is None:
-            self._cycle = cycle32
+        self._cycle = self.gate.admit(cycle32, self.now(), "run tick")  # within the allowance
+        if first:
             self.events.put(("control", ControlMsg("start").encode()))
-        else:
-            off = (cycle32 - self._cycle) & 0xFFFFFFFF
-            if off == 0 or off > MAX_TICK_GAP:
-                raise CanFrameError("stale_cycle", f"run tick {cycle32} after {self._cycle}")
-            self._cycle += off
         for frame in self.client.on_tick(self._cycle, first):
             self._send(*frame)
         self._complete = False
@@ -298,8 +338,10 @@ class VendorAgentPort(CanShell, AgentPortBase):
 
     def send_command(self, msg: CommandMsg) -> None:
         """Set_Input_Torque, or the moteus command of the mode with its query."""
+        value, cut = within_float32(msg.value)  # the drive saturates it (bus.can.guard)
+        self.commands_cut += cut
         try:
-            frames = self.client.command(msg.mode, msg.value, self._cycle)
+            frames = self.client.command(msg.mode, value, self._cycle)
         except CanFrameError as exc:  # a mode the protocol does not carry
             self.dropped[exc.reason] += 1
             return

@@ -311,6 +311,9 @@ def test_odrive_plant_port_clears_and_drops_a_handler_bug(rig, capsys):
     plant.publish_state(0, state(4))
     drain(peer)
     peer.send(std(*od.encode_set_input_torque(3, 0.5)))
+    wait_until(lambda: plant.dropped["handler_error"] == 1, "a handler error")
+    plant.publish_state(0, state(5))  # (one command per node and run tick in lockstep)
+    drain(peer)
     peer.send(std(*od.encode_set_input_torque(3, 0.25)))
     wait_until(lambda: plant.dropped["handler_error"] == 2, "two handler errors")
     assert capsys.readouterr().err.count("frame handler failed: ZeroDivisionError") == 1
@@ -375,15 +378,15 @@ def test_odrive_agent_port_queries_arms_delivers_and_commands(rig):
     peer.send(std(*od.encode_encoder_estimates(5, 0.5, -0.25)))  # filtered out: node 5
     peer.send(ext(*encode_run_frame(10)))  # the same tick again
     wait_until(lambda: agent.frames_received == 6, "the frames")
-    assert agent.dropped == {"duplicate": 1, "stale_cycle": 1}
+    assert agent.dropped == {"duplicate": 2}
 
     agent.send_command(CommandMsg(10, "torque", 0.25))
     agent.send_command(CommandMsg(10, "current", 0.25))
-    agent.send_command(CommandMsg(10, "torque", 1e39))
+    agent.send_command(CommandMsg(10, "torque", 1e39))  # beyond float32: its float32 extreme
     assert [(m.arbitration_id, bytes(m.data)) for m in drain(peer)] == [
-        od.encode_set_input_torque(4, 0.25)]
-    assert agent.dropped == {"duplicate": 1, "stale_cycle": 1, "wrong_mode": 1,
-                             "unencodable": 1}
+        od.encode_set_input_torque(4, 0.25), od.encode_set_input_torque(4, 3.4028234663852886e38)]
+    assert agent.dropped == {"duplicate": 2, "wrong_mode": 1}
+    assert agent.commands_cut == 1
     peer.send(std(*od.encode_heartbeat(4, od.ERROR_WATCHDOG_TIMER_EXPIRED, od.IDLE)))
     peer.send(ext(*encode_run_frame(11)))
     peer.send(std(*od.encode_encoder_estimates(4, 0.0, 0.0)))

@@ -20,6 +20,7 @@ from apac.build import build_plant
 from bus.can import settings as cs
 from bus.can.apac import codec as cc
 from bus.can.apac import port as ct
+from bus.can.guard import REASON_CYCLE_JUMP
 from contract.messages import CommandMsg, StateMsg
 
 from .port_test import wait_until
@@ -100,13 +101,17 @@ def test_agent_refuses_syncs_2_31_away_and_accepts_the_largest_allowed_gap(cfg, 
     """Driven by raw SYNC and Get_Encoder_Estimates frames: the agent starts at SYNC 2^32 - 2,
     crosses the wrap to full cycle C = 2^32 + 5, then gets SYNCs ``C + 2^31`` (distance -2^31:
     stale), ``C + 2^31 - 1`` (+2^31 - 1: beyond the allowed gap, future), ``C - 1`` (stale),
-    ``C`` (duplicate), ``C + MAX_SYNC_GAP`` (accepted: the state that follows has that full
-    cycle) and ``C + MAX_SYNC_GAP + 1 + 2^32 * 5`` (one ahead, modulo 2^32)."""
+    ``C`` (duplicate); then, 665 periods later on the port's clock (an allowance of
+    2 + 1.5 * 665 = 1000 cycles, ``bus.can.guard.CycleGate``), ``C + 1001`` (beyond it:
+    ``cycle_jump``), ``C + 1000`` (accepted: the state that follows has that full cycle) and
+    ``C + 1001 + 2^32 * 5`` (one ahead, modulo 2^32)."""
     channel = f"w{uuid.uuid4().hex[:10]}"
     agent = ports(ct.CanAgentPort(virtual_settings(cfg, channel), cfg.joints[0].name, 0,
                                   cfg.control_period_s))
     seen = []
     agent.on_state(lambda payload: seen.append(StateMsg.decode(payload)))
+    clock = [0.0]
+    agent.now = lambda: clock[0]
     bus = ports(can.Bus(interface="virtual", channel=channel))
     sent = 0
 
@@ -127,11 +132,14 @@ def test_agent_refuses_syncs_2_31_away_and_accepts_the_largest_allowed_gap(cfg, 
     C = M + 5
     for far in (C + H, C + H - 1, C - 1, C):
         send(cc.encode_sync(far))
-    assert dict(agent.dropped) == {cc.REASON_STALE_CYCLE: 2, cc.REASON_FUTURE_CYCLE: 1,
+    assert dict(agent.dropped) == {cc.REASON_STALE_CYCLE: 2, REASON_CYCLE_JUMP: 1,
                                    ct.REASON_DUPLICATE: 1}, dict(agent.dropped)
-    gap = ct.MAX_SYNC_GAP
+    gap = 1000
+    clock[0] += 665 * cfg.control_period_s
+    send(cc.encode_sync(C + gap + 1))
+    assert agent.dropped[REASON_CYCLE_JUMP] == 2
     assert sync_and_state(C + gap) == C + gap
     assert sync_and_state(C + gap + 1 + 5 * M) == C + gap + 1  # encode_sync sends it mod 2^32
     assert [s.t for s in seen[-2:]] == [(C + gap) * cfg.control_period_s,
                                         (C + gap + 1) * cfg.control_period_s]
-    assert agent.frames_accepted == agent.frames_received - 4
+    assert agent.frames_accepted == agent.frames_received - 5

@@ -105,8 +105,9 @@ from contract.ports import (
     StateHandler,
 )
 
-from ...errors import BusConfigError, BusError
+from ...errors import BusConfigError, BusDivergedError
 from ..errors import CanFrameError
+from ..guard import CycleGate, within_float32
 from ..load_check import check_bus_load
 from ..settings import CanSettings
 from ..shell import REASON_ERROR_FRAME, CanShell
@@ -121,13 +122,13 @@ from .codec import (
 )
 
 CAPABILITIES_RETRY_S = 0.25
-MAX_SYNC_GAP = 1000  # an agent ignores a SYNC more than this many cycles ahead (spoofed)
 NODE_MASK = 0x7E0  # acceptance mask: the node bits of an 11-bit id
 
 REASON_DUPLICATE = "duplicate"
 REASON_BEFORE_SYNC = "before_sync"
 REASON_REMOTE_FRAME = cc.REASON_REMOTE_FRAME
 REASON_UNENCODABLE = "unencodable"
+REASON_MODE_CHANGE = "mode_change"
 REASON_MALFORMED = "malformed"
 
 _STOP_REASON_TEXT = {"none": "", "complete": "run complete", "error": "the plant stopped with "
@@ -230,6 +231,7 @@ class CanPlantPort(_ApacPort, PlantPortBase):
         self.commands_accepted = 0
         self._command_cycle: list[int | None] = [None] * self.n  # each node's last command
         self.conflicts: list[dict[str, Any]] = []  # bus_conflict: see _conflict
+        self._started = False  # Run_Control START sent
         super().__init__(s, None, "can-plant-rx")
 
     # -- receive (bus thread) --------------------------------------------------------------
@@ -259,10 +261,9 @@ class CanPlantPort(_ApacPort, PlantPortBase):
             if expected is None:
                 raise CanFrameError(cc.REASON_FUTURE_CYCLE, f"command of node {node} before "
                                                             "the first SYNC")
-            cc.check_command(frame, node, expected, self.modes[k])
-            if self._command_cycle[k] == expected:
-                raise self._conflict(node, f"second command frame of node {node} in cycle "
-                                           f"{expected}")
+            cc.check_command(frame, node, None, self.modes[k])  # kind, node, mode
+            self._check_second(node, frame.cycle, expected)
+            cc.check_frame(frame, node, expected)  # stale_cycle / future_cycle
             self._command_cycle[k] = expected
             self.commands_accepted += 1
             handler = self._handler
@@ -273,6 +274,10 @@ class CanPlantPort(_ApacPort, PlantPortBase):
             self._send(*a)
             self._send(*b)
         elif isinstance(frame, AgentReadyFrame):
+            if self._started and frame.mode != self.modes[k]:
+                raise CanFrameError(REASON_MODE_CHANGE, f"Agent_Ready of node {node} in "
+                                                        f"{frame.mode} mode after the start "
+                                                        f"(its agent announced {self.modes[k]})")
             self.modes[k] = frame.mode
             self.events.put(("ready", k, ReadyMsg(self.joints[k], frame.mode,
                                                   frame.pid).encode()))
@@ -281,6 +286,17 @@ class CanPlantPort(_ApacPort, PlantPortBase):
         else:
             raise CanFrameError(cc.REASON_WRONG_KIND, f"{type(frame).__name__} of node {node}: "
                                                       "not a frame a drive receives")
+
+    def _check_second(self, node: int, cycle32: int, expected: int) -> None:
+        """A command for the cycle this node's last accepted command answered is a second
+        sender's, whether that cycle is still open or was closed by the first one (a forged
+        command that came first closes a lockstep cycle: the agent's own then answers a
+        closed cycle). Only the drive's one agent sends on its node: ``bus_conflict``."""
+        last = self._command_cycle[node - 1]
+        if last is not None and cc.cycle_offset(cycle32, last) == 0:
+            state = "open" if last == expected else "closed"
+            raise self._conflict(node, f"second command frame of node {node} for cycle {last} "
+                                       f"({state})")
 
     def on_command(self, handler: CommandHandler | None) -> None:
         """Register ``handler(joint_index, payload)``, called on the bus thread for every
@@ -300,8 +316,8 @@ class CanPlantPort(_ApacPort, PlantPortBase):
         current = 0.0 if msg.current is None else msg.current
         try:
             self._send_state(k, node, msg, current)
-        except ValueError:  # beyond float32: the plant diverged (float64 on the Zenoh path)
-            raise BusError(f"the plant diverged at cycle {msg.cycle} (t = {msg.t:g} s): "
+        except (ValueError, OverflowError):  # beyond float32: the plant diverged
+            raise BusDivergedError(f"the plant diverged at cycle {msg.cycle} (t = {msg.t:g} s): "
                            f"joint {self.joints[k]} q = {msg.q:g}, q' = {msg.qdot:g}, "
                            f"i = {current:g} do not fit the float32 CAN signals") from None
 
@@ -328,6 +344,7 @@ class CanPlantPort(_ApacPort, PlantPortBase):
         """Run_Control START | STOP to every node's agent."""
         if kind == "start":
             code = "none"
+            self._started = True  # from now on an agent's mode is fixed
         else:
             code = "complete" if reason in ("", "run complete") else "error"
             self._stop_sent = True
@@ -384,6 +401,8 @@ class CanAgentPort(_ApacPort, AgentPortBase):
         ]
         self._handler: StateHandler | None = None
         self._cycle: int | None = None
+        self.gate = CycleGate(control_period_s)  # the SYNCs it takes (bus.can.guard)
+        self.now: Callable[[], float] = time.monotonic  # (a test's clock)
         self._iq: float | None = None
         self._complete = True  # no cycle open before the first SYNC
         self._fault = 0
@@ -392,6 +411,7 @@ class CanAgentPort(_ApacPort, AgentPortBase):
         self._caps_b: cc.CapabilitiesBFrame | None = None
         self._caps_ready = threading.Event()
         self.states = 0
+        self.commands_cut = 0  # commands beyond float32, sent as its extreme (bus.can.guard)
         super().__init__(s, self.can_filters, f"can-agent{self.node}-rx")
 
     # -- receive (bus thread) --------------------------------------------------------------
@@ -431,18 +451,9 @@ class CanAgentPort(_ApacPort, AgentPortBase):
                                                       "receives")
 
     def _on_sync(self, cycle32: int) -> None:
-        if self._cycle is None:
-            full = cycle32
-        else:
-            off = cc.cycle_offset(cycle32, self._cycle)
-            if off <= 0:
-                raise CanFrameError(cc.REASON_STALE_CYCLE if off < 0 else REASON_DUPLICATE,
-                                    f"SYNC {cycle32} after SYNC {self._cycle}")
-            if off > MAX_SYNC_GAP:
-                raise CanFrameError(cc.REASON_FUTURE_CYCLE, f"SYNC {cycle32} is {off} cycles "
-                                                            f"after SYNC {self._cycle}")
-            full = self._cycle + off
-        self._cycle = full
+        """A SYNC within the agent's allowance (:class:`bus.can.guard.CycleGate`) opens its
+        cycle; one behind, the same again or beyond the allowance (forged) is dropped."""
+        self._cycle = self.gate.admit(cycle32, self.now())
         self._iq = None
         self._complete = False
 
@@ -502,12 +513,15 @@ class CanAgentPort(_ApacPort, AgentPortBase):
 
     def send_command(self, msg: CommandMsg) -> None:
         """This joint's command for SYNC cycle ``msg.cycle`` (float32 on the wire)."""
+        value, cut = within_float32(msg.value)  # the drive saturates it (bus.can.guard)
+        if cut:
+            self.commands_cut += 1  # sent as the float32 extreme of its sign
         try:
             if self.settings.fd:
-                encoded = cc.encode_command_fd(self.node, msg.mode, msg.value, msg.cycle)
+                encoded = cc.encode_command_fd(self.node, msg.mode, value, msg.cycle)
             else:
-                encoded = cc.encode_command(self.node, msg.mode, msg.value, msg.cycle)
-        except ValueError:  # beyond float32: never sent
+                encoded = cc.encode_command(self.node, msg.mode, value, msg.cycle)
+        except ValueError:  # not finite: never sent (the agent sends none)
             self.dropped[REASON_UNENCODABLE] += 1
             return
         self._send(*encoded, fd=self.settings.fd)

@@ -30,6 +30,7 @@ from bus.can import settings as cs
 from bus.can import supervisor as can_supervisor
 from bus.can.apac import codec as cc
 from bus.can.apac import port as ct
+from bus.can.guard import REASON_CYCLE_JUMP
 from bus.can.shell import REASON_HANDLER_ERROR
 from contract.errors import InputError
 from contract.messages import ClearFaultMsg, CommandMsg, ControlMsg, ReadyMsg, StateMsg
@@ -447,7 +448,7 @@ def test_garbage_frames_at_an_agent_never_reach_its_controller(cfg, ports, chann
         assert dict(agent.dropped) == {
             ct.REASON_BEFORE_SYNC: 1, cc.REASON_WRONG_LENGTH: 1, cc.REASON_NON_FINITE: 1,
             cc.REASON_STALE_CYCLE: 2, cc.REASON_WRONG_KIND: 1, cc.REASON_UNKNOWN_ID: 1,
-            cc.REASON_FUTURE_CYCLE: 1}
+            REASON_CYCLE_JUMP: 1}
         send_all(attacker, [(*cc.encode_current(1, 0.0, 1.5), False), (*enc, False),
                             (*enc, False)])  # a state, then a duplicate
         wait_until(lambda: len(seen) == 1, "the valid state")

@@ -398,9 +398,12 @@ class MoteusServo:
         self.sample = ServoSample()
         self.commands = 0
 
-    def on_writes(self, writes: Mapping[int, float]) -> list[tuple[str, Any]]:
+    def on_writes(self, writes: Mapping[int, float], running: bool = False
+                  ) -> list[tuple[str, Any]]:
         """Actions for a frame's writes: ``("command", (mode name, value))``, ``("clear",
-        None)`` (a stop)."""
+        None)`` (a stop). ``running`` (the run has started): a stop of a servo that reports
+        no fault (the one stop a client sends in a run ends a latched fault) takes it out of
+        the run, and is reported as ``("state_change", what)``; it ends the run."""
         if MODE not in writes:
             if writes:
                 raise CanFrameError("wrong_kind", f"servo {self.id}: writes without a mode")
@@ -409,6 +412,8 @@ class MoteusServo:
         w = writes.get
         if mode == STOPPED:
             self.mode = STOPPED
+            if running and not self.sample.fault:
+                return [("state_change", "stop (mode 0)")]
             return [("clear", None), ("command", (None, 0.0))]
         if mode == POSITION_MODE:
             tau = w(COMMAND_FEEDFORWARD_TORQUE, 0.0)

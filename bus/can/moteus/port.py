@@ -76,7 +76,8 @@ class MoteusDrives:
         k = self._index(dest)
         p = mt.parse(bytes(msg.data))
         actions: list[Action] = [(kind, k, value)
-                                 for kind, value in self.servos[k].on_writes(p.writes)]
+                                 for kind, value in self.servos[k].on_writes(p.writes,
+                                                                             started)]
         if not started:
             actions.append(("ready", k, None))
         if reply and p.reads:

@@ -397,9 +397,13 @@ class OdriveAxis:
             self.procedure_result = PROCEDURE_DISARMED
         self.state = IDLE
 
-    def on_frame(self, f: OdriveFrame) -> list[tuple[str, Any]]:
+    def on_frame(self, f: OdriveFrame, running: bool = False) -> list[tuple[str, Any]]:
         """Actions for one frame to this node: ``("send", (id, data))``, ``("command",
-        torque)`` (the torque to apply now), ``("ready", None)``, ``("clear", None)``."""
+        torque)`` (the torque to apply now), ``("ready", None)``, ``("clear", None)``;
+        ``running`` (the run has started): a frame that takes the axis out of the run's state
+        (Estop, IDLE, another control or input mode) is applied, as by an ODrive, and
+        reported as ``("state_change", what)`` instead of its zero torque (the frame says
+        nothing of its sender: it ends the run, docs/DESIGN.md section 4)."""
         if f.remote:
             return [("send", self.reply(f.cmd))]
         name = f.name
@@ -408,27 +412,10 @@ class OdriveAxis:
             self.commands += 1
             return [("command", self.applied_torque())]
         if name == "Set_Axis_State":
-            req = f.values["Axis_Requested_State"]
-            if req == CLOSED_LOOP_CONTROL:
-                if self.axis_error:
-                    self.procedure_result = PROCEDURE_DISARMED
-                    return []
-                self.state = CLOSED_LOOP_CONTROL
-                self.procedure_result = PROCEDURE_SUCCESS
-                return [("ready", None)]
-            if req == IDLE:
-                self.state = IDLE
-                return [("command", 0.0)]
-            raise CanFrameError("out_of_range", f"Set_Axis_State {req} of node {self.node}: "
-                                                "the emulated axis is calibrated (IDLE or "
-                                                "CLOSED_LOOP_CONTROL only)")
+            return self._axis_state(f.values["Axis_Requested_State"], running)
         if name == "Set_Controller_Mode":
-            cm, im = f.values["Control_Mode"], f.values["Input_Mode"]
-            if cm not in CONTROL_MODE or im not in INPUT_MODE:
-                raise CanFrameError("out_of_range", f"Set_Controller_Mode {cm}, {im} of node "
-                                                    f"{self.node}")
-            self.control_mode, self.input_mode = cm, im
-            return []
+            return self._controller_mode(f.values["Control_Mode"], f.values["Input_Mode"],
+                                         running)
         if name == "Clear_Errors":
             self.own_error = 0
             self.procedure_result = PROCEDURE_SUCCESS
@@ -436,9 +423,38 @@ class OdriveAxis:
         if name == "Estop":
             self.own_error |= ERROR_ESTOP_REQUESTED
             self._disarm()
-            return [("command", 0.0)]
+            return [("state_change", "Estop")] if running else [("command", 0.0)]
         raise CanFrameError("wrong_kind", f"{name} of node {self.node}: an axis sends it, "
                                           "never receives it")
+
+    def _axis_state(self, req: int, running: bool) -> list[tuple[str, Any]]:
+        if req == CLOSED_LOOP_CONTROL:  # arming (or re-arming after Clear_Errors)
+            if self.axis_error:
+                self.procedure_result = PROCEDURE_DISARMED
+                return []
+            self.state = CLOSED_LOOP_CONTROL
+            self.procedure_result = PROCEDURE_SUCCESS
+            return [("ready", None)]
+        if req == IDLE:
+            was = self.state
+            self.state = IDLE
+            if running and was != IDLE:
+                return [("state_change", "Set_Axis_State(IDLE)")]
+            return [("command", 0.0)]
+        raise CanFrameError("out_of_range", f"Set_Axis_State {req} of node {self.node}: "
+                                            "the emulated axis is calibrated (IDLE or "
+                                            "CLOSED_LOOP_CONTROL only)")
+
+    def _controller_mode(self, cm: int, im: int, running: bool) -> list[tuple[str, Any]]:
+        if cm not in CONTROL_MODE or im not in INPUT_MODE:
+            raise CanFrameError("out_of_range", f"Set_Controller_Mode {cm}, {im} of node "
+                                                f"{self.node}")
+        changed = (cm, im) != (self.control_mode, self.input_mode)
+        self.control_mode, self.input_mode = cm, im
+        if running and changed:
+            return [("state_change", f"Set_Controller_Mode({CONTROL_MODE[cm]}, "
+                                     f"{INPUT_MODE[im]})")]
+        return []
 
     def reply(self, cmd: int) -> tuple[int, bytes]:
         """The frame of ``Get_*`` command ``cmd`` with the latest sample."""

@@ -64,7 +64,7 @@ class OdriveDrives:
         f = od.decode(msg.arbitration_id, bytes(msg.data), msg.is_remote_frame)
         k = self._index(f.node)
         return [("answer" if kind == "send" else kind, k, value)
-                for kind, value in self.axes[k].on_frame(f)]
+                for kind, value in self.axes[k].on_frame(f, started)]
 
     def state(self, k: int, msg: StateMsg, current: float) -> list[tuple[Any, ...]]:
         """Joint k's frames of this cycle: a heartbeat on a change (or every 0.1 s), Get_Iq,
