@@ -117,3 +117,12 @@ def test_an_error_equal_to_the_bound_holds_it():
     e[300, 1] = np.nextafter(BOUND[1], np.inf)
     v = judge(e, TC, JOINTS, BOUND, cycles_expected=1000)
     assert v.outcome == "tracking_lost" and "from cycle 300 " in v.reasons[0]
+
+
+def test_a_can_drives_state_change_ends_the_run_faulted_not_aborted():
+    fault = {"joint": "joint2", "kind": "drive_state", "cycle": 100, "t_s": 0.1,
+             "what": "Estop (node 2) during the run"}
+    v = judge(_errors(100), TC, JOINTS, BOUND, cycles_expected=1000, faults=[fault])
+    assert v.outcome == "faulted" and v.exit_code == 1
+    assert v.reasons == ("joint2: drive state changed at cycle 100 (t = 0.1000 s): Estop "
+                         "(node 2) during the run; the run was stopped",)

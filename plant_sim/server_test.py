@@ -22,6 +22,7 @@ import pytest
 from apac.build import build_plant
 from apac.config import load_config
 from apac.telemetry import RunRecorder
+from contract.errors import DivergedError
 from contract.messages import CommandMsg
 from contract.ports import PlantPortBase
 from plant_sim.server import BusStats, CommandCollector, LoopOptions, PlantRunError, serve_plant
@@ -392,3 +393,54 @@ def test_collector_with_negotiated_modes_takes_every_encoding_of_a_command_alike
     collector(1, CommandMsg(301, "torque", 0.25).encode())
     assert completed == [300, 301]
     assert [d.command_value for d in plant.drives] == [0.5, 0.25]
+
+
+class _DivergingPort(LoopbackPort):
+    """Cycle 5's state does not fit the bus (as a float32 CAN frame beyond its range)."""
+
+    def publish_state(self, k, msg):
+        if msg.cycle == 5:
+            raise DivergedError(f"the plant diverged at cycle {msg.cycle}: joint {k} does not "
+                                "fit the float32 frames")
+        super().publish_state(k, msg)
+
+
+class _DriveFaultPort(LoopbackPort):
+    """Joint 1's drive reports a state change (a CAN port's ``drive_fault``) at cycle 3."""
+
+    def __init__(self, n):
+        super().__init__(n)
+        self.events = []
+
+    def publish_state(self, k, msg):
+        if msg.cycle == 3 and k == 1:
+            self.events.append(("drive_fault", 1, b"Estop (node 2) during the run"))
+        super().publish_state(k, msg)
+
+    def recv(self, timeout):
+        return self.events.pop() if self.events else None
+
+
+@pytest.mark.parametrize("port_class, outcome, text", [
+    (_DivergingPort, "diverged", "the plant diverged at cycle 5: joint 0 does not fit"),
+    (_DriveFaultPort, "faulted", "joint2: Estop (node 2) during the run; the run was stopped at "
+                                 "cycle 3 (t = 0.0030 s)"),
+])
+def test_a_state_the_bus_cannot_carry_or_a_drive_state_change_ends_the_run_with_counters(
+        port_class, outcome, text):
+    """Neither is an error of the loop (which would lose what it measured): a
+    :class:`contract.errors.DivergedError` of the port is the outcome ``diverged``, a drive's
+    state change ``faulted``; both carry the loop's counters."""
+    cfg = load_config(CONFIG, duration_s=0.02)
+    plant = build_plant(cfg)
+    recorder = RunRecorder(cfg.joint_names, [j.make_reference() for j in cfg.joints],
+                           cfg.control_period_s, cfg.cycles)
+    port = port_class(2)
+    try:
+        with pytest.raises(PlantRunError) as exc:
+            serve_plant(plant, port, recorder, cfg.joint_names, ["torque"] * 2, cfg.cycles,
+                        LoopOptions(cycle_timeout_s=5.0))
+    finally:
+        port.close()
+    assert exc.value.outcome == outcome and text in str(exc.value)
+    assert exc.value.stats is not None and len(exc.value.stats.latencies_s) >= 4

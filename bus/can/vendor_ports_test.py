@@ -440,3 +440,86 @@ def test_moteus_agent_port_commands_with_its_query_and_polls(rig):
     for c in range(2, 2 + QUERY_RETRY_TICKS):
         peer.send(ext(*encode_run_frame(c)))
     assert ids(drain(peer)) == [mt.command_id(2)] and agent.requeries == 1
+
+
+# ----------------------------------------------------------------------------- second senders
+
+
+def test_odrive_axis_reports_a_state_change_during_the_run_and_applies_it():
+    """Estop, IDLE, another control mode: before the run the old actions (a zero torque);
+    during it the same change is applied and reported (``state_change``); the frames that
+    keep the run's state (the same mode, re-arming) are no change."""
+    ax = od.OdriveAxis(2, 0.5)
+    f = {name: od.decode(*encoder(2)) for name, encoder in (
+        ("torque_mode", od.encode_set_controller_mode),
+        ("arm", lambda n: od.encode_set_axis_state(n, od.CLOSED_LOOP_CONTROL)),
+        ("idle", lambda n: od.encode_set_axis_state(n, od.IDLE)),
+        ("position", lambda n: od.encode_set_controller_mode(n, od.POSITION_CONTROL)),
+        ("estop", od.encode_estop), ("clear", od.encode_clear_errors))}
+    assert ax.on_frame(f["torque_mode"]) == [] and ax.on_frame(f["arm"]) == [("ready", None)]
+    assert ax.on_frame(f["torque_mode"], running=True) == []  # a restarted agent's arming
+    assert ax.on_frame(f["arm"], running=True) == [("ready", None)]
+    assert ax.on_frame(f["idle"], running=True) == [("state_change", "Set_Axis_State(IDLE)")]
+    assert not ax.armed and ax.on_frame(f["idle"], running=True) == [("command", 0.0)]
+    ax.on_frame(f["arm"], running=True)
+    assert ax.on_frame(f["position"], running=True) == [
+        ("state_change", "Set_Controller_Mode(POSITION_CONTROL, PASSTHROUGH)")]
+    assert ax.applied_torque() == 0.0  # limp, as an ODrive in position mode with no setpoint
+    ax.on_frame(f["torque_mode"])
+    assert ax.on_frame(f["estop"], running=True) == [("state_change", "Estop")]
+    assert not ax.armed and ax.on_frame(f["estop"]) == [("command", 0.0)]
+    assert ax.on_frame(f["clear"], running=True) == [("clear", None)]
+
+
+def test_moteus_stop_of_a_servo_without_fault_during_the_run_is_a_state_change():
+    s = mt.MoteusServo(2, 0.5)
+    stop = mt.parse(mt.stop()).writes
+    assert s.on_writes(stop) == [("clear", None), ("command", (None, 0.0))]  # before the run
+    assert s.on_writes(stop, running=True) == [("state_change", "stop (mode 0)")]
+    s.sample = mt.ServoSample(0.0, 0.0, 0.0, FAULT_WATCHDOG)  # a latched timeout: the clear
+    assert s.on_writes(stop, running=True) == [("clear", None), ("command", (None, 0.0))]
+
+
+def test_odrive_plant_port_ends_the_run_on_a_state_change_and_flags_second_senders(rig):
+    """During the run (after the first tick): an Estop of node 7 is a ``drive_fault`` event
+    (the plant ends the run ``faulted``) and a record in ``drive_faults``; a second
+    Set_Input_Torque of a node in one run tick (ODrive frames carry no cycle: the count per
+    tick is what can be checked) and a run frame this plant did not send are
+    ``bus_conflict`` records, dropped."""
+    plant, peer, got = odrive_plant(rig)
+    peer.send(std(*od.encode_set_controller_mode(7)))
+    peer.send(std(*od.encode_set_axis_state(7, od.CLOSED_LOOP_CONTROL)))
+    assert plant.recv(DEADLINE_S)[:2] == ("ready", 1)
+    plant.publish_state(1, state(3))
+    drain(peer)
+    peer.send(std(*od.encode_set_input_torque(7, 0.5)))
+    peer.send(std(*od.encode_set_input_torque(7, 0.25)))  # a replay, or a forger's
+    peer.send(ext(*encode_run_frame(3 + 500)))  # a forged run tick
+    wait_until(lambda: plant.frames_received == 5, "the frames")
+    assert [(k, m.value) for k, m in got] == [(1, 0.5)]
+    assert plant.dropped == {"bus_conflict": 1, "wrong_kind": 1}
+    assert plant.conflicts == [
+        {"node": 7, "joint": "knee", "cycle": 3, "what": "second command of node 7 in run tick 3"},
+        {"node": 0, "joint": None, "cycle": 3, "what": "a run frame that this plant did not send"}]
+    plant.publish_state(1, state(4))
+    drain(peer)
+    peer.send(std(*od.encode_set_input_torque(7, 0.125)))  # the next tick's: the first
+    peer.send(std(*od.encode_estop(7)))
+    event = plant.recv(DEADLINE_S)
+    assert event == ("drive_fault", 1, b"Estop (node 7) during the run")
+    assert plant.drive_faults == [{"node": 7, "joint": "knee", "cycle": 4,
+                                   "what": "Estop (node 7) during the run"}]
+    extra = plant.metrics_extra()["can"]
+    assert extra["drive_faults"] == plant.drive_faults and len(extra["bus_conflicts"]) == 2
+    assert [(k, m.value) for k, m in got] == [(1, 0.5), (1, 0.125)]
+
+
+def test_odrive_agent_port_ignores_a_forged_tick_far_ahead(rig):
+    agent, peer, states = odrive_agent(rig)
+    agent.now = lambda: 0.0
+    for frame in (encode_run_frame(10), encode_run_frame(510), encode_run_frame(11)):
+        peer.send(ext(*frame))
+        peer.send(std(*od.encode_encoder_estimates(4, 0.5, -0.25)))
+    wait_until(lambda: len(states) == 2, "the two states")
+    assert [s.cycle for s in states] == [10, 11]
+    assert agent.dropped == {"cycle_jump": 1, "duplicate": 1}  # (510's state: no open cycle)

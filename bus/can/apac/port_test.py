@@ -489,3 +489,88 @@ def test_socketcan_vcan0_lockstep_exchange(tmp_path, ports, fd):
             plant.publish_state(k, StateMsg(c, 0.0, 0.0, 0.0, 0.0, 0))
         wait_until(lambda c=c: len(commands) == 2 * (c + 1), f"cycle {c}")
     assert plant.dropped == {} and all(a.dropped == {} for a in agents)
+
+
+# ----------------------------------------------------------------------------- second senders
+
+
+def test_a_forged_command_that_closed_the_cycle_makes_the_agents_own_a_bus_conflict(
+        cfg, ports, channel):
+    """Lockstep: a forged command for node 2 that comes first completes cycle 7 (node 1's is
+    in); the plant steps and opens cycle 8. The agent's own command for cycle 7 then answers
+    a closed cycle: it is node 2's second command for cycle 7, a ``bus_conflict`` (the run
+    fails), not a late ``stale_cycle``. A second one for the open cycle is one too."""
+    plant = ports(plant_port(cfg, args_for(channel), caps_of(cfg)))
+    got = []
+    plant.on_command(lambda k, p: got.append((k, CommandMsg.decode(p))))
+    plant.modes[:] = ["torque", "torque"]
+    bus = ports(can.Bus(interface="virtual", channel=channel))
+    plant.publish_state(0, StateMsg(7, 0.0, 0.0, 0.0, 0.0, 0))  # SYNC 7
+    send_all(bus, [(*cc.encode_command(2, "torque", 9.0, 7), False),   # forged, first
+                   (*cc.encode_command(1, "torque", 1.0, 7), False)])  # node 1's own
+    wait_until(lambda: len(got) == 2, "cycle 7's commands")
+    plant.publish_state(0, StateMsg(8, 0.0, 0.0, 0.0, 0.0, 0))  # the cycle closed: SYNC 8
+    send_all(bus, [(*cc.encode_command(2, "torque", 2.0, 7), False)])  # node 2's own, late
+    wait_until(lambda: plant.frames_received == 3, "the agent's command")
+    assert dict(plant.dropped) == {ct.REASON_BUS_CONFLICT: 1}
+    assert plant.conflicts == [{"node": 2, "cycle": 8, "what": "second command frame of node 2 "
+                                "for cycle 7 (closed)"}]
+    send_all(bus, [(*cc.encode_command(2, "torque", 2.0, 8), False),   # cycle 8: the first
+                   (*cc.encode_command(2, "torque", 3.0, 8), False),   # and a second
+                   (*cc.encode_command(1, "torque", 1.0, 6), False)])  # node 1, late: stale
+    wait_until(lambda: plant.frames_received == 6, "cycle 8's commands")
+    assert dict(plant.dropped) == {ct.REASON_BUS_CONFLICT: 2, cc.REASON_STALE_CYCLE: 1}
+    assert plant.conflicts[-1]["what"] == "second command frame of node 2 for cycle 8 (open)"
+    assert [(k, m.cycle, m.value) for k, m in got] == [(1, 7, 9.0), (0, 7, 1.0), (1, 8, 2.0)]
+    assert plant.metrics_extra()["can"]["bus_conflicts"] == plant.conflicts
+
+
+def test_the_mode_an_agent_announced_is_fixed_at_the_start(cfg, ports, channel):
+    """Agent_Ready before the start sets a node's mode; after Run_Control START one of
+    another mode is refused (``mode_change``, counted; the plant's checks keep the announced
+    mode), one of the same mode is a restarted agent's ready (handed on)."""
+    plant = ports(plant_port(cfg, args_for(channel), caps_of(cfg)))
+    bus = ports(can.Bus(interface="virtual", channel=channel))
+    send_all(bus, [(*ct.encode_agent_ready(1, "torque", 11), False),
+                   (*ct.encode_agent_ready(2, "current", 12), False),
+                   (*ct.encode_agent_ready(2, "torque", 12), False)])  # changed before the start
+    for _ in range(3):
+        assert plant.recv(DEADLINE_S)[0] == "ready"
+    assert plant.modes == ["torque", "torque"]
+    plant.send_control("start")
+    send_all(bus, [(*ct.encode_agent_ready(2, "voltage", 99), False),   # forged, mid-run
+                   (*ct.encode_agent_ready(2, "torque", 13), False)])  # a restarted agent
+    kind, k, payload = plant.recv(DEADLINE_S)
+    assert (kind, k, ReadyMsg.decode(payload).mode) == ("ready", 1, "torque")
+    assert plant.recv(0.05) is None
+    assert dict(plant.dropped) == {ct.REASON_MODE_CHANGE: 1}
+    assert plant.modes == ["torque", "torque"]
+
+
+def test_an_agent_ignores_a_forged_sync_far_ahead_and_follows_the_plants(cfg, ports, channel):
+    """A SYNC 500 cycles ahead of the agent's is beyond its allowance (2 cycles plus 1.5 per
+    period of wall time; the port's clock is held still here): counted ``cycle_jump``,
+    dropped; the plant's next SYNC and state are the agent's next cycle."""
+    agent = ports(agent_port(cfg, args_for(channel), cfg.joints[1]))
+    agent.now = lambda: 0.0
+    seen = []
+    agent.on_state(lambda p: seen.append(StateMsg.decode(p).cycle))
+    bus = ports(can.Bus(interface="virtual", channel=channel))
+    enc = cc.encode_encoder_estimates(2, 0.5, 0.25)
+    send_all(bus, [(*cc.encode_sync(200), False), (*enc, False),
+                   (*cc.encode_sync(700), False),                     # forged
+                   (*cc.encode_sync(201), False), (*enc, False)])
+    wait_until(lambda: len(seen) == 2, "the two states")
+    assert seen == [200, 201] and dict(agent.dropped) == {REASON_CYCLE_JUMP: 1}
+
+
+def test_a_command_beyond_float32_goes_out_as_its_extreme(cfg, ports, channel):
+    """A diverging law's command beyond float32 reaches the drive as the float32 extreme of
+    its sign (the drive saturates it, as it does the float64 value in process), counted."""
+    agent = ports(agent_port(cfg, args_for(channel), cfg.joints[0]))
+    bus = ports(can.Bus(interface="virtual", channel=channel))
+    agent.send_command(CommandMsg(3, "torque", -1e39))
+    msg = bus.recv(DEADLINE_S)
+    frame = cc.decode_frame(msg.arbitration_id, msg.data)
+    assert frame.value == -3.4028234663852886e38 and frame.cycle == 3
+    assert agent.commands_cut == 1 and agent.dropped == {}
