@@ -13,7 +13,7 @@ import os
 import sys
 from collections import Counter
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import msgpack
 
@@ -59,14 +59,16 @@ def _live_gains(core: JointAgentCore, port: AgentPort) -> LiveGains:
     return live  # it stands in for the core (delegates the rest)
 
 
-def _write_stats(joint: str, stats: AgentStats) -> None:
+def _write_stats(joint: str, stats: AgentStats, port: Any = None) -> None:
     """Under ``apac run`` (the run folder in ``$APAC_OUT_LOCKED``): write
-    ``agent-<joint>.json`` there, with the agent's counts and its own work per cycle (us,
-    measured in this process: benchmarks/lockstep_latency.py prints it)."""
+    ``agent-<joint>.json`` there, with the agent's counts (``port_dropped``: what its port
+    dropped, e.g. a CAN port's forged SYNCs) and its own work per cycle (us, measured in this
+    process: benchmarks/lockstep_latency.py prints it)."""
     folder = os.environ.get(LOCK_ENV)
     if not folder:
         return
     record = {"joint": joint, "commands": stats.commands, "dropped": dict(stats.dropped),
+              "port_dropped": dict(getattr(port, "dropped", None) or {}),
               "last_cycle": stats.last_cycle, "reannounced": stats.reannounced,
               "work": stats.work_summary()}
     with contextlib.suppress(OSError):
@@ -134,7 +136,7 @@ def agent_main(cfg: RunConfig, opts: Options) -> int:
         dropped.update(stepper.dropped)
     if dropped:
         print(f"apac agent {joint.name}: dropped {dict(dropped)}", file=sys.stderr)
-    _write_stats(joint.name, stats)
+    _write_stats(joint.name, stats, port)
     if core.recoveries:
         print(f"apac agent {joint.name}: re-armed its drive and rejoined {core.recoveries} "
               f"time(s), the last over {core.last_rejoin_s:.3f} s", file=sys.stderr)

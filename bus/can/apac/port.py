@@ -82,6 +82,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -122,6 +123,7 @@ from .codec import (
 )
 
 CAPABILITIES_RETRY_S = 0.25
+ANSWERED_WINDOW = 1024  # the cycles per node whose answer the plant port remembers
 NODE_MASK = 0x7E0  # acceptance mask: the node bits of an 11-bit id
 
 REASON_DUPLICATE = "duplicate"
@@ -229,7 +231,10 @@ class CanPlantPort(_ApacPort, PlantPortBase):
         self.syncs_sent = 0
         self.periodic_sent = 0  # SYNC + state frames (what bus_load counts, with the commands)
         self.commands_accepted = 0
-        self._command_cycle: list[int | None] = [None] * self.n  # each node's last command
+        # the cycles (mod 2^32) each node's accepted commands answered, the last
+        # ANSWERED_WINDOW of them: a command for one of these is a second sender's
+        self._answered: list[set[int]] = [set() for _ in range(self.n)]
+        self._answered_order: list[deque[int]] = [deque() for _ in range(self.n)]
         self.conflicts: list[dict[str, Any]] = []  # bus_conflict: see _conflict
         self._started = False  # Run_Control START sent
         super().__init__(s, None, "can-plant-rx")
@@ -264,7 +269,7 @@ class CanPlantPort(_ApacPort, PlantPortBase):
             cc.check_command(frame, node, None, self.modes[k])  # kind, node, mode
             self._check_second(node, frame.cycle, expected)
             cc.check_frame(frame, node, expected)  # stale_cycle / future_cycle
-            self._command_cycle[k] = expected
+            self._book_answer(k, expected & 0xFFFFFFFF)
             self.commands_accepted += 1
             handler = self._handler
             if handler is not None:
@@ -288,15 +293,24 @@ class CanPlantPort(_ApacPort, PlantPortBase):
                                                       "not a frame a drive receives")
 
     def _check_second(self, node: int, cycle32: int, expected: int) -> None:
-        """A command for the cycle this node's last accepted command answered is a second
-        sender's, whether that cycle is still open or was closed by the first one (a forged
-        command that came first closes a lockstep cycle: the agent's own then answers a
-        closed cycle). Only the drive's one agent sends on its node: ``bus_conflict``."""
-        last = self._command_cycle[node - 1]
-        if last is not None and cc.cycle_offset(cycle32, last) == 0:
-            state = "open" if last == expected else "closed"
-            raise self._conflict(node, f"second command frame of node {node} for cycle {last} "
-                                       f"({state})")
+        """A command for a cycle that this node's accepted commands already answered is a
+        second sender's, whether that cycle is still open or was closed by the first one (a
+        forged command that came first closes a lockstep cycle: the agent's own then answers
+        a closed cycle, and the forger may have answered the next ones too). Only the drive's
+        one agent sends on its node: ``bus_conflict``. A late command for a cycle nobody
+        answered (held) stays ``stale_cycle``."""
+        if cycle32 in self._answered[node - 1]:
+            off = cc.cycle_offset(cycle32, expected)
+            state = "open" if off == 0 else "closed"
+            raise self._conflict(node, f"second command frame of node {node} for cycle "
+                                       f"{expected + off} ({state})")
+
+    def _book_answer(self, k: int, cycle32: int) -> None:
+        answered, order = self._answered[k], self._answered_order[k]
+        answered.add(cycle32)
+        order.append(cycle32)
+        if len(order) > ANSWERED_WINDOW:
+            answered.discard(order.popleft())
 
     def on_command(self, handler: CommandHandler | None) -> None:
         """Register ``handler(joint_index, payload)``, called on the bus thread for every
