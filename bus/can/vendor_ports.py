@@ -24,6 +24,11 @@ drives hold the last command; the watchdog is the plant drive's. Start: an ODriv
 its axis (``Set_Axis_State`` CLOSED_LOOP_CONTROL), a moteus client sends any frame (its first
 query): that is the drive's "ready". Stop: the run frame with kind stop.
 A malformed, unknown or misdirected frame is counted in ``dropped`` by reason, never applied.
+The frames carry no cycle: in lockstep a node's second command in one run tick is a
+``bus_conflict``; a drive state change during the run (ODrive Estop, IDLE, another control
+mode; a moteus stop of a servo without fault) is applied and ends the run ``faulted``; an
+agent takes a run tick only within its controller's allowance (``cycle_jump``). What this can
+and cannot detect: docs/DESIGN.md section 4, "What CAN can and cannot protect".
 """
 
 from __future__ import annotations

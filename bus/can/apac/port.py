@@ -42,7 +42,11 @@ length or format, unknown id, NaN / Inf, out-of-range enum, wrong node, a comman
 another than the current SYNC cycle (``stale_cycle`` / ``future_cycle``), a command of
 another mode than the agent announced (``wrong_mode``), a frame a node of this kind never
 receives (``wrong_kind``), a duplicate state frame, error and remote frames: each is counted
-in the port's ``dropped`` Counter (reason -> count) and never handed on. A late command in a
+in the port's ``dropped`` Counter (reason -> count) and never handed on. Second senders
+(docs/DESIGN.md section 4, "What CAN can and cannot protect"): a node's command for a cycle
+its accepted commands already answered, open or closed, is a ``bus_conflict``; an
+``Agent_Ready`` of another mode after the start is ``mode_change``; an agent takes a SYNC only
+within its controller's allowance (``cycle_jump``, :class:`bus.can.guard.CycleGate`). A late command in a
 realtime run is therefore counted as ``stale_cycle`` by the plant's port (the Zenoh path
 counts it in ``late_commands``).
 
