@@ -134,10 +134,8 @@ def judge(errors: np.ndarray, control_period_s: float, joints: Sequence[str],
                        + (f" at {_at(len(err), Tc)}" if len(err) else ""))
     reasons += list(aborted)
     n = err.shape[0] if err.ndim == 2 else 0
-    stopped_by_drive = any(f.get("kind") == "drive_state" for f in faults)
     if not aborted and interrupted_by is None and diverged is None \
-            and cycles_expected is not None and n < cycles_expected \
-            and stopped_by_policy is None and not stopped_by_drive:
+            and _ended_short(n, cycles_expected, stopped_by_policy, faults):
         reasons.append(f"the run ended at {_at(n, Tc)}, before its last cycle "
                        f"{cycles_expected}")
         aborted = [reasons[-1]]
@@ -153,6 +151,14 @@ def judge(errors: np.ndarray, control_period_s: float, joints: Sequence[str],
     if outcome == "ok" and fault_lines:  # policy continue, every bound held: said, not failed
         reasons = [f"{line}; policy 'continue' and every bound held" for line in fault_lines]
     return Verdict(outcome, tuple(reasons))
+
+
+def _ended_short(n: int, cycles_expected: int | None, stopped_by_policy: dict | None,
+                 faults: Sequence[dict]) -> bool:
+    """The run ran fewer cycles than expected, and neither the fault policy nor a CAN drive's
+    state change (``drive_state``) ended it."""
+    return (cycles_expected is not None and n < cycles_expected and stopped_by_policy is None
+            and not any(f.get("kind") == "drive_state" for f in faults))
 
 
 def _nonfinite(err: np.ndarray, states: Sequence[np.ndarray], joints: Sequence[str],

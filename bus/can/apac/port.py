@@ -46,9 +46,9 @@ in the port's ``dropped`` Counter (reason -> count) and never handed on. Second 
 (docs/DESIGN.md section 4, "What CAN can and cannot protect"): a node's command for a cycle
 its accepted commands already answered, open or closed, is a ``bus_conflict``; an
 ``Agent_Ready`` of another mode after the start is ``mode_change``; an agent takes a SYNC only
-within its controller's allowance (``cycle_jump``, :class:`bus.can.guard.CycleGate`). A late command in a
-realtime run is therefore counted as ``stale_cycle`` by the plant's port (the Zenoh path
-counts it in ``late_commands``).
+within its controller's allowance (``cycle_jump``, :class:`bus.can.guard.CycleGate`). A late
+command in a realtime run (for a cycle nobody answered) is therefore counted as
+``stale_cycle`` by the plant's port (the Zenoh path counts it in ``late_commands``).
 
 Bus load (``bus.can.load_check``, worst-case bit stuffing, ``utilisation_limit`` = 0.8)
 --------------------------------------------------------------------------------------
