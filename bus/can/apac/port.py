@@ -42,9 +42,13 @@ length or format, unknown id, NaN / Inf, out-of-range enum, wrong node, a comman
 another than the current SYNC cycle (``stale_cycle`` / ``future_cycle``), a command of
 another mode than the agent announced (``wrong_mode``), a frame a node of this kind never
 receives (``wrong_kind``), a duplicate state frame, error and remote frames: each is counted
-in the port's ``dropped`` Counter (reason -> count) and never handed on. A late command in a
-realtime run is therefore counted as ``stale_cycle`` by the plant's port (the Zenoh path
-counts it in ``late_commands``).
+in the port's ``dropped`` Counter (reason -> count) and never handed on. Second senders
+(docs/DESIGN.md section 4, "What CAN can and cannot protect"): a node's command for a cycle
+its accepted commands already answered, open or closed, is a ``bus_conflict``; an
+``Agent_Ready`` of another mode after the start is ``mode_change``; an agent takes a SYNC only
+within its controller's allowance (``cycle_jump``, :class:`bus.can.guard.CycleGate`). A late
+command in a realtime run (for a cycle nobody answered) is therefore counted as
+``stale_cycle`` by the plant's port (the Zenoh path counts it in ``late_commands``).
 
 Bus load (``bus.can.load_check``, worst-case bit stuffing, ``utilisation_limit`` = 0.8)
 --------------------------------------------------------------------------------------
@@ -82,6 +86,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -105,8 +110,9 @@ from contract.ports import (
     StateHandler,
 )
 
-from ...errors import BusConfigError, BusError
+from ...errors import BusConfigError, BusDivergedError
 from ..errors import CanFrameError
+from ..guard import CycleGate, within_float32
 from ..load_check import check_bus_load
 from ..settings import CanSettings
 from ..shell import REASON_ERROR_FRAME, CanShell
@@ -121,13 +127,14 @@ from .codec import (
 )
 
 CAPABILITIES_RETRY_S = 0.25
-MAX_SYNC_GAP = 1000  # an agent ignores a SYNC more than this many cycles ahead (spoofed)
+ANSWERED_WINDOW = 1024  # the cycles per node whose answer the plant port remembers
 NODE_MASK = 0x7E0  # acceptance mask: the node bits of an 11-bit id
 
 REASON_DUPLICATE = "duplicate"
 REASON_BEFORE_SYNC = "before_sync"
 REASON_REMOTE_FRAME = cc.REASON_REMOTE_FRAME
 REASON_UNENCODABLE = "unencodable"
+REASON_MODE_CHANGE = "mode_change"
 REASON_MALFORMED = "malformed"
 
 _STOP_REASON_TEXT = {"none": "", "complete": "run complete", "error": "the plant stopped with "
@@ -228,8 +235,12 @@ class CanPlantPort(_ApacPort, PlantPortBase):
         self.syncs_sent = 0
         self.periodic_sent = 0  # SYNC + state frames (what bus_load counts, with the commands)
         self.commands_accepted = 0
-        self._command_cycle: list[int | None] = [None] * self.n  # each node's last command
+        # the cycles (mod 2^32) each node's accepted commands answered, the last
+        # ANSWERED_WINDOW of them: a command for one of these is a second sender's
+        self._answered: list[set[int]] = [set() for _ in range(self.n)]
+        self._answered_order: list[deque[int]] = [deque() for _ in range(self.n)]
         self.conflicts: list[dict[str, Any]] = []  # bus_conflict: see _conflict
+        self._started = False  # Run_Control START sent
         super().__init__(s, None, "can-plant-rx")
 
     # -- receive (bus thread) --------------------------------------------------------------
@@ -259,11 +270,10 @@ class CanPlantPort(_ApacPort, PlantPortBase):
             if expected is None:
                 raise CanFrameError(cc.REASON_FUTURE_CYCLE, f"command of node {node} before "
                                                             "the first SYNC")
-            cc.check_command(frame, node, expected, self.modes[k])
-            if self._command_cycle[k] == expected:
-                raise self._conflict(node, f"second command frame of node {node} in cycle "
-                                           f"{expected}")
-            self._command_cycle[k] = expected
+            cc.check_command(frame, node, None, self.modes[k])  # kind, node, mode
+            self._check_second(node, frame.cycle, expected)
+            cc.check_frame(frame, node, expected)  # stale_cycle / future_cycle
+            self._book_answer(k, expected & 0xFFFFFFFF)
             self.commands_accepted += 1
             handler = self._handler
             if handler is not None:
@@ -273,6 +283,10 @@ class CanPlantPort(_ApacPort, PlantPortBase):
             self._send(*a)
             self._send(*b)
         elif isinstance(frame, AgentReadyFrame):
+            if self._started and frame.mode != self.modes[k]:
+                raise CanFrameError(REASON_MODE_CHANGE, f"Agent_Ready of node {node} in "
+                                                        f"{frame.mode} mode after the start "
+                                                        f"(its agent announced {self.modes[k]})")
             self.modes[k] = frame.mode
             self.events.put(("ready", k, ReadyMsg(self.joints[k], frame.mode,
                                                   frame.pid).encode()))
@@ -281,6 +295,26 @@ class CanPlantPort(_ApacPort, PlantPortBase):
         else:
             raise CanFrameError(cc.REASON_WRONG_KIND, f"{type(frame).__name__} of node {node}: "
                                                       "not a frame a drive receives")
+
+    def _check_second(self, node: int, cycle32: int, expected: int) -> None:
+        """A command for a cycle that this node's accepted commands already answered is a
+        second sender's, whether that cycle is still open or was closed by the first one (a
+        forged command that came first closes a lockstep cycle: the agent's own then answers
+        a closed cycle, and the forger may have answered the next ones too). Only the drive's
+        one agent sends on its node: ``bus_conflict``. A late command for a cycle nobody
+        answered (held) stays ``stale_cycle``."""
+        if cycle32 in self._answered[node - 1]:
+            off = cc.cycle_offset(cycle32, expected)
+            state = "open" if off == 0 else "closed"
+            raise self._conflict(node, f"second command frame of node {node} for cycle "
+                                       f"{expected + off} ({state})")
+
+    def _book_answer(self, k: int, cycle32: int) -> None:
+        answered, order = self._answered[k], self._answered_order[k]
+        answered.add(cycle32)
+        order.append(cycle32)
+        if len(order) > ANSWERED_WINDOW:
+            answered.discard(order.popleft())
 
     def on_command(self, handler: CommandHandler | None) -> None:
         """Register ``handler(joint_index, payload)``, called on the bus thread for every
@@ -300,8 +334,8 @@ class CanPlantPort(_ApacPort, PlantPortBase):
         current = 0.0 if msg.current is None else msg.current
         try:
             self._send_state(k, node, msg, current)
-        except ValueError:  # beyond float32: the plant diverged (float64 on the Zenoh path)
-            raise BusError(f"the plant diverged at cycle {msg.cycle} (t = {msg.t:g} s): "
+        except (ValueError, OverflowError):  # beyond float32: the plant diverged
+            raise BusDivergedError(f"the plant diverged at cycle {msg.cycle} (t = {msg.t:g} s): "
                            f"joint {self.joints[k]} q = {msg.q:g}, q' = {msg.qdot:g}, "
                            f"i = {current:g} do not fit the float32 CAN signals") from None
 
@@ -328,6 +362,7 @@ class CanPlantPort(_ApacPort, PlantPortBase):
         """Run_Control START | STOP to every node's agent."""
         if kind == "start":
             code = "none"
+            self._started = True  # from now on an agent's mode is fixed
         else:
             code = "complete" if reason in ("", "run complete") else "error"
             self._stop_sent = True
@@ -384,6 +419,8 @@ class CanAgentPort(_ApacPort, AgentPortBase):
         ]
         self._handler: StateHandler | None = None
         self._cycle: int | None = None
+        self.gate = CycleGate(control_period_s)  # the SYNCs it takes (bus.can.guard)
+        self.now: Callable[[], float] = time.monotonic  # (a test's clock)
         self._iq: float | None = None
         self._complete = True  # no cycle open before the first SYNC
         self._fault = 0
@@ -392,6 +429,7 @@ class CanAgentPort(_ApacPort, AgentPortBase):
         self._caps_b: cc.CapabilitiesBFrame | None = None
         self._caps_ready = threading.Event()
         self.states = 0
+        self.commands_cut = 0  # commands beyond float32, sent as its extreme (bus.can.guard)
         super().__init__(s, self.can_filters, f"can-agent{self.node}-rx")
 
     # -- receive (bus thread) --------------------------------------------------------------
@@ -431,18 +469,9 @@ class CanAgentPort(_ApacPort, AgentPortBase):
                                                       "receives")
 
     def _on_sync(self, cycle32: int) -> None:
-        if self._cycle is None:
-            full = cycle32
-        else:
-            off = cc.cycle_offset(cycle32, self._cycle)
-            if off <= 0:
-                raise CanFrameError(cc.REASON_STALE_CYCLE if off < 0 else REASON_DUPLICATE,
-                                    f"SYNC {cycle32} after SYNC {self._cycle}")
-            if off > MAX_SYNC_GAP:
-                raise CanFrameError(cc.REASON_FUTURE_CYCLE, f"SYNC {cycle32} is {off} cycles "
-                                                            f"after SYNC {self._cycle}")
-            full = self._cycle + off
-        self._cycle = full
+        """A SYNC within the agent's allowance (:class:`bus.can.guard.CycleGate`) opens its
+        cycle; one behind, the same again or beyond the allowance (forged) is dropped."""
+        self._cycle = self.gate.admit(cycle32, self.now())
         self._iq = None
         self._complete = False
 
@@ -502,12 +531,15 @@ class CanAgentPort(_ApacPort, AgentPortBase):
 
     def send_command(self, msg: CommandMsg) -> None:
         """This joint's command for SYNC cycle ``msg.cycle`` (float32 on the wire)."""
+        value, cut = within_float32(msg.value)  # the drive saturates it (bus.can.guard)
+        if cut:
+            self.commands_cut += 1  # sent as the float32 extreme of its sign
         try:
             if self.settings.fd:
-                encoded = cc.encode_command_fd(self.node, msg.mode, msg.value, msg.cycle)
+                encoded = cc.encode_command_fd(self.node, msg.mode, value, msg.cycle)
             else:
-                encoded = cc.encode_command(self.node, msg.mode, msg.value, msg.cycle)
-        except ValueError:  # beyond float32: never sent
+                encoded = cc.encode_command(self.node, msg.mode, value, msg.cycle)
+        except ValueError:  # not finite: never sent (the agent sends none)
             self.dropped[REASON_UNENCODABLE] += 1
             return
         self._send(*encoded, fd=self.settings.fd)
