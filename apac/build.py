@@ -10,15 +10,13 @@ import numpy as np
 
 from contract.messages import DriveCapabilities
 from joint_agent.core import JointAgentCore
-from joint_agent.law import APACJointController, PDJointController
 from joint_agent.modes import ModeError, select_mode
 from plant_sim.drive import Drive
 from plant_sim.model import RobotModel
 from plant_sim.simulator import PlantSimulator
 
-from .config import ConfigError, JointConfig, RunConfig
-
-CONTROLLERS = ("apac", "pd")
+from .config import JointConfig, RunConfig
+from .controllers import build_law
 
 
 def build_model(cfg: RunConfig) -> RobotModel:
@@ -49,28 +47,18 @@ def build_plant(cfg: RunConfig, model: RobotModel | None = None) -> PlantSimulat
 
 def build_agent_core(cfg: RunConfig, joint: JointConfig, controller: str,
                      capabilities: DriveCapabilities) -> JointAgentCore:
-    """Joint ``joint``'s agent core, its mode selected from the drive's capabilities.
+    """Joint ``joint``'s agent core, its mode selected from the drive's capabilities, its law
+    the plug-in ``controller`` (an installed name or ``module:Class``, ``apac.controllers``).
 
     Raises
     ------
     ModeError
         The configured mode cannot be served by the drive.
+    ConfigError
+        The plug-in cannot be loaded, refuses its parameters or cannot command the mode.
     """
-    if controller not in CONTROLLERS:
-        raise ConfigError(f"--controller = {controller!r}: must be apac or pd")
     mode = select_mode(joint.mode, capabilities)
-    h_known = capabilities.torque_constant if capabilities.torque_constant_known else None
-    law: APACJointController | PDJointController
-    if controller == "apac":
-        law = APACJointController(
-            joint.apac, mode, cfg.control_period_s,
-            torque_constant=h_known if mode != "current" else None,
-            torque_constant_initial=joint.torque_constant_initial,
-            command_limit=capabilities.max_command)
-    else:
-        law = PDJointController(joint.pd, mode, cfg.control_period_s,
-                                torque_constant_nominal=h_known or
-                                joint.pd_torque_constant_nominal)
+    law = build_law(controller, joint, mode, cfg.control_period_s, capabilities)
     return JointAgentCore(joint.name, law, joint.make_reference(), cfg.control_period_s)
 
 
@@ -155,5 +143,5 @@ def resolve_modes(cfg: RunConfig, capabilities: list[DriveCapabilities]) -> list
     return modes
 
 
-__all__ = ["CONTROLLERS", "ModeError", "build_agent_core", "build_drives", "build_model",
+__all__ = ["ModeError", "build_agent_core", "build_drives", "build_model",
            "build_plant", "initial_state", "resolve_modes", "sampled_data_warnings"]

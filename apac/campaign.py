@@ -50,7 +50,7 @@ from plant_sim.drive import PROFILES, Drive
 from plant_sim.model import RobotModel
 from plant_sim.simulator import PlantSimulator
 
-from .build import CONTROLLERS, initial_state
+from .build import initial_state
 from .config import ConfigError, Field, RunConfig, check_table, load_config, read_toml
 
 # name -> (link mass scale, payload mass scale, friction scale, torque-constant scale)
@@ -75,7 +75,7 @@ ROW_COLUMNS = ("config_hash", *AXES, "duration_s", "joints", "outcome", "rms_err
 CAMPAIGN = {
     "name": Field("str", "campaign", doc="name of the campaign (output folder)"),
     "robots": Field("any", doc="run configurations, relative to the campaign file"),
-    "controllers": Field("any", list(CONTROLLERS)),
+    "controllers": Field("any", ["apac", "pd"]),
     "drives": Field("any", ["torque"]),
     "profiles": Field("any", ["ideal"]),
     "seeds": Field("any", [1]),
@@ -170,6 +170,20 @@ def _names(key: str, value: Any, allowed: Iterable[Any] | None, kind: type) -> t
     return tuple(value)
 
 
+def _controllers(value: Any) -> tuple[str, ...]:
+    """The controllers axis: installed names or ``module:Class``, each loaded here (one
+    line, exit 2, for one that is not a plug-in)."""
+    from .controllers import load_plugin
+
+    names = _names("controllers", value, None, str)
+    for name in names:
+        try:
+            load_plugin(name)
+        except ConfigError as exc:
+            raise ConfigError(f"campaign.controllers: {exc}") from None
+    return names
+
+
 def load_campaign(path: str | os.PathLike[str]) -> Campaign:
     """Read and check a campaign file (one-line :class:`ConfigError` on bad input)."""
     p = Path(path)
@@ -179,7 +193,7 @@ def load_campaign(path: str | os.PathLike[str]) -> Campaign:
 
     return Campaign(
         name=c["name"], path=p.resolve(), robots=_names("robots", c["robots"], None, str),
-        controllers=_names("controllers", c["controllers"], CONTROLLERS, str),
+        controllers=_controllers(c["controllers"]),
         drives=_names("drives", c["drives"], DRIVE_KINDS, str),
         profiles=_names("profiles", c["profiles"], PROFILES, str),
         seeds=_names("seeds", c["seeds"], None, int),
@@ -392,7 +406,30 @@ def summary_table(rows: list[dict[str, str]]) -> str:
             lines.append(f"| {Path(robot).stem} | {prof} | {drive} | {jn} | {fmt(am)} | "
                          f"{fmt(aw)} | {fmt(pm)} | {fmt(pw)} | "
                          f"{'-' if math.isnan(ratio) else f'{ratio:.1f}x'} | {n} |")
+    others = [c for c in dict.fromkeys(r["controller"] for r in rows) if c not in ("apac", "pd")]
+    if others:
+        lines += ["", _plugin_table(groups, joints, others, fmt)]
     return "\n".join(lines) + "\n"
+
+
+def _plugin_table(groups: dict[tuple[str, str, str], dict[str, list[list[float]]]],
+                  joints: dict[str, list[str]], others: list[str],
+                  fmt: Callable[[float], str]) -> str:
+    """The summary's table of the controllers of the grid other than APAC and PD (plug-ins):
+    per robot x profile x drive and joint, each one's rms error, median and worst."""
+    head = "".join(f" {c} median | {c} worst |" for c in others)
+    lines = ["| robot | profile | drive | joint |" + head + " runs |",
+             "|---|---|---|---|" + "---|---|" * len(others) + "---|"]
+    for (robot, prof, drive), g in groups.items():
+        for k, jn in enumerate(joints[robot]):
+            cells = ""
+            for c in others:
+                vals = [e[k] for e in g.get(c, [])]
+                cells += (f" {fmt(statistics.median(vals))} | {fmt(max(vals))} |" if vals
+                          else " - | - |")
+            n = sum(len(g.get(c, [])) for c in others)
+            lines.append(f"| {Path(robot).stem} | {prof} | {drive} | {jn} |{cells} {n} |")
+    return "\n".join(lines)
 
 
 def plot_campaign(rows: list[dict[str, str]], out_png: Path) -> None:
@@ -435,8 +472,9 @@ def _box_data(rows: list[dict[str, str]], profiles: list[str],
     """One robot's rms errors of joint ``k`` per (profile, controller) box, diverged runs
     left out (NaN for a box without a run that converged), and the boxes' labels."""
     data, labels = [], []
+    ctrls = list(dict.fromkeys(["apac", "pd", *(r["controller"] for r in rows)]))
     for prof in profiles:
-        for ctrl in ("apac", "pd"):
+        for ctrl in ctrls:
             sel = [r for r in rows if r["profile"] == prof and r["controller"] == ctrl]
             ok = [_floats(r["rms_error_deg"])[k] for r in sel if r["outcome"] == "ok"]
             bad = len(sel) - len(ok)

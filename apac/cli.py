@@ -107,8 +107,10 @@ def _add_config(p: argparse.ArgumentParser) -> None:
 
 
 def _add_controller(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--controller", choices=("apac", "pd"), default="apac",
-                   help="the joint agents' control law: APAC or the paper's PD baseline")
+    p.add_argument("--controller", default="", metavar="NAME",
+                   help="the joint agents' control law: an installed controller (apac, pd, "
+                        "or a plug-in's entry point in apac.controllers) or module:Class "
+                        "(default: the config's [controller] plugin, else apac)")
 
 
 def _add_mode(p: argparse.ArgumentParser) -> None:
@@ -181,6 +183,7 @@ def make_parser() -> argparse.ArgumentParser:
                         "--mode, --duration and --control-period given)")
     _add_progress(c)
     p = command("plant", "start the plant simulator process (by hand, or by apac run)")
+    _add_controller(p)
     _add_config(p)
     p.add_argument("--transport", choices=registry.distributed_names(), default="zenoh",
                    help=_transport_help(registry.distributed_names()))
@@ -296,7 +299,7 @@ def options(args: argparse.Namespace) -> Options:
     get = vars(args).get
     out = get("out")
     return Options(
-        config=Path(args.config), controller=get("controller") or "unknown",
+        config=Path(args.config), controller=get("controller") or "",
         drive=args.drive, mode=get("mode"),
         duration_s=args.duration, control_period_s=args.control_period,
         drive_profile=get("drive_profile"),
@@ -346,7 +349,7 @@ def default_out(robot: str, opts: Options, *parts: str) -> Path:
 def _load(opts: Options) -> RunConfig:
     cfg = load_config(opts.config, duration_s=opts.duration_s, drive_kind=opts.drive,
                       mode=opts.mode, control_period_s=opts.control_period_s,
-                      drive_profile=opts.drive_profile)
+                      drive_profile=opts.drive_profile, controller=opts.controller or None)
     if opts.log_time is not None:  # --log-time over [telemetry] log_time
         import dataclasses
 
@@ -365,10 +368,18 @@ def _param_schedule(cfg: RunConfig, opts: Options) -> dict | None:
         return None
     from .live import load_param_schedule
 
-    if opts.controller != "apac":
-        raise UsageError("--params-from: gain changes are APAC's K and Lambda; "
-                         "use --controller apac")
-    return load_param_schedule(opts.params_from, cfg.joint_names, cfg.cycles)
+    live = _live_names(cfg, "--params-from")
+    return load_param_schedule(opts.params_from, cfg.joint_names, cfg.cycles, live)
+
+
+def _live_names(cfg: RunConfig, flag: str) -> tuple[str, ...]:
+    """The live parameters of the run's law; a law without any refuses ``flag``."""
+    from .controllers import load_plugin
+
+    live = tuple(load_plugin(cfg.controller).live_params)
+    if not live:
+        raise UsageError(f"{flag}: controller {cfg.controller!r} has no live parameters")
+    return live
 
 
 def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
@@ -378,9 +389,7 @@ def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
     if opts.transport != "zenoh":
         raise UsageError(f"{flag}: gain changes are forwarded over --transport zenoh (or run "
                          f"in process: --transport inproc), not {opts.transport}")
-    if opts.controller != "apac":
-        raise UsageError(f"{flag} over zenoh: the live gains are APAC's K and Lambda; use "
-                         "--controller apac (or --transport inproc)")
+    _live_names(cfg, flag)
     if opts.external is not None:
         raise UsageError(f"{flag}: not with --external")
     _param_schedule(cfg, opts)
@@ -392,11 +401,13 @@ def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
 
 def cmd_run(opts: Options) -> int:
     cfg = _load(opts)
+    opts = opts.replace(controller=cfg.controller)
     if opts.external is not None:
         from .runtime.supervisor import check_external
 
         opts = check_external(cfg, opts)
-    out = opts.out or default_out(cfg.robot, opts, opts.controller, opts.transport)
+    law = opts.controller.rpartition(":")[2]  # module:Class -> Class
+    out = opts.out or default_out(cfg.robot, opts, law, opts.transport)
     if not registry.get(opts.transport).distributed:
         if opts.clock != "lockstep":
             raise UsageError("--clock realtime: the in-process run has no wall clock; use "
@@ -514,6 +525,7 @@ def cmd_plant(opts: Options) -> int:
     from .runtime.plant_process import plant_main
 
     cfg = _load(opts)
+    opts = opts.replace(controller=opts.controller or "unknown")  # by hand: the agents' law
     out = opts.out or default_out(cfg.robot, opts, "plant", opts.transport)
     rc = plant_main(cfg, opts.replace(out=out))
     if (opts.plots or opts.summary) and (out / "metrics.json").exists() \
@@ -535,7 +547,8 @@ def cmd_plant(opts: Options) -> int:
 def cmd_agent(opts: Options) -> int:
     from .runtime.agent_process import agent_main
 
-    return agent_main(_load(opts), opts)
+    cfg = _load(opts)
+    return agent_main(cfg, opts.replace(controller=cfg.controller))
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:

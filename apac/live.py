@@ -11,7 +11,7 @@ about ``LIVE_RATE_HZ`` of simulated time, what the MCAP holds (:mod:`apac.teleme
 Each APAC joint's ``K`` and ``Lambda`` are live parameters named ``<joint>/K`` and
 ``<joint>/Lambda``. A change set from Foxglove's parameter panel is queued by the server's
 thread; the run takes the queue between two cycles (:meth:`LiveServer.take_changes`), applies
-it to the joint's law (``APACJointController.set_gains``) before that cycle's command, and logs
+it to the joint's law (``JointController.set_params``) before that cycle's command, and logs
 it with its cycle (``/apac/params`` in the MCAP, ``param_changes`` in metrics.json).
 
 In a distributed run (``--transport zenoh``) the plant process serves: :class:`PlantLive`
@@ -88,16 +88,19 @@ def check_live_port(port: int) -> None:
                             f"({exc.strerror or exc})") from exc
 
 
-def parse_param_name(name: str, joints: list[str]) -> tuple[int, str] | None:
-    """``"<joint>/K"`` -> (joint index, ``"K"``); None for any other name."""
+def parse_param_name(name: str, joints: list[str],
+                     live: tuple[str, ...] = LIVE_GAINS) -> tuple[int, str] | None:
+    """``"<joint>/K"`` -> (joint index, ``"K"``); None for any other name (``live``: the
+    law's live parameters)."""
     joint, _, gain = name.rpartition("/")
-    if gain not in LIVE_GAINS or joint not in joints:
+    if gain not in live or joint not in joints:
         return None
     return joints.index(joint), gain
 
 
-def load_param_schedule(path: str | Path, joints: list[str],
-                        cycles: int) -> dict[int, list[tuple[int, str, float]]]:
+def load_param_schedule(path: str | Path, joints: list[str], cycles: int,
+                        live: tuple[str, ...] = LIVE_GAINS
+                        ) -> dict[int, list[tuple[int, str, float]]]:
     """The ``param_changes`` of a run's metrics.json (or a JSON list of them), by cycle:
     ``apac run --params-from`` replays them at the same cycles (a live run, reproduced).
 
@@ -115,14 +118,14 @@ def load_param_schedule(path: str | Path, joints: list[str],
     out: dict[int, list[tuple[int, str, float]]] = {}
     for i, e in enumerate(entries if isinstance(entries, list) else [None]):
         ok = isinstance(e, dict) and {"cycle", "joint", "name", "value"} <= set(e)
-        target = parse_param_name(f"{e['joint']}/{e['name']}", joints) if ok else None
+        target = parse_param_name(f"{e['joint']}/{e['name']}", joints, live) if ok else None
         cycle, value = (e.get("cycle"), e.get("value")) if ok else (None, None)
         if (target is None or not isinstance(cycle, int) or not 0 <= cycle < cycles
                 or not isinstance(value, (int, float)) or not math.isfinite(value)
                 or not value > 0):
             raise LiveError(f"--params-from = {path}: param_changes[{i}] = {e!r}: need "
                             f"cycle in 0 .. {cycles - 1}, joint in {', '.join(joints)}, name "
-                            "K or Lambda and a value > 0")
+                            f"in {', '.join(live)} and a value > 0")
         out.setdefault(cycle, []).append((target[0], target[1], float(value)))
     return out
 
@@ -147,7 +150,8 @@ def sampled_data_check(cfg: Any, modes: list[str]) -> GainCheck:
 
     def check(gains: list[dict[str, float] | None]) -> list[str]:
         joints = tuple(
-            j if g is None else replace(j, apac=replace(j.apac, K=g["K"], Lambda=g["Lambda"]))
+            j if g is None else replace(j, apac=replace(j.apac, K=g.get("K", j.apac.K),
+                                                        Lambda=g.get("Lambda", j.apac.Lambda)))
             for j, g in zip(cfg.joints, gains, strict=True))
         lines = sampled_data_warnings(replace(cfg, joints=joints), model, modes)
         return [w.removeprefix("warning: ") for w in lines if kind(w) not in own]
@@ -237,6 +241,7 @@ class LiveServer:
         self._fx = foxglove
         self.joint_names = list(joint_names)
         self.gains = [None if g is None else dict(g) for g in gains]
+        self.live = tuple(dict.fromkeys(n for g in self.gains if g for n in g))
         self.control_period_s = float(control_period_s)
         self.every = max(1, int(round(1.0 / (LIVE_RATE_HZ * self.control_period_s))))
         self.extras = extras
@@ -285,7 +290,7 @@ class LiveServer:
             for k, g in enumerate(self.gains):
                 if g is None:
                     continue
-                for gain in LIVE_GAINS:
+                for gain in g:
                     name = f"{self.joint_names[k]}/{gain}"
                     if not names or name in names:
                         out.append(Parameter(name, value=float(g[gain])))
@@ -308,7 +313,7 @@ class LiveServer:
                                               "reason": reason})
             self._status(f"{name} = {value!r} refused: {reason}")
             return False
-        target = parse_param_name(name, self.joint_names)
+        target = parse_param_name(name, self.joint_names, self.live)
         assert target is not None
         with self._lock:
             self._queue.append((target[0], target[1], float(value), time.monotonic()))
@@ -316,10 +321,10 @@ class LiveServer:
 
     def refusal(self, name: str, value: Any) -> str | None:
         """Why a change of ``name`` to ``value`` is refused (None: it is not)."""
-        target = parse_param_name(name, self.joint_names)
-        if target is None or self.gains[target[0]] is None:
+        target = parse_param_name(name, self.joint_names, self.live)
+        if target is None or target[1] not in (self.gains[target[0]] or {}):
             live = [f"{self.joint_names[k]}/{gain}" for k, g in enumerate(self.gains)
-                    if g is not None for gain in LIVE_GAINS]
+                    if g is not None for gain in g]
             return f"not a live gain (live: {', '.join(live) or 'none'})"
         if (not isinstance(value, (int, float)) or isinstance(value, bool)
                 or not math.isfinite(value) or not value > 0):

@@ -38,7 +38,6 @@ from .vocabulary import (
     CLOCKS,
     COMMAND_UNITS,
     FAULT_MASK,
-    LIVE_GAINS,
     MODES,
     NAME_RULE,
     is_valid_name,
@@ -707,7 +706,9 @@ class ParamMsg(_Codec):
     joint : str
         Joint name (a valid key-expression chunk).
     name : str
-        The gain: ``"K"`` | ``"Lambda"``.
+        The live parameter of the joint's law (APAC's and PD's: ``"K"`` | ``"Lambda"``; a
+        plug-in's: its ``live_params``): a Python identifier of at most 32 characters. The
+        agent drops and counts a name its law does not take (``refused_param``).
     value : float
         Its new value, a finite float > 0.
     """
@@ -723,8 +724,8 @@ class ParamMsg(_Codec):
         n = "ParamMsg"
         _int(n, "cycle", self.cycle, 0, "an int in [0, 2**64)")
         _name(n, "joint", self.joint)
-        if type(self.name) is not str or self.name not in LIVE_GAINS:
-            raise _fail(n, "name", self.name, _choices(LIVE_GAINS))
+        if type(self.name) is not str or not self.name.isidentifier() or len(self.name) > 32:
+            raise _fail(n, "name", self.name, "an identifier of at most 32 characters")
         v = _float(n, "value", self.value, "a finite float > 0")
         if v <= 0.0:
             raise _fail(n, "value", self.value, "a finite float > 0")

@@ -72,8 +72,8 @@ class JointAgentCore:
     ----------
     name : str
         Joint name (URDF).
-    controller : APACJointController or PDJointController
-        The control law (holds the adaptive state).
+    controller : contract.controller.JointController
+        The control law, any plug-in (holds its state).
     reference : object with ``sample(t) -> (q_d, q_d', q_d'')``
         The joint's desired trajectory.
     control_period_s : float
@@ -127,12 +127,11 @@ class JointAgentCore:
         return self._rejoin_request is not None or self.rejoin is not None
 
     def compiled_step(self) -> Any:
-        """This core's usual cycle in one compiled call (``joint_agent.hot.HotCycle``: the
+        """This core's usual cycle in one compiled call, as its law offers it
+        (``JointController.compiled_cycle``; APAC's is ``joint_agent.hot.HotCycle``: the
         same reference, basis and law, state bytes in, command bytes out), or None where the
-        controller has no compiled law. A stand-in with its own ``step`` returns None."""
-        from .hot import HotCycle
-
-        return HotCycle.of(self)
+        law has none. A stand-in with its own ``step`` returns None."""
+        return self.controller.compiled_cycle(self)
 
     def request_rejoin(self, duration_s: float) -> None:
         """After a restart: at the first step with the drive armed, rejoin the trajectory

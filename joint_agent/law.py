@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from contract.errors import InputError
+from contract.controller import ControllerContext, ControllerError, JointControllerBase
 from contract.settings import check_ranges, setting
 from contract.vocabulary import LIVE_GAINS, MODES
 
@@ -66,10 +66,6 @@ class _StateScalar:
 
     def __set__(self, obj: Any, value: float) -> None:
         obj._state[self.index] = value
-
-
-class ControllerError(InputError):
-    """A controller parameter or restored state is invalid (one-line message)."""
 
 
 @dataclass(frozen=True)
@@ -195,8 +191,10 @@ def noise_boundary_layer(Lambda: float, position_step: float,
     return (2.0 * velocity_bandwidth + 0.5 * Lambda) * position_step
 
 
-class APACJointController:
-    """Decentralized adaptive partitioned approximation controller of one joint.
+class APACJointController(JointControllerBase):
+    """Decentralized adaptive partitioned approximation controller of one joint (the
+    ``apac`` plug-in of ``contract.controller``: its parameters are :class:`APACGains`,
+    from ``[controller]``; it offers the compiled usual cycle of ``joint_agent.hot``).
 
     Parameters
     ----------
@@ -221,6 +219,26 @@ class APACJointController:
     ``w^_D, w^_C, w^_Delta``, the voltage weights ``voltage_weights`` (``w^_u``), the adaptive
     sliding gain ``sliding_gain`` (``Gamma^``) and ``torque_constant_estimate`` (``h^``).
     """
+
+    name = "apac"
+    Params = APACGains
+    modes = MODES
+    live_params = LIVE_GAINS
+
+    @classmethod
+    def create(cls, ctx: ControllerContext) -> APACJointController:
+        """Joint ``ctx.joint``'s APAC: the drive's torque constant when it knows it (not in
+        current mode, where Eq. 25 adapts it), else ``h^(0)`` of the config."""
+        h_known = ctx.torque_constant
+        return cls(ctx.params, ctx.mode, ctx.control_period_s,
+                   torque_constant=h_known if ctx.mode != "current" else None,
+                   torque_constant_initial=ctx.torque_constant_initial,
+                   command_limit=ctx.capabilities.max_command)
+
+    @classmethod
+    def config_params(cls, joint: Any) -> APACGains:
+        """The joint's gains from ``[controller]`` (resolved by the config loader)."""
+        return joint.apac
 
     def __init__(self, gains: APACGains, mode: str, control_period_s: float,
                  torque_constant: float | None = None,
@@ -330,6 +348,22 @@ class APACJointController:
         return self._step(self._W, self.basis(t), self._params, self._state, q, qdot, q_d,
                           qdot_d, qddot_d, current, adapt)
 
+    @property
+    def params(self) -> APACGains:
+        """The gains in force (:class:`APACGains`)."""
+        return self.gains
+
+    def compiled_cycle(self, core: Any) -> Any:
+        """The agent's usual cycle in one compiled call (``joint_agent.hot.HotCycle``), or
+        None on a big-endian host."""
+        from .hot import HotCycle
+
+        return HotCycle.of(core)
+
+    def set_params(self, **changes: float) -> APACGains:
+        """:meth:`set_gains` (the interface's name)."""
+        return self.set_gains(**changes)
+
     def set_gains(self, **changes: float) -> APACGains:
         """Swap live gains (``K`` and / or ``Lambda``) between two cycles.
 
@@ -421,18 +455,39 @@ class PDGains:
     K: float = setting(APACGains.K, exclusive_minimum=0.0, doc="gain on s")
     Lambda: float = setting(APACGains.Lambda, exclusive_minimum=0.0, doc="slope of s")
     K_v: float = setting(APACGains.K_v, exclusive_minimum=0.0, doc="current-loop gain")
+    torque_constant_nominal: float | None = setting(
+        None, exclusive_minimum=0.0, optional=True,
+        doc="h used by PD in current mode (default: h^(0))")
 
     def __post_init__(self):
         check_ranges(self, ControllerError)
 
 
-class PDJointController:
+class PDJointController(JointControllerBase):
     """Decoupled PD baseline of one joint, in any actuator mode.
 
     Torque mode: ``tau = -K s``. Current mode: ``i = -K s / h_nominal``. Voltage mode: a
     proportional current loop around it, ``u = -K_v (i - i_d)`` with ``i_d = -K s / h_nominal``
     (no feedforward of any kind: this is the baseline the paper compares against).
     """
+
+    name = "pd"
+    Params = PDGains
+    modes = MODES
+    live_params = LIVE_GAINS
+
+    @classmethod
+    def create(cls, ctx: ControllerContext) -> PDJointController:
+        """Joint ``ctx.joint``'s PD: it converts torque with the drive's torque constant
+        when the drive knows it, else with ``torque_constant_nominal`` (default ``h^(0)``)."""
+        p = ctx.params
+        h = ctx.torque_constant or p.torque_constant_nominal or ctx.torque_constant_initial
+        return cls(p, ctx.mode, ctx.control_period_s, torque_constant_nominal=h)
+
+    @classmethod
+    def config_params(cls, joint: Any) -> PDGains:
+        """The joint's gains from ``[pd]`` over ``[controller]`` (the config loader's)."""
+        return joint.pd
 
     def __init__(self, gains: PDGains, mode: str, control_period_s: float,
                  torque_constant_nominal: float = 1.0):
@@ -442,6 +497,19 @@ class PDJointController:
         self.mode = mode
         self.control_period_s = float(control_period_s)
         self.torque_constant_nominal = float(torque_constant_nominal)
+
+    @property
+    def params(self) -> PDGains:
+        """The gains in force (:class:`PDGains`)."""
+        return self.gains
+
+    def set_params(self, **changes: float) -> PDGains:
+        """New live gains (``K`` and / or ``Lambda``) from the next cycle on."""
+        for name in changes:
+            if name not in LIVE_GAINS:
+                raise ControllerError(f"{name}: not a live gain (only {', '.join(LIVE_GAINS)})")
+        self.gains = replace(self.gains, **{k: float(v) for k, v in changes.items()})
+        return self.gains
 
     def command(self, t, q, qdot, q_d, qdot_d, qddot_d, current=None, adapt=True) -> float:
         """Command of one period (same signature as :meth:`APACJointController.command`)."""

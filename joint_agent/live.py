@@ -13,6 +13,8 @@ import threading
 from collections import Counter
 from typing import TYPE_CHECKING, Any
 
+from contract.controller import ControllerError
+
 if TYPE_CHECKING:
     from contract.messages import ParamMsg
 
@@ -76,10 +78,14 @@ class LiveGains:
 
     def step(self, cycle: int, q: float, qdot: float, current: float | None,
              fault: int = 0, applied_cycle: int | None = None) -> float:
-        """Apply the changes due at ``cycle`` (``set_gains``), then the core's step."""
+        """Apply the changes due at ``cycle`` (``set_params``), then the core's step."""
         if self._pending:  # unlocked peek: one list test per cycle when nothing is queued
             for m in self.due(cycle):
-                self.core.controller.set_gains(**{m.name: m.value})
+                try:
+                    self.core.controller.set_params(**{m.name: m.value})
+                except ControllerError:  # not one of the law's live parameters, or its range
+                    self.dropped["refused_param"] += 1
+                    continue
                 self.applied.append((cycle, m.name, m.value))
                 if m.cycle < cycle:  # it came after the state of its cycle
                     self.dropped["late_param"] += 1

@@ -64,6 +64,7 @@ class JointConfig:
     acceptance: AcceptanceConfig = field(default_factory=AcceptanceConfig)
     kind: str = "revolute"  # the URDF joint type: revolute | continuous | prismatic
     link: DriveLink = field(default_factory=DriveLink)
+    controller_params: dict = field(default_factory=dict)  # [controller.params], this joint's
 
     @property
     def error_unit(self) -> str:
@@ -98,6 +99,7 @@ class RunConfig:
     joints: tuple
     transport: TransportConfig = field(default_factory=TransportConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    controller: str = "apac"  # the law: --controller, else [controller] plugin, else apac
 
     @property
     def joint_names(self) -> list[str]:
@@ -198,16 +200,17 @@ def read_toml(path: Path, what: str) -> dict:
 
 def load_config(path, *, duration_s: float | None = None, drive_kind: str | None = None,
                 mode: str | None = None, control_period_s: float | None = None,
-                drive_profile: str | None = None) -> RunConfig:
+                drive_profile: str | None = None, controller: str | None = None) -> RunConfig:
     """Read, validate and resolve a run configuration.
 
     Parameters
     ----------
     path : path-like
         The TOML file.
-    duration_s, drive_kind, mode, control_period_s, drive_profile : optional
+    duration_s, drive_kind, mode, control_period_s, drive_profile, controller : optional
         Command-line overrides (``--duration``, ``--drive``, ``--mode``, ``--control-period``,
-        ``--drive-profile``).
+        ``--drive-profile``, ``--controller``: a plug-in name or ``module:Class``, checked
+        with its parameters here).
 
     Returns
     -------
@@ -246,7 +249,9 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     joints = [_joint(k, jn, kinds[jn], joints_raw.get(jn), defaults)
               for k, jn in enumerate(kinds)]
     _check_links(joints)
-    return RunConfig(
+    law = controller or defaults.controller.get("plugin") or "apac"
+    check_controller(law, joints)
+    return RunConfig(controller=law,
         path=path, robot=robot_name, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=sim["control_period_s"],
         substeps=sim["substeps"], integrator=sim["integrator"],
@@ -313,8 +318,11 @@ def _joint(k: int, jn: str, kind: str, jr: Any, d: _Defaults) -> JointConfig:
         raise ConfigError(f"{key}.trajectory: missing; must be a table with kind = "
                           f"{' | '.join(TRAJECTORY_KINDS)}")
     traj = _trajectory(f"{key}.trajectory", jt["trajectory"], kind)
-    c = {**check_table("controller", {}, CONTROLLER), **d.controller,
-         **check_table(f"{key}.controller", jt["controller"], CONTROLLER, False)}
+    own = check_table(f"{key}.controller", jt["controller"], CONTROLLER, False)
+    if "plugin" in own:
+        raise ConfigError(f"{key}.controller.plugin: the law is run-wide ([controller] plugin)")
+    c = {**check_table("controller", {}, CONTROLLER), **d.controller, **own}
+    c["params"] = {**d.controller.get("params", {}), **own.get("params", {})}
     a = {**check_table("actuator", {}, ACTUATOR), **d.actuator,
          **check_table(f"{key}.actuator", jt["actuator"], ACTUATOR, False)}
     dr = drive_table(check_table("drive", {}, DRIVE),
@@ -335,7 +343,8 @@ def _joint(k: int, jn: str, kind: str, jr: Any, d: _Defaults) -> JointConfig:
     try:
         gains = _apac_gains(c, c["horizon_s"] or d.sim["duration_s"], basis_period)
         pd = PDGains(K=p.get("K") or c["K"], Lambda=p.get("Lambda") or c["Lambda"],
-                     K_v=p.get("K_v") or c["K_v"])
+                     K_v=p.get("K_v") or c["K_v"],
+                     torque_constant_nominal=p.get("torque_constant_nominal") or h0)
         link = DriveLink(**{k: dr.pop(k) for k in _LINK_KEYS})
         drive = DriveConfig(**dr)
     except ValueError as exc:
@@ -354,7 +363,14 @@ def _joint(k: int, jn: str, kind: str, jr: Any, d: _Defaults) -> JointConfig:
         trajectory=traj, checkpoint_interval_s=agent.checkpoint_interval_s,
         rejoin_s=agent.rejoin_s,
         rejoin_limits=(agent.rejoin_max_rate, agent.rejoin_max_acceleration),
-        acceptance=acceptance, kind=kind, link=link)
+        acceptance=acceptance, kind=kind, link=link, controller_params=c["params"])
+
+
+def check_controller(law: str, joints: list[JointConfig]) -> None:
+    """The law ``law`` loads and takes every joint's parameters (one line, exit 2)."""
+    from ..controllers import check_controller as check
+
+    check(law, joints)
 
 
 def _basis_period(key: str, basis: str, traj: dict) -> float | None:

@@ -161,10 +161,12 @@ CONTROLLER = {
     "boundary_layer_from_noise": Field(
         "bool", False, doc="b = max(boundary_layer, (2 w_v + Lambda/2) 2 pi/(cpr N)) from the "
                            "joint's drive (joint_agent.law.noise_boundary_layer)"),
+    "plugin": Field("str", None, optional=True,
+                    doc="the law: an installed controller name or module:Class (default: "
+                        "apac; --controller overrides it)"),
+    "params": Field("table", {}, doc="a plug-in's parameters (its Params dataclass)"),
 }
-PD = {**schema_of(PDGains, optional=True),
-      "torque_constant_nominal": _pos(None, optional=True,
-                                      doc="h used by PD in current mode (default: h^(0))")}
+PD = schema_of(PDGains, optional=True)
 ACTUATOR = schema_of(ActuatorParams)
 DRIVE = {**schema_of(DriveConfig), **schema_of(DriveLink)}
 _LINK_KEYS = tuple(schema_of(DriveLink))

@@ -70,7 +70,8 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     Parameters
     ----------
     cfg : RunConfig
-    controller : {"apac", "pd"}
+    controller : str
+        The law: an installed controller name or ``module:Class`` (``apac.controllers``).
     out_dir : path-like or None
         Where ``metrics.json`` and ``telemetry.mcap`` go (plots are made by the CLI).
     progress : bool
@@ -162,11 +163,11 @@ def _live_server(cfg: RunConfig, controller: str, modes: list[str],
     """``--live``: the Foxglove server (paced to real time), None without it."""
     if live_port is None:
         return None
+    from ..controllers import live_values
     from ..live import LiveServer, sampled_data_check
 
     server = LiveServer(live_port, cfg.robot, cfg.joint_names,
-                        [{"K": a.controller.gains.K, "Lambda": a.controller.gains.Lambda}
-                         if controller == "apac" else None for a in cores],
+                        live_values(controller, cfg.joints),
                         cfg.control_period_s,
                         mcap_extras(cfg, modes, controller, "inproc", "lockstep"),
                         check=sampled_data_check(cfg, modes))

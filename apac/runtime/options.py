@@ -23,7 +23,9 @@ class Options:
     ----------
     config : Path
         The run configuration (TOML).
-    controller : {"apac", "pd"}
+    controller : str
+        The law (``apac.controllers``): an installed name or ``module:Class``; "" = the
+        config's (``[controller] plugin``, else apac).
     drive, mode : str or None
         ``--drive`` (every drive's kind) and ``--mode`` overrides.
     duration_s, control_period_s : float or None
@@ -111,8 +113,8 @@ class Options:
 
     def child_argv(self, role: str = "agent") -> list[str]:
         """The options a child process of a distributed run repeats (``role`` "plant": the
-        plant takes no ``--controller`` nor ``--mode``: the agents choose those)."""
-        argv = ["--controller", self.controller] if role == "agent" else []
+        plant takes no ``--mode``: the agents choose it)."""
+        argv = ["--controller", self.controller]  # the plant: its live parameters
         for flag, value in (("--drive", self.drive),
                             ("--mode", self.mode if role == "agent" else None),
                             ("--duration", self.duration_s),

@@ -85,12 +85,14 @@ def _lead(cfg: RunConfig, opts: Options) -> int:
 
 
 def open_live_server(cfg: RunConfig, opts: Options, modes: list[str]) -> LiveServer | None:
-    """``--live``: the Foxglove server of this plant (its gains are the config's APAC gains:
-    ``apac run`` refuses ``--live`` with PD over a bus)."""
+    """``--live``: the Foxglove server of this plant (the live parameters of the agents'
+    law, ``--controller``, with their configured values)."""
     if opts.live_port is None:
         return None
+    from ..controllers import live_values
+
     server = LiveServer(opts.live_port, cfg.robot, cfg.joint_names,
-                        [{"K": j.apac.K, "Lambda": j.apac.Lambda} for j in cfg.joints],
+                        live_values(cfg.controller, cfg.joints),
                         cfg.control_period_s,
                         mcap_extras(cfg, modes, opts.controller, opts.transport, opts.clock),
                         pace=opts.clock == "lockstep", check=sampled_data_check(cfg, modes))
