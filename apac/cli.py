@@ -109,8 +109,8 @@ def _add_config(p: argparse.ArgumentParser) -> None:
 def _add_controller(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", default="", metavar="NAME",
                    help="the joint agents' control law: an installed controller (apac, pd, "
-                        "or a plug-in's entry point in apac.controllers) or module:Class "
-                        "(default: the config's [controller] plugin, else apac)")
+                        "a plug-in's entry point in apac.controllers) or module:Class; "
+                        "the config's [controller] plugin when set (default: apac)")
 
 
 def _add_mode(p: argparse.ArgumentParser) -> None:

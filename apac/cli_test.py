@@ -45,7 +45,6 @@ def test_version_is_the_package_metadata(capsys):
 
 @pytest.mark.parametrize(("argv", "why"), [
     (["compare", "c.toml", "--controller", "pd"], "compare runs both APAC and PD"),
-    (["plant", "c.toml", "--controller", "pd"], "unrecognized arguments: --controller"),
     (["plant", "c.toml", "--mode", "torque"], "unrecognized arguments: --mode"),
     (["agent", "c.toml", "--joint", "j", "--no-progress"], "unrecognized arguments"),
 ])
@@ -68,13 +67,14 @@ def test_what_the_supervisor_passes_is_accepted_by_each_child():
         assert (child.drive, child.duration_s, child.control_period_s, child.zenoh_config) \
             == ("voltage", 1.5, 0.001, "client.json5")
     assert (agent.controller, agent.mode) == ("pd", "voltage")
+    assert (plant.controller, plant.mode) == ("pd", None)  # the plant: the law's live params
     assert not plant.plots and not plant.summary
 
 
 def _out(*argv: str) -> Path:
     cmd = argv[0]
     opts = options(make_parser().parse_args([cmd, "c.toml", *argv[1:]]))
-    parts = {"run": (opts.controller, opts.transport), "compare": ("compare",),
+    parts = {"run": (opts.controller or "apac", opts.transport), "compare": ("compare",),
              "plant": ("plant", opts.transport)}[cmd]
     return default_out("two_link", opts, *parts)
 
@@ -105,9 +105,9 @@ def test_live_defaults_to_port_8765_and_has_its_own_folder():
     assert opts("--live", "0").live_port == 0
     o = opts("--live", "9000")
     assert o.live_port == 9000
-    assert default_out("two_link", o, o.controller, o.transport).name == \
+    assert default_out("two_link", o, o.controller or "apac", o.transport).name == \
         "two_link-apac-inproc-live"
     p = opts("--params-from", "m.json")
-    assert default_out("two_link", p, p.controller, p.transport).name == \
+    assert default_out("two_link", p, p.controller or "apac", p.transport).name == \
         "two_link-apac-inproc-params"
     assert default_out("two_link", opts(), "apac", "inproc").name == "two_link-apac-inproc"

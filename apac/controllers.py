@@ -88,13 +88,14 @@ def load_plugin(spec: str) -> JointControllerPlugin:
         raise ConfigError(f"--controller = {spec!r}: {target} is not a controller plug-in "
                           f"(missing {', '.join(missing) or 'a class'}; see "
                           "contract.controller.JointControllerPlugin)")
-    if not dataclasses.is_dataclass(cls.Params):
+    plugin: Any = cls  # checked member by member below
+    if not dataclasses.is_dataclass(plugin.Params):
         raise ConfigError(f"--controller = {spec!r}: {target}.Params must be a dataclass")
-    bad = [m for m in cls.modes if m not in MODES]
-    if bad or not cls.modes:
-        raise ConfigError(f"--controller = {spec!r}: {target}.modes = {cls.modes!r}: each "
+    bad = [m for m in plugin.modes if m not in MODES]
+    if bad or not plugin.modes:
+        raise ConfigError(f"--controller = {spec!r}: {target}.modes = {plugin.modes!r}: each "
                           f"must be one of {', '.join(MODES)}")
-    return cast(JointControllerPlugin, cls)
+    return cast(JointControllerPlugin, plugin)
 
 
 def resolve_params(spec: str, joint: Any) -> Any:

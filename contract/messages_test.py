@@ -519,7 +519,10 @@ def test_param_msg_round_trips_and_refuses_what_no_law_takes():
     m = ParamMsg(41, "joint1", "K", 200)
     assert m.value == 200.0 and type(m.value) is float
     assert ParamMsg.decode(m.encode()) == m
-    for kw, field in [({"name": "rho"}, "name"), ({"value": 0.0}, "value"),
+    # a plug-in's live parameter is any identifier (its agent drops one its law lacks)
+    assert ParamMsg.decode(ParamMsg(1, "joint1", "eta", 2.0).encode()).name == "eta"
+    for kw, field in [({"name": "1x"}, "name"), ({"name": "K" * 33}, "name"),
+                      ({"name": "a.b"}, "name"), ({"value": 0.0}, "value"),
                       ({"value": -1.0}, "value"), ({"value": math.inf}, "value"),
                       ({"joint": "j/1"}, "joint"), ({"cycle": -1}, "cycle")]:
         args = {"cycle": 1, "joint": "joint1", "name": "K", "value": 1.0, **kw}
