@@ -1,0 +1,105 @@
+"""Loading controller plug-ins: by entry point or module:Class, with their parameters."""
+
+import sys
+import textwrap
+
+import pytest
+
+from apac.config import ConfigError, load_config
+from apac.controllers import available, live_values, load_plugin, resolve_params
+from joint_agent.law import APACJointController, PDJointController
+
+from tests.conftest import CONFIGS, config_variant
+
+PLUGIN = textwrap.dedent('''
+    from dataclasses import dataclass
+    from contract.controller import JointControllerBase
+    from contract.settings import setting
+
+    @dataclass(frozen=True)
+    class P:
+        K: float = setting(3.0, exclusive_minimum=0.0)
+        eta: float = setting(1.0, minimum=0.0, maximum=5.0)
+
+    class Toy(JointControllerBase):
+        name = "toy"
+        Params = P
+        modes = ("torque",)
+        live_params = ("eta",)
+
+        @classmethod
+        def create(cls, ctx):
+            law = cls()
+            law.mode, law.params = ctx.mode, ctx.params
+            return law
+
+        def command(self, t, q, qdot, q_d, qdot_d, qddot_d, current=None, adapt=True):
+            return -self.params.K * (q - q_d)
+
+    class NotOne:
+        pass
+''')
+
+
+@pytest.fixture
+def toy(tmp_path, monkeypatch):
+    (tmp_path / "toy_law.py").write_text(PLUGIN)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield "toy_law:Toy"
+    sys.modules.pop("toy_law", None)
+    load_plugin.cache_clear()
+
+
+def test_the_built_ins_are_entries_of_the_group():
+    assert available()["apac"] == "joint_agent.law:APACJointController"
+    assert load_plugin("apac") is APACJointController and load_plugin("pd") is PDJointController
+
+
+@pytest.mark.parametrize(("spec", "why"), [
+    ("nope", "not an installed controller; installed: apac, pd"),
+    ("no_such_module_x:C", "cannot import 'no_such_module_x'"),
+    ("toy_law:Missing", "module 'toy_law' has no 'Missing'"),
+    ("toy_law:NotOne", "is not a controller plug-in (missing name, Params"),
+    (":C", "must be a name or module:Class"),
+])
+def test_a_name_that_is_not_a_plugin_is_one_line(toy, spec, why):
+    with pytest.raises(ConfigError) as e:
+        load_plugin(spec)
+    assert why in str(e.value) and "\n" not in str(e.value)
+
+
+def test_params_come_from_the_tables_and_are_checked_by_the_plugins_dataclass(toy, tmp_path):
+    cfg = config_variant(tmp_path, "two_link.toml", append=textwrap.dedent('''
+        [controller.params]
+        K = 7
+        [joints.joint2.controller.params]
+        eta = 2.5
+    '''))
+    c = load_config(cfg, controller=toy)
+    assert c.controller == toy
+    p1, p2 = (resolve_params(toy, j) for j in c.joints)
+    assert (p1.K, p1.eta, p2.K, p2.eta) == (7.0, 1.0, 7.0, 2.5)
+    assert live_values(toy, c.joints) == [{"eta": 1.0}, {"eta": 2.5}]
+    assert live_values("pd", c.joints)[0] == {"K": 100.0, "Lambda": 75.0}
+    # the built-ins read their own tables: [controller.params] is the plug-in's
+    assert resolve_params("apac", c.joints[0]) is c.joints[0].apac
+
+
+@pytest.mark.parametrize(("table", "why"), [
+    ("rho = 1", "joints.joint1.controller.params.rho: unknown key; allowed: K, eta"),
+    ("eta = 6", "joints.joint1.controller.params.eta = 6.0: must be a number >= 0 and <= 5"),
+    ("K = 'x'", "joints.joint1.controller.params.K = 'x': must be a number > 0"),
+])
+def test_a_bad_parameter_is_refused_at_load_in_one_line(toy, tmp_path, table, why):
+    cfg = config_variant(tmp_path, "two_link.toml", append=f"\n[controller.params]\n{table}\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(cfg, controller=toy)
+    assert str(e.value) == why
+
+
+def test_the_toml_names_the_plugin_and_the_flag_overrides_it(toy, tmp_path):
+    cfg = config_variant(tmp_path, "two_link.toml",
+                         replacements=(("[controller]", f'[controller]\nplugin = "{toy}"'),))
+    assert load_config(cfg).controller == toy
+    assert load_config(cfg, controller="pd").controller == "pd"
+    assert load_config(CONFIGS / "two_link.toml").controller == "apac"
