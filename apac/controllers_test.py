@@ -8,7 +8,6 @@ import pytest
 from apac.config import ConfigError, load_config
 from apac.controllers import available, live_values, load_plugin, resolve_params
 from joint_agent.law import APACJointController, PDJointController
-
 from tests.conftest import CONFIGS, config_variant
 
 PLUGIN = textwrap.dedent('''
@@ -103,3 +102,58 @@ def test_the_toml_names_the_plugin_and_the_flag_overrides_it(toy, tmp_path):
     assert load_config(cfg).controller == toy
     assert load_config(cfg, controller="pd").controller == "pd"
     assert load_config(CONFIGS / "two_link.toml").controller == "apac"
+
+
+def test_a_mode_the_plugin_cannot_command_is_refused_before_the_run(toy, tmp_path):
+    from apac.build import build_agent_core
+    from plant_sim.drive import Drive
+
+    c = load_config(CONFIGS / "two_link.toml", controller=toy, drive_kind="voltage")
+    j = c.joints[0]
+    caps = Drive(j.name, j.drive, j.actuator).capabilities
+    with pytest.raises(ConfigError, match=r"^joints\.joint1: controller 'toy_law:Toy' cannot "
+                                          r"command voltage mode \(it commands torque\)"):
+        build_agent_core(c, j, toy, caps)
+    core = build_agent_core(c, j, "pd", caps)  # the built-ins command every mode
+    assert core.mode == "voltage" and core.compiled_step() is None
+
+
+def test_apac_offers_its_compiled_cycle_through_the_interface():
+    from apac.build import build_agent_core
+    from plant_sim.drive import Drive
+
+    c = load_config(CONFIGS / "two_link.toml")
+    j = c.joints[0]
+    core = build_agent_core(c, j, "apac", Drive(j.name, j.drive, j.actuator).capabilities)
+    assert type(core.compiled_step()).__name__ == "HotCycle"
+
+
+def test_the_campaign_axis_takes_plugins_and_refuses_a_name_in_one_line(toy, tmp_path):
+    from apac.campaign import load_campaign
+
+    camp = tmp_path / "c.toml"
+    text = ('[campaign]\nname = "x"\nrobots = ["r.toml"]\ncontrollers = ["apac", "{}"]\n'
+            'drives = ["torque"]\nprofiles = ["ideal"]\nseeds = [1]\n'
+            'perturbations = ["nominal"]\nduration_s = 1.0\n')
+    camp.write_text(text.format(toy))
+    assert load_campaign(camp).controllers == ("apac", toy)
+    camp.write_text(text.format("nope"))
+    with pytest.raises(ConfigError, match=r"^campaign\.controllers: --controller = 'nope': "
+                                          "not an installed controller"):
+        load_campaign(camp)
+
+
+def test_params_from_needs_a_law_with_live_parameters(toy, tmp_path, capsys):
+    from apac.cli import main
+
+    (tmp_path / "toy_nolive.py").write_text(PLUGIN.replace('live_params = ("eta",)',
+                                                           'live_params = ()'))
+    changes = tmp_path / "p.json"
+    changes.write_text('{"param_changes": []}')
+    rc = main(["run", str(CONFIGS / "two_link.toml"), "--transport", "inproc",
+               "--controller", "toy_nolive:Toy", "--params-from", str(changes),
+               "--out", str(tmp_path / "o")])
+    sys.modules.pop("toy_nolive", None)
+    assert rc == 2
+    assert capsys.readouterr().err == ("apac: error: --params-from: controller "
+                                       "'toy_nolive:Toy' has no live parameters\n")

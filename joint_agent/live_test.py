@@ -63,3 +63,14 @@ def test_a_late_change_is_counted_and_applied_at_the_next_cycle():
     live.step(5, 0.0, 0.0, None)
     assert live.applied == [(5, "K", 123.0)] and core.controller.gains.K == 123.0
     assert dict(live.dropped) == {"late_param": 1}
+
+
+def test_a_change_the_law_refuses_is_dropped_and_counted_never_applied():
+    core = _core()
+    live = LiveGains(core)
+    live.push(ParamMsg(1, "j1", "rho", 2.0))  # a name the wire takes, not a live gain of APAC
+    live.push(ParamMsg(2, "j1", "K", 150.0))
+    for c in range(4):
+        live.step(c, 0.0, 0.0, None)
+    assert live.applied == [(2, "K", 150.0)] and core.controller.gains.rho == 1.0
+    assert dict(live.dropped) == {"refused_param": 1}

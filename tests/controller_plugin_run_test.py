@@ -101,3 +101,25 @@ def test_a_plugin_not_installed_is_one_line_exit_2(run_apac, tmp_path):
     assert p.returncode == 2
     assert stderr.startswith("apac: error: --controller = 'no_such_law': not an installed "
                              "controller") and stderr.count("\n") == 1, stderr
+
+
+@pytest.mark.timeout(240)
+def test_the_plugins_live_parameters_replay_over_zenoh_as_in_process(run_apac, tmp_path):
+    env = install_example(tmp_path / "site")
+    changes = [{"cycle": 300, "joint": "joint1", "name": "eta", "value": 20.0},
+               {"cycle": 600, "joint": "joint2", "name": "K", "value": 150.0}]
+    schedule = tmp_path / "changes.json"
+    schedule.write_text(json.dumps({"param_changes": changes}))
+    common = (CONFIGS / "two_link.toml", "--controller", "sliding_mode", "--duration", DURATION)
+    plain = run_ok(run_apac, env, *common, "--transport", "inproc", out=tmp_path / "p")
+    i = run_ok(run_apac, env, *common, "--transport", "inproc", "--params-from", schedule,
+               out=tmp_path / "i")
+    z = run_ok(run_apac, env, *common, "--transport", "zenoh", "--params-from", schedule,
+               out=tmp_path / "z")
+    for m in (i, z):
+        assert [{k: c[k] for k in ("cycle", "joint", "name", "value")}
+                for c in m["param_changes"]] == changes
+    assert z["rms_error_rad"] == i["rms_error_rad"] != plain["rms_error_rad"]
+    zc, ic, pc = (read_mcap_cycles(tmp_path / d / "telemetry.mcap") for d in ("z", "i", "p"))
+    assert [c["command"] for c in zc] == [c["command"] for c in ic]
+    assert ic[299]["command"] == pc[299]["command"] and ic[300]["command"] != pc[300]["command"]

@@ -73,9 +73,11 @@ def _live_check(cfg: RunConfig, opts: Options) -> dict[int, list[tuple[int, str,
                              "--transport inproc")
     if opts.params_from is None:
         return None
+    from ..controllers import load_plugin
     from ..live import load_param_schedule
 
-    return load_param_schedule(opts.params_from, cfg.joint_names, cfg.cycles)
+    return load_param_schedule(opts.params_from, cfg.joint_names, cfg.cycles,
+                               tuple(load_plugin(cfg.controller).live_params))
 
 
 def _lead(cfg: RunConfig, opts: Options) -> int:
