@@ -141,7 +141,15 @@ def build_law(spec: str, joint: Any, mode: str, control_period_s: float,
     ctx = ControllerContext(joint=joint.name, mode=mode, control_period_s=control_period_s,
                             capabilities=capabilities, params=resolve_params(spec, joint),
                             torque_constant_initial=joint.torque_constant_initial)
-    return plugin.create(ctx)
+    law = plugin.create(ctx)
+    if not isinstance(law, JointController):  # every member of the protocol, once per joint
+        missing = [m for m in ("mode", "live_params", "params", "command", "export_state",
+                               "restore_state", "set_params", "compiled_cycle")
+                   if not hasattr(law, m)]
+        raise ConfigError(f"--controller = {spec!r}: {type(law).__name__} from create() is "
+                          f"not a JointController (missing {', '.join(missing)}; "
+                          "contract.controller.JointControllerBase has the defaults)")
+    return law
 
 
 __all__ = ["GROUP", "available", "build_law", "check_controller", "live_values",

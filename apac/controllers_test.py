@@ -157,3 +157,22 @@ def test_params_from_needs_a_law_with_live_parameters(toy, tmp_path, capsys):
     assert rc == 2
     assert capsys.readouterr().err == ("apac: error: --params-from: controller "
                                        "'toy_nolive:Toy' has no live parameters\n")
+
+
+def test_a_law_without_the_interfaces_members_is_refused_in_one_line(tmp_path, monkeypatch):
+    from apac.controllers import build_law
+    from plant_sim.drive import Drive
+
+    (tmp_path / "bare_law.py").write_text(PLUGIN.replace(
+        "class Toy(JointControllerBase):",
+        "class Toy:\n    config_params = classmethod(lambda cls, joint: None)"))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    c = load_config(CONFIGS / "two_link.toml", controller="bare_law:Toy")
+    j = c.joints[0]
+    with pytest.raises(ConfigError, match=r"^--controller = 'bare_law:Toy': Toy from create\(\) "
+                                          r"is not a JointController \(missing export_state, "
+                                          r"restore_state, set_params, compiled_cycle;"):
+        build_law("bare_law:Toy", j, "torque", c.control_period_s,
+                  Drive(j.name, j.drive, j.actuator).capabilities)
+    sys.modules.pop("bare_law", None)
+    load_plugin.cache_clear()

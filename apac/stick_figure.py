@@ -380,14 +380,16 @@ def main(argv=None) -> int:
                                  description="Fig. 10-11 style plots and a stick figure")
     ap.add_argument("config")
     ap.add_argument("--drive", choices=("torque", "current", "voltage"), default=None)
-    ap.add_argument("--controller", choices=("apac", "pd"), default="apac")
+    ap.add_argument("--controller", default="apac", metavar="NAME",
+                    help="an installed controller or module:Class (apac.controllers)")
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--snapshots", type=int, default=6)
     ap.add_argument("--step", type=float, default=None, metavar="S",
                     help="duration of the step drawn (default: half the reference period)")
     ap.add_argument("--out", default=None, metavar="DIR")
     args = ap.parse_args(argv)
-    cfg = load_config(args.config, drive_kind=args.drive, duration_s=args.duration)
+    cfg = load_config(args.config, drive_kind=args.drive, duration_s=args.duration,
+                      controller=args.controller)
     out = Path(args.out) if args.out else Path("runs") / f"{cfg.robot}-figures"
     outcome = run_inproc(cfg, args.controller, None, progress=False,
                          warn=lambda line: print(line))
