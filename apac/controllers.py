@@ -35,14 +35,15 @@ GROUP = "apac.controllers"
 
 _OWN = {"apac": "joint_agent.law:APACJointController",
         "pd": "joint_agent.law:PDJointController"}
-"""This project's own entries of :data:`GROUP` (pyproject.toml), for a source tree that is not
-installed (no distribution metadata, hence no entry points)."""
+"""This project's own entries of :data:`GROUP` (pyproject.toml). They resolve without scanning
+the installed distributions (some 75 ms a process, paid by every agent process at its start),
+also in a source tree that is not installed, and another package cannot shadow them."""
 
 
 def available() -> dict[str, str]:
     """The controller names installed (entry points of :data:`GROUP`): name -> target."""
     found = {ep.name: ep.value for ep in metadata.entry_points(group=GROUP)}
-    return {**_OWN, **found}
+    return {**found, **_OWN}
 
 
 def _import(spec: str, target: str) -> Any:
@@ -75,6 +76,8 @@ def load_plugin(spec: str) -> JointControllerPlugin:
         if not module or not attr:
             raise ConfigError(f"--controller = {spec!r}: must be a name or module:Class")
         target = spec
+    elif spec in _OWN:
+        target = _OWN[spec]
     else:
         names = available()
         if spec not in names:

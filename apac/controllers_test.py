@@ -50,6 +50,13 @@ def toy(tmp_path, monkeypatch):
 
 
 def test_the_built_ins_are_entries_of_the_group():
+    import tomllib
+    from pathlib import Path
+
+    from apac.controllers import _OWN
+
+    pyproject = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert pyproject["project"]["entry-points"]["apac.controllers"] == _OWN
     assert available()["apac"] == "joint_agent.law:APACJointController"
     assert load_plugin("apac") is APACJointController and load_plugin("pd") is PDJointController
 
