@@ -15,6 +15,7 @@ Lambda change, tagged with the cycle it takes effect at, to that joint's agent o
 from __future__ import annotations
 
 import json
+import os
 import struct
 import time
 
@@ -247,13 +248,37 @@ def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_b
         assert np.array_equal(_commands(replay), live_cmd), transport
 
 
+NO_LIVE_LAW = """
+from contract.controller import JointControllerBase
+from joint_agent.law import PDGains
+
+
+class Law(JointControllerBase):
+    name, Params, live_params = "fixed", PDGains, ()
+
+    @classmethod
+    def create(cls, ctx):
+        law = cls()
+        law.mode, law.params = ctx.mode, ctx.params
+        return law
+
+    def command(self, t, q, qdot, q_d, qdot_d, qddot_d, current=None, adapt=True):
+        return -self.params.K * (q - q_d)
+"""
+
+
 @pytest.mark.parametrize("args,what", [
     (("--transport", "can", "--live"), "--transport zenoh"),
-    (("--live", "0", "--controller", "pd"), "--controller apac")])
-def test_live_over_can_or_with_pd_is_one_line(run_apac, tmp_path, args, what):
+    (("--live", "0", "--controller", "no_live_law:Law"),
+     "controller 'no_live_law:Law' has no live parameters")])
+def test_live_over_can_or_with_a_law_without_live_parameters_is_one_line(run_apac, tmp_path,
+                                                                        args, what):
+    (tmp_path / "no_live_law.py").write_text(NO_LIVE_LAW)  # a plug-in on PYTHONPATH
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(tmp_path), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
     p = run_apac.run(apac_cmd("run", CONFIGS / "two_link.toml", *args, "--duration", "0.1",
                                 "--out", tmp_path / "x"),
-                       timeout=60, cwd=ROOT)
+                       timeout=60, cwd=ROOT, env=env)
     assert p.returncode == 2
     lines = [x for x in p.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and "--live" in lines[0] and what in lines[0], p.stderr
