@@ -18,20 +18,19 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from bus import registry
-from contract.errors import EXIT_INTERRUPTED, ApacError, InputError
+from contract.errors import EXIT_INTERRUPTED, ApacError
 from contract.vocabulary import CLOCKS, DRIVE_KINDS, MODES
 from plant_sim.drive import PROFILES
 
-from .config import RunConfig, load_config
+from . import api
+from .api import UsageError as UsageError  # the CLI's own usage errors raise it too
+from .api import default_out
+from .api import resolve as _load
 from .live import DEFAULT_LIVE_PORT
 from .runtime.options import Options
-
-if TYPE_CHECKING:
-    from .runtime.outcome import RunOutcome
-    from .telemetry import RunRecorder
 
 DESCRIPTION = """\
 Decentralized adaptive joint control of a simulated robot (APAC, Al-Shuka & Song, in torque,
@@ -49,10 +48,6 @@ examples:
   apac compare configs/two_link.toml --drive current  APAC vs PD on the same axes
   apac ls --connect tcp/127.0.0.1:7447                what runs on a Zenoh network
 'command --help' shows each command's options."""
-
-
-class UsageError(InputError):
-    """A user error detected outside the config loader (one line, exit 2)."""
 
 
 class _Refused(argparse.Action):
@@ -313,113 +308,14 @@ def options(args: argparse.Namespace) -> Options:
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"), log_time=get("log_time"))
 
 
-def default_out(robot: str, opts: Options, *parts: str) -> Path:
-    """The default output folder of a run: ``runs/<robot>-<parts...>`` plus every variant
-    option given on the command line (``drive_<kind>``, ``profile_<name>``, ``mode_<mode>``,
-    the clock when not lockstep, ``dur_<S>s``, ``tc_<S>s``), so that two variants of one
-    config never write into the same folder while the main job keeps its name
-    (``runs/two_link-apac-zenoh``).
-
-    A name per variant (not a timestamp) keeps the folders of the README and of scripts
-    stable and says what the run was; the same variant run twice reuses its folder.
-    """
-    name = [robot, *parts]
-    if opts.drive is not None:
-        name.append(f"drive_{opts.drive}")
-    if opts.drive_profile is not None:
-        name.append(f"profile_{opts.drive_profile}")
-    if opts.mode is not None and "mode" not in parts:
-        name.append(f"mode_{opts.mode}")
-    if opts.clock != "lockstep":
-        name.append(opts.clock)
-    if opts.duration_s is not None:
-        name.append(f"dur_{opts.duration_s:g}s")
-    if opts.control_period_s is not None:
-        name.append(f"tc_{opts.control_period_s:g}s")
-    if opts.live_port is not None:  # its gains may change: not the plain run's numbers
-        name.append("live")
-    if opts.params_from is not None:
-        name.append("params")
-    return Path("runs") / "-".join(name)
-
-
-def _load(opts: Options) -> RunConfig:
-    cfg = load_config(opts.config, duration_s=opts.duration_s, drive_kind=opts.drive,
-                      mode=opts.mode, control_period_s=opts.control_period_s,
-                      drive_profile=opts.drive_profile)
-    if opts.log_time is not None:  # --log-time over [telemetry] log_time
-        import dataclasses
-
-        cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry,
-                                                                     log_time=opts.log_time))
-    return cfg
-
-
 def _warn(line: str) -> None:
     print(line, file=sys.stderr)
 
 
-def _param_schedule(cfg: RunConfig, opts: Options) -> dict | None:
-    """``--params-from``: the replay schedule, checked (one line, exit 2)."""
-    if opts.params_from is None:
-        return None
-    from .live import load_param_schedule
-
-    if opts.controller != "apac":
-        raise UsageError("--params-from: gain changes are APAC's K and Lambda; "
-                         "use --controller apac")
-    return load_param_schedule(opts.params_from, cfg.joint_names, cfg.cycles)
-
-
-def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
-    """``--live`` / ``--params-from`` over a bus: the plant process serves and forwards the
-    changes over Zenoh (a CAN run has no key for them): refused otherwise, one line."""
-    flag = "--live" if opts.live_port is not None else "--params-from"
-    if opts.transport != "zenoh":
-        raise UsageError(f"{flag}: gain changes are forwarded over --transport zenoh (or run "
-                         f"in process: --transport inproc), not {opts.transport}")
-    if opts.controller != "apac":
-        raise UsageError(f"{flag} over zenoh: the live gains are APAC's K and Lambda; use "
-                         "--controller apac (or --transport inproc)")
-    if opts.external is not None:
-        raise UsageError(f"{flag}: not with --external")
-    _param_schedule(cfg, opts)
-    if opts.live_port is not None:
-        from .live import check_live_port
-
-        check_live_port(opts.live_port)
-
-
 def cmd_run(opts: Options) -> int:
-    cfg = _load(opts)
-    if opts.external is not None:
-        from .runtime.supervisor import check_external
-
-        opts = check_external(cfg, opts)
-    out = opts.out or default_out(cfg.robot, opts, opts.controller, opts.transport)
-    if not registry.get(opts.transport).distributed:
-        if opts.clock != "lockstep":
-            raise UsageError("--clock realtime: the in-process run has no wall clock; use "
-                             "--transport zenoh or can")
-        from .runtime.inproc import run_inproc
-
-        schedule = _param_schedule(cfg, opts)
-        outcome = run_inproc(cfg, opts.controller, out, progress=opts.progress, warn=_warn,
-                             live_port=opts.live_port, param_schedule=schedule)
-    else:
-        if opts.live_port is not None or opts.params_from is not None:
-            _check_distributed_live(cfg, opts)
-        from .runtime.supervisor import run_distributed
-
-        outcome = run_distributed(cfg, opts, out, warn=_warn)
-    if opts.plots:
-        try:
-            _plots(cfg, outcome, out)
-        except OSError as exc:  # e.g. the disk filled during the run
-            print(f"apac: warning: plots not written into {out}: {exc.strerror or exc}",
-                  file=sys.stderr)
-    _print_summary(outcome.metrics, out)
-    return _print_verdict(outcome.metrics)
+    result = api.run_with(_load(opts), opts, warn=_warn)
+    _print_summary(result.metrics.raw, result.out)
+    return _print_verdict(result.metrics.raw)
 
 
 def _print_verdict(m: dict) -> int:
@@ -432,28 +328,6 @@ def _print_verdict(m: dict) -> int:
     for line in reasons:
         print(f"  {line}", file=sys.stderr if verdict != "ok" else sys.stdout)
     return exit_code(verdict)
-
-
-def _plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
-    """errors.png, commands.png, and for a multi-joint robot the paper's Fig. 10-11 style
-    plots (errors, armature voltages) and a stick figure of its motion."""
-    from .plots import plot_cycle_latency, plot_run
-
-    plot_run(outcome.recorder, outcome.metrics, out)
-    bus_run = outcome.metrics.get("transport") != "inproc"
-    if out is not None and bus_run and (out / "cycle_latency_s.npy").exists():
-        import numpy as np
-
-        ev = out / "cycle_events.npz"
-        plot_cycle_latency(np.load(out / "cycle_latency_s.npy"), outcome.metrics, out,
-                           events=dict(np.load(ev)) if ev.exists() else None)
-    if len(cfg.joints) >= 3 and outcome.recorder.count > 0:
-        from .build import build_model
-        from .stick_figure import plot_biped_figures
-
-        # errors.png is already the paper's Fig. 10: no <robot>_errors.png beside it
-        plot_biped_figures(outcome.recorder, build_model(cfg), out, outcome.metrics,
-                           errors=False)
 
 
 def _print_summary(m: dict, out: Path) -> None:
@@ -484,29 +358,10 @@ def _wrote_line(out: Path) -> str:
 
 
 def cmd_compare(opts: Options) -> int:
-    from .plots import plot_comparison
-    from .runtime.inproc import run_inproc
-
-    cfg = _load(opts)
-    out = opts.out or default_out(cfg.robot, opts, "compare")
-    recs: dict[str, RunRecorder]
-    summary: dict[str, Any]
-    recs, summary = {}, {}
-    for ctrl in ("apac", "pd"):
-        o = run_inproc(cfg, ctrl, out / ctrl, progress=opts.progress, warn=_warn)
-        recs[ctrl.upper()] = o.recorder
-        summary[ctrl] = {k: o.metrics[k] for k in ("modes", "rms_error_deg", "max_error_deg",
-                                                  "max_abs_command", "command_unit")}
-        _print_summary(o.metrics, out / ctrl)
-    ratio = [p / a if a > 0 else None for a, p in zip(summary["apac"]["rms_error_deg"],
-                                                      summary["pd"]["rms_error_deg"])]
-    summary["pd_over_apac_rms"] = ratio
-    summary["joints"] = cfg.joint_names
-    (out / "comparison.json").write_text(json.dumps(summary, indent=2) + "\n")
-    plot_comparison(recs, cfg.robot, out,
-                    [f"command [{u}]" for u in summary["apac"]["command_unit"]])
+    cfg = api.Config(opts.config, {}, opts, _load(opts))
+    c = api.compare(cfg, warn=_warn, on_run=lambda r: _print_summary(r.metrics.raw, r.out))
     print("PD/APAC rms ratio per joint: " + ", ".join(
-        f"{j} {r:.1f}x" for j, r in zip(cfg.joint_names, ratio) if r is not None))
+        f"{j} {r:.1f}x" for j, r in zip(cfg.joint_names, c.ratio) if r is not None))
     return 0
 
 
@@ -526,7 +381,7 @@ def cmd_plant(opts: Options) -> int:
                                          [j.make_reference() for j in cfg.joints],
                                          cfg.control_period_s)
         if opts.plots and recorder.count > 0:
-            _plots(cfg, RunOutcome(metrics, recorder, out), out)
+            api.write_plots(cfg, RunOutcome(metrics, recorder, out), out)
         if opts.summary:
             _print_summary(metrics, out)
     return rc
@@ -539,17 +394,9 @@ def cmd_agent(opts: Options) -> int:
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
-    from .campaign import load_campaign, run_campaign, write_reports
-
-    if args.jobs is not None and args.jobs < 1:
-        raise UsageError(f"--jobs = {args.jobs}: must be an integer >= 1")
-    campaign = load_campaign(args.campaign)
-    out = Path(args.out) if args.out else Path("runs") / f"campaign-{campaign.name}"
-    rows = run_campaign(campaign, out, jobs=args.jobs, scheduler=args.scheduler,
-                        progress=not args.no_progress)
-    write_reports(rows, out, plots=not args.no_plots)
-    bad = sum(r["outcome"] != "ok" for r in rows)
-    print(f"campaign {campaign.name}: {len(rows)} runs ({bad} not ok); wrote {out}/runs.csv, "
+    c = api.campaign(args.campaign, out=args.out, jobs=args.jobs, scheduler=args.scheduler,
+                     plots=not args.no_plots, progress=not args.no_progress)
+    print(f"campaign {c.name}: {len(c.rows)} runs ({c.not_ok} not ok); wrote {c.out}/runs.csv, "
           "summary.md" + ("" if args.no_plots else ", boxplots.png"))
     return 0
 
