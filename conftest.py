@@ -8,9 +8,24 @@ from __future__ import annotations
 
 import os
 
+import pytest
+
 UNIT_FUZZ_EXAMPLES = "1000"
 
 
 def pytest_configure(config) -> None:
     if "not system" in (config.getoption("markexpr", "") or ""):
         os.environ.setdefault("APAC_FUZZ_EXAMPLES", UNIT_FUZZ_EXAMPLES)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(items) -> None:
+    """A test of the pytest plugin's kind (``apac_system``, ``apac_realtime``: the examples of
+    ``docs/examples``) is one of this project's ``system`` / ``realtime`` tests too, so that
+    ``-m "not system"`` leaves it out as it leaves out the others."""
+    for item in items:
+        if "apac_runner" in getattr(item, "fixturenames", ()) or \
+                item.get_closest_marker("apac_system"):
+            item.add_marker(pytest.mark.system)
+        if item.get_closest_marker("apac_realtime"):
+            item.add_marker(pytest.mark.realtime)

@@ -37,11 +37,11 @@ if TYPE_CHECKING:
         run,
     )
 
-_API = ("CampaignResult", "Comparison", "Config", "ConfigError", "JointSeries", "Metrics",
-        "RunResult", "Telemetry", "campaign", "compare", "load_config", "run")
+__all__ = ["CampaignResult", "Comparison", "Config", "ConfigError", "JointSeries", "Metrics",
+           "RunResult", "Telemetry", "campaign", "compare", "load_config", "run",
+           "ApacError", "InputError", "RunError"]
 _ERRORS = ("ApacError", "InputError", "RunError")
-
-__all__ = [*_API, *_ERRORS]
+_API = tuple(n for n in __all__ if n not in _ERRORS)
 
 
 def __getattr__(name: str) -> Any:
