@@ -18,11 +18,11 @@ def pytest_configure(config) -> None:
         os.environ.setdefault("APAC_FUZZ_EXAMPLES", UNIT_FUZZ_EXAMPLES)
 
 
-@pytest.hookimpl(trylast=True)
 def pytest_collection_modifyitems(items) -> None:
     """A test of the pytest plugin's kind (``apac_system``, ``apac_realtime``: the examples of
     ``docs/examples``) is one of this project's ``system`` / ``realtime`` tests too, so that
-    ``-m "not system"`` leaves it out as it leaves out the others."""
+    ``-m "not system"`` leaves it out as it leaves out the others (the markers are added
+    before ``-m`` selects, which is why the fixture's name is checked as well)."""
     for item in items:
         if "apac_runner" in getattr(item, "fixturenames", ()) or \
                 item.get_closest_marker("apac_system"):

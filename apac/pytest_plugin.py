@@ -52,6 +52,22 @@ def pytest_configure(config: pytest.Config) -> None:
         config.addinivalue_line("markers", f"{name}: {text}")
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item,
+                              call: pytest.CallInfo[None]) -> Iterator[None]:
+    """A test that passed but left a process of ``apac_runner`` running fails (the test
+    itself, not only its teardown); the teardown then ends the process."""
+    report: Any = yield
+    runner = getattr(item, "funcargs", {}).get("apac_runner")
+    if call.when == "call" and report.passed and isinstance(runner, ApacRunner):
+        left = runner.procs.still_running()
+        if left:
+            report.outcome = "failed"
+            report.longrepr = "apac_runner: processes left after the test: " + "; ".join(left)
+            runner.procs.strict = False  # said once: the teardown stops them
+    return report
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """``apac_system`` on every test that takes ``apac_runner``."""
     for item in items:
@@ -223,12 +239,16 @@ class Processes:
             p.wait(10)
         self._kill(kids, roots=False)
 
+    def still_running(self) -> list[str]:
+        """The processes started that are still running, one line each."""
+        return [f"pid {p.pid} ({_short(p)}) was still running at the end of the test "
+                "(stopped by its PID)" for p, _ in self._started if p.poll() is None]
+
     def stop_all(self) -> list[str]:
         """Stop every process by its PID; what was left (one line each), none if clean."""
         left = self._leaks()
         if self.strict:
-            left += [f"pid {p.pid} ({_short(p)}) was still running at the end of the test "
-                     "(stopped by its PID)" for p, _ in self._started if p.poll() is None]
+            left += self.still_running()
         roots = {p.pid for p, _ in self._started if p.poll() is None}
         pids = _descendants(roots)  # before the kill: then they are still found by parent
         for _, out in self._started:
