@@ -304,7 +304,7 @@ class RunResult:
     Attributes
     ----------
     outcome : str
-        ``ok``, ``lost_tracking``, ``diverged``, ``faulted``, ``aborted`` or ``interrupted``.
+        ``ok``, ``tracking_lost``, ``diverged``, ``faulted``, ``aborted`` or ``interrupted``.
     reasons : tuple of str
         One line each, why the outcome is not ``ok`` (empty when ok).
     exit_code : int
