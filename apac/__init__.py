@@ -17,6 +17,8 @@ light (no Pinocchio, no Numba until a run needs them).
 
 from __future__ import annotations
 
+import sys
+import types
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -59,3 +61,23 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted([*globals(), *__all__])
+
+
+class _Package(types.ModuleType):
+    """The package ``apac``, whose name ``campaign`` is the API's function although a module
+    ``apac/campaign.py`` exists: importing that module (``from apac.campaign import ...``,
+    which keeps working through ``sys.modules``) would otherwise set ``apac.campaign`` to the
+    module, and ``apac.campaign(...)`` would break once anything had imported it."""
+
+    @property
+    def campaign(self) -> Any:
+        from .api import campaign
+
+        return campaign
+
+    @campaign.setter
+    def campaign(self, _module: Any) -> None:
+        """The import system setting the submodule: it stays in ``sys.modules`` only."""
+
+
+sys.modules[__name__].__class__ = _Package

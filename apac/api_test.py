@@ -3,6 +3,7 @@ checks its flags, results typed, the CLI's files and the API's the same."""
 
 from __future__ import annotations
 
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -125,6 +126,14 @@ def test_import_apac_is_light(apac_runner):
     out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
     assert out.splitlines() == ["[]", "[]"]  # nor does apac.run until a run needs it
+
+
+def test_apac_campaign_is_the_function_after_the_module_is_imported():
+    module = importlib.import_module("apac.campaign")  # sets the package's attribute
+    from apac.campaign import load_campaign
+
+    assert apac.campaign is api.campaign
+    assert module.load_campaign is load_campaign and module is sys.modules["apac.campaign"]
 
 
 def test_every_name_exported_is_there():
