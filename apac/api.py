@@ -15,6 +15,7 @@ shows no progress bar unless asked (``progress=True``).
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -99,10 +100,10 @@ def _raising(parser: Any) -> None:
         raise _ParseError(message)
 
     parser.error = error
-    for action in parser._actions:  # the subcommands' parsers
-        for sub in (getattr(action, "choices", None) or {}).values() \
-                if isinstance(getattr(action, "choices", None), dict) else ():
-            _raising(sub)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):  # the subcommands' parsers
+            for sub in action.choices.values():
+                _raising(sub)
 
 
 def run_options(config: str | os.PathLike[str], overrides: Mapping[str, Any]) -> Options:
@@ -153,7 +154,7 @@ class Config:
     run_config: RunConfig
 
     def __getattr__(self, name: str) -> Any:
-        if name.startswith("__"):
+        if name.startswith("_") or name in Config.__dataclass_fields__:  # not set yet (copy)
             raise AttributeError(name)
         return getattr(self.run_config, name)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import pickle
 import sys
 from pathlib import Path
 
@@ -53,6 +54,7 @@ def test_overrides_are_the_flags_of_apac_run():
     assert o.progress is False  # a library draws no progress bar unless asked
     assert (o.transport, o.clock) == ("zenoh", "lockstep")  # the CLI's defaults
     assert cfg.cycles == 2000 and cfg.joints[0].drive.kind == "current"
+    assert pickle.loads(pickle.dumps(cfg)).cycles == 2000
     again = cfg.replace(duration=1.0)
     assert (again.cycles, again.options.drive, again.options.controller) == (4000, "current",
                                                                               "pd")
