@@ -63,21 +63,29 @@ def __dir__() -> list[str]:
     return sorted([*globals(), *__all__])
 
 
-class _Package(types.ModuleType):
-    """The package ``apac``, whose name ``campaign`` is the API's function although a module
-    ``apac/campaign.py`` exists: importing that module (``from apac.campaign import ...``,
-    which keeps working through ``sys.modules``) would otherwise set ``apac.campaign`` to the
-    module, and ``apac.campaign(...)`` would break once anything had imported it."""
+class _Function:
+    """A name of the API that is also a module of the package (``apac.campaign`` is a function,
+    ``apac/campaign.py`` a module): a data descriptor of the package, so that importing the
+    module (``from apac.campaign import ...``, which goes on working through ``sys.modules``)
+    cannot replace the function by the module, as the import system would by setting the
+    package's attribute."""
 
-    @property
-    def campaign(self) -> Any:
-        from .api import campaign
+    def __init__(self, module: str, name: str) -> None:
+        self.module, self.name = module, name
 
-        return campaign
+    def __get__(self, package: Any, owner: Any = None) -> Any:
+        import importlib
 
-    @campaign.setter
-    def campaign(self, _module: Any) -> None:
+        return getattr(importlib.import_module(self.module, __name__), self.name)
+
+    def __set__(self, package: Any, _submodule: Any) -> None:
         """The import system setting the submodule: it stays in ``sys.modules`` only."""
+
+
+class _Package(types.ModuleType):
+    """The package ``apac``, with its names that are also modules (see :class:`_Function`)."""
+
+    campaign = _Function(".api", "campaign")
 
 
 sys.modules[__name__].__class__ = _Package
