@@ -463,11 +463,29 @@ def run_with(cfg: RunConfig, opts: Options, warn: Warn = _stderr) -> RunResult:
 
         outcome = run_distributed(cfg, opts, out, warn=warn)
     if opts.plots:
-        try:
-            write_plots(cfg, outcome, out)
-        except OSError as exc:  # e.g. the disk filled during the run
-            warn(f"apac: warning: plots not written into {out}: {exc.strerror or exc}")
+        _plots_timed(cfg, outcome, out, warn)
     return RunResult.load(out, outcome.metrics)
+
+
+def _plots_timed(cfg: RunConfig, outcome: RunOutcome, out: Path, warn: Warn) -> None:
+    """The plots, drawn after the verdict is written; their time joins ``phases_s``."""
+    import contextlib
+    import time
+
+    from .metrics import write_metrics
+    from .runtime.phases import with_plots
+
+    t0 = time.perf_counter()
+    try:
+        write_plots(cfg, outcome, out)
+    except OSError as exc:  # e.g. the disk filled during the run
+        warn(f"apac: warning: plots not written into {out}: {exc.strerror or exc}")
+        return
+    m = outcome.metrics
+    if m.get("phases_s") and (out / "metrics.json").exists():
+        m["phases_s"] = with_plots(m["phases_s"], time.perf_counter() - t0)
+        with contextlib.suppress(OSError):
+            write_metrics(out / "metrics.json", m)
 
 
 def run(cfg: Config | str | os.PathLike[str], *, warn: Warn = _stderr,

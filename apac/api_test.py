@@ -76,7 +76,8 @@ def test_the_api_writes_what_the_cli_writes(tmp_path, capsys):
                             "outcome: ok"]
 
     def timeless(m: dict) -> dict:
-        return {k: v for k, v in m.items() if k not in ("wall_s", "real_time_factor")}
+        return {k: v for k, v in m.items()
+                if k not in ("wall_s", "real_time_factor", "phases_s", "loop_wall_clock_s")}
 
     by_cli = timeless(json.loads((tmp_path / "cli" / "metrics.json").read_text()))
     assert by_cli == timeless(json.loads((tmp_path / "api" / "metrics.json").read_text()))
