@@ -89,7 +89,8 @@ def test_in_process_run_with_either_writer_gives_the_same_run(tmp_path):
                                                                     log_time="sim"))
         o = run_inproc(c, "apac", tmp_path / writer, progress=False, warn=lambda _: None)
         m = dict(o.metrics)
-        m.pop("wall_s"), m.pop("real_time_factor")
+        for timing in ("wall_s", "real_time_factor", "phases_s", "loop_wall_clock_s"):
+            m.pop(timing)
         with open(tmp_path / writer / "telemetry.mcap", "rb") as f:
             msgs = [(ch.topic, msg.log_time, msg.data)
                     for _s, ch, msg in make_reader(f).iter_messages()]
