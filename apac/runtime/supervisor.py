@@ -176,15 +176,62 @@ def metrics_without_plant(cfg: RunConfig, opts: Options, out_dir: Path, wall_s: 
 
 
 def check_external(cfg: RunConfig, opts: Options) -> Options:
-    """``--external JOINT``: a CAN run with vendor drives, on the real-time clock (one line,
-    exit 2, otherwise)."""
+    """``--external JOINT``: over Zenoh, an authenticated run on either clock (the outside
+    agent gets a connection file); over CAN, drives that speak a vendor protocol, on the
+    real-time clock (one line, exit 2, otherwise)."""
     if opts.external not in cfg.joint_names:
         raise UsageError(f"--external = {opts.external!r}: no such joint; joints: "
                          f"{', '.join(cfg.joint_names)}")
+    if opts.transport == "zenoh":
+        if opts.no_auth or opts.zenoh_config is not None or opts.listen:
+            raise UsageError("--external over zenoh: the run makes the outside agent's "
+                             "credentials itself; not with --no-auth, --zenoh-config or "
+                             "--listen")
+        return opts
     if opts.transport != "can" or cfg.joints[0].link.protocol == "apac":
-        raise UsageError("--external: needs --transport can and drives that speak a vendor "
-                         "protocol ([drive] protocol = 'odrive' | 'moteus')")
+        raise UsageError("--external: needs --transport zenoh, or --transport can and drives "
+                         "that speak a vendor protocol ([drive] protocol = 'odrive' | "
+                         "'moteus')")
     return opts.replace(clock="realtime")
+
+
+OBSERVER_ENV = "APAC_EXTERNAL_OBSERVER"
+"""Set to 1 (by ``apac check-agent``): an ``--external`` Zenoh run also writes the observer's
+file (``observer.json`` beside the connection file: a user that may only listen)."""
+
+CONNECTION_LINE = "connection file "
+"""What precedes the connection file's path in the line an ``--external`` Zenoh run prints."""
+
+
+def reference_info(ref: Any) -> dict[str, Any]:
+    """A joint's reference as plain data: its ``kind`` and its numeric parameters."""
+    return {"kind": ref.kind, **{k: v for k, v in vars(ref).items()
+                                 if not k.startswith("_") and isinstance(v, (int, float))}}
+
+
+def write_external_files(cfg: RunConfig, opts: Options, folder: Path, endpoint_: str,
+                         sec: Any) -> Path:
+    """The outside joint's connection file (0600, in the run's private folder), and with
+    :data:`OBSERVER_ENV` the observer's; returns the connection file's path."""
+    from bus.zenoh.connection import connection_info, write_connection_file
+    from bus.zenoh.secure import OBSERVER_USER, agent_user
+
+    j = next(j for j in cfg.joints if j.name == opts.external)
+    caps = opts.port_settings(cfg).capabilities[j.index]
+    loop = cfg.transport.loop_options(opts.clock)
+    info = connection_info(cfg.robot, j.name, j.index, endpoint_,
+                           sec.clients[agent_user(j.name)], sec.tokens[j.name],
+                           clock=opts.clock, control_period_s=cfg.control_period_s,
+                           cycles=cfg.cycles,
+                           deadline_fraction=loop.realtime_deadline_fraction,
+                           start_timeout_s=loop.start_timeout_s, drive=caps.as_dict(),
+                           reference=reference_info(j.make_reference()))
+    path = write_connection_file(folder / f"connection-{j.name}.json", info)
+    if OBSERVER_USER in sec.clients:
+        write_connection_file(folder / "observer.json", {
+            "robot": cfg.robot, "joints": list(cfg.joint_names), "external": j.name,
+            "zenoh_config": sec.clients[OBSERVER_USER], "tokens": sec.tokens})
+    return path
 
 
 def external_message(cfg: RunConfig, joint: str, env: dict[str, str], channel: str,
@@ -231,7 +278,12 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     aborted: list[str] = []  # the children that died, and how
     try:
         plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
-        if opts.external is not None:
+        if link.connection_file is not None:
+            warn(f"apac: waiting for an outside agent on joint {opts.external} over Zenoh: "
+                 f"{CONNECTION_LINE}{link.connection_file} (mode 0600, removed when the run "
+                 f"ends; {opts.clock} clock, ready within "
+                 f"{cfg.transport.start_timeout_s:g} s; docs/INTERFACES.md)")
+        elif opts.external is not None:
             warn(external_message(cfg, opts.external, env_extra, ports.can.channel_name,
                                   ports.can.interface))
         _spawn_agents(sup, cfg, opts, out_dir, link, env)
@@ -276,9 +328,14 @@ class _Links:
         self.secret_dir = tempfile.mkdtemp(prefix="apac-auth-") if self.authenticated else None
         self.agent_files: dict[str, list[str]] = {}
         self.tokens: dict[str, str] = {}
+        self.connection_file: Path | None = None
         if self.secret_dir is not None:
+            observer = os.environ.get(OBSERVER_ENV) == "1"
             sec = write_direct_configs(cfg.robot, list(cfg.joint_names), Path(self.secret_dir),
-                                       listen)
+                                       listen, external=opts.external, observer=observer)
+            if opts.external is not None:
+                self.connection_file = write_external_files(cfg, opts, Path(self.secret_dir),
+                                                            listen, sec)
             self.plant += ["--zenoh-config", str(sec.plant_config)]
             self.agent_files = {j: ["--zenoh-config", str(p)]
                                 for j, p in sec.agent_configs.items()}

@@ -145,6 +145,7 @@ class ZenohPlantPort(_ZenohPort, PlantPortBase):
                                     low_latency=low_latency)
         self.endpoint = (listen or [""])[0]
         self.dropped = Counter()
+        self.unbound_by_joint: Counter = Counter()  # unbound_sender, by the joint's key
         self.events: queue.SimpleQueue[PlantEvent] = queue.SimpleQueue()
         s = self.session
         self._run_queryable: zenoh.Queryable[None] | None = None
@@ -210,7 +211,13 @@ class ZenohPlantPort(_ZenohPort, PlantPortBase):
             self._heard[k] = now
             return True
         self.dropped["unbound_sender"] += 1
+        self.unbound_by_joint[self.joints[k]] += 1
         return False
+
+    def metrics_extra(self) -> dict[str, Any]:
+        """``unbound_sender_by_joint``: the messages without the joint's bound session token
+        (another session's, e.g. an outside agent's put on a joint not its own), by joint."""
+        return {"unbound_sender_by_joint": dict(self.unbound_by_joint)}
 
     def _on_input(self, kind: str, k: int, sample: zenoh.Sample) -> None:
         if self._sender_ok(k, sample, bind=kind == "ready"):

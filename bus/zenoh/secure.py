@@ -24,15 +24,19 @@ from __future__ import annotations
 import json
 import os
 import secrets
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .session import control_key, key, run_key
 
-__all__ = ["PLANT_USER", "SecureRun", "agent_user", "direct_acl", "write_direct_configs"]
+__all__ = ["PLANT_USER", "OBSERVER_USER", "SecureRun", "agent_user", "direct_acl",
+           "external_rules", "write_direct_configs"]
 
 PLANT_USER = "plant"
+OBSERVER_USER = "observer"
+"""``apac check-agent``'s own session: it may only listen (the outside joint's keys and every
+joint's input keys), never put."""
 TOKEN_ENV = "APAC_SESSION_TOKEN"
 """Environment variable holding an agent's session token (hex): the plant binds each joint to
 the token of the ready message that passed the start barrier and drops commands without it."""
@@ -82,6 +86,41 @@ def direct_acl(robot: str, joints: list[str]) -> dict[str, Any]:
             "subjects": subjects, "policies": policies}
 
 
+_INPUTS = ("cmd", "ready", "clear_fault")
+
+
+def external_rules(acl: dict[str, Any], robot: str, joints: list[str], external: str,
+                   observer: bool = False) -> dict[str, Any]:
+    """``apac run --external JOINT`` over Zenoh: ``acl`` (from :func:`direct_acl`) with what
+    the outside agent's user and the check's observer add (``docs/INTERFACES.md``).
+
+    The outside agent keeps its joint's rules, and its puts on another joint's input keys
+    (``cmd``, ``ready``, ``clear_fault``) are let through to the plant (with those keys'
+    subscriber declarations, without which its publisher would send nothing): there the
+    session-token binding drops each one and counts it for that joint
+    (``unbound_sender_by_joint`` in ``metrics.json``), so an attempt is seen, never applied.
+    Everything else of another joint (its state, info, gain changes) stays denied.
+    ``observer``: the user :data:`OBSERVER_USER` may subscribe to the outside joint's state
+    and to every joint's input keys and to ``control`` (``apac check-agent`` records them)."""
+    a = agent_user(external)
+    others = [key(robot, j, kind) for j in joints if j != external for kind in _INPUTS]
+    rules = [_rule(f"{a}/put-foreign", "ingress", ["put"], others),
+             _rule(f"to-{a}/subscribers-foreign", "egress", ["declare_subscriber"], others)]
+    policy = next(p for p in acl["policies"] if p["id"] == a)
+    policy["rules"] += [r["id"] for r in rules]
+    if observer:
+        o = OBSERVER_USER
+        seen = [key(robot, external, "state"), control_key(robot)] + [
+            key(robot, j, kind) for j in joints for kind in _INPUTS]
+        mine = [_rule(f"{o}/subscribe", "ingress", ["declare_subscriber"], seen),
+                _rule(f"to-{o}/put", "egress", ["put"], seen)]
+        rules += mine
+        acl["subjects"].append({"id": o, "usernames": [o]})
+        acl["policies"].append({"id": o, "subjects": [o], "rules": [r["id"] for r in mine]})
+    acl["rules"] += rules
+    return acl
+
+
 def _private(path: Path, text: str) -> None:
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     os.fchmod(fd, 0o600)
@@ -97,10 +136,12 @@ class SecureRun:
     plant_config: Path
     agent_configs: dict[str, Path]
     tokens: dict[str, str]  # joint -> hex session token
+    # user (agent-<joint>, and OBSERVER_USER with an observer) -> its client config, as written
+    clients: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
-def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
-                         ) -> SecureRun:
+def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str,
+                         external: str | None = None, observer: bool = False) -> SecureRun:
     """Write fresh credentials and the JSON5 configs of a direct authenticated run.
 
     Parameters
@@ -113,6 +154,10 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
         A private folder (created with mode 0700 if missing).
     endpoint : str
         Where the plant listens and the agents connect, e.g. ``tcp/127.0.0.1:7447``.
+    external : str, optional
+        The joint an outside agent drives (:func:`external_rules`).
+    observer : bool
+        With ``external``: a user for ``apac check-agent``'s observer too.
 
     Returns
     -------
@@ -121,6 +166,9 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
     """
     out.mkdir(parents=True, exist_ok=True, mode=0o700)
     users = [PLANT_USER] + [agent_user(j) for j in joints]
+    observer = observer and external is not None
+    if observer:
+        users.append(OBSERVER_USER)
     passwords = {u: secrets.token_urlsafe(24) for u in users}
     dictionary = out / "credentials.txt"
     _private(dictionary, "".join(f"{u}:{passwords[u]}\n" for u in users))
@@ -130,21 +178,25 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
                  "user": PLANT_USER, "password": passwords[PLANT_USER],
                  "dictionary_file": str(dictionary.resolve())}}},
              "access_control": direct_acl(robot, joints)}
+    if external is not None:
+        external_rules(plant["access_control"], robot, joints, external, observer)
     plant_path = out / "plant.json5"
     head = f"// APAC-bus authenticated run of robot {robot!r} (bus/zenoh/secure.py)\n"
     _private(plant_path, head + json.dumps(plant, indent=2) + "\n")
-    agents = {}
-    for j in joints:
-        u = agent_user(j)
+    agents, clients = {}, {}
+    for j in [*joints, *([None] if observer else [])]:
+        u = agent_user(j) if j is not None else OBSERVER_USER
         c = {"mode": "client", "connect": {"endpoints": [endpoint], "retry": _RETRY},
              "scouting": {"multicast": {"enabled": False}},
              "transport": {"auth": {"usrpwd": {"user": u, "password": passwords[u]}}}}
         p = out / f"{u}.json5"
         _private(p, head + json.dumps(c, indent=2) + "\n")
-        agents[j] = p
+        clients[u] = c
+        if j is not None:
+            agents[j] = p
     tokens = {j: secrets.token_hex(16) for j in joints}
     # for a run by hand: the plant's $APAC_SESSION_TOKENS, each agent's $APAC_SESSION_TOKEN
     _private(out / "tokens.json", json.dumps(tokens) + "\n")
     for j, t in tokens.items():
         _private(out / f"{agent_user(j)}.token", t + "\n")
-    return SecureRun(dictionary, plant_path, agents, tokens)
+    return SecureRun(dictionary, plant_path, agents, tokens, clients)
