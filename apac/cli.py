@@ -8,6 +8,7 @@ joint agent, over Zenoh or CAN.
 ``apac campaign CAMPAIGN``  a robustness campaign: a grid of in-process runs, locally or on Dask
 ``apac recover FILE``    rewrite a killed run's telemetry (no footer) as a complete MCAP file
 ``apac ls``              list the runs on a Zenoh network (robots, joints, drives, agents)
+``apac check-agent CONFIG --joint J -- COMMAND``  check an outside agent of joint J
 
 Errors in the input end the program with one line on stderr and exit code 2.
 """
@@ -243,12 +244,32 @@ def make_parser() -> argparse.ArgumentParser:
                         "none, local processes)")
     g.add_argument("--no-plots", action="store_true", help="write no box plots")
     _add_progress(g)
+    _add_check_agent(command("check-agent", "check an outside agent of one joint against "
+                                            "the wire specification (docs/INTERFACES.md)"))
     rc = command("recover", "rewrite a killed run's telemetry.mcap (no footer) "
                                         "as a complete MCAP file")
     rc.add_argument("mcap", help="the telemetry file")
     rc.add_argument("--out", default=None, metavar="FILE",
                     help="where to write (default: <file>.recovered.mcap)")
     return ap
+
+
+def _add_check_agent(k: argparse.ArgumentParser) -> None:
+    """``apac check-agent CONFIG --joint J -- COMMAND ...`` (apac/check_agent.py)."""
+    k.add_argument("config", help="run configuration (TOML)")
+    k.add_argument("--joint", required=True, help="the joint the agent drives")
+    k.add_argument("--clock", choices=CLOCKS, default="lockstep",
+                   help="lockstep | realtime (the deadline is checked in real time)")
+    k.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated length of the run in s (default: the config's)")
+    _add_controller(k)
+    k.add_argument("--out", default=None, metavar="DIR",
+                   help="the run's folder, with check.json (default: "
+                        "runs/check-agent-<robot>-<joint>)")
+    k.add_argument("--ready-timeout", type=float, default=20.0, metavar="S",
+                   help="the run must start this long after the agent is launched")
+    k.epilog = ("-- COMMAND ...: the agent, launched with $APAC_CONNECTION_FILE set to the "
+                "joint's connection file; exit 0 only when every requirement is met")
 
 
 def _add_transport_args(p: argparse.ArgumentParser) -> None:
@@ -608,12 +629,23 @@ def cmd_ls(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``apac`` console script: the exit code (0 ok, 1 a failed run, 2 bad
     input, 130 interrupted)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    agent = None  # apac check-agent ... -- COMMAND: the agent's command, as given
+    if argv[:1] == ["check-agent"] and "--" in argv:
+        cut = argv.index("--")
+        argv, agent = argv[:cut], argv[cut + 1:]
     args = make_parser().parse_args(argv)
+    if args.command == "check-agent":
+        args.agent_command = agent or []
     try:
         if args.command == "ls":
             return cmd_ls(args)
         if args.command == "campaign":  # its own arguments, no run Options
             return cmd_campaign(args)
+        if args.command == "check-agent":
+            from .check_agent import main as check_agent_main
+
+            return check_agent_main(args)
         if args.command == "recover":
             return cmd_recover(Path(args.mcap), Path(args.out) if args.out else None)
         handler = {"run": cmd_run, "compare": cmd_compare, "plant": cmd_plant,
