@@ -197,9 +197,13 @@ def report(reqs: Sequence[Requirement], summary: dict[str, Any], joint: str) -> 
              f"{summary['exit_code']}), {summary['out']}"
              + (f"; {summary['stopped']}" if summary["stopped"] else "")]
     lines += [f"  [{mark[r.status]:>10}] {r.name}: {r.detail}" for r in reqs]
-    bad = [r.name for r in reqs if r.status not in ("met", "not applicable")]
-    lines.append("check-agent: every requirement met" if not bad else
-                 f"check-agent: not met: {', '.join(bad)}")
+    failed = [r.name for r in reqs if r.status == "failed"]
+    unjudged = [r.name for r in reqs if r.status == "not judged"]
+    if not failed and not unjudged:
+        lines.append("check-agent: every requirement met")
+    else:
+        lines.append(f"check-agent: not met: {', '.join(failed) or '-'}"
+                     + (f"; not judged: {', '.join(unjudged)}" if unjudged else ""))
     return "\n".join(lines)
 
 

@@ -1,0 +1,127 @@
+"""An outside agent over Zenoh (``apac run --external JOINT --transport zenoh``), start to end:
+the example agent of ``docs/examples/zenoh_agent.py`` (zenoh and msgpack only) drives joint 2
+from its connection file, through :func:`apac.start.start`; and the ACL and the session token
+keep a misbehaving outside agent off joint 1.
+
+The config: ``realtime_100hz_config`` (the two-link arm at 100 Hz, PD gains K = 4, Lambda = 5
+for it, acceptance 90 deg), with ``--controller pd`` on joint 1: the example's law is the same
+PD, so in lockstep the run equals the in-process PD run to the bit.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import sys
+
+import pytest
+
+from apac.start import start
+
+from .conftest import ROOT, alive, realtime_100hz_config
+
+EXAMPLE = ROOT / "docs" / "examples" / "zenoh_agent.py"
+DEADLINE_S = 120
+
+
+def variant(tmp_path, name: str, replacements) -> str:
+    """A copy of the example agent with text replacements (each must be found)."""
+    text = EXAMPLE.read_text()
+    for old, new in replacements:
+        assert old in text, old
+        text = text.replace(old, new)
+    p = tmp_path / f"{name}.py"
+    p.write_text(text)
+    return str(p)
+
+
+def _drive(run_apac, cfg, tmp_path, script: str, clock: str, out_name: str, duration=1.0):
+    with start(cfg, external=["joint2"], clock=clock, out=tmp_path / out_name,
+               controller="pd", duration=duration) as run:
+        path = run.connection_files["joint2"]
+        conn = run.connections["joint2"]
+        assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+        assert conn["joint"] == "joint2" and conn["schema_version"] == 1
+        assert conn["keys"]["cmd"] == f"apac/{conn['robot']}/joint2/cmd"
+        agent = run_apac.run([sys.executable, script, str(path)], timeout=DEADLINE_S)
+        result = run.wait(timeout=DEADLINE_S)
+    assert not path.exists()  # the private folder went with the run
+    pids = [run.pid, *json.loads((run.out / "processes.json").read_text()).values()]
+    assert not [p for p in pids if alive(p)]  # apac.start ended every process it started
+    return agent, result
+
+
+@pytest.mark.timeout(300)
+def test_outside_agent_reaches_ok_in_lockstep_and_equals_the_inprocess_run(run_apac,
+                                                                              tmp_path):
+    cfg = realtime_100hz_config(tmp_path, max_error_deg=90.0)
+    agent, result = _drive(run_apac, cfg, tmp_path, str(EXAMPLE), "lockstep", "zenoh")
+    assert agent.returncode == 0, agent.stderr[-2000:]
+    assert "100 commands, last cycle 99" in agent.stdout
+    assert result.outcome == "ok" and result.exit_code == 0, result.reasons
+    m = result.metrics
+    assert m["authenticated"] and m["cycles"] == 100 and m["dropped_by_reason"] == {}
+    ref = run_apac.run([sys.executable, "-m", "apac.cli", "run", cfg, "--transport", "inproc",
+                        "--controller", "pd", "--duration", "1", "--out", tmp_path / "inproc",
+                        "--no-plots", "--no-progress"], timeout=DEADLINE_S)
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    r = json.loads((tmp_path / "inproc" / "metrics.json").read_text())
+    for k in ("rms_error_deg", "max_error_deg", "max_abs_command"):
+        assert m[k] == r[k], k  # to the bit
+    print(f"outside agent, lockstep: rms {m['rms_error_deg']} deg == in process")
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(300)
+def test_outside_agent_reaches_ok_in_real_time(run_apac, tmp_path):
+    cfg = realtime_100hz_config(tmp_path, max_error_deg=90.0)
+    agent, result = _drive(run_apac, cfg, tmp_path, str(EXAMPLE), "realtime", "rt", 2.0)
+    assert agent.returncode == 0, agent.stderr[-2000:]
+    m = result.metrics
+    assert result.outcome == "ok", result.reasons
+    assert m["clock"] == "realtime" and m["cycles"] == 200
+    print(f"outside agent, real time: rms {m['rms_error_deg']} deg, deadline misses "
+          f"{m['deadline_misses']} / {m['cycles']}")
+
+
+SPY = [  # the example, plus a look at joint 1: its state, its info, and puts on its cmd
+    ("    cmd_pub = session.declare_publisher(keys[\"cmd\"], express=True)\n",
+     "    cmd_pub = session.declare_publisher(keys[\"cmd\"], express=True)\n"
+     "    other = keys[\"cmd\"].replace(joint, \"joint1\")\n"
+     "    spied = []\n"
+     "    spy = session.declare_subscriber(keys[\"state\"].replace(joint, \"joint1\"),\n"
+     "                                     lambda s: spied.append(1))\n"
+     "    infos = list(session.get(keys[\"info\"].replace(joint, \"joint1\"), timeout=1.0))\n"
+     "    foreign = 0\n"),
+    ("        cmd_pub.put(answer, attachment=TOKEN)\n        commands += 1\n",
+     "        cmd_pub.put(answer, attachment=TOKEN)\n        commands += 1\n"
+     "        session.put(other, msgpack.packb({\"v\": 1, \"cycle\": c, \"mode\": mode,\n"
+     "                                          \"value\": 50.0}), attachment=TOKEN)\n"
+     "        foreign += 1\n"),
+    ("    token.undeclare()\n",
+     "    token.undeclare()\n    spy.undeclare()\n"
+     "    print(f\"spy: states {len(spied)} info {sum(r.ok is not None for r in infos)} \"\n"
+     "          f\"foreign {foreign}\", flush=True)\n"),
+]
+
+
+@pytest.mark.timeout(300)
+def test_acl_keeps_the_outside_agent_off_another_joint(run_apac, tmp_path):
+    """The outside agent of joint 2 subscribes to joint 1's state, asks joint 1's info and
+    puts a 50 N m command on joint 1's cmd every cycle: it gets neither the state nor the
+    info (ACL), every put is dropped and counted for joint 1, and the run is the clean run to
+    the bit."""
+    cfg = realtime_100hz_config(tmp_path, max_error_deg=90.0)
+    spy = variant(tmp_path, "spy_agent", SPY)
+    agent, result = _drive(run_apac, cfg, tmp_path, spy, "lockstep", "spy")
+    assert agent.returncode == 0, agent.stderr[-2000:]
+    line = next(x for x in agent.stdout.splitlines() if x.startswith("spy:"))
+    assert line == "spy: states 0 info 0 foreign 100", line
+    m = result.metrics
+    assert result.outcome == "ok", result.reasons
+    assert m["unbound_sender_by_joint"] == {"joint1": 100}
+    assert m["dropped_by_reason"] == {"unbound_sender": 100}
+    _, clean = _drive(run_apac, cfg, tmp_path, str(EXAMPLE), "lockstep", "clean")
+    for k in ("rms_error_deg", "max_error_deg", "max_abs_command"):
+        assert m[k] == clean.metrics[k], k
