@@ -31,6 +31,10 @@ LATE_TOLERANCE = 0.10
 """Real time: the fraction of commands that may miss their deadline (a loaded machine stops
 every process now and then; the plant holds the previous command then)."""
 
+UNSEEN_TOLERANCE = 0.02
+"""Lockstep: the fraction of cycles whose command the observer may not have seen (a sample
+lost on its way to the observer; the plant got it, or the run would have stalled)."""
+
 LEAVE_GRACE_S = 5.0
 """The agent must have ended this long after the plant's stop."""
 
@@ -157,28 +161,34 @@ def _ready(events: Sequence[Event], f: CheckFacts, states: list) -> Requirement:
 
 
 def _one_per_cycle(f: CheckFacts, states: list, cmds: list, malformed: int) -> Requirement:
+    """The observer's view is not the plant's: the order of two keys' samples is not the
+    agent's (a command may come in before its state), and under load a sample forwarded to
+    the observer may be lost (Zenoh drops on congestion). So a cycle between two published
+    ones counts as published once, and lockstep tolerates :data:`UNSEEN_TOLERANCE` of the
+    cycles unanswered, except the last (a run that stalls waits on it)."""
     name = "one_command_per_cycle"
     if not states:
         return Requirement(name, NOT_JUDGED, "no state was published (the run did not start)")
     published = Counter(c for _, c in states)
-    first_seen = {}
-    for t, c in states:
-        first_seen.setdefault(c, t)
+    last = max(published)
     answered: Counter = Counter()
     future = 0
-    for t, m in cmds:
-        if m.cycle not in first_seen or first_seen[m.cycle] > t:
+    for _, m in cmds:
+        if m.cycle > last:
             future += 1
         else:
             answered[m.cycle] += 1
-    extra = sum(max(0, n - published[c]) for c, n in answered.items())
+    extra = sum(max(0, n - max(published[c], 1)) for c, n in answered.items())
     unanswered = sum(1 for c in published if c not in answered)
     detail = (f"{len(cmds)} commands for {len(published)} cycles: {extra} beyond one per "
-              f"state, {future} for a cycle not yet published, {malformed} malformed, "
+              f"state, {future} for a cycle never published, {malformed} malformed, "
               f"{unanswered} cycles unanswered")
     # lockstep: every cycle is waited for, so every one must be answered; real time: a late
     # agent may miss some (the deadline requirement judges that), not most
-    too_few = unanswered > 0 if f.clock == "lockstep" else unanswered > len(published) / 2
+    if f.clock == "lockstep":
+        too_few = last not in answered or unanswered > UNSEEN_TOLERANCE * len(published)
+    else:
+        too_few = unanswered > len(published) / 2
     ok = extra == 0 and future == 0 and malformed == 0 and not too_few
     return Requirement(name, MET if ok else FAILED, detail)
 
@@ -216,7 +226,7 @@ def _deadline(f: CheckFacts, states: list, cmds: list) -> Requirement:
     first_seen: dict[int, float] = {}
     for t, c in states:
         first_seen.setdefault(c, t)
-    lat = [t - first_seen[m.cycle] for t, m in cmds if m.cycle in first_seen]
+    lat = [max(0.0, t - first_seen[m.cycle]) for t, m in cmds if m.cycle in first_seen]
     if not lat:
         return Requirement("deadline", NOT_JUDGED, "no command answered a state")
     late = sum(1 for x in lat if x > f.deadline_s)

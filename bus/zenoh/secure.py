@@ -172,14 +172,15 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
     passwords = {u: secrets.token_urlsafe(24) for u in users}
     dictionary = out / "credentials.txt"
     _private(dictionary, "".join(f"{u}:{passwords[u]}\n" for u in users))
+    acl = direct_acl(robot, joints)
+    if external is not None:
+        external_rules(acl, robot, joints, external, observer)
     plant = {"mode": "peer", "listen": {"endpoints": [endpoint]},
              "scouting": {"multicast": {"enabled": False}},
              "transport": {"auth": {"usrpwd": {
                  "user": PLANT_USER, "password": passwords[PLANT_USER],
                  "dictionary_file": str(dictionary.resolve())}}},
-             "access_control": direct_acl(robot, joints)}
-    if external is not None:
-        external_rules(plant["access_control"], robot, joints, external, observer)
+             "access_control": acl}
     plant_path = out / "plant.json5"
     head = f"// APAC-bus authenticated run of robot {robot!r} (bus/zenoh/secure.py)\n"
     _private(plant_path, head + json.dumps(plant, indent=2) + "\n")
