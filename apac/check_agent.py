@@ -170,7 +170,7 @@ def check_agent(config: str | Path, joint: str, command: Sequence[str], *,
             stopped = _watch(run, obs, agent, ready_timeout_s, stall_s, limit)
             result = run.stop()
             stop_t = stop_time(obs.events)
-            agent.leave_or_kill((stop_t or time.monotonic()) + LEAVE_GRACE_S + 0.5)
+            left = agent.leave_or_kill((stop_t or time.monotonic()) + LEAVE_GRACE_S + 0.5)
             time.sleep(0.2)  # the last samples
         finally:
             obs.close()
@@ -178,7 +178,7 @@ def check_agent(config: str | Path, joint: str, command: Sequence[str], *,
                        conn["drive"]["kind"], conn["clock"], conn["control_period_s"],
                        conn["deadline_s"])
     reqs = judge(list(obs.events), facts,
-                 AgentExit(stop_t, agent.exit_t, agent.proc.returncode))
+                 AgentExit(stop_t, agent.exit_t if left else None, agent.proc.returncode))
     summary = {"outcome": result.outcome, "exit_code": result.exit_code, "out": str(out),
                "stopped": stopped, "agent_returncode": agent.proc.returncode,
                "messages_seen": len(obs.events)}

@@ -40,7 +40,7 @@ from contract.errors import InputError, RunError
 
 from .runtime.supervisor import CONNECTION_LINE, OBSERVER_ENV
 
-__all__ = ["start", "DistributedRun", "StartResult"]
+__all__ = ["start", "DistributedRun", "StartResult", "StartError"]
 
 _CONNECTION = re.compile(r"outside agent on joint (\S+) over Zenoh: "
                          + re.escape(CONNECTION_LINE) + r"(\S+)")

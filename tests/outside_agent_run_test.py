@@ -10,14 +10,16 @@ PD, so in lockstep the run equals the in-process PD run to the bit.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import stat
 import sys
+import time
 
 import pytest
 
-from apac.start import start
+from apac.start import StartError, start
 
 from .conftest import ROOT, alive, realtime_100hz_config
 
@@ -125,3 +127,28 @@ def test_acl_keeps_the_outside_agent_off_another_joint(run_apac, tmp_path):
     _, clean = _drive(run_apac, cfg, tmp_path, str(EXAMPLE), "lockstep", "clean")
     for k in ("rms_error_deg", "max_error_deg", "max_abs_command"):
         assert m[k] == clean.metrics[k], k
+
+
+@pytest.mark.timeout(200)
+def test_start_ends_every_process_it_started_when_the_block_is_left_early(run_apac, tmp_path):
+    """No agent ever comes: leaving the ``with`` block stops the run waiting at its start
+    barrier (interrupted) and leaves no process of it alive; a run that refuses its input
+    raises at once, with exit code 2."""
+    cfg = realtime_100hz_config(tmp_path, max_error_deg=90.0)
+    with start(cfg, external=["joint2"], out=tmp_path / "early", controller="pd") as run:
+        assert run.running()
+        pids = [run.pid]
+        deadline = 30
+        while len(pids) < 3 and deadline:  # the plant and joint 1's agent, once recorded
+            with contextlib.suppress(OSError, ValueError):
+                pids = [run.pid, *json.loads((run.out / "processes.json").read_text())
+                        .values()]
+            deadline -= 1
+            time.sleep(0.5)
+        assert len(pids) == 3
+    assert not [p for p in pids if alive(p)]
+    assert run.stop().outcome in ("interrupted", "aborted") and run.stop().exit_code != 0
+    with pytest.raises(StartError) as bad, start(cfg, external=["elbow"],
+                                                 out=tmp_path / "bad"):
+        pass
+    assert bad.value.exit_code == 2 and "no such joint" in str(bad.value)

@@ -18,3 +18,32 @@ def test_no_pinning_when_off_or_on_one_cpu(monkeypatch):
     assert cpu_split(False, 2) == (None, [None, None])
     monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0})
     assert cpu_split(True, 3) == (None, [None, None, None])
+
+
+def test_external_over_zenoh_keeps_the_clock_and_refuses_what_cannot_authenticate():
+    from pathlib import Path
+
+    import pytest
+
+    from apac.config import load_config
+    from apac.runtime.options import Options
+    from apac.runtime.supervisor import UsageError, check_external, reference_info
+
+    path = Path(__file__).resolve().parents[2] / "configs" / "two_link.toml"
+    cfg = load_config(path)
+    opts = Options(config=path, transport="zenoh", external="joint2")
+    assert check_external(cfg, opts) == opts  # lockstep stays lockstep
+    rt = opts.replace(clock="realtime")
+    assert check_external(cfg, rt).clock == "realtime"
+    for bad in (opts.replace(no_auth=True), opts.replace(zenoh_config="x.json5"),
+                opts.replace(listen=("tcp/127.0.0.1:7447",))):
+        with pytest.raises(UsageError, match="not with --no-auth, --zenoh-config or --listen"):
+            check_external(cfg, bad)
+    with pytest.raises(UsageError, match="no such joint; joints: joint1, joint2"):
+        check_external(cfg, opts.replace(external="elbow"))
+    with pytest.raises(UsageError, match="needs --transport zenoh, or --transport can"):
+        check_external(cfg, opts.replace(transport="inproc"))
+    ref = reference_info(cfg.joints[1].make_reference())
+    assert ref["kind"] == "cosine" and ref["frequency_hz"] == 1.0
+    assert set(ref) == {"kind", "amplitude_rad", "frequency_hz", "offset_rad", "phase_rad",
+                        "period_s"}
