@@ -92,6 +92,7 @@ def test_pre_bound_tokens_never_rebind(monkeypatch):
         a = p.agent(b"a" * 16)
         assert p.ready(a) and p.command(a, 1.0)
         assert p.port.dropped["unbound_sender"] == 3
+        assert p.port.metrics_extra() == {"unbound_sender_by_joint": {"j1": 3}}
     finally:
         p.close()
 
