@@ -5,12 +5,13 @@ a PD law ``tau = -K ((q' - q_d') + Lambda (q - q_d))`` on the joint's own state,
 its drive is built for (torque, or current through the advertised torque constant).
 
     apac run configs/two_link.toml --external joint2 &      # prints the connection file
-    python docs/examples/zenoh_agent.py /tmp/apac-auth-.../connection-joint2.json
+    python docs/examples/zenoh_agent.py /tmp/apac-auth-.../connection-joint2.json \
+        --K 100 --Lambda 75
 
 The connection file comes as the first argument or in ``$APAC_CONNECTION_FILE`` (as ``apac
 check-agent`` gives it). ``--K`` and ``--Lambda`` set the gains (default 4 and 5: stable at a
-100 Hz control rate). Exit 0 after the run's stop, 1 if the plant went silent, 2 on a drive
-it cannot command.
+100 Hz control rate; ``configs/two_link.toml`` at 4 kHz: its PD gains, 100 and 75). Exit 0
+after the run's stop, 1 if the plant went silent, 2 on a drive it cannot command.
 """
 
 from __future__ import annotations
