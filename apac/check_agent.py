@@ -7,7 +7,8 @@ session (a user that may only listen: J's state, ``control`` and every joint's i
 launches COMMAND with ``$APAC_CONNECTION_FILE`` set to J's connection file, records every
 message until the run ends (or stalls), waits for the agent to leave, and reports each
 requirement met or not; ``check.json`` in the run's folder holds the same. Exit 0 only when
-every requirement is met (or does not apply: the deadline in lockstep).
+every requirement is met (or does not apply: the deadline in lockstep) and the run's outcome
+is ``ok`` (a failed run never exits 0).
 """
 
 from __future__ import annotations
@@ -199,7 +200,9 @@ def report(reqs: Sequence[Requirement], summary: dict[str, Any], joint: str) -> 
     failed = [r.name for r in reqs if r.status == "failed"]
     unjudged = [r.name for r in reqs if r.status == "not judged"]
     if not failed and not unjudged:
-        lines.append("check-agent: every requirement met")
+        lines.append("check-agent: every requirement met" + (
+            "" if summary["outcome"] == "ok" else
+            f"; but the run's outcome is {summary['outcome']} (the law's tracking: exit 1)"))
     else:
         lines.append(f"check-agent: not met: {', '.join(failed) or '-'}"
                      + (f"; not judged: {', '.join(unjudged)}" if unjudged else ""))
@@ -208,7 +211,7 @@ def report(reqs: Sequence[Requirement], summary: dict[str, Any], joint: str) -> 
 
 def main(args: Any) -> int:
     """``apac check-agent`` (the parsed arguments of ``apac.cli``): 0 when every requirement
-    is met, 1 otherwise."""
+    is met and the run's outcome is ``ok``, 1 otherwise."""
     command = list(args.agent_command)
     if command[:1] == ["--"]:
         command = command[1:]
@@ -217,4 +220,4 @@ def main(args: Any) -> int:
                                 out=Path(args.out) if args.out else None,
                                 ready_timeout_s=args.ready_timeout)
     print(report(reqs, summary, args.joint), flush=True)
-    return 0 if all_met(reqs) else 1
+    return 0 if all_met(reqs) and summary["outcome"] == "ok" else 1  # a failed run: not 0

@@ -33,8 +33,9 @@ BROKEN = {  # name -> (replacements of the example, the requirement it breaks, c
 }
 
 
-def _check(run_apac, tmp_path, script: str, clock: str, name: str):
-    cfg = realtime_100hz_config(tmp_path, max_error_deg=90.0)
+def _check(run_apac, tmp_path, script: str, clock: str, name: str,
+           max_error_deg: float = 90.0):
+    cfg = realtime_100hz_config(tmp_path, max_error_deg=max_error_deg)
     out = tmp_path / f"check-{name}"
     done = run_apac.run(apac_cmd("check-agent", cfg, "--joint", "joint2", "--controller", "pd",
                                  "--clock", clock, "--duration", "1", "--out", out,
@@ -74,3 +75,14 @@ def test_check_agent_fails_each_broken_agent_on_its_own_requirement(run_apac, tm
     assert failed == {broken}, {n: (r["status"], r["detail"]) for n, r in reqs.items()}
     assert f"check-agent: not met: {broken}" in done.stdout  # the failed one, first
     print(f"{name}: {broken}: {reqs[broken]['detail']}")
+
+
+@pytest.mark.timeout(300)
+def test_a_compliant_agent_in_a_failed_run_does_not_exit_0(run_apac, tmp_path):
+    """Every rule followed, but the run loses tracking (the 100 Hz PD gains against a 5 deg
+    bound): the report says so and the exit code is 1."""
+    done, reqs, report = _check(run_apac, tmp_path, str(EXAMPLE), "lockstep", "lost",
+                                max_error_deg=5.0)
+    assert report["all_met"] and report["outcome"] == "tracking_lost"
+    assert done.returncode == 1
+    assert "every requirement met; but the run's outcome is tracking_lost" in done.stdout
