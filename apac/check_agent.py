@@ -53,12 +53,12 @@ class Observer:
         from bus.zenoh.session import control_key, key
 
         doc = json.loads(observer_file.read_text())
-        self.robot, self.joints, self.external = doc["robot"], doc["joints"], doc["external"]
+        self.robot, self.joints = doc["robot"], doc["joints"]
         self.tokens = {j: bytes.fromhex(t) for j, t in doc["tokens"].items()}
         self.events: list[Event] = []
         self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(doc["zenoh_config"])))
-        watched = [(key(self.robot, self.external, "state"), "state", self.external),
-                   (control_key(self.robot), "control", "")]
+        watched = [(key(self.robot, x, "state"), "state", x) for x in doc["external"]]
+        watched.append((control_key(self.robot), "control", ""))
         watched += [(key(self.robot, j, kind), kind, j) for j in self.joints
                     for kind in ("cmd", "ready", "clear_fault")]
         self._subs = [self.session.declare_subscriber(k, self._recorder(kind, j))

@@ -155,9 +155,11 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     _add_log_time(r)
     _add_progress(r)
-    r.add_argument("--external", default=None, metavar="JOINT",
-                   help="CAN, odrive / moteus drives: start no agent for JOINT and wait for an "
-                        "outside controller on it (real-time clock; default: none)")
+    r.add_argument("--external", action="append", default=None, metavar="JOINT",
+                   help="start no agent for JOINT and wait for an outside one: over zenoh "
+                        "(repeatable) the run prints its connection file "
+                        "(docs/INTERFACES.md); over CAN with odrive / moteus drives, a vendor "
+                        "client on the real-time clock (default: none)")
     r.add_argument("--live", nargs="?", type=_live_port, const=DEFAULT_LIVE_PORT, default=None,
                    metavar="PORT",
                    help="serve the run live to Foxglove (WebSocket on 127.0.0.1:PORT, "
@@ -328,7 +330,8 @@ def options(args: argparse.Namespace) -> Options:
         connect=tuple(get("connect") or ()), zenoh_config=get("zenoh_config"),
         can_interface=get("can_interface"), can_channel=get("can_channel"),
         can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
-        external=get("external"), live_port=get("live"), no_auth=bool(get("no_auth", False)),
+        external=tuple(get("external") or ()), live_port=get("live"),
+        no_auth=bool(get("no_auth", False)),
         params_from=Path(str(get("params_from"))) if get("params_from") else None,
         resume=bool(get("resume", False)), live_params=bool(get("live_params", False)),
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"), log_time=get("log_time"))
@@ -402,7 +405,7 @@ def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
     if opts.controller != "apac":
         raise UsageError(f"{flag} over zenoh: the live gains are APAC's K and Lambda; use "
                          "--controller apac (or --transport inproc)")
-    if opts.external is not None:
+    if opts.external:
         raise UsageError(f"{flag}: not with --external")
     _param_schedule(cfg, opts)
     if opts.live_port is not None:
@@ -413,7 +416,7 @@ def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
 
 def cmd_run(opts: Options) -> int:
     cfg = _load(opts)
-    if opts.external is not None:
+    if opts.external:
         from .runtime.supervisor import check_external
 
         opts = check_external(cfg, opts)

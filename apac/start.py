@@ -204,7 +204,7 @@ def start(cfg_or_path: Any, external: Sequence[str] = (), transport: str = "zeno
     cfg_or_path : RunConfig or path
         The run's config (a loaded ``RunConfig`` passes its path, duration and period).
     external : sequence of str
-        The outside joints (one per run: ``apac run --external JOINT``).
+        The outside joints (``apac run --external JOINT`` for each).
     transport, clock : str
         ``zenoh`` (the outside agents' bus); ``lockstep`` | ``realtime``.
     out : path, optional
@@ -229,9 +229,9 @@ def start(cfg_or_path: Any, external: Sequence[str] = (), transport: str = "zeno
         The run ended, or printed no connection file, before ``timeout``.
     """
     external = list(external)
-    if transport != "zenoh" or len(external) != 1:
+    if transport != "zenoh" or not external:
         raise InputError(f"apac.start: external = {external!r}, transport = {transport!r}: "
-                         "one outside joint over zenoh")
+                         "outside joints over zenoh (one or more)")
     folder = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="apac-start-"))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     if observer:

@@ -152,3 +152,33 @@ def test_start_ends_every_process_it_started_when_the_block_is_left_early(run_ap
                                                  out=tmp_path / "bad"):
         pass
     assert bad.value.exit_code == 2 and "no such joint" in str(bad.value)
+
+
+@pytest.mark.timeout(300)
+def test_every_joint_outside_equals_the_inprocess_run(run_apac, tmp_path):
+    """``external=["joint1", "joint2"]``: two copies of the example, one per joint, each with
+    its own connection file (its own credentials and token only); the run equals the
+    in-process PD run to the bit."""
+    cfg = realtime_100hz_config(tmp_path, max_error_deg=90.0)
+    with start(cfg, external=["joint1", "joint2"], out=tmp_path / "both", controller="pd",
+               duration=1.0) as run:
+        files = run.connection_files
+        assert set(files) == {"joint1", "joint2"}
+        c1, c2 = run.connections["joint1"], run.connections["joint2"]
+        assert c1["session_token"] != c2["session_token"] and c1["user"] == "agent-joint1"
+        assert c2["password"] not in files["joint1"].read_text()
+        agents = [run_apac.start([sys.executable, str(EXAMPLE), str(files[j])])
+                  for j in ("joint1", "joint2")]
+        result = run.wait(timeout=DEADLINE_S)
+        for a in agents:
+            out, err = a.communicate(timeout=DEADLINE_S)
+            assert a.returncode == 0 and "100 commands" in out, err[-2000:]
+    assert result.outcome == "ok", result.reasons
+    assert json.loads((run.out / "processes.json").read_text()).keys() == {"plant"}
+    ref = run_apac.run([sys.executable, "-m", "apac.cli", "run", cfg, "--transport", "inproc",
+                        "--controller", "pd", "--duration", "1", "--out", tmp_path / "inproc",
+                        "--no-plots", "--no-progress"], timeout=DEADLINE_S)
+    r = json.loads((tmp_path / "inproc" / "metrics.json").read_text())
+    assert ref.returncode == 0
+    for k in ("rms_error_deg", "max_error_deg", "max_abs_command"):
+        assert result.metrics[k] == r[k], k

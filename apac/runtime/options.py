@@ -43,8 +43,9 @@ class Options:
         Overrides of ``[transport.can]``.
     joint : str or None
         ``apac agent``: the joint this agent controls.
-    external : str or None
-        ``apac run --external JOINT``: no agent for JOINT; an outside program drives it.
+    external : tuple of str
+        ``apac run --external JOINT`` (repeatable over Zenoh): no agent for these joints;
+        outside programs drive them.
     live_port : int or None
         ``apac run --live [PORT]``: serve the run to Foxglove on 127.0.0.1:PORT (None: off).
     params_from : Path or None
@@ -82,7 +83,7 @@ class Options:
     can_channel: str | None = None
     can_allow_overload: bool = False
     joint: str | None = None
-    external: str | None = None
+    external: tuple[str, ...] = ()
     live_port: int | None = None
     params_from: Path | None = None
     live_params: bool = False

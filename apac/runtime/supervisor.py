@@ -176,12 +176,15 @@ def metrics_without_plant(cfg: RunConfig, opts: Options, out_dir: Path, wall_s: 
 
 
 def check_external(cfg: RunConfig, opts: Options) -> Options:
-    """``--external JOINT``: over Zenoh, an authenticated run on either clock (the outside
-    agent gets a connection file); over CAN, drives that speak a vendor protocol, on the
-    real-time clock (one line, exit 2, otherwise)."""
-    if opts.external not in cfg.joint_names:
-        raise UsageError(f"--external = {opts.external!r}: no such joint; joints: "
-                         f"{', '.join(cfg.joint_names)}")
+    """``--external JOINT``: over Zenoh, an authenticated run on either clock (each outside
+    agent gets a connection file); over CAN, one joint whose drive speaks a vendor protocol,
+    on the real-time clock (one line, exit 2, otherwise)."""
+    for x in opts.external:
+        if x not in cfg.joint_names:
+            raise UsageError(f"--external = {x!r}: no such joint; joints: "
+                             f"{', '.join(cfg.joint_names)}")
+    if len(set(opts.external)) != len(opts.external):
+        raise UsageError(f"--external: a joint given twice ({', '.join(opts.external)})")
     if opts.transport == "zenoh":
         if opts.no_auth or opts.zenoh_config is not None or opts.listen:
             raise UsageError("--external over zenoh: the run makes the outside agent's "
@@ -192,6 +195,8 @@ def check_external(cfg: RunConfig, opts: Options) -> Options:
         raise UsageError("--external: needs --transport zenoh, or --transport can and drives "
                          "that speak a vendor protocol ([drive] protocol = 'odrive' | "
                          "'moteus')")
+    if len(opts.external) > 1:
+        raise UsageError("--external over CAN: one joint (over zenoh: any number)")
     return opts.replace(clock="realtime")
 
 
@@ -210,28 +215,31 @@ def reference_info(ref: Any) -> dict[str, Any]:
 
 
 def write_external_files(cfg: RunConfig, opts: Options, folder: Path, endpoint_: str,
-                         sec: Any) -> Path:
-    """The outside joint's connection file (0600, in the run's private folder), and with
-    :data:`OBSERVER_ENV` the observer's; returns the connection file's path."""
+                         sec: Any) -> dict[str, Path]:
+    """Each outside joint's connection file (0600, in the run's private folder), and with
+    :data:`OBSERVER_ENV` the observer's; returns the connection files' paths by joint."""
     from bus.zenoh.connection import connection_info, write_connection_file
     from bus.zenoh.secure import OBSERVER_USER, agent_user
 
-    j = next(j for j in cfg.joints if j.name == opts.external)
-    caps = opts.port_settings(cfg).capabilities[j.index]
+    caps = opts.port_settings(cfg).capabilities
     loop = cfg.transport.loop_options(opts.clock)
-    info = connection_info(cfg.robot, j.name, j.index, endpoint_,
-                           sec.clients[agent_user(j.name)], sec.tokens[j.name],
-                           clock=opts.clock, control_period_s=cfg.control_period_s,
-                           cycles=cfg.cycles,
-                           deadline_fraction=loop.realtime_deadline_fraction,
-                           start_timeout_s=loop.start_timeout_s, drive=caps.as_dict(),
-                           reference=reference_info(j.make_reference()))
-    path = write_connection_file(folder / f"connection-{j.name}.json", info)
+    paths = {}
+    for j in (j for j in cfg.joints if j.name in opts.external):
+        info = connection_info(cfg.robot, j.name, j.index, endpoint_,
+                               sec.clients[agent_user(j.name)], sec.tokens[j.name],
+                               clock=opts.clock, control_period_s=cfg.control_period_s,
+                               cycles=cfg.cycles,
+                               deadline_fraction=loop.realtime_deadline_fraction,
+                               start_timeout_s=loop.start_timeout_s,
+                               drive=caps[j.index].as_dict(),
+                               reference=reference_info(j.make_reference()))
+        paths[j.name] = write_connection_file(folder / f"connection-{j.name}.json", info)
     if OBSERVER_USER in sec.clients:
         write_connection_file(folder / "observer.json", {
-            "robot": cfg.robot, "joints": list(cfg.joint_names), "external": j.name,
-            "zenoh_config": sec.clients[OBSERVER_USER], "tokens": sec.tokens})
-    return path
+            "robot": cfg.robot, "joints": list(cfg.joint_names),
+            "external": list(opts.external), "zenoh_config": sec.clients[OBSERVER_USER],
+            "tokens": sec.tokens})
+    return paths
 
 
 def external_message(cfg: RunConfig, joint: str, env: dict[str, str], channel: str,
@@ -278,13 +286,13 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     aborted: list[str] = []  # the children that died, and how
     try:
         plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
-        if link.connection_file is not None:
-            warn(f"apac: waiting for an outside agent on joint {opts.external} over Zenoh: "
-                 f"{CONNECTION_LINE}{link.connection_file} (mode 0600, removed when the run "
-                 f"ends; {opts.clock} clock, ready within "
-                 f"{cfg.transport.start_timeout_s:g} s; docs/INTERFACES.md)")
-        elif opts.external is not None:
-            warn(external_message(cfg, opts.external, env_extra, ports.can.channel_name,
+        for joint, path in link.connection_files.items():
+            warn(f"apac: waiting for an outside agent on joint {joint} over Zenoh: "
+                 f"{CONNECTION_LINE}{path} (mode 0600, removed when the run ends; "
+                 f"{opts.clock} clock, ready within {cfg.transport.start_timeout_s:g} s; "
+                 "docs/INTERFACES.md)")
+        if opts.external and not link.connection_files:
+            warn(external_message(cfg, opts.external[0], env_extra, ports.can.channel_name,
                                   ports.can.interface))
         _spawn_agents(sup, cfg, opts, out_dir, link, env)
         (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
@@ -328,14 +336,14 @@ class _Links:
         self.secret_dir = tempfile.mkdtemp(prefix="apac-auth-") if self.authenticated else None
         self.agent_files: dict[str, list[str]] = {}
         self.tokens: dict[str, str] = {}
-        self.connection_file: Path | None = None
+        self.connection_files: dict[str, Path] = {}  # --external over zenoh, by joint
         if self.secret_dir is not None:
             observer = os.environ.get(OBSERVER_ENV) == "1"
             sec = write_direct_configs(cfg.robot, list(cfg.joint_names), Path(self.secret_dir),
                                        listen, external=opts.external, observer=observer)
-            if opts.external is not None:
-                self.connection_file = write_external_files(cfg, opts, Path(self.secret_dir),
-                                                            listen, sec)
+            if opts.external:
+                self.connection_files = write_external_files(cfg, opts, Path(self.secret_dir),
+                                                             listen, sec)
             self.plant += ["--zenoh-config", str(sec.plant_config)]
             self.agent_files = {j: ["--zenoh-config", str(p)]
                                 for j, p in sec.agent_configs.items()}
@@ -376,12 +384,12 @@ def _spawn_plant(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path, 
 
 def _spawn_agents(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path,
                   link: _Links, env: dict[str, str]) -> None:
-    """Start one agent per joint (not the ``--external`` one)."""
+    """Start one agent per joint (not the ``--external`` ones)."""
     _, agent_cpus = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
     common = opts.child_argv()
     live = ["--live-params"] if live_argv(opts) else []
     for j, cpus in zip(cfg.joints, agent_cpus):
-        if j.name == opts.external:
+        if j.name in opts.external:
             continue
         sup.spawn(f"agent {j.name}", _BASE + ["agent", str(cfg.path), "--joint", j.name,
                                               "--transport", opts.transport, *link.agent,

@@ -31,7 +31,7 @@ def test_external_over_zenoh_keeps_the_clock_and_refuses_what_cannot_authenticat
 
     path = Path(__file__).resolve().parents[2] / "configs" / "two_link.toml"
     cfg = load_config(path)
-    opts = Options(config=path, transport="zenoh", external="joint2")
+    opts = Options(config=path, transport="zenoh", external=("joint2",))
     assert check_external(cfg, opts) == opts  # lockstep stays lockstep
     rt = opts.replace(clock="realtime")
     assert check_external(cfg, rt).clock == "realtime"
@@ -40,7 +40,14 @@ def test_external_over_zenoh_keeps_the_clock_and_refuses_what_cannot_authenticat
         with pytest.raises(UsageError, match="not with --no-auth, --zenoh-config or --listen"):
             check_external(cfg, bad)
     with pytest.raises(UsageError, match="no such joint; joints: joint1, joint2"):
-        check_external(cfg, opts.replace(external="elbow"))
+        check_external(cfg, opts.replace(external=("elbow",)))
+    with pytest.raises(UsageError, match="a joint given twice"):
+        check_external(cfg, opts.replace(external=("joint2", "joint2")))
+    assert check_external(cfg, opts.replace(external=("joint1", "joint2"))).external == (
+        "joint1", "joint2")  # over zenoh: any number
+    with pytest.raises(UsageError, match="over CAN: one joint"):
+        check_external(load_config(path.with_name("two_link_moteus.toml")),
+                       opts.replace(transport="can", external=("joint1", "joint2")))
     with pytest.raises(UsageError, match="needs --transport zenoh, or --transport can"):
         check_external(cfg, opts.replace(transport="inproc"))
     ref = reference_info(cfg.joints[1].make_reference())

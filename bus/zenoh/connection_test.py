@@ -34,7 +34,7 @@ def _info(sec, clock="realtime"):
 
 def test_the_document_holds_the_joints_credentials_token_keys_and_timing(tmp_path):
     sec = write_direct_configs("arm", ["joint1", "joint2"], tmp_path, "tcp/127.0.0.1:7447",
-                               external="joint2")
+                               external=["joint2"])
     info = _info(sec)
     assert info["apac_connection"] == 1 and info["schema_version"] == 1
     assert info["user"] == "agent-joint2" and info["session_token"] == sec.tokens["joint2"]
@@ -96,7 +96,7 @@ def _rules_of(acl, user):
 
 def test_the_outside_joint_may_reach_other_inputs_only_to_be_counted():
     acl = external_rules(direct_acl("arm", ["joint1", "joint2"]), "arm", ["joint1", "joint2"],
-                         "joint2", observer=True)
+                         ["joint2"], observer=True)
     mine = _rules_of(acl, "agent-joint2")
     puts = {k for r in mine if r["messages"] == ["put"] and r["flows"] == ["ingress"]
             for k in r["key_exprs"]}

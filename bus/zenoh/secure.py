@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,28 +90,31 @@ def direct_acl(robot: str, joints: list[str]) -> dict[str, Any]:
 _INPUTS = ("cmd", "ready", "clear_fault")
 
 
-def external_rules(acl: dict[str, Any], robot: str, joints: list[str], external: str,
-                   observer: bool = False) -> dict[str, Any]:
+def external_rules(acl: dict[str, Any], robot: str, joints: list[str],
+                   external: Sequence[str], observer: bool = False) -> dict[str, Any]:
     """``apac run --external JOINT`` over Zenoh: ``acl`` (from :func:`direct_acl`) with what
-    the outside agent's user and the check's observer add (``docs/INTERFACES.md``).
+    each outside agent's user and the check's observer add (``docs/INTERFACES.md``).
 
-    The outside agent keeps its joint's rules, and its puts on another joint's input keys
+    An outside agent keeps its joint's rules, and its puts on another joint's input keys
     (``cmd``, ``ready``, ``clear_fault``) are let through to the plant (with those keys'
     subscriber declarations, without which its publisher would send nothing): there the
     session-token binding drops each one and counts it for that joint
     (``unbound_sender_by_joint`` in ``metrics.json``), so an attempt is seen, never applied.
     Everything else of another joint (its state, info, gain changes) stays denied.
-    ``observer``: the user :data:`OBSERVER_USER` may subscribe to the outside joint's state
+    ``observer``: the user :data:`OBSERVER_USER` may subscribe to the outside joints' states
     and to every joint's input keys and to ``control`` (``apac check-agent`` records them)."""
-    a = agent_user(external)
-    others = [key(robot, j, kind) for j in joints if j != external for kind in _INPUTS]
-    rules = [_rule(f"{a}/put-foreign", "ingress", ["put"], others),
-             _rule(f"to-{a}/subscribers-foreign", "egress", ["declare_subscriber"], others)]
-    policy = next(p for p in acl["policies"] if p["id"] == a)
-    policy["rules"] += [r["id"] for r in rules]
+    rules: list[dict[str, Any]] = []
+    for x in external:
+        a = agent_user(x)
+        others = [key(robot, j, kind) for j in joints if j != x for kind in _INPUTS]
+        mine = [_rule(f"{a}/put-foreign", "ingress", ["put"], others),
+                _rule(f"to-{a}/subscribers-foreign", "egress", ["declare_subscriber"], others)]
+        policy = next(p for p in acl["policies"] if p["id"] == a)
+        policy["rules"] += [r["id"] for r in mine]
+        rules += mine
     if observer:
         o = OBSERVER_USER
-        seen = [key(robot, external, "state"), control_key(robot)] + [
+        seen = [key(robot, x, "state") for x in external] + [control_key(robot)] + [
             key(robot, j, kind) for j in joints for kind in _INPUTS]
         mine = [_rule(f"{o}/subscribe", "ingress", ["declare_subscriber"], seen),
                 _rule(f"to-{o}/put", "egress", ["put"], seen)]
@@ -141,7 +145,7 @@ class SecureRun:
 
 
 def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str,
-                         external: str | None = None, observer: bool = False) -> SecureRun:
+                         external: Sequence[str] = (), observer: bool = False) -> SecureRun:
     """Write fresh credentials and the JSON5 configs of a direct authenticated run.
 
     Parameters
@@ -154,8 +158,8 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
         A private folder (created with mode 0700 if missing).
     endpoint : str
         Where the plant listens and the agents connect, e.g. ``tcp/127.0.0.1:7447``.
-    external : str, optional
-        The joint an outside agent drives (:func:`external_rules`).
+    external : sequence of str
+        The joints outside agents drive (:func:`external_rules`).
     observer : bool
         With ``external``: a user for ``apac check-agent``'s observer too.
 
@@ -166,14 +170,14 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
     """
     out.mkdir(parents=True, exist_ok=True, mode=0o700)
     users = [PLANT_USER] + [agent_user(j) for j in joints]
-    observer = observer and external is not None
+    observer = observer and bool(external)
     if observer:
         users.append(OBSERVER_USER)
     passwords = {u: secrets.token_urlsafe(24) for u in users}
     dictionary = out / "credentials.txt"
     _private(dictionary, "".join(f"{u}:{passwords[u]}\n" for u in users))
     acl = direct_acl(robot, joints)
-    if external is not None:
+    if external:
         external_rules(acl, robot, joints, external, observer)
     plant = {"mode": "peer", "listen": {"endpoints": [endpoint]},
              "scouting": {"multicast": {"enabled": False}},
