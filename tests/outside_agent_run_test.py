@@ -64,6 +64,7 @@ def test_outside_agent_reaches_ok_in_lockstep_and_equals_the_inprocess_run(run_a
     assert result.outcome == "ok" and result.exit_code == 0, result.reasons
     m = result.metrics
     assert m["authenticated"] and m["cycles"] == 100 and m["dropped_by_reason"] == {}
+    assert m["external"] == ["joint2"]
     ref = run_apac.run([sys.executable, "-m", "apac.cli", "run", cfg, "--transport", "inproc",
                         "--controller", "pd", "--duration", "1", "--out", tmp_path / "inproc",
                         "--no-plots", "--no-progress"], timeout=DEADLINE_S)

@@ -389,7 +389,7 @@ def _spawn_agents(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path,
     common = opts.child_argv()
     live = ["--live-params"] if live_argv(opts) else []
     for j, cpus in zip(cfg.joints, agent_cpus):
-        if j.name in opts.external:
+        if j.name in (opts.external or ()):
             continue
         sup.spawn(f"agent {j.name}", _BASE + ["agent", str(cfg.path), "--joint", j.name,
                                               "--transport", opts.transport, *link.agent,
@@ -453,6 +453,7 @@ def _final_metrics(cfg: RunConfig, opts: Options, out_dir: Path, sup: Supervisor
     metrics["supervisor_wall_s"] = wall
     metrics["controller"] = opts.controller  # the plant does not know the agents' law
     metrics["authenticated"] = authenticated
+    metrics["external"] = list(opts.external or ())  # the joints outside agents drove
     try:
         write_metrics(metrics_path, metrics)
     except OSError as exc:
