@@ -37,6 +37,7 @@ from .host import StopFlag
 from .options import Options
 from .outcome import RunOutcome
 from .output import LOCK_ENV, prepare_out_dir, telemetry_bytes
+from .phases import phases, process_start_unix
 from .plant_process import READY_LINE
 
 
@@ -285,7 +286,12 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     failure: ChildFailed | None = None
     aborted: list[str] = []  # the children that died, and how
     try:
+        # the agents start beside the plant (their links retry until it listens): their
+        # imports and kernel loads overlap the plant's
         plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
+        _spawn_agents(sup, cfg, opts, out_dir, link, env)
+        (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
+        _plant_ready(plant, cfg)
         for joint, path in link.connection_files.items():
             warn(f"apac: waiting for an outside agent on joint {joint} over Zenoh: "
                  f"{CONNECTION_LINE}{path} (mode 0600, removed when the run ends; "
@@ -294,8 +300,6 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         if opts.external and not link.connection_files:
             warn(external_message(cfg, opts.external[0], env_extra, ports.can.channel_name,
                                   ports.can.interface))
-        _spawn_agents(sup, cfg, opts, out_dir, link, env)
-        (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         _watch(sup, plant, out_dir, stop, aborted)
     except ChildFailed as exc:
         failure = exc
@@ -340,7 +344,8 @@ class _Links:
         if self.secret_dir is not None:
             observer = os.environ.get(OBSERVER_ENV) == "1"
             sec = write_direct_configs(cfg.robot, list(cfg.joint_names), Path(self.secret_dir),
-                                       listen, external=opts.external, observer=observer)
+                                       listen, cfg.transport.start_timeout_s,
+                                       external=opts.external, observer=observer)
             if opts.external:
                 self.connection_files = write_external_files(cfg, opts, Path(self.secret_dir),
                                                              listen, sec)
@@ -368,7 +373,7 @@ _BASE = [sys.executable, "-m", "apac.cli"]
 
 def _spawn_plant(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path, link: _Links,
                  env: dict[str, str]) -> subprocess.Popen:
-    """Start the plant and wait for its ready line (its output is pumped to ours after)."""
+    """Start the plant (:func:`_plant_ready` waits for its ready line)."""
     plant_cpus, _ = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
     plant = sup.spawn("plant", _BASE + ["plant", str(cfg.path), "--transport", opts.transport,
                                         "--clock", opts.clock, "--out", str(out_dir),
@@ -376,10 +381,14 @@ def _spawn_plant(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path, 
                       + opts.child_argv("plant")
                       + ([] if opts.progress else ["--no-progress"]) + live_argv(opts),
                       cpus=plant_cpus, stdout=subprocess.PIPE, env=link.plant_env(env))
+    return plant
+
+
+def _plant_ready(plant: subprocess.Popen, cfg: RunConfig) -> None:
+    """Wait for the plant's ready line (its output is pumped to ours after)."""
     _read_ready_line(plant, cfg.transport.start_timeout_s)
     assert plant.stdout is not None
     threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()
-    return plant
 
 
 def _spawn_agents(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path,
@@ -454,6 +463,7 @@ def _final_metrics(cfg: RunConfig, opts: Options, out_dir: Path, sup: Supervisor
     metrics["controller"] = opts.controller  # the plant does not know the agents' law
     metrics["authenticated"] = authenticated
     metrics["external"] = list(opts.external or ())  # the joints outside agents drove
+    metrics["phases_s"] = phases(metrics, process_start_unix())
     try:
         write_metrics(metrics_path, metrics)
     except OSError as exc:

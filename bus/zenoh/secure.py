@@ -145,7 +145,8 @@ class SecureRun:
 
 
 def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str,
-                         external: Sequence[str] = (), observer: bool = False) -> SecureRun:
+                         connect_timeout_s: float = 60.0, external: Sequence[str] = (),
+                         observer: bool = False) -> SecureRun:
     """Write fresh credentials and the JSON5 configs of a direct authenticated run.
 
     Parameters
@@ -158,6 +159,8 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
         A private folder (created with mode 0700 if missing).
     endpoint : str
         Where the plant listens and the agents connect, e.g. ``tcp/127.0.0.1:7447``.
+    connect_timeout_s : float, optional
+        How long an agent's session open waits for the plant's listener.
     external : sequence of str
         The joints outside agents drive (:func:`external_rules`).
     observer : bool
@@ -191,7 +194,10 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
     agents, clients = {}, {}
     for j in [*joints, *([None] if observer else [])]:
         u = agent_user(j) if j is not None else OBSERVER_USER
-        c = {"mode": "client", "connect": {"endpoints": [endpoint], "retry": _RETRY},
+        # an agent may start before the plant listens: its open waits for the link
+        # (a client's own default is to fail at once)
+        c = {"mode": "client", "connect": {"endpoints": [endpoint], "retry": _RETRY,
+                                           "timeout_ms": round(1e3 * connect_timeout_s)},
              "scouting": {"multicast": {"enabled": False}},
              "transport": {"auth": {"usrpwd": {"user": u, "password": passwords[u]}}}}
         p = out / f"{u}.json5"
