@@ -106,6 +106,10 @@ def _add_config(p: argparse.ArgumentParser) -> None:
     p.add_argument("--control-period", type=float, default=None, metavar="S",
                    help="control period in s (default: the config's "
                         "simulation.control_period_s)")
+    p.add_argument("--substeps", type=_substeps, default=None, metavar="N",
+                   help="plant steps per control period, an integer or auto (the fewest the "
+                        "drives need; default: the config's simulation.substeps, auto unless "
+                        "it states one)")
 
 
 def _add_controller(p: argparse.ArgumentParser) -> None:
@@ -249,6 +253,16 @@ def make_parser() -> argparse.ArgumentParser:
     _add_progress(g)
     _add_check_agent(command("check-agent", "check an outside agent of one joint against "
                                             "the wire specification (docs/INTERFACES.md)"))
+    t = command("tune", "design every joint's gains from the robot, its drives and the "
+                        "control period, and print the config with them (one comment a value)")
+    t.add_argument("config", help="run configuration (TOML): robot, actuators, drives, "
+                                  "trajectories; its gains are replaced")
+    t.add_argument("--write", default=None, metavar="FILE",
+                   help="write the tuned config to FILE instead of printing it (default: "
+                        "stdout)")
+    t.add_argument("--drive-profile", choices=tuple(PROFILES), default=None,
+                   help="design for this drive profile and write it into [drive] (default: "
+                        "each joint's drive.profile in the config)")
     rc = command("recover", "rewrite a killed run's telemetry.mcap (no footer) "
                                         "as a complete MCAP file")
     rc.add_argument("mcap", help="the telemetry file")
@@ -303,6 +317,16 @@ def _add_log_time(p: argparse.ArgumentParser) -> None:
                         "simulated time from 0 (default: [telemetry] log_time, wall)")
 
 
+def _substeps(text: str) -> int | str:
+    """``--substeps N``: ``auto`` or an integer (the loader checks its range)."""
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be auto or an integer") from None
+
+
 def _live_port(text: str) -> int:
     """``--live PORT``: an integer in 0 .. 65535, 0 = any free port (printed at start;
     argparse turns the error into one line)."""
@@ -323,7 +347,7 @@ def options(args: argparse.Namespace) -> Options:
         config=Path(args.config), controller=get("controller") or "unknown",
         drive=args.drive, mode=get("mode"),
         duration_s=args.duration, control_period_s=args.control_period,
-        drive_profile=get("drive_profile"),
+        drive_profile=get("drive_profile"), substeps=get("substeps"),
         transport=get("transport") or "inproc", clock=get("clock") or "lockstep",
         out=Path(out) if out else None, plots=not get("no_plots", False),
         progress=not get("no_progress", False), summary=not get("no_summary", False),
@@ -361,6 +385,8 @@ def default_out(robot: str, opts: Options, *parts: str) -> Path:
         name.append(f"dur_{opts.duration_s:g}s")
     if opts.control_period_s is not None:
         name.append(f"tc_{opts.control_period_s:g}s")
+    if opts.substeps is not None:
+        name.append(f"substeps_{opts.substeps}")
     if opts.live_port is not None:  # its gains may change: not the plain run's numbers
         name.append("live")
     if opts.params_from is not None:
@@ -371,7 +397,7 @@ def default_out(robot: str, opts: Options, *parts: str) -> Path:
 def _load(opts: Options) -> RunConfig:
     cfg = load_config(opts.config, duration_s=opts.duration_s, drive_kind=opts.drive,
                       mode=opts.mode, control_period_s=opts.control_period_s,
-                      drive_profile=opts.drive_profile)
+                      drive_profile=opts.drive_profile, substeps=opts.substeps)
     if opts.log_time is not None:  # --log-time over [telemetry] log_time
         import dataclasses
 
@@ -667,6 +693,10 @@ def main(argv: list[str] | None = None) -> int:
             from .check_agent import main as check_agent_main
 
             return check_agent_main(args)
+        if args.command == "tune":  # its own arguments, no run Options
+            from .tune import run as cmd_tune
+
+            return cmd_tune(args.config, args.write, args.drive_profile)
         if args.command == "recover":
             return cmd_recover(Path(args.mcap), Path(args.out) if args.out else None)
         handler = {"run": cmd_run, "compare": cmd_compare, "plant": cmd_plant,

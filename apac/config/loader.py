@@ -19,6 +19,7 @@ from joint_agent.trajectory import CosineReference, PeriodicSplineReference, Qui
 from plant_sim.drive import PROFILES, DriveConfig
 from plant_sim.model import ActuatorParams
 
+from .presets import with_presets
 from .schema import ConfigError, _check_value, check_table, schema_of
 from .sections import (
     _LINK_KEYS,
@@ -41,7 +42,7 @@ from .sections import (
     TelemetryConfig,
     TransportConfig,
 )
-from .urdf import urdf_joints
+from .urdf import RobotJoints, check_joint_tables, check_model, effort_limited, urdf_joints
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,8 @@ class RunConfig:
     joints: tuple
     transport: TransportConfig = field(default_factory=TransportConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    locked_joints: dict = field(default_factory=dict)  # joint -> position (rad | m), rigid
+    check_limits: bool = True  # [robot] check_limits: the reference within the URDF's limits
 
     @property
     def joint_names(self) -> list[str]:
@@ -198,16 +201,20 @@ def read_toml(path: Path, what: str) -> dict:
 
 def load_config(path, *, duration_s: float | None = None, drive_kind: str | None = None,
                 mode: str | None = None, control_period_s: float | None = None,
-                drive_profile: str | None = None) -> RunConfig:
+                drive_profile: str | None = None, substeps: int | str | None = None,
+                raise_substeps: bool = False) -> RunConfig:
     """Read, validate and resolve a run configuration.
 
     Parameters
     ----------
     path : path-like
         The TOML file.
-    duration_s, drive_kind, mode, control_period_s, drive_profile : optional
+    duration_s, drive_kind, mode, control_period_s, drive_profile, substeps : optional
         Command-line overrides (``--duration``, ``--drive``, ``--mode``, ``--control-period``,
-        ``--drive-profile``).
+        ``--drive-profile``, ``--substeps``).
+    raise_substeps : bool
+        An explicit substep count below the one the drives need is raised to it (the
+        campaign's grid points) instead of refused.
 
     Returns
     -------
@@ -222,6 +229,8 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
     top = check_table("", read_toml(path, "config"), TOP)
     robot = check_table("robot", top["robot"], ROBOT)
     sim = _simulation(top["simulation"], duration_s, control_period_s)
+    requested = _requested_substeps(sim["substeps"] if substeps is None else substeps,
+                                    "simulation.substeps" if substeps is None else "--substeps")
     defaults = _Defaults(
         sim=sim,
         controller=check_table("controller", top["controller"], CONTROLLER, False),
@@ -238,20 +247,50 @@ def load_config(path, *, duration_s: float | None = None, drive_kind: str | None
                               ("--drive-profile", drive_profile, DRIVE["profile"])):
         if value is not None:
             _check_value(flag, value, spec)
-    urdf, robot_name, kinds = _robot(path, robot)
+    urdf, robot_name, rj = _robot(path, robot)
     joints_raw = top["joints"]
-    for jn in joints_raw:
-        if jn not in kinds:
-            raise ConfigError(f"joints.{jn}: no such joint in the URDF; joints: {', '.join(kinds)}")
-    joints = [_joint(k, jn, kinds[jn], joints_raw.get(jn), defaults)
-              for k, jn in enumerate(kinds)]
+    check_joint_tables(joints_raw, rj)
+    joints = [effort_limited(_joint(k, jn, kind, joints_raw.get(jn), defaults), rj.limits[jn])
+              for k, (jn, kind) in enumerate(rj.kinds.items())]
     _check_links(joints)
-    return RunConfig(
+    cfg = RunConfig(
         path=path, robot=robot_name, urdf=urdf, gravity=robot["gravity"],
         duration_s=sim["duration_s"], control_period_s=sim["control_period_s"],
-        substeps=sim["substeps"], integrator=sim["integrator"],
+        substeps=1, integrator=sim["integrator"],
         coulomb_velocity=sim["coulomb_velocity"], sampled_data_limit=sim["sampled_data_limit"],
-        joints=tuple(joints), transport=transport, telemetry=telemetry)
+        joints=tuple(joints), transport=transport, telemetry=telemetry,
+        locked_joints=rj.locked, check_limits=robot["check_limits"])
+    check_model(cfg, rj.limits)
+    return _with_substeps(cfg, requested, raise_substeps)
+
+
+def _requested_substeps(value: Any, key: str) -> int | None:
+    """``"auto"`` (None) or an integer count 1-1000."""
+    if value == "auto":
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1000:
+        raise ConfigError(f"{key} = {value!r}: must be 'auto' or an integer >= 1 and <= 1000")
+    return value
+
+
+def _with_substeps(cfg: RunConfig, requested: int | None, raise_to_needed: bool) -> RunConfig:
+    """``cfg`` with its plant substeps: the fewest the drives and the link step need
+    (``apac.sampled.needed_substeps``) for ``"auto"``; an explicit count below that is
+    refused with the reason when the plant cannot run at it (the PLL), and raised to the
+    need with ``raise_to_needed``."""
+    from dataclasses import replace
+
+    from ..build import build_model
+    from ..sampled import needed_substeps
+
+    need, why, hard = needed_substeps(cfg, build_model(cfg))
+    if requested is None or (raise_to_needed and requested < need):
+        return replace(cfg, substeps=need)
+    if requested < hard:
+        raise ConfigError(f"simulation.substeps = {requested}: the drives' PLL needs >= {hard} "
+                          f"a period (2 w_v h <= 1 at h = Tc / substeps); use substeps = "
+                          f"\"auto\" ({need}) or --substeps {need}")
+    return replace(cfg, substeps=requested)
 
 
 @dataclass(frozen=True)
@@ -284,13 +323,12 @@ def _simulation(table: Any, duration_s: float | None,
     return sim
 
 
-def _robot(path: Path, robot: dict) -> tuple[Path, str, dict[str, str]]:
-    """The URDF (next to the TOML file), the robot's name and the URDF's joints with their
-    type; every name usable as one chunk of a Zenoh key expression."""
-    urdf = (path.parent / robot["urdf"]).resolve()
-    if not urdf.is_file():
-        raise ConfigError(f"robot.urdf = {robot['urdf']!r}: file not found next to {path.name}")
-    kinds = urdf_joints(urdf)
+def _robot(path: Path, robot: dict) -> tuple[Path, str, RobotJoints]:
+    """The URDF (next to the TOML file), the robot's name and the URDF's joints
+    (``apac.config.urdf``); every name usable as one chunk of a Zenoh key expression."""
+    urdf = _urdf_path(path, robot["urdf"])
+    rj = urdf_joints(urdf, robot["locked_joints"])
+    kinds = rj.kinds
     robot_name = robot["name"] or path.stem
     if not is_valid_name(robot_name):
         what = "robot.name" if robot["name"] else f"robot.name (the file's stem of {path.name})"
@@ -299,7 +337,20 @@ def _robot(path: Path, robot: dict) -> tuple[Path, str, dict[str, str]]:
         if not is_valid_name(jn):
             raise ConfigError(f"joint {jn!r} of {urdf.name}: a joint name must be {NAME_RULE} "
                               "(it is a key-expression chunk, apac/<robot>/<joint>/state)")
-    return urdf, robot_name, kinds
+    return urdf, robot_name, rj
+
+
+def _urdf_path(path: Path, name: str) -> Path:
+    """``robot.urdf`` next to the TOML file; one line when it is not a readable file."""
+    shown = name if len(name) <= 60 else name[:57] + "..."
+    try:
+        urdf = (path.parent / name).resolve()
+        found = urdf.is_file()
+    except (OSError, ValueError):
+        found = False
+    if not found:
+        raise ConfigError(f"robot.urdf = {shown!r}: file not found next to {path.name}")
+    return urdf
 
 
 def _joint(k: int, jn: str, kind: str, jr: Any, d: _Defaults) -> JointConfig:
@@ -315,8 +366,8 @@ def _joint(k: int, jn: str, kind: str, jr: Any, d: _Defaults) -> JointConfig:
     traj = _trajectory(f"{key}.trajectory", jt["trajectory"], kind)
     c = {**check_table("controller", {}, CONTROLLER), **d.controller,
          **check_table(f"{key}.controller", jt["controller"], CONTROLLER, False)}
-    a = {**check_table("actuator", {}, ACTUATOR), **d.actuator,
-         **check_table(f"{key}.actuator", jt["actuator"], ACTUATOR, False)}
+    a = with_presets(f"{key}.actuator", check_table("actuator", {}, ACTUATOR), d.actuator,
+                     check_table(f"{key}.actuator", jt["actuator"], ACTUATOR, False))
     dr = drive_table(check_table("drive", {}, DRIVE),
                      {**d.drive, **check_table(f"{key}.drive", jt["drive"], DRIVE, False)},
                      d.drive_profile)
