@@ -9,7 +9,8 @@ The Python API (``docs/api.md``)::
     result = apac.run(cfg, out="runs/mine")
     result.outcome, result.metrics.rms_error_deg, result.telemetry()["joint1"].error
 
-``load_config``, ``run``, ``compare``, ``campaign``, their results (``RunResult``,
+``load_config``, ``run``, ``compare``, ``campaign``, ``start`` (a distributed run with
+outside joints, ``apac/start.py``), their results (``RunResult``,
 ``Metrics``, ``Telemetry``, ``Comparison``, ``CampaignResult``) and errors (``ConfigError``,
 ``InputError``, ``RunError``, ``ApacError``) are loaded on first use: ``import apac`` stays
 light (no Pinocchio, no Numba until a run needs them).
@@ -38,12 +39,13 @@ if TYPE_CHECKING:
         load_config,
         run,
     )
+    from .start import start
 
 __all__ = ["CampaignResult", "Comparison", "Config", "ConfigError", "JointSeries", "Metrics",
-           "RunResult", "Telemetry", "campaign", "compare", "load_config", "run",
+           "RunResult", "Telemetry", "campaign", "compare", "load_config", "run", "start",
            "ApacError", "InputError", "RunError"]
 _ERRORS = ("ApacError", "InputError", "RunError")
-_API = tuple(n for n in __all__ if n not in _ERRORS)
+_API = tuple(n for n in __all__ if n not in (*_ERRORS, "start"))
 
 
 def __getattr__(name: str) -> Any:
@@ -86,6 +88,7 @@ class _Package(types.ModuleType):
     """The package ``apac``, with its names that are also modules (see :class:`_Function`)."""
 
     campaign = _Function(".api", "campaign")
+    start = _Function(".start", "start")
 
 
 sys.modules[__name__].__class__ = _Package

@@ -419,7 +419,7 @@ def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
         raise UsageError(f"{flag}: gain changes are forwarded over --transport zenoh (or run "
                          f"in process: --transport inproc), not {opts.transport}")
     _live_names(cfg, flag)
-    if opts.external is not None:
+    if opts.external:
         raise UsageError(f"{flag}: not with --external")
     _param_schedule(cfg, opts)
     if opts.live_port is not None:
@@ -453,7 +453,7 @@ def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
 def run_with(cfg: RunConfig, opts: Options, warn: Warn = _stderr) -> RunResult:
     """Run ``cfg`` as ``opts`` say (what ``apac run`` does, without printing its summary)."""
     opts = opts.replace(controller=cfg.controller)
-    if opts.external is not None:
+    if opts.external:
         from .runtime.supervisor import check_external
 
         opts = check_external(cfg, opts)

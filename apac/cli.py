@@ -8,6 +8,7 @@ joint agent, over Zenoh or CAN.
 ``apac campaign CAMPAIGN``  a robustness campaign: a grid of in-process runs, locally or on Dask
 ``apac recover FILE``    rewrite a killed run's telemetry (no footer) as a complete MCAP file
 ``apac ls``              list the runs on a Zenoh network (robots, joints, drives, agents)
+``apac check-agent CONFIG --joint J -- COMMAND``  check an outside agent of joint J
 
 Errors in the input end the program with one line on stderr and exit code 2.
 """
@@ -155,9 +156,11 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     _add_log_time(r)
     _add_progress(r)
-    r.add_argument("--external", default=None, metavar="JOINT",
-                   help="CAN, odrive / moteus drives: start no agent for JOINT and wait for an "
-                        "outside controller on it (real-time clock; default: none)")
+    r.add_argument("--external", action="append", default=None, metavar="JOINT",
+                   help="start no agent for JOINT and wait for an outside one: over zenoh "
+                        "(repeatable) the run prints its connection file "
+                        "(docs/INTERFACES.md); over CAN with odrive / moteus drives, a vendor "
+                        "client on the real-time clock (default: none)")
     r.add_argument("--live", nargs="?", type=_live_port, const=DEFAULT_LIVE_PORT, default=None,
                    metavar="PORT",
                    help="serve the run live to Foxglove (WebSocket on 127.0.0.1:PORT, "
@@ -245,6 +248,8 @@ def make_parser() -> argparse.ArgumentParser:
                         "none, local processes)")
     g.add_argument("--no-plots", action="store_true", help="write no box plots")
     _add_progress(g)
+    _add_check_agent(command("check-agent", "check an outside agent of one joint against "
+                                            "the wire specification (docs/INTERFACES.md)"))
     t = command("tune", "design every joint's gains from the robot, its drives and the "
                         "control period, and print the config with them (one comment a value)")
     t.add_argument("config", help="run configuration (TOML): robot, actuators, drives, "
@@ -261,6 +266,24 @@ def make_parser() -> argparse.ArgumentParser:
     rc.add_argument("--out", default=None, metavar="FILE",
                     help="where to write (default: <file>.recovered.mcap)")
     return ap
+
+
+def _add_check_agent(k: argparse.ArgumentParser) -> None:
+    """``apac check-agent CONFIG --joint J -- COMMAND ...`` (apac/check_agent.py)."""
+    k.add_argument("config", help="run configuration (TOML)")
+    k.add_argument("--joint", required=True, help="the joint the agent drives")
+    k.add_argument("--clock", choices=CLOCKS, default="lockstep",
+                   help="lockstep | realtime (the deadline is checked in real time)")
+    k.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated length of the run in s (default: the config's)")
+    _add_controller(k)
+    k.add_argument("--out", default=None, metavar="DIR",
+                   help="the run's folder, with check.json (default: "
+                        "runs/check-agent-<robot>-<joint>)")
+    k.add_argument("--ready-timeout", type=float, default=20.0, metavar="S",
+                   help="the run must start this long after the agent is launched")
+    k.epilog = ("-- COMMAND ...: the agent, launched with $APAC_CONNECTION_FILE set to the "
+                "joint's connection file; exit 0 only when every requirement is met")
 
 
 def _add_transport_args(p: argparse.ArgumentParser) -> None:
@@ -329,7 +352,8 @@ def options(args: argparse.Namespace) -> Options:
         connect=tuple(get("connect") or ()), zenoh_config=get("zenoh_config"),
         can_interface=get("can_interface"), can_channel=get("can_channel"),
         can_allow_overload=bool(get("can_allow_overload", False)), joint=get("joint"),
-        external=get("external"), live_port=get("live"), no_auth=bool(get("no_auth", False)),
+        external=tuple(get("external") or ()), live_port=get("live"),
+        no_auth=bool(get("no_auth", False)),
         params_from=Path(str(get("params_from"))) if get("params_from") else None,
         resume=bool(get("resume", False)), live_params=bool(get("live_params", False)),
         checkpoint_dir=Path(get("checkpoint_dir") or "checkpoints"), log_time=get("log_time"))
@@ -484,12 +508,23 @@ def cmd_ls(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``apac`` console script: the exit code (0 ok, 1 a failed run, 2 bad
     input, 130 interrupted)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    agent = None  # apac check-agent ... -- COMMAND: the agent's command, as given
+    if argv[:1] == ["check-agent"] and "--" in argv:
+        cut = argv.index("--")
+        argv, agent = argv[:cut], argv[cut + 1:]
     args = make_parser().parse_args(argv)
+    if args.command == "check-agent":
+        args.agent_command = agent or []
     try:
         if args.command == "ls":
             return cmd_ls(args)
         if args.command == "campaign":  # its own arguments, no run Options
             return cmd_campaign(args)
+        if args.command == "check-agent":
+            from .check_agent import main as check_agent_main
+
+            return check_agent_main(args)
         if args.command == "tune":  # its own arguments, no run Options
             from .tune import run as cmd_tune
 

@@ -177,15 +177,70 @@ def metrics_without_plant(cfg: RunConfig, opts: Options, out_dir: Path, wall_s: 
 
 
 def check_external(cfg: RunConfig, opts: Options) -> Options:
-    """``--external JOINT``: a CAN run with vendor drives, on the real-time clock (one line,
-    exit 2, otherwise)."""
-    if opts.external not in cfg.joint_names:
-        raise UsageError(f"--external = {opts.external!r}: no such joint; joints: "
-                         f"{', '.join(cfg.joint_names)}")
+    """``--external JOINT``: over Zenoh, an authenticated run on either clock (each outside
+    agent gets a connection file); over CAN, one joint whose drive speaks a vendor protocol,
+    on the real-time clock (one line, exit 2, otherwise)."""
+    for x in opts.external:
+        if x not in cfg.joint_names:
+            raise UsageError(f"--external = {x!r}: no such joint; joints: "
+                             f"{', '.join(cfg.joint_names)}")
+    if len(set(opts.external)) != len(opts.external):
+        raise UsageError(f"--external: a joint given twice ({', '.join(opts.external)})")
+    if opts.transport == "zenoh":
+        if opts.no_auth or opts.zenoh_config is not None or opts.listen:
+            raise UsageError("--external over zenoh: the run makes the outside agent's "
+                             "credentials itself; not with --no-auth, --zenoh-config or "
+                             "--listen")
+        return opts
     if opts.transport != "can" or cfg.joints[0].link.protocol == "apac":
-        raise UsageError("--external: needs --transport can and drives that speak a vendor "
-                         "protocol ([drive] protocol = 'odrive' | 'moteus')")
+        raise UsageError("--external: needs --transport zenoh, or --transport can and drives "
+                         "that speak a vendor protocol ([drive] protocol = 'odrive' | "
+                         "'moteus')")
+    if len(opts.external) > 1:
+        raise UsageError("--external over CAN: one joint (over zenoh: any number)")
     return opts.replace(clock="realtime")
+
+
+OBSERVER_ENV = "APAC_EXTERNAL_OBSERVER"
+"""Set to 1 (by ``apac check-agent``): an ``--external`` Zenoh run also writes the observer's
+file (``observer.json`` beside the connection file: a user that may only listen)."""
+
+CONNECTION_LINE = "connection file "
+"""What precedes the connection file's path in the line an ``--external`` Zenoh run prints."""
+
+
+def reference_info(ref: Any) -> dict[str, Any]:
+    """A joint's reference as plain data: its ``kind`` and its numeric parameters."""
+    return {"kind": ref.kind, **{k: v for k, v in vars(ref).items()
+                                 if not k.startswith("_") and isinstance(v, (int, float))}}
+
+
+def write_external_files(cfg: RunConfig, opts: Options, folder: Path, endpoint_: str,
+                         sec: Any) -> dict[str, Path]:
+    """Each outside joint's connection file (0600, in the run's private folder), and with
+    :data:`OBSERVER_ENV` the observer's; returns the connection files' paths by joint."""
+    from bus.zenoh.connection import connection_info, write_connection_file
+    from bus.zenoh.secure import OBSERVER_USER, agent_user
+
+    caps = opts.port_settings(cfg).capabilities
+    loop = cfg.transport.loop_options(opts.clock)
+    paths = {}
+    for j in (j for j in cfg.joints if j.name in opts.external):
+        info = connection_info(cfg.robot, j.name, j.index, endpoint_,
+                               sec.clients[agent_user(j.name)], sec.tokens[j.name],
+                               clock=opts.clock, control_period_s=cfg.control_period_s,
+                               cycles=cfg.cycles,
+                               deadline_fraction=loop.realtime_deadline_fraction,
+                               start_timeout_s=loop.start_timeout_s,
+                               drive=caps[j.index].as_dict(),
+                               reference=reference_info(j.make_reference()))
+        paths[j.name] = write_connection_file(folder / f"connection-{j.name}.json", info)
+    if OBSERVER_USER in sec.clients:
+        write_connection_file(folder / "observer.json", {
+            "robot": cfg.robot, "joints": list(cfg.joint_names),
+            "external": list(opts.external), "zenoh_config": sec.clients[OBSERVER_USER],
+            "tokens": sec.tokens})
+    return paths
 
 
 def external_message(cfg: RunConfig, joint: str, env: dict[str, str], channel: str,
@@ -237,8 +292,13 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         _spawn_agents(sup, cfg, opts, out_dir, link, env)
         (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         _plant_ready(plant, cfg)
-        if opts.external is not None:
-            warn(external_message(cfg, opts.external, env_extra, ports.can.channel_name,
+        for joint, path in link.connection_files.items():
+            warn(f"apac: waiting for an outside agent on joint {joint} over Zenoh: "
+                 f"{CONNECTION_LINE}{path} (mode 0600, removed when the run ends; "
+                 f"{opts.clock} clock, ready within {cfg.transport.start_timeout_s:g} s; "
+                 "docs/INTERFACES.md)")
+        if opts.external and not link.connection_files:
+            warn(external_message(cfg, opts.external[0], env_extra, ports.can.channel_name,
                                   ports.can.interface))
         _watch(sup, plant, out_dir, stop, aborted)
     except ChildFailed as exc:
@@ -280,9 +340,15 @@ class _Links:
         self.secret_dir = tempfile.mkdtemp(prefix="apac-auth-") if self.authenticated else None
         self.agent_files: dict[str, list[str]] = {}
         self.tokens: dict[str, str] = {}
+        self.connection_files: dict[str, Path] = {}  # --external over zenoh, by joint
         if self.secret_dir is not None:
+            observer = os.environ.get(OBSERVER_ENV) == "1"
             sec = write_direct_configs(cfg.robot, list(cfg.joint_names), Path(self.secret_dir),
-                                       listen, cfg.transport.start_timeout_s)
+                                       listen, cfg.transport.start_timeout_s,
+                                       external=opts.external, observer=observer)
+            if opts.external:
+                self.connection_files = write_external_files(cfg, opts, Path(self.secret_dir),
+                                                             listen, sec)
             self.plant += ["--zenoh-config", str(sec.plant_config)]
             self.agent_files = {j: ["--zenoh-config", str(p)]
                                 for j, p in sec.agent_configs.items()}
@@ -327,12 +393,12 @@ def _plant_ready(plant: subprocess.Popen, cfg: RunConfig) -> None:
 
 def _spawn_agents(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path,
                   link: _Links, env: dict[str, str]) -> None:
-    """Start one agent per joint (not the ``--external`` one)."""
+    """Start one agent per joint (not the ``--external`` ones)."""
     _, agent_cpus = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
     common = opts.child_argv()
     live = ["--live-params"] if live_argv(opts) else []
     for j, cpus in zip(cfg.joints, agent_cpus):
-        if j.name == opts.external:
+        if j.name in (opts.external or ()):
             continue
         sup.spawn(f"agent {j.name}", _BASE + ["agent", str(cfg.path), "--joint", j.name,
                                               "--transport", opts.transport, *link.agent,
@@ -396,6 +462,7 @@ def _final_metrics(cfg: RunConfig, opts: Options, out_dir: Path, sup: Supervisor
     metrics["supervisor_wall_s"] = wall
     metrics["controller"] = opts.controller  # the plant does not know the agents' law
     metrics["authenticated"] = authenticated
+    metrics["external"] = list(opts.external or ())  # the joints outside agents drove
     metrics["phases_s"] = phases(metrics, process_start_unix())
     try:
         write_metrics(metrics_path, metrics)

@@ -24,15 +24,20 @@ from __future__ import annotations
 import json
 import os
 import secrets
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .session import control_key, key, run_key
 
-__all__ = ["PLANT_USER", "SecureRun", "agent_user", "direct_acl", "write_direct_configs"]
+__all__ = ["PLANT_USER", "OBSERVER_USER", "SecureRun", "agent_user", "direct_acl",
+           "external_rules", "write_direct_configs"]
 
 PLANT_USER = "plant"
+OBSERVER_USER = "observer"
+"""``apac check-agent``'s own session: it may only listen (the outside joint's keys and every
+joint's input keys), never put."""
 TOKEN_ENV = "APAC_SESSION_TOKEN"
 """Environment variable holding an agent's session token (hex): the plant binds each joint to
 the token of the ready message that passed the start barrier and drops commands without it."""
@@ -82,6 +87,44 @@ def direct_acl(robot: str, joints: list[str]) -> dict[str, Any]:
             "subjects": subjects, "policies": policies}
 
 
+_INPUTS = ("cmd", "ready", "clear_fault")
+
+
+def external_rules(acl: dict[str, Any], robot: str, joints: list[str],
+                   external: Sequence[str], observer: bool = False) -> dict[str, Any]:
+    """``apac run --external JOINT`` over Zenoh: ``acl`` (from :func:`direct_acl`) with what
+    each outside agent's user and the check's observer add (``docs/INTERFACES.md``).
+
+    An outside agent keeps its joint's rules, and its puts on another joint's input keys
+    (``cmd``, ``ready``, ``clear_fault``) are let through to the plant (with those keys'
+    subscriber declarations, without which its publisher would send nothing): there the
+    session-token binding drops each one and counts it for that joint
+    (``unbound_sender_by_joint`` in ``metrics.json``), so an attempt is seen, never applied.
+    Everything else of another joint (its state, info, gain changes) stays denied.
+    ``observer``: the user :data:`OBSERVER_USER` may subscribe to the outside joints' states
+    and to every joint's input keys and to ``control`` (``apac check-agent`` records them)."""
+    rules: list[dict[str, Any]] = []
+    for x in external:
+        a = agent_user(x)
+        others = [key(robot, j, kind) for j in joints if j != x for kind in _INPUTS]
+        mine = [_rule(f"{a}/put-foreign", "ingress", ["put"], others),
+                _rule(f"to-{a}/subscribers-foreign", "egress", ["declare_subscriber"], others)]
+        policy = next(p for p in acl["policies"] if p["id"] == a)
+        policy["rules"] += [r["id"] for r in mine]
+        rules += mine
+    if observer:
+        o = OBSERVER_USER
+        seen = [key(robot, x, "state") for x in external] + [control_key(robot)] + [
+            key(robot, j, kind) for j in joints for kind in _INPUTS]
+        mine = [_rule(f"{o}/subscribe", "ingress", ["declare_subscriber"], seen),
+                _rule(f"to-{o}/put", "egress", ["put"], seen)]
+        rules += mine
+        acl["subjects"].append({"id": o, "usernames": [o]})
+        acl["policies"].append({"id": o, "subjects": [o], "rules": [r["id"] for r in mine]})
+    acl["rules"] += rules
+    return acl
+
+
 def _private(path: Path, text: str) -> None:
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     os.fchmod(fd, 0o600)
@@ -97,10 +140,13 @@ class SecureRun:
     plant_config: Path
     agent_configs: dict[str, Path]
     tokens: dict[str, str]  # joint -> hex session token
+    # user (agent-<joint>, and OBSERVER_USER with an observer) -> its client config, as written
+    clients: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str,
-                         connect_timeout_s: float = 60.0) -> SecureRun:
+                         connect_timeout_s: float = 60.0, external: Sequence[str] = (),
+                         observer: bool = False) -> SecureRun:
     """Write fresh credentials and the JSON5 configs of a direct authenticated run.
 
     Parameters
@@ -115,6 +161,10 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
         Where the plant listens and the agents connect, e.g. ``tcp/127.0.0.1:7447``.
     connect_timeout_s : float, optional
         How long an agent's session open waits for the plant's listener.
+    external : sequence of str
+        The joints outside agents drive (:func:`external_rules`).
+    observer : bool
+        With ``external``: a user for ``apac check-agent``'s observer too.
 
     Returns
     -------
@@ -123,21 +173,27 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
     """
     out.mkdir(parents=True, exist_ok=True, mode=0o700)
     users = [PLANT_USER] + [agent_user(j) for j in joints]
+    observer = observer and bool(external)
+    if observer:
+        users.append(OBSERVER_USER)
     passwords = {u: secrets.token_urlsafe(24) for u in users}
     dictionary = out / "credentials.txt"
     _private(dictionary, "".join(f"{u}:{passwords[u]}\n" for u in users))
+    acl = direct_acl(robot, joints)
+    if external:
+        external_rules(acl, robot, joints, external, observer)
     plant = {"mode": "peer", "listen": {"endpoints": [endpoint]},
              "scouting": {"multicast": {"enabled": False}},
              "transport": {"auth": {"usrpwd": {
                  "user": PLANT_USER, "password": passwords[PLANT_USER],
                  "dictionary_file": str(dictionary.resolve())}}},
-             "access_control": direct_acl(robot, joints)}
+             "access_control": acl}
     plant_path = out / "plant.json5"
     head = f"// APAC-bus authenticated run of robot {robot!r} (bus/zenoh/secure.py)\n"
     _private(plant_path, head + json.dumps(plant, indent=2) + "\n")
-    agents = {}
-    for j in joints:
-        u = agent_user(j)
+    agents, clients = {}, {}
+    for j in [*joints, *([None] if observer else [])]:
+        u = agent_user(j) if j is not None else OBSERVER_USER
         # an agent may start before the plant listens: its open waits for the link
         # (a client's own default is to fail at once)
         c = {"mode": "client", "connect": {"endpoints": [endpoint], "retry": _RETRY,
@@ -146,10 +202,12 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
              "transport": {"auth": {"usrpwd": {"user": u, "password": passwords[u]}}}}
         p = out / f"{u}.json5"
         _private(p, head + json.dumps(c, indent=2) + "\n")
-        agents[j] = p
+        clients[u] = c
+        if j is not None:
+            agents[j] = p
     tokens = {j: secrets.token_hex(16) for j in joints}
     # for a run by hand: the plant's $APAC_SESSION_TOKENS, each agent's $APAC_SESSION_TOKEN
     _private(out / "tokens.json", json.dumps(tokens) + "\n")
     for j, t in tokens.items():
         _private(out / f"{agent_user(j)}.token", t + "\n")
-    return SecureRun(dictionary, plant_path, agents, tokens)
+    return SecureRun(dictionary, plant_path, agents, tokens, clients)
