@@ -15,10 +15,30 @@ one line wherever it comes from (``<field> = <value>: must be <allowed>``).
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
-__all__ = ["Spec", "check_ranges", "describe", "out_of_range", "range_error", "setting",
-           "spec_of"]
+__all__ = ["MAGNITUDE", "SHOWN_CHARS", "Spec", "check_ranges", "cut", "describe", "out_of_range",
+           "range_error", "setting", "shown", "spec_of"]
+
+MAGNITUDE = 1e9
+"""No setting is a physical quantity beyond +-1e9 in its own unit (s, Hz, deg, N m, ohm, ...):
+a finite number outside it is out of range whatever its declared bounds (an infinite one is
+the type check's business: only a setting whose default is infinite allows it)."""
+
+SHOWN_CHARS = 60
+"""An error line shows at most this many characters of the value it refuses."""
+
+
+def cut(text: str, limit: int = SHOWN_CHARS) -> str:
+    """``text`` cut to ``limit`` characters (``...`` marks the cut)."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def shown(value: Any, limit: int = SHOWN_CHARS) -> str:
+    """``repr(value)`` cut to ``limit`` characters: an error line names the value without
+    echoing kilobytes of it."""
+    return cut(repr(value), limit)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,12 +130,22 @@ def out_of_range(value: Any, spec: Any) -> bool:
         return False
     lo, above, hi = spec.minimum, spec.exclusive_minimum, spec.maximum
     return ((lo is not None and not value >= lo) or (above is not None and not value > above)
-            or (hi is not None and not value <= hi))
+            or (hi is not None and not value <= hi) or _too_large(value))
+
+
+def _too_large(value: float) -> bool:
+    return abs(value) > MAGNITUDE and not (isinstance(value, float) and math.isinf(value))
 
 
 def range_error(name: str, value: Any, spec: Any) -> str:
-    """The one line of a value outside its range: the field, the value, what is allowed."""
-    return f"{name} = {value!r}: must be {describe(spec)}"
+    """The one line of a value outside its range: the field, the value (cut to
+    :data:`SHOWN_CHARS`), what is allowed (and the bound of every physical value,
+    :data:`MAGNITUDE`, when that is the one it breaks)."""
+    allowed = describe(spec)
+    if (not isinstance(value, bool) and isinstance(value, (int, float))
+            and _too_large(value)):
+        allowed += f" (every setting within +-{MAGNITUDE:g})"
+    return f"{name} = {shown(value)}: must be {allowed}"
 
 
 def check_ranges(obj: Any, error: type[Exception] = ValueError, prefix: str = "") -> None:

@@ -13,6 +13,7 @@ from bus.can.drive_link import DriveLink, check_link
 from bus.can.settings import CanSettings
 from bus.errors import BusConfigError
 from bus.zenoh.session import ZenohSettings
+from contract.settings import cut, shown
 from contract.vocabulary import NAME_RULE, is_valid_name
 from joint_agent.law import APACGains, PDGains, noise_boundary_layer
 from joint_agent.trajectory import CosineReference, PeriodicSplineReference, QuinticReference
@@ -162,7 +163,7 @@ def _trajectory(key: str, table, joint_kind: str = "revolute") -> dict:
                           f"{' | '.join(TRAJECTORY_KINDS)}")
     kind = table.get("kind")
     if kind not in TRAJECTORY_KINDS:
-        raise ConfigError(f"{key}.kind = {kind!r}: must be one of "
+        raise ConfigError(f"{key}.kind = {shown(kind)}: must be one of "
                           f"{', '.join(repr(k) for k in TRAJECTORY_KINDS)}")
     prismatic = joint_kind == "prismatic"
     for name in POSITION_KEYS[kind]:  # positions in the joint's own unit, never converted
@@ -188,12 +189,18 @@ def drive_table(defaults: dict, explicit: dict, profile: str | None = None) -> d
 def read_toml(path: Path, what: str) -> dict:
     """The TOML table of ``path``; one-line :class:`ConfigError` when the file is missing or
     not valid TOML (``what`` names the file's role: config, campaign)."""
-    if not path.is_file():
-        raise ConfigError(f"{what} {str(path)!r}: file not found")
+    try:
+        found = path.is_file()
+    except (OSError, ValueError) as exc:  # a name too long for the file system
+        raise ConfigError(f"{what} {shown(str(path))}: not a usable file name: "
+                          f"{getattr(exc, 'strerror', None) or type(exc).__name__}") from None
+    if not found:
+        raise ConfigError(f"{what} {shown(str(path))}: file not found")
     try:
         return tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{what} {str(path)!r}: not valid TOML: {exc}") from None
+        raise ConfigError(f"{what} {shown(str(path))}: not valid TOML: "
+                          f"{cut(str(exc), 200)}") from None
 
 
 def load_config(path, *, duration_s: float | None = None, drive_kind: str | None = None,
@@ -287,17 +294,23 @@ def _simulation(table: Any, duration_s: float | None,
 def _robot(path: Path, robot: dict) -> tuple[Path, str, dict[str, str]]:
     """The URDF (next to the TOML file), the robot's name and the URDF's joints with their
     type; every name usable as one chunk of a Zenoh key expression."""
-    urdf = (path.parent / robot["urdf"]).resolve()
-    if not urdf.is_file():
-        raise ConfigError(f"robot.urdf = {robot['urdf']!r}: file not found next to {path.name}")
+    where = f"robot.urdf = {shown(robot['urdf'])}"
+    try:
+        urdf = (path.parent / robot["urdf"]).resolve()
+        found = urdf.is_file()
+    except (OSError, ValueError) as exc:  # a name too long for the file system, a NUL byte
+        raise ConfigError(f"{where}: not a usable file name: "
+                          f"{getattr(exc, 'strerror', None) or type(exc).__name__}") from None
+    if not found:
+        raise ConfigError(f"{where}: file not found next to {path.name}")
     kinds = urdf_joints(urdf)
     robot_name = robot["name"] or path.stem
     if not is_valid_name(robot_name):
         what = "robot.name" if robot["name"] else f"robot.name (the file's stem of {path.name})"
-        raise ConfigError(f"{what} = {robot_name!r}: must be {NAME_RULE}")
+        raise ConfigError(f"{what} = {shown(robot_name)}: must be {NAME_RULE}")
     for jn in kinds:
         if not is_valid_name(jn):
-            raise ConfigError(f"joint {jn!r} of {urdf.name}: a joint name must be {NAME_RULE} "
+            raise ConfigError(f"joint {shown(jn)} of {urdf.name}: a joint name must be {NAME_RULE} "
                               "(it is a key-expression chunk, apac/<robot>/<joint>/state)")
     return urdf, robot_name, kinds
 

@@ -1,5 +1,6 @@
 """Config validation: one line naming the key, exit code 2, never a traceback."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -135,4 +136,73 @@ def test_cpu_dma_latency_range_is_checked(tmp_path):
     p = variant(tmp_path, "[robot]", "[transport]\ncpu_dma_latency_us = -1\n\n[robot]")
     with pytest.raises(ConfigError, match=r"transport.cpu_dma_latency_us = -1: must be an "
                                           r"integer >= 0"):
+        load_config(p)
+
+
+def _numeric_keys():
+    """Every number key of the run-wide tables (``table.key``), from the schema itself."""
+    from apac.config.sections import (
+        ACTUATOR,
+        AGENT,
+        CONTROLLER,
+        DRIVE,
+        SIMULATION,
+        TELEMETRY,
+    )
+    tables = {"simulation": SIMULATION, "controller": CONTROLLER, "actuator": ACTUATOR,
+              "drive": DRIVE, "agent": AGENT, "telemetry": TELEMETRY}
+    return [(t, k) for t, schema in tables.items() for k, f in schema.items()
+            if f.kind in ("float", "int")]
+
+
+@pytest.mark.parametrize("value", ["1e300", "-1e300", "100000000000000000000000000000"])
+def test_every_number_is_bounded_to_a_physical_range(tmp_path, value):
+    """No number key takes a value beyond +-1e9 (a frequency of 1e308 Hz gave a math domain
+    error inside the trajectory, a huge gain an overflow in the run): one line naming the
+    key, whatever its declared bounds."""
+    keys = _numeric_keys()
+    assert len(keys) > 40
+    text = TWO_LINK.read_text()
+    (tmp_path / "two_link.urdf").write_text((ROOT / "configs" / "two_link.urdf").read_text())
+    for table, name in keys:
+        p = tmp_path / "cfg.toml"
+        mine = re.sub(rf"(?m)^{name}\s*=.*$", "", text)  # the shipped value, if any
+        head = rf"(?m)^\[{table}\].*$"
+        p.write_text(re.sub(head, lambda m: f"{m[0]}\n{name} = {value}", mine, count=1)
+                     if re.search(head, mine) else mine + f"\n[{table}]\n{name} = {value}\n")
+        with pytest.raises(ConfigError) as e:
+            load_config(p)
+        line = str(e.value)
+        assert "\n" not in line and len(line) < 300, line
+        assert line.startswith(f"{table}.{name} = "), line
+
+
+def test_a_huge_frequency_is_one_line(tmp_path):
+    p = variant(tmp_path, "frequency_hz = 1.0", "frequency_hz = 1e308")
+    with pytest.raises(ConfigError, match=r"frequency_hz = 1e\+308: must be a number > 0 "
+                                          r"and <= 1000"):
+        load_config(p)
+
+
+@pytest.mark.parametrize("old,new", [
+    ('integrator = "rk4"', 'integrator = "' + "x" * 100_000 + '"'),
+    ("K = 100.0", "K = [" + ", ".join(["1.0"] * 20_000) + "]"),
+    ("rho = 1.0", "rho = 1.0\n" + "g" * 50_000 + " = 3"),
+    ('name = "two_link"', 'name = "' + "n" * 50_000 + '"'),
+    ('gravity = [0.0, -9.81, 0.0]', "gravity = [" + ", ".join(["1e300"] * 10_000) + "]"),
+])
+def test_an_error_line_cuts_the_value_to_60_characters(tmp_path, old, new):
+    """An error line shows at most 60 characters of the value it refuses (lines of 10-100 KB
+    echoed the whole value)."""
+    with pytest.raises(ConfigError) as e:
+        load_config(variant(tmp_path, old, new))
+    line = str(e.value)
+    assert "\n" not in line and len(line) < 400, line[:500]
+    assert "..." in line
+
+
+def test_a_urdf_name_too_long_is_one_line(tmp_path):
+    """A 300-character ``robot.urdf`` gave ``OSError: File name too long``."""
+    p = variant(tmp_path, 'urdf = "two_link.urdf"', 'urdf = "' + "u" * 300 + '.urdf"')
+    with pytest.raises(ConfigError, match=r"robot.urdf = 'uuu.*\.\.\.: not a usable file name"):
         load_config(p)

@@ -10,7 +10,15 @@ from dataclasses import MISSING, dataclass, fields
 from typing import Any
 
 from contract.errors import InputError
-from contract.settings import describe, out_of_range, range_error, setting, spec_of
+from contract.settings import (
+    MAGNITUDE,
+    cut,
+    describe,
+    out_of_range,
+    range_error,
+    setting,
+    spec_of,
+)
 
 
 class ConfigError(InputError):
@@ -80,7 +88,10 @@ def _number(key: str, value: Any, spec: Field) -> Any:
     """A float key: an int or a float (not a bool), finite unless its default is inf."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(range_error(key, value, spec))
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an integer beyond a float
+        raise ConfigError(range_error(key, value, spec)) from None
     if math.isnan(value) or (math.isinf(value) and spec.default != math.inf):
         raise ConfigError(f"{range_error(key, value, spec)} (finite)")
     return value
@@ -90,8 +101,8 @@ def _numbers(key: str, value: Any, spec: Field) -> tuple[float, ...]:
     """A list of finite numbers (of ``spec.length`` when stated), as floats."""
     if not isinstance(value, (list, tuple)) or any(
             isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x)
-            for x in value):
-        raise ConfigError(f"{range_error(key, value, spec)} (finite)")
+            or abs(x) > MAGNITUDE for x in value):
+        raise ConfigError(f"{range_error(key, value, spec)} (finite, within +-{MAGNITUDE:g})")
     if spec.length is not None and len(value) != spec.length:
         raise ConfigError(f"{key}: has {len(value)} numbers, must have {spec.length}")
     return tuple(float(x) for x in value)
@@ -133,7 +144,8 @@ def check_table(prefix: str, table: dict, schema: dict, fill_defaults: bool = Tr
         raise ConfigError(f"{prefix}: must be a table")
     unknown = [k for k in table if k not in schema]
     if unknown:
-        where = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
+        name = cut(str(unknown[0]))
+        where = f"{prefix}.{name}" if prefix else name
         raise ConfigError(f"{where}: unknown key; allowed: {', '.join(sorted(schema))}")
     out = {}
     for name, spec in schema.items():

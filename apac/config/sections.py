@@ -172,7 +172,7 @@ AGENT = schema_of(AgentConfig)
 ACCEPTANCE = schema_of(AcceptanceConfig)
 TRAJECTORY_KINDS = {
     "cosine": {"kind": Field("str"), "amplitude_deg": Field("float"),
-               "frequency_hz": _pos(1.0), "offset_deg": Field("float", 0.0),
+               "frequency_hz": _pos(1.0, maximum=1000.0), "offset_deg": Field("float", 0.0),
                "phase_deg": Field("float", 0.0)},
     "quintic": {"kind": Field("str"), "start_deg": Field("float", 0.0), "end_deg": Field("float"),
                 "duration_s": _pos(None), "start_time_s": Field("float", 0.0, minimum=0.0)},
