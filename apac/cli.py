@@ -415,8 +415,10 @@ def cmd_run(opts: Options) -> int:
     if opts.plots:
         try:
             _plots(cfg, outcome, out)
-        except OSError as exc:  # e.g. the disk filled during the run
-            print(f"apac: warning: plots not written into {out}: {exc.strerror or exc}",
+        except Exception as exc:  # noqa: BLE001 - the disk filled, a telemetry of nothing
+            # (the verdict is written already: plots are never worth a traceback)
+            text = getattr(exc, "strerror", None) or " ".join(str(exc).split())[:200]
+            print(f"apac: warning: plots not written into {out}: {text or type(exc).__name__}",
                   file=sys.stderr)
     _print_summary(outcome.metrics, out)
     return _print_verdict(outcome.metrics)
@@ -439,6 +441,8 @@ def _plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
     plots (errors, armature voltages) and a stick figure of its motion."""
     from .plots import plot_cycle_latency, plot_run
 
+    if outcome.recorder.count == 0:  # nothing recorded (the disk filled at once): no plots
+        return
     plot_run(outcome.recorder, outcome.metrics, out)
     bus_run = outcome.metrics.get("transport") != "inproc"
     if out is not None and bus_run and (out / "cycle_latency_s.npy").exists():

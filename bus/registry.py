@@ -143,8 +143,12 @@ def _zenoh_plant(s: PortSettings, caps: Sequence[DriveCapabilities],
     cls = _lazy("bus.zenoh.ports", "ZenohPlantPort")
     info = (RunInfoMsg(s.robot, s.duration_s, s.cycles, s.control_period_s, s.clock,
                        os.getpid()) if s.duration_s > 0 else None)
-    return _opened("plant", lambda: cls(s.robot, list(s.joints), list(caps),
+    port = _opened("plant", lambda: cls(s.robot, list(s.joints), list(caps),
                                         **s.zenoh_kwargs(), run_info=info))
+    if not port.prebound:  # a plant started by hand, without `apac run`'s tokens
+        warn("apac plant: warning: no session tokens ($APAC_SESSION_TOKENS): the first ready "
+             "of each joint binds it, whoever sends it; start its agent first")
+    return port
 
 
 def _zenoh_agent(s: PortSettings, joint: str) -> AgentPort:

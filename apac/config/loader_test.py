@@ -168,7 +168,8 @@ def test_every_number_is_bounded_to_a_physical_range(tmp_path, value):
         p = tmp_path / "cfg.toml"
         mine = re.sub(rf"(?m)^{name}\s*=.*$", "", text)  # the shipped value, if any
         head = rf"(?m)^\[{table}\].*$"
-        p.write_text(re.sub(head, lambda m: f"{m[0]}\n{name} = {value}", mine, count=1)
+        line = f"{name} = {value}"
+        p.write_text(re.sub(head, lambda m, line=line: f"{m[0]}\n{line}", mine, count=1)
                      if re.search(head, mine) else mine + f"\n[{table}]\n{name} = {value}\n")
         with pytest.raises(ConfigError) as e:
             load_config(p)

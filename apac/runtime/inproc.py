@@ -30,6 +30,7 @@ from ..build import build_agent_core, build_model, build_plant, resolve_modes, s
 from ..config import RunConfig
 from ..metrics import build_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder, mcap_extras
+from ..telemetry.reserve import DiskFull
 from .host import frozen_heap
 from .outcome import RunOutcome, fault_record
 from .output import prepare_out_dir, telemetry_bytes
@@ -109,8 +110,9 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     wiring = _wire(cfg, controller, caps, modes, cores, recorder, live_port, param_schedule,
                    warn)
     faults: list[dict[str, Any]] = []
+    aborted: list[str] = []  # the telemetry's failure (a full disk): the run ends there
     stats, diverged, wall = _serve(cfg, controller, plant, modes, cores, wiring, faults,
-                                  progress, out)
+                                  progress, out, aborted)
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,
                             transport="inproc", clock="lockstep", wall_s=wall, faults=faults,
                             extra={"saturation": plant.saturation_counts()})
@@ -118,9 +120,13 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     if wiring.live is not None:
         metrics.update(wiring.live.metrics())
     judge_run(cfg, recorder, metrics, fault_policy=cfg.transport.faults.policy,
-              diverged=diverged)
+              diverged=diverged, aborted=aborted)
     if out is not None:
-        write_metrics(out / "metrics.json", metrics)
+        try:
+            write_metrics(out / "metrics.json", metrics)
+        except OSError as exc:  # no room even in the reserve: the exit line says so
+            raise RunError(f"{out / 'metrics.json'} not written: {exc.strerror or exc}"
+                           + (f" ({aborted[0]})" if aborted else "")) from None
     return RunOutcome(metrics, recorder, out)
 
 
@@ -176,9 +182,11 @@ def _live_server(cfg: RunConfig, controller: str, modes: list[str],
 
 def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[str],
            cores: list[JointAgentCore], wiring: _Wiring, faults: list[dict[str, Any]],
-           progress: bool, out: Any) -> tuple[BusStats | None, str | None, float]:
+           progress: bool, out: Any, aborted: list[str]
+           ) -> tuple[BusStats | None, str | None, float]:
     """The run's loop (``serve_plant`` over the in-process ports) and the telemetry's close:
-    the stats, the divergence (None: none) and the wall time of both."""
+    the stats, the divergence (None: none) and the wall time of both; a telemetry that could
+    not be written (a full disk) ends the run, its one line in ``aborted``."""
     def on_fault(k: int, p: PlantSimulator) -> None:
         faults.append(fault_record(cfg.joints[k].name, p))
 
@@ -213,7 +221,11 @@ def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[s
                 wall = time.perf_counter() - t0
                 wiring.bus.plant.close()
     except OSError as exc:  # the inline MCAP writer: the disk filled, the folder went
-        raise RunError(f"writing {out}: {exc.strerror or exc} during the run") from None
+        aborted.append(f"writing {out}: {exc.strerror or exc} during the run")
+    except DiskFull as exc:  # the file finished in the reserve's room
+        aborted.append(str(exc))
+    if aborted:
+        wall = time.perf_counter() - t0
     for h in wiring.handlers:
         if h.error is not None:
             raise h.error

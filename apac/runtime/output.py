@@ -33,10 +33,18 @@ RUN_FILES = ("metrics.json", "metrics.json.tmp", "telemetry.mcap", "cycle_latenc
 _held_locks: dict[Path, tuple[Any, bool]] = {}  # folder -> (its open lock file, reserved)
 
 
+CYCLE_BYTES = (80, 100)
+"""What a cycle of a run takes on disk, ``a + b n`` bytes for ``n`` joints: the zstd-compressed
+``telemetry.mcap`` measured at 40 + 75 n (two_link 196 bytes a cycle, arm3 273, biped6 491;
+a real-time run adds 8 bytes a cycle of ``cycle_latency_s.npy``), with a margin of about 1.4x
+(noisier measurements compress less)."""
+
+
 def telemetry_bytes(cycles: int, joints: int) -> int:
-    """About what a run's ``telemetry.mcap`` takes (JSON messages: ~150 bytes a cycle plus
-    ~150 a joint, measured on the shipped configs), plus 1 MB for plots and metrics."""
-    return cycles * (150 + 150 * joints) + 1_000_000
+    """About what a run's files take: :data:`CYCLE_BYTES` a cycle, plus 1 MB for plots and
+    metrics and the folder's reserve (``RESERVE_BYTES``, written before the check)."""
+    a, b = CYCLE_BYTES
+    return cycles * (a + b * joints) + 1_000_000
 
 
 def prepare_out_dir(out_dir: str | os.PathLike[str] | None, needed_bytes: int = 0,
@@ -63,11 +71,12 @@ def prepare_out_dir(out_dir: str | os.PathLike[str] | None, needed_bytes: int = 
         probe.unlink()
     except OSError as exc:
         raise OutputFolderError(f"{where}: not writable: {exc.strerror or exc}") from None
+    held_by_parent = os.environ.get(LOCK_ENV) == str(p.resolve())
     free = shutil.disk_usage(p).free
-    if free < needed_bytes:
+    if free < needed_bytes and not held_by_parent:  # one check: the supervisor's (its reserve
+        # is already on the disk when its plant comes here)
         raise OutputFolderError(f"{where}: {free / 1e6:.1f} MB free; the run needs about "
                                 f"{needed_bytes / 1e6:.1f} MB (telemetry of every cycle)")
-    held_by_parent = os.environ.get(LOCK_ENV) == str(p.resolve())
     if lock and not held_by_parent and p.resolve() not in _held_locks:
         f = _lock(p, where)
         f.seek(0)

@@ -7,8 +7,10 @@ serves the plant until the run ends (``plant_sim.server``), and writes ``metrics
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -19,6 +21,7 @@ import numpy as np
 from bus import registry
 from bus.errors import BusConfigError
 from bus.faults import FaultInjectingPlantPort
+from bus.zenoh.secure import AUTH_DIR_ENV, remove_auth_dir
 from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
 from contract.ports import PlantPort
 from plant_sim.server import BusStats, PlantRunError, serve_plant, wait_ready
@@ -28,6 +31,7 @@ from ..config import RunConfig
 from ..live import PARAM_LEAD_CYCLES, REALTIME_LEAD_S, LiveServer, PlantLive, sampled_data_check
 from ..metrics import build_metrics, bus_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder, mcap_extras
+from ..telemetry.reserve import DiskFull
 from ..verdict import exit_code
 from .host import StopFlag, cpu_wake_latency, frozen_heap
 from .options import Options
@@ -110,10 +114,18 @@ def plant_live(cfg: RunConfig, opts: Options, port: PlantPort, recorder: RunReco
     return live
 
 
+def _remove_credentials_at_exit() -> None:
+    """The run's credentials folder (``$APAC_AUTH_DIR``, set by the supervisor) is removed as
+    this plant exits: it outlives a supervisor killed by SIGKILL (``PR_SET_PDEATHSIG``)."""
+    if AUTH_DIR_ENV in os.environ:  # only an authenticated Zenoh run has credentials
+        atexit.register(remove_auth_dir, os.environ[AUTH_DIR_ENV])
+
+
 def plant_main(cfg: RunConfig, opts: Options) -> int:
     """Serve the plant until the run ends; writes metrics and telemetry. Returns the exit
     code (0 complete, 1 failed, 130 interrupted)."""
     stop = StopFlag().install()
+    _remove_credentials_at_exit()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     out = prepare_out_dir(opts.out or Path("runs") / f"{cfg.robot}-plant-{opts.transport}",
                           telemetry_bytes(cfg.cycles, len(cfg.joints)))
@@ -180,6 +192,8 @@ class _PlantRun:
             self.stats = exc.stats
         except OSError as exc:  # the output folder: full, gone, unwritable
             self.error = f"writing {self.out}: {exc.strerror or exc} during the run"
+        except DiskFull as exc:  # the telemetry finished in the folder's reserve
+            self.error = str(exc)
         return True
 
     def _warn_before(self, model: Any) -> None:

@@ -12,12 +12,11 @@ import contextlib
 import ctypes
 import json
 import os
+import secrets
 import select
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -25,7 +24,14 @@ from pathlib import Path
 from typing import IO, Any
 
 from bus import registry
-from bus.zenoh.secure import TOKEN_ENV, TOKENS_ENV, write_direct_configs
+from bus.zenoh.secure import (
+    AUTH_DIR_ENV,
+    TOKEN_ENV,
+    TOKENS_ENV,
+    make_auth_dir,
+    remove_auth_dir,
+    write_direct_configs,
+)
 from bus.zenoh.session import endpoint, free_tcp_port
 from contract.errors import InputError, RunError
 
@@ -273,7 +279,9 @@ class _Links:
         self.agent: list[str] = [] if by_file else ["--connect", listen]
         self.authenticated = (opts.transport == "zenoh" and not opts.no_auth
                               and opts.zenoh_config is None)
-        self.secret_dir = tempfile.mkdtemp(prefix="apac-auth-") if self.authenticated else None
+        # the folder is removed by the supervisor at the end, by the plant as it exits (it
+        # outlives a killed supervisor), or else by the next run's start
+        self.secret_dir = make_auth_dir() if self.authenticated else None
         self.agent_files: dict[str, list[str]] = {}
         self.tokens: dict[str, str] = {}
         if self.secret_dir is not None:
@@ -283,19 +291,23 @@ class _Links:
             self.agent_files = {j: ["--zenoh-config", str(p)]
                                 for j, p in sec.agent_configs.items()}
             self.tokens = sec.tokens
-        elif opts.transport == "zenoh" and opts.no_auth:
-            warn("apac: warning: --no-auth: this Zenoh run is NOT authenticated (any process "
-                 "on the host can publish on its keys)")
+        elif opts.transport == "zenoh":
+            # no credentials, but the binding stays: the plant binds each joint to the token
+            # this supervisor hands that joint's agent, never to a first comer's ready
+            self.tokens = {j: secrets.token_hex(16) for j in cfg.joint_names}
+            if opts.no_auth:
+                warn("apac: warning: --no-auth: this Zenoh run is NOT authenticated (any "
+                     "process on the host can publish on its keys)")
 
     def plant_env(self, env: dict[str, str]) -> dict[str, str]:
-        return dict(env, **{TOKENS_ENV: json.dumps(self.tokens)}) if self.tokens else env
+        env = dict(env, **{TOKENS_ENV: json.dumps(self.tokens)}) if self.tokens else env
+        return dict(env, **{AUTH_DIR_ENV: str(self.secret_dir)}) if self.secret_dir else env
 
     def agent_env(self, env: dict[str, str], joint: str) -> dict[str, str]:
         return dict(env, **{TOKEN_ENV: self.tokens[joint]}) if self.tokens else env
 
     def remove(self) -> None:
-        if self.secret_dir is not None:
-            shutil.rmtree(self.secret_dir, ignore_errors=True)
+        remove_auth_dir(self.secret_dir)
 
 
 _BASE = [sys.executable, "-m", "apac.cli"]

@@ -11,6 +11,7 @@ import numpy as np
 import orjson
 
 from .extras import McapExtras
+from .reserve import DiskFull, disk_full
 from .schemas import (
     FRAME_TRANSFORMS_SCHEMA,
     JOINT_STATES_SCHEMA,
@@ -101,12 +102,16 @@ class _Encoder:
         self._h = np.asarray(x.torque_constants, dtype=float)
 
     def cycles(self, start: int, rows: tuple[np.ndarray, ...],
-               params: list[tuple[dict, int]] | tuple = ()) -> None:
+               params: list[tuple[dict, int]] | tuple = ()) -> int:
         """Cycles ``start``, ``start + 1``, ...: ``rows`` = q, qdot, current, command, fault
         and q_d, one row of each array a cycle; ``params``,
         the gain changes ``(change, sequence)`` logged since the last block, each written
         just before its cycle's message (applied before that cycle's command), in the order
-        given (those of later cycles after the block)."""
+        given (those of later cycles after the block).
+
+        Returns the cycle after the last one written: ``start + len(rows[0])``, or less when
+        the stream had to use the output folder's reserve (the disk is full: the rest of the
+        block is not written, the room left is the file's summary's)."""
         q, qdot, current, command, fault, q_d = rows
         err = (q - q_d).tolist()
         ql, qdl = q.tolist(), q_d.tolist()
@@ -123,6 +128,9 @@ class _Encoder:
             js, tf, tf_every = self._joint_states, self._tf, self._tf_every
         p, n_params = 0, len(params)
         t0 = self._t0
+        stream = self._stream
+        guarded = hasattr(stream, "reserve_used")  # a ReserveFile (apac.telemetry.reserve)
+        stop = start + len(ql)
         for r in range(len(ql)):
             c = start + r
             while p < n_params and params[p][0]["cycle"] <= c:
@@ -139,9 +147,13 @@ class _Encoder:
                 if c % tf_every == 0:
                     add(tf, ns, dumps(
                         {"transforms": x.kinematics.moving_transforms(q[r], ns)}), ns, c)
+            if guarded and stream.reserve_used:  # the disk is full: no more cycles
+                stop = c + 1
+                break
         for change, sequence in params[p:]:
             self.param(change, sequence)
         self._stream.flush()
+        return stop
 
     def param(self, change: dict, sequence: int) -> None:
         """A live gain change on ``/apac/params`` (its channel opened with the first)."""
@@ -174,7 +186,11 @@ class _InlineSink:
 
     def cycles(self, start: int, stop: int, arrays: tuple[np.ndarray, ...],
                params: list[tuple[dict, int]]) -> None:
-        self._encoder.cycles(start, tuple(a[start:stop] for a in arrays), params)
+        stop = self._encoder.cycles(start, tuple(a[start:stop] for a in arrays), params)
+        full = disk_full(self._stream, stop)
+        if full is not None:  # the reserve's room: the summary, then no more cycles
+            self.close()
+            raise DiskFull(full)
 
     def close(self) -> None:
         try:

@@ -10,9 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..metrics import RESERVE_NAME
 from .encoder import _InlineSink
 from .extras import McapExtras
 from .reader import read_mcap_cycles
+from .reserve import ReserveFile
 from .schemas import LOG_TIMES
 from .writer_process import WRITERS, _ProcessSink, _shared_arrays, writer_for_host
 
@@ -92,7 +94,8 @@ class RunRecorder:
         self.param_changes: list[dict] = []
         if mcap_path is not None:
             Path(mcap_path).parent.mkdir(parents=True, exist_ok=True)
-            f = open(mcap_path, "wb")  # noqa: SIM115 (closed by the sink)
+            # the output folder's reserve, given up once should the disk fill
+            f = ReserveFile(mcap_path, Path(mcap_path).parent / RESERVE_NAME)
             start = time.time_ns() if create_time_ns is None else int(create_time_ns)
             args = (self.joint_names, self.control_period_s, extras, start,
                     start if log_time == "wall" else 0)

@@ -15,6 +15,7 @@ import numpy as np
 from contract.errors import RunError
 
 from .encoder import _Encoder
+from .reserve import DiskFull, disk_full
 
 WRITERS = ("auto", "process", "inline")
 """Where a recorder's MCAP encoding runs: ``process``, a writer process of its own (forked,
@@ -63,7 +64,13 @@ def _writer_main(commands: Any, status: Any, stream: Any, encoder_args: tuple,
             return 3
         if msg[0] == "cycles":
             start, stop, params = msg[1:]
-            encoder.cycles(start, tuple(a[start:stop] for a in arrays), params)
+            stop = encoder.cycles(start, tuple(a[start:stop] for a in arrays), params)
+            full = disk_full(stream, stop)
+            if full is not None:  # the reserve's room: the summary, then no more cycles
+                encoder.finish()
+                stream.close()
+                status.send(("full", full))
+                return 1
             status.send(("written", stop))
         else:  # "finish"
             encoder.finish()
@@ -152,6 +159,9 @@ class _ProcessSink:
             got = True
             if kind == "error":
                 raise self._failure(value)
+            if kind == "full":  # the file finished in the reserve's room
+                self._reap()
+                raise DiskFull(value)
             if kind == "closed":
                 self._closed = True
                 return got

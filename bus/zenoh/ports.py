@@ -46,7 +46,7 @@ from contract.ports import (
 
 from ..errors import BusConfigError
 from .secure import TOKEN_ENV, TOKENS_ENV
-from .session import control_key, key, open_session, run_key
+from .session import control_key, key, listener_limits, open_session, run_key, zenoh_config
 
 RUN_QUERY_TIMEOUT_S = 1.0
 """How long a plant asks whether another plant of its robot is on the network, and an agent
@@ -141,8 +141,11 @@ class ZenohPlantPort(_ZenohPort, PlantPortBase):
         self.robot = robot
         self.joints = list(joints)
         self.index = {j: k for k, j in enumerate(self.joints)}
-        self.session = open_session(listen=listen, connect=connect, config_file=config_file,
-                                    low_latency=low_latency)
+        # the listener faces whoever reaches the port: Zenoh's accept limits (a raw TCP
+        # flood holds a few handshake slots for a second, never the agents' sessions)
+        self.session = zenoh.open(listener_limits(
+            zenoh_config(listen=listen, connect=connect, config_file=config_file,
+                         low_latency=low_latency), len(self.joints)))
         self.endpoint = (listen or [""])[0]
         self.dropped = Counter()
         self.events: queue.SimpleQueue[PlantEvent] = queue.SimpleQueue()
@@ -190,6 +193,12 @@ class ZenohPlantPort(_ZenohPort, PlantPortBase):
                     key(robot, j, kind),
                     lambda smp, k=k, kind=kind:  # type: ignore[misc]
                     self._on_input(kind, k, smp)))
+
+    @property
+    def prebound(self) -> bool:
+        """Every joint bound before any ready, to the token its supervisor handed its agent
+        ($APAC_SESSION_TOKENS); False for a plant started by hand, whose first readies bind."""
+        return all(self._fixed)
 
     def _sender_ok(self, k: int, sample: zenoh.Sample, bind: bool = False) -> bool:
         att = sample.attachment

@@ -21,16 +21,21 @@ files for a run by hand (``docs/zenoh-security.md``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import secrets
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .session import control_key, key, run_key
 
-__all__ = ["PLANT_USER", "SecureRun", "agent_user", "direct_acl", "write_direct_configs"]
+__all__ = ["AUTH_DIR_ENV", "AUTH_DIR_PREFIX", "PLANT_USER", "SecureRun", "agent_user",
+           "direct_acl", "make_auth_dir", "remove_auth_dir", "sweep_stale_auth_dirs",
+           "write_direct_configs"]
 
 PLANT_USER = "plant"
 TOKEN_ENV = "APAC_SESSION_TOKEN"
@@ -40,6 +45,17 @@ the token of the ready message that passed the start barrier and drops commands 
 TOKENS_ENV = "APAC_SESSION_TOKENS"
 """The plant's environment variable: every joint's expected session token (JSON
 ``{joint: hex}``), given by the supervisor so that no one binds a joint before its agent."""
+
+AUTH_DIR_ENV = "APAC_AUTH_DIR"
+"""The plant's environment variable: the private folder of the run's credentials, which the
+plant removes as it exits (it outlives a supervisor killed by SIGKILL: ``PR_SET_PDEATHSIG``
+stops it with SIGTERM, and it exits through its usual end)."""
+
+AUTH_DIR_PREFIX = "apac-auth-"
+"""A run's credentials folder in the temporary directory: ``apac-auth-<supervisor pid>-*``."""
+
+CLIENT_CONNECT_TIMEOUT_MS = 20_000
+"""How long an agent (a Zenoh client) keeps trying to reach its plant at start."""
 
 _RETRY = {"period_init_ms": 50, "period_max_ms": 250, "period_increase_factor": 2}
 
@@ -136,7 +152,11 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
     agents = {}
     for j in joints:
         u = agent_user(j)
-        c = {"mode": "client", "connect": {"endpoints": [endpoint], "retry": _RETRY},
+        c = {"mode": "client", "connect": {"endpoints": [endpoint], "retry": _RETRY,
+                                           # a client tries once by default: retry for
+                                           # 20 s (a plant busy refusing a flood of raw
+                                           # connections admits an agent on a later try)
+                                           "timeout_ms": CLIENT_CONNECT_TIMEOUT_MS},
              "scouting": {"multicast": {"enabled": False}},
              "transport": {"auth": {"usrpwd": {"user": u, "password": passwords[u]}}}}
         p = out / f"{u}.json5"
@@ -148,3 +168,46 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
     for j, t in tokens.items():
         _private(out / f"{agent_user(j)}.token", t + "\n")
     return SecureRun(dictionary, plant_path, agents, tokens)
+
+
+def make_auth_dir(parent: str | None = None) -> Path:
+    """A fresh private folder (0700) for one run's credentials, named after this process:
+    ``<tmp>/apac-auth-<pid>-XXXX``. Folders left by runs whose supervisor and plant were
+    both killed (SIGKILL) are removed first (:func:`sweep_stale_auth_dirs`)."""
+    sweep_stale_auth_dirs(parent)
+    return Path(tempfile.mkdtemp(prefix=f"{AUTH_DIR_PREFIX}{os.getpid()}-", dir=parent))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def sweep_stale_auth_dirs(parent: str | None = None) -> list[Path]:
+    """Remove every ``apac-auth-<pid>-*`` folder of this user in the temporary directory
+    whose process is gone (the next run's start cleans what a killed run left). Returns the
+    folders removed."""
+    removed = []
+    root = Path(parent or tempfile.gettempdir())
+    with contextlib.suppress(OSError):
+        for d in root.glob(f"{AUTH_DIR_PREFIX}*"):
+            pid_text = d.name[len(AUTH_DIR_PREFIX):].split("-", 1)[0]
+            try:
+                mine = d.is_dir() and d.stat().st_uid == os.getuid()
+            except OSError:
+                continue
+            if mine and pid_text.isdigit() and not _alive(int(pid_text)):
+                shutil.rmtree(d, ignore_errors=True)
+                removed.append(d)
+    return removed
+
+
+def remove_auth_dir(path: str | os.PathLike[str] | None) -> None:
+    """Remove a run's credentials folder (idempotent; only an ``apac-auth-*`` folder)."""
+    if path and Path(path).name.startswith(AUTH_DIR_PREFIX):
+        shutil.rmtree(path, ignore_errors=True)

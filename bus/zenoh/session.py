@@ -44,6 +44,7 @@ __all__ = [
     "zenoh_config",
     "open_session",
     "open_listening",
+    "listener_limits",
     "wait_for_peers",
     "wait_for_matching",
     "key",
@@ -257,6 +258,40 @@ def _load_config_file(path: Path) -> zenoh.Config:
             f"zenoh config file {path}: scouting/multicast/enabled is {multicast!r}, "
             "allowed false (no traffic outside loopback on these machines)"
         )
+    return config
+
+
+LISTENER_ACCEPT_TIMEOUT_MS = 2000
+"""A link that has not finished Zenoh's open handshake (and its authentication) within this
+many milliseconds is closed (Zenoh's default: 10 s; on loopback a handshake takes a few ms,
+a few hundred on a loaded machine): a silent connection holds its slot 2 s, not 10."""
+LISTENER_ACCEPT_PENDING = 100
+"""At most this many links in the handshake at once; Zenoh closes the ones beyond. Zenoh's
+default, kept on purpose: with 8 slots a flood of 600 connections took every slot and an
+agent starting meanwhile could not connect (the slots are shared by the agents and the
+flood; more of them and a shorter handshake are what let an agent in)."""
+LISTENER_SPARE_SESSIONS = 8
+"""Sessions a plant admits besides one per agent (``apac ls``, a viewer, a restarted agent
+whose predecessor's session is still closing)."""
+LISTENER_MAX_MESSAGE = 1 << 20
+"""The largest message (after defragmentation) a plant accepts: its biggest is a drive's
+capabilities, well under a kilobyte (Zenoh's default: 1 GiB per link)."""
+
+
+def listener_limits(config: zenoh.Config, agents: int) -> zenoh.Config:
+    """Zenoh's own transport limits for a listener that anyone on the host can reach (the
+    plant's): a bounded accept (``transport/unicast/accept_pending``), a short handshake
+    (``accept_timeout``), a bounded number of sessions (``max_sessions``: one per agent plus
+    :data:`LISTENER_SPARE_SESSIONS`), one link per session (``max_links``) and a bounded
+    defragmentation buffer (``transport/link/rx/max_message_size``). Raw TCP connections that
+    never speak Zenoh then hold at most :data:`LISTENER_ACCEPT_PENDING` slots for at most
+    :data:`LISTENER_ACCEPT_TIMEOUT_MS` each; the plant's agents, whose sessions are open, are
+    not affected (``tests/flood_run_test.py``). Returns ``config``, changed in place."""
+    _insert(config, "transport/unicast/accept_timeout", LISTENER_ACCEPT_TIMEOUT_MS)
+    _insert(config, "transport/unicast/accept_pending", LISTENER_ACCEPT_PENDING)
+    _insert(config, "transport/unicast/max_sessions", agents + LISTENER_SPARE_SESSIONS)
+    _insert(config, "transport/unicast/max_links", 1)
+    _insert(config, "transport/link/rx/max_message_size", LISTENER_MAX_MESSAGE)
     return config
 
 
