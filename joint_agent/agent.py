@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from array import array
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -39,8 +40,11 @@ class AgentRunError(RunError):
     """The agent cannot go on (one-line message)."""
 
 
-WORK_SAMPLES = 1 << 20
-"""At most this many per-cycle work times are kept (the first ones: 8 MB of ints)."""
+WORK_SAMPLES = 1 << 13
+"""At most this many per-cycle work times are kept (the first ones: 2 s at 4 kHz, 8 s at
+1 kHz; their percentiles are the work summary's), in arrays of 8-byte ints: 192 KiB for the
+three, after which an agent's memory stays flat however long the run (lists of ints up to
+2^20 samples took 130 bytes a cycle, 136 MB)."""
 
 
 @dataclass
@@ -55,10 +59,10 @@ class AgentStats:
     dropped: Counter = field(default_factory=Counter)
     reannounced: int = 0  # recovery: times the last cycle was opened to a second answer
     last_cycle: int = -1
-    work_ns: list = field(default_factory=list)
-    compute_ns: list = field(default_factory=list)  # the same, up to the send (no put)
-    after_ns: list = field(default_factory=list)  # the compiled cycle: the next cycle's
-    # reference and basis row, prepared after the put (joint_agent.hot)
+    work_ns: array = field(default_factory=lambda: array("q"))
+    compute_ns: array = field(default_factory=lambda: array("q"))  # up to the send (no put)
+    after_ns: array = field(default_factory=lambda: array("q"))  # the compiled cycle: the next
+    # cycle's reference and basis row, prepared after the put (joint_agent.hot)
 
     def work_summary(self, warmup: int = 100) -> dict[str, Any]:
         """p50 / p90 / p99 / max of the own work per cycle in us, after ``warmup`` cycles;
@@ -118,6 +122,7 @@ class StateHandler:
         # after _reannounce, is answered with these bytes: the law is never stepped twice)
         self._answer_cycle = -1
         self._answer = b""
+        self._accepted_payload = b""  # the bytes of the state accepted last
         if self._hot is not None:
             self._hot.prepare(0)
         self.handler: Callable[[bytes], None] = (
@@ -154,8 +159,9 @@ class StateHandler:
             1.5 * (now - self.previous_time) / tc)
         return max(since_last, since_previous)
 
-    def _accepted(self, c: int, now: float) -> None:
-        """Book the accepted state of cycle ``c``, handled at ``now``."""
+    def _accepted(self, c: int, now: float, payload: bytes = b"") -> None:
+        """Book the accepted state of cycle ``c`` (``payload``), handled at ``now``."""
+        self._accepted_payload = payload
         stats = self.stats
         self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
         stats.last_cycle = c
@@ -193,6 +199,7 @@ class StateHandler:
         self.core.reference_position = hot.q_d
         self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
         stats.last_cycle = c
+        self._accepted_payload = payload  # a second, different state of c: a forgery
         self.last_time = now
         if n == HOT_NONFINITE:  # a diverged law never reaches the bus
             stats.dropped["nonfinite_command"] += 1
@@ -228,12 +235,17 @@ class StateHandler:
         if self.on_cycle is not None:
             self.on_cycle(c)
 
-    def _admissible(self, c: int, now: float) -> bool:
-        """A state of cycle ``c`` is newer than the last and not too far beyond it."""
+    def _admissible(self, c: int, now: float, payload: bytes = b"") -> bool:
+        """A state of cycle ``c`` is newer than the last and not too far beyond it. A second
+        state of the last cycle with other bytes than the one accepted is counted
+        ``conflicting_state``: the plant sends one state a cycle (a re-sent one is the same
+        bytes), so one of the two is not the plant's (without authentication, a state one
+        cycle ahead put on the joint's key; docs/DESIGN.md section 4)."""
         stats = self.stats
         last = stats.last_cycle
         if c <= last:
-            stats.dropped["stale"] += 1
+            conflict = c == last and payload and payload != self._accepted_payload
+            stats.dropped["conflicting_state" if conflict else "stale"] += 1
             return False
         # (max_step >= 2: the one next cycle, the usual case, needs no clock arithmetic)
         if last >= 0 and c > last + 2 and c > last + self.max_step(now):
@@ -249,10 +261,10 @@ class StateHandler:
         except MessageError:
             stats.dropped["malformed"] += 1
             return
-        if not self._admissible(c, now):
+        if not self._admissible(c, now, payload):
             return
         if c == self._answer_cycle:  # answered already (_reannounce): the same command again
-            self._accepted(c, now)
+            self._accepted(c, now, payload)
             self._send(self._answer)
             stats.commands += 1
             return
@@ -261,7 +273,7 @@ class StateHandler:
         except Exception as exc:  # noqa: BLE001 - reported by the main thread
             self.error = exc
             return
-        self._accepted(c, now)
+        self._accepted(c, now, payload)
         if not math.isfinite(value):  # a diverged law never reaches the bus
             stats.dropped["nonfinite_command"] += 1
             return

@@ -236,3 +236,23 @@ def test_a_failure_while_preparing_the_next_cycle_is_the_laws() -> None:
     assert h.error is None and len(port.sent) == 2
     h(state_payload(2, 2 * TC, 0.0, 0.0, None, 0, 1))  # its command goes out; cycle 3 fails
     assert len(port.sent) == 3 and "reference broke" in str(h.error)
+
+
+@pytest.mark.parametrize("hot", [True, False])
+def test_a_forged_state_one_cycle_ahead_is_named_when_the_real_one_comes(hot: bool) -> None:
+    """Without authentication a state one cycle ahead (q + 0.5 rad) reaches the agent before
+    the plant's: the agent cannot tell it from the plant's then, but the plant's state of that
+    cycle arrives with other bytes and is counted ``conflicting_state`` (it was a plain
+    ``stale``: nothing named the forgery); the same bytes again are ``stale`` as before."""
+    port, stats = _Port(), AgentStats()
+    h = StateHandler(_core("torque"), port, "torque", stats, hot=hot)
+    assert (h._hot is not None) == hot
+    for c in range(3):
+        h(state_payload(c, c * TC, 0.1, 0.0, None, 0, c - 1 if c else None))
+    forged = state_payload(3, 3 * TC, 0.6, 0.0, None, 0, 2)
+    real = state_payload(3, 3 * TC, 0.1, 0.0, None, 0, 2)
+    h(forged)
+    h(real)
+    h(forged)  # the accepted bytes again: a re-sent state, not a conflict
+    assert stats.dropped == {"conflicting_state": 1, "stale": 1}
+    assert len(port.sent) == 4

@@ -20,6 +20,7 @@ import math
 import operator
 import threading
 import time
+from array import array
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -91,7 +92,8 @@ class PlantRunError(RunError):
 class BusStats:
     """What the plant measured on the bus."""
 
-    latencies_s: list = field(default_factory=list)
+    # per cycle: 8-byte floats (a list of floats took 32 bytes a cycle)
+    latencies_s: array = field(default_factory=lambda: array("d"))
     deadline_misses: int = 0
     late_commands: int = 0
     dropped: Counter = field(default_factory=Counter)
@@ -105,7 +107,7 @@ class BusStats:
     resent_states: int = 0  # lockstep: states sent again to a lost agent (rejoin)
     # lockstep: the plant's own step per cycle [s], from the cycle's last command in to the
     # next cycle's first state out (bookkeeping, telemetry row, integration, sample, encode)
-    step_s: list = field(default_factory=list)
+    step_s: array = field(default_factory=lambda: array("d"))
 
     @property
     def dropped_messages(self) -> int:
