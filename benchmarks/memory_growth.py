@@ -1,15 +1,16 @@
 """Memory over a long run: the resident set (RSS) of every process of one
-``apac run configs/two_link_1khz.toml --clock realtime`` over Zenoh, read from
-``/proc/<pid>/status`` at 10 s and at 60 s after the run's first cycle, and the growth per
-cycle between the two.
+``apac run configs/two_link.toml --duration 600`` over Zenoh in lockstep (4 kHz; a lockstep
+run never falls behind, whatever the host's load), read from ``/proc/<pid>/status`` at 10 s
+and at 60 s of wall time after the run's first cycle, and the growth per cycle between the
+two; then the run is stopped (SIGINT: ``interrupted``).
 
 A process whose per-cycle records are capped stays flat (an agent's work times: the first
 8192 cycles); the plant keeps its telemetry rows for the verdict and the plots (6 numbers a
-joint a cycle) and its bus figures (8 bytes a cycle).
+joint a cycle) and its bus figures (8 bytes a cycle each).
 
 ``--json PATH`` also writes the rows there as JSON.
 
-    python benchmarks/memory_growth.py [--duration 65] [--at 10 60] [--json PATH]
+    python benchmarks/memory_growth.py [--duration 600] [--at 10 60] [--json PATH]
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -24,7 +26,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CYCLES_PER_S = 1000.0  # two_link_1khz.toml, in real time
 
 
 def rss_kib(pid: int) -> int | None:
@@ -49,9 +50,8 @@ def _wait(predicate, timeout: float) -> None:
 
 def measure(duration: float, at: list[float], tmp: Path) -> dict:
     out = tmp / "run"
-    cmd = [sys.executable, "-m", "apac.cli", "run", str(ROOT / "configs" / "two_link_1khz.toml"),
-           "--clock", "realtime", "--duration", str(duration), "--out", str(out),
-           "--no-plots", "--no-progress"]
+    cmd = [sys.executable, "-m", "apac.cli", "run", str(ROOT / "configs" / "two_link.toml"),
+           "--duration", str(duration), "--out", str(out), "--no-plots", "--no-progress"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                          text=True)
     try:
@@ -63,38 +63,39 @@ def measure(duration: float, at: list[float], tmp: Path) -> dict:
             time.sleep(max(0.0, t0 + t - time.monotonic()))
             for name, pid in pids.items():
                 samples[name][f"{t:g}"] = rss_kib(pid)
-        _, err = p.communicate(timeout=4 * duration + 120)  # a loaded host runs late
+        elapsed = time.monotonic() - t0
+        p.send_signal(signal.SIGINT)  # the supervisor stops its children and writes metrics
+        p.communicate(timeout=120)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
     m = json.loads((out / "metrics.json").read_text())
-    cycles_per_s = CYCLES_PER_S
+    cycles_per_s = (m.get("cycles") or 0) / elapsed  # (the cycles of the interrupted run)
     rows = []
     for name, got in samples.items():
         a, b = got.get(f"{at[0]:g}"), got.get(f"{at[-1]:g}")
-        per_cycle = (None if a is None or b is None
+        per_cycle = (None if a is None or b is None or not cycles_per_s
                      else (b - a) * 1024 / ((at[-1] - at[0]) * cycles_per_s))
         rows.append({"process": name, "rss_kib": got, "bytes_per_cycle": per_cycle})
     return {"rows": rows, "outcome": m.get("outcome"), "cycles": m.get("cycles"),
-            "at_s": at, "exit": p.returncode}
+            "cycles_per_s": cycles_per_s, "at_s": at, "exit": p.returncode}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=float, default=65.0, help="simulated (= wall) seconds")
+    ap.add_argument("--duration", type=float, default=600.0,
+                    help="simulated seconds (more than the wall time measured)")
     ap.add_argument("--at", type=float, nargs="+", default=[10.0, 60.0],
                     help="seconds after the first cycle at which RSS is read")
     ap.add_argument("--json", type=Path, metavar="PATH", help="also write the rows as JSON")
     args = ap.parse_args(argv)
-    if args.at[-1] >= args.duration:
-        ap.error("--at: every time must fall inside --duration")
     with tempfile.TemporaryDirectory() as tmp:
         r = measure(args.duration, args.at, Path(tmp))
     r["load_average"] = os.getloadavg()
     heads = " ".join(f"{'RSS@' + format(t, 'g') + 's [MiB]':>16}" for t in args.at)
     print(f"{'process':14} {heads} {'bytes/cycle':>12}   (run: {r['outcome']}, "
-          f"{r['cycles']} cycles)")
+          f"{r['cycles']} cycles, {r['cycles_per_s']:.0f} a second)")
     for row in r["rows"]:
         vals = " ".join(f"{'-' if v is None else format(v / 1024, '.1f'):>16}"
                         for v in row["rss_kib"].values())

@@ -164,7 +164,8 @@ def memory_growth_md(r: dict) -> list[str]:
         ["process", *[f"RSS at {t} s [MiB]" for t in at], "growth [bytes a cycle]"],
         [[x["process"], *[_f(None if x["rss_kib"].get(t) is None else x["rss_kib"][t] / 1024, 1)
                           for t in at], _f(x["bytes_per_cycle"], 1)] for x in r["rows"]])
-    return lines + ["", f"The run: {r['cycles']} cycles, outcome `{r['outcome']}`."]
+    return lines + ["", f"The run: {r['cycles']} cycles ({r['cycles_per_s']:.0f} a second), "
+                        f"outcome `{r['outcome']}` (stopped after the last reading)."]
 
 
 @dataclass(frozen=True)
@@ -220,9 +221,9 @@ BENCHMARKS = (
               "paced at 1 kHz by the same rule, interleaved.", "realtime_misses.py",
               ("--runs", "5"), ("--runs", "1", "--duration", "1"), realtime_misses_md),
     Benchmark("memory_growth", "Memory over a 60 s run",
-              "The resident set of each process of `apac run configs/two_link_1khz.toml --clock "
-              "realtime` over Zenoh, 10 s and 60 s after the first cycle.", "memory_growth.py",
-              (), ("--duration", "12", "--at", "2", "10"), memory_growth_md),
+              "The resident set of each process of `apac run configs/two_link.toml` over Zenoh "
+              "(lockstep), 10 s and 60 s of wall time after the first cycle.",
+              "memory_growth.py", (), ("--at", "2", "10"), memory_growth_md),
     Benchmark("scaling", "Scaling with the number of joints",
               "N-link chains (`apac.chain`, Tc = 1 ms) in process and in lockstep over Zenoh "
               "with one agent process per joint; the two runs must agree to the bit.",

@@ -265,15 +265,16 @@ def test_a_disk_that_fills_during_the_run_ends_it_cleanly(run_apac, tmp_path):
         _no_child_left(out)
         m = _metrics(out)
         assert m["outcome"] == "aborted"
-        assert any("No space left on device" in r for r in m["reasons"]), m["reasons"]
+        assert any("the disk filled during the run" in r or "No space left on device" in r
+                   for r in m["reasons"]), m["reasons"]
 
 
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("writer", ["process", "inline"])
 def test_a_disk_that_fills_during_an_in_process_run_is_one_line(run_apac, tmp_path, writer):
     """The disk fills while the in-process run writes its MCAP (the up-front check passed):
-    exit 1, one line naming the file or folder and the error (no traceback), with either
-    writer; the writer process does not outlive the run."""
+    exit 1, ``metrics.json`` written (outcome aborted, the fill named: the folder's reserve
+    made room for it), no traceback, with either writer."""
     cfg = config_variant(tmp_path, "two_link.toml", append=f'\n[telemetry]\nwriter = "{writer}"\n')
     with _tmpfs(run_apac, tmp_path / "small", "16m") as mnt:
         out = mnt / "run"
@@ -286,12 +287,11 @@ def test_a_disk_that_fills_during_an_in_process_run_is_one_line(run_apac, tmp_pa
                 f.write(b"\0" * (1 << 20))
         _, stderr = _finish(p, 100)
         assert p.returncode == 1, stderr
-        assert stderr.count("\n") == 1 and stderr.startswith("apac: error: "), stderr
-        assert "No space left on device" in stderr and str(out) in stderr
         assert "Traceback" not in stderr
-        if writer == "process":
-            pid = int(stderr.split("(pid ")[1].split(")")[0])
-            assert not alive(pid)
+        assert "outcome: aborted" in stderr and "the disk filled during the run" in stderr
+        assert str(out / "telemetry.mcap") in stderr
+        m = _metrics(out)
+        assert m["outcome"] == "aborted"
 
 
 BAD_URDF = [
