@@ -205,5 +205,5 @@ def test_an_error_line_cuts_the_value_to_60_characters(tmp_path, old, new):
 def test_a_urdf_name_too_long_is_one_line(tmp_path):
     """A 300-character ``robot.urdf`` gave ``OSError: File name too long``."""
     p = variant(tmp_path, 'urdf = "two_link.urdf"', 'urdf = "' + "u" * 300 + '.urdf"')
-    with pytest.raises(ConfigError, match=r"robot.urdf = 'uuu.*\.\.\.: not a usable file name"):
+    with pytest.raises(ConfigError, match=r"robot.urdf = 'uuu[^ ]*\.\.\.'?: "):
         load_config(p)

@@ -54,9 +54,6 @@ stops it with SIGTERM, and it exits through its usual end)."""
 AUTH_DIR_PREFIX = "apac-auth-"
 """A run's credentials folder in the temporary directory: ``apac-auth-<supervisor pid>-*``."""
 
-CLIENT_CONNECT_TIMEOUT_MS = 20_000
-"""How long an agent (a Zenoh client) keeps trying to reach its plant at start."""
-
 _RETRY = {"period_init_ms": 50, "period_max_ms": 250, "period_increase_factor": 2}
 
 
@@ -115,8 +112,8 @@ class SecureRun:
     tokens: dict[str, str]  # joint -> hex session token
 
 
-def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
-                         ) -> SecureRun:
+def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str,
+                         connect_timeout_s: float = 60.0) -> SecureRun:
     """Write fresh credentials and the JSON5 configs of a direct authenticated run.
 
     Parameters
@@ -129,6 +126,8 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
         A private folder (created with mode 0700 if missing).
     endpoint : str
         Where the plant listens and the agents connect, e.g. ``tcp/127.0.0.1:7447``.
+    connect_timeout_s : float, optional
+        How long an agent's session open waits for the plant's listener.
 
     Returns
     -------
@@ -152,11 +151,11 @@ def write_direct_configs(robot: str, joints: list[str], out: Path, endpoint: str
     agents = {}
     for j in joints:
         u = agent_user(j)
+        # an agent may start before the plant listens, or while a flood of raw connections
+        # holds the plant's accept queue: its open waits for the link (a client's own
+        # default is to fail at once)
         c = {"mode": "client", "connect": {"endpoints": [endpoint], "retry": _RETRY,
-                                           # a client tries once by default: retry for
-                                           # 20 s (a plant busy refusing a flood of raw
-                                           # connections admits an agent on a later try)
-                                           "timeout_ms": CLIENT_CONNECT_TIMEOUT_MS},
+                                           "timeout_ms": round(1e3 * connect_timeout_s)},
              "scouting": {"multicast": {"enabled": False}},
              "transport": {"auth": {"usrpwd": {"user": u, "password": passwords[u]}}}}
         p = out / f"{u}.json5"
