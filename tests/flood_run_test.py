@@ -2,8 +2,8 @@
 real-time run, from the moment the plant listens (before its agents connect) to the end: the
 run ends as a clean run does (``ok``, no watchdog latched). The plant's listener bounds what
 unauthenticated links hold (``bus.zenoh.session.listener_limits``: a 2 s handshake, bounded
-sessions and messages) and an agent keeps trying to connect for 20 s
-(``bus.zenoh.secure.CLIENT_CONNECT_TIMEOUT_MS``; a client used to try once, and an agent that
+sessions and messages) and an agent keeps trying to connect for 60 s (``connect/timeout_ms``
+of its client config, ``write_direct_configs``; a client used to try once, and an agent that
 met a full accept queue exited: ``aborted``). The flood is bounded for a loaded 2-core
 machine: 600 connections, half of them writing 4 KiB of junk every 2 ms, for 12 s."""
 
