@@ -133,7 +133,9 @@ def test_a_killed_supervisor_leaves_no_credentials(run_apac, tmp_path):
     out = tmp_path / "out"
     p = run_apac("run", CFG, "--duration", "60", "--out", out, "--no-plots", "--no-progress",
                  out_dir=out, env=dict(os.environ, TMPDIR=str(tmp)))
-    wait_for(lambda: (out / "processes.json").exists(), 60, "the run to start")
+    # the cycles running (a plant killed while it still starts, before it could register the
+    # removal, leaves the folder to the next run's start: the test below)
+    wait_for(lambda: (out / "telemetry.mcap").exists(), 60, "the run to start")
     pids = json.loads((out / "processes.json").read_text())
     assert len(_auth_dirs(tmp)) == 1, _auth_dirs(tmp)
     time.sleep(0.5)
