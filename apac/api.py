@@ -433,6 +433,8 @@ def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
     plots (errors, armature voltages) and a stick figure of its motion."""
     from .plots import plot_cycle_latency, plot_run
 
+    if outcome.recorder.count == 0:  # nothing recorded (the disk filled at once): no plots
+        return
     plot_run(outcome.recorder, outcome.metrics, out)
     bus_run = outcome.metrics.get("transport") != "inproc"
     if out is not None and bus_run and (out / "cycle_latency_s.npy").exists():
@@ -490,8 +492,10 @@ def _plots_timed(cfg: RunConfig, outcome: RunOutcome, out: Path, warn: Warn) -> 
     t0 = time.perf_counter()
     try:
         write_plots(cfg, outcome, out)
-    except OSError as exc:  # e.g. the disk filled during the run
-        warn(f"apac: warning: plots not written into {out}: {exc.strerror or exc}")
+    except Exception as exc:  # noqa: BLE001 - the disk filled, a telemetry of nothing
+        # (the verdict is written already: plots are never worth a traceback)
+        text = getattr(exc, "strerror", None) or " ".join(str(exc).split())[:200]
+        warn(f"apac: warning: plots not written into {out}: {text or type(exc).__name__}")
         return
     m = outcome.metrics
     if m.get("phases_s") and (out / "metrics.json").exists():
