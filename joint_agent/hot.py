@@ -25,6 +25,7 @@ values, the same compiled law, the same payload bytes.
 
 from __future__ import annotations
 
+import functools
 import sys
 from typing import Any
 
@@ -195,32 +196,55 @@ def _write_command(out, tpl, ends, cycle, mode, value, scratch, scratch_bytes):
     return pos + 8
 
 
+# The work buffer of one agent's compiled cycle (``_work``): everything ``hot_step`` needs
+# that is not the state, the law's arrays or the cycle's reference, in one uint8 array (one
+# argument to unbox per call instead of five: each array costs the call about as much as the
+# arithmetic of a cycle). Its head is int64 words: the offsets of its parts, then the mode.
+_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_MODE, _W_VOLTAGE, _W_HEAD = range(7)
+OUT_BYTES = 64
+"""The command payload's room in the work buffer (a command is at most 47 bytes)."""
+
+
+def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool) -> np.ndarray:
+    """The work buffer (see above): the head, the runs' ends, the runs, the command's room
+    and an 8-byte scratch float, each part at a multiple of 8 bytes."""
+    def up(n: int) -> int:
+        return -(-n // 8) * 8
+
+    at_ends = 8 * _W_HEAD
+    at_tpl = at_ends + 8 * len(ends)
+    at_out = up(at_tpl + len(tpl))
+    at_scratch = at_out + OUT_BYTES
+    work = np.zeros(at_scratch + 8, dtype=np.uint8)
+    head = work[:at_ends].view(np.int64)
+    head[[_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_MODE, _W_VOLTAGE]] = (
+        at_ends, at_tpl, at_out, at_scratch, mode_code, int(voltage))
+    work[at_ends:at_tpl].view(np.int64)[:] = ends
+    work[at_tpl:at_tpl + len(tpl)] = tpl
+    return work
+
+
 @numba.njit(cache=True, nogil=True)
-def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state, mode, voltage,
-             out, scratch, scratch_bytes):
+def hot_step(work, W, params, state, buf, cycle, q_d, qdot_d, qddot_d, phi):
     """The usual cycle: read the state payload ``buf``, step the law, write the command.
 
     Parameters
     ----------
+    work : ndarray of uint8
+        The work buffer (:func:`_work`): the constant byte runs of the payloads
+        (:func:`_segments`), the mode code (``kernel_layout.MODE_CODES``) of the command's
+        run, whether a state without its current is refused (voltage mode), and the room the
+        command payload is written to (``HotCycle.out``).
+    W, params, state : ndarray
+        The law's arrays (:func:`joint_agent.kernel.apac_step`).
     buf : bytes
         The state payload.
-    tpl, ends : ndarray
-        The constant byte runs of the payloads (:func:`_segments`).
     cycle : int
         The prepared cycle: the only one taken here.
     q_d, qdot_d, qddot_d : float
         The reference at that cycle's time.
-    W, phi, params, state : ndarray
-        The law's arrays (:func:`joint_agent.kernel.apac_step`); phi is the basis row of
-        that cycle's time.
-    mode : int
-        The mode code (``kernel_layout.MODE_CODES``) of the command's run.
-    voltage : bool
-        Voltage mode: a state without its current is not taken here.
-    out : ndarray of uint8
-        Receives the command payload (at most 47 bytes: a 64-byte buffer).
-    scratch, scratch_bytes : ndarray
-        One float64 and its 8 bytes (the same memory).
+    phi : ndarray
+        The basis row of that cycle's time.
 
     Returns
     -------
@@ -228,6 +252,11 @@ def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state,
         The command payload's length in ``out``; :data:`HOT_SLOW` (nothing changed) or
         :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
+    head = work[:8 * _W_HEAD].view(np.int64)
+    ends = work[head[_W_ENDS]:head[_W_TPL]].view(np.int64)
+    tpl = work[head[_W_TPL]:head[_W_OUT]]
+    scratch_bytes = work[head[_W_SCRATCH]:head[_W_SCRATCH] + 8]
+    scratch = scratch_bytes.view(np.float64)
     pos = _run_end(buf, 0, tpl, ends, 0)
     if pos < 0:
         return HOT_SLOW
@@ -246,7 +275,7 @@ def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state,
     if pos < 0:
         return HOT_SLOW
     qdot = _f64(buf, pos, scratch, scratch_bytes)
-    at, pos = _current_field(buf, pos + 8, tpl, ends, voltage)
+    at, pos = _current_field(buf, pos + 8, tpl, ends, head[_W_VOLTAGE] != 0)
     if pos < 0:
         return HOT_SLOW
     current = _f64(buf, at, scratch, scratch_bytes) if at else 0.0  # 0: not read (nil)
@@ -257,7 +286,8 @@ def hot_step(buf, tpl, ends, cycle, q_d, qdot_d, qddot_d, W, phi, params, state,
     value = apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, True)
     if not value - value == 0.0:
         return HOT_NONFINITE
-    return _write_command(out, tpl, ends, cycle, mode, value, scratch, scratch_bytes)
+    out = work[head[_W_OUT]:head[_W_SCRATCH]]
+    return _write_command(out, tpl, ends, cycle, head[_W_MODE], value, scratch, scratch_bytes)
 
 
 _TPL_ENDS: tuple[np.ndarray, np.ndarray] | None = None
@@ -290,14 +320,17 @@ class HotCycle:
         self.controller = ctl
         self.mode_code = int(MODE_CODES[ctl.mode])
         self.voltage = ctl.mode == "voltage"
-        self.out = np.zeros(64, dtype=np.uint8)
-        self.out_view = memoryview(self.out.data)  # the payload: out_view[:n].tobytes()
-        self.scratch = np.zeros(1)
-        self.scratch_bytes = self.scratch.view(np.uint8)
+        self.work = _work(self.tpl, self.ends, self.mode_code, self.voltage)
+        at = int(self.work[:8 * _W_HEAD].view(np.int64)[_W_OUT])
+        self.out = self.work[at:at + OUT_BYTES]  # the command payload: out[:n]
+        self.out_view = memoryview(self.out.data)  # its bytes: out_view[:n].tobytes()
         self.cycle = -1  # the prepared cycle (none yet)
         self.q_d = self.qdot_d = self.qddot_d = 0.0
         self.phi: np.ndarray = np.zeros(1)
-        self._call = _entry_point()
+        # the arguments that never change bound once (the law's arrays are changed in place,
+        # never replaced: APACJointController)
+        self._call = functools.partial(_entry_point(), self.work, ctl._W, ctl._params,
+                                       ctl._state)
 
     @classmethod
     def of(cls, core: Any) -> HotCycle | None:
@@ -322,11 +355,7 @@ class HotCycle:
         :attr:`out` (its bytes: ``out_view[:n].tobytes()``), or :data:`HOT_SLOW` /
         :data:`HOT_NONFINITE`. The caller checks that the core has no rejoin pending or
         running (``core.rejoin_pending``, ``joint_agent.agent.StateHandler``)."""
-        ctl = self.controller
-        return self._call(payload, self.tpl, self.ends, self.cycle, self.q_d, self.qdot_d,
-                          self.qddot_d, ctl._W, self.phi, ctl._params, ctl._state,
-                          self.mode_code, self.voltage, self.out, self.scratch,
-                          self.scratch_bytes)
+        return self._call(payload, self.cycle, self.q_d, self.qdot_d, self.qddot_d, self.phi)
 
 
 def _entry_point() -> Any:
@@ -334,8 +363,7 @@ def _entry_point() -> Any:
     matching (as ``joint_agent.kernel.step_entry_point``)."""
     f8, i8, u1 = numba.float64, numba.int64, numba.uint8
     vec = numba.types.Array(f8, 1, "C")
-    sig = (numba.types.Bytes(u1, 1, "C", readonly=True), numba.types.Array(u1, 1, "C"),
-           numba.types.Array(i8, 1, "C"), i8, f8, f8, f8, numba.types.Array(f8, 2, "C"),
-           numba.types.Array(f8, 1, "C", readonly=True), vec, vec, i8, numba.types.boolean,
-           numba.types.Array(u1, 1, "C"), vec, numba.types.Array(u1, 1, "C"))
+    sig = (numba.types.Array(u1, 1, "C"), numba.types.Array(f8, 2, "C"), vec, vec,
+           numba.types.Bytes(u1, 1, "C", readonly=True), i8, f8, f8, f8,
+           numba.types.Array(f8, 1, "C", readonly=True))
     return hot_step.compile(sig)  # numba's public compile: the signature's entry point
