@@ -54,30 +54,36 @@ class InprocPlantPort(PlantPortBase):
         self.state_handlers: list[StateHandler | None] = [None] * n
         self.param_handlers: list[Callable[[ParamMsg], Any] | None] = [None] * n
         self.agent_events: list[deque[AgentEvent]] = [deque() for _ in range(n)]
-        self._states: deque[tuple[int, bytes]] = deque()
+        # the states to deliver: (k, payloads) is joint k's payloads[0], joint k + 1's
+        # payloads[1], ... (a cycle's states are one item, from joint 0)
+        self._states: deque[tuple[int, Sequence[bytes]]] = deque()
         self._events: deque[PlantEvent] = deque()
 
     def on_command(self, handler: CommandHandler | None) -> None:
         self.command_handler = handler
 
     def publish_state(self, k: int, msg: StateMsg) -> None:
-        self._states.append((k, msg.encode()))
+        self._states.append((k, (msg.encode(),)))
 
     def publish_state_payload(self, k: int, payload: bytes) -> None:
-        self._states.append((k, payload))
+        self._states.append((k, (payload,)))
+
+    def publish_state_payloads(self, payloads: Sequence[bytes]) -> None:
+        self._states.append((0, payloads))
 
     def pump(self, until: Callable[[], bool]) -> None:
         """Deliver the queued states, in order, until none is queued or ``until()``."""
         states, handlers = self._states, self.state_handlers
         popleft = states.popleft
-        while states and not until():  # asked once per batch (one cycle's states)
+        while states and not until():  # asked once per batch (what was queued so far)
             for _ in range(len(states)):
-                k, payload = popleft()
-                handler = handlers[k]
-                if handler is not None:
-                    handler(payload)
-                else:
-                    self.agent_events[k].append(("state", payload))
+                first, payloads = popleft()
+                for k, payload in enumerate(payloads, first):
+                    handler = handlers[k]
+                    if handler is not None:
+                        handler(payload)
+                    else:
+                        self.agent_events[k].append(("state", payload))
 
     def send_control(self, kind: str, reason: str = "") -> None:
         payload = ControlMsg(kind, reason).encode()

@@ -22,7 +22,7 @@ sets the flag), so the loops call them unconditionally or branch on a declared f
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 from .messages import CommandMsg, DriveCapabilities, ParamMsg, RunInfoMsg, StateMsg
@@ -72,6 +72,10 @@ class PlantPort(Protocol):
         """Send joint k's state of one cycle, encoded (``contract.messages.state_payload``,
         the bytes of ``msg.encode()``): the plant's loop encodes every joint's state first
         and sends them back to back."""
+
+    def publish_state_payloads(self, payloads: Sequence[bytes]) -> None:
+        """Send one cycle's states, encoded: ``payloads[k]`` is joint k's (as
+        :meth:`publish_state_payload`, joint by joint, in order)."""
 
     def send_control(self, kind: str, reason: str = "") -> None:
         """Broadcast ``start`` or ``stop`` to every agent."""
@@ -145,7 +149,9 @@ class PlantPortBase:
 
     A port sends the states' bytes as they are by overriding :meth:`publish_state_payload`;
     by default they are decoded into the message its :meth:`publish_state` sends (a port
-    that builds frames from the message's fields)."""
+    that builds frames from the message's fields). A cycle's states go out joint by joint
+    through :meth:`publish_state_payload`, unless the port takes them at once
+    (:meth:`publish_state_payloads`: the in-process port queues the cycle as one item)."""
 
     forwards_params: bool = False
     drives_loop: bool = False
@@ -155,6 +161,10 @@ class PlantPortBase:
 
     def publish_state_payload(self, k: int, payload: bytes) -> None:
         self.publish_state(k, StateMsg.decode(payload))
+
+    def publish_state_payloads(self, payloads: Sequence[bytes]) -> None:
+        for k, payload in enumerate(payloads):
+            self.publish_state_payload(k, payload)
 
     def send_param(self, k: int, msg: ParamMsg) -> None:
         raise NotImplementedError(f"{type(self).__name__} forwards no gain changes")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import operator
+import struct
 import threading
 import time
 from collections import Counter
@@ -48,6 +49,7 @@ if TYPE_CHECKING:
 _fault_of = operator.attrgetter("fault")
 _command_cycle_of = operator.attrgetter("command_cycle")
 _command_value_of = operator.attrgetter("command_value")
+_unpack_f64 = struct.Struct(">d").unpack_from  # a command's value (big-endian float64)
 
 
 class Recorder(Protocol):
@@ -224,7 +226,7 @@ class CommandCollector:
         self.cycle = cycle
         self.got = [False] * self._n
         self.present = list(present)
-        self.pending = sum(self.present)
+        self.pending = self.present.count(True)
         self._heads = heads
         if lock is not None:
             lock.release()
@@ -263,7 +265,15 @@ class CommandCollector:
     def _unlocked(self, k: int, payload: bytes) -> None:
         """:meth:`__call__` without the lock (``one_thread``)."""
         heads = self._heads
-        value = None if heads is None else expected_command_value(payload, heads[k])
+        # expected_command_value, inline: the open cycle's head and a finite float64
+        value = None
+        if heads is not None:
+            head = heads[k]
+            n = len(head)
+            if len(payload) == n + 8 and payload.startswith(head):
+                value = _unpack_f64(payload, n)[0]
+                if not value - value == 0.0:
+                    value = None
         if value is None:
             self._decoded(k, payload)
             return
@@ -389,11 +399,9 @@ class _Cycles:
         self.collector.open(c, self.present)
         self.payloads = payloads = state_payloads(c, t, mq, mqdot, mcur, faults,
                                                   list(map(_command_cycle_of, drives)))
-        send = self.port.publish_state_payload
         if self.timed:
             self.t_sent = time.perf_counter()
-        for k, payload in enumerate(payloads):
-            send(k, payload)
+        self.port.publish_state_payloads(payloads)
 
     def _diverged(self, c: int, q: list[float], qdot: list[float],
                   cur: list[float]) -> PlantRunError:
@@ -617,12 +625,17 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
             lock.release()
 
     def on_complete_here(cycle: int) -> None:  # a port that drives the loop: this thread,
-        # inside its pump (on_complete without the lock: nothing else runs a cycle step)
+        # inside its pump. advance(True) without the lock (nothing else runs a cycle step),
+        # the step times (not kept) and the flush check (the recorder flushes itself)
         if run.finished or errors or stop_requested[0] or cycle != run.c \
                 or run.collector.cycle != cycle:
             return
         try:
-            advance(True)
+            run.finish(True, deadline_miss=False)
+            if run.finished or stop_requested[0]:
+                done_some.set()
+                return
+            run.begin(run.c + 1)
         except BaseException as exc:  # noqa: BLE001 - re-raised after the pump
             errors.append(exc)
             done_some.set()
