@@ -47,6 +47,23 @@ def test_a_cycle_that_completes_only_queues_the_next_one():
     assert got == [(k, c) for c in range(cycles) for k in range(2)]
 
 
+def test_a_cycle_published_at_once_is_delivered_joint_by_joint_in_order():
+    """``publish_state_payloads`` queues one cycle as one item; the pump hands joint k its
+    k-th payload, after what was queued before it, and a joint without a handler gets its
+    state as an event (as with ``publish_state_payload``)."""
+    bus = InprocBus(["a", "b", "c"])
+    seen: list[tuple[int, bytes]] = []
+    for k in (0, 2):
+        bus.agents[k].on_state(lambda payload, k=k: seen.append((k, payload)))
+    first = state_payload(0, 0.0, 0.0, 0.0, None, 0, None)
+    batch = [state_payload(1, 0.0, 0.1 * k, 0.0, None, 0, 0) for k in range(3)]
+    bus.plant.publish_state_payload(2, first)
+    bus.plant.publish_state_payloads(batch)
+    bus.plant.pump(lambda: False)
+    assert seen == [(2, first), (0, batch[0]), (2, batch[2])]
+    assert bus.agents[1].recv(0.0) == ("state", batch[1])
+
+
 def test_the_pump_stops_when_asked_and_resumes():
     bus = InprocBus(["a"])
     n = [0]
