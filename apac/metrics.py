@@ -11,17 +11,21 @@ import numpy as np
 
 from contract.vocabulary import COMMAND_UNITS
 
+from .run_statistics import RunStatistics
+
 SCHEMA_VERSION = 1
 
 
 def tracking_summary(errors: np.ndarray) -> dict:
     """rms over the second half of the run and max over the whole run, per joint [rad]."""
-    n_cycles = errors.shape[0]
-    second = errors[n_cycles // 2:]
-    rms = np.sqrt(np.mean(second ** 2, axis=0)) if len(second) else np.full(errors.shape[1],
-                                                                               math.nan)
-    mx = np.max(np.abs(errors), axis=0) if n_cycles else np.full(errors.shape[1], math.nan)
-    return {"rms_error_rad": [float(x) for x in rms], "max_error_rad": [float(x) for x in mx]}
+    return RunStatistics.of_arrays(errors).tracking_summary()
+
+
+def run_statistics(cfg, recorder) -> RunStatistics:
+    """The statistics of the recorder's cycles (``apac.run_statistics``) with the joints'
+    tracking bounds: kept as it recorded (a plant process, its rows streamed), or taken from
+    its arrays (in process, the plots read them)."""
+    return recorder.statistics([j.max_error for j in cfg.joints])
 
 
 def latency_summary(latencies_s) -> dict:
@@ -75,9 +79,8 @@ def bus_metrics(stats, loop, control_period_s: float) -> dict:
 def build_metrics(cfg, recorder, *, controller: str, modes, transport: str, clock: str,
                   wall_s: float, faults=None, extra: dict | None = None) -> dict:
     """Assemble the metrics dict of a finished (or interrupted) run."""
-    err = recorder.errors()
-    summary = tracking_summary(err)
-    cmd = recorder.command[: recorder.count]
+    stats = run_statistics(cfg, recorder)
+    summary = stats.tracking_summary()
     duration = recorder.count * cfg.control_period_s
     m = {
         "schema": SCHEMA_VERSION,
@@ -94,14 +97,12 @@ def build_metrics(cfg, recorder, *, controller: str, modes, transport: str, cloc
         **summary,
         "rms_error_deg": [math.degrees(x) for x in summary["rms_error_rad"]],
         "max_error_deg": [math.degrees(x) for x in summary["max_error_rad"]],
-        "max_abs_command": [float(x) for x in (np.max(np.abs(cmd), axis=0) if len(cmd)
-                                               else np.zeros(len(cfg.joints)))],
+        "max_abs_command": stats.max_abs_commands(),
         "command_unit": [COMMAND_UNITS[m_] for m_ in modes],
         "wall_s": wall_s,
         "real_time_factor": duration / wall_s if wall_s > 0 else None,
         "faults": list(faults or []),
-        "stable": bool(np.all(np.isfinite(err))) and bool(
-            np.all(np.abs(err) < 10.0)) if len(err) else True,
+        "stable": stats.stable,
     }
     if extra:
         m.update(extra)
@@ -116,9 +117,8 @@ def judge_run(cfg, recorder, metrics: dict, *, fault_policy: str, diverged: str 
     from .verdict import judge
 
     n = recorder.count
-    v = judge(recorder.errors(), cfg.control_period_s, cfg.joint_names,
+    v = judge(run_statistics(cfg, recorder), cfg.control_period_s, cfg.joint_names,
               [j.max_error for j in cfg.joints], units=[j.error_unit for j in cfg.joints],
-              states=(recorder.qdot[:n], recorder.current[:n], recorder.command[:n]),
               cycles_expected=cfg.cycles, faults=metrics.get("faults") or (),
               fault_policy=fault_policy, stopped_by_policy=metrics.get("stopped_by_policy"),
               diverged=diverged, aborted=aborted, interrupted_by=interrupted_by)

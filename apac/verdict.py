@@ -33,6 +33,8 @@ import numpy as np
 from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
 from contract.settings import check_ranges, setting
 
+from .run_statistics import RunStatistics
+
 OUTCOMES = ("ok", "tracking_lost", "diverged", "faulted", "aborted", "interrupted")
 """Every outcome a run can have."""
 
@@ -85,7 +87,7 @@ def _at(cycle: int, control_period_s: float) -> str:
     return f"cycle {cycle} (t = {cycle * control_period_s:.4f} s)"
 
 
-def judge(errors: np.ndarray, control_period_s: float, joints: Sequence[str],
+def judge(errors: np.ndarray | RunStatistics, control_period_s: float, joints: Sequence[str],
           bounds: Sequence[float], *, units: Sequence[str] | None = None,
           states: Sequence[np.ndarray] = (), cycles_expected: int | None = None,
           faults: Sequence[dict] = (), fault_policy: str = "continue",
@@ -95,8 +97,10 @@ def judge(errors: np.ndarray, control_period_s: float, joints: Sequence[str],
 
     Parameters
     ----------
-    errors : ndarray, shape (cycles, joints)
-        ``q - q_d`` of every recorded cycle [rad, or m for a prismatic joint].
+    errors : ndarray, shape (cycles, joints), or RunStatistics
+        ``q - q_d`` of every recorded cycle [rad, or m for a prismatic joint], or the
+        run's statistics (``apac.run_statistics``; then ``states`` is not used: they are in
+        it, taken with ``bounds``).
     control_period_s : float
         Tc, to name the time of each reason.
     joints : list of str
@@ -125,22 +129,22 @@ def judge(errors: np.ndarray, control_period_s: float, joints: Sequence[str],
     -------
     Verdict
     """
-    err = np.asarray(errors, dtype=float)
+    stats = _statistics(errors, states, bounds)
     Tc = control_period_s
     units = list(units) if units is not None else ["deg"] * len(joints)
     reasons: list[str] = []
+    n = stats.count
     if interrupted_by is not None:
         reasons.append(f"interrupted by signal {interrupted_by}"
-                       + (f" at {_at(len(err), Tc)}" if len(err) else ""))
+                       + (f" at {_at(n, Tc)}" if n else ""))
     reasons += list(aborted)
-    n = err.shape[0] if err.ndim == 2 else 0
     if not aborted and interrupted_by is None and diverged is None \
             and _ended_short(n, cycles_expected, stopped_by_policy, faults):
         reasons.append(f"the run ended at {_at(n, Tc)}, before its last cycle "
                        f"{cycles_expected}")
         aborted = [reasons[-1]]
-    nonfinite = ([diverged] if diverged else []) + _nonfinite(err, states, joints, Tc)
-    tracking = _tracking(err, joints, bounds, units, Tc) if n else []
+    nonfinite = ([diverged] if diverged else []) + _nonfinite(stats, joints, Tc)
+    tracking = _tracking(stats, joints, units, Tc) if n else []
     fault_lines = [_fault_line(f) for f in faults]
     if stopped_by_policy is not None:
         fault_lines.append(f"{stopped_by_policy['joint']}: its fault stopped every joint "
@@ -161,38 +165,42 @@ def _ended_short(n: int, cycles_expected: int | None, stopped_by_policy: dict | 
             and not any(f.get("kind") == "drive_state" for f in faults))
 
 
-def _nonfinite(err: np.ndarray, states: Sequence[np.ndarray], joints: Sequence[str],
-               Tc: float) -> list[str]:
-    """A line for each joint with a non-finite value in ``err`` or ``states``: its first
+def _statistics(errors: np.ndarray | RunStatistics, states: Sequence[np.ndarray],
+                bounds: Sequence[float]) -> RunStatistics:
+    """The run's statistics: given (a process that kept no rows), or of the arrays."""
+    if isinstance(errors, RunStatistics):
+        if len(bounds) < errors.n_joints or any(
+                float(b) != float(s) for b, s in zip(bounds, errors.bounds)):
+            raise ValueError("bounds: not those the run's statistics were taken with")
+        return errors
+    err = np.asarray(errors, dtype=float)
+    if err.ndim != 2:
+        err = err.reshape(0, len(bounds))
+    return RunStatistics.of_arrays(err, states, list(bounds)[:err.shape[1]])
+
+
+def _nonfinite(stats: RunStatistics, joints: Sequence[str], Tc: float) -> list[str]:
+    """A line for each joint with a non-finite value in its errors or states: its first
     cycle."""
-    arrays = [np.asarray(a, dtype=float) for a in (err, *states)]
-    out = []
-    for k, name in enumerate(joints):
-        firsts = [int(rows[0]) for rows in (np.flatnonzero(~np.isfinite(a[:, k]))
-                                            for a in arrays
-                                            if a.ndim == 2 and a.shape[0] and a.shape[1] > k)
-                  if rows.size]
-        if firsts:
-            out.append(f"{name}: non-finite state (NaN or inf) at {_at(min(firsts), Tc)}")
-    return out
+    return [f"{name}: non-finite state (NaN or inf) at {_at(int(first), Tc)}"
+            for name, first in zip(joints, stats.first_nonfinite) if first >= 0]
 
 
-def _tracking(err: np.ndarray, joints: Sequence[str], bounds: Sequence[float],
-              units: Sequence[str], Tc: float) -> list[str]:
+def _tracking(stats: RunStatistics, joints: Sequence[str], units: Sequence[str],
+              Tc: float) -> list[str]:
     """A line for each joint whose error exceeds its bound: the first cycle past it, and the
     worst error."""
     out = []
-    for k, name in enumerate(joints[:err.shape[1]]):
-        e = np.abs(err[:, k])
-        finite = np.isfinite(e)
-        over = np.flatnonzero(finite & (e > bounds[k]))
-        if not over.size:
+    for k, name in enumerate(joints[:stats.n_joints]):
+        first = int(stats.first_over[k])
+        if first < 0:
             continue
-        worst = int(np.nanargmax(np.where(finite, e, -np.inf)))
+        worst = int(stats.worst[k])
         scale, unit = (math.degrees(1.0), "deg") if units[k] == "deg" else (1.0, "m")
-        out.append(f"{name}: tracking error {e[over[0]] * scale:.4g} {unit} exceeds the bound "
-                   f"{bounds[k] * scale:.4g} {unit} from {_at(int(over[0]), Tc)}; "
-                   f"max {e[worst] * scale:.4g} {unit} at {_at(worst, Tc)}")
+        out.append(f"{name}: tracking error {stats.error_at_first_over[k] * scale:.4g} {unit} "
+                   f"exceeds the bound {stats.bounds[k] * scale:.4g} {unit} from "
+                   f"{_at(first, Tc)}; max {stats.worst_error[k] * scale:.4g} {unit} at "
+                   f"{_at(worst, Tc)}")
     return out
 
 

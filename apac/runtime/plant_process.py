@@ -218,10 +218,13 @@ class _PlantRun:
         refs = [j.make_reference() for j in cfg.joints]
         server = open_live_server(cfg, opts, self.modes)  # before the telemetry: a port that
         # cannot be served is refused input (exit 2), not a failed run
+        # the rows go to the file and into the run's statistics, never kept: the process's
+        # memory stays flat however long the run (the supervisor plots from the file)
         self.recorder = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles,
                                     self.out / "telemetry.mcap", cfg.telemetry.flush_cycles,
                                     mcap_extras(cfg, self.modes, opts.controller,
-                                                opts.transport, opts.clock))
+                                                opts.transport, opts.clock),
+                                    bounds=[j.max_error for j in cfg.joints])
         if server is not None or schedule is not None:
             self.live = plant_live(cfg, opts, self.port, self.recorder, refs, server, schedule)
 

@@ -4,6 +4,7 @@ left without its summary (read record by record), and its recovery as a complete
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 
 import orjson
 from mcap.writer import CompressionType, Writer
@@ -28,6 +29,26 @@ def read_mcap_cycles(path) -> list[dict]:
     except Exception:  # noqa: BLE001 - no footer / truncated: the tolerant stream reader
         return read_mcap_stream(path)
     return out
+
+
+def iter_mcap_cycles(path) -> Iterator[dict]:
+    """The ``/apac/joints`` messages of an MCAP file one at a time, in the order written,
+    record by record up to the first incomplete one (memory: one chunk at a time)."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    channels: set[int] = set()
+    with open(path, "rb") as f:
+        records = iter(StreamReader(f, record_size_limit=64 * 1024 * 1024).records)
+        while True:
+            try:
+                record = next(records)
+            except Exception:  # noqa: BLE001 - the end, or of what a dead writer left
+                return
+            if isinstance(record, Channel) and record.topic == TOPIC:
+                channels.add(record.id)
+            elif isinstance(record, Message) and record.channel_id in channels:
+                yield json.loads(record.data)
 
 
 def read_mcap_stream(path) -> list[dict]:

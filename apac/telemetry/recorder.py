@@ -4,16 +4,19 @@ blocks as the run goes (inline or by a writer process)."""
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections import deque
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
 from ..metrics import RESERVE_NAME
+from ..run_statistics import RunStatistics
 from .encoder import _InlineSink
 from .extras import McapExtras
-from .reader import read_mcap_cycles
+from .reader import iter_mcap_cycles, read_mcap_cycles
 from .reserve import ReserveFile
 from .schemas import LOG_TIMES
 from .writer_process import WRITERS, _ProcessSink, _shared_arrays, writer_for_host
@@ -21,6 +24,10 @@ from .writer_process import WRITERS, _ProcessSink, _shared_arrays, writer_for_ho
 _PENDING_ROWS = 256
 """Rows :meth:`RunRecorder.record` keeps as tuples of lists before one conversion into its
 arrays."""
+
+
+_CHUNK_ROWS = 4096
+"""Rows per block of a streamed recorder's arrays (:class:`_Rows`)."""
 
 
 class RunRecorder:
@@ -51,18 +58,29 @@ class RunRecorder:
         The messages' log times: ``wall``, ``create_time_ns`` plus the simulated time (a
         viewer shows the run's date); ``sim``, the simulated time alone (default: the
         extras' ``log_time``, else ``wall``).
+    bounds : sequence of float, optional
+        Given (with ``mcap_path``): the rows are not kept. Each block written to the file is
+        taken into the run's :class:`~apac.run_statistics.RunStatistics` (with these
+        tracking bounds) and let go, so memory stays flat however long the run (the plant
+        process); :meth:`statistics` gives the figures, the row properties (``q``, ...) are
+        not available. The writer is then inline.
     """
 
     def __init__(self, joint_names, references, control_period_s: float, cycles: int,
                  mcap_path=None, flush_cycles: int = 2000, extras: McapExtras | None = None,
                  writer: str = "inline", create_time_ns: int | None = None,
-                 log_time: str | None = None):
+                 log_time: str | None = None, bounds=None):
         if writer not in WRITERS:
             raise ValueError(f"writer = {writer!r}: must be one of {', '.join(WRITERS)}")
         if log_time is None:
             log_time = extras.log_time if extras is not None else "wall"
         if log_time not in LOG_TIMES:
             raise ValueError(f"log_time = {log_time!r}: must be one of {', '.join(LOG_TIMES)}")
+        streamed = bounds is not None
+        if streamed and mcap_path is None:
+            raise ValueError("bounds: rows are let go only once written: needs mcap_path")
+        if streamed:
+            writer = "inline"  # (a writer process reads rows from arrays of the whole run)
         if writer == "auto" and mcap_path is not None:
             writer = writer_for_host()
         n = len(joint_names)
@@ -71,8 +89,13 @@ class RunRecorder:
         self.control_period_s = float(control_period_s)
         forked = mcap_path is not None and writer == "process"
         self.writer = writer if mcap_path is not None else None
+        self._stats = RunStatistics(n, bounds, cycles // 2) if streamed else None
+        self._mcap_path = mcap_path
         if forked:
             arrays = _shared_arrays(cycles, n)
+        elif streamed:  # _Rows, indexed by cycle as the arrays are
+            arrays = cast(tuple[np.ndarray, ...],
+                          (*(_Rows(n, float) for _ in range(5)), _Rows(n, np.int64)))
         else:
             arrays = (*(np.zeros((cycles, n)) for _ in range(5)),
                       np.zeros((cycles, n), dtype=np.int64))
@@ -249,6 +272,7 @@ class RunRecorder:
         if start >= stop and not params:
             return
         self.desired(start, stop)  # every row of the block in the arrays, q_d too
+        self._account(stop)
         try:
             sink.cycles(start, stop, self._arrays(), params)
         except BaseException:  # the file is given up: a later flush or close does nothing
@@ -256,7 +280,55 @@ class RunRecorder:
             sink.abort()
             raise
         self._flushed = stop
+        if self._stats is not None:  # written and counted: let go
+            for rows in self._streamed_rows():
+                rows.release(stop)
         self._limit = self._pending_limit()
+
+    def _streamed_rows(self) -> tuple[_Rows, ...]:
+        return tuple(cast(_Rows, a) for a in self._arrays() if self._stats is not None)
+
+    def _account(self, stop: int) -> None:
+        """Take the cycles up to ``stop`` (in the arrays) into the statistics (streamed)."""
+        stats = self._stats
+        if stats is None or stop <= stats.count:
+            return
+        start = stats.count
+        q, qdot, current, command, _fault, q_d = (a[start:stop] for a in self._arrays())
+        stats.add(start, q - q_d, (qdot, current, command), command)
+
+    def statistics(self, bounds) -> RunStatistics:
+        """The figures of every recorded cycle (``apac.run_statistics``) with the joints'
+        tracking ``bounds``: kept as the rows were written (``bounds`` given to the
+        recorder), or taken from the arrays. A streamed run that ended short of its cycles
+        reads its second half's errors back from its file (and the rows not yet let go)."""
+        n = self.count
+        stats = self._stats
+        if stats is None:
+            cmd = self.command[:n]
+            return RunStatistics.of_arrays(self.errors(), (self.qdot[:n], self.current[:n],
+                                                           cmd), bounds, cmd)
+        self.desired(stats.count, n)
+        self._account(n)
+        if list(map(float, bounds)) != [float(b) for b in stats.bounds]:
+            raise ValueError("bounds: not those this recorder was made with")
+        if stats.half_from == n // 2:
+            return stats
+        return stats.with_second_half(self._errors_from(n // 2, n), n // 2)
+
+    def _errors_from(self, start: int, stop: int):
+        """The errors of cycles ``start .. stop - 1``: those let go read back from the
+        file (exact: its floats are written to round trip), the rest from the arrays."""
+        held = self._streamed_rows()[0].held_from
+        if start < held:
+            for m in iter_mcap_cycles(self._mcap_path):
+                c = m["cycle"]
+                if start <= c < min(held, stop):
+                    yield [math.nan if x is None else x for x in m["error"]]
+        lo = max(start, held)
+        if lo < stop:
+            q, q_d = self._q[lo:stop], self._q_d[lo:stop]
+            yield from (q - q_d).tolist()
 
     def close(self) -> None:
         """Flush and finish the MCAP file (idempotent).
@@ -287,3 +359,54 @@ class RunRecorder:
     def errors(self) -> np.ndarray:
         """Position errors ``q - q_d`` of every recorded cycle."""
         return self.q[: self.count] - self.desired()
+
+
+class _Rows:
+    """The rows of one recorded quantity of a streamed recorder: blocks of ``_CHUNK_ROWS``
+    rows made as cycles come and dropped once written (:meth:`release`); indexed by cycle
+    like the arrays of a kept run. One thread records (one row, or a slice of rows), another
+    may read and release the rows below those being recorded (no dict is iterated)."""
+
+    def __init__(self, n: int, dtype) -> None:
+        self.n, self.dtype = n, np.dtype(dtype)
+        self._chunks: dict[int, np.ndarray] = {}
+        self.held_from = 0  # rows below are let go
+
+    def _chunk(self, i: int) -> np.ndarray:
+        k = i // _CHUNK_ROWS
+        a = self._chunks.get(k)
+        if a is None:
+            a = self._chunks[k] = np.zeros((_CHUNK_ROWS, self.n), self.dtype)
+        return a
+
+    def __setitem__(self, key, value) -> None:
+        if not isinstance(key, slice):
+            self._chunk(key)[key % _CHUNK_ROWS] = value
+            return
+        start, stop = key.start, key.stop
+        rows = np.asarray(value, dtype=self.dtype).reshape(stop - start, self.n)
+        i = start
+        while i < stop:
+            j = i % _CHUNK_ROWS
+            m = min(_CHUNK_ROWS - j, stop - i)
+            self._chunk(i)[j:j + m] = rows[i - start:i - start + m]
+            i += m
+
+    def __getitem__(self, key: slice) -> np.ndarray:
+        start, stop = key.start or 0, key.stop
+        if start < self.held_from:
+            raise IndexError(f"rows from {start}: those below {self.held_from} were let go")
+        parts = []
+        i = start
+        while i < stop:
+            j = i % _CHUNK_ROWS
+            m = min(_CHUNK_ROWS - j, stop - i)
+            parts.append(self._chunk(i)[j:j + m])
+            i += m
+        return np.concatenate(parts) if parts else np.zeros((0, self.n), self.dtype)
+
+    def release(self, below: int) -> None:
+        """Let go the blocks whose rows are all below ``below``."""
+        for k in range(self.held_from // _CHUNK_ROWS, below // _CHUNK_ROWS):
+            self._chunks.pop(k, None)
+        self.held_from = max(self.held_from, below // _CHUNK_ROWS * _CHUNK_ROWS)

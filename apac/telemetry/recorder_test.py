@@ -28,3 +28,47 @@ def test_q_d_given_to_record_equals_the_sampled_reference():
         assert np.array_equal(rec.errors(), plain.errors())
         assert np.array_equal(rec.q[:n], plain.q[:n]) and rec.count == plain.count == n
 
+
+
+def _streamed_and_kept(tmp_path, cycles, recorded, autoflush):
+    """A streamed recorder (rows let go once written) and a kept one, fed the same random
+    rows (velocities large enough that some errors pass the bound)."""
+    from apac.telemetry import RunRecorder
+    from apac.telemetry.recorder import _CHUNK_ROWS
+    from joint_agent.trajectory import CosineReference
+
+    refs = [CosineReference(0.5, 1.0), CosineReference(0.8, 1.0, phase_rad=0.3)]
+    tc, bounds = 0.00025, [0.05, 0.02]
+    streamed = RunRecorder(["a", "b"], refs, tc, cycles, tmp_path / "s.mcap", 500,
+                           create_time_ns=0, bounds=bounds)
+    kept = RunRecorder(["a", "b"], refs, tc, cycles, tmp_path / "k.mcap", 500,
+                       create_time_ns=0)
+    rng = np.random.default_rng(cycles)
+    most = 0
+    for c in range(recorded):
+        q = [r.sample(c * tc)[0] + e for r, e in zip(refs, rng.normal(0.0, 0.01, 2))]
+        row = rng.normal(0.0, 1.0, 2).tolist()
+        for rec in (streamed, kept):
+            rec.record(q, row, row[::-1], row, [0, 0], autoflush=autoflush)
+            if not autoflush and rec.pending() >= 500:
+                rec.flush()
+        most = max(most, len(streamed._q._chunks))
+    for rec in (streamed, kept):
+        rec.close()
+    assert most <= 2 and most * _CHUNK_ROWS < recorded  # memory: blocks, not the run
+    return streamed, kept, bounds
+
+
+def test_a_streamed_recorder_keeps_no_rows_and_gives_the_kept_figures(tmp_path):
+    """The plant's recorder: its figures equal those of the arrays of the whole run, for a
+    complete run (statistics kept as it wrote) and one that ended short (its second half
+    read back from the file); and the file is the same bytes."""
+    for recorded, autoflush in ((20000, False), (20000, True), (13001, False)):
+        streamed, kept, bounds = _streamed_and_kept(tmp_path, 20000, recorded, autoflush)
+        s, k = streamed.statistics(bounds), kept.statistics(bounds)
+        assert s.count == k.count == recorded
+        for name, value in vars(k).items():
+            assert np.array_equal(getattr(s, name), value), (recorded, name)
+        assert s.tracking_summary() == k.tracking_summary()
+        assert (tmp_path / "s.mcap").read_bytes() == (tmp_path / "k.mcap").read_bytes()
+        assert list(s.first_over) != [-1, -1]  # the bounds were crossed: first cycles compared
