@@ -5,8 +5,9 @@ and at 60 s of wall time after the run's first cycle, and the growth per cycle b
 two; then the run is stopped (SIGINT: ``interrupted``).
 
 A process whose per-cycle records are capped stays flat (an agent's work times: the first
-8192 cycles); the plant keeps its telemetry rows for the verdict and the plots (6 numbers a
-joint a cycle) and its bus figures (8 bytes a cycle each).
+8192 cycles); the plant streams its telemetry rows to the MCAP and keeps only their running
+statistics for the verdict, and keeps its bus figures (latencies and step times, 8 bytes a
+cycle each).
 
 ``--json PATH`` also writes the rows there as JSON.
 

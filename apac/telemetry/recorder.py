@@ -26,6 +26,35 @@ _PENDING_ROWS = 256
 arrays."""
 
 
+def _choices(writer: str, log_time: str | None, extras: McapExtras | None, mcap_path,
+             bounds) -> tuple[str, str]:
+    """The recorder's writer and log time, checked (one line each)."""
+    if writer not in WRITERS:
+        raise ValueError(f"writer = {writer!r}: must be one of {', '.join(WRITERS)}")
+    if log_time is None:
+        log_time = extras.log_time if extras is not None else "wall"
+    if log_time not in LOG_TIMES:
+        raise ValueError(f"log_time = {log_time!r}: must be one of {', '.join(LOG_TIMES)}")
+    if bounds is not None:
+        if mcap_path is None:
+            raise ValueError("bounds: rows are let go only once written: needs mcap_path")
+        writer = "inline"  # (a writer process reads rows from arrays of the whole run)
+    if writer == "auto" and mcap_path is not None:
+        writer = writer_for_host()
+    return writer, log_time
+
+
+def _arrays_for(cycles: int, n: int, forked: bool, streamed: bool) -> tuple[np.ndarray, ...]:
+    """q, qdot, current, command, q_d, fault: shared with a writer process, blocks let go
+    once written (streamed; indexed by cycle as the arrays are), or arrays of the run."""
+    if forked:
+        return _shared_arrays(cycles, n)
+    if streamed:
+        return cast(tuple[np.ndarray, ...],
+                    (*(_Rows(n, float) for _ in range(5)), _Rows(n, np.int64)))
+    return (*(np.zeros((cycles, n)) for _ in range(5)), np.zeros((cycles, n), dtype=np.int64))
+
+
 _CHUNK_ROWS = 4096
 """Rows per block of a streamed recorder's arrays (:class:`_Rows`)."""
 
@@ -70,35 +99,16 @@ class RunRecorder:
                  mcap_path=None, flush_cycles: int = 2000, extras: McapExtras | None = None,
                  writer: str = "inline", create_time_ns: int | None = None,
                  log_time: str | None = None, bounds=None):
-        if writer not in WRITERS:
-            raise ValueError(f"writer = {writer!r}: must be one of {', '.join(WRITERS)}")
-        if log_time is None:
-            log_time = extras.log_time if extras is not None else "wall"
-        if log_time not in LOG_TIMES:
-            raise ValueError(f"log_time = {log_time!r}: must be one of {', '.join(LOG_TIMES)}")
-        streamed = bounds is not None
-        if streamed and mcap_path is None:
-            raise ValueError("bounds: rows are let go only once written: needs mcap_path")
-        if streamed:
-            writer = "inline"  # (a writer process reads rows from arrays of the whole run)
-        if writer == "auto" and mcap_path is not None:
-            writer = writer_for_host()
+        writer, log_time = _choices(writer, log_time, extras, mcap_path, bounds)
         n = len(joint_names)
         self.joint_names = list(joint_names)
         self.references = list(references)
         self.control_period_s = float(control_period_s)
         forked = mcap_path is not None and writer == "process"
         self.writer = writer if mcap_path is not None else None
-        self._stats = RunStatistics(n, bounds, cycles // 2) if streamed else None
+        self._stats = RunStatistics(n, bounds, cycles // 2) if bounds is not None else None
         self._mcap_path = mcap_path
-        if forked:
-            arrays = _shared_arrays(cycles, n)
-        elif streamed:  # _Rows, indexed by cycle as the arrays are
-            arrays = cast(tuple[np.ndarray, ...],
-                          (*(_Rows(n, float) for _ in range(5)), _Rows(n, np.int64)))
-        else:
-            arrays = (*(np.zeros((cycles, n)) for _ in range(5)),
-                      np.zeros((cycles, n), dtype=np.int64))
+        arrays = _arrays_for(cycles, n, forked, bounds is not None)
         self._q, self._qdot, self._current, self._command, self._q_d, self._fault = arrays
         # rows recorded with autoflush (one thread): (q, qdot, current, command, fault,
         # q_d or None) tuples, moved into the arrays in blocks
