@@ -116,29 +116,20 @@ class RunStatistics:
             if col[r] > self.worst_error[j]:  # strictly: the first cycle of the largest
                 self.worst_error[j], self.worst[j] = col[r], start + r
 
-    def with_second_half(self, rows: Iterable[Sequence[float]], half_from: int
+    def with_second_half(self, blocks: Iterable[np.ndarray], half_from: int
                          ) -> RunStatistics:
-        """A copy whose sum of squares is over ``rows``, the errors of cycles ``half_from``
-        on, in order (a run that ended short of its planned cycles: its second half starts
-        elsewhere)."""
+        """A copy whose sum of squares is over ``blocks``, the errors of cycles
+        ``half_from`` on, in order (a run that ended short of its planned cycles: its second
+        half starts elsewhere)."""
         out = RunStatistics(self.n_joints, self.bounds.tolist(), half_from)
         for name, value in vars(self).items():
             setattr(out, name, value.copy() if isinstance(value, np.ndarray) else value)
         out.half_from, out.half_rows, out.sum_sq = half_from, 0, np.zeros(self.n_joints)
-        block: list[Sequence[float]] = []
-        for row in rows:
-            block.append(row)
-            if len(block) == 4096:
-                out._add_squares(block)
-                block = []
-        out._add_squares(block)
+        for block in blocks:
+            sq = np.asarray(block, dtype=float).reshape(-1, self.n_joints) ** 2
+            out.sum_sq = np.cumsum(np.vstack([out.sum_sq[None], sq]), axis=0)[-1]
+            out.half_rows += sq.shape[0]
         return out
-
-    def _add_squares(self, block: list[Sequence[float]]) -> None:
-        if block:
-            sq = np.asarray(block, dtype=float).reshape(len(block), self.n_joints) ** 2
-            self.sum_sq = np.cumsum(np.vstack([self.sum_sq[None], sq]), axis=0)[-1]
-            self.half_rows += len(block)
 
     # -- the figures --------------------------------------------------------------------------
     def tracking_summary(self) -> dict:

@@ -87,7 +87,7 @@ def test_a_second_half_from_elsewhere_equals_that_of_a_shorter_run():
     err, states = _run(rng, 4000, 2)
     planned = RunStatistics(2, [1.0, 1.0], 5000)  # planned 10000 cycles, ended at 4000
     _blocks(planned, err, states, rng)
-    short = planned.with_second_half(err[2000:].tolist(), 2000)
+    short = planned.with_second_half([err[2000:2001], err[2001:3500], err[3500:]], 2000)
     assert short.tracking_summary() == RunStatistics.of_arrays(err, states, [1.0, 1.0]
                                                                ).tracking_summary()
     assert planned.half_rows == 0  # the copy's sums are its own

@@ -3,12 +3,14 @@ blocks as the run goes (inline or by a writer process)."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
+import tempfile
 import time
 from collections import deque
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -16,7 +18,7 @@ from ..metrics import RESERVE_NAME
 from ..run_statistics import RunStatistics
 from .encoder import _InlineSink
 from .extras import McapExtras
-from .reader import iter_mcap_cycles, read_mcap_cycles
+from .reader import read_mcap_cycles
 from .reserve import ReserveFile
 from .schemas import LOG_TIMES
 from .writer_process import WRITERS, _ProcessSink, _shared_arrays, writer_for_host
@@ -107,6 +109,8 @@ class RunRecorder:
         forked = mcap_path is not None and writer == "process"
         self.writer = writer if mcap_path is not None else None
         self._stats = RunStatistics(n, bounds, cycles // 2) if bounds is not None else None
+        self._short: RunStatistics | None = None  # a short run's statistics, read back
+        self._errors_file: Any = None  # streamed: the error rows (statistics of a short run)
         self._mcap_path = mcap_path
         arrays = _arrays_for(cycles, n, forked, bounds is not None)
         self._q, self._qdot, self._current, self._command, self._q_d, self._fault = arrays
@@ -127,6 +131,9 @@ class RunRecorder:
         self.param_changes: list[dict] = []
         if mcap_path is not None:
             Path(mcap_path).parent.mkdir(parents=True, exist_ok=True)
+            if bounds is not None:  # every error row, 8 bytes a joint a cycle, in a file
+                # without a name in the output folder (gone once closed or the process ends)
+                self._errors_file = tempfile.TemporaryFile(dir=Path(mcap_path).parent)
             # the output folder's reserve, given up once should the disk fill
             f = ReserveFile(mcap_path, Path(mcap_path).parent / RESERVE_NAME)
             start = time.time_ns() if create_time_ns is None else int(create_time_ns)
@@ -299,19 +306,32 @@ class RunRecorder:
         return tuple(cast(_Rows, a) for a in self._arrays() if self._stats is not None)
 
     def _account(self, stop: int) -> None:
-        """Take the cycles up to ``stop`` (in the arrays) into the statistics (streamed)."""
+        """Take the cycles up to ``stop`` (in the arrays) into the statistics (streamed), and
+        their errors into the side file (:meth:`statistics` of a run that ended short)."""
         stats = self._stats
         if stats is None or stop <= stats.count:
             return
         start = stats.count
         q, qdot, current, command, _fault, q_d = (a[start:stop] for a in self._arrays())
-        stats.add(start, q - q_d, (qdot, current, command), command)
+        err = q - q_d
+        stats.add(start, err, (qdot, current, command), command)
+        if self._errors_file is not None:
+            try:
+                self._errors_file.write(err.tobytes())
+            except OSError:  # (a full disk) a short run's rms will be unknown
+                self._drop_errors_file()
+
+    def _drop_errors_file(self) -> None:
+        f, self._errors_file = self._errors_file, None
+        if f is not None:
+            with contextlib.suppress(OSError):
+                f.close()
 
     def statistics(self, bounds) -> RunStatistics:
         """The figures of every recorded cycle (``apac.run_statistics``) with the joints'
         tracking ``bounds``: kept as the rows were written (``bounds`` given to the
         recorder), or taken from the arrays. A streamed run that ended short of its cycles
-        reads its second half's errors back from its file (and the rows not yet let go)."""
+        reads its second half's errors back from the side file."""
         n = self.count
         stats = self._stats
         if stats is None:
@@ -324,21 +344,32 @@ class RunRecorder:
             raise ValueError("bounds: not those this recorder was made with")
         if stats.half_from == n // 2:
             return stats
-        return stats.with_second_half(self._errors_from(n // 2, n), n // 2)
+        if self._short is None or self._short.count != n:  # (read back once)
+            self._short = self._second_half(stats, n)
+        return self._short
 
-    def _errors_from(self, start: int, stop: int):
-        """The errors of cycles ``start .. stop - 1``: those let go read back from the
-        file (exact: its floats are written to round trip), the rest from the arrays."""
-        held = self._streamed_rows()[0].held_from
-        if start < held:
-            for m in iter_mcap_cycles(self._mcap_path):
-                c = m["cycle"]
-                if start <= c < min(held, stop):
-                    yield [math.nan if x is None else x for x in m["error"]]
-        lo = max(start, held)
-        if lo < stop:
-            q, q_d = self._q[lo:stop], self._q_d[lo:stop]
-            yield from (q - q_d).tolist()
+    def _second_half(self, stats: RunStatistics, n: int) -> RunStatistics:
+        """``stats`` with its sum of squares over cycles ``n // 2 .. n - 1``, read back from
+        the side file (NaN when it could not be written or read: unknown, never the rms of
+        fewer cycles)."""
+        try:
+            short = stats.with_second_half(self._errors_from(n // 2), n // 2)
+        except OSError:
+            short = stats.with_second_half((), n // 2)
+        if short.half_rows != n - n // 2:
+            short.sum_sq = np.full(short.n_joints, math.nan)
+        return short
+
+    def _errors_from(self, start: int):
+        """The side file's error rows from cycle ``start`` on, in blocks."""
+        f = self._errors_file
+        if f is None:
+            raise OSError("the errors were not kept")
+        width = 8 * self._stats.n_joints if self._stats is not None else 8
+        f.flush()
+        f.seek(start * width)
+        while data := f.read(_CHUNK_ROWS * width):
+            yield np.frombuffer(data, dtype=float).reshape(-1, width // 8)
 
     def close(self) -> None:
         """Flush and finish the MCAP file (idempotent).

@@ -62,7 +62,7 @@ def _streamed_and_kept(tmp_path, cycles, recorded, autoflush):
 def test_a_streamed_recorder_keeps_no_rows_and_gives_the_kept_figures(tmp_path):
     """The plant's recorder: its figures equal those of the arrays of the whole run, for a
     complete run (statistics kept as it wrote) and one that ended short (its second half
-    read back from the file); and the file is the same bytes."""
+    read back from its side file); the MCAP is the same bytes, the side file has no name."""
     for recorded, autoflush in ((20000, False), (20000, True), (13001, False)):
         streamed, kept, bounds = _streamed_and_kept(tmp_path, 20000, recorded, autoflush)
         s, k = streamed.statistics(bounds), kept.statistics(bounds)
@@ -72,3 +72,18 @@ def test_a_streamed_recorder_keeps_no_rows_and_gives_the_kept_figures(tmp_path):
         assert s.tracking_summary() == k.tracking_summary()
         assert (tmp_path / "s.mcap").read_bytes() == (tmp_path / "k.mcap").read_bytes()
         assert list(s.first_over) != [-1, -1]  # the bounds were crossed: first cycles compared
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["k.mcap", "s.mcap"]
+
+
+def test_a_streamed_short_run_without_its_errors_has_no_rms(tmp_path):
+    """A run that ended short reads its second half back from its side file: when that
+    could not be kept (a full disk), its rms is NaN (unknown), never one of fewer cycles;
+    the other figures stay."""
+    import math
+
+    streamed, kept, bounds = _streamed_and_kept(tmp_path, 20000, 13001, False)
+    streamed._drop_errors_file()
+    s, k = streamed.statistics(bounds), kept.statistics(bounds)
+    assert all(math.isnan(x) for x in s.tracking_summary()["rms_error_rad"])
+    assert s.tracking_summary()["max_error_rad"] == k.tracking_summary()["max_error_rad"]
+    assert list(s.first_over) == list(k.first_over)
