@@ -381,14 +381,19 @@ def _print_verdict(m: dict) -> int:
     return exit_code(verdict)
 
 
+def _figure(x: float | None) -> str:
+    """A figure of ``metrics.json`` (null: not known, e.g. no cycle ran)."""
+    return "n/a" if x is None else f"{x:.4g}"
+
+
 def _print_summary(m: dict, out: Path) -> None:
     units = m.get("error_unit") or ["deg"] * len(m["joints"])
     if all(u == "deg" for u in units):
         head = "[deg]"
-        rms = ", ".join(f"{j} {e:.4g}" for j, e in zip(m["joints"], m["rms_error_deg"]))
+        rms = ", ".join(f"{j} {_figure(e)}" for j, e in zip(m["joints"], m["rms_error_deg"]))
     else:  # a prismatic joint: each error in its joint's unit
         head = "[deg | m]"
-        rms = ", ".join(f"{j} {e:.4g} {u}"
+        rms = ", ".join(f"{j} {_figure(e)} {u}"
                         for j, e, u in zip(m["joints"], m["rms_error"], units))
     rtf = m.get("real_time_factor")
     print(f"{m['robot']} {m['controller']} [{', '.join(m['modes'])}] over {m['transport']}/"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
+import os
 import tempfile
 import time
 from collections import deque
@@ -55,6 +56,19 @@ def _arrays_for(cycles: int, n: int, forked: bool, streamed: bool) -> tuple[np.n
         return cast(tuple[np.ndarray, ...],
                     (*(_Rows(n, float) for _ in range(5)), _Rows(n, np.int64)))
     return (*(np.zeros((cycles, n)) for _ in range(5)), np.zeros((cycles, n), dtype=np.int64))
+
+
+def _errors_file(folder: Path, size: int) -> Any:
+    """A file without a name in ``folder`` with ``size`` bytes set aside on the disk (a disk
+    that fills later still takes the error rows); None when the disk has not that room."""
+    f = tempfile.TemporaryFile(dir=folder)
+    try:
+        if size > 0 and hasattr(os, "posix_fallocate"):
+            os.posix_fallocate(f.fileno(), 0, size)
+    except OSError:
+        f.close()
+        return None
+    return f
 
 
 _CHUNK_ROWS = 4096
@@ -133,7 +147,7 @@ class RunRecorder:
             Path(mcap_path).parent.mkdir(parents=True, exist_ok=True)
             if bounds is not None:  # every error row, 8 bytes a joint a cycle, in a file
                 # without a name in the output folder (gone once closed or the process ends)
-                self._errors_file = tempfile.TemporaryFile(dir=Path(mcap_path).parent)
+                self._errors_file = _errors_file(Path(mcap_path).parent, cycles * 8 * n)
             # the output folder's reserve, given up once should the disk fill
             f = ReserveFile(mcap_path, Path(mcap_path).parent / RESERVE_NAME)
             start = time.time_ns() if create_time_ns is None else int(create_time_ns)
@@ -353,22 +367,25 @@ class RunRecorder:
         the side file (NaN when it could not be written or read: unknown, never the rms of
         fewer cycles)."""
         try:
-            short = stats.with_second_half(self._errors_from(n // 2), n // 2)
+            short = stats.with_second_half(self._errors_from(n // 2, n), n // 2)
         except OSError:
             short = stats.with_second_half((), n // 2)
         if short.half_rows != n - n // 2:
             short.sum_sq = np.full(short.n_joints, math.nan)
         return short
 
-    def _errors_from(self, start: int):
-        """The side file's error rows from cycle ``start`` on, in blocks."""
+    def _errors_from(self, start: int, stop: int):
+        """The side file's error rows of cycles ``start .. stop - 1``, in blocks."""
         f = self._errors_file
         if f is None:
             raise OSError("the errors were not kept")
         width = 8 * self._stats.n_joints if self._stats is not None else 8
         f.flush()
         f.seek(start * width)
-        while data := f.read(_CHUNK_ROWS * width):
+        for at in range(start, stop, _CHUNK_ROWS):
+            data = f.read(min(_CHUNK_ROWS, stop - at) * width)
+            if not data:
+                return
             yield np.frombuffer(data, dtype=float).reshape(-1, width // 8)
 
     def close(self) -> None:
