@@ -53,7 +53,9 @@ def test_a_waiting_plant_obeys_sigterm_and_sigint(run_apac, tmp_path, sig):
     print(f"signal -> exit: {time.monotonic() - t0:.3f} s")
     assert rc == 130
     err = _lines(p.stderr.read())
-    assert len(err) == 1 and "interrupted" in err[0], err
+    # a plant by hand without session tokens says that its first ready binds each joint
+    assert len(err) == 2 and "first ready of each joint binds it" in err[0], err
+    assert "interrupted" in err[1], err
 
 
 @pytest.mark.timeout(120)
