@@ -3,14 +3,20 @@ blocks as the run goes (inline or by a writer process)."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
+import math
+import os
+import tempfile
 import time
 from collections import deque
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
 from ..metrics import RESERVE_NAME
+from ..run_statistics import RunStatistics
 from .encoder import _InlineSink
 from .extras import McapExtras
 from .reader import read_mcap_cycles
@@ -21,6 +27,52 @@ from .writer_process import WRITERS, _ProcessSink, _shared_arrays, writer_for_ho
 _PENDING_ROWS = 256
 """Rows :meth:`RunRecorder.record` keeps as tuples of lists before one conversion into its
 arrays."""
+
+
+def _choices(writer: str, log_time: str | None, extras: McapExtras | None, mcap_path,
+             bounds) -> tuple[str, str]:
+    """The recorder's writer and log time, checked (one line each)."""
+    if writer not in WRITERS:
+        raise ValueError(f"writer = {writer!r}: must be one of {', '.join(WRITERS)}")
+    if log_time is None:
+        log_time = extras.log_time if extras is not None else "wall"
+    if log_time not in LOG_TIMES:
+        raise ValueError(f"log_time = {log_time!r}: must be one of {', '.join(LOG_TIMES)}")
+    if bounds is not None:
+        if mcap_path is None:
+            raise ValueError("bounds: rows are let go only once written: needs mcap_path")
+        writer = "inline"  # (a writer process reads rows from arrays of the whole run)
+    if writer == "auto" and mcap_path is not None:
+        writer = writer_for_host()
+    return writer, log_time
+
+
+def _arrays_for(cycles: int, n: int, forked: bool, streamed: bool) -> tuple[np.ndarray, ...]:
+    """q, qdot, current, command, q_d, fault: shared with a writer process, blocks let go
+    once written (streamed; indexed by cycle as the arrays are), or arrays of the run."""
+    if forked:
+        return _shared_arrays(cycles, n)
+    if streamed:
+        return cast(tuple[np.ndarray, ...],
+                    (*(_Rows(n, float) for _ in range(5)), _Rows(n, np.int64)))
+    return (*(np.zeros((cycles, n)) for _ in range(5)), np.zeros((cycles, n), dtype=np.int64))
+
+
+def _errors_file(folder: Path, size: int) -> Any:
+    """A file without a name in ``folder`` with ``size`` bytes set aside on the disk (a disk
+    that fills later still takes the error rows); None when the disk has not that room."""
+    f = tempfile.TemporaryFile(dir=folder)
+    try:
+        if size > 0 and hasattr(os, "posix_fallocate"):
+            os.posix_fallocate(f.fileno(), 0, size)
+    except OSError:
+        f.close()
+        return None
+    return f
+
+
+_CHUNK_ROWS = 4096
+"""Rows per block of a streamed recorder's arrays (:class:`_Rows`)."""
 
 
 class RunRecorder:
@@ -51,31 +103,30 @@ class RunRecorder:
         The messages' log times: ``wall``, ``create_time_ns`` plus the simulated time (a
         viewer shows the run's date); ``sim``, the simulated time alone (default: the
         extras' ``log_time``, else ``wall``).
+    bounds : sequence of float, optional
+        Given (with ``mcap_path``): the rows are not kept. Each block written to the file is
+        taken into the run's :class:`~apac.run_statistics.RunStatistics` (with these
+        tracking bounds) and let go, so memory stays flat however long the run (the plant
+        process); :meth:`statistics` gives the figures, the row properties (``q``, ...) are
+        not available. The writer is then inline.
     """
 
     def __init__(self, joint_names, references, control_period_s: float, cycles: int,
                  mcap_path=None, flush_cycles: int = 2000, extras: McapExtras | None = None,
                  writer: str = "inline", create_time_ns: int | None = None,
-                 log_time: str | None = None):
-        if writer not in WRITERS:
-            raise ValueError(f"writer = {writer!r}: must be one of {', '.join(WRITERS)}")
-        if log_time is None:
-            log_time = extras.log_time if extras is not None else "wall"
-        if log_time not in LOG_TIMES:
-            raise ValueError(f"log_time = {log_time!r}: must be one of {', '.join(LOG_TIMES)}")
-        if writer == "auto" and mcap_path is not None:
-            writer = writer_for_host()
+                 log_time: str | None = None, bounds=None):
+        writer, log_time = _choices(writer, log_time, extras, mcap_path, bounds)
         n = len(joint_names)
         self.joint_names = list(joint_names)
         self.references = list(references)
         self.control_period_s = float(control_period_s)
         forked = mcap_path is not None and writer == "process"
         self.writer = writer if mcap_path is not None else None
-        if forked:
-            arrays = _shared_arrays(cycles, n)
-        else:
-            arrays = (*(np.zeros((cycles, n)) for _ in range(5)),
-                      np.zeros((cycles, n), dtype=np.int64))
+        self._stats = RunStatistics(n, bounds, cycles // 2) if bounds is not None else None
+        self._short: RunStatistics | None = None  # a short run's statistics, read back
+        self._errors_file: Any = None  # streamed: the error rows (statistics of a short run)
+        self._mcap_path = mcap_path
+        arrays = _arrays_for(cycles, n, forked, bounds is not None)
         self._q, self._qdot, self._current, self._command, self._q_d, self._fault = arrays
         # rows recorded with autoflush (one thread): (q, qdot, current, command, fault,
         # q_d or None) tuples, moved into the arrays in blocks
@@ -94,6 +145,9 @@ class RunRecorder:
         self.param_changes: list[dict] = []
         if mcap_path is not None:
             Path(mcap_path).parent.mkdir(parents=True, exist_ok=True)
+            if bounds is not None:  # every error row, 8 bytes a joint a cycle, in a file
+                # without a name in the output folder (gone once closed or the process ends)
+                self._errors_file = _errors_file(Path(mcap_path).parent, cycles * 8 * n)
             # the output folder's reserve, given up once should the disk fill
             f = ReserveFile(mcap_path, Path(mcap_path).parent / RESERVE_NAME)
             start = time.time_ns() if create_time_ns is None else int(create_time_ns)
@@ -249,6 +303,7 @@ class RunRecorder:
         if start >= stop and not params:
             return
         self.desired(start, stop)  # every row of the block in the arrays, q_d too
+        self._account(stop)
         try:
             sink.cycles(start, stop, self._arrays(), params)
         except BaseException:  # the file is given up: a later flush or close does nothing
@@ -256,7 +311,82 @@ class RunRecorder:
             sink.abort()
             raise
         self._flushed = stop
+        if self._stats is not None:  # written and counted: let go
+            for rows in self._streamed_rows():
+                rows.release(stop)
         self._limit = self._pending_limit()
+
+    def _streamed_rows(self) -> tuple[_Rows, ...]:
+        return tuple(cast(_Rows, a) for a in self._arrays() if self._stats is not None)
+
+    def _account(self, stop: int) -> None:
+        """Take the cycles up to ``stop`` (in the arrays) into the statistics (streamed), and
+        their errors into the side file (:meth:`statistics` of a run that ended short)."""
+        stats = self._stats
+        if stats is None or stop <= stats.count:
+            return
+        start = stats.count
+        q, qdot, current, command, _fault, q_d = (a[start:stop] for a in self._arrays())
+        err = q - q_d
+        stats.add(start, err, (qdot, current, command), command)
+        if self._errors_file is not None:
+            try:
+                self._errors_file.write(err.tobytes())
+            except OSError:  # (a full disk) a short run's rms will be unknown
+                self._drop_errors_file()
+
+    def _drop_errors_file(self) -> None:
+        f, self._errors_file = self._errors_file, None
+        if f is not None:
+            with contextlib.suppress(OSError):
+                f.close()
+
+    def statistics(self, bounds) -> RunStatistics:
+        """The figures of every recorded cycle (``apac.run_statistics``) with the joints'
+        tracking ``bounds``: kept as the rows were written (``bounds`` given to the
+        recorder), or taken from the arrays. A streamed run that ended short of its cycles
+        reads its second half's errors back from the side file."""
+        n = self.count
+        stats = self._stats
+        if stats is None:
+            cmd = self.command[:n]
+            return RunStatistics.of_arrays(self.errors(), (self.qdot[:n], self.current[:n],
+                                                           cmd), bounds, cmd)
+        self.desired(stats.count, n)
+        self._account(n)
+        if list(map(float, bounds)) != [float(b) for b in stats.bounds]:
+            raise ValueError("bounds: not those this recorder was made with")
+        if stats.half_from == n // 2:
+            return stats
+        if self._short is None or self._short.count != n:  # (read back once)
+            self._short = self._second_half(stats, n)
+        return self._short
+
+    def _second_half(self, stats: RunStatistics, n: int) -> RunStatistics:
+        """``stats`` with its sum of squares over cycles ``n // 2 .. n - 1``, read back from
+        the side file (NaN when it could not be written or read: unknown, never the rms of
+        fewer cycles)."""
+        try:
+            short = stats.with_second_half(self._errors_from(n // 2, n), n // 2)
+        except OSError:
+            short = stats.with_second_half((), n // 2)
+        if short.half_rows != n - n // 2:
+            short.sum_sq = np.full(short.n_joints, math.nan)
+        return short
+
+    def _errors_from(self, start: int, stop: int):
+        """The side file's error rows of cycles ``start .. stop - 1``, in blocks."""
+        f = self._errors_file
+        if f is None:
+            raise OSError("the errors were not kept")
+        width = 8 * self._stats.n_joints if self._stats is not None else 8
+        f.flush()
+        f.seek(start * width)
+        for at in range(start, stop, _CHUNK_ROWS):
+            data = f.read(min(_CHUNK_ROWS, stop - at) * width)
+            if not data:
+                return
+            yield np.frombuffer(data, dtype=float).reshape(-1, width // 8)
 
     def close(self) -> None:
         """Flush and finish the MCAP file (idempotent).
@@ -287,3 +417,54 @@ class RunRecorder:
     def errors(self) -> np.ndarray:
         """Position errors ``q - q_d`` of every recorded cycle."""
         return self.q[: self.count] - self.desired()
+
+
+class _Rows:
+    """The rows of one recorded quantity of a streamed recorder: blocks of ``_CHUNK_ROWS``
+    rows made as cycles come and dropped once written (:meth:`release`); indexed by cycle
+    like the arrays of a kept run. One thread records (one row, or a slice of rows), another
+    may read and release the rows below those being recorded (no dict is iterated)."""
+
+    def __init__(self, n: int, dtype) -> None:
+        self.n, self.dtype = n, np.dtype(dtype)
+        self._chunks: dict[int, np.ndarray] = {}
+        self.held_from = 0  # rows below are let go
+
+    def _chunk(self, i: int) -> np.ndarray:
+        k = i // _CHUNK_ROWS
+        a = self._chunks.get(k)
+        if a is None:
+            a = self._chunks[k] = np.zeros((_CHUNK_ROWS, self.n), self.dtype)
+        return a
+
+    def __setitem__(self, key, value) -> None:
+        if not isinstance(key, slice):
+            self._chunk(key)[key % _CHUNK_ROWS] = value
+            return
+        start, stop = key.start, key.stop
+        rows = np.asarray(value, dtype=self.dtype).reshape(stop - start, self.n)
+        i = start
+        while i < stop:
+            j = i % _CHUNK_ROWS
+            m = min(_CHUNK_ROWS - j, stop - i)
+            self._chunk(i)[j:j + m] = rows[i - start:i - start + m]
+            i += m
+
+    def __getitem__(self, key: slice) -> np.ndarray:
+        start, stop = key.start or 0, key.stop
+        if start < self.held_from:
+            raise IndexError(f"rows from {start}: those below {self.held_from} were let go")
+        parts = []
+        i = start
+        while i < stop:
+            j = i % _CHUNK_ROWS
+            m = min(_CHUNK_ROWS - j, stop - i)
+            parts.append(self._chunk(i)[j:j + m])
+            i += m
+        return np.concatenate(parts) if parts else np.zeros((0, self.n), self.dtype)
+
+    def release(self, below: int) -> None:
+        """Let go the blocks whose rows are all below ``below``."""
+        for k in range(self.held_from // _CHUNK_ROWS, below // _CHUNK_ROWS):
+            self._chunks.pop(k, None)
+        self.held_from = max(self.held_from, below // _CHUNK_ROWS * _CHUNK_ROWS)
