@@ -35,13 +35,13 @@ def small_disk(tmp_path):
 
 
 def _fill(path) -> None:
-    with open(path, "wb") as f:
-        try:
+    try:  # the run may have filled the disk already: then there is nothing left to fill
+        with open(path, "wb") as f:
             while True:
                 f.write(b"\0" * 65536)
                 f.flush()
-        except OSError:
-            pass
+    except OSError:
+        pass
 
 
 @pytest.mark.system

@@ -292,12 +292,19 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     failure: ChildFailed | None = None
     aborted: list[str] = []  # the children that died, and how
     try:
-        # the agents start beside the plant (their links retry until it listens): their
-        # imports and kernel loads overlap the plant's
+        # over Zenoh the agents start beside the plant (their links retry until it listens):
+        # their imports and kernel loads overlap the plant's. On CAN the plant starts first:
+        # the first process to open a zenoh_can channel listens on its endpoint, and the
+        # plant must be that one (frames are not routed between the others)
         plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
-        _spawn_agents(sup, cfg, opts, out_dir, link, env)
-        (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
+        beside = opts.transport == "zenoh"
+        if beside:
+            _spawn_agents(sup, cfg, opts, out_dir, link, env)
+            (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         _plant_ready(plant, cfg)
+        if not beside:
+            _spawn_agents(sup, cfg, opts, out_dir, link, env)
+            (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         for joint, path in link.connection_files.items():
             warn(f"apac: waiting for an outside agent on joint {joint} over Zenoh: "
                  f"{CONNECTION_LINE}{path} (mode 0600, removed when the run ends; "
