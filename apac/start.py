@@ -176,20 +176,22 @@ def _pump(stream: IO[str], lines: list[str], echo: IO[str] | None) -> None:
 
 def _argv(cfg_or_path: Any, external: Sequence[str], transport: str, clock: str, out: Path,
           controller: str, duration: float | None, args: Sequence[str]) -> list[str]:
+    """``apac run``'s command line, its flags built as the API builds them
+    (``apac.api._argv``)."""
+    from .api import _argv as run_flags
+
+    flags: dict[str, Any] = {}
     if hasattr(cfg_or_path, "path") and hasattr(cfg_or_path, "duration_s"):  # a RunConfig
         path = Path(cfg_or_path.path)
-        extra = ["--duration", repr(cfg_or_path.duration_s), "--control-period",
-                 repr(cfg_or_path.control_period_s)]
+        flags = {"duration": cfg_or_path.duration_s,
+                 "control_period": cfg_or_path.control_period_s}
     else:
-        path, extra = Path(cfg_or_path), []
+        path = Path(cfg_or_path)
+    flags.update(transport=transport, clock=clock, controller=controller, out=out,
+                 plots=False, progress=False, external=list(external))
     if duration is not None:
-        extra += ["--duration", repr(float(duration))]
-    argv = [sys.executable, "-m", "apac.cli", "run", str(path), "--transport", transport,
-            "--clock", clock, "--controller", controller, "--out", str(out), "--no-plots",
-            "--no-progress", *extra]
-    for j in external:
-        argv += ["--external", j]
-    return argv + list(args)
+        flags["duration"] = float(duration)
+    return [sys.executable, "-m", "apac.cli", "run", str(path), *run_flags(flags), *args]
 
 
 @contextlib.contextmanager
