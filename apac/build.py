@@ -7,6 +7,7 @@ transport runs the same objects.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,7 +20,11 @@ from plant_sim.simulator import PlantSimulator
 
 from .config import JointConfig, RunConfig
 from .controllers import build_law
+from .runtime.host import BUS_CYCLE_SOURCE
 from .sampled import VOLTAGE_MARGIN, current_loop_margin, voltage_loop_radius
+
+if TYPE_CHECKING:
+    from .runtime.host import BusCycleFigure
 
 
 def build_model(cfg: RunConfig) -> RobotModel:
@@ -143,30 +148,36 @@ def voltage_warnings(j: JointConfig, Tc: float, d_min: float, d_max: float) -> l
     return out
 
 
-def reference_cycle_latency_s(n_agents: int) -> float:
-    """Lockstep cycle latency p50 over Zenoh on loopback, as a line in the number of agents,
-    fitted to the reference machine's figures (``docs/zenoh.md``; measured by
-    ``benchmarks/lockstep_latency.py``)."""
-    return 0.09e-3 + 0.13e-3 * n_agents
-
-
-def realtime_bus_warnings(cfg: RunConfig, transport: str) -> list[str]:
+def realtime_bus_warnings(cfg: RunConfig, transport: str,
+                          measured: BusCycleFigure | None = None) -> list[str]:
     """A real-time run over a bus is limited by the bus round trip (``docs/DESIGN.md``
-    section 4). Warn, with the numbers, when the deadline window is shorter than a cycle over
-    the bus takes."""
+    section 4). With this host's measured lockstep cycle (``measured``,
+    :func:`apac.runtime.host.read_bus_cycle`), warn, with its numbers, when the deadline window
+    is shorter than a cycle over the bus took here. Without one, nothing is known of this
+    host's speed: one note states the window and the agents it must serve, and how to
+    measure."""
     if transport != "zenoh":
         return []
     n = len(cfg.joints)
     fraction = cfg.transport.realtime_deadline_fraction
     window = fraction * cfg.control_period_s
-    need = reference_cycle_latency_s(n)
+    where = (f"the deadline window is {1e3 * window:.3g} ms ({fraction:g} x Tc = "
+             f"{1e3 * cfg.control_period_s:.3g} ms)")
+    need = measured.estimate_s(n) if measured is not None else None
+    if measured is None or need is None:
+        return [f"note: realtime over zenoh: {where} for {n} agents; no bus cycle is "
+                f"measured for this host (python {BUS_CYCLE_SOURCE} records one): a command "
+                f"later than the window is held and counted as a deadline miss"]
     if window >= need:
         return []
-    return [f"warning: realtime over zenoh: the deadline window is {1e3 * window:.3g} ms "
-            f"({fraction:g} x Tc = {1e3 * cfg.control_period_s:.3g} ms), but a cycle over the "
-            f"bus with {n} agents takes about {1e3 * need:.2g} ms on the reference machine "
-            f"(benchmarks/lockstep_latency.py measures yours): most commands will be held; "
-            f"use Tc >= {1e3 * need / fraction:.2g} ms or --clock lockstep"]
+    counts = ", ".join(str(k) for k in sorted(measured.p50_s))
+    how = ("measured" if n in measured.p50_s
+           else f"the line through the {counts}-agent figures measured")
+    return [f"warning: realtime over zenoh: {where}, but a lockstep cycle over the bus with "
+            f"{n} agents takes {1e3 * need:.2g} ms (p50) on this host ({how} "
+            f"{measured.measured_utc[:10]} by {measured.source}, {measured.path}): most "
+            f"commands will be held; use Tc >= {1e3 * need / fraction:.2g} ms or --clock "
+            f"lockstep"]
 
 
 def resolve_modes(cfg: RunConfig, capabilities: list[DriveCapabilities]) -> list[str]:

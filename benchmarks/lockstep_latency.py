@@ -31,8 +31,14 @@ in brackets the p50 without the put; "after put": what the agent's compiled usua
 after its put (the next cycle's reference and basis row), p50. ``--json PATH`` also writes the
 round trips and the table's rows there as JSON.
 
+``--save-host`` records the default layouts' lockstep p50 (median over the repeats; 2 and 6
+agents) as this host's bus cycle figure (``apac.runtime.host.save_bus_cycle``: the user's
+cache, with the host's identity), which a real-time ``apac run`` over Zenoh quotes in its
+start-up warning when the deadline window is shorter.
+
     python benchmarks/lockstep_latency.py [--duration 2] [--round-trips 5000] [--repeats 1]
                                           [--floor-cycles 3000] [--low-latency] [--json PATH]
+                                          [--save-host]
 """
 
 from __future__ import annotations
@@ -53,7 +59,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from zenoh_fanout import measure_fanout  # noqa: E402
 from zenoh_pingpong import measure_round_trip  # noqa: E402
 
-from apac.runtime.host import CPU_DMA_LATENCY  # noqa: E402
+from apac.runtime.host import CPU_DMA_LATENCY, save_bus_cycle  # noqa: E402
 
 
 def config_copy(config: Path, tmp: Path, suffix: str, transport: dict[str, str],
@@ -208,6 +214,16 @@ def _report(summary: list[tuple]) -> list[dict]:
     return rows
 
 
+def host_figure(rows: list[dict]) -> dict[int, float]:
+    """Agents -> the median lockstep p50 [us] of the default layouts (as the scheduler places
+    the processes, no wake-up bound): the figure ``--save-host`` records."""
+    by_n: dict[int, list[float]] = {}
+    for r in rows:
+        if r["layout"] in ("two_link", "biped6"):
+            by_n.setdefault(r["agents"], []).append(r["lockstep_p50_us"])
+    return {n: sorted(v)[len(v) // 2] for n, v in by_n.items()}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
@@ -220,6 +236,8 @@ def main(argv=None):
                     help="also the layouts with Zenoh's low-latency transport")
     ap.add_argument("--json", type=Path, metavar="PATH",
                     help="also write the round trips and the rows as JSON")
+    ap.add_argument("--save-host", action="store_true",
+                    help="record the default layouts' p50 as this host's bus cycle figure")
     args = ap.parse_args(argv)
     print("raw Zenoh round trip ...", flush=True)
     rt = measure_round_trip(args.round_trips)
@@ -241,6 +259,12 @@ def main(argv=None):
             "round_trip_p50_us": rt["p50_us"], "round_trip_p99_us": rt["p99_us"],
             "round_trip_low_latency_p50_us": rt_ll["p50_us"],
             "round_trip_low_latency_p99_us": rt_ll["p99_us"], "rows": rows}, indent=1))
+    if args.save_host:
+        figure = host_figure(rows)
+        path = save_bus_cycle(figure)
+        print("recorded this host's bus cycle (lockstep p50): "
+              + ", ".join(f"{n} agents {v:.0f} us" for n, v in sorted(figure.items()))
+              + f" in {path}")
 
 
 if __name__ == "__main__":

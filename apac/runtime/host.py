@@ -1,14 +1,20 @@
-"""The process and the host around a control loop: the signal flag, the frozen heap and the
-CPU wake-up bound of the loops."""
+"""The process and the host around a control loop: the signal flag, the frozen heap, the
+CPU wake-up bound of the loops, and this host's measured bus cycle (the figure a real-time
+run's start-up warning quotes)."""
 
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import gc
+import json
 import os
+import platform
 import signal
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 
@@ -89,3 +95,110 @@ class StopFlag:
         for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, handler)
         return self
+
+
+# -- this host's bus cycle, measured --------------------------------------------------------
+
+BUS_CYCLE_FILE = "bus_cycle_latency.json"
+"""The per-host figure's file name, in ``$XDG_CACHE_HOME/apac/`` (``~/.cache/apac/``)."""
+BUS_CYCLE_SOURCE = "benchmarks/lockstep_latency.py --save-host"
+"""What writes the figure (and what the warnings tell a user to run)."""
+
+
+def host_identity() -> dict[str, Any]:
+    """What makes a timing figure this host's: the host name, the CPU model, the logical CPUs
+    and the kernel release. A figure recorded under another identity is not quoted."""
+    model = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    return {"hostname": platform.node(), "cpu_model": model, "cpus": os.cpu_count(),
+            "kernel": platform.release()}
+
+
+def bus_cycle_path() -> Path:
+    """Where this user's per-host bus cycle figure is kept."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "apac" / BUS_CYCLE_FILE
+
+
+@dataclass(frozen=True)
+class BusCycleFigure:
+    """The lockstep cycle latency p50 over Zenoh on loopback (plant publishes every state ->
+    every agent's command is in), measured on this host for some agent counts."""
+
+    p50_s: Mapping[int, float]
+    measured_utc: str
+    source: str
+    path: str
+
+    def estimate_s(self, n_agents: int) -> float | None:
+        """The p50 for ``n_agents``: the measured one, else the least-squares line through
+        the measured counts (a cycle grows linearly with the agent processes,
+        ``benchmarks/scaling.py``); ``None`` from a single other count."""
+        if n_agents in self.p50_s:
+            return self.p50_s[n_agents]
+        if len(self.p50_s) < 2:
+            return None
+        ns = list(self.p50_s)
+        mean_n = sum(ns) / len(ns)
+        mean_t = sum(self.p50_s.values()) / len(ns)
+        slope = (sum((n - mean_n) * (self.p50_s[n] - mean_t) for n in ns)
+                 / sum((n - mean_n) ** 2 for n in ns))
+        return max(0.0, mean_t + slope * (n_agents - mean_n))
+
+
+def bus_cycle_record(p50_us: Mapping[int, float], identity: Mapping[str, Any],
+                     measured_utc: str, source: str = BUS_CYCLE_SOURCE) -> dict[str, Any]:
+    """The JSON record of a measurement (agents -> p50 [us])."""
+    return {"schema": 1, "what": "lockstep cycle latency p50 over Zenoh on loopback [us], "
+            "by agent processes", "host": dict(identity), "measured_utc": measured_utc,
+            "source": source, "cycle_latency_p50_us": {str(n): float(v)
+                                                        for n, v in sorted(p50_us.items())}}
+
+
+def parse_bus_cycle(record: Any, identity: Mapping[str, Any], path: str
+                    ) -> BusCycleFigure | None:
+    """The figure of a record if it is well formed and this host's (``identity``), else
+    ``None``: another host's figure, or a damaged file, is no figure."""
+    try:
+        if record["schema"] != 1 or record["host"] != dict(identity):
+            return None
+        p50 = {int(n): 1e-6 * float(v) for n, v in record["cycle_latency_p50_us"].items()}
+        if not p50 or any(n < 1 or not v > 0.0 for n, v in p50.items()):
+            return None
+        return BusCycleFigure(p50, str(record["measured_utc"]), str(record["source"]), path)
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return None
+
+
+def read_bus_cycle(path: Path | None = None,
+                   identity: Mapping[str, Any] | None = None) -> BusCycleFigure | None:
+    """This host's recorded bus cycle figure (:func:`bus_cycle_path`), or ``None`` when none
+    is recorded, the file is unreadable or it was recorded on another host."""
+    path = path or bus_cycle_path()
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return parse_bus_cycle(record, host_identity() if identity is None else identity,
+                           str(path))
+
+
+def save_bus_cycle(p50_us: Mapping[int, float], path: Path | None = None,
+                   source: str = BUS_CYCLE_SOURCE) -> Path:
+    """Record this host's measured lockstep cycle p50 by agent count (replacing the counts
+    measured again, keeping the others when the file is this host's); the file's path."""
+    path = path or bus_cycle_path()
+    identity = host_identity()
+    old = read_bus_cycle(path, identity)
+    merged = {n: 1e6 * v for n, v in old.p50_s.items()} if old else {}
+    merged.update(p50_us)
+    now = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(bus_cycle_record(merged, identity, now, source), indent=1) + "\n")
+    tmp.replace(path)
+    return path

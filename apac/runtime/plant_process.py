@@ -33,7 +33,7 @@ from ..metrics import build_metrics, bus_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder, mcap_extras
 from ..telemetry.reserve import DiskFull
 from ..verdict import exit_code
-from .host import StopFlag, cpu_wake_latency, frozen_heap
+from .host import StopFlag, cpu_wake_latency, frozen_heap, read_bus_cycle
 from .options import Options
 from .outcome import fault_record
 from .output import prepare_out_dir, telemetry_bytes
@@ -209,7 +209,8 @@ class _PlantRun:
         for line in sampled_data_warnings(self.cfg, model, self.modes):
             _warn(line)
         if self.loop.clock == "realtime":
-            for line in realtime_bus_warnings(self.cfg, self.opts.transport):
+            measured = read_bus_cycle() if self.opts.transport == "zenoh" else None
+            for line in realtime_bus_warnings(self.cfg, self.opts.transport, measured):
                 _warn(line)
 
     def _open_telemetry(self, schedule: dict[int, list[tuple[int, str, float]]] | None
