@@ -101,6 +101,31 @@ def voltage_loop_radius(*, d: float, h: float, B: float, B_v: float, R: float, L
     return float(np.max(np.abs(np.linalg.eigvals(P))))
 
 
+def coupled_loop_radius(M: np.ndarray, K: np.ndarray, Lambda: np.ndarray, Tc: float,
+                        late: int = 0) -> float:
+    """The spectral radius of every joint's sampled torque-mode loop at once, coupled through
+    the inertia matrix ``M`` (one configuration): linearised with ``d^ = d_kk`` and the
+    adaptive terms frozen, the errors obey ``M e'' = u`` with ``u = -(K + Lambda d_kk) e' -
+    K Lambda e`` (Eq. 15) held over ``Tc``. ``late``: every command is applied that many
+    periods late (computed from an older state, as when the commands of a real-time bus are
+    held). Below 1: stable. The loader's figure ``Tc rho(M^-1 K_eff) < 2`` is the first-order
+    approximation of the loop with ``late = 0``."""
+    n = len(K)
+    A = np.zeros((3 * n, 3 * n))  # [e, e', u] with u held: the exact ZOH of the whole loop
+    A[:n, n:2 * n] = np.eye(n)
+    A[n:2 * n, 2 * n:] = np.linalg.inv(M)
+    E = expm(A * Tc)
+    Ad, Bd = E[:2 * n, :2 * n], E[:2 * n, 2 * n:]
+    F = np.hstack([np.diag(K * Lambda), np.diag(K + Lambda * np.diag(M))])
+    m = 2 * n  # the state now and the ``late`` states before it: x+ = Ad x - Bd F x_(k-late)
+    P = np.zeros(((late + 1) * m, (late + 1) * m))
+    P[:m, :m] = Ad
+    P[:m, late * m:] -= Bd @ F
+    for i in range(late):
+        P[(i + 1) * m:(i + 2) * m, i * m:(i + 1) * m] = np.eye(m)
+    return float(np.max(np.abs(np.linalg.eigvals(P))))
+
+
 def current_loop_margin(*, R: float, L: float, K_v: float, K: float, Lambda: float,
                         d_min: float) -> float:
     """The ratio of the armature's closed current loop ``(R + K_v) / L`` (Eq. 31 with

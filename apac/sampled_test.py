@@ -10,7 +10,13 @@ import pytest
 
 from apac.build import build_model, sampled_data_warnings
 from apac.config import load_config
-from apac.sampled import current_loop_margin, expm, voltage_loop_radius, zoh
+from apac.sampled import (
+    coupled_loop_radius,
+    current_loop_margin,
+    expm,
+    voltage_loop_radius,
+    zoh,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 TWO_LINK = ROOT / "configs" / "two_link.toml"
@@ -33,6 +39,22 @@ def test_expm_and_zoh_are_exact_on_a_scalar_and_a_double_integrator():
     assert abs(expm(np.array([[-3.0]]))[0, 0] - np.exp(-3.0)) < 1e-14
     Ad, bd = zoh(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([0.0, 1.0]), 0.1)
     assert np.allclose(Ad, [[1.0, 0.1], [0.0, 1.0]]) and np.allclose(bd, [0.005, 0.1])
+
+
+def test_coupled_loop_is_lost_where_the_first_order_figure_says_and_sooner_when_late():
+    import numpy as np
+
+    one = (np.array([[1.0]]), np.array([100.0]), np.array([50.0]))  # K/d + Lambda = 150 rad/s
+    assert coupled_loop_radius(*one, Tc=0.0132) < 1.0 < coupled_loop_radius(*one, Tc=0.0135)
+    # every command a period late: lost below half that period
+    assert coupled_loop_radius(*one, Tc=0.0055, late=1) < 1.0
+    assert coupled_loop_radius(*one, Tc=0.006, late=1) > 1.0
+    # two joints coupled through M: the loop of M^-1 K_eff, not of the diagonal alone
+    M = np.array([[2.0, 0.9], [0.9, 1.0]])
+    K, lam = np.array([100.0, 100.0]), np.array([50.0, 50.0])
+    rho = max(abs(np.linalg.eigvals(np.linalg.solve(M, np.diag(K + lam * np.diag(M))))))
+    assert coupled_loop_radius(M, K, lam, 1.95 / rho) < 1.0 < coupled_loop_radius(
+        M, K, lam, 2.05 / rho)
 
 
 def test_old_limit_warned_a_stable_gain_and_missed_an_unstable_one():

@@ -2,20 +2,24 @@
 
 Runs, alternately, ``--runs`` times each:
 
-- ``apac run configs/two_link_1khz.toml --clock realtime`` (2 agents over Zenoh, 1 kHz,
-  10 s: 10,000 cycles), whose ``metrics.json`` gives the deadline misses and the cycles run;
-- ``python benchmarks/zenoh_fanout.py --n 2 --rate 1000 --cycles 10000``: the same fan-out to
-  2 echo processes that do no work, paced by the plant's real-time rule.
+- ``apac run CONFIG --clock realtime`` over Zenoh (default ``configs/two_link_1khz.toml``: 2
+  agents, 1 kHz, 10 s: 10,000 cycles), whose ``metrics.json`` gives the deadline misses and
+  the cycles run;
+- ``python benchmarks/zenoh_fanout.py --n N --rate R --cycles C``: the same fan-out to N echo
+  processes that do no work, paced by the plant's real-time rule, with N the config's joints
+  (one agent process each) and R its control rate, C the cycles of a plant run;
 
 and prints every run's miss fraction, cycle p50 / p99 and outcome, then the medians and their
 ratio. A diverged or aborted real-time run counts with the misses of the cycles it ran.
 
     python benchmarks/realtime_misses.py [--runs 5] [--duration 10] [--config ...]
                                          [--cpu-dma-latency 0]
+    python benchmarks/realtime_misses.py --config configs/biped6_1khz.toml   # 6 agents
 
 ``--cpu-dma-latency US`` holds that CPU wake-up latency bound on both sides (the config's
 ``transport.cpu_dma_latency_us``, and the echo's measurement): 0 keeps idle CPUs polling.
-``--json PATH`` also writes every run and the medians there as JSON.
+``--rate HZ`` paces the echo at another rate than the config's. ``--json PATH`` also writes
+every run and the medians there as JSON.
 """
 
 from __future__ import annotations
@@ -64,8 +68,16 @@ def plant_run(config: Path, duration: float, out: Path, extra: list[str]) -> dic
             "agent_work_p50_us": work}
 
 
-def echo_run(cycles: int, rate: float, wake_us: int | None = None) -> dict:
-    r = measure_fanout(2, cycles, rate_hz=rate, cpu_dma_latency_us=wake_us)
+def config_agents_and_rate(config: Path) -> tuple[int, float]:
+    """The agent processes of a config (one per joint) and its control rate [Hz]."""
+    from apac.config import load_config
+
+    cfg = load_config(config)
+    return len(cfg.joints), 1.0 / cfg.control_period_s
+
+
+def echo_run(n: int, cycles: int, rate: float, wake_us: int | None = None) -> dict:
+    r = measure_fanout(n, cycles, rate_hz=rate, cpu_dma_latency_us=wake_us)
     return {"misses": r["deadline_misses"], "cycles": cycles,
             "fraction": r["deadline_misses"] / cycles, "p50_us": r["p50_us"],
             "p99_us": r["p99_us"], "overruns": r["overruns"]}
@@ -76,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--duration", type=float, default=10.0, help="simulated s per plant run")
     ap.add_argument("--config", type=Path, default=ROOT / "configs" / "two_link_1khz.toml")
-    ap.add_argument("--rate", type=float, default=1000.0, help="echo rate [Hz]")
+    ap.add_argument("--rate", type=float, default=None,
+                    help="echo rate [Hz] (default: the config's control rate)")
     ap.add_argument("--extra", default="", help="more `apac run` arguments (one string)")
     ap.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
                     help="hold this CPU wake-up bound [us] in both (0: idle CPUs poll)")
@@ -84,17 +97,22 @@ def main(argv: list[str] | None = None) -> int:
                     help="also write every run and the medians as JSON")
     args = ap.parse_args(argv)
     wake = args.cpu_dma_latency
-    cycles = int(round(args.duration * args.rate))
+    n, config_rate = config_agents_and_rate(args.config)
+    rate = args.rate or config_rate
+    cycles = int(round(args.duration * rate))
     plant, echo = [], []
+    echo_what = f"zero-work paced {n}-echo"
+    print(f"{args.config.name}: {n} agents at {config_rate:g} Hz, {args.duration:g} s a run; "
+          f"echo: {n} processes at {rate:g} Hz, {cycles} cycles", flush=True)
     print(f"{'run':4} {'what':26} {'misses':>7} {'cycles':>7} {'miss %':>7} {'p50 us':>7} "
           f"{'p99 us':>7}  notes", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         config = args.config if wake is None else config_copy(
             args.config, Path(tmp), "wake", {"cpu_dma_latency_us": str(wake)})
         for i in range(args.runs):
-            e = echo_run(cycles, args.rate, wake)
+            e = echo_run(n, cycles, rate, wake)
             echo.append(e)
-            print(f"{i + 1:<4} {'zero-work paced echo':26} {e['misses']:7d} {e['cycles']:7d} "
+            print(f"{i + 1:<4} {echo_what:26} {e['misses']:7d} {e['cycles']:7d} "
                   f"{100 * e['fraction']:7.2f} {e['p50_us']:7.0f} {e['p99_us']:7.0f}  "
                   f"overruns {e['overruns']}", flush=True)
             p = plant_run(config, args.duration, Path(tmp) / f"run{i}", args.extra.split())
@@ -107,14 +125,15 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
     pm = statistics.median(p["fraction"] for p in plant)
     em = statistics.median(e["fraction"] for e in echo)
-    print(f"median miss fraction: apac run {100 * pm:.2f} %, zero-work echo {100 * em:.2f} %, "
+    print(f"median miss fraction: apac run {100 * pm:.2f} %, zero-work {n}-echo {100 * em:.2f} %, "
           f"ratio {pm / em if em else float('inf'):.2f}  (goal: <= 1)")
     plant_p50 = statistics.median(p["p50_us"] or 0 for p in plant)
     echo_p50 = statistics.median(e["p50_us"] for e in echo)
     print(f"median cycle p50: apac run {plant_p50:.0f} us, echo {echo_p50:.0f} us")
     if args.json:
         args.json.write_text(json.dumps({
-            "config": args.config.name, "duration_s": args.duration, "rate_hz": args.rate,
+            "config": args.config.name, "agents": n, "echoes": n, "duration_s": args.duration,
+            "rate_hz": rate,
             "cpu_dma_latency_us": wake, "plant": plant, "echo": echo,
             "median_miss_fraction_plant": pm, "median_miss_fraction_echo": em,
             "ratio": pm / em if em else None, "median_p50_us_plant": plant_p50,

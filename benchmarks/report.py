@@ -132,8 +132,11 @@ def realtime_misses_md(r: dict) -> list[str]:
                      f"{100 * e['fraction']:.2f} % of {e['cycles']}",
                      f"{_f(e['p50_us'])} / {_f(e['p99_us'])}"])
     ratio = r.get("ratio")
-    return _table(["run", "apac deadline misses", "apac cycle p50 / p99 [us]", "outcome",
-                   "zero-work echo misses", "echo cycle p50 / p99 [us]"], rows) + [
+    echoes = r.get("echoes", 2)  # the two-link's 2 before the count was recorded
+    return [f"`{r['config']}`: {echoes} agents against {echoes} zero-work echoes, "
+            f"{_f(r['rate_hz'])} Hz, {r['duration_s']:g} s a run.", ""] + _table(
+        ["run", "apac deadline misses", "apac cycle p50 / p99 [us]", "outcome",
+         f"zero-work {echoes}-echo misses", "echo cycle p50 / p99 [us]"], rows) + [
         "", f"Medians: apac run {100 * r['median_miss_fraction_plant']:.2f} %, zero-work echo "
         f"{100 * r['median_miss_fraction_echo']:.2f} % (ratio "
         f"{'-' if ratio is None else f'{ratio:.2f}'}; target <= 1); cycle p50 "
@@ -250,6 +253,13 @@ BENCHMARKS = (
               "`apac run configs/two_link_1khz.toml --clock realtime` against the zero-work echo "
               "paced at 1 kHz by the same rule, interleaved.", "realtime_misses.py",
               ("--runs", "5"), ("--runs", "1", "--duration", "1"), realtime_misses_md),
+    Benchmark("realtime_misses_biped", "Real-time deadline misses at 1 kHz: the biped's 6 agents",
+              "`apac run configs/biped6_1khz.toml --clock realtime` (the six-link biped, one "
+              "agent process per joint) against the zero-work echo to 6 processes paced at "
+              "1 kHz by the same rule, interleaved.", "realtime_misses.py",
+              ("--runs", "5", "--config", "configs/biped6_1khz.toml"),
+              ("--runs", "1", "--duration", "1", "--config", "configs/biped6_1khz.toml"),
+              realtime_misses_md),
     Benchmark("memory_growth", "Memory over a 60 s run",
               "The resident set of each process of `apac run configs/two_link.toml` over Zenoh "
               "(lockstep), 10 s and 60 s of wall time after the first cycle.",

@@ -49,3 +49,37 @@ def test_an_unknown_benchmark_is_one_line_and_exit_2(tmp_path):
     p = _report("--only", "no_such_bench", "--out", str(tmp_path), timeout=30)
     assert p.returncode == 2
     assert p.stderr.count("\n") == 1 and "no_such_bench" in p.stderr and "scaling" in p.stderr
+
+
+def test_the_bipeds_real_time_misses_are_their_own_entry_rendered_with_its_echo_count(tmp_path):
+    listing = _report("--list", timeout=30).stdout
+    assert ("realtime_misses_biped python benchmarks/realtime_misses.py --runs 5 --config "
+            "configs/biped6_1khz.toml") in listing
+    run = {"misses": 12, "cycles": 10000, "fraction": 0.0012, "p50_us": 410.0, "p99_us": 690.0,
+           "outcome": "ok", "exit": 0}
+    echo = {"misses": 15, "cycles": 10000, "fraction": 0.0015, "p50_us": 380.0, "p99_us": 650.0}
+    result = {"config": "biped6_1khz.toml", "agents": 6, "echoes": 6, "duration_s": 10.0,
+              "rate_hz": 1000.0, "plant": [run], "echo": [echo],
+              "median_miss_fraction_plant": 0.0012, "median_miss_fraction_echo": 0.0015,
+              "ratio": 0.8, "median_p50_us_plant": 410.0, "median_p50_us_echo": 380.0}
+    host = {"cpu_model": "a CPU", "cpus": 2, "cpus_usable": 2, "kernel": "Linux 6",
+            "python": "3.11", "libraries": {}, "git_commit": "0123456789abcdef",
+            "git_dirty": False}
+    record = {"name": "realtime_misses_biped", "title": "t", "quick": False,
+              "command": "python benchmarks/realtime_misses.py --runs 5 --config "
+                         "configs/biped6_1khz.toml", "started_utc": "2026-12-24T19:00:00+00:00",
+              "elapsed_s": 200.0, "exit_code": 0, "load_average_before": [0.1, 0.2, 0.3],
+              "load_average_after": [0.4, 0.5, 0.6], "host": host, "result": result}
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "realtime_misses_biped.json").write_text(json.dumps(record))
+    p = _report("--render", "--out", str(tmp_path), timeout=30)
+    assert p.returncode == 0, p.stdout + p.stderr
+    md = (tmp_path / "RESULTS.md").read_text()
+    section = md.split('<a id="realtime-misses-biped"></a>', 1)[1]
+    assert ("`biped6_1khz.toml`: 6 agents against 6 zero-work echoes, 1000 Hz, 10 s a run."
+            in section)
+    assert "| zero-work 6-echo misses |" in section
+    assert ("| 1 | 0.12 % of 10000 | 410 / 690 | ok (exit 0) | 0.15 % of 10000 | 380 / 650 |"
+            in section)
+    assert "(ratio 0.80; target <= 1)" in section
+    assert "Not measured yet: `python benchmarks/report.py --only realtime_misses`." in md
