@@ -22,12 +22,13 @@ KHZ = CONFIGS / "biped6_1khz.toml"
 DRIVES = ["torque", "current", "voltage"]
 
 
-def worst_coupled_radius(cfg, Tc: float, late: int = 0) -> float:
-    """The largest radius of the six joints' coupled sampled loop along the reference."""
+def worst_coupled_radius(cfg, Tc: float, late: int = 0, extra_gain=0.0) -> float:
+    """The largest radius of the six joints' coupled sampled loop along the reference
+    (``extra_gain``: added to every K, as the sliding term inside its boundary layer)."""
     model = build_model(cfg)
     data = model.create_data()
     refs = [j.make_reference() for j in cfg.joints]
-    K = np.array([j.apac.K for j in cfg.joints])
+    K = np.array([j.apac.K for j in cfg.joints]) + extra_gain
     lam = np.array([j.apac.Lambda for j in cfg.joints])
     return max(coupled_loop_radius(model.mass_matrix(data, np.array(
         [r.sample(float(t))[0] for r in refs])), K, lam, Tc, late)
@@ -41,7 +42,8 @@ def test_the_biped_of_biped6_at_1_ms_with_the_papers_loop_gains():
         assert a.actuator == b.actuator and a.drive == b.drive and a.trajectory == b.trajectory
         assert (b.apac.K, b.apac.Lambda, b.apac.Q_D, b.apac.Q_C, b.apac.Q_Delta) == (
             a.apac.K, a.apac.Lambda, a.apac.Q_D, a.apac.Q_C, a.apac.Q_Delta)
-        assert (b.apac.K_v, b.apac.Q_h) == (25.0, 0.01)
+        assert (b.apac.rho, b.apac.K_v, b.apac.Q_h) == (a.apac.rho, 25.0, 0.01)
+        assert (b.apac.boundary_layer, b.apac.sigma) == (0.1, 0.02)
         assert b.apac.basis_period_s == b.make_reference().period_s  # the reference's phase
     assert khz.control_period_s == 0.001 and khz.cycles == 10_000
     assert not khz.transport.pin_cpus
@@ -65,6 +67,16 @@ def test_the_coupled_sampled_loop_keeps_the_margins_the_config_states():
         cfg, 1.35e-3, late=1) < 1.0
 
 
+def test_the_sliding_term_inside_its_boundary_layer_keeps_the_sampled_loop_stable():
+    """Inside the layer, Gamma^ sat(s / b) is the gain Gamma^ / b on s: with the Gamma^ of a
+    10 s run (N m, from its telemetry) b = 0.1 rad/s keeps the loop stable at 1 ms, while
+    biped6.toml's b = 0.01 makes it a sampling-rate limit cycle."""
+    cfg = load_config(KHZ)
+    gamma = np.array([123.0, 120.0, 26.0, 17.0, 24.0, 5.4])
+    assert worst_coupled_radius(cfg, 1e-3, extra_gain=gamma / 0.1) < 1.0
+    assert worst_coupled_radius(cfg, 1e-3, extra_gain=gamma / 0.01) > 2.0
+
+
 @pytest.mark.system  # a whole robot's 10 s run per drive, in process
 @pytest.mark.parametrize("drive", DRIVES)
 def test_tracks_in_process_in_every_mode(drive):
@@ -73,7 +85,7 @@ def test_tracks_in_process_in_every_mode(drive):
     m = run_inproc(cfg, "apac", None, progress=False, warn=warnings.append).metrics
     assert warnings == [] and m["stable"] and m["modes"] == [drive] * 6
     assert m["duration_s"] == pytest.approx(10.0)
-    assert max(m["rms_error_deg"]) < 0.1, m["rms_error_deg"]  # 0.058-0.064 deg measured
+    assert max(m["rms_error_deg"]) < 0.1, m["rms_error_deg"]  # 0.058-0.089 deg measured
 
 
 @pytest.mark.system
@@ -82,7 +94,7 @@ def test_pd_with_the_same_gains_is_far_worse():
     apac = run_inproc(cfg, "apac", None, progress=False, warn=lambda line: None).metrics
     pd = run_inproc(cfg, "pd", None, progress=False, warn=lambda line: None).metrics
     for a, p in zip(apac["rms_error_rad"], pd["rms_error_rad"]):
-        assert p >= 10.0 * a, (apac["rms_error_deg"], pd["rms_error_deg"])  # 38-108x measured
+        assert p >= 10.0 * a, (apac["rms_error_deg"], pd["rms_error_deg"])  # 12-47x measured
 
 
 @pytest.mark.timeout(240)
