@@ -173,11 +173,13 @@ def realtime_bus_warnings(cfg: RunConfig, transport: str,
     counts = ", ".join(str(k) for k in sorted(measured.p50_s))
     how = ("measured" if n in measured.p50_s
            else f"the line through the {counts}-agent figures measured")
+    load = ("" if measured.load_average is None
+            else f" at load average {measured.load_average:.3g}")
     return [f"warning: realtime over zenoh: {where}, but a lockstep cycle over the bus with "
             f"{n} agents takes {1e3 * need:.2g} ms (p50) on this host ({how} "
-            f"{measured.measured_utc[:10]} by {measured.source}, {measured.path}): most "
-            f"commands will be held; use Tc >= {1e3 * need / fraction:.2g} ms or --clock "
-            f"lockstep"]
+            f"{measured.measured_utc[:10]}{load} by {measured.source}, {measured.path}): "
+            f"most commands will be held; use Tc >= {1e3 * need / fraction:.2g} ms or "
+            f"--clock lockstep"]
 
 
 def resolve_modes(cfg: RunConfig, capabilities: list[DriveCapabilities]) -> list[str]:

@@ -9,9 +9,10 @@ from apac.runtime.host import BusCycleFigure
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
-def _figure(p50_us: dict[int, float]) -> BusCycleFigure:
+def _figure(p50_us: dict[int, float], load: float | None = None) -> BusCycleFigure:
     return BusCycleFigure({n: 1e-6 * v for n, v in p50_us.items()}, "2026-11-02T10:00:00+00:00",
-                          "benchmarks/lockstep_latency.py --save-host", "/cache/apac/bus.json")
+                          "benchmarks/lockstep_latency.py --save-host", "/cache/apac/bus.json",
+                          load)
 
 
 def test_realtime_bus_warning_quotes_this_hosts_measured_cycle():
@@ -32,6 +33,8 @@ def test_an_unmeasured_agent_count_is_read_off_the_line_through_the_measured_one
     (line,) = realtime_bus_warnings(biped, "zenoh", _figure({2: 400.0, 4: 650.0}))  # 900 us
     assert "takes 0.9 ms (p50) on this host (the line through the 2, 4-agent figures " in line
     assert "use Tc >= 1.1 ms" in line
+    (line,) = realtime_bus_warnings(biped, "zenoh", _figure({6: 900.0}, load=3.5))
+    assert "(measured 2026-11-02 at load average 3.5 by benchmarks/" in line
 
 
 def test_without_a_figure_of_this_host_only_the_window_and_the_agents_are_stated():

@@ -133,6 +133,7 @@ class BusCycleFigure:
     measured_utc: str
     source: str
     path: str
+    load_average: float | None = None  # the 1-minute load average when it was recorded
 
     def estimate_s(self, n_agents: int) -> float | None:
         """The p50 for ``n_agents``: the measured one, else the least-squares line through
@@ -151,12 +152,14 @@ class BusCycleFigure:
 
 
 def bus_cycle_record(p50_us: Mapping[int, float], identity: Mapping[str, Any],
-                     measured_utc: str, source: str = BUS_CYCLE_SOURCE) -> dict[str, Any]:
-    """The JSON record of a measurement (agents -> p50 [us])."""
+                     measured_utc: str, source: str = BUS_CYCLE_SOURCE,
+                     load_average: float | None = None) -> dict[str, Any]:
+    """The JSON record of a measurement (agents -> p50 [us]) and the host's 1-minute load
+    average then (a figure measured on a busy host is a busy host's)."""
     return {"schema": 1, "what": "lockstep cycle latency p50 over Zenoh on loopback [us], "
             "by agent processes", "host": dict(identity), "measured_utc": measured_utc,
-            "source": source, "cycle_latency_p50_us": {str(n): float(v)
-                                                        for n, v in sorted(p50_us.items())}}
+            "load_average": load_average, "source": source,
+            "cycle_latency_p50_us": {str(n): float(v) for n, v in sorted(p50_us.items())}}
 
 
 def parse_bus_cycle(record: Any, identity: Mapping[str, Any], path: str
@@ -169,7 +172,9 @@ def parse_bus_cycle(record: Any, identity: Mapping[str, Any], path: str
         p50 = {int(n): 1e-6 * float(v) for n, v in record["cycle_latency_p50_us"].items()}
         if not p50 or any(n < 1 or not v > 0.0 for n, v in p50.items()):
             return None
-        return BusCycleFigure(p50, str(record["measured_utc"]), str(record["source"]), path)
+        load = record.get("load_average")
+        return BusCycleFigure(p50, str(record["measured_utc"]), str(record["source"]), path,
+                              None if load is None else float(load))
     except (KeyError, TypeError, ValueError, AttributeError):
         return None
 
@@ -197,8 +202,10 @@ def save_bus_cycle(p50_us: Mapping[int, float], path: Path | None = None,
     merged = {n: 1e6 * v for n, v in old.p50_s.items()} if old else {}
     merged.update(p50_us)
     now = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+    load = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(bus_cycle_record(merged, identity, now, source), indent=1) + "\n")
+    tmp.write_text(json.dumps(bus_cycle_record(merged, identity, now, source, load),
+                              indent=1) + "\n")
     tmp.replace(path)
     return path

@@ -48,6 +48,7 @@ def test_saved_bus_cycle_is_read_back_on_this_host_and_merged(tmp_path):
     assert fig.p50_s == {2: 310e-6, 6: 700e-6}
     assert fig.source == "benchmarks/lockstep_latency.py --save-host"
     assert fig.estimate_s(6) == 700e-6
+    assert fig.load_average is None or fig.load_average >= 0.0
     assert abs(fig.estimate_s(4) - 505e-6) < 1e-12  # on the line through 2 and 6
     assert not list(path.parent.glob("*.tmp"))
 
