@@ -100,7 +100,10 @@ def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: fl
             t0 = clock()
             if work:
                 spin()
-            put(sample.payload)
+            try:
+                put(sample.payload)
+            except zenoh.ZError:  # a state still in flight as the session closes: the end
+                return
             own.append(clock() - t0)
 
         def protocol_echo(sample) -> None:
@@ -108,7 +111,10 @@ def _echo_main(ep: str, k: int, low_latency: bool, work_us: float, timeout_s: fl
             c = decode_state_fields(sample.payload.to_bytes())[0]
             if work:
                 spin()
-            put(command_payload(c, PROTOCOL_MODE, 0.0), attachment=attachment)
+            try:
+                put(command_payload(c, PROTOCOL_MODE, 0.0), attachment=attachment)
+            except zenoh.ZError:  # as in echo
+                return
             own.append(clock() - t0)
 
         s.declare_subscriber(_key(k, "state"), protocol_echo if token_hex else echo)
