@@ -16,11 +16,12 @@ shows no progress bar unless asked (``progress=True``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -430,26 +431,66 @@ def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
 
 def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
     """errors.png, commands.png, and for a multi-joint robot the paper's Fig. 10-11 style
-    plots (errors, armature voltages) and a stick figure of its motion."""
+    plots (errors, armature voltages) and a stick figure of its motion; for a bus run
+    cycle_latency.png, drawn in a process of its own meanwhile (:func:`_drawn_beside`: it
+    needs no telemetry, and this process reads the telemetry back first)."""
     from .plots import plot_cycle_latency, plot_run
 
-    if outcome.recorder.count == 0:  # nothing recorded (the disk filled at once): no plots
+    latency = out / "cycle_latency_s.npy"
+    draw_latency = None
+    if outcome.metrics.get("transport") != "inproc" and latency.exists():
+        def draw_latency() -> None:
+            import numpy as np
+
+            ev = out / "cycle_events.npz"
+            plot_cycle_latency(np.load(latency), outcome.metrics, out,
+                               events=dict(np.load(ev)) if ev.exists() else None)
+
+    with _drawn_beside(draw_latency, f"cycle_latency.png not written into {out}"):
+        if outcome.recorder.count == 0:  # nothing recorded (the disk filled at once)
+            return
+        plot_run(outcome.recorder, outcome.metrics, out)
+        if len(cfg.joints) >= 3:
+            from .build import build_model
+            from .stick_figure import plot_biped_figures
+
+            # errors.png is already the paper's Fig. 10: no <robot>_errors.png beside it
+            plot_biped_figures(outcome.recorder, build_model(cfg), out, outcome.metrics,
+                               errors=False)
+
+
+@contextlib.contextmanager
+def _drawn_beside(draw: Callable[[], Any] | None, failed: str) -> Iterator[None]:
+    """``draw()`` in a forked process while the body runs (on 2 cores a plot's drawing and
+    the telemetry's reading overlap); the process is waited for on the way out, whatever the
+    body did. A failed ``draw`` prints one warning line (``failed``, why) and changes nothing
+    else: not the verdict, not the exit code. Without
+    ``os.fork`` it is drawn here, first."""
+    if draw is None:
+        yield
         return
-    plot_run(outcome.recorder, outcome.metrics, out)
-    bus_run = outcome.metrics.get("transport") != "inproc"
-    if out is not None and bus_run and (out / "cycle_latency_s.npy").exists():
-        import numpy as np
-
-        ev = out / "cycle_events.npz"
-        plot_cycle_latency(np.load(out / "cycle_latency_s.npy"), outcome.metrics, out,
-                           events=dict(np.load(ev)) if ev.exists() else None)
-    if len(cfg.joints) >= 3 and outcome.recorder.count > 0:
-        from .build import build_model
-        from .stick_figure import plot_biped_figures
-
-        # errors.png is already the paper's Fig. 10: no <robot>_errors.png beside it
-        plot_biped_figures(outcome.recorder, build_model(cfg), out, outcome.metrics,
-                           errors=False)
+    if not hasattr(os, "fork"):  # pragma: no cover - not POSIX
+        draw()
+        yield
+        return
+    for stream in (sys.stdout, sys.stderr):  # nothing buffered is written twice
+        stream.flush()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the drawing process (its files are checked)
+        code = 1
+        try:
+            draw()
+            code = 0
+        except BaseException as exc:  # noqa: BLE001 - one line, never a traceback
+            text = getattr(exc, "strerror", None) or " ".join(str(exc).split())[:200]
+            with contextlib.suppress(OSError):
+                os.write(2, f"apac: warning: {failed}: {text or type(exc).__name__}\n".encode())
+        finally:
+            os._exit(code)
+    try:
+        yield
+    finally:
+        os.waitpid(pid, 0)
 
 
 def run_with(cfg: RunConfig, opts: Options, warn: Warn = _stderr) -> RunResult:
@@ -482,8 +523,8 @@ def run_with(cfg: RunConfig, opts: Options, warn: Warn = _stderr) -> RunResult:
 
 
 def _plots_timed(cfg: RunConfig, outcome: RunOutcome, out: Path, warn: Warn) -> None:
-    """The plots, drawn after the verdict is written; their time joins ``phases_s``."""
-    import contextlib
+    """The plots, drawn after the verdict is written; their time (a bus run's telemetry read
+    back, the drawing) joins ``phases_s``."""
     import time
 
     from .metrics import write_metrics

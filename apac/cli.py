@@ -16,10 +16,14 @@ Errors in the input end the program with one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import atexit
+import contextlib
 import json
+import os
 import sys
+import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from bus import registry
 from contract.errors import EXIT_INTERRUPTED, ApacError
@@ -547,5 +551,32 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def exit_now(code: int) -> NoReturn:
+    """End this process with ``code`` once its work is done: the ``atexit`` handlers run (the
+    output folder's lock, a plant's credentials), the threads that are not daemons are
+    joined and stdout / stderr flushed, then the process exits without the interpreter's
+    teardown. Every file of a run is closed before (the telemetry, the metrics, the PNGs)
+    and every child reaped; the teardown (freeing each module's objects: numba's, Zenoh's,
+    Pinocchio's) took 1.5-2.5 s of a plant's exit on 2 busy cores, time the user waited
+    for the verdict."""
+    try:
+        me = threading.current_thread()
+        for t in threading.enumerate():
+            if t is not me and not t.daemon:
+                t.join()
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):  # a closed pipe: nothing more to say
+                stream.flush()
+        os._exit(code)
+
+
+def entry() -> NoReturn:
+    """The ``apac`` command (its console script, and ``python -m apac.cli``): :func:`main`,
+    then :func:`exit_now` (an exception that escapes :func:`main` ends the usual way)."""
+    exit_now(main())
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

@@ -8,9 +8,11 @@ checkpoint and re-arms its drive, and runs the joint's law until the plant says 
 from __future__ import annotations
 
 import contextlib
+import importlib
 import json
 import os
 import sys
+import threading
 from collections import Counter
 from pathlib import Path
 from typing import Any, cast
@@ -75,9 +77,22 @@ def _write_stats(joint: str, stats: AgentStats, port: Any = None) -> None:
         (Path(folder) / f"agent-{joint}.json").write_text(json.dumps(record) + "\n")
 
 
+def _load_kernel_beside(controller: str) -> None:
+    """APAC's compiled step (``joint_agent.kernel``: numba's import and the kernel from its
+    cache, about 0.8 s) loads in a thread while the port opens and waits for the plant's
+    answer; the core, built once the drive has answered, then finds it loaded."""
+    def load() -> None:
+        with contextlib.suppress(Exception):  # failing here, it fails again where it is used
+            importlib.import_module("joint_agent.kernel")
+
+    if controller == "apac":
+        threading.Thread(target=load, name="kernel-load", daemon=True).start()
+
+
 def agent_main(cfg: RunConfig, opts: Options) -> int:
     """Joint ``opts.joint``'s controller until the plant stops; returns the exit code."""
     stop = StopFlag().install()
+    _load_kernel_beside(opts.controller)
     joint = next((j for j in cfg.joints if j.name == opts.joint), None)
     if joint is None:
         raise ConfigError(f"--joint = {opts.joint!r}: no such joint; joints: "

@@ -26,7 +26,13 @@ from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
 from contract.ports import PlantPort
 from plant_sim.server import BusStats, PlantRunError, serve_plant, wait_ready
 
-from ..build import build_model, build_plant, realtime_bus_warnings, sampled_data_warnings
+from ..build import (
+    build_drives,
+    build_model,
+    build_plant,
+    realtime_bus_warnings,
+    sampled_data_warnings,
+)
 from ..config import RunConfig
 from ..live import PARAM_LEAD_CYCLES, REALTIME_LEAD_S, LiveServer, PlantLive, sampled_data_check
 from ..metrics import build_metrics, bus_metrics, judge_run, write_metrics
@@ -136,10 +142,16 @@ def plant_main(cfg: RunConfig, opts: Options) -> int:
                           telemetry_bytes(cfg.cycles, len(cfg.joints)))
     assert out is not None
     model = build_model(cfg)
-    plant = build_plant(cfg, model)
     schedule = _live_check(cfg, opts)  # --live / --params-from: before anything opens
-    port = open_plant_port(cfg, opts, [d.capabilities for d in plant.drives])
+    # the port opens before the simulator's kernels load (numba's cache, about 0.8 s): the
+    # agents have their drives' answers and build their cores meanwhile
+    port = open_plant_port(cfg, opts, [d.capabilities for d in build_drives(cfg)])
     print(f"{READY_LINE} {port.endpoint}", flush=True)
+    try:
+        plant = build_plant(cfg, model)
+    except BaseException:
+        port.close()
+        raise
     run = _PlantRun(cfg, opts, plant, port, out, stop)
     try:
         if not run.serve(model, schedule):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import importlib
 import json
 import os
 import secrets
@@ -67,6 +68,7 @@ class Supervisor:
 
     def __init__(self) -> None:
         self.children: dict[str, subprocess.Popen] = {}
+        self.pumps: list[threading.Thread] = []  # the threads that copy a child's output
 
     def spawn(self, name: str, argv: list[str], cpus: set[int] | None = None,
               **kw: Any) -> subprocess.Popen:
@@ -95,6 +97,8 @@ class Supervisor:
                 with contextlib.suppress(ProcessLookupError):
                     p.kill()
                 p.wait()
+        for t in self.pumps:  # the children's last lines, copied before the verdict's
+            t.join(1.0)
 
     def pids(self) -> dict[str, int]:
         """Each child's PID, by name."""
@@ -289,6 +293,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     env = dict(os.environ, PYTHONUNBUFFERED="1", **env_extra)
     env[LOCK_ENV] = str(out_dir.resolve())  # this supervisor holds the folder's lock
     t0 = time.perf_counter()
+    plots = _plots_import() if opts.plots else None
     failure: ChildFailed | None = None
     aborted: list[str] = []  # the children that died, and how
     try:
@@ -301,7 +306,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         if beside:
             _spawn_agents(sup, cfg, opts, out_dir, link, env)
             (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
-        _plant_ready(plant, cfg)
+        _plant_ready(sup, plant, cfg)
         if not beside:
             _spawn_agents(sup, cfg, opts, out_dir, link, env)
             (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
@@ -313,7 +318,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         if opts.external and not link.connection_files:
             warn(external_message(cfg, opts.external[0], env_extra, ports.can.channel_name,
                                   ports.can.interface))
-        _watch(sup, plant, out_dir, stop, aborted)
+        _watch(sup, plant, out_dir, stop, aborted, plots.start if plots else None)
     except ChildFailed as exc:
         failure = exc
     finally:
@@ -326,14 +331,19 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         aborted.append(str(failure))
     metrics = _final_metrics(cfg, opts, out_dir, sup, stop, wall, aborted, link.authenticated,
                              warn)
+    if plots is not None and plots.ident is not None:
+        plots.join()  # done long ago, unless the loop was short
+    return RunOutcome(metrics, lambda: read_telemetry(cfg, out_dir), out_dir)
+
+
+def read_telemetry(cfg: RunConfig, out_dir: Path) -> RunRecorder:
+    """The run's telemetry, read back from ``telemetry.mcap`` (for the plots: read when they
+    are drawn, not at all with ``--no-plots``); a recorder of nothing when it is unreadable."""
+    refs = [j.make_reference() for j in cfg.joints]
     try:
-        recorder = RunRecorder.from_mcap(out_dir / "telemetry.mcap",
-                                         [j.make_reference() for j in cfg.joints],
-                                         cfg.control_period_s)
+        return RunRecorder.from_mcap(out_dir / "telemetry.mcap", refs, cfg.control_period_s)
     except Exception:  # noqa: BLE001 - no telemetry: plots of nothing
-        recorder = RunRecorder(cfg.joint_names, [j.make_reference() for j in cfg.joints],
-                               cfg.control_period_s, 0)
-    return RunOutcome(metrics, recorder, out_dir)
+        return RunRecorder(cfg.joint_names, refs, cfg.control_period_s, 0)
 
 
 class _Links:
@@ -403,11 +413,13 @@ def _spawn_plant(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path, 
     return plant
 
 
-def _plant_ready(plant: subprocess.Popen, cfg: RunConfig) -> None:
+def _plant_ready(sup: Supervisor, plant: subprocess.Popen, cfg: RunConfig) -> None:
     """Wait for the plant's ready line (its output is pumped to ours after)."""
     _read_ready_line(plant, cfg.transport.start_timeout_s)
     assert plant.stdout is not None
-    threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True).start()
+    pump = threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True)
+    pump.start()
+    sup.pumps.append(pump)
 
 
 def _spawn_agents(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path,
@@ -427,11 +439,27 @@ def _spawn_agents(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path,
                   env=link.agent_env(env, j.name), cpus=cpus)
 
 
+def _plots_import() -> threading.Thread:
+    """A thread that imports the plots' module (matplotlib: 0.3-0.8 s) while the loop runs:
+    this process only waits for the plant then, and the plots are drawn as soon as the
+    verdict is written (started by :func:`_watch` once the plant has opened its telemetry,
+    not before: the children's start-up has every CPU's work already)."""
+    def load() -> None:
+        with contextlib.suppress(Exception):  # failing here, it fails again where it is used
+            importlib.import_module("apac.plots")
+
+    return threading.Thread(target=load, name="plots-import", daemon=True)
+
+
 def _watch(sup: Supervisor, plant: subprocess.Popen, out_dir: Path, stop: StopFlag,
-           aborted: list[str]) -> None:
+           aborted: list[str], on_loop: Callable[[], Any] | None = None) -> None:
     """Until the run ends: a signal, an agent that died (``aborted`` says how), or the plant's
-    exit (the agents are given 10 s to follow it)."""
+    exit (the agents are given 10 s to follow it). ``on_loop`` is called once the plant has
+    opened its telemetry (its loop starts)."""
     while not stop():
+        if on_loop is not None and (out_dir / "telemetry.mcap").exists():
+            on_loop()
+            on_loop = None
         rc_plant = plant.poll()
         dead = [(name, p) for name, p in sup.children.items()
                 if name != "plant" and p.poll() not in (None, 0)]
