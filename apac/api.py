@@ -432,9 +432,11 @@ def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
 def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
     """errors.png, commands.png, and for a multi-joint robot the paper's Fig. 10-11 style
     plots (errors, armature voltages) and a stick figure of its motion; for a bus run
-    cycle_latency.png, drawn in a process of its own meanwhile (:func:`_drawn_beside`: it
-    needs no telemetry, and this process reads the telemetry back first)."""
-    from .plots import plot_cycle_latency, plot_run
+    cycle_latency.png. Each of cycle_latency.png (it needs no telemetry: drawn while the
+    telemetry is read back) and commands.png is drawn in a process of its own
+    (:func:`_drawn_beside`): on 2 cores the three figures take about the time of the
+    telemetry's reading and one figure."""
+    from .plots import plot_commands, plot_cycle_latency, plot_errors
 
     latency = out / "cycle_latency_s.npy"
     draw_latency = None
@@ -447,15 +449,18 @@ def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
                                events=dict(np.load(ev)) if ev.exists() else None)
 
     with _drawn_beside(draw_latency, f"cycle_latency.png not written into {out}"):
-        if outcome.recorder.count == 0:  # nothing recorded (the disk filled at once)
+        recorder = outcome.recorder  # a bus run's telemetry is read back here
+        if recorder.count == 0:  # nothing recorded (the disk filled at once)
             return
-        plot_run(outcome.recorder, outcome.metrics, out)
+        with _drawn_beside(lambda: plot_commands(recorder, outcome.metrics, out),
+                           f"commands.png not written into {out}"):
+            plot_errors(recorder, outcome.metrics, out)
         if len(cfg.joints) >= 3:
             from .build import build_model
             from .stick_figure import plot_biped_figures
 
             # errors.png is already the paper's Fig. 10: no <robot>_errors.png beside it
-            plot_biped_figures(outcome.recorder, build_model(cfg), out, outcome.metrics,
+            plot_biped_figures(recorder, build_model(cfg), out, outcome.metrics,
                                errors=False)
 
 

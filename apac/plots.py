@@ -67,21 +67,36 @@ def fault_marks(metrics: dict, joint_names) -> list[tuple[int, float, str]]:
     return marks
 
 
-def plot_run(recorder, metrics: dict, out_dir) -> list[str]:
-    """``errors.png`` and ``commands.png`` of one run; returns the file names."""
-    t = np.arange(recorder.count) * recorder.control_period_s
+def _run_label(metrics: dict) -> str:
     ctrl = str(metrics.get("controller") or "unknown")  # a plant by hand cannot know it
-    label = (f"{ctrl.upper()} ({metrics['transport']})" if ctrl != "unknown"
-             else f"over {metrics['transport']}")
-    faults = fault_marks(metrics, recorder.joint_names)
+    return (f"{ctrl.upper()} ({metrics['transport']})" if ctrl != "unknown"
+            else f"over {metrics['transport']}")
+
+
+def plot_errors(recorder, metrics: dict, out_dir) -> list[str]:
+    """``errors.png`` of one run (the paper's Fig. 6-8 errors)."""
+    t = np.arange(recorder.count) * recorder.control_period_s
+    label = _run_label(metrics)
     plot_series(t, {label: recorder.errors()}, recorder.joint_names, "error [deg]",
                 f"{metrics['robot']}: position errors, {label}", out_dir / "errors.png",
-                scale=180.0 / math.pi, faults=faults)
+                scale=180.0 / math.pi, faults=fault_marks(metrics, recorder.joint_names))
+    return ["errors.png"]
+
+
+def plot_commands(recorder, metrics: dict, out_dir) -> list[str]:
+    """``commands.png`` of one run (each joint's command in its mode's unit)."""
+    t = np.arange(recorder.count) * recorder.control_period_s
+    label = _run_label(metrics)
     plot_series(t, {label: recorder.command[: recorder.count]}, recorder.joint_names,
                 [f"command [{u}]" for u in metrics["command_unit"]],
                 f"{metrics['robot']}: commands ({', '.join(metrics['modes'])})",
-                out_dir / "commands.png", faults=faults)
-    return ["errors.png", "commands.png"]
+                out_dir / "commands.png", faults=fault_marks(metrics, recorder.joint_names))
+    return ["commands.png"]
+
+
+def plot_run(recorder, metrics: dict, out_dir) -> list[str]:
+    """``errors.png`` and ``commands.png`` of one run; returns the file names."""
+    return plot_errors(recorder, metrics, out_dir) + plot_commands(recorder, metrics, out_dir)
 
 
 def plot_comparison(recorders: dict, robot: str, out_dir, units) -> list[str]:

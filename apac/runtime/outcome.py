@@ -26,7 +26,7 @@ class RunOutcome:
     @property
     def recorder(self) -> RunRecorder:
         """The run's recorder (read now if it was given as a function)."""
-        if not isinstance(self._recorder, RunRecorder):
+        if callable(self._recorder):
             self._recorder = self._recorder()
         return self._recorder
 

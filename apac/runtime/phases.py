@@ -4,7 +4,11 @@
 started, ``apac run``, to the loop's first cycle: imports, builds, kernel loads, the other
 processes and their links), ``loop`` (the loop, up to the telemetry's close), ``finish``
 (from the loop's end to the verdict written in ``metrics.json``: the processes' exit, the
-metrics) and ``plots`` (the PNGs, drawn after the verdict is written), with their ``total``.
+metrics) and ``plots`` (after the verdict is written: a bus run's telemetry read back from its
+MCAP and the PNGs drawn, some of them by forked processes that are waited for), with their
+``total``: the four one after the other, from the process's start to its PNGs written. Seen
+from outside, the command's wall time is that total plus the interpreter's exec before the
+process's clock starts and its exit after (``apac.cli.exit_now``: tens of ms).
 The loop's wall-clock window comes from whoever ran it (the plant process or the in-process
 run) as ``loop_wall_clock_s``; the rest is measured by the process that writes the verdict.
 """

@@ -293,7 +293,8 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     env = dict(os.environ, PYTHONUNBUFFERED="1", **env_extra)
     env[LOCK_ENV] = str(out_dir.resolve())  # this supervisor holds the folder's lock
     t0 = time.perf_counter()
-    plots = _plots_import() if opts.plots else None
+    # on the real-time clock the loop keeps every CPU cycle: matplotlib waits for its end
+    plots = _plots_import() if opts.plots and opts.clock == "lockstep" else None
     failure: ChildFailed | None = None
     aborted: list[str] = []  # the children that died, and how
     try:
@@ -440,8 +441,8 @@ def _spawn_agents(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path,
 
 
 def _plots_import() -> threading.Thread:
-    """A thread that imports the plots' module (matplotlib: 0.3-0.8 s) while the loop runs:
-    this process only waits for the plant then, and the plots are drawn as soon as the
+    """A thread that imports the plots' module (matplotlib: 0.3-0.8 s) while a lockstep loop
+    runs: this process only waits for the plant then, and the plots are drawn as soon as the
     verdict is written (started by :func:`_watch` once the plant has opened its telemetry,
     not before: the children's start-up has every CPU's work already)."""
     def load() -> None:
