@@ -69,20 +69,34 @@ def test_the_latency_plot_is_drawn_beside_and_there_on_return(tmp_path):
     assert (tmp_path / "cycle_latency.png").stat().st_size > 10_000
 
 
+def _broken(*args, **kw):
+    raise OSError(28, "No space left on device")
+
+
 def test_a_failing_plot_leaves_the_verdict_and_the_exit_code(tmp_path, monkeypatch):
     import apac.plots
 
-    def broken(*args, **kw):
-        raise OSError(28, "No space left on device")
-
-    monkeypatch.setattr(apac.plots, "plot_run", broken)
+    monkeypatch.setattr(apac.plots, "plot_errors", _broken)  # drawn by this process
     warned: list[str] = []
     r = api.run(CONFIGS / "two_link.toml", duration=0.2, transport="inproc",
                 out=tmp_path / "r", warn=warned.append)
     assert r.outcome == "ok" and r.exit_code == 0
     assert json.loads((tmp_path / "r" / "metrics.json").read_text())["outcome"] == "ok"
     assert any("plots not written" in w and "No space left" in w for w in warned), warned
-    assert not list((tmp_path / "r").glob("*.png"))
+    assert not (tmp_path / "r" / "errors.png").exists()
+
+
+def test_a_plot_that_fails_in_its_own_process_leaves_the_others(tmp_path, monkeypatch, capfd):
+    import apac.plots
+
+    monkeypatch.setattr(apac.plots, "plot_commands", _broken)  # drawn by a forked process
+    warned: list[str] = []
+    r = api.run(CONFIGS / "two_link.toml", duration=0.2, transport="inproc",
+                out=tmp_path / "r", warn=warned.append)
+    assert r.outcome == "ok" and r.exit_code == 0 and warned == []
+    assert "commands.png not written" in capfd.readouterr().err
+    assert (tmp_path / "r" / "errors.png").stat().st_size > 10_000
+    assert not (tmp_path / "r" / "commands.png").exists()
 
 
 def test_a_bus_runs_telemetry_is_read_only_when_plotted(tmp_path):
