@@ -12,6 +12,15 @@ from mcap.writer import CompressionType, Writer
 from .schemas import SCHEMA_NAME, TOPIC, _schema
 
 
+def _decode(data: bytes) -> dict:
+    """One message (orjson: a quarter of ``json``'s time, the same floats; the encoder
+    writes non-finite numbers as null, ``json`` reads another writer's NaN)."""
+    try:
+        return orjson.loads(data)
+    except orjson.JSONDecodeError:
+        return json.loads(data)
+
+
 def read_mcap_cycles(path) -> list[dict]:
     """Every ``/apac/joints`` message of an MCAP file, decoded (for tests and tools).
 
@@ -25,7 +34,7 @@ def read_mcap_cycles(path) -> list[dict]:
         with open(path, "rb") as f:
             reader = make_reader(f)
             for _s, _c, message in reader.iter_messages(topics=[TOPIC]):
-                out.append(json.loads(message.data))
+                out.append(_decode(message.data))
     except Exception:  # noqa: BLE001 - no footer / truncated: the tolerant stream reader
         return read_mcap_stream(path)
     return out
@@ -48,7 +57,7 @@ def iter_mcap_cycles(path) -> Iterator[dict]:
             if isinstance(record, Channel) and record.topic == TOPIC:
                 channels.add(record.id)
             elif isinstance(record, Message) and record.channel_id in channels:
-                yield json.loads(record.data)
+                yield _decode(record.data)
 
 
 def read_mcap_stream(path) -> list[dict]:
@@ -72,7 +81,7 @@ def _stream_cycles(path) -> list[tuple[int, dict]]:
                 if isinstance(record, Channel) and record.topic == TOPIC:
                     channels.add(record.id)
                 elif isinstance(record, Message) and record.channel_id in channels:
-                    out.append((record.log_time, json.loads(record.data)))
+                    out.append((record.log_time, _decode(record.data)))
         except Exception:  # noqa: BLE001,S110 - the end of what a dead writer left
             pass
     return out
