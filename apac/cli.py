@@ -572,10 +572,19 @@ def exit_now(code: int) -> NoReturn:
         os._exit(code)
 
 
+FAST_EXIT = ("run", "plant", "agent")
+"""The commands that end with :func:`exit_now` (a run's processes); the others (a campaign's
+pools, ``ls``, ``tune``) end the usual way."""
+
+
 def entry() -> NoReturn:
     """The ``apac`` command (its console script, and ``python -m apac.cli``): :func:`main`,
-    then :func:`exit_now` (an exception that escapes :func:`main` ends the usual way)."""
-    exit_now(main())
+    then :func:`exit_now` for :data:`FAST_EXIT` (an exception that escapes :func:`main`
+    ends the usual way)."""
+    code = main()
+    if sys.argv[1:2] and sys.argv[1] in FAST_EXIT:
+        exit_now(code)
+    sys.exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

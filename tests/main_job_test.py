@@ -112,3 +112,20 @@ def test_a_bus_runs_telemetry_is_read_only_when_plotted(tmp_path):
     o = RunOutcome(_metrics(), read, tmp_path)
     assert reads == []
     assert o.recorder.count == 0 and o.recorder is o.recorder and reads == [1]
+
+
+def test_exit_now_runs_the_exit_handlers_flushes_and_keeps_the_code(tmp_path):
+    import subprocess
+    import sys
+
+    script = ("import atexit, threading, time\n"
+              "from apac.cli import exit_now\n"
+              "t = threading.Thread(target=lambda: (time.sleep(0.2), print('joined')))\n"
+              "t.start()\n"
+              "atexit.register(lambda: print('handler ran'))\n"
+              "print('buffered', end=' ')\n"
+              "exit_now(3)\n")
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 3, p.stderr
+    assert p.stdout.split() == ["buffered", "joined", "handler", "ran"]
