@@ -191,12 +191,12 @@ class StateHandler:
         if hot is None or hot.cycle <= stats.last_cycle or self.core.rejoin_pending:
             self._full(payload, t0, now)
             return
-        n = hot.step(payload)  # the usual cycle in one compiled call (hot.py)
+        c = hot.cycle
+        n = hot.call(payload, c)  # the usual cycle in one compiled call (hot.py)
         if n <= 0 and n != HOT_NONFINITE:
             self._full(payload, t0, now)
             return
-        c = hot.cycle
-        self.core.reference_position = hot.q_d
+        self.core.reference_position = hot.q_ds[c - hot.first]
         self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
         stats.last_cycle = c
         self._accepted_payload = payload  # a second, different state of c: a forgery
@@ -209,10 +209,10 @@ class StateHandler:
             self._answer_cycle = c
             self._send(out)
             stats.commands += 1
-            try:
-                hot.prepare(c + 1)
-            except Exception as exc:  # noqa: BLE001 - the law's: reported by the main thread
-                self.error = exc
+            if c + 1 < hot.end:  # prepared already (HotCycle.prepare)
+                hot.cycle = c + 1
+            else:
+                self._prepare(hot, c + 1)
             if self.on_cycle is not None:
                 self.on_cycle(c)
             return
@@ -224,10 +224,7 @@ class StateHandler:
         self._send(out)
         stats.commands += 1
         t2 = _clock_ns() if timed else 0
-        try:
-            hot.prepare(c + 1)  # the next cycle's reference and basis
-        except Exception as exc:  # noqa: BLE001 - the law's: reported by the main thread
-            self.error = exc
+        self._prepare(hot, c + 1)  # the next cycle's reference and basis
         if timed:
             work.append(t2 - t0)
             stats.compute_ns.append(t1 - t0)

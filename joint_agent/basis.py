@@ -169,6 +169,16 @@ class TimeBasis:
             return np.cos(self._orders * self.argument(t) + self._shift)
         return np.cos(self._orders * math.acos(self.argument(t)))
 
+    def rows_from(self, cycle: int) -> np.ndarray:
+        """The rows of cycles ``cycle``, ``cycle + 1``, ... up to the end of the precomputed
+        block that holds ``cycle`` (filled from it if none does): read-only, each row the
+        one ``self(cycle * step_s)`` returns. Needs ``step_s``; ``cycle >= 0``."""
+        r = cycle - self._first
+        if not 0 <= r < len(self._rows):
+            self._fill(cycle)
+            r = 0
+        return self._rows[r:]
+
     def _fill(self, first: int) -> None:
         """Rows for cycles ``first .. first + block - 1``: every element by the operations of
         the direct path (``argument`` and ``math.acos`` per time, then ``orders * a`` and

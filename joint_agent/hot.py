@@ -199,8 +199,9 @@ def _write_command(out, tpl, ends, cycle, mode, value, scratch, scratch_bytes):
 # The work buffer of one agent's compiled cycle (``_work``): everything ``hot_step`` needs
 # that is not the state, the law's arrays or the cycle's reference, in one uint8 array (one
 # argument to unbox per call instead of five: each array costs the call about as much as the
-# arithmetic of a cycle). Its head is int64 words: the offsets of its parts, then the mode.
-_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_MODE, _W_VOLTAGE, _W_HEAD = range(7)
+# arithmetic of a cycle). Its head is int64 words: the offsets of its parts, the mode, then
+# the cycles the prepared block holds (``HotCycle.prepare``: the first, how many).
+_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_MODE, _W_VOLTAGE, _W_FIRST, _W_COUNT, _W_HEAD = range(9)
 OUT_BYTES = 64
 """The command payload's room in the work buffer (a command is at most 47 bytes)."""
 
@@ -225,7 +226,7 @@ def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool) -> n
 
 
 @numba.njit(cache=True, nogil=True)
-def hot_step(work, W, params, state, buf, cycle, q_d, qdot_d, qddot_d, phi):
+def hot_step(work, W, params, state, block, buf, cycle):
     """The usual cycle: read the state payload ``buf``, step the law, write the command.
 
     Parameters
@@ -237,14 +238,14 @@ def hot_step(work, W, params, state, buf, cycle, q_d, qdot_d, qddot_d, phi):
         command payload is written to (``HotCycle.out``).
     W, params, state : ndarray
         The law's arrays (:func:`joint_agent.kernel.apac_step`).
+    block : ndarray, shape (BLOCK, 3 + beta)
+        The prepared cycles (``HotCycle.prepare``), row ``cycle - first``: the reference
+        ``q_d, qdot_d, qddot_d`` at the cycle's time, then its basis row; the work buffer's
+        head says which cycles are held (the first, how many).
     buf : bytes
         The state payload.
     cycle : int
         The prepared cycle: the only one taken here.
-    q_d, qdot_d, qddot_d : float
-        The reference at that cycle's time.
-    phi : ndarray
-        The basis row of that cycle's time.
 
     Returns
     -------
@@ -257,6 +258,9 @@ def hot_step(work, W, params, state, buf, cycle, q_d, qdot_d, qddot_d, phi):
     tpl = work[head[_W_TPL]:head[_W_OUT]]
     scratch_bytes = work[head[_W_SCRATCH]:head[_W_SCRATCH] + 8]
     scratch = scratch_bytes.view(np.float64)
+    row = cycle - head[_W_FIRST]
+    if row < 0 or row >= head[_W_COUNT]:  # not prepared (the caller prepares it first)
+        return HOT_SLOW
     pos = _run_end(buf, 0, tpl, ends, 0)
     if pos < 0:
         return HOT_SLOW
@@ -283,7 +287,9 @@ def hot_step(work, W, params, state, buf, cycle, q_d, qdot_d, qddot_d, phi):
         return HOT_SLOW
     if not (t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0):
         return HOT_SLOW
-    value = apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, True)
+    ref = block[row]
+    value = apac_step(W, ref[3:], params, state, q, qdot, ref[0], ref[1], ref[2], current,
+                      True)
     if not value - value == 0.0:
         return HOT_NONFINITE
     out = work[head[_W_OUT]:head[_W_SCRATCH]]
@@ -293,9 +299,15 @@ def hot_step(work, W, params, state, buf, cycle, q_d, qdot_d, qddot_d, phi):
 _TPL_ENDS: tuple[np.ndarray, np.ndarray] | None = None
 
 
+BLOCK = 64
+"""Cycles prepared at once (``HotCycle.prepare``): the reference sampled for each, the basis
+rows copied, off the cycle's path; 64 keep a preparation short (a few tens of us) on an
+agent that runs on the wall clock."""
+
+
 class HotCycle:
-    """The usual cycle of one APAC agent (see module doc): the prepared cycle and its
-    reference and basis, the buffers, and the call.
+    """The usual cycle of one APAC agent (see module doc): the prepared cycles (their
+    reference and basis rows), the buffers, and the call.
 
     Parameters
     ----------
@@ -305,13 +317,15 @@ class HotCycle:
     Raises
     ------
     ValueError
-        The controller has no compiled law (PD), or the host is big-endian.
+        The controller has no compiled law (PD), its basis is not sampled on the core's
+        period, or the host is big-endian.
     """
 
     def __init__(self, core: Any) -> None:
         global _TPL_ENDS
         ctl = core.controller
-        if not hasattr(ctl, "_params") or sys.byteorder != "little":
+        if not hasattr(ctl, "_params") or sys.byteorder != "little" \
+                or ctl.basis.step_s != core.control_period_s:
             raise ValueError("the hot cycle needs the compiled APAC law on a little-endian host")
         if _TPL_ENDS is None:
             _TPL_ENDS = _segments()
@@ -321,16 +335,20 @@ class HotCycle:
         self.mode_code = int(MODE_CODES[ctl.mode])
         self.voltage = ctl.mode == "voltage"
         self.work = _work(self.tpl, self.ends, self.mode_code, self.voltage)
-        at = int(self.work[:8 * _W_HEAD].view(np.int64)[_W_OUT])
+        self._head = self.work[:8 * _W_HEAD].view(np.int64)
+        at = int(self._head[_W_OUT])
         self.out = self.work[at:at + OUT_BYTES]  # the command payload: out[:n]
         self.out_view = memoryview(self.out.data)  # its bytes: out_view[:n].tobytes()
         self.cycle = -1  # the prepared cycle (none yet)
-        self.q_d = self.qdot_d = self.qddot_d = 0.0
-        self.phi: np.ndarray = np.zeros(1)
+        # the prepared cycles: block row r is cycle first + r, for first <= cycle < end
+        self.first = self.end = 0
+        self.block = np.zeros((BLOCK, 3 + ctl.basis.beta))
+        self.q_ds: list[float] = [0.0] * BLOCK  # the block's q_d, as floats
         # the arguments that never change bound once (the law's arrays are changed in place,
-        # never replaced: APACJointController)
-        self._call = functools.partial(_entry_point(), self.work, ctl._W, ctl._params,
-                                       ctl._state)
+        # never replaced: APACJointController; the block is refilled in place):
+        # call(payload, cycle) is the compiled cycle
+        self.call = functools.partial(_entry_point(), self.work, ctl._W, ctl._params,
+                                      ctl._state, self.block)
 
     @classmethod
     def of(cls, core: Any) -> HotCycle | None:
@@ -341,13 +359,38 @@ class HotCycle:
         except ValueError:
             return None
 
+    @property
+    def q_d(self) -> float:
+        """The reference position of the prepared cycle."""
+        return self.q_ds[self.cycle - self.first]
+
     def prepare(self, cycle: int) -> None:
-        """Compute the reference and the basis row of ``cycle`` (the next one, after a
-        command is out: off the path from state to command)."""
-        core = self.core
-        t = cycle * core.control_period_s
-        self.q_d, self.qdot_d, self.qddot_d = core.reference.sample(t)
-        self.phi = self.controller.basis(t)
+        """Make ``cycle`` the prepared one (the next, after a command is out: off the path
+        from state to command); outside the prepared block, prepare :data:`BLOCK` cycles from
+        it: the reference sampled at each cycle's time ``cycle * Tc`` and the basis rows
+        there (the values of ``reference.sample`` and ``basis``, to the bit)."""
+        if not self.first <= cycle < self.end:
+            core = self.core
+            Tc = core.control_period_s
+            rows = self.controller.basis.rows_from(cycle)[:BLOCK]
+            n = len(rows)
+            sample = core.reference.sample
+            refs = []
+            try:
+                for c in range(cycle, cycle + n):
+                    refs.append(sample(c * Tc))
+            except Exception:  # the cycles before it are prepared; it fails when its turn
+                if not refs:  # comes (raised to the caller as the law's failure)
+                    raise
+            n = len(refs)
+            rows = rows[:n]
+            block = self.block
+            block[:n, :3] = refs
+            block[:n, 3:] = rows
+            self.q_ds[:n] = [r[0] for r in refs]
+            self.first, self.end = cycle, cycle + n
+            self._head[_W_FIRST] = cycle
+            self._head[_W_COUNT] = n
         self.cycle = cycle
 
     def step(self, payload: bytes) -> int:
@@ -355,7 +398,7 @@ class HotCycle:
         :attr:`out` (its bytes: ``out_view[:n].tobytes()``), or :data:`HOT_SLOW` /
         :data:`HOT_NONFINITE`. The caller checks that the core has no rejoin pending or
         running (``core.rejoin_pending``, ``joint_agent.agent.StateHandler``)."""
-        return self._call(payload, self.cycle, self.q_d, self.qdot_d, self.qddot_d, self.phi)
+        return self.call(payload, self.cycle)
 
 
 def _entry_point() -> Any:
@@ -363,7 +406,7 @@ def _entry_point() -> Any:
     matching (as ``joint_agent.kernel.step_entry_point``)."""
     f8, i8, u1 = numba.float64, numba.int64, numba.uint8
     vec = numba.types.Array(f8, 1, "C")
-    sig = (numba.types.Array(u1, 1, "C"), numba.types.Array(f8, 2, "C"), vec, vec,
-           numba.types.Bytes(u1, 1, "C", readonly=True), i8, f8, f8, f8,
-           numba.types.Array(f8, 1, "C", readonly=True))
+    mat = numba.types.Array(f8, 2, "C")
+    sig = (numba.types.Array(u1, 1, "C"), mat, vec, vec, mat,
+           numba.types.Bytes(u1, 1, "C", readonly=True), i8)
     return hot_step.compile(sig)  # numba's public compile: the signature's entry point
