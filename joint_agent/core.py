@@ -86,8 +86,11 @@ class JointAgentCore:
         self.reference = reference
         self.control_period_s = float(control_period_s)
         self.mode = controller.mode
-        self._rejoin_request: float | None = None
-        self.rejoin: Rejoin | None = None
+        # a rejoin requested or under way: the cycle is not the usual one (a plain flag the
+        # per-cycle path reads, kept by the two properties below)
+        self.rejoin_pending = False
+        self._request: float | None = None
+        self._rejoin: Rejoin | None = None
         self.held_steps = 0  # steps without adaptation: the drive held an older command
         self.reference_position = 0.0  # q_d of the last step, nominal (before any rejoin)
         self.recover_s: float | None = None  # set by enable_recovery()
@@ -122,9 +125,24 @@ class JointAgentCore:
             self.rejoin = None
 
     @property
-    def rejoin_pending(self) -> bool:
-        """A rejoin is requested or under way: the cycle is not the usual one."""
-        return self._rejoin_request is not None or self.rejoin is not None
+    def _rejoin_request(self) -> float | None:
+        """The duration of a requested rejoin [s], None if none is."""
+        return self._request
+
+    @_rejoin_request.setter
+    def _rejoin_request(self, value: float | None) -> None:
+        self._request = value
+        self.rejoin_pending = value is not None or self._rejoin is not None
+
+    @property
+    def rejoin(self) -> Rejoin | None:
+        """The rejoin under way, None if none is."""
+        return self._rejoin
+
+    @rejoin.setter
+    def rejoin(self, value: Rejoin | None) -> None:
+        self._rejoin = value
+        self.rejoin_pending = value is not None or self._request is not None
 
     def compiled_step(self) -> Any:
         """This core's usual cycle in one compiled call, as its law offers it
@@ -152,7 +170,7 @@ class JointAgentCore:
         t = cycle * self.control_period_s
         q_d, qdot_d, qddot_d = self.reference.sample(t)
         self.reference_position = q_d  # what a recorder logs as q_d (no second sample)
-        if not fault and self._rejoin_request is None and self.rejoin is None \
+        if not fault and not self.rejoin_pending \
                 and (applied_cycle is None or applied_cycle == cycle - 1):
             # the usual cycle (no fault, no rejoin, the last command applied): adapt
             return self.controller.command(t, q, qdot, q_d, qdot_d, qddot_d, current)
