@@ -200,15 +200,21 @@ def _write_command(out, tpl, ends, cycle, mode, value, scratch, scratch_bytes):
 # that is not the state, the law's arrays or the cycle's reference, in one uint8 array (one
 # argument to unbox per call instead of five: each array costs the call about as much as the
 # arithmetic of a cycle). Its head is int64 words: the offsets of its parts, the mode, then
-# the cycles the prepared block holds (``HotCycle.prepare``: the first, how many).
-_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_MODE, _W_VOLTAGE, _W_FIRST, _W_COUNT, _W_HEAD = range(9)
+# the cycles the prepared block holds (``HotCycle.prepare``: the first, how many), the law's
+# beta and its number of gains (the layout of its vector, ``APACJointController._arrays``).
+# The offsets and sizes are data, not compiled constants: a cached kernel cannot go stale
+# when a layout changes.
+(_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_BLOCK, _W_MODE, _W_VOLTAGE, _W_FIRST, _W_COUNT,
+ _W_BETA, _W_PARAMS, _W_HEAD) = range(12)
 OUT_BYTES = 64
 """The command payload's room in the work buffer (a command is at most 47 bytes)."""
 
 
-def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool) -> np.ndarray:
-    """The work buffer (see above): the head, the runs' ends, the runs, the command's room
-    and an 8-byte scratch float, each part at a multiple of 8 bytes."""
+def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool, beta: int,
+          n_params: int) -> np.ndarray:
+    """The work buffer (see above): the head, the runs' ends, the runs, the command's room,
+    an 8-byte scratch float and the block of :data:`BLOCK` prepared cycles (float64 rows of
+    ``3 + beta``), each part at a multiple of 8 bytes."""
     def up(n: int) -> int:
         return -(-n // 8) * 8
 
@@ -216,17 +222,19 @@ def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool) -> n
     at_tpl = at_ends + 8 * len(ends)
     at_out = up(at_tpl + len(tpl))
     at_scratch = at_out + OUT_BYTES
-    work = np.zeros(at_scratch + 8, dtype=np.uint8)
+    at_block = at_scratch + 8
+    work = np.zeros(at_block + 8 * BLOCK * (3 + beta), dtype=np.uint8)
     head = work[:at_ends].view(np.int64)
-    head[[_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_MODE, _W_VOLTAGE]] = (
-        at_ends, at_tpl, at_out, at_scratch, mode_code, int(voltage))
+    head[[_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_BLOCK, _W_MODE, _W_VOLTAGE, _W_BETA,
+          _W_PARAMS]] = (at_ends, at_tpl, at_out, at_scratch, at_block, mode_code,
+                         int(voltage), beta, n_params)
     work[at_ends:at_tpl].view(np.int64)[:] = ends
     work[at_tpl:at_tpl + len(tpl)] = tpl
     return work
 
 
 @numba.njit(cache=True, nogil=True)
-def hot_step(work, W, params, state, block, buf, cycle):
+def hot_step(work, law, buf, cycle):
     """The usual cycle: read the state payload ``buf``, step the law, write the command.
 
     Parameters
@@ -234,14 +242,14 @@ def hot_step(work, W, params, state, block, buf, cycle):
     work : ndarray of uint8
         The work buffer (:func:`_work`): the constant byte runs of the payloads
         (:func:`_segments`), the mode code (``kernel_layout.MODE_CODES``) of the command's
-        run, whether a state without its current is refused (voltage mode), and the room the
-        command payload is written to (``HotCycle.out``).
-    W, params, state : ndarray
-        The law's arrays (:func:`joint_agent.kernel.apac_step`).
-    block : ndarray, shape (BLOCK, 3 + beta)
-        The prepared cycles (``HotCycle.prepare``), row ``cycle - first``: the reference
-        ``q_d, qdot_d, qddot_d`` at the cycle's time, then its basis row; the work buffer's
+        run, whether a state without its current is refused (voltage mode), the room the
+        command payload is written to (``HotCycle.out``) and the block of prepared cycles
+        (``HotCycle.prepare``, shape (BLOCK, 3 + beta)): row ``cycle - first`` is the
+        reference ``q_d, qdot_d, qddot_d`` at the cycle's time, then its basis row; the
         head says which cycles are held (the first, how many).
+    law : ndarray
+        The law's vector: ``W`` (4 rows of beta), ``params``, ``state``
+        (:func:`joint_agent.kernel.apac_step`; ``APACJointController._arrays``).
     buf : bytes
         The state payload.
     cycle : int
@@ -258,6 +266,8 @@ def hot_step(work, W, params, state, block, buf, cycle):
     tpl = work[head[_W_TPL]:head[_W_OUT]]
     scratch_bytes = work[head[_W_SCRATCH]:head[_W_SCRATCH] + 8]
     scratch = scratch_bytes.view(np.float64)
+    beta = head[_W_BETA]
+    block = work[head[_W_BLOCK]:].view(np.float64)
     row = cycle - head[_W_FIRST]
     if row < 0 or row >= head[_W_COUNT]:  # not prepared (the caller prepares it first)
         return HOT_SLOW
@@ -287,9 +297,13 @@ def hot_step(work, W, params, state, block, buf, cycle):
         return HOT_SLOW
     if not (t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0):
         return HOT_SLOW
-    ref = block[row]
-    value = apac_step(W, ref[3:], params, state, q, qdot, ref[0], ref[1], ref[2], current,
-                      True)
+    at = row * (3 + beta)
+    phi = block[at + 3:at + 3 + beta]
+    W = law[:4 * beta].reshape((4, beta))
+    params = law[4 * beta:4 * beta + head[_W_PARAMS]]
+    state = law[4 * beta + head[_W_PARAMS]:]
+    value = apac_step(W, phi, params, state, q, qdot, block[at], block[at + 1], block[at + 2],
+                      current, True)
     if not value - value == 0.0:
         return HOT_NONFINITE
     out = work[head[_W_OUT]:head[_W_SCRATCH]]
@@ -334,7 +348,9 @@ class HotCycle:
         self.controller = ctl
         self.mode_code = int(MODE_CODES[ctl.mode])
         self.voltage = ctl.mode == "voltage"
-        self.work = _work(self.tpl, self.ends, self.mode_code, self.voltage)
+        beta = ctl.basis.beta
+        self.work = _work(self.tpl, self.ends, self.mode_code, self.voltage, beta,
+                          len(ctl._params))
         self._head = self.work[:8 * _W_HEAD].view(np.int64)
         at = int(self._head[_W_OUT])
         self.out = self.work[at:at + OUT_BYTES]  # the command payload: out[:n]
@@ -342,13 +358,15 @@ class HotCycle:
         self.cycle = -1  # the prepared cycle (none yet)
         # the prepared cycles: block row r is cycle first + r, for first <= cycle < end
         self.first = self.end = 0
-        self.block = np.zeros((BLOCK, 3 + ctl.basis.beta))
+        at = int(self._head[_W_BLOCK])
+        self.block = self.work[at:].view(np.float64).reshape(BLOCK, 3 + beta)
         self.q_ds: list[float] = [0.0] * BLOCK  # the block's q_d, as floats
         # the arguments that never change bound once (the law's arrays are changed in place,
         # never replaced: APACJointController; the block is refilled in place):
         # call(payload, cycle) is the compiled cycle
-        self.call = functools.partial(_entry_point(), self.work, ctl._W, ctl._params,
-                                      ctl._state, self.block)
+        law = ctl._arrays
+        assert ctl._W.base is law and ctl._params.base is law and ctl._state.base is law
+        self.call = functools.partial(_entry_point(), self.work, law)
 
     @classmethod
     def of(cls, core: Any) -> HotCycle | None:
@@ -406,7 +424,6 @@ def _entry_point() -> Any:
     matching (as ``joint_agent.kernel.step_entry_point``)."""
     f8, i8, u1 = numba.float64, numba.int64, numba.uint8
     vec = numba.types.Array(f8, 1, "C")
-    mat = numba.types.Array(f8, 2, "C")
-    sig = (numba.types.Array(u1, 1, "C"), mat, vec, vec, mat,
-           numba.types.Bytes(u1, 1, "C", readonly=True), i8)
+    sig = (numba.types.Array(u1, 1, "C"), vec, numba.types.Bytes(u1, 1, "C", readonly=True),
+           i8)
     return hot_step.compile(sig)  # numba's public compile: the signature's entry point

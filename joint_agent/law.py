@@ -277,12 +277,15 @@ class APACJointController(JointControllerBase):
         self._step_gains = (Tc * gains.Q_D, Tc * gains.Q_C, Tc * gains.Q_Delta, Tc * gains.Q_u)
         self._leak = 1.0 - Tc * gains.sigma  # sigma-modification: w' = ... - sigma w
         self._eq32 = -1.0 if gains.eq32_sign == "derived" else 1.0
-        self._W = np.zeros((4, b))
+        # the law's arrays, views of one vector: the weights W, the gains (the compiled step,
+        # joint_agent.kernel, reads them from one vector, layout kernel_layout.P_*) and the
+        # state (S_*); the compiled usual cycle (joint_agent.hot) takes the vector whole
+        self._arrays = np.zeros(4 * b + layout.N_PARAMS + layout.N_STATE)
+        self._W = self._arrays[:4 * b].reshape(4, b)
+        self._params = self._arrays[4 * b:4 * b + layout.N_PARAMS]
+        self._state = self._arrays[4 * b + layout.N_PARAMS:]
         self._freeze_limit = (command_limit if gains.freeze_on_saturation and command_limit
                               else None)
-        # the compiled step (joint_agent.kernel) reads the gains from one vector
-        self._params = layout.new_params()
-        self._state = layout.new_state()
         self._step = _apac_step()
         self._fill_params()
         self.torque_constant_estimate = h0
