@@ -393,19 +393,19 @@ class HotCycle:
             rows = self.controller.basis.rows_from(cycle)[:BLOCK]
             n = len(rows)
             sample = core.reference.sample
-            refs = []
+            refs: list[tuple[float, float, float]] = []
+            add = refs.append
             try:
                 for c in range(cycle, cycle + n):
-                    refs.append(sample(c * Tc))
+                    add(sample(c * Tc))
             except Exception:  # the cycles before it are prepared; it fails when its turn
                 if not refs:  # comes (raised to the caller as the law's failure)
                     raise
             n = len(refs)
-            rows = rows[:n]
             block = self.block
-            block[:n, :3] = refs
-            block[:n, 3:] = rows
-            self.q_ds[:n] = [r[0] for r in refs]
+            block[:n, :3] = np.array(refs)
+            block[:n, 3:] = rows[:n]
+            self.q_ds[:n] = block[:n, 0].tolist()
             self.first, self.end = cycle, cycle + n
             self._head[_W_FIRST] = cycle
             self._head[_W_COUNT] = n
