@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import sys
+from itertools import chain
 from typing import Any
 
 import numba
@@ -403,7 +404,8 @@ class HotCycle:
                     raise
             n = len(refs)
             block = self.block
-            block[:n, :3] = np.array(refs)
+            block[:n, :3] = np.fromiter(chain.from_iterable(refs), np.float64,
+                                        3 * n).reshape(n, 3)
             block[:n, 3:] = rows[:n]
             self.q_ds[:n] = block[:n, 0].tolist()
             self.first, self.end = cycle, cycle + n
