@@ -69,14 +69,32 @@ def _segments() -> tuple[np.ndarray, np.ndarray]:
 
 
 @numba.njit(cache=True, nogil=True)
-def _run_end(buf, pos, tpl, ends, k):
-    """Position after run ``k`` of ``tpl`` matched at ``pos`` of ``buf``, or -1."""
-    a = 0 if k == 0 else ends[k - 1]
-    n = ends[k] - a
+def _word(work, at):
+    """The little-endian int64 at byte ``at`` of the work buffer (its head's words: read
+    byte by byte, no view of the buffer made per call)."""
+    x = np.int64(0)
+    for i in range(8):
+        x |= np.int64(work[at + i]) << (8 * i)
+    return x
+
+
+@numba.njit(cache=True, nogil=True)
+def _end(work, at_ends, k):
+    """The end of run ``k`` in the runs (their ends are little-endian 16-bit words)."""
+    return np.int64(work[at_ends + 2 * k]) | (np.int64(work[at_ends + 2 * k + 1]) << 8)
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_end(buf, pos, work, at_tpl, at_ends, k):
+    """Position after run ``k`` of the runs (at ``at_tpl`` of ``work``) matched at ``pos`` of
+    ``buf``, or -1."""
+    a = 0 if k == 0 else _end(work, at_ends, k - 1)
+    n = _end(work, at_ends, k) - a
     if pos + n > len(buf):
         return -1
+    t = at_tpl + a
     for i in range(n):
-        if buf[pos + i] != tpl[a + i]:
+        if buf[pos + i] != work[t + i]:
             return -1
     return pos + n
 
@@ -99,11 +117,12 @@ def _uint(buf, pos):
 
 
 @numba.njit(cache=True, nogil=True)
-def _f64(buf, pos, scratch, scratch_bytes):
-    """The big-endian float64 at ``pos`` (the host is little-endian: bytes reversed)."""
+def _f64(buf, pos, work, fw, at_scratch):
+    """The big-endian float64 at ``pos`` (the host is little-endian: bytes reversed into the
+    scratch float at byte ``at_scratch`` of ``work``, read through ``fw``, its float64s)."""
     for i in range(8):
-        scratch_bytes[7 - i] = buf[pos + i]
-    return scratch[0]
+        work[at_scratch + 7 - i] = buf[pos + i]
+    return fw[at_scratch >> 3]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -138,20 +157,20 @@ _part = numba.njit(cache=True, nogil=True, inline="always")
 
 
 @_part
-def _float_at(buf, pos, tpl, ends, k):
-    """The position of the float64 after run ``k`` of ``tpl`` at ``pos``, or -1."""
+def _float_at(buf, pos, work, at_tpl, at_ends, k):
+    """The position of the float64 after run ``k`` at ``pos``, or -1."""
     n = len(buf)  # (buf's last use before the branch: no reference count left to LLVM)
-    pos = _run_end(buf, pos, tpl, ends, k)
+    pos = _run_end(buf, pos, work, at_tpl, at_ends, k)
     return -1 if pos < 0 or pos + 8 > n else pos
 
 
 @_part
-def _current_field(buf, pos, tpl, ends, voltage):
+def _current_field(buf, pos, work, at_tpl, at_ends, voltage):
     """The ``current`` key and its value: (position of its float64, or 0 if nil: no current
     sensor, not taken in voltage mode; next position), or (0, -1). ``buf`` is not empty (its
     head matched)."""
     n = len(buf)
-    pos = _run_end(buf, pos, tpl, ends, 4)
+    pos = _run_end(buf, pos, work, at_tpl, at_ends, 4)
     # buf's last use before the branches (no reference count left to LLVM); in bounds: pos -1
     # reads the last byte, not used
     b = buf[min(pos, n - 1)]
@@ -165,13 +184,13 @@ def _current_field(buf, pos, tpl, ends, voltage):
 
 
 @_part
-def _healthy_tail(buf, pos, tpl, ends, cycle):
+def _healthy_tail(buf, pos, work, at_tpl, at_ends, cycle):
     """True if the payload ends at ``pos`` with ``fault`` 0 and ``applied_cycle`` nil or the
     cycle before ``cycle`` (else a fault or a held command: the full path)."""
-    pos = _run_end(buf, pos, tpl, ends, 5)
+    pos = _run_end(buf, pos, work, at_tpl, at_ends, 5)
     if pos < 0 or pos >= len(buf) or buf[pos] != 0:  # a fault: the full path
         return False
-    pos = _run_end(buf, pos + 1, tpl, ends, 6)
+    pos = _run_end(buf, pos + 1, work, at_tpl, at_ends, 6)
     if pos < 0 or pos >= len(buf):
         return False
     if buf[pos] == 0xC0:  # applied cycle not reported
@@ -181,20 +200,23 @@ def _healthy_tail(buf, pos, tpl, ends, cycle):
 
 
 @_part
-def _write_command(out, tpl, ends, cycle, mode, value, scratch, scratch_bytes):
-    """The command payload into ``out`` (head, cycle, the mode's run, float64): its length."""
-    n = ends[7] - ends[6]
+def _write_command(work, at_out, at_tpl, at_ends, cycle, mode, value, fw, at_scratch):
+    """The command payload into ``work`` at ``at_out`` (head, cycle, the mode's run,
+    float64): its length."""
+    a = _end(work, at_ends, 6)
+    n = _end(work, at_ends, 7) - a
     for i in range(n):
-        out[i] = tpl[ends[6] + i]
-    pos = _put_uint(out, n, cycle)
-    a = ends[7 + mode]
-    for i in range(ends[8 + mode] - a):
-        out[pos + i] = tpl[a + i]
-    pos += ends[8 + mode] - a
-    scratch[0] = value
+        work[at_out + i] = work[at_tpl + a + i]
+    pos = _put_uint(work, at_out + n, cycle)
+    a = _end(work, at_ends, 7 + mode)
+    n = _end(work, at_ends, 8 + mode) - a
+    for i in range(n):
+        work[pos + i] = work[at_tpl + a + i]
+    pos += n
+    fw[at_scratch >> 3] = value
     for i in range(8):
-        out[pos + i] = scratch_bytes[7 - i]
-    return pos + 8
+        work[pos + i] = work[at_scratch + 7 - i]
+    return pos + 8 - at_out
 
 
 # The work buffer of one agent's compiled cycle (``_work``): everything ``hot_step`` needs
@@ -213,14 +235,16 @@ OUT_BYTES = 64
 
 def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool, beta: int,
           n_params: int) -> np.ndarray:
-    """The work buffer (see above): the head, the runs' ends, the runs, the command's room,
-    an 8-byte scratch float and the block of :data:`BLOCK` prepared cycles (float64 rows of
-    ``3 + beta``), each part at a multiple of 8 bytes."""
+    """The work buffer (see above): the head, the runs' ends (16-bit words), the runs, the
+    command's room, an 8-byte scratch float and the block of :data:`BLOCK` prepared cycles
+    (float64 rows of ``3 + beta``), each part but the ends and runs at a multiple of 8
+    bytes (the whole is float64s to ``hot_step``)."""
     def up(n: int) -> int:
         return -(-n // 8) * 8
 
+    assert int(ends[-1]) < 1 << 16
     at_ends = 8 * _W_HEAD
-    at_tpl = at_ends + 8 * len(ends)
+    at_tpl = at_ends + 2 * len(ends)
     at_out = up(at_tpl + len(tpl))
     at_scratch = at_out + OUT_BYTES
     at_block = at_scratch + 8
@@ -229,7 +253,7 @@ def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool, beta
     head[[_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_BLOCK, _W_MODE, _W_VOLTAGE, _W_BETA,
           _W_PARAMS]] = (at_ends, at_tpl, at_out, at_scratch, at_block, mode_code,
                          int(voltage), beta, n_params)
-    work[at_ends:at_tpl].view(np.int64)[:] = ends
+    work[at_ends:at_tpl].view("<u2")[:] = ends
     work[at_tpl:at_tpl + len(tpl)] = tpl
     return work
 
@@ -262,53 +286,53 @@ def hot_step(work, law, buf, cycle):
         The command payload's length in ``out``; :data:`HOT_SLOW` (nothing changed) or
         :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
-    head = work[:8 * _W_HEAD].view(np.int64)
-    ends = work[head[_W_ENDS]:head[_W_TPL]].view(np.int64)
-    tpl = work[head[_W_TPL]:head[_W_OUT]]
-    scratch_bytes = work[head[_W_SCRATCH]:head[_W_SCRATCH] + 8]
-    scratch = scratch_bytes.view(np.float64)
-    beta = head[_W_BETA]
-    block = work[head[_W_BLOCK]:].view(np.float64)
-    row = cycle - head[_W_FIRST]
-    if row < 0 or row >= head[_W_COUNT]:  # not prepared (the caller prepares it first)
+    # the head's words read byte by byte and one float64 view of the whole buffer: a view
+    # made in the call costs about as much as an argument unboxed
+    row = cycle - _word(work, 8 * _W_FIRST)
+    if row < 0 or row >= _word(work, 8 * _W_COUNT):  # not prepared (the caller prepares it)
         return HOT_SLOW
-    pos = _run_end(buf, 0, tpl, ends, 0)
+    at_ends = _word(work, 8 * _W_ENDS)
+    at_tpl = _word(work, 8 * _W_TPL)
+    at_scratch = _word(work, 8 * _W_SCRATCH)
+    fw = work.view(np.float64)
+    pos = _run_end(buf, 0, work, at_tpl, at_ends, 0)
     if pos < 0:
         return HOT_SLOW
     c, pos = _uint(buf, pos)
     if pos < 0 or c != cycle:
         return HOT_SLOW
-    pos = _float_at(buf, pos, tpl, ends, 1)
+    pos = _float_at(buf, pos, work, at_tpl, at_ends, 1)
     if pos < 0:
         return HOT_SLOW
-    t = _f64(buf, pos, scratch, scratch_bytes)
-    pos = _float_at(buf, pos + 8, tpl, ends, 2)
+    t = _f64(buf, pos, work, fw, at_scratch)
+    pos = _float_at(buf, pos + 8, work, at_tpl, at_ends, 2)
     if pos < 0:
         return HOT_SLOW
-    q = _f64(buf, pos, scratch, scratch_bytes)
-    pos = _float_at(buf, pos + 8, tpl, ends, 3)
+    q = _f64(buf, pos, work, fw, at_scratch)
+    pos = _float_at(buf, pos + 8, work, at_tpl, at_ends, 3)
     if pos < 0:
         return HOT_SLOW
-    qdot = _f64(buf, pos, scratch, scratch_bytes)
-    at, pos = _current_field(buf, pos + 8, tpl, ends, head[_W_VOLTAGE] != 0)
+    qdot = _f64(buf, pos, work, fw, at_scratch)
+    at, pos = _current_field(buf, pos + 8, work, at_tpl, at_ends,
+                             _word(work, 8 * _W_VOLTAGE) != 0)
     if pos < 0:
         return HOT_SLOW
-    current = _f64(buf, at, scratch, scratch_bytes) if at else 0.0  # 0: not read (nil)
-    if not (current - current == 0.0 and _healthy_tail(buf, pos, tpl, ends, cycle)):
+    current = _f64(buf, at, work, fw, at_scratch) if at else 0.0  # 0: not read (nil)
+    if not (current - current == 0.0
+            and _healthy_tail(buf, pos, work, at_tpl, at_ends, cycle)):
         return HOT_SLOW
     if not (t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0):
         return HOT_SLOW
-    at = row * (3 + beta)
-    phi = block[at + 3:at + 3 + beta]
-    W = law[:4 * beta].reshape((4, beta))
-    params = law[4 * beta:4 * beta + head[_W_PARAMS]]
-    state = law[4 * beta + head[_W_PARAMS]:]
-    value = apac_step(W, phi, params, state, q, qdot, block[at], block[at + 1], block[at + 2],
-                      current, True)
+    beta = _word(work, 8 * _W_BETA)
+    n_params = _word(work, 8 * _W_PARAMS)
+    b = (_word(work, 8 * _W_BLOCK) >> 3) + row * (3 + beta)  # the row, in float64s
+    value = apac_step(law[:4 * beta].reshape((4, beta)), fw[b + 3:b + 3 + beta],
+                      law[4 * beta:4 * beta + n_params], law[4 * beta + n_params:], q, qdot,
+                      fw[b], fw[b + 1], fw[b + 2], current, True)
     if not value - value == 0.0:
         return HOT_NONFINITE
-    out = work[head[_W_OUT]:head[_W_SCRATCH]]
-    return _write_command(out, tpl, ends, cycle, head[_W_MODE], value, scratch, scratch_bytes)
+    return _write_command(work, _word(work, 8 * _W_OUT), at_tpl, at_ends, cycle,
+                          _word(work, 8 * _W_MODE), value, fw, at_scratch)
 
 
 _TPL_ENDS: tuple[np.ndarray, np.ndarray] | None = None
