@@ -138,3 +138,16 @@ def test_precomputed_rows_equal_the_direct_evaluation_to_the_bit(period, kind):
     assert np.array_equal(rows(t), direct(t))
     with pytest.raises(ValueError):
         rows(5 * Tc)[0] = 1.0
+
+
+@pytest.mark.parametrize("kind, period", [("chebyshev", None), ("chebyshev", 0.7),
+                                          ("fourier", 0.7)])
+def test_rows_from_a_cycle_are_the_basis_at_each_cycle_to_the_bit(kind, period):
+    step = 1e-3
+    a, b = TimeBasis(9, 3.0, period, kind, step_s=step, block=100), \
+        TimeBasis(9, 3.0, period, kind, step_s=step, block=100)
+    for start in (0, 37, 99, 100, 250, 180):  # in the held block, at its end, past it, back
+        rows = a.rows_from(start)
+        assert 1 <= len(rows) <= 100 and not rows.flags.writeable
+        for r in range(len(rows)):
+            assert np.array_equal(rows[r], b((start + r) * step))

@@ -118,3 +118,15 @@ def test_recovery_rejoin_starts_again_while_the_drive_has_not_applied_the_agents
     engaged = c.rejoin
     c.step(63, -1.2, -3.0, 0.0, fault=0, applied_cycle=61)  # a held command later: kept
     assert c.rejoin is engaged
+
+
+def test_rejoin_pending_follows_the_request_and_the_rejoin_under_way():
+    c = core()
+    assert not c.rejoin_pending
+    c.request_rejoin(0.2)
+    assert c.rejoin_pending and c.rejoin is None
+    c.step(0, 0.3, 0.0, 0.0)  # the first armed step starts the rejoin: request taken
+    assert c._rejoin_request is None and c.rejoin is not None and c.rejoin_pending
+    for k in range(1, int(0.2 / TC) + 3):  # the rejoin runs out
+        c.step(k, 0.0, 0.0, 0.0)
+    assert c.rejoin is None and not c.rejoin_pending
