@@ -365,7 +365,8 @@ class HotCycle:
         ctl = core.controller
         if not hasattr(ctl, "_params") or sys.byteorder != "little" \
                 or ctl.basis.step_s != core.control_period_s:
-            raise ValueError("the hot cycle needs the compiled APAC law on a little-endian host")
+            raise ValueError("the hot cycle needs the compiled APAC law, its basis sampled on "
+                             "the core's period, on a little-endian host")
         if _TPL_ENDS is None:
             _TPL_ENDS = _segments()
         self.tpl, self.ends = _TPL_ENDS
