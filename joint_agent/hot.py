@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import sys
+from itertools import chain
 from typing import Any
 
 import numba
@@ -68,14 +69,32 @@ def _segments() -> tuple[np.ndarray, np.ndarray]:
 
 
 @numba.njit(cache=True, nogil=True)
-def _run_end(buf, pos, tpl, ends, k):
-    """Position after run ``k`` of ``tpl`` matched at ``pos`` of ``buf``, or -1."""
-    a = 0 if k == 0 else ends[k - 1]
-    n = ends[k] - a
+def _word(work, at):
+    """The little-endian int64 at byte ``at`` of the work buffer (its head's words: read
+    byte by byte, no view of the buffer made per call)."""
+    x = np.int64(0)
+    for i in range(8):
+        x |= np.int64(work[at + i]) << (8 * i)
+    return x
+
+
+@numba.njit(cache=True, nogil=True)
+def _end(work, at_ends, k):
+    """The end of run ``k`` in the runs (their ends are little-endian 16-bit words)."""
+    return np.int64(work[at_ends + 2 * k]) | (np.int64(work[at_ends + 2 * k + 1]) << 8)
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_end(buf, pos, work, at_tpl, at_ends, k):
+    """Position after run ``k`` of the runs (at ``at_tpl`` of ``work``) matched at ``pos`` of
+    ``buf``, or -1."""
+    a = 0 if k == 0 else _end(work, at_ends, k - 1)
+    n = _end(work, at_ends, k) - a
     if pos + n > len(buf):
         return -1
+    t = at_tpl + a
     for i in range(n):
-        if buf[pos + i] != tpl[a + i]:
+        if buf[pos + i] != work[t + i]:
             return -1
     return pos + n
 
@@ -98,11 +117,12 @@ def _uint(buf, pos):
 
 
 @numba.njit(cache=True, nogil=True)
-def _f64(buf, pos, scratch, scratch_bytes):
-    """The big-endian float64 at ``pos`` (the host is little-endian: bytes reversed)."""
+def _f64(buf, pos, work, fw, at_scratch):
+    """The big-endian float64 at ``pos`` (the host is little-endian: bytes reversed into the
+    scratch float at byte ``at_scratch`` of ``work``, read through ``fw``, its float64s)."""
     for i in range(8):
-        scratch_bytes[7 - i] = buf[pos + i]
-    return scratch[0]
+        work[at_scratch + 7 - i] = buf[pos + i]
+    return fw[at_scratch >> 3]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -137,20 +157,20 @@ _part = numba.njit(cache=True, nogil=True, inline="always")
 
 
 @_part
-def _float_at(buf, pos, tpl, ends, k):
-    """The position of the float64 after run ``k`` of ``tpl`` at ``pos``, or -1."""
+def _float_at(buf, pos, work, at_tpl, at_ends, k):
+    """The position of the float64 after run ``k`` at ``pos``, or -1."""
     n = len(buf)  # (buf's last use before the branch: no reference count left to LLVM)
-    pos = _run_end(buf, pos, tpl, ends, k)
+    pos = _run_end(buf, pos, work, at_tpl, at_ends, k)
     return -1 if pos < 0 or pos + 8 > n else pos
 
 
 @_part
-def _current_field(buf, pos, tpl, ends, voltage):
+def _current_field(buf, pos, work, at_tpl, at_ends, voltage):
     """The ``current`` key and its value: (position of its float64, or 0 if nil: no current
     sensor, not taken in voltage mode; next position), or (0, -1). ``buf`` is not empty (its
     head matched)."""
     n = len(buf)
-    pos = _run_end(buf, pos, tpl, ends, 4)
+    pos = _run_end(buf, pos, work, at_tpl, at_ends, 4)
     # buf's last use before the branches (no reference count left to LLVM); in bounds: pos -1
     # reads the last byte, not used
     b = buf[min(pos, n - 1)]
@@ -164,13 +184,13 @@ def _current_field(buf, pos, tpl, ends, voltage):
 
 
 @_part
-def _healthy_tail(buf, pos, tpl, ends, cycle):
+def _healthy_tail(buf, pos, work, at_tpl, at_ends, cycle):
     """True if the payload ends at ``pos`` with ``fault`` 0 and ``applied_cycle`` nil or the
     cycle before ``cycle`` (else a fault or a held command: the full path)."""
-    pos = _run_end(buf, pos, tpl, ends, 5)
+    pos = _run_end(buf, pos, work, at_tpl, at_ends, 5)
     if pos < 0 or pos >= len(buf) or buf[pos] != 0:  # a fault: the full path
         return False
-    pos = _run_end(buf, pos + 1, tpl, ends, 6)
+    pos = _run_end(buf, pos + 1, work, at_tpl, at_ends, 6)
     if pos < 0 or pos >= len(buf):
         return False
     if buf[pos] == 0xC0:  # applied cycle not reported
@@ -180,52 +200,66 @@ def _healthy_tail(buf, pos, tpl, ends, cycle):
 
 
 @_part
-def _write_command(out, tpl, ends, cycle, mode, value, scratch, scratch_bytes):
-    """The command payload into ``out`` (head, cycle, the mode's run, float64): its length."""
-    n = ends[7] - ends[6]
+def _write_command(work, at_out, at_tpl, at_ends, cycle, mode, value, fw, at_scratch):
+    """The command payload into ``work`` at ``at_out`` (head, cycle, the mode's run,
+    float64): its length."""
+    a = _end(work, at_ends, 6)
+    n = _end(work, at_ends, 7) - a
     for i in range(n):
-        out[i] = tpl[ends[6] + i]
-    pos = _put_uint(out, n, cycle)
-    a = ends[7 + mode]
-    for i in range(ends[8 + mode] - a):
-        out[pos + i] = tpl[a + i]
-    pos += ends[8 + mode] - a
-    scratch[0] = value
+        work[at_out + i] = work[at_tpl + a + i]
+    pos = _put_uint(work, at_out + n, cycle)
+    a = _end(work, at_ends, 7 + mode)
+    n = _end(work, at_ends, 8 + mode) - a
+    for i in range(n):
+        work[pos + i] = work[at_tpl + a + i]
+    pos += n
+    fw[at_scratch >> 3] = value
     for i in range(8):
-        out[pos + i] = scratch_bytes[7 - i]
-    return pos + 8
+        work[pos + i] = work[at_scratch + 7 - i]
+    return pos + 8 - at_out
 
 
 # The work buffer of one agent's compiled cycle (``_work``): everything ``hot_step`` needs
 # that is not the state, the law's arrays or the cycle's reference, in one uint8 array (one
 # argument to unbox per call instead of five: each array costs the call about as much as the
-# arithmetic of a cycle). Its head is int64 words: the offsets of its parts, then the mode.
-_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_MODE, _W_VOLTAGE, _W_HEAD = range(7)
+# arithmetic of a cycle). Its head is int64 words: the offsets of its parts, the mode, then
+# the cycles the prepared block holds (``HotCycle.prepare``: the first, how many), the law's
+# beta and its number of gains (the layout of its vector, ``APACJointController._arrays``).
+# The offsets and sizes are data, not compiled constants: a cached kernel cannot go stale
+# when a layout changes.
+(_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_BLOCK, _W_MODE, _W_VOLTAGE, _W_FIRST, _W_COUNT,
+ _W_BETA, _W_PARAMS, _W_HEAD) = range(12)
 OUT_BYTES = 64
 """The command payload's room in the work buffer (a command is at most 47 bytes)."""
 
 
-def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool) -> np.ndarray:
-    """The work buffer (see above): the head, the runs' ends, the runs, the command's room
-    and an 8-byte scratch float, each part at a multiple of 8 bytes."""
+def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool, beta: int,
+          n_params: int) -> np.ndarray:
+    """The work buffer (see above): the head, the runs' ends (16-bit words), the runs, the
+    command's room, an 8-byte scratch float and the block of :data:`BLOCK` prepared cycles
+    (float64 rows of ``3 + beta``), each part but the ends and runs at a multiple of 8
+    bytes (the whole is float64s to ``hot_step``)."""
     def up(n: int) -> int:
         return -(-n // 8) * 8
 
+    assert int(ends[-1]) < 1 << 16
     at_ends = 8 * _W_HEAD
-    at_tpl = at_ends + 8 * len(ends)
+    at_tpl = at_ends + 2 * len(ends)
     at_out = up(at_tpl + len(tpl))
     at_scratch = at_out + OUT_BYTES
-    work = np.zeros(at_scratch + 8, dtype=np.uint8)
+    at_block = at_scratch + 8
+    work = np.zeros(at_block + 8 * BLOCK * (3 + beta), dtype=np.uint8)
     head = work[:at_ends].view(np.int64)
-    head[[_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_MODE, _W_VOLTAGE]] = (
-        at_ends, at_tpl, at_out, at_scratch, mode_code, int(voltage))
-    work[at_ends:at_tpl].view(np.int64)[:] = ends
+    head[[_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_BLOCK, _W_MODE, _W_VOLTAGE, _W_BETA,
+          _W_PARAMS]] = (at_ends, at_tpl, at_out, at_scratch, at_block, mode_code,
+                         int(voltage), beta, n_params)
+    work[at_ends:at_tpl].view("<u2")[:] = ends
     work[at_tpl:at_tpl + len(tpl)] = tpl
     return work
 
 
 @numba.njit(cache=True, nogil=True)
-def hot_step(work, W, params, state, buf, cycle, q_d, qdot_d, qddot_d, phi):
+def hot_step(work, law, buf, cycle):
     """The usual cycle: read the state payload ``buf``, step the law, write the command.
 
     Parameters
@@ -233,18 +267,18 @@ def hot_step(work, W, params, state, buf, cycle, q_d, qdot_d, qddot_d, phi):
     work : ndarray of uint8
         The work buffer (:func:`_work`): the constant byte runs of the payloads
         (:func:`_segments`), the mode code (``kernel_layout.MODE_CODES``) of the command's
-        run, whether a state without its current is refused (voltage mode), and the room the
-        command payload is written to (``HotCycle.out``).
-    W, params, state : ndarray
-        The law's arrays (:func:`joint_agent.kernel.apac_step`).
+        run, whether a state without its current is refused (voltage mode), the room the
+        command payload is written to (``HotCycle.out``) and the block of prepared cycles
+        (``HotCycle.prepare``, shape (BLOCK, 3 + beta)): row ``cycle - first`` is the
+        reference ``q_d, qdot_d, qddot_d`` at the cycle's time, then its basis row; the
+        head says which cycles are held (the first, how many).
+    law : ndarray
+        The law's vector: ``W`` (4 rows of beta), ``params``, ``state``
+        (:func:`joint_agent.kernel.apac_step`; ``APACJointController._arrays``).
     buf : bytes
         The state payload.
     cycle : int
         The prepared cycle: the only one taken here.
-    q_d, qdot_d, qddot_d : float
-        The reference at that cycle's time.
-    phi : ndarray
-        The basis row of that cycle's time.
 
     Returns
     -------
@@ -252,50 +286,67 @@ def hot_step(work, W, params, state, buf, cycle, q_d, qdot_d, qddot_d, phi):
         The command payload's length in ``out``; :data:`HOT_SLOW` (nothing changed) or
         :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
-    head = work[:8 * _W_HEAD].view(np.int64)
-    ends = work[head[_W_ENDS]:head[_W_TPL]].view(np.int64)
-    tpl = work[head[_W_TPL]:head[_W_OUT]]
-    scratch_bytes = work[head[_W_SCRATCH]:head[_W_SCRATCH] + 8]
-    scratch = scratch_bytes.view(np.float64)
-    pos = _run_end(buf, 0, tpl, ends, 0)
+    # the head's words read byte by byte and one float64 view of the whole buffer: a view
+    # made in the call costs about as much as an argument unboxed
+    row = cycle - _word(work, 8 * _W_FIRST)
+    if row < 0 or row >= _word(work, 8 * _W_COUNT):  # not prepared (the caller prepares it)
+        return HOT_SLOW
+    at_ends = _word(work, 8 * _W_ENDS)
+    at_tpl = _word(work, 8 * _W_TPL)
+    at_scratch = _word(work, 8 * _W_SCRATCH)
+    fw = work.view(np.float64)
+    pos = _run_end(buf, 0, work, at_tpl, at_ends, 0)
     if pos < 0:
         return HOT_SLOW
     c, pos = _uint(buf, pos)
     if pos < 0 or c != cycle:
         return HOT_SLOW
-    pos = _float_at(buf, pos, tpl, ends, 1)
+    pos = _float_at(buf, pos, work, at_tpl, at_ends, 1)
     if pos < 0:
         return HOT_SLOW
-    t = _f64(buf, pos, scratch, scratch_bytes)
-    pos = _float_at(buf, pos + 8, tpl, ends, 2)
+    t = _f64(buf, pos, work, fw, at_scratch)
+    pos = _float_at(buf, pos + 8, work, at_tpl, at_ends, 2)
     if pos < 0:
         return HOT_SLOW
-    q = _f64(buf, pos, scratch, scratch_bytes)
-    pos = _float_at(buf, pos + 8, tpl, ends, 3)
+    q = _f64(buf, pos, work, fw, at_scratch)
+    pos = _float_at(buf, pos + 8, work, at_tpl, at_ends, 3)
     if pos < 0:
         return HOT_SLOW
-    qdot = _f64(buf, pos, scratch, scratch_bytes)
-    at, pos = _current_field(buf, pos + 8, tpl, ends, head[_W_VOLTAGE] != 0)
+    qdot = _f64(buf, pos, work, fw, at_scratch)
+    at, pos = _current_field(buf, pos + 8, work, at_tpl, at_ends,
+                             _word(work, 8 * _W_VOLTAGE) != 0)
     if pos < 0:
         return HOT_SLOW
-    current = _f64(buf, at, scratch, scratch_bytes) if at else 0.0  # 0: not read (nil)
-    if not (current - current == 0.0 and _healthy_tail(buf, pos, tpl, ends, cycle)):
+    current = _f64(buf, at, work, fw, at_scratch) if at else 0.0  # 0: not read (nil)
+    if not (current - current == 0.0
+            and _healthy_tail(buf, pos, work, at_tpl, at_ends, cycle)):
         return HOT_SLOW
     if not (t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0):
         return HOT_SLOW
-    value = apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, True)
+    beta = _word(work, 8 * _W_BETA)
+    n_params = _word(work, 8 * _W_PARAMS)
+    b = (_word(work, 8 * _W_BLOCK) >> 3) + row * (3 + beta)  # the row, in float64s
+    value = apac_step(law[:4 * beta].reshape((4, beta)), fw[b + 3:b + 3 + beta],
+                      law[4 * beta:4 * beta + n_params], law[4 * beta + n_params:], q, qdot,
+                      fw[b], fw[b + 1], fw[b + 2], current, True)
     if not value - value == 0.0:
         return HOT_NONFINITE
-    out = work[head[_W_OUT]:head[_W_SCRATCH]]
-    return _write_command(out, tpl, ends, cycle, head[_W_MODE], value, scratch, scratch_bytes)
+    return _write_command(work, _word(work, 8 * _W_OUT), at_tpl, at_ends, cycle,
+                          _word(work, 8 * _W_MODE), value, fw, at_scratch)
 
 
 _TPL_ENDS: tuple[np.ndarray, np.ndarray] | None = None
 
 
+BLOCK = 64
+"""Cycles prepared at once (``HotCycle.prepare``): the reference sampled for each, the basis
+rows copied, off the cycle's path; 64 keep a preparation short (a few tens of us) on an
+agent that runs on the wall clock."""
+
+
 class HotCycle:
-    """The usual cycle of one APAC agent (see module doc): the prepared cycle and its
-    reference and basis, the buffers, and the call.
+    """The usual cycle of one APAC agent (see module doc): the prepared cycles (their
+    reference and basis rows), the buffers, and the call.
 
     Parameters
     ----------
@@ -305,14 +356,17 @@ class HotCycle:
     Raises
     ------
     ValueError
-        The controller has no compiled law (PD), or the host is big-endian.
+        The controller has no compiled law (PD), its basis is not sampled on the core's
+        period, or the host is big-endian.
     """
 
     def __init__(self, core: Any) -> None:
         global _TPL_ENDS
         ctl = core.controller
-        if not hasattr(ctl, "_params") or sys.byteorder != "little":
-            raise ValueError("the hot cycle needs the compiled APAC law on a little-endian host")
+        if not hasattr(ctl, "_params") or sys.byteorder != "little" \
+                or ctl.basis.step_s != core.control_period_s:
+            raise ValueError("the hot cycle needs the compiled APAC law, its basis sampled on "
+                             "the core's period, on a little-endian host")
         if _TPL_ENDS is None:
             _TPL_ENDS = _segments()
         self.tpl, self.ends = _TPL_ENDS
@@ -320,17 +374,25 @@ class HotCycle:
         self.controller = ctl
         self.mode_code = int(MODE_CODES[ctl.mode])
         self.voltage = ctl.mode == "voltage"
-        self.work = _work(self.tpl, self.ends, self.mode_code, self.voltage)
-        at = int(self.work[:8 * _W_HEAD].view(np.int64)[_W_OUT])
+        beta = ctl.basis.beta
+        self.work = _work(self.tpl, self.ends, self.mode_code, self.voltage, beta,
+                          len(ctl._params))
+        self._head = self.work[:8 * _W_HEAD].view(np.int64)
+        at = int(self._head[_W_OUT])
         self.out = self.work[at:at + OUT_BYTES]  # the command payload: out[:n]
         self.out_view = memoryview(self.out.data)  # its bytes: out_view[:n].tobytes()
         self.cycle = -1  # the prepared cycle (none yet)
-        self.q_d = self.qdot_d = self.qddot_d = 0.0
-        self.phi: np.ndarray = np.zeros(1)
+        # the prepared cycles: block row r is cycle first + r, for first <= cycle < end
+        self.first = self.end = 0
+        at = int(self._head[_W_BLOCK])
+        self.block = self.work[at:].view(np.float64).reshape(BLOCK, 3 + beta)
+        self.q_ds: list[float] = [0.0] * BLOCK  # the block's q_d, as floats
         # the arguments that never change bound once (the law's arrays are changed in place,
-        # never replaced: APACJointController)
-        self._call = functools.partial(_entry_point(), self.work, ctl._W, ctl._params,
-                                       ctl._state)
+        # never replaced: APACJointController; the block is refilled in place):
+        # call(payload, cycle) is the compiled cycle
+        law = ctl._arrays
+        assert ctl._W.base is law and ctl._params.base is law and ctl._state.base is law
+        self.call = functools.partial(_entry_point(), self.work, law)
 
     @classmethod
     def of(cls, core: Any) -> HotCycle | None:
@@ -341,13 +403,39 @@ class HotCycle:
         except ValueError:
             return None
 
+    @property
+    def q_d(self) -> float:
+        """The reference position of the prepared cycle."""
+        return self.q_ds[self.cycle - self.first]
+
     def prepare(self, cycle: int) -> None:
-        """Compute the reference and the basis row of ``cycle`` (the next one, after a
-        command is out: off the path from state to command)."""
-        core = self.core
-        t = cycle * core.control_period_s
-        self.q_d, self.qdot_d, self.qddot_d = core.reference.sample(t)
-        self.phi = self.controller.basis(t)
+        """Make ``cycle`` the prepared one (the next, after a command is out: off the path
+        from state to command); outside the prepared block, prepare :data:`BLOCK` cycles from
+        it: the reference sampled at each cycle's time ``cycle * Tc`` and the basis rows
+        there (the values of ``reference.sample`` and ``basis``, to the bit)."""
+        if not self.first <= cycle < self.end:
+            core = self.core
+            Tc = core.control_period_s
+            rows = self.controller.basis.rows_from(cycle)[:BLOCK]
+            n = len(rows)
+            sample = core.reference.sample
+            refs: list[tuple[float, float, float]] = []
+            add = refs.append
+            try:
+                for c in range(cycle, cycle + n):
+                    add(sample(c * Tc))
+            except Exception:  # the cycles before it are prepared; it fails when its turn
+                if not refs:  # comes (raised to the caller as the law's failure)
+                    raise
+            n = len(refs)
+            block = self.block
+            block[:n, :3] = np.fromiter(chain.from_iterable(refs), np.float64,
+                                        3 * n).reshape(n, 3)
+            block[:n, 3:] = rows[:n]
+            self.q_ds[:n] = block[:n, 0].tolist()
+            self.first, self.end = cycle, cycle + n
+            self._head[_W_FIRST] = cycle
+            self._head[_W_COUNT] = n
         self.cycle = cycle
 
     def step(self, payload: bytes) -> int:
@@ -355,7 +443,7 @@ class HotCycle:
         :attr:`out` (its bytes: ``out_view[:n].tobytes()``), or :data:`HOT_SLOW` /
         :data:`HOT_NONFINITE`. The caller checks that the core has no rejoin pending or
         running (``core.rejoin_pending``, ``joint_agent.agent.StateHandler``)."""
-        return self._call(payload, self.cycle, self.q_d, self.qdot_d, self.qddot_d, self.phi)
+        return self.call(payload, self.cycle)
 
 
 def _entry_point() -> Any:
@@ -363,7 +451,6 @@ def _entry_point() -> Any:
     matching (as ``joint_agent.kernel.step_entry_point``)."""
     f8, i8, u1 = numba.float64, numba.int64, numba.uint8
     vec = numba.types.Array(f8, 1, "C")
-    sig = (numba.types.Array(u1, 1, "C"), numba.types.Array(f8, 2, "C"), vec, vec,
-           numba.types.Bytes(u1, 1, "C", readonly=True), i8, f8, f8, f8,
-           numba.types.Array(f8, 1, "C", readonly=True))
+    sig = (numba.types.Array(u1, 1, "C"), vec, numba.types.Bytes(u1, 1, "C", readonly=True),
+           i8)
     return hot_step.compile(sig)  # numba's public compile: the signature's entry point
