@@ -29,7 +29,8 @@ def run_statistics(cfg, recorder) -> RunStatistics:
 
 
 def latency_summary(latencies_s) -> dict:
-    """p50 / p99 / max of cycle latencies, in microseconds."""
+    """p50 / p99 / max of cycle latencies, in microseconds (of an array; the plant's own
+    figures are :meth:`plant_sim.cycle_times.CycleTimes.summary_us`, the same form)."""
     a = np.asarray(latencies_s, dtype=float)
     if a.size == 0:
         return {"p50": None, "p99": None, "max": None, "samples": 0}
@@ -55,23 +56,23 @@ def bus_metrics(stats, loop, control_period_s: float) -> dict:
         and ``realtime_saturated`` (half the cycles or more used their whole window).
     """
     realtime = loop.clock == "realtime"
-    latency = latency_summary(stats.latencies_s)
+    latency = stats.latencies_s.summary_us()
     window = loop.realtime_deadline_fraction * control_period_s
     return {"cycle_latency_us": latency,
             # lockstep: the plant's own step between cycles (outside the cycle latency)
-            "plant_step_us": latency_summary(stats.step_s) if stats.step_s else None,
+            "plant_step_us": stats.step_s.summary_us() if stats.step_s else None,
             "deadline_misses": stats.deadline_misses,
-            "overruns": len(stats.overruns),
-            "worst_overrun_s": max((o["late_s"] for o in stats.overruns), default=0.0),
+            "overruns": stats.overruns.total,
+            "worst_overrun_s": stats.overruns.worst,
             "realtime_deadline_us": 1e6 * window if realtime else None,
             "realtime_saturated": bool(realtime and (latency["p50"] or 0.0) >= 0.999e6 * window),
-            "paused_cycles": len(stats.pauses),
-            "worst_pause_s": max((p["held_up_s"] for p in stats.pauses), default=0.0),
+            "paused_cycles": stats.pauses.total,
+            "worst_pause_s": stats.pauses.worst,
             "late_commands": stats.late_commands,
             "dropped_messages": stats.dropped_messages,
             "dropped_by_reason": dict(stats.dropped),
-            "absences": stats.absences, "readmissions": stats.readmissions,
-            "fault_clears": stats.fault_clears, "resent_states": stats.resent_states,
+            "absences": list(stats.absences), "readmissions": list(stats.readmissions),
+            "fault_clears": list(stats.fault_clears), "resent_states": stats.resent_states,
             "stopped_by_policy": stats.stopped_by_policy,
             "fault_policy": loop.fault_policy}
 

@@ -21,7 +21,6 @@ import operator
 import struct
 import threading
 import time
-from array import array
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -39,6 +38,8 @@ from contract.messages import (
 from contract.settings import setting
 from contract.vocabulary import CLOCKS
 from contract.wire import state_payloads
+
+from .cycle_times import CycleTimes, EventLog
 
 if TYPE_CHECKING:
     from contract.ports import PlantPort
@@ -94,26 +95,36 @@ class PlantRunError(RunError):
 class BusStats:
     """What the plant measured on the bus."""
 
-    # per cycle: 8-byte floats (a list of floats took 32 bytes a cycle)
-    latencies_s: array = field(default_factory=lambda: array("d"))
+    # per cycle, in fixed memory (plant_sim.cycle_times: exact for the first 65536 cycles,
+    # then p50 / p99 within 1 %)
+    latencies_s: CycleTimes = field(default_factory=CycleTimes)
     deadline_misses: int = 0
     late_commands: int = 0
     dropped: Counter = field(default_factory=Counter)
-    absences: list = field(default_factory=list)
-    readmissions: list = field(default_factory=list)
-    fault_clears: list = field(default_factory=list)
+    # the events: the first EVENTS_KEPT of each kind kept, all counted (EventLog.total)
+    absences: EventLog = field(default_factory=EventLog)
+    readmissions: EventLog = field(default_factory=EventLog)
+    fault_clears: EventLog = field(default_factory=EventLog)
     stopped_by_policy: dict | None = None
-    overruns: list = field(default_factory=list)
-    pauses: list = field(default_factory=list)  # realtime: cycles the plant was held up in
-    miss_cycles: list = field(default_factory=list)  # realtime: the cycles of deadline misses
+    overruns: EventLog = field(default_factory=lambda: EventLog(key="late_s"))
+    # realtime: cycles the plant was held up in
+    pauses: EventLog = field(default_factory=lambda: EventLog(key="held_up_s"))
+    miss_cycles: EventLog = field(default_factory=EventLog)  # realtime: deadline misses
     resent_states: int = 0  # lockstep: states sent again to a lost agent (rejoin)
     # lockstep: the plant's own step per cycle [s], from the cycle's last command in to the
     # next cycle's first state out (bookkeeping, telemetry row, integration, sample, encode)
-    step_s: array = field(default_factory=lambda: array("d"))
+    step_s: CycleTimes = field(default_factory=CycleTimes)
 
     @property
     def dropped_messages(self) -> int:
         return int(sum(self.dropped.values()))
+
+    def fold(self) -> None:
+        """Fold the per-cycle figures' blocks when they are due (the loop's own thread,
+        between cycles; :class:`plant_sim.cycle_times.CycleTimes`)."""
+        for times in (self.latencies_s, self.step_s):
+            if times.due():
+                times.fold()
 
 
 @dataclass(frozen=True)
@@ -379,6 +390,7 @@ class _Cycles:
         # the bus figures (latencies_s, step_s): a run over a bus reports them; a port that
         # drives the loop has no bus to measure (and the clock read per cycle is saved)
         self.timed = not port.drives_loop
+        self._latencies = stats.latencies_s.block  # per cycle: the block array's append
         self._abort_on_missing = opts.on_missing == "abort"
         self._stop_on_fault = opts.fault_policy == "stop"
 
@@ -418,7 +430,7 @@ class _Cycles:
         """Close cycle ``self.c`` and integrate it."""
         self.t_closed = now = time.perf_counter()
         if self.timed:
-            self.stats.latencies_s.append(now - self.t_sent)
+            self._latencies.append(now - self.t_sent)
         got = self.collector.close()
         self._book_answers(got, now)
         if not complete:
@@ -526,7 +538,8 @@ def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
                 joints: Sequence[str], modes: Sequence[str], cycles: int, opts: LoopOptions,
                 on_fault: OnFault | None = None, should_stop: Callable[[], bool] = lambda: False,
                 progress: Progress | None = None,
-                desired: Callable[[], list[float]] | None = None) -> BusStats:
+                desired: Callable[[], list[float]] | None = None,
+                stats: BusStats | None = None) -> BusStats:
     """Run ``cycles`` control cycles of ``plant`` over ``port``.
 
     Lockstep is event driven: the bus thread that delivers the last command of cycle c
@@ -552,12 +565,15 @@ def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
     desired : callable() -> list of float, optional
         Each cycle's ``q_d`` per joint, recorded with it (in process: the agents' own);
         None: the recorder samples the references.
+    stats : BusStats, optional
+        Where the loop puts its figures (a fresh one if None; the plant process gives one
+        whose cycle latencies stream to a file).
 
     Returns
     -------
     BusStats
     """
-    stats = BusStats()
+    stats = BusStats() if stats is None else stats
     run = _Cycles(plant, port, recorder, joints, cycles, opts, stats=stats, on_fault=on_fault,
                   modes=modes, desired=desired)
     collector = run.collector
@@ -601,7 +617,7 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
 
     flush_at = recorder.flush_cycles
 
-    step_s = run.stats.step_s
+    step_s = run.stats.step_s.block  # per cycle: the block array's append
     timed = run.timed
 
     def advance(complete: bool) -> None:  # with `lock` held
@@ -671,6 +687,7 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
                 raise errors[0]
             if recorder.pending() >= recorder.flush_cycles:
                 recorder.flush()
+            run.stats.fold()
             with lock:
                 if run.finished:
                     break
@@ -761,6 +778,7 @@ def _realtime(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
             raise errors[0]
         if c % 100 == 0:
             feed()
+            run.stats.fold()
         if c == 0:
             t_start = time.perf_counter() - Tc
         c += 1

@@ -152,7 +152,8 @@ def test_lockstep_waits_for_every_command_and_never_holds():
         for k in range(2):
             assert rec.command[c, k] == command_value(k, c)
     assert stats.deadline_misses == 0 and stats.late_commands == 0
-    assert stats.latencies_s[3] >= 0.05 and stats.latencies_s[7] >= 0.03
+    lat = stats.latencies_s.kept()
+    assert lat[3] >= 0.05 and lat[7] >= 0.03
 
 
 @pytest.mark.timeout(60)
@@ -218,7 +219,7 @@ def test_realtime_stops_waiting_for_absent_agents():
     assert sorted(a["joint"] for a in stats.absences) == ["joint1", "joint2"]
     gone = max(a["cycle"] for a in stats.absences)
     assert stats.deadline_misses <= gone  # none after both were declared absent
-    assert all(lat < 0.5 * Tc for lat in stats.latencies_s[gone + 1:])
+    assert all(lat < 0.5 * Tc for lat in stats.latencies_s.kept()[gone + 1:])
 
 
 @pytest.mark.timeout(60)

@@ -24,6 +24,7 @@ from bus.faults import FaultInjectingPlantPort
 from bus.zenoh.secure import AUTH_DIR_ENV, remove_auth_dir
 from contract.errors import EXIT_FAILED, EXIT_INTERRUPTED
 from contract.ports import PlantPort
+from plant_sim.cycle_times import CycleTimes
 from plant_sim.server import BusStats, PlantRunError, serve_plant, wait_ready
 
 from ..build import build_model, build_plant, realtime_bus_warnings, sampled_data_warnings
@@ -34,6 +35,7 @@ from ..telemetry import RunRecorder, mcap_extras
 from ..telemetry.reserve import DiskFull
 from ..verdict import exit_code
 from .host import StopFlag, cpu_wake_latency, frozen_heap
+from .npy_stream import NpyStream
 from .options import Options
 from .outcome import fault_record
 from .output import prepare_out_dir, telemetry_bytes
@@ -164,6 +166,7 @@ class _PlantRun:
         self.recorder: RunRecorder | None = None
         self.live: PlantLive | None = None
         self.stats: BusStats | None = None
+        self.latency_file: NpyStream | None = None  # cycle_latency_s.npy, as the run goes
         self.modes = [j.drive.kind for j in cfg.joints]
         self.faults: list[dict[str, Any]] = []
         self.qos_held = False
@@ -243,13 +246,17 @@ class _PlantRun:
         assert recorder is not None  # opened by _open_telemetry
         bar = Progress(cfg.cycles, f"{cfg.robot} {opts.transport} {opts.clock}",
                        enabled=opts.progress)
+        with contextlib.suppress(OSError):  # the per-cycle latencies go to the file, not kept
+            self.latency_file = NpyStream(self.out / "cycle_latency_s.npy")
+        stats = BusStats(latencies_s=CycleTimes(
+            sink=self.latency_file.write if self.latency_file is not None else None))
         try:
             with frozen_heap(), cpu_wake_latency(cfg.transport.cpu_dma_latency_us,
                                                  _warn) as self.qos_held:
                 self.stats = serve_plant(self.plant, self.port, recorder,
                                          cfg.joint_names, self.modes, cfg.cycles, self.loop,
                                          on_fault=self._on_fault, should_stop=self.stop,
-                                         progress=bar)
+                                         progress=bar, stats=stats)
         finally:
             bar.close()
 
@@ -275,8 +282,10 @@ class _PlantRun:
         """What the loop measured on the bus (and its per-cycle arrays beside the metrics)."""
         stats, loop, cfg, out = self.stats, self.loop, self.cfg, self.out
         assert stats is not None
+        stats.latencies_s.fold()  # the last block to the file
+        if self.latency_file is not None:
+            self.latency_file.close()
         with contextlib.suppress(OSError):
-            np.save(out / "cycle_latency_s.npy", np.asarray(stats.latencies_s))  # per cycle
             np.savez(out / "cycle_events.npz",  # which cycles were misses, pauses, overruns
                      misses=np.asarray(stats.miss_cycles, dtype=np.int64),
                      pauses=np.asarray([p["cycle"] for p in stats.pauses], dtype=np.int64),
@@ -315,6 +324,8 @@ class _PlantRun:
             "error": self.error or self.diverged, "stopped_by_signal": self.stop.signum}
         if stats is not None:
             self._bus_extra(extra)
+        if self.latency_file is not None:  # however the run ended (closed once)
+            self.latency_file.close()
         if self.live is not None:
             extra.update(self.live.metrics())
         extra.update(self.port.metrics_extra())  # e.g. CAN bus load
