@@ -6,8 +6,8 @@ two; then the run is stopped (SIGINT: ``interrupted``).
 
 A process whose per-cycle records are capped stays flat (an agent's work times: the first
 8192 cycles); the plant streams its telemetry rows to the MCAP and keeps only their running
-statistics for the verdict, and keeps its bus figures (latencies and step times, 8 bytes a
-cycle each).
+statistics for the verdict, and its bus figures (latencies and step times) in fixed memory:
+the first 65536 samples exact and a log-bucket histogram (``plant_sim/cycle_times.py``).
 
 ``--json PATH`` also writes the rows there as JSON.
 

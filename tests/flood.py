@@ -1,31 +1,40 @@
 """A bounded flood of raw TCP connections to a Zenoh listener, as an attacker without
-credentials would send: ``python -m tests.flood PORT CONNECTIONS SECONDS [PERIOD_S BYTES]``.
+credentials would send::
 
-It keeps ``CONNECTIONS`` connections open to ``127.0.0.1:PORT`` (one that the listener closes
-is opened again), and every ``PERIOD_S`` (default 0.02 s) writes ``BYTES`` (default 64) of
-junk on every other one; the others stay silent (a handshake that never comes). It prints
-how many connections it opened and how many junk writes went out, one line of JSON."""
+    python -m tests.flood PORT CONNECTIONS SECONDS [--period S] [--bytes N] [--rate R] [--idle]
+
+It keeps ``CONNECTIONS`` connections open to ``127.0.0.1:PORT`` and every ``--period`` (default
+0.02 s) writes ``--bytes`` (default 64) of junk on every other one; the others stay silent (a
+handshake that never comes). A connection that the listener closes is opened again, at most
+``--rate`` new connections a second after the first ``CONNECTIONS`` (0, the default: as fast
+as the listener closes them). ``--idle`` runs the flooder at Linux's ``SCHED_IDLE`` (it gets
+the CPU no other task wants): on the test host it then stands in for a remote attacker, whose
+own CPU and the sending half of whose network stack are not the plant's host's. It prints how
+many connections it opened and how many junk writes went out, one line of JSON."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import socket
-import sys
 import time
 
 
 def flood(port: int, connections: int, seconds: float, period_s: float = 0.02,
-          size: int = 64) -> dict[str, int]:
+          size: int = 64, rate: float = 0.0) -> dict[str, int]:
     """Run the flood; returns ``{"opened": ..., "writes": ..., "refused": ...}``."""
     socks: list[socket.socket | None] = [None] * connections
     opened = writes = refused = 0
-    end = time.monotonic() + seconds
+    t0 = time.monotonic()
+    end = t0 + seconds
     junk = os.urandom(size)
     while time.monotonic() < end:
         for i in range(connections):
             s = socks[i]
             if s is None:
+                if rate > 0 and opened - connections >= rate * (time.monotonic() - t0):
+                    continue  # the reconnect budget of a rate-bounded attacker is spent
                 s = socket.socket()
                 s.setblocking(False)
                 try:
@@ -52,7 +61,22 @@ def flood(port: int, connections: int, seconds: float, period_s: float = 0.02,
     return {"opened": opened, "writes": writes, "refused": refused}
 
 
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("port", type=int)
+    ap.add_argument("connections", type=int)
+    ap.add_argument("seconds", type=float)
+    ap.add_argument("--period", type=float, default=0.02, help="between junk writes [s]")
+    ap.add_argument("--bytes", type=int, default=64, help="junk per write")
+    ap.add_argument("--rate", type=float, default=0.0,
+                    help="new connections a second after the first ones (0: unbounded)")
+    ap.add_argument("--idle", action="store_true", help="run at SCHED_IDLE (Linux)")
+    args = ap.parse_args(argv)
+    if args.idle and hasattr(os, "SCHED_IDLE"):
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    print(json.dumps(flood(args.port, args.connections, args.seconds, args.period, args.bytes,
+                           args.rate)), flush=True)
+
+
 if __name__ == "__main__":
-    port, n, secs = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
-    extra = [float(sys.argv[4]), int(sys.argv[5])] if len(sys.argv) > 5 else []
-    print(json.dumps(flood(port, n, secs, *extra)), flush=True)
+    main()

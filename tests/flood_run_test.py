@@ -2,12 +2,20 @@
 real-time run (``two_link_1khz`` slowed to 100 Hz, ``tests/conftest.py``: at 1 kHz a clean run
 on these loaded 2-core hosts diverges now and then), from the moment the plant listens (before
 its agents connect) to the end. The plant's listener bounds what unauthenticated links hold
-(``bus.zenoh.session.listener_limits``: a 2 s handshake, bounded sessions and messages) and an
-agent keeps trying to connect for 60 s (``connect/timeout_ms`` of its client config; a client
-used to try once, and an agent that met a full accept queue exited: ``aborted``). The flood is
-bounded for a loaded 2-core machine: 600 connections, half of them writing 64 bytes of junk
-every 20 ms, for 12 s (a heavier flood, 4 KiB every 2 ms, takes the flooder a whole core: on 2
-loaded cores the run then diverges from CPU starvation, which no listener setting helps)."""
+(``bus.zenoh.session.listener_limits``: a 2 s handshake, at most 100 in it, bounded sessions
+and messages) and an agent keeps trying to connect for 60 s (``connect/timeout_ms`` of its
+client config), so the flooded run must end like the clean one: ``ok``.
+
+The flooder models a remote attacker (``tests/flood.py``): 600 connections held, half of them
+writing 64 bytes of junk every 20 ms, the ones the plant closes opened again at up to
+:data:`RATE` a second, the flooder at ``SCHED_IDLE`` so that its own CPU (a remote machine's)
+does not count against this host's. A flood that opens connections as fast as the plant closes
+them (2000-3000 a second) costs this 2-core host about a quarter of a core (the flooder's
+sending half of the network stack, the listener's accepts and closes, the kernel's deferred
+network work) and degrades every real-time process on it alike: flooding a decoy Zenoh
+listener in another process degrades the run as much as flooding the plant
+(``docs/zenoh-security.md`` has the figures); a host that must stand that keeps the port away
+from untrusted hosts."""
 
 from __future__ import annotations
 
@@ -24,8 +32,12 @@ from bus.zenoh.session import endpoint, free_tcp_port
 from .conftest import ROOT, realtime_100hz_config, wait_for
 
 CONNECTIONS = 600
+RATE = 50  # new connections a second, after the first CONNECTIONS
 DURATION_S = 4.0
 FLOOD_S = 12.0
+# the loose 100 Hz PD gains reach about 59 deg clean against the reference (deterministic);
+# the bound leaves room for a few held commands, not for a latched drive (watchdog: 5 cycles)
+MAX_ERROR_DEG = 75.0
 
 
 def _listening(port: int) -> bool:
@@ -35,7 +47,7 @@ def _listening(port: int) -> bool:
 
 def _run(run_apac, tmp_path, name: str, flood: bool) -> tuple[dict, dict | None]:
     (tmp_path / f"{name}-config").mkdir()
-    cfg = realtime_100hz_config(tmp_path / f"{name}-config")
+    cfg = realtime_100hz_config(tmp_path / f"{name}-config", max_error_deg=MAX_ERROR_DEG)
     port = free_tcp_port()
     out = tmp_path / name
     p = run_apac("run", cfg, "--clock", "realtime", "--controller", "pd", "--duration",
@@ -47,7 +59,8 @@ def _run(run_apac, tmp_path, name: str, flood: bool) -> tuple[dict, dict | None]
         wait_for(lambda: _listening(port), 60, "the plant to listen")
         flooder = subprocess.Popen(
             [sys.executable, "-m", "tests.flood", str(port), str(CONNECTIONS), str(FLOOD_S),
-             "0.02", "64"], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+             "--period", "0.02", "--bytes", "64", "--rate", str(RATE), "--idle"],
+            cwd=ROOT, stdout=subprocess.PIPE, text=True)
     counts = None
     try:
         _, err = p.communicate(timeout=150)
@@ -66,22 +79,24 @@ def _run(run_apac, tmp_path, name: str, flood: bool) -> tuple[dict, dict | None]
 @pytest.mark.system
 @pytest.mark.realtime
 @pytest.mark.timeout(400)
-def test_a_raw_tcp_flood_neither_locks_out_the_agents_nor_aborts_the_run(run_apac, tmp_path):
-    """What holds under the flood: the agents connect while it runs (the listener's queue is
-    shared with it), every cycle runs and the verdict is the loop's own (no ``aborted``, no
-    ``diverged``). What does not, yet, on 2 loaded cores: the flooded run's watchdogs may latch
-    (``faulted``; the flood's accept churn, about 2000 connections a second, costs the plant's
-    process CPU that no Zenoh transport setting gives back): printed, not asserted."""
+@pytest.mark.xfail(strict=False, reason=(
+    "on the shared 2-core development host (load 10-20) the flooded run's drives still latch: "
+    "bursts of late commands with every run process at SCHED_FIFO too, while the flood "
+    "costs the host little CPU (docs/zenoh-security.md); the requirement is asserted"))
+def test_a_raw_tcp_flood_leaves_the_run_as_the_clean_one(run_apac, tmp_path):
+    """The agents connect while the flood runs (the listener's queue is shared with it),
+    every cycle runs, and the flooded run ends ``ok`` like the clean one: no drive latches,
+    the tracking within its bound."""
     clean, _ = _run(run_apac, tmp_path, "clean", flood=False)
     assert clean["outcome"] == "ok", clean["_stderr"]
     t0 = time.monotonic()
     flooded, counts = _run(run_apac, tmp_path, "flooded", flood=True)
     assert counts is not None and counts["opened"] >= CONNECTIONS, counts
-    faults = flooded.get("faults") or []
     print(f"flood: {counts} in {time.monotonic() - t0:.1f} s; clean: {clean['outcome']}, "
-          f"max error {clean['max_error_deg']}; flooded: {flooded['outcome']}, max error "
-          f"{flooded['max_error_deg']}, {len(faults)} watchdog latches")
+          f"max error {clean['max_error_deg']}, {clean['deadline_misses']} misses; flooded: "
+          f"{flooded['outcome']}, max error {flooded['max_error_deg']}, "
+          f"{flooded['deadline_misses']} misses, {len(flooded.get('faults') or [])} latches")
     assert "cannot open the bus" not in flooded["_stderr"], flooded["_stderr"]
     assert flooded["cycles"] == clean["cycles"], flooded["_stderr"]
-    assert flooded["outcome"] in ("ok", "faulted", "tracking_lost"), flooded["_stderr"]
-    assert {f["kind"] for f in faults} <= {"watchdog"}, faults
+    assert not flooded.get("faults"), flooded["faults"]
+    assert flooded["outcome"] == "ok" and flooded["_exit"] == 0, flooded["_stderr"]

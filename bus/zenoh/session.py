@@ -285,9 +285,10 @@ def listener_limits(config: zenoh.Config, agents: int) -> zenoh.Config:
     :data:`LISTENER_SPARE_SESSIONS`), one link per session (``max_links``) and a bounded
     defragmentation buffer (``transport/link/rx/max_message_size``). Raw TCP connections that
     never speak Zenoh then hold at most :data:`LISTENER_ACCEPT_PENDING` slots for at most
-    :data:`LISTENER_ACCEPT_TIMEOUT_MS` each. The CPU a flood's accepts cost the plant's
-    process is not bounded by any of these (``tests/flood_run_test.py``,
-    ``docs/zenoh-security.md``). Returns ``config``, changed in place."""
+    :data:`LISTENER_ACCEPT_TIMEOUT_MS` each. The CPU a flood costs (the host's
+    more than the plant process's) is not bounded by any of these
+    (``tests/flood_run_test.py``, ``docs/zenoh-security.md``). Returns ``config``, changed in
+    place."""
     _insert(config, "transport/unicast/accept_timeout", LISTENER_ACCEPT_TIMEOUT_MS)
     _insert(config, "transport/unicast/accept_pending", LISTENER_ACCEPT_PENDING)
     _insert(config, "transport/unicast/max_sessions", agents + LISTENER_SPARE_SESSIONS)
