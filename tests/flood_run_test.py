@@ -2,20 +2,18 @@
 real-time run (``two_link_1khz`` slowed to 100 Hz, ``tests/conftest.py``: at 1 kHz a clean run
 on these loaded 2-core hosts diverges now and then), from the moment the plant listens (before
 its agents connect) to the end. The plant's listener bounds what unauthenticated links hold
-(``bus.zenoh.session.listener_limits``: a 2 s handshake, at most 100 in it, bounded sessions
-and messages) and an agent keeps trying to connect for 60 s (``connect/timeout_ms`` of its
-client config), so the flooded run must end like the clean one: ``ok``.
+(``bus.zenoh.session.listener_limits``: a 2 s handshake, at most 10 links in it, bounded
+sessions and messages) and an agent keeps trying to connect for 60 s (``connect/timeout_ms``
+of its client config), so the flooded run must end like the clean one: ``ok``, no drive
+latched.
 
-The flooder models a remote attacker (``tests/flood.py``): 600 connections held, half of them
-writing 64 bytes of junk every 20 ms, the ones the plant closes opened again at up to
-:data:`RATE` a second, the flooder at ``SCHED_IDLE`` so that its own CPU (a remote machine's)
-does not count against this host's. A flood that opens connections as fast as the plant closes
-them (2000-3000 a second) costs this 2-core host about a quarter of a core (the flooder's
-sending half of the network stack, the listener's accepts and closes, the kernel's deferred
-network work) and degrades every real-time process on it alike: flooding a decoy Zenoh
-listener in another process degrades the run as much as flooding the plant
-(``docs/zenoh-security.md`` has the figures); a host that must stand that keeps the port away
-from untrusted hosts."""
+The flooder (``tests/flood.py``) models a remote attacker: 600 connections held, half of them
+writing 64 bytes of junk every 20 ms, each one the plant closes opened again at once (20,000 to
+26,000 connections in the 12 s here), the flooder at ``SCHED_IDLE`` so that its own CPU, which
+would be a remote machine's, does not count against this host's (the receiving half of the
+network stack and the plant's accepts still do). Run at normal priority on the 2 loaded cores
+(45,000 connections), the flood also costs the run the flooder's CPU: 1 drive latch in 2 runs
+(``docs/zenoh-security.md`` has the figures)."""
 
 from __future__ import annotations
 
@@ -32,7 +30,7 @@ from bus.zenoh.session import endpoint, free_tcp_port
 from .conftest import ROOT, realtime_100hz_config, wait_for
 
 CONNECTIONS = 600
-RATE = 50  # new connections a second, after the first CONNECTIONS
+RATE = 0  # new connections a second after the first CONNECTIONS (0: as fast as closed)
 DURATION_S = 4.0
 FLOOD_S = 12.0
 # the loose 100 Hz PD gains reach about 59 deg clean against the reference (deterministic);
@@ -79,10 +77,6 @@ def _run(run_apac, tmp_path, name: str, flood: bool) -> tuple[dict, dict | None]
 @pytest.mark.system
 @pytest.mark.realtime
 @pytest.mark.timeout(400)
-@pytest.mark.xfail(strict=False, reason=(
-    "on the shared 2-core development host (load 10-20) the flooded run's drives still latch: "
-    "bursts of late commands with every run process at SCHED_FIFO too, while the flood "
-    "costs the host little CPU (docs/zenoh-security.md); the requirement is asserted"))
 def test_a_raw_tcp_flood_leaves_the_run_as_the_clean_one(run_apac, tmp_path):
     """The agents connect while the flood runs (the listener's queue is shared with it),
     every cycle runs, and the flooded run ends ``ok`` like the clean one: no drive latches,

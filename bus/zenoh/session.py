@@ -265,11 +265,15 @@ LISTENER_ACCEPT_TIMEOUT_MS = 2000
 """A link that has not finished Zenoh's open handshake (and its authentication) within this
 many milliseconds is closed (Zenoh's default: 10 s; on loopback a handshake takes a few ms,
 a few hundred on a loaded machine): a silent connection holds its slot 2 s, not 10."""
-LISTENER_ACCEPT_PENDING = 100
-"""At most this many links in the handshake at once; Zenoh closes the ones beyond. Zenoh's
-default, kept on purpose: with 8 slots a flood of 600 connections took every slot and an
-agent starting meanwhile could not connect (the slots are shared by the agents and the
-flood; more of them and a shorter handshake are what let an agent in)."""
+LISTENER_ACCEPT_PENDING = 10
+"""At most this many links in the handshake at once; Zenoh closes the ones beyond at once
+(Zenoh's default: 100). Each handshake a flood holds costs the plant when it times out:
+with 100 slots, the flood's first wave of silent links timing out together stalled the run's
+own messages for some 0.4 s (both drives latched, with every thread of the plant and agents
+at ``SCHED_FIFO`` too); with 10 the flooded run ends ``ok`` (``tests/flood_run_test.py``,
+``docs/zenoh-security.md``). The slots are shared by the agents and the flood: an agent gets
+one when a silent link times out (every :data:`LISTENER_ACCEPT_TIMEOUT_MS` / 10 on average
+under a flood that fills them) and keeps trying for 60 s."""
 LISTENER_SPARE_SESSIONS = 8
 """Sessions a plant admits besides one per agent (``apac ls``, a viewer, a restarted agent
 whose predecessor's session is still closing)."""
