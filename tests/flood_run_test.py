@@ -11,7 +11,7 @@ writing 64 bytes of junk every 20 ms, each one the plant closes opened again at 
 47,000 connections in the 12 s here), the flooder at ``SCHED_IDLE`` so that its own CPU, which
 would be a remote machine's, does not count against this host's (the receiving half of the
 network stack and the plant's accepts still do). On the shared 2-core development host (load
-6-22) this passed 7 times in 8 (with Zenoh's default of 100 handshake slots: once in 5); a
+6-22) this passed 8 times in 9 (with Zenoh's default of 100 handshake slots: once in 5); a
 flooder at normal priority, taking its CPU from the same cores, made 1 run of 2 fail
 (``docs/zenoh-security.md`` has the figures). A real-time test: judge a failure by rerunning it
 alone."""
