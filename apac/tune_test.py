@@ -2,14 +2,13 @@
 sampled-data check and gives APAC and PD the same K and Lambda."""
 
 import math
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
 import pytest
 
 from apac.build import build_model, sampled_data_warnings
+from apac.cli import main
 from apac.config import load_config
 from apac.tune import MARKER, JointFacts, design_joint, tune, velocity_loop
 
@@ -88,22 +87,20 @@ def test_a_profile_redesigns_and_a_config_with_joint_gains_is_rewritten(tmp_path
     assert cfg.joints[0].apac.K == raw["joints"]["stance_ankle"]["controller"]["K"]
 
 
-def test_cli_prints_the_tuned_toml():
-    r = subprocess.run([sys.executable, "-m", "apac.cli", "tune", str(GEARED)],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert "[joints.joint1.controller]" in r.stdout
-    assert "Lambda = 62.4" in r.stdout
+def test_cli_prints_the_tuned_toml(capsys):
+    # apac.cli.main: the entry point of ``apac`` (in this process: the same parsing, output
+    # and exit code as the console script, without a Python start-up per case)
+    assert main(["tune", str(GEARED)]) == 0
+    out = capsys.readouterr().out
+    assert "[joints.joint1.controller]" in out
+    assert "Lambda = 62.4" in out
 
 
-def test_cli_bad_input_is_one_line(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "apac.cli", "tune", str(GEARED), "--write",
-                        str(tmp_path / "no" / "such" / "x.toml")],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2
-    assert r.stderr.strip().splitlines() == [
+def test_cli_bad_input_is_one_line(tmp_path, capsys):
+    assert main(["tune", str(GEARED), "--write", str(tmp_path / "no" / "such" / "x.toml")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
         f"apac: error: --write {str(tmp_path / 'no' / 'such' / 'x.toml')!r}: "
         "No such file or directory"]
-    r = subprocess.run([sys.executable, "-m", "apac.cli", "tune", str(tmp_path / "none.toml")],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "file not found" in r.stderr and "Traceback" not in r.stderr
+    assert main(["tune", str(tmp_path / "none.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "file not found" in err and "Traceback" not in err

@@ -22,10 +22,12 @@ from bus.zenoh.secure import TOKEN_ENV, TOKENS_ENV, write_direct_configs
 from bus.zenoh.session import endpoint, free_tcp_port, key, zenoh_config
 from contract.messages import ClearFaultMsg, CommandMsg, ReadyMsg, StateMsg
 
-from .conftest import CONFIGS
+from .conftest import CONFIGS, LOCKSTEP_DURATION, zenoh_lockstep_args
 
 CFG = CONFIGS / "two_link.toml"
-DURATION = "0.3"
+DURATION = LOCKSTEP_DURATION
+# the default run (authenticated): tests/zenoh_run_test.py's lockstep run too, run once
+AUTHENTICATED = zenoh_lockstep_args("torque")
 
 
 def _metrics(out):
@@ -33,19 +35,17 @@ def _metrics(out):
 
 
 @pytest.mark.timeout(120)
-def test_a_run_is_authenticated_by_default_and_no_auth_says_so(run_apac, tmp_path):
-    a, b = tmp_path / "auth", tmp_path / "noauth"
-    p = run_apac("run", CFG, "--duration", DURATION, "--out", a, "--no-plots", "--no-progress",
-                 out_dir=a)
-    _, err = p.communicate(timeout=100)
-    assert p.returncode == 0, err
-    assert "NOT authenticated" not in err
-    q = run_apac("run", CFG, "--duration", DURATION, "--out", b, "--no-plots", "--no-progress",
-                 "--no-auth", out_dir=b)
+def test_a_run_is_authenticated_by_default_and_no_auth_says_so(run_apac, shared_run,
+                                                               tmp_path):
+    b = tmp_path / "noauth"
+    a = shared_run(*AUTHENTICATED)
+    assert a.returncode == 0, a.stderr
+    assert "NOT authenticated" not in a.stderr
+    q = run_apac("run", *AUTHENTICATED, "--out", b, "--no-auth", out_dir=b)
     _, err = q.communicate(timeout=100)
     assert q.returncode == 0, err
     assert "--no-auth: this Zenoh run is NOT authenticated" in err
-    ma, mb = _metrics(a), _metrics(b)
+    ma, mb = a.metrics, _metrics(b)
     assert ma["authenticated"] is True and mb["authenticated"] is False
     assert ma["rms_error_deg"] == mb["rms_error_deg"]  # the same arithmetic, bit for bit
     assert ma["dropped_by_reason"] == {} == mb["dropped_by_reason"]
@@ -116,12 +116,9 @@ class Forger:
 
 
 @pytest.mark.timeout(180)
-def test_forged_commands_change_nothing(run_apac, tmp_path):
-    clean = tmp_path / "clean"
-    p = run_apac("run", CFG, "--duration", DURATION, "--out", clean, "--no-plots",
-                 "--no-progress", out_dir=clean)
-    _, err = p.communicate(timeout=100)
-    assert p.returncode == 0, err
+def test_forged_commands_change_nothing(run_apac, shared_run, tmp_path):
+    clean = shared_run(*AUTHENTICATED)  # the same run, unattacked
+    assert clean.returncode == 0, clean.stderr
     ep = endpoint(free_tcp_port())
     sec = write_direct_configs("two_link", ["joint1", "joint2"], tmp_path / "secret", ep)
     out = tmp_path / "attacked"
@@ -146,7 +143,7 @@ def test_forged_commands_change_nothing(run_apac, tmp_path):
         forger.close()
     assert forger.refused == ["no-credentials client"]
     assert forger.sent > 100  # the forger did see joint2's states and answered them
-    m, ref = _metrics(out), _metrics(clean)
+    m, ref = _metrics(out), clean.metrics
     assert m["outcome"] == "ok"
     assert m["rms_error_deg"] == ref["rms_error_deg"]  # changed nothing, to the last bit
     assert m["max_error_deg"] == ref["max_error_deg"]

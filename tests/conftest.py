@@ -7,6 +7,8 @@ at the end of a test is stopped without failing it (these tests leave runs to th
 
 from __future__ import annotations
 
+import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -58,10 +60,76 @@ def run_apac():
         pytest.fail("processes left after the test: " + "; ".join(left), pytrace=False)
 
 
+@dataclass
+class SharedRun:
+    """An ``apac run`` that ended (its exit code, output, folder), judged by several tests."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+    out: Path
+    children_left: list[int]  # its recorded children still running when it had ended
+
+    @property
+    def metrics(self) -> dict:
+        return json.loads((self.out / "metrics.json").read_text())
+
+
+class SharedRuns:
+    """``shared_run(*args)``: ``apac run ARGS --out <its own folder>`` to its end, once per
+    test session for each distinct command line; every test that asks for the same line reads
+    the same finished run. Only for runs that the tests read and never act on (no signal, no
+    pause, no process of their own beside it): tests that start the same run then pay for it
+    once. The run has a timeout (killed then, by the harness) and its processes are stopped
+    by PID at the end of the session (:class:`Processes`)."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.procs = Processes()
+        self._runs: dict[tuple[str, ...], SharedRun] = {}
+
+    def __call__(self, *args: object, timeout: float = 200) -> SharedRun:
+        key = tuple(map(str, args))
+        if key not in self._runs:
+            out = self.root / f"run-{len(self._runs)}"
+            p = self.procs("run", *key, "--out", out, out_dir=out)
+            done = self.procs.communicate(p, timeout)
+            pids = json.loads((out / "processes.json").read_text()) \
+                if (out / "processes.json").exists() else {}
+            left = [pid for pid in pids.values() if alive(pid)]
+            self._runs[key] = SharedRun(done.returncode, done.stdout, done.stderr, out, left)
+        return self._runs[key]
+
+
+@pytest.fixture(scope="session")
+def shared_run(tmp_path_factory):
+    """The session's :class:`SharedRuns` (the tests that take it are ``system`` tests)."""
+    runs = SharedRuns(tmp_path_factory.mktemp("shared-runs"))
+    yield runs
+    left = runs.procs.stop_all()
+    if left:
+        pytest.fail("processes left after the shared runs: " + "; ".join(left), pytrace=False)
+
+
+# the two-link lockstep run over Zenoh that several modules judge (tests/zenoh_run_test.py
+# against the in-process run, tests/auth_run_test.py authenticated by default and as the
+# clean run beside the forged commands): one command line, so one run (``shared_run``)
+LOCKSTEP_DURATION = "0.25"
+
+
+def zenoh_lockstep_args(drive: str = "torque", config: Path | None = None) -> tuple:
+    """``apac run`` arguments of the two-link (or ``config``) lockstep run over Zenoh."""
+    return (config or CONFIGS / "two_link.toml", "--transport", "zenoh", "--drive", drive,
+            "--duration", LOCKSTEP_DURATION, "--no-plots", "--no-progress")
+
+
+SYSTEM_FIXTURES = ("run_apac", "shared_run")
+
+
 def pytest_collection_modifyitems(config, items):
-    """``system``: every test that starts processes (it takes ``run_apac``) and every test of
-    a ``*_run_test.py`` module."""
+    """``system``: every test that starts processes (it takes ``run_apac`` or
+    ``shared_run``) and every test of a ``*_run_test.py`` module."""
     for item in items:
-        if "run_apac" in getattr(item, "fixturenames", ()) or \
+        if any(f in getattr(item, "fixturenames", ()) for f in SYSTEM_FIXTURES) or \
                 item.path.name.endswith("_run_test.py"):
             item.add_marker(pytest.mark.system)

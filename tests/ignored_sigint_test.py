@@ -13,6 +13,9 @@ import pytest
 
 from .conftest import ROOT
 
+# each case starts a pytest that runs a whole-system test (apac runs, loggers): system
+pytestmark = pytest.mark.system
+
 STOPPED_BY_SIGINT = [
     "bus/can/interfaces/zenoh_can_test.py::test_can_logger_captures_frames_decodable_with_the_dbc",
     "tests/can_run_test.py::test_can_fd_two_link_at_1khz_fits_and_matches_inproc",

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from apac.config import load_config
+from apac.runtime.inproc import run_inproc
 from bus.zenoh.session import endpoint, free_tcp_port, open_session
 
 from .conftest import CONFIGS, ROOT, alive, apac_cmd, config_variant, wait_for
@@ -103,16 +105,15 @@ def test_the_router_recipe_runs_through_apac_run(run_apac, tmp_path, router):
     the in-process run to the last bit."""
     cfg = CONFIGS / "two_link.toml"
     client = _client_config(tmp_path, router)
-    zen, ref = tmp_path / "zenoh", tmp_path / "inproc"
+    zen = tmp_path / "zenoh"
     p = run_apac("run", cfg, "--zenoh-config", client, "--duration", "0.4", "--out", zen,
                  "--no-plots", "--no-progress", out_dir=zen)
     _, err = p.communicate(timeout=200)
     assert p.returncode == 0, err
-    q = run_apac("run", cfg, "--transport", "inproc", "--duration", "0.4", "--out", ref,
-                 "--no-plots", "--no-progress")
-    _, err = q.communicate(timeout=120)
-    assert q.returncode == 0, err
-    m, r = (json.loads((d / "metrics.json").read_text()) for d in (zen, ref))
+    # the in-process run, in this process (as tests/zenoh_run_test.py's reference)
+    r = run_inproc(load_config(cfg, duration_s=0.4), "apac", None, progress=False,
+                   warn=lambda line: None).metrics
+    m = json.loads((zen / "metrics.json").read_text())
     assert m["completed"] and m["cycles"] == 1600
     assert m["rms_error_rad"] == r["rms_error_rad"] and m["max_error_rad"] == r["max_error_rad"]
 

@@ -113,20 +113,29 @@ def test_a_latched_watchdog_in_a_realtime_run_is_faulted_exit_1(run_apac, tmp_pa
     _no_child_left(out)
 
 
-def _long_run(run_apac, tmp_path, name="z"):
+def _long_run(run_apac, tmp_path, name="z", telemetry_bytes=200_000):
+    """A 60 s lockstep run over Zenoh, going (``telemetry_bytes`` of telemetry written)."""
     out = tmp_path / name
     p = run_apac("run", CONFIGS / "two_link.toml", "--duration", "60", "--out", out,
                  "--no-plots", "--no-progress", out_dir=out)
     pids = wait_for(lambda: (out / "processes.json").exists() and json.loads(
         (out / "processes.json").read_text()), 60, "processes.json")
     wait_for(lambda: (out / "telemetry.mcap").exists()
-             and (out / "telemetry.mcap").stat().st_size > 600_000, 60, "telemetry")
+             and (out / "telemetry.mcap").stat().st_size > telemetry_bytes, 60, "telemetry")
     return p, out, pids
+
+
+def _telemetry_is_every_cycle(out: Path, m: dict) -> None:
+    """The run stopped short, and its telemetry has every cycle it completed, in order."""
+    assert not m["completed"] and m["cycles"] > 0
+    cycles = read_mcap_cycles(out / "telemetry.mcap")
+    assert len(cycles) == m["cycles"]  # every completed cycle is in the file
+    assert [c["cycle"] for c in cycles] == list(range(m["cycles"]))
 
 
 @pytest.mark.timeout(120)
 def test_a_killed_plant_leaves_metrics_naming_it_and_a_readable_telemetry(run_apac, tmp_path):
-    p, out, pids = _long_run(run_apac, tmp_path)
+    p, out, pids = _long_run(run_apac, tmp_path, telemetry_bytes=600_000)  # > 1000 cycles
     os.kill(pids["plant"], signal.SIGKILL)
     _, stderr = _finish(p, 30)
     assert p.returncode == 1
@@ -150,11 +159,13 @@ def test_a_killed_plant_leaves_metrics_naming_it_and_a_readable_telemetry(run_ap
 
 @pytest.mark.timeout(120)
 def test_a_killed_agent_is_named_in_metrics(run_apac, tmp_path):
+    """A dead agent ends the run, named on stderr and in metrics.json, no child left."""
     p, out, pids = _long_run(run_apac, tmp_path)
     victim = pids["agent joint2"]
     os.kill(victim, signal.SIGKILL)
-    _finish(p, 30)
+    _, stderr = _finish(p, 30)
     assert p.returncode == 1
+    assert f"agent joint2 (pid {victim}) exited with code -9" in stderr
     m = _metrics(out)
     assert m["outcome"] == "aborted"
     assert m["reasons"][0] == (f"agent joint2 (pid {victim}) exited with code -9 (killed by "
@@ -165,14 +176,16 @@ def test_a_killed_agent_is_named_in_metrics(run_apac, tmp_path):
 
 @pytest.mark.timeout(120)
 def test_sigterm_is_interrupted_exit_130_with_the_signal_received(run_apac, tmp_path):
+    """SIGTERM stops every child and keeps the telemetry (SIGINT: the next test)."""
     p, out, _ = _long_run(run_apac, tmp_path)
     p.send_signal(signal.SIGTERM)
     _finish(p, 30)
     assert p.returncode == 130
+    _no_child_left(out)
     m = _metrics(out)
     assert m["outcome"] == "interrupted" and m["stopped_by_signal"] == signal.SIGTERM
     assert m["reasons"][0] == f"interrupted by signal {int(signal.SIGTERM)}"
-    _no_child_left(out)
+    _telemetry_is_every_cycle(out, m)
 
 
 @pytest.mark.timeout(120)
@@ -185,10 +198,12 @@ def test_a_second_run_into_the_same_folder_is_refused(run_apac, tmp_path):
         assert q.returncode == 2
         assert stderr.count("\n") == 1 and f"pid {p.pid}) is writing into it" in stderr
     assert p.poll() is None  # the first run goes on
+    # then SIGINT stops every child of it and keeps the telemetry: one run's, intact
     p.send_signal(signal.SIGINT)
     _finish(p, 30)
-    cycles = read_mcap_cycles(out / "telemetry.mcap")
-    assert len(cycles) == _metrics(out)["cycles"]  # one run's telemetry, intact
+    assert p.returncode != 0
+    _no_child_left(out)
+    _telemetry_is_every_cycle(out, _metrics(out))
 
 
 @pytest.mark.timeout(60)

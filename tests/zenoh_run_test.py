@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import signal
 import time
 
 import pytest
@@ -13,9 +12,16 @@ from apac.config import load_config
 from apac.runtime.inproc import run_inproc
 from apac.telemetry import read_mcap_cycles
 
-from .conftest import CONFIGS, alive, config_variant, realtime_100hz_config, wait_for
+from .conftest import (
+    CONFIGS,
+    LOCKSTEP_DURATION,
+    alive,
+    config_variant,
+    realtime_100hz_config,
+    zenoh_lockstep_args,
+)
 
-DURATION = "0.25"
+DURATION = LOCKSTEP_DURATION
 
 
 def inproc_reference(config, drive=None):
@@ -34,10 +40,12 @@ def run_ok(run_apac, *args, out, timeout=120):
 
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("drive", ["torque", "current", "voltage"])
-def test_lockstep_zenoh_equals_inproc_to_the_bit(run_apac, tmp_path, drive):
-    out = tmp_path / "z"
-    m = run_ok(run_apac, CONFIGS / "two_link.toml", "--transport", "zenoh", "--drive", drive,
-               "--duration", DURATION, out=out)
+def test_lockstep_zenoh_equals_inproc_to_the_bit(shared_run, drive):
+    # the torque run is also tests/auth_run_test.py's authenticated run: one run for both
+    run = shared_run(*zenoh_lockstep_args(drive))
+    assert run.returncode == 0, run.stderr
+    assert run.children_left == []
+    out, m = run.out, run.metrics
     ref = inproc_reference(CONFIGS / "two_link.toml", drive)
     assert m["modes"] == [drive, drive] and m["transport"] == "zenoh"
     assert m["completed"] and m["cycles"] == 1000
@@ -82,45 +90,6 @@ def test_explicit_mode_the_drive_cannot_serve_is_refused_before_the_run(run_apac
                         r"serves only voltage\n", stderr), stderr
     assert not (out / "processes.json").exists()  # no child was started
     assert not (out / "metrics.json").exists()
-
-
-def _start_long_run(run_apac, tmp_path):
-    out = tmp_path / "z"
-    p = run_apac("run", CONFIGS / "two_link.toml", "--transport", "zenoh", "--duration", "60",
-                 "--out", out, "--no-plots", out_dir=out)
-    pids = wait_for(lambda: (out / "processes.json").exists() and json.loads(
-        (out / "processes.json").read_text()), 60, "processes.json")
-    wait_for(lambda: (out / "telemetry.mcap").exists()
-             and (out / "telemetry.mcap").stat().st_size > 200_000, 60, "telemetry")
-    return p, out, pids
-
-
-@pytest.mark.timeout(120)
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_stops_every_child_and_keeps_the_telemetry(run_apac, tmp_path, sig):
-    p, out, pids = _start_long_run(run_apac, tmp_path)
-    p.send_signal(sig)
-    p.communicate(timeout=30)
-    assert p.returncode != 0
-    wait_for(lambda: not any(alive(pid) for pid in pids.values()), 10, "children to exit")
-    m = json.loads((out / "metrics.json").read_text())
-    assert not m["completed"] and m["cycles"] > 0
-    cycles = read_mcap_cycles(out / "telemetry.mcap")
-    assert len(cycles) == m["cycles"]  # every completed cycle is in the file
-    assert [c["cycle"] for c in cycles] == list(range(m["cycles"]))
-
-
-@pytest.mark.timeout(120)
-def test_a_dead_agent_ends_the_run_naming_it(run_apac, tmp_path):
-    import os
-
-    p, out, pids = _start_long_run(run_apac, tmp_path)
-    victim = pids["agent joint2"]
-    os.kill(victim, signal.SIGKILL)
-    _, stderr = p.communicate(timeout=30)
-    assert p.returncode == 1
-    assert f"agent joint2 (pid {victim}) exited with code -9" in stderr
-    wait_for(lambda: not any(alive(pid) for pid in pids.values()), 10, "children to exit")
 
 
 @pytest.mark.timeout(60)

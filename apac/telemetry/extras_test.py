@@ -175,6 +175,7 @@ def test_biped_fixed_joints_are_written_once_latched(tmp_path):
         == {"stance_heel", "stance_toe", "head", "swing_heel", "swing_toe"}
 
 
+@pytest.mark.system  # starts apac run (over Zenoh: the plant and agent processes)
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("transport", ["inproc", "zenoh"])
 def test_log_time_sim_on_the_command_line(tmp_path, transport):
