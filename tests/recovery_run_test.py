@@ -183,7 +183,11 @@ def test_abort_policy_waits_the_grace_then_aborts(run_apac, tmp_path):
     assert m["resent_states"] >= 3
     code, m, stderr, waited = results["past"]
     assert code == 1 and m["outcome"] == "aborted", stderr
-    assert 2.3 < waited < 5.0  # the plant gave up after cycle_timeout_s + grace, not at once
+    # the plant gave up after cycle_timeout_s + grace (2.3 s), not at once; that it did not
+    # wait for the agent's return is the outcome above (a returning agent rejoins: "within").
+    # The upper bound is the plant's exit on a shared host: 5.25 s measured under two busy
+    # loops on 2 cores (2.3 s nominal), so 10 s
+    assert 2.3 < waited < 10.0
     assert any("lockstep: no command from agent(s) joint2" in x
                and "the rejoin grace of 2 s (on_missing abort)" in x for x in m["reasons"])
     print(f"abort policy: 1.5 s pause rejoined bit-exact; 5 s pause: the plant aborted "
@@ -296,7 +300,14 @@ def test_a_forged_clear_fault_is_refused_and_the_drive_stays_latched(run_apac, t
     latch = next(c for c in cycles if c["fault"][1])
     held = [c for c in cycles if latch["cycle"] <= c["cycle"] < clears[0]["cycle"]]
     assert all(c["fault"][1] for c in held)  # latched from the latch to the real clear
-    assert len(held) > 200  # > 1 s of forging at 5 ms a cycle: the forged clears were in it
+    # the forged clears were in it: latched (wall clock) before the forging began, cleared
+    # only after it ended
+    latched = [f for f in m["faults"] if f["joint"] == "joint2"]
+    assert latched and latched[0]["wall_clock"] < t_forge
+    # and the plant went on cycling while they came (2 s at 5 ms a cycle: 400 cycles on a
+    # quiet host; measured 174 in the suite at load 15, 152 and 128 under two busy loops on
+    # 2 cores): at least 50
+    assert len(held) > 50
     print(f"forged clear: {forged} refused (unbound_sender), drive latched for {len(held)} "
           f"cycles until its agent cleared it {clears[0]['wall_clock'] - t_cont:.3f} s after "
           f"SIGCONT (forging began {t_cont - t_forge:.2f} s before)")

@@ -106,9 +106,12 @@ def test_a_latched_watchdog_in_a_realtime_run_is_faulted_exit_1(run_apac, tmp_pa
     assert p.returncode == 1, stderr
     m = _metrics(out)
     assert m["outcome"] == "faulted" and not m["completed"]
-    assert m["reasons"][0].startswith("joint2: drive fault (watchdog) latched at cycle ")
+    # joint2's latch makes the verdict (on a loaded host joint1's late agent may latch its
+    # drive too, even first: measured under two busy loops on 2 cores)
+    assert any(r.startswith("joint2: drive fault (watchdog) latched at cycle ")
+               for r in m["reasons"]), m["reasons"]
     assert any(r.startswith("joint2: tracking error") for r in m["reasons"])
-    assert [c["joint"] for c in m["fault_clears"]][:1] == ["joint2"]  # re-armed on resume
+    assert "joint2" in [c["joint"] for c in m["fault_clears"]]  # re-armed on resume
     assert "outcome: faulted" in stderr
     _no_child_left(out)
 
