@@ -7,7 +7,7 @@ a 2-vCPU host, a ``msgpack.unpackb`` of the state costs 10.7 us (0.7 us warm),
 its decode and checks 20 us, and the command's encoding 9.5 us; a call into compiled code
 through its typed entry point costs 0.5 us. So the agent's usual cycle (the next cycle, the
 drive healthy and its last command applied, no rejoin) reads the state's bytes, checks them,
-steps the law (:func:`joint_agent.kernel.apac_step`, the same compiled arithmetic) and
+steps the law (:func:`joint_agent.kernel.step_at`, the arithmetic of ``apac_step``) and
 writes the command's bytes in one call, :func:`hot_step`; what the cycle needs from the
 reference and the basis is computed for the next cycle right after the command is out,
 off the cycle's path (:meth:`HotCycle.prepare`).
@@ -35,7 +35,7 @@ import numpy as np
 
 from contract.messages import command_payload, state_payload
 
-from .kernel import apac_step
+from .kernel import step_at
 from .kernel_layout import HOT_NONFINITE, HOT_SLOW, MODE_CODES
 
 
@@ -326,9 +326,9 @@ def hot_step(work, law, buf, cycle):
     beta = _word(work, 8 * _W_BETA)
     n_params = _word(work, 8 * _W_PARAMS)
     b = (_word(work, 8 * _W_BLOCK) >> 3) + row * (3 + beta)  # the row, in float64s
-    value = apac_step(law[:4 * beta].reshape((4, beta)), fw[b + 3:b + 3 + beta],
-                      law[4 * beta:4 * beta + n_params], law[4 * beta + n_params:], q, qdot,
-                      fw[b], fw[b + 1], fw[b + 2], current, True)
+    # the law's step where its arrays lie: W, params, state in the law's vector, phi in the row
+    value = step_at(law, 0, beta, fw, b + 3, law, 4 * beta, law, 4 * beta + n_params, q, qdot,
+                    fw[b], fw[b + 1], fw[b + 2], current, True)
     if not value - value == 0.0:
         return HOT_NONFINITE
     return _write_command(work, _word(work, 8 * _W_OUT), at_tpl, at_ends, cycle,

@@ -66,26 +66,29 @@ _SIGNATURE = _f8(numba.types.Array(_f8, 2, "C"), numba.types.Array(_f8, 1, "C", 
                  _vector, _vector, _f8, _f8, _f8, _f8, _f8, _f8, numba.types.boolean)
 
 
-# The step's parts, inlined by numba into ``apac_step`` (its IR, before LLVM): one function as
-# before, with the same operations in the same order. The parts that branch take scalars;
-# only the weight loops take arrays (an array passed to an inlined part costs a reference
-# count that LLVM does not always remove).
+# The step's parts, inlined by numba into ``apac_step`` and ``joint_agent.hot.hot_step`` (their
+# IR, before LLVM): one function as before, with the same operations in the same order. The
+# arrays are read flat, each from an offset (``W`` row-major, 4 rows of ``beta``; ``phi``;
+# ``params``; ``state``): the usual cycle (``hot_step``) indexes the law's one vector and its
+# prepared block where they lie, with no view or slice made per call (each costs the call some
+# 25 ns). The parts that branch take scalars; only the weight loops take arrays (an array
+# passed to an inlined part costs a reference count that LLVM does not always remove).
 _part = numba.njit(cache=True, nogil=True, inline="always")
 
 
 @_part
-def _products(W, phi):
+def _products(W, w0, beta, phi, f0):
     """``w^.phi`` for the four rows: sequential sums ``(w_0 phi_0 + w_1 phi_1) + ...``."""
     d_hat = 0.0  # d^_kk, c^_kk, Delta^_k, w^_u.phi
     c_hat = 0.0
     delta_hat = 0.0
     u_hat = 0.0
-    for j in range(W.shape[1]):
-        p = phi[j]
-        d_hat += W[0, j] * p
-        c_hat += W[1, j] * p
-        delta_hat += W[2, j] * p
-        u_hat += W[3, j] * p
+    for j in range(beta):
+        p = phi[f0 + j]
+        d_hat += W[w0 + j] * p
+        c_hat += W[w0 + beta + j] * p
+        delta_hat += W[w0 + 2 * beta + j] * p
+        u_hat += W[w0 + 3 * beta + j] * p
     return d_hat, c_hat, delta_hat, u_hat
 
 
@@ -131,44 +134,91 @@ def _torque_constant_step(h_hat, h_rate_current, s, Tc, Q_h, h_leak, h0, h_min, 
 
 
 @_part
-def _weight_step(W, phi, leaky, leak, r0, r1, r2, r3, bound, d_min, d_max):
+def _weight_step(W, w0, beta, phi, f0, leaky, leak, r0, r1, r2, r3, bound, d_min, d_max):
     """The weights' adaptation step, in place: the sigma-modification's leak (if ``leaky``;
     Remark 5: w' = ... - sigma w), Eq. 18 / 32's ``w += r phi`` per row, the projection onto
     [-bound, bound] (``bound`` 0: off; Remark 5, as np.clip, NaN kept), and that of w^_D
     onto d_min <= w^_D.phi <= d_max (both 0: off; ``d_max`` 0: no upper bound)."""
-    beta = W.shape[1]
+    w1, w2, w3 = w0 + beta, w0 + 2 * beta, w0 + 3 * beta  # the rows' starts
     if leaky:
         for j in range(beta):
-            W[0, j] *= leak
-            W[1, j] *= leak
-            W[2, j] *= leak
-            W[3, j] *= leak
+            W[w0 + j] *= leak
+            W[w1 + j] *= leak
+            W[w2 + j] *= leak
+            W[w3 + j] *= leak
     for j in range(beta):
-        p = phi[j]
-        W[0, j] += r0 * p
-        W[1, j] += r1 * p
-        W[2, j] += r2 * p
-        W[3, j] += r3 * p
+        p = phi[f0 + j]
+        W[w0 + j] += r0 * p
+        W[w1 + j] += r1 * p
+        W[w2 + j] += r2 * p
+        W[w3 + j] += r3 * p
     if bound > 0.0:
-        for i in range(4):
-            for j in range(beta):
-                w = W[i, j]
-                if w < -bound:
-                    W[i, j] = -bound
-                elif w > bound:
-                    W[i, j] = bound
+        for i in range(w0, w0 + 4 * beta):  # row by row, as W[i, j]
+            w = W[i]
+            if w < -bound:
+                W[i] = -bound
+            elif w > bound:
+                W[i] = bound
     if d_min > 0.0 or d_max > 0.0:
         d_new = 0.0
         for j in range(beta):
-            d_new += W[0, j] * phi[j]
+            d_new += W[w0 + j] * phi[f0 + j]
         target = d_min if d_new < d_min else (d_max if 0.0 < d_max < d_new else d_new)
         if target != d_new:
             norm2 = 0.0
             for j in range(beta):
-                norm2 += phi[j] * phi[j]
+                norm2 += phi[f0 + j] * phi[f0 + j]
             coef = (target - d_new) / norm2
             for j in range(beta):
-                W[0, j] += coef * phi[j]
+                W[w0 + j] += coef * phi[f0 + j]
+
+
+@_part
+def step_at(W, w0, beta, phi, f0, params, p0, state, s0, q, qdot, q_d, qdot_d, qddot_d,
+            current, adapt):
+    """:func:`apac_step` on arrays read flat from offsets: the weights ``W[w0:w0 + 4 beta]``
+    (row-major), ``phi[f0:f0 + beta]``, the gains from ``params[p0]`` and the adaptive scalars
+    from ``state[s0]`` (layouts ``P_*``, ``S_*``; ``W`` and ``state`` updated in place). The
+    same operations in the same order as every caller's (inlined into it)."""
+    Lambda = params[p0 + P_LAMBDA]
+    e = q - q_d
+    e_dot = qdot - qdot_d
+    s = e_dot + Lambda * e  # sliding variable s = e' + Lambda e                      (Eq. 15)
+    v = qdot_d - Lambda * e  # reference velocity v = q_d' - Lambda e
+    v_dot = qddot_d - Lambda * e_dot
+    d_hat, c_hat, delta_hat, u_hat = _products(W, w0, beta, phi, f0)
+    switching = _switching(s, params[p0 + P_BOUNDARY])
+    sliding_gain = state[s0 + S_SLIDING_GAIN]
+    tau_d = (d_hat * v_dot + c_hat * v + delta_hat - params[p0 + P_K] * s
+             - sliding_gain * switching)  # desired torque                                (Eq. 15)
+    mode = params[p0 + P_MODE]
+    h_hat = state[s0 + S_TORQUE_CONSTANT]
+    out, u_rate, h_rate_current = _drive_command(mode, tau_d, h_hat, u_hat, s, current,
+                                                 params[p0 + P_K_V], params[p0 + P_EQ32],
+                                                 params[p0 + P_STEP_U])
+    if params[p0 + P_FREEZE] != 0.0 and adapt and abs(out) >= params[p0 + P_FREEZE_LIMIT]:
+        adapt = False  # the command saturates: the loop is open, do not wind up
+        state[s0 + S_FROZEN] += 1.0
+    if mode != 0.0 and params[p0 + P_H_KNOWN] == 0.0 and adapt:
+        state[s0 + S_TORQUE_CONSTANT] = _torque_constant_step(
+            h_hat, h_rate_current, s, params[p0 + P_TC], params[p0 + P_Q_H],
+            params[p0 + P_H_LEAK], params[p0 + P_H0], params[p0 + P_H_MIN],
+            params[p0 + P_H_MAX])
+    state[s0 + S_SLIDING_VARIABLE] = s
+    state[s0 + S_DESIRED_TORQUE] = tau_d
+    if not adapt:
+        return out
+    leaky = params[p0 + P_SIGMA] > 0.0  # sigma-modification (Remark 5): w' = ... - sigma w
+    leak = params[p0 + P_LEAK]
+    # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
+    _weight_step(W, w0, beta, phi, f0, leaky, leak, -params[p0 + P_STEP_D] * v_dot * s,
+                 -params[p0 + P_STEP_C] * v * s, -params[p0 + P_STEP_DELTA] * s, u_rate,
+                 params[p0 + P_WEIGHT_BOUND], params[p0 + P_D_MIN], params[p0 + P_D_MAX])
+    if leaky:
+        sliding_gain *= leak
+    # Gamma^' = |s| / rho                                                               (Eq. 18)
+    state[s0 + S_SLIDING_GAIN] = sliding_gain + params[p0 + P_TC] * abs(s) / params[p0 + P_RHO]
+    return out
 
 
 # compiled (or loaded from numba's cache) when this module is imported, i.e. when the first
@@ -199,44 +249,9 @@ def apac_step(W, phi, params, state, q, qdot, q_d, qdot_d, qddot_d, current, ada
     float
         The command: torque, current or voltage by ``params[P_MODE]``.
     """
-    Lambda = params[P_LAMBDA]
-    e = q - q_d
-    e_dot = qdot - qdot_d
-    s = e_dot + Lambda * e  # sliding variable s = e' + Lambda e                      (Eq. 15)
-    v = qdot_d - Lambda * e  # reference velocity v = q_d' - Lambda e
-    v_dot = qddot_d - Lambda * e_dot
-    d_hat, c_hat, delta_hat, u_hat = _products(W, phi)
-    switching = _switching(s, params[P_BOUNDARY])
-    sliding_gain = state[S_SLIDING_GAIN]
-    tau_d = (d_hat * v_dot + c_hat * v + delta_hat - params[P_K] * s
-             - sliding_gain * switching)  # desired torque                                (Eq. 15)
-    mode = params[P_MODE]
-    h_hat = state[S_TORQUE_CONSTANT]
-    out, u_rate, h_rate_current = _drive_command(mode, tau_d, h_hat, u_hat, s, current,
-                                                 params[P_K_V], params[P_EQ32],
-                                                 params[P_STEP_U])
-    if params[P_FREEZE] != 0.0 and adapt and abs(out) >= params[P_FREEZE_LIMIT]:
-        adapt = False  # the command saturates: the loop is open, do not wind up
-        state[S_FROZEN] += 1.0
-    if mode != 0.0 and params[P_H_KNOWN] == 0.0 and adapt:
-        state[S_TORQUE_CONSTANT] = _torque_constant_step(
-            h_hat, h_rate_current, s, params[P_TC], params[P_Q_H], params[P_H_LEAK],
-            params[P_H0], params[P_H_MIN], params[P_H_MAX])
-    state[S_SLIDING_VARIABLE] = s
-    state[S_DESIRED_TORQUE] = tau_d
-    if not adapt:
-        return out
-    leaky = params[P_SIGMA] > 0.0  # sigma-modification (Remark 5): w' = ... - sigma w
-    leak = params[P_LEAK]
-    # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
-    _weight_step(W, phi, leaky, leak, -params[P_STEP_D] * v_dot * s, -params[P_STEP_C] * v * s,
-                 -params[P_STEP_DELTA] * s, u_rate, params[P_WEIGHT_BOUND], params[P_D_MIN],
-                 params[P_D_MAX])
-    if leaky:
-        sliding_gain *= leak
-    # Gamma^' = |s| / rho                                                               (Eq. 18)
-    state[S_SLIDING_GAIN] = sliding_gain + params[P_TC] * abs(s) / params[P_RHO]
-    return out
+    beta = W.shape[1]
+    return step_at(W.reshape(4 * beta), 0, beta, phi, 0, params, 0, state, 0, q, qdot, q_d,
+                   qdot_d, qddot_d, current, adapt)
 
 
 def step_entry_point() -> Any:
