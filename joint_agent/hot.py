@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import sys
+from collections.abc import Callable
 from itertools import chain
 from typing import Any
 
@@ -37,6 +38,7 @@ from contract.messages import command_payload, state_payload
 
 from .kernel import step_at
 from .kernel_layout import HOT_NONFINITE, HOT_SLOW, MODE_CODES
+from .reference_rows import block_sampler
 
 
 def _segments() -> tuple[np.ndarray, np.ndarray]:
@@ -387,6 +389,10 @@ class HotCycle:
         at = int(self._head[_W_BLOCK])
         self.block = self.work[at:].view(np.float64).reshape(BLOCK, 3 + beta)
         self.q_ds: list[float] = [0.0] * BLOCK  # the block's q_d, as floats
+        # the reference the block's rows are sampled from, and its compiled rows (None:
+        # sampled in Python; reference_rows.block_sampler)
+        self._reference: Any = None
+        self._fill: Callable[[np.ndarray, int, int], None] | None = None
         # the arguments that never change bound once (the law's arrays are changed in place,
         # never replaced: APACJointController; the block is refilled in place):
         # call(payload, cycle) is the compiled cycle
@@ -418,19 +424,26 @@ class HotCycle:
             Tc = core.control_period_s
             rows = self.controller.basis.rows_from(cycle)[:BLOCK]
             n = len(rows)
-            sample = core.reference.sample
-            refs: list[tuple[float, float, float]] = []
-            add = refs.append
-            try:
-                for c in range(cycle, cycle + n):
-                    add(sample(c * Tc))
-            except Exception:  # the cycles before it are prepared; it fails when its turn
-                if not refs:  # comes (raised to the caller as the law's failure)
-                    raise
-            n = len(refs)
             block = self.block
-            block[:n, :3] = np.fromiter(chain.from_iterable(refs), np.float64,
-                                        3 * n).reshape(n, 3)
+            reference = core.reference
+            if reference is not self._reference:  # (a reference replaced: its own rows)
+                self._reference = reference
+                self._fill = block_sampler(reference, Tc)
+            if self._fill is not None:  # the reference's rows, compiled (reference_rows)
+                self._fill(block, n, cycle)
+            else:
+                sample = reference.sample
+                refs: list[tuple[float, float, float]] = []
+                add = refs.append
+                try:
+                    for c in range(cycle, cycle + n):
+                        add(sample(c * Tc))
+                except Exception:  # the cycles before it are prepared; it fails when its
+                    if not refs:  # turn comes (raised to the caller as the law's failure)
+                        raise
+                n = len(refs)
+                block[:n, :3] = np.fromiter(chain.from_iterable(refs), np.float64,
+                                            3 * n).reshape(n, 3)
             block[:n, 3:] = rows[:n]
             self.q_ds[:n] = block[:n, 0].tolist()
             self.first, self.end = cycle, cycle + n
