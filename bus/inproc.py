@@ -58,6 +58,7 @@ class InprocPlantPort(PlantPortBase):
         # payloads[1], ... (a cycle's states are one item, from joint 0)
         self._states: deque[tuple[int, Sequence[bytes]]] = deque()
         self._events: deque[PlantEvent] = deque()
+        self.event_queue = self._events  # recv's: the loop asks only when it is not empty
 
     def on_command(self, handler: CommandHandler | None) -> None:
         self.command_handler = handler

@@ -85,7 +85,10 @@ def test_declared_capabilities_params_and_events():
     bus.agents[1].on_param(params.append)
     bus.plant.send_param(1, ParamMsg(7, "b", "K", 2.0))
     assert params == [ParamMsg(7, "b", "K", 2.0)]
+    events = bus.plant.event_queue  # what recv returns: the loop asks only when not empty
+    assert events is not None and len(events) == 0
     bus.agents[0].announce_ready("torque", 42)
+    assert len(events) == 1
     kind, k, payload = bus.plant.recv(0.0)
     assert (kind, k, ReadyMsg.decode(payload)) == ("ready", 0, ReadyMsg("a", "torque", 42))
     assert bus.plant.recv(0.0) is None

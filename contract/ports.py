@@ -22,7 +22,7 @@ sets the flag), so the loops call them unconditionally or branch on a declared f
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Sequence, Sized
 from typing import Any, Protocol, runtime_checkable
 
 from .messages import CommandMsg, DriveCapabilities, ParamMsg, RunInfoMsg, StateMsg
@@ -55,12 +55,17 @@ class PlantPort(Protocol):
     drives_loop : bool
         The port delivers nothing on a thread of its own: the plant's loop calls
         :meth:`pump` to deliver what is queued (the in-process transport).
+    event_queue : Sized or None
+        Where the port holds the events :meth:`recv` returns, if it holds them in this
+        process (the in-process transport): empty, :meth:`recv` has nothing to return, and
+        the loop does not ask. None: ask :meth:`recv`.
     """
 
     dropped: Counter
     endpoint: str
     forwards_params: bool
     drives_loop: bool
+    event_queue: Sized | None
 
     def on_command(self, handler: CommandHandler | None) -> None:
         """Register the command handler (``None`` unregisters)."""
@@ -155,6 +160,7 @@ class PlantPortBase:
 
     forwards_params: bool = False
     drives_loop: bool = False
+    event_queue: Sized | None = None
 
     def publish_state(self, k: int, msg: StateMsg) -> None:
         raise NotImplementedError

@@ -207,6 +207,9 @@ class CommandCollector:
         self.present = [True] * n
         self.back = [False] * n  # an absent joint's command came (late): it is back
         self._heads: list[bytes] | None = None  # the open cycle's command heads (open())
+        # one mode: the command heads of cycles _heads_first, _heads_first + 1, ... (open())
+        self._head_block: list[bytes] = []
+        self._heads_first = 0
         # on_complete(cycle): bus thread, lock released, all in
         self.on_complete: Callable[[int], None] | None = None
 
@@ -219,7 +222,12 @@ class CommandCollector:
         if modes is None:
             heads = None
         elif self._one_mode is not None:  # every joint in one mode: one head
-            heads = [command_head(cycle, self._one_mode)] * self._n
+            r = cycle - self._heads_first  # the heads of 64 cycles made at once
+            if not 0 <= r < len(self._head_block):
+                mode = self._one_mode
+                self._head_block = [command_head(c, mode) for c in range(cycle, cycle + 64)]
+                self._heads_first, r = cycle, 0
+            heads = [self._head_block[r]] * self._n
         else:
             heads = [command_head(cycle, m) for m in modes]
         lock = self._open_lock
@@ -422,8 +430,10 @@ class _Cycles:
         else:
             self._book_answers(got, now)
         port = self.port
-        _handle_events(port, self.plant, self.joints, present, self.last_heard, now,
-                       self.stats)
+        events = port.event_queue
+        if events is None or events:  # (an empty queue: recv has nothing to return)
+            _handle_events(port, self.plant, self.joints, present, self.last_heard, now,
+                           self.stats)
         if self._abort_on_missing and not all(present):
             self.check_grace(now)
         self._integrate()

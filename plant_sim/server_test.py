@@ -23,7 +23,7 @@ from apac.build import build_plant
 from apac.config import load_config
 from apac.telemetry import RunRecorder
 from contract.errors import DivergedError
-from contract.messages import CommandMsg
+from contract.messages import CommandMsg, command_payload
 from contract.ports import PlantPortBase
 from plant_sim.server import BusStats, CommandCollector, LoopOptions, PlantRunError, serve_plant
 
@@ -300,6 +300,22 @@ def collector_on_two_link(modes=None):
     completed: list[int] = []
     collector.on_complete = completed.append
     return plant, stats, collector, completed
+
+
+def test_collector_takes_each_cycles_command_across_its_blocks_of_heads():
+    """The heads of one mode are made 64 cycles at a time: opened in order past several
+    blocks, then back, then far ahead, each cycle takes its own command only (the previous
+    cycle's is stale)."""
+    plant, stats, collector, completed = collector_on_two_link(["torque", "torque"])
+    cycles = [*range(1, 150), 3, 64, 63, 1000, 127, 128]
+    for c in cycles:
+        collector.open(c, [True, True])
+        collector(0, command_payload(c - 1, "torque", 0.5))
+        collector(0, command_payload(c, "torque", 0.25))
+        collector(1, command_payload(c, "torque", -0.25))
+        collector.close()
+    assert completed == cycles
+    assert stats.dropped == {"stale": len(cycles)}
 
 
 def test_collector_counts_a_command_after_its_cycle_closed_as_late_and_never_applies_it():
