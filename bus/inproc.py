@@ -54,6 +54,8 @@ class InprocPlantPort(PlantPortBase):
         self.state_handlers: list[StateHandler | None] = [None] * n
         self.param_handlers: list[Callable[[ParamMsg], Any] | None] = [None] * n
         self.agent_events: list[deque[AgentEvent]] = [deque() for _ in range(n)]
+        # each agent port's outbox (InprocAgentPort.outbox), emptied by the pump
+        self.outboxes: list[deque[bytes]] = [deque() for _ in range(n)]
         # the states to deliver: (k, payloads) is joint k's payloads[0], joint k + 1's
         # payloads[1], ... (a cycle's states are one item, from joint 0)
         self._states: deque[tuple[int, Sequence[bytes]]] = deque()
@@ -73,8 +75,10 @@ class InprocPlantPort(PlantPortBase):
         self._states.append((0, payloads))
 
     def pump(self, until: Callable[[], bool]) -> None:
-        """Deliver the queued states, in order, until none is queued or ``until()``."""
-        states, handlers = self._states, self.state_handlers
+        """Deliver the queued states, in order, until none is queued or ``until()``; after
+        each state handler, the commands it put in its port's :attr:`InprocAgentPort.outbox`,
+        in order, to the command handler."""
+        states, handlers, outboxes = self._states, self.state_handlers, self.outboxes
         popleft = states.popleft
         while states and not until():  # asked once per batch (what was queued so far)
             for _ in range(len(states)):
@@ -83,6 +87,11 @@ class InprocPlantPort(PlantPortBase):
                     handler = handlers[k]
                     if handler is not None:
                         handler(payload)
+                        out = outboxes[k]
+                        while out:
+                            command = out.popleft()
+                            if self.command_handler is not None:
+                                self.command_handler(k, command)
                     else:
                         self.agent_events[k].append(("state", payload))
 
@@ -109,7 +118,11 @@ class InprocPlantPort(PlantPortBase):
 
 
 class InprocAgentPort(AgentPortBase):
-    """Joint k's side: its command goes straight to the plant's command handler."""
+    """Joint k's side: its command goes straight to the plant's command handler.
+
+    A state handler that runs in the plant's pump may instead put its command's bytes in
+    :attr:`outbox` (``outbox.append``: no call of the port's own per command): the pump hands
+    them to the command handler, in order, as soon as that state handler returns."""
 
     forwards_params = True
 
@@ -118,6 +131,7 @@ class InprocAgentPort(AgentPortBase):
         self._plant = plant
         self.k = k
         self.joint = joint
+        self.outbox: deque[bytes] = plant.outboxes[k]
 
     def on_state(self, handler: StateHandler | None) -> None:
         self._plant.state_handlers[self.k] = handler

@@ -93,3 +93,28 @@ def test_declared_capabilities_params_and_events():
     assert (kind, k, ReadyMsg.decode(payload)) == ("ready", 0, ReadyMsg("a", "torque", 42))
     assert bus.plant.recv(0.0) is None
     assert bus.agents[0].query_run_info() is None
+
+
+def test_a_handlers_outbox_reaches_the_plant_in_order_when_the_handler_returns():
+    """A state handler's commands put in its port's outbox go to the command handler after
+    it returns and before the next state is delivered, in order; without a command handler
+    they are dropped (as ``send_command_payload`` drops them)."""
+    bus = InprocBus(["a", "b"])
+    log: list[tuple[str, int, int]] = []
+    for k, port in enumerate(bus.agents):
+        def on_state(payload: bytes, k: int = k, port=port) -> None:
+            c = StateMsg.decode(payload).cycle
+            log.append(("state", k, c))
+            port.outbox.append(command_payload(c, "torque", 0.5))
+            port.outbox.append(command_payload(c + 100, "torque", 0.5))
+            log.append(("returned", k, c))
+        port.on_state(on_state)
+    bus.plant.on_command(lambda k, p: log.append(("command", k, CommandMsg.decode(p).cycle)))
+    bus.plant.publish_state_payloads([state_payload(3, 0.0, 0.0, 0.0, None, 0, 2)] * 2)
+    bus.plant.pump(lambda: False)
+    assert log == [("state", 0, 3), ("returned", 0, 3), ("command", 0, 3), ("command", 0, 103),
+                   ("state", 1, 3), ("returned", 1, 3), ("command", 1, 3), ("command", 1, 103)]
+    bus.plant.on_command(None)
+    bus.plant.publish_state_payload(0, state_payload(4, 0.0, 0.0, 0.0, None, 0, 3))
+    bus.plant.pump(lambda: False)
+    assert log[-1] == ("returned", 0, 4) and not bus.agents[0].outbox

@@ -99,11 +99,13 @@ class StateHandler:
     agent's main thread touches the same state, ``_reannounce``), or, with
     ``one_thread=True`` (the states come on the one thread that runs everything, a port that
     drives the loop, and no main thread of an agent runs beside it), the same step without
-    the lock."""
+    the lock. Commands go out by ``port.send_command_payload``, or by ``send`` where given
+    (``bus.inproc.InprocAgentPort.outbox``'s append: delivered when the handler returns)."""
 
     def __init__(self, core: JointAgentCore, port: AgentPort, mode: str, stats: AgentStats,
                  on_cycle: Callable[[int], Any] | None = None, hot: bool = True,
-                 timed: bool = True, one_thread: bool = False) -> None:
+                 timed: bool = True, one_thread: bool = False,
+                 send: Callable[[bytes], Any] | None = None) -> None:
         self.core = core
         self.port = port
         self.mode = mode
@@ -115,7 +117,8 @@ class StateHandler:
         self.previous_cycle = -1
         self.previous_time = self.last_time
         self.error: BaseException | None = None
-        self._send = port.send_command_payload
+        # the command's bytes out: the port's send, or ``send`` (the in-process port's outbox)
+        self._send = port.send_command_payload if send is None else send
         self._samples = WORK_SAMPLES if timed else 0  # work times kept at most
         self._hot: Any = core.compiled_step() if hot else None
         # the last command sent: its cycle and bytes (a state of that cycle handled again,
