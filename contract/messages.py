@@ -56,6 +56,7 @@ from .wire import (
     _state_fields_ok,
     _unpack,
     command_head,
+    command_heads,
     command_payload,
     expected_command_value,
     state_payload,
@@ -80,6 +81,7 @@ __all__ = [
     "command_payload",
     "expected_command_value",
     "command_head",
+    "command_heads",
     "decode_state_fields",
     "decode_command_fields",
 ]

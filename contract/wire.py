@@ -359,6 +359,41 @@ def command_head(cycle: int, mode: str) -> bytes:
     return _COMMAND_HEAD + _uint(cycle) + _COMMAND_MODE[mode]
 
 
+# command_heads: per msgpack int form of the cycle (a fixint, then 0xCC, 0xCD, 0xCE, 0xCF),
+# the first cycle past it, its marker byte (None: a fixint) and its Struct format
+_UINT_FORMS = ((0x80, None, "B"), (0x100, 0xCC, "B"), (0x10000, 0xCD, "H"),
+               (0x100000000, 0xCE, "I"), (1 << 64, 0xCF, "Q"))
+
+
+def command_heads(first: int, n: int, mode: str) -> list[bytes]:
+    """``[command_head(c, mode) for c in range(first, first + n)]``, byte for byte, with one
+    ``Struct.pack`` per cycle (no call of a Python function per cycle): the plant's collector
+    makes the heads of a block of cycles at once.
+
+    Raises
+    ------
+    KeyError
+        ``mode`` is not one of :data:`MODES`.
+    """
+    tail = _COMMAND_MODE[mode]
+    out: list[bytes] = []
+    c, end = first, first + n
+    for bound, marker, fmt in _UINT_FORMS:
+        if c >= end:
+            break
+        if c >= bound:
+            continue
+        stop = min(end, bound)
+        if marker is None:
+            pack = struct.Struct(f">{len(_COMMAND_HEAD)}s{fmt}{len(tail)}s").pack
+            out += [pack(_COMMAND_HEAD, x, tail) for x in range(c, stop)]
+        else:
+            pack = struct.Struct(f">{len(_COMMAND_HEAD)}sB{fmt}{len(tail)}s").pack
+            out += [pack(_COMMAND_HEAD, marker, x, tail) for x in range(c, stop)]
+        c = stop
+    return out
+
+
 def expected_command_value(data: bytes, head: bytes) -> float | None:
     """The value of a command payload that is ``head`` (:func:`command_head`) and a finite
     float64, or None for any other payload (then :func:`decode_command_fields` decides)."""

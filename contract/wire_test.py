@@ -22,6 +22,7 @@ from contract.messages import (
 from contract.messages_test import FUZZ_EXAMPLES, REJECTIONS
 from contract.wire import (
     command_head,
+    command_heads,
     command_payload,
     expected_command_value,
     state_payload,
@@ -148,6 +149,18 @@ def test_command_head_is_the_payload_before_its_value() -> None:
             assert command_head(c, mode) == data[:-8]
             assert expected_command_value(data, command_head(c, mode)) == 0.125
             assert expected_command_value(data, command_head(c ^ 1, mode)) is None
+
+
+def test_command_heads_are_each_cycles_command_head() -> None:
+    """Blocks that start at, before and across each bound of msgpack's int forms (and end at
+    the last cycle there is), in every mode."""
+    for edge in _INT_EDGES:
+        for first in {max(edge - 70, 0), max(edge - 3, 0), edge}:
+            n = min(130, 2**64 - first)
+            for mode in MODES:
+                assert command_heads(first, n, mode) == [command_head(c, mode)
+                                                         for c in range(first, first + n)]
+    assert command_heads(5, 0, "torque") == []
 
 
 _UINTS = st.one_of(st.sampled_from(_INT_EDGES), st.integers(0, 2**64 - 1))

@@ -33,6 +33,7 @@ from contract.messages import (
     MessageError,
     ReadyMsg,
     command_head,
+    command_heads,
     decode_command_fields,
     expected_command_value,
 )
@@ -225,7 +226,7 @@ class CommandCollector:
             r = cycle - self._heads_first  # the heads of 64 cycles made at once
             if not 0 <= r < len(self._head_block):
                 mode = self._one_mode
-                self._head_block = [command_head(c, mode) for c in range(cycle, cycle + 64)]
+                self._head_block = command_heads(cycle, 64, mode)
                 self._heads_first, r = cycle, 0
             heads = [self._head_block[r]] * self._n
         else:
