@@ -7,7 +7,7 @@ a 2-vCPU host, a ``msgpack.unpackb`` of the state costs 10.7 us (0.7 us warm),
 its decode and checks 20 us, and the command's encoding 9.5 us; a call into compiled code
 through its typed entry point costs 0.5 us. So the agent's usual cycle (the next cycle, the
 drive healthy and its last command applied, no rejoin) reads the state's bytes, checks them,
-steps the law (:func:`joint_agent.kernel.apac_step`, the same compiled arithmetic) and
+steps the law (:func:`joint_agent.kernel.step_at`, the arithmetic of ``apac_step``) and
 writes the command's bytes in one call, :func:`hot_step`; what the cycle needs from the
 reference and the basis is computed for the next cycle right after the command is out,
 off the cycle's path (:meth:`HotCycle.prepare`).
@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import sys
+from collections.abc import Callable
 from itertools import chain
 from typing import Any
 
@@ -35,8 +36,9 @@ import numpy as np
 
 from contract.messages import command_payload, state_payload
 
-from .kernel import apac_step
+from .kernel import step_at
 from .kernel_layout import HOT_NONFINITE, HOT_SLOW, MODE_CODES
+from .reference_rows import block_sampler
 
 
 def _segments() -> tuple[np.ndarray, np.ndarray]:
@@ -326,9 +328,9 @@ def hot_step(work, law, buf, cycle):
     beta = _word(work, 8 * _W_BETA)
     n_params = _word(work, 8 * _W_PARAMS)
     b = (_word(work, 8 * _W_BLOCK) >> 3) + row * (3 + beta)  # the row, in float64s
-    value = apac_step(law[:4 * beta].reshape((4, beta)), fw[b + 3:b + 3 + beta],
-                      law[4 * beta:4 * beta + n_params], law[4 * beta + n_params:], q, qdot,
-                      fw[b], fw[b + 1], fw[b + 2], current, True)
+    # the law's step where its arrays lie: W, params, state in the law's vector, phi in the row
+    value = step_at(law, 0, beta, fw, b + 3, law, 4 * beta, law, 4 * beta + n_params, q, qdot,
+                    fw[b], fw[b + 1], fw[b + 2], current, True)
     if not value - value == 0.0:
         return HOT_NONFINITE
     return _write_command(work, _word(work, 8 * _W_OUT), at_tpl, at_ends, cycle,
@@ -387,6 +389,10 @@ class HotCycle:
         at = int(self._head[_W_BLOCK])
         self.block = self.work[at:].view(np.float64).reshape(BLOCK, 3 + beta)
         self.q_ds: list[float] = [0.0] * BLOCK  # the block's q_d, as floats
+        # the reference the block's rows are sampled from, and its compiled rows (None:
+        # sampled in Python; reference_rows.block_sampler)
+        self._reference: Any = None
+        self._fill: Callable[[np.ndarray, int, int], None] | None = None
         # the arguments that never change bound once (the law's arrays are changed in place,
         # never replaced: APACJointController; the block is refilled in place):
         # call(payload, cycle) is the compiled cycle
@@ -418,19 +424,26 @@ class HotCycle:
             Tc = core.control_period_s
             rows = self.controller.basis.rows_from(cycle)[:BLOCK]
             n = len(rows)
-            sample = core.reference.sample
-            refs: list[tuple[float, float, float]] = []
-            add = refs.append
-            try:
-                for c in range(cycle, cycle + n):
-                    add(sample(c * Tc))
-            except Exception:  # the cycles before it are prepared; it fails when its turn
-                if not refs:  # comes (raised to the caller as the law's failure)
-                    raise
-            n = len(refs)
             block = self.block
-            block[:n, :3] = np.fromiter(chain.from_iterable(refs), np.float64,
-                                        3 * n).reshape(n, 3)
+            reference = core.reference
+            if reference is not self._reference:  # (a reference replaced: its own rows)
+                self._reference = reference
+                self._fill = block_sampler(reference, Tc)
+            if self._fill is not None:  # the reference's rows, compiled (reference_rows)
+                self._fill(block, n, cycle)
+            else:
+                sample = reference.sample
+                refs: list[tuple[float, float, float]] = []
+                add = refs.append
+                try:
+                    for c in range(cycle, cycle + n):
+                        add(sample(c * Tc))
+                except Exception:  # the cycles before it are prepared; it fails when its
+                    if not refs:  # turn comes (raised to the caller as the law's failure)
+                        raise
+                n = len(refs)
+                block[:n, :3] = np.fromiter(chain.from_iterable(refs), np.float64,
+                                            3 * n).reshape(n, 3)
             block[:n, 3:] = rows[:n]
             self.q_ds[:n] = block[:n, 0].tolist()
             self.first, self.end = cycle, cycle + n
