@@ -97,11 +97,13 @@ SPY = [  # the example, plus a look at joint 1: its state, its info, and puts on
      "                                     lambda s: spied.append(1))\n"
      "    infos = list(session.get(keys[\"info\"].replace(joint, \"joint1\"), timeout=1.0))\n"
      "    foreign = 0\n"),
+    # the foreign put goes before the joint's own command: the last cycle's own command
+    # ends the run, and a put after it could reach a plant that has stopped counting
     ("        cmd_pub.put(answer, attachment=TOKEN)\n        commands += 1\n",
-     "        cmd_pub.put(answer, attachment=TOKEN)\n        commands += 1\n"
      "        session.put(other, msgpack.packb({\"v\": 1, \"cycle\": c, \"mode\": mode,\n"
      "                                          \"value\": 50.0}), attachment=TOKEN)\n"
-     "        foreign += 1\n"),
+     "        foreign += 1\n"
+     "        cmd_pub.put(answer, attachment=TOKEN)\n        commands += 1\n"),
     ("    token.undeclare()\n",
      "    token.undeclare()\n    spy.undeclare()\n"
      "    print(f\"spy: states {len(spied)} info {sum(r.ok is not None for r in infos)} \"\n"
