@@ -12,6 +12,7 @@ import os
 import platform
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -95,6 +96,42 @@ class StopFlag:
         for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, handler)
         return self
+
+
+class InterruptLatch:
+    """Ctrl-C (SIGINT) as Python's default handles it, a ``KeyboardInterrupt``, and also
+    remembered: an interrupt raised inside a callback that a library runs and whose exception
+    it only prints ("Exception ignored in ...": numba's while it compiles, a finaliser's) is
+    lost, and the run would go on; the latch still ends it at the loop's next poll
+    (:meth:`check`). Installed only in the main thread, over the default handler (an embedding
+    program's own handler is left alone), and put back on leaving the ``with`` block."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: Any = None
+
+    def __call__(self) -> bool:
+        return self.signum is not None
+
+    def _handler(self, signum: int, _frame: Any) -> None:
+        self.signum = signum
+        raise KeyboardInterrupt
+
+    def check(self) -> None:
+        """Raise the remembered interrupt (``KeyboardInterrupt``), if any."""
+        if self.signum is not None:
+            raise KeyboardInterrupt
+
+    def __enter__(self) -> InterruptLatch:
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
 
 
 # -- this host's bus cycle, measured --------------------------------------------------------

@@ -1,8 +1,13 @@
-"""Tests of the host helpers of the loops: the CPU wake-up latency request."""
+"""Tests of the host helpers of the loops: the CPU wake-up latency request, the interrupt
+latch."""
 
+import os
+import signal
 import sys
 
-from apac.runtime.host import cpu_wake_latency
+import pytest
+
+from apac.runtime.host import InterruptLatch, cpu_wake_latency
 
 
 def test_wake_latency_bound_is_written_and_held(tmp_path):
@@ -76,3 +81,40 @@ def test_the_figure_lives_in_the_users_cache(monkeypatch, tmp_path):
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     assert bus_cycle_path() == tmp_path / "apac" / "bus_cycle_latency.json"
+
+
+def test_an_interrupt_a_library_swallows_is_still_latched_and_raised_by_check():
+    def library_callback():  # what numba's or a finaliser's callback does with an exception
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the handler runs between bytecodes
+                pass
+        except KeyboardInterrupt:
+            return "swallowed"
+        return "not interrupted"
+
+    before = signal.getsignal(signal.SIGINT)
+    with InterruptLatch() as latch:
+        assert not latch()
+        assert library_callback() == "swallowed"
+        assert latch()
+        with pytest.raises(KeyboardInterrupt):
+            latch.check()
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_the_latch_leaves_an_embedding_programs_own_handler_alone():
+    def own(_signum, _frame):
+        own.calls += 1
+    own.calls = 0
+    before = signal.signal(signal.SIGINT, own)
+    try:
+        with InterruptLatch() as latch:
+            assert signal.getsignal(signal.SIGINT) is own
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):
+                pass
+            assert own.calls == 1 and not latch()
+        assert signal.getsignal(signal.SIGINT) is own
+    finally:
+        signal.signal(signal.SIGINT, before)

@@ -31,7 +31,7 @@ from ..config import RunConfig
 from ..metrics import build_metrics, judge_run, write_metrics
 from ..telemetry import RunRecorder, mcap_extras
 from ..telemetry.reserve import DiskFull
-from .host import frozen_heap
+from .host import InterruptLatch, frozen_heap
 from .outcome import RunOutcome, fault_record
 from .output import prepare_out_dir, telemetry_bytes
 from .phases import loop_window, phases, process_start_unix
@@ -96,6 +96,15 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
     -------
     RunOutcome
     """
+    with InterruptLatch() as interrupted:  # a Ctrl-C that a library swallows still counts
+        return _run(cfg, controller, out_dir, progress, warn, plant, live_port,
+                    param_schedule, interrupted)
+
+
+def _run(cfg: RunConfig, controller: str, out_dir: str | os.PathLike[str] | None,
+         progress: bool, warn: Callable[[str], Any], plant: PlantSimulator | None,
+         live_port: int | None, param_schedule: dict[int, list[tuple[int, str, float]]] | None,
+         interrupted: InterruptLatch) -> RunOutcome:
     out = prepare_out_dir(out_dir, telemetry_bytes(cfg.cycles, len(cfg.joints)))
     if plant is None:
         plant = build_plant(cfg, build_model(cfg))
@@ -114,8 +123,10 @@ def run_inproc(cfg: RunConfig, controller: str = "apac",
                    warn)
     faults: list[dict[str, Any]] = []
     aborted: list[str] = []  # the telemetry's failure (a full disk): the run ends there
+    interrupted.check()  # one that came while the kernels compiled
     stats, diverged, wall = _serve(cfg, controller, plant, modes, cores, wiring, faults,
-                                  progress, out, aborted)
+                                  progress, out, aborted, interrupted)
+    interrupted.check()  # the loop stopped on it
     metrics = build_metrics(cfg, recorder, controller=controller, modes=modes,
                             transport="inproc", clock="lockstep", wall_s=wall, faults=faults,
                             extra={"saturation": plant.saturation_counts(),
@@ -189,7 +200,7 @@ def _live_server(cfg: RunConfig, controller: str, modes: list[str],
 
 def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[str],
            cores: list[JointAgentCore], wiring: _Wiring, faults: list[dict[str, Any]],
-           progress: bool, out: Any, aborted: list[str]
+           progress: bool, out: Any, aborted: list[str], interrupted: InterruptLatch
            ) -> tuple[BusStats | None, str | None, float]:
     """The run's loop (``serve_plant`` over the in-process ports) and the telemetry's close:
     the stats, the divergence (None: none) and the wall time of both; a telemetry that could
@@ -197,8 +208,9 @@ def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[s
     def on_fault(k: int, p: PlantSimulator) -> None:
         faults.append(fault_record(cfg.joints[k].name, p))
 
-    def agent_failed() -> bool:  # a law that raised: the run stops, its error is raised
-        return any(h.error is not None for h in wiring.handlers)
+    def agent_failed() -> bool:  # a law that raised: the run stops, its error is raised;
+        # or an interrupt that a library swallowed
+        return interrupted() or any(h.error is not None for h in wiring.handlers)
 
     bar = Progress(cfg.cycles, f"{cfg.robot} {controller} inproc", progress)
     stats: BusStats | None = None
