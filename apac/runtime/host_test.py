@@ -93,14 +93,18 @@ def test_an_interrupt_a_library_swallows_is_still_latched_and_raised_by_check():
             return "swallowed"
         return "not interrupted"
 
-    before = signal.getsignal(signal.SIGINT)
-    with InterruptLatch() as latch:
-        assert not latch()
-        assert library_callback() == "swallowed"
-        assert latch()
-        with pytest.raises(KeyboardInterrupt):
-            latch.check()
-    assert signal.getsignal(signal.SIGINT) is before
+    # Python's own handler, as a process starts with (an earlier test may have left another)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with InterruptLatch() as latch:
+            assert not latch()
+            assert library_callback() == "swallowed"
+            assert latch()
+            with pytest.raises(KeyboardInterrupt):
+                latch.check()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def test_the_latch_leaves_an_embedding_programs_own_handler_alone():
