@@ -429,16 +429,13 @@ class _Cycles:
     def turn_here(self) -> None:
         """``finish(True, False)`` then, unless the run is over, ``begin(c + 1)``: the cycle's
         turn for a port that drives the loop (one thread, the collector unlocked, no bus
-        figures), the same steps in the same order with the frames of the usual case inlined
-        (the per-cycle path in process)."""
+        figures), the same steps in the same order with finish's usual case inlined (the
+        per-cycle path in process)."""
         now = time.perf_counter()
         self.t_closed = now
-        collector = self.collector
-        got = collector.got  # CommandCollector.close, inline
-        collector.cycle = -1
-        collector._heads = None
+        got = self.collector.close()
         present = self.present
-        if False not in got and False not in present and True not in collector.back:
+        if False not in got and False not in present and True not in self.collector.back:
             self.last_heard[:] = [now] * len(got)  # _book_answers: every joint heard, none back
         else:
             self._book_answers(got, now)
@@ -450,26 +447,8 @@ class _Cycles:
         if self._abort_on_missing and not all(present):
             self.check_grace(now)
         self._integrate()
-        if self.finished:
-            return
-        # begin(c + 1), inline
-        plant = self.plant
-        q = plant.q.tolist()
-        qdot = plant.qdot.tolist()
-        cur = plant.current.tolist()
-        c = self.c + 1
-        if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):
-            raise self._diverged(c, q, qdot, cur)
-        drives = plant.drives
-        faults = list(map(_fault_of, drives))
-        self.c = c
-        self.sample = (q, qdot, cur, faults)
-        mq, mqdot, mcur = (q, qdot, cur) if self._exact else plant.measure()
-        collector.open(c, present)
-        self.payloads = payloads = state_payloads(c, c * plant.control_period_s, mq, mqdot,
-                                                  mcur, faults,
-                                                  list(map(_command_cycle_of, drives)))
-        port.publish_state_payloads(payloads)
+        if not self.finished:
+            self.begin(self.c + 1)
 
     def _diverged(self, c: int, q: list[float], qdot: list[float],
                   cur: list[float]) -> PlantRunError:
