@@ -36,10 +36,12 @@ import hashlib
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import statistics
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -238,6 +240,11 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
 
     The spec's files are written to a temporary folder of this process's machine and the
     config is loaded from there: a worker needs no file of the client's."""
+    return _run_spec(spec)
+
+
+def _run_spec(spec: dict[str, Any], cycles: int | None = None) -> dict[str, Any]:
+    """:func:`run_one`, or (``cycles``) only the first cycles of that run."""
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="apac-campaign-") as tmp:
@@ -249,6 +256,8 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
         cfg = load_config(root / spec["config_file"], duration_s=spec["duration_s"],
                           drive_kind=spec["drive"], drive_profile=spec["profile"],
                           raise_substeps=True)  # the substeps the profile needs, as "auto"
+        if cycles is not None:
+            cfg = dataclasses.replace(cfg, duration_s=cycles * cfg.control_period_s)
         return _run_config(cfg, spec)
 
 
@@ -281,15 +290,46 @@ def read_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def _local_results(todo: list[dict[str, Any]], jobs: int):
-    if jobs <= 1:
-        for spec in todo:
-            yield run_one(spec)
-        return
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(run_one, s) for s in todo]
-        for fut in as_completed(futures):
-            yield fut.result()
+def warm_up(specs: list[dict[str, Any]]) -> None:
+    """Load, in this process, what the runs of ``specs`` load on their first run: the
+    modules of a run and the compiled kernels of its laws and plant (a few cycles of one run
+    per controller and drive kind). A pool's workers forked after it inherit them instead of
+    each loading them again. A failure is left to the real run, which reports it."""
+    for spec in _firsts(specs):
+        try:
+            _run_spec(spec, WARM_UP_CYCLES)
+        except Exception:  # the run of this grid point raises it again, in its place
+            pass
+
+
+WARM_UP_CYCLES = 4
+"""Cycles of a warm-up run: enough to call every kernel of the loop once."""
+
+
+def _firsts(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The first spec of each controller and drive kind (what :func:`warm_up` runs)."""
+    return list({(s["controller"], s["drive"]): s for s in specs}.values())
+
+
+def _local_results(todo: list[dict[str, Any]], jobs: int, stack: ExitStack) -> Iterator[dict]:
+    """The rows of ``todo``, in the order they finish, on ``jobs`` local processes (1: in
+    this one). With more, the workers start here (before any thread of this process, such as
+    the progress bar's): forked, after :func:`warm_up` here, they take runs at once; started
+    afresh (``spawn``, ``forkserver``), each warms up in its initializer."""
+    if jobs <= 1 or len(todo) <= 1:
+        return map(run_one, todo)
+    ctx = multiprocessing.get_context()
+    workers = min(jobs, len(todo))
+    if ctx.get_start_method() == "fork":
+        warm_up(todo)
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    else:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=warm_up,
+                                   initargs=(_firsts(todo),))
+    stack.callback(pool.shutdown, wait=True, cancel_futures=True)  # an interrupted campaign
+    # does not run the rest first
+    futures = [pool.submit(run_one, s) for s in todo]  # the fork of every worker happens here
+    return (fut.result() for fut in as_completed(futures))
 
 
 def _dask_results(todo: list[dict[str, Any]], scheduler: str):
@@ -331,25 +371,24 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike[str], *, jobs: i
     done = {r["config_hash"] for r in read_rows(csv_path)}
     todo = [s for s in specs if s["config_hash"] not in done]
     new_file = not csv_path.is_file()
-    results = (_dask_results(todo, scheduler) if scheduler else
-               _local_results(todo, jobs or os.cpu_count() or 1))
     from tqdm import tqdm
 
-    bar = tqdm(total=len(specs), initial=len(specs) - len(todo), disable=not progress,
-               desc=f"campaign {campaign.name}", unit="run")
-    with csv_path.open("a", newline="") as f:
+    with ExitStack() as stack:
+        results = (_dask_results(todo, scheduler) if scheduler else
+                   _local_results(todo, jobs or os.cpu_count() or 1, stack))
+        bar = stack.enter_context(tqdm(total=len(specs), initial=len(specs) - len(todo),
+                                       disable=not progress, desc=f"campaign {campaign.name}",
+                                       unit="run"))
+        f = stack.enter_context(csv_path.open("a", newline=""))
         w = csv.DictWriter(f, fieldnames=ROW_COLUMNS)
         if new_file:
             w.writeheader()
-        try:
-            for row in results:
-                w.writerow(row)
-                f.flush()
-                bar.update(1)
-                if on_row is not None:
-                    on_row(row)
-        finally:
-            bar.close()
+        for row in results:
+            w.writerow(row)
+            f.flush()
+            bar.update(1)
+            if on_row is not None:
+                on_row(row)
     rows = {r["config_hash"]: r for r in read_rows(csv_path)}
     ordered = [rows[s["config_hash"]] for s in specs if s["config_hash"] in rows]
     tmp = csv_path.with_suffix(".csv.tmp")
