@@ -30,6 +30,7 @@ Campaign file::
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import hashlib
@@ -203,19 +204,25 @@ def load_campaign(path: str | os.PathLike[str]) -> Campaign:
         duration_s=c["duration_s"])
 
 
-def perturbed_plant(cfg, perturbation: str) -> PlantSimulator:
+def perturbed_plant(cfg, perturbation: str, nominal: RobotModel | None = None) -> PlantSimulator:
     """The plant of ``cfg`` with ``perturbation`` applied to the robot only: links' masses
     and inertias (and the payload, the last body) scaled, friction and the motors' torque
     constant scaled; the drives keep the nominal actuator (they convert torque with the
-    nominal ``h``)."""
+    nominal ``h``). ``nominal``: the robot of ``cfg`` already built from its URDF (a copy of
+    its Pinocchio model is perturbed; default: the URDF is read again)."""
     mass, payload, friction, kt = PERTURBATIONS[perturbation]
     true_act = {j.name: dataclasses.replace(
         j.actuator, torque_constant=j.actuator.torque_constant * kt,
         coulomb_friction=j.actuator.coulomb_friction * friction,
         viscous_friction=j.actuator.viscous_friction * friction) for j in cfg.joints}
-    model = RobotModel.from_urdf(cfg.urdf, true_act, gravity=cfg.gravity,
-                                 coulomb_velocity=cfg.coulomb_velocity, name=cfg.robot,
-                                 locked=cfg.locked_joints)
+    if nominal is None:
+        model = RobotModel.from_urdf(cfg.urdf, true_act, gravity=cfg.gravity,
+                                     coulomb_velocity=cfg.coulomb_velocity, name=cfg.robot,
+                                     locked=cfg.locked_joints)
+    else:  # what from_urdf builds, from a copy of the model it built (gravity included)
+        model = RobotModel(copy.deepcopy(nominal.pin_model),
+                           [true_act[j] for j in nominal.joint_names], cfg.coulomb_velocity,
+                           cfg.robot)
     pm = model.pin_model
     last = len(pm.inertias) - 1
     for i in range(1, len(pm.inertias)):
@@ -245,8 +252,35 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
 
 def _run_spec(spec: dict[str, Any], cycles: int | None = None) -> dict[str, Any]:
     """:func:`run_one`, or (``cycles``) only the first cycles of that run."""
+    cfg, nominal = _loaded(spec)
+    if cycles is not None:
+        cfg = dataclasses.replace(cfg, duration_s=cycles * cfg.control_period_s)
+    return _run_config(cfg, spec, nominal)
+
+
+_LOADED: dict[tuple, tuple[RunConfig, RobotModel]] = {}
+"""This process's loaded configs (and their nominal robots) by :func:`_loaded_key`."""
+LOADED_KEEP = 8
+"""How many loaded configs a process keeps (the oldest goes first)."""
+
+
+def _loaded_key(spec: dict[str, Any]) -> tuple:
+    """What a loaded config depends on: its files (names and bytes) and the overrides."""
+    files = spec["files"]
+    return (tuple(sorted(files)), _files_digest(files, spec["config_file"]),
+            spec["config_file"], spec["duration_s"], spec["drive"], spec["profile"])
+
+
+def _loaded(spec: dict[str, Any]) -> tuple[RunConfig, RobotModel]:
+    """The config of ``spec`` and its nominal robot, loaded once per process: the spec's files
+    are written to a temporary folder, the config and the URDF read from there (the folder
+    goes then: a run reads no file)."""
     import tempfile
 
+    key = _loaded_key(spec)
+    hit = _LOADED.get(key)
+    if hit is not None:
+        return hit
     with tempfile.TemporaryDirectory(prefix="apac-campaign-") as tmp:
         root = Path(tmp)
         for name, data in spec["files"].items():
@@ -256,19 +290,25 @@ def _run_spec(spec: dict[str, Any], cycles: int | None = None) -> dict[str, Any]
         cfg = load_config(root / spec["config_file"], duration_s=spec["duration_s"],
                           drive_kind=spec["drive"], drive_profile=spec["profile"],
                           raise_substeps=True)  # the substeps the profile needs, as "auto"
-        if cycles is not None:
-            cfg = dataclasses.replace(cfg, duration_s=cycles * cfg.control_period_s)
-        return _run_config(cfg, spec)
+        nominal = RobotModel.from_urdf(cfg.urdf, {j.name: j.actuator for j in cfg.joints},
+                                       gravity=cfg.gravity,
+                                       coulomb_velocity=cfg.coulomb_velocity, name=cfg.robot,
+                                       locked=cfg.locked_joints)
+    while len(_LOADED) >= LOADED_KEEP:
+        del _LOADED[next(iter(_LOADED))]
+    _LOADED[key] = cfg, nominal
+    return cfg, nominal
 
 
-def _run_config(cfg: RunConfig, spec: dict[str, Any]) -> dict[str, Any]:
-    """:func:`run_one` once the config is loaded."""
+def _run_config(cfg: RunConfig, spec: dict[str, Any],
+                nominal: RobotModel | None = None) -> dict[str, Any]:
+    """:func:`run_one` once the config (and its ``nominal`` robot) is loaded."""
     from .runtime.inproc import run_inproc
 
     cfg = dataclasses.replace(cfg, joints=tuple(
         dataclasses.replace(j, drive=dataclasses.replace(j.drive, noise_seed=spec["seed"]))
         for j in cfg.joints))
-    plant = perturbed_plant(cfg, spec["perturbation"])
+    plant = perturbed_plant(cfg, spec["perturbation"], nominal)
     m = run_inproc(cfg, spec["controller"], None, progress=False, warn=lambda line: None,
                    plant=plant).metrics
     outcome = m.get("outcome") or ("ok" if m["stable"] else "diverged")
