@@ -348,7 +348,10 @@ WARM_UP_CYCLES = 4
 
 def _firsts(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The first spec of each controller and drive kind (what :func:`warm_up` runs)."""
-    return list({(s["controller"], s["drive"]): s for s in specs}.values())
+    firsts: dict[tuple[str, str], dict[str, Any]] = {}
+    for s in specs:
+        firsts.setdefault((s["controller"], s["drive"]), s)
+    return list(firsts.values())
 
 
 def _local_results(todo: list[dict[str, Any]], jobs: int, stack: ExitStack) -> Iterator[dict]:

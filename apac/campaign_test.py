@@ -154,3 +154,78 @@ def test_dask_local_cluster_gives_the_rows_of_the_local_runner(tiny, tmp_path):
                               scheduler=cluster.scheduler_address)
     assert len(remote) == 16
     assert _strip(remote) == _strip(local)
+
+
+def test_a_perturbed_plant_from_the_nominal_robot_equals_one_from_the_urdf():
+    """Built from a copy of the loaded nominal robot (the campaign's path: no URDF read per
+    run), every perturbation gives the plant read from the URDF gives, and the nominal robot
+    stays nominal."""
+    from apac.campaign import _loaded, _loaded_key
+
+    c = load_campaign(SMOKE)
+    spec = c.specs()[0]
+    cfg, nominal = _loaded(spec)  # its URDF was in a folder that is gone
+    on_disk = load_config(CONFIGS / "two_link_geared.toml", duration_s=spec["duration_s"],
+                          drive_kind=spec["drive"], drive_profile=spec["profile"],
+                          raise_substeps=True)
+    masses = [i.mass for i in nominal.pin_model.inertias]
+    for name in PERTURBATIONS:
+        read, copied = perturbed_plant(on_disk, name), perturbed_plant(cfg, name, nominal)
+        assert copied.model.pin_model == read.model.pin_model, name
+        for attr in ("h", "B", "R", "L", "coulomb", "viscous"):
+            assert getattr(copied.model, attr).tolist() == getattr(read.model, attr).tolist()
+        assert copied.model.joint_names == read.model.joint_names
+    assert [i.mass for i in nominal.pin_model.inertias] == masses
+    assert perturbed_plant(cfg, "mass+20", nominal).model.pin_model.inertias[1].mass == (
+        1.2 * masses[1])
+    assert _loaded(spec) == (cfg, nominal)  # loaded once a process
+    edited = {**spec, "files": {k: v + b"\n" if k == spec["config_file"] else v
+                                for k, v in spec["files"].items()}}
+    assert _loaded_key(edited) != _loaded_key(spec)  # other bytes: loaded again
+    assert _loaded_key({**spec, "profile": "noisy"}) != _loaded_key(spec)
+
+
+def test_warm_up_loads_each_config_and_leaves_failures_to_the_runs(tiny):
+    """``warm_up`` (before a pool forks) runs a few cycles of one grid point per controller
+    and drive kind; a grid point that cannot run does not stop it, its own run raises."""
+    from apac.campaign import _LOADED, _loaded_key, run_one, warm_up
+
+    specs = load_campaign(tiny).specs()
+    _LOADED.clear()
+    warm_up(specs)
+    assert _loaded_key(specs[0]) in _LOADED
+    broken = {**specs[0], "controller": "no_such_module:Law"}
+    warm_up([broken])  # no exception
+    with pytest.raises(ConfigError, match="no_such_module"):
+        run_one(broken)
+    first = run_one(specs[0])
+    assert _strip([first]) == _strip([run_one(specs[0])])  # a cached config, the same row
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.system
+def test_two_local_workers_give_the_rows_of_one_and_resume_after_an_interrupt(tiny, tmp_path):
+    """Two workers (forked after the parent warmed up) give the in-process rows; a campaign
+    interrupted after its second row keeps those two (its queued runs are cancelled) and
+    then resumes to the same rows."""
+    one = run_campaign(load_campaign(tiny), tmp_path / "one", jobs=1, progress=False)
+    two = run_campaign(load_campaign(tiny), tmp_path / "two", jobs=2, progress=False)
+    assert _strip(two) == _strip(one)
+
+    class StopError(Exception):
+        pass
+
+    seen: list[dict] = []
+
+    def interrupt(row):
+        seen.append(row)
+        if len(seen) == 2:
+            raise StopError
+
+    out = tmp_path / "cut"
+    with pytest.raises(StopError):
+        run_campaign(load_campaign(tiny), out, jobs=2, progress=False, on_row=interrupt)
+    assert len(read_rows(out / "runs.csv")) == 2
+    resumed: list[dict] = []
+    rows = run_campaign(load_campaign(tiny), out, jobs=2, progress=False, on_row=resumed.append)
+    assert len(resumed) == 14 and _strip(rows) == _strip(one)
