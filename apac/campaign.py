@@ -40,6 +40,7 @@ import math
 import multiprocessing
 import os
 import statistics
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import ExitStack
@@ -246,7 +247,8 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """One grid point, in process: its row of ``runs.csv`` (the function Dask workers run).
 
     The spec's files are written to a temporary folder of this process's machine and the
-    config is loaded from there: a worker needs no file of the client's."""
+    config is loaded from there (once a process: :func:`_loaded`): a worker needs no file of
+    the client's."""
     return _run_spec(spec)
 
 
@@ -260,8 +262,9 @@ def _run_spec(spec: dict[str, Any], cycles: int | None = None) -> dict[str, Any]
 
 _LOADED: dict[tuple, tuple[RunConfig, RobotModel]] = {}
 """This process's loaded configs (and their nominal robots) by :func:`_loaded_key`."""
+_LOADED_LOCK = threading.Lock()
 LOADED_KEEP = 8
-"""How many loaded configs a process keeps (the oldest goes first)."""
+"""How many loaded configs a process keeps (the least recently used goes first)."""
 
 
 def _loaded_key(spec: dict[str, Any]) -> tuple:
@@ -278,9 +281,11 @@ def _loaded(spec: dict[str, Any]) -> tuple[RunConfig, RobotModel]:
     import tempfile
 
     key = _loaded_key(spec)
-    hit = _LOADED.get(key)
-    if hit is not None:
-        return hit
+    with _LOADED_LOCK:  # a Dask worker may run several tasks at once, on threads
+        hit = _LOADED.pop(key, None)
+        if hit is not None:
+            _LOADED[key] = hit  # the most recently used last
+            return hit
     with tempfile.TemporaryDirectory(prefix="apac-campaign-") as tmp:
         root = Path(tmp)
         for name, data in spec["files"].items():
@@ -294,9 +299,10 @@ def _loaded(spec: dict[str, Any]) -> tuple[RunConfig, RobotModel]:
                                        gravity=cfg.gravity,
                                        coulomb_velocity=cfg.coulomb_velocity, name=cfg.robot,
                                        locked=cfg.locked_joints)
-    while len(_LOADED) >= LOADED_KEEP:
-        del _LOADED[next(iter(_LOADED))]
-    _LOADED[key] = cfg, nominal
+    with _LOADED_LOCK:
+        while len(_LOADED) >= LOADED_KEEP:
+            del _LOADED[next(iter(_LOADED))]  # the least recently used
+        _LOADED[key] = cfg, nominal
     return cfg, nominal
 
 

@@ -100,14 +100,15 @@ def measure(c: Campaign, out: Path, workers: int, jobs: int | None = None,
     n = len(rows)
     _landed(landed, csv_path, wall, cpu)  # a row that landed after the last look
     loop = statistics.mean(float(r["wall_s"]) for r in rows)
-    (tw, cw), (tn, cn) = landed[workers - 1], landed[n - 1]
+    (tw, cw), (tn, cn) = landed[min(workers, n) - 1], landed[n - 1]
     steady_runs = n - workers
+    steady = steady_runs > 0 and tn > tw
     per_run = wall * workers / n  # a worker's wall time per run, end to end
     return ({"workers": workers, "runs": n, "wall_s": wall, "runs_per_min": 60.0 * n / wall,
              "cpu_s_per_run": cpu / n, "first_row_s": landed[0][0],
              "steady_runs": steady_runs,
-             "steady_runs_per_min": 60.0 * steady_runs / (tn - tw),
-             "steady_cpu_s_per_run": (cn - cw) / steady_runs,
+             "steady_runs_per_min": 60.0 * steady_runs / (tn - tw) if steady else None,
+             "steady_cpu_s_per_run": (cn - cw) / steady_runs if steady else None,
              "worker_s_per_run": per_run, "loop_s_per_run": loop,
              "overhead_s_per_run": per_run - loop,
              "overhead_share": (per_run - loop) / per_run}, rows)
@@ -147,6 +148,10 @@ def _timed_runs(specs: list[dict]) -> list[tuple[float, float, float]]:
     return out
 
 
+def _opt(x: float | None, width: int, digits: int) -> str:
+    return f"{'-':>{width}}" if x is None else f"{x:{width}.{digits}f}"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run")
@@ -181,13 +186,14 @@ def main(argv: list[str] | None = None) -> int:
             row["runner"] = name
             results.append(row)
             print(f"{name:18} {row['runs']:4d} {row['wall_s']:7.2f} {row['runs_per_min']:9.1f} "
-                  f"{row['cpu_s_per_run']:9.3f} {row['steady_runs_per_min']:15.1f} "
-                  f"{row['steady_cpu_s_per_run']:9.3f} {row['loop_s_per_run']:10.3f} "
+                  f"{row['cpu_s_per_run']:9.3f} {_opt(row['steady_runs_per_min'], 15, 1)} "
+                  f"{_opt(row['steady_cpu_s_per_run'], 9, 3)} {row['loop_s_per_run']:10.3f} "
                   f"{100 * row['overhead_share']:7.1f}%", flush=True)
         warm = warm_overhead(c)
     speedup = results[1]["runs_per_min"] / results[0]["runs_per_min"]
-    steady = results[1]["steady_runs_per_min"] / results[0]["steady_runs_per_min"]
-    print(f"2 local workers / 1: {speedup:.2f}x end to end, {steady:.2f}x steady; every "
+    one, two = results[0]["steady_runs_per_min"], results[1]["steady_runs_per_min"]
+    steady = two / one if one and two else None
+    print(f"2 local workers / 1: {speedup:.2f}x end to end, {_opt(steady, 0, 2)}x steady; every "
           f"runner's rows the same: {same}; load average {load_before[0]:.2f} before, "
           f"{os.getloadavg()[0]:.2f} after")
     print(f"a warm worker's overhead per run: {warm['overhead_s']:.3f} s of "

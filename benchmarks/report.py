@@ -181,18 +181,25 @@ def main_job_md(r: dict) -> list[str]:
 
 
 def campaign_throughput_md(r: dict) -> list[str]:
+    def opt(x: float | None, nd: int) -> str:
+        return "-" if x is None else _f(x, nd)
+
     lines = _table(
-        ["runner", "runs", "wall [s]", "runs / min", "loop s / run", "overhead s / run",
-         "overhead share"],
+        ["runner", "runs", "wall [s]", "runs / min", "CPU s / run", "steady runs / min",
+         "steady CPU s / run", "loop s / run", "overhead share"],
         [[x["runner"], str(x["runs"]), _f(x["wall_s"], 2), _f(x["runs_per_min"], 1),
-          _f(x["loop_s_per_run"], 3), _f(x["overhead_s_per_run"], 3),
+          _f(x["cpu_s_per_run"], 3), opt(x["steady_runs_per_min"], 1),
+          opt(x["steady_cpu_s_per_run"], 3), _f(x["loop_s_per_run"], 3),
           f"{100 * x['overhead_share']:.1f} %"] for x in r["runs"]])
     w = r["warm"]
-    return lines + ["", f"Two local workers against one: {r['two_over_one']:.2f}x; every "
-                    f"runner's rows the same: {r['same_rows']}. A warm worker's overhead per "
-                    f"run: {w['overhead_s']:.3f} s of {w['run_s']:.3f} s "
-                    f"({100 * w['share']:.1f} %); a fresh worker's first run pays "
-                    f"{w['first_extra_s']:.2f} s more (imports, kernel loads)."]
+    steady = r["two_over_one_steady"]
+    return lines + ["", f"Two local workers against one: {r['two_over_one']:.2f}x end to end"
+                    + ("" if steady is None else f", {steady:.2f}x steady")
+                    + f"; every runner's rows the same: {r['same_rows']}. A warm worker's "
+                    f"overhead per run: {w['overhead_s']:.3f} s of {w['run_s']:.3f} s "
+                    f"({100 * w['share']:.1f} %; the run's CPU {w['cpu_s']:.3f} s); a fresh "
+                    f"worker's first run pays {w['first_extra_s']:.2f} s more (CPU "
+                    f"{w['first_extra_cpu_s']:.2f} s: imports, kernel loads)."]
 
 
 @dataclass(frozen=True)
@@ -270,11 +277,15 @@ BENCHMARKS = (
               "scaling.py", (), ("--n", "2", "4", "--duration", "0.1", "--inproc-duration", "0.2"),
               scaling_md),
     Benchmark("campaign_throughput", "Campaign throughput",
-              "A grid of two-link runs (APAC and PD over seeds, 3 s simulated each) by the local "
-              "runner with 1 and 2 workers and on a 2-worker Dask `LocalCluster`: runs per "
-              "minute and the overhead of a run (a worker's wall time per run minus the run's "
-              "loop) as a share of it.", "campaign_throughput.py", ("--runs", "8"),
-              ("--runs", "2", "--duration", "0.3", "--no-dask"), campaign_throughput_md),
+              "A grid of two-link runs (APAC and PD over seeds, 3 s simulated each), each "
+              "runner one `apac campaign` command: the local runner with 1 and 2 workers and a "
+              "2-worker Dask `LocalCluster`. Runs per minute end to end (the command's wall "
+              "time, cold: imports, worker starts, first kernel loads) and steady (the rows "
+              "after every worker's first, timed as they land), each with the CPU time (user "
+              "+ sys) per run of all the runner's processes; the overhead of a run (a "
+              "worker's wall time per run minus the run's loop) as a share of it.",
+              "campaign_throughput.py", ("--runs", "32"),
+              ("--runs", "4", "--duration", "0.3", "--no-dask"), campaign_throughput_md),
 )
 BY_NAME = {b.name: b for b in BENCHMARKS}
 
