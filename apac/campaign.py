@@ -339,8 +339,8 @@ def read_rows(path: Path) -> list[dict[str, str]]:
 def warm_up(specs: list[dict[str, Any]]) -> None:
     """Load, in this process, what the runs of ``specs`` load on their first run: the
     modules of a run and the compiled kernels of its laws and plant (a few cycles of one run
-    per controller and drive kind). A pool's workers forked after it inherit them instead of
-    each loading them again. A failure is left to the real run, which reports it."""
+    per controller, drive kind and profile). A pool's workers forked after it inherit them
+    instead of each loading them again. A failure is left to the real run, which reports it."""
     for spec in _firsts(specs):
         try:
             _run_spec(spec, WARM_UP_CYCLES)
@@ -353,10 +353,11 @@ WARM_UP_CYCLES = 4
 
 
 def _firsts(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The first spec of each controller and drive kind (what :func:`warm_up` runs)."""
-    firsts: dict[tuple[str, str], dict[str, Any]] = {}
+    """The first spec of each controller, drive kind and profile (what :func:`warm_up`
+    runs)."""
+    firsts: dict[tuple[str, str, str], dict[str, Any]] = {}
     for s in specs:
-        firsts.setdefault((s["controller"], s["drive"]), s)
+        firsts.setdefault((s["controller"], s["drive"], s["profile"]), s)
     return list(firsts.values())
 
 

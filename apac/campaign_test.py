@@ -186,14 +186,15 @@ def test_a_perturbed_plant_from_the_nominal_robot_equals_one_from_the_urdf():
 
 
 def test_warm_up_loads_each_config_and_leaves_failures_to_the_runs(tiny):
-    """``warm_up`` (before a pool forks) runs a few cycles of one grid point per controller
-    and drive kind; a grid point that cannot run does not stop it, its own run raises."""
+    """``warm_up`` (before a pool forks) runs a few cycles of one grid point per controller,
+    drive kind and profile; a grid point that cannot run does not stop it, its own run
+    raises."""
     from apac.campaign import _LOADED, _loaded_key, run_one, warm_up
 
     specs = load_campaign(tiny).specs()
     _LOADED.clear()
     warm_up(specs)
-    assert _loaded_key(specs[0]) in _LOADED
+    assert {_loaded_key(s) for s in specs} == set(_LOADED)  # both profiles of the grid
     broken = {**specs[0], "controller": "no_such_module:Law"}
     warm_up([broken])  # no exception
     with pytest.raises(ConfigError, match="no_such_module"):
