@@ -230,3 +230,22 @@ def test_two_local_workers_give_the_rows_of_one_and_resume_after_an_interrupt(ti
     resumed: list[dict] = []
     rows = run_campaign(load_campaign(tiny), out, jobs=2, progress=False, on_row=resumed.append)
     assert len(resumed) == 14 and _strip(rows) == _strip(one)
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.system
+def test_workers_started_afresh_warm_up_in_their_initializer(tiny, tmp_path, monkeypatch):
+    """Where processes do not fork (``spawn``), each worker warms up in its initializer and
+    the rows are the in-process ones."""
+    import importlib
+    import multiprocessing
+
+    module = importlib.import_module("apac.campaign")
+    real = multiprocessing.get_context
+    monkeypatch.setattr(module.multiprocessing, "get_context",
+                        lambda method=None: real(method or "spawn"))
+    one = run_campaign(load_campaign(tiny), tmp_path / "one", jobs=1, progress=False)
+    module._LOADED.clear()
+    spawned = run_campaign(load_campaign(tiny), tmp_path / "spawn", jobs=2, progress=False)
+    assert _strip(spawned) == _strip(one)
+    assert not module._LOADED  # no warm-up here: the workers did theirs
