@@ -181,25 +181,27 @@ def main_job_md(r: dict) -> list[str]:
 
 
 def campaign_throughput_md(r: dict) -> list[str]:
-    def opt(x: float | None, nd: int) -> str:
-        return "-" if x is None else _f(x, nd)
+    def opt(x: dict, key: str, nd: int) -> str:  # "-": not measured (too few runs, older JSON)
+        return "-" if x.get(key) is None else _f(x[key], nd)
 
     lines = _table(
         ["runner", "runs", "wall [s]", "runs / min", "CPU s / run", "steady runs / min",
          "steady CPU s / run", "loop s / run", "overhead share"],
         [[x["runner"], str(x["runs"]), _f(x["wall_s"], 2), _f(x["runs_per_min"], 1),
-          _f(x["cpu_s_per_run"], 3), opt(x["steady_runs_per_min"], 1),
-          opt(x["steady_cpu_s_per_run"], 3), _f(x["loop_s_per_run"], 3),
+          opt(x, "cpu_s_per_run", 3), opt(x, "steady_runs_per_min", 1),
+          opt(x, "steady_cpu_s_per_run", 3), _f(x["loop_s_per_run"], 3),
           f"{100 * x['overhead_share']:.1f} %"] for x in r["runs"]])
     w = r["warm"]
-    steady = r["two_over_one_steady"]
+    steady = r.get("two_over_one_steady")
+    cpu = "" if w.get("cpu_s") is None else f"; the run's CPU {w['cpu_s']:.3f} s"
+    first_cpu = ("" if w.get("first_extra_cpu_s") is None
+                 else f"CPU {w['first_extra_cpu_s']:.2f} s: ")
     return lines + ["", f"Two local workers against one: {r['two_over_one']:.2f}x end to end"
                     + ("" if steady is None else f", {steady:.2f}x steady")
                     + f"; every runner's rows the same: {r['same_rows']}. A warm worker's "
                     f"overhead per run: {w['overhead_s']:.3f} s of {w['run_s']:.3f} s "
-                    f"({100 * w['share']:.1f} %; the run's CPU {w['cpu_s']:.3f} s); a fresh "
-                    f"worker's first run pays {w['first_extra_s']:.2f} s more (CPU "
-                    f"{w['first_extra_cpu_s']:.2f} s: imports, kernel loads)."]
+                    f"({100 * w['share']:.1f} %{cpu}); a fresh worker's first run pays "
+                    f"{w['first_extra_s']:.2f} s more ({first_cpu}imports, kernel loads)."]
 
 
 @dataclass(frozen=True)
