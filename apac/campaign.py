@@ -30,16 +30,20 @@ Campaign file::
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import hashlib
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import statistics
-from collections.abc import Callable, Iterable
+import threading
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -201,19 +205,25 @@ def load_campaign(path: str | os.PathLike[str]) -> Campaign:
         duration_s=c["duration_s"])
 
 
-def perturbed_plant(cfg, perturbation: str) -> PlantSimulator:
+def perturbed_plant(cfg, perturbation: str, nominal: RobotModel | None = None) -> PlantSimulator:
     """The plant of ``cfg`` with ``perturbation`` applied to the robot only: links' masses
     and inertias (and the payload, the last body) scaled, friction and the motors' torque
     constant scaled; the drives keep the nominal actuator (they convert torque with the
-    nominal ``h``)."""
+    nominal ``h``). ``nominal``: the robot of ``cfg`` already built from its URDF (a copy of
+    its Pinocchio model is perturbed; default: the URDF is read again)."""
     mass, payload, friction, kt = PERTURBATIONS[perturbation]
     true_act = {j.name: dataclasses.replace(
         j.actuator, torque_constant=j.actuator.torque_constant * kt,
         coulomb_friction=j.actuator.coulomb_friction * friction,
         viscous_friction=j.actuator.viscous_friction * friction) for j in cfg.joints}
-    model = RobotModel.from_urdf(cfg.urdf, true_act, gravity=cfg.gravity,
-                                 coulomb_velocity=cfg.coulomb_velocity, name=cfg.robot,
-                                 locked=cfg.locked_joints)
+    if nominal is None:
+        model = RobotModel.from_urdf(cfg.urdf, true_act, gravity=cfg.gravity,
+                                     coulomb_velocity=cfg.coulomb_velocity, name=cfg.robot,
+                                     locked=cfg.locked_joints)
+    else:  # what from_urdf builds, from a copy of the model it built (gravity included)
+        model = RobotModel(copy.deepcopy(nominal.pin_model),
+                           [true_act[j] for j in nominal.joint_names], cfg.coulomb_velocity,
+                           cfg.robot)
     pm = model.pin_model
     last = len(pm.inertias) - 1
     for i in range(1, len(pm.inertias)):
@@ -237,9 +247,45 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """One grid point, in process: its row of ``runs.csv`` (the function Dask workers run).
 
     The spec's files are written to a temporary folder of this process's machine and the
-    config is loaded from there: a worker needs no file of the client's."""
+    config is loaded from there (once a process: :func:`_loaded`): a worker needs no file of
+    the client's."""
+    return _run_spec(spec)
+
+
+def _run_spec(spec: dict[str, Any], cycles: int | None = None) -> dict[str, Any]:
+    """:func:`run_one`, or (``cycles``) only the first cycles of that run."""
+    cfg, nominal = _loaded(spec)
+    if cycles is not None:
+        cfg = dataclasses.replace(cfg, duration_s=cycles * cfg.control_period_s)
+    return _run_config(cfg, spec, nominal)
+
+
+_LOADED: dict[tuple, tuple[RunConfig, RobotModel]] = {}
+"""This process's loaded configs (and their nominal robots) by :func:`_loaded_key`."""
+_LOADED_LOCK = threading.Lock()
+LOADED_KEEP = 8
+"""How many loaded configs a process keeps (the least recently used goes first)."""
+
+
+def _loaded_key(spec: dict[str, Any]) -> tuple:
+    """What a loaded config depends on: its files (names and bytes) and the overrides."""
+    files = spec["files"]
+    return (tuple(sorted(files)), _files_digest(files, spec["config_file"]),
+            spec["config_file"], spec["duration_s"], spec["drive"], spec["profile"])
+
+
+def _loaded(spec: dict[str, Any]) -> tuple[RunConfig, RobotModel]:
+    """The config of ``spec`` and its nominal robot, loaded once per process: the spec's files
+    are written to a temporary folder, the config and the URDF read from there (the folder
+    goes then: a run reads no file)."""
     import tempfile
 
+    key = _loaded_key(spec)
+    with _LOADED_LOCK:  # a Dask worker may run several tasks at once, on threads
+        hit = _LOADED.pop(key, None)
+        if hit is not None:
+            _LOADED[key] = hit  # the most recently used last
+            return hit
     with tempfile.TemporaryDirectory(prefix="apac-campaign-") as tmp:
         root = Path(tmp)
         for name, data in spec["files"].items():
@@ -249,17 +295,26 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
         cfg = load_config(root / spec["config_file"], duration_s=spec["duration_s"],
                           drive_kind=spec["drive"], drive_profile=spec["profile"],
                           raise_substeps=True)  # the substeps the profile needs, as "auto"
-        return _run_config(cfg, spec)
+        nominal = RobotModel.from_urdf(cfg.urdf, {j.name: j.actuator for j in cfg.joints},
+                                       gravity=cfg.gravity,
+                                       coulomb_velocity=cfg.coulomb_velocity, name=cfg.robot,
+                                       locked=cfg.locked_joints)
+    with _LOADED_LOCK:
+        while len(_LOADED) >= LOADED_KEEP:
+            del _LOADED[next(iter(_LOADED))]  # the least recently used
+        _LOADED[key] = cfg, nominal
+    return cfg, nominal
 
 
-def _run_config(cfg: RunConfig, spec: dict[str, Any]) -> dict[str, Any]:
-    """:func:`run_one` once the config is loaded."""
+def _run_config(cfg: RunConfig, spec: dict[str, Any],
+                nominal: RobotModel | None = None) -> dict[str, Any]:
+    """:func:`run_one` once the config (and its ``nominal`` robot) is loaded."""
     from .runtime.inproc import run_inproc
 
     cfg = dataclasses.replace(cfg, joints=tuple(
         dataclasses.replace(j, drive=dataclasses.replace(j.drive, noise_seed=spec["seed"]))
         for j in cfg.joints))
-    plant = perturbed_plant(cfg, spec["perturbation"])
+    plant = perturbed_plant(cfg, spec["perturbation"], nominal)
     m = run_inproc(cfg, spec["controller"], None, progress=False, warn=lambda line: None,
                    plant=plant).metrics
     outcome = m.get("outcome") or ("ok" if m["stable"] else "diverged")
@@ -281,15 +336,50 @@ def read_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def _local_results(todo: list[dict[str, Any]], jobs: int):
-    if jobs <= 1:
-        for spec in todo:
-            yield run_one(spec)
-        return
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(run_one, s) for s in todo]
-        for fut in as_completed(futures):
-            yield fut.result()
+def warm_up(specs: list[dict[str, Any]]) -> None:
+    """Load, in this process, what the runs of ``specs`` load on their first run: the
+    modules of a run and the compiled kernels of its laws and plant (a few cycles of one run
+    per controller, drive kind and profile). A pool's workers forked after it inherit them
+    instead of each loading them again. A failure is left to the real run, which reports it."""
+    for spec in _firsts(specs):
+        try:
+            _run_spec(spec, WARM_UP_CYCLES)
+        except Exception:  # the run of this grid point raises it again, in its place
+            pass
+
+
+WARM_UP_CYCLES = 4
+"""Cycles of a warm-up run: enough to call every kernel of the loop once."""
+
+
+def _firsts(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The first spec of each controller, drive kind and profile (what :func:`warm_up`
+    runs)."""
+    firsts: dict[tuple[str, str, str], dict[str, Any]] = {}
+    for s in specs:
+        firsts.setdefault((s["controller"], s["drive"], s["profile"]), s)
+    return list(firsts.values())
+
+
+def _local_results(todo: list[dict[str, Any]], jobs: int, stack: ExitStack) -> Iterator[dict]:
+    """The rows of ``todo``, in the order they finish, on ``jobs`` local processes (1: in
+    this one). With more, the workers start here (before any thread of this process, such as
+    the progress bar's): forked, after :func:`warm_up` here, they take runs at once; started
+    afresh (``spawn``, ``forkserver``), each warms up in its initializer."""
+    if jobs <= 1 or len(todo) <= 1:
+        return map(run_one, todo)
+    ctx = multiprocessing.get_context()
+    workers = min(jobs, len(todo))
+    if ctx.get_start_method() == "fork":
+        warm_up(todo)
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    else:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=warm_up,
+                                   initargs=(_firsts(todo),))
+    stack.callback(pool.shutdown, wait=True, cancel_futures=True)  # an interrupted campaign
+    # does not run the rest first
+    futures = [pool.submit(run_one, s) for s in todo]  # the fork of every worker happens here
+    return (fut.result() for fut in as_completed(futures))
 
 
 def _dask_results(todo: list[dict[str, Any]], scheduler: str):
@@ -331,25 +421,24 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike[str], *, jobs: i
     done = {r["config_hash"] for r in read_rows(csv_path)}
     todo = [s for s in specs if s["config_hash"] not in done]
     new_file = not csv_path.is_file()
-    results = (_dask_results(todo, scheduler) if scheduler else
-               _local_results(todo, jobs or os.cpu_count() or 1))
     from tqdm import tqdm
 
-    bar = tqdm(total=len(specs), initial=len(specs) - len(todo), disable=not progress,
-               desc=f"campaign {campaign.name}", unit="run")
-    with csv_path.open("a", newline="") as f:
+    with ExitStack() as stack:
+        results = (_dask_results(todo, scheduler) if scheduler else
+                   _local_results(todo, jobs or os.cpu_count() or 1, stack))
+        bar = stack.enter_context(tqdm(total=len(specs), initial=len(specs) - len(todo),
+                                       disable=not progress, desc=f"campaign {campaign.name}",
+                                       unit="run"))
+        f = stack.enter_context(csv_path.open("a", newline=""))
         w = csv.DictWriter(f, fieldnames=ROW_COLUMNS)
         if new_file:
             w.writeheader()
-        try:
-            for row in results:
-                w.writerow(row)
-                f.flush()
-                bar.update(1)
-                if on_row is not None:
-                    on_row(row)
-        finally:
-            bar.close()
+        for row in results:
+            w.writerow(row)
+            f.flush()
+            bar.update(1)
+            if on_row is not None:
+                on_row(row)
     rows = {r["config_hash"]: r for r in read_rows(csv_path)}
     ordered = [rows[s["config_hash"]] for s in specs if s["config_hash"] in rows]
     tmp = csv_path.with_suffix(".csv.tmp")
