@@ -580,7 +580,11 @@ pools, ``ls``, ``tune``) end the usual way."""
 def entry() -> NoReturn:
     """The ``apac`` command (its console script, and ``python -m apac.cli``): :func:`main`,
     then :func:`exit_now` for :data:`FAST_EXIT` (an exception that escapes :func:`main`
-    ends the usual way)."""
+    ends the usual way). Its ``apac run`` forks the run's children
+    (``apac.runtime.forked``)."""
+    from .runtime import forked
+
+    forked.enabled = True
     code = main()
     if sys.argv[1:2] and sys.argv[1] in FAST_EXIT:
         exit_now(code)

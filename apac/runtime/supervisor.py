@@ -22,7 +22,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeAlias
 
 from bus import registry
 from bus.zenoh.secure import (
@@ -40,6 +40,7 @@ from ..config import RunConfig
 from ..metrics import write_metrics
 from ..telemetry import RunRecorder
 from ..verdict import overrule
+from .forked import Forked, can_fork, fork_command, preload
 from .host import StopFlag
 from .options import Options
 from .outcome import RunOutcome
@@ -63,11 +64,15 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
+Child: TypeAlias = subprocess.Popen | Forked
+"""A child of the run: started afresh, or forked from this supervisor (``forked.py``)."""
+
+
 class Supervisor:
     """Starts, watches and stops the children of one distributed run (by PID)."""
 
     def __init__(self) -> None:
-        self.children: dict[str, subprocess.Popen] = {}
+        self.children: dict[str, Child] = {}
         self.pumps: list[threading.Thread] = []  # the threads that copy a child's output
 
     def spawn(self, name: str, argv: list[str], cpus: set[int] | None = None,
@@ -81,6 +86,18 @@ class Supervisor:
         p = subprocess.Popen(argv, preexec_fn=pre, **kw)  # noqa: PLW1509
         self.children[name] = p
         return p
+
+    def start(self, name: str, args: list[str], env: dict[str, str],
+              cpus: set[int] | None = None, pipe_stdout: bool = False) -> Child:
+        """Start child ``name`` running ``apac <args>``: forked from this process when it
+        may (:func:`forked.can_fork`), else a fresh ``python -m apac.cli``."""
+        if not can_fork():
+            return self.spawn(name, _BASE + args, cpus=cpus, env=env,
+                              stdout=subprocess.PIPE if pipe_stdout else None)
+        pipes = [p.stdout.fileno() for p in self.children.values() if p.stdout is not None]
+        child = fork_command(args, env, cpus, pipe_stdout=pipe_stdout, close=pipes)
+        self.children[name] = child
+        return child
 
     def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGINT the plant (it closes its files), SIGTERM the agents, SIGKILL what is left."""
@@ -117,7 +134,7 @@ def cpu_split(pin: bool, n_agents: int) -> tuple[set[int] | None, list[set[int] 
     return {cpus[0]}, [{cpus[(k + 1) % len(cpus)]} for k in range(n_agents)]
 
 
-def _read_ready_line(proc: subprocess.Popen, timeout_s: float) -> str:
+def _read_ready_line(proc: Child, timeout_s: float) -> str:
     deadline = time.monotonic() + timeout_s
     buf = b""
     assert proc.stdout is not None
@@ -153,7 +170,7 @@ def _child_failed(what: str, code: int) -> ChildFailed:
     return ChildFailed(f"{what} exited with code {code}; run stopped", 2 if code == 2 else 1)
 
 
-def death_text(name: str, proc: subprocess.Popen) -> str:
+def death_text(name: str, proc: Child) -> str:
     """One line: how child ``name`` ended (its exit code, or the signal that killed it)."""
     code = proc.returncode
     text = f"{name} (pid {proc.pid}) exited with code {code}"
@@ -302,15 +319,18 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         # their imports and kernel loads overlap the plant's. On CAN the plant starts first:
         # the first process to open a zenoh_can channel listens on its endpoint, and the
         # plant must be that one (frames are not routed between the others)
+        if can_fork():  # the children's modules and kernels, loaded once for all of them
+            preload(opts.controller)
         plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
         beside = opts.transport == "zenoh"
         if beside:
             _spawn_agents(sup, cfg, opts, out_dir, link, env)
             (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
-        _plant_ready(sup, plant, cfg)
+        _plant_ready(plant, cfg)
         if not beside:
             _spawn_agents(sup, cfg, opts, out_dir, link, env)
             (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
+        _pump_plant(sup, plant)
         for joint, path in link.connection_files.items():
             warn(f"apac: waiting for an outside agent on joint {joint} over Zenoh: "
                  f"{CONNECTION_LINE}{path} (mode 0600, removed when the run ends; "
@@ -402,21 +422,25 @@ _BASE = [sys.executable, "-m", "apac.cli"]
 
 
 def _spawn_plant(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path, link: _Links,
-                 env: dict[str, str]) -> subprocess.Popen:
+                 env: dict[str, str]) -> Child:
     """Start the plant (:func:`_plant_ready` waits for its ready line)."""
     plant_cpus, _ = cpu_split(cfg.transport.pin_cpus, len(cfg.joints))
-    plant = sup.spawn("plant", _BASE + ["plant", str(cfg.path), "--transport", opts.transport,
-                                        "--clock", opts.clock, "--out", str(out_dir),
-                                        "--no-plots", "--no-summary", *link.plant]
-                      + opts.child_argv("plant")
-                      + ([] if opts.progress else ["--no-progress"]) + live_argv(opts),
-                      cpus=plant_cpus, stdout=subprocess.PIPE, env=link.plant_env(env))
-    return plant
+    return sup.start("plant", ["plant", str(cfg.path), "--transport", opts.transport,
+                               "--clock", opts.clock, "--out", str(out_dir),
+                               "--no-plots", "--no-summary", *link.plant]
+                     + opts.child_argv("plant")
+                     + ([] if opts.progress else ["--no-progress"]) + live_argv(opts),
+                     link.plant_env(env), cpus=plant_cpus, pipe_stdout=True)
 
 
-def _plant_ready(sup: Supervisor, plant: subprocess.Popen, cfg: RunConfig) -> None:
-    """Wait for the plant's ready line (its output is pumped to ours after)."""
+def _plant_ready(plant: Child, cfg: RunConfig) -> None:
+    """Wait for the plant's ready line (:func:`_pump_plant` copies its output after)."""
     _read_ready_line(plant, cfg.transport.start_timeout_s)
+
+
+def _pump_plant(sup: Supervisor, plant: Child) -> None:
+    """Copy the plant's output to ours, in a thread (started once every child is: a
+    thread alive would keep the supervisor from forking them)."""
     assert plant.stdout is not None
     pump = threading.Thread(target=_pump, args=(plant.stdout, sys.stdout), daemon=True)
     pump.start()
@@ -432,12 +456,11 @@ def _spawn_agents(sup: Supervisor, cfg: RunConfig, opts: Options, out_dir: Path,
     for j, cpus in zip(cfg.joints, agent_cpus):
         if j.name in (opts.external or ()):
             continue
-        sup.spawn(f"agent {j.name}", _BASE + ["agent", str(cfg.path), "--joint", j.name,
-                                              "--transport", opts.transport, *link.agent,
-                                              *link.agent_files.get(j.name, []),
-                                              "--checkpoint-dir",
-                                              str(out_dir / "checkpoints")] + common + live,
-                  env=link.agent_env(env, j.name), cpus=cpus)
+        sup.start(f"agent {j.name}", ["agent", str(cfg.path), "--joint", j.name,
+                                      "--transport", opts.transport, *link.agent,
+                                      *link.agent_files.get(j.name, []),
+                                      "--checkpoint-dir", str(out_dir / "checkpoints")]
+                  + common + live, link.agent_env(env, j.name), cpus=cpus)
 
 
 def _plots_import() -> threading.Thread:
@@ -452,7 +475,7 @@ def _plots_import() -> threading.Thread:
     return threading.Thread(target=load, name="plots-import", daemon=True)
 
 
-def _watch(sup: Supervisor, plant: subprocess.Popen, out_dir: Path, stop: StopFlag,
+def _watch(sup: Supervisor, plant: Child, out_dir: Path, stop: StopFlag,
            aborted: list[str], on_loop: Callable[[], Any] | None = None) -> None:
     """Until the run ends: a signal, an agent that died (``aborted`` says how), or the plant's
     exit (the agents are given 10 s to follow it). ``on_loop`` is called once the plant has
@@ -476,9 +499,10 @@ def _watch(sup: Supervisor, plant: subprocess.Popen, out_dir: Path, stop: StopFl
         time.sleep(0.05)
 
 
-def _plant_ended(sup: Supervisor, plant: subprocess.Popen, out_dir: Path,
+def _plant_ended(sup: Supervisor, plant: Child, out_dir: Path,
                  aborted: list[str]) -> None:
-    rc = plant.returncode
+    rc = plant.poll()  # ended: its code is known
+    assert rc is not None
     if rc == 2 and not (out_dir / "telemetry.mcap").exists():
         raise _child_failed(f"plant (pid {plant.pid})", 2)  # refused its input
     if rc < 0 or not (out_dir / "metrics.json").exists():
