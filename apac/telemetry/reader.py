@@ -4,6 +4,7 @@ left without its summary (read record by record), and its recovery as a complete
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterator
 
 import orjson
@@ -38,6 +39,86 @@ def read_mcap_cycles(path) -> list[dict]:
     except Exception:  # noqa: BLE001 - no footer / truncated: the tolerant stream reader
         return read_mcap_stream(path)
     return out
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_CHANNEL, _MESSAGE, _CHUNK, _DATA_END = 0x04, 0x05, 0x06, 0x0F  # the spec's opcodes
+_MESSAGE_HEAD = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
+
+
+def _decompressor(compression: str):
+    """``(data, size) -> bytes`` of a chunk's records (None: a compression not known here)."""
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress
+    if compression == "lz4":
+        import lz4.frame
+
+        return lambda data, _size: lz4.frame.decompress(data)
+    if compression == "":
+        return lambda data, _size: data
+    return None
+
+
+def _walk(buf, channels: set[int], out: list[dict], chunks: bool) -> bool:
+    """The ``/apac/joints`` messages of the records in ``buf`` (the data section, or a
+    chunk's records) appended to ``out``, in the order written, up to the first incomplete
+    record or the data's end; False when a record is not one this reader knows how to
+    read (the caller then reads the file with ``mcap``'s readers)."""
+    pos, end = 0, len(buf)
+    while pos + 9 <= end:
+        op = buf[pos]
+        n = _U64.unpack_from(buf, pos + 1)[0]
+        body, pos = pos + 9, pos + 9 + n
+        if pos > end:
+            return True  # cut short (a killed writer): what came before is kept
+        if op == _MESSAGE:
+            if _U16.unpack_from(buf, body)[0] in channels:
+                out.append(_decode(bytes(buf[body + _MESSAGE_HEAD:pos])))
+        elif op == _CHANNEL:
+            size = _U32.unpack_from(buf, body + 4)[0]
+            if bytes(buf[body + 8:body + 8 + size]) == TOPIC.encode():
+                channels.add(_U16.unpack_from(buf, body)[0])
+        elif op == _CHUNK and chunks:
+            if not _chunk(buf, body, pos, channels, out):
+                return False
+        elif op == _DATA_END:
+            return True
+    return True
+
+
+def _chunk(buf, body: int, end: int, channels: set[int], out: list[dict]) -> bool:
+    size = _U64.unpack_from(buf, body + 16)[0]
+    at = body + 28  # past the start and end times, the uncompressed size and its CRC
+    name_len = _U32.unpack_from(buf, at)[0]
+    decompress = _decompressor(bytes(buf[at + 4:at + 4 + name_len]).decode())
+    at += 4 + name_len
+    records_len = _U64.unpack_from(buf, at)[0]
+    if decompress is None or at + 8 + records_len > end:
+        return False
+    records = decompress(bytes(buf[at + 8:at + 8 + records_len]), size)
+    return _walk(memoryview(records), channels, out, chunks=False)
+
+
+def read_cycles_fast(path) -> list[dict]:
+    """The ``/apac/joints`` messages of an MCAP file in the order written, read straight from
+    its records (no summary, no reordering: a third of the ``mcap`` library reader's time on
+    the files ``ChunkedWriter`` writes, whose order is the cycles'); a file cut short is
+    read up to its last complete record, as :func:`read_mcap_stream` does. Anything this
+    reader does not know (another magic, a compression, a record cut inside a chunk) is read
+    by :func:`read_mcap_cycles`."""
+    with open(path, "rb") as f:
+        data = f.read()
+    out: list[dict] = []
+    try:
+        if data.startswith(_MAGIC) and _walk(memoryview(data)[len(_MAGIC):], set(), out,
+                                            chunks=True):
+            return out
+    except Exception:  # noqa: BLE001,S110 - e.g. a chunk that does not decompress: the library's
+        pass
+    return read_mcap_cycles(path)
 
 
 def iter_mcap_cycles(path) -> Iterator[dict]:

@@ -19,7 +19,7 @@ from ..metrics import RESERVE_NAME
 from ..run_statistics import RunStatistics
 from .encoder import _InlineSink
 from .extras import McapExtras
-from .reader import read_mcap_cycles
+from .reader import read_cycles_fast
 from .reserve import ReserveFile
 from .schemas import LOG_TIMES
 from .writer_process import WRITERS, _ProcessSink, _shared_arrays, writer_for_host
@@ -406,7 +406,7 @@ class RunRecorder:
     @classmethod
     def from_mcap(cls, path, references, control_period_s: float) -> RunRecorder:
         """Rebuild a (memory-only) recorder from a telemetry file (plots of a bus run)."""
-        msgs = read_mcap_cycles(path)
+        msgs = read_cycles_fast(path)
         names = msgs[0]["joints"] if msgs else []
         rec = cls(names, references, control_period_s, len(msgs))
         for m in msgs:
