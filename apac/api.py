@@ -37,6 +37,7 @@ if TYPE_CHECKING:
     import numpy as np
 
     from .campaign import Campaign
+    from .plot_process import PlotProcess
     from .runtime.outcome import RunOutcome
 
 Warn = Callable[[str], Any]
@@ -429,13 +430,23 @@ def _check_distributed_live(cfg: RunConfig, opts: Options) -> None:
         check_live_port(opts.live_port)
 
 
-def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
+def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path,
+                painter: PlotProcess | None = None) -> None:
     """errors.png, commands.png, and for a multi-joint robot the paper's Fig. 10-11 style
     plots (errors, armature voltages) and a stick figure of its motion; for a bus run
     cycle_latency.png. Each of cycle_latency.png (it needs no telemetry: drawn while the
     telemetry is read back) and commands.png is drawn in a process of its own
     (:func:`_drawn_beside`): on 2 cores the three figures take about the time of the
-    telemetry's reading and one figure."""
+    telemetry's reading and one figure. With ``painter`` (an in-process run's), that process
+    draws errors.png and commands.png, and is waited for."""
+    if painter is not None:
+        recorder = outcome.recorder
+        if recorder.count == 0:  # nothing recorded
+            return
+        painter.send(recorder, outcome.metrics, out)
+        _biped_figures(cfg, recorder, outcome.metrics, out)
+        painter.wait()
+        return
     from .plots import plot_commands, plot_cycle_latency, plot_errors
 
     latency = out / "cycle_latency_s.npy"
@@ -455,13 +466,17 @@ def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path) -> None:
         with _drawn_beside(lambda: plot_commands(recorder, outcome.metrics, out),
                            f"commands.png not written into {out}"):
             plot_errors(recorder, outcome.metrics, out)
-        if len(cfg.joints) >= 3:
-            from .build import build_model
-            from .stick_figure import plot_biped_figures
+        _biped_figures(cfg, recorder, outcome.metrics, out)
 
-            # errors.png is already the paper's Fig. 10: no <robot>_errors.png beside it
-            plot_biped_figures(recorder, build_model(cfg), out, outcome.metrics,
-                               errors=False)
+
+def _biped_figures(cfg: RunConfig, recorder: Any, metrics: dict[str, Any], out: Path) -> None:
+    """A robot of 3 joints or more: the paper's Fig. 10-11 style plots and its stick figure
+    (errors.png is already the paper's Fig. 10: no <robot>_errors.png beside it)."""
+    if len(cfg.joints) >= 3:
+        from .build import build_model
+        from .stick_figure import plot_biped_figures
+
+        plot_biped_figures(recorder, build_model(cfg), out, metrics, errors=False)
 
 
 @contextlib.contextmanager
@@ -514,22 +529,42 @@ def run_with(cfg: RunConfig, opts: Options, warn: Warn = _stderr) -> RunResult:
         from .runtime.inproc import run_inproc
 
         schedule = _param_schedule(cfg, opts)
-        outcome = run_inproc(cfg, opts.controller, out, progress=opts.progress, warn=warn,
-                             live_port=opts.live_port, param_schedule=schedule)
-    else:
-        if opts.live_port is not None or opts.params_from is not None:
-            _check_distributed_live(cfg, opts)
-        from .runtime.supervisor import run_distributed
+        painter = _plot_process() if opts.plots else None
+        try:
+            outcome = run_inproc(cfg, opts.controller, out, progress=opts.progress, warn=warn,
+                                 live_port=opts.live_port, param_schedule=schedule)
+            if opts.plots:
+                _plots_timed(cfg, outcome, out, warn, painter)
+        finally:
+            if painter is not None:
+                painter.wait()  # at once when its plots are drawn; else told to end
+        return RunResult.load(out, outcome.metrics)
+    if opts.live_port is not None or opts.params_from is not None:
+        _check_distributed_live(cfg, opts)
+    from .runtime.supervisor import run_distributed
 
-        outcome = run_distributed(cfg, opts, out, warn=warn)
+    outcome = run_distributed(cfg, opts, out, warn=warn)
     if opts.plots:
         _plots_timed(cfg, outcome, out, warn)
     return RunResult.load(out, outcome.metrics)
 
 
-def _plots_timed(cfg: RunConfig, outcome: RunOutcome, out: Path, warn: Warn) -> None:
-    """The plots, drawn after the verdict is written; their time (a bus run's telemetry read
-    back, the drawing) joins ``phases_s``."""
+def _plot_process() -> PlotProcess | None:
+    """The process that draws an in-process run's plots, forked now to import matplotlib
+    while the run goes (``apac/plot_process.py``), where a fork is safe (else None)."""
+    from .runtime.forked import can_fork
+
+    if not can_fork():
+        return None
+    from .plot_process import PlotProcess
+
+    return PlotProcess()
+
+
+def _plots_timed(cfg: RunConfig, outcome: RunOutcome, out: Path, warn: Warn,
+                 painter: PlotProcess | None = None) -> None:
+    """The plots, drawn after the verdict is written (``painter``: by that process); their
+    time (a bus run's telemetry read back, the drawing) joins ``phases_s``."""
     import time
 
     from .metrics import write_metrics
@@ -537,7 +572,7 @@ def _plots_timed(cfg: RunConfig, outcome: RunOutcome, out: Path, warn: Warn) -> 
 
     t0 = time.perf_counter()
     try:
-        write_plots(cfg, outcome, out)
+        write_plots(cfg, outcome, out, painter)
     except Exception as exc:  # noqa: BLE001 - the disk filled, a telemetry of nothing
         # (the verdict is written already: plots are never worth a traceback)
         text = getattr(exc, "strerror", None) or " ".join(str(exc).split())[:200]

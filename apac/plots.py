@@ -164,7 +164,9 @@ def plot_cycle_latency(latencies_s, metrics: dict, out_dir, events=None) -> list
              if realtime else "")
     fig.suptitle(f"{metrics['robot']} over {metrics['transport']}, {clock} at "
                  f"{1.0 / Tc:g} Hz: {lat.size} cycles{extra}", fontsize=10)
-    fig.tight_layout()
+    # fixed margins (what tight_layout finds for this figure, whose labels do not depend on
+    # the run): tight_layout measured every tick label first, a third of the figure's time
+    fig.subplots_adjust(left=0.062, right=0.985, bottom=0.16, top=0.82, wspace=0.14)
     fig.savefig(out_dir / "cycle_latency.png", dpi=110)
     plt.close(fig)
     return ["cycle_latency.png"]

@@ -39,6 +39,7 @@ from contract.errors import InputError, RunError
 from ..config import RunConfig
 from ..metrics import write_metrics
 from ..telemetry import RunRecorder
+from ..telemetry.reader import TelemetryTail
 from ..verdict import overrule
 from .forked import Forked, can_fork, fork_command, preload
 from .host import StopFlag
@@ -312,6 +313,8 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     t0 = time.perf_counter()
     # on the real-time clock the loop keeps every CPU cycle: matplotlib waits for its end
     plots = _plots_import() if opts.plots and opts.clock == "lockstep" else None
+    # and the telemetry is read as the plant writes it (the plots' series ready at the end)
+    tail = TelemetryTail(out_dir / "telemetry.mcap") if plots is not None else None
     failure: ChildFailed | None = None
     aborted: list[str] = []  # the children that died, and how
     try:
@@ -339,7 +342,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         if opts.external and not link.connection_files:
             warn(external_message(cfg, opts.external[0], env_extra, ports.can.channel_name,
                                   ports.can.interface))
-        _watch(sup, plant, out_dir, stop, aborted, plots.start if plots else None)
+        _watch(sup, plant, out_dir, stop, aborted, plots.start if plots else None, tail)
     except ChildFailed as exc:
         failure = exc
     finally:
@@ -354,13 +357,18 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
                              warn)
     if plots is not None and plots.ident is not None:
         plots.join()  # done long ago, unless the loop was short
-    return RunOutcome(metrics, lambda: read_telemetry(cfg, out_dir), out_dir)
+    return RunOutcome(metrics, lambda: read_telemetry(cfg, out_dir, tail), out_dir)
 
 
-def read_telemetry(cfg: RunConfig, out_dir: Path) -> RunRecorder:
+def read_telemetry(cfg: RunConfig, out_dir: Path, tail: TelemetryTail | None = None
+                   ) -> RunRecorder:
     """The run's telemetry, read back from ``telemetry.mcap`` (for the plots: read when they
-    are drawn, not at all with ``--no-plots``); a recorder of nothing when it is unreadable."""
+    are drawn, not at all with ``--no-plots``; what ``tail`` read during the loop, when it
+    read the whole file); a recorder of nothing when it is unreadable."""
     refs = [j.make_reference() for j in cfg.joints]
+    cycles = tail.cycles() if tail is not None else None
+    if cycles is not None:
+        return RunRecorder.from_cycles(cycles, refs, cfg.control_period_s)
     try:
         return RunRecorder.from_mcap(out_dir / "telemetry.mcap", refs, cfg.control_period_s)
     except Exception:  # noqa: BLE001 - no telemetry: plots of nothing
@@ -476,14 +484,19 @@ def _plots_import() -> threading.Thread:
 
 
 def _watch(sup: Supervisor, plant: Child, out_dir: Path, stop: StopFlag,
-           aborted: list[str], on_loop: Callable[[], Any] | None = None) -> None:
+           aborted: list[str], on_loop: Callable[[], Any] | None = None,
+           tail: TelemetryTail | None = None) -> None:
     """Until the run ends: a signal, an agent that died (``aborted`` says how), or the plant's
     exit (the agents are given 10 s to follow it). ``on_loop`` is called once the plant has
-    opened its telemetry (its loop starts)."""
+    opened its telemetry (its loop starts); ``tail`` reads it every half second."""
+    polls = 0
     while not stop():
         if on_loop is not None and (out_dir / "telemetry.mcap").exists():
             on_loop()
             on_loop = None
+        polls += 1
+        if tail is not None and polls % 10 == 0:
+            tail.poll()
         rc_plant = plant.poll()
         dead = [(name, p) for name, p in sup.children.items()
                 if name != "plant" and p.poll() not in (None, 0)]

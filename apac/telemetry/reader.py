@@ -62,31 +62,46 @@ def _decompressor(compression: str):
     return None
 
 
-def _walk(buf, channels: set[int], out: list[dict], chunks: bool) -> bool:
+class _Walk:
+    """Where a walk over a file's records stopped: ``known`` (False: a record this reader
+    does not know how to read), ``consumed`` (bytes of complete records read), ``ended``
+    (the data section's end was reached)."""
+
+    __slots__ = ("consumed", "ended", "known")
+
+    def __init__(self) -> None:
+        self.known, self.consumed, self.ended = True, 0, False
+
+
+def _walk(buf, channels: set[int], out: list[dict], chunks: bool) -> _Walk:
     """The ``/apac/joints`` messages of the records in ``buf`` (the data section, or a
     chunk's records) appended to ``out``, in the order written, up to the first incomplete
-    record or the data's end; False when a record is not one this reader knows how to
-    read (the caller then reads the file with ``mcap``'s readers)."""
+    record (a killed writer's, or one still being written) or the data's end."""
+    w = _Walk()
     pos, end = 0, len(buf)
     while pos + 9 <= end:
         op = buf[pos]
-        n = _U64.unpack_from(buf, pos + 1)[0]
-        body, pos = pos + 9, pos + 9 + n
-        if pos > end:
-            return True  # cut short (a killed writer): what came before is kept
+        body = pos + 9
+        stop = body + _U64.unpack_from(buf, pos + 1)[0]
+        if stop > end:
+            break  # cut short: what came before is kept
         if op == _MESSAGE:
             if _U16.unpack_from(buf, body)[0] in channels:
-                out.append(_decode(bytes(buf[body + _MESSAGE_HEAD:pos])))
+                out.append(_decode(bytes(buf[body + _MESSAGE_HEAD:stop])))
         elif op == _CHANNEL:
             size = _U32.unpack_from(buf, body + 4)[0]
             if bytes(buf[body + 8:body + 8 + size]) == TOPIC.encode():
                 channels.add(_U16.unpack_from(buf, body)[0])
         elif op == _CHUNK and chunks:
-            if not _chunk(buf, body, pos, channels, out):
-                return False
+            if not _chunk(buf, body, stop, channels, out):
+                w.known = False
+                return w
         elif op == _DATA_END:
-            return True
-    return True
+            w.ended = True
+            w.consumed = stop
+            return w
+        pos = w.consumed = stop
+    return w
 
 
 def _chunk(buf, body: int, end: int, channels: set[int], out: list[dict]) -> bool:
@@ -99,26 +114,75 @@ def _chunk(buf, body: int, end: int, channels: set[int], out: list[dict]) -> boo
     if decompress is None or at + 8 + records_len > end:
         return False
     records = decompress(bytes(buf[at + 8:at + 8 + records_len]), size)
-    return _walk(memoryview(records), channels, out, chunks=False)
+    inner = _walk(memoryview(records), channels, out, chunks=False)
+    return inner.known and inner.consumed == len(records)
 
 
 def read_cycles_fast(path) -> list[dict]:
     """The ``/apac/joints`` messages of an MCAP file in the order written, read straight from
-    its records (no summary, no reordering: a third of the ``mcap`` library reader's time on
+    its records (no summary, no reordering: half the ``mcap`` library reader's time on
     the files ``ChunkedWriter`` writes, whose order is the cycles'); a file cut short is
     read up to its last complete record, as :func:`read_mcap_stream` does. Anything this
-    reader does not know (another magic, a compression, a record cut inside a chunk) is read
-    by :func:`read_mcap_cycles`."""
+    reader does not know (another magic, a compression, a chunk that does not decompress)
+    is read by :func:`read_mcap_cycles`."""
     with open(path, "rb") as f:
         data = f.read()
     out: list[dict] = []
     try:
         if data.startswith(_MAGIC) and _walk(memoryview(data)[len(_MAGIC):], set(), out,
-                                            chunks=True):
+                                            chunks=True).known:
             return out
     except Exception:  # noqa: BLE001,S110 - e.g. a chunk that does not decompress: the library's
         pass
     return read_mcap_cycles(path)
+
+
+class TelemetryTail:
+    """The ``/apac/joints`` messages of a telemetry file read while its writer still writes
+    it (:meth:`poll`, e.g. by ``apac run``'s supervisor, idle during a lockstep loop), the
+    complete records each time; :meth:`cycles` once the writer has closed it. The file is
+    only ever appended to (``ChunkedWriter`` counts its positions, it never seeks)."""
+
+    def __init__(self, path) -> None:
+        self.path = path
+        self._pos = 0  # the file's bytes read, up to the last complete record
+        self._channels: set[int] = set()
+        self._out: list[dict] = []
+        self._usable = True
+        self._ended = False
+
+    def poll(self) -> None:
+        """Read the records completed since the last call (nothing if the file is not
+        there yet)."""
+        if not self._usable or self._ended:
+            return
+        try:
+            with open(self.path, "rb") as f:
+                if self._pos == 0:
+                    head = f.read(len(_MAGIC))
+                    if len(head) < len(_MAGIC):
+                        return
+                    if head != _MAGIC:
+                        self._usable = False
+                        return
+                    self._pos = len(_MAGIC)
+                f.seek(self._pos)
+                data = f.read()
+        except FileNotFoundError:
+            return
+        try:
+            w = _walk(memoryview(data), self._channels, self._out, chunks=True)
+        except Exception:  # noqa: BLE001 - not ours to read as it goes: read at the end
+            w = _Walk()
+            w.known = False
+        self._usable, self._ended = w.known, w.ended
+        self._pos += w.consumed
+
+    def cycles(self) -> list[dict] | None:
+        """Every message of the closed file, in the order written; None when it is not a
+        file this reader read to its end (read it whole instead)."""
+        self.poll()
+        return self._out if self._usable and self._ended else None
 
 
 def iter_mcap_cycles(path) -> Iterator[dict]:

@@ -9,7 +9,7 @@ import pytest
 from mcap.writer import CompressionType, Writer
 
 from . import reader
-from .reader import read_cycles_fast, read_mcap_cycles, read_mcap_stream
+from .reader import TelemetryTail, read_cycles_fast, read_mcap_cycles, read_mcap_stream
 from .recorder import RunRecorder
 from .schemas import SCHEMA_NAME, TOPIC, _schema
 
@@ -79,3 +79,32 @@ def test_what_is_not_mcap_goes_to_the_librarys_reader(tmp_path):
     path = tmp_path / "not.mcap"
     path.write_bytes(b"not an mcap file at all")
     assert read_cycles_fast(path) == read_mcap_cycles(path) == []
+
+
+def test_a_file_read_as_it_grows_gives_the_whole_files_messages(tmp_path):
+    """The tail reads the records completed between polls (a poll may see a record half
+    written); once the file is closed it has every message, in order."""
+    data = _recorded(tmp_path).read_bytes()
+    growing = tmp_path / "growing.mcap"
+    tail = TelemetryTail(growing)
+    tail.poll()  # not there yet
+    with open(growing, "wb") as f:
+        for cut in range(0, len(data), 7919):  # a prime: records cut anywhere
+            f.write(data[f.tell():cut])
+            f.flush()
+            tail.poll()
+            if cut < len(data) // 2:
+                assert tail.cycles() is None  # its data section is not ended yet
+        f.write(data[f.tell():])
+    got = tail.cycles()
+    assert got is not None and got == read_mcap_cycles(growing)
+
+
+def test_a_file_without_its_end_or_not_mcap_is_left_to_the_whole_read(tmp_path):
+    data = _recorded(tmp_path).read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    assert TelemetryTail(cut).cycles() is None
+    other = tmp_path / "other.mcap"
+    other.write_bytes(b"not an mcap file at all")
+    assert TelemetryTail(other).cycles() is None

@@ -406,7 +406,12 @@ class RunRecorder:
     @classmethod
     def from_mcap(cls, path, references, control_period_s: float) -> RunRecorder:
         """Rebuild a (memory-only) recorder from a telemetry file (plots of a bus run)."""
-        msgs = read_cycles_fast(path)
+        return cls.from_cycles(read_cycles_fast(path), references, control_period_s)
+
+    @classmethod
+    def from_cycles(cls, msgs: list[dict], references, control_period_s: float
+                    ) -> RunRecorder:
+        """A (memory-only) recorder of the telemetry's messages ``msgs``, decoded."""
         names = msgs[0]["joints"] if msgs else []
         rec = cls(names, references, control_period_s, len(msgs))
         for m in msgs:
