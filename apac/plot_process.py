@@ -88,17 +88,20 @@ def _serve(read_end: int) -> NoReturn:  # pragma: no cover - runs in the plottin
 
         with open(read_end, "rb") as f:
             data = f.read()
-        if data:
+        if not data:  # nothing sent: nothing to draw
+            code = 0
+        else:
             state = pickle.loads(data)  # noqa: S301 - from our own parent, over a pipe
             series, metrics, out = _Series(state), state["metrics"], Path(state["out"])
-            code = 0
+            drawn = True
             with _drawn_beside(lambda: plots.plot_commands(series, metrics, out),
-                                  f"commands.png not written into {out}"):
+                               f"commands.png not written into {out}"):
                 try:
                     plots.plot_errors(series, metrics, out)
                 except Exception as exc:  # noqa: BLE001 - one line, never a traceback
                     _warn(f"errors.png not written into {out}", exc)
-                    code = 1
+                    drawn = False
+            code = 0 if drawn else 1
     except BaseException:  # noqa: BLE001,S110 - e.g. Ctrl-C: the run's process says it
         pass
     finally:

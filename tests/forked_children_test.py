@@ -90,3 +90,22 @@ def test_forked_children_give_the_bits_of_started_ones(run_apac, tmp_path):
     for key in ("rms_error_deg", "max_error_deg"):
         assert mf[key] == me[key]
     assert qf.tobytes() == qe.tobytes()
+
+
+@pytest.mark.system
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("spawn", ["", "exec"])
+def test_an_in_process_runs_plots_are_there_when_it_returns(run_apac, tmp_path, spawn):
+    """``apac run --transport inproc``: its plots drawn by a process forked before the run
+    (the default) or by the run's own process (``APAC_SPAWN=exec``), written when the command
+    returns, after the verdict; the plots' time in ``phases_s``."""
+    out = tmp_path / "inproc"
+    p = run_apac("run", CONFIGS / "two_link.toml", "--transport", "inproc", "--duration",
+                 "0.3", "--out", out, "--no-progress", env=_env(spawn))
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 0, stderr
+    assert "plots (2 PNG)" in stdout and "outcome: ok" in stdout
+    for name in ("errors.png", "commands.png"):
+        assert (out / name).stat().st_size > 10_000
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["outcome"] == "ok" and m["phases_s"]["plots"] > 0
