@@ -47,6 +47,8 @@ def test_the_handle_waits_signals_and_reports_the_signal_as_a_negative_code():
 
 
 def test_only_the_apac_command_with_a_single_thread_forks(monkeypatch):
+    threads = [1]  # what threading.active_count() says (other tests may leave threads)
+    monkeypatch.setattr(forked.threading, "active_count", lambda: threads[0])
     monkeypatch.setattr(forked, "enabled", False)
     assert not can_fork()  # e.g. apac.run in a user's program
     monkeypatch.setattr(forked, "enabled", True)
@@ -55,12 +57,11 @@ def test_only_the_apac_command_with_a_single_thread_forks(monkeypatch):
     monkeypatch.setenv(forked.SPAWN_ENV, "exec")
     assert not can_fork()
     monkeypatch.delenv(forked.SPAWN_ENV)
-    go = threading.Event()
-    t = threading.Thread(target=go.wait, daemon=True)
+    threads[0] = 2
+    assert not can_fork()  # its locks would be copied held
+    threads[0] = 1
+    seen: list[bool] = []
+    t = threading.Thread(target=lambda: seen.append(can_fork()))
     t.start()
-    try:
-        assert not can_fork()  # its locks would be copied held
-    finally:
-        go.set()
-        t.join()
-    assert can_fork()
+    t.join()
+    assert seen == [False] and can_fork()  # from the main thread only
