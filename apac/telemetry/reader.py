@@ -170,6 +170,9 @@ class TelemetryTail:
                 data = f.read()
         except FileNotFoundError:
             return
+        except OSError:  # unreadable now: read whole at the end (or not at all)
+            self._usable = False
+            return
         try:
             w = _walk(memoryview(data), self._channels, self._out, chunks=True)
         except Exception:  # noqa: BLE001 - not ours to read as it goes: read at the end

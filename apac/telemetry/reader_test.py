@@ -108,3 +108,11 @@ def test_a_file_without_its_end_or_not_mcap_is_left_to_the_whole_read(tmp_path):
     other = tmp_path / "other.mcap"
     other.write_bytes(b"not an mcap file at all")
     assert TelemetryTail(other).cycles() is None
+
+
+def test_a_file_that_cannot_be_read_as_it_grows_is_left_to_the_whole_read(tmp_path):
+    folder = tmp_path / "a folder, not a file"
+    folder.mkdir()
+    tail = TelemetryTail(folder)
+    tail.poll()  # IsADirectoryError: no exception out of the supervisor's watch
+    assert tail.cycles() is None
