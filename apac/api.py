@@ -558,7 +558,10 @@ def _plot_process() -> PlotProcess | None:
         return None
     from .plot_process import PlotProcess
 
-    return PlotProcess()
+    try:
+        return PlotProcess()
+    except OSError:  # no process to be had (EAGAIN): drawn here, after the run
+        return None
 
 
 def _plots_timed(cfg: RunConfig, outcome: RunOutcome, out: Path, warn: Warn,
