@@ -19,7 +19,7 @@ from ..metrics import RESERVE_NAME
 from ..run_statistics import RunStatistics
 from .encoder import _InlineSink
 from .extras import McapExtras
-from .reader import read_mcap_cycles
+from .reader import read_cycles_fast
 from .reserve import ReserveFile
 from .schemas import LOG_TIMES
 from .writer_process import WRITERS, _ProcessSink, _shared_arrays, writer_for_host
@@ -406,7 +406,12 @@ class RunRecorder:
     @classmethod
     def from_mcap(cls, path, references, control_period_s: float) -> RunRecorder:
         """Rebuild a (memory-only) recorder from a telemetry file (plots of a bus run)."""
-        msgs = read_mcap_cycles(path)
+        return cls.from_cycles(read_cycles_fast(path), references, control_period_s)
+
+    @classmethod
+    def from_cycles(cls, msgs: list[dict], references, control_period_s: float
+                    ) -> RunRecorder:
+        """A (memory-only) recorder of the telemetry's messages ``msgs``, decoded."""
         names = msgs[0]["joints"] if msgs else []
         rec = cls(names, references, control_period_s, len(msgs))
         for m in msgs:
