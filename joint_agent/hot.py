@@ -260,7 +260,8 @@ def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool, beta
     return work
 
 
-@numba.njit(cache=True, nogil=True)
+# (not nogil: the call is shorter than the GIL's release and re-take, some 60 ns a call)
+@numba.njit(cache=True)
 def hot_step(work, law, buf, cycle):
     """The usual cycle: read the state payload ``buf``, step the law, write the command.
 
