@@ -288,14 +288,48 @@ def _state_tail(fault: int, applied_cycle: int | None) -> bytes:
                      _NIL if applied_cycle is None else _uint(applied_cycle)))
 
 
+def _usual_pack(cycle_form: int, applied_form: int) -> tuple[Any, bytes, int, bytes, int]:
+    """The pack of a whole usual state (fault 0, a current and an applied cycle) for a cycle
+    and an applied cycle in msgpack's int forms ``cycle_form`` and ``applied_form`` (indices
+    of :data:`_INT_FORMS`), as (pack, head, byte, tail, byte): ``pack(head, byte, cycle,
+    key_t, t, key_q, q, key_qdot, qdot, key_current, current, tail, byte, applied)``."""
+    heads = []
+    for run, form in ((_STATE_HEAD, cycle_form), (_STATE_TAIL_0, applied_form)):
+        marker, fmt = _INT_FORMS[form]
+        heads.append((run[:-1], run[-1], fmt) if marker is None else (run, marker, fmt))
+    (head, hb, cf), (tail, tb, af) = heads
+    st = struct.Struct(f">{len(head)}sB{cf}{len(_STATE_T)}sd{len(_STATE_Q)}sd"
+                       f"{len(_STATE_QDOT)}sd{len(_STATE_CURRENT_F)}sd{len(tail)}sB{af}")
+    return st.pack, head, hb, tail, tb
+
+
+# msgpack's unsigned int forms by the number of the bounds 128, 2**8, 2**16, 2**32 an int
+# reaches: (marker, None for a fixint; struct format)
+_INT_FORMS = ((None, "B"), (0xCC, "B"), (0xCD, "H"), (0xCE, "I"), (0xCF, "Q"))
+# by the cycle's form, then the applied cycle's
+_USUAL_PACKS = tuple(tuple(_usual_pack(c, a) for a in range(5)) for c in range(5))
+
+
 def state_payloads(cycle: int, t: float, q: Any, qdot: Any, current: Any, fault: Any,
                    applied_cycle: Any) -> list[bytes]:
     """The payloads of one cycle's states, joint by joint: element k is
     ``state_payload(cycle, t, q[k], qdot[k], current[k], fault[k], applied_cycle[k])``, byte
     for byte (contract/wire_test.py), for fields already valid (the plant's own).
 
-    The parts the joints share (the cycle and t; the fault and applied cycle when they are
-    the previous joint's) are encoded once; each joint is then one ``Struct.pack``."""
+    The usual cycle (no fault, every joint's command of one cycle applied, every current
+    measured) is one ``Struct.pack`` a joint, of the whole payload. Otherwise the parts the
+    joints share (the cycle and t; the fault and applied cycle when they are the previous
+    joint's) are encoded once; each joint is then one ``Struct.pack``."""
+    n = len(q)
+    if n and fault.count(0) == n:
+        a = applied_cycle[0]
+        if a is not None and applied_cycle.count(a) == n and None not in current:
+            pack, h, hb, tail, tb = _USUAL_PACKS[
+                (cycle >= 0x80) + (cycle >= 0x100) + (cycle >= 0x10000)
+                + (cycle >= 0x100000000)][
+                (a >= 0x80) + (a >= 0x100) + (a >= 0x10000) + (a >= 0x100000000)]
+            return [pack(h, hb, cycle, _STATE_T, t, _STATE_Q, q[k], _STATE_QDOT, qdot[k],
+                         _STATE_CURRENT_F, current[k], tail, tb, a) for k in range(n)]
     pack, first, byte = _STATE_HEADS[(cycle >= 0x80) + (cycle >= 0x100) + (cycle >= 0x10000)
                                      + (cycle >= 0x100000000)]
     head = pack(first, byte, cycle, _STATE_T, t, _STATE_Q)

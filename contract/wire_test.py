@@ -181,6 +181,26 @@ def test_state_payloads_are_state_payload_per_joint(c, t, joints) -> None:
 
 
 @pytest.mark.parametrize("c", _INT_EDGES)
+def test_usual_state_payloads_every_width_of_cycle_and_applied_cycle(c: int) -> None:
+    """The usual cycle (fault 0, one applied cycle, every current measured), encoded by one
+    pack a joint, is state_payload's bytes for every pair of int forms; one joint off the
+    usual (a fault, another applied cycle, no current) encodes every joint as before."""
+    for a in _INT_EDGES:
+        for n in (1, 2, 6):
+            q = [k * 0.5 - 1.0 for k in range(n)]
+            qdot = [-1e300 * k for k in range(n)]
+            cur = [5e-324 * k - 0.0 for k in range(n)]
+            want = [state_payload(c, 0.125, q[k], qdot[k], cur[k], 0, a) for k in range(n)]
+            assert state_payloads(c, 0.125, q, qdot, cur, [0] * n, [a] * n) == want
+            for fault, app, i in (([0] * (n - 1) + [1], [a] * n, cur),
+                                  ([0] * n, [a] * (n - 1) + [None], cur),
+                                  ([0] * n, [a] * n, cur[:-1] + [None])):
+                assert state_payloads(c, 0.125, q, qdot, i, fault, app) == [
+                    state_payload(c, 0.125, q[k], qdot[k], i[k], fault[k], app[k])
+                    for k in range(n)]
+
+
+@pytest.mark.parametrize("c", _INT_EDGES)
 def test_state_payloads_every_width_exhaustive(c: int) -> None:
     """Every combination of the tail's widths, in runs of equal and of different joints."""
     tails = [(f, a) for f in (0, 127, 128, 256) for a in (None, 0, 127, 128, 65536, 2**64 - 1)]
