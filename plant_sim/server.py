@@ -16,6 +16,7 @@ events through ``recv(timeout)``, and sends states and start/stop.
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
 import struct
@@ -703,11 +704,15 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
     # a port that drives the loop (in process) delivers on this thread: the cycles run in
     # its pump until there is telemetry to write or the run is over
     pump = port.pump if port.drives_loop else None
+    # the pump stops at an error (bool(errors)); the run's end queues no state, so the pump
+    # returns by itself there. A C-level callable, asked once a cycle (Event.is_set, a Python
+    # method, was a frame a cycle)
+    stop_pump = functools.partial(bool, errors)
     try:
         c_seen = -1
         while True:
             if pump is not None:
-                pump(done_some.is_set)
+                pump(stop_pump)
             else:
                 done_some.wait(min(opts.cycle_timeout_s, 0.1))
             done_some.clear()
