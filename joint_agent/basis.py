@@ -179,18 +179,33 @@ class TimeBasis:
             r = 0
         return self._rows[r:]
 
+    def _compiled_arguments(self, first: int) -> np.ndarray | None:
+        """The block's arguments (``math.acos`` of them for Chebyshev) from cycle ``first``
+        in one compiled call (``joint_agent.basis_rows``: the same values), None where it
+        offers none."""
+        from .basis_rows import CHEBYSHEV, CHEBYSHEV_PERIODIC, FOURIER, block_arguments
+
+        kind = FOURIER if self.kind == "fourier" else \
+            CHEBYSHEV if self.period_s is None else CHEBYSHEV_PERIODIC
+        return block_arguments(first, self._block, float(self.step_s or 0.0), kind,
+                               self.horizon_s, self.period_s or 1.0)
+
     def _fill(self, first: int) -> None:
         """Rows for cycles ``first .. first + block - 1``: every element by the operations of
         the direct path (``argument`` and ``math.acos`` per time, then ``orders * a`` and
         ``np.cos`` elementwise)."""
         step = self.step_s
         assert step is not None  # only called on the sampling grid
-        ts = [c * step for c in range(first, first + self._block)]
+        a = self._compiled_arguments(first) if type(self) is TimeBasis else None
+        if a is None:
+            ts = [c * step for c in range(first, first + self._block)]
+            if self.kind == "fourier":
+                a = np.array([self.argument(t) for t in ts])
+            else:
+                a = np.array([math.acos(self.argument(t)) for t in ts])
         if self.kind == "fourier":
-            a = np.array([self.argument(t) for t in ts])
             rows = np.cos(np.multiply.outer(a, self._orders) + self._shift)
         else:
-            a = np.array([math.acos(self.argument(t)) for t in ts])
             rows = np.cos(np.multiply.outer(a, self._orders))
         rows.setflags(write=False)
         self._rows = rows

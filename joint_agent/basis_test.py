@@ -151,3 +151,21 @@ def test_rows_from_a_cycle_are_the_basis_at_each_cycle_to_the_bit(kind, period):
         assert 1 <= len(rows) <= 100 and not rows.flags.writeable
         for r in range(len(rows)):
             assert np.array_equal(rows[r], b((start + r) * step))
+
+
+@pytest.mark.parametrize("kind, period", [("chebyshev", None), ("chebyshev", 0.7),
+                                          ("chebyshev", 0.0123), ("fourier", 0.7),
+                                          ("fourier", 0.0123)])
+def test_compiled_block_arguments_are_the_python_ones_to_the_bit(kind, period):
+    """The block's arguments in one compiled call (``basis_rows``) are ``math.acos`` of
+    ``argument`` (Fourier: ``argument``) at each cycle's time, to the bit: before, across and
+    past the horizon, blocks far out, several periods and steps."""
+    for step, horizon in ((0.00025, 4.0), (0.0002, 4.0), (1e-3, 0.37)):
+        b = TimeBasis(15, horizon, period, kind, step_s=step, block=512)
+        for first in (0, 1, 511, 7000, 15999, 16000, 123457, 2**40):
+            got = b._compiled_arguments(first)
+            assert got is not None and len(got) == 512
+            ts = [c * step for c in range(first, first + 512)]
+            want = [b.argument(t) if kind == "fourier" else math.acos(b.argument(t))
+                    for t in ts]
+            assert got.tobytes() == np.array(want).tobytes(), (step, first)
