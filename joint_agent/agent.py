@@ -208,7 +208,7 @@ class StateHandler:
             stats.dropped["nonfinite_command"] += 1
             return
         if not self._samples:  # untimed (in process): send, prepare the next cycle
-            self._answer = out = hot.out_view[:n].tobytes()
+            self._answer = out = hot.out_views[n].tobytes()
             self._answer_cycle = c
             self._send(out)
             stats.commands += 1
@@ -222,7 +222,7 @@ class StateHandler:
         work = stats.work_ns
         timed = len(work) < self._samples
         t1 = _clock_ns() if timed else 0
-        self._answer = out = hot.out_view[:n].tobytes()
+        self._answer = out = hot.out_views[n].tobytes()
         self._answer_cycle = c
         self._send(out)
         stats.commands += 1

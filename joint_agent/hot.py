@@ -384,6 +384,9 @@ class HotCycle:
         at = int(self._head[_W_OUT])
         self.out = self.work[at:at + OUT_BYTES]  # the command payload: out[:n]
         self.out_view = memoryview(self.out.data)  # its bytes: out_view[:n].tobytes()
+        # out_views[n] is out_view[:n], made once (a slice made per cycle cost about 80 ns):
+        # the command's bytes are out_views[n].tobytes()
+        self.out_views = [self.out_view[:n] for n in range(OUT_BYTES + 1)]
         self.cycle = -1  # the prepared cycle (none yet)
         # the prepared cycles: block row r is cycle first + r, for first <= cycle < end
         self.first = self.end = 0
@@ -454,7 +457,7 @@ class HotCycle:
 
     def step(self, payload: bytes) -> int:
         """The usual cycle for ``payload`` (module doc): the command's length in
-        :attr:`out` (its bytes: ``out_view[:n].tobytes()``), or :data:`HOT_SLOW` /
+        :attr:`out` (its bytes: ``out_views[n].tobytes()``), or :data:`HOT_SLOW` /
         :data:`HOT_NONFINITE`. The caller checks that the core has no rejoin pending or
         running (``core.rejoin_pending``, ``joint_agent.agent.StateHandler``)."""
         return self.call(payload, self.cycle)
