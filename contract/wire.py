@@ -328,8 +328,12 @@ def state_payloads(cycle: int, t: float, q: Any, qdot: Any, current: Any, fault:
                 (cycle >= 0x80) + (cycle >= 0x100) + (cycle >= 0x10000)
                 + (cycle >= 0x100000000)][
                 (a >= 0x80) + (a >= 0x100) + (a >= 0x10000) + (a >= 0x100000000)]
-            return [pack(h, hb, cycle, _STATE_T, t, _STATE_Q, q[k], _STATE_QDOT, qdot[k],
-                         _STATE_CURRENT_F, current[k], tail, tb, a) for k in range(n)]
+            usual = []  # (a loop, not a comprehension: its closure would make cells of
+            # this function's locals, paid every cycle)
+            for k in range(n):
+                usual.append(pack(h, hb, cycle, _STATE_T, t, _STATE_Q, q[k], _STATE_QDOT,
+                                  qdot[k], _STATE_CURRENT_F, current[k], tail, tb, a))
+            return usual
     pack, first, byte = _STATE_HEADS[(cycle >= 0x80) + (cycle >= 0x100) + (cycle >= 0x10000)
                                      + (cycle >= 0x100000000)]
     head = pack(first, byte, cycle, _STATE_T, t, _STATE_Q)
