@@ -7,8 +7,11 @@ so that it stays about a minute on two cores (drawing the cases is what takes th
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
+
+from tests.realtime_room import RealtimeRoom
 
 UNIT_FUZZ_EXAMPLES = "1000"
 
@@ -16,16 +19,71 @@ UNIT_FUZZ_EXAMPLES = "1000"
 def pytest_configure(config) -> None:
     if "not system" in (config.getoption("markexpr", "") or ""):
         os.environ.setdefault("APAC_FUZZ_EXAMPLES", UNIT_FUZZ_EXAMPLES)
+    if hasattr(config, "workerinput"):  # an xdist worker: its base temp is in the run's own
+        config.stash[ROOM] = RealtimeRoom(Path(config.option.basetemp).parent)
 
 
-def pytest_collection_modifyitems(items) -> None:
+def pytest_collection_modifyitems(config, items) -> None:
     """A test of the pytest plugin's kind (``apac_system``, ``apac_realtime``: the examples of
     ``docs/examples``) is one of this project's ``system`` / ``realtime`` tests too, so that
     ``-m "not system"`` leaves it out as it leaves out the others (the markers are added
-    before ``-m`` selects, which is why the fixture's name is checked as well)."""
+    before ``-m`` selects, which is why the fixture's name is checked as well). Under xdist,
+    the workers run the tests in the order of :func:`_order` (tests/conftest.py, which marks
+    the ``system`` tests, has run by then)."""
     for item in items:
         if "apac_runner" in getattr(item, "fixturenames", ()) or \
                 item.get_closest_marker("apac_system"):
             item.add_marker(pytest.mark.system)
         if item.get_closest_marker("apac_realtime"):
             item.add_marker(pytest.mark.realtime)
+        if item.get_closest_marker("realtime"):
+            item.add_marker(pytest.mark.xdist_group(REALTIME_GROUP))
+        elif not item.get_closest_marker("system"):  # a module's unit tests on one worker:
+            # its imports, fixtures and compiled kernels paid once
+            item.add_marker(pytest.mark.xdist_group(item.path.name))
+    if hasattr(config, "workerinput"):  # the same order on every worker (xdist checks it)
+        items.sort(key=_order)
+
+
+def _order(item) -> int:
+    """Under xdist: the realtime group first (the other workers wait for it once, at the
+    start), then the whole-system tests, longest on the whole, and the short unit tests
+    last, which fill the workers' ends."""
+    if item.get_closest_marker("realtime"):
+        return 0
+    return 1 if item.get_closest_marker("system") else 2
+
+
+# --- parallel runs (pytest-xdist, ``-n`` in pyproject's addopts) -----------------------------
+# A ``realtime`` test runs on the wall clock: its bounds are measured with the machine's other
+# load (the busy loops of a shared host), not with a second test of this suite beside it. So,
+# under xdist, every realtime test is sent to one worker as one group (``--dist loadgroup``),
+# and holds an exclusive lock for as long as realtime tests follow each other there; every other
+# test holds the lock shared (tests/realtime_room.py): the other workers finish the test they
+# are in, then wait.
+
+REALTIME_GROUP = "realtime"
+
+
+def _is_realtime(item) -> bool:
+    return item is not None and item.get_closest_marker("realtime") is not None
+
+
+@pytest.hookimpl(wrapper=True, tryfirst=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Setup, call and teardown of each test inside the room (on an xdist worker only): a
+    realtime test alone, exclusive until the next test of this worker is not realtime. The
+    outermost wrapper: the wait for the room is not in the test's own timeout."""
+    room = item.config.stash.get(ROOM, None)
+    if room is None:
+        return (yield)
+    realtime = _is_realtime(item)
+    room.enter(exclusive=realtime)
+    try:
+        return (yield)
+    finally:
+        if not (realtime and _is_realtime(nextitem)):
+            room.leave()
+
+
+ROOM = pytest.StashKey[RealtimeRoom]()

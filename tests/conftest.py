@@ -128,8 +128,12 @@ SYSTEM_FIXTURES = ("run_apac", "shared_run")
 
 def pytest_collection_modifyitems(config, items):
     """``system``: every test that starts processes (it takes ``run_apac`` or
-    ``shared_run``) and every test of a ``*_run_test.py`` module."""
+    ``shared_run``) and every test of a ``*_run_test.py`` module. The tests that read a
+    shared run go to one xdist worker (one group), whose session holds the runs: each run
+    once in the whole suite, not once per worker."""
     for item in items:
-        if any(f in getattr(item, "fixturenames", ()) for f in SYSTEM_FIXTURES) or \
-                item.path.name.endswith("_run_test.py"):
+        fixtures = getattr(item, "fixturenames", ())
+        if any(f in fixtures for f in SYSTEM_FIXTURES) or item.path.name.endswith("_run_test.py"):
             item.add_marker(pytest.mark.system)
+        if "shared_run" in fixtures:
+            item.add_marker(pytest.mark.xdist_group("shared-runs"))
