@@ -278,8 +278,10 @@ def test_forged_frames_on_the_bus_are_a_bus_conflict(run_apac, tmp_path):
     out = tmp_path / "c"
     rogue = can.Bus(interface="zenoh_can", channel="apac", endpoint=ep)
     try:
+        # 0.5 s (2000 cycles), not DURATION: under two busy loops the rogue, reading every
+        # frame of the bus, fell behind and the run ended after 17 of its 20 forged cycles
         p = run_apac("run", CONFIGS / "two_link.toml", "--transport", "can", "--duration",
-                     DURATION, "--can-allow-overload", "--out", out, "--no-plots",
+                     "0.5", "--can-allow-overload", "--out", out, "--no-plots",
                      "--no-progress", out_dir=out, env=dict(os.environ, **{ENV_ENDPOINT: ep}))
         sent = 0
         deadline = time.monotonic() + 100
