@@ -33,10 +33,10 @@ BROKEN = {  # name -> (replacements of the example, the requirement it breaks, c
 }
 
 
-# the agent's ready and the run's start, from launching the agent: the agent that never gets
-# ready is judged at the end of it (8 s); for every other agent it is only a limit, which a
-# loaded host's start-up (a plant, a supervisor and the agent's interpreter) went over once
-# at 8 s (load 10 to 20; the run then had no cycle to judge)
+# the agent's ready and the run's start, from launching the agent: the agents whose run never
+# starts (no ready, no token) are judged at the end of it (8 s); for every other agent it is
+# only a limit, which a loaded host's start-up (a plant, a supervisor and the agent's
+# interpreter) went over once at 8 s (load 10 to 20; the run then had no cycle to judge)
 NEVER_READY_TIMEOUT_S = 8
 READY_TIMEOUT_S = 60
 
@@ -45,7 +45,8 @@ def _check(run_apac, tmp_path, script: str, clock: str, name: str,
            max_error_deg: float = 90.0):
     cfg = realtime_100hz_config(tmp_path, max_error_deg=max_error_deg)
     out = tmp_path / f"check-{name}"
-    ready_timeout = NEVER_READY_TIMEOUT_S if name == "no_ready" else READY_TIMEOUT_S
+    ready_timeout = NEVER_READY_TIMEOUT_S if name in ("no_ready", "no_token") \
+        else READY_TIMEOUT_S
     done = run_apac.run(apac_cmd("check-agent", cfg, "--joint", "joint2", "--controller", "pd",
                                  "--clock", clock, "--duration", "1", "--out", out,
                                  "--ready-timeout", ready_timeout, "--", sys.executable,
