@@ -120,7 +120,8 @@ class SlowClock:
 
 
 def serve(cycles: int, clock: str, period_s: float, agent_timeout_s: float = 0.5,
-          cycle_timeout_s: float = 5.0, rejoin_grace_s: float = 10.0, **port_kw):
+          cycle_timeout_s: float = 5.0, rejoin_grace_s: float = 10.0,
+          pause_fraction: float = 0.25, **port_kw):
     cfg = load_config(CONFIG, duration_s=cycles * 0.001)
     plant = SlowClock(build_plant(cfg), period_s)
     recorder = RunRecorder(cfg.joint_names, [j.make_reference() for j in cfg.joints],
@@ -131,7 +132,7 @@ def serve(cycles: int, clock: str, period_s: float, agent_timeout_s: float = 0.5
                             LoopOptions(clock=clock, cycle_timeout_s=cycle_timeout_s,
                                         agent_timeout_s=agent_timeout_s,
                                         rejoin_grace_s=rejoin_grace_s,
-                                        realtime_pause_s=0.25 * period_s))
+                                        realtime_pause_s=pause_fraction * period_s))
     finally:
         port.close()
     return stats, recorder, port
@@ -199,10 +200,14 @@ def test_realtime_pause_of_the_plant_is_compensated_then_rebased():
 @pytest.mark.timeout(60)
 @pytest.mark.realtime
 def test_realtime_slow_agent_is_not_mistaken_for_a_pause():
-    """An agent 3 periods late while the plant runs on time: a deadline miss, no pause."""
+    """An agent 3 periods late while the plant runs on time: a deadline miss, no pause. The
+    pause threshold is one period here (20 ms), far above a loaded machine's wake-up lateness
+    (a few ms under two busy loops: a true pause of the plant's thread at the 5 ms default of
+    this file) and below the agent's lateness past its window (44 ms), which is what a
+    plant that took a late agent for a pause of its own would count."""
     Tc = 0.02
     stats, rec, _ = serve(20, "realtime", Tc, delay=lambda k, c: 3 * Tc if (k, c) == (0, 8)
-                          else 0.0)
+                          else 0.0, pause_fraction=1.0)
     assert held(rec, 0, 8)
     assert 8 not in [p["cycle"] for p in stats.pauses]
 

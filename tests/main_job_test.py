@@ -49,15 +49,27 @@ class _Recorder:
     count = 0  # a telemetry of nothing: errors.png and commands.png are not drawn
 
 
-def test_a_plot_drawn_beside_that_fails_warns_and_leaves_the_rest(tmp_path, capfd):
+def test_a_plot_drawn_beside_that_fails_warns_and_leaves_the_rest(tmp_path, capfd,
+                                                                  monkeypatch):
     (tmp_path / "cycle_latency_s.npy").write_bytes(b"not an array")  # unreadable
     cfg = api.resolve(api.run_options(CONFIGS / "two_link.toml", {}))
+    forked: list[int] = []
+    fork = os.fork
+
+    def recorded_fork() -> int:
+        pid = fork()
+        if pid:
+            forked.append(pid)
+        return pid
+
+    monkeypatch.setattr(os, "fork", recorded_fork)
     api.write_plots(cfg, RunOutcome(_metrics(), _Recorder(), tmp_path), tmp_path)  # no raise
     err = capfd.readouterr().err
     assert f"apac: warning: cycle_latency.png not written into {tmp_path}" in err
     assert not list(tmp_path.glob("*.png"))
-    with pytest.raises(ChildProcessError):  # the drawing process was waited for
-        os.waitpid(-1, os.WNOHANG)
+    assert len(forked) == 1
+    with pytest.raises(ChildProcessError):  # the drawing process was waited for (reaped)
+        os.waitpid(forked[0], os.WNOHANG)
 
 
 def test_the_latency_plot_is_drawn_beside_and_there_on_return(tmp_path):
