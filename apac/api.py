@@ -21,7 +21,7 @@ import dataclasses
 import json
 import os
 import sys
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -436,9 +436,9 @@ def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path,
     plots (errors, armature voltages) and a stick figure of its motion; for a bus run
     cycle_latency.png. Each of cycle_latency.png (it needs no telemetry: drawn while the
     telemetry is read back) and commands.png is drawn in a process of its own
-    (:func:`_drawn_beside`): on 2 cores the three figures take about the time of the
-    telemetry's reading and one figure. With ``painter`` (an in-process run's), that process
-    draws errors.png and commands.png, and is waited for."""
+    (:func:`apac.plot_process.drawn_beside`): on 2 cores the three figures take about the
+    time of the telemetry's reading and one figure. With ``painter`` (an in-process run's),
+    that process draws errors.png and commands.png, and is waited for."""
     if painter is not None:
         recorder = outcome.recorder
         if recorder.count == 0:  # nothing recorded
@@ -447,6 +447,7 @@ def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path,
         _biped_figures(cfg, recorder, outcome.metrics, out)
         painter.wait()
         return
+    from .plot_process import drawn_beside
     from .plots import plot_commands, plot_cycle_latency, plot_errors
 
     latency = out / "cycle_latency_s.npy"
@@ -459,11 +460,11 @@ def write_plots(cfg: RunConfig, outcome: RunOutcome, out: Path,
             plot_cycle_latency(np.load(latency), outcome.metrics, out,
                                events=dict(np.load(ev)) if ev.exists() else None)
 
-    with _drawn_beside(draw_latency, f"cycle_latency.png not written into {out}"):
+    with drawn_beside(draw_latency, f"cycle_latency.png not written into {out}"):
         recorder = outcome.recorder  # a bus run's telemetry is read back here
         if recorder.count == 0:  # nothing recorded (the disk filled at once)
             return
-        with _drawn_beside(lambda: plot_commands(recorder, outcome.metrics, out),
+        with drawn_beside(lambda: plot_commands(recorder, outcome.metrics, out),
                            f"commands.png not written into {out}"):
             plot_errors(recorder, outcome.metrics, out)
         _biped_figures(cfg, recorder, outcome.metrics, out)
@@ -477,40 +478,6 @@ def _biped_figures(cfg: RunConfig, recorder: Any, metrics: dict[str, Any], out: 
         from .stick_figure import plot_biped_figures
 
         plot_biped_figures(recorder, build_model(cfg), out, metrics, errors=False)
-
-
-@contextlib.contextmanager
-def _drawn_beside(draw: Callable[[], Any] | None, failed: str) -> Iterator[None]:
-    """``draw()`` in a forked process while the body runs (on 2 cores a plot's drawing and
-    the telemetry's reading overlap); the process is waited for on the way out, whatever the
-    body did. A failed ``draw`` prints one warning line (``failed``, why) and changes nothing
-    else: not the verdict, not the exit code. Without
-    ``os.fork`` it is drawn here, first."""
-    if draw is None:
-        yield
-        return
-    if not hasattr(os, "fork"):  # pragma: no cover - not POSIX
-        draw()
-        yield
-        return
-    for stream in (sys.stdout, sys.stderr):  # nothing buffered is written twice
-        stream.flush()
-    pid = os.fork()
-    if pid == 0:  # pragma: no cover - the drawing process (its files are checked)
-        code = 1
-        try:
-            draw()
-            code = 0
-        except BaseException as exc:  # noqa: BLE001 - one line, never a traceback
-            text = getattr(exc, "strerror", None) or " ".join(str(exc).split())[:200]
-            with contextlib.suppress(OSError):
-                os.write(2, f"apac: warning: {failed}: {text or type(exc).__name__}\n".encode())
-        finally:
-            os._exit(code)
-    try:
-        yield
-    finally:
-        os.waitpid(pid, 0)
 
 
 def run_with(cfg: RunConfig, opts: Options, warn: Warn = _stderr) -> RunResult:

@@ -54,7 +54,7 @@ from plant_sim.drive import PROFILES, Drive
 from plant_sim.model import RobotModel
 from plant_sim.simulator import PlantSimulator
 
-from .build import initial_state
+from .build import build_model, initial_state
 from .config import ConfigError, Field, RunConfig, check_table, load_config, read_toml
 
 # name -> (link mass scale, payload mass scale, friction scale, torque-constant scale)
@@ -295,10 +295,7 @@ def _loaded(spec: dict[str, Any]) -> tuple[RunConfig, RobotModel]:
         cfg = load_config(root / spec["config_file"], duration_s=spec["duration_s"],
                           drive_kind=spec["drive"], drive_profile=spec["profile"],
                           raise_substeps=True)  # the substeps the profile needs, as "auto"
-        nominal = RobotModel.from_urdf(cfg.urdf, {j.name: j.actuator for j in cfg.joints},
-                                       gravity=cfg.gravity,
-                                       coulomb_velocity=cfg.coulomb_velocity, name=cfg.robot,
-                                       locked=cfg.locked_joints)
+        nominal = build_model(cfg)
     with _LOADED_LOCK:
         while len(_LOADED) >= LOADED_KEEP:
             del _LOADED[next(iter(_LOADED))]  # the least recently used

@@ -16,11 +16,13 @@ from __future__ import annotations
 import contextlib
 import os
 import pickle
-import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
+
+from .runtime.forked import fork_flushed
 
 
 class _Series:
@@ -42,10 +44,8 @@ class PlotProcess:
     (:meth:`send`, then :meth:`wait`; :meth:`wait` alone ends it with nothing drawn)."""
 
     def __init__(self) -> None:
-        for stream in (sys.stdout, sys.stderr):  # nothing buffered is written twice
-            stream.flush()
         read_end, self._write_end = os.pipe()
-        self.pid = os.fork()
+        self.pid = fork_flushed()
         if self.pid == 0:  # pragma: no cover - the plotting process (its PNGs are checked)
             os.close(self._write_end)
             _serve(read_end)
@@ -84,7 +84,6 @@ def _serve(read_end: int) -> NoReturn:  # pragma: no cover - runs in the plottin
     code = 1
     try:
         from . import plots  # matplotlib: imported while the run goes
-        from .api import _drawn_beside
 
         with open(read_end, "rb") as f:
             data = f.read()
@@ -94,12 +93,12 @@ def _serve(read_end: int) -> NoReturn:  # pragma: no cover - runs in the plottin
             state = pickle.loads(data)  # noqa: S301 - from our own parent, over a pipe
             series, metrics, out = _Series(state), state["metrics"], Path(state["out"])
             drawn = True
-            with _drawn_beside(lambda: plots.plot_commands(series, metrics, out),
+            with drawn_beside(lambda: plots.plot_commands(series, metrics, out),
                                f"commands.png not written into {out}"):
                 try:
                     plots.plot_errors(series, metrics, out)
                 except Exception as exc:  # noqa: BLE001 - one line, never a traceback
-                    _warn(f"errors.png not written into {out}", exc)
+                    plot_warning(f"errors.png not written into {out}", exc)
                     drawn = False
             code = 0 if drawn else 1
     except BaseException:  # noqa: BLE001,S110 - e.g. Ctrl-C: the run's process says it
@@ -108,7 +107,38 @@ def _serve(read_end: int) -> NoReturn:  # pragma: no cover - runs in the plottin
         os._exit(code)
 
 
-def _warn(what: str, exc: BaseException) -> None:  # pragma: no cover - the plotting process
+@contextlib.contextmanager
+def drawn_beside(draw: Callable[[], Any] | None, failed: str) -> Iterator[None]:
+    """``draw()`` in a forked process while the body runs (on 2 cores a plot's drawing and
+    the telemetry's reading overlap); the process is waited for on the way out, whatever the
+    body did. A failed ``draw`` prints one warning line (``failed``, why) and changes nothing
+    else: not the verdict, not the exit code. Without ``os.fork`` it is drawn here, first."""
+    if draw is None:
+        yield
+        return
+    if not hasattr(os, "fork"):  # pragma: no cover - not POSIX
+        draw()
+        yield
+        return
+    pid = fork_flushed()
+    if pid == 0:  # pragma: no cover - the drawing process (its files are checked)
+        code = 1
+        try:
+            draw()
+            code = 0
+        except BaseException as exc:  # noqa: BLE001 - one line, never a traceback
+            plot_warning(failed, exc)
+        finally:
+            os._exit(code)
+    try:
+        yield
+    finally:
+        os.waitpid(pid, 0)
+
+
+def plot_warning(what: str, exc: BaseException) -> None:
+    """One line on stderr (fd 2, unbuffered: a forked drawing process exits with
+    ``os._exit``): ``apac: warning: <what>: <why>``."""
     text = getattr(exc, "strerror", None) or " ".join(str(exc).split())[:200]
     with contextlib.suppress(OSError):
         os.write(2, f"apac: warning: {what}: {text or type(exc).__name__}\n".encode())

@@ -114,16 +114,21 @@ class Forked:
         self.send_signal(signal.SIGKILL)
 
 
+def fork_flushed() -> int:
+    """``os.fork()`` once this process's buffered output is written (not twice, by both)."""
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    return os.fork()
+
+
 def fork_command(argv: list[str], env: dict[str, str], cpus: set[int] | None = None,
                  pipe_stdout: bool = False, close: Iterable[int] = ()) -> Forked:
     """Fork a child that runs ``apac <argv>`` with the environment ``env`` (pinned to
     ``cpus`` if given; its stdout a pipe to this process with ``pipe_stdout``; the file
     descriptors ``close`` closed in it)."""
-    for stream in (sys.stdout, sys.stderr):  # nothing buffered is written twice
-        stream.flush()
     read_end, write_end = os.pipe() if pipe_stdout else (-1, -1)
     parent = os.getpid()
-    pid = os.fork()
+    pid = fork_flushed()
     if pid == 0:  # pragma: no cover - the child (its behaviour is checked by the run tests)
         _run_child(argv, env, cpus, parent, write_end, [read_end, *close])
     if pipe_stdout:
@@ -192,15 +197,11 @@ def _forget_parents_exit_work() -> None:  # pragma: no cover - runs in a forked 
     """The supervisor's exit handlers, finalizers and output-folder lock are not this
     child's: dropped (the lock stays the supervisor's: closing this copy of its file does
     not release it). The handlers a child's own work needs at exit are registered again."""
-    from . import output
+    from .output import forget_inherited_locks
 
-    for held, _reserved in output._held_locks.values():
-        with contextlib.suppress(OSError):
-            held.close()
-    output._held_locks.clear()
     for f in list(weakref.finalize._registry):  # type: ignore[attr-defined]
         f.atexit = False
     atexit._clear()
     atexit.register(logging.shutdown)
     atexit.register(weakref.finalize._exitfunc)  # type: ignore[attr-defined]
-    atexit.register(output._release_all)
+    forget_inherited_locks()  # registers the folders' release at exit again, last

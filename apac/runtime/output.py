@@ -137,6 +137,17 @@ def release_out_dir(out_dir: str | os.PathLike[str] | None) -> None:
     f.close()
 
 
+def forget_inherited_locks() -> None:
+    """In a forked child: the folders its parent locked are not this process's. Their lock
+    files' copies are closed (that does not release the parent's lock) and forgotten, and the
+    release at exit registered again (a forked child's exit handlers start empty)."""
+    for held, _reserved in _held_locks.values():
+        with contextlib.suppress(OSError):
+            held.close()
+    _held_locks.clear()
+    atexit.register(_release_all)
+
+
 @atexit.register
 def _release_all() -> None:
     """At exit (a normal end, an error, Ctrl-C, a handled SIGTERM): every folder released.

@@ -8,7 +8,8 @@ import struct
 from collections.abc import Iterator
 
 import orjson
-from mcap.writer import CompressionType, Writer
+from mcap.opcode import Opcode
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from .schemas import SCHEMA_NAME, TOPIC, _schema
 
@@ -41,9 +42,10 @@ def read_mcap_cycles(path) -> list[dict]:
     return out
 
 
-_MAGIC = b"\x89MCAP0\r\n"
+_MAGIC = MCAP0_MAGIC
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
-_CHANNEL, _MESSAGE, _CHUNK, _DATA_END = 0x04, 0x05, 0x06, 0x0F  # the spec's opcodes
+_CHANNEL, _MESSAGE, _CHUNK, _DATA_END = (int(Opcode.CHANNEL), int(Opcode.MESSAGE),
+                                         int(Opcode.CHUNK), int(Opcode.DATA_END))
 _MESSAGE_HEAD = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
 
 
