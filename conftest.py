@@ -36,7 +36,7 @@ def pytest_collection_modifyitems(config, items) -> None:
             item.add_marker(pytest.mark.system)
         if item.get_closest_marker("apac_realtime"):
             item.add_marker(pytest.mark.realtime)
-        if item.get_closest_marker("realtime"):
+        if _is_realtime(item):
             item.add_marker(pytest.mark.xdist_group(REALTIME_GROUP))
         elif not item.get_closest_marker("system"):  # a module's unit tests on one worker:
             # its imports, fixtures and compiled kernels paid once
@@ -49,7 +49,7 @@ def _order(item) -> int:
     """Under xdist: the realtime group first (the other workers wait for it once, at the
     start), then the whole-system tests, longest on the whole, and the short unit tests
     last, which fill the workers' ends."""
-    if item.get_closest_marker("realtime"):
+    if _is_realtime(item):
         return 0
     return 1 if item.get_closest_marker("system") else 2
 
