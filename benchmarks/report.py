@@ -125,22 +125,39 @@ def auth_cost_md(r: dict) -> list[str]:
 
 
 def realtime_misses_md(r: dict) -> list[str]:
+    worked = r.get("worked_echo") or []
     rows = []
     for i, (p, e) in enumerate(zip(r["plant"], r["echo"]), 1):
-        rows.append([str(i), f"{100 * p['fraction']:.2f} % of {p['cycles']}",
-                     f"{_f(p['p50_us'])} / {_f(p['p99_us'])}", f"{p['outcome']} (exit {p['exit']})",
-                     f"{100 * e['fraction']:.2f} % of {e['cycles']}",
-                     f"{_f(e['p50_us'])} / {_f(e['p99_us'])}"])
+        row = [str(i), f"{100 * p['fraction']:.2f} % of {p['cycles']}",
+               f"{_f(p['p50_us'])} / {_f(p['p99_us'])}", f"{p['outcome']} (exit {p['exit']})",
+               f"{100 * e['fraction']:.2f} % of {e['cycles']}",
+               f"{_f(e['p50_us'])} / {_f(e['p99_us'])}"]
+        if worked:
+            w = worked[i - 1]
+            row += [f"{100 * w['fraction']:.2f} %", f"{_f(w['p50_us'])} / {_f(w['p99_us'])}"]
+        rows.append(row)
     ratio = r.get("ratio")
     echoes = r.get("echoes", 2)  # the two-link's 2 before the count was recorded
-    return [f"`{r['config']}`: {echoes} agents against {echoes} zero-work echoes, "
-            f"{_f(r['rate_hz'])} Hz, {r['duration_s']:g} s a run.", ""] + _table(
-        ["run", "apac deadline misses", "apac cycle p50 / p99 [us]", "outcome",
-         f"zero-work {echoes}-echo misses", "echo cycle p50 / p99 [us]"], rows) + [
-        "", f"Medians: apac run {100 * r['median_miss_fraction_plant']:.2f} %, zero-work echo "
-        f"{100 * r['median_miss_fraction_echo']:.2f} % (ratio "
-        f"{'-' if ratio is None else f'{ratio:.2f}'}; target <= 1); cycle p50 "
-        f"{_f(r['median_p50_us_plant'])} / {_f(r['median_p50_us_echo'])} us."]
+    head = ["run", "apac deadline misses", "apac cycle p50 / p99 [us]", "outcome",
+            f"zero-work {echoes}-echo misses", "echo cycle p50 / p99 [us]"]
+    lines = [f"`{r['config']}`: {echoes} agents against {echoes} zero-work echoes, "
+             f"{_f(r['rate_hz'])} Hz, {r['duration_s']:g} s a run."]
+    work = r.get("work")
+    if worked and work:
+        head += [f"{echoes}-echo doing the run's work: misses", "its cycle p50 / p99 [us]"]
+        lines += ["", f"The echo doing the run's work: APAC-bus's messages, each echo spinning "
+                  f"{work['echo_spin_us']:.1f} us (one agent's law step), the plant spinning "
+                  f"{work['plant_step_us']:.1f} us after each close (its step and the loop "
+                  f"thread's telemetry), each timed alone in process first (CPU time; the MCAP "
+                  f"writer process's {work['writer_process_us']:.1f} us a cycle not included)."]
+    tail = (f"Medians: apac run {100 * r['median_miss_fraction_plant']:.2f} %, zero-work echo "
+            f"{100 * r['median_miss_fraction_echo']:.2f} % (ratio "
+            f"{'-' if ratio is None else f'{ratio:.2f}'}; target <= 1)")
+    wm = r.get("median_miss_fraction_worked_echo")
+    if wm is not None:
+        tail += f", the echo doing the run's work {100 * wm:.2f} %"
+    tail += (f"; cycle p50 {_f(r['median_p50_us_plant'])} / {_f(r['median_p50_us_echo'])} us.")
+    return lines + [""] + _table(head, rows) + ["", tail]
 
 
 def scaling_md(r: dict) -> list[str]:

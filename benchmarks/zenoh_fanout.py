@@ -156,8 +156,9 @@ def measure_fanout(n: int, cycles: int = 3000, warmup: int = 300, spread: bool =
         a cycle whose echoes are not all in 0.8 of a period after its scheduled start is a
         deadline miss; a start more than half that window late re-bases the schedule).
     plant_us : float
-        Lockstep: busy time of the plant in the callback of a cycle's last echo, before the
-        next cycle's first put (the plant's step; not in the measured cycle).
+        Busy time of the plant once a cycle has closed, before the next cycle's first put
+        (the plant's step; not in the measured cycle): lockstep, in the callback of the
+        cycle's last echo; paced, in the pacing thread.
     protocol : bool
         APAC-bus's own messages instead of 40 zero bytes, without the law and the dynamics:
         the plant sends each echo a ``StateMsg`` payload (all encoded before the first put),
@@ -264,7 +265,8 @@ def _measure(n: int, cycles: int, warmup: int, spread: bool, low_latency: bool,
         time.sleep(0.3)  # every echo's own publisher matched before it subscribed
         paced = {}
         if rate_hz:
-            paced = _paced(total, warmup, 1.0 / rate_hz, lock, st, done, start_cycle, lat_ns)
+            paced = _paced(total, warmup, 1.0 / rate_hz, lock, st, done, start_cycle, lat_ns,
+                           plant_s)
         else:
             with lock:
                 start_cycle()
@@ -318,8 +320,10 @@ def _echo_own_times(own_dir: str, own_files: list[str], warmup: int) -> dict:
             if own_us else {})
 
 
-def _paced(total, warmup, Tc, lock, st, done, start_cycle, lat_ns) -> dict:
-    """The wall-clock loop of ``rate_hz`` (the plant's real-time rule, module doc)."""
+def _paced(total, warmup, Tc, lock, st, done, start_cycle, lat_ns, plant_s=0.0) -> dict:
+    """The wall-clock loop of ``rate_hz`` (the plant's real-time rule, module doc); with
+    ``plant_s``, this thread spins that long once a cycle has closed (where the plant records
+    and integrates it)."""
     window = 0.8 * Tc
     misses = overruns = 0
     t_start = time.perf_counter()
@@ -334,6 +338,10 @@ def _paced(total, warmup, Tc, lock, st, done, start_cycle, lat_ns) -> dict:
                 st["c"] = -1  # close the cycle: its late echoes are ignored
             lat_ns[c] = int(window * 1e9)
             misses += c >= warmup
+        if plant_s:  # the plant's step, after the close
+            end = time.perf_counter() + plant_s
+            while time.perf_counter() < end:
+                pass
         late = time.perf_counter() - (t_start + (c + 1) * Tc)
         if late > 0.5 * window:
             overruns += c >= warmup
