@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 from contract.messages import (
     ClearFaultMsg,
@@ -34,10 +34,20 @@ from contract.ports import (
     CommandHandler,
     PlantEvent,
     PlantPortBase,
-    StateHandler,
 )
 
 __all__ = ["InprocBus", "InprocPlantPort", "InprocAgentPort"]
+
+Replier = Callable[[bytes], "bytes | None"]
+"""A state handler of this port: it may return its command's bytes (its reply, handed to the
+plant's command handler as it returns) rather than put them in its port's outbox."""
+
+
+class _One(NamedTuple):
+    """One joint's queued state (``publish_state_payload``)."""
+
+    k: int
+    payload: bytes
 
 
 class InprocPlantPort(PlantPortBase):
@@ -51,14 +61,17 @@ class InprocPlantPort(PlantPortBase):
         self.dropped: Counter = Counter()
         self.capabilities = list(capabilities)
         self.command_handler: CommandHandler | None = None
-        self.state_handlers: list[StateHandler | None] = [None] * n
+        self.state_handlers: list[Replier | None] = [None] * n
         self.param_handlers: list[Callable[[ParamMsg], Any] | None] = [None] * n
         self.agent_events: list[deque[AgentEvent]] = [deque() for _ in range(n)]
         # each agent port's outbox (InprocAgentPort.outbox), emptied by the pump
         self.outboxes: list[deque[bytes]] = [deque() for _ in range(n)]
-        # the states to deliver: (k, payloads) is joint k's payloads[0], joint k + 1's
-        # payloads[1], ... (a cycle's states are one item, from joint 0)
-        self._states: deque[tuple[int, Sequence[bytes]]] = deque()
+        # the states to deliver: a _One is joint k's state; any other item is a cycle's
+        # states, joint 0's first (publish_state_payloads)
+        self._states: deque[Any] = deque()
+        # a cycle's states, queued as they are: the queue's own append (no frame of the
+        # port's own, once a cycle)
+        self.publish_state_payloads = self._states.append  # type: ignore[method-assign,assignment]
         self._events: deque[PlantEvent] = deque()
         self.event_queue = self._events  # recv's: the loop asks only when it is not empty
 
@@ -66,34 +79,63 @@ class InprocPlantPort(PlantPortBase):
         self.command_handler = handler
 
     def publish_state(self, k: int, msg: StateMsg) -> None:
-        self._states.append((k, (msg.encode(),)))
+        self._states.append(_One(k, msg.encode()))
 
     def publish_state_payload(self, k: int, payload: bytes) -> None:
-        self._states.append((k, (payload,)))
+        self._states.append(_One(k, payload))
 
     def publish_state_payloads(self, payloads: Sequence[bytes]) -> None:
-        self._states.append((0, payloads))
+        """Queue a cycle's states as one item (replaced in ``__init__`` by the queue's own
+        append, the same step)."""
+        self._states.append(payloads)
 
     def pump(self, until: Callable[[], bool]) -> None:
-        """Deliver the queued states, in order, until none is queued or ``until()``; after
-        each state handler, the commands it put in its port's :attr:`InprocAgentPort.outbox`,
-        in order, to the command handler."""
+        """Deliver the queued states, in order, until none is queued or ``until()`` (asked
+        before each item: a cycle's states, or one joint's); after each state handler, the
+        commands it put in its port's :attr:`InprocAgentPort.outbox`, in order, to the
+        command handler."""
         states, handlers, outboxes = self._states, self.state_handlers, self.outboxes
         popleft = states.popleft
-        while states and not until():  # asked once per batch (what was queued so far)
-            for _ in range(len(states)):
-                first, payloads = popleft()
-                for k, payload in enumerate(payloads, first):
-                    handler = handlers[k]
-                    if handler is not None:
-                        handler(payload)
-                        out = outboxes[k]
-                        while out:
-                            command = out.popleft()
-                            if self.command_handler is not None:
-                                self.command_handler(k, command)
-                    else:
-                        self.agent_events[k].append(("state", payload))
+        while states and not until():
+            item = popleft()
+            if item.__class__ is _One:
+                self._deliver(item.k, item.payload)
+                continue
+            for k, payload in enumerate(item):
+                handler = handlers[k]
+                if handler is None:
+                    self.agent_events[k].append(("state", payload))
+                    continue
+                command = handler(payload)
+                if command is not None:  # its reply: the command's bytes, returned
+                    take = self.command_handler
+                    if take is not None:
+                        take(k, command)
+                    continue
+                out = outboxes[k]
+                while out:
+                    command = out.popleft()
+                    take = self.command_handler
+                    if take is not None:
+                        take(k, command)
+
+    def _deliver(self, k: int, payload: bytes) -> None:
+        """Joint k's one state: to its handler, then its outbox to the command handler (as
+        :meth:`pump` does for each joint of a cycle)."""
+        handler = self.state_handlers[k]
+        if handler is None:
+            self.agent_events[k].append(("state", payload))
+            return
+        command = handler(payload)
+        if command is not None:  # its reply (see pump)
+            if self.command_handler is not None:
+                self.command_handler(k, command)
+            return
+        out = self.outboxes[k]
+        while out:
+            command = out.popleft()
+            if self.command_handler is not None:
+                self.command_handler(k, command)
 
     def send_control(self, kind: str, reason: str = "") -> None:
         payload = ControlMsg(kind, reason).encode()
@@ -133,7 +175,7 @@ class InprocAgentPort(AgentPortBase):
         self.joint = joint
         self.outbox: deque[bytes] = plant.outboxes[k]
 
-    def on_state(self, handler: StateHandler | None) -> None:
+    def on_state(self, handler: Replier | None) -> None:
         self._plant.state_handlers[self.k] = handler
 
     def query_capabilities(self, timeout: float) -> DriveCapabilities | None:

@@ -308,6 +308,12 @@ def _usual_pack(cycle_form: int, applied_form: int) -> tuple[Any, bytes, int, by
 _INT_FORMS = ((None, "B"), (0xCC, "B"), (0xCD, "H"), (0xCE, "I"), (0xCF, "Q"))
 # by the cycle's form, then the applied cycle's
 _USUAL_PACKS = tuple(tuple(_usual_pack(c, a) for a in range(5)) for c in range(5))
+# an unsigned int's form by its bit length (0-7: fixint, 8: uint8, 9-16, 17-32, 33-64)
+_FORM_OF_BITS = (0,) * 8 + (1,) + (2,) * 8 + (3,) * 16 + (4,) * 32
+# the usual packs by the bit lengths of the cycle and the applied cycle (one index each, not
+# four comparisons each, per cycle)
+_USUAL_BY_BITS = tuple(tuple(_USUAL_PACKS[_FORM_OF_BITS[c]][_FORM_OF_BITS[a]] for a in range(65))
+                       for c in range(65))
 
 
 def state_payloads(cycle: int, t: float, q: Any, qdot: Any, current: Any, fault: Any,
@@ -324,10 +330,7 @@ def state_payloads(cycle: int, t: float, q: Any, qdot: Any, current: Any, fault:
     if n and fault.count(0) == n:
         a = applied_cycle[0]
         if a is not None and applied_cycle.count(a) == n and None not in current:
-            pack, h, hb, tail, tb = _USUAL_PACKS[
-                (cycle >= 0x80) + (cycle >= 0x100) + (cycle >= 0x10000)
-                + (cycle >= 0x100000000)][
-                (a >= 0x80) + (a >= 0x100) + (a >= 0x10000) + (a >= 0x100000000)]
+            pack, h, hb, tail, tb = _USUAL_BY_BITS[cycle.bit_length()][a.bit_length()]
             usual = []  # (a loop, not a comprehension: its closure would make cells of
             # this function's locals, paid every cycle)
             for k in range(n):

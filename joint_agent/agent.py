@@ -34,6 +34,7 @@ if TYPE_CHECKING:
 
 
 _clock_ns = time.perf_counter_ns
+_monotonic = time.monotonic
 
 
 class AgentRunError(RunError):
@@ -100,12 +101,17 @@ class StateHandler:
     ``one_thread=True`` (the states come on the one thread that runs everything, a port that
     drives the loop, and no main thread of an agent runs beside it), the same step without
     the lock. Commands go out by ``port.send_command_payload``, or by ``send`` where given
-    (``bus.inproc.InprocAgentPort.outbox``'s append: delivered when the handler returns)."""
+    (``bus.inproc.InprocAgentPort.outbox``'s append: delivered when the handler returns).
+
+    ``reply=True`` (with ``one_thread``, untimed: the in-process port, whose pump hands a
+    handler's returned bytes to the plant as it returns): the handler returns the usual
+    cycle's command instead of sending it (:meth:`_reply`); any other cycle's command still
+    goes out by ``send`` and the handler returns None."""
 
     def __init__(self, core: JointAgentCore, port: AgentPort, mode: str, stats: AgentStats,
                  on_cycle: Callable[[int], Any] | None = None, hot: bool = True,
                  timed: bool = True, one_thread: bool = False,
-                 send: Callable[[bytes], Any] | None = None) -> None:
+                 send: Callable[[bytes], Any] | None = None, reply: bool = False) -> None:
         self.core = core
         self.port = port
         self.mode = mode
@@ -128,8 +134,11 @@ class StateHandler:
         self._accepted_payload = b""  # the bytes of the state accepted last
         if self._hot is not None:
             self._hot.prepare(0)
-        self.handler: Callable[[bytes], None] = (
-            self if not one_thread else self._handle if not timed else self._timed_handle)
+        if reply and not (one_thread and not timed):
+            raise ValueError("reply: a one-thread, untimed handler only (the in-process port)")
+        self.handler: Callable[[bytes], bytes | None] = (
+            self if not one_thread else self._timed_handle if timed
+            else self._reply if reply else self._handle)
 
     def _prepare(self, hot: Any, cycle: int) -> None:
         """The compiled cycle's reference and basis for ``cycle``; a failure is the law's
@@ -234,6 +243,40 @@ class StateHandler:
             stats.after_ns.append(_clock_ns() - t2)
         if self.on_cycle is not None:
             self.on_cycle(c)
+
+    def _reply(self, payload: bytes) -> bytes | None:
+        """:meth:`_handle`, untimed, on one thread, returning the usual cycle's command (the
+        same bookkeeping in the same order; the in-process pump hands the bytes to the plant
+        as this returns); None after any other path (its command, if any, sent)."""
+        now = _monotonic()
+        hot = self._hot
+        stats = self.stats
+        if hot is None or hot.cycle <= stats.last_cycle or self.core.rejoin_pending:
+            self._full(payload, 0, now)
+            return None
+        c = hot.cycle
+        n = hot.call(payload, c)  # the usual cycle in one compiled call (hot.py)
+        if n <= 0 and n != HOT_NONFINITE:
+            self._full(payload, 0, now)
+            return None
+        self.core.reference_position = hot.q_ds[c - hot.first]
+        self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
+        stats.last_cycle = c
+        self._accepted_payload = payload  # a second, different state of c: a forgery
+        self.last_time = now
+        if n == HOT_NONFINITE:  # a diverged law never reaches the bus
+            stats.dropped["nonfinite_command"] += 1
+            return None
+        self._answer = out = hot.out_views[n].tobytes()
+        self._answer_cycle = c
+        stats.commands += 1
+        if c + 1 < hot.end:  # prepared already (HotCycle.prepare)
+            hot.cycle = c + 1
+        else:
+            self._prepare(hot, c + 1)
+        if self.on_cycle is not None:
+            self.on_cycle(c)
+        return out
 
     def _admissible(self, c: int, now: float, payload: bytes = b"") -> bool:
         """A state of cycle ``c`` is newer than the last and not too far beyond it. A second

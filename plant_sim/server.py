@@ -54,6 +54,7 @@ _fault_of = operator.attrgetter("fault")
 _command_cycle_of = operator.attrgetter("command_cycle")
 _command_value_of = operator.attrgetter("command_value")
 _unpack_f64 = struct.Struct(">d").unpack_from  # a command's value (big-endian float64)
+_perf_counter = time.perf_counter
 
 
 class Recorder(Protocol):
@@ -203,6 +204,7 @@ class CommandCollector:
     def __init__(self, plant: PlantSimulator, stats: BusStats, n: int,
                  modes: Sequence[str] | None = None, one_thread: bool = False) -> None:
         self._plant = plant
+        self._drives = plant.drives
         self._stats = stats
         self._n = n
         # the mode each agent negotiated at the start barrier: a command in another mode is
@@ -231,28 +233,32 @@ class CommandCollector:
         for, their late commands are still applied)."""
         # the bytes of each joint's command for this cycle before its value, in the mode its
         # agent negotiated: the usual command is checked by one comparison (__call__)
-        modes = self._modes
-        if modes is None:
-            heads = None
-        elif self._one_mode is not None:  # every joint in one mode: one head
+        heads: list[bytes] | None
+        if self._one_mode is not None:  # every joint in one mode: one head
             r = cycle - self._heads_first  # the heads of 64 cycles made at once
-            if not 0 <= r < len(self._head_block):
-                mode = self._one_mode
-                self._head_block = command_heads(cycle, 64, mode)
+            block = self._head_block
+            if not 0 <= r < len(block):
+                block = self._head_block = command_heads(cycle, 64, self._one_mode)
                 self._heads_first, r = cycle, 0
-            heads = [self._head_block[r]] * self._n
+            heads = [block[r]] * self._n
+        elif self._modes is None:
+            heads = None
         else:
-            heads = [command_head(cycle, m) for m in modes]
+            heads = [command_head(cycle, m) for m in self._modes]
         lock = self._open_lock
-        if lock is not None:
-            lock.acquire()
-        self.cycle = cycle
-        self.got = [False] * self._n
-        self.present = list(present)
-        self.pending = self.present.count(True)
-        self._heads = heads
-        if lock is not None:
-            lock.release()
+        if lock is None:  # one thread
+            self.cycle = cycle
+            self.got = [False] * self._n
+            self.present = present = list(present)
+            self.pending = present.count(True)
+            self._heads = heads
+            return
+        with lock:
+            self.cycle = cycle
+            self.got = [False] * self._n
+            self.present = list(present)
+            self.pending = self.present.count(True)
+            self._heads = heads
 
     def close(self) -> list[bool]:
         lock = self._open_lock
@@ -288,36 +294,33 @@ class CommandCollector:
     def _unlocked(self, k: int, payload: bytes) -> None:
         """:meth:`__call__` without the lock (``one_thread``)."""
         heads = self._heads
-        # expected_command_value, inline: the open cycle's head and a finite float64
-        value = None
         if heads is not None:
+            # expected_command_value, inline: the open cycle's head and a finite float64
             head = heads[k]
             n = len(head)
             if len(payload) == n + 8 and payload.startswith(head):
                 value = _unpack_f64(payload, n)[0]
-                if not value - value == 0.0:
-                    value = None
-        if value is None:
-            self._decoded(k, payload)
-            return
-        # _take, inline (the per-command path of a loop that runs it on one thread)
-        got = self.got
-        if got[k]:
-            self._stats.dropped["duplicate"] += 1
-            return
-        plant = self._plant
-        drive = plant.drives[k]
-        mode = self._modes[k]  # type: ignore[index]
-        if drive.fault:
-            drive.accept(mode, value, plant.t, plant.cycle)  # counted by the drive
-            self._stats.dropped["drive_faulted"] += 1
-        elif not drive.accept(mode, value, plant.t, plant.cycle):
-            self._stats.dropped["refused_by_drive"] += 1
-        got[k] = True
-        if self.present[k]:
-            self.pending -= 1
-            if self.pending == 0 and self.on_complete is not None:
-                self.on_complete(self.cycle)
+                if value - value == 0.0:
+                    # _take, inline (the per-command path of a loop run on one thread)
+                    got = self.got
+                    if got[k]:
+                        self._stats.dropped["duplicate"] += 1
+                        return
+                    plant = self._plant
+                    drive = self._drives[k]
+                    if drive.fault:
+                        drive.accept(self._modes[k], value, plant.t,  # type: ignore[index]
+                                     plant.cycle)  # counted by the drive
+                        self._stats.dropped["drive_faulted"] += 1
+                    elif not drive.accept(self._modes[k], value, plant.t, plant.cycle):  # type: ignore[index]
+                        self._stats.dropped["refused_by_drive"] += 1
+                    got[k] = True
+                    if self.present[k]:
+                        self.pending = pending = self.pending - 1
+                        if not pending and self.on_complete is not None:
+                            self.on_complete(self.cycle)
+                    return
+        self._decoded(k, payload)
 
     def _decoded(self, k: int, payload: bytes) -> None:
         """Joint k's command that is not the usual one: decoded, checked, counted."""
@@ -402,6 +405,9 @@ class _Cycles:
         self.timed = not port.drives_loop
         self._latencies = stats.latencies_s.block  # per cycle: the block array's append
         self._abort_on_missing = opts.on_missing == "abort"
+        # a cycle's states out (the port's method, bound once: the in-process port's is its
+        # queue's append)
+        self._publish = port.publish_state_payloads
         self._stop_on_fault = opts.fault_policy == "stop"
 
     def begin(self, c: int) -> None:
@@ -425,19 +431,21 @@ class _Cycles:
                                                   list(map(_command_cycle_of, drives)))
         if self.timed:
             self.t_sent = time.perf_counter()
-        self.port.publish_state_payloads(payloads)
+        self._publish(payloads)
 
     def turn_here(self) -> None:
         """``finish(True, False)`` then, unless the run is over, ``begin(c + 1)``: the cycle's
         turn for a port that drives the loop (one thread, the collector unlocked, no bus
         figures), the same steps in the same order with finish's usual case inlined (the
         per-cycle path in process)."""
-        now = time.perf_counter()
-        self.t_closed = now
-        got = self.collector.close()
+        self.t_closed = now = _perf_counter()
+        collector = self.collector
+        got = collector.got  # collector.close(), inline (one thread: no lock)
+        collector.cycle = -1
+        collector._heads = None
         present = self.present
-        if False not in got and False not in present and True not in self.collector.back:
-            self.last_heard[:] = [now] * len(got)  # _book_answers: every joint heard, none back
+        if False not in got and False not in present and True not in collector.back:
+            self.last_heard = [now] * len(got)  # _book_answers: every joint heard, none back
         else:
             self._book_answers(got, now)
         port = self.port

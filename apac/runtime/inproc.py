@@ -169,9 +169,10 @@ def _wire(cfg: RunConfig, controller: str, caps: list, modes: list[str],
                          _live_server(cfg, controller, modes, cores, live_port, warn),
                          param_schedule, LIVE_LEAD_CYCLES)
     # one thread: the plant's loop delivers every state (the port drives the loop), and hands
-    # each command the handler puts in its port's outbox to the plant when the handler returns
+    # the command the handler returns (the usual cycle), or puts in its port's outbox (any
+    # other), to the plant when the handler returns
     handlers = [StateHandler(stepper, port, mode, AgentStats(), timed=False, one_thread=True,
-                             send=port.outbox.append)
+                             send=port.outbox.append, reply=True)
                 for stepper, port, mode in zip(steppers, bus.agents, modes)]
     for port, handler in zip(bus.agents, handlers):
         port.on_state(handler.handler)
