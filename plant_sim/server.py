@@ -55,6 +55,9 @@ _command_cycle_of = operator.attrgetter("command_cycle")
 _command_value_of = operator.attrgetter("command_value")
 _unpack_f64 = struct.Struct(">d").unpack_from  # a command's value (big-endian float64)
 _perf_counter = time.perf_counter
+# by the length n of a command's head: its payload split into the head and the value
+_HEAD_AND_VALUE = tuple(struct.Struct(f">{n}sd").unpack for n in range(64))
+_isfinite = math.isfinite
 
 
 class Recorder(Protocol):
@@ -297,9 +300,11 @@ class CommandCollector:
         if heads is not None:
             # expected_command_value, inline: the open cycle's head and a finite float64
             head = heads[k]
-            n = len(head)
-            if len(payload) == n + 8 and payload.startswith(head):
-                value = _unpack_f64(payload, n)[0]
+            try:  # the head's bytes and the value, if the payload is as long as the usual one
+                start, value = _HEAD_AND_VALUE[len(head)](payload)
+            except struct.error:
+                start = None
+            if start == head:
                 if value - value == 0.0:
                     # _take, inline (the per-command path of a loop run on one thread)
                     got = self.got
@@ -378,7 +383,7 @@ class _Cycles:
                  joints: Sequence[str], cycles: int, opts: LoopOptions, *,
                  stats: BusStats, on_fault: OnFault | None = None,
                  modes: Sequence[str] | None = None,
-                 desired: Callable[[], list[float]] | None = None) -> None:
+                 desired: Callable[[], Sequence[float]] | None = None) -> None:
         self.plant, self.port, self.recorder = plant, port, recorder
         self.desired = desired  # each cycle's q_d per joint, where the loop knows it
         self.joints, self.cycles, self.opts = joints, cycles, opts
@@ -436,8 +441,8 @@ class _Cycles:
     def turn_here(self) -> None:
         """``finish(True, False)`` then, unless the run is over, ``begin(c + 1)``: the cycle's
         turn for a port that drives the loop (one thread, the collector unlocked, no bus
-        figures), the same steps in the same order with finish's usual case inlined (the
-        per-cycle path in process)."""
+        figures), the same steps in the same order with finish's usual case, _integrate and
+        begin inlined (the per-cycle path in process)."""
         self.t_closed = now = _perf_counter()
         collector = self.collector
         got = collector.got  # collector.close(), inline (one thread: no lock)
@@ -453,11 +458,40 @@ class _Cycles:
         if events is None or events:  # (an empty queue: recv has nothing to return)
             _handle_events(port, self.plant, self.joints, present, self.last_heard, now,
                            self.stats)
-        if self._abort_on_missing and not all(present):
+        if self._abort_on_missing and False in present:
             self.check_grace(now)
-        self._integrate()
-        if not self.finished:
-            self.begin(self.c + 1)
+        # _integrate, inline
+        plant = self.plant
+        drives = plant.drives
+        q, qdot, cur, faults = self.sample  # type: ignore[misc]
+        command = list(map(_command_value_of, drives))
+        if self.desired is None:
+            self.recorder.record(q, qdot, cur, command, faults, True)
+        else:
+            self.recorder.record(q, qdot, cur, command, faults, True, self.desired())
+        latched = plant.advance()
+        c = self.c + 1
+        if latched:
+            self._latched(latched)
+        elif c >= self.cycles:
+            self.finished = True
+        if self.finished:
+            return
+        # begin(c), inline (no bus figures), with the collector's open (one thread)
+        q = plant.q.tolist()
+        qdot = plant.qdot.tolist()
+        cur = plant.current.tolist()
+        if not _isfinite(sum(q) + sum(qdot) + sum(cur)):
+            raise self._diverged(c, q, qdot, cur)
+        faults = list(map(_fault_of, drives))
+        self.c = c
+        self.sample = (q, qdot, cur, faults)
+        mq, mqdot, mcur = (q, qdot, cur) if self._exact else plant.measure()
+        collector.open(c, present)
+        self.payloads = payloads = state_payloads(c, c * plant.control_period_s, mq, mqdot,
+                                                  mcur, faults,
+                                                  list(map(_command_cycle_of, drives)))
+        self._publish(payloads)
 
     def _diverged(self, c: int, q: list[float], qdot: list[float],
                   cur: list[float]) -> PlantRunError:
@@ -580,7 +614,7 @@ def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
                 joints: Sequence[str], modes: Sequence[str], cycles: int, opts: LoopOptions,
                 on_fault: OnFault | None = None, should_stop: Callable[[], bool] = lambda: False,
                 progress: Progress | None = None,
-                desired: Callable[[], list[float]] | None = None,
+                desired: Callable[[], Sequence[float]] | None = None,
                 stats: BusStats | None = None) -> BusStats:
     """Run ``cycles`` control cycles of ``plant`` over ``port``.
 
@@ -604,7 +638,7 @@ def serve_plant(plant: PlantSimulator, port: PlantPort, recorder: Recorder,
         Polled by this thread (signals).
     progress : object with ``update(n)``, optional
         A progress bar, advanced by the cycles done (from this thread).
-    desired : callable() -> list of float, optional
+    desired : callable() -> sequence of float, optional
         Each cycle's ``q_d`` per joint, recorded with it (in process: the agents' own);
         None: the recorder samples the references.
     stats : BusStats, optional

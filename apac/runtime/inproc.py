@@ -9,11 +9,13 @@ the reference every distributed run is compared against, and the fast path.
 
 from __future__ import annotations
 
+import functools
 import operator
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any
 
 from bus import registry
@@ -37,7 +39,16 @@ from .output import prepare_out_dir, telemetry_bytes
 from .phases import loop_window, phases, process_start_unix
 from .progress import Progress
 
-_reference_position = operator.attrgetter("reference_position")
+
+def _desired(cores: list[JointAgentCore]) -> Callable[[], Sequence[float]]:
+    """Each core's ``reference_position`` (this cycle's q_d), read by one call made in C: an
+    attrgetter of the dotted names on a namespace of the cores returns them as a tuple (no
+    Python frame a cycle). One joint: a list of one."""
+    if len(cores) < 2:
+        return lambda: [core.reference_position for core in cores]
+    names = [f"j{k}.reference_position" for k in range(len(cores))]
+    return functools.partial(operator.attrgetter(*names),
+                             SimpleNamespace(**{f"j{k}": core for k, core in enumerate(cores)}))
 
 LIVE_LEAD_CYCLES = 1
 """In process, a gain change taken when cycle c closes is applied from cycle c + 1 (the next
@@ -227,7 +238,7 @@ def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[s
                                     cfg.joint_names,
                                     modes, cfg.cycles, cfg.transport.loop_options("lockstep"),
                                     on_fault=on_fault, should_stop=agent_failed, progress=bar,
-                                    desired=lambda: list(map(_reference_position, cores)))
+                                    desired=_desired(cores))
         except PlantRunError as exc:
             if exc.outcome != "diverged":
                 raise RunError(str(exc)) from None
