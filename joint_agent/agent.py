@@ -106,12 +106,17 @@ class StateHandler:
     ``reply=True`` (with ``one_thread``, untimed: the in-process port, whose pump hands a
     handler's returned bytes to the plant as it returns): the handler returns the usual
     cycle's command instead of sending it (:meth:`_reply`); any other cycle's command still
-    goes out by ``send`` and the handler returns None."""
+    goes out by ``send`` and the handler returns None.
+
+    ``q_d`` (a list, with ``index``: this joint's element): where every step writes the q_d
+    it used (the core's ``reference_position``), for a recorder that reads all the joints'
+    at once (the in-process run: ``q_d.copy``, no Python frame a cycle)."""
 
     def __init__(self, core: JointAgentCore, port: AgentPort, mode: str, stats: AgentStats,
                  on_cycle: Callable[[int], Any] | None = None, hot: bool = True,
                  timed: bool = True, one_thread: bool = False,
-                 send: Callable[[bytes], Any] | None = None, reply: bool = False) -> None:
+                 send: Callable[[bytes], Any] | None = None, reply: bool = False,
+                 q_d: list[float] | None = None, index: int = 0) -> None:
         self.core = core
         self.port = port
         self.mode = mode
@@ -126,6 +131,9 @@ class StateHandler:
         # the command's bytes out: the port's send, or ``send`` (the in-process port's outbox)
         self._send = port.send_command_payload if send is None else send
         self._samples = WORK_SAMPLES if timed else 0  # work times kept at most
+        self._q_d = q_d if q_d is not None else [0.0]  # (no list given: one of its own)
+        self._index = index if q_d is not None else 0
+        self._keeps_q_d = q_d is not None
         self._hot: Any = core.compiled_step() if hot else None
         # the last command sent: its cycle and bytes (a state of that cycle handled again,
         # after _reannounce, is answered with these bytes: the law is never stepped twice)
@@ -208,7 +216,7 @@ class StateHandler:
         if n <= 0 and n != HOT_NONFINITE:
             self._full(payload, t0, now)
             return
-        self.core.reference_position = hot.q_ds[c - hot.first]
+        self.core.reference_position = self._q_d[self._index] = hot.q_ds[c - hot.first]
         self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
         stats.last_cycle = c
         self._accepted_payload = payload  # a second, different state of c: a forgery
@@ -259,7 +267,7 @@ class StateHandler:
         if n <= 0 and n != HOT_NONFINITE:
             self._full(payload, 0, now)
             return None
-        self.core.reference_position = hot.q_ds[c - hot.first]
+        self.core.reference_position = self._q_d[self._index] = hot.q_ds[c - hot.first]
         self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
         stats.last_cycle = c
         self._accepted_payload = payload  # a second, different state of c: a forgery
@@ -277,6 +285,11 @@ class StateHandler:
         if self.on_cycle is not None:
             self.on_cycle(c)
         return out
+
+    def _keep_q_d(self) -> None:
+        """The full path's step: the core's q_d into ``q_d`` (where one was given)."""
+        if self._keeps_q_d:
+            self._q_d[self._index] = self.core.reference_position
 
     def _admissible(self, c: int, now: float, payload: bytes = b"") -> bool:
         """A state of cycle ``c`` is newer than the last and not too far beyond it. A second
@@ -315,7 +328,9 @@ class StateHandler:
             value = self.core.step(c, q, qdot, current, fault, applied)
         except Exception as exc:  # noqa: BLE001 - reported by the main thread
             self.error = exc
+            self._keep_q_d()
             return
+        self._keep_q_d()
         self._accepted(c, now, payload)
         if not math.isfinite(value):  # a diverged law never reaches the bus
             stats.dropped["nonfinite_command"] += 1

@@ -9,13 +9,10 @@ the reference every distributed run is compared against, and the fast path.
 
 from __future__ import annotations
 
-import functools
-import operator
 import os
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from types import SimpleNamespace
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 from bus import registry
@@ -39,17 +36,6 @@ from .output import prepare_out_dir, telemetry_bytes
 from .phases import loop_window, phases, process_start_unix
 from .progress import Progress
 
-
-def _desired(cores: list[JointAgentCore]) -> Callable[[], Sequence[float]]:
-    """Each core's ``reference_position`` (this cycle's q_d), read by one call made in C: an
-    attrgetter of the dotted names on a namespace of the cores returns them as a tuple (no
-    Python frame a cycle). One joint: a list of one."""
-    if len(cores) < 2:
-        return lambda: [core.reference_position for core in cores]
-    names = [f"j{k}.reference_position" for k in range(len(cores))]
-    return functools.partial(operator.attrgetter(*names),
-                             SimpleNamespace(**{f"j{k}": core for k, core in enumerate(cores)}))
-
 LIVE_LEAD_CYCLES = 1
 """In process, a gain change taken when cycle c closes is applied from cycle c + 1 (the next
 state is delivered after the change: no lead is needed for it to arrive)."""
@@ -65,6 +51,7 @@ class _Wiring:
     live: Any = None  # the apac.live.PlantLive of --live / a param_schedule replay, in front
     # of the recorder
     window: dict[str, float] | None = None  # the loop's wall-clock start and end (phases_s)
+    q_d: list[float] = field(default_factory=list)  # each joint's q_d, as its agent stepped
 
     @property
     def plant_recorder(self) -> Any:
@@ -182,14 +169,16 @@ def _wire(cfg: RunConfig, controller: str, caps: list, modes: list[str],
     # one thread: the plant's loop delivers every state (the port drives the loop), and hands
     # the command the handler returns (the usual cycle), or puts in its port's outbox (any
     # other), to the plant when the handler returns
+    # each cycle's q_d of every joint, as each handler steps its core (the recorder's copy)
+    q_d = [core.reference_position for core in cores]
     handlers = [StateHandler(stepper, port, mode, AgentStats(), timed=False, one_thread=True,
-                             send=port.outbox.append, reply=True)
-                for stepper, port, mode in zip(steppers, bus.agents, modes)]
+                             send=port.outbox.append, reply=True, q_d=q_d, index=k)
+                for k, (stepper, port, mode) in enumerate(zip(steppers, bus.agents, modes))]
     for port, handler in zip(bus.agents, handlers):
         port.on_state(handler.handler)
     if live is not None:
         live.start()  # the replay's changes, each held by its agent until its cycle
-    return _Wiring(bus, handlers, recorder, live)
+    return _Wiring(bus, handlers, recorder, live, q_d=q_d)
 
 
 def _live_server(cfg: RunConfig, controller: str, modes: list[str],
@@ -238,7 +227,7 @@ def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[s
                                     cfg.joint_names,
                                     modes, cfg.cycles, cfg.transport.loop_options("lockstep"),
                                     on_fault=on_fault, should_stop=agent_failed, progress=bar,
-                                    desired=_desired(cores))
+                                    desired=wiring.q_d.copy)
         except PlantRunError as exc:
             if exc.outcome != "diverged":
                 raise RunError(str(exc)) from None
