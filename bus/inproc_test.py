@@ -118,3 +118,30 @@ def test_a_handlers_outbox_reaches_the_plant_in_order_when_the_handler_returns()
     bus.plant.publish_state_payload(0, state_payload(4, 0.0, 0.0, 0.0, None, 0, 3))
     bus.plant.pump(lambda: False)
     assert log[-1] == ("returned", 0, 4) and not bus.agents[0].outbox
+
+
+def test_a_handlers_returned_command_reaches_the_plant_before_the_next_state():
+    """A state handler may answer by returning its command's bytes (StateHandler
+    ``reply=True``): the pump hands them to the command handler as it returns, before the
+    next joint's state; a handler that returns None has its outbox read instead."""
+    bus = InprocBus(["a", "b"])
+    log: list[tuple[str, int, int]] = []
+
+    def replying(payload: bytes) -> bytes:
+        c = StateMsg.decode(payload).cycle
+        log.append(("state", 0, c))
+        return command_payload(c, "torque", 0.5)
+
+    def sending(payload: bytes) -> None:
+        c = StateMsg.decode(payload).cycle
+        log.append(("state", 1, c))
+        bus.agents[1].outbox.append(command_payload(c, "torque", 0.25))
+
+    bus.agents[0].on_state(replying)
+    bus.agents[1].on_state(sending)
+    bus.plant.on_command(lambda k, p: log.append(("command", k, CommandMsg.decode(p).cycle)))
+    bus.plant.publish_state_payloads([state_payload(3, 0.0, 0.0, 0.0, None, 0, 2)] * 2)
+    bus.plant.publish_state_payload(0, state_payload(4, 0.0, 0.0, 0.0, None, 0, 3))
+    bus.plant.pump(lambda: False)
+    assert log == [("state", 0, 3), ("command", 0, 3), ("state", 1, 3), ("command", 1, 3),
+                   ("state", 0, 4), ("command", 0, 4)]

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 
 import pytest
 
-from contract.messages import StateMsg
+from contract.messages import StateMsg, state_payload
 from contract.ports import AgentPortBase
 from joint_agent import agent as agent_module
 from joint_agent.agent import AgentStats, StateHandler
+from joint_agent.core import JointAgentCore as Core
+from joint_agent.law import APACGains, APACJointController
+from joint_agent.trajectory import CosineReference
 
 TC = 2.0**-10  # exact in binary: wall times add without rounding
 
@@ -101,3 +105,49 @@ def test_after_a_stall_the_plants_current_state_follows_an_old_one(clock):
     clock[0] += TC
     h(_state(42))
     assert core.cycles[-1] == 42
+
+
+def test_a_replying_handler_returns_the_command_a_sending_one_sends_and_keeps_q_d():
+    """``reply=True`` (the in-process port): the usual cycle's command is the handler's
+    return value, the same bytes a sending handler sends, cycle by cycle; a cycle off the
+    usual path (a repeat, a fault) returns None and its command, if any, is sent; the q_d
+    list holds each cycle's ``reference_position`` at its index, on both paths."""
+    tc = 0.00025
+
+    def core() -> Core:
+        law = APACJointController(APACGains(horizon_s=3.0), "torque", tc, torque_constant=1.0)
+        return Core("j", law, CosineReference(math.radians(40), 1.0), tc)
+
+    class Sink:
+        def __init__(self) -> None:
+            self.sent: list[bytes] = []
+
+        def send_command_payload(self, payload: bytes) -> None:
+            self.sent.append(payload)
+
+    sending, sink = core(), Sink()
+    s = StateHandler(sending, sink, "torque", AgentStats(), timed=False, one_thread=True)
+    replying, outbox = core(), Sink()
+    q_d = [7.0, 0.0]
+    r = StateHandler(replying, outbox, "torque", AgentStats(), timed=False, one_thread=True,
+                     send=outbox.sent.append, reply=True, q_d=q_d, index=1)
+    replies: list[bytes | None] = []
+    q = 0.0
+    for c in range(300):
+        payload = state_payload(c, c * tc, q, 0.0, None, 1 if 100 <= c < 103 else 0,
+                                c - 1 if c else None)
+        s.handler(payload)
+        replies.append(r.handler(payload))
+        assert q_d == [7.0, replying.reference_position] and q_d[1] == \
+            sending.reference_position
+        if c % 50 == 7:  # a repeat: stale, nothing sent nor returned
+            assert r.handler(payload) is None
+        q += 1e-4
+    returned = [x for x in replies if x is not None]
+    assert len(returned) > 250 and len(outbox.sent) >= 3  # both paths taken
+    by_cycle = iter(sink.sent)
+    sent = outbox.sent.copy()
+    merged = [x if x is not None else sent.pop(0) for x in replies]
+    assert merged == list(by_cycle) and not sent
+    with pytest.raises(ValueError, match="reply"):
+        StateHandler(core(), sink, "torque", AgentStats(), reply=True)
