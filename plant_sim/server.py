@@ -57,7 +57,6 @@ _unpack_f64 = struct.Struct(">d").unpack_from  # a command's value (big-endian f
 _perf_counter = time.perf_counter
 # by the length n of a command's head: its payload split into the head and the value
 _HEAD_AND_VALUE = tuple(struct.Struct(f">{n}sd").unpack for n in range(64))
-_isfinite = math.isfinite
 
 
 class Recorder(Protocol):
@@ -265,12 +264,13 @@ class CommandCollector:
 
     def close(self) -> list[bool]:
         lock = self._open_lock
-        if lock is not None:
-            lock.acquire()
-        self.cycle = -1
-        self._heads = None
-        if lock is not None:
-            lock.release()
+        if lock is None:  # one thread
+            self.cycle = -1
+            self._heads = None
+            return self.got
+        with lock:
+            self.cycle = -1
+            self._heads = None
         # (not copied: no command is taken after the close, and open() makes a new list)
         return self.got
 
@@ -441,13 +441,11 @@ class _Cycles:
     def turn_here(self) -> None:
         """``finish(True, False)`` then, unless the run is over, ``begin(c + 1)``: the cycle's
         turn for a port that drives the loop (one thread, the collector unlocked, no bus
-        figures), the same steps in the same order with finish's usual case, _integrate and
-        begin inlined (the per-cycle path in process)."""
+        figures), the same steps in the same order with finish's usual case inlined (the
+        per-cycle path in process)."""
         self.t_closed = now = _perf_counter()
         collector = self.collector
-        got = collector.got  # collector.close(), inline (one thread: no lock)
-        collector.cycle = -1
-        collector._heads = None
+        got = collector.close()
         present = self.present
         if False not in got and False not in present and True not in collector.back:
             self.last_heard = [now] * len(got)  # _book_answers: every joint heard, none back
@@ -460,38 +458,9 @@ class _Cycles:
                            self.stats)
         if self._abort_on_missing and False in present:
             self.check_grace(now)
-        # _integrate, inline
-        plant = self.plant
-        drives = plant.drives
-        q, qdot, cur, faults = self.sample  # type: ignore[misc]
-        command = list(map(_command_value_of, drives))
-        if self.desired is None:
-            self.recorder.record(q, qdot, cur, command, faults, True)
-        else:
-            self.recorder.record(q, qdot, cur, command, faults, True, self.desired())
-        latched = plant.advance()
-        c = self.c + 1
-        if latched:
-            self._latched(latched)
-        elif c >= self.cycles:
-            self.finished = True
-        if self.finished:
-            return
-        # begin(c), inline (no bus figures), with the collector's open (one thread)
-        q = plant.q.tolist()
-        qdot = plant.qdot.tolist()
-        cur = plant.current.tolist()
-        if not _isfinite(sum(q) + sum(qdot) + sum(cur)):
-            raise self._diverged(c, q, qdot, cur)
-        faults = list(map(_fault_of, drives))
-        self.c = c
-        self.sample = (q, qdot, cur, faults)
-        mq, mqdot, mcur = (q, qdot, cur) if self._exact else plant.measure()
-        collector.open(c, present)
-        self.payloads = payloads = state_payloads(c, c * plant.control_period_s, mq, mqdot,
-                                                  mcur, faults,
-                                                  list(map(_command_cycle_of, drives)))
-        self._publish(payloads)
+        self._integrate()
+        if not self.finished:
+            self.begin(self.c + 1)
 
     def _diverged(self, c: int, q: list[float], qdot: list[float],
                   cur: list[float]) -> PlantRunError:
