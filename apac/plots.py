@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
+from collections.abc import Iterator
 
 import matplotlib
 
@@ -17,12 +20,33 @@ def _grid(n):
     return rows, cols
 
 
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """The garbage collector off while a figure is made: a figure makes some 100,000
+    short-lived objects, and the collections they set off scan the whole heap of the process
+    (numpy, Pinocchio, numba, matplotlib: a third of a figure's time in a run's supervisor);
+    on again, as it was, once the figure is closed."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def plot_series(t, series: dict, joint_names, ylabel, title: str, path,
                 scale: float = 1.0, faults=None) -> None:
     """One subplot per joint; ``series`` maps a label to an array (cycles x joints).
 
     ``ylabel`` is one label or one per joint (e.g. each joint's command unit); ``faults``
     lists ``(joint_index, t_s, text)`` of latched faults, marked on the joint's panel."""
+    with _collector_paused():
+        _plot_series(t, series, joint_names, ylabel, title, path, scale, faults)
+
+
+def _plot_series(t, series: dict, joint_names, ylabel, title: str, path, scale: float,
+                 faults) -> None:
     n = len(joint_names)
     rows, cols = _grid(n)
     fig, axes = plt.subplots(rows, cols, figsize=(7 * cols, 2.2 * rows + 0.8), sharex=True,
@@ -122,6 +146,12 @@ def plot_cycle_latency(latencies_s, metrics: dict, out_dir, events=None) -> list
     lat = np.asarray(latencies_s, dtype=float) * 1e6
     if lat.size == 0:
         return []
+    with _collector_paused():
+        _plot_cycle_latency(lat, metrics, out_dir, events)
+    return ["cycle_latency.png"]
+
+
+def _plot_cycle_latency(lat: np.ndarray, metrics: dict, out_dir, events) -> None:
     Tc = metrics["control_period_s"]
     t = np.arange(lat.size) * Tc
     realtime = metrics.get("clock") == "realtime"
@@ -169,4 +199,3 @@ def plot_cycle_latency(latencies_s, metrics: dict, out_dir, events=None) -> list
     fig.subplots_adjust(left=0.062, right=0.985, bottom=0.16, top=0.82, wspace=0.14)
     fig.savefig(out_dir / "cycle_latency.png", dpi=110)
     plt.close(fig)
-    return ["cycle_latency.png"]

@@ -30,6 +30,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import ctypes
+import gc
 import io
 import logging
 import os
@@ -40,7 +41,7 @@ import threading
 import time
 import traceback
 import weakref
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from typing import IO, Any, NoReturn
 
 SPAWN_ENV = "APAC_SPAWN"
@@ -58,10 +59,11 @@ def can_fork() -> bool:
             and threading.active_count() == 1)
 
 
-def preload(controller: str) -> None:
+def preload(controller: str, cfg: Any = None) -> None:
     """Import what the plant and the agents need before their first cycle, and load their
-    compiled kernels from numba's cache (the law's for ``controller == "apac"``), so that
-    the forked children find them loaded. Opens no session and starts no thread."""
+    compiled kernels from numba's cache (the law's for ``controller == "apac"``, and with
+    ``cfg`` the agents' compiled cycles: :func:`_warm_agents`), so that the forked children
+    find them loaded. Opens no session and starts no thread."""
     from plant_sim import kernels
 
     from . import agent_process, plant_process  # noqa: F401 - their imports, loaded here
@@ -69,6 +71,43 @@ def preload(controller: str) -> None:
     kernels.entry_points()
     if controller == "apac":
         import joint_agent.kernel  # noqa: F401 - the compiled law, loaded at import
+
+        if cfg is not None:
+            _warm_agents(cfg)
+
+
+def _warm_agents(cfg: Any) -> None:
+    """APAC's compiled cycle (``joint_agent.hot``: its entry point, the reference's and the
+    basis' kernels), loaded as an agent's first ready loads it (40-60 ms of CPU each, before
+    its ready message), once for each kind of joint (mode, drive, reference) of ``cfg``. A
+    core that cannot be built is left to its agent, which says why."""
+    from ..build import build_agent_core, build_drives
+
+    seen = set()
+    for joint, drive in zip(cfg.joints, build_drives(cfg)):
+        kind = (joint.mode, joint.drive.kind, type(joint.make_reference()))
+        if kind in seen:
+            continue
+        seen.add(kind)
+        with contextlib.suppress(Exception):  # the agent itself reports it
+            hot = build_agent_core(cfg, joint, "apac", drive.capabilities).compiled_step()
+            if hot is not None:
+                hot.prepare(0)
+
+
+@contextlib.contextmanager
+def collector_paused() -> Iterator[None]:
+    """The garbage collector off while the supervisor loads and forks (its full collections
+    scan every module's objects: 0.1-0.15 s of CPU over the preload), then on again as it
+    was. The forks freeze what exists (:func:`fork_flushed`): a child's collections never
+    scan the objects it inherited."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 class Forked:
@@ -115,10 +154,19 @@ class Forked:
 
 
 def fork_flushed() -> int:
-    """``os.fork()`` once this process's buffered output is written (not twice, by both)."""
+    """``os.fork()`` once this process's buffered output is written (not twice, by both),
+    with this process's objects frozen (``gc.freeze``): the child's collections never scan
+    them, nor touch their pages (copied on write). The ``apac`` command (:data:`enabled`)
+    keeps them frozen: they live until its exit; elsewhere (``apac.run`` in a user's
+    program) they are unfrozen after the fork, as they were."""
     for stream in (sys.stdout, sys.stderr):
         stream.flush()
-    return os.fork()
+    thaw = not enabled and gc.get_freeze_count() == 0
+    gc.freeze()
+    pid = os.fork()
+    if pid != 0 and thaw:
+        gc.unfreeze()
+    return pid
 
 
 def fork_command(argv: list[str], env: dict[str, str], cpus: set[int] | None = None,
@@ -169,6 +217,7 @@ def _become_child(env: dict[str, str], cpus: set[int] | None, parent: int, stdou
         os._exit(1)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    gc.enable()  # as a fresh interpreter (what it inherited is frozen: fork_flushed)
     if cpus:
         os.sched_setaffinity(0, cpus)
     os.environ.clear()

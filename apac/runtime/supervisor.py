@@ -41,7 +41,7 @@ from ..metrics import write_metrics
 from ..telemetry import RunRecorder
 from ..telemetry.reader import TelemetryTail
 from ..verdict import overrule
-from .forked import Forked, can_fork, fork_command, preload
+from .forked import Forked, can_fork, collector_paused, fork_command, preload
 from .host import StopFlag
 from .options import Options
 from .outcome import RunOutcome
@@ -322,13 +322,14 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         # their imports and kernel loads overlap the plant's. On CAN the plant starts first:
         # the first process to open a zenoh_can channel listens on its endpoint, and the
         # plant must be that one (frames are not routed between the others)
-        if can_fork():  # the children's modules and kernels, loaded once for all of them
-            preload(opts.controller)
-        plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
-        beside = opts.transport == "zenoh"
-        if beside:
-            _spawn_agents(sup, cfg, opts, out_dir, link, env)
-            (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
+        with collector_paused() if can_fork() else contextlib.nullcontext():
+            if can_fork():  # the children's modules and kernels, loaded once for all
+                preload(opts.controller, cfg)
+            plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
+            beside = opts.transport == "zenoh"
+            if beside:
+                _spawn_agents(sup, cfg, opts, out_dir, link, env)
+                (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         _plant_ready(plant, cfg)
         if not beside:
             _spawn_agents(sup, cfg, opts, out_dir, link, env)
@@ -490,26 +491,68 @@ def _watch(sup: Supervisor, plant: Child, out_dir: Path, stop: StopFlag,
     exit (the agents are given 10 s to follow it). ``on_loop`` is called once the plant has
     opened its telemetry (its loop starts); ``tail`` reads it every half second."""
     polls = 0
-    while not stop():
-        if on_loop is not None and (out_dir / "telemetry.mcap").exists():
-            on_loop()
-            on_loop = None
-        polls += 1
-        if tail is not None and polls % 10 == 0:
-            tail.poll()
-        rc_plant = plant.poll()
-        dead = [(name, p) for name, p in sup.children.items()
-                if name != "plant" and p.poll() not in (None, 0)]
-        if dead and rc_plant is None:
-            name, p = dead[0]
-            if p.returncode == 2 and not (out_dir / "telemetry.mcap").exists():
-                raise _child_failed(f"{name} (pid {p.pid})", 2)  # refused its input
-            aborted.append(death_text(name, p))
+    with _ChildExits(sup.children.values()) as exits:
+        while not stop():
+            if on_loop is not None and (out_dir / "telemetry.mcap").exists():
+                on_loop()
+                on_loop = None
+            polls += 1
+            if _watched(sup, plant, out_dir, aborted, tail if polls % 10 == 0 else None):
+                return
+            exits.wait(0.05)
+
+
+def _watched(sup: Supervisor, plant: Child, out_dir: Path, aborted: list[str],
+             tail: TelemetryTail | None) -> bool:
+    """One look at the run (:func:`_watch`; ``tail`` read if given): True once it has
+    ended."""
+    if tail is not None:
+        tail.poll()
+    rc_plant = plant.poll()
+    dead = [(name, p) for name, p in sup.children.items()
+            if name != "plant" and p.poll() not in (None, 0)]
+    if dead and rc_plant is None:
+        name, p = dead[0]
+        if p.returncode == 2 and not (out_dir / "telemetry.mcap").exists():
+            raise _child_failed(f"{name} (pid {p.pid})", 2)  # refused its input
+        aborted.append(death_text(name, p))
+        return True
+    if rc_plant is not None:
+        _plant_ended(sup, plant, out_dir, aborted)
+        return True
+    return False
+
+
+class _ChildExits:
+    """Waits that end as soon as a child exits (Linux's pidfds, readable from the child's
+    end on): the supervisor sees the plant's end at once, not up to a poll period later.
+    Where there are no pidfds, a plain sleep."""
+
+    def __init__(self, children: Any) -> None:
+        self.fds: list[int] = []
+        for p in children:
+            try:
+                self.fds.append(os.pidfd_open(p.pid))
+            except (AttributeError, OSError):  # no pidfds here, or the child is gone
+                continue
+
+    def __enter__(self) -> _ChildExits:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for fd in self.fds:
+            os.close(fd)
+        self.fds = []
+
+    def wait(self, timeout_s: float) -> None:
+        """Until a child not seen to exit yet exits, or ``timeout_s``."""
+        if not self.fds:
+            time.sleep(timeout_s)
             return
-        if rc_plant is not None:
-            _plant_ended(sup, plant, out_dir, aborted)
-            return
-        time.sleep(0.05)
+        ended, _, _ = select.select(self.fds, [], [], timeout_s)
+        for fd in ended:  # readable for ever from now on: not waited on again
+            self.fds.remove(fd)
+            os.close(fd)
 
 
 def _plant_ended(sup: Supervisor, plant: Child, out_dir: Path,
