@@ -153,6 +153,26 @@ class Forked:
         self.send_signal(signal.SIGKILL)
 
 
+def collector_off_to_exit() -> None:
+    """In the ``apac`` command (:data:`enabled`), the garbage collector off for the rest of
+    the process: after its loop a run's supervisor reads the telemetry back and draws (some
+    200,000 objects that live until it exits, :func:`apac.cli.exit_now`), and a full
+    collection there scanned them all for nothing (20-70 ms before the first drawing)."""
+    if enabled:
+        gc.disable()
+
+
+_kept: list[Any] = []
+
+
+def keep_to_exit(obj: Any) -> None:
+    """In the ``apac`` command (:data:`enabled`), ``obj`` is never freed: the process ends
+    with ``os._exit`` (:func:`apac.cli.exit_now`), and freeing, e.g., a run's 16,000 decoded
+    telemetry messages took 30 ms just before its plots were drawn."""
+    if enabled:
+        _kept.append(obj)
+
+
 def fork_flushed() -> int:
     """``os.fork()`` once this process's buffered output is written (not twice, by both),
     with this process's objects frozen (``gc.freeze``): the child's collections never scan

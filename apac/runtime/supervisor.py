@@ -41,7 +41,15 @@ from ..metrics import write_metrics
 from ..telemetry import RunRecorder
 from ..telemetry.reader import TelemetryTail
 from ..verdict import overrule
-from .forked import Forked, can_fork, collector_paused, fork_command, preload
+from .forked import (
+    Forked,
+    can_fork,
+    collector_off_to_exit,
+    collector_paused,
+    fork_command,
+    keep_to_exit,
+    preload,
+)
 from .host import StopFlag
 from .options import Options
 from .outcome import RunOutcome
@@ -349,6 +357,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     finally:
         sup.stop_all()
         link.remove()
+        collector_off_to_exit()
     wall = time.perf_counter() - t0
     if failure is not None:
         if failure.exit_code == 2 or not (out_dir / "telemetry.mcap").exists():
@@ -368,6 +377,7 @@ def read_telemetry(cfg: RunConfig, out_dir: Path, tail: TelemetryTail | None = N
     read the whole file); a recorder of nothing when it is unreadable."""
     refs = [j.make_reference() for j in cfg.joints]
     cycles = tail.cycles() if tail is not None else None
+    keep_to_exit(tail)  # its messages, freed by the process's exit
     if cycles is not None:
         return RunRecorder.from_cycles(cycles, refs, cfg.control_period_s)
     try:
