@@ -155,3 +155,21 @@ def test_lockstep_and_empty_runs(tmp_path, capture_figures):
     (every,) = ax.get_lines()  # no deadline, no late cycles drawn
     assert deviation(every.get_ydata(), np.full(50, 300.0)) < 1e-9
     assert plot_cycle_latency([], lock, tmp_path / "nowhere") == []
+
+
+def test_figures_are_made_with_the_collector_off_and_leave_it_as_it_was(tmp_path, monkeypatch):
+    import gc
+
+    seen = []
+    original = Figure.savefig
+
+    def savefig(self, *args, **kwargs):
+        seen.append(gc.isenabled())
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", savefig)
+    rec, *_ = recorder_with_known_errors()
+    assert gc.isenabled()
+    plot_run(rec, run_metrics(), tmp_path)
+    plot_cycle_latency(np.full(50, 1e-4), dict(METRICS, clock="lockstep"), tmp_path)
+    assert seen == [False, False, False] and gc.isenabled()

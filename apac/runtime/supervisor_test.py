@@ -1,6 +1,12 @@
-"""The supervisor's CPU layout (``transport.pin_cpus``)."""
+"""The supervisor's CPU layout (``transport.pin_cpus``) and its wait for the children's
+exits."""
 
 import os
+import subprocess
+import sys
+import time
+
+import pytest
 
 from apac.runtime.supervisor import cpu_split
 
@@ -54,3 +60,25 @@ def test_external_over_zenoh_keeps_the_clock_and_refuses_what_cannot_authenticat
     assert ref["kind"] == "cosine" and ref["frequency_hz"] == 1.0
     assert set(ref) == {"kind", "amplitude_rad", "frequency_hz", "offset_rad", "phase_rad",
                         "period_s"}
+
+
+@pytest.mark.timeout(60)
+def test_the_watch_wakes_at_a_childs_exit_and_then_no_longer_waits_on_it():
+    from .supervisor import _ChildExits
+
+    quick = subprocess.Popen([sys.executable, "-c", "pass"])
+    slow = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        with _ChildExits([quick, slow]) as exits:
+            assert len(exits.fds) == 2
+            t0 = time.monotonic()
+            exits.wait(20.0)  # ends with the quick child's exit, long before 20 s
+            assert time.monotonic() - t0 < 10.0 and quick.poll() == 0
+            assert len(exits.fds) == 1  # the ended child's fd: not waited on again
+            t0 = time.monotonic()
+            exits.wait(0.2)  # the slow one still runs: a real wait, not a busy loop
+            assert time.monotonic() - t0 >= 0.15
+        assert exits.fds == []
+    finally:
+        slow.kill()
+        slow.wait()
