@@ -322,7 +322,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     # on the real-time clock the loop keeps every CPU cycle: matplotlib waits for its end
     plots = _plots_import() if opts.plots and opts.clock == "lockstep" else None
     # and the telemetry is read as the plant writes it (the plots' series ready at the end)
-    tail = TelemetryTail(out_dir / "telemetry.mcap") if plots is not None else None
+    tail = TailedRecorder(cfg, out_dir / "telemetry.mcap") if plots is not None else None
     failure: ChildFailed | None = None
     aborted: list[str] = []  # the children that died, and how
     try:
@@ -370,16 +370,61 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     return RunOutcome(metrics, lambda: read_telemetry(cfg, out_dir, tail), out_dir)
 
 
-def read_telemetry(cfg: RunConfig, out_dir: Path, tail: TelemetryTail | None = None
+class TailedRecorder:
+    """The plots' series recorded as the plant writes its telemetry: :meth:`poll` (every
+    half second of the loop) reads the records completed since the last one
+    (``TelemetryTail``), records their messages and samples their cycles' ``q_d``, so that
+    after the loop only the last records are left to read (the whole record and sampling
+    was 0.05-0.1 s of CPU before the first figure)."""
+
+    def __init__(self, cfg: RunConfig, path: Path) -> None:
+        self.tail = TelemetryTail(path)
+        self._refs = [j.make_reference() for j in cfg.joints]
+        self._period_s = cfg.control_period_s
+        self._cycles = cfg.cycles
+        self._recorder: RunRecorder | None = None
+        self._taken = 0  # messages recorded
+
+    def poll(self) -> None:
+        """Read and record what the plant has written since the last call."""
+        self.tail.poll()
+        self._take(self.tail.messages)
+
+    def _take(self, msgs: list[dict]) -> None:
+        if self._taken == len(msgs) or len(msgs) > self._cycles:
+            return
+        if self._recorder is None:
+            self._recorder = RunRecorder(msgs[0]["joints"], self._refs, self._period_s,
+                                         self._cycles)
+        record = self._recorder.record
+        for m in msgs[self._taken:]:
+            record(m["q"], m["qdot"], m["current"], m["command"], m["fault"])
+        self._taken = len(msgs)
+        self._recorder.desired()  # the new cycles' q_d, sampled now
+
+    def recorder(self) -> RunRecorder | None:
+        """The recorder of the whole file, once the plant has closed it; None when the tail
+        did not read it to its end (read it whole instead)."""
+        msgs = self.tail.cycles()
+        if msgs is None:
+            return None
+        self._take(msgs)
+        if self._recorder is None or self._recorder.count != len(msgs) \
+                or len(msgs) != self._cycles:  # a short run: its arrays of its length
+            return RunRecorder.from_cycles(msgs, self._refs, self._period_s)
+        return self._recorder
+
+
+def read_telemetry(cfg: RunConfig, out_dir: Path, tail: TailedRecorder | None = None
                    ) -> RunRecorder:
     """The run's telemetry, read back from ``telemetry.mcap`` (for the plots: read when they
     are drawn, not at all with ``--no-plots``; what ``tail`` read during the loop, when it
     read the whole file); a recorder of nothing when it is unreadable."""
     refs = [j.make_reference() for j in cfg.joints]
-    cycles = tail.cycles() if tail is not None else None
+    recorder = tail.recorder() if tail is not None else None
     keep_to_exit(tail)  # its messages, freed by the process's exit
-    if cycles is not None:
-        return RunRecorder.from_cycles(cycles, refs, cfg.control_period_s)
+    if recorder is not None:
+        return recorder
     try:
         return RunRecorder.from_mcap(out_dir / "telemetry.mcap", refs, cfg.control_period_s)
     except Exception:  # noqa: BLE001 - no telemetry: plots of nothing
@@ -496,7 +541,7 @@ def _plots_import() -> threading.Thread:
 
 def _watch(sup: Supervisor, plant: Child, out_dir: Path, stop: StopFlag,
            aborted: list[str], on_loop: Callable[[], Any] | None = None,
-           tail: TelemetryTail | None = None) -> None:
+           tail: TailedRecorder | None = None) -> None:
     """Until the run ends: a signal, an agent that died (``aborted`` says how), or the plant's
     exit (the agents are given 10 s to follow it). ``on_loop`` is called once the plant has
     opened its telemetry (its loop starts); ``tail`` reads it every half second."""
@@ -513,7 +558,7 @@ def _watch(sup: Supervisor, plant: Child, out_dir: Path, stop: StopFlag,
 
 
 def _watched(sup: Supervisor, plant: Child, out_dir: Path, aborted: list[str],
-             tail: TelemetryTail | None) -> bool:
+             tail: TailedRecorder | None) -> bool:
     """One look at the run (:func:`_watch`; ``tail`` read if given): True once it has
     ended."""
     if tail is not None:

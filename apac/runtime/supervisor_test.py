@@ -5,10 +5,13 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from apac.runtime.supervisor import cpu_split
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def test_the_agent_of_the_last_state_shares_the_plants_cpu(monkeypatch):
@@ -82,3 +85,49 @@ def test_the_watch_wakes_at_a_childs_exit_and_then_no_longer_waits_on_it():
     finally:
         slow.kill()
         slow.wait()
+
+
+def _arm_telemetry(tmp_path, cycles: int):
+    """The arm's configuration of ``cycles`` cycles, and a telemetry file of its joints."""
+    from apac import api
+    from apac.telemetry import RunRecorder
+
+    cfg = api.resolve(api.run_options(CONFIGS / "two_link.toml",
+                                      {"duration": 0.0005 * 400, "control_period": 0.0005}))
+    assert cfg.cycles == 400
+    refs = [j.make_reference() for j in cfg.joints]
+    path = tmp_path / "telemetry.mcap"
+    rec = RunRecorder(cfg.joint_names, refs, cfg.control_period_s, cfg.cycles, path, 50)
+    for c in range(cycles):
+        rec.record([0.001 * c, -0.002 * c], [0.1, 0.2 * c], [0.0, 0.5], [c * 1e-4, 2.0], [0, 0])
+    rec.close()
+    return cfg, refs, path
+
+
+@pytest.mark.parametrize("cycles", [400, 250])  # the whole run; a run cut short
+def test_the_series_recorded_as_the_file_grows_are_those_of_the_whole_file(tmp_path,
+                                                                          cycles):
+    from apac.runtime.supervisor import TailedRecorder
+    from apac.telemetry import RunRecorder
+
+    cfg, refs, path = _arm_telemetry(tmp_path, cycles)
+    data = path.read_bytes()
+    growing = tmp_path / "growing" / "telemetry.mcap"
+    growing.parent.mkdir()
+    tail = TailedRecorder(cfg, growing)
+    tail.poll()  # not there yet
+    with open(growing, "wb") as f:
+        for cut in range(0, len(data), 997):  # a prime: records cut anywhere
+            f.write(data[f.tell():cut])
+            f.flush()
+            tail.poll()
+        f.write(data[f.tell():])
+    got = tail.recorder()
+    want = RunRecorder.from_mcap(path, refs, cfg.control_period_s)
+    assert got is not None and got.count == want.count == cycles
+    assert (got is tail._recorder) == (cycles == 400)  # recorded as it grew: the whole run
+    assert got.joint_names == want.joint_names
+    for name in ("q", "qdot", "current", "command", "fault"):
+        assert getattr(got, name).shape == getattr(want, name).shape, name
+        assert getattr(got, name).tobytes() == getattr(want, name).tobytes(), name
+    assert got.errors().tobytes() == want.errors().tobytes()

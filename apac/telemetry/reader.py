@@ -183,6 +183,11 @@ class TelemetryTail:
         self._usable, self._ended = w.known, w.ended
         self._pos += w.consumed
 
+    @property
+    def messages(self) -> list[dict]:
+        """The messages read so far (complete records only), in the order written."""
+        return self._out
+
     def cycles(self) -> list[dict] | None:
         """Every message of the closed file, in the order written; None when it is not a
         file this reader read to its end (read it whole instead)."""
