@@ -39,11 +39,23 @@ BROKEN = {  # name -> (replacements of the example, the requirement it breaks, c
 # interpreter) went over once at 8 s (load 10 to 20; the run then had no cycle to judge)
 NEVER_READY_TIMEOUT_S = 8
 READY_TIMEOUT_S = 60
+# a lockstep plant that gets no valid command waits cycle_timeout_s and then the rejoin grace
+# (10 s each by default) before it aborts, sending the open cycle's state again every 0.25 s:
+# the wrong-mode agent answers each copy with a refused command (20 s of them). 1 s each
+# here: the run still aborts on the refused commands (6 of them to judge: 24 s -> 7 s)
+SHORT_WAIT = ("[transport]\n", "[transport]\ncycle_timeout_s = 1.0\n"), \
+    ("[agent]\n", "[transport.faults]\nrejoin_grace_s = 1.0\n\n[agent]\n")
 
 
 def _check(run_apac, tmp_path, script: str, clock: str, name: str,
            max_error_deg: float = 90.0):
     cfg = realtime_100hz_config(tmp_path, max_error_deg=max_error_deg)
+    if name == "wrong_mode":
+        text = cfg.read_text()
+        for old, new in SHORT_WAIT:
+            assert old in text, old
+            text = text.replace(old, new, 1)
+        cfg.write_text(text)
     out = tmp_path / f"check-{name}"
     ready_timeout = NEVER_READY_TIMEOUT_S if name in ("no_ready", "no_token") \
         else READY_TIMEOUT_S

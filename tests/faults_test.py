@@ -38,7 +38,8 @@ def _apac(run_apac, *args):
 
 def _start(run_apac, cfg, out, ckpt_dir):
     ep = endpoint(free_tcp_port())
-    plant = _apac(run_apac, "plant", cfg, "--listen", ep, "--out", out, "--no-progress")
+    plant = _apac(run_apac, "plant", cfg, "--listen", ep, "--out", out, "--no-progress",
+                  "--no-plots")  # the plots: tests/user_facing_test.py
     agents = {j: _apac(run_apac, "agent", cfg, "--joint", j, "--connect", ep, "--checkpoint-dir",
                              ckpt_dir) for j in ("joint1", "joint2")}
     return ep, plant, agents
@@ -51,12 +52,20 @@ def _fault_line(run_apac, plant):
 @pytest.mark.timeout(150)
 @pytest.mark.parametrize("policy", ["continue", "stop"])
 def test_killed_agent_latches_its_drive_and_the_policy_decides(run_apac, tmp_path, policy):
-    cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 1.5")],
+    # joint2's agent is killed once it has checkpointed cycle 400 (t = 0.1 s: the run is
+    # going); from there on every cycle waits cycle_timeout_s for it (slow motion: 5 ms a
+    # cycle, more on a loaded host), so the run lasts 1200 cycles (0.3 s): the latch 200
+    # cycles after the kill and 600 of margin for a late kill. (Killed at the first telemetry
+    # flush, 2000 cycles, of a 1.5 s run, it spent 4000 cycles in slow motion: 20 to 40 s.)
+    cfg = config_variant(tmp_path, "two_link.toml",
+                         [("duration_s = 4.0", "duration_s = 0.3"),
+                          ('mode = "auto"', 'mode = "auto"\ncheckpoint_interval_s = 0.025')],
                          append=TOLERANT.format(policy=policy, cycle_timeout_s=0.005))
-    out = tmp_path / "run"
-    _, plant, agents = _start(run_apac, cfg, out, tmp_path / "ckpt")
-    wait_for(lambda: (out / "telemetry.mcap").exists()
-             and (out / "telemetry.mcap").stat().st_size > 150_000, 60, "the run to be going")
+    out, ckpt_dir = tmp_path / "run", tmp_path / "ckpt"
+    _, plant, agents = _start(run_apac, cfg, out, ckpt_dir)
+    ckpt = ckpt_dir / "two_link-joint2.ckpt"
+    wait_for(lambda: ckpt.exists() and msgpack.unpackb(ckpt.read_bytes())["cycle"] >= 400, 60,
+             "the run to be going (a checkpoint after t = 0.1 s)")
     agents["joint2"].send_signal(signal.SIGKILL)
     t_kill = time.time()
     plant.wait(120)
@@ -76,7 +85,7 @@ def test_killed_agent_latches_its_drive_and_the_policy_decides(run_apac, tmp_pat
         assert m["stopped_by_policy"]["joint"] == "joint2" and not m["completed"]
         assert cycles[-1]["fault"] == [4, 5]  # joint1 stopped by policy, joint2 watchdog+stop
     else:  # every cycle runs; joint2, unpowered, falls: the verdict says so (exit 1)
-        assert m["cycles"] == 6000 and m["outcome"] == "faulted" and not m["completed"]
+        assert m["cycles"] == 1200 and m["outcome"] == "faulted" and not m["completed"]
         assert m["reasons"][0].startswith("joint2: drive fault (watchdog) latched at cycle")
         assert m["rms_error_deg"][0] < 0.05  # the other joint goes on tracking
     if policy == "stop":
@@ -87,19 +96,23 @@ def test_killed_agent_latches_its_drive_and_the_policy_decides(run_apac, tmp_pat
 @pytest.mark.timeout(200)
 def test_agent_restart_restores_the_checkpoint_and_recovers(run_apac, tmp_path):
     cfg = config_variant(tmp_path, "two_link.toml",
-                         [("duration_s = 4.0", "duration_s = 2.5"),
+                         [("duration_s = 4.0", "duration_s = 2.0"),
                           ('mode = "auto"', 'mode = "auto"\ncheckpoint_interval_s = 0.1')],
                          append=TOLERANT.format(policy="continue", cycle_timeout_s=0.05)
                          # joint2 falls while its agent is dead: with its bound at 45 deg the
                          # latch is reported and the run is still ok (policy continue)
-                         + "\n[joints.joint2.acceptance]\nmax_error_deg = 45.0\n")
+                         + "\n[joints.joint2.acceptance]\nmax_error_deg = 45.0\n"
+                         # its watchdog 10 ms: the latch 40 slow cycles (2 s) after the kill
+                         + "[joints.joint2.drive]\nwatchdog_s = 0.01\n")
     # While joint2's agent is down the plant advances one cycle per cycle_timeout_s of wall
     # time, with joint2's drive latched (limp). The restarted agent takes seconds to come up,
     # more on a busy machine: at 5 ms per cycle an 8 s start left joint2 limp for 0.4 s of
     # simulated time and the plant diverged during the rejoin (reproduced by delaying the
     # restart). At 50 ms per cycle the same 8 s are 0.04 s of simulated time, so what the
     # test checks (restored state, re-arm, recovery within 1 s) no longer depends on the
-    # speed of the machine; the latch itself then takes 200 cycles = 10 s of wall time.
+    # speed of the machine. The latch itself then takes watchdog_s / Tc cycles of 50 ms: 10 s
+    # at the 50 ms watchdog of the config, 2 s at joint2's 10 ms here. The run lasts 2 s:
+    # the clear comes at about t = 0.55 s, and the recovery is judged from 1 s after it.
     out, ckpt_dir = tmp_path / "run", tmp_path / "ckpt"
     ep, plant, agents = _start(run_apac, cfg, out, ckpt_dir)
     ckpt = ckpt_dir / "two_link-joint2.ckpt"

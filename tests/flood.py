@@ -10,26 +10,30 @@ handshake that never comes). A connection that the listener closes is opened aga
 as the listener closes them). ``--idle`` runs the flooder at Linux's ``SCHED_IDLE`` (it gets
 the CPU no other task wants): on the test host it then stands in for a remote attacker, whose
 own CPU and the sending half of whose network stack are not the plant's host's. It prints how
-many connections it opened and how many junk writes went out, one line of JSON."""
+many connections it opened and how many junk writes went out, one line of JSON, at the end
+of ``SECONDS`` or at a SIGTERM, whichever comes first (a caller stops it once its run ended)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import signal
 import socket
 import time
 
 
 def flood(port: int, connections: int, seconds: float, period_s: float = 0.02,
-          size: int = 64, rate: float = 0.0) -> dict[str, int]:
-    """Run the flood; returns ``{"opened": ..., "writes": ..., "refused": ...}``."""
+          size: int = 64, rate: float = 0.0, stop: list[bool] | None = None) -> dict[str, int]:
+    """Run the flood (until ``seconds`` have passed or ``stop[0]`` is true); returns
+    ``{"opened": ..., "writes": ..., "refused": ...}``."""
     socks: list[socket.socket | None] = [None] * connections
     opened = writes = refused = 0
     t0 = time.monotonic()
     end = t0 + seconds
     junk = os.urandom(size)
-    while time.monotonic() < end:
+    stop = stop if stop is not None else [False]
+    while time.monotonic() < end and not stop[0]:
         for i in range(connections):
             s = socks[i]
             if s is None:
@@ -74,8 +78,10 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if args.idle and hasattr(os, "SCHED_IDLE"):
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    stop = [False]
+    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))
     print(json.dumps(flood(args.port, args.connections, args.seconds, args.period, args.bytes,
-                           args.rate)), flush=True)
+                           args.rate, stop)), flush=True)
 
 
 if __name__ == "__main__":

@@ -8,13 +8,13 @@ of its client config), so the flooded run must end like the clean one: ``ok``.
 
 The flooder (``tests/flood.py``) models a remote attacker: 600 connections held, half of them
 writing 64 bytes of junk every 20 ms, each one the plant closes opened again at once (20,000 to
-47,000 connections in the 12 s here), the flooder at ``SCHED_IDLE`` so that its own CPU, which
-would be a remote machine's, does not count against this host's (the receiving half of the
-network stack and the plant's accepts still do). On the shared 2-core development host (load
-6-22) this passed 8 times in 9 (with Zenoh's default of 100 handshake slots: once in 5); a
-flooder at normal priority, taking its CPU from the same cores, made 1 run of 2 fail
-(``docs/zenoh-security.md`` has the figures). A real-time test: judge a failure by rerunning it
-alone."""
+47,000 connections in 12 s), until the run has ended (12 s at most), the flooder at
+``SCHED_IDLE`` so that its own CPU, which would be a remote machine's, does not count against
+this host's (the receiving half of the network stack and the plant's accepts still do). On the
+shared 2-core development host (load 6-22) this passed 8 times in 9 (with Zenoh's default of
+100 handshake slots: once in 5); a flooder at normal priority, taking its CPU from the same
+cores, made 1 run of 2 fail (``docs/zenoh-security.md`` has the figures). A real-time test:
+judge a failure by rerunning it alone."""
 
 from __future__ import annotations
 
@@ -63,7 +63,8 @@ def _run(run_apac, tmp_path, name: str, flood: bool) -> tuple[dict, dict | None]
     counts = None
     try:
         _, err = p.communicate(timeout=150)
-        if flooder is not None:  # it ends by itself
+        if flooder is not None:  # the run is over: the flood too (SIGTERM: it prints its
+            flooder.terminate()  # counts); FLOOD_S is only its limit
             out_text = flooder.communicate(timeout=30)[0]
             counts = json.loads(out_text) if out_text.strip() else None
     finally:
