@@ -19,6 +19,8 @@ import msgpack
 import pytest
 import zenoh
 
+from apac.config import load_config
+from apac.runtime.inproc import run_inproc
 from apac.telemetry import read_mcap_cycles
 from bus.zenoh.secure import TOKEN_ENV, TOKENS_ENV, write_direct_configs
 from bus.zenoh.session import endpoint, free_tcp_port, key, zenoh_config
@@ -38,11 +40,17 @@ def _pids(out: Path) -> dict:
                     and json.loads((out / "processes.json").read_text()), 60, "processes.json")
 
 
-def _pause(pid: int, seconds: float) -> float:
-    """SIGSTOP ``pid`` for ``seconds``; returns the wall clock of the SIGCONT."""
+def _pause(pid: int, seconds: float, until: list | None = None) -> float:
+    """SIGSTOP ``pid`` for ``seconds`` (or, given ``until``, until that list is not empty,
+    ``seconds`` at most); returns the wall clock of the SIGCONT."""
     os.kill(pid, signal.SIGSTOP)
     try:
-        time.sleep(seconds)
+        if until is None:
+            time.sleep(seconds)
+        else:
+            end = time.monotonic() + seconds
+            while not until and time.monotonic() < end:
+                time.sleep(0.02)
     finally:
         os.kill(pid, signal.SIGCONT)
     return time.time()
@@ -154,13 +162,17 @@ def test_abort_policy_waits_the_grace_then_aborts(run_apac, tmp_path):
     joint2's agent paused for 1.5 s rejoins (the plant waited, sending the open cycle's state
     again), and the run equals a clean run to the last bit; paused for 5 s, the run is aborted
     after the grace, naming the joint."""
-    cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 2.0")],
+    # 1 s (4000 cycles; lockstep over Zenoh runs 1000 to 3000 a second here): the pause
+    # begins 0.3 s after the telemetry file appears, some hundred cycles in
+    cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 1.0")],
                          append=ABORT)
-    ref = tmp_path / "ref"
-    p = run_apac("run", cfg, "--transport", "inproc", "--out", ref, "--no-plots")
-    assert p.wait(120) == 0
+    # the clean run, in this process (the same law and plant as `apac run --transport inproc`,
+    # without an interpreter's start-up in the exclusive real-time phase)
+    ref = run_inproc(load_config(cfg), "apac", None, progress=False, warn=lambda line: None)
     results = {}
-    for name, pause_s in (("within", 1.5), ("past", 5.0)):
+    # "past": paused until the plant has exited (at most 10 s, the bound below), not for a
+    # fixed 5 s: the agent is back only once the plant has given up, however long that took
+    for name, pause_s in (("within", 1.5), ("past", 10.0)):
         out = tmp_path / name
         p = run_apac("run", cfg, "--out", out, "--no-plots", "--no-progress", out_dir=out)
         pids = _pids(out)
@@ -171,12 +183,12 @@ def test_abort_policy_waits_the_grace_then_aborts(run_apac, tmp_path):
         threading.Thread(target=lambda pid=pids["plant"], ended=ended: (
             wait_for(lambda: not alive(pid), 60, "plant"), ended.append(time.monotonic())),
             daemon=True).start()
-        _pause(pids["agent joint2"], pause_s)
+        _pause(pids["agent joint2"], pause_s, until=ended if name == "past" else None)
         _, stderr = p.communicate(timeout=120)
         results[name] = (p.returncode, _metrics(out), stderr, ended[0] - t0)
     code, m, stderr, _ = results["within"]
     assert code == 0 and m["outcome"] == "ok", stderr
-    assert m["rms_error_deg"] == _metrics(ref)["rms_error_deg"]  # to the last bit
+    assert m["rms_error_deg"] == ref.metrics["rms_error_deg"]  # to the last bit
     # 0.5 s of silence, then one copy every 0.25 s: 4 in the 1.5 s pause at best; the plant's
     # watch loop looks every 0.1 s and each copy's next is due 0.25 s after it was sent, so
     # the copies can land at 0.6, 0.95, 1.3 s: 3 is what the loop guarantees
@@ -190,8 +202,8 @@ def test_abort_policy_waits_the_grace_then_aborts(run_apac, tmp_path):
     assert 2.3 < waited < 10.0
     assert any("lockstep: no command from agent(s) joint2" in x
                and "the rejoin grace of 2 s (on_missing abort)" in x for x in m["reasons"])
-    print(f"abort policy: 1.5 s pause rejoined bit-exact; 5 s pause: the plant aborted "
-          f"{waited:.2f} s after the pause began (cycle timeout 0.3 s + grace 2 s)")
+    print(f"abort policy: 1.5 s pause rejoined bit-exact; paused until the plant gave up: it "
+          f"aborted {waited:.2f} s after the pause began (cycle timeout 0.3 s + grace 2 s)")
 
 
 HOLD = """
@@ -214,8 +226,11 @@ def test_a_long_limp_rejoins_with_bounded_commands(run_apac, tmp_path):
     the loaded host's late commands held, which these 500 Hz gains do not survive before any
     pause); the joint falls by far more than 45 deg. After SIGCONT: re-armed, rejoined, no
     command beyond the clean run's peak (the issue saw +1e6 N m), and tracking again."""
+    # 13 s (6500 cycles): the pause begins at the first telemetry flush (2000 cycles, 4 s),
+    # the clear comes 1.2 to 2.4 s later, and the last judged window, from the clear + 2 s,
+    # needs more than 1000 cycles (2 s): 2 s of margin for a late pause
     cfg = config_variant(tmp_path, "two_link_500hz.toml",
-                         [("duration_s = 10.0", "duration_s = 16.0")], append=HOLD)
+                         [("duration_s = 10.0", "duration_s = 13.0")], append=HOLD)
     out = tmp_path / "limp"
     p = run_apac("run", cfg, "--out", out, "--no-plots", "--no-progress", out_dir=out)
     pids = _pids(out)
@@ -255,7 +270,9 @@ def test_a_forged_clear_fault_is_refused_and_the_drive_stays_latched(run_apac, t
     agent's token then sends clear-faults, with a wrong token and with none: each is counted
     (``unbound_sender``) and refused; the drive stays latched (telemetry) until the real
     agent, resumed, clears it."""
-    cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 3.0")],
+    # 1 s (4000 cycles): the pause 0.5 s after the telemetry file appears (1500 cycles at
+    # most), then about 400 held cycles until the real clear, and the run goes on to its end
+    cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 1.0")],
                          append=HOLD.replace("cycle_timeout_s = 0.01",
                                              "cycle_timeout_s = 0.005"))
     ep = endpoint(free_tcp_port())
@@ -321,9 +338,11 @@ def test_a_restarted_agent_rejoins_under_the_abort_policy(run_apac, tmp_path):
     out, gets it), the new session re-binds the joint, and the run completes: ok, exit 0.
     Before, the restarted agent printed "resumed" and the plant aborted."""
     cfg = config_variant(tmp_path, "two_link.toml",
-                         [("duration_s = 4.0", "duration_s = 2.0"),
+                         [("duration_s = 4.0", "duration_s = 1.0"),
                           ('mode = "auto"', 'mode = "auto"\ncheckpoint_interval_s = 0.05')],
                          append=ABORT.replace("rejoin_grace_s = 2.0", "rejoin_grace_s = 60.0"))
+    # 1 s (4000 cycles): killed after a checkpoint of cycle 1000 (t = 0.25 s); the plant
+    # waits for the restarted agent wherever the kill lands
     ep = endpoint(free_tcp_port())
     out, ck = tmp_path / "restart", tmp_path / "ck"
     plant = run_apac("plant", cfg, "--listen", ep, "--out", out, "--no-progress", "--no-plots")
@@ -331,8 +350,8 @@ def test_a_restarted_agent_rejoins_under_the_abort_policy(run_apac, tmp_path):
     agents = {j: run_apac("agent", cfg, "--joint", j, "--connect", ep, "--checkpoint-dir", ck)
               for j in ("joint1", "joint2")}
     ckpt = ck / "two_link-joint2.ckpt"
-    wait_for(lambda: ckpt.exists() and msgpack.unpackb(ckpt.read_bytes())["cycle"] >= 2000, 90,
-             "a checkpoint after t = 0.5 s")
+    wait_for(lambda: ckpt.exists() and msgpack.unpackb(ckpt.read_bytes())["cycle"] >= 1000, 90,
+             "a checkpoint after t = 0.25 s")
     agents["joint2"].kill()
     agents["joint2"].wait(10)
     t_kill = time.monotonic()
@@ -346,7 +365,7 @@ def test_a_restarted_agent_rejoins_under_the_abort_policy(run_apac, tmp_path):
     assert plant.returncode == 0, stderr + err
     assert resumed.returncode == 0 and "resumed from" in err, err
     m = _metrics(out)
-    assert m["outcome"] == "ok" and m["cycles"] == 8000, m["reasons"]
+    assert m["outcome"] == "ok" and m["cycles"] == 4000, m["reasons"]
     assert m["resent_states"] >= 1
     print(f"restart under abort: the plant waited for the restarted agent, run ok in "
           f"{waited:.1f} s after the kill; {m['resent_states']} states sent again; "
