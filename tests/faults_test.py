@@ -147,7 +147,9 @@ def test_agent_restart_restores_the_checkpoint_and_recovers(run_apac, tmp_path):
 
 @pytest.mark.timeout(150)
 def test_five_percent_loss_stays_stable(run_apac, tmp_path):
-    cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 1.0")],
+    # 0.5 s (2000 cycles): each lost message is a 6 ms wait, so the run is the losses' time
+    # (about 200 states and 200 commands: 2.4 s) plus its cycles; the draws are seeded
+    cfg = config_variant(tmp_path, "two_link.toml", [("duration_s = 4.0", "duration_s = 0.5")],
                          append="""
 [transport]
 on_missing = "hold"
@@ -163,8 +165,8 @@ seed = 7
     assert p.wait(140) == 0, "".join(run_apac.stderr[p.pid])
     m = json.loads((out / "metrics.json").read_text())
     inj = m["injected"]
-    # 4000 cycles x 2 joints x 5 %: about 400 states lost, and 5 % of the rest's commands
-    assert 300 < inj["states_dropped"] < 500 and 300 < inj["commands_dropped"] < 500
+    # 2000 cycles x 2 joints x 5 %: about 200 states lost, and 5 % of the rest's commands
+    assert 150 < inj["states_dropped"] < 250 and 150 < inj["commands_dropped"] < 250
     # every lost state or command is a held command at the plant; any other held command is
     # one that was merely later than the wait on a loaded machine, and it is then counted
     # when it arrives, as stale

@@ -10,6 +10,7 @@ run's to the last bit."""
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import threading
@@ -17,6 +18,8 @@ import threading
 import pytest
 import zenoh
 
+from apac.config import load_config
+from apac.runtime.inproc import run_inproc
 from bus.zenoh.secure import TOKEN_ENV, TOKENS_ENV, write_direct_configs
 from bus.zenoh.session import control_key, endpoint, free_tcp_port, key, zenoh_config
 from contract.messages import ControlMsg, StateMsg
@@ -66,17 +69,17 @@ def _agent_drops(stderr: str) -> dict:
     return ast.literal_eval(line.split("dropped ", 1)[1])
 
 
-def _clean(run_apac, tmp_path):
-    ref = tmp_path / "ref"
-    p = run_apac("run", CFG, "--transport", "inproc", "--duration", DURATION, "--out", ref,
-                 "--no-plots")
-    assert p.wait(120) == 0
-    return json.loads((ref / "metrics.json").read_text())
+@functools.cache
+def _clean_metrics() -> dict:
+    """The clean run's metrics: in process (what ``apac run --transport inproc`` writes,
+    without an interpreter's start-up), once for both tests."""
+    cfg = load_config(CFG, duration_s=float(DURATION))
+    return run_inproc(cfg, "apac", None, progress=False, warn=lambda line: None).metrics
 
 
 @pytest.mark.timeout(240)
 def test_no_auth_forged_state_and_stop_are_counted_and_change_nothing(run_apac, tmp_path):
-    ref = _clean(run_apac, tmp_path)
+    ref = _clean_metrics()
     ep = endpoint(free_tcp_port())
     out = tmp_path / "noauth"
     plant = run_apac("plant", CFG, "--listen", ep, "--duration", DURATION, "--out", out,
@@ -110,7 +113,7 @@ def test_no_auth_forged_state_and_stop_are_counted_and_change_nothing(run_apac, 
 
 @pytest.mark.timeout(240)
 def test_authenticated_forged_state_and_stop_are_refused_by_the_acl(run_apac, tmp_path):
-    ref = _clean(run_apac, tmp_path)
+    ref = _clean_metrics()
     ep = endpoint(free_tcp_port())
     sec = write_direct_configs("two_link", ["joint1", "joint2"], tmp_path / "secret", ep)
     out = tmp_path / "auth"
