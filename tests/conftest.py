@@ -36,6 +36,16 @@ def realtime_100hz_config(tmp_path: Path, max_error_deg: float = 60.0) -> Path:
         append=f"\n[acceptance]\nmax_error_deg = {max_error_deg}\n")
 
 
+def inproc_metrics(config: Path, controller: str = "apac", **overrides) -> dict:
+    """The in-process run's metrics (``apac run --transport inproc`` writes the same
+    ``metrics.json``), in the test's own process: a reference without an interpreter's
+    start-up. ``overrides``: ``apac.config.load_config``'s (``duration_s``, ...)."""
+    from apac.config import load_config
+    from apac.runtime.inproc import run_inproc
+    return run_inproc(load_config(config, **overrides), controller, None, progress=False,
+                      warn=lambda line: None).metrics
+
+
 def config_variant(tmp_path: Path, name: str, replacements=(), append: str = "") -> Path:
     """Copy ``configs/<name>`` (and every URDF) into ``tmp_path`` with text replacements."""
     text = (CONFIGS / name).read_text()

@@ -21,7 +21,7 @@ import pytest
 
 from apac.start import StartError, start
 
-from .conftest import ROOT, alive, realtime_100hz_config
+from .conftest import ROOT, alive, inproc_metrics, realtime_100hz_config
 
 EXAMPLE = ROOT / "docs" / "examples" / "zenoh_agent.py"
 DEADLINE_S = 120
@@ -65,11 +65,7 @@ def test_outside_agent_reaches_ok_in_lockstep_and_equals_the_inprocess_run(run_a
     m = result.metrics
     assert m["authenticated"] and m["cycles"] == 100 and m["dropped_by_reason"] == {}
     assert m["external"] == ["joint2"]
-    ref = run_apac.run([sys.executable, "-m", "apac.cli", "run", cfg, "--transport", "inproc",
-                        "--controller", "pd", "--duration", "1", "--out", tmp_path / "inproc",
-                        "--no-plots", "--no-progress"], timeout=DEADLINE_S)
-    assert ref.returncode == 0, ref.stderr[-2000:]
-    r = json.loads((tmp_path / "inproc" / "metrics.json").read_text())
+    r = inproc_metrics(cfg, "pd", duration_s=1.0)
     for k in ("rms_error_deg", "max_error_deg", "max_abs_command"):
         assert m[k] == r[k], k  # to the bit
     print(f"outside agent, lockstep: rms {m['rms_error_deg']} deg == in process")
@@ -178,10 +174,6 @@ def test_every_joint_outside_equals_the_inprocess_run(run_apac, tmp_path):
             assert a.returncode == 0 and "100 commands" in out, err[-2000:]
     assert result.outcome == "ok", result.reasons
     assert json.loads((run.out / "processes.json").read_text()).keys() == {"plant"}
-    ref = run_apac.run([sys.executable, "-m", "apac.cli", "run", cfg, "--transport", "inproc",
-                        "--controller", "pd", "--duration", "1", "--out", tmp_path / "inproc",
-                        "--no-plots", "--no-progress"], timeout=DEADLINE_S)
-    r = json.loads((tmp_path / "inproc" / "metrics.json").read_text())
-    assert ref.returncode == 0
+    r = inproc_metrics(cfg, "pd", duration_s=1.0)
     for k in ("rms_error_deg", "max_error_deg", "max_abs_command"):
         assert result.metrics[k] == r[k], k

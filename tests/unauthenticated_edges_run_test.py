@@ -28,7 +28,7 @@ from bus.zenoh.secure import AUTH_DIR_PREFIX, make_auth_dir, sweep_stale_auth_di
 from bus.zenoh.session import endpoint, free_tcp_port, key, zenoh_config
 from contract.messages import CommandMsg, ReadyMsg, StateMsg
 
-from .conftest import CONFIGS, alive, wait_for
+from .conftest import CONFIGS, alive, inproc_metrics, wait_for
 
 CFG = CONFIGS / "two_link.toml"
 DURATION = "0.3"
@@ -81,10 +81,9 @@ def _run(run_apac, out, *extra):
 @pytest.mark.system
 @pytest.mark.timeout(240)
 def test_no_auth_a_rogue_ready_first_binds_nothing(run_apac, tmp_path):
-    clean = tmp_path / "clean"
-    p = _run(run_apac, clean)
-    _, err = p.communicate(timeout=100)
-    assert p.returncode == 0, err
+    # the clean run in this process: a lockstep run equals it to the last bit
+    # (tests/zenoh_run_test.py), so the rogue's run must too
+    ref = inproc_metrics(CFG, duration_s=float(DURATION))
     port = free_tcp_port()
     out = tmp_path / "rogue"
     p = _run(run_apac, out, "--listen", endpoint(port))
@@ -94,7 +93,7 @@ def test_no_auth_a_rogue_ready_first_binds_nothing(run_apac, tmp_path):
         _, err = p.communicate(timeout=150)
     finally:
         rogue.close()
-    m, ref = (json.loads((d / "metrics.json").read_text()) for d in (out, clean))
+    m = json.loads((out / "metrics.json").read_text())
     assert p.returncode == 0, err
     assert rogue.readies > 10 and rogue.commands > 100
     assert m["outcome"] == "ok" and m["authenticated"] is False
