@@ -66,7 +66,8 @@ def test_external_moteus_script_drives_its_joint_start_to_end(run_apac, tmp_path
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     env = dict(os.environ, PYTHONUNBUFFERED="1", **{ENV_ENDPOINT: ep})
     out = tmp_path / "out"
-    run = run_apac("run", cfg, "--transport", "can", "--external", "joint2", "--duration", "2",
+    # 1 s (500 cycles), as the ODrive client's run below: the real-time phase is exclusive
+    run = run_apac("run", cfg, "--transport", "can", "--external", "joint2", "--duration", "1",
                    "--out", out, "--no-plots", "--no-progress", out_dir=out, env=env, cwd=tmp_path)
     lines: queue.Queue[str] = queue.Queue()
     for stream in (run.stdout, run.stderr):
@@ -87,7 +88,7 @@ def test_external_moteus_script_drives_its_joint_start_to_end(run_apac, tmp_path
 
     m = json.loads((out / "metrics.json").read_text())
     assert m["outcome"] == "ok" and m["completed"] and m["clock"] == "realtime"
-    assert m["cycles"] == 1000 and m["faults"] == []
+    assert m["cycles"] == 500 and m["faults"] == []
     by_joint = m["can"]["commands_by_joint"]
     # the script's commands reached the plant (one per reply, so at most one per cycle,
     # plus the final stop), and they were applied: joint 2 was commanded a torque
