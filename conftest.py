@@ -38,6 +38,8 @@ def pytest_collection_modifyitems(config, items) -> None:
             item.add_marker(pytest.mark.realtime)
         if _is_realtime(item):
             item.add_marker(pytest.mark.xdist_group(REALTIME_GROUP))
+        elif item.get_closest_marker("fuzz"):  # a minute of CPU on its own (10,000 cases):
+            item.add_marker(pytest.mark.xdist_group(f"fuzz {item.nodeid}"))  # either worker
         elif not item.get_closest_marker("system"):  # a module's unit tests on one worker:
             # its imports, fixtures and compiled kernels paid once
             item.add_marker(pytest.mark.xdist_group(item.path.name))
@@ -47,11 +49,14 @@ def pytest_collection_modifyitems(config, items) -> None:
 
 def _order(item) -> int:
     """Under xdist: the realtime group first (the other workers wait for it once, at the
-    start), then the whole-system tests, longest on the whole, and the short unit tests
-    last, which fill the workers' ends."""
+    start), then the fuzz tests (the longest unit tests, each a group of its own: started
+    early, they do not make one worker's end), the whole-system tests, longest on the whole,
+    and the short unit tests last, which fill the workers' ends."""
     if _is_realtime(item):
         return 0
-    return 1 if item.get_closest_marker("system") else 2
+    if item.get_closest_marker("fuzz"):
+        return 1
+    return 2 if item.get_closest_marker("system") else 3
 
 
 # --- parallel runs (pytest-xdist, ``-n`` in pyproject's addopts) -----------------------------

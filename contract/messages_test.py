@@ -387,6 +387,7 @@ def decode_or_error(cls, data):
     return msg
 
 
+@pytest.mark.fuzz
 @FUZZ
 @given(st.binary(max_size=64))
 def test_fuzz_random_bytes(data):
@@ -491,6 +492,7 @@ def test_fuzzed_maps_cover_acceptance_and_rejection():
             cls.decode(msgpack.packb(fuzzed_map(Fuzzed(b"\xff"), cls)))  # "v" missing
 
 
+@pytest.mark.fuzz
 def test_fuzz_random_maps():
     accepted = dict.fromkeys(MESSAGE_TYPES, 0)
 

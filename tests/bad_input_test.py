@@ -11,6 +11,7 @@ from collections import Counter
 from pathlib import Path
 
 import msgpack
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -42,6 +43,7 @@ PLANT = build_plant(CFG)
 DRIVES = copy.deepcopy(PLANT.drives)
 
 
+@pytest.mark.fuzz
 @SETTINGS
 @given(st.lists(st.tuples(st.integers(0, 1), payloads), min_size=1, max_size=4))
 def test_plant_collector_applies_only_valid_commands(events):
@@ -70,6 +72,7 @@ class _Port(AgentPortBase):
         self.sent.append(msg)
 
 
+@pytest.mark.fuzz
 @SETTINGS
 @given(st.lists(payloads, min_size=1, max_size=4))
 def test_agent_handler_acts_only_on_valid_states(events):

@@ -52,14 +52,15 @@ def _fault_line(run_apac, plant):
 @pytest.mark.timeout(150)
 @pytest.mark.parametrize("policy", ["continue", "stop"])
 def test_killed_agent_latches_its_drive_and_the_policy_decides(run_apac, tmp_path, policy):
-    # joint2's agent is killed once it has checkpointed cycle 400 (t = 0.1 s: the run is
-    # going); from there on every cycle waits cycle_timeout_s for it (slow motion: 5 ms a
-    # cycle, more on a loaded host), so the run lasts 1200 cycles (0.3 s): the latch 200
-    # cycles after the kill and 600 of margin for a late kill. (Killed at the first telemetry
-    # flush, 2000 cycles, of a 1.5 s run, it spent 4000 cycles in slow motion: 20 to 40 s.)
+    # joint2's agent is killed once it has written its first checkpoint, of cycle 400
+    # (t = 0.1 s: the run is going); from there on every cycle waits cycle_timeout_s for it
+    # (slow motion: 5 ms a cycle, more on a loaded host), so the run lasts 1200 cycles
+    # (0.3 s): the latch 200 cycles after the kill and 600 of margin for a late kill. (Killed
+    # at the first telemetry flush, 2000 cycles, of a 1.5 s run, it spent 4000 cycles in slow
+    # motion: 20 to 40 s.)
     cfg = config_variant(tmp_path, "two_link.toml",
                          [("duration_s = 4.0", "duration_s = 0.3"),
-                          ('mode = "auto"', 'mode = "auto"\ncheckpoint_interval_s = 0.025')],
+                          ('mode = "auto"', 'mode = "auto"\ncheckpoint_interval_s = 0.1')],
                          append=TOLERANT.format(policy=policy, cycle_timeout_s=0.005))
     out, ckpt_dir = tmp_path / "run", tmp_path / "ckpt"
     _, plant, agents = _start(run_apac, cfg, out, ckpt_dir)
