@@ -63,8 +63,10 @@ def test_a_streamed_recorder_keeps_no_rows_and_gives_the_kept_figures(tmp_path):
     """The plant's recorder: its figures equal those of the arrays of the whole run, for a
     complete run (statistics kept as it wrote) and one that ended short (its second half
     read back from its side file); the MCAP is the same bytes, the side file has no name."""
-    for recorded, autoflush in ((20000, False), (20000, True), (13001, False)):
-        streamed, kept, bounds = _streamed_and_kept(tmp_path, 20000, recorded, autoflush)
+    # 12,000 cycles: three chunks of rows if they were kept (the streamed one holds at most
+    # two); the short run past the half (its second half from the side file)
+    for recorded, autoflush in ((12000, False), (12000, True), (8801, False)):
+        streamed, kept, bounds = _streamed_and_kept(tmp_path, 12000, recorded, autoflush)
         s, k = streamed.statistics(bounds), kept.statistics(bounds)
         assert s.count == k.count == recorded
         for name, value in vars(k).items():
@@ -81,7 +83,7 @@ def test_a_streamed_short_run_without_its_errors_has_no_rms(tmp_path):
     the other figures stay."""
     import math
 
-    streamed, kept, bounds = _streamed_and_kept(tmp_path, 20000, 13001, False)
+    streamed, kept, bounds = _streamed_and_kept(tmp_path, 12000, 8801, False)
     streamed._drop_errors_file()
     s, k = streamed.statistics(bounds), kept.statistics(bounds)
     assert all(math.isnan(x) for x in s.tracking_summary()["rms_error_rad"])
