@@ -27,8 +27,10 @@ STOPPED_BY_SIGINT = [
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("test_id", STOPPED_BY_SIGINT)
 def test_a_sigint_stopped_child_stops_when_the_suite_ignores_sigint(test_id):
+    # one xdist worker (-n 1): the test runs in a worker, as in the suite, without a second
+    # worker's start-up and collection for a single test
     pytest_cmd = shlex.join([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider",
-                             test_id])
+                             "-n", "1", test_id])
     # a non-interactive shell starts a background job with SIGINT ignored; trap makes it so
     # for every shell
     script = f'trap "" INT; {pytest_cmd} & wait $!'
