@@ -9,13 +9,14 @@ Runs, alternately, ``--runs`` times each:
   processes that do no work, paced by the plant's real-time rule, with N the config's joints
   (one agent process each) and R its control rate, C the cycles of a plant run;
 
-- with ``--worked-echo`` (on by default; ``--no-worked-echo`` leaves it out), the same paced
-  echo doing the run's own work: APAC-bus's state and command messages (``--protocol``), each
-  echo spinning for one agent's law step, the plant spinning for its own step and telemetry
-  after each close; each part is timed alone in process once, before the runs
-  (``realtime_factor.parts_of``, CPU time). Where the apac run misses about as many
-  deadlines as this echo and more than the zero-work one, the work itself (the law, the
-  plant's step) is what the host cannot fit in the window, not the way it is run;
+- with ``--worked-echo`` (on by default; ``--no-worked-echo`` leaves it out), after each apac
+  run the same paced echo doing that run's work: each echo spinning for what the run's agents'
+  own work (state in -> command put, p50, median over the agents) adds to the zero-work
+  echo's own time just measured, the plant spinning for its own step and telemetry after each
+  close (timed alone in process once, before the runs: ``realtime_factor.parts_of``, CPU
+  time). Where the apac run misses about as many deadlines as this echo and more than the
+  zero-work one, the work itself (the agents', the plant's) is what the host cannot fit in
+  the window, not the way it is run;
 
 and prints every run's miss fraction, cycle p50 / p99 and outcome, then the medians and their
 ratio. A diverged or aborted real-time run counts with the misses of the cycles it ran.
@@ -86,26 +87,32 @@ def config_agents_and_rate(config: Path) -> tuple[int, float]:
 
 
 def echo_run(n: int, cycles: int, rate: float, wake_us: int | None = None,
-             work: dict | None = None) -> dict:
-    """One paced echo: zero-work, or (``work``) the run's own work (``measured_work``)."""
-    w = work or {}
-    r = measure_fanout(n, cycles, rate_hz=rate, cpu_dma_latency_us=wake_us,
-                       protocol=bool(work), work_us=w.get("echo_spin_us", 0.0),
-                       plant_us=w.get("plant_step_us", 0.0))
+             spin_us: float = 0.0, plant_us: float = 0.0) -> dict:
+    """One paced echo: zero-work, or each echo spinning ``spin_us`` before it answers and the
+    plant ``plant_us`` after each close (the echo doing the run's work)."""
+    r = measure_fanout(n, cycles, rate_hz=rate, cpu_dma_latency_us=wake_us, work_us=spin_us,
+                       plant_us=plant_us)
     return {"misses": r["deadline_misses"], "cycles": cycles,
             "fraction": r["deadline_misses"] / cycles, "p50_us": r["p50_us"],
-            "p99_us": r["p99_us"], "overruns": r["overruns"]}
+            "p99_us": r["p99_us"], "overruns": r["overruns"], "spin_us": spin_us,
+            "plant_us": plant_us, "echo_own_p50_us": r.get("echo_own_p50_us")}
 
 
-def measured_work(config: Path, n: int, tmp: Path) -> dict:
-    """The run's own work a cycle, each part timed alone in process (CPU time, best of 3;
-    ``realtime_factor.parts_of``): one agent's law step (what an agent does beyond the
-    messages a protocol echo decodes and sends), the plant's step and the loop thread's
-    telemetry (what the plant does beyond encoding and sending the states)."""
+def plant_work(config: Path, tmp: Path) -> dict:
+    """The plant's own work a cycle beyond sending the states, timed alone in process (CPU
+    time, best of 3; ``realtime_factor.parts_of``): its step and the loop thread's
+    telemetry; and the MCAP writer process's (another process, not spun by the echo)."""
     _, us, _ = parts_of(str(config.resolve()), None, 3, tmp, cycles=2000)
-    plant_us, agents_us, telemetry_us = us[0], us[1], us[2]
-    return {"echo_spin_us": agents_us / n, "plant_step_us": plant_us + telemetry_us,
-            "writer_process_us": us[3]}
+    return {"plant_step_us": us[0] + us[2], "writer_process_us": us[3]}
+
+
+def worked_spin(run: dict, echo: dict) -> float:
+    """What an agent's own work (state in -> command put, its p50, median over the agents) adds
+    to a zero-work echo's own time (callback in -> put returned, its p50) in the same
+    sitting."""
+    own = [w for w in run["agent_work_p50_us"] if w]
+    return max(statistics.median(own) - (echo.get("echo_own_p50_us") or 0.0), 0.0) if own \
+        else 0.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,24 +143,18 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         config = args.config if wake is None else config_copy(
             args.config, Path(tmp), "wake", {"cpu_dma_latency_us": str(wake)})
-        work = measured_work(config, n, Path(tmp)) if args.worked_echo else None
-        if work:
-            print(f"the run's own work a cycle, timed alone: an agent's law "
-                  f"{work['echo_spin_us']:.1f} us, the plant's step and telemetry "
-                  f"{work['plant_step_us']:.1f} us (the MCAP writer process "
-                  f"{work['writer_process_us']:.1f} us, not in the echo)", flush=True)
+        run_work = plant_work(config, Path(tmp)) if args.worked_echo else None
+        if run_work:
+            print(f"the plant's own work a cycle, timed alone: its step and telemetry "
+                  f"{run_work['plant_step_us']:.1f} us (the MCAP writer process "
+                  f"{run_work['writer_process_us']:.1f} us, not in the echo)", flush=True)
         for i in range(args.runs):
             e = echo_run(n, cycles, rate, wake)
             echo.append(e)
             print(f"{i + 1:<4} {echo_what:26} {e['misses']:7d} {e['cycles']:7d} "
                   f"{100 * e['fraction']:7.2f} {e['p50_us']:7.0f} {e['p99_us']:7.0f}  "
-                  f"overruns {e['overruns']}", flush=True)
-            if work:
-                w = echo_run(n, cycles, rate, wake, work)
-                worked.append(w)
-                print(f"{i + 1:<4} {'echo doing the run work':26} {w['misses']:7d} "
-                      f"{w['cycles']:7d} {100 * w['fraction']:7.2f} {w['p50_us']:7.0f} "
-                      f"{w['p99_us']:7.0f}  overruns {w['overruns']}", flush=True)
+                  f"overruns {e['overruns']}, own p50 {e['echo_own_p50_us'] or 0:.0f} us",
+                  flush=True)
             p = plant_run(config, args.duration, Path(tmp) / f"run{i}", args.extra.split())
             plant.append(p)
             work = " ".join(f"{w:.0f}" for w in p["agent_work_p50_us"])
@@ -162,6 +163,14 @@ def main(argv: list[str] | None = None) -> int:
                   f"{p['p99_us'] or 0:7.0f}  {p['outcome']} (exit {p['exit']}), overruns "
                   f"{p['overruns']}, pauses {p['pauses']}, agent own work p50 [{work}] us",
                   flush=True)
+            if run_work:
+                w = echo_run(n, cycles, rate, wake, worked_spin(p, e),
+                             run_work["plant_step_us"])
+                worked.append(w)
+                print(f"{i + 1:<4} {'echo doing the run work':26} {w['misses']:7d} "
+                      f"{w['cycles']:7d} {100 * w['fraction']:7.2f} {w['p50_us']:7.0f} "
+                      f"{w['p99_us']:7.0f}  overruns {w['overruns']}, echo spin "
+                      f"{w['spin_us']:.1f} us, plant spin {w['plant_us']:.1f} us", flush=True)
     pm = statistics.median(p["fraction"] for p in plant)
     em = statistics.median(e["fraction"] for e in echo)
     print(f"median miss fraction: apac run {100 * pm:.2f} %, zero-work {n}-echo {100 * em:.2f} %, "
@@ -178,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
             "config": args.config.name, "agents": n, "echoes": n, "duration_s": args.duration,
             "rate_hz": rate,
             "cpu_dma_latency_us": wake, "plant": plant, "echo": echo,
-            "work": work, "worked_echo": worked, "median_miss_fraction_worked_echo": wm,
+            "work": run_work, "worked_echo": worked, "median_miss_fraction_worked_echo": wm,
             "median_miss_fraction_plant": pm, "median_miss_fraction_echo": em,
             "ratio": pm / em if em else None, "median_p50_us_plant": plant_p50,
             "median_p50_us_echo": echo_p50}, indent=1))

@@ -145,11 +145,13 @@ def realtime_misses_md(r: dict) -> list[str]:
     work = r.get("work")
     if worked and work:
         head += [f"{echoes}-echo doing the run's work: misses", "its cycle p50 / p99 [us]"]
-        lines += ["", f"The echo doing the run's work: APAC-bus's messages, each echo spinning "
-                  f"{work['echo_spin_us']:.1f} us (one agent's law step), the plant spinning "
-                  f"{work['plant_step_us']:.1f} us after each close (its step and the loop "
-                  f"thread's telemetry), each timed alone in process first (CPU time; the MCAP "
-                  f"writer process's {work['writer_process_us']:.1f} us a cycle not included)."]
+        spins = ", ".join(f"{w['spin_us']:.1f}" for w in worked)
+        lines += ["", f"The echo doing the run's work (after each apac run): each echo spinning "
+                  f"what that run's agents' own work p50 adds to the zero-work echo's own time "
+                  f"({spins} us in the runs), the plant spinning {work['plant_step_us']:.1f} us "
+                  f"after each close (its step and the loop thread's telemetry, timed alone in "
+                  f"process first, CPU time; the MCAP writer process's "
+                  f"{work['writer_process_us']:.1f} us a cycle not included)."]
     tail = (f"Medians: apac run {100 * r['median_miss_fraction_plant']:.2f} %, zero-work echo "
             f"{100 * r['median_miss_fraction_echo']:.2f} % (ratio "
             f"{'-' if ratio is None else f'{ratio:.2f}'}; target <= 1)")

@@ -86,8 +86,9 @@ def test_the_bipeds_real_time_misses_are_their_own_entry_rendered_with_its_echo_
     assert "doing the run's work" not in section  # a record without the worked echo
 
     # with the echo doing the run's work: its column, what it spun, its median
-    result.update(work={"echo_spin_us": 1.7, "plant_step_us": 19.9, "writer_process_us": 18.3},
-                  worked_echo=[dict(echo, fraction=0.004, p50_us=400.0, p99_us=700.0)],
+    result.update(work={"plant_step_us": 19.9, "writer_process_us": 18.3},
+                  worked_echo=[dict(echo, fraction=0.004, p50_us=400.0, p99_us=700.0,
+                                    spin_us=6.5)],
                   median_miss_fraction_worked_echo=0.004)
     (tmp_path / "results" / "realtime_misses_biped.json").write_text(json.dumps(record))
     p = _report("--render", "--out", str(tmp_path), timeout=30)
@@ -96,5 +97,5 @@ def test_the_bipeds_real_time_misses_are_their_own_entry_rendered_with_its_echo_
         '<a id="realtime-misses-biped"></a>', 1)[1]
     assert "| 6-echo doing the run's work: misses | its cycle p50 / p99 [us] |" in section
     assert "| 380 / 650 | 0.40 % | 400 / 700 |" in section
-    assert "each echo spinning 1.7 us (one agent's law step), the plant spinning 19.9 us" in section
+    assert "(6.5 us in the runs), the plant spinning 19.9 us after each close" in section
     assert ", the echo doing the run's work 0.40 %;" in section
