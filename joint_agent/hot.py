@@ -70,154 +70,141 @@ def _segments() -> tuple[np.ndarray, np.ndarray]:
     return np.frombuffer(b"".join(runs), dtype=np.uint8).copy(), ends
 
 
-@numba.njit(cache=True, nogil=True)
-def _word(work, at):
-    """The little-endian int64 at byte ``at`` of the work buffer (its head's words: read
-    byte by byte, no view of the buffer made per call)."""
-    x = np.int64(0)
+def _words(part: bytes, mask: bytes) -> list[tuple[int, int, int]]:
+    """The 8-byte word checks of a constant part of the state (``mask``: 0xFF where its byte
+    is constant, 0 on a value's bytes): (offset, little-endian word, mask word) at 0, 8, ...
+    and, for a last partial word, one ending at the part's end (overlapping the one before)."""
+    assert len(part) == len(mask) >= 8
+    offsets = list(range(0, len(part) - 7, 8))
+    if len(part) % 8:
+        offsets.append(len(part) - 8)
+
+    def word(b: bytes, at: int) -> int:
+        return int.from_bytes(b[at:at + 8], "little", signed=True)
+
+    return [(at, word(part, at), word(mask, at)) for at in offsets]
+
+
+@numba.njit(cache=True)
+def _ld(a, at):
+    """The little-endian uint64 at byte ``at`` of ``a`` (bytes or uint8s): its byte reads
+    have unsigned indices (no wraparound), so LLVM makes them one unaligned load."""
+    p = np.uint64(at)
+    x = np.uint64(0)
     for i in range(8):
-        x |= np.int64(work[at + i]) << (8 * i)
+        x |= np.uint64(a[p + np.uint64(i)]) << np.uint64(8 * i)
     return x
 
 
-@numba.njit(cache=True, nogil=True)
-def _end(work, at_ends, k):
-    """The end of run ``k`` in the runs (their ends are little-endian 16-bit words)."""
-    return np.int64(work[at_ends + 2 * k]) | (np.int64(work[at_ends + 2 * k + 1]) << 8)
+@numba.njit(cache=True)
+def _ld_be(a, at):
+    """The big-endian uint64 at byte ``at`` of ``a`` (one load and a byte swap)."""
+    p = np.uint64(at)
+    x = np.uint64(0)
+    for i in range(8):
+        x = (x << np.uint64(8)) | np.uint64(a[p + np.uint64(i)])
+    return x
 
 
-@numba.njit(cache=True, nogil=True)
-def _run_end(buf, pos, work, at_tpl, at_ends, k):
-    """Position after run ``k`` of the runs (at ``at_tpl`` of ``work``) matched at ``pos`` of
-    ``buf``, or -1."""
-    a = 0 if k == 0 else _end(work, at_ends, k - 1)
-    n = _end(work, at_ends, k) - a
-    if pos + n > len(buf):
-        return -1
-    t = at_tpl + a
-    for i in range(n):
-        if buf[pos + i] != work[t + i]:
-            return -1
-    return pos + n
+@numba.njit(cache=True)
+def _st(a, at, x):
+    """Store the uint64 ``x`` little-endian at byte ``at`` of ``a`` (one unaligned store)."""
+    p = np.uint64(at)
+    for i in range(8):
+        a[p + np.uint64(i)] = (x >> np.uint64(8 * i)) & np.uint64(0xFF)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
+def _st_be(a, at, x):
+    """Store the uint64 ``x`` big-endian at byte ``at`` of ``a`` (a byte swap and a store)."""
+    p = np.uint64(at)
+    for i in range(8):
+        a[p + np.uint64(i)] = (x >> np.uint64(56 - 8 * i)) & np.uint64(0xFF)
+
+
+@numba.njit(cache=True)
+def _word(work, at):
+    """The int64 at byte ``at`` of the work buffer (its head's words)."""
+    return np.int64(_ld(work, at))
+
+
+@numba.njit(cache=True)
+def _matches(buf, pos, work, at, k0, k1):
+    """True if word checks ``k0`` to ``k1`` of the table at byte ``at`` of ``work`` (each
+    offset, word, mask: :func:`_words`) hold for ``buf`` at ``pos`` (the caller has checked
+    that the words lie in ``buf``)."""
+    diff = np.uint64(0)
+    for k in range(k0, k1):
+        e = at + 24 * k
+        diff |= (_ld(buf, pos + _word(work, e)) ^ _ld(work, e + 8)) & _ld(work, e + 16)
+    return diff == 0
+
+
+@numba.njit(cache=True)
 def _uint(buf, pos):
-    """A msgpack unsigned int below 2**63 at ``pos``: (value, next position), or (0, -1)."""
+    """A msgpack unsigned int below 2**63 at ``pos`` (>= 0): (value, next position), or
+    (0, -1)."""
     if pos >= len(buf):
         return 0, -1
-    b = buf[pos]
+    p = np.uint64(pos)
+    b = buf[p]
     if b < 0x80:
         return np.int64(b), pos + 1
     n = 1 if b == 0xCC else (2 if b == 0xCD else (4 if b == 0xCE else (8 if b == 0xCF else 0)))
-    if n == 0 or pos + 1 + n > len(buf) or (n == 8 and buf[pos + 1] >= 0x80):
+    if n == 0 or pos + 1 + n > len(buf) or (n == 8 and buf[p + np.uint64(1)] >= 0x80):
         return 0, -1
     x = np.int64(0)
     for i in range(n):
-        x = (x << 8) | np.int64(buf[pos + 1 + i])
+        x = (x << 8) | np.int64(buf[p + np.uint64(1 + i)])
     return x, pos + 1 + n
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _f64(buf, pos, work, fw, at_scratch):
-    """The big-endian float64 at ``pos`` (the host is little-endian: bytes reversed into the
-    scratch float at byte ``at_scratch`` of ``work``, read through ``fw``, its float64s)."""
-    for i in range(8):
-        work[at_scratch + 7 - i] = buf[pos + i]
+    """The big-endian float64 at ``pos`` (its bits into the scratch float at byte
+    ``at_scratch`` of ``work``, read through ``fw``, its float64s)."""
+    _st(work, at_scratch, _ld_be(buf, pos))
     return fw[at_scratch >> 3]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _put_uint(out, pos, x):
     """Write ``x`` (>= 0) in msgpack's smallest unsigned form; the next position."""
+    p = np.uint64(pos)
     if x < 0x80:
-        out[pos] = x
+        out[p] = x
         return pos + 1
     if x < 0x100:
-        out[pos] = 0xCC
+        out[p] = 0xCC
         n = 1
     elif x < 0x10000:
-        out[pos] = 0xCD
+        out[p] = 0xCD
         n = 2
     elif x < 0x100000000:
-        out[pos] = 0xCE
+        out[p] = 0xCE
         n = 4
     else:
-        out[pos] = 0xCF
+        out[p] = 0xCF
         n = 8
     for i in range(n):
-        out[pos + n - i] = (x >> (8 * i)) & 0xFF
+        out[p + np.uint64(n - i)] = (x >> (8 * i)) & 0xFF
     return pos + 1 + n
 
 
-# The cycle's parts, inlined by numba into ``hot_step`` (its IR, before LLVM): one function as
-# before, with the same reads, checks and writes in the same order. The parts return
-# positions (``hot_step`` reads the floats) and use the payload before they branch: an array
-# used in an inlined part's branches keeps a reference count that LLVM does not prune (some
-# 0.05 us a cycle; ``hot_step`` has the 10 of its own arguments, as before).
-_part = numba.njit(cache=True, nogil=True, inline="always")
-
-
-@_part
-def _float_at(buf, pos, work, at_tpl, at_ends, k):
-    """The position of the float64 after run ``k`` at ``pos``, or -1."""
-    n = len(buf)  # (buf's last use before the branch: no reference count left to LLVM)
-    pos = _run_end(buf, pos, work, at_tpl, at_ends, k)
-    return -1 if pos < 0 or pos + 8 > n else pos
-
-
-@_part
-def _current_field(buf, pos, work, at_tpl, at_ends, voltage):
-    """The ``current`` key and its value: (position of its float64, or 0 if nil: no current
-    sensor, not taken in voltage mode; next position), or (0, -1). ``buf`` is not empty (its
-    head matched)."""
-    n = len(buf)
-    pos = _run_end(buf, pos, work, at_tpl, at_ends, 4)
-    # buf's last use before the branches (no reference count left to LLVM); in bounds: pos -1
-    # reads the last byte, not used
-    b = buf[min(pos, n - 1)]
-    if pos < 0 or pos >= n:
-        return 0, -1
-    if b == 0xC0:  # nil: no current sensor
-        return 0, (-1 if voltage else pos + 1)
-    if b == 0xCB and pos + 9 <= n:
-        return pos + 1, pos + 9
-    return 0, -1
-
-
-@_part
-def _healthy_tail(buf, pos, work, at_tpl, at_ends, cycle):
-    """True if the payload ends at ``pos`` with ``fault`` 0 and ``applied_cycle`` nil or the
-    cycle before ``cycle`` (else a fault or a held command: the full path)."""
-    pos = _run_end(buf, pos, work, at_tpl, at_ends, 5)
-    if pos < 0 or pos >= len(buf) or buf[pos] != 0:  # a fault: the full path
-        return False
-    pos = _run_end(buf, pos + 1, work, at_tpl, at_ends, 6)
-    if pos < 0 or pos >= len(buf):
-        return False
-    if buf[pos] == 0xC0:  # applied cycle not reported
-        return pos + 1 == len(buf)
-    applied, pos = _uint(buf, pos)
-    return pos >= 0 and applied == cycle - 1 and pos == len(buf)
-
-
-@_part
-def _write_command(work, at_out, at_tpl, at_ends, cycle, mode, value, fw, at_scratch):
-    """The command payload into ``work`` at ``at_out`` (head, cycle, the mode's run,
-    float64): its length."""
-    a = _end(work, at_ends, 6)
-    n = _end(work, at_ends, 7) - a
-    for i in range(n):
-        work[at_out + i] = work[at_tpl + a + i]
-    pos = _put_uint(work, at_out + n, cycle)
-    a = _end(work, at_ends, 7 + mode)
-    n = _end(work, at_ends, 8 + mode) - a
-    for i in range(n):
-        work[pos + i] = work[at_tpl + a + i]
-    pos += n
+@numba.njit(cache=True)
+def _write_command(work, at_out, cycle, value, fw, at_scratch):
+    """The command payload into ``work`` at ``at_out``: the head's two words, the cycle, the
+    mode's run (three words) and the float64; its length. The words' padding past a part
+    is overwritten by the next part or lies past the payload's end, in the room
+    (:data:`OUT_BYTES`)."""
+    _st(work, at_out, _ld(work, 8 * _W_CMD))
+    _st(work, at_out + 8, _ld(work, 8 * _W_CMD + 8))
+    pos = _put_uint(work, at_out + _word(work, 8 * _W_CMD_HEAD), cycle)
+    for i in range(3):
+        _st(work, pos + 8 * i, _ld(work, 8 * (_W_RUN + i)))
+    pos += _word(work, 8 * _W_RUN_LEN)
     fw[at_scratch >> 3] = value
-    for i in range(8):
-        work[pos + i] = work[at_scratch + 7 - i]
+    _st_be(work, pos, _ld(work, at_scratch))
     return pos + 8 - at_out
 
 
@@ -226,37 +213,77 @@ def _write_command(work, at_out, at_tpl, at_ends, cycle, mode, value, fw, at_scr
 # argument to unbox per call instead of five: each array costs the call about as much as the
 # arithmetic of a cycle). Its head is int64 words: the offsets of its parts, the mode, then
 # the cycles the prepared block holds (``HotCycle.prepare``: the first, how many), the law's
-# beta and its number of gains (the layout of its vector, ``APACJointController._arrays``).
-# The offsets and sizes are data, not compiled constants: a cached kernel cannot go stale
-# when a layout changes.
-(_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_BLOCK, _W_MODE, _W_VOLTAGE, _W_FIRST, _W_COUNT,
- _W_BETA, _W_PARAMS, _W_HEAD) = range(12)
+# beta and its number of gains (the layout of its vector, ``APACJointController._arrays``);
+# the state's layout (the shortest usual payload's length, the word checks' table and where
+# its parts end, the values' offsets: ``_layout``); the command's head (two words, its
+# length) and the mode's run (three words, its length). The offsets, sizes and bytes are
+# data, not compiled constants: a cached kernel cannot go stale when a layout changes.
+(_W_TABLE, _W_OUT, _W_SCRATCH, _W_BLOCK, _W_MODE, _W_VOLTAGE, _W_FIRST, _W_COUNT,
+ _W_BETA, _W_PARAMS, _W_SHORTEST, _W_K_HEAD, _W_K_KEYS, _W_K_TAIL, _W_AT_T, _W_AT_Q,
+ _W_AT_QDOT, _W_AT_MARK, _W_MIN_REST, _W_AT_CYCLE, _W_AT_APPLIED, _W_CMD_HEAD,
+ _W_RUN_LEN) = range(23)
+_W_CMD = 23  # the command's head: two words
+_W_RUN = 25  # the mode's run: three words
+_W_HEAD = 28
 OUT_BYTES = 64
-"""The command payload's room in the work buffer (a command is at most 47 bytes)."""
+"""The command payload's room in the work buffer (a command is at most 47 bytes, and its
+last word written ends before byte 48)."""
+
+
+def _layout(tpl: np.ndarray, ends: np.ndarray) -> tuple[dict[int, int], list]:
+    """The state's layout for ``hot_step`` from its runs (:func:`_segments`): the head words
+    (offsets, sizes) and the word checks of its three constant parts: the head (to the
+    cycle's int), the keys from ``t`` to ``current`` (with the value slots masked) and the
+    tail (``fault`` 0, the ``applied_cycle`` key)."""
+    runs = [tpl[a:b].tobytes() for a, b in zip([0, *ends[:-1].tolist()], ends.tolist())]
+    head, key_t, key_q, key_qdot, key_current, key_fault, key_applied = runs[:7]
+    value = b"\x00" * 8
+    keys = key_t + value + key_q + value + key_qdot + value + key_current
+    mask = b"".join(b"\xff" * len(k) + value for k in (key_t, key_q, key_qdot)) \
+        + b"\xff" * len(key_current)
+    tail = key_fault + b"\x00" + key_applied  # fault 0
+    checks = [_words(head, b"\xff" * len(head)), _words(keys, mask),
+              _words(tail, b"\xff" * len(tail))]
+    at_t = len(key_t)
+    at_q = at_t + 8 + len(key_q)
+    at_qdot = at_q + 8 + len(key_qdot)
+    k = np.cumsum([len(c) for c in checks]).tolist()
+    # after the cycle's int: the keys, nil current and tail, nil applied cycle
+    min_rest = len(keys) + 1 + len(tail) + 1
+    words = {_W_SHORTEST: len(head) + 1 + min_rest, _W_K_HEAD: k[0], _W_K_KEYS: k[1],
+             _W_K_TAIL: k[2], _W_AT_T: at_t, _W_AT_Q: at_q, _W_AT_QDOT: at_qdot,
+             _W_AT_MARK: len(keys), _W_MIN_REST: min_rest, _W_AT_CYCLE: len(head),
+             _W_AT_APPLIED: len(tail)}
+    return words, [w for c in checks for w in c]
 
 
 def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool, beta: int,
           n_params: int) -> np.ndarray:
-    """The work buffer (see above): the head, the runs' ends (16-bit words), the runs, the
+    """The work buffer (see above): the head, the table of word checks (``_layout``), the
     command's room, an 8-byte scratch float and the block of :data:`BLOCK` prepared cycles
-    (float64 rows of ``3 + beta``), each part but the ends and runs at a multiple of 8
-    bytes (the whole is float64s to ``hot_step``)."""
-    def up(n: int) -> int:
-        return -(-n // 8) * 8
-
-    assert int(ends[-1]) < 1 << 16
-    at_ends = 8 * _W_HEAD
-    at_tpl = at_ends + 2 * len(ends)
-    at_out = up(at_tpl + len(tpl))
+    (float64 rows of ``3 + beta``), each part at a multiple of 8 bytes (the whole is
+    float64s to ``hot_step``)."""
+    words, table = _layout(tpl, ends)
+    at_table = 8 * _W_HEAD
+    at_out = at_table + 24 * len(table)
     at_scratch = at_out + OUT_BYTES
     at_block = at_scratch + 8
     work = np.zeros(at_block + 8 * BLOCK * (3 + beta), dtype=np.uint8)
-    head = work[:at_ends].view(np.int64)
-    head[[_W_ENDS, _W_TPL, _W_OUT, _W_SCRATCH, _W_BLOCK, _W_MODE, _W_VOLTAGE, _W_BETA,
-          _W_PARAMS]] = (at_ends, at_tpl, at_out, at_scratch, at_block, mode_code,
-                         int(voltage), beta, n_params)
-    work[at_ends:at_tpl].view("<u2")[:] = ends
-    work[at_tpl:at_tpl + len(tpl)] = tpl
+    head = work[:at_table].view(np.int64)
+    words.update({_W_TABLE: at_table, _W_OUT: at_out, _W_SCRATCH: at_scratch,
+                  _W_BLOCK: at_block, _W_MODE: mode_code, _W_VOLTAGE: int(voltage),
+                  _W_BETA: beta, _W_PARAMS: n_params})
+    for k, v in words.items():
+        head[k] = v
+    work[at_table:at_out].view(np.int64)[:] = [x for check in table for x in check]
+    runs = [tpl[a:b].tobytes() for a, b in zip([0, *ends[:-1].tolist()], ends.tolist())]
+    cmd_head, run = runs[7], runs[8 + mode_code]
+    assert len(cmd_head) <= 16 and len(run) <= 24
+    head[_W_CMD_HEAD], head[_W_RUN_LEN] = len(cmd_head), len(run)
+    work[8 * _W_CMD:8 * _W_CMD + len(cmd_head)] = np.frombuffer(cmd_head, np.uint8)
+    work[8 * _W_RUN:8 * _W_RUN + len(run)] = np.frombuffer(run, np.uint8)
+    # the command's last word ends before the room's end (the longest cycle's int: 9 bytes)
+    assert len(cmd_head) + 9 + max(24, len(run) + 8) <= OUT_BYTES
     return work
 
 
@@ -268,13 +295,13 @@ def hot_step(work, law, buf, cycle):
     Parameters
     ----------
     work : ndarray of uint8
-        The work buffer (:func:`_work`): the constant byte runs of the payloads
-        (:func:`_segments`), the mode code (``kernel_layout.MODE_CODES``) of the command's
-        run, whether a state without its current is refused (voltage mode), the room the
-        command payload is written to (``HotCycle.out``) and the block of prepared cycles
-        (``HotCycle.prepare``, shape (BLOCK, 3 + beta)): row ``cycle - first`` is the
-        reference ``q_d, qdot_d, qddot_d`` at the cycle's time, then its basis row; the
-        head says which cycles are held (the first, how many).
+        The work buffer (:func:`_work`): the state's layout and the word checks of its
+        constant parts (:func:`_layout`), the command's head and mode run (the mode code,
+        ``kernel_layout.MODE_CODES``), whether a state without its current is refused
+        (voltage mode), the room the command payload is written to (``HotCycle.out``) and
+        the block of prepared cycles (``HotCycle.prepare``, shape (BLOCK, 3 + beta)): row
+        ``cycle - first`` is the reference ``q_d, qdot_d, qddot_d`` at the cycle's time,
+        then its basis row; the head says which cycles are held (the first, how many).
     law : ndarray
         The law's vector: ``W`` (4 rows of beta), ``params``, ``state``
         (:func:`joint_agent.kernel.apac_step`; ``APACJointController._arrays``).
@@ -289,42 +316,52 @@ def hot_step(work, law, buf, cycle):
         The command payload's length in ``out``; :data:`HOT_SLOW` (nothing changed) or
         :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
-    # the head's words read byte by byte and one float64 view of the whole buffer: a view
-    # made in the call costs about as much as an argument unboxed
     row = cycle - _word(work, 8 * _W_FIRST)
     if row < 0 or row >= _word(work, 8 * _W_COUNT):  # not prepared (the caller prepares it)
         return HOT_SLOW
-    at_ends = _word(work, 8 * _W_ENDS)
-    at_tpl = _word(work, 8 * _W_TPL)
+    n = len(buf)
+    at_table = _word(work, 8 * _W_TABLE)
+    k_head = _word(work, 8 * _W_K_HEAD)
+    # the head (to the cycle's int), then the cycle; each word read lies in the payload
+    if n < _word(work, 8 * _W_SHORTEST) or not _matches(buf, 0, work, at_table, 0, k_head):
+        return HOT_SLOW
+    c, pos = _uint(buf, _word(work, 8 * _W_AT_CYCLE))
+    rest = _word(work, 8 * _W_MIN_REST)
+    if pos < 0 or c != cycle or pos + rest > n:
+        return HOT_SLOW
+    # the keys from t to current, the value slots masked; then current's marker
+    k_keys = _word(work, 8 * _W_K_KEYS)
+    if not _matches(buf, pos, work, at_table, k_head, k_keys):
+        return HOT_SLOW
     at_scratch = _word(work, 8 * _W_SCRATCH)
     fw = work.view(np.float64)
-    pos = _run_end(buf, 0, work, at_tpl, at_ends, 0)
-    if pos < 0:
+    mark = pos + _word(work, 8 * _W_AT_MARK)
+    b = buf[np.uint64(mark)]
+    if b == 0xCB and pos + rest + 8 <= n:  # a float64 current
+        current = _f64(buf, mark + 1, work, fw, at_scratch)
+        tail = mark + 9
+    elif b == 0xC0 and _word(work, 8 * _W_VOLTAGE) == 0:
+        current = 0.0  # nil: no current sensor (not taken in voltage mode)
+        tail = mark + 1
+    else:
         return HOT_SLOW
-    c, pos = _uint(buf, pos)
-    if pos < 0 or c != cycle:
+    # the tail: fault 0 and the applied cycle's key; the applied cycle nil (not reported) or
+    # the cycle before this one (else a held command: the full path), then the payload's end
+    if not _matches(buf, tail, work, at_table, k_keys, _word(work, 8 * _W_K_TAIL)):
         return HOT_SLOW
-    pos = _float_at(buf, pos, work, at_tpl, at_ends, 1)
-    if pos < 0:
-        return HOT_SLOW
-    t = _f64(buf, pos, work, fw, at_scratch)
-    pos = _float_at(buf, pos + 8, work, at_tpl, at_ends, 2)
-    if pos < 0:
-        return HOT_SLOW
-    q = _f64(buf, pos, work, fw, at_scratch)
-    pos = _float_at(buf, pos + 8, work, at_tpl, at_ends, 3)
-    if pos < 0:
-        return HOT_SLOW
-    qdot = _f64(buf, pos, work, fw, at_scratch)
-    at, pos = _current_field(buf, pos + 8, work, at_tpl, at_ends,
-                             _word(work, 8 * _W_VOLTAGE) != 0)
-    if pos < 0:
-        return HOT_SLOW
-    current = _f64(buf, at, work, fw, at_scratch) if at else 0.0  # 0: not read (nil)
-    if not (current - current == 0.0
-            and _healthy_tail(buf, pos, work, at_tpl, at_ends, cycle)):
-        return HOT_SLOW
-    if not (t >= 0.0 and t - t == 0.0 and q - q == 0.0 and qdot - qdot == 0.0):
+    at = tail + _word(work, 8 * _W_AT_APPLIED)
+    if buf[np.uint64(at)] == 0xC0:
+        if at + 1 != n:
+            return HOT_SLOW
+    else:
+        applied, end = _uint(buf, at)
+        if end != n or applied != cycle - 1:
+            return HOT_SLOW
+    t = _f64(buf, pos + _word(work, 8 * _W_AT_T), work, fw, at_scratch)
+    q = _f64(buf, pos + _word(work, 8 * _W_AT_Q), work, fw, at_scratch)
+    qdot = _f64(buf, pos + _word(work, 8 * _W_AT_QDOT), work, fw, at_scratch)
+    if not (current - current == 0.0 and t >= 0.0 and t - t == 0.0 and q - q == 0.0
+            and qdot - qdot == 0.0):
         return HOT_SLOW
     beta = _word(work, 8 * _W_BETA)
     n_params = _word(work, 8 * _W_PARAMS)
@@ -334,8 +371,7 @@ def hot_step(work, law, buf, cycle):
                     fw[b], fw[b + 1], fw[b + 2], current, True)
     if not value - value == 0.0:
         return HOT_NONFINITE
-    return _write_command(work, _word(work, 8 * _W_OUT), at_tpl, at_ends, cycle,
-                          _word(work, 8 * _W_MODE), value, fw, at_scratch)
+    return _write_command(work, _word(work, 8 * _W_OUT), cycle, value, fw, at_scratch)
 
 
 _TPL_ENDS: tuple[np.ndarray, np.ndarray] | None = None

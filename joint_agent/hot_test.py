@@ -5,6 +5,7 @@ take the full path (faults, held commands, stale, malformed and far-future state
 from __future__ import annotations
 
 import math
+import struct
 from collections import Counter
 
 import numpy as np
@@ -256,3 +257,101 @@ def test_a_forged_state_one_cycle_ahead_is_named_when_the_real_one_comes(hot: bo
     h(forged)  # the accepted bytes again: a re-sent state, not a conflict
     assert stats.dropped == {"conflicting_state": 1, "stale": 1}
     assert len(port.sent) == 4
+
+
+def _bytewise(payload: bytes, cycle: int, voltage: bool) -> tuple | None:
+    """What a byte-by-byte reading of the contract's runs (:func:`_segments`) takes as the
+    usual state of ``cycle``: (t, q, qdot, current, applied cycle), or None. The rules of the
+    compiled parse, written plainly: the runs' bytes in order, the cycle's int (any msgpack
+    form below 2**63), float64 values, current nil (not in voltage mode) or a float64, fault 0,
+    the applied cycle nil or the cycle before, then the payload's end."""
+    tpl, ends = _segments()
+    runs = [bytes(tpl[a:b]) for a, b in zip([0, *ends[:-1]], ends)]
+    size = len(payload)
+
+    def uint(pos: int) -> tuple[int, int]:
+        if pos >= size:
+            return -1, -1
+        b = payload[pos]
+        if b < 0x80:
+            return b, pos + 1
+        n = {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8}.get(b, 0)
+        if not n or pos + 1 + n > size or (n == 8 and payload[pos + 1] >= 0x80):
+            return -1, -1
+        return int.from_bytes(payload[pos + 1:pos + 1 + n], "big"), pos + 1 + n
+
+    if not payload.startswith(runs[0]):
+        return None
+    c, pos = uint(len(runs[0]))
+    if pos < 0 or c != cycle:
+        return None
+    values: list = []
+    for k in (1, 2, 3):
+        if not payload.startswith(runs[k], pos) or pos + len(runs[k]) + 8 > size:
+            return None
+        pos += len(runs[k])
+        values.append(struct.unpack_from(">d", payload, pos)[0])
+        pos += 8
+    if not payload.startswith(runs[4], pos) or pos + len(runs[4]) >= size:
+        return None
+    pos += len(runs[4])
+    if payload[pos] == 0xC0 and not voltage:
+        values.append(None)
+        pos += 1
+    elif payload[pos] == 0xCB and pos + 9 <= size:
+        values.append(struct.unpack_from(">d", payload, pos + 1)[0])
+        pos += 9
+    else:
+        return None
+    tail = runs[5] + b"\x00" + runs[6]
+    if not payload.startswith(tail, pos) or pos + len(tail) >= size:
+        return None
+    pos += len(tail)
+    if payload[pos] == 0xC0:
+        return (*values, None) if pos + 1 == size else None
+    applied, end = uint(pos)
+    return (*values, applied) if end == size and applied == cycle - 1 else None
+
+
+@pytest.mark.parametrize("mode, cycle, current, applied", [
+    ("torque", 5, None, 4), ("voltage", 300, 0.2, 299), ("current", 70000, 0.3, None),
+    ("current", 2**32 + 1, -0.1, 2**32)])
+def test_every_single_byte_corruption_is_refused_or_read_as_the_byte_rules_read_it(
+        mode: str, cycle: int, current: float | None, applied: int | None) -> None:
+    """The compiled parse reads its words at once; against the byte-by-byte rules
+    (:func:`_bytewise`), every one-byte change of a usual payload (each byte, each of its 255
+    other values), each truncation and each byte appended: refused where the rules refuse
+    (or the values are not finite, t < 0), else the command and law state of the payload the
+    rules read, to the bit."""
+    core = _core(mode)
+    hot = HotCycle(core)
+    hot.prepare(cycle)
+    law = core.controller._arrays
+    law0 = law.copy()
+    voltage = mode == "voltage"
+    good = state_payload(cycle, cycle * TC, 0.1, -0.2, current, 0, applied)
+
+    def run(payload: bytes) -> tuple[int, bytes, bytes]:
+        law[:] = law0
+        n = hot.step(payload)
+        return n, hot.out[:max(n, 0)].tobytes(), law.tobytes()
+
+    bads = [good[:k] for k in range(len(good))] + [good + bytes([v]) for v in range(256)]
+    bads += [good[:i] + bytes([v]) + good[i + 1:] for i in range(len(good)) for v in range(256)
+             if v != good[i]]
+    taken = 0
+    for bad in bads:
+        got = run(bad)
+        read = _bytewise(bad, cycle, voltage)
+        if read is None or not all(math.isfinite(x) for x in read[:4] if x is not None) \
+                or read[0] < 0.0:
+            assert got[0] == SLOW, bad
+            continue
+        taken += 1
+        t, q, qdot, cur, app = read
+        assert got == run(state_payload(cycle, t, q, qdot, cur, 0, app)), bad
+        assert got[0] > 0 or got[0] == NONFINITE
+    # the floats' bytes (most of their values), current's nil (not in voltage mode) and
+    # applied's nil are read
+    assert taken > 3 * 8 * 200
+    assert _bytewise(good, cycle, voltage) is not None and run(good)[0] > 0
