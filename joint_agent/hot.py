@@ -17,7 +17,11 @@ the prepared one, a voltage-mode state without its current) is refused by the ca
 change of state, and the agent takes its full path (``joint_agent.agent.StateHandler``),
 which says what is wrong. The layout read is the one ``contract.messages`` writes (a
 msgpack map with the keys in field order: ``state_payload``); the key bytes are given to the
-kernel from there, not written here.
+kernel from there, not written here. The state's constant bytes (its head, the keys with the
+value slots masked, the tail) are compared 8 bytes at a time, its floats read as big-endian
+words, and the command is written as words of its head and mode run with only the cycle and
+the value in between: the same bytes taken and written as a byte-by-byte reading of the runs
+(``hot_test.py``: every one-byte change of a usual payload), in a few dozen instructions.
 
 The result is the full path's to the bit (``hot_test.py``): the same reference and basis
 values, the same compiled law, the same payload bytes.
@@ -128,7 +132,14 @@ def _word(work, at):
     return np.int64(_ld(work, at))
 
 
-@numba.njit(cache=True)
+# The parts that branch, inlined by numba into ``hot_step`` (its IR, before LLVM, which left
+# them as calls: each call passes the payload and the work buffer as their fields, and took
+# their reference counts): one function, with the same reads, checks and writes in the same
+# order. The word reads (``_ld`` and the like) are small enough for LLVM to inline.
+_part = numba.njit(cache=True, inline="always")
+
+
+@_part
 def _matches(buf, pos, work, at, k0, k1):
     """True if word checks ``k0`` to ``k1`` of the table at byte ``at`` of ``work`` (each
     offset, word, mask: :func:`_words`) hold for ``buf`` at ``pos`` (the caller has checked
@@ -140,7 +151,7 @@ def _matches(buf, pos, work, at, k0, k1):
     return diff == 0
 
 
-@numba.njit(cache=True)
+@_part
 def _uint(buf, pos):
     """A msgpack unsigned int below 2**63 at ``pos`` (>= 0): (value, next position), or
     (0, -1)."""
@@ -167,7 +178,7 @@ def _f64(buf, pos, work, fw, at_scratch):
     return fw[at_scratch >> 3]
 
 
-@numba.njit(cache=True)
+@_part
 def _put_uint(out, pos, x):
     """Write ``x`` (>= 0) in msgpack's smallest unsigned form; the next position."""
     p = np.uint64(pos)
@@ -191,7 +202,7 @@ def _put_uint(out, pos, x):
     return pos + 1 + n
 
 
-@numba.njit(cache=True)
+@_part
 def _write_command(work, at_out, cycle, value, fw, at_scratch):
     """The command payload into ``work`` at ``at_out``: the head's two words, the cycle, the
     mode's run (three words) and the float64; its length. The words' padding past a part
@@ -317,21 +328,20 @@ def hot_step(work, law, buf, cycle):
         :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
     row = cycle - _word(work, 8 * _W_FIRST)
-    if row < 0 or row >= _word(work, 8 * _W_COUNT):  # not prepared (the caller prepares it)
+    # (unsigned: a row below 0 is above the count) not prepared: the caller prepares it
+    if np.uint64(row) >= np.uint64(_word(work, 8 * _W_COUNT)):
         return HOT_SLOW
+    # the head (to the cycle's int) and the keys from t to current (the value slots masked),
+    # a word at a time, each word read lying in the payload; then current's marker
     n = len(buf)
     at_table = _word(work, 8 * _W_TABLE)
     k_head = _word(work, 8 * _W_K_HEAD)
-    # the head (to the cycle's int), then the cycle; each word read lies in the payload
     if n < _word(work, 8 * _W_SHORTEST) or not _matches(buf, 0, work, at_table, 0, k_head):
         return HOT_SLOW
     c, pos = _uint(buf, _word(work, 8 * _W_AT_CYCLE))
-    rest = _word(work, 8 * _W_MIN_REST)
-    if pos < 0 or c != cycle or pos + rest > n:
-        return HOT_SLOW
-    # the keys from t to current, the value slots masked; then current's marker
-    k_keys = _word(work, 8 * _W_K_KEYS)
-    if not _matches(buf, pos, work, at_table, k_head, k_keys):
+    rest = _word(work, 8 * _W_MIN_REST)  # the shortest usual payload after the cycle's int
+    if pos < 0 or c != cycle or pos + rest > n \
+            or not _matches(buf, pos, work, at_table, k_head, _word(work, 8 * _W_K_KEYS)):
         return HOT_SLOW
     at_scratch = _word(work, 8 * _W_SCRATCH)
     fw = work.view(np.float64)
@@ -347,21 +357,21 @@ def hot_step(work, law, buf, cycle):
         return HOT_SLOW
     # the tail: fault 0 and the applied cycle's key; the applied cycle nil (not reported) or
     # the cycle before this one (else a held command: the full path), then the payload's end
-    if not _matches(buf, tail, work, at_table, k_keys, _word(work, 8 * _W_K_TAIL)):
+    if not _matches(buf, tail, work, at_table, _word(work, 8 * _W_K_KEYS),
+                    _word(work, 8 * _W_K_TAIL)):
         return HOT_SLOW
     at = tail + _word(work, 8 * _W_AT_APPLIED)
     if buf[np.uint64(at)] == 0xC0:
-        if at + 1 != n:
-            return HOT_SLOW
+        end = at + 1
     else:
         applied, end = _uint(buf, at)
-        if end != n or applied != cycle - 1:
-            return HOT_SLOW
+        end = end if applied == cycle - 1 else -1
     t = _f64(buf, pos + _word(work, 8 * _W_AT_T), work, fw, at_scratch)
     q = _f64(buf, pos + _word(work, 8 * _W_AT_Q), work, fw, at_scratch)
     qdot = _f64(buf, pos + _word(work, 8 * _W_AT_QDOT), work, fw, at_scratch)
-    if not (current - current == 0.0 and t >= 0.0 and t - t == 0.0 and q - q == 0.0
-            and qdot - qdot == 0.0):
+    # finite values (x - x is 0, else nan), t >= 0
+    if end != n or not ((t - t) + (q - q) + (qdot - qdot) + (current - current) == 0.0
+                        and t >= 0.0):
         return HOT_SLOW
     beta = _word(work, 8 * _W_BETA)
     n_params = _word(work, 8 * _W_PARAMS)
