@@ -21,7 +21,7 @@ kernel from there, not written here. The state's constant bytes (its head, the k
 value slots masked, the tail) are compared 8 bytes at a time, its floats read as big-endian
 words, and the command is written as words of its head and mode run with only the cycle and
 the value in between: the same bytes taken and written as a byte-by-byte reading of the runs
-(``hot_test.py``: every one-byte change of a usual payload), in a few dozen instructions.
+(``hot_test.py``: every one-byte change of a usual payload).
 
 The result is the full path's to the bit (``hot_test.py``): the same reference and basis
 values, the same compiled law, the same payload bytes.
