@@ -34,6 +34,7 @@ if TYPE_CHECKING:
 
 
 _clock_ns = time.perf_counter_ns
+_monotonic = time.monotonic
 
 
 class AgentRunError(RunError):
@@ -100,12 +101,22 @@ class StateHandler:
     ``one_thread=True`` (the states come on the one thread that runs everything, a port that
     drives the loop, and no main thread of an agent runs beside it), the same step without
     the lock. Commands go out by ``port.send_command_payload``, or by ``send`` where given
-    (``bus.inproc.InprocAgentPort.outbox``'s append: delivered when the handler returns)."""
+    (``bus.inproc.InprocAgentPort.outbox``'s append: delivered when the handler returns).
+
+    ``reply=True`` (with ``one_thread``, untimed: the in-process port, whose pump hands a
+    handler's returned bytes to the plant as it returns): the handler returns the usual
+    cycle's command instead of sending it (:meth:`_reply`); any other cycle's command still
+    goes out by ``send`` and the handler returns None.
+
+    ``q_d`` (a list, with ``index``: this joint's element): where every step writes the q_d
+    it used (the core's ``reference_position``), for a recorder that reads all the joints'
+    at once (the in-process run: ``q_d.copy``, no Python frame a cycle)."""
 
     def __init__(self, core: JointAgentCore, port: AgentPort, mode: str, stats: AgentStats,
                  on_cycle: Callable[[int], Any] | None = None, hot: bool = True,
                  timed: bool = True, one_thread: bool = False,
-                 send: Callable[[bytes], Any] | None = None) -> None:
+                 send: Callable[[bytes], Any] | None = None, reply: bool = False,
+                 q_d: list[float] | None = None, index: int = 0) -> None:
         self.core = core
         self.port = port
         self.mode = mode
@@ -120,6 +131,9 @@ class StateHandler:
         # the command's bytes out: the port's send, or ``send`` (the in-process port's outbox)
         self._send = port.send_command_payload if send is None else send
         self._samples = WORK_SAMPLES if timed else 0  # work times kept at most
+        self._q_d = q_d if q_d is not None else [0.0]  # (no list given: one of its own)
+        self._index = index if q_d is not None else 0
+        self._keeps_q_d = q_d is not None
         self._hot: Any = core.compiled_step() if hot else None
         # the last command sent: its cycle and bytes (a state of that cycle handled again,
         # after _reannounce, is answered with these bytes: the law is never stepped twice)
@@ -128,8 +142,11 @@ class StateHandler:
         self._accepted_payload = b""  # the bytes of the state accepted last
         if self._hot is not None:
             self._hot.prepare(0)
-        self.handler: Callable[[bytes], None] = (
-            self if not one_thread else self._handle if not timed else self._timed_handle)
+        if reply and not (one_thread and not timed):
+            raise ValueError("reply: a one-thread, untimed handler only (the in-process port)")
+        self.handler: Callable[[bytes], bytes | None] = (
+            self if not one_thread else self._timed_handle if timed
+            else self._reply if reply else self._handle)
 
     def _prepare(self, hot: Any, cycle: int) -> None:
         """The compiled cycle's reference and basis for ``cycle``; a failure is the law's
@@ -199,7 +216,7 @@ class StateHandler:
         if n <= 0 and n != HOT_NONFINITE:
             self._full(payload, t0, now)
             return
-        self.core.reference_position = hot.q_ds[c - hot.first]
+        self.core.reference_position = self._q_d[self._index] = hot.q_ds[c - hot.first]
         self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
         stats.last_cycle = c
         self._accepted_payload = payload  # a second, different state of c: a forgery
@@ -234,6 +251,45 @@ class StateHandler:
             stats.after_ns.append(_clock_ns() - t2)
         if self.on_cycle is not None:
             self.on_cycle(c)
+
+    def _reply(self, payload: bytes) -> bytes | None:
+        """:meth:`_handle`, untimed, on one thread, returning the usual cycle's command (the
+        same bookkeeping in the same order; the in-process pump hands the bytes to the plant
+        as this returns); None after any other path (its command, if any, sent)."""
+        now = _monotonic()
+        hot = self._hot
+        stats = self.stats
+        if hot is None or hot.cycle <= stats.last_cycle or self.core.rejoin_pending:
+            self._full(payload, 0, now)
+            return None
+        c = hot.cycle
+        n = hot.call(payload, c)  # the usual cycle in one compiled call (hot.py)
+        if n <= 0 and n != HOT_NONFINITE:
+            self._full(payload, 0, now)
+            return None
+        self.core.reference_position = self._q_d[self._index] = hot.q_ds[c - hot.first]
+        self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
+        stats.last_cycle = c
+        self._accepted_payload = payload  # a second, different state of c: a forgery
+        self.last_time = now
+        if n == HOT_NONFINITE:  # a diverged law never reaches the bus
+            stats.dropped["nonfinite_command"] += 1
+            return None
+        self._answer = out = hot.out_views[n].tobytes()
+        self._answer_cycle = c
+        stats.commands += 1
+        if c + 1 < hot.end:  # prepared already (HotCycle.prepare)
+            hot.cycle = c + 1
+        else:
+            self._prepare(hot, c + 1)
+        if self.on_cycle is not None:
+            self.on_cycle(c)
+        return out
+
+    def _keep_q_d(self) -> None:
+        """The full path's step: the core's q_d into ``q_d`` (where one was given)."""
+        if self._keeps_q_d:
+            self._q_d[self._index] = self.core.reference_position
 
     def _admissible(self, c: int, now: float, payload: bytes = b"") -> bool:
         """A state of cycle ``c`` is newer than the last and not too far beyond it. A second
@@ -272,7 +328,9 @@ class StateHandler:
             value = self.core.step(c, q, qdot, current, fault, applied)
         except Exception as exc:  # noqa: BLE001 - reported by the main thread
             self.error = exc
+            self._keep_q_d()
             return
+        self._keep_q_d()
         self._accepted(c, now, payload)
         if not math.isfinite(value):  # a diverged law never reaches the bus
             stats.dropped["nonfinite_command"] += 1

@@ -9,11 +9,10 @@ the reference every distributed run is compared against, and the fast path.
 
 from __future__ import annotations
 
-import operator
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from bus import registry
@@ -37,8 +36,6 @@ from .output import prepare_out_dir, telemetry_bytes
 from .phases import loop_window, phases, process_start_unix
 from .progress import Progress
 
-_reference_position = operator.attrgetter("reference_position")
-
 LIVE_LEAD_CYCLES = 1
 """In process, a gain change taken when cycle c closes is applied from cycle c + 1 (the next
 state is delivered after the change: no lead is needed for it to arrive)."""
@@ -54,6 +51,7 @@ class _Wiring:
     live: Any = None  # the apac.live.PlantLive of --live / a param_schedule replay, in front
     # of the recorder
     window: dict[str, float] | None = None  # the loop's wall-clock start and end (phases_s)
+    q_d: list[float] = field(default_factory=list)  # each joint's q_d, as its agent stepped
 
     @property
     def plant_recorder(self) -> Any:
@@ -169,15 +167,18 @@ def _wire(cfg: RunConfig, controller: str, caps: list, modes: list[str],
                          _live_server(cfg, controller, modes, cores, live_port, warn),
                          param_schedule, LIVE_LEAD_CYCLES)
     # one thread: the plant's loop delivers every state (the port drives the loop), and hands
-    # each command the handler puts in its port's outbox to the plant when the handler returns
+    # the command the handler returns (the usual cycle), or puts in its port's outbox (any
+    # other), to the plant when the handler returns
+    # each cycle's q_d of every joint, as each handler steps its core (the recorder's copy)
+    q_d = [core.reference_position for core in cores]
     handlers = [StateHandler(stepper, port, mode, AgentStats(), timed=False, one_thread=True,
-                             send=port.outbox.append)
-                for stepper, port, mode in zip(steppers, bus.agents, modes)]
+                             send=port.outbox.append, reply=True, q_d=q_d, index=k)
+                for k, (stepper, port, mode) in enumerate(zip(steppers, bus.agents, modes))]
     for port, handler in zip(bus.agents, handlers):
         port.on_state(handler.handler)
     if live is not None:
         live.start()  # the replay's changes, each held by its agent until its cycle
-    return _Wiring(bus, handlers, recorder, live)
+    return _Wiring(bus, handlers, recorder, live, q_d=q_d)
 
 
 def _live_server(cfg: RunConfig, controller: str, modes: list[str],
@@ -226,7 +227,7 @@ def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[s
                                     cfg.joint_names,
                                     modes, cfg.cycles, cfg.transport.loop_options("lockstep"),
                                     on_fault=on_fault, should_stop=agent_failed, progress=bar,
-                                    desired=lambda: list(map(_reference_position, cores)))
+                                    desired=wiring.q_d.copy)
         except PlantRunError as exc:
             if exc.outcome != "diverged":
                 raise RunError(str(exc)) from None

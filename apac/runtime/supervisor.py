@@ -41,7 +41,15 @@ from ..metrics import write_metrics
 from ..telemetry import RunRecorder
 from ..telemetry.reader import TelemetryTail
 from ..verdict import overrule
-from .forked import Forked, can_fork, fork_command, preload
+from .forked import (
+    Forked,
+    can_fork,
+    collector_off_to_exit,
+    collector_paused,
+    fork_command,
+    keep_to_exit,
+    preload,
+)
 from .host import StopFlag
 from .options import Options
 from .outcome import RunOutcome
@@ -314,7 +322,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     # on the real-time clock the loop keeps every CPU cycle: matplotlib waits for its end
     plots = _plots_import() if opts.plots and opts.clock == "lockstep" else None
     # and the telemetry is read as the plant writes it (the plots' series ready at the end)
-    tail = TelemetryTail(out_dir / "telemetry.mcap") if plots is not None else None
+    tail = TailedRecorder(cfg, out_dir / "telemetry.mcap") if plots is not None else None
     failure: ChildFailed | None = None
     aborted: list[str] = []  # the children that died, and how
     try:
@@ -322,13 +330,14 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
         # their imports and kernel loads overlap the plant's. On CAN the plant starts first:
         # the first process to open a zenoh_can channel listens on its endpoint, and the
         # plant must be that one (frames are not routed between the others)
-        if can_fork():  # the children's modules and kernels, loaded once for all of them
-            preload(opts.controller)
-        plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
-        beside = opts.transport == "zenoh"
-        if beside:
-            _spawn_agents(sup, cfg, opts, out_dir, link, env)
-            (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
+        with collector_paused() if can_fork() else contextlib.nullcontext():
+            if can_fork():  # the children's modules and kernels, loaded once for all
+                preload(opts.controller, cfg)
+            plant = _spawn_plant(sup, cfg, opts, out_dir, link, env)
+            beside = opts.transport == "zenoh"
+            if beside:
+                _spawn_agents(sup, cfg, opts, out_dir, link, env)
+                (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
         _plant_ready(plant, cfg)
         if not beside:
             _spawn_agents(sup, cfg, opts, out_dir, link, env)
@@ -348,6 +357,7 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     finally:
         sup.stop_all()
         link.remove()
+        collector_off_to_exit()
     wall = time.perf_counter() - t0
     if failure is not None:
         if failure.exit_code == 2 or not (out_dir / "telemetry.mcap").exists():
@@ -360,15 +370,61 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
     return RunOutcome(metrics, lambda: read_telemetry(cfg, out_dir, tail), out_dir)
 
 
-def read_telemetry(cfg: RunConfig, out_dir: Path, tail: TelemetryTail | None = None
+class TailedRecorder:
+    """The plots' series recorded as the plant writes its telemetry: :meth:`poll` (every
+    half second of the loop) reads the records completed since the last one
+    (``TelemetryTail``), records their messages and samples their cycles' ``q_d``, so that
+    after the loop only the last records are left to read (the whole record and sampling
+    was 0.05-0.1 s of CPU before the first figure)."""
+
+    def __init__(self, cfg: RunConfig, path: Path) -> None:
+        self.tail = TelemetryTail(path)
+        self._refs = [j.make_reference() for j in cfg.joints]
+        self._period_s = cfg.control_period_s
+        self._cycles = cfg.cycles
+        self._recorder: RunRecorder | None = None
+        self._taken = 0  # messages recorded
+
+    def poll(self) -> None:
+        """Read and record what the plant has written since the last call."""
+        self.tail.poll()
+        self._take(self.tail.messages)
+
+    def _take(self, msgs: list[dict]) -> None:
+        if self._taken == len(msgs) or len(msgs) > self._cycles:
+            return
+        if self._recorder is None:
+            self._recorder = RunRecorder(msgs[0]["joints"], self._refs, self._period_s,
+                                         self._cycles)
+        record = self._recorder.record
+        for m in msgs[self._taken:]:
+            record(m["q"], m["qdot"], m["current"], m["command"], m["fault"])
+        self._taken = len(msgs)
+        self._recorder.desired()  # the new cycles' q_d, sampled now
+
+    def recorder(self) -> RunRecorder | None:
+        """The recorder of the whole file, once the plant has closed it; None when the tail
+        did not read it to its end (read it whole instead)."""
+        msgs = self.tail.cycles()
+        if msgs is None:
+            return None
+        self._take(msgs)
+        if self._recorder is None or self._recorder.count != len(msgs) \
+                or len(msgs) != self._cycles:  # a short run: its arrays of its length
+            return RunRecorder.from_cycles(msgs, self._refs, self._period_s)
+        return self._recorder
+
+
+def read_telemetry(cfg: RunConfig, out_dir: Path, tail: TailedRecorder | None = None
                    ) -> RunRecorder:
     """The run's telemetry, read back from ``telemetry.mcap`` (for the plots: read when they
     are drawn, not at all with ``--no-plots``; what ``tail`` read during the loop, when it
     read the whole file); a recorder of nothing when it is unreadable."""
     refs = [j.make_reference() for j in cfg.joints]
-    cycles = tail.cycles() if tail is not None else None
-    if cycles is not None:
-        return RunRecorder.from_cycles(cycles, refs, cfg.control_period_s)
+    recorder = tail.recorder() if tail is not None else None
+    keep_to_exit(tail)  # its messages, freed by the process's exit
+    if recorder is not None:
+        return recorder
     try:
         return RunRecorder.from_mcap(out_dir / "telemetry.mcap", refs, cfg.control_period_s)
     except Exception:  # noqa: BLE001 - no telemetry: plots of nothing
@@ -485,31 +541,73 @@ def _plots_import() -> threading.Thread:
 
 def _watch(sup: Supervisor, plant: Child, out_dir: Path, stop: StopFlag,
            aborted: list[str], on_loop: Callable[[], Any] | None = None,
-           tail: TelemetryTail | None = None) -> None:
+           tail: TailedRecorder | None = None) -> None:
     """Until the run ends: a signal, an agent that died (``aborted`` says how), or the plant's
     exit (the agents are given 10 s to follow it). ``on_loop`` is called once the plant has
     opened its telemetry (its loop starts); ``tail`` reads it every half second."""
     polls = 0
-    while not stop():
-        if on_loop is not None and (out_dir / "telemetry.mcap").exists():
-            on_loop()
-            on_loop = None
-        polls += 1
-        if tail is not None and polls % 10 == 0:
-            tail.poll()
-        rc_plant = plant.poll()
-        dead = [(name, p) for name, p in sup.children.items()
-                if name != "plant" and p.poll() not in (None, 0)]
-        if dead and rc_plant is None:
-            name, p = dead[0]
-            if p.returncode == 2 and not (out_dir / "telemetry.mcap").exists():
-                raise _child_failed(f"{name} (pid {p.pid})", 2)  # refused its input
-            aborted.append(death_text(name, p))
+    with _ChildExits(sup.children.values()) as exits:
+        while not stop():
+            if on_loop is not None and (out_dir / "telemetry.mcap").exists():
+                on_loop()
+                on_loop = None
+            polls += 1
+            if _watched(sup, plant, out_dir, aborted, tail if polls % 10 == 0 else None):
+                return
+            exits.wait(0.05)
+
+
+def _watched(sup: Supervisor, plant: Child, out_dir: Path, aborted: list[str],
+             tail: TailedRecorder | None) -> bool:
+    """One look at the run (:func:`_watch`; ``tail`` read if given): True once it has
+    ended."""
+    if tail is not None:
+        tail.poll()
+    rc_plant = plant.poll()
+    dead = [(name, p) for name, p in sup.children.items()
+            if name != "plant" and p.poll() not in (None, 0)]
+    if dead and rc_plant is None:
+        name, p = dead[0]
+        if p.returncode == 2 and not (out_dir / "telemetry.mcap").exists():
+            raise _child_failed(f"{name} (pid {p.pid})", 2)  # refused its input
+        aborted.append(death_text(name, p))
+        return True
+    if rc_plant is not None:
+        _plant_ended(sup, plant, out_dir, aborted)
+        return True
+    return False
+
+
+class _ChildExits:
+    """Waits that end as soon as a child exits (Linux's pidfds, readable from the child's
+    end on): the supervisor sees the plant's end at once, not up to a poll period later.
+    Where there are no pidfds, a plain sleep."""
+
+    def __init__(self, children: Any) -> None:
+        self.fds: list[int] = []
+        for p in children:
+            try:
+                self.fds.append(os.pidfd_open(p.pid))
+            except (AttributeError, OSError):  # no pidfds here, or the child is gone
+                continue
+
+    def __enter__(self) -> _ChildExits:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for fd in self.fds:
+            os.close(fd)
+        self.fds = []
+
+    def wait(self, timeout_s: float) -> None:
+        """Until a child not seen to exit yet exits, or ``timeout_s``."""
+        if not self.fds:
+            time.sleep(timeout_s)
             return
-        if rc_plant is not None:
-            _plant_ended(sup, plant, out_dir, aborted)
-            return
-        time.sleep(0.05)
+        ended, _, _ = select.select(self.fds, [], [], timeout_s)
+        for fd in ended:  # readable for ever from now on: not waited on again
+            self.fds.remove(fd)
+            os.close(fd)
 
 
 def _plant_ended(sup: Supervisor, plant: Child, out_dir: Path,
