@@ -115,7 +115,7 @@ def worked_spin(run: dict, echo: dict) -> float:
         else 0.0
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--duration", type=float, default=10.0, help="simulated s per plant run")
@@ -129,68 +129,81 @@ def main(argv: list[str] | None = None) -> int:
                     help="also write every run and the medians as JSON")
     ap.add_argument("--worked-echo", action=argparse.BooleanOptionalAction, default=True,
                     help="also run the paced echo doing the run's own work (module doc)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _line(i: int, what: str, r: dict, notes: str) -> None:
+    print(f"{i:<4} {what:26} {r['misses']:7d} {r['cycles']:7d} {100 * r['fraction']:7.2f} "
+          f"{r['p50_us'] or 0:7.0f} {r['p99_us'] or 0:7.0f}  {notes}", flush=True)
+
+
+def series(args: argparse.Namespace, n: int, rate: float, cycles: int, tmp: Path) -> dict:
+    """The interleaved runs: each time a zero-work echo, an apac run and (``--worked-echo``)
+    the echo doing that run's work."""
     wake = args.cpu_dma_latency
+    plant, echo, worked = [], [], []
+    config = args.config if wake is None else config_copy(
+        args.config, tmp, "wake", {"cpu_dma_latency_us": str(wake)})
+    run_work = plant_work(config, tmp) if args.worked_echo else None
+    if run_work:
+        print(f"the plant's own work a cycle, timed alone: its step and telemetry "
+              f"{run_work['plant_step_us']:.1f} us (the MCAP writer process "
+              f"{run_work['writer_process_us']:.1f} us, not in the echo)", flush=True)
+    for i in range(1, args.runs + 1):
+        e = echo_run(n, cycles, rate, wake)
+        echo.append(e)
+        _line(i, f"zero-work paced {n}-echo", e,
+              f"overruns {e['overruns']}, own p50 {e['echo_own_p50_us'] or 0:.0f} us")
+        p = plant_run(config, args.duration, tmp / f"run{i}", args.extra.split())
+        plant.append(p)
+        own = " ".join(f"{w:.0f}" for w in p["agent_work_p50_us"])
+        _line(i, "apac run --clock realtime", p,
+              f"{p['outcome']} (exit {p['exit']}), overruns {p['overruns']}, pauses "
+              f"{p['pauses']}, agent own work p50 [{own}] us")
+        if run_work:
+            w = echo_run(n, cycles, rate, wake, worked_spin(p, e), run_work["plant_step_us"])
+            worked.append(w)
+            _line(i, "echo doing the run work", w,
+                  f"overruns {w['overruns']}, echo spin {w['spin_us']:.1f} us, plant spin "
+                  f"{w['plant_us']:.1f} us")
+    return {"plant": plant, "echo": echo, "work": run_work, "worked_echo": worked}
+
+
+def medians(r: dict, n: int) -> dict:
+    """The medians of the runs, printed and returned."""
+    pm = statistics.median(p["fraction"] for p in r["plant"])
+    em = statistics.median(e["fraction"] for e in r["echo"])
+    print(f"median miss fraction: apac run {100 * pm:.2f} %, zero-work {n}-echo {100 * em:.2f} %, "
+          f"ratio {pm / em if em else float('inf'):.2f}  (goal: <= 1)")
+    worked = r["worked_echo"]
+    wm = statistics.median(w["fraction"] for w in worked) if worked else None
+    if wm is not None:
+        print(f"median miss fraction of the echo doing the run's work: {100 * wm:.2f} % "
+              f"(apac run / it: {pm / wm if wm else float('inf'):.2f})")
+    plant_p50 = statistics.median(p["p50_us"] or 0 for p in r["plant"])
+    echo_p50 = statistics.median(e["p50_us"] for e in r["echo"])
+    print(f"median cycle p50: apac run {plant_p50:.0f} us, echo {echo_p50:.0f} us")
+    return {"median_miss_fraction_worked_echo": wm, "median_miss_fraction_plant": pm,
+            "median_miss_fraction_echo": em, "ratio": pm / em if em else None,
+            "median_p50_us_plant": plant_p50, "median_p50_us_echo": echo_p50}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     n, config_rate = config_agents_and_rate(args.config)
     rate = args.rate or config_rate
     cycles = int(round(args.duration * rate))
-    plant, echo, worked = [], [], []
-    echo_what = f"zero-work paced {n}-echo"
     print(f"{args.config.name}: {n} agents at {config_rate:g} Hz, {args.duration:g} s a run; "
           f"echo: {n} processes at {rate:g} Hz, {cycles} cycles", flush=True)
     print(f"{'run':4} {'what':26} {'misses':>7} {'cycles':>7} {'miss %':>7} {'p50 us':>7} "
           f"{'p99 us':>7}  notes", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
-        config = args.config if wake is None else config_copy(
-            args.config, Path(tmp), "wake", {"cpu_dma_latency_us": str(wake)})
-        run_work = plant_work(config, Path(tmp)) if args.worked_echo else None
-        if run_work:
-            print(f"the plant's own work a cycle, timed alone: its step and telemetry "
-                  f"{run_work['plant_step_us']:.1f} us (the MCAP writer process "
-                  f"{run_work['writer_process_us']:.1f} us, not in the echo)", flush=True)
-        for i in range(args.runs):
-            e = echo_run(n, cycles, rate, wake)
-            echo.append(e)
-            print(f"{i + 1:<4} {echo_what:26} {e['misses']:7d} {e['cycles']:7d} "
-                  f"{100 * e['fraction']:7.2f} {e['p50_us']:7.0f} {e['p99_us']:7.0f}  "
-                  f"overruns {e['overruns']}, own p50 {e['echo_own_p50_us'] or 0:.0f} us",
-                  flush=True)
-            p = plant_run(config, args.duration, Path(tmp) / f"run{i}", args.extra.split())
-            plant.append(p)
-            work = " ".join(f"{w:.0f}" for w in p["agent_work_p50_us"])
-            print(f"{i + 1:<4} {'apac run --clock realtime':26} {p['misses']:7d} "
-                  f"{p['cycles']:7d} {100 * p['fraction']:7.2f} {p['p50_us'] or 0:7.0f} "
-                  f"{p['p99_us'] or 0:7.0f}  {p['outcome']} (exit {p['exit']}), overruns "
-                  f"{p['overruns']}, pauses {p['pauses']}, agent own work p50 [{work}] us",
-                  flush=True)
-            if run_work:
-                w = echo_run(n, cycles, rate, wake, worked_spin(p, e),
-                             run_work["plant_step_us"])
-                worked.append(w)
-                print(f"{i + 1:<4} {'echo doing the run work':26} {w['misses']:7d} "
-                      f"{w['cycles']:7d} {100 * w['fraction']:7.2f} {w['p50_us']:7.0f} "
-                      f"{w['p99_us']:7.0f}  overruns {w['overruns']}, echo spin "
-                      f"{w['spin_us']:.1f} us, plant spin {w['plant_us']:.1f} us", flush=True)
-    pm = statistics.median(p["fraction"] for p in plant)
-    em = statistics.median(e["fraction"] for e in echo)
-    print(f"median miss fraction: apac run {100 * pm:.2f} %, zero-work {n}-echo {100 * em:.2f} %, "
-          f"ratio {pm / em if em else float('inf'):.2f}  (goal: <= 1)")
-    wm = statistics.median(w["fraction"] for w in worked) if worked else None
-    if wm is not None:
-        print(f"median miss fraction of the echo doing the run's work: {100 * wm:.2f} % "
-              f"(apac run / it: {pm / wm if wm else float('inf'):.2f})")
-    plant_p50 = statistics.median(p["p50_us"] or 0 for p in plant)
-    echo_p50 = statistics.median(e["p50_us"] for e in echo)
-    print(f"median cycle p50: apac run {plant_p50:.0f} us, echo {echo_p50:.0f} us")
+        r = series(args, n, rate, cycles, Path(tmp))
+    m = medians(r, n)
     if args.json:
         args.json.write_text(json.dumps({
             "config": args.config.name, "agents": n, "echoes": n, "duration_s": args.duration,
-            "rate_hz": rate,
-            "cpu_dma_latency_us": wake, "plant": plant, "echo": echo,
-            "work": run_work, "worked_echo": worked, "median_miss_fraction_worked_echo": wm,
-            "median_miss_fraction_plant": pm, "median_miss_fraction_echo": em,
-            "ratio": pm / em if em else None, "median_p50_us_plant": plant_p50,
-            "median_p50_us_echo": echo_p50}, indent=1))
+            "rate_hz": rate, "cpu_dma_latency_us": args.cpu_dma_latency, **r, **m}, indent=1))
     return 0
 
 
