@@ -96,25 +96,36 @@ class RunStatistics:
         self._firsts(start, err, e, states)
 
     def _firsts(self, start: int, err: np.ndarray, e: np.ndarray, states: Sequence) -> None:
-        arrays = [err, *(np.asarray(a, dtype=float) for a in states)]
-        finite = np.isfinite(e)
-        for j in range(self.n_joints):
-            if self.first_nonfinite[j] < 0:
-                firsts = [int(rows[0]) for rows in (np.flatnonzero(~np.isfinite(a[:, j]))
-                                                    for a in arrays
-                                                    if a.ndim == 2 and a.shape[0]
-                                                    and a.shape[1] > j) if rows.size]
-                if firsts:
-                    self.first_nonfinite[j] = start + min(firsts)
-            col = np.where(finite[:, j], e[:, j], -math.inf)
-            if self.first_over[j] < 0:
-                over = np.flatnonzero(col > self.bounds[j])
-                if over.size:
-                    self.first_over[j] = start + int(over[0])
-                    self.error_at_first_over[j] = e[over[0], j]
-            r = int(np.argmax(col))
-            if col[r] > self.worst_error[j]:  # strictly: the first cycle of the largest
-                self.worst_error[j], self.worst[j] = col[r], start + r
+        """The first non-finite cycle, the first cycle past the bound and the first cycle of
+        the largest finite |error| of each joint, over the block (whole columns at once)."""
+        n = self.n_joints
+        if (self.first_nonfinite < 0).any():
+            never = np.iinfo(np.int64).max
+            first = np.full(n, never, dtype=np.int64)  # over err and the states, per joint
+            for a in (err, *(np.asarray(x, dtype=float) for x in states)):
+                if a.ndim != 2 or not a.shape[0]:
+                    continue
+                bad = ~np.isfinite(a[:, :n])
+                if bad.any():
+                    m = a.shape[1] if a.shape[1] < n else n
+                    rows = np.where(bad.any(axis=0), bad.argmax(axis=0), never)
+                    first[:m] = np.minimum(first[:m], rows)
+            new = (self.first_nonfinite < 0) & (first != never)
+            self.first_nonfinite[new] = start + first[new]
+        col = np.where(np.isfinite(e), e, -math.inf)
+        if (self.first_over < 0).any():
+            over = col > self.bounds
+            hit = over.any(axis=0) & (self.first_over < 0)
+            if hit.any():
+                rows = over.argmax(axis=0)
+                cols = np.flatnonzero(hit)
+                self.first_over[cols] = start + rows[cols]
+                self.error_at_first_over[cols] = e[rows[cols], cols]
+        r = np.argmax(col, axis=0)  # the first row of each column's largest
+        best = col[r, np.arange(n)]
+        up = best > self.worst_error  # strictly: the first cycle of the largest
+        self.worst_error[up] = best[up]
+        self.worst[up] = start + r[up]
 
     def with_second_half(self, blocks: Iterable[np.ndarray], half_from: int
                          ) -> RunStatistics:

@@ -108,3 +108,49 @@ def test_blocks_must_come_in_order_and_bounds_match_the_joints():
         RunStatistics(2, [1.0], 0)
     with pytest.raises(ValueError, match="bounds"):
         judge(s, 1e-3, ["a", "b"], [1.0, 2.0])
+
+
+def _column_firsts(err: np.ndarray, states, bounds) -> tuple[list, list, list, list, list]:
+    """The first cycles read column by column, one joint at a time (the reference)."""
+    n = err.shape[1]
+    nonfinite, over, at_over, worst, worst_e = [], [], [], [], []
+    for j in range(n):
+        rows = [int(np.flatnonzero(~np.isfinite(a[:, j]))[0]) for a in (err, *states)
+                if a.shape[1] > j and (~np.isfinite(a[:, j])).any()]
+        nonfinite.append(min(rows) if rows else -1)
+        col = [abs(x) if math.isfinite(x) else -math.inf for x in err[:, j]]
+        past = [i for i, x in enumerate(col) if x > bounds[j]]
+        over.append(past[0] if past else -1)
+        at_over.append(abs(err[past[0], j]) if past else 0.0)
+        best = max(col)
+        worst.append(col.index(best) if best > -math.inf else -1)
+        worst_e.append(best)
+    return nonfinite, over, at_over, worst, worst_e
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_first_cycles_are_those_of_each_column_read_alone(seed):
+    """Non-finite values in the errors and in states of fewer columns, bounds crossed late
+    and never, ties of the largest error: blocks of every size give each joint's first
+    cycles as one column read alone does."""
+    rng = np.random.default_rng(100 + seed)
+    cycles, n = 600, 4
+    err, states = _run(rng, cycles, n)
+    states[1] = states[1][:, :2]  # a state of the first two joints only
+    for a in (err, states[0], states[1]):
+        for _ in range(int(rng.integers(0, 4))):
+            a[int(rng.integers(0, cycles)), int(rng.integers(0, a.shape[1]))] = rng.choice(
+                [math.nan, math.inf, -math.inf])
+    err[int(rng.integers(0, cycles)), 1] = err[int(rng.integers(0, cycles)), 1] = 0.5  # a tie
+    bounds = [float(np.nanquantile(np.abs(np.where(np.isfinite(err), err, 0.0))[:, j], q))
+              for j, q in enumerate((0.5, 0.999, 1.0, 0.9))]
+    bounds[2] = math.inf  # never crossed
+    streamed = RunStatistics(n, bounds, cycles // 2)
+    _blocks(streamed, err, states, rng, sizes=(1, 2, 5, 64))
+    nonfinite, over, at_over, worst, worst_e = _column_firsts(err, states, bounds)
+    assert list(streamed.first_nonfinite) == nonfinite
+    assert list(streamed.first_over) == over
+    assert list(streamed.error_at_first_over) == at_over
+    assert [int(w) if e > -math.inf else -1 for w, e in zip(streamed.worst, streamed.worst_error)
+            ] == worst
+    assert list(streamed.worst_error) == worst_e
