@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import math
-from collections.abc import Iterator
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from .runtime.forked import collector_paused  # noqa: E402
 
 
 def _grid(n):
@@ -20,28 +19,13 @@ def _grid(n):
     return rows, cols
 
 
-@contextlib.contextmanager
-def _collector_paused() -> Iterator[None]:
-    """The garbage collector off while a figure is made: a figure makes some 100,000
-    short-lived objects, and the collections they set off scan the whole heap of the process
-    (numpy, Pinocchio, numba, matplotlib: a third of a figure's time in a run's supervisor);
-    on again, as it was, once the figure is closed."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
-
-
 def plot_series(t, series: dict, joint_names, ylabel, title: str, path,
                 scale: float = 1.0, faults=None) -> None:
     """One subplot per joint; ``series`` maps a label to an array (cycles x joints).
 
     ``ylabel`` is one label or one per joint (e.g. each joint's command unit); ``faults``
     lists ``(joint_index, t_s, text)`` of latched faults, marked on the joint's panel."""
-    with _collector_paused():
+    with collector_paused():  # a figure makes some 100,000 short-lived objects
         _plot_series(t, series, joint_names, ylabel, title, path, scale, faults)
 
 
@@ -146,7 +130,7 @@ def plot_cycle_latency(latencies_s, metrics: dict, out_dir, events=None) -> list
     lat = np.asarray(latencies_s, dtype=float) * 1e6
     if lat.size == 0:
         return []
-    with _collector_paused():
+    with collector_paused():  # a figure makes some 100,000 short-lived objects
         _plot_cycle_latency(lat, metrics, out_dir, events)
     return ["cycle_latency.png"]
 

@@ -97,10 +97,12 @@ def _warm_agents(cfg: Any) -> None:
 
 @contextlib.contextmanager
 def collector_paused() -> Iterator[None]:
-    """The garbage collector off while the supervisor loads and forks (its full collections
-    scan every module's objects: 0.1-0.15 s of CPU over the preload), then on again as it
-    was. The forks freeze what exists (:func:`fork_flushed`): a child's collections never
-    scan the objects it inherited."""
+    """The garbage collector off for a burst of short-lived objects, then on again as it was:
+    while the supervisor loads and forks (its full collections scan every module's objects:
+    0.1-0.15 s of CPU over the preload; the forks freeze what exists, :func:`fork_flushed`,
+    so a child's collections never scan the objects it inherited), and while a figure is
+    made (some 100,000 objects, whose collections scanned the whole heap of numpy,
+    Pinocchio, numba and matplotlib: a third of a figure's time in a run's supervisor)."""
     was = gc.isenabled()
     gc.disable()
     try:
