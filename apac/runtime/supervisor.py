@@ -337,11 +337,11 @@ def run_distributed(cfg: RunConfig, opts: Options, out: Path,
             beside = opts.transport == "zenoh"
             if beside:
                 _spawn_agents(sup, cfg, opts, out_dir, link, env)
-                (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
+                write_processes(out_dir, sup.pids())
         _plant_ready(plant, cfg)
         if not beside:
             _spawn_agents(sup, cfg, opts, out_dir, link, env)
-            (out_dir / "processes.json").write_text(json.dumps(sup.pids()) + "\n")
+            write_processes(out_dir, sup.pids())
         _pump_plant(sup, plant)
         for joint, path in link.connection_files.items():
             warn(f"apac: waiting for an outside agent on joint {joint} over Zenoh: "
@@ -652,3 +652,13 @@ def _final_metrics(cfg: RunConfig, opts: Options, out_dir: Path, sup: Supervisor
     except OSError as exc:
         warn(f"apac: error: cannot write {metrics_path}: {exc.strerror or exc}")
     return metrics
+
+
+def write_processes(out_dir: Path, pids: dict[str, int]) -> None:
+    """``<out>/processes.json``, the PIDs of the run's processes, written whole or not at all
+    (a temporary file renamed over it): a reader polling for it (a test's harness, ``apac
+    start``) never reads half of it."""
+    tmp = out_dir / "processes.json.tmp"
+    tmp.write_text(json.dumps(pids) + "\n")
+    os.replace(tmp, out_dir / "processes.json")
+

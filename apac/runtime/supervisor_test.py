@@ -1,6 +1,7 @@
 """The supervisor's CPU layout (``transport.pin_cpus``) and its wait for the children's
 exits."""
 
+import json
 import os
 import subprocess
 import sys
@@ -9,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from apac.runtime.supervisor import cpu_split
+from apac.runtime.supervisor import cpu_split, write_processes
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -131,3 +132,15 @@ def test_the_series_recorded_as_the_file_grows_are_those_of_the_whole_file(tmp_p
         assert getattr(got, name).shape == getattr(want, name).shape, name
         assert getattr(got, name).tobytes() == getattr(want, name).tobytes(), name
     assert got.errors().tobytes() == want.errors().tobytes()
+
+
+def test_processes_json_is_written_whole_and_replaces_the_last(tmp_path):
+    """The PIDs go out by a rename: a reader sees the last whole file or the new whole one,
+    never a part; no temporary file is left."""
+    write_processes(tmp_path, {"plant": 11, "agent-joint1": 12})
+    first_inode = (tmp_path / "processes.json").stat().st_ino
+    write_processes(tmp_path, {"plant": 11, "agent-joint1": 12, "agent-joint2": 13})
+    assert json.loads((tmp_path / "processes.json").read_text()) == {
+        "plant": 11, "agent-joint1": 12, "agent-joint2": 13}
+    assert (tmp_path / "processes.json").stat().st_ino != first_inode  # a new file, renamed
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["processes.json"]
