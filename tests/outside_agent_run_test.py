@@ -85,19 +85,21 @@ def test_outside_agent_reaches_ok_in_real_time(run_apac, tmp_path):
 
 
 SPY = [  # the example, plus a look at joint 1: its state, its info, and puts on its cmd
-    ("    cmd_pub = session.declare_publisher(keys[\"cmd\"], express=True)\n",
-     "    cmd_pub = session.declare_publisher(keys[\"cmd\"], express=True)\n"
+    ("                                        congestion_control=zenoh.CongestionControl.BLOCK)\n",
+     "                                        congestion_control=zenoh.CongestionControl.BLOCK)\n"
      "    other = keys[\"cmd\"].replace(joint, \"joint1\")\n"
      "    spied = []\n"
      "    spy = session.declare_subscriber(keys[\"state\"].replace(joint, \"joint1\"),\n"
      "                                     lambda s: spied.append(1))\n"
      "    infos = list(session.get(keys[\"info\"].replace(joint, \"joint1\"), timeout=1.0))\n"
      "    foreign = 0\n"),
-    # the foreign put goes before the joint's own command: the last cycle's own command
-    # ends the run, and a put after it could reach a plant that has stopped counting
+    # the foreign put goes before the joint's own command, as the command goes (express,
+    # BLOCK): the last cycle's own command ends the run, and a put after it (a batched one,
+    # or one dropped by a full queue under load) could miss a plant that has stopped counting
     ("        cmd_pub.put(answer, attachment=TOKEN)\n        commands += 1\n",
      "        session.put(other, msgpack.packb({\"v\": 1, \"cycle\": c, \"mode\": mode,\n"
-     "                                          \"value\": 50.0}), attachment=TOKEN)\n"
+     "                                          \"value\": 50.0}), attachment=TOKEN,\n"
+     "                    express=True, congestion_control=zenoh.CongestionControl.BLOCK)\n"
      "        foreign += 1\n"
      "        cmd_pub.put(answer, attachment=TOKEN)\n        commands += 1\n"),
     ("    token.undeclare()\n",

@@ -180,11 +180,14 @@ def test_abort_policy_waits_the_grace_then_aborts(run_apac, tmp_path):
         time.sleep(0.3)
         t0 = time.monotonic()
         ended = []  # when the plant exited (the supervisor then waits for the paused agent)
-        threading.Thread(target=lambda pid=pids["plant"], ended=ended: (
+        watch = threading.Thread(target=lambda pid=pids["plant"], ended=ended: (
             wait_for(lambda: not alive(pid), 60, "plant"), ended.append(time.monotonic())),
-            daemon=True).start()
+            daemon=True)
+        watch.start()
         _pause(pids["agent joint2"], pause_s, until=ended if name == "past" else None)
         _, stderr = p.communicate(timeout=120)
+        # the supervisor can exit before the watch's next look (every 50 ms) saw the plant gone
+        watch.join(timeout=10)
         results[name] = (p.returncode, _metrics(out), stderr, ended[0] - t0)
     code, m, stderr, _ = results["within"]
     assert code == 0 and m["outcome"] == "ok", stderr

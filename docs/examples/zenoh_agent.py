@@ -70,7 +70,9 @@ def main() -> int:
                                        lambda s: inbox.put(("state", s.payload.to_bytes()))),
             session.declare_subscriber(keys["control"],
                                        lambda s: inbox.put(("control", s.payload.to_bytes())))]
-    cmd_pub = session.declare_publisher(keys["cmd"], express=True)
+    # express (not batched) and BLOCK: a command is never dropped by a full send queue
+    cmd_pub = session.declare_publisher(keys["cmd"], express=True,
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
     ready_pub = session.declare_publisher(keys["ready"])
     token = session.liveliness().declare_token(keys["liveliness"].replace("<mode>", mode))
     ready = msgpack.packb({"v": 1, "joint": joint, "mode": mode, "pid": os.getpid()})
