@@ -41,7 +41,7 @@ import numpy as np
 from contract.messages import command_payload, state_payload
 
 from .kernel import step_at
-from .kernel_layout import HOT_NONFINITE, HOT_SLOW, MODE_CODES
+from .kernel_layout import HOT_NONFINITE, HOT_SLOW, MODE_CODES, N_PARAMS
 from .reference_rows import block_sampler
 
 
@@ -220,14 +220,16 @@ def _write_command(work, at_out, cycle, value, fw, at_scratch):
 
 
 # The work buffer of one agent's compiled cycle (``_work``): everything ``hot_step`` needs
-# that is not the state, the law's arrays or the cycle's reference, in one uint8 array (one
-# argument to unbox per call instead of five: each array costs the call about as much as the
-# arithmetic of a cycle). Its head is int64 words: the offsets of its parts, the mode, then
+# that is not the state or the cycle's number, in one uint8 array: one argument to unbox per
+# call (each array unboxed costs the call a MemInfo made and freed, about 600 instructions),
+# the law's vector in it too (``APACJointController.move_law_into``). Its head is int64
+# words: the offsets of its parts, the mode, then
 # the cycles the prepared block holds (``HotCycle.prepare``: the first, how many), the law's
 # beta and its number of gains (the layout of its vector, ``APACJointController._arrays``);
 # the state's layout (the shortest usual payload's length, the word checks' table and where
 # its parts end, the values' offsets: ``_layout``); the command's head (two words, its
-# length) and the mode's run (three words, its length). The offsets, sizes and bytes are
+# length), the mode's run (three words, its length) and where the law's vector lies (after
+# the block: ``APACJointController``'s layout, W, params, state). The offsets, sizes and bytes are
 # data, not compiled constants: a cached kernel cannot go stale when a layout changes.
 (_W_TABLE, _W_OUT, _W_SCRATCH, _W_BLOCK, _W_MODE, _W_VOLTAGE, _W_FIRST, _W_COUNT,
  _W_BETA, _W_PARAMS, _W_SHORTEST, _W_K_HEAD, _W_K_KEYS, _W_K_TAIL, _W_AT_T, _W_AT_Q,
@@ -235,7 +237,8 @@ def _write_command(work, at_out, cycle, value, fw, at_scratch):
  _W_RUN_LEN) = range(23)
 _W_CMD = 23  # the command's head: two words
 _W_RUN = 25  # the mode's run: three words
-_W_HEAD = 28
+_W_LAW = 28  # where the law's vector lies (its float64s: W, params, state)
+_W_HEAD = 29
 OUT_BYTES = 64
 """The command payload's room in the work buffer (a command is at most 47 bytes, and its
 last word written ends before byte 48)."""
@@ -269,20 +272,21 @@ def _layout(tpl: np.ndarray, ends: np.ndarray) -> tuple[dict[int, int], list]:
 
 
 def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool, beta: int,
-          n_params: int) -> np.ndarray:
+          n_params: int, law_size: int) -> np.ndarray:
     """The work buffer (see above): the head, the table of word checks (``_layout``), the
-    command's room, an 8-byte scratch float and the block of :data:`BLOCK` prepared cycles
-    (float64 rows of ``3 + beta``), each part at a multiple of 8 bytes (the whole is
-    float64s to ``hot_step``)."""
+    command's room, an 8-byte scratch float, the block of :data:`BLOCK` prepared cycles
+    (float64 rows of ``3 + beta``) and the room of the law's vector (``law_size``
+    float64s), each part at a multiple of 8 bytes (the whole is float64s to ``hot_step``)."""
     words, table = _layout(tpl, ends)
     at_table = 8 * _W_HEAD
     at_out = at_table + 24 * len(table)
     at_scratch = at_out + OUT_BYTES
     at_block = at_scratch + 8
-    work = np.zeros(at_block + 8 * BLOCK * (3 + beta), dtype=np.uint8)
+    at_law = at_block + 8 * BLOCK * (3 + beta)
+    work = np.zeros(at_law + 8 * law_size, dtype=np.uint8)
     head = work[:at_table].view(np.int64)
     words.update({_W_TABLE: at_table, _W_OUT: at_out, _W_SCRATCH: at_scratch,
-                  _W_BLOCK: at_block, _W_MODE: mode_code, _W_VOLTAGE: int(voltage),
+                  _W_BLOCK: at_block, _W_LAW: at_law, _W_MODE: mode_code, _W_VOLTAGE: int(voltage),
                   _W_BETA: beta, _W_PARAMS: n_params})
     for k, v in words.items():
         head[k] = v
@@ -300,7 +304,7 @@ def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool, beta
 
 # (not nogil: the call is shorter than the GIL's release and re-take, some 60 ns a call)
 @numba.njit(cache=True)
-def hot_step(work, law, buf, cycle):
+def hot_step(work, buf, cycle):
     """The usual cycle: read the state payload ``buf``, step the law, write the command.
 
     Parameters
@@ -312,10 +316,9 @@ def hot_step(work, law, buf, cycle):
         (voltage mode), the room the command payload is written to (``HotCycle.out``) and
         the block of prepared cycles (``HotCycle.prepare``, shape (BLOCK, 3 + beta)): row
         ``cycle - first`` is the reference ``q_d, qdot_d, qddot_d`` at the cycle's time,
-        then its basis row; the head says which cycles are held (the first, how many).
-    law : ndarray
-        The law's vector: ``W`` (4 rows of beta), ``params``, ``state``
-        (:func:`joint_agent.kernel.apac_step`; ``APACJointController._arrays``).
+        then its basis row; the head says which cycles are held (the first, how many); then
+        the law's vector: ``W`` (4 rows of beta), ``params``, ``state``
+        (:func:`joint_agent.kernel.apac_step`; ``APACJointController.move_law_into``).
     buf : bytes
         The state payload.
     cycle : int
@@ -376,6 +379,9 @@ def hot_step(work, law, buf, cycle):
     beta = _word(work, 8 * _W_BETA)
     n_params = _word(work, 8 * _W_PARAMS)
     b = (_word(work, 8 * _W_BLOCK) >> 3) + row * (3 + beta)  # the row, in float64s
+    # the law's vector, a slice read from index 0 (read at its offsets in fw instead, the
+    # body took some 510 instructions more a call: callgrind)
+    law = fw[_word(work, 8 * _W_LAW) >> 3:]
     # the law's step where its arrays lie: W, params, state in the law's vector, phi in the row
     value = step_at(law, 0, beta, fw, b + 3, law, 4 * beta, law, 4 * beta + n_params, q, qdot,
                     fw[b], fw[b + 1], fw[b + 2], current, True)
@@ -406,13 +412,14 @@ class HotCycle:
     ------
     ValueError
         The controller has no compiled law (PD), its basis is not sampled on the core's
-        period, or the host is big-endian.
+        period, the host is big-endian, or the law's vector is another compiled cycle's
+        already (``APACJointController.move_law_into``: one compiled cycle a controller).
     """
 
     def __init__(self, core: Any) -> None:
         global _TPL_ENDS
         ctl = core.controller
-        if not hasattr(ctl, "_params") or sys.byteorder != "little" \
+        if not hasattr(ctl, "move_law_into") or sys.byteorder != "little" \
                 or ctl.basis.step_s != core.control_period_s:
             raise ValueError("the hot cycle needs the compiled APAC law, its basis sampled on "
                              "the core's period, on a little-endian host")
@@ -424,8 +431,8 @@ class HotCycle:
         self.mode_code = int(MODE_CODES[ctl.mode])
         self.voltage = ctl.mode == "voltage"
         beta = ctl.basis.beta
-        self.work = _work(self.tpl, self.ends, self.mode_code, self.voltage, beta,
-                          len(ctl._params))
+        self.work = _work(self.tpl, self.ends, self.mode_code, self.voltage, beta, N_PARAMS,
+                          ctl.law_size)
         self._head = self.work[:8 * _W_HEAD].view(np.int64)
         at = int(self._head[_W_OUT])
         self.out = self.work[at:at + OUT_BYTES]  # the command payload: out[:n]
@@ -437,18 +444,19 @@ class HotCycle:
         # the prepared cycles: block row r is cycle first + r, for first <= cycle < end
         self.first = self.end = 0
         at = int(self._head[_W_BLOCK])
-        self.block = self.work[at:].view(np.float64).reshape(BLOCK, 3 + beta)
+        self.block = self.work[at:at + 8 * BLOCK * (3 + beta)].view(np.float64).reshape(
+            BLOCK, 3 + beta)
         self.q_ds: list[float] = [0.0] * BLOCK  # the block's q_d, as floats
         # the reference the block's rows are sampled from, and its compiled rows (None:
         # sampled in Python; reference_rows.block_sampler)
         self._reference: Any = None
         self._fill: Callable[[np.ndarray, int, int], None] | None = None
-        # the arguments that never change bound once (the law's arrays are changed in place,
-        # never replaced: APACJointController; the block is refilled in place):
-        # call(payload, cycle) is the compiled cycle
-        law = ctl._arrays
-        assert ctl._W.base is law and ctl._params.base is law and ctl._state.base is law
-        self.call = functools.partial(_entry_point(), self.work, law)
+        # the law's vector, from now on in the work buffer (its arrays are changed in place,
+        # never replaced: APACJointController; the block is refilled in place); the buffer
+        # bound once: call(payload, cycle) is the compiled cycle
+        at = int(self._head[_W_LAW])
+        ctl.move_law_into(self.work[at:].view(np.float64))
+        self.call = functools.partial(_entry_point(), self.work)
 
     @classmethod
     def of(cls, core: Any) -> HotCycle | None:
@@ -512,8 +520,6 @@ class HotCycle:
 def _entry_point() -> Any:
     """:func:`hot_step` compiled for its one signature, called without the dispatcher's type
     matching (as ``joint_agent.kernel.step_entry_point``)."""
-    f8, i8, u1 = numba.float64, numba.int64, numba.uint8
-    vec = numba.types.Array(f8, 1, "C")
-    sig = (numba.types.Array(u1, 1, "C"), vec, numba.types.Bytes(u1, 1, "C", readonly=True),
-           i8)
+    i8, u1 = numba.int64, numba.uint8
+    sig = (numba.types.Array(u1, 1, "C"), numba.types.Bytes(u1, 1, "C", readonly=True), i8)
     return hot_step.compile(sig)  # numba's public compile: the signature's entry point

@@ -355,3 +355,27 @@ def test_every_single_byte_corruption_is_refused_or_read_as_the_byte_rules_read_
     # applied's nil are read
     assert taken > 3 * 8 * 200
     assert _bytewise(good, cycle, voltage) is not None and run(good)[0] > 0
+
+
+def test_the_law_vector_moves_into_the_work_buffer_once() -> None:
+    """The compiled cycle keeps the law's vector in its work buffer (one array to unbox a
+    call): its values are carried over, the controller's arrays are views of it (its step and
+    the compiled one change the same numbers), and a second compiled cycle of the same
+    controller is refused (it would leave the first a stale copy): its handler takes the full
+    path."""
+    core = _core("torque")
+    ctl = core.controller
+    ctl._W[1, 2] = 0.5
+    before = ctl._arrays.copy()
+    hot = HotCycle(core)
+    assert np.shares_memory(ctl._W, hot.work) and np.shares_memory(ctl._state, hot.work)
+    assert np.array_equal(ctl._arrays, before)
+    hot.prepare(0)
+    assert hot.step(state_payload(0, 0.0, 0.1, 0.0, None, 0, None)) > 0
+    assert not np.array_equal(ctl._arrays, before)  # the compiled step adapted the law
+    with pytest.raises(ValueError, match="compiled cycle's buffer already"):
+        HotCycle(core)
+    assert HotCycle.of(core) is None
+    assert StateHandler(core, _Port(), "torque", AgentStats())._hot is None
+    with pytest.raises(ValueError, match="contiguous float64s"):
+        _core("torque").controller.move_law_into(np.zeros(3))

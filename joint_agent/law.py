@@ -280,15 +280,46 @@ class APACJointController(JointControllerBase):
         # the law's arrays, views of one vector: the weights W, the gains (the compiled step,
         # joint_agent.kernel, reads them from one vector, layout kernel_layout.P_*) and the
         # state (S_*); the compiled usual cycle (joint_agent.hot) takes the vector whole
-        self._arrays = np.zeros(4 * b + layout.N_PARAMS + layout.N_STATE)
-        self._W = self._arrays[:4 * b].reshape(4, b)
-        self._params = self._arrays[4 * b:4 * b + layout.N_PARAMS]
-        self._state = self._arrays[4 * b + layout.N_PARAMS:]
+        self._views(np.zeros(4 * b + layout.N_PARAMS + layout.N_STATE))
+        self._moved = False  # the vector moved into a compiled cycle's buffer (move_law_into)
         self._freeze_limit = (command_limit if gains.freeze_on_saturation and command_limit
                               else None)
         self._step = _apac_step()
         self._fill_params()
         self.torque_constant_estimate = h0
+
+    def _views(self, vector: np.ndarray) -> None:
+        """The law's arrays as views of ``vector``: ``W`` (4 x beta), ``params``, ``state``."""
+        b = self.gains.beta
+        self._arrays = vector
+        self._W = vector[:4 * b].reshape(4, b)
+        self._params = vector[4 * b:4 * b + layout.N_PARAMS]
+        self._state = vector[4 * b + layout.N_PARAMS:]
+
+    @property
+    def law_size(self) -> int:
+        """The length of the law's vector (float64s: ``W``, ``params``, ``state``)."""
+        return len(self._arrays)
+
+    def move_law_into(self, vector: np.ndarray) -> None:
+        """Keep the law's vector in ``vector`` from now on (float64, :attr:`law_size` long, C
+        contiguous), its values copied in: the compiled usual cycle's work buffer
+        (``joint_agent.hot``), so that its call unboxes one array, not two. Once only: a
+        second compiled cycle of this controller would leave the first one a stale copy.
+
+        Raises
+        ------
+        ValueError
+            The vector has moved already, or ``vector`` is not of that form.
+        """
+        if self._moved:
+            raise ValueError("the law's vector is in a compiled cycle's buffer already")
+        if vector.dtype != np.float64 or vector.shape != self._arrays.shape \
+                or not vector.flags.c_contiguous:
+            raise ValueError(f"the law's vector: {self.law_size} contiguous float64s")
+        vector[:] = self._arrays
+        self._views(vector)
+        self._moved = True
 
     def _fill_params(self) -> None:
         """Write the gains into the kernel's ``params`` vector (layout ``kernel_layout.P_*``)."""
