@@ -50,6 +50,21 @@ class _One(NamedTuple):
     payload: bytes
 
 
+class _Unheard:
+    """Joint k's state handler while no agent's is set: its states are queued as its port's
+    events (``("state", payload)``: ``InprocAgentPort.recv``)."""
+
+    def __init__(self, events: deque[AgentEvent]) -> None:
+        self.events = events
+
+    def __call__(self, payload: bytes) -> None:
+        self.events.append(("state", payload))
+
+
+def _ignore(k: int, payload: bytes) -> None:
+    """The command handler while the plant has none set: the command is not taken."""
+
+
 class InprocPlantPort(PlantPortBase):
     """The plant's side (see module doc)."""
 
@@ -61,9 +76,12 @@ class InprocPlantPort(PlantPortBase):
         self.dropped: Counter = Counter()
         self.capabilities = list(capabilities)
         self.command_handler: CommandHandler | None = None
-        self.state_handlers: list[Replier | None] = [None] * n
         self.param_handlers: list[Callable[[ParamMsg], Any] | None] = [None] * n
         self.agent_events: list[deque[AgentEvent]] = [deque() for _ in range(n)]
+        # each joint's state handler: its agent's, or while there is none, its _Unheard (the
+        # pump calls whichever, with no test of its own)
+        self.unheard = [_Unheard(events) for events in self.agent_events]
+        self.state_handlers: list[Replier] = list(self.unheard)
         # each agent port's outbox (InprocAgentPort.outbox), emptied by the pump
         self.outboxes: list[deque[bytes]] = [deque() for _ in range(n)]
         # the states to deliver: a _One is joint k's state; any other item is a cycle's
@@ -92,8 +110,9 @@ class InprocPlantPort(PlantPortBase):
     def pump(self, until: Callable[[], bool]) -> None:
         """Deliver the queued states, in order, until none is queued or ``until()`` (asked
         before each item: a cycle's states, or one joint's); after each state handler, the
-        commands it put in its port's :attr:`InprocAgentPort.outbox`, in order, to the
-        command handler."""
+        command it returned, or the commands it put in its port's
+        :attr:`InprocAgentPort.outbox`, in order, to the command handler (read once an item:
+        it is set before the run and cleared after it, never by a handler)."""
         states, handlers, outboxes = self._states, self.state_handlers, self.outboxes
         popleft = states.popleft
         while states and not until():
@@ -101,41 +120,27 @@ class InprocPlantPort(PlantPortBase):
             if item.__class__ is _One:
                 self._deliver(item.k, item.payload)
                 continue
+            take = self.command_handler or _ignore
             for k, payload in enumerate(item):
-                handler = handlers[k]
-                if handler is None:
-                    self.agent_events[k].append(("state", payload))
-                    continue
-                command = handler(payload)
+                command = handlers[k](payload)
                 if command is not None:  # its reply: the command's bytes, returned
-                    take = self.command_handler
-                    if take is not None:
-                        take(k, command)
+                    take(k, command)
                     continue
                 out = outboxes[k]
                 while out:
-                    command = out.popleft()
-                    take = self.command_handler
-                    if take is not None:
-                        take(k, command)
+                    take(k, out.popleft())
 
     def _deliver(self, k: int, payload: bytes) -> None:
-        """Joint k's one state: to its handler, then its outbox to the command handler (as
-        :meth:`pump` does for each joint of a cycle)."""
-        handler = self.state_handlers[k]
-        if handler is None:
-            self.agent_events[k].append(("state", payload))
-            return
-        command = handler(payload)
+        """Joint k's one state: to its handler, then its reply or its outbox to the command
+        handler (as :meth:`pump` does for each joint of a cycle)."""
+        command = self.state_handlers[k](payload)
+        take = self.command_handler or _ignore
         if command is not None:  # its reply (see pump)
-            if self.command_handler is not None:
-                self.command_handler(k, command)
+            take(k, command)
             return
         out = self.outboxes[k]
         while out:
-            command = out.popleft()
-            if self.command_handler is not None:
-                self.command_handler(k, command)
+            take(k, out.popleft())
 
     def send_control(self, kind: str, reason: str = "") -> None:
         payload = ControlMsg(kind, reason).encode()
@@ -176,7 +181,8 @@ class InprocAgentPort(AgentPortBase):
         self.outbox: deque[bytes] = plant.outboxes[k]
 
     def on_state(self, handler: Replier | None) -> None:
-        self._plant.state_handlers[self.k] = handler
+        plant = self._plant
+        plant.state_handlers[self.k] = plant.unheard[self.k] if handler is None else handler
 
     def query_capabilities(self, timeout: float) -> DriveCapabilities | None:
         caps = self._plant.capabilities

@@ -145,3 +145,21 @@ def test_a_handlers_returned_command_reaches_the_plant_before_the_next_state():
     bus.plant.pump(lambda: False)
     assert log == [("state", 0, 3), ("command", 0, 3), ("state", 1, 3), ("command", 1, 3),
                    ("state", 0, 4), ("command", 0, 4)]
+
+
+def test_a_joint_whose_handler_is_removed_gets_its_states_as_events_again():
+    """``on_state(None)`` puts the joint back on its events (``("state", payload)``), in a
+    cycle's batch and alone; without a command handler a returned command is dropped."""
+    bus = InprocBus(["a", "b"])
+    seen: list[bytes] = []
+    bus.agents[0].on_state(lambda payload: seen.append(payload) or b"reply")
+    bus.agents[1].on_state(seen.append)
+    bus.agents[1].on_state(None)
+    batch = [state_payload(1, 0.0, 0.1 * k, 0.0, None, 0, 0) for k in range(2)]
+    bus.plant.publish_state_payloads(batch)
+    bus.plant.publish_state_payload(1, batch[0])
+    bus.plant.pump(lambda: False)  # no command handler: the reply goes nowhere
+    assert seen == [batch[0]]
+    assert bus.agents[1].recv(0.0) == ("state", batch[1])
+    assert bus.agents[1].recv(0.0) == ("state", batch[0])
+    assert bus.agents[1].recv(0.0) is None

@@ -323,20 +323,24 @@ def state_payloads(cycle: int, t: float, q: Any, qdot: Any, current: Any, fault:
     for byte (contract/wire_test.py), for fields already valid (the plant's own).
 
     The usual cycle (no fault, every joint's command of one cycle applied, every current
-    measured) is one ``Struct.pack`` a joint, of the whole payload. Otherwise the parts the
-    joints share (the cycle and t; the fault and applied cycle when they are the previous
-    joint's) are encoded once; each joint is then one ``Struct.pack``."""
+    measured) is one ``Struct.pack`` a joint, of the whole payload (a current not measured,
+    None, is refused by that pack: no test of its own). Otherwise the parts the joints share
+    (the cycle and t; the fault and applied cycle when they are the previous joint's) are
+    encoded once; each joint is then one ``Struct.pack``."""
     n = len(q)
     if n and fault.count(0) == n:
         a = applied_cycle[0]
-        if a is not None and applied_cycle.count(a) == n and None not in current:
+        if a is not None and applied_cycle.count(a) == n:
             pack, h, hb, tail, tb = _USUAL_BY_BITS[cycle.bit_length()][a.bit_length()]
             usual = []  # (a loop, not a comprehension: its closure would make cells of
             # this function's locals, paid every cycle)
-            for k in range(n):
-                usual.append(pack(h, hb, cycle, _STATE_T, t, _STATE_Q, q[k], _STATE_QDOT,
-                                  qdot[k], _STATE_CURRENT_F, current[k], tail, tb, a))
-            return usual
+            try:
+                for k in range(n):
+                    usual.append(pack(h, hb, cycle, _STATE_T, t, _STATE_Q, q[k], _STATE_QDOT,
+                                      qdot[k], _STATE_CURRENT_F, current[k], tail, tb, a))
+                return usual
+            except struct.error:  # a current not measured (None): the general path below
+                pass
     pack, first, byte = _STATE_HEADS[(cycle >= 0x80) + (cycle >= 0x100) + (cycle >= 0x10000)
                                      + (cycle >= 0x100000000)]
     head = pack(first, byte, cycle, _STATE_T, t, _STATE_Q)

@@ -146,7 +146,7 @@ class StateHandler:
             raise ValueError("reply: a one-thread, untimed handler only (the in-process port)")
         self.handler: Callable[[bytes], bytes | None] = (
             self if not one_thread else self._timed_handle if timed
-            else self._reply if reply else self._handle)
+            else self._reply if reply and self._hot is not None else self._handle)
 
     def _prepare(self, hot: Any, cycle: int) -> None:
         """The compiled cycle's reference and basis for ``cycle``; a failure is the law's
@@ -255,26 +255,23 @@ class StateHandler:
     def _reply(self, payload: bytes) -> bytes | None:
         """:meth:`_handle`, untimed, on one thread, returning the usual cycle's command (the
         same bookkeeping in the same order; the in-process pump hands the bytes to the plant
-        as this returns); None after any other path (its command, if any, sent)."""
+        as this returns); None after any other path (its command, if any, sent). Given to
+        the port only with a compiled cycle (else :meth:`_handle`)."""
         now = _monotonic()
         hot = self._hot
         stats = self.stats
-        if hot is None or hot.cycle <= stats.last_cycle or self.core.rejoin_pending:
+        if (c := hot.cycle) <= stats.last_cycle or self.core.rejoin_pending:
             self._full(payload, 0, now)
             return None
-        c = hot.cycle
         n = hot.call(payload, c)  # the usual cycle in one compiled call (hot.py)
-        if n <= 0 and n != HOT_NONFINITE:
-            self._full(payload, 0, now)
+        if n <= 0:
+            self._not_sent(payload, c, n, now)
             return None
         self.core.reference_position = self._q_d[self._index] = hot.q_ds[c - hot.first]
         self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
         stats.last_cycle = c
         self._accepted_payload = payload  # a second, different state of c: a forgery
         self.last_time = now
-        if n == HOT_NONFINITE:  # a diverged law never reaches the bus
-            stats.dropped["nonfinite_command"] += 1
-            return None
         self._answer = out = hot.out_views[n].tobytes()
         self._answer_cycle = c
         stats.commands += 1
@@ -285,6 +282,21 @@ class StateHandler:
         if self.on_cycle is not None:
             self.on_cycle(c)
         return out
+
+    def _not_sent(self, payload: bytes, c: int, n: int, now: float) -> None:
+        """:meth:`_reply`'s compiled call of cycle ``c`` that returned ``n`` and no command:
+        not the usual cycle (the full path), or a non-finite command (the step booked as
+        :meth:`_reply` books it, the command counted, never sent)."""
+        if n != HOT_NONFINITE:
+            self._full(payload, 0, now)
+            return
+        hot, stats = self._hot, self.stats
+        self.core.reference_position = self._q_d[self._index] = hot.q_ds[c - hot.first]
+        self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
+        stats.last_cycle = c
+        self._accepted_payload = payload
+        self.last_time = now
+        stats.dropped["nonfinite_command"] += 1  # a diverged law never reaches the bus
 
     def _keep_q_d(self) -> None:
         """The full path's step: the core's q_d into ``q_d`` (where one was given)."""
