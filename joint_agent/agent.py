@@ -212,7 +212,7 @@ class StateHandler:
             self._full(payload, t0, now)
             return
         c = hot.cycle
-        n = hot.call(payload, c)  # the usual cycle in one compiled call (hot.py)
+        n = hot.kernel(hot.work, payload, c)  # the usual cycle in one compiled call (hot.py)
         if n <= 0 and n != HOT_NONFINITE:
             self._full(payload, t0, now)
             return
@@ -229,10 +229,10 @@ class StateHandler:
             self._answer_cycle = c
             self._send(out)
             stats.commands += 1
-            if c + 1 < hot.end:  # prepared already (HotCycle.prepare)
-                hot.cycle = c + 1
+            if (after := c + 1) < hot.end:  # prepared already (HotCycle.prepare)
+                hot.cycle = after
             else:
-                self._prepare(hot, c + 1)
+                self._prepare(hot, after)
             if self.on_cycle is not None:
                 self.on_cycle(c)
             return
@@ -263,7 +263,7 @@ class StateHandler:
         if (c := hot.cycle) <= stats.last_cycle or self.core.rejoin_pending:
             self._full(payload, 0, now)
             return None
-        n = hot.call(payload, c)  # the usual cycle in one compiled call (hot.py)
+        n = hot.kernel(hot.work, payload, c)  # the usual cycle in one compiled call (hot.py)
         if n <= 0:
             self._not_sent(payload, c, n, now)
             return None
@@ -275,10 +275,10 @@ class StateHandler:
         self._answer = out = hot.out_views[n].tobytes()
         self._answer_cycle = c
         stats.commands += 1
-        if c + 1 < hot.end:  # prepared already (HotCycle.prepare)
-            hot.cycle = c + 1
+        if (after := c + 1) < hot.end:  # prepared already (HotCycle.prepare)
+            hot.cycle = after
         else:
-            self._prepare(hot, c + 1)
+            self._prepare(hot, after)
         if self.on_cycle is not None:
             self.on_cycle(c)
         return out

@@ -452,11 +452,15 @@ class HotCycle:
         self._reference: Any = None
         self._fill: Callable[[np.ndarray, int, int], None] | None = None
         # the law's vector, from now on in the work buffer (its arrays are changed in place,
-        # never replaced: APACJointController; the block is refilled in place); the buffer
-        # bound once: call(payload, cycle) is the compiled cycle
+        # never replaced: APACJointController; the block is refilled in place)
         at = int(self._head[_W_LAW])
         ctl.move_law_into(self.work[at:].view(np.float64))
-        self.call = functools.partial(_entry_point(), self.work)
+        # the compiled cycle: kernel(work, payload, cycle), or call(payload, cycle) with the
+        # buffer bound (numba's entry point has no vectorcall: a partial of it builds and
+        # joins two argument tuples a call, some 250 instructions, so the agent's handler
+        # calls the kernel itself)
+        self.kernel = _entry_point()
+        self.call = functools.partial(self.kernel, self.work)
 
     @classmethod
     def of(cls, core: Any) -> HotCycle | None:

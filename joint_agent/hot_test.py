@@ -58,8 +58,8 @@ def _closed_loop(mode: str, hot: bool, cycles: int = 6000) -> tuple[list[bytes],
     assert (handler._hot is not None) == hot
     taken = Counter()
     if hot:  # count what the compiled call took
-        call = handler._hot.call
-        handler._hot.call = lambda p, c: taken.update([(n := call(p, c)) > 0]) or n
+        kernel = handler._hot.kernel
+        handler._hot.kernel = lambda w, p, c: taken.update([(n := kernel(w, p, c)) > 0]) or n
     rng = np.random.default_rng(7)
     d, g, b, L, R, B = 0.2, 2.0, 0.3, 0.025, 1.0, 1.0
     q = qd = i = 0.0
