@@ -288,30 +288,44 @@ def _state_tail(fault: int, applied_cycle: int | None) -> bytes:
                      _NIL if applied_cycle is None else _uint(applied_cycle)))
 
 
-def _usual_pack(cycle_form: int, applied_form: int) -> tuple[Any, bytes, int, bytes, int]:
-    """The pack of a whole usual state (fault 0, a current and an applied cycle) for a cycle
-    and an applied cycle in msgpack's int forms ``cycle_form`` and ``applied_form`` (indices
-    of :data:`_INT_FORMS`), as (pack, head, byte, tail, byte): ``pack(head, byte, cycle,
-    key_t, t, key_q, q, key_qdot, qdot, key_current, current, tail, byte, applied)``."""
-    heads = []
+def _usual_packs(cycle_form: int, applied_form: int) -> tuple[Any, ...]:
+    """The packs of a usual cycle's states (fault 0, a current and an applied cycle) for a
+    cycle and an applied cycle in msgpack's int forms ``cycle_form`` and ``applied_form``
+    (indices of :data:`_INT_FORMS`), as (pack, head, byte, tail, byte, head pack, tail pack,
+    joint pack): a whole payload ``pack(head, byte, cycle, key_t, t, key_q, q, key_qdot,
+    qdot, key_current, current, tail, byte, applied)``; or the cycle's head ``head_pack(head,
+    byte, cycle, key_t, t, key_q)`` and tail ``tail_pack(tail, byte, applied)``, shared by
+    its joints, and each joint's payload ``joint_pack(head, q, key_qdot, qdot, key_current,
+    current, tail)``."""
+    parts = []
     for run, form in ((_STATE_HEAD, cycle_form), (_STATE_TAIL_0, applied_form)):
         marker, fmt = _INT_FORMS[form]
-        heads.append((run[:-1], run[-1], fmt) if marker is None else (run, marker, fmt))
-    (head, hb, cf), (tail, tb, af) = heads
-    st = struct.Struct(f">{len(head)}sB{cf}{len(_STATE_T)}sd{len(_STATE_Q)}sd"
-                       f"{len(_STATE_QDOT)}sd{len(_STATE_CURRENT_F)}sd{len(tail)}sB{af}")
-    return st.pack, head, hb, tail, tb
+        run, byte = (run[:-1], run[-1]) if marker is None else (run, marker)
+        parts.append((struct.Struct(f">{len(run)}sB{fmt}").size, run, byte, fmt))
+    (hn, head, hb, cf), (tn, tail, tb, af) = parts
+    pack = struct.Struct(f">{len(head)}sB{cf}{len(_STATE_T)}sd{len(_STATE_Q)}sd"
+                         f"{len(_STATE_QDOT)}sd{len(_STATE_CURRENT_F)}sd{len(tail)}sB{af}").pack
+    head_pack = struct.Struct(f">{len(head)}sB{cf}{len(_STATE_T)}sd{len(_STATE_Q)}s").pack
+    tail_pack = struct.Struct(f">{len(tail)}sB{af}").pack
+    hn += len(_STATE_T) + 8 + len(_STATE_Q)
+    joint_pack = struct.Struct(f">{hn}sd{len(_STATE_QDOT)}sd{len(_STATE_CURRENT_F)}sd"
+                               f"{tn}s").pack
+    return pack, head, hb, tail, tb, head_pack, tail_pack, joint_pack
 
+
+SHARED_PARTS_FROM = 4
+"""From this many joints on, a usual cycle's head and tail are packed once and each joint's
+values between them (callgrind, in-process main thread: two-link 1.0k instructions a cycle
+more than a whole pack a joint, the six-joint biped 3.4k fewer)."""
 
 # msgpack's unsigned int forms by the number of the bounds 128, 2**8, 2**16, 2**32 an int
 # reaches: (marker, None for a fixint; struct format)
 _INT_FORMS = ((None, "B"), (0xCC, "B"), (0xCD, "H"), (0xCE, "I"), (0xCF, "Q"))
-# by the cycle's form, then the applied cycle's
-_USUAL_PACKS = tuple(tuple(_usual_pack(c, a) for a in range(5)) for c in range(5))
 # an unsigned int's form by its bit length (0-7: fixint, 8: uint8, 9-16, 17-32, 33-64)
 _FORM_OF_BITS = (0,) * 8 + (1,) + (2,) * 8 + (3,) * 16 + (4,) * 32
 # the usual packs by the bit lengths of the cycle and the applied cycle (one index each, not
 # four comparisons each, per cycle)
+_USUAL_PACKS = tuple(tuple(_usual_packs(c, a) for a in range(5)) for c in range(5))
 _USUAL_BY_BITS = tuple(tuple(_USUAL_PACKS[_FORM_OF_BITS[c]][_FORM_OF_BITS[a]] for a in range(65))
                        for c in range(65))
 
@@ -323,21 +337,32 @@ def state_payloads(cycle: int, t: float, q: Any, qdot: Any, current: Any, fault:
     for byte (contract/wire_test.py), for fields already valid (the plant's own).
 
     The usual cycle (no fault, every joint's command of one cycle applied, every current
-    measured) is one ``Struct.pack`` a joint, of the whole payload (a current not measured,
-    None, is refused by that pack: no test of its own). Otherwise the parts the joints share
-    (the cycle and t; the fault and applied cycle when they are the previous joint's) are
-    encoded once; each joint is then one ``Struct.pack``."""
+    measured): one ``Struct.pack`` a joint of the whole payload, or from
+    :data:`SHARED_PARTS_FROM` joints on, the head (the cycle, t) and the tail (the applied
+    cycle) packed once and one pack a joint of its values between them (a current not
+    measured, None, is refused by either pack: no test of its own). Otherwise the parts the
+    joints share (the cycle and t; the fault and applied cycle when they are the previous
+    joint's) are encoded once; each joint is then one ``Struct.pack``."""
     n = len(q)
     if n and fault.count(0) == n:
         a = applied_cycle[0]
         if a is not None and applied_cycle.count(a) == n:
-            pack, h, hb, tail, tb = _USUAL_BY_BITS[cycle.bit_length()][a.bit_length()]
-            usual = []  # (a loop, not a comprehension: its closure would make cells of
+            pack, h, hb, tail, tb, head_pack, tail_pack, joint_pack = \
+                _USUAL_BY_BITS[cycle.bit_length()][a.bit_length()]
+            usual = []  # (loops, not comprehensions: their closures would make cells of
             # this function's locals, paid every cycle)
             try:
+                if n < SHARED_PARTS_FROM:  # a few joints: a whole payload a pack
+                    for k in range(n):
+                        usual.append(pack(h, hb, cycle, _STATE_T, t, _STATE_Q, q[k],
+                                          _STATE_QDOT, qdot[k], _STATE_CURRENT_F, current[k],
+                                          tail, tb, a))
+                    return usual
+                head = head_pack(h, hb, cycle, _STATE_T, t, _STATE_Q)
+                tail = tail_pack(tail, tb, a)
                 for k in range(n):
-                    usual.append(pack(h, hb, cycle, _STATE_T, t, _STATE_Q, q[k], _STATE_QDOT,
-                                      qdot[k], _STATE_CURRENT_F, current[k], tail, tb, a))
+                    usual.append(joint_pack(head, q[k], _STATE_QDOT, qdot[k], _STATE_CURRENT_F,
+                                            current[k], tail))
                 return usual
             except struct.error:  # a current not measured (None): the general path below
                 pass

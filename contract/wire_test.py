@@ -186,7 +186,7 @@ def test_usual_state_payloads_every_width_of_cycle_and_applied_cycle(c: int) -> 
     pack a joint, is state_payload's bytes for every pair of int forms; one joint off the
     usual (a fault, another applied cycle, no current) encodes every joint as before."""
     for a in _INT_EDGES:
-        for n in (1, 2, 6):
+        for n in (1, 2, 3, 4, 6):  # both usual packs (SHARED_PARTS_FROM)
             q = [k * 0.5 - 1.0 for k in range(n)]
             qdot = [-1e300 * k for k in range(n)]
             cur = [5e-324 * k - 0.0 for k in range(n)]
