@@ -653,6 +653,36 @@ class _ProgressFeed:
                 self.shown = n
 
 
+class SlackWriter:
+    """Telemetry written in a real-time cycle's slack, ``max_cycles`` cycles a write. A write
+    is begun only while the slack left exceeds what a write takes: the longest of the recent
+    writes (at least ``floor_s``, at most ``cap_s``), so that a write never runs into the next
+    cycle's start (on a 1 kHz loop a 4-cycle write of a six-joint robot takes about half a
+    period: begun with less slack, it made the next cycle start late and its commands
+    missed). The estimate decays by ``decay`` each cycle, so one slow write (a machine
+    pause during it) does not stop the writes; what a loop never has the slack for is
+    written at its close."""
+
+    def __init__(self, recorder: Recorder, floor_s: float, cap_s: float, max_cycles: int = 4,
+                 decay: float = 0.98, clock: Callable[[], float] = time.perf_counter) -> None:
+        self.recorder, self.floor_s, self.cap_s = recorder, floor_s, cap_s
+        self.max_cycles, self.decay, self.clock = max_cycles, decay, clock
+        self.need_s = floor_s  # the slack a write needs, as measured
+
+    def __call__(self, until: float) -> int:
+        """Write while the slack before ``until`` (on ``clock``) allows; the writes made."""
+        recorder, clock = self.recorder, self.clock
+        need = max(self.floor_s, self.need_s * self.decay)
+        writes = 0
+        while recorder.pending() and until - clock() > need:
+            t = clock()
+            recorder.flush(max_cycles=self.max_cycles)
+            need = min(self.cap_s, max(need, clock() - t))
+            writes += 1
+        self.need_s = need
+        return writes
+
+
 def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptions,
               should_stop: Callable[[], bool], progress: Progress | None = None) -> None:
     lock = threading.Lock()  # one cycle step at a time (bus thread or this thread)
@@ -793,6 +823,9 @@ def _realtime(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
                 close(True, False)
 
     feed = _ProgressFeed(progress, recorder)
+    # telemetry goes out in the slack of each cycle, a few records at a time (one block
+    # written at once would stall the loop for tens of milliseconds)
+    write = SlackWriter(recorder, floor_s=0.3 * Tc, cap_s=window)
     run.collector.on_complete = on_complete
     port.on_command(run.collector.handler)
     port.send_control("start")
@@ -829,10 +862,7 @@ def _realtime(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
         if c == 0:
             t_start = time.perf_counter() - Tc
         c += 1
-        # telemetry goes out in the slack of each cycle, a few records at a time (one block
-        # written at once would stall the loop for tens of milliseconds)
-        while recorder.pending() and t_start + c * Tc - time.perf_counter() > 0.3 * Tc:
-            recorder.flush(max_cycles=4)
+        write(t_start + c * Tc)
         now = time.perf_counter()
         late = now - (t_start + c * Tc)
         if late > 0.5 * window:

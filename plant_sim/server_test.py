@@ -25,7 +25,14 @@ from apac.telemetry import RunRecorder
 from contract.errors import DivergedError
 from contract.messages import CommandMsg, command_payload
 from contract.ports import PlantPortBase
-from plant_sim.server import BusStats, CommandCollector, LoopOptions, PlantRunError, serve_plant
+from plant_sim.server import (
+    BusStats,
+    CommandCollector,
+    LoopOptions,
+    PlantRunError,
+    SlackWriter,
+    serve_plant,
+)
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "two_link_1khz.toml"
 
@@ -466,3 +473,53 @@ def test_a_state_the_bus_cannot_carry_or_a_drive_state_change_ends_the_run_with_
         port.close()
     assert exc.value.outcome == outcome and text in str(exc.value)
     assert exc.value.stats is not None and len(exc.value.stats.latencies_s) >= 4
+
+
+class _TimedRecorder:
+    """A recorder whose writes take ``took_s`` each on a clock the test advances."""
+
+    def __init__(self, pending: int, took_s: float) -> None:
+        self.now, self.left, self.took_s, self.writes = 0.0, pending, took_s, 0
+
+    def clock(self) -> float:
+        return self.now
+
+    def pending(self) -> int:
+        return self.left
+
+    def flush(self, max_cycles: int | None = None) -> None:
+        self.now += self.took_s
+        self.left = max(0, self.left - (max_cycles or self.left))
+        self.writes += 1
+
+
+def test_slack_writer_begins_no_write_it_has_not_the_slack_for():
+    """At 1 kHz (floor 0.3 ms): writes of 0.5 ms each. The first is begun with 0.6 ms of slack
+    (nothing measured yet) and ends 0.1 ms before the next start; from then on a write needs
+    0.5 ms of slack, so with 0.45 ms none is begun, with 0.9 ms one (a second would end past
+    the start), with 1.2 ms two. One slow write (a 5 ms pause) is capped at the window and
+    decays back."""
+    rec = _TimedRecorder(pending=100, took_s=0.0005)
+    write = SlackWriter(rec, floor_s=0.0003, cap_s=0.0008, clock=rec.clock)
+    assert write(0.0006) == 1 and rec.now == pytest.approx(0.0005)
+    assert write.need_s == pytest.approx(0.0005)
+    rec.now = 0.0
+    assert write(0.00045) == 0 and rec.writes == 1  # 0.45 ms < 0.49 ms (0.5 decayed once)
+    assert write(0.0009) == 1 and rec.now <= 0.0009  # a second would end past the start
+    rec.now = 0.0
+    assert write(0.0012) == 2 and rec.now <= 0.0012  # 0.7 ms left after the first
+    rec.took_s, rec.now = 0.005, 0.0
+    assert write(0.001) == 1 and write.need_s == pytest.approx(0.0008)  # capped
+    rec.took_s = 0.0001
+    for _ in range(60):  # cycles without the slack: the estimate decays to the floor
+        rec.now = 0.0
+        write(0.0)
+    assert write.need_s == pytest.approx(0.0003)
+    rec.now = 0.0
+    assert write(0.00035) == 1  # 0.1 ms writes, 0.35 ms of slack: one, then 0.25 ms left
+
+
+def test_slack_writer_writes_nothing_when_nothing_is_pending():
+    rec = _TimedRecorder(pending=0, took_s=0.0005)
+    write = SlackWriter(rec, floor_s=0.0003, cap_s=0.0008, clock=rec.clock)
+    assert write(1.0) == 0 and rec.writes == 0
