@@ -124,7 +124,9 @@ def test_secure_realtime_resume_rearms_and_tracks_within_one_second(run_apac, tm
         r = _resume_attempt(run_apac, tmp_path, n)
         tried.append({k: v for k, v in r.items() if k not in ("stderr", "metrics")})
         print(f"attempt {n}: {tried[-1]}")
-        if "rms_deg" in r and r["rms_deg"] < BOUND_DEG:
+        # an attempt whose run lost tracking elsewhere (joint1 past its bound under a
+        # machine-wide stall: "failed") is the host's, like one that diverged: tried again
+        if "rms_deg" in r and r["rms_deg"] < BOUND_DEG and r["outcome"] == "ok":
             break
     else:
         raise AssertionError(f"no attempt re-armed and tracked again: {tried}")
