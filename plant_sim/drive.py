@@ -177,6 +177,8 @@ class Drive:
         self.joint = joint
         self.config = config
         self.kind = config.kind
+        self._served = SERVABLE_MODES[config.kind]  # the command modes it takes
+        self._max_command = config.max_command
         self.has_current_servo = config.kind in ("torque", "current")
         self._h_true = actuator.joint_torque_constant
         self.omega_c = 2.0 * math.pi * config.current_bandwidth_hz
@@ -275,10 +277,10 @@ class Drive:
         if self.fault:
             self.ignored_while_faulted += 1
             return False
-        if mode not in SERVABLE_MODES[self.kind] or not math.isfinite(value):
+        if mode not in self._served or value - value != 0.0:  # (inf - inf, nan - nan: nan)
             self.rejected += 1
             return False
-        limit = self.config.max_command
+        limit = self._max_command
         if value > limit or value < -limit:
             self.saturated += 1
             value = limit if value > 0 else -limit

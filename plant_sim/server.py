@@ -224,8 +224,9 @@ class CommandCollector:
         self.present = [True] * n
         self.back = [False] * n  # an absent joint's command came (late): it is back
         self._heads: list[bytes] | None = None  # the open cycle's command heads (open())
-        # one mode: the command heads of cycles _heads_first, _heads_first + 1, ... (open())
-        self._head_block: list[bytes] = []
+        # one mode: the command heads of cycles _heads_first, _heads_first + 1, ... (open()),
+        # each cycle's one head for every joint
+        self._head_block: list[list[bytes]] = []
         self._heads_first = 0
         # on_complete(cycle): bus thread, lock released, all in
         self.on_complete: Callable[[int], None] | None = None
@@ -240,9 +241,11 @@ class CommandCollector:
             r = cycle - self._heads_first  # the heads of 64 cycles made at once
             block = self._head_block
             if not 0 <= r < len(block):
-                block = self._head_block = command_heads(cycle, 64, self._one_mode)
+                n = self._n
+                block = self._head_block = [[h] * n
+                                            for h in command_heads(cycle, 64, self._one_mode)]
                 self._heads_first, r = cycle, 0
-            heads = [block[r]] * self._n
+            heads = block[r]  # (read only: every joint's head)
         elif self._modes is None:
             heads = None
         else:
@@ -304,27 +307,24 @@ class CommandCollector:
                 start, value = _HEAD_AND_VALUE[len(head)](payload)
             except struct.error:
                 start = None
-            if start == head:
-                if value - value == 0.0:
-                    # _take, inline (the per-command path of a loop run on one thread)
-                    got = self.got
-                    if got[k]:
-                        self._stats.dropped["duplicate"] += 1
-                        return
-                    plant = self._plant
-                    drive = self._drives[k]
-                    if drive.fault:
-                        drive.accept(self._modes[k], value, plant.t,  # type: ignore[index]
-                                     plant.cycle)  # counted by the drive
-                        self._stats.dropped["drive_faulted"] += 1
-                    elif not drive.accept(self._modes[k], value, plant.t, plant.cycle):  # type: ignore[index]
-                        self._stats.dropped["refused_by_drive"] += 1
-                    got[k] = True
-                    if self.present[k]:
-                        self.pending = pending = self.pending - 1
-                        if not pending and self.on_complete is not None:
-                            self.on_complete(self.cycle)
+            if start == head and value - value == 0.0:
+                # _take, inline (the per-command path of a loop run on one thread)
+                got = self.got
+                if got[k]:
+                    self._stats.dropped["duplicate"] += 1
                     return
+                plant = self._plant
+                drive = self._drives[k]
+                if not drive.accept(self._modes[k], value, plant.t, plant.cycle):  # type: ignore[index]
+                    # (a latched drive refuses every command: counted by the drive)
+                    self._stats.dropped["drive_faulted" if drive.fault
+                                        else "refused_by_drive"] += 1
+                got[k] = True
+                if self.present[k]:
+                    self.pending = pending = self.pending - 1
+                    if not pending and self.on_complete is not None:
+                        self.on_complete(self.cycle)
+                return
         self._decoded(k, payload)
 
     def _decoded(self, k: int, payload: bytes) -> None:
@@ -363,11 +363,9 @@ class CommandCollector:
             return False
         plant = self._plant
         drive = plant.drives[k]
-        if drive.fault:
-            drive.accept(mode, value, plant.t, plant.cycle)  # counted by the drive
-            self._stats.dropped["drive_faulted"] += 1
-        elif not drive.accept(mode, value, plant.t, plant.cycle):
-            self._stats.dropped["refused_by_drive"] += 1
+        if not drive.accept(mode, value, plant.t, plant.cycle):
+            # (a latched drive refuses every command: counted by the drive)
+            self._stats.dropped["drive_faulted" if drive.fault else "refused_by_drive"] += 1
         self.got[k] = True
         if self.present[k]:
             self.pending -= 1
