@@ -131,13 +131,16 @@ class _Encoder:
         stream = self._stream
         guarded = hasattr(stream, "reserve_used")  # a ReserveFile (apac.telemetry.reserve)
         stop = start + len(ql)
-        for r in range(len(ql)):
-            c = start + r
+        # each cycle's t = c Tc and log time round(t 1e9) + t0, the block's at once (the
+        # same doubles: one IEEE product each; rint rounds half to even as round does)
+        ts = np.arange(start, stop) * Tc
+        times = zip(range(len(ql)), range(start, stop), ts.tolist(),
+                    np.rint(ts * 1e9).astype(np.int64).tolist())
+        for r, c, t, ns in times:
             while p < n_params and params[p][0]["cycle"] <= c:
                 self.param(*params[p])
                 p += 1
-            t = c * Tc
-            ns = int(round(t * 1e9)) + t0
+            ns += t0
             add(ch, ns, dumps({"cycle": c, "t": t, "joints": names, "q": ql[r], "qdot": qdot[r],
                                "current": curl[r], "q_d": qdl[r], "error": err[r],
                                "command": cmd[r], "fault": faults[r]}), ns, c)

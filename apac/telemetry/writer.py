@@ -29,6 +29,9 @@ from mcap.writer import MCAP0_MAGIC
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, times
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8
+_message_head = _MESSAGE_HEAD.pack
+_HEAD_BYTES = _MESSAGE_HEAD.size
+_MESSAGE = int(Opcode.MESSAGE)
 COMPRESSIONS = ("zstd", "lz4", "")
 """A chunk's ``compression`` (the MCAP spec's names; "": none)."""
 
@@ -79,7 +82,10 @@ class ChunkedWriter:
         self._f = stream
         self._pos = 0
         self._chunk_size = int(chunk_size)
-        self._chunk = bytearray()
+        # the chunk being filled: its records' bytes, joined as it closes (a growing bytearray
+        # was copied at every reallocation), and their length
+        self._parts: list[bytes] = []
+        self._size = 0
         self._index: dict[int, list[int]] = {}  # channel: [log_time, offset, ...] this chunk
         self._chunk_start = 0
         self._chunk_end = 0
@@ -147,31 +153,35 @@ class ChunkedWriter:
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
         """One message into the current chunk (closed past ``chunk_size``)."""
-        chunk = self._chunk
+        size = self._size
         index = self._index.get(channel_id)
         if index is None:
             index = self._index[channel_id] = []
-        if not index and not chunk:
+        if not size:  # the chunk's first message (an empty chunk has an empty index)
             self._chunk_start = self._chunk_end = log_time
         elif log_time < self._chunk_start:
             self._chunk_start = log_time
         elif log_time > self._chunk_end:
             self._chunk_end = log_time
-        index.append(log_time)
-        index.append(len(chunk))
-        self._counts[channel_id] += 1
-        chunk += _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id,
-                                    sequence, log_time, publish_time)
-        chunk += data
-        if len(chunk) > self._chunk_size:
+        index += (log_time, size)  # (counted in _counts as the chunk closes)
+        parts = self._parts
+        parts.append(_message_head(_MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence,
+                                   log_time, publish_time))
+        parts.append(data)
+        self._size = size = size + _HEAD_BYTES + len(data)
+        if size > self._chunk_size:
             self.close_chunk()
 
     def close_chunk(self) -> None:
         """Write the chunk being filled (if any) and its message indexes."""
-        data = bytes(self._chunk)
-        if not data:
+        if not self._size:
             return
-        messages = sum(len(i) for i in self._index.values()) // 2
+        data = b"".join(self._parts)
+        counts = self._counts
+        messages = 0
+        for channel_id, entries in self._index.items():  # (log_time, offset) pairs, flat
+            counts[channel_id] += len(entries) // 2
+            messages += len(entries) // 2
         if self._messages == 0:
             self._start, self._end = self._chunk_start, self._chunk_end
         else:
@@ -198,7 +208,8 @@ class ChunkedWriter:
             chunk_start_offset=start, chunk_length=length, message_index_offsets=offsets,
             message_index_length=self._pos - index_start, compression=self._compression,
             compressed_size=len(packed), uncompressed_size=len(data)))
-        self._chunk = bytearray()
+        self._parts = []
+        self._size = 0
         self._index = {}
 
     def finish(self) -> None:

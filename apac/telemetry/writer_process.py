@@ -4,9 +4,11 @@ and the choice between it and the recording thread (``[telemetry] writer``)."""
 from __future__ import annotations
 
 import contextlib
+import gc
 import mmap
 import os
 import signal
+import threading
 import time
 from typing import Any
 
@@ -105,6 +107,9 @@ class _ProcessSink:
                 commands_w.close()
                 status_r.close()
                 signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the run's to handle
+                # the recorder's heap, inherited, out of the collector's sight: a full
+                # collection does not walk it (nor copy its pages, shared with the run)
+                gc.freeze()
                 code = _writer_main(commands_r, status_w, stream, encoder_args, arrays)
             except BaseException as exc:  # noqa: BLE001 - reported, one line
                 with contextlib.suppress(BaseException):
@@ -127,13 +132,18 @@ class _ProcessSink:
         self._read(0.0)
 
     def close(self) -> None:
+        """Finish the file: returns once the writer reports it closed (whole on the disk);
+        the writer's exit (its copy of this process's memory let go, 5-10 ms) is reaped by
+        a thread of its own."""
+        closed = False
         try:
             self._send(("finish",))
             while not self._closed:
                 if not self._read(WRITER_TIMEOUT_S):
                     raise self._failure(f"no word in {WRITER_TIMEOUT_S:g} s (killed)")
+            closed = True
         finally:
-            self._reap()
+            self._reap(wait=not closed)
 
     def abort(self) -> None:
         self._reap(kill=True)
@@ -172,25 +182,41 @@ class _ProcessSink:
         self._reap(kill=True)
         return RunError(f"telemetry writer (pid {pid}) of {self.path}: {text}")
 
-    def _reap(self, kill: bool = False) -> None:
-        """Wait for the writer's exit (SIGKILL first with ``kill``, or past 5 s)."""
+    def _reap(self, kill: bool = False, wait: bool = True) -> None:
+        """Wait for the writer's exit (SIGKILL first with ``kill``, or past 5 s); without
+        ``wait`` (the writer closed the file and is exiting), a thread waits for it."""
         pid, self.pid = self.pid, None
         if pid is None:
+            return
+        self._commands.close()
+        self._status.close()
+        if not wait:
+            threading.Thread(target=_reaped, args=(pid,), name=f"reap-{pid}",
+                             daemon=True).start()
             return
         if kill:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
-        deadline = time.monotonic() + 5.0
-        with contextlib.suppress(ChildProcessError):  # reaped already
-            while os.waitpid(pid, os.WNOHANG)[0] == 0:
-                if time.monotonic() > deadline:
-                    with contextlib.suppress(ProcessLookupError):
-                        os.kill(pid, signal.SIGKILL)
-                    os.waitpid(pid, 0)
-                    break
-                time.sleep(0.001)
-        self._commands.close()
-        self._status.close()
+        _wait_exit(pid)
+
+
+def _reaped(pid: int) -> None:
+    """Wait for the writer ``pid``, which has closed its file, to exit."""
+    with contextlib.suppress(ChildProcessError):  # reaped already
+        os.waitpid(pid, 0)
+
+
+def _wait_exit(pid: int, timeout_s: float = 5.0) -> None:
+    """Reap the writer ``pid`` (SIGKILL past ``timeout_s``)."""
+    deadline = time.monotonic() + timeout_s
+    with contextlib.suppress(ChildProcessError):  # reaped already
+        while os.waitpid(pid, os.WNOHANG)[0] == 0:
+            if time.monotonic() > deadline:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                break
+            time.sleep(0.001)
 
 
 def _shared_arrays(cycles: int, n: int) -> tuple[np.ndarray, ...]:

@@ -164,6 +164,27 @@ def test_a_killed_run_leaves_what_its_writer_was_given_and_no_writer(tmp_path):
     assert times == [t0 + round(c * 0.00025 * 1e9) for c in range(3328)]
 
 
+def test_the_close_returns_with_the_file_whole_and_the_writer_is_reaped_after(tmp_path):
+    """The close returns once the writer reports the file closed: its summary and every
+    cycle are there; the writer's exit is reaped by a thread (no zombie is left, no wait in
+    the close)."""
+    import os
+
+    from tests.conftest import wait_for
+
+    rec = _recorder(tmp_path / "t.mcap", "process", 3000)
+    pid = rec._sink.pid
+    for c in range(3000):
+        rec.record(*_rows(c)[:5], desired=_rows(c)[5])
+    rec.close()
+    with open(tmp_path / "t.mcap", "rb") as f:
+        assert make_reader(f).get_summary().statistics.message_count == 3000
+    assert [m["cycle"] for m in read_mcap_cycles(tmp_path / "t.mcap")] == list(range(3000))
+    wait_for(lambda: not os.path.exists(f"/proc/{pid}"), 10, "the writer reaped")
+    with pytest.raises(ChildProcessError):  # reaped already (by the recorder's thread)
+        os.waitpid(pid, os.WNOHANG)
+
+
 def test_a_writer_error_is_one_line_and_its_process_is_reaped():
     """The disk is full (``/dev/full``): a one-line RunError naming the file and the error,
     from the block after the writer failed or the close; the writer process is gone."""
