@@ -417,6 +417,32 @@ def test_collector_with_negotiated_modes_takes_every_encoding_of_a_command_alike
     assert [d.command_value for d in plant.drives] == [0.5, 0.25]
 
 
+@pytest.mark.parametrize("one_thread", [False, True])
+def test_collector_counts_a_latched_drives_command_and_a_refused_one_and_takes_their_slots(
+        one_thread):
+    """The usual command of a joint whose drive is latched is ``dropped["drive_faulted"]``
+    (the drive counts it ignored, keeps no command) and one its drive refuses (a negotiated
+    mode it does not serve) ``dropped["refused_by_drive"]`` (the drive counts it rejected);
+    either takes the joint's slot: the cycle completes. Alike with and without the lock."""
+    plant = build_plant(load_config(CONFIG, duration_s=0.01))
+    stats = BusStats()
+    collector = CommandCollector(plant, stats, 2, modes=["voltage", "torque"],
+                                 one_thread=one_thread)
+    completed: list[int] = []
+    collector.on_complete = completed.append
+    handler = collector.handler
+    d0, d1 = plant.drives
+    d1.latch(1, plant.t)
+    collector.open(7, [True, True])
+    handler(1, command_payload(7, "torque", 0.5))
+    assert stats.dropped == {"drive_faulted": 1} and collector.got == [False, True]
+    assert (d1.ignored_while_faulted, d1.command_mode, d1.command_value) == (1, None, 0.0)
+    handler(0, command_payload(7, "voltage", 2.0))  # a torque drive serves no voltage
+    assert stats.dropped == {"drive_faulted": 1, "refused_by_drive": 1}
+    assert (d0.rejected, d0.command_mode, d0.command_value) == (1, None, 0.0)
+    assert completed == [7] and collector.close() == [True, True]
+
+
 class _DivergingPort(LoopbackPort):
     """Cycle 5's state does not fit the bus (as a float32 CAN frame beyond its range)."""
 
