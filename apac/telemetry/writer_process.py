@@ -132,7 +132,7 @@ class _ProcessSink:
         self._read(0.0)
 
     def close(self) -> None:
-        """Finish the file: returns once the writer reports it closed (whole on the disk);
+        """Finish the file: returns once the writer reports it closed (every record written);
         the writer's exit (its copy of this process's memory let go, 5-10 ms) is reaped by
         a thread of its own."""
         closed = False
