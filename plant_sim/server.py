@@ -224,8 +224,9 @@ class CommandCollector:
         self.present = [True] * n
         self.back = [False] * n  # an absent joint's command came (late): it is back
         self._heads: list[bytes] | None = None  # the open cycle's command heads (open())
-        # one mode: the command heads of cycles _heads_first, _heads_first + 1, ... (open())
-        self._head_block: list[bytes] = []
+        # one mode: the command heads of cycles _heads_first, _heads_first + 1, ... (open()),
+        # each cycle's one head for every joint
+        self._head_block: list[list[bytes]] = []
         self._heads_first = 0
         # on_complete(cycle): bus thread, lock released, all in
         self.on_complete: Callable[[int], None] | None = None
@@ -240,9 +241,11 @@ class CommandCollector:
             r = cycle - self._heads_first  # the heads of 64 cycles made at once
             block = self._head_block
             if not 0 <= r < len(block):
-                block = self._head_block = command_heads(cycle, 64, self._one_mode)
+                n = self._n
+                block = self._head_block = [[h] * n
+                                            for h in command_heads(cycle, 64, self._one_mode)]
                 self._heads_first, r = cycle, 0
-            heads = [block[r]] * self._n
+            heads = block[r]  # (read only: every joint's head)
         elif self._modes is None:
             heads = None
         else:
@@ -304,27 +307,24 @@ class CommandCollector:
                 start, value = _HEAD_AND_VALUE[len(head)](payload)
             except struct.error:
                 start = None
-            if start == head:
-                if value - value == 0.0:
-                    # _take, inline (the per-command path of a loop run on one thread)
-                    got = self.got
-                    if got[k]:
-                        self._stats.dropped["duplicate"] += 1
-                        return
-                    plant = self._plant
-                    drive = self._drives[k]
-                    if drive.fault:
-                        drive.accept(self._modes[k], value, plant.t,  # type: ignore[index]
-                                     plant.cycle)  # counted by the drive
-                        self._stats.dropped["drive_faulted"] += 1
-                    elif not drive.accept(self._modes[k], value, plant.t, plant.cycle):  # type: ignore[index]
-                        self._stats.dropped["refused_by_drive"] += 1
-                    got[k] = True
-                    if self.present[k]:
-                        self.pending = pending = self.pending - 1
-                        if not pending and self.on_complete is not None:
-                            self.on_complete(self.cycle)
+            if start == head and value - value == 0.0:
+                # _take, inline (the per-command path of a loop run on one thread)
+                got = self.got
+                if got[k]:
+                    self._stats.dropped["duplicate"] += 1
                     return
+                plant = self._plant
+                drive = self._drives[k]
+                if not drive.accept(self._modes[k], value, plant.t, plant.cycle):  # type: ignore[index]
+                    # (a latched drive refuses every command: counted by the drive)
+                    self._stats.dropped["drive_faulted" if drive.fault
+                                        else "refused_by_drive"] += 1
+                got[k] = True
+                if self.present[k]:
+                    self.pending = pending = self.pending - 1
+                    if not pending and self.on_complete is not None:
+                        self.on_complete(self.cycle)
+                return
         self._decoded(k, payload)
 
     def _decoded(self, k: int, payload: bytes) -> None:
@@ -363,11 +363,9 @@ class CommandCollector:
             return False
         plant = self._plant
         drive = plant.drives[k]
-        if drive.fault:
-            drive.accept(mode, value, plant.t, plant.cycle)  # counted by the drive
-            self._stats.dropped["drive_faulted"] += 1
-        elif not drive.accept(mode, value, plant.t, plant.cycle):
-            self._stats.dropped["refused_by_drive"] += 1
+        if not drive.accept(mode, value, plant.t, plant.cycle):
+            # (a latched drive refuses every command: counted by the drive)
+            self._stats.dropped["drive_faulted" if drive.fault else "refused_by_drive"] += 1
         self.got[k] = True
         if self.present[k]:
             self.pending -= 1
@@ -653,6 +651,36 @@ class _ProgressFeed:
                 self.shown = n
 
 
+class SlackWriter:
+    """Telemetry written in a real-time cycle's slack, ``max_cycles`` cycles a write. A write
+    is begun only while the slack left exceeds what a write takes: the longest of the recent
+    writes (at least ``floor_s``, at most ``cap_s``), so that a write never runs into the next
+    cycle's start (on a 1 kHz loop a 4-cycle write of a six-joint robot takes about half a
+    period: begun with less slack, it made the next cycle start late and its commands
+    missed). The estimate decays by ``decay`` each cycle, so one slow write (a machine
+    pause during it) does not stop the writes; what a loop never has the slack for is
+    written at its close."""
+
+    def __init__(self, recorder: Recorder, floor_s: float, cap_s: float, max_cycles: int = 4,
+                 decay: float = 0.98, clock: Callable[[], float] = time.perf_counter) -> None:
+        self.recorder, self.floor_s, self.cap_s = recorder, floor_s, cap_s
+        self.max_cycles, self.decay, self.clock = max_cycles, decay, clock
+        self.need_s = floor_s  # the slack a write needs, as measured
+
+    def __call__(self, until: float) -> int:
+        """Write while the slack before ``until`` (on ``clock``) allows; the writes made."""
+        recorder, clock = self.recorder, self.clock
+        need = max(self.floor_s, self.need_s * self.decay)
+        writes = 0
+        while recorder.pending() and until - clock() > need:
+            t = clock()
+            recorder.flush(max_cycles=self.max_cycles)
+            need = min(self.cap_s, max(need, clock() - t))
+            writes += 1
+        self.need_s = need
+        return writes
+
+
 def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptions,
               should_stop: Callable[[], bool], progress: Progress | None = None) -> None:
     lock = threading.Lock()  # one cycle step at a time (bus thread or this thread)
@@ -793,6 +821,9 @@ def _realtime(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
                 close(True, False)
 
     feed = _ProgressFeed(progress, recorder)
+    # telemetry goes out in the slack of each cycle, a few records at a time (one block
+    # written at once would stall the loop for tens of milliseconds)
+    write = SlackWriter(recorder, floor_s=0.3 * Tc, cap_s=window)
     run.collector.on_complete = on_complete
     port.on_command(run.collector.handler)
     port.send_control("start")
@@ -829,10 +860,7 @@ def _realtime(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
         if c == 0:
             t_start = time.perf_counter() - Tc
         c += 1
-        # telemetry goes out in the slack of each cycle, a few records at a time (one block
-        # written at once would stall the loop for tens of milliseconds)
-        while recorder.pending() and t_start + c * Tc - time.perf_counter() > 0.3 * Tc:
-            recorder.flush(max_cycles=4)
+        write(t_start + c * Tc)
         now = time.perf_counter()
         late = now - (t_start + c * Tc)
         if late > 0.5 * window:
