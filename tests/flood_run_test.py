@@ -28,7 +28,7 @@ import pytest
 
 from bus.zenoh.session import endpoint, free_tcp_port
 
-from .conftest import ROOT, realtime_100hz_config, wait_for
+from .conftest import ROOT, inproc_metrics, realtime_100hz_config, wait_for
 
 CONNECTIONS = 600
 RATE = 0  # new connections a second after the first CONNECTIONS (0: as fast as closed)
@@ -44,31 +44,29 @@ def _listening(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def _run(run_apac, tmp_path, name: str, flood: bool) -> tuple[dict, dict | None]:
-    (tmp_path / f"{name}-config").mkdir()
-    cfg = realtime_100hz_config(tmp_path / f"{name}-config", max_error_deg=MAX_ERROR_DEG)
+def _flooded_run(run_apac, tmp_path) -> tuple[dict, dict | None]:
+    (tmp_path / "flooded-config").mkdir()
+    cfg = realtime_100hz_config(tmp_path / "flooded-config", max_error_deg=MAX_ERROR_DEG)
     port = free_tcp_port()
-    out = tmp_path / name
+    out = tmp_path / "flooded"
     p = run_apac("run", cfg, "--clock", "realtime", "--controller", "pd", "--duration",
                  str(DURATION_S),
                  "--listen", endpoint(port), "--out", out, "--no-plots", "--no-progress",
                  out_dir=out)
-    flooder = None
-    if flood:
-        wait_for(lambda: _listening(port), 60, "the plant to listen")
-        flooder = subprocess.Popen(
-            [sys.executable, "-m", "tests.flood", str(port), str(CONNECTIONS), str(FLOOD_S),
-             "--period", "0.02", "--bytes", "64", "--rate", str(RATE), "--idle"],
-            cwd=ROOT, stdout=subprocess.PIPE, text=True)
-    counts = None
+    wait_for(lambda: _listening(port), 60, "the plant to listen")
+    flooder = subprocess.Popen(
+        [sys.executable, "-m", "tests.flood", str(port), str(CONNECTIONS), str(FLOOD_S),
+         "--period", "0.02", "--bytes", "64", "--rate", str(RATE), "--idle"],
+        cwd=ROOT, stdout=subprocess.PIPE, text=True)
     try:
         _, err = p.communicate(timeout=150)
-        if flooder is not None:  # the run is over: the flood too (SIGTERM: it prints its
-            flooder.terminate()  # counts); FLOOD_S is only its limit
-            out_text = flooder.communicate(timeout=30)[0]
-            counts = json.loads(out_text) if out_text.strip() else None
+        # the run is over: the flood too (SIGTERM: it prints its counts); FLOOD_S is only
+        # its limit
+        flooder.terminate()
+        out_text = flooder.communicate(timeout=30)[0]
+        counts = json.loads(out_text) if out_text.strip() else None
     finally:
-        if flooder is not None and flooder.poll() is None:
+        if flooder.poll() is None:
             flooder.kill()
             flooder.wait()
     m = json.loads((out / "metrics.json").read_text())
@@ -84,13 +82,20 @@ def test_a_raw_tcp_flood_leaves_the_run_as_the_clean_one(run_apac, tmp_path):
     every cycle runs, and the flooded run ends ``ok`` like the clean one (the verdict's own
     rules: a drive that latched and was re-armed by its agent's recovery does not fail it;
     the latches are printed)."""
-    clean, _ = _run(run_apac, tmp_path, "clean", flood=False)
-    assert clean["outcome"] == "ok", clean["_stderr"]
+    # the clean run: the same config, in this process (the cycles the flooded run must have,
+    # the outcome it must reach); that this config's real-time run over an unflooded Zenoh
+    # ends ok is tests/zenoh_run_test.py's, so no second real-time run here (seconds of the
+    # suite's exclusive real-time phase)
+    (tmp_path / "clean-config").mkdir()
+    clean = inproc_metrics(realtime_100hz_config(tmp_path / "clean-config",
+                                                 max_error_deg=MAX_ERROR_DEG), "pd",
+                           duration_s=DURATION_S)
+    assert clean["outcome"] == "ok", clean["reasons"]
     t0 = time.monotonic()
-    flooded, counts = _run(run_apac, tmp_path, "flooded", flood=True)
+    flooded, counts = _flooded_run(run_apac, tmp_path)
     assert counts is not None and counts["opened"] >= CONNECTIONS, counts
     print(f"flood: {counts} in {time.monotonic() - t0:.1f} s; clean: {clean['outcome']}, "
-          f"max error {clean['max_error_deg']}, {clean['deadline_misses']} misses; flooded: "
+          f"max error {clean['max_error_deg']}; flooded: "
           f"{flooded['outcome']}, max error {flooded['max_error_deg']}, "
           f"{flooded['deadline_misses']} misses, {len(flooded.get('faults') or [])} latches")
     assert "cannot open the bus" not in flooded["_stderr"], flooded["_stderr"]
