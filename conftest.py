@@ -7,6 +7,7 @@ so that it stays about a minute on two cores (drawing the cases is what takes th
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,14 @@ import pytest
 from tests.realtime_room import RealtimeRoom
 
 UNIT_FUZZ_EXAMPLES = "1000"
+
+# Bytecode is written even under PYTHONDONTWRITEBYTECODE (set in some CI images), into the
+# gitignored __pycache__ folders beside the sources (numba's cache of the kernels is there
+# already): without it every pytest worker redoes the assertion rewriting of every test
+# module at every run (about 6 s of CPU each) and every interpreter a test starts compiles
+# the project's modules again (about 0.2 s of CPU each). The processes the tests start keep
+# their environment (they read that bytecode, they write none).
+sys.dont_write_bytecode = False
 
 
 def pytest_configure(config) -> None:
