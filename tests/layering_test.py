@@ -5,6 +5,8 @@ the shared vocabulary defined once, and no reference to a document outside the r
 from __future__ import annotations
 
 import ast
+import functools
+import os
 import re
 from pathlib import Path
 
@@ -57,6 +59,7 @@ def imports_of(path: Path) -> set[str]:
     return out
 
 
+@functools.cache  # the sources do not change during a run: parsed once, not once a test
 def package_graph() -> dict[str, set[str]]:
     """Top-level package -> the top-level packages of ours it imports."""
     graph: dict[str, set[str]] = {p: set() for p in PACKAGES}
@@ -110,10 +113,15 @@ def test_the_vocabulary_is_defined_once(name):
 
 def test_no_file_cites_a_document_outside_the_repository():
     pattern = re.compile(r"\.\./shared|shared/DESIGN|LAYOUT-EXAMPLE|founding contract")
-    files = [p for p in ROOT.rglob("*") if p.is_file() and p.suffix in (
-        ".py", ".md", ".toml", ".json5", ".urdf", ".txt") and not any(
-        part.startswith(".") or part in ("venv", "runs", "build") or part.endswith(".egg-info")
-        for part in p.relative_to(ROOT).parts)]
+    def skipped(part: str) -> bool:
+        return part.startswith(".") or part in ("venv", "runs", "build") \
+            or part.endswith(".egg-info")
+
+    files = []
+    for folder, dirs, names in os.walk(ROOT):  # the skipped folders (.venv, ...) not walked
+        dirs[:] = [d for d in dirs if not skipped(d)]
+        files += [Path(folder) / n for n in names if not skipped(n) and Path(n).suffix in (
+            ".py", ".md", ".toml", ".json5", ".urdf", ".txt")]
     hits = [str(p.relative_to(ROOT)) for p in files if pattern.search(p.read_text(errors="ignore"))
             and p.name != "layering_test.py"]
     assert hits == []
