@@ -1,20 +1,24 @@
 """A flood of raw TCP connections to the plant's Zenoh port, without credentials, during a
-real-time run (``two_link_1khz`` slowed to 100 Hz, ``tests/conftest.py``: at 1 kHz a clean run
-on these loaded 2-core hosts diverges now and then), from the moment the plant listens (before
-its agents connect) to the end. The plant's listener bounds what unauthenticated links hold
-(``bus.zenoh.session.listener_limits``: a 2 s handshake, at most 10 links in it, bounded
-sessions and messages) and an agent keeps trying to connect for 60 s (``connect/timeout_ms``
-of its client config), so the flooded run must end like the clean one: ``ok``.
+lockstep run (``two_link_1khz`` slowed to 100 Hz, ``tests/conftest.py``), from the moment the
+plant listens (before its agents connect) to the end. The plant's listener bounds what
+unauthenticated links hold (``bus.zenoh.session.listener_limits``: a 2 s handshake, at most 10
+links in it, bounded sessions and messages) and an agent keeps trying to connect for 60 s
+(``connect/timeout_ms`` of its client config), so the agents get through and the flooded run
+is the clean one to the last bit.
 
 The flooder (``tests/flood.py``) models a remote attacker: 600 connections held, half of them
-writing 64 bytes of junk every 20 ms, each one the plant closes opened again at once (20,000 to
-47,000 connections in 12 s), until the run has ended (12 s at most), the flooder at
-``SCHED_IDLE`` so that its own CPU, which would be a remote machine's, does not count against
-this host's (the receiving half of the network stack and the plant's accepts still do). On the
-shared 2-core development host (load 6-22) this passed 8 times in 9 (with Zenoh's default of
-100 handshake slots: once in 5); a flooder at normal priority, taking its CPU from the same
-cores, made 1 run of 2 fail (``docs/zenoh-security.md`` has the figures). A real-time test:
-judge a failure by rerunning it alone."""
+writing 64 bytes of junk every 20 ms, each one the plant closes opened again at once, until the
+run has ended (12 s at most), the flooder at ``SCHED_IDLE`` so that its own CPU, which would be
+a remote machine's, does not count against this host's (the receiving half of the network
+stack and the plant's accepts still do).
+
+The clock is lockstep, not real time: what the flood could break is the bus (the agents'
+links, their sessions, the plant's), and lockstep shows that exactly (every command of every
+cycle applied, the same bits as in process). In real time the same run also depends on the
+host keeping up at 100 Hz: under two busy loops on 2 cores a flooded real-time run ended with
+both drives latched at the same cycle (a stall of the whole machine) in about 1 run of 3, with
+this code and before it, which says nothing of the listener (``docs/zenoh-security.md`` has
+the real-time figures)."""
 
 from __future__ import annotations
 
@@ -32,7 +36,7 @@ from .conftest import ROOT, inproc_metrics, realtime_100hz_config, wait_for
 
 CONNECTIONS = 600
 RATE = 0  # new connections a second after the first CONNECTIONS (0: as fast as closed)
-DURATION_S = 4.0
+DURATION_S = 40.0  # lockstep: 4000 cycles, a few seconds of wall time under the flood
 FLOOD_S = 12.0
 # the loose 100 Hz PD gains reach about 59 deg clean against the reference (deterministic);
 # the bound leaves room for a few held commands, not for a latched drive (watchdog: 5 cycles)
@@ -49,7 +53,7 @@ def _flooded_run(run_apac, tmp_path) -> tuple[dict, dict | None]:
     cfg = realtime_100hz_config(tmp_path / "flooded-config", max_error_deg=MAX_ERROR_DEG)
     port = free_tcp_port()
     out = tmp_path / "flooded"
-    p = run_apac("run", cfg, "--clock", "realtime", "--controller", "pd", "--duration",
+    p = run_apac("run", cfg, "--clock", "lockstep", "--controller", "pd", "--duration",
                  str(DURATION_S),
                  "--listen", endpoint(port), "--out", out, "--no-plots", "--no-progress",
                  out_dir=out)
@@ -75,17 +79,12 @@ def _flooded_run(run_apac, tmp_path) -> tuple[dict, dict | None]:
 
 
 @pytest.mark.system
-@pytest.mark.realtime
 @pytest.mark.timeout(400)
 def test_a_raw_tcp_flood_leaves_the_run_as_the_clean_one(run_apac, tmp_path):
     """The agents connect while the flood runs (the listener's queue is shared with it),
-    every cycle runs, and the flooded run ends ``ok`` like the clean one (the verdict's own
-    rules: a drive that latched and was re-armed by its agent's recovery does not fail it;
-    the latches are printed)."""
-    # the clean run: the same config, in this process (the cycles the flooded run must have,
-    # the outcome it must reach); that this config's real-time run over an unflooded Zenoh
-    # ends ok is tests/zenoh_run_test.py's, so no second real-time run here (seconds of the
-    # suite's exclusive real-time phase)
+    every cycle runs, and the flooded lockstep run equals the clean one to the last bit: no
+    drive latched, every command applied."""
+    # the clean run: the same config, in this process (lockstep over Zenoh equals it to the bit)
     (tmp_path / "clean-config").mkdir()
     clean = inproc_metrics(realtime_100hz_config(tmp_path / "clean-config",
                                                  max_error_deg=MAX_ERROR_DEG), "pd",
@@ -100,5 +99,7 @@ def test_a_raw_tcp_flood_leaves_the_run_as_the_clean_one(run_apac, tmp_path):
           f"{flooded['deadline_misses']} misses, {len(flooded.get('faults') or [])} latches")
     assert "cannot open the bus" not in flooded["_stderr"], flooded["_stderr"]
     assert flooded["cycles"] == clean["cycles"], flooded["_stderr"]
-    assert {f["kind"] for f in flooded.get("faults") or []} <= {"watchdog"}, flooded["faults"]
+    assert not flooded.get("faults"), flooded["faults"]
     assert flooded["outcome"] == "ok" and flooded["_exit"] == 0, flooded["_stderr"]
+    for k in ("rms_error_deg", "max_error_deg", "max_abs_command"):
+        assert flooded[k] == clean[k], k  # to the last bit
