@@ -40,7 +40,6 @@ import os
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -112,10 +111,10 @@ def _best_cpu(fn, repeats: int, setup=None) -> float:
 
 def _children_cpu() -> float:
     """CPU seconds of this process's reaped children (the telemetry writers: their exit is
-    reaped by a thread once the file is closed, so those threads are waited for first)."""
-    for thread in threading.enumerate():
-        if thread.name.startswith("reap-"):
-            thread.join(10)
+    reaped by a thread once the file is closed, so those are waited for first)."""
+    from apac.telemetry import wait_for_writers
+
+    wait_for_writers()
     t = os.times()
     return t.children_user + t.children_system
 

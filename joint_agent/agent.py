@@ -264,14 +264,17 @@ class StateHandler:
             self._full(payload, 0, now)
             return None
         n = hot.kernel(hot.work, payload, c)  # the usual cycle in one compiled call (hot.py)
-        if n <= 0:
-            self._not_sent(payload, c, n, now)
+        if n <= 0 and n != HOT_NONFINITE:
+            self._full(payload, 0, now)
             return None
         self.core.reference_position = self._q_d[self._index] = hot.q_ds[c - hot.first]
         self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
         stats.last_cycle = c
         self._accepted_payload = payload  # a second, different state of c: a forgery
         self.last_time = now
+        if n == HOT_NONFINITE:  # a diverged law never reaches the bus
+            stats.dropped["nonfinite_command"] += 1
+            return None
         self._answer = out = hot.out_views[n].tobytes()
         self._answer_cycle = c
         stats.commands += 1
@@ -282,21 +285,6 @@ class StateHandler:
         if self.on_cycle is not None:
             self.on_cycle(c)
         return out
-
-    def _not_sent(self, payload: bytes, c: int, n: int, now: float) -> None:
-        """:meth:`_reply`'s compiled call of cycle ``c`` that returned ``n`` and no command:
-        not the usual cycle (the full path), or a non-finite command (the step booked as
-        :meth:`_reply` books it, the command counted, never sent)."""
-        if n != HOT_NONFINITE:
-            self._full(payload, 0, now)
-            return
-        hot, stats = self._hot, self.stats
-        self.core.reference_position = self._q_d[self._index] = hot.q_ds[c - hot.first]
-        self.previous_cycle, self.previous_time = stats.last_cycle, self.last_time
-        stats.last_cycle = c
-        self._accepted_payload = payload
-        self.last_time = now
-        stats.dropped["nonfinite_command"] += 1  # a diverged law never reaches the bus
 
     def _keep_q_d(self) -> None:
         """The full path's step: the core's q_d into ``q_d`` (where one was given)."""

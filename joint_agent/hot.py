@@ -29,7 +29,6 @@ values, the same compiled law, the same payload bytes.
 
 from __future__ import annotations
 
-import functools
 import sys
 from collections.abc import Callable
 from itertools import chain
@@ -42,6 +41,7 @@ from contract.messages import command_payload, state_payload
 
 from .kernel import step_at
 from .kernel_layout import HOT_NONFINITE, HOT_SLOW, MODE_CODES, N_PARAMS
+from .law import APACJointController
 from .reference_rows import block_sampler
 
 
@@ -419,7 +419,7 @@ class HotCycle:
     def __init__(self, core: Any) -> None:
         global _TPL_ENDS
         ctl = core.controller
-        if not hasattr(ctl, "move_law_into") or sys.byteorder != "little" \
+        if not isinstance(ctl, APACJointController) or sys.byteorder != "little" \
                 or ctl.basis.step_s != core.control_period_s:
             raise ValueError("the hot cycle needs the compiled APAC law, its basis sampled on "
                              "the core's period, on a little-endian host")
@@ -455,12 +455,10 @@ class HotCycle:
         # never replaced: APACJointController; the block is refilled in place)
         at = int(self._head[_W_LAW])
         ctl.move_law_into(self.work[at:].view(np.float64))
-        # the compiled cycle: kernel(work, payload, cycle), or call(payload, cycle) with the
-        # buffer bound (numba's entry point has no vectorcall: a partial of it builds and
-        # joins two argument tuples a call, some 250 instructions, so the agent's handler
-        # calls the kernel itself)
+        # the compiled cycle: kernel(work, payload, cycle), called as it is (numba's entry
+        # point has no vectorcall: a partial of it would build and join two argument tuples
+        # a call, some 250 instructions)
         self.kernel = _entry_point()
-        self.call = functools.partial(self.kernel, self.work)
 
     @classmethod
     def of(cls, core: Any) -> HotCycle | None:
@@ -518,7 +516,7 @@ class HotCycle:
         :attr:`out` (its bytes: ``out_views[n].tobytes()``), or :data:`HOT_SLOW` /
         :data:`HOT_NONFINITE`. The caller checks that the core has no rejoin pending or
         running (``core.rejoin_pending``, ``joint_agent.agent.StateHandler``)."""
-        return self.call(payload, self.cycle)
+        return self.kernel(self.work, payload, self.cycle)
 
 
 def _entry_point() -> Any:

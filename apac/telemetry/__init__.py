@@ -57,7 +57,7 @@ from .schemas import (
     joint_states,
 )
 from .writer import COMPRESSIONS, ChunkedWriter
-from .writer_process import WRITER_TIMEOUT_S, WRITERS, writer_for_host
+from .writer_process import WRITER_TIMEOUT_S, WRITERS, wait_for_writers, writer_for_host
 
 __all__ = [
     "COMPRESSIONS", "FRAME_TRANSFORMS_SCHEMA", "JOINT_STATES_SCHEMA", "JOINT_STATE_SCHEMA",
@@ -66,5 +66,5 @@ __all__ = [
     "TF_TOPIC", "TOPIC", "UNITS", "URDF_TOPIC", "WRITERS", "WRITER_TIMEOUT_S", "ChunkedWriter",
     "Kinematics", "McapExtras", "RunError", "RunRecorder", "_schema", "_stamp",
     "joint_states", "mcap_extras", "read_mcap_cycles", "read_mcap_stream", "recover_mcap",
-    "versions", "writer_for_host",
+    "versions", "wait_for_writers", "writer_for_host",
 ]

@@ -191,13 +191,26 @@ class _ProcessSink:
         self._commands.close()
         self._status.close()
         if not wait:
-            threading.Thread(target=_reaped, args=(pid,), name=f"reap-{pid}",
-                             daemon=True).start()
+            reaper = threading.Thread(target=_reaped, args=(pid,), name=f"reap-{pid}",
+                                      daemon=True)
+            _REAPERS[:] = [t for t in _REAPERS if t.is_alive()]  # (a campaign's many runs)
+            _REAPERS.append(reaper)
+            reaper.start()
             return
         if kill:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         _wait_exit(pid)
+
+
+_REAPERS: list[threading.Thread] = []  # the threads reaping closed writers (_reap)
+
+
+def wait_for_writers(timeout_s: float = 10.0) -> None:
+    """Wait until every writer whose file was closed has exited and been reaped (its CPU
+    then counts in this process's children's times: ``os.times``)."""
+    while _REAPERS:
+        _REAPERS.pop().join(timeout_s)
 
 
 def _reaped(pid: int) -> None:
