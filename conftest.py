@@ -92,6 +92,12 @@ def pytest_runtest_protocol(item, nextitem):
     if room is None:
         return (yield)
     realtime = _is_realtime(item)
+    if not realtime and not item.config.stash.get(FIRST_DONE, False):
+        # this worker's first test, not a realtime one: the realtime tests go in first, if
+        # the session has any (another worker's)
+        item.config.stash[FIRST_DONE] = True
+        if any(map(_is_realtime, item.session.items)):
+            room.wait_for_the_first_exclusive(FIRST_EXCLUSIVE_WAIT_S)
     room.enter(exclusive=realtime)
     try:
         return (yield)
@@ -101,3 +107,5 @@ def pytest_runtest_protocol(item, nextitem):
 
 
 ROOM = pytest.StashKey[RealtimeRoom]()
+FIRST_DONE = pytest.StashKey[bool]()  # this worker's first test has been let in
+FIRST_EXCLUSIVE_WAIT_S = 60.0  # the realtime worker's start-up, at most (its collection is done)

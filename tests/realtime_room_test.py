@@ -77,3 +77,24 @@ def test_a_waiting_exclusive_holder_goes_in_before_a_later_shared_one(tmp_path):
     assert late.wait(10) and log == ["realtime", "late shared"]
     for r in (a, b, c):
         r.close()
+
+
+def test_a_first_shared_test_waits_until_the_realtime_tests_have_had_the_room(tmp_path):
+    """The realtime worker's first test comes an instant after the other worker's: the other
+    waits for it to have been in the room (not just to be waiting) before it takes it shared."""
+    rt, other = RealtimeRoom(tmp_path), RealtimeRoom(tmp_path)
+    assert not other.wait_for_the_first_exclusive(timeout_s=BLOCKED_S)  # none came yet
+    waited = threading.Event()
+    threading.Thread(target=lambda: other.wait_for_the_first_exclusive(10) and waited.set(),
+                     daemon=True).start()
+    assert not waited.wait(BLOCKED_S)
+    rt.enter(exclusive=True)
+    assert waited.wait(10)
+    late = _enter_in_thread(other, False, [], "shared")
+    assert not late.wait(BLOCKED_S)  # the realtime test is in: the shared one waits for it
+    rt.leave()
+    assert late.wait(10)
+    third = RealtimeRoom(tmp_path)  # a worker that comes later does not wait
+    assert third.wait_for_the_first_exclusive(timeout_s=0.0)
+    for r in (rt, other, third):
+        r.close()

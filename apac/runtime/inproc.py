@@ -218,8 +218,8 @@ def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[s
     diverged: str | None = None
     # wall_s: the loop and the MCAP telemetry up to its close (not the build before, nor the
     # metrics and plots after the clock stops)
-    t0 = time.perf_counter()
     start_unix = time.time()
+    t0 = time.perf_counter()
     try:
         try:
             with frozen_heap():
@@ -240,7 +240,7 @@ def _serve(cfg: RunConfig, controller: str, plant: PlantSimulator, modes: list[s
                 wiring.recorder.close()
             finally:
                 wall = time.perf_counter() - t0
-                wiring.window = loop_window(start_unix, time.time())
+                wiring.window = loop_window(start_unix, wall)
                 wiring.bus.plant.close()
     except OSError as exc:  # the inline MCAP writer: the disk filled, the folder went
         aborted.append(f"writing {out}: {exc.strerror or exc} during the run")

@@ -10,7 +10,10 @@ MCAP and the PNGs drawn, some of them by forked processes that are waited for), 
 from outside, the command's wall time is that total plus the interpreter's exec before the
 process's clock starts and its exit after (``apac.cli.exit_now``: tens of ms).
 The loop's wall-clock window comes from whoever ran it (the plant process or the in-process
-run) as ``loop_wall_clock_s``; the rest is measured by the process that writes the verdict.
+run) as ``loop_wall_clock_s``: its start on the wall clock and its length on the monotonic
+clock that times the loop's ``wall_s`` (the wall clock's own difference can come out shorter
+than ``wall_s``: it is slewed, and read a moment apart); the rest is measured by the process
+that writes the verdict.
 """
 
 from __future__ import annotations
@@ -36,9 +39,11 @@ def process_start_unix() -> float:
     return min(_IMPORTED_UNIX, time.time() - (uptime_s - started_after_boot_s))
 
 
-def loop_window(start_unix: float, end_unix: float) -> dict[str, float]:
-    """The ``loop_wall_clock_s`` entry of the loop's metrics."""
-    return {"start": start_unix, "end": end_unix}
+def loop_window(start_unix: float, seconds: float) -> dict[str, float]:
+    """The ``loop_wall_clock_s`` entry of the loop's metrics: a loop that began at
+    ``start_unix`` (wall clock) and took ``seconds`` (``time.perf_counter``, as its
+    ``wall_s``)."""
+    return {"start": start_unix, "end": start_unix + seconds, "seconds": seconds}
 
 
 def phases(metrics: dict[str, Any], started_unix: float,
@@ -50,7 +55,7 @@ def phases(metrics: dict[str, Any], started_unix: float,
         return None
     end = time.time() if verdict_unix is None else verdict_unix
     startup = max(0.0, window["start"] - started_unix)
-    loop = max(0.0, window["end"] - window["start"])
+    loop = max(0.0, window.get("seconds", window["end"] - window["start"]))
     finish = max(0.0, end - window["end"])
     return {"startup": startup, "loop": loop, "finish": finish,
             "total": startup + loop + finish}

@@ -187,7 +187,7 @@ class _PlantRun:
         self.stopped_by_drive: str | None = None  # a CAN drive's state change ended the run
         self.t0 = time.perf_counter()
         self.wall = 0.0
-        self.loop_unix: list[float] = []  # the loop's wall-clock start and end (phases_s)
+        self.loop_unix: list[float] = []  # the loop's wall-clock start and length (phases_s)
 
     def serve(self, model: Any, schedule: dict[int, list[tuple[int, str, float]]] | None
               ) -> bool:
@@ -253,8 +253,8 @@ class _PlantRun:
 
     def _loop(self) -> None:
         cfg, opts = self.cfg, self.opts
-        self.t0 = time.perf_counter()
         self.loop_unix = [time.time()]
+        self.t0 = time.perf_counter()
         recorder = self.live or self.recorder
         assert recorder is not None  # opened by _open_telemetry
         bar = Progress(cfg.cycles, f"{cfg.robot} {opts.transport} {opts.clock}",
@@ -288,8 +288,9 @@ class _PlantRun:
                                         f"{exc.strerror or exc}")
         finally:
             self.port.close()
-            if self.loop_unix:
-                self.loop_unix.append(time.time())
+            if self.loop_unix:  # the loop's window: its start and its length, the close's
+                # included (wall_s stops before the close)
+                self.loop_unix.append(time.perf_counter() - self.t0)
 
     def _bus_extra(self, extra: dict[str, Any]) -> None:
         """What the loop measured on the bus (and its per-cycle arrays beside the metrics)."""
