@@ -29,6 +29,7 @@ from contract.messages import ClearFaultMsg
 from .conftest import alive, config_variant, wait_for
 
 BOUND_DEG = 0.05
+MAX_CMD_AFTER_RESUME = 10.0  # x the clean run's peak command, in real time (see its test)
 
 
 def _metrics(out: Path) -> dict:
@@ -138,10 +139,13 @@ def test_secure_realtime_resume_rearms_and_tracks_within_one_second(run_apac, tm
     assert r["rearm_after_resume_s"] < 1.0
     assert r["window"] > 900  # a full second of telemetry after resume + 1 s
     assert r["rms_deg"] < BOUND_DEG
-    # the rejoin is bounded: no command after the resume beyond three times the clean run's
-    # peak (the issue saw +1e6 N m; on this host real-time held commands alone reach 2x; the
-    # deterministic bound is the long-limp test's, 1.5x)
-    assert r["max_cmd_after"] < 3.0 * r["max_cmd_before"], r
+    # the rejoin is bounded: no runaway command after the resume. In real time the peak after
+    # it is the host's as much as the law's: held commands (late ones, under load) make the
+    # loop a delayed one, and its corrections larger: 2x the clean run's peak on a quiet host,
+    # 3.4x and 5.4x measured under two busy loops on 2 cores. A rejoin without the bounded
+    # quintic answered with +-1e6 N m (some 6e4 x the peak). So 10x here; the tight bound,
+    # 1.5x, is the long-limp test's, in held lockstep, where no command comes late
+    assert r["max_cmd_after"] < MAX_CMD_AFTER_RESUME * r["max_cmd_before"], r
     assert "re-armed its drive and rejoined" in r["stderr"]
     print(f"secure resume: re-armed {r['rearm_after_resume_s']:.3f} s after SIGCONT; joint2 "
           f"rms {r['rms_deg']:.4f} deg (max {r['max_deg']:.3f}) over [resume + 1 s, + 2 s); "
