@@ -230,13 +230,14 @@ max_error_deg = 360.0
 @pytest.mark.realtime
 def test_a_long_limp_rejoins_with_bounded_commands(run_apac, tmp_path):
     """Lockstep that holds a silent agent's command and advances 1 cycle (2 ms) per 10 ms of
-    wall time: joint2's agent paused for 12 s leaves its drive latched (limp) for over 1 s of
-    simulated time (1.2 s on a quiet host, 2.4 s on a loaded one; a shorter hold wait made
+    wall time: joint2's agent paused for 12 s leaves its drive latched (limp) for about 1 s of
+    simulated time (1.2 s on a quiet host, less on a loaded one; a shorter hold wait made
     the loaded host's late commands held, which these 500 Hz gains do not survive before any
     pause); the joint falls by far more than 45 deg. After SIGCONT: re-armed, rejoined, no
-    command beyond the clean run's peak (the issue saw +1e6 N m), and tracking again."""
+    command beyond the clean run's peak (a rejoin without its bound gave +1e6 N m), and
+    tracking again."""
     # 13 s (6500 cycles): the pause begins at the first telemetry flush (2000 cycles, 4 s),
-    # the clear comes 1.2 to 2.4 s later, and the last judged window, from the clear + 2 s,
+    # the clear comes 1 to 2.4 s later, and the last judged window, from the clear + 2 s,
     # needs more than 1000 cycles (2 s): 2 s of margin for a late pause
     cfg = config_variant(tmp_path, "two_link_500hz.toml",
                          [("duration_s = 10.0", "duration_s = 13.0")], append=HOLD)
@@ -262,10 +263,10 @@ def test_a_long_limp_rejoins_with_bounded_commands(run_apac, tmp_path):
     print(f"long limp: {limp_s:.2f} s limp, fall {fall_deg:.0f} deg; max |command| after "
           f"re-arm {peak_after:.2f} N m (clean {clean_peak:.2f}); rms from re-arm + 2 s "
           f"{_rms_deg(late):.4f} deg")
-    # how far the held lockstep advances during the 12 s pause depends on the host (2.4 s of
-    # limp on a loaded host, 1.2 s on a quiet one): either is a limp the old agent answered
-    # with +-1e6 N m
-    assert limp_s > 1.0 and fall_deg > 45.0
+    # how far the held lockstep advances during the 12 s pause depends on the host (1.2 s of
+    # limp on a quiet one, 0.97 s measured with three busy processes on 2 cores): either is a
+    # limp, and a fall, that an agent without the bounded rejoin answered with +-1e6 N m
+    assert limp_s > 0.75 and fall_deg > 45.0
     assert peak_after < 1.5 * clean_peak
     assert len(late) > 1000 and _rms_deg(late) < 0.1
     assert m["outcome"] == "ok"
