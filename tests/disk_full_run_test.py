@@ -35,13 +35,23 @@ def small_disk(tmp_path):
 
 
 def _fill(path) -> None:
-    try:  # the run may have filled the disk already: then there is nothing left to fill
-        with open(path, "wb") as f:
-            while True:
-                f.write(b"\0" * 65536)
-                f.flush()
-    except OSError:
-        pass
+    """Take every free block at once (``posix_fallocate`` of what ``statvfs`` says is free:
+    tmpfs gives all of it or, undone, none). The filler of 64 KiB writes this replaced raced
+    the run for the last blocks: when the run's write lost, the run gave up its reserve, and
+    the filler's next writes took that room too (the disk of a writer that never stops, not
+    one that filled it: no room was left for metrics.json, once in five suite runs under load)."""
+    with open(path, "wb") as f:
+        for _ in range(100):  # the run writes meanwhile: what was free a moment ago may not be
+            st = os.statvfs(os.path.dirname(path))
+            free = st.f_bavail * st.f_frsize
+            if free == 0:
+                return
+            try:
+                os.posix_fallocate(f.fileno(), f.tell(), free)
+            except OSError:
+                continue
+            f.seek(0, os.SEEK_END)
+            return
 
 
 @pytest.mark.system
