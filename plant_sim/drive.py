@@ -347,6 +347,9 @@ def watchdog_latches(drives: Sequence[Drive], t: float) -> list[int]:
     a watchdog fault now. A drive's method is called only once its ``watchdog_s`` has run
     out (the test it starts with), so a drive commanded within it costs one subtraction and
     one comparison: the plant calls this at the end of every period."""
-    return [k for k, d in enumerate(drives)
-            if t - d.last_valid_time_s > d.watchdog_s and d.check_watchdog(t)]
+    latched = []
+    for k, d in enumerate(drives):  # (a loop, not a comprehension: no function made a call)
+        if t - d.last_valid_time_s > d.watchdog_s and d.check_watchdog(t):
+            latched.append(k)
+    return latched
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from operator import call as _call
 from typing import Any
 
 import numpy as np
@@ -241,7 +242,7 @@ class PlantSimulator:
         """Integrate one control period; returns the indices of drives that latched a
         watchdog fault at its end."""
         drives = self.drives
-        refs = [reference() for reference in self._references]
+        refs = list(map(_call, self._references))  # each drive's reference() (no frame of its own)
         if self._fast_period is not None:  # ideal drives and RK4: plant_sim.kernels
             self._fast_period(refs)
             self.cycle += 1
