@@ -212,7 +212,7 @@ class StateHandler:
             self._full(payload, t0, now)
             return
         c = hot.cycle
-        n = hot.kernel(hot.work, payload, c)  # the usual cycle in one compiled call (hot.py)
+        n = hot.kernel(hot.at, payload, c)  # the usual cycle in one compiled call (hot.py)
         if n <= 0 and n != HOT_NONFINITE:
             self._full(payload, t0, now)
             return
@@ -263,7 +263,7 @@ class StateHandler:
         if (c := hot.cycle) <= stats.last_cycle or self.core.rejoin_pending:
             self._full(payload, 0, now)
             return None
-        n = hot.kernel(hot.work, payload, c)  # the usual cycle in one compiled call (hot.py)
+        n = hot.kernel(hot.at, payload, c)  # the usual cycle in one compiled call (hot.py)
         if n <= 0 and n != HOT_NONFINITE:
             self._full(payload, 0, now)
             return None

@@ -36,6 +36,8 @@ from typing import Any
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import intrinsic
 
 from contract.messages import command_payload, state_payload
 
@@ -87,6 +89,19 @@ def _words(part: bytes, mask: bytes) -> list[tuple[int, int, int]]:
         return int.from_bytes(b[at:at + 8], "little", signed=True)
 
     return [(at, word(part, at), word(mask, at)) for at in offsets]
+
+
+@intrinsic
+def _pointer(typingctx, address):  # noqa: ARG001 - numba's intrinsic signature
+    """The uint8 pointer at ``address`` (an int): the work buffer is passed to ``hot_step`` as
+    its address, read through :func:`numba.carray` (an array argument costs the call a
+    MemInfo made and freed, some 400 instructions; an int is unboxed in a few tens)."""
+    sig = types.CPointer(types.uint8)(types.int64)
+
+    def codegen(context, builder, signature, args):  # noqa: ARG001
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
 
 
 @numba.njit(cache=True)
@@ -238,7 +253,8 @@ def _write_command(work, at_out, cycle, value, fw, at_scratch):
 _W_CMD = 23  # the command's head: two words
 _W_RUN = 25  # the mode's run: three words
 _W_LAW = 28  # where the law's vector lies (its float64s: W, params, state)
-_W_HEAD = 29
+_W_SIZE = 29  # the work buffer's size in bytes (hot_step reads it through its address)
+_W_HEAD = 30
 OUT_BYTES = 64
 """The command payload's room in the work buffer (a command is at most 47 bytes, and its
 last word written ends before byte 48)."""
@@ -287,7 +303,7 @@ def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool, beta
     head = work[:at_table].view(np.int64)
     words.update({_W_TABLE: at_table, _W_OUT: at_out, _W_SCRATCH: at_scratch,
                   _W_BLOCK: at_block, _W_LAW: at_law, _W_MODE: mode_code, _W_VOLTAGE: int(voltage),
-                  _W_BETA: beta, _W_PARAMS: n_params})
+                  _W_BETA: beta, _W_PARAMS: n_params, _W_SIZE: at_law + 8 * law_size})
     for k, v in words.items():
         head[k] = v
     work[at_table:at_out].view(np.int64)[:] = [x for check in table for x in check]
@@ -304,13 +320,14 @@ def _work(tpl: np.ndarray, ends: np.ndarray, mode_code: int, voltage: bool, beta
 
 # (not nogil: the call is shorter than the GIL's release and re-take, some 60 ns a call)
 @numba.njit(cache=True)
-def hot_step(work, buf, cycle):
+def hot_step(at, buf, cycle):
     """The usual cycle: read the state payload ``buf``, step the law, write the command.
 
     Parameters
     ----------
-    work : ndarray of uint8
-        The work buffer (:func:`_work`): the state's layout and the word checks of its
+    at : int
+        The address of the work buffer, an ndarray of uint8 (:func:`_work`, held by its
+        :class:`HotCycle`): the state's layout and the word checks of its
         constant parts (:func:`_layout`), the command's head and mode run (the mode code,
         ``kernel_layout.MODE_CODES``), whether a state without its current is refused
         (voltage mode), the room the command payload is written to (``HotCycle.out``) and
@@ -330,6 +347,9 @@ def hot_step(work, buf, cycle):
         The command payload's length in ``out``; :data:`HOT_SLOW` (nothing changed) or
         :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
+    # the work buffer through its address: its head, then the whole (its size in the head)
+    work = numba.carray(_pointer(at), _word(numba.carray(_pointer(at), 8 * _W_HEAD),
+                                            8 * _W_SIZE))
     row = cycle - _word(work, 8 * _W_FIRST)
     # (unsigned: a row below 0 is above the count) not prepared: the caller prepares it
     if np.uint64(row) >= np.uint64(_word(work, 8 * _W_COUNT)):
@@ -455,10 +475,11 @@ class HotCycle:
         # never replaced: APACJointController; the block is refilled in place)
         at = int(self._head[_W_LAW])
         ctl.move_law_into(self.work[at:].view(np.float64))
-        # the compiled cycle: kernel(work, payload, cycle), called as it is (numba's entry
+        # the compiled cycle: kernel(at, payload, cycle), called as it is (numba's entry
         # point has no vectorcall: a partial of it would build and join two argument tuples
-        # a call, some 250 instructions)
+        # a call, some 250 instructions), ``at`` the work buffer's address (held here)
         self.kernel = _entry_point()
+        self.at: int = self.work.ctypes.data
 
     @classmethod
     def of(cls, core: Any) -> HotCycle | None:
@@ -516,12 +537,12 @@ class HotCycle:
         :attr:`out` (its bytes: ``out_views[n].tobytes()``), or :data:`HOT_SLOW` /
         :data:`HOT_NONFINITE`. The caller checks that the core has no rejoin pending or
         running (``core.rejoin_pending``, ``joint_agent.agent.StateHandler``)."""
-        return self.kernel(self.work, payload, self.cycle)
+        return self.kernel(self.at, payload, self.cycle)
 
 
 def _entry_point() -> Any:
     """:func:`hot_step` compiled for its one signature, called without the dispatcher's type
     matching (as ``joint_agent.kernel.step_entry_point``)."""
     i8, u1 = numba.int64, numba.uint8
-    sig = (numba.types.Array(u1, 1, "C"), numba.types.Bytes(u1, 1, "C", readonly=True), i8)
+    sig = (i8, numba.types.Bytes(u1, 1, "C", readonly=True), i8)
     return hot_step.compile(sig)  # numba's public compile: the signature's entry point
