@@ -16,10 +16,13 @@ no algebraic rewriting, no fastmath (so no fused multiply-add), each element of 
 expression one scalar expression here.
 
 ``W`` has ``ROWS`` rows of ``n`` doubles (one column per joint); the scalars ``h``, ``h/2``,
-``h/6``, ``1/v_eps`` and the electrical kind fill a row each. ``entry_points`` compiles the
-kernels once per process (``cache=True``: later processes load them from numba's cache) and
-returns their typed entry points, which skip the dispatcher's type matching (0.2 us a call
-instead of 0.4 us).
+``h/6``, ``1/v_eps`` and the electrical kind fill a row each. The kernels take ``W`` by its
+address and ``n`` (two ints, read through :func:`numba.carray`): an array argument costs a
+call a MemInfo made and freed, some 400 instructions, an int a few tens. The caller holds
+``W`` (the simulator, for its life) and writes the period's commands into its row ``REF``
+before ``begin``. ``entry_points`` compiles the kernels once per process (``cache=True``:
+later processes load them from numba's cache) and returns their typed entry points, which
+skip the dispatcher's type matching (0.2 us a call instead of 0.4 us).
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from collections.abc import Callable
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import intrinsic
 
 # rows of the work matrix W
 Q, V, I = 0, 1, 2  # the state q, q', i: the period's start, then each step's end
@@ -48,6 +53,23 @@ ROWS = 31
 
 KIND_SERVO, KIND_BRIDGE, KIND_MIXED = 0.0, 1.0, 2.0
 KINDS = {"servo": KIND_SERVO, "bridge": KIND_BRIDGE, "mixed": KIND_MIXED}
+
+
+@intrinsic
+def _pointer(typingctx, address):  # noqa: ARG001 - numba's intrinsic signature
+    """The float64 pointer at ``address`` (an int: the work matrix's)."""
+    sig = types.CPointer(types.float64)(types.int64)
+
+    def codegen(context, builder, signature, args):  # noqa: ARG001
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, inline="always")
+def _matrix(at, n):  # pragma: no cover - compiled
+    # the work matrix W (ROWS x n float64s) at address ``at``
+    return numba.carray(_pointer(at), (ROWS, n))
 
 
 @numba.njit(cache=True)
@@ -78,19 +100,18 @@ def _step_begin(W):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def begin(W, q, qdot, current, command):  # pragma: no cover - compiled
-    """Load the state and the drives' commands into ``W``; the first step's first half
-    step and its stage-1 arguments."""
-    n = W.shape[1]
-    if q.shape[0] != n or qdot.shape[0] != n or current.shape[0] != n or command.shape[0] != n:
-        raise ValueError("plant state: q, qdot, current and the commands need one value a joint")
+def begin(at, n, q, qdot, current):  # pragma: no cover - compiled
+    """Load the state into ``W`` (the drives' commands are in its row ``REF``); the first
+    step's first half step and its stage-1 arguments."""
+    W = _matrix(at, n)
+    if q.shape[0] != n or qdot.shape[0] != n or current.shape[0] != n:
+        raise ValueError("plant state: q, qdot and current need one value a joint")
     kind = W[KIND, 0]
     for j in range(n):
         W[Q, j] = q[j]
         W[V, j] = qdot[j]
         W[I, j] = current[j]
-        r = command[j]
-        W[REF, j] = r
+        r = W[REF, j]
         if kind == KIND_BRIDGE:  # i_ref / R
             W[U_OVER_R, j] = r / W[RES, j]
         elif kind == KIND_MIXED:  # servo i_ref; (bridge i_ref) / R
@@ -100,9 +121,10 @@ def begin(W, q, qdot, current, command):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def torque(W):  # pragma: no cover - compiled
+def torque(at, n):  # pragma: no cover - compiled
     """A stage's torque ``tau_m - tau_f(q'_s)``, ``tau_f = B_c tanh(q'_s/v_eps) + B_v q'_s``
     (Eq. 9a), from the row ``SS`` numpy's ``tanh`` filled."""
+    W = _matrix(at, n)
     for j in range(W.shape[1]):
         W[TS, j] = W[TAU, j] - (W[COULOMB, j] * W[SS, j] + W[VISCOUS, j] * W[VS, j])
 
@@ -121,10 +143,11 @@ def _next_stage(W, a, a_row, v_row, from_row, step):  # pragma: no cover - compi
 
 
 @numba.njit(cache=True)
-def stage(W, a, phase):  # pragma: no cover - compiled
+def stage(at, n, a, phase):  # pragma: no cover - compiled
     """After stage ``phase``'s ``aba`` (accelerations ``a``): the next stage's arguments
     (phases 1-3), or (4, a step that is not the period's last) the end of the RK4 step, its
     second electrical half step, the next step's first half step and stage 1."""
+    W = _matrix(at, n)
     if phase == 1:  # v2 = v + h/2 a1 at q + h/2 v
         _next_stage(W, a, A1, V2, V, W[H2, 0])
     elif phase == 2:  # v3 = v + h/2 a2 at q + h/2 v2
@@ -149,9 +172,10 @@ def _step_end(W, a4):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def finish(W, a, q, qdot, current):  # pragma: no cover - compiled
+def finish(at, n, a, q, qdot, current):  # pragma: no cover - compiled
     """After the last step's stage-4 ``aba``: the end of the step, its second half step, and
     the period's final state into the vectors ``q``, ``qdot``, ``current``."""
+    W = _matrix(at, n)
     _step_end(W, a)
     for j in range(W.shape[1]):
         q[j] = W[Q, j]
@@ -160,10 +184,10 @@ def finish(W, a, q, qdot, current):  # pragma: no cover - compiled
 
 
 _SIGNATURES = {
-    "begin": "void(float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[::1])",
-    "torque": "void(float64[:, ::1])",
-    "stage": "void(float64[:, ::1], float64[:], int64)",
-    "finish": "void(float64[:, ::1], float64[:], float64[:], float64[:], float64[:])",
+    "begin": "void(int64, int64, float64[::1], float64[::1], float64[::1])",
+    "torque": "void(int64, int64)",
+    "stage": "void(int64, int64, float64[:], int64)",
+    "finish": "void(int64, int64, float64[:], float64[:], float64[:], float64[:])",
 }
 _entry_points: dict[str, Callable] = {}
 
@@ -171,9 +195,9 @@ _entry_points: dict[str, Callable] = {}
 def entry_points() -> tuple[Callable, Callable, Callable, Callable]:
     """The typed entry points of ``begin``, ``torque``, ``stage`` and ``finish`` (compiled,
     or loaded from numba's cache, on the first call in the process). An entry point does
-    not check its arguments' types: they must be those of ``_SIGNATURES`` (``W`` a
-    C-contiguous float64 matrix, contiguous float64 vectors, an int phase), as the
-    simulator's own arrays and ``aba``'s results are; ``begin`` itself (the dispatcher)
+    not check its arguments' types: they must be those of ``_SIGNATURES`` (``W``'s address
+    and ``n``, contiguous float64 vectors, an int phase), as the simulator's own arrays and
+    ``aba``'s results are; ``begin`` itself (the dispatcher)
     takes vectors of any type (another type gets its own compilation)."""
     if not _entry_points:
         for name, sig in _SIGNATURES.items():

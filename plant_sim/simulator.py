@@ -29,6 +29,7 @@ who reads them or when.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 from operator import call as _call
 from typing import Any
@@ -151,8 +152,12 @@ class PlantSimulator:
                                               kernels.TS))
         # the stages of the period before its last: stage 4 ends a step and begins the next
         phases = (1, 2, 3, 4) * (self.substeps - 1) + (1, 2, 3)
-        self._fast = (W, *stage_rows, self._pin_model, self.data, *kernels.entry_points(),
-                      phases)
+        # the kernels take W by its address and n (plant_sim.kernels; W is held here); the
+        # period's commands are packed into its row REF (one pack, no array made a period)
+        n = model.n
+        self._fast = (W.ctypes.data, n, *stage_rows, self._pin_model, self.data,
+                      *kernels.entry_points(), phases, struct.Struct(f"={n}d").pack_into,
+                      memoryview(W).cast("B"), kernels.REF * 8 * n)
         # the vectors the last period wrote (float64, contiguous, one value a joint: the
         # entry point of begin takes them as they are); any other goes through begin's
         # dispatcher
@@ -167,24 +172,25 @@ class PlantSimulator:
         step, four stages of numpy's tanh, the torque kernel, Pinocchio's aba and the stage
         kernel (``finish`` after the last). Bit for bit the array form
         (``simulator_test.py``)."""
-        W, qs, vs, xs, ss, ts, pm, data, begin, torque, stage, finish, phases = self._fast
+        (at, n, qs, vs, xs, ss, ts, pm, data, begin, torque, stage, finish, phases, load,
+         W, at_ref) = self._fast
         tanh, aba, empty = np.tanh, self._aba, np.empty
+        load(W, at_ref, *command)  # the commands into W's row REF (as float64s)
         q, qdot, current = self.q, self.qdot, self.current
         if q is self._q_out and qdot is self._qdot_out and current is self._current_out:
-            begin(W, q, qdot, current, np.array(command, np.float64))
+            begin(at, n, q, qdot, current)
         else:  # set from outside: numba's dispatcher checks (and converts) the vectors' types
-            self._begin_checked(W, q, qdot, current, np.array(command, np.float64))
+            self._begin_checked(at, n, q, qdot, current)
         for phase in phases:  # every stage but the period's last
             tanh(xs, ss)
-            torque(W)
-            stage(W, aba(pm, data, qs, vs, ts), phase)
+            torque(at, n)
+            stage(at, n, aba(pm, data, qs, vs, ts), phase)
         tanh(xs, ss)
-        torque(W)
+        torque(at, n)
         # the period's state in new vectors (a holder of the old ones keeps them as they were)
-        n = W.shape[1]
         self.q, self.qdot, self.current = q, qdot, current = empty(n), empty(n), empty(n)
         self._q_out, self._qdot_out, self._current_out = q, qdot, current
-        finish(W, aba(pm, data, qs, vs, ts), q, qdot, current)
+        finish(at, n, aba(pm, data, qs, vs, ts), q, qdot, current)
 
     def _init_sensing(self, rate) -> None:
         h = self._h
