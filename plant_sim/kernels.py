@@ -17,12 +17,14 @@ expression one scalar expression here.
 
 ``W`` has ``ROWS`` rows of ``n`` doubles (one column per joint); the scalars ``h``, ``h/2``,
 ``h/6``, ``1/v_eps`` and the electrical kind fill a row each. The kernels take ``W`` by its
-address and ``n`` (two ints, read through :func:`numba.carray`): an array argument costs a
-call a MemInfo made and freed, some 400 instructions, an int a few tens. The caller holds
-``W`` (the simulator, for its life) and writes the period's commands into its row ``REF``
-before ``begin``. ``entry_points`` compiles the kernels once per process (``cache=True``:
-later processes load them from numba's cache) and returns their typed entry points, which
-skip the dispatcher's type matching (0.2 us a call instead of 0.4 us).
+address and ``n``, and the accelerations ``aba`` wrote by their address (ints, read through
+:func:`numba.carray`): an array argument costs a call a MemInfo made and freed, some 400
+instructions, an int a few tens. The caller holds both (the simulator, for its life:
+``W``, and the vector Pinocchio's ``aba`` writes its result into) and writes the period's
+commands into ``W``'s row ``REF`` before ``begin``. ``entry_points`` compiles the kernels
+once per process (``cache=True``: later processes load them from numba's cache) and returns
+their typed entry points, which skip the dispatcher's type matching (0.2 us a call instead
+of 0.4 us).
 """
 
 from __future__ import annotations
@@ -70,6 +72,12 @@ def _pointer(typingctx, address):  # noqa: ARG001 - numba's intrinsic signature
 def _matrix(at, n):  # pragma: no cover - compiled
     # the work matrix W (ROWS x n float64s) at address ``at``
     return numba.carray(_pointer(at), (ROWS, n))
+
+
+@numba.njit(cache=True, inline="always")
+def _vector(at, n):  # pragma: no cover - compiled
+    # the n float64s at address ``at`` (the accelerations aba wrote)
+    return numba.carray(_pointer(at), n)
 
 
 @numba.njit(cache=True)
@@ -143,11 +151,13 @@ def _next_stage(W, a, a_row, v_row, from_row, step):  # pragma: no cover - compi
 
 
 @numba.njit(cache=True)
-def stage(at, n, a, phase):  # pragma: no cover - compiled
-    """After stage ``phase``'s ``aba`` (accelerations ``a``): the next stage's arguments
-    (phases 1-3), or (4, a step that is not the period's last) the end of the RK4 step, its
-    second electrical half step, the next step's first half step and stage 1."""
+def stage(at, n, acc, phase):  # pragma: no cover - compiled
+    """After stage ``phase``'s ``aba`` (its accelerations ``a`` at address ``acc``): the next
+    stage's arguments (phases 1-3), or (4, a step that is not the period's last) the end of
+    the RK4 step, its second electrical half step, the next step's first half step and
+    stage 1."""
     W = _matrix(at, n)
+    a = _vector(acc, n)
     if phase == 1:  # v2 = v + h/2 a1 at q + h/2 v
         _next_stage(W, a, A1, V2, V, W[H2, 0])
     elif phase == 2:  # v3 = v + h/2 a2 at q + h/2 v2
@@ -172,11 +182,12 @@ def _step_end(W, a4):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def finish(at, n, a, q, qdot, current):  # pragma: no cover - compiled
-    """After the last step's stage-4 ``aba``: the end of the step, its second half step, and
-    the period's final state into the vectors ``q``, ``qdot``, ``current``."""
+def finish(at, n, acc, q, qdot, current):  # pragma: no cover - compiled
+    """After the last step's stage-4 ``aba`` (accelerations at address ``acc``): the end of
+    the step, its second half step, and the period's final state into the vectors ``q``,
+    ``qdot``, ``current``."""
     W = _matrix(at, n)
-    _step_end(W, a)
+    _step_end(W, _vector(acc, n))
     for j in range(W.shape[1]):
         q[j] = W[Q, j]
         qdot[j] = W[V, j]
@@ -186,8 +197,8 @@ def finish(at, n, a, q, qdot, current):  # pragma: no cover - compiled
 _SIGNATURES = {
     "begin": "void(int64, int64, float64[::1], float64[::1], float64[::1])",
     "torque": "void(int64, int64)",
-    "stage": "void(int64, int64, float64[:], int64)",
-    "finish": "void(int64, int64, float64[:], float64[:], float64[:], float64[:])",
+    "stage": "void(int64, int64, int64, int64)",
+    "finish": "void(int64, int64, int64, float64[:], float64[:], float64[:])",
 }
 _entry_points: dict[str, Callable] = {}
 
@@ -196,8 +207,8 @@ def entry_points() -> tuple[Callable, Callable, Callable, Callable]:
     """The typed entry points of ``begin``, ``torque``, ``stage`` and ``finish`` (compiled,
     or loaded from numba's cache, on the first call in the process). An entry point does
     not check its arguments' types: they must be those of ``_SIGNATURES`` (``W``'s address
-    and ``n``, contiguous float64 vectors, an int phase), as the simulator's own arrays and
-    ``aba``'s results are; ``begin`` itself (the dispatcher)
+    and ``n``, the accelerations' address, contiguous float64 vectors, an int phase), as the
+    simulator's own arrays are; ``begin`` itself (the dispatcher)
     takes vectors of any type (another type gets its own compilation)."""
     if not _entry_points:
         for name, sig in _SIGNATURES.items():

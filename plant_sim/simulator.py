@@ -152,12 +152,15 @@ class PlantSimulator:
                                               kernels.TS))
         # the stages of the period before its last: stage 4 ends a step and begins the next
         phases = (1, 2, 3, 4) * (self.substeps - 1) + (1, 2, 3)
-        # the kernels take W by its address and n (plant_sim.kernels; W is held here); the
-        # period's commands are packed into its row REF (one pack, no array made a period)
+        # the kernels take W by its address and n (plant_sim.kernels; W is held here), and the
+        # accelerations by theirs (_accelerations); the period's commands are packed into W's
+        # row REF (one pack, no array made a period)
         n = model.n
-        self._fast = (W.ctypes.data, n, *stage_rows, self._pin_model, self.data,
-                      *kernels.entry_points(), phases, struct.Struct(f"={n}d").pack_into,
-                      memoryview(W).cast("B"), kernels.REF * 8 * n)
+        aba, self._acc = self._accelerations(stage_rows[0], stage_rows[1], stage_rows[4])
+        self._fast = (W.ctypes.data, n, *stage_rows, self._pin_model, self.data, aba,
+                      self._acc.ctypes.data, *kernels.entry_points(), phases,
+                      struct.Struct(f"={n}d").pack_into, memoryview(W).cast("B"),
+                      kernels.REF * 8 * n)
         # the vectors the last period wrote (float64, contiguous, one value a joint: the
         # entry point of begin takes them as they are); any other goes through begin's
         # dispatcher
@@ -167,14 +170,36 @@ class PlantSimulator:
         self._begin_checked = kernels.begin
         self._fast_period = self._compiled_period
 
+    def _accelerations(self, q: np.ndarray, v: np.ndarray,
+                       tau: np.ndarray) -> tuple[Callable[..., Any], np.ndarray]:
+        """The forward dynamics the compiled period calls, and the vector it leaves its
+        accelerations in (the kernels read them there): Pinocchio's ``aba`` writes them into
+        ``data.ddq`` (the vector it returns is a copy of it), checked here once on the
+        arguments ``q``, ``v``, ``tau``; otherwise (a model with mimic joints, or an ``aba``
+        that does not) the result is copied into a vector of the plant's own."""
+        pm, data, fd = self._pin_model, self.data, self._aba
+        ddq = data.ddq
+        if isinstance(ddq, np.ndarray) and ddq.dtype == np.float64 and ddq.shape == q.shape \
+                and ddq.flags.c_contiguous:
+            ddq.fill(np.nan)  # (what aba did not write stays nan: not equal to its result)
+            a = fd(pm, data, q, v, tau)
+            if np.shares_memory(data.ddq, ddq) and np.array_equal(a, ddq):
+                return fd, ddq
+        acc = np.zeros(q.shape[0])
+
+        def into(pm: Any, data: Any, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> None:
+            acc[:] = fd(pm, data, q, v, tau)
+
+        return into, acc
+
     def _compiled_period(self, command: list[float]) -> None:
         """One period of ideal drives and RK4 in the kernels (``plant_sim.kernels``): per
         step, four stages of numpy's tanh, the torque kernel, Pinocchio's aba and the stage
         kernel (``finish`` after the last). Bit for bit the array form
         (``simulator_test.py``)."""
-        (at, n, qs, vs, xs, ss, ts, pm, data, begin, torque, stage, finish, phases, load,
-         W, at_ref) = self._fast
-        tanh, aba, empty = np.tanh, self._aba, np.empty
+        (at, n, qs, vs, xs, ss, ts, pm, data, aba, acc, begin, torque, stage, finish, phases,
+         load, W, at_ref) = self._fast
+        tanh, empty = np.tanh, np.empty
         load(W, at_ref, *command)  # the commands into W's row REF (as float64s)
         q, qdot, current = self.q, self.qdot, self.current
         if q is self._q_out and qdot is self._qdot_out and current is self._current_out:
@@ -184,13 +209,15 @@ class PlantSimulator:
         for phase in phases:  # every stage but the period's last
             tanh(xs, ss)
             torque(at, n)
-            stage(at, n, aba(pm, data, qs, vs, ts), phase)
+            aba(pm, data, qs, vs, ts)  # its accelerations at acc (_accelerations)
+            stage(at, n, acc, phase)
         tanh(xs, ss)
         torque(at, n)
+        aba(pm, data, qs, vs, ts)
         # the period's state in new vectors (a holder of the old ones keeps them as they were)
         self.q, self.qdot, self.current = q, qdot, current = empty(n), empty(n), empty(n)
         self._q_out, self._qdot_out, self._current_out = q, qdot, current
-        finish(at, n, aba(pm, data, qs, vs, ts), q, qdot, current)
+        finish(at, n, acc, q, qdot, current)
 
     def _init_sensing(self, rate) -> None:
         h = self._h

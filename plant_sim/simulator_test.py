@@ -213,6 +213,32 @@ def test_the_compiled_period_equals_the_array_form_to_the_bit(config, drive, sub
     assert fast.cycle == arrays.cycle == 400 and fast.t == arrays.t
 
 
+@pytest.mark.parametrize("own", [False, True])
+def test_the_compiled_period_reads_the_accelerations_where_the_dynamics_leaves_them(own):
+    """The kernels read a stage's accelerations at an address: Pinocchio's ``aba`` leaves
+    them in ``data.ddq``, which is read in place; a forward dynamics that does not (``own``:
+    the mimic models' mass matrix solved) has them copied into a vector of the plant's own.
+    Either way the periods equal the array form's to the bit."""
+    from plant_sim.model import _mimic_forward_dynamics
+
+    fast, arrays, modes = _fast_and_array_plants("arm3.toml", None, 2)
+    if own:
+        for plant in (fast, arrays):
+            plant._aba = _mimic_forward_dynamics
+        fast._init_kernels("mixed")
+    assert np.shares_memory(fast._acc, fast.data.ddq) is not own
+    rng = np.random.default_rng(16)
+    for _ in range(100):
+        u = rng.normal(size=len(modes)) * 5.0
+        for plant in (fast, arrays):
+            for k, mode in enumerate(modes):
+                plant.apply_command(k, mode, float(u[k]))
+            plant.advance()
+        for name in ("q", "qdot", "current"):
+            assert np.array_equal(getattr(fast, name), getattr(arrays, name)), name
+    assert np.all(np.isfinite(fast.q)) and not np.array_equal(fast.q, np.zeros(3))
+
+
 @pytest.mark.parametrize("config, drive", KINDS)
 @pytest.mark.parametrize("substeps", [1, 2])
 def test_the_compiled_period_from_random_states_equals_the_array_form(config, drive,
