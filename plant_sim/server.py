@@ -17,6 +17,7 @@ events through ``recv(timeout)``, and sends states and start/stop.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import operator
 import struct
@@ -55,8 +56,10 @@ _command_cycle_of = operator.attrgetter("command_cycle")
 _command_value_of = operator.attrgetter("command_value")
 _unpack_f64 = struct.Struct(">d").unpack_from  # a command's value (big-endian float64)
 _perf_counter = time.perf_counter
+_isfinite = math.isfinite
 # by the length n of a command's head: its payload split into the head and the value
 _HEAD_AND_VALUE = tuple(struct.Struct(f">{n}sd").unpack for n in range(64))
+_HEAD_BLOCK = 64  # one mode: the cycles whose command heads are made at once
 
 
 class Recorder(Protocol):
@@ -227,7 +230,7 @@ class CommandCollector:
         # one mode: the command heads of cycles _heads_first, _heads_first + 1, ... (open()),
         # each cycle's one head for every joint
         self._head_block: list[list[bytes]] = []
-        self._heads_first = 0
+        self._heads_first = -_HEAD_BLOCK  # (no cycle's heads made yet)
         # on_complete(cycle): bus thread, lock released, all in
         self.on_complete: Callable[[int], None] | None = None
 
@@ -238,14 +241,13 @@ class CommandCollector:
         # agent negotiated: the usual command is checked by one comparison (__call__)
         heads: list[bytes] | None
         if self._one_mode is not None:  # every joint in one mode: one head
-            r = cycle - self._heads_first  # the heads of 64 cycles made at once
-            block = self._head_block
-            if not 0 <= r < len(block):
+            r = cycle - self._heads_first  # the heads of _HEAD_BLOCK cycles made at once
+            if not 0 <= r < _HEAD_BLOCK:
                 n = self._n
-                block = self._head_block = [[h] * n
-                                            for h in command_heads(cycle, 64, self._one_mode)]
+                self._head_block = [[h] * n for h in command_heads(cycle, _HEAD_BLOCK,
+                                                                   self._one_mode)]
                 self._heads_first, r = cycle, 0
-            heads = block[r]  # (read only: every joint's head)
+            heads = self._head_block[r]  # (read only: every joint's head)
         elif self._modes is None:
             heads = None
         else:
@@ -383,8 +385,12 @@ class _Cycles:
                  modes: Sequence[str] | None = None,
                  desired: Callable[[], Sequence[float]] | None = None) -> None:
         self.plant, self.port, self.recorder = plant, port, recorder
-        self.desired = desired  # each cycle's q_d per joint, where the loop knows it
+        # each cycle's q_d per joint, where the loop knows it (desired()), else None: what the
+        # record is given, by a C-level call either way. (Fewer than 30 attributes here:
+        # CPython 3.11 keeps an instance's attribute reads specialized only up to that.)
+        self._desired = desired if desired is not None else itertools.repeat(None).__next__
         self.joints, self.cycles, self.opts = joints, cycles, opts
+        self._last = cycles - 1  # the run's last cycle
         self.on_fault, self.stats = on_fault, stats
         # a port that drives the loop delivers every command on the loop's own thread
         self.collector = CommandCollector(plant, stats, len(joints), modes,
@@ -411,6 +417,7 @@ class _Cycles:
         # a cycle's states out (the port's method, bound once: the in-process port's is its
         # queue's append)
         self._publish = port.publish_state_payloads
+        self._events = port.event_queue  # (the port's, for its life: contract.ports)
         self._stop_on_fault = opts.fault_policy == "stop"
 
     def begin(self, c: int) -> None:
@@ -420,14 +427,17 @@ class _Cycles:
         q = plant.q.tolist()
         qdot = plant.qdot.tolist()
         cur = plant.current.tolist()
-        if not math.isfinite(sum(q) + sum(qdot) + sum(cur)):
+        if not _isfinite(sum(q) + sum(qdot) + sum(cur)):
             raise self._diverged(c, q, qdot, cur)
         drives = plant.drives
         faults = list(map(_fault_of, drives))
         self.c = c
         self.sample = (q, qdot, cur, faults)
         # what the drives report (the state itself if they are ideal)
-        mq, mqdot, mcur = (q, qdot, cur) if self._exact else plant.measure()
+        if self._exact:
+            mq, mqdot, mcur = q, qdot, cur
+        else:
+            mq, mqdot, mcur = plant.measure()
         t = c * plant.control_period_s
         self.collector.open(c, self.present)
         self.payloads = payloads = state_payloads(c, t, mq, mqdot, mcur, faults,
@@ -449,10 +459,9 @@ class _Cycles:
             self.last_heard = [now] * len(got)  # _book_answers: every joint heard, none back
         else:
             self._book_answers(got, now)
-        port = self.port
-        events = port.event_queue
+        events = self._events
         if events is None or events:  # (an empty queue: recv has nothing to return)
-            _handle_events(port, self.plant, self.joints, present, self.last_heard, now,
+            _handle_events(self.port, self.plant, self.joints, present, self.last_heard, now,
                            self.stats)
         if self._abort_on_missing and False in present:
             self.check_grace(now)
@@ -510,18 +519,14 @@ class _Cycles:
 
     def _integrate(self) -> None:
         """Record the closed cycle, integrate it, and apply the fault policy."""
+        q, qdot, cur, faults = self.sample  # type: ignore[misc] # (set by begin())
         plant = self.plant
-        assert self.sample is not None  # set by begin()
-        q, qdot, cur, faults = self.sample
         command = list(map(_command_value_of, plant.drives))
-        if self.desired is None:
-            self.recorder.record(q, qdot, cur, command, faults, self._autoflush)
-        else:
-            self.recorder.record(q, qdot, cur, command, faults, self._autoflush, self.desired())
+        self.recorder.record(q, qdot, cur, command, faults, self._autoflush, self._desired())
         latched = plant.advance()
         if latched:
             self._latched(latched)
-        elif self.c + 1 >= self.cycles:
+        elif self.c >= self._last:
             self.finished = True
 
     def _latched(self, latched: list[int]) -> None:
@@ -721,9 +726,9 @@ def _lockstep(run: _Cycles, port: PlantPort, recorder: Recorder, opts: LoopOptio
 
     def on_complete_here(cycle: int) -> None:  # a port that drives the loop: this thread,
         # inside its pump. advance(True) without the lock (nothing else runs a cycle step),
-        # the step times (not kept) and the flush check (the recorder flushes itself)
-        if run.finished or errors or stop_requested[0] or cycle != run.c \
-                or run.collector.cycle != cycle:
+        # the step times (not kept) and the flush check (the recorder flushes itself); the
+        # collector, on this thread too, completes only its open cycle (no test of its own)
+        if run.finished or errors or stop_requested[0] or cycle != run.c:
             return
         try:
             run.turn_here()  # finish(True), begin(c + 1) unless the run is over
