@@ -68,6 +68,14 @@ class PlantSimulator:
         Initial joint positions and velocities (default zero).
     """
 
+    # the attributes a period reads and writes, as slots; the others in the instance's dict,
+    # fewer than 30 there (CPython 3.11 keeps an instance's attribute reads and writes
+    # specialized only while its dict shares its keys, up to 30: the plant has some 45)
+    __slots__ = ("q", "qdot", "current", "cycle", "t", "drives", "control_period_s", "model",
+                 "substeps", "_references", "_fast_period", "_fast", "_q_out", "_qdot_out",
+                 "_current_out", "_begin_checked", "_real", "_measured", "_mech", "_i_meas",
+                 "_boundary", "_lag", "__dict__")
+
     def __init__(self, model: RobotModel, drives, control_period_s: float, substeps: int = 1,
                  integrator: str = "rk4", q0=None, qdot0=None):
         if len(drives) != model.n:
