@@ -92,7 +92,7 @@ def _words(part: bytes, mask: bytes) -> list[tuple[int, int, int]]:
 
 
 @intrinsic
-def _pointer(typingctx, address):  # noqa: ARG001 - numba's intrinsic signature
+def _pointer(_typingctx, address):  # (numba gives an intrinsic its typing context first)
     """The uint8 pointer at ``address`` (an int): the work buffer is passed to ``hot_step`` as
     its address, read through :func:`numba.carray` (an array argument costs the call a
     MemInfo made and freed, some 400 instructions; an int is unboxed in a few tens)."""

@@ -58,7 +58,7 @@ KINDS = {"servo": KIND_SERVO, "bridge": KIND_BRIDGE, "mixed": KIND_MIXED}
 
 
 @intrinsic
-def _pointer(typingctx, address):  # noqa: ARG001 - numba's intrinsic signature
+def _pointer(_typingctx, address):  # (numba gives an intrinsic its typing context first)
     """The float64 pointer at ``address`` (an int: the work matrix's)."""
     sig = types.CPointer(types.float64)(types.int64)
 

@@ -17,7 +17,6 @@ events through ``recv(timeout)``, and sends states and start/stop.
 from __future__ import annotations
 
 import functools
-import itertools
 import math
 import operator
 import struct
@@ -385,10 +384,10 @@ class _Cycles:
                  modes: Sequence[str] | None = None,
                  desired: Callable[[], Sequence[float]] | None = None) -> None:
         self.plant, self.port, self.recorder = plant, port, recorder
-        # each cycle's q_d per joint, where the loop knows it (desired()), else None: what the
-        # record is given, by a C-level call either way. (Fewer than 30 attributes here:
-        # CPython 3.11 keeps an instance's attribute reads specialized only up to that.)
-        self._desired = desired if desired is not None else itertools.repeat(None).__next__
+        # each cycle's q_d per joint, where the loop knows it (desired()). (Fewer than 30
+        # attributes here: CPython 3.11 keeps an instance's attribute reads specialized only
+        # up to that.)
+        self._desired = desired
         self.joints, self.cycles, self.opts = joints, cycles, opts
         self._last = cycles - 1  # the run's last cycle
         self.on_fault, self.stats = on_fault, stats
@@ -522,7 +521,11 @@ class _Cycles:
         q, qdot, cur, faults = self.sample  # type: ignore[misc] # (set by begin())
         plant = self.plant
         command = list(map(_command_value_of, plant.drives))
-        self.recorder.record(q, qdot, cur, command, faults, self._autoflush, self._desired())
+        desired = self._desired
+        if desired is None:  # (a recorder that samples the references takes no q_d)
+            self.recorder.record(q, qdot, cur, command, faults, self._autoflush)
+        else:
+            self.recorder.record(q, qdot, cur, command, faults, self._autoflush, desired())
         latched = plant.advance()
         if latched:
             self._latched(latched)
