@@ -348,8 +348,8 @@ def hot_step(at, buf, cycle):
         :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
     # the work buffer through its address: its head, then the whole (its size in the head)
-    work = numba.carray(_pointer(at), _word(numba.carray(_pointer(at), 8 * _W_HEAD),
-                                            8 * _W_SIZE))
+    head = numba.carray(_pointer(at), 8 * _W_HEAD)  # type: ignore[call-arg] # (numba's typing)
+    work = numba.carray(_pointer(at), _word(head, 8 * _W_SIZE))
     row = cycle - _word(work, 8 * _W_FIRST)
     # (unsigned: a row below 0 is above the count) not prepared: the caller prepares it
     if np.uint64(row) >= np.uint64(_word(work, 8 * _W_COUNT)):

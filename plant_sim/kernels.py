@@ -71,13 +71,13 @@ def _pointer(_typingctx, address):  # (numba gives an intrinsic its typing conte
 @numba.njit(cache=True, inline="always")
 def _matrix(at, n):  # pragma: no cover - compiled
     # the work matrix W (ROWS x n float64s) at address ``at``
-    return numba.carray(_pointer(at), (ROWS, n))
+    return numba.carray(_pointer(at), (ROWS, n))  # type: ignore[call-arg] # (numba's typing)
 
 
 @numba.njit(cache=True, inline="always")
 def _vector(at, n):  # pragma: no cover - compiled
     # the n float64s at address ``at`` (the accelerations aba wrote)
-    return numba.carray(_pointer(at), n)
+    return numba.carray(_pointer(at), n)  # type: ignore[call-arg]
 
 
 @numba.njit(cache=True)

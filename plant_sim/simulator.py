@@ -167,7 +167,7 @@ class PlantSimulator:
         aba, self._acc = self._accelerations(stage_rows[0], stage_rows[1], stage_rows[4])
         self._fast = (W.ctypes.data, n, *stage_rows, self._pin_model, self.data, aba,
                       self._acc.ctypes.data, *kernels.entry_points(), phases,
-                      struct.Struct(f"={n}d").pack_into, memoryview(W).cast("B"),
+                      struct.Struct(f"={n}d").pack_into, W.data.cast("B"),
                       kernels.REF * 8 * n)
         # the vectors the last period wrote (float64, contiguous, one value a joint: the
         # entry point of begin takes them as they are); any other goes through begin's
