@@ -29,7 +29,9 @@ who reads them or when.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
+from operator import call as _call
 from typing import Any
 
 import numpy as np
@@ -65,6 +67,14 @@ class PlantSimulator:
     q0, qdot0 : array_like, optional
         Initial joint positions and velocities (default zero).
     """
+
+    # the attributes a period reads and writes, as slots; the others in the instance's dict,
+    # fewer than 30 there (CPython 3.11 keeps an instance's attribute reads and writes
+    # specialized only while its dict shares its keys, up to 30: the plant has some 45)
+    __slots__ = ("q", "qdot", "current", "cycle", "t", "drives", "control_period_s", "model",
+                 "substeps", "_references", "_fast_period", "_fast", "_q_out", "_qdot_out",
+                 "_current_out", "_begin_checked", "_real", "_measured", "_mech", "_i_meas",
+                 "_boundary", "_lag", "__dict__")
 
     def __init__(self, model: RobotModel, drives, control_period_s: float, substeps: int = 1,
                  integrator: str = "rk4", q0=None, qdot0=None):
@@ -150,8 +160,15 @@ class PlantSimulator:
                                               kernels.TS))
         # the stages of the period before its last: stage 4 ends a step and begins the next
         phases = (1, 2, 3, 4) * (self.substeps - 1) + (1, 2, 3)
-        self._fast = (W, *stage_rows, self._pin_model, self.data, *kernels.entry_points(),
-                      phases)
+        # the kernels take W by its address and n (plant_sim.kernels; W is held here), and the
+        # accelerations by theirs (_accelerations); the period's commands are packed into W's
+        # row REF (one pack, no array made a period)
+        n = model.n
+        aba, self._acc = self._accelerations(stage_rows[0], stage_rows[1], stage_rows[4])
+        self._fast = (W.ctypes.data, n, *stage_rows, self._pin_model, self.data, aba,
+                      self._acc.ctypes.data, *kernels.entry_points(), phases,
+                      struct.Struct(f"={n}d").pack_into, W.data.cast("B"),
+                      kernels.REF * 8 * n)
         # the vectors the last period wrote (float64, contiguous, one value a joint: the
         # entry point of begin takes them as they are); any other goes through begin's
         # dispatcher
@@ -161,29 +178,54 @@ class PlantSimulator:
         self._begin_checked = kernels.begin
         self._fast_period = self._compiled_period
 
+    def _accelerations(self, q: np.ndarray, v: np.ndarray,
+                       tau: np.ndarray) -> tuple[Callable[..., Any], np.ndarray]:
+        """The forward dynamics the compiled period calls, and the vector it leaves its
+        accelerations in (the kernels read them there): Pinocchio's ``aba`` writes them into
+        ``data.ddq`` (the vector it returns is a copy of it), checked here once on the
+        arguments ``q``, ``v``, ``tau``; otherwise (a model with mimic joints, or an ``aba``
+        that does not) the result is copied into a vector of the plant's own."""
+        pm, data, fd = self._pin_model, self.data, self._aba
+        ddq = data.ddq
+        if isinstance(ddq, np.ndarray) and ddq.dtype == np.float64 and ddq.shape == q.shape \
+                and ddq.flags.c_contiguous:
+            ddq.fill(np.nan)  # (what aba did not write stays nan: not equal to its result)
+            a = fd(pm, data, q, v, tau)
+            if np.shares_memory(data.ddq, ddq) and np.array_equal(a, ddq):
+                return fd, ddq
+        acc = np.zeros(q.shape[0])
+
+        def into(pm: Any, data: Any, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> None:
+            acc[:] = fd(pm, data, q, v, tau)
+
+        return into, acc
+
     def _compiled_period(self, command: list[float]) -> None:
         """One period of ideal drives and RK4 in the kernels (``plant_sim.kernels``): per
         step, four stages of numpy's tanh, the torque kernel, Pinocchio's aba and the stage
         kernel (``finish`` after the last). Bit for bit the array form
         (``simulator_test.py``)."""
-        W, qs, vs, xs, ss, ts, pm, data, begin, torque, stage, finish, phases = self._fast
-        tanh, aba, empty = np.tanh, self._aba, np.empty
+        (at, n, qs, vs, xs, ss, ts, pm, data, aba, acc, begin, torque, stage, finish, phases,
+         load, W, at_ref) = self._fast
+        tanh, empty = np.tanh, np.empty
+        load(W, at_ref, *command)  # the commands into W's row REF (as float64s)
         q, qdot, current = self.q, self.qdot, self.current
         if q is self._q_out and qdot is self._qdot_out and current is self._current_out:
-            begin(W, q, qdot, current, np.array(command, np.float64))
+            begin(at, n, q, qdot, current)
         else:  # set from outside: numba's dispatcher checks (and converts) the vectors' types
-            self._begin_checked(W, q, qdot, current, np.array(command, np.float64))
+            self._begin_checked(at, n, q, qdot, current)
         for phase in phases:  # every stage but the period's last
             tanh(xs, ss)
-            torque(W)
-            stage(W, aba(pm, data, qs, vs, ts), phase)
+            torque(at, n)
+            aba(pm, data, qs, vs, ts)  # its accelerations at acc (_accelerations)
+            stage(at, n, acc, phase)
         tanh(xs, ss)
-        torque(W)
+        torque(at, n)
+        aba(pm, data, qs, vs, ts)
         # the period's state in new vectors (a holder of the old ones keeps them as they were)
-        n = W.shape[1]
         self.q, self.qdot, self.current = q, qdot, current = empty(n), empty(n), empty(n)
         self._q_out, self._qdot_out, self._current_out = q, qdot, current
-        finish(W, aba(pm, data, qs, vs, ts), q, qdot, current)
+        finish(at, n, acc, q, qdot, current)
 
     def _init_sensing(self, rate) -> None:
         h = self._h
@@ -241,7 +283,7 @@ class PlantSimulator:
         """Integrate one control period; returns the indices of drives that latched a
         watchdog fault at its end."""
         drives = self.drives
-        refs = [reference() for reference in self._references]
+        refs = list(map(_call, self._references))  # each drive's reference() (no frame of its own)
         if self._fast_period is not None:  # ideal drives and RK4: plant_sim.kernels
             self._fast_period(refs)
             self.cycle += 1
