@@ -199,18 +199,23 @@ def test_the_compiled_period_equals_the_array_form_to_the_bit(config, drive, sub
     commands, with a latched drive half way; state and currents equal to the bit at every
     period."""
     fast, arrays, modes = _fast_and_array_plants(config, drive, substeps)
-    rng = np.random.default_rng(14)
-    for c in range(400):
+    _periods_equal(fast, arrays, modes, np.random.default_rng(14), 400, stop_at=200)
+    assert fast.cycle == arrays.cycle == 400 and fast.t == arrays.t
+
+
+def _periods_equal(fast, arrays, modes, rng, periods: int, stop_at: int = -1) -> None:
+    """``periods`` periods of random commands on both plants (every drive stopped at period
+    ``stop_at``): state and currents equal to the bit at every period."""
+    for c in range(periods):
         u = rng.normal(size=len(modes)) * 5.0
         for plant in (fast, arrays):
             for k, mode in enumerate(modes):
                 plant.apply_command(k, mode, float(u[k]))
-            if c == 200:
+            if c == stop_at:
                 plant.stop_all()
             plant.advance()
         for name in ("q", "qdot", "current"):
             assert np.array_equal(getattr(fast, name), getattr(arrays, name)), (c, name)
-    assert fast.cycle == arrays.cycle == 400 and fast.t == arrays.t
 
 
 @pytest.mark.parametrize("own", [False, True])
@@ -227,15 +232,7 @@ def test_the_compiled_period_reads_the_accelerations_where_the_dynamics_leaves_t
             plant._aba = _mimic_forward_dynamics
         fast._init_kernels("mixed")
     assert np.shares_memory(fast._acc, fast.data.ddq) is not own
-    rng = np.random.default_rng(16)
-    for _ in range(100):
-        u = rng.normal(size=len(modes)) * 5.0
-        for plant in (fast, arrays):
-            for k, mode in enumerate(modes):
-                plant.apply_command(k, mode, float(u[k]))
-            plant.advance()
-        for name in ("q", "qdot", "current"):
-            assert np.array_equal(getattr(fast, name), getattr(arrays, name)), name
+    _periods_equal(fast, arrays, modes, np.random.default_rng(16), 100)
     assert np.all(np.isfinite(fast.q)) and not np.array_equal(fast.q, np.zeros(3))
 
 
