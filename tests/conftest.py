@@ -8,6 +8,8 @@ at the end of a test is stopped without failing it (these tests leave runs to th
 from __future__ import annotations
 
 import json
+import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,6 +70,29 @@ def run_apac():
     left = procs.stop_all()
     if left:
         pytest.fail("processes left after the test: " + "; ".join(left), pytrace=False)
+
+
+def fill_tmpfs(procs, mount: Path, timeout_s: float = 30.0) -> int:
+    """The tmpfs at ``mount`` fills at once: its size is cut to what it holds now (``mount -o
+    remount,size=...``), so the next write that needs a new block finds the disk full. A
+    remount below what is held is refused and changes nothing (the run wrote meanwhile: tried
+    again). Returns the bytes held.
+
+    A filler process writing or ``fallocate``-ing until ENOSPC races the run for the last
+    blocks: a write of the run that failed only while the filler's allocation was in
+    progress (tmpfs undoes a failed ``fallocate``) makes the run give up its reserve, and the
+    filler's next try takes that room too (a disk with a writer that never stops, not one that
+    filled). The remount has no such moment."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        st = os.statvfs(mount)
+        held = (st.f_blocks - st.f_bfree) * st.f_frsize
+        r = procs.run(["mount", "-o", f"remount,size={held}", str(mount)], timeout=30)
+        if r.returncode == 0:
+            return held
+        if time.monotonic() > deadline:
+            pytest.fail(f"could not cut the tmpfs {mount} to what it holds: {r.stderr.strip()}",
+                        pytrace=False)
 
 
 @dataclass

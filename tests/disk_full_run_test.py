@@ -1,4 +1,4 @@
-"""A disk that fills during the run (a small tmpfs, filled by another writer once the
+"""A disk that fills during the run (a small tmpfs, cut to what it holds once the
 telemetry has started): the run ends ``aborted`` with one line naming the fill, exit 1,
 ``metrics.json`` written (in the folder's reserve), no traceback, and a finished
 ``telemetry.mcap`` holding every cycle the line names. In process and over Zenoh (the plant's
@@ -15,7 +15,7 @@ import pytest
 
 from apac.telemetry.reader import read_mcap_cycles
 
-from .conftest import CONFIGS, wait_for
+from .conftest import CONFIGS, fill_tmpfs, wait_for
 
 
 @pytest.fixture
@@ -34,26 +34,6 @@ def small_disk(tmp_path):
         subprocess.run(["umount", "-l", str(disk)], capture_output=True, timeout=30)
 
 
-def _fill(path) -> None:
-    """Take every free block at once (``posix_fallocate`` of what ``statvfs`` says is free:
-    tmpfs gives all of it or, undone, none). The filler of 64 KiB writes this replaced raced
-    the run for the last blocks: when the run's write lost, the run gave up its reserve, and
-    the filler's next writes took that room too (the disk of a writer that never stops, not
-    one that filled it: no room was left for metrics.json, once in five suite runs under load)."""
-    with open(path, "wb") as f:
-        for _ in range(100):  # the run writes meanwhile: what was free a moment ago may not be
-            st = os.statvfs(os.path.dirname(path))
-            free = st.f_bavail * st.f_frsize
-            if free == 0:
-                return
-            try:
-                os.posix_fallocate(f.fileno(), f.tell(), free)
-            except OSError:
-                continue
-            f.seek(0, os.SEEK_END)
-            return
-
-
 @pytest.mark.system
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("transport,after_s", [("inproc", 0.2), ("zenoh", 1.5)])
@@ -63,7 +43,7 @@ def test_a_disk_that_fills_mid_run_ends_truthfully(run_apac, small_disk, transpo
                  "--out", out, "--no-progress", out_dir=out)
     wait_for(lambda: (out / "telemetry.mcap").exists(), 60, "the telemetry to start")
     time.sleep(after_s)
-    _fill(small_disk / "filler")
+    fill_tmpfs(run_apac, small_disk)
     stdout, stderr = p.communicate(timeout=200)
     assert p.returncode == 1, stderr
     assert "Traceback" not in stderr + stdout, stderr

@@ -16,7 +16,15 @@ import pytest
 
 from apac.telemetry import read_mcap_cycles
 
-from .conftest import CONFIGS, alive, apac_cmd, config_variant, realtime_100hz_config, wait_for
+from .conftest import (
+    CONFIGS,
+    alive,
+    apac_cmd,
+    config_variant,
+    fill_tmpfs,
+    realtime_100hz_config,
+    wait_for,
+)
 
 
 def _finish(p: subprocess.Popen, timeout: float = 120) -> tuple[str, str]:
@@ -270,16 +278,12 @@ def test_a_disk_that_fills_during_the_run_ends_it_cleanly(run_apac, tmp_path):
                      "--no-plots", "--no-progress", out_dir=out)
         wait_for(lambda: (out / "telemetry.mcap").exists()
                  and (out / "telemetry.mcap").stat().st_size > 300_000, 40, "telemetry")
-        filler = mnt / "filler"
-        with open(filler, "wb") as f, contextlib.suppress(OSError):
-            while True:
-                f.write(b"\0" * (1 << 20))
+        fill_tmpfs(run_apac, mnt)
         t_full = time.monotonic()
         _, stderr = _finish(p, 30)
         took = time.monotonic() - t_full
         print(f"disk full -> run ended in {took:.2f} s, exit {p.returncode}", stderr)
         assert took < 10 and p.returncode in (1, 2)
-        filler.unlink()
         _no_child_left(out)
         m = _metrics(out)
         assert m["outcome"] == "aborted"
@@ -300,9 +304,7 @@ def test_a_disk_that_fills_during_an_in_process_run_is_one_line(run_apac, tmp_pa
                      "--no-plots", "--no-progress")
         wait_for(lambda: (out / "telemetry.mcap").exists()
                  and (out / "telemetry.mcap").stat().st_size > 100_000, 40, "telemetry")
-        with open(mnt / "filler", "wb") as f, contextlib.suppress(OSError):
-            while True:
-                f.write(b"\0" * (1 << 20))
+        fill_tmpfs(run_apac, mnt)
         _, stderr = _finish(p, 100)
         assert p.returncode == 1, stderr
         assert "Traceback" not in stderr
