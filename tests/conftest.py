@@ -72,24 +72,31 @@ def run_apac():
         pytest.fail("processes left after the test: " + "; ".join(left), pytrace=False)
 
 
+FILL_MARGIN_BYTES = 128 * 1024
+"""Room left by :func:`fill_tmpfs` above what the disk holds when it looks: what the run may
+write between that look and the remount (two of the telemetry's 64 KiB writes)."""
+
+
 def fill_tmpfs(procs, mount: Path, timeout_s: float = 30.0) -> int:
-    """The tmpfs at ``mount`` fills at once: its size is cut to what it holds now (``mount -o
-    remount,size=...``), so the next write that needs a new block finds the disk full. A
-    remount below what is held is refused and changes nothing (the run wrote meanwhile: tried
-    again). Returns the bytes held.
+    """The tmpfs at ``mount`` fills at once: its size is cut to what it holds now plus
+    ``FILL_MARGIN_BYTES`` (``mount -o remount,size=...``), so that the run's writes find the
+    disk full within that margin. A remount below what is held by then is refused and changes
+    nothing (the run outgrew the margin meanwhile: tried again; without the margin the run's
+    writes won that race until it had written everything). Returns the new size.
 
     A filler process writing or ``fallocate``-ing until ENOSPC races the run for the last
-    blocks: a write of the run that failed only while the filler's allocation was in
-    progress (tmpfs undoes a failed ``fallocate``) makes the run give up its reserve, and the
-    filler's next try takes that room too (a disk with a writer that never stops, not one that
+    blocks: a write of the run that fails only while the filler's allocation is in progress
+    (tmpfs undoes a failed ``fallocate``) makes the run give up its reserve, and the filler's
+    next try takes that room too (a disk with a writer that never stops, not one that
     filled). The remount has no such moment."""
     deadline = time.monotonic() + timeout_s
     while True:
         st = os.statvfs(mount)
         held = (st.f_blocks - st.f_bfree) * st.f_frsize
-        r = procs.run(["mount", "-o", f"remount,size={held}", str(mount)], timeout=30)
+        size = min(held + FILL_MARGIN_BYTES, st.f_blocks * st.f_frsize)
+        r = procs.run(["mount", "-o", f"remount,size={size}", str(mount)], timeout=30)
         if r.returncode == 0:
-            return held
+            return size
         if time.monotonic() > deadline:
             pytest.fail(f"could not cut the tmpfs {mount} to what it holds: {r.stderr.strip()}",
                         pytrace=False)
