@@ -7,6 +7,8 @@ at the end of a test is stopped without failing it (these tests leave runs to th
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import json
 import os
 import time
@@ -73,33 +75,40 @@ def run_apac():
 
 
 FILL_MARGIN_BYTES = 128 * 1024
-"""Room left by :func:`fill_tmpfs` above what the disk holds when it looks: what the run may
-write between that look and the remount (two of the telemetry's 64 KiB writes)."""
+"""Room that :func:`fill_tmpfs` first leaves above what the disk holds when it looks: what the
+run may write between that look and the remount (two of the telemetry's 64 KiB writes)."""
+
+_MS_REMOUNT = 32  # <sys/mount.h>
 
 
-def fill_tmpfs(procs, mount: Path, timeout_s: float = 30.0) -> int:
-    """The tmpfs at ``mount`` fills at once: its size is cut to what it holds now plus
-    ``FILL_MARGIN_BYTES`` (``mount -o remount,size=...``), so that the run's writes find the
-    disk full within that margin. A remount below what is held by then is refused and changes
-    nothing (the run outgrew the margin meanwhile: tried again; without the margin the run's
-    writes won that race until it had written everything). Returns the new size.
+def fill_tmpfs(mount: Path, timeout_s: float = 30.0) -> int:
+    """The tmpfs at ``mount`` fills at once: its size is cut to what it holds now plus a margin
+    (``mount(2)`` with ``MS_REMOUNT``, ``size=...``), so that the run's writes find the disk
+    full within that margin. A remount below what is held by then is refused and changes
+    nothing: the run outgrew the margin meanwhile, and the next try doubles it (a writer
+    faster than the look and the remount would otherwise win every try until it had written
+    everything). Returns the new size.
 
     A filler process writing or ``fallocate``-ing until ENOSPC races the run for the last
     blocks: a write of the run that fails only while the filler's allocation is in progress
     (tmpfs undoes a failed ``fallocate``) makes the run give up its reserve, and the filler's
     next try takes that room too (a disk with a writer that never stops, not one that
     filled). The remount has no such moment."""
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
     deadline = time.monotonic() + timeout_s
+    margin = FILL_MARGIN_BYTES
     while True:
         st = os.statvfs(mount)
         held = (st.f_blocks - st.f_bfree) * st.f_frsize
-        size = min(held + FILL_MARGIN_BYTES, st.f_blocks * st.f_frsize)
-        r = procs.run(["mount", "-o", f"remount,size={size}", str(mount)], timeout=30)
-        if r.returncode == 0:
+        size = min(held + margin, st.f_blocks * st.f_frsize)
+        if libc.mount(b"tmpfs", str(mount).encode(), b"tmpfs", _MS_REMOUNT,
+                      f"size={size}".encode()) == 0:
             return size
+        err = os.strerror(ctypes.get_errno())
         if time.monotonic() > deadline:
-            pytest.fail(f"could not cut the tmpfs {mount} to what it holds: {r.stderr.strip()}",
+            pytest.fail(f"could not cut the tmpfs {mount} to {size} bytes: {err}",
                         pytrace=False)
+        margin *= 2
 
 
 @dataclass

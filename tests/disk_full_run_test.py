@@ -43,7 +43,7 @@ def test_a_disk_that_fills_mid_run_ends_truthfully(run_apac, small_disk, transpo
                  "--out", out, "--no-progress", out_dir=out)
     wait_for(lambda: (out / "telemetry.mcap").exists(), 60, "the telemetry to start")
     time.sleep(after_s)
-    fill_tmpfs(run_apac, small_disk)
+    fill_tmpfs(small_disk)
     stdout, stderr = p.communicate(timeout=200)
     assert p.returncode == 1, stderr
     assert "Traceback" not in stderr + stdout, stderr

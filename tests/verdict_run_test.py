@@ -278,7 +278,7 @@ def test_a_disk_that_fills_during_the_run_ends_it_cleanly(run_apac, tmp_path):
                      "--no-plots", "--no-progress", out_dir=out)
         wait_for(lambda: (out / "telemetry.mcap").exists()
                  and (out / "telemetry.mcap").stat().st_size > 300_000, 40, "telemetry")
-        fill_tmpfs(run_apac, mnt)
+        fill_tmpfs(mnt)
         t_full = time.monotonic()
         _, stderr = _finish(p, 30)
         took = time.monotonic() - t_full
@@ -304,7 +304,7 @@ def test_a_disk_that_fills_during_an_in_process_run_is_one_line(run_apac, tmp_pa
                      "--no-plots", "--no-progress")
         wait_for(lambda: (out / "telemetry.mcap").exists()
                  and (out / "telemetry.mcap").stat().st_size > 100_000, 40, "telemetry")
-        fill_tmpfs(run_apac, mnt)
+        fill_tmpfs(mnt)
         _, stderr = _finish(p, 100)
         assert p.returncode == 1, stderr
         assert "Traceback" not in stderr
