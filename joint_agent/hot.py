@@ -37,8 +37,8 @@ from typing import Any
 import numba
 import numpy as np
 from numba import types
-from numba.extending import intrinsic
 
+from contract.buffers import pointer_at
 from contract.messages import command_payload, state_payload
 
 from .kernel import step_at
@@ -91,17 +91,8 @@ def _words(part: bytes, mask: bytes) -> list[tuple[int, int, int]]:
     return [(at, word(part, at), word(mask, at)) for at in offsets]
 
 
-@intrinsic
-def _pointer(_typingctx, address):  # (numba gives an intrinsic its typing context first)
-    """The uint8 pointer at ``address`` (an int): the work buffer is passed to ``hot_step`` as
-    its address, read through :func:`numba.carray` (an array argument costs the call a
-    MemInfo made and freed, some 400 instructions; an int is unboxed in a few tens)."""
-    sig = types.CPointer(types.uint8)(types.int64)
-
-    def codegen(context, builder, signature, args):  # noqa: ARG001
-        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-    return sig, codegen
+# the work buffer's uint8s at its address (an int): hot_step's argument (contract.buffers)
+_pointer = pointer_at(types.uint8)
 
 
 @numba.njit(cache=True)
@@ -348,7 +339,7 @@ def hot_step(at, buf, cycle):
         :data:`HOT_NONFINITE` (the law stepped; nothing to send).
     """
     # the work buffer through its address: its head, then the whole (its size in the head)
-    head = numba.carray(_pointer(at), 8 * _W_HEAD)  # type: ignore[call-arg] # (numba's typing)
+    head = numba.carray(_pointer(at), 8 * _W_HEAD)
     work = numba.carray(_pointer(at), _word(head, 8 * _W_SIZE))
     row = cycle - _word(work, 8 * _W_FIRST)
     # (unsigned: a row below 0 is above the count) not prepared: the caller prepares it

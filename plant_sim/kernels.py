@@ -34,7 +34,8 @@ from collections.abc import Callable
 import numba
 import numpy as np
 from numba import types
-from numba.extending import intrinsic
+
+from contract.buffers import pointer_at
 
 # rows of the work matrix W
 Q, V, I = 0, 1, 2  # the state q, q', i: the period's start, then each step's end
@@ -57,27 +58,19 @@ KIND_SERVO, KIND_BRIDGE, KIND_MIXED = 0.0, 1.0, 2.0
 KINDS = {"servo": KIND_SERVO, "bridge": KIND_BRIDGE, "mixed": KIND_MIXED}
 
 
-@intrinsic
-def _pointer(_typingctx, address):  # (numba gives an intrinsic its typing context first)
-    """The float64 pointer at ``address`` (an int: the work matrix's)."""
-    sig = types.CPointer(types.float64)(types.int64)
-
-    def codegen(context, builder, signature, args):  # noqa: ARG001
-        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-    return sig, codegen
+_pointer = pointer_at(types.float64)  # W's float64s at its address (contract.buffers)
 
 
 @numba.njit(cache=True, inline="always")
 def _matrix(at, n):  # pragma: no cover - compiled
     # the work matrix W (ROWS x n float64s) at address ``at``
-    return numba.carray(_pointer(at), (ROWS, n))  # type: ignore[call-arg] # (numba's typing)
+    return numba.carray(_pointer(at), (ROWS, n))
 
 
 @numba.njit(cache=True, inline="always")
 def _vector(at, n):  # pragma: no cover - compiled
     # the n float64s at address ``at`` (the accelerations aba wrote)
-    return numba.carray(_pointer(at), n)  # type: ignore[call-arg]
+    return numba.carray(_pointer(at), n)
 
 
 @numba.njit(cache=True)
