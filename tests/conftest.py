@@ -7,11 +7,13 @@ at the end of a test is stopped without failing it (these tests leave runs to th
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import json
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,6 +74,23 @@ def run_apac():
     left = procs.stop_all()
     if left:
         pytest.fail("processes left after the test: " + "; ".join(left), pytrace=False)
+
+
+@contextlib.contextmanager
+def tmpfs(procs, path: Path, size: str) -> Iterator[Path]:
+    """A tmpfs of ``size`` (``mount -t tmpfs -o size=...``) at the new folder ``path``, lazily
+    unmounted at the end; the test is skipped where it cannot be mounted (not root, no
+    tmpfs)."""
+    path.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    r = procs.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)])
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip()[:200] or r.returncode})")
+    try:
+        yield path
+    finally:
+        procs.run(["umount", "-l", str(path)])
 
 
 FILL_MARGIN_BYTES = 128 * 1024

@@ -7,31 +7,19 @@ file, the supervisor's plots of it). Needs root (``mount -t tmpfs``); skipped ot
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import time
 
 import pytest
 
 from apac.telemetry.reader import read_mcap_cycles
 
-from .conftest import CONFIGS, fill_tmpfs, wait_for
+from .conftest import CONFIGS, fill_tmpfs, tmpfs, wait_for
 
 
 @pytest.fixture
-def small_disk(tmp_path):
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root")
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(disk)],
-                       capture_output=True, text=True, timeout=30)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()[:200]}")
-    try:
+def small_disk(run_apac, tmp_path):
+    with tmpfs(run_apac, tmp_path / "disk", "8m") as disk:
         yield disk
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], capture_output=True, timeout=30)
 
 
 @pytest.mark.system

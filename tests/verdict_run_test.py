@@ -4,7 +4,6 @@ timeout and killed by PID at the end."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
@@ -23,6 +22,7 @@ from .conftest import (
     config_variant,
     fill_tmpfs,
     realtime_100hz_config,
+    tmpfs,
     wait_for,
 )
 
@@ -246,21 +246,9 @@ def test_an_unwritable_out_is_one_line_exit_2_before_any_process(run_apac, tmp_p
     assert stderr.count("\n") == 1 and "not writable" in stderr and "--out" in stderr
 
 
-@contextlib.contextmanager
-def _tmpfs(run_apac, path: Path, size: str):
-    path.mkdir()
-    r = run_apac.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)])
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or r.returncode})")
-    try:
-        yield path
-    finally:
-        run_apac.run(["umount", "-l", str(path)])
-
-
 @pytest.mark.timeout(60)
 def test_a_full_out_is_refused_up_front(run_apac, tmp_path):
-    with _tmpfs(run_apac, tmp_path / "small", "1m") as mnt:
+    with tmpfs(run_apac, tmp_path / "small", "1m") as mnt:
         p = run_apac("run", CONFIGS / "two_link.toml", "--out", mnt / "run", "--no-plots")
         _, stderr = _finish(p)
         assert p.returncode == 2
@@ -272,7 +260,7 @@ def test_a_disk_that_fills_during_the_run_ends_it_cleanly(run_apac, tmp_path):
     """The issue's hang: the disk fills while the plant writes telemetry. The run ends (well
     under 10 s after the disk is full), exit 1, outcome aborted naming the write, no process
     left."""
-    with _tmpfs(run_apac, tmp_path / "small", "12m") as mnt:
+    with tmpfs(run_apac, tmp_path / "small", "12m") as mnt:
         out = mnt / "run"
         p = run_apac("run", CONFIGS / "two_link.toml", "--duration", "5", "--out", out,
                      "--no-plots", "--no-progress", out_dir=out)
@@ -298,7 +286,7 @@ def test_a_disk_that_fills_during_an_in_process_run_is_one_line(run_apac, tmp_pa
     exit 1, ``metrics.json`` written (outcome aborted, the fill named: the folder's reserve
     made room for it), no traceback, with either writer."""
     cfg = config_variant(tmp_path, "two_link.toml", append=f'\n[telemetry]\nwriter = "{writer}"\n')
-    with _tmpfs(run_apac, tmp_path / "small", "16m") as mnt:
+    with tmpfs(run_apac, tmp_path / "small", "16m") as mnt:
         out = mnt / "run"
         p = run_apac("run", cfg, "--transport", "inproc", "--duration", "8", "--out", out,
                      "--no-plots", "--no-progress")
