@@ -9,7 +9,12 @@ matrix ``W`` between the kernels, which do every other operation of the period. 
 
     tanh, torque, aba, stage(1), tanh, torque, aba, stage(2), ..., aba, stage(4) | finish
 
-with ``begin`` before the first step and ``finish`` after the last. The kernels make the
+with ``begin`` before the first step and ``finish`` after the last. Where every joint's
+``q'_s / v_eps`` of the next stage is at least :data:`SATURATED` in size (the usual case:
+q' farther than 22 v_eps from 0), numpy's ``tanh`` of it is exactly +-1 (checked for this
+host's numpy by ``kernels_test.py``): ``begin`` and ``stage`` then write those +-1 and the
+stage's torque themselves and return 1, and the caller skips ``tanh`` and ``torque`` (two
+calls of four a stage); they return 0 otherwise. The kernels make the
 same IEEE operations on the same doubles in the same order as the numpy array form
 (``PlantSimulator._electrical_half`` and ``_rk4_step``, the oracle of ``simulator_test.py``):
 no algebraic rewriting, no fastmath (so no fused multiply-add), each element of a numpy
@@ -53,6 +58,11 @@ V2, V3, V4 = 21, 22, 23  # the stages' velocities
 SERVO_TARGET, U_OVER_R = 24, 25  # mixed: servo * i_ref; bridge * u / R (bridge: u / R)
 H, H2, H6, INV_V, KIND = 26, 27, 28, 29, 30  # scalars: h, h/2, h/6, 1/v_eps, kind
 ROWS = 31
+
+SATURATED = 22.0
+"""From this size of ``x`` on, numpy's ``tanh(x)`` is exactly ``+-1.0`` (the true value is
+within 2e-19 of it, 500 times closer than the next double below 1; numpy returns +-1 from
+about 19.1 on)."""
 
 KIND_SERVO, KIND_BRIDGE, KIND_MIXED = 0.0, 1.0, 2.0
 KINDS = {"servo": KIND_SERVO, "bridge": KIND_BRIDGE, "mixed": KIND_MIXED}
@@ -100,10 +110,31 @@ def _step_begin(W):  # pragma: no cover - compiled
         W[XS, j] = W[V, j] * inv
 
 
+@numba.njit(cache=True, inline="always")
+def _torque_row(W):  # pragma: no cover - compiled
+    # a stage's torque tau_m - (B_c tanh(q'_s/v_eps) + B_v q'_s), tanh's values in row SS
+    for j in range(W.shape[1]):
+        W[TS, j] = W[TAU, j] - (W[COULOMB, j] * W[SS, j] + W[VISCOUS, j] * W[VS, j])
+
+
+@numba.njit(cache=True)
+def _saturated(W):  # pragma: no cover - compiled
+    # every |q'_s / v_eps| >= SATURATED (not nan): tanh's +-1 into SS, the torque into TS, 1;
+    # else 0 (the caller runs numpy's tanh and torque)
+    for j in range(W.shape[1]):
+        if not abs(W[XS, j]) >= SATURATED:
+            return 0
+    for j in range(W.shape[1]):
+        W[SS, j] = 1.0 if W[XS, j] > 0.0 else -1.0
+    _torque_row(W)
+    return 1
+
+
 @numba.njit(cache=True)
 def begin(at, n, q, qdot, current):  # pragma: no cover - compiled
     """Load the state into ``W`` (the drives' commands are in its row ``REF``); the first
-    step's first half step and its stage-1 arguments."""
+    step's first half step and its stage-1 arguments. 1: stage 1's torque is in (its
+    ``tanh`` saturated); 0: the caller runs ``tanh`` and :func:`torque`."""
     W = _matrix(at, n)
     if q.shape[0] != n or qdot.shape[0] != n or current.shape[0] != n:
         raise ValueError("plant state: q, qdot and current need one value a joint")
@@ -119,15 +150,14 @@ def begin(at, n, q, qdot, current):  # pragma: no cover - compiled
             W[SERVO_TARGET, j] = W[SERVO, j] * r
             W[U_OVER_R, j] = W[BRIDGE, j] * r / W[RES, j]
     _step_begin(W)
+    return _saturated(W)
 
 
 @numba.njit(cache=True)
 def torque(at, n):  # pragma: no cover - compiled
     """A stage's torque ``tau_m - tau_f(q'_s)``, ``tau_f = B_c tanh(q'_s/v_eps) + B_v q'_s``
     (Eq. 9a), from the row ``SS`` numpy's ``tanh`` filled."""
-    W = _matrix(at, n)
-    for j in range(W.shape[1]):
-        W[TS, j] = W[TAU, j] - (W[COULOMB, j] * W[SS, j] + W[VISCOUS, j] * W[VS, j])
+    _torque_row(_matrix(at, n))
 
 
 @numba.njit(cache=True)
@@ -148,7 +178,7 @@ def stage(at, n, acc, phase):  # pragma: no cover - compiled
     """After stage ``phase``'s ``aba`` (its accelerations ``a`` at address ``acc``): the next
     stage's arguments (phases 1-3), or (4, a step that is not the period's last) the end of
     the RK4 step, its second electrical half step, the next step's first half step and
-    stage 1."""
+    stage 1. Returns as :func:`begin` does, for that next stage."""
     W = _matrix(at, n)
     a = _vector(acc, n)
     if phase == 1:  # v2 = v + h/2 a1 at q + h/2 v
@@ -160,6 +190,7 @@ def stage(at, n, acc, phase):  # pragma: no cover - compiled
     else:
         _step_end(W, a)
         _step_begin(W)
+    return _saturated(W)
 
 
 @numba.njit(cache=True)
@@ -188,9 +219,9 @@ def finish(at, n, acc, q, qdot, current):  # pragma: no cover - compiled
 
 
 _SIGNATURES = {
-    "begin": "void(int64, int64, float64[::1], float64[::1], float64[::1])",
+    "begin": "int64(int64, int64, float64[::1], float64[::1], float64[::1])",
     "torque": "void(int64, int64)",
-    "stage": "void(int64, int64, int64, int64)",
+    "stage": "int64(int64, int64, int64, int64)",
     "finish": "void(int64, int64, int64, float64[:], float64[:], float64[:])",
 }
 _entry_points: dict[str, Callable] = {}

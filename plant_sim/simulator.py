@@ -203,7 +203,8 @@ class PlantSimulator:
     def _compiled_period(self, command: list[float]) -> None:
         """One period of ideal drives and RK4 in the kernels (``plant_sim.kernels``): per
         step, four stages of numpy's tanh, the torque kernel, Pinocchio's aba and the stage
-        kernel (``finish`` after the last). Bit for bit the array form
+        kernel (``finish`` after the last); tanh and torque only where the kernel before has
+        not found tanh saturated (``kernels.SATURATED``). Bit for bit the array form
         (``simulator_test.py``)."""
         (at, n, qs, vs, xs, ss, ts, pm, data, aba, acc, begin, torque, stage, finish, phases,
          load, W, at_ref) = self._fast
@@ -211,16 +212,18 @@ class PlantSimulator:
         load(W, at_ref, *command)  # the commands into W's row REF (as float64s)
         q, qdot, current = self.q, self.qdot, self.current
         if q is self._q_out and qdot is self._qdot_out and current is self._current_out:
-            begin(at, n, q, qdot, current)
+            saturated = begin(at, n, q, qdot, current)
         else:  # set from outside: numba's dispatcher checks (and converts) the vectors' types
-            self._begin_checked(at, n, q, qdot, current)
+            saturated = self._begin_checked(at, n, q, qdot, current)
         for phase in phases:  # every stage but the period's last
+            if not saturated:  # (saturated: the kernel wrote tanh's +-1 and the torque)
+                tanh(xs, ss)
+                torque(at, n)
+            aba(pm, data, qs, vs, ts)  # its accelerations at acc (_accelerations)
+            saturated = stage(at, n, acc, phase)
+        if not saturated:
             tanh(xs, ss)
             torque(at, n)
-            aba(pm, data, qs, vs, ts)  # its accelerations at acc (_accelerations)
-            stage(at, n, acc, phase)
-        tanh(xs, ss)
-        torque(at, n)
         aba(pm, data, qs, vs, ts)
         # the period's state in new vectors (a holder of the old ones keeps them as they were)
         self.q, self.qdot, self.current = q, qdot, current = empty(n), empty(n), empty(n)

@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from plant_sim import kernels
 from plant_sim.drive import Drive, DriveConfig
 from plant_sim.model import ActuatorParams, RobotModel
 from plant_sim.simulator import PlantSimulator
@@ -336,3 +337,40 @@ def test_the_compiled_period_takes_a_state_set_from_outside_of_any_dtype():
     fast.q = np.zeros(1)
     with pytest.raises(ValueError, match="one value a joint"):
         fast.advance()
+
+
+def test_numpys_tanh_is_exactly_one_from_the_saturation_on():
+    """The kernels write +-1 for ``tanh(x)`` once ``|x| >= kernels.SATURATED`` and skip numpy's
+    call: numpy's ``tanh`` gives exactly those values there, on this host's numpy."""
+    x = np.concatenate([np.linspace(kernels.SATURATED, 4.0 * kernels.SATURATED, 1_000_001),
+                        [np.nextafter(kernels.SATURATED, np.inf), 1e3, 1e300, np.inf]])
+    assert np.all(np.tanh(x) == 1.0) and np.all(np.tanh(-x) == -1.0)
+
+
+@pytest.mark.parametrize("config, drive", KINDS)
+def test_the_compiled_period_at_the_edge_of_saturated_friction_equals_the_array_form(config,
+                                                                                    drive):
+    """Velocities just inside and just outside ``SATURATED v_eps`` (the kernel's +-1 for
+    numpy's ``tanh`` on one side, numpy's call on the other): the period equals the array
+    form's to the bit, and ``begin`` reports which side its first stage was on."""
+    fast, arrays, modes = _fast_and_array_plants(config, drive, 1)
+    n = len(modes)
+    edge = kernels.SATURATED / fast.model.inv_coulomb_velocity
+    rng = np.random.default_rng(17)
+    for inside in (False, True):
+        for _ in range(50):
+            v = edge * (1.0 + rng.uniform(1e-12, 1e-3, size=n)) * rng.choice([-1.0, 1.0], n)
+            if inside:
+                v[rng.integers(n)] *= 1.0 - 2e-3
+            q, i, u = rng.normal(size=n), rng.normal(size=n), rng.normal(size=n) * 5.0
+            W = kernels.work_matrix(n)
+            W[:] = fast._W
+            at = W.ctypes.data
+            assert kernels.begin(at, n, q.copy(), v.copy(), i.copy()) == (not inside)
+            for plant in (fast, arrays):
+                plant.q, plant.qdot, plant.current = q.copy(), v.copy(), i.copy()
+                for k, mode in enumerate(modes):
+                    plant.apply_command(k, mode, float(u[k]))
+                plant.advance()
+            for name in ("q", "qdot", "current"):
+                assert np.array_equal(getattr(fast, name), getattr(arrays, name)), name
