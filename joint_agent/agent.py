@@ -41,6 +41,11 @@ class AgentRunError(RunError):
     """The agent cannot go on (one-line message)."""
 
 
+MAX_CYCLE = 1 << 62
+"""The first cycle an agent does not step (its state is counted ``cycle_out_of_range`` and
+dropped): the compiled cycle, the basis and the reference rows hold cycles in int64s, with a
+block's room ahead. 2**62 periods of 0.1 ms are 14 million years."""
+
 WORK_SAMPLES = 1 << 13
 """At most this many per-cycle work times are kept (the first ones: 2 s at 4 kHz, 8 s at
 1 kHz; their percentiles are the work summary's), in arrays of 8-byte ints: 192 KiB for the
@@ -292,13 +297,18 @@ class StateHandler:
             self._q_d[self._index] = self.core.reference_position
 
     def _admissible(self, c: int, now: float, payload: bytes = b"") -> bool:
-        """A state of cycle ``c`` is newer than the last and not too far beyond it. A second
+        """A state of cycle ``c`` is below :data:`MAX_CYCLE`, newer than the last and not too
+        far beyond it. A second
         state of the last cycle with other bytes than the one accepted is counted
         ``conflicting_state``: the plant sends one state a cycle (a re-sent one is the same
         bytes), so one of the two is not the plant's (without authentication, a state one
         cycle ahead put on the joint's key; docs/DESIGN.md section 4)."""
         stats = self.stats
         last = stats.last_cycle
+        if c >= MAX_CYCLE:  # (the schema's cycle goes to 2**64 - 1: a first state there,
+            # forged, would fail the law's arithmetic and stop the agent)
+            stats.dropped["cycle_out_of_range"] += 1
+            return False
         if c <= last:
             conflict = c == last and payload and payload != self._accepted_payload
             stats.dropped["conflicting_state" if conflict else "stale"] += 1

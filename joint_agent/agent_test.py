@@ -52,6 +52,22 @@ def _state(c: int) -> bytes:
     return StateMsg(c, c * TC, 0.1, 0.0, 0.0, 0, c - 1 if c else None).encode()
 
 
+def test_a_first_state_past_the_agents_cycles_is_dropped_and_the_real_one_served():
+    """The schema's cycle goes to 2**64 - 1; a state at or past ``MAX_CYCLE`` (the law's
+    arithmetic holds cycles in int64s) is counted ``cycle_out_of_range`` and dropped, even as
+    the agent's first state, where no last cycle bounds the jump: the real law is not stepped
+    there (it would fail and stop the agent) and the plant's state is answered after."""
+    law = APACJointController(APACGains(horizon_s=3.0), "torque", TC, torque_constant=1.0)
+    core = Core("j", law, CosineReference(math.radians(40), 1.0), TC)
+    port, stats = _Port(), AgentStats(dropped=Counter())
+    h = StateHandler(core, port, "torque", stats)
+    for c in (2**64 - 1, 2**63, agent_module.MAX_CYCLE):
+        h(StateMsg(c, c * TC, 0.1, 0.0, 0.0, 0, c - 1).encode())
+    assert stats.dropped == {"cycle_out_of_range": 3} and not port.sent and h.error is None
+    h(_state(0))
+    assert [m.cycle for m in port.sent] == [0] and h.error is None
+
+
 def test_a_forged_far_future_state_is_dropped_and_the_run_goes_on(clock):
     core, port, stats = _Core(), _Port(), AgentStats(dropped=Counter())
     h = StateHandler(core, port, "torque", stats)
