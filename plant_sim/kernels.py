@@ -193,15 +193,20 @@ def stage(at, n, acc, phase):  # pragma: no cover - compiled
     return _saturated(W)
 
 
-@numba.njit(cache=True)
-def _step_end(W, a4):  # pragma: no cover - compiled
-    # q += h/6 (v + 2 (v2 + v3) + v4); q' += h/6 (a1 + 2 (a2 + a3) + a4); the second
-    # electrical half step at the new q'
+@numba.njit(cache=True, inline="always")
+def _rk4_end(W, a4):  # pragma: no cover - compiled
+    # q += h/6 (v + 2 (v2 + v3) + v4); q' += h/6 (a1 + 2 (a2 + a3) + a4)
     h6 = W[H6, 0]
     for j in range(W.shape[1]):
         q, v = W[Q, j], W[V, j]
         W[Q, j] = q + h6 * (v + 2.0 * (W[V2, j] + W[V3, j]) + W[V4, j])
         W[V, j] = v + h6 * (W[A1, j] + 2.0 * (W[A2, j] + W[A3, j]) + a4[j])
+
+
+@numba.njit(cache=True)
+def _step_end(W, a4):  # pragma: no cover - compiled
+    # the end of the RK4 step; the second electrical half step at the new q'
+    _rk4_end(W, a4)
     _half(W)
 
 
@@ -218,27 +223,57 @@ def finish(at, n, acc, q, qdot, current):  # pragma: no cover - compiled
         current[j] = W[I, j]
 
 
+@numba.njit(cache=True)
+def rk4_begin(at, n, q, qdot, tau_motor):  # pragma: no cover - compiled
+    """One RK4 step of the links alone (the drives' sensing path, which steps the currents
+    itself): ``q``, ``q'`` and the motor torques ``tau_m`` into ``W``, and stage 1's arguments;
+    returns as :func:`begin` does. The stages follow as in a period (``stage`` 1-3), then
+    :func:`rk4_end`."""
+    W = _matrix(at, n)
+    if q.shape[0] != n or qdot.shape[0] != n or tau_motor.shape[0] != n:
+        raise ValueError("plant state: q, qdot and tau_motor need one value a joint")
+    inv = W[INV_V, 0]
+    for j in range(n):
+        W[Q, j] = W[QS, j] = q[j]
+        W[V, j] = W[VS, j] = qdot[j]
+        W[TAU, j] = tau_motor[j]
+        W[XS, j] = qdot[j] * inv
+    return _saturated(W)
+
+
+@numba.njit(cache=True)
+def rk4_end(at, n, acc, q, qdot):  # pragma: no cover - compiled
+    """After stage 4's ``aba`` (accelerations at address ``acc``): the step's ``q``, ``q'`` into
+    the vectors ``q``, ``qdot``."""
+    W = _matrix(at, n)
+    _rk4_end(W, _vector(acc, n))
+    for j in range(n):
+        q[j] = W[Q, j]
+        qdot[j] = W[V, j]
+
+
 _SIGNATURES = {
     "begin": "int64(int64, int64, float64[::1], float64[::1], float64[::1])",
     "torque": "void(int64, int64)",
     "stage": "int64(int64, int64, int64, int64)",
     "finish": "void(int64, int64, int64, float64[:], float64[:], float64[:])",
+    "rk4_begin": "int64(int64, int64, float64[::1], float64[::1], float64[::1])",
+    "rk4_end": "void(int64, int64, int64, float64[:], float64[:])",
 }
 _entry_points: dict[str, Callable] = {}
 
 
-def entry_points() -> tuple[Callable, Callable, Callable, Callable]:
-    """The typed entry points of ``begin``, ``torque``, ``stage`` and ``finish`` (compiled,
-    or loaded from numba's cache, on the first call in the process). An entry point does
-    not check its arguments' types: they must be those of ``_SIGNATURES`` (``W``'s address
-    and ``n``, the accelerations' address, contiguous float64 vectors, an int phase), as the
-    simulator's own arrays are; ``begin`` itself (the dispatcher)
-    takes vectors of any type (another type gets its own compilation)."""
+def entry_points() -> dict[str, Callable]:
+    """The typed entry points of the kernels of ``_SIGNATURES``, by name (compiled, or loaded
+    from numba's cache, on the first call in the process). An entry point does not check its
+    arguments' types: they must be those of ``_SIGNATURES`` (``W``'s address and ``n``, the
+    accelerations' address, contiguous float64 vectors, an int phase), as the simulator's own
+    arrays are; ``begin`` and ``rk4_begin`` themselves (the dispatchers) take vectors of any
+    type (another type gets its own compilation)."""
     if not _entry_points:
         for name, sig in _SIGNATURES.items():
             _entry_points[name] = globals()[name].compile(sig)
-    return (_entry_points["begin"], _entry_points["torque"], _entry_points["stage"],
-            _entry_points["finish"])
+    return _entry_points
 
 
 def work_matrix(n: int) -> np.ndarray:

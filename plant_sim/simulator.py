@@ -117,12 +117,6 @@ class PlantSimulator:
         self._friction = model.friction_torque
         self._pin_model = model.pin_model
         self._aba = model.forward_dynamics  # pin.aba (mimic joints: M solved)
-        # RK4 unrolled over the joints' scalars (``unrolled_rk4``: the arithmetic of
-        # ``_rk4_step``, bit for bit, without a numpy call per 2-vector operation)
-        self._rk4_unrolled = unrolled_rk4(n)
-        self._qb, self._vb, self._tb, self._xb = (np.zeros(n) for _ in range(4))
-        self._coulomb_list = model.coulomb.tolist()
-        self._viscous_list = model.viscous.tolist()
         self._mech = self._rk4_fast if integrator == "rk4" else self._sie_step
         # what each drive applies over a period: its current reference (servo) or voltage
         self._references = [d.current_reference if d.has_current_servo else d.voltage
@@ -134,14 +128,18 @@ class PlantSimulator:
             self._init_sensing(rate)
         # ideal drives and RK4: the whole period (electrical halves, RK4) in compiled kernels
         # around numpy's tanh and Pinocchio's aba (plant_sim.kernels); None: the array form
+        # (the drives' sensing path: its RK4 steps in the kernels, _rk4_fast)
         self._fast_period: Callable[[list[float]], None] | None = None
-        if integrator == "rk4" and not self._real:
+        if integrator == "rk4":
             kind = "servo" if not self._any_bridge else "bridge" if self._all_bridge else "mixed"
             self._init_kernels(kind)
+            if self._real:
+                self._fast_period = None
 
     def _init_kernels(self, kind: str) -> None:
         """The work matrix of ``plant_sim.kernels`` with the model's and drives' constants,
-        and the kernels' entry points (compiled or loaded from the cache once a process)."""
+        and the kernels' entry points (compiled or loaded from the cache once a process): the
+        compiled period's (``_fast``) and the RK4 step's of the sensing path (``_rk4``)."""
         from . import kernels  # numba (about 0.3 s to import) only for a plant that runs
 
         model = self.model
@@ -165,10 +163,15 @@ class PlantSimulator:
         # row REF (one pack, no array made a period)
         n = model.n
         aba, self._acc = self._accelerations(stage_rows[0], stage_rows[1], stage_rows[4])
-        self._fast = (W.ctypes.data, n, *stage_rows, self._pin_model, self.data, aba,
-                      self._acc.ctypes.data, *kernels.entry_points(), phases,
-                      struct.Struct(f"={n}d").pack_into, W.data.cast("B"),
-                      kernels.REF * 8 * n)
+        entry = kernels.entry_points()
+        common = (W.ctypes.data, n, *stage_rows, self._pin_model, self.data, aba,
+                  self._acc.ctypes.data)
+        self._fast = (*common, entry["begin"], entry["torque"], entry["stage"],
+                      entry["finish"], phases, struct.Struct(f"={n}d").pack_into,
+                      W.data.cast("B"), kernels.REF * 8 * n)
+        # (rk4_begin's dispatcher: the sensing path's vectors as they come)
+        self._rk4 = (*common, kernels.rk4_begin, entry["torque"], entry["stage"],
+                     entry["rk4_end"])
         # the vectors the last period wrote (float64, contiguous, one value a joint: the
         # entry point of begin takes them as they are); any other goes through begin's
         # dispatcher
@@ -399,85 +402,26 @@ class PlantSimulator:
         self.qdot = v + h6 * (a1 + two * (a2 + a3) + a4)
 
     def _rk4_fast(self, tau_motor):
-        self._rk4_unrolled(self, tau_motor.tolist())
+        """:meth:`_rk4_step` in the kernels (``kernels.rk4_begin``, the period's stages 1-3,
+        ``rk4_end``): the same operations in the same order, the same bits
+        (``simulator_test.py``), without numpy's call per 2-vector operation."""
+        at, n, qs, vs, xs, ss, ts, pm, data, aba, acc, begin, torque, stage, end = self._rk4
+        tanh = np.tanh
+        saturated = begin(at, n, self.q, self.qdot, tau_motor)
+        for phase in (1, 2, 3):
+            if not saturated:  # (saturated: the kernel wrote tanh's +-1 and the torque)
+                tanh(xs, ss)
+                torque(at, n)
+            aba(pm, data, qs, vs, ts)
+            saturated = stage(at, n, acc, phase)
+        if not saturated:
+            tanh(xs, ss)
+            torque(at, n)
+        aba(pm, data, qs, vs, ts)
+        self.q, self.qdot = q, qdot = np.empty(n), np.empty(n)
+        end(at, n, acc, q, qdot)
 
     def _sie_step(self, tau_motor):
         h = self._h
         self.qdot = self.qdot + h * self._acceleration(self.q, self.qdot, tau_motor)
         self.q = self.q + h * self.qdot
-
-
-def _unpack_row(fmt: str, n: int) -> str:
-    """``"x0, x1, ..., "`` for ``fmt = "x{i}"``: the left side of a tuple unpacking over the
-    joints (generated code)."""
-    return ", ".join(fmt.format(i=i) for i in range(n)) + ","
-
-
-def _compiled(lines: list[str], name: str, label: str, **globals_: Any) -> Callable:
-    """The function ``name`` defined by the generated source ``lines``."""
-    namespace: dict[str, Any] = dict(globals_)
-    exec(compile("\n".join(lines), f"<{label}>", "exec"), namespace)  # noqa: S102
-    return namespace[name]
-
-
-def unrolled_rk4(n: int) -> Callable[[PlantSimulator, list[float]], None]:
-    """``PlantSimulator._rk4_step`` for ``n`` joints written out over scalar locals.
-
-    The same operations on the same doubles in the same order (every element of a numpy
-    2-vector expression is one IEEE operation, so a scalar expression per joint gives the same
-    bits; ``simulator_test.py`` checks it): ``np.tanh`` stays numpy's (its values differ from
-    ``math.tanh`` in the last bit) on one preallocated n-vector per stage, and Pinocchio's
-    ``aba`` reads three preallocated n-vectors. What goes away is numpy's dispatch, about
-    0.3 us a call on a 2-vector, some 50 calls a step: the two-link step takes 9 us instead
-    of 20 us. The source is generated once per joint count (as ``dataclasses`` does).
-    """
-    idx = range(n)
-
-    def row(fmt: str) -> str:
-        return _unpack_row(fmt, n)
-
-    lines = [
-        "def rk4(sim, tau_motor):",
-        "    h = sim._h",
-        "    h2 = float(sim._h2)",
-        "    h6 = float(sim._h6)",
-        "    aba, pm, data = sim._aba, sim._pin_model, sim.data",
-        "    qb, vb, tb, xb = sim._qb, sim._vb, sim._tb, sim._xb",
-        "    inv = sim.model.inv_coulomb_velocity",
-        f"    ({row('c{i}')}) = sim._coulomb_list",
-        f"    ({row('b{i}')}) = sim._viscous_list",
-        f"    ({row('q{i}')}) = sim.q.tolist()",
-        f"    ({row('v{i}')}) = sim.qdot.tolist()",
-        f"    ({row('t{i}')}) = tau_motor",
-    ]
-
-    def stage(k: int, qs: str, vs: str) -> None:
-        # a_k = aba(q_s, v_s, tau_m - (B_c tanh(v_s / v_eps) + B_v v_s))
-        for i in idx:
-            lines.append(f"    xb[{i}] = {vs.format(i=i)} * inv")
-        lines.append(f"    ({row('s{i}')}) = tanh(xb).tolist()")
-        for i in idx:
-            q_s, v_s = qs.format(i=i), vs.format(i=i)
-            lines.append(f"    qb[{i}] = {q_s}")
-            lines.append(f"    vb[{i}] = {v_s}")
-            lines.append(f"    tb[{i}] = t{i} - (c{i} * s{i} + b{i} * {v_s})")
-        lines.append(f"    ({row('a' + str(k) + '_{i}')}) = aba(pm, data, qb, vb, tb).tolist()")
-
-    stage(1, "q{i}", "v{i}")
-    for i in idx:  # v2 = v + h2 a1; stage 2 at q + h2 v
-        lines.append(f"    w2_{i} = v{i} + h2 * a1_{i}")
-        lines.append(f"    p2_{i} = q{i} + h2 * v{i}")
-    stage(2, "p2_{i}", "w2_{i}")
-    for i in idx:  # v3 = v + h2 a2; stage 3 at q + h2 v2
-        lines.append(f"    w3_{i} = v{i} + h2 * a2_{i}")
-        lines.append(f"    p3_{i} = q{i} + h2 * w2_{i}")
-    stage(3, "p3_{i}", "w3_{i}")
-    for i in idx:  # v4 = v + h a3; stage 4 at q + h v3
-        lines.append(f"    w4_{i} = v{i} + h * a3_{i}")
-        lines.append(f"    p4_{i} = q{i} + h * w3_{i}")
-    stage(4, "p4_{i}", "w4_{i}")
-    lines.append("    sim.q = array([" + ", ".join(
-        f"q{i} + h6 * (v{i} + 2.0 * (w2_{i} + w3_{i}) + w4_{i})" for i in idx) + "])")
-    lines.append("    sim.qdot = array([" + ", ".join(
-        f"v{i} + h6 * (a1_{i} + 2.0 * (a2_{i} + a3_{i}) + a4_{i})" for i in idx) + "])")
-    return _compiled(lines, "rk4", f"unrolled_rk4 n={n}", tanh=np.tanh, array=np.array)

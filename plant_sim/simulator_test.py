@@ -146,10 +146,11 @@ def test_simulator_applies_the_smoothed_coulomb_friction(tmp_path, v0):
 
 
 @pytest.mark.parametrize("config", ["two_link.toml", "arm3.toml", "biped6.toml"])
-def test_the_unrolled_rk4_step_equals_the_array_form_to_the_bit(config):
-    """``unrolled_rk4`` (what ``advance`` runs) against ``_rk4_step`` (the numpy 2-vector
-    form): random states, velocities from inside the Coulomb smoothing (1e-4 rad/s) to
-    10 rad/s, random motor torques; positions and velocities equal to the bit."""
+def test_the_kernels_rk4_step_equals_the_array_form_to_the_bit(config):
+    """``_rk4_fast`` (the kernels' RK4 step: what ``advance`` runs with the drives' sensing)
+    against ``_rk4_step`` (the numpy 2-vector form): random states, velocities from inside
+    the Coulomb smoothing (1e-4 rad/s) to 10 rad/s, random motor torques; positions and
+    velocities equal to the bit."""
     from apac.build import build_model, build_plant
     from apac.config import load_config
     from tests.conftest import CONFIGS
@@ -271,7 +272,7 @@ import re
 from plant_sim import kernels
 kernels.entry_points()
 fused = re.compile(r"\\b(v?fn?m(add|sub)\\w*|fml[as])\\b")
-for name in ("begin", "torque", "stage", "finish"):
+for name in kernels.entry_points():
     asm = "".join(getattr(kernels, name).inspect_asm().values())
     print(name, len(re.findall(r"\\bv?mul[sp]d\\b|\\bfmul\\b", asm)), len(fused.findall(asm)))
 """
@@ -294,7 +295,7 @@ def test_the_kernels_have_no_fused_multiply_add(tmp_path):
     out = subprocess.run([sys.executable, "-c", FUSED_PROBE], env=env, cwd=root, timeout=120,
                          capture_output=True, text=True, check=True).stdout.split()
     counts = {out[k]: (int(out[k + 1]), int(out[k + 2])) for k in range(0, len(out), 3)}
-    assert set(counts) == {"begin", "torque", "stage", "finish"}, out
+    assert set(counts) == {"begin", "torque", "stage", "finish", "rk4_begin", "rk4_end"}, out
     assert all(mul > 0 and fused == 0 for mul, fused in counts.values()), counts
 
 
