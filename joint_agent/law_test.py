@@ -368,49 +368,81 @@ class ReferenceAPAC(APACJointController):
         phi = self._direct_basis(t)
         W = self._W  # rows: w^_D, w^_C, w^_Delta, w^_u
         d_hat, c_hat, delta_hat, u_hat = self._dot(W, phi).tolist()  # d^, c^, Delta^, w^_u.phi
-        if g.boundary_layer > 0.0:  # sat(s / b) (Remark 5) or sgn(s) (Eq. 16)
-            r = s / g.boundary_layer
-            switching = 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
-        else:
-            switching = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+        switching = self._switching(s)
         tau_d = (d_hat * v_dot + c_hat * v + delta_hat - g.K * s
                  - self.sliding_gain * switching)  # desired torque                 (Eq. 15)
 
-        sg = self._step_gains
-        u_rate = 0.0
-        h_hat = self.torque_constant_estimate
         if self.mode == "torque":
-            out = tau_d
-            if self._freeze_limit is not None and adapt and abs(out) >= self._freeze_limit:
-                adapt = False  # the command saturates: the loop is open, do not wind up
-                self.frozen_cycles += 1
+            out, u_rate = tau_d, 0.0
+            adapt = self._adapts_at(out, adapt)
         else:
-            i_d = tau_d / h_hat  # desired current                                 (Eq. 24)
-            if self.mode == "current":
-                out = i_d
-                h_rate_current = i_d  # Eq. 25
-            else:
-                if current is None:
-                    raise ControllerError("current: voltage mode needs the measured current")
-                z = current - i_d
-                out = u_hat - h_hat * s - g.K_v * z  # armature voltage               (Eq. 31)
-                # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
-                u_rate = self._eq32 * sg[3] * z
-                h_rate_current = current  # Eq. 25 with the measured current (module doc)
-            if self._freeze_limit is not None and adapt and abs(out) >= self._freeze_limit:
-                adapt = False  # the command saturates: the loop is open, do not wind up
-                self.frozen_cycles += 1
-            if not self.torque_constant_known and adapt:
-                h_new = h_hat + Tc * g.Q_h * h_rate_current * s  # Eq. 25
-                if g.h_leak > 0.0:  # leakage toward h^(0): no drift under noise
-                    h_new -= Tc * g.h_leak * (h_hat - self._h0)
-                # projection onto [h_min, h_max] keeps the division of Eq. 24 safe
-                self.torque_constant_estimate = min(max(h_new, g.h_min), g.h_max)
+            out, u_rate, adapt = self._electrical_command(s, tau_d, u_hat, current, adapt)
 
         self.last_sliding_variable = s
         self.last_desired_torque = tau_d
         if not adapt:
             return float(out)
+        self._adapt_weights(phi, s, v, v_dot, u_rate)
+        self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho         (Eq. 18)
+        return float(out)
+
+    def _switching(self, s: float) -> float:
+        """The switching term: sat(s / b) (Remark 5) or sgn(s) (Eq. 16)."""
+        g = self.gains
+        if g.boundary_layer > 0.0:
+            r = s / g.boundary_layer
+            return 1.0 if r > 1.0 else (-1.0 if r < -1.0 else r)
+        return 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+
+    def _adapts_at(self, out: float, adapt: bool) -> bool:
+        """Whether the law adapts at the command ``out``: not where it saturates (the freeze)."""
+        if self._freeze_limit is not None and adapt and abs(out) >= self._freeze_limit:
+            adapt = False  # the command saturates: the loop is open, do not wind up
+            self.frozen_cycles += 1
+        return adapt
+
+    def _electrical_command(self, s: float, tau_d: float, u_hat: float,
+                            current: float | None, adapt: bool) -> tuple[float, float, bool]:
+        """The current (Eq. 24) or armature voltage (Eq. 31) for the desired torque, with the
+        step of h^ (Eq. 25); returns the command, the rate of w^_u and whether the law adapts."""
+        g = self.gains
+        sg = self._step_gains
+        u_rate = 0.0
+        h_hat = self.torque_constant_estimate
+        i_d = tau_d / h_hat  # desired current                                 (Eq. 24)
+        if self.mode == "current":
+            out = i_d
+            h_rate_current = i_d  # Eq. 25
+        else:
+            if current is None:
+                raise ControllerError("current: voltage mode needs the measured current")
+            z = current - i_d
+            out = u_hat - h_hat * s - g.K_v * z  # armature voltage               (Eq. 31)
+            # Eq. 32 with the sign derived from Eq. 35: w^_u' = -Q_u phi (i - i_d)
+            u_rate = self._eq32 * sg[3] * z
+            h_rate_current = current  # Eq. 25 with the measured current (module doc)
+        adapt = self._adapts_at(out, adapt)
+        if not self.torque_constant_known and adapt:
+            self._adapt_torque_constant(h_hat, h_rate_current, s)
+        return out, u_rate, adapt
+
+    def _adapt_torque_constant(self, h_hat: float, h_rate_current: float, s: float) -> None:
+        """One step of the torque constant's estimate h^ (Eq. 25), with leakage and projection."""
+        g = self.gains
+        Tc = self.control_period_s
+        h_new = h_hat + Tc * g.Q_h * h_rate_current * s  # Eq. 25
+        if g.h_leak > 0.0:  # leakage toward h^(0): no drift under noise
+            h_new -= Tc * g.h_leak * (h_hat - self._h0)
+        # projection onto [h_min, h_max] keeps the division of Eq. 24 safe
+        self.torque_constant_estimate = min(max(h_new, g.h_min), g.h_max)
+
+    def _adapt_weights(self, phi: np.ndarray, s: float, v: float, v_dot: float,
+                       u_rate: float) -> None:
+        """One step of the weights (Eq. 18 and Eq. 32) with the leakage and projections of
+        Remark 5."""
+        g = self.gains
+        sg = self._step_gains
+        W = self._W
         # Eq. 18: w^_D' = -Q_D phi v' s, w^_C' = -Q_C phi v s, w^_Delta' = -Q_Delta phi s
         rates = np.array([-sg[0] * v_dot * s, -sg[1] * v * s, -sg[2] * s, u_rate])
         if g.sigma > 0:  # sigma-modification (Remark 5): w' = ... - sigma w
@@ -425,8 +457,6 @@ class ReferenceAPAC(APACJointController):
                      g.d_hat_max if 0.0 < g.d_hat_max < d_new else d_new)
             if bound != d_new:
                 W[0] += ((bound - d_new) / float(self._dot(phi, phi))) * phi
-        self.sliding_gain += Tc * abs(s) / g.rho  # Gamma^' = |s| / rho         (Eq. 18)
-        return float(out)
 
 
 EQUALITY_CASES = {

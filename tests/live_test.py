@@ -42,6 +42,95 @@ def _set_and_see(ws: WsClient, name: str, value: float, what: str) -> dict:
     return _until(ws, applied, what)
 
 
+def _see_the_channels_and_joint_states(ws: WsClient) -> None:
+    """The server's parameters capability, its four channels advertised, and five joint states
+    of a subscription to ``/joint_states``, in time order."""
+    info = _until(ws, lambda o, p: _text(o, p, "serverInfo"), "serverInfo")
+    assert "parameters" in info["capabilities"]
+    channels: dict[str, dict] = {}
+
+    def advertised(o, p):
+        msg = _text(o, p, "advertise")
+        if msg:
+            channels.update({c["topic"]: c for c in msg["channels"]})
+        return {"/joint_states", "/tf", "/apac/joints", "/robot_description"} <= set(
+            channels)
+
+    _until(ws, advertised, "the four channels")
+    js = channels["/joint_states"]
+    assert js["schemaName"] == "foxglove.JointStates" and js["encoding"] == "json"
+    ws.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": js["id"]}]})
+    states = []
+
+    def joint_state(o, p):
+        if o == 2 and p[0] == 1:  # opcode 1: message data
+            sub, _ts = struct.unpack_from("<IQ", p, 1)
+            assert sub == 7
+            states.append(json.loads(p[13:]))
+        return len(states) >= 5
+
+    _until(ws, joint_state, "5 joint states")
+    assert all([j["name"] for j in s["joints"]] == ["joint1", "joint2"] for s in states)
+    assert all({"position", "effort"} <= set(j) for s in states for j in s["joints"])
+    stamps = [s["timestamp"]["sec"] * 1e9 + s["timestamp"]["nsec"] for s in states]
+    assert stamps == sorted(stamps) and stamps[-1] > stamps[0]
+
+
+def _read_and_set_K(ws: WsClient, K0: float) -> None:
+    """The live gains read back, a refused change (K < 0, rho not live), then joint1's K set to
+    2 K0 and published back."""
+    ws.send_json({"op": "getParameters", "parameterNames": [], "id": "g"})
+    values = _until(ws, lambda o, p: _text(o, p, "parameterValues"), "parameterValues")
+    by_name = {p["name"]: p["value"] for p in values["parameters"]}
+    assert set(by_name) == {"joint1/K", "joint1/Lambda", "joint2/K", "joint2/Lambda"}
+    assert by_name["joint1/K"] == K0
+
+    ws.send_json({"op": "subscribeParameterUpdates", "parameterNames": ["joint1/K"]})
+    ws.send_json({"op": "setParameters", "id": "bad", "parameters": [
+        {"name": "joint1/K", "value": -5.0, "type": "float64"},
+        {"name": "joint1/rho", "value": 2.0, "type": "float64"}]})
+    _set_and_see(ws, "joint1/K", 2.0 * K0, "joint1/K = 2 K0 published back")
+
+
+def _assert_the_K_change_is_logged(metrics: dict, cfg, K0: float) -> tuple[list, int]:
+    """metrics.json holds the one change of joint1's K with its cycle, and the refused names;
+    returns the changes and the cycle."""
+    changes = metrics["param_changes"]
+    assert len(changes) == 1, changes
+    ch = changes[0]
+    assert (ch["joint"], ch["name"], ch["value"]) == ("joint1", "K", 2.0 * K0)
+    c = ch["cycle"]
+    assert 0 < c < cfg.cycles
+    assert sorted(metrics["live_rejected"]) == ["joint1/K", "joint1/rho"]
+    return changes, c
+
+
+def _assert_the_law_changes_at(cfg, out, tmp_path, c: int) -> np.ndarray:
+    """The commands: the plain run's bit for bit before cycle c, another law from c on;
+    returns the live run's commands."""
+    live_cmd = np.array([m["command"] for m in read_mcap_cycles(out / "telemetry.mcap")])
+    plain = run_inproc(cfg, "apac", tmp_path / "plain", progress=False, warn=lambda _: None)
+    plain_cmd = plain.recorder.command[: plain.recorder.count]
+    assert live_cmd.shape == plain_cmd.shape
+    assert np.array_equal(live_cmd[:c], plain_cmd[:c])
+    assert live_cmd[c, 0] != plain_cmd[c, 0]  # joint1's law: -2 K0 s instead of -K0 s
+    assert live_cmd[c, 1] == plain_cmd[c, 1]  # joint2's law is its own (same state at c)
+    assert "param_changes" not in plain.metrics
+    return live_cmd
+
+
+def _assert_the_replay_equals_the_live_run(run_apac, out, replay, live_cmd, changes) -> None:
+    """Reproducible from the log: --params-from replays the change at its cycle, to the bit."""
+    r = run_apac.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport", "inproc",
+                                "--duration", DURATION_S, "--params-from", out / "metrics.json",
+                                "--out", replay, "--no-plots", "--no-progress"),
+                       timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    replay_cmd = np.array([m["command"] for m in read_mcap_cycles(replay / "telemetry.mcap")])
+    assert np.array_equal(replay_cmd, live_cmd)
+    assert json.loads((replay / "metrics.json").read_text())["param_changes"] == changes
+
+
 @pytest.mark.timeout(120)
 def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac, tmp_path):
     port = free_tcp_port()
@@ -53,47 +142,8 @@ def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac
     K0 = cfg.joints[0].apac.K
     ws = _connect(port, proc, 30.0)
     try:
-        info = _until(ws, lambda o, p: _text(o, p, "serverInfo"), "serverInfo")
-        assert "parameters" in info["capabilities"]
-        channels: dict[str, dict] = {}
-
-        def advertised(o, p):
-            msg = _text(o, p, "advertise")
-            if msg:
-                channels.update({c["topic"]: c for c in msg["channels"]})
-            return {"/joint_states", "/tf", "/apac/joints", "/robot_description"} <= set(
-                channels)
-
-        _until(ws, advertised, "the four channels")
-        js = channels["/joint_states"]
-        assert js["schemaName"] == "foxglove.JointStates" and js["encoding"] == "json"
-        ws.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": js["id"]}]})
-        states = []
-
-        def joint_state(o, p):
-            if o == 2 and p[0] == 1:  # opcode 1: message data
-                sub, _ts = struct.unpack_from("<IQ", p, 1)
-                assert sub == 7
-                states.append(json.loads(p[13:]))
-            return len(states) >= 5
-
-        _until(ws, joint_state, "5 joint states")
-        assert all([j["name"] for j in s["joints"]] == ["joint1", "joint2"] for s in states)
-        assert all({"position", "effort"} <= set(j) for s in states for j in s["joints"])
-        stamps = [s["timestamp"]["sec"] * 1e9 + s["timestamp"]["nsec"] for s in states]
-        assert stamps == sorted(stamps) and stamps[-1] > stamps[0]
-
-        ws.send_json({"op": "getParameters", "parameterNames": [], "id": "g"})
-        values = _until(ws, lambda o, p: _text(o, p, "parameterValues"), "parameterValues")
-        by_name = {p["name"]: p["value"] for p in values["parameters"]}
-        assert set(by_name) == {"joint1/K", "joint1/Lambda", "joint2/K", "joint2/Lambda"}
-        assert by_name["joint1/K"] == K0
-
-        ws.send_json({"op": "subscribeParameterUpdates", "parameterNames": ["joint1/K"]})
-        ws.send_json({"op": "setParameters", "id": "bad", "parameters": [
-            {"name": "joint1/K", "value": -5.0, "type": "float64"},
-            {"name": "joint1/rho", "value": 2.0, "type": "float64"}]})
-        _set_and_see(ws, "joint1/K", 2.0 * K0, "joint1/K = 2 K0 published back")
+        _see_the_channels_and_joint_states(ws)
+        _read_and_set_K(ws, K0)
     finally:
         ws.close()
     _, err = proc.communicate(timeout=60)
@@ -101,34 +151,9 @@ def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac
     assert f"ws://127.0.0.1:{port}" in err
 
     metrics = json.loads((out / "metrics.json").read_text())
-    changes = metrics["param_changes"]
-    assert len(changes) == 1, changes
-    ch = changes[0]
-    assert (ch["joint"], ch["name"], ch["value"]) == ("joint1", "K", 2.0 * K0)
-    c = ch["cycle"]
-    assert 0 < c < cfg.cycles
-    assert sorted(metrics["live_rejected"]) == ["joint1/K", "joint1/rho"]
-
-    # the commands: the plain run's bit for bit before cycle c, another law from c on
-    live_cmd = np.array([m["command"] for m in read_mcap_cycles(out / "telemetry.mcap")])
-    plain = run_inproc(cfg, "apac", tmp_path / "plain", progress=False, warn=lambda _: None)
-    plain_cmd = plain.recorder.command[: plain.recorder.count]
-    assert live_cmd.shape == plain_cmd.shape
-    assert np.array_equal(live_cmd[:c], plain_cmd[:c])
-    assert live_cmd[c, 0] != plain_cmd[c, 0]  # joint1's law: -2 K0 s instead of -K0 s
-    assert live_cmd[c, 1] == plain_cmd[c, 1]  # joint2's law is its own (same state at c)
-    assert "param_changes" not in plain.metrics
-
-    # reproducible from the log: --params-from replays the change at its cycle, to the bit
-    replay = tmp_path / "replay"
-    r = run_apac.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport", "inproc",
-                                "--duration", DURATION_S, "--params-from", out / "metrics.json",
-                                "--out", replay, "--no-plots", "--no-progress"),
-                       timeout=60, cwd=ROOT)
-    assert r.returncode == 0, r.stderr
-    replay_cmd = np.array([m["command"] for m in read_mcap_cycles(replay / "telemetry.mcap")])
-    assert np.array_equal(replay_cmd, live_cmd)
-    assert json.loads((replay / "metrics.json").read_text())["param_changes"] == changes
+    changes, c = _assert_the_K_change_is_logged(metrics, cfg, K0)
+    live_cmd = _assert_the_law_changes_at(cfg, out, tmp_path, c)
+    _assert_the_replay_equals_the_live_run(run_apac, out, tmp_path / "replay", live_cmd, changes)
 
     from mcap.reader import make_reader
     with open(out / "telemetry.mcap", "rb") as f:

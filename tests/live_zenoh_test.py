@@ -150,59 +150,55 @@ def _commands(out) -> np.ndarray:
     return np.array([m["command"] for m in read_mcap_cycles(out / "telemetry.mcap")])
 
 
-@pytest.mark.timeout(240)
-def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_bit(
-        run_apac, tmp_path):
-    from .live_test import _connect, _set_and_see, _text, _until
+def _see_the_channels_and_joint_states(ws) -> None:
+    """The server's parameters capability, its four channels advertised, and five joint states
+    of a subscription to ``/joint_states``."""
+    from .live_test import _text, _until
 
-    port = free_tcp_port()
-    out = tmp_path / "live"
-    proc = run_apac("run", CONFIGS / "two_link.toml", "--transport", "zenoh", "--duration",
-                    DURATION_S, "--live", port, "--out", out, "--no-plots", "--no-progress",
-                    cwd=ROOT, out_dir=out)
-    cfg = load_config(CONFIGS / "two_link.toml", duration_s=DURATION_S)
-    K0 = cfg.joints[0].apac.K
-    ws = _connect(port, proc, 60.0)
-    try:
-        info = _until(ws, lambda o, p: _text(o, p, "serverInfo"), "serverInfo")
-        assert "parameters" in info["capabilities"]
-        channels: dict[str, dict] = {}
+    info = _until(ws, lambda o, p: _text(o, p, "serverInfo"), "serverInfo")
+    assert "parameters" in info["capabilities"]
+    channels: dict[str, dict] = {}
 
-        def advertised(o, p):
-            msg = _text(o, p, "advertise")
-            if msg:
-                channels.update({c["topic"]: c for c in msg["channels"]})
-            return {"/joint_states", "/tf", "/apac/joints", "/robot_description"} <= set(
-                channels)
+    def advertised(o, p):
+        msg = _text(o, p, "advertise")
+        if msg:
+            channels.update({c["topic"]: c for c in msg["channels"]})
+        return {"/joint_states", "/tf", "/apac/joints", "/robot_description"} <= set(
+            channels)
 
-        _until(ws, advertised, "the four channels")
-        ws.send_json({"op": "subscribe",
-                      "subscriptions": [{"id": 3, "channelId": channels["/joint_states"]["id"]}]})
-        states = []
+    _until(ws, advertised, "the four channels")
+    ws.send_json({"op": "subscribe",
+                  "subscriptions": [{"id": 3, "channelId": channels["/joint_states"]["id"]}]})
+    states = []
 
-        def joint_state(o, p):
-            if o == 2 and p[0] == 1:
-                sub, _ts = struct.unpack_from("<IQ", p, 1)
-                assert sub == 3
-                states.append(json.loads(p[13:]))
-            return len(states) >= 5
+    def joint_state(o, p):
+        if o == 2 and p[0] == 1:
+            sub, _ts = struct.unpack_from("<IQ", p, 1)
+            assert sub == 3
+            states.append(json.loads(p[13:]))
+        return len(states) >= 5
 
-        _until(ws, joint_state, "5 joint states")
-        assert all([j["name"] for j in s["joints"]] == JOINTS for s in states)
-        ws.send_json({"op": "getParameters", "parameterNames": [], "id": "g"})
-        values = _until(ws, lambda o, p: _text(o, p, "parameterValues"), "parameterValues")
-        assert {p["name"]: p["value"] for p in values["parameters"]}["joint1/K"] == K0
-        ws.send_json({"op": "subscribeParameterUpdates", "parameterNames": ["joint1/K"]})
-        ws.send_json({"op": "setParameters", "id": "bad", "parameters": [
-            {"name": "joint2/K", "value": 0.0, "type": "float64"}]})
-        _set_and_see(ws, "joint1/K", 2.0 * K0, "joint1/K = 2 K0 published back once applied")
-    finally:
-        ws.close()
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
-    assert f"live: Foxglove WebSocket on ws://127.0.0.1:{port}" in err
+    _until(ws, joint_state, "5 joint states")
+    assert all([j["name"] for j in s["joints"]] == JOINTS for s in states)
 
-    m = json.loads((out / "metrics.json").read_text())
+
+def _read_and_set_K(ws, K0: float) -> None:
+    """joint1's K read back, a refused change (joint2's K = 0), then joint1's K set to 2 K0 and
+    published back once applied."""
+    from .live_test import _set_and_see, _text, _until
+
+    ws.send_json({"op": "getParameters", "parameterNames": [], "id": "g"})
+    values = _until(ws, lambda o, p: _text(o, p, "parameterValues"), "parameterValues")
+    assert {p["name"]: p["value"] for p in values["parameters"]}["joint1/K"] == K0
+    ws.send_json({"op": "subscribeParameterUpdates", "parameterNames": ["joint1/K"]})
+    ws.send_json({"op": "setParameters", "id": "bad", "parameters": [
+        {"name": "joint2/K", "value": 0.0, "type": "float64"}]})
+    _set_and_see(ws, "joint1/K", 2.0 * K0, "joint1/K = 2 K0 published back once applied")
+
+
+def _assert_applied_at_the_tagged_cycle(m: dict, err: str, cfg, K0: float) -> tuple[list, int]:
+    """metrics.json holds the one change of joint1's K, tagged 3 cycles ahead, and the refused
+    name; joint1's agent applied it at exactly that cycle. Returns the changes and the cycle."""
     assert m["transport"] == "zenoh" and m["authenticated"] is True
     changes = m["param_changes"]
     assert len(changes) == 1, changes
@@ -216,9 +212,12 @@ def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_b
     # the agent applied it at exactly the logged cycle, before that cycle's command
     assert f"apac agent joint1: K = {2.0 * K0:g} from cycle {c} (tagged {c})" in err
     assert "apac agent joint2: K" not in err and "dropped" not in err
+    return changes, c
 
-    # the commands: the plain in-process run's bit for bit before c, joint1's law changed at c
-    live_cmd = _commands(out)
+
+def _assert_the_law_changes_at(cfg, m: dict, live_cmd: np.ndarray, tmp_path, c: int) -> None:
+    """The commands: the plain in-process run's bit for bit before c, joint1's law changed
+    at c."""
     plain = run_inproc(cfg, "apac", tmp_path / "plain", progress=False, warn=lambda _: None)
     plain_cmd = plain.recorder.command[: plain.recorder.count]
     assert live_cmd.shape == plain_cmd.shape
@@ -226,13 +225,10 @@ def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_b
     assert live_cmd[c, 0] != plain_cmd[c, 0] and live_cmd[c, 1] == plain_cmd[c, 1]
     assert m["rms_error_rad"] != plain.metrics["rms_error_rad"]
 
-    from mcap.reader import make_reader
-    with open(out / "telemetry.mcap", "rb") as f:
-        logged = [json.loads(x.data) for _s, _c, x in
-                  make_reader(f).iter_messages(topics=[PARAMS_TOPIC])]
-    assert logged == changes
 
-    # reproducible from the log, to the last bit: over Zenoh and in process
+def _assert_the_replays_equal_the_live_run(run_apac, tmp_path, out, m: dict, changes: list,
+                                           live_cmd: np.ndarray) -> None:
+    """Reproducible from the log, to the last bit: over Zenoh and in process."""
     for transport in ("zenoh", "inproc"):
         replay = tmp_path / f"replay-{transport}"
         r = run_apac.run(apac_cmd("run", CONFIGS / "two_link.toml", "--transport",
@@ -246,6 +242,42 @@ def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_b
         assert rm["rms_error_rad"] == m["rms_error_rad"], transport
         assert rm["max_error_rad"] == m["max_error_rad"], transport
         assert np.array_equal(_commands(replay), live_cmd), transport
+
+
+@pytest.mark.timeout(240)
+def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_bit(
+        run_apac, tmp_path):
+    from .live_test import _connect
+
+    port = free_tcp_port()
+    out = tmp_path / "live"
+    proc = run_apac("run", CONFIGS / "two_link.toml", "--transport", "zenoh", "--duration",
+                    DURATION_S, "--live", port, "--out", out, "--no-plots", "--no-progress",
+                    cwd=ROOT, out_dir=out)
+    cfg = load_config(CONFIGS / "two_link.toml", duration_s=DURATION_S)
+    K0 = cfg.joints[0].apac.K
+    ws = _connect(port, proc, 60.0)
+    try:
+        _see_the_channels_and_joint_states(ws)
+        _read_and_set_K(ws, K0)
+    finally:
+        ws.close()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert f"live: Foxglove WebSocket on ws://127.0.0.1:{port}" in err
+
+    m = json.loads((out / "metrics.json").read_text())
+    changes, c = _assert_applied_at_the_tagged_cycle(m, err, cfg, K0)
+    live_cmd = _commands(out)
+    _assert_the_law_changes_at(cfg, m, live_cmd, tmp_path, c)
+
+    from mcap.reader import make_reader
+    with open(out / "telemetry.mcap", "rb") as f:
+        logged = [json.loads(x.data) for _s, _c, x in
+                  make_reader(f).iter_messages(topics=[PARAMS_TOPIC])]
+    assert logged == changes
+
+    _assert_the_replays_equal_the_live_run(run_apac, tmp_path, out, m, changes, live_cmd)
 
 
 NO_LIVE_LAW = """

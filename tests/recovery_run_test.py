@@ -61,6 +61,32 @@ def _rms_deg(xs) -> float:
     return math.degrees(math.sqrt(sum(x * x for x in xs) / len(xs)))
 
 
+def _rearm_figures(r: dict, m: dict, clear: dict, t_cont: float) -> float:
+    """The first re-arm of joint2's drive after the resume, into ``r``: its delay from the
+    SIGCONT and the latches after it. Returns the resume on the plant's clock."""
+    r["rearm_after_resume_s"] = clear["wall_clock"] - t_cont
+    # latches after the first re-arm: the agent late again (a loaded host), not the pause
+    r["latches_after"] = sum(1 for f in m["faults"] if f["joint"] == "joint2"
+                             and f["wall_clock"] > clear["wall_clock"])
+    # the resume on the plant's clock: the clear's cycle less the wall time from SIGCONT to it
+    return clear["t_s"] - r["rearm_after_resume_s"]
+
+
+def _tracking_figures(r: dict, cycles: list, t_resume: float) -> None:
+    """joint2's tracking over [resume + 1 s, resume + 2 s) and its peak command before and
+    after the resume, into ``r``."""
+    window = [c for c in cycles if t_resume + 1.0 <= c["t"] < t_resume + 2.0]
+    r["window"] = len(window)
+    if window:
+        e2 = [c["error"][1] for c in window]
+        r["rms_deg"] = _rms_deg(e2)
+        r["max_deg"] = math.degrees(max(map(abs, e2)))
+    before = [c for c in cycles if 1.0 <= c["t"] < 2.0]
+    after = [c for c in cycles if c["t"] >= t_resume]
+    r["max_cmd_before"] = max(abs(c["command"][1]) for c in before)
+    r["max_cmd_after"] = max(abs(c["command"][1]) for c in after)
+
+
 def _resume_attempt(run_apac, tmp_path: Path, n: int) -> dict:
     """One real-time run of ``two_link_1khz`` (authenticated, the default) whose joint2 agent
     is paused for 0.2 s at about t = 2.5 s. Returns what the telemetry says."""
@@ -86,24 +112,8 @@ max_error_deg = 360.0
               and c["wall_clock"] >= t_cont - 0.01]  # the first re-arm after the resume
     if not clears or m["outcome"] == "diverged" or math.isnan(t_cont):
         return r
-    clear = clears[0]
-    r["rearm_after_resume_s"] = clear["wall_clock"] - t_cont
-    # latches after the first re-arm: the agent late again (a loaded host), not the pause
-    r["latches_after"] = sum(1 for f in m["faults"] if f["joint"] == "joint2"
-                             and f["wall_clock"] > clear["wall_clock"])
-    # the resume on the plant's clock: the clear's cycle less the wall time from SIGCONT to it
-    t_resume = clear["t_s"] - r["rearm_after_resume_s"]
-    cycles = read_mcap_cycles(out / "telemetry.mcap")
-    window = [c for c in cycles if t_resume + 1.0 <= c["t"] < t_resume + 2.0]
-    r["window"] = len(window)
-    if window:
-        e2 = [c["error"][1] for c in window]
-        r["rms_deg"] = _rms_deg(e2)
-        r["max_deg"] = math.degrees(max(map(abs, e2)))
-    before = [c for c in cycles if 1.0 <= c["t"] < 2.0]
-    after = [c for c in cycles if c["t"] >= t_resume]
-    r["max_cmd_before"] = max(abs(c["command"][1]) for c in before)
-    r["max_cmd_after"] = max(abs(c["command"][1]) for c in after)
+    t_resume = _rearm_figures(r, m, clears[0], t_cont)
+    _tracking_figures(r, read_mcap_cycles(out / "telemetry.mcap"), t_resume)
     return r
 
 

@@ -57,23 +57,21 @@ def test_the_joints_schema_states_units(two_link_mcap):
     assert props["command"]["unit"] == ["N m", "N m"] and props["t"]["unit"] == "s"
 
 
-def test_foxglove_channels_joint_states_transforms_and_urdf(two_link_mcap):
-    m, schemas, cfg = two_link_mcap["messages"], two_link_mcap["schemas"], two_link_mcap["cfg"]
-    assert schemas["/tf"].name == "foxglove.FrameTransforms"
-    assert schemas["/joint_states"].name == "foxglove.JointStates"
-    assert schemas["/robot_description"].name == "std_msgs/msg/String"
-    assert "/tf_static" not in m  # the two-link arm has no fixed joint
-    cycles = read_mcap_cycles(two_link_mcap["out"] / "telemetry.mcap")
-    assert len(cycles) == cfg.cycles == len(m["/joint_states"]) == len(m["/apac/joints"])
-    js = m["/joint_states"][-1]
-    last = cycles[-1]
+def assert_joint_states_are_the_cycle(js, last, cfg):
+    """A ``/joint_states`` message: the joints' names, q and q' of the cycle, and their
+    effort h i (the torque constant times the current)."""
     assert [j["name"] for j in js["joints"]] == ["joint1", "joint2"]
     assert [j["position"] for j in js["joints"]] == last["q"]
     assert [j["velocity"] for j in js["joints"]] == last["qdot"]
     h = [j.actuator.joint_torque_constant for j in cfg.joints]
     assert [j["effort"] for j in js["joints"]] \
         == pytest.approx([h[k] * last["current"][k] for k in range(2)])
-    # /tf every 10 ms: the URDF's tree, base -> link1 -> link2 (l = 0.75 m, axes along +z)
+
+
+def assert_tf_is_the_two_link_tree(two_link_mcap, cycles):
+    """``/tf`` every 10 ms: the URDF's tree, base -> link1 -> link2 (l = 0.75 m, axes along
+    +z), stamped with the cycle's log time."""
+    m, cfg = two_link_mcap["messages"], two_link_mcap["cfg"]
     every = round(0.01 / cfg.control_period_s)
     assert len(m["/tf"]) == math.ceil(cfg.cycles / every)
     tf = m["/tf"][-1]
@@ -90,6 +88,18 @@ def test_foxglove_channels_joint_states_transforms_and_urdf(two_link_mcap):
         assert (r["z"], r["w"]) == pytest.approx((math.sin(angle / 2), math.cos(angle / 2)),
                                                  abs=1e-12)
         assert np.hypot(r["x"], r["y"]) < 1e-12
+
+
+def test_foxglove_channels_joint_states_transforms_and_urdf(two_link_mcap):
+    m, schemas, cfg = two_link_mcap["messages"], two_link_mcap["schemas"], two_link_mcap["cfg"]
+    assert schemas["/tf"].name == "foxglove.FrameTransforms"
+    assert schemas["/joint_states"].name == "foxglove.JointStates"
+    assert schemas["/robot_description"].name == "std_msgs/msg/String"
+    assert "/tf_static" not in m  # the two-link arm has no fixed joint
+    cycles = read_mcap_cycles(two_link_mcap["out"] / "telemetry.mcap")
+    assert len(cycles) == cfg.cycles == len(m["/joint_states"]) == len(m["/apac/joints"])
+    assert_joint_states_are_the_cycle(m["/joint_states"][-1], cycles[-1], cfg)
+    assert_tf_is_the_two_link_tree(two_link_mcap, cycles)
     urdf = (CONFIGS / "two_link.urdf").read_text()
     assert m["/robot_description"] == [{"data": urdf}]
     (att,) = two_link_mcap["attachments"]

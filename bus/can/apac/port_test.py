@@ -269,6 +269,46 @@ def start_agents(cfg, args, ports, plant, modes):
     return agents
 
 
+def answer_states_with_commands(agents, states):
+    """Each agent records its states and answers every one with a command of its cycle."""
+    for a in agents:
+        def on_state(payload, a=a):  # what StateHandler does: step, answer with the cycle
+            st = StateMsg.decode(payload)
+            states[a.node].append(st)
+            a.send_command(CommandMsg(st.cycle, "torque", 0.1 * a.node + st.cycle))
+        a.on_state(on_state)
+
+
+def run_lockstep_cycles(cfg, plant, commands, applied, cycles):
+    """The plant publishes both joints' states of each cycle and waits for their commands."""
+    for c in range(cycles):
+        for k in range(2):
+            plant.publish_state(k, StateMsg(c, c * cfg.control_period_s, 0.1 + k + c,
+                                            -0.3 * (k + 1), 0.7 + k, 0, applied[k][c]))
+        wait_until(lambda c=c: len(commands) == 2 * (c + 1), f"commands of cycle {c}")
+
+
+def assert_each_agent_got_its_joints_states(cfg, agents, states, applied, cycles):
+    """Every cycle's state at each agent, with only its own joint's values."""
+    for a in agents:
+        k = a.node - 1
+        assert [s.cycle for s in states[a.node]] == list(range(cycles))
+        for s in states[a.node]:  # only its own joint's values, float32 on the wire
+            assert s.q == f32(0.1 + k + s.cycle) and s.qdot == f32(-0.3 * (k + 1))
+            assert s.current == f32(0.7 + k) and s.fault == 0
+            assert s.t == s.cycle * cfg.control_period_s
+        assert [s.applied_cycle for s in states[a.node]] == applied[k]
+        assert a.dropped == {} and a.states == cycles
+
+
+def assert_the_plant_got_every_command(commands, cycles):
+    """One command of each joint each cycle at the plant, float32 on the wire."""
+    assert sorted((k, m.cycle) for k, m in commands) == sorted(
+        (k, c) for c in range(cycles) for k in range(2))
+    for k, m in commands:
+        assert m.mode == "torque" and m.value == f32(0.1 * (k + 1) + m.cycle)
+
+
 @pytest.mark.parametrize("fd", [False, True])
 def test_lockstep_exchange_over_live_ports(tmp_path, ports, channel, fd):
     cfg = config_with_can(tmp_path, "fd = true\ndata_bitrate = 5e6" if fd else "")
@@ -277,12 +317,7 @@ def test_lockstep_exchange_over_live_ports(tmp_path, ports, channel, fd):
     agents = start_agents(cfg, args, ports, plant, ["torque", "torque"])
     states = {a.node: [] for a in agents}
     commands = []
-    for a in agents:
-        def on_state(payload, a=a):  # what StateHandler does: step, answer with the cycle
-            st = StateMsg.decode(payload)
-            states[a.node].append(st)
-            a.send_command(CommandMsg(st.cycle, "torque", 0.1 * a.node + st.cycle))
-        a.on_state(on_state)
+    answer_states_with_commands(agents, states)
     plant.on_command(lambda k, payload: commands.append((k, CommandMsg.decode(payload))))
     plant.send_control("start")
     for a in agents:
@@ -293,24 +328,9 @@ def test_lockstep_exchange_over_live_ports(tmp_path, ports, channel, fd):
     # over cycle 6 (late command) for joint 2
     applied = [[None] + [c - 1 for c in range(1, cycles)] for _ in range(2)]
     applied[1][7] = 5
-    for c in range(cycles):
-        for k in range(2):
-            plant.publish_state(k, StateMsg(c, c * cfg.control_period_s, 0.1 + k + c,
-                                            -0.3 * (k + 1), 0.7 + k, 0, applied[k][c]))
-        wait_until(lambda c=c: len(commands) == 2 * (c + 1), f"commands of cycle {c}")
-    for a in agents:
-        k = a.node - 1
-        assert [s.cycle for s in states[a.node]] == list(range(cycles))
-        for s in states[a.node]:  # only its own joint's values, float32 on the wire
-            assert s.q == f32(0.1 + k + s.cycle) and s.qdot == f32(-0.3 * (k + 1))
-            assert s.current == f32(0.7 + k) and s.fault == 0
-            assert s.t == s.cycle * cfg.control_period_s
-        assert [s.applied_cycle for s in states[a.node]] == applied[k]
-        assert a.dropped == {} and a.states == cycles
-    assert sorted((k, m.cycle) for k, m in commands) == sorted(
-        (k, c) for c in range(cycles) for k in range(2))
-    for k, m in commands:
-        assert m.mode == "torque" and m.value == f32(0.1 * (k + 1) + m.cycle)
+    run_lockstep_cycles(cfg, plant, commands, applied, cycles)
+    assert_each_agent_got_its_joints_states(cfg, agents, states, applied, cycles)
+    assert_the_plant_got_every_command(commands, cycles)
     assert plant.dropped == {}
     extra = plant.metrics_extra()
     assert extra["can"]["frames_per_cycle_measured"] == (5 if fd else 7)
