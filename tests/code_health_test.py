@@ -1,9 +1,9 @@
 """The code's health, checked on the source with the tools a new maintainer would reach for:
-no function above radon's grade C (cyclomatic complexity over 20) outside the tests, and no
-code that vulture finds unused at 80 % confidence or more.
+no function above radon's grade C (cyclomatic complexity over 20), tests included, and no
+code that vulture finds unused at 80 % confidence or more (outside the tests).
 
-Rerun by hand: ``radon cc -n D -s contract joint_agent plant_sim bus apac benchmarks`` (lists
-only test functions) and ``vulture`` (its settings are in ``pyproject.toml``)."""
+Rerun by hand: ``radon cc -n D -s contract joint_agent plant_sim bus apac benchmarks tests``
+(lists nothing) and ``vulture`` (its settings are in ``pyproject.toml``)."""
 
 from __future__ import annotations
 
@@ -14,19 +14,20 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 CODE = ("contract", "joint_agent", "plant_sim", "bus", "apac", "benchmarks")
+TESTED = (*CODE, "tests")
+"""Where the complexity is checked: the code and every test."""
 MAX_COMPLEXITY = 20
 """Radon's grade C ends here: D (21-30) and worse are refused."""
 
 
-def _code_files() -> list[Path]:
-    return [p for pkg in CODE for p in sorted((ROOT / pkg).rglob("*.py"))
-            if not p.name.endswith("_test.py") and p.name != "conftest.py"]
+def _python_files() -> list[Path]:
+    return [p for pkg in TESTED for p in sorted((ROOT / pkg).rglob("*.py"))]
 
 
 def test_no_function_above_grade_c():
     complexity = pytest.importorskip("radon.complexity")
     too_complex = []
-    for path in _code_files():
+    for path in _python_files():
         for block in complexity.cc_visit(path.read_text()):
             if block.complexity > MAX_COMPLEXITY:
                 too_complex.append(f"{path.relative_to(ROOT)}:{block.lineno} {block.name} "
