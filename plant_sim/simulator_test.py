@@ -238,6 +238,19 @@ def test_the_compiled_period_reads_the_accelerations_where_the_dynamics_leaves_t
     assert np.all(np.isfinite(fast.q)) and not np.array_equal(fast.q, np.zeros(3))
 
 
+def _one_period_equal(fast, arrays, modes, state, u) -> None:
+    """One period of both plants from ``state`` (q, q', i, set from outside) at the commands
+    ``u``: the state and currents after it equal to the bit."""
+    q, v, i = state
+    for plant in (fast, arrays):
+        plant.q, plant.qdot, plant.current = q.copy(), v.copy(), i.copy()
+        for k, mode in enumerate(modes):
+            plant.apply_command(k, mode, float(u[k]))
+        plant.advance()
+    for name in ("q", "qdot", "current"):
+        assert np.array_equal(getattr(fast, name), getattr(arrays, name)), name
+
+
 @pytest.mark.parametrize("config, drive", KINDS)
 @pytest.mark.parametrize("substeps", [1, 2])
 def test_the_compiled_period_from_random_states_equals_the_array_form(config, drive,
@@ -253,13 +266,7 @@ def test_the_compiled_period_from_random_states_equals_the_array_form(config, dr
         q, i = rng.normal(size=n), rng.normal(size=n) * 3.0
         v = rng.normal(size=n) * rng.choice([1e-4, 1e-3, 1e-2, 1.0, 10.0], size=n)
         u = rng.normal(size=n) * 5.0
-        for plant in (fast, arrays):
-            plant.q, plant.qdot, plant.current = q.copy(), v.copy(), i.copy()
-            for k, mode in enumerate(modes):
-                plant.apply_command(k, mode, float(u[k]))
-            plant.advance()
-        for name in ("q", "qdot", "current"):
-            assert np.array_equal(getattr(fast, name), getattr(arrays, name)), name
+        _one_period_equal(fast, arrays, modes, (q, v, i), u)
     before = fast.q, fast.qdot, fast.current
     copies = [x.copy() for x in before]
     fast.advance()
@@ -368,10 +375,4 @@ def test_the_compiled_period_at_the_edge_of_saturated_friction_equals_the_array_
             W[:] = fast._W
             at = W.ctypes.data
             assert kernels.begin(at, n, q.copy(), v.copy(), i.copy()) == (not inside)
-            for plant in (fast, arrays):
-                plant.q, plant.qdot, plant.current = q.copy(), v.copy(), i.copy()
-                for k, mode in enumerate(modes):
-                    plant.apply_command(k, mode, float(u[k]))
-                plant.advance()
-            for name in ("q", "qdot", "current"):
-                assert np.array_equal(getattr(fast, name), getattr(arrays, name)), name
+            _one_period_equal(fast, arrays, modes, (q, v, i), u)

@@ -42,9 +42,10 @@ def _set_and_see(ws: WsClient, name: str, value: float, what: str) -> dict:
     return _until(ws, applied, what)
 
 
-def _see_the_channels_and_joint_states(ws: WsClient) -> None:
-    """The server's parameters capability, its four channels advertised, and five joint states
-    of a subscription to ``/joint_states``, in time order."""
+def served_joint_states(ws: WsClient, sub_id: int, n: int = 5) -> tuple[dict, list]:
+    """The server's parameters capability and its four channels advertised, then ``n`` joint
+    states of a subscription (id ``sub_id``) to ``/joint_states``: the channels by topic and
+    the states, in the order they came."""
     info = _until(ws, lambda o, p: _text(o, p, "serverInfo"), "serverInfo")
     assert "parameters" in info["capabilities"]
     channels: dict[str, dict] = {}
@@ -57,19 +58,27 @@ def _see_the_channels_and_joint_states(ws: WsClient) -> None:
             channels)
 
     _until(ws, advertised, "the four channels")
-    js = channels["/joint_states"]
-    assert js["schemaName"] == "foxglove.JointStates" and js["encoding"] == "json"
-    ws.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": js["id"]}]})
+    ws.send_json({"op": "subscribe",
+                  "subscriptions": [{"id": sub_id, "channelId": channels["/joint_states"]["id"]}]})
     states = []
 
     def joint_state(o, p):
         if o == 2 and p[0] == 1:  # opcode 1: message data
             sub, _ts = struct.unpack_from("<IQ", p, 1)
-            assert sub == 7
+            assert sub == sub_id
             states.append(json.loads(p[13:]))
-        return len(states) >= 5
+        return len(states) >= n
 
-    _until(ws, joint_state, "5 joint states")
+    _until(ws, joint_state, f"{n} joint states")
+    return channels, states
+
+
+def _see_the_channels_and_joint_states(ws: WsClient) -> None:
+    """:func:`served_joint_states`, the joint states' schema, and five of them with both
+    joints' position and effort, in time order."""
+    channels, states = served_joint_states(ws, 7)
+    js = channels["/joint_states"]
+    assert js["schemaName"] == "foxglove.JointStates" and js["encoding"] == "json"
     assert all([j["name"] for j in s["joints"]] == ["joint1", "joint2"] for s in states)
     assert all({"position", "effort"} <= set(j) for s in states for j in s["joints"])
     stamps = [s["timestamp"]["sec"] * 1e9 + s["timestamp"]["nsec"] for s in states]
@@ -131,24 +140,39 @@ def _assert_the_replay_equals_the_live_run(run_apac, out, replay, live_cmd, chan
     assert json.loads((replay / "metrics.json").read_text())["param_changes"] == changes
 
 
-@pytest.mark.timeout(120)
-def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac, tmp_path):
+def live_run_with_K_set(run_apac, tmp_path, transport: str, duration_s: float, see, set_K,
+                        connect_s: float, wait_s: float, **run_kw) -> tuple:
+    """``apac run configs/two_link.toml --live PORT`` over ``transport`` for ``duration_s``: a
+    client connects (within ``connect_s``), ``see(ws)`` checks what it is served and
+    ``set_K(ws, K0)`` changes joint 1's K; the run exits 0 within ``wait_s`` and names its
+    server. Returns its output folder, its stderr, its config and K0. ``run_kw``: the
+    ``run_apac`` fixture's (``out_dir=True``: the output folder is the run's own)."""
     port = free_tcp_port()
     out = tmp_path / "live"
-    proc = run_apac("run", CONFIGS / "two_link.toml", "--transport", "inproc", "--duration",
-                    DURATION_S, "--live", port, "--out", out, "--no-plots", "--no-progress",
-                    cwd=ROOT)
-    cfg = load_config(CONFIGS / "two_link.toml", duration_s=DURATION_S)
+    if run_kw.pop("out_dir", False):
+        run_kw["out_dir"] = out
+    proc = run_apac("run", CONFIGS / "two_link.toml", "--transport", transport, "--duration",
+                    duration_s, "--live", port, "--out", out, "--no-plots", "--no-progress",
+                    cwd=ROOT, **run_kw)
+    cfg = load_config(CONFIGS / "two_link.toml", duration_s=duration_s)
     K0 = cfg.joints[0].apac.K
-    ws = _connect(port, proc, 30.0)
+    ws = _connect(port, proc, connect_s)
     try:
-        _see_the_channels_and_joint_states(ws)
-        _read_and_set_K(ws, K0)
+        see(ws)
+        set_K(ws, K0)
     finally:
         ws.close()
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=wait_s)
     assert proc.returncode == 0, err
-    assert f"ws://127.0.0.1:{port}" in err
+    assert f"live: Foxglove WebSocket on ws://127.0.0.1:{port}" in err
+    return out, err, cfg, K0
+
+
+@pytest.mark.timeout(120)
+def test_live_run_serves_joint_states_and_applies_K_at_a_cycle_boundary(run_apac, tmp_path):
+    out, err, cfg, K0 = live_run_with_K_set(run_apac, tmp_path, "inproc", DURATION_S,
+                                            _see_the_channels_and_joint_states, _read_and_set_K,
+                                            30.0, 60.0)
 
     metrics = json.loads((out / "metrics.json").read_text())
     changes, c = _assert_the_K_change_is_logged(metrics, cfg, K0)

@@ -16,14 +16,12 @@ from __future__ import annotations
 
 import json
 import os
-import struct
 import time
 
 import numpy as np
 import pytest
 import zenoh
 
-from apac.config import load_config
 from apac.runtime.inproc import run_inproc
 from apac.telemetry import PARAMS_TOPIC, read_mcap_cycles
 from bus.zenoh.ports import ZenohAgentPort, ZenohPlantPort
@@ -152,33 +150,10 @@ def _commands(out) -> np.ndarray:
 
 def _see_the_channels_and_joint_states(ws) -> None:
     """The server's parameters capability, its four channels advertised, and five joint states
-    of a subscription to ``/joint_states``."""
-    from .live_test import _text, _until
+    of a subscription to ``/joint_states``, of both joints."""
+    from .live_test import served_joint_states
 
-    info = _until(ws, lambda o, p: _text(o, p, "serverInfo"), "serverInfo")
-    assert "parameters" in info["capabilities"]
-    channels: dict[str, dict] = {}
-
-    def advertised(o, p):
-        msg = _text(o, p, "advertise")
-        if msg:
-            channels.update({c["topic"]: c for c in msg["channels"]})
-        return {"/joint_states", "/tf", "/apac/joints", "/robot_description"} <= set(
-            channels)
-
-    _until(ws, advertised, "the four channels")
-    ws.send_json({"op": "subscribe",
-                  "subscriptions": [{"id": 3, "channelId": channels["/joint_states"]["id"]}]})
-    states = []
-
-    def joint_state(o, p):
-        if o == 2 and p[0] == 1:
-            sub, _ts = struct.unpack_from("<IQ", p, 1)
-            assert sub == 3
-            states.append(json.loads(p[13:]))
-        return len(states) >= 5
-
-    _until(ws, joint_state, "5 joint states")
+    _, states = served_joint_states(ws, 3)
     assert all([j["name"] for j in s["joints"]] == JOINTS for s in states)
 
 
@@ -247,24 +222,11 @@ def _assert_the_replays_equal_the_live_run(run_apac, tmp_path, out, m: dict, cha
 @pytest.mark.timeout(240)
 def test_distributed_live_run_applies_K_at_the_tagged_cycle_and_replays_to_the_bit(
         run_apac, tmp_path):
-    from .live_test import _connect
+    from .live_test import live_run_with_K_set
 
-    port = free_tcp_port()
-    out = tmp_path / "live"
-    proc = run_apac("run", CONFIGS / "two_link.toml", "--transport", "zenoh", "--duration",
-                    DURATION_S, "--live", port, "--out", out, "--no-plots", "--no-progress",
-                    cwd=ROOT, out_dir=out)
-    cfg = load_config(CONFIGS / "two_link.toml", duration_s=DURATION_S)
-    K0 = cfg.joints[0].apac.K
-    ws = _connect(port, proc, 60.0)
-    try:
-        _see_the_channels_and_joint_states(ws)
-        _read_and_set_K(ws, K0)
-    finally:
-        ws.close()
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
-    assert f"live: Foxglove WebSocket on ws://127.0.0.1:{port}" in err
+    out, err, cfg, K0 = live_run_with_K_set(run_apac, tmp_path, "zenoh", DURATION_S,
+                                            _see_the_channels_and_joint_states, _read_and_set_K,
+                                            60.0, 120.0, out_dir=True)
 
     m = json.loads((out / "metrics.json").read_text())
     changes, c = _assert_applied_at_the_tagged_cycle(m, err, cfg, K0)
