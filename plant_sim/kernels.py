@@ -12,7 +12,7 @@ matrix ``W`` between the kernels, which do every other operation of the period. 
 with ``begin`` before the first step and ``finish`` after the last. Where every joint's
 ``q'_s / v_eps`` of the next stage is at least :data:`SATURATED` in size (the usual case:
 q' farther than 22 v_eps from 0), numpy's ``tanh`` of it is exactly +-1 (checked for this
-host's numpy by ``kernels_test.py``): ``begin`` and ``stage`` then write those +-1 and the
+host's numpy by ``simulator_test.py``): ``begin`` and ``stage`` then write those +-1 and the
 stage's torque themselves and return 1, and the caller skips ``tanh`` and ``torque`` (two
 calls of four a stage); they return 0 otherwise. The kernels make the
 same IEEE operations on the same doubles in the same order as the numpy array form
@@ -62,7 +62,7 @@ ROWS = 31
 SATURATED = 22.0
 """From this size of ``x`` on, numpy's ``tanh(x)`` is exactly ``+-1.0`` (the true value is
 within 2e-19 of it, 500 times closer than the next double below 1; numpy returns +-1 from
-about 19.1 on)."""
+about 19 on)."""
 
 KIND_SERVO, KIND_BRIDGE, KIND_MIXED = 0.0, 1.0, 2.0
 KINDS = {"servo": KIND_SERVO, "bridge": KIND_BRIDGE, "mixed": KIND_MIXED}
