@@ -133,9 +133,11 @@ def test_apac_ls_lists_a_live_run_and_a_second_plant_of_the_robot_is_refused(
     run = run_apac("run", cfg, "--zenoh-config", client, "--duration", "60", "--out", out,
                    "--no-plots", "--no-progress", out_dir=out)
 
-    def both_agents():
+    def both_agents():  # (a listing taken as the run comes up may have no joint yet: all()
+        # of none is true)
         found = _ls(run_apac, "--zenoh-config", client)
-        ok = found and all(j["agent_alive"] for j in found[0]["joints"])
+        ok = found and len(found[0]["joints"]) == 2 and all(j["agent_alive"]
+                                                            for j in found[0]["joints"])
         return found if ok else None
 
     found = wait_for(both_agents, 120, "apac ls to show the run and both agents")
