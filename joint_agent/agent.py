@@ -298,11 +298,10 @@ class StateHandler:
 
     def _admissible(self, c: int, now: float, payload: bytes = b"") -> bool:
         """A state of cycle ``c`` is below :data:`MAX_CYCLE`, newer than the last and not too
-        far beyond it. A second
-        state of the last cycle with other bytes than the one accepted is counted
-        ``conflicting_state``: the plant sends one state a cycle (a re-sent one is the same
-        bytes), so one of the two is not the plant's (without authentication, a state one
-        cycle ahead put on the joint's key; docs/DESIGN.md section 4)."""
+        far beyond it. A second state of the last cycle with other bytes than the one accepted
+        is counted ``conflicting_state``: the plant sends one state a cycle (a re-sent one is
+        the same bytes), so one of the two is not the plant's (without authentication, a state
+        one cycle ahead put on the joint's key; docs/DESIGN.md section 4)."""
         stats = self.stats
         last = stats.last_cycle
         if c >= MAX_CYCLE:  # (the schema's cycle goes to 2**64 - 1: a first state there,

@@ -133,8 +133,8 @@ class PlantSimulator:
         if integrator == "rk4":
             kind = "servo" if not self._any_bridge else "bridge" if self._all_bridge else "mixed"
             self._init_kernels(kind)
-            if self._real:
-                self._fast_period = None
+            if not self._real:
+                self._fast_period = self._compiled_period
 
     def _init_kernels(self, kind: str) -> None:
         """The work matrix of ``plant_sim.kernels`` with the model's and drives' constants,
@@ -164,14 +164,14 @@ class PlantSimulator:
         n = model.n
         aba, self._acc = self._accelerations(stage_rows[0], stage_rows[1], stage_rows[4])
         entry = kernels.entry_points()
-        common = (W.ctypes.data, n, *stage_rows, self._pin_model, self.data, aba,
-                  self._acc.ctypes.data)
-        self._fast = (*common, entry["begin"], entry["torque"], entry["stage"],
-                      entry["finish"], phases, struct.Struct(f"={n}d").pack_into,
-                      W.data.cast("B"), kernels.REF * 8 * n)
+        at, acc = W.ctypes.data, self._acc.ctypes.data
+        qs, vs, xs, ss, ts = stage_rows
+        stages = _stage_runner(at, n, qs, vs, xs, ss, ts, self._pin_model, self.data, aba, acc,
+                               entry["torque"], entry["stage"])
+        self._fast = (at, n, acc, stages, entry["begin"], entry["finish"], phases,
+                      struct.Struct(f"={n}d").pack_into, W.data.cast("B"), kernels.REF * 8 * n)
         # (rk4_begin's dispatcher: the sensing path's vectors as they come)
-        self._rk4 = (*common, kernels.rk4_begin, entry["torque"], entry["stage"],
-                     entry["rk4_end"])
+        self._rk4 = (at, n, acc, stages, kernels.rk4_begin, entry["rk4_end"])
         # the vectors the last period wrote (float64, contiguous, one value a joint: the
         # entry point of begin takes them as they are); any other goes through begin's
         # dispatcher
@@ -179,7 +179,6 @@ class PlantSimulator:
         self._qdot_out: np.ndarray | None = None
         self._current_out: np.ndarray | None = None
         self._begin_checked = kernels.begin
-        self._fast_period = self._compiled_period
 
     def _accelerations(self, q: np.ndarray, v: np.ndarray,
                        tau: np.ndarray) -> tuple[Callable[..., Any], np.ndarray]:
@@ -209,25 +208,15 @@ class PlantSimulator:
         kernel (``finish`` after the last); tanh and torque only where the kernel before has
         not found tanh saturated (``kernels.SATURATED``). Bit for bit the array form
         (``simulator_test.py``)."""
-        (at, n, qs, vs, xs, ss, ts, pm, data, aba, acc, begin, torque, stage, finish, phases,
-         load, W, at_ref) = self._fast
-        tanh, empty = np.tanh, np.empty
+        at, n, acc, stages, begin, finish, phases, load, W, at_ref = self._fast
+        empty = np.empty
         load(W, at_ref, *command)  # the commands into W's row REF (as float64s)
         q, qdot, current = self.q, self.qdot, self.current
         if q is self._q_out and qdot is self._qdot_out and current is self._current_out:
             saturated = begin(at, n, q, qdot, current)
         else:  # set from outside: numba's dispatcher checks (and converts) the vectors' types
             saturated = self._begin_checked(at, n, q, qdot, current)
-        for phase in phases:  # every stage but the period's last
-            if not saturated:  # (saturated: the kernel wrote tanh's +-1 and the torque)
-                tanh(xs, ss)
-                torque(at, n)
-            aba(pm, data, qs, vs, ts)  # its accelerations at acc (_accelerations)
-            saturated = stage(at, n, acc, phase)
-        if not saturated:
-            tanh(xs, ss)
-            torque(at, n)
-        aba(pm, data, qs, vs, ts)
+        stages(phases, saturated)  # every stage of the period
         # the period's state in new vectors (a holder of the old ones keeps them as they were)
         self.q, self.qdot, self.current = q, qdot, current = empty(n), empty(n), empty(n)
         self._q_out, self._qdot_out, self._current_out = q, qdot, current
@@ -405,19 +394,8 @@ class PlantSimulator:
         """:meth:`_rk4_step` in the kernels (``kernels.rk4_begin``, the period's stages 1-3,
         ``rk4_end``): the same operations in the same order, the same bits
         (``simulator_test.py``), without numpy's call per 2-vector operation."""
-        at, n, qs, vs, xs, ss, ts, pm, data, aba, acc, begin, torque, stage, end = self._rk4
-        tanh = np.tanh
-        saturated = begin(at, n, self.q, self.qdot, tau_motor)
-        for phase in (1, 2, 3):
-            if not saturated:  # (saturated: the kernel wrote tanh's +-1 and the torque)
-                tanh(xs, ss)
-                torque(at, n)
-            aba(pm, data, qs, vs, ts)
-            saturated = stage(at, n, acc, phase)
-        if not saturated:
-            tanh(xs, ss)
-            torque(at, n)
-        aba(pm, data, qs, vs, ts)
+        at, n, acc, stages, begin, end = self._rk4
+        stages((1, 2, 3), begin(at, n, self.q, self.qdot, tau_motor))
         self.q, self.qdot = q, qdot = np.empty(n), np.empty(n)
         end(at, n, acc, q, qdot)
 
@@ -425,3 +403,30 @@ class PlantSimulator:
         h = self._h
         self.qdot = self.qdot + h * self._acceleration(self.q, self.qdot, tau_motor)
         self.q = self.q + h * self.qdot
+
+
+def _stage_runner(at: int, n: int, qs: np.ndarray, vs: np.ndarray, xs: np.ndarray,
+                  ss: np.ndarray, ts: np.ndarray, pm: Any, data: Any, aba: Callable[..., Any],
+                  acc: int, torque: Callable[..., Any],
+                  stage: Callable[..., Any]) -> Callable[[tuple[int, ...], int], None]:
+    """``run(phases, saturated)``: the RK4 stages that follow the kernel which made stage 1's
+    arguments (``begin`` of a period, ``rk4_begin`` of a step), shared by both. Each stage is
+    numpy's tanh and the torque kernel (skipped where the kernel before found tanh saturated:
+    ``saturated`` is its return), Pinocchio's aba (accelerations at ``acc``) and, for each of
+    ``phases``, the stage kernel; the last stage ends at its aba (``finish`` / ``rk4_end``
+    read it). The arguments are the simulator's, held for its life (``_init_kernels``)."""
+    tanh = np.tanh
+
+    def run(phases: tuple[int, ...], saturated: int) -> None:
+        for phase in phases:
+            if not saturated:  # (saturated: the kernel wrote tanh's +-1 and the torque)
+                tanh(xs, ss)
+                torque(at, n)
+            aba(pm, data, qs, vs, ts)  # its accelerations at acc (_accelerations)
+            saturated = stage(at, n, acc, phase)
+        if not saturated:
+            tanh(xs, ss)
+            torque(at, n)
+        aba(pm, data, qs, vs, ts)
+
+    return run

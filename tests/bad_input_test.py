@@ -31,7 +31,8 @@ from plant_sim.server import BusStats, CommandCollector
 CFG = load_config(Path(__file__).resolve().parents[1] / "configs" / "two_link.toml")
 # 10,000 cases, or what the run sets (conftest.py: the unit run)
 CASES = int(os.environ.get("APAC_FUZZ_EXAMPLES", "10000"))
-SETTINGS = settings(max_examples=max(1, CASES // 5),
+DRAWN = max(1, CASES // 5)  # by Hypothesis; the rest seeded
+SETTINGS = settings(max_examples=DRAWN,
                     deadline=None, database=None,
                     suppress_health_check=list(HealthCheck))
 
@@ -39,8 +40,9 @@ scalars = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1),
                     st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
                     st.binary(max_size=8))
 KEYS = ["v", "cycle", "mode", "value", "t", "q", "qdot", "current", "fault", "extra"]
+MODES = ["torque", "current", "voltage", "speed"]  # the schema's, and one it does not have
 maps = st.dictionaries(st.sampled_from(KEYS), st.one_of(
-    scalars, st.sampled_from(["torque", "current", "voltage", "speed"]),
+    scalars, st.sampled_from(MODES),
     st.sampled_from([0, 1, 2, 3])), max_size=8)
 payloads = st.one_of(st.binary(max_size=64), maps.map(msgpack.packb))
 
@@ -109,7 +111,6 @@ def test_plant_and_agent_handlers_act_only_on_valid_messages(events):
 # what the seeded generator draws a map's values from (the strategies above, with their edges)
 _EDGE_INTS = [0, 1, 2, 3, 4, -1, 2**31, 2**32, 2**53, 2**63 - 1, -2**63, 2**64 - 1]
 _EDGE_FLOATS = [0.0, -0.0, 1.0, -1.0, 1e308, -1e308, 5e-324, math.inf, -math.inf, math.nan]
-_MODES = ["torque", "current", "voltage", "speed"]
 
 
 def _seeded_value(rng):
@@ -130,13 +131,13 @@ def _seeded_value(rng):
         return "".join(chr(c) for c in rng.integers(32, 0x2FF, rng.integers(9)))
     if kind == 7:
         return rng.bytes(int(rng.integers(9)))
-    return _MODES[rng.integers(4)] if rng.integers(2) else int(rng.integers(4))
+    return MODES[rng.integers(4)] if rng.integers(2) else int(rng.integers(4))
 
 
 def _valid_map(rng) -> dict:
     """A command of cycle 3 or a state of it (what the handlers act on), as a map."""
     if rng.integers(2):
-        return msgpack.unpackb(CommandMsg(3, _MODES[rng.integers(2)], float(rng.normal())).encode())
+        return msgpack.unpackb(CommandMsg(3, MODES[rng.integers(2)], float(rng.normal())).encode())
     return msgpack.unpackb(StateMsg(3, 3 * CFG.control_period_s, float(rng.normal()),
                                     float(rng.normal()), 0.0, 0, 2).encode())
 
@@ -173,7 +174,7 @@ def test_the_handlers_act_only_on_valid_messages_over_seeded_cases():
     command applied, a state answered."""
     rng = np.random.default_rng(2026)
     applied = answered = 0
-    for case in range(CASES - max(1, CASES // 5)):
+    for case in range(CASES - DRAWN):
         events = _seeded_events(rng)
         try:
             applied += _plant_collector_applies_only_valid_commands(events)
