@@ -57,24 +57,26 @@ def pytest_collection_modifyitems(config, items) -> None:
 
 
 def _order(item) -> int:
-    """Under xdist: the realtime group first (the other workers wait for it once, at the
-    start), then the fuzz tests (the longest unit tests, each a group of its own: started
-    early, they do not make one worker's end), the whole-system tests, longest on the whole,
-    and the short unit tests last, which fill the workers' ends."""
+    """Under xdist: the realtime group first, and beside it the unit tests (one process each,
+    which the realtime tests' margins allow: they hold with two busy loops on the machine),
+    the fuzz tests first (the longest, each a group of its own), then the whole-system tests,
+    which wait for the realtime group to end."""
     if _is_realtime(item):
         return 0
     if item.get_closest_marker("fuzz"):
         return 1
-    return 2 if item.get_closest_marker("system") else 3
+    return 3 if item.get_closest_marker("system") else 2
 
 
 # --- parallel runs (pytest-xdist, ``-n`` in pyproject's addopts) -----------------------------
-# A ``realtime`` test runs on the wall clock: its bounds are measured with the machine's other
-# load (the busy loops of a shared host), not with a second test of this suite beside it. So,
-# under xdist, every realtime test is sent to one worker as one group (``--dist loadgroup``),
-# and holds an exclusive lock for as long as realtime tests follow each other there; every other
-# test holds the lock shared (tests/realtime_room.py): the other workers finish the test they
-# are in, then wait.
+# A ``realtime`` test runs on the wall clock: its bounds hold with the machine's other load
+# (two busy loops on 2 cores), not with a second whole-system test of this suite beside it
+# (its processes, several each). So, under xdist, every realtime test is sent to one worker as
+# one group (``--dist loadgroup``), and holds an exclusive lock for as long as realtime tests
+# follow each other there; every whole-system test holds the lock shared
+# (tests/realtime_room.py): the other workers finish the one they are in, then wait. A unit
+# test takes no lock: in its worker's own process, it is at most one busy loop beside a
+# realtime test, and the other workers run the unit tests while the realtime group runs.
 
 REALTIME_GROUP = "realtime"
 
@@ -85,16 +87,17 @@ def _is_realtime(item) -> bool:
 
 @pytest.hookimpl(wrapper=True, tryfirst=True)
 def pytest_runtest_protocol(item, nextitem):
-    """Setup, call and teardown of each test inside the room (on an xdist worker only): a
-    realtime test alone, exclusive until the next test of this worker is not realtime. The
-    outermost wrapper: the wait for the room is not in the test's own timeout."""
+    """Setup, call and teardown of each realtime and whole-system test inside the room (on an
+    xdist worker only): a realtime test alone, exclusive until the next test of this worker is
+    not realtime. The outermost wrapper: the wait for the room is not in the test's own
+    timeout."""
     room = item.config.stash.get(ROOM, None)
-    if room is None:
+    if room is None or not _in_the_room(item):
         return (yield)
     realtime = _is_realtime(item)
     if not realtime and not item.config.stash.get(FIRST_DONE, False):
-        # this worker's first test, not a realtime one: the realtime tests go in first, if
-        # the session has any (another worker's)
+        # this worker's first whole-system test: the realtime tests go in first, if the
+        # session has any (another worker's)
         item.config.stash[FIRST_DONE] = True
         if any(map(_is_realtime, item.session.items)):
             room.wait_for_the_first_exclusive(FIRST_EXCLUSIVE_WAIT_S)
@@ -104,6 +107,12 @@ def pytest_runtest_protocol(item, nextitem):
     finally:
         if not (realtime and _is_realtime(nextitem)):
             room.leave()
+
+
+def _in_the_room(item) -> bool:
+    """A realtime test and a whole-system test go through the room; a unit test (in its
+    worker's process, one CPU at most, as one busy loop) runs beside a realtime test."""
+    return _is_realtime(item) or item.get_closest_marker("system") is not None
 
 
 ROOM = pytest.StashKey[RealtimeRoom]()
