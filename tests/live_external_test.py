@@ -133,7 +133,8 @@ def test_a_websockets_client_subscribes_sets_and_is_refused(run_apac, tmp_path):
                     sub, _t = struct.unpack_from("<IQ", msg, 1)
                     json.loads(msg[13:])
                     seen[subs[sub]] = seen.get(subs[sub], 0) + 1
-                    if stage == "subscribe" and seen.get("/joint_states", 0) >= 5:
+                    if stage == "subscribe" and seen.get("/joint_states", 0) >= 5 \
+                            and seen.get("/apac/joints", 0) >= 5:  # (both: asserted below)
                         stage = "good"
                         ws.send(json.dumps({"op": "subscribeParameterUpdates",
                                             "parameterNames": ["joint1/K"]}))
