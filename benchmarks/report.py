@@ -8,7 +8,7 @@ before and after; at its top, the host (CPU model, cores, kernel, Python and the
 the libraries the figures depend on). ``RESULTS.md`` is rendered from every JSON present, so
 ``--only`` refreshes one benchmark and keeps the others' last figures.
 
-    python benchmarks/report.py                      # the whole set (about 30 min on 2 cores)
+    python benchmarks/report.py                      # the whole set (about an hour on 2 cores)
     python benchmarks/report.py --only scaling,auth_cost
     python benchmarks/report.py --quick              # short durations: a smoke test
     python benchmarks/report.py --render             # RESULTS.md again from the JSON files
@@ -199,6 +199,20 @@ def main_job_md(r: dict) -> list[str]:
           f"{x['command_over_loop']:.2f}x", " ".join(x["outcomes"])] for x in r["runs"]])
 
 
+def suite_time_md(r: dict) -> list[str]:
+    rows = [[x["kind"], str(x["busy"]), str(x["run"]), _f(x["wall_s"], 1), str(x["passed"]),
+             str(x["failed"] + x["errors"]), str(x["skipped"]), str(x["exit"]),
+             ", ".join(x["failed_tests"]) or "-"] for x in r["rows"]]
+    lines = _table(["run", "busy loops", "repeat", "wall [s]", "passed", "failed", "skipped",
+                    "exit", "failed tests"], rows)
+    lines.append("")
+    for kind, median in r["median_wall_s"].items():
+        lines.append(f"- `{kind}`: median {median:.1f} s (goal < {r['goals_s'][kind]:.0f} s), "
+                     f"green in {r['green'][kind]} of {r['repeats']} with {r['busy']} busy "
+                     "loops beside it.")
+    return lines
+
+
 def campaign_throughput_md(r: dict) -> list[str]:
     def opt(x: dict, key: str, nd: int) -> str:  # "-": not measured (too few runs, older JSON)
         return "-" if x.get(key) is None else _f(x[key], nd)
@@ -307,6 +321,18 @@ BENCHMARKS = (
               "worker's wall time per run minus the run's loop) as a share of it.",
               "campaign_throughput.py", ("--runs", "32"),
               ("--runs", "4", "--duration", "0.3", "--no-dask"), campaign_throughput_md),
+    Benchmark("suite_time", "The test suite's wall time",
+              "The README's test command (`python -m pytest -q`, `full`) and the unit run "
+              "(`-m \"not system\"`, `unit`) from the repository's root, timed from outside; "
+              "the counts from pytest's JUnit XML.", "suite_time.py", ("--repeats", "1"),
+              ("--kinds", "unit", "--pytest-args", "tests/realtime_room_test.py -n 0"),
+              suite_time_md),
+    Benchmark("suite_time_loaded", "The test suite beside two busy loops",
+              "The whole suite three times, each with two processes spinning `while True: "
+              "pass` beside it for the whole run (a shared machine's other jobs).",
+              "suite_time.py", ("--kinds", "full", "--busy", "2", "--repeats", "3"),
+              ("--kinds", "unit", "--busy", "2", "--pytest-args",
+               "tests/realtime_room_test.py -n 0"), suite_time_md),
 )
 BY_NAME = {b.name: b for b in BENCHMARKS}
 

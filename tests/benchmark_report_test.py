@@ -99,3 +99,35 @@ def test_the_bipeds_real_time_misses_are_their_own_entry_rendered_with_its_echo_
     assert "| 380 / 650 | 0.40 % | 400 / 700 |" in section
     assert "(6.5 us in the runs), the plant spinning 19.9 us after each close" in section
     assert ", the echo doing the run's work 0.40 %;" in section
+
+
+FAILING = "def test_passes():\n    pass\n\n\ndef test_fails():\n    assert 1 == 2\n"
+
+
+def test_the_suite_time_counts_from_the_junit_report_names_a_failure_and_renders(tmp_path):
+    (tmp_path / "one_failing_test.py").write_text(FAILING)
+    raw = tmp_path / "suite.json"
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "suite_time.py"), "--kinds",
+                        "unit", "--busy", "1", "--pytest-args",
+                        f"{tmp_path / 'one_failing_test.py'} -n 0", "--json", str(raw)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+    assert p.returncode == 1, p.stdout + p.stderr  # a run that was not green
+    result = json.loads(raw.read_text())
+    (row,) = result["rows"]
+    assert (row["passed"], row["failed"], row["skipped"], row["exit"]) == (1, 1, 0, 1)
+    assert row["failed_tests"] == ["one_failing_test::test_fails"] and row["busy"] == 1
+    assert result["green"] == {"unit": 0}
+
+    record = {"name": "suite_time_loaded", "title": "t", "quick": False, "command": "c",
+              "started_utc": "2026-12-24T19:00:00+00:00", "elapsed_s": 3.0, "exit_code": 1,
+              "load_average_before": [0.1, 0.2, 0.3], "load_average_after": [0.4, 0.5, 0.6],
+              "host": {"cpu_model": "a CPU", "cpus": 2, "cpus_usable": 2, "kernel": "Linux 6",
+                       "python": "3.11", "libraries": {}, "git_commit": "0123456789abcdef",
+                       "git_dirty": False}, "result": result}
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "suite_time_loaded.json").write_text(json.dumps(record))
+    p = _report("--render", "--out", str(tmp_path), timeout=30)
+    assert p.returncode == 0, p.stdout + p.stderr
+    section = (tmp_path / "RESULTS.md").read_text().split('<a id="suite-time-loaded"></a>')[1]
+    assert "| unit | 1 | 1 |" in section and "one_failing_test::test_fails" in section
+    assert "green in 0 of 1 with 1 busy loops beside it" in section
