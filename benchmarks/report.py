@@ -206,6 +206,9 @@ def suite_time_md(r: dict) -> list[str]:
     lines = _table(["run", "busy loops", "repeat", "wall [s]", "passed", "failed", "skipped",
                     "exit", "failed tests"], rows)
     lines.append("")
+    for x in r["rows"]:  # what each failure said (rows of older JSON have no messages)
+        for name, why in zip(x["failed_tests"], x.get("failure_messages", ())):
+            lines.append(f"- {x['kind']} run {x['run']}: `{name}`: {why}")
     for kind, median in r["median_wall_s"].items():
         lines.append(f"- `{kind}`: median {median:.1f} s (goal < {r['goals_s'][kind]:.0f} s), "
                      f"green in {r['green'][kind]} of {r['repeats']} with {r['busy']} busy "

@@ -40,16 +40,20 @@ def counts(junit: Path) -> dict:
     root = ET.parse(junit).getroot()
     suites = [root] if root.tag == "testsuite" else list(root.iter("testsuite"))
     failed: list[str] = []
+    messages: list[str] = []  # each failure's message, on one line, cut at 400 characters
     n = {"tests": 0, "failures": 0, "errors": 0, "skipped": 0}
     for s in suites:
         for k in n:
             n[k] += int(s.get(k, 0))
         for case in s.iter("testcase"):
-            if case.find("failure") is not None or case.find("error") is not None:
+            what = case.find("failure")
+            what = case.find("error") if what is None else what
+            if what is not None:
                 failed.append(f"{case.get('classname')}::{case.get('name')}")
+                messages.append(" ".join((what.get("message") or "").split())[:400])
     passed = n["tests"] - n["failures"] - n["errors"] - n["skipped"]
     return {"passed": passed, "failed": n["failures"], "errors": n["errors"],
-            "skipped": n["skipped"], "failed_tests": failed}
+            "skipped": n["skipped"], "failed_tests": failed, "failure_messages": messages}
 
 
 def one_run(kind: str, busy: int, extra: list[str], tmp: Path, timeout_s: float) -> dict:
@@ -75,12 +79,13 @@ def one_run(kind: str, busy: int, extra: list[str], tmp: Path, timeout_s: float)
     try:
         row.update(counts(junit))
     except (OSError, ET.ParseError):  # no report: the run did not get as far as writing it
-        row.update(passed=0, failed=0, errors=0, skipped=0, failed_tests=[])
+        row.update(passed=0, failed=0, errors=0, skipped=0, failed_tests=[],
+                   failure_messages=[])
     row["green"] = proc.returncode == 0 and row["passed"] > 0
     return row
 
 
-def main(argv: list[str] | None = None) -> int:
+def _args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--kinds", default="unit,full", help="unit, full or both (comma-separated)")
     ap.add_argument("--busy", type=int, default=0, help="busy loops beside each run")
@@ -90,36 +95,43 @@ def main(argv: list[str] | None = None) -> int:
                     help="more arguments for every pytest command (paths, -n)")
     ap.add_argument("--json", type=Path, metavar="PATH", help="also write the rows as JSON")
     args = ap.parse_args(argv)
+    args.kinds = [k for k in args.kinds.split(",") if k]
+    if any(k not in KINDS for k in args.kinds) or args.busy < 0 or args.repeats < 1:
+        ap.error("--kinds takes unit and/or full; --busy >= 0, --repeats >= 1")
+    return args
+
+
+def _print_row(row: dict) -> None:
+    print(f"{row['kind']:5} {row['busy']:4d} {row['run']:3d} {row['wall_s']:9.1f} "
+          f"{row['passed']:7d} {row['failed'] + row['errors']:7d} {row['skipped']:7d} "
+          f"{row['exit']}", flush=True)
+    for name, why in zip(row["failed_tests"], row["failure_messages"]):
+        print(f"      failed: {name}: {why}", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _args(argv)
     extra = shlex.split(args.pytest_args)
-    kinds = [k for k in args.kinds.split(",") if k]
-    bad = [k for k in kinds if k not in KINDS]
-    if bad or args.busy < 0 or args.repeats < 1:
-        print(f"suite_time: --kinds takes unit and/or full (got {args.kinds!r}); --busy >= 0,"
-              f" --repeats >= 1", file=sys.stderr)
-        return 2
     rows = []
     print(f"{'kind':5} {'busy':>4} {'run':>3} {'wall [s]':>9} {'passed':>7} {'failed':>7} "
           f"{'skipped':>7} exit", flush=True)
     with tempfile.TemporaryDirectory(prefix="suite-time-") as tmp:
         for r in range(1, args.repeats + 1):
-            for kind in kinds:
+            for kind in args.kinds:
                 row = dict(one_run(kind, args.busy, extra, Path(tmp), args.timeout), run=r)
                 rows.append(row)
-                print(f"{kind:5} {args.busy:4d} {r:3d} {row['wall_s']:9.1f} {row['passed']:7d} "
-                      f"{row['failed'] + row['errors']:7d} {row['skipped']:7d} {row['exit']}"
-                      + "".join(f"\n      failed: {t}" for t in row["failed_tests"]),
-                      flush=True)
+                _print_row(row)
     medians = {k: statistics.median(x["wall_s"] for x in rows if x["kind"] == k)
-               for k in kinds}
-    green = {k: sum(x["green"] for x in rows if x["kind"] == k) for k in kinds}
-    for k in kinds:
+               for k in args.kinds}
+    green = {k: sum(x["green"] for x in rows if x["kind"] == k) for k in args.kinds}
+    for k in args.kinds:
         print(f"{k}: median {medians[k]:.1f} s (goal < {GOALS_S[k]:.0f} s), green "
               f"{green[k]} of {args.repeats}")
     if args.json:
         args.json.write_text(json.dumps({"busy": args.busy, "repeats": args.repeats,
                                          "extra_args": extra, "rows": rows,
                                          "median_wall_s": medians, "green": green,
-                                         "goals_s": {k: GOALS_S[k] for k in kinds}},
+                                         "goals_s": {k: GOALS_S[k] for k in args.kinds}},
                                         indent=1) + "\n")
     return 0 if all(x["green"] for x in rows) else 1
 

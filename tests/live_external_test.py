@@ -111,6 +111,11 @@ def test_the_npm_foxglove_client_subscribes_sets_and_is_refused(run_apac, tmp_pa
     _check_run(proc, out)
 
 
+def _both_seen(seen: dict[str, int], n: int) -> bool:
+    """Both joint-state channels have sent ``n`` messages (as the test asserts at its end)."""
+    return seen.get("/joint_states", 0) >= n and seen.get("/apac/joints", 0) >= n
+
+
 @pytest.mark.timeout(120)
 def test_a_websockets_client_subscribes_sets_and_is_refused(run_apac, tmp_path):
     sync = pytest.importorskip("websockets.sync.client")
@@ -133,8 +138,7 @@ def test_a_websockets_client_subscribes_sets_and_is_refused(run_apac, tmp_path):
                     sub, _t = struct.unpack_from("<IQ", msg, 1)
                     json.loads(msg[13:])
                     seen[subs[sub]] = seen.get(subs[sub], 0) + 1
-                    if stage == "subscribe" and seen.get("/joint_states", 0) >= 5 \
-                            and seen.get("/apac/joints", 0) >= 5:  # (both: asserted below)
+                    if stage == "subscribe" and _both_seen(seen, 5):
                         stage = "good"
                         ws.send(json.dumps({"op": "subscribeParameterUpdates",
                                             "parameterNames": ["joint1/K"]}))
@@ -158,5 +162,5 @@ def test_a_websockets_client_subscribes_sets_and_is_refused(run_apac, tmp_path):
         ws.close()
     assert status is not None, (stage, seen)
     assert "sampled-data limit" in status["message"]
-    assert seen["/joint_states"] >= 5 and seen["/apac/joints"] >= 5
+    assert _both_seen(seen, 5), seen
     _check_run(proc, out)
