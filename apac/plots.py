@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .runtime.forked import collector_paused  # noqa: E402
@@ -135,6 +136,15 @@ def plot_cycle_latency(latencies_s, metrics: dict, out_dir, events=None) -> list
     return ["cycle_latency.png"]
 
 
+def _plain_log_ticks(axis) -> None:
+    """A log axis labelled in plain numbers (100, 1000: no mathtext to typeset), with minor
+    ticks at 2 and 5 of each decade: the figure's time was mostly its tick objects and the
+    typesetting of their labels."""
+    axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _pos: f"{v:g}"))
+    axis.set_minor_locator(matplotlib.ticker.LogLocator(subs=(2.0, 5.0)))
+    axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+
+
 def _plot_cycle_latency(lat: np.ndarray, metrics: dict, out_dir, events) -> None:
     Tc = metrics["control_period_s"]
     t = np.arange(lat.size) * Tc
@@ -161,9 +171,12 @@ def _plot_cycle_latency(lat: np.ndarray, metrics: dict, out_dir, events) -> None
     ax.grid(True, alpha=0.3, which="both")
     p50, p99 = np.percentile(lat, [50, 99])
     bins = np.logspace(np.log10(max(lat.min(), 1.0) / 1.2), np.log10(lat.max() * 1.2), 60)
-    hx.hist(lat, bins=bins, color="tab:blue")
+    counts, _ = np.histogram(lat, bins=bins)
+    hx.stairs(counts, bins, fill=True, color="tab:blue")  # one patch, not one a bin
     hx.set_xscale("log")
     hx.set_yscale("log")
+    for axis in (ax.yaxis, hx.xaxis, hx.yaxis):
+        _plain_log_ticks(axis)
     hx.axvline(p50, color="k", lw=0.9, ls=":", label=f"p50 {p50:.0f} us")
     hx.axvline(p99, color="tab:purple", lw=0.9, ls="--", label=f"p99 {p99:.0f} us")
     if deadline:

@@ -137,7 +137,8 @@ def test_cycle_latency_plot_shows_every_cycle_in_microseconds(tmp_path, capture_
     assert misses.get_label() == "2 deadline misses"
     assert pauses.get_label() == "1 pauses of the plant"
     assert "2 deadline misses, 1 pauses" in fig.get_suptitle()
-    assert sum(p.get_height() for p in hx.patches) == 500  # the histogram holds every cycle
+    (bars,) = hx.patches
+    assert bars.get_data().values.sum() == 500  # the histogram holds every cycle
     # p50 / p99 in a legend above the histogram, not as text over its bars
     assert len(hx.texts) == 0
     legend = hx.get_legend()
