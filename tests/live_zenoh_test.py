@@ -186,7 +186,10 @@ def _assert_applied_at_the_tagged_cycle(m: dict, err: str, cfg, K0: float) -> tu
     assert delay["cycle"] == c and delay["delay_s"] > 0
     # the agent applied it at exactly the logged cycle, before that cycle's command
     assert f"apac agent joint1: K = {2.0 * K0:g} from cycle {c} (tagged {c})" in err
-    assert "apac agent joint2: K" not in err and "dropped" not in err
+    assert "apac agent joint2: K" not in err
+    # no change dropped (a late, forged or refused one); a copy of a state the plant sent
+    # again (a loaded host's cycle that waited past agent_timeout_s) may be, as stale
+    assert not any(w in err for w in ("late_param", "forged_param", "refused_param")), err
     return changes, c
 
 

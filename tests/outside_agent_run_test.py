@@ -124,7 +124,13 @@ def test_acl_keeps_the_outside_agent_off_another_joint(run_apac, tmp_path):
     m = result.metrics
     assert result.outcome == "ok", result.reasons
     assert m["unbound_sender_by_joint"] == {"joint1": 100}
-    assert m["dropped_by_reason"] == {"unbound_sender": 100}
+    drops = dict(m["dropped_by_reason"])
+    assert drops.pop("unbound_sender", 0) == 100, m["dropped_by_reason"]
+    # on a loaded host a lockstep cycle can wait past agent_timeout_s: the plant sends its
+    # state again, the agent answers it again, and the one too many is dropped (duplicate or
+    # stale), at most one a state sent again
+    assert set(drops) <= {"duplicate", "stale"}, m["dropped_by_reason"]
+    assert sum(drops.values()) <= m["resent_states"], (drops, m["resent_states"])
     _, clean = _drive(run_apac, cfg, tmp_path, str(EXAMPLE), "lockstep", "clean")
     for k in ("rms_error_deg", "max_error_deg", "max_abs_command"):
         assert m[k] == clean.metrics[k], k
