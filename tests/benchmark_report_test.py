@@ -115,7 +115,9 @@ def test_the_suite_time_counts_from_the_junit_report_names_a_failure_and_renders
     result = json.loads(raw.read_text())
     (row,) = result["rows"]
     assert (row["passed"], row["failed"], row["skipped"], row["exit"]) == (1, 1, 0, 1)
-    assert row["failed_tests"] == ["one_failing_test::test_fails"] and row["busy"] == 1
+    # (the class name is the file's dotted path from pytest's root: where tmp_path is)
+    (name,) = row["failed_tests"]
+    assert name.endswith("one_failing_test::test_fails") and row["busy"] == 1
     assert row["failure_messages"] == ["assert 1 == 2"]
     assert result["green"] == {"unit": 0}
 
@@ -132,4 +134,4 @@ def test_the_suite_time_counts_from_the_junit_report_names_a_failure_and_renders
     section = (tmp_path / "RESULTS.md").read_text().split('<a id="suite-time-loaded"></a>')[1]
     assert "| unit | 1 | 1 |" in section and "one_failing_test::test_fails" in section
     assert "green in 0 of 1 with 1 busy loops beside it" in section
-    assert "- unit run 1: `one_failing_test::test_fails`: assert 1 == 2" in section
+    assert f"- unit run 1: `{name}`: assert 1 == 2" in section
