@@ -58,9 +58,9 @@ def pytest_collection_modifyitems(config, items) -> None:
 
 def _order(item) -> int:
     """Under xdist: the realtime group first, and beside it the unit tests (one process each,
-    which the realtime tests' margins allow: they hold with two busy loops on the machine),
-    the fuzz tests first (the longest, each a group of its own), then the whole-system tests,
-    which wait for the realtime group to end."""
+    which the realtime tests' margins allow: docs/DESIGN.md, the tests section), the fuzz
+    tests first (the longest, each a group of its own), then the whole-system tests, which
+    wait for the realtime group to end."""
     if _is_realtime(item):
         return 0
     if item.get_closest_marker("fuzz"):

@@ -254,6 +254,9 @@ class Benchmark:
         return ["python", f"benchmarks/{self.script}", *(self.quick if quick else self.args)]
 
 
+SUITE_QUICK = ("--pytest-args", "tests/realtime_room_test.py -n 0")
+"""``--quick`` of the suite's timing: one short test file in one process, not the suite."""
+
 BENCHMARKS = (
     Benchmark("main_job", "The main job end to end",
               "`apac run configs/two_link.toml` as the README's first command runs it (Zenoh "
@@ -328,14 +331,12 @@ BENCHMARKS = (
               "The README's test command (`python -m pytest -q`, `full`) and the unit run "
               "(`-m \"not system\"`, `unit`) from the repository's root, timed from outside; "
               "the counts from pytest's JUnit XML.", "suite_time.py", ("--repeats", "1"),
-              ("--kinds", "unit", "--pytest-args", "tests/realtime_room_test.py -n 0"),
-              suite_time_md),
+              ("--kinds", "unit", *SUITE_QUICK), suite_time_md),
     Benchmark("suite_time_loaded", "The test suite beside two busy loops",
               "The whole suite three times, each with two processes spinning `while True: "
               "pass` beside it for the whole run (a shared machine's other jobs).",
               "suite_time.py", ("--kinds", "full", "--busy", "2", "--repeats", "3"),
-              ("--kinds", "unit", "--busy", "2", "--pytest-args",
-               "tests/realtime_room_test.py -n 0"), suite_time_md),
+              ("--kinds", "unit", "--busy", "2", *SUITE_QUICK), suite_time_md),
 )
 BY_NAME = {b.name: b for b in BENCHMARKS}
 

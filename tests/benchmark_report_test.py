@@ -12,6 +12,11 @@ ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "benchmarks" / "report.py"
 
 
+HOST = {"cpu_model": "a CPU", "cpus": 2, "cpus_usable": 2, "kernel": "Linux 6",
+        "python": "3.11", "libraries": {}, "git_commit": "0123456789abcdef", "git_dirty": False}
+"""The host of a hand-made benchmark record (the render tests)."""
+
+
 def _report(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(REPORT), *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=timeout, check=False)
@@ -62,9 +67,7 @@ def test_the_bipeds_real_time_misses_are_their_own_entry_rendered_with_its_echo_
               "rate_hz": 1000.0, "plant": [run], "echo": [echo],
               "median_miss_fraction_plant": 0.0012, "median_miss_fraction_echo": 0.0015,
               "ratio": 0.8, "median_p50_us_plant": 410.0, "median_p50_us_echo": 380.0}
-    host = {"cpu_model": "a CPU", "cpus": 2, "cpus_usable": 2, "kernel": "Linux 6",
-            "python": "3.11", "libraries": {}, "git_commit": "0123456789abcdef",
-            "git_dirty": False}
+    host = HOST
     record = {"name": "realtime_misses_biped", "title": "t", "quick": False,
               "command": "python benchmarks/realtime_misses.py --runs 5 --config "
                          "configs/biped6_1khz.toml", "started_utc": "2026-12-24T19:00:00+00:00",
@@ -124,9 +127,7 @@ def test_the_suite_time_counts_from_the_junit_report_names_a_failure_and_renders
     record = {"name": "suite_time_loaded", "title": "t", "quick": False, "command": "c",
               "started_utc": "2026-12-24T19:00:00+00:00", "elapsed_s": 3.0, "exit_code": 1,
               "load_average_before": [0.1, 0.2, 0.3], "load_average_after": [0.4, 0.5, 0.6],
-              "host": {"cpu_model": "a CPU", "cpus": 2, "cpus_usable": 2, "kernel": "Linux 6",
-                       "python": "3.11", "libraries": {}, "git_commit": "0123456789abcdef",
-                       "git_dirty": False}, "result": result}
+              "host": HOST, "result": result}
     (tmp_path / "results").mkdir()
     (tmp_path / "results" / "suite_time_loaded.json").write_text(json.dumps(record))
     p = _report("--render", "--out", str(tmp_path), timeout=30)
